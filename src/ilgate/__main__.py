@@ -1,0 +1,3 @@
+from ilgate.cli import main
+
+main()

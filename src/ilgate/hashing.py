@@ -1,0 +1,75 @@
+"""The one place digests are computed. Nothing else in ilgate hashes.
+
+Canonical form: JSON with sorted keys, no whitespace, UTF-8, NaN/Inf refused, and every
+float written with 12 significant digits so that the same value computed on the same
+machine kind always serialises to the same bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from ilgate.errors import IlgateError
+
+FLOAT_DIGITS = 12
+_CHUNK = 1 << 20  # 1 MiB reads: at the bare-hashlib limit on these machines
+
+
+def _canon(value: Any) -> Any:
+    if isinstance(value, bool) or value is None or isinstance(value, (int, str)):
+        return value
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise IlgateError(f"cannot hash a non-finite float: {value!r}")
+        return float(f"{value:.{FLOAT_DIGITS}g}")
+    if isinstance(value, dict):
+        return {str(k): _canon(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_canon(v) for v in value]
+    if hasattr(value, "model_dump"):  # pydantic models
+        return _canon(value.model_dump(mode="json"))
+    if hasattr(value, "tolist"):  # numpy arrays and scalars
+        return _canon(value.tolist())
+    raise IlgateError(f"cannot hash a value of type {type(value).__name__}")
+
+
+def canonical(value: Any) -> Any:
+    """The canonical JSON-ready form of ``value`` (floats rounded as they will be hashed)."""
+    return _canon(value)
+
+
+def canonical_json(value: Any) -> bytes:
+    return json.dumps(_canon(value), sort_keys=True, separators=(",", ":"), allow_nan=False,
+                      ensure_ascii=False).encode("utf-8")
+
+
+def pretty_json(value: Any) -> bytes:
+    """Human-readable JSON with the same canonical values (sorted keys, fixed floats)."""
+    return (json.dumps(_canon(value), sort_keys=True, indent=2, allow_nan=False,
+                       ensure_ascii=False) + "\n").encode("utf-8")
+
+
+def sha256_bytes(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def digest(value: Any) -> str:
+    """sha256 hex of the canonical JSON of ``value``."""
+    return sha256_bytes(canonical_json(value))
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(_CHUNK):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def short_id(prefix: str, hex_digest: str, length: int = 16) -> str:
+    """A readable id such as ``rel-0123456789abcdef`` from a full digest."""
+    return f"{prefix}-{hex_digest[:length]}"

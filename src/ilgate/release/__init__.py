@@ -1,0 +1,1 @@
+"""Immutable dataset releases: manifest models, splits, statistics, freeze and verify."""

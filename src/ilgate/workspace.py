@@ -1,0 +1,118 @@
+"""The workspace: like git, every command finds it by walking up from the current folder.
+
+A workspace is a folder holding ``manifests/`` and ``gates/`` (made by ``ilgate init``).
+Its content-addressed store defaults to ``<root>/.ilgate`` and can be moved with
+``--store`` or ``ILGATE_STORE``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from ilgate.errors import NotFoundError, WorkspaceError
+from ilgate.fsio import atomic_write_text
+
+STORE_ENV = "ILGATE_STORE"
+DEFAULT_STORE = ".ilgate"
+DEFAULT_GATE_FILE = "gates/ladder.toml"
+MANIFEST_KINDS = ("datasets", "processors", "checkpoints")
+
+
+@dataclass(frozen=True)
+class Workspace:
+    root: Path
+    store: Path
+
+    # ---- where things live -------------------------------------------------------------
+    @property
+    def manifests(self) -> Path:
+        return self.root / "manifests"
+
+    @property
+    def reports(self) -> Path:
+        return self.root / "reports"
+
+    @property
+    def gate_file(self) -> Path:
+        return self.root / DEFAULT_GATE_FILE
+
+    @property
+    def ledger(self) -> Path:
+        return self.manifests / "ledger.jsonl"
+
+    def manifest_path(self, kind: str, ident: str) -> Path:
+        if kind not in MANIFEST_KINDS:
+            raise ValueError(f"unknown manifest kind {kind!r}")
+        return self.manifests / kind / f"{ident}.json"
+
+    def objects(self) -> Path:
+        """Content-addressed blobs: ``objects/<sha[:2]>/<sha>``."""
+        return self.store / "objects"
+
+    def release_dir(self, release_id: str) -> Path:
+        """The release's files as a LeRobotDataset tree (hard links into ``objects``)."""
+        return self.store / "releases" / release_id
+
+    def checkpoint_dir(self, checkpoint_id: str) -> Path:
+        return self.store / "checkpoints" / checkpoint_id
+
+    def scratch(self) -> Path:
+        """Work in progress (staging, resumable training state); never referenced by a hash."""
+        path = self.store / "tmp"
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+
+    def resolve_manifest(self, kind: str, ident: str) -> Path:
+        """The manifest for ``ident`` (a full id or an unambiguous prefix of one)."""
+        path = self.manifest_path(kind, ident)
+        if path.is_file():
+            return path
+        folder = self.manifests / kind
+        hits = sorted(folder.glob(f"{ident}*.json")) if folder.is_dir() else []
+        if len(hits) == 1:
+            return hits[0]
+        noun = kind.rstrip("s")
+        if not hits:
+            raise NotFoundError(f"no {noun} {ident!r} in {folder}")
+        raise NotFoundError(f"{noun} prefix {ident!r} is ambiguous: "
+                            + ", ".join(h.stem for h in hits))
+
+
+def _store_for(root: Path, store: str | os.PathLike | None) -> Path:
+    chosen = store or os.environ.get(STORE_ENV) or DEFAULT_STORE
+    path = Path(chosen)
+    return (path if path.is_absolute() else root / path).resolve()
+
+
+def find_workspace(start: Path | None = None, store: str | os.PathLike | None = None) -> Workspace:
+    here = Path(start or Path.cwd()).resolve()
+    for folder in (here, *here.parents):
+        if (folder / "manifests").is_dir() and (folder / "gates").is_dir():
+            return Workspace(root=folder, store=_store_for(folder, store))
+    raise WorkspaceError(f"not inside an ilgate workspace (searched up from {here}); "
+                         "run `ilgate init` first")
+
+
+def default_gate_text() -> str:
+    return resources.files("ilgate").joinpath("data/ladder.toml").read_text(encoding="utf-8")
+
+
+def init_workspace(root: Path, store: str | os.PathLike | None = None) -> Workspace:
+    root = Path(root).resolve()
+    ws = Workspace(root=root, store=_store_for(root, store))
+    for kind in MANIFEST_KINDS:
+        (ws.manifests / kind).mkdir(parents=True, exist_ok=True)
+    (root / "gates").mkdir(exist_ok=True)
+    ws.reports.mkdir(exist_ok=True)
+    ws.objects().mkdir(parents=True, exist_ok=True)
+    if not ws.gate_file.exists():
+        atomic_write_text(ws.gate_file, default_gate_text())
+    ignore = root / ".gitignore"
+    lines = ignore.read_text().splitlines() if ignore.exists() else []
+    rel = os.path.relpath(ws.store, root)
+    if not rel.startswith("..") and f"{rel}/" not in lines and rel not in lines:
+        atomic_write_text(ignore, "\n".join([*lines, f"{rel}/"]) + "\n")
+    return ws
