@@ -1,21 +1,27 @@
 """The dataset-release manifest: what a frozen release *is*. Every later artifact cites it.
 
 All models are frozen and refuse unknown fields. The release id is a digest of the
-manifest's content (never of a timestamp or a path), computed in :mod:`ilgate.hashing`.
+manifest's content (never of a timestamp or a path), computed in :mod:`ilgate.hashing`:
+``release_id = short_id("rel", digest(manifest without release_id))``.
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from ilgate.hashing import digest, short_id
 
 SplitName = Literal["train", "val", "test"]
 SPLITS: tuple[SplitName, ...] = ("train", "val", "test")
+EXCLUDED = "excluded"
 # The seed's evaluator phases (004 §6); Lift uses the ones that apply.
 PHASES: tuple[str, ...] = ("acquire", "grasp", "transport", "pre_contact", "insert", "release", "retreat")
 # Name of the sidecar ilgate's collector writes inside a LeRobotDataset (task card + episode groups).
 SIDECAR = "meta/ilgate.json"
+RELEASE_FORMAT = "ilgate.release/1"
+RELEASE_PREFIX = "rel"
 
 
 class Frozen(BaseModel):
@@ -41,7 +47,7 @@ class TaskCard(Frozen):
     fps: int = Field(description="control / recording rate (Hz)")
     horizon: int | None = Field(None, description="max control steps per episode in the simulator")
     action_key: str = Field(description="the dataset column that is the training target")
-    action_semantics: str = Field(description="'proposal' (before safety projection) or 'sent' (after)")
+    action_semantics: str = Field(description="'proposal' (before safety projection), 'sent' (after) or 'unknown'")
     action_units: str = Field("", description="units and scaling of the action vector")
     action_frame: str = Field("", description="frame of the action's Cartesian parts")
     action_names: list[str] = Field(default_factory=list, description="one name per action dimension")
@@ -57,75 +63,98 @@ class TaskCard(Frozen):
         default_factory=dict, description="initial-state bin -> [x_lo, x_hi, y_lo, y_hi] of the object")
     safety: SafetyCard | None = Field(None, description="projection limits (None when unknown)")
 
+    @field_validator("fps")
+    @classmethod
+    def _fps_positive(cls, v: int) -> int:
+        if v <= 0:
+            raise ValueError(f"fps must be > 0, got {v}")
+        return v
+
 
 class FileEntry(Frozen):
-    path: str = Field(description="path inside the release, POSIX separators")
-    sha256: str
-    size: int
+    path: str = Field(description="path inside the release, POSIX separators; the key verify compares on")
+    sha256: str = Field(description="content digest; also the blob's name in the store")
+    size: int = Field(description="bytes; a cheap first check before re-hashing")
 
 
 class Episode(Frozen):
-    episode_index: int
+    episode_index: int = Field(description="lerobot's episode index (the key of every other table)")
     length: int = Field(description="frames")
     groups: dict[str, str] = Field(description="group key -> value (operator, scene, object, calibration_epoch, ...)")
     seed: int | None = Field(None, description="simulator seed that produced it")
     init_bin: str | None = Field(None, description="initial-state bin")
     success: bool | None = Field(None, description="task success; failures are kept, never dropped")
-    split: Literal["train", "val", "test", "excluded"]
+    split: Literal["train", "val", "test", "excluded"] = Field(description="where the split rule put it")
 
 
 class Exclusion(Frozen):
-    episode_index: int
-    reason: str
+    episode_index: int = Field(description="the episode left out of every split")
+    reason: str = Field(description="why, naming the keys and values that straddle")
 
 
 class SplitManifest(Frozen):
-    rule: str = Field(description="which rule made the split: held_out | splits_file | default_holdout | random_80_10_10")
+    rule: Literal["held_out", "splits_file", "default_holdout", "random_80_10_10"] = Field(
+        description="which rule made the split")
     description: str = Field(description="the rule in words, with the held-out values")
     split_by: list[str] = Field(description="group keys kept independent across splits")
     held_out: dict[str, dict[str, list[str]]] = Field(
         description="'val'/'test' -> key -> held-out values")
-    episodes: dict[str, list[int]] = Field(description="split -> episode indices")
-    group_map: dict[str, dict[str, str]] = Field(description="key -> value -> split ('mixed' never occurs)")
-    excluded: list[Exclusion] = Field(default_factory=list)
+    episodes: dict[str, list[int]] = Field(description="split -> episode indices (sorted)")
+    group_map: dict[str, dict[str, str]] = Field(
+        description="split-by key -> value -> split ('excluded' when only excluded episodes carry it)")
+    excluded: list[Exclusion] = Field(default_factory=list, description="episodes in no split, with the reason")
     seed: int | None = Field(None, description="seed of the random rule")
 
 
 class FeatureStats(Frozen):
-    mean: list[float]
-    std: list[float] = Field(description="floored at std_floor")
-    min: list[float]
-    max: list[float]
-    q01: list[float]
-    q99: list[float]
+    mean: list[float] = Field(description="per-dimension mean over train frames")
+    std: list[float] = Field(description="population std, floored at NormStats.std_floor")
+    min: list[float] = Field(description="per-dimension minimum over train frames")
+    max: list[float] = Field(description="per-dimension maximum over train frames")
+    q01: list[float] = Field(description="1st percentile (linear interpolation)")
+    q99: list[float] = Field(description="99th percentile (linear interpolation)")
     count: int = Field(description="frames the statistics were computed from (train split only)")
+
+    @field_validator("std")
+    @classmethod
+    def _std_positive(cls, v: list[float]) -> list[float]:
+        bad = [s for s in v if not s > 0]
+        if bad:
+            raise ValueError(f"std must be > 0 (floored), got {bad[0]}")
+        return v
 
 
 class NormStats(Frozen):
-    split: Literal["train"] = "train"
-    std_floor: float
-    features: dict[str, FeatureStats]
-    digest: str = Field(description="digest of `features` and `std_floor`")
+    split: Literal["train"] = Field("train", description="statistics never see val/test frames")
+    std_floor: float = Field(description="std below this is raised to it, so near-constant dims do not explode")
+    quantile_stride: int = Field(
+        1, description="q01/q99 use every k-th train frame (1 = exact); bounds the sort on big releases")
+    features: dict[str, FeatureStats] = Field(description="numeric feature -> statistics")
+    digest: str = Field(description="digest of `features`, `std_floor` and `quantile_stride`")
+
+    @staticmethod
+    def compute_digest(features: dict[str, Any], std_floor: float, quantile_stride: int) -> str:
+        return digest({"features": features, "std_floor": std_floor, "quantile_stride": quantile_stride})
 
 
 class FeatureSchema(Frozen):
-    dtype: str
-    shape: list[int]
-    names: list[str] | None = None
+    dtype: str = Field(description="lerobot dtype (float32, int64, image, video, ...)")
+    shape: list[int] = Field(description="per-frame shape")
+    names: list[str] | dict[str, Any] | None = Field(None, description="component names as info.json gives them")
 
 
 class ReleaseManifest(Frozen):
-    release_id: str
-    format: Literal["ilgate.release/1"] = "ilgate.release/1"
+    release_id: str = Field(description="rel-<16 hex> of the digest of everything below")
+    format: Literal["ilgate.release/1"] = Field(RELEASE_FORMAT, description="manifest layout version")
     parent: str | None = Field(None, description="release this one derives from")
     source: str = Field(description="codebase_version of the LeRobotDataset, e.g. v3.0")
-    task_card: TaskCard
-    schema_: dict[str, FeatureSchema] = Field(alias="schema")
-    schema_digest: str
-    files: list[FileEntry]
-    episodes: list[Episode]
-    splits: SplitManifest
-    stats: NormStats
+    task_card: TaskCard = Field(description="what the actions and observations mean")
+    schema_: dict[str, FeatureSchema] = Field(alias="schema", description="info.json features")
+    schema_digest: str = Field(description="digest of the schema; a changed feature changes it")
+    files: list[FileEntry] = Field(description="every file of the release, sorted by path")
+    episodes: list[Episode] = Field(description="the episode table, sorted by index")
+    splits: SplitManifest = Field(description="which episode is in which split, and why")
+    stats: NormStats = Field(description="train-only normalisation statistics")
 
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
 
@@ -137,3 +166,16 @@ class ReleaseManifest(Frozen):
             if ep.episode_index == index:
                 return ep
         raise KeyError(index)
+
+    def content(self) -> dict[str, Any]:
+        """Everything the id is a digest of (the JSON form, without the id itself)."""
+        data = self.model_dump(mode="json", by_alias=True)
+        data.pop("release_id")
+        return data
+
+    def computed_id(self) -> str:
+        return release_id_for(self.content())
+
+
+def release_id_for(content: dict[str, Any]) -> str:
+    return short_id(RELEASE_PREFIX, digest(content))

@@ -1,0 +1,120 @@
+"""The gate file (``gates/ladder.toml``): which gates run, in what order, judged how.
+
+Parsed with :mod:`tomllib` into frozen models; a key the schema does not know is a
+``ConfigError`` naming it (a typo must not silently disable a threshold). Layout::
+
+    [ladder]
+    name = "default"          # the ledger groups approved checkpoints by ladder and task
+
+    [[gate]]                  # one table per gate, in the order they run
+    name = "offline"
+    owner = "dataset/processors"   # optional: who a failure returns to (default: the gate's)
+    frames = 200                   # gate-specific options (each gate's Options model)
+
+      [[gate.threshold]]
+      metric = "action_l1"
+      upper = 0.5
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from pydantic import Field, ValidationError
+
+from ilgate.errors import ConfigError
+from ilgate.gates.base import Frozen, Gate, GateConfig
+from ilgate.gates.thresholds import Threshold
+
+_LADDER_KEYS = {"name"}
+_COMMON_KEYS = {"name", "owner", "threshold"}
+
+
+class LadderConfig(Frozen):
+    name: str = Field(description="the ledger groups approved checkpoints by ladder and task")
+    gates: tuple[GateConfig, ...] = Field(description="in run order")
+
+    @property
+    def order(self) -> tuple[str, ...]:
+        return tuple(g.name for g in self.gates)
+
+    def gate(self, name: str) -> GateConfig:
+        for g in self.gates:
+            if g.name == name:
+                return g
+        raise KeyError(name)
+
+
+def _validation_message(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        where = ".".join(str(p) for p in err["loc"])
+        if err["type"] == "extra_forbidden":
+            parts.append(f"unknown field {where!r}")
+        else:
+            parts.append(f"{where}: {err['msg']}" if where else err["msg"])
+    return "; ".join(parts)
+
+
+def parse_gate_text(text: str, source: str = "<gate file>",
+                    registry: Mapping[str, Gate] | None = None) -> LadderConfig:
+    if registry is None:
+        from ilgate.gates import GATES as registry  # noqa: N811 - late import: gates import config
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
+    unknown = set(raw) - {"ladder", "gate"}
+    if unknown:
+        raise ConfigError(f"{source}: unknown field {sorted(unknown)[0]!r} (known: ladder, gate)")
+    ladder = raw.get("ladder", {})
+    if not isinstance(ladder, dict) or set(ladder) - _LADDER_KEYS:
+        bad = sorted(set(ladder) - _LADDER_KEYS) if isinstance(ladder, dict) else ["ladder"]
+        raise ConfigError(f"{source}: unknown field 'ladder.{bad[0]}' (known: name)")
+    name = ladder.get("name", "default")
+    if not isinstance(name, str) or not name or "/" in name:
+        raise ConfigError(f"{source}: ladder.name must be a non-empty string without '/', got {name!r}")
+    sections = raw.get("gate", [])
+    if not isinstance(sections, list) or not sections:
+        raise ConfigError(f"{source}: no [[gate]] tables; a ladder needs at least one gate")
+
+    gates: list[GateConfig] = []
+    for i, section in enumerate(sections):
+        gate_name = section.get("name")
+        where = f"{source}: gate[{i}]" + (f" ({gate_name})" if gate_name else "")
+        if gate_name not in registry:
+            raise ConfigError(f"{where}: unknown gate {gate_name!r}; known: {', '.join(registry)}")
+        if gate_name in (g.name for g in gates):
+            raise ConfigError(f"{where}: gate {gate_name!r} listed twice")
+        gate = registry[gate_name]
+        owner = section.get("owner", gate.owner)
+        if not isinstance(owner, str) or not owner:
+            raise ConfigError(f"{where}: owner must be a non-empty string, got {owner!r}")
+        thresholds = []
+        for j, spec in enumerate(section.get("threshold", [])):
+            try:
+                t = Threshold.model_validate(spec)
+            except ValidationError as exc:
+                raise ConfigError(f"{where}: threshold[{j}]: {_validation_message(exc)}") from exc
+            if not gate.knows_metric(t.metric):
+                raise ConfigError(f"{where}: threshold[{j}] names metric {t.metric!r}, which gate "
+                                  f"{gate_name} does not report (patterns: "
+                                  f"{', '.join(gate.metric_patterns)})")
+            thresholds.append(t)
+        options_raw: dict[str, Any] = {k: v for k, v in section.items() if k not in _COMMON_KEYS}
+        try:
+            options = gate.Options.model_validate(options_raw)
+        except ValidationError as exc:
+            raise ConfigError(f"{where}: {_validation_message(exc)}") from exc
+        gates.append(GateConfig(name=gate_name, owner=owner, thresholds=tuple(thresholds), options=options))
+    return LadderConfig(name=name, gates=tuple(gates))
+
+
+def load_gate_file(path: Path, registry: Mapping[str, Gate] | None = None) -> LadderConfig:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"gate file {path} does not exist (`ilgate init` writes the default)")
+    return parse_gate_text(path.read_text(encoding="utf-8"), source=str(path), registry=registry)

@@ -1,0 +1,174 @@
+"""What a rung is, to the training loop and to the gates.
+
+A *stage* (one registry entry) knows three things: its config (defaults plus the rules that make
+it that rung), how to build a trainable policy from a release's feature layout and the frozen
+processor's statistics, and how to load a saved one for inference. The loop owns everything
+else: data, sampling, optimisation, validation, resume and the checkpoint manifest.
+
+Every policy normalises with lerobot's processor pipelines fed the processor's train-only
+statistics, so all rungs see identical inputs. Observations cross this boundary as dicts keyed
+by the *release's* feature names in raw units; the `FeatureLayout` maps them onto the names the
+networks use.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from pydantic import BaseModel
+
+from ilgate.errors import ConfigError
+
+# lerobot's batch keys: the names the networks and lerobot's processors use.
+OBS_STATE = "observation.state"
+OBS_ENV_STATE = "observation.environment_state"
+ACTION = "action"
+ACTION_IS_PAD = "action_is_pad"
+
+Stats = dict[str, dict[str, np.ndarray]]  # lerobot name -> stat name -> (D,)
+
+
+@dataclass(frozen=True)
+class FeatureLayout:
+    """Which release column feeds which network input, and how wide each is."""
+
+    state_key: str
+    env_state_key: str | None
+    action_key: str
+    observation_keys: tuple[str, ...]  # ordered, as the processor lists them
+    dims: dict[str, int]  # release feature name -> width
+    normalization: dict[str, str]  # release feature name -> "mean_std" | "min_max" | "identity"
+    fps: int  # controller rate of the release's task card
+
+    def lerobot_name(self, key: str) -> str:
+        """The lerobot batch key a release column is fed as."""
+        if key == self.state_key:
+            return OBS_STATE
+        if self.env_state_key is not None and key == self.env_state_key:
+            return OBS_ENV_STATE
+        if key == self.action_key:
+            return ACTION
+        raise ConfigError(f"feature {key!r} is neither the state, the environment state nor the action "
+                          f"({self.state_key!r}, {self.env_state_key!r}, {self.action_key!r})")
+
+    @property
+    def feature_map(self) -> dict[str, str]:
+        """release feature name -> lerobot name, for every column a policy reads."""
+        keys = [*self.observation_keys, self.action_key]
+        return {k: self.lerobot_name(k) for k in keys}
+
+    @property
+    def action_dim(self) -> int:
+        return self.dims[self.action_key]
+
+
+class BatchSource(Protocol):
+    """Normalised training samples of one split, gathered by frame index."""
+
+    def __len__(self) -> int: ...
+
+    def batch(self, idx: torch.Tensor) -> dict[str, torch.Tensor]: ...
+
+
+@dataclass(frozen=True)
+class Timing:
+    """The seed's timing contract (004 §3, §6), recorded in every checkpoint manifest."""
+
+    n_obs_steps: int  # H_o
+    chunk_size: int  # K
+    n_action_steps: int  # H_e: executed before a new chunk is requested
+    aggregation: str  # "none" | "temporal_ensemble"
+    aggregation_weight: float | None  # λ of w(Δ) = exp(-λΔ); None without aggregation
+
+
+@dataclass
+class EpisodeArrays:
+    """One split's frames in memory, keyed by release feature name, episodes contiguous."""
+
+    columns: dict[str, np.ndarray]  # name -> (N, D) float32, raw units
+    starts: np.ndarray  # (E,) first row of each episode
+    lengths: np.ndarray  # (E,)
+    episode_index: np.ndarray  # (E,) the release's episode indices
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.lengths.sum())
+
+
+class TrainablePolicy(ABC):
+    """A policy under training. The loop calls these and nothing else."""
+
+    module: torch.nn.Module
+
+    @abstractmethod
+    def batches(self, data: EpisodeArrays) -> BatchSource:
+        """Normalise ``data`` once and return its samples (called once per split)."""
+
+    @abstractmethod
+    def loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        """Total loss and its named components (floats) for one batch."""
+
+    @abstractmethod
+    def save(self, folder: Path) -> None:
+        """Write the weights, config and processors (safetensors + JSON only)."""
+
+
+class InferencePolicy(ABC):
+    """A loaded policy acting on raw-unit observation dicts keyed by release feature names."""
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Clear the action queue / aggregation / history at an episode start."""
+
+    @abstractmethod
+    def predict_chunk(self, history: list[dict[str, np.ndarray]]) -> np.ndarray:
+        """(K, A) raw actions for the newest observation in ``history`` (oldest first)."""
+
+    @abstractmethod
+    def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """(A,) the next action to execute, using the policy's own queue or aggregation."""
+
+
+class Stage(ABC):
+    """One rung of the ladder: a registry entry."""
+
+    name: str
+    family: str  # "lerobot.act" | "ilgate.window"
+
+    @abstractmethod
+    def config(self, overrides: dict[str, Any], layout: FeatureLayout) -> BaseModel:
+        """The full policy config: stage defaults, then ``overrides``, then the stage's rules."""
+
+    @abstractmethod
+    def timing(self, cfg: BaseModel) -> Timing: ...
+
+    @abstractmethod
+    def build(self, cfg: BaseModel, layout: FeatureLayout, stats: Stats, device: str) -> TrainablePolicy:
+        """A freshly initialised policy (the caller seeds torch first)."""
+
+    @abstractmethod
+    def load(self, folder: Path, layout: FeatureLayout) -> InferencePolicy:
+        """The policy saved in ``folder`` by :meth:`TrainablePolicy.save`."""
+
+
+def require_fields(cfg_cls: type[BaseModel], overrides: dict[str, Any], stage: str) -> None:
+    """Refuse override keys the stage's config does not have, naming them."""
+    unknown = sorted(set(overrides) - set(cfg_cls.model_fields))
+    if unknown:
+        raise ConfigError(f"stage {stage!r} has no policy field(s) {', '.join(unknown)}; "
+                          f"known: {', '.join(sorted(cfg_cls.model_fields))}")
+
+
+def as_numpy(obs: dict[str, Any], key: str, width: int) -> np.ndarray:
+    """One observation vector as float32 (D,), with a message naming a missing or bad key."""
+    if key not in obs:
+        raise ConfigError(f"observation lacks {key!r}; it has {sorted(obs)}")
+    value = np.asarray(obs[key], dtype=np.float32).reshape(-1)
+    if value.shape != (width,):
+        raise ConfigError(f"observation {key!r} must have shape ({width},), got {value.shape}")
+    return value

@@ -1,0 +1,289 @@
+"""Reading the LeRobotDataset (v3) to be frozen: its metadata, files, task card and groups.
+
+Nothing here reads the frame data (that is :mod:`ilgate.release.scan`), so every problem this
+module finds is reported before the store is touched.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+from pydantic import ValidationError
+
+from ilgate.errors import ConfigError, DatasetError
+from ilgate.release.manifest import SIDECAR, FeatureSchema, TaskCard
+
+INFO = "meta/info.json"
+# Columns lerobot adds to every frame; the scan needs all of them.
+FRAME_COLUMNS = ("timestamp", "frame_index", "episode_index", "index")
+FLOAT_DTYPES = ("float16", "float32", "float64")
+NOT_IN_PARQUET = ("video",)  # features stored outside the data files
+# Episode attributes a groups file may carry beside the group keys.
+EPISODE_ATTRS = ("seed", "init_bin", "success")
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """What the sidecar or a groups file says about one episode."""
+
+    groups: dict[str, str] = field(default_factory=dict)
+    seed: int | None = None
+    init_bin: str | None = None
+    success: bool | None = None
+
+
+@dataclass(frozen=True)
+class DatasetSource:
+    root: Path
+    version: str  # codebase_version
+    fps: int
+    features: dict[str, FeatureSchema]
+    files: list[str]  # every file, relative POSIX path, sorted
+    data_files: list[str]  # the frame parquet files, sorted (lerobot's order)
+    lengths: dict[int, int]  # episode index -> length from meta/episodes
+    tasks: list[str]
+    robot_type: str | None
+    sidecar: dict[str, Any] | None
+
+    @property
+    def numeric_features(self) -> list[str]:
+        """Float features the statistics cover (vectors and scalars; not timestamps)."""
+        return [k for k, f in self.features.items()
+                if f.dtype in FLOAT_DTYPES and len(f.shape) == 1 and k != "timestamp"]
+
+    @property
+    def parquet_features(self) -> list[str]:
+        return [k for k, f in self.features.items() if f.dtype not in NOT_IN_PARQUET]
+
+    def dim(self, feature: str) -> int:
+        return int(self.features[feature].shape[0]) if self.features[feature].shape else 1
+
+
+def _read_json(path: Path, what: str) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DatasetError(f"{path}: cannot read {what}: {exc}") from exc
+
+
+def _list_files(root: Path) -> list[str]:
+    """Every regular file under root, skipping hidden files and folders (.cache, .DS_Store)."""
+    out = []
+    for path in root.rglob("*"):
+        rel = path.relative_to(root)
+        if any(part.startswith(".") for part in rel.parts) or not path.is_file():
+            continue
+        out.append(rel.as_posix())
+    return sorted(out)
+
+
+def open_source(root: Path) -> DatasetSource:
+    root = Path(root)
+    if not root.exists():
+        raise DatasetError(f"{root}: no such file or directory")
+    if not root.is_dir() or not (root / INFO).is_file():
+        raise DatasetError(f"{root}: not a LeRobotDataset (no {INFO})")
+    info = _read_json(root / INFO, "dataset info")
+    version = str(info.get("codebase_version", ""))
+    if not version.startswith("v3."):
+        raise DatasetError(f"{root / INFO}: codebase_version {version or 'missing'!r} is not supported "
+                           "(ilgate freezes LeRobotDataset v3.x; convert older datasets with lerobot first)")
+    fps = info.get("fps")
+    if not isinstance(fps, (int, float)) or fps <= 0 or int(fps) != fps:
+        raise DatasetError(f"{root / INFO}: fps must be a positive integer, got {fps!r}")
+    try:
+        features = {k: FeatureSchema.model_validate(
+            {"dtype": v["dtype"], "shape": list(v.get("shape") or []), "names": v.get("names")})
+            for k, v in (info.get("features") or {}).items()}
+    except (KeyError, TypeError, ValidationError) as exc:
+        raise DatasetError(f"{root / INFO}: malformed feature entry: {exc}") from exc
+    missing = [c for c in FRAME_COLUMNS if c not in features]
+    if missing:
+        raise DatasetError(f"{root / INFO}: missing required feature(s) {', '.join(missing)}")
+    files = _list_files(root)
+    data_files = [f for f in files if f.startswith("data/") and f.endswith(".parquet")]
+    if not data_files:
+        raise DatasetError(f"{root}: not a LeRobotDataset (no data/*.parquet files)")
+    sidecar = _read_json(root / SIDECAR, "ilgate sidecar") if (root / SIDECAR).is_file() else None
+    return DatasetSource(root=root, version=version, fps=int(fps), features=features, files=files,
+                         data_files=data_files, lengths=_episode_lengths(root, files),
+                         tasks=_tasks(root), robot_type=info.get("robot_type"), sidecar=sidecar)
+
+
+def _episode_lengths(root: Path, files: list[str]) -> dict[int, int]:
+    ep_files = [f for f in files if f.startswith("meta/episodes/") and f.endswith(".parquet")]
+    if not ep_files:
+        raise DatasetError(f"{root}: not a LeRobotDataset (no meta/episodes/*.parquet)")
+    lengths: dict[int, int] = {}
+    where: dict[int, str] = {}
+    for rel in ep_files:
+        try:
+            table = pq.read_table(root / rel, columns=["episode_index", "length"])
+        except Exception as exc:  # pyarrow raises several types for bad files / columns
+            raise DatasetError(f"{root / rel}: cannot read the episode table: {exc}") from exc
+        for ep, n in zip(table["episode_index"].to_pylist(), table["length"].to_pylist()):
+            if ep in lengths:
+                raise DatasetError(f"duplicate episode index {ep}: listed twice in meta/episodes "
+                                   f"({where[ep]} and {rel})")
+            if n is None or n <= 0:
+                raise DatasetError(f"empty episode {ep}: length {n} in {rel}")
+            lengths[int(ep)], where[int(ep)] = int(n), rel
+    if not lengths:
+        raise DatasetError(f"{root}: the dataset has no episodes")
+    return lengths
+
+
+def _tasks(root: Path) -> list[str]:
+    path = root / "meta" / "tasks.parquet"
+    if not path.is_file():
+        return []
+    try:
+        table = pq.read_table(path)
+    except Exception:  # tasks only name the task card; a broken file is not worth failing on
+        return []
+    col = "task" if "task" in table.column_names else "__index_level_0__"
+    return sorted(str(t) for t in table[col].to_pylist()) if col in table.column_names else []
+
+
+# ---- task card --------------------------------------------------------------------------
+def task_card_for(src: DatasetSource, *, action_key: str | None = None, state_key: str | None = None,
+                  env_state_key: str | None = None) -> TaskCard:
+    """The sidecar's card (keys overridable), or a minimal one for data ilgate did not write."""
+    if src.sidecar is not None:
+        raw = src.sidecar.get("task_card")
+        try:
+            card = TaskCard.model_validate(raw)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            raise DatasetError(f"{src.root / SIDECAR}: task_card.{'.'.join(map(str, first['loc']))}: "
+                               f"{first['msg']}") from exc
+        update: dict[str, Any] = {}
+        if action_key and action_key != card.action_key:
+            update["action_key"] = action_key
+            update["action_semantics"] = "sent" if action_key == "sent_action" else card.action_semantics
+        if state_key:
+            update["state_key"] = state_key
+        if env_state_key:
+            update["env_state_key"] = env_state_key
+        card = card.model_copy(update=update) if update else card
+        if card.fps != src.fps:
+            raise DatasetError(f"{src.root / SIDECAR}: task card fps {card.fps} disagrees with "
+                               f"fps {src.fps} in {INFO}")
+    else:
+        numeric = src.numeric_features
+        obs = [k for k in numeric if k.startswith("observation.")]
+        state = state_key or ("observation.state" if "observation.state" in numeric else (obs[0] if obs else None))
+        env = env_state_key or ("observation.environment_state"
+                                if "observation.environment_state" in numeric else None)
+        if state is None:
+            raise DatasetError(f"{src.root / INFO}: no float observation.* feature to use as the state; "
+                               "pass --state-key")
+        card = TaskCard(task=src.tasks[0] if len(src.tasks) == 1 else "unknown", robot=src.robot_type or "unknown",
+                        fps=src.fps, action_key=action_key or "action", action_semantics="unknown",
+                        state_key=state, env_state_key=env)
+    for role, key in (("action", card.action_key), ("state", card.state_key), ("env-state", card.env_state_key)):
+        if key is not None and key not in src.numeric_features:
+            raise DatasetError(f"{src.root / INFO}: the {role} feature {key!r} is not a float feature of the "
+                               f"dataset (float features: {', '.join(src.numeric_features)}); "
+                               f"pass --{role}-key")
+    return card
+
+
+# ---- episode groups ---------------------------------------------------------------------
+def episode_info(src: DatasetSource, groups_file: Path | None = None) -> dict[int, EpisodeInfo]:
+    """Per episode: group keys and attributes, from the sidecar and/or a groups file."""
+    out = {ep: EpisodeInfo() for ep in src.lengths}
+    if src.sidecar is not None:
+        entries = src.sidecar.get("episodes") or {}
+        for key, entry in entries.items():
+            ep = _episode_key(key, src.root / SIDECAR)
+            if ep not in out:
+                raise DatasetError(f"{src.root / SIDECAR}: episode {ep} is not in the dataset")
+            out[ep] = _info(entry.get("groups") or {}, entry, src.root / SIDECAR, ep)
+        missing = sorted(set(out) - {_episode_key(k, src.root / SIDECAR) for k in entries})
+        if missing and groups_file is None:
+            raise DatasetError(f"{src.root / SIDECAR}: no entry for episode(s) {_short(missing)}")
+    if groups_file is not None:
+        rows = read_episode_table(Path(groups_file), "groups")
+        for ep, row in rows.items():
+            if ep not in out:
+                raise ConfigError(f"{groups_file}: episode {ep} is not in the dataset "
+                                  f"(episodes {min(out)}..{max(out)})")
+            groups = {k: v for k, v in row.items() if k not in EPISODE_ATTRS}
+            base = out[ep]
+            merged = _info({**base.groups, **groups}, {**_attrs(base), **row}, Path(groups_file), ep)
+            out[ep] = merged
+    return out
+
+
+def _attrs(info: EpisodeInfo) -> dict[str, Any]:
+    return {k: getattr(info, k) for k in EPISODE_ATTRS if getattr(info, k) is not None}
+
+
+def _info(groups: dict[str, Any], attrs: dict[str, Any], where: Path, ep: int) -> EpisodeInfo:
+    try:
+        seed = attrs.get("seed")
+        success = attrs.get("success")
+        if isinstance(success, str):
+            lowered = success.strip().lower()
+            if lowered not in ("true", "false", "1", "0", ""):
+                raise ValueError(f"success must be true/false, got {success!r}")
+            success = None if lowered == "" else lowered in ("true", "1")
+        return EpisodeInfo(groups={str(k): str(v) for k, v in groups.items() if v is not None and v != ""},
+                           seed=None if seed in (None, "") else int(seed),
+                           init_bin=None if attrs.get("init_bin") in (None, "") else str(attrs["init_bin"]),
+                           success=None if success is None else bool(success))
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: episode {ep}: {exc}") from exc
+
+
+def _episode_key(key: Any, where: Path) -> int:
+    try:
+        return int(key)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where}: episode key {key!r} is not an episode index") from None
+
+
+def read_episode_table(path: Path, what: str) -> dict[int, dict[str, Any]]:
+    """episode index -> {column: value} from JSON ({"<ep>": {...}} or a list of rows) or CSV."""
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such {what} file")
+    text = path.read_text(encoding="utf-8")
+    rows: list[dict[str, Any]]
+    if path.suffix.lower() == ".json":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{path}: not valid JSON: {exc}") from exc
+        if isinstance(data, dict):
+            rows = []
+            for key, value in data.items():
+                row = dict(value) if isinstance(value, dict) else {"value": value}
+                rows.append({"episode_index": key, **row})
+        elif isinstance(data, list) and all(isinstance(r, dict) for r in data):
+            rows = data
+        else:
+            raise ConfigError(f"{path}: expected an object keyed by episode index or a list of rows")
+    else:
+        rows = list(csv.DictReader(text.splitlines()))
+        if rows and "episode_index" not in rows[0]:
+            raise ConfigError(f"{path}: CSV needs an 'episode_index' column (columns: {', '.join(rows[0])})")
+    out: dict[int, dict[str, Any]] = {}
+    for n, row in enumerate(rows, start=1):
+        if "episode_index" not in row:
+            raise ConfigError(f"{path}: row {n} has no episode_index")
+        ep = _episode_key(row["episode_index"], path)
+        if ep in out:
+            raise ConfigError(f"{path}: episode {ep} is listed twice")
+        out[ep] = {k: v for k, v in row.items() if k != "episode_index"}
+    return out
+
+
+def _short(items: list[int], limit: int = 8) -> str:
+    text = ", ".join(map(str, items[:limit]))
+    return text + (f", … ({len(items)} in all)" if len(items) > limit else "")

@@ -1,0 +1,215 @@
+"""The simulator as ilgate uses it: one robosuite task, its safety projection and its features.
+
+``SimEnv`` is shared by ``ilgate collect`` and the simulation gates, so a checkpoint is
+evaluated through exactly the projection, feature layout and success rule it was trained on.
+Observations returned here are the *true* ones; ``apply_bias`` makes the observed ones.
+Experts may read the true state through the accessors below; policies never should.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from ilgate.errors import UsageError
+from ilgate.release.manifest import TaskCard
+from ilgate.sim import tasks
+from ilgate.sim.projection import Projection
+from ilgate.sim.tasks import ENV_STATE_KEY, SCENES, STATE_KEY, TaskSpec
+
+SETTLE_STEPS = 3  # the object is dropped from a few mm at reset and lands within ~3 steps
+RETREAT_HEIGHT = 0.04  # m: square success needs the gripper this far above the released nut
+
+
+@dataclass(frozen=True)
+class StepResult:
+    obs: dict[str, np.ndarray]  # true (unbiased) features after the step
+    sent_action: np.ndarray  # (7,) what reached the controller
+    projection_active: bool  # sent_action differs from the proposal
+    contact_force: float  # N, max contact normal force on robot or object over the step's substeps
+    success: bool
+    done: bool  # success, or the horizon was reached
+
+
+def apply_bias(obs: dict[str, np.ndarray], task_card: TaskCard, epoch: str) -> dict[str, np.ndarray]:
+    """The observation a sensor calibrated in ``epoch`` reports: true value + the epoch's bias."""
+    if epoch not in task_card.calibration_bias:
+        raise UsageError(f"unknown calibration epoch {epoch!r}; the task card has "
+                         f"{', '.join(sorted(task_card.calibration_bias)) or 'none'}")
+    bias = task_card.calibration_bias[epoch]
+    out = dict(obs)
+    for key, vec in bias.items():
+        if key in out:
+            out[key] = (np.asarray(out[key], dtype=np.float32) + np.asarray(vec, dtype=np.float32))
+    return out
+
+
+def _suite():
+    # robosuite logs a warning about an optional IK package on import; keep the import local so
+    # that commands which never simulate do not pay for it.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import robosuite
+
+    return robosuite
+
+
+class SimEnv:
+    """One robosuite environment of ``task`` in ``scene``; ``reset(seed)`` fixes the placement."""
+
+    def __init__(self, task: str, seed: int, *, scene: str = "default", horizon: int | None = None):
+        self.spec: TaskSpec = tasks.get_spec(task)
+        if scene not in SCENES:
+            raise UsageError(f"unknown scene {scene!r}; choose one of {', '.join(SCENES)}")
+        self.task, self.scene, self.seed = task, scene, int(seed)
+        self.horizon = int(horizon or self.spec.horizon)
+        self.task_card: TaskCard = tasks.task_card(task)
+        self.project = Projection(self.spec.safety)
+        self.raw = _suite().make(
+            self.spec.env_name, robots="Panda", has_renderer=False, has_offscreen_renderer=False,
+            use_camera_obs=False, control_freq=tasks.FPS, horizon=10 * self.horizon, ignore_done=True,
+            hard_reset=False,  # a hard reset rebuilds the model each episode: 10x slower resets
+            table_friction=(SCENES[scene].table_friction, 0.005, 0.0001), seed=self.seed,
+        )
+        self._model, self._data = self.raw.sim.model._model, self.raw.sim.data._data
+        self._robot = self.raw.robots[0]
+        self._eef_site = self._robot.eef_site_id["right"]
+        self._joint_qpos = np.asarray(self._robot._ref_joint_pos_indexes)
+        self._object_body = self._model.body(self._object_model.root_body).id
+        self._relevant = self._relevant_geoms()
+        self._force_max = 0.0
+        # robosuite calls _update_observables after every physics substep; hooking it there lets
+        # the contact force be the max over the whole control step, not a sample at its end.
+        update = self.raw._update_observables
+
+        def update_and_sample(force=False):
+            update(force)
+            self._force_max = max(self._force_max, self._contact_force_now())
+
+        self.raw._update_observables = update_and_sample
+        self.t = 0
+        self.init_bin = ""
+        self._obs: dict | None = None
+
+    # -- episode ---------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
+        """Start an episode; the same seed gives the same placement and initial arm pose."""
+        if seed is not None:
+            self.seed = int(seed)
+        # The placement sampler and the joint-noise draw share env.rng; rewinding it in place
+        # (the sampler holds a reference) makes the episode a function of the seed alone.
+        self.raw.rng.bit_generator.state = np.random.default_rng(self.seed).bit_generator.state
+        raw_obs = self.raw.reset()
+        hold = np.zeros(7)
+        hold[6] = -1.0
+        for _ in range(SETTLE_STEPS):
+            raw_obs, *_ = self.raw.step(hold)
+        self.t = 0
+        self._obs = self._features(raw_obs)
+        self.init_bin = tasks.init_bin(self.spec, self.object_pos()[:2])
+        return self._obs
+
+    def step(self, action) -> StepResult:
+        if self._obs is None:
+            raise RuntimeError("SimEnv.step called before reset")
+        sent, active = self.project(action, self.eef_pos())
+        self._force_max = 0.0
+        raw_obs, *_ = self.raw.step(sent.astype(np.float64))
+        self.t += 1
+        self._obs = self._features(raw_obs)
+        success = self.success()
+        return StepResult(obs=self._obs, sent_action=sent, projection_active=active,
+                          contact_force=float(self._force_max), success=success,
+                          done=success or self.t >= self.horizon)
+
+    def success(self) -> bool:
+        if not self.raw._check_success():
+            return False
+        if self.task != "square":
+            return True
+        # robosuite's square check also reads true while the handle is still held (the grasp
+        # point is 5.4 cm from the nut centre, its threshold 4.2 cm): require release + retreat.
+        if self.raw.check_contact(self._robot.gripper["right"], self._object_model):
+            return False
+        return bool(self.eef_pos()[2] - self.object_pos()[2] > RETREAT_HEIGHT)
+
+    def close(self) -> None:
+        self.raw.close()
+
+    # -- features --------------------------------------------------------------------------
+    def _features(self, o: dict) -> dict[str, np.ndarray]:
+        p = self.spec.obs_prefix
+        eef = o["robot0_eef_pos"]
+        obj = o[f"{p}_pos"]
+        state = np.concatenate([eef, o["robot0_eef_quat"], o["robot0_gripper_qpos"], o["robot0_joint_pos"]])
+        env_state = np.concatenate([obj, o[f"{p}_quat"], eef - obj])
+        return {STATE_KEY: state.astype(np.float32),  # (16,) tasks.STATE_NAMES
+                ENV_STATE_KEY: env_state.astype(np.float32)}  # (10,) tasks.env_state_names
+
+    @property
+    def obs(self) -> dict[str, np.ndarray]:
+        return self._obs
+
+    # -- true state, for scripted experts --------------------------------------------------
+    @cached_property
+    def _object_model(self):
+        return self.raw.cube if self.task == "lift" else self.raw.nuts[self.raw.nut_id]
+
+    def eef_pos(self) -> np.ndarray:
+        return self._data.site_xpos[self._eef_site].copy()
+
+    def eef_rot(self) -> np.ndarray:
+        return self._data.site_xmat[self._eef_site].reshape(3, 3).copy()
+
+    def eef_vel(self) -> np.ndarray:
+        """m/s, world frame (linear velocity of the grip site)."""
+        return np.asarray(self.raw.sim.data.get_site_xvelp(self._model.site(self._eef_site).name))
+
+    def gripper_width(self) -> float:
+        q = self._data.qpos[self._robot._ref_gripper_joint_pos_indexes["right"]]
+        return float(q[0] - q[1])
+
+    def joint_pos(self) -> np.ndarray:
+        return self._data.qpos[self._joint_qpos].copy()
+
+    def object_pos(self) -> np.ndarray:
+        return self._data.xpos[self._object_body].copy()
+
+    def object_rot(self) -> np.ndarray:
+        return self._data.xmat[self._object_body].reshape(3, 3).copy()
+
+    def site_pos(self, name: str) -> np.ndarray:
+        return self._data.site(name).xpos.copy()
+
+    def body_pos(self, name: str) -> np.ndarray:
+        return self._data.body(name).xpos.copy()
+
+    def table_height(self) -> float:
+        return float(self.raw.table_offset[2])
+
+    # -- contact ---------------------------------------------------------------------------
+    def _relevant_geoms(self) -> np.ndarray:
+        names = (list(self._robot.robot_model.contact_geoms) + list(self._robot.gripper["right"].contact_geoms)
+                 + list(self._object_model.contact_geoms))
+        mask = np.zeros(self._model.ngeom, dtype=bool)
+        for name in names:
+            mask[self._model.geom(name).id] = True
+        return mask
+
+    def _contact_force_now(self) -> float:
+        d = self._data
+        n = d.ncon
+        if n == 0:
+            return 0.0
+        geom = d.contact.geom[:n]  # (n, 2)
+        adr = d.contact.efc_address[:n]  # (n,) first constraint row = normal force (elliptic cones)
+        mask = (self._relevant[geom[:, 0]] | self._relevant[geom[:, 1]]) & (adr >= 0)
+        if not mask.any():
+            return 0.0
+        return float(d.efc_force[adr[mask]].max())
+
+
+def make_env(task: str, seed: int, *, scene: str = "default", horizon: int | None = None) -> SimEnv:
+    return SimEnv(task, seed, scene=scene, horizon=horizon)

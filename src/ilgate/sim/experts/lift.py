@@ -1,0 +1,3 @@
+"""Scripted expert for Lift (placeholder while the square expert is tuned)."""
+STYLES = {}
+class LiftExpert: ...

@@ -1,0 +1,199 @@
+"""Scripted expert for NutAssemblySquare: put the square nut over the square peg (insertion).
+
+Phase machine: acquire → grasp → transport → pre_contact → insert → release → retreat.
+Geometry it relies on (measured, see shared FACTS): the handle is the nut's +x arm, free
+between 0.044 and 0.079 m from the centre; the fingers close along the grip site's x axis;
+the peg (`peg1`) is 0.032 m square with its top at z = 0.95 and the hole 0.0455 m square, so
+the nut must arrive at yaw ≈ 0 (mod π/2) within a few mm. A handle pointing +x at the peg
+would put the hand out of reach, so that placement is never chosen.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ilgate.sim.experts.common import CLOSED, OPEN, Servo, Style, YawTracker, body_yaw, wrap
+
+PEG = "peg1"
+PEG_TOP = 0.95  # m, world z of the peg's top face
+CARRY_Z = 1.02  # m, nut-centre height while carrying: its bottom (−0.01) clears the peg top
+HOVER = 0.07  # m above the grasp point before descending
+GRASP_DZ = 0.004  # m, grip site above the nut centre when closing
+MIN_WIDTH = 0.01  # m; a closed width below this means the fingers missed the handle
+CLOSE_STEPS = 8  # steps the Panda gripper needs to close on the 3 cm handle
+# Handle directions (yaw of the nut's +x arm) that seat the nut and keep the hand in reach.
+PLACEMENTS = (np.pi / 2, np.pi, -np.pi / 2)
+
+STYLES = {
+    # Fast, straight lines, least wrist turn. Proposes beyond the projection's per-step limit.
+    "direct": Style(speed=0.9, turn=0.8, pause=0, path="direct", placement=0),
+    # Goes round a side via-point and seats the nut rotated 90° from `direct`'s choice.
+    "lateral": Style(speed=0.6, turn=0.6, pause=2, path="lateral", placement=1),
+    # Slow, lifts high before crossing, stops to settle before closing and before inserting.
+    "cautious": Style(speed=0.35, turn=0.4, pause=8, path="high", placement=0),
+}
+
+
+class SquareExpert:
+    def __init__(self, style: Style, rng_seed: int):
+        self.style = style
+        self.rng = np.random.default_rng(rng_seed)
+
+    def reset(self, env) -> None:
+        self.servo = Servo()
+        self.yaw = YawTracker(env)
+        self.phase, self.k = "acquire", 0  # k: steps spent in the current sub-stage
+        self.stage = 0
+        # Per-episode variation inside the style: where on the handle, how fast.
+        self.grip_at = float(self.rng.uniform(0.057, 0.066))
+        self.speed = self.style.speed * float(self.rng.uniform(0.9, 1.1))
+        self.pause = self.style.pause + int(self.rng.integers(0, 3)) if self.style.pause else 0
+        self.attempts = 0
+        self.grasp_yaw = None
+        self.place_yaw = None  # target yaw of the nut's +x arm
+        self.via = None
+        self.stuck_z, self.stuck_k = np.inf, 0
+        self.peg = env.body_pos(PEG)
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _goto(self, env, target, yaw, gripper, speed=None, turn=None):
+        return self.servo(env, self.yaw.yaw, target, yaw, gripper,
+                          speed or self.speed, turn or self.style.turn)
+
+    def _set(self, phase: str, stage: int = 0) -> None:
+        self.phase, self.stage, self.k = phase, stage, 0
+
+    def _handle(self, env) -> np.ndarray:
+        return env.object_pos() + env.object_rot() @ np.array([self.grip_at, 0.0, 0.0])
+
+    def _nut_yaw(self, env) -> float:
+        return body_yaw(env.object_rot())
+
+    def _via(self, start, goal, z) -> np.ndarray:
+        mid = (np.asarray(start) + np.asarray(goal)) / 2.0
+        return np.array([mid[0], max(start[1], goal[1]) + 0.10, z])
+
+    # -- the policy ------------------------------------------------------------------------
+    def act(self, env) -> tuple[np.ndarray, str]:
+        self.yaw.update(env)
+        self.k += 1
+        step = getattr(self, f"_{self.phase}")
+        action = step(env)
+        return action, self.phase
+
+    def _acquire(self, env):
+        h = self._handle(env)
+        if self.grasp_yaw is None:
+            # The fingers must close across the handle: closing axis ⟂ the nut's x axis.
+            base = self._nut_yaw(env) + np.pi / 2
+            self.grasp_yaw = YawTracker.choose(env, self.yaw.yaw, [base, base + np.pi])
+            if self.style.path == "lateral":
+                self.via = self._via(env.eef_pos(), h, h[2] + HOVER + 0.06)
+        hover = h + np.array([0.0, 0.0, HOVER])
+        if self.via is not None:
+            if np.linalg.norm(self.via - env.eef_pos()) < 0.03:
+                self.via = None
+            return self._goto(env, self.via, self.grasp_yaw, OPEN)
+        yaw_err = abs(self.grasp_yaw - self.yaw.yaw)
+        if np.linalg.norm(hover - env.eef_pos()) < 0.012 and yaw_err < 0.06:
+            self._set("grasp")
+        return self._goto(env, hover, self.grasp_yaw, OPEN)
+
+    def _grasp(self, env):
+        h = self._handle(env)
+        target = h + np.array([0.0, 0.0, GRASP_DZ])
+        if self.stage == 0:  # descend open
+            if np.linalg.norm(target - env.eef_pos()) < 0.005 or self.k > 60:
+                self.stage, self.k = 1, 0
+            return self._goto(env, target, self.grasp_yaw, OPEN, speed=min(self.speed, 0.5))
+        if self.stage == 1:  # settle, then close
+            if self.k > self.pause:
+                self.stage, self.k = 2, 0
+            return self._goto(env, target, self.grasp_yaw, OPEN, speed=0.3)
+        hold = self._goto(env, target, self.grasp_yaw, CLOSED, speed=0.3)
+        if self.k >= CLOSE_STEPS:
+            if env.gripper_width() < MIN_WIDTH:  # closed on nothing: open, rise, try again
+                self.attempts += 1
+                self.grasp_yaw = None
+                self.grip_at = float(self.rng.uniform(0.057, 0.066))
+                self._set("acquire")
+            else:
+                self._set("transport")
+        return hold
+
+    def _nut_target_action(self, env, nut_target, yaw_target, speed=None, turn=None):
+        """Move the hand so that the *nut* goes to nut_target (closed loop on the nut)."""
+        eef_target = env.eef_pos() + (np.asarray(nut_target) - env.object_pos())
+        return self._goto(env, eef_target, yaw_target, CLOSED, speed, turn)
+
+    def _nut_yaw_target(self, env) -> float:
+        return self.yaw.yaw + wrap(self.place_yaw - self._nut_yaw(env))
+
+    def _transport(self, env):
+        nut = env.object_pos()
+        carry = CARRY_Z + (0.06 if self.style.path == "high" else 0.0)
+        if self.stage == 0:  # straight up first: big wrist turns low lock joints 5-6
+            if nut[2] > PEG_TOP + 0.01:
+                self.stage, self.k = 1, 0
+                offset = self._nut_yaw(env) - self.yaw.yaw  # nut yaw relative to grip yaw
+                targets = [p - offset for p in PLACEMENTS]
+                grip = YawTracker.choose(env, self.yaw.yaw, targets, rank=self.style.placement)
+                self.place_yaw = wrap(grip + offset)
+                if self.style.path == "lateral":
+                    self.via = self._via(nut, self.peg, carry)
+            up = np.array([nut[0], nut[1], carry])
+            return self._nut_target_action(env, up, self.yaw.yaw)
+        goal = np.array([self.peg[0], self.peg[1], carry])
+        yaw_t = self._nut_yaw_target(env)
+        if self.via is not None:
+            if np.linalg.norm(self.via[:2] - nut[:2]) < 0.03:
+                self.via = None
+            return self._nut_target_action(env, self.via, yaw_t)
+        if self.style.path == "high" and self.stage == 1:  # turn in place, then cross
+            if abs(yaw_t - self.yaw.yaw) < 0.1:
+                self.stage = 2
+            return self._nut_target_action(env, np.array([nut[0], nut[1], carry]), yaw_t)
+        xy_err = np.linalg.norm(goal[:2] - nut[:2])
+        if xy_err < 0.01 and abs(yaw_t - self.yaw.yaw) < 0.08:
+            self._set("pre_contact")
+        return self._nut_target_action(env, goal, yaw_t)
+
+    def _pre_contact(self, env):
+        nut = env.object_pos()
+        goal = np.array([self.peg[0], self.peg[1], PEG_TOP + 0.025])
+        yaw_t = self._nut_yaw_target(env)
+        aligned = (np.linalg.norm(goal[:2] - nut[:2]) < 0.0025 and abs(yaw_t - self.yaw.yaw) < 0.03
+                   and abs(goal[2] - nut[2]) < 0.01)
+        if aligned:
+            self.stage += 1
+            if self.stage > self.pause:
+                self._set("insert")
+        return self._nut_target_action(env, goal, yaw_t, speed=min(self.speed, 0.4), turn=0.3)
+
+    def _insert(self, env):
+        nut = env.object_pos()
+        goal = np.array([self.peg[0], self.peg[1], 0.83])
+        yaw_t = self._nut_yaw_target(env)
+        if nut[2] < 0.855:
+            self._set("release")
+        # No progress for a while: the nut sits on the peg's top edge; lift and re-align.
+        if nut[2] < self.stuck_z - 0.002:
+            self.stuck_z, self.stuck_k = nut[2], 0
+        else:
+            self.stuck_k += 1
+        if self.stuck_k > 15 and nut[2] > PEG_TOP - 0.02:
+            self.stuck_z, self.stuck_k = np.inf, 0
+            self._set("pre_contact")
+        return self._nut_target_action(env, goal, yaw_t, speed=min(self.speed, 0.35), turn=0.3)
+
+    def _release(self, env):
+        if self.k > 6:
+            self._set("retreat")
+        hold = env.eef_pos()
+        return self._goto(env, hold, self.yaw.yaw, OPEN, speed=0.2)
+
+    def _retreat(self, env):
+        if self.stage == 0:
+            self.stage = 1
+            self.retreat_to = env.eef_pos() + np.array([0.0, 0.0, 0.12])
+        return self._goto(env, self.retreat_to, self.yaw.yaw, OPEN)
