@@ -1,7 +1,32 @@
-"""CLI commands: collect (placeholder, filled in by its owner)."""
+"""`ilgate collect`: scripted demonstrations in robosuite, written as a LeRobotDataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
 
 import typer
 
+from ilgate.cli.common import JsonOpt, emit
+
+
+def collect(
+    task: Annotated[str, typer.Option("--task", help="lift | square (NutAssemblySquare: nut onto peg).")],
+    episodes: Annotated[int, typer.Option("--episodes", help="Number of episodes (failures are kept).")],
+    out: Annotated[Path, typer.Option("--out", help="New dataset folder (must not exist or be empty).")],
+    seed: Annotated[int, typer.Option("--seed", help="Seed of episode 0; episode i uses seed + i.")] = 0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Collect scripted expert episodes (operators, calibration epochs, scenes cycle)."""
+    from ilgate.sim.collect import collect as run  # robosuite/lerobot load only for this command
+
+    summary = run(task, episodes, seed, out, progress=not as_json)
+    ops = ", ".join(f"{op} {v['successes']}/{v['episodes']}" for op, v in summary["per_operator"].items())
+    text = (f"Collected {summary['episodes']} {task} episodes ({summary['frames']} frames) into {summary['out']}\n"
+            f"success {summary['successes']}/{summary['episodes']} ({ops}); "
+            f"{summary['wall_s']:.1f} s, {summary['frames_per_s']:.0f} frames/s")
+    emit(as_json, summary, text)
+
 
 def register(app: typer.Typer) -> None:
-    pass
+    app.command("collect")(collect)

@@ -1,7 +1,93 @@
-"""CLI commands: gates (placeholder, filled in by its owner)."""
+"""`ilgate gate run` and `ilgate gate check`: a few lines each over ilgate.gates / ilgate.report."""
+
+from __future__ import annotations
+
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
 
 import typer
 
+from ilgate.cli.common import JsonOpt, StoreOpt, emit, workspace
+from ilgate.errors import GateFailed, IntegrityError, UsageError
+from ilgate.gates.base import no_progress
+
+gate_app = typer.Typer(help="Run the gate ladder on a checkpoint; check a decision.", no_args_is_help=True)
+
+
+@contextmanager
+def _rich_progress(description: str, total: int):
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task(description, total=total)
+        yield lambda n=1: bar.advance(task, n)
+
+
+@gate_app.command("run")
+def run_cmd(
+    checkpoint: Annotated[str, typer.Option("--checkpoint", help="Candidate checkpoint id (or prefix).")],
+    baseline: Annotated[str | None, typer.Option("--baseline", help="Baseline checkpoint id; without one "
+                                                 "change bounds are not evaluated (rubber stamp).")] = None,
+    gates: Annotated[Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")] = None,
+    only: Annotated[str | None, typer.Option("--only", help="Comma-separated gates to run; the others are "
+                                             "recorded as not selected (the decision is then reject).")] = None,
+    episodes: Annotated[int | None, typer.Option("--episodes", help="Rollouts per arm for gates that roll out.")] = None,
+    keep_going: Annotated[bool, typer.Option("--keep-going", help="Run every gate even after a failure.")] = False,
+    as_json: JsonOpt = False,
+    store: StoreOpt = None,
+) -> None:
+    """Run the ladder's gates in order; write the report and decision; exit 3 on reject."""
+    from ilgate.gates.runner import load_inputs, run_gates
+
+    ws = workspace(store)
+    names = [n.strip() for n in only.split(",") if n.strip()] if only else None
+    if only is not None and not names:
+        raise UsageError("--only needs at least one gate name")
+    inputs = load_inputs(ws, checkpoint, baseline, gates)
+    progress = _rich_progress if (not as_json and sys.stderr.isatty()) else no_progress
+    out = run_gates(inputs, only=names, episodes=episodes, keep_going=keep_going, progress=progress)
+    rel = lambda p: p.relative_to(ws.root).as_posix() if p.is_relative_to(ws.root) else str(p)  # noqa: E731
+    payload = {"run_id": out.run_id, "decision": out.decision, "rubber_stamp": out.rubber_stamp,
+               "decision_path": rel(out.decision_path), "report_path": rel(out.report_path)}
+    lines = [f"{out.run_id}: {out.decision}" + (" (rubber stamp: no baseline)" if out.rubber_stamp else "")]
+    for r in out.results:
+        lines.append(f"  {r.gate:<14} {r.status.value:<8} {r.reason}".rstrip())
+    lines += [f"report:   {rel(out.report_dir / 'report.html')}", f"decision: {rel(out.decision_path)}"]
+    emit(as_json, payload, "\n".join(lines))
+    if out.decision != "promote":
+        failed = [r for r in out.results if r.status.value == "fail"]
+        raise GateFailed(f"decision reject: " + ("; ".join(f"gate {r.gate} failed (owner: {r.owner})" for r in failed)
+                                                 or "not every gate ran"))
+
+
+@gate_app.command("check")
+def check_cmd(
+    decision: Annotated[Path, typer.Argument(help="A reports/<run_id>/decision.json.")],
+    junit: Annotated[Path | None, typer.Option("--junit", help="Also write JUnit XML (one testcase per gate).")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Recompute every digest; exit 0 for an intact promote, 3 for an intact reject, 1 if altered."""
+    from ilgate.report.verify import check_decision, write_junit
+
+    result = check_decision(decision)
+    if junit is not None:
+        write_junit(junit, result)
+    payload = {"decision_path": str(decision), "intact": result.intact, "decision": result.verdict,
+               "problems": result.problems, "files_checked": result.files_checked}
+    if result.problems:
+        if as_json:
+            emit(True, payload)
+        raise IntegrityError("; ".join(result.problems))
+    d = result.decision
+    emit(as_json, payload, f"{d['run_id']}: intact ({result.files_checked} files verified), decision "
+                           f"{d['decision']}" + (" (rubber stamp)" if d["rubber_stamp"] else ""))
+    if d["decision"] != "promote":
+        raise GateFailed(f"decision {d['run_id']} is reject: " + "; ".join(d["blocking"]))
+
 
 def register(app: typer.Typer) -> None:
-    pass
+    app.add_typer(gate_app, name="gate")

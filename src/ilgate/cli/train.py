@@ -1,7 +1,50 @@
-"""CLI commands: train (placeholder, filled in by its owner)."""
+"""`ilgate train`: train one rung on a frozen release and print its checkpoint id."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
 
 import typer
 
+from ilgate.cli.common import JsonOpt, StoreOpt, emit, workspace
+from ilgate.errors import UsageError
+
+STAGE_HELP = "Rung: bc, chunked, act, window_bc or latent_forecast."
+
+
+def train_command(
+    stage: Annotated[str, typer.Option("--stage", help=STAGE_HELP)],
+    release: Annotated[str, typer.Option("--release", help="Release id (or unambiguous prefix).")],
+    processor: Annotated[str, typer.Option("--processor", help="Processor id (or unambiguous prefix).")],
+    seed: Annotated[int, typer.Option("--seed", help="Seed for initialisation, sampling and dropout.")] = 0,
+    steps: Annotated[int | None, typer.Option("--steps", min=1, help="Optimizer steps (overrides the config).")] = None,
+    batch_size: Annotated[int | None, typer.Option("--batch-size", min=1, help="Frames per step.")] = None,
+    config: Annotated[Path | None, typer.Option("--config", help="TOML/JSON with [policy] and [train] tables.")] = None,
+    fresh: Annotated[bool, typer.Option("--fresh", help="Ignore saved state of an earlier identical run.")] = False,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")] = True,
+    as_json: JsonOpt = False,
+    store: StoreOpt = None,
+) -> None:
+    """Train a rung; resumes an interrupted identical run. Prints the checkpoint id."""
+    from ilgate.policies import REGISTRY
+    from ilgate.train.config import check_overrides, load_config_file
+    from ilgate.train.loop import train
+
+    if stage not in REGISTRY:
+        raise UsageError(f"--stage must be one of {', '.join(REGISTRY)}, got {stage!r}")
+    ws = workspace(store)
+    overrides = load_config_file(config) if config is not None else check_overrides(None)
+    if steps is not None:
+        overrides["train"]["steps"] = steps
+    if batch_size is not None:
+        overrides["train"]["batch_size"] = batch_size
+    manifest = train(ws, stage, release, processor, overrides, seed=seed, progress=progress, resume=not fresh)
+    emit(as_json, {"checkpoint_id": manifest.checkpoint_id, "stage": manifest.stage,
+                   "release_id": manifest.release_id, "processor_id": manifest.processor_id,
+                   "path": str(ws.checkpoint_dir(manifest.checkpoint_id))},
+         text=manifest.checkpoint_id)
+
 
 def register(app: typer.Typer) -> None:
-    pass
+    app.command("train")(train_command)

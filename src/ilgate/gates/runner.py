@@ -78,6 +78,7 @@ def checkpoint_refs(ws: Workspace, policy: Any) -> dict[str, Any]:
         "id": m.checkpoint_id, "stage": m.stage, "release_id": m.release_id,
         "processor_id": m.processor_id,
         "manifest": file_ref(ws.root, ws.manifest_path("checkpoints", m.checkpoint_id)),
+        "folder": rel_path(ws.root, ws.checkpoint_dir(m.checkpoint_id)),
         "files": tree_refs(ws.root, ws.checkpoint_dir(m.checkpoint_id)),
     }
 
@@ -102,16 +103,17 @@ def load_inputs(ws: Workspace, checkpoint: str, baseline: str | None = None,
     return RunInputs(workspace=ws, candidate=candidate, baseline=base, release=release,
                      release_path=Path(release_path), processor=processor, ladder=ladder,
                      gate_file=gate_path, refs=input_refs(ws, candidate, base, release, processor,
-                                                          gate_path))
+                                                          gate_path, Path(release_path)))
 
 
 def input_refs(ws: Workspace, candidate: Any, baseline: Any | None, release: Any, processor: Any,
-               gate_path: Path) -> dict[str, Any]:
+               gate_path: Path, release_path: Path) -> dict[str, Any]:
     return {
         "checkpoint": checkpoint_refs(ws, candidate),
         "baseline": checkpoint_refs(ws, baseline) if baseline is not None else None,
         "release": {"id": release.release_id,
-                    "manifest": file_ref(ws.root, ws.manifest_path("datasets", release.release_id))},
+                    "manifest": file_ref(ws.root, ws.manifest_path("datasets", release.release_id)),
+                    "files_root": rel_path(ws.root, release_path)},
         "processor": {"id": processor.processor_id,
                       "manifest": file_ref(ws.root, ws.manifest_path("processors", processor.processor_id))},
         "gate_file": {**file_ref(ws.root, gate_path), "snapshot": GATE_SNAPSHOT},
@@ -198,7 +200,7 @@ def _run_ladder(inputs: RunInputs, stage_dir: Path, selected: set[str], episodes
                                              "(--keep-going runs every gate)"))
             continue
         opts = cfg.options
-        if episodes is not None and hasattr(opts, "episodes"):
+        if episodes is not None and getattr(opts, "episodes", None) is not None:  # gates that roll out
             opts = opts.model_copy(update={"episodes": episodes})
             cfg = cfg.model_copy(update={"options": opts})
         seeds, n_episodes = _gate_seeds(opts, inputs.release)

@@ -1,1 +1,17 @@
-"""policies."""
+"""The ladder's rungs: stage name -> :class:`ilgate.policies.base.Stage`.
+
+Adding a rung = one module with a Stage and one line here. The order is the ladder's order.
+"""
+
+from ilgate.policies.act_family import ACT, BC, CHUNKED
+from ilgate.policies.base import Stage
+from ilgate.policies.window_family import LATENT_FORECAST, WINDOW_BC
+
+REGISTRY: dict[str, Stage] = {
+    "bc": BC,
+    "chunked": CHUNKED,
+    "act": ACT,
+    "window_bc": WINDOW_BC,
+    "latent_forecast": LATENT_FORECAST,
+}
+STAGES: tuple[str, ...] = tuple(REGISTRY)

@@ -117,6 +117,10 @@ class TrainablePolicy(ABC):
     def save(self, folder: Path) -> None:
         """Write the weights, config and processors (safetensors + JSON only)."""
 
+    @abstractmethod
+    def inference(self) -> InferencePolicy:
+        """The in-memory policy behind the inference interface (what a reload must reproduce)."""
+
 
 class InferencePolicy(ABC):
     """A loaded policy acting on raw-unit observation dicts keyed by release feature names."""
@@ -139,6 +143,9 @@ class Stage(ABC):
 
     name: str
     family: str  # "lerobot.act" | "ilgate.window"
+    # Training fields this family changes from TrainConfig's defaults (never steps or batch
+    # size: every rung gets the same budget).
+    train_defaults: dict[str, Any] = {}
 
     @abstractmethod
     def config(self, overrides: dict[str, Any], layout: FeatureLayout) -> BaseModel:

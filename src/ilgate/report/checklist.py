@@ -4,7 +4,7 @@ Gates contribute evidence through ``GateResult.evidence`` (item id -> one line);
 below also name the gates that can provide it, so an item no gate in this ladder can speak
 to reads "not applicable" with the reason, and one whose gates ran without evidence reads
 "open". A gate that knows an item does not apply to this candidate says so with evidence
-starting "not applicable". Later gates (sequence_replay, delay_drop, shadow, hardware_card) fill in their items
+starting "not applicable"; one that knows the evidence is missing starts it with "open". Later gates (sequence_replay, delay_drop, shadow, hardware_card) fill in their items
 without any change here.
 """
 
@@ -65,6 +65,8 @@ def render_checklist(results: list[GateResult], inputs: dict[str, Any]) -> list[
         ran = [g for g in present if by_gate[g].status != GateStatus.SKIPPED]
         if evidence and all(": not applicable" in e for e in evidence):
             status = "not applicable"  # every source gate said so, with its reason
+        elif any(": open" in e for e in evidence):
+            status = "open"  # a gate says the item still lacks evidence
         elif evidence:
             status = "evidence"
         elif not present:

@@ -113,9 +113,12 @@ class Chunk:
         set_(self, "actions", actions)
         set_(self, "action_times", times)
         set_(self, "state", state)
-        set_(self, "controller_mode", ControllerMode(self.controller_mode))
-        set_(self, "replacement", ReplacementRule(self.replacement))
-        set_(self, "fallback", MappingProxyType({str(p): FallbackKind(f) for p, f in self.fallback.items()}))
+        try:
+            set_(self, "controller_mode", ControllerMode(self.controller_mode))
+            set_(self, "replacement", ReplacementRule(self.replacement))
+            set_(self, "fallback", MappingProxyType({str(p): FallbackKind(f) for p, f in self.fallback.items()}))
+        except ValueError as e:  # the enum's own message names the bad value
+            raise IlgateError(f"chunk {self.chunk_id!r}: {e}") from None
         set_(self, "_times", tuple(times.tolist()))
         set_(self, "_digest", [])
 

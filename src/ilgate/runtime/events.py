@@ -102,9 +102,9 @@ class ExecutedAction(NamedTuple):
 
 
 class Percentiles(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
     """p50/p95/max of a sample of seconds: the seed asks for tails and clock provenance, not means."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
 
     n: int = Field(description="sample size")
     p50: float | None = Field(description="median (s); None for an empty sample")

@@ -6,8 +6,8 @@ provenance does not fit (clock, sequence, config, authority, freshness, phase, s
 its rows may run, blends the survivors that cover the tick (exp(-lambda * age), 004 §3.2), and on
 underrun sends the phase's validated fallback, never the last action.
 
-Everything here is on the per-tick path, so the loop is written with plain floats, tuples and
-bisect; numpy only touches the (A,) action rows and the (S,) state difference.
+Everything in ``tick`` runs every control period, so the loop uses plain floats, tuples and
+bisect; numpy only touches the (A,) action rows and the (S,) state differences.
 """
 
 from __future__ import annotations
@@ -19,71 +19,16 @@ from collections import Counter, deque
 from typing import NamedTuple
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from ilgate.errors import ConfigError, IlgateError
-from ilgate.runtime.chunk import Authority, Chunk, ControllerMode, FallbackKind, ReplacementRule
+from ilgate.runtime.chunk import Authority, Chunk, FallbackKind, ReplacementRule
+from ilgate.runtime.config import ExecutorConfig
 from ilgate.runtime.events import (
-    STALE_REASONS, ActionSource, Percentiles, Event, EventKind, ExecutedAction, ExecutorMetrics, RejectReason,
+    STALE_REASONS, ActionSource, Event, EventKind, ExecutedAction, ExecutorMetrics, Percentiles, RejectReason,
 )
 
 _log = logging.getLogger(__name__)
 _SEEN_WINDOW = 4096  # sequence numbers remembered for duplicate detection (older ones count as reordered)
-
-
-class ExecutorConfig(BaseModel):
-    """The controller side's contract. All times in seconds on ``clock_domain``."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    clock_domain: str = Field(min_length=1, description="the one clock chunks and ticks must share")
-    control_period: float = Field(gt=0, description="1/f_c (s): each action row owns one period around its time")
-    controller_mode: ControllerMode = Field(
-        ControllerMode.OSC_POSE_DELTA, description="what action numbers mean; chunks for another mode are refused")
-    action_dim: int = Field(7, ge=1, description="A; ilgate's OSC_POSE action is 6 pose deltas + gripper")
-    gripper_index: int | None = Field(6, description="action dimension held at its last value on fallback")
-    initial_gripper: float = Field(-1.0, description="gripper value held before any command (robosuite: -1 open)")
-    max_age: float | None = Field(
-        None, gt=0, description="the controller's own cap (s) on a chunk's max_age: the policy cannot extend it")
-    state_threshold: float | None = Field(
-        None, gt=0, description="largest scaled L2 distance current vs conditioning state; None = no check")
-    state_scale: tuple[float, ...] | None = Field(
-        None, description="per-dimension divisor before the distance (e.g. train-split std)")
-    aggregate: bool = Field(True, description="False: the newest valid chunk replaces the queue (no blending)")
-    aggregation_lambda: float = Field(
-        0.5, ge=0, description="lambda in exp(-lambda * age), 1/s; 0.5 ~ ACT's m=0.01 per step at 50 Hz")
-    deadline: float | None = Field(
-        None, gt=0, description="decision budget (s): a chunk arriving after obs_time + deadline is a miss")
-    action_bound: float | None = Field(
-        None, gt=0, description="largest |action| accepted in any dimension (1.0 for normalised OSC)")
-    config_hash: str | None = Field(None, description="the policy config expected; None = not checked")
-    calibration_epoch: str | None = Field(None, description="the calibration in force; None = not checked")
-    fallback: dict[str, FallbackKind] = Field(
-        default_factory=dict, description="phase -> controller-validated fallback; wins over the chunk's own")
-    default_fallback: FallbackKind = Field(FallbackKind.HOLD, description="fallback for a phase nobody named")
-
-    @model_validator(mode="after")
-    def _check(self):
-        if self.gripper_index is not None and not -self.action_dim <= self.gripper_index < self.action_dim:
-            raise ValueError(f"gripper_index must index an action of dim {self.action_dim}, got {self.gripper_index}")
-        if self.state_scale is not None and not all(s > 0 and math.isfinite(s) for s in self.state_scale):
-            raise ValueError(f"state_scale entries must be finite and > 0, got {list(self.state_scale)}")
-        if self.state_scale is not None and self.state_threshold is None:
-            raise ValueError("state_scale is set but state_threshold is None: the scale would be unused")
-        return self
-
-    @classmethod
-    def from_dict(cls, data: dict) -> ExecutorConfig:
-        """Validate a gate-file table; pydantic's errors become one ConfigError line."""
-        try:
-            return cls.model_validate(data)
-        except ValidationError as e:
-            raise ConfigError(f"bad executor config: {_one_line(e)}") from None
-
-
-def _one_line(e: ValidationError) -> str:
-    return "; ".join(f"{'.'.join(map(str, err['loc'])) or 'config'}: {err['msg']} (got {err.get('input')!r})"
-                     for err in e.errors())
 
 
 class Submission(NamedTuple):
@@ -114,7 +59,8 @@ class ChunkExecutor:
         self._authority_changed_at = -math.inf
         self._phase: str | None = None
         self._phase_changed_at = -math.inf
-        self._state: np.ndarray | None = None
+        self._state: np.ndarray | None = None  # the last tick's state, pre-scaled by 1/state_scale
+        self._scaled: dict[int, np.ndarray] = {}  # sequence -> queued chunk's pre-scaled state
         self._newest_seq = -1
         self._seen: set[int] = set()
         self._seen_order: deque[int] = deque()
@@ -163,6 +109,8 @@ class ChunkExecutor:
             return Submission(False, reason, detail)
         self._newest_seq = chunk.sequence
         self._chunk_fallback = chunk.fallback
+        if self._inv_scale is not None:  # scaled once here instead of on every tick
+            self._scaled[chunk.sequence] = chunk.state * self._inv_scale
         self._queue.append(chunk)  # sequence only grows, so the queue stays oldest-first
         self._n["accepted"] += 1
         self.events.append(Event(now, EventKind.ACCEPTED, chunk.chunk_id, chunk.sequence, None))
@@ -197,12 +145,13 @@ class ChunkExecutor:
             return RejectReason.STALE, f"age {age:.4f}s > max_age {limit}s"
         if now >= c._times[-1] + self._half:
             return RejectReason.EXHAUSTED, f"last action time {c._times[-1]} already past at {now}"
-        if self._phase is not None and (c.phase != self._phase or c.obs_time < self._phase_changed_at):
-            return RejectReason.PHASE_CHANGED, f"conditioned in {c.phase!r}, phase is {self._phase!r}"
-        if self._state is not None and self._thr2 is not None:
-            d2 = self._dist2(c.state, self._state)
-            if not d2 <= self._thr2:  # written this way so that a NaN distance is refused
-                return RejectReason.STATE_DIVERGED, f"state distance {math.sqrt(d2):.4g} > {cfg.state_threshold}"
+        if self._phase is not None:  # phase and state as of the last tick (none before the first)
+            if c.obs_time < self._phase_changed_at:
+                return RejectReason.PHASE_CHANGED, (f"observed at {c.obs_time} before the phase change "
+                                                    f"at {self._phase_changed_at}")
+            bad = self._invalid(c, age, self._phase, self._state)
+            if bad is not None:
+                return bad
         a = c.actions
         if not np.isfinite(a).all():
             return RejectReason.ACTION_BOUNDS, "non-finite action value"
@@ -227,7 +176,11 @@ class ChunkExecutor:
         if current_state.shape != (self._state_dim,):
             self._check_state_dim(current_state, "current_state")
         if authority != self._authority:
-            authority = Authority(authority)
+            try:
+                authority = Authority(authority)
+            except ValueError:
+                raise IlgateError(f"unknown authority {authority!r}; expected one of "
+                                  f"{[a.value for a in Authority]}") from None
             if self._authority is not None:
                 self._purge(now, authority)
             self._authority = authority
@@ -235,6 +188,8 @@ class ChunkExecutor:
             if self._phase is not None:
                 self._phase_changed_at = now
             self._phase = current_phase
+        if self._inv_scale is not None:
+            current_state = current_state * self._inv_scale
         self._state = current_state
         if authority != Authority.AUTONOMOUS:
             self._n["withheld_ticks"] += 1
@@ -242,7 +197,7 @@ class ChunkExecutor:
             return self._fallback(now, ActionSource.WITHHELD)
         self._n["autonomous_ticks"] += 1
 
-        half, thr2 = self._half, self._thr2
+        half = self._half
         keep: list[Chunk] = []
         cands: list[tuple[Chunk, int, float]] = []  # (chunk, row, age), oldest first
         for c in self._queue:
@@ -251,17 +206,14 @@ class ChunkExecutor:
                 self._remove(c, now, EventKind.EXHAUSTED, None, "")
                 continue
             age = now - c.obs_time
-            if age > c.max_age or age > self._cap:
-                self._remove(c, now, EventKind.DROPPED, RejectReason.STALE, f"age {age:.4f}s")
-            elif c.phase != current_phase:
-                self._remove(c, now, EventKind.DROPPED, RejectReason.PHASE_CHANGED, f"phase is {current_phase!r}")
-            elif thr2 is not None and not (d2 := self._dist2(c.state, current_state)) <= thr2:
-                self._remove(c, now, EventKind.DROPPED, RejectReason.STATE_DIVERGED, f"distance {math.sqrt(d2):.4g}")
-            else:
-                keep.append(c)
-                k = bisect_right(times, now + half) - 1
-                if k >= 0 and now < times[k] + half:
-                    cands.append((c, k, age))
+            bad = self._invalid(c, age, current_phase, current_state)
+            if bad is not None:
+                self._remove(c, now, EventKind.DROPPED, *bad)
+                continue
+            keep.append(c)
+            k = bisect_right(times, now + half) - 1  # the row whose slot [t_k - T/2, t_k + T/2) holds now
+            if k >= 0 and now < times[k] + half:
+                cands.append((c, k, age))
         self._queue = keep
         if not cands:
             return self._underrun(now)
@@ -279,12 +231,23 @@ class ChunkExecutor:
         raw = [math.exp(-lam * (a - youngest)) for a in ages]
         total = sum(raw)
         weights = tuple(w / total for w in raw)
-        action = contrib[0][0].actions[contrib[0][1]] * weights[0]
-        for (c, row, _), w in zip(contrib[1:], weights[1:]):
-            action += c.actions[row] * w
+        rows = np.array([c.actions[row] for c, row, _ in contrib])  # (n, A)
+        action = np.dot(weights, rows)  # (A,): one BLAS call beats n numpy ops
         action.setflags(write=False)
         return self._executed(now, action, ActionSource.AGGREGATE, tuple(t[0] for t in contrib),
                               tuple(t[1] for t in contrib), weights, max(ages))
+
+    def _invalid(self, c: Chunk, age: float, phase: str, state: np.ndarray) -> tuple[RejectReason, str] | None:
+        """Freshness, phase and state checks of a queued chunk at this tick (None: still valid)."""
+        if age > c.max_age or age > self._cap:
+            return RejectReason.STALE, f"age {age:.4f}s > max_age {min(c.max_age, self._cap)}s"
+        if c.phase != phase:
+            return RejectReason.PHASE_CHANGED, f"conditioned in {c.phase!r}, phase is {phase!r}"
+        if self._thr2 is not None:
+            d2 = self._dist2(c, state)
+            if not d2 <= self._thr2:  # written this way so that a NaN distance is refused
+                return RejectReason.STATE_DIVERGED, f"state distance {math.sqrt(d2):.4g} > {self.config.state_threshold}"
+        return None
 
     def _executed(self, now, action, source, chunks, rows, weights, age) -> ExecutedAction:
         self._in_fallback = False
@@ -327,8 +290,11 @@ class ChunkExecutor:
     # ---- queue maintenance ------------------------------------------------------------------
 
     def _remove(self, c: Chunk, now: float, kind: EventKind, reason: RejectReason | None, detail: str) -> None:
+        self._scaled.pop(c.sequence, None)
         if reason is not None:
             self._dropped[reason] += 1
+            if _log.isEnabledFor(logging.DEBUG):
+                _log.debug("dropped chunk %s (seq %d) at %s: %s %s", c.chunk_id, c.sequence, now, reason, detail)
         else:
             self._n[str(kind)] += 1
         self.events.append(Event(now, kind, c.chunk_id, c.sequence, reason, detail))
@@ -346,6 +312,7 @@ class ChunkExecutor:
             self._n["purged_chunks"] += 1
             self.events.append(Event(now, EventKind.PURGED, c.chunk_id, c.sequence, None, f"-> {new}"))
         self._queue = []
+        self._scaled.clear()
         self._authority_changed_at = now
 
     # ---- helpers ----------------------------------------------------------------------------
@@ -364,10 +331,13 @@ class ChunkExecutor:
         elif state.shape[0] != self._state_dim:
             raise ConfigError(f"{what} has {state.shape[0]} dims, expected {self._state_dim}")
 
-    def _dist2(self, a: np.ndarray, b: np.ndarray) -> float:
-        d = a - b
-        if self._inv_scale is not None:
-            d *= self._inv_scale
+    def _dist2(self, c: Chunk, state: np.ndarray) -> float:
+        """Squared scaled distance; ``state`` is already scaled (see tick)."""
+        if self._inv_scale is None:
+            d = c.state - state
+        else:
+            cs = self._scaled.get(c.sequence)
+            d = (c.state * self._inv_scale if cs is None else cs) - state
         return float(np.dot(d, d))
 
     def metrics(self) -> ExecutorMetrics:

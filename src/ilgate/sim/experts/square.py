@@ -28,9 +28,9 @@ STYLES = {
     # Fast, straight lines, least wrist turn. Proposes beyond the projection's per-step limit.
     "direct": Style(speed=0.9, turn=0.8, pause=0, path="direct", placement=0),
     # Goes round a side via-point and seats the nut rotated 90° from `direct`'s choice.
-    "lateral": Style(speed=0.6, turn=0.6, pause=2, path="lateral", placement=1),
+    "lateral": Style(speed=0.5, turn=0.45, pause=2, path="lateral", placement=1),
     # Slow, lifts high before crossing, stops to settle before closing and before inserting.
-    "cautious": Style(speed=0.35, turn=0.4, pause=8, path="high", placement=0),
+    "cautious": Style(speed=0.45, turn=0.4, pause=5, path="high", placement=0),
 }
 
 
@@ -51,6 +51,7 @@ class SquareExpert:
         self.attempts = 0
         self.grasp_yaw = None
         self.place_yaw = None  # target yaw of the nut's +x arm
+        self.place_grip = None  # the grip yaw (unwrapped) planned to get it there
         self.via = None
         self.stuck_z, self.stuck_k = np.inf, 0
         self.peg = env.body_pos(PEG)
@@ -90,9 +91,9 @@ class SquareExpert:
             if self.style.path == "lateral":
                 self.via = self._via(env.eef_pos(), h, h[2] + HOVER + 0.06)
         hover = h + np.array([0.0, 0.0, HOVER])
+        if self.via is not None and np.linalg.norm(self.via - env.eef_pos()) < 0.03:
+            self.via = None
         if self.via is not None:
-            if np.linalg.norm(self.via - env.eef_pos()) < 0.03:
-                self.via = None
             return self._goto(env, self.via, self.grasp_yaw, OPEN)
         yaw_err = abs(self.grasp_yaw - self.yaw.yaw)
         if np.linalg.norm(hover - env.eef_pos()) < 0.012 and yaw_err < 0.06:
@@ -127,7 +128,11 @@ class SquareExpert:
         return self._goto(env, eef_target, yaw_target, CLOSED, speed, turn)
 
     def _nut_yaw_target(self, env) -> float:
-        return self.yaw.yaw + wrap(self.place_yaw - self._nut_yaw(env))
+        """Grip yaw that brings the nut to place_yaw, on the branch planned at pick-up: the
+        planned turn, corrected by how far the nut has slipped from it."""
+        planned = self.place_grip - self.yaw.yaw
+        seen = wrap(self.place_yaw - self._nut_yaw(env))
+        return self.yaw.yaw + planned + wrap(seen - planned)
 
     def _transport(self, env):
         nut = env.object_pos()
@@ -137,17 +142,17 @@ class SquareExpert:
                 self.stage, self.k = 1, 0
                 offset = self._nut_yaw(env) - self.yaw.yaw  # nut yaw relative to grip yaw
                 targets = [p - offset for p in PLACEMENTS]
-                grip = YawTracker.choose(env, self.yaw.yaw, targets, rank=self.style.placement)
-                self.place_yaw = wrap(grip + offset)
+                self.place_grip = YawTracker.choose(env, self.yaw.yaw, targets, rank=self.style.placement)
+                self.place_yaw = wrap(self.place_grip + offset)
                 if self.style.path == "lateral":
                     self.via = self._via(nut, self.peg, carry)
             up = np.array([nut[0], nut[1], carry])
             return self._nut_target_action(env, up, self.yaw.yaw)
         goal = np.array([self.peg[0], self.peg[1], carry])
         yaw_t = self._nut_yaw_target(env)
+        if self.via is not None and np.linalg.norm(self.via[:2] - nut[:2]) < 0.03:
+            self.via = None
         if self.via is not None:
-            if np.linalg.norm(self.via[:2] - nut[:2]) < 0.03:
-                self.via = None
             return self._nut_target_action(env, self.via, yaw_t)
         if self.style.path == "high" and self.stage == 1:  # turn in place, then cross
             if abs(yaw_t - self.yaw.yaw) < 0.1:

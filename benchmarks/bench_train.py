@@ -1,0 +1,127 @@
+"""Training throughput: `ilgate train` against lerobot's own `lerobot-train`, same run.
+
+Same release (lerobot-train reads a private copy of the release folder, so nothing it writes can
+touch the store), same network — lerobot's ACT with dim_model 128, chunk_size 10,
+n_action_steps 10 and every other field at lerobot's default (VAE on: ilgate's `act` stage) —
+same batch size (16), CPU, the same torch thread count, each command in a fresh process.
+
+Steps per second are measured by differencing: each command runs twice, for a short and a long
+step count, and the rate is (long − short) / (wall_long − wall_short). Start-up (imports, reading
+the data, building the model) cancels out, so the figure is the steady-state training rate of
+each loop as a user runs it. ilgate's loop also scores the val split every 100 steps and saves
+its resume state every 200 steps; lerobot-train does neither — both costs count against ilgate.
+
+    python benchmarks/bench_train.py [--short 50] [--long 350] [--episodes 30] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+BATCH = 16
+NETWORK = {"dim_model": 128, "chunk_size": 10, "n_action_steps": 10}
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1", "WANDB_MODE": "disabled",
+            "TOKENIZERS_PARALLELISM": "false"}
+
+
+def _timed(cmd: list[str], cwd: Path) -> tuple[float, str]:
+    start = time.perf_counter()
+    out = subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    if out.returncode != 0:
+        raise SystemExit(f"{cmd[0]} failed ({out.returncode}):\n{out.stderr[-3000:]}")
+    return wall, out.stdout
+
+
+def make_release(root: Path, episodes: int) -> tuple[str, str, Path]:
+    from ilgate.processor import freeze_processor
+    from ilgate.release.freeze import freeze_dataset
+    from ilgate.release.synthetic import write_ilgate_dataset
+    from ilgate.workspace import init_workspace
+
+    ws = init_workspace(root)
+    lengths = [40 + (7 * i) % 21 for i in range(episodes)]  # 40-60 frames, like a short Lift episode
+    release = freeze_dataset(ws, write_ilgate_dataset(root / "source", n_episodes=episodes, lengths=lengths))
+    proc = freeze_processor(ws, release.release_id)
+    return release.release_id, proc.processor_id, ws.release_dir(release.release_id)
+
+
+def ilgate_cmd(release: str, proc: str, config: Path, steps: int) -> list[str]:
+    return [sys.executable, "-m", "ilgate", "train", "--stage", "act", "--release", release, "--processor", proc,
+            "--config", str(config), "--steps", str(steps), "--batch-size", str(BATCH), "--fresh",
+            "--no-progress", "--json"]
+
+
+def lerobot_cmd(dataset: Path, out: Path, steps: int) -> list[str]:
+    exe = Path(sys.executable).with_name("lerobot-train")
+    return [str(exe), "--dataset.repo_id=local/bench", f"--dataset.root={dataset}", "--policy.type=act",
+            *(f"--policy.{k}={v}" for k, v in NETWORK.items()), "--policy.push_to_hub=false",
+            "--policy.device=cpu", "--wandb.enable=false", f"--steps={steps}", f"--batch_size={BATCH}",
+            "--num_workers=0", "--env_eval_freq=0", f"--output_dir={out}"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--short", type=int, default=50)
+    ap.add_argument("--long", type=int, default=350)
+    ap.add_argument("--episodes", type=int, default=30)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+
+    import torch
+
+    with tempfile.TemporaryDirectory(prefix="bench_train_") as tmp:
+        tmp = Path(tmp)
+        release, proc, release_dir = make_release(tmp / "ws", args.episodes)
+        dataset = tmp / "lerobot_copy"
+        shutil.copytree(release_dir, dataset)  # a copy: lerobot-train must not write into the store
+        config = tmp / "bench.toml"
+        config.write_text("[policy]\n" + "".join(f"{k} = {v}\n" for k, v in NETWORK.items())
+                          + "n_heads = 8\ndim_feedforward = 3200\nn_encoder_layers = 4\n"
+                          "n_vae_encoder_layers = 4\nlatent_dim = 32\n")  # lerobot's ACT defaults
+        walls: dict[str, dict[int, float]] = {"ilgate": {}, "lerobot": {}}
+        ckpt = None
+        for steps in (args.short, args.long):
+            walls["ilgate"][steps], out = _timed(ilgate_cmd(release, proc, config, steps), tmp / "ws")
+            ckpt = json.loads(out.strip().splitlines()[-1])["checkpoint_id"]
+            walls["lerobot"][steps], _ = _timed(lerobot_cmd(dataset, tmp / f"lerobot_out_{steps}", steps), tmp)
+
+        from ilgate.train.checkpoint import read_manifest
+        from ilgate.workspace import find_workspace
+
+        manifest = read_manifest(find_workspace(tmp / "ws"), ckpt)
+        frames = json.loads((release_dir / "meta" / "info.json").read_text())["total_frames"]
+        rates = {name: (args.long - args.short) / (w[args.long] - w[args.short]) for name, w in walls.items()}
+        result = {
+            "benchmark": "train_throughput",
+            "network": {**NETWORK, "other_fields": "lerobot ACT defaults (use_vae=True, dim_feedforward=3200, "
+                        "n_encoder_layers=4, n_vae_encoder_layers=4, n_heads=8)"},
+            "batch_size": BATCH, "frames": frames, "steps": [args.short, args.long],
+            "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
+            "wall_s": {name: {str(k): round(v, 2) for k, v in w.items()} for name, w in walls.items()},
+            "steps_per_s": {name: round(r, 3) for name, r in rates.items()},
+            "ratio_ilgate_over_lerobot": round(rates["ilgate"] / rates["lerobot"], 3),
+            "ilgate_loop_steps_per_s": round(manifest.measurements.steps_per_s, 3),
+            "target": ">= 1.0",
+        }
+    if args.json:
+        print(json.dumps(result, indent=2, sort_keys=True))
+    else:
+        print(f"ilgate train : {rates['ilgate']:.2f} steps/s   lerobot-train: {rates['lerobot']:.2f} steps/s   "
+              f"ratio {result['ratio_ilgate_over_lerobot']:.2f} (target >= 1.0)")
+        print(f"  wall s {result['wall_s']}  (batch {BATCH}, {frames} frames, {result['torch_threads']} threads)")
+
+
+if __name__ == "__main__":
+    main()

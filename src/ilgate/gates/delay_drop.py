@@ -1,0 +1,269 @@
+"""delay_drop: are stale chunks rejected safely under latency and loss? (004 §4, §5.2)
+
+Closed-loop robosuite rollouts, the policy's chunks passing through ``runtime.ChunkPipeline``
+(the simulated clock and fault model) into the ``ChunkExecutor`` under the checkpoint's own
+timing, over a grid of fault profiles: injected inference latency of 0-8 control steps x
+chunk drop rates (the grid is the gate file's). Latency exists only in the runner, as arrival
+times; the policy is called synchronously and never sleeps. Every profile runs the same
+episode seeds (matched), and the same fault seed per episode, so drop patterns nest as the
+rate grows.
+
+Per profile ("lat{L}_drop{pct}", e.g. ``lat4_drop25``): ``success_rate``,
+``deadline_miss_rate`` (chunks arriving after obs_time + deadline, per delivery),
+``stale_rejections`` (stale, reordered, duplicate, phase-changed, state-diverged; by reason in
+the details), ``underrun_rate`` (autonomous ticks served by the fallback), ``fallback_activations``,
+``action_age_p50_s/_p95_s/_max_s`` (tick time - observation time of what ran, sim clock),
+``projection_rate`` and ``invariant_violations``.
+
+Summaries: ``success_rate.nominal`` (lowest latency and drop), ``success_rate.worst``,
+``success_loss.in_budget`` (nominal minus the worst profile the chunk can absorb: latency <=
+K - request_every, drop <= ``budget_drop_rate``), ``deadline_miss_rate.max``,
+``underrun_rate.max``, ``action_age_max_s.max``, ``stale_rejections.total``,
+``fallback_activations.total``, ``invariant_violations`` and ``ticks_checked``.
+
+The hard invariant — no executed action comes from an expired or rejected chunk — is checked
+by ``runtime.InvariantMonitor`` after every tick; any violation fails the gate whatever the
+thresholds say.
+
+Hashed metrics use the injected latencies only. The policy's measured ``predict_chunk`` wall
+time on this machine (also in control steps, floor(latency / period)) is written to
+``measured_latency.unhashed.json`` beside the artifacts, outside the report's hash, with
+whether the grid covers its p95. A failure returns to the client/server contract.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from pydantic import Field, field_validator
+
+from ilgate.fsio import atomic_write_json
+from ilgate.gates.base import OWNERS, Gate, GateResult, RunContext
+from ilgate.gates.deployment import (
+    LatencyTimer, PhaseOwner, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, histogram,
+    keys, policy_fn, test_epoch, held_out,
+)
+from ilgate.runtime import ConstantLatency, FaultProfile, LogNormalLatency, simulate
+
+MEASURED_FILE = "measured_latency.unhashed.json"
+
+
+class DelayDropOptions(TimingOptions):
+    seed: int = Field(2_000_000, ge=0, description="first episode seed (release seeds are skipped)")
+    episodes: int = Field(2, ge=1, description="episodes per fault profile (the same seeds in every profile)")
+    horizon: int | None = Field(None, ge=1, description="max control steps (None: the task card's)")
+    latency_steps: list[int] = Field([0, 2, 4, 8], min_length=1, description="injected inference latency, ticks")
+    drop_rates: list[float] = Field([0.0, 0.25], min_length=1, description="chance a chunk never arrives")
+    latency_sigma: float = Field(0.0, ge=0, description="> 0: log-normal latency with median latency_steps")
+    jitter_steps: float = Field(0.0, ge=0, description="extra transport delay, uniform in [0, jitter] ticks")
+    reorder_prob: float = Field(0.0, ge=0, le=1, description="chance a chunk is held back 1-2 request periods")
+    duplicate_prob: float = Field(0.0, ge=0, le=1, description="chance a chunk arrives twice")
+    budget_drop_rate: float = Field(0.0, ge=0, le=1, description="largest drop rate inside the design budget")
+    measure_latency: bool = Field(True, description="time predict_chunk (recorded outside the hash)")
+
+    @field_validator("latency_steps")
+    @classmethod
+    def _latencies(cls, v: list[int]) -> list[int]:
+        if any(x < 0 for x in v) or len(set(v)) != len(v):
+            raise ValueError(f"latency_steps must be distinct and >= 0, got {v}")
+        return sorted(v)
+
+    @field_validator("drop_rates")
+    @classmethod
+    def _drops(cls, v: list[float]) -> list[float]:
+        if any(not 0 <= x < 1 for x in v) or len(set(v)) != len(v):
+            raise ValueError(f"drop_rates must be distinct and in [0, 1), got {v}")
+        return sorted(v)
+
+
+def cell_name(latency: int, drop: float) -> str:
+    return f"lat{latency}_drop{round(drop * 100):02d}"
+
+
+def _fault_seed(episode_seed: int) -> int:
+    # One fault stream per episode, shared by every profile: drops nest as the rate grows.
+    return int(np.random.SeedSequence([episode_seed, 0xD1]).generate_state(1)[0])
+
+
+class DelayDropGate(Gate):
+    name = "delay_drop"
+    owner = OWNERS["delay_drop"]
+    Options = DelayDropOptions
+    metric_patterns = ("success_rate.*", "success_loss.*", "deadline_miss_rate.*", "stale_rejections.*",
+                       "underrun_rate.*", "fallback_activations.*", "action_age_*", "projection_rate.*",
+                       "invariant_violations", "invariant_violations.*", "ticks_checked")
+
+    def run(self, ctx: RunContext) -> GateResult:
+        from ilgate.sim import tasks
+        from ilgate.sim.envs import make_env
+
+        opts: DelayDropOptions = ctx.options
+        card = ctx.release.task_card
+        if not card.env_name or card.task not in tasks.TASKS:
+            return self.skip(ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})")
+        c = contract(ctx, opts)
+        state_key, _, _ = keys(ctx)
+        epoch = test_epoch(ctx.release)
+        operator = held_out(ctx.release, "test", "operator")
+        horizon = opts.horizon or card.horizon
+        cells = [(lat, drop) for lat in opts.latency_steps for drop in opts.drop_rates]
+        timer = LatencyTimer()
+        predict = timer.wrap(policy_fn(ctx.candidate)) if opts.measure_latency else policy_fn(ctx.candidate)
+        rows: dict[str, dict[str, Any]] = {}
+        env = make_env(card.task, ctx.seeds[0], horizon=horizon)
+        try:
+            with ctx.progress("delay/drop: profiles x episodes", len(cells) * len(ctx.seeds)) as advance:
+                for lat, drop in cells:
+                    profile = self._profile(opts, c, lat, drop)
+                    runs = []
+                    for seed in ctx.seeds:
+                        plant = SimPlant(env, seed, task_card=card, epoch=epoch, state_key=state_key,
+                                         phase_owner=PhaseOwner(card.task, card.phases, operator, seed))
+                        ctx.candidate.reset()
+                        res = simulate(predict, plant, profile, c.executor, c.stamp, horizon, _fault_seed(seed))
+                        runs.append((seed, res, plant))
+                        advance(1)
+                    rows[cell_name(lat, drop)] = self._summarise(lat, drop, runs, c)
+        finally:
+            env.close()
+
+        metrics = self._metrics(rows, c, opts)
+        violations = int(metrics["invariant_violations"])
+        details = {
+            "contract": c.record(), "seeds": list(ctx.seeds), "calibration_epoch": epoch, "horizon": horizon,
+            "profiles": {k: {kk: vv for kk, vv in v.items() if kk not in ("ages",)} for k, v in rows.items()},
+            "grid": {"latency_steps": opts.latency_steps, "drop_rates": opts.drop_rates},
+            "age_histogram": {k: histogram(v["ages"], (np.arange(c.max_age_steps + 2) - 0.5) * c.period)
+                              for k, v in rows.items()},
+            "measured_latency": f"{MEASURED_FILE} beside the artifacts: wall clock, outside the report hash"
+                                if opts.measure_latency else "not measured (measure_latency = false)",
+        }
+        artifact = ctx.write_artifact("profiles", {"contract": c.record(), "profiles": details["profiles"]})
+        if opts.measure_latency:
+            self._write_measured(ctx, timer, c, opts)
+        result = self.result(ctx, metrics, details=details, artifacts=[artifact],
+                             evidence=self._evidence(metrics, rows, c, len(ctx.seeds)))
+        return fail_on_violations(result, violations)
+
+    # ---- pieces -----------------------------------------------------------------------------
+    @staticmethod
+    def _profile(opts: DelayDropOptions, c, lat: int, drop: float) -> FaultProfile:
+        seconds = lat * c.period
+        latency = (LogNormalLatency(median=seconds, sigma=opts.latency_sigma)
+                   if opts.latency_sigma > 0 and lat > 0 else ConstantLatency(seconds=seconds))
+        return FaultProfile(control_hz=c.control_hz, request_every=c.request_every, latency=latency,
+                            jitter=opts.jitter_steps * c.period, drop_prob=drop,
+                            reorder_prob=opts.reorder_prob, duplicate_prob=opts.duplicate_prob)
+
+    @staticmethod
+    def _summarise(lat: int, drop: float, runs: list, c) -> dict[str, Any]:
+        ages: list[float] = []
+        rejections: dict[str, int] = {}
+        n = dict(success=0, ticks=0, autonomous=0, underrun=0, fallback=0, stale=0, misses=0, delivered=0,
+                 accepted=0, dropped_in_transport=0, projection=0, violations=0)
+        examples: list[str] = []
+        episodes = []
+        for seed, res, plant in runs:
+            m, p = res.metrics, res.pipeline
+            n["success"] += bool(res.success)
+            n["ticks"] += res.ticks
+            n["autonomous"] += m.autonomous_ticks
+            n["underrun"] += m.underrun_ticks
+            n["fallback"] += m.fallback_activations
+            n["stale"] += m.stale_rejections
+            n["misses"] += m.deadline_misses
+            n["delivered"] += p.delivered
+            n["accepted"] += m.accepted
+            n["dropped_in_transport"] += p.dropped
+            n["projection"] += sum(r.projection_active for r in plant.records)
+            n["violations"] += len(res.violations)
+            examples += res.violations[:3]
+            for src in (m.rejected, m.dropped):
+                for reason, count in src.items():
+                    rejections[reason] = rejections.get(reason, 0) + count
+            ages += [x.age for x in res.trail if x.age is not None]
+            episodes.append({"seed": seed, "success": bool(res.success), "ticks": res.ticks,
+                             "underrun_ticks": m.underrun_ticks, "deadline_misses": m.deadline_misses,
+                             "violations": len(res.violations)})
+        row = {"latency_steps": lat, "drop_rate": drop, "episodes": len(runs),
+               "in_budget": None, **n, "rejections": dict(sorted(rejections.items())), "ages": ages,
+               "success_rate": n["success"] / len(runs) if runs else None,
+               "deadline_miss_rate": n["misses"] / n["delivered"] if n["delivered"] else None,
+               "underrun_rate": n["underrun"] / n["autonomous"] if n["autonomous"] else None,
+               "projection_rate": n["projection"] / n["ticks"] if n["ticks"] else None,
+               **age_metrics(ages), "violation_examples": examples[:5], "per_episode": episodes}
+        row["in_budget"] = lat <= c.absorbable_latency
+        return row
+
+    @staticmethod
+    def _metrics(rows: dict[str, dict[str, Any]], c, opts: DelayDropOptions) -> dict[str, Any]:
+        m: dict[str, Any] = {}
+        for name, r in rows.items():
+            m[f"success_rate.{name}"] = r["success_rate"]
+            m[f"deadline_miss_rate.{name}"] = r["deadline_miss_rate"]
+            m[f"stale_rejections.{name}"] = r["stale"]
+            m[f"underrun_rate.{name}"] = r["underrun_rate"]
+            m[f"fallback_activations.{name}"] = r["fallback"]
+            m[f"projection_rate.{name}"] = r["projection_rate"]
+            m[f"invariant_violations.{name}"] = r["violations"]
+            m.update(age_metrics(r["ages"], f".{name}"))
+        nominal = rows[cell_name(opts.latency_steps[0], opts.drop_rates[0])]
+        budget = [r for r in rows.values() if r["in_budget"] and r["drop_rate"] <= opts.budget_drop_rate]
+        rates = [r["success_rate"] for r in rows.values()]
+
+        def worst(key: str) -> float | None:
+            vals = [r[key] for r in rows.values() if r[key] is not None]
+            return max(vals) if vals else None
+
+        m["success_rate.nominal"] = nominal["success_rate"]
+        m["success_rate.worst"] = min(rates)
+        m["success_loss.in_budget"] = (nominal["success_rate"] - min(r["success_rate"] for r in budget)
+                                       if budget else 0.0)
+        m["deadline_miss_rate.max"] = worst("deadline_miss_rate")
+        m["underrun_rate.max"] = worst("underrun_rate")
+        m["action_age_max_s.max"] = worst("action_age_max_s")
+        m["action_age_p95_s.max"] = worst("action_age_p95_s")
+        m["stale_rejections.total"] = sum(r["stale"] for r in rows.values())
+        m["fallback_activations.total"] = sum(r["fallback"] for r in rows.values())
+        m["invariant_violations"] = sum(r["violations"] for r in rows.values())
+        m["ticks_checked"] = sum(r["ticks"] for r in rows.values())
+        return m
+
+    @staticmethod
+    def _evidence(m: dict[str, Any], rows: dict[str, dict[str, Any]], c, episodes: int) -> dict[str, str]:
+        reasons: dict[str, int] = {}
+        for r in rows.values():
+            for k, v in r["rejections"].items():
+                reasons[k] = reasons.get(k, 0) + v
+        by_reason = ", ".join(f"{k} {v}" for k, v in sorted(reasons.items())) or "none"
+        held = "never executed" if m["invariant_violations"] == 0 else \
+            f"EXECUTED {m['invariant_violations']} time(s)"
+        nominal = next(iter(rows.values()))
+        return {
+            "no_expired_chunk": (
+                f"{m['ticks_checked']} control ticks over {len(rows)} fault profiles x {episodes} episodes, "
+                f"each checked by the invariant monitor: an expired or rejected chunk was {held}; "
+                f"refused or dropped chunks by reason: {by_reason}; max executed action age "
+                f"{_fmt(m['action_age_max_s.max'])} s against max_age {c.max_age_steps * c.period:g} s"),
+            "reported_together": (
+                f"per fault profile: unassisted success, deadline misses, underruns/fallback, stale "
+                f"rejections, projection rate and action age (nominal {nominal['latency_steps']} ticks: "
+                f"success {_fmt(nominal['success_rate'])}, worst profile {_fmt(m['success_rate.worst'])}, "
+                f"max deadline-miss rate {_fmt(m['deadline_miss_rate.max'])})"),
+        }
+
+    @staticmethod
+    def _write_measured(ctx: RunContext, timer: LatencyTimer, c, opts: DelayDropOptions) -> None:
+        summary = timer.summary(c.period)
+        covered = summary.get("p95_steps") is not None and summary["p95_steps"] <= max(opts.latency_steps)
+        atomic_write_json(ctx.artifacts_dir / MEASURED_FILE, {
+            "what": "wall time of predict_chunk on this machine; not hashed (it varies run to run)",
+            "clock_domain": "monotonic (time.perf_counter) on this host",
+            "control_period_s": c.period, "summary": summary,
+            "grid_covers_p95": covered, "grid_latency_steps": opts.latency_steps,
+            "samples_s": timer.samples[:2000]})
+
+
+def _fmt(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.3g}"

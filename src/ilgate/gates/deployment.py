@@ -1,0 +1,325 @@
+"""The simulated deployment the timing gates share (sequence_replay, delay_drop, shadow).
+
+One place derives, from the checkpoint manifest and the gate file, the client contract a
+checkpoint is run under: how often a chunk is requested (H_e), how old a chunk may get, the
+decision deadline, the state-divergence check, aggregation, and the chunk stamp. It also wraps
+the simulator as a ``runtime.Plant``: observations carry the held-out calibration epoch's bias
+(as the collector recorded them) and the phase comes from the task's phase owner, never from
+the policy.
+
+Every quantity here is in control steps or derived from them, so the hashed metrics are a
+function of the seeds and the weights alone; wall-clock measurements are kept apart
+(:class:`LatencyTimer`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+
+from ilgate.errors import ConfigError
+from ilgate.gates.base import GateOptions, GateResult, GateStatus, RunContext
+from ilgate.hashing import digest
+from ilgate.runtime import (
+    SIM_CLOCK, ChunkStamp, ControllerMode, ExecutorConfig, FallbackKind, PlantStep, ReplacementRule,
+)
+
+GRIPPER = 6  # index of the gripper in ilgate's OSC_POSE action
+POSE = slice(0, 6)  # the motion part: what "zero motion" and the jump metrics are about
+OPEN = -1.0  # robosuite gripper command: -1 open
+
+
+class TimingOptions(GateOptions):
+    """The client contract, in control steps; ``None`` takes the checkpoint's own timing."""
+
+    request_every: int | None = Field(
+        None, ge=1, description="a new chunk every N ticks; None = the checkpoint's n_action_steps (H_e)")
+    max_age_steps: int | None = Field(
+        None, ge=1, description="no row runs this many ticks after its observation; None = chunk_size (K)")
+    deadline_steps: int | None = Field(
+        None, ge=1, description="a chunk arriving later than this after its observation is a miss; None = request_every")
+    state_threshold: float | None = Field(
+        1.0, gt=0, description="RMS distance (train-std units) current vs conditioning state beyond which a chunk is dropped; None = off")
+    action_bound: float | None = Field(
+        1.5, gt=0, description="largest |action| a chunk may hold (normalised OSC; the projection clips above 1)")
+    aggregation_lambda: float | None = Field(
+        None, ge=0, description="1/s in exp(-lambda*age) when aggregating; None = the checkpoint's coefficient x fps")
+
+
+@dataclass(frozen=True)
+class Contract:
+    """What one gate run executes under; recorded in every timing gate's details."""
+
+    control_hz: float
+    chunk_size: int  # K
+    n_obs_steps: int  # H_o
+    n_action_steps: int  # H_e of the checkpoint
+    request_every: int  # ticks between requests
+    max_age_steps: int
+    deadline_steps: int
+    aggregate: bool
+    calibration_epoch: str | None
+    executor: ExecutorConfig
+    stamp: ChunkStamp
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.control_hz
+
+    @property
+    def absorbable_latency(self) -> int:
+        """Ticks of latency the chunk can cover before the next one is due: K - request_every."""
+        return max(0, self.chunk_size - self.request_every)
+
+    def record(self) -> dict[str, Any]:
+        return {"control_hz": self.control_hz, "chunk_size": self.chunk_size, "n_obs_steps": self.n_obs_steps,
+                "n_action_steps": self.n_action_steps, "request_every": self.request_every,
+                "max_age_steps": self.max_age_steps, "deadline_steps": self.deadline_steps,
+                "aggregate": self.aggregate, "aggregation_lambda": self.executor.aggregation_lambda,
+                "state_threshold": self.executor.state_threshold, "action_bound": self.executor.action_bound,
+                "calibration_epoch": self.calibration_epoch, "clock_domain": self.executor.clock_domain,
+                "absorbable_latency_steps": self.absorbable_latency,
+                "fallback": str(self.executor.default_fallback)}
+
+
+# ---- what the release and the checkpoint say ---------------------------------------------
+def keys(ctx: RunContext) -> tuple[str, str | None, str]:
+    """(state_key, env_state_key, action_key) as the processor fed the policy."""
+    card, proc = ctx.release.task_card, ctx.processor
+    if proc is None:
+        return card.state_key, card.env_state_key, card.action_key
+    return proc.state_key, proc.env_state_key, proc.action_key
+
+
+def held_out(release: Any, split: str, key: str) -> str | None:
+    """The first value of group ``key`` the split holds out, else the first of its episodes'."""
+    values = (release.splits.held_out.get(split) or {}).get(key) or []
+    if values:
+        return sorted(values)[0]
+    wanted = set(release.split_episodes(split))
+    for ep in release.episodes:
+        if ep.episode_index in wanted and key in ep.groups:
+            return ep.groups[key]
+    return None
+
+
+def test_epoch(release: Any) -> str | None:
+    """The calibration epoch of the test split, if the task card knows its bias."""
+    epoch = held_out(release, "test", "calibration_epoch")
+    return epoch if epoch in release.task_card.calibration_bias else None
+
+
+def train_std(release: Any, key: str) -> np.ndarray:
+    stats = release.stats.features.get(key)
+    if stats is None:
+        raise ConfigError(f"the release has no train statistics for {key!r}; it has {sorted(release.stats.features)}")
+    return np.asarray(stats.std, dtype=np.float64)
+
+
+def timing(manifest: Any) -> tuple[int, int, int, bool, float | None]:
+    """(n_obs_steps, chunk_size, n_action_steps, aggregates, coefficient per step) of a checkpoint."""
+    k = int(getattr(manifest, "chunk_size", 1) or 1)
+    h_e = int(getattr(manifest, "n_action_steps", k) or k)
+    h_o = int(getattr(manifest, "n_obs_steps", 1) or 1)
+    aggregation = getattr(manifest, "aggregation", None)
+    coeff = getattr(manifest, "aggregation_weight", None)
+    if aggregation is None:  # older manifests keep it in the policy config
+        cfg = getattr(manifest, "policy", None) or getattr(manifest, "policy_config", None) or {}
+        coeff = cfg.get("temporal_ensemble_coeff") if isinstance(cfg, dict) else coeff
+        aggregation = "temporal_ensemble" if coeff is not None else "none"
+    return h_o, k, h_e, aggregation not in (None, "none"), coeff
+
+
+def contract(ctx: RunContext, opts: TimingOptions) -> Contract:
+    m = ctx.candidate_manifest
+    card = ctx.release.task_card
+    hz = float(card.fps)
+    h_o, k, h_e, aggregate, coeff = timing(m)
+    every = opts.request_every or h_e
+    max_age = opts.max_age_steps or k
+    deadline = opts.deadline_steps or every
+    lam = opts.aggregation_lambda
+    if lam is None:
+        # ACT's coefficient is per step of the chunk; the executor's lambda is per second.
+        lam = float(coeff) * hz if coeff is not None else 0.5
+    state_key, _, _ = keys(ctx)
+    scale = None
+    if opts.state_threshold is not None:
+        std = train_std(ctx.release, state_key)
+        # Divide by std * sqrt(D): the executor's L2 then reads as an RMS in train-std units.
+        scale = tuple(float(s) * math.sqrt(len(std)) for s in std)
+    epoch = test_epoch(ctx.release)
+    period = 1.0 / hz
+    fallback = {p: FallbackKind.HOLD for p in card.phases}
+    executor = ExecutorConfig(
+        clock_domain=SIM_CLOCK, control_period=period, controller_mode=ControllerMode.OSC_POSE_DELTA,
+        action_dim=len(card.action_names) or 7, gripper_index=GRIPPER, initial_gripper=OPEN,
+        max_age=max_age * period, state_threshold=opts.state_threshold if scale else None, state_scale=scale,
+        aggregate=aggregate, aggregation_lambda=lam, deadline=deadline * period,
+        action_bound=opts.action_bound, config_hash=config_hash(ctx), calibration_epoch=epoch,
+        fallback=fallback)
+    stamp = ChunkStamp(
+        checkpoint_id=m.checkpoint_id, config_hash=config_hash(ctx), max_age=max_age * period,
+        # With no known epoch the executor checks none, so the placeholder cannot be refused.
+        controller_mode=ControllerMode.OSC_POSE_DELTA, calibration_epoch=epoch or "default",
+        replacement=ReplacementRule.AGGREGATE if aggregate else ReplacementRule.REPLACE,
+        aggregation_eligible=aggregate, fallback=fallback)
+    return Contract(control_hz=hz, chunk_size=k, n_obs_steps=h_o, n_action_steps=h_e, request_every=every,
+                    max_age_steps=max_age, deadline_steps=deadline, aggregate=aggregate,
+                    calibration_epoch=epoch, executor=executor, stamp=stamp)
+
+
+def config_hash(ctx: RunContext) -> str:
+    """The policy + processor identity a chunk must carry (a chunk of another config is refused)."""
+    m = ctx.candidate_manifest
+    return digest({"checkpoint_id": m.checkpoint_id, "processor_id": getattr(m, "processor_id", None)})[:16]
+
+
+def state_vector(obs: dict[str, np.ndarray], state_key: str) -> np.ndarray:
+    return np.asarray(obs[state_key], dtype=np.float64).reshape(-1)  # (S,)
+
+
+# ---- wall-clock latency, kept out of the hash ---------------------------------------------
+@dataclass
+class LatencyTimer:
+    """Wraps a policy call and records its wall time; the samples never enter a hashed metric."""
+
+    samples: list[float] = field(default_factory=list)
+
+    def wrap(self, fn: Callable[[Sequence[Any]], np.ndarray]) -> Callable[[Sequence[Any]], np.ndarray]:
+        def timed(history):
+            t0 = time.perf_counter()
+            out = fn(history)
+            self.samples.append(time.perf_counter() - t0)
+            return out
+        return timed
+
+    def summary(self, period: float) -> dict[str, Any]:
+        if not self.samples:
+            return {"n": 0}
+        s = np.asarray(self.samples)
+        steps = np.floor(s / period).astype(int)  # a call shorter than one period is on time
+        return {"n": int(len(s)), "p50_s": float(np.percentile(s, 50)), "p95_s": float(np.percentile(s, 95)),
+                "max_s": float(s.max()), "p50_steps": int(np.percentile(steps, 50)),
+                "p95_steps": int(np.ceil(np.percentile(steps, 95))), "max_steps": int(steps.max()),
+                "steps_histogram": {str(k): int(v) for k, v in zip(*np.unique(steps, return_counts=True))}}
+
+
+def policy_fn(policy: Any) -> Callable[[Sequence[Any]], np.ndarray]:
+    def predict(history):
+        return np.asarray(policy.predict_chunk(list(history)), dtype=np.float64)  # (K, A)
+    return predict
+
+
+# ---- the simulator as a plant -------------------------------------------------------------
+class PhaseOwner:
+    """The task's evaluator phase, read from a scripted expert run alongside (its action unused).
+
+    The collector's ``phase`` column comes from the same expert, so the phases a chunk is
+    conditioned in and invalidated by are the dataset's. A task without an expert has one phase.
+    """
+
+    def __init__(self, task: str, phases: Sequence[str], operator: str | None, seed: int):
+        from ilgate.sim.experts import OPERATORS, make_expert
+
+        styles = OPERATORS.get(task, ())
+        self.constant = phases[0] if phases else "task"
+        self.expert = None
+        if styles:
+            self.expert = make_expert(task, operator if operator in styles else styles[0], seed)
+
+    def reset(self, env) -> None:
+        if self.expert is not None:
+            self.expert.reset(env)
+
+    def observe(self, env) -> tuple[np.ndarray | None, str]:
+        """(the expert's proposal or None, the phase now)."""
+        if self.expert is None:
+            return None, self.constant
+        action, phase = self.expert.act(env)
+        return np.asarray(action, dtype=np.float64), phase
+
+
+@dataclass
+class StepRecord:
+    """What the plant saw on one step, beyond the observation."""
+
+    proposal: np.ndarray  # (A,) what was asked of the projection
+    sent: np.ndarray  # (A,) what reached the controller
+    projection_active: bool
+    contact_force: float
+
+
+class SimPlant:
+    """A ``runtime.Plant`` over ``SimEnv``: biased observations, phase from the phase owner."""
+
+    def __init__(self, env, seed: int, *, task_card: Any, epoch: str | None, state_key: str,
+                 phase_owner: PhaseOwner):
+        self.env, self.seed, self.card, self.epoch = env, seed, task_card, epoch
+        self.state_key, self.phase_owner = state_key, phase_owner
+        self.records: list[StepRecord] = []
+        self.expert_action: np.ndarray | None = None  # the phase owner's proposal for the current state
+        self.success = False
+
+    def _observed(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        from ilgate.sim.envs import apply_bias
+
+        return apply_bias(obs, self.card, self.epoch) if self.epoch else dict(obs)
+
+    def _show(self, obs, done: bool) -> PlantStep:
+        seen = self._observed(obs)
+        self.expert_action, phase = self.phase_owner.observe(self.env)
+        return PlantStep(obs=seen, state=state_vector(seen, self.state_key), phase=phase, done=done,
+                         success=self.success)
+
+    def reset(self) -> PlantStep:
+        obs = self.env.reset(self.seed)
+        self.phase_owner.reset(self.env)
+        self.records, self.success = [], False
+        return self._show(obs, False)
+
+    def step(self, action: np.ndarray) -> PlantStep:
+        r = self.env.step(np.asarray(action, dtype=np.float64))
+        self.records.append(StepRecord(np.asarray(action, dtype=np.float64), np.asarray(r.sent_action, np.float64),
+                                       bool(r.projection_active), float(r.contact_force)))
+        self.success = self.success or bool(r.success)
+        return self._show(r.obs, bool(r.done))
+
+
+def percentiles(values: Sequence[float], prefix: str, scale: float = 1.0) -> dict[str, float | None]:
+    """``{prefix}_p50/_p95/_max`` of ``values`` x scale (None for an empty sample)."""
+    if len(values) == 0:
+        return {f"{prefix}_p50": None, f"{prefix}_p95": None, f"{prefix}_max": None}
+    v = np.asarray(values, dtype=np.float64) * scale
+    return {f"{prefix}_p50": float(np.percentile(v, 50)), f"{prefix}_p95": float(np.percentile(v, 95)),
+            f"{prefix}_max": float(v.max())}
+
+
+def histogram(values: Sequence[float], edges: Sequence[float]) -> dict[str, list]:
+    """Counts of ``values`` in ``edges`` bins (for the report's histograms; deterministic)."""
+    counts, _ = np.histogram(np.asarray(values, dtype=np.float64), bins=np.asarray(edges, dtype=np.float64))
+    return {"edges": [float(e) for e in edges], "counts": [int(c) for c in counts]}
+
+
+def age_metrics(ages: Sequence[float], suffix: str = "") -> dict[str, float | None]:
+    """``action_age_p50_s{suffix}`` etc.: the seed asks for p50/p95/max, not a mean."""
+    if len(ages) == 0:
+        return {f"action_age_{q}_s{suffix}": None for q in ("p50", "p95", "max")}
+    a = np.asarray(ages, dtype=np.float64)
+    return {f"action_age_p50_s{suffix}": float(np.percentile(a, 50)),
+            f"action_age_p95_s{suffix}": float(np.percentile(a, 95)), f"action_age_max_s{suffix}": float(a.max())}
+
+
+def fail_on_violations(result: GateResult, violations: int) -> GateResult:
+    """The hard invariant fails the gate whatever the thresholds say."""
+    if not violations:
+        return result
+    why = f"hard invariant: {violations} executed action(s) came from an expired or rejected chunk"
+    return result.model_copy(update={"status": GateStatus.FAIL,
+                                     "reason": "; ".join(filter(None, [why, result.reason]))})

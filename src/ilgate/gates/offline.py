@@ -1,0 +1,250 @@
+"""Gate ``offline``: do tensors and targets have the intended meaning? (seed 004 §5.2)
+
+On a fixed, seeded sample of the release's TEST-split frames, each policy predicts a chunk
+from the observation history the dataset holds (``predict_chunk``); the expert's actions
+over the same K steps are the target. Metrics, all in the action's own units (normalised
+OSC_POSE, [-1, 1]):
+
+- ``action_l1`` / ``action_l2``: mean |error| and root-mean-square error over every *valid*
+  chunk step and dimension; ``.dim.<name>`` per dimension and ``.phase.<phase>`` per phase
+  of the target frame. Chunk steps past the episode's end are padding and are excluded
+  (``masked_steps`` counts them), never compared against a repeated last action.
+- ``first_step_l1``: the error of the action that would be executed now.
+- ``endpoint_error_m`` (mean) and ``.p95``: the open-loop end-effector position error after
+  executing the chunk's first ``n_action_steps`` valid steps, |Σ_j (â_j − a_j)[xyz]| ×
+  ``position_scale_m``, i.e. assuming the OSC tracks each delta (±1 = 5 cm in robosuite's
+  default). For plain BC this is the one-step displacement error.
+- ``saturation_rate``: fraction of predicted arm elements (all dimensions except the gripper,
+  whose ±1 is binary by design) with |â| ≥ ``saturation_level``; ``expert_saturation_rate``
+  is the same on the targets.
+
+The baseline is scored on the same frames. The report also gets a time trace of the first
+test episode (first predicted step against the expert) for the predicted-vs-expert plot.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+
+from ilgate.errors import DatasetError
+from ilgate.gates.base import OWNERS, Gate, GateOptions, GateResult, Metrics, RunContext
+
+PHASE_COLUMN = "phase"
+
+
+class OfflineOptions(GateOptions):
+    seed: int = Field(0, description="seed of the test-frame sample (same frames for both arms)")
+    frames: int = Field(200, ge=1, description="test frames sampled; all of them when fewer exist")
+    trace_frames: int = Field(100, ge=0, description="frames of the first test episode in the action trace")
+    position_scale_m: float = Field(0.05, gt=0, description="metres per unit of position action (OSC output_max)")
+    saturation_level: float = Field(1.0, gt=0, description="|a| at or above this counts as saturated")
+
+
+# ---- the test split as arrays ---------------------------------------------------------------
+class SplitFrames:
+    """The test split's frames, sorted by (episode, frame), as numpy arrays."""
+
+    def __init__(self, release: Any, release_path: Path, observation_keys: list[str]):
+        import pyarrow.parquet as pq
+
+        card = release.task_card
+        files = sorted(Path(release_path).glob("data/**/*.parquet"))
+        if not files:
+            raise DatasetError(f"release {release.release_id}: no parquet files under {release_path}/data")
+        columns = ["episode_index", "frame_index", card.action_key, *observation_keys]
+        has_phase = PHASE_COLUMN in (release.schema_ or {})
+        if has_phase:
+            columns.append(PHASE_COLUMN)
+        table = pq.read_table(files, columns=columns)
+        episode = table.column("episode_index").to_numpy()
+        test = np.isin(episode, np.asarray(release.split_episodes("test"), dtype=episode.dtype))
+        if not test.any():
+            raise DatasetError(f"release {release.release_id}: the test split has no frames")
+        table = table.filter(test)
+        order = np.lexsort((table.column("frame_index").to_numpy(), table.column("episode_index").to_numpy()))
+        self.episode = table.column("episode_index").to_numpy()[order]  # (N,)
+        self.action = _matrix(table.column(card.action_key))[order]  # (N, A)
+        self.obs = {k: _matrix(table.column(k))[order] for k in observation_keys}  # k -> (N, D_k)
+        self.phase = (_matrix(table.column(PHASE_COLUMN))[order, 0].astype(np.int64) if has_phase
+                      else np.zeros(len(order), dtype=np.int64))  # (N,)
+        # Row of each episode's first frame and its length, for histories and padding.
+        starts = np.flatnonzero(np.r_[True, self.episode[1:] != self.episode[:-1]])
+        lengths = np.diff(np.r_[starts, len(self.episode)])
+        self.start = np.repeat(starts, lengths)  # (N,) first row of the row's episode
+        self.end = np.repeat(starts + lengths, lengths)  # (N,) one past its last row
+
+    def __len__(self) -> int:
+        return len(self.episode)
+
+    def history(self, row: int, n_obs_steps: int) -> list[dict[str, np.ndarray]]:
+        lo = max(self.start[row], row - max(n_obs_steps, 1) + 1)
+        return [{k: v[r] for k, v in self.obs.items()} for r in range(lo, row + 1)]
+
+    def target(self, row: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Expert actions (k, A), validity mask (k,) and target phases (k,) from ``row``."""
+        idx = row + np.arange(k)
+        valid = idx < self.end[row]
+        idx = np.minimum(idx, self.end[row] - 1)  # padded steps get a placeholder, masked out
+        return self.action[idx], valid, self.phase[idx]
+
+
+def _matrix(column) -> np.ndarray:
+    """A parquet column of fixed-size lists (or scalars) as a float (N, D) array."""
+    import pyarrow as pa
+
+    col = column.combine_chunks()
+    if pa.types.is_fixed_size_list(col.type):
+        return col.flatten().to_numpy(zero_copy_only=False).reshape(len(col), col.type.list_size)
+    if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+        return np.stack([np.asarray(v, dtype=np.float64) for v in col.to_pylist()])
+    return col.to_numpy(zero_copy_only=False).reshape(len(col), 1)
+
+
+# ---- scoring --------------------------------------------------------------------------------
+def _predict(policy: Any, frames: SplitFrames, rows: np.ndarray) -> np.ndarray:
+    n_obs = int(getattr(policy.manifest, "n_obs_steps", 1) or 1)
+    chunks = []
+    for row in rows:
+        policy.reset()
+        chunks.append(np.asarray(policy.predict_chunk(frames.history(int(row), n_obs)), dtype=np.float64))
+    k = {c.shape for c in chunks}
+    if len(k) != 1 or len(next(iter(k))) != 2:
+        raise DatasetError(f"predict_chunk must return (K, A) arrays of one shape, got {sorted(k)}")
+    return np.stack(chunks)  # (F, K, A)
+
+
+def _safe_ratio(num: float, den: float) -> float | None:
+    return float(num / den) if den > 0 else None
+
+
+def score(policy: Any, frames: SplitFrames, rows: np.ndarray, opts: OfflineOptions,
+          dims: list[str], phases: list[str]) -> tuple[Metrics, dict[str, Any]]:
+    pred = _predict(policy, frames, rows)  # (F, K, A)
+    f, k, a = pred.shape
+    if a != frames.action.shape[1]:
+        raise DatasetError(f"policy predicts {a} action dimensions, the release has {frames.action.shape[1]}")
+    target, valid, phase = (np.stack(x) for x in zip(*(frames.target(int(r), k) for r in rows)))
+    # target (F, K, A), valid (F, K), phase (F, K)
+    err = pred - target  # (F, K, A)
+    m = valid[..., None].astype(np.float64)  # (F, K, 1)
+    n_valid = float(valid.sum())
+    metrics: Metrics = {"frames": f, "chunk_size": k, "valid_steps": int(n_valid),
+                        "masked_steps": int(valid.size - n_valid)}
+    per_dim_l1 = (np.abs(err) * m).sum(axis=(0, 1)) / n_valid  # (A,)
+    per_dim_l2 = np.sqrt((err ** 2 * m).sum(axis=(0, 1)) / n_valid)  # (A,)
+    metrics["action_l1"] = float(per_dim_l1.mean())
+    metrics["action_l2"] = float(np.sqrt((err ** 2 * m).sum() / (n_valid * a)))
+    for i, name in enumerate(dims):
+        metrics[f"action_l1.dim.{name}"] = float(per_dim_l1[i])
+        metrics[f"action_l2.dim.{name}"] = float(per_dim_l2[i])
+    phase_frames = {}
+    for p, name in enumerate(phases):
+        sel = (valid & (phase == p))[..., None]  # (F, K, 1)
+        n = float(sel.sum())
+        phase_frames[name] = int(n)
+        metrics[f"action_l1.phase.{name}"] = _safe_ratio((np.abs(err) * sel).sum(), n * a)
+        metrics[f"action_l2.phase.{name}"] = (None if n == 0 else
+                                             float(np.sqrt((err ** 2 * sel).sum() / (n * a))))
+    metrics["first_step_l1"] = float(np.abs(err[:, 0]).mean())
+    # Endpoint: open-loop position error after the executed prefix (n_action_steps valid steps).
+    h = min(int(getattr(policy.manifest, "n_action_steps", 1) or 1), k)
+    pos = [i for i, n in enumerate(dims) if n in ("dx", "dy", "dz")] or [0, 1, 2]
+    drift = (err[:, :h][..., pos] * m[:, :h]).sum(axis=1) * opts.position_scale_m  # (F, 3)
+    endpoint = np.linalg.norm(drift, axis=1)  # (F,)
+    metrics["endpoint_error_m"] = float(endpoint.mean())
+    metrics["endpoint_error_m.p95"] = float(np.percentile(endpoint, 95))
+    metrics["endpoint_horizon"] = h
+    arm = [i for i, n in enumerate(dims) if "gripper" not in n]
+    arm_mask = np.broadcast_to(m, err.shape)[..., arm]  # (F, K, arm)
+    n_arm = float(arm_mask.sum())
+    metrics["saturation_rate"] = _safe_ratio(((np.abs(pred[..., arm]) >= opts.saturation_level)
+                                              * arm_mask).sum(), n_arm)
+    metrics["expert_saturation_rate"] = _safe_ratio(((np.abs(target[..., arm]) >= opts.saturation_level)
+                                                     * arm_mask).sum(), n_arm)
+    return metrics, {"phase_frames": phase_frames}
+
+
+class OfflineGate(Gate):
+    name = "offline"
+    owner = OWNERS["offline"]
+    Options = OfflineOptions
+    metric_patterns = ("action_l1", "action_l2", "action_l1.dim.*", "action_l2.dim.*",
+                       "action_l1.phase.*", "action_l2.phase.*", "first_step_l1", "endpoint_error_m",
+                       "endpoint_error_m.p95", "saturation_rate", "expert_saturation_rate", "frames",
+                       "valid_steps", "masked_steps", "chunk_size", "endpoint_horizon")
+
+    def run(self, ctx: RunContext) -> GateResult:
+        opts: OfflineOptions = ctx.options  # type: ignore[assignment]
+        card = ctx.release.task_card
+        keys = list(getattr(ctx.processor, "observation_keys", None)
+                    or [k for k in (card.state_key, card.env_state_key) if k])
+        frames = SplitFrames(ctx.release, ctx.release_path, keys)
+        dims = list(card.action_names) or [f"a{i}" for i in range(frames.action.shape[1])]
+        phases = list(card.phases) or ["all"]
+        rng = np.random.default_rng(opts.seed)
+        n = min(opts.frames, len(frames))
+        rows = np.sort(rng.choice(len(frames), size=n, replace=False))  # (F,)
+        arms = [("candidate", ctx.candidate)] + ([("baseline", ctx.baseline)] if ctx.baseline else [])
+        trace_rows = self._trace_rows(frames, opts.trace_frames)
+        scored: dict[str, Metrics] = {}
+        traces: dict[str, list] = {}
+        extra: dict[str, Any] = {}
+        with ctx.progress("offline: scoring test frames", len(arms) * (n + len(trace_rows))) as advance:
+            for arm, policy in arms:
+                scored[arm], extra = score(policy, frames, rows, opts, dims, phases)
+                advance(n)
+                if len(trace_rows):
+                    traces[arm] = _predict(policy, frames, trace_rows)[:, 0].tolist()  # (T, A)
+                    advance(len(trace_rows))
+        test_eps = sorted(set(frames.episode.tolist()))
+        details = {
+            "dims": dims, "phases": phases, "phase_frames": extra["phase_frames"],
+            "sample": {"seed": opts.seed, "frames": n, "available": len(frames), "episodes": len(test_eps)},
+            "trace": ({"episode": int(frames.episode[trace_rows[0]]),
+                       "frame_index": [int(r - frames.start[r]) for r in trace_rows],
+                       "expert": frames.action[trace_rows].tolist(),
+                       "candidate": traces.get("candidate"), "baseline": traces.get("baseline")}
+                      if len(trace_rows) else None),
+        }
+        artifact = ctx.write_artifact("sample", {"rows": rows.tolist(), "episode": frames.episode[rows].tolist(),
+                                                 "frame_index": (rows - frames.start[rows]).tolist()})
+        return self.result(ctx, scored["candidate"], scored.get("baseline"), details=details,
+                           artifacts=[artifact], evidence=self._evidence(ctx, scored))
+
+    @staticmethod
+    def _trace_rows(frames: SplitFrames, limit: int) -> np.ndarray:
+        if limit == 0:
+            return np.zeros(0, dtype=np.int64)
+        first = int(frames.start[0])
+        length = int(frames.end[0] - first)
+        step = max(1, int(np.ceil(length / limit)))
+        return np.arange(first, first + length, step)[:limit]
+
+    @staticmethod
+    def _evidence(ctx: RunContext, scored: dict[str, Metrics]) -> dict[str, str]:
+        proc, rel = ctx.processor, ctx.release
+        m = scored["candidate"]
+        golden = getattr(proc, "golden", None) or getattr(proc, "golden_batch", None)
+        stats_match = getattr(proc, "stats_digest", None) == rel.stats.digest
+        evidence = {"golden_batch": (
+            f"processor {proc.processor_id} {'carries a golden batch' if golden else 'has NO golden batch'}; "
+            f"its train-only stats digest {'matches' if stats_match else 'DIFFERS FROM'} release "
+            f"{rel.release_id}; {m['frames']} test frames scored with {m['masked_steps']} padded chunk "
+            "steps masked out")}
+        stage = ctx.candidate_manifest.stage
+        if stage == "act" and ctx.baseline is not None:
+            b = scored["baseline"]
+            bm = ctx.baseline_manifest
+            evidence["act_gain_separated"] = (
+                f"baseline {bm.checkpoint_id} (stage {bm.stage}, chunk_size {bm.chunk_size}) "
+                f"{'on the same release' if bm.release_id == rel.release_id else 'on ANOTHER release'}; "
+                f"offline action L1 {m['action_l1']:.4g} vs {b['action_l1']:.4g} on the same frames")
+        elif stage == "act":
+            evidence["act_gain_separated"] = "open: no baseline, so the gain is not separated from anything"
+        else:
+            evidence["act_gain_separated"] = f"not applicable: candidate stage {stage}"
+        return evidence

@@ -1,0 +1,197 @@
+"""sequence_replay: are chunks and aggregation continuous on recorded test windows? (004 §5.2)
+
+Each test-split episode is replayed open loop: at every tick the stored (observed) frame is the
+plant's state, the policy predicts a chunk, and the chunk executor serves the ticks under the
+checkpoint's own timing (request every H_e, replace or aggregate). Nothing moves, so what is
+measured is the chunking itself:
+
+- **jerk**: the action derivative's jump |a_t - a_{t-1}| (pose part) across a chunk boundary
+  (the newest contributing chunk changed) against within a chunk, and against the expert's
+  own change on the same ticks. OSC deltas act as velocity commands, so a jump is a step in
+  commanded acceleration.
+- **overlap disagreement**: chunks conditioned one tick apart predict the same future ticks;
+  how far apart are those predictions (pose part, normalised OSC units)?
+- **action age**: tick time - observation time of what ran (p50/p95/max, sim clock).
+- **endpoint error**: over each executed chunk segment, distance (m) between the displacement
+  the executed rows command and the expert's over the same ticks.
+
+A failure returns to the horizon/aggregation config (004 §5.2).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+
+from ilgate.gates.base import OWNERS, Gate, GateResult, RunContext
+from ilgate.gates.deployment import (
+    POSE, TimingOptions, age_metrics, contract, fail_on_violations, histogram, keys, policy_fn,
+)
+from ilgate.runtime import ChunkPipeline, ConstantLatency, FaultProfile, PlantStep
+from ilgate.sim.tasks import PHASE_KEY, POS_SCALE
+
+TRACE_TICKS = 160  # ticks of the first episode kept for the report's trace plot
+
+
+class SequenceReplayOptions(TimingOptions):
+    windows: int | None = Field(4, ge=1, description="test episodes replayed (None = all of them)")
+    max_ticks: int | None = Field(None, ge=2, description="replay at most this many ticks of each episode")
+    latency_steps: int = Field(0, ge=0, description="ticks between a request and its chunk's arrival")
+
+
+def _norm(x: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(x[..., POSE], axis=-1)
+
+
+def _mean(values: list[float]) -> float | None:
+    return float(np.mean(values)) if values else None
+
+
+class SequenceReplayGate(Gate):
+    name = "sequence_replay"
+    owner = OWNERS["sequence_replay"]
+    Options = SequenceReplayOptions
+    metric_patterns = ("jerk.*", "overlap_disagreement*", "action_age_*", "endpoint_error*",
+                       "tracking_l1", "underrun_rate", "stale_rejections", "invariant_violations", "windows")
+
+    def run(self, ctx: RunContext) -> GateResult:
+        from ilgate.train.data import read_frames
+
+        opts: SequenceReplayOptions = ctx.options
+        test = ctx.release.split_episodes("test")
+        if not test:
+            return self.skip(ctx, "the release has no test split to replay")
+        episodes = test if opts.windows is None else test[:opts.windows]
+        state_key, env_key, action_key = keys(ctx)
+        has_phase = PHASE_KEY in ctx.release.schema_
+        columns = [state_key, *([env_key] if env_key else []), action_key, *([PHASE_KEY] if has_phase else [])]
+        data = read_frames(ctx.release_path, columns, episodes)
+        c = contract(ctx, opts)
+        phases = list(ctx.release.task_card.phases) or ["task"]
+
+        acc: dict[str, list[float]] = {k: [] for k in (
+            "boundary", "within", "expert_boundary", "expert_all", "overlap", "age", "endpoint", "tracking")}
+        per_episode, trace = [], None
+        underrun = autonomous = stale = violations = 0
+        rejections: dict[str, int] = {}
+        with ctx.progress("sequence replay", len(data.episode_index)) as advance:
+            for e, (start, length) in enumerate(zip(data.starts, data.lengths)):
+                n = int(length) if opts.max_ticks is None else min(int(length), opts.max_ticks)
+                rows = slice(int(start), int(start) + n)
+                frames = [{k: data.columns[k][i] for k in columns if k not in (action_key, PHASE_KEY)}
+                          for i in range(rows.start, rows.stop)]
+                expert = data.columns[action_key][rows].astype(np.float64)  # (T, A)
+                phase_of = ([phases[min(int(p), len(phases) - 1)] for p in data.columns[PHASE_KEY][rows, 0]]
+                            if has_phase else [phases[0]] * n)
+                ep = self._replay(ctx, c, frames, expert, phase_of, state_key)
+                for k in acc:
+                    acc[k].extend(ep.pop(k))
+                m = ep["metrics"]
+                underrun += m.underrun_ticks
+                autonomous += m.autonomous_ticks
+                stale += m.stale_rejections
+                for src in (m.rejected, m.dropped):
+                    for reason, count in src.items():
+                        rejections[reason] = rejections.get(reason, 0) + count
+                violations += len(ep["violations"])
+                per_episode.append({"episode_index": int(data.episode_index[e]), "ticks": n,
+                                    "chunks": m.accepted, "underrun_ticks": m.underrun_ticks,
+                                    "boundaries": ep["boundaries"], "violations": ep["violations"][:5]})
+                if trace is None:
+                    trace = ep["trace"] | {"episode": int(data.episode_index[e])}
+                advance(1)
+
+        jerk_b, jerk_w = _mean(acc["boundary"]), _mean(acc["within"])
+        expert_b = _mean(acc["expert_boundary"])
+        metrics: dict[str, Any] = {
+            "windows": len(per_episode),
+            "jerk.boundary": jerk_b, "jerk.within": jerk_w,
+            "jerk.ratio": jerk_b / jerk_w if jerk_b is not None and jerk_w else None,
+            "jerk.expert": _mean(acc["expert_all"]),
+            "jerk.boundary_vs_expert": jerk_b / expert_b if jerk_b is not None and expert_b else None,
+            "overlap_disagreement": _mean(acc["overlap"]),
+            "overlap_disagreement_p95": float(np.percentile(acc["overlap"], 95)) if acc["overlap"] else None,
+            **age_metrics(acc["age"]),
+            "endpoint_error_m": _mean(acc["endpoint"]),
+            "endpoint_error_p95_m": float(np.percentile(acc["endpoint"], 95)) if acc["endpoint"] else None,
+            "tracking_l1": _mean(acc["tracking"]),
+            "underrun_rate": underrun / autonomous if autonomous else None,
+            "stale_rejections": stale,
+            "invariant_violations": violations,
+        }
+        jump_edges = np.linspace(0.0, max([0.5, *acc["boundary"], *acc["within"]]) + 1e-9, 21)
+        age_edges = (np.arange(c.max_age_steps + 2) - 0.5) * c.period
+        details = {
+            "contract": c.record(), "episodes": per_episode, "rejections": dict(sorted(rejections.items())),
+            "overlap_stride_steps": 1,
+            "jump_histogram": {"boundary": histogram(acc["boundary"], jump_edges),
+                               "within": histogram(acc["within"], jump_edges)},
+            "age_histogram": histogram(acc["age"], age_edges), "trace": trace,
+        }
+        artifact = ctx.write_artifact("replay", {"contract": c.record(), "episodes": per_episode})
+        return fail_on_violations(self.result(ctx, metrics, details=details, artifacts=[artifact]), violations)
+
+    def _replay(self, ctx: RunContext, c, frames: list[dict], expert: np.ndarray, phases: list[str],
+                state_key: str) -> dict[str, Any]:
+        n, k = len(frames), c.chunk_size
+        ctx.candidate.reset()
+        predict = policy_fn(ctx.candidate)
+        # Every tick's chunk: the executor takes those of request ticks; the overlap metric all of them.
+        chunks = [predict(frames[:t + 1]) for t in range(n)] if k > 1 else None  # n x (K, A)
+        profile = FaultProfile(control_hz=c.control_hz, request_every=c.request_every,
+                               latency=ConstantLatency(seconds=ctx.options.latency_steps * c.period))
+
+        def served(history):
+            return chunks[len(history) - 1] if chunks is not None else predict(history)
+
+        pipe = ChunkPipeline(served, profile, c.executor, c.stamp, seed=0)
+        executed = []
+        for t in range(n):
+            state = np.asarray(frames[t][state_key], dtype=np.float64)
+            executed.append(pipe.step(PlantStep(obs=frames[t], state=state, phase=phases[t])))
+        res = pipe.result()
+        out: dict[str, list[float]] = {key: [] for key in (
+            "boundary", "within", "expert_boundary", "expert_all", "overlap", "age", "endpoint", "tracking")}
+        acts = np.stack([x.action for x in executed])  # (T, A)
+        newest = [x.chunk_ids[-1] if x.chunk_ids else None for x in executed]
+        expert_jump = _norm(np.diff(expert, axis=0))  # (T-1,)
+        out["expert_all"] = expert_jump.tolist()
+        jump = _norm(np.diff(acts, axis=0))  # (T-1,)
+        for t in range(1, n):
+            if newest[t] is None or newest[t - 1] is None:
+                continue  # a fallback tick is neither: underruns are counted on their own
+            if newest[t] != newest[t - 1]:
+                out["boundary"].append(float(jump[t - 1]))
+                out["expert_boundary"].append(float(expert_jump[t - 1]))
+            else:
+                out["within"].append(float(jump[t - 1]))
+        if chunks is not None:
+            for t in range(n - 1):
+                a, b = chunks[t][1:], chunks[t + 1][:-1]  # both predict ticks t+1 .. t+K-1
+                m = min(len(a), len(b), n - 1 - t)
+                if m > 0:
+                    out["overlap"].append(float(_norm(a[:m] - b[:m]).mean()))
+        out["age"] = [x.age for x in executed if x.age is not None]
+        ran = np.array([cid is not None for cid in newest])
+        out["tracking"] = np.abs(acts[ran] - expert[ran]).mean(axis=1).tolist() if ran.any() else []
+        # Executed chunk segments: runs of ticks with the same newest chunk.
+        boundaries, t = 0, 0
+        while t < n:
+            if newest[t] is None:
+                t += 1
+                continue
+            end = t
+            while end + 1 < n and newest[end + 1] == newest[t]:
+                end += 1
+            disp = POS_SCALE * (acts[t:end + 1, :3].sum(0) - expert[t:end + 1, :3].sum(0))  # (3,) m
+            out["endpoint"].append(float(np.linalg.norm(disp)))
+            boundaries += 1
+            t = end + 1
+        trace_n = min(n, TRACE_TICKS)
+        trace = {"tick": list(range(trace_n)), "executed": acts[:trace_n].tolist(),
+                 "expert": expert[:trace_n].tolist(), "chunk": [x.sequences[-1] if x.sequences else None
+                                                               for x in executed[:trace_n]]}
+        return {**out, "metrics": res.metrics, "violations": res.violations, "boundaries": boundaries,
+                "trace": trace}

@@ -1,0 +1,228 @@
+"""Gate ``simulation``: does the policy recover from deviations? (seed 004 §5.2)
+
+Closed-loop robosuite rollouts of the release's task, through the same ``SimEnv`` (safety
+projection, features, success rule) the data was collected with. Evaluation seeds start at
+``seed`` and skip every seed that produced the release, so each rollout's placement is
+new; each rollout is classified into its initial-state bin. The observations the policy
+sees carry the held-out (test split) calibration epoch's bias, as at collection. Candidate
+and baseline run on the same seeds and epochs (a matched arm), so their difference is paired.
+
+Metrics per arm: success rate overall and per bin with 95 % Wilson intervals, episode length,
+safety events (control steps whose max contact force exceeded the task card's
+``contact_force_limit``; steps where the safety projection changed the proposal).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+
+from ilgate.errors import ConfigError
+from ilgate.gates.base import OWNERS, Gate, GateOptions, GateResult, Metrics, RunContext
+
+Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+
+
+class SimulationOptions(GateOptions):
+    seed: int = Field(1_000_000, ge=0, description="first evaluation seed (release seeds are skipped)")
+    episodes: int = Field(20, ge=1, description="rollouts per arm")
+    scene: str = Field("default", description="simulator scene variant")
+    horizon: int | None = Field(None, ge=1, description="max control steps (None: the task card's)")
+    epochs: list[str] | None = Field(
+        None, description="calibration epochs to bias observations with, cycled over episodes "
+                          "(None: the release's held-out test epochs)")
+
+
+def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion (sound at 0 and n, unlike Wald)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    # At k = 0 and k = n the bound is exactly 0 / 1; rounding must not make it 1e-17 / 0.999….
+    return (0.0 if successes == 0 else max(0.0, centre - half),
+            1.0 if successes == n else min(1.0, centre + half))
+
+
+def held_out_epochs(release: Any) -> list[str]:
+    """The calibration epochs held out for the test split (else those its episodes carry)."""
+    held = release.splits.held_out.get("test", {}).get("calibration_epoch")
+    if held:
+        return sorted(held)
+    test = set(release.split_episodes("test"))
+    return sorted({ep.groups["calibration_epoch"] for ep in release.episodes
+                   if ep.episode_index in test and "calibration_epoch" in ep.groups})
+
+
+def rollout(env: Any, policy: Any, seed: int, card: Any, epoch: str | None, limit: float,
+            apply_bias: Any) -> dict[str, Any]:
+    """One closed-loop episode. The loop does nothing per step beyond what must be counted."""
+    obs = env.reset(seed=seed)
+    policy.reset()
+    contact = projected = steps = 0
+    max_force = 0.0
+    success = False
+    while True:
+        observed = apply_bias(obs, card, epoch) if epoch else obs
+        step = env.step(policy.select_action(observed))
+        steps += 1
+        force = step.contact_force
+        if force > limit:
+            contact += 1
+        if force > max_force:
+            max_force = force
+        projected += step.projection_active
+        obs = step.obs
+        if step.done:
+            success = bool(step.success)
+            break
+    return {"seed": seed, "init_bin": env.init_bin, "epoch": epoch, "success": success,
+            "length": steps, "contact_events": contact, "projection_steps": int(projected),
+            "max_contact_force": max_force}
+
+
+def summarise(rows: list[dict[str, Any]], bins: list[str]) -> tuple[Metrics, dict[str, Any]]:
+    n = len(rows)
+    k = sum(r["success"] for r in rows)
+    lo, hi = wilson(k, n)
+    steps = sum(r["length"] for r in rows)
+    lengths_ok = [r["length"] for r in rows if r["success"]]
+    m: Metrics = {
+        "episodes": n, "successes": k, "success_rate": k / n if n else None,
+        "success_rate.ci_low": lo, "success_rate.ci_high": hi,
+        "episode_length_mean": steps / n if n else None,
+        "episode_length_success_mean": float(np.mean(lengths_ok)) if lengths_ok else None,
+        "steps": steps,
+        "contact_force_events": sum(r["contact_events"] for r in rows),
+        "contact_force_episodes": sum(r["contact_events"] > 0 for r in rows),
+        "max_contact_force": max((r["max_contact_force"] for r in rows), default=0.0),
+        "projection_activations": sum(r["projection_steps"] for r in rows),
+        "projection_rate": sum(r["projection_steps"] for r in rows) / steps if steps else None,
+    }
+    per_bin: dict[str, Any] = {}
+    for b in sorted(set(bins) | {r["init_bin"] for r in rows}):
+        sel = [r for r in rows if r["init_bin"] == b]
+        kb, nb = sum(r["success"] for r in sel), len(sel)
+        blo, bhi = wilson(kb, nb)
+        m[f"episodes.bin.{b}"] = nb
+        m[f"success_rate.bin.{b}"] = kb / nb if nb else None
+        m[f"success_rate.bin.{b}.ci_low"] = blo
+        m[f"success_rate.bin.{b}.ci_high"] = bhi
+        per_bin[b] = {"n": nb, "successes": kb, "rate": kb / nb if nb else None, "ci": [blo, bhi]}
+    return m, {"bins": per_bin, "overall": {"n": n, "successes": k, "rate": m["success_rate"], "ci": [lo, hi]}}
+
+
+def safety_classes(m: Metrics) -> set[str]:
+    return ({"contact_force"} if m["contact_force_events"] else set()) | (
+        {"projection"} if m["projection_activations"] else set())
+
+
+class SimulationGate(Gate):
+    name = "simulation"
+    owner = OWNERS["simulation"]
+    Options = SimulationOptions
+    metric_patterns = ("episodes", "successes", "success_rate", "success_rate.ci_low", "success_rate.ci_high",
+                       "episode_length_mean", "episode_length_success_mean", "steps",
+                       "contact_force_events", "contact_force_episodes", "max_contact_force",
+                       "projection_activations", "projection_rate", "episodes.bin.*", "success_rate.bin.*",
+                       "paired.*")
+
+    def run(self, ctx: RunContext) -> GateResult:
+        from ilgate.sim import tasks
+        from ilgate.sim.envs import apply_bias, make_env
+
+        opts: SimulationOptions = ctx.options  # type: ignore[assignment]
+        card = ctx.release.task_card
+        if not card.env_name or card.task not in tasks.TASKS:
+            return self.skip(ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})")
+        if card.safety is None:
+            return self.skip(ctx, f"task card of {ctx.release.release_id} has no safety limits to count events against")
+        epochs = list(opts.epochs) if opts.epochs is not None else held_out_epochs(ctx.release)
+        unknown = [e for e in epochs if e not in card.calibration_bias]
+        if unknown:
+            raise ConfigError(f"gate simulation: calibration epoch(s) {', '.join(unknown)} are not in the "
+                              f"task card (has {', '.join(sorted(card.calibration_bias)) or 'none'})")
+        env = make_env(card.task, ctx.seeds[0], scene=opts.scene, horizon=opts.horizon or card.horizon)
+        try:
+            sim_card = env.task_card
+            for field in ("env_name", "controller", "action_key", "state_key", "env_state_key"):
+                if getattr(sim_card, field) != getattr(card, field):
+                    raise ConfigError(f"gate simulation: the simulator's {field} is {getattr(sim_card, field)!r}, "
+                                      f"the release's task card says {getattr(card, field)!r}")
+            limit = float(card.safety.contact_force_limit)
+            arms = [("candidate", ctx.candidate)] + ([("baseline", ctx.baseline)] if ctx.baseline else [])
+            rows: dict[str, list[dict[str, Any]]] = {}
+            with ctx.progress("simulation: rollouts", len(arms) * len(ctx.seeds)) as advance:
+                for arm, policy in arms:
+                    rows[arm] = []
+                    for i, seed in enumerate(ctx.seeds):
+                        epoch = epochs[i % len(epochs)] if epochs else None
+                        rows[arm].append(rollout(env, policy, seed, card, epoch, limit, apply_bias))
+                        advance(1)
+        finally:
+            env.close()
+        bins = sorted(card.init_bins)
+        metrics, details = summarise(rows["candidate"], bins)
+        base_metrics = base_details = None
+        if "baseline" in rows:
+            base_metrics, base_details = summarise(rows["baseline"], bins)
+            pairs = list(zip(rows["candidate"], rows["baseline"]))
+            paired = {"candidate_only": sum(c["success"] and not b["success"] for c, b in pairs),
+                      "baseline_only": sum(b["success"] and not c["success"] for c, b in pairs),
+                      "both": sum(c["success"] and b["success"] for c, b in pairs),
+                      "neither": sum(not c["success"] and not b["success"] for c, b in pairs)}
+            metrics.update({f"paired.{k}": v for k, v in paired.items()})
+            base_metrics.update({f"paired.{k}": v for k, v in paired.items()})
+        merged = {"seeds": list(ctx.seeds), "epochs": epochs, "scene": opts.scene,
+                  "contact_force_limit": limit,
+                  "bins": {b: {"candidate": details["bins"][b],
+                               "baseline": base_details["bins"].get(b) if base_details else None}
+                           for b in details["bins"]},
+                  "overall": {"candidate": details["overall"],
+                              "baseline": base_details["overall"] if base_details else None}}
+        artifact = ctx.write_artifact("episodes", rows)
+        return self.result(ctx, metrics, base_metrics, details=merged, artifacts=[artifact],
+                           evidence=self._evidence(ctx, metrics, base_metrics, rows))
+
+    @staticmethod
+    def _evidence(ctx: RunContext, m: Metrics, b: Metrics | None,
+                  rows: dict[str, list[dict[str, Any]]]) -> dict[str, str]:
+        stage = ctx.candidate_manifest.stage
+        out = {}
+        if stage == "bc":
+            failed = [r for r in rows["candidate"] if not r["success"]]
+            by_bin: dict[str, int] = {}
+            for r in failed:
+                by_bin[r["init_bin"]] = by_bin.get(r["init_bin"], 0) + 1
+            out["bc_failure"] = (f"{len(failed)}/{m['episodes']} held-out rollouts failed"
+                                 + (f" (by bin: {', '.join(f'{k} {v}' for k, v in sorted(by_bin.items()))})"
+                                    if by_bin else "")
+                                 + "; naming the failure chunking should fix is a reviewer's call")
+        else:
+            out["bc_failure"] = f"not applicable: candidate stage {stage}"
+        if stage == "act" and b is not None:
+            out["act_gain_separated"] = (f"paired on {m['episodes']} seeds: candidate-only successes "
+                                         f"{m['paired.candidate_only']}, baseline-only {m['paired.baseline_only']}")
+        elif stage == "act":
+            out["act_gain_separated"] = "open: no baseline arm"
+        else:
+            out["act_gain_separated"] = f"not applicable: candidate stage {stage}"
+        cand = safety_classes(m)
+        if b is None:
+            out["no_new_safety_classes"] = (f"open: no baseline to compare; classes seen: "
+                                            f"{', '.join(sorted(cand)) or 'none'}")
+        else:
+            new = cand - safety_classes(b)
+            out["no_new_safety_classes"] = (f"new safety-event classes vs baseline: {', '.join(sorted(new))}"
+                                            if new else f"no new safety-event classes vs baseline "
+                                                        f"(candidate: {', '.join(sorted(cand)) or 'none'})")
+        out["reported_together"] = (
+            f"unassisted success {m['successes']}/{m['episodes']} (no interventions in simulation), "
+            f"projection rate {m['projection_rate']:.3g}, contact-force events {m['contact_force_events']}; "
+            "deadline misses come from delay_drop")
+        return out

@@ -1,0 +1,276 @@
+"""The first three rungs — plain BC, chunked BC, ACT — as one network: lerobot's ACT.
+
+    bc       ACT with chunk_size=1, n_action_steps=1, use_vae=False
+    chunked  ACT with chunk_size=K, n_action_steps=H_e, use_vae=False
+    act      ACT with chunk_size=K, n_action_steps=H_e, use_vae=True (+ optional temporal ensembling)
+
+Everything else (encoder width and depth, dropout, inputs, normalisation, budget) is shared, so the
+rungs are matched by construction and a gain can be attributed to chunking or to the latent.
+ilgate never re-implements ACT: it builds `lerobot.policies.act.ACTPolicy` and lerobot's own
+pre/post processors, handing them the frozen processor's train-only statistics.
+
+The normalisation rule per input comes from the processor manifest, mapped onto lerobot's
+per-type table (STATE, ENV, ACTION). lerobot's ACT default has no ENV entry, so left alone it
+would feed `observation.environment_state` unnormalised; ilgate fills it in.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from ilgate.errors import ConfigError
+from ilgate.policies.base import (
+    ACTION,
+    ACTION_IS_PAD,
+    OBS_ENV_STATE,
+    OBS_STATE,
+    EpisodeArrays,
+    FeatureLayout,
+    InferencePolicy,
+    Stage,
+    Stats,
+    Timing,
+    TrainablePolicy,
+    as_numpy,
+    require_fields,
+)
+
+_NORM_MODES = {"mean_std": "MEAN_STD", "min_max": "MIN_MAX", "identity": "IDENTITY"}
+
+
+class ActPolicyConfig(BaseModel):
+    """The ACT fields ilgate sets; every other ACTConfig field keeps lerobot's default."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    chunk_size: int = Field(10, ge=1, description="K: future actions predicted per observation (0.5 s at 20 Hz)")
+    n_action_steps: int = Field(5, ge=1, description="H_e: actions executed before a new chunk is requested")
+    use_vae: bool = Field(False, description="the conditional-VAE objective; what makes ACT more than chunked BC")
+    latent_dim: int = Field(32, ge=1, description="VAE latent width (lerobot's default)")
+    kl_weight: float = Field(10.0, ge=0.0, description="β on the KL term (lerobot's and the ACT paper's default)")
+    temporal_ensemble_coeff: float | None = Field(
+        None, description="λ of the aggregation weights exp(-λΔ); None = no aggregation (needs n_action_steps=1)")
+    dim_model: int = Field(128, ge=8, description="transformer width; 128 trains in minutes on 2 CPU cores")
+    n_heads: int = Field(4, ge=1, description="attention heads; must divide dim_model")
+    dim_feedforward: int = Field(512, ge=8, description="feed-forward width (4 x dim_model)")
+    n_encoder_layers: int = Field(2, ge=1, description="observation encoder depth")
+    n_decoder_layers: int = Field(1, ge=1, description="action decoder depth (lerobot's default, see its note)")
+    n_vae_encoder_layers: int = Field(2, ge=1, description="VAE posterior encoder depth (act only)")
+    dropout: float = Field(0.1, ge=0.0, lt=1.0, description="in every transformer layer (lerobot's default)")
+    pre_norm: bool = Field(False, description="pre-LayerNorm blocks (lerobot's default: post-norm)")
+    feedforward_activation: str = Field("relu", description="lerobot's default")
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if self.n_action_steps > self.chunk_size:
+            raise ValueError(f"n_action_steps must be <= chunk_size, got {self.n_action_steps} and {self.chunk_size}")
+        if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
+            raise ValueError("temporal_ensemble_coeff requires n_action_steps=1 (lerobot queries every step), "
+                             f"got n_action_steps={self.n_action_steps}")
+        if self.dim_model % self.n_heads:
+            raise ValueError(f"n_heads must divide dim_model, got dim_model={self.dim_model} and n_heads={self.n_heads}")
+        return self
+
+
+def _lerobot_config(cfg: ActPolicyConfig, layout: FeatureLayout, device: str):
+    from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature
+    from lerobot.policies.act.configuration_act import ACTConfig
+
+    if layout.env_state_key is None:
+        raise ConfigError("lerobot's ACT needs observation.environment_state or an image besides the state; "
+                          "the processor names no env_state_key")
+    extra = sorted(set(layout.observation_keys) - {layout.state_key, layout.env_state_key})
+    if extra:
+        raise ConfigError(f"lerobot's ACT takes one state and one environment-state vector; "
+                          f"the processor also lists {extra}")
+
+    def mode(key: str) -> NormalizationMode:
+        rule = layout.normalization.get(key, "mean_std")
+        if rule not in _NORM_MODES:
+            raise ConfigError(f"normalization of {key!r} must be one of {sorted(_NORM_MODES)}, got {rule!r}")
+        return NormalizationMode(_NORM_MODES[rule])
+
+    return ACTConfig(
+        input_features={
+            OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(layout.dims[layout.state_key],)),
+            OBS_ENV_STATE: PolicyFeature(type=FeatureType.ENV, shape=(layout.dims[layout.env_state_key],)),
+        },
+        output_features={ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(layout.action_dim,))},
+        normalization_mapping={"STATE": mode(layout.state_key), "ENV": mode(layout.env_state_key),
+                               "ACTION": mode(layout.action_key)},
+        device=device,
+        push_to_hub=False,
+        pretrained_backbone_weights=None,  # no images; never reach for the network
+        **cfg.model_dump(),
+    )
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """lerobot prints "Loading weights from local directory" on stdout; keep stdout for --json."""
+    with contextlib.redirect_stdout(sys.stderr):
+        yield
+
+
+class ChunkSource:
+    """Normalised frames of one split and their lerobot-style action chunks."""
+
+    def __init__(self, state: torch.Tensor, env_state: torch.Tensor, actions: torch.Tensor,
+                 chunk_index: torch.Tensor, chunk_is_pad: torch.Tensor):
+        self.state, self.env_state, self.actions = state, env_state, actions  # (N, Ds), (N, De), (N, A)
+        self.chunk_index, self.chunk_is_pad = chunk_index, chunk_is_pad  # (N, K), (N, K)
+
+    def __len__(self) -> int:
+        return len(self.state)
+
+    def batch(self, idx: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {
+            OBS_STATE: self.state[idx],  # (B, Ds)
+            OBS_ENV_STATE: self.env_state[idx],  # (B, De)
+            ACTION: self.actions[self.chunk_index[idx]],  # (B, K, A)
+            ACTION_IS_PAD: self.chunk_is_pad[idx],  # (B, K)
+        }
+
+
+def _to_lerobot(obs: dict[str, Any], layout: FeatureLayout) -> dict[str, torch.Tensor]:
+    keys = [layout.state_key, layout.env_state_key]
+    return {layout.lerobot_name(k): torch.from_numpy(as_numpy(obs, k, layout.dims[k])) for k in keys}
+
+
+class ActTrainable(TrainablePolicy):
+    def __init__(self, cfg: ActPolicyConfig, layout: FeatureLayout, stats: Stats, device: str):
+        from lerobot.policies.act.modeling_act import ACTPolicy
+        from lerobot.policies.factory import make_pre_post_processors
+
+        self.layout = layout
+        self.lerobot_cfg = _lerobot_config(cfg, layout, device)
+        self.module = self.policy = ACTPolicy(self.lerobot_cfg)
+        self.pre, self.post = make_pre_post_processors(self.lerobot_cfg, dataset_stats=stats)
+
+    def batches(self, data: EpisodeArrays) -> ChunkSource:
+        from ilgate.train.data import chunk_indices
+
+        lay = self.layout
+        raw = {lay.lerobot_name(k): torch.from_numpy(data.columns[k])
+               for k in (lay.state_key, lay.env_state_key, lay.action_key)}
+        # The processor normalises element-wise, so normalising every frame once equals
+        # normalising each gathered batch (bit for bit) and saves the per-step pipeline cost.
+        with torch.no_grad():
+            norm = self.pre(raw)
+        index, is_pad = chunk_indices(data.starts, data.lengths, self.lerobot_cfg.chunk_size)
+        device = self.lerobot_cfg.device
+        return ChunkSource(norm[OBS_STATE].contiguous(), norm[OBS_ENV_STATE].contiguous(),
+                           norm[ACTION].contiguous(), torch.from_numpy(index).to(device),
+                           torch.from_numpy(is_pad).to(device))
+
+    def loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        loss, parts = self.policy.forward(batch)  # parts: l1_loss (+ kld_loss with the VAE)
+        return loss, {"loss": float(loss.detach()), **{k: float(v) for k, v in parts.items()}}
+
+    def inference(self) -> ActInference:
+        return ActInference(self.policy, self.pre, self.post, self.layout)
+
+    def save(self, folder: Path) -> None:
+        self.policy.save_pretrained(folder)
+        self.pre.save_pretrained(folder)
+        self.post.save_pretrained(folder)
+
+
+class ActInference(InferencePolicy):
+    """lerobot's ACTPolicy between lerobot's pre- and post-processor."""
+
+    def __init__(self, policy, pre, post, layout: FeatureLayout):
+        self.policy, self.pre, self.post, self.layout = policy, pre, post, layout
+        self.policy.eval()
+        self.reset()
+
+    @classmethod
+    def from_folder(cls, folder: Path, layout: FeatureLayout, device: str = "cpu") -> ActInference:
+        from lerobot.configs import PreTrainedConfig
+        from lerobot.policies.act.modeling_act import ACTPolicy
+        from lerobot.policies.factory import make_pre_post_processors
+
+        with _quiet_stdout():
+            cfg = PreTrainedConfig.from_pretrained(folder, local_files_only=True)
+            cfg.device = device
+            policy = ACTPolicy.from_pretrained(folder, config=cfg, strict=True, local_files_only=True)
+            pre, post = make_pre_post_processors(
+                cfg, pretrained_path=str(folder),
+                preprocessor_overrides={"device_processor": {"device": device}})
+        return cls(policy, pre, post, layout)
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def _batch(self, obs: dict[str, Any]) -> dict[str, torch.Tensor]:
+        return self.pre(_to_lerobot(obs, self.layout))  # (1, D) each, normalised
+
+    @torch.no_grad()
+    def predict_chunk(self, history: list[dict[str, np.ndarray]]) -> np.ndarray:
+        if not history:
+            raise ConfigError("predict_chunk needs at least one observation in history")
+        chunk = self.policy.predict_action_chunk(self._batch(history[-1]))  # (1, K, A) normalised
+        return self.post(chunk)[0].numpy()  # (K, A) raw units
+
+    @torch.no_grad()
+    def predict_chunk_with_latent(self, history: list[dict[str, np.ndarray]], z: np.ndarray) -> np.ndarray:
+        """The chunk with the VAE latent set to ``z`` (latent_dim,) instead of lerobot's z = 0.
+
+        For the latent-sensitivity report: how far actions move when z is sampled from the prior.
+        The hook swaps the input of the latent's projection, so lerobot's forward is untouched.
+        """
+        proj = self.policy.model.encoder_latent_input_proj
+        latent = torch.as_tensor(np.asarray(z, dtype=np.float32)).reshape(1, -1)  # (1, Z)
+        handle = proj.register_forward_pre_hook(lambda _m, args: (latent.expand_as(args[0]),))
+        try:
+            return self.predict_chunk(history)
+        finally:
+            handle.remove()
+
+    @torch.no_grad()
+    def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        action = self.policy.select_action(self._batch(obs))  # (1, A) normalised, from queue / ensemble
+        return self.post(action)[0].numpy()  # (A,)
+
+
+class ActStage(Stage):
+    """An ACT rung: lerobot's ACT with some fields fixed by the rung's definition."""
+
+    family = "lerobot.act"
+
+    def __init__(self, name: str, fixed: dict[str, Any]):
+        self.name, self.fixed = name, fixed
+
+    def config(self, overrides: dict[str, Any], layout: FeatureLayout) -> ActPolicyConfig:
+        require_fields(ActPolicyConfig, overrides, self.name)
+        for key, value in self.fixed.items():
+            if key in overrides and overrides[key] != value:
+                raise ConfigError(f"stage {self.name!r} fixes {key}={value!r}, got {overrides[key]!r}")
+        try:
+            return ActPolicyConfig(**{**overrides, **self.fixed})
+        except ValueError as exc:
+            raise ConfigError(f"stage {self.name!r}: {exc}") from exc
+
+    def timing(self, cfg: ActPolicyConfig) -> Timing:
+        ensemble = cfg.temporal_ensemble_coeff is not None
+        return Timing(n_obs_steps=1, chunk_size=cfg.chunk_size, n_action_steps=cfg.n_action_steps,
+                      aggregation="temporal_ensemble" if ensemble else "none",
+                      aggregation_weight=cfg.temporal_ensemble_coeff)
+
+    def build(self, cfg: ActPolicyConfig, layout: FeatureLayout, stats: Stats, device: str) -> ActTrainable:
+        return ActTrainable(cfg, layout, stats, device)
+
+    def load(self, folder: Path, layout: FeatureLayout) -> ActInference:
+        return ActInference.from_folder(folder, layout)
+
+
+BC = ActStage("bc", {"chunk_size": 1, "n_action_steps": 1, "use_vae": False, "temporal_ensemble_coeff": None})
+CHUNKED = ActStage("chunked", {"use_vae": False})
+ACT = ActStage("act", {"use_vae": True})

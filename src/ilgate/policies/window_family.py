@@ -1,0 +1,214 @@
+"""The window rungs — `window_bc` and `latent_forecast` — behind the same policy interface as ACT.
+
+The networks (`window_bc.py`, `latent_forecast.py`) are pure torch on normalised tensors. This
+module gives them what the ACT rungs get from lerobot: the same processor normalisation (lerobot's
+Normalizer/Unnormalizer steps fed the processor's train-only statistics, saved beside the
+weights as JSON + safetensors), the loop's batches, and raw-unit `predict_chunk` /
+`select_action`. The observation vector is the processor's `observation_keys` concatenated in
+order, each normalised by its own rule. They predict one action per step: K = H_e = 1.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from pydantic import BaseModel
+from safetensors.torch import load_model, save_model
+
+from ilgate.errors import ConfigError, IntegrityError
+from ilgate.fsio import atomic_write_json
+from ilgate.policies.base import (
+    ACTION,
+    OBS_ENV_STATE,
+    OBS_STATE,
+    EpisodeArrays,
+    FeatureLayout,
+    InferencePolicy,
+    Stage,
+    Stats,
+    Timing,
+    TrainablePolicy,
+    as_numpy,
+    require_fields,
+)
+from ilgate.policies.window_data import WindowDataset, window_from_history
+
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "model.safetensors"
+# Fixed by the data, never by a config file.
+_DERIVED = ("obs_dim", "action_dim")
+_NORM_MODES = {"mean_std": "MEAN_STD", "min_max": "MIN_MAX", "identity": "IDENTITY"}
+
+
+def _features(layout: FeatureLayout):
+    from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature
+
+    types = {OBS_STATE: FeatureType.STATE, OBS_ENV_STATE: FeatureType.ENV, ACTION: FeatureType.ACTION}
+    features, norm_map = {}, {}
+    for key in [*layout.observation_keys, layout.action_key]:
+        name = layout.lerobot_name(key)
+        features[name] = PolicyFeature(type=types[name], shape=(layout.dims[key],))
+        rule = layout.normalization.get(key, "mean_std")
+        if rule not in _NORM_MODES:
+            raise ConfigError(f"normalization of {key!r} must be one of {sorted(_NORM_MODES)}, got {rule!r}")
+        norm_map[types[name]] = NormalizationMode(_NORM_MODES[rule])
+    return features, norm_map
+
+
+def _make_processors(layout: FeatureLayout, stats: Stats):
+    from lerobot.configs import FeatureType
+    from lerobot.processor import (
+        AddBatchDimensionProcessorStep,
+        NormalizerProcessorStep,
+        UnnormalizerProcessorStep,
+        make_policy_processor_pipelines,
+    )
+
+    features, norm_map = _features(layout)
+    action = {k: v for k, v in features.items() if v.type is FeatureType.ACTION}
+    return make_policy_processor_pipelines(
+        input_steps=[AddBatchDimensionProcessorStep(),
+                     NormalizerProcessorStep(features=features, norm_map=norm_map, stats=stats)],
+        output_steps=[UnnormalizerProcessorStep(features=action, norm_map=norm_map, stats=stats)],
+    )
+
+
+def _load_processors(folder: Path):
+    from lerobot.processor import (
+        PolicyProcessorPipeline,
+        batch_to_transition,
+        policy_action_to_transition,
+        transition_to_batch,
+        transition_to_policy_action,
+    )
+
+    pre = PolicyProcessorPipeline.from_pretrained(
+        folder, config_filename="policy_preprocessor.json", local_files_only=True,
+        to_transition=batch_to_transition, to_output=transition_to_batch)
+    post = PolicyProcessorPipeline.from_pretrained(
+        folder, config_filename="policy_postprocessor.json", local_files_only=True,
+        to_transition=policy_action_to_transition, to_output=transition_to_policy_action)
+    return pre, post
+
+
+def _normalised_obs(pre, columns: dict[str, torch.Tensor], layout: FeatureLayout) -> torch.Tensor:
+    """(N, D) the observation keys normalised and concatenated in the processor's order."""
+    norm = pre({layout.lerobot_name(k): v for k, v in columns.items()})
+    return torch.cat([norm[layout.lerobot_name(k)] for k in layout.observation_keys], dim=-1)
+
+
+class WindowTrainable(TrainablePolicy):
+    def __init__(self, stage: WindowStage, cfg: BaseModel, layout: FeatureLayout, stats: Stats, device: str):
+        self.stage, self.cfg, self.layout, self.device = stage, cfg, layout, device
+        self.module = stage.model_cls(cfg).to(device)
+        self.pre, self.post = _make_processors(layout, stats)
+
+    def batches(self, data: EpisodeArrays) -> WindowDataset:
+        lay = self.layout
+        cols = {k: torch.from_numpy(data.columns[k]) for k in [*lay.observation_keys, lay.action_key]}
+        with torch.no_grad():
+            obs = _normalised_obs(self.pre, {k: cols[k] for k in lay.observation_keys}, lay).numpy()  # (N, D)
+            act = self.pre({ACTION: cols[lay.action_key]})[ACTION].numpy()  # (N, A)
+        bounds = list(zip(data.starts.tolist(), (data.starts + data.lengths).tolist()))
+        return WindowDataset([(obs[a:b], act[a:b]) for a, b in bounds], self.cfg.n_obs_steps)
+
+    def loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        total, terms = self.module.loss(batch)
+        return total, {"loss": float(total.detach()), **{f"{k}_mse": float(v) for k, v in terms.items()}}
+
+    def inference(self) -> WindowInference:
+        return WindowInference(self.cfg, self.module, self.pre, self.post, self.layout)
+
+    def save(self, folder: Path) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(folder / CONFIG_FILE, {"type": self.stage.name, "model": self.cfg.model_dump(mode="json")})
+        save_model(self.module, str(folder / WEIGHTS_FILE))
+        self.pre.save_pretrained(folder)
+        self.post.save_pretrained(folder)
+
+
+class WindowInference(InferencePolicy):
+    def __init__(self, cfg: BaseModel, module: torch.nn.Module, pre, post, layout: FeatureLayout):
+        self.cfg, self.module, self.pre, self.post, self.layout = cfg, module, pre, post, layout
+        self.module.eval()
+        self.reset()
+
+    @classmethod
+    def from_folder(cls, stage: WindowStage, folder: Path, layout: FeatureLayout) -> WindowInference:
+        saved = json.loads((folder / CONFIG_FILE).read_text(encoding="utf-8"))
+        if saved.get("type") != stage.name:
+            raise IntegrityError(f"{folder / CONFIG_FILE} is a {saved.get('type')!r} policy, not {stage.name!r}")
+        cfg = stage.config_cls(**saved["model"])
+        module = stage.model_cls(cfg)
+        load_model(module, str(folder / WEIGHTS_FILE), strict=True)  # raises on any key mismatch
+        pre, post = _load_processors(folder)
+        return cls(cfg, module, pre, post, layout)
+
+    def reset(self) -> None:
+        self._history: list[dict[str, np.ndarray]] = []
+
+    @torch.no_grad()
+    def predict_chunk(self, history: list[dict[str, np.ndarray]]) -> np.ndarray:
+        if not history:
+            raise ConfigError("predict_chunk needs at least one observation in history")
+        W, lay = self.cfg.n_obs_steps, self.layout
+        # Only the episode's first frame (the start padding) and its last W frames matter.
+        frames = history if len(history) <= W else history[-W:]
+        cols = {k: torch.from_numpy(np.stack([as_numpy(o, k, lay.dims[k]) for o in frames]))
+                for k in lay.observation_keys}  # (L, D_k) each
+        obs = _normalised_obs(self.pre, cols, lay).numpy()  # (L, D)
+        window, pad = window_from_history(obs, W)  # (W, D), (W,)
+        action = self.module.predict(torch.from_numpy(window)[None], torch.from_numpy(pad)[None])  # (1, A)
+        return self.post(action).numpy()  # (K=1, A) raw units
+
+    def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        self._history.append(obs)
+        if len(self._history) > self.cfg.n_obs_steps:
+            # Keep the window only: the start padding was the first frame, which has now left it.
+            self._history = self._history[-self.cfg.n_obs_steps:]
+        return self.predict_chunk(self._history)[0]  # (A,)
+
+
+class WindowStage(Stage):
+    family = "ilgate.window"
+    # seed 000 §4.1 and the window study train these networks with lr 1e-3 and clip at 1.0.
+    train_defaults = {"lr": 1e-3, "grad_clip_norm": 1.0}
+
+    def __init__(self, name: str, config_cls: type[BaseModel], model_cls: type[torch.nn.Module]):
+        self.name, self.config_cls, self.model_cls = name, config_cls, model_cls
+
+    def config(self, overrides: dict[str, Any], layout: FeatureLayout) -> BaseModel:
+        derived = sorted(set(overrides) & set(_DERIVED))
+        if derived:
+            raise ConfigError(f"stage {self.name!r}: {', '.join(derived)} come from the release, not the config")
+        require_fields(self.config_cls, overrides, self.name)
+        obs_dim = sum(layout.dims[k] for k in layout.observation_keys)
+        try:
+            return self.config_cls(obs_dim=obs_dim, action_dim=layout.action_dim, **overrides)
+        except ValueError as exc:
+            raise ConfigError(f"stage {self.name!r}: {exc}") from exc
+
+    def timing(self, cfg: BaseModel) -> Timing:
+        return Timing(n_obs_steps=cfg.n_obs_steps, chunk_size=1, n_action_steps=1,
+                      aggregation="none", aggregation_weight=None)
+
+    def build(self, cfg: BaseModel, layout: FeatureLayout, stats: Stats, device: str) -> WindowTrainable:
+        return WindowTrainable(self, cfg, layout, stats, device)
+
+    def load(self, folder: Path, layout: FeatureLayout) -> WindowInference:
+        return WindowInference.from_folder(self, folder, layout)
+
+
+def _stages() -> tuple[WindowStage, WindowStage]:
+    from ilgate.policies.latent_forecast import LatentForecast, LatentForecastConfig
+    from ilgate.policies.window_bc import WindowBC, WindowBCConfig
+
+    return (WindowStage("window_bc", WindowBCConfig, WindowBC),
+            WindowStage("latent_forecast", LatentForecastConfig, LatentForecast))
+
+
+WINDOW_BC, LATENT_FORECAST = _stages()

@@ -1,0 +1,302 @@
+"""The processor manifest: how raw release features become the tensors a policy sees, frozen.
+
+It fixes the observation keys and their order, the action key, a normalisation mode per
+feature, the train-only statistics (copied from the release, with the release's digest), the
+padding/mask rules, and a golden batch: fixed frames of the release with the digests of their
+processed tensors. ``verify`` recomputes the golden batch; any difference fails.
+
+This is what training hands to lerobot (``lerobot_stats``), so lerobot never reads the
+all-episode ``meta/stats.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import Field, ValidationError, field_validator
+
+from ilgate.errors import ConfigError, IntegrityError
+from ilgate.fsio import atomic_write_json
+from ilgate.hashing import canonical, digest, sha256_bytes, short_id
+from ilgate.release.frames import read_episodes
+from ilgate.release.freeze import load_release, verify_release
+from ilgate.release.manifest import FeatureStats, Frozen, ReleaseManifest
+from ilgate.workspace import Workspace
+
+KIND = "processors"
+PREFIX = "proc"
+NormMode = Literal["mean_std", "min_max", "identity"]
+# Names lerobot's policies use for the roles (make_pre_post_processors(dataset_stats=...)).
+LEROBOT_STATE, LEROBOT_ENV, LEROBOT_ACTION = "observation.state", "observation.environment_state", "action"
+_LEROBOT_MODE = {"mean_std": "MEAN_STD", "min_max": "MIN_MAX", "identity": "IDENTITY"}
+ACTION_IS_PAD = "action_is_pad"
+
+
+class ProcessorConfig(Frozen):
+    """`--config FILE` (TOML or JSON); every field has a default."""
+
+    observation_keys: list[str] | None = Field(
+        None, description="ordered observation features; default: state key, then env-state key")
+    normalization: dict[str, NormMode] = Field(
+        default_factory=dict, description="feature -> mode; unlisted features use mean_std")
+    golden_episodes: int = Field(3, description="train episodes whose first frame enters the golden batch")
+    golden_chunk_size: int = Field(4, description="K of the golden action chunk (exercises the padding rule)")
+
+    @field_validator("golden_episodes", "golden_chunk_size")
+    @classmethod
+    def _positive(cls, v: int) -> int:
+        if v < 1:
+            raise ValueError(f"must be >= 1, got {v}")
+        return v
+
+
+class PaddingRules(Frozen):
+    action_chunk: Literal["repeat_last"] = Field(
+        "repeat_last", description="chunk positions past the episode end repeat its last action")
+    action_mask: str = Field(ACTION_IS_PAD, description="bool (K,), True at padded positions; masked in the loss")
+    observation_history: Literal["repeat_first"] = Field(
+        "repeat_first", description="history before the episode start repeats its first frame")
+    observation_mask: str = Field("<key>_is_pad", description="bool (H_o,), True at padded history positions")
+
+
+class GoldenFrame(Frozen):
+    episode_index: int = Field(description="a train episode of the release")
+    frame_index: int = Field(description="frame within it")
+    digests: dict[str, str] = Field(description="tensor name -> digest of its processed float32/bool bytes")
+    values: dict[str, list] = Field(description="the processed tensors, for a readable diff when one changes")
+
+
+class GoldenBatch(Frozen):
+    chunk_size: int = Field(description="K of the action chunk in each golden frame")
+    frames: list[GoldenFrame] = Field(description="first frames of train episodes, then one episode's last frame")
+
+
+class ProcessorManifest(Frozen):
+    processor_id: str = Field(description="proc-<16 hex> of the digest of everything below")
+    format: Literal["ilgate.processor/1"] = Field("ilgate.processor/1", description="manifest layout version")
+    release_id: str = Field(description="the release whose train-only statistics this uses")
+    state_key: str = Field(description="proprioception feature (lerobot: observation.state)")
+    env_state_key: str | None = Field(description="object-state feature (lerobot: observation.environment_state)")
+    action_key: str = Field(description="training target feature (lerobot: action)")
+    observation_keys: list[str] = Field(description="observation features in the order the policy sees them")
+    normalization: dict[str, NormMode] = Field(description="feature -> normalisation mode")
+    stats: dict[str, FeatureStats] = Field(description="train-only statistics of each normalised feature")
+    stats_digest: str = Field(description="digest of the release's train-only statistics these come from")
+    range_floor: float = Field(description="min_max ranges narrower than this are widened about their centre")
+    padding: PaddingRules = Field(description="what fills chunks past the episode end and history before it")
+    golden: GoldenBatch = Field(description="fixed frames with the digests of their processed tensors")
+
+    @property
+    def features(self) -> list[str]:
+        return [*self.observation_keys, self.action_key]
+
+
+# ---- normalisation ------------------------------------------------------------------------
+def _range(st: FeatureStats, floor: float) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = np.asarray(st.min, np.float64), np.asarray(st.max, np.float64)
+    centre, half = (lo + hi) / 2, np.maximum(hi - lo, floor) / 2
+    return centre - half, centre + half
+
+
+def _out_dtype(x: np.ndarray) -> np.dtype:
+    return np.result_type(x.dtype, np.float32)
+
+
+def normalize(proc: ProcessorManifest, feature: str, array: np.ndarray) -> np.ndarray:
+    """Raw -> normalised, computed in float64 and returned in the input's float width."""
+    x = np.asarray(array)
+    mode, st = proc.normalization.get(feature, "identity"), proc.stats.get(feature)
+    if mode == "identity" or st is None:
+        return x.astype(_out_dtype(x), copy=True)
+    v = x.astype(np.float64)
+    if mode == "mean_std":
+        out = (v - np.asarray(st.mean)) / np.asarray(st.std)
+    else:
+        lo, hi = _range(st, proc.range_floor)
+        out = 2.0 * (v - lo) / (hi - lo) - 1.0
+    return out.astype(_out_dtype(x))
+
+
+def unnormalize(proc: ProcessorManifest, feature: str, array: np.ndarray) -> np.ndarray:
+    """Normalised -> raw (the exact inverse of ``normalize`` up to float rounding)."""
+    z = np.asarray(array)
+    mode, st = proc.normalization.get(feature, "identity"), proc.stats.get(feature)
+    if mode == "identity" or st is None:
+        return z.astype(_out_dtype(z), copy=True)
+    v = z.astype(np.float64)
+    if mode == "mean_std":
+        out = v * np.asarray(st.std) + np.asarray(st.mean)
+    else:
+        lo, hi = _range(st, proc.range_floor)
+        out = (v + 1.0) / 2.0 * (hi - lo) + lo
+    return out.astype(_out_dtype(z))
+
+
+def lerobot_keys(proc: ProcessorManifest) -> dict[str, str]:
+    """release feature -> the name lerobot's policies use for its role."""
+    out = {proc.state_key: LEROBOT_STATE, proc.action_key: LEROBOT_ACTION}
+    if proc.env_state_key:
+        out[proc.env_state_key] = LEROBOT_ENV
+    return out
+
+
+def lerobot_stats(proc: ProcessorManifest) -> dict[str, dict[str, np.ndarray]]:
+    """Stats for ``make_pre_post_processors(cfg, dataset_stats=...)``, keyed by lerobot names.
+
+    min/max carry the widened range, so lerobot's MIN_MAX (which only guards max == min with
+    1e-8) maps exactly as ``normalize`` does; std is already floored in the release.
+    """
+    out = {}
+    for feature, name in lerobot_keys(proc).items():
+        st = proc.stats[feature]
+        lo, hi = _range(st, proc.range_floor)
+        out[name] = {k: np.asarray(v, np.float32) for k, v in
+                     {"mean": st.mean, "std": st.std, "min": lo, "max": hi, "q01": st.q01, "q99": st.q99}.items()}
+    return out
+
+
+def lerobot_normalization_mapping(proc: ProcessorManifest) -> dict[str, str]:
+    """FeatureType name -> NormalizationMode name, for the policy config's normalization_mapping."""
+    types = {proc.state_key: "STATE", proc.action_key: "ACTION"}
+    if proc.env_state_key:
+        types[proc.env_state_key] = "ENV"
+    return {t: _LEROBOT_MODE[proc.normalization[f]] for f, t in types.items()}
+
+
+# ---- golden batch -------------------------------------------------------------------------
+def _tensor_digest(x: np.ndarray) -> str:
+    x = np.ascontiguousarray(x)
+    return sha256_bytes(f"{x.dtype.str}{list(x.shape)}".encode() + x.tobytes())
+
+
+def action_chunk(actions: np.ndarray, t: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(K, A) actions from frame t, past the end repeating the last one, and (K,) is_pad."""
+    idx = np.arange(t, t + k)  # (K,)
+    pad = idx >= len(actions)
+    return actions[np.minimum(idx, len(actions) - 1)], pad
+
+
+def golden_tensors(proc: ProcessorManifest, frames: dict[str, np.ndarray], t: int) -> dict[str, np.ndarray]:
+    """Processed tensors of frame t of one episode (frames: feature -> (T, D) raw arrays)."""
+    out = {key: normalize(proc, key, frames[key][t].astype(np.float32)) for key in proc.observation_keys}
+    chunk, pad = action_chunk(frames[proc.action_key].astype(np.float32), t, proc.golden.chunk_size)
+    out[proc.action_key] = normalize(proc, proc.action_key, chunk)  # (K, A)
+    out[ACTION_IS_PAD] = pad  # (K,) bool
+    return out
+
+
+def _golden(proc: ProcessorManifest, release: ReleaseManifest, root: Path, picks: list[tuple[int, int]],
+            chunk: int) -> GoldenBatch:
+    data = read_episodes(release, root, [e for e, _ in picks], [*proc.observation_keys, proc.action_key])
+    frames = []
+    for ep, t in picks:
+        tensors = golden_tensors(proc, data[ep], t)
+        frames.append(GoldenFrame(episode_index=ep, frame_index=t,
+                                  digests={k: _tensor_digest(v) for k, v in sorted(tensors.items())},
+                                  values=canonical({k: v.tolist() for k, v in sorted(tensors.items())})))
+    return GoldenBatch(chunk_size=chunk, frames=frames)
+
+
+# ---- freeze / load / verify ---------------------------------------------------------------
+def read_config(path: Path | None) -> ProcessorConfig:
+    if path is None:
+        return ProcessorConfig()
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+        raw = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
+        return ProcessorConfig.model_validate(raw)
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read processor config: {exc}") from exc
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{path}: not valid {path.suffix.lstrip('.') or 'JSON'}: {exc}") from exc
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        raise ConfigError(f"{path}: {'.'.join(map(str, e['loc']))}: {e['msg']}") from exc
+
+
+def freeze_processor(ws: Workspace, release_id: str, config: ProcessorConfig = ProcessorConfig()) -> ProcessorManifest:
+    release, root = load_release(ws, release_id)
+    problems = verify_release(ws, release.release_id)
+    if problems:
+        raise IntegrityError(f"release {release.release_id} is damaged ({'; '.join(problems[:5])}); "
+                             "re-freeze it before freezing a processor")
+    card = release.task_card
+    obs = config.observation_keys or [card.state_key, *([card.env_state_key] if card.env_state_key else [])]
+    features = [*obs, card.action_key]
+    for key in [*features, *config.normalization]:
+        if key not in release.stats.features:
+            raise ConfigError(f"processor config names {key!r}, which has no statistics in release "
+                              f"{release.release_id} (features: {', '.join(release.stats.features)})")
+    for key in config.normalization:
+        if key not in features:
+            raise ConfigError(f"processor config normalizes {key!r}, which is neither an observation key "
+                              f"nor the action ({', '.join(features)})")
+    if len(set(obs)) != len(obs) or card.action_key in obs:
+        raise ConfigError(f"observation keys must be distinct and exclude the action key, got {obs}")
+    if card.state_key not in obs:
+        raise ConfigError(f"observation keys must include the state key {card.state_key!r}, got {obs}")
+    train = release.split_episodes("train")
+    first = [(ep, 0) for ep in train[: config.golden_episodes]]
+    picks = [*first, (train[0], release.episode(train[0]).length - 1)]  # last frame: a chunk of padding
+    draft = ProcessorManifest(
+        processor_id="proc-pending", release_id=release.release_id, state_key=card.state_key,
+        env_state_key=card.env_state_key if card.env_state_key in obs else None, action_key=card.action_key,
+        observation_keys=obs, normalization={f: config.normalization.get(f, "mean_std") for f in features},
+        stats={f: release.stats.features[f] for f in features}, stats_digest=release.stats.digest,
+        range_floor=release.stats.std_floor, padding=PaddingRules(),
+        golden=GoldenBatch(chunk_size=config.golden_chunk_size, frames=[]))
+    draft = draft.model_copy(update={"golden": _golden(draft, release, root, picks, config.golden_chunk_size)})
+    manifest = draft.model_copy(update={"processor_id": processor_id_for(draft)})
+    manifest = ProcessorManifest.model_validate(manifest.model_dump(mode="json"))
+    atomic_write_json(ws.manifest_path(KIND, manifest.processor_id), manifest.model_dump(mode="json"))
+    return manifest
+
+
+def processor_id_for(proc: ProcessorManifest) -> str:
+    content = proc.model_dump(mode="json")
+    content.pop("processor_id")
+    return short_id(PREFIX, digest(content))
+
+
+def load_processor(ws: Workspace, processor_id: str) -> ProcessorManifest:
+    path = ws.resolve_manifest(KIND, processor_id)
+    try:
+        proc = ProcessorManifest.model_validate(json.loads(path.read_text(encoding="utf-8")))
+    except (OSError, json.JSONDecodeError, ValidationError) as exc:
+        raise IntegrityError(f"{path}: not a readable processor manifest: {' '.join(str(exc).split())[:300]}") from exc
+    if proc.processor_id != path.stem:
+        raise IntegrityError(f"{path}: holds processor {proc.processor_id}, not {path.stem}")
+    return proc
+
+
+def verify_processor(ws: Workspace, processor_id: str) -> list[str]:
+    """Problems with a processor: its id, its statistics against the release, the golden batch."""
+    proc = load_processor(ws, processor_id)
+    problems = []
+    if processor_id_for(proc) != proc.processor_id:
+        problems.append(f"manifest: content does not match its id (it hashes to {processor_id_for(proc)})")
+    release, root = load_release(ws, proc.release_id)
+    if release.stats.digest != proc.stats_digest:
+        problems.append(f"statistics digest {proc.stats_digest[:12]}… is not release "
+                        f"{release.release_id}'s {release.stats.digest[:12]}…")
+    for f, st in proc.stats.items():
+        if release.stats.features.get(f) != st:
+            problems.append(f"statistics of {f!r} differ from release {release.release_id}'s")
+    picks = [(g.episode_index, g.frame_index) for g in proc.golden.frames]
+    try:
+        fresh = _golden(proc, release, root, picks, proc.golden.chunk_size)
+    except Exception as exc:  # a damaged release can fail in many ways; report, do not crash
+        return [*problems, f"golden batch: cannot recompute: {' '.join(str(exc).split())[:200]}"]
+    for old, new in zip(proc.golden.frames, fresh.frames):
+        for name, d in old.digests.items():
+            if new.digests.get(name) != d:
+                delta = np.max(np.abs(np.asarray(new.values[name], np.float64)
+                                      - np.asarray(old.values[name], np.float64)))
+                problems.append(f"golden batch: episode {old.episode_index} frame {old.frame_index}: "
+                                f"{name} differs (max |delta| {delta:.3g})")
+    return problems

@@ -1,0 +1,105 @@
+"""Freeze a LeRobotDataset into an immutable release; load and verify releases.
+
+Order of work (why): metadata, task card, groups and splits are checked first (cheap, no store
+access); then one pass over the files stages their bytes under ``ws.scratch()`` while hashing
+them, and the data files are validated and reduced to train-only statistics from the same
+bytes; only when all of that succeeded do blobs, the release tree and — last, atomically — the
+manifest move into place.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from ilgate.errors import IntegrityError
+from ilgate.fsio import atomic_write_json
+from ilgate.hashing import canonical, digest
+from ilgate.release.manifest import Episode, ReleaseManifest, release_id_for
+from ilgate.release.scan import scan_data
+from ilgate.release.source import episode_info, open_source, task_card_for
+from ilgate.release.splits import SplitRequest, make_splits, split_of
+from ilgate.release.store import Staging, tree_problems
+from ilgate.workspace import Workspace
+
+KIND = "datasets"
+
+
+@dataclass(frozen=True)
+class FreezeOptions:
+    split: SplitRequest = field(default_factory=SplitRequest)
+    groups_file: Path | None = None  # episode -> group keys, for data without ilgate's sidecar
+    parent: str | None = None  # a release id (or prefix) this one derives from
+    action_key: str | None = None  # override / choose the training target column
+    state_key: str | None = None
+    env_state_key: str | None = None
+
+
+def freeze_dataset(ws: Workspace, source_dir: Path, options: FreezeOptions = FreezeOptions()) -> ReleaseManifest:
+    src = open_source(Path(source_dir))
+    parent = load_release(ws, options.parent)[0].release_id if options.parent else None
+    card = task_card_for(src, action_key=options.action_key, state_key=options.state_key,
+                         env_state_key=options.env_state_key)
+    infos = episode_info(src, options.groups_file)
+    splits = make_splits({ep: info.groups for ep, info in infos.items()}, options.split)
+    where = split_of(splits)
+    schema = {k: f.model_dump(mode="json") for k, f in src.features.items()}
+
+    with Staging(ws) as staging:
+        def read_and_stage(rel: str) -> bytes:
+            data = (src.root / rel).read_bytes()
+            staging.put_bytes(rel, data)
+            return data
+
+        stats = scan_data(src, where, read_and_stage)
+        for rel in src.files:
+            if rel not in staging.entries:
+                staging.put_file(rel, src.root / rel)
+        episodes = [Episode(episode_index=ep, length=src.lengths[ep], groups=dict(sorted(info.groups.items())),
+                            seed=info.seed, init_bin=info.init_bin, success=info.success,
+                            split=where.get(ep, "excluded"))
+                    for ep, info in sorted(infos.items())]
+        content = canonical({
+            "format": "ilgate.release/1", "parent": parent, "source": src.version,
+            "task_card": card.model_dump(mode="json"), "schema": schema, "schema_digest": digest(schema),
+            "files": [staging.entries[rel].model_dump(mode="json") for rel in src.files],
+            "episodes": [e.model_dump(mode="json") for e in episodes],
+            "splits": splits.model_dump(mode="json"), "stats": stats.model_dump(mode="json"),
+        })
+        release_id = release_id_for(content)
+        manifest = ReleaseManifest.model_validate({"release_id": release_id, **content})
+        staging.commit(release_id)
+        atomic_write_json(ws.manifest_path(KIND, release_id), manifest.model_dump(mode="json", by_alias=True))
+    return manifest
+
+
+def load_release(ws: Workspace, release_id: str) -> tuple[ReleaseManifest, Path]:
+    """The manifest and the release's LeRobotDataset root. Verifies nothing (see verify_release)."""
+    path = ws.resolve_manifest(KIND, release_id)
+    try:
+        manifest = ReleaseManifest.model_validate(json.loads(path.read_text(encoding="utf-8")))
+    except (OSError, json.JSONDecodeError, ValidationError) as exc:
+        raise IntegrityError(f"{path}: not a readable release manifest: {' '.join(str(exc).split())[:300]}") from exc
+    if manifest.release_id != path.stem:
+        raise IntegrityError(f"{path}: holds release {manifest.release_id}, not {path.stem}")
+    return manifest, ws.release_dir(manifest.release_id)
+
+
+def verify_release(ws: Workspace, release_id: str) -> list[str]:
+    """Every problem with a release: its manifest against its id, and every file re-hashed."""
+    manifest, root = load_release(ws, release_id)
+    problems = []
+    if manifest.computed_id() != manifest.release_id:
+        problems.append(f"manifest: content does not match its id (it hashes to {manifest.computed_id()})")
+    st = manifest.stats
+    if st.compute_digest({k: v.model_dump() for k, v in st.features.items()}, st.std_floor,
+                         st.quantile_stride) != st.digest:
+        problems.append("manifest: statistics do not match their digest")
+    if digest(manifest.model_dump(mode="json", by_alias=True)["schema"]) != manifest.schema_digest:
+        problems.append("manifest: schema does not match its digest")
+    problems += tree_problems(root, manifest.files)
+    return problems
+

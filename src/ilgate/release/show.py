@@ -1,0 +1,90 @@
+"""A readable summary of a release: splits, groups, success rates, statistics (rich tables)."""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+
+from rich.console import Group
+from rich.table import Table
+from rich.text import Text
+
+from ilgate.release.manifest import EXCLUDED, SPLITS, ReleaseManifest
+
+COLUMNS = (*SPLITS, EXCLUDED)
+
+
+def _success(eps) -> str:
+    known = [e.success for e in eps if e.success is not None]
+    if not known:
+        return "-"
+    return f"{sum(known)}/{len(known)} ({100 * sum(known) / len(known):.0f}%)"
+
+
+def _vec(values: list[float], limit: int = 4) -> str:
+    text = " ".join(f"{v:.3g}" for v in values[:limit])
+    return text + (f" … ({len(values)})" if len(values) > limit else "")
+
+
+def summary(m: ReleaseManifest) -> dict:
+    """Counts behind the tables (also the --json form of `show`, beside the manifest's ids)."""
+    by_split = defaultdict(list)
+    for e in m.episodes:
+        by_split[e.split].append(e)
+    return {
+        "release_id": m.release_id, "parent": m.parent, "rule": m.splits.rule,
+        "description": m.splits.description,
+        "splits": {s: {"episodes": len(by_split[s]), "frames": sum(e.length for e in by_split[s]),
+                       "success": sum(1 for e in by_split[s] if e.success),
+                       "success_known": sum(1 for e in by_split[s] if e.success is not None)}
+                   for s in COLUMNS},
+        "groups": {key: {value: dict(Counter(e.split for e in m.episodes if e.groups.get(key) == value))
+                         for value in sorted({e.groups[key] for e in m.episodes if key in e.groups})}
+                   for key in sorted({k for e in m.episodes for k in e.groups})},
+        "files": len(m.files), "bytes": sum(f.size for f in m.files), "stats_digest": m.stats.digest,
+    }
+
+
+def render(m: ReleaseManifest) -> Group:
+    card = m.task_card
+    size = sum(f.size for f in m.files)
+    head = Text.assemble(
+        (m.release_id, "bold"), f"  parent {m.parent or '-'}  {m.source}  {len(m.files)} files, {size / 1e6:.2f} MB\n",
+        f"task {card.task} ({card.env_name or 'no simulator'})  robot {card.robot}  controller {card.controller}  "
+        f"fps {card.fps}\n",
+        f"action {card.action_key} ({card.action_semantics})  state {card.state_key}  "
+        f"env state {card.env_state_key or '-'}\n",
+        f"split rule {m.splits.rule}: {m.splits.description}")
+
+    splits = Table(title="Episodes per split")
+    for col in ("split", "episodes", "frames", "success"):
+        splits.add_column(col, justify="left" if col == "split" else "right")
+    for s in COLUMNS:
+        eps = [e for e in m.episodes if e.split == s]
+        splits.add_row(s, str(len(eps)), str(sum(e.length for e in eps)), _success(eps))
+
+    groups = Table(title="Episodes per group and split (* = kept independent across splits)")
+    for col in ("key", "value", *COLUMNS, "success"):
+        groups.add_column(col, justify="left" if col in ("key", "value") else "right")
+    for key in sorted({k for e in m.episodes for k in e.groups}):
+        mark = "*" if key in m.splits.split_by else ""
+        for value in sorted({e.groups[key] for e in m.episodes if key in e.groups}):
+            eps = [e for e in m.episodes if e.groups.get(key) == value]
+            counts = Counter(e.split for e in eps)
+            groups.add_row(key + mark, value, *(str(counts.get(s, 0) or "") for s in COLUMNS), _success(eps))
+
+    stats = Table(title=f"Train-only statistics (std floor {m.stats.std_floor:g}, digest {m.stats.digest[:12]}…)")
+    for col in ("feature", "dim", "frames", "mean", "std", "min", "max"):
+        stats.add_column(col, justify="left" if col in ("feature", "mean", "std") else "right")
+    for name, st in m.stats.features.items():
+        stats.add_row(name, str(len(st.mean)), str(st.count), _vec(st.mean), _vec(st.std),
+                      f"{min(st.min):.3g}", f"{max(st.max):.3g}")
+
+    parts = [head, splits, groups, stats]
+    if m.splits.excluded:
+        excl = Table(title="Excluded episodes")
+        excl.add_column("episode", justify="right")
+        excl.add_column("reason")
+        for x in m.splits.excluded:
+            excl.add_row(str(x.episode_index), x.reason)
+        parts.append(excl)
+    return Group(*parts)

@@ -1,0 +1,294 @@
+"""Split rules: every key in `split_by` keeps each of its values inside one split.
+
+Four rules, the manifest records which one made the split:
+
+- ``held_out`` (``--val/--test KEY=VALUE``): an episode goes to test when *every* split-by key
+  carries a held-out test value, to val likewise, to train when *none* carries a held-out
+  value; an episode that straddles is excluded, with the reason.
+- ``splits_file`` (``--splits FILE``): episode -> split as given; a split-by value found in
+  two splits is an error naming the key, the value and the episodes.
+- ``default_holdout`` (no split option, data has operator / calibration_epoch): the held-out
+  rule with one value per key for test, chosen deterministically (the choice that keeps the
+  most episodes; ties: the larger test split, then sorted order). A second choice of values
+  goes to val when every key has at least 3 values and train keeps at least half of what it
+  had without val; otherwise val is empty and the description says why.
+- ``random_80_10_10`` (no split option, no such keys): episodes ordered by a seeded digest.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ilgate.errors import SplitError, UsageError
+from ilgate.hashing import digest
+from ilgate.release.manifest import EXCLUDED, SPLITS, Exclusion, SplitManifest
+from ilgate.release.source import read_episode_table
+
+DEFAULT_KEYS = ("operator", "calibration_epoch")
+RANDOM_SEED = 0
+MAX_CHOICES = 20_000  # default holdout enumerates value combinations; beyond this ask for --test
+
+
+@dataclass(frozen=True)
+class SplitRequest:
+    split_by: tuple[str, ...] = ()  # empty: the keys named by --val/--test, or DEFAULT_KEYS
+    val: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    test: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    splits_file: Path | None = None
+
+
+Groups = Mapping[int, Mapping[str, str]]
+
+
+def make_splits(groups: Groups, req: SplitRequest) -> SplitManifest:
+    """The split manifest for episodes with these groups (episode index -> key -> value)."""
+    known = sorted({k for g in groups.values() for k in g})
+    for option, keys in (("--split-by", req.split_by), ("--val", tuple(req.val)), ("--test", tuple(req.test))):
+        for key in keys:
+            if key not in known:
+                raise SplitError(f"unknown group key {key!r} in {option}; the episodes carry: "
+                                 f"{', '.join(known) or 'no group keys (pass --groups FILE)'}")
+    if req.splits_file is not None:
+        if req.val or req.test:
+            raise UsageError("--splits cannot be combined with --val/--test")
+        split_by = list(req.split_by) or [k for k in DEFAULT_KEYS if k in known]
+        return _from_file(groups, req.splits_file, split_by)
+    if req.val or req.test:
+        split_by = list(dict.fromkeys([*req.split_by, *req.test, *req.val]))
+        _check_values(groups, split_by, req)
+        held = {"val": {k: sorted(v) for k, v in req.val.items()}, "test": {k: sorted(v) for k, v in req.test.items()}}
+        return _held_out(groups, split_by, held, "held_out", "held out by --val/--test")
+    split_by = list(req.split_by) or [k for k in DEFAULT_KEYS if k in known]
+    if split_by:
+        return _default_holdout(groups, split_by)
+    return _random(groups)
+
+
+# ---- held-out values ----------------------------------------------------------------------
+def _check_values(groups: Groups, split_by: Sequence[str], req: SplitRequest) -> None:
+    _require_keys(groups, split_by)
+    for option, held in (("--val", req.val), ("--test", req.test)):
+        for key, values in held.items():
+            present = sorted({g[key] for g in groups.values()})
+            for value in values:
+                if value not in present:
+                    raise SplitError(f"{option} {key}={value}: no episode has {key}={value} "
+                                     f"(values: {', '.join(present)})")
+    for key in set(req.val) & set(req.test):
+        both = sorted(set(req.val[key]) & set(req.test[key]))
+        if both:
+            raise UsageError(f"{key}={both[0]} is held out for both --val and --test")
+
+
+def _require_keys(groups: Groups, keys: Sequence[str]) -> None:
+    for ep in sorted(groups):
+        for key in keys:
+            if key not in groups[ep]:
+                raise SplitError(f"episode {ep} has no {key!r} group; give every episode one "
+                                 "(meta/ilgate.json or --groups FILE)")
+
+
+def _assign(groups: Groups, split_by: Sequence[str], held: dict[str, dict[str, list[str]]]):
+    """episode -> split or (None, reason) under the held-out rule."""
+    out: dict[int, str | tuple[None, str]] = {}
+    for ep in sorted(groups):
+        where = {}
+        for key in split_by:
+            value = groups[ep][key]
+            where[key] = next((s for s in ("test", "val") if value in held[s].get(key, ())), "train")
+        kinds = set(where.values())
+        if len(kinds) == 1:
+            out[ep] = kinds.pop()
+        else:
+            parts = [f"{k}={groups[ep][k]} is {'held out for ' + s if s != 'train' else 'kept for train'}"
+                     for k, s in where.items()]
+            out[ep] = (None, "straddles: " + ", ".join(parts))
+    return out
+
+
+def _counts(assigned) -> dict[str, int]:
+    counts = {s: 0 for s in (*SPLITS, EXCLUDED)}
+    for a in assigned.values():
+        counts[a if isinstance(a, str) else EXCLUDED] += 1
+    return counts
+
+
+def _held_out(groups: Groups, split_by: list[str], held, rule: str, description: str) -> SplitManifest:
+    assigned = _assign(groups, split_by, held)
+    episodes = {s: sorted(ep for ep, a in assigned.items() if a == s) for s in SPLITS}
+    excluded = [Exclusion(episode_index=ep, reason=a[1]) for ep, a in sorted(assigned.items())
+                if not isinstance(a, str)]
+    _require_nonempty(episodes, split_by, held)
+    return SplitManifest(rule=rule, description=description, split_by=split_by, held_out=held,
+                         episodes=episodes, group_map=_group_map(groups, split_by, assigned),
+                         excluded=excluded)
+
+
+def _require_nonempty(episodes: dict[str, list[int]], split_by: Sequence[str], held) -> None:
+    for split in ("train", "test"):
+        if not episodes[split]:
+            if split == "test":
+                why = (f"no episode carries a held-out test value on every split-by key "
+                       f"({', '.join(split_by)}); test values are declared for "
+                       f"{', '.join(held['test']) or 'no key'}")
+            else:
+                why = "every episode carries a held-out value on some split-by key"
+            raise SplitError(f"the {split} split is empty: {why}")
+
+
+def _group_map(groups: Groups, split_by: Sequence[str], assigned) -> dict[str, dict[str, str]]:
+    out: dict[str, dict[str, str]] = {}
+    for key in split_by:
+        seen: dict[str, set[str]] = {}
+        for ep, a in assigned.items():
+            seen.setdefault(groups[ep][key], set()).add(a if isinstance(a, str) else EXCLUDED)
+        out[key] = {}
+        for value, where in sorted(seen.items()):
+            real = where - {EXCLUDED}
+            if len(real) > 1:  # the rules above make this impossible; keep the invariant explicit
+                raise SplitError(f"split leak: {key}={value} is in {', '.join(sorted(real))}")
+            out[key][value] = real.pop() if real else EXCLUDED
+    return out
+
+
+# ---- default: hold out one value per key ----------------------------------------------------
+def _default_holdout(groups: Groups, split_by: list[str]) -> SplitManifest:
+    _require_keys(groups, split_by)
+    values = {k: sorted({g[k] for g in groups.values()}) for k in split_by}
+    combos = list(itertools.product(*(values[k] for k in split_by)))
+    if len(combos) > MAX_CHOICES:
+        raise SplitError(f"too many value combinations of {', '.join(split_by)} ({len(combos)}) to choose a "
+                         "default holdout; pass --test KEY=VALUE")
+    sizes = ", ".join(f"{len(v)} {k} value(s)" for k, v in values.items())
+    no_val = {k: [] for k in split_by}
+
+    def score(test_combo, val_combo=None):
+        held = {"test": {k: [v] for k, v in zip(split_by, test_combo)},
+                "val": {k: [v] for k, v in zip(split_by, val_combo)} if val_combo else {}}
+        c = _counts(_assign(groups, split_by, held))
+        return held, c
+
+    best = None
+    for combo in combos:
+        held, c = score(combo)
+        if c["train"] and c["test"]:
+            key = (c["train"] + c["test"], c["test"])
+            if best is None or key > best[0]:
+                best = (key, combo, held, c)
+    if best is None:
+        raise SplitError(f"the data is too small for the default split: {len(groups)} episode(s) with {sizes}; "
+                         f"every choice of one held-out value per key ({', '.join(split_by)}) leaves train or "
+                         "test empty. Collect more episodes or pass --splits FILE / --test KEY=VALUE")
+    _, test_combo, held, counts = best
+    why_no_val = ""
+    if all(len(v) >= 3 for v in values.values()):
+        best_val = None
+        for combo in combos:
+            if any(a == b for a, b in zip(combo, test_combo)):
+                continue
+            vheld, c = score(test_combo, combo)
+            if c["val"] and c["train"] * 2 >= counts["train"]:
+                key = (c["train"] + c["test"] + c["val"], c["val"])
+                if best_val is None or key > best_val[0]:
+                    best_val = (key, vheld)
+        if best_val is not None:
+            held = best_val[1]
+        else:
+            why_no_val = (f"; val is empty: holding out a second value per key would leave train with less than "
+                          f"half of its {counts['train']} episodes")
+    else:
+        why_no_val = "; val is empty: it needs at least 3 values of every key"
+    test_text = " and ".join(f"{k}={v}" for k, v in zip(split_by, test_combo))
+    val_text = (" ; val holds out " + " and ".join(f"{k}={held['val'][k][0]}" for k in split_by)) if held["val"] else ""
+    manifest = _held_out(groups, split_by, {"val": held["val"] or no_val, "test": held["test"]},
+                         "default_holdout", "")
+    desc = (f"default: test holds out {test_text}{val_text}; train has none of these values; "
+            f"{len(manifest.excluded)} episode(s) that straddle are excluded{why_no_val}")
+    return manifest.model_copy(update={"description": desc})
+
+
+# ---- splits file -----------------------------------------------------------------------------
+def _from_file(groups: Groups, path: Path, split_by: list[str]) -> SplitManifest:
+    rows = _read_splits(path)
+    unknown = sorted(set(rows) - set(groups))
+    if unknown:
+        raise SplitError(f"{path}: episode {unknown[0]} is not in the dataset")
+    assigned: dict[int, str | tuple[None, str]] = {}
+    for ep in sorted(groups):
+        split = rows.get(ep)
+        if split is None:
+            assigned[ep] = (None, f"not listed in {path.name}")
+        elif split == EXCLUDED:
+            assigned[ep] = (None, f"marked excluded in {path.name}")
+        else:
+            assigned[ep] = split
+    _require_keys(groups, split_by)
+    for key in split_by:
+        where: dict[str, dict[str, list[int]]] = {}
+        for ep, a in assigned.items():
+            if isinstance(a, str):
+                where.setdefault(groups[ep][key], {}).setdefault(a, []).append(ep)
+        for value, splits in sorted(where.items()):
+            if len(splits) > 1:
+                parts = [f"{s} (episodes {', '.join(map(str, eps))})" for s, eps in sorted(splits.items())]
+                raise SplitError(f"split leak in {path}: {key}={value} is in " + " and ".join(parts))
+    episodes = {s: sorted(ep for ep, a in assigned.items() if a == s) for s in SPLITS}
+    for split in ("train", "test"):
+        if not episodes[split]:
+            raise SplitError(f"the {split} split is empty: {path} puts no episode in {split}")
+    excluded = [Exclusion(episode_index=ep, reason=a[1]) for ep, a in assigned.items() if not isinstance(a, str)]
+    return SplitManifest(rule="splits_file", description=f"episode -> split from {path.name}",
+                         split_by=split_by, held_out={"val": {}, "test": {}}, episodes=episodes,
+                         group_map=_group_map(groups, split_by, assigned), excluded=excluded)
+
+
+def _read_splits(path: Path) -> dict[int, str]:
+    """{"<ep>": "train", ...}, {"train": [eps], ...}, or CSV episode_index,split."""
+    if path.suffix.lower() == ".json" and path.is_file():
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            raise SplitError(f"{path}: not valid JSON: {exc}") from exc
+        if isinstance(data, dict) and data and set(data) <= {*SPLITS, EXCLUDED}:
+            out: dict[int, str] = {}
+            for split, eps in data.items():
+                for ep in eps:
+                    if int(ep) in out:
+                        raise SplitError(f"{path}: episode {ep} is in {out[int(ep)]} and {split}")
+                    out[int(ep)] = split
+            return out
+    rows = read_episode_table(path, "splits")
+    out = {}
+    for ep, row in rows.items():
+        split = str(row.get("split", row.get("value", ""))).strip()
+        if split not in (*SPLITS, EXCLUDED):
+            raise SplitError(f"{path}: episode {ep}: split must be train, val, test or excluded, got {split!r}")
+        out[ep] = split
+    return out
+
+
+# ---- no group keys: 80/10/10 -----------------------------------------------------------------
+def _random(groups: Groups) -> SplitManifest:
+    eps = sorted(groups, key=lambda ep: digest(["ilgate.split", RANDOM_SEED, ep]))
+    n = len(eps)
+    if n < 2:
+        raise SplitError(f"the data is too small to split: {n} episode; train and test each need one")
+    n_test = max(1, round(0.1 * n))
+    n_val = round(0.1 * n) if n - n_test - round(0.1 * n) >= 1 else 0
+    episodes = {"test": sorted(eps[:n_test]), "val": sorted(eps[n_test:n_test + n_val]),
+                "train": sorted(eps[n_test + n_val:])}
+    return SplitManifest(rule="random_80_10_10",
+                         description=(f"no operator/calibration_epoch groups: {len(episodes['train'])}/"
+                                      f"{n_val}/{n_test} episodes train/val/test, ordered by a digest "
+                                      f"seeded with {RANDOM_SEED}"),
+                         split_by=[], held_out={"val": {}, "test": {}}, episodes=episodes, group_map={},
+                         excluded=[], seed=RANDOM_SEED)
+
+
+def split_of(manifest: SplitManifest) -> dict[int, str]:
+    return {ep: split for split, eps in manifest.episodes.items() for ep in eps}
+

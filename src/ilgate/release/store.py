@@ -1,0 +1,150 @@
+"""The content-addressed store: blobs at ``objects/<sha[:2]>/<sha>``, release trees of hard links.
+
+A freeze stages everything under ``ws.scratch()`` and moves it into place only at the end;
+on any error the staging folder is removed, so the store is left exactly as it was.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import shutil
+from pathlib import Path
+
+from ilgate.errors import IntegrityError
+from ilgate.hashing import file_sha256, sha256_bytes
+from ilgate.release.manifest import FileEntry
+from ilgate.workspace import Workspace
+
+BLOB_MODE = 0o444  # blobs are immutable; a release tree links to them
+
+
+def blob_path(ws: Workspace, sha: str) -> Path:
+    return ws.objects() / sha[:2] / sha
+
+
+class Staging:
+    """Stage blobs and a release tree; ``commit`` moves them in, leaving the context cleans up."""
+
+    def __init__(self, ws: Workspace):
+        self.ws = ws
+        self._had_scratch = (ws.store / "tmp").exists()
+        self._had_store = ws.store.exists()
+        self._had_objects = ws.objects().exists()
+        self.dir = ws.scratch() / f"freeze-{os.getpid()}-{secrets.token_hex(4)}"
+        self.blobs = self.dir / "objects"
+        self.blobs.mkdir(parents=True)
+        self.entries: dict[str, FileEntry] = {}
+
+    # ---- staging ---------------------------------------------------------------------------
+    def put_bytes(self, rel: str, data: bytes) -> FileEntry:
+        """Stage a file whose bytes the caller already holds (read once: hashed, written, parsed)."""
+        sha = sha256_bytes(data)
+        tmp = self.blobs / f"{len(self.entries)}.part"
+        with open(tmp, "wb") as f:
+            f.write(data)
+        return self._record(rel, tmp, sha, len(data))
+
+    def put_file(self, rel: str, src: Path) -> FileEntry:
+        """Copy, then hash the *copy*, so the blob's name is the digest of what was stored even if
+        the source changes meanwhile (the copy is still in the page cache: no second disk read)."""
+        tmp = self.blobs / f"{len(self.entries)}.part"
+        shutil.copyfile(src, tmp)
+        return self._record(rel, tmp, file_sha256(tmp), tmp.stat().st_size)
+
+    def _record(self, rel: str, tmp: Path, sha: str, size: int) -> FileEntry:
+        final = self.blobs / sha
+        if final.exists():  # the same content under two paths: one blob
+            tmp.unlink()
+        else:
+            os.replace(tmp, final)
+        entry = FileEntry(path=rel, sha256=sha, size=size)
+        self.entries[rel] = entry
+        return entry
+
+    # ---- commit ----------------------------------------------------------------------------
+    def commit(self, release_id: str) -> Path:
+        """Blobs into ``objects/``, then the tree into ``releases/<id>`` (replacing a damaged one)."""
+        for entry in self.entries.values():
+            staged = self.blobs / entry.sha256
+            if not staged.exists():
+                continue
+            target = blob_path(self.ws, entry.sha256)
+            if target.exists() and _intact(target, entry):
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.chmod(staged, BLOB_MODE)
+            os.replace(staged, target)
+        tree = self.dir / "tree"
+        for entry in self.entries.values():
+            dest = tree / entry.path
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            _link_or_copy(blob_path(self.ws, entry.sha256), dest)
+        final = self.ws.release_dir(release_id)
+        if final.exists():
+            if not tree_problems(final, list(self.entries.values())):
+                return final  # frozen before and intact: nothing to change
+            os.replace(final, self.dir / "old-tree")
+        final.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(tree, final)
+        return final
+
+    def __enter__(self) -> Staging:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        shutil.rmtree(self.dir, ignore_errors=True)
+        if not self._had_scratch:  # leave the store exactly as it was
+            _rmdir_quiet(self.ws.store / "tmp")
+        if not self._had_objects:
+            _rmdir_quiet(self.ws.objects())
+        if not self._had_store:
+            _rmdir_quiet(self.ws.store)
+
+
+def _rmdir_quiet(path: Path) -> None:
+    try:
+        path.rmdir()
+    except OSError:
+        pass
+
+
+def _intact(path: Path, entry: FileEntry) -> bool:
+    return path.stat().st_size == entry.size and file_sha256(path) == entry.sha256
+
+
+def _link_or_copy(src: Path, dest: Path) -> None:
+    try:
+        os.link(src, dest)
+    except OSError:  # another filesystem, or one without hard links
+        shutil.copyfile(src, dest)
+        os.chmod(dest, BLOB_MODE)
+
+
+def tree_problems(root: Path, files: list[FileEntry]) -> list[str]:
+    """'changed: …', 'missing: …', 'extra: …' for a release tree against its file list."""
+    if not root.is_dir():
+        return [f"missing: the release folder {root}"]
+    problems = []
+    expected = {f.path: f for f in files}
+    for rel, entry in sorted(expected.items()):
+        path = root / rel
+        if not path.is_file():
+            problems.append(f"missing: {rel}")
+            continue
+        size = path.stat().st_size
+        if size != entry.size:
+            problems.append(f"changed: {rel} ({size} bytes, expected {entry.size})")
+        elif (sha := file_sha256(path)) != entry.sha256:
+            problems.append(f"changed: {rel} (sha256 {sha[:12]}…, expected {entry.sha256[:12]}…)")
+    for path in sorted(root.rglob("*")):
+        rel = path.relative_to(root).as_posix()
+        if (path.is_file() or path.is_symlink()) and rel not in expected:
+            problems.append(f"extra: {rel}")
+    return problems
+
+
+def require_intact(root: Path, files: list[FileEntry], what: str) -> None:
+    problems = tree_problems(root, files)
+    if problems:
+        raise IntegrityError(f"{what} is damaged: " + "; ".join(problems))

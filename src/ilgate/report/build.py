@@ -1,0 +1,71 @@
+"""``reports/<run_id>/report.json`` and its renderings.
+
+The report's digest covers every key except ``digest`` itself and ``unhashed`` (wall-clock
+timings, creation time), so re-running the gates on the same inputs and seeds gives the same
+digest. ``report.html`` and ``report.md`` are pure functions of the hashed content (and the
+checkpoint manifest's curves), so they too come out byte-identical; the decision records
+their sha256.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from pathlib import Path
+from typing import Any
+
+from ilgate.fsio import atomic_write_json, atomic_write_text
+from ilgate.gates.base import GateResult
+from ilgate.hashing import digest, file_sha256
+from ilgate.report.checklist import render_checklist
+
+FORMAT = "ilgate.report/1"
+UNHASHED = "unhashed"
+_POLICY_FIELDS = ("checkpoint_id", "stage", "release_id", "processor_id", "n_obs_steps",
+                  "chunk_size", "n_action_steps", "seed", "steps")
+
+
+def policy_summary(policy: Any | None) -> dict[str, Any] | None:
+    if policy is None:
+        return None
+    m = policy.manifest
+    return {k: getattr(m, k) for k in _POLICY_FIELDS if getattr(m, k, None) is not None}
+
+
+def report_digest(report: dict[str, Any]) -> str:
+    return digest({k: v for k, v in report.items() if k not in ("digest", UNHASHED)})
+
+
+def build_report(*, run_id: str, inputs: dict[str, Any], ladder: Any, results: list[GateResult],
+                 candidate: Any, baseline: Any | None, release: Any, processor: Any,
+                 timings: dict[str, Any]) -> dict[str, Any]:
+    card = release.task_card
+    report: dict[str, Any] = {
+        "format": FORMAT,
+        "run_id": run_id,
+        "inputs": inputs,
+        "ladder": ladder.model_dump(mode="json"),
+        "task": {"task": card.task, "env_name": card.env_name, "controller": card.controller,
+                 "fps": card.fps, "action_semantics": card.action_semantics,
+                 "action_names": list(card.action_names), "phases": list(card.phases)},
+        "candidate": policy_summary(candidate),
+        "baseline": policy_summary(baseline),
+        "gates": [r.model_dump(mode="json") for r in results],
+        "checklist": render_checklist(results, inputs),
+    }
+    report["digest"] = report_digest(report)
+    report[UNHASHED] = {"timings": timings,
+                        "written_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+    return report
+
+
+def write_report(folder: Path, report: dict[str, Any], *, candidate: Any) -> dict[str, str]:
+    """Write report.json, report.html, report.md; return {file name: sha256} of the renderings."""
+    from ilgate.report.html import render_html
+    from ilgate.report.markdown import render_markdown
+
+    folder = Path(folder)
+    atomic_write_json(folder / "report.json", report)
+    curves = getattr(candidate.manifest, "curves", None)
+    atomic_write_text(folder / "report.html", render_html(report, curves))
+    atomic_write_text(folder / "report.md", render_markdown(report))
+    return {name: file_sha256(folder / name) for name in ("report.html", "report.md")}

@@ -1,0 +1,67 @@
+"""The executor's configuration: the controller side of the timing contract, as gate-file data."""
+
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from ilgate.errors import ConfigError
+from ilgate.runtime.chunk import ControllerMode, FallbackKind
+
+
+def validate_config(cls, data: dict, what: str):
+    """``cls.model_validate(data)`` with pydantic's errors as one ConfigError line naming the bad values."""
+    try:
+        return cls.model_validate(data)
+    except ValidationError as e:
+        msg = "; ".join(f"{'.'.join(map(str, err['loc'])) or what}: {err['msg']} (got {err.get('input')!r})"
+                        for err in e.errors())
+        raise ConfigError(f"bad {what}: {msg}") from None
+
+
+class ExecutorConfig(BaseModel):
+    """The controller side's contract. All times in seconds on ``clock_domain``."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    clock_domain: str = Field(min_length=1, description="the one clock chunks and ticks must share")
+    control_period: float = Field(gt=0, description="1/f_c (s): each action row owns one period around its time")
+    controller_mode: ControllerMode = Field(
+        ControllerMode.OSC_POSE_DELTA, description="what action numbers mean; chunks for another mode are refused")
+    action_dim: int = Field(7, ge=1, description="A; ilgate's OSC_POSE action is 6 pose deltas + gripper")
+    gripper_index: int | None = Field(6, description="action dimension held at its last value on fallback")
+    initial_gripper: float = Field(-1.0, description="gripper value held before any command (robosuite: -1 open)")
+    max_age: float | None = Field(
+        None, gt=0, description="the controller's own cap (s) on a chunk's max_age: the policy cannot extend it")
+    state_threshold: float | None = Field(
+        None, gt=0, description="largest scaled L2 distance current vs conditioning state; None = no check")
+    state_scale: tuple[float, ...] | None = Field(
+        None, description="per-dimension divisor before the distance (e.g. train-split std)")
+    aggregate: bool = Field(True, description="False: the newest valid chunk replaces the queue (no blending)")
+    aggregation_lambda: float = Field(
+        0.5, ge=0, description="lambda in exp(-lambda * age), 1/s; 0.5 ~ ACT's m=0.01 per step at 50 Hz")
+    deadline: float | None = Field(
+        None, gt=0, description="decision budget (s): a chunk arriving after obs_time + deadline is a miss")
+    action_bound: float | None = Field(
+        None, gt=0, description="largest |action| accepted in any dimension (1.0 for normalised OSC)")
+    config_hash: str | None = Field(None, description="the policy config expected; None = not checked")
+    calibration_epoch: str | None = Field(None, description="the calibration in force; None = not checked")
+    fallback: dict[str, FallbackKind] = Field(
+        default_factory=dict, description="phase -> controller-validated fallback; wins over the chunk's own")
+    default_fallback: FallbackKind = Field(FallbackKind.HOLD, description="fallback for a phase nobody named")
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.gripper_index is not None and not -self.action_dim <= self.gripper_index < self.action_dim:
+            raise ValueError(f"gripper_index must index an action of dim {self.action_dim}, got {self.gripper_index}")
+        if self.state_scale is not None and not all(s > 0 and math.isfinite(s) for s in self.state_scale):
+            raise ValueError(f"state_scale entries must be finite and > 0, got {list(self.state_scale)}")
+        if self.state_scale is not None and self.state_threshold is None:
+            raise ValueError("state_scale is set but state_threshold is None: the scale would be unused")
+        return self
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ExecutorConfig:
+        """Validate a gate-file table; pydantic's errors become one ConfigError line."""
+        return validate_config(cls, data, "executor config")

@@ -1,0 +1,307 @@
+"""ilgate's training loop: one rung, one release, one processor, one seed → one checkpoint.
+
+Deterministic on CPU: the weights are initialised after `torch.manual_seed(seed)`, the batch of
+step s is a function of (seed, s) (`EpochSampler`), and torch's RNG (dropout, the VAE's sample)
+is reseeded from (seed, s) before every step, so an interrupted run resumed from a saved step
+continues exactly as if it had never stopped. Only the train split is sampled; the val split is
+scored every `val_every` steps in eval mode; every loss component is recorded at every step.
+
+Normalisation statistics reach the policy only from the frozen processor (`lerobot_stats`),
+never from the release's `meta/stats.json`, which lerobot computes over all episodes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import platform
+import resource
+import signal
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+import ilgate
+from ilgate.errors import ConfigError, IlgateError
+from ilgate.fsio import atomic_write_json
+from ilgate.hashing import digest, short_id
+from ilgate.policies import REGISTRY
+from ilgate.policies.base import BatchSource, FeatureLayout, Stage, TrainablePolicy
+from ilgate.train import state as train_state
+from ilgate.train.checkpoint import read_manifest, verify_folder, write_checkpoint
+from ilgate.train.config import TrainConfig, check_overrides, train_config
+from ilgate.train.data import EpochSampler, evenly_spaced, read_frames
+from ilgate.train.manifest import CheckpointManifest, Curve, Curves, Features, Measurements
+from ilgate.train.provenance import code_commit, code_digest, dependencies
+from ilgate.workspace import Workspace
+
+StepCallback = Callable[[int, dict[str, float]], None]
+VAL_BATCH = 512  # frames per forward pass when scoring the val split (memory, not results)
+
+
+def step_seed(seed: int, step: int) -> int:
+    """torch's seed for step ``step``: decorrelated across steps and seeds, stable across runs."""
+    return int(np.random.SeedSequence([seed, step]).generate_state(1, np.uint64)[0] >> 1)
+
+
+@contextlib.contextmanager
+def _deterministic():
+    previous = torch.are_deterministic_algorithms_enabled()
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(previous)
+
+
+class _Interrupt:
+    """Turns Ctrl-C into a flag read at step boundaries, so the saved state is always whole."""
+
+    def __init__(self):
+        self.requested = False
+        self._previous = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.requested:  # a second Ctrl-C stops at once
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
+def layout_for(release, proc) -> FeatureLayout:
+    """The feature layout a processor defines over its release."""
+    schema = release.schema_
+    keys = [*proc.observation_keys, proc.action_key]
+    missing = [k for k in keys if k not in schema]
+    if missing:
+        raise ConfigError(f"processor {proc.processor_id} names {missing}, which release {release.release_id} lacks")
+    return FeatureLayout(
+        state_key=proc.state_key, env_state_key=proc.env_state_key, action_key=proc.action_key,
+        observation_keys=tuple(proc.observation_keys),
+        dims={k: int(np.prod(schema[k].shape)) for k in keys},
+        normalization={k: str(getattr(v, "value", v)) for k, v in dict(proc.normalization).items()},
+        fps=int(release.task_card.fps),
+    )
+
+
+def _limitations(stage: Stage, tcfg: TrainConfig, has_val: bool, policy_cfg: Any) -> list[str]:
+    notes = ["bit-for-bit reproducible only on CPU with the same torch build and thread count",
+             "validation loss is computed in eval mode (dropout off)"]
+    if stage.family == "lerobot.act":
+        notes.append("lerobot 0.6.1's ACT conditions on one observation (n_obs_steps=1)")
+        if getattr(policy_cfg, "use_vae", False):
+            notes.append("validation loss uses the prior latent z=0, as at inference; KL is a training-only term")
+    else:
+        notes.append("predicts one action per step (chunk_size = n_action_steps = 1)")
+    if not has_val:
+        notes.append("the release has no val split: no validation curve")
+    if tcfg.device != "cpu":
+        notes.append(f"trained on {tcfg.device}: runs are not claimed to be bit-for-bit reproducible")
+    return notes
+
+
+class _Curves:
+    def __init__(self, saved: dict | None = None):
+        saved = saved or {"train": {"step": [], "values": {}}, "val": {"step": [], "values": {}}}
+        self.data = saved
+
+    def add(self, split: str, step: int, values: dict[str, float]) -> None:
+        for name, value in values.items():
+            if not np.isfinite(value):
+                raise IlgateError(f"training diverged at step {step}: {split} {name} = {value}; "
+                                  "lower train.lr or raise train.grad_clip_norm's strictness")
+        curve = self.data[split]
+        n = len(curve["step"])
+        curve["step"].append(step)
+        for name, value in values.items():
+            if name not in curve["values"]:
+                if n:
+                    raise IlgateError(f"loss component {name!r} appeared at step {step}, not from the start")
+                curve["values"][name] = []
+            curve["values"][name].append(float(value))
+
+    def model(self) -> Curves:
+        return Curves(train=Curve(**self.data["train"]), val=Curve(**self.data["val"]))
+
+
+@torch.no_grad()
+def validate(policy: TrainablePolicy, source: BatchSource, frames: torch.Tensor) -> dict[str, float]:
+    """Frame-weighted mean of each loss component over ``frames`` of ``source`` (eval mode)."""
+    was_training = policy.module.training
+    policy.module.eval()
+    sums: dict[str, float] = {}
+    for lo in range(0, len(frames), VAL_BATCH):
+        idx = frames[lo:lo + VAL_BATCH]
+        _, parts = policy.loss(source.batch(idx))
+        for name, value in parts.items():
+            sums[name] = sums.get(name, 0.0) + value * len(idx)
+    policy.module.train(was_training)
+    return {k: v / len(frames) for k, v in sums.items()}
+
+
+def _progress(enabled: bool, total: int, description: str):
+    if not enabled:
+        return contextlib.nullcontext(None)
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("loss {task.fields[loss]}"), TextColumn("val {task.fields[val]}"),
+                    TextColumn("{task.fields[rate]} steps/s"), TimeRemainingColumn(),
+                    console=Console(stderr=True), transient=False)
+
+
+def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config: dict | None = None,
+          seed: int = 0, progress: bool = True, *, resume: bool = True, save_every: int = 200,
+          callback: StepCallback | None = None) -> CheckpointManifest:
+    """Train one rung and write its checkpoint; returns the checkpoint manifest.
+
+    config: ``{"policy": {...}, "train": {...}}`` overrides of the stage's defaults (see
+    :mod:`ilgate.train.config`). resume: pick up this run's saved state (and return at once if
+    it already finished); False starts over. save_every: steps between saved states (not hashed:
+    it changes nothing in the result). callback(step, losses) runs after every step.
+    """
+    from ilgate.processor import lerobot_stats, load_processor
+    from ilgate.release.freeze import load_release
+
+    if stage not in REGISTRY:
+        raise ConfigError(f"unknown stage {stage!r}; known: {', '.join(REGISTRY)}")
+    if save_every < 1:
+        raise ConfigError(f"save_every must be >= 1, got {save_every}")
+    rung = REGISTRY[stage]
+    overrides = check_overrides(config)
+    release, root = load_release(ws, release_id)
+    proc = load_processor(ws, processor_id)
+    if proc.release_id != release.release_id:
+        raise ConfigError(f"processor {proc.processor_id} was frozen for release {proc.release_id}, "
+                          f"not {release.release_id}")
+    layout = layout_for(release, proc)
+    policy_cfg = rung.config(overrides["policy"], layout)
+    tcfg = train_config(overrides["train"], rung.train_defaults)
+    timing = rung.timing(policy_cfg)
+    commit, dirty = code_commit()
+    deps_digest, key_versions = dependencies()
+    inputs = {"release_id": release.release_id, "processor_id": proc.processor_id, "stage": stage,
+              "policy_config": policy_cfg.model_dump(mode="json"), "train_config": tcfg.model_dump(mode="json"),
+              "seed": seed, "code_commit": commit, "code_digest": code_digest(), "dependencies": deps_digest}
+    run_dir = ws.scratch() / "train" / short_id("train", digest(inputs))
+
+    done = run_dir / train_state.DONE_FILE
+    if resume and done.is_file():
+        finished = _finished(ws, done)
+        if finished is not None:
+            return finished
+    if not resume:
+        train_state.clear_state(run_dir)
+        done.unlink(missing_ok=True)
+
+    train_eps, val_eps = release.split_episodes("train"), release.split_episodes("val")
+    if not train_eps:
+        raise ConfigError(f"release {release.release_id} has no train episodes")
+    columns = list(dict.fromkeys([*layout.observation_keys, layout.action_key]))
+    train_data = read_frames(root, columns, train_eps)
+    val_data = read_frames(root, columns, val_eps) if val_eps else None
+
+    started = time.perf_counter()
+    with _deterministic(), _Interrupt() as interrupt:
+        torch.manual_seed(seed)
+        policy = rung.build(policy_cfg, layout, lerobot_stats(proc), tcfg.device)
+        module = policy.module
+        train_src = policy.batches(train_data)
+        val_src = policy.batches(val_data) if val_data is not None else None
+        val_frames = evenly_spaced(len(val_src), tcfg.val_max_frames) if val_src is not None else None
+        opt = torch.optim.AdamW(module.parameters(), lr=tcfg.lr, betas=tcfg.betas, weight_decay=tcfg.weight_decay)
+        sampler = EpochSampler(len(train_src), tcfg.batch_size, seed)
+
+        saved = train_state.load_state(run_dir, module, opt) if resume else None
+        start = saved["step"] if saved else 0
+        curves = _Curves(saved["curves"] if saved else None)
+        wall_before = saved["wall_time_s"] if saved else 0.0
+
+        def snapshot(step: int) -> None:
+            train_state.save_state(run_dir, step, module, opt, {
+                "curves": curves.data, "inputs": inputs,
+                "wall_time_s": wall_before + time.perf_counter() - started})
+
+        module.train()
+        last_val = "-"
+        session_start = time.perf_counter()
+        with _progress(progress, tcfg.steps, f"train {stage}") as bar:
+            task = bar.add_task(f"train {stage}", total=tcfg.steps, completed=start, loss="-", val="-",
+                                rate="-") if bar else None
+            for step in range(start, tcfg.steps):
+                torch.manual_seed(step_seed(seed, step))
+                batch = train_src.batch(sampler.indices(step))
+                loss, parts = policy.loss(batch)
+                curves.add("train", step + 1, parts)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(module.parameters(), tcfg.grad_clip_norm)
+                opt.step()
+                done_steps = step + 1
+                if val_src is not None and (done_steps % tcfg.val_every == 0 or done_steps == tcfg.steps):
+                    scores = validate(policy, val_src, val_frames)
+                    curves.add("val", done_steps, scores)
+                    last_val = f"{scores['loss']:.4f}"
+                if done_steps % save_every == 0 and done_steps < tcfg.steps:
+                    snapshot(done_steps)
+                if callback is not None:
+                    callback(done_steps, parts)
+                if bar is not None:
+                    rate = (done_steps - start) / max(time.perf_counter() - session_start, 1e-9)
+                    bar.update(task, completed=done_steps, loss=f"{parts['loss']:.4f}", val=last_val,
+                               rate=f"{rate:.1f}")
+                if interrupt.requested and done_steps < tcfg.steps:
+                    snapshot(done_steps)
+                    raise IlgateError(f"interrupted after step {done_steps} of {tcfg.steps}; the state is saved: "
+                                      "re-run the same command to resume")
+        session_s = time.perf_counter() - session_start
+
+        fields = {
+            "release_id": release.release_id, "processor_id": proc.processor_id, "stage": stage,
+            "family": rung.family, "policy_config": policy_cfg.model_dump(mode="json"),
+            "train_config": tcfg.model_dump(mode="json"), "seed": seed, "steps": tcfg.steps,
+            "n_obs_steps": timing.n_obs_steps, "chunk_size": timing.chunk_size,
+            "n_action_steps": timing.n_action_steps, "controller_rate_hz": float(layout.fps),
+            "request_rate_hz": layout.fps / timing.n_action_steps, "aggregation": timing.aggregation,
+            "aggregation_weight": timing.aggregation_weight, "features": Features.of(layout),
+            "code_commit": commit, "code_dirty": dirty, "code_digest": code_digest(),
+            "dependencies_digest": deps_digest, "key_versions": key_versions, "curves": curves.model(),
+            "evaluator_version": ilgate.EVALUATOR_VERSION, "device": tcfg.device,
+            "limitations": _limitations(rung, tcfg, val_src is not None, policy_cfg),
+            "measurements": Measurements(
+                wall_time_s=wall_before + time.perf_counter() - started,
+                steps_per_s=(tcfg.steps - start) / max(session_s, 1e-9),
+                resumed_from_step=start or None, torch_threads=torch.get_num_threads(),
+                peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                machine=f"{platform.platform()} {platform.processor() or platform.machine()}"),
+        }
+        module.eval()
+        manifest = write_checkpoint(ws, policy, fields)
+    atomic_write_json(done, {"checkpoint_id": manifest.checkpoint_id})
+    train_state.clear_state(run_dir)
+    return manifest
+
+
+def _finished(ws: Workspace, done) -> CheckpointManifest | None:
+    """The checkpoint a finished run wrote, if it is still intact; else None (train again)."""
+    import json
+
+    try:
+        checkpoint_id = json.loads(done.read_text(encoding="utf-8"))["checkpoint_id"]
+        manifest = read_manifest(ws, checkpoint_id)
+        verify_folder(ws.checkpoint_dir(manifest.checkpoint_id), manifest.files, manifest.checkpoint_id)
+    except (IlgateError, KeyError, ValueError):
+        return None
+    return manifest

@@ -1,0 +1,161 @@
+"""The simulation gate against a scripted fake environment: matched seeds, held-out epoch bias,
+per-bin success with Wilson intervals, safety-event counts. (The real simulator runs in
+tests/gates/test_end_to_end.py.)"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ilgate.gates.base import GateConfig, RunContext
+from ilgate.gates.simulation import SimulationGate, SimulationOptions, held_out_epochs, wilson
+from ilgate.gates.thresholds import Threshold
+from ilgate.sim import tasks
+
+from .fakes import FakePolicy, fake_manifest
+
+
+def test_wilson_interval():
+    assert wilson(0, 0) == (0.0, 1.0)
+    lo, hi = wilson(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
+    lo, hi = wilson(10, 10)
+    assert hi == 1.0 and lo == pytest.approx(0.7225, abs=1e-4)
+    lo, hi = wilson(5, 10)
+    assert (lo, hi) == (pytest.approx(0.2366, abs=1e-4), pytest.approx(0.7634, abs=1e-4))
+
+
+@dataclass
+class Step:
+    obs: dict
+    sent_action: np.ndarray
+    projection_active: bool
+    contact_force: float
+    success: bool
+    done: bool
+
+
+class FakeEnv:
+    """Succeeds after 3 steps when the policy pushes +x, else times out at the horizon. Seeds
+    below 1000003 land in bin x0y0, the rest in x1y1. Step 2 always touches hard (250 N)."""
+
+    def __init__(self, task, seed, scene="default", horizon=None):
+        self.task_card = tasks.task_card(task)
+        self.horizon = horizon or 6
+        self.log: list[tuple[int, float]] = []
+
+    def reset(self, seed=None):
+        self.seed, self.t = seed, 0
+        self.init_bin = "x0y0" if seed < 1_000_003 else "x1y1"
+        return {"observation.state": np.zeros(16, np.float32), "observation.environment_state": np.zeros(10, np.float32)}
+
+    def step(self, action):
+        self.t += 1
+        self.log.append((self.seed, float(action[0])))
+        ok = action[0] > 0 and self.t >= 3
+        return Step(obs={"observation.state": np.zeros(16, np.float32),
+                         "observation.environment_state": np.zeros(10, np.float32)},
+                    sent_action=np.asarray(action), projection_active=abs(action[1]) > 0.5,
+                    contact_force=250.0 if self.t == 2 else 10.0, success=ok, done=ok or self.t >= self.horizon)
+
+    def close(self):
+        pass
+
+
+@pytest.fixture
+def fake_env(monkeypatch):
+    envs = []
+
+    def make(task, seed, scene="default", horizon=None):
+        envs.append(FakeEnv(task, seed, scene, horizon))
+        return envs[-1]
+
+    monkeypatch.setattr("ilgate.sim.envs.make_env", make)
+    return envs
+
+
+def release():
+    card = tasks.task_card("lift")
+    episodes = [SimpleNamespace(episode_index=i, seed=s, groups={"calibration_epoch": "cal0"}) for i, s in
+                enumerate((1_000_001,))]
+    return SimpleNamespace(release_id="rel-s", task_card=card, episodes=episodes,
+                           splits=SimpleNamespace(held_out={"test": {"calibration_epoch": ["cal2"]}}),
+                           split_episodes=lambda s: [0])
+
+
+def ctx_for(cand, base, seeds, tmp_path, thresholds=()):
+    cfg = GateConfig(name="simulation", owner="coverage/model", thresholds=tuple(thresholds),
+                     options=SimulationOptions(episodes=len(seeds), horizon=6))
+    return RunContext(workspace=None, candidate=cand, baseline=base, release=release(), release_path=tmp_path,
+                      processor=None, config=cfg, seeds=tuple(seeds), episodes=len(seeds),
+                      artifacts_dir=tmp_path / "r/artifacts/simulation", report_dir=tmp_path / "r")
+
+
+def test_matched_arms_bins_and_safety_events(fake_env, tmp_path):
+    seen = []
+
+    def pushes(sign, lateral=0.0):
+        def fn(history):
+            seen.append(history[-1]["observation.state"][:3].copy())
+            return np.array([[sign, lateral, 0, 0, 0, 0, -1.0]])
+        return fn
+
+    cand = FakePolicy(fake_manifest("c", stage="bc"), fn=pushes(+1.0, lateral=0.9))
+    # The baseline succeeds only on the second bin's seeds: a matched, paired comparison.
+    base = FakePolicy(fake_manifest("b"), fn=lambda h: np.array([[-1.0, 0, 0, 0, 0, 0, -1.0]]))
+    seeds = [1_000_000, 1_000_002, 1_000_003, 1_000_004]
+    result = SimulationGate().run(ctx_for(cand, base, seeds, tmp_path, [
+        Threshold(metric="success_rate", lower=0.5),
+        Threshold(metric="success_rate", direction="higher_is_better", absolute=-0.05)]))
+    env = fake_env[0]
+    assert [s for s, _ in env.log[:3]] == [1_000_000] * 3
+    cand_seeds = [s for s, a in env.log if a > 0]
+    base_seeds = [s for s, a in env.log if a < 0]
+    assert sorted(set(cand_seeds)) == sorted(set(base_seeds)) == seeds  # same seeds for both arms
+    # the held-out epoch cal2's eef bias is what the policy saw
+    assert np.allclose(seen[0], tasks.CALIBRATION["cal2"]["eef"])
+    m, b = result.metrics, result.baseline_metrics
+    assert m["success_rate"] == 1.0 and b["success_rate"] == 0.0
+    assert m["episodes.bin.x0y0"] == 2 and m["episodes.bin.x1y1"] == 2 and m["episodes.bin.x0y1"] == 0
+    assert m["success_rate.bin.x0y1"] is None  # a bin without rollouts has no rate
+    assert m["success_rate.bin.x0y0.ci_low"] == pytest.approx(wilson(2, 2)[0])
+    assert m["episode_length_mean"] == 3 and b["episode_length_mean"] == 6
+    assert m["contact_force_events"] == 4 and m["contact_force_episodes"] == 4
+    assert m["projection_activations"] == 12 and m["projection_rate"] == 1.0
+    assert b["projection_activations"] == 0
+    assert m["paired.candidate_only"] == 4 and m["paired.baseline_only"] == 0
+    assert result.status == "pass"
+    assert result.details["epochs"] == ["cal2"] and result.details["seeds"] == seeds
+    assert result.details["bins"]["x0y0"]["baseline"]["rate"] == 0.0
+    assert result.artifacts[0].path == "artifacts/simulation/episodes.json"
+    assert result.evidence["bc_failure"].startswith("0/4 held-out rollouts failed")
+    assert "new safety-event classes vs baseline: contact_force, projection" in result.evidence["no_new_safety_classes"]
+
+
+def test_failing_threshold_and_no_baseline(fake_env, tmp_path):
+    cand = FakePolicy(fake_manifest("c", stage="act"), fn=lambda h: np.array([[-1.0, 0, 0, 0, 0, 0, -1.0]]))
+    result = SimulationGate().run(ctx_for(cand, None, [1_000_000, 1_000_003], tmp_path, [
+        Threshold(metric="success_rate", lower=0.5),
+        Threshold(metric="success_rate", direction="higher_is_better", absolute=-0.05)]))
+    assert result.status == "fail" and result.baseline_metrics is None
+    assert [t.verdict for t in result.thresholds] == ["fail", "not_evaluated"]
+    assert result.evidence["bc_failure"] == "not applicable: candidate stage act"
+    assert result.evidence["act_gain_separated"].startswith("open:")
+
+
+def test_held_out_epochs_fall_back_to_test_episodes():
+    rel = release()
+    assert held_out_epochs(rel) == ["cal2"]
+    rel.splits = SimpleNamespace(held_out={})
+    assert held_out_epochs(rel) == ["cal0"]
+
+
+def test_task_without_simulator_is_skipped(tmp_path):
+    cand = FakePolicy(fake_manifest("c"))
+    ctx = ctx_for(cand, None, [1], tmp_path)
+    ctx.release.task_card = ctx.release.task_card.model_copy(update={"task": "push", "env_name": None})
+    result = SimulationGate().run(ctx)
+    assert result.status == "skipped" and "has no simulator" in result.reason

@@ -1,0 +1,87 @@
+"""`ilgate init` and finding the workspace by walking up, like git."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from ilgate.cli import app
+from ilgate.errors import NotFoundError, WorkspaceError
+from ilgate.workspace import find_workspace, init_workspace
+
+RUN = CliRunner()
+
+
+def cli(*args, env=None):
+    return RUN.invoke(app, [str(a) for a in args], env=env, catch_exceptions=False)
+
+
+@pytest.fixture(autouse=True)
+def _no_store_env(monkeypatch):
+    monkeypatch.delenv("ILGATE_STORE", raising=False)
+
+
+def test_init_makes_the_workspace(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    result = cli("init", "--json")
+    assert result.exit_code == 0, result.output
+    payload = json.loads(result.stdout)
+    assert payload == {"workspace": str(tmp_path.resolve()), "store": str((tmp_path / ".ilgate").resolve())}
+    for folder in ("manifests/datasets", "manifests/processors", "manifests/checkpoints", "gates", "reports",
+                   ".ilgate/objects"):
+        assert (tmp_path / folder).is_dir(), folder
+    assert (tmp_path / "gates" / "ladder.toml").is_file()
+    assert ".ilgate/" in (tmp_path / ".gitignore").read_text().splitlines()
+    # Idempotent: a second init changes nothing and keeps one ignore line.
+    assert cli("init").exit_code == 0
+    assert (tmp_path / ".gitignore").read_text().splitlines().count(".ilgate/") == 1
+
+
+def test_init_with_another_store(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    store = tmp_path / "elsewhere" / "store"
+    result = cli("init", "--store", store)
+    assert result.exit_code == 0 and str(store) in result.stdout
+    assert (store / "objects").is_dir() and not (tmp_path / ".ilgate").exists()
+
+
+def test_commands_find_the_workspace_by_walking_up(tmp_path, monkeypatch):
+    ws = init_workspace(tmp_path)
+    deep = tmp_path / "a" / "b"
+    deep.mkdir(parents=True)
+    assert find_workspace(deep) == ws
+    monkeypatch.chdir(deep)
+    result = cli("verify", "rel-0000")
+    assert result.exit_code == 1 and f"no dataset 'rel-0000' in {tmp_path.resolve()}/manifests/datasets" in result.stderr
+
+
+def test_store_option_and_environment(tmp_path):
+    init_workspace(tmp_path)
+    assert find_workspace(tmp_path, store="s1").store == (tmp_path / "s1").resolve()
+    monkeypatch = pytest.MonkeyPatch()
+    monkeypatch.setenv("ILGATE_STORE", str(tmp_path / "s2"))
+    try:
+        assert find_workspace(tmp_path).store == (tmp_path / "s2").resolve()
+    finally:
+        monkeypatch.undo()
+
+
+def test_outside_a_workspace(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(WorkspaceError, match="not inside an ilgate workspace"):
+        find_workspace(tmp_path)
+    result = cli("show", "rel-0")
+    assert result.exit_code == 1 and result.stderr.startswith("Error: not inside an ilgate workspace")
+
+
+def test_resolve_manifest_by_prefix(tmp_path):
+    ws = init_workspace(tmp_path)
+    for ident in ("rel-aaaa1111", "rel-aaaa2222", "rel-bbbb0000"):
+        ws.manifest_path("datasets", ident).write_text("{}")
+    assert ws.resolve_manifest("datasets", "rel-b").stem == "rel-bbbb0000"
+    with pytest.raises(NotFoundError, match="ambiguous: rel-aaaa1111, rel-aaaa2222"):
+        ws.resolve_manifest("datasets", "rel-aaaa")
+    with pytest.raises(NotFoundError, match="no dataset 'rel-c'"):
+        ws.resolve_manifest("datasets", "rel-c")
