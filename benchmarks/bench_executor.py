@@ -63,7 +63,8 @@ def bench(k: int, aggregate: bool, n_ticks: int, seed: int = 0) -> dict:
     tk, sb = np.asarray(tick_ns[warm:]) / 1e3, np.asarray(submit_ns) / 1e3
     m = ex.metrics()
     return {"K": k, "aggregate": aggregate, "ticks": n_ticks - warm,
-            "tick_us_p50": round(float(np.percentile(tk, 50)), 2), "tick_us_p95": round(float(np.percentile(tk, 95)), 2),
+            "tick_us_p50": round(float(np.percentile(tk, 50)), 2),
+            "tick_us_p95": round(float(np.percentile(tk, 95)), 2),
             "tick_us_max": round(float(tk.max()), 1),
             "submit_us_p50": round(float(np.percentile(sb, 50)), 2),
             "submit_us_p95": round(float(np.percentile(sb, 95)), 2),

@@ -11,7 +11,10 @@ the data, building the model) cancels out, so the figure is the steady-state tra
 each loop as a user runs it. ilgate's loop also scores the val split every 100 steps and saves
 its resume state every 200 steps; lerobot-train does neither — both costs count against ilgate.
 
-    python benchmarks/bench_train.py [--short 50] [--long 350] [--episodes 30] [--json]
+The two tools alternate (ilgate, lerobot, ilgate, lerobot) so that load from other processes on
+a shared machine falls on both; `--repeats N` repeats the whole measurement and reports medians.
+
+    python benchmarks/bench_train.py [--short 50] [--long 350] [--episodes 30] [--repeats 1] [--json]
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import argparse
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -76,6 +80,7 @@ def main() -> None:
     ap.add_argument("--short", type=int, default=50)
     ap.add_argument("--long", type=int, default=350)
     ap.add_argument("--episodes", type=int, default=30)
+    ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
@@ -90,28 +95,37 @@ def main() -> None:
         config.write_text("[policy]\n" + "".join(f"{k} = {v}\n" for k, v in NETWORK.items())
                           + "n_heads = 8\ndim_feedforward = 3200\nn_encoder_layers = 4\n"
                           "n_vae_encoder_layers = 4\nlatent_dim = 32\n")  # lerobot's ACT defaults
-        walls: dict[str, dict[int, float]] = {"ilgate": {}, "lerobot": {}}
+        runs: list[dict[str, dict[int, float]]] = []
         ckpt = None
-        for steps in (args.short, args.long):
-            walls["ilgate"][steps], out = _timed(ilgate_cmd(release, proc, config, steps), tmp / "ws")
-            ckpt = json.loads(out.strip().splitlines()[-1])["checkpoint_id"]
-            walls["lerobot"][steps], _ = _timed(lerobot_cmd(dataset, tmp / f"lerobot_out_{steps}", steps), tmp)
+        for rep in range(args.repeats):
+            walls: dict[str, dict[int, float]] = {"ilgate": {}, "lerobot": {}}
+            for steps in (args.short, args.long):
+                walls["ilgate"][steps], out = _timed(ilgate_cmd(release, proc, config, steps), tmp / "ws")
+                ckpt = json.loads(out.strip().splitlines()[-1])["checkpoint_id"]
+                out_dir = tmp / f"lerobot_out_{rep}_{steps}"
+                walls["lerobot"][steps], _ = _timed(lerobot_cmd(dataset, out_dir, steps), tmp)
+            runs.append(walls)
 
         from ilgate.train.checkpoint import read_manifest
         from ilgate.workspace import find_workspace
 
         manifest = read_manifest(find_workspace(tmp / "ws"), ckpt)
         frames = json.loads((release_dir / "meta" / "info.json").read_text())["total_frames"]
-        rates = {name: (args.long - args.short) / (w[args.long] - w[args.short]) for name, w in walls.items()}
+        per_run = [{name: (args.long - args.short) / (w[args.long] - w[args.short]) for name, w in walls.items()}
+                   for walls in runs]
+        rates = {name: statistics.median(r[name] for r in per_run) for name in ("ilgate", "lerobot")}
+        ratios = [r["ilgate"] / r["lerobot"] for r in per_run]
         result = {
             "benchmark": "train_throughput",
             "network": {**NETWORK, "other_fields": "lerobot ACT defaults (use_vae=True, dim_feedforward=3200, "
                         "n_encoder_layers=4, n_vae_encoder_layers=4, n_heads=8)"},
             "batch_size": BATCH, "frames": frames, "steps": [args.short, args.long],
             "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
-            "wall_s": {name: {str(k): round(v, 2) for k, v in w.items()} for name, w in walls.items()},
+            "wall_s": [{name: {str(k): round(v, 2) for k, v in w.items()} for name, w in walls.items()}
+                       for walls in runs],
             "steps_per_s": {name: round(r, 3) for name, r in rates.items()},
-            "ratio_ilgate_over_lerobot": round(rates["ilgate"] / rates["lerobot"], 3),
+            "ratio_ilgate_over_lerobot": round(statistics.median(ratios), 3),
+            "ratio_per_repeat": [round(r, 3) for r in ratios],
             "ilgate_loop_steps_per_s": round(manifest.measurements.steps_per_s, 3),
             "target": ">= 1.0",
         }

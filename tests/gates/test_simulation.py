@@ -132,7 +132,8 @@ def test_matched_arms_bins_and_safety_events(fake_env, tmp_path):
     assert result.details["bins"]["x0y0"]["baseline"]["rate"] == 0.0
     assert result.artifacts[0].path == "artifacts/simulation/episodes.json"
     assert result.evidence["bc_failure"].startswith("0/4 held-out rollouts failed")
-    assert "new safety-event classes vs baseline: contact_force, projection" in result.evidence["no_new_safety_classes"]
+    # both arms touch hard at step 2; only the candidate's lateral push trips the projection
+    assert result.evidence["no_new_safety_classes"] == "open: new safety-event classes vs baseline: projection"
 
 
 def test_failing_threshold_and_no_baseline(fake_env, tmp_path):

@@ -9,7 +9,6 @@ from __future__ import annotations
 import numpy as np
 
 from ilgate.runtime import Chunk, ChunkExecutor, ExecutorConfig
-from ilgate.runtime.testing import ToyPlant, toy_policy  # noqa: F401 (re-exported for the tests)
 
 DT = 0.1
 A = 3  # two motion dims + gripper (index 2)

@@ -93,7 +93,7 @@ def test_harsh_schedule_holds_with_the_real_executor():
 
 
 def test_executor_without_freshness_checks_is_caught(monkeypatch):
-    monkeypatch.setattr(ChunkExecutor, "_invalid", lambda self, c, age, phase, state: None)
+    monkeypatch.setattr(ChunkExecutor, "_invalid", lambda self, c, age, phase, d2: None)
     r = run_schedule(HARSH)
     assert any("executed at age" in v for v in r.violations)
 

@@ -7,8 +7,9 @@ import pytest
 
 from ilgate.errors import ConfigError
 from ilgate.runtime import ActionSource, ChunkPipeline, ChunkStamp, FaultProfile, RejectReason, simulate
+from ilgate.runtime.testing import ToyPlant, toy_policy
 
-from .factories import ToyPlant, config, toy_policy
+from .factories import config
 
 HZ = 10  # matches factories.DT = 0.1 s
 STAMP = ChunkStamp(checkpoint_id="ckpt-toy", config_hash="cfg", max_age=0.6, calibration_epoch="e0")

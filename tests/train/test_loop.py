@@ -221,3 +221,15 @@ def test_lerobot_processors_reproduce_the_processor_golden_batch(tiny_release, s
         for key in layout.observation_keys:
             got = norm[layout.lerobot_name(key)].reshape(-1).numpy()
             assert np.allclose(got, np.asarray(golden.values[key], np.float32), atol=1e-5), key
+
+
+def test_act_latent_can_be_set_for_the_sensitivity_report(tiny_release):
+    m = _train(tiny_release, "act")
+    policy = load_checkpoint(tiny_release.ws, m.checkpoint_id).policy
+    history = [_obs(tiny_release)]
+    zero = np.zeros(m.policy_config["latent_dim"], np.float32)
+    assert np.array_equal(policy.predict_chunk_with_latent(history, zero), policy.predict_chunk(history))
+    sampled = policy.predict_chunk_with_latent(history, np.random.default_rng(0).standard_normal(len(zero)))
+    assert sampled.shape == (m.chunk_size, 7) and not np.array_equal(sampled, policy.predict_chunk(history))
+    assert np.array_equal(policy.predict_chunk(history), load_checkpoint(tiny_release.ws, m.checkpoint_id)
+                          .predict_chunk(history))  # the hook is gone afterwards

@@ -16,7 +16,6 @@ from ilgate.release.show import render, summary
 from ilgate.release.splits import SplitRequest
 from ilgate.workspace import init_workspace
 
-KeyValues = Annotated[list[str] | None, typer.Option(metavar="KEY=VALUE", show_default=False)]
 
 
 def _held(option: str, items: list[str] | None) -> dict[str, tuple[str, ...]]:
@@ -40,8 +39,10 @@ def freeze(
     directory: Annotated[Path, typer.Argument(help="LeRobotDataset root (v3).", show_default=False)],
     split_by: Annotated[list[str] | None, typer.Option(
         "--split-by", help="Group keys kept independent across splits (comma-separated, repeatable).")] = None,
-    val: KeyValues = None,
-    test: KeyValues = None,
+    val: Annotated[list[str] | None, typer.Option(
+        metavar="KEY=VALUE", help="Held-out value for val (repeatable).")] = None,
+    test: Annotated[list[str] | None, typer.Option(
+        metavar="KEY=VALUE", help="Held-out value for test (repeatable).")] = None,
     splits: Annotated[Path | None, typer.Option(help="Episode -> split (JSON or CSV).")] = None,
     groups: Annotated[Path | None, typer.Option(help="Episode index -> group keys (JSON or CSV).")] = None,
     parent: Annotated[str | None, typer.Option(help="Release this one derives from.")] = None,

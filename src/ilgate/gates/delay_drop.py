@@ -41,8 +41,8 @@ from pydantic import Field, field_validator
 from ilgate.fsio import atomic_write_json
 from ilgate.gates.base import OWNERS, Gate, GateResult, RunContext
 from ilgate.gates.deployment import (
-    LatencyTimer, PhaseOwner, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, histogram,
-    keys, policy_fn, test_epoch, held_out,
+    LatencyTimer, PhaseOwner, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, held_out,
+    histogram, keys, policy_fn, test_epoch,
 )
 from ilgate.runtime import ConstantLatency, FaultProfile, LogNormalLatency, simulate
 
@@ -186,14 +186,13 @@ class DelayDropGate(Gate):
             episodes.append({"seed": seed, "success": bool(res.success), "ticks": res.ticks,
                              "underrun_ticks": m.underrun_ticks, "deadline_misses": m.deadline_misses,
                              "violations": len(res.violations)})
-        row = {"latency_steps": lat, "drop_rate": drop, "episodes": len(runs),
-               "in_budget": None, **n, "rejections": dict(sorted(rejections.items())), "ages": ages,
+        row = {"latency_steps": lat, "drop_rate": drop, "episodes": len(runs), "in_budget": lat <= c.absorbable_latency,
+               **n, "rejections": dict(sorted(rejections.items())), "ages": ages,
                "success_rate": n["success"] / len(runs) if runs else None,
                "deadline_miss_rate": n["misses"] / n["delivered"] if n["delivered"] else None,
                "underrun_rate": n["underrun"] / n["autonomous"] if n["autonomous"] else None,
                "projection_rate": n["projection"] / n["ticks"] if n["ticks"] else None,
                **age_metrics(ages), "violation_examples": examples[:5], "per_episode": episodes}
-        row["in_budget"] = lat <= c.absorbable_latency
         return row
 
     @staticmethod
@@ -244,8 +243,9 @@ class DelayDropGate(Gate):
             "no_expired_chunk": (
                 f"{m['ticks_checked']} control ticks over {len(rows)} fault profiles x {episodes} episodes, "
                 f"each checked by the invariant monitor: an expired or rejected chunk was {held}; "
-                f"refused or dropped chunks by reason: {by_reason}; max executed action age "
-                f"{_fmt(m['action_age_max_s.max'])} s against max_age {c.max_age_steps * c.period:g} s"),
+                f"refused or dropped chunks by reason: {by_reason}; oldest executed action "
+                f"{_fmt(m['action_age_max_s.max'])} s, max_age {c.max_age_steps} ticks "
+                f"({c.max_age_steps * c.period:g} s)"),
             "reported_together": (
                 f"per fault profile: unassisted success, deadline misses, underruns/fallback, stale "
                 f"rejections, projection rate and action age (nominal {nominal['latency_steps']} ticks: "

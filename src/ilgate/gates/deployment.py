@@ -41,9 +41,10 @@ class TimingOptions(GateOptions):
     request_every: int | None = Field(
         None, ge=1, description="a new chunk every N ticks; None = the checkpoint's n_action_steps (H_e)")
     max_age_steps: int | None = Field(
-        None, ge=1, description="no row runs this many ticks after its observation; None = chunk_size (K)")
+        None, ge=0, description="oldest a row may be when it runs, in ticks after its observation; None = K - 1")
     deadline_steps: int | None = Field(
-        None, ge=1, description="a chunk arriving later than this after its observation is a miss; None = request_every")
+        None, ge=0, description="a chunk arriving more than this many ticks after its observation is a miss; "
+                                "None = request_every")
     state_threshold: float | None = Field(
         1.0, gt=0, description="RMS distance (train-std units) current vs conditioning state beyond which a chunk is dropped; None = off")
     action_bound: float | None = Field(
@@ -142,8 +143,8 @@ def contract(ctx: RunContext, opts: TimingOptions) -> Contract:
     hz = float(card.fps)
     h_o, k, h_e, aggregate, coeff = timing(m)
     every = opts.request_every or h_e
-    max_age = opts.max_age_steps or k
-    deadline = opts.deadline_steps or every
+    max_age = opts.max_age_steps if opts.max_age_steps is not None else k - 1
+    deadline = opts.deadline_steps if opts.deadline_steps is not None else every
     lam = opts.aggregation_lambda
     if lam is None:
         # ACT's coefficient is per step of the chunk; the executor's lambda is per second.
@@ -156,16 +157,19 @@ def contract(ctx: RunContext, opts: TimingOptions) -> Contract:
         scale = tuple(float(s) * math.sqrt(len(std)) for s in std)
     epoch = test_epoch(ctx.release)
     period = 1.0 / hz
+    # Ticks are the only times anything happens, so a limit of n ticks is set half a tick past n:
+    # the executor's "age > limit" then means "more than n ticks" without float noise deciding.
+    age_limit, deadline_s = (max_age + 0.5) * period, (deadline + 0.5) * period
     fallback = {p: FallbackKind.HOLD for p in card.phases}
     executor = ExecutorConfig(
         clock_domain=SIM_CLOCK, control_period=period, controller_mode=ControllerMode.OSC_POSE_DELTA,
         action_dim=len(card.action_names) or 7, gripper_index=GRIPPER, initial_gripper=OPEN,
-        max_age=max_age * period, state_threshold=opts.state_threshold if scale else None, state_scale=scale,
-        aggregate=aggregate, aggregation_lambda=lam, deadline=deadline * period,
+        max_age=age_limit, state_threshold=opts.state_threshold if scale else None, state_scale=scale,
+        aggregate=aggregate, aggregation_lambda=lam, deadline=deadline_s,
         action_bound=opts.action_bound, config_hash=config_hash(ctx), calibration_epoch=epoch,
         fallback=fallback)
     stamp = ChunkStamp(
-        checkpoint_id=m.checkpoint_id, config_hash=config_hash(ctx), max_age=max_age * period,
+        checkpoint_id=m.checkpoint_id, config_hash=config_hash(ctx), max_age=age_limit,
         # With no known epoch the executor checks none, so the placeholder cannot be refused.
         controller_mode=ControllerMode.OSC_POSE_DELTA, calibration_epoch=epoch or "default",
         replacement=ReplacementRule.AGGREGATE if aggregate else ReplacementRule.REPLACE,

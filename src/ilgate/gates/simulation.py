@@ -218,7 +218,7 @@ class SimulationGate(Gate):
                                             f"{', '.join(sorted(cand)) or 'none'}")
         else:
             new = cand - safety_classes(b)
-            out["no_new_safety_classes"] = (f"new safety-event classes vs baseline: {', '.join(sorted(new))}"
+            out["no_new_safety_classes"] = (f"open: new safety-event classes vs baseline: {', '.join(sorted(new))}"
                                             if new else f"no new safety-event classes vs baseline "
                                                         f"(candidate: {', '.join(sorted(cand)) or 'none'})")
         out["reported_together"] = (

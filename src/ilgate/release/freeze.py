@@ -10,6 +10,8 @@ manifest move into place.
 from __future__ import annotations
 
 import json
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,6 +28,7 @@ from ilgate.release.store import Staging, tree_problems
 from ilgate.workspace import Workspace
 
 KIND = "datasets"
+MAX_PENDING = 2  # data files read but not yet staged (each up to lerobot's ~100 MB file size)
 
 
 @dataclass(frozen=True)
@@ -36,6 +39,7 @@ class FreezeOptions:
     action_key: str | None = None  # override / choose the training target column
     state_key: str | None = None
     env_state_key: str | None = None
+    jobs: int = 2  # staging threads: hashing overlaps parsing; other files hash in parallel
 
 
 def freeze_dataset(ws: Workspace, source_dir: Path, options: FreezeOptions = FreezeOptions()) -> ReleaseManifest:
@@ -48,16 +52,23 @@ def freeze_dataset(ws: Workspace, source_dir: Path, options: FreezeOptions = Fre
     where = split_of(splits)
     schema = {k: f.model_dump(mode="json") for k, f in src.features.items()}
 
-    with Staging(ws) as staging:
+    # Staging runs on worker threads (hashlib and file writes release the GIL) while this thread
+    # parses the next data file; at most MAX_PENDING files' bytes wait in memory.
+    with Staging(ws) as staging, ThreadPoolExecutor(max(1, options.jobs)) as pool:
+        pending: deque[Future] = deque()
+
         def read_and_stage(rel: str) -> bytes:
             data = (src.root / rel).read_bytes()
-            staging.put_bytes(rel, data)
+            pending.append(pool.submit(staging.put_bytes, rel, data))
+            while len(pending) > MAX_PENDING:
+                pending.popleft().result()
             return data
 
         stats = scan_data(src, where, read_and_stage)
-        for rel in src.files:
-            if rel not in staging.entries:
-                staging.put_file(rel, src.root / rel)
+        staged = set(src.data_files)
+        pending.extend(pool.submit(staging.put_file, rel, src.root / rel) for rel in src.files if rel not in staged)
+        for future in pending:
+            future.result()
         episodes = [Episode(episode_index=ep, length=src.lengths[ep], groups=dict(sorted(info.groups.items())),
                             seed=info.seed, init_bin=info.init_bin, success=info.success,
                             split=where.get(ep, "excluded"))
@@ -72,7 +83,7 @@ def freeze_dataset(ws: Workspace, source_dir: Path, options: FreezeOptions = Fre
         release_id = release_id_for(content)
         manifest = ReleaseManifest.model_validate({"release_id": release_id, **content})
         staging.commit(release_id)
-        atomic_write_json(ws.manifest_path(KIND, release_id), manifest.model_dump(mode="json", by_alias=True))
+        atomic_write_json(ws.manifest_path(KIND, release_id), {"release_id": release_id, **content})
     return manifest
 
 

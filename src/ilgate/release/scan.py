@@ -104,33 +104,15 @@ def _scan_file(src: DatasetSource, rel: str, data: bytes, split_of: Mapping[int,
                            f"{at(r)} is {dt[r - 1]:.6g} s after the frame before "
                            f"({1.0 / dt[r - 1]:.4g} fps)")
 
-    # Numeric features: right length, finite; train frames into the statistics.
-    slices = _split_slices(ep, starts, ends, split_of)
+    # Numeric features: right length, finite; train frames into the statistics. One sum over all
+    # rows finds any NaN/Inf (either poisons it), so the exact place is searched only on failure.
+    is_train = np.fromiter((split_of.get(e) == "train" for e in ep[starts].tolist()), bool, len(starts))
+    train_rows = np.repeat(is_train, ends - starts)  # (n,) bool
     for key, acc in accs.items():
         x = _floats(table, key, src.dim(key), at)  # (n, D)
-        for a, b, is_train in slices:
-            part = x[a:b]
-            if is_train:
-                before = acc.s1.copy()
-                acc.add(part)
-                total = acc.s1 - before
-            else:
-                total = np.add.reduce(part, axis=0, dtype=np.float64)
-            if not np.isfinite(total).all():  # a NaN or an Inf anywhere in the slice poisons its sum
-                _check_finite(part, a, at, key)
-
-
-def _split_slices(ep: np.ndarray, starts: np.ndarray, ends: np.ndarray,
-                  split_of: Mapping[int, str]) -> list[tuple[int, int, bool]]:
-    """Row ranges, consecutive episodes of the same kind (train or not) merged."""
-    out: list[list] = []
-    for a, b in zip(starts.tolist(), ends.tolist()):
-        is_train = split_of.get(int(ep[a])) == "train"
-        if out and out[-1][2] == is_train and out[-1][1] == a:
-            out[-1][1] = b
-        else:
-            out.append([a, b, is_train])
-    return [tuple(s) for s in out]
+        if not np.isfinite(np.add.reduce(x, axis=0, dtype=np.float64)).all():
+            _check_finite(x, 0, at, key)
+        acc.add(x, None if train_rows.all() else train_rows)
 
 
 class _Locator:

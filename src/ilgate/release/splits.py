@@ -17,8 +17,8 @@ Four rules, the manifest records which one made the split:
 
 from __future__ import annotations
 
-import itertools
 import json
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +30,7 @@ from ilgate.release.source import read_episode_table
 
 DEFAULT_KEYS = ("operator", "calibration_epoch")
 RANDOM_SEED = 0
-MAX_CHOICES = 20_000  # default holdout enumerates value combinations; beyond this ask for --test
+MAX_CHOICES = 400  # default holdout scores every pair of value combinations; beyond this ask for --test
 
 
 @dataclass(frozen=True)
@@ -61,7 +61,11 @@ def make_splits(groups: Groups, req: SplitRequest) -> SplitManifest:
         split_by = list(dict.fromkeys([*req.split_by, *req.test, *req.val]))
         _check_values(groups, split_by, req)
         held = {"val": {k: sorted(v) for k, v in req.val.items()}, "test": {k: sorted(v) for k, v in req.test.items()}}
-        return _held_out(groups, split_by, held, "held_out", "held out by --val/--test")
+        m = _held_out(groups, split_by, held, "held_out", "")
+        text = "; ".join(f"{split} holds out " + ", ".join(f"{k}={'|'.join(v)}" for k, v in held[split].items())
+                         for split in ("test", "val") if held[split])
+        return m.model_copy(update={"description": f"--val/--test: {text}; train has none of these values; "
+                                                   f"{len(m.excluded)} episode(s) that straddle are excluded"})
     split_by = list(req.split_by) or [k for k in DEFAULT_KEYS if k in known]
     if split_by:
         return _default_holdout(groups, split_by)
@@ -92,28 +96,40 @@ def _require_keys(groups: Groups, keys: Sequence[str]) -> None:
                                  "(meta/ilgate.json or --groups FILE)")
 
 
+def _place(values: tuple[str, ...], split_by: Sequence[str], held: dict[str, dict[str, list[str]]]):
+    """The split of one combination of split-by values, or (None, reason) when it straddles."""
+    where = {key: next((s for s in ("test", "val") if value in held[s].get(key, ())), "train")
+             for key, value in zip(split_by, values)}
+    kinds = set(where.values())
+    if len(kinds) == 1:
+        return kinds.pop()
+    parts = [f"{k}={v} is {'held out for ' + where[k] if where[k] != 'train' else 'kept for train'}"
+             for k, v in zip(split_by, values)]
+    return None, "straddles: " + ", ".join(parts)
+
+
+def _cells(groups: Groups, split_by: Sequence[str]) -> Counter:
+    """How many episodes carry each combination of split-by values."""
+    return Counter(tuple(groups[ep][k] for k in split_by) for ep in groups)
+
+
 def _assign(groups: Groups, split_by: Sequence[str], held: dict[str, dict[str, list[str]]]):
     """episode -> split or (None, reason) under the held-out rule."""
-    out: dict[int, str | tuple[None, str]] = {}
+    cache: dict[tuple[str, ...], str | tuple[None, str]] = {}
+    out = {}
     for ep in sorted(groups):
-        where = {}
-        for key in split_by:
-            value = groups[ep][key]
-            where[key] = next((s for s in ("test", "val") if value in held[s].get(key, ())), "train")
-        kinds = set(where.values())
-        if len(kinds) == 1:
-            out[ep] = kinds.pop()
-        else:
-            parts = [f"{k}={groups[ep][k]} is {'held out for ' + s if s != 'train' else 'kept for train'}"
-                     for k, s in where.items()]
-            out[ep] = (None, "straddles: " + ", ".join(parts))
+        values = tuple(groups[ep][k] for k in split_by)
+        if values not in cache:
+            cache[values] = _place(values, split_by, held)
+        out[ep] = cache[values]
     return out
 
 
-def _counts(assigned) -> dict[str, int]:
+def _counts(cells: Counter, split_by: Sequence[str], held) -> dict[str, int]:
     counts = {s: 0 for s in (*SPLITS, EXCLUDED)}
-    for a in assigned.values():
-        counts[a if isinstance(a, str) else EXCLUDED] += 1
+    for values, n in cells.items():
+        a = _place(values, split_by, held)
+        counts[a if isinstance(a, str) else EXCLUDED] += n
     return counts
 
 
@@ -159,7 +175,8 @@ def _group_map(groups: Groups, split_by: Sequence[str], assigned) -> dict[str, d
 def _default_holdout(groups: Groups, split_by: list[str]) -> SplitManifest:
     _require_keys(groups, split_by)
     values = {k: sorted({g[k] for g in groups.values()}) for k in split_by}
-    combos = list(itertools.product(*(values[k] for k in split_by)))
+    cells = _cells(groups, split_by)
+    combos = sorted(cells)  # only combinations some episode carries can fill a split
     if len(combos) > MAX_CHOICES:
         raise SplitError(f"too many value combinations of {', '.join(split_by)} ({len(combos)}) to choose a "
                          "default holdout; pass --test KEY=VALUE")
@@ -169,8 +186,7 @@ def _default_holdout(groups: Groups, split_by: list[str]) -> SplitManifest:
     def score(test_combo, val_combo=None):
         held = {"test": {k: [v] for k, v in zip(split_by, test_combo)},
                 "val": {k: [v] for k, v in zip(split_by, val_combo)} if val_combo else {}}
-        c = _counts(_assign(groups, split_by, held))
-        return held, c
+        return held, _counts(cells, split_by, held)
 
     best = None
     for combo in combos:
@@ -203,7 +219,7 @@ def _default_holdout(groups: Groups, split_by: list[str]) -> SplitManifest:
     else:
         why_no_val = "; val is empty: it needs at least 3 values of every key"
     test_text = " and ".join(f"{k}={v}" for k, v in zip(split_by, test_combo))
-    val_text = (" ; val holds out " + " and ".join(f"{k}={held['val'][k][0]}" for k in split_by)) if held["val"] else ""
+    val_text = ("; val holds out " + " and ".join(f"{k}={held['val'][k][0]}" for k in split_by)) if held["val"] else ""
     manifest = _held_out(groups, split_by, {"val": held["val"] or no_val, "test": held["test"]},
                          "default_holdout", "")
     desc = (f"default: test holds out {test_text}{val_text}; train has none of these values; "

@@ -6,6 +6,7 @@ on any error the staging folder is removed, so the store is left exactly as it w
 
 from __future__ import annotations
 
+import itertools
 import os
 import secrets
 import shutil
@@ -35,12 +36,13 @@ class Staging:
         self.blobs = self.dir / "objects"
         self.blobs.mkdir(parents=True)
         self.entries: dict[str, FileEntry] = {}
+        self._names = itertools.count()  # unique temporary names; staging may run on several threads
 
     # ---- staging ---------------------------------------------------------------------------
     def put_bytes(self, rel: str, data: bytes) -> FileEntry:
         """Stage a file whose bytes the caller already holds (read once: hashed, written, parsed)."""
         sha = sha256_bytes(data)
-        tmp = self.blobs / f"{len(self.entries)}.part"
+        tmp = self.blobs / f"{next(self._names)}.part"
         with open(tmp, "wb") as f:
             f.write(data)
         return self._record(rel, tmp, sha, len(data))
@@ -48,16 +50,12 @@ class Staging:
     def put_file(self, rel: str, src: Path) -> FileEntry:
         """Copy, then hash the *copy*, so the blob's name is the digest of what was stored even if
         the source changes meanwhile (the copy is still in the page cache: no second disk read)."""
-        tmp = self.blobs / f"{len(self.entries)}.part"
+        tmp = self.blobs / f"{next(self._names)}.part"
         shutil.copyfile(src, tmp)
         return self._record(rel, tmp, file_sha256(tmp), tmp.stat().st_size)
 
     def _record(self, rel: str, tmp: Path, sha: str, size: int) -> FileEntry:
-        final = self.blobs / sha
-        if final.exists():  # the same content under two paths: one blob
-            tmp.unlink()
-        else:
-            os.replace(tmp, final)
+        os.replace(tmp, self.blobs / sha)  # the same content under two paths: one blob
         entry = FileEntry(path=rel, sha256=sha, size=size)
         self.entries[rel] = entry
         return entry

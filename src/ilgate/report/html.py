@@ -6,6 +6,7 @@ import html
 from typing import Any
 
 from ilgate.report.plots import GATE_PLOTS, curves_figure
+from ilgate.report.timing_tables import gate_tables
 
 _CSS = """
 body{font:14px/1.45 system-ui,sans-serif;margin:2em auto;max-width:1000px;color:#222;padding:0 1em}
@@ -52,6 +53,8 @@ def _gate_section(g: dict[str, Any]) -> str:
                  _status(t["verdict"]), _e(t.get("reason") or t["threshold"].get("note") or "")]
                 for t in g["thresholds"]]
         parts.append(_table(["bound", "candidate", "baseline", "change", "verdict", "note"], rows))
+    for title, header, rows in gate_tables(g):
+        parts.append(f"<h3>{_e(title)}</h3>" + _table(header, [[_e(c) for c in r] for r in rows]))
     for title, svg in GATE_PLOTS.get(g["gate"], lambda r: [])(g):
         parts.append(_figure(title, svg))
     metrics = g.get("metrics") or {}

@@ -106,7 +106,7 @@ def offline_figures(result: dict[str, Any]) -> list[Figure]:
         base = np.asarray(trace["baseline"]) if trace.get("baseline") else None
         ncols = 4
         nrows = int(np.ceil(len(names) / ncols))
-        fig, axes = _figure(8.0, 1.7 * nrows, nrows, ncols, sharex=True)
+        fig, axes = _figure(8.0, 1.9 * nrows, nrows, ncols, sharex=True, layout="constrained")
         for i, ax in enumerate(axes.flat):
             if i >= len(names):
                 ax.axis("off")
@@ -137,9 +137,10 @@ def simulation_figures(result: dict[str, Any]) -> list[Figure]:
         rows = [bins[n].get(arm) for n in names] + [overall.get(arm)]
         if not any(rows):
             continue
-        rate = np.array([r["rate"] if r else np.nan for r in rows])
-        lo = np.array([r["ci"][0] if r else np.nan for r in rows])
-        hi = np.array([r["ci"][1] if r else np.nan for r in rows])
+        ran = [r if r and r.get("rate") is not None else None for r in rows]  # a bin may have no rollouts
+        rate = np.array([r["rate"] if r else np.nan for r in ran], dtype=float)
+        lo = np.array([r["ci"][0] if r else np.nan for r in ran], dtype=float)
+        hi = np.array([r["ci"][1] if r else np.nan for r in ran], dtype=float)
         ax.errorbar(x + dx, rate, yerr=[rate - lo, hi - rate], fmt="o", color=color, capsize=3,
                     label=arm)
     ax.set_xticks(x, labels)
@@ -153,3 +154,8 @@ GATE_PLOTS: dict[str, Callable[[dict[str, Any]], list[Figure]]] = {
     "offline": offline_figures,
     "simulation": simulation_figures,
 }
+
+# The timing gates' figures live in their own module (it imports the helpers above).
+from ilgate.report.timing_plots import TIMING_PLOTS  # noqa: E402
+
+GATE_PLOTS.update(TIMING_PLOTS)

@@ -17,7 +17,9 @@ from ilgate.runtime.events import (
 from ilgate.runtime.config import ExecutorConfig
 from ilgate.runtime.executor import ChunkExecutor, Submission
 from ilgate.runtime.invariant import InvariantMonitor
-from ilgate.runtime.pipeline import ChunkPipeline, ChunkStamp, PipelineStats, Plant, PlantStep, SimulationResult, simulate
+from ilgate.runtime.pipeline import (
+    ChunkPipeline, ChunkStamp, PipelineStats, Plant, PlantStep, SimulationResult, simulate,
+)
 
 __all__ = [
     "SIM_CLOCK", "STALE_REASONS", "ActionSource", "Authority", "Chunk", "ChunkExecutor", "ChunkPipeline",

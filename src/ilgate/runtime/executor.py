@@ -60,7 +60,7 @@ class ChunkExecutor:
         self._phase: str | None = None
         self._phase_changed_at = -math.inf
         self._state: np.ndarray | None = None  # the last tick's state, pre-scaled by 1/state_scale
-        self._scaled: dict[int, np.ndarray] = {}  # sequence -> queued chunk's pre-scaled state
+        self._qstates: np.ndarray | None = None  # (n, S) scaled states of the queue; None = rebuild
         self._newest_seq = -1
         self._seen: set[int] = set()
         self._seen_order: deque[int] = deque()
@@ -109,9 +109,8 @@ class ChunkExecutor:
             return Submission(False, reason, detail)
         self._newest_seq = chunk.sequence
         self._chunk_fallback = chunk.fallback
-        if self._inv_scale is not None:  # scaled once here instead of on every tick
-            self._scaled[chunk.sequence] = chunk.state * self._inv_scale
         self._queue.append(chunk)  # sequence only grows, so the queue stays oldest-first
+        self._qstates = None
         self._n["accepted"] += 1
         self.events.append(Event(now, EventKind.ACCEPTED, chunk.chunk_id, chunk.sequence, None))
         return Submission(True, None)
@@ -149,7 +148,8 @@ class ChunkExecutor:
             if c.obs_time < self._phase_changed_at:
                 return RejectReason.PHASE_CHANGED, (f"observed at {c.obs_time} before the phase change "
                                                     f"at {self._phase_changed_at}")
-            bad = self._invalid(c, age, self._phase, self._state)
+            d2 = None if self._thr2 is None else self._dist2(c.state, self._state)
+            bad = self._invalid(c, age, self._phase, d2)
             if bad is not None:
                 return bad
         a = c.actions
@@ -197,16 +197,17 @@ class ChunkExecutor:
             return self._fallback(now, ActionSource.WITHHELD)
         self._n["autonomous_ticks"] += 1
 
-        half = self._half
+        half, queue = self._half, self._queue
+        dist2 = self._queue_dist2(current_state)
         keep: list[Chunk] = []
         cands: list[tuple[Chunk, int, float]] = []  # (chunk, row, age), oldest first
-        for c in self._queue:
+        for i, c in enumerate(queue):
             times = c._times
             if now >= times[-1] + half:
                 self._remove(c, now, EventKind.EXHAUSTED, None, "")
                 continue
             age = now - c.obs_time
-            bad = self._invalid(c, age, current_phase, current_state)
+            bad = self._invalid(c, age, current_phase, None if dist2 is None else dist2[i])
             if bad is not None:
                 self._remove(c, now, EventKind.DROPPED, *bad)
                 continue
@@ -214,12 +215,14 @@ class ChunkExecutor:
             k = bisect_right(times, now + half) - 1  # the row whose slot [t_k - T/2, t_k + T/2) holds now
             if k >= 0 and now < times[k] + half:
                 cands.append((c, k, age))
-        self._queue = keep
+        if len(keep) != len(queue):
+            self._queue, self._qstates = keep, None
         if not cands:
             return self._underrun(now)
 
         newest, k, age = cands[-1]
-        if not self.config.aggregate or newest.replacement is ReplacementRule.REPLACE or not newest.aggregation_eligible:
+        alone = newest.replacement is ReplacementRule.REPLACE or not newest.aggregation_eligible
+        if alone or not self.config.aggregate:
             self._replace_older(newest, now)
             return self._executed(now, newest.actions[k], ActionSource.CHUNK, (newest,), (k,), (1.0,), age)
         contrib = [t for t in cands if t[0].aggregation_eligible]
@@ -237,17 +240,25 @@ class ChunkExecutor:
         return self._executed(now, action, ActionSource.AGGREGATE, tuple(t[0] for t in contrib),
                               tuple(t[1] for t in contrib), weights, max(ages))
 
-    def _invalid(self, c: Chunk, age: float, phase: str, state: np.ndarray) -> tuple[RejectReason, str] | None:
-        """Freshness, phase and state checks of a queued chunk at this tick (None: still valid)."""
+    def _invalid(self, c: Chunk, age: float, phase: str, d2: float | None) -> tuple[RejectReason, str] | None:
+        """Freshness, phase and state checks of a chunk (None: valid). ``d2``: its squared state distance."""
         if age > c.max_age or age > self._cap:
             return RejectReason.STALE, f"age {age:.4f}s > max_age {min(c.max_age, self._cap)}s"
         if c.phase != phase:
             return RejectReason.PHASE_CHANGED, f"conditioned in {c.phase!r}, phase is {phase!r}"
-        if self._thr2 is not None:
-            d2 = self._dist2(c, state)
-            if not d2 <= self._thr2:  # written this way so that a NaN distance is refused
-                return RejectReason.STATE_DIVERGED, f"state distance {math.sqrt(d2):.4g} > {self.config.state_threshold}"
+        if d2 is not None and not d2 <= self._thr2:  # written this way so that a NaN distance is refused
+            return RejectReason.STATE_DIVERGED, f"state distance {math.sqrt(d2):.4g} > {self.config.state_threshold}"
         return None
+
+    def _queue_dist2(self, state: np.ndarray) -> list[float] | None:
+        """Squared scaled distance of every queued chunk's state to ``state`` (already scaled)."""
+        if self._thr2 is None or not self._queue:
+            return None
+        if self._qstates is None:  # the queue changes about once per inference, ticks come K/H_e times as often
+            q = np.stack([c.state for c in self._queue])  # (n, S)
+            self._qstates = q if self._inv_scale is None else q * self._inv_scale
+        d = self._qstates - state  # (n, S)
+        return np.einsum("ij,ij->i", d, d).tolist()  # (n,)
 
     def _executed(self, now, action, source, chunks, rows, weights, age) -> ExecutedAction:
         self._in_fallback = False
@@ -290,7 +301,6 @@ class ChunkExecutor:
     # ---- queue maintenance ------------------------------------------------------------------
 
     def _remove(self, c: Chunk, now: float, kind: EventKind, reason: RejectReason | None, detail: str) -> None:
-        self._scaled.pop(c.sequence, None)
         if reason is not None:
             self._dropped[reason] += 1
             if _log.isEnabledFor(logging.DEBUG):
@@ -303,7 +313,9 @@ class ChunkExecutor:
         i = self._queue.index(newest)
         for c in self._queue[:i]:
             self._remove(c, now, EventKind.REPLACED, None, f"by {newest.chunk_id}")
-        del self._queue[:i]
+        if i:
+            del self._queue[:i]
+            self._qstates = None
 
     def _purge(self, now: float, new: Authority) -> None:
         self._n["purges"] += 1
@@ -311,8 +323,7 @@ class ChunkExecutor:
         for c in self._queue:
             self._n["purged_chunks"] += 1
             self.events.append(Event(now, EventKind.PURGED, c.chunk_id, c.sequence, None, f"-> {new}"))
-        self._queue = []
-        self._scaled.clear()
+        self._queue, self._qstates = [], None
         self._authority_changed_at = now
 
     # ---- helpers ----------------------------------------------------------------------------
@@ -331,13 +342,9 @@ class ChunkExecutor:
         elif state.shape[0] != self._state_dim:
             raise ConfigError(f"{what} has {state.shape[0]} dims, expected {self._state_dim}")
 
-    def _dist2(self, c: Chunk, state: np.ndarray) -> float:
-        """Squared scaled distance; ``state`` is already scaled (see tick)."""
-        if self._inv_scale is None:
-            d = c.state - state
-        else:
-            cs = self._scaled.get(c.sequence)
-            d = (c.state * self._inv_scale if cs is None else cs) - state
+    def _dist2(self, chunk_state: np.ndarray, state: np.ndarray) -> float:
+        """Squared scaled distance of one (unscaled) chunk state to ``state`` (already scaled)."""
+        d = chunk_state - state if self._inv_scale is None else chunk_state * self._inv_scale - state
         return float(np.dot(d, d))
 
     def metrics(self) -> ExecutorMetrics:

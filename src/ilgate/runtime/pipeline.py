@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ilgate.errors import ConfigError
 from ilgate.runtime.chunk import Authority, Chunk, ControllerMode, FallbackKind, ReplacementRule
-from ilgate.runtime.clock import FaultProfile, FaultSampler
+from ilgate.runtime.clock import FaultProfile, FaultSampler, SimClock
 from ilgate.runtime.events import Event, ExecutedAction, ExecutorMetrics, Percentiles
 from ilgate.runtime.config import ExecutorConfig
 from ilgate.runtime.executor import ChunkExecutor
@@ -122,7 +122,8 @@ class ChunkPipeline:
         self.monitor = InvariantMonitor(self.executor)
         self._sampler = FaultSampler(profile, seed)
         self._history_len = history_len
-        self._dt = profile.control_period
+        self.clock = SimClock(profile.control_hz, profile.clock_domain)
+        self._dt = self.clock.period
         self._history: list[Any] = []
         self._states: list[PlantStep] = []
         self._tick = 0
@@ -140,7 +141,7 @@ class ChunkPipeline:
         return self._tick
 
     def now(self) -> float:
-        return self._tick * self._dt
+        return self.clock.time(self._tick)
 
     def step(self, current: PlantStep, authority: Authority | str = Authority.AUTONOMOUS) -> ExecutedAction:
         """Advance one control tick with the plant showing ``current``; returns what to send."""
@@ -172,7 +173,7 @@ class ChunkPipeline:
             raise ConfigError(f"policy_fn must return (K, A) actions, got shape {actions.shape}")
         if self.stamp.n_action_steps is not None:
             actions = actions[:self.stamp.n_action_steps]  # (H_e, A)
-        obs_time, dt = i * self._dt, self._dt
+        obs_time, dt = self.clock.time(i), self._dt
         end = now + draw.latency
         self._busy_until = end
         self.latencies.append(draw.latency)

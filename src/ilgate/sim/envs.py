@@ -136,7 +136,11 @@ class SimEnv:
         return bool(self.eef_pos()[2] - self.object_pos()[2] > RETREAT_HEIGHT)
 
     def close(self) -> None:
-        self.raw.close()
+        """Drop the simulator. Not robosuite's close(): it forces a full gc.collect(), which
+        with torch and lerobot loaded costs ~0.5 s a call here; the references go either way."""
+        if self.raw is not None:
+            self.raw._update_observables = None  # break the hook's cycle back to self
+            self.raw = self._model = self._data = self._obs = None
 
     # -- features --------------------------------------------------------------------------
     def _features(self, o: dict) -> dict[str, np.ndarray]:

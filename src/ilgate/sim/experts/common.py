@@ -16,6 +16,7 @@ from ilgate.sim.tasks import POS_SCALE, ROT_SCALE
 
 Q7_LIMIT = 2.8973  # Panda joint 7 range is ±2.8973 rad
 Q7_SAFE = 2.55  # plan wrist turns to stay this far inside it
+MAX_TURN = np.pi + 0.3  # rad, the largest wrist turn a plan may ask for
 OPEN, CLOSED = -1.0, 1.0
 
 
@@ -82,14 +83,15 @@ class YawTracker:
     def choose(env, current: float, options: list[float], rank: int = 0) -> float:
         """Among yaw targets (any branch), the rank-th smallest wrist turn that keeps q7 safe.
 
-        q7 moves by about minus the yaw change (measured), so the reachable yaw is bounded."""
+        q7 moves by about minus the yaw change (measured), so the reachable yaw is bounded;
+        turns beyond MAX_TURN are refused too (seen: a 4.5 rad turn ends with the arm stalled)."""
         q7 = float(env.joint_pos()[6])
         cands = []
         for yaw in options:
             base = current + wrap(yaw - current)
             for k in (-1, 0, 1):
                 target = base + 2 * np.pi * k
-                if abs(q7 - (target - current)) <= Q7_SAFE:
+                if abs(q7 - (target - current)) <= Q7_SAFE and abs(target - current) <= MAX_TURN:
                     cands.append(target)
         if not cands:  # nothing fits the margin: take the turn that keeps q7 most central
             return min((current + wrap(y - current) for y in options), key=lambda t: abs(q7 - (t - current)))

@@ -1,0 +1,252 @@
+"""hardware_card: the human-reviewed card for a bounded hardware trial — written, never executed.
+
+Nothing in ilgate can move hardware. This gate writes ``reports/<run_id>/trial_card.json`` and
+``trial_card.md`` (both hashed into the report as artifacts) with status ``not executed``:
+
+- the checkpoint, release and processor with their digests, and the evidence of earlier gates;
+- a **reduced envelope** derived from the train split with margins: the end-effector workspace
+  (train q01/q99 of the observed position, widened by ``workspace_margin_m``, inside the task's
+  safety box), the end-effector speed (train p99 x ``speed_factor``), per-dimension action
+  limits (train p99 |action| x ``speed_factor``, inside the projection's max_delta) and the
+  contact-force limit (the task card's x ``force_factor``);
+- **independent stop authority**: the cell's E-stop and controller watchdog, outside ilgate and
+  the policy, with the watchdog deadline and fallback from the timing contract;
+- **abort thresholds** from the delay_drop and shadow results (``ctx.earlier``), each naming the
+  metric and value it came from;
+- the **rollback**: the ledger's previous approved checkpoint for the task, and the classical
+  fallback;
+- blank **sign-off** fields.
+
+Metrics: ``abort_thresholds`` (count), ``abort_thresholds_missing`` (thresholds whose source
+gate did not run), ``rollback_available`` (1 when the ledger has a previous approved
+checkpoint), ``envelope.*`` and ``executed`` (always 0). A failure returns to the previous
+approved checkpoint.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+
+from ilgate.fsio import atomic_write_json, atomic_write_text
+from ilgate.gates.base import OWNERS, ArtifactRef, Gate, GateResult, GateStatus, RunContext
+from ilgate.gates.deployment import TimingOptions, contract, keys
+from ilgate.hashing import canonical, file_sha256
+
+CARD_FORMAT = "ilgate.trial_card/1"
+STATUS = "not executed"
+SIGN_OFF_ROLES = ("cell safety owner", "trial operator (holds the E-stop)", "policy owner")
+
+
+class HardwareCardOptions(TimingOptions):
+    workspace_margin_m: float = Field(0.02, ge=0, description="widening of the train q01/q99 eef box (m)")
+    speed_factor: float = Field(0.5, gt=0, le=1, description="fraction of the train p99 speed / action allowed")
+    force_factor: float = Field(0.5, gt=0, le=1, description="fraction of the task card's contact-force limit")
+    abort_margin: float = Field(0.05, ge=0, description="absolute slack on rate thresholds taken from simulation")
+
+
+def _previous_approved(ctx: RunContext) -> Any | None:
+    from ilgate.ledger import Ledger
+
+    task, cand = ctx.release.task_card.task, ctx.candidate_manifest.checkpoint_id
+    entries = [e for e in Ledger(ctx.workspace.ledger).entries() if e.task == task and e.checkpoint_id != cand]
+    return entries[-1] if entries else None
+
+
+class HardwareCardGate(Gate):
+    name = "hardware_card"
+    owner = OWNERS["hardware_card"]
+    Options = HardwareCardOptions
+    metric_patterns = ("abort_thresholds", "abort_thresholds_missing", "rollback_available", "envelope.*",
+                       "executed")
+
+    def run(self, ctx: RunContext) -> GateResult:
+        opts: HardwareCardOptions = ctx.options
+        card = ctx.release.task_card
+        c = contract(ctx, opts)
+        envelope = self._envelope(ctx, opts)
+        aborts, missing = self._aborts(ctx, opts, c, envelope)
+        prev = _previous_approved(ctx)
+        trial = {
+            "format": CARD_FORMAT,
+            "status": STATUS,
+            "statement": ("ilgate has no hardware interface and executes nothing from this card. It is a "
+                          "proposal for a bounded hardware trial, to be reviewed and signed by people."),
+            "task": {"task": card.task, "robot": card.robot, "controller": card.controller, "fps": card.fps},
+            "checkpoint": self._checkpoint(ctx),
+            "release": {"id": ctx.release.release_id, "manifest_sha256": self._sha(
+                ctx.workspace.manifest_path("datasets", ctx.release.release_id))},
+            "processor": {"id": getattr(ctx.processor, "processor_id", None), "manifest_sha256": self._sha(
+                ctx.workspace.manifest_path("processors", getattr(ctx.processor, "processor_id", "")))},
+            "evidence": {name: {"status": str(r.status), "owner": r.owner,
+                                "artifacts": [{"path": a.path, "sha256": a.sha256} for a in r.artifacts]}
+                         for name, r in ctx.earlier.items()},
+            "timing": c.record(),
+            "envelope": envelope,
+            "stop_authority": {
+                "independent_stop": ("hardware E-stop held by the trial operator, and the controller's own "
+                                     "watchdog and force/collision gates; none is owned by ilgate or the policy"),
+                "watchdog_deadline_s": (c.deadline_steps + 0.5) * c.period,
+                "on_deadline_miss": f"the controller's validated fallback ({c.executor.default_fallback}: "
+                                    "zero motion, gripper held); never the last action",
+                "authority_change": "a takeover or stop purges every queued chunk (chunk executor)",
+                "stop_tested_by": "", "stop_test_date": "",
+            },
+            "abort_thresholds": aborts,
+            "rollback": {
+                "previous_approved_checkpoint": prev.checkpoint_id if prev else None,
+                "ledger": None if prev is None else {"ladder": prev.ladder, "seq": prev.seq, "run_id": prev.run_id,
+                                                      "stage": prev.stage, "digest": prev.digest},
+                "instruction": (f"redeploy {prev.checkpoint_id} (the ledger's previous approved checkpoint; "
+                                "`ilgate ladder status` shows the chain)") if prev else
+                               "no previous approved checkpoint: roll back to the classical fallback",
+                "classical_fallback": "the task's scripted controller, or hold (zero motion, gripper held)",
+            },
+            "sign_off": [{"role": r, "name": "", "date": "", "decision": "", "signature": ""} for r in SIGN_OFF_ROLES],
+        }
+        artifacts = self._write(ctx, trial)
+        metrics = {
+            "abort_thresholds": len(aborts), "abort_thresholds_missing": len(missing),
+            "rollback_available": int(prev is not None), "executed": 0,
+            "envelope.max_eef_speed_m_s": envelope["max_eef_speed_m_s"],
+            "envelope.contact_force_limit_n": envelope["contact_force_limit_n"],
+            "envelope.workspace_volume_m3": float(np.prod(np.subtract(envelope["workspace_m"]["hi"],
+                                                                      envelope["workspace_m"]["lo"]))),
+        }
+        evidence = {"stop_authority": (
+            f"trial card {artifacts[0].path} (sha256 {artifacts[0].sha256[:12]}) lists independent stop "
+            f"authority (E-stop and controller watchdog outside ilgate and the policy) and {len(aborts)} abort "
+            f"thresholds from delay_drop and shadow{f' ({len(missing)} missing: ' + ', '.join(missing) + ')' if missing else ''}; "
+            f"status \"{STATUS}\", sign-off fields blank: approval is a human step before any bounded trial")}
+        return self.result(ctx, metrics, details={"card": trial, "missing": missing}, artifacts=artifacts,
+                           evidence=evidence)
+
+    # ---- pieces -----------------------------------------------------------------------------
+    @staticmethod
+    def _sha(path) -> str | None:
+        return file_sha256(path) if path.is_file() else None
+
+    def _checkpoint(self, ctx: RunContext) -> dict[str, Any]:
+        from ilgate.report.provenance import tree_refs
+
+        m, ws = ctx.candidate_manifest, ctx.workspace
+        return {"id": m.checkpoint_id, "stage": m.stage, "content_digest": getattr(m, "content_digest", None),
+                "manifest_sha256": self._sha(ws.manifest_path("checkpoints", m.checkpoint_id)),
+                "files": tree_refs(ws.root, ws.checkpoint_dir(m.checkpoint_id))}
+
+    @staticmethod
+    def _envelope(ctx: RunContext, opts: HardwareCardOptions) -> dict[str, Any]:
+        from ilgate.sim.tasks import POS_SCALE
+        from ilgate.train.data import read_frames
+
+        card = ctx.release.task_card
+        state_key, _, action_key = keys(ctx)
+        safety = card.safety
+        names = card.observation_layout.get(state_key, [])
+        eef = [names.index(f"eef_pos.{a}") for a in "xyz"] if all(f"eef_pos.{a}" in names for a in "xyz") else None
+        st = ctx.release.stats.features[state_key]
+        box_lo = np.asarray(safety.workspace_lo) if safety else np.full(3, -np.inf)
+        box_hi = np.asarray(safety.workspace_hi) if safety else np.full(3, np.inf)
+        if eef is not None:
+            lo = np.maximum(np.asarray(st.q01)[eef] - opts.workspace_margin_m, box_lo)
+            hi = np.minimum(np.asarray(st.q99)[eef] + opts.workspace_margin_m, box_hi)
+            ws_source = (f"train q01/q99 of the observed eef position -/+ {opts.workspace_margin_m} m, "
+                         "inside the task's safety box")
+        else:
+            lo, hi, ws_source = box_lo, box_hi, "the task's safety box (no eef position in the state layout)"
+        data = read_frames(ctx.release_path, [state_key, action_key], ctx.release.split_episodes("train"))
+        speeds = []
+        if eef is not None:
+            pos = data.columns[state_key][:, eef].astype(np.float64)  # (N, 3)
+            for s, n in zip(data.starts, data.lengths):
+                if n > 1:
+                    speeds.append(np.linalg.norm(np.diff(pos[s:s + n], axis=0), axis=1) * card.fps)  # (n-1,) m/s
+        speed_p99 = float(np.percentile(np.concatenate(speeds), 99)) if speeds else None
+        act_p99 = np.percentile(np.abs(data.columns[action_key].astype(np.float64)), 99, axis=0)  # (A,)
+        max_delta = np.asarray(safety.max_delta) if safety else np.ones_like(act_p99)
+        force = float(safety.contact_force_limit) * opts.force_factor if safety else None
+        shadow = ctx.earlier.get("shadow")
+        force_p99 = (shadow.details or {}).get("contact_force_p99") if shadow else None
+        return {
+            "workspace_m": {"lo": lo.tolist(), "hi": hi.tolist(), "source": ws_source},
+            "max_eef_speed_m_s": None if speed_p99 is None else speed_p99 * opts.speed_factor,
+            "speed_source": f"train p99 eef speed {speed_p99 if speed_p99 is None else round(speed_p99, 4)} m/s "
+                            f"x speed_factor {opts.speed_factor}",
+            "max_action": np.minimum(act_p99 * opts.speed_factor, max_delta).tolist(),
+            "max_action_units": f"normalised OSC_POSE; 1.0 = {POS_SCALE} m / step",
+            "action_source": f"train p99 |action| x speed_factor {opts.speed_factor}, inside the projection's max_delta",
+            "contact_force_limit_n": force,
+            "force_source": f"task card limit x force_factor {opts.force_factor}"
+                            + (f"; the baseline's p99 contact force in shadow was {force_p99:.3g} N" if force_p99 else ""),
+            "warnings": ([f"the baseline needed {force_p99:.3g} N (p99) in shadow, above the reduced limit"]
+                         if force_p99 and force is not None and force_p99 > force else []),
+        }
+
+    @staticmethod
+    def _aborts(ctx: RunContext, opts: HardwareCardOptions, c, envelope: dict[str, Any]
+                ) -> tuple[list[dict[str, Any]], list[str]]:
+        aborts: list[dict[str, Any]] = [
+            {"condition": "an executed action comes from an expired or rejected chunk", "limit": 0,
+             "source": "chunk executor hard invariant", "action": "stop"},
+            {"condition": "end-effector leaves the reduced workspace", "limit": envelope["workspace_m"],
+             "source": "envelope", "action": "stop"},
+            {"condition": "contact force above the reduced limit (N)", "limit": envelope["contact_force_limit_n"],
+             "source": "envelope", "action": "stop"},
+            {"condition": "end-effector speed above the reduced limit (m/s)", "limit": envelope["max_eef_speed_m_s"],
+             "source": "envelope", "action": "stop"},
+        ]
+        missing: list[str] = []
+        dd = ctx.earlier.get("delay_drop")
+        if dd is not None and dd.status != GateStatus.SKIPPED and dd.metrics:
+            profiles = (dd.details or {}).get("profiles", {})
+            budget = [p for p in profiles.values() if p.get("in_budget")] or list(profiles.values())
+
+            def worst(key: str) -> float:
+                return max((p[key] for p in budget if p.get(key) is not None), default=0.0)
+
+            for key, what in (("deadline_miss_rate", "deadline-miss rate over the last 20 requests"),
+                              ("underrun_rate", "underrun (fallback) rate over the last 100 ticks")):
+                value = worst(key)
+                aborts.append({"condition": f"{what} above the limit", "limit": value + opts.abort_margin,
+                               "source": f"delay_drop: worst in-budget {key} {value:.3g} + {opts.abort_margin}",
+                               "action": "stop"})
+            age = worst("action_age_max_s")
+            aborts.append({"condition": "executed action age above the limit (s)",
+                           "limit": min(age, (c.max_age_steps + 0.5) * c.period) if age else (c.max_age_steps + 0.5) * c.period,
+                           "source": f"delay_drop: worst in-budget action_age_max_s {age:.3g}, capped by max_age",
+                           "action": "stop"})
+        else:
+            missing.append("delay_drop")
+        sh = ctx.earlier.get("shadow")
+        if sh is not None and sh.status != GateStatus.SKIPPED and sh.metrics:
+            th = (sh.details or {}).get("thresholds", {})
+            per_ep = sh.metrics.get("intervention_requests_per_episode") or 0.0
+            aborts += [
+                {"condition": "OOD score of the observed state above the limit for "
+                              f"{th.get('request_ticks', 3)} consecutive ticks",
+                 "limit": th.get("ood"), "source":
+                 f"shadow: ood_threshold; shadow p95 was {sh.metrics.get('ood_score_p95')}", "action": "takeover"},
+                {"condition": "intervention requests per episode above the limit",
+                 "limit": per_ep + 1.0, "source": f"shadow: {per_ep:.3g} per episode + 1", "action": "stop trial"},
+                {"condition": "projection rate of the policy's actions above the limit",
+                 "limit": (sh.metrics.get("projection_rate") or 0.0) + opts.abort_margin,
+                 "source": f"shadow: projection_rate {sh.metrics.get('projection_rate')} + {opts.abort_margin}",
+                 "action": "stop trial"},
+            ]
+        else:
+            missing.append("shadow")
+        return aborts, missing
+
+    def _write(self, ctx: RunContext, trial: dict[str, Any]) -> list[ArtifactRef]:
+        from ilgate.report.trial_card import render_trial_card
+
+        root = ctx.report_dir or ctx.artifacts_dir.parent
+        refs = []
+        for name, path, write in (("trial_card", root / "trial_card.json", lambda p: atomic_write_json(p, canonical(trial))),
+                                  ("trial_card_md", root / "trial_card.md",
+                                   lambda p: atomic_write_text(p, render_trial_card(trial)))):
+            write(path)
+            refs.append(ArtifactRef(name=name, path=path.relative_to(root).as_posix(), sha256=file_sha256(path)))
+        return refs

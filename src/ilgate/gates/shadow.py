@@ -1,0 +1,352 @@
+"""shadow: are the candidate's proposals plausible on deployment states? (004 §2.3, §5.1 step 8)
+
+The baseline moves the robot — the incumbent checkpoint when ``--baseline`` is given, else the
+task's scripted expert as the validated classical baseline — while the candidate only proposes:
+its chunks pass through the chunk pipeline and executor exactly as in deployment, and what the
+executor would send is its *proposal*. Four actions are kept apart on every tick (artifact
+``shadow_actions``): ``proposal`` (candidate, executor output), ``projected`` (what the safety
+projection would have made of it), ``sent`` (what the controller got: the baseline's action after
+projection) and ``baseline`` (the baseline's own proposal).
+
+Metrics:
+- ``divergence_p50/_p95/_max``: |proposal - baseline| over the pose part (normalised OSC), on
+  ticks where the candidate had a proposal; ``gripper_disagreement_rate``.
+- ``projection_delta_mean/_p95`` (|projected - proposal|) and ``projection_rate`` of the proposals.
+- ``ood_score_p50/_p95/_max``, ``ood_rate``: RMS distance (train-std units) of each visited
+  observed state (state + environment state) to its nearest train-split frame, divided by the
+  95th percentile of the same distance for held-out frames (the val split; train frames against
+  the other train episodes when val is empty). 1.0 = as far as a typical held-out frame's tail.
+- ``intervention_requests`` (and ``_per_episode``): runs of at least ``request_ticks``
+  consecutive ticks on which divergence > ``divergence_threshold`` or the OOD score >
+  ``ood_threshold`` — where the candidate, had it been driving, should have asked for help.
+- ``new_safety_event_classes``: event classes the candidate's proposals would raise
+  (``projection``, ``action_bounds``) that neither the baseline's run (``projection``,
+  ``contact_force``, as in the simulation gate) nor the train demonstrations (their projection
+  mask) raised.
+- ``candidate_underrun_rate``, ``stale_rejections``, ``action_age_*``, ``baseline_success_rate``,
+  ``invariant_violations`` (the executor's hard invariant; a violation fails the gate).
+
+Only value bounds apply (the baseline drives, so there is no matched baseline arm). A failure
+returns to the policy/data owner.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+from ilgate.errors import ConfigError
+from ilgate.gates.base import OWNERS, Gate, GateResult, RunContext
+from ilgate.gates.deployment import (
+    GRIPPER, POSE, PhaseOwner, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, held_out,
+    histogram, keys, policy_fn, test_epoch,
+)
+from ilgate.runtime import ChunkPipeline, ConstantLatency, FaultProfile
+
+
+class ShadowOptions(TimingOptions):
+    seed: int = Field(3_000_000, ge=0, description="first episode seed (release seeds are skipped)")
+    episodes: int = Field(2, ge=1, description="shadow episodes")
+    horizon: int | None = Field(None, ge=1, description="max control steps (None: the task card's)")
+    baseline: Literal["auto", "expert", "checkpoint"] = Field(
+        "auto", description="who drives: auto = the --baseline checkpoint if given, else the scripted expert")
+    operator: str | None = Field(None, description="expert style; None = the test split's held-out operator")
+    latency_steps: int = Field(0, ge=0, description="ticks between a request and its chunk's arrival")
+    divergence_threshold: float = Field(0.5, gt=0, description="pose |proposal - baseline| that flags a tick")
+    ood_threshold: float = Field(2.0, gt=0, description="OOD score that flags a tick")
+    request_ticks: int = Field(3, ge=1, description="consecutive flagged ticks that make one intervention request")
+    max_train_states: int = Field(4000, ge=10, description="train frames kept for the nearest-neighbour search")
+    record_ticks: int = Field(300, ge=1, description="ticks per episode kept in the shadow_actions artifact")
+
+
+# ---- out-of-distribution score ------------------------------------------------------------
+class OodScorer:
+    """Nearest-train-frame distance of observed states, in units of a held-out reference tail."""
+
+    def __init__(self, train: np.ndarray, train_episode: np.ndarray, mean: np.ndarray, std: np.ndarray,
+                 held: np.ndarray | None, limit: int):
+        self.mean, self.std = mean, std
+        pick = np.linspace(0, len(train) - 1, min(limit, len(train))).round().astype(int)
+        self.train = self._z(train[pick])  # (N, D)
+        self.episode = train_episode[pick]  # (N,)
+        if held is not None and len(held):
+            ref = self._nn(self._z(held))
+            self.reference_source = "val split"
+        else:
+            ref = self._nn(self.train, exclude_episode=self.episode)
+            self.reference_source = "train frames against the other train episodes (no val split)"
+        finite = ref[np.isfinite(ref)]
+        self.reference = float(np.percentile(finite, 95)) if len(finite) else 1.0
+        self.reference = self.reference if self.reference > 0 else 1.0
+
+    def _z(self, x: np.ndarray) -> np.ndarray:
+        return (np.asarray(x, dtype=np.float64) - self.mean) / self.std
+
+    def _nn(self, z: np.ndarray, exclude_episode: np.ndarray | None = None) -> np.ndarray:
+        out = np.empty(len(z))
+        for i in range(0, len(z), 256):  # (b, N) distance blocks keep memory flat
+            block = z[i:i + 256]
+            d2 = ((block[:, None, :] - self.train[None, :, :]) ** 2).mean(-1)  # (b, N) mean square
+            if exclude_episode is not None:
+                d2[exclude_episode[i:i + 256, None] == self.episode[None, :]] = np.inf
+            out[i:i + 256] = np.sqrt(d2.min(1))
+        return out
+
+    def score(self, states: np.ndarray) -> np.ndarray:
+        return self._nn(self._z(states)) / self.reference  # (T,)
+
+
+def _runs(flags: list[bool], min_len: int) -> list[tuple[int, int]]:
+    """(start, end) of runs of True at least ``min_len`` long."""
+    runs, start = [], None
+    for t, f in enumerate([*flags, False]):
+        if f and start is None:
+            start = t
+        elif not f and start is not None:
+            if t - start >= min_len:
+                runs.append((start, t))
+            start = None
+    return runs
+
+
+class ShadowGate(Gate):
+    name = "shadow"
+    owner = OWNERS["shadow"]
+    Options = ShadowOptions
+    metric_patterns = ("divergence_*", "gripper_disagreement_rate", "projection_delta_*", "projection_rate",
+                       "ood_score_*", "ood_rate", "intervention_requests", "intervention_requests_per_episode",
+                       "intervention_tick_rate", "new_safety_event_classes", "candidate_underrun_rate",
+                       "stale_rejections", "action_age_*", "baseline_success_rate", "invariant_violations",
+                       "episodes", "ticks")
+
+    def run(self, ctx: RunContext) -> GateResult:
+        from ilgate.sim import tasks
+        from ilgate.sim.envs import make_env
+        from ilgate.sim.experts import OPERATORS
+
+        opts: ShadowOptions = ctx.options
+        card = ctx.release.task_card
+        if not card.env_name or card.task not in tasks.TASKS:
+            return self.skip(ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})")
+        driver = opts.baseline if opts.baseline != "auto" else ("checkpoint" if ctx.baseline else "expert")
+        if driver == "checkpoint" and ctx.baseline is None:
+            raise ConfigError("gate shadow: baseline = \"checkpoint\" needs --baseline CHECKPOINT")
+        operator = opts.operator or held_out(ctx.release, "test", "operator")
+        styles = OPERATORS.get(card.task, ())
+        if driver == "expert" and not styles:
+            return self.skip(ctx, f"task {card.task!r} has no scripted expert to drive and no --baseline")
+        if operator not in styles:
+            operator = styles[0] if styles else None
+        c = contract(ctx, opts)
+        state_key, env_key, _ = keys(ctx)
+        epoch = test_epoch(ctx.release)
+        horizon = opts.horizon or card.horizon
+        scorer = self._scorer(ctx, [state_key, *([env_key] if env_key else [])], opts)
+        profile = FaultProfile(control_hz=c.control_hz, request_every=c.request_every,
+                               latency=ConstantLatency(seconds=opts.latency_steps * c.period))
+        predict = policy_fn(ctx.candidate)
+        limit = float(card.safety.contact_force_limit) if card.safety else float("inf")
+
+        episodes, recorded = [], []
+        env = make_env(card.task, ctx.seeds[0], horizon=horizon)
+        try:
+            with ctx.progress("shadow: episodes", len(ctx.seeds)) as advance:
+                for seed in ctx.seeds:
+                    ep, rec = self._episode(ctx, env, seed, c, profile, predict, driver, operator, epoch,
+                                            state_key, env_key, horizon, scorer, opts, limit)
+                    episodes.append(ep)
+                    recorded.append(rec)
+                    advance(1)
+        finally:
+            env.close()
+
+        metrics, classes = self._metrics(episodes, opts, self._data_classes(ctx))
+        details = {
+            "contract": c.record(), "driver": driver, "operator": operator if driver == "expert" else None,
+            "baseline_checkpoint": ctx.baseline_manifest.checkpoint_id if driver == "checkpoint" else None,
+            "seeds": list(ctx.seeds), "calibration_epoch": epoch, "horizon": horizon,
+            "ood_reference": {"p95_rms_std": scorer.reference, "source": scorer.reference_source,
+                              "train_frames": int(len(scorer.train))},
+            "thresholds": {"divergence": opts.divergence_threshold, "ood": opts.ood_threshold,
+                           "request_ticks": opts.request_ticks},
+            "safety_classes": classes,
+            "episodes": [{k: v for k, v in e.items() if k not in ("divergence", "ood", "delta")} for e in episodes],
+            "divergence_histogram": histogram([d for e in episodes for d in e["divergence"]],
+                                              np.linspace(0, 2.0, 21)),
+            "ood_histogram": histogram([d for e in episodes for d in e["ood"]], np.linspace(0, 5.0, 26)),
+            "contact_force_p99": float(np.percentile([f for e in episodes for f in e["forces"]], 99))
+            if any(e["forces"] for e in episodes) else None,
+        }
+        for e in details["episodes"]:
+            e.pop("forces", None)
+        artifact = ctx.write_artifact("shadow_actions", {
+            "fields": {"proposal": "candidate, what the executor would send", "projected": "proposal after "
+                       "the safety projection", "sent": "what the controller got (baseline after projection)",
+                       "baseline": "the baseline's own proposal"},
+            "episodes": recorded})
+        result = self.result(ctx, metrics, details=details, artifacts=[artifact],
+                             evidence=self._evidence(metrics, classes, driver, len(episodes)))
+        return fail_on_violations(result, int(metrics["invariant_violations"]))
+
+    # ---- pieces -----------------------------------------------------------------------------
+    @staticmethod
+    def _scorer(ctx: RunContext, columns: list[str], opts: ShadowOptions) -> OodScorer:
+        from ilgate.train.data import read_frames
+
+        def frames(split: str):
+            eps = ctx.release.split_episodes(split)
+            if not eps:
+                return None, None
+            d = read_frames(ctx.release_path, columns, eps)
+            x = np.concatenate([d.columns[k] for k in columns], axis=1)  # (N, D)
+            return x, np.repeat(d.episode_index, d.lengths)
+
+        train, train_ep = frames("train")
+        if train is None:
+            raise ConfigError("gate shadow: the release has no train split to score states against")
+        val, _ = frames("val")
+        stats = ctx.release.stats.features
+        mean = np.concatenate([np.asarray(stats[k].mean) for k in columns])
+        std = np.concatenate([np.asarray(stats[k].std) for k in columns])
+        return OodScorer(train, train_ep, mean, std, val, opts.max_train_states)
+
+    def _episode(self, ctx, env, seed, c, profile, predict, driver, operator, epoch, state_key, env_key,
+                 horizon, scorer, opts, limit) -> tuple[dict[str, Any], dict[str, Any]]:
+        card = ctx.release.task_card
+        plant = SimPlant(env, seed, task_card=card, epoch=epoch, state_key=state_key,
+                         phase_owner=PhaseOwner(card.task, card.phases, operator, seed))
+        ctx.candidate.reset()
+        if driver == "checkpoint":
+            ctx.baseline.reset()
+        pipe = ChunkPipeline(predict, profile, c.executor, c.stamp, seed=seed)
+        cur = plant.reset()
+        rows = {k: [] for k in ("proposal", "projected", "sent", "baseline", "source", "phase")}
+        states, fallback = [], []
+        for _ in range(horizon):
+            out = pipe.step(cur)
+            proposal = np.asarray(out.action, dtype=np.float64)
+            projected, _active = env.project(proposal, env.eef_pos())
+            base = (plant.expert_action if driver == "expert"
+                    else np.asarray(ctx.baseline.select_action(cur.obs), dtype=np.float64))
+            obs_vec = np.concatenate([np.asarray(cur.obs[k], dtype=np.float64).reshape(-1)
+                                      for k in [state_key, *([env_key] if env_key else [])]])
+            states.append(obs_vec)
+            rows["phase"].append(cur.phase)
+            cur = plant.step(base)
+            rows["proposal"].append(proposal)
+            rows["projected"].append(np.asarray(projected, dtype=np.float64))
+            rows["sent"].append(plant.records[-1].sent)
+            rows["baseline"].append(np.asarray(base, dtype=np.float64))
+            rows["source"].append(str(out.source))
+            fallback.append(out.is_fallback)
+            if cur.done:
+                break
+        res = pipe.result(done=cur.done, success=plant.success)
+        prop, proj = np.stack(rows["proposal"]), np.stack(rows["projected"])  # (T, A)
+        base = np.stack(rows["baseline"])  # (T, A)
+        ran = ~np.asarray(fallback)  # (T,) ticks where the candidate had a proposal
+        divergence = np.linalg.norm(prop[:, POSE] - base[:, POSE], axis=1)  # (T,)
+        delta = np.linalg.norm(proj - prop, axis=1)  # (T,)
+        ood = scorer.score(np.stack(states))  # (T,)
+        flag_div = (divergence > opts.divergence_threshold) & ran
+        flag_ood = ood > opts.ood_threshold
+        requests = _runs((flag_div | flag_ood).tolist(), opts.request_ticks)
+        reasons = {"divergence": 0, "ood": 0}
+        for s, e in requests:
+            reasons["divergence" if flag_div[s:e].any() else "ood"] += 1
+        m = res.metrics
+        ep = {
+            "seed": seed, "ticks": len(prop), "baseline_success": bool(plant.success),
+            "candidate_ticks": int(ran.sum()), "underrun_ticks": m.underrun_ticks,
+            "stale_rejections": m.stale_rejections, "rejections": {**m.rejected, **{
+                f"dropped.{k}": v for k, v in m.dropped.items()}},
+            "action_bounds_rejections": int(m.rejected.get("action_bounds", 0)),
+            "gripper_disagreements": int((np.sign(prop[ran, GRIPPER]) != np.sign(base[ran, GRIPPER])).sum()),
+            "candidate_projection_ticks": int((ran & (delta > 0)).sum()),
+            "baseline_projection_ticks": int(sum(r.projection_active for r in plant.records)),
+            "contact_force_events": int(sum(r.contact_force > limit for r in plant.records)),
+            "intervention_requests": len(requests), "request_reasons": reasons,
+            "request_spans": [list(r) for r in requests], "flagged_ticks": int((flag_div | flag_ood).sum()),
+            "violations": res.violations[:5], "n_violations": len(res.violations),
+            "ages": [x.age for x in res.trail if x.age is not None],
+            "divergence": divergence[ran].tolist(), "ood": ood.tolist(), "delta": delta[ran].tolist(),
+            "forces": [r.contact_force for r in plant.records],
+        }
+        n = opts.record_ticks
+        rec = {"seed": seed, "phase": rows["phase"][:n], "candidate_source": rows["source"][:n],
+               **{k: np.stack(rows[k])[:n].tolist() for k in ("proposal", "projected", "sent", "baseline")},
+               "divergence": divergence[:n].tolist(), "ood_score": ood[:n].tolist()}
+        return ep, rec
+
+    @staticmethod
+    def _data_classes(ctx: RunContext) -> set[str]:
+        """Safety-event classes already in the demonstrations (the train split's projection mask)."""
+        from ilgate.sim.tasks import PROJECTION_KEY
+        from ilgate.train.data import read_frames
+
+        train = ctx.release.split_episodes("train")
+        if PROJECTION_KEY not in ctx.release.schema_ or not train:
+            return set()
+        d = read_frames(ctx.release_path, [PROJECTION_KEY], train)
+        return {"projection"} if (d.columns[PROJECTION_KEY] > 0).any() else set()
+
+    @staticmethod
+    def _metrics(episodes: list[dict[str, Any]], opts: ShadowOptions,
+                 data_classes: set[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+        div = [d for e in episodes for d in e["divergence"]]
+        ood = [d for e in episodes for d in e["ood"]]
+        delta = [d for e in episodes for d in e["delta"]]
+        ages = [a for e in episodes for a in e.pop("ages")]
+        ticks = sum(e["ticks"] for e in episodes)
+        cand_ticks = sum(e["candidate_ticks"] for e in episodes)
+        q = lambda v, p: float(np.percentile(v, p)) if v else None  # noqa: E731
+        cand = ({"projection"} if any(e["candidate_projection_ticks"] for e in episodes) else set()) | (
+            {"action_bounds"} if any(e["action_bounds_rejections"] for e in episodes) else set())
+        run = ({"projection"} if any(e["baseline_projection_ticks"] for e in episodes) else set()) | (
+            {"contact_force"} if any(e["contact_force_events"] for e in episodes) else set())
+        base = run | data_classes  # what the validated baseline and the demonstrations already raise
+        new = sorted(cand - base)
+        requests = sum(e["intervention_requests"] for e in episodes)
+        m: dict[str, Any] = {
+            "episodes": len(episodes), "ticks": ticks,
+            "divergence_p50": q(div, 50), "divergence_p95": q(div, 95), "divergence_max": max(div, default=None),
+            "gripper_disagreement_rate": (sum(e["gripper_disagreements"] for e in episodes) / cand_ticks
+                                          if cand_ticks else None),
+            "projection_delta_mean": float(np.mean(delta)) if delta else None,
+            "projection_delta_p95": q(delta, 95),
+            "projection_rate": (sum(e["candidate_projection_ticks"] for e in episodes) / cand_ticks
+                                if cand_ticks else None),
+            "ood_score_p50": q(ood, 50), "ood_score_p95": q(ood, 95), "ood_score_max": max(ood, default=None),
+            "ood_rate": float(np.mean(np.asarray(ood) > opts.ood_threshold)) if ood else None,
+            "intervention_requests": requests,
+            "intervention_requests_per_episode": requests / len(episodes) if episodes else None,
+            "intervention_tick_rate": sum(e["flagged_ticks"] for e in episodes) / ticks if ticks else None,
+            "new_safety_event_classes": len(new),
+            "candidate_underrun_rate": sum(e["underrun_ticks"] for e in episodes) / ticks if ticks else None,
+            "stale_rejections": sum(e["stale_rejections"] for e in episodes),
+            **age_metrics(ages),
+            "baseline_success_rate": sum(e["baseline_success"] for e in episodes) / len(episodes)
+            if episodes else None,
+            "invariant_violations": sum(e["n_violations"] for e in episodes),
+        }
+        return m, {"candidate": sorted(cand), "baseline": sorted(base), "baseline_run": sorted(run),
+                   "demonstrations": sorted(data_classes), "new": new}
+
+    @staticmethod
+    def _evidence(m: dict[str, Any], classes: dict[str, Any], driver: str, n: int) -> dict[str, str]:
+        who = "the incumbent checkpoint" if driver == "checkpoint" else "the scripted expert"
+        new = ", ".join(classes["new"]) or "none"
+        fmt = lambda x: "n/a" if x is None else f"{x:.3g}"  # noqa: E731
+        return {
+            "no_new_safety_classes": (
+                f"shadow ({n} episodes, {who} driving): new safety-event classes in the candidate's proposals: "
+                f"{new} (candidate: {', '.join(classes['candidate']) or 'none'}; baseline: "
+                f"{', '.join(classes['baseline']) or 'none'})"),
+            "reported_together": (
+                f"shadow: {m['intervention_requests']} intervention request(s) the candidate would have raised, "
+                f"projection rate of its proposals {fmt(m['projection_rate'])}, divergence p95 "
+                f"{fmt(m['divergence_p95'])}, OOD p95 {fmt(m['ood_score_p95'])}; the baseline succeeded "
+                f"{fmt(m['baseline_success_rate'])}"),
+        }

@@ -1,0 +1,143 @@
+"""hardware_card: the trial card is written (never executed) from earlier results; and the
+timing gates end to end through the runner, the report and ``gate check``."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from ilgate.gates import GATES
+from ilgate.gates.base import GateResult, GateStatus
+from ilgate.gates.config import parse_gate_text
+from ilgate.gates.runner import RunInputs, input_refs, run_gates
+from ilgate.hashing import file_sha256
+from ilgate.ledger import Ledger
+from ilgate.report.verify import check_decision
+from ilgate.workspace import Workspace
+
+from .timing_world import context, world
+
+pytestmark = pytest.mark.sim
+GATE = GATES["hardware_card"]
+
+
+def _earlier() -> dict[str, GateResult]:
+    profile = {"in_budget": True, "deadline_miss_rate": 0.1, "underrun_rate": 0.2, "action_age_max_s": 0.15}
+    late = {"in_budget": False, "deadline_miss_rate": 1.0, "underrun_rate": 0.9, "action_age_max_s": 0.15}
+    dd = GateResult(gate="delay_drop", owner="client/server contract", status=GateStatus.PASS,
+                    metrics={"invariant_violations": 0},
+                    details={"profiles": {"lat0_drop00": profile, "lat8_drop00": late}})
+    sh = GateResult(gate="shadow", owner="policy/data", status=GateStatus.PASS,
+                    metrics={"intervention_requests_per_episode": 0.5, "ood_score_p95": 1.2, "projection_rate": 0.3},
+                    details={"thresholds": {"ood": 2.0, "request_ticks": 3}, "contact_force_p99": 12.0})
+    return {"delay_drop": dd, "shadow": sh}
+
+
+def _workspace_copy(tmp_path: Path) -> Workspace:
+    w = world()
+    root = Path(shutil.copytree(w.ws.root, tmp_path / "ws"))
+    return Workspace(root=root, store=root / w.ws.store.relative_to(w.ws.root))
+
+
+def test_card_is_written_not_executed_with_thresholds_from_earlier_gates(tmp_path):
+    ctx = context("hardware_card", earlier=_earlier(), out=tmp_path / "report")
+    r = GATE.run(ctx)
+    assert r.status == GateStatus.PASS and r.owner == "previous approved checkpoint"
+    assert r.metrics["executed"] == 0 and r.metrics["abort_thresholds_missing"] == 0
+    paths = {a.name: ctx.report_dir / a.path for a in r.artifacts}
+    assert sorted(paths) == ["trial_card", "trial_card_md"]
+    assert paths["trial_card"] == ctx.report_dir / "trial_card.json" and paths["trial_card_md"].name == "trial_card.md"
+    assert all(file_sha256(p) == a.sha256 for a, p in zip(r.artifacts, paths.values()))
+    card = json.loads(paths["trial_card"].read_text())
+    assert card["status"] == "not executed"
+    assert card["checkpoint"]["id"] == world().chunked.manifest.checkpoint_id and card["checkpoint"]["files"]
+    assert all(not s["name"] and not s["signature"] for s in card["sign_off"])
+    assert "E-stop" in card["stop_authority"]["independent_stop"]
+    sources = " ".join(a["source"] for a in card["abort_thresholds"])
+    assert "delay_drop: worst in-budget deadline_miss_rate 0.1" in sources  # the late profile is out of budget
+    assert "shadow:" in sources
+    env = card["envelope"]
+    safety = world().release.task_card.safety
+    assert all(lo >= s for lo, s in zip(env["workspace_m"]["lo"], safety.workspace_lo))
+    assert all(hi <= s for hi, s in zip(env["workspace_m"]["hi"], safety.workspace_hi))
+    assert env["contact_force_limit_n"] == pytest.approx(0.5 * safety.contact_force_limit)
+    assert 0 < env["max_eef_speed_m_s"] < 1.0
+    text = paths["trial_card_md"].read_text()
+    assert "NOT EXECUTED" in text and "Sign-off" in text and "Abort thresholds" in text
+    assert "not executed" in r.evidence["stop_authority"]
+
+
+def test_missing_sources_fail_the_card_and_rollback_comes_from_the_ledger(tmp_path):
+    ws = _workspace_copy(tmp_path)
+    task = world().release.task_card.task
+    prev = SimpleNamespace(decision="promote", digest="d" * 64, ladder="default", task=task, stage="bc",
+                           checkpoint_id="ckpt-00000000000000aa", release_id=world().release.release_id,
+                           run_id="run-00000000000000aa", baseline_id=None, rubber_stamp=True, rollback_target=None)
+    Ledger(ws.ledger).append_promotion(prev, "reports/run-00000000000000aa/decision.json")
+    ctx = context("hardware_card", '[[gate.threshold]]\nmetric = "abort_thresholds_missing"\nupper = 0',
+                  out=tmp_path / "report")
+    ctx.workspace = ws
+    r = GATE.run(ctx)
+    assert r.status == GateStatus.FAIL and r.metrics["abort_thresholds_missing"] == 2
+    assert r.details["missing"] == ["delay_drop", "shadow"]
+    assert r.metrics["rollback_available"] == 1
+    assert r.details["card"]["rollback"]["previous_approved_checkpoint"] == "ckpt-00000000000000aa"
+
+
+TIMING_LADDER = """
+[ladder]
+name = "timing"
+
+[[gate]]
+name = "sequence_replay"
+windows = 1
+
+[[gate]]
+name = "delay_drop"
+episodes = 1
+horizon = 20
+latency_steps = [0, 3]
+drop_rates = [0.0]
+  [[gate.threshold]]
+  metric = "invariant_violations"
+  upper = 0
+
+[[gate]]
+name = "shadow"
+episodes = 1
+horizon = 20
+
+[[gate]]
+name = "hardware_card"
+  [[gate.threshold]]
+  metric = "abort_thresholds_missing"
+  upper = 0
+"""
+
+
+def test_timing_gates_end_to_end_through_the_runner(tmp_path):
+    w, ws = world(), _workspace_copy(tmp_path)
+    gate_path = ws.gate_file
+    gate_path.write_text(TIMING_LADDER)
+    refs = input_refs(ws, w.chunked, None, w.release, w.processor, gate_path, w.release_path)
+    inputs = RunInputs(workspace=ws, candidate=w.chunked, baseline=None, release=w.release,
+                       release_path=w.release_path, processor=w.processor, ladder=parse_gate_text(TIMING_LADDER),
+                       gate_file=gate_path, refs=refs)
+    out = run_gates(inputs, keep_going=True)
+    assert [r.gate for r in out.results] == ["sequence_replay", "delay_drop", "shadow", "hardware_card"]
+    assert all(r.status == GateStatus.PASS for r in out.results), [r.reason for r in out.results]
+    assert (out.report_dir / "trial_card.json").is_file() and (out.report_dir / "trial_card.md").is_file()
+    assert not check_decision(out.decision_path).problems  # the card and every artifact verify
+    report = json.loads(out.report_path.read_text())
+    rows = {c["id"]: c for c in report["checklist"]}
+    assert rows["no_expired_chunk"]["status"] == "evidence"
+    assert rows["stop_authority"]["status"] == "evidence"
+    assert any(e.startswith("shadow:") for e in rows["no_new_safety_classes"]["evidence"])
+    md = (out.report_dir / "report.md").read_text()
+    assert "Delay/drop: closed loop per fault profile" in md and "| 3 | 0 | no |" in md
+    html = (out.report_dir / "report.html").read_text()
+    assert "Closed loop under latency and drop" in html and "Action jump at chunk boundaries" in html

@@ -1,0 +1,105 @@
+"""SimEnv, projection, bias and experts against the real simulator (a few steps each)."""
+
+import numpy as np
+import pytest
+
+from ilgate.release.manifest import SafetyCard
+from ilgate.sim import tasks
+from ilgate.sim.envs import apply_bias, make_env
+from ilgate.sim.experts import OPERATORS, make_expert
+from ilgate.sim.projection import Projection
+from ilgate.errors import UsageError
+
+pytestmark = pytest.mark.sim
+
+SAFETY = SafetyCard(workspace_lo=[-0.1, -0.1, 0.8], workspace_hi=[0.1, 0.1, 1.0],
+                    max_delta=[0.5, 0.5, 0.5, 0.2, 0.2, 0.2, 1.0], contact_force_limit=100.0)
+
+
+def test_projection_clips_to_step_limits_and_box():
+    project = Projection(SAFETY)
+    inside = np.array([0.0, 0.0, 0.9])
+    sent, active = project(np.array([0.1, -0.1, 0.2, 0.1, 0.0, -0.1, 1.0]), inside)
+    assert not active and np.allclose(sent, [0.1, -0.1, 0.2, 0.1, 0.0, -0.1, 1.0])
+    sent, active = project(np.array([0.9, -0.9, 0.0, 0.5, 0.0, 0.0, 1.0]), inside)
+    assert active and np.allclose(sent, [0.5, -0.5, 0.0, 0.2, 0.0, 0.0, 1.0])
+    # 1 cm below the top face: a 0.4 (2 cm) upward step is cut to the face (0.2 = 1 cm).
+    sent, active = project(np.array([0.0, 0.0, 0.4, 0, 0, 0, 0]), np.array([0.0, 0.0, 0.99]))
+    assert active and sent[2] == pytest.approx(0.2, abs=1e-5)
+    # Already outside: no further outward motion, inward allowed.
+    sent, _ = project(np.array([0.3, -0.3, 0, 0, 0, 0, 0]), np.array([0.12, 0.0, 0.9]))
+    assert sent[0] == 0.0 and sent[1] == pytest.approx(-0.3)
+    sent, active = project(np.array([np.nan, 0, 0, 0, 0, 0, 0]), inside)
+    assert active and np.all(np.isfinite(sent))
+
+
+def test_unknown_names_are_usage_errors():
+    with pytest.raises(UsageError, match="unknown task 'stack'"):
+        tasks.get_spec("stack")
+    with pytest.raises(UsageError, match="unknown operator"):
+        make_expert("lift", "nobody", 0)
+    with pytest.raises(UsageError, match="unknown calibration epoch"):
+        apply_bias({}, tasks.task_card("lift"), "cal9")
+
+
+def test_task_cards_are_complete():
+    for task in tasks.TASKS:
+        card = tasks.task_card(task)
+        assert card.env_name and card.horizon and card.safety is not None
+        assert len(card.action_names) == 7 and card.action_semantics == "proposal"
+        assert len(card.observation_layout[card.state_key]) == 16
+        assert len(card.observation_layout[card.env_state_key]) == 10
+        for epoch, per in card.calibration_bias.items():
+            assert len(per[card.state_key]) == 16 and len(per[card.env_state_key]) == 10
+            assert any(per[card.state_key]), epoch
+        assert len(OPERATORS[task]) >= 3
+
+
+@pytest.fixture(scope="module")
+def lift_env():
+    env = make_env("lift", 3)
+    yield env
+    env.close()
+
+
+def test_reset_is_a_function_of_the_seed(lift_env):
+    a = lift_env.reset(seed=3)
+    b = lift_env.reset(seed=4)
+    c = lift_env.reset(seed=3)
+    for key in a:
+        assert np.array_equal(a[key], c[key])
+    assert not np.array_equal(a[tasks.ENV_STATE_KEY], b[tasks.ENV_STATE_KEY])
+    assert lift_env.init_bin in lift_env.task_card.init_bins
+
+
+def test_bias_is_added_to_observed_only(lift_env):
+    card = lift_env.task_card
+    true = lift_env.reset(seed=3)
+    observed = apply_bias(true, card, "cal1")
+    for key in (card.state_key, card.env_state_key):
+        assert np.allclose(observed[key] - true[key], card.calibration_bias["cal1"][key], atol=1e-6)
+    # The simulator state is untouched: the eef position in `true` is the simulator's.
+    assert np.allclose(true[card.state_key][:3], lift_env.eef_pos(), atol=1e-6)
+    step = lift_env.step(np.zeros(7))
+    assert step.obs[card.state_key].shape == (16,) and step.sent_action.shape == (7,)
+    assert step.contact_force >= 0.0 and not step.done
+
+
+def test_operators_act_differently_from_the_same_state(lift_env):
+    firsts = {}
+    for op in OPERATORS["lift"]:
+        lift_env.reset(seed=3)
+        expert = make_expert("lift", op, 0)
+        expert.reset(lift_env)
+        actions = []
+        for _ in range(5):
+            action, phase = expert.act(lift_env)
+            actions.append(action)
+            lift_env.step(action)
+        assert phase == "acquire"
+        firsts[op] = np.array(actions)
+    # lateral swings out sideways and grasps the other face pair: a different direction, not speed
+    d, lat = firsts["direct"][0], firsts["lateral"][0]
+    cos = np.dot(d[:3], lat[:3]) / (np.linalg.norm(d[:3]) * np.linalg.norm(lat[:3]))
+    assert cos < 0.9
+    assert np.sign(d[5]) != np.sign(lat[5]) or abs(d[5] - lat[5]) > 0.2
