@@ -80,6 +80,9 @@ def time_raw(task: str, seed: int, actions: list[np.ndarray]) -> Clock:
                 use_camera_obs=False, control_freq=tasks.FPS, horizon=10 * spec.horizon, ignore_done=True,
                 hard_reset=False, table_friction=(SCENES[scene].table_friction, 0.005, 0.0001), seed=seed + i)
         env = envs[scene]
+        # Same placement as the collected episode (SimEnv's seeding), so the replayed actions
+        # grasp the same object and the contact work is the same.
+        env.rng.bit_generator.state = np.random.default_rng(seed + i).bit_generator.state
         env.reset()
         for _ in range(SETTLE_STEPS):  # SimEnv settles the object too; same work on both sides
             env.step(np.zeros(7))

@@ -95,13 +95,14 @@ class Ledger:
     # ---- writing ------------------------------------------------------------------------
     @contextmanager
     def _locked(self) -> Iterator[None]:
+        """An exclusive lock on the ledger file itself, so two runs cannot both append seq n."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.path.with_name(self.path.name + ".lock"), "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
+        with open(self.path, "a") as handle:
+            fcntl.flock(handle, fcntl.LOCK_EX)
             try:
                 yield
             finally:
-                fcntl.flock(lock, fcntl.LOCK_UN)
+                fcntl.flock(handle, fcntl.LOCK_UN)
 
     def append_promotion(self, decision: "Decision", decision_path: str) -> LedgerEntry:
         """Record a ``promote`` decision. Idempotent: the same decision is recorded once."""

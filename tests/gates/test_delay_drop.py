@@ -51,7 +51,7 @@ def test_measured_latency_stays_outside_the_hash(chunked):
     data = json.loads(measured.read_text())
     assert data["summary"]["n"] > 0 and data["summary"]["p50_s"] > 0
     assert [a.name for a in r.artifacts] == ["profiles"]  # the wall-clock file is not a hashed artifact
-    assert not any("p50_s" in k for k in r.metrics)
+    assert not any(k.startswith(("latency", "measured", "inference")) for k in r.metrics)
     again = GATE.run(context("delay_drop", GRID))
     assert again.metrics == r.metrics and again.details == r.details
 

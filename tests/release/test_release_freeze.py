@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 from release_helpers import DATA, set_value, snapshot
 
+from ilgate.errors import IntegrityError
 from ilgate.release.freeze import load_release, verify_release
 from ilgate.release.store import blob_path
 
@@ -76,6 +77,9 @@ def test_verify_names_extra_and_missing_files(cli, ws, dataset):
     payload = json.loads(result.stdout)
     assert payload["ok"] is False
     assert "extra: notes.txt" in payload["problems"] and "missing: meta/stats.json" in payload["problems"]
+    load_release(ws, rid)  # loading verifies nothing unless asked
+    with pytest.raises(IntegrityError, match="is damaged: missing: meta/stats.json; extra: notes.txt"):
+        load_release(ws, rid, verify=True)
 
 
 def test_verify_detects_an_edited_manifest(cli, ws, dataset):

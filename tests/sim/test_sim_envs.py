@@ -103,3 +103,15 @@ def test_operators_act_differently_from_the_same_state(lift_env):
     cos = np.dot(d[:3], lat[:3]) / (np.linalg.norm(d[:3]) * np.linalg.norm(lat[:3]))
     assert cos < 0.9
     assert np.sign(d[5]) != np.sign(lat[5]) or abs(d[5] - lat[5]) > 0.2
+
+
+def test_contact_force_and_workspace_floor(lift_env):
+    lift_env.reset(seed=3)
+    card = lift_env.task_card
+    forces = []
+    for _ in range(40):  # press down as hard as allowed: the box floor stops the eef, the table pushes back
+        step = lift_env.step(np.array([0, 0, -1.0, 0, 0, 0, -1.0]))
+        assert step.projection_active  # |dz| = 1 is beyond max_delta
+        forces.append(step.contact_force)
+    assert lift_env.eef_pos()[2] >= card.safety.workspace_lo[2] - 0.01
+    assert max(forces) > 1.0

@@ -46,7 +46,8 @@ class TimingOptions(GateOptions):
         None, ge=0, description="a chunk arriving more than this many ticks after its observation is a miss; "
                                 "None = request_every")
     state_threshold: float | None = Field(
-        1.0, gt=0, description="RMS distance (train-std units) current vs conditioning state beyond which a chunk is dropped; None = off")
+        1.0, gt=0, description="RMS distance (train-std units) between current and conditioning state beyond "
+                               "which a chunk is dropped; None = off")
     action_bound: float | None = Field(
         1.5, gt=0, description="largest |action| a chunk may hold (normalised OSC; the projection clips above 1)")
     aggregation_lambda: float | None = Field(
@@ -128,12 +129,8 @@ def timing(manifest: Any) -> tuple[int, int, int, bool, float | None]:
     k = int(getattr(manifest, "chunk_size", 1) or 1)
     h_e = int(getattr(manifest, "n_action_steps", k) or k)
     h_o = int(getattr(manifest, "n_obs_steps", 1) or 1)
-    aggregation = getattr(manifest, "aggregation", None)
+    aggregation = getattr(manifest, "aggregation", None) or "none"
     coeff = getattr(manifest, "aggregation_weight", None)
-    if aggregation is None:  # older manifests keep it in the policy config
-        cfg = getattr(manifest, "policy", None) or getattr(manifest, "policy_config", None) or {}
-        coeff = cfg.get("temporal_ensemble_coeff") if isinstance(cfg, dict) else coeff
-        aggregation = "temporal_ensemble" if coeff is not None else "none"
     return h_o, k, h_e, aggregation not in (None, "none"), coeff
 
 
@@ -294,15 +291,6 @@ class SimPlant:
                                        bool(r.projection_active), float(r.contact_force)))
         self.success = self.success or bool(r.success)
         return self._show(r.obs, bool(r.done))
-
-
-def percentiles(values: Sequence[float], prefix: str, scale: float = 1.0) -> dict[str, float | None]:
-    """``{prefix}_p50/_p95/_max`` of ``values`` x scale (None for an empty sample)."""
-    if len(values) == 0:
-        return {f"{prefix}_p50": None, f"{prefix}_p95": None, f"{prefix}_max": None}
-    v = np.asarray(values, dtype=np.float64) * scale
-    return {f"{prefix}_p50": float(np.percentile(v, 50)), f"{prefix}_p95": float(np.percentile(v, 95)),
-            f"{prefix}_max": float(v.max())}
 
 
 def histogram(values: Sequence[float], edges: Sequence[float]) -> dict[str, list]:

@@ -115,11 +115,12 @@ class HardwareCardGate(Gate):
             "envelope.workspace_volume_m3": float(np.prod(np.subtract(envelope["workspace_m"]["hi"],
                                                                       envelope["workspace_m"]["lo"]))),
         }
+        gaps = f" (not derived: {', '.join(missing)} did not run)" if missing else ""
         evidence = {"stop_authority": (
             f"trial card {artifacts[0].path} (sha256 {artifacts[0].sha256[:12]}) lists independent stop "
             f"authority (E-stop and controller watchdog outside ilgate and the policy) and {len(aborts)} abort "
-            f"thresholds from delay_drop and shadow{f' ({len(missing)} missing: ' + ', '.join(missing) + ')' if missing else ''}; "
-            f"status \"{STATUS}\", sign-off fields blank: approval is a human step before any bounded trial")}
+            f"thresholds from delay_drop and shadow{gaps}; status \"{STATUS}\", sign-off fields blank: "
+            "approval is a human step before any bounded trial")}
         return self.result(ctx, metrics, details={"card": trial, "missing": missing}, artifacts=artifacts,
                            evidence=evidence)
 
@@ -176,10 +177,12 @@ class HardwareCardGate(Gate):
                             f"x speed_factor {opts.speed_factor}",
             "max_action": np.minimum(act_p99 * opts.speed_factor, max_delta).tolist(),
             "max_action_units": f"normalised OSC_POSE; 1.0 = {POS_SCALE} m / step",
-            "action_source": f"train p99 |action| x speed_factor {opts.speed_factor}, inside the projection's max_delta",
+            "action_source": f"train p99 |action| x speed_factor {opts.speed_factor}, inside the projection's "
+                             "max_delta",
             "contact_force_limit_n": force,
             "force_source": f"task card limit x force_factor {opts.force_factor}"
-                            + (f"; the baseline's p99 contact force in shadow was {force_p99:.3g} N" if force_p99 else ""),
+                            + (f"; the baseline's p99 contact force in shadow was {force_p99:.3g} N"
+                               if force_p99 else ""),
             "warnings": ([f"the baseline needed {force_p99:.3g} N (p99) in shadow, above the reduced limit"]
                          if force_p99 and force is not None and force_p99 > force else []),
         }
@@ -212,9 +215,10 @@ class HardwareCardGate(Gate):
                 aborts.append({"condition": f"{what} above the limit", "limit": value + opts.abort_margin,
                                "source": f"delay_drop: worst in-budget {key} {value:.3g} + {opts.abort_margin}",
                                "action": "stop"})
+            cap = (c.max_age_steps + 0.5) * c.period  # the executor's own limit
             age = worst("action_age_max_s")
             aborts.append({"condition": "executed action age above the limit (s)",
-                           "limit": min(age, (c.max_age_steps + 0.5) * c.period) if age else (c.max_age_steps + 0.5) * c.period,
+                           "limit": min(age, cap) if age else cap,
                            "source": f"delay_drop: worst in-budget action_age_max_s {age:.3g}, capped by max_age",
                            "action": "stop"})
         else:
@@ -242,11 +246,10 @@ class HardwareCardGate(Gate):
     def _write(self, ctx: RunContext, trial: dict[str, Any]) -> list[ArtifactRef]:
         from ilgate.report.trial_card import render_trial_card
 
+        # The card sits beside report.json (reports/<run_id>/), not under artifacts/: it is the
+        # document a reviewer signs. Both files are hashed into the report like any artifact.
         root = ctx.report_dir or ctx.artifacts_dir.parent
-        refs = []
-        for name, path, write in (("trial_card", root / "trial_card.json", lambda p: atomic_write_json(p, canonical(trial))),
-                                  ("trial_card_md", root / "trial_card.md",
-                                   lambda p: atomic_write_text(p, render_trial_card(trial)))):
-            write(path)
-            refs.append(ArtifactRef(name=name, path=path.relative_to(root).as_posix(), sha256=file_sha256(path)))
-        return refs
+        atomic_write_json(root / "trial_card.json", canonical(trial))
+        atomic_write_text(root / "trial_card.md", render_trial_card(trial))
+        return [ArtifactRef(name=name, path=file, sha256=file_sha256(root / file))
+                for name, file in (("trial_card", "trial_card.json"), ("trial_card_md", "trial_card.md"))]

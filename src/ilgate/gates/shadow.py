@@ -32,6 +32,7 @@ returns to the policy/data owner.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
@@ -98,6 +99,23 @@ class OodScorer:
         return self._nn(self._z(states)) / self.reference  # (T,)
 
 
+@dataclass(frozen=True)
+class _Run:
+    """What every shadow episode of one gate run shares."""
+
+    contract: Any  # deployment.Contract
+    driver: str  # "expert" | "checkpoint"
+    operator: str | None  # expert style (driver and phase owner)
+    epoch: str | None  # calibration epoch whose bias the observations carry
+    state_key: str
+    obs_keys: list[str]  # the observed vector scored for OOD: state (+ environment state)
+    horizon: int
+    scorer: OodScorer
+    predict: Any  # history -> (K, A)
+    profile: FaultProfile
+    force_limit: float  # N; a baseline step above it is a contact_force event
+
+
 def _runs(flags: list[bool], min_len: int) -> list[tuple[int, int]]:
     """(start, end) of runs of True at least ``min_len`` long."""
     runs, start = [], None
@@ -139,23 +157,21 @@ class ShadowGate(Gate):
             return self.skip(ctx, f"task {card.task!r} has no scripted expert to drive and no --baseline")
         if operator not in styles:
             operator = styles[0] if styles else None
-        c = contract(ctx, opts)
         state_key, env_key, _ = keys(ctx)
-        epoch = test_epoch(ctx.release)
-        horizon = opts.horizon or card.horizon
-        scorer = self._scorer(ctx, [state_key, *([env_key] if env_key else [])], opts)
-        profile = FaultProfile(control_hz=c.control_hz, request_every=c.request_every,
-                               latency=ConstantLatency(seconds=opts.latency_steps * c.period))
-        predict = policy_fn(ctx.candidate)
-        limit = float(card.safety.contact_force_limit) if card.safety else float("inf")
-
+        c = contract(ctx, opts)
+        obs_keys = [state_key, *([env_key] if env_key else [])]
+        run = _Run(contract=c, driver=driver, operator=operator, epoch=test_epoch(ctx.release),
+                   state_key=state_key, obs_keys=obs_keys, horizon=opts.horizon or card.horizon,
+                   scorer=self._scorer(ctx, obs_keys, opts), predict=policy_fn(ctx.candidate),
+                   profile=FaultProfile(control_hz=c.control_hz, request_every=c.request_every,
+                                        latency=ConstantLatency(seconds=opts.latency_steps * c.period)),
+                   force_limit=float(card.safety.contact_force_limit) if card.safety else float("inf"))
         episodes, recorded = [], []
-        env = make_env(card.task, ctx.seeds[0], horizon=horizon)
+        env = make_env(card.task, ctx.seeds[0], horizon=run.horizon)
         try:
             with ctx.progress("shadow: episodes", len(ctx.seeds)) as advance:
                 for seed in ctx.seeds:
-                    ep, rec = self._episode(ctx, env, seed, c, profile, predict, driver, operator, epoch,
-                                            state_key, env_key, horizon, scorer, opts, limit)
+                    ep, rec = self._episode(ctx, env, seed, run, opts)
                     episodes.append(ep)
                     recorded.append(rec)
                     advance(1)
@@ -166,21 +182,20 @@ class ShadowGate(Gate):
         details = {
             "contract": c.record(), "driver": driver, "operator": operator if driver == "expert" else None,
             "baseline_checkpoint": ctx.baseline_manifest.checkpoint_id if driver == "checkpoint" else None,
-            "seeds": list(ctx.seeds), "calibration_epoch": epoch, "horizon": horizon,
-            "ood_reference": {"p95_rms_std": scorer.reference, "source": scorer.reference_source,
-                              "train_frames": int(len(scorer.train))},
+            "seeds": list(ctx.seeds), "calibration_epoch": run.epoch, "horizon": run.horizon,
+            "ood_reference": {"p95_rms_std": run.scorer.reference, "source": run.scorer.reference_source,
+                              "train_frames": int(len(run.scorer.train))},
             "thresholds": {"divergence": opts.divergence_threshold, "ood": opts.ood_threshold,
                            "request_ticks": opts.request_ticks},
             "safety_classes": classes,
-            "episodes": [{k: v for k, v in e.items() if k not in ("divergence", "ood", "delta")} for e in episodes],
+            "episodes": [{k: v for k, v in e.items() if k not in ("divergence", "ood", "delta", "forces")}
+                         for e in episodes],
             "divergence_histogram": histogram([d for e in episodes for d in e["divergence"]],
                                               np.linspace(0, 2.0, 21)),
             "ood_histogram": histogram([d for e in episodes for d in e["ood"]], np.linspace(0, 5.0, 26)),
             "contact_force_p99": float(np.percentile([f for e in episodes for f in e["forces"]], 99))
             if any(e["forces"] for e in episodes) else None,
         }
-        for e in details["episodes"]:
-            e.pop("forces", None)
         artifact = ctx.write_artifact("shadow_actions", {
             "fields": {"proposal": "candidate, what the executor would send", "projected": "proposal after "
                        "the safety projection", "sent": "what the controller got (baseline after projection)",
@@ -212,26 +227,26 @@ class ShadowGate(Gate):
         std = np.concatenate([np.asarray(stats[k].std) for k in columns])
         return OodScorer(train, train_ep, mean, std, val, opts.max_train_states)
 
-    def _episode(self, ctx, env, seed, c, profile, predict, driver, operator, epoch, state_key, env_key,
-                 horizon, scorer, opts, limit) -> tuple[dict[str, Any], dict[str, Any]]:
+    @staticmethod
+    def _episode(ctx: RunContext, env, seed: int, run: _Run, opts: ShadowOptions
+                 ) -> tuple[dict[str, Any], dict[str, Any]]:
         card = ctx.release.task_card
-        plant = SimPlant(env, seed, task_card=card, epoch=epoch, state_key=state_key,
-                         phase_owner=PhaseOwner(card.task, card.phases, operator, seed))
+        plant = SimPlant(env, seed, task_card=card, epoch=run.epoch, state_key=run.state_key,
+                         phase_owner=PhaseOwner(card.task, card.phases, run.operator, seed))
         ctx.candidate.reset()
-        if driver == "checkpoint":
+        if run.driver == "checkpoint":
             ctx.baseline.reset()
-        pipe = ChunkPipeline(predict, profile, c.executor, c.stamp, seed=seed)
+        pipe = ChunkPipeline(run.predict, run.profile, run.contract.executor, run.contract.stamp, seed=seed)
         cur = plant.reset()
         rows = {k: [] for k in ("proposal", "projected", "sent", "baseline", "source", "phase")}
         states, fallback = [], []
-        for _ in range(horizon):
+        for _ in range(run.horizon):
             out = pipe.step(cur)
             proposal = np.asarray(out.action, dtype=np.float64)
             projected, _active = env.project(proposal, env.eef_pos())
-            base = (plant.expert_action if driver == "expert"
+            base = (plant.expert_action if run.driver == "expert"
                     else np.asarray(ctx.baseline.select_action(cur.obs), dtype=np.float64))
-            obs_vec = np.concatenate([np.asarray(cur.obs[k], dtype=np.float64).reshape(-1)
-                                      for k in [state_key, *([env_key] if env_key else [])]])
+            obs_vec = np.concatenate([np.asarray(cur.obs[k], dtype=np.float64).reshape(-1) for k in run.obs_keys])
             states.append(obs_vec)
             rows["phase"].append(cur.phase)
             cur = plant.step(base)
@@ -249,7 +264,7 @@ class ShadowGate(Gate):
         ran = ~np.asarray(fallback)  # (T,) ticks where the candidate had a proposal
         divergence = np.linalg.norm(prop[:, POSE] - base[:, POSE], axis=1)  # (T,)
         delta = np.linalg.norm(proj - prop, axis=1)  # (T,)
-        ood = scorer.score(np.stack(states))  # (T,)
+        ood = run.scorer.score(np.stack(states))  # (T,)
         flag_div = (divergence > opts.divergence_threshold) & ran
         flag_ood = ood > opts.ood_threshold
         requests = _runs((flag_div | flag_ood).tolist(), opts.request_ticks)
@@ -266,7 +281,7 @@ class ShadowGate(Gate):
             "gripper_disagreements": int((np.sign(prop[ran, GRIPPER]) != np.sign(base[ran, GRIPPER])).sum()),
             "candidate_projection_ticks": int((ran & (delta > 0)).sum()),
             "baseline_projection_ticks": int(sum(r.projection_active for r in plant.records)),
-            "contact_force_events": int(sum(r.contact_force > limit for r in plant.records)),
+            "contact_force_events": int(sum(r.contact_force > run.force_limit for r in plant.records)),
             "intervention_requests": len(requests), "request_reasons": reasons,
             "request_spans": [list(r) for r in requests], "flagged_ticks": int((flag_div | flag_ood).sum()),
             "violations": res.violations[:5], "n_violations": len(res.violations),

@@ -87,8 +87,11 @@ def freeze_dataset(ws: Workspace, source_dir: Path, options: FreezeOptions = Fre
     return manifest
 
 
-def load_release(ws: Workspace, release_id: str) -> tuple[ReleaseManifest, Path]:
-    """The manifest and the release's LeRobotDataset root. Verifies nothing (see verify_release)."""
+def load_release(ws: Workspace, release_id: str, *, verify: bool = False) -> tuple[ReleaseManifest, Path]:
+    """The manifest and the release's LeRobotDataset root (``release_id`` may be a prefix).
+
+    Verifies nothing unless ``verify`` (then any problem of ``verify_release`` raises).
+    """
     path = ws.resolve_manifest(KIND, release_id)
     try:
         manifest = ReleaseManifest.model_validate(json.loads(path.read_text(encoding="utf-8")))
@@ -96,6 +99,8 @@ def load_release(ws: Workspace, release_id: str) -> tuple[ReleaseManifest, Path]
         raise IntegrityError(f"{path}: not a readable release manifest: {' '.join(str(exc).split())[:300]}") from exc
     if manifest.release_id != path.stem:
         raise IntegrityError(f"{path}: holds release {manifest.release_id}, not {path.stem}")
+    if verify and (problems := verify_release(ws, manifest.release_id)):
+        raise IntegrityError(f"release {manifest.release_id} is damaged: " + "; ".join(problems[:5]))
     return manifest, ws.release_dir(manifest.release_id)
 
 

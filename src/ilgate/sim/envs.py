@@ -21,6 +21,7 @@ from ilgate.sim.projection import Projection
 from ilgate.sim.tasks import ENV_STATE_KEY, SCENES, STATE_KEY, TaskSpec
 
 SETTLE_STEPS = 3  # the object is dropped from a few mm at reset and lands within ~3 steps
+CONTACT_EVERY = 5  # substeps (2 ms each) between contact-force samples; 25 substeps a step
 RETREAT_HEIGHT = 0.04  # m: square success needs the gripper this far above the released nut
 
 
@@ -29,7 +30,7 @@ class StepResult:
     obs: dict[str, np.ndarray]  # true (unbiased) features after the step
     sent_action: np.ndarray  # (7,) what reached the controller
     projection_active: bool  # sent_action differs from the proposal
-    contact_force: float  # N, max contact normal force on robot or object over the step's substeps
+    contact_force: float  # N, max contact normal force on robot or object, sampled every 10 ms of the step
     success: bool
     done: bool  # success, or the horizon was reached
 
@@ -80,13 +81,18 @@ class SimEnv:
         self._object_body = self._model.body(self._object_model.root_body).id
         self._relevant = self._relevant_geoms()
         self._force_max = 0.0
-        # robosuite calls _update_observables after every physics substep; hooking it there lets
-        # the contact force be the max over the whole control step, not a sample at its end.
+        self._substep = 0
+        # robosuite calls _update_observables after every physics substep (25 per control step);
+        # hooking it there makes the contact force a max over the step, not one sample at its
+        # end. Every CONTACT_EVERY-th substep suffices: MuJoCo's contacts respond on a 20 ms
+        # time constant (solref default), and sampling all 25 costs ~3 % of the stepping time.
         update = self.raw._update_observables
 
         def update_and_sample(force=False):
             update(force)
-            self._force_max = max(self._force_max, self._contact_force_now())
+            self._substep += 1
+            if self._substep % CONTACT_EVERY == 0:
+                self._force_max = max(self._force_max, self._contact_force_now())
 
         self.raw._update_observables = update_and_sample
         self.t = 0
@@ -115,7 +121,7 @@ class SimEnv:
         if self._obs is None:
             raise RuntimeError("SimEnv.step called before reset")
         sent, active = self.project(action, self.eef_pos())
-        self._force_max = 0.0
+        self._force_max, self._substep = 0.0, 0
         raw_obs, *_ = self.raw.step(sent.astype(np.float64))
         self.t += 1
         self._obs = self._features(raw_obs)

@@ -1,0 +1,79 @@
+"""`make demo`: the main job on the embedded default, from nothing, through the real CLI.
+
+Collect Lift and Square in robosuite with the scripted experts, freeze each into a release,
+freeze its processor, run the ladder (bc → chunked → act → latent_forecast) through the
+ordered gates, check the decisions as a CI job would, and print where the evidence is.
+Sizes are small but real so it fits in 15 minutes on 2 cores; the full-size run is
+`ilgate ladder run … --steps 3000 --seeds 3 --episodes 100` (README).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from rich.console import Console
+
+ROOT = Path.cwd()
+DATA = ROOT / "demo-data"
+# task -> (episodes collected, training steps per rung, closed-loop episodes per gate)
+SIZES = {
+    "lift": (int(os.environ.get("ILGATE_DEMO_LIFT_EPISODES", 24)), int(os.environ.get("ILGATE_DEMO_STEPS", 1500)),
+             int(os.environ.get("ILGATE_DEMO_GATE_EPISODES", 10))),
+    "square": (int(os.environ.get("ILGATE_DEMO_SQUARE_EPISODES", 36)), int(os.environ.get("ILGATE_DEMO_STEPS", 1500)),
+               int(os.environ.get("ILGATE_DEMO_GATE_EPISODES", 10))),
+}
+STAGES = os.environ.get("ILGATE_DEMO_STAGES", "bc,chunked,act,latent_forecast")
+console = Console()
+
+
+def ilgate(*args: str, ok=(0,)) -> dict:
+    """Run one ilgate command as a user would; return its --json payload."""
+    cmd = [sys.executable, "-m", "ilgate", *args, "--json"]
+    console.print(f"[bold cyan]$ ilgate {' '.join(args)}[/]")
+    proc = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    if proc.returncode not in ok:
+        console.print(f"[red]ilgate {args[0]} exited {proc.returncode}[/]")
+        sys.exit(proc.returncode)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
+    return json.loads(lines[-1]) if lines else {}
+
+
+def main() -> None:
+    start = time.monotonic()
+    ilgate("init")
+    summary = {}
+    for task, (episodes, steps, gate_episodes) in SIZES.items():
+        out = DATA / task
+        shutil.rmtree(out, ignore_errors=True)
+        collected = ilgate("collect", "--task", task, "--episodes", str(episodes), "--seed", "0", "--out", str(out))
+        release = ilgate("freeze-dataset", str(out))["release_id"]
+        ilgate("verify", release)
+        processor = ilgate("freeze-processor", "--release", release)["processor_id"]
+        ladder = ilgate("ladder", "run", "--release", release, "--processor", processor, "--seeds", "1",
+                        "--stages", STAGES, "--steps", str(steps), "--episodes", str(gate_episodes), ok=(0, 3))
+        decision = ladder.get("decision_path")
+        check = None
+        if decision:
+            check = subprocess.run([sys.executable, "-m", "ilgate", "gate", "check", decision, "--junit",
+                                    str(ROOT / "reports" / f"junit-{task}.xml")], cwd=ROOT).returncode
+        summary[task] = {"collected": collected, "release": release, "processor": processor,
+                         "ladder": ladder, "gate_check_exit": check}
+    subprocess.run([sys.executable, "-m", "ilgate", "ladder", "status"], cwd=ROOT)
+    console.rule("demo finished")
+    for task, s in summary.items():
+        lad = s["ladder"]
+        console.print(f"[bold]{task}[/]: release {s['release']}, promoted rung: {lad.get('approved_stage')}")
+        console.print(f"  ladder report: {lad.get('report_path')}")
+        console.print(f"  gate report (HTML): {lad.get('html_path')}")
+        console.print(f"  decision: {lad.get('decision_path')} (gate check exit {s['gate_check_exit']})")
+    console.print(f"wall time {time.monotonic() - start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
