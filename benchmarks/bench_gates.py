@@ -11,7 +11,8 @@ Per repeat, in one process, interleaved so machine load hits both sides alike:
 - raw: ``robosuite.make`` with the same arguments, reset + the same number of ``env.step`` calls
   per episode (replaying actions the gate sent), plus the same number of
   ``policy.select_action`` calls on recorded observations (``reset()`` at each episode start).
-Overhead = gate / raw - 1, from the median of each side (min also reported).
+Overhead = gate / raw - 1: the median of the per-repeat ratios (each pair ran back to back, so
+a load spike on a shared machine hits one pair, not one side), and the ratio of the totals.
 
     python benchmarks/bench_gates.py [--episodes 10] [--repeats 3] [--data bench-data/gates] [--json]
 """
@@ -161,7 +162,8 @@ def main(argv=None) -> int:
         "gate_steps_per_s": steps / statistics.median(gate_s),
         "raw_env_steps_per_s": steps / statistics.median(env_s),
         "policy_ms_per_call": 1000 * statistics.median(policy_s) / steps,
-        "overhead_pct_median": 100 * (statistics.median(gate_s) / statistics.median(raw_s) - 1),
+        "overhead_pct_median": 100 * (statistics.median(g / r for g, r in zip(gate_s, raw_s)) - 1),
+        "overhead_pct_total": 100 * (sum(gate_s) / sum(raw_s) - 1),
         "overhead_pct_min": 100 * (min(gate_s) / min(raw_s) - 1),
         "target_pct": 10.0,
     }
@@ -173,7 +175,8 @@ def main(argv=None) -> int:
         print(f"  gate          {statistics.median(gate_s):7.2f} s  ({out['gate_steps_per_s']:.0f} steps/s)")
         print(f"  raw robosuite {statistics.median(env_s):7.2f} s  ({out['raw_env_steps_per_s']:.0f} steps/s)")
         print(f"  policy calls  {statistics.median(policy_s):7.2f} s  ({out['policy_ms_per_call']:.2f} ms/call)")
-        print(f"  overhead      {out['overhead_pct_median']:+.1f} % (median), {out['overhead_pct_min']:+.1f} % (min);"
+        print(f"  overhead      {out['overhead_pct_median']:+.1f} % (median of pairs), "
+              f"{out['overhead_pct_total']:+.1f} % (totals), {out['overhead_pct_min']:+.1f} % (min vs min);"
               " target <= +10 %")
     return 0
 

@@ -101,6 +101,8 @@ def test_promotion_with_a_baseline(world, monkeypatch):
     assert set(offline["metrics"]) >= {"action_l1.dim.dx", "action_l2.dim.gripper", "endpoint_error_m",
                                        "saturation_rate"}
     assert any(k.startswith("action_l1.phase.") for k in offline["metrics"])
+    assert offline["metrics"]["integrity_problems"] == 0  # release re-hashed, golden batch recomputed
+    assert offline["evidence"]["golden_batch"].startswith(f"release {release.release_id} files re-hashed")
     # simulation: held-out seeds shared by both arms, the test split's calibration epoch
     seeds = sim["details"]["seeds"]
     assert len(seeds) == 2 and not set(seeds) & {e.seed for e in release.episodes}

@@ -121,7 +121,17 @@ def test_saturation_counts_arm_dimensions_only(release):
     assert m["saturation_rate"] == pytest.approx(1 / 6)
 
 
-def test_gate_scores_both_arms_on_the_same_frames(release, tmp_path):
+def _ctx(release, tmp_path, cand, base, opts, thresholds=()):
+    cfg = GateConfig(name="offline", owner="dataset/processors", options=opts, thresholds=tuple(thresholds))
+    proc = SimpleNamespace(processor_id="proc-x", stats_digest="d", golden=None,
+                           observation_keys=["observation.state", "observation.environment_state"])
+    return RunContext(workspace=None, candidate=cand, baseline=base, release=release,
+                      release_path=release.path, processor=proc, config=cfg, seeds=(7,), episodes=None,
+                      artifacts_dir=tmp_path / "rep/artifacts/offline", report_dir=tmp_path / "rep")
+
+
+def test_gate_scores_both_arms_on_the_same_frames(release, tmp_path, monkeypatch):
+    monkeypatch.setattr("ilgate.gates.offline.verify_inputs", lambda ctx: [])
     cand = FakePolicy(fake_manifest("c", chunk_size=3, n_action_steps=3), fn=oracle(3))
     offset = np.full(7, 0.2)
     base = FakePolicy(fake_manifest("b"), fn=oracle(1, offset))
@@ -130,15 +140,9 @@ def test_gate_scores_both_arms_on_the_same_frames(release, tmp_path):
         fn = p.fn
         p.fn = lambda h, fn=fn, name=name: seen[name].append(tuple(h[-1]["observation.state"])) or fn(h)
     opts = OfflineOptions(frames=5, trace_frames=3, seed=7)
-    cfg = GateConfig(name="offline", owner="dataset/processors", options=opts, thresholds=(
+    result = OfflineGate().run(_ctx(release, tmp_path, cand, base, opts, (
         Threshold(metric="action_l1", upper=0.05),
-        Threshold(metric="action_l1", direction="lower_is_better", relative=0.0)))
-    proc = SimpleNamespace(processor_id="proc-x", stats_digest="d",
-                           observation_keys=["observation.state", "observation.environment_state"])
-    ctx = RunContext(workspace=None, candidate=cand, baseline=base, release=release,
-                     release_path=release.path, processor=proc, config=cfg, seeds=(7,), episodes=None,
-                     artifacts_dir=tmp_path / "rep/artifacts/offline", report_dir=tmp_path / "rep")
-    result = OfflineGate().run(ctx)
+        Threshold(metric="action_l1", direction="lower_is_better", relative=0.0))))
     assert seen["c"] == seen["b"]  # same frames, same order (5 sampled + 3 trace)
     assert len(seen["c"]) == 8
     assert result.status == "pass"
@@ -150,6 +154,18 @@ def test_gate_scores_both_arms_on_the_same_frames(release, tmp_path):
     assert np.allclose(trace["candidate"], trace["expert"], atol=1e-6)
     assert result.details["sample"] == {"seed": 7, "frames": 5, "available": 9, "episodes": 2}
     assert result.artifacts[0].path == "artifacts/offline/sample.json"
-    assert "has NO golden batch" in result.evidence["golden_batch"]  # the fake processor has none
-    assert "stats digest matches" in result.evidence["golden_batch"]
+    assert result.metrics["integrity_problems"] == 0
+    assert "golden batch (0 frames) recomputed: all match" in result.evidence["golden_batch"]
+
+
+def test_integrity_problem_fails_the_gate_whatever_the_thresholds(release, tmp_path, monkeypatch):
+    monkeypatch.setattr("ilgate.gates.offline.verify_inputs",
+                        lambda ctx: ["processor proc-x: golden batch: episode 0 frame 0: action differs"])
+    cand = FakePolicy(fake_manifest("c", chunk_size=3), fn=oracle(3))
+    result = OfflineGate().run(_ctx(release, tmp_path, cand, None, OfflineOptions(frames=3, trace_frames=0),
+                                    (Threshold(metric="action_l1", upper=1.0),)))
+    assert result.status == "fail" and result.metrics["integrity_problems"] == 1
+    assert result.reason.startswith("1 integrity problem(s): processor proc-x: golden batch")
+    assert result.evidence["golden_batch"].startswith("open: 1 problem(s)")
+    assert result.details["trace"] is None
     assert result.evidence["act_gain_separated"] == "not applicable: candidate stage bc"

@@ -130,3 +130,13 @@ def test_unknown_metric_reported_at_run_time(ws):
     with pytest.raises(ConfigError, match="threshold on metric 'score', which this run did not report"):
         run_gates(inputs, registry=reg)
     reg["offline"].run = original
+
+
+def test_a_broken_ledger_stops_the_run_before_any_gate(ws):
+    from ilgate.errors import IntegrityError
+
+    ws.ledger.write_text('{"seq": 0}\n')
+    calls: list[str] = []
+    with pytest.raises(IntegrityError, match="ledger"):
+        run(ws, ladder_text(), calls)
+    assert calls == []

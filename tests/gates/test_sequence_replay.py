@@ -64,6 +64,14 @@ def test_plain_bc_has_no_within_chunk_or_overlap_metrics():
     assert m["action_age_max_s"] == 0.0
 
 
+def test_temporal_ensembling_blends_overlapping_chunks():
+    r = GATE.run(context("sequence_replay", "windows = 1", candidate=world().ensembled))
+    c = r.details["contract"]
+    assert c["aggregate"] and c["request_every"] == 1
+    assert c["aggregation_lambda"] == pytest.approx(0.01 * 20)  # ACT's per-step coefficient x fps, per second
+    assert r.metrics["invariant_violations"] == 0 and r.metrics["action_age_max_s"] >= 0.05  # older rows blended
+
+
 def test_boundary_jump_is_separated_from_within_chunk_change():
     # No state check: the ramp policy is about chunk boundaries only.
     m = GATE.run(context("sequence_replay", "windows = 1\nstate_threshold = 10.0", candidate=_ramp(4, 2))).metrics

@@ -1,6 +1,6 @@
 """A tiny real world for the timing gates: scripted Lift episodes collected in robosuite,
-frozen into a release, a processor, and two tiny trained checkpoints (chunked K=4/H_e=2 and
-plain BC). Built once per test process (about 20 s on 2 cores) and shared by the tests of
+frozen into a release, a processor, and three tiny trained checkpoints (chunked K=4/H_e=2,
+plain BC, and ACT with temporal ensembling). Built once per test process (about 20 s on 2 cores) and shared by the tests of
 sequence_replay, delay_drop, shadow and hardware_card.
 
 The checkpoints are trained for a handful of steps: they are real lerobot ACT networks loaded
@@ -34,6 +34,7 @@ class World:
     processor: Any
     chunked: Any  # LoadedPolicy, K=4, H_e=2
     bc: Any  # LoadedPolicy, K=1
+    ensembled: Any  # LoadedPolicy, ACT K=4, H_e=1, temporal ensembling (the aggregating executor path)
 
 
 @functools.lru_cache(maxsize=1)
@@ -51,13 +52,15 @@ def world() -> World:
     release = freeze_dataset(ws, root / "source")
     proc = freeze_processor(ws, release.release_id)
     ids = {}
-    for stage, extra in (("chunked", {"chunk_size": 4, "n_action_steps": 2}), ("bc", {})):
+    for stage, extra in (("chunked", {"chunk_size": 4, "n_action_steps": 2}), ("bc", {}),
+                         ("act", {"chunk_size": 4, "n_action_steps": 1, "temporal_ensemble_coeff": 0.01})):
         m = train(ws, stage, release.release_id, proc.processor_id,
                   {"policy": {**ACT_TINY, **extra}, "train": TRAIN_TINY}, progress=False)
         ids[stage] = m.checkpoint_id
     release, path = load_release(ws, release.release_id)
     return World(ws=ws, release=release, release_path=Path(path), processor=proc,
-                 chunked=load_checkpoint(ws, ids["chunked"]), bc=load_checkpoint(ws, ids["bc"]))
+                 chunked=load_checkpoint(ws, ids["chunked"]), bc=load_checkpoint(ws, ids["bc"]),
+                 ensembled=load_checkpoint(ws, ids["act"]))
 
 
 def gate_text(name: str, options: str = "", thresholds: str = "") -> str:

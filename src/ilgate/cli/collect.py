@@ -18,7 +18,13 @@ def collect(
     as_json: JsonOpt = False,
 ) -> None:
     """Collect scripted expert episodes (operators, calibration epochs, scenes cycle)."""
+    import logging
+
     from ilgate.sim.collect import collect as run  # robosuite/lerobot load only for this command
+
+    # lerobot warns, with a long traceback, that torchcodec cannot load FFmpeg; without videos
+    # nothing here decodes video, so that warning is noise on every run.
+    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
 
     summary = run(task, episodes, seed, out, progress=not as_json)
     ops = ", ".join(f"{op} {v['successes']}/{v['episodes']}" for op, v in summary["per_operator"].items())

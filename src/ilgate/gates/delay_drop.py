@@ -41,8 +41,8 @@ from pydantic import Field, field_validator
 from ilgate.fsio import atomic_write_json
 from ilgate.gates.base import OWNERS, Gate, GateResult, RunContext
 from ilgate.gates.deployment import (
-    LatencyTimer, PhaseOwner, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, held_out,
-    histogram, keys, policy_fn, test_epoch,
+    LatencyTimer, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, histogram, keys,
+    policy_fn, test_epoch,
 )
 from ilgate.runtime import ConstantLatency, FaultProfile, LogNormalLatency, simulate
 
@@ -105,7 +105,6 @@ class DelayDropGate(Gate):
         c = contract(ctx, opts)
         state_key, _, _ = keys(ctx)
         epoch = test_epoch(ctx.release)
-        operator = held_out(ctx.release, "test", "operator")
         horizon = opts.horizon or card.horizon
         cells = [(lat, drop) for lat in opts.latency_steps for drop in opts.drop_rates]
         timer = LatencyTimer()
@@ -118,8 +117,7 @@ class DelayDropGate(Gate):
                     profile = self._profile(opts, c, lat, drop)
                     runs = []
                     for seed in ctx.seeds:
-                        plant = SimPlant(env, seed, task_card=card, epoch=epoch, state_key=state_key,
-                                         phase_owner=PhaseOwner(card.task, card.phases, operator, seed))
+                        plant = SimPlant(env, seed, task_card=card, epoch=epoch, state_key=state_key)
                         ctx.candidate.reset()
                         res = simulate(predict, plant, profile, c.executor, c.stamp, horizon, _fault_seed(seed))
                         runs.append((seed, res, plant))

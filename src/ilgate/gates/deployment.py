@@ -219,32 +219,14 @@ def policy_fn(policy: Any) -> Callable[[Sequence[Any]], np.ndarray]:
 
 
 # ---- the simulator as a plant -------------------------------------------------------------
-class PhaseOwner:
-    """The task's evaluator phase, read from a scripted expert run alongside (its action unused).
+def make_expert_for(task: str, operator: str | None, seed: int):
+    """The task's scripted expert in ``operator``'s style (else its first style), or None."""
+    from ilgate.sim.experts import OPERATORS, make_expert
 
-    The collector's ``phase`` column comes from the same expert, so the phases a chunk is
-    conditioned in and invalidated by are the dataset's. A task without an expert has one phase.
-    """
-
-    def __init__(self, task: str, phases: Sequence[str], operator: str | None, seed: int):
-        from ilgate.sim.experts import OPERATORS, make_expert
-
-        styles = OPERATORS.get(task, ())
-        self.constant = phases[0] if phases else "task"
-        self.expert = None
-        if styles:
-            self.expert = make_expert(task, operator if operator in styles else styles[0], seed)
-
-    def reset(self, env) -> None:
-        if self.expert is not None:
-            self.expert.reset(env)
-
-    def observe(self, env) -> tuple[np.ndarray | None, str]:
-        """(the expert's proposal or None, the phase now)."""
-        if self.expert is None:
-            return None, self.constant
-        action, phase = self.expert.act(env)
-        return np.asarray(action, dtype=np.float64), phase
+    styles = OPERATORS.get(task, ())
+    if not styles:
+        return None
+    return make_expert(task, operator if operator in styles else styles[0], seed)
 
 
 @dataclass
@@ -258,14 +240,21 @@ class StepRecord:
 
 
 class SimPlant:
-    """A ``runtime.Plant`` over ``SimEnv``: biased observations, phase from the phase owner."""
+    """A ``runtime.Plant`` over ``SimEnv``: biased observations, the evaluator's phase.
+
+    ``expert``, when given, is asked for its proposal on every state shown (shadow mode's
+    classical baseline); its action is only read, the caller decides what is sent.
+    """
 
     def __init__(self, env, seed: int, *, task_card: Any, epoch: str | None, state_key: str,
-                 phase_owner: PhaseOwner):
+                 expert: Any | None = None):
+        from ilgate.gates.phases import StatePhase
+
         self.env, self.seed, self.card, self.epoch = env, seed, task_card, epoch
-        self.state_key, self.phase_owner = state_key, phase_owner
+        self.state_key, self.expert = state_key, expert
+        self.phase_owner = StatePhase(task_card.task, list(task_card.phases))
         self.records: list[StepRecord] = []
-        self.expert_action: np.ndarray | None = None  # the phase owner's proposal for the current state
+        self.expert_action: np.ndarray | None = None  # the expert's proposal for the current state
         self.success = False
 
     def _observed(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -275,13 +264,16 @@ class SimPlant:
 
     def _show(self, obs, done: bool) -> PlantStep:
         seen = self._observed(obs)
-        self.expert_action, phase = self.phase_owner.observe(self.env)
-        return PlantStep(obs=seen, state=state_vector(seen, self.state_key), phase=phase, done=done,
-                         success=self.success)
+        if self.expert is not None:
+            self.expert_action = np.asarray(self.expert.act(self.env)[0], dtype=np.float64)
+        return PlantStep(obs=seen, state=state_vector(seen, self.state_key), phase=self.phase_owner.phase(self.env),
+                         done=done, success=self.success)
 
     def reset(self) -> PlantStep:
         obs = self.env.reset(self.seed)
         self.phase_owner.reset(self.env)
+        if self.expert is not None:
+            self.expert.reset(self.env)
         self.records, self.success = [], False
         return self._show(obs, False)
 

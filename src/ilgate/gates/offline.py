@@ -18,6 +18,11 @@ OSC_POSE, [-1, 1]):
   whose ±1 is binary by design) with |â| ≥ ``saturation_level``; ``expert_saturation_rate``
   is the same on the targets.
 
+Before scoring, the gate re-verifies what the numbers rest on: every release file against its
+sha256, and the processor's statistics and golden batch recomputed from the release
+(``integrity_problems`` counts what differs; any problem fails the gate whatever the thresholds
+say, since it is exactly the dataset/processor owner's failure).
+
 The baseline is scored on the same frames. The report also gets a time trace of the first
 test episode (first predicted step against the expert) for the predicted-vs-expert plot.
 """
@@ -31,7 +36,7 @@ import numpy as np
 from pydantic import Field
 
 from ilgate.errors import DatasetError
-from ilgate.gates.base import OWNERS, Gate, GateOptions, GateResult, Metrics, RunContext
+from ilgate.gates.base import OWNERS, Gate, GateOptions, GateResult, GateStatus, Metrics, RunContext
 
 PHASE_COLUMN = "phase"
 
@@ -168,6 +173,16 @@ def score(policy: Any, frames: SplitFrames, rows: np.ndarray, opts: OfflineOptio
     return metrics, {"phase_frames": phase_frames}
 
 
+def verify_inputs(ctx: RunContext) -> list[str]:
+    """Release files re-hashed; processor statistics and golden batch recomputed (round trip)."""
+    from ilgate.processor import verify_processor
+    from ilgate.release.freeze import verify_release
+
+    return ([f"release {ctx.release.release_id}: {p}" for p in verify_release(ctx.workspace, ctx.release.release_id)]
+            + [f"processor {ctx.processor.processor_id}: {p}"
+               for p in verify_processor(ctx.workspace, ctx.processor.processor_id)])
+
+
 class OfflineGate(Gate):
     name = "offline"
     owner = OWNERS["offline"]
@@ -175,11 +190,12 @@ class OfflineGate(Gate):
     metric_patterns = ("action_l1", "action_l2", "action_l1.dim.*", "action_l2.dim.*",
                        "action_l1.phase.*", "action_l2.phase.*", "first_step_l1", "endpoint_error_m",
                        "endpoint_error_m.p95", "saturation_rate", "expert_saturation_rate", "frames",
-                       "valid_steps", "masked_steps", "chunk_size", "endpoint_horizon")
+                       "valid_steps", "masked_steps", "chunk_size", "endpoint_horizon", "integrity_problems")
 
     def run(self, ctx: RunContext) -> GateResult:
         opts: OfflineOptions = ctx.options  # type: ignore[assignment]
         card = ctx.release.task_card
+        problems = verify_inputs(ctx)
         keys = list(getattr(ctx.processor, "observation_keys", None)
                     or [k for k in (card.state_key, card.env_state_key) if k])
         frames = SplitFrames(ctx.release, ctx.release_path, keys)
@@ -212,8 +228,16 @@ class OfflineGate(Gate):
         }
         artifact = ctx.write_artifact("sample", {"rows": rows.tolist(), "episode": frames.episode[rows].tolist(),
                                                  "frame_index": (rows - frames.start[rows]).tolist()})
-        return self.result(ctx, scored["candidate"], scored.get("baseline"), details=details,
-                           artifacts=[artifact], evidence=self._evidence(ctx, scored))
+        for arm in scored.values():
+            arm["integrity_problems"] = len(problems)
+        details["integrity_problems"] = problems
+        result = self.result(ctx, scored["candidate"], scored.get("baseline"), details=details,
+                             artifacts=[artifact], evidence=self._evidence(ctx, scored, problems))
+        if problems:
+            why = f"{len(problems)} integrity problem(s): {problems[0]}"
+            result = result.model_copy(update={"status": GateStatus.FAIL,
+                                               "reason": "; ".join(filter(None, [why, result.reason]))})
+        return result
 
     @staticmethod
     def _trace_rows(frames: SplitFrames, limit: int) -> np.ndarray:
@@ -225,16 +249,16 @@ class OfflineGate(Gate):
         return np.arange(first, first + length, step)[:limit]
 
     @staticmethod
-    def _evidence(ctx: RunContext, scored: dict[str, Metrics]) -> dict[str, str]:
+    def _evidence(ctx: RunContext, scored: dict[str, Metrics], problems: list[str]) -> dict[str, str]:
         proc, rel = ctx.processor, ctx.release
         m = scored["candidate"]
-        golden = getattr(proc, "golden", None) or getattr(proc, "golden_batch", None)
-        stats_match = getattr(proc, "stats_digest", None) == rel.stats.digest
-        evidence = {"golden_batch": (
-            f"processor {proc.processor_id} {'carries a golden batch' if golden else 'has NO golden batch'}; "
-            f"its train-only stats digest {'matches' if stats_match else 'DIFFERS FROM'} release "
-            f"{rel.release_id}; {m['frames']} test frames scored with {m['masked_steps']} padded chunk "
-            "steps masked out")}
+        golden = getattr(proc, "golden", None)
+        n_golden = len(golden.frames) if golden is not None else 0
+        check = (f"open: {len(problems)} problem(s) re-verifying release and processor: {problems[0]}" if problems
+                 else f"release {rel.release_id} files re-hashed and processor {proc.processor_id}'s train-only "
+                      f"statistics and golden batch ({n_golden} frames) recomputed: all match")
+        evidence = {"golden_batch": (f"{check}; {m['frames']} test frames scored with {m['masked_steps']} "
+                                     "padded chunk steps masked out")}
         stage = ctx.candidate_manifest.stage
         if stage == "act" and ctx.baseline is not None:
             b = scored["baseline"]

@@ -22,6 +22,7 @@ from ilgate.fsio import atomic_write_bytes
 from ilgate.gates.base import Gate, GateResult, GateStatus, ProgressFactory, RunContext, no_progress
 from ilgate.gates.config import LadderConfig, load_gate_file
 from ilgate.hashing import digest, short_id
+from ilgate.ledger import Ledger
 from ilgate.report.provenance import code_identity, file_ref, rel_path, tree_refs
 from ilgate.workspace import Workspace
 
@@ -162,6 +163,7 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
     ws, ladder = inputs.workspace, inputs.ladder
     selected = _select(ladder, only)
+    Ledger(ws.ledger).entries()  # a broken ledger is an IntegrityError now, not after the rollouts
     options = {"only": sorted(selected) if only else None, "episodes": episodes, "keep_going": keep_going}
     refs = {**inputs.refs, "run_options": options}
     run_id = short_id("run", digest(refs))
@@ -226,7 +228,6 @@ def _write_evidence(inputs: RunInputs, run_id: str, refs: dict[str, Any], result
                     timings: dict[str, float], stage_dir: Path, final_dir: Path) -> RunOutcome:
     # Late imports keep the gate contract free of the reporting stack (matplotlib).
     from ilgate.decision import build_decision, write_decision
-    from ilgate.ledger import Ledger
     from ilgate.report.build import build_report, write_report
 
     ws = inputs.workspace

@@ -41,8 +41,8 @@ from pydantic import Field
 from ilgate.errors import ConfigError
 from ilgate.gates.base import OWNERS, Gate, GateResult, RunContext
 from ilgate.gates.deployment import (
-    GRIPPER, POSE, PhaseOwner, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, held_out,
-    histogram, keys, policy_fn, test_epoch,
+    GRIPPER, POSE, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, held_out,
+    histogram, keys, make_expert_for, policy_fn, test_epoch,
 )
 from ilgate.runtime import ChunkPipeline, ConstantLatency, FaultProfile
 
@@ -105,7 +105,7 @@ class _Run:
 
     contract: Any  # deployment.Contract
     driver: str  # "expert" | "checkpoint"
-    operator: str | None  # expert style (driver and phase owner)
+    operator: str | None  # the driving expert's style
     epoch: str | None  # calibration epoch whose bias the observations carry
     state_key: str
     obs_keys: list[str]  # the observed vector scored for OOD: state (+ environment state)
@@ -231,8 +231,8 @@ class ShadowGate(Gate):
     def _episode(ctx: RunContext, env, seed: int, run: _Run, opts: ShadowOptions
                  ) -> tuple[dict[str, Any], dict[str, Any]]:
         card = ctx.release.task_card
-        plant = SimPlant(env, seed, task_card=card, epoch=run.epoch, state_key=run.state_key,
-                         phase_owner=PhaseOwner(card.task, card.phases, run.operator, seed))
+        expert = make_expert_for(card.task, run.operator, seed) if run.driver == "expert" else None
+        plant = SimPlant(env, seed, task_card=card, epoch=run.epoch, state_key=run.state_key, expert=expert)
         ctx.candidate.reset()
         if run.driver == "checkpoint":
             ctx.baseline.reset()

@@ -101,10 +101,13 @@ def _check_out(out: Path) -> None:
 
 
 def _progress(enabled: bool):
+    from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+    # On stderr: stdout carries the command's result (text or --json).
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.fields[status]}"), TimeRemainingColumn(), disable=not enabled)
+                    TextColumn("{task.fields[status]}"), TimeRemainingColumn(),
+                    console=Console(stderr=True), disable=not enabled)
 
 
 def collect(task: str, episodes: int, seed: int, out: Path, progress: bool = True) -> dict:
@@ -112,6 +115,8 @@ def collect(task: str, episodes: int, seed: int, out: Path, progress: bool = Tru
     spec = tasks.get_spec(task)
     if episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {episodes}")
+    if seed < 0:
+        raise UsageError(f"--seed must be non-negative (robosuite seeds numpy with it), got {seed}")
     out = Path(out).absolute()
     _check_out(out)
     card = tasks.task_card(task)

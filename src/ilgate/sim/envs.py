@@ -8,6 +8,7 @@ Experts may read the true state through the accessors below; policies never shou
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass
 from functools import cached_property
@@ -49,11 +50,12 @@ def apply_bias(obs: dict[str, np.ndarray], task_card: TaskCard, epoch: str) -> d
 
 
 def _suite():
-    # robosuite logs a warning about an optional IK package on import; keep the import local so
-    # that commands which never simulate do not pay for it.
+    # Imported here so that commands which never simulate do not pay for it.
     os.environ.setdefault("MUJOCO_GL", "egl")
     import robosuite
 
+    # robosuite logs an INFO line ("Loading controller configuration") for every environment made.
+    logging.getLogger("robosuite_logs").setLevel(logging.WARNING)
     return robosuite
 
 
