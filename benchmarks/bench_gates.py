@@ -12,7 +12,9 @@ Per repeat, in one process, interleaved so machine load hits both sides alike:
   per episode (replaying actions the gate sent), plus the same number of
   ``policy.select_action`` calls on recorded observations (``reset()`` at each episode start).
 Overhead = gate / raw - 1: the median of the per-repeat ratios (each pair ran back to back, so
-a load spike on a shared machine hits one pair, not one side), and the ratio of the totals.
+a load spike on a shared machine hits one pair, not one side), and the ratio of the totals —
+in wall time, and in this process's CPU time (``time.process_time``; everything here runs on one
+thread, so CPU time is the work done, whatever the other tenants of a shared machine do).
 
     python benchmarks/bench_gates.py [--episodes 10] [--repeats 3] [--data bench-data/gates] [--json]
 """
@@ -107,7 +109,7 @@ def raw(inputs, seeds, lengths, observations, actions) -> tuple[float, float]:
 
     card = inputs.release.task_card
     policy = inputs.candidate
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     env = robosuite.make(card.env_name, robots="Panda", has_renderer=False, has_offscreen_renderer=False,
                          use_camera_obs=False, control_freq=tasks.FPS, horizon=10 * card.horizon,
                          ignore_done=True, hard_reset=False, seed=seeds[0])
@@ -116,13 +118,13 @@ def raw(inputs, seeds, lengths, observations, actions) -> tuple[float, float]:
         for t in range(n):
             env.step(actions[t % len(actions)])
     env.close()
-    t_env = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t_env, c_env = time.perf_counter() - t0, time.process_time() - c0
+    t0, c0 = time.perf_counter(), time.process_time()
     for n in lengths:
         policy.reset()
         for t in range(n):
             policy.select_action(observations[t % len(observations)])
-    return t_env, time.perf_counter() - t0
+    return t_env, time.perf_counter() - t0, c_env + time.process_time() - c0
 
 
 def main(argv=None) -> int:
@@ -143,17 +145,19 @@ def main(argv=None) -> int:
     scratch = args.data.absolute() / "scratch"
     inputs, ctx = gate_context(ws, checkpoint, args.episodes, scratch)
     observations, actions = record(inputs, ctx.seeds)
-    gate_s, env_s, policy_s, steps = [], [], [], None
+    gate_s, env_s, policy_s, gate_cpu, raw_cpu, steps = [], [], [], [], [], None
     for _ in range(args.repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = GATES["simulation"].run(ctx)
         gate_s.append(time.perf_counter() - t0)
+        gate_cpu.append(time.process_time() - c0)
         rows = json.loads((scratch / "artifacts/simulation/episodes.json").read_text())["candidate"]
         lengths = [r["length"] for r in rows]
         steps = sum(lengths)
-        e, p = raw(inputs, ctx.seeds, lengths, observations, actions)
+        e, p, c = raw(inputs, ctx.seeds, lengths, observations, actions)
         env_s.append(e)
         policy_s.append(p)
+        raw_cpu.append(c)
     raw_s = [e + p for e, p in zip(env_s, policy_s)]
     out = {
         "checkpoint": checkpoint, "episodes": args.episodes, "steps": steps, "repeats": args.repeats,
@@ -165,6 +169,9 @@ def main(argv=None) -> int:
         "overhead_pct_median": 100 * (statistics.median(g / r for g, r in zip(gate_s, raw_s)) - 1),
         "overhead_pct_total": 100 * (sum(gate_s) / sum(raw_s) - 1),
         "overhead_pct_min": 100 * (min(gate_s) / min(raw_s) - 1),
+        "gate_cpu_s": gate_cpu, "raw_cpu_s": raw_cpu,
+        "cpu_overhead_pct_median": 100 * (statistics.median(g / r for g, r in zip(gate_cpu, raw_cpu)) - 1),
+        "cpu_overhead_pct_total": 100 * (sum(gate_cpu) / sum(raw_cpu) - 1),
         "target_pct": 10.0,
     }
     if args.json:
@@ -176,8 +183,9 @@ def main(argv=None) -> int:
         print(f"  raw robosuite {statistics.median(env_s):7.2f} s  ({out['raw_env_steps_per_s']:.0f} steps/s)")
         print(f"  policy calls  {statistics.median(policy_s):7.2f} s  ({out['policy_ms_per_call']:.2f} ms/call)")
         print(f"  overhead      {out['overhead_pct_median']:+.1f} % (median of pairs), "
-              f"{out['overhead_pct_total']:+.1f} % (totals), {out['overhead_pct_min']:+.1f} % (min vs min);"
-              " target <= +10 %")
+              f"{out['overhead_pct_total']:+.1f} % (totals), {out['overhead_pct_min']:+.1f} % (min vs min) wall; "
+              f"{out['cpu_overhead_pct_median']:+.1f} % (median), {out['cpu_overhead_pct_total']:+.1f} % (totals) "
+              "CPU time; target <= +10 %")
     return 0
 
 

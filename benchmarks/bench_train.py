@@ -3,7 +3,9 @@
 Same release (lerobot-train reads a private copy of the release folder, so nothing it writes can
 touch the store), same network — lerobot's ACT with dim_model 128, chunk_size 10,
 n_action_steps 10 and every other field at lerobot's default (VAE on: ilgate's `act` stage) —
-same batch size (16), CPU, the same torch thread count, each command in a fresh process.
+same batch size (16), CPU, each command in a fresh process, and the same torch thread count for
+both: lerobot-train gets it through OMP_NUM_THREADS, ilgate through its `train.num_threads`
+(default 1). `--threads 1,2` measures each count; the headline ratio is at ilgate's default.
 
 Steps per second are measured by differencing: each command runs twice, for a short and a long
 step count, and the rate is (long − short) / (wall_long − wall_short). Start-up (imports, reading
@@ -14,7 +16,8 @@ its resume state every 200 steps; lerobot-train does neither — both costs coun
 The two tools alternate (ilgate, lerobot, ilgate, lerobot) so that load from other processes on
 a shared machine falls on both; `--repeats N` repeats the whole measurement and reports medians.
 
-    python benchmarks/bench_train.py [--short 50] [--long 350] [--episodes 30] [--repeats 1] [--json]
+    python benchmarks/bench_train.py [--short 50] [--long 350] [--episodes 30] [--repeats 1]
+                                     [--threads 1,2] [--json]
 """
 
 from __future__ import annotations
@@ -34,14 +37,14 @@ BATCH = 16
 NETWORK = {"dim_model": 128, "chunk_size": 10, "n_action_steps": 10}
 
 
-def _env() -> dict[str, str]:
+def _env(threads: int) -> dict[str, str]:
     return {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1", "WANDB_MODE": "disabled",
-            "TOKENIZERS_PARALLELISM": "false"}
+            "TOKENIZERS_PARALLELISM": "false", "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
 
 
-def _timed(cmd: list[str], cwd: Path) -> tuple[float, str]:
+def _timed(cmd: list[str], cwd: Path, threads: int) -> tuple[float, str]:
     start = time.perf_counter()
-    out = subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True)
+    out = subprocess.run(cmd, cwd=cwd, env=_env(threads), capture_output=True, text=True)
     wall = time.perf_counter() - start
     if out.returncode != 0:
         raise SystemExit(f"{cmd[0]} failed ({out.returncode}):\n{out.stderr[-3000:]}")
@@ -81,60 +84,69 @@ def main() -> None:
     ap.add_argument("--long", type=int, default=350)
     ap.add_argument("--episodes", type=int, default=30)
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--threads", default="1,2", help="comma-separated torch thread counts")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-
-    import torch
 
     with tempfile.TemporaryDirectory(prefix="bench_train_") as tmp:
         tmp = Path(tmp)
         release, proc, release_dir = make_release(tmp / "ws", args.episodes)
         dataset = tmp / "lerobot_copy"
         shutil.copytree(release_dir, dataset)  # a copy: lerobot-train must not write into the store
-        config = tmp / "bench.toml"
-        config.write_text("[policy]\n" + "".join(f"{k} = {v}\n" for k, v in NETWORK.items())
-                          + "n_heads = 8\ndim_feedforward = 3200\nn_encoder_layers = 4\n"
-                          "n_vae_encoder_layers = 4\nlatent_dim = 32\n")  # lerobot's ACT defaults
-        runs: list[dict[str, dict[int, float]]] = []
-        ckpt = None
-        for rep in range(args.repeats):
-            walls: dict[str, dict[int, float]] = {"ilgate": {}, "lerobot": {}}
-            for steps in (args.short, args.long):
-                walls["ilgate"][steps], out = _timed(ilgate_cmd(release, proc, config, steps), tmp / "ws")
-                ckpt = json.loads(out.strip().splitlines()[-1])["checkpoint_id"]
-                out_dir = tmp / f"lerobot_out_{rep}_{steps}"
-                walls["lerobot"][steps], _ = _timed(lerobot_cmd(dataset, out_dir, steps), tmp)
-            runs.append(walls)
-
-        from ilgate.train.checkpoint import read_manifest
-        from ilgate.workspace import find_workspace
-
-        manifest = read_manifest(find_workspace(tmp / "ws"), ckpt)
+        results = []
+        for threads in [int(t) for t in args.threads.split(",")]:
+            config = tmp / f"bench_{threads}.toml"
+            config.write_text("[policy]\n" + "".join(f"{k} = {v}\n" for k, v in NETWORK.items())
+                              + "n_heads = 8\ndim_feedforward = 3200\nn_encoder_layers = 4\n"
+                              "n_vae_encoder_layers = 4\nlatent_dim = 32\n"  # lerobot's ACT defaults
+                              f"[train]\nnum_threads = {threads}\n")
+            results.append(measure(args, tmp, release, proc, dataset, config, threads))
         frames = json.loads((release_dir / "meta" / "info.json").read_text())["total_frames"]
-        per_run = [{name: (args.long - args.short) / (w[args.long] - w[args.short]) for name, w in walls.items()}
-                   for walls in runs]
-        rates = {name: statistics.median(r[name] for r in per_run) for name in ("ilgate", "lerobot")}
-        ratios = [r["ilgate"] / r["lerobot"] for r in per_run]
-        result = {
-            "benchmark": "train_throughput",
-            "network": {**NETWORK, "other_fields": "lerobot ACT defaults (use_vae=True, dim_feedforward=3200, "
-                        "n_encoder_layers=4, n_vae_encoder_layers=4, n_heads=8)"},
-            "batch_size": BATCH, "frames": frames, "steps": [args.short, args.long],
-            "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
-            "wall_s": [{name: {str(k): round(v, 2) for k, v in w.items()} for name, w in walls.items()}
-                       for walls in runs],
-            "steps_per_s": {name: round(r, 3) for name, r in rates.items()},
-            "ratio_ilgate_over_lerobot": round(statistics.median(ratios), 3),
-            "ratio_per_repeat": [round(r, 3) for r in ratios],
-            "ilgate_loop_steps_per_s": round(manifest.measurements.steps_per_s, 3),
-            "target": ">= 1.0",
-        }
+    result = {
+        "benchmark": "train_throughput",
+        "network": {**NETWORK, "other_fields": "lerobot ACT defaults (use_vae=True, dim_feedforward=3200, "
+                    "n_encoder_layers=4, n_vae_encoder_layers=4, n_heads=8)"},
+        "batch_size": BATCH, "frames": frames, "steps": [args.short, args.long], "cpu_count": os.cpu_count(),
+        "load_average_after": os.getloadavg(), "by_threads": results,
+        "ratio_ilgate_over_lerobot": results[0]["ratio_ilgate_over_lerobot"], "target": ">= 1.0",
+    }
     if args.json:
         print(json.dumps(result, indent=2, sort_keys=True))
-    else:
-        print(f"ilgate train : {rates['ilgate']:.2f} steps/s   lerobot-train: {rates['lerobot']:.2f} steps/s   "
-              f"ratio {result['ratio_ilgate_over_lerobot']:.2f} (target >= 1.0)")
-        print(f"  wall s {result['wall_s']}  (batch {BATCH}, {frames} frames, {result['torch_threads']} threads)")
+        return
+    for r in results:
+        print(f"{r['threads']} thread(s): ilgate train {r['steps_per_s']['ilgate']:.2f} steps/s, lerobot-train "
+              f"{r['steps_per_s']['lerobot']:.2f} steps/s, ratio {r['ratio_ilgate_over_lerobot']:.2f} (target >= 1.0)")
+    print(f"batch {BATCH}, {frames} frames, load average after {result['load_average_after']}")
+
+
+def measure(args, tmp: Path, release: str, proc: str, dataset: Path, config: Path, threads: int) -> dict:
+    from ilgate.train.checkpoint import read_manifest
+    from ilgate.workspace import find_workspace
+
+    runs: list[dict[str, dict[int, float]]] = []
+    ckpt = None
+    for rep in range(args.repeats):
+        walls: dict[str, dict[int, float]] = {"ilgate": {}, "lerobot": {}}
+        for steps in (args.short, args.long):
+            walls["ilgate"][steps], out = _timed(ilgate_cmd(release, proc, config, steps), tmp / "ws", threads)
+            ckpt = json.loads(out.strip().splitlines()[-1])["checkpoint_id"]
+            out_dir = tmp / f"lerobot_out_{threads}_{rep}_{steps}"
+            walls["lerobot"][steps], _ = _timed(lerobot_cmd(dataset, out_dir, steps), tmp, threads)
+        runs.append(walls)
+    manifest = read_manifest(find_workspace(tmp / "ws"), ckpt)
+    per_run = [{name: (args.long - args.short) / (w[args.long] - w[args.short]) for name, w in walls.items()}
+               for walls in runs]
+    rates = {name: statistics.median(r[name] for r in per_run) for name in ("ilgate", "lerobot")}
+    ratios = [r["ilgate"] / r["lerobot"] for r in per_run]
+    return {
+        "threads": threads,
+        "wall_s": [{name: {str(k): round(v, 2) for k, v in w.items()} for name, w in walls.items()}
+                   for walls in runs],
+        "steps_per_s": {name: round(r, 3) for name, r in rates.items()},
+        "ratio_ilgate_over_lerobot": round(statistics.median(ratios), 3),
+        "ratio_per_repeat": [round(r, 3) for r in ratios],
+        "ilgate_loop_steps_per_s": round(manifest.measurements.steps_per_s, 3),
+    }
 
 
 if __name__ == "__main__":

@@ -58,7 +58,7 @@ def test_card_is_written_not_executed_with_thresholds_from_earlier_gates(tmp_pat
     assert all(not s["name"] and not s["signature"] for s in card["sign_off"])
     assert "E-stop" in card["stop_authority"]["independent_stop"]
     sources = " ".join(a["source"] for a in card["abort_thresholds"])
-    assert "delay_drop: worst in-budget deadline_miss_rate 0.1" in sources  # the late profile is out of budget
+    assert "delay_drop: worst in-budget deadline_miss_rate at drop 0: 0.1" in sources  # lat8 is out of budget
     assert "shadow:" in sources
     env = card["envelope"]
     safety = world().release.task_card.safety

@@ -78,7 +78,8 @@ def test_assignment_covers_every_operator_epoch_pair_in_nine():
 def test_projection_is_recorded_consistently(lift):
     _, _, _, cols, sidecar = lift
     safety = sidecar["task_card"]["safety"]
-    sent, proposal, flag = cols[SENT_KEY], cols[ACTION_KEY], cols[PROJECTION_KEY][:, 0] if cols[PROJECTION_KEY].ndim == 2 else cols[PROJECTION_KEY]
+    sent, proposal = cols[SENT_KEY], cols[ACTION_KEY]
+    flag = cols[PROJECTION_KEY].reshape(-1)  # lerobot stores shape-(1,) features as scalars
     assert np.all(np.abs(sent) <= np.asarray(safety["max_delta"]) + 1e-6)
     differs = np.any(sent != proposal, axis=1)
     assert np.array_equal(differs, flag == 1.0)

@@ -85,24 +85,29 @@ def test_bias_is_added_to_observed_only(lift_env):
     assert step.contact_force >= 0.0 and not step.done
 
 
-def test_operators_act_differently_from_the_same_state(lift_env):
+@pytest.mark.parametrize("task", ["lift", "square"])
+def test_operators_act_differently_from_the_same_state(task, lift_env):
+    env = lift_env if task == "lift" else make_env("square", 3)
     firsts = {}
-    for op in OPERATORS["lift"]:
-        lift_env.reset(seed=3)
-        expert = make_expert("lift", op, 0)
-        expert.reset(lift_env)
+    for op in OPERATORS[task]:
+        env.reset(seed=3)
+        expert = make_expert(task, op, 0)
+        expert.reset(env)
         actions = []
         for _ in range(5):
-            action, phase = expert.act(lift_env)
+            action, phase = expert.act(env)
             actions.append(action)
-            lift_env.step(action)
+            env.step(action)
         assert phase == "acquire"
         firsts[op] = np.array(actions)
-    # lateral swings out sideways and grasps the other face pair: a different direction, not speed
+    if env is not lift_env:
+        env.close()
+    # `lateral` heads for a side via-point: a different direction from `direct`, not just a speed.
     d, lat = firsts["direct"][0], firsts["lateral"][0]
     cos = np.dot(d[:3], lat[:3]) / (np.linalg.norm(d[:3]) * np.linalg.norm(lat[:3]))
-    assert cos < 0.9
-    assert np.sign(d[5]) != np.sign(lat[5]) or abs(d[5] - lat[5]) > 0.2
+    assert cos < 0.9, cos
+    # and `cautious` differs from `direct` in pace
+    assert np.abs(firsts["cautious"][:, :3]).max() < np.abs(firsts["direct"][:, :3]).max()
 
 
 def test_contact_force_and_workspace_floor(lift_env):

@@ -17,7 +17,7 @@ the details), ``underrun_rate`` (autonomous ticks served by the fallback), ``fal
 
 Summaries: ``success_rate.nominal`` (lowest latency and drop), ``success_rate.worst``,
 ``success_loss.in_budget`` (nominal minus the worst profile the chunk can absorb: latency <=
-K - request_every, drop <= ``budget_drop_rate``), ``deadline_miss_rate.max``,
+min(K, max_age + 1) - request_every ticks, drop <= ``budget_drop_rate``), ``deadline_miss_rate.max``,
 ``underrun_rate.max``, ``action_age_max_s.max``, ``stale_rejections.total``,
 ``fallback_activations.total``, ``invariant_violations`` and ``ticks_checked``.
 
@@ -41,8 +41,8 @@ from pydantic import Field, field_validator
 from ilgate.fsio import atomic_write_json
 from ilgate.gates.base import OWNERS, Gate, GateResult, RunContext
 from ilgate.gates.deployment import (
-    LatencyTimer, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, histogram, keys,
-    policy_fn, test_epoch,
+    LatencyTimer, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, held_out_epoch, histogram,
+    keys, policy_fn,
 )
 from ilgate.runtime import ConstantLatency, FaultProfile, LogNormalLatency, simulate
 
@@ -104,7 +104,7 @@ class DelayDropGate(Gate):
             return self.skip(ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})")
         c = contract(ctx, opts)
         state_key, _, _ = keys(ctx)
-        epoch = test_epoch(ctx.release)
+        epoch = held_out_epoch(ctx.release)
         horizon = opts.horizon or card.horizon
         cells = [(lat, drop) for lat in opts.latency_steps for drop in opts.drop_rates]
         timer = LatencyTimer()

@@ -4,8 +4,8 @@ One place derives, from the checkpoint manifest and the gate file, the client co
 checkpoint is run under: how often a chunk is requested (H_e), how old a chunk may get, the
 decision deadline, the state-divergence check, aggregation, and the chunk stamp. It also wraps
 the simulator as a ``runtime.Plant``: observations carry the held-out calibration epoch's bias
-(as the collector recorded them) and the phase comes from the task's phase owner, never from
-the policy.
+(as the collector recorded them) and the phase comes from the evaluator's state-based phase
+owner (:mod:`ilgate.gates.phases`), never from the policy.
 
 Every quantity here is in control steps or derived from them, so the hashed metrics are a
 function of the seeds and the weights alone; wall-clock measurements are kept apart
@@ -76,8 +76,9 @@ class Contract:
 
     @property
     def absorbable_latency(self) -> int:
-        """Ticks of latency the chunk can cover before the next one is due: K - request_every."""
-        return max(0, self.chunk_size - self.request_every)
+        """Most ticks of latency after which a chunk still covers the ticks until the next one
+        arrives: rows L .. request_every + L - 1 must exist (K) and be young enough (max_age)."""
+        return max(0, min(self.chunk_size, self.max_age_steps + 1) - self.request_every)
 
     def record(self) -> dict[str, Any]:
         return {"control_hz": self.control_hz, "chunk_size": self.chunk_size, "n_obs_steps": self.n_obs_steps,
@@ -111,7 +112,7 @@ def held_out(release: Any, split: str, key: str) -> str | None:
     return None
 
 
-def test_epoch(release: Any) -> str | None:
+def held_out_epoch(release: Any) -> str | None:
     """The calibration epoch of the test split, if the task card knows its bias."""
     epoch = held_out(release, "test", "calibration_epoch")
     return epoch if epoch in release.task_card.calibration_bias else None
@@ -152,7 +153,7 @@ def contract(ctx: RunContext, opts: TimingOptions) -> Contract:
         std = train_std(ctx.release, state_key)
         # Divide by std * sqrt(D): the executor's L2 then reads as an RMS in train-std units.
         scale = tuple(float(s) * math.sqrt(len(std)) for s in std)
-    epoch = test_epoch(ctx.release)
+    epoch = held_out_epoch(ctx.release)
     period = 1.0 / hz
     # Ticks are the only times anything happens, so a limit of n ticks is set half a tick past n:
     # the executor's "age > limit" then means "more than n ticks" without float noise deciding.

@@ -32,7 +32,7 @@ from pydantic import Field
 
 from ilgate.fsio import atomic_write_json, atomic_write_text
 from ilgate.gates.base import OWNERS, ArtifactRef, Gate, GateResult, GateStatus, RunContext
-from ilgate.gates.deployment import TimingOptions, contract, keys
+from ilgate.gates.deployment import GRIPPER, TimingOptions, contract, keys
 from ilgate.hashing import canonical, file_sha256
 
 CARD_FORMAT = "ilgate.trial_card/1"
@@ -167,6 +167,8 @@ class HardwareCardGate(Gate):
         speed_p99 = float(np.percentile(np.concatenate(speeds), 99)) if speeds else None
         act_p99 = np.percentile(np.abs(data.columns[action_key].astype(np.float64)), 99, axis=0)  # (A,)
         max_delta = np.asarray(safety.max_delta) if safety else np.ones_like(act_p99)
+        factor = np.full(len(act_p99), opts.speed_factor)
+        factor[GRIPPER:] = 1.0  # open/close is not a speed: the gripper keeps its full command
         force = float(safety.contact_force_limit) * opts.force_factor if safety else None
         shadow = ctx.earlier.get("shadow")
         force_p99 = (shadow.details or {}).get("contact_force_p99") if shadow else None
@@ -175,10 +177,10 @@ class HardwareCardGate(Gate):
             "max_eef_speed_m_s": None if speed_p99 is None else speed_p99 * opts.speed_factor,
             "speed_source": f"train p99 eef speed {speed_p99 if speed_p99 is None else round(speed_p99, 4)} m/s "
                             f"x speed_factor {opts.speed_factor}",
-            "max_action": np.minimum(act_p99 * opts.speed_factor, max_delta).tolist(),
+            "max_action": np.minimum(act_p99 * factor, max_delta).tolist(),
             "max_action_units": f"normalised OSC_POSE; 1.0 = {POS_SCALE} m / step",
-            "action_source": f"train p99 |action| x speed_factor {opts.speed_factor}, inside the projection's "
-                             "max_delta",
+            "action_source": f"train p99 |action| x speed_factor {opts.speed_factor} (motion dims), inside "
+                             "the projection's max_delta",
             "contact_force_limit_n": force,
             "force_source": f"task card limit x force_factor {opts.force_factor}"
                             + (f"; the baseline's p99 contact force in shadow was {force_p99:.3g} N"
@@ -203,8 +205,11 @@ class HardwareCardGate(Gate):
         missing: list[str] = []
         dd = ctx.earlier.get("delay_drop")
         if dd is not None and dd.status != GateStatus.SKIPPED and dd.metrics:
-            profiles = (dd.details or {}).get("profiles", {})
-            budget = [p for p in profiles.values() if p.get("in_budget")] or list(profiles.values())
+            # The trial runs without injected drops: its reference is the in-budget latencies at the
+            # grid's lowest drop rate.
+            profiles = list((dd.details or {}).get("profiles", {}).values())
+            lowest = min((p.get("drop_rate", 0.0) for p in profiles), default=0.0)
+            budget = [p for p in profiles if p.get("in_budget") and p.get("drop_rate", 0.0) == lowest] or profiles
 
             def worst(key: str) -> float:
                 return max((p[key] for p in budget if p.get(key) is not None), default=0.0)
@@ -213,7 +218,8 @@ class HardwareCardGate(Gate):
                               ("underrun_rate", "underrun (fallback) rate over the last 100 ticks")):
                 value = worst(key)
                 aborts.append({"condition": f"{what} above the limit", "limit": value + opts.abort_margin,
-                               "source": f"delay_drop: worst in-budget {key} {value:.3g} + {opts.abort_margin}",
+                               "source": f"delay_drop: worst in-budget {key} at drop {lowest:g}: {value:.3g} "
+                                         f"+ {opts.abort_margin}",
                                "action": "stop"})
             cap = (c.max_age_steps + 0.5) * c.period  # the executor's own limit
             age = worst("action_age_max_s")
@@ -231,12 +237,13 @@ class HardwareCardGate(Gate):
                 {"condition": "OOD score of the observed state above the limit for "
                               f"{th.get('request_ticks', 3)} consecutive ticks",
                  "limit": th.get("ood"), "source":
-                 f"shadow: ood_threshold; shadow p95 was {sh.metrics.get('ood_score_p95')}", "action": "takeover"},
+                 f"shadow: ood_threshold; shadow p95 was {_fmt(sh.metrics.get('ood_score_p95'))}",
+                 "action": "takeover"},
                 {"condition": "intervention requests per episode above the limit",
                  "limit": per_ep + 1.0, "source": f"shadow: {per_ep:.3g} per episode + 1", "action": "stop trial"},
                 {"condition": "projection rate of the policy's actions above the limit",
                  "limit": (sh.metrics.get("projection_rate") or 0.0) + opts.abort_margin,
-                 "source": f"shadow: projection_rate {sh.metrics.get('projection_rate')} + {opts.abort_margin}",
+                 "source": f"shadow: projection_rate {_fmt(sh.metrics.get('projection_rate'))} + {opts.abort_margin}",
                  "action": "stop trial"},
             ]
         else:
@@ -253,3 +260,7 @@ class HardwareCardGate(Gate):
         atomic_write_text(root / "trial_card.md", render_trial_card(trial))
         return [ArtifactRef(name=name, path=file, sha256=file_sha256(root / file))
                 for name, file in (("trial_card", "trial_card.json"), ("trial_card_md", "trial_card.md"))]
+
+
+def _fmt(x: Any) -> str:
+    return "n/a" if x is None else f"{x:.3g}"

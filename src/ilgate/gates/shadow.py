@@ -41,8 +41,8 @@ from pydantic import Field
 from ilgate.errors import ConfigError
 from ilgate.gates.base import OWNERS, Gate, GateResult, RunContext
 from ilgate.gates.deployment import (
-    GRIPPER, POSE, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, held_out,
-    histogram, keys, make_expert_for, policy_fn, test_epoch,
+    GRIPPER, POSE, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, held_out, held_out_epoch,
+    histogram, keys, make_expert_for, policy_fn,
 )
 from ilgate.runtime import ChunkPipeline, ConstantLatency, FaultProfile
 
@@ -160,7 +160,7 @@ class ShadowGate(Gate):
         state_key, env_key, _ = keys(ctx)
         c = contract(ctx, opts)
         obs_keys = [state_key, *([env_key] if env_key else [])]
-        run = _Run(contract=c, driver=driver, operator=operator, epoch=test_epoch(ctx.release),
+        run = _Run(contract=c, driver=driver, operator=operator, epoch=held_out_epoch(ctx.release),
                    state_key=state_key, obs_keys=obs_keys, horizon=opts.horizon or card.horizon,
                    scorer=self._scorer(ctx, obs_keys, opts), predict=policy_fn(ctx.candidate),
                    profile=FaultProfile(control_hz=c.control_hz, request_every=c.request_every,

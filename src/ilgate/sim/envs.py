@@ -13,6 +13,7 @@ import os
 from dataclasses import dataclass
 from functools import cached_property
 
+import mujoco
 import numpy as np
 
 from ilgate.errors import UsageError
@@ -82,6 +83,10 @@ class SimEnv:
         self._joint_qpos = np.asarray(self._robot._ref_joint_pos_indexes)
         self._object_body = self._model.body(self._object_model.root_body).id
         self._relevant = self._relevant_geoms()
+        # _contact_force_now reads the normal force as the first constraint row of a contact,
+        # which holds for elliptic friction cones only (robosuite's setting; pyramidal differs).
+        if self._model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
+            raise RuntimeError(f"{self.spec.env_name}: expected elliptic friction cones, got {self._model.opt.cone}")
         self._force_max = 0.0
         self._substep = 0
         # robosuite calls _update_observables after every physics substep (25 per control step);

@@ -38,6 +38,10 @@ class TrainConfig(BaseModel):
     val_every: int = Field(100, ge=1, description="steps between validation losses on the val split")
     val_max_frames: int = Field(2048, ge=1, description="cap on val frames scored (a fixed, evenly spread subset)")
     device: Literal["cpu", "cuda"] = Field("cpu", description="bit-for-bit determinism is claimed on cpu only")
+    num_threads: int = Field(
+        1, ge=1, description="torch CPU threads while training. Fixed, not 'all cores': results can depend on "
+        "the thread count, and these small networks gain little from a second thread while a busy "
+        "2-core machine slows ~10x when OpenMP threads contend")
 
 
 def load_config_file(path: Path) -> dict[str, dict[str, Any]]:

@@ -48,13 +48,15 @@ def step_seed(seed: int, step: int) -> int:
 
 
 @contextlib.contextmanager
-def _deterministic():
-    previous = torch.are_deterministic_algorithms_enabled()
+def _deterministic(num_threads: int):
+    previous, threads = torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()
     torch.use_deterministic_algorithms(True, warn_only=True)
+    torch.set_num_threads(num_threads)
     try:
         yield
     finally:
         torch.use_deterministic_algorithms(previous)
+        torch.set_num_threads(threads)
 
 
 class _Interrupt:
@@ -96,7 +98,7 @@ def layout_for(release, proc) -> FeatureLayout:
 
 
 def _limitations(stage: Stage, tcfg: TrainConfig, has_val: bool, policy_cfg: Any) -> list[str]:
-    notes = ["bit-for-bit reproducible only on CPU with the same torch build and thread count",
+    notes = [f"bit-for-bit reproducible on CPU with the same torch build ({tcfg.num_threads} training thread(s))",
              "validation loss is computed in eval mode (dropout off)"]
     if stage.family == "lerobot.act":
         notes.append("lerobot 0.6.1's ACT conditions on one observation (n_obs_steps=1)")
@@ -214,7 +216,7 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
     val_data = read_frames(root, columns, val_eps) if val_eps else None
 
     started = time.perf_counter()
-    with _deterministic(), _Interrupt() as interrupt:
+    with _deterministic(tcfg.num_threads), _Interrupt() as interrupt:
         torch.manual_seed(seed)
         policy = rung.build(policy_cfg, layout, lerobot_stats(proc), tcfg.device)
         module = policy.module

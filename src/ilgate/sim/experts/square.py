@@ -30,7 +30,7 @@ STYLES = {
     # Goes round a side via-point and seats the nut rotated 90° from `direct`'s choice.
     "lateral": Style(speed=0.5, turn=0.45, pause=2, path="lateral", placement=1),
     # Slow, lifts high before crossing, stops to settle before closing and before inserting.
-    "cautious": Style(speed=0.45, turn=0.4, pause=5, path="high", placement=0),
+    "cautious": Style(speed=0.5, turn=0.4, pause=4, path="high", placement=0),
 }
 
 
@@ -88,8 +88,9 @@ class SquareExpert:
             # The fingers must close across the handle: closing axis ⟂ the nut's x axis.
             base = self._nut_yaw(env) + np.pi / 2
             self.grasp_yaw = YawTracker.choose(env, self.yaw.yaw, [base, base + np.pi])
-            if self.style.path == "lateral":
-                self.via = self._via(env.eef_pos(), h, h[2] + HOVER + 0.06)
+            if self.style.path == "lateral":  # come in over the table's front, not from the base
+                start = env.eef_pos()
+                self.via = np.array([h[0] + 0.12, (start[1] + h[1]) / 2, h[2] + HOVER + 0.05])
         hover = h + np.array([0.0, 0.0, HOVER])
         if self.via is not None and np.linalg.norm(self.via - env.eef_pos()) < 0.03:
             self.via = None
@@ -136,7 +137,7 @@ class SquareExpert:
 
     def _transport(self, env):
         nut = env.object_pos()
-        carry = CARRY_Z + (0.06 if self.style.path == "high" else 0.0)
+        carry = CARRY_Z + (0.04 if self.style.path == "high" else 0.0)
         if self.stage == 0:  # straight up first: big wrist turns low lock joints 5-6
             if nut[2] > PEG_TOP + 0.01:
                 self.stage, self.k = 1, 0
