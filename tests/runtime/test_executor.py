@@ -153,6 +153,47 @@ def test_phase_round_trip_rejects_chunk_from_before_the_change():
     assert sub.reason is RejectReason.PHASE_CHANGED
 
 
+def test_observe_admits_a_chunk_of_the_phase_entered_this_tick():
+    ex = executor()
+    tick(ex, 0.0, phase="a")
+    ex.observe(0.1, np.zeros(2), "b", "autonomous")  # the tick's phase, before its arrivals
+    assert ex.submit(chunk(1, obs_time=0.1, phase="b"), 0.1).accepted
+    late = ex.submit(chunk(2, obs_time=0.0, phase="b"), 0.1)  # conditioned before the change
+    assert late.reason is RejectReason.PHASE_CHANGED
+    out = tick(ex, 0.1, phase="b")
+    assert out.source is ActionSource.CHUNK and out.chunk_ids == ("c1",) and ex.metrics().ticks == 2
+
+
+def test_observe_purges_on_takeover_before_arrivals():
+    ex = executor()
+    assert ex.submit(chunk(0), 0.0).accepted
+    tick(ex, 0.0)
+    ex.observe(0.1, np.zeros(2), "a", "operator")
+    assert not ex.queue and ex.metrics().purges == 1
+    assert ex.submit(chunk(1, obs_time=0.1), 0.1).reason is RejectReason.NOT_AUTONOMOUS
+    assert tick(ex, 0.1, authority="operator").source is ActionSource.WITHHELD
+    assert ex.metrics().purges == 1  # observing the same authority again purges nothing
+
+
+@pytest.mark.parametrize("lag", [1, 2, 3, 4, 5])
+def test_age_exactly_at_the_limit_is_in_time(lag):
+    # Times built from tick counts, as the pipeline builds them: (i + lag) * DT - i * DT lands
+    # above lag * DT about half the time. None of that float error may count as late.
+    ex = executor(max_age=lag * DT, deadline=lag * DT)
+    for i in range(40):
+        c = chunk(i, obs_time=i * DT, k=lag + 1, max_age=lag * DT)
+        assert ex.submit(c, (i + lag) * DT).accepted, (i, lag)
+        out = tick(ex, (i + lag) * DT)
+        assert out.chunk_ids == (f"c{i}",) and out.rows == (lag,), (i, lag)
+    assert ex.metrics().deadline_misses == 0 and ex.metrics().stale_rejections == 0
+
+
+def test_one_tick_past_the_limit_is_still_late():
+    ex = executor(max_age=2 * DT, deadline=2 * DT)
+    assert ex.submit(chunk(0, obs_time=0.0, k=4, max_age=2 * DT), 3 * DT).reason is RejectReason.STALE
+    assert ex.metrics().deadline_misses == 1
+
+
 # ---- the same checks again at execution time ----------------------------------------------------
 
 

@@ -106,6 +106,34 @@ def test_phase_change_and_kick_invalidate_chunks():
     assert not r.violations
 
 
+def test_a_chunk_conditioned_on_the_phase_change_tick_runs_on_that_tick():
+    # A request every tick, no latency: the chunk observed on tick 4, in the new phase "b", arrives
+    # on tick 4 and must run there, not be refused for a phase the executor had not yet seen.
+    r = run(profile(request_every=1), n=8, plant={"phases": {0: "a", 4: "b"}})
+    assert r.trail[4].source is ActionSource.CHUNK and r.trail[4].chunk_ids == ("ckpt-toy#4",)
+    assert "phase_changed" not in r.metrics.rejected and r.metrics.underrun_ticks == 0
+    assert not r.violations
+
+
+def test_a_chunk_conditioned_before_the_phase_change_is_still_refused():
+    # One tick of latency: chunk #3 (observed on tick 3, phase "a") arrives on tick 4, in "b".
+    r = run(profile(request_every=1, latency={"kind": "constant", "seconds": 0.1}), n=8,
+            plant={"phases": {0: "a", 4: "b"}})
+    refused = [e for e in r.events if e.kind == "rejected"]
+    assert [(e.chunk_id, e.reason) for e in refused] == [("ckpt-toy#3", RejectReason.PHASE_CHANGED)]
+    assert r.trail[5].chunk_ids == ("ckpt-toy#4",) and not r.violations
+
+
+def test_limits_of_whole_ticks_are_not_decided_by_float_error():
+    # Two ticks of latency against a two-tick deadline; rows run at ages 2 and 3 ticks against a
+    # three-tick max age. Every age sits exactly on its limit, and none of it may count as late.
+    r = run(profile(latency={"kind": "constant", "seconds": 0.2}), n=60, cfg=config(deadline=0.2, max_age=0.3),
+            stamp=STAMP.model_copy(update={"max_age": 0.3}))
+    assert r.metrics.deadline_misses == 0 and r.metrics.rejected == {}
+    assert r.metrics.underrun_ticks == 2  # only the two ticks before the first chunk arrives
+    assert r.metrics.action_age.max == pytest.approx(0.3) and not r.violations
+
+
 def test_same_seed_same_run_other_seed_other_run():
     prof = profile(latency={"kind": "lognormal", "median": 0.1, "sigma": 1.0}, jitter=0.1, drop_prob=0.2,
                    reorder_prob=0.2, duplicate_prob=0.2)

@@ -16,8 +16,8 @@ the details), ``underrun_rate`` (autonomous ticks served by the fallback), ``fal
 ``projection_rate`` and ``invariant_violations``.
 
 Summaries: ``success_rate.nominal`` (lowest latency and drop), ``success_rate.worst``,
-``success_loss.in_budget`` (nominal minus the worst profile the chunk can absorb: latency <=
-min(K, max_age + 1) - request_every ticks, drop <= ``budget_drop_rate``), ``deadline_miss_rate.max``,
+``success_loss.in_budget`` (nominal minus the worst profile in budget: latency <= the deadline,
+request_every = H_e ticks, and drop <= ``budget_drop_rate``; see ``gates.deployment``), ``deadline_miss_rate.max``,
 ``underrun_rate.max``, ``action_age_max_s.max``, ``stale_rejections.total``,
 ``fallback_activations.total``, ``invariant_violations`` and ``ticks_checked``.
 
@@ -184,7 +184,7 @@ class DelayDropGate(Gate):
             episodes.append({"seed": seed, "success": bool(res.success), "ticks": res.ticks,
                              "underrun_ticks": m.underrun_ticks, "deadline_misses": m.deadline_misses,
                              "violations": len(res.violations)})
-        row = {"latency_steps": lat, "drop_rate": drop, "episodes": len(runs), "in_budget": lat <= c.absorbable_latency,
+        row = {"latency_steps": lat, "drop_rate": drop, "episodes": len(runs), "in_budget": c.in_budget(lat),
                **n, "rejections": dict(sorted(rejections.items())), "ages": ages,
                "success_rate": n["success"] / len(runs) if runs else None,
                "deadline_miss_rate": n["misses"] / n["delivered"] if n["delivered"] else None,

@@ -10,6 +10,23 @@ owner (:mod:`ilgate.gates.phases`), never from the policy.
 Every quantity here is in control steps or derived from them, so the hashed metrics are a
 function of the seeds and the weights alone; wall-clock measurements are kept apart
 (:class:`LatencyTimer`).
+
+The limits, in whole ticks (the executor compares ages with a 1 ns slack, ``runtime.clock.TIME_EPS``,
+so "n ticks" means at most n ticks, not n ticks unless float error says otherwise):
+
+- request_every: H_e, the checkpoint's n_action_steps;
+- deadline: request_every ticks: a chunk arriving later than that after its observation is a miss;
+- max age: max(K - 1, request_every) ticks. Rows run up to K - 1 ticks after the observation, and
+  with a request every H_e ticks an action may run up to H_e ticks after its observation by
+  construction, so a chunk arriving within its deadline is never stale on arrival. (K - 1 alone
+  gave plain BC, K = 1, a max age of 0: every chunk with any latency was stale.)
+- in budget (delay_drop's ``success_loss.in_budget``): latency <= the deadline.
+
+Rows stay time-aligned: row j is for obs_time + j ticks, and a late chunk skips its past rows.
+``absorbable_latency`` (recorded beside the limits) is the latency after which a chunk still has
+rows for every tick until the next one arrives; it can be below the deadline. Plain BC's one row
+is for its observation's own tick, so BC absorbs no latency: inside its deadline a late chunk is
+refused as exhausted and the tick runs the fallback, which delay_drop counts in budget.
 """
 
 from __future__ import annotations
@@ -40,10 +57,12 @@ class TimingOptions(GateOptions):
 
     request_every: int | None = Field(
         None, ge=1, description="a new chunk every N ticks; None = the checkpoint's n_action_steps (H_e)")
+    # ge=1 on both limits: the runtime takes only limits > 0 s, and a max age of 0 ticks would run row 0 alone.
     max_age_steps: int | None = Field(
-        None, ge=0, description="oldest a row may be when it runs, in ticks after its observation; None = K - 1")
+        None, ge=1, description="oldest a row may be when it runs, in ticks after its observation; "
+                                "None = max(K - 1, request_every)")
     deadline_steps: int | None = Field(
-        None, ge=0, description="a chunk arriving more than this many ticks after its observation is a miss; "
+        None, ge=1, description="a chunk arriving more than this many ticks after its observation is a miss; "
                                 "None = request_every")
     state_threshold: float | None = Field(
         1.0, gt=0, description="RMS distance (train-std units) between current and conditioning state beyond "
@@ -73,6 +92,18 @@ class Contract:
     @property
     def period(self) -> float:
         return 1.0 / self.control_hz
+
+    @property
+    def max_age_s(self) -> float:
+        return self.max_age_steps * self.period
+
+    @property
+    def deadline_s(self) -> float:
+        return self.deadline_steps * self.period
+
+    def in_budget(self, latency_steps: int) -> bool:
+        """Whether an injected latency is inside the design budget: at most the deadline."""
+        return latency_steps <= self.deadline_steps
 
     @property
     def absorbable_latency(self) -> int:
@@ -141,7 +172,7 @@ def contract(ctx: RunContext, opts: TimingOptions) -> Contract:
     hz = float(card.fps)
     h_o, k, h_e, aggregate, coeff = timing(m)
     every = opts.request_every or h_e
-    max_age = opts.max_age_steps if opts.max_age_steps is not None else k - 1
+    max_age = opts.max_age_steps if opts.max_age_steps is not None else max(k - 1, every)
     deadline = opts.deadline_steps if opts.deadline_steps is not None else every
     lam = opts.aggregation_lambda
     if lam is None:
@@ -155,9 +186,7 @@ def contract(ctx: RunContext, opts: TimingOptions) -> Contract:
         scale = tuple(float(s) * math.sqrt(len(std)) for s in std)
     epoch = held_out_epoch(ctx.release)
     period = 1.0 / hz
-    # Ticks are the only times anything happens, so a limit of n ticks is set half a tick past n:
-    # the executor's "age > limit" then means "more than n ticks" without float noise deciding.
-    age_limit, deadline_s = (max_age + 0.5) * period, (deadline + 0.5) * period
+    age_limit, deadline_s = max_age * period, deadline * period
     fallback = {p: FallbackKind.HOLD for p in card.phases}
     executor = ExecutorConfig(
         clock_domain=SIM_CLOCK, control_period=period, controller_mode=ControllerMode.OSC_POSE_DELTA,

@@ -88,7 +88,7 @@ class HardwareCardGate(Gate):
             "stop_authority": {
                 "independent_stop": ("hardware E-stop held by the trial operator, and the controller's own "
                                      "watchdog and force/collision gates; none is owned by ilgate or the policy"),
-                "watchdog_deadline_s": (c.deadline_steps + 0.5) * c.period,
+                "watchdog_deadline_s": c.deadline_s,
                 "on_deadline_miss": f"the controller's validated fallback ({c.executor.default_fallback}: "
                                     "zero motion, gripper held); never the last action",
                 "authority_change": "a takeover or stop purges every queued chunk (chunk executor)",
@@ -221,7 +221,7 @@ class HardwareCardGate(Gate):
                                "source": f"delay_drop: worst in-budget {key} at drop {lowest:g}: {value:.3g} "
                                          f"+ {opts.abort_margin}",
                                "action": "stop"})
-            cap = (c.max_age_steps + 0.5) * c.period  # the executor's own limit
+            cap = c.max_age_s  # the executor's own limit
             age = worst("action_age_max_s")
             aborts.append({"condition": "executed action age above the limit (s)",
                            "limit": min(age, cap) if age else cap,

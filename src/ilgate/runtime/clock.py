@@ -19,6 +19,11 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from ilgate.runtime.config import validate_config
 
 SIM_CLOCK = "sim"  # domain name of simulated time: tick index x control period
+# s: slack when an age is compared with max_age or the deadline, and an arrival with a tick.
+# Times are built from tick counts (n * period), so an age of exactly L ticks comes out as
+# L * period give or take an ulp, above it about half the time; 1 ns is far below any control
+# period and far above that error, so "age > limit" means what the limit says.
+TIME_EPS = 1e-9
 
 
 class SimClock:

@@ -1,8 +1,8 @@
 """The chunk executor: the client that stands between a policy and a controller (004 §4.2).
 
-It does not execute a chunk merely because it is newest. ``submit`` refuses a chunk whose
-provenance does not fit (clock, sequence, config, authority, freshness, phase, state, bounds);
-``tick`` re-checks every queued chunk against the current time, phase and state before any of
+It does not execute a chunk merely because it is newest. ``observe`` tells it the tick's phase,
+state and authority; ``submit`` refuses a chunk whose provenance does not fit them (clock,
+sequence, config, authority, freshness, phase, state, bounds); ``tick`` re-checks every queued chunk against the current time, phase and state before any of
 its rows may run, blends the survivors that cover the tick (exp(-lambda * age), 004 §3.2), and on
 underrun sends the phase's validated fallback, never the last action.
 
@@ -22,6 +22,7 @@ import numpy as np
 
 from ilgate.errors import ConfigError, IlgateError
 from ilgate.runtime.chunk import Authority, Chunk, FallbackKind, ReplacementRule
+from ilgate.runtime.clock import TIME_EPS
 from ilgate.runtime.config import ExecutorConfig
 from ilgate.runtime.events import (
     STALE_REASONS, ActionSource, Event, EventKind, ExecutedAction, ExecutorMetrics, Percentiles, RejectReason,
@@ -40,14 +41,18 @@ class Submission(NamedTuple):
 class ChunkExecutor:
     """Queue of accepted chunks, checked again on every control tick.
 
-    Usage: ``submit(chunk, now)`` when a chunk arrives; ``tick(now, state, phase, authority)`` once
-    per control period, sending ``.action`` of the result to the controller.
+    Usage, once per control period: ``observe(now, state, phase, authority)``, then
+    ``submit(chunk, now)`` for each chunk that arrived, then ``tick(now, state, phase, authority)``,
+    sending ``.action`` of the result to the controller. Without ``observe`` a chunk is checked
+    against the previous tick's phase and state, so one conditioned in a phase entered this very
+    tick would be refused as phase_changed.
     """
 
     def __init__(self, config: ExecutorConfig):
         self.config = config
         self._half = config.control_period / 2
         self._cap = math.inf if config.max_age is None else config.max_age
+        self._deadline = math.inf if config.deadline is None else config.deadline
         self._lam = config.aggregation_lambda
         thr = config.state_threshold
         self._thr2 = None if thr is None else thr * thr
@@ -123,7 +128,7 @@ class ChunkExecutor:
             return RejectReason.REORDERED, f"sequence {seq} < newest accepted {self._newest_seq}"
         self._remember(seq)
         age = now - c.obs_time
-        if self.config.deadline is not None and age > self.config.deadline:
+        if age > self._deadline + TIME_EPS:
             self._n["deadline_misses"] += 1
             self.events.append(Event(now, EventKind.DEADLINE_MISS, c.chunk_id, seq, None,
                                      f"arrived {age:.4f}s after its observation > deadline {self.config.deadline}"))
@@ -140,11 +145,11 @@ class ChunkExecutor:
             return RejectReason.AUTHORITY_CHANGED, (f"observed at {c.obs_time} before the authority change "
                                                     f"at {self._authority_changed_at}")
         limit = min(c.max_age, self._cap)
-        if age > limit:
+        if age > limit + TIME_EPS:
             return RejectReason.STALE, f"age {age:.4f}s > max_age {limit}s"
         if now >= c._times[-1] + self._half:
             return RejectReason.EXHAUSTED, f"last action time {c._times[-1]} already past at {now}"
-        if self._phase is not None:  # phase and state as of the last tick (none before the first)
+        if self._phase is not None:  # phase and state as last observed (none before the first tick)
             if c.obs_time < self._phase_changed_at:
                 return RejectReason.PHASE_CHANGED, (f"observed at {c.obs_time} before the phase change "
                                                     f"at {self._phase_changed_at}")
@@ -167,10 +172,14 @@ class ChunkExecutor:
 
     # ---- the control tick -------------------------------------------------------------------
 
-    def tick(self, now: float, current_state, current_phase: str, authority: Authority | str) -> ExecutedAction:
-        """The action to send at ``now``, with its provenance. Call once per control period."""
+    def observe(self, now: float, current_state, current_phase: str, authority: Authority | str) -> None:
+        """Learn the phase, state and authority in force at ``now``, before that tick's arrivals.
+
+        A phase change here marks ``now``: a chunk observed earlier is refused even if the phase
+        comes back, one observed at ``now`` in the new phase is admitted. An authority change
+        purges the queue. ``tick`` observes too, so calling this is only needed before ``submit``.
+        """
         self._advance(now)
-        self._n["ticks"] += 1
         if type(current_state) is not np.ndarray:
             current_state = np.asarray(current_state, dtype=np.float64)
         if current_state.shape != (self._state_dim,):
@@ -191,6 +200,12 @@ class ChunkExecutor:
         if self._inv_scale is not None:
             current_state = current_state * self._inv_scale
         self._state = current_state
+
+    def tick(self, now: float, current_state, current_phase: str, authority: Authority | str) -> ExecutedAction:
+        """The action to send at ``now``, with its provenance. Call once per control period."""
+        self.observe(now, current_state, current_phase, authority)
+        self._n["ticks"] += 1
+        current_state, authority = self._state, self._authority
         if authority != Authority.AUTONOMOUS:
             self._n["withheld_ticks"] += 1
             self._in_fallback = False  # after handback, an empty queue is a fresh fallback activation
@@ -242,7 +257,7 @@ class ChunkExecutor:
 
     def _invalid(self, c: Chunk, age: float, phase: str, d2: float | None) -> tuple[RejectReason, str] | None:
         """Freshness, phase and state checks of a chunk (None: valid). ``d2``: its squared state distance."""
-        if age > c.max_age or age > self._cap:
+        if age > c.max_age + TIME_EPS or age > self._cap + TIME_EPS:
             return RejectReason.STALE, f"age {age:.4f}s > max_age {min(c.max_age, self._cap)}s"
         if c.phase != phase:
             return RejectReason.PHASE_CHANGED, f"conditioned in {c.phase!r}, phase is {phase!r}"

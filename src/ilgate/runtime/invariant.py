@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from ilgate.runtime.chunk import Chunk
+from ilgate.runtime.clock import TIME_EPS
 from ilgate.runtime.events import TERMINAL_KINDS, ActionSource, EventKind, ExecutedAction
 from ilgate.runtime.executor import ChunkExecutor
 
@@ -87,7 +88,7 @@ class InvariantMonitor:
                 found.append(f"t={t}: chunk {cid!r} executed after it was {why} at t={when}")
             age = t - chunk.obs_time
             limit = min(chunk.max_age, self._cap)
-            if age > limit:
+            if age > limit + TIME_EPS:  # the same float slack the executor allows, no more
                 found.append(f"t={t}: chunk {cid!r} executed at age {age:.6f}s > max_age {limit}s")
             oldest = max(oldest, age)
         if executed.chunk_ids and (executed.age is None or abs(executed.age - oldest) > 1e-9):

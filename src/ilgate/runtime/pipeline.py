@@ -5,8 +5,10 @@ Per control tick n (time n / f_c on the profile's clock):
   2. on a request tick (n % request_every == 0) the policy is called on the history up to the frame
      ``obs_delay_ticks`` old, *synchronously*; the fault draw decides when (or whether, or twice)
      its chunk arrives: inference end + transport + jitter (+ a hold-back when reordered);
-  3. every chunk whose arrival time has come is submitted, in arrival order;
-  4. the executor ticks; the invariant monitor checks what it returned.
+  3. the executor observes the tick's phase, state and authority, so that what arrives now is
+     judged against them (a chunk conditioned on this tick, in a phase entered on this tick, runs);
+  4. every chunk whose arrival time has come is submitted, in arrival order;
+  5. the executor ticks; the invariant monitor checks what it returned.
 The policy never sleeps: its latency exists only as arrival times here.
 
 ``ChunkPipeline.step`` is the unit a gate drives itself (shadow mode moves the plant with another
@@ -25,13 +27,11 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ilgate.errors import ConfigError
 from ilgate.runtime.chunk import Authority, Chunk, ControllerMode, FallbackKind, ReplacementRule
-from ilgate.runtime.clock import FaultProfile, FaultSampler, SimClock
+from ilgate.runtime.clock import TIME_EPS, FaultProfile, FaultSampler, SimClock
 from ilgate.runtime.events import Event, ExecutedAction, ExecutorMetrics, Percentiles
 from ilgate.runtime.config import ExecutorConfig
 from ilgate.runtime.executor import ChunkExecutor
 from ilgate.runtime.invariant import InvariantMonitor
-
-_ARRIVAL_EPS = 1e-9  # s: an arrival at a tick's time (up to float error) is delivered on that tick
 
 PolicyFn = Callable[[Sequence[Any]], np.ndarray]  # observation history (oldest first) -> (K, A)
 
@@ -150,7 +150,8 @@ class ChunkPipeline:
         self._states.append(current)
         if n % self.profile.request_every == 0:
             self._request(n, now)
-        while self._in_flight and self._in_flight[0][0] <= now + _ARRIVAL_EPS:
+        self.executor.observe(now, current.state, current.phase, authority)
+        while self._in_flight and self._in_flight[0][0] <= now + TIME_EPS:  # due at this tick, up to float error
             _, _, chunk = heapq.heappop(self._in_flight)
             self._n["delivered"] += 1
             self.decision_ages.append(now - chunk.obs_time)

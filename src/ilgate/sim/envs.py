@@ -22,6 +22,7 @@ from ilgate.sim import tasks
 from ilgate.sim.projection import Projection
 from ilgate.sim.tasks import ENV_STATE_KEY, SCENES, STATE_KEY, TaskSpec
 
+CONSTRUCTION_SEED = 0
 SETTLE_STEPS = 3  # the object is dropped from a few mm at reset and lands within ~3 steps
 CONTACT_EVERY = 5  # substeps (2 ms each) between contact-force samples; 25 substeps a step
 RETREAT_HEIGHT = 0.04  # m: square success needs the gripper this far above the released nut
@@ -75,8 +76,12 @@ class SimEnv:
             self.spec.env_name, robots="Panda", has_renderer=False, has_offscreen_renderer=False,
             use_camera_obs=False, control_freq=tasks.FPS, horizon=10 * self.horizon, ignore_done=True,
             hard_reset=False,  # a hard reset rebuilds the model each episode: 10x slower resets
-            table_friction=(SCENES[scene].table_friction, 0.005, 0.0001), seed=self.seed,
+            table_friction=(SCENES[scene].table_friction, 0.005, 0.0001),
+            # Fixed: robosuite also draws the model itself (Lift's cube size) at construction;
+            # a constant keeps an episode a function of (task, scene, reset seed) alone.
+            seed=CONSTRUCTION_SEED,
         )
+        _shift_spawn(self.raw.placement_initializer, SCENES[scene].spawn_shift)
         self._model, self._data = self.raw.sim.model._model, self.raw.sim.data._data
         self._robot = self.raw.robots[0]
         self._eef_site = self._robot.eef_site_id["right"]
@@ -226,6 +231,13 @@ class SimEnv:
         if not mask.any():
             return 0.0
         return float(d.efc_force[adr[mask]].max())
+
+
+def _shift_spawn(sampler, shift: tuple[float, float]) -> None:
+    """Move robosuite's spawn ranges in place (hard_reset=False: the sampler lives on)."""
+    for part in getattr(sampler, "samplers", {"": sampler}).values():
+        part.x_range = [x + shift[0] for x in part.x_range]
+        part.y_range = [y + shift[1] for y in part.y_range]
 
 
 def make_env(task: str, seed: int, *, scene: str = "default", horizon: int | None = None) -> SimEnv:

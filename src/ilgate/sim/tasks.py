@@ -59,12 +59,16 @@ EPOCHS = tuple(CALIBRATION)
 
 @dataclass(frozen=True)
 class Scene:
-    """A scene variant. Only the table's sliding friction differs; robosuite's default is 1.0."""
+    """A scene variant: the table's sliding friction and where objects are spawned."""
 
-    table_friction: float = 1.0
+    table_friction: float = 1.0  # robosuite's default
+    spawn_shift: tuple[float, float] = (0.0, 0.0)  # m, added to robosuite's spawn x and y ranges
 
 
-SCENES = {"default": Scene(), "low_friction": Scene(table_friction=0.5)}
+# "shifted": another table (friction 0.7) with the fixture moved 3 cm towards the peg side and
+# 3 cm towards the robot's right. Friction alone barely changes a scripted episode (measured:
+# identical episode lengths over 50 square seeds), the spawn shift moves the initial states.
+SCENES = {"default": Scene(), "shifted": Scene(table_friction=0.7, spawn_shift=(0.03, -0.03))}
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,10 @@
 """Pieces every scripted expert uses: a damped Cartesian servo, yaw bookkeeping, styles.
 
-Units: the servo returns normalised OSC_POSE actions (see ilgate.sim.tasks). The controller
+Units: the servo returns normalised OSC_POSE actions (±1 = ±0.05 m, ±0.5 rad). The controller
 adds each delta to the *current* pose, so an action behaves like a velocity command (measured
 here: a = 0.5 moves the eef ≈ 0.11 m/s); a purely proportional law overshoots, hence the
-damping on the measured eef velocity.
+damping on the measured eef velocity. Frames: the fingers close along the *grip site's* x axis
+(the hand body's y axis, as FACTS.md puts it: the two frames differ by 90° in yaw).
 """
 
 from __future__ import annotations
@@ -12,10 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ilgate.sim.tasks import POS_SCALE, ROT_SCALE
-
-Q7_LIMIT = 2.8973  # Panda joint 7 range is ±2.8973 rad
-Q7_SAFE = 2.55  # plan wrist turns to stay this far inside it
+Q7_SAFE = 2.55  # rad; Panda joint 7 stops at ±2.8973, plans keep q7 within ±Q7_SAFE
 MAX_TURN = np.pi + 0.3  # rad, the largest wrist turn a plan may ask for
 OPEN, CLOSED = -1.0, 1.0
 
@@ -120,10 +118,3 @@ class Servo:
         action[6] = gripper
         return np.clip(action, -1.0, 1.0)
 
-
-def pos_error(env, target) -> float:
-    return float(np.linalg.norm(np.asarray(target) - env.eef_pos()))
-
-
-__all__ = ["CLOSED", "OPEN", "POS_SCALE", "ROT_SCALE", "Servo", "Style", "YawTracker", "body_yaw",
-           "down_rot", "grip_yaw", "pos_error", "rot_log", "wrap"]
