@@ -71,15 +71,16 @@ def run_window_study(ws: Workspace, release_id: str, windows: Sequence[int], sta
     if not windows or any(w < 1 for w in windows):
         raise UsageError(f"windows must be positive integers, got {list(windows)}")
     release, proc, eps = _episodes(ws, release_id, processor_id)
+    from ilgate.gates.base import no_progress
+
     cells = []
     total = len(stages) * len(windows) * len(seeds)
-    advance = progress(f"window study on {release.release_id}", total) if progress else None
-    for stage in stages:
-        for w in windows:
-            for seed in seeds:
-                cells.append(train_and_score(stage, eps["train"], eps["val"], eps["test"], w, steps, seed,
-                                             batch_size=batch_size, model=model))
-                if advance:
+    with (progress or no_progress)(f"window study on {release.release_id}", total) as advance:
+        for stage in stages:
+            for w in windows:
+                for seed in seeds:
+                    cells.append(train_and_score(stage, eps["train"], eps["val"], eps["test"], w, steps, seed,
+                                                 batch_size=batch_size, model=model))
                     advance(1)
     table = _table(cells, stages, windows)
     content = {"release_id": release.release_id, "processor_id": proc.processor_id, "task": release.task_card.task,

@@ -35,7 +35,7 @@ def test_grid_metrics_and_the_invariant(chunked):
         for key in ("success_rate", "deadline_miss_rate", "stale_rejections", "underrun_rate",
                     "fallback_activations", "action_age_p95_s", "invariant_violations"):
             assert f"{key}.{cell}" in m, (key, cell)
-    # K=4, H_e=2: two ticks of latency are absorbable, three are not; the deadline is H_e ticks.
+    # K=4, H_e=2: in budget up to the deadline, H_e ticks (also the two ticks K=4 can absorb).
     assert profiles["lat0_drop00"]["in_budget"] and not profiles["lat3_drop00"]["in_budget"]
     assert m["deadline_miss_rate.lat0_drop00"] == 0 and m["deadline_miss_rate.lat3_drop00"] == 1.0
     assert m["action_age_max_s.lat3_drop00"] == pytest.approx(0.15)  # rows 3 ticks old are the only ones left
@@ -60,7 +60,10 @@ def test_plain_bc_cannot_absorb_latency():
     r = GATE.run(context("delay_drop", "episodes = 1\nhorizon = 20\nlatency_steps = [1]\ndrop_rates = [0.0]\n"
                                        "measure_latency = false", candidate=world().bc))
     p = r.details["profiles"]["lat1_drop00"]
-    assert p["underrun_rate"] == 1.0 and p["rejections"] == {"stale": p["delivered"]}  # every chunk too old
+    assert p["in_budget"] and p["deadline_miss_rate"] == 0  # one tick is inside a one-step policy's deadline
+    # Not stale (the max age is H_e = 1 tick, not K - 1 = 0), but its one row was for the tick it observed.
+    assert p["underrun_rate"] == 1.0 and p["rejections"] == {"exhausted": p["delivered"]}
+    assert r.details["contract"]["max_age_steps"] == 1 and r.details["contract"]["absorbable_latency_steps"] == 0
     assert r.metrics["invariant_violations"] == 0 and r.status == GateStatus.PASS
 
 

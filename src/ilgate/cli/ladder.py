@@ -1,12 +1,17 @@
-"""`ilgate ladder status`: the approved checkpoint per rung and the rollback chain."""
+"""`ilgate ladder status|run` and `ilgate study window`."""
 
 from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
 
 import typer
 
 from ilgate.cli.common import JsonOpt, StoreOpt, emit, workspace
 
-ladder_app = typer.Typer(help="The promotion ledger.", no_args_is_help=True)
+ladder_app = typer.Typer(help="The promotion ladder: run it, and see what is approved.", no_args_is_help=True)
+study_app = typer.Typer(help="Studies over a release (seed 000's window study).", no_args_is_help=True)
 
 
 @ladder_app.command("status")
@@ -28,5 +33,69 @@ def status_cmd(as_json: JsonOpt = False, store: StoreOpt = None) -> None:
     emit(as_json, status, "\n".join(lines))
 
 
+@ladder_app.command("run")
+def run_cmd(
+    release: Annotated[str, typer.Option("--release", help="Release id (or prefix).")],
+    processor: Annotated[str, typer.Option("--processor", help="Processor id (or prefix).")],
+    seeds: Annotated[int, typer.Option("--seeds", help="Training seeds per rung.")] = 3,
+    stages: Annotated[str, typer.Option("--stages", help="Rungs, lowest first.")] = "bc,chunked,act,latent_forecast",
+    steps: Annotated[int | None, typer.Option("--steps", help="Optimizer steps per rung (the same budget).")] = None,
+    batch_size: Annotated[int | None, typer.Option("--batch-size", help="Frames per step, every rung.")] = None,
+    episodes: Annotated[int | None, typer.Option("--episodes", help="Rollouts per arm in gates that roll out.")] = None,
+    gates: Annotated[Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")] = None,
+    as_json: JsonOpt = False,
+    store: StoreOpt = None,
+) -> None:
+    """Train every rung under N seeds, gate each, promote a rung only for an independent gain; exit 3 if none."""
+    from ilgate.cli.gates import _rich_progress
+    from ilgate.errors import GateFailed
+    from ilgate.gates.base import no_progress
+    from ilgate.ladder import run_ladder
+
+    ws = workspace(store)
+    rel_id = ws.resolve_manifest("datasets", release).stem
+    proc_id = ws.resolve_manifest("processors", processor).stem
+    names = [s.strip() for s in stages.split(",") if s.strip()]
+    bar = _rich_progress if (not as_json and sys.stderr.isatty()) else no_progress
+    out = run_ladder(ws, rel_id, proc_id, stages=names, seeds=seeds, steps=steps, batch_size=batch_size,
+                     episodes=episodes, gate_file=gates, progress=not as_json, gate_progress=bar)
+    lines = [f"{out['ladder_id']}: approved rung {out['approved_stage'] or 'none'}"]
+    lines += [f"  {r['stage']:<16} {'promoted' if r['promoted'] else 'held':<9} {r['reason']}" for r in out["rungs"]]
+    lines += [f"ladder report: {out['report_path']}"]
+    if out["html_path"]:
+        lines += [f"gate report:   {out['html_path']}", f"decision:      {out['decision_path']}"]
+    emit(as_json, out, "\n".join(lines))
+    if out["approved_stage"] is None:
+        raise GateFailed("no rung of the ladder was promoted")
+
+
+@study_app.command("window")
+def window_cmd(
+    release: Annotated[str, typer.Option("--release", help="Release id (or prefix).")],
+    windows: Annotated[str, typer.Option("--windows", help="Observation windows W, comma-separated.")] = "1,8,32,64",
+    stages: Annotated[str, typer.Option("--stages", help="window_bc and/or latent_forecast.")] = "window_bc,latent_forecast",
+    processor: Annotated[str | None, typer.Option("--processor", help="Processor (default: the release's).")] = None,
+    steps: Annotated[int, typer.Option("--steps", help="Adam steps per cell.")] = 600,
+    seeds: Annotated[str, typer.Option("--seeds", help="Training seeds per cell, comma-separated.")] = "0",
+    batch_size: Annotated[int, typer.Option("--batch-size")] = 64,
+    as_json: JsonOpt = False,
+    store: StoreOpt = None,
+) -> None:
+    """Test-set action MSE per window and stage (seed 000 Table 2), with a plot."""
+    from ilgate.cli.gates import _rich_progress
+    from ilgate.study import parse_ints, run_window_study
+
+    ws = workspace(store)
+    rel_id = ws.resolve_manifest("datasets", release).stem
+    proc_id = ws.resolve_manifest("processors", processor).stem if processor else None
+    names = [s.strip() for s in stages.split(",") if s.strip()]
+    bar = _rich_progress if (not as_json and sys.stderr.isatty()) else None
+    out = run_window_study(ws, rel_id, parse_ints(windows, "--windows"), names, processor_id=proc_id,
+                           steps=steps, seeds=parse_ints(seeds, "--seeds"), batch_size=batch_size, progress=bar)
+    text = (Path(out["path"]) / "study.md").read_text()
+    emit(as_json, {k: out[k] for k in ("study_id", "path", "table", "release_id", "processor_id")}, text)
+
+
 def register(app: typer.Typer) -> None:
     app.add_typer(ladder_app, name="ladder")
+    app.add_typer(study_app, name="study")

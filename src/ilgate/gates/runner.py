@@ -156,7 +156,12 @@ def _select(ladder: LadderConfig, only: Sequence[str] | None) -> set[str]:
 
 def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes: int | None = None,
               keep_going: bool = False, registry: Mapping[str, Gate] | None = None,
-              progress: ProgressFactory = no_progress) -> RunOutcome:
+              progress: ProgressFactory = no_progress, record: bool = True) -> RunOutcome:
+    """Run the gates in order and write the report and decision.
+
+    record: append a promotion to the ledger. ``ilgate ladder run`` scores every seed of every
+    rung with record=False and records only the rung it approves.
+    """
     if registry is None:
         from ilgate.gates import GATES as registry  # noqa: N811
     if episodes is not None and episodes < 1:
@@ -175,7 +180,7 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     try:
         results, timings = _run_ladder(inputs, stage_dir, selected, episodes, keep_going, registry,
                                        progress)
-        outcome = _write_evidence(inputs, run_id, refs, results, timings, stage_dir, final_dir)
+        outcome = _write_evidence(inputs, run_id, refs, results, timings, stage_dir, final_dir, record)
     except BaseException:
         shutil.rmtree(stage_dir, ignore_errors=True)
         raise
@@ -225,7 +230,8 @@ def _run_ladder(inputs: RunInputs, stage_dir: Path, selected: set[str], episodes
 
 
 def _write_evidence(inputs: RunInputs, run_id: str, refs: dict[str, Any], results: list[GateResult],
-                    timings: dict[str, float], stage_dir: Path, final_dir: Path) -> RunOutcome:
+                    timings: dict[str, float], stage_dir: Path, final_dir: Path,
+                    record: bool = True) -> RunOutcome:
     # Late imports keep the gate contract free of the reporting stack (matplotlib).
     from ilgate.decision import build_decision, write_decision
     from ilgate.report.build import build_report, write_report
@@ -247,7 +253,7 @@ def _write_evidence(inputs: RunInputs, run_id: str, refs: dict[str, Any], result
                                       exclude=refs["checkpoint"]["id"]))
     write_decision(stage_dir / "decision.json", decision)
     _swap_into_place(stage_dir, final_dir)
-    if decision.decision == "promote":
+    if record and decision.decision == "promote":
         ledger.append_promotion(decision, rel_path(ws.root, final_dir / "decision.json"))
     return RunOutcome(run_id=run_id, decision=decision.decision, rubber_stamp=decision.rubber_stamp,
                       report_dir=final_dir, report_path=final_dir / "report.json",
