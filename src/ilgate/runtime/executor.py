@@ -2,9 +2,11 @@
 
 It does not execute a chunk merely because it is newest. ``observe`` tells it the tick's phase,
 state and authority; ``submit`` refuses a chunk whose provenance does not fit them (clock,
-sequence, config, authority, freshness, phase, state, bounds); ``tick`` re-checks every queued chunk against the current time, phase and state before any of
-its rows may run, blends the survivors that cover the tick (exp(-lambda * age), 004 §3.2), and on
-underrun sends the phase's validated fallback, never the last action.
+sequence, config, authority, freshness, phase, state, bounds); ``tick`` re-checks every queued
+chunk against the current time, phase and state before any of its rows may run, blends the
+survivors that cover the tick (exp(-lambda * age), 004 §3.2), and on underrun sends the phase's
+validated fallback, never the last action. Ages meet max_age and the deadline with
+``clock.TIME_EPS`` of slack, so float error in tick-built times never decides.
 
 Everything in ``tick`` runs every control period, so the loop uses plain floats, tuples and
 bisect; numpy only touches the (A,) action rows and the (S,) state differences.
