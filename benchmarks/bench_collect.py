@@ -47,6 +47,42 @@ def warm(task: str) -> None:
     env.close()
 
 
+class WriterTimer:
+    """CPU seconds spent inside lerobot's writer calls during `collect`: an attribution that
+    holds even when the end-to-end comparison drowns in other processes' noise."""
+
+    METHODS = ("create", "add_frame", "save_episode", "finalize")
+
+    def __init__(self):
+        self.cpu = 0.0
+
+    def __enter__(self):
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        self.saved = {m: LeRobotDataset.__dict__[m] for m in self.METHODS}
+        for name, original in self.saved.items():
+            setattr(LeRobotDataset, name, self._timed(original))
+        return self
+
+    def _timed(self, original):
+        fn = original.__func__ if isinstance(original, classmethod) else original
+
+        def timed(*args, **kwargs):
+            t0 = time.process_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.cpu += time.process_time() - t0
+
+        return classmethod(timed) if isinstance(original, classmethod) else timed
+
+    def __exit__(self, *exc):
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        for name, original in self.saved.items():
+            setattr(LeRobotDataset, name, original)
+
+
 def recorded(out: Path) -> list[np.ndarray]:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -118,12 +154,14 @@ def main(argv=None) -> int:
     def keep(name: str, clock: Clock) -> None:
         best[name] = [min(best[name][0], clock.wall), min(best[name][1], clock.cpu)]
 
+    writer_cpu = np.inf
     for _ in range(args.repeat):
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "ds"
-            with Clock() as clock:
+            with Clock() as clock, WriterTimer() as writer:
                 summary = collect(args.task, args.episodes, args.seed, out, progress=False)
             keep("collect", clock)
+            writer_cpu = min(writer_cpu, writer.cpu)
             actions = recorded(out)
         keep("raw", time_raw(args.task, args.seed, actions))
         keep("sim", time_sim(args.task, args.seed, args.episodes))
@@ -138,6 +176,8 @@ def main(argv=None) -> int:
         wall = 100 * (best[name][0] / best["raw"][0] - 1)
         cpu = 100 * (best[name][1] / best["raw"][1] - 1)
         print(f"  overhead of {label:14s} over raw: wall {wall:+.1f} %, cpu {cpu:+.1f} %  (target <= 15 %)")
+    print(f"  of which inside lerobot's writer: {writer_cpu:.2f} cpu s = "
+          f"{100 * writer_cpu / best['raw'][1]:.1f} % of raw ({1e3 * writer_cpu / args.episodes:.0f} ms an episode)")
     return 0
 
 

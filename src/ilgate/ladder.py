@@ -101,7 +101,13 @@ def _representative(runs: list[SeedRun]) -> SeedRun:
 def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Sequence[str] = DEFAULT_STAGES,
                seeds: int = 3, steps: int | None = None, batch_size: int | None = None,
                episodes: int | None = None, gate_file: Path | None = None, config: dict | None = None,
-               progress: bool = True, gate_progress: Callable | None = None) -> dict[str, Any]:
+               keep_going: bool = False, progress: bool = True,
+               gate_progress: Callable | None = None) -> dict[str, Any]:
+    """Train and gate every (stage, seed); approve rungs in order; write the ladder report.
+
+    keep_going: run every gate on every checkpoint (slower; fuller comparison). By default a
+    checkpoint stops at its first failed gate, like `gate run`, and cannot be promoted anyway.
+    """
     from ilgate.decision import Decision
     from ilgate.gates.base import no_progress
     from ilgate.gates.runner import load_inputs, run_gates
@@ -129,7 +135,7 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
             cfg = {"policy": dict((config or {}).get("policy", {}).get(stage, {})), "train": train_over}
             man = train(ws, stage, release_id, processor_id, cfg, seed=seed, progress=progress)
             outcome = run_gates(load_inputs(ws, man.checkpoint_id, gate_file=gate_file), episodes=episodes,
-                                keep_going=True, progress=gate_progress, record=False)
+                                keep_going=keep_going, progress=gate_progress, record=False)
             metrics = {f"{r.gate}.{k}": v for r in outcome.results for k, v in r.metrics.items()
                        if isinstance(v, (int, float)) and not isinstance(v, bool)}
             runs[stage].append(SeedRun(stage, seed, man.checkpoint_id, outcome.run_id, outcome.decision,

@@ -98,6 +98,7 @@ class ScriptedGate(Gate):
 
     Options = ScriptedOptions
     metric_patterns = ("score", "episodes")
+    episodes_override = True  # behaves like the simulation gate: --episodes sets its rollouts
 
     def __init__(self, name: str, calls: list[str] | None = None, baseline_value: float = 1.0):
         self.name, self.owner = name, OWNERS.get(name, f"{name} owners")

@@ -92,7 +92,8 @@ def test_only_the_train_split_is_sampled(tiny_release, monkeypatch):
     release, _ = load_release(tiny_release.ws, tiny_release.release_id)
     requested = []
     real = loop.read_frames
-    monkeypatch.setattr(loop, "read_frames", lambda root, cols, eps: requested.append(sorted(eps)) or real(root, cols, eps))
+    monkeypatch.setattr(loop, "read_frames",
+                        lambda root, cols, eps: requested.append(sorted(eps)) or real(root, cols, eps))
     sampled = []
     real_sampler = loop.EpochSampler
 

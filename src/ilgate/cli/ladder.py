@@ -43,6 +43,7 @@ def run_cmd(
     batch_size: Annotated[int | None, typer.Option("--batch-size", help="Frames per step, every rung.")] = None,
     episodes: Annotated[int | None, typer.Option("--episodes", help="Rollouts per arm in gates that roll out.")] = None,
     gates: Annotated[Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")] = None,
+    keep_going: Annotated[bool, typer.Option("--keep-going", help="Run every gate on every checkpoint.")] = False,
     as_json: JsonOpt = False,
     store: StoreOpt = None,
 ) -> None:
@@ -58,7 +59,7 @@ def run_cmd(
     names = [s.strip() for s in stages.split(",") if s.strip()]
     bar = _rich_progress if (not as_json and sys.stderr.isatty()) else no_progress
     out = run_ladder(ws, rel_id, proc_id, stages=names, seeds=seeds, steps=steps, batch_size=batch_size,
-                     episodes=episodes, gate_file=gates, progress=not as_json, gate_progress=bar)
+                     episodes=episodes, gate_file=gates, keep_going=keep_going, progress=not as_json, gate_progress=bar)
     lines = [f"{out['ladder_id']}: approved rung {out['approved_stage'] or 'none'}"]
     lines += [f"  {r['stage']:<16} {'promoted' if r['promoted'] else 'held':<9} {r['reason']}" for r in out["rungs"]]
     lines += [f"ladder report: {out['report_path']}"]

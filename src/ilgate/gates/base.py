@@ -151,6 +151,10 @@ class Gate(ABC):
     # fnmatch patterns of the metric names this gate reports: a threshold on anything else
     # is a typo, refused when the gate file is loaded rather than after a long run.
     metric_patterns: ClassVar[tuple[str, ...]] = ("*",)
+    # Whether `gate run --episodes N` sets this gate's rollouts. Only the main closed-loop
+    # gate scales; per-profile or per-mode gates (delay_drop, shadow) keep the gate file's
+    # counts, or --episodes 100 would multiply a fault grid by a hundred.
+    episodes_override: ClassVar[bool] = False
 
     @abstractmethod
     def run(self, ctx: RunContext) -> GateResult:

@@ -207,7 +207,7 @@ def _run_ladder(inputs: RunInputs, stage_dir: Path, selected: set[str], episodes
                                              "(--keep-going runs every gate)"))
             continue
         opts = cfg.options
-        if episodes is not None and getattr(opts, "episodes", None) is not None:  # gates that roll out
+        if episodes is not None and gate.episodes_override and getattr(opts, "episodes", None) is not None:
             opts = opts.model_copy(update={"episodes": episodes})
             cfg = cfg.model_copy(update={"options": opts})
         seeds, n_episodes = _gate_seeds(opts, inputs.release)

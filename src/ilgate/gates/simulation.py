@@ -126,6 +126,7 @@ class SimulationGate(Gate):
     name = "simulation"
     owner = OWNERS["simulation"]
     Options = SimulationOptions
+    episodes_override = True
     metric_patterns = ("episodes", "successes", "success_rate", "success_rate.ci_low", "success_rate.ci_high",
                        "episode_length_mean", "episode_length_success_mean", "steps",
                        "contact_force_events", "contact_force_episodes", "max_contact_force",

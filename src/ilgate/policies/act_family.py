@@ -75,7 +75,8 @@ class ActPolicyConfig(BaseModel):
             raise ValueError("temporal_ensemble_coeff requires n_action_steps=1 (lerobot queries every step), "
                              f"got n_action_steps={self.n_action_steps}")
         if self.dim_model % self.n_heads:
-            raise ValueError(f"n_heads must divide dim_model, got dim_model={self.dim_model} and n_heads={self.n_heads}")
+            raise ValueError(f"n_heads must divide dim_model, got dim_model={self.dim_model} "
+                             f"and n_heads={self.n_heads}")
         return self
 
 

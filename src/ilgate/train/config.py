@@ -31,7 +31,8 @@ class TrainConfig(BaseModel):
 
     steps: int = Field(2000, ge=1, description="optimizer steps: the budget every rung gets alike")
     batch_size: int = Field(64, ge=1, description="frames per step (the same for every rung)")
-    lr: float = Field(1e-4, gt=0.0, description="AdamW learning rate; lerobot's 1e-5 is for 40 M-parameter ACT")
+    lr: float = Field(3e-4, gt=0.0, description="AdamW learning rate; lerobot's 1e-5 suits its 40 M-parameter "
+                      "ACT, not a 1 M one trained for minutes (3e-4 fit Lift best of 1e-4/3e-4/1e-3)")
     weight_decay: float = Field(1e-4, ge=0.0, description="AdamW weight decay (lerobot's ACT preset)")
     betas: tuple[float, float] = Field((0.9, 0.999), description="AdamW betas (torch's default)")
     grad_clip_norm: float = Field(10.0, gt=0.0, description="global gradient-norm clip (lerobot's default)")
