@@ -83,6 +83,12 @@ class TaskSpec:
     init_bins: dict[str, list[float]] = field(default_factory=dict)
 
 
+# N. Measured here: the scripted experts peak at 5 N (lift) and 11 N (square, nut on the peg);
+# driving the open gripper into the table at full speed gives 89 N, sweeping it into the cube 116 N.
+CONTACT_LIMIT = 50.0
+# Box: the experts' grip site stays above z = 0.821 (lift) / 0.834 (square) and well inside x, y.
+
+
 def _grid(x_edges: list[float], y_edges: list[float]) -> dict[str, list[float]]:
     bins = {}
     for i in range(len(x_edges) - 1):
@@ -95,18 +101,19 @@ TASKS: dict[str, TaskSpec] = {
     "lift": TaskSpec(
         name="lift", env_name="Lift", obs_prefix="cube", object="cube", horizon=200,
         phases=("acquire", "grasp", "transport"),
-        # Spawn is x, y in [-0.03, 0.03]; outer edges have margin for the cube's settling.
+        # Spawn is x, y in [-0.03, 0.03] (scene "shifted": x in [0, 0.06], y in [-0.06, 0]).
         init_bins=_grid([-0.08, 0.0, 0.08], [-0.08, 0.0, 0.08]),
         safety=SafetyCard(workspace_lo=[-0.30, -0.30, 0.805], workspace_hi=[0.30, 0.30, 1.20],
-                          max_delta=[0.6, 0.6, 0.6, 0.5, 0.5, 0.5, 1.0], contact_force_limit=200.0),
+                          max_delta=[0.6, 0.6, 0.6, 0.5, 0.5, 0.5, 1.0], contact_force_limit=CONTACT_LIMIT),
     ),
     "square": TaskSpec(
         name="square", env_name="NutAssemblySquare", obs_prefix="SquareNut", object="square_nut",
         horizon=400, phases=PHASES,
-        # Spawn is x in [-0.115, -0.11] (one column), y in [0.11, 0.225]: three bands in y.
+        # Spawn is x in [-0.115, -0.11], y in [0.11, 0.225] ("shifted": +0.03, -0.03): one
+        # column, three bands in y.
         init_bins=_grid([-0.17, -0.05], [0.06, 0.148, 0.187, 0.28]),
         safety=SafetyCard(workspace_lo=[-0.30, -0.20, 0.825], workspace_hi=[0.35, 0.40, 1.25],
-                          max_delta=[0.6, 0.6, 0.6, 0.5, 0.5, 0.5, 1.0], contact_force_limit=200.0),
+                          max_delta=[0.6, 0.6, 0.6, 0.5, 0.5, 0.5, 1.0], contact_force_limit=CONTACT_LIMIT),
     ),
 }
 
