@@ -108,12 +108,15 @@ def main() -> None:
                     "n_encoder_layers=4, n_vae_encoder_layers=4, n_heads=8)"},
         "batch_size": BATCH, "frames": frames, "steps": [args.short, args.long], "cpu_count": os.cpu_count(),
         "load_average_after": os.getloadavg(), "by_threads": results,
-        "ratio_ilgate_over_lerobot": results[0]["ratio_ilgate_over_lerobot"], "target": ">= 1.0",
+        "ratio_ilgate_over_lerobot": results[0].get("ratio_ilgate_over_lerobot"), "target": ">= 1.0",
     }
     if args.json:
         print(json.dumps(result, indent=2, sort_keys=True))
         return
     for r in results:
+        if "unreliable" in r:
+            print(f"{r['threads']} thread(s): {r['unreliable']}")
+            continue
         print(f"{r['threads']} thread(s): ilgate train {r['steps_per_s']['ilgate']:.2f} steps/s, lerobot-train "
               f"{r['steps_per_s']['lerobot']:.2f} steps/s, ratio {r['ratio_ilgate_over_lerobot']:.2f} (target >= 1.0)")
     print(f"batch {BATCH}, {frames} frames, load average after {result['load_average_after']}")
@@ -134,10 +137,15 @@ def measure(args, tmp: Path, release: str, proc: str, dataset: Path, config: Pat
             walls["lerobot"][steps], _ = _timed(lerobot_cmd(dataset, out_dir, steps), tmp, threads)
         runs.append(walls)
     manifest = read_manifest(find_workspace(tmp / "ws"), ckpt)
-    per_run = [{name: (args.long - args.short) / (w[args.long] - w[args.short]) for name, w in walls.items()}
-               for walls in runs]
-    rates = {name: statistics.median(r[name] for r in per_run) for name in ("ilgate", "lerobot")}
-    ratios = [r["ilgate"] / r["lerobot"] for r in per_run]
+    # A long run that took no longer than the short one means other load swamped the measurement.
+    per_run = [{name: (args.long - args.short) / (w[args.long] - w[args.short])
+                if w[args.long] > w[args.short] else None for name, w in walls.items()} for walls in runs]
+    valid = [r for r in per_run if None not in r.values()]
+    if not valid:
+        return {"threads": threads, "unreliable": "every repeat was swamped by other load; rerun on a quiet machine",
+                "wall_s": [{n: {str(k): round(v, 2) for k, v in w.items()} for n, w in walls.items()} for walls in runs]}
+    rates = {name: statistics.median(r[name] for r in valid) for name in ("ilgate", "lerobot")}
+    ratios = [r["ilgate"] / r["lerobot"] for r in valid]
     return {
         "threads": threads,
         "wall_s": [{name: {str(k): round(v, 2) for k, v in w.items()} for name, w in walls.items()}

@@ -8,8 +8,10 @@ Experts may read the true state through the accessors below; policies never shou
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import sys
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -54,10 +56,20 @@ def apply_bias(obs: dict[str, np.ndarray], task_card: TaskCard, epoch: str) -> d
 def _suite():
     # Imported here so that commands which never simulate do not pay for it.
     os.environ.setdefault("MUJOCO_GL", "egl")
+    if "robosuite" not in sys.modules:
+        # At import robosuite warns about optional parts ilgate never uses (private macro file,
+        # robosuite_models, mink IK for GR1), six lines twice over. Its console handler is
+        # built during the import, so it is pointed at a null stream; ERROR lines still reach
+        # the root logger (level set below).
+        rs_log = logging.getLogger("robosuite_logs")
+        rs_log.propagate = False  # and not echoed by a root handler someone else configured
+        with open(os.devnull, "w") as null, contextlib.redirect_stderr(null):
+            import robosuite  # noqa: F401
+        rs_log.propagate = True
     import robosuite
 
     # robosuite logs an INFO line ("Loading controller configuration") for every environment made.
-    logging.getLogger("robosuite_logs").setLevel(logging.WARNING)
+    logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
     return robosuite
 
 
