@@ -19,8 +19,16 @@ test: setup
 demo: setup
 	$(BIN)/python -m ilgate.demo
 
+# Each benchmark measures a ratio against a peer or a limit in the same run (README, "Benchmarks").
 bench: setup
-	$(BIN)/python -m benchmarks.run_all
+	$(BIN)/python benchmarks/bench_collect.py --task lift --episodes 12
+	$(BIN)/python benchmarks/bench_collect.py --task square --episodes 4
+	$(BIN)/python benchmarks/bench_freeze.py
+	$(BIN)/python benchmarks/bench_train.py
+	$(BIN)/python benchmarks/bench_gates.py
+	$(BIN)/python benchmarks/bench_latent_forecast.py
+	$(BIN)/python benchmarks/bench_executor.py
+	$(BIN)/python benchmarks/soak_invariant.py --n 10000
 
 clean-demo:
 	rm -rf .ilgate demo-data manifests/*/ manifests/ledger.jsonl reports/*/

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from ilgate.cli.common import JsonOpt, emit
+from ilgate.cli.common import JsonOpt, emit, show_progress
 
 
 def collect(
@@ -26,7 +26,7 @@ def collect(
     # nothing here decodes video, so that warning is noise on every run.
     logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
 
-    summary = run(task, episodes, seed, out, progress=not as_json)
+    summary = run(task, episodes, seed, out, progress=show_progress())
     ops = ", ".join(f"{op} {v['successes']}/{v['episodes']}" for op, v in summary["per_operator"].items())
     text = (f"Collected {summary['episodes']} {task} episodes ({summary['frames']} frames) into {summary['out']}\n"
             f"success {summary['successes']}/{summary['episodes']} ({ops}); "

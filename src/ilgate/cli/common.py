@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -31,3 +32,8 @@ def emit(as_json: bool, payload: dict[str, Any], text: str | None = None) -> Non
     else:
         for key, value in payload.items():
             typer.echo(f"{key}: {value}")
+
+
+def show_progress() -> bool:
+    """Progress bars go to stderr, so they are shown whenever stderr is a terminal (--json too)."""
+    return sys.stderr.isatty()

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import sys
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from ilgate.cli.common import JsonOpt, StoreOpt, emit, workspace
+from ilgate.cli.common import JsonOpt, StoreOpt, emit, show_progress, workspace
 from ilgate.errors import GateFailed, IntegrityError, UsageError
 from ilgate.gates.base import no_progress
 
@@ -48,7 +47,7 @@ def run_cmd(
     if only is not None and not names:
         raise UsageError("--only needs at least one gate name")
     inputs = load_inputs(ws, checkpoint, baseline, gates)
-    progress = _rich_progress if (not as_json and sys.stderr.isatty()) else no_progress
+    progress = _rich_progress if show_progress() else no_progress
     out = run_gates(inputs, only=names, episodes=episodes, keep_going=keep_going, progress=progress)
     rel = lambda p: p.relative_to(ws.root).as_posix() if p.is_relative_to(ws.root) else str(p)  # noqa: E731
     payload = {"run_id": out.run_id, "decision": out.decision, "rubber_stamp": out.rubber_stamp,

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from ilgate.cli.common import JsonOpt, StoreOpt, emit, workspace
+from ilgate.cli.common import JsonOpt, StoreOpt, emit, show_progress, workspace
 
 ladder_app = typer.Typer(help="The promotion ladder: run it, and see what is approved.", no_args_is_help=True)
 study_app = typer.Typer(help="Studies over a release (seed 000's window study).", no_args_is_help=True)
@@ -57,9 +56,10 @@ def run_cmd(
     rel_id = ws.resolve_manifest("datasets", release).stem
     proc_id = ws.resolve_manifest("processors", processor).stem
     names = [s.strip() for s in stages.split(",") if s.strip()]
-    bar = _rich_progress if (not as_json and sys.stderr.isatty()) else no_progress
+    bar = _rich_progress if show_progress() else no_progress
     out = run_ladder(ws, rel_id, proc_id, stages=names, seeds=seeds, steps=steps, batch_size=batch_size,
-                     episodes=episodes, gate_file=gates, keep_going=keep_going, progress=not as_json, gate_progress=bar)
+                     episodes=episodes, gate_file=gates, keep_going=keep_going,
+                     progress=show_progress(), gate_progress=bar)
     lines = [f"{out['ladder_id']}: approved rung {out['approved_stage'] or 'none'}"]
     lines += [f"  {r['stage']:<16} {'promoted' if r['promoted'] else 'held':<9} {r['reason']}" for r in out["rungs"]]
     lines += [f"ladder report: {out['report_path']}"]
@@ -90,7 +90,7 @@ def window_cmd(
     rel_id = ws.resolve_manifest("datasets", release).stem
     proc_id = ws.resolve_manifest("processors", processor).stem if processor else None
     names = [s.strip() for s in stages.split(",") if s.strip()]
-    bar = _rich_progress if (not as_json and sys.stderr.isatty()) else None
+    bar = _rich_progress if show_progress() else None
     out = run_window_study(ws, rel_id, parse_ints(windows, "--windows"), names, processor_id=proc_id,
                            steps=steps, seeds=parse_ints(seeds, "--seeds"), batch_size=batch_size, progress=bar)
     text = (Path(out["path"]) / "study.md").read_text()
