@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from gates.fakes import ladder_text, make_inputs, make_workspace, read_json, registry
+from tests.gates.fakes import ladder_text, make_inputs, make_workspace, read_json, registry
 from ilgate.decision import decision_digest
 from ilgate.gates.runner import run_gates
 from ilgate.hashing import digest

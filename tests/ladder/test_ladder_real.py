@@ -1,0 +1,57 @@
+"""Every registered rung, tiny but real, through training and the whole default gate ladder.
+
+Real scripted Lift data, a real frozen release and processor, real lerobot ACT / ilgate window
+networks, real robosuite rollouts; sizes are cut (20 training steps, one short episode per
+rollout gate, a 2 x 1 fault grid) so this runs in about a minute. The promotion *rule* is
+tested in test_ladder_rule.py; here the point is that each rung obeys the policy interface
+every gate relies on and that the ladder report comes out whole.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+from ilgate.ladder import run_ladder
+from ilgate.policies import REGISTRY
+from ilgate.workspace import default_gate_text
+from tests.gates.timing_world import world
+
+TINY_POLICY = {
+    "bc": {"dim_model": 16, "n_heads": 2, "dim_feedforward": 32, "n_encoder_layers": 1},
+    "chunked": {"dim_model": 16, "n_heads": 2, "dim_feedforward": 32, "n_encoder_layers": 1},
+    "act": {"dim_model": 16, "n_heads": 2, "dim_feedforward": 32, "n_encoder_layers": 1,
+            "n_vae_encoder_layers": 1},
+}
+
+
+def tiny_gate_file(path):
+    text = default_gate_text()
+    text = re.sub(r"^episodes = \d+", "episodes = 1\nhorizon = 30", text, flags=re.M)
+    text = re.sub(r"^frames = \d+", "frames = 16", text, flags=re.M)
+    text = re.sub(r"^latency_steps = \[[^\]]*\]", "latency_steps = [0, 4]", text, flags=re.M)
+    text = re.sub(r"^drop_rates = \[[^\]]*\]", "drop_rates = [0.0]", text, flags=re.M)
+    path.write_text(text)
+    return path
+
+
+def test_every_rung_goes_through_every_gate(tmp_path):
+    w = world()
+    gate_file = tiny_gate_file(tmp_path / "tiny.toml")
+    stages = tuple(REGISTRY)
+    config = {"policy": TINY_POLICY, "train": {"val_every": 10}}
+    out = run_ladder(w.ws, w.release.release_id, w.processor.processor_id, stages=stages, seeds=1, steps=20,
+                     batch_size=16, gate_file=gate_file, config=config, keep_going=True, progress=False)
+    report = json.loads((w.ws.reports / out["ladder_id"] / "ladder.json").read_text())
+    assert [r["stage"] for r in report["rungs"]] == list(stages)
+    for rung in report["rungs"]:
+        # every gate ran (keep_going) on every rung: none was skipped for lack of an interface
+        assert set(rung["gate_status"]) == {"offline", "sequence_replay", "simulation", "delay_drop",
+                                            "shadow", "hardware_card"}, rung["stage"]
+        assert "skipped" not in rung["gate_status"].values(), (rung["stage"], rung["gate_status"])
+        assert rung["metrics"]["simulation.episodes"]["mean"] == 1
+        assert rung["metrics"]["delay_drop.invariant_violations"]["mean"] == 0
+    # 20 training steps do not lift a cube: nothing is promoted and the report says why
+    assert out["approved_stage"] is None and out["decision"] == "reject"
+    assert all(not r["promoted"] and r["reason"] for r in out["rungs"])
+    assert "| rung | promoted |" in (w.ws.reports / out["ladder_id"] / "ladder.md").read_text()
