@@ -21,14 +21,22 @@ from rich.console import Console
 
 ROOT = Path.cwd()
 DATA = ROOT / "demo-data"
-# task -> (episodes collected, training steps per rung, closed-loop episodes per gate)
-SIZES = {
-    "lift": (int(os.environ.get("ILGATE_DEMO_LIFT_EPISODES", 24)), int(os.environ.get("ILGATE_DEMO_STEPS", 1500)),
-             int(os.environ.get("ILGATE_DEMO_GATE_EPISODES", 10))),
-    "square": (int(os.environ.get("ILGATE_DEMO_SQUARE_EPISODES", 36)), int(os.environ.get("ILGATE_DEMO_STEPS", 1500)),
-               int(os.environ.get("ILGATE_DEMO_GATE_EPISODES", 10))),
+
+
+def _env(name: str, default: int) -> int:
+    return int(os.environ.get(f"ILGATE_DEMO_{name}", default))
+
+
+# task -> what the demo runs on it. Lift climbs the whole ladder (four rungs, one seed);
+# Square — six times longer per episode — runs plain BC through every gate, as issue 3's
+# spine requires. The full-size commands are in the README.
+PLAN = {
+    "lift": {"episodes": _env("LIFT_EPISODES", 45), "stages": os.environ.get(
+        "ILGATE_DEMO_LIFT_STAGES", "bc,chunked,act,latent_forecast"), "steps": _env("STEPS", 1000)},
+    "square": {"episodes": _env("SQUARE_EPISODES", 30), "stages": os.environ.get(
+        "ILGATE_DEMO_SQUARE_STAGES", "bc"), "steps": _env("STEPS", 1000)},
 }
-STAGES = os.environ.get("ILGATE_DEMO_STAGES", "bc,chunked,act,latent_forecast")
+GATE_EPISODES = _env("GATE_EPISODES", 10)
 console = Console()
 
 
@@ -48,15 +56,17 @@ def main() -> None:
     start = time.monotonic()
     ilgate("init")
     summary = {}
-    for task, (episodes, steps, gate_episodes) in SIZES.items():
+    for task, plan in PLAN.items():
         out = DATA / task
         shutil.rmtree(out, ignore_errors=True)
-        collected = ilgate("collect", "--task", task, "--episodes", str(episodes), "--seed", "0", "--out", str(out))
+        collected = ilgate("collect", "--task", task, "--episodes", str(plan["episodes"]), "--seed", "0",
+                           "--out", str(out))
         release = ilgate("freeze-dataset", str(out))["release_id"]
         ilgate("verify", release)
         processor = ilgate("freeze-processor", "--release", release)["processor_id"]
         ladder = ilgate("ladder", "run", "--release", release, "--processor", processor, "--seeds", "1",
-                        "--stages", STAGES, "--steps", str(steps), "--episodes", str(gate_episodes), ok=(0, 3))
+                        "--stages", plan["stages"], "--steps", str(plan["steps"]), "--episodes", str(GATE_EPISODES),
+                        ok=(0, 3))
         decision = ladder.get("decision_path")
         check = None
         if decision:

@@ -189,6 +189,8 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
         if row["promoted"]:
             approved = row
         rungs.append(row)
+    if final_decision is None:  # nothing promoted: point at the lowest rung's rejection
+        final_decision = _representative(runs[stages[0]]).decision_path
     return _write(ws, release_id, processor_id, stages, seeds, train_over, episodes, rungs, approved,
                   final_decision)
 
