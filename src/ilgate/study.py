@@ -71,8 +71,11 @@ def run_window_study(ws: Workspace, release_id: str, windows: Sequence[int], sta
     if not windows or any(w < 1 for w in windows):
         raise UsageError(f"windows must be positive integers, got {list(windows)}")
     release, proc, eps = _episodes(ws, release_id, processor_id)
+    import torch
+
     from ilgate.gates.base import no_progress
 
+    torch.set_num_threads(1)  # tiny models: a second OpenMP thread only contends (see train.num_threads)
     cells = []
     total = len(stages) * len(windows) * len(seeds)
     with (progress or no_progress)(f"window study on {release.release_id}", total) as advance:

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from pydantic import ValidationError
 
 from ilgate.errors import IntegrityError, NotFoundError
@@ -112,6 +113,9 @@ class LoadedPolicy:
         return f"LoadedPolicy({m.checkpoint_id}, stage={m.stage}, K={m.chunk_size}, H_e={m.n_action_steps})"
 
 
+INFERENCE_THREADS = 1
+
+
 def load_checkpoint(ws: Workspace, checkpoint_id: str) -> LoadedPolicy:
     """Verify every file against the manifest, then load with safetensors (no pickle anywhere)."""
     from ilgate.policies import REGISTRY
@@ -123,4 +127,8 @@ def load_checkpoint(ws: Workspace, checkpoint_id: str) -> LoadedPolicy:
         raise NotFoundError(f"checkpoint {manifest.checkpoint_id} is a {manifest.stage!r} policy, "
                             f"which this ilgate does not know ({', '.join(REGISTRY)})")
     layout = manifest.features.layout(fps=int(manifest.controller_rate_hz))
+    # One inference thread: these networks are small, a closed loop calls them once per tick,
+    # and two OpenMP threads on a busy 2-core machine spin against each other (measured here:
+    # the offline gate took 34 s with torch's default threads, 1.2 s with one).
+    torch.set_num_threads(INFERENCE_THREADS)
     return LoadedPolicy(manifest, folder, REGISTRY[manifest.stage].load(folder, layout))
