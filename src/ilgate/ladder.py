@@ -158,8 +158,8 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
             row.update(promoted=False, reason=f"{stage}: its gates reject it on their own "
                                               f"(see {rel_path(ws.root, rep.decision_path)})")
         elif approved is None:
-            row.update(promoted=True, reason=f"{stage}: first rung, passes every gate (rubber stamp: no baseline)",
-                       gain=None)
+            row.update(promoted=True, gain=None,
+                       reason=f"{stage}: no approved rung below it; passes every gate (rubber stamp: no baseline)")
             decision = Decision.model_validate_json(rep.decision_path.read_text())
             ledger.append_promotion(decision, rel_path(ws.root, rep.decision_path))
             final_decision = rep.decision_path

@@ -84,7 +84,7 @@ def test_promotes_a_rung_that_beats_its_predecessor_and_holds_one_that_does_not(
     out = run_ladder(ws, "rel-x", "proc-x", stages=("bc", "chunked", "act"), seeds=2)
 
     rungs = {r["stage"]: r for r in out["rungs"]}
-    assert rungs["bc"]["promoted"] and "first rung" in rungs["bc"]["reason"]
+    assert rungs["bc"]["promoted"] and "no approved rung below it" in rungs["bc"]["reason"]
     assert rungs["chunked"]["promoted"] and rungs["chunked"]["reason"].startswith("gain over bc +0.400")
     assert not rungs["act"]["promoted"]
     assert rungs["act"]["reason"].startswith("no independent gain over chunked")
