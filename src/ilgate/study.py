@@ -56,8 +56,10 @@ def _episodes(ws: Workspace, release_id: str, processor_id: str | None) -> tuple
             act = normalize(proc, proc.action_key, frames[e][proc.action_key])
             eps.append((obs.astype(np.float32), act.astype(np.float32)))  # (T, D), (T, A)
         out[split] = eps
-    if not out["val"]:
+    out["selection"] = "val"
+    if not out["val"]:  # weights are then chosen on train: said in the table, never on test
         out["val"] = out["train"]
+        out["selection"] = "train (the release has no val split)"
     return release, proc, out
 
 
@@ -88,7 +90,8 @@ def run_window_study(ws: Workspace, release_id: str, windows: Sequence[int], sta
     table = _table(cells, stages, windows)
     content = {"release_id": release.release_id, "processor_id": proc.processor_id, "task": release.task_card.task,
                "windows": list(windows), "stages": list(stages), "seeds": list(seeds), "steps": steps,
-               "batch_size": batch_size, "model": model or {}, "cells": cells, "table": table}
+               "batch_size": batch_size, "model": model or {}, "selection": eps["selection"],
+               "cells": cells, "table": table}
     study_id = short_id("study", digest(content))
     out_dir = ws.reports / study_id
     atomic_write_json(out_dir / "study.json", {"study_id": study_id, "digest": digest(content), **content})
@@ -126,7 +129,7 @@ def _markdown(content: dict, study_id: str) -> str:
     lines = [f"# Window study {study_id} — {content['task']} ({content['release_id']})", "",
              "Test-set action MSE (normalised units; lower is better), in the layout of seed 000's Table 2. "
              f"Budget {content['steps']} steps, batch {content['batch_size']}, seeds {content['seeds']}; "
-             "weights chosen on val only.", "",
+             f"weights chosen on {content['selection']}, never on test.", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in content["table"]:
         cols = [str(row["window"]), *[_fmt(row[s]["action_mse"]) for s in stages]]
