@@ -101,6 +101,7 @@ def main() -> None:
                               "n_vae_encoder_layers = 4\nlatent_dim = 32\n"  # lerobot's ACT defaults
                               f"[train]\nnum_threads = {threads}\n")
             results.append(measure(args, tmp, release, proc, dataset, config, threads))
+            print(json.dumps(results[-1], sort_keys=True), file=sys.stderr, flush=True)  # survives a later kill
         frames = json.loads((release_dir / "meta" / "info.json").read_text())["total_frames"]
     result = {
         "benchmark": "train_throughput",
