@@ -264,13 +264,7 @@ def processor_id_for(proc: ProcessorManifest) -> str:
 
 
 def load_processor(ws: Workspace, processor_id: str) -> ProcessorManifest:
-    path = ws.resolve_manifest(KIND, processor_id)
-    try:
-        proc = ProcessorManifest.model_validate(json.loads(path.read_text(encoding="utf-8")))
-    except (OSError, json.JSONDecodeError, ValidationError) as exc:
-        raise IntegrityError(f"{path}: not a readable processor manifest: {' '.join(str(exc).split())[:300]}") from exc
-    if proc.processor_id != path.stem:
-        raise IntegrityError(f"{path}: holds processor {proc.processor_id}, not {path.stem}")
+    _, proc = ws.read_manifest(KIND, processor_id, ProcessorManifest, "processor_id")
     return proc
 
 

@@ -7,14 +7,17 @@ Its content-addressed store defaults to ``<root>/.ilgate`` and can be moved with
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import TypeVar
 
-from ilgate.errors import NotFoundError, WorkspaceError
+from ilgate.errors import IntegrityError, NotFoundError, WorkspaceError
 from ilgate.fsio import atomic_write_text
 
+M = TypeVar("M")
 STORE_ENV = "ILGATE_STORE"
 DEFAULT_STORE = ".ilgate"
 DEFAULT_GATE_FILE = "gates/ladder.toml"
@@ -79,6 +82,21 @@ class Workspace:
             raise NotFoundError(f"no {noun} {ident!r} in {folder}")
         raise NotFoundError(f"{noun} prefix {ident!r} is ambiguous: "
                             + ", ".join(h.stem for h in hits))
+
+    def read_manifest(self, kind: str, ident: str, model: type[M], id_field: str) -> tuple[Path, M]:
+        """Parse the manifest for ``ident`` into ``model``; refuse one whose id is not its file name.
+
+        Each kind's own integrity rules (digests, golden batches) are checked by its loader.
+        """
+        path = self.resolve_manifest(kind, ident)
+        try:
+            manifest = model.model_validate(json.loads(path.read_text(encoding="utf-8")))
+        except (OSError, ValueError) as exc:  # JSON and pydantic validation errors are ValueErrors
+            raise IntegrityError(f"{path}: not a readable {kind.rstrip('s')} manifest: "
+                                 f"{' '.join(str(exc).split())[:300]}") from exc
+        if getattr(manifest, id_field) != path.stem:
+            raise IntegrityError(f"{path}: holds {kind.rstrip('s')} {getattr(manifest, id_field)}, not {path.stem}")
+        return path, manifest
 
 
 def _store_for(root: Path, store: str | os.PathLike | None) -> Path:

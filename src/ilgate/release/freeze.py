@@ -15,7 +15,6 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pydantic import ValidationError
 
 from ilgate.errors import IntegrityError
 from ilgate.fsio import atomic_write_json
@@ -92,13 +91,7 @@ def load_release(ws: Workspace, release_id: str, *, verify: bool = False) -> tup
 
     Verifies nothing unless ``verify`` (then any problem of ``verify_release`` raises).
     """
-    path = ws.resolve_manifest(KIND, release_id)
-    try:
-        manifest = ReleaseManifest.model_validate(json.loads(path.read_text(encoding="utf-8")))
-    except (OSError, json.JSONDecodeError, ValidationError) as exc:
-        raise IntegrityError(f"{path}: not a readable release manifest: {' '.join(str(exc).split())[:300]}") from exc
-    if manifest.release_id != path.stem:
-        raise IntegrityError(f"{path}: holds release {manifest.release_id}, not {path.stem}")
+    _, manifest = ws.read_manifest(KIND, release_id, ReleaseManifest, "release_id")
     if verify and (problems := verify_release(ws, manifest.release_id)):
         raise IntegrityError(f"release {manifest.release_id} is damaged: " + "; ".join(problems[:5]))
     return manifest, ws.release_dir(manifest.release_id)

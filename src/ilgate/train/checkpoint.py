@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from pydantic import ValidationError
 
 from ilgate.errors import IntegrityError, NotFoundError
 from ilgate.fsio import atomic_write_json
@@ -74,17 +73,9 @@ def write_checkpoint(ws: Workspace, policy: TrainablePolicy, fields: dict[str, A
 
 def read_manifest(ws: Workspace, checkpoint_id: str) -> CheckpointManifest:
     """The manifest for an id (or unambiguous prefix), its own digest verified."""
-    import json
-
-    path = ws.resolve_manifest("checkpoints", checkpoint_id)
-    try:
-        manifest = CheckpointManifest.model_validate(json.loads(path.read_text(encoding="utf-8")))
-    except (ValueError, ValidationError) as exc:
-        raise IntegrityError(f"checkpoint manifest {path.name} is not a valid CheckpointManifest: "
-                             f"{str(exc).splitlines()[0]}") from exc
+    path, manifest = ws.read_manifest("checkpoints", checkpoint_id, CheckpointManifest, "checkpoint_id")
     content = digest(manifest.hashed_content())
-    if content != manifest.content_digest or short_id("ckpt", content) != manifest.checkpoint_id \
-            or path.stem != manifest.checkpoint_id:
+    if content != manifest.content_digest or short_id("ckpt", content) != manifest.checkpoint_id:
         raise IntegrityError(f"checkpoint manifest {path.name} was altered: its content no longer hashes "
                              f"to {manifest.checkpoint_id}")
     return manifest
