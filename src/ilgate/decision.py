@@ -16,7 +16,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from ilgate.fsio import atomic_write_json
-from ilgate.gates.base import GateResult, GateStatus
+from ilgate.contracts import GateResult, GateStatus
 from ilgate.hashing import digest
 
 FORMAT = "ilgate.decision/1"

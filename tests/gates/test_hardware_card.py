@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import pytest
 
 from ilgate.gates import GATES
-from ilgate.gates.base import GateResult, GateStatus
+from ilgate.contracts import GateResult, GateStatus
 from ilgate.gates.config import parse_gate_text
 from ilgate.gates.runner import RunInputs, input_refs, run_gates
 from ilgate.hashing import file_sha256

@@ -12,7 +12,7 @@ import pytest
 
 from ilgate.gates.base import GateConfig, RunContext
 from ilgate.gates.offline import OfflineGate, OfflineOptions, SplitFrames, score
-from ilgate.gates.thresholds import Threshold
+from ilgate.contracts import Threshold
 from ilgate.release.manifest import TaskCard
 
 from .fakes import FakePolicy, fake_manifest

@@ -26,7 +26,8 @@ from pydantic import BaseModel, ConfigDict, Field, SerializeAsAny
 
 from ilgate.errors import ConfigError
 from ilgate.fsio import atomic_write_json
-from ilgate.gates.thresholds import Threshold, ThresholdResult, Verdict, evaluate
+from ilgate.contracts import (ArtifactRef, Frozen, GateResult, GateStatus, Metrics, Threshold, ThresholdResult,  # noqa: F401 (re-exported)
+                              Verdict, evaluate)
 from ilgate.hashing import canonical, file_sha256
 
 # Who a failure goes back to, per gate (seed 004 §5.2, "Return on failure").
@@ -39,49 +40,8 @@ OWNERS = {
     "hardware_card": "previous approved checkpoint",
 }
 
-Metrics = dict[str, float | int | None]
-
-
-class GateStatus(StrEnum):
-    PASS = "pass"
-    FAIL = "fail"
-    SKIPPED = "skipped"
-
-
-class Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-
 class GateOptions(Frozen):
     """A gate's own settings from the gate file; each gate subclasses this (unknown keys refused)."""
-
-
-class ArtifactRef(Frozen):
-    name: str = Field(description="what the file holds")
-    path: str = Field(description="POSIX path relative to the report folder")
-    sha256: str
-
-
-class GateResult(Frozen):
-    gate: str
-    owner: str = Field(description="who a failure returns to (seed 004 §5.2)")
-    status: GateStatus
-    reason: str = Field("", description="why it failed or was skipped")
-    metrics: Metrics = Field(default_factory=dict, description="the candidate's metrics, flat names")
-    baseline_metrics: Metrics | None = Field(None, description="the baseline on the same frames/seeds")
-    thresholds: list[ThresholdResult] = Field(default_factory=list)
-    details: dict[str, Any] = Field(default_factory=dict, description="structured data for the report's plots")
-    artifacts: list[ArtifactRef] = Field(default_factory=list)
-    evidence: dict[str, str] = Field(default_factory=dict,
-                                     description="promotion-checklist item id -> evidence line")
-
-    @property
-    def failed(self) -> list[ThresholdResult]:
-        return [t for t in self.thresholds if t.verdict == Verdict.FAIL]
-
-    @property
-    def not_evaluated(self) -> list[ThresholdResult]:
-        return [t for t in self.thresholds if t.verdict == Verdict.NOT_EVALUATED]
 
 
 class GateConfig(Frozen):

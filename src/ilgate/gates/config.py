@@ -27,7 +27,7 @@ from pydantic import Field, ValidationError
 
 from ilgate.errors import ConfigError
 from ilgate.gates.base import Frozen, Gate, GateConfig
-from ilgate.gates.thresholds import Threshold
+from ilgate.contracts import Threshold
 
 _LADDER_KEYS = {"name"}
 _COMMON_KEYS = {"name", "owner", "threshold"}

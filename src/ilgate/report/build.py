@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ilgate.fsio import atomic_write_json, atomic_write_text
-from ilgate.gates.base import GateResult
+from ilgate.contracts import GateResult
 from ilgate.hashing import digest, file_sha256
 from ilgate.report.checklist import render_checklist
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from ilgate.gates.base import GateResult, GateStatus
+from ilgate.contracts import GateResult, GateStatus
 
 
 @dataclass(frozen=True)

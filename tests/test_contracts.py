@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from pydantic import ValidationError
 
-from ilgate.gates.thresholds import Direction, Threshold, Verdict, evaluate
+from ilgate.contracts import Direction, Threshold, Verdict, evaluate
 
 HIGHER, LOWER = Direction.HIGHER_IS_BETTER, Direction.LOWER_IS_BETTER
 

@@ -1,4 +1,9 @@
-"""Thresholds on gate metrics, in the manner of TFX model validation.
+"""The types several packages share, at the bottom of the layering.
+
+Gates produce :class:`GateResult`; the decision, the ledger, the report and ``gate check`` read
+them. Thresholds (a value bound or a change bound against the baseline, in the manner of TFX
+model validation) are judged here by :func:`evaluate`, so that the gates and whoever re-derives
+a verdict from a report use one rule.
 
 A threshold is one of two kinds:
 
@@ -17,9 +22,15 @@ decision is marked ``rubber_stamp`` (see :mod:`ilgate.decision`).
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class Frozen(BaseModel):
+    """Base of every manifest, config and record: immutable, unknown keys refused."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
 
 
 class Direction(StrEnum):
@@ -33,11 +44,7 @@ class Verdict(StrEnum):
     NOT_EVALUATED = "not_evaluated"
 
 
-class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-
-class Threshold(_Frozen):
+class Threshold(Frozen):
     """One bound on one metric, as written in the gate file."""
 
     metric: str = Field(description="metric name as the gate reports it, e.g. 'success_rate.bin.x0y1'")
@@ -86,7 +93,7 @@ class Threshold(_Frozen):
         return " and ".join(parts)
 
 
-class ThresholdResult(_Frozen):
+class ThresholdResult(Frozen):
     """A threshold with the values it was judged on and its verdict."""
 
     threshold: Threshold
@@ -149,3 +156,40 @@ def evaluate(threshold: Threshold, value: float | int | None, baseline: float | 
                             f"(change {change:+.6g}) violates {t.describe()}")
     return ThresholdResult(**common, change=change, relative_change=relative,
                            verdict=Verdict.PASS if ok else Verdict.FAIL, reason=reason)
+
+
+Metrics = dict[str, float | int | None]
+
+
+class GateStatus(StrEnum):
+    PASS = "pass"
+    FAIL = "fail"
+    SKIPPED = "skipped"
+
+
+class ArtifactRef(Frozen):
+    name: str = Field(description="what the file holds")
+    path: str = Field(description="POSIX path relative to the report folder")
+    sha256: str
+
+
+class GateResult(Frozen):
+    gate: str
+    owner: str = Field(description="who a failure returns to (seed 004 §5.2)")
+    status: GateStatus
+    reason: str = Field("", description="why it failed or was skipped")
+    metrics: Metrics = Field(default_factory=dict, description="the candidate's metrics, flat names")
+    baseline_metrics: Metrics | None = Field(None, description="the baseline on the same frames/seeds")
+    thresholds: list[ThresholdResult] = Field(default_factory=list)
+    details: dict[str, Any] = Field(default_factory=dict, description="structured data for the report's plots")
+    artifacts: list[ArtifactRef] = Field(default_factory=list)
+    evidence: dict[str, str] = Field(default_factory=dict,
+                                     description="promotion-checklist item id -> evidence line")
+
+    @property
+    def failed(self) -> list[ThresholdResult]:
+        return [t for t in self.thresholds if t.verdict == Verdict.FAIL]
+
+    @property
+    def not_evaluated(self) -> list[ThresholdResult]:
+        return [t for t in self.thresholds if t.verdict == Verdict.NOT_EVALUATED]
