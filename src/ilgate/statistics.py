@@ -1,0 +1,146 @@
+"""The statistics a promotion rests on: intervals, paired tests and sample sizes.
+
+One module so that every gate, the ladder and ``gate plan`` use the same rule:
+
+- success rates get Wilson score intervals (95 %, two-sided: z = 1.96);
+- a change against a baseline on matched seeds is a *paired* comparison: the one-sided 95 %
+  lower bound of the paired difference (bootstrap over matched pairs, seeded so that the
+  report stays a deterministic function of its inputs), with the exact McNemar p-value beside
+  it for binary outcomes;
+- means across training seeds get Student-t intervals (with 3 seeds z = 1.96 is 2.2x too
+  narrow);
+- ``episodes_for`` sizes an evaluation: the smallest n for which a policy of true success
+  ``expect`` shows a Wilson lower bound >= ``target`` with probability >= ``power``.
+
+Everything here is plain numpy/scipy on small arrays and returns Python floats.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats as _sp
+
+Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+BOOTSTRAP_SAMPLES = 10_000
+BOOTSTRAP_SEED = 0  # fixed: the bound is part of the hashed report
+
+
+def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion; (0, 1) when n == 0."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def mcnemar_exact(candidate: Sequence[bool], baseline: Sequence[bool]) -> float:
+    """One-sided exact McNemar p-value for "the candidate succeeds more often than the baseline".
+
+    Only discordant pairs carry information: b = candidate succeeded where the baseline failed,
+    c = the reverse. Under H0 (no difference) b ~ Binomial(b + c, 1/2); p = P(B >= b).
+    """
+    cand, base = _pairs(candidate, baseline)
+    b = int(np.sum(cand & ~base))
+    c = int(np.sum(~cand & base))
+    if b + c == 0:
+        return 1.0
+    return float(_sp.binom.sf(b - 1, b + c, 0.5))
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """candidate - baseline on matched pairs, signed so that higher is better."""
+
+    n: int
+    mean: float
+    lower: float  # one-sided 95 % lower bound (paired bootstrap, percentile)
+    test: str  # how the bound was obtained
+    p_value: float | None  # exact McNemar (binary outcomes) or None
+
+
+def paired_difference(candidate: Sequence[float], baseline: Sequence[float], *,
+                      higher_is_better: bool = True, binary: bool = False,
+                      samples: int = BOOTSTRAP_SAMPLES, seed: int = BOOTSTRAP_SEED) -> PairedDifference:
+    """The paired difference and its one-sided 95 % lower bound on matched pairs."""
+    cand = np.asarray(candidate, dtype=float)
+    base = np.asarray(baseline, dtype=float)
+    if cand.shape != base.shape or cand.ndim != 1:
+        raise ValueError(f"paired data must be two equal-length sequences, got {cand.shape} and {base.shape}")
+    if cand.size == 0:
+        raise ValueError("paired data is empty")
+    diff = cand - base if higher_is_better else base - cand  # (n,)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, diff.size, size=(samples, diff.size))  # (S, n)
+    means = diff[idx].mean(axis=1)  # (S,)
+    lower = float(np.quantile(means, 0.05))
+    p = None
+    if binary:
+        c, b = (cand > 0.5, base > 0.5) if higher_is_better else (base > 0.5, cand > 0.5)
+        p = mcnemar_exact(c, b)
+    return PairedDifference(n=int(diff.size), mean=float(diff.mean()), lower=lower,
+                            test=f"paired bootstrap ({samples} resamples, one-sided 95 %)"
+                                 + (" + exact McNemar" if binary else ""),
+                            p_value=p)
+
+
+def t_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float, float]:
+    """(mean, low, high): Student-t interval of the mean; a single value has no width."""
+    x = np.asarray(values, dtype=float)
+    if x.size == 0:
+        raise ValueError("t_interval of no values")
+    mean = float(x.mean())
+    if x.size == 1:
+        return mean, mean, mean
+    se = float(x.std(ddof=1)) / math.sqrt(x.size)
+    half = float(_sp.t.ppf(0.5 + confidence / 2, x.size - 1)) * se
+    return mean, mean - half, mean + half
+
+
+def wilson_low_probability(n: int, expect: float, target: float) -> float:
+    """P(Wilson lower bound >= target) for n episodes of a policy with true success ``expect``."""
+    k = np.arange(n + 1)
+    ok = np.array([wilson(int(i), n)[0] >= target for i in k])
+    return float(_sp.binom.pmf(k[ok], n, expect).sum())
+
+
+def episodes_for(target: float, expect: float, power: float = 0.8, limit: int = 20_000) -> int:
+    """Smallest n with P(Wilson lower bound >= target) >= power, for true success ``expect``."""
+    for name, v in (("target", target), ("expect", expect), ("power", power)):
+        if not 0.0 < v < 1.0:
+            raise ValueError(f"{name} must be in (0, 1), got {v}")
+    if expect <= target:
+        raise ValueError(f"expect must exceed target to be demonstrable, got expect {expect} <= target {target}")
+    # The probability is saw-toothed in n; scan upward (cheap: a binomial pmf per n).
+    for n in range(1, limit + 1):
+        if wilson_low_probability(n, expect, target) >= power:
+            return n
+    raise ValueError(f"no n <= {limit} reaches power {power} (target {target}, expect {expect})")
+
+
+def detectable_difference(n: int, sd: float = 1.0, power: float = 0.8) -> float:
+    """Smallest mean paired gain a one-sided 5 % test on n pairs detects with ``power``.
+
+    Normal approximation with the paired differences' standard deviation ``sd``; for success
+    (each pair's difference is -1, 0 or 1) ``sd <= 1``, so the default is the conservative
+    worst case. The report states it as "these episodes could not have detected a smaller gain".
+    """
+    if n <= 0:
+        return float("inf")
+    z_a = float(_sp.norm.ppf(0.95))
+    z_b = float(_sp.norm.ppf(power))
+    return (z_a + z_b) * sd / math.sqrt(n)
+
+
+def _pairs(candidate: Sequence[bool], baseline: Sequence[bool]) -> tuple[np.ndarray, np.ndarray]:
+    cand = np.asarray(candidate, dtype=bool)
+    base = np.asarray(baseline, dtype=bool)
+    if cand.shape != base.shape:
+        raise ValueError(f"paired outcomes differ in length: {cand.size} and {base.size}")
+    return cand, base
