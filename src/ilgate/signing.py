@@ -1,0 +1,154 @@
+"""Ed25519 signatures on decisions and ledger entries.
+
+Threat model in one paragraph: whoever can write the workspace can rewrite any file and
+recompute any unkeyed digest, so a digest alone proves integrity against accidents, not
+against people. A decision is evidence only when it is signed by a key the CI trusts. The
+private key lives outside the workspace (``ILGATE_SIGNING_KEY`` = a path, or ``--signing-key``)
+and never in a manifest or the repository; the repository commits only public keys
+(``trusted_keys.json``; several keys allow rotation).
+
+The signed statement covers the checkpoint, release and processor ids, the gate-file digest,
+the report digest, the verdict, the ledger sequence and the previous ledger head, so that an
+old signed "promote" cannot be replayed for another checkpoint or at another position.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+
+from ilgate.errors import ConfigError, IntegrityError, UsageError
+from ilgate.fsio import atomic_write_bytes, atomic_write_json
+from ilgate.hashing import canonical_json, digest
+
+SIGNING_KEY_ENV = "ILGATE_SIGNING_KEY"
+ALGORITHM = "ed25519"
+STATEMENT_FIELDS = ("checkpoint_id", "release_id", "processor_id", "gate_file_digest", "report_digest",
+                    "decision", "ledger_sequence", "ledger_previous")
+
+
+def key_id(public: Ed25519PublicKey) -> str:
+    raw = public.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
+    return "key-" + digest({"ed25519": base64.b64encode(raw).decode()})[:16]
+
+
+def _public_b64(public: Ed25519PublicKey) -> str:
+    raw = public.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
+    return base64.b64encode(raw).decode()
+
+
+@dataclass(frozen=True)
+class SigningKey:
+    key_id: str
+    private: Ed25519PrivateKey
+
+    def sign(self, statement: Mapping[str, Any]) -> dict[str, str]:
+        message = _message(statement)
+        sig = self.private.sign(message)
+        return {"algorithm": ALGORITHM, "key_id": self.key_id, "signature": base64.b64encode(sig).decode()}
+
+
+def generate_key(private_path: Path, workspace_root: Path | None = None) -> dict[str, str]:
+    """Write a new private key (mode 0600) and return its public record ``{key_id, public_key}``."""
+    private_path = Path(private_path).absolute()
+    if workspace_root is not None and private_path.resolve().is_relative_to(Path(workspace_root).resolve()):
+        raise UsageError(f"the private key must live outside the workspace, got {private_path}")
+    if private_path.exists():
+        raise UsageError(f"{private_path} exists; refusing to overwrite a key")
+    key = Ed25519PrivateKey.generate()
+    pem = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                            serialization.NoEncryption())
+    atomic_write_bytes(private_path, pem)
+    os.chmod(private_path, 0o600)
+    return public_record(key.public_key())
+
+
+def public_record(public: Ed25519PublicKey) -> dict[str, str]:
+    return {"algorithm": ALGORITHM, "key_id": key_id(public), "public_key": _public_b64(public)}
+
+
+def load_signing_key(path: Path | str | None = None) -> SigningKey | None:
+    """The key at ``path`` or ``$ILGATE_SIGNING_KEY``; None when neither is set."""
+    source = path if path is not None else os.environ.get(SIGNING_KEY_ENV)
+    if not source:
+        return None
+    p = Path(source)
+    try:
+        key = serialization.load_pem_private_key(p.read_bytes(), password=None)
+    except FileNotFoundError:
+        raise ConfigError(f"signing key {p} does not exist") from None
+    except (ValueError, TypeError, OSError) as exc:
+        raise ConfigError(f"signing key {p} is not a PEM Ed25519 private key ({type(exc).__name__})") from None
+    if not isinstance(key, Ed25519PrivateKey):
+        raise ConfigError(f"signing key {p} is not an Ed25519 key")
+    return SigningKey(key_id=key_id(key.public_key()), private=key)
+
+
+def load_trusted_keys(path: Path) -> dict[str, Ed25519PublicKey]:
+    """key id -> public key from a JSON file ``{"keys": [{key_id, public_key}, …]}``."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"trusted keys file {path} does not exist") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+        raise ConfigError(f"trusted keys file {path} is not JSON") from None
+    keys = data.get("keys") if isinstance(data, dict) else None
+    if not isinstance(keys, list) or not keys:
+        raise ConfigError(f'trusted keys file {path} must hold {{"keys": [{{"key_id", "public_key"}}, …]}}')
+    out: dict[str, Ed25519PublicKey] = {}
+    for i, rec in enumerate(keys):
+        if not isinstance(rec, dict) or not isinstance(rec.get("public_key"), str):
+            raise ConfigError(f"trusted keys file {path}: entry {i} has no public_key string")
+        try:
+            pub = Ed25519PublicKey.from_public_bytes(base64.b64decode(rec["public_key"], validate=True))
+        except (ValueError, TypeError):
+            raise ConfigError(f"trusted keys file {path}: entry {i} is not an Ed25519 public key") from None
+        kid = key_id(pub)
+        if rec.get("key_id") not in (None, kid):
+            raise ConfigError(f"trusted keys file {path}: entry {i} says key id {rec.get('key_id')!r}, "
+                              f"its key is {kid}")
+        out[kid] = pub
+    return out
+
+
+def write_trusted_keys(path: Path, records: list[dict[str, str]]) -> None:
+    atomic_write_json(Path(path), {"keys": sorted(records, key=lambda r: r["key_id"])})
+
+
+def statement(**fields: Any) -> dict[str, Any]:
+    """The signed statement: exactly :data:`STATEMENT_FIELDS`, nothing more or less."""
+    missing = [f for f in STATEMENT_FIELDS if f not in fields]
+    extra = [f for f in fields if f not in STATEMENT_FIELDS]
+    if missing or extra:
+        raise ValueError(f"statement fields: missing {missing}, unexpected {extra}")
+    return {f: fields[f] for f in STATEMENT_FIELDS}
+
+
+def verify(stmt: Mapping[str, Any], signature: Any, trusted: Mapping[str, Ed25519PublicKey]) -> str:
+    """The signer's key id when ``signature`` is a valid signature of ``stmt`` by a trusted key."""
+    if not isinstance(signature, dict):
+        raise IntegrityError("the decision is unsigned")
+    kid = signature.get("key_id")
+    if signature.get("algorithm") != ALGORITHM or not isinstance(kid, str):
+        raise IntegrityError(f"the decision's signature is malformed (algorithm {signature.get('algorithm')!r})")
+    if kid not in trusted:
+        raise IntegrityError(f"the decision is signed by {kid}, which is not a trusted key")
+    try:
+        raw = base64.b64decode(str(signature.get("signature", "")), validate=True)
+        trusted[kid].verify(raw, _message(stmt))
+    except (InvalidSignature, ValueError):
+        raise IntegrityError(f"the decision's signature by {kid} does not match its content") from None
+    return kid
+
+
+def _message(stmt: Mapping[str, Any]) -> bytes:
+    return b"ilgate.decision/1\n" + canonical_json(statement(**dict(stmt)))
