@@ -38,6 +38,9 @@ class ExecutorConfig(BaseModel):
         None, gt=0, description="largest scaled L2 distance current vs conditioning state; None = no check")
     state_scale: tuple[float, ...] | None = Field(
         None, description="per-dimension divisor before the distance (e.g. train-split std)")
+    state_step: float = Field(
+        0.0, ge=0, description="allowance added to state_threshold per control period since the chunk's "
+                               "observation: the robot moving along the chunk is not divergence")
     aggregate: bool = Field(True, description="False: the newest valid chunk replaces the queue (no blending)")
     aggregation_lambda: float = Field(
         0.5, ge=0, description="lambda in exp(-lambda * age), 1/s; 0.5 ~ ACT's m=0.01 per step at 50 Hz")

@@ -57,7 +57,10 @@ class ChunkExecutor:
         self._deadline = math.inf if config.deadline is None else config.deadline
         self._lam = config.aggregation_lambda
         thr = config.state_threshold
+        self._thr = thr
         self._thr2 = None if thr is None else thr * thr
+        # Allowance per control period of age (see _invalid): 0 keeps a fixed threshold.
+        self._step_allow = config.state_step / config.control_period if thr is not None else 0.0
         self._inv_scale = None if config.state_scale is None else 1.0 / np.asarray(config.state_scale)
         self._state_dim: int | None = None if config.state_scale is None else len(config.state_scale)
         self._queue: list[Chunk] = []
@@ -257,14 +260,41 @@ class ChunkExecutor:
         return self._executed(now, action, ActionSource.AGGREGATE, tuple(t[0] for t in contrib),
                               tuple(t[1] for t in contrib), weights, max(ages))
 
+    def covers(self, now: float) -> bool:
+        """Whether ``tick(now, …)`` would send a chunk row, judged on what ``observe`` saw; no side effects.
+
+        A client uses it to request a new chunk at once when the queue cannot serve this tick (a
+        rejection or a phase change emptied it) instead of waiting for the next scheduled request.
+        """
+        if self._authority is not None and self._authority != Authority.AUTONOMOUS:
+            return True  # nothing runs while authority is elsewhere: no reason to replan
+        half = self._half
+        dist2 = None if self._state is None else self._queue_dist2(self._state)
+        for i, c in enumerate(self._queue):
+            times = c._times
+            if now >= times[-1] + half:
+                continue
+            if self._phase is not None and self._invalid(c, now - c.obs_time, self._phase,
+                                                         None if dist2 is None else dist2[i]) is not None:
+                continue
+            k = bisect_right(times, now + half) - 1
+            if k >= 0 and now < times[k] + half:
+                return True
+        return False
+
     def _invalid(self, c: Chunk, age: float, phase: str, d2: float | None) -> tuple[RejectReason, str] | None:
         """Freshness, phase and state checks of a chunk (None: valid). ``d2``: its squared state distance."""
         if age > c.max_age + TIME_EPS or age > self._cap + TIME_EPS:
             return RejectReason.STALE, f"age {age:.4f}s > max_age {min(c.max_age, self._cap)}s"
         if c.phase != phase:
             return RejectReason.PHASE_CHANGED, f"conditioned in {c.phase!r}, phase is {phase!r}"
-        if d2 is not None and not d2 <= self._thr2:  # written this way so that a NaN distance is refused
-            return RejectReason.STATE_DIVERGED, f"state distance {math.sqrt(d2):.4g} > {self.config.state_threshold}"
+        if d2 is not None:
+            # The robot executing the chunk moves away from the chunk's conditioning state by
+            # about one step of motion per period; divergence is moving *more* than that.
+            thr2 = self._thr2 if not self._step_allow else (self._thr + self._step_allow * max(age, 0.0)) ** 2
+            if not d2 <= thr2:  # written this way so that a NaN distance is refused
+                limit = f"{math.sqrt(thr2):.4g}" if self._step_allow else f"{self._thr}"
+                return RejectReason.STATE_DIVERGED, f"state distance {math.sqrt(d2):.4g} > {limit}"
         return None
 
     def _queue_dist2(self, state: np.ndarray) -> list[float] | None:

@@ -106,7 +106,7 @@ class ChunkPipeline:
     """One policy stream through a fault profile into a ChunkExecutor; call ``step`` every tick."""
 
     def __init__(self, policy_fn: PolicyFn, profile: FaultProfile, executor_config: ExecutorConfig,
-                 stamp: ChunkStamp, seed: int, *, history_len: int | None = None):
+                 stamp: ChunkStamp, seed: int, *, history_len: int | None = None, replan: bool = False):
         if executor_config.clock_domain != profile.clock_domain:
             raise ConfigError(f"executor clock {executor_config.clock_domain!r} != profile clock "
                               f"{profile.clock_domain!r}")
@@ -117,6 +117,11 @@ class ChunkPipeline:
             raise ConfigError(f"history_len must be >= 1 or None, got {history_len}")
         self.policy_fn = policy_fn
         self.profile = profile
+        # replan: when nothing in the queue can serve a tick and nothing is in flight (a chunk was
+        # rejected, a phase change invalidated the queue), request at once instead of waiting for
+        # the next request tick. At zero latency the executor then never runs dry.
+        self.replan = replan
+        self.replans = 0
         self.stamp = stamp
         self.executor = ChunkExecutor(executor_config)
         self.monitor = InvariantMonitor(self.executor)
@@ -151,15 +156,22 @@ class ChunkPipeline:
         if n % self.profile.request_every == 0:
             self._request(n, now)
         self.executor.observe(now, current.state, current.phase, authority)
+        self._deliver(now)
+        if self.replan and not self._in_flight and not self.executor.covers(now):
+            self.replans += 1
+            self._request(n, now)
+            self._deliver(now)
+        out = self.executor.tick(now, current.state, current.phase, authority)
+        self.monitor.check(out)
+        self._tick += 1
+        return out
+
+    def _deliver(self, now: float) -> None:
         while self._in_flight and self._in_flight[0][0] <= now + TIME_EPS:  # due at this tick, up to float error
             _, _, chunk = heapq.heappop(self._in_flight)
             self._n["delivered"] += 1
             self.decision_ages.append(now - chunk.obs_time)
             self.executor.submit(chunk, now)
-        out = self.executor.tick(now, current.state, current.phase, authority)
-        self.monitor.check(out)
-        self._tick += 1
-        return out
 
     def _request(self, n: int, now: float) -> None:
         draw = self._sampler.draw()  # drawn even when skipped: the schedule depends on the seed alone
@@ -219,7 +231,7 @@ class ChunkPipeline:
 def simulate(policy_fn: PolicyFn, plant: Plant, profile: FaultProfile, executor_config: ExecutorConfig,
              stamp: ChunkStamp, n_ticks: int, seed: int, *,
              authority_fn: Callable[[int], Authority | str] | None = None,
-             history_len: int | None = None) -> SimulationResult:
+             history_len: int | None = None, replan: bool = False) -> SimulationResult:
     """Closed loop for up to ``n_ticks`` control ticks (fewer if the plant says done).
 
     ``authority_fn(tick)`` scripts takeovers and handbacks (default: always autonomous); while
@@ -227,7 +239,7 @@ def simulate(policy_fn: PolicyFn, plant: Plant, profile: FaultProfile, executor_
     """
     if n_ticks < 0:
         raise ConfigError(f"n_ticks must be >= 0, got {n_ticks}")
-    pipe = ChunkPipeline(policy_fn, profile, executor_config, stamp, seed, history_len=history_len)
+    pipe = ChunkPipeline(policy_fn, profile, executor_config, stamp, seed, history_len=history_len, replan=replan)
     current = plant.reset()
     for n in range(n_ticks):
         authority = Authority.AUTONOMOUS if authority_fn is None else authority_fn(n)
