@@ -21,7 +21,7 @@ def main() -> None:
     ap.add_argument("--calls", type=int, default=300)
     args = ap.parse_args()
 
-    from ilgate.release.frames import read_episodes
+    from ilgate.release.frames import read_frames
     from ilgate.release.freeze import load_release
     from ilgate.train.checkpoint import load_checkpoint
     from ilgate.workspace import find_workspace
@@ -34,7 +34,7 @@ def main() -> None:
         release, root = load_release(ws, m.release_id)
         keys = m.features.observation_keys
         ep = release.split_episodes("test")[0]
-        frames = read_episodes(release, root, [ep], keys)[ep]
+        frames = read_frames(root, keys, [ep]).episode(ep)
         history = [{k: frames[k][t] for k in keys} for t in range(len(frames[keys[0]]))]
         for t in range(5):  # warm-up
             policy.predict_chunk(history[: t + 1])

@@ -19,12 +19,13 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, ValidationError, field_validator
 
+from ilgate.contracts import Frozen
 from ilgate.errors import ConfigError, IntegrityError
 from ilgate.fsio import atomic_write_json
 from ilgate.hashing import canonical, digest, sha256_bytes, short_id
-from ilgate.release.frames import read_episodes
+from ilgate.release.frames import read_frames
 from ilgate.release.freeze import load_release, verify_release
-from ilgate.release.manifest import FeatureStats, Frozen, ReleaseManifest
+from ilgate.release.manifest import FeatureStats
 from ilgate.workspace import Workspace
 
 KIND = "processors"
@@ -189,12 +190,11 @@ def golden_tensors(proc: ProcessorManifest, frames: dict[str, np.ndarray], t: in
     return out
 
 
-def _golden(proc: ProcessorManifest, release: ReleaseManifest, root: Path, picks: list[tuple[int, int]],
-            chunk: int) -> GoldenBatch:
-    data = read_episodes(release, root, [e for e, _ in picks], [*proc.observation_keys, proc.action_key])
+def _golden(proc: ProcessorManifest, root: Path, picks: list[tuple[int, int]], chunk: int) -> GoldenBatch:
+    data = read_frames(root, [*proc.observation_keys, proc.action_key], [e for e, _ in picks])
     frames = []
     for ep, t in picks:
-        tensors = golden_tensors(proc, data[ep], t)
+        tensors = golden_tensors(proc, data.episode(ep), t)
         frames.append(GoldenFrame(episode_index=ep, frame_index=t,
                                   digests={k: _tensor_digest(v) for k, v in sorted(tensors.items())},
                                   values=canonical({k: v.tolist() for k, v in sorted(tensors.items())})))
@@ -250,7 +250,7 @@ def freeze_processor(ws: Workspace, release_id: str, config: ProcessorConfig = P
         stats={f: release.stats.features[f] for f in features}, stats_digest=release.stats.digest,
         range_floor=release.stats.std_floor, padding=PaddingRules(),
         golden=GoldenBatch(chunk_size=config.golden_chunk_size, frames=[]))
-    draft = draft.model_copy(update={"golden": _golden(draft, release, root, picks, config.golden_chunk_size)})
+    draft = draft.model_copy(update={"golden": _golden(draft, root, picks, config.golden_chunk_size)})
     manifest = draft.model_copy(update={"processor_id": processor_id_for(draft)})
     manifest = ProcessorManifest.model_validate(manifest.model_dump(mode="json"))
     atomic_write_json(ws.manifest_path(KIND, manifest.processor_id), manifest.model_dump(mode="json"))
@@ -283,7 +283,7 @@ def verify_processor(ws: Workspace, processor_id: str) -> list[str]:
             problems.append(f"statistics of {f!r} differ from release {release.release_id}'s")
     picks = [(g.episode_index, g.frame_index) for g in proc.golden.frames]
     try:
-        fresh = _golden(proc, release, root, picks, proc.golden.chunk_size)
+        fresh = _golden(proc, root, picks, proc.golden.chunk_size)
     except Exception as exc:  # a damaged release can fail in many ways; report, do not crash
         return [*problems, f"golden batch: cannot recompute: {' '.join(str(exc).split())[:200]}"]
     for old, new in zip(proc.golden.frames, fresh.frames):

@@ -20,7 +20,7 @@ from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ilgate.hashing import digest, short_id
 from ilgate.policies.window_data import train_and_score
 from ilgate.processor import load_processor, normalize
-from ilgate.release.frames import read_episodes
+from ilgate.release.frames import read_frames
 from ilgate.release.freeze import load_release
 from ilgate.workspace import Workspace
 
@@ -49,11 +49,11 @@ def _episodes(ws: Workspace, release_id: str, processor_id: str | None) -> tuple
                 out[split] = []
                 continue
             raise UsageError(f"release {release.release_id} has an empty {split} split")
-        frames = read_episodes(release, root, ids, [*proc.observation_keys, proc.action_key])
+        frames = read_frames(root, [*proc.observation_keys, proc.action_key], ids)
         eps = []
         for e in ids:
-            obs = np.concatenate([normalize(proc, k, frames[e][k]) for k in proc.observation_keys], axis=1)
-            act = normalize(proc, proc.action_key, frames[e][proc.action_key])
+            obs = np.concatenate([normalize(proc, k, frames.episode(e)[k]) for k in proc.observation_keys], axis=1)
+            act = normalize(proc, proc.action_key, frames.episode(e)[proc.action_key])
             eps.append((obs.astype(np.float32), act.astype(np.float32)))  # (T, D), (T, A)
         out[split] = eps
     out["selection"] = "val"

@@ -207,7 +207,7 @@ def test_lerobot_processors_reproduce_the_processor_golden_batch(tiny_release, s
     import torch
 
     from ilgate.policies import REGISTRY
-    from ilgate.train.data import read_frames
+    from ilgate.release.frames import read_frames
 
     r = tiny_release
     rung = REGISTRY[stage]

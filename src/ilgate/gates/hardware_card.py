@@ -140,7 +140,7 @@ class HardwareCardGate(Gate):
     @staticmethod
     def _envelope(ctx: RunContext, opts: HardwareCardOptions) -> dict[str, Any]:
         from ilgate.sim.tasks import POS_SCALE
-        from ilgate.train.data import read_frames
+        from ilgate.release.frames import read_frames
 
         card = ctx.release.task_card
         state_key, _, action_key = keys(ctx)

@@ -37,6 +37,8 @@ from pydantic import Field
 
 from ilgate.errors import DatasetError
 from ilgate.gates.base import OWNERS, Gate, GateOptions, GateResult, GateStatus, Metrics, RunContext
+from ilgate.release.frames import read_frames
+from ilgate.release.manifest import ReleaseManifest
 
 PHASE_COLUMN = "phase"
 
@@ -53,34 +55,22 @@ class OfflineOptions(GateOptions):
 class SplitFrames:
     """The test split's frames, sorted by (episode, frame), as numpy arrays."""
 
-    def __init__(self, release: Any, release_path: Path, observation_keys: list[str]):
-        import pyarrow.parquet as pq
-
+    def __init__(self, release: ReleaseManifest, release_path: Path, observation_keys: list[str]):
         card = release.task_card
-        files = sorted(Path(release_path).glob("data/**/*.parquet"))
-        if not files:
-            raise DatasetError(f"release {release.release_id}: no parquet files under {release_path}/data")
-        columns = ["episode_index", "frame_index", card.action_key, *observation_keys]
-        has_phase = PHASE_COLUMN in (release.schema_ or {})
-        if has_phase:
-            columns.append(PHASE_COLUMN)
-        table = pq.read_table(files, columns=columns)
-        episode = table.column("episode_index").to_numpy()
-        test = np.isin(episode, np.asarray(release.split_episodes("test"), dtype=episode.dtype))
-        if not test.any():
+        test = release.split_episodes("test")
+        if not test:
             raise DatasetError(f"release {release.release_id}: the test split has no frames")
-        table = table.filter(test)
-        order = np.lexsort((table.column("frame_index").to_numpy(), table.column("episode_index").to_numpy()))
-        self.episode = table.column("episode_index").to_numpy()[order]  # (N,)
-        self.action = _matrix(table.column(card.action_key))[order]  # (N, A)
-        self.obs = {k: _matrix(table.column(k))[order] for k in observation_keys}  # k -> (N, D_k)
-        self.phase = (_matrix(table.column(PHASE_COLUMN))[order, 0].astype(np.int64) if has_phase
-                      else np.zeros(len(order), dtype=np.int64))  # (N,)
+        has_phase = PHASE_COLUMN in (release.schema_ or {})
+        columns = list(dict.fromkeys([card.action_key, *observation_keys, *([PHASE_COLUMN] if has_phase else [])]))
+        data = read_frames(release_path, columns, test)
+        self.episode = data.row_episode  # (N,)
+        self.action = data.columns[card.action_key]  # (N, A)
+        self.obs = {k: data.columns[k] for k in observation_keys}  # k -> (N, D_k)
+        self.phase = (data.columns[PHASE_COLUMN][:, 0].astype(np.int64) if has_phase
+                      else np.zeros(len(data), dtype=np.int64))  # (N,)
         # Row of each episode's first frame and its length, for histories and padding.
-        starts = np.flatnonzero(np.r_[True, self.episode[1:] != self.episode[:-1]])
-        lengths = np.diff(np.r_[starts, len(self.episode)])
-        self.start = np.repeat(starts, lengths)  # (N,) first row of the row's episode
-        self.end = np.repeat(starts + lengths, lengths)  # (N,) one past its last row
+        self.start = np.repeat(data.starts, data.lengths)  # (N,) first row of the row's episode
+        self.end = np.repeat(data.starts + data.lengths, data.lengths)  # (N,) one past its last row
 
     def __len__(self) -> int:
         return len(self.episode)
@@ -95,18 +85,6 @@ class SplitFrames:
         valid = idx < self.end[row]
         idx = np.minimum(idx, self.end[row] - 1)  # padded steps get a placeholder, masked out
         return self.action[idx], valid, self.phase[idx]
-
-
-def _matrix(column) -> np.ndarray:
-    """A parquet column of fixed-size lists (or scalars) as a float (N, D) array."""
-    import pyarrow as pa
-
-    col = column.combine_chunks()
-    if pa.types.is_fixed_size_list(col.type):
-        return col.flatten().to_numpy(zero_copy_only=False).reshape(len(col), col.type.list_size)
-    if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
-        return np.stack([np.asarray(v, dtype=np.float64) for v in col.to_pylist()])
-    return col.to_numpy(zero_copy_only=False).reshape(len(col), 1)
 
 
 # ---- scoring --------------------------------------------------------------------------------

@@ -57,7 +57,7 @@ class SequenceReplayGate(Gate):
                        "tracking_l1", "underrun_rate", "stale_rejections", "invariant_violations", "windows")
 
     def run(self, ctx: RunContext) -> GateResult:
-        from ilgate.train.data import read_frames
+        from ilgate.release.frames import read_frames
 
         opts: SequenceReplayOptions = ctx.options
         test = ctx.release.split_episodes("test")

@@ -208,7 +208,7 @@ class ShadowGate(Gate):
     # ---- pieces -----------------------------------------------------------------------------
     @staticmethod
     def _scorer(ctx: RunContext, columns: list[str], opts: ShadowOptions) -> OodScorer:
-        from ilgate.train.data import read_frames
+        from ilgate.release.frames import read_frames
 
         def frames(split: str):
             eps = ctx.release.split_episodes(split)
@@ -299,7 +299,7 @@ class ShadowGate(Gate):
     def _data_classes(ctx: RunContext) -> set[str]:
         """Safety-event classes already in the demonstrations (the train split's projection mask)."""
         from ilgate.sim.tasks import PROJECTION_KEY
-        from ilgate.train.data import read_frames
+        from ilgate.release.frames import read_frames
 
         train = ctx.release.split_episodes("train")
         if PROJECTION_KEY not in ctx.release.schema_ or not train:

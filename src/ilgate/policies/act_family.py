@@ -31,7 +31,6 @@ from ilgate.policies.base import (
     ACTION_IS_PAD,
     OBS_ENV_STATE,
     OBS_STATE,
-    EpisodeArrays,
     FeatureLayout,
     InferencePolicy,
     Stage,
@@ -41,6 +40,7 @@ from ilgate.policies.base import (
     as_numpy,
     require_fields,
 )
+from ilgate.release.frames import EpisodeArrays, chunk_indices
 
 _NORM_MODES = {"mean_std": "MEAN_STD", "min_max": "MIN_MAX", "identity": "IDENTITY"}
 
@@ -156,8 +156,6 @@ class ActTrainable(TrainablePolicy):
         self.pre, self.post = make_pre_post_processors(self.lerobot_cfg, dataset_stats=stats)
 
     def batches(self, data: EpisodeArrays) -> ChunkSource:
-        from ilgate.train.data import chunk_indices
-
         lay = self.layout
         raw = {lay.lerobot_name(k): torch.from_numpy(data.columns[k])
                for k in (lay.state_key, lay.env_state_key, lay.action_key)}

@@ -14,7 +14,7 @@ networks use.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -23,6 +23,7 @@ import torch
 from pydantic import BaseModel
 
 from ilgate.errors import ConfigError
+from ilgate.release.frames import EpisodeArrays
 
 # lerobot's batch keys: the names the networks and lerobot's processors use.
 OBS_STATE = "observation.state"
@@ -84,20 +85,6 @@ class Timing:
     n_action_steps: int  # H_e: executed before a new chunk is requested
     aggregation: str  # "none" | "temporal_ensemble"
     aggregation_weight: float | None  # λ of w(Δ) = exp(-λΔ); None without aggregation
-
-
-@dataclass
-class EpisodeArrays:
-    """One split's frames in memory, keyed by release feature name, episodes contiguous."""
-
-    columns: dict[str, np.ndarray]  # name -> (N, D) float32, raw units
-    starts: np.ndarray  # (E,) first row of each episode
-    lengths: np.ndarray  # (E,)
-    episode_index: np.ndarray  # (E,) the release's episode indices
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return int(self.lengths.sum())
 
 
 class TrainablePolicy(ABC):

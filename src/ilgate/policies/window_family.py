@@ -25,7 +25,6 @@ from ilgate.policies.base import (
     ACTION,
     OBS_ENV_STATE,
     OBS_STATE,
-    EpisodeArrays,
     FeatureLayout,
     InferencePolicy,
     Stage,
@@ -36,6 +35,7 @@ from ilgate.policies.base import (
     require_fields,
 )
 from ilgate.policies.window_data import WindowDataset, window_from_history
+from ilgate.release.frames import EpisodeArrays
 
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
