@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from ilgate.cli.common import JsonOpt, emit, show_progress
+from ilgate.sim.collect import collect as run
 
 
 def collect(
@@ -18,10 +20,6 @@ def collect(
     as_json: JsonOpt = False,
 ) -> None:
     """Collect scripted expert episodes (operators, calibration epochs, scenes cycle)."""
-    import logging
-
-    from ilgate.sim.collect import collect as run  # robosuite/lerobot load only for this command
-
     # lerobot warns, with a long traceback, that torchcodec cannot load FFmpeg; without videos
     # nothing here decodes video, so that warning is noise on every run.
     logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)

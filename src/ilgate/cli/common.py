@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import json
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from ilgate.gates.base import no_progress
 from ilgate.hashing import canonical
 from ilgate.workspace import STORE_ENV, Workspace, find_workspace
 
@@ -37,3 +41,16 @@ def emit(as_json: bool, payload: dict[str, Any], text: str | None = None) -> Non
 def show_progress() -> bool:
     """Progress bars go to stderr, so they are shown whenever stderr is a terminal (--json too)."""
     return sys.stderr.isatty()
+
+
+@contextmanager
+def _rich_progress(description: str, total: int):
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task(description, total=total)
+        yield lambda n=1: bar.advance(task, n)
+
+
+def progress_bars():
+    """The ``progress(description, total)`` factory the library takes: rich bars on a terminal."""
+    return _rich_progress if show_progress() else no_progress

@@ -2,28 +2,17 @@
 
 from __future__ import annotations
 
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from ilgate.cli.common import JsonOpt, StoreOpt, emit, show_progress, workspace
+from ilgate.cli.common import JsonOpt, StoreOpt, emit, progress_bars, workspace
 from ilgate.errors import GateFailed, IntegrityError, UsageError
-from ilgate.gates.base import no_progress
+from ilgate.gates import runner
+from ilgate.report.verify import check_decision, write_junit
 
 gate_app = typer.Typer(help="Run the gate ladder on a checkpoint; check a decision.", no_args_is_help=True)
-
-
-@contextmanager
-def _rich_progress(description: str, total: int):
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
-        task = bar.add_task(description, total=total)
-        yield lambda n=1: bar.advance(task, n)
 
 
 @gate_app.command("run")
@@ -40,15 +29,12 @@ def run_cmd(
     store: StoreOpt = None,
 ) -> None:
     """Run the ladder's gates in order; write the report and decision; exit 3 on reject."""
-    from ilgate.gates.runner import load_inputs, run_gates
-
     ws = workspace(store)
     names = [n.strip() for n in only.split(",") if n.strip()] if only else None
     if only is not None and not names:
         raise UsageError("--only needs at least one gate name")
-    inputs = load_inputs(ws, checkpoint, baseline, gates)
-    progress = _rich_progress if show_progress() else no_progress
-    out = run_gates(inputs, only=names, episodes=episodes, keep_going=keep_going, progress=progress)
+    inputs = runner.load_inputs(ws, checkpoint, baseline, gates)
+    out = runner.run_gates(inputs, only=names, episodes=episodes, keep_going=keep_going, progress=progress_bars())
     rel = lambda p: p.relative_to(ws.root).as_posix() if p.is_relative_to(ws.root) else str(p)  # noqa: E731
     payload = {"run_id": out.run_id, "decision": out.decision, "rubber_stamp": out.rubber_stamp,
                "decision_path": rel(out.decision_path), "report_path": rel(out.report_path)}
@@ -70,8 +56,6 @@ def check_cmd(
     as_json: JsonOpt = False,
 ) -> None:
     """Recompute every digest; exit 0 for an intact promote, 3 for an intact reject, 1 if altered."""
-    from ilgate.report.verify import check_decision, write_junit
-
     result = check_decision(decision)
     if junit is not None:
         write_junit(junit, result)

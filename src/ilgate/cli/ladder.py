@@ -7,7 +7,11 @@ from typing import Annotated
 
 import typer
 
-from ilgate.cli.common import JsonOpt, StoreOpt, emit, show_progress, workspace
+from ilgate.cli.common import JsonOpt, StoreOpt, emit, progress_bars, show_progress, workspace
+from ilgate.errors import GateFailed
+from ilgate.ladder import run_ladder
+from ilgate.ledger import Ledger
+from ilgate.study import parse_ints, run_window_study
 
 ladder_app = typer.Typer(help="The promotion ladder: run it, and see what is approved.", no_args_is_help=True)
 study_app = typer.Typer(help="Studies over a release (seed 000's window study).", no_args_is_help=True)
@@ -16,8 +20,6 @@ study_app = typer.Typer(help="Studies over a release (seed 000's window study)."
 @ladder_app.command("status")
 def status_cmd(as_json: JsonOpt = False, store: StoreOpt = None) -> None:
     """Approved checkpoint per rung (stage) and the rollback chain; verifies the ledger's chain."""
-    from ilgate.ledger import Ledger
-
     status = Ledger(workspace(store).ledger).status()
     lines = [f"ledger: {status['entries']} entries, chain intact"
              + (f", head {status['head'][:12]}" if status["head"] else "")]
@@ -47,19 +49,13 @@ def run_cmd(
     store: StoreOpt = None,
 ) -> None:
     """Train every rung under N seeds, gate each, promote a rung only for an independent gain; exit 3 if none."""
-    from ilgate.cli.gates import _rich_progress
-    from ilgate.errors import GateFailed
-    from ilgate.gates.base import no_progress
-    from ilgate.ladder import run_ladder
-
     ws = workspace(store)
     rel_id = ws.resolve_manifest("datasets", release).stem
     proc_id = ws.resolve_manifest("processors", processor).stem
     names = [s.strip() for s in stages.split(",") if s.strip()]
-    bar = _rich_progress if show_progress() else no_progress
     out = run_ladder(ws, rel_id, proc_id, stages=names, seeds=seeds, steps=steps, batch_size=batch_size,
                      episodes=episodes, gate_file=gates, keep_going=keep_going,
-                     progress=show_progress(), gate_progress=bar)
+                     progress=show_progress(), gate_progress=progress_bars())
     lines = [f"{out['ladder_id']}: approved rung {out['approved_stage'] or 'none'}"]
     lines += [f"  {r['stage']:<16} {'promoted' if r['promoted'] else 'held':<9} {r['reason']}" for r in out["rungs"]]
     lines += [f"ladder report: {out['report_path']}"]
@@ -83,16 +79,12 @@ def window_cmd(
     store: StoreOpt = None,
 ) -> None:
     """Test-set action MSE per window and stage (seed 000 Table 2), with a plot."""
-    from ilgate.cli.gates import _rich_progress
-    from ilgate.study import parse_ints, run_window_study
-
     ws = workspace(store)
     rel_id = ws.resolve_manifest("datasets", release).stem
     proc_id = ws.resolve_manifest("processors", processor).stem if processor else None
     names = [s.strip() for s in stages.split(",") if s.strip()]
-    bar = _rich_progress if show_progress() else None
     out = run_window_study(ws, rel_id, parse_ints(windows, "--windows"), names, processor_id=proc_id,
-                           steps=steps, seeds=parse_ints(seeds, "--seeds"), batch_size=batch_size, progress=bar)
+                           steps=steps, seeds=parse_ints(seeds, "--seeds"), batch_size=batch_size, progress=progress_bars())
     text = (Path(out["path"]) / "study.md").read_text()
     emit(as_json, {k: out[k] for k in ("study_id", "path", "table", "release_id", "processor_id")}, text)
 

@@ -9,6 +9,9 @@ import typer
 
 from ilgate.cli.common import JsonOpt, StoreOpt, emit, workspace
 from ilgate.errors import UsageError
+from ilgate.policies import REGISTRY
+from ilgate.train.config import check_overrides, load_config_file
+from ilgate.train.loop import train
 
 STAGE_HELP = "Rung: bc, chunked, act, window_bc or latent_forecast."
 
@@ -27,10 +30,6 @@ def train_command(
     store: StoreOpt = None,
 ) -> None:
     """Train a rung; resumes an interrupted identical run. Prints the checkpoint id."""
-    from ilgate.policies import REGISTRY
-    from ilgate.train.config import check_overrides, load_config_file
-    from ilgate.train.loop import train
-
     if stage not in REGISTRY:
         raise UsageError(f"--stage must be one of {', '.join(REGISTRY)}, got {stage!r}")
     ws = workspace(store)
