@@ -23,7 +23,7 @@ def main() -> None:
 
     from ilgate.release.frames import read_frames
     from ilgate.release.freeze import load_release
-    from ilgate.train.checkpoint import load_checkpoint
+    from ilgate.policies.checkpoint import load_checkpoint
     from ilgate.workspace import find_workspace
 
     ws = find_workspace()

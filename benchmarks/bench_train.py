@@ -124,7 +124,7 @@ def main() -> None:
 
 
 def measure(args, tmp: Path, release: str, proc: str, dataset: Path, config: Path, threads: int) -> dict:
-    from ilgate.train.checkpoint import read_manifest
+    from ilgate.policies.checkpoint import read_manifest
     from ilgate.workspace import find_workspace
 
     runs: list[dict[str, dict[int, float]]] = []

@@ -42,7 +42,7 @@ def world() -> World:
     from ilgate.processor import freeze_processor
     from ilgate.release.freeze import freeze_dataset, load_release
     from ilgate.sim.collect import collect
-    from ilgate.train.checkpoint import load_checkpoint
+    from ilgate.policies.checkpoint import load_checkpoint
     from ilgate.train.loop import train
     from ilgate.workspace import init_workspace
 

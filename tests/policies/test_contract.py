@@ -9,12 +9,12 @@ import pytest
 import torch
 
 from ilgate.policies import REGISTRY
+from ilgate.policies.checkpoint import load_checkpoint
 from ilgate.processor import freeze_processor, lerobot_stats
 from ilgate.release.frames import read_frames
 from ilgate.release.freeze import FreezeOptions, freeze_dataset, load_release
 from ilgate.release.splits import SplitRequest
 from ilgate.release.synthetic import write_ilgate_dataset
-from ilgate.train.checkpoint import load_checkpoint
 from ilgate.train.loop import layout_for, train
 from ilgate.workspace import init_workspace
 

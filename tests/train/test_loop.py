@@ -7,10 +7,10 @@ import pytest
 from safetensors.numpy import load_file
 
 from ilgate.errors import ConfigError, IntegrityError
+from ilgate.policies.checkpoint import load_checkpoint, read_manifest
 from ilgate.processor import lerobot_stats
 from ilgate.release.freeze import load_release
 from ilgate.train import loop
-from ilgate.train.checkpoint import load_checkpoint, read_manifest
 from ilgate.train.loop import train
 
 

@@ -69,7 +69,7 @@ class RunContext:
     """Everything a gate may read. Loaded once by the runner; gates must not mutate it."""
 
     workspace: Any  # ilgate.workspace.Workspace
-    candidate: Any  # ilgate.train.checkpoint.LoadedPolicy (its .manifest is the CheckpointManifest)
+    candidate: Any  # ilgate.policies.checkpoint.LoadedPolicy (its .manifest is the CheckpointManifest)
     baseline: Any | None  # LoadedPolicy or None: no baseline -> change bounds are not evaluated
     release: Any  # ilgate.release.manifest.ReleaseManifest
     release_path: Path  # the release's LeRobotDataset root

@@ -59,7 +59,7 @@ class RunOutcome:
 # Late imports: the release, processor and training modules are heavy (torch, lerobot) and
 # the gate contract must import without them.
 def _load_checkpoint(ws: Workspace, ident: str):
-    from ilgate.train.checkpoint import load_checkpoint
+    from ilgate.policies.checkpoint import load_checkpoint
     return load_checkpoint(ws, ident)
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ilgate.hashing import file_sha256
+from ilgate.provenance import code_commit, code_digest
 
 
 def rel_path(root: Path, path: Path) -> str:
@@ -41,7 +42,5 @@ def code_identity() -> dict[str, Any]:
     """The evaluating code: git commit, dirty flag and a digest of ilgate's sources (which pins
     the code even in a dirty tree). The same definitions a checkpoint manifest records, computed
     once per process."""
-    from ilgate.train.provenance import code_commit, code_digest
-
     commit, dirty = code_commit()
     return {"commit": commit, "dirty": dirty, "source_digest": code_digest()}

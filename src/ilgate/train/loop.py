@@ -30,13 +30,13 @@ from ilgate.fsio import atomic_write_json
 from ilgate.hashing import digest, short_id
 from ilgate.policies import REGISTRY
 from ilgate.policies.base import BatchSource, FeatureLayout, Stage, TrainablePolicy
+from ilgate.policies.checkpoint import (CheckpointManifest, Curve, Curves, Features, Measurements, read_manifest,
+                                       verify_folder, write_checkpoint)
+from ilgate.provenance import code_commit, code_digest, dependencies
 from ilgate.release.frames import read_frames
 from ilgate.train import state as train_state
-from ilgate.train.checkpoint import read_manifest, verify_folder, write_checkpoint
 from ilgate.train.config import TrainConfig, check_overrides, train_config
 from ilgate.train.data import EpochSampler, evenly_spaced
-from ilgate.train.manifest import CheckpointManifest, Curve, Curves, Features, Measurements
-from ilgate.train.provenance import code_commit, code_digest, dependencies
 from ilgate.workspace import Workspace
 
 StepCallback = Callable[[int, dict[str, float]], None]

@@ -1,0 +1,227 @@
+"""Checkpoints: the manifest that says what one *is*, writing its folder, loading it back.
+
+A checkpoint is cited by id in gates and reports. The id is a digest of everything
+reproducible — the weights (through the per-file sha256 of the checkpoint folder), the configs,
+the seed, the curves, the code and the dependency set — and of nothing that varies from run to
+run: wall time and other measurements sit in `measurements`, outside the hash. Same release,
+processor, config and seed on the same machine kind → same id.
+
+Layout: ``ws.checkpoint_dir(id)/`` holds the policy as its family saves it (for the ACT rungs
+lerobot's `save_pretrained`: config.json, model.safetensors, policy_pre/postprocessor JSON and
+one safetensors file per stateful step); ``manifests/checkpoints/<id>.json`` is the manifest.
+Loading checks the manifest's own digest and every file's sha256 before any byte is parsed,
+and never unpickles.
+
+It lives in `policies` (not `train`) so that gates, reports and the ladder read checkpoints
+without importing the training package; `train` only calls :func:`write_checkpoint`.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from pydantic import Field
+
+from ilgate.contracts import Frozen
+from ilgate.errors import IntegrityError, NotFoundError
+from ilgate.fsio import atomic_write_json
+from ilgate.hashing import digest, file_sha256, short_id
+from ilgate.policies import REGISTRY
+from ilgate.policies.base import FeatureLayout, InferencePolicy, TrainablePolicy
+from ilgate.release.manifest import FileEntry
+from ilgate.workspace import Workspace
+
+FORMAT = "ilgate.checkpoint/1"
+# Fields left out of the digest: the id itself, the digest, and the run-to-run measurements.
+UNHASHED = frozenset({"checkpoint_id", "content_digest", "measurements"})
+
+
+class Features(Frozen):
+    """The release columns the policy reads and how they are normalised (the FeatureLayout)."""
+
+    state_key: str
+    env_state_key: str | None
+    action_key: str
+    observation_keys: list[str] = Field(description="ordered; the window rungs concatenate them in this order")
+    dims: dict[str, int] = Field(description="release feature -> width")
+    normalization: dict[str, str] = Field(description="release feature -> mean_std | min_max | identity")
+    feature_map: dict[str, str] = Field(description="release feature -> name inside the policy")
+
+    @classmethod
+    def of(cls, layout: FeatureLayout) -> Features:
+        return cls(state_key=layout.state_key, env_state_key=layout.env_state_key, action_key=layout.action_key,
+                   observation_keys=list(layout.observation_keys), dims=dict(layout.dims),
+                   normalization=dict(layout.normalization), feature_map=layout.feature_map)
+
+    def layout(self, fps: int) -> FeatureLayout:
+        return FeatureLayout(state_key=self.state_key, env_state_key=self.env_state_key, action_key=self.action_key,
+                             observation_keys=tuple(self.observation_keys), dims=dict(self.dims),
+                             normalization=dict(self.normalization), fps=fps)
+
+
+class Curve(Frozen):
+    step: list[int] = Field(description="optimizer step after which each value was taken (1-based)")
+    values: dict[str, list[float]] = Field(description="loss component -> one value per step")
+
+
+class Curves(Frozen):
+    train: Curve = Field(description="every step: total loss and each component (ACT: l1_loss, kld_loss)")
+    val: Curve = Field(description="every val_every steps on the val split, eval mode")
+
+
+class Measurements(Frozen):
+    """Run-to-run facts, outside the hash."""
+
+    wall_time_s: float = Field(description="training wall time, summed over resumed sessions")
+    steps_per_s: float = Field(description="optimizer steps per second of the last session")
+    resumed_from_step: int | None = Field(description="step the last session resumed from; None = fresh")
+    torch_threads: int
+    peak_rss_mb: float
+    machine: str = Field(description="platform and processor")
+
+
+class CheckpointManifest(Frozen):
+    checkpoint_id: str = Field(description="ckpt-<16 hex> of content_digest")
+    format: Literal["ilgate.checkpoint/1"] = FORMAT
+    content_digest: str = Field(description="sha256 of the canonical JSON of every hashed field")
+    release_id: str
+    processor_id: str
+    stage: str = Field(description="registry name of the rung")
+    family: str = Field(description="lerobot.act | ilgate.window")
+    policy_config: dict[str, Any] = Field(description="the stage's full policy config, defaults filled in")
+    train_config: dict[str, Any] = Field(description="the full TrainConfig")
+    seed: int
+    steps: int
+    n_obs_steps: int = Field(description="H_o: observations the policy conditions on")
+    chunk_size: int = Field(description="K: actions predicted per request")
+    n_action_steps: int = Field(description="H_e: actions executed before the next request")
+    controller_rate_hz: float = Field(description="f_c: the task card's control rate")
+    request_rate_hz: float = Field(description="chunk requests per second in closed loop: f_c / H_e")
+    aggregation: str = Field(description="none | temporal_ensemble")
+    aggregation_weight: float | None = Field(description="λ of exp(-λΔ); None without aggregation")
+    features: Features
+    code_commit: str = Field(description="git rev-parse HEAD of ilgate's source, or 'unknown'")
+    code_dirty: bool = Field(description="tracked files differed from the commit")
+    code_digest: str = Field(description="digest of ilgate's source files as run")
+    dependencies_digest: str = Field(description="digest of every installed distribution name + version")
+    key_versions: dict[str, str] = Field(description="python, torch, lerobot, numpy, ... versions")
+    curves: Curves
+    files: list[FileEntry] = Field(description="every file of the checkpoint folder with its sha256")
+    evaluator_version: str
+    device: str = Field(description="device the policy was trained on")
+    limitations: list[str] = Field(description="known limitations of this checkpoint, in words")
+    measurements: Measurements
+
+    def hashed_content(self) -> dict[str, Any]:
+        return self.model_dump(mode="json", exclude=set(UNHASHED))
+
+
+def seal(fields: dict[str, Any]) -> CheckpointManifest:
+    """The manifest for ``fields`` (everything but the id and digest), with its id computed."""
+    draft = CheckpointManifest(checkpoint_id="ckpt-pending", content_digest="", **fields)
+    content = digest(draft.hashed_content())
+    return draft.model_copy(update={"checkpoint_id": short_id("ckpt", content), "content_digest": content})
+
+
+# ---- the checkpoint folder ------------------------------------------------------------------
+def folder_files(folder: Path) -> list[FileEntry]:
+    files = sorted(p for p in folder.rglob("*") if p.is_file())
+    return [FileEntry(path=p.relative_to(folder).as_posix(), sha256=file_sha256(p), size=p.stat().st_size)
+            for p in files]
+
+
+def verify_folder(folder: Path, files: list[FileEntry], checkpoint_id: str) -> None:
+    """IntegrityError naming the first file that is missing, altered or not in the manifest."""
+    if not folder.is_dir():
+        raise IntegrityError(f"checkpoint {checkpoint_id}: folder {folder} is missing")
+    listed = {f.path for f in files}
+    extra = sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*")
+                   if p.is_file() and p.relative_to(folder).as_posix() not in listed)
+    if extra:
+        raise IntegrityError(f"checkpoint {checkpoint_id}: file {extra[0]} is not in its manifest")
+    for entry in files:
+        path = folder / entry.path
+        if not path.is_file():
+            raise IntegrityError(f"checkpoint {checkpoint_id}: file {entry.path} is missing")
+        if path.stat().st_size != entry.size or file_sha256(path) != entry.sha256:
+            raise IntegrityError(f"checkpoint {checkpoint_id}: file {entry.path} does not match its sha256 "
+                                 "in the manifest (altered or corrupt)")
+
+
+def write_checkpoint(ws: Workspace, policy: TrainablePolicy, fields: dict[str, Any]) -> CheckpointManifest:
+    """Save ``policy``, hash its files into the manifest, and move both into place atomically."""
+    staging = ws.scratch() / f"ckpt-staging-{uuid.uuid4().hex}"
+    try:
+        policy.save(staging)
+        manifest = seal({**fields, "files": folder_files(staging)})
+        dest = ws.checkpoint_dir(manifest.checkpoint_id)
+        if dest.exists():
+            # Same id = same content: an earlier identical run already put it there.
+            verify_folder(dest, manifest.files, manifest.checkpoint_id)
+        else:
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(staging, dest)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    path = ws.manifest_path("checkpoints", manifest.checkpoint_id)
+    if not path.exists():  # the first run's measurements stay; a repeat adds no information to the id
+        atomic_write_json(path, manifest.model_dump(mode="json"))
+    return read_manifest(ws, manifest.checkpoint_id)
+
+
+def read_manifest(ws: Workspace, checkpoint_id: str) -> CheckpointManifest:
+    """The manifest for an id (or unambiguous prefix), its own digest verified."""
+    path, manifest = ws.read_manifest("checkpoints", checkpoint_id, CheckpointManifest, "checkpoint_id")
+    content = digest(manifest.hashed_content())
+    if content != manifest.content_digest or short_id("ckpt", content) != manifest.checkpoint_id:
+        raise IntegrityError(f"checkpoint manifest {path.name} was altered: its content no longer hashes "
+                             f"to {manifest.checkpoint_id}")
+    return manifest
+
+
+class LoadedPolicy:
+    """A verified checkpoint, ready to act. Observations: raw units, keyed by release feature names."""
+
+    def __init__(self, manifest: CheckpointManifest, folder: Path, policy: InferencePolicy):
+        self.manifest, self.folder, self.policy = manifest, folder, policy
+
+    def reset(self) -> None:
+        """Clear queues / aggregation / history at an episode start."""
+        self.policy.reset()
+
+    def predict_chunk(self, history: list[dict[str, np.ndarray]]) -> np.ndarray:
+        """(K, A) raw actions from the observations so far (oldest first)."""
+        return self.policy.predict_chunk(history)
+
+    def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """(A,) the next action, from the checkpoint's own queue or temporal aggregation."""
+        return self.policy.select_action(obs)
+
+    def __repr__(self) -> str:
+        m = self.manifest
+        return f"LoadedPolicy({m.checkpoint_id}, stage={m.stage}, K={m.chunk_size}, H_e={m.n_action_steps})"
+
+
+INFERENCE_THREADS = 1
+
+
+def load_checkpoint(ws: Workspace, checkpoint_id: str) -> LoadedPolicy:
+    """Verify every file against the manifest, then load with safetensors (no pickle anywhere)."""
+    manifest = read_manifest(ws, checkpoint_id)
+    folder = ws.checkpoint_dir(manifest.checkpoint_id)
+    verify_folder(folder, manifest.files, manifest.checkpoint_id)
+    if manifest.stage not in REGISTRY:
+        raise NotFoundError(f"checkpoint {manifest.checkpoint_id} is a {manifest.stage!r} policy, "
+                            f"which this ilgate does not know ({', '.join(REGISTRY)})")
+    layout = manifest.features.layout(fps=int(manifest.controller_rate_hz))
+    # One inference thread: these networks are small, a closed loop calls them once per tick,
+    # and two OpenMP threads on a busy 2-core machine spin against each other (measured here:
+    # the offline gate took 34 s with torch's default threads, 1.2 s with one).
+    torch.set_num_threads(INFERENCE_THREADS)
+    return LoadedPolicy(manifest, folder, REGISTRY[manifest.stage].load(folder, layout))
