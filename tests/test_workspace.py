@@ -85,3 +85,14 @@ def test_resolve_manifest_by_prefix(tmp_path):
         ws.resolve_manifest("datasets", "rel-aaaa")
     with pytest.raises(NotFoundError, match="no dataset 'rel-c'"):
         ws.resolve_manifest("datasets", "rel-c")
+
+
+def test_manifest_ids_list_what_is_stored(tmp_path):
+    ws = init_workspace(tmp_path)
+    assert ws.manifest_ids("processors") == []
+    for ident in ("proc-bbbb", "proc-aaaa"):
+        ws.manifest_path("processors", ident).write_text("{}")
+    (ws.manifests / "processors" / "notes.txt").write_text("not a manifest")
+    assert ws.manifest_ids("processors") == ["proc-aaaa", "proc-bbbb"]
+    with pytest.raises(ValueError, match="unknown manifest kind 'reports'"):
+        ws.manifest_ids("reports")

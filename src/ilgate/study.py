@@ -32,8 +32,8 @@ COLUMN = {"latent_forecast": "Our Policy (latent forecast)", "window_bc": "BC (w
 def _episodes(ws: Workspace, release_id: str, processor_id: str | None) -> tuple[Any, Any, dict[str, list]]:
     release, root = load_release(ws, release_id)
     if processor_id is None:
-        procs = sorted((ws.manifests / "processors").glob("*.json"))
-        matching = [p.stem for p in procs if load_processor(ws, p.stem).release_id == release.release_id]
+        matching = [pid for pid in ws.manifest_ids("processors")
+                    if load_processor(ws, pid).release_id == release.release_id]
         if not matching:
             raise UsageError(f"no processor frozen for {release.release_id}; run "
                              f"`ilgate freeze-processor --release {release.release_id}` or pass --processor")

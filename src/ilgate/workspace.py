@@ -83,6 +83,11 @@ class Workspace:
         raise NotFoundError(f"{noun} prefix {ident!r} is ambiguous: "
                             + ", ".join(h.stem for h in hits))
 
+    def manifest_ids(self, kind: str) -> list[str]:
+        """Every stored id of ``kind``, sorted; parse each with :meth:`read_manifest`."""
+        folder = self.manifest_path(kind, "_").parent
+        return sorted(p.stem for p in folder.glob("*.json")) if folder.is_dir() else []
+
     def read_manifest(self, kind: str, ident: str, model: type[M], id_field: str) -> tuple[Path, M]:
         """Parse the manifest for ``ident`` into ``model``; refuse one whose id is not its file name.
 

@@ -82,14 +82,3 @@ def finish(accumulators: dict[str, FeatureAccumulator], stride: int, std_floor: 
     return NormStats(std_floor=std_floor, quantile_stride=stride,
                      features={k: FeatureStats(**v) for k, v in features.items()},
                      digest=NormStats.compute_digest(features, std_floor, stride))
-
-
-def stats_of(arrays: dict[str, np.ndarray], std_floor: float = STD_FLOOR) -> NormStats:
-    """Statistics of whole (N, D) arrays at once (tests and small callers)."""
-    stride = quantile_stride(len(next(iter(arrays.values()))))
-    accs = {}
-    for name, x in arrays.items():
-        x = np.asarray(x, np.float32).reshape(len(x), -1)
-        accs[name] = FeatureAccumulator(x.shape[1], stride)
-        accs[name].add(x)
-    return finish(accs, stride, std_floor)

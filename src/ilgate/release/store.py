@@ -12,7 +12,6 @@ import secrets
 import shutil
 from pathlib import Path
 
-from ilgate.errors import IntegrityError
 from ilgate.hashing import file_sha256, sha256_bytes
 from ilgate.release.manifest import FileEntry
 from ilgate.workspace import Workspace
@@ -140,9 +139,3 @@ def tree_problems(root: Path, files: list[FileEntry]) -> list[str]:
         if (path.is_file() or path.is_symlink()) and rel not in expected:
             problems.append(f"extra: {rel}")
     return problems
-
-
-def require_intact(root: Path, files: list[FileEntry], what: str) -> None:
-    problems = tree_problems(root, files)
-    if problems:
-        raise IntegrityError(f"{what} is damaged: " + "; ".join(problems))
