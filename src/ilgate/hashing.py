@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +61,18 @@ def sha256_bytes(data: bytes) -> str:
 def digest(value: Any) -> str:
     """sha256 hex of the canonical JSON of ``value``."""
     return sha256_bytes(canonical_json(value))
+
+
+def digest_without(record: Mapping[str, Any], *fields: str) -> str:
+    """The digest of a self-describing record: every key but its own digest (or id) fields.
+
+    ``fields`` defaults to ``("digest",)``. A record written as ``{**body, "digest": d}`` is
+    intact when ``digest_without(record) == record["digest"]``.
+    """
+    if not isinstance(record, Mapping):
+        raise IlgateError(f"a digested record must be a JSON object, got {type(record).__name__}")
+    left_out = fields or ("digest",)
+    return digest({k: v for k, v in record.items() if k not in left_out})
 
 
 def file_sha256(path: Path) -> str:

@@ -2,16 +2,17 @@
 
 All models are frozen and refuse unknown fields. The release id is a digest of the
 manifest's content (never of a timestamp or a path), computed in :mod:`ilgate.hashing`:
-``release_id = short_id("rel", digest(manifest without release_id))``.
+``release_id = short_id("rel", digest_without(manifest, "release_id"))``.
 """
 
 from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import ConfigDict, Field, field_validator
 
-from ilgate.hashing import digest, short_id
+from ilgate.contracts import Frozen
+from ilgate.hashing import digest, digest_without, short_id
 
 SplitName = Literal["train", "val", "test"]
 SPLITS: tuple[SplitName, ...] = ("train", "val", "test")
@@ -22,10 +23,6 @@ PHASES: tuple[str, ...] = ("acquire", "grasp", "transport", "pre_contact", "inse
 SIDECAR = "meta/ilgate.json"
 RELEASE_FORMAT = "ilgate.release/1"
 RELEASE_PREFIX = "rel"
-
-
-class Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
 
 class SafetyCard(Frozen):
@@ -156,7 +153,7 @@ class ReleaseManifest(Frozen):
     splits: SplitManifest = Field(description="which episode is in which split, and why")
     stats: NormStats = Field(description="train-only normalisation statistics")
 
-    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+    model_config = ConfigDict(populate_by_name=True)  # merged with Frozen's: `schema` or `schema_`
 
     def split_episodes(self, split: SplitName) -> list[int]:
         return list(self.splits.episodes.get(split, []))
@@ -167,15 +164,10 @@ class ReleaseManifest(Frozen):
                 return ep
         raise KeyError(index)
 
-    def content(self) -> dict[str, Any]:
-        """Everything the id is a digest of (the JSON form, without the id itself)."""
-        data = self.model_dump(mode="json", by_alias=True)
-        data.pop("release_id")
-        return data
-
     def computed_id(self) -> str:
-        return release_id_for(self.content())
+        return release_id_for(self.model_dump(mode="json", by_alias=True))
 
 
 def release_id_for(content: dict[str, Any]) -> str:
-    return short_id(RELEASE_PREFIX, digest(content))
+    """The id of a manifest's JSON form (its ``release_id`` key, if present, is left out)."""
+    return short_id(RELEASE_PREFIX, digest_without(content, "release_id"))
