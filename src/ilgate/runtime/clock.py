@@ -14,8 +14,9 @@ import time
 from typing import Annotated, Literal, NamedTuple
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import Field, field_validator
 
+from ilgate.contracts import Frozen
 from ilgate.runtime.config import validate_config
 
 SIM_CLOCK = "sim"  # domain name of simulated time: tick index x control period
@@ -47,11 +48,7 @@ class MonotonicClock:
         return time.monotonic()
 
 
-class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-
-class ConstantLatency(_Frozen):
+class ConstantLatency(Frozen):
     kind: Literal["constant"] = "constant"
     seconds: float = Field(0.0, ge=0, description="every inference takes this long")
 
@@ -59,7 +56,7 @@ class ConstantLatency(_Frozen):
         return self.seconds
 
 
-class LogNormalLatency(_Frozen):
+class LogNormalLatency(Frozen):
     kind: Literal["lognormal"] = "lognormal"
     median: float = Field(gt=0, description="median inference time (s); exp(mu) of the log-normal")
     sigma: float = Field(ge=0, description="std of log latency: the tail's weight")
@@ -68,7 +65,7 @@ class LogNormalLatency(_Frozen):
         return self.median * math.exp(self.sigma * rng.standard_normal())
 
 
-class SpikeLatency(_Frozen):
+class SpikeLatency(Frozen):
     kind: Literal["spikes"] = "spikes"
     base: float = Field(ge=0, description="usual inference time (s)")
     spike: float = Field(ge=0, description="extra time (s) of a spike (GC pause, thermal throttling)")
@@ -78,7 +75,7 @@ class SpikeLatency(_Frozen):
         return self.base + (self.spike if rng.random() < self.probability else 0.0)
 
 
-class EmpiricalLatency(_Frozen):
+class EmpiricalLatency(Frozen):
     kind: Literal["empirical"] = "empirical"
     samples: tuple[float, ...] = Field(
         min_length=1, description="measured inference times (s) of the real policy on this machine")
@@ -99,7 +96,7 @@ LatencyModel = Annotated[ConstantLatency | LogNormalLatency | SpikeLatency | Emp
                          Field(discriminator="kind")]
 
 
-class FaultProfile(_Frozen):
+class FaultProfile(Frozen):
     """Timing and transport of one simulated deployment (004 §4: f_c, request rate, L_o, L_i, L_n)."""
 
     clock_domain: str = Field(SIM_CLOCK, min_length=1, description="domain stamped on every simulated time")

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import math
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 
+from ilgate.contracts import Frozen
 from ilgate.errors import ConfigError
 from ilgate.runtime.chunk import ControllerMode, FallbackKind
 
@@ -20,10 +21,8 @@ def validate_config(cls, data: dict, what: str):
         raise ConfigError(f"bad {what}: {msg}") from None
 
 
-class ExecutorConfig(BaseModel):
+class ExecutorConfig(Frozen):
     """The controller side's contract. All times in seconds on ``clock_domain``."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
     clock_domain: str = Field(min_length=1, description="the one clock chunks and ticks must share")
     control_period: float = Field(gt=0, description="1/f_c (s): each action row owns one period around its time")

@@ -11,7 +11,9 @@ from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from ilgate.contracts import Frozen
 
 
 class RejectReason(StrEnum):
@@ -101,10 +103,8 @@ class ExecutedAction(NamedTuple):
                 "fallback": self.fallback}
 
 
-class Percentiles(BaseModel):
+class Percentiles(Frozen):
     """p50/p95/max of a sample of seconds: the seed asks for tails and clock provenance, not means."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
     n: int = Field(description="sample size")
     p50: float | None = Field(description="median (s); None for an empty sample")
@@ -120,10 +120,8 @@ class Percentiles(BaseModel):
                    max=float(arr.max()))
 
 
-class ExecutorMetrics(BaseModel):
+class ExecutorMetrics(Frozen):
     """Counters of one executor run: the delay/drop gate's table row."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
     clock_domain: str = Field(description="clock all times were on (latency needs clock provenance)")
     ticks: int = Field(description="control ticks served")

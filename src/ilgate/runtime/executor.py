@@ -94,9 +94,6 @@ class ChunkExecutor:
     def authority(self) -> Authority | None:
         return self._authority
 
-    def effective_max_age(self, chunk: Chunk) -> float:
-        return min(chunk.max_age, self._cap)
-
     # ---- submission -------------------------------------------------------------------------
 
     def submit(self, chunk: Chunk, now: float) -> Submission:

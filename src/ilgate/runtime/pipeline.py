@@ -23,8 +23,9 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
+from ilgate.contracts import Frozen
 from ilgate.errors import ConfigError
 from ilgate.runtime.chunk import Authority, Chunk, ControllerMode, FallbackKind, ReplacementRule
 from ilgate.runtime.clock import TIME_EPS, FaultProfile, FaultSampler, SimClock
@@ -52,10 +53,8 @@ class Plant(Protocol):
     def step(self, action: np.ndarray) -> PlantStep: ...
 
 
-class ChunkStamp(BaseModel):
+class ChunkStamp(Frozen):
     """The policy side's metadata put on every chunk it produces."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
     checkpoint_id: str = Field(description="provenance: which checkpoint made the chunks")
     config_hash: str = Field(description="digest of the policy + processor config")
@@ -69,10 +68,8 @@ class ChunkStamp(BaseModel):
         None, ge=1, description="H_e: keep only the first H_e of the K rows (None: all of them)")
 
 
-class PipelineStats(BaseModel):
+class PipelineStats(Frozen):
     """What the transport did, next to the executor's metrics."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
     requests: int = Field(description="inference requests made")
     skipped_busy: int = Field(description="request ticks skipped because a serial server was busy")
@@ -140,10 +137,6 @@ class ChunkPipeline:
         self._n = dict(requests=0, skipped_busy=0, dropped=0, reordered=0, duplicated=0, delivered=0)
         self.latencies: list[float] = []
         self.decision_ages: list[float] = []
-
-    @property
-    def tick_index(self) -> int:
-        return self._tick
 
     def now(self) -> float:
         return self.clock.time(self._tick)
