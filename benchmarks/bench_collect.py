@@ -32,7 +32,6 @@ torch.set_num_threads(1)
 from ilgate.sim import tasks  # noqa: E402
 from ilgate.sim.collect import assignment, collect, run_episode  # noqa: E402
 from ilgate.sim.envs import SETTLE_STEPS, make_env  # noqa: E402
-from ilgate.sim.experts import make_expert  # noqa: E402
 from ilgate.sim.tasks import SCENES, SENT_KEY  # noqa: E402
 
 
@@ -105,11 +104,11 @@ class Clock:
 def time_raw(task: str, seed: int, actions: list[np.ndarray]) -> Clock:
     import robosuite
 
-    spec = tasks.get_spec(task)
+    spec = tasks.get_task(task)
     clock = Clock().__enter__()
     envs = {}
     for i, acts in enumerate(actions):
-        scene = assignment(task, i)["scene"]
+        scene = assignment(spec, i)["scene"]
         if scene not in envs:
             envs[scene] = robosuite.make(
                 spec.env_name, robots="Panda", has_renderer=False, has_offscreen_renderer=False,
@@ -129,13 +128,14 @@ def time_raw(task: str, seed: int, actions: list[np.ndarray]) -> Clock:
 
 
 def time_sim(task: str, seed: int, episodes: int) -> Clock:
+    spec = tasks.get_task(task)
     clock = Clock().__enter__()
     envs = {}
     for i in range(episodes):
-        g = assignment(task, i)
+        g = assignment(spec, i)
         if g["scene"] not in envs:
-            envs[g["scene"]] = make_env(task, seed + i, scene=g["scene"])
-        run_episode(envs[g["scene"]], make_expert(task, g["operator"], seed + i), g["calibration_epoch"], seed + i)
+            envs[g["scene"]] = make_env(spec, seed + i, scene=g["scene"])
+        run_episode(envs[g["scene"]], spec.make_expert(g["operator"], seed + i), g["calibration_epoch"], seed + i)
     clock.__exit__()
     return clock
 

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from ilgate.release.manifest import SIDECAR, TaskCard
-from ilgate.sim import collect as collect_mod
 from ilgate.sim.collect import assignment, collect
 from ilgate.sim.envs import make_env
 from ilgate.sim.tasks import (ACTION_KEY, ENV_STATE_KEY, EPOCHS, PHASE_KEY, PROJECTION_KEY,
-                              SENT_KEY, STATE_KEY)
+                              SENT_KEY, STATE_KEY, get_task)
+from ilgate.sim.tasks.lift import LiftTask
 
 pytestmark = pytest.mark.sim
 
@@ -59,7 +59,7 @@ def test_sidecar_groups(lift):
     eps = sidecar["episodes"]
     assert sorted(eps) == ["0", "1", "2"]
     for i, ep in eps.items():
-        assert ep["groups"] == assignment("lift", int(i))
+        assert ep["groups"] == assignment(get_task("lift"), int(i))
         assert set(ep["groups"]) == {"operator", "scene", "object", "calibration_epoch"}
         assert ep["seed"] == 7 + int(i) and isinstance(ep["success"], bool)
         assert ep["init_bin"] in sidecar["task_card"]["init_bins"]
@@ -67,11 +67,12 @@ def test_sidecar_groups(lift):
 
 
 def test_assignment_covers_every_operator_epoch_pair_in_nine():
-    pairs = {(assignment("square", i)["operator"], assignment("square", i)["calibration_epoch"]) for i in range(9)}
+    square = get_task("square")
+    pairs = {(assignment(square, i)["operator"], assignment(square, i)["calibration_epoch"]) for i in range(9)}
     assert len(pairs) == 9
     # Holding out one operator, one epoch and one scene leaves a dozen episodes a train part.
     held = {"operator": "direct", "calibration_epoch": EPOCHS[0], "scene": "default"}
-    train = [i for i in range(12) if all(assignment("square", i)[k] != v for k, v in held.items())]
+    train = [i for i in range(12) if all(assignment(square, i)[k] != v for k, v in held.items())]
     assert train
 
 
@@ -117,7 +118,7 @@ def test_crash_leaves_nothing_behind(tmp_path, monkeypatch):
         def act(self, env):
             raise RuntimeError("expert crashed")
 
-    monkeypatch.setattr(collect_mod, "make_expert", lambda *a, **k: Broken())
+    monkeypatch.setattr(LiftTask, "expert", lambda self, style, rng_seed: Broken())
     out = tmp_path / "ds"
     with pytest.raises(RuntimeError, match="expert crashed"):
         collect("lift", 1, 0, out, progress=False)

@@ -6,7 +6,6 @@ import pytest
 from ilgate.release.manifest import SafetyCard
 from ilgate.sim import tasks
 from ilgate.sim.envs import apply_bias, make_env
-from ilgate.sim.experts import OPERATORS, make_expert
 from ilgate.sim.projection import Projection
 from ilgate.errors import UsageError
 
@@ -35,16 +34,16 @@ def test_projection_clips_to_step_limits_and_box():
 
 def test_unknown_names_are_usage_errors():
     with pytest.raises(UsageError, match="unknown task 'stack'"):
-        tasks.get_spec("stack")
+        tasks.get_task("stack")
     with pytest.raises(UsageError, match="unknown operator"):
-        make_expert("lift", "nobody", 0)
+        tasks.get_task("lift").make_expert("nobody", 0)
     with pytest.raises(UsageError, match="unknown calibration epoch"):
-        apply_bias({}, tasks.task_card("lift"), "cal9")
+        apply_bias({}, tasks.get_task("lift").task_card(), "cal9")
 
 
 def test_task_cards_are_complete():
-    for task in tasks.TASKS:
-        card = tasks.task_card(task)
+    for task in tasks.TASKS.values():
+        card = task.task_card()
         assert card.env_name and card.horizon and card.safety is not None
         assert len(card.action_names) == 7 and card.action_semantics == "proposal"
         assert len(card.observation_layout[card.state_key]) == 16
@@ -52,7 +51,7 @@ def test_task_cards_are_complete():
         for epoch, per in card.calibration_bias.items():
             assert len(per[card.state_key]) == 16 and len(per[card.env_state_key]) == 10
             assert any(per[card.state_key]), epoch
-        assert len(OPERATORS[task]) >= 3
+        assert len(task.operators) >= 3
 
 
 @pytest.fixture(scope="module")
@@ -89,9 +88,9 @@ def test_bias_is_added_to_observed_only(lift_env):
 def test_operators_act_differently_from_the_same_state(task, lift_env):
     env = lift_env if task == "lift" else make_env("square", 3)
     firsts = {}
-    for op in OPERATORS[task]:
+    for op in tasks.get_task(task).operators:
         env.reset(seed=3)
-        expert = make_expert(task, op, 0)
+        expert = tasks.get_task(task).make_expert(op, 0)
         expert.reset(env)
         actions = []
         for _ in range(5):

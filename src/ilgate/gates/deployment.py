@@ -4,8 +4,8 @@ One place derives, from the checkpoint manifest and the gate file, the client co
 checkpoint is run under: how often a chunk is requested (H_e), how old a chunk may get, the
 decision deadline, the state-divergence check, aggregation, and the chunk stamp. It also wraps
 the simulator as a ``runtime.Plant``: observations carry the held-out calibration epoch's bias
-(as the collector recorded them) and the phase comes from the evaluator's state-based phase
-owner (:mod:`ilgate.gates.phases`), never from the policy.
+(as the collector recorded them) and the phase comes from the task's state-based phase owner
+(``Task.phase_tracker``), never from the policy.
 
 Every quantity here is in control steps or derived from them, so the hashed metrics are a
 function of the seeds and the weights alone; wall-clock measurements are kept apart
@@ -46,6 +46,7 @@ from ilgate.hashing import digest
 from ilgate.runtime import (
     SIM_CLOCK, ChunkStamp, ControllerMode, ExecutorConfig, FallbackKind, PlantStep, ReplacementRule,
 )
+from ilgate.sim.tasks import get_task
 
 GRIPPER = 6  # index of the gripper in ilgate's OSC_POSE action
 POSE = slice(0, 6)  # the motion part: what "zero motion" and the jump metrics are about
@@ -249,14 +250,12 @@ def policy_fn(policy: Any) -> Callable[[Sequence[Any]], np.ndarray]:
 
 
 # ---- the simulator as a plant -------------------------------------------------------------
-def make_expert_for(task: str, operator: str | None, seed: int):
+def make_expert_for(task_name: str, operator: str | None, seed: int):
     """The task's scripted expert in ``operator``'s style (else its first style), or None."""
-    from ilgate.sim.experts import OPERATORS, make_expert
-
-    styles = OPERATORS.get(task, ())
-    if not styles:
+    task = get_task(task_name)
+    if not task.operators:
         return None
-    return make_expert(task, operator if operator in styles else styles[0], seed)
+    return task.make_expert(operator if operator in task.operators else task.operators[0], seed)
 
 
 @dataclass
@@ -278,11 +277,9 @@ class SimPlant:
 
     def __init__(self, env, seed: int, *, task_card: Any, epoch: str | None, state_key: str,
                  expert: Any | None = None):
-        from ilgate.gates.phases import StatePhase
-
         self.env, self.seed, self.card, self.epoch = env, seed, task_card, epoch
         self.state_key, self.expert = state_key, expert
-        self.phase_owner = StatePhase(task_card.task, list(task_card.phases))
+        self.phase_owner = get_task(task_card.task).phase_tracker(task_card.phases)
         self.records: list[StepRecord] = []
         self.expert_action: np.ndarray | None = None  # the expert's proposal for the current state
         self.success = False

@@ -142,7 +142,6 @@ class ShadowGate(Gate):
     def run(self, ctx: RunContext) -> GateResult:
         from ilgate.sim import tasks
         from ilgate.sim.envs import make_env
-        from ilgate.sim.experts import OPERATORS
 
         opts: ShadowOptions = ctx.options
         card = ctx.release.task_card
@@ -152,7 +151,7 @@ class ShadowGate(Gate):
         if driver == "checkpoint" and ctx.baseline is None:
             raise ConfigError("gate shadow: baseline = \"checkpoint\" needs --baseline CHECKPOINT")
         operator = opts.operator or held_out(ctx.release, "test", "operator")
-        styles = OPERATORS.get(card.task, ())
+        styles = tasks.get_task(card.task).operators
         if driver == "expert" and not styles:
             return self.skip(ctx, f"task {card.task!r} has no scripted expert to drive and no --baseline")
         if operator not in styles:

@@ -22,21 +22,17 @@ import numpy as np
 from ilgate.errors import UsageError
 from ilgate.fsio import atomic_write_json
 from ilgate.release.manifest import SIDECAR, TaskCard
-from ilgate.sim import tasks
 from ilgate.sim.envs import SimEnv, apply_bias, make_env
-from ilgate.sim.experts import OPERATORS, make_expert
 from ilgate.sim.tasks import (ACTION_KEY, ENV_STATE_KEY, EPOCHS, PHASE_KEY, PROJECTION_KEY, SCENES,
-                              SENT_KEY, STATE_KEY)
-
-INSTRUCTIONS = {"lift": "lift the cube", "square": "put the square nut onto the square peg"}
+                              SENT_KEY, STATE_KEY, Task, get_task)
 
 
-def assignment(task: str, index: int) -> dict[str, str]:
+def assignment(task: Task, index: int) -> dict[str, str]:
     """The group values of episode `index` (see the module docstring for the cycle)."""
-    ops = OPERATORS[task]
+    ops = task.operators
     scenes = tuple(SCENES)
     return {"operator": ops[index % len(ops)], "calibration_epoch": EPOCHS[(index // len(ops)) % len(EPOCHS)],
-            "scene": scenes[index % len(scenes)], "object": tasks.get_spec(task).object}
+            "scene": scenes[index % len(scenes)], "object": task.object}
 
 
 def features(card: TaskCard) -> dict[str, dict]:
@@ -110,16 +106,18 @@ def _progress(enabled: bool):
                     console=Console(stderr=True), disable=not enabled)
 
 
-def collect(task: str, episodes: int, seed: int, out: Path, progress: bool = True) -> dict:
-    """Collect `episodes` scripted episodes of `task` (seeds seed, seed+1, …) into `out`."""
-    spec = tasks.get_spec(task)
+def collect(task_name: str, episodes: int, seed: int, out: Path, progress: bool = True) -> dict:
+    """Collect `episodes` scripted episodes of `task_name` (seeds seed, seed+1, …) into `out`."""
+    task = get_task(task_name)
+    if not task.operators:
+        raise UsageError(f"task {task.name!r} has no scripted expert to collect with")
     if episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {episodes}")
     if seed < 0:
         raise UsageError(f"--seed must be non-negative (robosuite seeds numpy with it), got {seed}")
     out = Path(out).absolute()
     _check_out(out)
-    card = tasks.task_card(task)
+    card = task.task_card()
     staging = out.parent / f".{out.name}.staging-{os.getpid()}"
     if staging.exists():
         shutil.rmtree(staging)
@@ -129,24 +127,22 @@ def collect(task: str, episodes: int, seed: int, out: Path, progress: bool = Tru
     t0 = time.perf_counter()
     spec_features = features(card)
     try:
-        ds = LeRobotDataset.create(repo_id=f"ilgate/{task}", root=staging, fps=card.fps,
+        ds = LeRobotDataset.create(repo_id=f"ilgate/{task.name}", root=staging, fps=card.fps,
                                    features=spec_features, robot_type="panda", use_videos=False)
-        instruction = INSTRUCTIONS[task]
-
         def record(frame: dict) -> None:
-            frame["task"] = instruction
+            frame["task"] = task.instruction
             ds.add_frame(frame)
 
         envs: dict[str, SimEnv] = {}
-        sidecar_eps, per_op, frames = {}, {op: [0, 0] for op in OPERATORS[task]}, 0
+        sidecar_eps, per_op, frames = {}, {op: [0, 0] for op in task.operators}, 0
         with _progress(progress) as bar, _skip_image_embedding(spec_features):
-            job = bar.add_task(f"collect {task}", total=episodes, status="")
+            job = bar.add_task(f"collect {task.name}", total=episodes, status="")
             for i in range(episodes):
                 groups = assignment(task, i)
                 ep_seed = seed + i
                 if groups["scene"] not in envs:
-                    envs[groups["scene"]] = make_env(task, ep_seed, scene=groups["scene"], horizon=spec.horizon)
-                expert = make_expert(task, groups["operator"], rng_seed=ep_seed)
+                    envs[groups["scene"]] = make_env(task, ep_seed, scene=groups["scene"], horizon=task.horizon)
+                expert = task.make_expert(groups["operator"], rng_seed=ep_seed)
                 facts = run_episode(envs[groups["scene"]], expert, groups["calibration_epoch"], ep_seed, record)
                 ds.save_episode()
                 frames += facts["frames"]
@@ -169,7 +165,7 @@ def collect(task: str, episodes: int, seed: int, out: Path, progress: bool = Tru
     wall = time.perf_counter() - t0
     successes = sum(s for _, s in per_op.values())
     return {
-        "task": task, "out": str(out), "episodes": episodes, "frames": frames, "seed": seed,
+        "task": task.name, "out": str(out), "episodes": episodes, "frames": frames, "seed": seed,
         "successes": successes, "success_rate": successes / episodes,
         "per_operator": {op: {"episodes": n, "successes": s, "success_rate": (s / n if n else None)}
                          for op, (n, s) in per_op.items()},

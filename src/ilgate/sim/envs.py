@@ -13,7 +13,6 @@ import logging
 import os
 import sys
 from dataclasses import dataclass
-from functools import cached_property
 
 import mujoco
 import numpy as np
@@ -22,12 +21,11 @@ from ilgate.errors import UsageError
 from ilgate.release.manifest import TaskCard
 from ilgate.sim import tasks
 from ilgate.sim.projection import Projection
-from ilgate.sim.tasks import ENV_STATE_KEY, SCENES, STATE_KEY, TaskSpec
+from ilgate.sim.tasks import SCENES, Task
 
 CONSTRUCTION_SEED = 0
 SETTLE_STEPS = 3  # the object is dropped from a few mm at reset and lands within ~3 steps
 CONTACT_EVERY = 5  # substeps (2 ms each) between contact-force samples; 25 substeps a step
-RETREAT_HEIGHT = 0.04  # m: square success needs the gripper this far above the released nut
 
 
 @dataclass(frozen=True)
@@ -76,16 +74,16 @@ def _suite():
 class SimEnv:
     """One robosuite environment of ``task`` in ``scene``; ``reset(seed)`` fixes the placement."""
 
-    def __init__(self, task: str, seed: int, *, scene: str = "default", horizon: int | None = None):
-        self.spec: TaskSpec = tasks.get_spec(task)
+    def __init__(self, task: str | Task, seed: int, *, scene: str = "default", horizon: int | None = None):
+        self.task: Task = tasks.get_task(task) if isinstance(task, str) else task
         if scene not in SCENES:
             raise UsageError(f"unknown scene {scene!r}; choose one of {', '.join(SCENES)}")
-        self.task, self.scene, self.seed = task, scene, int(seed)
-        self.horizon = int(horizon or self.spec.horizon)
-        self.task_card: TaskCard = tasks.task_card(task)
-        self.project = Projection(self.spec.safety)
+        self.scene, self.seed = scene, int(seed)
+        self.horizon = int(horizon or self.task.horizon)
+        self.task_card: TaskCard = self.task.task_card()
+        self.project = Projection(self.task.safety)
         self.raw = _suite().make(
-            self.spec.env_name, robots="Panda", has_renderer=False, has_offscreen_renderer=False,
+            self.task.env_name, robots="Panda", has_renderer=False, has_offscreen_renderer=False,
             use_camera_obs=False, control_freq=tasks.FPS, horizon=10 * self.horizon, ignore_done=True,
             hard_reset=False,  # a hard reset rebuilds the model each episode: 10x slower resets
             table_friction=(SCENES[scene].table_friction, 0.005, 0.0001),
@@ -93,17 +91,18 @@ class SimEnv:
             # a constant keeps an episode a function of (task, scene, reset seed) alone.
             seed=CONSTRUCTION_SEED,
         )
-        _shift_spawn(self.raw.placement_initializer, SCENES[scene].spawn_shift)
+        self.task.sampler.shift(self.raw.placement_initializer, SCENES[scene])
         self._model, self._data = self.raw.sim.model._model, self.raw.sim.data._data
         self._robot = self.raw.robots[0]
         self._eef_site = self._robot.eef_site_id["right"]
         self._joint_qpos = np.asarray(self._robot._ref_joint_pos_indexes)
-        self._object_body = self._model.body(self._object_model.root_body).id
+        self._object = self.task.object_model(self.raw)
+        self._object_body = self._model.body(self._object.root_body).id
         self._relevant = self._relevant_geoms()
         # _contact_force_now reads the normal force as the first constraint row of a contact,
         # which holds for elliptic friction cones only (robosuite's setting; pyramidal differs).
         if self._model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
-            raise RuntimeError(f"{self.spec.env_name}: expected elliptic friction cones, got {self._model.opt.cone}")
+            raise RuntimeError(f"{self.task.env_name}: expected elliptic friction cones, got {self._model.opt.cone}")
         self._force_max = 0.0
         self._substep = 0
         # robosuite calls _update_observables after every physics substep (25 per control step);
@@ -128,17 +127,15 @@ class SimEnv:
         """Start an episode; the same seed gives the same placement and initial arm pose."""
         if seed is not None:
             self.seed = int(seed)
-        # The placement sampler and the joint-noise draw share env.rng; rewinding it in place
-        # (the sampler holds a reference) makes the episode a function of the seed alone.
-        self.raw.rng.bit_generator.state = np.random.default_rng(self.seed).bit_generator.state
+        self.task.sampler.rewind(self.raw, self.seed)
         raw_obs = self.raw.reset()
         hold = np.zeros(7)
         hold[6] = -1.0
         for _ in range(SETTLE_STEPS):
             raw_obs, *_ = self.raw.step(hold)
         self.t = 0
-        self._obs = self._features(raw_obs)
-        self.init_bin = tasks.init_bin(self.spec, self.object_pos()[:2])
+        self._obs = self.task.features(raw_obs)
+        self.init_bin = self.task.sampler.bin_of(self.object_pos()[:2])
         return self._obs
 
     def step(self, action) -> StepResult:
@@ -148,49 +145,28 @@ class SimEnv:
         self._force_max, self._substep = 0.0, 0
         raw_obs, *_ = self.raw.step(sent.astype(np.float64))
         self.t += 1
-        self._obs = self._features(raw_obs)
+        self._obs = self.task.features(raw_obs)
         success = self.success()
         return StepResult(obs=self._obs, sent_action=sent, projection_active=active,
                           contact_force=float(self._force_max), success=success,
                           done=success or self.t >= self.horizon)
 
     def success(self) -> bool:
-        if not self.raw._check_success():
-            return False
-        if self.task != "square":
-            return True
-        # robosuite's square check also reads true while the handle is still held (the grasp
-        # point is 5.4 cm from the nut centre, its threshold 4.2 cm): require release + retreat.
-        if self.raw.check_contact(self._robot.gripper["right"], self._object_model):
-            return False
-        return bool(self.eef_pos()[2] - self.object_pos()[2] > RETREAT_HEIGHT)
+        """The task's success rule, on the true state."""
+        return self.task.success(self)
 
     def close(self) -> None:
         """Drop the simulator. Not robosuite's close(): it forces a full gc.collect(), which
         with torch and lerobot loaded costs ~0.5 s a call here; the references go either way."""
         if self.raw is not None:
             self.raw._update_observables = None  # break the hook's cycle back to self
-            self.raw = self._model = self._data = self._obs = None
-
-    # -- features --------------------------------------------------------------------------
-    def _features(self, o: dict) -> dict[str, np.ndarray]:
-        p = self.spec.obs_prefix
-        eef = o["robot0_eef_pos"]
-        obj = o[f"{p}_pos"]
-        state = np.concatenate([eef, o["robot0_eef_quat"], o["robot0_gripper_qpos"], o["robot0_joint_pos"]])
-        env_state = np.concatenate([obj, o[f"{p}_quat"], eef - obj])
-        return {STATE_KEY: state.astype(np.float32),  # (16,) tasks.STATE_NAMES
-                ENV_STATE_KEY: env_state.astype(np.float32)}  # (10,) tasks.env_state_names
+            self.raw = self._model = self._data = self._obs = self._object = None
 
     @property
     def obs(self) -> dict[str, np.ndarray]:
         return self._obs
 
-    # -- true state, for scripted experts --------------------------------------------------
-    @cached_property
-    def _object_model(self):
-        return self.raw.cube if self.task == "lift" else self.raw.nuts[self.raw.nut_id]
-
+    # -- true state, for the task's rules and its scripted expert (tasks.TrueState) ----------
     def eef_pos(self) -> np.ndarray:
         return self._data.site_xpos[self._eef_site].copy()
 
@@ -214,19 +190,19 @@ class SimEnv:
     def object_rot(self) -> np.ndarray:
         return self._data.xmat[self._object_body].reshape(3, 3).copy()
 
-    def site_pos(self, name: str) -> np.ndarray:
-        return self._data.site(name).xpos.copy()
-
     def body_pos(self, name: str) -> np.ndarray:
         return self._data.body(name).xpos.copy()
 
-    def table_height(self) -> float:
-        return float(self.raw.table_offset[2])
+    def robosuite_success(self) -> bool:
+        return bool(self.raw._check_success())
+
+    def gripper_touches_object(self) -> bool:
+        return bool(self.raw.check_contact(self._robot.gripper["right"], self._object))
 
     # -- contact ---------------------------------------------------------------------------
     def _relevant_geoms(self) -> np.ndarray:
         names = (list(self._robot.robot_model.contact_geoms) + list(self._robot.gripper["right"].contact_geoms)
-                 + list(self._object_model.contact_geoms))
+                 + list(self._object.contact_geoms))
         mask = np.zeros(self._model.ngeom, dtype=bool)
         for name in names:
             mask[self._model.geom(name).id] = True
@@ -245,12 +221,5 @@ class SimEnv:
         return float(d.efc_force[adr[mask]].max())
 
 
-def _shift_spawn(sampler, shift: tuple[float, float]) -> None:
-    """Move robosuite's spawn ranges in place (hard_reset=False: the sampler lives on)."""
-    for part in getattr(sampler, "samplers", {"": sampler}).values():
-        part.x_range = [x + shift[0] for x in part.x_range]
-        part.y_range = [y + shift[1] for y in part.y_range]
-
-
-def make_env(task: str, seed: int, *, scene: str = "default", horizon: int | None = None) -> SimEnv:
+def make_env(task: str | Task, seed: int, *, scene: str = "default", horizon: int | None = None) -> SimEnv:
     return SimEnv(task, seed, scene=scene, horizon=horizon)

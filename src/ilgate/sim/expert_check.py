@@ -17,11 +17,10 @@ import numpy as np
 
 from ilgate.sim.collect import run_episode
 from ilgate.sim.envs import make_env
-from ilgate.sim.experts import OPERATORS, make_expert
-from ilgate.sim.tasks import EPOCHS, SCENES, TASKS
+from ilgate.sim.tasks import EPOCHS, SCENES, TASKS, Task
 
 
-def check(task: str, operator: str, seeds: range, verbose: bool = False) -> dict:
+def check(task: Task, operator: str, seeds: range, verbose: bool = False) -> dict:
     scenes = tuple(SCENES)
     envs = {}
     rows = []
@@ -31,14 +30,14 @@ def check(task: str, operator: str, seeds: range, verbose: bool = False) -> dict
         if scene not in envs:
             envs[scene] = make_env(task, s, scene=scene)
         env = envs[scene]
-        facts = run_episode(env, make_expert(task, operator, s), EPOCHS[s % len(EPOCHS)], s)
+        facts = run_episode(env, task.make_expert(operator, s), EPOCHS[s % len(EPOCHS)], s)
         rows.append({"seed": s, "scene": scene, **facts})
         if verbose:
             print(json.dumps(rows[-1]), flush=True)
     for env in envs.values():
         env.close()
     lengths = np.array([r["frames"] for r in rows])
-    return {"task": task, "operator": operator, "episodes": len(rows),
+    return {"task": task.name, "operator": operator, "episodes": len(rows),
             "successes": sum(r["success"] for r in rows),
             "failed_seeds": [r["seed"] for r in rows if not r["success"]],
             "frames_mean": float(lengths.mean()), "frames_min": int(lengths.min()),
@@ -53,9 +52,10 @@ def main(argv=None) -> int:
     ap.add_argument("--operator", default=None, help="one operator (default: all)")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args(argv)
-    ops = [args.operator] if args.operator else list(OPERATORS[args.task])
+    task = TASKS[args.task]
+    ops = [args.operator] if args.operator else list(task.operators)
     for op in ops:
-        print(json.dumps(check(args.task, op, range(args.first, args.first + args.seeds), args.verbose)),
+        print(json.dumps(check(task, op, range(args.first, args.first + args.seeds), args.verbose)),
               flush=True)
     return 0
 

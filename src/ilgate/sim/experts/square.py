@@ -3,8 +3,9 @@
 Phase machine: acquire → grasp → transport → pre_contact → insert → release → retreat.
 Geometry it relies on (measured, see shared FACTS): the handle is the nut's +x arm, free
 between 0.044 and 0.079 m from the centre; the fingers close along the grip site's x axis;
-the peg (`peg1`) is 0.032 m square with its top at z = 0.95 and the hole 0.0455 m square, so
-the nut must arrive at yaw ≈ 0 (mod π/2) within a few mm. A handle pointing +x at the peg
+the peg is 0.032 m square and the hole 0.0455 m square, so the nut must arrive at yaw ≈ 0
+(mod π/2) within a few mm. The peg's body name and top height come from the task
+(``ilgate.sim.tasks.square.SquareGeometry``). A handle pointing +x at the peg
 would put the hand out of reach, so that placement is never chosen.
 """
 
@@ -14,8 +15,6 @@ import numpy as np
 
 from ilgate.sim.experts.common import CLOSED, OPEN, Servo, Style, YawTracker, body_yaw, wrap
 
-PEG = "peg1"
-PEG_TOP = 0.95  # m, world z of the peg's top face
 CARRY_Z = 1.02  # m, nut-centre height while carrying: its bottom (−0.01) clears the peg top
 HOVER = 0.07  # m above the grasp point before descending
 GRASP_DZ = 0.004  # m, grip site above the nut centre when closing
@@ -35,9 +34,12 @@ STYLES = {
 
 
 class SquareExpert:
-    def __init__(self, style: Style, rng_seed: int):
+    """``peg``: the peg's body name; ``peg_top``: world z (m) of its top face."""
+
+    def __init__(self, style: Style, rng_seed: int, *, peg: str, peg_top: float):
         self.style = style
         self.rng = np.random.default_rng(rng_seed)
+        self.peg_body, self.peg_top = peg, float(peg_top)
 
     def reset(self, env) -> None:
         self.servo = Servo()
@@ -54,7 +56,7 @@ class SquareExpert:
         self.place_grip = None  # the grip yaw (unwrapped) planned to get it there
         self.via = None
         self.stuck_z, self.stuck_k = np.inf, 0
-        self.peg = env.body_pos(PEG)
+        self.peg = env.body_pos(self.peg_body)
 
     # -- helpers ---------------------------------------------------------------------------
     def _goto(self, env, target, yaw, gripper, speed=None, turn=None):
@@ -139,7 +141,7 @@ class SquareExpert:
         nut = env.object_pos()
         carry = CARRY_Z + (0.04 if self.style.path == "high" else 0.0)
         if self.stage == 0:  # straight up first: big wrist turns low lock joints 5-6
-            if nut[2] > PEG_TOP + 0.01:
+            if nut[2] > self.peg_top + 0.01:
                 self.stage, self.k = 1, 0
                 offset = self._nut_yaw(env) - self.yaw.yaw  # nut yaw relative to grip yaw
                 targets = [p - offset for p in PLACEMENTS]
@@ -166,7 +168,7 @@ class SquareExpert:
 
     def _pre_contact(self, env):
         nut = env.object_pos()
-        goal = np.array([self.peg[0], self.peg[1], PEG_TOP + 0.025])
+        goal = np.array([self.peg[0], self.peg[1], self.peg_top + 0.025])
         yaw_t = self._nut_yaw_target(env)
         aligned = (np.linalg.norm(goal[:2] - nut[:2]) < 0.0025 and abs(yaw_t - self.yaw.yaw) < 0.03
                    and abs(goal[2] - nut[2]) < 0.01)
@@ -187,7 +189,7 @@ class SquareExpert:
             self.stuck_z, self.stuck_k = nut[2], 0
         else:
             self.stuck_k += 1
-        if self.stuck_k > 15 and nut[2] > PEG_TOP - 0.02:
+        if self.stuck_k > 15 and nut[2] > self.peg_top - 0.02:
             self.stuck_z, self.stuck_k = np.inf, 0
             self._set("pre_contact")
         return self._nut_target_action(env, goal, yaw_t, speed=min(self.speed, 0.35), turn=0.3)
