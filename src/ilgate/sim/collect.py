@@ -106,9 +106,9 @@ def _progress(enabled: bool):
                     console=Console(stderr=True), disable=not enabled)
 
 
-def collect(task_name: str, episodes: int, seed: int, out: Path, progress: bool = True) -> dict:
-    """Collect `episodes` scripted episodes of `task_name` (seeds seed, seed+1, …) into `out`."""
-    task = get_task(task_name)
+def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: bool = True) -> dict:
+    """Collect `episodes` scripted episodes of `task` (seeds seed, seed+1, …) into `out`."""
+    task = get_task(task) if isinstance(task, str) else task
     if not task.operators:
         raise UsageError(f"task {task.name!r} has no scripted expert to collect with")
     if episodes < 1:
