@@ -1,6 +1,6 @@
-"""Every registered rung, at tiny sizes: train, save, reload and reproduce, act through the contract.
+"""Every registered stage (rung), at tiny sizes: train, save, reload and reproduce, act through the contract.
 
-The same tests run for each stage in `ilgate.policies.REGISTRY`; a new rung is covered by adding
+The same tests run for each stage in `ilgate.policies.REGISTRY`; a new stage is covered by adding
 its registry line (and a tiny config below).
 """
 
@@ -77,11 +77,11 @@ def test_contract(release, stage):
 def test_reload_reproduces_the_trained_policy(release, stage, tmp_path):
     """The in-memory policy after training and the policy saved and loaded act identically."""
     ws, rel, proc = release
-    rung = REGISTRY[stage]
+    stage_def = REGISTRY[stage]
     layout = layout_for(rel, proc)
-    cfg = rung.config(TINY[stage], layout)
+    cfg = stage_def.config(TINY[stage], layout)
     torch.manual_seed(0)
-    trainable = rung.build(cfg, layout, lerobot_stats(proc), "cpu")
+    trainable = stage_def.build(cfg, layout, lerobot_stats(proc), "cpu")
     _, root = load_release(ws, rel.release_id)
     source = trainable.batches(read_frames(root, [*proc.observation_keys, proc.action_key],
                                            rel.split_episodes("train")))
@@ -92,7 +92,7 @@ def test_reload_reproduces_the_trained_policy(release, stage, tmp_path):
         loss.backward()
         opt.step()
     trainable.save(tmp_path)
-    live, loaded = trainable.inference(), rung.load(tmp_path, layout)
+    live, loaded = trainable.inference(), stage_def.load(tmp_path, layout)
     data = read_frames(root, list(proc.observation_keys), rel.split_episodes("test")[:1])
     history = [{k: data.columns[k][t] for k in proc.observation_keys} for t in range(4)]
     for t in range(1, len(history) + 1):

@@ -12,8 +12,9 @@ from ilgate.policies.window_data import (
     OBS_WINDOW,
     PAD_MASK,
     WindowDataset,
-    train_and_score,
 )
+
+from .windows import cell
 
 D, A, W, Z = 5, 3, 4, 8
 TINY = dict(d_model=16, n_layers=2, n_heads=2, latent_dim=Z, dropout=0.0)
@@ -100,8 +101,8 @@ def test_history_helps_when_the_action_needs_it_and_runs_are_deterministic():
 
     train, val, test = lagged(16), lagged(4), lagged(4)
     kw = dict(steps=250, seed=0, model=dict(d_model=32, n_layers=1, n_heads=2, latent_dim=16, dropout=0.0))
-    w1 = train_and_score("latent_forecast", train, val, test, window=1, **kw)
-    w4 = train_and_score("latent_forecast", train, val, test, window=4, **kw)
+    w1 = cell("latent_forecast", train, val, test, window=1, **kw)
+    w4 = cell("latent_forecast", train, val, test, window=4, **kw)
     assert w4["action_mse"] < 0.3 < 0.8 < w1["action_mse"], (w1, w4)
     assert all(np.isfinite(w4[k]) for k in ("latent_mse", "recon_mse"))
-    assert train_and_score("latent_forecast", train, val, test, window=4, **kw) == w4
+    assert cell("latent_forecast", train, val, test, window=4, **kw) == w4

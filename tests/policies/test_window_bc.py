@@ -6,7 +6,7 @@ import torch
 from pydantic import ValidationError
 from torch.utils.data import DataLoader
 
-from ilgate.errors import ConfigError, DatasetError
+from ilgate.errors import ConfigError, DatasetError, UsageError
 from ilgate.policies.window_bc import WindowBC, WindowBCConfig
 from ilgate.policies.window_data import (
     ACTION,
@@ -18,9 +18,10 @@ from ilgate.policies.window_data import (
     OBS_WINDOW,
     PAD_MASK,
     WindowDataset,
-    train_and_score,
     window_from_history,
 )
+
+from .windows import cell
 
 D, A, W = 5, 3, 4
 TINY = dict(d_model=16, n_layers=2, n_heads=2, dropout=0.0)
@@ -175,25 +176,30 @@ def test_pad_modes():
     assert torch.equal(one_f.predict(x[:, -1:]), one_s.predict(x[:, -1:]))
 
 
-# --- the window study's core ----------------------------------------------------------------
+# --- a window-study cell: REGISTRY's window_bc through the training loop -------------------
 
 
 def test_history_helps_when_the_action_needs_it_and_runs_are_deterministic():
     rng = np.random.default_rng(0)
     train, val, test = lagged_task(16, rng), lagged_task(4, rng), lagged_task(4, rng)
     kw = dict(steps=250, seed=0, model=dict(d_model=32, n_layers=1, n_heads=2, dropout=0.0))
-    w1 = train_and_score("window_bc", train, val, test, window=1, **kw)
-    w4 = train_and_score("window_bc", train, val, test, window=4, **kw)
+    w1 = cell("window_bc", train, val, test, window=1, **kw)
+    w4 = cell("window_bc", train, val, test, window=4, **kw)
     assert w4["action_mse"] < 0.3 < 0.8 < w1["action_mse"], (w1, w4)
     assert w4["latent_mse"] is None and w4["recon_mse"] is None
-    assert train_and_score("window_bc", train, val, test, window=4, **kw) == w4
+    assert 0 < w4["best_step"] <= 250 and w4["val_action_mse"] > 0
+    assert cell("window_bc", train, val, test, window=4, **kw) == w4
     kw["seed"] = 1
-    assert train_and_score("window_bc", train, val, test, window=4, **kw)["action_mse"] != w4["action_mse"]
+    assert cell("window_bc", train, val, test, window=4, **kw)["action_mse"] != w4["action_mse"]
 
 
 def test_study_refuses_unknown_stage_and_fields():
     eps = tagged_episodes()
-    with pytest.raises(ConfigError, match="'act'"):
-        train_and_score("act", eps, eps, eps, window=2, steps=1, seed=0)
+    with pytest.raises(UsageError, match="stage 'act' is not a window stage"):
+        cell("act", eps, eps, eps, window=2, steps=1, seed=0, model={})
     with pytest.raises(ConfigError, match="n_layer"):
-        train_and_score("window_bc", eps, eps, eps, window=2, steps=1, seed=0, model=dict(n_layer=1))
+        cell("window_bc", eps, eps, eps, window=2, steps=1, seed=0, model=dict(n_layer=1))
+    with pytest.raises(ConfigError, match="sets n_obs_steps from --windows"):
+        cell("window_bc", eps, eps, eps, window=2, steps=1, seed=0, model=dict(n_obs_steps=3))
+    # window_bc ignores latent_forecast's own fields, so one model dict serves both stages.
+    assert cell("window_bc", eps, eps, eps, window=2, steps=1, seed=0, model=dict(latent_dim=4, **TINY))

@@ -1,14 +1,18 @@
 """The training loop: determinism, resume, train split only, the statistics hand-off, integrity."""
 
 import json
+import pickle
 
 import numpy as np
 import pytest
+import torch
 from safetensors.numpy import load_file
 
 from ilgate.errors import ConfigError, IntegrityError
+from ilgate.policies import REGISTRY
 from ilgate.policies.checkpoint import load_checkpoint, read_manifest
 from ilgate.processor import lerobot_stats
+from ilgate.release.frames import read_frames
 from ilgate.release.freeze import load_release
 from ilgate.train import loop
 from ilgate.train.loop import train
@@ -155,10 +159,6 @@ def test_tampered_checkpoint_is_refused(tiny_release):
 
 
 def test_no_pickle_on_the_load_path(tiny_release, monkeypatch):
-    import pickle
-
-    import torch
-
     m = _train(tiny_release, "act")
 
     def refuse(*a, **k):
@@ -204,15 +204,11 @@ def _obs(r, shift=0.0):
 @pytest.mark.parametrize("stage", ["bc", "window_bc"])
 def test_lerobot_processors_reproduce_the_processor_golden_batch(tiny_release, stage):
     """The hand-off: lerobot's normaliser, fed lerobot_stats(proc), gives the processor's golden values."""
-    import torch
-
-    from ilgate.policies import REGISTRY
-    from ilgate.release.frames import read_frames
-
     r = tiny_release
-    rung = REGISTRY[stage]
+    stage_def = REGISTRY[stage]
     layout = loop.layout_for(r.release, r.proc)
-    trainable = rung.build(rung.config(r.tiny_config(stage)["policy"], layout), layout, lerobot_stats(r.proc), "cpu")
+    policy_cfg = stage_def.config(r.tiny_config(stage)["policy"], layout)
+    trainable = stage_def.build(policy_cfg, layout, lerobot_stats(r.proc), "cpu")
     _, root = load_release(r.ws, r.release_id)
     for golden in r.proc.golden.frames:
         data = read_frames(root, list(layout.observation_keys), [golden.episode_index])

@@ -261,7 +261,7 @@ class ActStage(Stage):
         ensemble = cfg.temporal_ensemble_coeff is not None
         return Timing(n_obs_steps=1, chunk_size=cfg.chunk_size, n_action_steps=cfg.n_action_steps,
                       aggregation="temporal_ensemble" if ensemble else "none",
-                      aggregation_weight=cfg.temporal_ensemble_coeff)
+                      temporal_ensemble_coeff=cfg.temporal_ensemble_coeff)
 
     def build(self, cfg: ActPolicyConfig, layout: FeatureLayout, stats: Stats, device: str) -> ActTrainable:
         return ActTrainable(cfg, layout, stats, device)

@@ -84,7 +84,9 @@ class Timing:
     chunk_size: int  # K
     n_action_steps: int  # H_e: executed before a new chunk is requested
     aggregation: str  # "none" | "temporal_ensemble"
-    aggregation_weight: float | None  # λ of w(Δ) = exp(-λΔ); None without aggregation
+    # λ of w(Δ) = exp(-λΔ), Δ in steps (lerobot's name); None without aggregation. The
+    # checkpoint manifest keeps its key `aggregation_weight`.
+    temporal_ensemble_coeff: float | None
 
 
 class TrainablePolicy(ABC):

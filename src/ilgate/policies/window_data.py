@@ -1,4 +1,4 @@
-"""Observation windows for the window rungs (`window_bc`, `latent_forecast`), and the window study.
+"""Observation windows for the window rungs (`window_bc`, `latent_forecast`).
 
 Everything here works on arrays that are *already normalised* (the processor's job). For each
 frame t of an episode a sample holds
@@ -16,7 +16,6 @@ the next window is never taken past its own end.
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
 
 import numpy as np
@@ -83,7 +82,7 @@ def window_from_history(history: np.ndarray, n_obs_steps: int) -> tuple[np.ndarr
 class WindowDataset(Dataset):
     """One sample per frame of every episode; deterministic, no randomness inside.
 
-    `batch(idx)` gathers many samples with one indexing op (what the training loops use);
+    `batch(idx)` gathers many samples with one indexing op (what the training loop uses);
     `__getitem__` serves a torch DataLoader with the same keys, unbatched.
     """
 
@@ -142,109 +141,3 @@ class WindowDataset(Dataset):
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         return {k: v[0] for k, v in self.batch(torch.tensor([i])).items()}
 
-
-# --- The window study's core (seed 000, Table 2) -------------------------------------------
-
-STUDY_STAGES = ("window_bc", "latent_forecast")
-
-
-def _build(stage: str, n_obs_steps: int, obs_dim: int, action_dim: int, overrides: dict) -> torch.nn.Module:
-    # Imported here, not at the top: both models import this module's batch keys.
-    from ilgate.policies.latent_forecast import LatentForecast, LatentForecastConfig
-    from ilgate.policies.window_bc import WindowBC, WindowBCConfig
-
-    if stage not in STUDY_STAGES:
-        raise ConfigError(f"the window study trains {', '.join(STUDY_STAGES)}; got stage {stage!r}")
-    config_cls, model_cls = {
-        "window_bc": (WindowBCConfig, WindowBC),
-        "latent_forecast": (LatentForecastConfig, LatentForecast),
-    }[stage]
-    known = set(config_cls.model_fields)
-    # window_bc ignores the latent-only knobs, so one override dict can serve both stages.
-    fields = {k: v for k, v in overrides.items() if k in known}
-    unknown = set(overrides) - known - set(LatentForecastConfig.model_fields)
-    if unknown:
-        raise ConfigError(f"unknown model fields for the window study: {sorted(unknown)}")
-    cfg = config_cls(obs_dim=obs_dim, action_dim=action_dim, n_obs_steps=n_obs_steps, **fields)
-    return model_cls(cfg)
-
-
-@torch.no_grad()
-def evaluate(model: torch.nn.Module, data: WindowDataset, batch_size: int = 1024) -> dict[str, float | None]:
-    """Mean per-element MSE of each loss term over every frame of `data` (eval mode).
-
-    The latent term is averaged over frames that have a next frame; terms a model does not have
-    come back as None.
-    """
-    was_training = model.training
-    model.eval()
-    sums: dict[str, float] = {}
-    counts: dict[str, float] = {}
-    for lo in range(0, len(data), batch_size):
-        batch = data.batch(torch.arange(lo, min(lo + batch_size, len(data))))
-        _, terms = model.loss(batch)
-        n_valid = float(batch[NEXT_VALID].sum())
-        for name, value in terms.items():
-            n = n_valid if name == "latent" else float(len(batch[ACTION]))
-            sums[name] = sums.get(name, 0.0) + float(value) * n
-            counts[name] = counts.get(name, 0.0) + n
-    model.train(was_training)
-    mean = {k: sums[k] / counts[k] if counts[k] > 0 else None for k in sums}
-    return {f"{k}_mse": mean.get(k) for k in ("action", "latent", "recon")}
-
-
-def train_and_score(
-    stage: str,
-    train_eps: Sequence[Episode],
-    val_eps: Sequence[Episode],
-    test_eps: Sequence[Episode],
-    window: int,
-    steps: int,
-    seed: int,
-    *,
-    batch_size: int = 64,
-    lr: float = 1e-3,
-    eval_every: int | None = None,
-    model: dict | None = None,
-) -> dict:
-    """Train one tiny model for a fixed number of Adam steps and score it on the test split.
-
-    The reported model is the one with the lowest *val* action MSE among evaluations every
-    `eval_every` steps (the seed's early stopping, without letting test choose anything).
-    Returns test-set action/latent/recon MSE in normalised units (latent/recon are None for
-    window_bc), the val score that selected it and the step it came from.
-    """
-    if steps < 1 or batch_size < 1:
-        raise ConfigError(f"steps and batch_size must be >= 1, got {steps} and {batch_size}")
-    train, val, test = (WindowDataset(eps, window) for eps in (train_eps, val_eps, test_eps))
-    eval_every = eval_every or max(steps // 10, 1)
-    # fork_rng: the study's seed decides init, dropout and sampling without touching the caller's RNG.
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        net = _build(stage, window, train.obs_dim, train.action_dim, model or {})
-        opt = torch.optim.Adam(net.parameters(), lr=lr)
-        gen = torch.Generator().manual_seed(seed)
-        best = {"val_action_mse": float("inf"), "best_step": 0, "state": copy.deepcopy(net.state_dict())}
-        net.train()
-        for step in range(1, steps + 1):
-            idx = torch.randint(len(train), (batch_size,), generator=gen)  # (B,)
-            total, _ = net.loss(train.batch(idx))
-            opt.zero_grad(set_to_none=True)
-            total.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)  # seed 000 §4.1 clips at 1.0
-            opt.step()
-            if step % eval_every == 0 or step == steps:
-                score = evaluate(net, val)["action_mse"]
-                if score < best["val_action_mse"]:
-                    best = {"val_action_mse": score, "best_step": step, "state": copy.deepcopy(net.state_dict())}
-        net.load_state_dict(best["state"])
-        scores = evaluate(net, test)
-    return {
-        "stage": stage,
-        "n_obs_steps": window,
-        "seed": seed,
-        "steps": steps,
-        "best_step": best["best_step"],
-        "val_action_mse": best["val_action_mse"],
-        **scores,
-    }

@@ -34,6 +34,8 @@ from ilgate.policies.base import (
     as_numpy,
     require_fields,
 )
+from ilgate.policies.latent_forecast import LatentForecast, LatentForecastConfig
+from ilgate.policies.window_bc import WindowBC, WindowBCConfig
 from ilgate.policies.window_data import WindowDataset, window_from_history
 from ilgate.release.frames import EpisodeArrays
 
@@ -175,7 +177,8 @@ class WindowInference(InferencePolicy):
 
 class WindowStage(Stage):
     family = "ilgate.window"
-    # seed 000 §4.1 and the window study train these networks with lr 1e-3 and clip at 1.0.
+    # seed 000 §4.1 trains these networks with lr 1e-3 and clips at 1.0 (so does the window study,
+    # which trains through these defaults).
     train_defaults = {"lr": 1e-3, "grad_clip_norm": 1.0}
 
     def __init__(self, name: str, config_cls: type[BaseModel], model_cls: type[torch.nn.Module]):
@@ -194,7 +197,7 @@ class WindowStage(Stage):
 
     def timing(self, cfg: BaseModel) -> Timing:
         return Timing(n_obs_steps=cfg.n_obs_steps, chunk_size=1, n_action_steps=1,
-                      aggregation="none", aggregation_weight=None)
+                      aggregation="none", temporal_ensemble_coeff=None)
 
     def build(self, cfg: BaseModel, layout: FeatureLayout, stats: Stats, device: str) -> WindowTrainable:
         return WindowTrainable(self, cfg, layout, stats, device)
@@ -203,12 +206,5 @@ class WindowStage(Stage):
         return WindowInference.from_folder(self, folder, layout)
 
 
-def _stages() -> tuple[WindowStage, WindowStage]:
-    from ilgate.policies.latent_forecast import LatentForecast, LatentForecastConfig
-    from ilgate.policies.window_bc import WindowBC, WindowBCConfig
-
-    return (WindowStage("window_bc", WindowBCConfig, WindowBC),
-            WindowStage("latent_forecast", LatentForecastConfig, LatentForecast))
-
-
-WINDOW_BC, LATENT_FORECAST = _stages()
+WINDOW_BC = WindowStage("window_bc", WindowBCConfig, WindowBC)
+LATENT_FORECAST = WindowStage("latent_forecast", LatentForecastConfig, LatentForecast)

@@ -1,4 +1,8 @@
-"""ilgate's training loop: one rung, one release, one processor, one seed → one checkpoint.
+"""ilgate's training loop: one rung (stage), one release, one processor, one seed → one checkpoint.
+
+`fit` is the one loop every stage trains through (the ladder's `train` here, and the window
+study); `train` adds what a checkpoint needs around it: the workspace, resume, progress and the
+manifest.
 
 Deterministic on CPU: the weights are initialised after `torch.manual_seed(seed)`, the batch of
 step s is a function of (seed, s) (`EpochSampler`), and torch's RNG (dropout, the VAE's sample)
@@ -13,12 +17,14 @@ never from the release's `meta/stats.json`, which lerobot computes over all epis
 from __future__ import annotations
 
 import contextlib
+import json
 import platform
 import resource
 import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -32,8 +38,10 @@ from ilgate.policies import REGISTRY
 from ilgate.policies.base import BatchSource, FeatureLayout, Stage, TrainablePolicy
 from ilgate.policies.checkpoint import (CheckpointManifest, Curve, Curves, Features, Measurements, read_manifest,
                                        verify_folder, write_checkpoint)
+from ilgate.processor import lerobot_stats, load_processor
 from ilgate.provenance import code_commit, code_digest, dependencies
-from ilgate.release.frames import read_frames
+from ilgate.release.frames import EpisodeArrays, read_frames
+from ilgate.release.freeze import load_release
 from ilgate.train import state as train_state
 from ilgate.train.config import TrainConfig, check_overrides, train_config
 from ilgate.train.data import EpochSampler, evenly_spaced
@@ -49,7 +57,8 @@ def step_seed(seed: int, step: int) -> int:
 
 
 @contextlib.contextmanager
-def _deterministic(num_threads: int):
+def deterministic(num_threads: int):
+    """Deterministic torch kernels and a fixed thread count for the duration of a run."""
     previous, threads = torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()
     torch.use_deterministic_algorithms(True, warn_only=True)
     torch.set_num_threads(num_threads)
@@ -96,6 +105,15 @@ def layout_for(release, proc) -> FeatureLayout:
         normalization={k: str(getattr(v, "value", v)) for k, v in dict(proc.normalization).items()},
         fps=int(release.task_card.fps),
     )
+
+
+def split_frames(release, root, layout: FeatureLayout, split: str) -> EpisodeArrays | None:
+    """The frames of a split's episodes, the layout's columns only; None for an empty split."""
+    episodes = release.split_episodes(split)
+    if not episodes:
+        return None
+    columns = list(dict.fromkeys([*layout.observation_keys, layout.action_key]))
+    return read_frames(root, columns, episodes)
 
 
 def _limitations(stage: Stage, tcfg: TrainConfig, has_val: bool, policy_cfg: Any) -> list[str]:
@@ -153,6 +171,50 @@ def validate(policy: TrainablePolicy, source: BatchSource, frames: torch.Tensor)
     return {k: v / len(frames) for k, v in sums.items()}
 
 
+def optimizer(module: torch.nn.Module, tcfg: TrainConfig) -> torch.optim.Optimizer:
+    # fused: one kernel for all parameters; on CPU it is ~2x cheaper than the per-tensor loop
+    # (27 ms of a 175 ms step for lerobot's default-size ACT here), and as deterministic.
+    return torch.optim.AdamW(module.parameters(), lr=tcfg.lr, betas=tcfg.betas, weight_decay=tcfg.weight_decay,
+                             fused=True)
+
+
+@dataclass(frozen=True)
+class Step:
+    """What one optimizer step of `fit` leaves for its caller."""
+
+    step: int  # optimizer steps done, 1-based
+    parts: dict[str, float]  # the train batch's loss components
+    val: dict[str, float] | None  # the val split's loss components when this step validated, else None
+
+
+def fit(policy: TrainablePolicy, opt: torch.optim.Optimizer, train_src: BatchSource, val_src: BatchSource | None,
+        tcfg: TrainConfig, seed: int, start: int = 0) -> Iterator[Step]:
+    """The training loop: steps ``start``..``tcfg.steps`` of one policy, yielding after each.
+
+    The batch of step s is `EpochSampler`'s (seed, s) batch and torch's RNG is reseeded from
+    (seed, s) first, so the steps are the same whether a run starts at 0 or resumes at
+    ``start``. The val split is scored every ``val_every`` steps and at the last step. What
+    happens between steps (curves, saved state, progress, keeping the best weights) is the
+    caller's.
+    """
+    module = policy.module
+    sampler = EpochSampler(len(train_src), tcfg.batch_size, seed)
+    val_frames = evenly_spaced(len(val_src), tcfg.val_max_frames) if val_src is not None else None
+    module.train()
+    for step in range(start, tcfg.steps):
+        torch.manual_seed(step_seed(seed, step))
+        loss, parts = policy.loss(train_src.batch(sampler.indices(step)))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(module.parameters(), tcfg.grad_clip_norm)
+        opt.step()
+        done = step + 1
+        val = None
+        if val_src is not None and (done % tcfg.val_every == 0 or done == tcfg.steps):
+            val = validate(policy, val_src, val_frames)
+        yield Step(done, parts, val)
+
+
 def _progress(enabled: bool, total: int, description: str):
     if not enabled:
         return contextlib.nullcontext(None)
@@ -168,21 +230,18 @@ def _progress(enabled: bool, total: int, description: str):
 def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config: dict | None = None,
           seed: int = 0, progress: bool = True, *, resume: bool = True, save_every: int = 200,
           callback: StepCallback | None = None) -> CheckpointManifest:
-    """Train one rung and write its checkpoint; returns the checkpoint manifest.
+    """Train one stage and write its checkpoint; returns the checkpoint manifest.
 
     config: ``{"policy": {...}, "train": {...}}`` overrides of the stage's defaults (see
     :mod:`ilgate.train.config`). resume: pick up this run's saved state (and return at once if
     it already finished); False starts over. save_every: steps between saved states (not hashed:
     it changes nothing in the result). callback(step, losses) runs after every step.
     """
-    from ilgate.processor import lerobot_stats, load_processor
-    from ilgate.release.freeze import load_release
-
     if stage not in REGISTRY:
         raise ConfigError(f"unknown stage {stage!r}; known: {', '.join(REGISTRY)}")
     if save_every < 1:
         raise ConfigError(f"save_every must be >= 1, got {save_every}")
-    rung = REGISTRY[stage]
+    stage_def = REGISTRY[stage]
     overrides = check_overrides(config)
     release, root = load_release(ws, release_id)
     proc = load_processor(ws, processor_id)
@@ -190,9 +249,9 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
         raise ConfigError(f"processor {proc.processor_id} was frozen for release {proc.release_id}, "
                           f"not {release.release_id}")
     layout = layout_for(release, proc)
-    policy_cfg = rung.config(overrides["policy"], layout)
-    tcfg = train_config(overrides["train"], rung.train_defaults)
-    timing = rung.timing(policy_cfg)
+    policy_cfg = stage_def.config(overrides["policy"], layout)
+    tcfg = train_config(overrides["train"], stage_def.train_defaults)
+    timing = stage_def.timing(policy_cfg)
     commit, dirty = code_commit()
     deps_digest, key_versions = dependencies()
     inputs = {"release_id": release.release_id, "processor_id": proc.processor_id, "stage": stage,
@@ -209,26 +268,19 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
         train_state.clear_state(run_dir)
         done.unlink(missing_ok=True)
 
-    train_eps, val_eps = release.split_episodes("train"), release.split_episodes("val")
-    if not train_eps:
+    train_data = split_frames(release, root, layout, "train")
+    if train_data is None:
         raise ConfigError(f"release {release.release_id} has no train episodes")
-    columns = list(dict.fromkeys([*layout.observation_keys, layout.action_key]))
-    train_data = read_frames(root, columns, train_eps)
-    val_data = read_frames(root, columns, val_eps) if val_eps else None
+    val_data = split_frames(release, root, layout, "val")
 
     started = time.perf_counter()
-    with _deterministic(tcfg.num_threads), _Interrupt() as interrupt:
+    with deterministic(tcfg.num_threads), _Interrupt() as interrupt:
         torch.manual_seed(seed)
-        policy = rung.build(policy_cfg, layout, lerobot_stats(proc), tcfg.device)
+        policy = stage_def.build(policy_cfg, layout, lerobot_stats(proc), tcfg.device)
         module = policy.module
         train_src = policy.batches(train_data)
         val_src = policy.batches(val_data) if val_data is not None else None
-        val_frames = evenly_spaced(len(val_src), tcfg.val_max_frames) if val_src is not None else None
-        # fused: one kernel for all parameters; on CPU it is ~2x cheaper than the per-tensor loop
-        # (27 ms of a 175 ms step for lerobot's default-size ACT here), and as deterministic.
-        opt = torch.optim.AdamW(module.parameters(), lr=tcfg.lr, betas=tcfg.betas, weight_decay=tcfg.weight_decay,
-                                fused=True)
-        sampler = EpochSampler(len(train_src), tcfg.batch_size, seed)
+        opt = optimizer(module, tcfg)
 
         saved = train_state.load_state(run_dir, module, opt) if resume else None
         start = saved["step"] if saved else 0
@@ -240,26 +292,17 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
                 "curves": curves.data, "inputs": inputs,
                 "wall_time_s": wall_before + time.perf_counter() - started})
 
-        module.train()
         last_val = "-"
         session_start = time.perf_counter()
         with _progress(progress, tcfg.steps, f"train {stage}") as bar:
             task = bar.add_task(f"train {stage}", total=tcfg.steps, completed=start, loss="-", val="-",
                                 rate="-") if bar else None
-            for step in range(start, tcfg.steps):
-                torch.manual_seed(step_seed(seed, step))
-                batch = train_src.batch(sampler.indices(step))
-                loss, parts = policy.loss(batch)
-                curves.add("train", step + 1, parts)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(module.parameters(), tcfg.grad_clip_norm)
-                opt.step()
-                done_steps = step + 1
-                if val_src is not None and (done_steps % tcfg.val_every == 0 or done_steps == tcfg.steps):
-                    scores = validate(policy, val_src, val_frames)
-                    curves.add("val", done_steps, scores)
-                    last_val = f"{scores['loss']:.4f}"
+            for s in fit(policy, opt, train_src, val_src, tcfg, seed, start):
+                done_steps, parts = s.step, s.parts
+                curves.add("train", done_steps, parts)
+                if s.val is not None:
+                    curves.add("val", done_steps, s.val)
+                    last_val = f"{s.val['loss']:.4f}"
                 if done_steps % save_every == 0 and done_steps < tcfg.steps:
                     snapshot(done_steps)
                 if callback is not None:
@@ -276,16 +319,16 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
 
         fields = {
             "release_id": release.release_id, "processor_id": proc.processor_id, "stage": stage,
-            "family": rung.family, "policy_config": policy_cfg.model_dump(mode="json"),
+            "family": stage_def.family, "policy_config": policy_cfg.model_dump(mode="json"),
             "train_config": tcfg.model_dump(mode="json"), "seed": seed, "steps": tcfg.steps,
             "n_obs_steps": timing.n_obs_steps, "chunk_size": timing.chunk_size,
             "n_action_steps": timing.n_action_steps, "controller_rate_hz": float(layout.fps),
             "request_rate_hz": layout.fps / timing.n_action_steps, "aggregation": timing.aggregation,
-            "aggregation_weight": timing.aggregation_weight, "features": Features.of(layout),
+            "aggregation_weight": timing.temporal_ensemble_coeff, "features": Features.of(layout),
             "code_commit": commit, "code_dirty": dirty, "code_digest": code_digest(),
             "dependencies_digest": deps_digest, "key_versions": key_versions, "curves": curves.model(),
             "evaluator_version": ilgate.EVALUATOR_VERSION, "device": tcfg.device,
-            "limitations": _limitations(rung, tcfg, val_src is not None, policy_cfg),
+            "limitations": _limitations(stage_def, tcfg, val_src is not None, policy_cfg),
             "measurements": Measurements(
                 wall_time_s=wall_before + time.perf_counter() - started,
                 steps_per_s=(tcfg.steps - start) / max(session_s, 1e-9),
@@ -302,8 +345,6 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
 
 def _finished(ws: Workspace, done) -> CheckpointManifest | None:
     """The checkpoint a finished run wrote, if it is still intact; else None (train again)."""
-    import json
-
     try:
         checkpoint_id = json.loads(done.read_text(encoding="utf-8"))["checkpoint_id"]
         manifest = read_manifest(ws, checkpoint_id)
