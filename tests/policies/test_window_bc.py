@@ -183,7 +183,10 @@ def test_history_helps_when_the_action_needs_it_and_runs_are_deterministic():
     rng = np.random.default_rng(0)
     train, val, test = lagged_task(16, rng), lagged_task(4, rng), lagged_task(4, rng)
     kw = dict(steps=250, seed=0, model=dict(d_model=32, n_layers=1, n_heads=2, dropout=0.0))
+    rng_before, threads_before = torch.get_rng_state(), torch.get_num_threads()
     w1 = cell("window_bc", train, val, test, window=1, **kw)
+    # A cell leaves the caller's torch RNG and thread count as it found them.
+    assert torch.equal(torch.get_rng_state(), rng_before) and torch.get_num_threads() == threads_before
     w4 = cell("window_bc", train, val, test, window=4, **kw)
     assert w4["action_mse"] < 0.3 < 0.8 < w1["action_mse"], (w1, w4)
     assert w4["latent_mse"] is None and w4["recon_mse"] is None
