@@ -13,7 +13,7 @@ Loading checks the manifest's own digest and every file's sha256 before any byte
 and never unpickles.
 
 It lives in `policies` (not `train`) so that gates, reports and the ladder read checkpoints
-without importing the training package; `train` only calls :func:`write_checkpoint`.
+without importing the training package; `train` writes them with :func:`write_checkpoint`.
 """
 
 from __future__ import annotations
