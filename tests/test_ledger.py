@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import pytest
 
 from ilgate.errors import IntegrityError
-from ilgate.ledger import GENESIS, Ledger
+from ilgate.ledger import GENESIS, Ledger, previous_approved
 
 
 def decision(n: int, checkpoint: str, stage: str = "bc", task: str = "lift", ladder: str = "default"):
@@ -44,19 +44,22 @@ def test_only_promotions_enter(ledger):
         ledger.append_promotion(SimpleNamespace(decision="reject"), "x")
 
 
-def test_last_approved_and_status(ledger):
+def test_previous_approved_and_status(ledger):
     ledger.append_promotion(decision(4, "ckpt-s", "bc", task="square"), "reports/run-4/decision.json")
-    assert ledger.last_approved("default", "lift").checkpoint_id == "ckpt-c"
-    assert ledger.last_approved("default", "lift", exclude="ckpt-c").checkpoint_id == "ckpt-b"
-    assert ledger.last_approved("default", "square", exclude="ckpt-s") is None
-    assert ledger.last_approved("other", "lift") is None
+    ledger.append_promotion(decision(5, "ckpt-o", "bc", ladder="other"), "reports/run-5/decision.json")
+    assert previous_approved(ledger, "default", "lift", None).checkpoint_id == "ckpt-c"
+    assert previous_approved(ledger, "default", "lift", "ckpt-c").checkpoint_id == "ckpt-b"
+    assert previous_approved(ledger, "default", "square", "ckpt-s") is None
+    assert previous_approved(ledger, "other", "lift", None).checkpoint_id == "ckpt-o"  # ladder and task
+    target = previous_approved(ledger, "default", "lift", "ckpt-c").as_rollback()
+    assert (target.checkpoint_id, target.stage, target.ledger_seq) == ("ckpt-b", "chunked", 1)
     status = ledger.status()
     lift = next(lad for lad in status["ladders"] if lad["task"] == "lift")
     assert {k: v["checkpoint_id"] for k, v in lift["rungs"].items()} == {
         "bc": "ckpt-a", "chunked": "ckpt-b", "act": "ckpt-c"}
     assert lift["chain"] == ["ckpt-c", "ckpt-b", "ckpt-a"]
     assert lift["current"] == "ckpt-c" and lift["rollback_target"] == "ckpt-b"
-    assert status["entries"] == 4 and status["head"] == ledger.entries()[-1].digest
+    assert status["entries"] == 5 and status["head"] == ledger.entries()[-1].digest
 
 
 def _lines(ledger):

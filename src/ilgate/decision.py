@@ -13,20 +13,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
+from ilgate.contracts import Frozen, GateResult, GateStatus
 from ilgate.fsio import atomic_write_json
-from ilgate.contracts import GateResult, GateStatus
 from ilgate.hashing import digest
 
 FORMAT = "ilgate.decision/1"
 
 
-class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-
-class FailedThreshold(_Frozen):
+class FailedThreshold(Frozen):
     gate: str
     metric: str
     bound: str = Field(description="the bound in words")
@@ -36,14 +32,16 @@ class FailedThreshold(_Frozen):
     reason: str
 
 
-class GateOutcome(_Frozen):
+class GateOutcome(Frozen):
     gate: str
     status: GateStatus
     owner: str
     reason: str
 
 
-class RollbackTarget(_Frozen):
+class RollbackTarget(Frozen):
+    """The checkpoint a rejected or failing deployment returns to (ilgate.ledger.previous_approved)."""
+
     checkpoint_id: str
     stage: str
     run_id: str
@@ -51,17 +49,17 @@ class RollbackTarget(_Frozen):
     ledger_digest: str
 
 
-class FileRef(_Frozen):
+class FileRef(Frozen):
     path: str = Field(description="relative to the workspace root (absolute when outside it)")
     sha256: str
 
 
-class ReportRef(_Frozen):
+class ReportRef(Frozen):
     path: str
     digest: str = Field(description="the report's own digest (its hashed content)")
 
 
-class Decision(_Frozen):
+class Decision(Frozen):
     format: Literal["ilgate.decision/1"] = FORMAT
     run_id: str
     decision: Literal["promote", "reject"]
@@ -95,7 +93,7 @@ def _threshold_rows(results: list[GateResult], verdict: str) -> list[FailedThres
 
 
 def build_decision(*, report: dict[str, Any], report_rel: str, rendered: dict[str, dict[str, str]],
-                   ladder: str, task: str, rollback: Any | None) -> Decision:
+                   ladder: str, task: str, rollback: RollbackTarget | None) -> Decision:
     results = [GateResult.model_validate(g) for g in report["gates"]]
     inputs = report["inputs"]
     ckpt, base = inputs["checkpoint"], inputs["baseline"]
@@ -119,9 +117,7 @@ def build_decision(*, report: dict[str, Any], report_rel: str, rendered: dict[st
         gates=[GateOutcome(gate=r.gate, status=r.status, owner=r.owner, reason=r.reason) for r in results],
         failed_thresholds=_threshold_rows(results, "fail"), not_evaluated=not_evaluated,
         blocking=blocking,
-        rollback_target=(RollbackTarget(checkpoint_id=rollback.checkpoint_id, stage=rollback.stage,
-                                        run_id=rollback.run_id, ledger_seq=rollback.seq,
-                                        ledger_digest=rollback.digest) if rollback else None),
+        rollback_target=rollback,
         inputs=inputs, inputs_digest=digest(inputs),
         report=ReportRef(path=report_rel, digest=report["digest"]),
         rendered={k: FileRef(**v) for k, v in rendered.items()},

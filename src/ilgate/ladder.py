@@ -11,23 +11,35 @@ variance widen it.
 from __future__ import annotations
 
 import io
-import json
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
+from ilgate.contracts import Frozen
+from ilgate.decision import Decision
 from ilgate.errors import UsageError
 from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
+from ilgate.gates import REGISTRY as GATE_REGISTRY
+from ilgate.gates.base import ProgressFactory, no_progress
+from ilgate.gates.runner import RunOutcome, load_inputs, run_gates
+from ilgate.gates.simulation import SimulationSummary
 from ilgate.hashing import digest, short_id
+from ilgate.ledger import Ledger
+from ilgate.policies import REGISTRY
+from ilgate.policies.checkpoint import CheckpointManifest
+from ilgate.report.provenance import rel_path
+from ilgate.train.loop import train
 from ilgate.workspace import Workspace
 
 DEFAULT_STAGES = ("bc", "chunked", "act", "latent_forecast")
 PRIMARY = ("simulation", "success_rate")  # the gain is measured on unassisted closed-loop success
 BOOTSTRAP = 2000
 Z95 = 1.959963984540054
+# The ladder table's columns: the one metric each gate declares for it (Gate.ladder_metric).
+SHOWN = tuple(f"{g.name}.{g.ladder_metric}" for g in GATE_REGISTRY if g.ladder_metric)
 
 
 @dataclass(frozen=True)
@@ -44,20 +56,63 @@ class SeedRun:
     val_loss: float | None
 
 
-def _final_val(manifest: Any) -> float | None:
+class Gain(Frozen):
+    """Success of a rung minus the approved rung's, with its paired-bootstrap 95 % interval."""
+
+    gain: float
+    ci_low: float
+    ci_high: float
+
+
+class Rung(Frozen):
+    """One rung's row of ladder.json."""
+
+    stage: str
+    checkpoints: list[str]
+    representative: str  # the checkpoint to promote: lowest final val loss
+    seed_decisions: list[str]
+    metrics: dict[str, dict[str, float | None]]  # "gate.metric" -> mean, ci_low, ci_high over seeds
+    gate_status: dict[str, str]  # the representative's
+    promoted: bool
+    reason: str
+    # Present in ladder.json only once the rung passed its own gates (None there: nothing approved
+    # below it, or no paired episodes); matched_decision only after a matched run.
+    gain: Gain | None = None
+    matched_decision: str | None = None
+
+    def record(self) -> dict[str, Any]:
+        return self.model_dump(mode="json", exclude_unset=True)
+
+
+class RungOutcome(Frozen):
+    stage: str
+    promoted: bool
+    reason: str
+    representative: str
+
+
+class LadderOutcome(Frozen):
+    """What `ilgate ladder run` reports (its --json object)."""
+
+    ladder_id: str
+    report_path: str  # ladder.md
+    approved_stage: str | None
+    approved_checkpoint: str | None
+    decision: Literal["promote", "reject"]
+    decision_path: str  # the approved rung's decision, else the lowest rung's rejection
+    html_path: str  # that decision's report.html
+    rungs: tuple[RungOutcome, ...]
+
+
+def _final_val(manifest: CheckpointManifest) -> float | None:
     values = manifest.curves.val.values
     key = "loss" if "loss" in values else (next(iter(values)) if values else None)
     return float(values[key][-1]) if key and values[key] else None
 
 
-def _sim_successes(outcome: Any) -> list[bool]:
-    for result in outcome.results:
-        if result.gate == PRIMARY[0]:
-            for art in result.artifacts:
-                if art.name == "episodes":
-                    rows = json.loads((outcome.report_dir / art.path).read_text())
-                    return [bool(r["success"]) for r in rows["candidate"]]
-    return []
+def _sim_successes(outcome: RunOutcome) -> list[bool]:
+    sim = outcome.summary(PRIMARY[0], SimulationSummary)
+    return sim.successes if sim else []
 
 
 def _interval(values: Sequence[float]) -> tuple[float | None, float | None, float | None]:
@@ -71,7 +126,7 @@ def _interval(values: Sequence[float]) -> tuple[float | None, float | None, floa
     return mean, mean - half, mean + half
 
 
-def paired_gain(cand: list[list[bool]], base: list[list[bool]], seed: int = 0) -> dict[str, float]:
+def paired_gain(cand: list[list[bool]], base: list[list[bool]], seed: int = 0) -> Gain:
     """Gain in success of ``cand`` over ``base``: [training seed][evaluation episode] outcomes.
 
     Resamples training seeds of each rung independently and evaluation episodes jointly (they
@@ -88,8 +143,8 @@ def paired_gain(cand: list[list[bool]], base: list[list[bool]], seed: int = 0) -
         sc = rng.integers(0, c.shape[0], c.shape[0])
         sb = rng.integers(0, b.shape[0], b.shape[0])
         gains[i] = c[np.ix_(sc, e)].mean() - b[np.ix_(sb, e)].mean()
-    return {"gain": float(c.mean() - b.mean()), "ci_low": float(np.quantile(gains, 0.025)),
-            "ci_high": float(np.quantile(gains, 0.975))}
+    return Gain(gain=float(c.mean() - b.mean()), ci_low=float(np.quantile(gains, 0.025)),
+                ci_high=float(np.quantile(gains, 0.975)))
 
 
 def _representative(runs: list[SeedRun]) -> SeedRun:
@@ -102,20 +157,12 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                seeds: int = 3, steps: int | None = None, batch_size: int | None = None,
                episodes: int | None = None, gate_file: Path | None = None, config: dict | None = None,
                keep_going: bool = False, progress: bool = True,
-               gate_progress: Callable | None = None) -> dict[str, Any]:
+               gate_progress: ProgressFactory = no_progress) -> LadderOutcome:
     """Train and gate every (stage, seed); approve rungs in order; write the ladder report.
 
     keep_going: run every gate on every checkpoint (slower; fuller comparison). By default a
     checkpoint stops at its first failed gate, like `gate run`, and cannot be promoted anyway.
     """
-    from ilgate.decision import Decision
-    from ilgate.gates.base import no_progress
-    from ilgate.gates.runner import load_inputs, run_gates
-    from ilgate.ledger import Ledger
-    from ilgate.policies import REGISTRY
-    from ilgate.report.provenance import rel_path
-    from ilgate.train.loop import train
-
     unknown = [s for s in stages if s not in REGISTRY]
     if unknown:
         raise UsageError(f"unknown stage(s) {', '.join(unknown)}; known: {', '.join(REGISTRY)}")
@@ -126,7 +173,6 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
         train_over["steps"] = steps
     if batch_size is not None:
         train_over["batch_size"] = batch_size
-    gate_progress = gate_progress or no_progress
 
     runs: dict[str, list[SeedRun]] = {}
     for stage in stages:
@@ -143,7 +189,9 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                                        {r.gate: str(r.status) for r in outcome.results},
                                        _sim_successes(outcome), _final_val(man)))
 
-    rungs, approved, final_decision = [], None, None
+    rungs: list[Rung] = []
+    approved: Rung | None = None
+    final_decision: Path | None = None
     ledger = Ledger(ws.ledger)
     for stage in stages:
         seed_runs = runs[stage]
@@ -164,60 +212,58 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
             ledger.append_promotion(decision, rel_path(ws.root, rep.decision_path))
             final_decision = rep.decision_path
         else:
-            base_runs = runs[approved["stage"]]
+            base_runs = runs[approved.stage]
             if not rep.successes or not base_runs[0].successes:
                 gain = None
             else:
                 gain = paired_gain([r.successes for r in seed_runs], [r.successes for r in base_runs])
             row["gain"] = gain
-            if gain is None or gain["ci_low"] <= 0:
-                low = "n/a" if gain is None else f"{gain['ci_low']:+.3f}"
-                row.update(promoted=False, reason=f"no independent gain over {approved['stage']} "
+            if gain is None or gain.ci_low <= 0:
+                low = "n/a" if gain is None else f"{gain.ci_low:+.3f}"
+                row.update(promoted=False, reason=f"no independent gain over {approved.stage} "
                                                   f"(gain lower bound {low} is not above zero)")
             else:
-                matched = run_gates(load_inputs(ws, rep.checkpoint_id, baseline=approved["representative"],
+                matched = run_gates(load_inputs(ws, rep.checkpoint_id, baseline=approved.representative,
                                                 gate_file=gate_file),
                                     episodes=episodes, progress=gate_progress, record=True)
                 row["matched_decision"] = rel_path(ws.root, matched.decision_path)
                 if matched.decision == "promote":
-                    row.update(promoted=True, reason=f"gain over {approved['stage']} "
-                                                     f"{gain['gain']:+.3f} [{gain['ci_low']:+.3f}, {gain['ci_high']:+.3f}]")
+                    row.update(promoted=True, reason=f"gain over {approved.stage} "
+                                                     f"{gain.gain:+.3f} [{gain.ci_low:+.3f}, {gain.ci_high:+.3f}]")
                     final_decision = matched.decision_path
                 else:
-                    row.update(promoted=False, reason=f"gain over {approved['stage']} but the matched gate run "
+                    row.update(promoted=False, reason=f"gain over {approved.stage} but the matched gate run "
                                                       f"rejects it ({row['matched_decision']})")
-        if row["promoted"]:
-            approved = row
-        rungs.append(row)
+        rung = Rung(**row)  # only the keys set above are written to ladder.json
+        if rung.promoted:
+            approved = rung
+        rungs.append(rung)
     if final_decision is None:  # nothing promoted: point at the lowest rung's rejection
         final_decision = _representative(runs[stages[0]]).decision_path
     return _write(ws, release_id, processor_id, stages, seeds, train_over, episodes, rungs, approved,
                   final_decision)
 
 
-def _write(ws: Workspace, release_id: str, processor_id: str, stages, seeds, train_over, episodes, rungs,
-           approved, final_decision) -> dict[str, Any]:
-    from ilgate.report.provenance import rel_path
-
+def _write(ws: Workspace, release_id: str, processor_id: str, stages: Sequence[str], seeds: int,
+           train_over: dict[str, Any], episodes: int | None, rungs: list[Rung], approved: Rung | None,
+           final_decision: Path) -> LadderOutcome:
     content = {"format": "ilgate.ladder/1", "release_id": release_id, "processor_id": processor_id,
                "stages": list(stages), "seeds": seeds, "train": train_over, "episodes": episodes,
-               "primary_metric": ".".join(PRIMARY), "rungs": rungs,
-               "approved_stage": approved["stage"] if approved else None,
-               "approved_checkpoint": approved["representative"] if approved else None}
+               "primary_metric": ".".join(PRIMARY), "rungs": [r.record() for r in rungs],
+               "approved_stage": approved.stage if approved else None,
+               "approved_checkpoint": approved.representative if approved else None}
     ladder_id = short_id("ladder", digest(content))
     out = ws.reports / ladder_id
     atomic_write_json(out / "ladder.json", {**content, "ladder_id": ladder_id, "digest": digest(content)})
     atomic_write_text(out / "ladder.md", _markdown(content, ladder_id))
     atomic_write_bytes(out / "ladder.png", _plot(content))
-    html = None
-    if final_decision is not None:
-        html = rel_path(ws.root, Path(final_decision).parent / "report.html")
-    return {"ladder_id": ladder_id, "report_path": rel_path(ws.root, out / "ladder.md"),
-            "approved_stage": content["approved_stage"], "approved_checkpoint": content["approved_checkpoint"],
-            "decision": "promote" if approved else "reject",
-            "decision_path": rel_path(ws.root, Path(final_decision)) if final_decision else None,
-            "html_path": html, "rungs": [{k: r[k] for k in ("stage", "promoted", "reason", "representative")}
-                                         for r in rungs]}
+    return LadderOutcome(
+        ladder_id=ladder_id, report_path=rel_path(ws.root, out / "ladder.md"),
+        approved_stage=content["approved_stage"], approved_checkpoint=content["approved_checkpoint"],
+        decision="promote" if approved else "reject", decision_path=rel_path(ws.root, Path(final_decision)),
+        html_path=rel_path(ws.root, Path(final_decision).parent / "report.html"),
+        rungs=tuple(RungOutcome(stage=r.stage, promoted=r.promoted, reason=r.reason,
+                                representative=r.representative) for r in rungs))
 
 
 def _fmt(m: dict[str, Any] | None) -> str:
@@ -226,10 +272,6 @@ def _fmt(m: dict[str, Any] | None) -> str:
     if m.get("ci_low") is None:
         return f"{m['mean']:.3f}"
     return f"{m['mean']:.3f} [{m['ci_low']:.3f}, {m['ci_high']:.3f}]"
-
-
-SHOWN = ("offline.action_l1", "simulation.success_rate", "sequence_replay.jerk.boundary",
-         "delay_drop.success_loss.in_budget", "shadow.intervention_requests_per_episode")
 
 
 def _markdown(content: dict[str, Any], ladder_id: str) -> str:

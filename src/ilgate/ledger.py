@@ -3,8 +3,9 @@
 Each line is one approved checkpoint. It carries the digest of the line before it
 (``prev``), its position (``seq``) and its own digest, so deleting, reordering or editing
 any line breaks the chain, which :meth:`Ledger.entries` reports as an ``IntegrityError``.
-The rollback target of a new decision is the last approved checkpoint of the same ladder
-and task.
+The rollback target of a new decision is :func:`previous_approved`: the last approved
+checkpoint of the same ladder and task. The runner looks it up once per run and hands it to
+the decision and to the hardware trial card, so the two always name the same checkpoint.
 """
 
 from __future__ import annotations
@@ -13,23 +14,20 @@ import fcntl
 import json
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterator
+from typing import Any, Iterator
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import Field, ValidationError
 
+from ilgate.contracts import Frozen
+from ilgate.decision import Decision, RollbackTarget
 from ilgate.errors import IntegrityError
 from ilgate.fsio import append_line
 from ilgate.hashing import canonical_json, digest
 
-if TYPE_CHECKING:
-    from ilgate.decision import Decision
-
 GENESIS = "0" * 64  # the `prev` of the first entry
 
 
-class LedgerEntry(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
+class LedgerEntry(Frozen):
     seq: int = Field(description="0-based position in the ledger")
     prev: str = Field(description="digest of the entry before (GENESIS for the first)")
     ladder: str
@@ -47,6 +45,11 @@ class LedgerEntry(BaseModel):
 
     def body(self) -> dict[str, Any]:
         return self.model_dump(mode="json", exclude={"digest"})
+
+    def as_rollback(self) -> RollbackTarget:
+        """This entry as the rollback target a new decision names."""
+        return RollbackTarget(checkpoint_id=self.checkpoint_id, stage=self.stage, run_id=self.run_id,
+                              ledger_seq=self.seq, ledger_digest=self.digest)
 
 
 class Ledger:
@@ -82,13 +85,6 @@ class Ledger:
             prev = entry.digest
         return out
 
-    def last_approved(self, ladder: str, task: str, exclude: str | None = None) -> LedgerEntry | None:
-        """The newest approved checkpoint of ``ladder``/``task`` other than ``exclude``."""
-        for entry in reversed(self.entries()):
-            if entry.ladder == ladder and entry.task == task and entry.checkpoint_id != exclude:
-                return entry
-        return None
-
     def find(self, decision_digest: str) -> LedgerEntry | None:
         return next((e for e in self.entries() if e.decision_digest == decision_digest), None)
 
@@ -104,7 +100,7 @@ class Ledger:
             finally:
                 fcntl.flock(handle, fcntl.LOCK_UN)
 
-    def append_promotion(self, decision: "Decision", decision_path: str) -> LedgerEntry:
+    def append_promotion(self, decision: Decision, decision_path: str) -> LedgerEntry:
         """Record a ``promote`` decision. Idempotent: the same decision is recorded once."""
         if decision.decision != "promote":
             raise ValueError(f"only a promote decision enters the ledger, got {decision.decision!r}")
@@ -147,3 +143,13 @@ class Ledger:
         return {"ledger": str(self.path), "entries": len(entries),
                 "head": entries[-1].digest if entries else None,
                 "ladders": [ladders[k] for k in sorted(ladders)]}
+
+
+def previous_approved(ledger: Ledger, ladder: str, task: str, candidate: str | None) -> LedgerEntry | None:
+    """The one rule for "previous approved": the newest entry of this ladder and task whose
+    checkpoint is not ``candidate``. It is a new decision's rollback target and the trial
+    card's rollback. Reading the entries verifies the whole chain (IntegrityError)."""
+    for entry in reversed(ledger.entries()):
+        if entry.ladder == ladder and entry.task == task and entry.checkpoint_id != candidate:
+            return entry
+    return None

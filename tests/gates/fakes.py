@@ -11,7 +11,9 @@ from typing import Any
 import numpy as np
 
 from ilgate.fsio import atomic_write_bytes, atomic_write_json
-from ilgate.gates.base import OWNERS, Gate, GateOptions, GateResult, RunContext
+from ilgate.gates import GATES
+from ilgate.contracts import GateResult
+from ilgate.gates.base import Gate, GateOptions, Metric, RunContext
 from ilgate.gates.config import parse_gate_text
 from ilgate.gates.runner import RunInputs, input_refs
 from ilgate.release.manifest import TaskCard
@@ -44,9 +46,11 @@ def fake_manifest(checkpoint_id: str, stage: str = "bc", chunk_size: int = 1, n_
                   n_obs_steps: int = 1) -> SimpleNamespace:
     curves = {"train": {"step": [1, 2, 3], "values": {"loss": [1.0, 0.5, 0.25]}},
               "val": {"step": [3], "values": {"loss": [0.4]}}}
+    # The rung's facts the gates ask for (ilgate.gates.rung): an "act" fake trains with the VAE.
     return SimpleNamespace(checkpoint_id=checkpoint_id, stage=stage, release_id=RELEASE_ID,
                            processor_id=PROCESSOR_ID, n_obs_steps=n_obs_steps, chunk_size=chunk_size,
-                           n_action_steps=n_action_steps, seed=0, steps=3, curves=curves)
+                           n_action_steps=n_action_steps, seed=0, steps=3, curves=curves,
+                           policy_config={"use_vae": stage == "act"}, aggregation="none", aggregation_weight=None)
 
 
 def make_workspace(root: Path) -> Workspace:
@@ -94,14 +98,18 @@ class ScriptedOptions(GateOptions):
 
 
 class ScriptedGate(Gate):
-    """Reports metric ``score`` = options.value (and the baseline's = ``baseline_value``)."""
+    """Reports metric ``score`` = options.value (and the baseline's = ``baseline_value``).
+
+    Named after a real gate, it takes that gate's owner and checklist declarations."""
 
     Options = ScriptedOptions
-    metric_patterns = ("score", "episodes")
+    metrics = (Metric("score", "1", "what the test chose"), Metric("episodes", "count", "rollouts"))
     episodes_override = True  # behaves like the simulation gate: --episodes sets its rollouts
 
     def __init__(self, name: str, calls: list[str] | None = None, baseline_value: float = 1.0):
-        self.name, self.owner = name, OWNERS.get(name, f"{name} owners")
+        real = GATES.get(name)
+        self.name, self.owner = name, real.owner if real else f"{name} owners"
+        self.checklist, self.supports = (real.checklist, real.supports) if real else ((), ())
         self.calls = calls if calls is not None else []
         self.baseline_value = baseline_value
         self.contexts: list[RunContext] = []

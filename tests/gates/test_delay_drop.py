@@ -6,11 +6,11 @@ import json
 
 import pytest
 
-import ilgate.gates.delay_drop as delay_drop
+from ilgate.contracts import GateStatus
 from ilgate.errors import ConfigError
 from ilgate.gates import GATES
-from ilgate.gates.base import GateStatus
 from ilgate.gates.config import parse_gate_text
+import ilgate.gates.delay_drop as delay_drop
 
 from .timing_world import context, gate_text, world
 
@@ -26,8 +26,12 @@ def chunked():
 
 
 def test_grid_metrics_and_the_invariant(chunked):
-    ctx, r = chunked
+    ctx, run = chunked
+    r = run.result
     m, profiles = r.metrics, r.details["profiles"]
+    # what the hardware card reads of it: the same profiles, typed
+    assert [(p.latency_steps, p.drop_rate, p.in_budget, p.deadline_miss_rate) for p in run.summary.profiles] == [
+        (p["latency_steps"], p["drop_rate"], p["in_budget"], p["deadline_miss_rate"]) for p in profiles.values()]
     assert r.status == GateStatus.PASS and r.owner == "client/server contract"
     assert sorted(profiles) == ["lat0_drop00", "lat0_drop50", "lat3_drop00", "lat3_drop50"]
     assert m["invariant_violations"] == 0 and m["ticks_checked"] == 4 * 30
@@ -46,19 +50,20 @@ def test_grid_metrics_and_the_invariant(chunked):
 
 
 def test_measured_latency_stays_outside_the_hash(chunked):
-    ctx, r = chunked
+    ctx, run = chunked
+    r = run.result
     measured = ctx.artifacts_dir / delay_drop.MEASURED_FILE
     data = json.loads(measured.read_text())
     assert data["summary"]["n"] > 0 and data["summary"]["p50_s"] > 0
     assert [a.name for a in r.artifacts] == ["profiles"]  # the wall-clock file is not a hashed artifact
     assert not any(k.startswith(("latency", "measured", "inference")) for k in r.metrics)
-    again = GATE.run(context("delay_drop", GRID))
+    again = GATE.run(context("delay_drop", GRID)).result
     assert again.metrics == r.metrics and again.details == r.details
 
 
 def test_plain_bc_cannot_absorb_latency():
     r = GATE.run(context("delay_drop", "episodes = 1\nhorizon = 20\nlatency_steps = [1]\ndrop_rates = [0.0]\n"
-                                       "measure_latency = false", candidate=world().bc))
+                                       "measure_latency = false", candidate=world().bc)).result
     p = r.details["profiles"]["lat1_drop00"]
     assert p["in_budget"] and p["deadline_miss_rate"] == 0  # one tick is inside a one-step policy's deadline
     # Not stale (the max age is H_e = 1 tick, not K - 1 = 0), but its one row was for the tick it observed.
@@ -77,7 +82,7 @@ def test_a_violation_fails_the_gate_whatever_the_thresholds(monkeypatch):
 
     monkeypatch.setattr(delay_drop, "simulate", broken)
     r = GATE.run(context("delay_drop", "episodes = 1\nhorizon = 5\nlatency_steps = [0]\ndrop_rates = [0.0]\n"
-                                       "measure_latency = false"))
+                                       "measure_latency = false")).result
     assert r.status == GateStatus.FAIL and r.thresholds == []
     assert r.reason.startswith("hard invariant: 1 executed action")
     assert "EXECUTED" in r.evidence["no_expired_chunk"]

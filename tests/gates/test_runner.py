@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import pytest
 
-from ilgate.errors import ConfigError, IlgateError, UsageError
-from ilgate.gates.base import GateStatus
+from ilgate.contracts import GateStatus
+from ilgate.errors import ConfigError, IlgateError, IntegrityError, UsageError
+from ilgate.gates.base import Metric
 from ilgate.gates.runner import held_out_seeds, run_gates
 from ilgate.report.build import report_digest
 
@@ -124,7 +125,7 @@ def test_a_gate_returning_something_else_is_an_error(ws):
 def test_unknown_metric_reported_at_run_time(ws):
     reg = registry()
     inputs = make_inputs(ws, ladder_text(), reg)
-    reg["offline"].metric_patterns = ("*",)
+    reg["offline"].metrics = (Metric("*", "1", "anything"),)
     original = reg["offline"].run
     reg["offline"].run = lambda ctx: reg["offline"].result(ctx, {"other": 1.0})
     with pytest.raises(ConfigError, match="threshold on metric 'score', which this run did not report"):
@@ -133,8 +134,6 @@ def test_unknown_metric_reported_at_run_time(ws):
 
 
 def test_a_broken_ledger_stops_the_run_before_any_gate(ws):
-    from ilgate.errors import IntegrityError
-
     ws.ledger.write_text('{"seq": 0}\n')
     calls: list[str] = []
     with pytest.raises(IntegrityError, match="ledger"):

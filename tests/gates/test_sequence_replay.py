@@ -7,8 +7,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from ilgate.contracts import GateStatus
 from ilgate.gates import GATES
-from ilgate.gates.base import GateStatus
 
 from .timing_world import context, world
 

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from ilgate.contracts import GateStatus
 from ilgate.errors import ConfigError
 from ilgate.gates import GATES
-from ilgate.gates.base import GateStatus
 from ilgate.gates.deployment import held_out
 from ilgate.gates.shadow import OodScorer, _runs
 
@@ -23,11 +23,12 @@ OPTS = "episodes = 1\nhorizon = 30"
 @pytest.fixture(scope="module")
 def expert_driven():
     ctx = context("shadow", OPTS)
-    return ctx, GATE.run(ctx)
+    run = GATE.run(ctx)
+    return ctx, run.result, run.summary
 
 
 def test_expert_drives_and_the_four_actions_stay_apart(expert_driven):
-    ctx, r = expert_driven
+    ctx, r, _ = expert_driven
     assert r.status == GateStatus.PASS and r.owner == "policy/data"
     assert r.details["driver"] == "expert"
     assert r.details["operator"] == held_out(world().release, "test", "operator")  # the test split's operator
@@ -46,7 +47,7 @@ def test_expert_drives_and_the_four_actions_stay_apart(expert_driven):
 
 
 def test_metrics_and_evidence(expert_driven):
-    _, r = expert_driven
+    _, r, summary = expert_driven
     m = r.metrics
     for key in ("divergence_p50", "divergence_p95", "divergence_max", "projection_delta_mean", "projection_rate",
                 "ood_score_p50", "ood_score_p95", "ood_score_max", "ood_rate", "intervention_requests",
@@ -59,11 +60,14 @@ def test_metrics_and_evidence(expert_driven):
     assert set(classes["demonstrations"]) | set(classes["baseline_run"]) == set(classes["baseline"])
     assert "new safety-event classes" in r.evidence["no_new_safety_classes"]
     assert "intervention request" in r.evidence["reported_together"]
+    # what the hardware card reads of it, typed
+    assert summary.ood_threshold == r.details["thresholds"]["ood"] and summary.request_ticks == 3
+    assert summary.ood_score_p95 == m["ood_score_p95"] and summary.contact_force_p99 == r.details["contact_force_p99"]
 
 
 def test_a_checkpoint_baseline_drives_when_given():
     w = world()
-    r = GATE.run(context("shadow", OPTS, candidate=w.chunked, baseline=w.bc))
+    r = GATE.run(context("shadow", OPTS, candidate=w.chunked, baseline=w.bc)).result
     assert r.details["driver"] == "checkpoint" and r.details["baseline_checkpoint"] == w.bc.manifest.checkpoint_id
     with pytest.raises(ConfigError, match="needs --baseline"):
         GATE.run(context("shadow", OPTS + '\nbaseline = "checkpoint"'))
@@ -71,7 +75,7 @@ def test_a_checkpoint_baseline_drives_when_given():
 
 def test_tight_thresholds_raise_intervention_requests():
     r = GATE.run(context("shadow", OPTS + "\ndivergence_threshold = 0.01\nrequest_ticks = 2",
-                         '[[gate.threshold]]\nmetric = "intervention_requests"\nupper = 0'))
+                         '[[gate.threshold]]\nmetric = "intervention_requests"\nupper = 0')).result
     assert r.metrics["intervention_requests"] >= 1 and r.status == GateStatus.FAIL
 
 

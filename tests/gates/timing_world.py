@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ilgate.gates import GATES
 from ilgate.gates.base import RunContext
 from ilgate.gates.config import parse_gate_text
 from ilgate.gates.runner import held_out_seeds
@@ -68,11 +69,10 @@ def gate_text(name: str, options: str = "", thresholds: str = "") -> str:
 
 
 def context(name: str, options: str = "", thresholds: str = "", *, candidate: Any = None,
-            baseline: Any = None, earlier: dict | None = None, out: Path | None = None) -> RunContext:
+            baseline: Any = None, earlier: dict | None = None, summaries: dict | None = None,
+            previous_approved: Any = None, out: Path | None = None) -> RunContext:
     """The RunContext the runner would build for gate ``name`` with these gate-file lines."""
     w = world()
-    from ilgate.gates import GATES
-
     cfg = parse_gate_text(gate_text(name, options, thresholds), registry=GATES).gates[0]
     opts = cfg.options
     episodes = getattr(opts, "episodes", None)
@@ -81,7 +81,7 @@ def context(name: str, options: str = "", thresholds: str = "", *, candidate: An
     return RunContext(workspace=w.ws, candidate=candidate or w.chunked, baseline=baseline, release=w.release,
                       release_path=w.release_path, processor=w.processor, config=cfg, seeds=seeds,
                       episodes=episodes, artifacts_dir=report_dir / "artifacts" / name, report_dir=report_dir,
-                      earlier=earlier or {})
+                      earlier=earlier or {}, summaries=summaries or {}, previous_approved=previous_approved)
 
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")

@@ -42,7 +42,7 @@ def test_every_rung_goes_through_every_gate(tmp_path):
     config = {"policy": TINY_POLICY, "train": {"val_every": 10}}
     out = run_ladder(w.ws, w.release.release_id, w.processor.processor_id, stages=stages, seeds=1, steps=20,
                      batch_size=16, gate_file=gate_file, config=config, keep_going=True, progress=False)
-    report = json.loads((w.ws.reports / out["ladder_id"] / "ladder.json").read_text())
+    report = json.loads((w.ws.reports / out.ladder_id / "ladder.json").read_text())
     assert [r["stage"] for r in report["rungs"]] == list(stages)
     for rung in report["rungs"]:
         # every gate ran (keep_going) on every rung: none was skipped for lack of an interface
@@ -52,6 +52,6 @@ def test_every_rung_goes_through_every_gate(tmp_path):
         assert rung["metrics"]["simulation.episodes"]["mean"] == 1
         assert rung["metrics"]["delay_drop.invariant_violations"]["mean"] == 0
     # 20 training steps do not lift a cube: nothing is promoted and the report says why
-    assert out["approved_stage"] is None and out["decision"] == "reject"
-    assert all(not r["promoted"] and r["reason"] for r in out["rungs"])
-    assert "| rung | promoted |" in (w.ws.reports / out["ladder_id"] / "ladder.md").read_text()
+    assert out.approved_stage is None and out.decision == "reject"
+    assert all(not r.promoted and r.reason for r in out.rungs)
+    assert "| rung | promoted |" in (w.ws.reports / out.ladder_id / "ladder.md").read_text()

@@ -56,13 +56,13 @@ def run_cmd(
     out = run_ladder(ws, rel_id, proc_id, stages=names, seeds=seeds, steps=steps, batch_size=batch_size,
                      episodes=episodes, gate_file=gates, keep_going=keep_going,
                      progress=show_progress(), gate_progress=progress_bars())
-    lines = [f"{out['ladder_id']}: approved rung {out['approved_stage'] or 'none'}"]
-    lines += [f"  {r['stage']:<16} {'promoted' if r['promoted'] else 'held':<9} {r['reason']}" for r in out["rungs"]]
-    lines += [f"ladder report: {out['report_path']}"]
-    if out["html_path"]:
-        lines += [f"gate report:   {out['html_path']}", f"decision:      {out['decision_path']}"]
-    emit(as_json, out, "\n".join(lines))
-    if out["approved_stage"] is None:
+    lines = [f"{out.ladder_id}: approved rung {out.approved_stage or 'none'}"]
+    lines += [f"  {r.stage:<16} {'promoted' if r.promoted else 'held':<9} {r.reason}" for r in out.rungs]
+    lines += [f"ladder report: {out.report_path}"]
+    if out.html_path:
+        lines += [f"gate report:   {out.html_path}", f"decision:      {out.decision_path}"]
+    emit(as_json, out.model_dump(mode="json"), "\n".join(lines))
+    if out.approved_stage is None:
         raise GateFailed("no rung of the ladder was promoted")
 
 

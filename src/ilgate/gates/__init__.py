@@ -1,8 +1,9 @@
-"""The gate ladder's registry. Adding a gate = one module defining a ``Gate`` subclass + one
-line in ``GATES`` (and its place in ``GATE_ORDER``, the default order of the ladder).
+"""The gates' registry. Adding a gate = one module defining a ``Gate`` subclass (which declares
+everything the gate is: see :mod:`ilgate.gates.base`) + one line in ``REGISTRY`` (+ its block
+in the gate file, ``src/ilgate/data/ladder.toml``).
 
-The order a run uses is the gate file's; ``GATE_ORDER`` is the canonical order that the
-default gate file follows and that ``ilgate init`` writes.
+``REGISTRY`` is in the canonical order: the order the default gate file follows and the order
+the report lists a checklist item's evidence in. The order a run uses is its gate file's.
 """
 
 from ilgate.gates.base import Gate, GateResult, GateStatus, RunContext
@@ -13,14 +14,15 @@ from ilgate.gates.sequence_replay import SequenceReplayGate
 from ilgate.gates.shadow import ShadowGate
 from ilgate.gates.simulation import SimulationGate
 
-GATES: dict[str, Gate] = {
-    "offline": OfflineGate(),
-    "sequence_replay": SequenceReplayGate(),
-    "simulation": SimulationGate(),
-    "delay_drop": DelayDropGate(),
-    "shadow": ShadowGate(),
-    "hardware_card": HardwareCardGate(),
-}
-GATE_ORDER: tuple[str, ...] = ("offline", "sequence_replay", "simulation", "delay_drop", "shadow", "hardware_card")
+REGISTRY: tuple[Gate, ...] = (
+    OfflineGate(),
+    SequenceReplayGate(),
+    SimulationGate(),
+    DelayDropGate(),
+    ShadowGate(),
+    HardwareCardGate(),
+)
+GATES: dict[str, Gate] = {g.name: g for g in REGISTRY}  # by name, in REGISTRY's order
+GATE_ORDER: tuple[str, ...] = tuple(GATES)
 
-__all__ = ["GATES", "GATE_ORDER", "Gate", "GateResult", "GateStatus", "RunContext"]
+__all__ = ["GATES", "GATE_ORDER", "REGISTRY", "Gate", "GateResult", "GateStatus", "RunContext"]

@@ -3,12 +3,19 @@
 A gate measures the candidate (and, on the same frames or seeds, the baseline), hands the
 metrics to :meth:`Gate.result`, which judges the gate file's thresholds, and returns a
 :class:`GateResult`. It never decides promotion and never writes outside
-``ctx.artifacts_dir``. Adding a gate = one module with a ``Gate`` subclass + one line in
-``ilgate.gates.GATES`` / ``GATE_ORDER``.
+``ctx.artifacts_dir`` (the hardware card's documents sit beside the report, see that gate).
+
+Everything a gate *is* lives on its ``Gate`` subclass, in its one module: its name and owner,
+its ``Options`` (its block in the gate file), the metrics it reports with their units and
+notes, its part of the report (headline metrics, tables, figures), the checklist items it
+gives evidence for, the gates whose results it needs, and the one metric the ladder's table
+shows. Adding a gate = that module + one line in ``ilgate.gates.REGISTRY`` (+ its block in
+the gate file).
 
 Everything in a ``GateResult`` is hashed into the report, so it must be a deterministic
 function of the inputs and seeds: no wall-clock times (the runner records those outside
-the hashed content).
+the hashed content). What a later gate (or the ladder) reads of an earlier one is that gate's
+typed :class:`GateSummary`, handed over by the runner, never its ``details`` dict.
 """
 
 from __future__ import annotations
@@ -18,27 +25,22 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
-from enum import StrEnum
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, SerializeAsAny
+from pydantic import Field, SerializeAsAny
 
-from ilgate.errors import ConfigError
+from ilgate.contracts import ArtifactRef, Frozen, GateResult, GateStatus, Metrics, Threshold, Verdict, evaluate
+from ilgate.errors import ConfigError, IlgateError
 from ilgate.fsio import atomic_write_json
-from ilgate.contracts import (ArtifactRef, Frozen, GateResult, GateStatus, Metrics, Threshold, ThresholdResult,  # noqa: F401 (re-exported)
-                              Verdict, evaluate)
 from ilgate.hashing import canonical, file_sha256
+from ilgate.ledger import LedgerEntry
+from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
+from ilgate.processor import ProcessorManifest
+from ilgate.release.manifest import ReleaseManifest
+from ilgate.report.section import Figure, GateSection, ResultJson, Table
+from ilgate.workspace import Workspace
 
-# Who a failure goes back to, per gate (seed 004 §5.2, "Return on failure").
-OWNERS = {
-    "offline": "dataset/processors",
-    "sequence_replay": "horizon/aggregation config",
-    "simulation": "coverage/model",
-    "delay_drop": "client/server contract",
-    "shadow": "policy/data",
-    "hardware_card": "previous approved checkpoint",
-}
 
 class GateOptions(Frozen):
     """A gate's own settings from the gate file; each gate subclasses this (unknown keys refused)."""
@@ -54,6 +56,41 @@ class GateConfig(Frozen):
                                                  description="the gate's own Options model")
 
 
+@dataclass(frozen=True)
+class Metric:
+    """A metric, or a family of them, that a gate reports."""
+
+    pattern: str  # the name, or an fnmatch pattern for a family ("action_l1.dim.*")
+    unit: str  # "m", "s", "fraction", "count", "normalised OSC", ...
+    note: str  # what it measures, in one line
+
+
+class GateSummary(Frozen):
+    """What a gate tells the gates after it and the ladder, typed. Derived from the same
+    measurements as its result; not itself part of the hashed report."""
+
+
+@dataclass(frozen=True)
+class GateRun:
+    """A gate's result with the typed summary later gates may need (``Gate.run`` may return it)."""
+
+    result: GateResult
+    summary: GateSummary | None = None
+
+
+S = TypeVar("S", bound=GateSummary)
+
+
+def summary_of(summaries: Mapping[str, GateSummary], gate: str, kind: type[S]) -> S | None:
+    """The summary ``gate`` left, as ``kind``; None when it did not run (or left none)."""
+    found = summaries.get(gate)
+    if found is None:
+        return None
+    if not isinstance(found, kind):
+        raise IlgateError(f"gate {gate!r} left a {type(found).__name__}, not the {kind.__name__} asked for")
+    return found
+
+
 # progress(description, total) -> a context manager yielding advance(n=1). The runner passes
 # a rich progress bar; tests and --json runs pass the silent default.
 Advance = Callable[[int], None]
@@ -64,35 +101,43 @@ def no_progress(description: str, total: int) -> AbstractContextManager[Advance]
     return nullcontext(lambda n=1: None)
 
 
-@dataclass
+@dataclass(frozen=True)
 class RunContext:
-    """Everything a gate may read. Loaded once by the runner; gates must not mutate it."""
+    """Everything a gate may read. Built by the runner for each gate; frozen."""
 
-    workspace: Any  # ilgate.workspace.Workspace
-    candidate: Any  # ilgate.policies.checkpoint.LoadedPolicy (its .manifest is the CheckpointManifest)
-    baseline: Any | None  # LoadedPolicy or None: no baseline -> change bounds are not evaluated
-    release: Any  # ilgate.release.manifest.ReleaseManifest
+    workspace: Workspace
+    candidate: LoadedPolicy
+    baseline: LoadedPolicy | None  # None: no baseline -> change bounds are not evaluated
+    release: ReleaseManifest
     release_path: Path  # the release's LeRobotDataset root
-    processor: Any  # ilgate.processor.ProcessorManifest
+    processor: ProcessorManifest
     config: GateConfig
     seeds: tuple[int, ...]  # this gate's seeds; for rollouts disjoint from every seed in the release
     episodes: int | None  # rollouts to run (None for gates that do not roll out)
     artifacts_dir: Path  # this gate's folder inside the report; write only via write_artifact
     earlier: Mapping[str, GateResult] = field(default_factory=dict)  # results of gates already run
+    summaries: Mapping[str, GateSummary] = field(default_factory=dict)  # of the ``needs`` gates that ran
+    # The ledger's rollback target for this candidate (ilgate.ledger.previous_approved), looked
+    # up once by the runner: the decision and the trial card name the same checkpoint.
+    previous_approved: LedgerEntry | None = None
     progress: ProgressFactory = no_progress
     report_dir: Path | None = None  # artifacts_dir's report folder (ArtifactRef paths are relative to it)
 
     @property
-    def candidate_manifest(self) -> Any:
+    def candidate_manifest(self) -> CheckpointManifest:
         return self.candidate.manifest
 
     @property
-    def baseline_manifest(self) -> Any | None:
+    def baseline_manifest(self) -> CheckpointManifest | None:
         return None if self.baseline is None else self.baseline.manifest
 
     @property
     def options(self) -> GateOptions:
         return self.config.options
+
+    def summary(self, gate: str, kind: type[S]) -> S | None:
+        """The typed summary of a gate this one ``needs``; None when that gate did not run."""
+        return summary_of(self.summaries, gate, kind)
 
     def write_artifact(self, name: str, payload: Any) -> ArtifactRef:
         """Write ``payload`` as canonical JSON under this gate's artifact folder."""
@@ -106,21 +151,47 @@ class Gate(ABC):
     """Subclass, set the class attributes, implement :meth:`run`, register in ``ilgate.gates``."""
 
     name: ClassVar[str]
-    owner: ClassVar[str]  # default owner; the gate file may name another
+    owner: ClassVar[str]  # who a failure returns to (seed 004 §5.2); the gate file may name another
     Options: ClassVar[type[GateOptions]] = GateOptions
-    # fnmatch patterns of the metric names this gate reports: a threshold on anything else
-    # is a typo, refused when the gate file is loaded rather than after a long run.
-    metric_patterns: ClassVar[tuple[str, ...]] = ("*",)
+    # What it reports. A threshold on a metric matching none of the patterns is a typo,
+    # refused when the gate file is loaded rather than after a long run.
+    metrics: ClassVar[tuple[Metric, ...]] = (Metric("*", "", "anything"),)
+    # Its part of report.md: the metrics worth a line in a pull-request comment, in order.
+    headline: ClassVar[tuple[str, ...]] = ()
+    # Promotion-checklist items (ilgate.report.checklist) it gives the main evidence for, and
+    # those it adds supporting evidence to (listed after the main evidence).
+    checklist: ClassVar[tuple[str, ...]] = ()
+    supports: ClassVar[tuple[str, ...]] = ()
+    # Gates whose typed summaries it reads (ctx.summary); those that ran before it are handed over.
+    needs: ClassVar[tuple[str, ...]] = ()
+    # The metric `ilgate ladder run` shows for this gate in its table of rungs (None: none).
+    ladder_metric: ClassVar[str | None] = None
     # Whether `gate run --episodes N` sets this gate's rollouts. Only the main closed-loop
     # gate scales; per-profile or per-mode gates (delay_drop, shadow) keep the gate file's
     # counts, or --episodes 100 would multiply a fault grid by a hundred.
     episodes_override: ClassVar[bool] = False
 
     @abstractmethod
-    def run(self, ctx: RunContext) -> GateResult:
-        """Measure candidate and baseline; return ``self.result(ctx, ...)`` or ``self.skip(...)``."""
+    def run(self, ctx: RunContext) -> GateResult | GateRun:
+        """Measure candidate and baseline; return ``self.result(ctx, ...)`` or ``self.skip(...)``
+        (wrapped in a :class:`GateRun` when the gate leaves a summary for later gates)."""
+
+    # ---- its part of the report (pure functions of the result as report.json holds it) ----
+    def tables(self, result: ResultJson) -> list[Table]:
+        return []
+
+    def figures(self, result: ResultJson) -> list[Figure]:
+        return []
+
+    def section(self, result: ResultJson) -> GateSection:
+        return GateSection(headline=self.headline, tables=tuple(self.tables(result)),
+                           figures=tuple(self.figures(result)))
 
     # ---- helpers every gate uses --------------------------------------------------------
+    @property
+    def metric_patterns(self) -> tuple[str, ...]:
+        return tuple(m.pattern for m in self.metrics)
+
     def knows_metric(self, metric: str) -> bool:
         return any(fnmatch.fnmatchcase(metric, p) for p in self.metric_patterns)
 

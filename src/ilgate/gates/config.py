@@ -25,9 +25,10 @@ from typing import Any
 
 from pydantic import Field, ValidationError
 
+from ilgate.contracts import Frozen, Threshold
 from ilgate.errors import ConfigError
-from ilgate.gates.base import Frozen, Gate, GateConfig
-from ilgate.contracts import Threshold
+from ilgate.gates import GATES
+from ilgate.gates.base import Gate, GateConfig
 
 _LADDER_KEYS = {"name"}
 _COMMON_KEYS = {"name", "owner", "threshold"}
@@ -61,8 +62,7 @@ def _validation_message(exc: ValidationError) -> str:
 
 def parse_gate_text(text: str, source: str = "<gate file>",
                     registry: Mapping[str, Gate] | None = None) -> LadderConfig:
-    if registry is None:
-        from ilgate.gates import GATES as registry  # noqa: N811 - late import: gates import config
+    registry = GATES if registry is None else registry
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -38,13 +38,17 @@ from typing import Any
 import numpy as np
 from pydantic import Field, field_validator
 
+from ilgate.contracts import Frozen
 from ilgate.fsio import atomic_write_json
-from ilgate.gates.base import OWNERS, Gate, GateResult, RunContext
+from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, RunContext
 from ilgate.gates.deployment import (
     LatencyTimer, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, held_out_epoch, histogram,
     keys, policy_fn,
 )
+from ilgate.report.plots import BASELINE, CANDIDATE, EXPERT, stairs, subplots, svg
+from ilgate.report.section import Figure, ResultJson, Table, cell
 from ilgate.runtime import ConstantLatency, FaultProfile, LogNormalLatency, simulate
+from ilgate.sim import envs, tasks
 
 MEASURED_FILE = "measured_latency.unhashed.json"
 
@@ -77,6 +81,21 @@ class DelayDropOptions(TimingOptions):
         return sorted(v)
 
 
+class ProfileOutcome(Frozen):
+    """One fault profile's closed loop, as the hardware card derives abort thresholds from it."""
+
+    latency_steps: int
+    drop_rate: float
+    in_budget: bool  # latency <= the contract's deadline
+    deadline_miss_rate: float | None
+    underrun_rate: float | None
+    action_age_max_s: float | None
+
+
+class DelayDropSummary(GateSummary):
+    profiles: tuple[ProfileOutcome, ...]  # in grid order (latency, then drop rate)
+
+
 def cell_name(latency: int, drop: float) -> str:
     return f"lat{latency}_drop{round(drop * 100):02d}"
 
@@ -88,20 +107,33 @@ def _fault_seed(episode_seed: int) -> int:
 
 class DelayDropGate(Gate):
     name = "delay_drop"
-    owner = OWNERS["delay_drop"]
+    owner = "client/server contract"
     Options = DelayDropOptions
-    metric_patterns = ("success_rate.*", "success_loss.*", "deadline_miss_rate.*", "stale_rejections.*",
-                       "underrun_rate.*", "fallback_activations.*", "action_age_*", "projection_rate.*",
-                       "invariant_violations", "invariant_violations.*", "ticks_checked")
+    # Per profile ".lat{L}_drop{pct}"; summaries ".nominal", ".worst", ".in_budget", ".max", ".total".
+    metrics = (
+        Metric("success_rate.*", "fraction", "unassisted success per profile; .nominal, .worst"),
+        Metric("success_loss.*", "fraction", ".in_budget: nominal success minus the worst in-budget profile's"),
+        Metric("deadline_miss_rate.*", "fraction", "chunks arriving after obs_time + deadline, per delivery"),
+        Metric("stale_rejections.*", "count", "chunks refused as stale, reordered, duplicate, phase- or state-changed"),
+        Metric("underrun_rate.*", "fraction", "autonomous ticks served by the fallback"),
+        Metric("fallback_activations.*", "count", "times the fallback took over"),
+        Metric("action_age_*", "s", "tick time minus observation time of what ran (p50/p95/max, sim clock)"),
+        Metric("projection_rate.*", "fraction", "ticks where the safety projection changed the action"),
+        Metric("invariant_violations", "count", "executed actions from an expired or rejected chunk (fails the gate)"),
+        Metric("invariant_violations.*", "count", "the same, per profile"),
+        Metric("ticks_checked", "count", "control ticks the invariant monitor checked"),
+    )
+    headline = ("invariant_violations", "ticks_checked", "success_rate.nominal", "success_rate.worst",
+                "success_loss.in_budget", "deadline_miss_rate.max", "underrun_rate.max")
+    checklist = ("no_expired_chunk", "reported_together")
+    ladder_metric = "success_loss.in_budget"
 
-    def run(self, ctx: RunContext) -> GateResult:
-        from ilgate.sim import tasks
-        from ilgate.sim.envs import make_env
-
+    def run(self, ctx: RunContext) -> GateRun:
         opts: DelayDropOptions = ctx.options
         card = ctx.release.task_card
         if not card.env_name or card.task not in tasks.TASKS:
-            return self.skip(ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})")
+            return GateRun(self.skip(
+                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})"))
         c = contract(ctx, opts)
         state_key, _, _ = keys(ctx)
         epoch = held_out_epoch(ctx.release)
@@ -110,7 +142,7 @@ class DelayDropGate(Gate):
         timer = LatencyTimer()
         predict = timer.wrap(policy_fn(ctx.candidate)) if opts.measure_latency else policy_fn(ctx.candidate)
         rows: dict[str, dict[str, Any]] = {}
-        env = make_env(card.task, ctx.seeds[0], horizon=horizon)
+        env = envs.make_env(card.task, ctx.seeds[0], horizon=horizon)
         try:
             with ctx.progress("delay/drop: profiles x episodes", len(cells) * len(ctx.seeds)) as advance:
                 for lat, drop in cells:
@@ -142,7 +174,9 @@ class DelayDropGate(Gate):
             self._write_measured(ctx, timer, c, opts)
         result = self.result(ctx, metrics, details=details, artifacts=[artifact],
                              evidence=self._evidence(metrics, rows, c, len(ctx.seeds)))
-        return fail_on_violations(result, violations)
+        summary = DelayDropSummary(profiles=tuple(
+            ProfileOutcome(**{k: r[k] for k in ProfileOutcome.model_fields}) for r in rows.values()))
+        return GateRun(fail_on_violations(result, violations), summary)
 
     # ---- pieces -----------------------------------------------------------------------------
     @staticmethod
@@ -261,6 +295,67 @@ class DelayDropGate(Gate):
             "control_period_s": c.period, "summary": summary,
             "grid_covers_p95": covered, "grid_latency_steps": opts.latency_steps,
             "samples_s": timer.samples[:2000]})
+
+
+    # ---- its part of the report -------------------------------------------------------------
+    def tables(self, result: ResultJson) -> list[Table]:
+        profiles = (result.get("details") or {}).get("profiles") or {}
+        if not profiles:
+            return []
+        header = ["latency (steps)", "drop", "in budget", "success", "deadline misses",
+                  "stale rejections (by reason)", "underrun rate", "fallbacks", "age p50/p95/max (ms)",
+                  "invariant violations"]
+        rows = []
+        for p in sorted(profiles.values(), key=lambda p: (p["latency_steps"], p["drop_rate"])):
+            reasons = ", ".join(f"{k} {v}" for k, v in sorted((p.get("rejections") or {}).items())) or "none"
+            rows.append([
+                str(p["latency_steps"]), f"{p['drop_rate']:g}", "yes" if p.get("in_budget") else "no",
+                f"{p['success']}/{p['episodes']}", f"{p['misses']}/{p['delivered']}", f"{p['stale']} ({reasons})",
+                cell(p.get("underrun_rate")), str(p["fallback"]),
+                "/".join(cell(p.get(f"action_age_{q}_s"), 1000.0) for q in ("p50", "p95", "max")),
+                str(p["violations"]),
+            ])
+        return [("Delay/drop: closed loop per fault profile", header, rows)]
+
+    def figures(self, result: ResultJson) -> list[Figure]:
+        d = result.get("details") or {}
+        profiles = d.get("profiles") or {}
+        if not profiles:
+            return []
+        figs: list[Figure] = []
+        drops = sorted({p["drop_rate"] for p in profiles.values()})
+        fig, axes = subplots(8.0, 2.6, 1, 3)
+        colors = [CANDIDATE, BASELINE, EXPERT, "#2ca02c", "#9467bd"]
+        for j, drop in enumerate(drops):
+            rows = sorted((p for p in profiles.values() if p["drop_rate"] == drop), key=lambda p: p["latency_steps"])
+            lat = [p["latency_steps"] for p in rows]
+            for ax, key in zip(axes.flat, ("success_rate", "deadline_miss_rate", "underrun_rate")):
+                y = [np.nan if p.get(key) is None else p[key] for p in rows]
+                ax.plot(lat, y, "o-", ms=3, color=colors[j % len(colors)], label=f"drop {drop:g}")
+        for ax, name in zip(axes.flat, ("success rate", "deadline-miss rate", "underrun rate")):
+            ax.set_xlabel("injected latency (control steps)")
+            ax.set_title(name)
+            ax.set_ylim(-0.05, 1.05)
+        axes.flat[0].legend(fontsize=6)
+        budget = (d.get("contract") or {}).get("absorbable_latency_steps")
+        if budget is not None:
+            for ax in axes.flat:
+                ax.axvline(budget + 0.5, color="#bbbbbb", ls="--", lw=0.8)
+        figs.append(("Closed loop under latency and drop (dashed: latency the chunk can absorb)", svg(fig)))
+        hists = d.get("age_histogram") or {}
+        nominal_drop = drops[0]
+        fig, ax = subplots(6.4, 2.4)
+        drawn = False
+        for j, (name, p) in enumerate(sorted(profiles.items(), key=lambda kv: kv[1]["latency_steps"])):
+            if p["drop_rate"] == nominal_drop and name in hists:
+                drawn |= stairs(ax[0, 0], hists[name], f"latency {p['latency_steps']}", colors[j % len(colors)],
+                                scale=1000.0)
+        if drawn:
+            ax[0, 0].set_xlabel("end-to-end action age (ms, sim clock)")
+            ax[0, 0].set_ylabel("ticks")
+            ax[0, 0].legend(fontsize=6)
+            figs.append((f"Executed action age per injected latency (drop {nominal_drop:g})", svg(fig)))
+        return figs
 
 
 def _fmt(x: float | None) -> str:

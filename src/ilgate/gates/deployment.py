@@ -46,6 +46,7 @@ from ilgate.hashing import digest
 from ilgate.runtime import (
     SIM_CLOCK, ChunkStamp, ControllerMode, ExecutorConfig, FallbackKind, PlantStep, ReplacementRule,
 )
+from ilgate.sim import envs
 from ilgate.sim.tasks import get_task
 
 GRIPPER = 6  # index of the gripper in ilgate's OSC_POSE action
@@ -285,9 +286,7 @@ class SimPlant:
         self.success = False
 
     def _observed(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        from ilgate.sim.envs import apply_bias
-
-        return apply_bias(obs, self.card, self.epoch) if self.epoch else dict(obs)
+        return envs.apply_bias(obs, self.card, self.epoch) if self.epoch else dict(obs)
 
     def _show(self, obs, done: bool) -> PlantStep:
         seen = self._observed(obs)

@@ -11,10 +11,10 @@ Nothing in ilgate can move hardware. This gate writes ``reports/<run_id>/trial_c
   contact-force limit (the task card's x ``force_factor``);
 - **independent stop authority**: the cell's E-stop and controller watchdog, outside ilgate and
   the policy, with the watchdog deadline and fallback from the timing contract;
-- **abort thresholds** from the delay_drop and shadow results (``ctx.earlier``), each naming the
-  metric and value it came from;
-- the **rollback**: the ledger's previous approved checkpoint for the task, and the classical
-  fallback;
+- **abort thresholds** from the delay_drop and shadow summaries (``needs``, handed over typed by
+  the runner), each naming the metric and value it came from;
+- the **rollback**: the ledger's previous approved checkpoint (``ctx.previous_approved``: the
+  same one the decision names, ``ilgate.ledger.previous_approved``), and the classical fallback;
 - blank **sign-off** fields.
 
 Metrics: ``abort_thresholds`` (count), ``abort_thresholds_missing`` (thresholds whose source
@@ -31,9 +31,15 @@ import numpy as np
 from pydantic import Field
 
 from ilgate.fsio import atomic_write_json, atomic_write_text
-from ilgate.gates.base import OWNERS, ArtifactRef, Gate, GateResult, GateStatus, RunContext
-from ilgate.gates.deployment import GRIPPER, TimingOptions, contract, keys
+from ilgate.gates.base import ArtifactRef, Gate, GateResult, Metric, RunContext
+from ilgate.gates.delay_drop import DelayDropSummary
+from ilgate.gates.deployment import GRIPPER, Contract, TimingOptions, contract, keys
+from ilgate.gates.shadow import ShadowSummary
 from ilgate.hashing import canonical, file_sha256
+from ilgate.release.frames import read_frames
+from ilgate.report.provenance import tree_refs
+from ilgate.report.section import ResultJson, Table, cell
+from ilgate.sim.tasks import POS_SCALE
 
 CARD_FORMAT = "ilgate.trial_card/1"
 STATUS = "not executed"
@@ -47,20 +53,21 @@ class HardwareCardOptions(TimingOptions):
     abort_margin: float = Field(0.05, ge=0, description="absolute slack on rate thresholds taken from simulation")
 
 
-def _previous_approved(ctx: RunContext) -> Any | None:
-    from ilgate.ledger import Ledger
-
-    task, cand = ctx.release.task_card.task, ctx.candidate_manifest.checkpoint_id
-    entries = [e for e in Ledger(ctx.workspace.ledger).entries() if e.task == task and e.checkpoint_id != cand]
-    return entries[-1] if entries else None
-
-
 class HardwareCardGate(Gate):
     name = "hardware_card"
-    owner = OWNERS["hardware_card"]
+    owner = "previous approved checkpoint"
     Options = HardwareCardOptions
-    metric_patterns = ("abort_thresholds", "abort_thresholds_missing", "rollback_available", "envelope.*",
-                       "executed")
+    metrics = (
+        Metric("abort_thresholds", "count", "abort thresholds on the card"),
+        Metric("abort_thresholds_missing", "count", "thresholds not derived: their source gate did not run"),
+        Metric("rollback_available", "0/1", "1 when the ledger has a previous approved checkpoint"),
+        Metric("envelope.*", "m/s, N, m^3", "the reduced envelope: max_eef_speed_m_s, contact_force_limit_n, "
+                                            "workspace_volume_m3"),
+        Metric("executed", "0/1", "always 0: ilgate executes nothing on hardware"),
+    )
+    headline = ("abort_thresholds", "abort_thresholds_missing", "rollback_available", "executed")
+    checklist = ("stop_authority",)
+    needs = ("delay_drop", "shadow")  # their summaries become abort thresholds
 
     def run(self, ctx: RunContext) -> GateResult:
         opts: HardwareCardOptions = ctx.options
@@ -68,7 +75,7 @@ class HardwareCardGate(Gate):
         c = contract(ctx, opts)
         envelope = self._envelope(ctx, opts)
         aborts, missing = self._aborts(ctx, opts, c, envelope)
-        prev = _previous_approved(ctx)
+        prev = ctx.previous_approved
         trial = {
             "format": CARD_FORMAT,
             "status": STATUS,
@@ -130,8 +137,6 @@ class HardwareCardGate(Gate):
         return file_sha256(path) if path.is_file() else None
 
     def _checkpoint(self, ctx: RunContext) -> dict[str, Any]:
-        from ilgate.report.provenance import tree_refs
-
         m, ws = ctx.candidate_manifest, ctx.workspace
         return {"id": m.checkpoint_id, "stage": m.stage, "content_digest": getattr(m, "content_digest", None),
                 "manifest_sha256": self._sha(ws.manifest_path("checkpoints", m.checkpoint_id)),
@@ -139,9 +144,6 @@ class HardwareCardGate(Gate):
 
     @staticmethod
     def _envelope(ctx: RunContext, opts: HardwareCardOptions) -> dict[str, Any]:
-        from ilgate.sim.tasks import POS_SCALE
-        from ilgate.release.frames import read_frames
-
         card = ctx.release.task_card
         state_key, _, action_key = keys(ctx)
         safety = card.safety
@@ -170,8 +172,8 @@ class HardwareCardGate(Gate):
         factor = np.full(len(act_p99), opts.speed_factor)
         factor[GRIPPER:] = 1.0  # open/close is not a speed: the gripper keeps its full command
         force = float(safety.contact_force_limit) * opts.force_factor if safety else None
-        shadow = ctx.earlier.get("shadow")
-        force_p99 = (shadow.details or {}).get("contact_force_p99") if shadow else None
+        shadow = ctx.summary("shadow", ShadowSummary)
+        force_p99 = shadow.contact_force_p99 if shadow else None
         return {
             "workspace_m": {"lo": lo.tolist(), "hi": hi.tolist(), "source": ws_source},
             "max_eef_speed_m_s": None if speed_p99 is None else speed_p99 * opts.speed_factor,
@@ -190,7 +192,7 @@ class HardwareCardGate(Gate):
         }
 
     @staticmethod
-    def _aborts(ctx: RunContext, opts: HardwareCardOptions, c, envelope: dict[str, Any]
+    def _aborts(ctx: RunContext, opts: HardwareCardOptions, c: Contract, envelope: dict[str, Any]
                 ) -> tuple[list[dict[str, Any]], list[str]]:
         aborts: list[dict[str, Any]] = [
             {"condition": "an executed action comes from an expired or rejected chunk", "limit": 0,
@@ -203,16 +205,16 @@ class HardwareCardGate(Gate):
              "source": "envelope", "action": "stop"},
         ]
         missing: list[str] = []
-        dd = ctx.earlier.get("delay_drop")
-        if dd is not None and dd.status != GateStatus.SKIPPED and dd.metrics:
+        dd = ctx.summary("delay_drop", DelayDropSummary)
+        if dd is not None:
             # The trial runs without injected drops: its reference is the in-budget latencies at the
             # grid's lowest drop rate.
-            profiles = list((dd.details or {}).get("profiles", {}).values())
-            lowest = min((p.get("drop_rate", 0.0) for p in profiles), default=0.0)
-            budget = [p for p in profiles if p.get("in_budget") and p.get("drop_rate", 0.0) == lowest] or profiles
+            profiles = list(dd.profiles)
+            lowest = min((p.drop_rate for p in profiles), default=0.0)
+            budget = [p for p in profiles if p.in_budget and p.drop_rate == lowest] or profiles
 
             def worst(key: str) -> float:
-                return max((p[key] for p in budget if p.get(key) is not None), default=0.0)
+                return max((v for v in (getattr(p, key) for p in budget) if v is not None), default=0.0)
 
             for key, what in (("deadline_miss_rate", "deadline-miss rate over the last 20 requests"),
                               ("underrun_rate", "underrun (fallback) rate over the last 100 ticks")):
@@ -229,21 +231,20 @@ class HardwareCardGate(Gate):
                            "action": "stop"})
         else:
             missing.append("delay_drop")
-        sh = ctx.earlier.get("shadow")
-        if sh is not None and sh.status != GateStatus.SKIPPED and sh.metrics:
-            th = (sh.details or {}).get("thresholds", {})
-            per_ep = sh.metrics.get("intervention_requests_per_episode") or 0.0
+        sh = ctx.summary("shadow", ShadowSummary)
+        if sh is not None:
+            per_ep = sh.intervention_requests_per_episode or 0.0
             aborts += [
                 {"condition": "OOD score of the observed state above the limit for "
-                              f"{th.get('request_ticks', 3)} consecutive ticks",
-                 "limit": th.get("ood"), "source":
-                 f"shadow: ood_threshold; shadow p95 was {_fmt(sh.metrics.get('ood_score_p95'))}",
+                              f"{sh.request_ticks} consecutive ticks",
+                 "limit": sh.ood_threshold, "source":
+                 f"shadow: ood_threshold; shadow p95 was {_fmt(sh.ood_score_p95)}",
                  "action": "takeover"},
                 {"condition": "intervention requests per episode above the limit",
                  "limit": per_ep + 1.0, "source": f"shadow: {per_ep:.3g} per episode + 1", "action": "stop trial"},
                 {"condition": "projection rate of the policy's actions above the limit",
-                 "limit": (sh.metrics.get("projection_rate") or 0.0) + opts.abort_margin,
-                 "source": f"shadow: projection_rate {_fmt(sh.metrics.get('projection_rate'))} + {opts.abort_margin}",
+                 "limit": (sh.projection_rate or 0.0) + opts.abort_margin,
+                 "source": f"shadow: projection_rate {_fmt(sh.projection_rate)} + {opts.abort_margin}",
                  "action": "stop trial"},
             ]
         else:
@@ -251,8 +252,6 @@ class HardwareCardGate(Gate):
         return aborts, missing
 
     def _write(self, ctx: RunContext, trial: dict[str, Any]) -> list[ArtifactRef]:
-        from ilgate.report.trial_card import render_trial_card
-
         # The card sits beside report.json (reports/<run_id>/), not under artifacts/: it is the
         # document a reviewer signs. Both files are hashed into the report like any artifact.
         root = ctx.report_dir or ctx.artifacts_dir.parent
@@ -261,6 +260,72 @@ class HardwareCardGate(Gate):
         return [ArtifactRef(name=name, path=file, sha256=file_sha256(root / file))
                 for name, file in (("trial_card", "trial_card.json"), ("trial_card_md", "trial_card.md"))]
 
+    # ---- its part of the report -------------------------------------------------------------
+    def tables(self, result: ResultJson) -> list[Table]:
+        card = (result.get("details") or {}).get("card")
+        if not card:
+            return []
+        rows = [[a["condition"], cell(a["limit"]) if not isinstance(a["limit"], dict) else "see card", a["action"],
+                 a["source"]] for a in card.get("abort_thresholds", [])]
+        return [(f"Hardware trial card — status: {card['status']} (abort thresholds)",
+                 ["condition", "limit", "action", "source"], rows)]
+
 
 def _fmt(x: Any) -> str:
     return "n/a" if x is None else f"{x:.3g}"
+
+
+# ---- trial_card.md: the card as a reviewer reads it (a pure function of its JSON, so its sha256
+# is reproducible like the report's) ---------------------------------------------------------
+def _v(x: Any) -> str:
+    if x is None:
+        return "—"
+    if isinstance(x, float):
+        return f"{x:.4g}"
+    if isinstance(x, dict) and {"lo", "hi"} <= set(x):
+        return f"lo {[round(v, 4) for v in x['lo']]}, hi {[round(v, 4) for v in x['hi']]} m"
+    if isinstance(x, list):
+        return "[" + ", ".join(_v(v) for v in x) + "]"
+    return str(x)
+
+
+def render_trial_card(card: dict[str, Any]) -> str:
+    ck, env, stop, rb = card["checkpoint"], card["envelope"], card["stop_authority"], card["rollback"]
+    lines = [
+        f"# Bounded hardware trial card — status: **{card['status'].upper()}**", "",
+        f"> {card['statement']}", "",
+        "## Checkpoint and digests", "",
+        f"- checkpoint `{ck['id']}` (stage {ck['stage']}), content digest `{ck.get('content_digest')}`, "
+        f"manifest sha256 `{ck.get('manifest_sha256')}`, {len(ck.get('files', []))} files hashed",
+        f"- release `{card['release']['id']}` (manifest sha256 `{card['release']['manifest_sha256']}`)",
+        f"- processor `{card['processor']['id']}` (manifest sha256 `{card['processor']['manifest_sha256']}`)",
+        f"- task {card['task']['task']} on {card['task']['robot']} / {card['task']['controller']} at "
+        f"{card['task']['fps']} Hz",
+        "- evidence: " + (", ".join(f"{g} {e['status']}" for g, e in card["evidence"].items()) or "none"), "",
+        "## Reduced envelope", "",
+        "| limit | value | derived from |", "|---|---|---|",
+        f"| workspace | {_v(env['workspace_m'])} | {env['workspace_m']['source']} |",
+        f"| end-effector speed | {_v(env['max_eef_speed_m_s'])} m/s | {env['speed_source']} |",
+        f"| action per step | {_v(env['max_action'])} | {env['action_source']} ({env['max_action_units']}) |",
+        f"| contact force | {_v(env['contact_force_limit_n'])} N | {env['force_source']} |",
+    ]
+    lines += [f"\n**Warning:** {w}" for w in env.get("warnings", [])]
+    lines += [
+        "", "## Independent stop authority", "",
+        f"- {stop['independent_stop']}",
+        f"- watchdog deadline {_v(stop['watchdog_deadline_s'])} s; on a miss: {stop['on_deadline_miss']}",
+        f"- {stop['authority_change']}",
+        "- stop tested by: ______________________  date: ____________", "",
+        "## Abort thresholds", "",
+        "| condition | limit | action | source |", "|---|---|---|---|",
+        *[f"| {a['condition']} | {_v(a['limit'])} | {a['action']} | {a['source']} |" for a in card["abort_thresholds"]],
+        "", "## Rollback", "",
+        f"- {rb['instruction']}",
+        f"- classical fallback: {rb['classical_fallback']}", "",
+        "## Timing contract", "",
+        ", ".join(f"{k} {_v(v)}" for k, v in sorted(card["timing"].items())), "",
+        "## Sign-off (all required before any trial)", "",
+        "| role | name | date | decision | signature |", "|---|---|---|---|---|",
+        *[f"| {s['role']} | | | | |" for s in card["sign_off"]], "",
+    ]
+    return "\n".join(lines)

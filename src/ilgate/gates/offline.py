@@ -36,9 +36,14 @@ import numpy as np
 from pydantic import Field
 
 from ilgate.errors import DatasetError
-from ilgate.gates.base import OWNERS, Gate, GateOptions, GateResult, GateStatus, Metrics, RunContext
+from ilgate.gates.base import Gate, GateOptions, GateResult, GateStatus, Metric, Metrics, RunContext
+from ilgate.gates.rung import uses_vae
+from ilgate.processor import verify_processor
 from ilgate.release.frames import read_frames
+from ilgate.release.freeze import verify_release
 from ilgate.release.manifest import ReleaseManifest
+from ilgate.report.plots import BASELINE, CANDIDATE, EXPERT, subplots, svg
+from ilgate.report.section import Figure, ResultJson
 
 PHASE_COLUMN = "phase"
 
@@ -153,9 +158,6 @@ def score(policy: Any, frames: SplitFrames, rows: np.ndarray, opts: OfflineOptio
 
 def verify_inputs(ctx: RunContext) -> list[str]:
     """Release files re-hashed; processor statistics and golden batch recomputed (round trip)."""
-    from ilgate.processor import verify_processor
-    from ilgate.release.freeze import verify_release
-
     return ([f"release {ctx.release.release_id}: {p}" for p in verify_release(ctx.workspace, ctx.release.release_id)]
             + [f"processor {ctx.processor.processor_id}: {p}"
                for p in verify_processor(ctx.workspace, ctx.processor.processor_id)])
@@ -163,12 +165,31 @@ def verify_inputs(ctx: RunContext) -> list[str]:
 
 class OfflineGate(Gate):
     name = "offline"
-    owner = OWNERS["offline"]
+    owner = "dataset/processors"
     Options = OfflineOptions
-    metric_patterns = ("action_l1", "action_l2", "action_l1.dim.*", "action_l2.dim.*",
-                       "action_l1.phase.*", "action_l2.phase.*", "first_step_l1", "endpoint_error_m",
-                       "endpoint_error_m.p95", "saturation_rate", "expert_saturation_rate", "frames",
-                       "valid_steps", "masked_steps", "chunk_size", "endpoint_horizon", "integrity_problems")
+    metrics = (
+        Metric("action_l1", "normalised OSC", "mean |predicted - expert| over valid chunk steps and dimensions"),
+        Metric("action_l2", "normalised OSC", "root-mean-square error over the same"),
+        Metric("action_l1.dim.*", "normalised OSC", "action_l1 per action dimension"),
+        Metric("action_l2.dim.*", "normalised OSC", "action_l2 per action dimension"),
+        Metric("action_l1.phase.*", "normalised OSC", "action_l1 per phase of the target frame"),
+        Metric("action_l2.phase.*", "normalised OSC", "action_l2 per phase of the target frame"),
+        Metric("first_step_l1", "normalised OSC", "error of the action that would run now"),
+        Metric("endpoint_error_m", "m", "open-loop eef position error after the executed prefix (H_e steps)"),
+        Metric("endpoint_error_m.p95", "m", "its 95th percentile"),
+        Metric("saturation_rate", "fraction", "predicted arm elements at or above saturation_level"),
+        Metric("expert_saturation_rate", "fraction", "the same on the expert's actions"),
+        Metric("frames", "count", "test frames scored"),
+        Metric("valid_steps", "count", "chunk steps inside their episode"),
+        Metric("masked_steps", "count", "chunk steps past the episode's end (padding, not scored)"),
+        Metric("chunk_size", "steps", "K of the policy's chunks"),
+        Metric("endpoint_horizon", "steps", "steps summed for endpoint_error_m"),
+        Metric("integrity_problems", "count", "release or processor checks that failed (fails the gate)"),
+    )
+    headline = ("action_l1", "action_l2", "endpoint_error_m", "saturation_rate", "frames")
+    checklist = ("golden_batch",)
+    supports = ("act_gain_separated",)  # the closed-loop comparison (simulation) is the main evidence
+    ladder_metric = "action_l1"
 
     def run(self, ctx: RunContext) -> GateResult:
         opts: OfflineOptions = ctx.options  # type: ignore[assignment]
@@ -237,16 +258,60 @@ class OfflineGate(Gate):
                       f"statistics and golden batch ({n_golden} frames) recomputed: all match")
         evidence = {"golden_batch": (f"{check}; {m['frames']} test frames scored with {m['masked_steps']} "
                                      "padded chunk steps masked out")}
-        stage = ctx.candidate_manifest.stage
-        if stage == "act" and ctx.baseline is not None:
+        stage = ctx.candidate_manifest.stage  # named in the evidence; the rung's facts decide
+        if uses_vae(ctx.candidate_manifest) and ctx.baseline is not None:
             b = scored["baseline"]
             bm = ctx.baseline_manifest
             evidence["act_gain_separated"] = (
                 f"baseline {bm.checkpoint_id} (stage {bm.stage}, chunk_size {bm.chunk_size}) "
                 f"{'on the same release' if bm.release_id == rel.release_id else 'on ANOTHER release'}; "
                 f"offline action L1 {m['action_l1']:.4g} vs {b['action_l1']:.4g} on the same frames")
-        elif stage == "act":
+        elif uses_vae(ctx.candidate_manifest):
             evidence["act_gain_separated"] = "open: no baseline, so the gain is not separated from anything"
         else:
             evidence["act_gain_separated"] = f"not applicable: candidate stage {stage}"
         return evidence
+
+    def figures(self, result: ResultJson) -> list[Figure]:
+        figs: list[Figure] = []
+        details = result.get("details") or {}
+        phases = details.get("phases") or []
+        if phases:
+            m, b = result.get("metrics") or {}, result.get("baseline_metrics")
+            fig, ax = subplots(6.4, 2.6)
+            ax = ax[0, 0]
+            x = np.arange(len(phases))
+            width = 0.38 if b else 0.7
+            cand = [m.get(f"action_l1.phase.{p}") or 0.0 for p in phases]
+            ax.bar(x - (width / 2 if b else 0), cand, width, color=CANDIDATE, label="candidate")
+            if b:
+                ax.bar(x + width / 2, [b.get(f"action_l1.phase.{p}") or 0.0 for p in phases], width,
+                       color=BASELINE, label="baseline")
+            frames = details.get("phase_frames", {})
+            ax.set_xticks(x, [f"{p}\n(n={frames.get(p, 0)})" for p in phases])
+            ax.set_ylabel("action L1 (normalised)")
+            ax.legend(fontsize=7)
+            figs.append(("Offline action error per phase (test split)", svg(fig)))
+        trace = details.get("trace")
+        if trace and trace.get("expert"):
+            names = details.get("dims") or [f"a{i}" for i in range(len(trace["expert"][0]))]
+            t = trace["frame_index"]
+            expert = np.asarray(trace["expert"])  # (T, A)
+            cand = np.asarray(trace["candidate"])  # (T, A)
+            base = np.asarray(trace["baseline"]) if trace.get("baseline") else None
+            ncols = 4
+            nrows = int(np.ceil(len(names) / ncols))
+            fig, axes = subplots(8.0, 1.9 * nrows, nrows, ncols, sharex=True, layout="constrained")
+            for i, ax in enumerate(axes.flat):
+                if i >= len(names):
+                    ax.axis("off")
+                    continue
+                ax.plot(t, expert[:, i], color=EXPERT, lw=1.2, label="expert")
+                ax.plot(t, cand[:, i], color=CANDIDATE, lw=1.0, label="candidate")
+                if base is not None:
+                    ax.plot(t, base[:, i], color=BASELINE, lw=1.0, ls="--", label="baseline")
+                ax.set_title(names[i])
+            axes.flat[0].legend(fontsize=6)
+            figs.append((f"Predicted vs expert actions, test episode {trace.get('episode')} "
+                         "(first predicted step)", svg(fig)))
+        return figs

@@ -12,18 +12,28 @@ import os
 import shutil
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from ilgate import EVALUATOR_VERSION
+from ilgate.decision import build_decision, write_decision
 from ilgate.errors import ConfigError, IlgateError, UsageError
 from ilgate.fsio import atomic_write_bytes
-from ilgate.gates.base import Gate, GateResult, GateStatus, ProgressFactory, RunContext, no_progress
+from ilgate.gates import GATES
+from ilgate.gates.base import (S, Gate, GateOptions, GateResult, GateRun, GateStatus, GateSummary, ProgressFactory,
+                               RunContext, no_progress, summary_of)
 from ilgate.gates.config import LadderConfig, load_gate_file
 from ilgate.hashing import digest, short_id
-from ilgate.ledger import Ledger
+from ilgate.ledger import Ledger, LedgerEntry, previous_approved
+from ilgate.policies.checkpoint import LoadedPolicy, load_checkpoint
+from ilgate.processor import ProcessorManifest, load_processor
+from ilgate.release.freeze import load_release
+from ilgate.release.manifest import ReleaseManifest
+from ilgate.report.build import build_report, write_report
+from ilgate.report.checklist import ITEM_IDS
 from ilgate.report.provenance import code_identity, file_ref, rel_path, tree_refs
+from ilgate.report.section import GateSection
 from ilgate.workspace import Workspace
 
 GATE_SNAPSHOT = "ladder.toml"  # the gate file as used, copied into the report folder
@@ -34,46 +44,35 @@ class RunInputs:
     """The loaded inputs of one run and the references that pin them."""
 
     workspace: Workspace
-    candidate: Any  # LoadedPolicy
-    baseline: Any | None
-    release: Any  # ReleaseManifest
+    candidate: LoadedPolicy
+    baseline: LoadedPolicy | None
+    release: ReleaseManifest
     release_path: Path
-    processor: Any  # ProcessorManifest
+    processor: ProcessorManifest
     ladder: LadderConfig
     gate_file: Path
-    refs: dict[str, Any]  # report["inputs"] less run options
+    refs: dict[str, Any]  # report["inputs"] less run options (JSON: paths and digests)
 
 
 @dataclass(frozen=True)
 class RunOutcome:
     run_id: str
-    decision: str  # "promote" | "reject"
+    decision: Literal["promote", "reject"]
     rubber_stamp: bool
     report_dir: Path
     report_path: Path
     decision_path: Path
     results: tuple[GateResult, ...]
+    # The typed summaries the gates left (gate name -> summary), e.g. the simulation gate's
+    # per-episode outcomes that `ilgate ladder run` pairs across rungs.
+    summaries: Mapping[str, GateSummary] = field(default_factory=dict)
+
+    def summary(self, gate: str, kind: type[S]) -> S | None:
+        return summary_of(self.summaries, gate, kind)
 
 
 # ---- loading ------------------------------------------------------------------------------
-# Late imports: the release, processor and training modules are heavy (torch, lerobot) and
-# the gate contract must import without them.
-def _load_checkpoint(ws: Workspace, ident: str):
-    from ilgate.policies.checkpoint import load_checkpoint
-    return load_checkpoint(ws, ident)
-
-
-def _load_release(ws: Workspace, release_id: str):
-    from ilgate.release.freeze import load_release
-    return load_release(ws, release_id)
-
-
-def _load_processor(ws: Workspace, processor_id: str):
-    from ilgate.processor import load_processor
-    return load_processor(ws, processor_id)
-
-
-def checkpoint_refs(ws: Workspace, policy: Any) -> dict[str, Any]:
+def checkpoint_refs(ws: Workspace, policy: LoadedPolicy) -> dict[str, Any]:
     m = policy.manifest
     return {
         "id": m.checkpoint_id, "stage": m.stage, "release_id": m.release_id,
@@ -88,15 +87,15 @@ def load_inputs(ws: Workspace, checkpoint: str, baseline: str | None = None,
                 gate_file: Path | None = None) -> RunInputs:
     gate_path = Path(gate_file) if gate_file else ws.gate_file
     ladder = load_gate_file(gate_path)
-    candidate = _load_checkpoint(ws, checkpoint)
-    base = _load_checkpoint(ws, baseline) if baseline else None
+    candidate = load_checkpoint(ws, checkpoint)
+    base = load_checkpoint(ws, baseline) if baseline else None
     cm = candidate.manifest
     if base is not None and base.manifest.checkpoint_id == cm.checkpoint_id:
         raise UsageError(f"--baseline is the candidate itself ({cm.checkpoint_id})")
-    release, release_path = _load_release(ws, cm.release_id)
-    processor = _load_processor(ws, cm.processor_id)
+    release, release_path = load_release(ws, cm.release_id)
+    processor = load_processor(ws, cm.processor_id)
     if base is not None and base.manifest.release_id != cm.release_id:
-        base_release, _ = _load_release(ws, base.manifest.release_id)
+        base_release, _ = load_release(ws, base.manifest.release_id)
         if base_release.task_card.task != release.task_card.task:
             raise UsageError(f"baseline {base.manifest.checkpoint_id} was trained for task "
                              f"{base_release.task_card.task!r}, the candidate for "
@@ -107,8 +106,9 @@ def load_inputs(ws: Workspace, checkpoint: str, baseline: str | None = None,
                                                           gate_path, Path(release_path)))
 
 
-def input_refs(ws: Workspace, candidate: Any, baseline: Any | None, release: Any, processor: Any,
-               gate_path: Path, release_path: Path) -> dict[str, Any]:
+def input_refs(ws: Workspace, candidate: LoadedPolicy, baseline: LoadedPolicy | None,
+               release: ReleaseManifest, processor: ProcessorManifest, gate_path: Path,
+               release_path: Path) -> dict[str, Any]:
     return {
         "checkpoint": checkpoint_refs(ws, candidate),
         "baseline": checkpoint_refs(ws, baseline) if baseline is not None else None,
@@ -124,7 +124,7 @@ def input_refs(ws: Workspace, candidate: Any, baseline: Any | None, release: Any
 
 
 # ---- seeds --------------------------------------------------------------------------------
-def held_out_seeds(release: Any, start: int, n: int) -> tuple[int, ...]:
+def held_out_seeds(release: ReleaseManifest, start: int, n: int) -> tuple[int, ...]:
     """``n`` consecutive seeds from ``start``, skipping every seed that produced the release."""
     used = {ep.seed for ep in release.episodes if ep.seed is not None}
     seeds, s = [], start
@@ -135,7 +135,8 @@ def held_out_seeds(release: Any, start: int, n: int) -> tuple[int, ...]:
     return tuple(seeds)
 
 
-def _gate_seeds(options: Any, release: Any) -> tuple[tuple[int, ...], int | None]:
+def _gate_seeds(options: GateOptions, release: ReleaseManifest) -> tuple[tuple[int, ...], int | None]:
+    # Options models name their rollouts `episodes` and their first seed `seed`, when they have them.
     episodes = getattr(options, "episodes", None)
     seed = getattr(options, "seed", None)
     if episodes is not None:
@@ -154,6 +155,17 @@ def _select(ladder: LadderConfig, only: Sequence[str] | None) -> set[str]:
     return set(only)
 
 
+def checklist_sources(registry: Mapping[str, Gate]) -> dict[str, tuple[str, ...]]:
+    """Checklist item -> the gates that can give its evidence, from their declarations: main
+    evidence first, then supporting evidence, each in the registry's order."""
+    unknown = sorted({i for g in registry.values() for i in (*g.checklist, *g.supports)} - set(ITEM_IDS))
+    if unknown:
+        raise ConfigError(f"gate(s) declare unknown checklist item(s) {', '.join(unknown)}; "
+                          f"known: {', '.join(ITEM_IDS)}")
+    return {item: tuple(n for n, g in registry.items() if item in g.checklist)
+            + tuple(n for n, g in registry.items() if item in g.supports) for item in ITEM_IDS}
+
+
 def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes: int | None = None,
               keep_going: bool = False, registry: Mapping[str, Gate] | None = None,
               progress: ProgressFactory = no_progress, record: bool = True) -> RunOutcome:
@@ -162,13 +174,15 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     record: append a promotion to the ledger. ``ilgate ladder run`` scores every seed of every
     rung with record=False and records only the rung it approves.
     """
-    if registry is None:
-        from ilgate.gates import GATES as registry  # noqa: N811
+    registry = GATES if registry is None else registry
     if episodes is not None and episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
     ws, ladder = inputs.workspace, inputs.ladder
     selected = _select(ladder, only)
-    Ledger(ws.ledger).entries()  # a broken ledger is an IntegrityError now, not after the rollouts
+    # Read (and so verify) the ledger now: a broken one is an IntegrityError before the rollouts.
+    # Its rollback target goes to the decision and to the hardware card alike.
+    previous = previous_approved(Ledger(ws.ledger), ladder.name, inputs.release.task_card.task,
+                                 inputs.candidate.manifest.checkpoint_id)
     options = {"only": sorted(selected) if only else None, "episodes": episodes, "keep_going": keep_going}
     refs = {**inputs.refs, "run_options": options}
     run_id = short_id("run", digest(refs))
@@ -178,33 +192,38 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     shutil.rmtree(stage_dir, ignore_errors=True)
     stage_dir.mkdir(parents=True)
     try:
-        results, timings = _run_ladder(inputs, stage_dir, selected, episodes, keep_going, registry,
-                                       progress)
-        outcome = _write_evidence(inputs, run_id, refs, results, timings, stage_dir, final_dir, record)
+        ran = _run_in_order(inputs, stage_dir, selected, episodes, keep_going, registry, progress, previous)
+        outcome = _write_evidence(inputs, run_id, refs, ran, registry, previous, stage_dir, final_dir, record)
     except BaseException:
         shutil.rmtree(stage_dir, ignore_errors=True)
         raise
     return outcome
 
 
-def _run_ladder(inputs: RunInputs, stage_dir: Path, selected: set[str], episodes: int | None,
-                keep_going: bool, registry: Mapping[str, Gate],
-                progress: ProgressFactory) -> tuple[list[GateResult], dict[str, float]]:
-    results: list[GateResult] = []
-    timings: dict[str, float] = {}
+@dataclass(frozen=True)
+class _Ran:
+    results: list[GateResult]
+    timings: dict[str, float]  # gate -> wall seconds (unhashed)
+    summaries: dict[str, GateSummary]
+
+
+def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episodes: int | None,
+                keep_going: bool, registry: Mapping[str, Gate], progress: ProgressFactory,
+                previous: LedgerEntry | None) -> _Ran:
+    ran = _Ran(results=[], timings={}, summaries={})
     first_failure: str | None = None
     for cfg in inputs.ladder.gates:
         if cfg.name not in registry:
             raise ConfigError(f"gate {cfg.name!r} is not registered; known: {', '.join(registry)}")
         gate = registry[cfg.name]
         if cfg.name not in selected:
-            results.append(GateResult(gate=cfg.name, owner=cfg.owner, status=GateStatus.SKIPPED,
-                                      reason="not selected (--only); an unselected gate blocks promotion"))
+            ran.results.append(GateResult(gate=cfg.name, owner=cfg.owner, status=GateStatus.SKIPPED,
+                                          reason="not selected (--only); an unselected gate blocks promotion"))
             continue
         if first_failure and not keep_going:
-            results.append(GateResult(gate=cfg.name, owner=cfg.owner, status=GateStatus.SKIPPED,
-                                      reason=f"not run: gate {first_failure!r} failed first "
-                                             "(--keep-going runs every gate)"))
+            ran.results.append(GateResult(gate=cfg.name, owner=cfg.owner, status=GateStatus.SKIPPED,
+                                          reason=f"not run: gate {first_failure!r} failed first "
+                                                 "(--keep-going runs every gate)"))
             continue
         opts = cfg.options
         if episodes is not None and gate.episodes_override and getattr(opts, "episodes", None) is not None:
@@ -216,48 +235,49 @@ def _run_ladder(inputs: RunInputs, stage_dir: Path, selected: set[str], episodes
             release=inputs.release, release_path=inputs.release_path, processor=inputs.processor,
             config=cfg, seeds=seeds, episodes=n_episodes,
             artifacts_dir=stage_dir / "artifacts" / cfg.name, report_dir=stage_dir,
-            earlier={r.gate: r for r in results}, progress=progress)
+            earlier={r.gate: r for r in ran.results},
+            summaries={n: ran.summaries[n] for n in gate.needs if n in ran.summaries},
+            previous_approved=previous, progress=progress)
         t0 = time.perf_counter()
-        result = gate.run(ctx)
-        timings[cfg.name] = time.perf_counter() - t0
-        if not isinstance(result, GateResult) or result.gate != cfg.name:
+        out = gate.run(ctx)
+        ran.timings[cfg.name] = time.perf_counter() - t0
+        run = out if isinstance(out, GateRun) else GateRun(out)
+        if not isinstance(run.result, GateResult) or run.result.gate != cfg.name:
             raise IlgateError(f"gate {cfg.name!r} broke the gate contract: run() must return its own "
-                              f"GateResult, got {type(result).__name__}")
-        results.append(result)
-        if result.status == GateStatus.FAIL and first_failure is None:
+                              f"GateResult, got {type(out).__name__}")
+        ran.results.append(run.result)
+        if run.summary is not None:
+            ran.summaries[cfg.name] = run.summary
+        if run.result.status == GateStatus.FAIL and first_failure is None:
             first_failure = cfg.name
-    return results, timings
+    return ran
 
 
-def _write_evidence(inputs: RunInputs, run_id: str, refs: dict[str, Any], results: list[GateResult],
-                    timings: dict[str, float], stage_dir: Path, final_dir: Path,
-                    record: bool = True) -> RunOutcome:
-    # Late imports keep the gate contract free of the reporting stack (matplotlib).
-    from ilgate.decision import build_decision, write_decision
-    from ilgate.report.build import build_report, write_report
-
+def _write_evidence(inputs: RunInputs, run_id: str, refs: dict[str, Any], ran: _Ran,
+                    registry: Mapping[str, Gate], previous: LedgerEntry | None, stage_dir: Path,
+                    final_dir: Path, record: bool = True) -> RunOutcome:
     ws = inputs.workspace
     atomic_write_bytes(stage_dir / GATE_SNAPSHOT, inputs.gate_file.read_bytes())
-    report = build_report(run_id=run_id, inputs=refs, ladder=inputs.ladder, results=results,
-                          candidate=inputs.candidate, baseline=inputs.baseline,
-                          release=inputs.release, processor=inputs.processor,
-                          timings={"gates_s": timings})
-    rendered = write_report(stage_dir, report, candidate=inputs.candidate)
-    ledger = Ledger(ws.ledger)
+    report = build_report(run_id=run_id, inputs=refs, ladder=inputs.ladder, results=ran.results,
+                          candidate=inputs.candidate, baseline=inputs.baseline, release=inputs.release,
+                          checklist_sources=checklist_sources(registry), timings={"gates_s": ran.timings})
+    # Each gate's part of the renderings, from its result as report.json holds it.
+    sections: dict[str, GateSection] = {g["gate"]: registry[g["gate"]].section(g) for g in report["gates"]}
+    rendered = write_report(stage_dir, report, candidate=inputs.candidate, sections=sections)
     decision = build_decision(
         report=report, report_rel=rel_path(ws.root, final_dir / "report.json"),
         rendered={name: {"path": rel_path(ws.root, final_dir / name), "sha256": sha}
                   for name, sha in rendered.items()},
         ladder=inputs.ladder.name, task=inputs.release.task_card.task,
-        rollback=ledger.last_approved(inputs.ladder.name, inputs.release.task_card.task,
-                                      exclude=refs["checkpoint"]["id"]))
+        rollback=previous.as_rollback() if previous else None)
     write_decision(stage_dir / "decision.json", decision)
     _swap_into_place(stage_dir, final_dir)
     if record and decision.decision == "promote":
-        ledger.append_promotion(decision, rel_path(ws.root, final_dir / "decision.json"))
+        Ledger(ws.ledger).append_promotion(decision, rel_path(ws.root, final_dir / "decision.json"))
     return RunOutcome(run_id=run_id, decision=decision.decision, rubber_stamp=decision.rubber_stamp,
                       report_dir=final_dir, report_path=final_dir / "report.json",
-                      decision_path=final_dir / "decision.json", results=tuple(results))
+                      decision_path=final_dir / "decision.json", results=tuple(ran.results),
+                      summaries=dict(ran.summaries))
 
 
 def _swap_into_place(stage_dir: Path, final_dir: Path) -> None:

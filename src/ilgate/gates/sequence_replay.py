@@ -25,10 +25,13 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
-from ilgate.gates.base import OWNERS, Gate, GateResult, RunContext
+from ilgate.gates.base import Gate, GateResult, Metric, RunContext
 from ilgate.gates.deployment import (
     POSE, TimingOptions, age_metrics, contract, fail_on_violations, histogram, keys, policy_fn,
 )
+from ilgate.release.frames import read_frames
+from ilgate.report.plots import CANDIDATE, EXPERT, stairs, subplots, svg
+from ilgate.report.section import Figure, ResultJson
 from ilgate.runtime import ChunkPipeline, ConstantLatency, FaultProfile, PlantStep
 from ilgate.sim.tasks import PHASE_KEY, POS_SCALE
 
@@ -51,14 +54,25 @@ def _mean(values: list[float]) -> float | None:
 
 class SequenceReplayGate(Gate):
     name = "sequence_replay"
-    owner = OWNERS["sequence_replay"]
+    owner = "horizon/aggregation config"
     Options = SequenceReplayOptions
-    metric_patterns = ("jerk.*", "overlap_disagreement*", "action_age_*", "endpoint_error*",
-                       "tracking_l1", "underrun_rate", "stale_rejections", "invariant_violations", "windows")
+    metrics = (
+        Metric("jerk.*", "normalised OSC", "|a_t - a_(t-1)| of the pose part: .boundary, .within, .expert; "
+                                           ".ratio and .boundary_vs_expert are ratios"),
+        Metric("overlap_disagreement*", "normalised OSC", "chunks one tick apart on the ticks both predict (mean, _p95)"),
+        Metric("action_age_*", "s", "tick time minus observation time of what ran (p50/p95/max, sim clock)"),
+        Metric("endpoint_error*", "m", "displacement of each executed chunk segment against the expert's (mean, _p95)"),
+        Metric("tracking_l1", "normalised OSC", "mean |executed - expert| on ticks a chunk served"),
+        Metric("underrun_rate", "fraction", "autonomous ticks served by the fallback"),
+        Metric("stale_rejections", "count", "chunks the executor refused"),
+        Metric("invariant_violations", "count", "executed actions from an expired or rejected chunk (fails the gate)"),
+        Metric("windows", "count", "test episodes replayed"),
+    )
+    headline = ("jerk.boundary", "jerk.within", "jerk.ratio", "jerk.boundary_vs_expert",
+                "overlap_disagreement", "action_age_p95_s", "endpoint_error_m", "underrun_rate")
+    ladder_metric = "jerk.boundary"
 
     def run(self, ctx: RunContext) -> GateResult:
-        from ilgate.release.frames import read_frames
-
         opts: SequenceReplayOptions = ctx.options
         test = ctx.release.split_episodes("test")
         if not test:
@@ -195,3 +209,46 @@ class SequenceReplayGate(Gate):
                                                                for x in executed[:trace_n]]}
         return {**out, "metrics": res.metrics, "violations": res.violations, "boundaries": boundaries,
                 "trace": trace}
+
+    def figures(self, result: ResultJson) -> list[Figure]:
+        d = result.get("details") or {}
+        figs: list[Figure] = []
+        jumps = d.get("jump_histogram") or {}
+        if jumps:
+            fig, ax = subplots(6.4, 2.4)
+            ax = ax[0, 0]
+            drawn = stairs(ax, jumps.get("boundary", {}), "across a chunk boundary", CANDIDATE)
+            drawn |= stairs(ax, jumps.get("within", {}), "within a chunk", EXPERT)
+            if drawn:
+                ax.set_xlabel("|a_t - a_(t-1)| (pose part, normalised OSC)")
+                ax.set_ylabel("tick pairs")
+                ax.legend(fontsize=7)
+                figs.append(("Action jump at chunk boundaries vs within chunks (test windows)", svg(fig)))
+        age = d.get("age_histogram")
+        if age and sum(age.get("counts") or []):
+            fig, ax = subplots(6.4, 2.2)
+            stairs(ax[0, 0], age, "executed actions", CANDIDATE, scale=1000.0)
+            ax[0, 0].set_xlabel("action age (ms, sim clock)")
+            ax[0, 0].set_ylabel("ticks")
+            figs.append(("Action age on replay", svg(fig)))
+        trace = d.get("trace")
+        if trace and trace.get("executed"):
+            ex, exp = np.asarray(trace["executed"]), np.asarray(trace["expert"])  # (T, A)
+            t = np.asarray(trace["tick"])
+            chunk = trace.get("chunk") or []
+            bounds = [t[i] for i in range(1, len(chunk)) if chunk[i] is not None and chunk[i] != chunk[i - 1]]
+            dims = [(0, "dx"), (1, "dy"), (2, "dz"), (6, "gripper")]
+            fig, axes = subplots(8.0, 3.2, 2, 2, sharex=True)
+            for ax, (i, name) in zip(axes.flat, dims):
+                if i >= ex.shape[1]:
+                    ax.axis("off")
+                    continue
+                for b in bounds:
+                    ax.axvline(b, color="#bbbbbb", lw=0.5)
+                ax.plot(t, exp[:, i], color=EXPERT, lw=1.2, label="expert")
+                ax.plot(t, ex[:, i], color=CANDIDATE, lw=1.0, label="executed")
+                ax.set_title(name)
+            axes.flat[0].legend(fontsize=6)
+            figs.append((f"Executed vs expert actions, test episode {trace.get('episode')} "
+                         "(grey: chunk boundaries)", svg(fig)))
+        return figs

@@ -39,12 +39,18 @@ import numpy as np
 from pydantic import Field
 
 from ilgate.errors import ConfigError
-from ilgate.gates.base import OWNERS, Gate, GateResult, RunContext
+from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, RunContext
 from ilgate.gates.deployment import (
-    GRIPPER, POSE, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, held_out, held_out_epoch,
-    histogram, keys, make_expert_for, policy_fn,
+    GRIPPER, POSE, Contract, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, held_out,
+    held_out_epoch, histogram, keys, make_expert_for, policy_fn,
 )
+from ilgate.gates.ood import OodScorer
+from ilgate.release.frames import read_frames
+from ilgate.report.plots import BASELINE, CANDIDATE, stairs, subplots, svg
+from ilgate.report.section import Figure, ResultJson, Table
 from ilgate.runtime import ChunkPipeline, ConstantLatency, FaultProfile
+from ilgate.sim import envs, tasks
+from ilgate.sim.tasks import PROJECTION_KEY
 
 
 class ShadowOptions(TimingOptions):
@@ -62,48 +68,22 @@ class ShadowOptions(TimingOptions):
     record_ticks: int = Field(300, ge=1, description="ticks per episode kept in the shadow_actions artifact")
 
 
-# ---- out-of-distribution score ------------------------------------------------------------
-class OodScorer:
-    """Nearest-train-frame distance of observed states, in units of a held-out reference tail."""
+class ShadowSummary(GateSummary):
+    """What the hardware card takes from shadow: its flag thresholds and what they saw."""
 
-    def __init__(self, train: np.ndarray, train_episode: np.ndarray, mean: np.ndarray, std: np.ndarray,
-                 held: np.ndarray | None, limit: int):
-        self.mean, self.std = mean, std
-        pick = np.linspace(0, len(train) - 1, min(limit, len(train))).round().astype(int)
-        self.train = self._z(train[pick])  # (N, D)
-        self.episode = train_episode[pick]  # (N,)
-        if held is not None and len(held):
-            ref = self._nn(self._z(held))
-            self.reference_source = "val split"
-        else:
-            ref = self._nn(self.train, exclude_episode=self.episode)
-            self.reference_source = "train frames against the other train episodes (no val split)"
-        finite = ref[np.isfinite(ref)]
-        self.reference = float(np.percentile(finite, 95)) if len(finite) else 1.0
-        self.reference = self.reference if self.reference > 0 else 1.0
-
-    def _z(self, x: np.ndarray) -> np.ndarray:
-        return (np.asarray(x, dtype=np.float64) - self.mean) / self.std
-
-    def _nn(self, z: np.ndarray, exclude_episode: np.ndarray | None = None) -> np.ndarray:
-        out = np.empty(len(z))
-        for i in range(0, len(z), 256):  # (b, N) distance blocks keep memory flat
-            block = z[i:i + 256]
-            d2 = ((block[:, None, :] - self.train[None, :, :]) ** 2).mean(-1)  # (b, N) mean square
-            if exclude_episode is not None:
-                d2[exclude_episode[i:i + 256, None] == self.episode[None, :]] = np.inf
-            out[i:i + 256] = np.sqrt(d2.min(1))
-        return out
-
-    def score(self, states: np.ndarray) -> np.ndarray:
-        return self._nn(self._z(states)) / self.reference  # (T,)
+    ood_threshold: float
+    request_ticks: int
+    intervention_requests_per_episode: float | None
+    ood_score_p95: float | None
+    projection_rate: float | None  # of the candidate's proposals
+    contact_force_p99: float | None  # N, the driving baseline's steps
 
 
 @dataclass(frozen=True)
 class _Run:
     """What every shadow episode of one gate run shares."""
 
-    contract: Any  # deployment.Contract
+    contract: Contract
     driver: str  # "expert" | "checkpoint"
     operator: str | None  # the driving expert's style
     epoch: str | None  # calibration epoch whose bias the observations carry
@@ -131,29 +111,46 @@ def _runs(flags: list[bool], min_len: int) -> list[tuple[int, int]]:
 
 class ShadowGate(Gate):
     name = "shadow"
-    owner = OWNERS["shadow"]
+    owner = "policy/data"
     Options = ShadowOptions
-    metric_patterns = ("divergence_*", "gripper_disagreement_rate", "projection_delta_*", "projection_rate",
-                       "ood_score_*", "ood_rate", "intervention_requests", "intervention_requests_per_episode",
-                       "intervention_tick_rate", "new_safety_event_classes", "candidate_underrun_rate",
-                       "stale_rejections", "action_age_*", "baseline_success_rate", "invariant_violations",
-                       "episodes", "ticks")
+    metrics = (
+        Metric("divergence_*", "normalised OSC", "|proposal - baseline| of the pose part: _p50, _p95, _max"),
+        Metric("gripper_disagreement_rate", "fraction", "proposal ticks whose gripper sign differs"),
+        Metric("projection_delta_*", "normalised OSC", "|projected - proposal|: _mean, _p95"),
+        Metric("projection_rate", "fraction", "proposals the safety projection would have changed"),
+        Metric("ood_score_*", "held-out p95", "nearest-train-frame distance of visited states: _p50, _p95, _max"),
+        Metric("ood_rate", "fraction", "ticks with an OOD score above ood_threshold"),
+        Metric("intervention_requests", "count", "runs of request_ticks flagged ticks"),
+        Metric("intervention_requests_per_episode", "count", "the same per episode"),
+        Metric("intervention_tick_rate", "fraction", "flagged ticks"),
+        Metric("new_safety_event_classes", "count", "classes the proposals raise that baseline and data do not"),
+        Metric("candidate_underrun_rate", "fraction", "ticks the candidate had no proposal for"),
+        Metric("stale_rejections", "count", "candidate chunks refused by the executor"),
+        Metric("action_age_*", "s", "age of the proposals (p50/p95/max, sim clock)"),
+        Metric("baseline_success_rate", "fraction", "success of the driving baseline"),
+        Metric("invariant_violations", "count", "proposals from an expired or rejected chunk (fails the gate)"),
+        Metric("episodes", "count", "shadow episodes"),
+        Metric("ticks", "count", "control ticks"),
+    )
+    headline = ("divergence_p95", "projection_rate", "ood_score_p95", "intervention_requests",
+                "new_safety_event_classes", "baseline_success_rate")
+    checklist = ("no_new_safety_classes", "reported_together")
+    ladder_metric = "intervention_requests_per_episode"
 
-    def run(self, ctx: RunContext) -> GateResult:
-        from ilgate.sim import tasks
-        from ilgate.sim.envs import make_env
-
+    def run(self, ctx: RunContext) -> GateRun:
         opts: ShadowOptions = ctx.options
         card = ctx.release.task_card
         if not card.env_name or card.task not in tasks.TASKS:
-            return self.skip(ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})")
+            return GateRun(self.skip(
+                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})"))
         driver = opts.baseline if opts.baseline != "auto" else ("checkpoint" if ctx.baseline else "expert")
         if driver == "checkpoint" and ctx.baseline is None:
             raise ConfigError("gate shadow: baseline = \"checkpoint\" needs --baseline CHECKPOINT")
         operator = opts.operator or held_out(ctx.release, "test", "operator")
         styles = tasks.get_task(card.task).operators
         if driver == "expert" and not styles:
-            return self.skip(ctx, f"task {card.task!r} has no scripted expert to drive and no --baseline")
+            return GateRun(self.skip(
+                ctx, f"task {card.task!r} has no scripted expert to drive and no --baseline"))
         if operator not in styles:
             operator = styles[0] if styles else None
         state_key, env_key, _ = keys(ctx)
@@ -166,7 +163,7 @@ class ShadowGate(Gate):
                                         latency=ConstantLatency(seconds=opts.latency_steps * c.period)),
                    force_limit=float(card.safety.contact_force_limit) if card.safety else float("inf"))
         episodes, recorded = [], []
-        env = make_env(card.task, ctx.seeds[0], horizon=run.horizon)
+        env = envs.make_env(card.task, ctx.seeds[0], horizon=run.horizon)
         try:
             with ctx.progress("shadow: episodes", len(ctx.seeds)) as advance:
                 for seed in ctx.seeds:
@@ -202,13 +199,15 @@ class ShadowGate(Gate):
             "episodes": recorded})
         result = self.result(ctx, metrics, details=details, artifacts=[artifact],
                              evidence=self._evidence(metrics, classes, driver, len(episodes)))
-        return fail_on_violations(result, int(metrics["invariant_violations"]))
+        summary = ShadowSummary(ood_threshold=opts.ood_threshold, request_ticks=opts.request_ticks,
+                                intervention_requests_per_episode=metrics["intervention_requests_per_episode"],
+                                ood_score_p95=metrics["ood_score_p95"], projection_rate=metrics["projection_rate"],
+                                contact_force_p99=details["contact_force_p99"])
+        return GateRun(fail_on_violations(result, int(metrics["invariant_violations"])), summary)
 
     # ---- pieces -----------------------------------------------------------------------------
     @staticmethod
     def _scorer(ctx: RunContext, columns: list[str], opts: ShadowOptions) -> OodScorer:
-        from ilgate.release.frames import read_frames
-
         def frames(split: str):
             eps = ctx.release.split_episodes(split)
             if not eps:
@@ -297,9 +296,6 @@ class ShadowGate(Gate):
     @staticmethod
     def _data_classes(ctx: RunContext) -> set[str]:
         """Safety-event classes already in the demonstrations (the train split's projection mask)."""
-        from ilgate.sim.tasks import PROJECTION_KEY
-        from ilgate.release.frames import read_frames
-
         train = ctx.release.split_episodes("train")
         if PROJECTION_KEY not in ctx.release.schema_ or not train:
             return set()
@@ -364,3 +360,32 @@ class ShadowGate(Gate):
                 f"{fmt(m['divergence_p95'])}, OOD p95 {fmt(m['ood_score_p95'])}; the baseline succeeded "
                 f"{fmt(m['baseline_success_rate'])}"),
         }
+
+    # ---- its part of the report -------------------------------------------------------------
+    def tables(self, result: ResultJson) -> list[Table]:
+        d = result.get("details") or {}
+        classes = d.get("safety_classes")
+        if not classes:
+            return []
+        rows = [[who, ", ".join(classes.get(who) or []) or "none"] for who in ("candidate", "baseline", "new")]
+        return [(f"Shadow: safety-event classes ({d.get('driver')} driving)", ["arm", "classes"], rows)]
+
+    def figures(self, result: ResultJson) -> list[Figure]:
+        d = result.get("details") or {}
+        figs: list[Figure] = []
+        th = d.get("thresholds") or {}
+        for key, label, limit in (("divergence_histogram", "|proposal - baseline| (pose, normalised OSC)",
+                                   th.get("divergence")),
+                                  ("ood_histogram", "OOD score (1 = held-out p95 distance to train)", th.get("ood"))):
+            hist = d.get(key)
+            if not hist or not sum(hist.get("counts") or []):
+                continue
+            fig, ax = subplots(6.4, 2.2)
+            stairs(ax[0, 0], hist, "candidate", CANDIDATE)
+            if limit is not None:
+                ax[0, 0].axvline(limit, color=BASELINE, ls="--", lw=1.0, label="flag threshold")
+            ax[0, 0].set_xlabel(label)
+            ax[0, 0].set_ylabel("ticks")
+            ax[0, 0].legend(fontsize=6)
+            figs.append((f"Shadow: {label.split(' (')[0]}", svg(fig)))
+        return figs

@@ -15,13 +15,21 @@ safety events (control steps whose max contact force exceeded the task card's
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from pydantic import Field
 
+from ilgate.contracts import Frozen
 from ilgate.errors import ConfigError
-from ilgate.gates.base import OWNERS, Gate, GateOptions, GateResult, Metrics, RunContext
+from ilgate.gates.base import Gate, GateOptions, GateRun, GateSummary, Metric, Metrics, RunContext
+from ilgate.gates.rung import is_plain_bc, uses_vae
+from ilgate.release.manifest import ReleaseManifest, TaskCard
+from ilgate.report.plots import BASELINE, CANDIDATE, subplots, svg
+from ilgate.report.section import Figure, ResultJson
+from ilgate.sim import envs, tasks
+from ilgate.policies.checkpoint import LoadedPolicy
 
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 
@@ -34,6 +42,23 @@ class SimulationOptions(GateOptions):
     epochs: list[str] | None = Field(
         None, description="calibration epochs to bias observations with, cycled over episodes "
                           "(None: the release's held-out test epochs)")
+
+
+class EpisodeOutcome(Frozen):
+    seed: int
+    init_bin: str
+    success: bool
+
+
+class SimulationSummary(GateSummary):
+    """The candidate's rollouts in seed order: what `ilgate ladder run` pairs across rungs (every
+    rung is rolled out on the same held-out seeds)."""
+
+    episodes: tuple[EpisodeOutcome, ...]
+
+    @property
+    def successes(self) -> list[bool]:
+        return [e.success for e in self.episodes]
 
 
 def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -49,7 +74,7 @@ def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
             1.0 if successes == n else min(1.0, centre + half))
 
 
-def held_out_epochs(release: Any) -> list[str]:
+def held_out_epochs(release: ReleaseManifest) -> list[str]:
     """The calibration epochs held out for the test split (else those its episodes carry)."""
     held = release.splits.held_out.get("test", {}).get("calibration_epoch")
     if held:
@@ -59,8 +84,8 @@ def held_out_epochs(release: Any) -> list[str]:
                    if ep.episode_index in test and "calibration_epoch" in ep.groups})
 
 
-def rollout(env: Any, policy: Any, seed: int, card: Any, epoch: str | None, limit: float,
-            apply_bias: Any) -> dict[str, Any]:
+def rollout(env: envs.SimEnv, policy: LoadedPolicy, seed: int, card: TaskCard, epoch: str | None,
+            limit: float, apply_bias: Callable[..., dict[str, np.ndarray]]) -> dict[str, Any]:
     """One closed-loop episode. The loop does nothing per step beyond what must be counted."""
     obs = env.reset(seed=seed)
     policy.reset()
@@ -124,31 +149,47 @@ def safety_classes(m: Metrics) -> set[str]:
 
 class SimulationGate(Gate):
     name = "simulation"
-    owner = OWNERS["simulation"]
+    owner = "coverage/model"
     Options = SimulationOptions
     episodes_override = True
-    metric_patterns = ("episodes", "successes", "success_rate", "success_rate.ci_low", "success_rate.ci_high",
-                       "episode_length_mean", "episode_length_success_mean", "steps",
-                       "contact_force_events", "contact_force_episodes", "max_contact_force",
-                       "projection_activations", "projection_rate", "episodes.bin.*", "success_rate.bin.*",
-                       "paired.*")
+    metrics = (
+        Metric("episodes", "count", "rollouts per arm"),
+        Metric("successes", "count", "rollouts that met the task's success rule"),
+        Metric("success_rate", "fraction", "unassisted closed-loop success"),
+        Metric("success_rate.ci_low", "fraction", "95 % Wilson interval, lower bound"),
+        Metric("success_rate.ci_high", "fraction", "95 % Wilson interval, upper bound"),
+        Metric("episode_length_mean", "control steps", "mean rollout length"),
+        Metric("episode_length_success_mean", "control steps", "mean length of the successful rollouts"),
+        Metric("steps", "control steps", "every rollout together"),
+        Metric("contact_force_events", "count", "steps whose max contact force exceeded the card's limit"),
+        Metric("contact_force_episodes", "count", "rollouts with at least one contact-force event"),
+        Metric("max_contact_force", "N", "largest contact force of any step"),
+        Metric("projection_activations", "count", "steps where the safety projection changed the proposal"),
+        Metric("projection_rate", "fraction", "projection activations per step"),
+        Metric("episodes.bin.*", "count", "rollouts per initial-state bin"),
+        Metric("success_rate.bin.*", "fraction", "success per initial-state bin (and .ci_low / .ci_high)"),
+        Metric("paired.*", "count", "matched seeds where candidate_only, baseline_only, both or neither succeeded"),
+    )
+    headline = ("success_rate", "success_rate.ci_low", "success_rate.ci_high", "episodes",
+                "episode_length_mean", "contact_force_events", "projection_rate")
+    checklist = ("bc_failure", "act_gain_separated", "no_new_safety_classes", "reported_together")
+    ladder_metric = "success_rate"
 
-    def run(self, ctx: RunContext) -> GateResult:
-        from ilgate.sim import tasks
-        from ilgate.sim.envs import apply_bias, make_env
-
+    def run(self, ctx: RunContext) -> GateRun:
         opts: SimulationOptions = ctx.options  # type: ignore[assignment]
         card = ctx.release.task_card
         if not card.env_name or card.task not in tasks.TASKS:
-            return self.skip(ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})")
+            return GateRun(self.skip(
+                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})"))
         if card.safety is None:
-            return self.skip(ctx, f"task card of {ctx.release.release_id} has no safety limits to count events against")
+            return GateRun(self.skip(
+                ctx, f"task card of {ctx.release.release_id} has no safety limits to count events against"))
         epochs = list(opts.epochs) if opts.epochs is not None else held_out_epochs(ctx.release)
         unknown = [e for e in epochs if e not in card.calibration_bias]
         if unknown:
             raise ConfigError(f"gate simulation: calibration epoch(s) {', '.join(unknown)} are not in the "
                               f"task card (has {', '.join(sorted(card.calibration_bias)) or 'none'})")
-        env = make_env(card.task, ctx.seeds[0], scene=opts.scene, horizon=opts.horizon or card.horizon)
+        env = envs.make_env(card.task, ctx.seeds[0], scene=opts.scene, horizon=opts.horizon or card.horizon)
         try:
             sim_card = env.task_card
             for field in ("env_name", "controller", "action_key", "state_key", "env_state_key"):
@@ -163,7 +204,7 @@ class SimulationGate(Gate):
                     rows[arm] = []
                     for i, seed in enumerate(ctx.seeds):
                         epoch = epochs[i % len(epochs)] if epochs else None
-                        rows[arm].append(rollout(env, policy, seed, card, epoch, limit, apply_bias))
+                        rows[arm].append(rollout(env, policy, seed, card, epoch, limit, envs.apply_bias))
                         advance(1)
         finally:
             env.close()
@@ -187,15 +228,18 @@ class SimulationGate(Gate):
                   "overall": {"candidate": details["overall"],
                               "baseline": base_details["overall"] if base_details else None}}
         artifact = ctx.write_artifact("episodes", rows)
-        return self.result(ctx, metrics, base_metrics, details=merged, artifacts=[artifact],
-                           evidence=self._evidence(ctx, metrics, base_metrics, rows))
+        result = self.result(ctx, metrics, base_metrics, details=merged, artifacts=[artifact],
+                             evidence=self._evidence(ctx, metrics, base_metrics, rows))
+        return GateRun(result, SimulationSummary(episodes=tuple(
+            EpisodeOutcome(seed=r["seed"], init_bin=r["init_bin"], success=r["success"]) for r in rows["candidate"])))
 
     @staticmethod
     def _evidence(ctx: RunContext, m: Metrics, b: Metrics | None,
                   rows: dict[str, list[dict[str, Any]]]) -> dict[str, str]:
-        stage = ctx.candidate_manifest.stage
+        manifest = ctx.candidate_manifest
+        stage = manifest.stage  # named in the evidence; what applies is decided by the rung's facts
         out = {}
-        if stage == "bc":
+        if is_plain_bc(manifest):
             failed = [r for r in rows["candidate"] if not r["success"]]
             by_bin: dict[str, int] = {}
             for r in failed:
@@ -206,10 +250,10 @@ class SimulationGate(Gate):
                                  + "; naming the failure chunking should fix is a reviewer's call")
         else:
             out["bc_failure"] = f"not applicable: candidate stage {stage}"
-        if stage == "act" and b is not None:
+        if uses_vae(manifest) and b is not None:
             out["act_gain_separated"] = (f"paired on {m['episodes']} seeds: candidate-only successes "
                                          f"{m['paired.candidate_only']}, baseline-only {m['paired.baseline_only']}")
-        elif stage == "act":
+        elif uses_vae(manifest):
             out["act_gain_separated"] = "open: no baseline arm"
         else:
             out["act_gain_separated"] = f"not applicable: candidate stage {stage}"
@@ -227,3 +271,29 @@ class SimulationGate(Gate):
             f"projection rate {m['projection_rate']:.3g}, contact-force events {m['contact_force_events']}; "
             "deadline misses come from delay_drop")
         return out
+
+    def figures(self, result: ResultJson) -> list[Figure]:
+        bins = (result.get("details") or {}).get("bins") or {}
+        if not bins:
+            return []
+        names = sorted(bins)
+        fig, ax = subplots(6.4, 2.6)
+        ax = ax[0, 0]
+        x = np.arange(len(names) + 1)
+        labels = [f"{n}\n(n={bins[n]['candidate']['n']})" for n in names] + ["overall"]
+        overall = (result.get("details") or {}).get("overall", {})
+        for arm, color, dx in (("candidate", CANDIDATE, -0.12), ("baseline", BASELINE, 0.12)):
+            rows = [bins[n].get(arm) for n in names] + [overall.get(arm)]
+            if not any(rows):
+                continue
+            ran = [r if r and r.get("rate") is not None else None for r in rows]  # a bin may have no rollouts
+            rate = np.array([r["rate"] if r else np.nan for r in ran], dtype=float)
+            lo = np.array([r["ci"][0] if r else np.nan for r in ran], dtype=float)
+            hi = np.array([r["ci"][1] if r else np.nan for r in ran], dtype=float)
+            ax.errorbar(x + dx, rate, yerr=[rate - lo, hi - rate], fmt="o", color=color, capsize=3,
+                        label=arm)
+        ax.set_xticks(x, labels)
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_ylabel("success (95% Wilson)")
+        ax.legend(fontsize=7)
+        return [("Closed-loop success per initial-state bin", svg(fig))]

@@ -10,13 +10,18 @@ their sha256.
 from __future__ import annotations
 
 import datetime as _dt
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from ilgate.contracts import Frozen, GateResult
 from ilgate.fsio import atomic_write_json, atomic_write_text
-from ilgate.contracts import GateResult
 from ilgate.hashing import digest, file_sha256
+from ilgate.release.manifest import ReleaseManifest
 from ilgate.report.checklist import render_checklist
+from ilgate.report.html import render_html
+from ilgate.report.markdown import render_markdown
+from ilgate.report.section import GateSection
 
 FORMAT = "ilgate.report/1"
 UNHASHED = "unhashed"
@@ -35,9 +40,11 @@ def report_digest(report: dict[str, Any]) -> str:
     return digest({k: v for k, v in report.items() if k not in ("digest", UNHASHED)})
 
 
-def build_report(*, run_id: str, inputs: dict[str, Any], ladder: Any, results: list[GateResult],
-                 candidate: Any, baseline: Any | None, release: Any, processor: Any,
-                 timings: dict[str, Any]) -> dict[str, Any]:
+def build_report(*, run_id: str, inputs: dict[str, Any], ladder: Frozen, results: list[GateResult],
+                 candidate: Any, baseline: Any | None, release: ReleaseManifest,
+                 checklist_sources: Mapping[str, tuple[str, ...]], timings: dict[str, Any]) -> dict[str, Any]:
+    """``ladder``: the parsed gate file; ``checklist_sources``: item id -> the gates that can
+    give its evidence (from the gates' declarations)."""
     card = release.task_card
     report: dict[str, Any] = {
         "format": FORMAT,
@@ -50,7 +57,7 @@ def build_report(*, run_id: str, inputs: dict[str, Any], ladder: Any, results: l
         "candidate": policy_summary(candidate),
         "baseline": policy_summary(baseline),
         "gates": [r.model_dump(mode="json") for r in results],
-        "checklist": render_checklist(results, inputs),
+        "checklist": render_checklist(results, inputs, checklist_sources),
     }
     report["digest"] = report_digest(report)
     report[UNHASHED] = {"timings": timings,
@@ -58,14 +65,15 @@ def build_report(*, run_id: str, inputs: dict[str, Any], ladder: Any, results: l
     return report
 
 
-def write_report(folder: Path, report: dict[str, Any], *, candidate: Any) -> dict[str, str]:
-    """Write report.json, report.html, report.md; return {file name: sha256} of the renderings."""
-    from ilgate.report.html import render_html
-    from ilgate.report.markdown import render_markdown
+def write_report(folder: Path, report: dict[str, Any], *, candidate: Any,
+                 sections: Mapping[str, GateSection]) -> dict[str, str]:
+    """Write report.json, report.html, report.md; return {file name: sha256} of the renderings.
 
+    ``sections``: gate name -> what that gate declares for its part of the renderings.
+    """
     folder = Path(folder)
     atomic_write_json(folder / "report.json", report)
-    curves = getattr(candidate.manifest, "curves", None)
-    atomic_write_text(folder / "report.html", render_html(report, curves))
-    atomic_write_text(folder / "report.md", render_markdown(report))
+    curves = candidate.manifest.curves  # training curves reach the report through the manifest
+    atomic_write_text(folder / "report.html", render_html(report, sections, curves))
+    atomic_write_text(folder / "report.md", render_markdown(report, sections))
     return {name: file_sha256(folder / name) for name in ("report.html", "report.md")}

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import html
+from collections.abc import Mapping
 from typing import Any
 
-from ilgate.report.plots import GATE_PLOTS, curves_figure
-from ilgate.report.timing_tables import gate_tables
+from ilgate.report.plots import curves_figure
+from ilgate.report.section import GateSection
 
 _CSS = """
 body{font:14px/1.45 system-ui,sans-serif;margin:2em auto;max-width:1000px;color:#222;padding:0 1em}
@@ -44,7 +45,7 @@ def _figure(title: str, svg: str) -> str:
     return f"<figure>{svg}<figcaption>{_e(title)}</figcaption></figure>"
 
 
-def _gate_section(g: dict[str, Any]) -> str:
+def _gate_section(g: dict[str, Any], section: GateSection) -> str:
     parts = [f"<h2>Gate: {_e(g['gate'])} — {_status(g['status'])}</h2>",
              f"<p>Owner of a failure: <b>{_e(g['owner'])}</b>"
              + (f". {_e(g['reason'])}" if g.get("reason") else "") + "</p>"]
@@ -53,9 +54,9 @@ def _gate_section(g: dict[str, Any]) -> str:
                  _status(t["verdict"]), _e(t.get("reason") or t["threshold"].get("note") or "")]
                 for t in g["thresholds"]]
         parts.append(_table(["bound", "candidate", "baseline", "change", "verdict", "note"], rows))
-    for title, header, rows in gate_tables(g):
+    for title, header, rows in section.tables:
         parts.append(f"<h3>{_e(title)}</h3>" + _table(header, [[_e(c) for c in r] for r in rows]))
-    for title, svg in GATE_PLOTS.get(g["gate"], lambda r: [])(g):
+    for title, svg in section.figures:
         parts.append(_figure(title, svg))
     metrics = g.get("metrics") or {}
     if metrics:
@@ -70,7 +71,8 @@ def _gate_section(g: dict[str, Any]) -> str:
     return "\n".join(parts)
 
 
-def render_html(report: dict[str, Any], curves: Any = None) -> str:
+def render_html(report: dict[str, Any], sections: Mapping[str, GateSection], curves: Any = None) -> str:
+    """``sections``: each gate's declared tables and figures; ``curves``: the candidate's training curves."""
     inputs = report["inputs"]
     cand, base = report["candidate"] or {}, report["baseline"]
     gates = report["gates"]
@@ -92,7 +94,7 @@ def render_html(report: dict[str, Any], curves: Any = None) -> str:
     fig = curves_figure(curves)
     if fig:
         head += ["<h2>Training</h2>", _figure(*fig)]
-    body = [_gate_section(g) for g in gates]
+    body = [_gate_section(g, sections.get(g["gate"], GateSection())) for g in gates]
     checklist = ["<h2>Promotion checklist (seed 004 §6)</h2>", _table(
         ["item", "status", "evidence"],
         [[_e(c["text"]), _status(c["status"]), "<br>".join(_e(e) for e in c["evidence"])]

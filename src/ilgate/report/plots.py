@@ -1,14 +1,13 @@
 """The report's figures as inline SVG (matplotlib, headless Agg backend; no files, no network).
 
 Output is byte-stable for the same data: a fixed SVG hash salt and no date metadata, so the
-HTML report's sha256 is reproducible. ``GATE_PLOTS`` maps a gate to a function that turns its
-result into figures; a new gate adds one function and one line here.
+HTML report's sha256 is reproducible. These are the helpers; each gate draws its own figures
+with them (``Gate.figures``), and the report draws the training curves.
 """
 
 from __future__ import annotations
 
 import io
-from collections.abc import Callable
 from typing import Any
 
 import matplotlib
@@ -17,14 +16,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ilgate.report.section import Figure  # noqa: E402
+
 _RC = {"svg.hashsalt": "ilgate", "svg.fonttype": "path", "font.size": 8, "axes.titlesize": 9,
        "figure.dpi": 96, "axes.grid": True, "grid.alpha": 0.3}
 CANDIDATE, BASELINE, EXPERT = "#1f77b4", "#ff7f0e", "#444444"
 
-Figure = tuple[str, str]  # (title, svg text)
 
-
-def _svg(fig) -> str:
+def svg(fig) -> str:
+    """The figure as inline SVG text (closed afterwards)."""
     buf = io.StringIO()
     with matplotlib.rc_context(_RC):  # the hash salt is read when saving: ids become stable
         fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None})
@@ -33,7 +33,8 @@ def _svg(fig) -> str:
     return text[text.index("<svg"):]  # drop the XML prolog and doctype: it is inlined
 
 
-def _figure(w: float, h: float, nrows: int = 1, ncols: int = 1, **kw):
+def subplots(w: float, h: float, nrows: int = 1, ncols: int = 1, **kw):
+    """``plt.subplots`` under the report's style; axes always a 2-D array."""
     with matplotlib.rc_context(_RC):
         return plt.subplots(nrows, ncols, figsize=(w, h), squeeze=False, **kw)
 
@@ -62,7 +63,7 @@ def curves_figure(curves: Any) -> Figure | None:
     series = _series(curves)
     if not series:
         return None
-    fig, ax = _figure(6.4, 2.8)
+    fig, ax = subplots(6.4, 2.8)
     ax = ax[0, 0]
     for name in sorted(series):
         xs, ys = series[name]
@@ -73,89 +74,14 @@ def curves_figure(curves: Any) -> Figure | None:
     ax.set_xlabel("step")
     ax.set_ylabel("loss")
     ax.legend(fontsize=7)
-    return "Training and validation curves", _svg(fig)
+    return "Training and validation curves", svg(fig)
 
 
-# ---- offline ------------------------------------------------------------------------------
-def offline_figures(result: dict[str, Any]) -> list[Figure]:
-    figs: list[Figure] = []
-    details = result.get("details") or {}
-    phases = details.get("phases") or []
-    if phases:
-        m, b = result.get("metrics") or {}, result.get("baseline_metrics")
-        fig, ax = _figure(6.4, 2.6)
-        ax = ax[0, 0]
-        x = np.arange(len(phases))
-        width = 0.38 if b else 0.7
-        cand = [m.get(f"action_l1.phase.{p}") or 0.0 for p in phases]
-        ax.bar(x - (width / 2 if b else 0), cand, width, color=CANDIDATE, label="candidate")
-        if b:
-            ax.bar(x + width / 2, [b.get(f"action_l1.phase.{p}") or 0.0 for p in phases], width,
-                   color=BASELINE, label="baseline")
-        frames = details.get("phase_frames", {})
-        ax.set_xticks(x, [f"{p}\n(n={frames.get(p, 0)})" for p in phases])
-        ax.set_ylabel("action L1 (normalised)")
-        ax.legend(fontsize=7)
-        figs.append(("Offline action error per phase (test split)", _svg(fig)))
-    trace = details.get("trace")
-    if trace and trace.get("expert"):
-        names = details.get("dims") or [f"a{i}" for i in range(len(trace["expert"][0]))]
-        t = trace["frame_index"]
-        expert = np.asarray(trace["expert"])  # (T, A)
-        cand = np.asarray(trace["candidate"])  # (T, A)
-        base = np.asarray(trace["baseline"]) if trace.get("baseline") else None
-        ncols = 4
-        nrows = int(np.ceil(len(names) / ncols))
-        fig, axes = _figure(8.0, 1.9 * nrows, nrows, ncols, sharex=True, layout="constrained")
-        for i, ax in enumerate(axes.flat):
-            if i >= len(names):
-                ax.axis("off")
-                continue
-            ax.plot(t, expert[:, i], color=EXPERT, lw=1.2, label="expert")
-            ax.plot(t, cand[:, i], color=CANDIDATE, lw=1.0, label="candidate")
-            if base is not None:
-                ax.plot(t, base[:, i], color=BASELINE, lw=1.0, ls="--", label="baseline")
-            ax.set_title(names[i])
-        axes.flat[0].legend(fontsize=6)
-        figs.append((f"Predicted vs expert actions, test episode {trace.get('episode')} "
-                     "(first predicted step)", _svg(fig)))
-    return figs
-
-
-# ---- simulation ---------------------------------------------------------------------------
-def simulation_figures(result: dict[str, Any]) -> list[Figure]:
-    bins = (result.get("details") or {}).get("bins") or {}
-    if not bins:
-        return []
-    names = sorted(bins)
-    fig, ax = _figure(6.4, 2.6)
-    ax = ax[0, 0]
-    x = np.arange(len(names) + 1)
-    labels = [f"{n}\n(n={bins[n]['candidate']['n']})" for n in names] + ["overall"]
-    overall = (result.get("details") or {}).get("overall", {})
-    for arm, color, dx in (("candidate", CANDIDATE, -0.12), ("baseline", BASELINE, 0.12)):
-        rows = [bins[n].get(arm) for n in names] + [overall.get(arm)]
-        if not any(rows):
-            continue
-        ran = [r if r and r.get("rate") is not None else None for r in rows]  # a bin may have no rollouts
-        rate = np.array([r["rate"] if r else np.nan for r in ran], dtype=float)
-        lo = np.array([r["ci"][0] if r else np.nan for r in ran], dtype=float)
-        hi = np.array([r["ci"][1] if r else np.nan for r in ran], dtype=float)
-        ax.errorbar(x + dx, rate, yerr=[rate - lo, hi - rate], fmt="o", color=color, capsize=3,
-                    label=arm)
-    ax.set_xticks(x, labels)
-    ax.set_ylim(-0.05, 1.05)
-    ax.set_ylabel("success (95% Wilson)")
-    ax.legend(fontsize=7)
-    return [("Closed-loop success per initial-state bin", _svg(fig))]
-
-
-GATE_PLOTS: dict[str, Callable[[dict[str, Any]], list[Figure]]] = {
-    "offline": offline_figures,
-    "simulation": simulation_figures,
-}
-
-# The timing gates' figures live in their own module (it imports the helpers above).
-from ilgate.report.timing_plots import TIMING_PLOTS  # noqa: E402
-
-GATE_PLOTS.update(TIMING_PLOTS)
+def stairs(ax, hist: dict[str, Any], label: str, color: str, scale: float = 1.0) -> bool:
+    """Draw a ``{"edges", "counts"}`` histogram as steps; False (nothing drawn) when it is empty."""
+    edges, counts = hist.get("edges") or [], hist.get("counts") or []
+    if not counts or not sum(counts):
+        return False
+    e = np.asarray(edges) * scale
+    ax.stairs(np.asarray(counts), e, label=label, color=color, lw=1.4)
+    return True

@@ -14,9 +14,11 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from xml.etree import ElementTree as ET
 
 from ilgate.decision import decision_digest
 from ilgate.errors import IlgateError
+from ilgate.fsio import atomic_write_bytes
 from ilgate.hashing import digest, file_sha256
 from ilgate.ledger import Ledger
 from ilgate.report.build import report_digest
@@ -165,10 +167,6 @@ def check_decision(decision_path: Path) -> CheckResult:
 def write_junit(path: Path, result: CheckResult) -> None:
     """One testcase per gate (failure per failed threshold, skipped for skipped gates), plus
     one `integrity` testcase for the digests and files."""
-    from xml.etree import ElementTree as ET
-
-    from ilgate.fsio import atomic_write_bytes
-
     run_id = (result.decision or {}).get("run_id", "unknown")
     gates = (result.report or {}).get("gates", [])
     suite = ET.Element("testsuite", name=f"ilgate.{run_id}")

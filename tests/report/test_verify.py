@@ -1,9 +1,10 @@
-"""`ilgate gate check`: 0 for an intact promote, 3 for an intact reject, 1 for anything altered;
-JUnit XML with one testcase per gate. Also `ilgate gate run`'s exit codes and --json."""
+"""`ilgate gate check` (ilgate.report.verify): 0 for an intact promote, 3 for an intact reject, 1 for
+anything altered; JUnit XML with one testcase per gate."""
 
 from __future__ import annotations
 
 import json
+import re
 from xml.etree import ElementTree as ET
 
 import pytest
@@ -12,7 +13,7 @@ from typer.testing import CliRunner
 from ilgate.cli import app
 from ilgate.gates import runner as runner_mod
 
-from .fakes import ladder_text, make_inputs, make_workspace, read_json, registry
+from tests.gates.fakes import ladder_text, make_inputs, make_workspace, read_json, registry
 
 cli = CliRunner()
 
@@ -74,7 +75,6 @@ def test_anything_altered_exits_1(ws, tamper, message):
     res = check(out.decision_path)
     assert res.exit_code == 1, res.output
     assert res.stderr.startswith("Error: ")
-    import re
     assert re.search(message, res.stderr), res.stderr
 
 
@@ -111,37 +111,3 @@ def test_junit_has_one_testcase_per_gate(ws, tmp_path):
     assert check(out.decision_path, "--junit", str(xml_path)).exit_code == 1
     suite = ET.parse(xml_path).getroot()
     assert "report.md" in next(suite.iter("testcase")).find("failure").get("message")
-
-
-# ---- `ilgate gate run` through the CLI, with the loaders replaced by fakes ------------------
-@pytest.fixture
-def fake_loading(ws, monkeypatch):
-    reg = registry()
-    state = {}
-
-    def prepare(text, baseline=False):
-        state["inputs"] = make_inputs(ws, text, reg, baseline=baseline)
-
-    monkeypatch.setattr(runner_mod, "load_inputs", lambda ws_, ckpt, base, gates: state["inputs"])
-    monkeypatch.setattr("ilgate.gates.GATES", reg)
-    return prepare
-
-
-def test_gate_run_cli_promote_and_json(ws, fake_loading):
-    fake_loading(ladder_text())
-    res = cli.invoke(app, ["gate", "run", "--checkpoint", "ckpt-00000000000000c1", "--json"])
-    assert res.exit_code == 0, res.output
-    payload = json.loads(res.stdout)
-    assert payload["decision"] == "promote" and payload["run_id"].startswith("run-")
-    assert payload["decision_path"] == f"reports/{payload['run_id']}/decision.json"
-    assert check(ws.root / payload["decision_path"]).exit_code == 0
-
-
-def test_gate_run_cli_reject_exits_3(ws, fake_loading):
-    fake_loading(ladder_text(offline=0.0))
-    res = cli.invoke(app, ["gate", "run", "--checkpoint", "ckpt-00000000000000c1"])
-    assert res.exit_code == 3
-    assert "offline" in res.stdout and "skipped" in res.stdout
-    assert res.stderr == "Error: decision reject: gate offline failed (owner: dataset/processors)\n"
-    res = cli.invoke(app, ["gate", "run", "--checkpoint", "c", "--only", " , "])
-    assert res.exit_code == 2 and "--only needs at least one gate name" in res.stderr
