@@ -123,7 +123,7 @@ def test_saturation_counts_arm_dimensions_only(release):
 
 def _ctx(release, tmp_path, cand, base, opts, thresholds=()):
     cfg = GateConfig(name="offline", owner="dataset/processors", options=opts, thresholds=tuple(thresholds))
-    proc = SimpleNamespace(processor_id="proc-x", stats_digest="d", golden=None,
+    proc = SimpleNamespace(processor_id="proc-x", stats_digest="d", golden=SimpleNamespace(frames=[]),
                            observation_keys=["observation.state", "observation.environment_state"])
     return RunContext(workspace=None, candidate=cand, baseline=base, release=release,
                       release_path=release.path, processor=proc, config=cfg, seeds=(7,), episodes=None,

@@ -9,7 +9,7 @@ import typer
 
 from ilgate.cli.common import JsonOpt, StoreOpt, emit, progress_bars, show_progress, workspace
 from ilgate.errors import GateFailed
-from ilgate.ladder import run_ladder
+from ilgate.ladder import DEFAULT_STAGES, run_ladder
 from ilgate.ledger import Ledger
 from ilgate.study import parse_ints, run_window_study
 
@@ -39,7 +39,7 @@ def run_cmd(
     release: Annotated[str, typer.Option("--release", help="Release id (or prefix).")],
     processor: Annotated[str, typer.Option("--processor", help="Processor id (or prefix).")],
     seeds: Annotated[int, typer.Option("--seeds", help="Training seeds per rung.")] = 3,
-    stages: Annotated[str, typer.Option("--stages", help="Rungs, lowest first.")] = "bc,chunked,act,latent_forecast",
+    stages: Annotated[str, typer.Option("--stages", help="Rungs, lowest first.")] = ",".join(DEFAULT_STAGES),
     steps: Annotated[int | None, typer.Option("--steps", help="Optimizer steps per rung (the same budget).")] = None,
     batch_size: Annotated[int | None, typer.Option("--batch-size", help="Frames per step, every rung.")] = None,
     episodes: Annotated[int | None, typer.Option("--episodes", help="Rollouts per arm in gates that roll out.")] = None,

@@ -46,7 +46,10 @@ from ilgate.hashing import digest
 from ilgate.runtime import (
     SIM_CLOCK, ChunkStamp, ControllerMode, ExecutorConfig, FallbackKind, PlantStep, ReplacementRule,
 )
+from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
+from ilgate.release.manifest import ReleaseManifest, TaskCard
 from ilgate.sim import envs
+from ilgate.sim.experts import Expert
 from ilgate.sim.tasks import get_task
 
 GRIPPER = 6  # index of the gripper in ilgate's OSC_POSE action
@@ -133,7 +136,7 @@ def keys(ctx: RunContext) -> tuple[str, str | None, str]:
     return proc.state_key, proc.env_state_key, proc.action_key
 
 
-def held_out(release: Any, split: str, key: str) -> str | None:
+def held_out(release: ReleaseManifest, split: str, key: str) -> str | None:
     """The first value of group ``key`` the split holds out, else the first of its episodes'."""
     values = (release.splits.held_out.get(split) or {}).get(key) or []
     if values:
@@ -145,27 +148,22 @@ def held_out(release: Any, split: str, key: str) -> str | None:
     return None
 
 
-def held_out_epoch(release: Any) -> str | None:
+def held_out_epoch(release: ReleaseManifest) -> str | None:
     """The calibration epoch of the test split, if the task card knows its bias."""
     epoch = held_out(release, "test", "calibration_epoch")
     return epoch if epoch in release.task_card.calibration_bias else None
 
 
-def train_std(release: Any, key: str) -> np.ndarray:
+def train_std(release: ReleaseManifest, key: str) -> np.ndarray:
     stats = release.stats.features.get(key)
     if stats is None:
         raise ConfigError(f"the release has no train statistics for {key!r}; it has {sorted(release.stats.features)}")
     return np.asarray(stats.std, dtype=np.float64)
 
 
-def timing(manifest: Any) -> tuple[int, int, int, bool, float | None]:
+def timing(m: CheckpointManifest) -> tuple[int, int, int, bool, float | None]:
     """(n_obs_steps, chunk_size, n_action_steps, aggregates, coefficient per step) of a checkpoint."""
-    k = int(getattr(manifest, "chunk_size", 1) or 1)
-    h_e = int(getattr(manifest, "n_action_steps", k) or k)
-    h_o = int(getattr(manifest, "n_obs_steps", 1) or 1)
-    aggregation = getattr(manifest, "aggregation", None) or "none"
-    coeff = getattr(manifest, "aggregation_weight", None)
-    return h_o, k, h_e, aggregation not in (None, "none"), coeff
+    return m.n_obs_steps, m.chunk_size, m.n_action_steps, m.aggregation != "none", m.aggregation_weight
 
 
 def contract(ctx: RunContext, opts: TimingOptions) -> Contract:
@@ -211,7 +209,7 @@ def contract(ctx: RunContext, opts: TimingOptions) -> Contract:
 def config_hash(ctx: RunContext) -> str:
     """The policy + processor identity a chunk must carry (a chunk of another config is refused)."""
     m = ctx.candidate_manifest
-    return digest({"checkpoint_id": m.checkpoint_id, "processor_id": getattr(m, "processor_id", None)})[:16]
+    return digest({"checkpoint_id": m.checkpoint_id, "processor_id": m.processor_id})[:16]
 
 
 def state_vector(obs: dict[str, np.ndarray], state_key: str) -> np.ndarray:
@@ -244,7 +242,7 @@ class LatencyTimer:
                 "steps_histogram": {str(k): int(v) for k, v in zip(*np.unique(steps, return_counts=True))}}
 
 
-def policy_fn(policy: Any) -> Callable[[Sequence[Any]], np.ndarray]:
+def policy_fn(policy: LoadedPolicy) -> Callable[[Sequence[Any]], np.ndarray]:
     def predict(history):
         return np.asarray(policy.predict_chunk(list(history)), dtype=np.float64)  # (K, A)
     return predict
@@ -276,8 +274,8 @@ class SimPlant:
     classical baseline); its action is only read, the caller decides what is sent.
     """
 
-    def __init__(self, env, seed: int, *, task_card: Any, epoch: str | None, state_key: str,
-                 expert: Any | None = None):
+    def __init__(self, env: envs.SimEnv, seed: int, *, task_card: TaskCard, epoch: str | None, state_key: str,
+                 expert: Expert | None = None):
         self.env, self.seed, self.card, self.epoch = env, seed, task_card, epoch
         self.state_key, self.expert = state_key, expert
         self.phase_owner = get_task(task_card.task).phase_tracker(task_card.phases)

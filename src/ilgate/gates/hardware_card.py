@@ -85,8 +85,8 @@ class HardwareCardGate(Gate):
             "checkpoint": self._checkpoint(ctx),
             "release": {"id": ctx.release.release_id, "manifest_sha256": self._sha(
                 ctx.workspace.manifest_path("datasets", ctx.release.release_id))},
-            "processor": {"id": getattr(ctx.processor, "processor_id", None), "manifest_sha256": self._sha(
-                ctx.workspace.manifest_path("processors", getattr(ctx.processor, "processor_id", "")))},
+            "processor": {"id": ctx.processor.processor_id, "manifest_sha256": self._sha(
+                ctx.workspace.manifest_path("processors", ctx.processor.processor_id))},
             "evidence": {name: {"status": str(r.status), "owner": r.owner,
                                 "artifacts": [{"path": a.path, "sha256": a.sha256} for a in r.artifacts]}
                          for name, r in ctx.earlier.items()},
@@ -138,7 +138,7 @@ class HardwareCardGate(Gate):
 
     def _checkpoint(self, ctx: RunContext) -> dict[str, Any]:
         m, ws = ctx.candidate_manifest, ctx.workspace
-        return {"id": m.checkpoint_id, "stage": m.stage, "content_digest": getattr(m, "content_digest", None),
+        return {"id": m.checkpoint_id, "stage": m.stage, "content_digest": m.content_digest,
                 "manifest_sha256": self._sha(ws.manifest_path("checkpoints", m.checkpoint_id)),
                 "files": tree_refs(ws.root, ws.checkpoint_dir(m.checkpoint_id))}
 

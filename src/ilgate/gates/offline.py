@@ -38,6 +38,7 @@ from pydantic import Field
 from ilgate.errors import DatasetError
 from ilgate.gates.base import Gate, GateOptions, GateResult, GateStatus, Metric, Metrics, RunContext
 from ilgate.gates.rung import uses_vae
+from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.processor import verify_processor
 from ilgate.release.frames import read_frames
 from ilgate.release.freeze import verify_release
@@ -93,8 +94,8 @@ class SplitFrames:
 
 
 # ---- scoring --------------------------------------------------------------------------------
-def _predict(policy: Any, frames: SplitFrames, rows: np.ndarray) -> np.ndarray:
-    n_obs = int(getattr(policy.manifest, "n_obs_steps", 1) or 1)
+def _predict(policy: LoadedPolicy, frames: SplitFrames, rows: np.ndarray) -> np.ndarray:
+    n_obs = policy.manifest.n_obs_steps
     chunks = []
     for row in rows:
         policy.reset()
@@ -109,7 +110,7 @@ def _safe_ratio(num: float, den: float) -> float | None:
     return float(num / den) if den > 0 else None
 
 
-def score(policy: Any, frames: SplitFrames, rows: np.ndarray, opts: OfflineOptions,
+def score(policy: LoadedPolicy, frames: SplitFrames, rows: np.ndarray, opts: OfflineOptions,
           dims: list[str], phases: list[str]) -> tuple[Metrics, dict[str, Any]]:
     pred = _predict(policy, frames, rows)  # (F, K, A)
     f, k, a = pred.shape
@@ -139,7 +140,7 @@ def score(policy: Any, frames: SplitFrames, rows: np.ndarray, opts: OfflineOptio
                                              float(np.sqrt((err ** 2 * sel).sum() / (n * a))))
     metrics["first_step_l1"] = float(np.abs(err[:, 0]).mean())
     # Endpoint: open-loop position error after the executed prefix (n_action_steps valid steps).
-    h = min(int(getattr(policy.manifest, "n_action_steps", 1) or 1), k)
+    h = min(policy.manifest.n_action_steps, k)
     pos = [i for i, n in enumerate(dims) if n in ("dx", "dy", "dz")] or [0, 1, 2]
     drift = (err[:, :h][..., pos] * m[:, :h]).sum(axis=1) * opts.position_scale_m  # (F, 3)
     endpoint = np.linalg.norm(drift, axis=1)  # (F,)
@@ -195,7 +196,7 @@ class OfflineGate(Gate):
         opts: OfflineOptions = ctx.options  # type: ignore[assignment]
         card = ctx.release.task_card
         problems = verify_inputs(ctx)
-        keys = list(getattr(ctx.processor, "observation_keys", None)
+        keys = list(ctx.processor.observation_keys
                     or [k for k in (card.state_key, card.env_state_key) if k])
         frames = SplitFrames(ctx.release, ctx.release_path, keys)
         dims = list(card.action_names) or [f"a{i}" for i in range(frames.action.shape[1])]
@@ -251,8 +252,7 @@ class OfflineGate(Gate):
     def _evidence(ctx: RunContext, scored: dict[str, Metrics], problems: list[str]) -> dict[str, str]:
         proc, rel = ctx.processor, ctx.release
         m = scored["candidate"]
-        golden = getattr(proc, "golden", None)
-        n_golden = len(golden.frames) if golden is not None else 0
+        n_golden = len(proc.golden.frames)
         check = (f"open: {len(problems)} problem(s) re-verifying release and processor: {problems[0]}" if problems
                  else f"release {rel.release_id} files re-hashed and processor {proc.processor_id}'s train-only "
                       f"statistics and golden batch ({n_golden} frames) recomputed: all match")

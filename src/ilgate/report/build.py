@@ -17,6 +17,7 @@ from typing import Any
 from ilgate.contracts import Frozen, GateResult
 from ilgate.fsio import atomic_write_json, atomic_write_text
 from ilgate.hashing import digest, file_sha256
+from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.release.manifest import ReleaseManifest
 from ilgate.report.checklist import render_checklist
 from ilgate.report.html import render_html
@@ -29,7 +30,7 @@ _POLICY_FIELDS = ("checkpoint_id", "stage", "release_id", "processor_id", "n_obs
                   "chunk_size", "n_action_steps", "seed", "steps")
 
 
-def policy_summary(policy: Any | None) -> dict[str, Any] | None:
+def policy_summary(policy: LoadedPolicy | None) -> dict[str, Any] | None:
     if policy is None:
         return None
     m = policy.manifest
@@ -41,7 +42,7 @@ def report_digest(report: dict[str, Any]) -> str:
 
 
 def build_report(*, run_id: str, inputs: dict[str, Any], ladder: Frozen, results: list[GateResult],
-                 candidate: Any, baseline: Any | None, release: ReleaseManifest,
+                 candidate: LoadedPolicy, baseline: LoadedPolicy | None, release: ReleaseManifest,
                  checklist_sources: Mapping[str, tuple[str, ...]], timings: dict[str, Any]) -> dict[str, Any]:
     """``ladder``: the parsed gate file; ``checklist_sources``: item id -> the gates that can
     give its evidence (from the gates' declarations)."""
@@ -65,7 +66,7 @@ def build_report(*, run_id: str, inputs: dict[str, Any], ladder: Frozen, results
     return report
 
 
-def write_report(folder: Path, report: dict[str, Any], *, candidate: Any,
+def write_report(folder: Path, report: dict[str, Any], *, candidate: LoadedPolicy,
                  sections: Mapping[str, GateSection]) -> dict[str, str]:
     """Write report.json, report.html, report.md; return {file name: sha256} of the renderings.
 

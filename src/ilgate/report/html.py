@@ -6,6 +6,7 @@ import html
 from collections.abc import Mapping
 from typing import Any
 
+from ilgate.policies.checkpoint import Curves
 from ilgate.report.plots import curves_figure
 from ilgate.report.section import GateSection
 
@@ -71,7 +72,8 @@ def _gate_section(g: dict[str, Any], section: GateSection) -> str:
     return "\n".join(parts)
 
 
-def render_html(report: dict[str, Any], sections: Mapping[str, GateSection], curves: Any = None) -> str:
+def render_html(report: dict[str, Any], sections: Mapping[str, GateSection],
+                curves: Curves | dict[str, Any] | None = None) -> str:
     """``sections``: each gate's declared tables and figures; ``curves``: the candidate's training curves."""
     inputs = report["inputs"]
     cand, base = report["candidate"] or {}, report["baseline"]

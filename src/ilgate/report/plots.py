@@ -16,6 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ilgate.policies.checkpoint import Curves  # noqa: E402
 from ilgate.report.section import Figure  # noqa: E402
 
 _RC = {"svg.hashsalt": "ilgate", "svg.fonttype": "path", "font.size": 8, "axes.titlesize": 9,
@@ -40,7 +41,7 @@ def subplots(w: float, h: float, nrows: int = 1, ncols: int = 1, **kw):
 
 
 # ---- training curves (from the checkpoint manifest) ----------------------------------------
-def _series(curves: Any) -> dict[str, tuple[list[float], list[float]]]:
+def _series(curves: Curves | dict[str, Any] | None) -> dict[str, tuple[list[float], list[float]]]:
     """Curves as the checkpoint manifest holds them: ``{split: {"step": [...], "values":
     {component: [...]}}}`` (a pydantic model or its dump) -> {"split.component": (x, y)}."""
     if hasattr(curves, "model_dump"):
@@ -59,7 +60,7 @@ def _series(curves: Any) -> dict[str, tuple[list[float], list[float]]]:
     return out
 
 
-def curves_figure(curves: Any) -> Figure | None:
+def curves_figure(curves: Curves | dict[str, Any] | None) -> Figure | None:
     series = _series(curves)
     if not series:
         return None
