@@ -8,10 +8,15 @@ export WANDB_MODE := disabled
 export TOKENIZERS_PARALLELISM := false
 export HF_HOME ?= $(HOME)/.cache/ilgate/hf
 
-.PHONY: setup test demo bench clean-demo
+.PHONY: setup lock test demo bench clean-demo
 
+# This clone's own .venv from the hash-locked requirements/*.txt; a no-op when it is current.
 setup:
 	@bash tools/setup_venv.sh
+
+# Re-resolve the lock files after a dependency change in pyproject.toml or requirements/*.in.
+lock:
+	@bash tools/lock.sh
 
 test: setup
 	$(BIN)/python -m pytest -q tests

@@ -7,9 +7,11 @@ provenance even while someone edits the tree beside them.
 from __future__ import annotations
 
 import functools
+import hashlib
 import importlib.metadata
 import platform
 import subprocess
+import sys
 from pathlib import Path
 
 import ilgate
@@ -17,6 +19,10 @@ from ilgate.hashing import digest, file_sha256
 
 _PACKAGE = Path(ilgate.__file__).resolve().parent
 KEY_PACKAGES = ("torch", "lerobot", "numpy", "safetensors", "pydantic", "pyarrow")
+# The hash-pinned lock files `make setup` installs (step 1, then robosuite + mink with --no-deps).
+LOCK_FILES = ("requirements/lock.txt", "requirements/nodeps.lock.txt")
+# Where `make setup` records, inside the environment, the digest of the lock files it installed.
+LOCK_STAMP = "ilgate-lock.sha256"
 
 
 def _git(*args: str) -> str | None:
@@ -56,3 +62,30 @@ def dependencies() -> tuple[str, dict[str, str]]:
             seen[name] = dist.version
     key = {"python": platform.python_version(), **{p: seen.get(p, "absent") for p in KEY_PACKAGES}}
     return digest(sorted(seen.items())), key
+
+
+def lock_files_digest(repo: Path) -> str:
+    """Digest of a checkout's lock files: sha256 of what `sha256sum requirements/lock.txt
+    requirements/nodeps.lock.txt` prints, exactly as tools/setup_venv.sh computes it."""
+    listing = "".join(f"{hashlib.sha256((repo / name).read_bytes()).hexdigest()}  {name}\n"
+                      for name in LOCK_FILES)
+    return hashlib.sha256(listing.encode()).hexdigest()
+
+
+@functools.cache
+def lock_digest() -> str:
+    """The dependency digest: the lock files this environment was installed from.
+
+    `make setup` writes it into the venv (<sys.prefix>/ilgate-lock.sha256) when it installs the
+    lock, so it names what is installed even if the checkout's lock has moved on since. Outside
+    such a venv, the source checkout's lock files; with neither, "unlocked-" + the digest of the
+    installed distributions (`dependencies()`), so an unlocked environment never passes for a
+    locked one.
+    """
+    stamp = Path(sys.prefix) / LOCK_STAMP
+    if stamp.is_file():
+        return stamp.read_text().strip()
+    repo = _PACKAGE.parents[1]
+    if all((repo / name).is_file() for name in LOCK_FILES):
+        return lock_files_digest(repo)
+    return "unlocked-" + dependencies()[0]
