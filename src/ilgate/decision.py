@@ -17,7 +17,7 @@ from pydantic import Field
 
 from ilgate.contracts import Frozen, GateResult, GateStatus
 from ilgate.fsio import atomic_write_json
-from ilgate.hashing import digest
+from ilgate.hashing import digest, digest_without
 
 FORMAT = "ilgate.decision/1"
 
@@ -82,9 +82,6 @@ class Decision(Frozen):
     rendered: dict[str, FileRef] = Field(description="report.html / report.md as written")
     digest: str
 
-    def body(self) -> dict[str, Any]:
-        return self.model_dump(mode="json", exclude={"digest"})
-
 
 def _threshold_rows(results: list[GateResult], verdict: str) -> list[FailedThreshold]:
     return [FailedThreshold(gate=r.gate, metric=t.metric, bound=t.bound, value=t.value,
@@ -122,13 +119,13 @@ def build_decision(*, report: dict[str, Any], report_rel: str, rendered: dict[st
         report=ReportRef(path=report_rel, digest=report["digest"]),
         rendered={k: FileRef(**v) for k, v in rendered.items()},
     )
-    draft = Decision.model_construct(**body, digest="")
-    return Decision.model_validate({**draft.body(), "digest": digest(draft.body())})
+    draft = Decision.model_construct(**body, digest="").model_dump(mode="json")
+    return Decision.model_validate({**draft, "digest": digest_without(draft)})
 
 
 def decision_digest(payload: dict[str, Any]) -> str:
     """The digest a decision.json's content implies (compare with its ``digest`` field)."""
-    return digest({k: v for k, v in payload.items() if k != "digest"})
+    return digest_without(payload)
 
 
 def write_decision(path: Path, decision: Decision) -> Path:

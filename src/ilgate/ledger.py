@@ -22,7 +22,7 @@ from ilgate.contracts import Frozen
 from ilgate.decision import Decision, RollbackTarget
 from ilgate.errors import IntegrityError
 from ilgate.fsio import append_line
-from ilgate.hashing import canonical_json, digest
+from ilgate.hashing import canonical_json, digest, digest_without
 
 GENESIS = "0" * 64  # the `prev` of the first entry
 
@@ -42,9 +42,6 @@ class LedgerEntry(Frozen):
     rubber_stamp: bool
     rollback_target: str | None = Field(description="checkpoint this one replaces (None for the first)")
     digest: str = Field(description="digest of every other field")
-
-    def body(self) -> dict[str, Any]:
-        return self.model_dump(mode="json", exclude={"digest"})
 
     def as_rollback(self) -> RollbackTarget:
         """This entry as the rollback target a new decision names."""
@@ -72,7 +69,7 @@ class Ledger:
             except (json.JSONDecodeError, ValidationError) as exc:
                 raise IntegrityError(f"ledger {where} is not a valid entry: "
                                      f"{str(exc).splitlines()[0]}") from exc
-            if digest(entry.body()) != entry.digest:
+            if digest_without(entry.model_dump(mode="json")) != entry.digest:
                 raise IntegrityError(f"ledger {where}: entry digest does not match its content "
                                      f"(edited after it was written)")
             if entry.prev != prev:

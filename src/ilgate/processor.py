@@ -22,7 +22,7 @@ from pydantic import Field, ValidationError, field_validator
 from ilgate.contracts import Frozen
 from ilgate.errors import ConfigError, IntegrityError
 from ilgate.fsio import atomic_write_json
-from ilgate.hashing import canonical, digest, sha256_bytes, short_id
+from ilgate.hashing import canonical, digest_without, sha256_bytes, short_id
 from ilgate.release.frames import read_frames
 from ilgate.release.freeze import load_release, verify_release
 from ilgate.release.manifest import FeatureStats
@@ -258,9 +258,7 @@ def freeze_processor(ws: Workspace, release_id: str, config: ProcessorConfig = P
 
 
 def processor_id_for(proc: ProcessorManifest) -> str:
-    content = proc.model_dump(mode="json")
-    content.pop("processor_id")
-    return short_id(PREFIX, digest(content))
+    return short_id(PREFIX, digest_without(proc.model_dump(mode="json"), "processor_id"))
 
 
 def load_processor(ws: Workspace, processor_id: str) -> ProcessorManifest:

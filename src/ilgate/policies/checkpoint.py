@@ -31,7 +31,7 @@ from pydantic import Field
 from ilgate.contracts import Frozen
 from ilgate.errors import IntegrityError, NotFoundError
 from ilgate.fsio import atomic_write_json
-from ilgate.hashing import digest, file_sha256, short_id
+from ilgate.hashing import digest_without, file_sha256, short_id
 from ilgate.policies import REGISTRY
 from ilgate.policies.base import FeatureLayout, InferencePolicy, TrainablePolicy
 from ilgate.release.manifest import FileEntry
@@ -118,14 +118,15 @@ class CheckpointManifest(Frozen):
     limitations: list[str] = Field(description="known limitations of this checkpoint, in words")
     measurements: Measurements
 
-    def hashed_content(self) -> dict[str, Any]:
-        return self.model_dump(mode="json", exclude=set(UNHASHED))
+    def computed_digest(self) -> str:
+        """The digest of every hashed field (what ``content_digest`` must equal)."""
+        return digest_without(self.model_dump(mode="json"), *UNHASHED)
 
 
 def seal(fields: dict[str, Any]) -> CheckpointManifest:
     """The manifest for ``fields`` (everything but the id and digest), with its id computed."""
     draft = CheckpointManifest(checkpoint_id="ckpt-pending", content_digest="", **fields)
-    content = digest(draft.hashed_content())
+    content = draft.computed_digest()
     return draft.model_copy(update={"checkpoint_id": short_id("ckpt", content), "content_digest": content})
 
 
@@ -178,7 +179,7 @@ def write_checkpoint(ws: Workspace, policy: TrainablePolicy, fields: dict[str, A
 def read_manifest(ws: Workspace, checkpoint_id: str) -> CheckpointManifest:
     """The manifest for an id (or unambiguous prefix), its own digest verified."""
     path, manifest = ws.read_manifest("checkpoints", checkpoint_id, CheckpointManifest, "checkpoint_id")
-    content = digest(manifest.hashed_content())
+    content = manifest.computed_digest()
     if content != manifest.content_digest or short_id("ckpt", content) != manifest.checkpoint_id:
         raise IntegrityError(f"checkpoint manifest {path.name} was altered: its content no longer hashes "
                              f"to {manifest.checkpoint_id}")

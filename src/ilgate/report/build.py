@@ -16,7 +16,7 @@ from typing import Any
 
 from ilgate.contracts import Frozen, GateResult
 from ilgate.fsio import atomic_write_json, atomic_write_text
-from ilgate.hashing import digest, file_sha256
+from ilgate.hashing import digest_without, file_sha256
 from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.release.manifest import ReleaseManifest
 from ilgate.report.checklist import render_checklist
@@ -38,7 +38,7 @@ def policy_summary(policy: LoadedPolicy | None) -> dict[str, Any] | None:
 
 
 def report_digest(report: dict[str, Any]) -> str:
-    return digest({k: v for k, v in report.items() if k not in ("digest", UNHASHED)})
+    return digest_without(report, "digest", UNHASHED)
 
 
 def build_report(*, run_id: str, inputs: dict[str, Any], ladder: Frozen, results: list[GateResult],
