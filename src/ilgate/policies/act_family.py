@@ -23,8 +23,9 @@ from typing import Any
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
+from ilgate.contracts import Frozen
 from ilgate.errors import ConfigError
 from ilgate.policies.base import (
     ACTION,
@@ -45,10 +46,8 @@ from ilgate.release.frames import EpisodeArrays, chunk_indices
 _NORM_MODES = {"mean_std": "MEAN_STD", "min_max": "MIN_MAX", "identity": "IDENTITY"}
 
 
-class ActPolicyConfig(BaseModel):
+class ActPolicyConfig(Frozen):
     """The ACT fields ilgate sets; every other ACTConfig field keeps lerobot's default."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
     chunk_size: int = Field(10, ge=1, description="K: future actions predicted per observation (0.5 s at 20 Hz)")
     n_action_steps: int = Field(5, ge=1, description="H_e: actions executed before a new chunk is requested")

@@ -16,9 +16,10 @@ from enum import StrEnum
 
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 from torch import nn
 
+from ilgate.contracts import Frozen
 from ilgate.policies.window_data import ACTION, OBS_WINDOW, PAD_MASK
 
 
@@ -27,9 +28,7 @@ class PadMode(StrEnum):
     SHORT = "short"  # they are masked out of attention: the model sees a shorter sequence
 
 
-class WindowBCConfig(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
+class WindowBCConfig(Frozen):
     obs_dim: int = Field(ge=1, description="D: width of the concatenated, normalised observation vector")
     action_dim: int = Field(ge=1, description="A: width of the normalised action")
     n_obs_steps: int = Field(8, ge=1, description="W (H_o): frames in the window, the current one last")

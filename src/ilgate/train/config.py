@@ -17,17 +17,16 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import Field, ValidationError
 
+from ilgate.contracts import Frozen
 from ilgate.errors import ConfigError
 
 SECTIONS = ("policy", "train")
 
 
-class TrainConfig(BaseModel):
+class TrainConfig(Frozen):
     """How a rung is optimised. Hashed into the checkpoint id: any change makes a new checkpoint."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
     steps: int = Field(2000, ge=1, description="optimizer steps: the budget every rung gets alike")
     batch_size: int = Field(64, ge=1, description="frames per step (the same for every rung)")
