@@ -138,3 +138,11 @@ def test_gate_check_decision_without_its_digest(cli, tmp_path, monkeypatch):
     Path("decision.json").write_text('{"decision": "promote"}')
     assert_error(cli("gate", "check", "decision.json"), 1,
                  "decision decision.json was altered (its digest no longer matches its content)")
+
+
+@pytest.mark.parametrize("text, kind", [("[]", "list"), ('"promote"', "str")])
+def test_gate_check_decision_that_is_not_an_object(cli, tmp_path, monkeypatch, text, kind):
+    monkeypatch.chdir(tmp_path)
+    Path("decision.json").write_text(text)
+    assert_error(cli("gate", "check", "decision.json"), 1,
+                 f"decision decision.json is not a JSON object (got {kind})")

@@ -47,10 +47,14 @@ def _load_json(path: Path, what: str, problems: list[str]) -> dict[str, Any] | N
         problems.append(f"{what} {path} is missing")
         return None
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        value = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         problems.append(f"{what} {path} is not valid JSON ({exc})")
         return None
+    if not isinstance(value, dict):
+        problems.append(f"{what} {path} is not a JSON object (got {type(value).__name__})")
+        return None
+    return value
 
 
 def _find_root(decision_path: Path) -> Path:
