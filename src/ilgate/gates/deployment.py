@@ -35,7 +35,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from pydantic import Field
@@ -49,7 +49,6 @@ from ilgate.runtime import (
 from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
 from ilgate.release.manifest import ReleaseManifest, TaskCard
 from ilgate.sim import envs
-from ilgate.sim.experts import Expert
 from ilgate.sim.tasks import get_task
 
 GRIPPER = 6  # index of the gripper in ilgate's OSC_POSE action
@@ -257,6 +256,14 @@ def make_expert_for(task_name: str, operator: str | None, seed: int):
     return task.make_expert(operator if operator in task.operators else task.operators[0], seed)
 
 
+class Proposer(Protocol):
+    """What the plant asks of a scripted expert (``Task.make_expert``) it shows every state to."""
+
+    def reset(self, env: envs.SimEnv) -> None: ...
+
+    def act(self, env: envs.SimEnv) -> tuple[np.ndarray, str]: ...  # (action (7,), its phase)
+
+
 @dataclass
 class StepRecord:
     """What the plant saw on one step, beyond the observation."""
@@ -275,7 +282,7 @@ class SimPlant:
     """
 
     def __init__(self, env: envs.SimEnv, seed: int, *, task_card: TaskCard, epoch: str | None, state_key: str,
-                 expert: Expert | None = None):
+                 expert: Proposer | None = None):
         self.env, self.seed, self.card, self.epoch = env, seed, task_card, epoch
         self.state_key, self.expert = state_key, expert
         self.phase_owner = get_task(task_card.task).phase_tracker(task_card.phases)
