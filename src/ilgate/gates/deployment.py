@@ -248,7 +248,7 @@ def policy_fn(policy: LoadedPolicy) -> Callable[[Sequence[Any]], np.ndarray]:
 
 
 # ---- the simulator as a plant -------------------------------------------------------------
-def make_expert_for(task_name: str, operator: str | None, seed: int):
+def make_expert_for(task_name: str, operator: str | None, seed: int) -> Proposer | None:
     """The task's scripted expert in ``operator``'s style (else its first style), or None."""
     task = get_task(task_name)
     if not task.operators:
