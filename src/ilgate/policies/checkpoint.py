@@ -1,10 +1,13 @@
 """Checkpoints: the manifest that says what one *is*, writing its folder, loading it back.
 
-A checkpoint is cited by id in gates and reports. The id is a digest of everything
-reproducible — the weights (through the per-file sha256 of the checkpoint folder), the configs,
-the seed, the curves, the code and the dependency set — and of nothing that varies from run to
-run: wall time and other measurements sit in `measurements`, outside the hash. Same release,
-processor, config and seed on the same machine kind → same id.
+A checkpoint is cited by id in gates and reports. The id is a digest of what determines the
+weights — the data and processor (their ids), the configs, the seed, ilgate's source digest and
+the dependency (lock) digest — and of the weights themselves (the per-file sha256 of the
+checkpoint folder) and the curves; never of what varies from run to run or says nothing about
+the weights. Wall time and other measurements sit in `measurements`, and the git commit and
+dirty flag are recorded as provenance: all three outside the hash (format /2), so an edit of the
+README, committed or not, leaves every id as it was. Same release, processor, config and seed on
+the same machine kind → same id. Format /1 manifests (which hashed the commit) still verify.
 
 Layout: ``ws.checkpoint_dir(id)/`` holds the policy as its family saves it (for the ACT rungs
 lerobot's `save_pretrained`: config.json, model.safetensors, policy_pre/postprocessor JSON and
@@ -37,9 +40,15 @@ from ilgate.policies.base import FeatureLayout, InferencePolicy, TrainablePolicy
 from ilgate.release.manifest import FileEntry
 from ilgate.workspace import Workspace
 
-FORMAT = "ilgate.checkpoint/1"
-# Fields left out of the digest: the id itself, the digest, and the run-to-run measurements.
-UNHASHED = frozenset({"checkpoint_id", "content_digest", "measurements"})
+FORMAT = "ilgate.checkpoint/2"
+# Fields left out of the digest, per format: the id itself, the digest, the run-to-run
+# measurements and (from /2) the git provenance, which names the whole tree's state: a README
+# edit changes it, while code_digest already pins every source file that runs.
+UNHASHED = {
+    "ilgate.checkpoint/1": frozenset({"checkpoint_id", "content_digest", "measurements"}),
+    "ilgate.checkpoint/2": frozenset({"checkpoint_id", "content_digest", "measurements", "code_commit",
+                                      "code_dirty"}),
+}
 
 
 class Features(Frozen):
@@ -88,7 +97,8 @@ class Measurements(Frozen):
 
 class CheckpointManifest(Frozen):
     checkpoint_id: str = Field(description="ckpt-<16 hex> of content_digest")
-    format: Literal["ilgate.checkpoint/1"] = FORMAT
+    format: Literal["ilgate.checkpoint/1", "ilgate.checkpoint/2"] = Field(
+        FORMAT, description="/2: git provenance outside the hash; /1 (older) hashed it")
     content_digest: str = Field(description="sha256 of the canonical JSON of every hashed field")
     release_id: str
     processor_id: str
@@ -106,10 +116,10 @@ class CheckpointManifest(Frozen):
     aggregation: str = Field(description="none | temporal_ensemble")
     aggregation_weight: float | None = Field(description="λ of exp(-λΔ); None without aggregation")
     features: Features
-    code_commit: str = Field(description="git rev-parse HEAD of ilgate's source, or 'unknown'")
-    code_dirty: bool = Field(description="tracked files differed from the commit")
+    code_commit: str = Field(description="provenance, not hashed: git rev-parse HEAD of the first run, or 'unknown'")
+    code_dirty: bool = Field(description="provenance, not hashed: tracked files differed from the commit")
     code_digest: str = Field(description="digest of ilgate's source files as run")
-    dependencies_digest: str = Field(description="digest of every installed distribution name + version")
+    dependencies_digest: str = Field(description="the lock digest: the hash-locked requirements installed")
     key_versions: dict[str, str] = Field(description="python, torch, lerobot, numpy, ... versions")
     curves: Curves
     files: list[FileEntry] = Field(description="every file of the checkpoint folder with its sha256")
@@ -120,7 +130,7 @@ class CheckpointManifest(Frozen):
 
     def computed_digest(self) -> str:
         """The digest of every hashed field (what ``content_digest`` must equal)."""
-        return digest_without(self.model_dump(mode="json"), *UNHASHED)
+        return digest_without(self.model_dump(mode="json"), *UNHASHED[self.format])
 
 
 def seal(fields: dict[str, Any]) -> CheckpointManifest:

@@ -39,7 +39,7 @@ from ilgate.policies.base import BatchSource, FeatureLayout, Stage, TrainablePol
 from ilgate.policies.checkpoint import (CheckpointManifest, Curve, Curves, Features, Measurements, read_manifest,
                                        verify_folder, write_checkpoint)
 from ilgate.processor import lerobot_stats, load_processor
-from ilgate.provenance import code_commit, code_digest, dependencies
+from ilgate.provenance import code_commit, code_digest, dependencies, lock_digest
 from ilgate.release.frames import EpisodeArrays, read_frames
 from ilgate.release.freeze import load_release
 from ilgate.train import state as train_state
@@ -185,21 +185,57 @@ class Step:
     step: int  # optimizer steps done, 1-based
     parts: dict[str, float]  # the train batch's loss components
     val: dict[str, float] | None  # the val split's loss components when this step validated, else None
+    improved: bool = False  # this validation set a new best of the schedule's monitored value
+    stop: bool = False  # early stopping: this is the last step fit runs
+    lr: float | None = None  # the learning rate the next step uses (after any plateau cut)
+
+
+@dataclass(frozen=True)
+class ValSchedule:
+    """What `fit` does with each validation besides returning it (seed 000 §4.1: early stopping,
+    patience 20 epochs, and a plateau learning-rate scheduler, both monitored on val).
+
+    Patience counts validations without a new best of ``monitor`` (one of the loss components
+    the val split reports, e.g. "loss" or "action_mse"). The plateau cut is torch's
+    ReduceLROnPlateau (mode min, its default relative threshold 1e-4). Without a schedule — as
+    `train` runs — every step runs at a fixed lr. A scheduled run does not resume mid-way: the
+    scheduler's state is not part of the saved training state.
+    """
+
+    monitor: str = "loss"
+    stop_patience: int | None = None  # validations without improvement before stopping; None: never stop early
+    lr_patience: int | None = None  # validations without improvement before the lr is cut; None: fixed lr
+    lr_factor: float = 0.1  # new lr = lr_factor * lr at a plateau (torch's default)
+
+    def __post_init__(self):
+        for name in ("stop_patience", "lr_patience"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ConfigError(f"{name} must be >= 1 validations, got {value}")
+        if not 0.0 < self.lr_factor < 1.0:
+            raise ConfigError(f"lr_factor must be in (0, 1), got {self.lr_factor}")
 
 
 def fit(policy: TrainablePolicy, opt: torch.optim.Optimizer, train_src: BatchSource, val_src: BatchSource | None,
-        tcfg: TrainConfig, seed: int, start: int = 0) -> Iterator[Step]:
+        tcfg: TrainConfig, seed: int, start: int = 0, schedule: ValSchedule | None = None) -> Iterator[Step]:
     """The training loop: steps ``start``..``tcfg.steps`` of one policy, yielding after each.
 
     The batch of step s is `EpochSampler`'s (seed, s) batch and torch's RNG is reseeded from
     (seed, s) first, so the steps are the same whether a run starts at 0 or resumes at
-    ``start``. The val split is scored every ``val_every`` steps and at the last step. What
-    happens between steps (curves, saved state, progress, keeping the best weights) is the
-    caller's.
+    ``start``. The val split is scored every ``val_every`` steps and at the last step; a
+    ``schedule`` then tracks the best monitored value, cuts the lr at a plateau and stops
+    early (see `ValSchedule`). What happens between steps (curves, saved state, progress,
+    keeping the best weights) is the caller's.
     """
     module = policy.module
     sampler = EpochSampler(len(train_src), tcfg.batch_size, seed)
     val_frames = evenly_spaced(len(val_src), tcfg.val_max_frames) if val_src is not None else None
+    if schedule is not None and val_src is None:
+        raise ConfigError("a validation schedule (early stopping, plateau lr) needs a val split; this run has none")
+    plateau = (torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=schedule.lr_factor,
+                                                          patience=schedule.lr_patience)
+               if schedule is not None and schedule.lr_patience is not None else None)
+    best, since_best = float("inf"), 0
     module.train()
     for step in range(start, tcfg.steps):
         torch.manual_seed(step_seed(seed, step))
@@ -209,10 +245,22 @@ def fit(policy: TrainablePolicy, opt: torch.optim.Optimizer, train_src: BatchSou
         torch.nn.utils.clip_grad_norm_(module.parameters(), tcfg.grad_clip_norm)
         opt.step()
         done = step + 1
-        val = None
+        val, improved, stop = None, False, False
         if val_src is not None and (done % tcfg.val_every == 0 or done == tcfg.steps):
             val = validate(policy, val_src, val_frames)
-        yield Step(done, parts, val)
+            if schedule is not None:
+                if schedule.monitor not in val:
+                    raise ConfigError(f"the schedule monitors val {schedule.monitor!r}, which this stage does not "
+                                      f"report; it reports {', '.join(sorted(val))}")
+                value = val[schedule.monitor]
+                improved = value < best
+                best, since_best = (value, 0) if improved else (best, since_best + 1)
+                if plateau is not None:
+                    plateau.step(value)
+                stop = schedule.stop_patience is not None and since_best >= schedule.stop_patience
+        yield Step(done, parts, val, improved, stop, float(opt.param_groups[0]["lr"]))
+        if stop:
+            return
 
 
 def _progress(enabled: bool, total: int, description: str):
@@ -253,10 +301,12 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
     tcfg = train_config(overrides["train"], stage_def.train_defaults)
     timing = stage_def.timing(policy_cfg)
     commit, dirty = code_commit()
-    deps_digest, key_versions = dependencies()
+    deps_digest, key_versions = lock_digest(), dependencies()[1]
+    # What determines the weights (and so the saved state a resume may continue): not the git
+    # commit, which a README edit moves.
     inputs = {"release_id": release.release_id, "processor_id": proc.processor_id, "stage": stage,
               "policy_config": policy_cfg.model_dump(mode="json"), "train_config": tcfg.model_dump(mode="json"),
-              "seed": seed, "code_commit": commit, "code_digest": code_digest(), "dependencies": deps_digest}
+              "seed": seed, "code_digest": code_digest(), "dependencies": deps_digest}
     run_dir = ws.scratch() / "train" / short_id("train", digest(inputs))
 
     done = run_dir / train_state.DONE_FILE
