@@ -1,17 +1,26 @@
-"""Thresholds: value bounds, change bounds (absolute / relative, both directions), no baseline."""
+"""Thresholds: value bounds, change bounds as paired tests (absolute / relative, both directions),
+no baseline, no paired data."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from ilgate.contracts import Direction, Threshold, Verdict, evaluate
+from ilgate.contracts import Direction, PairedValues, Threshold, Verdict, evaluate
+from ilgate.errors import ConfigError
 
 HIGHER, LOWER = Direction.HIGHER_IS_BETTER, Direction.LOWER_IS_BETTER
 
 
+def constant_pairs(value, baseline, n=20):
+    """Every matched unit gives the same pair, so the paired bound is the point difference."""
+    return PairedValues(unit="frame", keys=list(range(n)), candidate=[value] * n, baseline=[baseline] * n)
+
+
 def judge(t: Threshold, value, baseline=None, has_baseline=True):
-    return evaluate(t, value, baseline, has_baseline=has_baseline)
+    paired = constant_pairs(value, baseline) if t.kind == "change" and baseline is not None else None
+    return evaluate(t, value, baseline, has_baseline=has_baseline, paired=paired)
 
 
 @pytest.mark.parametrize("kw, value, verdict", [
@@ -105,3 +114,94 @@ def test_describe():
             == "sr - baseline >= -0.05")
     assert (Threshold(metric="e", direction=LOWER, relative=0.1).describe()
             == "(e - baseline) / |baseline| <= 0.1")
+
+
+# ---- change bounds are paired tests ------------------------------------------------------------
+def test_paired_success_known_table():
+    # 20 matched seeds: 9 won only by the candidate, 1 only by the baseline, 10 by both. Exact
+    # McNemar p = P(B >= 9 | B ~ Bin(10, 1/2)) = 11/1024; the point gain is 8/20 = 0.4.
+    cand = [1.0] * 9 + [0.0] + [1.0] * 10
+    base = [0.0] * 9 + [1.0] + [1.0] * 10
+    paired = PairedValues(unit="episode", keys=list(range(20)), candidate=cand, baseline=base, binary=True)
+    r = evaluate(Threshold(metric="success_rate", direction=HIGHER, absolute=0.0), 0.95, 0.55,
+                 has_baseline=True, paired=paired)
+    assert r.verdict == Verdict.PASS
+    assert r.p_value == pytest.approx(11 / 1024, abs=1e-12)
+    assert r.pairs == 20 and r.unit == "episode" and r.gain == pytest.approx(0.4)
+    assert 0.15 < r.gain_lower < 0.4 and r.required == 0.0
+    assert "exact McNemar" in r.test and "20 episodes" in r.test
+    assert r.detectable == pytest.approx((1.6448536 + 0.8416212) / 20 ** 0.5, abs=1e-6)  # worst-case spread
+    # the same table asked to show a 30-point gain fails on the lower bound, not the point estimate
+    r = evaluate(Threshold(metric="success_rate", direction=HIGHER, absolute=0.3), 0.95, 0.55,
+                 has_baseline=True, paired=paired)
+    assert r.verdict == Verdict.FAIL and r.change == pytest.approx(0.4)
+    assert "lower bound" in r.reason and "McNemar p = 0.0107" in r.reason
+
+
+def test_point_estimates_within_the_bound_are_not_enough():
+    # A 2-point drop (within -0.05) on 20 seeds with 4 discordant pairs: the paired lower bound
+    # is far below -0.05, so the drop has not been shown to be small.
+    cand = [1.0, 1.0, 0.0, 0.0] + [1.0] * 8 + [0.0] * 8
+    base = [0.0, 0.0, 1.0, 1.0] + [1.0] * 8 + [0.0] * 8
+    paired = PairedValues(unit="episode", keys=list(range(20)), candidate=cand, baseline=base, binary=True)
+    r = evaluate(Threshold(metric="sr", direction=HIGHER, absolute=-0.05), 0.5, 0.5, has_baseline=True,
+                 paired=paired)
+    assert r.change == 0 and r.gain == 0
+    assert r.verdict == Verdict.FAIL and r.gain_lower < -0.1
+
+
+def test_lower_is_better_is_signed_as_a_gain():
+    # Errors 0.02 lower on every frame: gain +0.02 >= -0.005 passes; the bound reads gain >= -absolute.
+    r = judge(Threshold(metric="e", direction=LOWER, absolute=0.005), 0.08, 0.10)
+    assert r.verdict == Verdict.PASS and r.gain == pytest.approx(0.02) and r.required == -0.005
+    assert r.gain_lower == pytest.approx(0.02)
+
+
+def test_relative_bound_resamples_the_baseline_too():
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0.05, 0.15, 200)
+    cand = base * 1.05 + rng.normal(0, 0.01, 200)  # 5 % worse, noisy
+    paired = PairedValues(unit="frame", keys=list(range(200)), candidate=cand.tolist(), baseline=base.tolist())
+    r = evaluate(Threshold(metric="e", direction=LOWER, relative=0.10), float(cand.mean()), float(base.mean()),
+                 has_baseline=True, paired=paired)
+    assert r.verdict == Verdict.PASS and -0.10 < r.relative_gain_lower < r.relative_gain < 0
+    assert r.relative_gain == pytest.approx(-(cand.mean() - base.mean()) / base.mean())
+    r = evaluate(Threshold(metric="e", direction=LOWER, relative=0.04), float(cand.mean()), float(base.mean()),
+                 has_baseline=True, paired=paired)
+    assert r.verdict == Verdict.FAIL and "relative lower bound" in r.reason
+
+
+def test_a_summed_metric_is_bounded_on_its_sum():
+    # contact events per episode; the metric is their sum. The candidate adds 1 event in each of
+    # 10 episodes: gain -10 on the metric's scale.
+    paired = PairedValues(unit="episode", keys=list(range(10)), candidate=[1.0] * 10, baseline=[0.0] * 10,
+                          aggregate="sum")
+    r = evaluate(Threshold(metric="events", direction=LOWER, absolute=5), 10, 0, has_baseline=True, paired=paired)
+    assert r.gain == pytest.approx(-10) and r.gain_lower == pytest.approx(-10) and r.verdict == Verdict.FAIL
+    r = evaluate(Threshold(metric="events", direction=LOWER, absolute=10), 10, 0, has_baseline=True, paired=paired)
+    assert r.verdict == Verdict.PASS
+
+
+def test_change_bound_without_paired_data_is_a_config_error():
+    with pytest.raises(ConfigError, match="needs paired per-episode or per-frame values of sr"):
+        evaluate(Threshold(metric="sr", direction=HIGHER, absolute=0.0), 0.9, 0.8, has_baseline=True)
+    # without a baseline nothing is compared, so nothing is missing
+    r = evaluate(Threshold(metric="sr", direction=HIGHER, absolute=0.0), 0.9, None, has_baseline=False)
+    assert r.verdict == Verdict.NOT_EVALUATED
+
+
+def test_paired_values_must_match():
+    with pytest.raises(ValidationError, match="one candidate and one baseline value per key"):
+        PairedValues(unit="episode", keys=[1, 2], candidate=[1.0], baseline=[1.0, 0.0])
+    with pytest.raises(ValidationError, match="finite"):
+        PairedValues(unit="frame", keys=[1], candidate=[float("nan")], baseline=[0.0])
+
+
+def test_threshold_result_is_self_describing():
+    # gate check re-derives the verdict from what report.json holds: the record round-trips and
+    # re-evaluating its paired data gives the same result.
+    paired = constant_pairs(0.8, 0.84)
+    t = Threshold(metric="m", direction=HIGHER, absolute=-0.05)
+    r = evaluate(t, 0.8, 0.84, has_baseline=True, paired=paired)
+    again = type(r).model_validate_json(r.model_dump_json())
+    assert again == r == evaluate(again.threshold, again.value, again.baseline, has_baseline=True, paired=paired)

@@ -7,13 +7,25 @@ a verdict from a report use one rule.
 
 A threshold is one of two kinds:
 
-- a **value bound**: ``lower <= value <= upper`` (either side may be left open);
+- a **value bound**: ``lower <= value <= upper`` (either side may be left open). Bounds may sit
+  on interval bounds a gate reports (``success_rate.ci_low``), not only on point estimates.
 - a **change bound** against the baseline, with a direction: for ``higher_is_better`` the
   candidate must satisfy ``candidate - baseline >= absolute`` and/or
   ``(candidate - baseline) / |baseline| >= relative``; for ``lower_is_better`` the
   inequalities flip (``<=``). So ``absolute = -0.05`` on a success rate tolerates a drop of
   five points, ``relative = 0.10`` on an error tolerates a 10 % increase. When both are
   given both must hold (as in TFX).
+
+A change bound is a **paired test** on the matched units both arms ran (the same simulator
+seeds, the same test frames), never a comparison of two point estimates: with the gain
+signed so that higher is better (``candidate - baseline``, or ``baseline - candidate`` for
+``lower_is_better``) it passes when the one-sided 95 % lower bound of the paired gain
+(seeded paired bootstrap, :mod:`ilgate.statistics`; exact McNemar p beside it for binary
+outcomes) is at least the bound, signed the same way (``absolute = 0.005`` on an error reads
+"gain >= -0.005"). The gate hands the matched values over in ``GateResult.paired``; a change
+bound whose metric has none is a :class:`~ilgate.errors.ConfigError`, since no honest verdict
+exists. Everything the verdict rests on is recorded in :class:`ThresholdResult`, so
+``gate check`` re-derives it from report.json alone.
 
 A change bound with no baseline cannot be evaluated: its verdict is ``not_evaluated`` and the
 decision is marked ``rubber_stamp`` (see :mod:`ilgate.decision`).
@@ -25,6 +37,9 @@ from enum import StrEnum
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from ilgate.errors import ConfigError
+from ilgate.statistics import detectable_difference, paired_difference
 
 
 class Frozen(BaseModel):
@@ -93,6 +108,28 @@ class Threshold(Frozen):
         return " and ".join(parts)
 
 
+class PairedValues(Frozen):
+    """One metric's values per matched unit for both arms: what a change bound is tested on."""
+
+    unit: Literal["episode", "frame"] = Field(description="one pair: an evaluation episode (same seed) or a test frame")
+    keys: list[int] = Field(description="the matched units in order: episode seeds or test-frame rows")
+    candidate: list[float]
+    baseline: list[float]
+    binary: bool = Field(False, description="success/failure outcomes: exact McNemar beside the bootstrap")
+    aggregate: Literal["mean", "sum"] = Field("mean", description="the metric is the mean (or sum) over units")
+
+    @model_validator(mode="after")
+    def _matched(self) -> "PairedValues":
+        n = len(self.keys)
+        if n == 0 or len(self.candidate) != n or len(self.baseline) != n:
+            raise ValueError(f"paired values need one candidate and one baseline value per key, got "
+                             f"{n} keys, {len(self.candidate)} and {len(self.baseline)} values")
+        bad = [x for x in (*self.candidate, *self.baseline) if x != x or abs(x) == float("inf")]
+        if bad:
+            raise ValueError(f"paired values must be finite, got {bad[0]!r}")
+        return self
+
+
 class ThresholdResult(Frozen):
     """A threshold with the values it was judged on and its verdict."""
 
@@ -103,6 +140,20 @@ class ThresholdResult(Frozen):
     baseline: float | None = Field(None, description="the baseline's value on the same frames / seeds")
     change: float | None = Field(None, description="candidate - baseline")
     relative_change: float | None = Field(None, description="(candidate - baseline) / |baseline|")
+    # A change bound's paired test (absent for value bounds and unevaluated change bounds).
+    test: str | None = Field(None, description="the paired test, e.g. 'paired bootstrap (...) + exact McNemar'")
+    pairs: int | None = Field(None, description="matched units (episodes or frames) the test ran on")
+    unit: str | None = Field(None, description="what one pair is: 'episode' (same seed) or 'frame'")
+    gain: float | None = Field(None, description="paired gain, signed so higher is better, on the metric's scale")
+    gain_lower: float | None = Field(None, description="its one-sided 95 % lower bound")
+    relative_gain: float | None = Field(None, description="gain / |baseline|")
+    relative_gain_lower: float | None = Field(None, description="its one-sided 95 % lower bound")
+    required: float | None = Field(None, description="what gain_lower must reach (absolute, signed as gain)")
+    relative_required: float | None = Field(None, description="what relative_gain_lower must reach")
+    p_value: float | None = Field(None, description="exact McNemar p (one-sided, candidate better) for binary outcomes")
+    detectable: float | None = Field(
+        None, description="smallest gain (metric's scale) these pairs detect at one-sided 5 % with 80 % "
+                          "power (binary: worst-case spread)")
     verdict: Verdict
     reason: str = Field("", description="why it failed or was not evaluated")
 
@@ -119,8 +170,9 @@ def _finite(x: float | int | None) -> float | None:
 
 
 def evaluate(threshold: Threshold, value: float | int | None, baseline: float | int | None,
-             *, has_baseline: bool) -> ThresholdResult:
-    """Judge one threshold. ``has_baseline`` says whether a baseline was run at all."""
+             *, has_baseline: bool, paired: PairedValues | None = None) -> ThresholdResult:
+    """Judge one threshold. ``has_baseline`` says whether a baseline was run at all; ``paired``
+    holds the metric's matched per-unit values (required by a change bound with a baseline)."""
     t = threshold
     v, b = _finite(value), _finite(baseline)
     common = dict(threshold=t, kind=t.kind, bound=t.describe(), value=v, baseline=b)
@@ -134,28 +186,55 @@ def evaluate(threshold: Threshold, value: float | int | None, baseline: float | 
     if not has_baseline:
         return ThresholdResult(**common, verdict=Verdict.NOT_EVALUATED,
                                reason="no baseline checkpoint: change bound not evaluated")
-    if b is None:
-        return ThresholdResult(**common, verdict=Verdict.NOT_EVALUATED,
-                               reason=f"the baseline has no finite {t.metric} (got {baseline!r})")
+    if paired is None:
+        raise ConfigError(f"change bound {t.describe()} needs paired per-episode or per-frame values of "
+                          f"{t.metric} from both arms, and none were reported: a paired test is the only "
+                          "verdict on a change; bound the value instead")
+    return _paired_verdict(t, common, v, b, paired)
+
+
+_TOLERANCE = 1e-12  # a bootstrap mean of identical differences may miss them by an ulp
+
+
+def _paired_verdict(t: Threshold, common: dict, v: float, b: float | None,
+                    paired: PairedValues) -> ThresholdResult:
     higher = t.direction == Direction.HIGHER_IS_BETTER
-    change = v - b
-    better_or_equal = change >= 0 if higher else change <= 0
-    checks = []
+    d = paired_difference(paired.candidate, paired.baseline, higher_is_better=higher,
+                          binary=paired.binary, relative=t.relative is not None)
+    scale = d.n if paired.aggregate == "sum" else 1  # the bound is on the metric: a sum scales with n
+    gain, lower = d.mean * scale, d.lower * scale
+    checks, required, rel_required, why = [], None, None, []
     if t.absolute is not None:
-        checks.append(change >= t.absolute if higher else change <= t.absolute)
-    relative = None
+        required = t.absolute if higher else -t.absolute
+        checks.append(lower >= required - _TOLERANCE)
+        if not checks[-1]:
+            why.append(f"lower bound {lower:+.4g} < {required:+.4g}")
     if t.relative is not None:
-        if b != 0:
-            relative = change / abs(b)
-            checks.append(relative >= t.relative if higher else relative <= t.relative)
+        need = rel_required = t.relative if higher else -t.relative
+        if d.relative_lower is None:
+            # Relative change from a zero baseline is unbounded: only "no worse than zero" can pass.
+            ok = lower >= -_TOLERANCE
+            rel_why = f"baseline mean is 0, so only a gain >= 0 passes; lower bound {lower:+.4g}"
         else:
-            # Relative change from zero is unbounded: only "no worse than zero" can pass.
-            checks.append(better_or_equal)
+            ok = d.relative_lower >= need - _TOLERANCE
+            rel_why = f"relative lower bound {d.relative_lower:+.4g} < {need:+.4g}"
+        checks.append(ok)
+        if not ok:
+            why.append(rel_why)
     ok = all(checks)
-    reason = "" if ok else (f"{t.metric} = {v:.6g} against baseline {b:.6g} "
-                            f"(change {change:+.6g}) violates {t.describe()}")
-    return ThresholdResult(**common, change=change, relative_change=relative,
-                           verdict=Verdict.PASS if ok else Verdict.FAIL, reason=reason)
+    sd = 1.0 if paired.binary else d.sd  # binary: the worst-case spread of a -1/0/+1 difference
+    detectable = detectable_difference(d.n, sd=sd) * scale
+    test = f"{d.test} on {d.n} {paired.unit}s"
+    p_text = f", exact McNemar p = {d.p_value:.3g}" if d.p_value is not None else ""
+    reason = "" if ok else (f"{t.metric}: paired gain {gain:+.4g} (signed so higher is better), one-sided "
+                            f"95 % {'; '.join(why)} ({test}{p_text}) violates {t.describe()}")
+    change = v - b if b is not None else None
+    relative = change / abs(b) if change is not None and b else None
+    return ThresholdResult(**common, change=change, relative_change=relative, test=test, pairs=d.n,
+                           unit=paired.unit, gain=gain, gain_lower=lower, relative_gain=d.relative_mean,
+                           relative_gain_lower=d.relative_lower, required=required,
+                           relative_required=rel_required, p_value=d.p_value,
+                           detectable=detectable, verdict=Verdict.PASS if ok else Verdict.FAIL, reason=reason)
 
 
 Metrics = dict[str, float | int | None]
@@ -181,6 +260,9 @@ class GateResult(Frozen):
     metrics: Metrics = Field(default_factory=dict, description="the candidate's metrics, flat names")
     baseline_metrics: Metrics | None = Field(None, description="the baseline on the same frames/seeds")
     thresholds: list[ThresholdResult] = Field(default_factory=list)
+    paired: dict[str, PairedValues] = Field(
+        default_factory=dict, description="metric -> both arms' values on the matched episodes / frames "
+                                          "(what change bounds are tested on; empty without a baseline)")
     details: dict[str, Any] = Field(default_factory=dict, description="structured data for the report's plots")
     artifacts: list[ArtifactRef] = Field(default_factory=list)
     evidence: dict[str, str] = Field(default_factory=dict,

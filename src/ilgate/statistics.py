@@ -37,7 +37,9 @@ def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
     denom = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # At k = 0 and k = n the bound is exactly 0 / 1; rounding must not make it 1e-17 / 0.999….
+    return (0.0 if successes == 0 else max(0.0, centre - half),
+            1.0 if successes == n else min(1.0, centre + half))
 
 
 def mcnemar_exact(candidate: Sequence[bool], baseline: Sequence[bool]) -> float:
@@ -63,12 +65,21 @@ class PairedDifference:
     lower: float  # one-sided 95 % lower bound (paired bootstrap, percentile)
     test: str  # how the bound was obtained
     p_value: float | None  # exact McNemar (binary outcomes) or None
+    sd: float = 0.0  # standard deviation of the signed paired differences (ddof=1; 0 for n = 1)
+    # The same on the relative scale, mean(signed difference) / |mean(baseline)|, when asked
+    # for (None also when the baseline's mean is 0: a relative change from zero is unbounded).
+    relative_mean: float | None = None
+    relative_lower: float | None = None
 
 
 def paired_difference(candidate: Sequence[float], baseline: Sequence[float], *,
-                      higher_is_better: bool = True, binary: bool = False,
+                      higher_is_better: bool = True, binary: bool = False, relative: bool = False,
                       samples: int = BOOTSTRAP_SAMPLES, seed: int = BOOTSTRAP_SEED) -> PairedDifference:
-    """The paired difference and its one-sided 95 % lower bound on matched pairs."""
+    """The paired difference and its one-sided 95 % lower bound on matched pairs.
+
+    relative: also bound mean(signed difference) / |mean(baseline)|, resampling numerator and
+    denominator together (the baseline's mean is uncertain too).
+    """
     cand = np.asarray(candidate, dtype=float)
     base = np.asarray(baseline, dtype=float)
     if cand.shape != base.shape or cand.ndim != 1:
@@ -80,6 +91,12 @@ def paired_difference(candidate: Sequence[float], baseline: Sequence[float], *,
     idx = rng.integers(0, diff.size, size=(samples, diff.size))  # (S, n)
     means = diff[idx].mean(axis=1)  # (S,)
     lower = float(np.quantile(means, 0.05))
+    rel_mean = rel_lower = None
+    if relative and base.mean() != 0:
+        scale = np.abs(base[idx].mean(axis=1))  # (S,)
+        ratios = np.divide(means, scale, out=np.full_like(means, -np.inf), where=scale > 0)  # (S,)
+        rel_mean = float(diff.mean() / abs(base.mean()))
+        rel_lower = float(np.quantile(ratios, 0.05))
     p = None
     if binary:
         c, b = (cand > 0.5, base > 0.5) if higher_is_better else (base > 0.5, cand > 0.5)
@@ -87,7 +104,8 @@ def paired_difference(candidate: Sequence[float], baseline: Sequence[float], *,
     return PairedDifference(n=int(diff.size), mean=float(diff.mean()), lower=lower,
                             test=f"paired bootstrap ({samples} resamples, one-sided 95 %)"
                                  + (" + exact McNemar" if binary else ""),
-                            p_value=p)
+                            p_value=p, sd=float(diff.std(ddof=1)) if diff.size > 1 else 0.0,
+                            relative_mean=rel_mean, relative_lower=rel_lower)
 
 
 def t_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float, float]:

@@ -12,7 +12,7 @@ import numpy as np
 
 from ilgate.fsio import atomic_write_bytes, atomic_write_json
 from ilgate.gates import GATES
-from ilgate.contracts import GateResult
+from ilgate.contracts import GateResult, PairedValues
 from ilgate.gates.base import Gate, GateOptions, Metric, RunContext
 from ilgate.gates.config import parse_gate_text
 from ilgate.gates.runner import RunInputs, input_refs
@@ -103,7 +103,7 @@ class ScriptedGate(Gate):
     Named after a real gate, it takes that gate's owner and checklist declarations."""
 
     Options = ScriptedOptions
-    metrics = (Metric("score", "1", "what the test chose"), Metric("episodes", "count", "rollouts"))
+    metrics = (Metric("score", "1", "what the test chose", paired=True), Metric("episodes", "count", "rollouts"))
     episodes_override = True  # behaves like the simulation gate: --episodes sets its rollouts
 
     def __init__(self, name: str, calls: list[str] | None = None, baseline_value: float = 1.0):
@@ -119,9 +119,13 @@ class ScriptedGate(Gate):
         self.contexts.append(ctx)
         metrics = {"score": ctx.options.value, "episodes": ctx.episodes}
         base = {"score": self.baseline_value, "episodes": ctx.episodes} if ctx.baseline else None
+        # Every matched unit scores the same, so the paired bound is the point difference.
+        units = list(ctx.seeds) or [0]
+        paired = {"score": PairedValues(unit="episode", keys=units, candidate=[ctx.options.value] * len(units),
+                                        baseline=[self.baseline_value] * len(units))} if ctx.baseline else None
         art = ctx.write_artifact("scores", {"value": ctx.options.value, "seeds": list(ctx.seeds)})
         return self.result(ctx, metrics, base, artifacts=[art], details={"seeds": list(ctx.seeds)},
-                           evidence={"bc_failure": "scripted"})
+                           evidence={"bc_failure": "scripted"}, paired=paired)
 
 
 def registry(calls: list[str] | None = None, baseline_value: float = 1.0) -> dict[str, Gate]:

@@ -30,7 +30,8 @@ from typing import Any, ClassVar, TypeVar
 
 from pydantic import Field, SerializeAsAny
 
-from ilgate.contracts import ArtifactRef, Frozen, GateResult, GateStatus, Metrics, Threshold, Verdict, evaluate
+from ilgate.contracts import (ArtifactRef, Frozen, GateResult, GateStatus, Metrics, PairedValues, Threshold, Verdict,
+                              evaluate)
 from ilgate.errors import ConfigError, IlgateError
 from ilgate.fsio import atomic_write_json
 from ilgate.hashing import canonical, file_sha256
@@ -63,6 +64,10 @@ class Metric:
     pattern: str  # the name, or an fnmatch pattern for a family ("action_l1.dim.*")
     unit: str  # "m", "s", "fraction", "count", "normalised OSC", ...
     note: str  # what it measures, in one line
+    # The gate hands over both arms' values per matched episode / frame (GateResult.paired),
+    # so a change bound on it is a paired test. A change bound on any other metric is refused
+    # when the gate file is loaded: comparing two point estimates is not a verdict.
+    paired: bool = False
 
 
 class GateSummary(Frozen):
@@ -195,11 +200,21 @@ class Gate(ABC):
     def knows_metric(self, metric: str) -> bool:
         return any(fnmatch.fnmatchcase(metric, p) for p in self.metric_patterns)
 
+    def pairs_metric(self, metric: str) -> bool:
+        """Whether the gate reports matched per-unit values of ``metric`` (a change bound's data)."""
+        return any(m.paired and fnmatch.fnmatchcase(metric, m.pattern) for m in self.metrics)
+
     def result(self, ctx: RunContext, metrics: Metrics, baseline_metrics: Metrics | None = None, *,
                details: dict[str, Any] | None = None, artifacts: list[ArtifactRef] | None = None,
-               evidence: dict[str, str] | None = None) -> GateResult:
-        """Judge the configured thresholds on ``metrics``; fail when any threshold fails."""
+               evidence: dict[str, str] | None = None,
+               paired: dict[str, PairedValues] | None = None) -> GateResult:
+        """Judge the configured thresholds on ``metrics``; fail when any threshold fails.
+
+        paired: metric -> both arms' values on the matched episodes / frames; every change bound
+        with a baseline is tested on them (a ConfigError names a change bound left without).
+        """
         has_baseline = ctx.baseline is not None and baseline_metrics is not None
+        paired = dict(paired or {}) if has_baseline else {}
         judged = []
         for t in ctx.config.thresholds:
             if t.metric not in metrics:
@@ -207,14 +222,19 @@ class Gate(ABC):
                     f"gate {self.name}: threshold on metric {t.metric!r}, which this run did not "
                     f"report; reported: {', '.join(sorted(metrics)) or 'none'}")
             base = baseline_metrics.get(t.metric) if baseline_metrics else None
-            judged.append(evaluate(t, metrics[t.metric], base, has_baseline=has_baseline))
+            if t.kind == "change" and has_baseline and t.metric not in paired:
+                raise ConfigError(
+                    f"gate {self.name}: change bound {t.describe()} has no paired data: the gate reported "
+                    f"matched per-unit values for {', '.join(sorted(paired)) or 'no metric'}")
+            judged.append(evaluate(t, metrics[t.metric], base, has_baseline=has_baseline,
+                                   paired=paired.get(t.metric)))
         failed = [j for j in judged if j.verdict == Verdict.FAIL]
         return GateResult(
             gate=self.name, owner=ctx.config.owner,
             status=GateStatus.FAIL if failed else GateStatus.PASS,
             reason="; ".join(j.reason for j in failed),
             metrics=metrics, baseline_metrics=baseline_metrics if has_baseline else None,
-            thresholds=judged, details=details or {}, artifacts=artifacts or [],
+            thresholds=judged, paired=paired, details=details or {}, artifacts=artifacts or [],
             evidence=evidence or {})
 
     def skip(self, ctx: RunContext, reason: str) -> GateResult:

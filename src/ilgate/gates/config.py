@@ -103,6 +103,12 @@ def parse_gate_text(text: str, source: str = "<gate file>",
                 raise ConfigError(f"{where}: threshold[{j}] names metric {t.metric!r}, which gate "
                                   f"{gate_name} does not report (patterns: "
                                   f"{', '.join(gate.metric_patterns)})")
+            if t.kind == "change" and not gate.pairs_metric(t.metric):
+                paired = [m.pattern for m in gate.metrics if m.paired]
+                raise ConfigError(f"{where}: threshold[{j}] is a change bound on {t.metric!r}, for which gate "
+                                  f"{gate_name} reports no paired per-episode or per-frame values, so no "
+                                  f"paired test can judge it (paired: {', '.join(paired) or 'none'}); "
+                                  "bound its value instead")
             thresholds.append(t)
         options_raw: dict[str, Any] = {k: v for k, v in section.items() if k not in _COMMON_KEYS}
         try:

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
+from ilgate.contracts import PairedValues
 from ilgate.errors import DatasetError
 from ilgate.gates.base import Gate, GateOptions, GateResult, GateStatus, Metric, Metrics, RunContext
 from ilgate.gates.rung import uses_vae
@@ -154,7 +155,11 @@ def score(policy: LoadedPolicy, frames: SplitFrames, rows: np.ndarray, opts: Off
                                               * arm_mask).sum(), n_arm)
     metrics["expert_saturation_rate"] = _safe_ratio(((np.abs(target[..., arm]) >= opts.saturation_level)
                                                      * arm_mask).sum(), n_arm)
-    return metrics, {"phase_frames": phase_frames}
+    # Per frame, for the paired tests of change bounds: the same frames for both arms.
+    frame_l1 = (np.abs(err) * m).sum(axis=(1, 2)) / (np.maximum(valid.sum(axis=1), 1) * a)  # (F,)
+    per_frame = {"action_l1": frame_l1.tolist(), "first_step_l1": np.abs(err[:, 0]).mean(axis=1).tolist(),
+                 "endpoint_error_m": endpoint.tolist()}
+    return metrics, {"phase_frames": phase_frames, "per_frame": per_frame}
 
 
 def verify_inputs(ctx: RunContext) -> list[str]:
@@ -169,14 +174,16 @@ class OfflineGate(Gate):
     owner = "dataset/processors"
     Options = OfflineOptions
     metrics = (
-        Metric("action_l1", "normalised OSC", "mean |predicted - expert| over valid chunk steps and dimensions"),
+        Metric("action_l1", "normalised OSC", "mean |predicted - expert| over valid chunk steps and dimensions",
+               paired=True),
         Metric("action_l2", "normalised OSC", "root-mean-square error over the same"),
         Metric("action_l1.dim.*", "normalised OSC", "action_l1 per action dimension"),
         Metric("action_l2.dim.*", "normalised OSC", "action_l2 per action dimension"),
         Metric("action_l1.phase.*", "normalised OSC", "action_l1 per phase of the target frame"),
         Metric("action_l2.phase.*", "normalised OSC", "action_l2 per phase of the target frame"),
-        Metric("first_step_l1", "normalised OSC", "error of the action that would run now"),
-        Metric("endpoint_error_m", "m", "open-loop eef position error after the executed prefix (H_e steps)"),
+        Metric("first_step_l1", "normalised OSC", "error of the action that would run now", paired=True),
+        Metric("endpoint_error_m", "m", "open-loop eef position error after the executed prefix (H_e steps)",
+               paired=True),
         Metric("endpoint_error_m.p95", "m", "its 95th percentile"),
         Metric("saturation_rate", "fraction", "predicted arm elements at or above saturation_level"),
         Metric("expert_saturation_rate", "fraction", "the same on the expert's actions"),
@@ -209,9 +216,11 @@ class OfflineGate(Gate):
         scored: dict[str, Metrics] = {}
         traces: dict[str, list] = {}
         extra: dict[str, Any] = {}
+        per_frame: dict[str, dict[str, list[float]]] = {}
         with ctx.progress("offline: scoring test frames", len(arms) * (n + len(trace_rows))) as advance:
             for arm, policy in arms:
                 scored[arm], extra = score(policy, frames, rows, opts, dims, phases)
+                per_frame[arm] = extra["per_frame"]
                 advance(n)
                 if len(trace_rows):
                     traces[arm] = _predict(policy, frames, trace_rows)[:, 0].tolist()  # (T, A)
@@ -231,8 +240,10 @@ class OfflineGate(Gate):
         for arm in scored.values():
             arm["integrity_problems"] = len(problems)
         details["integrity_problems"] = problems
+        paired = ({k: PairedValues(unit="frame", keys=rows.tolist(), candidate=v, baseline=per_frame["baseline"][k])
+                   for k, v in per_frame["candidate"].items()} if "baseline" in per_frame else None)
         result = self.result(ctx, scored["candidate"], scored.get("baseline"), details=details,
-                             artifacts=[artifact], evidence=self._evidence(ctx, scored, problems))
+                             artifacts=[artifact], evidence=self._evidence(ctx, scored, problems), paired=paired)
         if problems:
             why = f"{len(problems)} integrity problem(s): {problems[0]}"
             result = result.model_copy(update={"status": GateStatus.FAIL,

@@ -14,14 +14,13 @@ safety events (control steps whose max contact force exceeded the task card's
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from pydantic import Field
 
-from ilgate.contracts import Frozen
+from ilgate.contracts import Frozen, PairedValues
 from ilgate.errors import ConfigError
 from ilgate.gates.base import Gate, GateOptions, GateRun, GateSummary, Metric, Metrics, RunContext
 from ilgate.gates.rung import is_plain_bc, uses_vae
@@ -30,8 +29,7 @@ from ilgate.report.plots import BASELINE, CANDIDATE, subplots, svg
 from ilgate.report.section import Figure, ResultJson
 from ilgate.sim import envs, tasks
 from ilgate.policies.checkpoint import LoadedPolicy
-
-Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+from ilgate.statistics import detectable_difference, wilson
 
 
 class SimulationOptions(GateOptions):
@@ -59,19 +57,6 @@ class SimulationSummary(GateSummary):
     @property
     def successes(self) -> list[bool]:
         return [e.success for e in self.episodes]
-
-
-def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval for a binomial proportion (sound at 0 and n, unlike Wald)."""
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    # At k = 0 and k = n the bound is exactly 0 / 1; rounding must not make it 1e-17 / 0.999….
-    return (0.0 if successes == 0 else max(0.0, centre - half),
-            1.0 if successes == n else min(1.0, centre + half))
 
 
 def held_out_epochs(release: ReleaseManifest) -> list[str]:
@@ -128,6 +113,7 @@ def summarise(rows: list[dict[str, Any]], bins: list[str]) -> tuple[Metrics, dic
         "max_contact_force": max((r["max_contact_force"] for r in rows), default=0.0),
         "projection_activations": sum(r["projection_steps"] for r in rows),
         "projection_rate": sum(r["projection_steps"] for r in rows) / steps if steps else None,
+        "detectable_difference": detectable_difference(n),
     }
     per_bin: dict[str, Any] = {}
     for b in sorted(set(bins) | {r["init_bin"] for r in rows}):
@@ -140,6 +126,20 @@ def summarise(rows: list[dict[str, Any]], bins: list[str]) -> tuple[Metrics, dic
         m[f"success_rate.bin.{b}.ci_high"] = bhi
         per_bin[b] = {"n": nb, "successes": kb, "rate": kb / nb if nb else None, "ci": [blo, bhi]}
     return m, {"bins": per_bin, "overall": {"n": n, "successes": k, "rate": m["success_rate"], "ci": [lo, hi]}}
+
+
+def paired_outcomes(cand: list[dict[str, Any]], base: list[dict[str, Any]]) -> dict[str, PairedValues]:
+    """Both arms' per-episode values on the same seeds: what the change bounds are tested on."""
+    seeds = [r["seed"] for r in cand]
+
+    def values(key: str, **kw: Any) -> PairedValues:
+        return PairedValues(unit="episode", keys=seeds, candidate=[float(r[key]) for r in cand],
+                            baseline=[float(r[key]) for r in base], **kw)
+
+    return {"success_rate": values("success", binary=True),
+            "contact_force_events": values("contact_events", aggregate="sum"),
+            "projection_activations": values("projection_steps", aggregate="sum"),
+            "episode_length_mean": values("length")}
 
 
 def safety_classes(m: Metrics) -> set[str]:
@@ -155,20 +155,24 @@ class SimulationGate(Gate):
     metrics = (
         Metric("episodes", "count", "rollouts per arm"),
         Metric("successes", "count", "rollouts that met the task's success rule"),
-        Metric("success_rate", "fraction", "unassisted closed-loop success"),
+        Metric("success_rate", "fraction", "unassisted closed-loop success", paired=True),
         Metric("success_rate.ci_low", "fraction", "95 % Wilson interval, lower bound"),
         Metric("success_rate.ci_high", "fraction", "95 % Wilson interval, upper bound"),
-        Metric("episode_length_mean", "control steps", "mean rollout length"),
+        Metric("episode_length_mean", "control steps", "mean rollout length", paired=True),
         Metric("episode_length_success_mean", "control steps", "mean length of the successful rollouts"),
         Metric("steps", "control steps", "every rollout together"),
-        Metric("contact_force_events", "count", "steps whose max contact force exceeded the card's limit"),
+        Metric("contact_force_events", "count", "steps whose max contact force exceeded the card's limit",
+               paired=True),
         Metric("contact_force_episodes", "count", "rollouts with at least one contact-force event"),
         Metric("max_contact_force", "N", "largest contact force of any step"),
-        Metric("projection_activations", "count", "steps where the safety projection changed the proposal"),
+        Metric("projection_activations", "count", "steps where the safety projection changed the proposal",
+               paired=True),
         Metric("projection_rate", "fraction", "projection activations per step"),
         Metric("episodes.bin.*", "count", "rollouts per initial-state bin"),
         Metric("success_rate.bin.*", "fraction", "success per initial-state bin (and .ci_low / .ci_high)"),
         Metric("paired.*", "count", "matched seeds where candidate_only, baseline_only, both or neither succeeded"),
+        Metric("detectable_difference", "fraction", "smallest paired success gain these episodes detect "
+               "(one-sided 5 %, 80 % power, worst-case spread): a smaller change was not measured"),
     )
     headline = ("success_rate", "success_rate.ci_low", "success_rate.ci_high", "episodes",
                 "episode_length_mean", "contact_force_events", "projection_rate")
@@ -210,8 +214,9 @@ class SimulationGate(Gate):
             env.close()
         bins = sorted(card.init_bins)
         metrics, details = summarise(rows["candidate"], bins)
-        base_metrics = base_details = None
+        base_metrics = base_details = per_episode = None
         if "baseline" in rows:
+            per_episode = paired_outcomes(rows["candidate"], rows["baseline"])
             base_metrics, base_details = summarise(rows["baseline"], bins)
             pairs = list(zip(rows["candidate"], rows["baseline"]))
             paired = {"candidate_only": sum(c["success"] and not b["success"] for c, b in pairs),
@@ -229,7 +234,7 @@ class SimulationGate(Gate):
                               "baseline": base_details["overall"] if base_details else None}}
         artifact = ctx.write_artifact("episodes", rows)
         result = self.result(ctx, metrics, base_metrics, details=merged, artifacts=[artifact],
-                             evidence=self._evidence(ctx, metrics, base_metrics, rows))
+                             evidence=self._evidence(ctx, metrics, base_metrics, rows), paired=per_episode)
         return GateRun(result, SimulationSummary(episodes=tuple(
             EpisodeOutcome(seed=r["seed"], init_bin=r["init_bin"], success=r["success"]) for r in rows["candidate"])))
 
