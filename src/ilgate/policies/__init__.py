@@ -5,12 +5,13 @@ Adding a rung = one module with a Stage and one line here. The order is the ladd
 
 from ilgate.policies.act_family import ACT, BC, CHUNKED
 from ilgate.policies.base import Stage
-from ilgate.policies.window_family import LATENT_FORECAST, WINDOW_BC
+from ilgate.policies.window_family import LATENT_FORECAST, WINDOW_BC, WINDOW_MLP
 
 REGISTRY: dict[str, Stage] = {
     "bc": BC,
     "chunked": CHUNKED,
     "act": ACT,
+    "window_mlp": WINDOW_MLP,
     "window_bc": WINDOW_BC,
     "latent_forecast": LATENT_FORECAST,
 }

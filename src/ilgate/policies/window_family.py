@@ -1,6 +1,6 @@
-"""The window rungs — `window_bc` and `latent_forecast` — behind the same policy interface as ACT.
+"""The window rungs — `window_mlp`, `window_bc` and `latent_forecast` — behind the same policy interface as ACT.
 
-The networks (`window_bc.py`, `latent_forecast.py`) are pure torch on normalised tensors. This
+The networks (`window_mlp.py`, `window_bc.py`, `latent_forecast.py`) are pure torch on normalised tensors. This
 module gives them what the ACT rungs get from lerobot: the same processor normalisation (lerobot's
 Normalizer/Unnormalizer steps fed the processor's train-only statistics, saved beside the
 weights as JSON + safetensors), the loop's batches, and raw-unit `predict_chunk` /
@@ -37,6 +37,7 @@ from ilgate.policies.base import (
 from ilgate.policies.latent_forecast import LatentForecast, LatentForecastConfig
 from ilgate.policies.window_bc import WindowBC, WindowBCConfig
 from ilgate.policies.window_data import WindowDataset, window_from_history
+from ilgate.policies.window_mlp import WindowMLP, WindowMLPConfig
 from ilgate.release.frames import EpisodeArrays
 
 CONFIG_FILE = "config.json"
@@ -125,6 +126,11 @@ class WindowTrainable(TrainablePolicy):
     def inference(self) -> WindowInference:
         return WindowInference(self.cfg, self.module, self.pre, self.post, self.layout)
 
+    @torch.no_grad()
+    def raw_action(self, action: torch.Tensor) -> torch.Tensor:
+        """(B, A) normalised actions -> (B, A) in the release's units, by the processor's own rule."""
+        return self.post(action)
+
     def save(self, folder: Path) -> None:
         folder.mkdir(parents=True, exist_ok=True)
         atomic_write_json(folder / CONFIG_FILE, {"type": self.stage.name, "model": self.cfg.model_dump(mode="json")})
@@ -177,8 +183,10 @@ class WindowInference(InferencePolicy):
 
 class WindowStage(Stage):
     family = "ilgate.window"
-    # seed 000 §4.1 trains these networks with lr 1e-3 and clips at 1.0 (so does the window study,
-    # which trains through these defaults).
+    # lr 1e-3 is ilgate's choice for its short fixed CPU budgets (hundreds to a few thousand steps),
+    # not seed 000's: the seed (§4.1, Table 1) trains with AdamW at lr 1e-4, weight decay 1e-5,
+    # batch 32, a plateau scheduler and early stopping on val over up to 100 epochs — the window
+    # study's `--preset seed000`. The gradient clip at 1.0 is the seed's.
     train_defaults = {"lr": 1e-3, "grad_clip_norm": 1.0}
 
     def __init__(self, name: str, config_cls: type[BaseModel], model_cls: type[torch.nn.Module]):
@@ -206,5 +214,6 @@ class WindowStage(Stage):
         return WindowInference.from_folder(self, folder, layout)
 
 
+WINDOW_MLP = WindowStage("window_mlp", WindowMLPConfig, WindowMLP)
 WINDOW_BC = WindowStage("window_bc", WindowBCConfig, WindowBC)
 LATENT_FORECAST = WindowStage("latent_forecast", LatentForecastConfig, LatentForecast)
