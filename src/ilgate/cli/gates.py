@@ -8,8 +8,9 @@ from typing import Annotated
 import typer
 
 from ilgate.cli.common import JsonOpt, StoreOpt, emit, progress_bars, workspace
-from ilgate.errors import GateFailed, IntegrityError, UsageError
-from ilgate.gates import runner
+from ilgate.errors import GateFailed, IlgateError, IntegrityError, UsageError
+from ilgate.gates import GATES, runner
+from ilgate.gates.sizing import plan, too_few_episodes
 from ilgate.report.verify import check_decision, write_junit
 
 gate_app = typer.Typer(help="Run the gate ladder on a checkpoint; check a decision.", no_args_is_help=True)
@@ -34,6 +35,8 @@ def run_cmd(
     if only is not None and not names:
         raise UsageError("--only needs at least one gate name")
     inputs = runner.load_inputs(ws, checkpoint, baseline, gates)
+    for line in too_few_episodes(inputs.ladder.gates, GATES, episodes):
+        typer.echo(f"Warning: {line}", err=True)
     out = runner.run_gates(inputs, only=names, episodes=episodes, keep_going=keep_going, progress=progress_bars())
     rel = lambda p: p.relative_to(ws.root).as_posix() if p.is_relative_to(ws.root) else str(p)  # noqa: E731
     payload = {"run_id": out.run_id, "decision": out.decision, "rubber_stamp": out.rubber_stamp,
@@ -70,6 +73,31 @@ def check_cmd(
                            f"{d['decision']}" + (" (rubber stamp)" if d["rubber_stamp"] else ""))
     if d["decision"] != "promote":
         raise GateFailed(f"decision {d['run_id']} is reject: " + "; ".join(d["blocking"]))
+
+
+@gate_app.command("plan")
+def plan_cmd(
+    target: Annotated[float, typer.Option("--target", help="The Wilson 95 % lower bound to show, e.g. the gate "
+                                          "file's success_rate.ci_low bound.")],
+    expect: Annotated[float, typer.Option("--expect", help="The policy's true success you expect.")],
+    power: Annotated[float, typer.Option("--power", help="Chance the evaluation shows the bound.")] = 0.8,
+    as_json: JsonOpt = False,
+) -> None:
+    """Smallest episodes for which a policy of true success EXPECT shows a Wilson lower bound >= TARGET."""
+    for name, value in (("--target", target), ("--expect", expect), ("--power", power)):
+        if not 0.0 < value < 1.0:
+            raise IlgateError(f"{name} must be in (0, 1), got {value:g}")
+    if expect <= target:
+        raise IlgateError(f"--expect must exceed --target for the bound to be shown, got {expect:g} <= {target:g}")
+    try:
+        p = plan(target, expect, power)
+    except ValueError as exc:
+        raise IlgateError(str(exc)) from exc
+    payload = {"episodes": p.episodes, "target": target, "expect": expect, "power": power,
+               "successes_needed": p.successes_needed, "achieved_power": p.achieved_power}
+    emit(as_json, payload, f"{p.episodes} episodes: a policy of true success {expect:g} shows a Wilson 95 % "
+                           f"lower bound >= {target:g} (needs {p.successes_needed}/{p.episodes} successes) "
+                           f"with probability {p.achieved_power:.3f} >= {power:g}")
 
 
 def register(app: typer.Typer) -> None:

@@ -1,0 +1,39 @@
+"""`gate run`'s warning: the gate file's interval bounds against the episodes it runs."""
+
+from __future__ import annotations
+
+from ilgate.gates import GATES
+from ilgate.gates.config import parse_gate_text
+from ilgate.gates.sizing import plan, successes_needed, too_few_episodes
+from ilgate.statistics import wilson
+from ilgate.workspace import default_gate_text
+
+
+def test_default_gate_file_bounds_the_interval_not_the_point_estimate():
+    sim = parse_gate_text(default_gate_text()).gate("simulation")
+    value_bounds = {t.metric: t.lower for t in sim.thresholds if t.kind == "value"}
+    assert value_bounds.get("success_rate.ci_low", 0) >= 0.5
+    assert "success_rate" not in value_bounds
+
+
+def test_successes_needed():
+    assert successes_needed(20, 0.5) == 15 and wilson(15, 20)[0] >= 0.5 > wilson(14, 20)[0]
+    assert successes_needed(10, 0.8) is None  # 10/10 gives 0.72
+    assert plan(0.5, 0.75).episodes == 26
+
+
+def test_warns_when_episodes_are_too_few_and_only_then():
+    ladder = parse_gate_text(default_gate_text())
+    sims = ladder.gate("simulation").options.episodes
+    assert too_few_episodes(ladder.gates, GATES, 26) == []  # enough for a 0.75 policy at 80 %
+    lines = too_few_episodes(ladder.gates, GATES, 10)
+    assert lines == ["gate simulation runs 10 episode(s): success_rate.ci_low >= 0.5 needs 9/10 successes, "
+                     "which a policy of true success 0.75 reaches with probability 0.24 (`ilgate gate plan "
+                     "--target 0.5 --expect 0.75`: 26 episodes for 80%)"]
+    # per-profile gates keep their own counts: --episodes 10 does not touch delay_drop, which has no interval bound
+    assert all("delay_drop" not in line for line in lines)
+    assert sims > 0
+    tight = default_gate_text().replace("lower = 0.5\n  note = \"unassisted", "lower = 0.8\n  note = \"unassisted")
+    lines = too_few_episodes(parse_gate_text(tight).gates, GATES, 10)
+    assert lines[0].startswith("gate simulation runs 10 episode(s): even 10/10 successes give "
+                               "success_rate.ci_low 0.722 < 0.8, so success_rate.ci_low >= 0.8 cannot pass")
