@@ -26,7 +26,7 @@ import torch
 from pydantic import Field, model_validator
 
 from ilgate.contracts import Frozen
-from ilgate.errors import ConfigError
+from ilgate.errors import ConfigError, IntegrityError
 from ilgate.policies.base import (
     ACTION,
     ACTION_IS_PAD,
@@ -41,9 +41,13 @@ from ilgate.policies.base import (
     as_numpy,
     require_fields,
 )
+from ilgate.policies.safe_load import check_policy_config, check_processor_files, loading
 from ilgate.release.frames import EpisodeArrays, chunk_indices
 
 _NORM_MODES = {"mean_std": "MEAN_STD", "min_max": "MIN_MAX", "identity": "IDENTITY"}
+# What ilgate's ACT checkpoints contain: low-dimensional inputs only, so lerobot never builds a
+# vision backbone (a config naming one would make it call torchvision and reach for weights).
+_FEATURE_TYPES = {"input_features": {"STATE", "ENV"}, "output_features": {"ACTION"}}
 
 
 class ActPolicyConfig(Frozen):
@@ -195,13 +199,20 @@ class ActInference(InferencePolicy):
         from lerobot.policies.act.modeling_act import ACTPolicy
         from lerobot.policies.factory import make_pre_post_processors
 
+        what = f"checkpoint {folder.name}"
+        # Untrusted input: what the folder names is checked before any lerobot loader sees it.
+        _check_config(check_policy_config(folder, what, frozenset({"act"})), what)
+        check_processor_files(folder, what)
         with _quiet_stdout():
-            cfg = PreTrainedConfig.from_pretrained(folder, local_files_only=True)
+            with loading(what, "config.json"):
+                cfg = PreTrainedConfig.from_pretrained(folder, local_files_only=True)
             cfg.device = device
-            policy = ACTPolicy.from_pretrained(folder, config=cfg, strict=True, local_files_only=True)
-            pre, post = make_pre_post_processors(
-                cfg, pretrained_path=str(folder),
-                preprocessor_overrides={"device_processor": {"device": device}})
+            with loading(what, "model.safetensors"):
+                policy = ACTPolicy.from_pretrained(folder, config=cfg, strict=True, local_files_only=True)
+            with loading(what, "its processor files"):
+                pre, post = make_pre_post_processors(
+                    cfg, pretrained_path=str(folder),
+                    preprocessor_overrides={"device_processor": {"device": device}})
         return cls(policy, pre, post, layout)
 
     def reset(self) -> None:
@@ -236,6 +247,19 @@ class ActInference(InferencePolicy):
     def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         action = self.policy.select_action(self._batch(obs))  # (1, A) normalised, from queue / ensemble
         return self.post(action)[0].numpy()  # (A,)
+
+
+def _check_config(cfg: dict[str, Any], what: str) -> None:
+    """Refuse an ACT config.json that would make lerobot build or fetch more than ilgate trains."""
+    for key, allowed in _FEATURE_TYPES.items():
+        features = cfg.get(key)
+        if not isinstance(features, dict) or not all(
+                isinstance(f, dict) and f.get("type") in allowed for f in features.values()):
+            raise IntegrityError(f"{what}: config.json {key} must be {'/'.join(sorted(allowed))} features, "
+                                 f"got {str(features)[:120]}")
+    if cfg.get("pretrained_backbone_weights") is not None or cfg.get("use_peft"):
+        raise IntegrityError(f"{what}: config.json asks for pretrained backbone weights or PEFT adapters, "
+                             "which ilgate does not load")
 
 
 class ActStage(Stage):

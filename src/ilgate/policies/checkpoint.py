@@ -21,6 +21,7 @@ without importing the training package; `train` writes them with :func:`write_ch
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import uuid
@@ -33,7 +34,7 @@ from pydantic import Field
 
 from ilgate.contracts import Frozen
 from ilgate.errors import IntegrityError, NotFoundError
-from ilgate.fsio import atomic_write_json
+from ilgate.fsio import atomic_write_json, fsync_dir, fsync_tree, make_dirs
 from ilgate.hashing import digest_without, file_sha256, short_id
 from ilgate.policies import REGISTRY
 from ilgate.policies.base import FeatureLayout, InferencePolicy, TrainablePolicy
@@ -151,6 +152,9 @@ def verify_folder(folder: Path, files: list[FileEntry], checkpoint_id: str) -> N
     """IntegrityError naming the first file that is missing, altered or not in the manifest."""
     if not folder.is_dir():
         raise IntegrityError(f"checkpoint {checkpoint_id}: folder {folder} is missing")
+    links = sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_symlink())
+    if links:  # ilgate writes none; a link could make a loader read a file from anywhere
+        raise IntegrityError(f"checkpoint {checkpoint_id}: {links[0]} is a symbolic link")
     listed = {f.path for f in files}
     extra = sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*")
                    if p.is_file() and p.relative_to(folder).as_posix() not in listed)
@@ -166,24 +170,43 @@ def verify_folder(folder: Path, files: list[FileEntry], checkpoint_id: str) -> N
 
 
 def write_checkpoint(ws: Workspace, policy: TrainablePolicy, fields: dict[str, Any]) -> CheckpointManifest:
-    """Save ``policy``, hash its files into the manifest, and move both into place atomically."""
+    """Save ``policy``, hash its files into the manifest, and move both into place atomically.
+
+    Durable in order (the folder's files and names synced, then its rename, then the manifest),
+    and race-free: two identical runs finishing together publish one folder, and the loser
+    verifies the winner's (same id, same bytes).
+    """
     staging = ws.scratch() / f"ckpt-staging-{uuid.uuid4().hex}"
     try:
         policy.save(staging)
         manifest = seal({**fields, "files": folder_files(staging)})
         dest = ws.checkpoint_dir(manifest.checkpoint_id)
-        if dest.exists():
-            # Same id = same content: an earlier identical run already put it there.
+        if not _publish(staging, dest):
+            # Same id = same content: an earlier (or a racing) identical run put it there.
             verify_folder(dest, manifest.files, manifest.checkpoint_id)
-        else:
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(staging, dest)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     path = ws.manifest_path("checkpoints", manifest.checkpoint_id)
     if not path.exists():  # the first run's measurements stay; a repeat adds no information to the id
         atomic_write_json(path, manifest.model_dump(mode="json"))
     return read_manifest(ws, manifest.checkpoint_id)
+
+
+def _publish(staging: Path, dest: Path) -> bool:
+    """Rename ``staging`` to ``dest``; False when a folder is already there (rename(2) onto a
+    non-empty folder fails rather than replacing it)."""
+    if dest.exists():
+        return False
+    fsync_tree(staging)
+    make_dirs(dest.parent)
+    try:
+        os.replace(staging, dest)
+    except OSError as exc:
+        if exc.errno in (errno.ENOTEMPTY, errno.EEXIST):
+            return False
+        raise
+    fsync_dir(dest.parent)
+    return True
 
 
 def read_manifest(ws: Workspace, checkpoint_id: str) -> CheckpointManifest:

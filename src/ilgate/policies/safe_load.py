@@ -10,12 +10,14 @@ against the types it trains; anything else is refused and nothing is imported.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from ilgate.errors import IntegrityError
+from ilgate.errors import IlgateError, IntegrityError
 
 PROCESSOR_FILES = ("policy_preprocessor.json", "policy_postprocessor.json")
 # The lerobot processor steps ilgate's own checkpoints contain (act_family / window_family).
@@ -65,3 +67,21 @@ def check_policy_config(folder: Path, what: str, allowed_types: frozenset[str]) 
     if kind not in allowed_types:
         raise IntegrityError(f"{what}: config.json names policy type {str(kind)[:80]!r} which ilgate does not load")
     return cfg
+
+
+@contextlib.contextmanager
+def loading(what: str, part: str) -> Iterator[None]:
+    """Any failure while a loader reads ``part`` of a checked folder, as one IntegrityError.
+
+    Past the checks above, a damaged folder (a truncated model.safetensors, a config field of the
+    wrong type, a tensor of the wrong shape) makes lerobot, draccus, safetensors or torch raise
+    one of a dozen exception types; to the user each means the same thing, so each becomes one
+    line naming the checkpoint and the part that failed.
+    """
+    try:
+        yield
+    except IlgateError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the loaders' exception types are not a documented set
+        detail = " ".join(str(exc).split())[:300]
+        raise IntegrityError(f"{what}: {part} cannot be loaded ({type(exc).__name__}: {detail})") from exc

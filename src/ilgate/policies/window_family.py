@@ -10,7 +10,6 @@ order, each normalised by its own rule. They predict one action per step: K = H_
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +34,7 @@ from ilgate.policies.base import (
     require_fields,
 )
 from ilgate.policies.latent_forecast import LatentForecast, LatentForecastConfig
+from ilgate.policies.safe_load import check_policy_config, check_processor_files, loading
 from ilgate.policies.window_bc import WindowBC, WindowBCConfig
 from ilgate.policies.window_data import WindowDataset, window_from_history
 from ilgate.policies.window_mlp import WindowMLP, WindowMLPConfig
@@ -147,13 +147,19 @@ class WindowInference(InferencePolicy):
 
     @classmethod
     def from_folder(cls, stage: WindowStage, folder: Path, layout: FeatureLayout) -> WindowInference:
-        saved = json.loads((folder / CONFIG_FILE).read_text(encoding="utf-8"))
-        if saved.get("type") != stage.name:
-            raise IntegrityError(f"{folder / CONFIG_FILE} is a {saved.get('type')!r} policy, not {stage.name!r}")
-        cfg = stage.config_cls(**saved["model"])
-        module = stage.model_cls(cfg)
-        load_model(module, str(folder / WEIGHTS_FILE), strict=True)  # raises on any key mismatch
-        pre, post = _load_processors(folder)
+        what = f"checkpoint {folder.name}"
+        # Untrusted input: what the folder names is checked before any lerobot loader sees it.
+        saved = check_policy_config(folder, what, frozenset({stage.name}))
+        check_processor_files(folder, what)
+        if not isinstance(saved.get("model"), dict):
+            raise IntegrityError(f"{what}: {CONFIG_FILE} has no 'model' object")
+        with loading(what, CONFIG_FILE):
+            cfg = stage.config_cls(**saved["model"])
+            module = stage.model_cls(cfg)
+        with loading(what, WEIGHTS_FILE):
+            load_model(module, str(folder / WEIGHTS_FILE), strict=True)  # raises on any key mismatch
+        with loading(what, "its processor files"):
+            pre, post = _load_processors(folder)
         return cls(cfg, module, pre, post, layout)
 
     def reset(self) -> None:
