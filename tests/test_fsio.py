@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import os
+import stat
 
 import pytest
 
 from ilgate.errors import IlgateError
-from ilgate.fsio import append_line, atomic_write_bytes, atomic_write_json, atomic_write_text
+from ilgate.fsio import append_line, atomic_write_bytes, atomic_write_json, atomic_write_text, fsync_tree
 
 
 def _umask() -> int:
@@ -69,3 +70,42 @@ def test_append_line_appends_whole_lines(tmp_path):
     append_line(path, '{"seq":0}')
     append_line(path, '{"seq":1}\n')  # a trailing newline is not doubled
     assert path.read_text() == '{"seq":0}\n{"seq":1}\n'
+
+
+def _recording_fsync(monkeypatch):
+    """os.fsync that records, per call, the synced path kind ('dir' or the file's name)."""
+    calls, real = [], os.fsync
+
+    def fsync(fd):
+        info = os.fstat(fd)
+        calls.append("dir" if stat.S_ISDIR(info.st_mode) else info.st_ino)
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    return calls
+
+
+def test_atomic_write_syncs_the_data_then_the_folder_that_names_it(tmp_path, monkeypatch):
+    (tmp_path / "d").mkdir()
+    calls = _recording_fsync(monkeypatch)
+    path = atomic_write_text(tmp_path / "d" / "m.json", "x")
+    assert calls == [path.stat().st_ino, "dir"]  # the temp file's inode is the final file's
+
+
+def test_new_folders_are_made_durable_in_their_parents(tmp_path, monkeypatch):
+    calls = _recording_fsync(monkeypatch)
+    atomic_write_text(tmp_path / "a" / "b" / "m.json", "x")
+    assert calls.count("dir") == 3  # tmp_path names a, a names b, b names m.json
+    calls.clear()
+    append_line(tmp_path / "a" / "ledger.jsonl", "{}")
+    append_line(tmp_path / "a" / "ledger.jsonl", "{}")
+    assert calls.count("dir") == 1  # the new file's name, once
+
+
+def test_fsync_tree_syncs_every_file_and_folder(tmp_path, monkeypatch):
+    (tmp_path / "t" / "sub").mkdir(parents=True)
+    (tmp_path / "t" / "a").write_text("1")
+    (tmp_path / "t" / "sub" / "b").write_text("2")
+    calls = _recording_fsync(monkeypatch)
+    fsync_tree(tmp_path / "t")
+    assert calls.count("dir") == 2 and len(calls) == 4

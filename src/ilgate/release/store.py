@@ -2,16 +2,24 @@
 
 A freeze stages everything under ``ws.scratch()`` and moves it into place only at the end;
 on any error the staging folder is removed, so the store is left exactly as it was.
+
+Durable in order: each blob's bytes are synced when staged, each rename into ``objects/`` and
+the release tree's links are synced before the tree is published, and the tree before the
+caller writes the manifest — so a manifest that survives a power loss never names a missing or
+empty blob. Two freezes of the same data may commit at once: whichever publishes the tree
+first wins, and the other finds it intact.
 """
 
 from __future__ import annotations
 
+import errno
 import itertools
 import os
 import secrets
 import shutil
 from pathlib import Path
 
+from ilgate.fsio import fsync_dir, fsync_file, make_dirs
 from ilgate.hashing import file_sha256, sha256_bytes
 from ilgate.release.manifest import FileEntry
 from ilgate.workspace import Workspace
@@ -44,6 +52,8 @@ class Staging:
         tmp = self.blobs / f"{next(self._names)}.part"
         with open(tmp, "wb") as f:
             f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
         return self._record(rel, tmp, sha, len(data))
 
     def put_file(self, rel: str, src: Path) -> FileEntry:
@@ -51,6 +61,7 @@ class Staging:
         the source changes meanwhile (the copy is still in the page cache: no second disk read)."""
         tmp = self.blobs / f"{next(self._names)}.part"
         shutil.copyfile(src, tmp)
+        fsync_file(tmp)
         return self._record(rel, tmp, file_sha256(tmp), tmp.stat().st_size)
 
     def _record(self, rel: str, tmp: Path, sha: str, size: int) -> FileEntry:
@@ -62,6 +73,7 @@ class Staging:
     # ---- commit ----------------------------------------------------------------------------
     def commit(self, release_id: str) -> Path:
         """Blobs into ``objects/``, then the tree into ``releases/<id>`` (replacing a damaged one)."""
+        moved: set[Path] = set()
         for entry in self.entries.values():
             staged = self.blobs / entry.sha256
             if not staged.exists():
@@ -69,22 +81,44 @@ class Staging:
             target = blob_path(self.ws, entry.sha256)
             if target.exists() and _intact(target, entry):
                 continue
-            target.parent.mkdir(parents=True, exist_ok=True)
+            make_dirs(target.parent)
             os.chmod(staged, BLOB_MODE)
-            os.replace(staged, target)
+            os.replace(staged, target)  # atomic; a racing freeze of the same bytes renames the same content
+            moved.add(target.parent)
+        for folder in sorted(moved):
+            fsync_dir(folder)
         tree = self.dir / "tree"
         for entry in self.entries.values():
             dest = tree / entry.path
             dest.parent.mkdir(parents=True, exist_ok=True)
             _link_or_copy(blob_path(self.ws, entry.sha256), dest)
-        final = self.ws.release_dir(release_id)
-        if final.exists():
-            if not tree_problems(final, list(self.entries.values())):
-                return final  # frozen before and intact: nothing to change
-            os.replace(final, self.dir / "old-tree")
-        final.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(tree, final)
-        return final
+        for here, _dirs, _names in os.walk(tree):
+            fsync_dir(Path(here))
+        return self._publish(tree, self.ws.release_dir(release_id))
+
+    def _publish(self, tree: Path, final: Path) -> Path:
+        """Rename ``tree`` to ``final`` unless an intact tree is already there. Race-free: rename(2)
+        onto a non-empty folder fails (ENOTEMPTY/EEXIST) instead of replacing it, and then the
+        winner's tree is checked like any earlier one."""
+        files = list(self.entries.values())
+        make_dirs(final.parent)
+        for attempt in range(8):
+            if final.exists():
+                if not tree_problems(final, files):
+                    return final  # frozen before (or just now, by a racing freeze) and intact
+                try:
+                    os.replace(final, self.dir / f"old-tree-{attempt}")  # damaged: set it aside
+                except FileNotFoundError:
+                    pass  # a racing freeze set it aside first
+            try:
+                os.replace(tree, final)
+            except OSError as exc:
+                if exc.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+                    raise
+                continue  # another freeze published between the check and the rename: check it
+            fsync_dir(final.parent)
+            return final
+        raise OSError(errno.EBUSY, f"{final}: kept changing while this freeze tried to publish it")
 
     def __enter__(self) -> Staging:
         return self
