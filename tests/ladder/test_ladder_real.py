@@ -54,4 +54,21 @@ def test_every_rung_goes_through_every_gate(tmp_path):
     # 20 training steps do not lift a cube: nothing is promoted and the report says why
     assert out.approved_stage is None and out.decision == "reject"
     assert all(not r.promoted and r.reason for r in out.rungs)
-    assert "| rung | promoted |" in (w.ws.reports / out.ladder_id / "ladder.md").read_text()
+    assert out.verdict.startswith("reject: no rung promoted; best rung ")
+    md = (w.ws.reports / out.ladder_id / "ladder.md").read_text()
+    assert "| rung | own gates | promoted |" in md and f"**Verdict:** {out.verdict}" in md
+    # every rung against every lower rung, on the same seeds
+    n = len(stages)
+    assert len(report["pairwise"]) == n * (n - 1) // 2
+    assert all(p["gain"]["episodes"] == 1 for p in report["pairwise"])
+    # the two ladder-wide checklist rows, with the mode-averaging measurement and the ablation
+    rows = {c["id"]: c for c in report["checklist"]}
+    assert set(rows) == {"bc_failure", "act_gain_separated"}
+    assert rows["bc_failure"]["status"] in ("evidence", "open") and rows["bc_failure"]["evidence"]
+    modes = report["mode_averaging"]
+    assert [m["stage"] for m in modes["rungs"]] == list(stages) or modes["note"]
+    assert all(0 <= m["between"] <= 1 for m in modes["rungs"])
+    ablation = report["aggregation_ablation"]
+    assert ablation["stage"] == "act" and ablation["episodes"] == 1 and ablation["coefficient"] == 0.01
+    assert any(line.startswith("aggregation: both trained with aggregation none; ablation of act on 1 matched")
+               for line in rows["act_gain_separated"]["evidence"])

@@ -8,7 +8,9 @@ from typing import Annotated
 import typer
 
 from ilgate.cli.common import JsonOpt, StoreOpt, emit, progress_bars, show_progress, workspace
-from ilgate.errors import GateFailed
+from ilgate.gates import GATES
+from ilgate.gates.config import load_gate_file
+from ilgate.gates.sizing import too_few_episodes
 from ilgate.ladder import DEFAULT_STAGES, run_ladder
 from ilgate.ledger import Ledger
 from ilgate.study import PRESETS, parse_ints, parse_names, run_window_study
@@ -54,17 +56,21 @@ def run_cmd(
     rel_id = ws.resolve_manifest("datasets", release).stem
     proc_id = ws.resolve_manifest("processors", processor).stem
     names = [s.strip() for s in stages.split(",") if s.strip()]
+    for line in too_few_episodes(load_gate_file(gates or ws.gate_file).gates, GATES, episodes):
+        typer.echo(f"Warning: {line}", err=True)
     out = run_ladder(ws, rel_id, proc_id, stages=names, seeds=seeds, steps=steps, batch_size=batch_size,
                      episodes=episodes, gate_file=gates, keep_going=keep_going,
                      progress=show_progress(), gate_progress=progress_bars())
-    lines = [f"{out.ladder_id}: approved rung {out.approved_stage or 'none'}"]
+    lines = [f"{out.ladder_id}: approved rung {out.approved_stage or 'none'}", f"verdict: {out.verdict}"]
     lines += [f"  {r.stage:<16} {'promoted' if r.promoted else 'held':<9} {r.reason}" for r in out.rungs]
     lines += [f"ladder report: {out.report_path}"]
     if out.html_path:
         lines += [f"gate report:   {out.html_path}", f"decision:      {out.decision_path}"]
     emit(as_json, out.model_dump(mode="json"), "\n".join(lines))
     if out.approved_stage is None:
-        raise GateFailed("no rung of the ladder was promoted")
+        # Not an error: the ladder ran and its verdict line (printed above) names the best rung
+        # and the bound it missed.
+        raise typer.Exit(3)
 
 
 @study_app.command("window")

@@ -1,0 +1,350 @@
+"""`ilgate ladder run`: train every rung under N seeds and approve complexity only for a gain.
+
+Seed 004's rule: plain BC → chunked BC → ACT (→ latent forecast), holding release, processor,
+step budget, batch size and evaluation fixed. Every (rung, seed) is trained and gated on its
+own; the rung's representative is its seed with the lowest final validation loss (never
+chosen on test). Then, lowest rung first:
+
+- a rung **rejected by its own gates** is never approved, and so never a baseline;
+- the first rung that passes is a **first approval**: value bounds only, no baseline (and only
+  where the gate file allows one: its decision says so);
+- a later rung is promoted only when the lower bound of its paired gain in success over the
+  previous *approved* rung is above zero (:mod:`ilgate.ladder.gain`: a bootstrap over the
+  shared evaluation episodes and both rungs' training seeds) **and** a matched gate run with
+  that rung as its baseline promotes it (every change bound a paired test).
+
+The report also shows every rung's paired difference against every lower rung, for
+information; evaluates seed 004 §6's two ladder-wide checklist rows (:mod:`.checklist`) with
+the mode-averaging measurement (:mod:`.modes`) and an aggregation on/off ablation of the ACT
+rung (:mod:`.ablation`); and ends in one verdict line — the approved rung, or the best rung
+and the bound it missed.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from ilgate.contracts import Frozen
+from ilgate.decision import Decision
+from ilgate.errors import IlgateError, UsageError
+from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
+from ilgate.gates.base import ProgressFactory, no_progress
+from ilgate.gates.rung import is_plain_bc, uses_vae
+from ilgate.gates.runner import RunOutcome, load_inputs, run_gates
+from ilgate.gates.simulation import EpisodeOutcome, SimulationSummary
+from ilgate.hashing import digest, short_id
+from ilgate.ladder.ablation import Ablation, aggregation_ablation
+from ilgate.ladder.checklist import ChecklistRow, RungFacts, act_gain_separated, bc_failure
+from ilgate.ladder.gain import Gain, PairedRow, paired_gain, pairwise
+from ilgate.ladder.modes import ModeAveraging, mode_averaging
+from ilgate.ladder.render import PRIMARY, SHOWN, markdown, plot
+from ilgate.ledger import Ledger
+from ilgate.policies import REGISTRY
+from ilgate.policies.checkpoint import CheckpointManifest, load_checkpoint
+from ilgate.release.freeze import load_release
+from ilgate.report.provenance import rel_path
+from ilgate.statistics import t_interval
+from ilgate.train.loop import train
+from ilgate.workspace import Workspace
+
+__all__ = ["DEFAULT_STAGES", "FIRST_APPROVAL", "Gain", "LadderOutcome", "PRIMARY", "SHOWN", "paired_gain",
+           "run_ladder"]
+
+DEFAULT_STAGES = ("bc", "chunked", "act", "latent_forecast")
+FIRST_APPROVAL = "first approval: value bounds only, no baseline"
+
+
+@dataclass(frozen=True)
+class SeedRun:
+    stage: str
+    seed: int
+    checkpoint_id: str
+    run_id: str
+    decision: str
+    decision_path: Path
+    metrics: dict[str, float]  # "gate.metric" -> value
+    gate_status: dict[str, str]
+    episodes: tuple[EpisodeOutcome, ...]  # simulation episodes in seed order (empty: it stopped before)
+    val_loss: float | None
+    manifest: Any  # CheckpointManifest
+    missed: str  # the first bound (or gate) that rejected it; "" when every gate passed
+
+    @property
+    def successes(self) -> list[bool]:
+        return [e.success for e in self.episodes]
+
+    @property
+    def own_gates(self) -> bool:
+        return bool(self.gate_status) and all(s == "pass" for s in self.gate_status.values())
+
+
+class Rung(Frozen):
+    """One rung's row of ladder.json."""
+
+    stage: str
+    checkpoints: list[str]
+    representative: str  # the checkpoint to promote: lowest final val loss
+    seed_decisions: list[str]
+    metrics: dict[str, dict[str, float | None]]  # "gate.metric" -> mean, ci_low, ci_high (Student t) over seeds
+    gate_status: dict[str, str]  # the representative's
+    own_gates: bool  # the representative passed every gate on its own
+    promoted: bool
+    reason: str
+    missed: str = ""  # what kept it from promotion, for the verdict ("" when promoted)
+    # Present once the rung passed its own gates and a rung below it was approved (None there:
+    # no paired episodes); matched_decision only after a matched run.
+    gain: Gain | None = None
+    matched_decision: str | None = None
+
+    def record(self) -> dict[str, Any]:
+        return self.model_dump(mode="json", exclude_unset=True)
+
+
+class RungOutcome(Frozen):
+    stage: str
+    promoted: bool
+    reason: str
+    representative: str
+
+
+class LadderOutcome(Frozen):
+    """What `ilgate ladder run` reports (its --json object)."""
+
+    ladder_id: str
+    report_path: str  # ladder.md
+    approved_stage: str | None
+    approved_checkpoint: str | None
+    decision: Literal["promote", "reject"]
+    verdict: str  # one line: the approved rung, or the best rung and the bound it missed
+    decision_path: str  # the approved rung's decision, else the best rung's rejection
+    html_path: str  # that decision's report.html
+    rungs: tuple[RungOutcome, ...]
+
+
+def _final_val(manifest: CheckpointManifest) -> float | None:
+    values = manifest.curves.val.values
+    key = "loss" if "loss" in values else (next(iter(values)) if values else None)
+    return float(values[key][-1]) if key and values[key] else None
+
+
+def _sim_episodes(outcome: RunOutcome) -> tuple[EpisodeOutcome, ...]:
+    sim = outcome.summary(PRIMARY[0], SimulationSummary)
+    return tuple(sim.episodes) if sim else ()
+
+
+def _missed(outcome: RunOutcome) -> str:
+    """The first failed bound, with its value (or the first gate that failed or could not run)."""
+    for r in outcome.results:
+        if str(r.status) == "fail":
+            bad = [t for t in r.thresholds if str(t.verdict) == "fail"]
+            if bad:
+                t = bad[0]
+                value = f" ({t.value:.3g})" if t.value is not None else ""
+                gain = f" (paired lower bound {t.gain_lower:+.3g})" if t.gain_lower is not None else ""
+                return f"{r.gate}: {t.bound}{gain or value}"
+            return f"{r.gate}: {r.reason}"
+    for r in outcome.results:
+        if str(r.status) == "skipped":
+            return f"{r.gate} did not run: {r.reason}"
+    return ""
+
+
+def _interval(values: Sequence[float | None]) -> tuple[float | None, float | None, float | None]:
+    vals = [float(v) for v in values if v is not None]
+    if not vals:
+        return None, None, None
+    mean, lo, hi = t_interval(vals)
+    return (mean, None, None) if len(vals) < 2 else (mean, lo, hi)
+
+
+def _representative(runs: list[SeedRun]) -> SeedRun:
+    """The rung's checkpoint to promote: lowest final val loss (never chosen on test)."""
+    with_val = [r for r in runs if r.val_loss is not None]
+    return min(with_val, key=lambda r: (r.val_loss, r.seed)) if with_val else min(runs, key=lambda r: r.seed)
+
+
+def _blocking(decision_path: Path) -> str:
+    try:
+        blocking = json.loads(decision_path.read_text()).get("blocking") or []
+    except (OSError, ValueError):
+        return ""
+    return "; ".join(blocking)
+
+
+def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Sequence[str] = DEFAULT_STAGES,
+               seeds: int = 3, steps: int | None = None, batch_size: int | None = None,
+               episodes: int | None = None, gate_file: Path | None = None, config: dict | None = None,
+               keep_going: bool = False, progress: bool = True,
+               gate_progress: ProgressFactory = no_progress) -> LadderOutcome:
+    """Train and gate every (stage, seed); approve rungs in order; write the ladder report.
+
+    keep_going: run every gate on every checkpoint (slower; fuller comparison). By default a
+    checkpoint stops at its first failed gate, like `gate run`, and cannot be promoted anyway.
+    """
+    unknown = [s for s in stages if s not in REGISTRY]
+    if unknown:
+        raise UsageError(f"unknown stage(s) {', '.join(unknown)}; known: {', '.join(REGISTRY)}")
+    if seeds < 1:
+        raise UsageError(f"--seeds must be >= 1, got {seeds}")
+    train_over = dict((config or {}).get("train", {}))
+    if steps is not None:
+        train_over["steps"] = steps
+    if batch_size is not None:
+        train_over["batch_size"] = batch_size
+
+    runs: dict[str, list[SeedRun]] = {}
+    for stage in stages:
+        runs[stage] = []
+        for seed in range(seeds):
+            cfg = {"policy": dict((config or {}).get("policy", {}).get(stage, {})), "train": train_over}
+            man = train(ws, stage, release_id, processor_id, cfg, seed=seed, progress=progress)
+            outcome = run_gates(load_inputs(ws, man.checkpoint_id, gate_file=gate_file), episodes=episodes,
+                                keep_going=keep_going, progress=gate_progress, record=False)
+            metrics = {f"{r.gate}.{k}": v for r in outcome.results for k, v in r.metrics.items()
+                       if isinstance(v, (int, float)) and not isinstance(v, bool)}
+            runs[stage].append(SeedRun(stage, seed, man.checkpoint_id, outcome.run_id, outcome.decision,
+                                       outcome.decision_path, metrics,
+                                       {r.gate: str(r.status) for r in outcome.results},
+                                       _sim_episodes(outcome), _final_val(man), man, _missed(outcome)))
+
+    reps = {stage: _representative(runs[stage]) for stage in stages}
+    outcomes = {stage: [r.successes for r in runs[stage]] for stage in stages}
+    rungs: list[Rung] = []
+    approved: Rung | None = None
+    final_decision: Path | None = None
+    ledger = Ledger(ws.ledger)
+    for stage in stages:
+        seed_runs, rep = runs[stage], reps[stage]
+        names = sorted({k for r in seed_runs for k in r.metrics})
+        summary = {k: dict(zip(("mean", "ci_low", "ci_high"), _interval([r.metrics.get(k) for r in seed_runs])))
+                   for k in names}
+        row: dict[str, Any] = {"stage": stage, "checkpoints": [r.checkpoint_id for r in seed_runs],
+                               "representative": rep.checkpoint_id, "seed_decisions": [r.decision for r in seed_runs],
+                               "metrics": summary, "gate_status": rep.gate_status, "own_gates": rep.own_gates}
+        if not rep.own_gates:
+            row.update(promoted=False, missed=rep.missed,
+                       reason=f"rejected by its own gates ({rep.missed}); never a baseline "
+                              f"(see {rel_path(ws.root, rep.decision_path)})")
+        elif approved is None:
+            if rep.decision == "promote":
+                row.update(promoted=True, gain=None, reason=FIRST_APPROVAL)
+                decision = Decision.model_validate_json(rep.decision_path.read_text())
+                ledger.append_promotion(decision, rel_path(ws.root, rep.decision_path))
+                final_decision = rep.decision_path
+            else:
+                why = _blocking(rep.decision_path) or "its decision is reject"
+                row.update(promoted=False, missed=f"a first approval, which the gate file does not allow ({why})",
+                           reason=f"passes its own gates, but no rung below it is approved and {why}")
+        else:
+            gain = paired_gain(outcomes[stage], outcomes[approved.stage])
+            row["gain"] = gain
+            if gain is None or gain.ci_low <= 0:
+                low = "n/a: no paired episodes" if gain is None else f"{gain.ci_low:+.3f}"
+                row.update(promoted=False,
+                           missed=f"the gain rule: paired gain over {approved.stage} lower bound {low} is not above 0",
+                           reason=f"no independent gain over {approved.stage} (gain lower bound {low} is not above zero)")
+            else:
+                matched = run_gates(load_inputs(ws, rep.checkpoint_id, baseline=approved.representative,
+                                                gate_file=gate_file),
+                                    episodes=episodes, progress=gate_progress, record=True)
+                row["matched_decision"] = rel_path(ws.root, matched.decision_path)
+                if matched.decision == "promote":
+                    row.update(promoted=True, reason=f"gain over {approved.stage} "
+                                                     f"{gain.gain:+.3f} [{gain.ci_low:+.3f}, {gain.ci_high:+.3f}]")
+                    final_decision = matched.decision_path
+                else:
+                    row.update(promoted=False, missed=f"matched run against {approved.stage}: {_missed(matched)}",
+                               reason=f"gain over {approved.stage} but the matched gate run rejects it "
+                                      f"({_missed(matched)}; {row['matched_decision']})")
+        rung = Rung(**row)  # only the keys set above are written to ladder.json
+        if rung.promoted:
+            approved = rung
+        rungs.append(rung)
+
+    pairs = pairwise(stages, outcomes)
+    facts = [RungFacts(stage=s, manifest=reps[s].manifest, outcomes=outcomes[s],
+                       bins=[e.init_bin for e in reps[s].episodes] or next(
+                           ([e.init_bin for e in r.episodes] for r in runs[s] if r.episodes), []),
+                       success=_interval([r.metrics.get(".".join(PRIMARY)) for r in runs[s]]),
+                       own_gates=reps[s].own_gates, reason=rung.reason) for s, rung in zip(stages, rungs)]
+    modes, modes_why = measure_modes(ws, [reps[s] for s in stages])
+    ablation, ablation_why = measure_ablation(ws, [reps[s] for s in stages], gate_file, episodes)
+    checklist = [bc_failure(facts, pairs, modes, modes_why), act_gain_separated(facts, pairs, ablation, ablation_why)]
+    best = _best(rungs)
+    if approved is not None:
+        verdict = f"promote: {approved.stage} ({approved.representative}): {approved.reason}"
+    else:
+        mean = best.metrics.get(".".join(PRIMARY), {}).get("mean")
+        score = f"{'.'.join(PRIMARY)} {mean:.3f}" if mean is not None else "no simulation outcomes"
+        verdict = f"reject: no rung promoted; best rung {best.stage} ({score}) missed {best.missed or best.reason}"
+        final_decision = reps[best.stage].decision_path  # point at the best rung's rejection
+    return _write(ws, release_id, processor_id, stages, seeds, train_over, episodes, rungs, approved,
+                  final_decision, pairs, checklist, modes, ablation, verdict)
+
+
+def _best(rungs: list[Rung]) -> Rung:
+    """The rung closest to promotion: highest mean success (ties: the lower rung)."""
+    key = ".".join(PRIMARY)
+    return max(reversed(rungs), key=lambda r: (r.metrics.get(key, {}).get("mean") is not None,
+                                               r.metrics.get(key, {}).get("mean") or 0.0))
+
+
+def measure_modes(ws: Workspace, reps: Sequence[SeedRun]) -> tuple[ModeAveraging | None, str]:
+    """Mode averaging of every rung's representative; (None, why) when there is no plain-BC rung."""
+    if not any(is_plain_bc(r.manifest) for r in reps):
+        return None, "no plain-BC rung in this ladder run"
+    try:
+        release, release_path = load_release(ws, reps[0].manifest.release_id)
+        policies = {r.stage: load_checkpoint(ws, r.checkpoint_id) for r in reps}
+        return mode_averaging(release, Path(release_path), list(reps[0].manifest.features.observation_keys),
+                              policies), ""
+    except IlgateError as exc:
+        return None, str(exc)
+
+
+def measure_ablation(ws: Workspace, reps: Sequence[SeedRun], gate_file: Path | None,
+                     episodes: int | None) -> tuple[Ablation | None, str]:
+    """Aggregation on/off of the first ACT (cVAE) rung's representative on the simulation seeds."""
+    act = next((r for r in reps if uses_vae(r.manifest)), None)
+    if act is None:
+        return None, "no ACT rung in this ladder run"
+    try:
+        inputs = load_inputs(ws, act.checkpoint_id, gate_file=gate_file)
+        if "simulation" not in inputs.ladder.order:
+            return None, "the gate file has no simulation gate"
+        return aggregation_ablation(inputs, act.stage, act.successes, episodes), ""
+    except IlgateError as exc:
+        return None, str(exc)
+
+
+def _write(ws: Workspace, release_id: str, processor_id: str, stages: Sequence[str], seeds: int,
+           train_over: dict[str, Any], episodes: int | None, rungs: list[Rung], approved: Rung | None,
+           final_decision: Path, pairs: list[PairedRow], checklist: list[ChecklistRow],
+           modes: ModeAveraging | None, ablation: Ablation | None, verdict: str) -> LadderOutcome:
+    content = {"format": "ilgate.ladder/2", "release_id": release_id, "processor_id": processor_id,
+               "stages": list(stages), "seeds": seeds, "train": train_over, "episodes": episodes,
+               "primary_metric": ".".join(PRIMARY), "rungs": [r.record() for r in rungs],
+               "approved_stage": approved.stage if approved else None,
+               "approved_checkpoint": approved.representative if approved else None,
+               "verdict": verdict,
+               "pairwise": [p.model_dump(mode="json") for p in pairs],
+               "checklist": [c.model_dump(mode="json") for c in checklist],
+               "mode_averaging": modes.model_dump(mode="json") if modes else None,
+               "aggregation_ablation": ablation.model_dump(mode="json") if ablation else None}
+    ladder_id = short_id("ladder", digest(content))
+    out = ws.reports / ladder_id
+    atomic_write_json(out / "ladder.json", {**content, "ladder_id": ladder_id, "digest": digest(content)})
+    atomic_write_text(out / "ladder.md", markdown(content, ladder_id))
+    atomic_write_bytes(out / "ladder.png", plot(content))
+    return LadderOutcome(
+        ladder_id=ladder_id, report_path=rel_path(ws.root, out / "ladder.md"),
+        approved_stage=content["approved_stage"], approved_checkpoint=content["approved_checkpoint"],
+        decision="promote" if approved else "reject", verdict=verdict,
+        decision_path=rel_path(ws.root, Path(final_decision)),
+        html_path=rel_path(ws.root, Path(final_decision).parent / "report.html"),
+        rungs=tuple(RungOutcome(stage=r.stage, promoted=r.promoted, reason=r.reason,
+                                representative=r.representative) for r in rungs))
