@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -22,6 +23,18 @@ STORE_ENV = "ILGATE_STORE"
 DEFAULT_STORE = ".ilgate"
 DEFAULT_GATE_FILE = "gates/ladder.toml"
 MANIFEST_KINDS = ("datasets", "processors", "checkpoints")
+# An id, or a prefix of one, as a user may type it: checked before it becomes part of a path or a
+# glob, so `../../elsewhere/rel-…`, `/etc/passwd` or `rel-*` never reach the file system.
+ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,79}")
+ID_PREFIXES = {"datasets": "rel", "processors": "proc", "checkpoints": "ckpt"}
+
+
+def check_id(kind: str, ident: str) -> str:
+    """``ident`` unchanged, or NotFoundError when it cannot be an id (or id prefix) of ``kind``."""
+    if not isinstance(ident, str) or not ID_PATTERN.fullmatch(ident):
+        raise NotFoundError(f"{str(ident)[:100]!r} is not a {kind.rstrip('s')} id or id prefix "
+                            f"(like {ID_PREFIXES.get(kind, 'id')}-1f2e…: letters, digits, '-' and '_' only)")
+    return ident
 
 
 @dataclass(frozen=True)
@@ -49,7 +62,7 @@ class Workspace:
     def manifest_path(self, kind: str, ident: str) -> Path:
         if kind not in MANIFEST_KINDS:
             raise ValueError(f"unknown manifest kind {kind!r}")
-        return self.manifests / kind / f"{ident}.json"
+        return self.manifests / kind / f"{check_id(kind, ident)}.json"
 
     def objects(self) -> Path:
         """Content-addressed blobs: ``objects/<sha[:2]>/<sha>``."""
@@ -57,10 +70,10 @@ class Workspace:
 
     def release_dir(self, release_id: str) -> Path:
         """The release's files as a LeRobotDataset tree (hard links into ``objects``)."""
-        return self.store / "releases" / release_id
+        return self.store / "releases" / check_id("datasets", release_id)
 
     def checkpoint_dir(self, checkpoint_id: str) -> Path:
-        return self.store / "checkpoints" / checkpoint_id
+        return self.store / "checkpoints" / check_id("checkpoints", checkpoint_id)
 
     def scratch(self) -> Path:
         """Work in progress (staging, resumable training state); never referenced by a hash."""
@@ -85,7 +98,9 @@ class Workspace:
 
     def manifest_ids(self, kind: str) -> list[str]:
         """Every stored id of ``kind``, sorted; parse each with :meth:`read_manifest`."""
-        folder = self.manifest_path(kind, "_").parent
+        if kind not in MANIFEST_KINDS:
+            raise ValueError(f"unknown manifest kind {kind!r}")
+        folder = self.manifests / kind
         return sorted(p.stem for p in folder.glob("*.json")) if folder.is_dir() else []
 
     def read_manifest(self, kind: str, ident: str, model: type[M], id_field: str) -> tuple[Path, M]:

@@ -49,6 +49,9 @@ def freeze(
     action_key: Annotated[str | None, typer.Option(help="Training target column (default: task card / 'action').")] = None,
     state_key: Annotated[str | None, typer.Option(help="Proprioception column.")] = None,
     env_state_key: Annotated[str | None, typer.Option(help="Object-state column.")] = None,
+    follow_symlinks: Annotated[bool, typer.Option(
+        "--follow-symlinks", help="Read files that resolve outside the dataset folder (e.g. a Hugging Face "
+                                  "cache, whose snapshot files link into a blob folder).")] = False,
     store: StoreOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
@@ -56,7 +59,7 @@ def freeze(
     keys = tuple(k.strip() for item in split_by or [] for k in item.split(",") if k.strip())
     request = SplitRequest(split_by=keys, val=_held("--val", val), test=_held("--test", test), splits_file=splits)
     options = FreezeOptions(split=request, groups_file=groups, parent=parent, action_key=action_key,
-                            state_key=state_key, env_state_key=env_state_key)
+                            state_key=state_key, env_state_key=env_state_key, follow_symlinks=follow_symlinks)
     manifest = freeze_dataset(workspace(store), directory, options)
     emit(as_json, {"release_id": manifest.release_id, "rule": manifest.splits.rule,
                    "episodes": {s: len(e) for s, e in manifest.splits.episodes.items()},

@@ -39,10 +39,11 @@ class FreezeOptions:
     state_key: str | None = None
     env_state_key: str | None = None
     jobs: int = 2  # staging threads: hashing overlaps parsing; other files hash in parallel
+    follow_symlinks: bool = False  # read files that resolve outside the dataset folder (hub caches)
 
 
 def freeze_dataset(ws: Workspace, source_dir: Path, options: FreezeOptions = FreezeOptions()) -> ReleaseManifest:
-    src = open_source(Path(source_dir))
+    src = open_source(Path(source_dir), options.follow_symlinks)
     parent = load_release(ws, options.parent)[0].release_id if options.parent else None
     card = task_card_for(src, action_key=options.action_key, state_key=options.state_key,
                          env_state_key=options.env_state_key)

@@ -73,6 +73,24 @@ class FileEntry(Frozen):
     sha256: str = Field(description="content digest; also the blob's name in the store")
     size: int = Field(description="bytes; a cheap first check before re-hashing")
 
+    @field_validator("path")
+    @classmethod
+    def _inside(cls, v: str) -> str:
+        # A manifest is read from disk and may have been edited: its paths are joined to a root
+        # (verify, the store, a checkpoint folder), so each must stay inside that root.
+        parts = v.split("/")
+        if (not v or v.startswith("/") or "\\" in v or "\0" in v
+                or any(part in ("", ".", "..") for part in parts)):
+            raise ValueError(f"file path must be relative, normalised and inside its root, got {v[:120]!r}")
+        return v
+
+    @field_validator("sha256")
+    @classmethod
+    def _hex(cls, v: str) -> str:
+        if len(v) != 64 or v.strip("0123456789abcdef"):
+            raise ValueError(f"sha256 must be 64 lowercase hex digits, got {v[:80]!r}")
+        return v
+
 
 class Episode(Frozen):
     episode_index: int = Field(description="lerobot's episode index (the key of every other table)")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -71,24 +72,53 @@ def _read_json(path: Path, what: str) -> Any:
         raise DatasetError(f"{path}: cannot read {what}: {exc}") from exc
 
 
-def _list_files(root: Path) -> list[str]:
-    """Every regular file under root, skipping hidden files and folders (.cache, .DS_Store)."""
+def _list_files(root: Path, follow_symlinks: bool = False) -> list[str]:
+    """Every regular file under root, skipping hidden files and folders (.cache, .DS_Store).
+
+    A link is read as its target's bytes. A file or folder that resolves outside ``root`` (a
+    link, or a link above it) is refused, naming it, unless ``follow_symlinks``: a dataset must
+    not carry a file from elsewhere (a key, a password file) into the store. Hugging Face caches
+    link each snapshot file into a blob folder beside it, hence the option.
+    """
+    inside = root.resolve()
+
+    def check(path: Path) -> None:
+        target = path.resolve()
+        if not follow_symlinks and not target.is_relative_to(inside):
+            raise DatasetError(f"{path}: resolves to {target}, outside the dataset folder {root}; "
+                               "pass --follow-symlinks to read it anyway")
+
     out = []
-    for path in root.rglob("*"):
-        rel = path.relative_to(root)
-        if any(part.startswith(".") for part in rel.parts) or not path.is_file():
+    for folder, dirs, names in os.walk(root, followlinks=True):
+        here = Path(folder)
+        real = here.resolve()
+        if any(real == (root / p).resolve() for p in here.relative_to(root).parents):
+            dirs[:] = []  # a link back to a folder above it: walked already
             continue
-        out.append(rel.as_posix())
+        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        for d in dirs:
+            check(here / d)
+        for name in names:
+            path = here / name
+            if name.startswith("."):
+                continue
+            check(path)
+            if path.is_file():
+                out.append(path.relative_to(root).as_posix())
     return sorted(out)
 
 
-def open_source(root: Path) -> DatasetSource:
+def open_source(root: Path, follow_symlinks: bool = False) -> DatasetSource:
+    """The dataset at ``root``; every file must resolve inside it unless ``follow_symlinks``."""
     root = Path(root)
     if not root.exists():
         raise DatasetError(f"{root}: no such file or directory")
     if not root.is_dir() or not (root / INFO).is_file():
         raise DatasetError(f"{root}: not a LeRobotDataset (no {INFO})")
+    files = _list_files(root, follow_symlinks)  # first: nothing is read from outside the folder
     info = _read_json(root / INFO, "dataset info")
+    if not isinstance(info, dict):
+        raise DatasetError(f"{root / INFO}: expected a JSON object, got {type(info).__name__}")
     version = str(info.get("codebase_version", ""))
     if not version.startswith("v3."):
         raise DatasetError(f"{root / INFO}: codebase_version {version or 'missing'!r} is not supported "
@@ -96,20 +126,30 @@ def open_source(root: Path) -> DatasetSource:
     fps = info.get("fps")
     if not isinstance(fps, (int, float)) or fps <= 0 or int(fps) != fps:
         raise DatasetError(f"{root / INFO}: fps must be a positive integer, got {fps!r}")
+    raw_features = info.get("features") or {}
+    if not isinstance(raw_features, dict):
+        raise DatasetError(f"{root / INFO}: features must be an object (name -> dtype, shape, names), "
+                           f"got {type(raw_features).__name__}")
+    for k, v in raw_features.items():
+        if not isinstance(v, dict) or "dtype" not in v:
+            raise DatasetError(f"{root / INFO}: feature {k!r} must be an object with a dtype and a shape, "
+                               f"got {str(v)[:80]!r}")
     try:
         features = {k: FeatureSchema.model_validate(
             {"dtype": v["dtype"], "shape": list(v.get("shape") or []), "names": v.get("names")})
-            for k, v in (info.get("features") or {}).items()}
-    except (KeyError, TypeError, ValidationError) as exc:
-        raise DatasetError(f"{root / INFO}: malformed feature entry: {exc}") from exc
+            for k, v in raw_features.items()}
+    except (KeyError, TypeError, AttributeError, ValidationError) as exc:
+        raise DatasetError(f"{root / INFO}: malformed feature entry: {' '.join(str(exc).split())[:300]}") from exc
     missing = [c for c in FRAME_COLUMNS if c not in features]
     if missing:
         raise DatasetError(f"{root / INFO}: missing required feature(s) {', '.join(missing)}")
-    files = _list_files(root)
     data_files = [f for f in files if f.startswith("data/") and f.endswith(".parquet")]
     if not data_files:
         raise DatasetError(f"{root}: not a LeRobotDataset (no data/*.parquet files)")
     sidecar = _read_json(root / SIDECAR, "ilgate sidecar") if (root / SIDECAR).is_file() else None
+    if sidecar is not None and not isinstance(sidecar, dict):
+        raise DatasetError(f"{root / SIDECAR}: expected a JSON object (task_card, episodes), "
+                           f"got {type(sidecar).__name__}")
     return DatasetSource(root=root, version=version, fps=int(fps), features=features, files=files,
                          data_files=data_files, lengths=_episode_lengths(root, files),
                          tasks=_tasks(root), robot_type=info.get("robot_type"), sidecar=sidecar)
@@ -200,10 +240,16 @@ def episode_info(src: DatasetSource, groups_file: Path | None = None) -> dict[in
     out = {ep: EpisodeInfo() for ep in src.lengths}
     if src.sidecar is not None:
         entries = src.sidecar.get("episodes") or {}
+        if not isinstance(entries, dict):
+            raise DatasetError(f"{src.root / SIDECAR}: episodes must be an object keyed by episode index, "
+                               f"got {type(entries).__name__}")
         for key, entry in entries.items():
             ep = _episode_key(key, src.root / SIDECAR)
             if ep not in out:
                 raise DatasetError(f"{src.root / SIDECAR}: episode {ep} is not in the dataset")
+            if not isinstance(entry, dict) or not isinstance(entry.get("groups") or {}, dict):
+                raise DatasetError(f"{src.root / SIDECAR}: episode {ep} must be an object with a 'groups' "
+                                   "object (group key -> value)")
             out[ep] = _info(entry.get("groups") or {}, entry, src.root / SIDECAR, ep)
         missing = sorted(set(out) - {_episode_key(k, src.root / SIDECAR) for k in entries})
         if missing and groups_file is None:
