@@ -1,27 +1,109 @@
-"""The promotion decision: ``reports/<run_id>/decision.json``.
+"""The promotion decision: ``reports/<run_id>/decision.json``, and the rule that makes it.
 
-``promote`` only when every gate of the ladder ran and passed; anything else — a failed
-threshold, a gate skipped after an earlier failure, a gate left out with ``--only``, a gate
-that could not run — is ``reject``, with each reason listed. A decision made without a
-baseline (or with a change bound that could not be evaluated) is marked ``rubber_stamp``:
-it passed only the absolute bounds. The rollback target is the ladder's last approved
-checkpoint for the task, from the ledger. The decision's digest covers everything in it.
+``promote`` only when every gate of the gate file ran and passed, and the candidate was either
+compared with a baseline (every change bound judged) or the gate file allows a **first
+approval** (``[ladder] allow_first_approval = true``): promoted on its value bounds only, with
+no baseline. Anything else — a failed threshold, a gate skipped after an earlier failure, a gate
+left out with ``--only``, a gate that could not run, a change bound that could not be judged
+against the baseline, a first approval the gate file does not allow — is ``reject``, with each
+reason listed. The rollback target is the ladder's last approved checkpoint for the task.
+
+:func:`decide` is that rule. ``gate run`` applies it to the gates' results; ``gate check``
+applies it again to the report (:func:`rederive`, after re-judging every threshold against the
+gate file as used) and refuses a decision that disagrees.
+
+The decision's digest covers everything in it but its **seal**: where it sits in the ledger
+(``ledger``: sequence and previous head, a promotion only) and its Ed25519 ``signature`` of
+:meth:`Decision.statement`. The seal is added when the decision is recorded, so a decision keeps one
+digest whether or not, and wherever, it was recorded; the signature covers the position.
+Decisions written before first approvals and signatures (``ilgate.decision/1``, with
+``rubber_stamp``) stay readable.
 """
 
 from __future__ import annotations
 
+import tomllib
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, ValidationError, model_validator
 
-from ilgate.contracts import Frozen, GateResult, GateStatus
+from ilgate.contracts import Frozen, GateResult, GateStatus, Threshold, Verdict, evaluate
+from ilgate.errors import ConfigError
 from ilgate.fsio import atomic_write_json
-from ilgate.hashing import digest, digest_without
+from ilgate.hashing import canonical, digest, digest_without
+from ilgate.signing import SigningKey
+from ilgate.signing import statement as signed_statement
 
-FORMAT = "ilgate.decision/1"
+FORMAT = "ilgate.decision/2"
+LEGACY_FORMAT = "ilgate.decision/1"  # rubber_stamp, no seal
+SEAL = ("ledger", "signature")  # outside the decision's digest; the signature covers what matters
+FIRST_APPROVAL = "first approval: value bounds only, no baseline"
 
 
+# ---- the gate file's part in the rule -------------------------------------------------------
+class LadderTable(Frozen):
+    """The gate file's ``[ladder]`` table (the gate runner and ``gate check`` read it the same way)."""
+
+    name: str = Field("default", description="the ledger groups approved checkpoints by ladder and task")
+    allow_first_approval: bool = Field(
+        False, description="may a checkpoint with no baseline be promoted on its value bounds alone?")
+
+
+class GatePolicy(Frozen):
+    """What a gate file says about promotion: its ``[ladder]`` table and each gate's thresholds,
+    in run order. The full gate file (options, owners, metric names checked against the gates)
+    is :mod:`ilgate.gates.config`; this is the part ``gate check`` needs to re-judge a report."""
+
+    ladder: LadderTable
+    thresholds: tuple[tuple[str, tuple[Threshold, ...]], ...] = Field(description="(gate, thresholds), in order")
+
+    @property
+    def order(self) -> tuple[str, ...]:
+        return tuple(name for name, _ in self.thresholds)
+
+
+def ladder_table(raw: Any, source: str) -> LadderTable:
+    """Validate a gate file's ``[ladder]`` table; a key it does not know is a ConfigError."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: [ladder] must be a table, got {type(raw).__name__}")
+    known = ", ".join(LadderTable.model_fields)
+    for key in raw:
+        if key not in LadderTable.model_fields:
+            raise ConfigError(f"{source}: unknown field 'ladder.{key}' (known: {known})")
+    name = raw.get("name", "default")
+    if not isinstance(name, str) or not name or "/" in name:
+        raise ConfigError(f"{source}: ladder.name must be a non-empty string without '/', got {name!r}")
+    allow = raw.get("allow_first_approval", False)
+    if not isinstance(allow, bool):
+        raise ConfigError(f"{source}: ladder.allow_first_approval must be true or false, got {allow!r}")
+    return LadderTable(name=name, allow_first_approval=allow)
+
+
+def gate_policy(text: str, source: str) -> GatePolicy:
+    """The promotion policy of a gate file's text (ConfigError when it is not one)."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    sections = raw.get("gate", [])
+    if not isinstance(sections, list) or not all(isinstance(s, dict) for s in sections):
+        raise ConfigError(f"{source}: [[gate]] must be a list of tables")
+    gates = []
+    for i, section in enumerate(sections):
+        specs = section.get("threshold", [])
+        if not isinstance(section.get("name"), str) or not isinstance(specs, list):
+            raise ConfigError(f"{source}: gate[{i}] needs a name and a list of thresholds")
+        try:
+            gates.append((section["name"], tuple(Threshold.model_validate(s) for s in specs)))
+        except ValidationError as exc:
+            raise ConfigError(f"{source}: gate[{i}]: a threshold is not valid "
+                              f"({exc.errors()[0]['msg']})") from None
+    return GatePolicy(ladder=ladder_table(raw.get("ladder", {}), source), thresholds=tuple(gates))
+
+
+# ---- the decision -----------------------------------------------------------------------
 class FailedThreshold(Frozen):
     gate: str
     metric: str
@@ -59,12 +141,26 @@ class ReportRef(Frozen):
     digest: str = Field(description="the report's own digest (its hashed content)")
 
 
+class LedgerPosition(Frozen):
+    """Where a promotion sits in the ledger; signed, so a signature cannot be replayed elsewhere."""
+
+    sequence: int = Field(description="the ledger entry's seq")
+    previous: str = Field(description="the digest of the entry before it (the head it was appended to)")
+
+
+class Signature(Frozen):
+    algorithm: str
+    key_id: str = Field(description="which trusted key signed (ilgate.signing.key_id)")
+    signature: str = Field(description="base64 Ed25519 signature of the statement")
+
+
 class Decision(Frozen):
-    format: Literal["ilgate.decision/1"] = FORMAT
+    format: Literal["ilgate.decision/2", "ilgate.decision/1"] = FORMAT
     run_id: str
     decision: Literal["promote", "reject"]
-    rubber_stamp: bool = Field(description="no baseline, or a change bound was not evaluated")
-    rubber_stamp_reasons: list[str]
+    summary: str = Field("", description="the decision in one line, e.g. 'promote — first approval: …'")
+    first_approval: bool = Field(description="promoted with no baseline: value bounds only "
+                                             "([ladder] allow_first_approval)")
     ladder: str
     task: str
     stage: str = Field(description="the candidate's rung")
@@ -80,53 +176,193 @@ class Decision(Frozen):
     inputs_digest: str
     report: ReportRef
     rendered: dict[str, FileRef] = Field(description="report.html / report.md as written")
-    digest: str
+    ledger: LedgerPosition | None = Field(None, description="seal: the promotion's ledger position")
+    signature: Signature | None = Field(None, description="seal: Ed25519 signature of statement(); "
+                                                          "None = unsigned")
+    digest: str = Field(description="digest of everything but itself and the seal")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _legacy(cls, data: Any) -> Any:
+        """An ``ilgate.decision/1`` payload: ``rubber_stamp`` meant "no baseline, or a change
+        bound not evaluated"; of those, its promotions with no baseline were first approvals."""
+        if isinstance(data, dict) and data.get("format") == LEGACY_FORMAT:
+            data = dict(data)
+            stamp = data.pop("rubber_stamp", False)
+            data.pop("rubber_stamp_reasons", None)
+            data.setdefault("first_approval", bool(stamp) and data.get("decision") == "promote"
+                            and data.get("baseline_id") is None)
+        return data
+
+    @property
+    def processor_id(self) -> str:
+        return self.inputs["processor"]["id"]
+
+    @property
+    def gate_file_digest(self) -> str:
+        return self.inputs["gate_file"]["sha256"]
+
+    def statement(self, position: LedgerPosition | None) -> dict[str, Any]:
+        """What the signature covers (ilgate.signing.STATEMENT_FIELDS); position None: not in the ledger."""
+        return signed_statement(checkpoint_id=self.checkpoint_id, release_id=self.release_id,
+                                processor_id=self.processor_id, gate_file_digest=self.gate_file_digest,
+                                report_digest=self.report.digest, decision=self.decision,
+                                ledger_sequence=position.sequence if position else None,
+                                ledger_previous=position.previous if position else None)
+
+    def sealed(self, position: LedgerPosition | None, signature: Signature | None) -> "Decision":
+        """This decision at ``position`` with ``signature`` (its digest does not change)."""
+        return self.model_copy(update={"ledger": position, "signature": signature})
+
+    def signed_by(self, key: SigningKey | None, position: LedgerPosition | None = None) -> "Decision":
+        """Sealed at ``position`` and signed with ``key`` (None: left unsigned)."""
+        sig = Signature(**key.sign(self.statement(position))) if key is not None else None
+        return self.sealed(position, sig)
 
 
-def _threshold_rows(results: list[GateResult], verdict: str) -> list[FailedThreshold]:
+def decision_digest(payload: Mapping[str, Any]) -> str:
+    """The digest a decision.json's content implies (compare with its ``digest`` field)."""
+    if payload.get("format") == FORMAT:
+        return digest_without(payload, "digest", *SEAL)
+    return digest_without(payload)  # ilgate.decision/1: every key but the digest
+
+
+def read_decision(payload: Mapping[str, Any]) -> Decision:
+    """A decision.json's content as a Decision, either format (ValidationError when it is none)."""
+    return Decision.model_validate(dict(payload))
+
+
+def _threshold_rows(results: Sequence[GateResult], verdict: str) -> list[FailedThreshold]:
     return [FailedThreshold(gate=r.gate, metric=t.metric, bound=t.bound, value=t.value,
                             baseline=t.baseline, owner=r.owner, reason=t.reason)
             for r in results for t in r.thresholds if t.verdict == verdict]
 
 
-def build_decision(*, report: dict[str, Any], report_rel: str, rendered: dict[str, dict[str, str]],
-                   ladder: str, task: str, rollback: RollbackTarget | None) -> Decision:
-    results = [GateResult.model_validate(g) for g in report["gates"]]
-    inputs = report["inputs"]
-    ckpt, base = inputs["checkpoint"], inputs["baseline"]
+def decide(results: Sequence[GateResult], *, baseline_id: str | None,
+           allow_first_approval: bool) -> tuple[Literal["promote", "reject"], list[str]]:
+    """The one rule: the verdict and every reason it is not promote."""
     blocking = []
     for r in results:
         if r.status == GateStatus.FAIL:
             blocking.append(f"gate {r.gate} failed (owner: {r.owner}): {r.reason}")
         elif r.status == GateStatus.SKIPPED:
             blocking.append(f"gate {r.gate} did not run: {r.reason}")
-    not_evaluated = _threshold_rows(results, "not_evaluated")
-    stamp_reasons = []
-    if base is None:
-        stamp_reasons.append("no baseline checkpoint: the candidate was not compared with anything")
-    stamp_reasons += [f"{t.gate}: {t.bound} not evaluated ({t.reason})" for t in not_evaluated
-                      if base is not None]
+    if baseline_id is None:
+        if not allow_first_approval:
+            blocking.append("no baseline, and the gate file does not allow a first approval "
+                            "([ladder] allow_first_approval): run with --baseline")
+    else:
+        blocking += [f"gate {r.gate}: {t.bound} could not be judged against baseline {baseline_id} "
+                     f"({t.reason})" for r in results for t in r.not_evaluated]
+    return ("reject" if blocking else "promote"), blocking
+
+
+def _summary(verdict: str, first: bool, baseline_id: str | None, blocking: list[str]) -> str:
+    if verdict == "promote":
+        return f"promote — {FIRST_APPROVAL}" if first else f"promote — every gate passed against {baseline_id}"
+    more = f" (and {len(blocking) - 1} more)" if len(blocking) > 1 else ""
+    return f"reject — {blocking[0]}{more}"
+
+
+def build_decision(*, report: dict[str, Any], report_rel: str, rendered: Mapping[str, Mapping[str, str]],
+                   ladder: str, task: str, rollback: RollbackTarget | None,
+                   allow_first_approval: bool) -> Decision:
+    """The decision on a report (unsealed). ``allow_first_approval``: the gate file's ``[ladder]``."""
+    results = [GateResult.model_validate(g) for g in report["gates"]]
+    inputs = report["inputs"]
+    ckpt, base = inputs["checkpoint"], inputs["baseline"]
+    baseline_id = base["id"] if base else None
+    verdict, blocking = decide(results, baseline_id=baseline_id, allow_first_approval=allow_first_approval)
+    first = verdict == "promote" and baseline_id is None
     body = dict(
-        run_id=report["run_id"], decision="reject" if blocking else "promote",
-        rubber_stamp=bool(stamp_reasons), rubber_stamp_reasons=stamp_reasons,
-        ladder=ladder, task=task, stage=ckpt["stage"], checkpoint_id=ckpt["id"],
-        release_id=ckpt["release_id"], baseline_id=base["id"] if base else None,
+        run_id=report["run_id"], decision=verdict, summary=_summary(verdict, first, baseline_id, blocking),
+        first_approval=first, ladder=ladder, task=task, stage=ckpt["stage"], checkpoint_id=ckpt["id"],
+        release_id=ckpt["release_id"], baseline_id=baseline_id,
         gates=[GateOutcome(gate=r.gate, status=r.status, owner=r.owner, reason=r.reason) for r in results],
-        failed_thresholds=_threshold_rows(results, "fail"), not_evaluated=not_evaluated,
+        failed_thresholds=_threshold_rows(results, "fail"),
+        not_evaluated=_threshold_rows(results, "not_evaluated"),
         blocking=blocking,
         rollback_target=rollback,
         inputs=inputs, inputs_digest=digest(inputs),
         report=ReportRef(path=report_rel, digest=report["digest"]),
         rendered={k: FileRef(**v) for k, v in rendered.items()},
     )
-    draft = Decision.model_construct(**body, digest="").model_dump(mode="json")
-    return Decision.model_validate({**draft, "digest": digest_without(draft)})
-
-
-def decision_digest(payload: dict[str, Any]) -> str:
-    """The digest a decision.json's content implies (compare with its ``digest`` field)."""
-    return digest_without(payload)
+    draft = Decision.model_construct(**body, ledger=None, signature=None, digest="").model_dump(mode="json")
+    return Decision.model_validate({**draft, "digest": decision_digest(draft)})
 
 
 def write_decision(path: Path, decision: Decision) -> Path:
     return atomic_write_json(path, decision.model_dump(mode="json"))
+
+
+# ---- re-deriving a decision from its report --------------------------------------------------
+def rejudge(report: Mapping[str, Any], policy: GatePolicy) -> list[str]:
+    """Where the report's recorded verdicts disagree with its own numbers under ``policy``.
+
+    Every gate of the gate file must be in the report, in order; each ran gate must record
+    exactly the gate file's thresholds, each re-judged by :func:`ilgate.contracts.evaluate` on the
+    metric values the report records to the same verdict; a gate with a failing threshold must
+    be recorded as failed. (A gate may fail on its own — e.g. the executor's invariant — with no
+    failing threshold; that cannot be re-derived and needs no re-deriving: it only rejects.)
+    """
+    results = [GateResult.model_validate(g) for g in report["gates"]]
+    problems = []
+    names = [r.gate for r in results]
+    if names != list(policy.order):
+        problems.append(f"the report's gates ({', '.join(names) or 'none'}) are not the gate file's "
+                        f"({', '.join(policy.order) or 'none'})")
+    wanted = dict(policy.thresholds)
+    has_baseline = report["inputs"].get("baseline") is not None
+    for r in results:
+        if r.status == GateStatus.SKIPPED:
+            if r.thresholds:
+                problems.append(f"gate {r.gate} is recorded as skipped but judged thresholds")
+            continue
+        recorded = [canonical(t.threshold) for t in r.thresholds]
+        if recorded != [canonical(t) for t in wanted.get(r.gate, ())]:
+            problems.append(f"gate {r.gate}: the thresholds recorded are not the gate file's")
+            continue
+        judged_with_baseline = has_baseline and r.baseline_metrics is not None
+        for t in r.thresholds:
+            if t.metric not in r.metrics:
+                problems.append(f"gate {r.gate}: {t.bound} was judged on {t.metric}, which the gate "
+                                "did not record")
+                continue
+            base = r.baseline_metrics.get(t.metric) if r.baseline_metrics is not None else None
+            again = evaluate(t.threshold, r.metrics[t.metric], base, has_baseline=judged_with_baseline,
+                             paired=r.paired.get(t.metric))
+            if again.verdict != t.verdict or canonical([again.value, again.baseline]) != canonical(
+                    [t.value, t.baseline]):
+                problems.append(f"gate {r.gate}: {t.bound} is recorded as {t.verdict.value} on "
+                                f"{t.value!r}, but the recorded metrics give {again.verdict.value} on "
+                                f"{again.value!r}")
+        if r.status == GateStatus.PASS and r.failed:
+            problems.append(f"gate {r.gate} is recorded as passed with a failing threshold "
+                            f"({r.failed[0].bound})")
+    return problems
+
+
+def rederive(recorded: Decision, report: dict[str, Any], policy: GatePolicy) -> list[str]:
+    """Where ``recorded`` is not what the decision rule gives on ``report`` under ``policy``."""
+    problems = rejudge(report, policy)
+    if recorded.format == LEGACY_FORMAT:
+        # The /1 rule: every gate ran and passed; first approvals always allowed.
+        verdict = "reject" if any(g["status"] != "pass" for g in report["gates"]) else "promote"
+        if verdict != recorded.decision:
+            problems.append(f"the decision says {recorded.decision}, its report's gate results say {verdict}")
+        return problems
+    again = build_decision(report=report, report_rel=recorded.report.path,
+                           rendered={k: v.model_dump() for k, v in recorded.rendered.items()},
+                           ladder=report["ladder"]["name"], task=report["task"]["task"],
+                           rollback=recorded.rollback_target,
+                           allow_first_approval=policy.ladder.allow_first_approval)
+    if again.decision != recorded.decision:
+        problems.append(f"the decision says {recorded.decision}, its report and gate file say "
+                        f"{again.decision}" + (f" ({again.blocking[0]})" if again.blocking else ""))
+    mine, theirs = again.model_dump(mode="json"), recorded.model_dump(mode="json")
+    differ = sorted(k for k in mine if k not in ("digest", *SEAL) and canonical(mine[k]) != canonical(theirs[k]))
+    if differ:
+        problems.append(f"the decision's {', '.join(differ)} differ from what its report gives")
+    if policy.ladder.name != recorded.ladder:
+        problems.append(f"the decision names ladder {recorded.ladder!r}, its gate file {policy.ladder.name!r}")
+    return problems

@@ -1,6 +1,7 @@
 """ilgate's exceptions. The library raises these; only the CLI turns them into exit codes.
 
-Exit codes (README): 0 ok, 1 error, 2 usage, 3 a gate failed or a decision was "reject".
+Exit codes (README): 0 ok, 1 error (for `gate check`: altered, unreadable or unauthenticated where
+signatures are required), 2 usage, 3 a gate failed, or a decision is intact but refused (reject).
 """
 
 
@@ -41,6 +42,12 @@ class ConfigError(IlgateError):
 
 
 class GateFailed(IlgateError):
-    """A gate failed or a decision is "reject" (exit 3)."""
+    """A gate failed, or a decision is intact but refused: reject, a first approval under
+    ``--require-baseline``, another gate file than ``--policy`` (exit 3)."""
 
     exit_code = 3
+
+
+class IlgateWarning(UserWarning):
+    """Something the user must hear about that does not stop the command (e.g. a torn ledger
+    line set aside). The CLI prints each as one line ``Warning: …`` on stderr."""

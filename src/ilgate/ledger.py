@@ -1,8 +1,21 @@
-"""The promotion ledger: ``manifests/ledger.jsonl``, append-only, hash-chained.
+"""The promotion ledger: ``manifests/ledger.jsonl``, append-only, hash-chained, signed.
 
-Each line is one approved checkpoint. It carries the digest of the line before it
-(``prev``), its position (``seq``) and its own digest, so deleting, reordering or editing
-any line breaks the chain, which :meth:`Ledger.entries` reports as an ``IntegrityError``.
+Each line is one approved checkpoint. It carries its position (``seq``), the digest of the
+line before it (``prev``, the head it was appended to) and its own digest, so deleting,
+reordering or editing any line breaks the chain, which :meth:`Ledger.entries` reports as an
+``IntegrityError``. A chain alone can be rebuilt by anyone who can write the file; so an entry
+written with a signing key also carries the Ed25519 signature of its decision's statement
+(checkpoint, release, processor, gate file, report, verdict, ``seq`` and ``prev``): a rewrite,
+reorder or removal before a signed entry breaks that signature, and :func:`verify_signatures`
+says so. What no signature can show is a removal of the newest entries (the rest is still a
+signed chain): a CI that keeps the expected head (``ilgate ladder status`` prints it) catches
+that with ``gate check --ledger-head``. Entries written before signing stay readable, unsigned.
+
+A crash mid-append can leave a torn last line. It is never silently dropped and never blocks:
+reading skips it with a warning (:class:`~ilgate.errors.IlgateWarning`), and the next append
+moves it aside to ``ledger.jsonl.torn-<sha256>`` and says so. Any other bad line is an
+IntegrityError, as before.
+
 The rollback target of a new decision is :func:`previous_approved`: the last approved
 checkpoint of the same ladder and task. The runner looks it up once per run and hands it to
 the decision and to the hardware trial card, so the two always name the same checkpoint.
@@ -12,17 +25,23 @@ from __future__ import annotations
 
 import fcntl
 import json
+import os
+import warnings
+from collections.abc import Mapping
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
-from pydantic import Field, ValidationError
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
+from pydantic import Field, ValidationError, model_validator
 
 from ilgate.contracts import Frozen
-from ilgate.decision import Decision, RollbackTarget
-from ilgate.errors import IntegrityError
-from ilgate.fsio import append_line
-from ilgate.hashing import canonical_json, digest, digest_without
+from ilgate.decision import Decision, LedgerPosition, RollbackTarget, Signature, write_decision
+from ilgate.errors import IlgateWarning, IntegrityError
+from ilgate.fsio import append_line, atomic_write_bytes
+from ilgate.hashing import canonical_json, digest_without, sha256_bytes
+from ilgate.signing import SigningKey, statement, verify
 
 GENESIS = "0" * 64  # the `prev` of the first entry
 
@@ -39,9 +58,37 @@ class LedgerEntry(Frozen):
     decision_digest: str = Field(description="digest of the decision.json that approved it")
     decision_path: str
     baseline_id: str | None
-    rubber_stamp: bool
+    first_approval: bool = Field(description="promoted with no baseline: value bounds only")
     rollback_target: str | None = Field(description="checkpoint this one replaces (None for the first)")
-    digest: str = Field(description="digest of every other field")
+    # What the signature covers beyond the fields above (None in entries written before signing).
+    processor_id: str | None = None
+    gate_file_digest: str | None = Field(None, description="sha256 of the gate file the decision was made under")
+    report_digest: str | None = None
+    signature: Signature | None = Field(None, description="Ed25519 signature of statement(); None = unsigned")
+    digest: str = Field(description="digest of every other field, as written")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _legacy(cls, data: Any) -> Any:
+        """Entries written before first approvals say ``rubber_stamp``; with no baseline it was one."""
+        if isinstance(data, dict) and "rubber_stamp" in data:
+            data = dict(data)
+            stamp = data.pop("rubber_stamp")
+            data.setdefault("first_approval", bool(stamp) and data.get("baseline_id") is None)
+        return data
+
+    @property
+    def position(self) -> LedgerPosition:
+        return LedgerPosition(sequence=self.seq, previous=self.prev)
+
+    def statement(self) -> dict[str, Any] | None:
+        """What its signature covers (None for an entry written before signing)."""
+        if self.processor_id is None or self.gate_file_digest is None or self.report_digest is None:
+            return None
+        return statement(checkpoint_id=self.checkpoint_id, release_id=self.release_id,
+                         processor_id=self.processor_id, gate_file_digest=self.gate_file_digest,
+                         report_digest=self.report_digest, decision="promote", ledger_sequence=self.seq,
+                         ledger_previous=self.prev)
 
     def as_rollback(self) -> RollbackTarget:
         """This entry as the rollback target a new decision names."""
@@ -49,41 +96,93 @@ class LedgerEntry(Frozen):
                               ledger_seq=self.seq, ledger_digest=self.digest)
 
 
+@dataclass(frozen=True)
+class TornTail:
+    """The bytes after the ledger's last complete line: a write interrupted mid-append."""
+
+    offset: int  # where the last complete line ends
+    data: bytes
+
+    def describe(self, path: Path) -> str:
+        return (f"ledger {path}: its last line is torn ({len(self.data)} bytes after the last complete "
+                f"entry, a write interrupted mid-append); it is not an entry")
+
+
 class Ledger:
     def __init__(self, path: Path):
         self.path = Path(path)
 
     # ---- reading ------------------------------------------------------------------------
-    def entries(self) -> list[LedgerEntry]:
-        """Every entry, oldest first, after verifying the whole chain."""
+    def read(self) -> tuple[list[LedgerEntry], TornTail | None]:
+        """The entries (chain verified; IntegrityError) and the torn tail after them, if any."""
         if not self.path.exists():
-            return []
+            return [], None
+        data = self.path.read_bytes()
+        lines = data.split(b"\n")
+        # A complete append ends with "\n": what follows the last one is a tail. A crash can also
+        # leave the tail zero-filled (the size reached the disk, the bytes did not).
+        tail_at = len(data) - len(lines[-1])
+        if lines[-1] == b"" and len(lines) > 1 and b"\x00" in lines[-2]:
+            tail_at -= len(lines[-2]) + 1
+            lines = lines[:-1]
+        complete = lines[:-1]
         out: list[LedgerEntry] = []
         prev = GENESIS
-        for lineno, line in enumerate(self.path.read_text(encoding="utf-8").splitlines(), 1):
-            if not line.strip():
-                continue
-            where = f"{self.path}:{lineno}"
-            try:
-                entry = LedgerEntry.model_validate(json.loads(line))
-            except (json.JSONDecodeError, ValidationError) as exc:
-                raise IntegrityError(f"ledger {where} is not a valid entry: "
-                                     f"{str(exc).splitlines()[0]}") from exc
-            if digest_without(entry.model_dump(mode="json")) != entry.digest:
-                raise IntegrityError(f"ledger {where}: entry digest does not match its content "
-                                     f"(edited after it was written)")
-            if entry.prev != prev:
-                raise IntegrityError(f"ledger {where}: chain broken, prev {entry.prev[:12]} is not "
-                                     f"the digest of the entry before it ({prev[:12]})")
-            if entry.seq != len(out):
-                raise IntegrityError(f"ledger {where}: seq {entry.seq}, expected {len(out)} "
-                                     "(an entry was removed or inserted)")
-            out.append(entry)
-            prev = entry.digest
-        return out
+        for lineno, line in enumerate(complete, 1):
+            if line.strip():
+                entry = self._entry(line, f"{self.path}:{lineno}", len(out), prev)
+                out.append(entry)
+                prev = entry.digest
+        tail = lines[-1]
+        if not tail:
+            return out, None
+        try:
+            json.loads(tail)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            # No prefix of a JSON object is one: this is a write that did not finish.
+            return out, TornTail(offset=tail_at, data=data[tail_at:])
+        # A whole entry whose newline was lost is still an entry (and checked as one).
+        out.append(self._entry(tail, f"{self.path}:{len(lines)}", len(out), prev))
+        return out, None
+
+    @staticmethod
+    def _entry(line: bytes, where: str, seq: int, prev: str) -> LedgerEntry:
+        try:
+            raw = json.loads(line)
+            entry = LedgerEntry.model_validate(raw)
+        except (json.JSONDecodeError, UnicodeDecodeError, ValidationError) as exc:
+            raise IntegrityError(f"ledger {where} is not a valid entry: {str(exc).splitlines()[0]}") from exc
+        # The digest is of the line as written (older entries have fewer fields).
+        if digest_without(raw) != entry.digest:
+            raise IntegrityError(f"ledger {where}: entry digest does not match its content "
+                                 f"(edited after it was written)")
+        if entry.prev != prev:
+            raise IntegrityError(f"ledger {where}: chain broken, prev {entry.prev[:12]} is not "
+                                 f"the digest of the entry before it ({prev[:12]})")
+        if entry.seq != seq:
+            raise IntegrityError(f"ledger {where}: seq {entry.seq}, expected {seq} "
+                                 "(an entry was removed or inserted)")
+        return entry
+
+    def entries(self) -> list[LedgerEntry]:
+        """Every entry, oldest first, after verifying the whole chain (a torn tail: a warning)."""
+        entries, torn = self.read()
+        if torn is not None:
+            warnings.warn(IlgateWarning(torn.describe(self.path) + "; the next promotion sets it aside"),
+                          stacklevel=2)
+        return entries
+
+    def torn_tail(self) -> TornTail | None:
+        return self.read()[1]
+
+    def head(self) -> str:
+        """The digest of the newest entry (GENESIS for an empty ledger)."""
+        entries = self.entries()
+        return entries[-1].digest if entries else GENESIS
 
     def find(self, decision_digest: str) -> LedgerEntry | None:
-        return next((e for e in self.entries() if e.decision_digest == decision_digest), None)
+        """The newest entry recording that decision."""
+        return next((e for e in reversed(self.entries()) if e.decision_digest == decision_digest), None)
 
     # ---- writing ------------------------------------------------------------------------
     @contextmanager
@@ -97,39 +196,64 @@ class Ledger:
             finally:
                 fcntl.flock(handle, fcntl.LOCK_UN)
 
-    def append_promotion(self, decision: Decision, decision_path: str) -> LedgerEntry:
-        """Record a ``promote`` decision. Idempotent: the same decision is recorded once."""
+    def _set_aside(self, torn: TornTail) -> Path:
+        """Move a torn tail to ``ledger.jsonl.torn-<sha256[:12]>`` and cut the ledger back to
+        its last complete line (called under the lock, where nobody else is appending)."""
+        aside = self.path.with_name(f"{self.path.name}.torn-{sha256_bytes(torn.data)[:12]}")
+        atomic_write_bytes(aside, torn.data)
+        with open(self.path, "r+b") as f:
+            f.truncate(torn.offset)
+            f.flush()
+            os.fsync(f.fileno())
+        warnings.warn(IlgateWarning(f"{torn.describe(self.path)}: set aside as {aside.name}, and the "
+                                    "entries before it kept"), stacklevel=3)
+        return aside
+
+    def append_promotion(self, decision: Decision, decision_path: str,
+                         key: SigningKey | None = None) -> LedgerEntry:
+        """Record a ``promote`` decision, signed with ``key`` when one is given.
+
+        Idempotent: a decision already recorded is not recorded again, unless it was recorded
+        unsigned and now comes with a key (the new entry carries the signature)."""
         if decision.decision != "promote":
             raise ValueError(f"only a promote decision enters the ledger, got {decision.decision!r}")
         with self._locked():
-            entries = self.entries()
-            for e in entries:
-                if e.decision_digest == decision.digest:
+            entries, torn = self.read()
+            if torn is not None:
+                self._set_aside(torn)
+            for e in reversed(entries):
+                if e.decision_digest == decision.digest and (e.signature is not None or key is None):
                     return e
-            body = {
-                "seq": len(entries), "prev": entries[-1].digest if entries else GENESIS,
-                "ladder": decision.ladder, "task": decision.task, "stage": decision.stage,
-                "checkpoint_id": decision.checkpoint_id, "release_id": decision.release_id,
-                "run_id": decision.run_id, "decision_digest": decision.digest,
-                "decision_path": decision_path,
-                "baseline_id": decision.baseline_id, "rubber_stamp": decision.rubber_stamp,
-                "rollback_target": (decision.rollback_target.checkpoint_id
-                                    if decision.rollback_target else None),
-            }
-            entry = LedgerEntry(**body, digest=digest(body))
-            append_line(self.path, canonical_json(entry.model_dump(mode="json")).decode("utf-8"))
+            position = LedgerPosition(sequence=len(entries), previous=entries[-1].digest if entries else GENESIS)
+            signature = (Signature(**key.sign(decision.statement(position))) if key is not None else None)
+            draft = LedgerEntry.model_construct(
+                seq=position.sequence, prev=position.previous,
+                ladder=decision.ladder, task=decision.task, stage=decision.stage,
+                checkpoint_id=decision.checkpoint_id, release_id=decision.release_id,
+                run_id=decision.run_id, decision_digest=decision.digest, decision_path=decision_path,
+                baseline_id=decision.baseline_id, first_approval=decision.first_approval,
+                rollback_target=(decision.rollback_target.checkpoint_id if decision.rollback_target else None),
+                processor_id=decision.processor_id, gate_file_digest=decision.gate_file_digest,
+                report_digest=decision.report.digest, signature=signature, digest="",
+            ).model_dump(mode="json")
+            entry = LedgerEntry.model_validate({**draft, "digest": digest_without(draft)})
+            line = canonical_json(entry.model_dump(mode="json")).decode("utf-8")
+            if self.path.stat().st_size and not self.path.read_bytes().endswith(b"\n"):
+                line = "\n" + line  # the last entry lost only its newline
+            append_line(self.path, line)
             return entry
 
     # ---- summary ------------------------------------------------------------------------
     def status(self) -> dict[str, Any]:
         """Per ladder and task: the approved checkpoint per rung and the rollback chain."""
-        entries = self.entries()
+        entries, torn = self.read()
         ladders: dict[tuple[str, str], dict[str, Any]] = {}
         for e in entries:
             slot = ladders.setdefault((e.ladder, e.task), {"ladder": e.ladder, "task": e.task,
                                                            "rungs": {}, "chain": []})
-            slot["rungs"][e.stage] = {"checkpoint_id": e.checkpoint_id, "run_id": e.run_id,
-                                      "seq": e.seq, "rubber_stamp": e.rubber_stamp}
+            slot["rungs"][e.stage] = {"checkpoint_id": e.checkpoint_id, "run_id": e.run_id, "seq": e.seq,
+                                      "first_approval": e.first_approval,
+                                      "signed_by": e.signature.key_id if e.signature else None}
             if e.checkpoint_id in slot["chain"]:  # re-approved: it moves to the head
                 slot["chain"].remove(e.checkpoint_id)
             slot["chain"].append(e.checkpoint_id)
@@ -138,7 +262,10 @@ class Ledger:
             slot["current"] = slot["chain"][0]
             slot["rollback_target"] = slot["chain"][1] if len(slot["chain"]) > 1 else None
         return {"ledger": str(self.path), "entries": len(entries),
-                "head": entries[-1].digest if entries else None,
+                "head": entries[-1].digest if entries else GENESIS,
+                "signed": sum(e.signature is not None for e in entries),
+                "unsigned": sum(e.signature is None for e in entries),
+                "torn_tail": torn.describe(self.path) if torn else None,
                 "ladders": [ladders[k] for k in sorted(ladders)]}
 
 
@@ -150,3 +277,35 @@ def previous_approved(ledger: Ledger, ladder: str, task: str, candidate: str | N
         if entry.ladder == ladder and entry.task == task and entry.checkpoint_id != candidate:
             return entry
     return None
+
+
+def record_promotion(ledger: Ledger, decision: Decision, decision_file: Path, decision_path: str,
+                     key: SigningKey | None = None) -> tuple[Decision, LedgerEntry]:
+    """Append a promote decision to the ledger (signed with ``key``) and rewrite its
+    decision.json sealed with the entry's position and signature. Its digest is unchanged, so
+    a crash between the two leaves a decision the entry still names; the entry's seal is the
+    one ``gate check`` trusts."""
+    entry = ledger.append_promotion(decision, decision_path, key)
+    sealed = decision.sealed(entry.position, entry.signature)
+    write_decision(decision_file, sealed)
+    return sealed, entry
+
+
+def verify_signatures(entries: list[LedgerEntry], trusted: Mapping[str, Ed25519PublicKey]) -> list[str]:
+    """Every signed entry must verify with a trusted key, and once one entry is signed every
+    later one must be too (an unsigned entry after signed ones was not written by a key holder)."""
+    problems, signed_before = [], None
+    for e in entries:
+        stmt = e.statement()
+        if e.signature is None or stmt is None:
+            if signed_before is not None:
+                problems.append(f"ledger entry {e.seq} ({e.checkpoint_id}) is unsigned, after entry "
+                                f"{signed_before} was signed")
+            continue
+        try:
+            verify(stmt, e.signature.model_dump(), trusted)
+        except IntegrityError as exc:
+            problems.append(f"ledger entry {e.seq} ({e.checkpoint_id}): "
+                            + str(exc).replace("the decision", "the entry", 1))
+        signed_before = e.seq
+    return problems

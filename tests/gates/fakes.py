@@ -136,6 +136,7 @@ def registry(calls: list[str] | None = None, baseline_value: float = 1.0) -> dic
 LADDER = """
 [ladder]
 name = "test"
+allow_first_approval = true
 
 [[gate]]
 name = "offline"

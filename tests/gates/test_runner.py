@@ -29,7 +29,7 @@ def test_all_pass_runs_in_order_and_promotes(ws):
     out, _ = run(ws, ladder_text(), calls)
     assert calls == ["offline", "sequence_replay", "simulation"]
     assert [r.status for r in out.results] == [GateStatus.PASS] * 3
-    assert out.decision == "promote" and out.rubber_stamp  # no baseline
+    assert out.decision == "promote" and out.first_approval  # no baseline
     assert out.decision_path == ws.reports / out.run_id / "decision.json"
     assert out.report_path.is_file() and (out.report_dir / "report.html").is_file()
     assert (out.report_dir / "report.md").is_file() and (out.report_dir / "ladder.toml").is_file()
@@ -87,7 +87,7 @@ def test_change_bound_with_baseline(ws):
     replay = out.results[1]
     assert replay.status == GateStatus.FAIL
     assert [t.verdict for t in replay.thresholds] == ["pass", "fail"]
-    assert out.decision == "reject" and not out.rubber_stamp
+    assert out.decision == "reject" and not out.first_approval
 
 
 def test_rerun_gives_the_same_digest_and_identical_files(ws):

@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 
 from ilgate.cli import app
 from ilgate.gates import runner as runner_mod
+from ilgate.report.verify import UNAUTHENTICATED
 
 from tests.gates.fakes import ladder_text, make_inputs, make_workspace, read_json, registry
 
@@ -38,16 +39,21 @@ def test_intact_promote_exits_0(ws):
     out = decide(ws, ladder_text())
     res = check(out.decision_path)
     assert res.exit_code == 0, res.output
-    assert "intact" in res.stdout and "decision promote (rubber stamp)" in res.stdout
+    assert res.stdout.endswith("intact (12 files verified, unauthenticated), decision promote — first approval: "
+                               "value bounds only, no baseline\n")
+    assert res.stderr == f"Warning: {UNAUTHENTICATED}\n"  # without --trusted-keys
     js = json.loads(check(out.decision_path, "--json").stdout)
     assert js["intact"] and js["decision"] == "promote" and js["files_checked"] >= 8
+    assert js["first_approval"] and js["signed_by"] is None and js["ledger_seq"] == 0
 
 
 def test_intact_reject_exits_3(ws):
     out = decide(ws, ladder_text(sim=0.1))
     res = check(out.decision_path)
     assert res.exit_code == 3, res.output
-    assert res.stderr.startswith("Error: decision run-") and "gate simulation failed" in res.stderr
+    warning, error = res.stderr.splitlines()
+    assert warning == f"Warning: {UNAUTHENTICATED}"
+    assert error.startswith("Error: decision run-") and "gate simulation failed" in error
 
 
 @pytest.mark.parametrize("tamper, message", [
@@ -98,9 +104,10 @@ def test_junit_has_one_testcase_per_gate(ws, tmp_path):
     assert res.exit_code == 3
     suite = ET.parse(xml_path).getroot()
     cases = {c.get("name"): c for c in suite.iter("testcase")}
-    assert list(cases) == ["integrity", "offline", "sequence_replay", "simulation"]
-    assert suite.get("tests") == "4" and suite.get("failures") == "1" and suite.get("skipped") == "1"
+    assert list(cases) == ["integrity", "decision", "offline", "sequence_replay", "simulation"]
+    assert suite.get("tests") == "5" and suite.get("failures") == "2" and suite.get("skipped") == "1"
     assert cases["integrity"].find("failure") is None
+    assert cases["decision"].find("failure").get("message").startswith("decision run-")  # a reject: refused
     assert cases["offline"].find("failure") is None and cases["offline"].find("skipped") is None
     failure = cases["sequence_replay"].find("failure")
     assert failure.get("message") == "score >= 0.5: got 0.1"

@@ -6,20 +6,40 @@ one-line ``Error: …`` on stderr and the exit code documented in the README.
 
 from __future__ import annotations
 
+import warnings
+
 import typer
 from typer.core import TyperGroup
 
-from ilgate.errors import IlgateError
+from ilgate.errors import IlgateError, IlgateWarning
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    if issubclass(category, IlgateWarning):
+        typer.echo(f"Warning: {_one_line(message)}", err=True)
+    else:
+        _python_showwarning(message, category, filename, lineno, file, line)
+
+
+_python_showwarning = warnings.showwarning
 
 
 class _IlgateGroup(TyperGroup):
     def invoke(self, ctx):  # noqa: D401 - click API
-        try:
-            return super().invoke(ctx)
-        except IlgateError as exc:
-            message = " ".join(str(exc).split())  # always one line
-            typer.echo(f"Error: {message}", err=True)
-            ctx.exit(exc.exit_code)
+        with warnings.catch_warnings():
+            # The library warns (IlgateWarning) where something needs saying but must not stop
+            # the command; each is one stderr line, every time it happens.
+            warnings.simplefilter("always", IlgateWarning)
+            warnings.showwarning = _show_warning
+            try:
+                return super().invoke(ctx)
+            except IlgateError as exc:
+                typer.echo(f"Error: {_one_line(exc)}", err=True)  # always one line
+                ctx.exit(exc.exit_code)
 
 
 app = typer.Typer(
@@ -33,16 +53,20 @@ app = typer.Typer(
 
 # Registered in one place so the command set is visible at a glance.
 from ilgate.cli import collect as _collect  # noqa: E402
+from ilgate.cli import dagger as _dagger  # noqa: E402
 from ilgate.cli import data as _data  # noqa: E402
 from ilgate.cli import train as _train  # noqa: E402
 from ilgate.cli import gates as _gates  # noqa: E402
+from ilgate.cli import keys as _keys  # noqa: E402
 from ilgate.cli import ladder as _ladder  # noqa: E402
 
 _collect.register(app)
+_dagger.register(app)
 _data.register(app)
 _train.register(app)
 _gates.register(app)
 _ladder.register(app)
+_keys.register(app)
 
 
 def main() -> None:

@@ -2,77 +2,132 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from ilgate.cli.common import JsonOpt, StoreOpt, emit, progress_bars, workspace
+from ilgate.decision import FIRST_APPROVAL
 from ilgate.errors import GateFailed, IlgateError, IntegrityError, UsageError
 from ilgate.gates import GATES, runner
 from ilgate.gates.sizing import plan, too_few_episodes
-from ilgate.report.verify import check_decision, write_junit
+from ilgate.hashing import file_sha256
+from ilgate.report.junit import write_junit
+from ilgate.report.verify import CheckOptions, check_decision
+from ilgate.signing import SIGNING_KEY_ENV, load_signing_key, load_trusted_keys
 
 gate_app = typer.Typer(help="Run the gate ladder on a checkpoint; check a decision.", no_args_is_help=True)
+
+
+SigningKeyOpt = Annotated[Path | None, typer.Option(
+    "--signing-key", help=f"Ed25519 private key that signs the decision and its ledger entry "
+                          f"(default: ${SIGNING_KEY_ENV}; `ilgate keys generate` makes one).")]
+
+
+def _warn(message: str) -> None:
+    typer.echo(f"Warning: {message}", err=True)
 
 
 @gate_app.command("run")
 def run_cmd(
     checkpoint: Annotated[str, typer.Option("--checkpoint", help="Candidate checkpoint id (or prefix).")],
     baseline: Annotated[str | None, typer.Option("--baseline", help="Baseline checkpoint id; without one "
-                                                 "change bounds are not evaluated (rubber stamp).")] = None,
+                                                 "change bounds are not evaluated: a promotion is a first "
+                                                 "approval, if the gate file allows one.")] = None,
     gates: Annotated[Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")] = None,
     only: Annotated[str | None, typer.Option("--only", help="Comma-separated gates to run; the others are "
                                              "recorded as not selected (the decision is then reject).")] = None,
     episodes: Annotated[int | None, typer.Option("--episodes", help="Rollouts per arm for gates that roll out.")] = None,
     keep_going: Annotated[bool, typer.Option("--keep-going", help="Run every gate even after a failure.")] = False,
+    signing_key: SigningKeyOpt = None,
     as_json: JsonOpt = False,
     store: StoreOpt = None,
 ) -> None:
-    """Run the ladder's gates in order; write the report and decision; exit 3 on reject."""
+    """Run the ladder's gates in order; write the report and decision (signed with a key); exit 3 on reject."""
     ws = workspace(store)
     names = [n.strip() for n in only.split(",") if n.strip()] if only else None
     if only is not None and not names:
         raise UsageError("--only needs at least one gate name")
+    key = load_signing_key(signing_key)  # before the run: a bad key fails in a second, not an hour
     inputs = runner.load_inputs(ws, checkpoint, baseline, gates)
     for line in too_few_episodes(inputs.ladder.gates, GATES, episodes):
         typer.echo(f"Warning: {line}", err=True)
-    out = runner.run_gates(inputs, only=names, episodes=episodes, keep_going=keep_going, progress=progress_bars())
+    out = runner.run_gates(inputs, only=names, episodes=episodes, keep_going=keep_going, progress=progress_bars(),
+                           signing_key=key)
     rel = lambda p: p.relative_to(ws.root).as_posix() if p.is_relative_to(ws.root) else str(p)  # noqa: E731
-    payload = {"run_id": out.run_id, "decision": out.decision, "rubber_stamp": out.rubber_stamp,
-               "decision_path": rel(out.decision_path), "report_path": rel(out.report_path)}
-    lines = [f"{out.run_id}: {out.decision}" + (" (rubber stamp: no baseline)" if out.rubber_stamp else "")]
+    payload = {"run_id": out.run_id, "decision": out.decision, "first_approval": out.first_approval,
+               "signed_by": out.signed_by, "decision_path": rel(out.decision_path),
+               "report_path": rel(out.report_path)}
+    verdict = out.decision + (f" ({FIRST_APPROVAL})" if out.first_approval else "")
+    lines = [f"{out.run_id}: {verdict}"]
     for r in out.results:
         lines.append(f"  {r.gate:<14} {r.status.value:<8} {r.reason}".rstrip())
-    lines += [f"report:   {rel(out.report_dir / 'report.html')}", f"decision: {rel(out.decision_path)}"]
+    lines += [f"report:   {rel(out.report_dir / 'report.html')}", f"decision: {rel(out.decision_path)}"
+              + (f" (signed by {out.signed_by})" if out.signed_by else " (unsigned)")]
     emit(as_json, payload, "\n".join(lines))
+    if key is None:
+        _warn(f"no signing key (--signing-key or ${SIGNING_KEY_ENV}): decision {out.run_id} is unsigned, "
+              "and `gate check --trusted-keys` will refuse it")
     if out.decision != "promote":
         failed = [r for r in out.results if r.status.value == "fail"]
-        raise GateFailed(f"decision reject: " + ("; ".join(f"gate {r.gate} failed (owner: {r.owner})" for r in failed)
-                                                 or "not every gate ran"))
+        raise GateFailed("decision reject: " + ("; ".join(f"gate {r.gate} failed (owner: {r.owner})" for r in failed)
+                                                or "; ".join(out.blocking) or "not every gate ran"))
+
+
+def _check_options(trusted_keys: Path | None, policy: Path | None, require_baseline: bool,
+                   ledger_head: str | None) -> CheckOptions:
+    if ledger_head is not None and not re.fullmatch(r"[0-9a-f]{64}", ledger_head):
+        raise UsageError(f"--ledger-head must be a full 64-hex-digit digest (`ilgate ladder status` "
+                         f"prints it), got {ledger_head!r}")
+    if policy is not None and not policy.is_file():
+        raise UsageError(f"--policy {policy}: no such gate file")
+    return CheckOptions(trusted_keys=load_trusted_keys(trusted_keys) if trusted_keys else None,
+                        policy_sha256=file_sha256(policy) if policy else None,
+                        policy_path=str(policy) if policy else None,
+                        require_baseline=require_baseline, ledger_head=ledger_head)
 
 
 @gate_app.command("check")
 def check_cmd(
     decision: Annotated[Path, typer.Argument(help="A reports/<run_id>/decision.json.")],
-    junit: Annotated[Path | None, typer.Option("--junit", help="Also write JUnit XML (one testcase per gate).")] = None,
+    junit: Annotated[Path | None, typer.Option("--junit", help="Also write JUnit XML (green exactly when "
+                                               "the check exits 0).")] = None,
+    trusted_keys: Annotated[Path | None, typer.Option(
+        "--trusted-keys", help="Public keys the decision must be signed by (JSON; `ilgate keys generate "
+                               "--trusted-keys` writes it). Unsigned or unknown key: exit 1.")] = None,
+    policy: Annotated[Path | None, typer.Option(
+        "--policy", help="The gate file the decision must have been made under (its sha256), e.g. the "
+                         "repository's gates/ladder.toml. Another: exit 3.")] = None,
+    require_baseline: Annotated[bool, typer.Option(
+        "--require-baseline", help="Refuse a first approval (promoted with no baseline): exit 3.")] = False,
+    ledger_head: Annotated[str | None, typer.Option(
+        "--ledger-head", help="A ledger head digest CI expects the ledger to still contain "
+                              "(truncation or rewrite: exit 1).")] = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """Recompute every digest; exit 0 for an intact promote, 3 for an intact reject, 1 if altered."""
-    result = check_decision(decision)
+    """Verify digests, files, the verdict (re-derived), the ledger and signatures: 0 intact and promoted,
+    3 intact but refused, 1 altered, unreadable or unauthenticated."""
+    result = check_decision(decision, _check_options(trusted_keys, policy, require_baseline, ledger_head))
     if junit is not None:
         write_junit(junit, result)
     payload = {"decision_path": str(decision), "intact": result.intact, "decision": result.verdict,
-               "problems": result.problems, "files_checked": result.files_checked}
+               "first_approval": bool(result.parsed and result.parsed.first_approval),
+               "signed_by": result.signed_by, "problems": result.problems, "refusals": result.refusals,
+               "warnings": result.notes, "files_checked": result.files_checked,
+               "ledger_seq": result.entry.seq if result.entry else None}
     if result.problems:
         if as_json:
             emit(True, payload)
         raise IntegrityError("; ".join(result.problems))
-    d = result.decision
-    emit(as_json, payload, f"{d['run_id']}: intact ({result.files_checked} files verified), decision "
-                           f"{d['decision']}" + (" (rubber stamp)" if d["rubber_stamp"] else ""))
-    if d["decision"] != "promote":
-        raise GateFailed(f"decision {d['run_id']} is reject: " + "; ".join(d["blocking"]))
+    auth = f"signed by {result.signed_by}" if result.signed_by else "unauthenticated"
+    emit(as_json, payload, f"{result.parsed.run_id}: intact ({result.files_checked} files verified, {auth}), "
+                           f"decision {result.summary()}")
+    for note in result.notes:
+        _warn(note)
+    if result.refusals:
+        raise GateFailed("; ".join(result.refusals))
 
 
 @gate_app.command("plan")

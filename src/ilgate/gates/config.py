@@ -5,6 +5,7 @@ Parsed with :mod:`tomllib` into frozen models; a key the schema does not know is
 
     [ladder]
     name = "default"          # the ledger groups approved checkpoints by ladder and task
+    allow_first_approval = true   # may a candidate with no baseline be promoted (default false)
 
     [[gate]]                  # one table per gate, in the order they run
     name = "offline"
@@ -26,16 +27,18 @@ from typing import Any
 from pydantic import Field, ValidationError
 
 from ilgate.contracts import Frozen, Threshold
+from ilgate.decision import ladder_table
 from ilgate.errors import ConfigError
 from ilgate.gates import GATES
 from ilgate.gates.base import Gate, GateConfig
 
-_LADDER_KEYS = {"name"}
 _COMMON_KEYS = {"name", "owner", "threshold"}
 
 
 class LadderConfig(Frozen):
     name: str = Field(description="the ledger groups approved checkpoints by ladder and task")
+    allow_first_approval: bool = Field(False, description="[ladder] allow_first_approval: may a checkpoint "
+                                                          "with no baseline be promoted (ilgate.decision)")
     gates: tuple[GateConfig, ...] = Field(description="in run order")
 
     @property
@@ -70,13 +73,7 @@ def parse_gate_text(text: str, source: str = "<gate file>",
     unknown = set(raw) - {"ladder", "gate"}
     if unknown:
         raise ConfigError(f"{source}: unknown field {sorted(unknown)[0]!r} (known: ladder, gate)")
-    ladder = raw.get("ladder", {})
-    if not isinstance(ladder, dict) or set(ladder) - _LADDER_KEYS:
-        bad = sorted(set(ladder) - _LADDER_KEYS) if isinstance(ladder, dict) else ["ladder"]
-        raise ConfigError(f"{source}: unknown field 'ladder.{bad[0]}' (known: name)")
-    name = ladder.get("name", "default")
-    if not isinstance(name, str) or not name or "/" in name:
-        raise ConfigError(f"{source}: ladder.name must be a non-empty string without '/', got {name!r}")
+    table = ladder_table(raw.get("ladder", {}), source)
     sections = raw.get("gate", [])
     if not isinstance(sections, list) or not sections:
         raise ConfigError(f"{source}: no [[gate]] tables; a ladder needs at least one gate")
@@ -116,7 +113,7 @@ def parse_gate_text(text: str, source: str = "<gate file>",
         except ValidationError as exc:
             raise ConfigError(f"{where}: {_validation_message(exc)}") from exc
         gates.append(GateConfig(name=gate_name, owner=owner, thresholds=tuple(thresholds), options=options))
-    return LadderConfig(name=name, gates=tuple(gates))
+    return LadderConfig(name=table.name, allow_first_approval=table.allow_first_approval, gates=tuple(gates))
 
 
 def load_gate_file(path: Path, registry: Mapping[str, Gate] | None = None) -> LadderConfig:

@@ -25,7 +25,7 @@ from ilgate.gates.base import (S, Gate, GateOptions, GateResult, GateRun, GateSt
                                RunContext, no_progress, summary_of)
 from ilgate.gates.config import LadderConfig, load_gate_file
 from ilgate.hashing import digest, short_id
-from ilgate.ledger import Ledger, LedgerEntry, previous_approved
+from ilgate.ledger import Ledger, LedgerEntry, previous_approved, record_promotion
 from ilgate.policies.checkpoint import LoadedPolicy, load_checkpoint
 from ilgate.processor import ProcessorManifest, load_processor
 from ilgate.release.freeze import load_release
@@ -34,6 +34,7 @@ from ilgate.report.build import build_report, write_report
 from ilgate.report.checklist import ITEM_IDS
 from ilgate.report.provenance import code_identity, file_ref, rel_path, tree_refs
 from ilgate.report.section import GateSection
+from ilgate.signing import SigningKey
 from ilgate.workspace import Workspace
 
 GATE_SNAPSHOT = "ladder.toml"  # the gate file as used, copied into the report folder
@@ -58,7 +59,7 @@ class RunInputs:
 class RunOutcome:
     run_id: str
     decision: Literal["promote", "reject"]
-    rubber_stamp: bool
+    first_approval: bool  # promoted with no baseline: value bounds only
     report_dir: Path
     report_path: Path
     decision_path: Path
@@ -66,6 +67,8 @@ class RunOutcome:
     # The typed summaries the gates left (gate name -> summary), e.g. the simulation gate's
     # per-episode outcomes that `ilgate ladder run` pairs across rungs.
     summaries: Mapping[str, GateSummary] = field(default_factory=dict)
+    signed_by: str | None = None  # the key that signed the decision (None: unsigned)
+    blocking: tuple[str, ...] = ()  # every reason the decision is not promote
 
     def summary(self, gate: str, kind: type[S]) -> S | None:
         return summary_of(self.summaries, gate, kind)
@@ -168,7 +171,8 @@ def checklist_sources(registry: Mapping[str, Gate]) -> dict[str, tuple[str, ...]
 
 def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes: int | None = None,
               keep_going: bool = False, registry: Mapping[str, Gate] | None = None,
-              progress: ProgressFactory = no_progress, record: bool = True) -> RunOutcome:
+              progress: ProgressFactory = no_progress, record: bool = True,
+              signing_key: SigningKey | None = None) -> RunOutcome:
     """Run the gates in order and write the report and decision.
 
     record: append a promotion to the ledger. ``ilgate ladder run`` scores every seed of every
@@ -193,7 +197,8 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     stage_dir.mkdir(parents=True)
     try:
         ran = _run_in_order(inputs, stage_dir, selected, episodes, keep_going, registry, progress, previous)
-        outcome = _write_evidence(inputs, run_id, refs, ran, registry, previous, stage_dir, final_dir, record)
+        outcome = _write_evidence(inputs, run_id, refs, ran, registry, previous, stage_dir, final_dir, record,
+                                  signing_key)
     except BaseException:
         shutil.rmtree(stage_dir, ignore_errors=True)
         raise
@@ -255,7 +260,7 @@ def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episod
 
 def _write_evidence(inputs: RunInputs, run_id: str, refs: dict[str, Any], ran: _Ran,
                     registry: Mapping[str, Gate], previous: LedgerEntry | None, stage_dir: Path,
-                    final_dir: Path, record: bool = True) -> RunOutcome:
+                    final_dir: Path, record: bool = True, signing_key: SigningKey | None = None) -> RunOutcome:
     ws = inputs.workspace
     atomic_write_bytes(stage_dir / GATE_SNAPSHOT, inputs.gate_file.read_bytes())
     report = build_report(run_id=run_id, inputs=refs, ladder=inputs.ladder, results=ran.results,
@@ -269,12 +274,17 @@ def _write_evidence(inputs: RunInputs, run_id: str, refs: dict[str, Any], ran: _
         rendered={name: {"path": rel_path(ws.root, final_dir / name), "sha256": sha}
                   for name, sha in rendered.items()},
         ladder=inputs.ladder.name, task=inputs.release.task_card.task,
-        rollback=previous.as_rollback() if previous else None)
-    write_decision(stage_dir / "decision.json", decision)
+        rollback=previous.as_rollback() if previous else None,
+        allow_first_approval=inputs.ladder.allow_first_approval)
+    # Signed now without a ledger position; a recorded promotion is re-signed at its position.
+    write_decision(stage_dir / "decision.json", decision.signed_by(signing_key))
     _swap_into_place(stage_dir, final_dir)
     if record and decision.decision == "promote":
-        Ledger(ws.ledger).append_promotion(decision, rel_path(ws.root, final_dir / "decision.json"))
-    return RunOutcome(run_id=run_id, decision=decision.decision, rubber_stamp=decision.rubber_stamp,
+        decision, _ = record_promotion(Ledger(ws.ledger), decision, final_dir / "decision.json",
+                                       rel_path(ws.root, final_dir / "decision.json"), signing_key)
+    return RunOutcome(run_id=run_id, decision=decision.decision, first_approval=decision.first_approval,
+                      signed_by=signing_key.key_id if signing_key is not None else None,
+                      blocking=tuple(decision.blocking),
                       report_dir=final_dir, report_path=final_dir / "report.json",
                       decision_path=final_dir / "decision.json", results=tuple(ran.results),
                       summaries=dict(ran.summaries))

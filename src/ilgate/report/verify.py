@@ -1,36 +1,77 @@
-"""``ilgate gate check``: is a decision intact, and does it say promote?
+"""``ilgate gate check``: is a decision intact, authentic, consistent, and does it promote?
 
-Recomputes the decision's digest, the report's digest, and the sha256 of every file the
-decision and report reference (checkpoint manifest and files, baseline, release manifest and
-the release files it lists, processor manifest, the gate file as used, gate artifacts, the
-HTML/Markdown renderings), checks that a promotion is recorded in an intact ledger, and
-returns every problem found. The CLI maps: no problem + promote -> 0, no problem + reject -> 3,
-any problem -> 1.
+What it verifies, in order:
+
+1. **Digests and files.** The decision's digest, the report's digest, and the sha256 of every
+   file the decision and report reference (checkpoint manifest and files, baseline, release
+   manifest and the release files it lists, processor manifest, the gate file as used, gate
+   artifacts, the HTML/Markdown renderings).
+2. **Re-derivation.** Every threshold the report records is re-judged with
+   :func:`ilgate.contracts.evaluate` against the gate-file snapshot beside it, on the values the
+   report records; the gate statuses must follow; and the decision is rebuilt from the report by
+   the one rule (:mod:`ilgate.decision`) and must equal the recorded one.
+3. **The ledger.** The whole chain; a promotion must be recorded there, its entry naming the
+   same checkpoint, release, processor, gate file and report; the rollback target must be an
+   entry of the chain; with ``ledger_head``, that entry must still be in the chain.
+4. **Signatures** (with ``trusted_keys``). The decision's statement — for a promotion at its
+   ledger position — must carry a valid signature by a trusted key, and so must every signed
+   entry of the ledger, with no unsigned entry after a signed one.
+
+Then what is intact may still be refused: a reject; a first approval under ``require_baseline``;
+a decision made under another gate file than ``policy_sha256``. The CLI maps: a problem -> 1,
+else a refusal -> 3, else 0.
+
+What it cannot see: without ``trusted_keys``, anyone who can write the workspace can rewrite
+every file and every unkeyed digest consistently. With them, a holder of a trusted private key
+can sign anything; the newest ledger entries can be removed (the rest is still a signed chain)
+unless ``ledger_head`` pins them; and the renderings and the decision's prose are checked by
+digest and re-derivation, not by the signature.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-from xml.etree import ElementTree as ET
 
-from ilgate.decision import decision_digest
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
+from pydantic import ValidationError
+
+from ilgate.decision import FIRST_APPROVAL, Decision, decision_digest, gate_policy, read_decision, rederive
 from ilgate.errors import IlgateError
-from ilgate.fsio import atomic_write_bytes
 from ilgate.hashing import digest, file_sha256
-from ilgate.ledger import Ledger
+from ilgate.ledger import GENESIS, Ledger, LedgerEntry, verify_signatures
 from ilgate.report.build import report_digest
 from ilgate.report.provenance import resolve
+from ilgate.signing import verify
+
+LEGACY_ABSENT = ("processor_id", "gate_file_digest", "report_digest")
+UNAUTHENTICATED = ("the decision is unauthenticated: its digests show it intact against accidents, not "
+                   "against anyone who can write the workspace (pass --trusted-keys to require a signature)")
+
+
+@dataclass(frozen=True)
+class CheckOptions:
+    trusted_keys: Mapping[str, Ed25519PublicKey] | None = None  # None: signatures not required
+    policy_sha256: str | None = None  # the gate file the decision must have been made under
+    policy_path: str | None = None  # its name, for messages
+    require_baseline: bool = False  # refuse a first approval
+    ledger_head: str | None = None  # a head digest the ledger must still contain
 
 
 @dataclass
 class CheckResult:
     decision_path: Path
-    decision: dict[str, Any] | None = None
+    decision: dict[str, Any] | None = None  # decision.json as read
+    parsed: Decision | None = None
     report: dict[str, Any] | None = None
-    problems: list[str] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)  # altered, unreadable, unauthenticated -> exit 1
+    refusals: list[str] = field(default_factory=list)  # intact but not a promotion CI accepts -> exit 3
+    notes: list[str] = field(default_factory=list)  # warnings for stderr
+    signed_by: str | None = None  # the trusted key that signed it (verified)
+    entry: LedgerEntry | None = None  # a promotion's ledger entry
     files_checked: int = 0
 
     @property
@@ -40,6 +81,19 @@ class CheckResult:
     @property
     def verdict(self) -> str | None:
         return self.decision.get("decision") if self.decision else None
+
+    @property
+    def exit_code(self) -> int:
+        return 1 if self.problems else 3 if self.refusals else 0
+
+    def summary(self) -> str:
+        """The decision in one line, as the console and the JUnit output give it."""
+        d = self.parsed
+        if d is None:
+            return "unreadable"
+        if d.summary:
+            return d.summary
+        return d.decision + (f" — {FIRST_APPROVAL}" if d.first_approval else "")
 
 
 def _load_json(path: Path, what: str, problems: list[str]) -> dict[str, Any] | None:
@@ -116,89 +170,163 @@ def _check_release(files: _Files, ref: dict[str, Any], root: Path) -> None:
             files.result.problems.append(f"release file {f['path']} was altered")
 
 
-def check_decision(decision_path: Path) -> CheckResult:
-    decision_path = Path(decision_path)
-    result = CheckResult(decision_path=decision_path)
-    p = result.problems
-    decision = _load_json(decision_path, "decision", p)
-    if decision is None:
-        return result
-    result.decision = decision
-    if decision_digest(decision) != decision.get("digest"):
-        p.append(f"decision {decision_path} was altered (its digest no longer matches its content)")
-        return result  # nothing it references can be trusted
-    root = _find_root(decision_path)
-    files = _Files(root, result)
-
-    report_path = resolve(root, decision["report"]["path"])
-    report = _load_json(report_path, "report", p)
-    if report is not None:
-        result.report = report
-        if report_digest(report) != report.get("digest") or report.get("digest") != decision["report"]["digest"]:
-            p.append(f"report {decision['report']['path']} was altered (digest differs from the decision's)")
-        elif digest(report["inputs"]) != decision["inputs_digest"]:
-            p.append("report inputs differ from the decision's inputs")
-        for g in report.get("gates", []):
-            for a in g.get("artifacts", []):
-                files.check(f"{g['gate']} artifact", (Path(decision["report"]["path"]).parent / a["path"]).as_posix(),
-                            a["sha256"])
-    if digest(decision["inputs"]) != decision["inputs_digest"]:
-        p.append("decision inputs digest does not match")
-    for name, ref in decision.get("rendered", {}).items():
-        files.check(name, ref["path"], ref["sha256"])
-
-    inputs = decision["inputs"]
+def _check_files(files: _Files, d: Decision, report: dict[str, Any] | None, root: Path) -> Path | None:
+    """Every referenced file; returns the gate-file snapshot when it is intact."""
+    report_dir = Path(d.report.path).parent
+    for g in (report or {}).get("gates", []):
+        for a in g.get("artifacts", []):
+            files.check(f"{g['gate']} artifact", (report_dir / a["path"]).as_posix(), a["sha256"])
+    for name, ref in d.rendered.items():
+        files.check(name, ref.path, ref.sha256)
+    inputs = d.inputs
     _check_checkpoint(files, "checkpoint", inputs["checkpoint"], root)
     if inputs.get("baseline"):
         _check_checkpoint(files, "baseline", inputs["baseline"], root)
     _check_release(files, inputs["release"], root)
     files.check("processor manifest", inputs["processor"]["manifest"]["path"],
                 inputs["processor"]["manifest"]["sha256"])
-    snapshot = (Path(decision["report"]["path"]).parent / inputs["gate_file"]["snapshot"]).as_posix()
-    files.check("gate file (as used)", snapshot, inputs["gate_file"]["sha256"])
+    snapshot = (report_dir / inputs["gate_file"]["snapshot"]).as_posix()
+    return files.check("gate file (as used)", snapshot, inputs["gate_file"]["sha256"])
 
-    if decision["decision"] == "promote":
-        try:
-            entry = Ledger(root / "manifests" / "ledger.jsonl").find(decision["digest"])
-        except IlgateError as exc:
-            p.append(str(exc))
+
+def _check_report(result: CheckResult, d: Decision, report: dict[str, Any]) -> bool:
+    """The report's own digest and its link to the decision; True when it can be re-judged."""
+    p = result.problems
+    if report_digest(report) != report.get("digest") or report.get("digest") != d.report.digest:
+        p.append(f"report {d.report.path} was altered (digest differs from the decision's)")
+        return False
+    if digest(report.get("inputs")) != d.inputs_digest:
+        p.append("report inputs differ from the decision's inputs")
+        return False
+    return True
+
+
+def _rederive(result: CheckResult, d: Decision, report: dict[str, Any], snapshot: Path) -> None:
+    try:
+        policy = gate_policy(snapshot.read_text(encoding="utf-8"), source=f"gate file {snapshot.name} (as used)")
+        result.problems += [f"re-derived: {m}" for m in rederive(d, report, policy)]
+    except IlgateError as exc:
+        result.problems.append(f"the decision cannot be re-derived from its report: {exc}")
+    except (ValidationError, KeyError, TypeError, AttributeError) as exc:
+        what = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        result.problems.append(f"report {d.report.path} is not a report the decision rule can read ({what})")
+
+
+def _check_ledger(result: CheckResult, d: Decision, entries: list[LedgerEntry]) -> None:
+    p = result.problems
+    by_seq = {e.seq: e for e in entries}
+    if d.decision == "promote":
+        entry = next((e for e in reversed(entries) if e.decision_digest == d.digest), None)
+        if entry is None:
+            p.append("the promotion is not recorded in manifests/ledger.jsonl")
         else:
-            if entry is None:
-                p.append("the promotion is not recorded in manifests/ledger.jsonl")
+            result.entry = entry
+            theirs = {"checkpoint_id": entry.checkpoint_id, "release_id": entry.release_id,
+                      "run_id": entry.run_id, "stage": entry.stage, "ladder": entry.ladder,
+                      "task": entry.task, "baseline_id": entry.baseline_id,
+                      "processor_id": entry.processor_id, "gate_file_digest": entry.gate_file_digest,
+                      "report_digest": entry.report_digest}
+            mine = {**{k: getattr(d, k) for k in list(theirs)[:7]}, "processor_id": d.processor_id,
+                    "gate_file_digest": d.gate_file_digest, "report_digest": d.report.digest}
+            # Entries written before signing lack the last three (None): nothing to compare.
+            differ = sorted(k for k in theirs if theirs[k] != mine[k]
+                            and not (theirs[k] is None and k in LEGACY_ABSENT))
+            if differ:
+                p.append(f"ledger entry {entry.seq} names another {', '.join(differ)} than the decision")
+            if d.ledger is not None and d.ledger != entry.position:
+                p.append(f"the decision's seal names ledger position {d.ledger.sequence}, its entry is {entry.seq}")
+            elif d.ledger is not None and d.signature != entry.signature:
+                p.append(f"the decision's signature is not the one its ledger entry {entry.seq} carries")
+    elif d.ledger is not None:
+        p.append("a reject names a ledger position (only promotions are recorded)")
+    target = d.rollback_target
+    if target is not None:
+        e = by_seq.get(target.ledger_seq)
+        own = result.entry.seq if result.entry else len(entries)
+        if e is None or e.digest != target.ledger_digest or e.checkpoint_id != target.checkpoint_id \
+                or target.ledger_seq >= own:
+            p.append(f"the rollback target {target.checkpoint_id} (ledger entry {target.ledger_seq}) is not "
+                     "an earlier entry of the ledger")
+
+
+def _check_signature(result: CheckResult, d: Decision, entries: list[LedgerEntry],
+                     trusted: Mapping[str, Ed25519PublicKey]) -> None:
+    if d.decision == "promote" and result.entry is None:
+        return  # not recorded: already a problem, and there is no position to verify at
+    signature, position = (result.entry.signature, result.entry.position) if result.entry else (d.signature, None)
+    if signature is None:
+        result.problems.append("the decision is unsigned, and --trusted-keys requires a signature "
+                               "(gate run --signing-key or ILGATE_SIGNING_KEY)")
+    else:
+        try:
+            result.signed_by = verify(d.statement(position), signature.model_dump(), trusted)
+        except IlgateError as exc:
+            result.problems.append(str(exc))
+    result.problems += verify_signatures(entries, trusted)
+    unsigned = [e.seq for e in entries if e.signature is None]
+    if unsigned and not result.problems:
+        pinned = "; the signed entry after them pins them by its chain" if len(unsigned) < len(entries) else ""
+        result.notes.append(f"the ledger's first {len(unsigned)} entr{'y is' if len(unsigned) == 1 else 'ies are'} "
+                            f"unsigned (written before signing){pinned}")
+
+
+def check_decision(decision_path: Path, options: CheckOptions = CheckOptions()) -> CheckResult:
+    decision_path = Path(decision_path)
+    result = CheckResult(decision_path=decision_path)
+    p = result.problems
+    raw = _load_json(decision_path, "decision", p)
+    if raw is None:
+        return result
+    result.decision = raw
+    if decision_digest(raw) != raw.get("digest"):
+        p.append(f"decision {decision_path} was altered (its digest no longer matches its content)")
+        return result  # nothing it references can be trusted
+    try:
+        d = result.parsed = read_decision(raw)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(x) for x in err["loc"]) or "decision"
+        p.append(f"decision {decision_path} is not a decision ilgate reads ({where}: {err['msg']})")
+        return result
+    root = _find_root(decision_path)
+
+    report = _load_json(resolve(root, d.report.path), "report", p)
+    rejudge = report is not None and _check_report(result, d, report)
+    result.report = report
+    if digest(d.inputs) != d.inputs_digest:
+        p.append("decision inputs digest does not match")
+    try:
+        snapshot = _check_files(_Files(root, result), d, report, root)
+    except (KeyError, TypeError) as exc:
+        p.append(f"decision {decision_path} references its inputs in a form ilgate does not read ({exc!r})")
+        return result
+    if rejudge and snapshot is not None:
+        _rederive(result, d, report, snapshot)
+
+    try:
+        entries, torn = Ledger(root / "manifests" / "ledger.jsonl").read()
+    except IlgateError as exc:
+        p.append(str(exc))
+        return result
+    if torn is not None:
+        result.notes.append(torn.describe(Path("manifests/ledger.jsonl")) + "; the next promotion sets it aside")
+    _check_ledger(result, d, entries)
+    head = options.ledger_head
+    if head is not None and head != GENESIS and all(e.digest != head for e in entries):
+        p.append(f"manifests/ledger.jsonl does not contain the expected head {head[:12]}…: it was "
+                 "truncated or rewritten")
+    if options.trusted_keys is not None:
+        _check_signature(result, d, entries, options.trusted_keys)
+    else:
+        result.notes.append(UNAUTHENTICATED)
+
+    if d.decision != "promote":
+        result.refusals.append(f"decision {d.run_id} is reject: " + "; ".join(d.blocking))
+    if options.require_baseline and d.first_approval:
+        result.refusals.append(f"decision {d.run_id} is a {FIRST_APPROVAL}, and --require-baseline "
+                               "refuses a promotion that was not compared with a baseline")
+    if options.policy_sha256 is not None and d.gate_file_digest != options.policy_sha256:
+        result.refusals.append(f"decision {d.run_id} was made under gate file {d.inputs['gate_file']['path']} "
+                               f"(sha256 {d.gate_file_digest[:12]}), not under --policy "
+                               f"{options.policy_path or 'file'} (sha256 {options.policy_sha256[:12]})")
     return result
-
-
-def write_junit(path: Path, result: CheckResult) -> None:
-    """One testcase per gate (failure per failed threshold, skipped for skipped gates), plus
-    one `integrity` testcase for the digests and files."""
-    run_id = (result.decision or {}).get("run_id", "unknown")
-    gates = (result.report or {}).get("gates", [])
-    suite = ET.Element("testsuite", name=f"ilgate.{run_id}")
-    failures = skipped = 0
-    integrity = ET.SubElement(suite, "testcase", classname="ilgate.check", name="integrity")
-    if result.problems:
-        failures += 1
-        ET.SubElement(integrity, "failure", message=result.problems[0],
-                      type="integrity").text = "\n".join(result.problems)
-    for g in gates:
-        case = ET.SubElement(suite, "testcase", classname="ilgate.gates", name=g["gate"])
-        if g["status"] == "skipped":
-            skipped += 1
-            ET.SubElement(case, "skipped", message=g.get("reason", ""))
-            continue
-        bad = [t for t in g.get("thresholds", []) if t["verdict"] == "fail"]
-        for t in bad:
-            ET.SubElement(case, "failure", message=f"{t['bound']}: got {t['value']}",
-                          type=f"threshold (owner: {g['owner']})").text = t.get("reason", "")
-        if g["status"] == "fail":
-            failures += 1
-            if not bad:
-                ET.SubElement(case, "failure", message=g.get("reason", "failed"), type="gate")
-        props = ET.SubElement(case, "system-out")
-        props.text = "\n".join(f"{k} = {v}" for k, v in sorted((g.get("metrics") or {}).items()))
-    suite.set("tests", str(len(gates) + 1))
-    suite.set("failures", str(failures))
-    suite.set("errors", "0")
-    suite.set("skipped", str(skipped))
-    ET.indent(suite)
-    atomic_write_bytes(Path(path), ET.tostring(suite, encoding="utf-8", xml_declaration=True) + b"\n")
