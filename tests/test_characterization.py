@@ -64,21 +64,12 @@ def _tiny_gate_file(path: Path) -> Path:
     return path
 
 
-def _canonical_stats(dataset: Path) -> None:
-    # lerobot's writer emits meta/stats.json with its keys in a varying order although the
-    # parquet files are byte-identical; the release hashes that file, so pin the order here
-    # until collect writes it canonically itself.
-    stats = dataset / "meta" / "stats.json"
-    stats.write_text(json.dumps(json.loads(stats.read_text()), sort_keys=True, indent=4))
-
-
 def _observed(tmp_path: Path, monkeypatch) -> dict:
     ws = tmp_path / "ws"
     ws.mkdir()
     monkeypatch.chdir(ws)
     assert cli.invoke(app, ["init"]).exit_code == 0
     _invoke("collect", "--task", "lift", "--episodes", "6", "--seed", "0", "--out", str(tmp_path / "lift"))
-    _canonical_stats(tmp_path / "lift")
     release = _invoke("freeze-dataset", str(tmp_path / "lift"))["release_id"]
     processor = _invoke("freeze-processor", "--release", release)["processor_id"]
     ids = {}

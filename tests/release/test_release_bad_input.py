@@ -149,7 +149,7 @@ def test_duplicate_episode_index_in_the_episode_table(cli, ws, dataset):
 
 @pytest.mark.parametrize("args, fragment", [
     (["--split-by", "operatr"], "unknown group key 'operatr' in --split-by; the episodes carry: "
-                                "calibration_epoch, object, operator, scene"),
+                                "calibration_epoch, init_bin, object, operator, scene"),
     (["--test", "colour=red"], "unknown group key 'colour' in --test"),
     (["--val", "site=x", "--test", "operator=op_a"], "unknown group key 'site' in --val"),
 ])
@@ -160,7 +160,7 @@ def test_unknown_group_key(cli, ws, dataset, args, fragment):
 def test_split_leak_in_a_splits_file(cli, ws, dataset, tmp_path):
     path = tmp_path / "splits.json"
     path.write_text(json.dumps({str(i): "train" for i in range(11)} | {"11": "test"}))
-    assert_refused(cli, ws, [dataset, "--splits", path],
+    assert_refused(cli, ws, [dataset, "--splits", path, "--split-by", "operator"],
                    "split leak in", "splits.json: operator=op_c is in test (episodes 11) "
                    "and train (episodes 2, 5, 8)")
 
@@ -175,9 +175,9 @@ def test_split_leak_in_a_csv_splits_file_on_a_chosen_key(cli, ws, dataset, tmp_p
 
 def test_too_small_for_the_default_split(cli, ws, dataset, tmp_path):
     groups = tmp_path / "groups.json"
-    groups.write_text(json.dumps({str(i): {"operator": "solo"} for i in range(12)}))
+    groups.write_text(json.dumps({str(i): {"calibration_epoch": "solo"} for i in range(12)}))
     assert_refused(cli, ws, [dataset, "--groups", groups], "the data is too small for the default split",
-                   "1 operator value(s)")
+                   "1 calibration_epoch value(s)")
 
 
 def test_bad_key_value_option_is_a_usage_error(cli, ws, dataset):

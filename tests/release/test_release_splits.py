@@ -85,30 +85,91 @@ def test_unknown_held_out_value_and_double_holdout():
         make_splits(grid("ab", ["e0"]), SplitRequest(val={"operator": ("a",)}, test={"operator": ("a",)}))
 
 
-def test_default_holdout_is_deterministic_and_independent():
-    groups = grid("abc", ["e0", "e1", "e2"], reps=2)
+def test_default_holdout_is_one_calibration_epoch_with_a_seeded_val():
+    groups = grid("abc", ["e0", "e1", "e2"], reps=4)  # 36 episodes
     m = make_splits(groups, SplitRequest())
-    assert m.rule == "default_holdout" and m.split_by == ["operator", "calibration_epoch"]
+    assert m.rule == "default_holdout" and m.split_by == ["calibration_epoch"]
     assert m == make_splits(dict(reversed(list(groups.items()))), SplitRequest())
-    assert m.episodes["train"] and m.episodes["test"]
-    assert {k: len(v) for k, v in m.held_out["test"].items()} == {"operator": 1, "calibration_epoch": 1}
-    assert "val is empty" in m.description  # 3x3 independent: a val pair would gut train
-    independent(m, groups)
+    assert m.held_out == {"test": {"calibration_epoch": ["e0"]}, "val": {}}
+    assert not m.excluded
+    test_epochs = {groups[e]["calibration_epoch"] for e in m.episodes["test"]}
+    train_epochs = {groups[e]["calibration_epoch"] for e in m.episodes["train"]}
+    assert test_epochs == {"e0"} and train_epochs == {"e1", "e2"}
+    # val: ~10 % of the train-valued episodes, carrying only train values
+    assert len(m.episodes["val"]) == round(0.1 * 24)
+    assert {groups[e]["calibration_epoch"] for e in m.episodes["val"]} <= train_epochs
+    # every operator is in train and in test: the simulator cannot judge an operator holdout
+    for split in ("train", "test"):
+        assert {groups[e]["operator"] for e in m.episodes[split]} == {"a", "b", "c"}
+    assert m.group_map == {"calibration_epoch": {"e0": "test", "e1": "train", "e2": "train"}}
+    assert "measures fit" in m.purpose["val"] and "generalisation" in m.purpose["test"]
+    assert "measures generalisation" in m.description and "picks checkpoints" in m.description
+    independent_test(m, groups)
 
 
-def test_default_holdout_takes_val_when_train_can_afford_it():
-    # operator and epoch move together, so holding out a pair costs few episodes.
-    groups = {i: {"operator": "abcd"[i % 4], "calibration_epoch": f"e{i % 4}"} for i in range(16)}
-    m = make_splits(groups, SplitRequest())
-    assert m.episodes["val"] and m.episodes["test"] and len(m.episodes["train"]) == 8
-    assert "val holds out" in m.description and not m.excluded
-    independent(m, groups)
+def independent_test(manifest, groups):
+    """No split-by value of test is in train or val (val shares train's values by design)."""
+    where = split_of(manifest)
+    for key in manifest.split_by:
+        test = {groups[ep][key] for ep, s in where.items() if s == "test"}
+        rest = {groups[ep][key] for ep, s in where.items() if s in ("train", "val")}
+        assert not test & rest, (key, test & rest)
+
+
+def test_val_sample_is_fixed_and_never_empties_train():
+    from ilgate.release.splits import val_sample
+
+    assert val_sample([]) == [] and val_sample([4]) == []
+    assert len(val_sample([1, 2])) == 1 and val_sample(range(40)) == val_sample(list(reversed(range(40))))
+    assert len(val_sample(range(40))) == 4
+
+
+def test_split_by_operator_holds_one_out_and_keeps_val():
+    groups = grid("abc", ["e0", "e1", "e2"], reps=2)
+    m = make_splits(groups, SplitRequest(split_by=("operator",)))
+    assert m.rule == "default_holdout" and list(m.held_out["test"]) == ["operator"]
+    assert {groups[e]["operator"] for e in m.episodes["test"]} == {"a"} and m.episodes["val"]
+    independent_test(m, groups)
+
+
+def test_several_split_by_keys_exclude_the_straddlers():
+    groups = grid("abc", ["e0", "e1", "e2"], reps=2)
+    m = make_splits(groups, SplitRequest(split_by=("operator", "calibration_epoch")))
+    assert len(m.excluded) == 8 and "straddle" in m.description
+    independent(m.model_copy(update={"episodes": {**m.episodes, "val": []}}), groups)
+
+
+def test_split_by_init_bin_is_available():
+    from ilgate.release.source import EpisodeInfo
+    from ilgate.release.splits import split_groups
+
+    infos = {i: EpisodeInfo(groups={"operator": "ab"[i % 2], "calibration_epoch": "e0"}, init_bin=f"x{i % 3}")
+             for i in range(12)}
+    m = make_splits(split_groups(infos), SplitRequest(split_by=("init_bin",)))
+    assert m.split_by == ["init_bin"] and m.held_out["test"] == {"init_bin": ["x0"]}
 
 
 def test_default_holdout_says_plainly_when_data_is_too_small():
     with pytest.raises(SplitError, match="the data is too small for the default split: 2 episode"):
         make_splits({0: {"operator": "a", "calibration_epoch": "e0"},
-                     1: {"operator": "a", "calibration_epoch": "e1"}}, SplitRequest())
+                     1: {"operator": "b", "calibration_epoch": "e0"}}, SplitRequest())
+
+
+def test_a_child_inherits_the_parent_split_and_adds_to_train():
+    parent_groups = grid("abc", ["e0", "e1", "e2"], reps=2)
+    parent = make_splits(parent_groups, SplitRequest())
+    child = dict(parent_groups)
+    child[18] = {"operator": "dagger", "calibration_epoch": "e1"}
+    m = make_splits(child, SplitRequest(inherit=parent, inherit_from="rel-p"))
+    assert m.rule == "inherited" and "rel-p" in m.description
+    for split in ("val", "test"):
+        assert m.episodes[split] == parent.episodes[split]
+    assert m.episodes["train"] == sorted(parent.episodes["train"] + [18])
+    child[19] = {"operator": "dagger", "calibration_epoch": "e0"}  # the test epoch: a leak
+    with pytest.raises(SplitError, match="split leak: added episode 19 carries calibration_epoch=e0"):
+        make_splits(child, SplitRequest(inherit=parent, inherit_from="rel-p"))
+    with pytest.raises(SplitError, match="lacks the parent's episode"):
+        make_splits({i: g for i, g in parent_groups.items() if i}, SplitRequest(inherit=parent))
 
 
 def test_random_80_10_10_without_group_keys():
@@ -138,6 +199,9 @@ def test_splits_file_leak_names_key_value_and_episodes(tmp_path):
     path.write_text(json.dumps({"0": "train", "1": "test", "2": "train", "3": "train"}))
     with pytest.raises(SplitError, match=r"split leak in .*s.json: operator=a is in test \(episodes 1\) "
                                          r"and train \(episodes 0\)"):
+        make_splits(groups, SplitRequest(split_by=("operator",), splits_file=path))
+    # by default a splits file is checked on the default key, the calibration epoch
+    with pytest.raises(SplitError, match=r"calibration_epoch=e1 is in test \(episodes 1\) and train \(episodes 3\)"):
         make_splits(groups, SplitRequest(splits_file=path))
 
 

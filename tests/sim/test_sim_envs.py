@@ -46,10 +46,16 @@ def test_task_cards_are_complete():
         card = task.task_card()
         assert card.env_name and card.horizon and card.safety is not None
         assert len(card.action_names) == 7 and card.action_semantics == "proposal"
-        assert len(card.observation_layout[card.state_key]) == 16
-        assert len(card.observation_layout[card.env_state_key]) == 10
+        n_env = 12 + len(task.extra_names())
+        assert len(card.observation_layout[card.state_key]) == 21
+        assert len(card.observation_layout[card.env_state_key]) == n_env
+        for key, names in card.observation_layout.items():  # every field has its unit
+            assert len(card.observation_units[key]) == len(names)
+        assert card.observation_units[card.state_key][card.observation_layout[card.state_key].index("eef_vel.x")] \
+            == "m/s, world frame"
+        assert card.label_sources == ["demo", "query", "takeover", "recovery"]
         for epoch, per in card.calibration_bias.items():
-            assert len(per[card.state_key]) == 16 and len(per[card.env_state_key]) == 10
+            assert len(per[card.state_key]) == 21 and len(per[card.env_state_key]) == n_env
             assert any(per[card.state_key]), epoch
         assert len(task.operators) >= 3
 
@@ -80,7 +86,7 @@ def test_bias_is_added_to_observed_only(lift_env):
     # The simulator state is untouched: the eef position in `true` is the simulator's.
     assert np.allclose(true[card.state_key][:3], lift_env.eef_pos(), atol=1e-6)
     step = lift_env.step(np.zeros(7))
-    assert step.obs[card.state_key].shape == (16,) and step.sent_action.shape == (7,)
+    assert step.obs[card.state_key].shape == (21,) and step.sent_action.shape == (7,)
     assert step.contact_force >= 0.0 and not step.done
 
 
@@ -119,3 +125,36 @@ def test_contact_force_and_workspace_floor(lift_env):
         forces.append(step.contact_force)
     assert lift_env.eef_pos()[2] >= card.safety.workspace_lo[2] - 0.01
     assert max(forces) > 1.0
+
+
+def test_the_labels_inputs_are_observed(lift_env):
+    """The observation contract: the servo's damping term (eef velocity) and the finger motion
+    (closing / released) are in observation.state, unbiased; the object's yaw modulo 90° is in
+    the environment state as sin/cos of 4·yaw."""
+    card = lift_env.task_card
+    names = card.observation_layout[card.state_key]
+    lift_env.reset(seed=3)
+    for _ in range(3):
+        step = lift_env.step(np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]))
+    state = step.obs[card.state_key]
+    vel = state[names.index("eef_vel.x"):names.index("eef_vel.z") + 1]
+    assert np.allclose(vel, lift_env.eef_vel(), atol=1e-5) and vel[0] > 0.01
+    qvel = state[names.index("gripper_qvel.left"):names.index("gripper_qvel.right") + 1]
+    assert np.allclose(qvel, lift_env.gripper_vel(), atol=1e-5) and np.abs(qvel).max() > 0.01  # closing
+    env_names = card.observation_layout[card.env_state_key]
+    s4, c4 = (step.obs[card.env_state_key][env_names.index(f"cube_yaw4.{f}")] for f in ("sin", "cos"))
+    yaw = np.arctan2(lift_env.object_rot()[1, 0], lift_env.object_rot()[0, 0])
+    assert np.allclose([s4, c4], [np.sin(4 * yaw), np.cos(4 * yaw)], atol=1e-4)
+    bias = card.calibration_bias["cal1"][card.state_key]
+    assert not any(bias[names.index("eef_vel.x"):names.index("gripper_qvel.right") + 1])
+
+
+def test_yaw4_is_the_same_for_poses_90_degrees_apart():
+    from ilgate.sim.tasks.base import yaw4
+
+    def quat(yaw):  # about z, xyzw
+        return (0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2))
+    for yaw in (0.1, 1.0, -2.0):
+        assert np.allclose(yaw4(quat(yaw)), yaw4(quat(yaw + np.pi / 2)), atol=1e-9)
+        assert np.allclose(yaw4(quat(yaw)), yaw4(quat(yaw + np.pi)), atol=1e-9)
+    assert not np.allclose(yaw4(quat(0.1)), yaw4(quat(0.5)))

@@ -12,17 +12,17 @@ from __future__ import annotations
 import json
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 
-from ilgate.errors import IntegrityError
+from ilgate.errors import IntegrityError, UsageError
 from ilgate.fsio import atomic_write_json
 from ilgate.hashing import canonical, digest
 from ilgate.release.manifest import Episode, ReleaseManifest, release_id_for
 from ilgate.release.scan import scan_data
 from ilgate.release.source import episode_info, open_source, task_card_for
-from ilgate.release.splits import SplitRequest, make_splits, split_of
+from ilgate.release.splits import SplitRequest, make_splits, split_groups, split_of
 from ilgate.release.store import Staging, tree_problems
 from ilgate.workspace import Workspace
 
@@ -35,6 +35,7 @@ class FreezeOptions:
     split: SplitRequest = field(default_factory=SplitRequest)
     groups_file: Path | None = None  # episode -> group keys, for data without ilgate's sidecar
     parent: str | None = None  # a release id (or prefix) this one derives from
+    inherit_split: bool = False  # with parent: keep its split for its episodes, added episodes in train
     action_key: str | None = None  # override / choose the training target column
     state_key: str | None = None
     env_state_key: str | None = None
@@ -44,11 +45,17 @@ class FreezeOptions:
 
 def freeze_dataset(ws: Workspace, source_dir: Path, options: FreezeOptions = FreezeOptions()) -> ReleaseManifest:
     src = open_source(Path(source_dir), options.follow_symlinks)
-    parent = load_release(ws, options.parent)[0].release_id if options.parent else None
+    parent_manifest = load_release(ws, options.parent)[0] if options.parent else None
+    parent = parent_manifest.release_id if parent_manifest else None
     card = task_card_for(src, action_key=options.action_key, state_key=options.state_key,
                          env_state_key=options.env_state_key)
     infos = episode_info(src, options.groups_file)
-    splits = make_splits({ep: info.groups for ep, info in infos.items()}, options.split)
+    request = options.split
+    if options.inherit_split:
+        if parent_manifest is None:
+            raise UsageError("inheriting a split needs a parent release")
+        request = replace(request, inherit=parent_manifest.splits, inherit_from=parent)
+    splits = make_splits(split_groups(infos), request)
     where = split_of(splits)
     schema = {k: f.model_dump(mode="json") for k, f in src.features.items()}
 
@@ -71,6 +78,7 @@ def freeze_dataset(ws: Workspace, source_dir: Path, options: FreezeOptions = Fre
             future.result()
         episodes = [Episode(episode_index=ep, length=src.lengths[ep], groups=dict(sorted(info.groups.items())),
                             seed=info.seed, init_bin=info.init_bin, success=info.success,
+                            noise_sigma=info.noise_sigma, dagger_round=info.dagger_round,
                             split=where.get(ep, "excluded"))
                     for ep, info in sorted(infos.items())]
         content = canonical({

@@ -52,7 +52,11 @@ class TaskCard(Frozen):
     env_state_key: str | None = Field(None, description="object-state column")
     observation_layout: dict[str, list[str]] = Field(
         default_factory=dict, description="feature -> ordered component names")
+    observation_units: dict[str, list[str]] = Field(
+        default_factory=dict, description="feature -> unit (and frame) of each component, in layout order")
     phases: list[str] = Field(default_factory=list, description="phase names; the `phase` column indexes this")
+    label_sources: list[str] = Field(
+        default_factory=list, description="label source names; the `label_source` column indexes this")
     calibration_bias: dict[str, dict[str, list[float]]] = Field(
         default_factory=dict,
         description="calibration epoch -> feature -> additive bias on the *observed* vector")
@@ -99,6 +103,8 @@ class Episode(Frozen):
     seed: int | None = Field(None, description="simulator seed that produced it")
     init_bin: str | None = Field(None, description="initial-state bin")
     success: bool | None = Field(None, description="task success; failures are kept, never dropped")
+    noise_sigma: float | None = Field(None, description="DART σ on the executed action (0: none; None: unknown)")
+    dagger_round: int | None = Field(None, description="DAgger round that collected it (None: not a DAgger episode)")
     split: Literal["train", "val", "test", "excluded"] = Field(description="where the split rule put it")
 
 
@@ -108,7 +114,7 @@ class Exclusion(Frozen):
 
 
 class SplitManifest(Frozen):
-    rule: Literal["held_out", "splits_file", "default_holdout", "random_80_10_10"] = Field(
+    rule: Literal["held_out", "splits_file", "default_holdout", "inherited", "random_80_10_10"] = Field(
         description="which rule made the split")
     description: str = Field(description="the rule in words, with the held-out values")
     split_by: list[str] = Field(description="group keys kept independent across splits")
@@ -118,7 +124,9 @@ class SplitManifest(Frozen):
     group_map: dict[str, dict[str, str]] = Field(
         description="split-by key -> value -> split ('excluded' when only excluded episodes carry it)")
     excluded: list[Exclusion] = Field(default_factory=list, description="episodes in no split, with the reason")
-    seed: int | None = Field(None, description="seed of the random rule")
+    seed: int | None = Field(None, description="seed of the random rule (default rule: of the val sample)")
+    purpose: dict[str, str] = Field(
+        default_factory=dict, description="split -> what it is for (val measures fit, test generalisation)")
 
 
 class FeatureStats(Frozen):

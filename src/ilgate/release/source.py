@@ -25,7 +25,7 @@ FRAME_COLUMNS = ("timestamp", "frame_index", "episode_index", "index")
 FLOAT_DTYPES = ("float16", "float32", "float64")
 NOT_IN_PARQUET = ("video",)  # features stored outside the data files
 # Episode attributes a groups file may carry beside the group keys.
-EPISODE_ATTRS = ("seed", "init_bin", "success")
+EPISODE_ATTRS = ("seed", "init_bin", "success", "noise_sigma", "dagger_round")
 
 
 @dataclass(frozen=True)
@@ -36,6 +36,8 @@ class EpisodeInfo:
     seed: int | None = None
     init_bin: str | None = None
     success: bool | None = None
+    noise_sigma: float | None = None  # DART σ on the executed action (0: none); None: not recorded
+    dagger_round: int | None = None  # the DAgger round that collected it; None: not a DAgger episode
 
 
 @dataclass(frozen=True)
@@ -280,10 +282,18 @@ def _info(groups: dict[str, Any], attrs: dict[str, Any], where: Path, ep: int) -
             if lowered not in ("true", "false", "1", "0", ""):
                 raise ValueError(f"success must be true/false, got {success!r}")
             success = None if lowered == "" else lowered in ("true", "1")
+        noise, round_ = attrs.get("noise_sigma"), attrs.get("dagger_round")
+        noise = None if noise in (None, "") else float(noise)
+        if noise is not None and not noise >= 0:
+            raise ValueError(f"noise_sigma must be a non-negative number, got {attrs['noise_sigma']!r}")
+        round_ = None if round_ in (None, "") else int(round_)
+        if round_ is not None and round_ < 1:
+            raise ValueError(f"dagger_round must be >= 1, got {attrs['dagger_round']!r}")
         return EpisodeInfo(groups={str(k): str(v) for k, v in groups.items() if v is not None and v != ""},
                            seed=None if seed in (None, "") else int(seed),
                            init_bin=None if attrs.get("init_bin") in (None, "") else str(attrs["init_bin"]),
-                           success=None if success is None else bool(success))
+                           success=None if success is None else bool(success),
+                           noise_sigma=noise, dagger_round=round_)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where}: episode {ep}: {exc}") from exc
 

@@ -1,18 +1,28 @@
 """Split rules: every key in `split_by` keeps each of its values inside one split.
 
-Four rules, the manifest records which one made the split:
+The rules, the manifest records which one made the split and what each split is for
+(``SplitManifest.purpose``: train fits, val measures fit and picks checkpoints, test measures
+generalisation):
 
+- ``default_holdout`` (no split option): test holds out one value of each split-by key —
+  by default the one key ``calibration_epoch`` (one held-out calibration epoch), so operators
+  and scenes appear in every split; the value is chosen deterministically (the choice that
+  keeps the most episodes; ties: the larger test split, then sorted order). Val is a seeded
+  ~10 % of the episodes whose split-by values are all train values (it shares them with train:
+  it measures fit, not generalisation). With several split-by keys an episode that straddles
+  (one held-out value, one kept) is excluded, with the reason.
 - ``held_out`` (``--val/--test KEY=VALUE``): an episode goes to test when *every* split-by key
   carries a held-out test value, to val likewise, to train when *none* carries a held-out
   value; an episode that straddles is excluded, with the reason.
 - ``splits_file`` (``--splits FILE``): episode -> split as given; a split-by value found in
   two splits is an error naming the key, the value and the episodes.
-- ``default_holdout`` (no split option, data has operator / calibration_epoch): the held-out
-  rule with one value per key for test, chosen deterministically (the choice that keeps the
-  most episodes; ties: the larger test split, then sorted order). A second choice of values
-  goes to val when every key has at least 3 values and train keeps at least half of what it
-  had without val; otherwise val is empty and the description says why.
-- ``random_80_10_10`` (no split option, no such keys): episodes ordered by a seeded digest.
+- ``inherited`` (a child release, e.g. a DAgger round): the parent's split for the parent's
+  episodes, every added episode in train; an added episode carrying a value the parent holds
+  out for val or test is a leak and an error.
+- ``random_80_10_10`` (no split option, no group keys): episodes ordered by a seeded digest.
+
+Besides the group keys, ``init_bin`` (the initial-state bin, an episode attribute) can be
+split by: ``--split-by init_bin`` is the placement-extrapolation study.
 """
 
 from __future__ import annotations
@@ -26,11 +36,22 @@ from pathlib import Path
 from ilgate.errors import SplitError, UsageError
 from ilgate.hashing import digest
 from ilgate.release.manifest import EXCLUDED, SPLITS, Exclusion, SplitManifest
-from ilgate.release.source import read_episode_table
+from ilgate.release.source import EpisodeInfo, read_episode_table
 
-DEFAULT_KEYS = ("operator", "calibration_epoch")
+DEFAULT_KEYS = ("calibration_epoch",)
+SPLITTABLE_ATTRS = ("init_bin",)  # episode attributes that --split-by may name beside the group keys
 RANDOM_SEED = 0
-MAX_CHOICES = 400  # default holdout scores every pair of value combinations; beyond this ask for --test
+VAL_SEED = 0
+VAL_FRACTION = 0.10
+MAX_CHOICES = 400  # default holdout scores every value combination; beyond this ask for --test
+
+PURPOSE_TRAIN = "fits the weights (and the normalisation statistics)"
+PURPOSE_FIT = ("measures fit: the val loss curve, early stopping, checkpoint selection and the window "
+               "study's weight choice; it shares train's group values, so it says nothing about generalisation")
+PURPOSE_HELD_VAL = ("measures fit on held-out group values of its own: curves, early stopping, checkpoint "
+                    "selection and weight choice")
+PURPOSE_TEST = ("measures generalisation to the held-out values (and the gates' held-out calibration bias); "
+                "it never chooses anything")
 
 
 @dataclass(frozen=True)
@@ -39,9 +60,21 @@ class SplitRequest:
     val: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     test: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     splits_file: Path | None = None
+    # A child release: the parent's split manifest, whose episodes are this dataset's first ones.
+    inherit: SplitManifest | None = None
+    inherit_from: str | None = None  # the parent's release id, for the description
 
 
 Groups = Mapping[int, Mapping[str, str]]
+
+
+def split_groups(infos: Mapping[int, EpisodeInfo]) -> dict[int, dict[str, str]]:
+    """What the rules split on: each episode's group keys plus its splittable attributes."""
+    out = {}
+    for ep, info in infos.items():
+        extra = {k: str(getattr(info, k)) for k in SPLITTABLE_ATTRS if getattr(info, k) is not None}
+        out[ep] = {**extra, **info.groups}
+    return out
 
 
 def make_splits(groups: Groups, req: SplitRequest) -> SplitManifest:
@@ -52,6 +85,10 @@ def make_splits(groups: Groups, req: SplitRequest) -> SplitManifest:
             if key not in known:
                 raise SplitError(f"unknown group key {key!r} in {option}; the episodes carry: "
                                  f"{', '.join(known) or 'no group keys (pass --groups FILE)'}")
+    if req.inherit is not None:
+        if req.val or req.test or req.splits_file is not None or req.split_by:
+            raise UsageError("a child release inherits its parent's split; no split option applies")
+        return _inherited(groups, req.inherit, req.inherit_from or "the parent")
     if req.splits_file is not None:
         if req.val or req.test:
             raise UsageError("--splits cannot be combined with --val/--test")
@@ -64,8 +101,10 @@ def make_splits(groups: Groups, req: SplitRequest) -> SplitManifest:
         m = _held_out(groups, split_by, held, "held_out", "")
         text = "; ".join(f"{split} holds out " + ", ".join(f"{k}={'|'.join(v)}" for k, v in held[split].items())
                          for split in ("test", "val") if held[split])
+        purpose = {"train": PURPOSE_TRAIN, "val": PURPOSE_HELD_VAL, "test": PURPOSE_TEST}
         return m.model_copy(update={"description": f"--val/--test: {text}; train has none of these values; "
-                                                   f"{len(m.excluded)} episode(s) that straddle are excluded"})
+                                                   f"{len(m.excluded)} episode(s) that straddle are excluded",
+                                    "purpose": purpose})
     split_by = list(req.split_by) or [k for k in DEFAULT_KEYS if k in known]
     if split_by:
         return _default_holdout(groups, split_by)
@@ -133,15 +172,19 @@ def _counts(cells: Counter, split_by: Sequence[str], held) -> dict[str, int]:
     return counts
 
 
-def _held_out(groups: Groups, split_by: list[str], held, rule: str, description: str) -> SplitManifest:
-    assigned = _assign(groups, split_by, held)
+def _manifest(groups: Groups, split_by: list[str], held, assigned, rule: str, description: str,
+              purpose: dict[str, str], *, val_shares_train: bool = False, seed: int | None = None) -> SplitManifest:
     episodes = {s: sorted(ep for ep, a in assigned.items() if a == s) for s in SPLITS}
     excluded = [Exclusion(episode_index=ep, reason=a[1]) for ep, a in sorted(assigned.items())
                 if not isinstance(a, str)]
     _require_nonempty(episodes, split_by, held)
     return SplitManifest(rule=rule, description=description, split_by=split_by, held_out=held,
-                         episodes=episodes, group_map=_group_map(groups, split_by, assigned),
-                         excluded=excluded)
+                         episodes=episodes, group_map=_group_map(groups, split_by, assigned, val_shares_train),
+                         excluded=excluded, purpose=purpose, seed=seed)
+
+
+def _held_out(groups: Groups, split_by: list[str], held, rule: str, description: str) -> SplitManifest:
+    return _manifest(groups, split_by, held, _assign(groups, split_by, held), rule, description, {})
 
 
 def _require_nonempty(episodes: dict[str, list[int]], split_by: Sequence[str], held) -> None:
@@ -156,12 +199,18 @@ def _require_nonempty(episodes: dict[str, list[int]], split_by: Sequence[str], h
             raise SplitError(f"the {split} split is empty: {why}")
 
 
-def _group_map(groups: Groups, split_by: Sequence[str], assigned) -> dict[str, dict[str, str]]:
+def _group_map(groups: Groups, split_by: Sequence[str], assigned,
+               val_shares_train: bool = False) -> dict[str, dict[str, str]]:
+    """split-by key -> value -> its split. ``val_shares_train``: val is a sample of train-valued
+    episodes (the default rule), so a value val carries maps to train."""
     out: dict[str, dict[str, str]] = {}
     for key in split_by:
         seen: dict[str, set[str]] = {}
         for ep, a in assigned.items():
-            seen.setdefault(groups[ep][key], set()).add(a if isinstance(a, str) else EXCLUDED)
+            where = a if isinstance(a, str) else EXCLUDED
+            if val_shares_train and where == "val":
+                where = "train"
+            seen.setdefault(groups[ep][key], set()).add(where)
         out[key] = {}
         for value, where in sorted(seen.items()):
             real = where - {EXCLUDED}
@@ -171,7 +220,7 @@ def _group_map(groups: Groups, split_by: Sequence[str], assigned) -> dict[str, d
     return out
 
 
-# ---- default: hold out one value per key ----------------------------------------------------
+# ---- default: hold out one value per key for test, a seeded sample of train for val ---------
 def _default_holdout(groups: Groups, split_by: list[str]) -> SplitManifest:
     _require_keys(groups, split_by)
     values = {k: sorted({g[k] for g in groups.values()}) for k in split_by}
@@ -181,50 +230,76 @@ def _default_holdout(groups: Groups, split_by: list[str]) -> SplitManifest:
         raise SplitError(f"too many value combinations of {', '.join(split_by)} ({len(combos)}) to choose a "
                          "default holdout; pass --test KEY=VALUE")
     sizes = ", ".join(f"{len(v)} {k} value(s)" for k, v in values.items())
-    no_val = {k: [] for k in split_by}
-
-    def score(test_combo, val_combo=None):
-        held = {"test": {k: [v] for k, v in zip(split_by, test_combo)},
-                "val": {k: [v] for k, v in zip(split_by, val_combo)} if val_combo else {}}
-        return held, _counts(cells, split_by, held)
-
     best = None
     for combo in combos:
-        held, c = score(combo)
+        held = {"test": {k: [v] for k, v in zip(split_by, combo)}, "val": {}}
+        c = _counts(cells, split_by, held)
         if c["train"] and c["test"]:
             key = (c["train"] + c["test"], c["test"])
             if best is None or key > best[0]:
-                best = (key, combo, held, c)
+                best = (key, combo, held)
     if best is None:
         raise SplitError(f"the data is too small for the default split: {len(groups)} episode(s) with {sizes}; "
                          f"every choice of one held-out value per key ({', '.join(split_by)}) leaves train or "
                          "test empty. Collect more episodes or pass --splits FILE / --test KEY=VALUE")
-    _, test_combo, held, counts = best
-    why_no_val = ""
-    if all(len(v) >= 3 for v in values.values()):
-        best_val = None
-        for combo in combos:
-            if any(a == b for a, b in zip(combo, test_combo)):
-                continue
-            vheld, c = score(test_combo, combo)
-            if c["val"] and c["train"] * 2 >= counts["train"]:
-                key = (c["train"] + c["test"] + c["val"], c["val"])
-                if best_val is None or key > best_val[0]:
-                    best_val = (key, vheld)
-        if best_val is not None:
-            held = best_val[1]
-        else:
-            why_no_val = (f"; val is empty: holding out a second value per key would leave train with less than "
-                          f"half of its {counts['train']} episodes")
-    else:
-        why_no_val = "; val is empty: it needs at least 3 values of every key"
+    _, test_combo, held = best
+    assigned = _assign(groups, split_by, held)
+    pool = [ep for ep, a in assigned.items() if a == "train"]
+    for ep in val_sample(pool):
+        assigned[ep] = "val"
+    n_val = sum(a == "val" for a in assigned.values())
+    n_excluded = sum(not isinstance(a, str) for a in assigned.values())
     test_text = " and ".join(f"{k}={v}" for k, v in zip(split_by, test_combo))
-    val_text = ("; val holds out " + " and ".join(f"{k}={held['val'][k][0]}" for k in split_by)) if held["val"] else ""
-    manifest = _held_out(groups, split_by, {"val": held["val"] or no_val, "test": held["test"]},
-                         "default_holdout", "")
-    desc = (f"default: test holds out {test_text}{val_text}; train has none of these values; "
-            f"{len(manifest.excluded)} episode(s) that straddle are excluded{why_no_val}")
-    return manifest.model_copy(update={"description": desc})
+    val_text = (f"val is {n_val} of the {len(pool)} train-valued episodes (a {VAL_FRACTION:.0%} sample ordered "
+                f"by a digest seeded with {VAL_SEED}): it measures fit and picks checkpoints" if n_val else
+                f"val is empty: {len(pool)} train-valued episode(s) cannot spare one")
+    desc = (f"default: test holds out {test_text} and measures generalisation; train has none of these values; "
+            f"{val_text}" + (f"; {n_excluded} episode(s) that straddle are excluded" if n_excluded else ""))
+    purpose = {"train": PURPOSE_TRAIN, "val": PURPOSE_FIT, "test": PURPOSE_TEST}
+    return _manifest(groups, split_by, held, assigned, "default_holdout", desc, purpose,
+                     val_shares_train=True, seed=VAL_SEED)
+
+
+def val_sample(pool: Sequence[int], fraction: float = VAL_FRACTION, seed: int = VAL_SEED) -> list[int]:
+    """The val episodes drawn from ``pool``: round(fraction · n), at least one when n ≥ 2 and
+    never all of it; the first ones in an order fixed by a seeded digest of the episode index."""
+    n = len(pool)
+    k = min(max(round(fraction * n), 1 if n >= 2 else 0), max(n - 1, 0))
+    return sorted(sorted(pool, key=lambda ep: digest(["ilgate.val", seed, int(ep)]))[:k])
+
+
+# ---- a child release: the parent's split, added episodes in train ----------------------------
+def _inherited(groups: Groups, parent: SplitManifest, parent_id: str) -> SplitManifest:
+    where = split_of(parent)
+    known = set(where) | {x.episode_index for x in parent.excluded}
+    missing = sorted(known - set(groups))
+    if missing:
+        raise SplitError(f"the child release lacks the parent's episode(s) {', '.join(map(str, missing[:8]))}; "
+                         "a child holds every parent episode under its index")
+    split_by = list(parent.split_by)
+    _require_keys(groups, split_by)
+    assigned: dict[int, str | tuple[None, str]] = {}
+    excluded_reason = {x.episode_index: x.reason for x in parent.excluded}
+    added = []
+    for ep in sorted(groups):
+        if ep in where:
+            assigned[ep] = where[ep]
+        elif ep in excluded_reason:
+            assigned[ep] = (None, excluded_reason[ep])
+        else:
+            for key in split_by:
+                value = groups[ep][key]
+                held_in = parent.group_map.get(key, {}).get(value, "train")
+                if held_in not in ("train", EXCLUDED) or value in parent.held_out.get("test", {}).get(key, []):
+                    raise SplitError(f"split leak: added episode {ep} carries {key}={value}, which the parent "
+                                     f"{parent_id} keeps for {held_in}; added episodes may only carry train values")
+            assigned[ep] = "train"
+            added.append(ep)
+    desc = (f"inherited from {parent_id} ({parent.rule}: {parent.description}); {len(added)} added episode(s) "
+            "in train, none carries a value held out for val or test")
+    purpose = dict(parent.purpose) or {"train": PURPOSE_TRAIN, "val": PURPOSE_FIT, "test": PURPOSE_TEST}
+    return _manifest(groups, split_by, parent.held_out, assigned, "inherited", desc, purpose,
+                     val_shares_train=parent.rule in ("default_holdout", "inherited"), seed=parent.seed)
 
 
 # ---- splits file -----------------------------------------------------------------------------
@@ -259,7 +334,8 @@ def _from_file(groups: Groups, path: Path, split_by: list[str]) -> SplitManifest
     excluded = [Exclusion(episode_index=ep, reason=a[1]) for ep, a in assigned.items() if not isinstance(a, str)]
     return SplitManifest(rule="splits_file", description=f"episode -> split from {path.name}",
                          split_by=split_by, held_out={"val": {}, "test": {}}, episodes=episodes,
-                         group_map=_group_map(groups, split_by, assigned), excluded=excluded)
+                         group_map=_group_map(groups, split_by, assigned), excluded=excluded,
+                         purpose={"train": PURPOSE_TRAIN, "val": PURPOSE_HELD_VAL, "test": PURPOSE_TEST})
 
 
 def _read_splits(path: Path) -> dict[int, str]:
@@ -302,7 +378,9 @@ def _random(groups: Groups) -> SplitManifest:
                                       f"{n_val}/{n_test} episodes train/val/test, ordered by a digest "
                                       f"seeded with {RANDOM_SEED}"),
                          split_by=[], held_out={"val": {}, "test": {}}, episodes=episodes, group_map={},
-                         excluded=[], seed=RANDOM_SEED)
+                         excluded=[], seed=RANDOM_SEED,
+                         purpose={"train": PURPOSE_TRAIN, "val": PURPOSE_FIT,
+                                  "test": "measures generalisation to unseen episodes (no groups to hold out)"})
 
 
 def split_of(manifest: SplitManifest) -> dict[int, str]:

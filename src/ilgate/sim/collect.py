@@ -1,99 +1,122 @@
 """`ilgate collect`: scripted demonstrations written as a LeRobotDataset v3 with its sidecar.
 
-Each episode is one (seed, operator, calibration epoch, scene). The assignment cycles so that
-a dozen episodes already hold every operator × epoch pair and both scenes, which lets a split
-hold out one operator *and* one epoch and still leave train and test non-empty:
-operator = i % 3, epoch = (i // 3) % 3, scene = i % 2.
+Each episode is one (seed, operator, calibration epoch, scene). The assignment cycles over the
+chosen operators, epochs and scenes (default: every one the task has): the first n_epochs
+episodes already hold every calibration epoch (so the default split, one held-out epoch, works
+on a handful of episodes) and n_ops × n_epochs episodes every operator × epoch pair. With
+k = i mod (n_ops · n_epochs) and L = lcm(n_ops, n_epochs):
+operator = ops[k mod n_ops], epoch = epochs[(k + k div L) mod n_epochs], scene = scenes[i mod n_scenes].
 
-The dataset is written into a staging folder beside ``out`` and renamed into place at the end,
-so ``out`` is either absent or complete. Failed episodes are kept, labelled success=false.
+``noise`` > 0 is DART (Laskey et al. 2017; seed 004 §2.1): Gaussian noise of that σ is added
+to the pose part of the action *executed*, so the expert visits and labels states just off its
+own path, while the recorded ``action`` stays the expert's clean label; ``sent_action`` is what
+reached the controller and every frame records the σ it ran under (``noise_sigma``).
+
+The dataset is written through :class:`ilgate.sim.writer.DatasetWriter`: ``out`` is either
+absent or complete. Failed episodes are kept, labelled success=false.
 """
 
 from __future__ import annotations
 
-import contextlib
-import os
-import shutil
+import math
 import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ilgate.errors import UsageError
-from ilgate.fsio import atomic_write_json
-from ilgate.release.manifest import SIDECAR, TaskCard
 from ilgate.sim.envs import SimEnv, apply_bias, make_env
-from ilgate.sim.tasks import (ACTION_KEY, ENV_STATE_KEY, EPOCHS, PHASE_KEY, PROJECTION_KEY, SCENES,
-                              SENT_KEY, STATE_KEY, Task, get_task)
+from ilgate.sim.tasks import (ACTION_KEY, ENV_STATE_KEY, EPOCHS, LABEL_SOURCE_KEY, LABEL_SOURCES, NOISE_KEY,
+                              PHASE_KEY, PROJECTION_KEY, SCENES, SENT_KEY, STATE_KEY, Task, get_task)
+from ilgate.sim.writer import DatasetWriter, check_out, features
+
+POSE = slice(0, 6)  # DART perturbs the motion part; the gripper command stays the expert's
+NOISE_STREAM = 0xDA27  # the noise generator of episode seed s is default_rng([s, NOISE_STREAM])
 
 
-def assignment(task: Task, index: int) -> dict[str, str]:
-    """The group values of episode `index` (see the module docstring for the cycle)."""
-    ops = task.operators
-    scenes = tuple(SCENES)
-    return {"operator": ops[index % len(ops)], "calibration_epoch": EPOCHS[(index // len(ops)) % len(EPOCHS)],
-            "scene": scenes[index % len(scenes)], "object": task.object}
+@dataclass(frozen=True)
+class Plan:
+    """Which operators, calibration epochs and scenes the episodes cycle over."""
+
+    operators: tuple[str, ...]
+    epochs: tuple[str, ...]
+    scenes: tuple[str, ...]
+
+    def groups(self, task: Task, index: int) -> dict[str, str]:
+        """The group values of episode ``index`` (see the module docstring for the cycle)."""
+        n_ops, n_epochs = len(self.operators), len(self.epochs)
+        k = index % (n_ops * n_epochs)
+        epoch = (k + k // math.lcm(n_ops, n_epochs)) % n_epochs
+        return {"operator": self.operators[k % n_ops], "calibration_epoch": self.epochs[epoch],
+                "scene": self.scenes[index % len(self.scenes)], "object": task.object}
 
 
-def features(card: TaskCard) -> dict[str, dict]:
-    """lerobot feature spec; `names` carry the documented component order."""
-    layout = card.observation_layout
-    vec = lambda names: {"dtype": "float32", "shape": (len(names),), "names": list(names)}  # noqa: E731
+def _choose(option: str, asked: Sequence[str] | None, known: Sequence[str], what: str) -> tuple[str, ...]:
+    if asked is None:
+        return tuple(known)
+    chosen = tuple(dict.fromkeys(a.strip() for a in asked if a.strip()))
+    if not chosen:
+        raise UsageError(f"{option} needs at least one {what}; choose from {', '.join(known)}")
+    unknown = [a for a in chosen if a not in known]
+    if unknown:
+        raise UsageError(f"{option}: unknown {what} {unknown[0]!r}; choose from {', '.join(known)}")
+    return chosen
+
+
+def make_plan(task: Task, operators: Sequence[str] | None = None, epochs: Sequence[str] | None = None,
+              scenes: Sequence[str] | None = None) -> Plan:
+    """The plan for the chosen values (None: all of them); unknown names are usage errors."""
+    if not task.operators:
+        raise UsageError(f"task {task.name!r} has no scripted expert to collect with")
+    return Plan(operators=_choose("--operators", operators, task.operators, "operator"),
+                epochs=_choose("--calibration-epochs", epochs, tuple(task.calibration), "calibration epoch"),
+                scenes=_choose("--scenes", scenes, tuple(SCENES), "scene"))
+
+
+def assignment(task: Task, index: int, plan: Plan | None = None) -> dict[str, str]:
+    """The group values of episode ``index`` under ``plan`` (default: every operator, epoch, scene)."""
+    return (plan or Plan(task.operators, tuple(EPOCHS), tuple(SCENES))).groups(task, index)
+
+
+def demo_frame(observed: dict, label, result, phase_index: int, noise: float, source: str = "demo") -> dict:
+    """One dataset frame: what was observed, the clean label, what was sent, and its provenance."""
     return {
-        STATE_KEY: vec(layout[STATE_KEY]),
-        ENV_STATE_KEY: vec(layout[ENV_STATE_KEY]),
-        ACTION_KEY: vec(card.action_names),
-        SENT_KEY: vec(card.action_names),
-        PROJECTION_KEY: vec(["projection_active"]),
-        PHASE_KEY: {"dtype": "int64", "shape": (1,), "names": ["phase"]},
+        STATE_KEY: observed[STATE_KEY],  # (21,)
+        ENV_STATE_KEY: observed[ENV_STATE_KEY],  # (12 + task extras,)
+        ACTION_KEY: np.asarray(label, dtype=np.float32),  # (7,) the expert's proposal: the label
+        SENT_KEY: np.asarray(result.sent_action, dtype=np.float32),  # (7,)
+        PROJECTION_KEY: np.array([float(result.projection_active)], dtype=np.float32),
+        NOISE_KEY: np.array([noise], dtype=np.float32),
+        PHASE_KEY: np.array([phase_index], dtype=np.int64),
+        LABEL_SOURCE_KEY: np.array([LABEL_SOURCES.index(source)], dtype=np.int64),
     }
 
 
-def run_episode(env: SimEnv, expert, epoch: str, seed: int, record=None) -> dict:
-    """Roll one expert episode; `record(frame)` receives each observed frame. Returns its facts."""
+def run_episode(env: SimEnv, expert, epoch: str, seed: int, record: Callable[[dict], None] | None = None,
+                noise: float = 0.0) -> dict:
+    """Roll one expert episode; `record(frame)` receives each observed frame. Returns its facts.
+
+    With ``noise`` > 0 the executed action is the label plus N(0, noise²) on its pose part."""
     obs = env.reset(seed=seed)
     expert.reset(env)
+    rng = np.random.default_rng([seed, NOISE_STREAM]) if noise > 0 else None
     phase_index = {name: i for i, name in enumerate(env.task_card.phases)}
     frames, result = 0, None
     while result is None or not result.done:
         action, phase = expert.act(env)
+        executed = np.asarray(action, dtype=np.float64)
+        if rng is not None:
+            executed = executed.copy()
+            executed[POSE] = np.clip(executed[POSE] + rng.normal(0.0, noise, 6), -1.0, 1.0)
         observed = apply_bias(obs, env.task_card, epoch)
-        result = env.step(action)
+        result = env.step(executed)
         if record is not None:
-            record({
-                STATE_KEY: observed[STATE_KEY],  # (16,)
-                ENV_STATE_KEY: observed[ENV_STATE_KEY],  # (10,)
-                ACTION_KEY: np.asarray(action, dtype=np.float32),  # (7,) the proposal
-                SENT_KEY: result.sent_action,  # (7,)
-                PROJECTION_KEY: np.array([float(result.projection_active)], dtype=np.float32),
-                PHASE_KEY: np.array([phase_index[phase]], dtype=np.int64),
-            })
+            record(demo_frame(observed, action, result, phase_index[phase], noise))
         obs = result.obs
         frames += 1
     return {"success": bool(result.success), "frames": frames, "init_bin": env.init_bin}
-
-
-@contextlib.contextmanager
-def _skip_image_embedding(feature_spec: dict):
-    """lerobot's writer maps `embed_table_storage` over every row (`batched=False`) before the
-    parquet write: ~4 ms a frame here, as long as the simulation itself. Without image
-    features it is the identity, so skip it; everything else of the writer runs unchanged."""
-    from lerobot.datasets import dataset_writer
-
-    if any(ft["dtype"] in ("image", "video") for ft in feature_spec.values()):
-        yield
-        return
-    original = dataset_writer.embed_images
-    dataset_writer.embed_images = lambda dataset: dataset
-    try:
-        yield
-    finally:
-        dataset_writer.embed_images = original
-
-
-def _check_out(out: Path) -> None:
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise UsageError(f"--out {out} already exists and is not an empty folder; choose a new path")
 
 
 def _progress(enabled: bool):
@@ -106,71 +129,58 @@ def _progress(enabled: bool):
                     console=Console(stderr=True), disable=not enabled)
 
 
-def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: bool = True) -> dict:
+def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: bool = True, *,
+            operators: Sequence[str] | None = None, epochs: Sequence[str] | None = None,
+            scenes: Sequence[str] | None = None, noise: float = 0.0) -> dict:
     """Collect `episodes` scripted episodes of `task` (seeds seed, seed+1, …) into `out`."""
     task = get_task(task) if isinstance(task, str) else task
-    if not task.operators:
-        raise UsageError(f"task {task.name!r} has no scripted expert to collect with")
+    plan = make_plan(task, operators, epochs, scenes)
     if episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {episodes}")
     if seed < 0:
         raise UsageError(f"--seed must be non-negative (robosuite seeds numpy with it), got {seed}")
+    if not (noise >= 0 and np.isfinite(noise)):
+        raise UsageError(f"--noise must be a non-negative σ (normalised action units), got {noise}")
     out = Path(out).absolute()
-    _check_out(out)
+    check_out(out)
     card = task.task_card()
-    staging = out.parent / f".{out.name}.staging-{os.getpid()}"
-    if staging.exists():
-        shutil.rmtree(staging)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset  # heavy import, only when collecting
-
     t0 = time.perf_counter()
-    spec_features = features(card)
+    envs: dict[str, SimEnv] = {}
+    sidecar_eps, per_op, frames = {}, {op: [0, 0] for op in plan.operators}, 0
     try:
-        ds = LeRobotDataset.create(repo_id=f"ilgate/{task.name}", root=staging, fps=card.fps,
-                                   features=spec_features, robot_type="panda", use_videos=False)
-        def record(frame: dict) -> None:
-            frame["task"] = task.instruction
-            ds.add_frame(frame)
-
-        envs: dict[str, SimEnv] = {}
-        sidecar_eps, per_op, frames = {}, {op: [0, 0] for op in task.operators}, 0
-        with _progress(progress) as bar, _skip_image_embedding(spec_features):
+        with DatasetWriter(out, card, f"ilgate/{task.name}", task.instruction) as writer, \
+                _progress(progress) as bar:
             job = bar.add_task(f"collect {task.name}", total=episodes, status="")
             for i in range(episodes):
-                groups = assignment(task, i)
+                groups = plan.groups(task, i)
                 ep_seed = seed + i
                 if groups["scene"] not in envs:
                     envs[groups["scene"]] = make_env(task, ep_seed, scene=groups["scene"], horizon=task.horizon)
                 expert = task.make_expert(groups["operator"], rng_seed=ep_seed)
-                facts = run_episode(envs[groups["scene"]], expert, groups["calibration_epoch"], ep_seed, record)
-                ds.save_episode()
+                facts = run_episode(envs[groups["scene"]], expert, groups["calibration_epoch"], ep_seed,
+                                    writer.add, noise=noise)
+                writer.end_episode()
                 frames += facts["frames"]
                 per_op[groups["operator"]][0] += 1
                 per_op[groups["operator"]][1] += int(facts["success"])
                 sidecar_eps[str(i)] = {"groups": groups, "seed": ep_seed, "init_bin": facts["init_bin"],
-                                       "success": facts["success"]}
+                                       "success": facts["success"], "noise_sigma": float(noise)}
                 ok = sum(s for _, s in per_op.values())
                 bar.update(job, advance=1, status=f"success {ok}/{i + 1}")
-        ds.finalize()
+            writer.commit(sidecar_eps)
+    finally:
         for env in envs.values():
             env.close()
-        atomic_write_json(staging / SIDECAR, {"task_card": card.model_dump(mode="json"), "episodes": sidecar_eps})
-        if out.exists():
-            out.rmdir()  # empty (checked above); rename cannot replace it on every platform
-        os.replace(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     wall = time.perf_counter() - t0
     successes = sum(s for _, s in per_op.values())
     return {
         "task": task.name, "out": str(out), "episodes": episodes, "frames": frames, "seed": seed,
-        "successes": successes, "success_rate": successes / episodes,
+        "operators": list(plan.operators), "calibration_epochs": list(plan.epochs), "scenes": list(plan.scenes),
+        "noise": float(noise), "successes": successes, "success_rate": successes / episodes,
         "per_operator": {op: {"episodes": n, "successes": s, "success_rate": (s / n if n else None)}
                          for op, (n, s) in per_op.items()},
         "wall_s": wall, "frames_per_s": frames / wall if wall > 0 else None,
     }
 
 
-__all__ = ["assignment", "collect", "features", "run_episode"]
+__all__ = ["NOISE_STREAM", "Plan", "assignment", "collect", "demo_frame", "features", "make_plan", "run_episode"]

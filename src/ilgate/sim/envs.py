@@ -134,7 +134,7 @@ class SimEnv:
         for _ in range(SETTLE_STEPS):
             raw_obs, *_ = self.raw.step(hold)
         self.t = 0
-        self._obs = self.task.features(raw_obs)
+        self._obs = self.task.features(raw_obs, self.eef_vel())
         self.init_bin = self.task.sampler.bin_of(self.object_pos()[:2])
         return self._obs
 
@@ -145,7 +145,7 @@ class SimEnv:
         self._force_max, self._substep = 0.0, 0
         raw_obs, *_ = self.raw.step(sent.astype(np.float64))
         self.t += 1
-        self._obs = self.task.features(raw_obs)
+        self._obs = self.task.features(raw_obs, self.eef_vel())
         success = self.success()
         return StepResult(obs=self._obs, sent_action=sent, projection_active=active,
                           contact_force=float(self._force_max), success=success,
@@ -180,6 +180,10 @@ class SimEnv:
     def gripper_width(self) -> float:
         q = self._data.qpos[self._robot._ref_gripper_joint_pos_indexes["right"]]
         return float(q[0] - q[1])
+
+    def gripper_vel(self) -> np.ndarray:
+        """m/s of the two finger joints (robosuite's robot0_gripper_qvel)."""
+        return self._data.qvel[self._robot._ref_gripper_joint_vel_indexes["right"]].copy()
 
     def joint_pos(self) -> np.ndarray:
         return self._data.qpos[self._joint_qpos].copy()

@@ -21,13 +21,31 @@ OPEN, CLOSED = -1.0, 1.0
 @dataclass(frozen=True)
 class Style:
     """How an operator moves. Two styles with different `placement`/`path` act differently
-    from the same state; `speed`/`pause` change timing only."""
+    from the same state; `speed`/`settle` change timing only.
+
+    Every decision a style makes reads the state a policy observes too (positions, the eef and
+    finger velocities, the gripper opening): no step counters, no per-episode random draws. A
+    "pause" is a wait until the hand is still (`settle`), which a policy sees as a velocity.
+    """
 
     speed: float  # max |a| of the position part the operator proposes (normalised units)
     turn: float  # max |a| of the rotation part
-    pause: int  # steps held still before closing / before insertion
+    settle: float  # m/s: the eef speed below which the operator closes / inserts (lower = waits longer)
     path: str  # "direct" | "lateral" (side via-point) | "high" (lift first, then cross)
     placement: int  # 0: the valid yaw needing least wrist turn; 1: the next one (90° away)
+
+
+FINGERS_STILL = 0.01  # m/s: both fingers slower than this = the gripper has finished moving
+
+
+def fingers_still(env) -> bool:
+    """The gripper has stopped opening or closing (observable: observation.state's gripper_qvel)."""
+    return bool(np.max(np.abs(env.gripper_vel())) < FINGERS_STILL)
+
+
+def still(env, settle: float) -> bool:
+    """The hand has come to rest: eef speed below ``settle`` m/s (observable: eef_vel)."""
+    return float(np.linalg.norm(env.eef_vel())) < settle
 
 
 def wrap(angle: float) -> float:

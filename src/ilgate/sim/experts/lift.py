@@ -2,64 +2,81 @@
 
 The cube is square in plan, so any grip yaw ψ_cube + k·π/2 closes on a pair of faces: the
 styles below use that symmetry to disagree about the grasp from the same state.
+
+Every transition reads the observable state (positions, eef and finger velocities, gripper
+opening): a policy that sees ``observation.state`` can tell which branch the label took.
+``sync(env, phase)`` puts the expert into a phase the state is in when someone else has been
+driving (DAgger labels learner states, ``ilgate.dagger``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ilgate.sim.experts.common import CLOSED, OPEN, Servo, Style, YawTracker, body_yaw
+from ilgate.sim.experts.common import CLOSED, OPEN, Servo, Style, YawTracker, body_yaw, fingers_still, still
 
 HOVER = 0.06  # m above the cube centre before the vertical descent
 GRASP_DZ = 0.0  # m, grip site relative to the cube centre when closing
-CLOSE_STEPS = 6  # steps for the fingers to close on a 4 cm cube
-LIFT = 0.10  # m the cube is raised (success needs 0.04)
+AT_TARGET = 0.006  # m: the descent is done within this of the grasp point (or level with it)
+CLOSED_ON_CUBE = 0.06  # m: a gripper narrower than this (from 0.08 open) has closed on the cube
+LIFT = 0.10  # m the cube is raised above its resting height (success needs 0.04)
 
 STYLES = {
     # Straight over the cube, nearest face pair, fast (beyond the projection's step limit).
-    "direct": Style(speed=0.9, turn=0.8, pause=0, path="direct", placement=0),
+    "direct": Style(speed=0.9, turn=0.8, settle=0.05, path="direct", placement=0),
     # Swings in from the side via a waypoint and grasps the other face pair (90° away).
-    "lateral": Style(speed=0.5, turn=0.45, pause=1, path="lateral", placement=1),
-    # Slow, hovers higher and stops before closing and before lifting.
-    "cautious": Style(speed=0.35, turn=0.35, pause=6, path="high", placement=0),
+    "lateral": Style(speed=0.5, turn=0.45, settle=0.03, path="lateral", placement=1),
+    # Slow, hovers higher and waits until the hand is nearly still before closing.
+    "cautious": Style(speed=0.35, turn=0.35, settle=0.01, path="high", placement=0),
 }
 
 
 class LiftExpert:
     def __init__(self, style: Style, rng_seed: int):
         self.style = style
-        self.rng = np.random.default_rng(rng_seed)
+        self.rng_seed = rng_seed  # kept for the factory's signature; the expert draws nothing
 
     def reset(self, env) -> None:
         self.servo = Servo()
         self.yaw = YawTracker(env)
-        self.phase, self.stage, self.k = "acquire", 0, 0
-        self.speed = self.style.speed * float(self.rng.uniform(0.9, 1.1))
-        self.pause = self.style.pause + int(self.rng.integers(0, 3)) if self.style.pause else 0
+        self.phase, self.stage = "acquire", 0
+        self.speed = self.style.speed
         self.hover = HOVER + (0.05 if self.style.path == "high" else 0.0)
-        self.side = float(self.rng.choice([-1.0, 1.0]))  # which side the lateral path swings to
+        self.rest_z = float(env.object_pos()[2])  # the table height: the same in every episode
         self.grasp_yaw = None
         self.via = None
-        self.lift_to = None
 
     def _goto(self, env, target, yaw, gripper, speed=None):
         return self.servo(env, self.yaw.yaw, target, yaw, gripper, speed or self.speed, self.style.turn)
 
-    def _set(self, phase: str) -> None:
-        self.phase, self.stage, self.k = phase, 0, 0
+    def _set(self, phase: str, stage: int = 0) -> None:
+        self.phase, self.stage = phase, stage
+
+    def sync(self, env, phase: str) -> None:
+        """Continue from ``phase`` (the task's state-phase rule's reading of where things are)."""
+        self.yaw.update(env)
+        if phase == "acquire":
+            self.grasp_yaw, self.via = None, None
+        elif phase == "grasp" and self.grasp_yaw is None:
+            self._plan_grasp(env)
+            self.via = None
+        self._set(phase)
 
     def act(self, env) -> tuple[np.ndarray, str]:
         self.yaw.update(env)
-        self.k += 1
         return getattr(self, f"_{self.phase}")(env), self.phase
+
+    def _plan_grasp(self, env) -> None:
+        faces = [body_yaw(env.object_rot()) + k * np.pi / 2 for k in range(4)]
+        self.grasp_yaw = YawTracker.choose(env, self.yaw.yaw, faces, rank=self.style.placement)
 
     def _acquire(self, env):
         cube = env.object_pos()
         if self.grasp_yaw is None:
-            faces = [body_yaw(env.object_rot()) + k * np.pi / 2 for k in range(4)]
-            self.grasp_yaw = YawTracker.choose(env, self.yaw.yaw, faces, rank=self.style.placement)
-            if self.style.path == "lateral":
-                self.via = cube + np.array([0.0, 0.10 * self.side, self.hover])
+            self._plan_grasp(env)
+            if self.style.path == "lateral":  # swing out to the side the cube is not on
+                side = -1.0 if cube[1] > 0 else 1.0
+                self.via = cube + np.array([0.0, 0.10 * side, self.hover])
         if self.via is not None and np.linalg.norm(self.via - env.eef_pos()) < 0.02:
             self.via = None
         if self.via is not None:
@@ -72,18 +89,19 @@ class LiftExpert:
     def _grasp(self, env):
         target = env.object_pos() + np.array([0.0, 0.0, GRASP_DZ])
         if self.stage == 0:  # descend open
-            if np.linalg.norm(target - env.eef_pos()) < 0.006 or self.k > 60:
-                self.stage, self.k = 1, 0
+            err = target - env.eef_pos()
+            if np.linalg.norm(err) < AT_TARGET or err[2] > -AT_TARGET:
+                self.stage = 1
             return self._goto(env, target, self.grasp_yaw, OPEN, speed=min(self.speed, 0.6))
-        if self.stage == 1:  # settle before closing
-            if self.k > self.pause:
-                self.stage, self.k = 2, 0
+        if self.stage == 1:  # settle: close once the hand is still
+            if still(env, self.style.settle):
+                self.stage = 2
             return self._goto(env, target, self.grasp_yaw, OPEN, speed=0.3)
-        if self.k >= CLOSE_STEPS + self.pause:  # closed (and, for some, a pause before lifting)
+        if env.gripper_width() < CLOSED_ON_CUBE and fingers_still(env):  # closed on the cube
             self._set("transport")
         return self._goto(env, target, self.grasp_yaw, CLOSED, speed=0.3)
 
     def _transport(self, env):
-        if self.lift_to is None:
-            self.lift_to = env.eef_pos() + np.array([0.0, 0.0, LIFT])
-        return self._goto(env, self.lift_to, self.grasp_yaw, CLOSED)
+        eef = env.eef_pos()
+        up = np.array([eef[0], eef[1], self.rest_z + GRASP_DZ + LIFT])
+        return self._goto(env, up, self.grasp_yaw if self.grasp_yaw is not None else self.yaw.yaw, CLOSED)

@@ -7,29 +7,42 @@ the peg is 0.032 m square and the hole 0.0455 m square, so the nut must arrive a
 (mod π/2) within a few mm. The peg's body name and top height come from the task
 (``ilgate.sim.tasks.square.SquareGeometry``). A handle pointing +x at the peg
 would put the hand out of reach, so that placement is never chosen.
+
+Every transition reads the observable state (positions, the eef and finger velocities, the
+gripper opening); nothing counts steps and nothing is drawn per episode, so a policy that sees
+``observation.state`` can tell which branch a label took. Plans made at a phase's start (the
+grasp yaw, the placement yaw, a via point) are functions of the state at that moment.
+``sync(env, phase)`` puts the expert into the phase the state is in when someone else has been
+driving (DAgger labels learner states, ``ilgate.dagger``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ilgate.sim.experts.common import CLOSED, OPEN, Servo, Style, YawTracker, body_yaw, wrap
+from ilgate.sim.experts.common import (CLOSED, OPEN, Servo, Style, YawTracker, body_yaw, fingers_still, still,
+                                       wrap)
 
 CARRY_Z = 1.02  # m, nut-centre height while carrying: its bottom (−0.01) clears the peg top
 HOVER = 0.07  # m above the grasp point before descending
 GRASP_DZ = 0.004  # m, grip site above the nut centre when closing
 MIN_WIDTH = 0.01  # m; a closed width below this means the fingers missed the handle
-CLOSE_STEPS = 8  # steps the Panda gripper needs to close on the 3 cm handle
+CLOSED_ON_HANDLE = 0.06  # m: a gripper narrower than this (from 0.08 open) has closed
+OPENED = 0.06  # m: wider than this after closing on the handle = released
+GRIP_AT = (0.06, 0.063, 0.057)  # m along the handle: first grasp, then each regrasp in turn
+AT_TARGET = 0.005  # m: the descent is done within this of the grasp point (or level with it)
+STUCK_V = 0.004  # m/s: vertical eef speed below which an insertion push makes no progress
+RETREAT = 0.16  # m above the seated nut's centre the hand retreats to
 # Handle directions (yaw of the nut's +x arm) that seat the nut and keep the hand in reach.
 PLACEMENTS = (np.pi / 2, np.pi, -np.pi / 2)
 
 STYLES = {
     # Fast, straight lines, least wrist turn. Proposes beyond the projection's per-step limit.
-    "direct": Style(speed=0.9, turn=0.8, pause=0, path="direct", placement=0),
+    "direct": Style(speed=0.9, turn=0.8, settle=0.05, path="direct", placement=0),
     # Goes round a side via-point and seats the nut rotated 90° from `direct`'s choice.
-    "lateral": Style(speed=0.5, turn=0.45, pause=2, path="lateral", placement=1),
-    # Slow, lifts high before crossing, stops to settle before closing and before inserting.
-    "cautious": Style(speed=0.5, turn=0.4, pause=4, path="high", placement=0),
+    "lateral": Style(speed=0.5, turn=0.45, settle=0.03, path="lateral", placement=1),
+    # Slow, lifts high before crossing, waits until nearly still before closing and inserting.
+    "cautious": Style(speed=0.5, turn=0.4, settle=0.01, path="high", placement=0),
 }
 
 
@@ -38,24 +51,20 @@ class SquareExpert:
 
     def __init__(self, style: Style, rng_seed: int, *, peg: str, peg_top: float):
         self.style = style
-        self.rng = np.random.default_rng(rng_seed)
+        self.rng_seed = rng_seed  # kept for the factory's signature; the expert draws nothing
         self.peg_body, self.peg_top = peg, float(peg_top)
 
     def reset(self, env) -> None:
         self.servo = Servo()
         self.yaw = YawTracker(env)
-        self.phase, self.k = "acquire", 0  # k: steps spent in the current sub-stage
-        self.stage = 0
-        # Per-episode variation inside the style: where on the handle, how fast.
-        self.grip_at = float(self.rng.uniform(0.057, 0.066))
-        self.speed = self.style.speed * float(self.rng.uniform(0.9, 1.1))
-        self.pause = self.style.pause + int(self.rng.integers(0, 3)) if self.style.pause else 0
+        self.phase, self.stage = "acquire", 0
+        self.speed = self.style.speed
         self.attempts = 0
+        self.grip_at = GRIP_AT[0]
         self.grasp_yaw = None
         self.place_yaw = None  # target yaw of the nut's +x arm
         self.place_grip = None  # the grip yaw (unwrapped) planned to get it there
         self.via = None
-        self.stuck_z, self.stuck_k = np.inf, 0
         self.peg = env.body_pos(self.peg_body)
 
     # -- helpers ---------------------------------------------------------------------------
@@ -64,7 +73,25 @@ class SquareExpert:
                           speed or self.speed, turn or self.style.turn)
 
     def _set(self, phase: str, stage: int = 0) -> None:
-        self.phase, self.stage, self.k = phase, stage, 0
+        self.phase, self.stage = phase, stage
+
+    def sync(self, env, phase: str) -> None:
+        """Continue from ``phase`` (the task's state-phase rule's reading of where things are):
+        re-plan what that phase needs from the current state."""
+        self.yaw.update(env)
+        if phase in ("acquire", "grasp"):
+            self.grasp_yaw, self.via = None, None
+            if phase == "grasp":
+                base = self._nut_yaw(env) + np.pi / 2
+                self.grasp_yaw = YawTracker.choose(env, self.yaw.yaw, [base, base + np.pi])
+        stage = 0
+        if phase == "transport" and env.object_pos()[2] > self.peg_top + 0.01:
+            self._plan_place(env, self.style.placement)  # already high: plan and cross
+            stage = 1
+        elif phase in ("pre_contact", "insert"):
+            self._plan_place(env, 0)  # over the peg already: the nearest valid placement
+        self.via = None
+        self._set(phase, stage)
 
     def _handle(self, env) -> np.ndarray:
         return env.object_pos() + env.object_rot() @ np.array([self.grip_at, 0.0, 0.0])
@@ -79,7 +106,6 @@ class SquareExpert:
     # -- the policy ------------------------------------------------------------------------
     def act(self, env) -> tuple[np.ndarray, str]:
         self.yaw.update(env)
-        self.k += 1
         step = getattr(self, f"_{self.phase}")
         action = step(env)
         return action, self.phase
@@ -107,19 +133,20 @@ class SquareExpert:
         h = self._handle(env)
         target = h + np.array([0.0, 0.0, GRASP_DZ])
         if self.stage == 0:  # descend open
-            if np.linalg.norm(target - env.eef_pos()) < 0.005 or self.k > 60:
-                self.stage, self.k = 1, 0
+            err = target - env.eef_pos()
+            if np.linalg.norm(err) < AT_TARGET or err[2] > -AT_TARGET:
+                self.stage = 1
             return self._goto(env, target, self.grasp_yaw, OPEN, speed=min(self.speed, 0.5))
-        if self.stage == 1:  # settle, then close
-            if self.k > self.pause:
-                self.stage, self.k = 2, 0
+        if self.stage == 1:  # settle: close once the hand is still
+            if still(env, self.style.settle):
+                self.stage = 2
             return self._goto(env, target, self.grasp_yaw, OPEN, speed=0.3)
         hold = self._goto(env, target, self.grasp_yaw, CLOSED, speed=0.3)
-        if self.k >= CLOSE_STEPS:
+        if env.gripper_width() < CLOSED_ON_HANDLE and fingers_still(env):
             if env.gripper_width() < MIN_WIDTH:  # closed on nothing: open, rise, try again
                 self.attempts += 1
                 self.grasp_yaw = None
-                self.grip_at = float(self.rng.uniform(0.057, 0.066))
+                self.grip_at = GRIP_AT[self.attempts % len(GRIP_AT)]
                 self._set("acquire")
             else:
                 self._set("transport")
@@ -137,16 +164,24 @@ class SquareExpert:
         seen = wrap(self.place_yaw - self._nut_yaw(env))
         return self.yaw.yaw + planned + wrap(seen - planned)
 
+    def _carry_z(self) -> float:
+        return CARRY_Z + (0.04 if self.style.path == "high" else 0.0)
+
+    def _plan_place(self, env, rank: int) -> None:
+        """The placement yaw of the nut's +x arm and the grip yaw that gets it there (the
+        rank-th smallest wrist turn among the valid placements)."""
+        offset = self._nut_yaw(env) - self.yaw.yaw  # nut yaw relative to grip yaw
+        targets = [p - offset for p in PLACEMENTS]
+        self.place_grip = YawTracker.choose(env, self.yaw.yaw, targets, rank=rank)
+        self.place_yaw = wrap(self.place_grip + offset)
+
     def _transport(self, env):
         nut = env.object_pos()
-        carry = CARRY_Z + (0.04 if self.style.path == "high" else 0.0)
+        carry = self._carry_z()
         if self.stage == 0:  # straight up first: big wrist turns low lock joints 5-6
             if nut[2] > self.peg_top + 0.01:
-                self.stage, self.k = 1, 0
-                offset = self._nut_yaw(env) - self.yaw.yaw  # nut yaw relative to grip yaw
-                targets = [p - offset for p in PLACEMENTS]
-                self.place_grip = YawTracker.choose(env, self.yaw.yaw, targets, rank=self.style.placement)
-                self.place_yaw = wrap(self.place_grip + offset)
+                self.stage = 1
+                self._plan_place(env, self.style.placement)
                 if self.style.path == "lateral":
                     self.via = self._via(nut, self.peg, carry)
             up = np.array([nut[0], nut[1], carry])
@@ -172,10 +207,8 @@ class SquareExpert:
         yaw_t = self._nut_yaw_target(env)
         aligned = (np.linalg.norm(goal[:2] - nut[:2]) < 0.0025 and abs(yaw_t - self.yaw.yaw) < 0.03
                    and abs(goal[2] - nut[2]) < 0.01)
-        if aligned:
-            self.stage += 1
-            if self.stage > self.pause:
-                self._set("insert")
+        if aligned and still(env, self.style.settle):
+            self._set("insert")
         return self._nut_target_action(env, goal, yaw_t, speed=min(self.speed, 0.4), turn=0.3)
 
     def _insert(self, env):
@@ -184,24 +217,19 @@ class SquareExpert:
         yaw_t = self._nut_yaw_target(env)
         if nut[2] < 0.855:
             self._set("release")
-        # No progress for a while: the nut sits on the peg's top edge; lift and re-align.
-        if nut[2] < self.stuck_z - 0.002:
-            self.stuck_z, self.stuck_k = nut[2], 0
-        else:
-            self.stuck_k += 1
-        if self.stuck_k > 15 and nut[2] > self.peg_top - 0.02:
-            self.stuck_z, self.stuck_k = np.inf, 0
+        # Pushed down below the hover height yet not descending: the nut sits on the peg's top
+        # edge; lift and re-align.
+        elif self.peg_top - 0.02 < nut[2] < self.peg_top + 0.01 and abs(env.eef_vel()[2]) < STUCK_V:
             self._set("pre_contact")
         return self._nut_target_action(env, goal, yaw_t, speed=min(self.speed, 0.35), turn=0.3)
 
     def _release(self, env):
-        if self.k > 6:
+        if env.gripper_width() > OPENED and fingers_still(env):
             self._set("retreat")
         hold = env.eef_pos()
         return self._goto(env, hold, self.yaw.yaw, OPEN, speed=0.2)
 
     def _retreat(self, env):
-        if self.stage == 0:
-            self.stage = 1
-            self.retreat_to = env.eef_pos() + np.array([0.0, 0.0, 0.12])
-        return self._goto(env, self.retreat_to, self.yaw.yaw, OPEN)
+        eef = env.eef_pos()
+        up = np.array([eef[0], eef[1], env.object_pos()[2] + RETREAT])
+        return self._goto(env, up, self.yaw.yaw, OPEN)

@@ -32,29 +32,69 @@ ACTION_KEY = "action"
 SENT_KEY = "sent_action"
 PROJECTION_KEY = "projection_active"
 PHASE_KEY = "phase"
+NOISE_KEY = "noise_sigma"
+LABEL_SOURCE_KEY = "label_source"
+# Where a frame's `action` label came from (seed 004 §2.2), never merged: `demo` an expert
+# demonstration (with DART noise, still the clean label); `query` the expert's label of a state
+# the learner drove into; `takeover` the expert's action while it holds authority; `recovery` its
+# actions after the state is back inside the bound, before handing back.
+LABEL_SOURCES = ("demo", "query", "takeover", "recovery")
 
 ACTION_NAMES = ["dx", "dy", "dz", "dax", "day", "daz", "gripper"]
 ACTION_UNITS = "normalised OSC_POSE delta in [-1,1]; ±1 = ±0.05 m, ±0.5 rad; gripper -1 open +1 closed"
 ACTION_FRAME = "robot base frame"
 
-# Proprioception, 16 values. Order chosen so that the biased part (eef position) comes first.
+# The observation contract: every quantity a scripted expert's label depends on is in these
+# vectors (the servo's damping reads the eef velocity; "closed" and "released" read the finger
+# velocities and the opening), so a policy can explain every label from what it sees.
+# Proprioception, 21 values. Order chosen so that the biased part (eef position) comes first.
 STATE_NAMES = (
     [f"eef_pos.{a}" for a in "xyz"]
     + [f"eef_quat.{a}" for a in "xyzw"]  # robosuite's xyzw convention
+    + [f"eef_vel.{a}" for a in "xyz"]  # the grip site's linear velocity, world frame
     + ["gripper_qpos.left", "gripper_qpos.right"]
+    + ["gripper_qvel.left", "gripper_qvel.right"]
     + [f"joint_pos.{i}" for i in range(7)]
 )
 EEF_POS = slice(0, 3)
+SYMMETRY = 4  # both objects are square in plan: poses 90° apart grasp and seat alike
 
 
 def env_state_names(obj: str) -> list[str]:
-    """Object state, 10 values: position, orientation and the object→eef vector (eef − object)."""
+    """Object state, 12 values: position, orientation, the object→eef vector (eef − object),
+    and sin/cos of 4·yaw, the object's yaw modulo its 90° symmetry (equally valid grasps and
+    placements look alike there, while the quaternion still tells them apart)."""
     return ([f"{obj}_pos.{a}" for a in "xyz"] + [f"{obj}_quat.{a}" for a in "xyzw"]
-            + [f"{obj}_to_eef_pos.{a}" for a in "xyz"])
+            + [f"{obj}_to_eef_pos.{a}" for a in "xyz"] + [f"{obj}_yaw4.sin", f"{obj}_yaw4.cos"])
 
 
 OBJ_POS = slice(0, 3)
 OBJ_TO_EEF = slice(7, 10)
+
+
+def unit_of(name: str) -> str:
+    """The unit of one observation component, from its name (the task card lists them)."""
+    field, _, _ = name.partition(".")
+    if field.endswith("_qpos"):
+        return "m, finger joint position"
+    if field.endswith("_qvel"):
+        return "m/s, finger joint velocity"
+    if field.endswith("_vel"):
+        return "m/s, world frame"
+    if field.endswith("_quat"):
+        return "unit quaternion (x, y, z, w), world frame"
+    if field.endswith("_yaw4"):
+        return "1, sin / cos of 4 x yaw about world z"
+    if field == "joint_pos":
+        return "rad"
+    return "m, world frame" if field.endswith("_pos") else "1"
+
+
+def yaw4(quat_xyzw) -> np.ndarray:
+    """(sin 4ψ, cos 4ψ) of a quaternion's yaw ψ about world z (objects stay upright here)."""
+    x, y, z, w = (float(v) for v in quat_xyzw)
+    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.array([np.sin(SYMMETRY * yaw), np.cos(SYMMETRY * yaw)])
 
 # Calibration epochs: a fixed offset (m) on the observed eef and object positions, as a
 # re-mounted camera / re-zeroed encoder would leave. The true state is never changed.
@@ -91,6 +131,7 @@ class TrueState(Protocol):
     def eef_rot(self) -> np.ndarray: ...  # (3, 3)
     def eef_vel(self) -> np.ndarray: ...  # (3,) m/s
     def gripper_width(self) -> float: ...  # m
+    def gripper_vel(self) -> np.ndarray: ...  # (2,) m/s, the finger joints
     def joint_pos(self) -> np.ndarray: ...  # (7,) rad
     def object_pos(self) -> np.ndarray: ...  # (3,) m, the task's object
     def object_rot(self) -> np.ndarray: ...  # (3, 3)
@@ -229,31 +270,42 @@ class Task:
         """A fresh phase owner for closed-loop gates; ``phases`` default to the task's own."""
         return StatePhase(self.phases if phases is None else phases)
 
-    def features(self, raw_obs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """robosuite's observation dict -> ilgate's features, in ``observation_layout`` order."""
+    def features(self, raw_obs: Mapping[str, np.ndarray], eef_vel: np.ndarray) -> dict[str, np.ndarray]:
+        """robosuite's observation dict (+ the grip site's velocity, which robosuite does not
+        report) -> ilgate's features, in ``observation_layout`` order."""
         p = self.obs_prefix
         eef = raw_obs["robot0_eef_pos"]
-        obj = raw_obs[f"{p}_pos"]
-        state = np.concatenate([eef, raw_obs["robot0_eef_quat"], raw_obs["robot0_gripper_qpos"],
-                                raw_obs["robot0_joint_pos"]])
-        env_state = np.concatenate([obj, raw_obs[f"{p}_quat"], eef - obj])
-        return {STATE_KEY: state.astype(np.float32),  # (16,) STATE_NAMES
-                ENV_STATE_KEY: env_state.astype(np.float32)}  # (10,) env_state_names(object)
+        obj, quat = raw_obs[f"{p}_pos"], raw_obs[f"{p}_quat"]
+        state = np.concatenate([eef, raw_obs["robot0_eef_quat"], eef_vel, raw_obs["robot0_gripper_qpos"],
+                                raw_obs["robot0_gripper_qvel"], raw_obs["robot0_joint_pos"]])
+        env_state = np.concatenate([obj, quat, eef - obj, yaw4(quat), *self.extra_features(eef, obj, quat)])
+        return {STATE_KEY: state.astype(np.float32),  # (21,) STATE_NAMES
+                ENV_STATE_KEY: env_state.astype(np.float32)}  # (12 + extra,) env_state_names(object)
+
+    def extra_features(self, eef: np.ndarray, obj: np.ndarray, quat: np.ndarray) -> list[np.ndarray]:
+        """Task-specific object features appended to the environment state (``extra_names``)."""
+        return []
+
+    def extra_names(self) -> list[str]:
+        return []
 
     # -- the task card -----------------------------------------------------------------------
     def observation_layout(self) -> dict[str, list[str]]:
-        return {STATE_KEY: list(STATE_NAMES), ENV_STATE_KEY: env_state_names(self.object)}
+        return {STATE_KEY: list(STATE_NAMES), ENV_STATE_KEY: env_state_names(self.object) + self.extra_names()}
+
+    def observation_units(self) -> dict[str, list[str]]:
+        return {key: [unit_of(n) for n in names] for key, names in self.observation_layout().items()}
 
     def calibration_bias(self) -> dict[str, dict[str, list[float]]]:
-        """epoch -> feature -> full-length additive bias on the observed vector."""
+        """epoch -> feature -> full-length additive bias on the observed vector.
+
+        A calibration epoch offsets the observed eef and object positions; every feature
+        derived from them carries the derived offset: an eef-minus-object vector gets
+        eef − object, velocities and orientations none."""
         out = {}
         for epoch, b in self.calibration.items():
-            state = [0.0] * len(STATE_NAMES)
-            state[EEF_POS] = list(b["eef"])
-            env = [0.0] * len(env_state_names(self.object))
-            env[OBJ_POS] = list(b["object"])
-            env[OBJ_TO_EEF] = [e - o for e, o in zip(b["eef"], b["object"])]
-            out[epoch] = {STATE_KEY: state, ENV_STATE_KEY: env}
+            out[epoch] = {key: [float(v) for n in names for v in [_bias_of(n, b)]]
+                          for key, names in self.observation_layout().items()}
         return out
 
     def task_card(self) -> TaskCard:
@@ -262,6 +314,18 @@ class Task:
             horizon=self.horizon, action_key=ACTION_KEY, action_semantics="proposal",
             action_units=ACTION_UNITS, action_frame=ACTION_FRAME, action_names=list(ACTION_NAMES),
             state_key=STATE_KEY, env_state_key=ENV_STATE_KEY, observation_layout=self.observation_layout(),
+            observation_units=self.observation_units(), label_sources=list(LABEL_SOURCES),
             phases=list(self.phases), calibration_bias=self.calibration_bias(),
             init_bins=dict(self.sampler.bins), safety=self.safety,
         )
+
+
+def _bias_of(name: str, bias: Mapping[str, tuple[float, float, float]]) -> float:
+    """The calibration offset of one observation component (see ``Task.calibration_bias``)."""
+    field, _, axis = name.partition(".")
+    if axis not in ("x", "y", "z") or not field.endswith("_pos"):
+        return 0.0
+    i = "xyz".index(axis)
+    if field.endswith("_to_eef_pos"):  # eef − (object or a point fixed to it)
+        return bias["eef"][i] - bias["object"][i]
+    return bias["eef"][i] if field == "eef_pos" else bias["object"][i]

@@ -66,6 +66,13 @@ class SquarePhase(StatePhase):
         return "grasp" if near else "acquire"
 
 
+def _rotate(quat_xyzw, v: np.ndarray) -> np.ndarray:
+    """``v`` rotated by the unit quaternion (x, y, z, w)."""
+    x, y, z, w = (float(c) for c in quat_xyzw)
+    u = np.array([x, y, z])
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
 @dataclass(frozen=True)
 class SquareTask(Task):
     geometry: SquareGeometry = field(default_factory=SquareGeometry)
@@ -75,6 +82,13 @@ class SquareTask(Task):
 
     def object_model(self, raw_env):
         return raw_env.nuts[raw_env.nut_id]
+
+    def extra_features(self, eef: np.ndarray, obj: np.ndarray, quat: np.ndarray) -> list[np.ndarray]:
+        # eef − the grasp point on the handle: where the experts' approach and grasp aim.
+        return [eef - (obj + _rotate(quat, np.array([self.geometry.handle, 0.0, 0.0])))]
+
+    def extra_names(self) -> list[str]:
+        return [f"handle_to_eef_pos.{a}" for a in "xyz"]
 
     def success(self, env: TrueState) -> bool:
         if not env.robosuite_success() or env.gripper_touches_object():

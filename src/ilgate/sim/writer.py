@@ -1,0 +1,134 @@
+"""Writing a LeRobotDataset v3 with ilgate's sidecar, whole or not at all.
+
+``collect`` and ``dagger`` both write through :class:`DatasetWriter`: the dataset is built in a
+staging folder beside ``out`` and renamed into place by ``commit``, so ``out`` is either absent
+or complete (an interrupted run leaves nothing). The writer also makes the metadata
+canonical: lerobot emits ``meta/stats.json`` with its keys in an order that depends on
+``PYTHONHASHSEED``, and a release hashes every file, so the same episodes collected twice must
+give the same bytes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+from ilgate.errors import DatasetError, UsageError
+from ilgate.fsio import atomic_write_json
+from ilgate.release.manifest import SIDECAR, TaskCard
+from ilgate.sim.tasks import (ACTION_KEY, ENV_STATE_KEY, LABEL_SOURCE_KEY, NOISE_KEY, PHASE_KEY, PROJECTION_KEY,
+                              SENT_KEY, STATE_KEY)
+
+STATS = "meta/stats.json"
+
+
+def features(card: TaskCard) -> dict[str, dict]:
+    """lerobot feature spec; `names` carry the documented component order."""
+    layout = card.observation_layout
+    vec = lambda names: {"dtype": "float32", "shape": (len(names),), "names": list(names)}  # noqa: E731
+    return {
+        STATE_KEY: vec(layout[STATE_KEY]),
+        ENV_STATE_KEY: vec(layout[ENV_STATE_KEY]),
+        ACTION_KEY: vec(card.action_names),  # the expert's clean label
+        SENT_KEY: vec(card.action_names),  # what reached the controller (perturbed, projected)
+        PROJECTION_KEY: vec(["projection_active"]),
+        NOISE_KEY: vec(["noise_sigma"]),  # DART: σ of the perturbation on this frame's executed action
+        PHASE_KEY: {"dtype": "int64", "shape": (1,), "names": ["phase"]},
+        LABEL_SOURCE_KEY: {"dtype": "int64", "shape": (1,), "names": ["label_source"]},
+    }
+
+
+def check_out(out: Path) -> None:
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise UsageError(f"--out {out} already exists and is not an empty folder; choose a new path")
+
+
+@contextlib.contextmanager
+def _skip_image_embedding(feature_spec: dict):
+    """lerobot's writer maps `embed_table_storage` over every row (`batched=False`) before the
+    parquet write: ~4 ms a frame here, as long as the simulation itself. Without image
+    features it is the identity, so skip it; everything else of the writer runs unchanged."""
+    from lerobot.datasets import dataset_writer
+
+    if any(ft["dtype"] in ("image", "video") for ft in feature_spec.values()):
+        yield
+        return
+    original = dataset_writer.embed_images
+    dataset_writer.embed_images = lambda dataset: dataset
+    try:
+        yield
+    finally:
+        dataset_writer.embed_images = original
+
+
+def canonical_metadata(root: Path) -> None:
+    """Rewrite lerobot's ``meta/stats.json`` with sorted keys (its order varies between runs)."""
+    path = Path(root) / STATS
+    if path.is_file():
+        try:
+            stats = json.loads(path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            raise DatasetError(f"{path}: lerobot wrote stats that are not JSON: {exc}") from exc
+        atomic_write_json(path, stats)
+
+
+class DatasetWriter:
+    """``with DatasetWriter(out, card, repo_id, instruction) as w: w.add(frame) …; w.end_episode();
+    w.commit(sidecar_episodes)``. Leaving the block without ``commit`` (an error, Ctrl-C)
+    removes the staging folder and leaves ``out`` untouched."""
+
+    def __init__(self, out: Path, card: TaskCard, repo_id: str, instruction: str, robot_type: str = "panda"):
+        self.out = Path(out).absolute()
+        check_out(self.out)
+        self.card, self.repo_id, self.instruction, self.robot_type = card, repo_id, instruction, robot_type
+        self.staging = self.out.parent / f".{self.out.name}.staging-{os.getpid()}"
+        self.spec = features(card)
+        self._ds = None
+        self._stack = contextlib.ExitStack()
+        self.committed = False
+
+    def __enter__(self) -> DatasetWriter:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset  # heavy import, only when writing
+
+        if self.staging.exists():
+            shutil.rmtree(self.staging)
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self._ds = LeRobotDataset.create(repo_id=self.repo_id, root=self.staging, fps=self.card.fps,
+                                             features=self.spec, robot_type=self.robot_type, use_videos=False)
+            self._stack.enter_context(_skip_image_embedding(self.spec))
+        except BaseException:
+            shutil.rmtree(self.staging, ignore_errors=True)
+            raise
+        return self
+
+    def add(self, frame: dict[str, Any]) -> None:
+        self._ds.add_frame({**frame, "task": self.instruction})
+
+    def end_episode(self) -> None:
+        self._ds.save_episode()
+
+    def commit(self, episodes: dict[str, dict[str, Any]]) -> Path:
+        """Finalize, write the sidecar (task card + per-episode groups and attributes), rename."""
+        self._ds.finalize()
+        self._stack.close()
+        canonical_metadata(self.staging)
+        atomic_write_json(self.staging / SIDECAR, {"task_card": self.card.model_dump(mode="json"),
+                                                   "episodes": episodes})
+        if self.out.exists():
+            self.out.rmdir()  # empty (checked above); rename cannot replace it on every platform
+        os.replace(self.staging, self.out)
+        self.committed = True
+        return self.out
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self._stack.close()
+        if not self.committed:
+            shutil.rmtree(self.staging, ignore_errors=True)
+
+
+__all__ = ["DatasetWriter", "canonical_metadata", "check_out", "features"]
