@@ -19,6 +19,9 @@ from pathlib import Path
 
 from rich.console import Console
 
+from ilgate.gates.config import load_gate_file
+from ilgate.statistics import episodes_for
+
 ROOT = Path.cwd()
 DATA = ROOT / "demo-data"
 
@@ -36,8 +39,25 @@ PLAN = {
     "square": {"episodes": _env("SQUARE_EPISODES", 30), "stages": os.environ.get(
         "ILGATE_DEMO_SQUARE_STAGES", "bc"), "steps": _env("STEPS", 1000)},
 }
-GATE_EPISODES = _env("GATE_EPISODES", 10)
+# The simulation gate bounds the Wilson lower bound of success (success_rate.ci_low >= 0.5 in the
+# default gate file), so its episodes are sized to show it: the smallest n at which a policy of
+# true success EXPECT clears the bound with 80 % probability (statistics.episodes_for; 19 for
+# 0.8, the rate the demo's promoted Lift rung showed before, 8/10). Fewer, and a good
+# checkpoint is refused for want of evidence. Square's bc is not expected near the bound at
+# demo size (FACTS: 0.10-0.22 for chunked at 4,000 steps), so it keeps a cheap count.
+EXPECT = float(os.environ.get("ILGATE_DEMO_EXPECT", 0.8))
+POWER = 0.8
+SQUARE_GATE_EPISODES = _env("SQUARE_GATE_EPISODES", 10)
 console = Console()
+
+
+def gate_episodes(gate_file: Path) -> int:
+    """Rollouts per arm that let a policy of true success EXPECT show the gate file's ci_low bound."""
+    if "ILGATE_DEMO_GATE_EPISODES" in os.environ:
+        return _env("GATE_EPISODES", 0)
+    sim = load_gate_file(gate_file).gate("simulation")
+    bounds = [t.lower for t in sim.thresholds if t.metric == "success_rate.ci_low" and t.lower is not None]
+    return episodes_for(max(bounds), EXPECT, POWER) if bounds else sim.options.episodes
 
 
 def ilgate(*args: str, ok=(0,)) -> dict:
@@ -55,6 +75,9 @@ def ilgate(*args: str, ok=(0,)) -> dict:
 def main() -> None:
     start = time.monotonic()
     ilgate("init")
+    episodes = {"lift": gate_episodes(ROOT / "gates" / "ladder.toml"), "square": SQUARE_GATE_EPISODES}
+    console.print(f"simulation episodes per arm: {episodes} (Lift sized for true success {EXPECT:g} to show "
+                  f"the gate file's ci_low bound with {POWER:.0%} power)")
     summary = {}
     for task, plan in PLAN.items():
         out = DATA / task
@@ -65,7 +88,7 @@ def main() -> None:
         ilgate("verify", release)
         processor = ilgate("freeze-processor", "--release", release)["processor_id"]
         ladder = ilgate("ladder", "run", "--release", release, "--processor", processor, "--seeds", "1",
-                        "--stages", plan["stages"], "--steps", str(plan["steps"]), "--episodes", str(GATE_EPISODES),
+                        "--stages", plan["stages"], "--steps", str(plan["steps"]), "--episodes", str(episodes[task]),
                         ok=(0, 3))
         decision = ladder.get("decision_path")
         check = None
@@ -79,6 +102,7 @@ def main() -> None:
     for task, s in summary.items():
         lad = s["ladder"]
         console.print(f"[bold]{task}[/]: release {s['release']}, promoted rung: {lad.get('approved_stage')}")
+        console.print(f"  verdict: {lad.get('verdict')}")
         console.print(f"  ladder report: {lad.get('report_path')}")
         console.print(f"  gate report (HTML): {lad.get('html_path')}")
         console.print(f"  decision: {lad.get('decision_path')} (gate check exit {s['gate_check_exit']})")

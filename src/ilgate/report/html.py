@@ -46,13 +46,26 @@ def _figure(title: str, svg: str) -> str:
     return f"<figure>{svg}<figcaption>{_e(title)}</figcaption></figure>"
 
 
+def _paired(t: dict[str, Any]) -> str:
+    """A change bound's paired test in words (absent for value bounds and unevaluated ones)."""
+    if t.get("gain_lower") is None:
+        return ""
+    need = " and ".join(f"{label} {t[key]:+.4g}" for label, key in (("≥", "required"), ("relative ≥", "relative_required"))
+                        if t.get(key) is not None)
+    p = f", McNemar p {t['p_value']:.3g}" if t.get("p_value") is not None else ""
+    rel = (f", relative {t['relative_gain']:+.3g} (lower {t['relative_gain_lower']:+.3g})"
+           if t.get("relative_gain_lower") is not None else "")
+    return _e(f" — paired on {t['pairs']} {t['unit']}s: gain {t['gain']:+.4g}, one-sided 95 % lower bound "
+              f"{t['gain_lower']:+.4g} (needs {need}){rel}{p}; smallest detectable gain {t['detectable']:.3g}")
+
+
 def _gate_section(g: dict[str, Any], section: GateSection) -> str:
     parts = [f"<h2>Gate: {_e(g['gate'])} — {_status(g['status'])}</h2>",
              f"<p>Owner of a failure: <b>{_e(g['owner'])}</b>"
              + (f". {_e(g['reason'])}" if g.get("reason") else "") + "</p>"]
     if g.get("thresholds"):
         rows = [[_e(t["bound"]), _fmt(t["value"]), _fmt(t.get("baseline")), _fmt(t.get("change")),
-                 _status(t["verdict"]), _e(t.get("reason") or t["threshold"].get("note") or "")]
+                 _status(t["verdict"]), _e(t.get("reason") or t["threshold"].get("note") or "") + _paired(t)]
                 for t in g["thresholds"]]
         parts.append(_table(["bound", "candidate", "baseline", "change", "verdict", "note"], rows))
     for title, header, rows in section.tables:
