@@ -34,6 +34,7 @@ bench: setup
 	$(BIN)/python benchmarks/bench_latent_forecast.py
 	$(BIN)/python benchmarks/bench_executor.py
 	$(BIN)/python benchmarks/soak_invariant.py --n 10000
+	$(BIN)/python benchmarks/bench_signing.py
 
 clean-demo:
 	rm -rf .ilgate demo-data manifests/*/ manifests/ledger.jsonl reports/*/

@@ -45,6 +45,7 @@ def test_intact_promote_exits_0(ws):
     js = json.loads(check(out.decision_path, "--json").stdout)
     assert js["intact"] and js["decision"] == "promote" and js["files_checked"] >= 8
     assert js["first_approval"] and js["signed_by"] is None and js["ledger_seq"] == 0
+    assert js["checkpoint_id"] == "ckpt-00000000000000c1"  # what CI compares with what it deploys
 
 
 def test_intact_reject_exits_3(ws):

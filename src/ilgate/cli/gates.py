@@ -113,6 +113,7 @@ def check_cmd(
     if junit is not None:
         write_junit(junit, result)
     payload = {"decision_path": str(decision), "intact": result.intact, "decision": result.verdict,
+               "checkpoint_id": result.parsed.checkpoint_id if result.parsed else None,
                "first_approval": bool(result.parsed and result.parsed.first_approval),
                "signed_by": result.signed_by, "problems": result.problems, "refusals": result.refusals,
                "warnings": result.notes, "files_checked": result.files_checked,
