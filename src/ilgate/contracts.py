@@ -27,8 +27,9 @@ bound whose metric has none is a :class:`~ilgate.errors.ConfigError`, since no h
 exists. Everything the verdict rests on is recorded in :class:`ThresholdResult`, so
 ``gate check`` re-derives it from report.json alone.
 
-A change bound with no baseline cannot be evaluated: its verdict is ``not_evaluated`` and the
-decision is marked ``rubber_stamp`` (see :mod:`ilgate.decision`).
+A change bound with no baseline cannot be evaluated: its verdict is ``not_evaluated``, and a
+promotion without a baseline is a first approval (value bounds only), where the gate file allows
+one (see :mod:`ilgate.decision`).
 """
 
 from __future__ import annotations
