@@ -23,10 +23,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.gates.fakes
 
+from ilgate.decision import read_decision  # noqa: E402
 from ilgate.gates.runner import run_gates  # noqa: E402
 from ilgate.ledger import Ledger, record_promotion  # noqa: E402
 from ilgate.report.verify import CheckOptions, check_decision  # noqa: E402
-from ilgate.signing import generate_key, load_signing_key, load_trusted_keys, statement, verify, write_trusted_keys  # noqa: E402
+from ilgate.signing import (generate_key, load_signing_key, load_trusted_keys, statement, verify,  # noqa: E402
+                            write_trusted_keys)
 from tests.gates.fakes import ladder_text, make_inputs, make_workspace, registry  # noqa: E402
 
 
@@ -66,8 +68,6 @@ def main() -> None:
                       signing_key=key)
         last = run_gates(make_inputs(ws, ladder_text(), reg, candidate_id="ckpt-00000000000000ff"), registry=reg,
                          record=False)
-        from ilgate.decision import read_decision
-
         decision = read_decision(json.loads(last.decision_path.read_text()))
         ledger = Ledger(ws.ledger)
         rel = f"reports/{last.run_id}/decision.json"

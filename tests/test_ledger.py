@@ -196,7 +196,8 @@ def keys(tmp_path):
     pub = generate_key(tmp_path / "keys" / "ci.pem")
     generate_key(tmp_path / "keys" / "other.pem")
     write_trusted_keys(tmp_path / "trusted.json", [pub])
-    return {"key": load_signing_key(tmp_path / "keys" / "ci.pem"), "other": load_signing_key(tmp_path / "keys" / "other.pem"),
+    return {"key": load_signing_key(tmp_path / "keys" / "ci.pem"),
+            "other": load_signing_key(tmp_path / "keys" / "other.pem"),
             "trusted": load_trusted_keys(tmp_path / "trusted.json")}
 
 

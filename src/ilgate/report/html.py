@@ -97,7 +97,8 @@ def render_html(report: dict[str, Any], sections: Mapping[str, GateSection],
         f'<p><span class="badge {overall}">{overall}</span> '
         f"candidate <code>{_e(cand.get('checkpoint_id'))}</code> (stage {_e(cand.get('stage'))})"
         + (f" against baseline <code>{_e(base['checkpoint_id'])}</code> (stage {_e(base.get('stage'))})"
-           if base else " — <b>no baseline: change bounds not evaluated (a promotion is a first approval: value bounds only)</b>") + "</p>",
+           if base else " — <b>no baseline: change bounds not evaluated (a promotion is a first approval: "
+                        "value bounds only)</b>") + "</p>",
         f"<p>Task <b>{_e(report['task']['task'])}</b> ({_e(report['task']['env_name'])}, "
         f"{_e(report['task']['controller'])}, {_e(report['task']['fps'])} Hz); ladder "
         f"<b>{_e(report['ladder']['name'])}</b>. Report digest <code>{_e(report['digest'])}</code>.</p>",
