@@ -94,7 +94,7 @@ class _Recorded:
     def load_inputs(self, ws, checkpoint, baseline=None, gate_file=None):
         return SimpleNamespace(checkpoint=checkpoint, baseline=baseline)
 
-    def run_gates(self, inputs, episodes=None, keep_going=False, progress=None, record=True):
+    def run_gates(self, inputs, episodes=None, keep_going=False, progress=None, record=True, signing_key=None):
         _, stage, seed = inputs.checkpoint.split("-")
         if inputs.baseline:
             self.matched.append((inputs.checkpoint, inputs.baseline))
@@ -129,7 +129,7 @@ class _Recorded:
 def recorded(tmp_path, monkeypatch):
     ws = init_workspace(tmp_path)
     appended = []
-    monkeypatch.setattr("ilgate.ledger.Ledger.append_promotion", lambda self, d, p: appended.append(p))
+    monkeypatch.setattr(ladder, "record_promotion", lambda ledger, d, file, p, key: appended.append(p))
     monkeypatch.setattr("ilgate.decision.Decision.model_validate_json", staticmethod(lambda text: json.loads(text)))
     # the evidence that loads real checkpoints is tested with real ones (test_ladder_real.py)
     monkeypatch.setattr(ladder, "measure_modes", lambda ws, reps: (None, "recorded"))

@@ -15,7 +15,7 @@ from ilgate.gates.config import load_gate_file
 from ilgate.gates.sizing import too_few_episodes
 from ilgate.ladder import DEFAULT_STAGES, run_ladder
 from ilgate.ledger import Ledger, verify_signatures
-from ilgate.signing import load_trusted_keys
+from ilgate.signing import SIGNING_KEY_ENV, load_signing_key, load_trusted_keys
 from ilgate.study import PRESETS, parse_ints, parse_names, run_window_study
 from ilgate.study import STAGES as STUDY_STAGES
 
@@ -64,10 +64,14 @@ def run_cmd(
     episodes: Annotated[int | None, typer.Option("--episodes", help="Rollouts per arm in gates that roll out.")] = None,
     gates: Annotated[Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")] = None,
     keep_going: Annotated[bool, typer.Option("--keep-going", help="Run every gate on every checkpoint.")] = False,
+    signing_key: Annotated[Path | None, typer.Option(
+        "--signing-key", help=f"Ed25519 private key that signs every decision and ledger entry "
+                              f"(default: ${SIGNING_KEY_ENV}).")] = None,
     as_json: JsonOpt = False,
     store: StoreOpt = None,
 ) -> None:
     """Train every rung under N seeds, gate each, promote a rung only for an independent gain; exit 3 if none."""
+    key = load_signing_key(signing_key)  # before hours of training: a bad key fails now
     ws = workspace(store)
     rel_id = ws.resolve_manifest("datasets", release).stem
     proc_id = ws.resolve_manifest("processors", processor).stem
@@ -76,7 +80,7 @@ def run_cmd(
         typer.echo(f"Warning: {line}", err=True)
     out = run_ladder(ws, rel_id, proc_id, stages=names, seeds=seeds, steps=steps, batch_size=batch_size,
                      episodes=episodes, gate_file=gates, keep_going=keep_going,
-                     progress=show_progress(), gate_progress=progress_bars())
+                     progress=show_progress(), gate_progress=progress_bars(), signing_key=key)
     lines = [f"{out.ladder_id}: approved rung {out.approved_stage or 'none'}", f"verdict: {out.verdict}"]
     lines += [f"  {r.stage:<16} {'promoted' if r.promoted else 'held':<9} {r.reason}" for r in out.rungs]
     lines += [f"ladder report: {out.report_path}"]

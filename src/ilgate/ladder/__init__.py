@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from ilgate.contracts import Frozen
-from ilgate.decision import Decision
+from ilgate.decision import FIRST_APPROVAL, Decision
 from ilgate.errors import IlgateError, UsageError
 from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ilgate.gates.base import ProgressFactory, no_progress
@@ -42,11 +42,12 @@ from ilgate.ladder.checklist import ChecklistRow, RungFacts, act_gain_separated,
 from ilgate.ladder.gain import Gain, PairedRow, paired_gain, pairwise
 from ilgate.ladder.modes import ModeAveraging, mode_averaging
 from ilgate.ladder.render import PRIMARY, SHOWN, markdown, plot
-from ilgate.ledger import Ledger
+from ilgate.ledger import Ledger, record_promotion
 from ilgate.policies import REGISTRY
 from ilgate.policies.checkpoint import CheckpointManifest, load_checkpoint
 from ilgate.release.freeze import load_release
 from ilgate.report.provenance import rel_path
+from ilgate.signing import SigningKey
 from ilgate.statistics import t_interval
 from ilgate.train.loop import train
 from ilgate.workspace import Workspace
@@ -55,7 +56,6 @@ __all__ = ["DEFAULT_STAGES", "FIRST_APPROVAL", "Gain", "LadderOutcome", "PRIMARY
            "run_ladder"]
 
 DEFAULT_STAGES = ("bc", "chunked", "act", "latent_forecast")
-FIRST_APPROVAL = "first approval: value bounds only, no baseline"
 
 
 @dataclass(frozen=True)
@@ -179,11 +179,12 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                seeds: int = 3, steps: int | None = None, batch_size: int | None = None,
                episodes: int | None = None, gate_file: Path | None = None, config: dict | None = None,
                keep_going: bool = False, progress: bool = True,
-               gate_progress: ProgressFactory = no_progress) -> LadderOutcome:
+               gate_progress: ProgressFactory = no_progress, signing_key: SigningKey | None = None) -> LadderOutcome:
     """Train and gate every (stage, seed); approve rungs in order; write the ladder report.
 
     keep_going: run every gate on every checkpoint (slower; fuller comparison). By default a
     checkpoint stops at its first failed gate, like `gate run`, and cannot be promoted anyway.
+    signing_key: signs every decision and the ledger entries of the promotions (as `gate run`).
     """
     unknown = [s for s in stages if s not in REGISTRY]
     if unknown:
@@ -203,7 +204,8 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
             cfg = {"policy": dict((config or {}).get("policy", {}).get(stage, {})), "train": train_over}
             man = train(ws, stage, release_id, processor_id, cfg, seed=seed, progress=progress)
             outcome = run_gates(load_inputs(ws, man.checkpoint_id, gate_file=gate_file), episodes=episodes,
-                                keep_going=keep_going, progress=gate_progress, record=False)
+                                keep_going=keep_going, progress=gate_progress, record=False,
+                                signing_key=signing_key)
             metrics = {f"{r.gate}.{k}": v for r in outcome.results for k, v in r.metrics.items()
                        if isinstance(v, (int, float)) and not isinstance(v, bool)}
             runs[stage].append(SeedRun(stage, seed, man.checkpoint_id, outcome.run_id, outcome.decision,
@@ -233,7 +235,8 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
             if rep.decision == "promote":
                 row.update(promoted=True, gain=None, reason=FIRST_APPROVAL)
                 decision = Decision.model_validate_json(rep.decision_path.read_text())
-                ledger.append_promotion(decision, rel_path(ws.root, rep.decision_path))
+                record_promotion(ledger, decision, rep.decision_path, rel_path(ws.root, rep.decision_path),
+                                 signing_key)
                 final_decision = rep.decision_path
             else:
                 why = _blocking(rep.decision_path) or "its decision is reject"
@@ -250,7 +253,8 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
             else:
                 matched = run_gates(load_inputs(ws, rep.checkpoint_id, baseline=approved.representative,
                                                 gate_file=gate_file),
-                                    episodes=episodes, progress=gate_progress, record=True)
+                                    episodes=episodes, progress=gate_progress, record=True,
+                                    signing_key=signing_key)
                 row["matched_decision"] = rel_path(ws.root, matched.decision_path)
                 if matched.decision == "promote":
                     row.update(promoted=True, reason=f"gain over {approved.stage} "
