@@ -332,3 +332,20 @@ def test_legacy_decision_and_ledger_stay_readable(ws, keys):
     assert signed.exit_code == 1 and "the decision is unsigned" in error_line(signed)
     status = cli.invoke(app, ["ladder", "status"])
     assert status.exit_code == 0 and "(0 signed, 1 unsigned)" in status.stdout
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d["inputs"].pop("checkpoint"), "references its inputs in a form ilgate does not read (KeyError"),
+    (lambda d: d.pop("report"), "is not a decision ilgate reads (report: Field required)"),
+    (lambda d: d.update(ledger={"sequence": "x"}), "is not a decision ilgate reads (ledger.sequence: Input should be"),
+])
+def test_malformed_but_consistently_digested_decision_is_one_error(ws, edit, message):
+    out = decide(ws, ladder_text())
+    d = read_json(out.decision_path)
+    edit(d)
+    d["inputs_digest"] = digest(d["inputs"])
+    d["digest"] = decision_digest(d)
+    write(out.decision_path, d)
+    res = check(out.decision_path)
+    assert res.exit_code == 1 and len(res.stderr.splitlines()) == 1
+    assert message in res.stderr, res.stderr

@@ -297,8 +297,9 @@ def check_decision(decision_path: Path, options: CheckOptions = CheckOptions()) 
         p.append("decision inputs digest does not match")
     try:
         snapshot = _check_files(_Files(root, result), d, report, root)
-    except (KeyError, TypeError) as exc:
-        p.append(f"decision {decision_path} references its inputs in a form ilgate does not read ({exc!r})")
+    except (KeyError, TypeError, AttributeError, ValueError) as exc:  # consistently digested, still malformed
+        p.append(f"decision {decision_path} references its inputs in a form ilgate does not read "
+                 f"({type(exc).__name__}: {exc})")
         return result
     if rejudge and snapshot is not None:
         _rederive(result, d, report, snapshot)
