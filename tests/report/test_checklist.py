@@ -4,7 +4,7 @@ of gate names inside the report."""
 from __future__ import annotations
 
 from ilgate.contracts import GateResult, GateStatus
-from ilgate.report.checklist import CHECKLIST, ITEM_IDS, render_checklist
+from ilgate.report.checklist import ACROSS_LADDER, CHECKLIST, ITEM_IDS, render_checklist
 
 INPUTS = {"checkpoint": {"id": "ckpt-1", "files": [{}, {}]}, "release": {"id": "rel-1"},
           "processor": {"id": "proc-1"}, "gate_file": {"sha256": "ab" * 32},
@@ -30,7 +30,18 @@ def test_evidence_is_listed_in_the_order_the_sources_give():
                {"act_gain_separated": ("simulation", "offline")})
     assert got["act_gain_separated"] == {
         "id": "act_gain_separated", "text": next(i.text for i in CHECKLIST if i.id == "act_gain_separated"),
-        "status": "evidence", "evidence": ["simulation: paired on 20 seeds", "offline: L1 0.1 vs 0.2"]}
+        "status": "evidence", "evidence": ["simulation: paired on 20 seeds", "offline: L1 0.1 vs 0.2", ACROSS_LADDER]}
+
+
+def test_ladder_wide_items_point_at_the_ladder_run():
+    # one checkpoint cannot show plain-BC failure or a separated ACT gain: the ladder run does
+    got = rows([result("simulation", bc_failure="not applicable: candidate stage act")], {"bc_failure": ("simulation",)})
+    assert got["bc_failure"]["status"] == "not applicable"
+    assert got["bc_failure"]["evidence"] == ["simulation: not applicable: candidate stage act", ACROSS_LADDER]
+    assert "ilgate ladder run" in ACROSS_LADDER
+    assert {i.id for i in CHECKLIST if i.across_ladder} == {"bc_failure", "act_gain_separated"}
+    assert all(ACROSS_LADDER not in r["evidence"] for r in render_checklist([], INPUTS, {})
+               if r["id"] not in ("bc_failure", "act_gain_separated"))
 
 
 def test_statuses():

@@ -24,15 +24,19 @@ class Item:
     id: str
     text: str
     every_gate: bool = False  # the run itself is the evidence (artifact hashes), not one gate
+    # A claim about the ladder, not one checkpoint: `ilgate ladder run` evaluates it across the
+    # rungs (ilgate.ladder.checklist); a gate run adds what it saw of this checkpoint.
+    across_ladder: bool = False
 
 
 CHECKLIST: tuple[Item, ...] = (
     Item("golden_batch", "Dataset/processor golden-batch and round-trip tests pass."),
     Item("artifact_hashes", "Required claim, configuration, checkpoint, and evaluation artifacts have "
          "versions and hashes.", every_gate=True),
-    Item("bc_failure", "The team reproduces plain-BC failure and names the failure chunking should fix."),
+    Item("bc_failure", "The team reproduces plain-BC failure and names the failure chunking should fix.",
+         across_ladder=True),
     Item("act_gain_separated", "ACT's gain is separated from encoder, data, chunk-length, and "
-         "aggregation changes."),
+         "aggregation changes.", across_ladder=True),
     Item("no_expired_chunk", "Delay/drop injection never executes an expired chunk."),
     Item("no_new_safety_classes", "Simulation and shadow runs do not increase new safety-event classes."),
     Item("stop_authority", "Stop authority and abort conditions are approved before a bounded hardware "
@@ -41,6 +45,8 @@ CHECKLIST: tuple[Item, ...] = (
          "recovery are reported together."),
 )
 ITEM_IDS = tuple(i.id for i in CHECKLIST)
+ACROSS_LADDER = ("evaluated across the rungs by `ilgate ladder run`: its ladder.md carries this row with the "
+                 "evidence (every rung's paired episodes, mode averaging, the aggregation ablation)")
 
 
 def _artifact_evidence(inputs: dict[str, Any]) -> str:
@@ -84,5 +90,7 @@ def render_checklist(results: list[GateResult], inputs: dict[str, Any],
         else:
             status = "not applicable"
             evidence = [f"{', '.join(ran)} ran; the item does not apply to this candidate"]
+        if item.across_ladder:
+            evidence = [*evidence, ACROSS_LADDER]
         rows.append({"id": item.id, "text": item.text, "status": status, "evidence": evidence})
     return rows
