@@ -80,7 +80,12 @@ def parse_gate_text(text: str, source: str = "<gate file>",
 
     gates: list[GateConfig] = []
     for i, section in enumerate(sections):
+        if not isinstance(section, dict):
+            raise ConfigError(f"{source}: gate[{i}] must be a [[gate]] table, got {type(section).__name__}")
         gate_name = section.get("name")
+        if not isinstance(gate_name, str):
+            raise ConfigError(f"{source}: gate[{i}]: name must be a string (one of {', '.join(registry)}), "
+                              f"got {gate_name!r}"[:400])
         where = f"{source}: gate[{i}]" + (f" ({gate_name})" if gate_name else "")
         if gate_name not in registry:
             raise ConfigError(f"{where}: unknown gate {gate_name!r}; known: {', '.join(registry)}")
@@ -91,7 +96,11 @@ def parse_gate_text(text: str, source: str = "<gate file>",
         if not isinstance(owner, str) or not owner:
             raise ConfigError(f"{where}: owner must be a non-empty string, got {owner!r}")
         thresholds = []
-        for j, spec in enumerate(section.get("threshold", [])):
+        specs = section.get("threshold", [])
+        if not isinstance(specs, list):
+            raise ConfigError(f"{where}: threshold must be a list of [[gate.threshold]] tables, "
+                              f"got {type(specs).__name__}")
+        for j, spec in enumerate(specs):
             try:
                 t = Threshold.model_validate(spec)
             except ValidationError as exc:

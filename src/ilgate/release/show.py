@@ -25,6 +25,12 @@ def _vec(values: list[float], limit: int = 4) -> str:
     return text + (f" … ({len(values)})" if len(values) > limit else "")
 
 
+def _row(table: Table, *cells: object) -> None:
+    """Cells as plain Text: group values, feature names and reasons are dataset strings, and a
+    value such as ``[/red]`` would otherwise be parsed as rich markup (and fail)."""
+    table.add_row(*(Text(str(c)) for c in cells))
+
+
 def summary(m: ReleaseManifest) -> dict:
     """Counts behind the tables (also the --json form of `show`, beside the manifest's ids)."""
     by_split = defaultdict(list)
@@ -60,7 +66,7 @@ def render(m: ReleaseManifest) -> Group:
         splits.add_column(col, justify="left" if col == "split" else "right")
     for s in COLUMNS:
         eps = [e for e in m.episodes if e.split == s]
-        splits.add_row(s, str(len(eps)), str(sum(e.length for e in eps)), _success(eps))
+        _row(splits, s, len(eps), sum(e.length for e in eps), _success(eps))
 
     groups = Table(title="Episodes per group and split (* = kept independent across splits)")
     for col in ("key", "value", *COLUMNS, "success"):
@@ -70,14 +76,14 @@ def render(m: ReleaseManifest) -> Group:
         for value in sorted({e.groups[key] for e in m.episodes if key in e.groups}):
             eps = [e for e in m.episodes if e.groups.get(key) == value]
             counts = Counter(e.split for e in eps)
-            groups.add_row(key + mark, value, *(str(counts.get(s, 0) or "") for s in COLUMNS), _success(eps))
+            _row(groups, key + mark, value, *(counts.get(s, 0) or "" for s in COLUMNS), _success(eps))
 
     stats = Table(title=f"Train-only statistics (std floor {m.stats.std_floor:g}, digest {m.stats.digest[:12]}…)")
     for col in ("feature", "dim", "frames", "mean", "std", "min", "max"):
         stats.add_column(col, justify="left" if col in ("feature", "mean", "std") else "right")
     for name, st in m.stats.features.items():
-        stats.add_row(name, str(len(st.mean)), str(st.count), _vec(st.mean), _vec(st.std),
-                      f"{min(st.min):.3g}", f"{max(st.max):.3g}")
+        _row(stats, name, len(st.mean), st.count, _vec(st.mean), _vec(st.std), f"{min(st.min):.3g}",
+             f"{max(st.max):.3g}")
 
     parts = [head, splits, groups, stats]
     if m.splits.excluded:
@@ -85,6 +91,6 @@ def render(m: ReleaseManifest) -> Group:
         excl.add_column("episode", justify="right")
         excl.add_column("reason")
         for x in m.splits.excluded:
-            excl.add_row(str(x.episode_index), x.reason)
+            _row(excl, x.episode_index, x.reason)
         parts.append(excl)
     return Group(*parts)

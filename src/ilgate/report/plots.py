@@ -15,6 +15,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.category import StrCategoryFormatter  # noqa: E402
+from matplotlib.text import Text  # noqa: E402
+from matplotlib.ticker import FixedFormatter, Formatter, FuncFormatter  # noqa: E402
 
 from ilgate.policies.checkpoint import Curves  # noqa: E402
 from ilgate.report.section import Figure  # noqa: E402
@@ -24,8 +27,53 @@ _RC = {"svg.hashsalt": "ilgate", "svg.fonttype": "path", "font.size": 8, "axes.t
 CANDIDATE, BASELINE, EXPERT = "#1f77b4", "#ff7f0e", "#444444"
 
 
+def _literal(text: str) -> str:
+    # An escaped dollar is drawn as a dollar and never opens mathtext (matplotlib's own rule).
+    return str(text).replace("$", r"\$")
+
+
+class _LiteralFormatter(Formatter):
+    """Another formatter's tick labels, each dollar escaped."""
+
+    def __init__(self, inner: Formatter):
+        self.inner = inner
+
+    def __call__(self, x, pos=None):
+        return _literal(self.inner(x, pos))
+
+    def format_ticks(self, values):
+        return [_literal(s) for s in self.inner.format_ticks(values)]
+
+    def set_locs(self, locs):
+        self.inner.set_locs(locs)
+
+    def get_offset(self):
+        return _literal(self.inner.get_offset())
+
+
+# Formatters whose labels are strings given by the caller (ax.set_xticks(x, labels) makes a
+# FuncFormatter over a dict), not numbers matplotlib formats itself.
+_STRING_FORMATTERS = (FixedFormatter, FuncFormatter, StrCategoryFormatter)
+
+
+def literal_labels(fig) -> None:
+    """Draw every label as written: titles, axis labels, legend entries and fixed tick labels
+    carry dataset strings (action names, phases, bins), and one such as ``$\\undefinedmacro{$``
+    would otherwise be parsed as mathtext and stop the report. Numeric tick labels are made by
+    their formatters at draw time and keep matplotlib's own (math) formatting."""
+    for text in fig.findobj(Text):
+        text.set_text(_literal(text.get_text()))
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            if isinstance(axis.get_major_formatter(), _STRING_FORMATTERS):
+                axis.set_major_formatter(_LiteralFormatter(axis.get_major_formatter()))
+            if isinstance(axis.get_minor_formatter(), _STRING_FORMATTERS):
+                axis.set_minor_formatter(_LiteralFormatter(axis.get_minor_formatter()))
+
+
 def svg(fig) -> str:
     """The figure as inline SVG text (closed afterwards)."""
+    literal_labels(fig)
     buf = io.StringIO()
     with matplotlib.rc_context(_RC):  # the hash salt is read when saving: ids become stable
         fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None})

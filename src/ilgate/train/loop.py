@@ -399,6 +399,6 @@ def _finished(ws: Workspace, done) -> CheckpointManifest | None:
         checkpoint_id = json.loads(done.read_text(encoding="utf-8"))["checkpoint_id"]
         manifest = read_manifest(ws, checkpoint_id)
         verify_folder(ws.checkpoint_dir(manifest.checkpoint_id), manifest.files, manifest.checkpoint_id)
-    except (IlgateError, KeyError, ValueError):
+    except (IlgateError, LookupError, TypeError, ValueError):  # unreadable or not an object: train again
         return None
     return manifest

@@ -11,10 +11,12 @@ at any point leaves one consistent state. The sampler and the per-step RNG are f
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load as load_tensors
 from safetensors.torch import save as save_tensors
 
@@ -24,6 +26,9 @@ from ilgate.hashing import file_sha256
 
 STATE_FILE = "state.json"
 DONE_FILE = "done.json"
+_TENSORS = re.compile(r"tensors-\d{9}\.safetensors")
+# What a damaged state raises while it is parsed and put back into the module and optimizer.
+_BROKEN = (LookupError, TypeError, ValueError, AttributeError, RuntimeError, SafetensorError)
 
 
 def _pack(module: torch.nn.Module, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
@@ -60,12 +65,42 @@ def load_state(run_dir: Path, module: torch.nn.Module, opt: torch.optim.Optimize
     path = run_dir / STATE_FILE
     if not path.is_file():
         return None
-    meta = json.loads(path.read_text(encoding="utf-8"))
-    tensor_path = run_dir / meta["tensors"]
-    if not tensor_path.is_file() or file_sha256(tensor_path) != meta["tensors_sha256"]:
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+        name, sha = meta["tensors"], meta["tensors_sha256"]
+        if not isinstance(name, str) or not _TENSORS.fullmatch(name):
+            raise ValueError(f"it names tensor file {str(name)[:80]!r}")
+        _check_extra(meta)
+    except _BROKEN as exc:
+        raise IntegrityError(f"training state {path} is unreadable ({exc}); "
+                             "re-run with --fresh to start over") from exc
+    tensor_path = run_dir / name
+    if not tensor_path.is_file() or file_sha256(tensor_path) != sha:
         raise IntegrityError(f"training state {tensor_path} is missing or altered; "
                              "re-run with --fresh to start over")
-    tensors = load_tensors(tensor_path.read_bytes())
+    try:
+        return _restore(meta, load_tensors(tensor_path.read_bytes()), module, opt)
+    except _BROKEN as exc:
+        raise IntegrityError(f"training state {path} does not fit this run ({' '.join(str(exc).split())[:200]}); "
+                             "re-run with --fresh to start over") from exc
+
+
+def _check_extra(meta: dict[str, Any]) -> None:
+    """The loop's part of the state (step, curves, wall time) has the shape the loop reads."""
+    curves = meta.get("curves")
+    if not isinstance(meta.get("step"), int) or meta["step"] < 0:
+        raise ValueError(f"step must be a non-negative integer, got {meta.get('step')!r}")
+    if not isinstance(meta.get("wall_time_s", 0.0), (int, float)):
+        raise ValueError(f"wall_time_s must be a number, got {meta.get('wall_time_s')!r}")
+    if "curves" in meta and not (isinstance(curves, dict) and all(
+            isinstance(curves.get(s), dict) and isinstance(curves[s].get("step"), list)
+            and isinstance(curves[s].get("values"), dict)
+            and all(isinstance(v, list) for v in curves[s]["values"].values()) for s in ("train", "val"))):
+        raise ValueError("curves must hold train and val, each with a step list and a values object")
+
+
+def _restore(meta: dict[str, Any], tensors: dict[str, torch.Tensor], module: torch.nn.Module,
+             opt: torch.optim.Optimizer) -> dict[str, Any]:
     module.load_state_dict({k[len("model/"):]: v for k, v in tensors.items() if k.startswith("model/")},
                            strict=True)
     state: dict[int, dict[str, Any]] = {}

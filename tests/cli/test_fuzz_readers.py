@@ -1,0 +1,215 @@
+"""Property-based: whatever shape a file on disk has, the CLI answers with one `Error:` line.
+
+Arbitrary JSON and TOML documents, and random edits of real ones (a value replaced by any other
+value, or a key removed), are fed through the CLI in-process to the readers of release,
+processor and checkpoint manifests, the gate file, a dataset's meta/info.json, its groups
+sidecar (meta/ilgate.json) and a --groups file, and a decision.json. Each answer is exit 1 or 2
+with exactly one `Error: …` line on stderr and no traceback; a random edit may also leave a
+document valid (exit 0, or 3 for an intact reject), which is fine, but never a traceback.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import shutil
+import tomllib
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+from ilgate.cli import app
+from ilgate.decision import decision_digest
+from ilgate.gates import runner
+from ilgate.release.freeze import freeze_dataset
+from ilgate.release.manifest import SIDECAR
+from ilgate.release.synthetic import write_ilgate_dataset
+from ilgate.workspace import default_gate_text, init_workspace
+
+from ..gates.fakes import ladder_text, make_inputs, registry
+
+FUZZ = settings(deadline=None, database=None, derandomize=True,
+                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+cli = CliRunner()
+
+# ---- documents -------------------------------------------------------------------------------
+scalars = (st.none() | st.booleans() | st.integers(-2**40, 2**40)
+           | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=12))
+json_values = st.recursive(scalars, lambda inner: st.lists(inner, max_size=4)
+                           | st.dictionaries(st.text(max_size=8), inner, max_size=4), max_leaves=10)
+toml_scalars = (st.booleans() | st.integers(-2**40, 2**40)
+                | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=12))
+toml_values = st.recursive(toml_scalars, lambda inner: st.lists(inner, max_size=3)
+                           | st.dictionaries(st.text(max_size=8), inner, max_size=3), max_leaves=8)
+toml_keys = st.sampled_from(["ladder", "gate", "name", "threshold"]) | st.text(max_size=6)
+
+
+def toml_text(doc: dict) -> str:
+    """A TOML document for ``doc``: one `key = value` line per top-level key, inline otherwise."""
+    def value(v) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, int):
+            return str(v)
+        if isinstance(v, float):
+            return repr(v)  # finite only: 0.5, -0.0, 1e+16 are TOML floats as Python writes them
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return "{" + ", ".join(f"{json.dumps(k)} = {value(x)}" for k, x in v.items()) + "}"
+
+    return "".join(f"{json.dumps(k)} = {value(v)}\n" for k, v in doc.items())
+
+
+def mutated(doc, data, values):
+    """``doc`` with one value somewhere inside replaced by a drawn one, or one key removed."""
+    doc = copy.deepcopy(doc)
+    node, path = doc, []
+    while isinstance(node, (dict, list)) and node and data.draw(st.booleans(), label="descend"):
+        key = data.draw(st.sampled_from(sorted(node) if isinstance(node, dict) else range(len(node))))
+        path.append(key)
+        if not isinstance(node[key], (dict, list)) or not node[key]:
+            break
+        node = node[key]
+    if not path:
+        return data.draw(values)
+    parent = doc
+    for key in path[:-1]:
+        parent = parent[key]
+    if isinstance(parent, dict) and data.draw(st.booleans(), label="remove"):
+        del parent[path[-1]]
+    else:
+        parent[path[-1]] = data.draw(values)
+    return doc
+
+
+def assert_one_line_error(result, *, valid_ok: bool = False) -> None:
+    assert result.exception is None or isinstance(result.exception, SystemExit), \
+        f"traceback: {result.exception!r}\n{result.output}"
+    assert "Traceback" not in result.output
+    if valid_ok and result.exit_code in (0, 3):
+        return
+    assert result.exit_code in (1, 2), result.output
+    lines = result.stderr.splitlines()
+    assert lines and lines[-1].startswith("Error: ") and sum(x.startswith("Error: ") for x in lines) == 1, \
+        result.stderr
+
+
+# ---- a workspace with a real release, processor and a (fake-gated) decision ----------------
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    root = tmp_path_factory.mktemp("fuzz")
+    source = write_ilgate_dataset(root / "source", n_episodes=6)
+    ws = init_workspace(root / "ws")
+    rid = freeze_dataset(ws, source).release_id
+    runs = init_workspace(root / "runs")  # the decision, made by the runner over fake gates
+    gates = registry()
+    out = runner.run_gates(make_inputs(runs, ladder_text(), gates), registry=gates)
+    return {"ws": ws, "source": source, "rid": rid, "runs": runs, "decision": out.decision_path,
+            "manifest": json.loads(ws.manifest_path("datasets", rid).read_text()),
+            "info": json.loads((source / "meta" / "info.json").read_text()),
+            "sidecar": json.loads((source / SIDECAR).read_text()),
+            "gates": tomllib.loads(default_gate_text()),
+            "decision_doc": json.loads(out.decision_path.read_text()),
+            "decision_text": out.decision_path.read_text()}
+
+
+@pytest.fixture
+def inside(world, monkeypatch):
+    monkeypatch.chdir(world["ws"].root)
+    return world
+
+
+def invoke(*args):
+    return cli.invoke(app, [str(a) for a in args])
+
+
+# ---- release manifests: verify and show ---------------------------------------------------
+@settings(FUZZ, max_examples=40)
+@given(data=st.data())
+def test_release_manifest_reader(inside, data):
+    w = inside
+    doc = data.draw(json_values) if data.draw(st.booleans()) else mutated(w["manifest"], data, json_values)
+    path = w["ws"].manifest_path("datasets", "rel-0000000000000000")
+    try:
+        path.write_text(json.dumps(doc))
+        assert_one_line_error(invoke("verify", "rel-0000000000000000"))
+        assert_one_line_error(invoke("show", "rel-0000000000000000"), valid_ok=True)
+    finally:
+        path.unlink()
+
+
+@settings(FUZZ, max_examples=25)
+@given(doc=json_values, kind=st.sampled_from(["processors", "checkpoints"]))
+def test_processor_and_checkpoint_manifest_readers(inside, doc, kind):
+    ident = {"processors": "proc-0000000000000000", "checkpoints": "ckpt-0000000000000000"}[kind]
+    path = inside["ws"].manifest_path(kind, ident)
+    try:
+        path.write_text(json.dumps(doc))
+        args = ("verify", ident) if kind == "processors" else ("gate", "run", "--checkpoint", ident)
+        assert_one_line_error(invoke(*args))
+    finally:
+        path.unlink()
+
+
+# ---- the gate file ------------------------------------------------------------------------
+@settings(FUZZ, max_examples=80)
+@given(data=st.data())
+def test_gate_file_reader(inside, data):
+    if data.draw(st.booleans()):
+        doc = data.draw(st.dictionaries(toml_keys, toml_values, max_size=4))
+    else:
+        doc = mutated(inside["gates"], data, toml_values)
+        doc = doc if isinstance(doc, dict) else {"gate": doc}
+    path = inside["ws"].root / "fuzz.toml"
+    path.write_text(toml_text(doc))
+    # A gate file that parses is then used with a checkpoint that does not exist: still one line.
+    assert_one_line_error(invoke("gate", "run", "--checkpoint", "ckpt-ffff", "--gates", path))
+
+
+# ---- a dataset's info.json, sidecar and groups file ------------------------------------------
+@pytest.fixture
+def dataset(inside, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("ds") / "lift"
+    shutil.copytree(inside["source"], folder)
+    return folder
+
+
+@settings(FUZZ, max_examples=50)
+@given(data=st.data(), which=st.sampled_from(["meta/info.json", SIDECAR]))
+def test_dataset_metadata_readers(inside, dataset, data, which):
+    original = inside["info"] if which == "meta/info.json" else inside["sidecar"]
+    doc = data.draw(json_values) if data.draw(st.booleans()) else mutated(original, data, json_values)
+    (dataset / which).write_text(json.dumps(doc))
+    try:
+        assert_one_line_error(invoke("freeze-dataset", dataset), valid_ok=True)
+    finally:
+        (dataset / which).write_text(json.dumps(original))
+
+
+@settings(FUZZ, max_examples=25)
+@given(doc=json_values)
+def test_groups_file_reader(inside, dataset, doc):
+    (inside["ws"].root / "groups.json").write_text(json.dumps(doc))
+    assert_one_line_error(invoke("freeze-dataset", dataset, "--groups", "groups.json"), valid_ok=True)
+
+
+# ---- decision.json ------------------------------------------------------------------------
+@settings(FUZZ, max_examples=60)
+@given(data=st.data(), reseal=st.booleans())
+def test_decision_reader(world, monkeypatch, data, reseal):
+    """Random edits are re-digested half of the time, so the checks past the digest are reached."""
+    monkeypatch.chdir(world["runs"].root)
+    original = world["decision_doc"]
+    doc = data.draw(json_values) if data.draw(st.booleans()) else mutated(original, data, json_values)
+    if reseal and isinstance(doc, dict):
+        doc["digest"] = decision_digest(doc)
+    path = world["decision"]
+    try:
+        path.write_text(json.dumps(doc))
+        assert_one_line_error(invoke("gate", "check", path), valid_ok=True)
+    finally:
+        path.write_text(world["decision_text"])
