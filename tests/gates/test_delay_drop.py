@@ -73,14 +73,14 @@ def test_plain_bc_cannot_absorb_latency():
 
 
 def test_a_violation_fails_the_gate_whatever_the_thresholds(monkeypatch):
-    real = delay_drop.simulate
+    real = delay_drop.rollout
 
     def broken(*args, **kwargs):
-        res = real(*args, **kwargs)
-        res.violations.append("t=0.1: chunk 'x' executed after it was dropped (stale)")
-        return res
+        ep = real(*args, **kwargs)
+        ep.run.violations.append("t=0.1: chunk 'x' executed after it was dropped (stale)")
+        return ep
 
-    monkeypatch.setattr(delay_drop, "simulate", broken)
+    monkeypatch.setattr(delay_drop, "rollout", broken)
     r = GATE.run(context("delay_drop", "episodes = 1\nhorizon = 5\nlatency_steps = [0]\ndrop_rates = [0.0]\n"
                                        "measure_latency = false")).result
     assert r.status == GateStatus.FAIL and r.thresholds == []

@@ -1,5 +1,5 @@
 """The offline gate on a tiny hand-written parquet: masking, per-dim/phase errors, endpoint,
-saturation, the same frames for both arms."""
+saturation, and both arms scored on what their executors send on the same frames and ticks."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from ilgate.gates.base import GateConfig, RunContext
+from ilgate.gates.deployment import TimingOptions, derive_contract
 from ilgate.gates.offline import OfflineGate, OfflineOptions, SplitFrames, score
 from ilgate.contracts import Threshold
 from ilgate.release.manifest import TaskCard
@@ -52,13 +53,16 @@ def release(tmp_path):
     card = TaskCard(task="lift", env_name="Lift", controller="OSC_POSE", fps=20, action_key="action",
                     action_semantics="proposal", state_key="observation.state",
                     env_state_key="observation.environment_state", action_names=DIMS, phases=PHASES)
+    std = SimpleNamespace(mean=[0.0, 0.0, 0.0], std=[1.0, 1.0, 1.0])
     return SimpleNamespace(release_id="rel-x", task_card=card, schema_={"phase": {}}, path=tmp_path,
                            split_episodes=lambda s: TEST if s == "test" else [0],
-                           stats=SimpleNamespace(digest="d"))
+                           stats=SimpleNamespace(digest="d", features={"observation.state": std}),
+                           splits=SimpleNamespace(held_out={}), episodes=[])
 
 
-def oracle(k: int, offset: np.ndarray | None = None, garbage: float = 100.0):
-    """Predicts the expert exactly on valid steps, ``garbage`` past the episode's end."""
+def oracle(k: int, offset: np.ndarray | None = None, garbage: float = 1.4):
+    """Predicts the expert exactly on valid steps, ``garbage`` past the episode's end (inside the
+    executor's action bound, 1.5, or it would refuse the whole chunk)."""
     def fn(history):
         e, t, n = (int(v) for v in history[-1]["observation.state"])
         return np.stack([expert(e, t + j) + (offset if offset is not None else 0) if t + j < n
@@ -68,6 +72,14 @@ def oracle(k: int, offset: np.ndarray | None = None, garbage: float = 100.0):
 
 def frames(release):
     return SplitFrames(release, release.path, ["observation.state", "observation.environment_state"])
+
+
+def scored(policy, release, rows, opts=None):
+    """score() under the policy's own contract (no state check: the fake states jump by design)."""
+    f = frames(release)
+    c = derive_contract(policy.manifest, release, release.path, "observation.state",
+                        TimingOptions(state_threshold=None))
+    return score(policy, c, f, rows, opts or OfflineOptions(), DIMS, PHASES, "observation.state")
 
 
 def test_split_frames_are_the_sorted_test_split(release):
@@ -85,14 +97,14 @@ def test_padded_steps_are_masked_out(release):
     f = frames(release)
     rows = np.arange(len(f))
     policy = FakePolicy(fake_manifest("c", chunk_size=3, n_action_steps=2), fn=oracle(3))
-    m, extra = score(policy, f, rows, OfflineOptions(), DIMS, PHASES)
-    # (the dataset stores float32: "zero" is float32 rounding; a padded step would add ~100)
-    assert max(m["action_l1"], m["action_l2"], m["endpoint_error_m"]) < 1e-6
-    # Episode 1 (5 frames): frame 3 pads 1 step, frame 4 pads 2; episode 2 (4 frames): 1 + 2.
-    assert m["masked_steps"] == 6 and m["valid_steps"] == 9 * 3 - 6
+    m, extra = scored(policy, release, rows, OfflineOptions(horizon_steps=3))
+    # (the dataset stores float32: "zero" is float32 rounding; a padded step would add ~1.3)
+    assert max(m["action_l1"], m["action_l2"], m["endpoint_error_m"], m["predicted_l1"]) < 1e-6
+    # 3-tick windows. Episode 1 (5 frames): frame 3 loses 1 tick, frame 4 loses 2; episode 2 (4 frames): 1 + 2.
+    assert m["masked_steps"] == 6 and m["valid_steps"] == 9 * 3 - 6 and m["fallback_steps"] == 0
     assert m["saturation_rate"] == 0 and m["expert_saturation_rate"] == 0
     assert sum(extra["phase_frames"].values()) == m["valid_steps"]
-    assert policy.resets == len(rows)
+    assert policy.resets == len(rows)  # each row's chunk is predicted once, however many windows ask for it
 
 
 def test_errors_per_dimension_phase_and_endpoint(release):
@@ -101,7 +113,7 @@ def test_errors_per_dimension_phase_and_endpoint(release):
     offset = np.zeros(7)
     offset[0] = 0.1
     policy = FakePolicy(fake_manifest("c", chunk_size=3, n_action_steps=2), fn=oracle(3, offset))
-    m, _ = score(policy, f, rows, OfflineOptions(position_scale_m=0.05), DIMS, PHASES)
+    m, _ = scored(policy, release, rows, OfflineOptions(position_scale_m=0.05, horizon_steps=2))
     assert m["action_l1.dim.dx"] == pytest.approx(0.1, rel=1e-5)
     assert m["action_l2.dim.dx"] == pytest.approx(0.1, rel=1e-5)
     assert m["action_l1.dim.dy"] < 1e-6 and m["action_l1.dim.gripper"] < 1e-6
@@ -109,7 +121,7 @@ def test_errors_per_dimension_phase_and_endpoint(release):
     assert m["action_l2"] == pytest.approx(np.sqrt(0.01 / 7), rel=1e-4)
     for p in PHASES:
         assert m[f"action_l1.phase.{p}"] == pytest.approx(0.1 / 7, rel=1e-4)
-    # endpoint: 2 executed steps × 0.1 × 5 cm = 1 cm, except the last frame of each episode (1 step).
+    # endpoint: 2 executed ticks × 0.1 × 5 cm = 1 cm, except the last frame of each episode (1 tick).
     assert m["endpoint_error_m"] == pytest.approx((7 * 0.01 + 2 * 0.005) / 9, rel=1e-4)
     assert m["endpoint_horizon"] == 2
 
@@ -117,14 +129,38 @@ def test_errors_per_dimension_phase_and_endpoint(release):
 def test_saturation_counts_arm_dimensions_only(release):
     f = frames(release)
     policy = FakePolicy(fake_manifest("c"), fn=lambda h: np.array([[1.0, 0, 0, 0, 0, 0, 1.0]]))
-    m, _ = score(policy, f, np.arange(len(f)), OfflineOptions(), DIMS, PHASES)
+    m, _ = scored(policy, release, np.arange(len(f)))
     assert m["saturation_rate"] == pytest.approx(1 / 6)
+
+
+def test_only_the_executed_rows_count_and_every_arm_does_the_same_work(release):
+    rows = np.arange(len(frames(release)))
+    # K=4, H_e=2 with rows 2 and 3 far off: the executor never sends them (a new chunk comes
+    # every 2 ticks), so the executed error is zero while the prediction's tail is not.
+    tail = oracle(4)
+
+    def off_tail(history):
+        chunk = tail(history)
+        chunk[2:] -= 0.5
+        return chunk
+
+    chunked = FakePolicy(fake_manifest("c", stage="chunked", chunk_size=4, n_action_steps=2), fn=off_tail)
+    bc = FakePolicy(fake_manifest("b"), fn=oracle(1))
+    opts = OfflineOptions(horizon_steps=4)
+    m, _ = scored(chunked, release, rows, opts)
+    b, _ = scored(bc, release, rows, opts)
+    assert m["action_l1"] < 1e-6 and m["predicted_l1"] > 0.1
+    # The same ticks and the same endpoint horizon for K=4 and K=1.
+    assert (m["valid_steps"], m["endpoint_horizon"]) == (b["valid_steps"], b["endpoint_horizon"]) == (24, 4)
+    assert b["action_l1"] < 1e-6 and m["endpoint_error_m"] < 1e-6 and b["endpoint_error_m"] < 1e-6
 
 
 def _ctx(release, tmp_path, cand, base, opts, thresholds=()):
     cfg = GateConfig(name="offline", owner="dataset/processors", options=opts, thresholds=tuple(thresholds))
     proc = SimpleNamespace(processor_id="proc-x", stats_digest="d", golden=SimpleNamespace(frames=[]),
-                           observation_keys=["observation.state", "observation.environment_state"])
+                           observation_keys=["observation.state", "observation.environment_state"],
+                           state_key="observation.state", env_state_key="observation.environment_state",
+                           action_key="action")
     return RunContext(workspace=None, candidate=cand, baseline=base, release=release,
                       release_path=release.path, processor=proc, config=cfg, seeds=(7,), episodes=None,
                       artifacts_dir=tmp_path / "rep/artifacts/offline", report_dir=tmp_path / "rep")
@@ -143,10 +179,14 @@ def test_gate_scores_both_arms_on_the_same_frames(release, tmp_path, monkeypatch
     result = OfflineGate().run(_ctx(release, tmp_path, cand, base, opts, (
         Threshold(metric="action_l1", upper=0.05),
         Threshold(metric="action_l1", direction="lower_is_better", relative=0.0))))
-    assert seen["c"] == seen["b"]  # same frames, same order (5 sampled + 3 trace)
-    assert len(seen["c"]) == 8
+    # BC asks for a chunk on every tick, the K=3 candidate every third: the frames each
+    # conditioned on differ, the frames and ticks they are scored on do not.
+    assert set(seen["c"]) <= set(seen["b"])
     assert result.status == "pass"
     assert result.metrics["frames"] == 5 and result.baseline_metrics["frames"] == 5
+    assert result.metrics["valid_steps"] == result.baseline_metrics["valid_steps"]
+    contracts = result.details["executed"]["contract"]
+    assert (contracts["candidate"]["request_every"], contracts["baseline"]["request_every"]) == (3, 1)
     assert result.baseline_metrics["action_l1"] == pytest.approx(0.2, rel=1e-4)
     assert [t.verdict for t in result.thresholds] == ["pass", "pass"]
     trace = result.details["trace"]
@@ -169,3 +209,4 @@ def test_integrity_problem_fails_the_gate_whatever_the_thresholds(release, tmp_p
     assert result.evidence["golden_batch"].startswith("open: 1 problem(s)")
     assert result.details["trace"] is None
     assert result.evidence["act_gain_separated"] == "not applicable: candidate stage bc"
+

@@ -9,6 +9,8 @@ import pytest
 
 from ilgate.contracts import GateStatus
 from ilgate.gates import GATES
+from ilgate.release.frames import read_frames
+from ilgate.sim.tasks import POS_SCALE
 
 from .timing_world import context, world
 
@@ -76,7 +78,9 @@ def test_boundary_jump_is_separated_from_within_chunk_change():
     # No state check: the ramp policy is about chunk boundaries only.
     m = GATE.run(context("sequence_replay", "windows = 1\nstate_threshold = 10.0", candidate=_ramp(4, 2))).metrics
     assert m["jerk.within"] == pytest.approx(0.0, abs=1e-12)
-    assert m["jerk.boundary"] == pytest.approx(0.02, rel=1e-6)  # H_e ticks x 0.01
+    # H_e ticks x 0.01 at a scheduled request; a phase change in the recorded episode replans at
+    # once, 1 tick after the last chunk at least, instead of leaving fallback ticks.
+    assert 0.01 - 1e-9 <= m["jerk.boundary"] <= 0.02 + 1e-9 and m["underrun_rate"] == 0
     assert m["overlap_disagreement"] == pytest.approx(0.01, rel=1e-6)  # chunks one tick apart
 
 
@@ -90,3 +94,27 @@ def test_threshold_failure_names_the_owner():
                          '[[gate.threshold]]\nmetric = "jerk.boundary"\nupper = 0.0'))
     assert r.status == GateStatus.FAIL and "jerk.boundary" in r.reason
     assert r.owner == "horizon/aggregation config"
+
+
+class ZeroPolicy(RampPolicy):
+    """Never moves: whatever its K and H_e, the executor sends zero motion on every tick."""
+
+    def predict_chunk(self, history):
+        return np.zeros((self.manifest.chunk_size, 7))
+
+
+def test_baseline_arm_and_endpoint_over_the_same_windows_whatever_k():
+    ramp = _ramp(4, 2)
+    cand, base = ZeroPolicy(ramp.manifest), ZeroPolicy(_ramp(1, 1).manifest)
+    r = GATE.run(context("sequence_replay", "windows = 1\nhorizon_steps = 5", candidate=cand, baseline=base))
+    m, b = r.metrics, r.baseline_metrics
+    assert sorted(b) == sorted(m) and r.details["baseline"]["contract"]["chunk_size"] == 1
+    # Both arms send zero motion on the same ticks, so their endpoint error over the same
+    # 5-tick windows is the expert's own displacement there (before, K=4/H_e=2 was scored over
+    # 2-tick chunk segments and K=1 over single ticks).
+    w = world()
+    ep = w.release.split_episodes("test")[0]
+    expert = read_frames(w.release_path, [w.release.task_card.action_key], [ep]).columns[
+        w.release.task_card.action_key].astype(np.float64)
+    want = np.mean([np.linalg.norm(POS_SCALE * expert[t:t + 5, :3].sum(0)) for t in range(0, len(expert), 5)])
+    assert m["endpoint_error_m"] == pytest.approx(want) and b["endpoint_error_m"] == pytest.approx(want)

@@ -47,22 +47,37 @@ class FakeEnv:
         self.horizon = horizon or 6
         self.log: list[tuple[int, float]] = []
 
+    def _obs(self):
+        # Sized by the task card's layout, as the real features are.
+        return {k: np.zeros(len(self.task_card.observation_layout[k]), np.float32)
+                for k in ("observation.state", "observation.environment_state")}
+
     def reset(self, seed=None):
         self.seed, self.t = seed, 0
         self.init_bin = "x0y0" if seed < 1_000_003 else "x1y1"
-        return {"observation.state": np.zeros(16, np.float32), "observation.environment_state": np.zeros(10, np.float32)}
+        return self._obs()
 
     def step(self, action):
         self.t += 1
         self.log.append((self.seed, float(action[0])))
         ok = action[0] > 0 and self.t >= 3
-        return Step(obs={"observation.state": np.zeros(16, np.float32),
-                         "observation.environment_state": np.zeros(10, np.float32)},
+        return Step(obs=self._obs(),
                     sent_action=np.asarray(action), projection_active=abs(action[1]) > 0.5,
                     contact_force=250.0 if self.t == 2 else 10.0, success=ok, done=ok or self.t >= self.horizon)
 
     def close(self):
         pass
+
+    # The true state the task's phase tracker reads: the gripper open and far from the cube,
+    # so every tick is in the first phase.
+    def eef_pos(self):
+        return np.array([0.5, 0.5, 1.2])
+
+    def object_pos(self):
+        return np.zeros(3)
+
+    def gripper_width(self):
+        return 0.08
 
 
 @pytest.fixture
@@ -88,7 +103,8 @@ def release():
 
 def ctx_for(cand, base, seeds, tmp_path, thresholds=()):
     cfg = GateConfig(name="simulation", owner="coverage/model", thresholds=tuple(thresholds),
-                     options=SimulationOptions(episodes=len(seeds), horizon=6))
+                     # No train frames in this fake release: the executor's state check is off.
+                     options=SimulationOptions(episodes=len(seeds), horizon=6, state_threshold=None))
     return RunContext(workspace=None, candidate=cand, baseline=base, release=release(), release_path=tmp_path,
                       processor=None, config=cfg, seeds=tuple(seeds), episodes=len(seeds),
                       artifacts_dir=tmp_path / "r/artifacts/simulation", report_dir=tmp_path / "r")

@@ -1,17 +1,22 @@
 """delay_drop: are stale chunks rejected safely under latency and loss? (004 §4, §5.2)
 
-Closed-loop robosuite rollouts, the policy's chunks passing through ``runtime.ChunkPipeline``
-(the simulated clock and fault model) into the ``ChunkExecutor`` under the checkpoint's own
-timing, over a grid of fault profiles: injected inference latency of 0-8 control steps x
-chunk drop rates (the grid is the gate file's). Latency exists only in the runner, as arrival
-times; the policy is called synchronously and never sleeps. Every profile runs the same
-episode seeds (matched), and the same fault seed per episode, so drop patterns nest as the
-rate grows.
+Closed-loop robosuite rollouts through the one rollout path (``closed_loop.rollout``: the
+policy's chunks pass ``runtime.ChunkPipeline``, the simulated clock and fault model, into the
+``ChunkExecutor`` under the checkpoint's own timing, and a rejection or phase change that leaves
+nothing to run requests a new chunk at once), over a grid of fault profiles: injected inference
+latency of 0-8 control steps x chunk drop rates (the grid is the gate file's). Latency exists
+only in the runner, as arrival times; the policy is called synchronously and never sleeps. Every
+profile runs the same episode seeds (matched) and calibration epochs, and the same fault seed per
+episode, so drop draws nest as the rate grows (per request index; replans shift the index). The
+fault-free profile (latency 0, drop 0) is the simulation gate's: the same seeds give the same
+episodes.
 
 Per profile ("lat{L}_drop{pct}", e.g. ``lat4_drop25``): ``success_rate``,
 ``deadline_miss_rate`` (chunks arriving after obs_time + deadline, per delivery),
-``stale_rejections`` (stale, reordered, duplicate, phase-changed, state-diverged; by reason in
-the details), ``underrun_rate`` (autonomous ticks served by the fallback), ``fallback_activations``,
+``stale_rejections`` (stale, reordered, duplicate, phase-changed, state-diverged),
+``rejections.<reason>`` (every reason the executor knows, refused at arrival or dropped from
+the queue, zeros included), ``replans``, ``underrun_rate`` (autonomous ticks served by the
+fallback), ``fallback_activations``,
 ``action_age_p50_s/_p95_s/_max_s`` (tick time - observation time of what ran, sim clock),
 ``projection_rate`` and ``invariant_violations``.
 
@@ -41,13 +46,14 @@ from pydantic import Field, field_validator
 from ilgate.contracts import Frozen
 from ilgate.fsio import atomic_write_json
 from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, RunContext
+from ilgate.gates.closed_loop import REASONS, default_fault_seed, episode_epoch, rollout
 from ilgate.gates.deployment import (
-    LatencyTimer, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, held_out_epoch, histogram,
+    LatencyTimer, TimingOptions, age_metrics, check_epochs, contract, fail_on_violations, held_out_epochs, histogram,
     keys, policy_fn,
 )
 from ilgate.report.plots import BASELINE, CANDIDATE, EXPERT, stairs, subplots, svg
 from ilgate.report.section import Figure, ResultJson, Table, cell
-from ilgate.runtime import ConstantLatency, FaultProfile, LogNormalLatency, simulate
+from ilgate.runtime import ConstantLatency, FaultProfile, LogNormalLatency
 from ilgate.sim import envs, tasks
 
 MEASURED_FILE = "measured_latency.unhashed.json"
@@ -100,11 +106,6 @@ def cell_name(latency: int, drop: float) -> str:
     return f"lat{latency}_drop{round(drop * 100):02d}"
 
 
-def _fault_seed(episode_seed: int) -> int:
-    # One fault stream per episode, shared by every profile: drops nest as the rate grows.
-    return int(np.random.SeedSequence([episode_seed, 0xD1]).generate_state(1)[0])
-
-
 class DelayDropGate(Gate):
     name = "delay_drop"
     owner = "client/server contract"
@@ -115,6 +116,8 @@ class DelayDropGate(Gate):
         Metric("success_loss.*", "fraction", ".in_budget: nominal success minus the worst in-budget profile's"),
         Metric("deadline_miss_rate.*", "fraction", "chunks arriving after obs_time + deadline, per delivery"),
         Metric("stale_rejections.*", "count", "chunks refused as stale, reordered, duplicate, phase- or state-changed"),
+        Metric("rejections.*", "count", ".<reason>.<profile>: chunks refused or dropped for that reason"),
+        Metric("replans.*", "count", "chunks requested at once because nothing queued could serve a tick"),
         Metric("underrun_rate.*", "fraction", "autonomous ticks served by the fallback"),
         Metric("fallback_activations.*", "count", "times the fallback took over"),
         Metric("action_age_*", "s", "tick time minus observation time of what ran (p50/p95/max, sim clock)"),
@@ -136,7 +139,8 @@ class DelayDropGate(Gate):
                 ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})"))
         c = contract(ctx, opts)
         state_key, _, _ = keys(ctx)
-        epoch = held_out_epoch(ctx.release)
+        epochs = held_out_epochs(ctx.release)
+        check_epochs(self.name, epochs, card)
         horizon = opts.horizon or card.horizon
         cells = [(lat, drop) for lat in opts.latency_steps for drop in opts.drop_rates]
         timer = LatencyTimer()
@@ -148,11 +152,10 @@ class DelayDropGate(Gate):
                 for lat, drop in cells:
                     profile = self._profile(opts, c, lat, drop)
                     runs = []
-                    for seed in ctx.seeds:
-                        plant = SimPlant(env, seed, task_card=card, epoch=epoch, state_key=state_key)
-                        ctx.candidate.reset()
-                        res = simulate(predict, plant, profile, c.executor, c.stamp, horizon, _fault_seed(seed))
-                        runs.append((seed, res, plant))
+                    for i, seed in enumerate(ctx.seeds):
+                        runs.append(rollout(env, ctx.candidate, seed, c, task_card=card, state_key=state_key,
+                                            epoch=episode_epoch(epochs, i), profile=profile,
+                                            fault_seed=default_fault_seed(seed), predict=predict))
                         advance(1)
                     rows[cell_name(lat, drop)] = self._summarise(lat, drop, runs, c)
         finally:
@@ -161,7 +164,7 @@ class DelayDropGate(Gate):
         metrics = self._metrics(rows, c, opts)
         violations = int(metrics["invariant_violations"])
         details = {
-            "contract": c.record(), "seeds": list(ctx.seeds), "calibration_epoch": epoch, "horizon": horizon,
+            "contract": c.record(), "seeds": list(ctx.seeds), "calibration_epochs": epochs, "horizon": horizon,
             "profiles": {k: {kk: vv for kk, vv in v.items() if kk not in ("ages",)} for k, v in rows.items()},
             "grid": {"latency_steps": opts.latency_steps, "drop_rates": opts.drop_rates},
             "age_histogram": {k: histogram(v["ages"], (np.arange(c.max_age_steps + 2) - 0.5) * c.period)
@@ -193,10 +196,11 @@ class DelayDropGate(Gate):
         ages: list[float] = []
         rejections: dict[str, int] = {}
         n = dict(success=0, ticks=0, autonomous=0, underrun=0, fallback=0, stale=0, misses=0, delivered=0,
-                 accepted=0, dropped_in_transport=0, projection=0, violations=0)
+                 accepted=0, dropped_in_transport=0, projection=0, violations=0, replans=0)
         examples: list[str] = []
         episodes = []
-        for seed, res, plant in runs:
+        for ep in runs:
+            res = ep.run
             m, p = res.metrics, res.pipeline
             n["success"] += bool(res.success)
             n["ticks"] += res.ticks
@@ -208,16 +212,17 @@ class DelayDropGate(Gate):
             n["delivered"] += p.delivered
             n["accepted"] += m.accepted
             n["dropped_in_transport"] += p.dropped
-            n["projection"] += sum(r.projection_active for r in plant.records)
+            n["projection"] += sum(r.projection_active for r in ep.records)
             n["violations"] += len(res.violations)
+            n["replans"] += ep.replans
             examples += res.violations[:3]
-            for src in (m.rejected, m.dropped):
-                for reason, count in src.items():
+            for reason, count in ep.rejections().items():
+                if count:
                     rejections[reason] = rejections.get(reason, 0) + count
             ages += [x.age for x in res.trail if x.age is not None]
-            episodes.append({"seed": seed, "success": bool(res.success), "ticks": res.ticks,
+            episodes.append({"seed": ep.seed, "epoch": ep.epoch, "success": bool(res.success), "ticks": res.ticks,
                              "underrun_ticks": m.underrun_ticks, "deadline_misses": m.deadline_misses,
-                             "violations": len(res.violations)})
+                             "replans": ep.replans, "violations": len(res.violations)})
         row = {"latency_steps": lat, "drop_rate": drop, "episodes": len(runs), "in_budget": c.in_budget(lat),
                **n, "rejections": dict(sorted(rejections.items())), "ages": ages,
                "success_rate": n["success"] / len(runs) if runs else None,
@@ -234,6 +239,9 @@ class DelayDropGate(Gate):
             m[f"success_rate.{name}"] = r["success_rate"]
             m[f"deadline_miss_rate.{name}"] = r["deadline_miss_rate"]
             m[f"stale_rejections.{name}"] = r["stale"]
+            for reason in REASONS:
+                m[f"rejections.{reason}.{name}"] = r["rejections"].get(reason, 0)
+            m[f"replans.{name}"] = r["replans"]
             m[f"underrun_rate.{name}"] = r["underrun_rate"]
             m[f"fallback_activations.{name}"] = r["fallback"]
             m[f"projection_rate.{name}"] = r["projection_rate"]

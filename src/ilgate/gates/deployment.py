@@ -22,6 +22,14 @@ so "n ticks" means at most n ticks, not n ticks unless float error says otherwis
   gave plain BC, K = 1, a max age of 0: every chunk with any latency was stale.)
 - in budget (delay_drop's ``success_loss.in_budget``): latency <= the deadline.
 
+The state check: a chunk is refused when the current state is further from its conditioning
+state than ``state_threshold + state_step x (its age in ticks)`` (RMS distance in train-std
+units). The robot executing a chunk moves away from where the chunk was conditioned by about one
+frame of motion per tick, and that is not divergence; ``state_step`` is, unless the gate file
+gives one, the train split's 99th percentile of that per-frame motion in the same units
+(:func:`state_motion`), recorded with the contract. A jump beyond it (a kick, a slip, a
+teleport) still invalidates the chunk.
+
 Rows stay time-aligned: row j is for obs_time + j ticks, and a late chunk skips its past rows.
 ``absorbable_latency`` (recorded beside the limits) is the latency after which a chunk still has
 rows for every tick until the next one arrives; it can be below the deadline. Plain BC's one row
@@ -31,10 +39,12 @@ refused as exhausted and the tick runs the fallback, which delay_drop counts in 
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -43,11 +53,13 @@ from pydantic import Field
 from ilgate.errors import ConfigError
 from ilgate.gates.base import GateOptions, GateResult, GateStatus, RunContext
 from ilgate.hashing import digest
-from ilgate.runtime import (
-    SIM_CLOCK, ChunkStamp, ControllerMode, ExecutorConfig, FallbackKind, PlantStep, ReplacementRule,
-)
 from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
+from ilgate.release.frames import read_frames
 from ilgate.release.manifest import ReleaseManifest, TaskCard
+from ilgate.runtime import (
+    SIM_CLOCK, ChunkStamp, ConstantLatency, ControllerMode, ExecutorConfig, FallbackKind, FaultProfile, PlantStep,
+    ReplacementRule,
+)
 from ilgate.sim import envs
 from ilgate.sim.tasks import get_task
 
@@ -70,7 +82,10 @@ class TimingOptions(GateOptions):
                                 "None = request_every")
     state_threshold: float | None = Field(
         1.0, gt=0, description="RMS distance (train-std units) between current and conditioning state beyond "
-                               "which a chunk is dropped; None = off")
+                               "which a chunk is dropped, at age 0; None = off")
+    state_step: float | None = Field(
+        None, ge=0, description="allowance added to state_threshold per tick of a chunk's age (same units); "
+                                "None = the train split's p99 per-frame state change; 0 = a fixed threshold")
     action_bound: float | None = Field(
         1.5, gt=0, description="largest |action| a chunk may hold (normalised OSC; the projection clips above 1)")
     aggregation_lambda: float | None = Field(
@@ -92,6 +107,8 @@ class Contract:
     calibration_epoch: str | None
     executor: ExecutorConfig
     stamp: ChunkStamp
+    motion: StateMotion | None = None  # the train split's per-frame state change (None: no state check)
+    state_step_source: str = "none"  # where executor.state_step came from
 
     @property
     def period(self) -> float:
@@ -115,15 +132,50 @@ class Contract:
         arrives: rows L .. request_every + L - 1 must exist (K) and be young enough (max_age)."""
         return max(0, min(self.chunk_size, self.max_age_steps + 1) - self.request_every)
 
+    def for_epoch(self, epoch: str | None) -> Contract:
+        """The same contract for observations taken under calibration ``epoch`` (None: unchecked)."""
+        if epoch == self.calibration_epoch:
+            return self
+        return replace(self, calibration_epoch=epoch,
+                       executor=self.executor.model_copy(update={"calibration_epoch": epoch}),
+                       stamp=self.stamp.model_copy(update={"calibration_epoch": epoch or "default"}))
+
+    def nominal_profile(self) -> FaultProfile:
+        """The fault-free profile (latency 0, nothing dropped) at the task's control rate."""
+        return FaultProfile(control_hz=self.control_hz, request_every=self.request_every,
+                            latency=ConstantLatency(seconds=0.0))
+
     def record(self) -> dict[str, Any]:
+        thr = self.executor.state_threshold
+        step = self.executor.state_step  # per control period of age, and one period is one tick
         return {"control_hz": self.control_hz, "chunk_size": self.chunk_size, "n_obs_steps": self.n_obs_steps,
                 "n_action_steps": self.n_action_steps, "request_every": self.request_every,
                 "max_age_steps": self.max_age_steps, "deadline_steps": self.deadline_steps,
                 "aggregate": self.aggregate, "aggregation_lambda": self.executor.aggregation_lambda,
-                "state_threshold": self.executor.state_threshold, "action_bound": self.executor.action_bound,
+                "state_threshold": thr, "state_step": step if thr is not None else None,
+                "state_step_source": self.state_step_source,
+                "state_threshold_at_max_age": thr + step * self.max_age_steps if thr is not None else None,
+                "state_motion": self.motion.record() if self.motion is not None else None,
+                "action_bound": self.executor.action_bound, "replan": True,
                 "calibration_epoch": self.calibration_epoch, "clock_domain": self.executor.clock_domain,
                 "absorbable_latency_steps": self.absorbable_latency,
                 "fallback": str(self.executor.default_fallback)}
+
+
+@dataclass(frozen=True)
+class StateMotion:
+    """How far the state moves in one frame on the train split, in the executor's scaled units
+    (RMS over dimensions of the change divided by the train std)."""
+
+    frames: int  # frame-to-frame changes measured (within episodes)
+    episodes: int
+    p50: float
+    p99: float
+    max: float
+
+    def record(self) -> dict[str, Any]:
+        return {"split": "train", "frames": self.frames, "episodes": self.episodes, "p50": self.p50,
+                "p99": self.p99, "max": self.max, "units": "RMS train-std per tick"}
 
 
 # ---- what the release and the checkpoint say ---------------------------------------------
@@ -153,6 +205,27 @@ def held_out_epoch(release: ReleaseManifest) -> str | None:
     return epoch if epoch in release.task_card.calibration_bias else None
 
 
+def held_out_epochs(release: ReleaseManifest) -> list[str]:
+    """The calibration epochs held out for the test split (else those its episodes carry).
+
+    Closed-loop gates cycle them over their episodes (``closed_loop.episode_epoch``), so the
+    simulation gate and delay_drop's nominal profile bias the same seed the same way.
+    """
+    held = release.splits.held_out.get("test", {}).get("calibration_epoch")
+    if held:
+        return sorted(held)
+    test = set(release.split_episodes("test"))
+    return sorted({ep.groups["calibration_epoch"] for ep in release.episodes
+                   if ep.episode_index in test and "calibration_epoch" in ep.groups})
+
+
+def check_epochs(gate: str, epochs: Sequence[str], card: TaskCard) -> None:
+    unknown = [e for e in epochs if e not in card.calibration_bias]
+    if unknown:
+        raise ConfigError(f"gate {gate}: calibration epoch(s) {', '.join(unknown)} are not in the "
+                          f"task card (has {', '.join(sorted(card.calibration_bias)) or 'none'})")
+
+
 def train_std(release: ReleaseManifest, key: str) -> np.ndarray:
     stats = release.stats.features.get(key)
     if stats is None:
@@ -165,9 +238,51 @@ def timing(m: CheckpointManifest) -> tuple[int, int, int, bool, float | None]:
     return m.n_obs_steps, m.chunk_size, m.n_action_steps, m.aggregation != "none", m.aggregation_weight
 
 
-def contract(ctx: RunContext, opts: TimingOptions) -> Contract:
-    m = ctx.candidate_manifest
-    card = ctx.release.task_card
+def state_scale(release: ReleaseManifest, state_key: str) -> tuple[float, ...]:
+    """The executor's per-dimension divisor: train std x sqrt(D), so its L2 reads as an RMS in std units."""
+    std = train_std(release, state_key)
+    return tuple(float(s) * math.sqrt(len(std)) for s in std)
+
+
+def state_motion(release: ReleaseManifest, release_path: Path, state_key: str) -> StateMotion:
+    """Per-frame state change on the train split, in the executor's scaled units."""
+    return _state_motion(release.release_id, str(release_path), state_key,
+                         tuple(release.split_episodes("train")), state_scale(release, state_key))
+
+
+@functools.lru_cache(maxsize=8)
+def _state_motion(release_id: str, release_path: str, state_key: str, train: tuple[int, ...],
+                  scale: tuple[float, ...]) -> StateMotion:
+    # Cached per release (content-addressed, so the frames under one id never change): every
+    # timing gate of a run derives the same contract.
+    if not train:
+        raise ConfigError(f"release {release_id} has no train split to measure the state's motion on")
+    data = read_frames(Path(release_path), [state_key], train)
+    x = data.columns[state_key].astype(np.float64) / np.asarray(scale)  # (N, S)
+    step = np.linalg.norm(np.diff(x, axis=0), axis=1)  # (N-1,) consecutive rows
+    inside = np.ones(len(step), dtype=bool)
+    inside[(data.starts[1:] - 1)] = False  # a row pair straddling two episodes is not motion
+    step = step[inside]
+    if not len(step):
+        raise ConfigError(f"release {release_id}: train episodes are one frame long, no motion to measure")
+    return StateMotion(frames=int(len(step)), episodes=len(train), p50=float(np.percentile(step, 50)),
+                       p99=float(np.percentile(step, 99)), max=float(step.max()))
+
+
+def contract(ctx: RunContext, opts: TimingOptions, policy: LoadedPolicy | None = None) -> Contract:
+    """The contract ``policy`` (default: the candidate) runs under in this gate run."""
+    manifest = (policy or ctx.candidate).manifest
+    return derive_contract(manifest, ctx.release, ctx.release_path, keys(ctx)[0], opts)
+
+
+def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_path: Path, state_key: str,
+                    opts: TimingOptions) -> Contract:
+    """What a checkpoint of ``release`` executes under, from its manifest and the timing options.
+
+    Usable without a gate run (DAgger rollouts, studies): everything comes from the manifests,
+    the release's train split and ``opts`` (``TimingOptions()`` for the defaults).
+    """
+    card = release.task_card
     hz = float(card.fps)
     h_o, k, h_e, aggregate, coeff = timing(m)
     every = opts.request_every or h_e
@@ -177,37 +292,42 @@ def contract(ctx: RunContext, opts: TimingOptions) -> Contract:
     if lam is None:
         # ACT's coefficient is per step of the chunk; the executor's lambda is per second.
         lam = float(coeff) * hz if coeff is not None else 0.5
-    state_key, _, _ = keys(ctx)
-    scale = None
-    if opts.state_threshold is not None:
-        std = train_std(ctx.release, state_key)
-        # Divide by std * sqrt(D): the executor's L2 then reads as an RMS in train-std units.
-        scale = tuple(float(s) * math.sqrt(len(std)) for s in std)
-    epoch = held_out_epoch(ctx.release)
     period = 1.0 / hz
+    scale = motion = None
+    step, source = 0.0, "none"
+    if opts.state_threshold is not None:
+        scale = state_scale(release, state_key)
+        motion = state_motion(release, release_path, state_key)
+        if opts.state_step is None:
+            step, source = motion.p99, "train split: p99 of the per-frame state change"
+        else:
+            step, source = float(opts.state_step), "gate file"
+    epoch = held_out_epoch(release)
     age_limit, deadline_s = max_age * period, deadline * period
     fallback = {p: FallbackKind.HOLD for p in card.phases}
+    cfg_hash = config_hash(m)
     executor = ExecutorConfig(
         clock_domain=SIM_CLOCK, control_period=period, controller_mode=ControllerMode.OSC_POSE_DELTA,
         action_dim=len(card.action_names) or 7, gripper_index=GRIPPER, initial_gripper=OPEN,
         max_age=age_limit, state_threshold=opts.state_threshold if scale else None, state_scale=scale,
-        aggregate=aggregate, aggregation_lambda=lam, deadline=deadline_s,
-        action_bound=opts.action_bound, config_hash=config_hash(ctx), calibration_epoch=epoch,
+        # ExecutorConfig.state_step is per control period of age; here one period is one tick.
+        state_step=step, aggregate=aggregate, aggregation_lambda=lam, deadline=deadline_s,
+        action_bound=opts.action_bound, config_hash=cfg_hash, calibration_epoch=epoch,
         fallback=fallback)
     stamp = ChunkStamp(
-        checkpoint_id=m.checkpoint_id, config_hash=config_hash(ctx), max_age=age_limit,
+        checkpoint_id=m.checkpoint_id, config_hash=cfg_hash, max_age=age_limit,
         # With no known epoch the executor checks none, so the placeholder cannot be refused.
         controller_mode=ControllerMode.OSC_POSE_DELTA, calibration_epoch=epoch or "default",
         replacement=ReplacementRule.AGGREGATE if aggregate else ReplacementRule.REPLACE,
         aggregation_eligible=aggregate, fallback=fallback)
     return Contract(control_hz=hz, chunk_size=k, n_obs_steps=h_o, n_action_steps=h_e, request_every=every,
                     max_age_steps=max_age, deadline_steps=deadline, aggregate=aggregate,
-                    calibration_epoch=epoch, executor=executor, stamp=stamp)
+                    calibration_epoch=epoch, executor=executor, stamp=stamp, motion=motion,
+                    state_step_source=source if scale else "none")
 
 
-def config_hash(ctx: RunContext) -> str:
+def config_hash(m: CheckpointManifest) -> str:
     """The policy + processor identity a chunk must carry (a chunk of another config is refused)."""
-    m = ctx.candidate_manifest
     return digest({"checkpoint_id": m.checkpoint_id, "processor_id": m.processor_id})[:16]
 
 

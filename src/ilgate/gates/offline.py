@@ -1,30 +1,37 @@
 """Gate ``offline``: do tensors and targets have the intended meaning? (seed 004 §5.2)
 
-On a fixed, seeded sample of the release's TEST-split frames, each policy predicts a chunk
-from the observation history the dataset holds (``predict_chunk``); the expert's actions
-over the same K steps are the target. Metrics, all in the action's own units (normalised
+On a fixed, seeded sample of the release's TEST-split frames, each arm is judged on what it
+would *execute*: from every sampled frame, the ``horizon_steps`` ticks that follow are served by
+the chunk executor under the arm's own timing contract (``deployment.contract``, the nominal
+profile: a chunk predicted from the dataset's observation history every H_e ticks, its first
+H_e rows sent, aggregation where the checkpoint aggregates, a new chunk at once after a
+rejection or phase change). Candidate and baseline are scored on the same frames and the same
+ticks whatever their K, so a chunked rung and one-step BC do the same work; the expert's
+actions on those ticks are the target. Metrics, all in the action's own units (normalised
 OSC_POSE, [-1, 1]):
 
-- ``action_l1`` / ``action_l2``: mean |error| and root-mean-square error over every *valid*
-  chunk step and dimension; ``.dim.<name>`` per dimension and ``.phase.<phase>`` per phase
-  of the target frame. Chunk steps past the episode's end are padding and are excluded
+- ``action_l1`` / ``action_l2``: mean |executed - expert| and root-mean-square error over every
+  *valid* tick of the windows and every dimension; ``.dim.<name>`` per dimension and
+  ``.phase.<phase>`` per phase of the target frame. Ticks past the episode's end are excluded
   (``masked_steps`` counts them), never compared against a repeated last action.
 - ``first_step_l1``: the error of the action that would be executed now.
-- ``endpoint_error_m`` (mean) and ``.p95``: the open-loop end-effector position error after
-  executing the chunk's first ``n_action_steps`` valid steps, |Σ_j (â_j − a_j)[xyz]| ×
-  ``position_scale_m``, i.e. assuming the OSC tracks each delta (±1 = 5 cm in robosuite's
-  default). For plain BC this is the one-step displacement error.
-- ``saturation_rate``: fraction of predicted arm elements (all dimensions except the gripper,
+- ``endpoint_error_m`` (mean) and ``.p95``: the open-loop end-effector position error after the
+  window's executed actions, |Σ_t (â_t − a_t)[xyz]| × ``position_scale_m``, i.e. assuming the
+  OSC tracks each delta (±1 = 5 cm in robosuite's default); the same horizon for every arm
+  (``endpoint_horizon``).
+- ``predicted_l1``: mean |error| over every valid row of the chunk predicted at the sampled
+  frame, executed or not (the prediction's own tail; not comparable across K).
+- ``saturation_rate``: fraction of executed arm elements (all dimensions except the gripper,
   whose ±1 is binary by design) with |â| ≥ ``saturation_level``; ``expert_saturation_rate``
-  is the same on the targets.
+  is the same on the targets. ``fallback_steps``: window ticks the executor had no row for.
 
 Before scoring, the gate re-verifies what the numbers rest on: every release file against its
 sha256, and the processor's statistics and golden batch recomputed from the release
 (``integrity_problems`` counts what differs; any problem fails the gate whatever the thresholds
 say, since it is exactly the dataset/processor owner's failure).
 
-The baseline is scored on the same frames. The report also gets a time trace of the first
-test episode (first predicted step against the expert) for the predicted-vs-expert plot.
+The report also gets a time trace of the first test episode (first predicted step against the
+expert) for the predicted-vs-expert plot.
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ from pydantic import Field
 from ilgate.contracts import PairedValues
 from ilgate.errors import DatasetError
 from ilgate.gates.base import Gate, GateOptions, GateResult, GateStatus, Metric, Metrics, RunContext
+from ilgate.gates.deployment import Contract, TimingOptions, contract, keys
 from ilgate.gates.rung import uses_vae
 from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.processor import verify_processor
@@ -46,6 +54,7 @@ from ilgate.release.freeze import verify_release
 from ilgate.release.manifest import ReleaseManifest
 from ilgate.report.plots import BASELINE, CANDIDATE, EXPERT, subplots, svg
 from ilgate.report.section import Figure, ResultJson
+from ilgate.runtime import ChunkPipeline, PlantStep
 
 PHASE_COLUMN = "phase"
 
@@ -56,6 +65,8 @@ class OfflineOptions(GateOptions):
     trace_frames: int = Field(100, ge=0, description="frames of the first test episode in the action trace")
     position_scale_m: float = Field(0.05, gt=0, description="metres per unit of position action (OSC output_max)")
     saturation_level: float = Field(1.0, gt=0, description="|a| at or above this counts as saturated")
+    horizon_steps: int = Field(10, ge=1, description="ticks of executed actions scored from each sampled frame, "
+                                                     "the same for every arm whatever its K and H_e")
 
 
 # ---- the test split as arrays ---------------------------------------------------------------
@@ -111,19 +122,58 @@ def _safe_ratio(num: float, den: float) -> float | None:
     return float(num / den) if den > 0 else None
 
 
-def score(policy: LoadedPolicy, frames: SplitFrames, rows: np.ndarray, opts: OfflineOptions,
-          dims: list[str], phases: list[str]) -> tuple[Metrics, dict[str, Any]]:
-    pred = _predict(policy, frames, rows)  # (F, K, A)
+class Chunks:
+    """One arm's chunks at test rows, predicted once each (the executor asks for a row's chunk again
+    after a replan, and the windows of nearby sampled frames share rows)."""
+
+    def __init__(self, policy: LoadedPolicy, frames: SplitFrames):
+        self.policy, self.frames, self.cache = policy, frames, {}
+
+    def __call__(self, history: list[int]) -> np.ndarray:
+        # The pipeline's history holds the rows it was shown; the policy's history comes from the
+        # dataset, so a window starting mid-episode still sees the frames before it.
+        row = int(history[-1])
+        if row not in self.cache:
+            self.policy.reset()
+            self.cache[row] = np.asarray(self.policy.predict_chunk(
+                self.frames.history(row, self.policy.manifest.n_obs_steps)), dtype=np.float64)  # (K, A)
+        return self.cache[row]
+
+
+def executed(policy: LoadedPolicy, c: Contract, frames: SplitFrames, rows: np.ndarray, horizon: int,
+             state_key: str, phases: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the executor sends on the ``horizon`` ticks from each row: actions (F, H, A), whether
+    each tick ran a chunk row (F, H) and the chunk predicted at the row itself (F, K, A)."""
+    chunks = Chunks(policy, frames)
+    a = frames.action.shape[1]
+    acts = np.zeros((len(rows), horizon, a))  # (F, H, A); ticks past the episode's end stay 0, masked
+    ran = np.zeros((len(rows), horizon), dtype=bool)  # (F, H)
+    profile = c.nominal_profile()
+    for i, r in enumerate(rows):
+        pipe = ChunkPipeline(chunks, profile, c.executor, c.stamp, seed=0, replan=True)
+        for j, t in enumerate(range(int(r), min(int(r) + horizon, int(frames.end[r])))):
+            state = frames.obs[state_key][t].astype(np.float64)
+            out = pipe.step(PlantStep(obs=t, state=state, phase=phases[min(int(frames.phase[t]), len(phases) - 1)]))
+            acts[i, j], ran[i, j] = out.action, not out.is_fallback
+    pred = np.stack([chunks([int(r)]) for r in rows])  # (F, K, A)
+    return acts, ran, pred
+
+
+def score(policy: LoadedPolicy, c: Contract, frames: SplitFrames, rows: np.ndarray, opts: OfflineOptions,
+          dims: list[str], phases: list[str], state_key: str) -> tuple[Metrics, dict[str, Any]]:
+    h = opts.horizon_steps
+    acts, ran, pred = executed(policy, c, frames, rows, h, state_key, phases)  # (F, H, A), (F, H), (F, K, A)
     f, k, a = pred.shape
     if a != frames.action.shape[1]:
         raise DatasetError(f"policy predicts {a} action dimensions, the release has {frames.action.shape[1]}")
-    target, valid, phase = (np.stack(x) for x in zip(*(frames.target(int(r), k) for r in rows)))
-    # target (F, K, A), valid (F, K), phase (F, K)
-    err = pred - target  # (F, K, A)
-    m = valid[..., None].astype(np.float64)  # (F, K, 1)
+    target, valid, phase = (np.stack(x) for x in zip(*(frames.target(int(r), h) for r in rows)))
+    # target (F, H, A), valid (F, H), phase (F, H): the expert on the window's ticks
+    err = acts - target  # (F, H, A)
+    m = valid[..., None].astype(np.float64)  # (F, H, 1)
     n_valid = float(valid.sum())
     metrics: Metrics = {"frames": f, "chunk_size": k, "valid_steps": int(n_valid),
-                        "masked_steps": int(valid.size - n_valid)}
+                        "masked_steps": int(valid.size - n_valid),
+                        "fallback_steps": int((valid & ~ran).sum())}
     per_dim_l1 = (np.abs(err) * m).sum(axis=(0, 1)) / n_valid  # (A,)
     per_dim_l2 = np.sqrt((err ** 2 * m).sum(axis=(0, 1)) / n_valid)  # (A,)
     metrics["action_l1"] = float(per_dim_l1.mean())
@@ -133,25 +183,27 @@ def score(policy: LoadedPolicy, frames: SplitFrames, rows: np.ndarray, opts: Off
         metrics[f"action_l2.dim.{name}"] = float(per_dim_l2[i])
     phase_frames = {}
     for p, name in enumerate(phases):
-        sel = (valid & (phase == p))[..., None]  # (F, K, 1)
+        sel = (valid & (phase == p))[..., None]  # (F, H, 1)
         n = float(sel.sum())
         phase_frames[name] = int(n)
         metrics[f"action_l1.phase.{name}"] = _safe_ratio((np.abs(err) * sel).sum(), n * a)
         metrics[f"action_l2.phase.{name}"] = (None if n == 0 else
                                              float(np.sqrt((err ** 2 * sel).sum() / (n * a))))
     metrics["first_step_l1"] = float(np.abs(err[:, 0]).mean())
-    # Endpoint: open-loop position error after the executed prefix (n_action_steps valid steps).
-    h = min(policy.manifest.n_action_steps, k)
+    # Endpoint: open-loop position error after the window's executed actions (the same H for every arm).
     pos = [i for i, n in enumerate(dims) if n in ("dx", "dy", "dz")] or [0, 1, 2]
-    drift = (err[:, :h][..., pos] * m[:, :h]).sum(axis=1) * opts.position_scale_m  # (F, 3)
+    drift = (err[..., pos] * m).sum(axis=1) * opts.position_scale_m  # (F, 3)
     endpoint = np.linalg.norm(drift, axis=1)  # (F,)
     metrics["endpoint_error_m"] = float(endpoint.mean())
     metrics["endpoint_error_m.p95"] = float(np.percentile(endpoint, 95))
     metrics["endpoint_horizon"] = h
+    # The chunk predicted at the sampled frame, every valid row: what the prediction itself is worth.
+    p_target, p_valid, _ = (np.stack(x) for x in zip(*(frames.target(int(r), k) for r in rows)))  # (F, K, ·)
+    metrics["predicted_l1"] = float((np.abs(pred - p_target) * p_valid[..., None]).sum() / (p_valid.sum() * a))
     arm = [i for i, n in enumerate(dims) if "gripper" not in n]
-    arm_mask = np.broadcast_to(m, err.shape)[..., arm]  # (F, K, arm)
+    arm_mask = np.broadcast_to(m, err.shape)[..., arm]  # (F, H, arm)
     n_arm = float(arm_mask.sum())
-    metrics["saturation_rate"] = _safe_ratio(((np.abs(pred[..., arm]) >= opts.saturation_level)
+    metrics["saturation_rate"] = _safe_ratio(((np.abs(acts[..., arm]) >= opts.saturation_level)
                                               * arm_mask).sum(), n_arm)
     metrics["expert_saturation_rate"] = _safe_ratio(((np.abs(target[..., arm]) >= opts.saturation_level)
                                                      * arm_mask).sum(), n_arm)
@@ -174,7 +226,7 @@ class OfflineGate(Gate):
     owner = "dataset/processors"
     Options = OfflineOptions
     metrics = (
-        Metric("action_l1", "normalised OSC", "mean |predicted - expert| over valid chunk steps and dimensions",
+        Metric("action_l1", "normalised OSC", "mean |executed - expert| over the valid window ticks and dimensions",
                paired=True),
         Metric("action_l2", "normalised OSC", "root-mean-square error over the same"),
         Metric("action_l1.dim.*", "normalised OSC", "action_l1 per action dimension"),
@@ -182,16 +234,19 @@ class OfflineGate(Gate):
         Metric("action_l1.phase.*", "normalised OSC", "action_l1 per phase of the target frame"),
         Metric("action_l2.phase.*", "normalised OSC", "action_l2 per phase of the target frame"),
         Metric("first_step_l1", "normalised OSC", "error of the action that would run now", paired=True),
-        Metric("endpoint_error_m", "m", "open-loop eef position error after the executed prefix (H_e steps)",
-               paired=True),
+        Metric("endpoint_error_m", "m", "open-loop eef position error after the window's executed actions "
+                                        "(endpoint_horizon ticks, every arm)", paired=True),
         Metric("endpoint_error_m.p95", "m", "its 95th percentile"),
-        Metric("saturation_rate", "fraction", "predicted arm elements at or above saturation_level"),
+        Metric("saturation_rate", "fraction", "executed arm elements at or above saturation_level"),
         Metric("expert_saturation_rate", "fraction", "the same on the expert's actions"),
         Metric("frames", "count", "test frames scored"),
-        Metric("valid_steps", "count", "chunk steps inside their episode"),
-        Metric("masked_steps", "count", "chunk steps past the episode's end (padding, not scored)"),
+        Metric("valid_steps", "count", "window ticks inside their episode"),
+        Metric("masked_steps", "count", "window ticks past the episode's end (not scored)"),
+        Metric("fallback_steps", "count", "window ticks the executor served with the fallback"),
+        Metric("predicted_l1", "normalised OSC", "mean |error| over every valid row of the chunk predicted "
+                                                 "at the sampled frame (not comparable across K)"),
         Metric("chunk_size", "steps", "K of the policy's chunks"),
-        Metric("endpoint_horizon", "steps", "steps summed for endpoint_error_m"),
+        Metric("endpoint_horizon", "steps", "ticks summed for endpoint_error_m (horizon_steps)"),
         Metric("integrity_problems", "count", "release or processor checks that failed (fails the gate)"),
     )
     headline = ("action_l1", "action_l2", "endpoint_error_m", "saturation_rate", "frames")
@@ -203,15 +258,18 @@ class OfflineGate(Gate):
         opts: OfflineOptions = ctx.options  # type: ignore[assignment]
         card = ctx.release.task_card
         problems = verify_inputs(ctx)
-        keys = list(ctx.processor.observation_keys
-                    or [k for k in (card.state_key, card.env_state_key) if k])
-        frames = SplitFrames(ctx.release, ctx.release_path, keys)
+        state_key = keys(ctx)[0]
+        obs_keys = list(ctx.processor.observation_keys
+                        or [k for k in (card.state_key, card.env_state_key) if k])
+        frames = SplitFrames(ctx.release, ctx.release_path, list(dict.fromkeys([*obs_keys, state_key])))
         dims = list(card.action_names) or [f"a{i}" for i in range(frames.action.shape[1])]
         phases = list(card.phases) or ["all"]
         rng = np.random.default_rng(opts.seed)
         n = min(opts.frames, len(frames))
         rows = np.sort(rng.choice(len(frames), size=n, replace=False))  # (F,)
         arms = [("candidate", ctx.candidate)] + ([("baseline", ctx.baseline)] if ctx.baseline else [])
+        # Each arm under its own timing contract, with the timing gates' defaults.
+        contracts = {arm: contract(ctx, TimingOptions(), policy) for arm, policy in arms}
         trace_rows = self._trace_rows(frames, opts.trace_frames)
         scored: dict[str, Metrics] = {}
         traces: dict[str, list] = {}
@@ -219,7 +277,7 @@ class OfflineGate(Gate):
         per_frame: dict[str, dict[str, list[float]]] = {}
         with ctx.progress("offline: scoring test frames", len(arms) * (n + len(trace_rows))) as advance:
             for arm, policy in arms:
-                scored[arm], extra = score(policy, frames, rows, opts, dims, phases)
+                scored[arm], extra = score(policy, contracts[arm], frames, rows, opts, dims, phases, state_key)
                 per_frame[arm] = extra["per_frame"]
                 advance(n)
                 if len(trace_rows):
@@ -229,6 +287,8 @@ class OfflineGate(Gate):
         details = {
             "dims": dims, "phases": phases, "phase_frames": extra["phase_frames"],
             "sample": {"seed": opts.seed, "frames": n, "available": len(frames), "episodes": len(test_eps)},
+            "executed": {"horizon_steps": opts.horizon_steps, "profile": "nominal: latency 0, drop 0, replan on",
+                         "contract": {arm: c.record() for arm, c in contracts.items()}},
             "trace": ({"episode": int(frames.episode[trace_rows[0]]),
                        "frame_index": [int(r - frames.start[r]) for r in trace_rows],
                        "expert": frames.action[trace_rows].tolist(),

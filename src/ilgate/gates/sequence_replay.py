@@ -2,8 +2,10 @@
 
 Each test-split episode is replayed open loop: at every tick the stored (observed) frame is the
 plant's state, the policy predicts a chunk, and the chunk executor serves the ticks under the
-checkpoint's own timing (request every H_e, replace or aggregate). Nothing moves, so what is
-measured is the chunking itself:
+checkpoint's own timing (request every H_e, replace or aggregate; a rejected or phase-invalidated
+queue requests a new chunk at once, as in closed loop). Nothing moves, so what is measured is the
+chunking itself. The baseline, when given, is replayed on the same episodes and ticks under its
+own contract, so both arms are judged on what their executors would send:
 
 - **jerk**: the action derivative's jump |a_t - a_{t-1}| (pose part) across a chunk boundary
   (the newest contributing chunk changed) against within a chunk, and against the expert's
@@ -12,8 +14,9 @@ measured is the chunking itself:
 - **overlap disagreement**: chunks conditioned one tick apart predict the same future ticks;
   how far apart are those predictions (pose part, normalised OSC units)?
 - **action age**: tick time - observation time of what ran (p50/p95/max, sim clock).
-- **endpoint error**: over each executed chunk segment, distance (m) between the displacement
-  the executed rows command and the expert's over the same ticks.
+- **endpoint error**: over consecutive windows of ``horizon_steps`` ticks (the same windows for
+  every arm, whatever its K and H_e), distance (m) between the displacement the executed actions
+  command and the expert's over the same ticks.
 
 A failure returns to the horizon/aggregation config (004 §5.2).
 """
@@ -42,6 +45,7 @@ class SequenceReplayOptions(TimingOptions):
     windows: int | None = Field(4, ge=1, description="test episodes replayed (None = all of them)")
     max_ticks: int | None = Field(None, ge=2, description="replay at most this many ticks of each episode")
     latency_steps: int = Field(0, ge=0, description="ticks between a request and its chunk's arrival")
+    horizon_steps: int = Field(10, ge=1, description="ticks per endpoint window, the same for every arm")
 
 
 def _norm(x: np.ndarray) -> np.ndarray:
@@ -61,7 +65,8 @@ class SequenceReplayGate(Gate):
                                            ".ratio and .boundary_vs_expert are ratios"),
         Metric("overlap_disagreement*", "normalised OSC", "chunks one tick apart on the ticks both predict (mean, _p95)"),
         Metric("action_age_*", "s", "tick time minus observation time of what ran (p50/p95/max, sim clock)"),
-        Metric("endpoint_error*", "m", "displacement of each executed chunk segment against the expert's (mean, _p95)"),
+        Metric("endpoint_error*", "m", "displacement of the executed actions against the expert's over each "
+                                       "window of horizon_steps ticks (mean, _p95)"),
         Metric("tracking_l1", "normalised OSC", "mean |executed - expert| on ticks a chunk served"),
         Metric("underrun_rate", "fraction", "autonomous ticks served by the fallback"),
         Metric("stale_rejections", "count", "chunks the executor refused"),
@@ -82,40 +87,61 @@ class SequenceReplayGate(Gate):
         has_phase = PHASE_KEY in ctx.release.schema_
         columns = [state_key, *([env_key] if env_key else []), action_key, *([PHASE_KEY] if has_phase else [])]
         data = read_frames(ctx.release_path, columns, episodes)
-        c = contract(ctx, opts)
         phases = list(ctx.release.task_card.phases) or ["task"]
+        arms = [("candidate", ctx.candidate)] + ([("baseline", ctx.baseline)] if ctx.baseline else [])
+        contracts = {arm: contract(ctx, opts, policy) for arm, policy in arms}
+        windows = []
+        for e, (start, length) in enumerate(zip(data.starts, data.lengths)):
+            n = int(length) if opts.max_ticks is None else min(int(length), opts.max_ticks)
+            rows = slice(int(start), int(start) + n)
+            frames = [{k: data.columns[k][i] for k in columns if k not in (action_key, PHASE_KEY)}
+                      for i in range(rows.start, rows.stop)]
+            expert = data.columns[action_key][rows].astype(np.float64)  # (T, A)
+            phase_of = ([phases[min(int(p), len(phases) - 1)] for p in data.columns[PHASE_KEY][rows, 0]]
+                        if has_phase else [phases[0]] * n)
+            windows.append((int(data.episode_index[e]), frames, expert, phase_of))
 
+        scored: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {}
+        with ctx.progress("sequence replay", len(arms) * len(windows)) as advance:
+            for arm, policy in arms:
+                eps = []
+                for _, frames, expert, phase_of in windows:
+                    eps.append(self._replay(policy, contracts[arm], frames, expert, phase_of, state_key, opts))
+                    advance(1)
+                scored[arm] = self._score(eps, [w[0] for w in windows], contracts[arm])
+        metrics, details = scored["candidate"]
+        violations = int(metrics["invariant_violations"])
+        if "baseline" in scored:
+            violations += int(scored["baseline"][0]["invariant_violations"])
+            details["baseline"] = {k: scored["baseline"][1][k] for k in ("contract", "rejections")}
+        artifact = ctx.write_artifact("replay", {"contract": details["contract"], "episodes": details["episodes"]})
+        result = self.result(ctx, metrics, scored["baseline"][0] if "baseline" in scored else None,
+                             details=details, artifacts=[artifact])
+        return fail_on_violations(result, violations)
+
+    def _score(self, eps: list[dict[str, Any]], episode_index: list[int], c) -> tuple[dict[str, Any], dict[str, Any]]:
+        """One arm's replays as metrics and details."""
         acc: dict[str, list[float]] = {k: [] for k in (
             "boundary", "within", "expert_boundary", "expert_all", "overlap", "age", "endpoint", "tracking")}
         per_episode, trace = [], None
         underrun = autonomous = stale = violations = 0
         rejections: dict[str, int] = {}
-        with ctx.progress("sequence replay", len(data.episode_index)) as advance:
-            for e, (start, length) in enumerate(zip(data.starts, data.lengths)):
-                n = int(length) if opts.max_ticks is None else min(int(length), opts.max_ticks)
-                rows = slice(int(start), int(start) + n)
-                frames = [{k: data.columns[k][i] for k in columns if k not in (action_key, PHASE_KEY)}
-                          for i in range(rows.start, rows.stop)]
-                expert = data.columns[action_key][rows].astype(np.float64)  # (T, A)
-                phase_of = ([phases[min(int(p), len(phases) - 1)] for p in data.columns[PHASE_KEY][rows, 0]]
-                            if has_phase else [phases[0]] * n)
-                ep = self._replay(ctx, c, frames, expert, phase_of, state_key)
-                for k in acc:
-                    acc[k].extend(ep.pop(k))
-                m = ep["metrics"]
-                underrun += m.underrun_ticks
-                autonomous += m.autonomous_ticks
-                stale += m.stale_rejections
-                for src in (m.rejected, m.dropped):
-                    for reason, count in src.items():
-                        rejections[reason] = rejections.get(reason, 0) + count
-                violations += len(ep["violations"])
-                per_episode.append({"episode_index": int(data.episode_index[e]), "ticks": n,
-                                    "chunks": m.accepted, "underrun_ticks": m.underrun_ticks,
-                                    "boundaries": ep["boundaries"], "violations": ep["violations"][:5]})
-                if trace is None:
-                    trace = ep["trace"] | {"episode": int(data.episode_index[e])}
-                advance(1)
+        for index, ep in zip(episode_index, eps):
+            for k in acc:
+                acc[k].extend(ep.pop(k))
+            m = ep["metrics"]
+            underrun += m.underrun_ticks
+            autonomous += m.autonomous_ticks
+            stale += m.stale_rejections
+            for src in (m.rejected, m.dropped):
+                for reason, count in src.items():
+                    rejections[reason] = rejections.get(reason, 0) + count
+            violations += len(ep["violations"])
+            per_episode.append({"episode_index": index, "ticks": ep["ticks"],
+                                "chunks": m.accepted, "underrun_ticks": m.underrun_ticks,
+                                "boundaries": ep["boundaries"], "violations": ep["violations"][:5]})
+            if trace is None:
+                trace = ep["trace"] | {"episode": index}
 
         jerk_b, jerk_w = _mean(acc["boundary"]), _mean(acc["within"])
         expert_b = _mean(acc["expert_boundary"])
@@ -144,23 +170,23 @@ class SequenceReplayGate(Gate):
                                "within": histogram(acc["within"], jump_edges)},
             "age_histogram": histogram(acc["age"], age_edges), "trace": trace,
         }
-        artifact = ctx.write_artifact("replay", {"contract": c.record(), "episodes": per_episode})
-        return fail_on_violations(self.result(ctx, metrics, details=details, artifacts=[artifact]), violations)
+        return metrics, details
 
-    def _replay(self, ctx: RunContext, c, frames: list[dict], expert: np.ndarray, phases: list[str],
-                state_key: str) -> dict[str, Any]:
+    @staticmethod
+    def _replay(policy, c, frames: list[dict], expert: np.ndarray, phases: list[str], state_key: str,
+                opts: SequenceReplayOptions) -> dict[str, Any]:
         n, k = len(frames), c.chunk_size
-        ctx.candidate.reset()
-        predict = policy_fn(ctx.candidate)
+        policy.reset()
+        predict = policy_fn(policy)
         # Every tick's chunk: the executor takes those of request ticks; the overlap metric all of them.
         chunks = [predict(frames[:t + 1]) for t in range(n)] if k > 1 else None  # n x (K, A)
         profile = FaultProfile(control_hz=c.control_hz, request_every=c.request_every,
-                               latency=ConstantLatency(seconds=ctx.options.latency_steps * c.period))
+                               latency=ConstantLatency(seconds=opts.latency_steps * c.period))
 
         def served(history):
             return chunks[len(history) - 1] if chunks is not None else predict(history)
 
-        pipe = ChunkPipeline(served, profile, c.executor, c.stamp, seed=0)
+        pipe = ChunkPipeline(served, profile, c.executor, c.stamp, seed=0, replan=True)
         executed = []
         for t in range(n):
             state = np.asarray(frames[t][state_key], dtype=np.float64)
@@ -190,25 +216,20 @@ class SequenceReplayGate(Gate):
         out["age"] = [x.age for x in executed if x.age is not None]
         ran = np.array([cid is not None for cid in newest])
         out["tracking"] = np.abs(acts[ran] - expert[ran]).mean(axis=1).tolist() if ran.any() else []
-        # Executed chunk segments: runs of ticks with the same newest chunk.
-        boundaries, t = 0, 0
-        while t < n:
-            if newest[t] is None:
-                t += 1
-                continue
-            end = t
-            while end + 1 < n and newest[end + 1] == newest[t]:
-                end += 1
-            disp = POS_SCALE * (acts[t:end + 1, :3].sum(0) - expert[t:end + 1, :3].sum(0))  # (3,) m
+        # Endpoint: the same windows of horizon_steps ticks for every arm, whatever ran in them
+        # (a fallback tick commands no motion, and that counts against the arm).
+        h = opts.horizon_steps
+        for t in range(0, n, h):
+            disp = POS_SCALE * (acts[t:t + h, :3].sum(0) - expert[t:t + h, :3].sum(0))  # (3,) m
             out["endpoint"].append(float(np.linalg.norm(disp)))
-            boundaries += 1
-            t = end + 1
+        # Executed chunk segments: runs of ticks with the same newest chunk.
+        boundaries = sum(1 for t in range(n) if newest[t] is not None and (t == 0 or newest[t] != newest[t - 1]))
         trace_n = min(n, TRACE_TICKS)
         trace = {"tick": list(range(trace_n)), "executed": acts[:trace_n].tolist(),
                  "expert": expert[:trace_n].tolist(), "chunk": [x.sequences[-1] if x.sequences else None
                                                                for x in executed[:trace_n]]}
         return {**out, "metrics": res.metrics, "violations": res.violations, "boundaries": boundaries,
-                "trace": trace}
+                "trace": trace, "ticks": n}
 
     def figures(self, result: ResultJson) -> list[Figure]:
         d = result.get("details") or {}

@@ -1,8 +1,9 @@
 """shadow: are the candidate's proposals plausible on deployment states? (004 §2.3, §5.1 step 8)
 
-The baseline moves the robot — the incumbent checkpoint when ``--baseline`` is given, else the
-task's scripted expert as the validated classical baseline — while the candidate only proposes:
-its chunks pass through the chunk pipeline and executor exactly as in deployment, and what the
+The baseline moves the robot — the incumbent checkpoint when ``--baseline`` is given (through its
+own chunk executor, fault-free), else the task's scripted expert as the validated classical
+baseline — while the candidate only proposes: its chunks pass through the one rollout path
+(``closed_loop.rollout``: chunk pipeline and executor exactly as in deployment), and what the
 executor would send is its *proposal*. Four actions are kept apart on every tick (artifact
 ``shadow_actions``): ``proposal`` (candidate, executor output), ``projected`` (what the safety
 projection would have made of it), ``sent`` (what the controller got: the baseline's action after
@@ -32,7 +33,7 @@ returns to the policy/data owner.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -40,6 +41,7 @@ from pydantic import Field
 
 from ilgate.errors import ConfigError
 from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, RunContext
+from ilgate.gates.closed_loop import rollout
 from ilgate.gates.deployment import (
     GRIPPER, POSE, Contract, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, held_out,
     held_out_epoch, histogram, keys, make_expert_for, policy_fn,
@@ -94,6 +96,8 @@ class _Run:
     predict: Any  # history -> (K, A)
     profile: FaultProfile
     force_limit: float  # N; a baseline step above it is a contact_force event
+    baseline_contract: Contract | None = None  # the driving checkpoint's own contract (driver "checkpoint")
+    baseline_profile: FaultProfile | None = None  # it drives fault-free
 
 
 def _runs(flags: list[bool], min_len: int) -> list[tuple[int, int]]:
@@ -162,6 +166,9 @@ class ShadowGate(Gate):
                    profile=FaultProfile(control_hz=c.control_hz, request_every=c.request_every,
                                         latency=ConstantLatency(seconds=opts.latency_steps * c.period)),
                    force_limit=float(card.safety.contact_force_limit) if card.safety else float("inf"))
+        if driver == "checkpoint":
+            b = contract(ctx, opts, ctx.baseline)
+            run = replace(run, baseline_contract=b, baseline_profile=b.nominal_profile())
         episodes, recorded = [], []
         env = envs.make_env(card.task, ctx.seeds[0], horizon=run.horizon)
         try:
@@ -230,33 +237,38 @@ class ShadowGate(Gate):
                  ) -> tuple[dict[str, Any], dict[str, Any]]:
         card = ctx.release.task_card
         expert = make_expert_for(card.task, run.operator, seed) if run.driver == "expert" else None
-        plant = SimPlant(env, seed, task_card=card, epoch=run.epoch, state_key=run.state_key, expert=expert)
-        ctx.candidate.reset()
-        if run.driver == "checkpoint":
-            ctx.baseline.reset()
-        pipe = ChunkPipeline(run.predict, run.profile, run.contract.executor, run.contract.stamp, seed=seed)
-        cur = plant.reset()
-        rows = {k: [] for k in ("proposal", "projected", "sent", "baseline", "source", "phase")}
+        rows = {k: [] for k in ("proposal", "projected", "baseline", "source", "phase")}
         states, fallback = [], []
-        for _ in range(run.horizon):
-            out = pipe.step(cur)
+        driver = None
+        if run.driver == "checkpoint":
+            # The incumbent drives through its own executor (the deployment path), on the same
+            # observations; its chunks never meet the candidate's.
+            b = run.baseline_contract.for_epoch(run.epoch)
+            ctx.baseline.reset()
+            driver = ChunkPipeline(policy_fn(ctx.baseline), run.baseline_profile, b.executor, b.stamp, seed=seed,
+                                   replan=True)
+
+        def send(tick, cur, out, plant):
+            # Called before the plant steps: the projection is judged at the pose the proposal was made in.
             proposal = np.asarray(out.action, dtype=np.float64)
             projected, _active = env.project(proposal, env.eef_pos())
-            base = (plant.expert_action if run.driver == "expert"
-                    else np.asarray(ctx.baseline.select_action(cur.obs), dtype=np.float64))
-            obs_vec = np.concatenate([np.asarray(cur.obs[k], dtype=np.float64).reshape(-1) for k in run.obs_keys])
-            states.append(obs_vec)
+            base = (np.asarray(driver.step(cur).action, dtype=np.float64) if driver is not None
+                    else np.asarray(plant.expert_action, dtype=np.float64))
+            states.append(np.concatenate([np.asarray(cur.obs[k], dtype=np.float64).reshape(-1)
+                                          for k in run.obs_keys]))
             rows["phase"].append(cur.phase)
-            cur = plant.step(base)
             rows["proposal"].append(proposal)
             rows["projected"].append(np.asarray(projected, dtype=np.float64))
-            rows["sent"].append(plant.records[-1].sent)
-            rows["baseline"].append(np.asarray(base, dtype=np.float64))
+            rows["baseline"].append(base)
             rows["source"].append(str(out.source))
             fallback.append(out.is_fallback)
-            if cur.done:
-                break
-        res = pipe.result(done=cur.done, success=plant.success)
+            return base
+
+        ep_run = rollout(env, ctx.candidate, seed, run.contract, task_card=card, state_key=run.state_key,
+                         epoch=run.epoch, profile=run.profile, predict=run.predict, expert=expert, send=send)
+        res = ep_run.run
+        records = ep_run.records
+        rows["sent"] = [r.sent for r in records]
         prop, proj = np.stack(rows["proposal"]), np.stack(rows["projected"])  # (T, A)
         base = np.stack(rows["baseline"])  # (T, A)
         ran = ~np.asarray(fallback)  # (T,) ticks where the candidate had a proposal
@@ -271,21 +283,21 @@ class ShadowGate(Gate):
             reasons["divergence" if flag_div[s:e].any() else "ood"] += 1
         m = res.metrics
         ep = {
-            "seed": seed, "ticks": len(prop), "baseline_success": bool(plant.success),
+            "seed": seed, "ticks": len(prop), "baseline_success": bool(res.success),
             "candidate_ticks": int(ran.sum()), "underrun_ticks": m.underrun_ticks,
             "stale_rejections": m.stale_rejections, "rejections": {**m.rejected, **{
                 f"dropped.{k}": v for k, v in m.dropped.items()}},
             "action_bounds_rejections": int(m.rejected.get("action_bounds", 0)),
             "gripper_disagreements": int((np.sign(prop[ran, GRIPPER]) != np.sign(base[ran, GRIPPER])).sum()),
             "candidate_projection_ticks": int((ran & (delta > 0)).sum()),
-            "baseline_projection_ticks": int(sum(r.projection_active for r in plant.records)),
-            "contact_force_events": int(sum(r.contact_force > run.force_limit for r in plant.records)),
+            "baseline_projection_ticks": int(sum(r.projection_active for r in records)),
+            "contact_force_events": int(sum(r.contact_force > run.force_limit for r in records)),
             "intervention_requests": len(requests), "request_reasons": reasons,
             "request_spans": [list(r) for r in requests], "flagged_ticks": int((flag_div | flag_ood).sum()),
             "violations": res.violations[:5], "n_violations": len(res.violations),
             "ages": [x.age for x in res.trail if x.age is not None],
             "divergence": divergence[ran].tolist(), "ood": ood.tolist(), "delta": delta[ran].tolist(),
-            "forces": [r.contact_force for r in plant.records],
+            "forces": [r.contact_force for r in records],
         }
         n = opts.record_ticks
         rec = {"seed": seed, "phase": rows["phase"][:n], "candidate_source": rows["source"][:n],

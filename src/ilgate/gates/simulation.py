@@ -1,20 +1,28 @@
 """Gate ``simulation``: does the policy recover from deviations? (seed 004 §5.2)
 
 Closed-loop robosuite rollouts of the release's task, through the same ``SimEnv`` (safety
-projection, features, success rule) the data was collected with. Evaluation seeds start at
-``seed`` and skip every seed that produced the release, so each rollout's placement is
-new; each rollout is classified into its initial-state bin. The observations the policy
-sees carry the held-out (test split) calibration epoch's bias, as at collection. Candidate
-and baseline run on the same seeds and epochs (a matched arm), so their difference is paired.
+projection, features, success rule) the data was collected with, and through the same path a
+deployment uses: the policy's chunks pass the chunk executor on the simulated clock
+(``closed_loop.rollout``) under the checkpoint's own timing contract, in the nominal profile
+(latency 0, nothing dropped) at the task's control rate. This gate *is* delay_drop's fault-free
+profile: on the same seeds the two give the same episodes. Evaluation seeds start at ``seed``
+and skip every seed that produced the release, so each rollout's placement is new; each rollout
+is classified into its initial-state bin. The observations the policy sees carry the held-out
+(test split) calibration epoch's bias, as at collection. Candidate and baseline run on the same
+seeds and epochs (a matched arm), each under its own contract, so their difference is paired.
 
 Metrics per arm: success rate overall and per bin with 95 % Wilson intervals, episode length,
 safety events (control steps whose max contact force exceeded the task card's
-``contact_force_limit``; steps where the safety projection changed the proposal).
+``contact_force_limit``; steps where the safety projection changed the proposal); what the
+executor did in the nominal profile (``underrun_rate``, ``rejections.<reason>`` for every
+reason, ``replans``, ``policy_calls``, ``invariant_violations``: an executed action from an
+expired or rejected chunk fails the gate); and where failed rollouts died,
+``failed_in.<phase>``: the furthest phase (task order, from the task's state-based phase
+tracker) each failed rollout reached.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -22,17 +30,21 @@ from pydantic import Field
 
 from ilgate.contracts import Frozen, PairedValues
 from ilgate.errors import ConfigError
-from ilgate.gates.base import Gate, GateOptions, GateRun, GateSummary, Metric, Metrics, RunContext
+from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, Metrics, RunContext
+from ilgate.gates.closed_loop import REASONS, Episode, episode_epoch, rollout
+from ilgate.gates.deployment import (
+    TimingOptions, check_epochs, contract, fail_on_violations, held_out_epochs, keys,
+)
 from ilgate.gates.rung import is_plain_bc, uses_vae
-from ilgate.release.manifest import ReleaseManifest, TaskCard
 from ilgate.report.plots import BASELINE, CANDIDATE, subplots, svg
-from ilgate.report.section import Figure, ResultJson
+from ilgate.report.section import Figure, ResultJson, Table
 from ilgate.sim import envs, tasks
-from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.statistics import detectable_difference, wilson
 
+__all__ = ["SimulationGate", "SimulationOptions", "SimulationSummary", "EpisodeOutcome", "held_out_epochs",
+           "wilson"]
 
-class SimulationOptions(GateOptions):
+class SimulationOptions(TimingOptions):
     seed: int = Field(1_000_000, ge=0, description="first evaluation seed (release seeds are skipped)")
     episodes: int = Field(20, ge=1, description="rollouts per arm")
     scene: str = Field("default", description="simulator scene variant")
@@ -59,44 +71,21 @@ class SimulationSummary(GateSummary):
         return [e.success for e in self.episodes]
 
 
-def held_out_epochs(release: ReleaseManifest) -> list[str]:
-    """The calibration epochs held out for the test split (else those its episodes carry)."""
-    held = release.splits.held_out.get("test", {}).get("calibration_epoch")
-    if held:
-        return sorted(held)
-    test = set(release.split_episodes("test"))
-    return sorted({ep.groups["calibration_epoch"] for ep in release.episodes
-                   if ep.episode_index in test and "calibration_epoch" in ep.groups})
+def episode_row(ep: Episode, limit: float, phases: list[str]) -> dict[str, Any]:
+    """One rollout as the gate's artifact and summaries count it."""
+    m = ep.run.metrics
+    forces = [r.contact_force for r in ep.records]
+    return {"seed": ep.seed, "init_bin": ep.init_bin, "epoch": ep.epoch, "success": bool(ep.success),
+            "length": len(ep.records), "contact_events": sum(f > limit for f in forces),
+            "projection_steps": sum(r.projection_active for r in ep.records),
+            "max_contact_force": max(forces, default=0.0),
+            "autonomous_ticks": m.autonomous_ticks, "underrun_ticks": m.underrun_ticks,
+            "rejections": {k: v for k, v in ep.rejections().items() if v},
+            "replans": ep.replans, "policy_calls": ep.policy_calls, "violations": len(ep.run.violations),
+            "furthest_phase": ep.furthest_phase(phases), "final_phase": ep.phases[-1] if ep.phases else None}
 
 
-def rollout(env: envs.SimEnv, policy: LoadedPolicy, seed: int, card: TaskCard, epoch: str | None,
-            limit: float, apply_bias: Callable[..., dict[str, np.ndarray]]) -> dict[str, Any]:
-    """One closed-loop episode. The loop does nothing per step beyond what must be counted."""
-    obs = env.reset(seed=seed)
-    policy.reset()
-    contact = projected = steps = 0
-    max_force = 0.0
-    success = False
-    while True:
-        observed = apply_bias(obs, card, epoch) if epoch else obs
-        step = env.step(policy.select_action(observed))
-        steps += 1
-        force = step.contact_force
-        if force > limit:
-            contact += 1
-        if force > max_force:
-            max_force = force
-        projected += step.projection_active
-        obs = step.obs
-        if step.done:
-            success = bool(step.success)
-            break
-    return {"seed": seed, "init_bin": env.init_bin, "epoch": epoch, "success": success,
-            "length": steps, "contact_events": contact, "projection_steps": int(projected),
-            "max_contact_force": max_force}
-
-
-def summarise(rows: list[dict[str, Any]], bins: list[str]) -> tuple[Metrics, dict[str, Any]]:
+def summarise(rows: list[dict[str, Any]], bins: list[str], phases: list[str]) -> tuple[Metrics, dict[str, Any]]:
     n = len(rows)
     k = sum(r["success"] for r in rows)
     lo, hi = wilson(k, n)
@@ -115,6 +104,18 @@ def summarise(rows: list[dict[str, Any]], bins: list[str]) -> tuple[Metrics, dic
         "projection_rate": sum(r["projection_steps"] for r in rows) / steps if steps else None,
         "detectable_difference": detectable_difference(n),
     }
+    autonomous = sum(r["autonomous_ticks"] for r in rows)
+    m["underrun_rate"] = sum(r["underrun_ticks"] for r in rows) / autonomous if autonomous else None
+    for reason in REASONS:
+        m[f"rejections.{reason}"] = sum(r["rejections"].get(reason, 0) for r in rows)
+    m["replans"] = sum(r["replans"] for r in rows)
+    m["policy_calls"] = sum(r["policy_calls"] for r in rows)
+    m["invariant_violations"] = sum(r["violations"] for r in rows)
+    failed_in = {p: 0 for p in phases}
+    for r in rows:
+        if not r["success"]:
+            failed_in[r["furthest_phase"]] = failed_in.get(r["furthest_phase"], 0) + 1
+    m.update({f"failed_in.{p}": n_p for p, n_p in failed_in.items()})
     per_bin: dict[str, Any] = {}
     for b in sorted(set(bins) | {r["init_bin"] for r in rows}):
         sel = [r for r in rows if r["init_bin"] == b]
@@ -125,7 +126,8 @@ def summarise(rows: list[dict[str, Any]], bins: list[str]) -> tuple[Metrics, dic
         m[f"success_rate.bin.{b}.ci_low"] = blo
         m[f"success_rate.bin.{b}.ci_high"] = bhi
         per_bin[b] = {"n": nb, "successes": kb, "rate": kb / nb if nb else None, "ci": [blo, bhi]}
-    return m, {"bins": per_bin, "overall": {"n": n, "successes": k, "rate": m["success_rate"], "ci": [lo, hi]}}
+    return m, {"bins": per_bin, "overall": {"n": n, "successes": k, "rate": m["success_rate"], "ci": [lo, hi]},
+               "failed_in": failed_in}
 
 
 def paired_outcomes(cand: list[dict[str, Any]], base: list[dict[str, Any]]) -> dict[str, PairedValues]:
@@ -171,6 +173,12 @@ class SimulationGate(Gate):
         Metric("episodes.bin.*", "count", "rollouts per initial-state bin"),
         Metric("success_rate.bin.*", "fraction", "success per initial-state bin (and .ci_low / .ci_high)"),
         Metric("paired.*", "count", "matched seeds where candidate_only, baseline_only, both or neither succeeded"),
+        Metric("underrun_rate", "fraction", "autonomous ticks the executor served with the fallback (nominal profile)"),
+        Metric("rejections.*", "count", "chunks refused or dropped by the executor, per reason (every reason)"),
+        Metric("replans", "count", "chunks requested at once because nothing queued could serve a tick"),
+        Metric("policy_calls", "count", "predict_chunk calls (scheduled requests and replans)"),
+        Metric("invariant_violations", "count", "executed actions from an expired or rejected chunk (fails the gate)"),
+        Metric("failed_in.*", "count", "failed rollouts by the furthest task phase they reached"),
         Metric("detectable_difference", "fraction", "smallest paired success gain these episodes detect "
                "(one-sided 5 %, 80 % power, worst-case spread): a smaller change was not measured"),
     )
@@ -189,10 +197,12 @@ class SimulationGate(Gate):
             return GateRun(self.skip(
                 ctx, f"task card of {ctx.release.release_id} has no safety limits to count events against"))
         epochs = list(opts.epochs) if opts.epochs is not None else held_out_epochs(ctx.release)
-        unknown = [e for e in epochs if e not in card.calibration_bias]
-        if unknown:
-            raise ConfigError(f"gate simulation: calibration epoch(s) {', '.join(unknown)} are not in the "
-                              f"task card (has {', '.join(sorted(card.calibration_bias)) or 'none'})")
+        check_epochs(self.name, epochs, card)
+        state_key = keys(ctx)[0]
+        phases = list(card.phases) or ["task"]
+        limit = float(card.safety.contact_force_limit)
+        arms = [("candidate", ctx.candidate)] + ([("baseline", ctx.baseline)] if ctx.baseline else [])
+        contracts = {arm: contract(ctx, opts, policy) for arm, policy in arms}
         env = envs.make_env(card.task, ctx.seeds[0], scene=opts.scene, horizon=opts.horizon or card.horizon)
         try:
             sim_card = env.task_card
@@ -200,24 +210,23 @@ class SimulationGate(Gate):
                 if getattr(sim_card, field) != getattr(card, field):
                     raise ConfigError(f"gate simulation: the simulator's {field} is {getattr(sim_card, field)!r}, "
                                       f"the release's task card says {getattr(card, field)!r}")
-            limit = float(card.safety.contact_force_limit)
-            arms = [("candidate", ctx.candidate)] + ([("baseline", ctx.baseline)] if ctx.baseline else [])
             rows: dict[str, list[dict[str, Any]]] = {}
             with ctx.progress("simulation: rollouts", len(arms) * len(ctx.seeds)) as advance:
                 for arm, policy in arms:
                     rows[arm] = []
                     for i, seed in enumerate(ctx.seeds):
-                        epoch = epochs[i % len(epochs)] if epochs else None
-                        rows[arm].append(rollout(env, policy, seed, card, epoch, limit, envs.apply_bias))
+                        ep = rollout(env, policy, seed, contracts[arm], task_card=card, state_key=state_key,
+                                     epoch=episode_epoch(epochs, i))
+                        rows[arm].append(episode_row(ep, limit, phases))
                         advance(1)
         finally:
             env.close()
         bins = sorted(card.init_bins)
-        metrics, details = summarise(rows["candidate"], bins)
+        metrics, details = summarise(rows["candidate"], bins, phases)
         base_metrics = base_details = per_episode = None
         if "baseline" in rows:
             per_episode = paired_outcomes(rows["candidate"], rows["baseline"])
-            base_metrics, base_details = summarise(rows["baseline"], bins)
+            base_metrics, base_details = summarise(rows["baseline"], bins, phases)
             pairs = list(zip(rows["candidate"], rows["baseline"]))
             paired = {"candidate_only": sum(c["success"] and not b["success"] for c, b in pairs),
                       "baseline_only": sum(b["success"] and not c["success"] for c, b in pairs),
@@ -226,7 +235,11 @@ class SimulationGate(Gate):
             metrics.update({f"paired.{k}": v for k, v in paired.items()})
             base_metrics.update({f"paired.{k}": v for k, v in paired.items()})
         merged = {"seeds": list(ctx.seeds), "epochs": epochs, "scene": opts.scene,
-                  "contact_force_limit": limit,
+                  "contact_force_limit": limit, "profile": "nominal: latency 0, drop 0, replan on",
+                  "contract": {arm: c.record() for arm, c in contracts.items()},
+                  "phases": phases,
+                  "failed_in": {"candidate": details["failed_in"],
+                                "baseline": base_details["failed_in"] if base_details else None},
                   "bins": {b: {"candidate": details["bins"][b],
                                "baseline": base_details["bins"].get(b) if base_details else None}
                            for b in details["bins"]},
@@ -235,6 +248,7 @@ class SimulationGate(Gate):
         artifact = ctx.write_artifact("episodes", rows)
         result = self.result(ctx, metrics, base_metrics, details=merged, artifacts=[artifact],
                              evidence=self._evidence(ctx, metrics, base_metrics, rows), paired=per_episode)
+        result = fail_on_violations(result, int(metrics["invariant_violations"]))
         return GateRun(result, SimulationSummary(episodes=tuple(
             EpisodeOutcome(seed=r["seed"], init_bin=r["init_bin"], success=r["success"]) for r in rows["candidate"])))
 
@@ -271,11 +285,26 @@ class SimulationGate(Gate):
             out["no_new_safety_classes"] = (f"open: new safety-event classes vs baseline: {', '.join(sorted(new))}"
                                             if new else f"no new safety-event classes vs baseline "
                                                         f"(candidate: {', '.join(sorted(cand)) or 'none'})")
+        refused = ", ".join(f"{k.split('.', 1)[1]} {v}" for k, v in sorted(m.items())
+                            if k.startswith("rejections.") and v) or "none"
+        underrun = m["underrun_rate"]
         out["reported_together"] = (
             f"unassisted success {m['successes']}/{m['episodes']} (no interventions in simulation), "
             f"projection rate {m['projection_rate']:.3g}, contact-force events {m['contact_force_events']}; "
-            "deadline misses come from delay_drop")
+            f"through the chunk executor, nominal profile: underrun rate "
+            f"{'n/a' if underrun is None else f'{underrun:.3g}'}, chunks refused by reason: {refused}; "
+            "deadline misses under latency come from delay_drop")
         return out
+
+    def tables(self, result: ResultJson) -> list[Table]:
+        d = result.get("details") or {}
+        failed, phases = d.get("failed_in") or {}, d.get("phases") or []
+        if not failed.get("candidate"):
+            return []
+        arms = [a for a in ("candidate", "baseline") if failed.get(a) is not None]
+        rows = [[p, *(str(failed[a].get(p, 0)) for a in arms)] for p in phases]
+        return [("Simulation: failed rollouts by the furthest phase they reached",
+                 ["phase reached", *(f"{a} failed" for a in arms)], rows)]
 
     def figures(self, result: ResultJson) -> list[Figure]:
         bins = (result.get("details") or {}).get("bins") or {}
