@@ -88,7 +88,7 @@ def _check(path, monkeypatch, ws, *args):
 def test_promotion_with_a_baseline(world, monkeypatch):
     ws, release = world["ws"], world["release"]
     out = _run(world, "lenient.toml")
-    assert out.decision == "promote" and not out.rubber_stamp
+    assert out.decision == "promote" and not out.first_approval
     d = json.loads(out.decision_path.read_text())
     assert (d["checkpoint_id"], d["baseline_id"], d["stage"]) == (world["cand"], world["base"], "bc")
     assert d["failed_thresholds"] == [] and d["not_evaluated"] == [] and d["rollback_target"] is None
@@ -133,7 +133,7 @@ def test_reject_and_tamper(world, monkeypatch, tmp_path):
                            str(world["root"] / "strict.toml"), "--json"])
     assert res.exit_code == 3, res.output
     payload = json.loads(res.stdout)
-    assert payload["decision"] == "reject" and payload["rubber_stamp"] is True
+    assert payload["decision"] == "reject" and payload["first_approval"] is False  # only a promotion is one
     decision = ws.root / payload["decision_path"]
     d = json.loads(decision.read_text())
     assert [(f["gate"], f["metric"], f["owner"]) for f in d["failed_thresholds"]] == [
