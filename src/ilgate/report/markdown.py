@@ -47,7 +47,8 @@ def render_markdown(report: dict[str, Any], sections: Mapping[str, GateSection])
         "",
         f"Candidate {_code(cand.get('checkpoint_id'))} (stage {_code(cand.get('stage'))})"
         + (f" vs baseline {_code(base['checkpoint_id'])} (stage {_code(base.get('stage'))})." if base
-           else ". **No baseline: change bounds were not evaluated (rubber stamp).**"),
+           else ". **No baseline: change bounds were not evaluated (a promotion is a first approval: "
+                "value bounds only).**"),
         f"Task {_code(report['task']['task'])}, ladder {_code(report['ladder']['name'])}, report digest "
         f"{_code(report['digest'][:16])}.",
         "",
