@@ -171,14 +171,23 @@ def test_foreign_dataset_needs_its_action_key(cli, ws, foreign_source):
 
 
 def test_show_prints_splits_groups_and_statistics(cli, ws, dataset):
-    rid = freeze(cli, dataset)
+    rid = freeze(cli, dataset, "--split-by", "operator,calibration_epoch")
     result = cli("show", rid[:10])
     assert result.exit_code == 0, result.output
     for text in ("Episodes per split", "operator", "op_a", "Train-only statistics", "observation.state",
-                 "Excluded episodes", "straddles"):
+                 "Excluded episodes", "straddles", "Episodes per source", "val: measures fit"):
         assert text in result.stdout
     payload = json.loads(cli("show", rid, "--json").stdout)
     assert payload["release_id"] == rid and payload["splits"]["test"]["episodes"] == 1
+    assert payload["lineage"] == [] and "generalisation" in payload["purpose"]["test"]
+
+
+def test_show_walks_the_lineage(cli, ws, dataset):
+    parent = freeze(cli, dataset)
+    child = freeze(cli, dataset, "--parent", parent, "--split-by", "operator")
+    payload = json.loads(cli("show", child, "--json").stdout)
+    assert payload["parent"] == parent and payload["lineage"] == [parent]
+    assert f"parent {parent}" in cli("show", child).stdout
 
 
 @pytest.mark.parametrize("command", [["verify", "rel-0000"], ["show", "rel-0000"]])

@@ -53,6 +53,7 @@ app = typer.Typer(
 
 # Registered in one place so the command set is visible at a glance.
 from ilgate.cli import collect as _collect  # noqa: E402
+from ilgate.cli import dagger as _dagger  # noqa: E402
 from ilgate.cli import data as _data  # noqa: E402
 from ilgate.cli import train as _train  # noqa: E402
 from ilgate.cli import gates as _gates  # noqa: E402
@@ -60,6 +61,7 @@ from ilgate.cli import keys as _keys  # noqa: E402
 from ilgate.cli import ladder as _ladder  # noqa: E402
 
 _collect.register(app)
+_dagger.register(app)
 _data.register(app)
 _train.register(app)
 _gates.register(app)

@@ -12,7 +12,7 @@ from ilgate.cli.common import JsonOpt, StoreOpt, emit, workspace
 from ilgate.errors import IntegrityError, UsageError
 from ilgate.processor import freeze_processor, read_config, verify_processor
 from ilgate.release.freeze import FreezeOptions, freeze_dataset, load_release, verify_release
-from ilgate.release.show import render, summary
+from ilgate.release.show import lineage, render, summary
 from ilgate.release.splits import SplitRequest
 from ilgate.workspace import init_workspace
 
@@ -97,11 +97,13 @@ def show(
     as_json: JsonOpt = False,
 ) -> None:
     """A readable summary of a release: episodes per split and group, success, statistics."""
-    manifest, _ = load_release(workspace(store), release)
+    ws = workspace(store)
+    manifest, _ = load_release(ws, release)
+    chain = lineage(ws, manifest)
     if as_json:
-        emit(True, summary(manifest))
+        emit(True, summary(manifest, chain))
     else:
-        Console(soft_wrap=False, width=120).print(render(manifest))
+        Console(soft_wrap=False, width=120).print(render(manifest, chain))
 
 
 def freeze_proc(

@@ -8,7 +8,10 @@ from rich.console import Group
 from rich.table import Table
 from rich.text import Text
 
+from ilgate.errors import NotFoundError
+from ilgate.release.freeze import load_release
 from ilgate.release.manifest import EXCLUDED, SPLITS, ReleaseManifest
+from ilgate.workspace import Workspace
 
 COLUMNS = (*SPLITS, EXCLUDED)
 
@@ -31,14 +34,38 @@ def _row(table: Table, *cells: object) -> None:
     table.add_row(*(Text(str(c)) for c in cells))
 
 
-def summary(m: ReleaseManifest) -> dict:
-    """Counts behind the tables (also the --json form of `show`, beside the manifest's ids)."""
+def _source(e) -> str:
+    """Where an episode came from: a demonstration (with its DART σ) or a DAgger round."""
+    if e.dagger_round is not None:
+        return f"dagger round {e.dagger_round}"
+    return "demo" + (f" (DART σ {e.noise_sigma:g})" if e.noise_sigma else "")
+
+
+def lineage(ws: Workspace, m: ReleaseManifest, limit: int = 100) -> list[str]:
+    """The release's ancestors, parent first; an ancestor the store lacks ends the chain with a note."""
+    chain, parent = [], m.parent
+    while parent and len(chain) < limit:
+        chain.append(parent)
+        try:
+            parent = load_release(ws, parent)[0].parent
+        except NotFoundError:
+            chain[-1] += " (not in this store)"
+            break
+    return chain
+
+
+def summary(m: ReleaseManifest, lineage: list[str] | None = None) -> dict:
+    """Counts behind the tables (also the --json form of `show`, beside the manifest's ids).
+
+    ``lineage``: the release's ancestors, parent first (``ilgate show`` walks the store)."""
     by_split = defaultdict(list)
     for e in m.episodes:
         by_split[e.split].append(e)
     return {
-        "release_id": m.release_id, "parent": m.parent, "rule": m.splits.rule,
-        "description": m.splits.description,
+        "release_id": m.release_id, "parent": m.parent, "lineage": list(lineage or ([m.parent] if m.parent else [])),
+        "rule": m.splits.rule, "description": m.splits.description, "purpose": dict(m.splits.purpose),
+        "sources": {src: dict(Counter(e.split for e in m.episodes if _source(e) == src))
+                    for src in sorted({_source(e) for e in m.episodes})},
         "splits": {s: {"episodes": len(by_split[s]), "frames": sum(e.length for e in by_split[s]),
                        "success": sum(1 for e in by_split[s] if e.success),
                        "success_known": sum(1 for e in by_split[s] if e.success is not None)}
@@ -50,16 +77,18 @@ def summary(m: ReleaseManifest) -> dict:
     }
 
 
-def render(m: ReleaseManifest) -> Group:
+def render(m: ReleaseManifest, lineage: list[str] | None = None) -> Group:
     card = m.task_card
     size = sum(f.size for f in m.files)
+    chain = " <- ".join(lineage) if lineage else (m.parent or "-")
     head = Text.assemble(
-        (m.release_id, "bold"), f"  parent {m.parent or '-'}  {m.source}  {len(m.files)} files, {size / 1e6:.2f} MB\n",
+        (m.release_id, "bold"), f"  parent {chain}  {m.source}  {len(m.files)} files, {size / 1e6:.2f} MB\n",
         f"task {card.task} ({card.env_name or 'no simulator'})  robot {card.robot}  controller {card.controller}  "
         f"fps {card.fps}\n",
         f"action {card.action_key} ({card.action_semantics})  state {card.state_key}  "
         f"env state {card.env_state_key or '-'}\n",
-        f"split rule {m.splits.rule}: {m.splits.description}")
+        f"split rule {m.splits.rule}: {m.splits.description}",
+        *(f"\n  {split}: {text}" for split, text in sorted(m.splits.purpose.items())))
 
     splits = Table(title="Episodes per split")
     for col in ("split", "episodes", "frames", "success"):
@@ -85,7 +114,15 @@ def render(m: ReleaseManifest) -> Group:
         _row(stats, name, len(st.mean), st.count, _vec(st.mean), _vec(st.std), f"{min(st.min):.3g}",
              f"{max(st.max):.3g}")
 
-    parts = [head, splits, groups, stats]
+    sources = Table(title="Episodes per source (demonstrations never mix with DAgger labels)")
+    for col in ("source", *COLUMNS, "success"):
+        sources.add_column(col, justify="left" if col == "source" else "right")
+    for src in sorted({_source(e) for e in m.episodes}):
+        eps = [e for e in m.episodes if _source(e) == src]
+        counts = Counter(e.split for e in eps)
+        _row(sources, src, *(counts.get(s, 0) or "" for s in COLUMNS), _success(eps))
+
+    parts = [head, splits, sources, groups, stats]
     if m.splits.excluded:
         excl = Table(title="Excluded episodes")
         excl.add_column("episode", justify="right")
