@@ -58,6 +58,12 @@ def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def sha256_hasher():
+    """An incremental sha256 (``update`` pieces, ``hexdigest``): sha256_bytes of bytes that arrive
+    in pieces, e.g. a file hashed as it streams into the store."""
+    return hashlib.sha256()
+
+
 def digest(value: Any) -> str:
     """sha256 hex of the canonical JSON of ``value``."""
     return sha256_bytes(canonical_json(value))

@@ -10,8 +10,7 @@ manifest move into place.
 from __future__ import annotations
 
 import json
-from collections import deque
-from concurrent.futures import Future, ThreadPoolExecutor
+import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from pathlib import Path
 from ilgate.errors import IntegrityError, UsageError
 from ilgate.fsio import atomic_write_json
 from ilgate.hashing import canonical, digest
+from ilgate.release.blobs import BlobWriters
 from ilgate.release.manifest import Episode, ReleaseManifest, release_id_for
 from ilgate.release.scan import scan_data
 from ilgate.release.source import episode_info, open_source, task_card_for
@@ -27,7 +27,6 @@ from ilgate.release.store import Staging, tree_problems
 from ilgate.workspace import Workspace
 
 KIND = "datasets"
-MAX_PENDING = 2  # data files read but not yet staged (each up to lerobot's ~100 MB file size)
 
 
 @dataclass(frozen=True)
@@ -39,7 +38,7 @@ class FreezeOptions:
     action_key: str | None = None  # override / choose the training target column
     state_key: str | None = None
     env_state_key: str | None = None
-    jobs: int = 2  # staging threads: hashing overlaps parsing; other files hash in parallel
+    jobs: int | None = None  # hashing threads (1: the scan's own thread); None: the CPUs this process may use
     follow_symlinks: bool = False  # read files that resolve outside the dataset folder (hub caches)
 
 
@@ -59,23 +58,16 @@ def freeze_dataset(ws: Workspace, source_dir: Path, options: FreezeOptions = Fre
     where = split_of(splits)
     schema = {k: f.model_dump(mode="json") for k, f in src.features.items()}
 
-    # Staging runs on worker threads (hashlib and file writes release the GIL) while this thread
-    # parses the next data file; at most MAX_PENDING files' bytes wait in memory.
-    with Staging(ws) as staging, ThreadPoolExecutor(max(1, options.jobs)) as pool:
-        pending: deque[Future] = deque()
-
-        def read_and_stage(rel: str) -> bytes:
-            data = (src.root / rel).read_bytes()
-            pending.append(pool.submit(staging.put_bytes, rel, data))
-            while len(pending) > MAX_PENDING:
-                pending.popleft().result()
-            return data
-
-        stats = scan_data(src, where, read_and_stage)
-        staged = set(src.data_files)
-        pending.extend(pool.submit(staging.put_file, rel, src.root / rel) for rel in src.files if rel not in staged)
-        for future in pending:
-            future.result()
+    # Every file is read once: the data files by the scan, which checks them and reduces them to
+    # statistics while BlobWriters hashes and stages their bytes on worker threads; the other
+    # files are copied whole on the same workers meanwhile.
+    with Staging(ws) as staging:
+        with BlobWriters(staging, options.jobs or available_cpus()) as writers:
+            data_files = set(src.data_files)
+            for rel in src.files:
+                if rel not in data_files:
+                    writers.copy(rel, src.root / rel)
+            stats = scan_data(src, where, writers)
         episodes = [Episode(episode_index=ep, length=src.lengths[ep], groups=dict(sorted(info.groups.items())),
                             seed=info.seed, init_bin=info.init_bin, success=info.success,
                             noise_sigma=info.noise_sigma, dagger_round=info.dagger_round,
@@ -93,6 +85,14 @@ def freeze_dataset(ws: Workspace, source_dir: Path, options: FreezeOptions = Fre
         staging.commit(release_id)
         atomic_write_json(ws.manifest_path(KIND, release_id), {"release_id": release_id, **content})
     return manifest
+
+
+def available_cpus() -> int:
+    """CPUs this process may run on (its affinity mask, e.g. under taskset or a container limit)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
 
 
 def load_release(ws: Workspace, release_id: str, *, verify: bool = False) -> tuple[ReleaseManifest, Path]:

@@ -19,8 +19,8 @@ import secrets
 import shutil
 from pathlib import Path
 
-from ilgate.fsio import fsync_dir, fsync_file, make_dirs
-from ilgate.hashing import file_sha256, sha256_bytes
+from ilgate.fsio import fsync_dir, make_dirs
+from ilgate.hashing import file_sha256
 from ilgate.release.manifest import FileEntry
 from ilgate.workspace import Workspace
 
@@ -45,27 +45,14 @@ class Staging:
         self.entries: dict[str, FileEntry] = {}
         self._names = itertools.count()  # unique temporary names; staging may run on several threads
 
-    # ---- staging ---------------------------------------------------------------------------
-    def put_bytes(self, rel: str, data: bytes) -> FileEntry:
-        """Stage a file whose bytes the caller already holds (read once: hashed, written, parsed)."""
-        sha = sha256_bytes(data)
-        tmp = self.blobs / f"{next(self._names)}.part"
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        return self._record(rel, tmp, sha, len(data))
+    # ---- staging (the bytes are written and hashed by ilgate.release.blobs) -------------------
+    def new_part(self) -> Path:
+        """A fresh temporary path in the staging folder for a blob being written."""
+        return self.blobs / f"{next(self._names)}.part"
 
-    def put_file(self, rel: str, src: Path) -> FileEntry:
-        """Copy, then hash the *copy*, so the blob's name is the digest of what was stored even if
-        the source changes meanwhile (the copy is still in the page cache: no second disk read)."""
-        tmp = self.blobs / f"{next(self._names)}.part"
-        shutil.copyfile(src, tmp)
-        fsync_file(tmp)
-        return self._record(rel, tmp, file_sha256(tmp), tmp.stat().st_size)
-
-    def _record(self, rel: str, tmp: Path, sha: str, size: int) -> FileEntry:
-        os.replace(tmp, self.blobs / sha)  # the same content under two paths: one blob
+    def record(self, rel: str, tmp: Path, sha: str, size: int) -> FileEntry:
+        """Name a staged file, written and synced, by its digest (the same content twice: one blob)."""
+        os.replace(tmp, self.blobs / sha)
         entry = FileEntry(path=rel, sha256=sha, size=size)
         self.entries[rel] = entry
         return entry
