@@ -293,8 +293,8 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
 def _best(rungs: list[Rung]) -> Rung:
     """The rung closest to promotion: highest mean success (ties: the lower rung)."""
     key = ".".join(PRIMARY)
-    return max(reversed(rungs), key=lambda r: (r.metrics.get(key, {}).get("mean") is not None,
-                                               r.metrics.get(key, {}).get("mean") or 0.0))
+    return max(rungs, key=lambda r: (r.metrics.get(key, {}).get("mean") is not None,
+                                     r.metrics.get(key, {}).get("mean") or 0.0))
 
 
 def measure_modes(ws: Workspace, reps: Sequence[SeedRun]) -> tuple[ModeAveraging | None, str]:
