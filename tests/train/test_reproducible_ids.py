@@ -14,7 +14,7 @@ import subprocess
 import pytest
 
 from ilgate import provenance
-from ilgate.policies.checkpoint import UNHASHED, CheckpointManifest, read_manifest
+from ilgate.policies.checkpoint import FORMAT, UNHASHED, CheckpointManifest, read_manifest
 from ilgate.train.loop import train
 
 
@@ -55,7 +55,7 @@ def test_a_readme_edit_leaves_the_checkpoint_id(tiny_release, source_repo):
     assert seen[0][1] is False and seen[1] == (seen[0][0], True) and seen[2][0] != seen[0][0]
     assert len(set(ids)) == 1, ids
     m = read_manifest(r.ws, ids[0])
-    assert m.format == "ilgate.checkpoint/2" and m.dependencies_digest == provenance.lock_digest()
+    assert m.format == FORMAT and m.dependencies_digest == provenance.lock_digest()
     assert {"code_commit", "code_dirty"} <= UNHASHED[m.format]
 
 

@@ -11,6 +11,7 @@ from ilgate.cli.common import JsonOpt, StoreOpt, emit, workspace
 from ilgate.errors import UsageError
 from ilgate.policies import REGISTRY
 from ilgate.train.config import check_overrides, load_config_file
+from ilgate.train.devices import DEVICES, launched_main, resolve_device
 from ilgate.train.loop import train
 
 STAGE_HELP = "Rung: bc, chunked, act, window_bc or latent_forecast."
@@ -24,6 +25,9 @@ def train_command(
     steps: Annotated[int | None, typer.Option("--steps", min=1, help="Optimizer steps (overrides the config).")] = None,
     batch_size: Annotated[int | None, typer.Option("--batch-size", min=1, help="Frames per step.")] = None,
     config: Annotated[Path | None, typer.Option("--config", help="TOML/JSON with [policy] and [train] tables.")] = None,
+    device: Annotated[str | None, typer.Option(
+        "--device", help="auto (cuda when torch sees a GPU), cpu or cuda; overrides [train] device. Several "
+        "GPUs (or CPU processes): accelerate launch --multi_gpu --num_processes N -m ilgate train ...")] = None,
     fresh: Annotated[bool, typer.Option("--fresh", help="Ignore saved state of an earlier identical run.")] = False,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")] = True,
     as_json: JsonOpt = False,
@@ -38,7 +42,13 @@ def train_command(
         overrides["train"]["steps"] = steps
     if batch_size is not None:
         overrides["train"]["batch_size"] = batch_size
+    if device is not None:
+        if device not in DEVICES:
+            raise UsageError(f"--device must be one of {', '.join(DEVICES)}, got {device!r}")
+        overrides["train"]["device"] = resolve_device(device, source="--device")
     manifest = train(ws, stage, release, processor, overrides, seed=seed, progress=progress, resume=not fresh)
+    if not launched_main():
+        return  # one line per run, not one per data-parallel process
     emit(as_json, {"checkpoint_id": manifest.checkpoint_id, "stage": manifest.stage,
                    "release_id": manifest.release_id, "processor_id": manifest.processor_id,
                    "path": str(ws.checkpoint_dir(manifest.checkpoint_id))},

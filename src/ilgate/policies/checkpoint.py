@@ -41,13 +41,16 @@ from ilgate.policies.base import FeatureLayout, InferencePolicy, TrainablePolicy
 from ilgate.release.manifest import FileEntry
 from ilgate.workspace import Workspace
 
-FORMAT = "ilgate.checkpoint/2"
+FORMAT = "ilgate.checkpoint/3"
 # Fields left out of the digest, per format: the id itself, the digest, the run-to-run
 # measurements and (from /2) the git provenance, which names the whole tree's state: a README
-# edit changes it, while code_digest already pins every source file that runs.
+# edit changes it, while code_digest already pins every source file that runs. /3 hashes the
+# world size (data-parallel replicas change the weights); /1 and /2 predate it (always 1).
 UNHASHED = {
-    "ilgate.checkpoint/1": frozenset({"checkpoint_id", "content_digest", "measurements"}),
+    "ilgate.checkpoint/1": frozenset({"checkpoint_id", "content_digest", "measurements", "world_size"}),
     "ilgate.checkpoint/2": frozenset({"checkpoint_id", "content_digest", "measurements", "code_commit",
+                                      "code_dirty", "world_size"}),
+    "ilgate.checkpoint/3": frozenset({"checkpoint_id", "content_digest", "measurements", "code_commit",
                                       "code_dirty"}),
 }
 
@@ -94,12 +97,13 @@ class Measurements(Frozen):
     torch_threads: int
     peak_rss_mb: float
     machine: str = Field(description="platform and processor")
+    device_name: str | None = Field(None, description="the GPU model when trained on cuda (replica 0's)")
 
 
 class CheckpointManifest(Frozen):
     checkpoint_id: str = Field(description="ckpt-<16 hex> of content_digest")
-    format: Literal["ilgate.checkpoint/1", "ilgate.checkpoint/2"] = Field(
-        FORMAT, description="/2: git provenance outside the hash; /1 (older) hashed it")
+    format: Literal["ilgate.checkpoint/1", "ilgate.checkpoint/2", "ilgate.checkpoint/3"] = Field(
+        FORMAT, description="/3: world size hashed; /2: git provenance outside the hash; /1 (older) hashed it")
     content_digest: str = Field(description="sha256 of the canonical JSON of every hashed field")
     release_id: str
     processor_id: str
@@ -125,7 +129,8 @@ class CheckpointManifest(Frozen):
     curves: Curves
     files: list[FileEntry] = Field(description="every file of the checkpoint folder with its sha256")
     evaluator_version: str
-    device: str = Field(description="device the policy was trained on")
+    device: str = Field(description="device the policy was trained on: cpu or cuda, as resolved and run")
+    world_size: int = Field(1, ge=1, description="data-parallel replicas that trained it (accelerate launch)")
     limitations: list[str] = Field(description="known limitations of this checkpoint, in words")
     measurements: Measurements
 

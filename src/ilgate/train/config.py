@@ -21,6 +21,7 @@ from pydantic import Field, ValidationError
 
 from ilgate.contracts import Frozen
 from ilgate.errors import ConfigError
+from ilgate.train.devices import resolve_device
 
 SECTIONS = ("policy", "train")
 
@@ -37,7 +38,9 @@ class TrainConfig(Frozen):
     grad_clip_norm: float = Field(10.0, gt=0.0, description="global gradient-norm clip (lerobot's default)")
     val_every: int = Field(100, ge=1, description="steps between validation losses on the val split")
     val_max_frames: int = Field(2048, ge=1, description="cap on val frames scored (a fixed, evenly spread subset)")
-    device: Literal["cpu", "cuda"] = Field("cpu", description="bit-for-bit determinism is claimed on cpu only")
+    device: Literal["cpu", "cuda"] = Field(
+        description="the device it trains on: train_config resolves the requested 'auto' (the default: cuda "
+        "when torch sees one) and refuses 'cuda' without a GPU; bit-for-bit determinism is claimed on cpu only")
     num_threads: int = Field(
         1, ge=1, description="torch CPU threads while training. Fixed, not 'all cores': results can depend on "
         "the thread count, and these small networks gain little from a second thread while a busy "
@@ -77,12 +80,15 @@ def check_overrides(data: Any, source: str = "config") -> dict[str, dict[str, An
 
 
 def train_config(overrides: dict[str, Any], stage_defaults: dict[str, Any]) -> TrainConfig:
+    """The TrainConfig of a stage's defaults and a config's [train] overrides, device resolved."""
     unknown = sorted(set(overrides) - set(TrainConfig.model_fields))
     if unknown:
         raise ConfigError(f"unknown train field(s) {', '.join(unknown)}; "
                           f"known: {', '.join(sorted(TrainConfig.model_fields))}")
+    fields = {**stage_defaults, **overrides}
+    fields["device"] = resolve_device(fields.get("device", "auto"))
     try:
-        return TrainConfig(**{**stage_defaults, **overrides})
+        return TrainConfig(**fields)
     except ValidationError as exc:
         first = exc.errors()[0]
         field = ".".join(str(p) for p in first["loc"])

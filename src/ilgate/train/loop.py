@@ -45,15 +45,11 @@ from ilgate.release.freeze import load_release
 from ilgate.train import state as train_state
 from ilgate.train.config import TrainConfig, check_overrides, train_config
 from ilgate.train.data import EpochSampler, evenly_spaced
+from ilgate.train.devices import ALONE, Replicas, replicas
 from ilgate.workspace import Workspace
 
 StepCallback = Callable[[int, dict[str, float]], None]
 VAL_BATCH = 512  # frames per forward pass when scoring the val split (memory, not results)
-
-
-def step_seed(seed: int, step: int) -> int:
-    """torch's seed for step ``step``: decorrelated across steps and seeds, stable across runs."""
-    return int(np.random.SeedSequence([seed, step]).generate_state(1, np.uint64)[0] >> 1)
 
 
 @contextlib.contextmanager
@@ -116,9 +112,13 @@ def split_frames(release, root, layout: FeatureLayout, split: str) -> EpisodeArr
     return read_frames(root, columns, episodes)
 
 
-def _limitations(stage: Stage, tcfg: TrainConfig, has_val: bool, policy_cfg: Any) -> list[str]:
+def _limitations(stage: Stage, tcfg: TrainConfig, has_val: bool, policy_cfg: Any, world_size: int = 1) -> list[str]:
     notes = [f"bit-for-bit reproducible on CPU with the same torch build ({tcfg.num_threads} training thread(s))",
              "validation loss is computed in eval mode (dropout off)"]
+    if world_size > 1:
+        notes.append(f"trained data-parallel on {world_size} replicas (each step one global batch of "
+                     f"{tcfg.batch_size} frames, gradients averaged): repeatable with {world_size} replicas, not "
+                     "bit-identical to another replica count (loss shares, reduction order and dropout masks differ)")
     if stage.family == "lerobot.act":
         notes.append("lerobot 0.6.1's ACT conditions on one observation (n_obs_steps=1)")
         if getattr(policy_cfg, "use_vae", False):
@@ -157,18 +157,21 @@ class _Curves:
 
 
 @torch.no_grad()
-def validate(policy: TrainablePolicy, source: BatchSource, frames: torch.Tensor) -> dict[str, float]:
-    """Frame-weighted mean of each loss component over ``frames`` of ``source`` (eval mode)."""
+def validate(policy: TrainablePolicy, source: BatchSource, frames: torch.Tensor,
+             replicas: Replicas = ALONE) -> dict[str, float]:
+    """Frame-weighted mean of each loss component over ``frames`` of ``source`` (eval mode);
+    data-parallel replicas each score their share and add up."""
     was_training = policy.module.training
     policy.module.eval()
     sums: dict[str, float] = {}
-    for lo in range(0, len(frames), VAL_BATCH):
-        idx = frames[lo:lo + VAL_BATCH]
+    mine = replicas.shard(frames)
+    for lo in range(0, len(mine), VAL_BATCH):
+        idx = mine[lo:lo + VAL_BATCH]
         _, parts = policy.loss(source.batch(idx))
         for name, value in parts.items():
             sums[name] = sums.get(name, 0.0) + value * len(idx)
     policy.module.train(was_training)
-    return {k: v / len(frames) for k, v in sums.items()}
+    return {k: v / len(frames) for k, v in replicas.sum(sums).items()}
 
 
 def optimizer(module: torch.nn.Module, tcfg: TrainConfig) -> torch.optim.Optimizer:
@@ -217,7 +220,8 @@ class ValSchedule:
 
 
 def fit(policy: TrainablePolicy, opt: torch.optim.Optimizer, train_src: BatchSource, val_src: BatchSource | None,
-        tcfg: TrainConfig, seed: int, start: int = 0, schedule: ValSchedule | None = None) -> Iterator[Step]:
+        tcfg: TrainConfig, seed: int, start: int = 0, schedule: ValSchedule | None = None,
+        replicas: Replicas = ALONE) -> Iterator[Step]:
     """The training loop: steps ``start``..``tcfg.steps`` of one policy, yielding after each.
 
     The batch of step s is `EpochSampler`'s (seed, s) batch and torch's RNG is reseeded from
@@ -225,7 +229,9 @@ def fit(policy: TrainablePolicy, opt: torch.optim.Optimizer, train_src: BatchSou
     ``start``. The val split is scored every ``val_every`` steps and at the last step; a
     ``schedule`` then tracks the best monitored value, cuts the lr at a plateau and stops
     early (see `ValSchedule`). What happens between steps (curves, saved state, progress,
-    keeping the best weights) is the caller's.
+    keeping the best weights) is the caller's. ``replicas``: this process's share of a
+    data-parallel run (:mod:`ilgate.train.devices`): its frames of each global batch, gradients
+    and reported losses averaged over the replicas.
     """
     module = policy.module
     sampler = EpochSampler(len(train_src), tcfg.batch_size, seed)
@@ -238,16 +244,18 @@ def fit(policy: TrainablePolicy, opt: torch.optim.Optimizer, train_src: BatchSou
     best, since_best = float("inf"), 0
     module.train()
     for step in range(start, tcfg.steps):
-        torch.manual_seed(step_seed(seed, step))
-        loss, parts = policy.loss(train_src.batch(sampler.indices(step)))
+        torch.manual_seed(replicas.step_seed(seed, step))
+        loss, parts = policy.loss(train_src.batch(replicas.shard(sampler.indices(step))))
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        replicas.average_gradients(module)
         torch.nn.utils.clip_grad_norm_(module.parameters(), tcfg.grad_clip_norm)
         opt.step()
+        parts = replicas.mean(parts)
         done = step + 1
         val, improved, stop = None, False, False
         if val_src is not None and (done % tcfg.val_every == 0 or done == tcfg.steps):
-            val = validate(policy, val_src, val_frames)
+            val = validate(policy, val_src, val_frames, replicas)
             if schedule is not None:
                 if schedule.monitor not in val:
                     raise ConfigError(f"the schedule monitors val {schedule.monitor!r}, which this stage does not "
@@ -299,6 +307,7 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
     layout = layout_for(release, proc)
     policy_cfg = stage_def.config(overrides["policy"], layout)
     tcfg = train_config(overrides["train"], stage_def.train_defaults)
+    reps = replicas(tcfg.device, tcfg.batch_size)  # alone, or one of accelerate launch's processes
     timing = stage_def.timing(policy_cfg)
     commit, dirty = code_commit()
     deps_digest, key_versions = lock_digest(), dependencies()[1]
@@ -307,6 +316,8 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
     inputs = {"release_id": release.release_id, "processor_id": proc.processor_id, "stage": stage,
               "policy_config": policy_cfg.model_dump(mode="json"), "train_config": tcfg.model_dump(mode="json"),
               "seed": seed, "code_digest": code_digest(), "dependencies": deps_digest}
+    if reps.world_size > 1:
+        inputs["world_size"] = reps.world_size
     run_dir = ws.scratch() / "train" / short_id("train", digest(inputs))
 
     done = run_dir / train_state.DONE_FILE
@@ -314,9 +325,10 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
         finished = _finished(ws, done)
         if finished is not None:
             return finished
-    if not resume:
+    if not resume and reps.main:
         train_state.clear_state(run_dir)
         done.unlink(missing_ok=True)
+    reps.barrier()
 
     train_data = split_frames(release, root, layout, "train")
     if train_data is None:
@@ -328,6 +340,7 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
         torch.manual_seed(seed)
         policy = stage_def.build(policy_cfg, layout, lerobot_stats(proc), tcfg.device)
         module = policy.module
+        reps.same_start(module)
         train_src = policy.batches(train_data)
         val_src = policy.batches(val_data) if val_data is not None else None
         opt = optimizer(module, tcfg)
@@ -338,16 +351,17 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
         wall_before = saved["wall_time_s"] if saved else 0.0
 
         def snapshot(step: int) -> None:
-            train_state.save_state(run_dir, step, module, opt, {
-                "curves": curves.data, "inputs": inputs,
-                "wall_time_s": wall_before + time.perf_counter() - started})
+            if reps.main:  # the replicas' weights and optimizer states are the same
+                train_state.save_state(run_dir, step, module, opt, {
+                    "curves": curves.data, "inputs": inputs,
+                    "wall_time_s": wall_before + time.perf_counter() - started})
 
         last_val = "-"
         session_start = time.perf_counter()
-        with _progress(progress, tcfg.steps, f"train {stage}") as bar:
+        with _progress(progress and reps.main, tcfg.steps, f"train {stage}") as bar:
             task = bar.add_task(f"train {stage}", total=tcfg.steps, completed=start, loss="-", val="-",
                                 rate="-") if bar else None
-            for s in fit(policy, opt, train_src, val_src, tcfg, seed, start):
+            for s in fit(policy, opt, train_src, val_src, tcfg, seed, start, replicas=reps):
                 done_steps, parts = s.step, s.parts
                 curves.add("train", done_steps, parts)
                 if s.val is not None:
@@ -355,13 +369,13 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
                     last_val = f"{s.val['loss']:.4f}"
                 if done_steps % save_every == 0 and done_steps < tcfg.steps:
                     snapshot(done_steps)
-                if callback is not None:
+                if callback is not None and reps.main:
                     callback(done_steps, parts)
                 if bar is not None:
                     rate = (done_steps - start) / max(time.perf_counter() - session_start, 1e-9)
                     bar.update(task, completed=done_steps, loss=f"{parts['loss']:.4f}", val=last_val,
                                rate=f"{rate:.1f}")
-                if interrupt.requested and done_steps < tcfg.steps:
+                if reps.any(interrupt.requested) and done_steps < tcfg.steps:
                     snapshot(done_steps)
                     raise IlgateError(f"interrupted after step {done_steps} of {tcfg.steps}; the state is saved: "
                                       "re-run the same command to resume")
@@ -377,20 +391,23 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
             "aggregation_weight": timing.temporal_ensemble_coeff, "features": Features.of(layout),
             "code_commit": commit, "code_dirty": dirty, "code_digest": code_digest(),
             "dependencies_digest": deps_digest, "key_versions": key_versions, "curves": curves.model(),
-            "evaluator_version": ilgate.EVALUATOR_VERSION, "device": tcfg.device,
-            "limitations": _limitations(stage_def, tcfg, val_src is not None, policy_cfg),
+            "evaluator_version": ilgate.EVALUATOR_VERSION, "device": tcfg.device, "world_size": reps.world_size,
+            "limitations": _limitations(stage_def, tcfg, val_src is not None, policy_cfg, reps.world_size),
             "measurements": Measurements(
                 wall_time_s=wall_before + time.perf_counter() - started,
                 steps_per_s=(tcfg.steps - start) / max(session_s, 1e-9),
                 resumed_from_step=start or None, torch_threads=torch.get_num_threads(),
                 peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-                machine=f"{platform.platform()} {platform.processor() or platform.machine()}"),
+                machine=f"{platform.platform()} {platform.processor() or platform.machine()}",
+                device_name=torch.cuda.get_device_name() if tcfg.device == "cuda" else None),
         }
         module.eval()
-        manifest = write_checkpoint(ws, policy, fields)
-    atomic_write_json(done, {"checkpoint_id": manifest.checkpoint_id})
-    train_state.clear_state(run_dir)
-    return manifest
+        manifest = write_checkpoint(ws, policy, fields) if reps.main else None
+    if reps.main:
+        atomic_write_json(done, {"checkpoint_id": manifest.checkpoint_id})
+        train_state.clear_state(run_dir)
+    checkpoint_id = reps.from_main(manifest.checkpoint_id if manifest else None)
+    return manifest if manifest is not None else read_manifest(ws, checkpoint_id)
 
 
 def _finished(ws: Workspace, done) -> CheckpointManifest | None:
