@@ -9,15 +9,15 @@ manifest move into place.
 
 from __future__ import annotations
 
-import json
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 
 from ilgate.errors import IntegrityError, UsageError
-from ilgate.fsio import atomic_write_json
-from ilgate.hashing import canonical, digest
+from ilgate.fsio import atomic_write_bytes
+from ilgate.hashing import canonical, digest, pretty_json
 from ilgate.release.blobs import BlobWriters
 from ilgate.release.manifest import Episode, ReleaseManifest, release_id_for
 from ilgate.release.scan import scan_data
@@ -81,9 +81,14 @@ def freeze_dataset(ws: Workspace, source_dir: Path, options: FreezeOptions = Fre
             "splits": splits.model_dump(mode="json"), "stats": stats.model_dump(mode="json"),
         })
         release_id = release_id_for(content)
-        manifest = ReleaseManifest.model_validate({"release_id": release_id, **content})
-        staging.commit(release_id)
-        atomic_write_json(ws.manifest_path(KIND, release_id), {"release_id": release_id, **content})
+        record = {"release_id": release_id, **content}
+        manifest = ReleaseManifest.model_validate(record)
+        # The manifest's text (pure Python, ~0.1 s for 8,000 episodes) is rendered while the
+        # commit waits on the disk for its syncs.
+        with ThreadPoolExecutor(1, thread_name_prefix="ilgate-manifest") as pool:
+            text = pool.submit(pretty_json, record)
+            staging.commit(release_id)
+            atomic_write_bytes(ws.manifest_path(KIND, release_id), text.result())
     return manifest
 
 
