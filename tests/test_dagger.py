@@ -232,6 +232,7 @@ def test_one_round_end_to_end(world):
     assert set(rec["signals"]) >= {"takeover_latency_p95_s", "stale_actions_after_transition", "novel_fraction",
                                    "reasons"}
     assert rec["signals"]["stale_actions_after_transition"] == 0
+    assert rec["gain"]["pairs"] == 1  # the simulation gate's paired test against the previous checkpoint
     assert (world.ws / "reports" / out["dagger_id"] / "dagger.md").is_file()
 
 

@@ -119,6 +119,15 @@ class StopSignals(Frozen):
     reasons: tuple[str, ...]
 
 
+class PairedGain(Frozen):
+    """The simulation gate's paired success difference, new checkpoint minus previous (same seeds)."""
+
+    gain: float
+    gain_lower: float | None  # one-sided 95 % lower bound
+    p_value: float | None  # exact McNemar, one-sided (new better)
+    pairs: int | None
+
+
 class RoundRecord(Frozen):
     """One finished round of dagger.json."""
 
@@ -136,6 +145,7 @@ class RoundRecord(Frozen):
     rollout_success_assisted: float  # the round's rollouts, interventions and β mixing included
     rollout_success_unassisted: float | None  # rollouts the expert never drove, over all rollouts
     signals: StopSignals
+    gain: PairedGain | None = None  # over the previous checkpoint, from the simulation gate
     wall_s: dict[str, float]  # rollout, labelling, write, freeze, train, gates (unhashed timing)
 
     def brief(self) -> dict[str, Any]:
@@ -620,9 +630,17 @@ def _one_round(ws: Workspace, task: Task, current: LoadedPolicy, r: int, opts: D
         ci_low=sim.metrics.get("success_rate.ci_low") if sim else None, seeds=tuple(facts["seeds"]),
         frames=frames, rollout_success_assisted=facts["success_assisted"],
         rollout_success_unassisted=facts["success_unassisted"], signals=_signals(rolled, outcome, opts),
-        wall_s=wall)
+        gain=_gain(sim), wall_s=wall)
     shutil.rmtree(folder, ignore_errors=True)  # the release holds the data now
     return rec
+
+
+def _gain(sim) -> PairedGain | None:
+    """The success_rate change bound's paired test, when the simulation gate evaluated one."""
+    for t in (sim.thresholds if sim else ()):
+        if t.metric == "success_rate" and t.kind == "change" and t.gain is not None:
+            return PairedGain(gain=t.gain, gain_lower=t.gain_lower, p_value=t.p_value, pairs=t.pairs)
+    return None
 
 
 def _read_journal(path: Path) -> list[RoundRecord]:
@@ -649,15 +667,16 @@ def markdown(dagger_id: str, inputs: dict, rounds: list[RoundRecord], stopped: s
              f"β = {o['beta']:g}; bound: OOD score > {o['ood_threshold']:g} for {o['request_ticks']} tick(s), "
              f"takeover {o['response_ticks']} tick(s) after the request, {o['recovery_ticks']} recovery tick(s).", "",
              "| round | release | checkpoint | decision | success (gate, unassisted) | ci_low | rollouts assisted "
-             "| rollouts unassisted | query / takeover / recovery frames | takeover p95 s | stale | novel states "
-             "| stop signals |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| rollouts unassisted | gain over previous [95 % lower] | query / takeover / recovery frames "
+             "| takeover p95 s | stale | novel states | stop signals |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     fmt = lambda v: "—" if v is None else f"{v:.3f}"  # noqa: E731
     for r in rounds:
         s = r.signals
         lines.append(
             f"| {r.round} | `{r.release_id}` | `{r.checkpoint_id}` | {r.decision} | {fmt(r.success_rate)} "
             f"| {fmt(r.ci_low)} | {fmt(r.rollout_success_assisted)} | {fmt(r.rollout_success_unassisted)} "
+            f"| {'—' if r.gain is None else f'{r.gain.gain:+.3f} [{fmt(r.gain.gain_lower)}]'} "
             f"| {r.frames[POLICY]} / {r.frames[TAKEOVER]} / {r.frames[RECOVERY]} | {fmt(s.takeover_latency_p95_s)} "
             f"| {s.stale_actions_after_transition} | {fmt(s.novel_fraction)} | {'; '.join(s.reasons) or 'none'} |")
     lines += ["", f"Stopped early: {stopped}" if stopped else "Ran every round.", "",
@@ -667,6 +686,6 @@ def markdown(dagger_id: str, inputs: dict, rounds: list[RoundRecord], stopped: s
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["DAGGER_SEED", "DaggerOptions", "DaggerOutcome", "Intervention", "Labeller", "RoundRecord",
+__all__ = ["DAGGER_SEED", "DaggerOptions", "DaggerOutcome", "Intervention", "Labeller", "PairedGain", "RoundRecord",
            "StopSignals", "check_contract", "dagger_seeds", "check_disjoint", "evaluation_seed_blocks", "make_options",
            "run_dagger", "write_round"]

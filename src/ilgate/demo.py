@@ -48,6 +48,10 @@ PLAN = {
 EXPECT = float(os.environ.get("ILGATE_DEMO_EXPECT", 0.8))
 POWER = 0.8
 SQUARE_GATE_EPISODES = _env("SQUARE_GATE_EPISODES", 10)
+# Square then gets one DAgger round on its rung (ilgate dagger): the policy's own states labelled
+# by the scripted expert, a child release, a retrained checkpoint, the gates against the rung on
+# the same seeds; the summary prints the paired success gain. 0 skips it.
+SQUARE_DAGGER_EPISODES = _env("SQUARE_DAGGER_EPISODES", 10)
 console = Console()
 
 
@@ -70,6 +74,25 @@ def ilgate(*args: str, ok=(0,)) -> dict:
         sys.exit(proc.returncode)
     lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
     return json.loads(lines[-1]) if lines else {}
+
+
+def _dagger_line(out: dict) -> str:
+    """One DAgger round in words: success before and after on the same seeds, the paired gain."""
+    path = Path(out.get("report_path", ""))
+    if not out.get("rounds") or not path.is_file():
+        return "no round ran"
+    rec = json.loads(path.read_text())["rounds"][0]
+    s, gain = rec["signals"], rec.get("gain")
+    before, after = s.get("success_rate_baseline"), s.get("success_rate")
+    text = (f"{rec['release_id']} (child of {rec['parent_release_id']}) -> {rec['checkpoint_id']}: success "
+            f"{before if before is None else f'{before:.2f}'} -> {after if after is None else f'{after:.2f}'} on the "
+            f"same seeds")
+    if gain:
+        lower = gain.get("gain_lower")
+        text += (f", paired gain {gain['gain']:+.2f} (95 % lower bound {lower:+.2f}"
+                 f"{'' if lower is None or lower <= 0 else ': a measured improvement'}"
+                 f"{'; not shown above zero at this size' if lower is not None and lower <= 0 else ''})")
+    return text + f"; decision {rec['decision']}; stop signals: {'; '.join(s['reasons']) or 'none'}"
 
 
 def main() -> None:
@@ -97,6 +120,10 @@ def main() -> None:
                                     str(ROOT / "reports" / f"junit-{task}.xml")], cwd=ROOT).returncode
         summary[task] = {"collected": collected, "release": release, "processor": processor,
                          "ladder": ladder, "gate_check_exit": check}
+        if task == "square" and SQUARE_DAGGER_EPISODES and ladder.get("rungs"):
+            rung = ladder["rungs"][0]["representative"]
+            summary[task]["dagger"] = ilgate("dagger", "--checkpoint", rung, "--rounds", "1", "--episodes",
+                                             str(SQUARE_DAGGER_EPISODES), "--gate-episodes", str(episodes[task]))
     subprocess.run([sys.executable, "-m", "ilgate", "ladder", "status"], cwd=ROOT)
     console.rule("demo finished")
     for task, s in summary.items():
@@ -106,6 +133,8 @@ def main() -> None:
         console.print(f"  ladder report: {lad.get('report_path')}")
         console.print(f"  gate report (HTML): {lad.get('html_path')}")
         console.print(f"  decision: {lad.get('decision_path')} (gate check exit {s['gate_check_exit']})")
+        if s.get("dagger"):
+            console.print(f"  DAgger: {_dagger_line(s['dagger'])}")
     console.print(f"wall time {time.monotonic() - start:.0f} s")
 
 

@@ -32,9 +32,10 @@ def dagger(
     lines = []
     for r in out.rounds:
         sr = "—" if r.success_rate is None else f"{r.success_rate:.2f} (ci_low {r.ci_low:.2f})"
+        gain = "" if r.gain is None else f", paired gain {r.gain.gain:+.2f} over the previous checkpoint"
         lines.append(f"round {r.round}: {r.release_id} (parent {r.parent_release_id}) -> {r.checkpoint_id}, "
-                     f"{r.run_id}: {r.decision}; success {sr}; rollouts assisted {r.rollout_success_assisted:.2f}"
-                     f"; signals: {'; '.join(r.signals.reasons) or 'none'}")
+                     f"{r.run_id}: {r.decision}; success {sr}{gain}; rollouts assisted "
+                     f"{r.rollout_success_assisted:.2f}; signals: {'; '.join(r.signals.reasons) or 'none'}")
     if out.stopped_early:
         lines.append(out.stopped_early)
     lines.append(f"report: {out.report_path}")
