@@ -12,7 +12,9 @@ from ilgate.gates.deployment import contract, derive_contract, keys, state_scale
 from ilgate.release.frames import read_frames
 from ilgate.runtime import FaultProfile, RejectReason
 from ilgate.sim import envs
+from ilgate.sim.tasks import get_task
 
+from .fakes import fake_manifest
 from .timing_world import context, world
 
 pytestmark = pytest.mark.sim
@@ -42,6 +44,40 @@ def test_nominal_delay_drop_profile_and_simulation_give_the_same_episodes(both):
     for reason in REASONS:
         assert m[f"rejections.{reason}"] == d[f"rejections.{reason}.lat0_drop00"], reason
     assert m["replans"] == d["replans.lat0_drop00"]
+
+
+class ExpertChunks:
+    """A chunked "policy" that succeeds: the scripted expert's action on the true state, held for
+    the chunk's K rows. It reads the simulator the gate made (``make_env`` is wrapped)."""
+
+    def __init__(self, manifest, envs_made):
+        self.manifest, self.envs_made, self.expert = manifest, envs_made, None
+
+    def reset(self):
+        self.expert = None
+
+    def predict_chunk(self, history):
+        env = self.envs_made[-1]
+        if self.expert is None:
+            self.expert = get_task("lift").make_expert("direct", 0)
+            self.expert.reset(env)
+        return np.tile(self.expert.act(env)[0], (self.manifest.chunk_size, 1))  # (K, 7)
+
+
+def test_the_same_successes_and_failures_with_a_policy_that_succeeds(monkeypatch):
+    made = []
+    real = envs.make_env
+    monkeypatch.setattr(envs, "make_env", lambda *a, **kw: made.append(real(*a, **kw)) or made[-1])
+    policy = ExpertChunks(fake_manifest("ckpt-expert", stage="chunked", chunk_size=4, n_action_steps=2), made)
+    grid = "\nlatency_steps = [0]\ndrop_rates = [0.0]\nmeasure_latency = false"
+    opts = f"seed = {SEED}\nepisodes = 3\nhorizon = 120"
+    sim = GATES["simulation"].run(context("simulation", opts, candidate=policy))
+    dd = GATES["delay_drop"].run(context("delay_drop", opts + grid, candidate=policy))
+    outcomes = [(e.seed, e.success) for e in sim.summary.episodes]
+    assert any(ok for _, ok in outcomes)  # not a comparison of failures only
+    assert outcomes == [(e["seed"], e["success"]) for e in dd.result.details["profiles"]["lat0_drop00"]["per_episode"]]
+    assert sim.result.metrics["steps"] == dd.result.metrics["ticks_checked"]
+    assert sim.result.metrics["underrun_rate"] == dd.result.metrics["underrun_rate.lat0_drop00"] == 0
 
 
 def test_nominal_profile_never_runs_dry_and_refuses_only_on_phase_changes(both):

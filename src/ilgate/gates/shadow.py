@@ -43,7 +43,7 @@ from ilgate.errors import ConfigError
 from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, RunContext
 from ilgate.gates.closed_loop import rollout
 from ilgate.gates.deployment import (
-    GRIPPER, POSE, Contract, SimPlant, TimingOptions, age_metrics, contract, fail_on_violations, held_out,
+    GRIPPER, POSE, Contract, TimingOptions, age_metrics, contract, fail_on_violations, held_out,
     held_out_epoch, histogram, keys, make_expert_for, policy_fn,
 )
 from ilgate.gates.ood import OodScorer
