@@ -274,7 +274,7 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                        bins=[e.init_bin for e in reps[s].episodes] or next(
                            ([e.init_bin for e in r.episodes] for r in runs[s] if r.episodes), []),
                        success=_interval([r.metrics.get(".".join(PRIMARY)) for r in runs[s]]),
-                       own_gates=reps[s].own_gates, reason=rung.reason) for s, rung in zip(stages, rungs)]
+                       own_gates=reps[s].own_gates, missed=reps[s].missed) for s in stages]
     modes, modes_why = measure_modes(ws, [reps[s] for s in stages])
     ablation, ablation_why = measure_ablation(ws, [reps[s] for s in stages], gate_file, episodes)
     checklist = [bc_failure(facts, pairs, modes, modes_why), act_gain_separated(facts, pairs, ablation, ablation_why)]

@@ -50,7 +50,7 @@ class RungFacts:
     bins: list[str]  # the episodes' initial-state bins (the same seeds for every training seed)
     success: tuple[float | None, float | None, float | None]  # mean, t-interval over training seeds
     own_gates: bool  # the representative passed every gate on its own
-    reason: str  # the rung's ladder reason
+    missed: str  # the first bound its own gates failed ("" when they passed)
 
 
 def _gain(pairs: Sequence[PairedRow], stage: str, over: str) -> Gain | None:
@@ -79,9 +79,9 @@ def _modes_line(modes: ModeAveraging | None, why: str) -> tuple[str, dict[str, f
         return f"mode averaging not measured: {modes.note if modes else why}", {}
     rates = {m.stage: m.between for m in modes.rungs}
     body = ", ".join(f"{m.stage} {m.between:.0%} (at an operator {m.at_operator:.0%})" for m in modes.rungs)
-    return (f"mode averaging on {modes.pairs} matched train states of operators {', '.join(modes.operators)} "
-            f"(state within {modes.state_tolerance:g} sd, actions {modes.action_spread:g}+ apart): the action "
-            f"falls between the two operators' for {body}", rates)
+    return (f"mode averaging at {modes.pairs} held-out states matched to two of the operators "
+            f"{', '.join(modes.operators)} (both within {modes.state_tolerance:.2f} sd, actions "
+            f"{modes.action_spread:g}+ apart): the action falls between the two operators' for {body}", rates)
 
 
 def bc_failure(rungs: Sequence[RungFacts], pairs: Sequence[PairedRow], modes: ModeAveraging | None,
@@ -95,7 +95,7 @@ def bc_failure(rungs: Sequence[RungFacts], pairs: Sequence[PairedRow], modes: Mo
     n = sum(len(o) for o in bc.outcomes)
     failed = sum(not x for o in bc.outcomes for x in o)
     lines = [f"{bc.stage} (plain BC) success {_success(bc)}; its own gates "
-             + ("passed" if bc.own_gates else f"rejected it ({bc.reason})")]
+             + ("passed" if bc.own_gates else f"rejected it ({bc.missed})")]
     if n:
         bins = _failures_by_bin(bc)
         lines.append(f"{failed}/{n} held-out rollouts failed"

@@ -65,8 +65,8 @@ def markdown(content: dict[str, Any], ladder_id: str) -> str:
         lines += [f"  - {_cell(e)}" for e in c["evidence"]]
     modes = content.get("mode_averaging")
     if modes and modes.get("rungs"):
-        lines += ["", f"### Mode averaging ({modes['pairs']} matched cross-operator train states)", "",
-                  "| rung | between the operators | at an operator | mean position (0 = anchor, 1 = other) |",
+        lines += ["", f"### Mode averaging ({modes['pairs']} held-out states matched to two operators)", "",
+                  "| rung | between the operators | at an operator | mean position (0 = nearer operator, 1 = other) |",
                   "|---|---|---|---|"]
         lines += [f"| {m['stage']} | {m['between']:.1%} | {m['at_operator']:.1%} | {m['mean_t']:.2f} |"
                   for m in modes["rungs"]]
