@@ -72,7 +72,9 @@ def markdown(content: dict[str, Any], study_id: str) -> str:
              f"{split['test']['episodes']} ({split['test']['frames']}); no episode is on two sides. Seed 000 instead "
              "split its windows 80/10/10 at random, which puts neighbouring frames of one episode on both sides "
              "and so flatters its test MSE. Weights are chosen on val (each preset's monitored loss); test is "
-             f"scored once, on those weights, and chooses nothing. Training seeds {content['seeds']}; "
+             f"scored once, on those weights, and chooses nothing. Training seeds {content['seeds']}"
+             + (" (fewer than the 3 the study is meant for: intervals are wide or absent)"
+                if len(content["seeds"]) < 3 else "") + "; "
              f"budget: {_budget(content)}"
              + (f"; model fields over the presets': {content['model']}" if content["model"] else "")
              + (f"; batch {content['batch_size']} for every preset" if content["batch_size"] else "") + ".", ""]

@@ -71,8 +71,9 @@ def run_window_study(ws: Workspace, release_id: str, windows: Sequence[int], sta
         raise UsageError(f"windows must be positive integers, got {list(windows)}")
     if not seeds:
         raise UsageError("the study needs at least one training seed (--seeds)")
-    if steps is not None and steps < 1:
-        raise UsageError(f"--steps must be >= 1, got {steps}")
+    for name, value in (("--steps", steps), ("--batch-size", batch_size), ("--horizon", horizon)):
+        if value is not None and value < 1:
+            raise UsageError(f"{name} must be >= 1, got {value}")
     recipes = [preset(p) for p in presets]
     release, root, proc = release_and_processor(ws, release_id, processor_id)
     layout = layout_for(release, proc)
