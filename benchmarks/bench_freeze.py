@@ -158,23 +158,25 @@ class _ScanTimer:
 
 
 def freeze_once(data: Path, scratch: Path, jobs: int | None = None):
+    """(wall s, CPU s of every thread, wall s of the data pass, manifest) of one freeze."""
     ws = init_workspace(scratch)
     timer = _ScanTimer()
     freeze_module.scan_data = timer
     try:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         manifest = freeze_dataset(ws, data, FreezeOptions(jobs=jobs))
-        elapsed = time.perf_counter() - t
+        elapsed, cpu = time.perf_counter() - t, time.process_time() - c
     finally:
         freeze_module.scan_data = timer._scan
     shutil.rmtree(scratch)
-    return elapsed, timer.seconds, manifest
+    return elapsed, cpu, timer.seconds, manifest
 
 
-def timed(fn):
-    t = time.perf_counter()
+def timed(fn) -> tuple[float, float]:
+    """(wall s, CPU s) of fn()."""
+    t, c = time.perf_counter(), time.process_time()
     fn()
-    return time.perf_counter() - t
+    return time.perf_counter() - t, time.process_time() - c
 
 
 def peak_rss_mb(data: Path, scratch: Path) -> float:
@@ -214,23 +216,26 @@ def main() -> None:
     load_before = os.getloadavg()[0]
 
     hash_loop(files)  # warm the page cache
-    manifest = freeze_once(data, scratch / "ws")[2]  # and the imports / compiled kernels
+    manifest = freeze_once(data, scratch / "ws")[3]  # and the imports / compiled kernels
     runs: dict[str, list[float]] = {k: [] for k in ("hash", "copy", "copy_fsync", "freeze_1", "scan_1",
                                                     "freeze_all", "scan_all")}
+    cpu: dict[str, list[float]] = {k: [] for k in ("hash", "copy", "copy_fsync", "freeze_1", "freeze_all")}
     for _ in range(args.repeats):
         os.sched_setaffinity(0, one)
-        runs["hash"].append(timed(lambda: hash_loop(files)))
-        runs["copy"].append(timed(lambda: copy_loop(files, scratch / "copy")))
-        runs["copy_fsync"].append(timed(lambda: copy_loop(files, scratch / "copy", sync=True)))
-        total, scan, _ = freeze_once(data, scratch / "ws")
-        runs["freeze_1"].append(total)
-        runs["scan_1"].append(scan)
-        os.sched_setaffinity(0, all_cpus)
-        total, scan, _ = freeze_once(data, scratch / "ws")
-        runs["freeze_all"].append(total)
-        runs["scan_all"].append(scan)
+        for key, fn in (("hash", lambda: hash_loop(files)), ("copy", lambda: copy_loop(files, scratch / "copy")),
+                        ("copy_fsync", lambda: copy_loop(files, scratch / "copy", sync=True))):
+            wall, used = timed(fn)
+            runs[key].append(wall)
+            cpu[key].append(used)
+        for key, cpus in (("1", one), ("all", all_cpus)):
+            os.sched_setaffinity(0, cpus)
+            wall, used, scan, _ = freeze_once(data, scratch / "ws")
+            runs[f"freeze_{key}"].append(wall)
+            runs[f"scan_{key}"].append(scan)
+            cpu[f"freeze_{key}"].append(used)
     med = {k: statistics.median(v) for k, v in runs.items()}
     best = {k: min(v) for k, v in runs.items()}
+    cpu_med = {k: statistics.median(v) for k, v in cpu.items()}
     n_train = sum(e.length for e in manifest.episodes if e.split == "train")
     r = {
         "dataset_mb": round(mb, 1), "files": len(files), "episodes": len(manifest.episodes),
@@ -238,6 +243,9 @@ def main() -> None:
         "cpus_one_core": sorted(one), "cpus_all": len(all_cpus), "repeats": args.repeats,
         "load_average_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
         "runs": {k: _summary(v) for k, v in runs.items()},
+        "cpu_s_median": {k: round(v, 3) for k, v in cpu_med.items()},
+        # CPU time is what a busy shared machine distorts least: the one-core ratio in CPU seconds
+        "cpu_ratio_freeze_one_core_over_copy": round(cpu_med["copy"] / cpu_med["freeze_1"], 3),
         "MBps_median": {k: round(mb / v, 1) for k, v in med.items()},
         "ratios_median": {
             "freeze_one_core_over_copy": round(med["copy"] / med["freeze_1"], 3),
@@ -255,11 +263,12 @@ def main() -> None:
     if args.rss_size_mb:
         big = build(ROOT / "bench-data" / f"freeze-{args.rss_size_mb}mb", args.rss_size_mb)
         big_mb = sum(p.stat().st_size for p in files_of(big)) / 1e6
-        r["peak_rss"] = {"dataset_mb": round(big_mb, 1), "peak_rss_mb": round(peak_rss_mb(big, scratch / "rss"), 1)}
+        rss = peak_rss_mb(big, scratch / "rss")
+        r["peak_rss"] = {"dataset_mb": round(big_mb, 1), "peak_rss_mb": round(rss, 1)}
     if args.json:
         print(json.dumps(r, indent=2))
         return
-    m, q = r["MBps_median"], r["ratios_median"]
+    m, q, b = r["MBps_median"], r["ratios_median"], r["ratios_best"]
     print(f"dataset: {mb:.0f} MB in {len(files)} files, {r['episodes']} episodes, {r['frames']} frames "
           f"({n_train} train); {args.repeats} repeats, medians (best); load average {r['load_average_1min']}")
     print(f"one core (cpu {args.cpus}):")
@@ -267,14 +276,17 @@ def main() -> None:
     print(f"  read+hash+write (limit) {m['copy']:8.1f} MB/s  ({q['copy_over_hash']:.2f} x hash)")
     print(f"  read+hash+write+fsync   {m['copy_fsync']:8.1f} MB/s")
     print(f"  ilgate freeze           {m['freeze_1']:8.1f} MB/s  {q['freeze_one_core_over_copy']:.2f} x the limit "
-          f"({r['ratios_best']['freeze_one_core_over_copy']:.2f} best; target 0.8)")
+          f"({b['freeze_one_core_over_copy']:.2f} best; target 0.8)")
     print(f"    its data pass         {m['scan_1']:8.1f} MB/s  {q['scan_one_core_over_copy']:.2f} x the limit "
-          f"({r['ratios_best']['scan_one_core_over_copy']:.2f} best)")
+          f"({b['scan_one_core_over_copy']:.2f} best)")
+    c = r["cpu_s_median"]
+    print(f"  in CPU seconds          copy {c['copy']:.3f}, freeze {c['freeze_1']:.3f}: "
+          f"{r['cpu_ratio_freeze_one_core_over_copy']:.2f} x")
     print(f"all {len(all_cpus)} cores:")
-    print(f"  ilgate freeze           {m['freeze_all']:8.1f} MB/s  {q['freeze_all_cores_over_one_core_copy']:.2f} x the "
-          f"one-core limit ({r['ratios_best']['freeze_all_cores_over_one_core_copy']:.2f} best; target 1.3)")
-    print(f"    its data pass         {m['scan_all']:8.1f} MB/s  {q['scan_all_cores_over_one_core_copy']:.2f} x the "
-          f"one-core limit ({r['ratios_best']['scan_all_cores_over_one_core_copy']:.2f} best)")
+    print(f"  ilgate freeze           {m['freeze_all']:8.1f} MB/s  {q['freeze_all_cores_over_one_core_copy']:.2f} x "
+          f"the one-core limit ({b['freeze_all_cores_over_one_core_copy']:.2f} best; target 1.3)")
+    print(f"    its data pass         {m['scan_all']:8.1f} MB/s  {q['scan_all_cores_over_one_core_copy']:.2f} x "
+          f"the one-core limit ({b['scan_all_cores_over_one_core_copy']:.2f} best)")
     if "peak_rss" in r:
         print(f"peak RSS of one freeze of {r['peak_rss']['dataset_mb']:.0f} MB: {r['peak_rss']['peak_rss_mb']:.0f} MB")
 

@@ -96,7 +96,8 @@ def test_variable_length_lists_and_float64(tmp_path, dataset, paths):
 
 
 def test_threads_do_not_change_the_release(tmp_path, dataset):
-    assert _freeze(tmp_path, "one", dataset, jobs=1).release_id == _freeze(tmp_path, "three", dataset, jobs=3).release_id
+    one, three = _freeze(tmp_path, "one", dataset, jobs=1), _freeze(tmp_path, "three", dataset, jobs=3)
+    assert one.release_id == three.release_id
 
 
 def test_a_file_the_fast_path_refuses_falls_back_to_the_same_release(tmp_path, dataset, paths, monkeypatch):
