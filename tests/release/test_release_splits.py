@@ -86,7 +86,7 @@ def test_unknown_held_out_value_and_double_holdout():
 
 
 def test_default_holdout_is_one_calibration_epoch_with_a_seeded_val():
-    groups = grid("abc", ["e0", "e1", "e2"], reps=4)  # 36 episodes
+    groups = grid("abc", ["e0", "e1", "e2"], reps=5)  # 45 episodes
     m = make_splits(groups, SplitRequest())
     assert m.rule == "default_holdout" and m.split_by == ["calibration_epoch"]
     assert m == make_splits(dict(reversed(list(groups.items()))), SplitRequest())
@@ -96,9 +96,10 @@ def test_default_holdout_is_one_calibration_epoch_with_a_seeded_val():
     train_epochs = {groups[e]["calibration_epoch"] for e in m.episodes["train"]}
     assert test_epochs == {"e0"} and train_epochs == {"e1", "e2"}
     # val: ~10 % of the train-valued episodes, carrying only train values
-    assert len(m.episodes["val"]) == round(0.1 * 24)
+    assert len(m.episodes["val"]) == round(0.1 * 30)
     assert {groups[e]["calibration_epoch"] for e in m.episodes["val"]} <= train_epochs
-    # every operator is in train and in test: the simulator cannot judge an operator holdout
+    # every operator is in every split: the simulator cannot judge an operator holdout
+    assert {groups[e]["operator"] for e in m.episodes["val"]} == {"a", "b", "c"}
     for split in ("train", "test"):
         assert {groups[e]["operator"] for e in m.episodes[split]} == {"a", "b", "c"}
     assert m.group_map == {"calibration_epoch": {"e0": "test", "e1": "train", "e2": "train"}}
@@ -122,6 +123,9 @@ def test_val_sample_is_fixed_and_never_empties_train():
     assert val_sample([]) == [] and val_sample([4]) == []
     assert len(val_sample([1, 2])) == 1 and val_sample(range(40)) == val_sample(list(reversed(range(40))))
     assert len(val_sample(range(40))) == 4
+    strata = {ep: "abc"[ep % 3] for ep in range(60)}
+    picked = val_sample(range(60), strata=strata)
+    assert len(picked) == 6 and sorted(strata[ep] for ep in picked) == ["a", "a", "b", "b", "c", "c"]
 
 
 def test_split_by_operator_holds_one_out_and_keeps_val():

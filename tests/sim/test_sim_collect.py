@@ -136,6 +136,8 @@ def test_default_split_on_collects_assignment_keeps_val_and_data(n):
     assert m.split_by == ["calibration_epoch"] and len(m.held_out["test"]["calibration_epoch"]) == 1
     assert m.episodes["val"], "val must be non-empty by default"
     assert len(m.excluded) <= 0.15 * n
+    if len(m.episodes["val"]) >= 3:  # val is drawn round the operators: with three episodes it has all three
+        assert {groups[e]["operator"] for e in m.episodes["val"]} == set(square.operators)
     for split in ("train", "test"):  # operators and scenes appear in both
         assert {groups[e]["operator"] for e in m.episodes[split]} == set(square.operators)
         assert {groups[e]["scene"] for e in m.episodes[split]} == {"default", "shifted"}

@@ -39,6 +39,7 @@ from ilgate.release.manifest import EXCLUDED, SPLITS, Exclusion, SplitManifest
 from ilgate.release.source import EpisodeInfo, read_episode_table
 
 DEFAULT_KEYS = ("calibration_epoch",)
+STRATUM = "operator"  # val is drawn round the operators, so each is in val (unless split by)
 SPLITTABLE_ATTRS = ("init_bin",)  # episode attributes that --split-by may name beside the group keys
 RANDOM_SEED = 0
 VAL_SEED = 0
@@ -245,7 +246,8 @@ def _default_holdout(groups: Groups, split_by: list[str]) -> SplitManifest:
     _, test_combo, held = best
     assigned = _assign(groups, split_by, held)
     pool = [ep for ep, a in assigned.items() if a == "train"]
-    for ep in val_sample(pool):
+    strata = {ep: groups[ep].get(STRATUM, "") for ep in pool} if STRATUM not in split_by else None
+    for ep in val_sample(pool, strata=strata):
         assigned[ep] = "val"
     n_val = sum(a == "val" for a in assigned.values())
     n_excluded = sum(not isinstance(a, str) for a in assigned.values())
@@ -260,12 +262,24 @@ def _default_holdout(groups: Groups, split_by: list[str]) -> SplitManifest:
                      val_shares_train=True, seed=VAL_SEED)
 
 
-def val_sample(pool: Sequence[int], fraction: float = VAL_FRACTION, seed: int = VAL_SEED) -> list[int]:
+def val_sample(pool: Sequence[int], fraction: float = VAL_FRACTION, seed: int = VAL_SEED,
+               strata: Mapping[int, str] | None = None) -> list[int]:
     """The val episodes drawn from ``pool``: round(fraction · n), at least one when n ≥ 2 and
-    never all of it; the first ones in an order fixed by a seeded digest of the episode index."""
+    never all of it, in an order fixed by a seeded digest of the episode index. With ``strata``
+    (episode -> value, e.g. its operator) the draws go round the strata in turn, so every
+    operator is in val once val has as many episodes as there are operators."""
     n = len(pool)
     k = min(max(round(fraction * n), 1 if n >= 2 else 0), max(n - 1, 0))
-    return sorted(sorted(pool, key=lambda ep: digest(["ilgate.val", seed, int(ep)]))[:k])
+    order = lambda eps: sorted(eps, key=lambda ep: digest(["ilgate.val", seed, int(ep)]))  # noqa: E731
+    if not strata:
+        return sorted(order(pool)[:k])
+    queues = [order([ep for ep in pool if strata[ep] == v]) for v in sorted(set(strata.values()))]
+    picked: list[int] = []
+    while len(picked) < k:
+        for q in queues:
+            if q and len(picked) < k:
+                picked.append(q.pop(0))
+    return sorted(picked)
 
 
 # ---- a child release: the parent's split, added episodes in train ----------------------------
