@@ -5,6 +5,8 @@ from __future__ import annotations
 import errno
 import os
 import stat
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -62,3 +64,17 @@ def test_commit_syncs_blob_folders_and_the_tree_before_the_release_folder(ws, da
     assert any(p.parent == ws.objects() for p in synced[:last])  # objects/<xx>/ before the tree
     assert any("tree" in p.parts for p in synced[:last])  # the staged tree's links before its rename
     assert stat.S_IMODE(next((releases / rid).rglob("*.parquet")).stat().st_mode) == store.BLOB_MODE
+
+
+def test_a_killed_freezes_staging_is_swept_by_the_next_one(ws, dataset):
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True, check=True)
+    dead = ws.scratch() / f"{store._staging_prefix()}{int(gone.stdout)}-0000"
+    (dead / "objects").mkdir(parents=True)
+    (dead / "objects" / "0.part").write_bytes(b"half a blob")
+    live = ws.scratch() / f"{store._staging_prefix()}{os.getpid()}-1111"  # a freeze still running here
+    live.mkdir()
+    other_host = ws.scratch() / "freeze-elsewhere-1-2222"  # another machine sharing the store
+    other_host.mkdir()
+    freeze_dataset(ws, dataset)
+    assert not dead.exists() and live.is_dir() and other_host.is_dir()

@@ -7,7 +7,9 @@ Durable in order: each blob's bytes are synced when staged, each rename into ``o
 the release tree's links are synced before the tree is published, and the tree before the
 caller writes the manifest — so a manifest that survives a power loss never names a missing or
 empty blob. Two freezes of the same data may commit at once: whichever publishes the tree
-first wins, and the other finds it intact.
+first wins, and the other finds it intact. A freeze killed outright (SIGKILL, power loss) leaves
+its staging folder behind, never referenced by a manifest; the next freeze on the same machine
+removes those whose process is gone.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import itertools
 import os
 import secrets
 import shutil
+import socket
 from pathlib import Path
 
 from ilgate.fsio import fsync_dir, make_dirs
@@ -39,7 +42,8 @@ class Staging:
         self._had_scratch = (ws.store / "tmp").exists()
         self._had_store = ws.store.exists()
         self._had_objects = ws.objects().exists()
-        self.dir = ws.scratch() / f"freeze-{os.getpid()}-{secrets.token_hex(4)}"
+        _sweep_dead_stagings(ws.scratch())
+        self.dir = ws.scratch() / f"{_staging_prefix()}{os.getpid()}-{secrets.token_hex(4)}"
         self.blobs = self.dir / "objects"
         self.blobs.mkdir(parents=True)
         self.entries: dict[str, FileEntry] = {}
@@ -118,6 +122,31 @@ class Staging:
             _rmdir_quiet(self.ws.objects())
         if not self._had_store:
             _rmdir_quiet(self.ws.store)
+
+
+def _staging_prefix() -> str:
+    # The host is in the name because a store may be shared between machines, and a process id
+    # means something only on the machine that issued it.
+    return f"freeze-{socket.gethostname().replace('/', '_')}-"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def _sweep_dead_stagings(scratch: Path) -> None:
+    """Remove the staging folders of freezes on this machine whose process no longer runs."""
+    prefix = _staging_prefix()
+    for folder in scratch.glob(f"{prefix}*"):
+        pid = folder.name[len(prefix):].split("-", 1)[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def _rmdir_quiet(path: Path) -> None:
