@@ -132,7 +132,9 @@ def levels_match(buf, pos, stop, width, n, level, period, offset):
                 for k in range(done // 8):
                     if buf[pos + k] != packed[r]:
                         return False
-                    r = (r + 8) % period
+                    r += 8  # (r + 8) % period, without a division per byte
+                    while r >= period:
+                        r -= period
             for k in range(done, m):
                 if _bits(buf, pos, k, width, stop) != _expected(level, period, offset + i + k):
                     return False
