@@ -1,4 +1,5 @@
-"""`ilgate gate run` and `ilgate gate check`: a few lines each over ilgate.gates / ilgate.report."""
+"""`ilgate gate run`, `check`, `plan` and `efficacy`: a few lines each over ilgate.gates / ilgate.report /
+ilgate.efficacy."""
 
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ import typer
 
 from ilgate.cli.common import JsonOpt, StoreOpt, emit, progress_bars, workspace
 from ilgate.decision import FIRST_APPROVAL
+from ilgate.efficacy.run import Arm, measure
+from ilgate.efficacy.table import render_text
 from ilgate.errors import GateFailed, IlgateError, IntegrityError, UsageError
 from ilgate.gates import GATES, runner
 from ilgate.gates.sizing import plan, too_few_episodes
@@ -154,6 +157,34 @@ def plan_cmd(
     emit(as_json, payload, f"{p.episodes} episodes: a policy of true success {expect:g} shows a Wilson 95 % "
                            f"lower bound >= {target:g} (needs {p.successes_needed}/{p.episodes} successes) "
                            f"with probability {p.achieved_power:.3f} >= {power:g}")
+
+
+@gate_app.command("efficacy")
+def efficacy_cmd(
+    checkpoint: Annotated[str, typer.Option("--checkpoint", help="Checkpoint id (or prefix) to perturb.")],
+    episodes: Annotated[int | None, typer.Option("--episodes", help="Rollouts per arm for gates that roll "
+                                                 "out (as gate run --episodes).")] = None,
+    gates: Annotated[Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")] = None,
+    reseeds: Annotated[int, typer.Option("--reseeds", help="Also rerun the clean checkpoint this many times "
+                                         "with every gate's seed moved: the false-reject rate.")] = 0,
+    as_json: JsonOpt = False,
+    store: StoreOpt = None,
+) -> None:
+    """Run the whole gate file (as --keep-going) on the checkpoint and on perturbations of it applied at
+    inference; print and write (reports/<efficacy_id>/) which gate rejected each, on which threshold."""
+    ws = workspace(store)
+    inputs = runner.load_inputs(ws, checkpoint, None, gates)
+
+    def said(arm: Arm) -> None:
+        typer.echo(f"efficacy: {arm.name}: {', '.join(arm.caught_by) or 'passes every gate'} "
+                   f"({arm.wall_s:.0f} s)", err=True)
+
+    out = measure(inputs, episodes=episodes, reseeds=reseeds, progress=progress_bars(), on_arm=said)
+    record = out.record()
+    report = out.report_dir.relative_to(ws.root).as_posix() if out.report_dir.is_relative_to(ws.root) \
+        else str(out.report_dir)
+    emit(as_json, {**record, "report_path": f"{report}/efficacy.json"},
+         f"{render_text(record)}\nreport: {report}/efficacy.md")
 
 
 def register(app: typer.Typer) -> None:

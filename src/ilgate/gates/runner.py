@@ -205,6 +205,21 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     return outcome
 
 
+def measure_gates(inputs: RunInputs, scratch: Path, *, episodes: int | None = None,
+                  registry: Mapping[str, Gate] | None = None,
+                  progress: ProgressFactory = no_progress) -> tuple[GateResult, ...]:
+    """Every gate of the gate file on ``inputs`` (as --keep-going) and nothing else: no report, no
+    decision, no ledger entry. The gates' artifacts go under ``scratch``, which the caller owns
+    (``ilgate gate efficacy`` runs the gate file on perturbed policies this way)."""
+    registry = GATES if registry is None else registry
+    if episodes is not None and episodes < 1:
+        raise UsageError(f"--episodes must be >= 1, got {episodes}")
+    previous = previous_approved(Ledger(inputs.workspace.ledger), inputs.ladder.name,
+                                 inputs.release.task_card.task, inputs.candidate.manifest.checkpoint_id)
+    ran = _run_in_order(inputs, scratch, set(inputs.ladder.order), episodes, True, registry, progress, previous)
+    return tuple(ran.results)
+
+
 @dataclass(frozen=True)
 class _Ran:
     results: list[GateResult]

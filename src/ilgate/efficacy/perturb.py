@@ -1,0 +1,277 @@
+"""Perturbations of a policy, applied at inference: what the gates must reject.
+
+Each perturbation wraps a loaded policy (anything with ``manifest``, ``reset``, ``predict_chunk``
+and ``select_action``: a ``LoadedPolicy``, or a test's expert-backed policy) and changes what it
+is given or what it returns, the way a real fault would, without touching its weights or the
+gates. One, inference slower than the deadline, is not in the policy at all: latency lives in the
+runner's fault profile (STYLE: latency is simulated in the runner, never inside the policy), so it
+changes the gate file's latencies instead (``gate_options``).
+
+``OWNER`` is the fixed table of which gate each perturbation is meant to trip (seed 004 §5.2:
+offline asks whether tensors and targets mean what they should, sequence_replay whether chunks
+are continuous and on time, simulation whether the policy closes the loop, delay_drop whether
+the client/server contract holds, shadow whether proposals are plausible on deployment states).
+``gate efficacy`` reports, beside it, every gate that rejected the perturbed policy.
+
+Stateless perturbations are functions of the observation (a per-observation seed for noise and
+for the chunk offset), so a chunk is the same whichever gate, tick or call order asks for it;
+only the frozen action keeps state, by design, and clears it on ``reset`` like the policy does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ilgate.gates.deployment import GRIPPER, POSE
+from ilgate.processor import ProcessorManifest, normalize, unnormalize
+from ilgate.release.frames import read_frames
+from ilgate.release.manifest import FeatureStats, ReleaseManifest
+
+History = Sequence[dict[str, np.ndarray]]
+
+# Perturbation family -> the gate that owns that failure (the one meant to reject it).
+OWNER: dict[str, str] = {
+    "wrong_split_stats": "offline",
+    "permuted_actions": "offline",
+    "gripper_flipped": "offline",
+    "obs_noise": "offline",
+    "delayed_actions": "sequence_replay",
+    "discontinuous_chunks": "sequence_replay",
+    "frozen_action": "simulation",
+    "slow_inference": "delay_drop",
+    "scaled_actions": "shadow",
+}
+# Graded families: severities tried in ascending order; the run stops at the first its owner
+# catches (the smallest severity caught). Delay in control ticks, noise in train-std units.
+DELAY_TICKS = (1, 2, 3, 5, 8)
+NOISE_STD = (0.1, 0.25, 0.5, 1.0, 2.0)
+DISCONTINUITY = 0.25  # per-chunk pose offset (normalised OSC): boundaries jump by 0 or 2x this
+SCALE = 2.5  # pose actions in the wrong units: beyond the executor's action bound for |a| > 0.6
+
+
+class Wrapped:
+    """A policy with something changed on the way in (``observe``) or out (``chunk``)."""
+
+    def __init__(self, inner: Any):
+        self.inner = inner
+        self.manifest = inner.manifest
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def observe(self, history: History) -> list[dict[str, np.ndarray]]:
+        return list(history)
+
+    def chunk(self, actions: np.ndarray, history: History) -> np.ndarray:
+        return actions
+
+    def predict_chunk(self, history: History) -> np.ndarray:
+        actions = np.array(self.inner.predict_chunk(self.observe(history)), dtype=np.float64)  # (K, A)
+        return self.chunk(actions, history)
+
+    def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return self.predict_chunk([obs])[0]
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.inner!r})"
+
+
+def _seed(obs: dict[str, np.ndarray], salt: int) -> np.random.Generator:
+    """A generator seeded by the observation's bytes: the same observation, the same draw."""
+    words = [salt] + [int(w) for k in sorted(obs)
+                      for w in np.frombuffer(np.ascontiguousarray(obs[k], dtype=np.float64).tobytes(),
+                                             dtype=np.uint32)]
+    return np.random.default_rng(np.random.SeedSequence(words))
+
+
+class WrongSplitStats(Wrapped):
+    """Normalised with statistics of every episode (val and test included) instead of the train
+    split's: observations in, actions out, in the processor's own modes."""
+
+    def __init__(self, inner: Any, train: ProcessorManifest, wrong: ProcessorManifest):
+        super().__init__(inner)
+        self.train, self.wrong = train, wrong
+
+    def observe(self, history: History) -> list[dict[str, np.ndarray]]:
+        # The network sees (x - mean_all) / std_all where it expects (x - mean_train) / std_train.
+        return [{k: (unnormalize(self.train, k, normalize(self.wrong, k, v)) if k in self.wrong.stats else v)
+                 for k, v in obs.items()} for obs in history]
+
+    def chunk(self, actions: np.ndarray, history: History) -> np.ndarray:
+        key = self.train.action_key
+        return unnormalize(self.wrong, key, normalize(self.train, key, actions)).astype(np.float64)
+
+
+class PermutedActions(Wrapped):
+    """Action dimensions in the wrong order: x -> y -> z -> x, and the rotations likewise."""
+
+    ORDER = (1, 2, 0, 4, 5, 3)
+
+    def chunk(self, actions: np.ndarray, history: History) -> np.ndarray:
+        out = actions.copy()
+        out[:, POSE] = actions[:, list(self.ORDER)]
+        return out
+
+
+class GripperFlipped(Wrapped):
+    """The gripper command's sign inverted (open is closed)."""
+
+    def chunk(self, actions: np.ndarray, history: History) -> np.ndarray:
+        out = actions.copy()
+        out[:, GRIPPER] = -actions[:, GRIPPER]
+        return out
+
+
+class ScaledActions(Wrapped):
+    """Pose actions in the wrong units (x ``factor``); the gripper stays binary."""
+
+    def __init__(self, inner: Any, factor: float = SCALE):
+        super().__init__(inner)
+        self.factor = factor
+
+    def chunk(self, actions: np.ndarray, history: History) -> np.ndarray:
+        out = actions.copy()
+        out[:, POSE] = actions[:, POSE] * self.factor
+        return out
+
+
+class DelayedActions(Wrapped):
+    """Each row ``k`` ticks late: row j holds what row j - k held (the first k repeat row 0), as when
+    the actions are time-stamped k ticks early."""
+
+    def __init__(self, inner: Any, ticks: int):
+        super().__init__(inner)
+        self.ticks = ticks
+
+    def chunk(self, actions: np.ndarray, history: History) -> np.ndarray:
+        idx = np.maximum(np.arange(len(actions)) - self.ticks, 0)  # (K,)
+        return actions[idx]
+
+
+class DiscontinuousChunks(Wrapped):
+    """Every chunk shifted by ±``offset`` on the pose part, the sign drawn per observation: smooth
+    within a chunk, a jump of 2 x offset at half the boundaries."""
+
+    def __init__(self, inner: Any, offset: float = DISCONTINUITY):
+        super().__init__(inner)
+        self.offset = offset
+
+    def chunk(self, actions: np.ndarray, history: History) -> np.ndarray:
+        sign = 1.0 if _seed(history[-1], 0xC4).integers(2) else -1.0
+        out = actions.copy()
+        out[:, POSE] += sign * self.offset
+        return out
+
+
+class FrozenAction(Wrapped):
+    """The first action after a reset, returned for every row of every chunk (a hung server
+    answering from its cache)."""
+
+    def __init__(self, inner: Any):
+        super().__init__(inner)
+        self.frozen: np.ndarray | None = None
+
+    def reset(self) -> None:
+        super().reset()
+        self.frozen = None
+
+    def chunk(self, actions: np.ndarray, history: History) -> np.ndarray:
+        if self.frozen is None:
+            self.frozen = actions[0].copy()  # (A,)
+        return np.tile(self.frozen, (len(actions), 1))
+
+
+class ObservationNoise(Wrapped):
+    """Gaussian noise of ``sigma`` train standard deviations on every normalised observation
+    feature: states pushed off the data's manifold."""
+
+    def __init__(self, inner: Any, sigma: float, std: dict[str, np.ndarray]):
+        super().__init__(inner)
+        self.sigma, self.std = sigma, std
+
+    def observe(self, history: History) -> list[dict[str, np.ndarray]]:
+        out = []
+        for obs in history:
+            rng = _seed(obs, 0x0B5)
+            out.append({k: (np.asarray(v, np.float64) + self.sigma * self.std[k] * rng.standard_normal(np.shape(v))
+                            if k in self.std else v) for k, v in obs.items()})
+        return out
+
+
+# ---- the set of perturbations a run tries ----------------------------------------------------
+@dataclass(frozen=True)
+class Perturbation:
+    name: str  # e.g. "delayed_actions.k3"
+    family: str  # a key of OWNER
+    what: str  # one line for the table
+    wrap: Callable[[Any], Any]  # policy -> perturbed policy
+    severity: float | None = None  # graded families: ticks or train-std units
+    # gate -> option updates applied to the gate file (the slow inference's latencies)
+    gate_options: dict[str, dict[str, Any]] | None = None
+
+    @property
+    def owner(self) -> str:
+        return OWNER[self.family]
+
+
+@dataclass(frozen=True)
+class Family:
+    """Perturbations of one family, in the order they are tried (one, or graded by severity)."""
+
+    name: str
+    levels: tuple[Perturbation, ...] = field(default_factory=tuple)
+
+    @property
+    def graded(self) -> bool:
+        return len(self.levels) > 1
+
+
+def all_split_stats(release: ReleaseManifest, release_path, proc: ProcessorManifest) -> ProcessorManifest:
+    """The processor as it would be had its statistics been fitted on every episode (the leak)."""
+    keys = [k for k in proc.stats]
+    data = read_frames(release_path, keys, [ep.episode_index for ep in release.episodes])
+    stats = {}
+    for k in keys:
+        x = data.columns[k].astype(np.float64)  # (N, D)
+        stats[k] = FeatureStats(mean=x.mean(0).tolist(), std=np.maximum(x.std(0), release.stats.std_floor).tolist(),
+                                min=x.min(0).tolist(), max=x.max(0).tolist(),
+                                q01=np.percentile(x, 1, axis=0).tolist(), q99=np.percentile(x, 99, axis=0).tolist(),
+                                count=int(len(x)))
+    return proc.model_copy(update={"stats": stats})
+
+
+def families(release: ReleaseManifest, release_path, proc: ProcessorManifest,
+             slow_latency: dict[str, dict[str, Any]]) -> tuple[Family, ...]:
+    """Every perturbation ``gate efficacy`` runs, by family, in the table's order.
+
+    slow_latency: the gate-option updates that make every profile with a latency run with
+    inference slower than the deadline (``efficacy.run.slow_inference_options``).
+    """
+    wrong = all_split_stats(release, release_path, proc)
+    std = {k: np.asarray(proc.stats[k].std, dtype=np.float64) for k in proc.observation_keys if k in proc.stats}
+
+    def one(family: str, what: str, wrap, **kw) -> Family:
+        return Family(family, (Perturbation(family, family, what, wrap, **kw),))
+
+    return (
+        one("wrong_split_stats", "normalised with every episode's statistics, not the train split's",
+            lambda p: WrongSplitStats(p, proc, wrong)),
+        one("permuted_actions", "action dimensions permuted (x->y->z->x, rotations likewise)", PermutedActions),
+        one("gripper_flipped", "gripper command sign flipped", GripperFlipped),
+        one("scaled_actions", f"pose actions x{SCALE:g} (wrong units)", ScaledActions),
+        Family("delayed_actions", tuple(
+            Perturbation(f"delayed_actions.k{k}", "delayed_actions", f"every action {k} tick(s) late",
+                         (lambda p, k=k: DelayedActions(p, k)), severity=k) for k in DELAY_TICKS)),
+        one("discontinuous_chunks", f"each chunk offset by +/-{DISCONTINUITY:g} (pose): jumps at boundaries",
+            DiscontinuousChunks),
+        one("frozen_action", "the first action after reset repeated for ever", FrozenAction),
+        one("slow_inference", "inference one tick slower than the deadline (every closed-loop profile)",
+            lambda p: p, gate_options=slow_latency),
+        Family("obs_noise", tuple(
+            Perturbation(f"obs_noise.s{s:g}", "obs_noise", f"observation noise, {s:g} train std",
+                         (lambda p, s=s: ObservationNoise(p, s, std)), severity=s) for s in NOISE_STD)),
+    )

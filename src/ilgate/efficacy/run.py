@@ -1,0 +1,313 @@
+"""Gate efficacy, measured: the whole gate file on a checkpoint and on perturbations of it.
+
+The clean arm is the checkpoint as loaded; every other arm wraps it with one perturbation
+(:mod:`ilgate.efficacy.perturb`). Each arm runs every gate of the gate file (as --keep-going)
+through :func:`ilgate.gates.runner.measure_gates`: the gates' own code, no report, no decision,
+no ledger entry. An arm is *caught* by every gate that failed it, on the thresholds (or the hard
+invariant) it failed, with the values. Graded families run in ascending severity and stop at the
+first severity their owner catches. ``reseeds`` reruns the clean arm with every gate's seed moved
+(new frames, placements, fault draws): the share of those runs the gate file rejects is its
+false-reject rate on this checkpoint.
+
+Targets (issue 9): the clean arm passes; every perturbation is caught, by its owner; every
+threshold is hit by some perturbation or is a documented hard invariant. The outcome says which
+hold. Nothing is written until every arm has run; a checkpoint whose gates cannot run (a gate
+skipped: no simulator, no test split) is an error with nothing written.
+"""
+
+from __future__ import annotations
+
+import itertools
+import shutil
+import time
+import uuid
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from ilgate.contracts import GateResult, GateStatus, Verdict
+from ilgate.efficacy.perturb import Family, Perturbation, families
+from ilgate.efficacy.table import render_markdown
+from ilgate.errors import IlgateError
+from ilgate.fsio import atomic_write_json, atomic_write_text
+from ilgate.gates import GATES
+from ilgate.gates.base import Gate, ProgressFactory, no_progress
+from ilgate.gates.config import LadderConfig
+from ilgate.gates.deployment import TimingOptions, derive_contract
+from ilgate.gates.runner import RunInputs, measure_gates
+from ilgate.hashing import digest, short_id
+from ilgate.sim import tasks
+from ilgate.statistics import wilson
+
+RESEED_STRIDE = 10_000  # seed shift per reseeded run: far beyond any gate's episodes
+REPORT_JSON, REPORT_MD = "efficacy.json", "efficacy.md"
+
+
+@dataclass(frozen=True)
+class Catch:
+    """One reason a gate rejected an arm: a failed threshold (its bound, the value) or the gate's
+    own hard check (the reason, no value)."""
+
+    gate: str
+    threshold: str
+    value: float | None
+
+    def record(self) -> dict[str, Any]:
+        return {"gate": self.gate, "threshold": self.threshold, "value": self.value}
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One gate-file run: the clean checkpoint, a perturbation of it, or a reseeded clean run."""
+
+    name: str
+    what: str
+    statuses: dict[str, str]  # gate -> pass | fail | skipped, in gate-file order
+    catches: tuple[Catch, ...]
+    wall_s: float
+    family: str | None = None
+    owner: str | None = None
+    severity: float | None = None
+
+    @property
+    def caught_by(self) -> tuple[str, ...]:
+        return tuple(g for g, s in self.statuses.items() if s == GateStatus.FAIL.value)
+
+    @property
+    def passed(self) -> bool:
+        return all(s == GateStatus.PASS.value for s in self.statuses.values())
+
+    @property
+    def caught_by_owner(self) -> bool:
+        return self.owner in self.caught_by
+
+    def headline(self) -> Catch | None:
+        """The owner's first failed threshold when the owner caught it, else the first gate's."""
+        mine = [c for c in self.catches if c.gate == self.owner]
+        return (mine or list(self.catches) or [None])[0]
+
+    def record(self) -> dict[str, Any]:
+        head = self.headline()
+        out = {"name": self.name, "what": self.what, "caught_by": list(self.caught_by),
+               "threshold": head.threshold if head else None, "value": head.value if head else None,
+               "catches": [c.record() for c in self.catches], "gates": dict(self.statuses),
+               "wall_s": round(self.wall_s, 3)}
+        if self.family is not None:
+            out |= {"family": self.family, "owner": self.owner, "severity": self.severity,
+                    "caught_by_owner": self.caught_by_owner}
+        return out
+
+
+def catches_of(results: tuple[GateResult, ...]) -> tuple[Catch, ...]:
+    out = []
+    for r in results:
+        if r.status != GateStatus.FAIL:
+            continue
+        failed = [t for t in r.thresholds if t.verdict == Verdict.FAIL]
+        out += [Catch(r.gate, t.bound, t.value) for t in failed]
+        # A failure no threshold explains: the gate's own hard check (invariant, integrity).
+        if not failed or "hard invariant" in r.reason or "integrity problem" in r.reason:
+            out.append(Catch(r.gate, r.reason.split(";")[0].strip(), None))
+    return tuple(dict.fromkeys(out))
+
+
+# ---- gate-file edits: an arm's latencies, a reseeded run's seeds ---------------------------------
+def with_options(ladder: LadderConfig, updates: Mapping[str, Mapping[str, Any]]) -> LadderConfig:
+    """The gate file with some gates' options replaced (validated like the file's own)."""
+    gates = []
+    for cfg in ladder.gates:
+        upd = updates.get(cfg.name)
+        if upd:
+            opts = type(cfg.options).model_validate({**cfg.options.model_dump(), **upd})
+            cfg = cfg.model_copy(update={"options": opts})
+        gates.append(cfg)
+    return ladder.model_copy(update={"gates": tuple(gates)})
+
+
+def reseeded(ladder: LadderConfig, run: int) -> LadderConfig:
+    """Every gate's first seed moved by ``run`` x RESEED_STRIDE (offline: other test frames)."""
+    return with_options(ladder, {g.name: {"seed": g.options.seed + run * RESEED_STRIDE} for g in ladder.gates
+                                 if isinstance(getattr(g.options, "seed", None), int)})
+
+
+def slow_inference_options(inputs: RunInputs) -> dict[str, dict[str, Any]]:
+    """Latencies one tick past each gate's deadline, added to every latency a gate injects.
+
+    Only gates with a ``latency_steps`` option model inference time; the simulation gate's
+    nominal profile is instant by definition (a slow policy is delay_drop's to reject).
+    """
+    out: dict[str, dict[str, Any]] = {}
+    state_key = inputs.processor.state_key
+    for cfg in inputs.ladder.gates:
+        opts = cfg.options
+        current = getattr(opts, "latency_steps", None)
+        if current is None:
+            continue
+        timing = opts if isinstance(opts, TimingOptions) else TimingOptions()
+        c = derive_contract(inputs.candidate.manifest, inputs.release, inputs.release_path, state_key, timing)
+        slow = c.deadline_steps + 1
+        out[cfg.name] = {"latency_steps": [x + slow for x in current] if isinstance(current, list)
+                         else current + slow}
+    return out
+
+
+# ---- running ----------------------------------------------------------------------------------
+def check_runnable(inputs: RunInputs, registry: Mapping[str, Gate]) -> None:
+    """Refuse, before anything runs, what would leave a gate unable to run."""
+    card = inputs.release.task_card
+    cid = inputs.candidate.manifest.checkpoint_id
+    unknown = [g for g in inputs.ladder.order if g not in registry]
+    if unknown:
+        raise IlgateError(f"gate efficacy: gate(s) {', '.join(unknown)} of the gate file are not registered; "
+                          f"known: {', '.join(registry)}")
+    if not card.env_name or card.task not in tasks.TASKS:
+        raise IlgateError(f"gate efficacy: the gates cannot run on checkpoint {cid}: task {card.task!r} has no "
+                          f"simulator here (known: {', '.join(tasks.TASKS)}); efficacy needs every gate to run")
+
+
+@dataclass(frozen=True)
+class Outcome:
+    efficacy_id: str
+    checkpoint_id: str
+    clean: Arm
+    arms: tuple[Arm, ...]
+    coverage: tuple[dict[str, Any], ...]
+    graded: dict[str, dict[str, Any]]
+    false_reject: dict[str, Any] | None
+    wall_s: dict[str, float]
+    report_dir: Path | None = None
+
+    @property
+    def targets(self) -> dict[str, Any]:
+        decisive = self.deciding_arms()
+        uncaught = [a.name for a in decisive if not a.caught_by]
+        not_owner = [a.name for a in decisive if a.caught_by and not a.caught_by_owner]
+        unhit = [c["threshold"] for c in self.coverage if not c["hit_by"] and not c["hard_invariant"]]
+        return {"clean_passes": self.clean.passed, "uncaught": uncaught, "caught_but_not_by_owner": not_owner,
+                "thresholds_hit_by_nothing": unhit,
+                "met": self.clean.passed and not uncaught and not not_owner and not unhit}
+
+    def deciding_arms(self) -> list[Arm]:
+        """Per family, the arm that decides it: the first its owner caught, else its most severe."""
+        by_family: dict[str, list[Arm]] = {}
+        for a in self.arms:
+            by_family.setdefault(a.family or a.name, []).append(a)
+        return [next((a for a in arms if a.caught_by_owner), arms[-1]) for arms in by_family.values()]
+
+    def record(self) -> dict[str, Any]:
+        return {"efficacy_id": self.efficacy_id, "checkpoint_id": self.checkpoint_id,
+                "clean": self.clean.record(), "perturbations": [a.record() for a in self.arms],
+                "graded": self.graded, "coverage": list(self.coverage), "false_reject": self.false_reject,
+                "targets": self.targets, "wall_s": self.wall_s}
+
+
+def measure(inputs: RunInputs, *, episodes: int | None = None, reseeds: int = 0,
+            registry: Mapping[str, Gate] | None = None, progress: ProgressFactory = no_progress,
+            on_arm: Callable[[Arm], None] | None = None,
+            perturbations: tuple[Family, ...] | None = None, write: bool = True) -> Outcome:
+    """Run the clean arm, every perturbation and ``reseeds`` reseeded clean runs; write the table."""
+    registry = GATES if registry is None else registry
+    if reseeds < 0:
+        raise IlgateError(f"--reseeds must be >= 0, got {reseeds}")
+    check_runnable(inputs, registry)
+    fams = perturbations if perturbations is not None else families(
+        inputs.release, inputs.release_path, inputs.processor, slow_inference_options(inputs))
+    ws = inputs.workspace
+    scratch = ws.scratch() / f"efficacy-{uuid.uuid4().hex}"
+    t_start = time.perf_counter()
+    numbers = itertools.count()
+
+    def run_arm(name: str, what: str, candidate: Any, ladder: LadderConfig, p: Perturbation | None = None) -> Arm:
+        t0 = time.perf_counter()
+        folder = scratch / f"arm-{next(numbers):03d}"
+        folder.mkdir(parents=True)
+        try:
+            results = measure_gates(replace(inputs, candidate=candidate, ladder=ladder), folder,
+                                    episodes=episodes, registry=registry, progress=progress)
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+        arm = Arm(name=name, what=what, statuses={r.gate: r.status.value for r in results},
+                  catches=catches_of(results), wall_s=time.perf_counter() - t0,
+                  family=p.family if p else None, owner=p.owner if p else None,
+                  severity=p.severity if p else None)
+        skipped = [r for r in results if r.status == GateStatus.SKIPPED]
+        if skipped:
+            raise IlgateError(f"gate efficacy: gate {skipped[0].gate} cannot run on checkpoint "
+                              f"{inputs.candidate.manifest.checkpoint_id}: {skipped[0].reason}; "
+                              "efficacy needs every gate of the gate file to run")
+        if on_arm is not None:
+            on_arm(arm)
+        return arm
+
+    try:
+        clean = run_arm("clean", "the checkpoint as loaded", inputs.candidate, inputs.ladder)
+        arms: list[Arm] = []
+        graded: dict[str, dict[str, Any]] = {}
+        for fam in fams:
+            tried = []
+            for p in fam.levels:
+                ladder = with_options(inputs.ladder, p.gate_options) if p.gate_options else inputs.ladder
+                arm = run_arm(p.name, p.what, p.wrap(inputs.candidate), ladder, p)
+                tried.append(arm)
+                if fam.graded and arm.caught_by_owner:
+                    break
+            arms += tried
+            if fam.graded:
+                graded[fam.name] = {
+                    "owner": fam.levels[0].owner, "severities": [p.severity for p in fam.levels],
+                    "tried": [a.severity for a in tried],
+                    "smallest_caught": next((a.severity for a in tried if a.caught_by), None),
+                    "smallest_caught_by_owner": next((a.severity for a in tried if a.caught_by_owner), None)}
+        t_pert = time.perf_counter()
+        reruns = [run_arm(f"reseed.{r}", f"clean, every gate's seed + {r * RESEED_STRIDE}", inputs.candidate,
+                          reseeded(inputs.ladder, r)) for r in range(1, reseeds + 1)]
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    wall = {"clean": round(clean.wall_s, 3), "perturbations": round(t_pert - t_start - clean.wall_s, 3),
+            "reseeds": round(time.perf_counter() - t_pert, 3), "total": round(time.perf_counter() - t_start, 3)}
+    key = {"inputs": inputs.refs, "episodes": episodes, "reseeds": reseeds,
+           "perturbations": [p.name for f in fams for p in f.levels]}
+    out = Outcome(efficacy_id=short_id("eff", digest(key)), checkpoint_id=inputs.candidate.manifest.checkpoint_id,
+                  clean=clean, arms=tuple(arms), coverage=coverage(inputs.ladder, arms), graded=graded,
+                  false_reject=false_reject([clean, *reruns]) if reseeds else None, wall_s=wall)
+    return write_report(ws.reports, out) if write else out
+
+
+def coverage(ladder: LadderConfig, arms: list[Arm]) -> tuple[dict[str, Any], ...]:
+    """Every threshold of the gate file with the perturbations that failed it."""
+    rows = []
+    for cfg in ladder.gates:
+        for t in cfg.thresholds:
+            bound = t.describe()
+            hit = [a.name for a in arms if any(c.gate == cfg.name and c.threshold == bound for c in a.catches)]
+            rows.append({"gate": cfg.name, "threshold": f"{cfg.name}: {bound}", "kind": t.kind, "hit_by": hit,
+                         "hard_invariant": "hard invariant" in (t.note or "").lower(),
+                         "note": t.note or ""})
+    return tuple(rows)
+
+
+def false_reject(runs: list[Arm]) -> dict[str, Any]:
+    """Share of clean runs (the first, then the reseeded) that the gate file rejected, by gate."""
+    rejected = [a for a in runs if not a.passed]
+    lo, hi = wilson(len(rejected), len(runs))
+    by_gate: dict[str, int] = {}
+    by_threshold: dict[str, int] = {}
+    for a in rejected:
+        for g in a.caught_by:
+            by_gate[g] = by_gate.get(g, 0) + 1
+        for c in a.catches:
+            name = f"{c.gate}: {c.threshold}"
+            by_threshold[name] = by_threshold.get(name, 0) + 1
+    return {"runs": len(runs), "rejected": len(rejected), "rate": len(rejected) / len(runs),
+            "ci95": [lo, hi], "by_gate": by_gate, "by_threshold": by_threshold,
+            "runs_detail": [{"name": a.name, "passed": a.passed, "caught_by": list(a.caught_by)} for a in runs]}
+
+
+def write_report(reports: Path, out: Outcome) -> Outcome:
+    """reports/<efficacy_id>/efficacy.json and efficacy.md (atomically, each)."""
+    placed = replace(out, report_dir=reports / out.efficacy_id)
+    record = placed.record()
+    atomic_write_json(placed.report_dir / REPORT_JSON, record)
+    atomic_write_text(placed.report_dir / REPORT_MD, render_markdown(record))
+    return placed
