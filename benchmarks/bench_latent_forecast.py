@@ -15,6 +15,8 @@ A cell's figure is the subprocess's whole peak RSS (data, model, training, scori
 would miss both: torch's CPU tensors are not allocated through Python's allocator. On CUDA a
 step's figure is torch.cuda.max_memory_allocated over the steps minus what was allocated before.
 
+Times are wall clock (p50, p90) and, beside them, the process's CPU time per step (one thread:
+what the step costs on an idle core; on a busy shared machine wall time is several times that).
 The ratio it reports: peak step memory at W = 64 over W = 1 per stage (linear in W: activations
 are (B, W, d_model) and the MLP's input layer is W·D wide).
 
@@ -84,16 +86,17 @@ def one_step(stage: str, window: int, preset: str, device: str, threads: int, wa
     if cuda:
         torch.cuda.reset_peak_memory_stats()
         cuda0 = torch.cuda.memory_allocated()
-    times = []
+    times, cpu = [], []
     for i in range(warmup + steps):
         opt.zero_grad(set_to_none=True)
         sync()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         total, _ = model.loss(batch)
         total.backward()
         sync()
         if i >= warmup:
             times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
         opt.step()  # untimed, but run so the optimizer's state counts in the memory figure
     peak_mib = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024
     if cuda:
@@ -102,6 +105,7 @@ def one_step(stage: str, window: int, preset: str, device: str, threads: int, wa
     return {"kind": "step", "stage": stage, "n_obs_steps": window, "preset": preset, "batch": batch_size,
             "params": sum(p.numel() for p in model.parameters()),
             "step_ms_p50": 1e3 * statistics.median(times), "step_ms_p90": 1e3 * times[int(0.9 * (len(times) - 1))],
+            "cpu_ms_p50": 1e3 * statistics.median(cpu),
             "peak_mib": peak_mib, "memory": "cuda_max_allocated_delta" if cuda else "rss_highwater_delta",
             "device": device, "threads": threads}
 
@@ -136,7 +140,7 @@ def one_cell(stage: str, window: int, preset: str, cell_steps: int) -> dict:
     rec = cell.record
     return {"kind": "cell", "stage": stage, "n_obs_steps": window, "preset": preset, "params": rec["params"],
             "steps_run": rec["steps_run"], "train_s": cell.train_s, "score_s": cell.score_s, "cell_s": wall,
-            "steps_per_s": rec["steps_run"] / cell.train_s,
+            "steps_per_s": rec["steps_run"] / cell.train_s, "train_cpu_s": cell.train_cpu_s,
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "threads": 1}
 
 
@@ -156,10 +160,10 @@ def run(kind: str, preset: str, device: str, threads: int, warmup: int, steps: i
 def table(rows: list[dict]) -> str:
     r0 = rows[0]
     if r0["kind"] == "step":
-        head = f"{'stage':<16} {'W':>3} {'params':>9} {'p50 ms':>8} {'p90 ms':>8} {'peak MiB':>9}"
+        head = f"{'stage':<16} {'W':>3} {'params':>9} {'p50 ms':>8} {'p90 ms':>8} {'cpu ms':>8} {'peak MiB':>9}"
         lines = [head, "-" * len(head)]
         lines += [f"{r['stage']:<16} {r['n_obs_steps']:>3} {r['params']:>9} {r['step_ms_p50']:>8.1f} "
-                  f"{r['step_ms_p90']:>8.1f} {r['peak_mib']:>9.1f}" for r in rows]
+                  f"{r['step_ms_p90']:>8.1f} {r['cpu_ms_p50']:>8.1f} {r['peak_mib']:>9.1f}" for r in rows]
         lines.append(f"preset {r0['preset']}, batch {r0['batch']}, fwd+bwd, {r0['device']}, {r0['threads']} thread(s), "
                      f"memory = {r0['memory']}")
         for stage in STAGES:
@@ -168,10 +172,12 @@ def table(rows: list[dict]) -> str:
             lines.append(f"{stage}: peak step memory W={WINDOWS[-1]} / W={WINDOWS[0]} = "
                          f"{hi / max(lo, 1e-9):.1f}x ({lo:.0f} -> {hi:.0f} MiB)")
         return "\n".join(lines)
-    head = f"{'stage':<16} {'W':>3} {'params':>9} {'steps':>6} {'steps/s':>8} {'train s':>8} {'score s':>8} {'peak MiB':>9}"
+    head = (f"{'stage':<16} {'W':>3} {'params':>9} {'steps':>6} {'steps/s':>8} {'train s':>8} {'cpu s':>8} "
+            f"{'score s':>8} {'peak MiB':>9}")
     lines = [head, "-" * len(head)]
     lines += [f"{r['stage']:<16} {r['n_obs_steps']:>3} {r['params']:>9} {r['steps_run']:>6} {r['steps_per_s']:>8.1f} "
-              f"{r['train_s']:>8.1f} {r['score_s']:>8.2f} {r['peak_rss_mib']:>9.0f}" for r in rows]
+              f"{r['train_s']:>8.1f} {r['train_cpu_s']:>8.1f} {r['score_s']:>8.2f} {r['peak_rss_mib']:>9.0f}"
+              for r in rows]
     frames = EPISODES["train"] * EPISODE_LEN
     lines.append(f"preset {r0['preset']}, one study cell on {frames} synthetic train frames (D={OBS_DIM}), "
                  f"1 training thread, peak = the subprocess's whole RSS high-water mark")

@@ -25,6 +25,7 @@ def test_one_closed_loop_cell_per_column(tmp_path):
     out = run_window_study(ws, release.release_id, [2], presets=["ilgate"], steps=8, seeds=[0], model=TINY,
                            episodes=1, horizon=15)
     assert out["closed_loop"]["episodes"] == 1 and out["closed_loop"]["horizon"] == 15
+    assert out["closed_loop"]["epochs"] == ["cal2"] and out["closed_loop"]["held_out"]
     used = {ep.seed for ep in release.episodes}
     eval_seeds = set()
     for cell in out["cells"]:

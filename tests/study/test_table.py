@@ -59,7 +59,8 @@ def _content(cells, cols, windows):
             "action_units": "u", "release_id": "rel-x", "task": "square", "presets": ["seed000"],
             "windows": windows, "seeds": [0, 1, 2], "steps": None, "batch_size": None, "model": {},
             "splits": {k: {"episodes": 1, "frames": 10} for k in ("train", "val", "test")},
-            "closed_loop": {"episodes": 4, "seed": 10, "scene": "default", "horizon": None}}
+            "closed_loop": {"episodes": 4, "seed": 10, "scene": "default", "horizon": None, "epochs": ["cal2"],
+                            "held_out": True}}
 
 
 def test_the_seed_claim_is_read_per_preset():

@@ -98,6 +98,7 @@ class TrainedCell:
     record: dict[str, Any]
     train_s: float  # wall seconds of training (and validating), outside every hash
     score_s: float
+    train_cpu_s: float  # this process's CPU seconds for the same: what a shared machine's load does not inflate
 
 
 class _CurveLog:
@@ -131,7 +132,7 @@ def train_cell(name: str, window: int, seed: int, layout: FeatureLayout, stats: 
                          "val_max_frames": int(data["val"].lengths.sum())},  # every val frame
                         stage.train_defaults)
     log = _CurveLog()
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     # fork_rng: the cell's seed decides init, dropout and sampling without touching the caller's RNG.
     with torch.random.fork_rng(devices=[]), deterministic(tcfg.num_threads):
         torch.manual_seed(seed)
@@ -149,7 +150,7 @@ def train_cell(name: str, window: int, seed: int, layout: FeatureLayout, stats: 
                 best_state = copy.deepcopy(policy.module.state_dict())
             last = step
         policy.module.load_state_dict(best_state)
-        train_s = time.perf_counter() - started
+        train_s, train_cpu_s = time.perf_counter() - started, time.process_time() - cpu_started
         t0 = time.perf_counter()
         scores = score_split(policy, policy.batches(data["test"]))
         score_s = time.perf_counter() - t0
@@ -161,7 +162,7 @@ def train_cell(name: str, window: int, seed: int, layout: FeatureLayout, stats: 
         "val_monitor": best_val[preset.monitor] if best_val else None,
         "val_action_mse": best_val["action_mse"] if best_val else None, **scores,
     }
-    return TrainedCell(policy, policy_cfg, tcfg, log.curves(), record, train_s, score_s)
+    return TrainedCell(policy, policy_cfg, tcfg, log.curves(), record, train_s, score_s, train_cpu_s)
 
 
 def train_and_score(name: str, window: int, seed: int, layout: FeatureLayout, stats: Stats,

@@ -25,7 +25,7 @@ from ilgate.contracts import GateStatus
 from ilgate.gates.base import GateConfig, GateRun, RunContext
 from ilgate.gates.config import load_gate_file
 from ilgate.gates.runner import held_out_seeds
-from ilgate.gates.simulation import SimulationGate, SimulationOptions, SimulationSummary
+from ilgate.gates.simulation import SimulationGate, SimulationOptions, SimulationSummary, held_out_epochs
 from ilgate.policies.base import FeatureLayout
 from ilgate.policies.checkpoint import CheckpointManifest, Features, Measurements, load_checkpoint, write_checkpoint
 from ilgate.processor import ProcessorManifest
@@ -50,6 +50,14 @@ def simulation_options(ws: Workspace, episodes: int | None, horizon: int | None)
     if horizon is not None:
         update["horizon"] = horizon
     return opts.model_copy(update=update)
+
+
+def bias_epochs(release: ReleaseManifest, opts: SimulationOptions) -> dict[str, Any]:
+    """The calibration epochs the gate biases observations with, and whether train saw them."""
+    epochs = list(opts.epochs) if opts.epochs is not None else held_out_epochs(release)
+    train = set(release.split_episodes("train"))
+    seen = {ep.groups.get("calibration_epoch") for ep in release.episodes if ep.episode_index in train}
+    return {"epochs": epochs, "held_out": not (set(epochs) & seen)}
 
 
 def write_cell_checkpoint(ws: Workspace, cell: TrainedCell, release: ReleaseManifest, proc: ProcessorManifest,
@@ -112,4 +120,5 @@ def closed_loop(ws: Workspace, checkpoint_id: str, release: ReleaseManifest, rel
     return {"checkpoint_id": checkpoint_id, "skipped": None,
             "seeds": [e.seed for e in run.summary.episodes], "successes": run.summary.successes,
             "episode_length_mean": m.get("episode_length_mean"),
-            "contact_force_events": m.get("contact_force_events"), "projection_rate": m.get("projection_rate")}
+            "contact_force_events": m.get("contact_force_events"), "projection_rate": m.get("projection_rate"),
+            "underrun_rate": m.get("underrun_rate")}

@@ -147,11 +147,13 @@ def _closed_loop(content: dict) -> list[str]:
     lines = ["## Closed-loop success (the simulation gate)", ""]
     if sim is None:
         return lines + ["Not run (--episodes 0)."]
+    epochs = ", ".join(sim["epochs"]) or "none"
+    bias = "held out from train" if sim["held_out"] else "train saw them too: not a held-out bias"
     lines += [f"Every training seed's checkpoint rolled out {sim['episodes']} times on the same held-out seeds "
-              f"(from {sim['seed']}, scene {sim['scene']}, horizon {sim['horizon'] or 'the task card’s'}, the "
-              "held-out calibration bias), through the simulation gate: successes / rollouts [95 % Wilson]. The "
-              "Wilson interval counts rollouts as independent, so it does not widen for training-seed variance; "
-              "the per-seed rates are beside it.", ""]
+              f"(from {sim['seed']}, scene {sim['scene']}, horizon {sim['horizon'] or 'the task card’s'}; "
+              f"observations biased by calibration epochs {epochs}, {bias}), through the simulation gate: "
+              "successes / rollouts [95 % Wilson]. The Wilson interval counts rollouts as independent, so it does "
+              "not widen for training-seed variance; the per-seed rates are beside it.", ""]
     rows = []
     for row in table:
         marked = _marked(row)

@@ -20,7 +20,7 @@ from ilgate.processor import lerobot_stats, load_processor
 from ilgate.release.frames import EpisodeArrays
 from ilgate.release.freeze import load_release
 from ilgate.study.cell import STAGES, train_cell
-from ilgate.study.closed_loop import closed_loop, simulation_options, write_cell_checkpoint
+from ilgate.study.closed_loop import bias_epochs, closed_loop, simulation_options, write_cell_checkpoint
 from ilgate.study.presets import preset
 from ilgate.study.report import markdown, plot
 from ilgate.study.table import build_table, column_id
@@ -101,7 +101,8 @@ def run_window_study(ws: Workspace, release_id: str, windows: Sequence[int], sta
                             rollout_s = time.perf_counter() - t0
                         cells.append(cell.record)
                         timings.append({"column": column_id(recipe.name, stage), "n_obs_steps": w, "seed": seed,
-                                        "train_s": cell.train_s, "score_s": cell.score_s, "rollout_s": rollout_s,
+                                        "train_s": cell.train_s, "train_cpu_s": cell.train_cpu_s,
+                                        "score_s": cell.score_s, "rollout_s": rollout_s,
                                         "steps_run": cell.record["steps_run"]})
                         advance(1)
     card = release.task_card
@@ -112,7 +113,8 @@ def run_window_study(ws: Workspace, release_id: str, windows: Sequence[int], sta
         "preset_settings": {p.name: p.model_dump(mode="json") for p in recipes},
         "columns": columns, "seeds": list(seeds), "steps": steps, "batch_size": batch_size, "model": model or {},
         "splits": {k: {"episodes": len(v.lengths), "frames": int(v.lengths.sum())} for k, v in data.items()},
-        "selection": "val", "closed_loop": sim.model_dump(mode="json") if sim is not None else None,
+        "selection": "val",
+        "closed_loop": {**sim.model_dump(mode="json"), **bias_epochs(release, sim)} if sim is not None else None,
         "cells": cells, "table": build_table(cells, columns, windows, list(card.action_names)),
     }
     study_id = short_id("study", digest(content))
@@ -125,16 +127,18 @@ def run_window_study(ws: Workspace, release_id: str, windows: Sequence[int], sta
 
 
 def timing_markdown(timings: list[dict], columns: Sequence[str]) -> str:
-    """Wall seconds per cell on this machine (not hashed: they vary run to run)."""
+    """Wall seconds per cell on this machine (not hashed: they vary run to run), and the training's CPU
+    seconds, which a busy shared machine does not inflate (one training thread)."""
     lines = ["## Wall time per cell (this machine; not part of the study id)", "",
-             "| column | W | seeds | train s (mean) | steps run (mean) | score s | checkpoint + rollouts s |",
-             "|---|---|---|---|---|---|---|"]
+             "| column | W | seeds | train s (mean) | train CPU s | steps run (mean) | score s | checkpoint + rollouts s |",
+             "|---|---|---|---|---|---|---|---|"]
     keys = sorted({(t["column"], t["n_obs_steps"]) for t in timings}, key=lambda k: (columns.index(k[0]), k[1]))
     for col, w in keys:
         mine = [t for t in timings if t["column"] == col and t["n_obs_steps"] == w]
         mean = lambda k: sum(t[k] for t in mine) / len(mine)  # noqa: E731
         roll = f"{mean('rollout_s'):.1f}" if mine[0]["rollout_s"] is not None else "—"
-        lines.append(f"| {col} | {w} | {len(mine)} | {mean('train_s'):.1f} | {mean('steps_run'):.0f} | "
+        lines.append(f"| {col} | {w} | {len(mine)} | {mean('train_s'):.1f} | {mean('train_cpu_s'):.1f} | "
+                     f"{mean('steps_run'):.0f} | "
                      f"{mean('score_s'):.2f} | {roll} |")
     total = sum(t["train_s"] + t["score_s"] + (t["rollout_s"] or 0.0) for t in timings)
     return "\n".join(lines + ["", f"Total: {total:.0f} s over {len(timings)} cells.", ""])
