@@ -1,7 +1,7 @@
 """What gate efficacy costs: its wall time against one plain `gate run` of the same checkpoint.
 
     .venv/bin/python benchmarks/bench_efficacy.py [--workspace DIR --checkpoint ID]
-        [--gates FILE] [--episodes N] [--json OUT]
+        [--gates FILE] [--episodes N] [--paired] [--reseeds R] [--json OUT]
 
 Both commands run through the real CLI (a subprocess each, so model loading is counted in both),
 on the same checkpoint, gate file and episodes: ``gate run --keep-going`` (every gate, report and
@@ -43,6 +43,8 @@ def main() -> None:
     ap.add_argument("--checkpoint")
     ap.add_argument("--gates", type=Path, help="gate file (default: the workspace's, or the tiny one)")
     ap.add_argument("--episodes", type=int)
+    ap.add_argument("--paired", action="store_true", help="gate efficacy --paired (change bounds tested)")
+    ap.add_argument("--reseeds", type=int, default=0, help="gate efficacy --reseeds R (false rejects)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     if args.workspace is None:
@@ -58,13 +60,15 @@ def main() -> None:
     common = ["--checkpoint", checkpoint, *(["--gates", str(gates)] if gates else []),
               *(["--episodes", str(args.episodes)] if args.episodes else [])]
     plain_s, _ = _timed(["gate", "run", "--keep-going", *common], root)
-    efficacy_s, rec = _timed(["gate", "efficacy", *common], root)
-    runs = 1 + len(rec.get("perturbations", []))
+    efficacy_s, rec = _timed(["gate", "efficacy", *common, *(["--paired"] if args.paired else []),
+                              "--reseeds", str(args.reseeds)], root)
+    runs = 1 + len(rec.get("perturbations", [])) + args.reseeds
     out = {"checkpoint": checkpoint, "gate_file": str(gates or "workspace default"), "episodes": args.episodes,
            "gate_run_s": round(plain_s, 1), "efficacy_s": round(efficacy_s, 1),
            "ratio": round(efficacy_s / plain_s, 2), "gate_file_runs": runs,
            "ratio_per_gate_file_run": round(efficacy_s / plain_s / runs, 3),
-           "efficacy_wall_s": rec.get("wall_s")}
+           "paired": args.paired, "reseeds": args.reseeds, "efficacy_wall_s": rec.get("wall_s"),
+           "efficacy_report": rec.get("report_path")}
     print(json.dumps(out, indent=2))
     if args.json:
         args.json.write_text(json.dumps(out, indent=2) + "\n")

@@ -73,13 +73,16 @@ horizon = 120
 name = "delay_drop"
 seed = 4100000
 episodes = 1
-horizon = 40
+horizon = 120
 latency_steps = [0, 2]
 drop_rates = [0.0]
 measure_latency = false
   [[gate.threshold]]
   metric = "deadline_miss_rate.max"
   upper = 0
+  [[gate.threshold]]
+  metric = "success_loss.in_budget"
+  upper = 0.5
   [[gate.threshold]]
   metric = "invariant_violations"
   upper = 0
@@ -294,3 +297,24 @@ def test_reseeded_gate_files_move_every_seed():
     dd = inputs.ladder.gate("delay_drop").options
     assert slow["delay_drop"]["latency_steps"] == [x + 3 for x in dd.latency_steps]  # deadline H_e = 2, + 1
     assert Path(inputs.gate_file).is_file()
+
+
+def test_change_bounds_count_only_when_the_arms_ran_against_the_clean_checkpoint():
+    from ilgate.gates.config import parse_gate_text
+
+    ladder = parse_gate_text('[ladder]\nname = "t"\n[[gate]]\nname = "offline"\n'
+                             '  [[gate.threshold]]\n  metric = "action_l1"\n  upper = 0.1\n'
+                             '  [[gate.threshold]]\n  metric = "action_l1"\n  direction = "lower_is_better"\n'
+                             '  relative = 0.1\n')
+    arm = efficacy.Arm(name="permuted_actions", what="", statuses={"offline": "fail"}, wall_s=0.0,
+                       catches=(efficacy.Catch("offline", "action_l1 <= 0.1", 0.2),), family="permuted_actions",
+                       owner="offline")
+    alone = efficacy.coverage(ladder, [arm])
+    assert [(c["hit_by"], c["evaluated"]) for c in alone] == [(["permuted_actions"], True), ([], False)]
+    paired = efficacy.coverage(ladder, [arm], paired=True)
+    assert [c["evaluated"] for c in paired] == [True, True]
+    clean = efficacy.Arm(name="clean", what="", statuses={"offline": "pass"}, catches=(), wall_s=0.0)
+    out = efficacy.Outcome(efficacy_id="eff-0", checkpoint_id="ckpt-0", clean=clean, arms=(arm,), coverage=paired,
+                           graded={}, false_reject=None, wall_s={})
+    assert out.targets["thresholds_hit_by_nothing"] == ["offline: (action_l1 - baseline) / |baseline| <= 0.1"]
+    assert not out.targets["met"]

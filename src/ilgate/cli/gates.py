@@ -167,6 +167,8 @@ def efficacy_cmd(
     gates: Annotated[Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")] = None,
     reseeds: Annotated[int, typer.Option("--reseeds", help="Also rerun the clean checkpoint this many times "
                                          "with every gate's seed moved: the false-reject rate.")] = 0,
+    paired: Annotated[bool, typer.Option("--paired", help="Run each perturbation with the clean checkpoint as "
+                                         "its baseline, so change bounds are tested too.")] = False,
     as_json: JsonOpt = False,
     store: StoreOpt = None,
 ) -> None:
@@ -179,7 +181,7 @@ def efficacy_cmd(
         typer.echo(f"efficacy: {arm.name}: {', '.join(arm.caught_by) or 'passes every gate'} "
                    f"({arm.wall_s:.0f} s)", err=True)
 
-    out = measure(inputs, episodes=episodes, reseeds=reseeds, progress=progress_bars(), on_arm=said)
+    out = measure(inputs, episodes=episodes, reseeds=reseeds, paired=paired, progress=progress_bars(), on_arm=said)
     record = out.record()
     report = out.report_dir.relative_to(ws.root).as_posix() if out.report_dir.is_relative_to(ws.root) \
         else str(out.report_dir)

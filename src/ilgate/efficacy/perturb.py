@@ -43,6 +43,7 @@ OWNER: dict[str, str] = {
     "discontinuous_chunks": "sequence_replay",
     "frozen_action": "simulation",
     "slow_inference": "delay_drop",
+    "untrained_tail": "delay_drop",
     "scaled_actions": "shadow",
 }
 # Graded families: severities tried in ascending order; the run stops at the first its owner
@@ -150,6 +151,17 @@ class DelayedActions(Wrapped):
     def chunk(self, actions: np.ndarray, history: History) -> np.ndarray:
         idx = np.maximum(np.arange(len(actions)) - self.ticks, 0)  # (K,)
         return actions[idx]
+
+
+class UntrainedTail(Wrapped):
+    """Rows past the executed horizon H_e carry no motion (a head whose tail was never trained):
+    the fault-free profile runs rows 0..H_e-1 only and cannot tell; under latency the executor
+    runs the tail, which is what the contract counts on to absorb it."""
+
+    def chunk(self, actions: np.ndarray, history: History) -> np.ndarray:
+        out = actions.copy()
+        out[self.manifest.n_action_steps:, POSE] = 0.0
+        return out
 
 
 class DiscontinuousChunks(Wrapped):
@@ -271,6 +283,7 @@ def families(release: ReleaseManifest, release_path, proc: ProcessorManifest,
         one("frozen_action", "the first action after reset repeated for ever", FrozenAction),
         one("slow_inference", "inference one tick slower than the deadline (every closed-loop profile)",
             lambda p: p, gate_options=slow_latency),
+        one("untrained_tail", "chunk rows past H_e carry no motion (latency runs them)", UntrainedTail),
         Family("obs_noise", tuple(
             Perturbation(f"obs_noise.s{s:g}", "obs_noise", f"observation noise, {s:g} train std",
                          (lambda p, s=s: ObservationNoise(p, s, std)), severity=s) for s in NOISE_STD)),

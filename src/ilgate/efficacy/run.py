@@ -183,9 +183,11 @@ class Outcome:
         decisive = self.deciding_arms()
         uncaught = [a.name for a in decisive if not a.caught_by]
         not_owner = [a.name for a in decisive if a.caught_by and not a.caught_by_owner]
-        unhit = [c["threshold"] for c in self.coverage if not c["hit_by"] and not c["hard_invariant"]]
+        unhit = [c["threshold"] for c in self.coverage
+                 if c["evaluated"] and not c["hit_by"] and not c["hard_invariant"]]
         return {"clean_passes": self.clean.passed, "uncaught": uncaught, "caught_but_not_by_owner": not_owner,
                 "thresholds_hit_by_nothing": unhit,
+                "change_bounds_not_evaluated": [c["threshold"] for c in self.coverage if not c["evaluated"]],
                 "met": self.clean.passed and not uncaught and not not_owner and not unhit}
 
     def deciding_arms(self) -> list[Arm]:
@@ -202,11 +204,16 @@ class Outcome:
                 "targets": self.targets, "wall_s": self.wall_s}
 
 
-def measure(inputs: RunInputs, *, episodes: int | None = None, reseeds: int = 0,
+def measure(inputs: RunInputs, *, episodes: int | None = None, reseeds: int = 0, paired: bool = False,
             registry: Mapping[str, Gate] | None = None, progress: ProgressFactory = no_progress,
             on_arm: Callable[[Arm], None] | None = None,
             perturbations: tuple[Family, ...] | None = None, write: bool = True) -> Outcome:
-    """Run the clean arm, every perturbation and ``reseeds`` reseeded clean runs; write the table."""
+    """Run the clean arm, every perturbation and ``reseeds`` reseeded clean runs; write the table.
+
+    paired: each perturbation runs with the clean checkpoint as its baseline, so the gate file's
+    change bounds are tested too (paired on the same frames and seeds; shadow's driver becomes the
+    clean checkpoint). Without it only value bounds judge an arm, as in a first approval.
+    """
     registry = GATES if registry is None else registry
     if reseeds < 0:
         raise IlgateError(f"--reseeds must be >= 0, got {reseeds}")
@@ -218,12 +225,13 @@ def measure(inputs: RunInputs, *, episodes: int | None = None, reseeds: int = 0,
     t_start = time.perf_counter()
     numbers = itertools.count()
 
-    def run_arm(name: str, what: str, candidate: Any, ladder: LadderConfig, p: Perturbation | None = None) -> Arm:
+    def run_arm(name: str, what: str, candidate: Any, ladder: LadderConfig, p: Perturbation | None = None,
+                baseline: Any = None) -> Arm:
         t0 = time.perf_counter()
         folder = scratch / f"arm-{next(numbers):03d}"
         folder.mkdir(parents=True)
         try:
-            results = measure_gates(replace(inputs, candidate=candidate, ladder=ladder), folder,
+            results = measure_gates(replace(inputs, candidate=candidate, baseline=baseline, ladder=ladder), folder,
                                     episodes=episodes, registry=registry, progress=progress)
         finally:
             shutil.rmtree(folder, ignore_errors=True)
@@ -248,7 +256,8 @@ def measure(inputs: RunInputs, *, episodes: int | None = None, reseeds: int = 0,
             tried = []
             for p in fam.levels:
                 ladder = with_options(inputs.ladder, p.gate_options) if p.gate_options else inputs.ladder
-                arm = run_arm(p.name, p.what, p.wrap(inputs.candidate), ladder, p)
+                arm = run_arm(p.name, p.what, p.wrap(inputs.candidate), ladder, p,
+                              baseline=inputs.candidate if paired else None)
                 tried.append(arm)
                 if fam.graded and arm.caught_by_owner:
                     break
@@ -266,22 +275,24 @@ def measure(inputs: RunInputs, *, episodes: int | None = None, reseeds: int = 0,
         shutil.rmtree(scratch, ignore_errors=True)
     wall = {"clean": round(clean.wall_s, 3), "perturbations": round(t_pert - t_start - clean.wall_s, 3),
             "reseeds": round(time.perf_counter() - t_pert, 3), "total": round(time.perf_counter() - t_start, 3)}
-    key = {"inputs": inputs.refs, "episodes": episodes, "reseeds": reseeds,
+    key = {"inputs": inputs.refs, "episodes": episodes, "reseeds": reseeds, "paired": paired,
            "perturbations": [p.name for f in fams for p in f.levels]}
     out = Outcome(efficacy_id=short_id("eff", digest(key)), checkpoint_id=inputs.candidate.manifest.checkpoint_id,
-                  clean=clean, arms=tuple(arms), coverage=coverage(inputs.ladder, arms), graded=graded,
+                  clean=clean, arms=tuple(arms), coverage=coverage(inputs.ladder, arms, paired), graded=graded,
                   false_reject=false_reject([clean, *reruns]) if reseeds else None, wall_s=wall)
     return write_report(ws.reports, out) if write else out
 
 
-def coverage(ladder: LadderConfig, arms: list[Arm]) -> tuple[dict[str, Any], ...]:
-    """Every threshold of the gate file with the perturbations that failed it."""
+def coverage(ladder: LadderConfig, arms: list[Arm], paired: bool = False) -> tuple[dict[str, Any], ...]:
+    """Every threshold of the gate file with the perturbations that failed it (a change bound is
+    evaluated only when the arms ran against the clean checkpoint: ``paired``)."""
     rows = []
     for cfg in ladder.gates:
         for t in cfg.thresholds:
             bound = t.describe()
             hit = [a.name for a in arms if any(c.gate == cfg.name and c.threshold == bound for c in a.catches)]
             rows.append({"gate": cfg.name, "threshold": f"{cfg.name}: {bound}", "kind": t.kind, "hit_by": hit,
+                         "evaluated": t.kind == "value" or paired,
                          "hard_invariant": "hard invariant" in (t.note or "").lower(),
                          "note": t.note or ""})
     return tuple(rows)

@@ -60,6 +60,11 @@ def targets_line(t: dict[str, Any]) -> str:
     return "targets NOT met: " + "; ".join(m for m in missed if m)
 
 
+def change_bounds_line(t: dict[str, Any]) -> str:
+    skipped = t.get("change_bounds_not_evaluated") or []
+    return f"change bounds not evaluated (no baseline; --paired tests them): {'; '.join(skipped)}" if skipped else ""
+
+
 def render_text(record: dict[str, Any]) -> str:
     rows = table_rows(record)
     widths = [max(len(r[i]) for r in [HEADER, *rows]) for i in range(len(HEADER))]
@@ -68,7 +73,13 @@ def render_text(record: dict[str, Any]) -> str:
     lines += _graded_lines(record)
     if record.get("false_reject"):
         lines.append(_false_reject_line(record["false_reject"]))
-    return "\n".join([*lines, targets_line(record["targets"])])
+    return "\n".join([*lines, *filter(None, [change_bounds_line(record["targets"])]), targets_line(record["targets"])])
+
+
+def _hit(row: dict[str, Any]) -> str:
+    if not row["evaluated"]:
+        return "not evaluated (a change bound; run with --paired)"
+    return ", ".join(row["hit_by"]) or "nothing"
 
 
 def render_markdown(record: dict[str, Any]) -> str:
@@ -83,8 +94,8 @@ def render_markdown(record: dict[str, Any]) -> str:
         out.append("| " + " | ".join(cells) + " |")
     out += ["", *[f"- {_cell(line)}" for line in _graded_lines(record)]]
     out += ["", "## Thresholds of the gate file", "", "| threshold | hit by | hard invariant |", "|---|---|---|"]
-    out += [f"| {_code(c['threshold'], True)} | {_cell(', '.join(c['hit_by']) or 'nothing')} | "
-            f"{'yes' if c['hard_invariant'] else ''} |" for c in record["coverage"]]
+    out += [f"| {_code(c['threshold'], True)} | {_cell(_hit(c))} | {'yes' if c['hard_invariant'] else ''} |"
+            for c in record["coverage"]]
     if record.get("false_reject"):
         fr = record["false_reject"]
         out += ["", "## False rejects", "", _cell(_false_reject_line(fr)) + "; by threshold: "

@@ -20,7 +20,8 @@ fallback), ``fallback_activations``,
 ``action_age_p50_s/_p95_s/_max_s`` (tick time - observation time of what ran, sim clock),
 ``projection_rate`` and ``invariant_violations``.
 
-Summaries: ``success_rate.nominal`` (lowest latency and drop), ``success_rate.worst``,
+Summaries: ``success_rate.nominal``, ``deadline_miss_rate.nominal`` and ``underrun_rate.nominal``
+(the lowest latency and drop), ``success_rate.worst``,
 ``success_loss.in_budget`` (nominal minus the worst profile in budget: latency <= the deadline,
 request_every = H_e ticks, and drop <= ``budget_drop_rate``; see ``gates.deployment``), ``deadline_miss_rate.max``,
 ``underrun_rate.max``, ``action_age_max_s.max``, ``stale_rejections.total``,
@@ -256,6 +257,10 @@ class DelayDropGate(Gate):
             return max(vals) if vals else None
 
         m["success_rate.nominal"] = nominal["success_rate"]
+        # The lowest-latency, lowest-drop profile: it misses a deadline or runs dry only when the
+        # grid's first latency (the inference time the gate file assumes) is beyond the deadline.
+        m["deadline_miss_rate.nominal"] = nominal["deadline_miss_rate"]
+        m["underrun_rate.nominal"] = nominal["underrun_rate"]
         m["success_rate.worst"] = min(rates)
         m["success_loss.in_budget"] = (nominal["success_rate"] - min(r["success_rate"] for r in budget)
                                        if budget else 0.0)
