@@ -52,24 +52,27 @@ def _edited_gate_file(ws, old: str, new: str) -> str:
                  "bad.toml: gate[0] (offline): unknown field 'sead'", id="unknown-key"),
     pytest.param("[ladder]", "colour = 1\n[ladder]",
                  "bad.toml: unknown field 'colour' (known: ladder, gate)", id="unknown-top-level-key"),
-    pytest.param("upper = 0.35", 'upper = "high"',
+    pytest.param("upper = 0.10", 'upper = "high"',
                  "bad.toml: gate[0] (offline): threshold[0]: upper: Input should be a valid number, "
                  "unable to parse string as a number", id="threshold-not-a-number"),
-    pytest.param("upper = 0.35", "lower = 0.5\n  upper = 0.35",
+    pytest.param("upper = 0.10", "lower = 0.5\n  upper = 0.10",
                  "bad.toml: gate[0] (offline): threshold[0]: Value error, threshold on 'action_l1': "
-                 "lower > upper, got 0.5 and 0.35", id="threshold-lower-above-upper"),
+                 "lower > upper, got 0.5 and 0.1", id="threshold-lower-above-upper"),
     pytest.param('  direction = "lower_is_better"\n  relative = 0.10', "  relative = 0.10",
-                 "bad.toml: gate[0] (offline): threshold[2]: Value error, change threshold on "
+                 "bad.toml: gate[0] (offline): threshold[3]: Value error, change threshold on "
                  "'action_l1' needs a direction (higher_is_better, lower_is_better)",
                  id="change-threshold-without-direction"),
     pytest.param("[ladder]", "[ladder",
                  "bad.toml: not valid TOML: Expected ']' at the end of a table declaration "
-                 "(at line 9, column 8)", id="not-toml"),
+                 "(at line {ladder_line}, column 8)", id="not-toml"),
 ])
 def test_bad_gate_file(cli, ws, old, new, message):
     # The gate file is read before the checkpoint, so no checkpoint is needed to reach it.
     gates = _edited_gate_file(ws, old, new)
-    assert_error(cli("gate", "run", "--checkpoint", "ckpt-ffff", "--gates", gates), 1, message)
+    # The TOML parser names the line of the broken table header: where [ladder] is in this file.
+    ladder_line = ws.gate_file.read_text(encoding="utf-8").splitlines().index("[ladder]") + 1
+    assert_error(cli("gate", "run", "--checkpoint", "ckpt-ffff", "--gates", gates), 1,
+                 message.format(ladder_line=ladder_line))
 
 
 def test_missing_gate_file(cli, ws):

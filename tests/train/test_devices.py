@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -86,6 +87,14 @@ def test_a_batch_that_does_not_split_evenly_is_refused(monkeypatch):
 
 # ---- data parallel: two CPU processes over gloo ------------------------------------------------
 @pytest.mark.slow
+def _free_port() -> int:
+    """A TCP port nothing listens on now: a fixed one collides with another run on this machine
+    (a second test session, a CI clone), and the rendezvous store aborts both processes."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def test_two_processes_through_accelerate_make_a_loadable_checkpoint(tiny_release, tmp_path):
     r = tiny_release
     cfg = _config_file(tmp_path / "dp.toml", r, steps=4, batch_size=8, val_every=2, device="cpu")
@@ -94,7 +103,7 @@ def test_two_processes_through_accelerate_make_a_loadable_checkpoint(tiny_releas
     env.pop("WORLD_SIZE", None)
     launched = subprocess.run(
         [str(accelerate), "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1",
-         "--mixed_precision", "no", "--dynamo_backend", "no", "--main_process_port", "29517",
+         "--mixed_precision", "no", "--dynamo_backend", "no", "--main_process_port", str(_free_port()),
          "-m", "ilgate", *_train_args(r, cfg, "--fresh")],
         cwd=r.ws.root, env=env, capture_output=True, text=True, timeout=540)
     assert launched.returncode == 0, launched.stderr[-3000:]
