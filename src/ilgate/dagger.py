@@ -60,6 +60,7 @@ from ilgate.gates.config import LadderConfig, load_gate_file
 from ilgate.gates.deployment import TimingOptions, derive_contract
 from ilgate.gates.ood import OodScorer
 from ilgate.gates.runner import RunOutcome, held_out_seeds, load_inputs, run_gates
+from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs
 from ilgate.hashing import digest, file_sha256, short_id
 from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy, load_checkpoint, read_manifest
 from ilgate.processor import ProcessorConfig, ProcessorManifest, freeze_processor, load_processor
@@ -381,7 +382,8 @@ def _scorer(release: ReleaseManifest, root: Path, keys: list[str], opts: DaggerO
 
 
 def _rollouts(task: Task, policy: LoadedPolicy, proc: ProcessorManifest, release: ReleaseManifest, root: Path,
-              seeds: Sequence[int], opts: DaggerOptions, progress: ProgressFactory, round_: int) -> _Rollouts:
+              seeds: Sequence[int], opts: DaggerOptions, progress: ProgressFactory, round_: int,
+              parallel: Parallel = SERIAL) -> _Rollouts:
     card, m = release.task_card, policy.manifest
     obs_keys = list(proc.observation_keys)  # what the policy sees: what the bound is measured on
     contract = derive_contract(m, release, root, proc.state_key, TimingOptions())
@@ -394,28 +396,25 @@ def _rollouts(task: Task, policy: LoadedPolicy, proc: ProcessorManifest, release
                            "to observe the rollouts under")
     horizon = opts.horizon or card.horizon
     limit = float(card.safety.contact_force_limit) if card.safety else float("inf")
-    made: dict[str, envs.SimEnv] = {}
-    out, labelling, t0 = [], 0.0, time.perf_counter()
-    try:
-        with progress(f"dagger round {round_}: rollouts", len(seeds)) as advance:
-            for i, seed in enumerate(seeds):
-                groups = {"operator": operators[i % len(operators)], "calibration_epoch": epochs[i % len(epochs)],
-                          "scene": scenes[i % len(scenes)], "object": task.object}
-                if groups["scene"] not in made:
-                    made[groups["scene"]] = envs.make_env(task, seed, scene=groups["scene"], horizon=horizon)
-                env = made[groups["scene"]]
-                labeller = Labeller(task, groups["operator"], seed, card.phases)
-                hook = Intervention(scorer, obs_keys, opts, limit,
-                                    np.random.default_rng([seed, BETA_STREAM]) if opts.beta > 0 else None)
-                ep = rollout(env, policy, seed, contract, task_card=card, state_key=proc.state_key,
-                             epoch=groups["calibration_epoch"], expert=labeller, authority=hook.authority,
-                             send=hook.send)
-                labelling += labeller.seconds
-                out.append(_episode_record(ep, hook, labeller, groups, seed, contract.period, limit))
-                advance(1)
-    finally:
-        for env in made.values():
-            env.close()
+    t0 = time.perf_counter()
+
+    def episode(job: tuple[int, int], local: WorkerLocal) -> tuple[dict[str, Any], float]:
+        i, seed = job
+        groups = {"operator": operators[i % len(operators)], "calibration_epoch": epochs[i % len(epochs)],
+                  "scene": scenes[i % len(scenes)], "object": task.object}
+        env = local.get(("dagger", task.name, groups["scene"], horizon),
+                        lambda: envs.make_env(task, seed, scene=groups["scene"], horizon=horizon))
+        labeller = Labeller(task, groups["operator"], seed, card.phases)
+        hook = Intervention(scorer, obs_keys, opts, limit,
+                            np.random.default_rng([seed, BETA_STREAM]) if opts.beta > 0 else None)
+        ep = rollout(env, policy, seed, contract, task_card=card, state_key=proc.state_key,
+                     epoch=groups["calibration_epoch"], expert=labeller, authority=hook.authority, send=hook.send)
+        return _episode_record(ep, hook, labeller, groups, seed, contract.period, limit), labeller.seconds
+
+    with progress(f"dagger round {round_}: rollouts", len(seeds)) as advance:
+        done = map_jobs(episode, list(enumerate(seeds)), parallel, advance)
+    out = [record for record, _ in done]
+    labelling = sum(seconds for _, seconds in done)  # summed over workers: CPU seconds, not wall
     total = time.perf_counter() - t0
     latencies = [t / card.fps for e in out for t in e["latency_ticks"]]
     scores = np.asarray([s for e in out for s in e["scores"]])
@@ -435,7 +434,7 @@ def _rollouts(task: Task, policy: LoadedPolicy, proc: ProcessorManifest, release
         "success_assisted": float(np.mean([e["success"] for e in out])),
         "success_unassisted": float(np.mean([e["success"] and not e["expert_ticks"] for e in out])),
     }
-    return _Rollouts(episodes=out, facts=facts, labelling_s=labelling, rollout_s=total - labelling)
+    return _Rollouts(episodes=out, facts=facts, labelling_s=labelling, rollout_s=max(0.0, total - labelling))
 
 
 def _episode_record(ep, hook: Intervention, labeller: Labeller, groups: dict[str, str], seed: int,
@@ -546,7 +545,8 @@ def make_options(rounds: int, episodes: int, beta: float = 0.0, **rest: Any) -> 
 
 
 def run_dagger(ws: Workspace, checkpoint: str, opts: DaggerOptions, *, gate_file: Path | None = None,
-               progress: bool = True, gate_progress: ProgressFactory = no_progress) -> DaggerOutcome:
+               progress: bool = True, gate_progress: ProgressFactory = no_progress,
+               parallel: Parallel = SERIAL) -> DaggerOutcome:
     """DAgger rounds from ``checkpoint``; see the module docstring."""
     if opts.finetune:
         raise UsageError("--finetune is not available yet: the training loop has no warm start; "
@@ -572,7 +572,8 @@ def run_dagger(ws: Workspace, checkpoint: str, opts: DaggerOptions, *, gate_file
             rec = done[r - 1]
             current = load_checkpoint(ws, rec.checkpoint_id)
         else:
-            rec = _one_round(ws, task, current, r, opts, ladder, gate_path, dagger_id, progress, gate_progress)
+            rec = _one_round(ws, task, current, r, opts, ladder, gate_path, dagger_id, progress, gate_progress,
+                             parallel)
             done.append(rec)
             _write_journal(journal, report_dir, inputs, dagger_id, done, None)
             current = load_checkpoint(ws, rec.checkpoint_id)
@@ -586,7 +587,7 @@ def run_dagger(ws: Workspace, checkpoint: str, opts: DaggerOptions, *, gate_file
 
 def _one_round(ws: Workspace, task: Task, current: LoadedPolicy, r: int, opts: DaggerOptions,
                ladder: LadderConfig, gate_path: Path, dagger_id: str, progress: bool,
-               gate_progress: ProgressFactory) -> RoundRecord:
+               gate_progress: ProgressFactory, parallel: Parallel = SERIAL) -> RoundRecord:
     m: CheckpointManifest = current.manifest
     release, root = load_release(ws, m.release_id)
     old_proc = load_processor(ws, m.processor_id)
@@ -600,7 +601,7 @@ def _one_round(ws: Workspace, task: Task, current: LoadedPolicy, r: int, opts: D
         wall.update(rollout=0.0, labelling=0.0, write=0.0)
     else:
         shutil.rmtree(folder, ignore_errors=True)
-        rolled = _rollouts(task, current, old_proc, release, root, seeds, opts, gate_progress, r)
+        rolled = _rollouts(task, current, old_proc, release, root, seeds, opts, gate_progress, r, parallel)
         wall.update(rollout=rolled.rollout_s, labelling=rolled.labelling_s)
         t0 = time.perf_counter()
         write_round(folder, release, root, task, rolled)
@@ -618,7 +619,8 @@ def _one_round(ws: Workspace, task: Task, current: LoadedPolicy, r: int, opts: D
     wall["train"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     outcome = run_gates(load_inputs(ws, man.checkpoint_id, baseline=m.checkpoint_id, gate_file=gate_path),
-                        episodes=opts.gate_episodes, keep_going=True, progress=gate_progress, record=False)
+                        episodes=opts.gate_episodes, keep_going=True, progress=gate_progress, record=False,
+                        parallel=parallel)
     wall["gates"] = time.perf_counter() - t0
     sim = next((x for x in outcome.results if x.gate == "simulation"), None)
     facts = rolled.facts

@@ -70,7 +70,7 @@ def gate_text(name: str, options: str = "", thresholds: str = "") -> str:
 
 def context(name: str, options: str = "", thresholds: str = "", *, candidate: Any = None,
             baseline: Any = None, earlier: dict | None = None, summaries: dict | None = None,
-            previous_approved: Any = None, out: Path | None = None) -> RunContext:
+            previous_approved: Any = None, out: Path | None = None, parallel: Any = None) -> RunContext:
     """The RunContext the runner would build for gate ``name`` with these gate-file lines."""
     w = world()
     cfg = parse_gate_text(gate_text(name, options, thresholds), registry=GATES).gates[0]
@@ -81,7 +81,8 @@ def context(name: str, options: str = "", thresholds: str = "", *, candidate: An
     return RunContext(workspace=w.ws, candidate=candidate or w.chunked, baseline=baseline, release=w.release,
                       release_path=w.release_path, processor=w.processor, config=cfg, seeds=seeds,
                       episodes=episodes, artifacts_dir=report_dir / "artifacts" / name, report_dir=report_dir,
-                      earlier=earlier or {}, summaries=summaries or {}, previous_approved=previous_approved)
+                      earlier=earlier or {}, summaries=summaries or {}, previous_approved=previous_approved,
+                      **({"parallel": parallel} if parallel is not None else {}))
 
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")

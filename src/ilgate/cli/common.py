@@ -12,8 +12,10 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from ilgate.errors import UsageError
 from ilgate.gates.base import no_progress
 from ilgate.hashing import canonical
+from ilgate.parallel import Parallel
 from ilgate.workspace import STORE_ENV, Workspace, find_workspace
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object instead of text.")]
@@ -21,6 +23,24 @@ StoreOpt = Annotated[
     Path | None,
     typer.Option("--store", envvar=STORE_ENV, help="Content-addressed store (default: <workspace>/.ilgate)."),
 ]
+
+WorkersOpt = Annotated[int | None, typer.Option(
+    "--workers", help="Rollout worker processes, each with its own simulator (default: every available core). "
+                      "Results are the same bits on any count.")]
+ExecutorOpt = Annotated[str, typer.Option(
+    "--executor", help="Where rollouts run: local (a process pool on this machine) or ray (Ray tasks).")]
+RayAddressOpt = Annotated[str | None, typer.Option(
+    "--ray-address", envvar="RAY_ADDRESS", help="Ray cluster to join with --executor ray (host:port, "
+                                                "ray://host:port or auto; default: a local one for the run).")]
+
+
+def parallel_from(workers: int | None, executor: str = "local", ray_address: str | None = None) -> Parallel:
+    """--workers / --executor / --ray-address as one setting (a bad value is a usage error)."""
+    if workers is not None and workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {workers}")
+    if executor not in ("local", "ray"):
+        raise UsageError(f"--executor must be local or ray, got {executor!r}")
+    return Parallel.auto(workers, executor, ray_address if executor == "ray" else None)
 
 
 def workspace(store: Path | None = None) -> Workspace:

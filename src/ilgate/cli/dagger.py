@@ -7,7 +7,10 @@ from typing import Annotated
 
 import typer
 
-from ilgate.cli.common import JsonOpt, StoreOpt, emit, progress_bars, show_progress, workspace
+from ilgate.cli.common import (
+    ExecutorOpt, JsonOpt, RayAddressOpt, StoreOpt, WorkersOpt, emit, parallel_from, progress_bars, show_progress,
+    workspace,
+)
 from ilgate.dagger import make_options, run_dagger
 
 
@@ -22,13 +25,17 @@ def dagger(
     gates: Annotated[Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")] = None,
     gate_episodes: Annotated[int | None, typer.Option(
         "--gate-episodes", min=1, help="Rollouts per arm for gates that roll out.")] = None,
+    workers: WorkersOpt = None,
+    executor: ExecutorOpt = "local",
+    ray_address: RayAddressOpt = None,
     as_json: JsonOpt = False,
     store: StoreOpt = None,
 ) -> None:
     """Roll the policy out, let the scripted expert label (and take over), aggregate, retrain, gate."""
     options = make_options(rounds, episodes, beta, finetune=finetune, gate_episodes=gate_episodes)
+    parallel = parallel_from(workers, executor, ray_address)
     out = run_dagger(workspace(store), checkpoint, options, gate_file=gates, progress=show_progress(),
-                     gate_progress=progress_bars())
+                     gate_progress=progress_bars(), parallel=parallel)
     lines = []
     for r in out.rounds:
         sr = "—" if r.success_rate is None else f"{r.success_rate:.2f} (ci_low {r.ci_low:.2f})"

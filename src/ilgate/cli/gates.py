@@ -9,7 +9,9 @@ from typing import Annotated
 
 import typer
 
-from ilgate.cli.common import JsonOpt, StoreOpt, emit, progress_bars, workspace
+from ilgate.cli.common import (
+    ExecutorOpt, JsonOpt, RayAddressOpt, StoreOpt, WorkersOpt, emit, parallel_from, progress_bars, workspace,
+)
 from ilgate.decision import FIRST_APPROVAL
 from ilgate.efficacy.run import Arm, measure
 from ilgate.efficacy.table import render_text
@@ -45,11 +47,15 @@ def run_cmd(
     episodes: Annotated[int | None, typer.Option("--episodes", help="Rollouts per arm for gates that roll out.")] = None,
     keep_going: Annotated[bool, typer.Option("--keep-going", help="Run every gate even after a failure.")] = False,
     signing_key: SigningKeyOpt = None,
+    workers: WorkersOpt = None,
+    executor: ExecutorOpt = "local",
+    ray_address: RayAddressOpt = None,
     as_json: JsonOpt = False,
     store: StoreOpt = None,
 ) -> None:
     """Run the ladder's gates in order; write the report and decision (signed with a key); exit 3 on reject."""
     ws = workspace(store)
+    parallel = parallel_from(workers, executor, ray_address)
     names = [n.strip() for n in only.split(",") if n.strip()] if only else None
     if only is not None and not names:
         raise UsageError("--only needs at least one gate name")
@@ -58,7 +64,7 @@ def run_cmd(
     for line in too_few_episodes(inputs.ladder.gates, GATES, episodes):
         typer.echo(f"Warning: {line}", err=True)
     out = runner.run_gates(inputs, only=names, episodes=episodes, keep_going=keep_going, progress=progress_bars(),
-                           signing_key=key)
+                           signing_key=key, parallel=parallel)
     rel = lambda p: p.relative_to(ws.root).as_posix() if p.is_relative_to(ws.root) else str(p)  # noqa: E731
     payload = {"run_id": out.run_id, "decision": out.decision, "first_approval": out.first_approval,
                "signed_by": out.signed_by, "decision_path": rel(out.decision_path),
@@ -169,19 +175,24 @@ def efficacy_cmd(
                                          "with every gate's seed moved: the false-reject rate.")] = 0,
     paired: Annotated[bool, typer.Option("--paired", help="Run each perturbation with the clean checkpoint as "
                                          "its baseline, so change bounds are tested too.")] = False,
+    workers: WorkersOpt = None,
+    executor: ExecutorOpt = "local",
+    ray_address: RayAddressOpt = None,
     as_json: JsonOpt = False,
     store: StoreOpt = None,
 ) -> None:
     """Run the whole gate file (as --keep-going) on the checkpoint and on perturbations of it applied at
     inference; print and write (reports/<efficacy_id>/) which gate rejected each, on which threshold."""
     ws = workspace(store)
+    parallel = parallel_from(workers, executor, ray_address)
     inputs = runner.load_inputs(ws, checkpoint, None, gates)
 
     def said(arm: Arm) -> None:
         typer.echo(f"efficacy: {arm.name}: {', '.join(arm.caught_by) or 'passes every gate'} "
                    f"({arm.wall_s:.0f} s)", err=True)
 
-    out = measure(inputs, episodes=episodes, reseeds=reseeds, paired=paired, progress=progress_bars(), on_arm=said)
+    out = measure(inputs, episodes=episodes, reseeds=reseeds, paired=paired, progress=progress_bars(), on_arm=said,
+                  parallel=parallel)
     record = out.record()
     report = out.report_dir.relative_to(ws.root).as_posix() if out.report_dir.is_relative_to(ws.root) \
         else str(out.report_dir)

@@ -7,7 +7,10 @@ from typing import Annotated
 
 import typer
 
-from ilgate.cli.common import JsonOpt, StoreOpt, emit, progress_bars, show_progress, workspace
+from ilgate.cli.common import (
+    ExecutorOpt, JsonOpt, RayAddressOpt, StoreOpt, WorkersOpt, emit, parallel_from, progress_bars, show_progress,
+    workspace,
+)
 from ilgate.decision import FIRST_APPROVAL
 from ilgate.errors import IntegrityError
 from ilgate.gates import GATES
@@ -67,11 +70,15 @@ def run_cmd(
     signing_key: Annotated[Path | None, typer.Option(
         "--signing-key", help=f"Ed25519 private key that signs every decision and ledger entry "
                               f"(default: ${SIGNING_KEY_ENV}).")] = None,
+    workers: WorkersOpt = None,
+    executor: ExecutorOpt = "local",
+    ray_address: RayAddressOpt = None,
     as_json: JsonOpt = False,
     store: StoreOpt = None,
 ) -> None:
     """Train every rung under N seeds, gate each, promote a rung only for an independent gain; exit 3 if none."""
     key = load_signing_key(signing_key)  # before hours of training: a bad key fails now
+    parallel = parallel_from(workers, executor, ray_address)
     ws = workspace(store)
     rel_id = ws.resolve_manifest("datasets", release).stem
     proc_id = ws.resolve_manifest("processors", processor).stem
@@ -80,7 +87,8 @@ def run_cmd(
         typer.echo(f"Warning: {line}", err=True)
     out = run_ladder(ws, rel_id, proc_id, stages=names, seeds=seeds, steps=steps, batch_size=batch_size,
                      episodes=episodes, gate_file=gates, keep_going=keep_going,
-                     progress=show_progress(), gate_progress=progress_bars(), signing_key=key)
+                     progress=show_progress(), gate_progress=progress_bars(), signing_key=key,
+                     parallel=parallel)
     lines = [f"{out.ladder_id}: approved rung {out.approved_stage or 'none'}", f"verdict: {out.verdict}"]
     lines += [f"  {r.stage:<16} {'promoted' if r.promoted else 'held':<9} {r.reason}" for r in out.rungs]
     lines += [f"ladder report: {out.report_path}"]
@@ -108,6 +116,9 @@ def window_cmd(
     episodes: Annotated[int | None, typer.Option("--episodes", help="Closed-loop rollouts per cell and seed "
                                                                     "(default: the gate file's; 0: offline only).")] = None,
     horizon: Annotated[int | None, typer.Option("--horizon", help="Max control steps per rollout (default: the gate file's).")] = None,
+    workers: WorkersOpt = None,
+    executor: ExecutorOpt = "local",
+    ray_address: RayAddressOpt = None,
     as_json: JsonOpt = False,
     store: StoreOpt = None,
 ) -> None:
@@ -117,7 +128,8 @@ def window_cmd(
     proc_id = ws.resolve_manifest("processors", processor).stem if processor else None
     out = run_window_study(ws, rel_id, parse_ints(windows, "--windows"), parse_names(stages), processor_id=proc_id,
                            presets=parse_names(preset), steps=steps, seeds=parse_ints(seeds, "--seeds"),
-                           batch_size=batch_size, episodes=episodes, horizon=horizon, progress=progress_bars())
+                           batch_size=batch_size, episodes=episodes, horizon=horizon, progress=progress_bars(),
+                           parallel=parallel_from(workers, executor, ray_address))
     text = (Path(out["path"]) / "study.md").read_text()
     emit(as_json, {k: out[k] for k in ("study_id", "path", "columns", "table", "release_id", "processor_id")}, text)
 

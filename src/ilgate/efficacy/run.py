@@ -36,6 +36,7 @@ from ilgate.gates.base import Gate, ProgressFactory, no_progress
 from ilgate.gates.config import LadderConfig
 from ilgate.gates.deployment import TimingOptions, derive_contract
 from ilgate.gates.runner import RunInputs, measure_gates
+from ilgate.parallel import SERIAL, Parallel
 from ilgate.hashing import digest, short_id
 from ilgate.sim import tasks
 from ilgate.statistics import wilson
@@ -207,7 +208,8 @@ class Outcome:
 def measure(inputs: RunInputs, *, episodes: int | None = None, reseeds: int = 0, paired: bool = False,
             registry: Mapping[str, Gate] | None = None, progress: ProgressFactory = no_progress,
             on_arm: Callable[[Arm], None] | None = None,
-            perturbations: tuple[Family, ...] | None = None, write: bool = True) -> Outcome:
+            perturbations: tuple[Family, ...] | None = None, write: bool = True,
+            parallel: Parallel = SERIAL) -> Outcome:
     """Run the clean arm, every perturbation and ``reseeds`` reseeded clean runs; write the table.
 
     paired: each perturbation runs with the clean checkpoint as its baseline, so the gate file's
@@ -232,7 +234,7 @@ def measure(inputs: RunInputs, *, episodes: int | None = None, reseeds: int = 0,
         folder.mkdir(parents=True)
         try:
             results = measure_gates(replace(inputs, candidate=candidate, baseline=baseline, ladder=ladder), folder,
-                                    episodes=episodes, registry=registry, progress=progress)
+                                    episodes=episodes, registry=registry, progress=progress, parallel=parallel)
         finally:
             shutil.rmtree(folder, ignore_errors=True)
         arm = Arm(name=name, what=what, statuses={r.gate: r.status.value for r in results},

@@ -36,6 +36,7 @@ from ilgate.errors import ConfigError, IlgateError
 from ilgate.fsio import atomic_write_json
 from ilgate.hashing import canonical, file_sha256
 from ilgate.ledger import LedgerEntry
+from ilgate.parallel import SERIAL, Parallel
 from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
 from ilgate.processor import ProcessorManifest
 from ilgate.release.manifest import ReleaseManifest
@@ -127,6 +128,8 @@ class RunContext:
     previous_approved: LedgerEntry | None = None
     progress: ProgressFactory = no_progress
     report_dir: Path | None = None  # artifacts_dir's report folder (ArtifactRef paths are relative to it)
+    # How rollouts are spread (workers, Ray). Wall time only: results are the same bits either way.
+    parallel: Parallel = SERIAL
 
     @property
     def candidate_manifest(self) -> CheckpointManifest:

@@ -47,11 +47,12 @@ from pydantic import Field, field_validator
 from ilgate.contracts import Frozen
 from ilgate.fsio import atomic_write_json
 from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, RunContext
-from ilgate.gates.closed_loop import REASONS, default_fault_seed, episode_epoch, rollout
+from ilgate.gates.closed_loop import REASONS, Episode, default_fault_seed, episode_epoch, rollout
 from ilgate.gates.deployment import (
     LatencyTimer, TimingOptions, age_metrics, check_epochs, contract, fail_on_violations, held_out_epochs, histogram,
     keys, policy_fn,
 )
+from ilgate.parallel import WorkerLocal, map_jobs
 from ilgate.report.plots import BASELINE, CANDIDATE, EXPERT, stairs, subplots, svg
 from ilgate.report.section import Figure, ResultJson, Table, cell
 from ilgate.runtime import ConstantLatency, FaultProfile, LogNormalLatency
@@ -107,6 +108,24 @@ def cell_name(latency: int, drop: float) -> str:
     return f"lat{latency}_drop{round(drop * 100):02d}"
 
 
+COUNTS = ("success", "ticks", "autonomous", "underrun", "fallback", "stale", "misses", "delivered", "accepted",
+          "dropped_in_transport", "projection", "violations", "replans")
+
+
+def episode_stats(ep: Episode) -> dict[str, Any]:
+    """What a profile adds up from one rollout (computed where the rollout ran: a worker)."""
+    res = ep.run
+    m, p = res.metrics, res.pipeline
+    return {"seed": ep.seed, "epoch": ep.epoch,
+            "success": int(bool(res.success)), "ticks": res.ticks, "autonomous": m.autonomous_ticks,
+            "underrun": m.underrun_ticks, "fallback": m.fallback_activations, "stale": m.stale_rejections,
+            "misses": m.deadline_misses, "delivered": p.delivered, "accepted": m.accepted,
+            "dropped_in_transport": p.dropped, "projection": sum(r.projection_active for r in ep.records),
+            "violations": len(res.violations), "replans": ep.replans,
+            "violation_examples": list(res.violations[:3]), "rejections": ep.rejections(),
+            "ages": [x.age for x in res.trail if x.age is not None]}
+
+
 class DelayDropGate(Gate):
     name = "delay_drop"
     owner = "client/server contract"
@@ -145,22 +164,29 @@ class DelayDropGate(Gate):
         horizon = opts.horizon or card.horizon
         cells = [(lat, drop) for lat in opts.latency_steps for drop in opts.drop_rates]
         timer = LatencyTimer()
-        predict = timer.wrap(policy_fn(ctx.candidate)) if opts.measure_latency else policy_fn(ctx.candidate)
-        rows: dict[str, dict[str, Any]] = {}
-        env = envs.make_env(card.task, ctx.seeds[0], horizon=horizon)
-        try:
-            with ctx.progress("delay/drop: profiles x episodes", len(cells) * len(ctx.seeds)) as advance:
-                for lat, drop in cells:
-                    profile = self._profile(opts, c, lat, drop)
-                    runs = []
-                    for i, seed in enumerate(ctx.seeds):
-                        runs.append(rollout(env, ctx.candidate, seed, c, task_card=card, state_key=state_key,
-                                            epoch=episode_epoch(epochs, i), profile=profile,
-                                            fault_seed=default_fault_seed(seed), predict=predict))
-                        advance(1)
-                    rows[cell_name(lat, drop)] = self._summarise(lat, drop, runs, c)
-        finally:
-            env.close()
+        profiles = {cell_name(lat, drop): self._profile(opts, c, lat, drop) for lat, drop in cells}
+        candidate = ctx.candidate
+        env_key = ("delay_drop", card.task, horizon)
+
+        def episode(job: tuple[str, int, int], local: WorkerLocal) -> tuple[dict[str, Any], list[float]]:
+            cell, i, seed = job
+            env = local.get(env_key, lambda: envs.make_env(card.task, ctx.seeds[0], horizon=horizon))
+            mine = LatencyTimer()  # this job's samples; the worker's own clock, merged in job order
+            predict = mine.wrap(policy_fn(candidate)) if opts.measure_latency else policy_fn(candidate)
+            ep = rollout(env, candidate, seed, c, task_card=card, state_key=state_key,
+                         epoch=episode_epoch(epochs, i), profile=profiles[cell],
+                         fault_seed=default_fault_seed(seed), predict=predict)
+            return episode_stats(ep), mine.samples
+
+        jobs = [(cell_name(lat, drop), i, seed) for lat, drop in cells for i, seed in enumerate(ctx.seeds)]
+        with ctx.progress("delay/drop: profiles x episodes", len(jobs)) as advance:
+            done = map_jobs(episode, jobs, ctx.parallel, advance)
+        per_cell: dict[str, list[dict[str, Any]]] = {name: [] for name in profiles}
+        for (cell, _, _), (stats, samples) in zip(jobs, done):
+            per_cell[cell].append(stats)
+            timer.samples.extend(samples)
+        rows: dict[str, dict[str, Any]] = {
+            cell_name(lat, drop): self._summarise(lat, drop, per_cell[cell_name(lat, drop)], c) for lat, drop in cells}
 
         metrics = self._metrics(rows, c, opts)
         violations = int(metrics["invariant_violations"])
@@ -193,37 +219,25 @@ class DelayDropGate(Gate):
                             reorder_prob=opts.reorder_prob, duplicate_prob=opts.duplicate_prob)
 
     @staticmethod
-    def _summarise(lat: int, drop: float, runs: list, c) -> dict[str, Any]:
+    def _summarise(lat: int, drop: float, runs: list[dict[str, Any]], c) -> dict[str, Any]:
+        """One profile's episodes (``episode_stats`` rows, in seed order) added up."""
         ages: list[float] = []
         rejections: dict[str, int] = {}
-        n = dict(success=0, ticks=0, autonomous=0, underrun=0, fallback=0, stale=0, misses=0, delivered=0,
-                 accepted=0, dropped_in_transport=0, projection=0, violations=0, replans=0)
+        n = {k: 0 for k in COUNTS}
         examples: list[str] = []
         episodes = []
         for ep in runs:
-            res = ep.run
-            m, p = res.metrics, res.pipeline
-            n["success"] += bool(res.success)
-            n["ticks"] += res.ticks
-            n["autonomous"] += m.autonomous_ticks
-            n["underrun"] += m.underrun_ticks
-            n["fallback"] += m.fallback_activations
-            n["stale"] += m.stale_rejections
-            n["misses"] += m.deadline_misses
-            n["delivered"] += p.delivered
-            n["accepted"] += m.accepted
-            n["dropped_in_transport"] += p.dropped
-            n["projection"] += sum(r.projection_active for r in ep.records)
-            n["violations"] += len(res.violations)
-            n["replans"] += ep.replans
-            examples += res.violations[:3]
-            for reason, count in ep.rejections().items():
+            for k in COUNTS:
+                n[k] += ep[k]
+            examples += ep["violation_examples"]
+            for reason, count in ep["rejections"].items():
                 if count:
                     rejections[reason] = rejections.get(reason, 0) + count
-            ages += [x.age for x in res.trail if x.age is not None]
-            episodes.append({"seed": ep.seed, "epoch": ep.epoch, "success": bool(res.success), "ticks": res.ticks,
-                             "underrun_ticks": m.underrun_ticks, "deadline_misses": m.deadline_misses,
-                             "replans": ep.replans, "violations": len(res.violations)})
+            ages += ep["ages"]
+            episodes.append({"seed": ep["seed"], "epoch": ep["epoch"], "success": bool(ep["success"]),
+                             "ticks": ep["ticks"], "underrun_ticks": ep["underrun"],
+                             "deadline_misses": ep["misses"], "replans": ep["replans"],
+                             "violations": ep["violations"]})
         row = {"latency_steps": lat, "drop_rate": drop, "episodes": len(runs), "in_budget": c.in_budget(lat),
                **n, "rejections": dict(sorted(rejections.items())), "ages": ages,
                "success_rate": n["success"] / len(runs) if runs else None,

@@ -26,6 +26,7 @@ from ilgate.gates.base import (S, Gate, GateOptions, GateResult, GateRun, GateSt
 from ilgate.gates.config import LadderConfig, load_gate_file
 from ilgate.hashing import digest, short_id
 from ilgate.ledger import Ledger, LedgerEntry, previous_approved, record_promotion
+from ilgate.parallel import SERIAL, Parallel
 from ilgate.policies.checkpoint import LoadedPolicy, load_checkpoint
 from ilgate.processor import ProcessorManifest, load_processor
 from ilgate.release.freeze import load_release
@@ -172,11 +173,12 @@ def checklist_sources(registry: Mapping[str, Gate]) -> dict[str, tuple[str, ...]
 def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes: int | None = None,
               keep_going: bool = False, registry: Mapping[str, Gate] | None = None,
               progress: ProgressFactory = no_progress, record: bool = True,
-              signing_key: SigningKey | None = None) -> RunOutcome:
+              signing_key: SigningKey | None = None, parallel: Parallel = SERIAL) -> RunOutcome:
     """Run the gates in order and write the report and decision.
 
     record: append a promotion to the ledger. ``ilgate ladder run`` scores every seed of every
-    rung with record=False and records only the rung it approves.
+    rung with record=False and records only the rung it approves. ``parallel``: how the rollouts
+    are spread (it is not part of the run id: the report is the same bits on any worker count).
     """
     registry = GATES if registry is None else registry
     if episodes is not None and episodes < 1:
@@ -196,7 +198,8 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     shutil.rmtree(stage_dir, ignore_errors=True)
     stage_dir.mkdir(parents=True)
     try:
-        ran = _run_in_order(inputs, stage_dir, selected, episodes, keep_going, registry, progress, previous)
+        ran = _run_in_order(inputs, stage_dir, selected, episodes, keep_going, registry, progress, previous,
+                            parallel)
         outcome = _write_evidence(inputs, run_id, refs, ran, registry, previous, stage_dir, final_dir, record,
                                   signing_key)
     except BaseException:
@@ -207,7 +210,7 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
 
 def measure_gates(inputs: RunInputs, scratch: Path, *, episodes: int | None = None,
                   registry: Mapping[str, Gate] | None = None,
-                  progress: ProgressFactory = no_progress) -> tuple[GateResult, ...]:
+                  progress: ProgressFactory = no_progress, parallel: Parallel = SERIAL) -> tuple[GateResult, ...]:
     """Every gate of the gate file on ``inputs`` (as --keep-going) and nothing else: no report, no
     decision, no ledger entry. The gates' artifacts go under ``scratch``, which the caller owns
     (``ilgate gate efficacy`` runs the gate file on perturbed policies this way)."""
@@ -216,7 +219,8 @@ def measure_gates(inputs: RunInputs, scratch: Path, *, episodes: int | None = No
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
     previous = previous_approved(Ledger(inputs.workspace.ledger), inputs.ladder.name,
                                  inputs.release.task_card.task, inputs.candidate.manifest.checkpoint_id)
-    ran = _run_in_order(inputs, scratch, set(inputs.ladder.order), episodes, True, registry, progress, previous)
+    ran = _run_in_order(inputs, scratch, set(inputs.ladder.order), episodes, True, registry, progress, previous,
+                        parallel)
     return tuple(ran.results)
 
 
@@ -229,7 +233,7 @@ class _Ran:
 
 def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episodes: int | None,
                 keep_going: bool, registry: Mapping[str, Gate], progress: ProgressFactory,
-                previous: LedgerEntry | None) -> _Ran:
+                previous: LedgerEntry | None, parallel: Parallel = SERIAL) -> _Ran:
     ran = _Ran(results=[], timings={}, summaries={})
     first_failure: str | None = None
     for cfg in inputs.ladder.gates:
@@ -257,7 +261,7 @@ def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episod
             artifacts_dir=stage_dir / "artifacts" / cfg.name, report_dir=stage_dir,
             earlier={r.gate: r for r in ran.results},
             summaries={n: ran.summaries[n] for n in gate.needs if n in ran.summaries},
-            previous_approved=previous, progress=progress)
+            previous_approved=previous, progress=progress, parallel=parallel)
         t0 = time.perf_counter()
         out = gate.run(ctx)
         ran.timings[cfg.name] = time.perf_counter() - t0

@@ -47,6 +47,7 @@ from ilgate.gates.deployment import (
     held_out_epoch, histogram, keys, make_expert_for, policy_fn,
 )
 from ilgate.gates.ood import OodScorer
+from ilgate.parallel import WorkerLocal, map_jobs
 from ilgate.release.frames import read_frames
 from ilgate.report.plots import BASELINE, CANDIDATE, stairs, subplots, svg
 from ilgate.report.section import Figure, ResultJson, Table
@@ -169,17 +170,15 @@ class ShadowGate(Gate):
         if driver == "checkpoint":
             b = contract(ctx, opts, ctx.baseline)
             run = replace(run, baseline_contract=b, baseline_profile=b.nominal_profile())
-        episodes, recorded = [], []
-        env = envs.make_env(card.task, ctx.seeds[0], horizon=run.horizon)
-        try:
-            with ctx.progress("shadow: episodes", len(ctx.seeds)) as advance:
-                for seed in ctx.seeds:
-                    ep, rec = self._episode(ctx, env, seed, run, opts)
-                    episodes.append(ep)
-                    recorded.append(rec)
-                    advance(1)
-        finally:
-            env.close()
+        env_key = ("shadow", card.task, run.horizon)
+
+        def episode(seed: int, local: WorkerLocal) -> tuple[dict[str, Any], dict[str, Any]]:
+            env = local.get(env_key, lambda: envs.make_env(card.task, ctx.seeds[0], horizon=run.horizon))
+            return self._episode(ctx, env, seed, run, opts)
+
+        with ctx.progress("shadow: episodes", len(ctx.seeds)) as advance:
+            done = map_jobs(episode, list(ctx.seeds), ctx.parallel, advance)
+        episodes, recorded = [ep for ep, _ in done], [rec for _, rec in done]
 
         metrics, classes = self._metrics(episodes, opts, self._data_classes(ctx))
         details = {

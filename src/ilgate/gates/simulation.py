@@ -36,6 +36,7 @@ from ilgate.gates.deployment import (
     TimingOptions, check_epochs, contract, fail_on_violations, held_out_epochs, keys,
 )
 from ilgate.gates.rung import is_plain_bc, uses_vae
+from ilgate.parallel import WorkerLocal, map_jobs
 from ilgate.report.plots import BASELINE, CANDIDATE, subplots, svg
 from ilgate.report.section import Figure, ResultJson, Table
 from ilgate.sim import envs, tasks
@@ -203,24 +204,29 @@ class SimulationGate(Gate):
         limit = float(card.safety.contact_force_limit)
         arms = [("candidate", ctx.candidate)] + ([("baseline", ctx.baseline)] if ctx.baseline else [])
         contracts = {arm: contract(ctx, opts, policy) for arm, policy in arms}
-        env = envs.make_env(card.task, ctx.seeds[0], scene=opts.scene, horizon=opts.horizon or card.horizon)
-        try:
-            sim_card = env.task_card
-            for field in ("env_name", "controller", "action_key", "state_key", "env_state_key"):
-                if getattr(sim_card, field) != getattr(card, field):
-                    raise ConfigError(f"gate simulation: the simulator's {field} is {getattr(sim_card, field)!r}, "
-                                      f"the release's task card says {getattr(card, field)!r}")
-            rows: dict[str, list[dict[str, Any]]] = {}
-            with ctx.progress("simulation: rollouts", len(arms) * len(ctx.seeds)) as advance:
-                for arm, policy in arms:
-                    rows[arm] = []
-                    for i, seed in enumerate(ctx.seeds):
-                        ep = rollout(env, policy, seed, contracts[arm], task_card=card, state_key=state_key,
-                                     epoch=episode_epoch(epochs, i))
-                        rows[arm].append(episode_row(ep, limit, phases))
-                        advance(1)
-        finally:
-            env.close()
+        horizon = opts.horizon or card.horizon
+        sim_card = tasks.get_task(card.task).task_card()  # what SimEnv runs (workers build their own)
+        for field in ("env_name", "controller", "action_key", "state_key", "env_state_key"):
+            if getattr(sim_card, field) != getattr(card, field):
+                raise ConfigError(f"gate simulation: the simulator's {field} is {getattr(sim_card, field)!r}, "
+                                  f"the release's task card says {getattr(card, field)!r}")
+        policies = dict(arms)
+        env_key = ("simulation", card.task, opts.scene, horizon)
+
+        def episode(job: tuple[str, int, int], local: WorkerLocal) -> dict[str, Any]:
+            arm, i, seed = job
+            env = local.get(env_key, lambda: envs.make_env(card.task, ctx.seeds[0], scene=opts.scene,
+                                                           horizon=horizon))
+            ep = rollout(env, policies[arm], seed, contracts[arm], task_card=card, state_key=state_key,
+                         epoch=episode_epoch(epochs, i))
+            return episode_row(ep, limit, phases)
+
+        jobs = [(arm, i, seed) for arm, _ in arms for i, seed in enumerate(ctx.seeds)]
+        with ctx.progress("simulation: rollouts", len(jobs)) as advance:
+            done = map_jobs(episode, jobs, ctx.parallel, advance)
+        rows: dict[str, list[dict[str, Any]]] = {arm: [] for arm, _ in arms}
+        for (arm, _, _), row in zip(jobs, done):
+            rows[arm].append(row)
         bins = sorted(card.init_bins)
         metrics, details = summarise(rows["candidate"], bins, phases)
         base_metrics = base_details = per_episode = None

@@ -35,6 +35,7 @@ from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ilgate.gates.base import ProgressFactory, no_progress
 from ilgate.gates.rung import is_plain_bc, uses_vae
 from ilgate.gates.runner import RunOutcome, load_inputs, run_gates
+from ilgate.parallel import SERIAL, Parallel
 from ilgate.gates.simulation import EpisodeOutcome, SimulationSummary
 from ilgate.hashing import digest, short_id
 from ilgate.ladder.ablation import Ablation, aggregation_ablation
@@ -179,12 +180,14 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                seeds: int = 3, steps: int | None = None, batch_size: int | None = None,
                episodes: int | None = None, gate_file: Path | None = None, config: dict | None = None,
                keep_going: bool = False, progress: bool = True,
-               gate_progress: ProgressFactory = no_progress, signing_key: SigningKey | None = None) -> LadderOutcome:
+               gate_progress: ProgressFactory = no_progress, signing_key: SigningKey | None = None,
+               parallel: Parallel = SERIAL) -> LadderOutcome:
     """Train and gate every (stage, seed); approve rungs in order; write the ladder report.
 
     keep_going: run every gate on every checkpoint (slower; fuller comparison). By default a
     checkpoint stops at its first failed gate, like `gate run`, and cannot be promoted anyway.
     signing_key: signs every decision and the ledger entries of the promotions (as `gate run`).
+    parallel: how each gate run spreads its rollouts (wall time only).
     """
     unknown = [s for s in stages if s not in REGISTRY]
     if unknown:
@@ -205,7 +208,7 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
             man = train(ws, stage, release_id, processor_id, cfg, seed=seed, progress=progress)
             outcome = run_gates(load_inputs(ws, man.checkpoint_id, gate_file=gate_file), episodes=episodes,
                                 keep_going=keep_going, progress=gate_progress, record=False,
-                                signing_key=signing_key)
+                                signing_key=signing_key, parallel=parallel)
             metrics = {f"{r.gate}.{k}": v for r in outcome.results for k, v in r.metrics.items()
                        if isinstance(v, (int, float)) and not isinstance(v, bool)}
             runs[stage].append(SeedRun(stage, seed, man.checkpoint_id, outcome.run_id, outcome.decision,
@@ -254,7 +257,7 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                 matched = run_gates(load_inputs(ws, rep.checkpoint_id, baseline=approved.representative,
                                                 gate_file=gate_file),
                                     episodes=episodes, progress=gate_progress, record=True,
-                                    signing_key=signing_key)
+                                    signing_key=signing_key, parallel=parallel)
                 row["matched_decision"] = rel_path(ws.root, matched.decision_path)
                 if matched.decision == "promote":
                     row.update(promoted=True, reason=f"gain over {approved.stage} "

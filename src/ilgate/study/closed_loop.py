@@ -26,6 +26,7 @@ from ilgate.gates.base import GateConfig, GateRun, RunContext
 from ilgate.gates.config import load_gate_file
 from ilgate.gates.runner import held_out_seeds
 from ilgate.gates.simulation import SimulationGate, SimulationOptions, SimulationSummary, held_out_epochs
+from ilgate.parallel import SERIAL, Parallel
 from ilgate.policies.base import FeatureLayout
 from ilgate.policies.checkpoint import CheckpointManifest, Features, Measurements, load_checkpoint, write_checkpoint
 from ilgate.processor import ProcessorManifest
@@ -98,7 +99,7 @@ def write_cell_checkpoint(ws: Workspace, cell: TrainedCell, release: ReleaseMani
 
 
 def closed_loop(ws: Workspace, checkpoint_id: str, release: ReleaseManifest, release_path: Path,
-                proc: ProcessorManifest, opts: SimulationOptions) -> dict[str, Any]:
+                proc: ProcessorManifest, opts: SimulationOptions, parallel: Parallel = SERIAL) -> dict[str, Any]:
     """The simulation gate's rollouts of one checkpoint: per-episode outcomes, or why it skipped."""
     policy = load_checkpoint(ws, checkpoint_id)
     threads = torch.get_num_threads()  # load_checkpoint pins one inference thread; put it back after
@@ -108,7 +109,7 @@ def closed_loop(ws: Workspace, checkpoint_id: str, release: ReleaseManifest, rel
             workspace=ws, candidate=policy, baseline=None, release=release, release_path=Path(release_path),
             processor=proc, config=GateConfig(name=GATE.name, owner=GATE.owner, options=opts),
             seeds=held_out_seeds(release, opts.seed, opts.episodes), episodes=opts.episodes,
-            artifacts_dir=scratch / "artifacts" / GATE.name, report_dir=scratch)
+            artifacts_dir=scratch / "artifacts" / GATE.name, report_dir=scratch, parallel=parallel)
         out = GATE.run(ctx)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)

@@ -16,6 +16,7 @@ from ilgate.errors import SplitError, UsageError
 from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ilgate.gates.base import ProgressFactory, no_progress
 from ilgate.hashing import digest, short_id
+from ilgate.parallel import SERIAL, Parallel
 from ilgate.processor import lerobot_stats, load_processor
 from ilgate.release.frames import EpisodeArrays
 from ilgate.release.freeze import load_release
@@ -58,7 +59,7 @@ def run_window_study(ws: Workspace, release_id: str, windows: Sequence[int], sta
                      processor_id: str | None = None, presets: Sequence[str] = ("ilgate",),
                      steps: int | None = None, seeds: Sequence[int] = (0, 1, 2), batch_size: int | None = None,
                      model: dict | None = None, episodes: int | None = 0, horizon: int | None = None,
-                     progress: ProgressFactory | None = None) -> dict[str, Any]:
+                     progress: ProgressFactory | None = None, parallel: Parallel = SERIAL) -> dict[str, Any]:
     """Train, score and (episodes > 0, or None for the gate file's count) roll out every cell.
 
     steps replaces a preset's fixed budget and caps an epoch budget; batch_size replaces the
@@ -97,7 +98,7 @@ def run_window_study(ws: Workspace, release_id: str, windows: Sequence[int], sta
                             t0 = time.perf_counter()
                             manifest = write_cell_checkpoint(ws, cell, release, proc, layout)
                             cell.record["closed_loop"] = closed_loop(ws, manifest.checkpoint_id, release, root,
-                                                                     proc, sim)
+                                                                     proc, sim, parallel)
                             rollout_s = time.perf_counter() - t0
                         cells.append(cell.record)
                         timings.append({"column": column_id(recipe.name, stage), "n_obs_steps": w, "seed": seed,

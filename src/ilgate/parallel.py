@@ -1,0 +1,303 @@
+"""Rollouts on every core: the same jobs in this process, on a pool of worker processes, or as Ray tasks.
+
+A gate's episodes are independent given their seeds: ``map_jobs(fn, jobs, parallel)`` runs
+``fn(job, local)`` for every job and returns the results in job order, whatever ran them, so
+the report is the same bits on one worker, on two, or through Ray (tests check the digest).
+``local`` is a per-worker cache (``local.get(key, factory)``): each worker builds its own
+MuJoCo/robosuite environment once and reuses it for every job it runs; whatever the cache
+holds is closed when the pool ends.
+
+- ``executor = "local"`` (the default): ``workers`` processes forked from this one, so they
+  inherit the loaded policies and everything the job closes over (nothing is pickled on the
+  way in; results come back pickled through the pool's pipe, never from a file). One worker,
+  or one job, runs in this process with no pool at all. Each worker pins torch's intra-op
+  threads (``threads``, one by default): two workers on two cores do not oversubscribe them,
+  and a network's arithmetic does not depend on how many workers there are (this process's
+  inference is pinned to the same single thread by ``policies.checkpoint``).
+- ``executor = "ray"``: the same jobs as Ray tasks on the cluster at ``ray_address`` (or
+  ``RAY_ADDRESS``; none: a local one started for the run). The job function and what it
+  closes over travel with cloudpickle, as Ray does; Ray is imported only here and only then.
+
+What the pool returns are plain results; the caller alone writes files, so a worker that
+dies leaves nothing half-written (the error reaches the caller as an ``ExecutorError``).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import threading
+import time
+import warnings
+from collections.abc import Callable, Hashable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any, Literal, TypeVar
+
+from ilgate.errors import ConfigError, IlgateError
+
+J = TypeVar("J")
+R = TypeVar("R")
+EXECUTORS = ("local", "ray")
+RAY_CONNECT_TIMEOUT_S = 30.0  # a Ray address that does not answer within this is an error
+
+
+class ExecutorError(IlgateError):
+    """A worker failed in a way that is not one of ilgate's own errors (it died, Ray refused)."""
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its affinity mask, not the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@dataclass(frozen=True)
+class Parallel:
+    """How a gate's jobs are spread. Not part of any hashed input: it changes wall time only."""
+
+    workers: int = 1
+    executor: Literal["local", "ray"] = "local"
+    ray_address: str | None = None
+    threads: int = 1  # torch intra-op threads per worker
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.workers, int) or self.workers < 1:
+            raise ConfigError(f"--workers must be a whole number >= 1, got {self.workers!r}")
+        if self.executor not in EXECUTORS:
+            raise ConfigError(f"unknown executor {self.executor!r} (known: {', '.join(EXECUTORS)})")
+        if self.threads < 1:
+            raise ConfigError(f"threads per worker must be >= 1, got {self.threads!r}")
+
+    @classmethod
+    def auto(cls, workers: int | None = None, executor: str = "local", ray_address: str | None = None) -> Parallel:
+        """``workers`` None: every available core."""
+        return cls(workers=available_cores() if workers is None else workers, executor=executor,  # type: ignore[arg-type]
+                   ray_address=ray_address)
+
+    def describe(self) -> str:
+        if self.executor == "ray":
+            return f"ray ({self.ray_address or os.environ.get('RAY_ADDRESS') or 'local cluster'})"
+        return f"{self.workers} worker{'s' if self.workers != 1 else ''}"
+
+
+SERIAL = Parallel()
+
+
+class WorkerLocal:
+    """What one worker builds once and reuses across its jobs (its environment)."""
+
+    def __init__(self) -> None:
+        self._items: dict[Hashable, Any] = {}
+
+    def get(self, key: Hashable, factory: Callable[[], Any]) -> Any:
+        if key not in self._items:
+            self._items[key] = factory()
+        return self._items[key]
+
+    def close(self) -> None:
+        items, self._items = self._items, {}
+        for item in items.values():
+            close = getattr(item, "close", None)
+            if callable(close):
+                close()
+
+
+Advance = Callable[[int], None]
+
+
+def map_jobs(fn: Callable[[J, WorkerLocal], R], jobs: Sequence[J], parallel: Parallel = SERIAL,
+             advance: Advance | None = None) -> list[R]:
+    """``[fn(job, local) for job in jobs]``, spread as ``parallel`` says; results in job order.
+
+    ``advance(1)`` is called in this process as each job finishes (a progress bar's step).
+    """
+    jobs = list(jobs)
+    tick = advance or (lambda _n: None)
+    if not jobs:
+        return []
+    if parallel.executor == "ray":
+        return _map_ray(fn, jobs, parallel, tick)
+    if parallel.workers == 1 or len(jobs) == 1:
+        return _map_here(fn, jobs, parallel, tick)
+    return _map_forked(fn, jobs, parallel, tick)
+
+
+# ---- in this process -------------------------------------------------------------------------
+@contextmanager
+def pinned_threads(n: int) -> Iterator[None]:
+    """torch's intra-op threads pinned to ``n`` for the block (put back after)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _map_here(fn, jobs, parallel: Parallel, tick: Advance) -> list:
+    local = WorkerLocal()
+    out = []
+    try:
+        with pinned_threads(parallel.threads):
+            for job in jobs:
+                out.append(fn(job, local))
+                tick(1)
+    finally:
+        local.close()
+    return out
+
+
+# ---- forked worker processes ---------------------------------------------------------------
+# The job function of the pool being started; a forked child inherits it (and what it closes
+# over) without pickling. Pools are started one at a time (``_FORK_LOCK``).
+_TASK: Callable | None = None
+_LOCAL: WorkerLocal | None = None
+_FORK_LOCK = threading.Lock()
+
+
+def _worker_init(threads: int) -> None:
+    global _LOCAL
+    import torch
+
+    torch.set_num_threads(threads)
+    os.environ["OMP_NUM_THREADS"] = str(threads)
+    _LOCAL = WorkerLocal()
+
+
+def _worker_run(item: tuple[int, Any]) -> tuple[int, Any]:
+    index, job = item
+    assert _TASK is not None and _LOCAL is not None
+    return index, _TASK(job, _LOCAL)
+
+
+def _map_forked(fn, jobs, parallel: Parallel, tick: Advance) -> list:
+    global _TASK
+    if "fork" not in multiprocessing.get_all_start_methods():
+        raise ConfigError("--workers > 1 needs the 'fork' start method (Linux, macOS); use --workers 1")
+    ctx = multiprocessing.get_context("fork")
+    results: list[Any] = [None] * len(jobs)
+    with _FORK_LOCK:
+        _TASK = fn
+        try:
+            with warnings.catch_warnings():
+                # Python 3.12 warns on every fork of a process with threads (torch's, rich's
+                # refresher). The children touch neither: they run jobs and return results.
+                warnings.simplefilter("ignore", DeprecationWarning)
+                pool = ctx.Pool(processes=min(parallel.workers, len(jobs)), initializer=_worker_init,
+                                initargs=(parallel.threads,))
+            try:
+                # One job at a time per worker, in submission order: an episode is seconds long,
+                # so the pipe's round trip is noise, and the first jobs finish first.
+                for index, value in pool.imap_unordered(_worker_run, list(enumerate(jobs)), chunksize=1):
+                    results[index] = value
+                    tick(1)
+                pool.close()
+            except IlgateError:
+                pool.terminate()
+                raise
+            except Exception as exc:
+                pool.terminate()
+                raise ExecutorError(f"a rollout worker failed: {type(exc).__name__}: {exc}") from exc
+            finally:
+                pool.join()
+        finally:
+            _TASK = None
+    return results
+
+
+# ---- Ray ------------------------------------------------------------------------------------
+def _ray_run(fn, job):
+    """One job inside a Ray worker process: its own per-process cache, like a pool worker."""
+    global _LOCAL
+    if _LOCAL is None:
+        import torch
+
+        torch.set_num_threads(1)
+        _LOCAL = WorkerLocal()
+    return fn(job, _LOCAL)
+
+
+def _connect_ray(parallel: Parallel):
+    try:
+        import ray
+    except ImportError as exc:
+        raise ConfigError("--executor ray needs Ray: pip install 'ilgate[ray]' (make setup installs it)") from exc
+    if ray.is_initialized():
+        return ray
+    address = parallel.ray_address or os.environ.get("RAY_ADDRESS")
+    kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                              "configure_logging": False}
+    if address:
+        _check_reachable(address)
+        kwargs["address"] = address
+    else:
+        kwargs["num_cpus"] = parallel.workers
+    try:
+        ray.init(**kwargs)
+    except Exception as exc:  # Ray raises ConnectionError, RuntimeError, ValueError for a bad address
+        raise ExecutorError(f"cannot connect to Ray at {address or 'a new local cluster'}: "
+                            f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from exc
+    return ray
+
+
+def _check_reachable(address: str) -> None:
+    """A Ray address host:port that accepts no TCP connection within the bound is an error now,
+    not after Ray's own retries (minutes)."""
+    import socket
+
+    if address == "auto" or address.startswith("ray://"):
+        hostport = address.removeprefix("ray://")
+        if address == "auto":
+            return
+    else:
+        hostport = address
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"Ray address {address!r} is not host:port (or ray://host:port, or auto)")
+    deadline = time.monotonic() + min(RAY_CONNECT_TIMEOUT_S, 10.0)
+    last: Exception | None = None
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection((host, int(port)), timeout=2.0):
+                return
+        except OSError as exc:
+            last = exc
+            time.sleep(0.5)
+    raise ExecutorError(f"Ray at {address} does not answer ({last})")
+
+
+def _map_ray(fn, jobs, parallel: Parallel, tick: Advance) -> list:
+    ray = _connect_ray(parallel)
+    remote = ray.remote(num_cpus=1, max_retries=2)(_ray_run)
+    fn_ref = ray.put(fn)
+    pending = {remote.remote(fn_ref, job): i for i, job in enumerate(jobs)}
+    results: list[Any] = [None] * len(jobs)
+    try:
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                i = pending.pop(ref)
+                results[i] = _ray_get(ray, ref)
+                tick(1)
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    return results
+
+
+def _ray_get(ray, ref):
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as exc:
+        cause = exc.as_instanceof_cause() if hasattr(exc, "as_instanceof_cause") else exc
+        if isinstance(cause, IlgateError):
+            raise cause
+        raise ExecutorError(f"a Ray rollout task failed: {str(exc).splitlines()[0]}") from exc
+    except ray.exceptions.RayError as exc:
+        raise ExecutorError(f"a Ray rollout task failed: {type(exc).__name__}: {exc}") from exc
