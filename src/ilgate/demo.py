@@ -52,7 +52,12 @@ SQUARE_GATE_EPISODES = _env("SQUARE_GATE_EPISODES", 10)
 # by the scripted expert, a child release, a retrained checkpoint, the gates against the rung on
 # the same seeds; the summary prints the paired success gain. 0 skips it.
 SQUARE_DAGGER_EPISODES = _env("SQUARE_DAGGER_EPISODES", 10)
+# Rollout workers for the ladder's gates and DAgger (ILGATE_DEMO_WORKERS; default: ilgate's own,
+# every available core). `ILGATE_DEMO_WORKERS=1 make demo` is the one-core run the README's
+# before/after figure compares with.
+WORKERS = ["--workers", os.environ["ILGATE_DEMO_WORKERS"]] if os.environ.get("ILGATE_DEMO_WORKERS") else []
 console = Console()
+WALL: dict[str, float] = {}  # command -> wall seconds, summed over tasks
 
 
 def gate_episodes(gate_file: Path) -> int:
@@ -68,7 +73,12 @@ def ilgate(*args: str, ok=(0,)) -> dict:
     """Run one ilgate command as a user would; return its --json payload."""
     cmd = [sys.executable, "-m", "ilgate", *args, "--json"]
     console.print(f"[bold cyan]$ ilgate {' '.join(args)}[/]")
+    t0 = time.monotonic()
     proc = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    took = time.monotonic() - t0
+    name = " ".join(args[:2]) if args[0] in ("ladder", "gate") else args[0]
+    WALL[name] = WALL.get(name, 0.0) + took
+    console.print(f"[dim]  ({took:.0f} s)[/]")
     if proc.returncode not in ok:
         console.print(f"[red]ilgate {args[0]} exited {proc.returncode}[/]")
         sys.exit(proc.returncode)
@@ -112,7 +122,7 @@ def main() -> None:
         processor = ilgate("freeze-processor", "--release", release)["processor_id"]
         ladder = ilgate("ladder", "run", "--release", release, "--processor", processor, "--seeds", "1",
                         "--stages", plan["stages"], "--steps", str(plan["steps"]), "--episodes", str(episodes[task]),
-                        ok=(0, 3))
+                        *WORKERS, ok=(0, 3))
         decision = ladder.get("decision_path")
         check = None
         if decision:
@@ -123,7 +133,8 @@ def main() -> None:
         if task == "square" and SQUARE_DAGGER_EPISODES and ladder.get("rungs"):
             rung = ladder["rungs"][0]["representative"]
             summary[task]["dagger"] = ilgate("dagger", "--checkpoint", rung, "--rounds", "1", "--episodes",
-                                             str(SQUARE_DAGGER_EPISODES), "--gate-episodes", str(episodes[task]))
+                                             str(SQUARE_DAGGER_EPISODES), "--gate-episodes", str(episodes[task]),
+                                             *WORKERS)
     subprocess.run([sys.executable, "-m", "ilgate", "ladder", "status"], cwd=ROOT)
     console.rule("demo finished")
     for task, s in summary.items():
@@ -135,6 +146,7 @@ def main() -> None:
         console.print(f"  decision: {lad.get('decision_path')} (gate check exit {s['gate_check_exit']})")
         if s.get("dagger"):
             console.print(f"  DAgger: {_dagger_line(s['dagger'])}")
+    console.print("wall time by command: " + ", ".join(f"{k} {v:.0f} s" for k, v in WALL.items()))
     console.print(f"wall time {time.monotonic() - start:.0f} s")
 
 

@@ -39,7 +39,7 @@ from ilgate.errors import ConfigError, IlgateError
 J = TypeVar("J")
 R = TypeVar("R")
 EXECUTORS = ("local", "ray")
-RAY_CONNECT_TIMEOUT_S = 30.0  # a Ray address that does not answer within this is an error
+RAY_CONNECT_TIMEOUT_S = 5.0  # a Ray address that accepts no connection within this is an error
 
 
 class ExecutorError(IlgateError):
@@ -109,17 +109,19 @@ Advance = Callable[[int], None]
 
 
 def map_jobs(fn: Callable[[J, WorkerLocal], R], jobs: Sequence[J], parallel: Parallel = SERIAL,
-             advance: Advance | None = None) -> list[R]:
+             advance: Advance | None = None, resources: dict[str, float] | None = None) -> list[R]:
     """``[fn(job, local) for job in jobs]``, spread as ``parallel`` says; results in job order.
 
     ``advance(1)`` is called in this process as each job finishes (a progress bar's step).
+    ``resources``: what one job needs from a Ray cluster (``{"num_cpus": 2, "num_gpus": 1}``;
+    default one CPU); the local pool runs one job per worker whatever they say.
     """
     jobs = list(jobs)
     tick = advance or (lambda _n: None)
     if not jobs:
         return []
     if parallel.executor == "ray":
-        return _map_ray(fn, jobs, parallel, tick)
+        return _map_ray(fn, jobs, parallel, tick, resources or {"num_cpus": 1})
     if parallel.workers == 1 or len(jobs) == 1:
         return _map_here(fn, jobs, parallel, tick)
     return _map_forked(fn, jobs, parallel, tick)
@@ -211,15 +213,22 @@ def _map_forked(fn, jobs, parallel: Parallel, tick: Advance) -> list:
 
 
 # ---- Ray ------------------------------------------------------------------------------------
-def _ray_run(fn, job):
-    """One job inside a Ray worker process: its own per-process cache, like a pool worker."""
+def _ray_run(fn, job, threads: int):
+    """One job inside a Ray worker process: its own per-process cache, like a pool worker, and
+    torch pinned to the CPUs the task asked for."""
     global _LOCAL
-    if _LOCAL is None:
-        import torch
+    import torch
 
-        torch.set_num_threads(1)
+    torch.set_num_threads(threads)
+    if _LOCAL is None:
         _LOCAL = WorkerLocal()
     return fn(job, _LOCAL)
+
+
+def connect(parallel: Parallel) -> None:
+    """Join the Ray cluster now when ``parallel`` asks for Ray (a bad address fails before any work)."""
+    if parallel.executor == "ray":
+        _connect_ray(parallel)
 
 
 def _connect_ray(parallel: Parallel):
@@ -245,21 +254,24 @@ def _connect_ray(parallel: Parallel):
     return ray
 
 
+def ray_has_gpus(parallel: Parallel) -> bool:
+    """Whether the Ray cluster ``parallel`` names offers any GPU (connecting to it if needed)."""
+    ray = _connect_ray(parallel)
+    return float(ray.cluster_resources().get("GPU", 0)) > 0
+
+
 def _check_reachable(address: str) -> None:
     """A Ray address host:port that accepts no TCP connection within the bound is an error now,
     not after Ray's own retries (minutes)."""
     import socket
 
-    if address == "auto" or address.startswith("ray://"):
-        hostport = address.removeprefix("ray://")
-        if address == "auto":
-            return
-    else:
-        hostport = address
+    if address == "auto":  # Ray finds the cluster this node belongs to, or says it has none
+        return
+    hostport = address.removeprefix("ray://")
     host, _, port = hostport.rpartition(":")
     if not host or not port.isdigit():
         raise ConfigError(f"Ray address {address!r} is not host:port (or ray://host:port, or auto)")
-    deadline = time.monotonic() + min(RAY_CONNECT_TIMEOUT_S, 10.0)
+    deadline = time.monotonic() + RAY_CONNECT_TIMEOUT_S
     last: Exception | None = None
     while time.monotonic() < deadline:
         try:
@@ -271,11 +283,15 @@ def _check_reachable(address: str) -> None:
     raise ExecutorError(f"Ray at {address} does not answer ({last})")
 
 
-def _map_ray(fn, jobs, parallel: Parallel, tick: Advance) -> list:
+def _map_ray(fn, jobs, parallel: Parallel, tick: Advance, resources: dict[str, float]) -> list:
     ray = _connect_ray(parallel)
-    remote = ray.remote(num_cpus=1, max_retries=2)(_ray_run)
+    # A task that dies (a node lost) is retried: every job here is a pure function of its inputs
+    # (a rollout of a seed, a training run that resumes from its own saved state), so a retry
+    # gives the same result and writes the same content-addressed files.
+    remote = ray.remote(max_retries=2, **resources)(_ray_run)
+    threads = max(1, int(resources.get("num_cpus", 1)))
     fn_ref = ray.put(fn)
-    pending = {remote.remote(fn_ref, job): i for i, job in enumerate(jobs)}
+    pending = {remote.remote(fn_ref, job, threads): i for i, job in enumerate(jobs)}
     results: list[Any] = [None] * len(jobs)
     try:
         while pending:

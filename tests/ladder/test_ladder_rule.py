@@ -94,7 +94,8 @@ class _Recorded:
     def load_inputs(self, ws, checkpoint, baseline=None, gate_file=None):
         return SimpleNamespace(checkpoint=checkpoint, baseline=baseline)
 
-    def run_gates(self, inputs, episodes=None, keep_going=False, progress=None, record=True, signing_key=None):
+    def run_gates(self, inputs, episodes=None, keep_going=False, progress=None, record=True, signing_key=None,
+                  parallel=None):
         _, stage, seed = inputs.checkpoint.split("-")
         if inputs.baseline:
             self.matched.append((inputs.checkpoint, inputs.baseline))

@@ -15,7 +15,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from ilgate.errors import UsageError
 from ilgate.gates.base import no_progress
 from ilgate.hashing import canonical
-from ilgate.parallel import Parallel
+from ilgate.parallel import Parallel, connect
 from ilgate.workspace import STORE_ENV, Workspace, find_workspace
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object instead of text.")]
@@ -40,7 +40,9 @@ def parallel_from(workers: int | None, executor: str = "local", ray_address: str
         raise UsageError(f"--workers must be >= 1, got {workers}")
     if executor not in ("local", "ray"):
         raise UsageError(f"--executor must be local or ray, got {executor!r}")
-    return Parallel.auto(workers, executor, ray_address if executor == "ray" else None)
+    parallel = Parallel.auto(workers, executor, ray_address if executor == "ray" else None)
+    connect(parallel)  # a Ray address that does not answer is an error before any work
+    return parallel
 
 
 def workspace(store: Path | None = None) -> Workspace:

@@ -30,12 +30,11 @@ from typing import Any, Literal
 
 from ilgate.contracts import Frozen
 from ilgate.decision import FIRST_APPROVAL, Decision
-from ilgate.errors import IlgateError, UsageError
+from ilgate.errors import IlgateError, NotFoundError, UsageError
 from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ilgate.gates.base import ProgressFactory, no_progress
 from ilgate.gates.rung import is_plain_bc, uses_vae
 from ilgate.gates.runner import RunOutcome, load_inputs, run_gates
-from ilgate.parallel import SERIAL, Parallel
 from ilgate.gates.simulation import EpisodeOutcome, SimulationSummary
 from ilgate.hashing import digest, short_id
 from ilgate.ladder.ablation import Ablation, aggregation_ablation
@@ -44,8 +43,9 @@ from ilgate.ladder.gain import Gain, PairedRow, paired_gain, pairwise
 from ilgate.ladder.modes import ModeAveraging, mode_averaging
 from ilgate.ladder.render import PRIMARY, SHOWN, markdown, plot
 from ilgate.ledger import Ledger, record_promotion
+from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs, ray_has_gpus
 from ilgate.policies import REGISTRY
-from ilgate.policies.checkpoint import CheckpointManifest, load_checkpoint
+from ilgate.policies.checkpoint import CheckpointManifest, load_checkpoint, read_manifest
 from ilgate.release.freeze import load_release
 from ilgate.report.provenance import rel_path
 from ilgate.signing import SigningKey
@@ -176,6 +176,43 @@ def _blocking(decision_path: Path) -> str:
     return "; ".join(blocking)
 
 
+def train_all(ws: Workspace, release_id: str, processor_id: str, configs: dict[str, dict], seeds: int,
+              parallel: Parallel, progress: ProgressFactory = no_progress
+              ) -> dict[tuple[str, int], CheckpointManifest]:
+    """Every (stage, seed) trained at once: as Ray tasks, or on the local worker pool (one training
+    per worker, torch pinned to one thread as every training is). A training is a pure function
+    of its release, config and seed, so where it ran does not change the checkpoint.
+
+    Through Ray the workspace store must be on a filesystem every Ray node sees (README, "On a
+    cluster"). A task asks for the CPUs of one training (train.num_threads) and a GPU when the
+    run's device is cuda (or auto on a cluster with GPUs). Each writes its checkpoint atomically
+    under its own content id, so tasks never share a file, and a retried task resumes from its
+    own saved state. The manifests are read back here from the store: a worker that wrote
+    somewhere this machine cannot see is an error, not a silent gap."""
+    jobs = [(stage, seed) for stage in configs for seed in range(seeds)]
+    over = next(iter(configs.values()))["train"]  # the same [train] for every rung (matched budgets)
+    resources: dict[str, float] = {"num_cpus": float(over.get("num_threads") or 1)}
+    if parallel.executor == "ray" and (
+            over.get("device") == "cuda" or (over.get("device", "auto") == "auto" and ray_has_gpus(parallel))):
+        resources["num_gpus"] = 1.0  # resolved where the task runs: a GPU node may be another machine
+
+    def one(job: tuple[str, int], _local: WorkerLocal) -> str:
+        stage, seed = job
+        return train(ws, stage, release_id, processor_id, configs[stage], seed=seed, progress=False).checkpoint_id
+
+    with progress(f"ladder: training {len(jobs)} checkpoints on {parallel.describe()}", len(jobs)) as advance:
+        ids = map_jobs(one, jobs, parallel, advance, resources=resources)
+    out = {}
+    for job, checkpoint_id in zip(jobs, ids):
+        try:
+            out[job] = read_manifest(ws, checkpoint_id)
+        except NotFoundError as exc:
+            raise IlgateError(f"{job[0]} seed {job[1]} was trained as {checkpoint_id} by {parallel.describe()}, "
+                              f"but it is not in this workspace's store ({ws.store}): the store must be on a "
+                              "filesystem every worker shares") from exc
+    return out
+
+
 def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Sequence[str] = DEFAULT_STAGES,
                seeds: int = 3, steps: int | None = None, batch_size: int | None = None,
                episodes: int | None = None, gate_file: Path | None = None, config: dict | None = None,
@@ -201,11 +238,17 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
         train_over["batch_size"] = batch_size
 
     runs: dict[str, list[SeedRun]] = {}
+    configs = {stage: {"policy": dict((config or {}).get("policy", {}).get(stage, {})), "train": train_over}
+               for stage in stages}
+    # Through Ray, or on more than one local worker, every (rung, seed) trains at once; on one
+    # worker one after another, each gated as soon as it exists.
+    trained = (train_all(ws, release_id, processor_id, configs, seeds, parallel, gate_progress)
+               if parallel.executor == "ray" or (parallel.workers > 1 and len(stages) * seeds > 1) else {})
     for stage in stages:
         runs[stage] = []
         for seed in range(seeds):
-            cfg = {"policy": dict((config or {}).get("policy", {}).get(stage, {})), "train": train_over}
-            man = train(ws, stage, release_id, processor_id, cfg, seed=seed, progress=progress)
+            man = trained.get((stage, seed)) or train(ws, stage, release_id, processor_id, configs[stage], seed=seed,
+                                                      progress=progress)
             outcome = run_gates(load_inputs(ws, man.checkpoint_id, gate_file=gate_file), episodes=episodes,
                                 keep_going=keep_going, progress=gate_progress, record=False,
                                 signing_key=signing_key, parallel=parallel)
