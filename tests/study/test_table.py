@@ -77,3 +77,13 @@ def test_the_seed_claim_is_read_per_preset():
     assert lines[0].startswith("Seed 000, Square: latent forecast -14% against its BC at W=1")
     assert "latent forecast -14% against the MLP BC at W=1 (t intervals separate)" in lines[1]
     assert lines[1].endswith("The claim holds under this preset.")
+
+
+def test_a_hostile_task_name_is_drawn_and_written_as_text():
+    from ilgate.study.report import plot
+
+    cells = [_cell("window_mlp", 8, s, 0.10 + 0.001 * s, [False, True, False, False]) for s in range(3)]
+    content = {**_content(cells, ["seed000/window_mlp"], [8]), "task": r"$\undefinedmacro{$ **x** <b>|"}
+    assert plot(content)[:8] == b"\x89PNG\r\n\x1a\n"  # mathtext would have raised while drawing
+    title = markdown(content, "study-x").splitlines()[0]
+    assert title == r"# Window study study-x — $\\undefinedmacro{$ \*\*x\*\* &lt;b&gt;\| (rel-x)"

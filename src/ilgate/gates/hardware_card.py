@@ -37,6 +37,7 @@ from ilgate.gates.deployment import GRIPPER, Contract, TimingOptions, contract, 
 from ilgate.gates.shadow import ShadowSummary
 from ilgate.hashing import canonical, file_sha256
 from ilgate.release.frames import read_frames
+from ilgate.report.markdown import md_text
 from ilgate.report.provenance import tree_refs
 from ilgate.report.section import ResultJson, Table, cell
 from ilgate.sim.tasks import POS_SCALE
@@ -299,8 +300,9 @@ def render_trial_card(card: dict[str, Any]) -> str:
         f"manifest sha256 `{ck.get('manifest_sha256')}`, {len(ck.get('files', []))} files hashed",
         f"- release `{card['release']['id']}` (manifest sha256 `{card['release']['manifest_sha256']}`)",
         f"- processor `{card['processor']['id']}` (manifest sha256 `{card['processor']['manifest_sha256']}`)",
-        f"- task {card['task']['task']} on {card['task']['robot']} / {card['task']['controller']} at "
-        f"{card['task']['fps']} Hz",
+        # Task, robot and controller are the release's task card: from the dataset, drawn as written.
+        f"- task {md_text(card['task']['task'])} on {md_text(card['task']['robot'])} / "
+        f"{md_text(card['task']['controller'])} at {card['task']['fps']} Hz",
         "- evidence: " + (", ".join(f"{g} {e['status']}" for g, e in card["evidence"].items()) or "none"), "",
         "## Reduced envelope", "",
         "| limit | value | derived from |", "|---|---|---|",
@@ -309,7 +311,7 @@ def render_trial_card(card: dict[str, Any]) -> str:
         f"| action per step | {_v(env['max_action'])} | {env['action_source']} ({env['max_action_units']}) |",
         f"| contact force | {_v(env['contact_force_limit_n'])} N | {env['force_source']} |",
     ]
-    lines += [f"\n**Warning:** {w}" for w in env.get("warnings", [])]
+    lines += [f"\n**Warning:** {md_text(w)}" for w in env.get("warnings", [])]
     lines += [
         "", "## Independent stop authority", "",
         f"- {stop['independent_stop']}",

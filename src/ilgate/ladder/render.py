@@ -6,6 +6,8 @@ import io
 from typing import Any
 
 from ilgate.gates import REGISTRY as GATE_REGISTRY
+from ilgate.report.markdown import md_text
+from ilgate.report.plots import literal_labels
 
 PRIMARY = ("simulation", "success_rate")  # the gain is measured on unassisted closed-loop success
 # The ladder table's columns: the one metric each gate declares for it (Gate.ladder_metric).
@@ -28,10 +30,6 @@ def _gain(g: dict[str, Any] | None) -> str:
     return f"{g['gain']:+.3f} [{g['ci_low']:+.3f}, {g['ci_high']:+.3f}]{p}{left}"
 
 
-def _cell(text: Any) -> str:
-    return str(text).replace("|", "\\|").replace("\n", " ")
-
-
 def markdown(content: dict[str, Any], ladder_id: str) -> str:
     stages = [r["stage"] for r in content["rungs"]]
     lines = [f"# Ladder {ladder_id}", "",
@@ -45,7 +43,7 @@ def markdown(content: dict[str, Any], ladder_id: str) -> str:
     for r in content["rungs"]:
         cells = [_fmt(r["metrics"].get(k)) for k in SHOWN]
         lines.append(f"| {r['stage']} | {'pass' if r['own_gates'] else 'reject'} | {'yes' if r['promoted'] else 'no'} | "
-                     + " | ".join(cells) + f" | {_gain(r.get('gain'))} | {_cell(r['reason'])} |")
+                     + " | ".join(cells) + f" | {_gain(r.get('gain'))} | {md_text(r['reason'])} |")
     lines += ["", "Means with Student-t 95 % intervals across training seeds. A rung rejected by its own gates is "
               "never a baseline; the first approved rung is approved on value bounds only.", "",
               "## Paired differences (for information)", "",
@@ -62,7 +60,7 @@ def markdown(content: dict[str, Any], ladder_id: str) -> str:
     for c in content["checklist"]:
         mark = "x" if c["status"] == "evidence" else " "
         lines.append(f"- [{mark}] {c['text']} — *{c['status']}*")
-        lines += [f"  - {_cell(e)}" for e in c["evidence"]]
+        lines += [f"  - {md_text(e)}" for e in c["evidence"]]
     modes = content.get("mode_averaging")
     if modes and modes.get("rungs"):
         lines += ["", f"### Mode averaging ({modes['pairs']} held-out states matched to two operators)", "",
@@ -101,6 +99,7 @@ def plot(content: dict[str, Any]) -> bytes:
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("closed-loop success")
     ax.set_title("ladder: green = promoted")
+    literal_labels(fig)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", metadata={"Software": None})

@@ -21,11 +21,16 @@ def _fmt(value: Any) -> str:
 _SPECIAL = re.compile(r"[\\`*\[\]~|]|(?<![A-Za-z0-9])_|_(?![A-Za-z0-9])")
 
 
-def _cell(text: Any) -> str:
+def md_text(text: Any) -> str:
     """Literal text: task names, group values, reasons and ids come from the dataset and the gate
-    file, and must render as written (no emphasis, links, raw HTML or extra table cells)."""
+    file, and must render as written (no emphasis, links, raw HTML or extra table cells). Every
+    markdown file ilgate writes (report.md, ladder.md, study.md, trial_card.md, efficacy.md)
+    passes such text through here."""
     s = html.escape(" ".join(str(text).split()), quote=False)  # & < > as entities: never raw HTML
     return _SPECIAL.sub(lambda m: "\\" + m.group(0), s)
+
+
+_cell = md_text
 
 
 def _code(text: Any, in_table: bool = False) -> str:

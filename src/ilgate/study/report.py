@@ -5,6 +5,8 @@ from __future__ import annotations
 import io
 from typing import Any
 
+from ilgate.report.markdown import md_text
+from ilgate.report.plots import literal_labels
 from ilgate.study.presets import PRESETS, SEED_SQUARE
 from ilgate.study.table import change, column_id, gripper_dims, separate, trend
 
@@ -62,7 +64,7 @@ def markdown(content: dict[str, Any], study_id: str) -> str:
     names = content["action_names"]
     grip = gripper_dims(names, len(names or [])) if names else []
     split = content["splits"]
-    lines = [f"# Window study {study_id} — {content['task']} ({content['release_id']})", "",
+    lines = [f"# Window study {study_id} — {md_text(content['task'])} ({content['release_id']})", "",
              "Seed 000's Table 2 experiment (test action MSE per observation window W) on this release, with "
              "the seed's own BC baseline, a stronger transformer BC, and closed-loop success beside it.", "",
              "Columns (model · preset):", *[f"- **{_head(c)}** — {LABEL[c.split('/')[1]]}" for c in cols], "",
@@ -243,6 +245,7 @@ def plot(content: dict) -> bytes:
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)
     axes[0, 0].set_title(f"window study — {content['task']}")
+    literal_labels(fig)  # the task name comes from the dataset: drawn as written, never as mathtext
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", metadata={"Software": None})  # no version/time stamp in the bytes
