@@ -164,7 +164,10 @@ def _check_release(files: _Files, ref: dict[str, Any], root: Path) -> None:
     for f in manifest.get("files", []):
         path = base / f["path"]
         files.result.files_checked += 1
-        if not path.is_file():
+        parts = Path(f["path"]).parts
+        if Path(f["path"]).is_absolute() or ".." in parts:  # a manifest is input: never read outside the release
+            files.result.problems.append(f"release manifest names a file outside the release: {f['path']!r}")
+        elif not path.is_file():
             files.result.problems.append(f"release file {f['path']} is missing from {ref['files_root']}")
         elif path.stat().st_size != f["size"] or file_sha256(path) != f["sha256"]:
             files.result.problems.append(f"release file {f['path']} was altered")
