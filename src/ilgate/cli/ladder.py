@@ -12,11 +12,13 @@ from ilgate.cli.common import (
     workspace,
 )
 from ilgate.decision import FIRST_APPROVAL
-from ilgate.errors import IntegrityError
+from ilgate.errors import IntegrityError, UsageError
 from ilgate.gates import GATES
 from ilgate.gates.config import load_gate_file
 from ilgate.gates.sizing import too_few_episodes
 from ilgate.ladder import DEFAULT_STAGES, run_ladder
+from ilgate.ladder.presets import ladder_preset
+from ilgate.release.freeze import load_release
 from ilgate.ledger import Ledger, verify_signatures
 from ilgate.signing import SIGNING_KEY_ENV, load_signing_key, load_trusted_keys
 from ilgate.study import PRESETS, parse_ints, parse_names, run_window_study
@@ -60,8 +62,11 @@ def status_cmd(
 def run_cmd(
     release: Annotated[str, typer.Option("--release", help="Release id (or prefix).")],
     processor: Annotated[str, typer.Option("--processor", help="Processor id (or prefix).")],
-    seeds: Annotated[int, typer.Option("--seeds", help="Training seeds per rung.")] = 3,
-    stages: Annotated[str, typer.Option("--stages", help="Rungs, lowest first.")] = ",".join(DEFAULT_STAGES),
+    preset: Annotated[str | None, typer.Option("--preset", help="A full-size run: lift | square (seeds, stages, "
+                                               "steps, batch size, episodes; explicit options override).")] = None,
+    seeds: Annotated[int | None, typer.Option("--seeds", help="Training seeds per rung (default 3).")] = None,
+    stages: Annotated[str | None, typer.Option("--stages", help="Rungs, lowest first (default "
+                                               + ",".join(DEFAULT_STAGES) + ").")] = None,
     steps: Annotated[int | None, typer.Option("--steps", help="Optimizer steps per rung (the same budget).")] = None,
     batch_size: Annotated[int | None, typer.Option("--batch-size", help="Frames per step, every rung.")] = None,
     episodes: Annotated[int | None, typer.Option("--episodes", help="Rollouts per arm in gates that roll out.")] = None,
@@ -78,11 +83,22 @@ def run_cmd(
 ) -> None:
     """Train every rung under N seeds, gate each, promote a rung only for an independent gain; exit 3 if none."""
     key = load_signing_key(signing_key)  # before hours of training: a bad key fails now
+    chosen = ladder_preset(preset) if preset else None
     parallel = parallel_from(workers, executor, ray_address)
     ws = workspace(store)
     rel_id = ws.resolve_manifest("datasets", release).stem
     proc_id = ws.resolve_manifest("processors", processor).stem
-    names = [s.strip() for s in stages.split(",") if s.strip()]
+    if chosen is not None:
+        task = load_release(ws, rel_id)[0].task_card.task
+        if task != chosen.task:
+            raise UsageError(f"--preset {preset} is for task {chosen.task}; release {rel_id} is {task}")
+        seeds = chosen.seeds if seeds is None else seeds
+        stages = ",".join(chosen.stages) if stages is None else stages
+        steps = chosen.steps if steps is None else steps
+        batch_size = chosen.batch_size if batch_size is None else batch_size
+        episodes = chosen.episodes if episodes is None else episodes
+    seeds = 3 if seeds is None else seeds
+    names = [s.strip() for s in (stages or ",".join(DEFAULT_STAGES)).split(",") if s.strip()]
     for line in too_few_episodes(load_gate_file(gates or ws.gate_file).gates, GATES, episodes):
         typer.echo(f"Warning: {line}", err=True)
     out = run_ladder(ws, rel_id, proc_id, stages=names, seeds=seeds, steps=steps, batch_size=batch_size,

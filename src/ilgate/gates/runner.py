@@ -8,6 +8,7 @@ with identical hashed content. Wall-clock timings go to the report's ``unhashed`
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import time
@@ -24,6 +25,7 @@ from ilgate.gates import GATES
 from ilgate.gates.base import (S, Gate, GateOptions, GateResult, GateRun, GateStatus, GateSummary, ProgressFactory,
                                RunContext, no_progress, summary_of)
 from ilgate.gates.config import LadderConfig, load_gate_file
+from ilgate.gates.simulation import EpisodeOutcome, SimulationSummary
 from ilgate.hashing import digest, short_id
 from ilgate.ledger import Ledger, LedgerEntry, previous_approved, record_promotion
 from ilgate.parallel import SERIAL, Parallel
@@ -35,6 +37,7 @@ from ilgate.report.build import build_report, write_report
 from ilgate.report.checklist import ITEM_IDS
 from ilgate.report.provenance import code_identity, file_ref, rel_path, tree_refs
 from ilgate.report.section import GateSection
+from ilgate.report.verify import check_decision
 from ilgate.signing import SigningKey
 from ilgate.workspace import Workspace
 
@@ -173,12 +176,16 @@ def checklist_sources(registry: Mapping[str, Gate]) -> dict[str, tuple[str, ...]
 def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes: int | None = None,
               keep_going: bool = False, registry: Mapping[str, Gate] | None = None,
               progress: ProgressFactory = no_progress, record: bool = True,
-              signing_key: SigningKey | None = None, parallel: Parallel = SERIAL) -> RunOutcome:
+              signing_key: SigningKey | None = None, parallel: Parallel = SERIAL,
+              reuse: bool = False) -> RunOutcome:
     """Run the gates in order and write the report and decision.
 
     record: append a promotion to the ledger. ``ilgate ladder run`` scores every seed of every
     rung with record=False and records only the rung it approves. ``parallel``: how the rollouts
     are spread (it is not part of the run id: the report is the same bits on any worker count).
+    reuse: when this run id's report and decision are already in the workspace and pass every
+    check `gate check` makes, return them instead of running again (a resumed ladder run; only
+    unrecorded runs: a promotion to record is always run and recorded afresh).
     """
     registry = GATES if registry is None else registry
     if episodes is not None and episodes < 1:
@@ -194,6 +201,10 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     run_id = short_id("run", digest(refs))
 
     final_dir = ws.reports / run_id
+    if reuse and not record:
+        reused = _reused(final_dir, run_id)
+        if reused is not None:
+            return reused
     stage_dir = ws.reports / f".staging-{run_id}-{os.getpid()}"
     shutil.rmtree(stage_dir, ignore_errors=True)
     stage_dir.mkdir(parents=True)
@@ -206,6 +217,29 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
         shutil.rmtree(stage_dir, ignore_errors=True)
         raise
     return outcome
+
+
+def _reused(final_dir: Path, run_id: str) -> RunOutcome | None:
+    """The finished run ``run_id`` as it stands in the workspace, if every check passes (else None:
+    run it again). The run id hashes every input and the code, so the same id is the same run."""
+    decision_path = final_dir / "decision.json"
+    if not decision_path.is_file() or not (final_dir / "report.json").is_file():
+        return None
+    checked = check_decision(decision_path)
+    if checked.problems or checked.parsed is None or checked.report is None:
+        return None
+    d, report = checked.parsed, checked.report
+    results = tuple(GateResult.model_validate(g) for g in report["gates"])
+    summaries: dict[str, GateSummary] = {}
+    episodes = final_dir / "artifacts" / "simulation" / "episodes.json"
+    if episodes.is_file():  # the simulation gate's per-episode outcomes, which the ladder pairs
+        rows = json.loads(episodes.read_text(encoding="utf-8")).get("candidate", [])
+        summaries["simulation"] = SimulationSummary(episodes=tuple(
+            EpisodeOutcome(seed=r["seed"], init_bin=r["init_bin"], success=r["success"]) for r in rows))
+    return RunOutcome(run_id=run_id, decision=d.decision, first_approval=d.first_approval,
+                      signed_by=checked.signed_by, blocking=tuple(d.blocking), report_dir=final_dir,
+                      report_path=final_dir / "report.json", decision_path=decision_path, results=results,
+                      summaries=summaries)
 
 
 def measure_gates(inputs: RunInputs, scratch: Path, *, episodes: int | None = None,

@@ -251,7 +251,7 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                                                       progress=progress)
             outcome = run_gates(load_inputs(ws, man.checkpoint_id, gate_file=gate_file), episodes=episodes,
                                 keep_going=keep_going, progress=gate_progress, record=False,
-                                signing_key=signing_key, parallel=parallel)
+                                signing_key=signing_key, parallel=parallel, reuse=True)
             metrics = {f"{r.gate}.{k}": v for r in outcome.results for k, v in r.metrics.items()
                        if isinstance(v, (int, float)) and not isinstance(v, bool)}
             runs[stage].append(SeedRun(stage, seed, man.checkpoint_id, outcome.run_id, outcome.decision,
