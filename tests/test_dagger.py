@@ -238,6 +238,21 @@ def test_one_round_end_to_end(world):
 
 @pytest.mark.sim
 @pytest.mark.slow
+def test_finetune_starts_the_round_from_the_previous_weights(world):
+    from ilgate.policies.checkpoint import read_manifest
+    from ilgate.workspace import find_workspace
+
+    out = _json(*world.args, "--finetune")
+    assert out["dagger_id"] != world.out["dagger_id"]  # another run: its options differ
+    m = read_manifest(find_workspace(world.ws), out["rounds"][0]["checkpoint_id"])
+    assert m.release_id == out["rounds"][0]["release_id"] and m.stage == "bc"
+    assert any(f"warm-started from {world.ckpt}" in note for note in m.limitations)
+    scratch = read_manifest(find_workspace(world.ws), world.out["rounds"][0]["checkpoint_id"])
+    assert not any("warm-started" in note for note in scratch.limitations)  # DAgger's rule: from scratch
+
+
+@pytest.mark.sim
+@pytest.mark.slow
 def test_a_rerun_resumes_from_the_journal(world):
     again = _json(*world.args)
     assert again["rounds"] == world.out["rounds"] and again["dagger_id"] == world.out["dagger_id"]

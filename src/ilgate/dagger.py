@@ -548,9 +548,6 @@ def run_dagger(ws: Workspace, checkpoint: str, opts: DaggerOptions, *, gate_file
                progress: bool = True, gate_progress: ProgressFactory = no_progress,
                parallel: Parallel = SERIAL) -> DaggerOutcome:
     """DAgger rounds from ``checkpoint``; see the module docstring."""
-    if opts.finetune:
-        raise UsageError("--finetune is not available yet: the training loop has no warm start; "
-                         "rounds retrain from scratch (DAgger's rule)")
     first = read_manifest(ws, checkpoint)  # the weights load only once the task can be labelled
     release, _ = load_release(ws, first.release_id)
     task = _task_of(release)
@@ -614,8 +611,11 @@ def _one_round(ws: Workspace, task: Task, current: LoadedPolicy, r: int, opts: D
         golden_chunk_size=old_proc.golden.chunk_size))
     wall["freeze"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    # DAgger's rule retrains from scratch on the aggregate; --finetune starts from the previous
+    # round's weights instead (same stage, network and budget).
     man = train(ws, m.stage, child.release_id, proc.processor_id,
-                {"policy": dict(m.policy_config), "train": dict(m.train_config)}, seed=m.seed, progress=progress)
+                {"policy": dict(m.policy_config), "train": dict(m.train_config)}, seed=m.seed, progress=progress,
+                init_from=m.checkpoint_id if opts.finetune else None)
     wall["train"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     outcome = run_gates(load_inputs(ws, man.checkpoint_id, baseline=m.checkpoint_id, gate_file=gate_path),

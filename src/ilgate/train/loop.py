@@ -36,7 +36,8 @@ from ilgate.fsio import atomic_write_json
 from ilgate.hashing import digest, short_id
 from ilgate.policies import REGISTRY
 from ilgate.policies.base import BatchSource, FeatureLayout, Stage, TrainablePolicy
-from ilgate.policies.checkpoint import (CheckpointManifest, Curve, Curves, Features, Measurements, read_manifest,
+from ilgate.policies.checkpoint import (CheckpointManifest, Curve, Curves, Features, Measurements, load_checkpoint,
+                                       read_manifest,
                                        verify_folder, write_checkpoint)
 from ilgate.processor import lerobot_stats, load_processor
 from ilgate.provenance import code_commit, code_digest, dependencies, lock_digest
@@ -110,6 +111,23 @@ def split_frames(release, root, layout: FeatureLayout, split: str) -> EpisodeArr
         return None
     columns = list(dict.fromkeys([*layout.observation_keys, layout.action_key]))
     return read_frames(root, columns, episodes)
+
+
+def _warm_start(ws: Workspace, checkpoint: str, stage: str, policy_cfg: Any) -> tuple[str, dict]:
+    """The verified weights of ``checkpoint`` to start ``stage`` from: same stage, same network."""
+    from safetensors.torch import load_file
+
+    prev = load_checkpoint(ws, checkpoint)  # every file re-hashed against its manifest first
+    m = prev.manifest
+    if m.stage != stage:
+        raise ConfigError(f"cannot warm-start {stage} from {m.checkpoint_id}, a {m.stage} checkpoint")
+    if m.policy_config != policy_cfg.model_dump(mode="json"):
+        raise ConfigError(f"cannot warm-start from {m.checkpoint_id}: its policy config differs from this run's "
+                          "(the network would not be the same)")
+    weights = ws.checkpoint_dir(m.checkpoint_id) / "model.safetensors"
+    if not weights.is_file():
+        raise ConfigError(f"checkpoint {m.checkpoint_id} has no model.safetensors to warm-start from")
+    return m.checkpoint_id, load_file(str(weights))
 
 
 def _limitations(stage: Stage, tcfg: TrainConfig, has_val: bool, policy_cfg: Any, world_size: int = 1) -> list[str]:
@@ -285,8 +303,12 @@ def _progress(enabled: bool, total: int, description: str):
 
 def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config: dict | None = None,
           seed: int = 0, progress: bool = True, *, resume: bool = True, save_every: int = 200,
-          callback: StepCallback | None = None) -> CheckpointManifest:
+          callback: StepCallback | None = None, init_from: str | None = None) -> CheckpointManifest:
     """Train one stage and write its checkpoint; returns the checkpoint manifest.
+
+    init_from: a checkpoint of the same stage and network whose weights (verified, from its
+    model.safetensors) are the start instead of a fresh initialisation (``dagger --finetune``);
+    it is part of the run's identity and named in the checkpoint's limitations.
 
     config: ``{"policy": {...}, "train": {...}}`` overrides of the stage's defaults (see
     :mod:`ilgate.train.config`). resume: pick up this run's saved state (and return at once if
@@ -318,6 +340,9 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
               "seed": seed, "code_digest": code_digest(), "dependencies": deps_digest}
     if reps.world_size > 1:
         inputs["world_size"] = reps.world_size
+    warm = _warm_start(ws, init_from, stage, policy_cfg) if init_from else None
+    if warm is not None:
+        inputs["init_from"] = warm[0]
     run_dir = ws.scratch() / "train" / short_id("train", digest(inputs))
 
     done = run_dir / train_state.DONE_FILE
@@ -340,6 +365,8 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
         torch.manual_seed(seed)
         policy = stage_def.build(policy_cfg, layout, lerobot_stats(proc), tcfg.device)
         module = policy.module
+        if warm is not None:
+            module.load_state_dict(warm[1], strict=True)  # shapes checked in _warm_start
         reps.same_start(module)
         train_src = policy.batches(train_data)
         val_src = policy.batches(val_data) if val_data is not None else None
@@ -392,7 +419,9 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
             "code_commit": commit, "code_dirty": dirty, "code_digest": code_digest(),
             "dependencies_digest": deps_digest, "key_versions": key_versions, "curves": curves.model(),
             "evaluator_version": ilgate.EVALUATOR_VERSION, "device": tcfg.device, "world_size": reps.world_size,
-            "limitations": _limitations(stage_def, tcfg, val_src is not None, policy_cfg, reps.world_size),
+            "limitations": _limitations(stage_def, tcfg, val_src is not None, policy_cfg, reps.world_size)
+            + ([f"warm-started from {warm[0]} (its weights, not a fresh initialisation, were step 0)"]
+               if warm is not None else []),
             "measurements": Measurements(
                 wall_time_s=wall_before + time.perf_counter() - started,
                 steps_per_s=(tcfg.steps - start) / max(session_s, 1e-9),
