@@ -98,6 +98,9 @@ operator = "direct"
   metric = "new_safety_event_classes"
   upper = 0
   [[gate.threshold]]
+  metric = "intervention_requests_per_episode"
+  upper = 1
+  [[gate.threshold]]
   metric = "invariant_violations"
   upper = 0
   note = "hard invariant"

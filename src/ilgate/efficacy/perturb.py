@@ -45,6 +45,7 @@ OWNER: dict[str, str] = {
     "slow_inference": "delay_drop",
     "untrained_tail": "delay_drop",
     "scaled_actions": "shadow",
+    "sporadic_glitch": "shadow",
 }
 # Graded families: severities tried in ascending order; the run stops at the first its owner
 # catches (the smallest severity caught). Delay in control ticks, noise in train-std units.
@@ -52,6 +53,9 @@ DELAY_TICKS = (1, 2, 3, 5, 8)
 NOISE_STD = (0.1, 0.25, 0.5, 1.0, 2.0)
 DISCONTINUITY = 0.25  # per-chunk pose offset (normalised OSC): boundaries jump by 0 or 2x this
 SCALE = 2.5  # pose actions in the wrong units: beyond the executor's action bound for |a| > 0.6
+# A sporadic bad chunk: this fraction of chunks (drawn from the observation) carries a pose offset
+# of GLITCH per dimension on every row, so the H_e ticks it runs diverge from any sane driver.
+GLITCH, GLITCH_RATE = 0.4, 0.25
 
 
 class Wrapped:
@@ -76,6 +80,12 @@ class Wrapped:
 
     def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         return self.predict_chunk([obs])[0]
+
+    def normalization(self) -> dict[str, dict[str, np.ndarray]] | None:
+        """What the wrapped checkpoint normalises with: a perturbation after the processors
+        changes nothing there."""
+        inner = getattr(self.inner, "normalization", None)
+        return inner() if callable(inner) else None
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.inner!r})"
@@ -105,6 +115,26 @@ class WrongSplitStats(Wrapped):
     def chunk(self, actions: np.ndarray, history: History) -> np.ndarray:
         key = self.train.action_key
         return unnormalize(self.wrong, key, normalize(self.train, key, actions)).astype(np.float64)
+
+    def normalization(self) -> dict[str, dict[str, np.ndarray]]:
+        # What a checkpoint built with these statistics carries in its processor files, and so
+        # what its deployed path reports.
+        return {k: {"mean": np.asarray(st.mean, dtype=np.float64), "std": np.asarray(st.std, dtype=np.float64)}
+                for k, st in self.wrong.stats.items()}
+
+
+class SporadicGlitch(Wrapped):
+    """Now and then a whole chunk is wrong (a numerical fault, a corrupted message): GLITCH_RATE of
+    the chunks, chosen by the observation they answer, carry a pose offset of +/-GLITCH per
+    dimension. Each is a few ticks of divergence a supervisor would have to take over for."""
+
+    def chunk(self, actions: np.ndarray, history: History) -> np.ndarray:
+        rng = _seed(history[-1], 0x61)
+        if rng.random() >= GLITCH_RATE:
+            return actions
+        out = actions.copy()
+        out[:, POSE] += GLITCH * rng.choice([-1.0, 1.0], size=POSE.stop - POSE.start)
+        return out
 
 
 class PermutedActions(Wrapped):
@@ -275,6 +305,8 @@ def families(release: ReleaseManifest, release_path, proc: ProcessorManifest,
         one("permuted_actions", "action dimensions permuted (x->y->z->x, rotations likewise)", PermutedActions),
         one("gripper_flipped", "gripper command sign flipped", GripperFlipped),
         one("scaled_actions", f"pose actions x{SCALE:g} (wrong units)", ScaledActions),
+        one("sporadic_glitch", f"{GLITCH_RATE:.0%} of chunks offset by +/-{GLITCH:g} per pose dimension "
+            "(a sporadic bad chunk)", SporadicGlitch),
         Family("delayed_actions", tuple(
             Perturbation(f"delayed_actions.k{k}", "delayed_actions", f"every action {k} tick(s) late",
                          (lambda p, k=k: DelayedActions(p, k)), severity=k) for k in DELAY_TICKS)),

@@ -26,7 +26,10 @@ OSC_POSE, [-1, 1]):
   is the same on the targets. ``fallback_steps``: window ticks the executor had no row for.
 
 Before scoring, the gate re-verifies what the numbers rest on: every release file against its
-sha256, and the processor's statistics and golden batch recomputed from the release
+sha256, the processor's statistics and golden batch recomputed from the release, and the
+statistics each arm's own processors normalise with in its deployed path
+(``LoadedPolicy.normalization``) against the processor's train-split ones — a checkpoint built or
+served with another split's statistics is caught here, not by its action error
 (``integrity_problems`` counts what differs; any problem fails the gate whatever the thresholds
 say, since it is exactly the dataset/processor owner's failure).
 
@@ -48,7 +51,7 @@ from ilgate.gates.base import Gate, GateOptions, GateResult, GateStatus, Metric,
 from ilgate.gates.deployment import Contract, TimingOptions, contract, keys
 from ilgate.gates.rung import uses_vae
 from ilgate.policies.checkpoint import LoadedPolicy
-from ilgate.processor import verify_processor
+from ilgate.processor import ProcessorManifest, verify_processor
 from ilgate.release.frames import read_frames
 from ilgate.release.freeze import verify_release
 from ilgate.release.manifest import ReleaseManifest
@@ -215,10 +218,42 @@ def score(policy: LoadedPolicy, c: Contract, frames: SplitFrames, rows: np.ndarr
 
 
 def verify_inputs(ctx: RunContext) -> list[str]:
-    """Release files re-hashed; processor statistics and golden batch recomputed (round trip)."""
+    """Release files re-hashed; processor statistics and golden batch recomputed (round trip); and
+    each arm normalises with the processor's (train-split) statistics in its own deployed path."""
     return ([f"release {ctx.release.release_id}: {p}" for p in verify_release(ctx.workspace, ctx.release.release_id)]
             + [f"processor {ctx.processor.processor_id}: {p}"
-               for p in verify_processor(ctx.workspace, ctx.processor.processor_id)])
+               for p in verify_processor(ctx.workspace, ctx.processor.processor_id)]
+            + [p for policy in (ctx.candidate, ctx.baseline) if policy is not None
+               for p in normalization_problems(policy, ctx.processor)])
+
+
+# float32 in the checkpoint's processor files against the manifest's float64: agreement to this
+# relative tolerance is the same statistics; anything more is another split's (or a stale) set.
+STATS_RTOL = 1e-5
+
+
+def normalization_problems(policy: Any, proc: ProcessorManifest) -> list[str]:
+    """Where the statistics ``policy`` really normalises with differ from ``proc``'s train-split ones
+    (a checkpoint whose processor was built from the wrong split, or replaced after freezing)."""
+    have = policy.normalization() if hasattr(policy, "normalization") else None
+    if have is None:
+        return []
+    ckpt = policy.manifest.checkpoint_id
+    out = []
+    for key, st in sorted(proc.stats.items()):
+        got = have.get(key)
+        if got is None or "mean" not in got or "std" not in got:
+            out.append(f"checkpoint {ckpt} does not normalise {key} (processor {proc.processor_id} does)")
+            continue
+        for name in ("mean", "std"):
+            want = np.asarray(getattr(st, name), dtype=np.float64)
+            g = got[name]
+            if g.shape != want.shape or not np.allclose(g, want, rtol=STATS_RTOL, atol=STATS_RTOL * float(
+                    np.max(np.abs(want), initial=1.0))):
+                diff = float(np.max(np.abs(g - want))) if g.shape == want.shape else float("nan")
+                out.append(f"checkpoint {ckpt} normalises {key} with a {name} that is not processor "
+                           f"{proc.processor_id}'s train-split statistics (max difference {diff:.4g})")
+    return out
 
 
 class OfflineGate(Gate):

@@ -29,6 +29,7 @@ from ilgate.contracts import Frozen
 from ilgate.errors import ConfigError, IntegrityError
 from ilgate.policies.base import (
     ACTION,
+    pipeline_stats,
     ACTION_IS_PAD,
     OBS_ENV_STATE,
     OBS_STATE,
@@ -214,6 +215,9 @@ class ActInference(InferencePolicy):
                     cfg, pretrained_path=str(folder),
                     preprocessor_overrides={"device_processor": {"device": device}})
         return cls(policy, pre, post, layout)
+
+    def normalization(self) -> dict[str, dict[str, np.ndarray]]:
+        return pipeline_stats((self.pre, self.post), self.layout)
 
     def reset(self) -> None:
         self.policy.reset()

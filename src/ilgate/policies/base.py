@@ -126,6 +126,26 @@ class InferencePolicy(ABC):
     def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """(A,) the next action to execute, using the policy's own queue or aggregation."""
 
+    def normalization(self) -> dict[str, dict[str, np.ndarray]] | None:
+        """The statistics this policy's own processors normalise with, by release feature name
+        (``{"observation.state": {"mean": ..., "std": ...}, ...}``); None when it cannot say."""
+        return None
+
+
+def pipeline_stats(pipelines, layout: FeatureLayout) -> dict[str, dict[str, np.ndarray]]:
+    """Every normaliser step's statistics in lerobot processor ``pipelines``, keyed by the release
+    feature each lerobot key is fed from (what a deployed checkpoint really divides by)."""
+    names = {layout.lerobot_name(k): k for k in (layout.state_key, layout.env_state_key, layout.action_key)
+             if k is not None}
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for pipe in pipelines:
+        for step in getattr(pipe, "steps", ()):
+            for key, stats in (getattr(step, "stats", None) or {}).items():
+                if key in names and isinstance(stats, dict):
+                    out.setdefault(names[key], {k: np.asarray(v, dtype=np.float64).reshape(-1)
+                                                for k, v in stats.items() if k in ("mean", "std", "min", "max")})
+    return out
+
 
 class Stage(ABC):
     """One rung of the ladder: a registry entry."""

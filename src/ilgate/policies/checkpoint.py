@@ -242,6 +242,10 @@ class LoadedPolicy:
         """(A,) the next action, from the checkpoint's own queue or temporal aggregation."""
         return self.policy.select_action(obs)
 
+    def normalization(self) -> dict[str, dict[str, np.ndarray]] | None:
+        """The statistics the checkpoint's own processors normalise with (None: not known)."""
+        return self.policy.normalization()
+
     def __repr__(self) -> str:
         m = self.manifest
         return f"LoadedPolicy({m.checkpoint_id}, stage={m.stage}, K={m.chunk_size}, H_e={m.n_action_steps})"

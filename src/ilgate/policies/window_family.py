@@ -22,6 +22,7 @@ from ilgate.errors import ConfigError, IntegrityError
 from ilgate.fsio import atomic_write_json
 from ilgate.policies.base import (
     ACTION,
+    pipeline_stats,
     OBS_ENV_STATE,
     OBS_STATE,
     FeatureLayout,
@@ -161,6 +162,9 @@ class WindowInference(InferencePolicy):
         with loading(what, "its processor files"):
             pre, post = _load_processors(folder)
         return cls(cfg, module, pre, post, layout)
+
+    def normalization(self) -> dict[str, dict[str, np.ndarray]]:
+        return pipeline_stats((self.pre, self.post), self.layout)
 
     def reset(self) -> None:
         self._history: list[dict[str, np.ndarray]] = []
