@@ -31,6 +31,7 @@ bench: setup
 	$(BIN)/python benchmarks/bench_freeze.py
 	$(BIN)/python benchmarks/bench_train.py
 	$(BIN)/python benchmarks/bench_gates.py
+	$(BIN)/python benchmarks/bench_workers.py --ray
 	$(BIN)/python benchmarks/bench_latent_forecast.py
 	$(BIN)/python benchmarks/bench_executor.py
 	$(BIN)/python benchmarks/soak_invariant.py --n 10000

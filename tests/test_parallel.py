@@ -89,3 +89,14 @@ def test_bad_settings_are_config_errors(kwargs, message):
 def test_auto_uses_every_available_core():
     assert Parallel.auto().workers == available_cores() == len(os.sched_getaffinity(0))
     assert Parallel.auto(1).workers == 1
+
+
+def _dies(job: int, local: WorkerLocal) -> int:
+    if job == 2:
+        os._exit(9)  # a worker killed mid-job (a simulator segfault, the OOM killer)
+    return job
+
+
+def test_a_worker_that_dies_fails_the_run_instead_of_hanging():
+    with pytest.raises(ExecutorError, match="a rollout worker died"):
+        map_jobs(_dies, [0, 1, 2, 3], Parallel(workers=2))

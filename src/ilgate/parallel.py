@@ -25,6 +25,8 @@ dies leaves nothing half-written (the error reaches the caller as an ``ExecutorE
 from __future__ import annotations
 
 import multiprocessing
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 import os
 import threading
 import time
@@ -181,7 +183,6 @@ def _map_forked(fn, jobs, parallel: Parallel, tick: Advance) -> list:
     global _TASK
     if "fork" not in multiprocessing.get_all_start_methods():
         raise ConfigError("--workers > 1 needs the 'fork' start method (Linux, macOS); use --workers 1")
-    ctx = multiprocessing.get_context("fork")
     results: list[Any] = [None] * len(jobs)
     with _FORK_LOCK:
         _TASK = fn
@@ -190,23 +191,28 @@ def _map_forked(fn, jobs, parallel: Parallel, tick: Advance) -> list:
                 # Python 3.12 warns on every fork of a process with threads (torch's, rich's
                 # refresher). The children touch neither: they run jobs and return results.
                 warnings.simplefilter("ignore", DeprecationWarning)
-                pool = ctx.Pool(processes=min(parallel.workers, len(jobs)), initializer=_worker_init,
-                                initargs=(parallel.threads,))
+                # concurrent.futures, not multiprocessing.Pool: a worker that dies (a segfault in
+                # the simulator, the OOM killer) breaks the pool and fails the run at once
+                # instead of leaving its job waited on for ever.
+                pool = ProcessPoolExecutor(max_workers=min(parallel.workers, len(jobs)),
+                                           mp_context=multiprocessing.get_context("fork"),
+                                           initializer=_worker_init, initargs=(parallel.threads,))
+                futures = {pool.submit(_worker_run, (i, job)): i for i, job in enumerate(jobs)}
             try:
-                # One job at a time per worker, in submission order: an episode is seconds long,
-                # so the pipe's round trip is noise, and the first jobs finish first.
-                for index, value in pool.imap_unordered(_worker_run, list(enumerate(jobs)), chunksize=1):
+                for future in as_completed(futures):
+                    index, value = future.result()
                     results[index] = value
                     tick(1)
-                pool.close()
             except IlgateError:
-                pool.terminate()
                 raise
+            except BrokenProcessPool as exc:
+                raise ExecutorError(f"a rollout worker died ({exc}); nothing was written") from exc
             except Exception as exc:
-                pool.terminate()
                 raise ExecutorError(f"a rollout worker failed: {type(exc).__name__}: {exc}") from exc
             finally:
-                pool.join()
+                for future in futures:
+                    future.cancel()
+                pool.shutdown(wait=True, cancel_futures=True)
         finally:
             _TASK = None
     return results
