@@ -104,3 +104,13 @@ def test_file_sha256_matches_hashlib(tmp_path):
 def test_short_id():
     assert short_id("rel", RECORD_DIGEST) == "rel-bb238fc7f598732c"
     assert short_id("run", RECORD_DIGEST, length=8) == "run-bb238fc7"
+
+
+def test_a_non_finite_float_is_refused_with_where_it_is():
+    import pytest as _pytest
+
+    from ilgate.errors import IlgateError
+    from ilgate.hashing import canonical
+
+    with _pytest.raises(IlgateError, match=r"cannot hash a non-finite float: nan at gates\[1\]\.bound"):
+        canonical({"gates": [{"bound": 1.0}, {"bound": float("nan")}]})

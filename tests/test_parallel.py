@@ -67,7 +67,7 @@ def test_an_ilgate_error_in_a_worker_reaches_the_caller_as_itself(workers):
 
 
 def test_any_other_failure_in_a_worker_is_an_executor_error():
-    with pytest.raises(ExecutorError, match="a rollout worker failed: KeyError"):
+    with pytest.raises(ExecutorError, match="a worker process failed: KeyError"):
         map_jobs(_fails, [0, 4, 1], Parallel(workers=2))
 
 
@@ -98,5 +98,5 @@ def _dies(job: int, local: WorkerLocal) -> int:
 
 
 def test_a_worker_that_dies_fails_the_run_instead_of_hanging():
-    with pytest.raises(ExecutorError, match="a rollout worker died"):
+    with pytest.raises(ExecutorError, match="a worker process died"):
         map_jobs(_dies, [0, 1, 2, 3], Parallel(workers=2))

@@ -75,3 +75,27 @@ def test_point_estimate_bound_is_lax_and_ci_low_bound_is_not():
 def test_detectable_difference_shrinks_with_episodes():
     assert detectable_difference(100) == pytest.approx((1.6448536 + 0.8416212) / 10, abs=1e-6)
     assert detectable_difference(400) < detectable_difference(100)
+
+
+def test_a_baseline_that_is_often_zero_when_resampled_has_no_relative_bound():
+    # Contact events per episode: the baseline had one event in one episode of 20, so about a
+    # third of the resamples have a zero baseline and the relative change is unbounded below.
+    base = [0.0] * 19 + [1.0]
+    cand = [0.0] * 18 + [1.0, 1.0]
+    d = paired_difference(cand, base, higher_is_better=False, relative=True)
+    assert d.relative_mean == pytest.approx(-1.0) and d.relative_lower is None
+    assert math.isfinite(d.lower)
+    # A baseline that is rarely zero keeps its bound, finite.
+    d = paired_difference([2.0] * 20, [1.0] * 10 + [2.0] * 10, higher_is_better=False, relative=True)
+    assert d.relative_lower is not None and math.isfinite(d.relative_lower)
+
+
+def test_the_change_bound_falls_back_to_no_worse_than_zero():
+    from ilgate.contracts import Direction, PairedValues, Threshold, evaluate
+
+    t = Threshold(metric="contact_force_events", direction=Direction.LOWER_IS_BETTER, relative=0.5)
+    worse = PairedValues(unit="episode", keys=list(range(20)), candidate=[0.0] * 18 + [1.0, 1.0],
+                         baseline=[0.0] * 19 + [1.0], aggregate="sum")
+    r = evaluate(t, 2, 1, has_baseline=True, paired=worse)
+    assert str(r.verdict) == "fail" and r.relative_gain_lower is None
+    assert "baseline mean is 0 (or often 0 when resampled)" in r.reason

@@ -213,9 +213,10 @@ def _paired_verdict(t: Threshold, common: dict, v: float, b: float | None,
     if t.relative is not None:
         need = rel_required = t.relative if higher else -t.relative
         if d.relative_lower is None:
-            # Relative change from a zero baseline is unbounded: only "no worse than zero" can pass.
+            # Relative change from a zero baseline (in the data, or in 5 % or more of the
+            # resamples) is unbounded: only "no worse than zero" can pass.
             ok = lower >= -_TOLERANCE
-            rel_why = f"baseline mean is 0, so only a gain >= 0 passes; lower bound {lower:+.4g}"
+            rel_why = f"baseline mean is 0 (or often 0 when resampled), so only a gain >= 0 passes; lower bound {lower:+.4g}"
         else:
             ok = d.relative_lower >= need - _TOLERANCE
             rel_why = f"relative lower bound {d.relative_lower:+.4g} < {need:+.4g}"

@@ -20,22 +20,23 @@ FLOAT_DIGITS = 12
 _CHUNK = 1 << 20  # 1 MiB reads: at the bare-hashlib limit on these machines
 
 
-def _canon(value: Any) -> Any:
+def _canon(value: Any, path: str = "") -> Any:
     if isinstance(value, bool) or value is None or isinstance(value, (int, str)):
         return value
     if isinstance(value, float):
         if not math.isfinite(value):
-            raise IlgateError(f"cannot hash a non-finite float: {value!r}")
+            # Where it is, so the producer can be found (a metric, a threshold's bound, ...).
+            raise IlgateError(f"cannot hash a non-finite float: {value!r}" + (f" at {path}" if path else ""))
         return float(f"{value:.{FLOAT_DIGITS}g}")
     if isinstance(value, dict):
-        return {str(k): _canon(v) for k, v in value.items()}
+        return {str(k): _canon(v, f"{path}.{k}" if path else str(k)) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_canon(v) for v in value]
+        return [_canon(v, f"{path}[{i}]") for i, v in enumerate(value)]
     if hasattr(value, "model_dump"):  # pydantic models
-        return _canon(value.model_dump(mode="json"))
+        return _canon(value.model_dump(mode="json"), path)
     if hasattr(value, "tolist"):  # numpy arrays and scalars
-        return _canon(value.tolist())
-    raise IlgateError(f"cannot hash a value of type {type(value).__name__}")
+        return _canon(value.tolist(), path)
+    raise IlgateError(f"cannot hash a value of type {type(value).__name__}" + (f" at {path}" if path else ""))
 
 
 def canonical(value: Any) -> Any:

@@ -206,9 +206,9 @@ def _map_forked(fn, jobs, parallel: Parallel, tick: Advance) -> list:
             except IlgateError:
                 raise
             except BrokenProcessPool as exc:
-                raise ExecutorError(f"a rollout worker died ({exc}); nothing was written") from exc
+                raise ExecutorError(f"a worker process died ({exc}); nothing was written") from exc
             except Exception as exc:
-                raise ExecutorError(f"a rollout worker failed: {type(exc).__name__}: {exc}") from exc
+                raise ExecutorError(f"a worker process failed: {type(exc).__name__}: {exc}") from exc
             finally:
                 for future in futures:
                     future.cancel()
@@ -317,9 +317,10 @@ def _ray_get(ray, ref):
     try:
         return ray.get(ref)
     except ray.exceptions.RayTaskError as exc:
-        cause = exc.as_instanceof_cause() if hasattr(exc, "as_instanceof_cause") else exc
+        cause = getattr(exc, "cause", None)  # the task's own exception, as it raised it
         if isinstance(cause, IlgateError):
-            raise cause
-        raise ExecutorError(f"a Ray rollout task failed: {str(exc).splitlines()[0]}") from exc
+            raise cause from None
+        what = f"{type(cause).__name__}: {cause}" if cause is not None else str(exc).splitlines()[0]
+        raise ExecutorError(f"a Ray task failed: {what}") from exc
     except ray.exceptions.RayError as exc:
-        raise ExecutorError(f"a Ray rollout task failed: {type(exc).__name__}: {exc}") from exc
+        raise ExecutorError(f"a Ray task failed: {type(exc).__name__}: {str(exc).splitlines()[0]}") from exc

@@ -96,7 +96,12 @@ def paired_difference(candidate: Sequence[float], baseline: Sequence[float], *,
         scale = np.abs(base[idx].mean(axis=1))  # (S,)
         ratios = np.divide(means, scale, out=np.full_like(means, -np.inf), where=scale > 0)  # (S,)
         rel_mean = float(diff.mean() / abs(base.mean()))
-        rel_lower = float(np.quantile(ratios, 0.05))
+        with np.errstate(invalid="ignore"):  # -inf - -inf while interpolating: nan, handled below
+            q = float(np.quantile(ratios, 0.05))
+        # When 5 % or more of the resamples have a zero baseline (a count the baseline rarely
+        # shows, e.g. contact events in 1 episode of 20), the relative change is unbounded below:
+        # there is no relative bound to give, and the caller falls back to "no worse than zero".
+        rel_lower = q if math.isfinite(q) else None
     p = None
     if binary:
         c, b = (cand > 0.5, base > 0.5) if higher_is_better else (base > 0.5, cand > 0.5)

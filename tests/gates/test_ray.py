@@ -87,6 +87,28 @@ def test_a_ladder_trains_its_rungs_as_ray_tasks_into_the_same_store(cluster, mon
     assert trained[("bc", 0)].stage == "bc" and trained[("bc", 0)].release_id == w.release.release_id
 
 
+def test_an_ilgate_error_in_a_ray_task_reaches_the_caller_as_itself(cluster, monkeypatch):
+    from ilgate.errors import IntegrityError
+    from ilgate.parallel import ExecutorError, map_jobs
+
+    monkeypatch.setenv("RAY_AUTH_MODE", "disabled")
+
+    def bad_file(job, local):  # nested: Ray ships it by value
+        if job == 1:
+            raise IntegrityError(f"job {job} found a bad file")
+        return job
+
+    def not_ours(job, local):
+        raise KeyError("k")
+
+    ray_parallel = Parallel(executor="ray", ray_address=cluster)
+    with pytest.raises(IntegrityError) as err:
+        map_jobs(bad_file, [0, 1, 2], ray_parallel)
+    assert str(err.value) == "job 1 found a bad file"  # one line, no Ray traceback in it
+    with pytest.raises(ExecutorError, match="a Ray task failed: KeyError"):
+        map_jobs(not_ours, [0], ray_parallel)
+
+
 def test_an_address_that_does_not_answer_is_one_error_line(tmp_path, monkeypatch):
     if ray.is_initialized():  # this process joined the module's cluster above: a fresh driver here
         ray.shutdown()
