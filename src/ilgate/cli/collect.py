@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from ilgate.cli.common import JsonOpt, emit, show_progress
+from ilgate.cli.common import JsonOpt, WorkersOpt, emit, parallel_from, show_progress
 from ilgate.sim.collect import collect as run
 
 
@@ -30,6 +30,7 @@ def collect(
     noise: Annotated[float, typer.Option(
         "--noise", metavar="SIGMA", help="DART: σ of Gaussian noise on the executed action's pose part "
                                          "(normalised units); the recorded action stays clean.")] = 0.0,
+    workers: WorkersOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Collect scripted expert episodes (operators, calibration epochs, scenes cycle)."""
@@ -38,7 +39,7 @@ def collect(
     logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
 
     summary = run(task, episodes, seed, out, progress=show_progress(), operators=_names(operators),
-                  epochs=_names(epochs), scenes=_names(scenes), noise=noise)
+                  epochs=_names(epochs), scenes=_names(scenes), noise=noise, parallel=parallel_from(workers))
     ops = ", ".join(f"{op} {v['successes']}/{v['episodes']}" for op, v in summary["per_operator"].items())
     text = (f"Collected {summary['episodes']} {task} episodes ({summary['frames']} frames) into {summary['out']}\n"
             f"success {summary['successes']}/{summary['episodes']} ({ops}); "

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ilgate.errors import UsageError
+from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs
 from ilgate.sim.envs import SimEnv, apply_bias, make_env
 from ilgate.sim.tasks import (ACTION_KEY, ENV_STATE_KEY, EPOCHS, LABEL_SOURCE_KEY, LABEL_SOURCES, NOISE_KEY,
                               PHASE_KEY, PROJECTION_KEY, SCENES, SENT_KEY, STATE_KEY, Task, get_task)
@@ -131,8 +132,11 @@ def _progress(enabled: bool):
 
 def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: bool = True, *,
             operators: Sequence[str] | None = None, epochs: Sequence[str] | None = None,
-            scenes: Sequence[str] | None = None, noise: float = 0.0) -> dict:
-    """Collect `episodes` scripted episodes of `task` (seeds seed, seed+1, …) into `out`."""
+            scenes: Sequence[str] | None = None, noise: float = 0.0, parallel: Parallel = SERIAL) -> dict:
+    """Collect `episodes` scripted episodes of `task` (seeds seed, seed+1, …) into `out`.
+
+    parallel: the episodes run on workers (each with its own environment) and are written in
+    episode order here, so the dataset is the same bytes on any worker count."""
     task = get_task(task) if isinstance(task, str) else task
     plan = make_plan(task, operators, epochs, scenes)
     if episodes < 1:
@@ -145,32 +149,37 @@ def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: boo
     check_out(out)
     card = task.task_card()
     t0 = time.perf_counter()
-    envs: dict[str, SimEnv] = {}
+
+    def episode(i: int, local: WorkerLocal) -> tuple[list[dict], dict]:
+        """One expert episode on this worker's own environment: its frames and facts (written
+        in episode order by the caller, so the dataset is the same bytes on any worker count)."""
+        groups = plan.groups(task, i)
+        ep_seed = seed + i
+        env = local.get(("collect", task.name, groups["scene"]),
+                        lambda: make_env(task, ep_seed, scene=groups["scene"], horizon=task.horizon))
+        expert = task.make_expert(groups["operator"], rng_seed=ep_seed)
+        recorded: list[dict] = []
+        facts = run_episode(env, expert, groups["calibration_epoch"], ep_seed, recorded.append, noise=noise)
+        return recorded, {**facts, "groups": groups, "seed": ep_seed}
+
     sidecar_eps, per_op, frames = {}, {op: [0, 0] for op in plan.operators}, 0
-    try:
-        with DatasetWriter(out, card, f"ilgate/{task.name}", task.instruction) as writer, \
-                _progress(progress) as bar:
-            job = bar.add_task(f"collect {task.name}", total=episodes, status="")
-            for i in range(episodes):
-                groups = plan.groups(task, i)
-                ep_seed = seed + i
-                if groups["scene"] not in envs:
-                    envs[groups["scene"]] = make_env(task, ep_seed, scene=groups["scene"], horizon=task.horizon)
-                expert = task.make_expert(groups["operator"], rng_seed=ep_seed)
-                facts = run_episode(envs[groups["scene"]], expert, groups["calibration_epoch"], ep_seed,
-                                    writer.add, noise=noise)
-                writer.end_episode()
-                frames += facts["frames"]
-                per_op[groups["operator"]][0] += 1
-                per_op[groups["operator"]][1] += int(facts["success"])
-                sidecar_eps[str(i)] = {"groups": groups, "seed": ep_seed, "init_bin": facts["init_bin"],
-                                       "success": facts["success"], "noise_sigma": float(noise)}
-                ok = sum(s for _, s in per_op.values())
-                bar.update(job, advance=1, status=f"success {ok}/{i + 1}")
-            writer.commit(sidecar_eps)
-    finally:
-        for env in envs.values():
-            env.close()
+    with DatasetWriter(out, card, f"ilgate/{task.name}", task.instruction) as writer, \
+            _progress(progress) as bar:
+        job = bar.add_task(f"collect {task.name} ({parallel.describe()})", total=episodes, status="")
+        done = map_jobs(episode, list(range(episodes)), parallel, lambda n: bar.update(job, advance=n))
+        for i, (recorded, facts) in enumerate(done):
+            for frame in recorded:
+                writer.add(frame)
+            writer.end_episode()
+            groups = facts["groups"]
+            frames += facts["frames"]
+            per_op[groups["operator"]][0] += 1
+            per_op[groups["operator"]][1] += int(facts["success"])
+            sidecar_eps[str(i)] = {"groups": groups, "seed": facts["seed"], "init_bin": facts["init_bin"],
+                                   "success": facts["success"], "noise_sigma": float(noise)}
+        ok = sum(s for _, s in per_op.values())
+        bar.update(job, status=f"success {ok}/{episodes}")
+        writer.commit(sidecar_eps)
     wall = time.perf_counter() - t0
     successes = sum(s for _, s in per_op.values())
     return {
