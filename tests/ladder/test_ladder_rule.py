@@ -95,7 +95,7 @@ class _Recorded:
         return SimpleNamespace(checkpoint=checkpoint, baseline=baseline)
 
     def run_gates(self, inputs, episodes=None, keep_going=False, progress=None, record=True, signing_key=None,
-                  parallel=None):
+                  parallel=None, reuse=False):
         _, stage, seed = inputs.checkpoint.split("-")
         if inputs.baseline:
             self.matched.append((inputs.checkpoint, inputs.baseline))

@@ -22,6 +22,8 @@ objective are the same, so runs agree to rounding at the first step and statisti
 
 from __future__ import annotations
 
+import atexit
+
 import os
 from dataclasses import dataclass
 
@@ -147,6 +149,11 @@ class Replicas:
 ALONE = Replicas()
 
 
+def _destroy_process_group() -> None:
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        torch.distributed.destroy_process_group()
+
+
 def replicas(device: str, batch_size: int) -> Replicas:
     """This process's Replicas: alone, or one of WORLD_SIZE started by accelerate / torchrun."""
     world = launched_world_size()
@@ -158,6 +165,10 @@ def replicas(device: str, batch_size: int) -> Replicas:
     from accelerate import Accelerator  # heavy; only a launched run needs it
 
     accelerator = Accelerator(cpu=device == "cpu")
+    # Tear the process group down before the interpreter does: left to interpreter shutdown,
+    # gloo's threads are destroyed still joinable and a replica dies in std::terminate (SIGABRT,
+    # seen on CI after a finished run), failing a launch whose checkpoint was already written.
+    atexit.register(_destroy_process_group)
     if device == "cuda" and torch.cuda.device_count() < accelerator.num_processes:
         raise ConfigError(f"{accelerator.num_processes} processes on cuda need as many GPUs; torch sees "
                           f"{torch.cuda.device_count()}")
