@@ -36,8 +36,7 @@ from ilgate.fsio import atomic_write_json
 from ilgate.hashing import digest, short_id
 from ilgate.policies import REGISTRY
 from ilgate.policies.base import BatchSource, FeatureLayout, Stage, TrainablePolicy
-from ilgate.policies.checkpoint import (CheckpointManifest, Curve, Curves, Features, Measurements, load_checkpoint,
-                                       read_manifest,
+from ilgate.policies.checkpoint import (CheckpointManifest, Curve, Curves, Features, Measurements, read_manifest,
                                        verify_folder, write_checkpoint)
 from ilgate.processor import lerobot_stats, load_processor
 from ilgate.provenance import code_commit, code_digest, dependencies, lock_digest
@@ -117,8 +116,10 @@ def _warm_start(ws: Workspace, checkpoint: str, stage: str, policy_cfg: Any) -> 
     """The verified weights of ``checkpoint`` to start ``stage`` from: same stage, same network."""
     from safetensors.torch import load_file
 
-    prev = load_checkpoint(ws, checkpoint)  # every file re-hashed against its manifest first
-    m = prev.manifest
+    m = read_manifest(ws, checkpoint)
+    # Every file re-hashed against its manifest; the weights are then read once, below (no need to
+    # build the inference policy load_checkpoint would).
+    verify_folder(ws.checkpoint_dir(m.checkpoint_id), m.files, m.checkpoint_id)
     if m.stage != stage:
         raise ConfigError(f"cannot warm-start {stage} from {m.checkpoint_id}, a {m.stage} checkpoint")
     if m.policy_config != policy_cfg.model_dump(mode="json"):
