@@ -253,6 +253,35 @@ def test_finetune_starts_the_round_from_the_previous_weights(world):
 
 @pytest.mark.sim
 @pytest.mark.slow
+def test_a_dagger_rung_climbs_the_ladder_on_a_child_release(world):
+    from ilgate.policies.checkpoint import read_manifest
+    from ilgate.workspace import find_workspace
+
+    out = _json("ladder", "run", "--release", world.release, "--processor", world.proc, "--stages", "bc,bc+dagger",
+                "--seeds", "1", "--steps", "20", "--batch-size", "16", "--episodes", "1", "--dagger-episodes", "2",
+                "--gates", str(world.gates), "--workers", "1")
+    ws = find_workspace(world.ws)
+    report = json.loads((world.ws / "reports" / out["ladder_id"] / "ladder.json").read_text())
+    assert [r["stage"] for r in report["rungs"]] == ["bc", "bc+dagger"] and report["dagger_episodes"] == 2
+    base, rung = report["rungs"]
+    journal = json.loads((world.ws / rung["dagger_reports"][0]).read_text())
+    # the rung's checkpoint is the DAgger round's, started from the bc rung's own checkpoint
+    assert journal["checkpoint_id"] == base["representative"]
+    assert journal["rounds"][0]["checkpoint_id"] == rung["representative"]
+    first, after = read_manifest(ws, base["representative"]), read_manifest(ws, rung["representative"])
+    child, _ = load_release(ws, after.release_id)
+    assert child.parent == world.release and first.release_id == world.release
+    # matched: the same stage and step budget, retrained from scratch on the aggregate
+    assert after.stage == first.stage == "bc" and after.train_config["steps"] == first.train_config["steps"] == 20
+    assert set(rung["gate_status"]) >= {"offline", "simulation"}
+    res = cli.invoke(app, ["ladder", "run", "--release", world.release, "--processor", world.proc,
+                           "--stages", "bc,bc+daggr"])
+    assert res.exit_code == 2 and res.stderr == (
+        "Error: rung 'bc+daggr': after '+' expected dagger or daggerR (R >= 1 rounds), e.g. bc+dagger2\n")
+
+
+@pytest.mark.sim
+@pytest.mark.slow
 def test_a_rerun_resumes_from_the_journal(world):
     again = _json(*world.args)
     assert again["rounds"] == world.out["rounds"] and again["dagger_id"] == world.out["dagger_id"]

@@ -359,6 +359,13 @@ def _task_of(release: ReleaseManifest) -> Task:
     return task
 
 
+def check_labellable(release: ReleaseManifest) -> Task:
+    """The task a DAgger round on this release would label, or the usage error why it cannot."""
+    task = _task_of(release)
+    check_contract(release, task)
+    return task
+
+
 def _train_values(release: ReleaseManifest, key: str, known: Sequence[str]) -> list[str]:
     train = [ep for ep in release.episodes if ep.split == "train"]
     values = {ep.groups[key] for ep in train if key in ep.groups}
@@ -550,8 +557,7 @@ def run_dagger(ws: Workspace, checkpoint: str, opts: DaggerOptions, *, gate_file
     """DAgger rounds from ``checkpoint``; see the module docstring."""
     first = read_manifest(ws, checkpoint)  # the weights load only once the task can be labelled
     release, _ = load_release(ws, first.release_id)
-    task = _task_of(release)
-    check_contract(release, task)
+    task = check_labellable(release)
     gate_path = Path(gate_file) if gate_file else ws.gate_file
     ladder = load_gate_file(gate_path)
     start = load_checkpoint(ws, first.checkpoint_id)
@@ -689,5 +695,5 @@ def markdown(dagger_id: str, inputs: dict, rounds: list[RoundRecord], stopped: s
 
 
 __all__ = ["DAGGER_SEED", "DaggerOptions", "DaggerOutcome", "Intervention", "Labeller", "PairedGain", "RoundRecord",
-           "StopSignals", "check_contract", "dagger_seeds", "check_disjoint", "evaluation_seed_blocks", "make_options",
+           "StopSignals", "check_contract", "check_labellable", "dagger_seeds", "check_disjoint", "evaluation_seed_blocks", "make_options",
            "run_dagger", "write_round"]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from types import SimpleNamespace
 
 import pytest
@@ -252,3 +253,71 @@ def test_checklist_rows_are_evaluated_across_the_ladder(recorded):
                                    "chunk length: the same K = 10, H_e = 5"]
     assert act["evidence"][3] == "aggregation: both trained with aggregation none; aggregation ablation not run: recorded"
     assert act["evidence"][-1] == "open: no aggregation on/off ablation"
+
+
+# ---- DAgger rounds as rungs -----------------------------------------------------------------------
+def test_a_rung_name_is_a_stage_or_a_stage_after_dagger_rounds():
+    from ilgate.errors import UsageError
+    from ilgate.ladder import RungSpec, parse_rung
+
+    assert parse_rung("bc") == RungSpec("bc", "bc", 0)
+    assert parse_rung("chunked+dagger") == RungSpec("chunked+dagger", "chunked", 1)
+    assert parse_rung("act+dagger3") == RungSpec("act+dagger3", "act", 3)
+    for bad, message in [("chunked+dart", "rung 'chunked+dart': after '+' expected dagger or daggerR"),
+                         ("chunked+dagger0", "rung 'chunked+dagger0': after '+' expected dagger or daggerR"),
+                         ("lstm+dagger", "unknown stage 'lstm' in rung 'lstm+dagger'; known: bc, chunked, act")]:
+        with pytest.raises(UsageError, match=re.escape(message)):
+            parse_rung(bad)
+
+
+def test_a_dagger_rung_is_its_stage_after_dagger_and_is_promoted_by_the_same_rule(recorded, monkeypatch):
+    ws, make = recorded
+    rec = make({"bc": [0.5, 0.5], "chunked": [0.5, 0.5], "chunked+dagger2": [0.95, 0.95]})
+    FACTS.setdefault("chunked+dagger2", FACTS["chunked"])
+    trained, dagger_calls, checked = [], [], []
+    train = rec.train
+
+    def counting_train(ws_, stage, *args, **kwargs):
+        trained.append((stage, kwargs["seed"]))
+        return train(ws_, stage, *args, **kwargs)
+
+    def fake_dagger(ws_, checkpoint, opts, gate_file=None, progress=True, gate_progress=None, parallel=None):
+        dagger_calls.append((checkpoint, opts.rounds, opts.episodes, opts.gate_episodes))
+        seed = checkpoint.rsplit("-", 1)[1]
+        rounds = [SimpleNamespace(checkpoint_id=f"r{i}") for i in range(opts.rounds - 1)]
+        rounds.append(SimpleNamespace(checkpoint_id=f"ckpt-chunked+dagger2-{seed}"))
+        return SimpleNamespace(rounds=rounds, report_path=ws.reports / f"dagger-{seed}" / "dagger.json")
+
+    monkeypatch.setattr(ladder, "train", counting_train)
+    monkeypatch.setattr(ladder, "run_dagger", fake_dagger)
+    monkeypatch.setattr(ladder, "read_manifest", lambda ws_, cid: train(ws_, cid.split("-")[1], "rel-x", "proc-x",
+                                                                        {}, seed=int(cid.rsplit("-", 1)[1]),
+                                                                        progress=False))
+    monkeypatch.setattr(ladder, "load_release", lambda ws_, rid: (rid, None))
+    monkeypatch.setattr(ladder, "check_labellable", lambda release: checked.append(release))
+    out = run_ladder(ws, "rel-x", "proc-x", stages=("bc", "chunked", "chunked+dagger2"), seeds=2, episodes=40,
+                     dagger_episodes=7)
+
+    # chunked is trained once per seed and shared by its DAgger rung, whose rounds start from it
+    assert sorted(trained) == [("bc", 0), ("bc", 1), ("chunked", 0), ("chunked", 1)]
+    assert dagger_calls == [("ckpt-chunked-0", 2, 7, 40), ("ckpt-chunked-1", 2, 7, 40)]
+    assert checked == ["rel-x"]  # the expert is checked for before any training
+    rungs = {r.stage: r for r in out.rungs}
+    # chunked shows no gain over bc; the DAgger rung's gain over bc (the approved rung) is shown
+    # above zero, and the matched run against bc promotes it
+    assert not rungs["chunked"].promoted
+    assert rungs["chunked+dagger2"].promoted and rungs["chunked+dagger2"].reason.startswith("gain over bc +0.450")
+    assert out.approved_checkpoint == "ckpt-chunked+dagger2-0"
+    assert rec.matched[-1] == ("ckpt-chunked+dagger2-0", "ckpt-bc-0")
+    report = _report(ws, out)
+    assert report["rungs"][2]["dagger_reports"] == ["reports/dagger-0/dagger.json", "reports/dagger-1/dagger.json"]
+    assert "dagger_reports" not in report["rungs"][1] and report["dagger_episodes"] == 7
+
+
+def test_a_ladder_without_dagger_rungs_keeps_its_id_inputs(recorded):
+    ws, make = recorded
+    make({"bc": [0.5]})
+    out = run_ladder(ws, "rel-x", "proc-x", stages=("bc",), seeds=1, dagger_episodes=9)
+    assert "dagger_episodes" not in _report(ws, out)
+    with pytest.raises(Exception, match="a rung is named twice"):
+        run_ladder(ws, "rel-x", "proc-x", stages=("bc", "bc"), seeds=1)

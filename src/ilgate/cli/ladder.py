@@ -16,7 +16,7 @@ from ilgate.errors import IntegrityError, UsageError
 from ilgate.gates import GATES
 from ilgate.gates.config import load_gate_file
 from ilgate.gates.sizing import too_few_episodes
-from ilgate.ladder import DEFAULT_STAGES, run_ladder
+from ilgate.ladder import DEFAULT_DAGGER_EPISODES, DEFAULT_STAGES, parse_rung, run_ladder
 from ilgate.ladder.presets import ladder_preset
 from ilgate.release.freeze import load_release
 from ilgate.ledger import Ledger, verify_signatures
@@ -66,10 +66,14 @@ def run_cmd(
                                                "steps, batch size, episodes; explicit options override).")] = None,
     seeds: Annotated[int | None, typer.Option("--seeds", help="Training seeds per rung (default 3).")] = None,
     stages: Annotated[str | None, typer.Option("--stages", help="Rungs, lowest first (default "
-                                               + ",".join(DEFAULT_STAGES) + ").")] = None,
+                                               + ",".join(DEFAULT_STAGES) + "); STAGE+dagger or STAGE+daggerR: "
+                                               "that stage after R DAgger rounds.")] = None,
     steps: Annotated[int | None, typer.Option("--steps", help="Optimizer steps per rung (the same budget).")] = None,
     batch_size: Annotated[int | None, typer.Option("--batch-size", help="Frames per step, every rung.")] = None,
     episodes: Annotated[int | None, typer.Option("--episodes", help="Rollouts per arm in gates that roll out.")] = None,
+    dagger_episodes: Annotated[int | None, typer.Option(
+        "--dagger-episodes", help=f"Rollouts per DAgger round of a STAGE+dagger rung (default "
+                                  f"{DEFAULT_DAGGER_EPISODES}).")] = None,
     gates: Annotated[Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")] = None,
     keep_going: Annotated[bool, typer.Option("--keep-going", help="Run every gate on every checkpoint.")] = False,
     signing_key: Annotated[Path | None, typer.Option(
@@ -97,14 +101,18 @@ def run_cmd(
         steps = chosen.steps if steps is None else steps
         batch_size = chosen.batch_size if batch_size is None else batch_size
         episodes = chosen.episodes if episodes is None else episodes
+        dagger_episodes = chosen.dagger_episodes if dagger_episodes is None else dagger_episodes
     seeds = 3 if seeds is None else seeds
     names = [s.strip() for s in (stages or ",".join(DEFAULT_STAGES)).split(",") if s.strip()]
+    for name in names:  # a misspelt rung is refused before any warning or training
+        parse_rung(name)
     for line in too_few_episodes(load_gate_file(gates or ws.gate_file).gates, GATES, episodes):
         typer.echo(f"Warning: {line}", err=True)
     out = run_ladder(ws, rel_id, proc_id, stages=names, seeds=seeds, steps=steps, batch_size=batch_size,
                      episodes=episodes, gate_file=gates, keep_going=keep_going,
                      progress=show_progress(), gate_progress=progress_bars(), signing_key=key,
-                     parallel=parallel)
+                     parallel=parallel,
+                     dagger_episodes=DEFAULT_DAGGER_EPISODES if dagger_episodes is None else dagger_episodes)
     lines = [f"{out.ladder_id}: approved rung {out.approved_stage or 'none'}", f"verdict: {out.verdict}"]
     lines += [f"  {r.stage:<16} {'promoted' if r.promoted else 'held':<9} {r.reason}" for r in out.rungs]
     lines += [f"ladder report: {out.report_path}"]

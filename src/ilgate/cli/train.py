@@ -14,7 +14,7 @@ from ilgate.train.config import check_overrides, load_config_file
 from ilgate.train.devices import DEVICES, launched_main, resolve_device
 from ilgate.train.loop import train
 
-STAGE_HELP = "Rung: bc, chunked, act, window_bc or latent_forecast."
+STAGE_HELP = "Rung: " + ", ".join(REGISTRY) + "."
 
 
 def train_command(
@@ -24,9 +24,9 @@ def train_command(
     seed: Annotated[int, typer.Option("--seed", help="Seed for initialisation, sampling and dropout.")] = 0,
     steps: Annotated[int | None, typer.Option("--steps", min=1, help="Optimizer steps (overrides the config).")] = None,
     batch_size: Annotated[int | None, typer.Option("--batch-size", min=1, help="Frames per step.")] = None,
-    config: Annotated[Path | None, typer.Option("--config", help="TOML/JSON with [policy] and [train] tables.")] = None,
+    config: Annotated[Path | None, typer.Option("--config", help="TOML/JSON with \\[policy] and \\[train] tables.")] = None,
     device: Annotated[str | None, typer.Option(
-        "--device", help="auto (cuda when torch sees a GPU), cpu or cuda; overrides [train] device. Several "
+        "--device", help="auto (cuda when torch sees a GPU), cpu or cuda; overrides \\[train] device. Several "
         "GPUs (or CPU processes): accelerate launch --multi_gpu --num_processes N -m ilgate train ...")] = None,
     fresh: Annotated[bool, typer.Option("--fresh", help="Ignore saved state of an earlier identical run.")] = False,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")] = True,

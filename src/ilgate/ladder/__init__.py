@@ -13,6 +13,12 @@ chosen on test). Then, lowest rung first:
   shared evaluation episodes and both rungs' training seeds) **and** a matched gate run with
   that rung as its baseline promotes it (every change bound a paired test).
 
+A rung named ``STAGE+dagger`` (or ``STAGE+daggerR``: R rounds) is that stage's checkpoint of the
+same seed after R DAgger rounds (:mod:`ilgate.dagger`: its own rollouts labelled by the scripted
+expert, aggregated into a child release, retrained from scratch with the same stage and budget).
+It is gated and promoted by the same rule as every other rung; what it adds over its stage is
+expert queries on the policy's own states, not optimizer steps.
+
 The report also shows every rung's paired difference against every lower rung, for
 information; evaluates seed 004 §6's two ladder-wide checklist rows (:mod:`.checklist`) with
 the mode-averaging measurement (:mod:`.modes`) and an aggregation on/off ablation of the ACT
@@ -23,12 +29,14 @@ and the bound it missed.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 from ilgate.contracts import Frozen
+from ilgate.dagger import check_labellable, make_options, run_dagger
 from ilgate.decision import FIRST_APPROVAL, Decision
 from ilgate.errors import IlgateError, NotFoundError, UsageError
 from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
@@ -53,10 +61,34 @@ from ilgate.statistics import t_interval
 from ilgate.train.loop import train
 from ilgate.workspace import Workspace
 
-__all__ = ["DEFAULT_STAGES", "FIRST_APPROVAL", "Gain", "LadderOutcome", "PRIMARY", "SHOWN", "paired_gain",
-           "run_ladder"]
+__all__ = ["DEFAULT_DAGGER_EPISODES", "DEFAULT_STAGES", "FIRST_APPROVAL", "Gain", "LadderOutcome", "PRIMARY",
+           "RungSpec", "SHOWN", "paired_gain", "parse_rung", "run_ladder"]
 
 DEFAULT_STAGES = ("bc", "chunked", "act", "latent_forecast")
+DEFAULT_DAGGER_EPISODES = 20  # rollouts per DAgger round of a STAGE+dagger rung
+
+
+@dataclass(frozen=True)
+class RungSpec:
+    """A rung's name: a training stage, and the DAgger rounds run on top of it (0: none)."""
+
+    name: str
+    stage: str
+    dagger_rounds: int = 0
+
+
+def parse_rung(name: str) -> RungSpec:
+    """``bc`` -> stage bc; ``chunked+dagger`` -> chunked after one DAgger round; ``+dagger3``: three."""
+    stage, plus, rest = name.partition("+")
+    if stage not in REGISTRY:
+        raise UsageError(f"unknown stage {stage!r} in rung {name!r}; known: {', '.join(REGISTRY)}")
+    if not plus:
+        return RungSpec(name, stage)
+    match = re.fullmatch(r"dagger([0-9]*)", rest)
+    rounds = int(match.group(1) or 1) if match else 0
+    if rounds < 1:
+        raise UsageError(f"rung {name!r}: after '+' expected dagger or daggerR (R >= 1 rounds), e.g. {stage}+dagger2")
+    return RungSpec(name, stage, rounds)
 
 
 @dataclass(frozen=True)
@@ -73,6 +105,7 @@ class SeedRun:
     val_loss: float | None
     manifest: Any  # CheckpointManifest
     missed: str  # the first bound (or gate) that rejected it; "" when every gate passed
+    dagger: str | None = None  # a DAgger rung's dagger.json (workspace-relative)
 
     @property
     def successes(self) -> list[bool]:
@@ -100,6 +133,7 @@ class Rung(Frozen):
     # no paired episodes); matched_decision only after a matched run.
     gain: Gain | None = None
     matched_decision: str | None = None
+    dagger_reports: list[str] | None = None  # a STAGE+dagger rung's DAgger journals, one per seed
 
     def record(self) -> dict[str, Any]:
         return self.model_dump(mode="json", exclude_unset=True)
@@ -218,17 +252,22 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                episodes: int | None = None, gate_file: Path | None = None, config: dict | None = None,
                keep_going: bool = False, progress: bool = True,
                gate_progress: ProgressFactory = no_progress, signing_key: SigningKey | None = None,
-               parallel: Parallel = SERIAL) -> LadderOutcome:
+               parallel: Parallel = SERIAL, dagger_episodes: int = DEFAULT_DAGGER_EPISODES) -> LadderOutcome:
     """Train and gate every (stage, seed); approve rungs in order; write the ladder report.
 
     keep_going: run every gate on every checkpoint (slower; fuller comparison). By default a
     checkpoint stops at its first failed gate, like `gate run`, and cannot be promoted anyway.
     signing_key: signs every decision and the ledger entries of the promotions (as `gate run`).
     parallel: how each gate run spreads its rollouts (wall time only).
+    dagger_episodes: rollouts per DAgger round of a ``STAGE+dagger`` rung.
     """
-    unknown = [s for s in stages if s not in REGISTRY]
-    if unknown:
-        raise UsageError(f"unknown stage(s) {', '.join(unknown)}; known: {', '.join(REGISTRY)}")
+    specs = [parse_rung(s) for s in stages]
+    if len(set(stages)) != len(stages):
+        raise UsageError(f"a rung is named twice in {', '.join(stages)}")
+    if dagger_episodes < 1:
+        raise UsageError(f"--dagger-episodes must be >= 1, got {dagger_episodes}")
+    if any(spec.dagger_rounds for spec in specs):  # before any training: the expert must exist
+        check_labellable(load_release(ws, release_id)[0])
     if seeds < 1:
         raise UsageError(f"--seeds must be >= 1, got {seeds}")
     train_over = dict((config or {}).get("train", {}))
@@ -238,17 +277,31 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
         train_over["batch_size"] = batch_size
 
     runs: dict[str, list[SeedRun]] = {}
+    bases = list(dict.fromkeys(spec.stage for spec in specs))  # each stage trained once per seed
     configs = {stage: {"policy": dict((config or {}).get("policy", {}).get(stage, {})), "train": train_over}
-               for stage in stages}
-    # Through Ray, or on more than one local worker, every (rung, seed) trains at once; on one
+               for stage in bases}
+    # Through Ray, or on more than one local worker, every (stage, seed) trains at once; on one
     # worker one after another, each gated as soon as it exists.
     trained = (train_all(ws, release_id, processor_id, configs, seeds, parallel, gate_progress)
-               if parallel.executor == "ray" or (parallel.workers > 1 and len(stages) * seeds > 1) else {})
-    for stage in stages:
+               if parallel.executor == "ray" or (parallel.workers > 1 and len(bases) * seeds > 1) else {})
+    for spec in specs:
+        stage = spec.name
         runs[stage] = []
         for seed in range(seeds):
-            man = trained.get((stage, seed)) or train(ws, stage, release_id, processor_id, configs[stage], seed=seed,
-                                                      progress=progress)
+            if (spec.stage, seed) not in trained:
+                trained[(spec.stage, seed)] = train(ws, spec.stage, release_id, processor_id, configs[spec.stage],
+                                                    seed=seed, progress=progress)
+            man = trained[(spec.stage, seed)]
+            journal = None
+            if spec.dagger_rounds:
+                # DAgger on this seed's checkpoint of the stage: its last round's checkpoint is the
+                # rung's (a round that fires a stop signal ends the run early; its journal says so).
+                out = run_dagger(ws, man.checkpoint_id, make_options(spec.dagger_rounds, dagger_episodes,
+                                                                     gate_episodes=episodes),
+                                 gate_file=gate_file, progress=progress, gate_progress=gate_progress,
+                                 parallel=parallel)
+                man = read_manifest(ws, out.rounds[-1].checkpoint_id)
+                journal = rel_path(ws.root, out.report_path)
             outcome = run_gates(load_inputs(ws, man.checkpoint_id, gate_file=gate_file), episodes=episodes,
                                 keep_going=keep_going, progress=gate_progress, record=False,
                                 signing_key=signing_key, parallel=parallel, reuse=True)
@@ -257,7 +310,7 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
             runs[stage].append(SeedRun(stage, seed, man.checkpoint_id, outcome.run_id, outcome.decision,
                                        outcome.decision_path, metrics,
                                        {r.gate: str(r.status) for r in outcome.results},
-                                       _sim_episodes(outcome), _final_val(man), man, _missed(outcome)))
+                                       _sim_episodes(outcome), _final_val(man), man, _missed(outcome), journal))
 
     reps = {stage: _representative(runs[stage]) for stage in stages}
     outcomes = {stage: [r.successes for r in runs[stage]] for stage in stages}
@@ -273,6 +326,8 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
         row: dict[str, Any] = {"stage": stage, "checkpoints": [r.checkpoint_id for r in seed_runs],
                                "representative": rep.checkpoint_id, "seed_decisions": [r.decision for r in seed_runs],
                                "metrics": summary, "gate_status": rep.gate_status, "own_gates": rep.own_gates}
+        if rep.dagger:
+            row["dagger_reports"] = [r.dagger or "" for r in seed_runs]
         if not rep.own_gates:
             row.update(promoted=False, missed=rep.missed,
                        reason=f"rejected by its own gates ({rep.missed}); never a baseline "
@@ -333,7 +388,8 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
         verdict = f"reject: no rung promoted; best rung {best.stage} ({score}) missed {best.missed or best.reason}"
         final_decision = reps[best.stage].decision_path  # point at the best rung's rejection
     return _write(ws, release_id, processor_id, stages, seeds, train_over, episodes, rungs, approved,
-                  final_decision, pairs, checklist, modes, ablation, verdict)
+                  final_decision, pairs, checklist, modes, ablation, verdict,
+                  dagger_episodes if any(spec.dagger_rounds for spec in specs) else None)
 
 
 def _best(rungs: list[Rung]) -> Rung:
@@ -374,7 +430,8 @@ def measure_ablation(ws: Workspace, reps: Sequence[SeedRun], gate_file: Path | N
 def _write(ws: Workspace, release_id: str, processor_id: str, stages: Sequence[str], seeds: int,
            train_over: dict[str, Any], episodes: int | None, rungs: list[Rung], approved: Rung | None,
            final_decision: Path, pairs: list[PairedRow], checklist: list[ChecklistRow],
-           modes: ModeAveraging | None, ablation: Ablation | None, verdict: str) -> LadderOutcome:
+           modes: ModeAveraging | None, ablation: Ablation | None, verdict: str,
+           dagger_episodes: int | None = None) -> LadderOutcome:
     content = {"format": "ilgate.ladder/2", "release_id": release_id, "processor_id": processor_id,
                "stages": list(stages), "seeds": seeds, "train": train_over, "episodes": episodes,
                "primary_metric": ".".join(PRIMARY), "rungs": [r.record() for r in rungs],
@@ -385,6 +442,8 @@ def _write(ws: Workspace, release_id: str, processor_id: str, stages: Sequence[s
                "checklist": [c.model_dump(mode="json") for c in checklist],
                "mode_averaging": modes.model_dump(mode="json") if modes else None,
                "aggregation_ablation": ablation.model_dump(mode="json") if ablation else None}
+    if dagger_episodes is not None:  # only with a DAgger rung, so other ladders keep their ids
+        content["dagger_episodes"] = dagger_episodes
     ladder_id = short_id("ladder", digest(content))
     out = ws.reports / ladder_id
     atomic_write_json(out / "ladder.json", {**content, "ladder_id": ladder_id, "digest": digest(content)})

@@ -26,6 +26,7 @@ class LadderPreset(Frozen):
     episodes: int
     collect_episodes: int
     source: str
+    dagger_episodes: int = 20  # rollouts per round of a STAGE+dagger rung
 
 
 PRESETS: dict[str, LadderPreset] = {
