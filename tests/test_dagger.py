@@ -233,7 +233,31 @@ def test_one_round_end_to_end(world):
                                    "reasons"}
     assert rec["signals"]["stale_actions_after_transition"] == 0
     assert rec["gain"]["pairs"] == 1  # the simulation gate's paired test against the previous checkpoint
+    assert rec["episodes"] == 1  # the simulation gate's rollouts per arm (--gate-episodes)
     assert (world.ws / "reports" / out["dagger_id"] / "dagger.md").is_file()
+    assert (world.ws / "reports" / out["dagger_id"] / "dagger.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_success_plot_starts_at_the_starting_checkpoint_and_bars_only_what_was_counted(monkeypatch):
+    from ilgate.dagger import report
+    from ilgate.dagger.records import RoundRecord
+
+    signals = dict(takeovers=0, takeover_latency_p95_s=None, response_budget_s=0.5, stale_actions_after_transition=0,
+                   success_rate=0.7, success_rate_baseline=0.4, safety_events=0, safety_events_baseline=0,
+                   visited_ood_p50=None, visited_ood_p95=None, novel_fraction=None, reasons=())
+    base = dict(parent_release_id="rel-a", release_id="rel-b", processor_id="proc-b", checkpoint_id="ckpt-b",
+                run_id="run-b", decision="reject", ci_low=0.5, seeds=(1,), rollout_success_assisted=0.5,
+                rollout_success_unassisted=0.4, wall_s={})
+    one = RoundRecord(round=1, success_rate=0.7, frames={"query": 100, "takeover": 5, "recovery": 3},
+                      signals=signals, episodes=10, **base)
+    two = RoundRecord(round=2, success_rate=0.9, frames={"query": 50, "takeover": 0, "recovery": 0},
+                      signals={**signals, "success_rate": 0.9, "success_rate_baseline": 0.7}, **base)  # no episodes
+    drawn = []
+    monkeypatch.setattr(report, "wilson", lambda k, n: drawn.append((k, n)) or (0.0, 1.0))
+    png = report.plot("ckpt-a", [one, two])
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    # round 0 (the start, 4/10) and round 1 (7/10) have intervals; round 2 recorded no episode count
+    assert drawn == [(4, 10), (7, 10)]
 
 
 @pytest.mark.sim

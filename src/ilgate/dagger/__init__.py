@@ -48,11 +48,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import Field
 
-from ilgate.contracts import Frozen
+from ilgate.dagger.records import (POLICY, RECOVERY, TAKEOVER, DaggerOptions, PairedGain, RoundRecord,
+                                      StopSignals)
+from ilgate.dagger.report import markdown, plot
 from ilgate.errors import DatasetError, IlgateError, SplitError, UsageError
-from ilgate.fsio import atomic_write_json, atomic_write_text
+from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ilgate.gates import GATES
 from ilgate.gates.base import ProgressFactory, no_progress
 from ilgate.gates.closed_loop import rollout
@@ -80,79 +81,6 @@ ROUND_STRIDE = 1_000_000  # round r starts at DAGGER_SEED + (r - 1) * ROUND_STRI
 BETA_STREAM = 0xB7A  # the mixture draws of episode seed s: default_rng([s, BETA_STREAM])
 FORMAT = "ilgate.dagger/1"
 META = "meta/ilgate_dagger.json"  # the round's rollout facts, inside the dataset (and so the release)
-POLICY, TAKEOVER, RECOVERY = "query", "takeover", "recovery"  # who holds authority, by label source
-
-
-class DaggerOptions(Frozen):
-    """What a DAgger run does besides its rounds; every field is hashed into its id."""
-
-    rounds: int = Field(ge=1, description="correction rounds")
-    episodes: int = Field(ge=1, description="rollouts per round")
-    beta: float = Field(0.0, ge=0.0, le=1.0, description="fraction of ticks the expert's action is executed")
-    finetune: bool = Field(False, description="continue from the previous weights instead of retraining")
-    gate_episodes: int | None = Field(None, ge=1, description="rollouts per gate arm (None: the gate file's)")
-    horizon: int | None = Field(None, ge=1, description="control steps per rollout (None: the task card's)")
-    ood_threshold: float = Field(2.0, gt=0, description="the bound: OOD score (1 = held-out p95) a state may have")
-    request_ticks: int = Field(3, ge=1, description="consecutive out-of-bound ticks that request an intervention")
-    response_ticks: int = Field(2, ge=0, description="ticks from the request until the expert has authority")
-    recovery_ticks: int = Field(5, ge=0, description="ticks the expert keeps driving once back inside the bound")
-    response_budget_s: float = Field(0.5, gt=0, description="the task's response budget for a takeover (s)")
-    min_novel_fraction: float = Field(
-        0.05, ge=0, le=1, description="coverage widens when at least this fraction of visited states is beyond "
-                                      "the held-out p95 distance to the train frames")
-    max_train_states: int = Field(4000, ge=10, description="train frames kept for the nearest-neighbour bound")
-
-
-class StopSignals(Frozen):
-    """004 §2.3 after one round; ``reasons`` names each that fired."""
-
-    takeovers: int
-    takeover_latency_p95_s: float | None
-    response_budget_s: float
-    stale_actions_after_transition: int
-    success_rate: float | None  # the new checkpoint, simulation gate (unassisted, held out)
-    success_rate_baseline: float | None  # the previous checkpoint, same seeds
-    safety_events: int | None  # contact-force events, simulation gate, new checkpoint
-    safety_events_baseline: int | None
-    visited_ood_p50: float | None  # the round's visited states vs the parent's train frames
-    visited_ood_p95: float | None
-    novel_fraction: float | None  # visited states beyond the held-out p95 distance
-    reasons: tuple[str, ...]
-
-
-class PairedGain(Frozen):
-    """The simulation gate's paired success difference, new checkpoint minus previous (same seeds)."""
-
-    gain: float
-    gain_lower: float | None  # one-sided 95 % lower bound
-    p_value: float | None  # exact McNemar, one-sided (new better)
-    pairs: int | None
-
-
-class RoundRecord(Frozen):
-    """One finished round of dagger.json."""
-
-    round: int
-    parent_release_id: str
-    release_id: str
-    processor_id: str
-    checkpoint_id: str
-    run_id: str
-    decision: str
-    success_rate: float | None
-    ci_low: float | None
-    seeds: tuple[int, ...]
-    frames: dict[str, int]  # label source -> frames added this round
-    rollout_success_assisted: float  # the round's rollouts, interventions and β mixing included
-    rollout_success_unassisted: float | None  # rollouts the expert never drove, over all rollouts
-    signals: StopSignals
-    gain: PairedGain | None = None  # over the previous checkpoint, from the simulation gate
-    wall_s: dict[str, float]  # rollout, labelling, write, freeze, train, gates (unhashed timing)
-
-    def brief(self) -> dict[str, Any]:
-        """The `--json` row."""
-        return {"release_id": self.release_id, "checkpoint_id": self.checkpoint_id, "run_id": self.run_id,
-                "decision": self.decision, "success_rate": self.success_rate, "ci_low": self.ci_low}
 
 
 @dataclass
@@ -638,9 +566,14 @@ def _one_round(ws: Workspace, task: Task, current: LoadedPolicy, r: int, opts: D
         ci_low=sim.metrics.get("success_rate.ci_low") if sim else None, seeds=tuple(facts["seeds"]),
         frames=frames, rollout_success_assisted=facts["success_assisted"],
         rollout_success_unassisted=facts["success_unassisted"], signals=_signals(rolled, outcome, opts),
-        gain=_gain(sim), wall_s=wall)
+        gain=_gain(sim), wall_s=wall, episodes=_episodes(sim))
     shutil.rmtree(folder, ignore_errors=True)  # the release holds the data now
     return rec
+
+
+def _episodes(sim) -> int | None:
+    n = sim.metrics.get("episodes") if sim else None
+    return int(n) if isinstance(n, (int, float)) else None
 
 
 def _gain(sim) -> PairedGain | None:
@@ -666,32 +599,7 @@ def _write_journal(path: Path, report_dir: Path, inputs: dict, dagger_id: str, r
     atomic_write_json(path, {"dagger_id": dagger_id, **inputs, "rounds": [r.model_dump(mode="json") for r in rounds],
                              "stopped_early": stopped})
     atomic_write_text(report_dir / "dagger.md", markdown(dagger_id, inputs, rounds, stopped))
-
-
-def markdown(dagger_id: str, inputs: dict, rounds: list[RoundRecord], stopped: str | None) -> str:
-    o = inputs["options"]
-    lines = [f"# DAgger {dagger_id}", "",
-             f"From checkpoint `{inputs['checkpoint_id']}`: {o['rounds']} round(s) of {o['episodes']} rollout(s), "
-             f"β = {o['beta']:g}; bound: OOD score > {o['ood_threshold']:g} for {o['request_ticks']} tick(s), "
-             f"takeover {o['response_ticks']} tick(s) after the request, {o['recovery_ticks']} recovery tick(s).", "",
-             "| round | release | checkpoint | decision | success (gate, unassisted) | ci_low | rollouts assisted "
-             "| rollouts unassisted | gain over previous [95 % lower] | query / takeover / recovery frames "
-             "| takeover p95 s | stale | novel states | stop signals |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    fmt = lambda v: "—" if v is None else f"{v:.3f}"  # noqa: E731
-    for r in rounds:
-        s = r.signals
-        lines.append(
-            f"| {r.round} | `{r.release_id}` | `{r.checkpoint_id}` | {r.decision} | {fmt(r.success_rate)} "
-            f"| {fmt(r.ci_low)} | {fmt(r.rollout_success_assisted)} | {fmt(r.rollout_success_unassisted)} "
-            f"| {'—' if r.gain is None else f'{r.gain.gain:+.3f} [{fmt(r.gain.gain_lower)}]'} "
-            f"| {r.frames[POLICY]} / {r.frames[TAKEOVER]} / {r.frames[RECOVERY]} | {fmt(s.takeover_latency_p95_s)} "
-            f"| {s.stale_actions_after_transition} | {fmt(s.novel_fraction)} | {'; '.join(s.reasons) or 'none'} |")
-    lines += ["", f"Stopped early: {stopped}" if stopped else "Ran every round.", "",
-              "Success (gate) is the simulation gate's unassisted closed-loop success on held-out placements under "
-              "the held-out calibration bias; the rollout columns are the DAgger rollouts themselves, with and "
-              "without the expert's help. Lineage: each release's parent is the previous one (`ilgate show`)."]
-    return "\n".join(lines) + "\n"
+    atomic_write_bytes(report_dir / "dagger.png", plot(inputs["checkpoint_id"], rounds))
 
 
 __all__ = ["DAGGER_SEED", "DaggerOptions", "DaggerOutcome", "Intervention", "Labeller", "PairedGain", "RoundRecord",
