@@ -46,12 +46,12 @@ import numpy as np
 from pydantic import Field
 
 from ilgate.contracts import PairedValues
-from ilgate.errors import DatasetError
+from ilgate.errors import DatasetError, IlgateError
 from ilgate.gates.base import Gate, GateOptions, GateResult, GateStatus, Metric, Metrics, RunContext
 from ilgate.gates.deployment import Contract, TimingOptions, contract, keys
 from ilgate.gates.rung import uses_vae
 from ilgate.policies.checkpoint import LoadedPolicy
-from ilgate.processor import ProcessorManifest, verify_processor
+from ilgate.processor import ProcessorManifest, load_processor, verify_processor
 from ilgate.release.frames import read_frames
 from ilgate.release.freeze import verify_release
 from ilgate.release.manifest import ReleaseManifest
@@ -219,12 +219,27 @@ def score(policy: LoadedPolicy, c: Contract, frames: SplitFrames, rows: np.ndarr
 
 def verify_inputs(ctx: RunContext) -> list[str]:
     """Release files re-hashed; processor statistics and golden batch recomputed (round trip); and
-    each arm normalises with the processor's (train-split) statistics in its own deployed path."""
-    return ([f"release {ctx.release.release_id}: {p}" for p in verify_release(ctx.workspace, ctx.release.release_id)]
-            + [f"processor {ctx.processor.processor_id}: {p}"
-               for p in verify_processor(ctx.workspace, ctx.processor.processor_id)]
-            + [p for policy in (ctx.candidate, ctx.baseline) if policy is not None
-               for p in normalization_problems(policy, ctx.processor)])
+    each arm normalises with its *own* processor's (train-split) statistics in its deployed path.
+
+    A baseline may have been trained on another release — the parent of a DAgger round's child
+    release, say — so its normaliser is held to the processor its manifest names, not to the
+    candidate's (whose statistics include data the baseline never saw)."""
+    problems = ([f"release {ctx.release.release_id}: {p}"
+                 for p in verify_release(ctx.workspace, ctx.release.release_id)]
+                + [f"processor {ctx.processor.processor_id}: {p}"
+                   for p in verify_processor(ctx.workspace, ctx.processor.processor_id)]
+                + normalization_problems(ctx.candidate, ctx.processor))
+    if ctx.baseline is not None:
+        own = ctx.baseline.manifest.processor_id
+        if own == ctx.processor.processor_id:
+            problems += normalization_problems(ctx.baseline, ctx.processor)
+        else:
+            try:
+                problems += [f"processor {own}: {p}" for p in verify_processor(ctx.workspace, own)]
+                problems += normalization_problems(ctx.baseline, load_processor(ctx.workspace, own))
+            except IlgateError as exc:
+                problems.append(f"baseline {ctx.baseline.manifest.checkpoint_id}'s processor {own}: {exc}")
+    return problems
 
 
 # float32 in the checkpoint's processor files against the manifest's float64: agreement to this
