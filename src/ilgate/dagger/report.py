@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import io
 
 from ilgate.dagger.records import POLICY, RECOVERY, TAKEOVER, RoundRecord
-from ilgate.report.plots import literal_labels
+from ilgate.report.plots import png
 from ilgate.statistics import wilson
 
 __all__ = ["markdown", "plot"]
@@ -75,9 +74,4 @@ def plot(checkpoint_id: str, rounds: list[RoundRecord]) -> bytes:
     ax.set_xlabel("DAgger round")
     ax.set_ylabel("closed-loop success")
     ax.set_title(f"DAgger from {checkpoint_id}")
-    literal_labels(fig)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    plt.close(fig)
-    return buf.getvalue()
+    return png(fig)  # labels as written (dataset strings), no stamp in the bytes

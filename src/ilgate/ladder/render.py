@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import io
 from typing import Any
 
 from ilgate.gates import REGISTRY as GATE_REGISTRY
 from ilgate.report.markdown import md_text
-from ilgate.report.plots import literal_labels
+from ilgate.report.plots import png
 
 PRIMARY = ("simulation", "success_rate")  # the gain is measured on unassisted closed-loop success
 # The ladder table's columns: the one metric each gate declares for it (Gate.ladder_metric).
@@ -99,9 +98,4 @@ def plot(content: dict[str, Any]) -> bytes:
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("closed-loop success")
     ax.set_title("ladder: green = promoted")
-    literal_labels(fig)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    plt.close(fig)
-    return buf.getvalue()
+    return png(fig)  # labels as written (dataset strings), no stamp in the bytes

@@ -82,6 +82,17 @@ def svg(fig) -> str:
     return text[text.index("<svg"):]  # drop the XML prolog and doctype: it is inlined
 
 
+def png(fig) -> bytes:
+    """The figure as PNG bytes, labels drawn as written, tight layout, no version or time stamp
+    in the bytes (closed afterwards)."""
+    literal_labels(fig)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    plt.close(fig)
+    return buf.getvalue()
+
+
 def subplots(w: float, h: float, nrows: int = 1, ncols: int = 1, **kw):
     """``plt.subplots`` under the report's style; axes always a 2-D array."""
     with matplotlib.rc_context(_RC):

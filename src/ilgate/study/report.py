@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import io
 from typing import Any
 
 from ilgate.report.markdown import md_text
-from ilgate.report.plots import literal_labels
+from ilgate.report.plots import png
 from ilgate.study.presets import PRESETS, SEED_SQUARE
 from ilgate.study.table import change, column_id, gripper_dims, separate, trend
 
@@ -245,9 +244,4 @@ def plot(content: dict) -> bytes:
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)
     axes[0, 0].set_title(f"window study — {content['task']}")
-    literal_labels(fig)  # the task name comes from the dataset: drawn as written, never as mathtext
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})  # no version/time stamp in the bytes
-    plt.close(fig)
-    return buf.getvalue()
+    return png(fig)  # labels as written (dataset strings), no stamp in the bytes
