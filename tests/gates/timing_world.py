@@ -10,8 +10,10 @@ and invariants, not a success rate.
 
 from __future__ import annotations
 
+import atexit
 import functools
 import os
+import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +41,14 @@ class World:
 
 
 @functools.lru_cache(maxsize=1)
+def _scratch() -> Path:
+    """One folder for this test process's shared world and report folders, removed at exit."""
+    root = Path(tempfile.mkdtemp(prefix="ilgate-tests-"))
+    atexit.register(shutil.rmtree, root, ignore_errors=True)
+    return root
+
+
+@functools.lru_cache(maxsize=1)
 def world() -> World:
     from ilgate.processor import freeze_processor
     from ilgate.release.freeze import freeze_dataset, load_release
@@ -47,7 +57,7 @@ def world() -> World:
     from ilgate.train.loop import train
     from ilgate.workspace import init_workspace
 
-    root = Path(tempfile.mkdtemp(prefix="ilgate-timing-"))
+    root = Path(tempfile.mkdtemp(prefix="timing-", dir=_scratch()))
     ws = init_workspace(root / "ws")
     collect(TASK, EPISODES, COLLECT_SEED, root / "source", progress=False)
     release = freeze_dataset(ws, root / "source")
@@ -77,7 +87,7 @@ def context(name: str, options: str = "", thresholds: str = "", *, candidate: An
     opts = cfg.options
     episodes = getattr(opts, "episodes", None)
     seeds = held_out_seeds(w.release, getattr(opts, "seed", 0) or 0, episodes) if episodes else ()
-    report_dir = Path(out or tempfile.mkdtemp(prefix="ilgate-report-"))
+    report_dir = Path(out or tempfile.mkdtemp(prefix="report-", dir=_scratch()))
     return RunContext(workspace=w.ws, candidate=candidate or w.chunked, baseline=baseline, release=w.release,
                       release_path=w.release_path, processor=w.processor, config=cfg, seeds=seeds,
                       episodes=episodes, artifacts_dir=report_dir / "artifacts" / name, report_dir=report_dir,

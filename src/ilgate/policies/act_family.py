@@ -17,7 +17,9 @@ would feed `observation.environment_state` unnormalised; ilgate fills it in.
 from __future__ import annotations
 
 import contextlib
+import json
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -196,17 +198,17 @@ class ActInference(InferencePolicy):
 
     @classmethod
     def from_folder(cls, folder: Path, layout: FeatureLayout, device: str = "cpu") -> ActInference:
-        from lerobot.configs import PreTrainedConfig
         from lerobot.policies.act.modeling_act import ACTPolicy
         from lerobot.policies.factory import make_pre_post_processors
 
         what = f"checkpoint {folder.name}"
         # Untrusted input: what the folder names is checked before any lerobot loader sees it.
-        _check_config(check_policy_config(folder, what, frozenset({"act"})), what)
+        raw = check_policy_config(folder, what, frozenset({"act"}))
+        _check_config(raw, what)
         check_processor_files(folder, what)
         with _quiet_stdout():
             with loading(what, "config.json"):
-                cfg = PreTrainedConfig.from_pretrained(folder, local_files_only=True)
+                cfg = _parse_config(raw)
             cfg.device = device
             with loading(what, "model.safetensors"):
                 policy = ACTPolicy.from_pretrained(folder, config=cfg, strict=True, local_files_only=True)
@@ -251,6 +253,24 @@ class ActInference(InferencePolicy):
     def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         action = self.policy.select_action(self._batch(obs))  # (1, A) normalised, from queue / ensemble
         return self.post(action)[0].numpy()  # (A,)
+
+
+def _parse_config(raw: dict[str, Any]):
+    """lerobot's ACTConfig from a checked config.json, parsed as `PreTrainedConfig.from_pretrained` does.
+
+    lerobot's loader writes the config less its "type" to a NamedTemporaryFile(delete=False) for
+    draccus and never removes it: one file left in the temp folder per checkpoint load (thousands
+    over a test suite or a long gate run). The same parse, from a folder that is removed after.
+    """
+    import draccus
+    from lerobot.policies.act.configuration_act import ACTConfig
+
+    body = {k: v for k, v in raw.items() if k != "type"}
+    with tempfile.TemporaryDirectory(prefix="ilgate-config-") as tmp:
+        path = Path(tmp) / "config.json"
+        path.write_text(json.dumps(body))
+        with draccus.config_type("json"):
+            return draccus.parse(ACTConfig, str(path), args=[])
 
 
 def _check_config(cfg: dict[str, Any], what: str) -> None:
