@@ -321,3 +321,30 @@ def test_change_bounds_count_only_when_the_arms_ran_against_the_clean_checkpoint
                            graded={}, false_reject=None, wall_s={})
     assert out.targets["thresholds_hit_by_nothing"] == ["offline: (action_l1 - baseline) / |baseline| <= 0.1"]
     assert not out.targets["met"]
+
+
+def test_a_failed_change_bound_is_shown_by_its_paired_bound_not_the_candidates_value():
+    from ilgate.contracts import GateResult, GateStatus, Threshold, ThresholdResult, Verdict
+    from ilgate.efficacy.table import table_rows
+
+    rel = Threshold(metric="action_l1", direction="lower_is_better", relative=0.1)
+    gain = Threshold(metric="success_rate", direction="higher_is_better", absolute=-0.05)
+    value = Threshold(metric="action_l1", upper=0.1)
+    results = (
+        # The candidate's 0.039 reads as a pass against "<= 0.1"; the paired bound (+25 % worse) fails.
+        ThresholdResult(threshold=rel, kind="change", bound=rel.describe(), value=0.039, baseline=0.031,
+                        gain=-0.008, gain_lower=-0.012, relative_gain=-0.26, relative_gain_lower=-0.25,
+                        relative_required=-0.1, verdict=Verdict.FAIL),
+        ThresholdResult(threshold=gain, kind="change", bound=gain.describe(), value=0.84, baseline=0.95,
+                        gain=-0.11, gain_lower=-0.21, required=-0.05, verdict=Verdict.FAIL),
+        ThresholdResult(threshold=value, kind="value", bound=value.describe(), value=0.2, verdict=Verdict.FAIL),
+    )
+    r = GateResult(gate="offline", owner="dataset/processors", status=GateStatus.FAIL, metrics={}, thresholds=results,
+                   reason="")
+    got = [(c.threshold, c.value, c.judged_on) for c in efficacy.catches_of((r,))]
+    assert got == [(rel.describe(), 0.25, efficacy.PAIRED), (gain.describe(), -0.21, efficacy.PAIRED),
+                   (value.describe(), 0.2, "value")]
+    arm = efficacy.Arm(name="obs_noise.s0.1", what="", statuses={"offline": "fail"}, wall_s=0.0,
+                       catches=efficacy.catches_of((r,)), family="obs_noise", owner="offline")
+    row = table_rows({"perturbations": [arm.record()]})[0]
+    assert row[3:] == [rel.describe(), "0.25 (paired 95 % bound)"]

@@ -26,7 +26,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from ilgate.contracts import GateResult, GateStatus, Verdict
+from ilgate.contracts import Direction, GateResult, GateStatus, ThresholdResult, Verdict
 from ilgate.efficacy.perturb import Family, Perturbation, families
 from ilgate.efficacy.table import render_markdown
 from ilgate.errors import IlgateError
@@ -41,6 +41,7 @@ from ilgate.hashing import digest, short_id
 from ilgate.sim import tasks
 from ilgate.statistics import wilson
 
+PAIRED = "paired 95 % bound"
 RESEED_STRIDE = 10_000  # seed shift per reseeded run: far beyond any gate's episodes
 REPORT_JSON, REPORT_MD = "efficacy.json", "efficacy.md"
 
@@ -53,9 +54,10 @@ class Catch:
     gate: str
     threshold: str
     value: float | None
+    judged_on: str = "value"  # or "paired 95 % bound": a change bound's value is its paired test's bound
 
     def record(self) -> dict[str, Any]:
-        return {"gate": self.gate, "threshold": self.threshold, "value": self.value}
+        return {"gate": self.gate, "threshold": self.threshold, "value": self.value, "judged_on": self.judged_on}
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,7 @@ class Arm:
         head = self.headline()
         out = {"name": self.name, "what": self.what, "caught_by": list(self.caught_by),
                "threshold": head.threshold if head else None, "value": head.value if head else None,
+               "judged_on": head.judged_on if head else None,
                "catches": [c.record() for c in self.catches], "gates": dict(self.statuses),
                "wall_s": round(self.wall_s, 3)}
         if self.family is not None:
@@ -100,13 +103,30 @@ class Arm:
         return out
 
 
+def _judged(t: ThresholdResult) -> tuple[str, float | None, str]:
+    """A failed threshold as the table shows it: the bound, and the value it was judged on.
+
+    A value bound is judged on the candidate's value. A change bound is judged on its paired
+    test, so the candidate's own value (0.039 against `... <= 0.1`) would read as a pass: the
+    table shows the one-sided 95 % bound of the change instead, in the threshold's own terms
+    (candidate - baseline, or that over |baseline|), marked as such.
+    """
+    if t.kind != "change" or t.gain_lower is None:
+        return t.bound, t.value, "value"
+    relative = (t.relative_required is not None and t.relative_gain_lower is not None
+                and t.relative_gain_lower < t.relative_required)
+    lower = t.relative_gain_lower if relative else t.gain_lower
+    sign = 1.0 if t.threshold.direction == Direction.HIGHER_IS_BETTER else -1.0
+    return t.bound, sign * float(lower), PAIRED
+
+
 def catches_of(results: tuple[GateResult, ...]) -> tuple[Catch, ...]:
     out = []
     for r in results:
         if r.status != GateStatus.FAIL:
             continue
         failed = [t for t in r.thresholds if t.verdict == Verdict.FAIL]
-        out += [Catch(r.gate, t.bound, t.value) for t in failed]
+        out += [Catch(r.gate, *_judged(t)) for t in failed]
         # A failure no threshold explains: the gate's own hard check (invariant, integrity).
         if not failed or "hard invariant" in r.reason or "integrity problem" in r.reason:
             out.append(Catch(r.gate, r.reason.split(";")[0].strip(), None))

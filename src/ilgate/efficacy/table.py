@@ -13,8 +13,11 @@ from ilgate.report.markdown import _cell, _code
 HEADER = ["perturbation", "owner", "caught by", "threshold", "value"]
 
 
-def _value(v: float | None) -> str:
-    return "" if v is None else f"{v:.4g}"
+def _value(v: float | None, judged_on: str | None = "value") -> str:
+    """A change bound's value is its paired test's one-sided bound, and says so."""
+    if v is None:
+        return ""
+    return f"{v:.4g}" if judged_on in (None, "value") else f"{v:.4g} ({judged_on})"
 
 
 def table_rows(record: dict[str, Any]) -> list[list[str]]:
@@ -24,7 +27,7 @@ def table_rows(record: dict[str, Any]) -> list[list[str]]:
         caught = ", ".join(p["caught_by"]) or "NOT CAUGHT"
         if p["caught_by"] and not p["caught_by_owner"]:
             caught += " (not by its owner)"
-        rows.append([p["name"], p["owner"], caught, p["threshold"] or "", _value(p["value"])])
+        rows.append([p["name"], p["owner"], caught, p["threshold"] or "", _value(p["value"], p.get("judged_on"))])
     return rows
 
 
@@ -32,7 +35,7 @@ def _clean_line(clean: dict[str, Any]) -> str:
     if not clean["caught_by"]:
         return "clean: passes every gate"
     return "clean: REJECTED by " + ", ".join(clean["caught_by"]) + "".join(
-        f"\n  {c['gate']}: {c['threshold']} (value {_value(c['value'])})" for c in clean["catches"])
+        f"\n  {c['gate']}: {c['threshold']} (value {_value(c['value'], c.get('judged_on'))})" for c in clean["catches"])
 
 
 def _graded_lines(record: dict[str, Any]) -> list[str]:
