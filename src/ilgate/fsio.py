@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import errno
 import os
+import shutil
+import socket
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -108,3 +110,37 @@ def append_line(path: Path, line: str) -> None:
         os.fsync(f.fileno())
     if created:
         fsync_dir(path.parent)
+
+
+# ---- staging folders: work in progress that a killed process leaves behind -----------------------
+def staging_prefix(kind: str) -> str:
+    """``<kind>-<host>-``: the host is in the name because a workspace or store may be shared
+    between machines, and a process id means something only on the machine that issued it."""
+    return f"{kind}-{socket.gethostname().replace('/', '_')}-"
+
+
+def staging_dir(parent: Path, kind: str, tag: str) -> Path:
+    """This process's staging folder for ``tag``: ``<kind>-<host>-<pid>-<tag>`` in ``parent``."""
+    return Path(parent) / f"{staging_prefix(kind)}{os.getpid()}-{tag}"
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def sweep_dead_stagings(parent: Path, kind: str) -> list[Path]:
+    """Remove the ``kind`` staging folders of processes on this machine that no longer run (a
+    SIGKILL or power loss leaves them); another host's, or a live process's, are left alone."""
+    prefix, removed = staging_prefix(kind), []
+    for folder in sorted(Path(parent).glob(f"{prefix}*")):
+        pid = folder.name[len(prefix):].split("-", 1)[0]
+        if pid.isdigit() and not pid_alive(int(pid)):
+            shutil.rmtree(folder, ignore_errors=True)
+            removed.append(folder)
+    return removed

@@ -3,11 +3,17 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import pytest
 
 from ilgate.contracts import GateStatus
 from ilgate.errors import ConfigError, IlgateError, IntegrityError, UsageError
 from ilgate.gates.base import Metric
+from ilgate.fsio import staging_prefix
+from ilgate.gates import runner
 from ilgate.gates.runner import held_out_seeds, run_gates
 from ilgate.report.build import report_digest
 
@@ -139,3 +145,23 @@ def test_a_broken_ledger_stops_the_run_before_any_gate(ws):
     with pytest.raises(IntegrityError, match="ledger"):
         run(ws, ladder_text(), calls)
     assert calls == []
+
+
+def test_a_killed_runs_staging_is_swept_by_the_next_run(ws):
+    """SIGKILL leaves reports/.staging-<host>-<pid>-<run> (and .old-… mid-swap); the next run removes
+    this machine's dead ones and leaves a live process's and another host's alone."""
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True, check=True)
+    dead_pid = int(gone.stdout)
+    dead = ws.reports / f"{staging_prefix(runner.STAGING)}{dead_pid}-run-0000000000000000"
+    (dead / "artifacts").mkdir(parents=True)
+    dead_old = ws.reports / f"{staging_prefix(runner.SWAPPED)}{dead_pid}-run-0000000000000000"
+    dead_old.mkdir()
+    live = ws.reports / f"{staging_prefix(runner.STAGING)}{os.getpid()}-run-1111111111111111"
+    live.mkdir()
+    other_host = ws.reports / ".staging-elsewhere-1-run-2222222222222222"
+    other_host.mkdir()
+    out, _ = run(ws, ladder_text())
+    assert out.decision == "promote"
+    assert not dead.exists() and not dead_old.exists()
+    assert live.is_dir() and other_host.is_dir()

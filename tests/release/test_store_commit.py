@@ -11,6 +11,7 @@ import threading
 from pathlib import Path
 
 from ilgate.fsio import fsync_dir as real_fsync_dir
+from ilgate.fsio import staging_prefix
 from ilgate.release import store
 from ilgate.release.freeze import freeze_dataset, verify_release
 
@@ -69,10 +70,10 @@ def test_commit_syncs_blob_folders_and_the_tree_before_the_release_folder(ws, da
 def test_a_killed_freezes_staging_is_swept_by_the_next_one(ws, dataset):
     gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
                           text=True, check=True)
-    dead = ws.scratch() / f"{store._staging_prefix()}{int(gone.stdout)}-0000"
+    dead = ws.scratch() / f"{staging_prefix(store.STAGING)}{int(gone.stdout)}-0000"
     (dead / "objects").mkdir(parents=True)
     (dead / "objects" / "0.part").write_bytes(b"half a blob")
-    live = ws.scratch() / f"{store._staging_prefix()}{os.getpid()}-1111"  # a freeze still running here
+    live = ws.scratch() / f"{staging_prefix(store.STAGING)}{os.getpid()}-1111"  # a freeze still running here
     live.mkdir()
     other_host = ws.scratch() / "freeze-elsewhere-1-2222"  # another machine sharing the store
     other_host.mkdir()

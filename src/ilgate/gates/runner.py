@@ -20,7 +20,7 @@ from typing import Any, Literal
 from ilgate import EVALUATOR_VERSION
 from ilgate.decision import build_decision, write_decision
 from ilgate.errors import ConfigError, IlgateError, UsageError
-from ilgate.fsio import atomic_write_bytes
+from ilgate.fsio import atomic_write_bytes, staging_dir, sweep_dead_stagings
 from ilgate.gates import GATES
 from ilgate.gates.base import (S, Gate, GateOptions, GateResult, GateRun, GateStatus, GateSummary, ProgressFactory,
                                RunContext, no_progress, summary_of)
@@ -42,6 +42,8 @@ from ilgate.signing import SigningKey
 from ilgate.workspace import Workspace
 
 GATE_SNAPSHOT = "ladder.toml"  # the gate file as used, copied into the report folder
+STAGING = ".staging"  # reports/.staging-<host>-<pid>-<run id>: a run in progress
+SWAPPED = ".old"  # reports/.old-<host>-<pid>-<run id>: the report a re-run is replacing
 
 
 @dataclass(frozen=True)
@@ -205,7 +207,11 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
         reused = _reused(final_dir, run_id)
         if reused is not None:
             return reused
-    stage_dir = ws.reports / f".staging-{run_id}-{os.getpid()}"
+    # A run killed outright (SIGKILL, power loss) leaves its staging folder; sweep this machine's
+    # dead ones, so reports/ does not fill with them.
+    sweep_dead_stagings(ws.reports, STAGING)
+    sweep_dead_stagings(ws.reports, SWAPPED)
+    stage_dir = staging_dir(ws.reports, STAGING, run_id)
     shutil.rmtree(stage_dir, ignore_errors=True)
     stage_dir.mkdir(parents=True)
     try:
@@ -345,7 +351,7 @@ def _write_evidence(inputs: RunInputs, run_id: str, refs: dict[str, Any], ran: _
 
 def _swap_into_place(stage_dir: Path, final_dir: Path) -> None:
     """Replace ``final_dir`` by ``stage_dir`` (a re-run overwrites its own earlier report)."""
-    old = final_dir.with_name(f".old-{final_dir.name}-{os.getpid()}")
+    old = staging_dir(final_dir.parent, SWAPPED, final_dir.name)
     if final_dir.exists():
         os.replace(final_dir, old)
     os.replace(stage_dir, final_dir)

@@ -19,13 +19,14 @@ import itertools
 import os
 import secrets
 import shutil
-import socket
 from pathlib import Path
 
-from ilgate.fsio import fsync_dir, make_dirs
+from ilgate.fsio import fsync_dir, make_dirs, staging_dir, sweep_dead_stagings
 from ilgate.hashing import file_sha256
 from ilgate.release.manifest import FileEntry
 from ilgate.workspace import Workspace
+
+STAGING = "freeze"  # staging folders in the store's scratch: freeze-<host>-<pid>-<token>
 
 BLOB_MODE = 0o444  # blobs are immutable; a release tree links to them
 
@@ -42,8 +43,8 @@ class Staging:
         self._had_scratch = (ws.store / "tmp").exists()
         self._had_store = ws.store.exists()
         self._had_objects = ws.objects().exists()
-        _sweep_dead_stagings(ws.scratch())
-        self.dir = ws.scratch() / f"{_staging_prefix()}{os.getpid()}-{secrets.token_hex(4)}"
+        sweep_dead_stagings(ws.scratch(), STAGING)
+        self.dir = staging_dir(ws.scratch(), STAGING, secrets.token_hex(4))
         self.blobs = self.dir / "objects"
         self.blobs.mkdir(parents=True)
         self.entries: dict[str, FileEntry] = {}
@@ -122,31 +123,6 @@ class Staging:
             _rmdir_quiet(self.ws.objects())
         if not self._had_store:
             _rmdir_quiet(self.ws.store)
-
-
-def _staging_prefix() -> str:
-    # The host is in the name because a store may be shared between machines, and a process id
-    # means something only on the machine that issued it.
-    return f"freeze-{socket.gethostname().replace('/', '_')}-"
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's process
-        return True
-    return True
-
-
-def _sweep_dead_stagings(scratch: Path) -> None:
-    """Remove the staging folders of freezes on this machine whose process no longer runs."""
-    prefix = _staging_prefix()
-    for folder in scratch.glob(f"{prefix}*"):
-        pid = folder.name[len(prefix):].split("-", 1)[0]
-        if pid.isdigit() and not _alive(int(pid)):
-            shutil.rmtree(folder, ignore_errors=True)
 
 
 def _rmdir_quiet(path: Path) -> None:
