@@ -43,7 +43,7 @@ import json
 import shutil
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -51,16 +51,17 @@ import numpy as np
 
 from ilgate.dagger.records import (POLICY, RECOVERY, TAKEOVER, DaggerOptions, PairedGain, RoundRecord,
                                       StopSignals)
+from ilgate.dagger.labels import Intervention, Labeller
 from ilgate.dagger.report import markdown, plot
-from ilgate.errors import DatasetError, IlgateError, SplitError, UsageError
+from ilgate.dagger.seeds import DAGGER_SEED, check_disjoint, dagger_seeds, evaluation_seed_blocks
+from ilgate.errors import DatasetError, IlgateError, UsageError
 from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
-from ilgate.gates import GATES
 from ilgate.gates.base import ProgressFactory, no_progress
 from ilgate.gates.closed_loop import rollout
 from ilgate.gates.config import LadderConfig, load_gate_file
 from ilgate.gates.deployment import TimingOptions, derive_contract
 from ilgate.gates.ood import OodScorer
-from ilgate.gates.runner import RunOutcome, held_out_seeds, load_inputs, run_gates
+from ilgate.gates.runner import RunOutcome, load_inputs, run_gates
 from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs
 from ilgate.hashing import digest, file_sha256, short_id
 from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy, load_checkpoint, read_manifest
@@ -68,7 +69,6 @@ from ilgate.processor import ProcessorConfig, ProcessorManifest, freeze_processo
 from ilgate.release.frames import read_frames
 from ilgate.release.freeze import FreezeOptions, freeze_dataset, load_release
 from ilgate.release.manifest import ReleaseManifest
-from ilgate.runtime import ActionSource, Authority
 from ilgate.sim import envs
 from ilgate.sim.collect import demo_frame
 from ilgate.sim.tasks import LABEL_SOURCE_KEY, PHASE_KEY, SCENES, TASKS, Task
@@ -76,8 +76,6 @@ from ilgate.sim.writer import DatasetWriter, features
 from ilgate.train.loop import train
 from ilgate.workspace import Workspace
 
-DAGGER_SEED = 50_000_000  # first rollout seed of round 1; far from the gates' 1e6 / 2e6 / 3e6 blocks
-ROUND_STRIDE = 1_000_000  # round r starts at DAGGER_SEED + (r - 1) * ROUND_STRIDE
 BETA_STREAM = 0xB7A  # the mixture draws of episode seed s: default_rng([s, BETA_STREAM])
 FORMAT = "ilgate.dagger/1"
 META = "meta/ilgate_dagger.json"  # the round's rollout facts, inside the dataset (and so the release)
@@ -93,179 +91,6 @@ class DaggerOutcome:
     def payload(self) -> dict[str, Any]:
         return {"dagger_id": self.dagger_id, "rounds": [r.brief() for r in self.rounds],
                 "stopped_early": self.stopped_early, "report_path": str(self.report_path)}
-
-
-# ---- seeds ----------------------------------------------------------------------------------
-def evaluation_seed_blocks(ladder: LadderConfig, release: ReleaseManifest, gate_episodes: int | None,
-                           headroom: int) -> dict[str, range]:
-    """Gate -> a block of seeds that holds every seed it can evaluate on, for this release and for
-    any child that adds up to ``headroom`` seeds (the runner skips a release's seeds, which
-    shifts the end of a gate's range)."""
-    used = {ep.seed for ep in release.episodes if ep.seed is not None}
-    blocks = {}
-    for cfg in ladder.gates:
-        opts = cfg.options
-        n, start = getattr(opts, "episodes", None), getattr(opts, "seed", None)
-        if n is None or start is None:
-            continue  # no rollouts: the seed samples frames, not placements
-        if gate_episodes is not None and cfg.name in GATES and GATES[cfg.name].episodes_override:
-            n = gate_episodes
-        blocks[cfg.name] = range(start, start + n + len(used) + headroom)
-    return blocks
-
-
-def dagger_seeds(release: ReleaseManifest, ladder: LadderConfig, round_: int, n: int, *,
-                 gate_episodes: int | None = None, headroom: int = 0) -> tuple[int, ...]:
-    """``n`` rollout seeds for round ``round_``: none produced an episode of the release (any split:
-    a correction round on test placements is a leak), none is any gate's evaluation seed."""
-    used = {ep.seed for ep in release.episodes if ep.seed is not None}
-    blocks = evaluation_seed_blocks(ladder, release, gate_episodes, headroom + n)
-    seeds, s = [], DAGGER_SEED + (round_ - 1) * ROUND_STRIDE
-    while len(seeds) < n:
-        if s not in used and not any(s in b for b in blocks.values()):
-            seeds.append(s)
-        s += 1
-    check_disjoint(seeds, release, ladder, gate_episodes)
-    return tuple(seeds)
-
-
-def check_disjoint(seeds: Sequence[int], release: ReleaseManifest, ladder: LadderConfig,
-                   gate_episodes: int | None) -> None:
-    """Refuse rollout seeds that a gate evaluates on or that are the release's (test split first)."""
-    mine = set(seeds)
-    test = {ep.seed for ep in release.episodes if ep.split == "test" and ep.seed is not None}
-    if mine & test:
-        raise SplitError(f"DAgger seed(s) {sorted(mine & test)[:5]} are test-split placements of "
-                         f"{release.release_id}: a correction round there leaks the test set")
-    for cfg in ladder.gates:
-        n, start = getattr(cfg.options, "episodes", None), getattr(cfg.options, "seed", None)
-        if n is None or start is None:
-            continue
-        if gate_episodes is not None and cfg.name in GATES and GATES[cfg.name].episodes_override:
-            n = gate_episodes
-        hit = mine & set(held_out_seeds(release, start, n))
-        if hit:
-            raise SplitError(f"DAgger seed(s) {sorted(hit)[:5]} are evaluation seeds of gate {cfg.name}")
-
-
-# ---- the labelling expert -------------------------------------------------------------------
-class Labeller:
-    """The scripted expert as a labeller of any state (a ``deployment.Proposer``).
-
-    Its phase machine normally advances itself; when the task's state-phase rule puts the state
-    two or more phases away from the expert's (the learner grasped, carried or dropped the object
-    on its own), or the learner has brought the hand down to the object while the expert would
-    still approach, the expert re-plans from that phase (``sync``). Its time is measured apart
-    from the rollout's (``seconds``)."""
-
-    def __init__(self, task: Task, operator: str, seed: int, phases: Sequence[str]):
-        self.expert = task.make_expert(operator, seed)
-        self.rule = task.phase_tracker(phases)
-        self.phases = list(phases)
-        self.phase = self.phases[0]
-        self.syncs = 0
-        self.seconds = 0.0
-
-    def reset(self, env: envs.SimEnv) -> None:
-        t0 = time.perf_counter()
-        self.expert.reset(env)
-        self.rule.reset(env)
-        self.phase = self.phases[0]
-        self.seconds += time.perf_counter() - t0
-
-    def act(self, env: envs.SimEnv) -> tuple[np.ndarray, str]:
-        t0 = time.perf_counter()
-        seen, mine = self.rule.phase(env), self.expert.phase
-        i, j = self._index(seen), self._index(mine)
-        if abs(i - j) >= 2 or (j == 0 and i == 1):
-            self.expert.sync(env, seen)
-            self.syncs += 1
-        action, self.phase = self.expert.act(env)
-        self.seconds += time.perf_counter() - t0
-        return action, self.phase
-
-    def _index(self, phase: str) -> int:
-        return self.phases.index(phase) if phase in self.phases else 0
-
-
-# ---- who drives -----------------------------------------------------------------------------
-@dataclass
-class Intervention:
-    """Authority, tick by tick, and what the plant is sent (``closed_loop.rollout``'s hooks)."""
-
-    scorer: OodScorer
-    obs_keys: list[str]
-    opts: DaggerOptions
-    force_limit: float
-    rng: np.random.Generator | None  # β mixture draws (None when β = 0)
-    mode: str = POLICY
-    run: int = 0  # consecutive out-of-bound ticks while the policy drives
-    first_flag: int | None = None
-    requested: int | None = None
-    back: int = 0
-    scores: list[float] = field(default_factory=list)
-    modes: list[str] = field(default_factory=list)
-    latencies: list[int] = field(default_factory=list)  # ticks from leaving the bound to expert authority
-    handbacks: list[int] = field(default_factory=list)
-    transfers: list[int] = field(default_factory=list)  # ticks authority went to the expert
-    expert_sent: list[bool] = field(default_factory=list)
-    executed: list[Any] = field(default_factory=list)  # the executor's ExecutedAction per tick
-    labels: list[tuple[dict, np.ndarray, int]] = field(default_factory=list)  # (observed, label, phase index)
-
-    def authority(self, tick: int, current, plant) -> Authority:
-        vec = np.concatenate([np.asarray(current.obs[k], np.float64).reshape(-1) for k in self.obs_keys])
-        score = float(self.scorer.score(vec[None, :])[0])
-        force = plant.records[-1].contact_force if plant.records else 0.0
-        out = score > self.opts.ood_threshold or force > self.force_limit
-        self.scores.append(score)
-        o = self.opts
-        if self.mode == POLICY:
-            self.run = self.run + 1 if out else 0
-            if self.run == 1:
-                self.first_flag = tick
-            if self.run >= o.request_ticks and self.requested is None:
-                self.requested = tick
-            if self.requested is not None and tick - self.requested >= o.response_ticks:
-                self.mode, self.requested, self.run = TAKEOVER, None, 0
-                self.latencies.append(tick - (self.first_flag if self.first_flag is not None else tick))
-                self.transfers.append(tick)
-        elif self.mode == TAKEOVER:
-            if not out:
-                self.mode, self.back = RECOVERY, 0
-        if self.mode == RECOVERY:
-            if out:
-                self.mode = TAKEOVER
-            else:
-                self.back += 1
-                if self.back > o.recovery_ticks:
-                    self.mode = POLICY
-                    self.handbacks.append(tick)
-        self.modes.append(self.mode)
-        return Authority.AUTONOMOUS if self.mode == POLICY else Authority.OPERATOR
-
-    def send(self, tick: int, current, executed, plant) -> np.ndarray:
-        label = np.asarray(plant.expert_action, dtype=np.float64)
-        expert = self.mode != POLICY or (self.rng is not None and self.rng.random() < self.opts.beta)
-        self.expert_sent.append(expert)
-        self.executed.append(executed)
-        self.labels.append((current.obs, label.copy(), plant.expert.phases.index(plant.expert.phase)))
-        return label if expert else np.asarray(executed.action, dtype=np.float64)
-
-    def stale(self, chunks: dict, period: float) -> int:
-        """Policy actions the executor emitted while the expert held authority, or after a handback
-        from a chunk conditioned before it (the queue must be purged at every transition)."""
-        n, last_handback = 0, None
-        handbacks = set(self.handbacks)
-        for tick, (mode, out) in enumerate(zip(self.modes, self.executed)):
-            if tick in handbacks:
-                last_handback = tick
-            from_chunk = out.source in (ActionSource.CHUNK, ActionSource.AGGREGATE)
-            if mode != POLICY and from_chunk:
-                n += 1
-            elif from_chunk and last_handback is not None:
-                oldest = min(chunks[c].obs_time for c in out.chunk_ids) if out.chunk_ids else np.inf
-                n += oldest < last_handback * period - 1e-9
-        return n
 
 
 # ---- one round ------------------------------------------------------------------------------
@@ -603,5 +428,5 @@ def _write_journal(path: Path, report_dir: Path, inputs: dict, dagger_id: str, r
 
 
 __all__ = ["DAGGER_SEED", "DaggerOptions", "DaggerOutcome", "Intervention", "Labeller", "PairedGain", "RoundRecord",
-           "StopSignals", "check_contract", "check_labellable", "dagger_seeds", "check_disjoint", "evaluation_seed_blocks", "make_options",
-           "run_dagger", "write_round"]
+           "StopSignals", "check_contract", "check_disjoint", "check_labellable", "dagger_seeds",
+           "evaluation_seed_blocks", "make_options", "run_dagger", "write_round"]
