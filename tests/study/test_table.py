@@ -79,6 +79,15 @@ def test_the_seed_claim_is_read_per_preset():
     assert lines[1].endswith("The claim holds under this preset.")
 
 
+def test_one_training_seed_is_not_read_as_overlapping_intervals():
+    cols = ["seed000/window_mlp", "seed000/latent_forecast"]
+    cells = [_cell("latent_forecast", 1, 0, 0.104), _cell("window_mlp", 1, 0, 0.100),
+             _cell("latent_forecast", 64, 0, 0.09), _cell("window_mlp", 64, 0, 0.15)]
+    lines = claim_lines({**_content(cells, cols, [1, 64]), "seeds": [0]})
+    assert "latent forecast +4% against the MLP BC at W=1 (one training seed: no interval)" in lines[1]
+    assert "intervals overlap" not in lines[1]
+
+
 def test_a_hostile_task_name_is_drawn_and_written_as_text():
     from ilgate.study.report import plot
 

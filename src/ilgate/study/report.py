@@ -200,8 +200,9 @@ def claim_lines(content: dict) -> list[str]:
         rel = (a["mean"] - b["mean"]) / b["mean"]
         sep = separate(a, b)
         lf_chg, mlp_chg = change(table, lf), change(table, mlp)
-        parts = [f"latent forecast {_pct(rel)} against the MLP BC at W={w0} (t intervals "
-                 f"{'separate' if sep else 'overlap'})",
+        spread = ("one training seed: no interval" if a.get("ci_low") is None or b.get("ci_low") is None
+                  else f"t intervals {'separate' if sep else 'overlap'}")
+        parts = [f"latent forecast {_pct(rel)} against the MLP BC at W={w0} ({spread})",
                  f"latent forecast {_pct(lf_chg)} ({trend(lf_chg)})", f"MLP BC {_pct(mlp_chg)} ({trend(mlp_chg)})"]
         if tbc in first:
             t = first[tbc]["action_mse"]
