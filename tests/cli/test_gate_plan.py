@@ -45,3 +45,18 @@ def test_plan_usage(cli, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert cli("gate", "plan", "--target", "0.9").exit_code == 2  # --expect missing
     assert cli("gate", "plan", "--target", "high", "--expect", "0.9").exit_code == 2
+
+
+def test_every_command_quiets_lerobots_torchcodec_traceback(cli, tmp_path, monkeypatch):
+    """lerobot logs a long FFmpeg traceback whenever a LeRobotDataset is touched and torchcodec
+    cannot load (it cannot here); ilgate writes no video, so every command sets that logger to
+    errors only (it used to be collect alone, and `make demo`'s DAgger step printed the traceback)."""
+    import logging
+
+    from ilgate.cli import LEROBOT_IMPORT_LOGGER
+
+    logger = logging.getLogger(LEROBOT_IMPORT_LOGGER)
+    monkeypatch.setattr(logger, "level", logging.NOTSET)
+    monkeypatch.chdir(tmp_path)
+    assert cli("gate", "plan", "--target", "0.5", "--expect", "0.8").exit_code == 0
+    assert logger.level == logging.ERROR

@@ -6,6 +6,7 @@ one-line ``Error: …`` on stderr and the exit code documented in the README.
 
 from __future__ import annotations
 
+import logging
 import warnings
 
 import typer
@@ -28,6 +29,9 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 _python_showwarning = warnings.showwarning
 
 
+LEROBOT_IMPORT_LOGGER = "lerobot.utils.import_utils"
+
+
 class _IlgateGroup(TyperGroup):
     def invoke(self, ctx):  # noqa: D401 - click API
         with warnings.catch_warnings():
@@ -35,6 +39,11 @@ class _IlgateGroup(TyperGroup):
             # the command; each is one stderr line, every time it happens.
             warnings.simplefilter("always", IlgateWarning)
             warnings.showwarning = _show_warning
+            # lerobot warns, with a long FFmpeg traceback, that torchcodec cannot load, whenever
+            # a command touches a LeRobotDataset (collect, dagger, freeze of a foreign dataset).
+            # ilgate writes no video features, so nothing decodes video: it is noise, and a
+            # traceback in the middle of `make demo` reads like a failure.
+            logging.getLogger(LEROBOT_IMPORT_LOGGER).setLevel(logging.ERROR)
             try:
                 return super().invoke(ctx)
             except IlgateError as exc:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 from typing import Annotated
 
@@ -34,10 +33,6 @@ def collect(
     as_json: JsonOpt = False,
 ) -> None:
     """Collect scripted expert episodes (operators, calibration epochs, scenes cycle)."""
-    # lerobot warns, with a long traceback, that torchcodec cannot load FFmpeg; without videos
-    # nothing here decodes video, so that warning is noise on every run.
-    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
-
     summary = run(task, episodes, seed, out, progress=show_progress(), operators=_names(operators),
                   epochs=_names(epochs), scenes=_names(scenes), noise=noise, parallel=parallel_from(workers))
     ops = ", ".join(f"{op} {v['successes']}/{v['episodes']}" for op, v in summary["per_operator"].items())
