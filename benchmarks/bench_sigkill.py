@@ -226,8 +226,8 @@ def trials(command: str, n: int, rng: random.Random, base: Path, ref: Workspace,
            timing: dict, imports: float, reference: dict) -> dict:
     args = cli_args(command, ids)
     figures = {"kills": 0, "kills_in_work": 0, "ended_before_kill": 0, "output_already_published": 0,
-               "resumable_state_left": 0, "staging_left": 0, "torn_ledger": 0, "manifests_checked": 0,
-               "problems": 0, "reruns_match": 0}
+               "resumable_state_left": 0, "staging_left": 0, "staging_left_after_rerun": 0, "torn_ledger": 0,
+               "manifests_checked": 0, "problems": 0, "reruns_match": 0}
     wall, work = timing["elapsed"], timing["elapsed"] - timing["t_marker"]
     attempt = 0
     while figures["kills"] < n and attempt < 3 * n:
@@ -269,11 +269,14 @@ def trials(command: str, n: int, rng: random.Random, base: Path, ref: Workspace,
             mismatch = compare(command, ws, json.loads(rerun.stdout.strip().splitlines()[-1]), reference)
             problems += mismatch
             figures["reruns_match"] += int(not mismatch)
+        after = leftovers(ws)  # the rerun sweeps the killed process's staging (a dead pid on this host)
+        figures["staging_left_after_rerun"] += int(after > 0)
         figures["problems"] += len(problems)
         print(f"  {command:<6} kill {figures['kills']:2d} at {run['elapsed']:5.1f} s ({where}, work began at "
               f"{run['t_marker'] if run['t_marker'] is None else round(run['t_marker'], 1)} s): "
               f"{'published ' if published else ''}{'state ' if state else ''}manifests {seen['manifests']} "
-              f"ledger {seen['ledger_entries']}{' torn' if seen['torn'] else ''} staging left {staged} -> "
+              f"ledger {seen['ledger_entries']}{' torn' if seen['torn'] else ''} staging left {staged} "
+              f"(after the rerun {after}) -> "
               + ("rerun matches" if not problems else "; ".join(problems)), flush=True)
         shutil.rmtree(ws.root, ignore_errors=True)
     return figures
