@@ -19,7 +19,7 @@ from ilgate.sim.tasks import Task
 
 # ---- the labelling expert -------------------------------------------------------------------
 class Labeller:
-    """The scripted expert as a labeller of any state (a ``deployment.Proposer``).
+    """The scripted expert as a labeller of any state (a ``plant.Proposer``).
 
     Its phase machine normally advances itself; when the task's state-phase rule puts the state
     two or more phases away from the expert's (the learner grasped, carried or dropped the object

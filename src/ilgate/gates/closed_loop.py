@@ -3,7 +3,7 @@
 ``rollout`` rolls a policy out in a ``SimEnv`` from one seed exactly as a deployment runs it:
 the policy's chunks go through ``runtime.ChunkPipeline`` (the simulated clock and a fault
 profile) into the ``ChunkExecutor`` under the checkpoint's timing contract, the executor decides
-tick by tick what is sent, and the plant (``deployment.SimPlant``) shows the biased observation
+tick by tick what is sent, and the plant (``plant.SimPlant``) shows the biased observation
 and the task's state-based phase. A rejection or a phase change that leaves the executor with
 nothing to serve requests a new chunk at once (``replan``), so the fault-free profile never runs
 dry. The simulation gate is this loop under ``Contract.nominal_profile()``; delay_drop runs it
@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ilgate.gates.deployment import Contract, Proposer, SimPlant, StepRecord, policy_fn
+from ilgate.gates.deployment import Contract, policy_fn
+from ilgate.gates.plant import Proposer, SimPlant, StepRecord
 from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.runtime import (
     Authority, ChunkPipeline, ExecutedAction, FaultProfile, PlantStep, RejectReason, SimulationResult,

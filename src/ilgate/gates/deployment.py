@@ -2,10 +2,8 @@
 
 One place derives, from the checkpoint manifest and the gate file, the client contract a
 checkpoint is run under: how often a chunk is requested (H_e), how old a chunk may get, the
-decision deadline, the state-divergence check, aggregation, and the chunk stamp. It also wraps
-the simulator as a ``runtime.Plant``: observations carry the held-out calibration epoch's bias
-(as the collector recorded them) and the phase comes from the task's state-based phase owner
-(``Task.phase_tracker``), never from the policy.
+decision deadline, the state-divergence check, aggregation, and the chunk stamp. The simulator
+the contract runs against is ``gates.plant.SimPlant``.
 
 Every quantity here is in control steps or derived from them, so the hashed metrics are a
 function of the seeds and the weights alone; wall-clock measurements are kept apart
@@ -45,7 +43,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from pydantic import Field
@@ -57,11 +55,9 @@ from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
 from ilgate.release.frames import read_frames
 from ilgate.release.manifest import ReleaseManifest, TaskCard
 from ilgate.runtime import (
-    SIM_CLOCK, ChunkStamp, ConstantLatency, ControllerMode, ExecutorConfig, FallbackKind, FaultProfile, PlantStep,
+    SIM_CLOCK, ChunkStamp, ConstantLatency, ControllerMode, ExecutorConfig, FallbackKind, FaultProfile,
     ReplacementRule,
 )
-from ilgate.sim import envs
-from ilgate.sim.tasks import get_task
 
 GRIPPER = 6  # index of the gripper in ilgate's OSC_POSE action
 POSE = slice(0, 6)  # the motion part: what "zero motion" and the jump metrics are about
@@ -365,75 +361,6 @@ def policy_fn(policy: LoadedPolicy) -> Callable[[Sequence[Any]], np.ndarray]:
     def predict(history):
         return np.asarray(policy.predict_chunk(list(history)), dtype=np.float64)  # (K, A)
     return predict
-
-
-# ---- the simulator as a plant -------------------------------------------------------------
-def make_expert_for(task_name: str, operator: str | None, seed: int) -> Proposer | None:
-    """The task's scripted expert in ``operator``'s style (else its first style), or None."""
-    task = get_task(task_name)
-    if not task.operators:
-        return None
-    return task.make_expert(operator if operator in task.operators else task.operators[0], seed)
-
-
-class Proposer(Protocol):
-    """What the plant asks of a scripted expert (``Task.make_expert``) it shows every state to."""
-
-    def reset(self, env: envs.SimEnv) -> None: ...
-
-    def act(self, env: envs.SimEnv) -> tuple[np.ndarray, str]: ...  # (action (7,), its phase)
-
-
-@dataclass
-class StepRecord:
-    """What the plant saw on one step, beyond the observation."""
-
-    proposal: np.ndarray  # (A,) what was asked of the projection
-    sent: np.ndarray  # (A,) what reached the controller
-    projection_active: bool
-    contact_force: float
-
-
-class SimPlant:
-    """A ``runtime.Plant`` over ``SimEnv``: biased observations, the evaluator's phase.
-
-    ``expert``, when given, is asked for its proposal on every state shown (shadow mode's
-    classical baseline); its action is only read, the caller decides what is sent.
-    """
-
-    def __init__(self, env: envs.SimEnv, seed: int, *, task_card: TaskCard, epoch: str | None, state_key: str,
-                 expert: Proposer | None = None):
-        self.env, self.seed, self.card, self.epoch = env, seed, task_card, epoch
-        self.state_key, self.expert = state_key, expert
-        self.phase_owner = get_task(task_card.task).phase_tracker(task_card.phases)
-        self.records: list[StepRecord] = []
-        self.expert_action: np.ndarray | None = None  # the expert's proposal for the current state
-        self.success = False
-
-    def _observed(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return envs.apply_bias(obs, self.card, self.epoch) if self.epoch else dict(obs)
-
-    def _show(self, obs, done: bool) -> PlantStep:
-        seen = self._observed(obs)
-        if self.expert is not None:
-            self.expert_action = np.asarray(self.expert.act(self.env)[0], dtype=np.float64)
-        return PlantStep(obs=seen, state=state_vector(seen, self.state_key), phase=self.phase_owner.phase(self.env),
-                         done=done, success=self.success)
-
-    def reset(self) -> PlantStep:
-        obs = self.env.reset(self.seed)
-        self.phase_owner.reset(self.env)
-        if self.expert is not None:
-            self.expert.reset(self.env)
-        self.records, self.success = [], False
-        return self._show(obs, False)
-
-    def step(self, action: np.ndarray) -> PlantStep:
-        r = self.env.step(np.asarray(action, dtype=np.float64))
-        self.records.append(StepRecord(np.asarray(action, dtype=np.float64), np.asarray(r.sent_action, np.float64),
-                                       bool(r.projection_active), float(r.contact_force)))
-        self.success = self.success or bool(r.success)
-        return self._show(r.obs, bool(r.done))
 
 
 def histogram(values: Sequence[float], edges: Sequence[float]) -> dict[str, list]:

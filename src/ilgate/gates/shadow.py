@@ -44,9 +44,10 @@ from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, RunContext
 from ilgate.gates.closed_loop import rollout
 from ilgate.gates.deployment import (
     GRIPPER, POSE, Contract, TimingOptions, age_metrics, contract, fail_on_violations, held_out,
-    held_out_epoch, histogram, keys, make_expert_for, policy_fn,
+    held_out_epoch, histogram, keys, policy_fn,
 )
 from ilgate.gates.ood import OodScorer
+from ilgate.gates.plant import make_expert_for
 from ilgate.parallel import WorkerLocal, map_jobs
 from ilgate.release.frames import read_frames
 from ilgate.report.plots import BASELINE, CANDIDATE, stairs, subplots, svg
