@@ -135,7 +135,7 @@ def time_sim(task: str, seed: int, episodes: int) -> Clock:
         g = assignment(spec, i)
         if g["scene"] not in envs:
             envs[g["scene"]] = make_env(spec, seed + i, scene=g["scene"])
-        run_episode(envs[g["scene"]], spec.make_expert(g["operator"], seed + i), g["calibration_epoch"], seed + i)
+        run_episode(envs[g["scene"]], spec.make_expert(g["operator"]), g["calibration_epoch"], seed + i)
     clock.__exit__()
     return clock
 

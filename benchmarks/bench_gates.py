@@ -96,7 +96,7 @@ def gate_context(ws, checkpoint: str, episodes: int, scratch: Path):
 def record(ctx, inputs, seeds) -> tuple[list, list]:
     """Observations and sent actions of one gate-like episode, for the raw side to replay."""
     from ilgate.gates.closed_loop import rollout
-    from ilgate.gates.deployment import contract, held_out_epochs, keys
+    from ilgate.gates.timing import timing_contract, held_out_epochs, keys
     from ilgate.sim.envs import make_env
 
     card = inputs.release.task_card
@@ -107,7 +107,7 @@ def record(ctx, inputs, seeds) -> tuple[list, list]:
         observations.append(current.obs)
         return executed.action
 
-    ep = rollout(env, inputs.candidate, seeds[0], contract(ctx, ctx.options), task_card=card,
+    ep = rollout(env, inputs.candidate, seeds[0], timing_contract(ctx, ctx.options), task_card=card,
                  state_key=keys(ctx)[0], epoch=(held_out_epochs(inputs.release) or [None])[0], send=send)
     env.close()
     return observations, [r.sent.astype("float64") for r in ep.records]

@@ -11,7 +11,7 @@ import hashlib
 import numpy as np
 import pytest
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.errors import IlgateError
 from ilgate.hashing import (canonical, canonical_json, digest, digest_without, file_sha256, pretty_json,
                             short_id)

@@ -29,8 +29,8 @@ MAIN = "__main__"
 @dataclass(frozen=True)
 class Import:
     source: str  # package that imports, e.g. "gates"
-    target: str  # package imported, e.g. "contracts"
-    module: str  # dotted module imported, e.g. "ilgate.contracts"
+    target: str  # package imported, e.g. "verdicts"
+    module: str  # dotted module imported, e.g. "ilgate.verdicts"
     where: str  # "src/ilgate/gates/offline.py:12"
     in_function: bool
 

@@ -91,7 +91,7 @@ def test_a_baseline_that_is_often_zero_when_resampled_has_no_relative_bound():
 
 
 def test_the_change_bound_falls_back_to_no_worse_than_zero():
-    from ilgate.contracts import Direction, PairedValues, Threshold, evaluate
+    from ilgate.verdicts import Direction, PairedValues, Threshold, evaluate
 
     t = Threshold(metric="contact_force_events", direction=Direction.LOWER_IS_BETTER, relative=0.5)
     worse = PairedValues(unit="episode", keys=list(range(20)), candidate=[0.0] * 18 + [1.0, 1.0],

@@ -29,7 +29,7 @@ from typing import Any, Literal
 
 from pydantic import Field, ValidationError, model_validator
 
-from ilgate.contracts import Frozen, GateResult, GateStatus, Threshold, Verdict, evaluate
+from ilgate.verdicts import Frozen, GateResult, GateStatus, Threshold, Verdict, evaluate
 from ilgate.errors import ConfigError
 from ilgate.fsio import atomic_write_json
 from ilgate.hashing import canonical, digest, digest_without
@@ -300,7 +300,7 @@ def rejudge(report: Mapping[str, Any], policy: GatePolicy) -> list[str]:
     """Where the report's recorded verdicts disagree with its own numbers under ``policy``.
 
     Every gate of the gate file must be in the report, in order; each ran gate must record
-    exactly the gate file's thresholds, each re-judged by :func:`ilgate.contracts.evaluate` on the
+    exactly the gate file's thresholds, each re-judged by :func:`ilgate.verdicts.evaluate` on the
     metric values the report records to the same verdict; a gate with a failing threshold must
     be recorded as failed. (A gate may fail on its own — e.g. the executor's invariant — with no
     failing threshold; that cannot be re-derived and needs no re-deriving: it only rejects.)

@@ -36,7 +36,7 @@ from typing import Any, Iterator
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 from pydantic import Field, ValidationError, model_validator
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.decision import Decision, LedgerPosition, RollbackTarget, Signature, write_decision
 from ilgate.errors import IlgateWarning, IntegrityError
 from ilgate.fsio import append_line, atomic_write_bytes

@@ -143,7 +143,7 @@ class ExpertBacked:
         if self.live:
             env = self.live[-1]
             if self.expert is None:
-                self.expert = get_task("lift").make_expert("direct", 0)
+                self.expert = get_task("lift").make_expert("direct")
                 self.expert.reset(env)
             return np.tile(self.expert.act(env)[0], (k, 1))  # (K, 7)
         z = self._z({key: np.atleast_2d(history[-1][key]) for key in self.keys})[0]  # (D,)
@@ -324,7 +324,7 @@ def test_change_bounds_count_only_when_the_arms_ran_against_the_clean_checkpoint
 
 
 def test_a_failed_change_bound_is_shown_by_its_paired_bound_not_the_candidates_value():
-    from ilgate.contracts import GateResult, GateStatus, Threshold, ThresholdResult, Verdict
+    from ilgate.verdicts import GateResult, GateStatus, Threshold, ThresholdResult, Verdict
     from ilgate.efficacy.table import table_rows
 
     rel = Threshold(metric="action_l1", direction="lower_is_better", relative=0.1)

@@ -12,7 +12,7 @@ import numpy as np
 
 from ilgate.fsio import atomic_write_bytes, atomic_write_json
 from ilgate.gates import GATES
-from ilgate.contracts import GateResult, PairedValues
+from ilgate.verdicts import GateResult, PairedValues
 from ilgate.gates.base import Gate, GateOptions, Metric, RunContext
 from ilgate.gates.config import parse_gate_text
 from ilgate.gates.runner import RunInputs, input_refs

@@ -8,7 +8,7 @@ import pytest
 
 from ilgate.gates import GATES
 from ilgate.gates.closed_loop import REASONS, Episode, rollout
-from ilgate.gates.deployment import contract, derive_contract, keys, state_scale
+from ilgate.gates.timing import timing_contract, derive_contract, keys, state_scale
 from ilgate.release.frames import read_frames
 from ilgate.runtime import FaultProfile, RejectReason
 from ilgate.sim import envs
@@ -59,7 +59,7 @@ class ExpertChunks:
     def predict_chunk(self, history):
         env = self.envs_made[-1]
         if self.expert is None:
-            self.expert = get_task("lift").make_expert("direct", 0)
+            self.expert = get_task("lift").make_expert("direct")
             self.expert.reset(env)
         return np.tile(self.expert.act(env)[0], (self.manifest.chunk_size, 1))  # (K, 7)
 
@@ -109,7 +109,7 @@ def test_furthest_phase_is_in_task_order():
 
 def test_state_step_is_the_train_splits_p99_per_frame_change():
     ctx = context("simulation", COMMON)
-    c = contract(ctx, ctx.options)
+    c = timing_contract(ctx, ctx.options)
     w = world()
     state_key = keys(ctx)[0]
     data = read_frames(w.release_path, [state_key], w.release.split_episodes("train"))
@@ -152,7 +152,7 @@ def test_rollout_hooks_take_over_and_send_another_action():
     ctx = context("simulation", COMMON)
     state_key = keys(ctx)[0]
     card = w.release.task_card
-    c = contract(ctx, ctx.options)
+    c = timing_contract(ctx, ctx.options)
     env = envs.make_env(card.task, SEED, horizon=12)
     sent: list[np.ndarray] = []
 

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from ilgate.contracts import GateStatus
+from ilgate.verdicts import GateStatus
 from ilgate.errors import ConfigError
 from ilgate.gates import GATES
 from ilgate.gates.config import parse_gate_text

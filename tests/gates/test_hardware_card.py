@@ -10,7 +10,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from ilgate.contracts import GateResult, GateStatus
+from ilgate.verdicts import GateResult, GateStatus
 from ilgate.gates import GATES
 from ilgate.gates.config import parse_gate_text
 from ilgate.gates.delay_drop import DelayDropSummary, ProfileOutcome

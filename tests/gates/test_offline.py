@@ -11,9 +11,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from ilgate.gates.base import GateConfig, RunContext
-from ilgate.gates.deployment import TimingOptions, derive_contract
+from ilgate.gates.timing import TimingOptions, derive_contract
 from ilgate.gates.offline import OfflineGate, OfflineOptions, SplitFrames, score
-from ilgate.contracts import Threshold
+from ilgate.verdicts import Threshold
 from ilgate.release.manifest import TaskCard
 
 from .fakes import FakePolicy, fake_manifest

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from ilgate.contracts import Verdict
+from ilgate.verdicts import Verdict
 from ilgate.errors import ConfigError
 from ilgate.gates.runner import run_gates
 

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from ilgate.contracts import GateStatus
+from ilgate.verdicts import GateStatus
 from ilgate.errors import ConfigError, IlgateError, IntegrityError, UsageError
 from ilgate.gates.base import Metric
 from ilgate.fsio import staging_prefix

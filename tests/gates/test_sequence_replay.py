@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ilgate.contracts import GateStatus
+from ilgate.verdicts import GateStatus
 from ilgate.gates import GATES
 from ilgate.release.frames import read_frames
 from ilgate.sim.tasks import POS_SCALE

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from ilgate.contracts import GateStatus
+from ilgate.verdicts import GateStatus
 from ilgate.errors import ConfigError
 from ilgate.gates import GATES
-from ilgate.gates.deployment import held_out
+from ilgate.gates.timing import held_out
 from ilgate.gates.shadow import OodScorer, _runs
 
 from .timing_world import context, world

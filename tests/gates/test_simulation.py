@@ -12,7 +12,7 @@ import pytest
 
 from ilgate.gates.base import GateConfig, RunContext
 from ilgate.gates.simulation import SimulationGate, SimulationOptions, held_out_epochs, wilson
-from ilgate.contracts import Threshold
+from ilgate.verdicts import Threshold
 from ilgate.sim import tasks
 
 from .fakes import FakePolicy, fake_manifest

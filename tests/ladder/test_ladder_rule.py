@@ -18,7 +18,7 @@ from types import SimpleNamespace
 import pytest
 
 import ilgate.ladder as ladder
-from ilgate.contracts import GateResult, GateStatus, Threshold, evaluate
+from ilgate.verdicts import GateResult, GateStatus, Threshold, evaluate
 from ilgate.gates.runner import RunOutcome
 from ilgate.gates.simulation import EpisodeOutcome, SimulationSummary
 from ilgate.ladder import FIRST_APPROVAL, paired_gain, run_ladder

@@ -14,7 +14,7 @@ from ilgate.workspace import init_workspace
 
 @pytest.fixture(scope="session")
 def ilgate_source(tmp_path_factory) -> Path:
-    """12 episodes with CONTRACTS.md features and the meta/ilgate.json sidecar (do not modify)."""
+    """12 episodes with INTERFACES.md features and the meta/ilgate.json sidecar (do not modify)."""
     return write_ilgate_dataset(tmp_path_factory.mktemp("src") / "lift", 12)
 
 

@@ -3,7 +3,7 @@ of gate names inside the report."""
 
 from __future__ import annotations
 
-from ilgate.contracts import GateResult, GateStatus
+from ilgate.verdicts import GateResult, GateStatus
 from ilgate.report.checklist import ACROSS_LADDER, CHECKLIST, ITEM_IDS, render_checklist
 
 INPUTS = {"checkpoint": {"id": "ckpt-1", "files": [{}, {}]}, "release": {"id": "rel-1"},

@@ -179,5 +179,5 @@ def test_no_executed_action_from_an_expired_or_rejected_chunk(schedule):
     assert r.violations == [], (schedule.to_dict(), r.violations[:3])
     m = r.metrics
     assert m.ticks == len(r.trail) == m.chunk_ticks + m.aggregate_ticks + m.underrun_ticks + m.withheld_ticks
-    # ages meet max_age with clock.TIME_EPS of slack (docs/CONTRACTS.md): float error never decides
+    # ages meet max_age with clock.TIME_EPS of slack (docs/INTERFACES.md): float error never decides
     assert m.action_age.max is None or m.action_age.max <= max(c.max_age for c in r.chunks.values()) + TIME_EPS

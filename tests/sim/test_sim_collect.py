@@ -121,7 +121,7 @@ def test_crash_leaves_nothing_behind(tmp_path, monkeypatch):
         def act(self, env):
             raise RuntimeError("expert crashed")
 
-    monkeypatch.setattr(LiftTask, "expert", lambda self, style, rng_seed: Broken())
+    monkeypatch.setattr(LiftTask, "expert", lambda self, style: Broken())
     out = tmp_path / "ds"
     with pytest.raises(RuntimeError, match="expert crashed"):
         collect("lift", 1, 0, out, progress=False)
@@ -193,7 +193,7 @@ def test_dart_perturbs_the_executed_action_and_keeps_the_clean_label(tmp_path):
     # Replay what was sent: the expert, asked at every state, gives exactly the recorded label.
     env = make_env("lift", 11, scene=sidecar["episodes"]["0"]["groups"]["scene"])
     env.reset(seed=11)
-    expert = get_task("lift").make_expert("direct", 11)
+    expert = get_task("lift").make_expert("direct")
     expert.reset(env)
     for t in range(len(cols[ACTION_KEY])):
         label, _ = expert.act(env)

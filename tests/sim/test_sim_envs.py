@@ -36,7 +36,7 @@ def test_unknown_names_are_usage_errors():
     with pytest.raises(UsageError, match="unknown task 'stack'"):
         tasks.get_task("stack")
     with pytest.raises(UsageError, match="unknown operator"):
-        tasks.get_task("lift").make_expert("nobody", 0)
+        tasks.get_task("lift").make_expert("nobody")
     with pytest.raises(UsageError, match="unknown calibration epoch"):
         apply_bias({}, tasks.get_task("lift").task_card(), "cal9")
 
@@ -96,7 +96,7 @@ def test_operators_act_differently_from_the_same_state(task, lift_env):
     firsts = {}
     for op in tasks.get_task(task).operators:
         env.reset(seed=3)
-        expert = tasks.get_task(task).make_expert(op, 0)
+        expert = tasks.get_task(task).make_expert(op)
         expert.reset(env)
         actions = []
         for _ in range(5):

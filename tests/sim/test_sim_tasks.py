@@ -35,7 +35,7 @@ def test_a_task_without_styles_has_no_expert_and_one_phase():
                                   contact_force_limit=1.0))
     assert bare.operators == ()
     with pytest.raises(UsageError, match="task 'toy' has no scripted expert"):
-        bare.make_expert("direct", 0)
+        bare.make_expert("direct")
     tracker = bare.phase_tracker()
     assert tracker.phase(None) == "reach"
 
@@ -138,7 +138,7 @@ def test_phase_rule_follows_the_expert_on_real_episodes(name, operator, seed):
     task = get_task(name)
     env = make_env(task, seed)
     env.reset(seed=seed)
-    expert, tracker = task.make_expert(operator, seed), task.phase_tracker()
+    expert, tracker = task.make_expert(operator), task.phase_tracker()
     expert.reset(env)
     tracker.reset(env)
     said, seen, done = [], [], False

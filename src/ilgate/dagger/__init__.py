@@ -59,7 +59,7 @@ from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ilgate.gates.base import ProgressFactory, no_progress
 from ilgate.gates.closed_loop import rollout
 from ilgate.gates.config import LadderConfig, load_gate_file
-from ilgate.gates.deployment import TimingOptions, derive_contract
+from ilgate.gates.timing import TimingOptions, derive_contract
 from ilgate.gates.ood import OodScorer
 from ilgate.gates.runner import RunOutcome, load_inputs, run_gates
 from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs
@@ -164,7 +164,7 @@ def _rollouts(task: Task, policy: LoadedPolicy, proc: ProcessorManifest, release
                   "scene": scenes[i % len(scenes)], "object": task.object}
         env = local.get(("dagger", task.name, groups["scene"], horizon),
                         lambda: envs.make_env(task, seed, scene=groups["scene"], horizon=horizon))
-        labeller = Labeller(task, groups["operator"], seed, card.phases)
+        labeller = Labeller(task, groups["operator"], card.phases)
         hook = Intervention(scorer, obs_keys, opts, limit,
                             np.random.default_rng([seed, BETA_STREAM]) if opts.beta > 0 else None)
         ep = rollout(env, policy, seed, contract, task_card=card, state_key=proc.state_key,

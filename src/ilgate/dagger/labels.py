@@ -27,8 +27,8 @@ class Labeller:
     still approach, the expert re-plans from that phase (``sync``). Its time is measured apart
     from the rollout's (``seconds``)."""
 
-    def __init__(self, task: Task, operator: str, seed: int, phases: Sequence[str]):
-        self.expert = task.make_expert(operator, seed)
+    def __init__(self, task: Task, operator: str, phases: Sequence[str]):
+        self.expert = task.make_expert(operator)
         self.rule = task.phase_tracker(phases)
         self.phases = list(phases)
         self.phase = self.phases[0]

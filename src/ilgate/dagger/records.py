@@ -7,7 +7,7 @@ from typing import Any
 
 from pydantic import Field
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 
 __all__ = ["DaggerOptions", "PairedGain", "RECOVERY", "POLICY", "RoundRecord", "StopSignals", "TAKEOVER"]
 

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ilgate.gates.deployment import GRIPPER, POSE
+from ilgate.gates.timing import GRIPPER, POSE
 from ilgate.processor import ProcessorManifest, normalize, unnormalize
 from ilgate.release.frames import read_frames
 from ilgate.release.manifest import FeatureStats, ReleaseManifest

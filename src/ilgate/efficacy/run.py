@@ -26,7 +26,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from ilgate.contracts import Direction, GateResult, GateStatus, ThresholdResult, Verdict
+from ilgate.verdicts import Direction, GateResult, GateStatus, ThresholdResult, Verdict
 from ilgate.efficacy.perturb import Family, Perturbation, families
 from ilgate.efficacy.table import render_markdown
 from ilgate.errors import IlgateError
@@ -34,7 +34,7 @@ from ilgate.fsio import atomic_write_json, atomic_write_text
 from ilgate.gates import GATES
 from ilgate.gates.base import Gate, ProgressFactory, no_progress
 from ilgate.gates.config import LadderConfig
-from ilgate.gates.deployment import TimingOptions, derive_contract
+from ilgate.gates.timing import TimingOptions, derive_contract
 from ilgate.gates.runner import RunInputs, measure_gates
 from ilgate.parallel import SERIAL, Parallel
 from ilgate.hashing import digest, short_id

@@ -30,7 +30,7 @@ from typing import Any, ClassVar, TypeVar
 
 from pydantic import Field, SerializeAsAny
 
-from ilgate.contracts import (ArtifactRef, Frozen, GateResult, GateStatus, Metrics, PairedValues, Threshold, Verdict,
+from ilgate.verdicts import (ArtifactRef, Frozen, GateResult, GateStatus, Metrics, PairedValues, Threshold, Verdict,
                               evaluate)
 from ilgate.errors import ConfigError, IlgateError
 from ilgate.fsio import atomic_write_json

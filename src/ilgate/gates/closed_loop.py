@@ -6,7 +6,7 @@ profile) into the ``ChunkExecutor`` under the checkpoint's timing contract, the 
 tick by tick what is sent, and the plant (``plant.SimPlant``) shows the biased observation
 and the task's state-based phase. A rejection or a phase change that leaves the executor with
 nothing to serve requests a new chunk at once (``replan``), so the fault-free profile never runs
-dry. The simulation gate is this loop under ``Contract.nominal_profile()``; delay_drop runs it
+dry. The simulation gate is this loop under ``TimingContract.nominal_profile()``; delay_drop runs it
 under its fault grid; shadow sends another driver's action (``send``) while the candidate only
 proposes. lerobot's own action queue (``select_action``) is never in this loop.
 
@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ilgate.gates.deployment import Contract, policy_fn
+from ilgate.gates.timing import TimingContract, policy_fn
 from ilgate.gates.plant import Proposer, SimPlant, StepRecord
 from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.runtime import (
@@ -74,13 +74,13 @@ class Episode:
         return max(self.phases, key=lambda p: rank.get(p, -1), default=order[0] if order else "")
 
 
-def rollout(env: envs.SimEnv, policy: LoadedPolicy, seed: int, contract: Contract, *, task_card: TaskCard,
+def rollout(env: envs.SimEnv, policy: LoadedPolicy, seed: int, contract: TimingContract, *, task_card: TaskCard,
             state_key: str, epoch: str | None, profile: FaultProfile | None = None, fault_seed: int | None = None,
             predict: Callable | None = None, expert: Proposer | None = None,
             authority: AuthorityFn | None = None, send: SendFn | None = None) -> Episode:
     """Roll ``policy`` out through the chunk executor in ``env`` from ``seed`` (until done or the horizon).
 
-    ``contract``: the policy's timing contract (``deployment.derive_contract``); ``profile``: the
+    ``contract``: the policy's timing contract (``timing.derive_contract``); ``profile``: the
     fault profile (default: the contract's nominal one); ``fault_seed``: the fault draws' seed
     (default: derived from ``seed``); ``predict``: history -> (K, A), default the policy's own
     ``predict_chunk`` (pass a timed wrapper to measure it); ``expert``: shown every state

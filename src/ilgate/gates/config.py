@@ -26,7 +26,7 @@ from typing import Any
 
 from pydantic import Field, ValidationError
 
-from ilgate.contracts import Frozen, Threshold
+from ilgate.verdicts import Frozen, Threshold
 from ilgate.decision import ladder_table
 from ilgate.errors import ConfigError
 from ilgate.gates import GATES

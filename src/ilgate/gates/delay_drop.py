@@ -44,12 +44,12 @@ from typing import Any
 import numpy as np
 from pydantic import Field, field_validator
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.fsio import atomic_write_json
 from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, RunContext
 from ilgate.gates.closed_loop import REASONS, Episode, default_fault_seed, episode_epoch, rollout
-from ilgate.gates.deployment import (
-    LatencyTimer, TimingOptions, age_metrics, check_epochs, contract, fail_on_violations, held_out_epochs, histogram,
+from ilgate.gates.timing import (
+    LatencyTimer, TimingOptions, age_metrics, check_epochs, timing_contract, fail_on_violations, held_out_epochs, histogram,
     keys, policy_fn,
 )
 from ilgate.parallel import WorkerLocal, map_jobs
@@ -157,7 +157,7 @@ class DelayDropGate(Gate):
         if not card.env_name or card.task not in tasks.TASKS:
             return GateRun(self.skip(
                 ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})"))
-        c = contract(ctx, opts)
+        c = timing_contract(ctx, opts)
         state_key, _, _ = keys(ctx)
         epochs = held_out_epochs(ctx.release)
         check_epochs(self.name, epochs, card)

@@ -33,7 +33,7 @@ from pydantic import Field
 from ilgate.fsio import atomic_write_json, atomic_write_text
 from ilgate.gates.base import ArtifactRef, Gate, GateResult, Metric, RunContext
 from ilgate.gates.delay_drop import DelayDropSummary
-from ilgate.gates.deployment import GRIPPER, Contract, TimingOptions, contract, keys
+from ilgate.gates.timing import GRIPPER, TimingContract, TimingOptions, timing_contract, keys
 from ilgate.gates.shadow import ShadowSummary
 from ilgate.hashing import canonical, file_sha256
 from ilgate.release.frames import read_frames
@@ -73,7 +73,7 @@ class HardwareCardGate(Gate):
     def run(self, ctx: RunContext) -> GateResult:
         opts: HardwareCardOptions = ctx.options
         card = ctx.release.task_card
-        c = contract(ctx, opts)
+        c = timing_contract(ctx, opts)
         envelope = self._envelope(ctx, opts)
         aborts, missing = self._aborts(ctx, opts, c, envelope)
         prev = ctx.previous_approved
@@ -193,7 +193,7 @@ class HardwareCardGate(Gate):
         }
 
     @staticmethod
-    def _aborts(ctx: RunContext, opts: HardwareCardOptions, c: Contract, envelope: dict[str, Any]
+    def _aborts(ctx: RunContext, opts: HardwareCardOptions, c: TimingContract, envelope: dict[str, Any]
                 ) -> tuple[list[dict[str, Any]], list[str]]:
         aborts: list[dict[str, Any]] = [
             {"condition": "an executed action comes from an expired or rejected chunk", "limit": 0,

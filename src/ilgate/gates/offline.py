@@ -2,7 +2,7 @@
 
 On a fixed, seeded sample of the release's TEST-split frames, each arm is judged on what it
 would *execute*: from every sampled frame, the ``horizon_steps`` ticks that follow are served by
-the chunk executor under the arm's own timing contract (``deployment.contract``, the nominal
+the chunk executor under the arm's own timing contract (``timing.contract``, the nominal
 profile: a chunk predicted from the dataset's observation history every H_e ticks, its first
 H_e rows sent, aggregation where the checkpoint aggregates, a new chunk at once after a
 rejection or phase change). Candidate and baseline are scored on the same frames and the same
@@ -45,10 +45,10 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
-from ilgate.contracts import PairedValues
+from ilgate.verdicts import PairedValues
 from ilgate.errors import DatasetError, IlgateError
 from ilgate.gates.base import Gate, GateOptions, GateResult, GateStatus, Metric, Metrics, RunContext
-from ilgate.gates.deployment import Contract, TimingOptions, contract, keys
+from ilgate.gates.timing import TimingContract, TimingOptions, timing_contract, keys
 from ilgate.gates.rung import uses_vae
 from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.processor import ProcessorManifest, load_processor, verify_processor
@@ -143,7 +143,7 @@ class Chunks:
         return self.cache[row]
 
 
-def executed(policy: LoadedPolicy, c: Contract, frames: SplitFrames, rows: np.ndarray, horizon: int,
+def executed(policy: LoadedPolicy, c: TimingContract, frames: SplitFrames, rows: np.ndarray, horizon: int,
              state_key: str, phases: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """What the executor sends on the ``horizon`` ticks from each row: actions (F, H, A), whether
     each tick ran a chunk row (F, H) and the chunk predicted at the row itself (F, K, A)."""
@@ -162,7 +162,7 @@ def executed(policy: LoadedPolicy, c: Contract, frames: SplitFrames, rows: np.nd
     return acts, ran, pred
 
 
-def score(policy: LoadedPolicy, c: Contract, frames: SplitFrames, rows: np.ndarray, opts: OfflineOptions,
+def score(policy: LoadedPolicy, c: TimingContract, frames: SplitFrames, rows: np.ndarray, opts: OfflineOptions,
           dims: list[str], phases: list[str], state_key: str) -> tuple[Metrics, dict[str, Any]]:
     h = opts.horizon_steps
     acts, ran, pred = executed(policy, c, frames, rows, h, state_key, phases)  # (F, H, A), (F, H), (F, K, A)
@@ -319,7 +319,7 @@ class OfflineGate(Gate):
         rows = np.sort(rng.choice(len(frames), size=n, replace=False))  # (F,)
         arms = [("candidate", ctx.candidate)] + ([("baseline", ctx.baseline)] if ctx.baseline else [])
         # Each arm under its own timing contract, with the timing gates' defaults.
-        contracts = {arm: contract(ctx, TimingOptions(), policy) for arm, policy in arms}
+        contracts = {arm: timing_contract(ctx, TimingOptions(), policy) for arm, policy in arms}
         trace_rows = self._trace_rows(frames, opts.trace_frames)
         scored: dict[str, Metrics] = {}
         traces: dict[str, list] = {}

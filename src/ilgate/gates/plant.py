@@ -11,19 +11,19 @@ from typing import Protocol
 
 import numpy as np
 
-from ilgate.gates.deployment import state_vector
+from ilgate.gates.timing import state_vector
 from ilgate.release.manifest import TaskCard
 from ilgate.runtime import PlantStep
 from ilgate.sim import envs
 from ilgate.sim.tasks import get_task
 
 
-def make_expert_for(task_name: str, operator: str | None, seed: int) -> Proposer | None:
+def make_expert_for(task_name: str, operator: str | None) -> Proposer | None:
     """The task's scripted expert in ``operator``'s style (else its first style), or None."""
     task = get_task(task_name)
     if not task.operators:
         return None
-    return task.make_expert(operator if operator in task.operators else task.operators[0], seed)
+    return task.make_expert(operator if operator in task.operators else task.operators[0])
 
 
 class Proposer(Protocol):

@@ -29,8 +29,8 @@ import numpy as np
 from pydantic import Field
 
 from ilgate.gates.base import Gate, GateResult, Metric, RunContext
-from ilgate.gates.deployment import (
-    POSE, TimingOptions, age_metrics, contract, fail_on_violations, histogram, keys, policy_fn,
+from ilgate.gates.timing import (
+    POSE, TimingOptions, age_metrics, timing_contract, fail_on_violations, histogram, keys, policy_fn,
 )
 from ilgate.release.frames import read_frames
 from ilgate.report.plots import CANDIDATE, EXPERT, stairs, subplots, svg
@@ -89,7 +89,7 @@ class SequenceReplayGate(Gate):
         data = read_frames(ctx.release_path, columns, episodes)
         phases = list(ctx.release.task_card.phases) or ["task"]
         arms = [("candidate", ctx.candidate)] + ([("baseline", ctx.baseline)] if ctx.baseline else [])
-        contracts = {arm: contract(ctx, opts, policy) for arm, policy in arms}
+        contracts = {arm: timing_contract(ctx, opts, policy) for arm, policy in arms}
         windows = []
         for e, (start, length) in enumerate(zip(data.starts, data.lengths)):
             n = int(length) if opts.max_ticks is None else min(int(length), opts.max_ticks)

@@ -42,8 +42,8 @@ from pydantic import Field
 from ilgate.errors import ConfigError
 from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, RunContext
 from ilgate.gates.closed_loop import rollout
-from ilgate.gates.deployment import (
-    GRIPPER, POSE, Contract, TimingOptions, age_metrics, contract, fail_on_violations, held_out,
+from ilgate.gates.timing import (
+    GRIPPER, POSE, TimingContract, TimingOptions, age_metrics, timing_contract, fail_on_violations, held_out,
     held_out_epoch, histogram, keys, policy_fn,
 )
 from ilgate.gates.ood import OodScorer
@@ -87,7 +87,7 @@ class ShadowSummary(GateSummary):
 class _Run:
     """What every shadow episode of one gate run shares."""
 
-    contract: Contract
+    contract: TimingContract
     driver: str  # "expert" | "checkpoint"
     operator: str | None  # the driving expert's style
     epoch: str | None  # calibration epoch whose bias the observations carry
@@ -98,7 +98,7 @@ class _Run:
     predict: Any  # history -> (K, A)
     profile: FaultProfile
     force_limit: float  # N; a baseline step above it is a contact_force event
-    baseline_contract: Contract | None = None  # the driving checkpoint's own contract (driver "checkpoint")
+    baseline_contract: TimingContract | None = None  # the driving checkpoint's own contract (driver "checkpoint")
     baseline_profile: FaultProfile | None = None  # it drives fault-free
 
 
@@ -160,7 +160,7 @@ class ShadowGate(Gate):
         if operator not in styles:
             operator = styles[0] if styles else None
         state_key, env_key, _ = keys(ctx)
-        c = contract(ctx, opts)
+        c = timing_contract(ctx, opts)
         obs_keys = [state_key, *([env_key] if env_key else [])]
         run = _Run(contract=c, driver=driver, operator=operator, epoch=held_out_epoch(ctx.release),
                    state_key=state_key, obs_keys=obs_keys, horizon=opts.horizon or card.horizon,
@@ -169,7 +169,7 @@ class ShadowGate(Gate):
                                         latency=ConstantLatency(seconds=opts.latency_steps * c.period)),
                    force_limit=float(card.safety.contact_force_limit) if card.safety else float("inf"))
         if driver == "checkpoint":
-            b = contract(ctx, opts, ctx.baseline)
+            b = timing_contract(ctx, opts, ctx.baseline)
             run = replace(run, baseline_contract=b, baseline_profile=b.nominal_profile())
         env_key = ("shadow", card.task, run.horizon)
 
@@ -236,7 +236,7 @@ class ShadowGate(Gate):
     def _episode(ctx: RunContext, env, seed: int, run: _Run, opts: ShadowOptions
                  ) -> tuple[dict[str, Any], dict[str, Any]]:
         card = ctx.release.task_card
-        expert = make_expert_for(card.task, run.operator, seed) if run.driver == "expert" else None
+        expert = make_expert_for(card.task, run.operator) if run.driver == "expert" else None
         rows = {k: [] for k in ("proposal", "projected", "baseline", "source", "phase")}
         states, fallback = [], []
         driver = None

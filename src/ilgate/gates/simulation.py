@@ -28,12 +28,12 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
-from ilgate.contracts import Frozen, PairedValues
+from ilgate.verdicts import Frozen, PairedValues
 from ilgate.errors import ConfigError
 from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, Metrics, RunContext
 from ilgate.gates.closed_loop import REASONS, Episode, episode_epoch, rollout
-from ilgate.gates.deployment import (
-    TimingOptions, check_epochs, contract, fail_on_violations, held_out_epochs, keys,
+from ilgate.gates.timing import (
+    TimingOptions, check_epochs, timing_contract, fail_on_violations, held_out_epochs, keys,
 )
 from ilgate.gates.rung import is_plain_bc, uses_vae
 from ilgate.parallel import WorkerLocal, map_jobs
@@ -203,7 +203,7 @@ class SimulationGate(Gate):
         phases = list(card.phases) or ["task"]
         limit = float(card.safety.contact_force_limit)
         arms = [("candidate", ctx.candidate)] + ([("baseline", ctx.baseline)] if ctx.baseline else [])
-        contracts = {arm: contract(ctx, opts, policy) for arm, policy in arms}
+        contracts = {arm: timing_contract(ctx, opts, policy) for arm, policy in arms}
         horizon = opts.horizon or card.horizon
         sim_card = tasks.get_task(card.task).task_card()  # what SimEnv runs (workers build their own)
         for field in ("env_name", "controller", "action_key", "state_key", "env_state_key"):

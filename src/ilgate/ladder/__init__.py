@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.dagger import check_labellable, make_options, run_dagger
 from ilgate.decision import FIRST_APPROVAL, Decision
 from ilgate.errors import IlgateError, NotFoundError, UsageError

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from pydantic import Field
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.errors import IlgateError
 from ilgate.gates.base import RunContext
 from ilgate.gates.runner import RunInputs, held_out_seeds

@@ -18,7 +18,7 @@ from typing import Any, Literal
 
 from pydantic import Field
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.gates.rung import is_plain_bc, uses_vae
 from ilgate.ladder.ablation import Ablation
 from ilgate.ladder.gain import Gain, PairedRow, describe

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import Field
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.release.frames import EpisodeArrays, read_frames
 from ilgate.release.manifest import ReleaseManifest

@@ -11,7 +11,7 @@ workspace and pass `gate check` is reused, so an interrupted run continues where
 
 from __future__ import annotations
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.errors import UsageError
 
 STAGES = ("bc", "chunked", "act", "latent_forecast")

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from pydantic import Field, model_validator
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.errors import ConfigError, IntegrityError
 from ilgate.policies.base import (
     ACTION,

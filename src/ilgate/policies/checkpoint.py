@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.errors import IntegrityError, NotFoundError
 from ilgate.fsio import atomic_write_json, fsync_dir, fsync_tree, make_dirs
 from ilgate.hashing import digest_without, file_sha256, short_id

@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from pydantic import Field, model_validator
 from torch import nn
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.policies.window_data import ACTION, OBS_WINDOW, PAD_MASK
 
 

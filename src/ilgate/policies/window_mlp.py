@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from pydantic import Field
 from torch import nn
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.policies.window_bc import PadMode
 from ilgate.policies.window_data import ACTION, OBS_WINDOW, PAD_MASK
 

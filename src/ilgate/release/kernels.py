@@ -220,15 +220,6 @@ def dictionary_values(buf, pos, stop, width, n, dictionary, out):
     return True
 
 
-@_kernel
-def all_finite(bits, exponent):
-    """No Inf/NaN among floats viewed as unsigned ints (``exponent``: the all-ones exponent mask)."""
-    top = exponent ^ exponent  # 0 of the unsigned type (an int literal would widen it to int64)
-    for i in range(bits.size):
-        top = max(top, bits[i] & exponent)
-    return top != exponent
-
-
 # Slots of FeatureAccumulator.counters, the int64 array the accumulation kernel reads and updates.
 COUNT, BLOCK_END, BLOCK_HAS_TRAIN, N_SAMPLES, HAS_SHIFT = range(5)
 

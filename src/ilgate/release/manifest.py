@@ -11,7 +11,7 @@ from typing import Any, Literal
 
 from pydantic import ConfigDict, Field, field_validator
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.hashing import digest, digest_without, short_id
 
 SplitName = Literal["train", "val", "test"]

@@ -1,7 +1,7 @@
 """Small synthetic-but-real LeRobotDatasets, written with lerobot's own writer.
 
 For tests and for trying the release tools without a simulator: the layout, dtypes and sidecar
-are those ``ilgate collect`` writes (docs/CONTRACTS.md); only the numbers are made up. Each
+are those ``ilgate collect`` writes (docs/INTERFACES.md); only the numbers are made up. Each
 calibration epoch adds its own offset to the observations, so statistics over the train split
 differ visibly from statistics over every episode.
 """
@@ -81,7 +81,7 @@ def write_dataset(root: Path, features: dict, episodes: list[dict[str, np.ndarra
 
 def write_ilgate_dataset(root: Path, n_episodes: int = 12, *, seed: int = 0, fps: int = 20,
                          lengths: list[int] | None = None, groups: list[dict[str, str]] | None = None) -> Path:
-    """An ilgate-style dataset: CONTRACTS.md features plus the meta/ilgate.json sidecar."""
+    """An ilgate-style dataset: INTERFACES.md features plus the meta/ilgate.json sidecar."""
     rng = np.random.default_rng(seed)
     groups = groups or default_groups(n_episodes)
     lengths = lengths or [8 + (3 * i) % 7 for i in range(n_episodes)]

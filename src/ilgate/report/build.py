@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from ilgate.contracts import Frozen, GateResult
+from ilgate.verdicts import Frozen, GateResult
 from ilgate.fsio import atomic_write_json, atomic_write_text
 from ilgate.hashing import digest_without, file_sha256
 from ilgate.policies.checkpoint import LoadedPolicy

@@ -16,7 +16,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from ilgate.contracts import GateResult, GateStatus
+from ilgate.verdicts import GateResult, GateStatus
 
 
 @dataclass(frozen=True)

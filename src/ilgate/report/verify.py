@@ -7,7 +7,7 @@ What it verifies, in order:
    manifest and the release files it lists, processor manifest, the gate file as used, gate
    artifacts, the HTML/Markdown renderings).
 2. **Re-derivation.** Every threshold the report records is re-judged with
-   :func:`ilgate.contracts.evaluate` against the gate-file snapshot beside it, on the values the
+   :func:`ilgate.verdicts.evaluate` against the gate-file snapshot beside it, on the values the
    report records; the gate statuses must follow; and the decision is rebuilt from the report by
    the one rule (:mod:`ilgate.decision`) and must equal the recorded one.
 3. **The ledger.** The whole chain; a promotion must be recorded there, its entry naming the

@@ -16,7 +16,7 @@ from typing import Annotated, Literal, NamedTuple
 import numpy as np
 from pydantic import Field, field_validator
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.runtime.config import validate_config
 
 SIM_CLOCK = "sim"  # domain name of simulated time: tick index x control period

@@ -6,7 +6,7 @@ import math
 
 from pydantic import Field, ValidationError, model_validator
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.errors import ConfigError
 from ilgate.runtime.chunk import ControllerMode, FallbackKind
 

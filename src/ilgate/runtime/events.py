@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from pydantic import Field
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 
 
 class RejectReason(StrEnum):

@@ -157,7 +157,7 @@ def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: boo
         ep_seed = seed + i
         env = local.get(("collect", task.name, groups["scene"]),
                         lambda: make_env(task, ep_seed, scene=groups["scene"], horizon=task.horizon))
-        expert = task.make_expert(groups["operator"], rng_seed=ep_seed)
+        expert = task.make_expert(groups["operator"])
         recorded: list[dict] = []
         facts = run_episode(env, expert, groups["calibration_epoch"], ep_seed, recorded.append, noise=noise)
         return recorded, {**facts, "groups": groups, "seed": ep_seed}

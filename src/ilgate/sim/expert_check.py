@@ -30,7 +30,7 @@ def check(task: Task, operator: str, seeds: range, verbose: bool = False) -> dic
         if scene not in envs:
             envs[scene] = make_env(task, s, scene=scene)
         env = envs[scene]
-        facts = run_episode(env, task.make_expert(operator, s), EPOCHS[s % len(EPOCHS)], s)
+        facts = run_episode(env, task.make_expert(operator), EPOCHS[s % len(EPOCHS)], s)
         rows.append({"seed": s, "scene": scene, **facts})
         if verbose:
             print(json.dumps(rows[-1]), flush=True)

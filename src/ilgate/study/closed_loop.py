@@ -21,7 +21,7 @@ from typing import Any
 import torch
 
 import ilgate
-from ilgate.contracts import GateStatus
+from ilgate.verdicts import GateStatus
 from ilgate.gates.base import GateConfig, GateRun, RunContext
 from ilgate.gates.config import load_gate_file
 from ilgate.gates.runner import held_out_seeds

@@ -11,7 +11,7 @@ from typing import Any
 
 from pydantic import Field
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.errors import UsageError
 from ilgate.train.loop import ValSchedule
 

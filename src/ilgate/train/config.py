@@ -19,7 +19,7 @@ from typing import Any, Literal
 
 from pydantic import Field, ValidationError
 
-from ilgate.contracts import Frozen
+from ilgate.verdicts import Frozen
 from ilgate.errors import ConfigError
 from ilgate.train.devices import resolve_device
 

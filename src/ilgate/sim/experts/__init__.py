@@ -2,7 +2,7 @@
 
 An expert reads the simulator's *true* state (it is a script, not a learner) and returns
 ``(action (7,), phase)``; the collector records the action as the proposal. Get one with
-``get_task(name).make_expert(operator, rng_seed)``; ``Task.operators`` lists the styles.
+``get_task(name).make_expert(operator)``; ``Task.operators`` lists the styles.
 ``sync(env, phase)`` continues from a phase the state is in after someone else drove (DAgger's
 labeller, ``ilgate.dagger.Labeller``, calls it when the task's state-phase rule disagrees).
 """

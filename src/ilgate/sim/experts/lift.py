@@ -32,14 +32,13 @@ STYLES = {
 
 
 class LiftExpert:
-    def __init__(self, style: Style, rng_seed: int):
+    def __init__(self, style: Style):
         self.style = style
-        self.rng_seed = rng_seed  # kept for the factory's signature; the expert draws nothing
 
     def reset(self, env) -> None:
         self.servo = Servo()
         self.yaw = YawTracker(env)
-        self.phase, self.stage = "acquire", 0
+        self.phase, self.step = "acquire", 0
         self.speed = self.style.speed
         self.hover = HOVER + (0.05 if self.style.path == "high" else 0.0)
         self.rest_z = float(env.object_pos()[2])  # the table height: the same in every episode
@@ -49,8 +48,8 @@ class LiftExpert:
     def _goto(self, env, target, yaw, gripper, speed=None):
         return self.servo(env, self.yaw.yaw, target, yaw, gripper, speed or self.speed, self.style.turn)
 
-    def _set(self, phase: str, stage: int = 0) -> None:
-        self.phase, self.stage = phase, stage
+    def _set(self, phase: str, step: int = 0) -> None:
+        self.phase, self.step = phase, step
 
     def sync(self, env, phase: str) -> None:
         """Continue from ``phase`` (the task's state-phase rule's reading of where things are)."""
@@ -88,14 +87,14 @@ class LiftExpert:
 
     def _grasp(self, env):
         target = env.object_pos() + np.array([0.0, 0.0, GRASP_DZ])
-        if self.stage == 0:  # descend open
+        if self.step == 0:  # descend open
             err = target - env.eef_pos()
             if np.linalg.norm(err) < AT_TARGET or err[2] > -AT_TARGET:
-                self.stage = 1
+                self.step = 1
             return self._goto(env, target, self.grasp_yaw, OPEN, speed=min(self.speed, 0.6))
-        if self.stage == 1:  # settle: close once the hand is still
+        if self.step == 1:  # settle: close once the hand is still
             if still(env, self.style.settle):
-                self.stage = 2
+                self.step = 2
             return self._goto(env, target, self.grasp_yaw, OPEN, speed=0.3)
         if env.gripper_width() < CLOSED_ON_CUBE and fingers_still(env):  # closed on the cube
             self._set("transport")

@@ -49,15 +49,14 @@ STYLES = {
 class SquareExpert:
     """``peg``: the peg's body name; ``peg_top``: world z (m) of its top face."""
 
-    def __init__(self, style: Style, rng_seed: int, *, peg: str, peg_top: float):
+    def __init__(self, style: Style, *, peg: str, peg_top: float):
         self.style = style
-        self.rng_seed = rng_seed  # kept for the factory's signature; the expert draws nothing
         self.peg_body, self.peg_top = peg, float(peg_top)
 
     def reset(self, env) -> None:
         self.servo = Servo()
         self.yaw = YawTracker(env)
-        self.phase, self.stage = "acquire", 0
+        self.phase, self.step = "acquire", 0
         self.speed = self.style.speed
         self.attempts = 0
         self.grip_at = GRIP_AT[0]
@@ -72,8 +71,8 @@ class SquareExpert:
         return self.servo(env, self.yaw.yaw, target, yaw, gripper,
                           speed or self.speed, turn or self.style.turn)
 
-    def _set(self, phase: str, stage: int = 0) -> None:
-        self.phase, self.stage = phase, stage
+    def _set(self, phase: str, step: int = 0) -> None:
+        self.phase, self.step = phase, step
 
     def sync(self, env, phase: str) -> None:
         """Continue from ``phase`` (the task's state-phase rule's reading of where things are):
@@ -84,14 +83,14 @@ class SquareExpert:
             if phase == "grasp":
                 base = self._nut_yaw(env) + np.pi / 2
                 self.grasp_yaw = YawTracker.choose(env, self.yaw.yaw, [base, base + np.pi])
-        stage = 0
+        step = 0
         if phase == "transport" and env.object_pos()[2] > self.peg_top + 0.01:
             self._plan_place(env, self.style.placement)  # already high: plan and cross
-            stage = 1
+            step = 1
         elif phase in ("pre_contact", "insert"):
             self._plan_place(env, 0)  # over the peg already: the nearest valid placement
         self.via = None
-        self._set(phase, stage)
+        self._set(phase, step)
 
     def _handle(self, env) -> np.ndarray:
         return env.object_pos() + env.object_rot() @ np.array([self.grip_at, 0.0, 0.0])
@@ -132,14 +131,14 @@ class SquareExpert:
     def _grasp(self, env):
         h = self._handle(env)
         target = h + np.array([0.0, 0.0, GRASP_DZ])
-        if self.stage == 0:  # descend open
+        if self.step == 0:  # descend open
             err = target - env.eef_pos()
             if np.linalg.norm(err) < AT_TARGET or err[2] > -AT_TARGET:
-                self.stage = 1
+                self.step = 1
             return self._goto(env, target, self.grasp_yaw, OPEN, speed=min(self.speed, 0.5))
-        if self.stage == 1:  # settle: close once the hand is still
+        if self.step == 1:  # settle: close once the hand is still
             if still(env, self.style.settle):
-                self.stage = 2
+                self.step = 2
             return self._goto(env, target, self.grasp_yaw, OPEN, speed=0.3)
         hold = self._goto(env, target, self.grasp_yaw, CLOSED, speed=0.3)
         if env.gripper_width() < CLOSED_ON_HANDLE and fingers_still(env):
@@ -178,9 +177,9 @@ class SquareExpert:
     def _transport(self, env):
         nut = env.object_pos()
         carry = self._carry_z()
-        if self.stage == 0:  # straight up first: big wrist turns low lock joints 5-6
+        if self.step == 0:  # straight up first: big wrist turns low lock joints 5-6
             if nut[2] > self.peg_top + 0.01:
-                self.stage = 1
+                self.step = 1
                 self._plan_place(env, self.style.placement)
                 if self.style.path == "lateral":
                     self.via = self._via(nut, self.peg, carry)
@@ -192,9 +191,9 @@ class SquareExpert:
             self.via = None
         if self.via is not None:
             return self._nut_target_action(env, self.via, yaw_t)
-        if self.style.path == "high" and self.stage == 1:  # turn in place, then cross
+        if self.style.path == "high" and self.step == 1:  # turn in place, then cross
             if abs(yaw_t - self.yaw.yaw) < 0.1:
-                self.stage = 2
+                self.step = 2
             return self._nut_target_action(env, np.array([nut[0], nut[1], carry]), yaw_t)
         xy_err = np.linalg.norm(goal[:2] - nut[:2])
         if xy_err < 0.01 and abs(yaw_t - self.yaw.yaw) < 0.08:

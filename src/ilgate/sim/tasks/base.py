@@ -246,16 +246,16 @@ class Task:
     def operators(self) -> tuple[str, ...]:
         return tuple(self.styles)
 
-    def make_expert(self, operator: str, rng_seed: int) -> Expert:
-        """The scripted expert in ``operator``'s style; ``rng_seed`` draws its per-episode variation."""
+    def make_expert(self, operator: str) -> Expert:
+        """The scripted expert in ``operator``'s style (deterministic: the scene varies, the expert does not)."""
         if not self.styles:
             raise UsageError(f"task {self.name!r} has no scripted expert")
         if operator not in self.styles:
             raise UsageError(f"unknown operator {operator!r} for task {self.name!r}; "
                              f"choose one of {', '.join(self.styles)}")
-        return self.expert(self.styles[operator], rng_seed)
+        return self.expert(self.styles[operator])
 
-    def expert(self, style: Style, rng_seed: int) -> Expert:
+    def expert(self, style: Style) -> Expert:
         raise NotImplementedError(f"task {self.name!r} declares styles but no expert")
 
     # -- the simulator -----------------------------------------------------------------------

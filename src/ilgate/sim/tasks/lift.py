@@ -31,8 +31,8 @@ class LiftPhase(StatePhase):
 
 @dataclass(frozen=True)
 class LiftTask(Task):
-    def expert(self, style: Style, rng_seed: int) -> Expert:
-        return LiftExpert(style, rng_seed)
+    def expert(self, style: Style) -> Expert:
+        return LiftExpert(style)
 
     def object_model(self, raw_env):
         return raw_env.cube

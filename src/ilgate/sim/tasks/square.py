@@ -77,8 +77,8 @@ def _rotate(quat_xyzw, v: np.ndarray) -> np.ndarray:
 class SquareTask(Task):
     geometry: SquareGeometry = field(default_factory=SquareGeometry)
 
-    def expert(self, style: Style, rng_seed: int) -> Expert:
-        return SquareExpert(style, rng_seed, peg=self.geometry.peg, peg_top=self.geometry.peg_top)
+    def expert(self, style: Style) -> Expert:
+        return SquareExpert(style, peg=self.geometry.peg, peg_top=self.geometry.peg_top)
 
     def object_model(self, raw_env):
         return raw_env.nuts[raw_env.nut_id]

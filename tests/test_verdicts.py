@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from ilgate.contracts import Direction, PairedValues, Threshold, Verdict, evaluate
+from ilgate.verdicts import Direction, PairedValues, Threshold, Verdict, evaluate
 from ilgate.errors import ConfigError
 
 HIGHER, LOWER = Direction.HIGHER_IS_BETTER, Direction.LOWER_IS_BETTER

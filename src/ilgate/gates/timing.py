@@ -89,7 +89,7 @@ class TimingOptions(GateOptions):
 
 
 @dataclass(frozen=True)
-class Contract:
+class TimingContract:
     """What one gate run executes under; recorded in every timing gate's details."""
 
     control_hz: float
@@ -128,7 +128,7 @@ class Contract:
         arrives: rows L .. request_every + L - 1 must exist (K) and be young enough (max_age)."""
         return max(0, min(self.chunk_size, self.max_age_steps + 1) - self.request_every)
 
-    def for_epoch(self, epoch: str | None) -> Contract:
+    def for_epoch(self, epoch: str | None) -> TimingContract:
         """The same contract for observations taken under calibration ``epoch`` (None: unchecked)."""
         if epoch == self.calibration_epoch:
             return self
@@ -265,14 +265,14 @@ def _state_motion(release_id: str, release_path: str, state_key: str, train: tup
                        p99=float(np.percentile(step, 99)), max=float(step.max()))
 
 
-def contract(ctx: RunContext, opts: TimingOptions, policy: LoadedPolicy | None = None) -> Contract:
+def timing_contract(ctx: RunContext, opts: TimingOptions, policy: LoadedPolicy | None = None) -> TimingContract:
     """The contract ``policy`` (default: the candidate) runs under in this gate run."""
     manifest = (policy or ctx.candidate).manifest
     return derive_contract(manifest, ctx.release, ctx.release_path, keys(ctx)[0], opts)
 
 
 def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_path: Path, state_key: str,
-                    opts: TimingOptions) -> Contract:
+                    opts: TimingOptions) -> TimingContract:
     """What a checkpoint of ``release`` executes under, from its manifest and the timing options.
 
     Usable without a gate run (DAgger rollouts, studies): everything comes from the manifests,
@@ -316,7 +316,7 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
         controller_mode=ControllerMode.OSC_POSE_DELTA, calibration_epoch=epoch or "default",
         replacement=ReplacementRule.AGGREGATE if aggregate else ReplacementRule.REPLACE,
         aggregation_eligible=aggregate, fallback=fallback)
-    return Contract(control_hz=hz, chunk_size=k, n_obs_steps=h_o, n_action_steps=h_e, request_every=every,
+    return TimingContract(control_hz=hz, chunk_size=k, n_obs_steps=h_o, n_action_steps=h_e, request_every=every,
                     max_age_steps=max_age, deadline_steps=deadline, aggregate=aggregate,
                     calibration_epoch=epoch, executor=executor, stamp=stamp, motion=motion,
                     state_step_source=source if scale else "none")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from ilgate.gates.deployment import contract
+from ilgate.gates.timing import timing_contract
 
 from .timing_world import context, world
 
@@ -18,7 +18,7 @@ pytestmark = pytest.mark.sim
 ])
 def test_default_limits_are_whole_ticks(stage, k, h_e, max_age):
     ctx = context("delay_drop", candidate=getattr(world(), stage))
-    c = contract(ctx, ctx.options)
+    c = timing_contract(ctx, ctx.options)
     assert (c.chunk_size, c.request_every, c.max_age_steps, c.deadline_steps) == (k, h_e, max_age, h_e)
     # The executor's limits sit at their tick, not half a tick past it: its 1 ns slack absorbs float error.
     assert c.executor.max_age == c.stamp.max_age == c.max_age_s == max_age * c.period
@@ -28,6 +28,6 @@ def test_default_limits_are_whole_ticks(stage, k, h_e, max_age):
 
 def test_explicit_limits_are_taken_as_given():
     ctx = context("delay_drop", "max_age_steps = 5\ndeadline_steps = 3")
-    c = contract(ctx, ctx.options)
+    c = timing_contract(ctx, ctx.options)
     assert (c.max_age_steps, c.deadline_steps) == (5, 3) and c.executor.max_age == 5 * c.period
     assert c.in_budget(3) and not c.in_budget(4)
