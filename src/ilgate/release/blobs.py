@@ -158,7 +158,9 @@ class BlobWriter:
             else:
                 f.result().add_done_callback(lambda g: _copy_outcome(g, done))
 
-        self.future.add_done_callback(chain)
+        drained = self.future
+        assert drained is not None, "threaded mode starts the drain when the writer is made"
+        drained.add_done_callback(chain)
         return done
 
     def _write(self, piece: memoryview) -> None:
@@ -173,7 +175,9 @@ class BlobWriter:
 
     def _drain(self) -> Future:
         """The worker's loop (threaded mode): pieces and buffers in order until close."""
-        while (item := self._queue.get()) is not _CLOSE:
+        pieces = self._queue
+        assert pieces is not None, "only threaded mode drains"
+        while (item := pieces.get()) is not _CLOSE:
             if isinstance(item, bytearray):
                 self.writers.give_back(item)
             else:

@@ -7,7 +7,7 @@ manifest's content (never of a timestamp or a path), computed in :mod:`ilgate.ha
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 from pydantic import ConfigDict, Field, field_validator
 
@@ -21,7 +21,7 @@ EXCLUDED = "excluded"
 PHASES: tuple[str, ...] = ("acquire", "grasp", "transport", "pre_contact", "insert", "release", "retreat")
 # Name of the sidecar ilgate's collector writes inside a LeRobotDataset (task card + episode groups).
 SIDECAR = "meta/ilgate.json"
-RELEASE_FORMAT = "ilgate.release/1"
+RELEASE_FORMAT: Final = "ilgate.release/1"
 RELEASE_PREFIX = "rel"
 
 

@@ -31,7 +31,7 @@ DATA_PAGE, INDEX_PAGE, DICTIONARY_PAGE, DATA_PAGE_V2 = 0, 1, 2, 3
 PLAIN, PLAIN_DICTIONARY, RLE, RLE_DICTIONARY = 0, 2, 3, 8
 CODECS = {"UNCOMPRESSED": None, "SNAPPY": "snappy", "GZIP": "gzip", "BROTLI": "brotli", "ZSTD": "zstd",
           "LZ4_RAW": "lz4_raw"}  # parquet's old "LZ4" is framed differently by some writers: not here
-PHYSICAL = {"FLOAT": np.dtype("<f4"), "DOUBLE": np.dtype("<f8"), "INT64": np.dtype("<i8"),
+PHYSICAL: dict[str, np.dtype] = {"FLOAT": np.dtype("<f4"), "DOUBLE": np.dtype("<f8"), "INT64": np.dtype("<i8"),
             "INT32": np.dtype("<i4")}
 EXPONENT = {np.dtype("<f4"): np.uint32(0x7F800000), np.dtype("<f8"): np.uint64(0x7FF0000000000000)}
 UNSIGNED = {np.dtype("<f4"): np.dtype("<u4"), np.dtype("<f8"): np.dtype("<u8")}
@@ -156,16 +156,18 @@ class PageHeader:
 def page_header(b) -> tuple[PageHeader, int]:
     """The page header at the start of ``b`` and its length; Truncated if ``b`` is too short."""
     h, n = read_struct(b)
-    try:
-        kind, usize, csize = int(h[1]), int(h[2]), int(h[3])
-    except KeyError:
-        raise NotFast("page header without type or sizes") from None
+    kind, usize, csize = h.get(1), h.get(2), h.get(3)
+    if not (isinstance(kind, int) and isinstance(usize, int) and isinstance(csize, int)):
+        raise NotFast("page header without integer type or sizes")
     if usize < 0 or csize < 0:
         raise NotFast("negative page size")
     sub = {DATA_PAGE: 5, INDEX_PAGE: 6, DICTIONARY_PAGE: 7, DATA_PAGE_V2: 8}.get(kind)
     if sub is None:
         raise NotFast(f"page type {kind}")
-    return PageHeader(kind, usize, csize, h.get(sub) or {}), n
+    fields = h.get(sub) or {}
+    if not isinstance(fields, dict):
+        raise NotFast(f"page type {kind}: its header is not a struct")
+    return PageHeader(kind, usize, csize, fields), n
 
 
 # ---- one column chunk ------------------------------------------------------------------------

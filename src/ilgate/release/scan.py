@@ -115,7 +115,8 @@ def _scan_fast(src: DatasetSource, rel: str, f, stream: _Stream, split_of: Mappi
 
     kernel = {k: acc for k, acc in accs.items() if src.dim(k) > 1}  # D = 1: numpy (see stats.py)
     gathered: dict[str, list[np.ndarray]] = {k: [] for k in accs if k not in kernel}
-    regions = [(c.start, c.end, c, None) for cs in
+    # (start, end, the column chunk to stream or None, bytes already read or None)
+    regions: list[tuple[int, int, ColumnChunk | None, bytes | None]] = [(c.start, c.end, c, None) for cs in
                (column_chunks(meta, k, src.dim(k), size) for k in accs) for c in cs]
     regions += [(start, start + len(data), None, data) for start, data in ahead.items()]
     regions.append((size - len(footer), size, None, footer))

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from collections import Counter, defaultdict
 
-from rich.console import Group
+from rich.console import Group, RenderableType
 from rich.table import Table
 from rich.text import Text
 
 from ilgate.errors import NotFoundError
 from ilgate.release.freeze import load_release
-from ilgate.release.manifest import EXCLUDED, SPLITS, ReleaseManifest
+from ilgate.release.manifest import EXCLUDED, SPLITS, Episode, ReleaseManifest
 from ilgate.workspace import Workspace
 
 COLUMNS = (*SPLITS, EXCLUDED)
@@ -43,7 +43,8 @@ def _source(e) -> str:
 
 def lineage(ws: Workspace, m: ReleaseManifest, limit: int = 100) -> list[str]:
     """The release's ancestors, parent first; an ancestor the store lacks ends the chain with a note."""
-    chain, parent = [], m.parent
+    chain: list[str] = []
+    parent = m.parent
     while parent and len(chain) < limit:
         chain.append(parent)
         try:
@@ -58,7 +59,7 @@ def summary(m: ReleaseManifest, lineage: list[str] | None = None) -> dict:
     """Counts behind the tables (also the --json form of `show`, beside the manifest's ids).
 
     ``lineage``: the release's ancestors, parent first (``ilgate show`` walks the store)."""
-    by_split = defaultdict(list)
+    by_split: defaultdict[str, list[Episode]] = defaultdict(list)
     for e in m.episodes:
         by_split[e.split].append(e)
     return {
@@ -104,7 +105,7 @@ def render(m: ReleaseManifest, lineage: list[str] | None = None) -> Group:
         mark = "*" if key in m.splits.split_by else ""
         for value in sorted({e.groups[key] for e in m.episodes if key in e.groups}):
             eps = [e for e in m.episodes if e.groups.get(key) == value]
-            counts = Counter(e.split for e in eps)
+            counts: Counter[str] = Counter(e.split for e in eps)
             _row(groups, key + mark, value, *(counts.get(s, 0) or "" for s in COLUMNS), _success(eps))
 
     stats = Table(title=f"Train-only statistics (std floor {m.stats.std_floor:g}, digest {m.stats.digest[:12]}…)")
@@ -122,7 +123,7 @@ def render(m: ReleaseManifest, lineage: list[str] | None = None) -> Group:
         counts = Counter(e.split for e in eps)
         _row(sources, src, *(counts.get(s, 0) or "" for s in COLUMNS), _success(eps))
 
-    parts = [head, splits, sources, groups, stats]
+    parts: list[RenderableType] = [head, splits, sources, groups, stats]
     if m.splits.excluded:
         excl = Table(title="Excluded episodes")
         excl.add_column("episode", justify="right")

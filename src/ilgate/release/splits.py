@@ -175,7 +175,7 @@ def _counts(cells: Counter, split_by: Sequence[str], held) -> dict[str, int]:
 
 def _manifest(groups: Groups, split_by: list[str], held, assigned, rule: str, description: str,
               purpose: dict[str, str], *, val_shares_train: bool = False, seed: int | None = None) -> SplitManifest:
-    episodes = {s: sorted(ep for ep, a in assigned.items() if a == s) for s in SPLITS}
+    episodes: dict[str, list[int]] = {s: sorted(ep for ep, a in assigned.items() if a == s) for s in SPLITS}
     excluded = [Exclusion(episode_index=ep, reason=a[1]) for ep, a in sorted(assigned.items())
                 if not isinstance(a, str)]
     _require_nonempty(episodes, split_by, held)
@@ -213,8 +213,8 @@ def _group_map(groups: Groups, split_by: Sequence[str], assigned,
                 where = "train"
             seen.setdefault(groups[ep][key], set()).add(where)
         out[key] = {}
-        for value, where in sorted(seen.items()):
-            real = where - {EXCLUDED}
+        for value, places in sorted(seen.items()):
+            real = places - {EXCLUDED}
             if len(real) > 1:  # the rules above make this impossible; keep the invariant explicit
                 raise SplitError(f"split leak: {key}={value} is in {', '.join(sorted(real))}")
             out[key][value] = real.pop() if real else EXCLUDED
@@ -341,7 +341,7 @@ def _from_file(groups: Groups, path: Path, split_by: list[str]) -> SplitManifest
             if len(splits) > 1:
                 parts = [f"{s} (episodes {', '.join(map(str, eps))})" for s, eps in sorted(splits.items())]
                 raise SplitError(f"split leak in {path}: {key}={value} is in " + " and ".join(parts))
-    episodes = {s: sorted(ep for ep, a in assigned.items() if a == s) for s in SPLITS}
+    episodes: dict[str, list[int]] = {s: sorted(ep for ep, a in assigned.items() if a == s) for s in SPLITS}
     for split in ("train", "test"):
         if not episodes[split]:
             raise SplitError(f"the {split} split is empty: {path} puts no episode in {split}")

@@ -18,6 +18,7 @@ import logging
 import math
 from bisect import bisect_right
 from collections import Counter, deque
+from collections.abc import Mapping
 from typing import NamedTuple
 
 import numpy as np
@@ -57,8 +58,9 @@ class ChunkExecutor:
         self._deadline = math.inf if config.deadline is None else config.deadline
         self._lam = config.aggregation_lambda
         thr = config.state_threshold
-        self._thr = thr
-        self._thr2 = None if thr is None else thr * thr
+        self._state_check = thr is not None  # off: no state distance is computed, so none is judged
+        self._thr = math.inf if thr is None else thr
+        self._thr2 = self._thr * self._thr
         # Allowance per control period of age (see _invalid): 0 keeps a fixed threshold.
         self._step_allow = config.state_step / config.control_period if thr is not None else 0.0
         self._inv_scale = None if config.state_scale is None else 1.0 / np.asarray(config.state_scale)
@@ -75,14 +77,14 @@ class ChunkExecutor:
         self._seen: set[int] = set()
         self._seen_order: deque[int] = deque()
         self._gripper = config.initial_gripper
-        self._chunk_fallback: dict = {}
+        self._chunk_fallback: Mapping[str, FallbackKind] = {}
         self._in_fallback = False
         self.events: list[Event] = []  # lifecycle log, in time order; read, do not mutate
         self.trail: list[ExecutedAction] = []  # one record per tick: the provenance of what was sent
         self._ages: list[float] = []
         self._rejected: Counter[str] = Counter()
         self._dropped: Counter[str] = Counter()
-        self._n = Counter()  # plain counters: ticks, submitted, accepted, ...
+        self._n: Counter[str] = Counter()  # plain counters: ticks, submitted, accepted, ...
 
     # ---- inspection -------------------------------------------------------------------------
 
@@ -155,7 +157,7 @@ class ChunkExecutor:
             if c.obs_time < self._phase_changed_at:
                 return RejectReason.PHASE_CHANGED, (f"observed at {c.obs_time} before the phase change "
                                                     f"at {self._phase_changed_at}")
-            d2 = None if self._thr2 is None else self._dist2(c.state, self._state)
+            d2 = None if not self._state_check or self._state is None else self._dist2(c.state, self._state)
             bad = self._invalid(c, age, self._phase, d2)
             if bad is not None:
                 return bad
@@ -207,8 +209,8 @@ class ChunkExecutor:
         """The action to send at ``now``, with its provenance. Call once per control period."""
         self.observe(now, current_state, current_phase, authority)
         self._n["ticks"] += 1
-        current_state, authority = self._state, self._authority
-        if authority != Authority.AUTONOMOUS:
+        current_state = self._state
+        if self._authority != Authority.AUTONOMOUS:
             self._n["withheld_ticks"] += 1
             self._in_fallback = False  # after handback, an empty queue is a fresh fallback activation
             return self._fallback(now, ActionSource.WITHHELD)
@@ -296,7 +298,7 @@ class ChunkExecutor:
 
     def _queue_dist2(self, state: np.ndarray) -> list[float] | None:
         """Squared scaled distance of every queued chunk's state to ``state`` (already scaled)."""
-        if self._thr2 is None or not self._queue:
+        if not self._state_check or not self._queue:
             return None
         if self._qstates is None:  # the queue changes about once per inference, ticks come K/H_e times as often
             q = np.stack([c.state for c in self._queue])  # (n, S)
@@ -328,6 +330,8 @@ class ChunkExecutor:
     def _fallback_kind(self) -> FallbackKind:
         # The controller's validated table first: the learned policy does not own the watchdog.
         phase = self._phase
+        if phase is None:  # nothing observed yet: no phase to look up
+            return self.config.default_fallback
         return (self.config.fallback.get(phase) or self._chunk_fallback.get(phase)
                 or self.config.default_fallback)
 

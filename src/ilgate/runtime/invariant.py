@@ -41,6 +41,8 @@ class InvariantMonitor:
         events = self._ex.events
         for ev in events[self._seen_events:]:
             cid = ev.chunk_id
+            if cid is None:  # fallback and authority events name no chunk
+                continue
             if ev.kind is EventKind.ACCEPTED:
                 self._accepted.add(cid)
             elif ev.kind is EventKind.REJECTED:
