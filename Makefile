@@ -8,7 +8,7 @@ export WANDB_MODE := disabled
 export TOKENIZERS_PARALLELISM := false
 export HF_HOME ?= $(HOME)/.cache/ilgate/hf
 
-.PHONY: setup lock test demo bench clean-demo
+.PHONY: setup lock lint test demo bench clean-demo
 
 # This clone's own .venv from the hash-locked requirements/*.txt; a no-op when it is current.
 setup:
@@ -17,6 +17,11 @@ setup:
 # Re-resolve the lock files after a dependency change in pyproject.toml or requirements/*.in.
 lock:
 	@bash tools/lock.sh
+
+# ruff (pyflakes, pycodestyle, import order, bugbear) and mypy over the packages pyproject.toml lists.
+lint: setup
+	$(BIN)/ruff check src tests benchmarks tools
+	$(BIN)/mypy
 
 test: setup
 	$(BIN)/python -m pytest -q tests
