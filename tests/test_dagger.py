@@ -59,7 +59,9 @@ def test_dagger_seeds_are_disjoint_from_every_evaluation_seed_and_the_test_split
         # the child release (the round's seeds added) is evaluated on seeds disjoint from them too
         child = _release(test_seeds=range(30, 40), train_seeds=[*range(30), *seeds])
         assert not set(seeds) & _evaluation_seeds(ladder, child, gate_episodes)
-    assert set(dagger.dagger_seeds(release, ladder, 1, 5)).isdisjoint(dagger.dagger_seeds(release, ladder, 2, 5))
+    assert set(dagger.dagger_seeds(release, ladder, 1, 5)).isdisjoint(
+        dagger.dagger_seeds(release, ladder, 2, 5)
+    )
 
 
 def test_a_gate_file_evaluating_where_dagger_would_roll_out_pushes_the_rollouts_aside(tmp_path):
@@ -120,11 +122,15 @@ def test_beta_mixes_the_expert_in_and_zero_beta_never_does():
     assert sum(sent) == 0
     o = dagger.make_options(1, 1, beta=0.25)
     mixed = dagger.Intervention(_Scores([0.1] * 400), ["s"], o, 50.0, np.random.default_rng(0))
-    plant = SimpleNamespace(records=[], expert_action=np.ones(7), expert=SimpleNamespace(phases=["a"], phase="a"))
+    plant = SimpleNamespace(
+        records=[], expert_action=np.ones(7), expert=SimpleNamespace(phases=["a"], phase="a")
+    )
     for t in range(400):
         cur = SimpleNamespace(obs={"s": np.zeros(2)})
         mixed.authority(t, cur, plant)
-        mixed.send(t, cur, SimpleNamespace(action=np.zeros(7), source=ActionSource.CHUNK, chunk_ids=()), plant)
+        mixed.send(
+            t, cur, SimpleNamespace(action=np.zeros(7), source=ActionSource.CHUNK, chunk_ids=()), plant
+        )
     assert 0.18 < np.mean(mixed.expert_sent) < 0.32 and set(mixed.modes) == {"query"}
 
 
@@ -178,13 +184,25 @@ def world(tmp_path_factory):
         proc = _json("freeze-processor", "--release", release)["processor_id"]
         cfg = root / "tiny.json"
         cfg.write_text(json.dumps(TINY))
-        ckpt = _json("train", "--stage", "bc", "--release", release, "--processor", proc, "--config", str(cfg),
-                     "--no-progress")["checkpoint_id"]
+        ckpt = _json(
+            "train",
+            "--stage",
+            "bc",
+            "--release",
+            release,
+            "--processor",
+            proc,
+            "--config",
+            str(cfg),
+            "--no-progress",
+        )["checkpoint_id"]
         gates = _tiny_gates(root / "tiny.toml")
         args = ["dagger", "--checkpoint", ckpt, "--rounds", "1", "--episodes", "2", "--beta", "0.3",
                 "--gates", str(gates), "--gate-episodes", "1"]
         out = _json(*args)
-        yield SimpleNamespace(root=root, ws=ws, release=release, proc=proc, ckpt=ckpt, gates=gates, args=args, out=out)
+        yield SimpleNamespace(
+            root=root, ws=ws, release=release, proc=proc, ckpt=ckpt, gates=gates, args=args, out=out
+        )
     finally:
         os.chdir(old)
 
@@ -195,7 +213,14 @@ def test_one_round_end_to_end(world):
     from ilgate.workspace import find_workspace
 
     out = world.out
-    assert set(out["rounds"][0]) == {"release_id", "checkpoint_id", "run_id", "decision", "success_rate", "ci_low"}
+    assert set(out["rounds"][0]) == {
+        "release_id",
+        "checkpoint_id",
+        "run_id",
+        "decision",
+        "success_rate",
+        "ci_low",
+    }
     r = out["rounds"][0]
     assert r["decision"] in ("promote", "reject") and 0.0 <= r["success_rate"] <= 1.0
     ws = find_workspace(world.ws)
@@ -209,8 +234,9 @@ def test_one_round_end_to_end(world):
         assert child.split_episodes(split) == parent.split_episodes(split)
     added = [e for e in child.episodes if e.dagger_round == 1]
     assert len(added) == 2 and all(e.split == "train" for e in added)
-    assert {e.groups["calibration_epoch"] for e in added} <= {e.groups["calibration_epoch"] for e in parent.episodes
-                                                             if e.split == "train"}
+    assert {e.groups["calibration_epoch"] for e in added} <= {
+        e.groups["calibration_epoch"] for e in parent.episodes if e.split == "train"
+    }
     # label sources kept apart: demo episodes are all demo, DAgger episodes never demo
     data = read_frames(root, [LABEL_SOURCE_KEY], [e.episode_index for e in child.episodes])
     for e in child.episodes:
@@ -229,8 +255,12 @@ def test_one_round_end_to_end(world):
     journal = json.loads(Path(out["report_path"]).read_text())
     rec = journal["rounds"][0]
     assert set(rec["wall_s"]) == {"rollout", "labelling", "write", "freeze", "train", "gates"}
-    assert set(rec["signals"]) >= {"takeover_latency_p95_s", "stale_actions_after_transition", "novel_fraction",
-                                   "reasons"}
+    assert set(rec["signals"]) >= {
+        "takeover_latency_p95_s",
+        "stale_actions_after_transition",
+        "novel_fraction",
+        "reasons",
+    }
     assert rec["signals"]["stale_actions_after_transition"] == 0
     assert rec["gain"]["pairs"] == 1  # the simulation gate's paired test against the previous checkpoint
     assert rec["episodes"] == 1  # the simulation gate's rollouts per arm (--gate-episodes)
@@ -242,16 +272,32 @@ def test_the_success_plot_starts_at_the_starting_checkpoint_and_bars_only_what_w
     from ilgate.dagger import report
     from ilgate.dagger.records import RoundRecord
 
-    signals = dict(takeovers=0, takeover_latency_p95_s=None, response_budget_s=0.5, stale_actions_after_transition=0,
-                   success_rate=0.7, success_rate_baseline=0.4, safety_events=0, safety_events_baseline=0,
-                   visited_ood_p50=None, visited_ood_p95=None, novel_fraction=None, reasons=())
+    signals = dict(
+        takeovers=0,
+        takeover_latency_p95_s=None,
+        response_budget_s=0.5,
+        stale_actions_after_transition=0,
+        success_rate=0.7,
+        success_rate_baseline=0.4,
+        safety_events=0,
+        safety_events_baseline=0,
+        visited_ood_p50=None,
+        visited_ood_p95=None,
+        novel_fraction=None,
+        reasons=(),
+    )
     base = dict(parent_release_id="rel-a", release_id="rel-b", processor_id="proc-b", checkpoint_id="ckpt-b",
                 run_id="run-b", decision="reject", ci_low=0.5, seeds=(1,), rollout_success_assisted=0.5,
                 rollout_success_unassisted=0.4, wall_s={})
     one = RoundRecord(round=1, success_rate=0.7, frames={"query": 100, "takeover": 5, "recovery": 3},
                       signals=signals, episodes=10, **base)
-    two = RoundRecord(round=2, success_rate=0.9, frames={"query": 50, "takeover": 0, "recovery": 0},
-                      signals={**signals, "success_rate": 0.9, "success_rate_baseline": 0.7}, **base)  # no episodes
+    two = RoundRecord(
+        round=2,
+        success_rate=0.9,
+        frames={"query": 50, "takeover": 0, "recovery": 0},
+        signals={**signals, "success_rate": 0.9, "success_rate_baseline": 0.7},
+        **base,
+    )  # no episodes
     drawn = []
     monkeypatch.setattr(report, "wilson", lambda k, n: drawn.append((k, n)) or (0.0, 1.0))
     png = report.plot("ckpt-a", [one, two])
@@ -281,9 +327,30 @@ def test_a_dagger_rung_climbs_the_ladder_on_a_child_release(world):
     from ilgate.policies.checkpoint import read_manifest
     from ilgate.workspace import find_workspace
 
-    out = _json("ladder", "run", "--release", world.release, "--processor", world.proc, "--stages", "bc,bc+dagger",
-                "--seeds", "1", "--steps", "20", "--batch-size", "16", "--episodes", "1", "--dagger-episodes", "2",
-                "--gates", str(world.gates), "--workers", "1")
+    out = _json(
+        "ladder",
+        "run",
+        "--release",
+        world.release,
+        "--processor",
+        world.proc,
+        "--stages",
+        "bc,bc+dagger",
+        "--seeds",
+        "1",
+        "--steps",
+        "20",
+        "--batch-size",
+        "16",
+        "--episodes",
+        "1",
+        "--dagger-episodes",
+        "2",
+        "--gates",
+        str(world.gates),
+        "--workers",
+        "1",
+    )
     ws = find_workspace(world.ws)
     report = json.loads((world.ws / "reports" / out["ladder_id"] / "ladder.json").read_text())
     assert [r["stage"] for r in report["rungs"]] == ["bc", "bc+dagger"] and report["dagger_episodes"] == 2
@@ -296,7 +363,10 @@ def test_a_dagger_rung_climbs_the_ladder_on_a_child_release(world):
     child, _ = load_release(ws, after.release_id)
     assert child.parent == world.release and first.release_id == world.release
     # matched: the same stage and step budget, retrained from scratch on the aggregate
-    assert after.stage == first.stage == "bc" and after.train_config["steps"] == first.train_config["steps"] == 20
+    assert (
+        after.stage == first.stage == "bc"
+        and after.train_config["steps"] == first.train_config["steps"] == 20
+    )
     assert set(rung["gate_status"]) >= {"offline", "simulation"}
     res = cli.invoke(app, ["ladder", "run", "--release", world.release, "--processor", world.proc,
                            "--stages", "bc,bc+daggr"])
@@ -373,8 +443,14 @@ def test_dagger_on_a_task_without_a_scripted_expert_is_refused(tmp_path, monkeyp
     (source / SIDECAR).write_text(json.dumps(sidecar))
     release = freeze_dataset(ws, source)
     proc = freeze_processor(ws, release.release_id)
-    ckpt = train(ws, "bc", release.release_id, proc.processor_id,
-                 {"policy": TINY["policy"], "train": {"steps": 2, "batch_size": 4, "val_every": 2}}, progress=False)
+    ckpt = train(
+        ws,
+        "bc",
+        release.release_id,
+        proc.processor_id,
+        {"policy": TINY["policy"], "train": {"steps": 2, "batch_size": 4, "val_every": 2}},
+        progress=False,
+    )
     monkeypatch.chdir(tmp_path)
     before = sorted(str(p) for p in (tmp_path / "reports").rglob("*"))
     res = cli.invoke(app, ["dagger", "--checkpoint", ckpt.checkpoint_id, "--rounds", "1", "--episodes", "1"])

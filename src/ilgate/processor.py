@@ -19,13 +19,13 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, ValidationError, field_validator
 
-from ilgate.verdicts import Frozen
 from ilgate.errors import ConfigError, IntegrityError
 from ilgate.fsio import atomic_write_json
 from ilgate.hashing import canonical, digest_without, sha256_bytes, short_id
 from ilgate.release.frames import read_frames
 from ilgate.release.freeze import load_release, verify_release
 from ilgate.release.manifest import FeatureStats
+from ilgate.verdicts import Frozen
 from ilgate.workspace import Workspace
 
 KIND = "processors"
@@ -58,7 +58,9 @@ class ProcessorConfig(Frozen):
 class PaddingRules(Frozen):
     action_chunk: Literal["repeat_last"] = Field(
         "repeat_last", description="chunk positions past the episode end repeat its last action")
-    action_mask: str = Field(ACTION_IS_PAD, description="bool (K,), True at padded positions; masked in the loss")
+    action_mask: str = Field(
+        ACTION_IS_PAD, description="bool (K,), True at padded positions; masked in the loss"
+    )
     observation_history: Literal["repeat_first"] = Field(
         "repeat_first", description="history before the episode start repeats its first frame")
     observation_mask: str = Field("<key>_is_pad", description="bool (H_o,), True at padded history positions")
@@ -73,7 +75,9 @@ class GoldenFrame(Frozen):
 
 class GoldenBatch(Frozen):
     chunk_size: int = Field(description="K of the action chunk in each golden frame")
-    frames: list[GoldenFrame] = Field(description="first frames of train episodes, then one episode's last frame")
+    frames: list[GoldenFrame] = Field(
+        description="first frames of train episodes, then one episode's last frame"
+    )
 
 
 class ProcessorManifest(Frozen):
@@ -81,7 +85,9 @@ class ProcessorManifest(Frozen):
     format: Literal["ilgate.processor/1"] = Field("ilgate.processor/1", description="manifest layout version")
     release_id: str = Field(description="the release whose train-only statistics this uses")
     state_key: str = Field(description="proprioception feature (lerobot: observation.state)")
-    env_state_key: str | None = Field(description="object-state feature (lerobot: observation.environment_state)")
+    env_state_key: str | None = Field(
+        description="object-state feature (lerobot: observation.environment_state)"
+    )
     action_key: str = Field(description="training target feature (lerobot: action)")
     observation_keys: list[str] = Field(description="observation features in the order the policy sees them")
     normalization: dict[str, NormMode] = Field(description="feature -> normalisation mode")
@@ -155,8 +161,17 @@ def lerobot_stats(proc: ProcessorManifest) -> dict[str, dict[str, np.ndarray]]:
     for feature, name in lerobot_keys(proc).items():
         st = proc.stats[feature]
         lo, hi = _range(st, proc.range_floor)
-        out[name] = {k: np.asarray(v, np.float32) for k, v in
-                     {"mean": st.mean, "std": st.std, "min": lo, "max": hi, "q01": st.q01, "q99": st.q99}.items()}
+        out[name] = {
+            k: np.asarray(v, np.float32)
+            for k, v in {
+                "mean": st.mean,
+                "std": st.std,
+                "min": lo,
+                "max": hi,
+                "q01": st.q01,
+                "q99": st.q99,
+            }.items()
+        }
     return out
 
 
@@ -219,7 +234,10 @@ def read_config(path: Path | None) -> ProcessorConfig:
         raise ConfigError(f"{path}: {'.'.join(map(str, e['loc']))}: {e['msg']}") from exc
 
 
-def freeze_processor(ws: Workspace, release_id: str, config: ProcessorConfig = ProcessorConfig()) -> ProcessorManifest:
+def freeze_processor(
+    ws: Workspace, release_id: str, config: ProcessorConfig | None = None
+) -> ProcessorManifest:
+    config = config or ProcessorConfig()
     release, root = load_release(ws, release_id)
     problems = verify_release(ws, release.release_id)
     if problems:
@@ -284,7 +302,7 @@ def verify_processor(ws: Workspace, processor_id: str) -> list[str]:
         fresh = _golden(proc, root, picks, proc.golden.chunk_size)
     except Exception as exc:  # a damaged release can fail in many ways; report, do not crash
         return [*problems, f"golden batch: cannot recompute: {' '.join(str(exc).split())[:200]}"]
-    for old, new in zip(proc.golden.frames, fresh.frames):
+    for old, new in zip(proc.golden.frames, fresh.frames, strict=True):
         for name, d in old.digests.items():
             if new.digests.get(name) != d:
                 delta = np.max(np.abs(np.asarray(new.values[name], np.float64)

@@ -24,13 +24,17 @@ def _value(e: int, t: int) -> list[float]:
 
 def _table(rows: list[tuple[int, int]], action=None) -> pa.Table:
     values = np.asarray([_value(e, t) for e, t in rows], np.float32)  # (n, 3)
-    return pa.table({
-        "episode_index": pa.array([e for e, _ in rows], pa.int64()),
-        "frame_index": pa.array([t for _, t in rows], pa.int64()),
-        "action": action if action is not None else pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1)), 3),
-        "phase": pa.array([t // 2 for _, t in rows], pa.int64()),
-        "observation.state": pa.array([v[:2] for v in values.tolist()], pa.list_(pa.float32())),
-    })
+    return pa.table(
+        {
+            "episode_index": pa.array([e for e, _ in rows], pa.int64()),
+            "frame_index": pa.array([t for _, t in rows], pa.int64()),
+            "action": action
+            if action is not None
+            else pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1)), 3),
+            "phase": pa.array([t // 2 for _, t in rows], pa.int64()),
+            "observation.state": pa.array([v[:2] for v in values.tolist()], pa.list_(pa.float32())),
+        }
+    )
 
 
 def _write(root: Path, rows: list[tuple[int, int]], n_files: int = 2, seed: int = 0) -> Path:
@@ -80,7 +84,9 @@ def test_a_missing_episode_is_named(tmp_path):
 
 def test_a_gap_in_frame_index_is_refused_naming_the_episode(tmp_path):
     rows = [r for r in _all_rows() if r != (1, 2)]
-    with pytest.raises(DatasetError, match=r"episode 1: frame_index must run 0\.\.T-1 .*; frame 2 is missing"):
+    with pytest.raises(
+        DatasetError, match=r"episode 1: frame_index must run 0\.\.T-1 .*; frame 2 is missing"
+    ):
         read_frames(_write(tmp_path, rows), ["action"], [0, 1])
 
 
@@ -108,7 +114,9 @@ def test_a_nan_is_refused_naming_episode_frame_and_column(tmp_path):
 def test_vectors_of_several_lengths_are_refused(tmp_path):
     rows = [(0, 0), (0, 1)]
     (tmp_path / "data").mkdir()
-    table = _table(rows).set_column(4, "observation.state", pa.array([[1.0, 2.0], [3.0]], pa.list_(pa.float32())))
+    table = _table(rows).set_column(
+        4, "observation.state", pa.array([[1.0, 2.0], [3.0]], pa.list_(pa.float32()))
+    )
     pq.write_table(table, tmp_path / "data" / "file-000.parquet")
     with pytest.raises(DatasetError, match="'observation.state' holds vectors of several lengths"):
         read_frames(tmp_path, ["observation.state"], [0])
@@ -138,7 +146,9 @@ def test_chunks_equal_lerobot_delta_timestamps(ilgate_source, tmp_path, chunk_si
 
     copy = Path(shutil.copytree(ilgate_source, tmp_path / "copy"))  # lerobot may write caches beside the data
     fps = json.loads((copy / "meta" / "info.json").read_text())["fps"]
-    ds = LeRobotDataset("local/release", root=copy, delta_timestamps={"action": [i / fps for i in range(chunk_size)]})
+    ds = LeRobotDataset(
+        "local/release", root=copy, delta_timestamps={"action": [i / fps for i in range(chunk_size)]}
+    )
     data = read_frames(copy, ["action"], range(ds.meta.total_episodes))
     index, is_pad = chunk_indices(data.starts, data.lengths, chunk_size)
     ours = data.columns["action"][index]  # (N, K, A)

@@ -24,13 +24,17 @@ def freeze(cli, *args) -> str:
 
 
 def assert_error(result, message: str, code: int = 1) -> None:
-    assert (result.exit_code, result.stderr, result.stdout) == (code, f"Error: {message}\n", ""), result.output
+    assert (result.exit_code, result.stderr, result.stdout) == (code, f"Error: {message}\n", ""), (
+        result.output
+    )
 
 
 # ---- ids ----------------------------------------------------------------------------------
 @pytest.mark.parametrize("ident", ["rel-*", "/etc/passwd", "rel-[0-9]", "rel-..", "rel-a/b", ""])
 def test_verify_refuses_what_cannot_be_an_id(cli, ws, ident):
-    assert_error(cli("verify", ident), f"{ident!r} is not a dataset id or id prefix (like rel-1f2e…: {ID_RULE})")
+    assert_error(
+        cli("verify", ident), f"{ident!r} is not a dataset id or id prefix (like rel-1f2e…: {ID_RULE})"
+    )
 
 
 def test_show_never_reads_a_manifest_outside_the_workspace(cli, ws, dataset):
@@ -39,8 +43,12 @@ def test_show_never_reads_a_manifest_outside_the_workspace(cli, ws, dataset):
     outside.mkdir()
     shutil.copy(ws.manifest_path("datasets", rid), outside / f"{rid}.json")
     ident = f"../../outside/{rid}"
-    assert_error(cli("show", ident), f"{ident!r} is not a dataset id or id prefix (like rel-1f2e…: {ID_RULE})")
-    assert_error(cli("verify", "proc-*"), f"'proc-*' is not a processor id or id prefix (like proc-1f2e…: {ID_RULE})")
+    assert_error(
+        cli("show", ident), f"{ident!r} is not a dataset id or id prefix (like rel-1f2e…: {ID_RULE})"
+    )
+    assert_error(
+        cli("verify", "proc-*"), f"'proc-*' is not a processor id or id prefix (like proc-1f2e…: {ID_RULE})"
+    )
 
 
 # ---- paths inside a manifest ------------------------------------------------------------------
@@ -65,8 +73,11 @@ def test_a_file_linking_outside_the_dataset_is_refused_and_nothing_is_written(cl
     (dataset / "meta" / "notes.txt").symlink_to(secret)
     before = snapshot(ws)
     result = cli("freeze-dataset", dataset)
-    assert_error(result, f"{dataset / 'meta' / 'notes.txt'}: resolves to {secret}, outside the dataset folder "
-                         f"{dataset}; pass --follow-symlinks to read it anyway")
+    assert_error(
+        result,
+        f"{dataset / 'meta' / 'notes.txt'}: resolves to {secret}, outside the dataset folder "
+        f"{dataset}; pass --follow-symlinks to read it anyway",
+    )
     assert snapshot(ws) == before
 
 
@@ -75,9 +86,11 @@ def test_a_folder_linking_outside_the_dataset_is_refused(cli, ws, dataset, tmp_p
     elsewhere.mkdir()
     (elsewhere / "id_rsa").write_text("secret")
     (dataset / "meta" / "extra").symlink_to(elsewhere, target_is_directory=True)
-    assert_error(cli("freeze-dataset", dataset),
-                 f"{dataset / 'meta' / 'extra'}: resolves to {elsewhere}, outside the dataset folder {dataset}; "
-                 "pass --follow-symlinks to read it anyway")
+    assert_error(
+        cli("freeze-dataset", dataset),
+        f"{dataset / 'meta' / 'extra'}: resolves to {elsewhere}, outside the dataset folder {dataset}; "
+        "pass --follow-symlinks to read it anyway",
+    )
 
 
 def test_a_dataset_reached_through_a_linked_parent_is_inside(cli, ws, dataset, tmp_path):

@@ -8,7 +8,17 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pytest
-from release_helpers import DATA, EPISODES, edit_json, rewrite, row_of, set_column, set_value, snapshot, vectors
+from release_helpers import (
+    DATA,
+    EPISODES,
+    edit_json,
+    rewrite,
+    row_of,
+    set_column,
+    set_value,
+    snapshot,
+    vectors,
+)
 
 
 def assert_refused(cli, ws, args, *fragments, code=1):
@@ -52,7 +62,9 @@ def test_nan_or_inf_in_a_numeric_column(cli, ws, dataset, value, kind):
 
 def test_nan_in_a_train_episode_and_in_a_scalar_column(cli, ws, dataset):
     set_value(dataset / DATA, "observation.state", 1, 0, 5, np.nan)
-    assert_refused(cli, ws, [dataset], "NaN in column 'observation.state' at episode 1, frame 0 (component 5)")
+    assert_refused(
+        cli, ws, [dataset], "NaN in column 'observation.state' at episode 1, frame 0 (component 5)"
+    )
 
 
 def test_nan_in_timestamp(cli, ws, dataset):
@@ -181,7 +193,9 @@ def test_too_small_for_the_default_split(cli, ws, dataset, tmp_path):
 
 
 def test_bad_key_value_option_is_a_usage_error(cli, ws, dataset):
-    assert_refused(cli, ws, [dataset, "--test", "operator"], "--test expects KEY=VALUE, got 'operator'", code=2)
+    assert_refused(
+        cli, ws, [dataset, "--test", "operator"], "--test expects KEY=VALUE, got 'operator'", code=2
+    )
 
 
 def test_groups_file_naming_an_unknown_episode(cli, ws, dataset, tmp_path):

@@ -111,7 +111,9 @@ def test_same_data_same_id_and_changes_change_it(cli, ws, dataset, tmp_path):
 
 def test_parent_is_recorded(cli, ws, dataset):
     rid = freeze(cli, dataset)
-    child = freeze(cli, dataset, "--parent", rid[:8], "--test", "operator=op_b", "--test", "calibration_epoch=epoch_2")
+    child = freeze(
+        cli, dataset, "--parent", rid[:8], "--test", "operator=op_b", "--test", "calibration_epoch=epoch_2"
+    )
     assert load_release(ws, child)[0].parent == rid
     missing = cli("freeze-dataset", dataset, "--parent", "rel-ffff")
     assert missing.exit_code == 1 and "no dataset 'rel-ffff'" in missing.stderr
@@ -148,11 +150,19 @@ def test_foreign_dataset_with_groups_file(cli, ws, foreign_source, tmp_path):
                  "--split-by", "site", "--test", "site=south")
     manifest, _ = load_release(ws, rid)
     card = manifest.task_card
-    assert (card.action_key, card.state_key, card.env_state_key, card.fps) == ("act", "observation.qpos", None, 10)
+    assert (card.action_key, card.state_key, card.env_state_key, card.fps) == (
+        "act",
+        "observation.qpos",
+        None,
+        10,
+    )
     assert card.task == "push" and card.action_semantics == "unknown"
     assert manifest.splits.rule == "held_out"
     assert manifest.split_episodes("test") == [4, 5] and manifest.split_episodes("train") == [0, 1, 2, 3]
-    assert manifest.episode(2).success is False and manifest.episode(1).groups == {"operator": "ann", "site": "north"}
+    assert manifest.episode(2).success is False and manifest.episode(1).groups == {
+        "operator": "ann",
+        "site": "north",
+    }
     assert set(manifest.stats.features) == {"observation.qpos", "act"}
     assert verify_release(ws, rid) == []
 
@@ -167,7 +177,10 @@ def test_foreign_dataset_without_groups_gets_80_10_10(cli, ws, foreign_source):
 def test_foreign_dataset_needs_its_action_key(cli, ws, foreign_source):
     result = cli("freeze-dataset", foreign_source)
     assert result.exit_code == 1
-    assert "the action feature 'action' is not a float feature" in result.stderr and "--action-key" in result.stderr
+    assert (
+        "the action feature 'action' is not a float feature" in result.stderr
+        and "--action-key" in result.stderr
+    )
 
 
 def test_show_prints_splits_groups_and_statistics(cli, ws, dataset):

@@ -32,12 +32,17 @@ def independent(manifest, groups):
 
 def test_held_out_rule_and_straddle_exclusion():
     groups = grid("abc", ["e0", "e1"])
-    req = SplitRequest(split_by=("operator", "calibration_epoch"), test={"operator": ("c",), "calibration_epoch": ("e1",)})
+    req = SplitRequest(
+        split_by=("operator", "calibration_epoch"), test={"operator": ("c",), "calibration_epoch": ("e1",)}
+    )
     m = make_splits(groups, req)
     assert m.rule == "held_out"
     test = [ep for ep, g in groups.items() if g == {"operator": "c", "calibration_epoch": "e1"}]
     assert m.episodes["test"] == test
-    assert all(groups[ep]["operator"] != "c" and groups[ep]["calibration_epoch"] != "e1" for ep in m.episodes["train"])
+    assert all(
+        groups[ep]["operator"] != "c" and groups[ep]["calibration_epoch"] != "e1"
+        for ep in m.episodes["train"]
+    )
     excluded = {x.episode_index: x.reason for x in m.excluded}
     straddler = next(ep for ep, g in groups.items() if g == {"operator": "c", "calibration_epoch": "e0"})
     assert excluded[straddler] == ("straddles: operator=c is held out for test, "
@@ -205,7 +210,9 @@ def test_splits_file_leak_names_key_value_and_episodes(tmp_path):
                                          r"and train \(episodes 0\)"):
         make_splits(groups, SplitRequest(split_by=("operator",), splits_file=path))
     # by default a splits file is checked on the default key, the calibration epoch
-    with pytest.raises(SplitError, match=r"calibration_epoch=e1 is in test \(episodes 1\) and train \(episodes 3\)"):
+    with pytest.raises(
+        SplitError, match=r"calibration_epoch=e1 is in test \(episodes 1\) and train \(episodes 3\)"
+    ):
         make_splits(groups, SplitRequest(splits_file=path))
 
 

@@ -132,10 +132,12 @@ def test_bytes_that_change_between_read_ahead_and_stream_fall_back(tmp_path, dat
 # ---- the kernel against numpy, bit for bit -----------------------------------------------------
 def _accumulate_both(files, masks, dim, stride, dtype, rng):
     ref, ker = FeatureAccumulator(dim, stride), FeatureAccumulator(dim, stride)
-    for x, m in zip(files, masks):
+    for x, m in zip(files, masks, strict=True):
         ref.add(x, None if m.all() else m)
         cuts = sorted(rng.choice(np.arange(1, len(x)), size=min(4, len(x) - 1), replace=False).tolist())
-        for a, b in zip([0, *cuts], [*cuts, len(x)]):  # the kernel sees a file in page-sized slices
+        for a, b in zip(
+            [0, *cuts], [*cuts, len(x)], strict=True
+        ):  # the kernel sees a file in page-sized slices
             part = x[a:b]
             assert ker.add_rows(part, part.view(UNSIGNED[dtype]), EXPONENT[dtype], m[a:b], a)
         assert ker.end_file()
@@ -152,7 +154,7 @@ def test_kernel_statistics_equal_numpys_bit_for_bit(dtype, signed_zeros):
         for _ in range(int(rng.integers(1, 4))):
             n = int(rng.integers(2, 6000))
             # |mean| >> std in some dimensions (the shift matters), tiny and huge scales in others
-            x = (rng.standard_normal((n, dim)) * 10.0 ** rng.uniform(-3, 3, dim) + rng.uniform(-1e4, 1e4, dim))
+            x = rng.standard_normal((n, dim)) * 10.0 ** rng.uniform(-3, 3, dim) + rng.uniform(-1e4, 1e4, dim)
             x = x.astype(dtype)
             if signed_zeros:  # min/max ties between -0.0 and +0.0: numpy keeps the later one
                 x[rng.random((n, dim)) < 0.3] = 0.0

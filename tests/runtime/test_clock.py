@@ -6,7 +6,13 @@ import pytest
 
 from ilgate.errors import ConfigError
 from ilgate.runtime import (
-    ConstantLatency, EmpiricalLatency, FaultProfile, FaultSampler, LogNormalLatency, SimClock, SpikeLatency,
+    ConstantLatency,
+    EmpiricalLatency,
+    FaultProfile,
+    FaultSampler,
+    LogNormalLatency,
+    SimClock,
+    SpikeLatency,
 )
 
 
@@ -22,13 +28,19 @@ def test_profile_from_a_gate_table(table, cls):
     assert p.control_period == pytest.approx(0.02) and p.request_period == pytest.approx(0.1)
 
 
-@pytest.mark.parametrize("table, needle", [
-    ({"control_hz": 0, "request_every": 1}, "control_hz"),
-    ({"control_hz": 50, "request_every": 1, "drop_prob": 1.5}, "1.5"),
-    ({"control_hz": 50, "request_every": 1, "latency": {"kind": "gamma"}}, "gamma"),
-    ({"control_hz": 50, "request_every": 1, "latency": {"kind": "empirical", "samples": [0.1, -0.2]}}, "-0.2"),
-    ({"control_hz": 50, "request_every": 1, "bogus": True}, "bogus"),
-])
+@pytest.mark.parametrize(
+    "table, needle",
+    [
+        ({"control_hz": 0, "request_every": 1}, "control_hz"),
+        ({"control_hz": 50, "request_every": 1, "drop_prob": 1.5}, "1.5"),
+        ({"control_hz": 50, "request_every": 1, "latency": {"kind": "gamma"}}, "gamma"),
+        (
+            {"control_hz": 50, "request_every": 1, "latency": {"kind": "empirical", "samples": [0.1, -0.2]}},
+            "-0.2",
+        ),
+        ({"control_hz": 50, "request_every": 1, "bogus": True}, "bogus"),
+    ],
+)
 def test_bad_profile_names_the_value(table, needle):
     with pytest.raises(ConfigError, match="bad fault profile") as e:
         FaultProfile.from_dict(table)
@@ -62,7 +74,9 @@ def test_draw_ranges():
     assert 0.1 < sum(d.dropped for d in draws) / len(draws) < 0.3
     emp = FaultSampler(_profile(latency={"kind": "empirical", "samples": [0.01, 0.05]}), 0)
     assert {emp.draw().latency for _ in range(100)} == {0.01, 0.05}
-    spikes = FaultSampler(_profile(latency={"kind": "spikes", "base": 0.01, "spike": 0.1, "probability": 1.0}), 0)
+    spikes = FaultSampler(
+        _profile(latency={"kind": "spikes", "base": 0.01, "spike": 0.1, "probability": 1.0}), 0
+    )
     assert spikes.draw().latency == pytest.approx(0.11)
 
 

@@ -224,7 +224,9 @@ def test_expired_actions_are_never_executed():
     assert [o.source for o in outs[:3]] == [ActionSource.CHUNK] * 3
     assert all(o.source is ActionSource.FALLBACK for o in outs[3:])  # age 0.3 > 0.25
     dropped = [e for e in ex.events if e.kind is EventKind.DROPPED]
-    assert [(e.chunk_id, e.reason, e.time) for e in dropped] == [("c0", RejectReason.STALE, pytest.approx(0.3))]
+    assert [(e.chunk_id, e.reason, e.time) for e in dropped] == [
+        ("c0", RejectReason.STALE, pytest.approx(0.3))
+    ]
     assert ex.metrics().action_age.max <= 0.25
 
 

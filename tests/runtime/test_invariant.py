@@ -22,8 +22,17 @@ from .factories import chunk, executor, tick
 
 
 def _exec(time, action, chunk_ids=("c0",), rows=(0,), weights=(1.0,), age=0.0, source=ActionSource.CHUNK):
-    return ExecutedAction(time, np.asarray(action, dtype=float), source, chunk_ids, (0,) * len(chunk_ids), rows,
-                          weights, age, None)
+    return ExecutedAction(
+        time,
+        np.asarray(action, dtype=float),
+        source,
+        chunk_ids,
+        (0,) * len(chunk_ids),
+        rows,
+        weights,
+        age,
+        None,
+    )
 
 
 def _monitor_with(c, accepted=True):
@@ -61,7 +70,9 @@ def test_monitor_flags_rejected_and_purged_chunks():
     stale = chunk(0, obs_time=0.0, max_age=0.05)
     ex, mon = _monitor_with(stale, accepted=False)
     ex.submit(stale, 0.1)  # rejected: stale
-    assert any("executed without being accepted" in v for v in mon.check(_exec(0.1, [1.0, 2.0, 0.5], rows=(1,))))
+    assert any(
+        "executed without being accepted" in v for v in mon.check(_exec(0.1, [1.0, 2.0, 0.5], rows=(1,)))
+    )
     c = chunk(1, obs_time=0.1)
     mon.register(c)
     ex.submit(c, 0.1)
@@ -81,10 +92,19 @@ def test_duplicate_delivery_does_not_kill_the_original():
 # ---- the monitor catches broken executors ----------------------------------------------------
 
 HARSH = Schedule(
-    profile={"control_hz": 20, "request_every": 2, "latency": {"kind": "spikes", "base": 0.05, "spike": 0.4,
-                                                               "probability": 0.3}, "jitter": 0.05},
-    executor={"aggregation_lambda": 5.0}, stamp={"checkpoint_id": "ckpt-h", "config_hash": "cfg", "max_age": 0.15},
-    chunk_size=20, n_ticks=80, seed=3, takeovers=((30, 40),))
+    profile={
+        "control_hz": 20,
+        "request_every": 2,
+        "latency": {"kind": "spikes", "base": 0.05, "spike": 0.4, "probability": 0.3},
+        "jitter": 0.05,
+    },
+    executor={"aggregation_lambda": 5.0},
+    stamp={"checkpoint_id": "ckpt-h", "config_hash": "cfg", "max_age": 0.15},
+    chunk_size=20,
+    n_ticks=80,
+    seed=3,
+    takeovers=((30, 40),),
+)
 
 
 def test_harsh_schedule_holds_with_the_real_executor():
@@ -128,10 +148,18 @@ def latencies(draw, period):
     if kind == "constant":
         return {"kind": kind, "seconds": draw(steps) * period}
     if kind == "lognormal":
-        return {"kind": kind, "median": draw(st.floats(0.1, 4.0)) * period, "sigma": draw(st.floats(0.0, 1.5))}
+        return {
+            "kind": kind,
+            "median": draw(st.floats(0.1, 4.0)) * period,
+            "sigma": draw(st.floats(0.0, 1.5)),
+        }
     if kind == "spikes":
-        return {"kind": kind, "base": draw(st.floats(0, 2)) * period, "spike": draw(st.floats(0, 20)) * period,
-                "probability": draw(st.floats(0, 0.3))}
+        return {
+            "kind": kind,
+            "base": draw(st.floats(0, 2)) * period,
+            "spike": draw(st.floats(0, 20)) * period,
+            "probability": draw(st.floats(0, 0.3)),
+        }
     return {"kind": kind, "samples": draw(st.lists(steps, min_size=1, max_size=6).map(
         lambda xs: [x * period for x in xs]))}
 
@@ -144,10 +172,16 @@ def schedules(draw):
     k = draw(st.integers(1, 50))
     tick_at = st.integers(1, n_ticks)
     profile = {
-        "control_hz": hz, "request_every": draw(st.integers(1, 8)), "obs_delay_ticks": draw(st.integers(0, 3)),
-        "latency": draw(latencies(period)), "transport": draw(st.floats(0, 2)) * period,
-        "jitter": draw(st.floats(0, 3)) * period, "drop_prob": draw(_prob), "reorder_prob": draw(_prob),
-        "duplicate_prob": draw(_prob), "serial": draw(st.booleans()),
+        "control_hz": hz,
+        "request_every": draw(st.integers(1, 8)),
+        "obs_delay_ticks": draw(st.integers(0, 3)),
+        "latency": draw(latencies(period)),
+        "transport": draw(st.floats(0, 2)) * period,
+        "jitter": draw(st.floats(0, 3)) * period,
+        "drop_prob": draw(_prob),
+        "reorder_prob": draw(_prob),
+        "duplicate_prob": draw(_prob),
+        "serial": draw(st.booleans()),
     }
     executor_cfg = {
         "max_age": draw(st.none() | st.floats(1, 20).map(lambda x: x * period)),
@@ -158,17 +192,33 @@ def schedules(draw):
         "fallback": draw(st.sampled_from([{}, {"b": "zero_velocity"}])),
     }
     stamp = {
-        "checkpoint_id": "ckpt-prop", "config_hash": "cfg", "max_age": draw(st.floats(0.5, 40)) * period,
-        "replacement": draw(st.sampled_from(["replace", "aggregate"])), "aggregation_eligible": draw(st.booleans()),
+        "checkpoint_id": "ckpt-prop",
+        "config_hash": "cfg",
+        "max_age": draw(st.floats(0.5, 40)) * period,
+        "replacement": draw(st.sampled_from(["replace", "aggregate"])),
+        "aggregation_eligible": draw(st.booleans()),
         "n_action_steps": draw(st.none() | st.integers(1, k)),
     }
     phases = draw(st.dictionaries(tick_at, st.sampled_from(["a", "b", "c"]), max_size=3))
     kicks = draw(st.dictionaries(tick_at, st.tuples(st.floats(-1, 1), st.floats(-1, 1)), max_size=2))
-    takeovers = draw(st.lists(st.tuples(st.integers(0, n_ticks), st.integers(1, 15)).map(lambda t: (t[0], t[0] + t[1])),
-                              max_size=2))
-    return Schedule(profile=profile, executor=executor_cfg, stamp=stamp, chunk_size=k, n_ticks=n_ticks,
-                    seed=draw(st.integers(0, 2**31 - 1)), phases=phases, kicks=kicks, takeovers=tuple(takeovers),
-                    nan_every=draw(st.none() | st.integers(2, 5)))
+    takeovers = draw(
+        st.lists(
+            st.tuples(st.integers(0, n_ticks), st.integers(1, 15)).map(lambda t: (t[0], t[0] + t[1])),
+            max_size=2,
+        )
+    )
+    return Schedule(
+        profile=profile,
+        executor=executor_cfg,
+        stamp=stamp,
+        chunk_size=k,
+        n_ticks=n_ticks,
+        seed=draw(st.integers(0, 2**31 - 1)),
+        phases=phases,
+        kicks=kicks,
+        takeovers=tuple(takeovers),
+        nan_every=draw(st.none() | st.integers(2, 5)),
+    )
 
 
 @settings(max_examples=300, deadline=None, derandomize=True, database=None,
@@ -180,4 +230,6 @@ def test_no_executed_action_from_an_expired_or_rejected_chunk(schedule):
     m = r.metrics
     assert m.ticks == len(r.trail) == m.chunk_ticks + m.aggregate_ticks + m.underrun_ticks + m.withheld_ticks
     # ages meet max_age with clock.TIME_EPS of slack (docs/INTERFACES.md): float error never decides
-    assert m.action_age.max is None or m.action_age.max <= max(c.max_age for c in r.chunks.values()) + TIME_EPS
+    assert (
+        m.action_age.max is None or m.action_age.max <= max(c.max_age for c in r.chunks.values()) + TIME_EPS
+    )

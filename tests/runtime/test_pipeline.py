@@ -22,13 +22,19 @@ def profile(**kw) -> FaultProfile:
 
 
 def run(prof, n=40, seed=0, k=6, cfg=None, stamp=STAMP, **kw):
-    return simulate(toy_policy(k), ToyPlant(**kw.pop("plant", {})), prof, cfg or config(), stamp, n, seed, **kw)
+    return simulate(
+        toy_policy(k), ToyPlant(**kw.pop("plant", {})), prof, cfg or config(), stamp, n, seed, **kw
+    )
 
 
 def test_zero_latency_runs_row_zero_on_the_request_tick():
     r = run(profile(), n=6)
     assert [t.rows for t in r.trail[:4]] == [(0,), (1,), (2, 0), (3, 1)]
-    assert [t.chunk_ids for t in r.trail[:3]] == [("ckpt-toy#0",), ("ckpt-toy#0",), ("ckpt-toy#0", "ckpt-toy#1")]
+    assert [t.chunk_ids for t in r.trail[:3]] == [
+        ("ckpt-toy#0",),
+        ("ckpt-toy#0",),
+        ("ckpt-toy#0", "ckpt-toy#1"),
+    ]
     assert r.trail[0].age == 0.0 and r.trail[2].age == pytest.approx(0.2)
     assert not r.violations and r.metrics.underrun_ticks == 0
 
@@ -127,8 +133,12 @@ def test_a_chunk_conditioned_before_the_phase_change_is_still_refused():
 def test_limits_of_whole_ticks_are_not_decided_by_float_error():
     # Two ticks of latency against a two-tick deadline; rows run at ages 2 and 3 ticks against a
     # three-tick max age. Every age sits exactly on its limit, and none of it may count as late.
-    r = run(profile(latency={"kind": "constant", "seconds": 0.2}), n=60, cfg=config(deadline=0.2, max_age=0.3),
-            stamp=STAMP.model_copy(update={"max_age": 0.3}))
+    r = run(
+        profile(latency={"kind": "constant", "seconds": 0.2}),
+        n=60,
+        cfg=config(deadline=0.2, max_age=0.3),
+        stamp=STAMP.model_copy(update={"max_age": 0.3}),
+    )
     assert r.metrics.deadline_misses == 0 and r.metrics.rejected == {}
     assert r.metrics.underrun_ticks == 2  # only the two ticks before the first chunk arrives
     assert r.metrics.action_age.max == pytest.approx(0.3) and not r.violations

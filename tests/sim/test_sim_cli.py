@@ -29,6 +29,8 @@ def test_collect_refuses_a_non_empty_out(tmp_path):
 
 
 def test_collect_unknown_task(tmp_path):
-    result = CliRunner().invoke(app, ["collect", "--task", "stack", "--episodes", "1", "--out", str(tmp_path / "d")])
+    result = CliRunner().invoke(
+        app, ["collect", "--task", "stack", "--episodes", "1", "--out", str(tmp_path / "d")]
+    )
     assert result.exit_code == 2
     assert result.stderr.strip() == "Error: unknown task 'stack'; choose one of lift, square"

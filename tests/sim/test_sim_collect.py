@@ -10,8 +10,18 @@ from ilgate.release.manifest import SIDECAR, TaskCard
 from ilgate.release.splits import SplitRequest, make_splits
 from ilgate.sim.collect import assignment, collect, make_plan
 from ilgate.sim.envs import make_env
-from ilgate.sim.tasks import (ACTION_KEY, ENV_STATE_KEY, EPOCHS, LABEL_SOURCE_KEY, NOISE_KEY, PHASE_KEY,
-                              PROJECTION_KEY, SENT_KEY, STATE_KEY, get_task)
+from ilgate.sim.tasks import (
+    ACTION_KEY,
+    ENV_STATE_KEY,
+    EPOCHS,
+    LABEL_SOURCE_KEY,
+    NOISE_KEY,
+    PHASE_KEY,
+    PROJECTION_KEY,
+    SENT_KEY,
+    STATE_KEY,
+    get_task,
+)
 from ilgate.sim.tasks.lift import LiftTask
 
 pytestmark = pytest.mark.sim
@@ -71,7 +81,9 @@ def test_sidecar_groups(lift):
 
 def test_assignment_covers_every_operator_epoch_pair_in_nine():
     square = get_task("square")
-    pairs = {(assignment(square, i)["operator"], assignment(square, i)["calibration_epoch"]) for i in range(9)}
+    pairs = {
+        (assignment(square, i)["operator"], assignment(square, i)["calibration_epoch"]) for i in range(9)
+    }
     assert len(pairs) == 9
     # Holding out one operator, one epoch and one scene leaves a dozen episodes a train part.
     held = {"operator": "direct", "calibration_epoch": EPOCHS[0], "scene": "default"}
@@ -159,7 +171,9 @@ def test_plan_chooses_operators_epochs_scenes_and_refuses_unknown_names():
     plan = make_plan(lift, ["lateral", "direct"], ["cal2"], ["shifted"])
     groups = [plan.groups(lift, i) for i in range(4)]
     assert [g["operator"] for g in groups] == ["lateral", "direct", "lateral", "direct"]
-    assert {g["calibration_epoch"] for g in groups} == {"cal2"} and {g["scene"] for g in groups} == {"shifted"}
+    assert {g["calibration_epoch"] for g in groups} == {"cal2"} and {g["scene"] for g in groups} == {
+        "shifted"
+    }
     assert make_plan(lift).operators == lift.operators
     for kwargs, msg in ((dict(operators=["sloppy"]), "--operators: unknown operator 'sloppy'; choose from "
                                                      "direct, lateral, cautious"),
@@ -217,11 +231,31 @@ def test_same_collection_in_two_folders_is_one_release(tmp_path):
     for hash_seed in ("1", "2"):
         out = tmp_path / f"data{hash_seed}"
         env = {**os.environ, "PYTHONHASHSEED": hash_seed, "HF_HUB_OFFLINE": "1"}
-        proc = subprocess.run([sys.executable, "-m", "ilgate", "collect", "--task", "lift", "--episodes", "3",
-                               "--seed", "5", "--out", str(out), "--json"], env=env, capture_output=True, text=True)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "ilgate",
+                "collect",
+                "--task",
+                "lift",
+                "--episodes",
+                "3",
+                "--seed",
+                "5",
+                "--out",
+                str(out),
+                "--json",
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+        )
         assert proc.returncode == 0, proc.stderr[-2000:]
         ws_root = tmp_path / f"ws{hash_seed}"
         ws_root.mkdir()
         ids.append(freeze_dataset(init_workspace(ws_root, None), out).release_id)
-    assert (tmp_path / "data1/meta/stats.json").read_bytes() == (tmp_path / "data2/meta/stats.json").read_bytes()
+    assert (tmp_path / "data1/meta/stats.json").read_bytes() == (
+        tmp_path / "data2/meta/stats.json"
+    ).read_bytes()
     assert ids[0] == ids[1]

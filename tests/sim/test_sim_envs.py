@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
+from ilgate.errors import UsageError
 from ilgate.release.manifest import SafetyCard
 from ilgate.sim import tasks
 from ilgate.sim.envs import apply_bias, make_env
 from ilgate.sim.projection import Projection
-from ilgate.errors import UsageError
 
 pytestmark = pytest.mark.sim
 
@@ -51,8 +51,10 @@ def test_task_cards_are_complete():
         assert len(card.observation_layout[card.env_state_key]) == n_env
         for key, names in card.observation_layout.items():  # every field has its unit
             assert len(card.observation_units[key]) == len(names)
-        assert card.observation_units[card.state_key][card.observation_layout[card.state_key].index("eef_vel.x")] \
+        assert (
+            card.observation_units[card.state_key][card.observation_layout[card.state_key].index("eef_vel.x")]
             == "m/s, world frame"
+        )
         assert card.label_sources == ["demo", "query", "takeover", "recovery"]
         for epoch, per in card.calibration_bias.items():
             assert len(per[card.state_key]) == 21 and len(per[card.env_state_key]) == n_env

@@ -25,10 +25,15 @@ def test_weights_are_chosen_on_val_and_test_chooses_nothing(stage):
     cell = train_cell(stage, 3, 0, layout(D, A), identity_stats(D, A), _data(train, val, test), **kw)
     rec, val_curve = cell.record, cell.curves.val
     best = int(np.argmin(val_curve.values["action_mse"]))
-    assert rec["best_step"] == val_curve.step[best] and rec["val_monitor"] == val_curve.values["action_mse"][best]
+    assert (
+        rec["best_step"] == val_curve.step[best]
+        and rec["val_monitor"] == val_curve.values["action_mse"][best]
+    )
     assert val_curve.step == [6 * i for i in range(1, 11)]  # ten validations over the budget
     # Another test split changes the score and nothing about the selection.
-    again = train_cell(stage, 3, 0, layout(D, A), identity_stats(D, A), _data(train, val, other_test), **kw).record
+    again = train_cell(
+        stage, 3, 0, layout(D, A), identity_stats(D, A), _data(train, val, other_test), **kw
+    ).record
     assert (again["best_step"], again["val_monitor"]) == (rec["best_step"], rec["val_monitor"])
     assert again["action_mse"] != rec["action_mse"]
     assert np.isclose(np.mean(rec["action_mse_dims"]), rec["action_mse"])
@@ -44,7 +49,9 @@ def test_seed000_validates_every_epoch_stops_early_and_cuts_the_lr():
                       preset=eager, model=MODEL)
     rec = cell.record
     per_epoch = 160 // 32
-    assert rec["val_every"] == per_epoch and rec["budget_steps"] == 400 * per_epoch and rec["batch_size"] == 32
+    assert (
+        rec["val_every"] == per_epoch and rec["budget_steps"] == 400 * per_epoch and rec["batch_size"] == 32
+    )
     # W = 1 cannot predict a lagged action: val stops improving long before 400 epochs.
     assert rec["stopped_early"] and rec["steps_run"] < rec["budget_steps"]
     assert rec["final_lr"] < 1e-4 and rec["monitor"] == "loss"

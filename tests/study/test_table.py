@@ -11,11 +11,24 @@ NAMES = ["dx", "dy", "gripper"]
 
 def _cell(stage, w, seed, mse, successes=None, preset="seed000"):
     dims = [mse, mse, 4 * mse]  # the gripper dominates the mean
-    rec = {"preset": preset, "stage": stage, "n_obs_steps": w, "seed": seed, "params": 10, "monitor": "loss",
-           "action_mse": sum(dims) / 3, "action_mse_dims": dims, "action_mse_raw": sum(dims) / 12,
-           "action_mse_raw_dims": [d / 4 for d in dims], "latent_mse": 0.1 if stage == "latent_forecast" else None,
-           "recon_mse": 0.2 if stage == "latent_forecast" else None, "val_monitor": mse, "best_step": 5,
-           "steps_run": 9, "stopped_early": True}
+    rec = {
+        "preset": preset,
+        "stage": stage,
+        "n_obs_steps": w,
+        "seed": seed,
+        "params": 10,
+        "monitor": "loss",
+        "action_mse": sum(dims) / 3,
+        "action_mse_dims": dims,
+        "action_mse_raw": sum(dims) / 12,
+        "action_mse_raw_dims": [d / 4 for d in dims],
+        "latent_mse": 0.1 if stage == "latent_forecast" else None,
+        "recon_mse": 0.2 if stage == "latent_forecast" else None,
+        "val_monitor": mse,
+        "best_step": 5,
+        "steps_run": 9,
+        "stopped_early": True,
+    }
     if successes is not None:
         rec["closed_loop"] = {"skipped": None, "seeds": [10, 11, 12, 13], "successes": successes}
     return rec
@@ -30,9 +43,15 @@ def test_intervals_gripper_and_success_across_training_seeds():
              ((0, 0.10, [True, False, False, False]), (1, 0.12, [True, True, False, False]),
               (2, 0.14, [False, False, False, False]))]
     entry = build_table(cells, ["seed000/window_mlp"], [1], NAMES)[0]["cells"]["seed000/window_mlp"]
-    assert entry["arm_mse"]["mean"] == pytest.approx(0.12) and entry["gripper_mse"]["mean"] == pytest.approx(0.48)
+    assert entry["arm_mse"]["mean"] == pytest.approx(0.12) and entry["gripper_mse"]["mean"] == pytest.approx(
+        0.48
+    )
     mean, lo, hi = t_interval([c["action_mse"] for c in cells])
-    assert (entry["action_mse"]["mean"], entry["action_mse"]["ci_low"], entry["action_mse"]["ci_high"]) == (mean, lo, hi)
+    assert (entry["action_mse"]["mean"], entry["action_mse"]["ci_low"], entry["action_mse"]["ci_high"]) == (
+        mean,
+        lo,
+        hi,
+    )
     s = entry["success"]
     assert (s["successes"], s["episodes"]) == (3, 12) and (s["ci_low"], s["ci_high"]) == wilson(3, 12)
     assert s["per_seed"] == [0.25, 0.5, 0.0] and entry["stopped_early"] == 3
@@ -55,12 +74,29 @@ def test_a_disagreement_is_lower_mse_with_lower_success():
 
 
 def _content(cells, cols, windows):
-    return {"columns": cols, "table": build_table(cells, cols, windows, NAMES), "action_names": NAMES,
-            "action_units": "u", "release_id": "rel-x", "task": "square", "presets": ["seed000"],
-            "windows": windows, "seeds": [0, 1, 2], "steps": None, "batch_size": None, "model": {},
-            "splits": {k: {"episodes": 1, "frames": 10} for k in ("train", "val", "test")},
-            "closed_loop": {"episodes": 4, "seed": 10, "scene": "default", "horizon": None, "epochs": ["cal2"],
-                            "held_out": True}}
+    return {
+        "columns": cols,
+        "table": build_table(cells, cols, windows, NAMES),
+        "action_names": NAMES,
+        "action_units": "u",
+        "release_id": "rel-x",
+        "task": "square",
+        "presets": ["seed000"],
+        "windows": windows,
+        "seeds": [0, 1, 2],
+        "steps": None,
+        "batch_size": None,
+        "model": {},
+        "splits": {k: {"episodes": 1, "frames": 10} for k in ("train", "val", "test")},
+        "closed_loop": {
+            "episodes": 4,
+            "seed": 10,
+            "scene": "default",
+            "horizon": None,
+            "epochs": ["cal2"],
+            "held_out": True,
+        },
+    }
 
 
 def test_the_seed_claim_is_read_per_preset():

@@ -63,16 +63,21 @@ def test_the_cli_runs_the_default_columns_and_the_same_inputs_give_the_same_id(t
 
 
 def test_an_empty_val_split_is_a_one_line_error(tiny, monkeypatch):
-    no_val = freeze_dataset(tiny.ws, tiny.root / "src",
-                            FreezeOptions(split=SplitRequest(split_by=("operator",), test={"operator": ("op_c",)})))
+    no_val = freeze_dataset(
+        tiny.ws,
+        tiny.root / "src",
+        FreezeOptions(split=SplitRequest(split_by=("operator",), test={"operator": ("op_c",)})),
+    )
     assert not no_val.split_episodes("val")
     freeze_processor(tiny.ws, no_val.release_id)
     monkeypatch.chdir(tiny.ws.root)
     res = cli.invoke(app, ["study", "window", "--release", no_val.release_id, "--steps", "2", "--seeds", "0"])
     assert res.exit_code == 1
     assert res.output.strip().splitlines() == [
-        f"Error: release {no_val.release_id} has an empty val split, and the window study's val split chooses "
-        "every cell's weights; freeze the release with one (freeze-dataset --val/--test)"]
+        f"Error: release {no_val.release_id} has an empty val split, and the window study's val split "
+        "chooses "
+        "every cell's weights; freeze the release with one (freeze-dataset --val/--test)"
+    ]
 
 
 def test_unknown_stage_and_preset_are_usage_errors(tiny, monkeypatch):

@@ -49,9 +49,16 @@ from typing import Any
 
 import numpy as np
 
-from ilgate.dagger.records import (POLICY, RECOVERY, TAKEOVER, DaggerOptions, PairedGain, RoundRecord,
-                                      StopSignals)
 from ilgate.dagger.labels import Intervention, Labeller
+from ilgate.dagger.records import (
+    POLICY,
+    RECOVERY,
+    TAKEOVER,
+    DaggerOptions,
+    PairedGain,
+    RoundRecord,
+    StopSignals,
+)
 from ilgate.dagger.report import markdown, plot
 from ilgate.dagger.seeds import DAGGER_SEED, check_disjoint, dagger_seeds, evaluation_seed_blocks
 from ilgate.errors import DatasetError, IlgateError, UsageError
@@ -59,11 +66,11 @@ from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ilgate.gates.base import ProgressFactory, no_progress
 from ilgate.gates.closed_loop import rollout
 from ilgate.gates.config import LadderConfig, load_gate_file
-from ilgate.gates.timing import TimingOptions, derive_contract
 from ilgate.gates.ood import OodScorer
 from ilgate.gates.runner import RunOutcome, load_inputs, run_gates
-from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs
+from ilgate.gates.timing import TimingOptions, derive_contract
 from ilgate.hashing import digest, file_sha256, short_id
+from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs
 from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy, load_checkpoint, read_manifest
 from ilgate.processor import ProcessorConfig, ProcessorManifest, freeze_processor, load_processor
 from ilgate.release.frames import read_frames
@@ -167,8 +174,18 @@ def _rollouts(task: Task, policy: LoadedPolicy, proc: ProcessorManifest, release
         labeller = Labeller(task, groups["operator"], card.phases)
         hook = Intervention(scorer, obs_keys, opts, limit,
                             np.random.default_rng([seed, BETA_STREAM]) if opts.beta > 0 else None)
-        ep = rollout(env, policy, seed, contract, task_card=card, state_key=proc.state_key,
-                     epoch=groups["calibration_epoch"], expert=labeller, authority=hook.authority, send=hook.send)
+        ep = rollout(
+            env,
+            policy,
+            seed,
+            contract,
+            task_card=card,
+            state_key=proc.state_key,
+            epoch=groups["calibration_epoch"],
+            expert=labeller,
+            authority=hook.authority,
+            send=hook.send,
+        )
         return _episode_record(ep, hook, labeller, groups, seed, contract.period, limit), labeller.seconds
 
     with progress(f"dagger round {round_}: rollouts", len(seeds)) as advance:
@@ -200,15 +217,26 @@ def _rollouts(task: Task, policy: LoadedPolicy, proc: ProcessorManifest, release
 def _episode_record(ep, hook: Intervention, labeller: Labeller, groups: dict[str, str], seed: int,
                     period: float, limit: float) -> dict[str, Any]:
     frames = []
-    for (observed, label, phase), mode, record in zip(hook.labels, hook.modes, ep.records):
+    for (observed, label, phase), mode, record in zip(hook.labels, hook.modes, ep.records, strict=True):
         result = _Sent(record.sent, record.projection_active)
         frames.append(demo_frame(observed, label, result, phase, 0.0, source=mode))
     counts = {src: sum(1 for m in hook.modes if m == src) for src in (POLICY, TAKEOVER, RECOVERY)}
-    return {"seed": seed, "groups": groups, "success": bool(ep.success), "init_bin": ep.init_bin,
-            "ticks": len(frames), "expert_ticks": int(sum(hook.expert_sent)), "takeovers": len(hook.transfers),
-            "latency_ticks": list(hook.latencies), "stale": hook.stale(ep.run.chunks, period),
-            "contact_events": int(sum(r.contact_force > limit for r in ep.records)), "syncs": labeller.syncs,
-            "frames": counts, "scores": hook.scores, "rows": frames}
+    return {
+        "seed": seed,
+        "groups": groups,
+        "success": bool(ep.success),
+        "init_bin": ep.init_bin,
+        "ticks": len(frames),
+        "expert_ticks": int(sum(hook.expert_sent)),
+        "takeovers": len(hook.transfers),
+        "latency_ticks": list(hook.latencies),
+        "stale": hook.stale(ep.run.chunks, period),
+        "contact_events": int(sum(r.contact_force > limit for r in ep.records)),
+        "syncs": labeller.syncs,
+        "frames": counts,
+        "scores": hook.scores,
+        "rows": frames,
+    }
 
 
 @dataclass(frozen=True)
@@ -279,17 +307,30 @@ def _signals(rolled: _Rollouts, outcome: RunOutcome, opts: DaggerOptions) -> Sto
     succ, base_succ = m.get("success_rate"), b.get("success_rate")
     ev, base_ev = m.get("contact_force_events"), b.get("contact_force_events")
     if None not in (succ, base_succ, ev, base_ev) and succ > base_succ and ev > base_ev:
-        reasons.append(f"safety events rise with success (contact-force events {base_ev} -> {ev} while success "
-                       f"{base_succ:.2f} -> {succ:.2f}): an improvement bought with more hazardous exposure")
+        reasons.append(
+            f"safety events rise with success (contact-force events {base_ev} -> {ev} while success "
+            f"{base_succ:.2f} -> {succ:.2f}): an improvement bought with more hazardous exposure"
+        )
     novel = f["novel_fraction"]
     if novel is not None and novel < opts.min_novel_fraction:
-        reasons.append(f"new states do not widen coverage: {novel:.1%} of visited states lie beyond the held-out "
-                       f"p95 distance to the train frames (< {opts.min_novel_fraction:.0%})")
-    return StopSignals(takeovers=f["takeovers"], takeover_latency_p95_s=p95, response_budget_s=opts.response_budget_s,
-                       stale_actions_after_transition=f["stale_actions_after_transition"],
-                       success_rate=succ, success_rate_baseline=base_succ, safety_events=ev,
-                       safety_events_baseline=base_ev, visited_ood_p50=f["visited_ood_p50"],
-                       visited_ood_p95=f["visited_ood_p95"], novel_fraction=novel, reasons=tuple(reasons))
+        reasons.append(
+            f"new states do not widen coverage: {novel:.1%} of visited states lie beyond the held-out "
+            f"p95 distance to the train frames (< {opts.min_novel_fraction:.0%})"
+        )
+    return StopSignals(
+        takeovers=f["takeovers"],
+        takeover_latency_p95_s=p95,
+        response_budget_s=opts.response_budget_s,
+        stale_actions_after_transition=f["stale_actions_after_transition"],
+        success_rate=succ,
+        success_rate_baseline=base_succ,
+        safety_events=ev,
+        safety_events_baseline=base_ev,
+        visited_ood_p50=f["visited_ood_p50"],
+        visited_ood_p95=f["visited_ood_p95"],
+        novel_fraction=novel,
+        reasons=tuple(reasons),
+    )
 
 
 # ---- the run --------------------------------------------------------------------------------
@@ -328,8 +369,9 @@ def run_dagger(ws: Workspace, checkpoint: str, opts: DaggerOptions, *, gate_file
             rec = done[r - 1]
             current = load_checkpoint(ws, rec.checkpoint_id)
         else:
-            rec = _one_round(ws, task, current, r, opts, ladder, gate_path, dagger_id, progress, gate_progress,
-                             parallel)
+            rec = _one_round(
+                ws, task, current, r, opts, ladder, gate_path, dagger_id, progress, gate_progress, parallel
+            )
             done.append(rec)
             _write_journal(journal, report_dir, inputs, dagger_id, done, None)
             current = load_checkpoint(ws, rec.checkpoint_id)
@@ -372,9 +414,16 @@ def _one_round(ws: Workspace, task: Task, current: LoadedPolicy, r: int, opts: D
     t0 = time.perf_counter()
     # DAgger's rule retrains from scratch on the aggregate; --finetune starts from the previous
     # round's weights instead (same stage, network and budget).
-    man = train(ws, m.stage, child.release_id, proc.processor_id,
-                {"policy": dict(m.policy_config), "train": dict(m.train_config)}, seed=m.seed, progress=progress,
-                init_from=m.checkpoint_id if opts.finetune else None)
+    man = train(
+        ws,
+        m.stage,
+        child.release_id,
+        proc.processor_id,
+        {"policy": dict(m.policy_config), "train": dict(m.train_config)},
+        seed=m.seed,
+        progress=progress,
+        init_from=m.checkpoint_id if opts.finetune else None,
+    )
     wall["train"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     outcome = run_gates(load_inputs(ws, man.checkpoint_id, baseline=m.checkpoint_id, gate_file=gate_path),
@@ -385,13 +434,24 @@ def _one_round(ws: Workspace, task: Task, current: LoadedPolicy, r: int, opts: D
     facts = rolled.facts
     frames = {src: sum(e["frames"][src] for e in facts["episodes"]) for src in (POLICY, TAKEOVER, RECOVERY)}
     rec = RoundRecord(
-        round=r, parent_release_id=release.release_id, release_id=child.release_id, processor_id=proc.processor_id,
-        checkpoint_id=man.checkpoint_id, run_id=outcome.run_id, decision=outcome.decision,
+        round=r,
+        parent_release_id=release.release_id,
+        release_id=child.release_id,
+        processor_id=proc.processor_id,
+        checkpoint_id=man.checkpoint_id,
+        run_id=outcome.run_id,
+        decision=outcome.decision,
         success_rate=sim.metrics.get("success_rate") if sim else None,
-        ci_low=sim.metrics.get("success_rate.ci_low") if sim else None, seeds=tuple(facts["seeds"]),
-        frames=frames, rollout_success_assisted=facts["success_assisted"],
-        rollout_success_unassisted=facts["success_unassisted"], signals=_signals(rolled, outcome, opts),
-        gain=_gain(sim), wall_s=wall, episodes=_episodes(sim))
+        ci_low=sim.metrics.get("success_rate.ci_low") if sim else None,
+        seeds=tuple(facts["seeds"]),
+        frames=frames,
+        rollout_success_assisted=facts["success_assisted"],
+        rollout_success_unassisted=facts["success_unassisted"],
+        signals=_signals(rolled, outcome, opts),
+        gain=_gain(sim),
+        wall_s=wall,
+        episodes=_episodes(sim),
+    )
     shutil.rmtree(folder, ignore_errors=True)  # the release holds the data now
     return rec
 
@@ -421,12 +481,34 @@ def _read_journal(path: Path) -> list[RoundRecord]:
 
 def _write_journal(path: Path, report_dir: Path, inputs: dict, dagger_id: str, rounds: list[RoundRecord],
                    stopped: str | None) -> None:
-    atomic_write_json(path, {"dagger_id": dagger_id, **inputs, "rounds": [r.model_dump(mode="json") for r in rounds],
-                             "stopped_early": stopped})
+    atomic_write_json(
+        path,
+        {
+            "dagger_id": dagger_id,
+            **inputs,
+            "rounds": [r.model_dump(mode="json") for r in rounds],
+            "stopped_early": stopped,
+        },
+    )
     atomic_write_text(report_dir / "dagger.md", markdown(dagger_id, inputs, rounds, stopped))
     atomic_write_bytes(report_dir / "dagger.png", plot(inputs["checkpoint_id"], rounds))
 
 
-__all__ = ["DAGGER_SEED", "DaggerOptions", "DaggerOutcome", "Intervention", "Labeller", "PairedGain", "RoundRecord",
-           "StopSignals", "check_contract", "check_disjoint", "check_labellable", "dagger_seeds",
-           "evaluation_seed_blocks", "make_options", "run_dagger", "write_round"]
+__all__ = [
+    "DAGGER_SEED",
+    "DaggerOptions",
+    "DaggerOutcome",
+    "Intervention",
+    "Labeller",
+    "PairedGain",
+    "RoundRecord",
+    "StopSignals",
+    "check_contract",
+    "check_disjoint",
+    "check_labellable",
+    "dagger_seeds",
+    "evaluation_seed_blocks",
+    "make_options",
+    "run_dagger",
+    "write_round",
+]

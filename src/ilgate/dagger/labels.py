@@ -125,7 +125,7 @@ class Intervention:
         from a chunk conditioned before it (the queue must be purged at every transition)."""
         n, last_handback = 0, None
         handbacks = set(self.handbacks)
-        for tick, (mode, out) in enumerate(zip(self.modes, self.executed)):
+        for tick, (mode, out) in enumerate(zip(self.modes, self.executed, strict=True)):
             if tick in handbacks:
                 last_handback = tick
             from_chunk = out.source in (ActionSource.CHUNK, ActionSource.AGGREGATE)

@@ -23,15 +23,27 @@ class DaggerOptions(Frozen):
     finetune: bool = Field(False, description="continue from the previous weights instead of retraining")
     gate_episodes: int | None = Field(None, ge=1, description="rollouts per gate arm (None: the gate file's)")
     horizon: int | None = Field(None, ge=1, description="control steps per rollout (None: the task card's)")
-    ood_threshold: float = Field(2.0, gt=0, description="the bound: OOD score (1 = held-out p95) a state may have")
-    request_ticks: int = Field(3, ge=1, description="consecutive out-of-bound ticks that request an intervention")
+    ood_threshold: float = Field(
+        2.0, gt=0, description="the bound: OOD score (1 = held-out p95) a state may have"
+    )
+    request_ticks: int = Field(
+        3, ge=1, description="consecutive out-of-bound ticks that request an intervention"
+    )
     response_ticks: int = Field(2, ge=0, description="ticks from the request until the expert has authority")
-    recovery_ticks: int = Field(5, ge=0, description="ticks the expert keeps driving once back inside the bound")
+    recovery_ticks: int = Field(
+        5, ge=0, description="ticks the expert keeps driving once back inside the bound"
+    )
     response_budget_s: float = Field(0.5, gt=0, description="the task's response budget for a takeover (s)")
     min_novel_fraction: float = Field(
-        0.05, ge=0, le=1, description="coverage widens when at least this fraction of visited states is beyond "
-                                      "the held-out p95 distance to the train frames")
-    max_train_states: int = Field(4000, ge=10, description="train frames kept for the nearest-neighbour bound")
+        0.05,
+        ge=0,
+        le=1,
+        description="coverage widens when at least this fraction of visited states is beyond "
+        "the held-out p95 distance to the train frames",
+    )
+    max_train_states: int = Field(
+        4000, ge=10, description="train frames kept for the nearest-neighbour bound"
+    )
 
 
 class StopSignals(Frozen):

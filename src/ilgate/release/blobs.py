@@ -37,7 +37,9 @@ class BlobWriters:
         self._pool: queue.SimpleQueue[bytearray] = queue.SimpleQueue()
         for _ in range(2 if self.jobs == 1 else min(4 * self.jobs + 2, MAX_BUFFERS)):
             self._pool.put(bytearray(BUFFER))
-        self._workers = ThreadPoolExecutor(self.jobs, thread_name_prefix="ilgate-hash") if self.jobs > 1 else None
+        self._workers = (
+            ThreadPoolExecutor(self.jobs, thread_name_prefix="ilgate-hash") if self.jobs > 1 else None
+        )
         self._syncer = ThreadPoolExecutor(1, thread_name_prefix="ilgate-sync")  # fsync waits on the disk
         self._futures: list[Future] = []
 
@@ -147,7 +149,9 @@ class BlobWriter:
                 failed: Future = Future()
                 failed.set_exception(self._error)
                 return failed
-            self.future = self.writers.sync_and_record(self.rel, self.tmp, self.fd, self.hash.hexdigest(), self.size)
+            self.future = self.writers.sync_and_record(
+                self.rel, self.tmp, self.fd, self.hash.hexdigest(), self.size
+            )
             return self.future
         self._queue.put(_CLOSE)
         done: Future = Future()

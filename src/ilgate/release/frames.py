@@ -55,7 +55,9 @@ class EpisodeArrays:
         """column -> (T, D) rows of one episode, frame t at row t (views, not copies)."""
         hit = np.flatnonzero(self.episode_index == int(episode_index))
         if len(hit) == 0:
-            raise DatasetError(f"episode {episode_index} was not read (read: {self.episode_index.tolist()[:8]}…)")
+            raise DatasetError(
+                f"episode {episode_index} was not read (read: {self.episode_index.tolist()[:8]}…)"
+            )
         lo = int(self.starts[hit[0]])
         hi = lo + int(self.lengths[hit[0]])
         return {name: arr[lo:hi] for name, arr in self.columns.items()}
@@ -116,13 +118,19 @@ def _check_frame_index(root: Path, ep: np.ndarray, frame: np.ndarray, starts: np
     t, got = int(expected[row]), int(frame[row])
     why = (f"frame {t} is missing" if got > t else
            f"frame_index {got} is negative" if got < 0 else f"frame {got} appears more than once")
-    raise DatasetError(f"{root}: episode {ep[row]}: frame_index must run 0..T-1 without gaps or repeats; {why}")
+    raise DatasetError(
+        f"{root}: episode {ep[row]}: frame_index must run 0..T-1 without gaps or repeats; {why}"
+    )
 
 
 def _column(table: pa.Table, name: str, source: Path) -> np.ndarray:
     """(n, D) float32 of a scalar, list or fixed_size_list column (D = 1 for a scalar)."""
     col = table.column(name).combine_chunks()
-    if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+    if (
+        pa.types.is_fixed_size_list(col.type)
+        or pa.types.is_list(col.type)
+        or pa.types.is_large_list(col.type)
+    ):
         if not pa.types.is_fixed_size_list(col.type):
             widths = np.unique(col.value_lengths().to_numpy(zero_copy_only=False))
             if len(widths) > 1:

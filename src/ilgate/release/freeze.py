@@ -14,7 +14,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-
 from ilgate.errors import IntegrityError, UsageError
 from ilgate.fsio import atomic_write_bytes
 from ilgate.hashing import canonical, digest, pretty_json
@@ -42,7 +41,9 @@ class FreezeOptions:
     follow_symlinks: bool = False  # read files that resolve outside the dataset folder (hub caches)
 
 
-def freeze_dataset(ws: Workspace, source_dir: Path, options: FreezeOptions = FreezeOptions()) -> ReleaseManifest:
+def freeze_dataset(
+    ws: Workspace, source_dir: Path, options: FreezeOptions = FreezeOptions()
+) -> ReleaseManifest:
     src = open_source(Path(source_dir), options.follow_symlinks)
     parent_manifest = load_release(ws, options.parent)[0] if options.parent else None
     parent = parent_manifest.release_id if parent_manifest else None
@@ -68,11 +69,20 @@ def freeze_dataset(ws: Workspace, source_dir: Path, options: FreezeOptions = Fre
                 if rel not in data_files:
                     writers.copy(rel, src.root / rel)
             stats = scan_data(src, where, writers)
-        episodes = [Episode(episode_index=ep, length=src.lengths[ep], groups=dict(sorted(info.groups.items())),
-                            seed=info.seed, init_bin=info.init_bin, success=info.success,
-                            noise_sigma=info.noise_sigma, dagger_round=info.dagger_round,
-                            split=where.get(ep, "excluded"))
-                    for ep, info in sorted(infos.items())]
+        episodes = [
+            Episode(
+                episode_index=ep,
+                length=src.lengths[ep],
+                groups=dict(sorted(info.groups.items())),
+                seed=info.seed,
+                init_bin=info.init_bin,
+                success=info.success,
+                noise_sigma=info.noise_sigma,
+                dagger_round=info.dagger_round,
+                split=where.get(ep, "excluded"),
+            )
+            for ep, info in sorted(infos.items())
+        ]
         content = canonical({
             "format": "ilgate.release/1", "parent": parent, "source": src.version,
             "task_card": card.model_dump(mode="json"), "schema": schema, "schema_digest": digest(schema),

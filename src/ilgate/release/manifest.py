@@ -11,8 +11,8 @@ from typing import Any, Final, Literal
 
 from pydantic import ConfigDict, Field, field_validator
 
-from ilgate.verdicts import Frozen
 from ilgate.hashing import digest, digest_without, short_id
+from ilgate.verdicts import Frozen
 
 SplitName = Literal["train", "val", "test"]
 SPLITS: tuple[SplitName, ...] = ("train", "val", "test")
@@ -30,7 +30,9 @@ class SafetyCard(Frozen):
 
     workspace_lo: list[float] = Field(description="eef position box lower corner (m, robot base frame)")
     workspace_hi: list[float] = Field(description="eef position box upper corner (m, robot base frame)")
-    max_delta: list[float] = Field(description="per-step bound on |action| per dimension (normalised OSC units)")
+    max_delta: list[float] = Field(
+        description="per-step bound on |action| per dimension (normalised OSC units)"
+    )
     contact_force_limit: float = Field(description="N; a contact above this counts as a safety event")
 
 
@@ -38,13 +40,17 @@ class TaskCard(Frozen):
     """What the actions mean and how the data was produced (004 §5.1 step 1)."""
 
     task: str = Field(description="task name, e.g. 'lift' or 'square'")
-    env_name: str | None = Field(None, description="robosuite environment to evaluate in; None = no simulator")
+    env_name: str | None = Field(
+        None, description="robosuite environment to evaluate in; None = no simulator"
+    )
     robot: str = Field("unknown", description="robot model")
     controller: str = Field("unknown", description="controller that consumed the actions, e.g. OSC_POSE")
     fps: int = Field(description="control / recording rate (Hz)")
     horizon: int | None = Field(None, description="max control steps per episode in the simulator")
     action_key: str = Field(description="the dataset column that is the training target")
-    action_semantics: str = Field(description="'proposal' (before safety projection), 'sent' (after) or 'unknown'")
+    action_semantics: str = Field(
+        description="'proposal' (before safety projection), 'sent' (after) or 'unknown'"
+    )
     action_units: str = Field("", description="units and scaling of the action vector")
     action_frame: str = Field("", description="frame of the action's Cartesian parts")
     action_names: list[str] = Field(default_factory=list, description="one name per action dimension")
@@ -54,7 +60,9 @@ class TaskCard(Frozen):
         default_factory=dict, description="feature -> ordered component names")
     observation_units: dict[str, list[str]] = Field(
         default_factory=dict, description="feature -> unit (and frame) of each component, in layout order")
-    phases: list[str] = Field(default_factory=list, description="phase names; the `phase` column indexes this")
+    phases: list[str] = Field(
+        default_factory=list, description="phase names; the `phase` column indexes this"
+    )
     label_sources: list[str] = Field(
         default_factory=list, description="label source names; the `label_source` column indexes this")
     calibration_bias: dict[str, dict[str, list[float]]] = Field(
@@ -99,12 +107,18 @@ class FileEntry(Frozen):
 class Episode(Frozen):
     episode_index: int = Field(description="lerobot's episode index (the key of every other table)")
     length: int = Field(description="frames")
-    groups: dict[str, str] = Field(description="group key -> value (operator, scene, object, calibration_epoch, ...)")
+    groups: dict[str, str] = Field(
+        description="group key -> value (operator, scene, object, calibration_epoch, ...)"
+    )
     seed: int | None = Field(None, description="simulator seed that produced it")
     init_bin: str | None = Field(None, description="initial-state bin")
     success: bool | None = Field(None, description="task success; failures are kept, never dropped")
-    noise_sigma: float | None = Field(None, description="DART σ on the executed action (0: none; None: unknown)")
-    dagger_round: int | None = Field(None, description="DAgger round that collected it (None: not a DAgger episode)")
+    noise_sigma: float | None = Field(
+        None, description="DART σ on the executed action (0: none; None: unknown)"
+    )
+    dagger_round: int | None = Field(
+        None, description="DAgger round that collected it (None: not a DAgger episode)"
+    )
     split: Literal["train", "val", "test", "excluded"] = Field(description="where the split rule put it")
 
 
@@ -123,7 +137,9 @@ class SplitManifest(Frozen):
     episodes: dict[str, list[int]] = Field(description="split -> episode indices (sorted)")
     group_map: dict[str, dict[str, str]] = Field(
         description="split-by key -> value -> split ('excluded' when only excluded episodes carry it)")
-    excluded: list[Exclusion] = Field(default_factory=list, description="episodes in no split, with the reason")
+    excluded: list[Exclusion] = Field(
+        default_factory=list, description="episodes in no split, with the reason"
+    )
     seed: int | None = Field(None, description="seed of the random rule (default rule: of the val sample)")
     purpose: dict[str, str] = Field(
         default_factory=dict, description="split -> what it is for (val measures fit, test generalisation)")
@@ -149,7 +165,9 @@ class FeatureStats(Frozen):
 
 class NormStats(Frozen):
     split: Literal["train"] = Field("train", description="statistics never see val/test frames")
-    std_floor: float = Field(description="std below this is raised to it, so near-constant dims do not explode")
+    std_floor: float = Field(
+        description="std below this is raised to it, so near-constant dims do not explode"
+    )
     quantile_stride: int = Field(
         1, description="q01/q99 use every k-th train frame (1 = exact); bounds the sort on big releases")
     features: dict[str, FeatureStats] = Field(description="numeric feature -> statistics")
@@ -163,7 +181,9 @@ class NormStats(Frozen):
 class FeatureSchema(Frozen):
     dtype: str = Field(description="lerobot dtype (float32, int64, image, video, ...)")
     shape: list[int] = Field(description="per-frame shape")
-    names: list[str] | dict[str, Any] | None = Field(None, description="component names as info.json gives them")
+    names: list[str] | dict[str, Any] | None = Field(
+        None, description="component names as info.json gives them"
+    )
 
 
 class ReleaseManifest(Frozen):

@@ -31,8 +31,12 @@ DATA_PAGE, INDEX_PAGE, DICTIONARY_PAGE, DATA_PAGE_V2 = 0, 1, 2, 3
 PLAIN, PLAIN_DICTIONARY, RLE, RLE_DICTIONARY = 0, 2, 3, 8
 CODECS = {"UNCOMPRESSED": None, "SNAPPY": "snappy", "GZIP": "gzip", "BROTLI": "brotli", "ZSTD": "zstd",
           "LZ4_RAW": "lz4_raw"}  # parquet's old "LZ4" is framed differently by some writers: not here
-PHYSICAL: dict[str, np.dtype] = {"FLOAT": np.dtype("<f4"), "DOUBLE": np.dtype("<f8"), "INT64": np.dtype("<i8"),
-            "INT32": np.dtype("<i4")}
+PHYSICAL: dict[str, np.dtype] = {
+    "FLOAT": np.dtype("<f4"),
+    "DOUBLE": np.dtype("<f8"),
+    "INT64": np.dtype("<i8"),
+    "INT32": np.dtype("<i4"),
+}
 EXPONENT = {np.dtype("<f4"): np.uint32(0x7F800000), np.dtype("<f8"): np.uint64(0x7FF0000000000000)}
 UNSIGNED = {np.dtype("<f4"): np.dtype("<u4"), np.dtype("<f8"): np.dtype("<u8")}
 MAX_HEADER = 1 << 16  # a page header (with statistics) larger than this is not one pyarrow wrote
@@ -216,7 +220,11 @@ def column_chunks(meta: pq.FileMetaData, column: str, dim: int, file_size: int) 
         c = rg.column(leaf)
         if c.compression not in CODECS:
             raise NotFast(f"{column}: codec {c.compression}")
-        start = c.dictionary_page_offset if c.has_dictionary_page and c.dictionary_page_offset else c.data_page_offset
+        start = (
+            c.dictionary_page_offset
+            if c.has_dictionary_page and c.dictionary_page_offset
+            else c.data_page_offset
+        )
         end = start + c.total_compressed_size
         if not (4 <= start < end <= file_size - 8) or start < previous_end:
             raise NotFast(f"{column}: chunk outside the file or out of order")
@@ -293,8 +301,9 @@ class ChunkDecoder:
             if c.max_rep and not kernels.levels_match(levels, 0, rep_len, _width(c.max_rep), n, 0, c.dim,
                                                       self.values):
                 raise NotFast(f"{c.column}: a row without exactly {c.dim} values")
-            if c.max_def and not kernels.levels_match(levels, rep_len, rep_len + def_len, _width(c.max_def), n,
-                                                      c.max_def, 0, 0):
+            if c.max_def and not kernels.levels_match(
+                levels, rep_len, rep_len + def_len, _width(c.max_def), n, c.max_def, 0, 0
+            ):
                 raise NotFast(f"{c.column}: a null")
             rest = body[rep_len + def_len:]
             if f.get(7, True):

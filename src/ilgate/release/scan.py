@@ -30,8 +30,17 @@ import pyarrow.parquet as pq
 from ilgate.errors import DatasetError
 from ilgate.release.blobs import BlobWriter, BlobWriters
 from ilgate.release.manifest import NormStats
-from ilgate.release.pages import EXPONENT, MAX_HEADER, UNSIGNED, ChunkDecoder, ColumnChunk, NotFast, Truncated, \
-    column_chunks, page_header
+from ilgate.release.pages import (
+    EXPONENT,
+    MAX_HEADER,
+    UNSIGNED,
+    ChunkDecoder,
+    ColumnChunk,
+    NotFast,
+    Truncated,
+    column_chunks,
+    page_header,
+)
 from ilgate.release.source import FRAME_COLUMNS, INFO, DatasetSource
 from ilgate.release.stats import STD_FLOOR, FeatureAccumulator, finish, quantile_stride
 
@@ -121,7 +130,7 @@ def _scan_fast(src: DatasetSource, rel: str, f, stream: _Stream, split_of: Mappi
     regions += [(start, start + len(data), None, data) for start, data in ahead.items()]
     regions.append((size - len(footer), size, None, footer))
     regions.sort(key=lambda r: r[0])
-    for (_, end, _, _), (start, _, _, _) in zip(regions, regions[1:]):
+    for (_, end, _, _), (start, _, _, _) in zip(regions, regions[1:], strict=False):
         if start < end:
             raise NotFast("overlapping column chunks")
     for start, end, chunk, expected in regions:
@@ -145,7 +154,9 @@ def _scan_fast(src: DatasetSource, rel: str, f, stream: _Stream, split_of: Mappi
                 gathered[chunk.column].append(x.copy())
             elif x.dtype not in EXPONENT:
                 raise NotFast(f"{chunk.column}: integer values")
-            elif not acc.add_rows(x, x.view(UNSIGNED[x.dtype]), EXPONENT[x.dtype], train[row0:row0 + len(x)], row0):
+            elif not acc.add_rows(
+                x, x.view(UNSIGNED[x.dtype]), EXPONENT[x.dtype], train[row0 : row0 + len(x)], row0
+            ):
                 raise NotFast(f"{chunk.column}: Inf or NaN")
         decoder.finish()
     stream.expect_eof(size)
@@ -284,7 +295,9 @@ def _scan_reference(src: DatasetSource, rel: str, data: bytes, split_of: Mapping
     ep = _ints(table, "episode_index", src, rel)
     fi = _ints(table, "frame_index", src, rel)
     at = _Locator(src, rel, ep, fi)
-    train_rows = _check_frames(src, rel, ep, fi, lambda: _floats(table, "timestamp", 1, at)[:, 0], split_of, seen)
+    train_rows = _check_frames(
+        src, rel, ep, fi, lambda: _floats(table, "timestamp", 1, at)[:, 0], split_of, seen
+    )
 
     # Numeric features: right length, finite; train frames into the statistics. One sum over all
     # rows finds any NaN/Inf (either poisons it), so the exact place is searched only on failure.
@@ -295,8 +308,15 @@ def _scan_reference(src: DatasetSource, rel: str, data: bytes, split_of: Mapping
         acc.add(x, None if train_rows.all() else train_rows)
 
 
-def _check_frames(src: DatasetSource, rel: str, ep: np.ndarray, fi: np.ndarray,
-                  timestamps: Callable[[], np.ndarray], split_of: Mapping[int, str], seen: _Seen) -> np.ndarray:
+def _check_frames(
+    src: DatasetSource,
+    rel: str,
+    ep: np.ndarray,
+    fi: np.ndarray,
+    timestamps: Callable[[], np.ndarray],
+    split_of: Mapping[int, str],
+    seen: _Seen,
+) -> np.ndarray:
     """The episode, frame_index and timestamp rules of one file; its rows' train flags (n,).
 
     ``timestamps`` is read only after the episode and frame rules passed (the order of the errors)."""
@@ -306,7 +326,7 @@ def _check_frames(src: DatasetSource, rel: str, ep: np.ndarray, fi: np.ndarray,
     # Episodes: contiguous runs, each new to the dataset, frame_index 0..n-1.
     starts = np.concatenate([[0], np.flatnonzero(np.diff(ep)) + 1])  # (R,)
     ends = np.concatenate([starts[1:], [n]])
-    for a, b in zip(starts.tolist(), ends.tolist()):
+    for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
         e = int(ep[a])
         if e in seen.lengths:
             raise DatasetError(f"duplicate episode index {e}: frames of it in {seen.where[e]} and again "
@@ -403,5 +423,7 @@ def _floats(table: pa.Table, key: str, dim: int, at: _Locator) -> np.ndarray:
     if not pa.types.is_floating(typ) and not pa.types.is_integer(typ):
         raise at.error(f"column {key!r} has type {typ}; {INFO} declares a float feature of length {dim}")
     if dim != 1:
-        raise at.error(f"column {key!r} holds scalars (from {at(0)}); {INFO} declares vectors of length {dim}")
+        raise at.error(
+            f"column {key!r} holds scalars (from {at(0)}); {INFO} declares vectors of length {dim}"
+        )
     return arr.to_numpy(zero_copy_only=False).reshape(-1, 1)

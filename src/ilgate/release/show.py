@@ -63,18 +63,35 @@ def summary(m: ReleaseManifest, lineage: list[str] | None = None) -> dict:
     for e in m.episodes:
         by_split[e.split].append(e)
     return {
-        "release_id": m.release_id, "parent": m.parent, "lineage": list(lineage or ([m.parent] if m.parent else [])),
-        "rule": m.splits.rule, "description": m.splits.description, "purpose": dict(m.splits.purpose),
-        "sources": {src: dict(Counter(e.split for e in m.episodes if _source(e) == src))
-                    for src in sorted({_source(e) for e in m.episodes})},
-        "splits": {s: {"episodes": len(by_split[s]), "frames": sum(e.length for e in by_split[s]),
-                       "success": sum(1 for e in by_split[s] if e.success),
-                       "success_known": sum(1 for e in by_split[s] if e.success is not None)}
-                   for s in COLUMNS},
-        "groups": {key: {value: dict(Counter(e.split for e in m.episodes if e.groups.get(key) == value))
-                         for value in sorted({e.groups[key] for e in m.episodes if key in e.groups})}
-                   for key in sorted({k for e in m.episodes for k in e.groups})},
-        "files": len(m.files), "bytes": sum(f.size for f in m.files), "stats_digest": m.stats.digest,
+        "release_id": m.release_id,
+        "parent": m.parent,
+        "lineage": list(lineage or ([m.parent] if m.parent else [])),
+        "rule": m.splits.rule,
+        "description": m.splits.description,
+        "purpose": dict(m.splits.purpose),
+        "sources": {
+            src: dict(Counter(e.split for e in m.episodes if _source(e) == src))
+            for src in sorted({_source(e) for e in m.episodes})
+        },
+        "splits": {
+            s: {
+                "episodes": len(by_split[s]),
+                "frames": sum(e.length for e in by_split[s]),
+                "success": sum(1 for e in by_split[s] if e.success),
+                "success_known": sum(1 for e in by_split[s] if e.success is not None),
+            }
+            for s in COLUMNS
+        },
+        "groups": {
+            key: {
+                value: dict(Counter(e.split for e in m.episodes if e.groups.get(key) == value))
+                for value in sorted({e.groups[key] for e in m.episodes if key in e.groups})
+            }
+            for key in sorted({k for e in m.episodes for k in e.groups})
+        },
+        "files": len(m.files),
+        "bytes": sum(f.size for f in m.files),
+        "stats_digest": m.stats.digest,
     }
 
 
@@ -83,13 +100,16 @@ def render(m: ReleaseManifest, lineage: list[str] | None = None) -> Group:
     size = sum(f.size for f in m.files)
     chain = " <- ".join(lineage) if lineage else (m.parent or "-")
     head = Text.assemble(
-        (m.release_id, "bold"), f"  parent {chain}  {m.source}  {len(m.files)} files, {size / 1e6:.2f} MB\n",
-        f"task {card.task} ({card.env_name or 'no simulator'})  robot {card.robot}  controller {card.controller}  "
+        (m.release_id, "bold"),
+        f"  parent {chain}  {m.source}  {len(m.files)} files, {size / 1e6:.2f} MB\n",
+        f"task {card.task} ({card.env_name or 'no simulator'})  robot {card.robot}  controller "
+        f"{card.controller}  "
         f"fps {card.fps}\n",
         f"action {card.action_key} ({card.action_semantics})  state {card.state_key}  "
         f"env state {card.env_state_key or '-'}\n",
         f"split rule {m.splits.rule}: {m.splits.description}",
-        *(f"\n  {split}: {text}" for split, text in sorted(m.splits.purpose.items())))
+        *(f"\n  {split}: {text}" for split, text in sorted(m.splits.purpose.items())),
+    )
 
     splits = Table(title="Episodes per split")
     for col in ("split", "episodes", "frames", "success"):
@@ -108,7 +128,9 @@ def render(m: ReleaseManifest, lineage: list[str] | None = None) -> Group:
             counts: Counter[str] = Counter(e.split for e in eps)
             _row(groups, key + mark, value, *(counts.get(s, 0) or "" for s in COLUMNS), _success(eps))
 
-    stats = Table(title=f"Train-only statistics (std floor {m.stats.std_floor:g}, digest {m.stats.digest[:12]}…)")
+    stats = Table(
+        title=f"Train-only statistics (std floor {m.stats.std_floor:g}, digest {m.stats.digest[:12]}…)"
+    )
     for col in ("feature", "dim", "frames", "mean", "std", "min", "max"):
         stats.add_column(col, justify="left" if col in ("feature", "mean", "std") else "right")
     for name, st in m.stats.features.items():

@@ -141,7 +141,9 @@ def open_source(root: Path, follow_symlinks: bool = False) -> DatasetSource:
             {"dtype": v["dtype"], "shape": list(v.get("shape") or []), "names": v.get("names")})
             for k, v in raw_features.items()}
     except (KeyError, TypeError, AttributeError, ValidationError) as exc:
-        raise DatasetError(f"{root / INFO}: malformed feature entry: {' '.join(str(exc).split())[:300]}") from exc
+        raise DatasetError(
+            f"{root / INFO}: malformed feature entry: {' '.join(str(exc).split())[:300]}"
+        ) from exc
     missing = [c for c in FRAME_COLUMNS if c not in features]
     if missing:
         raise DatasetError(f"{root / INFO}: missing required feature(s) {', '.join(missing)}")
@@ -168,7 +170,7 @@ def _episode_lengths(root: Path, files: list[str]) -> dict[int, int]:
             table = pq.read_table(root / rel, columns=["episode_index", "length"])
         except Exception as exc:  # pyarrow raises several types for bad files / columns
             raise DatasetError(f"{root / rel}: cannot read the episode table: {exc}") from exc
-        for ep, n in zip(table["episode_index"].to_pylist(), table["length"].to_pylist()):
+        for ep, n in zip(table["episode_index"].to_pylist(), table["length"].to_pylist(), strict=True):
             if ep in lengths:
                 raise DatasetError(f"duplicate episode index {ep}: listed twice in meta/episodes "
                                    f"({where[ep]} and {rel})")
@@ -219,16 +221,28 @@ def task_card_for(src: DatasetSource, *, action_key: str | None = None, state_ke
     else:
         numeric = src.numeric_features
         obs = [k for k in numeric if k.startswith("observation.")]
-        state = state_key or ("observation.state" if "observation.state" in numeric else (obs[0] if obs else None))
+        state = state_key or (
+            "observation.state" if "observation.state" in numeric else (obs[0] if obs else None)
+        )
         env = env_state_key or ("observation.environment_state"
                                 if "observation.environment_state" in numeric else None)
         if state is None:
             raise DatasetError(f"{src.root / INFO}: no float observation.* feature to use as the state; "
                                "pass --state-key")
-        card = TaskCard(task=src.tasks[0] if len(src.tasks) == 1 else "unknown", robot=src.robot_type or "unknown",
-                        fps=src.fps, action_key=action_key or "action", action_semantics="unknown",
-                        state_key=state, env_state_key=env)
-    for role, key in (("action", card.action_key), ("state", card.state_key), ("env-state", card.env_state_key)):
+        card = TaskCard(
+            task=src.tasks[0] if len(src.tasks) == 1 else "unknown",
+            robot=src.robot_type or "unknown",
+            fps=src.fps,
+            action_key=action_key or "action",
+            action_semantics="unknown",
+            state_key=state,
+            env_state_key=env,
+        )
+    for role, key in (
+        ("action", card.action_key),
+        ("state", card.state_key),
+        ("env-state", card.env_state_key),
+    ):
         if key is not None and key not in src.numeric_features:
             raise DatasetError(f"{src.root / INFO}: the {role} feature {key!r} is not a float feature of the "
                                f"dataset (float features: {', '.join(src.numeric_features)}); "

@@ -47,8 +47,10 @@ VAL_FRACTION = 0.10
 MAX_CHOICES = 400  # default holdout scores every value combination; beyond this ask for --test
 
 PURPOSE_TRAIN = "fits the weights (and the normalisation statistics)"
-PURPOSE_FIT = ("measures fit: the val loss curve, early stopping, checkpoint selection and the window "
-               "study's weight choice; it shares train's group values, so it says nothing about generalisation")
+PURPOSE_FIT = (
+    "measures fit: the val loss curve, early stopping, checkpoint selection and the window "
+    "study's weight choice; it shares train's group values, so it says nothing about generalisation"
+)
 PURPOSE_HELD_VAL = ("measures fit on held-out group values of its own: curves, early stopping, checkpoint "
                     "selection and weight choice")
 PURPOSE_TEST = ("measures generalisation to the held-out values (and the gates' held-out calibration bias); "
@@ -81,7 +83,11 @@ def split_groups(infos: Mapping[int, EpisodeInfo]) -> dict[int, dict[str, str]]:
 def make_splits(groups: Groups, req: SplitRequest) -> SplitManifest:
     """The split manifest for episodes with these groups (episode index -> key -> value)."""
     known = sorted({k for g in groups.values() for k in g})
-    for option, keys in (("--split-by", req.split_by), ("--val", tuple(req.val)), ("--test", tuple(req.test))):
+    for option, keys in (
+        ("--split-by", req.split_by),
+        ("--val", tuple(req.val)),
+        ("--test", tuple(req.test)),
+    ):
         for key in keys:
             if key not in known:
                 raise SplitError(f"unknown group key {key!r} in {option}; the episodes carry: "
@@ -98,10 +104,16 @@ def make_splits(groups: Groups, req: SplitRequest) -> SplitManifest:
     if req.val or req.test:
         split_by = list(dict.fromkeys([*req.split_by, *req.test, *req.val]))
         _check_values(groups, split_by, req)
-        held = {"val": {k: sorted(v) for k, v in req.val.items()}, "test": {k: sorted(v) for k, v in req.test.items()}}
+        held = {
+            "val": {k: sorted(v) for k, v in req.val.items()},
+            "test": {k: sorted(v) for k, v in req.test.items()},
+        }
         m = _held_out(groups, split_by, held, "held_out", "")
-        text = "; ".join(f"{split} holds out " + ", ".join(f"{k}={'|'.join(v)}" for k, v in held[split].items())
-                         for split in ("test", "val") if held[split])
+        text = "; ".join(
+            f"{split} holds out " + ", ".join(f"{k}={'|'.join(v)}" for k, v in held[split].items())
+            for split in ("test", "val")
+            if held[split]
+        )
         purpose = {"train": PURPOSE_TRAIN, "val": PURPOSE_HELD_VAL, "test": PURPOSE_TEST}
         return m.model_copy(update={"description": f"--val/--test: {text}; train has none of these values; "
                                                    f"{len(m.excluded)} episode(s) that straddle are excluded",
@@ -139,12 +151,12 @@ def _require_keys(groups: Groups, keys: Sequence[str]) -> None:
 def _place(values: tuple[str, ...], split_by: Sequence[str], held: dict[str, dict[str, list[str]]]):
     """The split of one combination of split-by values, or (None, reason) when it straddles."""
     where = {key: next((s for s in ("test", "val") if value in held[s].get(key, ())), "train")
-             for key, value in zip(split_by, values)}
+             for key, value in zip(split_by, values, strict=True)}
     kinds = set(where.values())
     if len(kinds) == 1:
         return kinds.pop()
     parts = [f"{k}={v} is {'held out for ' + where[k] if where[k] != 'train' else 'kept for train'}"
-             for k, v in zip(split_by, values)]
+             for k, v in zip(split_by, values, strict=True)]
     return None, "straddles: " + ", ".join(parts)
 
 
@@ -173,15 +185,33 @@ def _counts(cells: Counter, split_by: Sequence[str], held) -> dict[str, int]:
     return counts
 
 
-def _manifest(groups: Groups, split_by: list[str], held, assigned, rule: str, description: str,
-              purpose: dict[str, str], *, val_shares_train: bool = False, seed: int | None = None) -> SplitManifest:
+def _manifest(
+    groups: Groups,
+    split_by: list[str],
+    held,
+    assigned,
+    rule: str,
+    description: str,
+    purpose: dict[str, str],
+    *,
+    val_shares_train: bool = False,
+    seed: int | None = None,
+) -> SplitManifest:
     episodes: dict[str, list[int]] = {s: sorted(ep for ep, a in assigned.items() if a == s) for s in SPLITS}
     excluded = [Exclusion(episode_index=ep, reason=a[1]) for ep, a in sorted(assigned.items())
                 if not isinstance(a, str)]
     _require_nonempty(episodes, split_by, held)
-    return SplitManifest(rule=rule, description=description, split_by=split_by, held_out=held,
-                         episodes=episodes, group_map=_group_map(groups, split_by, assigned, val_shares_train),
-                         excluded=excluded, purpose=purpose, seed=seed)
+    return SplitManifest(
+        rule=rule,
+        description=description,
+        split_by=split_by,
+        held_out=held,
+        episodes=episodes,
+        group_map=_group_map(groups, split_by, assigned, val_shares_train),
+        excluded=excluded,
+        purpose=purpose,
+        seed=seed,
+    )
 
 
 def _held_out(groups: Groups, split_by: list[str], held, rule: str, description: str) -> SplitManifest:
@@ -233,16 +263,18 @@ def _default_holdout(groups: Groups, split_by: list[str]) -> SplitManifest:
     sizes = ", ".join(f"{len(v)} {k} value(s)" for k, v in values.items())
     best = None
     for combo in combos:
-        held = {"test": {k: [v] for k, v in zip(split_by, combo)}, "val": {}}
+        held = {"test": {k: [v] for k, v in zip(split_by, combo, strict=True)}, "val": {}}
         c = _counts(cells, split_by, held)
         if c["train"] and c["test"]:
             key = (c["train"] + c["test"], c["test"])
             if best is None or key > best[0]:
                 best = (key, combo, held)
     if best is None:
-        raise SplitError(f"the data is too small for the default split: {len(groups)} episode(s) with {sizes}; "
-                         f"every choice of one held-out value per key ({', '.join(split_by)}) leaves train or "
-                         "test empty. Collect more episodes or pass --splits FILE / --test KEY=VALUE")
+        raise SplitError(
+            f"the data is too small for the default split: {len(groups)} episode(s) with {sizes}; "
+            f"every choice of one held-out value per key ({', '.join(split_by)}) leaves train or "
+            "test empty. Collect more episodes or pass --splits FILE / --test KEY=VALUE"
+        )
     _, test_combo, held = best
     assigned = _assign(groups, split_by, held)
     pool = [ep for ep, a in assigned.items() if a == "train"]
@@ -251,12 +283,17 @@ def _default_holdout(groups: Groups, split_by: list[str]) -> SplitManifest:
         assigned[ep] = "val"
     n_val = sum(a == "val" for a in assigned.values())
     n_excluded = sum(not isinstance(a, str) for a in assigned.values())
-    test_text = " and ".join(f"{k}={v}" for k, v in zip(split_by, test_combo))
-    val_text = (f"val is {n_val} of the {len(pool)} train-valued episodes (a {VAL_FRACTION:.0%} sample ordered "
-                f"by a digest seeded with {VAL_SEED}): it measures fit and picks checkpoints" if n_val else
-                f"val is empty: {len(pool)} train-valued episode(s) cannot spare one")
-    desc = (f"default: test holds out {test_text} and measures generalisation; train has none of these values; "
-            f"{val_text}" + (f"; {n_excluded} episode(s) that straddle are excluded" if n_excluded else ""))
+    test_text = " and ".join(f"{k}={v}" for k, v in zip(split_by, test_combo, strict=True))
+    val_text = (
+        f"val is {n_val} of the {len(pool)} train-valued episodes (a {VAL_FRACTION:.0%} sample ordered "
+        f"by a digest seeded with {VAL_SEED}): it measures fit and picks checkpoints"
+        if n_val
+        else f"val is empty: {len(pool)} train-valued episode(s) cannot spare one"
+    )
+    desc = (
+        f"default: test holds out {test_text} and measures generalisation; train has none of these values; "
+        f"{val_text}" + (f"; {n_excluded} episode(s) that straddle are excluded" if n_excluded else "")
+    )
     purpose = {"train": PURPOSE_TRAIN, "val": PURPOSE_FIT, "test": PURPOSE_TEST}
     return _manifest(groups, split_by, held, assigned, "default_holdout", desc, purpose,
                      val_shares_train=True, seed=VAL_SEED)
@@ -288,8 +325,10 @@ def _inherited(groups: Groups, parent: SplitManifest, parent_id: str) -> SplitMa
     known = set(where) | {x.episode_index for x in parent.excluded}
     missing = sorted(known - set(groups))
     if missing:
-        raise SplitError(f"the child release lacks the parent's episode(s) {', '.join(map(str, missing[:8]))}; "
-                         "a child holds every parent episode under its index")
+        raise SplitError(
+            f"the child release lacks the parent's episode(s) {', '.join(map(str, missing[:8]))}; "
+            "a child holds every parent episode under its index"
+        )
     split_by = list(parent.split_by)
     _require_keys(groups, split_by)
     assigned: dict[int, str | tuple[None, str]] = {}
@@ -304,13 +343,19 @@ def _inherited(groups: Groups, parent: SplitManifest, parent_id: str) -> SplitMa
             for key in split_by:
                 value = groups[ep][key]
                 held_in = parent.group_map.get(key, {}).get(value, "train")
-                if held_in not in ("train", EXCLUDED) or value in parent.held_out.get("test", {}).get(key, []):
-                    raise SplitError(f"split leak: added episode {ep} carries {key}={value}, which the parent "
-                                     f"{parent_id} keeps for {held_in}; added episodes may only carry train values")
+                if held_in not in ("train", EXCLUDED) or value in parent.held_out.get("test", {}).get(
+                    key, []
+                ):
+                    raise SplitError(
+                        f"split leak: added episode {ep} carries {key}={value}, which the parent "
+                        f"{parent_id} keeps for {held_in}; added episodes may only carry train values"
+                    )
             assigned[ep] = "train"
             added.append(ep)
-    desc = (f"inherited from {parent_id} ({parent.rule}: {parent.description}); {len(added)} added episode(s) "
-            "in train, none carries a value held out for val or test")
+    desc = (
+        f"inherited from {parent_id} ({parent.rule}: {parent.description}); {len(added)} added episode(s) "
+        "in train, none carries a value held out for val or test"
+    )
     purpose = dict(parent.purpose) or {"train": PURPOSE_TRAIN, "val": PURPOSE_FIT, "test": PURPOSE_TEST}
     return _manifest(groups, split_by, parent.held_out, assigned, "inherited", desc, purpose,
                      val_shares_train=parent.rule in ("default_holdout", "inherited"), seed=parent.seed)
@@ -345,7 +390,9 @@ def _from_file(groups: Groups, path: Path, split_by: list[str]) -> SplitManifest
     for split in ("train", "test"):
         if not episodes[split]:
             raise SplitError(f"the {split} split is empty: {path} puts no episode in {split}")
-    excluded = [Exclusion(episode_index=ep, reason=a[1]) for ep, a in assigned.items() if not isinstance(a, str)]
+    excluded = [
+        Exclusion(episode_index=ep, reason=a[1]) for ep, a in assigned.items() if not isinstance(a, str)
+    ]
     return SplitManifest(rule="splits_file", description=f"episode -> split from {path.name}",
                          split_by=split_by, held_out={"val": {}, "test": {}}, episodes=episodes,
                          group_map=_group_map(groups, split_by, assigned), excluded=excluded,
@@ -372,7 +419,9 @@ def _read_splits(path: Path) -> dict[int, str]:
     for ep, row in rows.items():
         split = str(row.get("split", row.get("value", ""))).strip()
         if split not in (*SPLITS, EXCLUDED):
-            raise SplitError(f"{path}: episode {ep}: split must be train, val, test or excluded, got {split!r}")
+            raise SplitError(
+                f"{path}: episode {ep}: split must be train, val, test or excluded, got {split!r}"
+            )
         out[ep] = split
     return out
 
@@ -387,14 +436,25 @@ def _random(groups: Groups) -> SplitManifest:
     n_val = round(0.1 * n) if n - n_test - round(0.1 * n) >= 1 else 0
     episodes = {"test": sorted(eps[:n_test]), "val": sorted(eps[n_test:n_test + n_val]),
                 "train": sorted(eps[n_test + n_val:])}
-    return SplitManifest(rule="random_80_10_10",
-                         description=(f"no operator/calibration_epoch groups: {len(episodes['train'])}/"
-                                      f"{n_val}/{n_test} episodes train/val/test, ordered by a digest "
-                                      f"seeded with {RANDOM_SEED}"),
-                         split_by=[], held_out={"val": {}, "test": {}}, episodes=episodes, group_map={},
-                         excluded=[], seed=RANDOM_SEED,
-                         purpose={"train": PURPOSE_TRAIN, "val": PURPOSE_FIT,
-                                  "test": "measures generalisation to unseen episodes (no groups to hold out)"})
+    return SplitManifest(
+        rule="random_80_10_10",
+        description=(
+            f"no operator/calibration_epoch groups: {len(episodes['train'])}/"
+            f"{n_val}/{n_test} episodes train/val/test, ordered by a digest "
+            f"seeded with {RANDOM_SEED}"
+        ),
+        split_by=[],
+        held_out={"val": {}, "test": {}},
+        episodes=episodes,
+        group_map={},
+        excluded=[],
+        seed=RANDOM_SEED,
+        purpose={
+            "train": PURPOSE_TRAIN,
+            "val": PURPOSE_FIT,
+            "test": "measures generalisation to unseen episodes (no groups to hold out)",
+        },
+    )
 
 
 def split_of(manifest: SplitManifest) -> dict[int, str]:

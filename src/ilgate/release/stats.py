@@ -136,7 +136,9 @@ class FeatureAccumulator:
                 "q01": q[0].tolist(), "q99": q[1].tolist(), "count": n}
 
 
-def finish(accumulators: dict[str, FeatureAccumulator], stride: int, std_floor: float = STD_FLOOR) -> NormStats:
+def finish(
+    accumulators: dict[str, FeatureAccumulator], stride: int, std_floor: float = STD_FLOOR
+) -> NormStats:
     """Frozen statistics; values pass through the canonical float form first so that the
     manifest in memory, the manifest on disk and its digest all hold the same numbers."""
     features = canonical({name: acc.result(std_floor) for name, acc in sorted(accumulators.items())})

@@ -53,15 +53,24 @@ def episode_frames(i: int, length: int, groups: dict[str, str], rng: np.random.G
                    dims: tuple[int, int, int] = (STATE_DIM, ENV_DIM, ACTION_DIM)) -> dict[str, np.ndarray]:
     """(T, D) arrays for one episode; the epoch's bias shifts the observations."""
     s, e, a = dims
-    bias = 0.5 * (EPOCHS.index(groups["calibration_epoch"]) if groups.get("calibration_epoch") in EPOCHS else 0)
+    bias = 0.5 * (
+        EPOCHS.index(groups["calibration_epoch"]) if groups.get("calibration_epoch") in EPOCHS else 0
+    )
     t = np.linspace(0.0, 1.0, length, dtype=np.float32)[:, None]  # (T, 1)
-    state = (np.sin(t * (1 + np.arange(s)) + i) + bias + 0.01 * rng.standard_normal((length, s))).astype(np.float32)
+    state = (np.sin(t * (1 + np.arange(s)) + i) + bias + 0.01 * rng.standard_normal((length, s))).astype(
+        np.float32
+    )
     env = (np.cos(t * (1 + np.arange(e))) + bias + 0.01 * rng.standard_normal((length, e))).astype(np.float32)
     action = np.clip(0.3 * rng.standard_normal((length, a)) + 0.1 * i, -1, 1).astype(np.float32)
     sent = np.clip(action, -0.8, 0.8)
-    return {"observation.state": state, "observation.environment_state": env, "action": action,
-            "sent_action": sent, "projection_active": (np.abs(action) > 0.8).any(1, keepdims=True).astype(np.float32),
-            "phase": np.minimum((t[:, 0] * 5).astype(np.int64), 4)[:, None]}
+    return {
+        "observation.state": state,
+        "observation.environment_state": env,
+        "action": action,
+        "sent_action": sent,
+        "projection_active": (np.abs(action) > 0.8).any(1, keepdims=True).astype(np.float32),
+        "phase": np.minimum((t[:, 0] * 5).astype(np.int64), 4)[:, None],
+    }
 
 
 def write_dataset(root: Path, features: dict, episodes: list[dict[str, np.ndarray]], *, fps: int = 20,
@@ -79,8 +88,15 @@ def write_dataset(root: Path, features: dict, episodes: list[dict[str, np.ndarra
     return Path(root)
 
 
-def write_ilgate_dataset(root: Path, n_episodes: int = 12, *, seed: int = 0, fps: int = 20,
-                         lengths: list[int] | None = None, groups: list[dict[str, str]] | None = None) -> Path:
+def write_ilgate_dataset(
+    root: Path,
+    n_episodes: int = 12,
+    *,
+    seed: int = 0,
+    fps: int = 20,
+    lengths: list[int] | None = None,
+    groups: list[dict[str, str]] | None = None,
+) -> Path:
     """An ilgate-style dataset: INTERFACES.md features plus the meta/ilgate.json sidecar."""
     rng = np.random.default_rng(seed)
     groups = groups or default_groups(n_episodes)

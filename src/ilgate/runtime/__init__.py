@@ -8,17 +8,38 @@ outside that nothing expired or rejected was ever executed.
 
 from ilgate.runtime.chunk import Authority, Chunk, ControllerMode, FallbackKind, ReplacementRule
 from ilgate.runtime.clock import (
-    SIM_CLOCK, ConstantLatency, EmpiricalLatency, FaultDraw, FaultProfile, FaultSampler, LogNormalLatency,
-    MonotonicClock, SimClock, SpikeLatency,
-)
-from ilgate.runtime.events import (
-    STALE_REASONS, ActionSource, Event, EventKind, ExecutedAction, ExecutorMetrics, Percentiles, RejectReason,
+    SIM_CLOCK,
+    ConstantLatency,
+    EmpiricalLatency,
+    FaultDraw,
+    FaultProfile,
+    FaultSampler,
+    LogNormalLatency,
+    MonotonicClock,
+    SimClock,
+    SpikeLatency,
 )
 from ilgate.runtime.config import ExecutorConfig
+from ilgate.runtime.events import (
+    STALE_REASONS,
+    ActionSource,
+    Event,
+    EventKind,
+    ExecutedAction,
+    ExecutorMetrics,
+    Percentiles,
+    RejectReason,
+)
 from ilgate.runtime.executor import ChunkExecutor, Submission
 from ilgate.runtime.invariant import InvariantMonitor
 from ilgate.runtime.pipeline import (
-    ChunkPipeline, ChunkStamp, PipelineStats, Plant, PlantStep, SimulationResult, simulate,
+    ChunkPipeline,
+    ChunkStamp,
+    PipelineStats,
+    Plant,
+    PlantStep,
+    SimulationResult,
+    simulate,
 )
 
 __all__ = [

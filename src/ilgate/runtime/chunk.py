@@ -100,7 +100,9 @@ class Chunk:
                               f"increasing, got {times.tolist()}")
         for name in ("obs_time", "inference_start", "inference_end", "max_age"):
             if not math.isfinite(getattr(self, name)):
-                raise IlgateError(f"chunk {self.chunk_id!r}: {name} must be finite, got {getattr(self, name)!r}")
+                raise IlgateError(
+                    f"chunk {self.chunk_id!r}: {name} must be finite, got {getattr(self, name)!r}"
+                )
         if not self.obs_time <= self.inference_start <= self.inference_end:
             raise IlgateError(f"chunk {self.chunk_id!r}: need obs_time <= inference_start <= inference_end, "
                               f"got {self.obs_time}, {self.inference_start}, {self.inference_end}")
@@ -109,14 +111,20 @@ class Chunk:
         if self.sequence < 0:
             raise IlgateError(f"chunk {self.chunk_id!r}: sequence must be >= 0, got {self.sequence}")
         if not self.clock_domain:
-            raise IlgateError(f"chunk {self.chunk_id!r}: clock_domain must be named, got {self.clock_domain!r}")
+            raise IlgateError(
+                f"chunk {self.chunk_id!r}: clock_domain must be named, got {self.clock_domain!r}"
+            )
         set_(self, "actions", actions)
         set_(self, "action_times", times)
         set_(self, "state", state)
         try:
             set_(self, "controller_mode", ControllerMode(self.controller_mode))
             set_(self, "replacement", ReplacementRule(self.replacement))
-            set_(self, "fallback", MappingProxyType({str(p): FallbackKind(f) for p, f in self.fallback.items()}))
+            set_(
+                self,
+                "fallback",
+                MappingProxyType({str(p): FallbackKind(f) for p, f in self.fallback.items()}),
+            )
         except ValueError as e:  # the enum's own message names the bad value
             raise IlgateError(f"chunk {self.chunk_id!r}: {e}") from None
         set_(self, "_times", tuple(times.tolist()))

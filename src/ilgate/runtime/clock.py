@@ -16,8 +16,8 @@ from typing import Annotated, Literal, NamedTuple
 import numpy as np
 from pydantic import Field, field_validator
 
-from ilgate.verdicts import Frozen
 from ilgate.runtime.config import validate_config
+from ilgate.verdicts import Frozen
 
 SIM_CLOCK = "sim"  # domain name of simulated time: tick index x control period
 # s: slack when an age is compared with max_age or the deadline, and an arrival with a tick.
@@ -102,14 +102,22 @@ class FaultProfile(Frozen):
     clock_domain: str = Field(SIM_CLOCK, min_length=1, description="domain stamped on every simulated time")
     control_hz: float = Field(gt=0, description="f_c: controller reference rate")
     request_every: int = Field(ge=1, description="a new inference request every N control ticks")
-    obs_delay_ticks: int = Field(0, ge=0, description="L_o: the policy is conditioned on the frame this many ticks old")
-    latency: LatencyModel = Field(default_factory=ConstantLatency, description="L_p + L_i: preprocessing + inference")
+    obs_delay_ticks: int = Field(
+        0, ge=0, description="L_o: the policy is conditioned on the frame this many ticks old"
+    )
+    latency: LatencyModel = Field(
+        default_factory=ConstantLatency, description="L_p + L_i: preprocessing + inference"
+    )
     transport: float = Field(0.0, ge=0, description="L_n: fixed network delay (s)")
     jitter: float = Field(0.0, ge=0, description="extra transport delay, uniform in [0, jitter] s")
     drop_prob: float = Field(0.0, ge=0, le=1, description="chance a chunk never arrives")
-    reorder_prob: float = Field(0.0, ge=0, le=1, description="chance a chunk is held back 1-2 request periods")
+    reorder_prob: float = Field(
+        0.0, ge=0, le=1, description="chance a chunk is held back 1-2 request periods"
+    )
     duplicate_prob: float = Field(0.0, ge=0, le=1, description="chance a chunk arrives a second time")
-    serial: bool = Field(False, description="one inference at a time: requests while the server is busy are skipped")
+    serial: bool = Field(
+        False, description="one inference at a time: requests while the server is busy are skipped"
+    )
 
     @property
     def control_period(self) -> float:

@@ -6,9 +6,9 @@ import math
 
 from pydantic import Field, ValidationError, model_validator
 
-from ilgate.verdicts import Frozen
 from ilgate.errors import ConfigError
 from ilgate.runtime.chunk import ControllerMode, FallbackKind
+from ilgate.verdicts import Frozen
 
 
 def validate_config(cls, data: dict, what: str):
@@ -25,14 +25,23 @@ class ExecutorConfig(Frozen):
     """The controller side's contract. All times in seconds on ``clock_domain``."""
 
     clock_domain: str = Field(min_length=1, description="the one clock chunks and ticks must share")
-    control_period: float = Field(gt=0, description="1/f_c (s): each action row owns one period around its time")
+    control_period: float = Field(
+        gt=0, description="1/f_c (s): each action row owns one period around its time"
+    )
     controller_mode: ControllerMode = Field(
-        ControllerMode.OSC_POSE_DELTA, description="what action numbers mean; chunks for another mode are refused")
+        ControllerMode.OSC_POSE_DELTA,
+        description="what action numbers mean; chunks for another mode are refused",
+    )
     action_dim: int = Field(7, ge=1, description="A; ilgate's OSC_POSE action is 6 pose deltas + gripper")
     gripper_index: int | None = Field(6, description="action dimension held at its last value on fallback")
-    initial_gripper: float = Field(-1.0, description="gripper value held before any command (robosuite: -1 open)")
+    initial_gripper: float = Field(
+        -1.0, description="gripper value held before any command (robosuite: -1 open)"
+    )
     max_age: float | None = Field(
-        None, gt=0, description="the controller's own cap (s) on a chunk's max_age: the policy cannot extend it")
+        None,
+        gt=0,
+        description="the controller's own cap (s) on a chunk's max_age: the policy cannot extend it",
+    )
     state_threshold: float | None = Field(
         None, gt=0, description="largest scaled L2 distance current vs conditioning state; None = no check")
     state_scale: tuple[float, ...] | None = Field(
@@ -40,7 +49,9 @@ class ExecutorConfig(Frozen):
     state_step: float = Field(
         0.0, ge=0, description="allowance added to state_threshold per control period since the chunk's "
                                "observation: the robot moving along the chunk is not divergence")
-    aggregate: bool = Field(True, description="False: the newest valid chunk replaces the queue (no blending)")
+    aggregate: bool = Field(
+        True, description="False: the newest valid chunk replaces the queue (no blending)"
+    )
     aggregation_lambda: float = Field(
         0.5, ge=0, description="lambda in exp(-lambda * age), 1/s; 0.5 ~ ACT's m=0.01 per step at 50 Hz")
     deadline: float | None = Field(
@@ -56,7 +67,9 @@ class ExecutorConfig(Frozen):
     @model_validator(mode="after")
     def _check(self):
         if self.gripper_index is not None and not -self.action_dim <= self.gripper_index < self.action_dim:
-            raise ValueError(f"gripper_index must index an action of dim {self.action_dim}, got {self.gripper_index}")
+            raise ValueError(
+                f"gripper_index must index an action of dim {self.action_dim}, got {self.gripper_index}"
+            )
         if self.state_scale is not None and not all(s > 0 and math.isfinite(s) for s in self.state_scale):
             raise ValueError(f"state_scale entries must be finite and > 0, got {list(self.state_scale)}")
         if self.state_scale is not None and self.state_threshold is None:

@@ -28,7 +28,14 @@ from ilgate.runtime.chunk import Authority, Chunk, FallbackKind, ReplacementRule
 from ilgate.runtime.clock import TIME_EPS
 from ilgate.runtime.config import ExecutorConfig
 from ilgate.runtime.events import (
-    STALE_REASONS, ActionSource, Event, EventKind, ExecutedAction, ExecutorMetrics, Percentiles, RejectReason,
+    STALE_REASONS,
+    ActionSource,
+    Event,
+    EventKind,
+    ExecutedAction,
+    ExecutorMetrics,
+    Percentiles,
+    RejectReason,
 )
 
 _log = logging.getLogger(__name__)
@@ -101,8 +108,10 @@ class ChunkExecutor:
     def submit(self, chunk: Chunk, now: float) -> Submission:
         """Queue ``chunk`` if it passes every check; otherwise log and return the reason."""
         if chunk.clock_domain != self.config.clock_domain:
-            raise IlgateError(f"chunk {chunk.chunk_id!r} is on clock {chunk.clock_domain!r} but the executor runs "
-                              f"on {self.config.clock_domain!r}: refusing to mix clock domains")
+            raise IlgateError(
+                f"chunk {chunk.chunk_id!r} is on clock {chunk.clock_domain!r} but the executor runs "
+                f"on {self.config.clock_domain!r}: refusing to mix clock domains"
+            )
         if chunk.actions.shape[1] != self.config.action_dim:
             raise ConfigError(f"chunk {chunk.chunk_id!r} has action dim {chunk.actions.shape[1]}, "
                               f"the executor expects {self.config.action_dim}")
@@ -114,7 +123,9 @@ class ChunkExecutor:
             self._rejected[reason] += 1
             self.events.append(Event(now, EventKind.REJECTED, chunk.chunk_id, chunk.sequence, reason, detail))
             if _log.isEnabledFor(logging.DEBUG):
-                _log.debug("rejected chunk %s (seq %d): %s %s", chunk.chunk_id, chunk.sequence, reason, detail)
+                _log.debug(
+                    "rejected chunk %s (seq %d): %s %s", chunk.chunk_id, chunk.sequence, reason, detail
+                )
             return Submission(False, reason, detail)
         self._newest_seq = chunk.sequence
         self._chunk_fallback = chunk.fallback
@@ -134,15 +145,26 @@ class ChunkExecutor:
         age = now - c.obs_time
         if age > self._deadline + TIME_EPS:
             self._n["deadline_misses"] += 1
-            self.events.append(Event(now, EventKind.DEADLINE_MISS, c.chunk_id, seq, None,
-                                     f"arrived {age:.4f}s after its observation > deadline {self.config.deadline}"))
+            self.events.append(
+                Event(
+                    now,
+                    EventKind.DEADLINE_MISS,
+                    c.chunk_id,
+                    seq,
+                    None,
+                    f"arrived {age:.4f}s after its observation > deadline {self.config.deadline}",
+                )
+            )
         cfg = self.config
         if cfg.config_hash is not None and c.config_hash != cfg.config_hash:
             return RejectReason.CONFIG_MISMATCH, f"config {c.config_hash!r} != {cfg.config_hash!r}"
         if c.controller_mode != cfg.controller_mode:
             return RejectReason.CONTROLLER_MODE, f"mode {c.controller_mode} != {cfg.controller_mode}"
         if cfg.calibration_epoch is not None and c.calibration_epoch != cfg.calibration_epoch:
-            return RejectReason.CALIBRATION_EPOCH, f"epoch {c.calibration_epoch!r} != {cfg.calibration_epoch!r}"
+            return (
+                RejectReason.CALIBRATION_EPOCH,
+                f"epoch {c.calibration_epoch!r} != {cfg.calibration_epoch!r}",
+            )
         if self._authority is not None and self._authority != Authority.AUTONOMOUS:
             return RejectReason.NOT_AUTONOMOUS, f"authority is {self._authority}"
         if c.obs_time < self._authority_changed_at:
@@ -205,7 +227,9 @@ class ChunkExecutor:
             current_state = current_state * self._inv_scale
         self._state = current_state
 
-    def tick(self, now: float, current_state, current_phase: str, authority: Authority | str) -> ExecutedAction:
+    def tick(
+        self, now: float, current_state, current_phase: str, authority: Authority | str
+    ) -> ExecutedAction:
         """The action to send at ``now``, with its provenance. Call once per control period."""
         self.observe(now, current_state, current_phase, authority)
         self._n["ticks"] += 1
@@ -300,7 +324,9 @@ class ChunkExecutor:
         """Squared scaled distance of every queued chunk's state to ``state`` (already scaled)."""
         if not self._state_check or not self._queue:
             return None
-        if self._qstates is None:  # the queue changes about once per inference, ticks come K/H_e times as often
+        if (
+            self._qstates is None
+        ):  # the queue changes about once per inference, ticks come K/H_e times as often
             q = np.stack([c.state for c in self._queue])  # (n, S)
             self._qstates = q if self._inv_scale is None else q * self._inv_scale
         d = self._qstates - state  # (n, S)
@@ -348,11 +374,15 @@ class ChunkExecutor:
 
     # ---- queue maintenance ------------------------------------------------------------------
 
-    def _remove(self, c: Chunk, now: float, kind: EventKind, reason: RejectReason | None, detail: str) -> None:
+    def _remove(
+        self, c: Chunk, now: float, kind: EventKind, reason: RejectReason | None, detail: str
+    ) -> None:
         if reason is not None:
             self._dropped[reason] += 1
             if _log.isEnabledFor(logging.DEBUG):
-                _log.debug("dropped chunk %s (seq %d) at %s: %s %s", c.chunk_id, c.sequence, now, reason, detail)
+                _log.debug(
+                    "dropped chunk %s (seq %d) at %s: %s %s", c.chunk_id, c.sequence, now, reason, detail
+                )
         else:
             self._n[str(kind)] += 1
         self.events.append(Event(now, kind, c.chunk_id, c.sequence, reason, detail))

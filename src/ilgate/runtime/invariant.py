@@ -3,8 +3,8 @@ rejected chunk.
 
 The monitor does not reuse the executor's checks. It reads only the executor's public record
 (its event log and the provenance of each executed action) and the chunks' own metadata
-(obs_time, max_age, action_times, actions), so a bug in the executor's bookkeeping shows up as a violation instead of
-agreeing with itself.
+(obs_time, max_age, action_times, actions), so a bug in the executor's bookkeeping shows up as a
+violation instead of agreeing with itself.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ class InvariantMonitor:
             found.append(f"t={t}: a {executed.source} action without provenance")
         oldest = -math.inf
         expected = None
-        for cid, row, w in zip(executed.chunk_ids, executed.rows, executed.weights):
+        for cid, row, w in zip(executed.chunk_ids, executed.rows, executed.weights, strict=True):
             chunk = self._chunks.get(cid)
             if chunk is None:
                 found.append(f"t={t}: executed chunk {cid!r} was never registered")

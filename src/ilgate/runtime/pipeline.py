@@ -25,14 +25,14 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 from pydantic import Field
 
-from ilgate.verdicts import Frozen
 from ilgate.errors import ConfigError
 from ilgate.runtime.chunk import Authority, Chunk, ControllerMode, FallbackKind, ReplacementRule
 from ilgate.runtime.clock import TIME_EPS, FaultProfile, FaultSampler, SimClock
-from ilgate.runtime.events import Event, ExecutedAction, ExecutorMetrics, Percentiles
 from ilgate.runtime.config import ExecutorConfig
+from ilgate.runtime.events import Event, ExecutedAction, ExecutorMetrics, Percentiles
 from ilgate.runtime.executor import ChunkExecutor
 from ilgate.runtime.invariant import InvariantMonitor
+from ilgate.verdicts import Frozen
 
 PolicyFn = Callable[[Sequence[Any]], np.ndarray]  # observation history (oldest first) -> (K, A)
 
@@ -59,11 +59,15 @@ class ChunkStamp(Frozen):
     checkpoint_id: str = Field(description="provenance: which checkpoint made the chunks")
     config_hash: str = Field(description="digest of the policy + processor config")
     max_age: float = Field(gt=0, description="s after the observation past which no row may run")
-    controller_mode: ControllerMode = Field(ControllerMode.OSC_POSE_DELTA, description="meaning of the actions")
+    controller_mode: ControllerMode = Field(
+        ControllerMode.OSC_POSE_DELTA, description="meaning of the actions"
+    )
     calibration_epoch: str = Field("default", description="calibration the observations were taken under")
     replacement: ReplacementRule = Field(ReplacementRule.AGGREGATE, description="how chunks meet older ones")
     aggregation_eligible: bool = Field(True, description="False: never blended")
-    fallback: dict[str, FallbackKind] = Field(default_factory=dict, description="phase -> fallback it declares")
+    fallback: dict[str, FallbackKind] = Field(
+        default_factory=dict, description="phase -> fallback it declares"
+    )
     n_action_steps: int | None = Field(
         None, ge=1, description="H_e: keep only the first H_e of the K rows (None: all of them)")
 
@@ -160,7 +164,9 @@ class ChunkPipeline:
         return out
 
     def _deliver(self, now: float) -> None:
-        while self._in_flight and self._in_flight[0][0] <= now + TIME_EPS:  # due at this tick, up to float error
+        while (
+            self._in_flight and self._in_flight[0][0] <= now + TIME_EPS
+        ):  # due at this tick, up to float error
             _, _, chunk = heapq.heappop(self._in_flight)
             self._n["delivered"] += 1
             self.decision_ages.append(now - chunk.obs_time)
@@ -185,12 +191,25 @@ class ChunkPipeline:
         self.latencies.append(draw.latency)
         cond, s = self._states[i], self.stamp
         chunk = Chunk(
-            checkpoint_id=s.checkpoint_id, config_hash=s.config_hash, chunk_id=f"{s.checkpoint_id}#{self._seq}",
-            sequence=self._seq, obs_time=obs_time, clock_domain=self.profile.clock_domain,
-            inference_start=now, inference_end=end, action_times=obs_time + dt * np.arange(len(actions)),
-            max_age=s.max_age, phase=cond.phase, controller_mode=s.controller_mode,
-            calibration_epoch=s.calibration_epoch, state=cond.state, actions=actions,
-            aggregation_eligible=s.aggregation_eligible, replacement=s.replacement, fallback=s.fallback)
+            checkpoint_id=s.checkpoint_id,
+            config_hash=s.config_hash,
+            chunk_id=f"{s.checkpoint_id}#{self._seq}",
+            sequence=self._seq,
+            obs_time=obs_time,
+            clock_domain=self.profile.clock_domain,
+            inference_start=now,
+            inference_end=end,
+            action_times=obs_time + dt * np.arange(len(actions)),
+            max_age=s.max_age,
+            phase=cond.phase,
+            controller_mode=s.controller_mode,
+            calibration_epoch=s.calibration_epoch,
+            state=cond.state,
+            actions=actions,
+            aggregation_eligible=s.aggregation_eligible,
+            replacement=s.replacement,
+            fallback=s.fallback,
+        )
         self._seq += 1
         self.chunks[chunk.chunk_id] = chunk
         self.monitor.register(chunk)
@@ -232,7 +251,9 @@ def simulate(policy_fn: PolicyFn, plant: Plant, profile: FaultProfile, executor_
     """
     if n_ticks < 0:
         raise ConfigError(f"n_ticks must be >= 0, got {n_ticks}")
-    pipe = ChunkPipeline(policy_fn, profile, executor_config, stamp, seed, history_len=history_len, replan=replan)
+    pipe = ChunkPipeline(
+        policy_fn, profile, executor_config, stamp, seed, history_len=history_len, replan=replan
+    )
     current = plant.reset()
     for n in range(n_ticks):
         authority = Authority.AUTONOMOUS if authority_fn is None else authority_fn(n)

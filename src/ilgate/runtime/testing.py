@@ -10,8 +10,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ilgate.runtime.config import ExecutorConfig
 from ilgate.runtime.clock import FaultProfile
+from ilgate.runtime.config import ExecutorConfig
 from ilgate.runtime.pipeline import ChunkStamp, PlantStep, SimulationResult, simulate
 
 TOY_ACTION_DIM = 3  # two motion dims + gripper (index 2)
@@ -24,8 +24,12 @@ class ToyPlant:
     bump that makes the current state diverge from a chunk's conditioning state).
     """
 
-    def __init__(self, phases: dict[int, str] | None = None, kicks: dict[int, tuple[float, float]] | None = None,
-                 gain: float = 0.05):
+    def __init__(
+        self,
+        phases: dict[int, str] | None = None,
+        kicks: dict[int, tuple[float, float]] | None = None,
+        gain: float = 0.05,
+    ):
         self.phases = phases or {0: "a"}
         self.kicks = kicks or {}
         self.gain = gain
@@ -84,8 +88,15 @@ class Schedule:
 
 def run_schedule(s: Schedule) -> SimulationResult:
     profile = FaultProfile.from_dict(s.profile)
-    cfg = ExecutorConfig.from_dict({"clock_domain": profile.clock_domain, "control_period": profile.control_period,
-                                    "action_dim": TOY_ACTION_DIM, "gripper_index": 2, **s.executor})
+    cfg = ExecutorConfig.from_dict(
+        {
+            "clock_domain": profile.clock_domain,
+            "control_period": profile.control_period,
+            "action_dim": TOY_ACTION_DIM,
+            "gripper_index": 2,
+            **s.executor,
+        }
+    )
     stamp = ChunkStamp.model_validate(s.stamp)
 
     def authority(n: int) -> str:
@@ -102,11 +113,22 @@ def _latency(rng: np.random.Generator, scale: float) -> dict:
     if kind == "constant":
         return {"kind": "constant", "seconds": float(rng.integers(0, 9)) * scale}  # 0-8 control steps
     if kind == "lognormal":
-        return {"kind": "lognormal", "median": float(rng.uniform(0.1, 4)) * scale, "sigma": float(rng.uniform(0, 1.5))}
+        return {
+            "kind": "lognormal",
+            "median": float(rng.uniform(0.1, 4)) * scale,
+            "sigma": float(rng.uniform(0, 1.5)),
+        }
     if kind == "spikes":
-        return {"kind": "spikes", "base": float(rng.uniform(0, 2)) * scale, "spike": float(rng.uniform(0, 20)) * scale,
-                "probability": float(rng.uniform(0, 0.3))}
-    return {"kind": "empirical", "samples": (rng.exponential(2 * scale, size=int(rng.integers(1, 8)))).tolist()}
+        return {
+            "kind": "spikes",
+            "base": float(rng.uniform(0, 2)) * scale,
+            "spike": float(rng.uniform(0, 20)) * scale,
+            "probability": float(rng.uniform(0, 0.3)),
+        }
+    return {
+        "kind": "empirical",
+        "samples": (rng.exponential(2 * scale, size=int(rng.integers(1, 8)))).tolist(),
+    }
 
 
 def _maybe(rng: np.random.Generator, p: float, value):
@@ -121,10 +143,16 @@ def random_schedule(rng: np.random.Generator, n_ticks: int = 80) -> Schedule:
     severity = float(rng.uniform(0, 1))  # from a clean link to a bad one, so that both regimes are covered
     prob = lambda: float(rng.choice([0.0, rng.uniform(0, 0.6 * severity)]))  # noqa: E731 (zero half the time)
     profile = {
-        "control_hz": hz, "request_every": int(rng.integers(1, 9)), "obs_delay_ticks": int(rng.integers(0, 4)),
-        "latency": _latency(rng, period * (0.2 + severity)), "transport": float(rng.uniform(0, 2 * severity)) * period,
-        "jitter": float(rng.uniform(0, 3 * severity)) * period, "drop_prob": prob(), "reorder_prob": prob(),
-        "duplicate_prob": prob(), "serial": bool(rng.random() < 0.3),
+        "control_hz": hz,
+        "request_every": int(rng.integers(1, 9)),
+        "obs_delay_ticks": int(rng.integers(0, 4)),
+        "latency": _latency(rng, period * (0.2 + severity)),
+        "transport": float(rng.uniform(0, 2 * severity)) * period,
+        "jitter": float(rng.uniform(0, 3 * severity)) * period,
+        "drop_prob": prob(),
+        "reorder_prob": prob(),
+        "duplicate_prob": prob(),
+        "serial": bool(rng.random() < 0.3),
     }
     executor = {
         "max_age": _maybe(rng, 0.5, float(rng.uniform(1, 20)) * period),

@@ -29,8 +29,21 @@ import numpy as np
 from ilgate.errors import UsageError
 from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs
 from ilgate.sim.envs import SimEnv, apply_bias, make_env
-from ilgate.sim.tasks import (ACTION_KEY, ENV_STATE_KEY, EPOCHS, LABEL_SOURCE_KEY, LABEL_SOURCES, NOISE_KEY,
-                              PHASE_KEY, PROJECTION_KEY, SCENES, SENT_KEY, STATE_KEY, Task, get_task)
+from ilgate.sim.tasks import (
+    ACTION_KEY,
+    ENV_STATE_KEY,
+    EPOCHS,
+    LABEL_SOURCE_KEY,
+    LABEL_SOURCES,
+    NOISE_KEY,
+    PHASE_KEY,
+    PROJECTION_KEY,
+    SCENES,
+    SENT_KEY,
+    STATE_KEY,
+    Task,
+    get_task,
+)
 from ilgate.sim.writer import DatasetWriter, check_out, features
 
 POSE = slice(0, 6)  # DART perturbs the motion part; the gripper command stays the expert's
@@ -183,13 +196,33 @@ def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: boo
     wall = time.perf_counter() - t0
     successes = sum(s for _, s in per_op.values())
     return {
-        "task": task.name, "out": str(out), "episodes": episodes, "frames": frames, "seed": seed,
-        "operators": list(plan.operators), "calibration_epochs": list(plan.epochs), "scenes": list(plan.scenes),
-        "noise": float(noise), "successes": successes, "success_rate": successes / episodes,
-        "per_operator": {op: {"episodes": n, "successes": s, "success_rate": (s / n if n else None)}
-                         for op, (n, s) in per_op.items()},
-        "wall_s": wall, "frames_per_s": frames / wall if wall > 0 else None,
+        "task": task.name,
+        "out": str(out),
+        "episodes": episodes,
+        "frames": frames,
+        "seed": seed,
+        "operators": list(plan.operators),
+        "calibration_epochs": list(plan.epochs),
+        "scenes": list(plan.scenes),
+        "noise": float(noise),
+        "successes": successes,
+        "success_rate": successes / episodes,
+        "per_operator": {
+            op: {"episodes": n, "successes": s, "success_rate": (s / n if n else None)}
+            for op, (n, s) in per_op.items()
+        },
+        "wall_s": wall,
+        "frames_per_s": frames / wall if wall > 0 else None,
     }
 
 
-__all__ = ["NOISE_STREAM", "Plan", "assignment", "collect", "demo_frame", "features", "make_plan", "run_episode"]
+__all__ = [
+    "NOISE_STREAM",
+    "Plan",
+    "assignment",
+    "collect",
+    "demo_frame",
+    "features",
+    "make_plan",
+    "run_episode",
+]

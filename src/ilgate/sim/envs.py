@@ -102,7 +102,9 @@ class SimEnv:
         # _contact_force_now reads the normal force as the first constraint row of a contact,
         # which holds for elliptic friction cones only (robosuite's setting; pyramidal differs).
         if self._model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
-            raise RuntimeError(f"{self.task.env_name}: expected elliptic friction cones, got {self._model.opt.cone}")
+            raise RuntimeError(
+                f"{self.task.env_name}: expected elliptic friction cones, got {self._model.opt.cone}"
+            )
         self._force_max = 0.0
         self._substep = 0
         # robosuite calls _update_observables after every physics substep (25 per control step);
@@ -205,8 +207,11 @@ class SimEnv:
 
     # -- contact ---------------------------------------------------------------------------
     def _relevant_geoms(self) -> np.ndarray:
-        names = (list(self._robot.robot_model.contact_geoms) + list(self._robot.gripper["right"].contact_geoms)
-                 + list(self._object.contact_geoms))
+        names = (
+            list(self._robot.robot_model.contact_geoms)
+            + list(self._robot.gripper["right"].contact_geoms)
+            + list(self._object.contact_geoms)
+        )
         mask = np.zeros(self._model.ngeom, dtype=bool)
         for name in names:
             mask[self._model.geom(name).id] = True

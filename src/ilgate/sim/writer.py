@@ -20,8 +20,16 @@ from typing import Any
 from ilgate.errors import DatasetError, UsageError
 from ilgate.fsio import atomic_write_json
 from ilgate.release.manifest import SIDECAR, TaskCard
-from ilgate.sim.tasks import (ACTION_KEY, ENV_STATE_KEY, LABEL_SOURCE_KEY, NOISE_KEY, PHASE_KEY, PROJECTION_KEY,
-                              SENT_KEY, STATE_KEY)
+from ilgate.sim.tasks import (
+    ACTION_KEY,
+    ENV_STATE_KEY,
+    LABEL_SOURCE_KEY,
+    NOISE_KEY,
+    PHASE_KEY,
+    PROJECTION_KEY,
+    SENT_KEY,
+    STATE_KEY,
+)
 
 STATS = "meta/stats.json"
 

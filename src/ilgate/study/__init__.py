@@ -34,5 +34,16 @@ def parse_names(text: str) -> list[str]:
     return [s.strip() for s in text.split(",") if s.strip()]
 
 
-__all__ = ["ILGATE", "PRESETS", "SEED000", "STAGES", "Preset", "parse_ints", "parse_names", "run_window_study",
-           "score_split", "train_and_score", "train_cell"]
+__all__ = [
+    "ILGATE",
+    "PRESETS",
+    "SEED000",
+    "STAGES",
+    "Preset",
+    "parse_ints",
+    "parse_names",
+    "run_window_study",
+    "score_split",
+    "train_and_score",
+    "train_cell",
+]

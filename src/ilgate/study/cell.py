@@ -98,7 +98,9 @@ class TrainedCell:
     record: dict[str, Any]
     train_s: float  # wall seconds of training (and validating), outside every hash
     score_s: float
-    train_cpu_s: float  # this process's CPU seconds for the same: what a shared machine's load does not inflate
+    train_cpu_s: (
+        float  # this process's CPU seconds for the same: what a shared machine's load does not inflate
+    )
 
 
 class _CurveLog:

@@ -21,18 +21,24 @@ from typing import Any
 import torch
 
 import ilgate
-from ilgate.verdicts import GateStatus
 from ilgate.gates.base import GateConfig, GateRun, RunContext
 from ilgate.gates.config import load_gate_file
 from ilgate.gates.runner import held_out_seeds
 from ilgate.gates.simulation import SimulationGate, SimulationOptions, SimulationSummary, held_out_epochs
 from ilgate.parallel import SERIAL, Parallel
 from ilgate.policies.base import FeatureLayout
-from ilgate.policies.checkpoint import CheckpointManifest, Features, Measurements, load_checkpoint, write_checkpoint
+from ilgate.policies.checkpoint import (
+    CheckpointManifest,
+    Features,
+    Measurements,
+    load_checkpoint,
+    write_checkpoint,
+)
 from ilgate.processor import ProcessorManifest
 from ilgate.provenance import code_commit, code_digest, dependencies, lock_digest
 from ilgate.release.manifest import ReleaseManifest
 from ilgate.study.cell import TrainedCell, window_stage
+from ilgate.verdicts import GateStatus
 from ilgate.workspace import Workspace
 
 GATE = SimulationGate()
@@ -70,40 +76,68 @@ def write_cell_checkpoint(ws: Workspace, cell: TrainedCell, release: ReleaseMani
     commit, dirty = code_commit()
     threads = cell.tcfg.num_threads
     fields = {
-        "release_id": release.release_id, "processor_id": proc.processor_id, "stage": rec["stage"],
-        "family": stage.family, "policy_config": cell.policy_cfg.model_dump(mode="json"),
-        "train_config": cell.tcfg.model_dump(mode="json"), "seed": rec["seed"], "steps": rec["steps_run"],
-        "n_obs_steps": timing.n_obs_steps, "chunk_size": timing.chunk_size,
-        "n_action_steps": timing.n_action_steps, "controller_rate_hz": float(layout.fps),
-        "request_rate_hz": layout.fps / timing.n_action_steps, "aggregation": timing.aggregation,
-        "aggregation_weight": timing.temporal_ensemble_coeff, "features": Features.of(layout),
-        "code_commit": commit, "code_dirty": dirty, "code_digest": code_digest(),
-        "dependencies_digest": lock_digest(), "key_versions": dependencies()[1], "curves": cell.curves,
-        "evaluator_version": ilgate.EVALUATOR_VERSION, "device": cell.tcfg.device,
+        "release_id": release.release_id,
+        "processor_id": proc.processor_id,
+        "stage": rec["stage"],
+        "family": stage.family,
+        "policy_config": cell.policy_cfg.model_dump(mode="json"),
+        "train_config": cell.tcfg.model_dump(mode="json"),
+        "seed": rec["seed"],
+        "steps": rec["steps_run"],
+        "n_obs_steps": timing.n_obs_steps,
+        "chunk_size": timing.chunk_size,
+        "n_action_steps": timing.n_action_steps,
+        "controller_rate_hz": float(layout.fps),
+        "request_rate_hz": layout.fps / timing.n_action_steps,
+        "aggregation": timing.aggregation,
+        "aggregation_weight": timing.temporal_ensemble_coeff,
+        "features": Features.of(layout),
+        "code_commit": commit,
+        "code_dirty": dirty,
+        "code_digest": code_digest(),
+        "dependencies_digest": lock_digest(),
+        "key_versions": dependencies()[1],
+        "curves": cell.curves,
+        "evaluator_version": ilgate.EVALUATOR_VERSION,
+        "device": cell.tcfg.device,
         "limitations": [
-            f"trained by `ilgate study window`, preset {rec['preset']}: the weights of step {rec['best_step']} "
-            f"of {rec['steps_run']} (the best val {rec['monitor']}); the curves run to step {rec['steps_run']}"
+            f"trained by `ilgate study window`, preset {rec['preset']}: the weights of step "
+            f"{rec['best_step']} "
+            f"of {rec['steps_run']} (the best val {rec['monitor']}); the curves run to step "
+            f"{rec['steps_run']}"
             + (" (early stopping)" if rec["stopped_early"] else ""),
             f"bit-for-bit reproducible on CPU with the same torch build ({threads} training thread(s))",
             "validation loss is computed in eval mode (dropout off)",
             "predicts one action per step (chunk_size = n_action_steps = 1)",
         ],
         "measurements": Measurements(
-            wall_time_s=cell.train_s, steps_per_s=rec["steps_run"] / max(cell.train_s, 1e-9),
-            resumed_from_step=None, torch_threads=threads,
+            wall_time_s=cell.train_s,
+            steps_per_s=rec["steps_run"] / max(cell.train_s, 1e-9),
+            resumed_from_step=None,
+            torch_threads=threads,
             peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-            machine=f"{platform.platform()} {platform.processor() or platform.machine()}"),
+            machine=f"{platform.platform()} {platform.processor() or platform.machine()}",
+        ),
     }
     cell.policy.module.eval()
     return write_checkpoint(ws, cell.policy, fields)
 
 
-def closed_loop(ws: Workspace, checkpoint_id: str, release: ReleaseManifest, release_path: Path,
-                proc: ProcessorManifest, opts: SimulationOptions, parallel: Parallel = SERIAL) -> dict[str, Any]:
+def closed_loop(
+    ws: Workspace,
+    checkpoint_id: str,
+    release: ReleaseManifest,
+    release_path: Path,
+    proc: ProcessorManifest,
+    opts: SimulationOptions,
+    parallel: Parallel = SERIAL,
+) -> dict[str, Any]:
     """The simulation gate's rollouts of one checkpoint: per-episode outcomes, or why it skipped."""
     policy = load_checkpoint(ws, checkpoint_id)
     threads = torch.get_num_threads()  # load_checkpoint pins one inference thread; put it back after
-    scratch = ws.scratch() / f"study-sim-{uuid.uuid4().hex}"  # the gate's own artifacts; the study keeps outcomes
+    scratch = (
+        ws.scratch() / f"study-sim-{uuid.uuid4().hex}"
+    )  # the gate's own artifacts; the study keeps outcomes
     try:
         ctx = RunContext(
             workspace=ws, candidate=policy, baseline=None, release=release, release_path=Path(release_path),
@@ -116,10 +150,18 @@ def closed_loop(ws: Workspace, checkpoint_id: str, release: ReleaseManifest, rel
         torch.set_num_threads(threads)
     run = out if isinstance(out, GateRun) else GateRun(out)
     if run.result.status is GateStatus.SKIPPED or not isinstance(run.summary, SimulationSummary):
-        return {"checkpoint_id": checkpoint_id, "skipped": run.result.reason or "the simulation gate did not run"}
+        return {
+            "checkpoint_id": checkpoint_id,
+            "skipped": run.result.reason or "the simulation gate did not run",
+        }
     m = run.result.metrics
-    return {"checkpoint_id": checkpoint_id, "skipped": None,
-            "seeds": [e.seed for e in run.summary.episodes], "successes": run.summary.successes,
-            "episode_length_mean": m.get("episode_length_mean"),
-            "contact_force_events": m.get("contact_force_events"), "projection_rate": m.get("projection_rate"),
-            "underrun_rate": m.get("underrun_rate")}
+    return {
+        "checkpoint_id": checkpoint_id,
+        "skipped": None,
+        "seeds": [e.seed for e in run.summary.episodes],
+        "successes": run.summary.successes,
+        "episode_length_mean": m.get("episode_length_mean"),
+        "contact_force_events": m.get("contact_force_events"),
+        "projection_rate": m.get("projection_rate"),
+        "underrun_rate": m.get("underrun_rate"),
+    }

@@ -11,9 +11,9 @@ from typing import Any
 
 from pydantic import Field
 
-from ilgate.verdicts import Frozen
 from ilgate.errors import UsageError
 from ilgate.train.loop import ValSchedule
+from ilgate.verdicts import Frozen
 
 
 class Preset(Frozen):
@@ -27,8 +27,12 @@ class Preset(Frozen):
     max_epochs: int | None = Field(description="epochs of the train split when steps is None")
     val_per_epoch: bool = Field(description="validate once an epoch (else ten times over the budget)")
     monitor: str = Field(description="the val loss component that selects weights, stops and cuts the lr")
-    stop_patience: int | None = Field(description="validations without a new best before stopping; None: never")
-    lr_patience: int | None = Field(description="validations without a new best before the lr is cut; None: fixed")
+    stop_patience: int | None = Field(
+        description="validations without a new best before stopping; None: never"
+    )
+    lr_patience: int | None = Field(
+        description="validations without a new best before the lr is cut; None: fixed"
+    )
     lr_factor: float = Field(0.1, description="lr multiplier at a plateau")
 
     def schedule(self) -> ValSchedule:
@@ -40,7 +44,9 @@ class Preset(Frozen):
 
         ``steps`` (the study's --steps) replaces a fixed budget, and caps an epoch budget.
         """
-        per_epoch = max(train_frames // min(batch_size, train_frames), 1)  # EpochSampler drops the last partial batch
+        per_epoch = max(
+            train_frames // min(batch_size, train_frames), 1
+        )  # EpochSampler drops the last partial batch
         if self.steps is not None:
             total = steps or self.steps
         else:
@@ -53,10 +59,17 @@ class Preset(Frozen):
 ILGATE = Preset(
     name="ilgate",
     source="ilgate's window-rung defaults: d_model 128, 2 layers, 4 heads, latent 128; AdamW lr 1e-3, weight "
-           "decay 1e-4, batch 64, gradient clip 1.0; a fixed 600 steps, validated ten times; the weights of the "
-           "best val action MSE",
-    model={}, train={"batch_size": 64}, steps=600, max_epochs=None, val_per_epoch=False,
-    monitor="action_mse", stop_patience=None, lr_patience=None)
+    "decay 1e-4, batch 64, gradient clip 1.0; a fixed 600 steps, validated ten times; the weights of the "
+    "best val action MSE",
+    model={},
+    train={"batch_size": 64},
+    steps=600,
+    max_epochs=None,
+    val_per_epoch=False,
+    monitor="action_mse",
+    stop_patience=None,
+    lr_patience=None,
+)
 
 SEED000 = Preset(
     name="seed000",
@@ -72,7 +85,12 @@ SEED000 = Preset(
 PRESETS: dict[str, Preset] = {p.name: p for p in (ILGATE, SEED000)}
 
 # Seed 000's Table 2, RoboMimic Square: W -> (latent forecast, BC) test action MSE.
-SEED_SQUARE = {1: (0.139408, 0.162013), 8: (0.142312, 0.193462), 32: (0.139927, 0.195074), 64: (0.140046, 0.191729)}
+SEED_SQUARE = {
+    1: (0.139408, 0.162013),
+    8: (0.142312, 0.193462),
+    32: (0.139927, 0.195074),
+    64: (0.140046, 0.191729),
+}
 
 
 def preset(name: str) -> Preset:

@@ -80,9 +80,16 @@ def _success(runs: list[dict | None]) -> dict[str, Any] | None:
     k = sum(sum(r["successes"]) for r in runs)
     n = sum(len(r["successes"]) for r in runs)
     lo, hi = wilson(k, n)
-    return {"skipped": None, "successes": k, "episodes": n, "rate": k / n if n else None, "ci_low": lo, "ci_high": hi,
-            "per_seed": [sum(r["successes"]) / len(r["successes"]) if r["successes"] else None for r in runs],
-            "eval_seeds": runs[0]["seeds"]}
+    return {
+        "skipped": None,
+        "successes": k,
+        "episodes": n,
+        "rate": k / n if n else None,
+        "ci_low": lo,
+        "ci_high": hi,
+        "per_seed": [sum(r["successes"]) / len(r["successes"]) if r["successes"] else None for r in runs],
+        "eval_seeds": runs[0]["seeds"],
+    }
 
 
 def build_table(cells: list[dict], columns: Sequence[str], windows: Sequence[int],

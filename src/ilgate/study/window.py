@@ -40,7 +40,9 @@ def release_and_processor(ws: Workspace, release_id: str, processor_id: str | No
         processor_id = matching[0]
     proc = load_processor(ws, processor_id)
     if proc.release_id != release.release_id:
-        raise UsageError(f"processor {proc.processor_id} belongs to {proc.release_id}, not {release.release_id}")
+        raise UsageError(
+            f"processor {proc.processor_id} belongs to {proc.release_id}, not {release.release_id}"
+        )
     return release, root, proc
 
 
@@ -50,16 +52,30 @@ def study_splits(release, root, layout) -> dict[str, EpisodeArrays]:
     for split, why in (("train", "trains every cell"), ("val", "chooses every cell's weights"),
                        ("test", "scores every cell")):
         if data[split] is None:
-            raise SplitError(f"release {release.release_id} has an empty {split} split, and the window study's "
-                             f"{split} split {why}; freeze the release with one (freeze-dataset --val/--test)")
+            raise SplitError(
+                f"release {release.release_id} has an empty {split} split, and the window study's "
+                f"{split} split {why}; freeze the release with one (freeze-dataset --val/--test)"
+            )
     return data  # type: ignore[return-value]
 
 
-def run_window_study(ws: Workspace, release_id: str, windows: Sequence[int], stages: Sequence[str] = STAGES, *,
-                     processor_id: str | None = None, presets: Sequence[str] = ("ilgate",),
-                     steps: int | None = None, seeds: Sequence[int] = (0, 1, 2), batch_size: int | None = None,
-                     model: dict | None = None, episodes: int | None = 0, horizon: int | None = None,
-                     progress: ProgressFactory | None = None, parallel: Parallel = SERIAL) -> dict[str, Any]:
+def run_window_study(
+    ws: Workspace,
+    release_id: str,
+    windows: Sequence[int],
+    stages: Sequence[str] = STAGES,
+    *,
+    processor_id: str | None = None,
+    presets: Sequence[str] = ("ilgate",),
+    steps: int | None = None,
+    seeds: Sequence[int] = (0, 1, 2),
+    batch_size: int | None = None,
+    model: dict | None = None,
+    episodes: int | None = 0,
+    horizon: int | None = None,
+    progress: ProgressFactory | None = None,
+    parallel: Parallel = SERIAL,
+) -> dict[str, Any]:
     """Train, score and (episodes > 0, or None for the gate file's count) roll out every cell.
 
     steps replaces a preset's fixed budget and caps an epoch budget; batch_size replaces the
@@ -67,7 +83,9 @@ def run_window_study(ws: Workspace, release_id: str, windows: Sequence[int], sta
     """
     bad = [s for s in stages if s not in STAGES]
     if bad or not stages:
-        raise UsageError(f"unknown study stage(s) {', '.join(bad) or '(none given)'}; choose from {', '.join(STAGES)}")
+        raise UsageError(
+            f"unknown study stage(s) {', '.join(bad) or '(none given)'}; choose from {', '.join(STAGES)}"
+        )
     if not windows or any(w < 1 for w in windows):
         raise UsageError(f"windows must be positive integers, got {list(windows)}")
     if not seeds:
@@ -97,26 +115,47 @@ def run_window_study(ws: Workspace, release_id: str, windows: Sequence[int], sta
                         if sim is not None:
                             t0 = time.perf_counter()
                             manifest = write_cell_checkpoint(ws, cell, release, proc, layout)
-                            cell.record["closed_loop"] = closed_loop(ws, manifest.checkpoint_id, release, root,
-                                                                     proc, sim, parallel)
+                            cell.record["closed_loop"] = closed_loop(
+                                ws, manifest.checkpoint_id, release, root, proc, sim, parallel
+                            )
                             rollout_s = time.perf_counter() - t0
                         cells.append(cell.record)
-                        timings.append({"column": column_id(recipe.name, stage), "n_obs_steps": w, "seed": seed,
-                                        "train_s": cell.train_s, "train_cpu_s": cell.train_cpu_s,
-                                        "score_s": cell.score_s, "rollout_s": rollout_s,
-                                        "steps_run": cell.record["steps_run"]})
+                        timings.append(
+                            {
+                                "column": column_id(recipe.name, stage),
+                                "n_obs_steps": w,
+                                "seed": seed,
+                                "train_s": cell.train_s,
+                                "train_cpu_s": cell.train_cpu_s,
+                                "score_s": cell.score_s,
+                                "rollout_s": rollout_s,
+                                "steps_run": cell.record["steps_run"],
+                            }
+                        )
                         advance(1)
     card = release.task_card
     content = {
-        "release_id": release.release_id, "processor_id": proc.processor_id, "task": card.task,
-        "action_names": list(card.action_names), "action_units": card.action_units,
-        "windows": list(windows), "stages": list(stages), "presets": [p.name for p in recipes],
+        "release_id": release.release_id,
+        "processor_id": proc.processor_id,
+        "task": card.task,
+        "action_names": list(card.action_names),
+        "action_units": card.action_units,
+        "windows": list(windows),
+        "stages": list(stages),
+        "presets": [p.name for p in recipes],
         "preset_settings": {p.name: p.model_dump(mode="json") for p in recipes},
-        "columns": columns, "seeds": list(seeds), "steps": steps, "batch_size": batch_size, "model": model or {},
+        "columns": columns,
+        "seeds": list(seeds),
+        "steps": steps,
+        "batch_size": batch_size,
+        "model": model or {},
         "splits": {k: {"episodes": len(v.lengths), "frames": int(v.lengths.sum())} for k, v in data.items()},
         "selection": "val",
-        "closed_loop": {**sim.model_dump(mode="json"), **bias_epochs(release, sim)} if sim is not None else None,
-        "cells": cells, "table": build_table(cells, columns, windows, list(card.action_names)),
+        "closed_loop": {**sim.model_dump(mode="json"), **bias_epochs(release, sim)}
+        if sim is not None
+        else None,
+        "cells": cells,
+        "table": build_table(cells, columns, windows, list(card.action_names)),
     }
     study_id = short_id("study", digest(content))
     out_dir = ws.reports / study_id
@@ -130,13 +169,19 @@ def run_window_study(ws: Workspace, release_id: str, windows: Sequence[int], sta
 def timing_markdown(timings: list[dict], columns: Sequence[str]) -> str:
     """Wall seconds per cell on this machine (not hashed: they vary run to run), and the training's CPU
     seconds, which a busy shared machine does not inflate (one training thread)."""
-    lines = ["## Wall time per cell (this machine; not part of the study id)", "",
-             "| column | W | seeds | train s (mean) | train CPU s | steps run (mean) | score s | checkpoint + rollouts s |",
-             "|---|---|---|---|---|---|---|---|"]
-    keys = sorted({(t["column"], t["n_obs_steps"]) for t in timings}, key=lambda k: (columns.index(k[0]), k[1]))
+    lines = [
+        "## Wall time per cell (this machine; not part of the study id)",
+        "",
+        "| column | W | seeds | train s (mean) | train CPU s | steps run (mean) | score s | checkpoint + "
+        "rollouts s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    keys = sorted(
+        {(t["column"], t["n_obs_steps"]) for t in timings}, key=lambda k: (columns.index(k[0]), k[1])
+    )
     for col, w in keys:
         mine = [t for t in timings if t["column"] == col and t["n_obs_steps"] == w]
-        mean = lambda k: sum(t[k] for t in mine) / len(mine)  # noqa: E731
+        mean = lambda k, mine=mine: sum(t[k] for t in mine) / len(mine)  # noqa: E731
         roll = f"{mean('rollout_s'):.1f}" if mine[0]["rollout_s"] is not None else "—"
         lines.append(f"| {col} | {w} | {len(mine)} | {mean('train_s'):.1f} | {mean('train_cpu_s'):.1f} | "
                      f"{mean('steps_run'):.0f} | "

@@ -20,8 +20,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from ilgate.sim.experts.common import (CLOSED, OPEN, Servo, Style, YawTracker, body_yaw, fingers_still, still,
-                                       wrap)
+from ilgate.sim.experts.common import (
+    CLOSED,
+    OPEN,
+    Servo,
+    Style,
+    YawTracker,
+    body_yaw,
+    fingers_still,
+    still,
+    wrap,
+)
 
 CARRY_Z = 1.02  # m, nut-centre height while carrying: its bottom (−0.01) clears the peg top
 HOVER = 0.07  # m above the grasp point before descending

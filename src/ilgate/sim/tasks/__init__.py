@@ -12,11 +12,37 @@ under ``ilgate.sim.experts`` if it has one); nothing outside ``ilgate.sim`` name
 from __future__ import annotations
 
 from ilgate.errors import UsageError
-from ilgate.sim.tasks.base import (ACTION_FRAME, ACTION_KEY, ACTION_NAMES, ACTION_UNITS, CALIBRATION,
-                                   CONTACT_LIMIT, EEF_POS, ENV_STATE_KEY, EPOCHS, FPS, LABEL_SOURCE_KEY,
-                                   LABEL_SOURCES, NOISE_KEY, OBJ_POS, OBJ_TO_EEF, PHASE_KEY, POS_SCALE,
-                                   PROJECTION_KEY, ROT_SCALE, SCENES, SENT_KEY, STATE_KEY, STATE_NAMES,
-                                   InitSampler, Scene, StatePhase, Task, TrueState, env_state_names)
+from ilgate.sim.tasks.base import (
+    ACTION_FRAME,
+    ACTION_KEY,
+    ACTION_NAMES,
+    ACTION_UNITS,
+    CALIBRATION,
+    CONTACT_LIMIT,
+    EEF_POS,
+    ENV_STATE_KEY,
+    EPOCHS,
+    FPS,
+    LABEL_SOURCE_KEY,
+    LABEL_SOURCES,
+    NOISE_KEY,
+    OBJ_POS,
+    OBJ_TO_EEF,
+    PHASE_KEY,
+    POS_SCALE,
+    PROJECTION_KEY,
+    ROT_SCALE,
+    SCENES,
+    SENT_KEY,
+    STATE_KEY,
+    STATE_NAMES,
+    InitSampler,
+    Scene,
+    StatePhase,
+    Task,
+    TrueState,
+    env_state_names,
+)
 from ilgate.sim.tasks.lift import LIFT
 from ilgate.sim.tasks.square import SQUARE
 

@@ -239,7 +239,9 @@ class Task:
     safety: SafetyCard  # the projection's limits
     sampler: InitSampler  # initial states and their bins
     styles: Mapping[str, Style] = field(default_factory=dict)  # operator -> style; none = no expert
-    calibration: Mapping[str, Mapping[str, tuple[float, float, float]]] = field(default_factory=lambda: CALIBRATION)
+    calibration: Mapping[str, Mapping[str, tuple[float, float, float]]] = field(
+        default_factory=lambda: CALIBRATION
+    )
 
     # -- scripted operators ------------------------------------------------------------------
     @property
@@ -247,7 +249,8 @@ class Task:
         return tuple(self.styles)
 
     def make_expert(self, operator: str) -> Expert:
-        """The scripted expert in ``operator``'s style (deterministic: the scene varies, the expert does not)."""
+        """The scripted expert in ``operator``'s style (deterministic: the scene varies, the expert
+        does not)."""
         if not self.styles:
             raise UsageError(f"task {self.name!r} has no scripted expert")
         if operator not in self.styles:
@@ -291,7 +294,10 @@ class Task:
 
     # -- the task card -----------------------------------------------------------------------
     def observation_layout(self) -> dict[str, list[str]]:
-        return {STATE_KEY: list(STATE_NAMES), ENV_STATE_KEY: env_state_names(self.object) + self.extra_names()}
+        return {
+            STATE_KEY: list(STATE_NAMES),
+            ENV_STATE_KEY: env_state_names(self.object) + self.extra_names(),
+        }
 
     def observation_units(self) -> dict[str, list[str]]:
         return {key: [unit_of(n) for n in names] for key, names in self.observation_layout().items()}
