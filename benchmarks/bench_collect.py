@@ -166,18 +166,28 @@ def main(argv=None) -> int:
         keep("raw", time_raw(args.task, args.seed, actions))
         keep("sim", time_sim(args.task, args.seed, args.episodes))
     frames = summary["frames"]
-    print(f"task {args.task}, {args.episodes} episodes, {frames} frames, success "
-          f"{summary['successes']}/{args.episodes}, best of {args.repeat}, torch threads {torch.get_num_threads()}")
+    print(
+        f"task {args.task}, {args.episodes} episodes, {frames} frames, success "
+        f"{summary['successes']}/{args.episodes}, best of {args.repeat}, torch threads "
+        f"{torch.get_num_threads()}"
+    )
     print(f"  {'':22s} {'wall s':>8s} {'frames/s':>9s} {'cpu s':>8s} {'frames/cpu-s':>13s}")
-    for name, label in (("raw", "raw robosuite"), ("sim", "ilgate SimEnv+expert"), ("collect", "ilgate collect")):
+    for name, label in (
+        ("raw", "raw robosuite"),
+        ("sim", "ilgate SimEnv+expert"),
+        ("collect", "ilgate collect"),
+    ):
         wall, cpu = best[name]
         print(f"  {label:22s} {wall:8.2f} {frames / wall:9.1f} {cpu:8.2f} {frames / cpu:13.1f}")
     for name, label in (("sim", "SimEnv+expert"), ("collect", "collect")):
         wall = 100 * (best[name][0] / best["raw"][0] - 1)
         cpu = 100 * (best[name][1] / best["raw"][1] - 1)
         print(f"  overhead of {label:14s} over raw: wall {wall:+.1f} %, cpu {cpu:+.1f} %  (target <= 15 %)")
-    print(f"  of which inside lerobot's writer: {writer_cpu:.2f} cpu s = "
-          f"{100 * writer_cpu / best['raw'][1]:.1f} % of raw ({1e3 * writer_cpu / args.episodes:.0f} ms an episode)")
+    print(
+        f"  of which inside lerobot's writer: {writer_cpu:.2f} cpu s = "
+        f"{100 * writer_cpu / best['raw'][1]:.1f} % of raw ({1e3 * writer_cpu / args.episodes:.0f} ms an "
+        "episode)"
+    )
     return 0
 
 

@@ -65,7 +65,9 @@ def raw_ticks_per_s(task: str, ticks: int = 400) -> float:
 def gate_file(path: Path, episodes: int) -> Path:
     text = GATES.read_text()
     text = re.sub(r"^measure_latency = true", "measure_latency = false", text, flags=re.M)
-    text = re.sub(r"^episodes = (\d+)", lambda m: f"episodes = {min(int(m.group(1)), episodes)}", text, flags=re.M)
+    text = re.sub(
+        r"^episodes = (\d+)", lambda m: f"episodes = {min(int(m.group(1)), episodes)}", text, flags=re.M
+    )
     path.write_text(text)
     return path
 
@@ -96,8 +98,13 @@ def main() -> None:
                  progress=False)
     first_train_s = time.perf_counter() - t0
 
-    out = run_dagger(ws, ckpt.checkpoint_id, make_options(1, args.episodes, 0.0, gate_episodes=args.gate_episodes),
-                     gate_file=gate_file(root / "gates.toml", args.gate_episodes), progress=False)
+    out = run_dagger(
+        ws,
+        ckpt.checkpoint_id,
+        make_options(1, args.episodes, 0.0, gate_episodes=args.gate_episodes),
+        gate_file=gate_file(root / "gates.toml", args.gate_episodes),
+        progress=False,
+    )
     rec = out.rounds[0]
     ticks = sum(rec.frames.values())  # one frame per rollout tick
     raw = raw_ticks_per_s(args.task)

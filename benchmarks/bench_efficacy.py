@@ -63,12 +63,20 @@ def main() -> None:
     efficacy_s, rec = _timed(["gate", "efficacy", *common, *(["--paired"] if args.paired else []),
                               "--reseeds", str(args.reseeds)], root)
     runs = 1 + len(rec.get("perturbations", [])) + args.reseeds
-    out = {"checkpoint": checkpoint, "gate_file": str(gates or "workspace default"), "episodes": args.episodes,
-           "gate_run_s": round(plain_s, 1), "efficacy_s": round(efficacy_s, 1),
-           "ratio": round(efficacy_s / plain_s, 2), "gate_file_runs": runs,
-           "ratio_per_gate_file_run": round(efficacy_s / plain_s / runs, 3),
-           "paired": args.paired, "reseeds": args.reseeds, "efficacy_wall_s": rec.get("wall_s"),
-           "efficacy_report": rec.get("report_path")}
+    out = {
+        "checkpoint": checkpoint,
+        "gate_file": str(gates or "workspace default"),
+        "episodes": args.episodes,
+        "gate_run_s": round(plain_s, 1),
+        "efficacy_s": round(efficacy_s, 1),
+        "ratio": round(efficacy_s / plain_s, 2),
+        "gate_file_runs": runs,
+        "ratio_per_gate_file_run": round(efficacy_s / plain_s / runs, 3),
+        "paired": args.paired,
+        "reseeds": args.reseeds,
+        "efficacy_wall_s": rec.get("wall_s"),
+        "efficacy_report": rec.get("report_path"),
+    }
     print(json.dumps(out, indent=2))
     if args.json:
         args.json.write_text(json.dumps(out, indent=2) + "\n")

@@ -40,8 +40,16 @@ def _chunks(k: int, n_ticks: int, rng: np.random.Generator) -> list[tuple[int, C
 
 def bench(k: int, aggregate: bool, n_ticks: int, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
-    cfg = ExecutorConfig(clock_domain="sim", control_period=1.0 / HZ, aggregate=aggregate, aggregation_lambda=0.5,
-                         state_threshold=1.0, state_scale=(1.0,) * STATE_DIM, action_bound=1.0, max_age=k / HZ)
+    cfg = ExecutorConfig(
+        clock_domain="sim",
+        control_period=1.0 / HZ,
+        aggregate=aggregate,
+        aggregation_lambda=0.5,
+        state_threshold=1.0,
+        state_scale=(1.0,) * STATE_DIM,
+        action_bound=1.0,
+        max_age=k / HZ,
+    )
     ex = ChunkExecutor(cfg)
     arrivals = _chunks(k, n_ticks, rng)
     state = np.zeros(STATE_DIM)
@@ -62,13 +70,18 @@ def bench(k: int, aggregate: bool, n_ticks: int, seed: int = 0) -> dict:
     warm = n_ticks // 10  # the first ticks fill the queue
     tk, sb = np.asarray(tick_ns[warm:]) / 1e3, np.asarray(submit_ns) / 1e3
     m = ex.metrics()
-    return {"K": k, "aggregate": aggregate, "ticks": n_ticks - warm,
-            "tick_us_p50": round(float(np.percentile(tk, 50)), 2),
-            "tick_us_p95": round(float(np.percentile(tk, 95)), 2),
-            "tick_us_max": round(float(tk.max()), 1),
-            "submit_us_p50": round(float(np.percentile(sb, 50)), 2),
-            "submit_us_p95": round(float(np.percentile(sb, 95)), 2),
-            "mean_contributors": round(float(np.mean(contributors[warm:])), 2), "underrun_ticks": m.underrun_ticks}
+    return {
+        "K": k,
+        "aggregate": aggregate,
+        "ticks": n_ticks - warm,
+        "tick_us_p50": round(float(np.percentile(tk, 50)), 2),
+        "tick_us_p95": round(float(np.percentile(tk, 95)), 2),
+        "tick_us_max": round(float(tk.max()), 1),
+        "submit_us_p50": round(float(np.percentile(sb, 50)), 2),
+        "submit_us_p95": round(float(np.percentile(sb, 95)), 2),
+        "mean_contributors": round(float(np.mean(contributors[warm:])), 2),
+        "underrun_ticks": m.underrun_ticks,
+    }
 
 
 def chunk_build_us(k: int, n: int = 300) -> float:
@@ -91,8 +104,11 @@ def main(argv: list[str] | None = None) -> int:
         for aggregate in (True, False):
             r = bench(k, aggregate, args.ticks) | {"chunk_build_us": build}
             rows.append(r)
-            print(f"{k:>3} {str(aggregate):>9} {r['tick_us_p50']:>12} {r['tick_us_p95']:>12} {r['tick_us_max']:>12} "
-                  f"{r['submit_us_p50']:>14} {r['mean_contributors']:>12} {build:>15}")
+            print(
+                f"{k:>3} {str(aggregate):>9} {r['tick_us_p50']:>12} {r['tick_us_p95']:>12} "
+                f"{r['tick_us_max']:>12} "
+                f"{r['submit_us_p50']:>14} {r['mean_contributors']:>12} {build:>15}"
+            )
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, sort_keys=True, indent=2)

@@ -98,8 +98,16 @@ def build(root: Path, size_mb: int) -> Path:
         path.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(table, path)
         for e in np.unique(ep).tolist():
-            episodes.append({"episode_index": e, "length": EPISODE_LEN, "data/chunk_index": 0, "data/file_index": f,
-                             "dataset_from_index": e * EPISODE_LEN, "dataset_to_index": (e + 1) * EPISODE_LEN})
+            episodes.append(
+                {
+                    "episode_index": e,
+                    "length": EPISODE_LEN,
+                    "data/chunk_index": 0,
+                    "data/file_index": f,
+                    "dataset_from_index": e * EPISODE_LEN,
+                    "dataset_to_index": (e + 1) * EPISODE_LEN,
+                }
+            )
     keep = [c for c in ep_table.column_names if not c.startswith("stats/")]
     rows = {c: [r.get(c, 0) for r in episodes] for c in keep if c != "tasks"}
     rows["tasks"] = [["lift"]] * n_eps
@@ -202,7 +210,9 @@ def main() -> None:
     ap.add_argument("--size-mb", type=int, default=520)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--cpus", default="0", help="CPU(s) for the one-core runs, e.g. 0")
-    ap.add_argument("--rss-size-mb", type=int, default=0, help="also: peak RSS of a freeze this large (e.g. 2100)")
+    ap.add_argument(
+        "--rss-size-mb", type=int, default=0, help="also: peak RSS of a freeze this large (e.g. 2100)"
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -222,8 +232,11 @@ def main() -> None:
     cpu: dict[str, list[float]] = {k: [] for k in ("hash", "copy", "copy_fsync", "freeze_1", "freeze_all")}
     for _ in range(args.repeats):
         os.sched_setaffinity(0, one)
-        for key, fn in (("hash", lambda: hash_loop(files)), ("copy", lambda: copy_loop(files, scratch / "copy")),
-                        ("copy_fsync", lambda: copy_loop(files, scratch / "copy", sync=True))):
+        for key, fn in (
+            ("hash", lambda: hash_loop(files)),
+            ("copy", lambda: copy_loop(files, scratch / "copy")),
+            ("copy_fsync", lambda: copy_loop(files, scratch / "copy", sync=True)),
+        ):
             wall, used = timed(fn)
             runs[key].append(wall)
             cpu[key].append(used)
@@ -275,20 +288,34 @@ def main() -> None:
     print(f"  bare sha256 loop        {m['hash']:8.1f} MB/s")
     print(f"  read+hash+write (limit) {m['copy']:8.1f} MB/s  ({q['copy_over_hash']:.2f} x hash)")
     print(f"  read+hash+write+fsync   {m['copy_fsync']:8.1f} MB/s")
-    print(f"  ilgate freeze           {m['freeze_1']:8.1f} MB/s  {q['freeze_one_core_over_copy']:.2f} x the limit "
-          f"({b['freeze_one_core_over_copy']:.2f} best; target 0.8)")
-    print(f"    its data pass         {m['scan_1']:8.1f} MB/s  {q['scan_one_core_over_copy']:.2f} x the limit "
-          f"({b['scan_one_core_over_copy']:.2f} best)")
+    print(
+        f"  ilgate freeze           {m['freeze_1']:8.1f} MB/s  {q['freeze_one_core_over_copy']:.2f} x the "
+        "limit "
+        f"({b['freeze_one_core_over_copy']:.2f} best; target 0.8)"
+    )
+    print(
+        f"    its data pass         {m['scan_1']:8.1f} MB/s  {q['scan_one_core_over_copy']:.2f} x the limit "
+        f"({b['scan_one_core_over_copy']:.2f} best)"
+    )
     c = r["cpu_s_median"]
     print(f"  in CPU seconds          copy {c['copy']:.3f}, freeze {c['freeze_1']:.3f}: "
           f"{r['cpu_ratio_freeze_one_core_over_copy']:.2f} x")
     print(f"all {len(all_cpus)} cores:")
-    print(f"  ilgate freeze           {m['freeze_all']:8.1f} MB/s  {q['freeze_all_cores_over_one_core_copy']:.2f} x "
-          f"the one-core limit ({b['freeze_all_cores_over_one_core_copy']:.2f} best; target 1.3)")
-    print(f"    its data pass         {m['scan_all']:8.1f} MB/s  {q['scan_all_cores_over_one_core_copy']:.2f} x "
-          f"the one-core limit ({b['scan_all_cores_over_one_core_copy']:.2f} best)")
+    print(
+        f"  ilgate freeze           {m['freeze_all']:8.1f} MB/s  "
+        f"{q['freeze_all_cores_over_one_core_copy']:.2f} x "
+        f"the one-core limit ({b['freeze_all_cores_over_one_core_copy']:.2f} best; target 1.3)"
+    )
+    print(
+        f"    its data pass         {m['scan_all']:8.1f} MB/s  {q['scan_all_cores_over_one_core_copy']:.2f} "
+        "x "
+        f"the one-core limit ({b['scan_all_cores_over_one_core_copy']:.2f} best)"
+    )
     if "peak_rss" in r:
-        print(f"peak RSS of one freeze of {r['peak_rss']['dataset_mb']:.0f} MB: {r['peak_rss']['peak_rss_mb']:.0f} MB")
+        print(
+            f"peak RSS of one freeze of {r['peak_rss']['dataset_mb']:.0f} MB: "
+            f"{r['peak_rss']['peak_rss_mb']:.0f} MB"
+        )
 
 
 if __name__ == "__main__":

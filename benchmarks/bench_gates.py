@@ -96,7 +96,7 @@ def gate_context(ws, checkpoint: str, episodes: int, scratch: Path):
 def record(ctx, inputs, seeds) -> tuple[list, list]:
     """Observations and sent actions of one gate-like episode, for the raw side to replay."""
     from ilgate.gates.closed_loop import rollout
-    from ilgate.gates.timing import timing_contract, held_out_epochs, keys
+    from ilgate.gates.timing import held_out_epochs, keys, timing_contract
     from ilgate.sim.envs import make_env
 
     card = inputs.release.task_card
@@ -120,8 +120,11 @@ class Meter:
         from ilgate.sim import envs
 
         self.s = {"sim_env_step": 0.0, "sim_env_reset": 0.0, "policy": 0.0}
-        for owner, name, key in ((envs.SimEnv, "step", "sim_env_step"), (envs.SimEnv, "reset", "sim_env_reset"),
-                                 (policy, "predict_chunk", "policy")):
+        for owner, name, key in (
+            (envs.SimEnv, "step", "sim_env_step"),
+            (envs.SimEnv, "reset", "sim_env_reset"),
+            (policy, "predict_chunk", "policy"),
+        ):
             setattr(owner, name, self._timed(getattr(owner, name), key))
 
     def _timed(self, fn, key):
@@ -149,7 +152,7 @@ def raw(inputs, seeds, lengths, calls, observations, actions) -> tuple[float, fl
     env = robosuite.make(card.env_name, robots="Panda", has_renderer=False, has_offscreen_renderer=False,
                          use_camera_obs=False, control_freq=tasks.FPS, horizon=10 * card.horizon,
                          ignore_done=True, hard_reset=False, seed=seeds[0])
-    for seed, n in zip(seeds, lengths):
+    for n in lengths:  # each episode's length, one reset each (a reset draws the next placement)
         env.reset()
         for t in range(n):
             env.step(actions[t % len(actions)])
@@ -200,24 +203,35 @@ def main(argv=None) -> int:
         env_s.append(e)
         policy_s.append(p)
         raw_cpu.append(c)
-    raw_s = [e + p for e, p in zip(env_s, policy_s)]
+    raw_s = [e + p for e, p in zip(env_s, policy_s, strict=True)]
     out = {
-        "checkpoint": checkpoint, "stage": args.stage, "episodes": args.episodes, "steps": steps,
-        "policy_calls": n_calls, "repeats": args.repeats,
-        "torch_threads": args.threads, "success_rate": result.metrics["success_rate"],
-        "gate_s": gate_s, "raw_env_s": env_s, "policy_s": policy_s,
+        "checkpoint": checkpoint,
+        "stage": args.stage,
+        "episodes": args.episodes,
+        "steps": steps,
+        "policy_calls": n_calls,
+        "repeats": args.repeats,
+        "torch_threads": args.threads,
+        "success_rate": result.metrics["success_rate"],
+        "gate_s": gate_s,
+        "raw_env_s": env_s,
+        "policy_s": policy_s,
         "gate_steps_per_s": steps / statistics.median(gate_s),
         "raw_env_steps_per_s": steps / statistics.median(env_s),
         "policy_ms_per_call": 1000 * statistics.median(policy_s) / n_calls,
-        "overhead_pct_median": 100 * (statistics.median(g / r for g, r in zip(gate_s, raw_s)) - 1),
+        "overhead_pct_median": 100
+        * (statistics.median(g / r for g, r in zip(gate_s, raw_s, strict=True)) - 1),
         "overhead_pct_total": 100 * (sum(gate_s) / sum(raw_s) - 1),
         "overhead_pct_min": 100 * (min(gate_s) / min(raw_s) - 1),
-        "gate_cpu_s": gate_cpu, "raw_cpu_s": raw_cpu,
-        "cpu_overhead_pct_median": 100 * (statistics.median(g / r for g, r in zip(gate_cpu, raw_cpu)) - 1),
+        "gate_cpu_s": gate_cpu,
+        "raw_cpu_s": raw_cpu,
+        "cpu_overhead_pct_median": 100
+        * (statistics.median(g / r for g, r in zip(gate_cpu, raw_cpu, strict=True)) - 1),
         "cpu_overhead_pct_total": 100 * (sum(gate_cpu) / sum(raw_cpu) - 1),
         "gate_cpu_split_s": {k: statistics.median(x[k] for x in split) for k in split[0]},
         "rest_ms_per_step": 1000 * statistics.median(x["rest"] for x in split) / steps,
-        "rest_pct_of_raw_cpu": 100 * statistics.median(x["rest"] / r for x, r in zip(split, raw_cpu)),
+        "rest_pct_of_raw_cpu": 100
+        * statistics.median(x["rest"] / r for x, r in zip(split, raw_cpu, strict=True)),
         "target_pct": 10.0,
     }
     if args.json:
@@ -226,16 +240,27 @@ def main(argv=None) -> int:
         print(f"simulation gate (executor path), {args.stage}, {args.episodes} episodes, {steps} steps, "
               f"{n_calls} policy calls, {args.repeats} repeats (torch threads {args.threads})")
         print(f"  gate          {statistics.median(gate_s):7.2f} s  ({out['gate_steps_per_s']:.0f} steps/s)")
-        print(f"  raw robosuite {statistics.median(env_s):7.2f} s  ({out['raw_env_steps_per_s']:.0f} steps/s)")
-        print(f"  policy calls  {statistics.median(policy_s):7.2f} s  ({out['policy_ms_per_call']:.2f} ms/call)")
-        print(f"  overhead      {out['overhead_pct_median']:+.1f} % (median of pairs), "
-              f"{out['overhead_pct_total']:+.1f} % (totals), {out['overhead_pct_min']:+.1f} % (min vs min) wall; "
-              f"{out['cpu_overhead_pct_median']:+.1f} % (median), {out['cpu_overhead_pct_total']:+.1f} % (totals) "
-              "CPU time; target <= +10 %")
+        print(
+            f"  raw robosuite {statistics.median(env_s):7.2f} s  ({out['raw_env_steps_per_s']:.0f} steps/s)"
+        )
+        print(
+            f"  policy calls  {statistics.median(policy_s):7.2f} s  ({out['policy_ms_per_call']:.2f} ms/call)"
+        )
+        print(
+            f"  overhead      {out['overhead_pct_median']:+.1f} % (median of pairs), "
+            f"{out['overhead_pct_total']:+.1f} % (totals), {out['overhead_pct_min']:+.1f} % (min vs min) "
+            "wall; "
+            f"{out['cpu_overhead_pct_median']:+.1f} % (median), {out['cpu_overhead_pct_total']:+.1f} % "
+            "(totals) "
+            "CPU time; target <= +10 %"
+        )
         sp = out["gate_cpu_split_s"]
-        print(f"  gate CPU      SimEnv.step {sp['sim_env_step']:.2f} s, SimEnv.reset {sp['sim_env_reset']:.2f} s, "
-              f"policy {sp['policy']:.2f} s, rest {sp['rest']:.2f} s ({out['rest_ms_per_step']:.2f} ms/step, "
-              f"{out['rest_pct_of_raw_cpu']:.1f} % of raw CPU: rollout path + bookkeeping)")
+        print(
+            f"  gate CPU      SimEnv.step {sp['sim_env_step']:.2f} s, SimEnv.reset "
+            f"{sp['sim_env_reset']:.2f} s, "
+            f"policy {sp['policy']:.2f} s, rest {sp['rest']:.2f} s ({out['rest_ms_per_step']:.2f} ms/step, "
+            f"{out['rest_pct_of_raw_cpu']:.1f} % of raw CPU: rollout path + bookkeeping)"
+        )
     return 0
 
 

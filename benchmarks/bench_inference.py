@@ -21,9 +21,9 @@ def main() -> None:
     ap.add_argument("--calls", type=int, default=300)
     args = ap.parse_args()
 
+    from ilgate.policies.checkpoint import load_checkpoint
     from ilgate.release.frames import read_frames
     from ilgate.release.freeze import load_release
-    from ilgate.policies.checkpoint import load_checkpoint
     from ilgate.workspace import find_workspace
 
     ws = find_workspace()
@@ -45,7 +45,9 @@ def main() -> None:
             policy.predict_chunk(history[: t + 1])
             times.append((time.perf_counter() - start) * 1000)
         p50, p95 = np.percentile(times, [50, 95])
-        print(f"{m.stage:<16} {m.chunk_size:>3} {m.n_obs_steps:>4} {p50:>8.2f} {p95:>8.2f} {max(times):>8.2f}")
+        print(
+            f"{m.stage:<16} {m.chunk_size:>3} {m.n_obs_steps:>4} {p50:>8.2f} {p95:>8.2f} {max(times):>8.2f}"
+        )
 
 
 if __name__ == "__main__":

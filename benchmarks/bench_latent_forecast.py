@@ -20,7 +20,8 @@ what the step costs on an idle core; on a busy shared machine wall time is sever
 The ratio it reports: peak step memory at W = 64 over W = 1 per stage (linear in W: activations
 are (B, W, d_model) and the MLP's input layer is W·D wide).
 
-    python benchmarks/bench_latent_forecast.py [--preset ilgate|seed000] [--cells] [--device cpu|cuda] [--json]
+    python benchmarks/bench_latent_forecast.py [--preset ilgate|seed000] [--cells] \
+        [--device cpu|cuda] [--json]
 """
 
 from __future__ import annotations
@@ -56,10 +57,19 @@ def _model(stage: str, window: int, preset: str):
     return st.model_cls(cfg)
 
 
-def one_step(stage: str, window: int, preset: str, device: str, threads: int, warmup: int, steps: int) -> dict:
+def one_step(
+    stage: str, window: int, preset: str, device: str, threads: int, warmup: int, steps: int
+) -> dict:
     import torch
 
-    from ilgate.policies.window_data import ACTION, NEXT_OBS_WINDOW, NEXT_PAD_MASK, NEXT_VALID, OBS_WINDOW, PAD_MASK
+    from ilgate.policies.window_data import (
+        ACTION,
+        NEXT_OBS_WINDOW,
+        NEXT_PAD_MASK,
+        NEXT_VALID,
+        OBS_WINDOW,
+        PAD_MASK,
+    )
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
@@ -102,12 +112,21 @@ def one_step(stage: str, window: int, preset: str, device: str, threads: int, wa
     if cuda:
         peak_mib = (torch.cuda.max_memory_allocated() - cuda0) / 2**20
     times.sort()
-    return {"kind": "step", "stage": stage, "n_obs_steps": window, "preset": preset, "batch": batch_size,
-            "params": sum(p.numel() for p in model.parameters()),
-            "step_ms_p50": 1e3 * statistics.median(times), "step_ms_p90": 1e3 * times[int(0.9 * (len(times) - 1))],
-            "cpu_ms_p50": 1e3 * statistics.median(cpu),
-            "peak_mib": peak_mib, "memory": "cuda_max_allocated_delta" if cuda else "rss_highwater_delta",
-            "device": device, "threads": threads}
+    return {
+        "kind": "step",
+        "stage": stage,
+        "n_obs_steps": window,
+        "preset": preset,
+        "batch": batch_size,
+        "params": sum(p.numel() for p in model.parameters()),
+        "step_ms_p50": 1e3 * statistics.median(times),
+        "step_ms_p90": 1e3 * times[int(0.9 * (len(times) - 1))],
+        "cpu_ms_p50": 1e3 * statistics.median(cpu),
+        "peak_mib": peak_mib,
+        "memory": "cuda_max_allocated_delta" if cuda else "rss_highwater_delta",
+        "device": device,
+        "threads": threads,
+    }
 
 
 def one_cell(stage: str, window: int, preset: str, cell_steps: int) -> dict:
@@ -118,9 +137,15 @@ def one_cell(stage: str, window: int, preset: str, cell_steps: int) -> dict:
     from ilgate.study import train_cell
 
     obs, act = "observation.state", "action"
-    layout = FeatureLayout(state_key=obs, env_state_key=None, action_key=act, observation_keys=(obs,),
-                           dims={obs: OBS_DIM, act: ACTION_DIM}, normalization={obs: "mean_std", act: "mean_std"},
-                           fps=20)
+    layout = FeatureLayout(
+        state_key=obs,
+        env_state_key=None,
+        action_key=act,
+        observation_keys=(obs,),
+        dims={obs: OBS_DIM, act: ACTION_DIM},
+        normalization={obs: "mean_std", act: "mean_std"},
+        fps=20,
+    )
     stats = {k: {"mean": np.zeros(d, np.float32), "std": np.ones(d, np.float32)}
              for k, d in ((obs, OBS_DIM), (act, ACTION_DIM))}
     rng = np.random.default_rng(0)
@@ -144,14 +169,33 @@ def one_cell(stage: str, window: int, preset: str, cell_steps: int) -> dict:
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "threads": 1}
 
 
-def run(kind: str, preset: str, device: str, threads: int, warmup: int, steps: int, cell_steps: int) -> list[dict]:
+def run(
+    kind: str, preset: str, device: str, threads: int, warmup: int, steps: int, cell_steps: int
+) -> list[dict]:
     """Every (stage, W) in its own subprocess; returns one row each."""
     rows = []
     for stage in STAGES:
         for w in WINDOWS:
-            cmd = [sys.executable, os.path.abspath(__file__), "--one", kind, stage, str(w), "--preset", preset,
-                   "--device", device, "--threads", str(threads), "--warmup", str(warmup), "--steps", str(steps),
-                   "--cell-steps", str(cell_steps)]
+            cmd = [
+                sys.executable,
+                os.path.abspath(__file__),
+                "--one",
+                kind,
+                stage,
+                str(w),
+                "--preset",
+                preset,
+                "--device",
+                device,
+                "--threads",
+                str(threads),
+                "--warmup",
+                str(warmup),
+                "--steps",
+                str(steps),
+                "--cell-steps",
+                str(cell_steps),
+            ]
             out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
             rows.append(json.loads(out.strip().splitlines()[-1]))
     return rows
@@ -160,12 +204,17 @@ def run(kind: str, preset: str, device: str, threads: int, warmup: int, steps: i
 def table(rows: list[dict]) -> str:
     r0 = rows[0]
     if r0["kind"] == "step":
-        head = f"{'stage':<16} {'W':>3} {'params':>9} {'p50 ms':>8} {'p90 ms':>8} {'cpu ms':>8} {'peak MiB':>9}"
+        head = (
+            f"{'stage':<16} {'W':>3} {'params':>9} {'p50 ms':>8} {'p90 ms':>8} {'cpu ms':>8} {'peak MiB':>9}"
+        )
         lines = [head, "-" * len(head)]
         lines += [f"{r['stage']:<16} {r['n_obs_steps']:>3} {r['params']:>9} {r['step_ms_p50']:>8.1f} "
                   f"{r['step_ms_p90']:>8.1f} {r['cpu_ms_p50']:>8.1f} {r['peak_mib']:>9.1f}" for r in rows]
-        lines.append(f"preset {r0['preset']}, batch {r0['batch']}, fwd+bwd, {r0['device']}, {r0['threads']} thread(s), "
-                     f"memory = {r0['memory']}")
+        lines.append(
+            f"preset {r0['preset']}, batch {r0['batch']}, fwd+bwd, {r0['device']}, {r0['threads']} "
+            "thread(s), "
+            f"memory = {r0['memory']}"
+        )
         for stage in STAGES:
             mine = {r["n_obs_steps"]: r for r in rows if r["stage"] == stage}
             lo, hi = mine[WINDOWS[0]]["peak_mib"], mine[WINDOWS[-1]]["peak_mib"]
@@ -175,9 +224,12 @@ def table(rows: list[dict]) -> str:
     head = (f"{'stage':<16} {'W':>3} {'params':>9} {'steps':>6} {'steps/s':>8} {'train s':>8} {'cpu s':>8} "
             f"{'score s':>8} {'peak MiB':>9}")
     lines = [head, "-" * len(head)]
-    lines += [f"{r['stage']:<16} {r['n_obs_steps']:>3} {r['params']:>9} {r['steps_run']:>6} {r['steps_per_s']:>8.1f} "
-              f"{r['train_s']:>8.1f} {r['train_cpu_s']:>8.1f} {r['score_s']:>8.2f} {r['peak_rss_mib']:>9.0f}"
-              for r in rows]
+    lines += [
+        f"{r['stage']:<16} {r['n_obs_steps']:>3} {r['params']:>9} {r['steps_run']:>6} "
+        f"{r['steps_per_s']:>8.1f} "
+        f"{r['train_s']:>8.1f} {r['train_cpu_s']:>8.1f} {r['score_s']:>8.2f} {r['peak_rss_mib']:>9.0f}"
+        for r in rows
+    ]
     frames = EPISODES["train"] * EPISODE_LEN
     lines.append(f"preset {r0['preset']}, one study cell on {frames} synthetic train frames (D={OBS_DIM}), "
                  f"1 training thread, peak = the subprocess's whole RSS high-water mark")

@@ -129,8 +129,14 @@ def launch(command: str, ws_root: Path, args: list[str], kill_at=None) -> dict:
             return {"killed": True, "elapsed": elapsed, "t_marker": t_marker}
         time.sleep(0.005)
     out, err = proc.communicate()
-    return {"killed": False, "elapsed": time.perf_counter() - start, "t_marker": t_marker, "rc": proc.returncode,
-            "stdout": out, "stderr": err}
+    return {
+        "killed": False,
+        "elapsed": time.perf_counter() - start,
+        "t_marker": t_marker,
+        "rc": proc.returncode,
+        "stdout": out,
+        "stderr": err,
+    }
 
 
 def reference_run(command: str, ws_root: Path, args: list[str]) -> tuple[dict, dict]:
@@ -173,7 +179,9 @@ def check_workspace(ws: Workspace) -> tuple[list[str], dict[str, int]]:
         seen["decisions"] += 1
         result = in_process(ws.root, ["gate", "check", str(decision)])
         if result.exit_code not in (0, 3):
-            problems.append(f"{decision.parent.name}: gate check exit {result.exit_code}: {result.stderr.strip()}")
+            problems.append(
+                f"{decision.parent.name}: gate check exit {result.exit_code}: {result.stderr.strip()}"
+            )
     return problems, seen
 
 
@@ -235,7 +243,7 @@ def trials(command: str, n: int, rng: random.Random, base: Path, ref: Workspace,
         in_work = figures["kills"] % 2 == 1
         if in_work:  # inside the command's own work: after it touches the workspace
             frac = rng.random()
-            kill_at = lambda e, m, frac=frac: m is not None and e >= m + frac * work  # noqa: E731
+            kill_at = lambda e, m, frac=frac, work=work: m is not None and e >= m + frac * work  # noqa: E731
             where = f"work+{frac:4.0%}"
         else:
             delay = rng.uniform(0.8 * imports, wall)
@@ -255,8 +263,11 @@ def trials(command: str, n: int, rng: random.Random, base: Path, ref: Workspace,
         problems, seen = check_workspace(ws)
         staged = leftovers(ws)
         state = any((ws.store / "tmp" / "train").glob("*/state.json"))
-        published = {"freeze": bool(ws.manifest_ids("datasets")), "train": bool(ws.manifest_ids("checkpoints")),
-                     "gate": any(ws.reports.glob("run-*/decision.json"))}[command]
+        published = {
+            "freeze": bool(ws.manifest_ids("datasets")),
+            "train": bool(ws.manifest_ids("checkpoints")),
+            "gate": any(ws.reports.glob("run-*/decision.json")),
+        }[command]
         figures["output_already_published"] += int(published)
         figures["resumable_state_left"] += int(state)
         figures["staging_left"] += int(staged > 0)
@@ -310,10 +321,13 @@ def main() -> int:
     ids["checkpoint"] = refs["train"]["checkpoint_id"]
     timing["gate"], refs["gate"] = reference_run("gate", ref.root, cli_args("gate", ids))
     refs["gate"]["report_digest"] = json.loads((ref.root / refs["gate"]["report_path"]).read_text())["digest"]
-    print(f"reference (uninterrupted, subprocess): imports {imports:.1f} s; "
-          + ", ".join(f"{c} {t['elapsed']:.1f} s (work from {t['t_marker']:.1f} s)" for c, t in timing.items())
-          + f"; release {ids['release']}, checkpoint {ids['checkpoint']}, run {refs['gate']['run_id']} "
-            f"{refs['gate']['decision']}", flush=True)
+    print(
+        f"reference (uninterrupted, subprocess): imports {imports:.1f} s; "
+        + ", ".join(f"{c} {t['elapsed']:.1f} s (work from {t['t_marker']:.1f} s)" for c, t in timing.items())
+        + f"; release {ids['release']}, checkpoint {ids['checkpoint']}, run {refs['gate']['run_id']} "
+        f"{refs['gate']['decision']}",
+        flush=True,
+    )
 
     summary, failed = {}, False
     for command in [c.strip() for c in opts.commands.split(",") if c.strip()]:
@@ -321,9 +335,18 @@ def main() -> int:
         summary[command] = figures
         failed |= figures["problems"] > 0
         print(f"{command}: {json.dumps(figures)}", flush=True)
-    print(json.dumps({"imports_s": round(imports, 2),
-                      "reference_s": {k: {"wall": round(t["elapsed"], 2), "work_from": round(t["t_marker"], 2)}
-                                      for k, t in timing.items()}, "figures": summary}))
+    print(
+        json.dumps(
+            {
+                "imports_s": round(imports, 2),
+                "reference_s": {
+                    k: {"wall": round(t["elapsed"], 2), "work_from": round(t["t_marker"], 2)}
+                    for k, t in timing.items()
+                },
+                "figures": summary,
+            }
+        )
+    )
     return 1 if failed else 0
 
 

@@ -23,13 +23,20 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.gates.fakes
 
+from tests.gates.fakes import ladder_text, make_inputs, make_workspace, registry  # noqa: E402
+
 from ilgate.decision import read_decision  # noqa: E402
 from ilgate.gates.runner import run_gates  # noqa: E402
 from ilgate.ledger import Ledger, record_promotion  # noqa: E402
 from ilgate.report.verify import CheckOptions, check_decision  # noqa: E402
-from ilgate.signing import (generate_key, load_signing_key, load_trusted_keys, statement, verify,  # noqa: E402
-                            write_trusted_keys)
-from tests.gates.fakes import ladder_text, make_inputs, make_workspace, registry  # noqa: E402
+from ilgate.signing import (  # noqa: E402
+    generate_key,
+    load_signing_key,
+    load_trusted_keys,
+    statement,
+    verify,
+    write_trusted_keys,
+)
 
 
 def _ms(fn, n: int) -> dict[str, float]:
@@ -55,19 +62,32 @@ def main() -> None:
         key = load_signing_key(tmp / "keys" / "ci.pem")
         write_trusted_keys(tmp / "trusted.json", [pub])
         trusted = load_trusted_keys(tmp / "trusted.json")
-        stmt = statement(checkpoint_id="ckpt-0123456789abcdef", release_id="rel-0123456789abcdef",
-                         processor_id="proc-0123456789abcdef", gate_file_digest="a" * 64, report_digest="b" * 64,
-                         decision="promote", ledger_sequence=41, ledger_previous="c" * 64)
+        stmt = statement(
+            checkpoint_id="ckpt-0123456789abcdef",
+            release_id="rel-0123456789abcdef",
+            processor_id="proc-0123456789abcdef",
+            gate_file_digest="a" * 64,
+            report_digest="b" * 64,
+            decision="promote",
+            ledger_sequence=41,
+            ledger_previous="c" * 64,
+        )
         sig = key.sign(stmt)
-        out = {"sign": _ms(lambda: key.sign(stmt), args.n), "verify": _ms(lambda: verify(stmt, sig, trusted), args.n)}
+        out = {
+            "sign": _ms(lambda: key.sign(stmt), args.n),
+            "verify": _ms(lambda: verify(stmt, sig, trusted), args.n),
+        }
 
         ws = make_workspace(tmp / "ws")
         reg = registry()
         for i in range(20):  # a ledger with history: check verifies every signed entry
             run_gates(make_inputs(ws, ladder_text(), reg, candidate_id=f"ckpt-{i:016x}"), registry=reg,
                       signing_key=key)
-        last = run_gates(make_inputs(ws, ladder_text(), reg, candidate_id="ckpt-00000000000000ff"), registry=reg,
-                         record=False)
+        last = run_gates(
+            make_inputs(ws, ladder_text(), reg, candidate_id="ckpt-00000000000000ff"),
+            registry=reg,
+            record=False,
+        )
         decision = read_decision(json.loads(last.decision_path.read_text()))
         ledger = Ledger(ws.ledger)
         rel = f"reports/{last.run_id}/decision.json"
@@ -85,10 +105,15 @@ def main() -> None:
         out["check_unsigned"] = _ms(lambda: check_decision(last.decision_path, plain), args.checks)
         out["check_trusted"] = _ms(lambda: check_decision(last.decision_path, signed), args.checks)
         # With a baseline the re-derivation re-runs each change bound's paired test.
-        compared = run_gates(make_inputs(ws, ladder_text(), reg, candidate_id="ckpt-00000000000000fe", baseline=True),
-                             registry=reg, signing_key=key)
+        compared = run_gates(
+            make_inputs(ws, ladder_text(), reg, candidate_id="ckpt-00000000000000fe", baseline=True),
+            registry=reg,
+            signing_key=key,
+        )
         assert check_decision(compared.decision_path, signed).exit_code == 0
-        out["check_trusted_with_baseline"] = _ms(lambda: check_decision(compared.decision_path, signed), args.checks)
+        out["check_trusted_with_baseline"] = _ms(
+            lambda: check_decision(compared.decision_path, signed), args.checks
+        )
         out["ledger_entries"] = len(ledger.entries())
     out["check_overhead_ratio"] = out["check_trusted"]["p50_ms"] / out["check_unsigned"]["p50_ms"]
     for name in ("sign", "verify", "record_unsigned", "record_signed", "check_unsigned", "check_trusted",

@@ -38,8 +38,15 @@ NETWORK = {"dim_model": 128, "chunk_size": 10, "n_action_steps": 10}
 
 
 def _env(threads: int) -> dict[str, str]:
-    return {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1", "WANDB_MODE": "disabled",
-            "TOKENIZERS_PARALLELISM": "false", "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    return {
+        **os.environ,
+        "HF_HUB_OFFLINE": "1",
+        "HF_DATASETS_OFFLINE": "1",
+        "WANDB_MODE": "disabled",
+        "TOKENIZERS_PARALLELISM": "false",
+        "OMP_NUM_THREADS": str(threads),
+        "MKL_NUM_THREADS": str(threads),
+    }
 
 
 def _timed(cmd: list[str], cwd: Path, threads: int) -> tuple[float, str]:
@@ -65,9 +72,27 @@ def make_release(root: Path, episodes: int) -> tuple[str, str, Path]:
 
 
 def ilgate_cmd(release: str, proc: str, config: Path, steps: int) -> list[str]:
-    return [sys.executable, "-m", "ilgate", "train", "--stage", "act", "--release", release, "--processor", proc,
-            "--config", str(config), "--steps", str(steps), "--batch-size", str(BATCH), "--fresh",
-            "--no-progress", "--json"]
+    return [
+        sys.executable,
+        "-m",
+        "ilgate",
+        "train",
+        "--stage",
+        "act",
+        "--release",
+        release,
+        "--processor",
+        proc,
+        "--config",
+        str(config),
+        "--steps",
+        str(steps),
+        "--batch-size",
+        str(BATCH),
+        "--fresh",
+        "--no-progress",
+        "--json",
+    ]
 
 
 def lerobot_cmd(dataset: Path, out: Path, steps: int) -> list[str]:
@@ -101,7 +126,9 @@ def main() -> None:
                               "n_vae_encoder_layers = 4\nlatent_dim = 32\n"  # lerobot's ACT defaults
                               f"[train]\nnum_threads = {threads}\n")
             results.append(measure(args, tmp, release, proc, dataset, config, threads))
-            print(json.dumps(results[-1], sort_keys=True), file=sys.stderr, flush=True)  # survives a later kill
+            print(
+                json.dumps(results[-1], sort_keys=True), file=sys.stderr, flush=True
+            )  # survives a later kill
         frames = json.loads((release_dir / "meta" / "info.json").read_text())["total_frames"]
     result = {
         "benchmark": "train_throughput",
@@ -118,8 +145,11 @@ def main() -> None:
         if "unreliable" in r:
             print(f"{r['threads']} thread(s): {r['unreliable']}")
             continue
-        print(f"{r['threads']} thread(s): ilgate train {r['steps_per_s']['ilgate']:.2f} steps/s, lerobot-train "
-              f"{r['steps_per_s']['lerobot']:.2f} steps/s, ratio {r['ratio_ilgate_over_lerobot']:.2f} (target >= 1.0)")
+        print(
+            f"{r['threads']} thread(s): ilgate train {r['steps_per_s']['ilgate']:.2f} steps/s, lerobot-train "
+            f"{r['steps_per_s']['lerobot']:.2f} steps/s, ratio {r['ratio_ilgate_over_lerobot']:.2f} (target "
+            ">= 1.0)"
+        )
     print(f"batch {BATCH}, {frames} frames, load average after {result['load_average_after']}")
 
 
@@ -132,7 +162,9 @@ def measure(args, tmp: Path, release: str, proc: str, dataset: Path, config: Pat
     for rep in range(args.repeats):
         walls: dict[str, dict[int, float]] = {"ilgate": {}, "lerobot": {}}
         for steps in (args.short, args.long):
-            walls["ilgate"][steps], out = _timed(ilgate_cmd(release, proc, config, steps), tmp / "ws", threads)
+            walls["ilgate"][steps], out = _timed(
+                ilgate_cmd(release, proc, config, steps), tmp / "ws", threads
+            )
             ckpt = json.loads(out.strip().splitlines()[-1])["checkpoint_id"]
             out_dir = tmp / f"lerobot_out_{threads}_{rep}_{steps}"
             walls["lerobot"][steps], _ = _timed(lerobot_cmd(dataset, out_dir, steps), tmp, threads)
@@ -143,8 +175,13 @@ def measure(args, tmp: Path, release: str, proc: str, dataset: Path, config: Pat
                 if w[args.long] > w[args.short] else None for name, w in walls.items()} for walls in runs]
     valid = [r for r in per_run if None not in r.values()]
     if not valid:
-        return {"threads": threads, "unreliable": "every repeat was swamped by other load; rerun on a quiet machine",
-                "wall_s": [{n: {str(k): round(v, 2) for k, v in w.items()} for n, w in walls.items()} for walls in runs]}
+        return {
+            "threads": threads,
+            "unreliable": "every repeat was swamped by other load; rerun on a quiet machine",
+            "wall_s": [
+                {n: {str(k): round(v, 2) for k, v in w.items()} for n, w in walls.items()} for walls in runs
+            ],
+        }
     rates = {name: statistics.median(r[name] for r in valid) for name in ("ilgate", "lerobot")}
     ratios = [r["ilgate"] / r["lerobot"] for r in valid]
     return {

@@ -87,12 +87,21 @@ def main() -> None:
             walls[name].append(wall)
             bits[name].add(result)
     identical = len(set().union(*bits.values())) == 1
-    out = {"stage": args.stage, "episodes_per_arm": args.episodes, "repeats": args.repeats,
-           "cores": available_cores(), "identical_results": identical,
-           "wall_s": {k: statistics.median(v) for k, v in walls.items()},
-           "ratio_vs_1_worker": {k: statistics.median(w / one for w, one in zip(v, walls["workers_1"]))
-                                 for k, v in walls.items() if k != "workers_1"},
-           "ray_cluster_start_s": ray_start_s, "target": "workers_2 <= 0.6 x workers_1"}
+    out = {
+        "stage": args.stage,
+        "episodes_per_arm": args.episodes,
+        "repeats": args.repeats,
+        "cores": available_cores(),
+        "identical_results": identical,
+        "wall_s": {k: statistics.median(v) for k, v in walls.items()},
+        "ratio_vs_1_worker": {
+            k: statistics.median(w / one for w, one in zip(v, walls["workers_1"], strict=True))
+            for k, v in walls.items()
+            if k != "workers_1"
+        },
+        "ray_cluster_start_s": ray_start_s,
+        "target": "workers_2 <= 0.6 x workers_1",
+    }
     if args.json:
         print(json.dumps(out, sort_keys=True))
     else:

@@ -39,9 +39,16 @@ def soak(n: int, seed: int, n_ticks: int) -> dict:
             seen[f"rejected:{reason}"] += count
         for reason, count in m.dropped.items():
             seen[f"dropped:{reason}"] += count
-        seen.update(aggregate_ticks=m.aggregate_ticks, chunk_ticks=m.chunk_ticks, underrun_ticks=m.underrun_ticks,
-                    withheld_ticks=m.withheld_ticks, replaced=m.replaced, purged=m.purged_chunks,
-                    exhausted=m.exhausted, deadline_misses=m.deadline_misses)
+        seen.update(
+            aggregate_ticks=m.aggregate_ticks,
+            chunk_ticks=m.chunk_ticks,
+            underrun_ticks=m.underrun_ticks,
+            withheld_ticks=m.withheld_ticks,
+            replaced=m.replaced,
+            purged=m.purged_chunks,
+            exhausted=m.exhausted,
+            deadline_misses=m.deadline_misses,
+        )
         if r.violations:
             failures.append({"index": i, "schedule": schedule.to_dict(), "violations": r.violations[:5]})
     return {"schedules": n, "seed": seed, "ticks_checked": ticks, "failures": len(failures),

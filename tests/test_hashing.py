@@ -11,10 +11,17 @@ import hashlib
 import numpy as np
 import pytest
 
-from ilgate.verdicts import Frozen
 from ilgate.errors import IlgateError
-from ilgate.hashing import (canonical, canonical_json, digest, digest_without, file_sha256, pretty_json,
-                            short_id)
+from ilgate.hashing import (
+    canonical,
+    canonical_json,
+    digest,
+    digest_without,
+    file_sha256,
+    pretty_json,
+    short_id,
+)
+from ilgate.verdicts import Frozen
 
 RECORD = {"release": "rel-x", "values": [0.1, 0.2, 0.1 + 0.2], "n": 3}
 RECORD_JSON = b'{"n":3,"release":"rel-x","values":[0.1,0.2,0.3]}'

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
+
 import pytest
 
 from ilgate.decision import FORMAT, Decision, decision_digest
-from ilgate.errors import IntegrityError, IlgateWarning
+from ilgate.errors import IlgateWarning, IntegrityError
 from ilgate.hashing import canonical_json, digest, digest_without
 from ilgate.ledger import GENESIS, Ledger, previous_approved, verify_signatures
 from ilgate.signing import generate_key, load_signing_key, load_trusted_keys, write_trusted_keys
@@ -16,11 +17,28 @@ def decision(n: int, checkpoint: str, stage: str = "bc", task: str = "lift", lad
              verdict: str = "promote") -> Decision:
     """A real (if small) decision: what the ledger reads of it, and what its signature covers."""
     inputs = {"processor": {"id": "proc-1"}, "gate_file": {"sha256": "g" * 64}}
-    body = dict(format=FORMAT, run_id=f"run-{n}", decision=verdict, first_approval=True, ladder=ladder, task=task,
-                stage=stage, checkpoint_id=checkpoint, release_id="rel-1", baseline_id=None, gates=[],
-                failed_thresholds=[], not_evaluated=[], blocking=[], rollback_target=None, inputs=inputs,
-                inputs_digest=digest(inputs), report={"path": f"reports/run-{n}/report.json", "digest": f"{n:064x}"},
-                rendered={}, summary="")
+    body = dict(
+        format=FORMAT,
+        run_id=f"run-{n}",
+        decision=verdict,
+        first_approval=True,
+        ladder=ladder,
+        task=task,
+        stage=stage,
+        checkpoint_id=checkpoint,
+        release_id="rel-1",
+        baseline_id=None,
+        gates=[],
+        failed_thresholds=[],
+        not_evaluated=[],
+        blocking=[],
+        rollback_target=None,
+        inputs=inputs,
+        inputs_digest=digest(inputs),
+        report={"path": f"reports/run-{n}/report.json", "digest": f"{n:064x}"},
+        rendered={},
+        summary="",
+    )
     return Decision.model_validate({**body, "digest": decision_digest(body)})
 
 
@@ -120,8 +138,10 @@ def test_ladder_status_cli(ledger, tmp_path, monkeypatch):
     assert text.stdout.splitlines()[:2] == ["ledger: 3 entries (0 signed, 3 unsigned), chain intact",
                                             f"head: {ledger.entries()[-1].digest}"]
     assert "rollback chain: ckpt-c -> ckpt-b -> ckpt-a" in text.stdout
-    assert "  bc               ckpt-a  (run run-1, first approval: value bounds only, no baseline, unsigned)" \
+    assert (
+        "  bc               ckpt-a  (run run-1, first approval: value bounds only, no baseline, unsigned)"
         in text.stdout
+    )
     lines = _lines(ledger)
     ledger.path.write_text("\n".join(lines[1:]) + "\n")
     broken = runner.invoke(app, ["ladder", "status"])

@@ -8,8 +8,14 @@ import stat
 import pytest
 
 from ilgate.errors import ConfigError, IntegrityError, UsageError
-from ilgate.signing import (generate_key, load_signing_key, load_trusted_keys, statement, verify,
-                            write_trusted_keys)
+from ilgate.signing import (
+    generate_key,
+    load_signing_key,
+    load_trusted_keys,
+    statement,
+    verify,
+    write_trusted_keys,
+)
 
 
 def _stmt(**over):

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from ilgate.verdicts import Direction, PairedValues, Threshold, Verdict, evaluate
 from ilgate.errors import ConfigError
+from ilgate.verdicts import Direction, PairedValues, Threshold, Verdict, evaluate
 
 HIGHER, LOWER = Direction.HIGHER_IS_BETTER, Direction.LOWER_IS_BETTER
 
@@ -161,13 +161,25 @@ def test_relative_bound_resamples_the_baseline_too():
     rng = np.random.default_rng(0)
     base = rng.uniform(0.05, 0.15, 200)
     cand = base * 1.05 + rng.normal(0, 0.01, 200)  # 5 % worse, noisy
-    paired = PairedValues(unit="frame", keys=list(range(200)), candidate=cand.tolist(), baseline=base.tolist())
-    r = evaluate(Threshold(metric="e", direction=LOWER, relative=0.10), float(cand.mean()), float(base.mean()),
-                 has_baseline=True, paired=paired)
+    paired = PairedValues(
+        unit="frame", keys=list(range(200)), candidate=cand.tolist(), baseline=base.tolist()
+    )
+    r = evaluate(
+        Threshold(metric="e", direction=LOWER, relative=0.10),
+        float(cand.mean()),
+        float(base.mean()),
+        has_baseline=True,
+        paired=paired,
+    )
     assert r.verdict == Verdict.PASS and -0.10 < r.relative_gain_lower < r.relative_gain < 0
     assert r.relative_gain == pytest.approx(-(cand.mean() - base.mean()) / base.mean())
-    r = evaluate(Threshold(metric="e", direction=LOWER, relative=0.04), float(cand.mean()), float(base.mean()),
-                 has_baseline=True, paired=paired)
+    r = evaluate(
+        Threshold(metric="e", direction=LOWER, relative=0.04),
+        float(cand.mean()),
+        float(base.mean()),
+        has_baseline=True,
+        paired=paired,
+    )
     assert r.verdict == Verdict.FAIL and "relative lower bound" in r.reason
 
 
@@ -176,9 +188,13 @@ def test_a_summed_metric_is_bounded_on_its_sum():
     # 10 episodes: gain -10 on the metric's scale.
     paired = PairedValues(unit="episode", keys=list(range(10)), candidate=[1.0] * 10, baseline=[0.0] * 10,
                           aggregate="sum")
-    r = evaluate(Threshold(metric="events", direction=LOWER, absolute=5), 10, 0, has_baseline=True, paired=paired)
+    r = evaluate(
+        Threshold(metric="events", direction=LOWER, absolute=5), 10, 0, has_baseline=True, paired=paired
+    )
     assert r.gain == pytest.approx(-10) and r.gain_lower == pytest.approx(-10) and r.verdict == Verdict.FAIL
-    r = evaluate(Threshold(metric="events", direction=LOWER, absolute=10), 10, 0, has_baseline=True, paired=paired)
+    r = evaluate(
+        Threshold(metric="events", direction=LOWER, absolute=10), 10, 0, has_baseline=True, paired=paired
+    )
     assert r.verdict == Verdict.PASS
 
 
@@ -204,4 +220,6 @@ def test_threshold_result_is_self_describing():
     t = Threshold(metric="m", direction=HIGHER, absolute=-0.05)
     r = evaluate(t, 0.8, 0.84, has_baseline=True, paired=paired)
     again = type(r).model_validate_json(r.model_dump_json())
-    assert again == r == evaluate(again.threshold, again.value, again.baseline, has_baseline=True, paired=paired)
+    assert (
+        again == r == evaluate(again.threshold, again.value, again.baseline, has_baseline=True, paired=paired)
+    )

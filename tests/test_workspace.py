@@ -54,7 +54,10 @@ def test_commands_find_the_workspace_by_walking_up(tmp_path, monkeypatch):
     assert find_workspace(deep) == ws
     monkeypatch.chdir(deep)
     result = cli("verify", "rel-0000")
-    assert result.exit_code == 1 and f"no dataset 'rel-0000' in {tmp_path.resolve()}/manifests/datasets" in result.stderr
+    assert (
+        result.exit_code == 1
+        and f"no dataset 'rel-0000' in {tmp_path.resolve()}/manifests/datasets" in result.stderr
+    )
 
 
 def test_store_option_and_environment(tmp_path):

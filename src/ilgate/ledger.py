@@ -36,12 +36,12 @@ from typing import Any, Iterator
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 from pydantic import Field, ValidationError, model_validator
 
-from ilgate.verdicts import Frozen
 from ilgate.decision import Decision, LedgerPosition, RollbackTarget, Signature, write_decision
 from ilgate.errors import IlgateWarning, IntegrityError
 from ilgate.fsio import append_line, atomic_write_bytes
 from ilgate.hashing import canonical_json, digest_without, sha256_bytes
 from ilgate.signing import SigningKey, statement, verify
+from ilgate.verdicts import Frozen
 
 GENESIS = "0" * 64  # the `prev` of the first entry
 
@@ -62,7 +62,9 @@ class LedgerEntry(Frozen):
     rollback_target: str | None = Field(description="checkpoint this one replaces (None for the first)")
     # What the signature covers beyond the fields above (None in entries written before signing).
     processor_id: str | None = None
-    gate_file_digest: str | None = Field(None, description="sha256 of the gate file the decision was made under")
+    gate_file_digest: str | None = Field(
+        None, description="sha256 of the gate file the decision was made under"
+    )
     report_digest: str | None = None
     signature: Signature | None = Field(None, description="Ed25519 signature of statement(); None = unsigned")
     digest: str = Field(description="digest of every other field, as written")
@@ -224,17 +226,31 @@ class Ledger:
             for e in reversed(entries):
                 if e.decision_digest == decision.digest and (e.signature is not None or key is None):
                     return e
-            position = LedgerPosition(sequence=len(entries), previous=entries[-1].digest if entries else GENESIS)
+            position = LedgerPosition(
+                sequence=len(entries), previous=entries[-1].digest if entries else GENESIS
+            )
             signature = (Signature(**key.sign(decision.statement(position))) if key is not None else None)
             draft = LedgerEntry.model_construct(
-                seq=position.sequence, prev=position.previous,
-                ladder=decision.ladder, task=decision.task, stage=decision.stage,
-                checkpoint_id=decision.checkpoint_id, release_id=decision.release_id,
-                run_id=decision.run_id, decision_digest=decision.digest, decision_path=decision_path,
-                baseline_id=decision.baseline_id, first_approval=decision.first_approval,
-                rollback_target=(decision.rollback_target.checkpoint_id if decision.rollback_target else None),
-                processor_id=decision.processor_id, gate_file_digest=decision.gate_file_digest,
-                report_digest=decision.report.digest, signature=signature, digest="",
+                seq=position.sequence,
+                prev=position.previous,
+                ladder=decision.ladder,
+                task=decision.task,
+                stage=decision.stage,
+                checkpoint_id=decision.checkpoint_id,
+                release_id=decision.release_id,
+                run_id=decision.run_id,
+                decision_digest=decision.digest,
+                decision_path=decision_path,
+                baseline_id=decision.baseline_id,
+                first_approval=decision.first_approval,
+                rollback_target=(
+                    decision.rollback_target.checkpoint_id if decision.rollback_target else None
+                ),
+                processor_id=decision.processor_id,
+                gate_file_digest=decision.gate_file_digest,
+                report_digest=decision.report.digest,
+                signature=signature,
+                digest="",
             ).model_dump(mode="json")
             entry = LedgerEntry.model_validate({**draft, "digest": digest_without(draft)})
             line = canonical_json(entry.model_dump(mode="json")).decode("utf-8")

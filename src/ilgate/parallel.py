@@ -25,13 +25,13 @@ dies leaves nothing half-written (the error reaches the caller as an ``ExecutorE
 from __future__ import annotations
 
 import multiprocessing
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 import os
 import threading
 import time
 import warnings
 from collections.abc import Callable, Hashable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar
@@ -74,7 +74,9 @@ class Parallel:
             raise ConfigError(f"threads per worker must be >= 1, got {self.threads!r}")
 
     @classmethod
-    def auto(cls, workers: int | None = None, executor: str = "local", ray_address: str | None = None) -> Parallel:
+    def auto(
+        cls, workers: int | None = None, executor: str = "local", ray_address: str | None = None
+    ) -> Parallel:
         """``workers`` None: every available core."""
         return cls(workers=available_cores() if workers is None else workers, executor=executor,  # type: ignore[arg-type]
                    ray_address=ray_address)
@@ -241,7 +243,9 @@ def _connect_ray(parallel: Parallel):
     try:
         import ray
     except ImportError as exc:
-        raise ConfigError("--executor ray needs Ray: pip install 'ilgate[ray]' (make setup installs it)") from exc
+        raise ConfigError(
+            "--executor ray needs Ray: pip install 'ilgate[ray]' (make setup installs it)"
+        ) from exc
     if ray.is_initialized():
         return ray
     address = parallel.ray_address or os.environ.get("RAY_ADDRESS")

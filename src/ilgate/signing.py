@@ -87,7 +87,9 @@ def load_signing_key(path: Path | str | None = None) -> SigningKey | None:
     except FileNotFoundError:
         raise ConfigError(f"signing key {p} does not exist") from None
     except (ValueError, TypeError, OSError) as exc:
-        raise ConfigError(f"signing key {p} is not a PEM Ed25519 private key ({type(exc).__name__})") from None
+        raise ConfigError(
+            f"signing key {p} is not a PEM Ed25519 private key ({type(exc).__name__})"
+        ) from None
     if not isinstance(key, Ed25519PrivateKey):
         raise ConfigError(f"signing key {p} is not an Ed25519 key")
     return SigningKey(key_id=key_id(key.public_key()), private=key)
@@ -139,7 +141,9 @@ def verify(stmt: Mapping[str, Any], signature: Any, trusted: Mapping[str, Ed2551
         raise IntegrityError("the decision is unsigned")
     kid = signature.get("key_id")
     if signature.get("algorithm") != ALGORITHM or not isinstance(kid, str):
-        raise IntegrityError(f"the decision's signature is malformed (algorithm {signature.get('algorithm')!r})")
+        raise IntegrityError(
+            f"the decision's signature is malformed (algorithm {signature.get('algorithm')!r})"
+        )
     if kid not in trusted:
         raise IntegrityError(f"the decision is signed by {kid}, which is not a trusted key")
     try:

@@ -115,7 +115,9 @@ class Workspace:
             raise IntegrityError(f"{path}: not a readable {kind.rstrip('s')} manifest: "
                                  f"{' '.join(str(exc).split())[:300]}") from exc
         if getattr(manifest, id_field) != path.stem:
-            raise IntegrityError(f"{path}: holds {kind.rstrip('s')} {getattr(manifest, id_field)}, not {path.stem}")
+            raise IntegrityError(
+                f"{path}: holds {kind.rstrip('s')} {getattr(manifest, id_field)}, not {path.stem}"
+            )
         return path, manifest
 
 

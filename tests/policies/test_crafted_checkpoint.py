@@ -69,28 +69,47 @@ def test_a_processor_step_that_names_code_is_refused_and_never_runs(world, stage
 
 
 BAD = {
-    "truncated weights": (write("model.safetensors", lambda b: b[:100]),
-                          "model.safetensors cannot be loaded (SafetensorError: Error while deserializing header: "
-                          "invalid header length)"),
-    "garbage weights": (write("model.safetensors", b"garbage" * 10),
-                        "model.safetensors cannot be loaded (SafetensorError: Error while deserializing header: "
-                        "header too large)"),
+    "truncated weights": (
+        write("model.safetensors", lambda b: b[:100]),
+        "model.safetensors cannot be loaded (SafetensorError: Error while deserializing header: "
+        "invalid header length)",
+    ),
+    "garbage weights": (
+        write("model.safetensors", b"garbage" * 10),
+        "model.safetensors cannot be loaded (SafetensorError: Error while deserializing header: "
+        "header too large)",
+    ),
     "broken config.json": (write("config.json", b"{broken"), "config.json is not valid JSON"),
     "config.json a list": (write("config.json", b"[1]"), "config.json is not an object"),
-    "another policy type": (edit_json("config.json", lambda d: d.update(type="diffusion")),
-                            "config.json names policy type 'diffusion' which ilgate does not load"),
-    "a field of the wrong type": (edit_json("config.json", lambda d: d.update(dim_model="x")),
-                                  "config.json cannot be loaded (DecodingError: `dim_model`: Couldn't parse 'x' "
-                                  "into an int)"),
-    "an image input": (edit_json("config.json", lambda d: d["input_features"].update(
-        {"observation.images.top": {"type": "VISUAL", "shape": [3, 8, 8]}})),
-        "config.json input_features must be ENV/STATE features, got {"),
-    "pretrained backbone weights": (edit_json("config.json", lambda d: d.update(
-        pretrained_backbone_weights="ResNet18_Weights.IMAGENET1K_V1")),
-        "config.json asks for pretrained backbone weights or PEFT adapters, which ilgate does not load"),
-    "a state file outside the folder": (edit_json("policy_postprocessor.json", lambda d: d["steps"][0].update(
-        state_file="../../../../etc/passwd")),
-        "policy_postprocessor.json step 0 names state file '../../../../etc/passwd', not one ilgate writes"),
+    "another policy type": (
+        edit_json("config.json", lambda d: d.update(type="diffusion")),
+        "config.json names policy type 'diffusion' which ilgate does not load",
+    ),
+    "a field of the wrong type": (
+        edit_json("config.json", lambda d: d.update(dim_model="x")),
+        "config.json cannot be loaded (DecodingError: `dim_model`: Couldn't parse 'x' into an int)",
+    ),
+    "an image input": (
+        edit_json(
+            "config.json",
+            lambda d: d["input_features"].update(
+                {"observation.images.top": {"type": "VISUAL", "shape": [3, 8, 8]}}
+            ),
+        ),
+        "config.json input_features must be ENV/STATE features, got {",
+    ),
+    "pretrained backbone weights": (
+        edit_json(
+            "config.json", lambda d: d.update(pretrained_backbone_weights="ResNet18_Weights.IMAGENET1K_V1")
+        ),
+        "config.json asks for pretrained backbone weights or PEFT adapters, which ilgate does not load",
+    ),
+    "a state file outside the folder": (
+        edit_json(
+            "policy_postprocessor.json", lambda d: d["steps"][0].update(state_file="../../../../etc/passwd")
+        ),
+        "policy_postprocessor.json step 0 names state file '../../../../etc/passwd', not one ilgate writes",
+    ),
 }
 
 

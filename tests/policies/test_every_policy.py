@@ -71,7 +71,7 @@ def test_contract(release, stage):
                            torch.from_numpy(again.predict_chunk(history[:t])))
     again.reset()
     assert all(torch.equal(torch.from_numpy(a), torch.from_numpy(again.select_action(o)))
-               for a, o in zip(actions, history))
+               for a, o in zip(actions, history, strict=True))
 
 
 @pytest.mark.parametrize("stage", list(REGISTRY))

@@ -42,11 +42,15 @@ def test_unknown_steps_are_refused(tmp_path, step, needle):
     pre = {**GOOD_PRE, "steps": [*GOOD_PRE["steps"], step]}
     with pytest.raises(IntegrityError) as err:
         check_processor_files(_folder(tmp_path, pre=pre), "checkpoint ckpt-x")
-    assert str(err.value).startswith(f"checkpoint ckpt-x names processor step {needle} which ilgate does not load")
+    assert str(err.value).startswith(
+        f"checkpoint ckpt-x names processor step {needle} which ilgate does not load"
+    )
 
 
 def test_state_file_outside_the_folder_is_refused(tmp_path):
-    post = {"steps": [{"registry_name": "unnormalizer_processor", "config": {}, "state_file": "../../etc/passwd"}]}
+    post = {
+        "steps": [{"registry_name": "unnormalizer_processor", "config": {}, "state_file": "../../etc/passwd"}]
+    }
     with pytest.raises(IntegrityError, match="not one ilgate writes"):
         check_processor_files(_folder(tmp_path, post=post), "checkpoint ckpt-x")
 
@@ -61,6 +65,8 @@ def test_malformed_processor_json(tmp_path, content, needle):
 
 def test_config_type_must_be_known(tmp_path):
     with pytest.raises(IntegrityError, match="policy type 'diffusion' which ilgate does not load"):
-        check_policy_config(_folder(tmp_path, cfg={"type": "diffusion"}), "checkpoint ckpt-x", frozenset({"act"}))
+        check_policy_config(
+            _folder(tmp_path, cfg={"type": "diffusion"}), "checkpoint ckpt-x", frozenset({"act"})
+        )
     with pytest.raises(IntegrityError, match="not an object"):
         check_policy_config(_folder(tmp_path, cfg=[1]), "checkpoint ckpt-x", frozenset({"act"}))

@@ -100,7 +100,9 @@ def test_history_window_matches_training_window_and_dataloader_agrees():
     for t in range(len(obs1)):
         window, pad = window_from_history(obs1[: t + 1], W)
         i = len(eps[0][0]) + t
-        assert np.array_equal(window, b[OBS_WINDOW][i].numpy()) and np.array_equal(pad, b[PAD_MASK][i].numpy())
+        assert np.array_equal(window, b[OBS_WINDOW][i].numpy()) and np.array_equal(
+            pad, b[PAD_MASK][i].numpy()
+        )
     loaded = next(iter(DataLoader(ds, batch_size=len(ds), shuffle=False)))
     assert all(torch.equal(loaded[k], b[k]) for k in b)
 

@@ -63,9 +63,17 @@ def test_size_is_comparable_to_the_transformer_bc_at_w1_and_grows_with_w():
         return sum(p.numel() for p in m.parameters())
 
     for d, layers in ((128, 2), (256, 4)):
-        tf = params(WindowBC(WindowBCConfig(obs_dim=30, action_dim=7, n_obs_steps=1, d_model=d, n_layers=layers)))
-        mlp = [params(WindowMLP(WindowMLPConfig(obs_dim=30, action_dim=7, n_obs_steps=w, d_model=d, n_layers=layers)))
-               for w in (1, 8, 64)]
+        tf = params(
+            WindowBC(WindowBCConfig(obs_dim=30, action_dim=7, n_obs_steps=1, d_model=d, n_layers=layers))
+        )
+        mlp = [
+            params(
+                WindowMLP(
+                    WindowMLPConfig(obs_dim=30, action_dim=7, n_obs_steps=w, d_model=d, n_layers=layers)
+                )
+            )
+            for w in (1, 8, 64)
+        ]
         assert 0.6 < mlp[0] / tf < 1.1, (d, mlp[0], tf)
         assert mlp[0] < mlp[1] < mlp[2]  # the stacked input: W·D·4·d_model more
 

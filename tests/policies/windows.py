@@ -14,9 +14,15 @@ OBS, ACT = "observation.state", "action"
 
 
 def layout(obs_dim: int, action_dim: int) -> FeatureLayout:
-    return FeatureLayout(state_key=OBS, env_state_key=None, action_key=ACT, observation_keys=(OBS,),
-                         dims={OBS: obs_dim, ACT: action_dim}, normalization={OBS: "mean_std", ACT: "mean_std"},
-                         fps=20)
+    return FeatureLayout(
+        state_key=OBS,
+        env_state_key=None,
+        action_key=ACT,
+        observation_keys=(OBS,),
+        dims={OBS: obs_dim, ACT: action_dim},
+        normalization={OBS: "mean_std", ACT: "mean_std"},
+        fps=20,
+    )
 
 
 def identity_stats(obs_dim: int, action_dim: int) -> dict:
@@ -27,10 +33,15 @@ def identity_stats(obs_dim: int, action_dim: int) -> dict:
 def arrays(episodes) -> EpisodeArrays:
     """[(obs (T, D), actions (T, A)), ...] as one split's frames."""
     lengths = np.array([len(o) for o, _ in episodes], dtype=np.int64)
-    return EpisodeArrays(columns={OBS: np.concatenate([o for o, _ in episodes]).astype(np.float32),
-                                  ACT: np.concatenate([a for _, a in episodes]).astype(np.float32)},
-                         starts=np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64), lengths=lengths,
-                         episode_index=np.arange(len(episodes), dtype=np.int64))
+    return EpisodeArrays(
+        columns={
+            OBS: np.concatenate([o for o, _ in episodes]).astype(np.float32),
+            ACT: np.concatenate([a for _, a in episodes]).astype(np.float32),
+        },
+        starts=np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64),
+        lengths=lengths,
+        episode_index=np.arange(len(episodes), dtype=np.int64),
+    )
 
 
 def cell(stage: str, train, val, test, window: int, *, steps: int, seed: int, model: dict,

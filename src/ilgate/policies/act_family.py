@@ -27,11 +27,9 @@ import numpy as np
 import torch
 from pydantic import Field, model_validator
 
-from ilgate.verdicts import Frozen
 from ilgate.errors import ConfigError, IntegrityError
 from ilgate.policies.base import (
     ACTION,
-    pipeline_stats,
     ACTION_IS_PAD,
     OBS_ENV_STATE,
     OBS_STATE,
@@ -42,10 +40,12 @@ from ilgate.policies.base import (
     Timing,
     TrainablePolicy,
     as_numpy,
+    pipeline_stats,
     require_fields,
 )
 from ilgate.policies.safe_load import check_policy_config, check_processor_files, loading
 from ilgate.release.frames import EpisodeArrays, chunk_indices
+from ilgate.verdicts import Frozen
 
 _NORM_MODES = {"mean_std": "MEAN_STD", "min_max": "MIN_MAX", "identity": "IDENTITY"}
 # What ilgate's ACT checkpoints contain: low-dimensional inputs only, so lerobot never builds a
@@ -56,18 +56,28 @@ _FEATURE_TYPES = {"input_features": {"STATE", "ENV"}, "output_features": {"ACTIO
 class ActPolicyConfig(Frozen):
     """The ACT fields ilgate sets; every other ACTConfig field keeps lerobot's default."""
 
-    chunk_size: int = Field(10, ge=1, description="K: future actions predicted per observation (0.5 s at 20 Hz)")
+    chunk_size: int = Field(
+        10, ge=1, description="K: future actions predicted per observation (0.5 s at 20 Hz)"
+    )
     n_action_steps: int = Field(5, ge=1, description="H_e: actions executed before a new chunk is requested")
-    use_vae: bool = Field(False, description="the conditional-VAE objective; what makes ACT more than chunked BC")
+    use_vae: bool = Field(
+        False, description="the conditional-VAE objective; what makes ACT more than chunked BC"
+    )
     latent_dim: int = Field(32, ge=1, description="VAE latent width (lerobot's default)")
-    kl_weight: float = Field(10.0, ge=0.0, description="β on the KL term (lerobot's and the ACT paper's default)")
+    kl_weight: float = Field(
+        10.0, ge=0.0, description="β on the KL term (lerobot's and the ACT paper's default)"
+    )
     temporal_ensemble_coeff: float | None = Field(
-        None, description="λ of the aggregation weights exp(-λΔ); None = no aggregation (needs n_action_steps=1)")
+        None,
+        description="λ of the aggregation weights exp(-λΔ); None = no aggregation (needs n_action_steps=1)",
+    )
     dim_model: int = Field(128, ge=8, description="transformer width; 128 trains in minutes on 2 CPU cores")
     n_heads: int = Field(4, ge=1, description="attention heads; must divide dim_model")
     dim_feedforward: int = Field(512, ge=8, description="feed-forward width (4 x dim_model)")
     n_encoder_layers: int = Field(2, ge=1, description="observation encoder depth")
-    n_decoder_layers: int = Field(1, ge=1, description="action decoder depth (lerobot's default, see its note)")
+    n_decoder_layers: int = Field(
+        1, ge=1, description="action decoder depth (lerobot's default, see its note)"
+    )
     n_vae_encoder_layers: int = Field(2, ge=1, description="VAE posterior encoder depth (act only)")
     dropout: float = Field(0.1, ge=0.0, lt=1.0, description="in every transformer layer (lerobot's default)")
     pre_norm: bool = Field(False, description="pre-LayerNorm blocks (lerobot's default: post-norm)")
@@ -76,10 +86,14 @@ class ActPolicyConfig(Frozen):
     @model_validator(mode="after")
     def _consistent(self):
         if self.n_action_steps > self.chunk_size:
-            raise ValueError(f"n_action_steps must be <= chunk_size, got {self.n_action_steps} and {self.chunk_size}")
+            raise ValueError(
+                f"n_action_steps must be <= chunk_size, got {self.n_action_steps} and {self.chunk_size}"
+            )
         if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
-            raise ValueError("temporal_ensemble_coeff requires n_action_steps=1 (lerobot queries every step), "
-                             f"got n_action_steps={self.n_action_steps}")
+            raise ValueError(
+                "temporal_ensemble_coeff requires n_action_steps=1 (lerobot queries every step), "
+                f"got n_action_steps={self.n_action_steps}"
+            )
         if self.dim_model % self.n_heads:
             raise ValueError(f"n_heads must divide dim_model, got dim_model={self.dim_model} "
                              f"and n_heads={self.n_heads}")

@@ -142,8 +142,14 @@ def pipeline_stats(pipelines, layout: FeatureLayout) -> dict[str, dict[str, np.n
         for step in getattr(pipe, "steps", ()):
             for key, stats in (getattr(step, "stats", None) or {}).items():
                 if key in names and isinstance(stats, dict):
-                    out.setdefault(names[key], {k: np.asarray(v, dtype=np.float64).reshape(-1)
-                                                for k, v in stats.items() if k in ("mean", "std", "min", "max")})
+                    out.setdefault(
+                        names[key],
+                        {
+                            k: np.asarray(v, dtype=np.float64).reshape(-1)
+                            for k, v in stats.items()
+                            if k in ("mean", "std", "min", "max")
+                        },
+                    )
     return out
 
 

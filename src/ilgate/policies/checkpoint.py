@@ -32,13 +32,13 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from ilgate.verdicts import Frozen
 from ilgate.errors import IntegrityError, NotFoundError
 from ilgate.fsio import atomic_write_json, fsync_dir, fsync_tree, make_dirs
 from ilgate.hashing import digest_without, file_sha256, short_id
 from ilgate.policies import REGISTRY
 from ilgate.policies.base import FeatureLayout, InferencePolicy, TrainablePolicy
 from ilgate.release.manifest import FileEntry
+from ilgate.verdicts import Frozen
 from ilgate.workspace import Workspace
 
 FORMAT = "ilgate.checkpoint/3"
@@ -61,21 +61,35 @@ class Features(Frozen):
     state_key: str
     env_state_key: str | None
     action_key: str
-    observation_keys: list[str] = Field(description="ordered; the window rungs concatenate them in this order")
+    observation_keys: list[str] = Field(
+        description="ordered; the window rungs concatenate them in this order"
+    )
     dims: dict[str, int] = Field(description="release feature -> width")
     normalization: dict[str, str] = Field(description="release feature -> mean_std | min_max | identity")
     feature_map: dict[str, str] = Field(description="release feature -> name inside the policy")
 
     @classmethod
     def of(cls, layout: FeatureLayout) -> Features:
-        return cls(state_key=layout.state_key, env_state_key=layout.env_state_key, action_key=layout.action_key,
-                   observation_keys=list(layout.observation_keys), dims=dict(layout.dims),
-                   normalization=dict(layout.normalization), feature_map=layout.feature_map)
+        return cls(
+            state_key=layout.state_key,
+            env_state_key=layout.env_state_key,
+            action_key=layout.action_key,
+            observation_keys=list(layout.observation_keys),
+            dims=dict(layout.dims),
+            normalization=dict(layout.normalization),
+            feature_map=layout.feature_map,
+        )
 
     def layout(self, fps: int) -> FeatureLayout:
-        return FeatureLayout(state_key=self.state_key, env_state_key=self.env_state_key, action_key=self.action_key,
-                             observation_keys=tuple(self.observation_keys), dims=dict(self.dims),
-                             normalization=dict(self.normalization), fps=fps)
+        return FeatureLayout(
+            state_key=self.state_key,
+            env_state_key=self.env_state_key,
+            action_key=self.action_key,
+            observation_keys=tuple(self.observation_keys),
+            dims=dict(self.dims),
+            normalization=dict(self.normalization),
+            fps=fps,
+        )
 
 
 class Curve(Frozen):
@@ -103,7 +117,8 @@ class Measurements(Frozen):
 class CheckpointManifest(Frozen):
     checkpoint_id: str = Field(description="ckpt-<16 hex> of content_digest")
     format: Literal["ilgate.checkpoint/1", "ilgate.checkpoint/2", "ilgate.checkpoint/3"] = Field(
-        FORMAT, description="/3: world size hashed; /2: git provenance outside the hash; /1 (older) hashed it")
+        FORMAT, description="/3: world size hashed; /2: git provenance outside the hash; /1 (older) hashed it"
+    )
     content_digest: str = Field(description="sha256 of the canonical JSON of every hashed field")
     release_id: str
     processor_id: str
@@ -121,7 +136,9 @@ class CheckpointManifest(Frozen):
     aggregation: str = Field(description="none | temporal_ensemble")
     aggregation_weight: float | None = Field(description="λ of exp(-λΔ); None without aggregation")
     features: Features
-    code_commit: str = Field(description="provenance, not hashed: git rev-parse HEAD of the first run, or 'unknown'")
+    code_commit: str = Field(
+        description="provenance, not hashed: git rev-parse HEAD of the first run, or 'unknown'"
+    )
     code_dirty: bool = Field(description="provenance, not hashed: tracked files differed from the commit")
     code_digest: str = Field(description="digest of ilgate's source files as run")
     dependencies_digest: str = Field(description="the lock digest: the hash-locked requirements installed")

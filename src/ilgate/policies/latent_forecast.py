@@ -63,7 +63,9 @@ class LatentForecast(nn.Module):
         z = self.to_latent(tokens[:, -1])  # (B, Z)
         return F.layer_norm(z, (self.cfg.latent_dim,))  # fixed scale, see module doc
 
-    def forward(self, obs_window: torch.Tensor, pad_mask: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    def forward(
+        self, obs_window: torch.Tensor, pad_mask: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
         z = self.encode(obs_window, pad_mask)  # (B, Z)
         # Residual: consecutive windows overlap in W-1 frames, so the forecast is a small step from z_t.
         z_next = z + self.forward_model(z)  # (B, Z)

@@ -48,8 +48,10 @@ def check_processor_files(folder: Path, what: str) -> None:
                 raise IntegrityError(f"{what}: {name} step {i} is not an object")
             label = step.get("registry_name", step.get("class", "?"))
             if set(step) - ALLOWED_STEP_KEYS or step.get("registry_name") not in ALLOWED_STEPS:
-                raise IntegrityError(f"{what} names processor step {str(label)[:80]!r} which ilgate does not load "
-                                     f"({name}, step {i})")
+                raise IntegrityError(
+                    f"{what} names processor step {str(label)[:80]!r} which ilgate does not load "
+                    f"({name}, step {i})"
+                )
             state = step.get("state_file")
             if state is not None and (not isinstance(state, str) or not _STATE_FILE.fullmatch(state)):
                 raise IntegrityError(f"{what}: {name} step {i} names state file {str(state)[:80]!r}, "
@@ -65,7 +67,9 @@ def check_policy_config(folder: Path, what: str, allowed_types: frozenset[str]) 
         raise IntegrityError(f"{what}: config.json is not an object")
     kind = cfg.get("type")
     if kind not in allowed_types:
-        raise IntegrityError(f"{what}: config.json names policy type {str(kind)[:80]!r} which ilgate does not load")
+        raise IntegrityError(
+            f"{what}: config.json names policy type {str(kind)[:80]!r} which ilgate does not load"
+        )
     return cfg
 
 

@@ -19,8 +19,8 @@ import torch.nn.functional as F
 from pydantic import Field, model_validator
 from torch import nn
 
-from ilgate.verdicts import Frozen
 from ilgate.policies.window_data import ACTION, OBS_WINDOW, PAD_MASK
+from ilgate.verdicts import Frozen
 
 
 class PadMode(StrEnum):
@@ -43,7 +43,9 @@ class WindowBCConfig(Frozen):
     @model_validator(mode="after")
     def _heads_divide_width(self):
         if self.d_model % self.n_heads:
-            raise ValueError(f"n_heads must divide d_model, got d_model={self.d_model} and n_heads={self.n_heads}")
+            raise ValueError(
+                f"n_heads must divide d_model, got d_model={self.d_model} and n_heads={self.n_heads}"
+            )
         return self
 
 

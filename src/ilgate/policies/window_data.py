@@ -96,7 +96,8 @@ class WindowDataset(Dataset):
             o, a = np.asarray(o, dtype=np.float32), np.asarray(a, dtype=np.float32)
             if o.ndim != 2 or a.ndim != 2 or len(o) != len(a) or len(o) == 0:
                 raise DatasetError(
-                    f"episode {i}: obs (T, D) and actions (T, A) must share T >= 1, got {o.shape} and {a.shape}"
+                    f"episode {i}: obs (T, D) and actions (T, A) must share T >= 1, got {o.shape} and "
+                    f"{a.shape}"
                 )
             if obs and (o.shape[1] != obs[0].shape[1] or a.shape[1] != actions[0].shape[1]):
                 raise DatasetError(

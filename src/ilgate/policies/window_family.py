@@ -1,8 +1,9 @@
-"""The window rungs — `window_mlp`, `window_bc` and `latent_forecast` — behind the same policy interface as ACT.
+"""The window rungs — `window_mlp`, `window_bc` and `latent_forecast` — behind the same policy
+interface as ACT.
 
-The networks (`window_mlp.py`, `window_bc.py`, `latent_forecast.py`) are pure torch on normalised tensors. This
-module gives them what the ACT rungs get from lerobot: the same processor normalisation (lerobot's
-Normalizer/Unnormalizer steps fed the processor's train-only statistics, saved beside the
+The networks (`window_mlp.py`, `window_bc.py`, `latent_forecast.py`) are pure torch on normalised
+tensors. This module gives them what the ACT rungs get from lerobot: the same processor
+normalisation (lerobot's Normalizer/Unnormalizer steps fed the processor's train-only statistics, saved beside the
 weights as JSON + safetensors), the loop's batches, and raw-unit `predict_chunk` /
 `select_action`. The observation vector is the processor's `observation_keys` concatenated in
 order, each normalised by its own rule. They predict one action per step: K = H_e = 1.
@@ -22,7 +23,6 @@ from ilgate.errors import ConfigError, IntegrityError
 from ilgate.fsio import atomic_write_json
 from ilgate.policies.base import (
     ACTION,
-    pipeline_stats,
     OBS_ENV_STATE,
     OBS_STATE,
     FeatureLayout,
@@ -32,6 +32,7 @@ from ilgate.policies.base import (
     Timing,
     TrainablePolicy,
     as_numpy,
+    pipeline_stats,
     require_fields,
 )
 from ilgate.policies.latent_forecast import LatentForecast, LatentForecastConfig
@@ -117,7 +118,7 @@ class WindowTrainable(TrainablePolicy):
         with torch.no_grad():
             obs = _normalised_obs(self.pre, {k: cols[k] for k in lay.observation_keys}, lay).numpy()  # (N, D)
             act = self.pre({ACTION: cols[lay.action_key]})[ACTION].numpy()  # (N, A)
-        bounds = list(zip(data.starts.tolist(), (data.starts + data.lengths).tolist()))
+        bounds = list(zip(data.starts.tolist(), (data.starts + data.lengths).tolist(), strict=True))
         return WindowDataset([(obs[a:b], act[a:b]) for a, b in bounds], self.cfg.n_obs_steps)
 
     def loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
@@ -134,7 +135,9 @@ class WindowTrainable(TrainablePolicy):
 
     def save(self, folder: Path) -> None:
         folder.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(folder / CONFIG_FILE, {"type": self.stage.name, "model": self.cfg.model_dump(mode="json")})
+        atomic_write_json(
+            folder / CONFIG_FILE, {"type": self.stage.name, "model": self.cfg.model_dump(mode="json")}
+        )
         save_model(self.module, str(folder / WEIGHTS_FILE))
         self.pre.save_pretrained(folder)
         self.post.save_pretrained(folder)
@@ -205,7 +208,9 @@ class WindowStage(Stage):
     def config(self, overrides: dict[str, Any], layout: FeatureLayout) -> BaseModel:
         derived = sorted(set(overrides) & set(_DERIVED))
         if derived:
-            raise ConfigError(f"stage {self.name!r}: {', '.join(derived)} come from the release, not the config")
+            raise ConfigError(
+                f"stage {self.name!r}: {', '.join(derived)} come from the release, not the config"
+            )
         require_fields(self.config_cls, overrides, self.name)
         obs_dim = sum(layout.dims[k] for k in layout.observation_keys)
         try:

@@ -26,18 +26,22 @@ import torch.nn.functional as F
 from pydantic import Field
 from torch import nn
 
-from ilgate.verdicts import Frozen
 from ilgate.policies.window_bc import PadMode
 from ilgate.policies.window_data import ACTION, OBS_WINDOW, PAD_MASK
+from ilgate.verdicts import Frozen
 
 
 class WindowMLPConfig(Frozen):
     obs_dim: int = Field(ge=1, description="D: width of the concatenated, normalised observation vector")
     action_dim: int = Field(ge=1, description="A: width of the normalised action")
     n_obs_steps: int = Field(8, ge=1, description="W (H_o): frames in the window, the current one last")
-    d_model: int = Field(128, ge=1, description="the hidden width is 4·d_model (the transformer BC's MLP width)")
+    d_model: int = Field(
+        128, ge=1, description="the hidden width is 4·d_model (the transformer BC's MLP width)"
+    )
     n_layers: int = Field(2, ge=1, description="hidden layers (as many as the transformer BC's blocks)")
-    dropout: float = Field(0.1, ge=0.0, lt=1.0, description="after every hidden layer; the window models' 0.1")
+    dropout: float = Field(
+        0.1, ge=0.0, lt=1.0, description="after every hidden layer; the window models' 0.1"
+    )
     pad_mode: PadMode = Field(PadMode.FIRST, description="how the window is filled before an episode's start")
 
     @property
@@ -68,7 +72,9 @@ class WindowMLP(nn.Module):
                              f"got {tuple(obs_window.shape)}")
         x = obs_window
         if self.cfg.pad_mode is PadMode.SHORT:
-            pad = torch.zeros(B, L, dtype=torch.bool, device=x.device) if pad_mask is None else pad_mask  # (B, W)
+            pad = (
+                torch.zeros(B, L, dtype=torch.bool, device=x.device) if pad_mask is None else pad_mask
+            )  # (B, W)
             x = torch.cat([(x * ~pad[..., None]).reshape(B, L * D), pad.to(x.dtype)], dim=1)  # (B, W·D + W)
         else:
             x = x.reshape(B, L * D)  # (B, W·D), oldest frame first
