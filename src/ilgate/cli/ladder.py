@@ -12,12 +12,12 @@ from ilgate.cli.common import (
     workspace,
 )
 from ilgate.decision import FIRST_APPROVAL
-from ilgate.errors import IntegrityError, UsageError
+from ilgate.errors import IntegrityError
 from ilgate.gates import GATES
 from ilgate.gates.config import load_gate_file
 from ilgate.gates.sizing import too_few_episodes
-from ilgate.ladder import DEFAULT_DAGGER_EPISODES, DEFAULT_STAGES, parse_rung, run_ladder
-from ilgate.ladder.presets import ladder_preset
+from ilgate.ladder import DEFAULT_DAGGER_EPISODES, DEFAULT_SEEDS, DEFAULT_STAGES, parse_rung, run_ladder
+from ilgate.ladder.presets import check_task, ladder_preset, resolve_settings
 from ilgate.release.freeze import load_release
 from ilgate.ledger import Ledger, verify_signatures
 from ilgate.signing import SIGNING_KEY_ENV, load_signing_key, load_trusted_keys
@@ -64,7 +64,8 @@ def run_cmd(
     processor: Annotated[str, typer.Option("--processor", help="Processor id (or prefix).")],
     preset: Annotated[str | None, typer.Option("--preset", help="A full-size run: lift | square (seeds, stages, "
                                                "steps, batch size, episodes; explicit options override).")] = None,
-    seeds: Annotated[int | None, typer.Option("--seeds", help="Training seeds per rung (default 3).")] = None,
+    seeds: Annotated[int | None, typer.Option("--seeds", help=f"Training seeds per rung (default "
+                                                               f"{DEFAULT_SEEDS}).")] = None,
     stages: Annotated[str | None, typer.Option("--stages", help="Rungs, lowest first (default "
                                                + ",".join(DEFAULT_STAGES) + "); STAGE+dagger or STAGE+daggerR: "
                                                "that stage after R DAgger rounds.")] = None,
@@ -92,27 +93,20 @@ def run_cmd(
     ws = workspace(store)
     rel_id = ws.resolve_manifest("datasets", release).stem
     proc_id = ws.resolve_manifest("processors", processor).stem
-    if chosen is not None:
-        task = load_release(ws, rel_id)[0].task_card.task
-        if task != chosen.task:
-            raise UsageError(f"--preset {preset} is for task {chosen.task}; release {rel_id} is {task}")
-        seeds = chosen.seeds if seeds is None else seeds
-        stages = ",".join(chosen.stages) if stages is None else stages
-        steps = chosen.steps if steps is None else steps
-        batch_size = chosen.batch_size if batch_size is None else batch_size
-        episodes = chosen.episodes if episodes is None else episodes
-        dagger_episodes = chosen.dagger_episodes if dagger_episodes is None else dagger_episodes
-    seeds = 3 if seeds is None else seeds
-    names = [s.strip() for s in (stages or ",".join(DEFAULT_STAGES)).split(",") if s.strip()]
-    for name in names:  # a misspelt rung is refused before any warning or training
+    if preset:
+        check_task(preset, rel_id, load_release(ws, rel_id)[0].task_card.task)
+    rungs = [s.strip() for s in stages.split(",") if s.strip()] if stages else None
+    settings = resolve_settings(chosen, stages=rungs, seeds=seeds, steps=steps, batch_size=batch_size,
+                                episodes=episodes, dagger_episodes=dagger_episodes)
+    for name in settings.stages:  # a misspelt rung is refused before any warning or training
         parse_rung(name)
-    for line in too_few_episodes(load_gate_file(gates or ws.gate_file).gates, GATES, episodes):
+    for line in too_few_episodes(load_gate_file(gates or ws.gate_file).gates, GATES, settings.episodes):
         typer.echo(f"Warning: {line}", err=True)
-    out = run_ladder(ws, rel_id, proc_id, stages=names, seeds=seeds, steps=steps, batch_size=batch_size,
-                     episodes=episodes, gate_file=gates, keep_going=keep_going,
-                     progress=show_progress(), gate_progress=progress_bars(), signing_key=key,
-                     parallel=parallel,
-                     dagger_episodes=DEFAULT_DAGGER_EPISODES if dagger_episodes is None else dagger_episodes)
+    out = run_ladder(ws, rel_id, proc_id, stages=list(settings.stages), seeds=settings.seeds,
+                     steps=settings.steps, batch_size=settings.batch_size, episodes=settings.episodes,
+                     gate_file=gates, keep_going=keep_going, progress=show_progress(),
+                     gate_progress=progress_bars(), signing_key=key, parallel=parallel,
+                     dagger_episodes=settings.dagger_episodes)
     lines = [f"{out.ladder_id}: approved rung {out.approved_stage or 'none'}", f"verdict: {out.verdict}"]
     lines += [f"  {r.stage:<16} {'promoted' if r.promoted else 'held':<9} {r.reason}" for r in out.rungs]
     lines += [f"ladder report: {out.report_path}"]

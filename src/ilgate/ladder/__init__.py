@@ -47,8 +47,10 @@ from ilgate.gates.simulation import EpisodeOutcome, SimulationSummary
 from ilgate.hashing import digest, short_id
 from ilgate.ladder.ablation import Ablation, aggregation_ablation
 from ilgate.ladder.checklist import ChecklistRow, RungFacts, act_gain_separated, bc_failure
-from ilgate.ladder.gain import Gain, PairedRow, paired_gain, pairwise
+from ilgate.ladder.gain import (Gain, PairedRow, RunEvidence, judge_rung, paired_gain, pairwise,
+                                passes_gain_rule)
 from ilgate.ladder.modes import ModeAveraging, mode_averaging
+from ilgate.ladder.presets import DEFAULT_DAGGER_EPISODES, DEFAULT_SEEDS, DEFAULT_STAGES
 from ilgate.ladder.render import PRIMARY, SHOWN, markdown, plot
 from ilgate.ledger import Ledger, record_promotion
 from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs, ray_has_gpus
@@ -61,11 +63,8 @@ from ilgate.statistics import t_interval
 from ilgate.train.loop import train
 from ilgate.workspace import Workspace
 
-__all__ = ["DEFAULT_DAGGER_EPISODES", "DEFAULT_STAGES", "FIRST_APPROVAL", "Gain", "LadderOutcome", "PRIMARY",
+__all__ = ["DEFAULT_DAGGER_EPISODES", "DEFAULT_SEEDS", "DEFAULT_STAGES", "FIRST_APPROVAL", "Gain", "LadderOutcome", "PRIMARY",
            "RungSpec", "SHOWN", "paired_gain", "parse_rung", "run_ladder"]
-
-DEFAULT_STAGES = ("bc", "chunked", "act", "latent_forecast")
-DEFAULT_DAGGER_EPISODES = 20  # rollouts per DAgger round of a STAGE+dagger rung
 
 
 @dataclass(frozen=True)
@@ -114,6 +113,12 @@ class SeedRun:
     @property
     def own_gates(self) -> bool:
         return bool(self.gate_status) and all(s == "pass" for s in self.gate_status.values())
+
+    def evidence(self, root: Path) -> RunEvidence:
+        """Its own gate run as the promotion rule reads it."""
+        return RunEvidence(decision=self.decision, own_gates=self.own_gates, missed=self.missed,
+                           blocking=_blocking(self.decision_path),
+                           decision_path=rel_path(root, self.decision_path))
 
 
 class Rung(Frozen):
@@ -188,6 +193,13 @@ def _missed(outcome: RunOutcome) -> str:
     return ""
 
 
+def _matched_evidence(root: Path, outcome: RunOutcome) -> RunEvidence:
+    """A matched gate run as the promotion rule reads it."""
+    return RunEvidence(decision=outcome.decision, missed=_missed(outcome),
+                       own_gates=bool(outcome.results) and all(str(r.status) == "pass" for r in outcome.results),
+                       decision_path=rel_path(root, outcome.decision_path))
+
+
 def _interval(values: Sequence[float | None]) -> tuple[float | None, float | None, float | None]:
     vals = [float(v) for v in values if v is not None]
     if not vals:
@@ -248,7 +260,7 @@ def train_all(ws: Workspace, release_id: str, processor_id: str, configs: dict[s
 
 
 def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Sequence[str] = DEFAULT_STAGES,
-               seeds: int = 3, steps: int | None = None, batch_size: int | None = None,
+               seeds: int = DEFAULT_SEEDS, steps: int | None = None, batch_size: int | None = None,
                episodes: int | None = None, gate_file: Path | None = None, config: dict | None = None,
                keep_going: bool = False, progress: bool = True,
                gate_progress: ProgressFactory = no_progress, signing_key: SigningKey | None = None,
@@ -320,51 +332,31 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
     ledger = Ledger(ws.ledger)
     for stage in stages:
         seed_runs, rep = runs[stage], reps[stage]
-        names = sorted({k for r in seed_runs for k in r.metrics})
-        summary = {k: dict(zip(("mean", "ci_low", "ci_high"), _interval([r.metrics.get(k) for r in seed_runs])))
-                   for k in names}
-        row: dict[str, Any] = {"stage": stage, "checkpoints": [r.checkpoint_id for r in seed_runs],
-                               "representative": rep.checkpoint_id, "seed_decisions": [r.decision for r in seed_runs],
-                               "metrics": summary, "gate_status": rep.gate_status, "own_gates": rep.own_gates}
-        if rep.dagger:
-            row["dagger_reports"] = [r.dagger or "" for r in seed_runs]
-        if not rep.own_gates:
-            row.update(promoted=False, missed=rep.missed,
-                       reason=f"rejected by its own gates ({rep.missed}); never a baseline "
-                              f"(see {rel_path(ws.root, rep.decision_path)})")
-        elif approved is None:
-            if rep.decision == "promote":
-                row.update(promoted=True, gain=None, reason=FIRST_APPROVAL)
-                decision = Decision.model_validate_json(rep.decision_path.read_text())
-                record_promotion(ledger, decision, rep.decision_path, rel_path(ws.root, rep.decision_path),
-                                 signing_key)
-                final_decision = rep.decision_path
-            else:
-                why = _blocking(rep.decision_path) or "its decision is reject"
-                row.update(promoted=False, missed=f"a first approval, which the gate file does not allow ({why})",
-                           reason=f"passes its own gates, but no rung below it is approved and {why}")
-        else:
+        row = _rung_row(stage, seed_runs, rep)
+        over = approved.stage if approved is not None else None
+        gain, matched = None, None
+        if rep.own_gates and approved is not None:
             gain = paired_gain(outcomes[stage], outcomes[approved.stage])
             row["gain"] = gain
-            if gain is None or gain.ci_low <= 0:
-                low = "n/a: no paired episodes" if gain is None else f"{gain.ci_low:+.3f}"
-                row.update(promoted=False,
-                           missed=f"the gain rule: paired gain over {approved.stage} lower bound {low} is not above 0",
-                           reason=f"no independent gain over {approved.stage} (gain lower bound {low} is not above zero)")
-            else:
+            if passes_gain_rule(gain):  # only then is the matched run worth its rollouts
                 matched = run_gates(load_inputs(ws, rep.checkpoint_id, baseline=approved.representative,
                                                 gate_file=gate_file),
                                     episodes=episodes, progress=gate_progress, record=True,
                                     signing_key=signing_key, parallel=parallel)
                 row["matched_decision"] = rel_path(ws.root, matched.decision_path)
-                if matched.decision == "promote":
-                    row.update(promoted=True, reason=f"gain over {approved.stage} "
-                                                     f"{gain.gain:+.3f} [{gain.ci_low:+.3f}, {gain.ci_high:+.3f}]")
-                    final_decision = matched.decision_path
-                else:
-                    row.update(promoted=False, missed=f"matched run against {approved.stage}: {_missed(matched)}",
-                               reason=f"gain over {approved.stage} but the matched gate run rejects it "
-                                      f"({_missed(matched)}; {row['matched_decision']})")
+        verdict = judge_rung(rep.evidence(ws.root), over, gain,
+                             _matched_evidence(ws.root, matched) if matched is not None else None)
+        row.update(promoted=verdict.promoted, reason=verdict.reason)
+        if not verdict.promoted:
+            row["missed"] = verdict.missed
+        if verdict.first_approval:
+            row["gain"] = None  # written as null in ladder.json: nothing below it to gain over
+            decision = Decision.model_validate_json(rep.decision_path.read_text())
+            record_promotion(ledger, decision, rep.decision_path, rel_path(ws.root, rep.decision_path),
+                             signing_key)
+            final_decision = rep.decision_path
+        elif verdict.promoted:
+            final_decision = matched.decision_path
         rung = Rung(**row)  # only the keys set above are written to ladder.json
         if rung.promoted:
             approved = rung
@@ -390,6 +382,20 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
     return _write(ws, release_id, processor_id, stages, seeds, train_over, episodes, rungs, approved,
                   final_decision, pairs, checklist, modes, ablation, verdict,
                   dagger_episodes if any(spec.dagger_rounds for spec in specs) else None)
+
+
+def _rung_row(stage: str, seed_runs: list[SeedRun], rep: SeedRun) -> dict[str, Any]:
+    """A rung's row of ladder.json before the rule's verdict: its checkpoints, seed decisions and
+    per-metric intervals over seeds."""
+    names = sorted({k for r in seed_runs for k in r.metrics})
+    summary = {k: dict(zip(("mean", "ci_low", "ci_high"), _interval([r.metrics.get(k) for r in seed_runs])))
+               for k in names}
+    row: dict[str, Any] = {"stage": stage, "checkpoints": [r.checkpoint_id for r in seed_runs],
+                           "representative": rep.checkpoint_id, "seed_decisions": [r.decision for r in seed_runs],
+                           "metrics": summary, "gate_status": rep.gate_status, "own_gates": rep.own_gates}
+    if rep.dagger:
+        row["dagger_reports"] = [r.dagger or "" for r in seed_runs]
+    return row
 
 
 def _best(rungs: list[Rung]) -> Rung:

@@ -1,18 +1,27 @@
-"""A rung's gain over another: paired over evaluation episodes, resampled over training seeds.
+"""A rung's gain over another, and the ladder's rule that promotes a rung on it.
+
+The gain is paired over evaluation episodes and resampled over training seeds.
 
 Every rung is rolled out on the same held-out simulator seeds, so its episodes pair with any
 other rung's. ``outcomes[training seed][episode]`` per rung; a training seed whose gate run
 stopped before the simulation gate has no outcomes and is left out (and counted), never
 padded with made-up failures or successes.
+
+`judge_rung` is the promotion rule itself, with no I/O: a rung rejected by its own gates is
+held; the first rung that passes is a first approval where its own decision promotes; a later
+rung needs the lower bound of its gain over the approved rung above zero (`passes_gain_rule`)
+and then a matched gate run, with that rung as its baseline, that promotes it.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
 
+from ilgate.decision import FIRST_APPROVAL
 from ilgate.verdicts import Frozen
 from ilgate.statistics import mcnemar_exact
 
@@ -85,3 +94,70 @@ def describe(g: Gain | None) -> str:
     p = f", McNemar p {g.p_value:.3g}" if g.p_value is not None else ""
     left = f", {g.seeds_left_out} seed(s) without outcomes left out" if g.seeds_left_out else ""
     return f"{g.gain:+.3f} [{g.ci_low:+.3f}, {g.ci_high:+.3f}]{p}{left}"
+
+
+class RunEvidence(Frozen):
+    """What the promotion rule reads of one gate run (the rung's own, or its matched run)."""
+
+    decision: Literal["promote", "reject"]
+    own_gates: bool = Field(description="every gate ran and passed")
+    missed: str = Field("", description="the first failed bound or gate, with its value (\"\": none)")
+    blocking: str = Field("", description="the decision's blocking reasons, joined; \"\" when none were read")
+    decision_path: str = Field(description="its decision.json, workspace-relative (the report cites it)")
+
+
+class RungVerdict(Frozen):
+    """The rule's answer for one rung, in the words the ladder report prints."""
+
+    promoted: bool
+    reason: str
+    missed: str = Field("", description="what kept it from promotion, for the ladder's verdict line "
+                                        "(\"\" when promoted)")
+    first_approval: bool = Field(False, description="promoted with no approved rung below: value bounds only")
+
+
+def passes_gain_rule(gain: Gain | None) -> bool:
+    """The gain half of the rule: a lower bound strictly above zero (None: nothing paired, no gain)."""
+    return gain is not None and gain.ci_low > 0
+
+
+def judge_rung(own: RunEvidence, over: str | None, gain: Gain | None = None,
+               matched: RunEvidence | None = None) -> RungVerdict:
+    """Promote a rung or hold it, lowest rung first.
+
+    own: the rung's representative's own gate run. over: the previous approved rung (None: none
+    yet, so this is a first approval at most). gain: the rung's paired gain over ``over``.
+    matched: the gate run with ``over`` as its baseline, run only once the gain rule passes; a
+    rung whose gain passes but has no matched run is held.
+    """
+    if not own.own_gates:
+        return RungVerdict(promoted=False, missed=own.missed,
+                           reason=f"rejected by its own gates ({own.missed}); never a baseline "
+                                  f"(see {own.decision_path})")
+    if over is None:
+        return _first_approval(own)
+    if not passes_gain_rule(gain):
+        low = "n/a: no paired episodes" if gain is None else f"{gain.ci_low:+.3f}"
+        return RungVerdict(promoted=False,
+                           missed=f"the gain rule: paired gain over {over} lower bound {low} is not above 0",
+                           reason=f"no independent gain over {over} "
+                                  f"(gain lower bound {low} is not above zero)")
+    if matched is None:
+        return RungVerdict(promoted=False, missed=f"a matched gate run against {over}",
+                           reason=f"gain over {over} but no matched gate run against it")
+    if matched.decision != "promote":
+        return RungVerdict(promoted=False, missed=f"matched run against {over}: {matched.missed}",
+                           reason=f"gain over {over} but the matched gate run rejects it "
+                                  f"({matched.missed}; {matched.decision_path})")
+    return RungVerdict(promoted=True,
+                       reason=f"gain over {over} {gain.gain:+.3f} [{gain.ci_low:+.3f}, {gain.ci_high:+.3f}]")
+
+
+def _first_approval(own: RunEvidence) -> RungVerdict:
+    """The lowest rung that passes its own gates: approved only where its decision promotes it
+    (the gate file may not allow a first approval)."""
+    if own.decision == "promote":
+        return RungVerdict(promoted=True, reason=FIRST_APPROVAL, first_approval=True)
+    why = own.blocking or "its decision is reject"
+    return RungVerdict(promoted=False, missed=f"a first approval, which the gate file does not allow ({why})",
+                       reason=f"passes its own gates, but no rung below it is approved and {why}")
