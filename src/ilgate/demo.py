@@ -20,6 +20,7 @@ from pathlib import Path
 from rich.console import Console
 
 from ilgate.gates.config import load_gate_file
+from ilgate.ladder.presets import DEFAULT_STAGES
 from ilgate.statistics import episodes_for
 
 ROOT = Path.cwd()
@@ -35,7 +36,7 @@ def _env(name: str, default: int) -> int:
 # spine requires. The full-size commands are in the README.
 PLAN = {
     "lift": {"episodes": _env("LIFT_EPISODES", 45), "stages": os.environ.get(
-        "ILGATE_DEMO_LIFT_STAGES", "bc,chunked,act,latent_forecast"), "steps": _env("STEPS", 1000)},
+        "ILGATE_DEMO_LIFT_STAGES", ",".join(DEFAULT_STAGES)), "steps": _env("STEPS", 1000)},
     "square": {"episodes": _env("SQUARE_EPISODES", 30), "stages": os.environ.get(
         "ILGATE_DEMO_SQUARE_STAGES", "bc"), "steps": _env("STEPS", 1000)},
 }

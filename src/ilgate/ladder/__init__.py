@@ -63,8 +63,8 @@ from ilgate.statistics import t_interval
 from ilgate.train.loop import train
 from ilgate.workspace import Workspace
 
-__all__ = ["DEFAULT_DAGGER_EPISODES", "DEFAULT_SEEDS", "DEFAULT_STAGES", "FIRST_APPROVAL", "Gain", "LadderOutcome", "PRIMARY",
-           "RungSpec", "SHOWN", "paired_gain", "parse_rung", "run_ladder"]
+__all__ = ["DEFAULT_DAGGER_EPISODES", "DEFAULT_SEEDS", "DEFAULT_STAGES", "FIRST_APPROVAL", "Gain", "LadderOutcome",
+           "PRIMARY", "RungSpec", "SHOWN", "paired_gain", "parse_rung", "run_ladder"]
 
 
 @dataclass(frozen=True)
@@ -195,8 +195,8 @@ def _missed(outcome: RunOutcome) -> str:
 
 def _matched_evidence(root: Path, outcome: RunOutcome) -> RunEvidence:
     """A matched gate run as the promotion rule reads it."""
-    return RunEvidence(decision=outcome.decision, missed=_missed(outcome),
-                       own_gates=bool(outcome.results) and all(str(r.status) == "pass" for r in outcome.results),
+    passed = bool(outcome.results) and all(str(r.status) == "pass" for r in outcome.results)
+    return RunEvidence(decision=outcome.decision, own_gates=passed, missed=_missed(outcome),
                        decision_path=rel_path(root, outcome.decision_path))
 
 
