@@ -25,23 +25,26 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from pydantic import BaseModel
 
 import ilgate
 from ilgate.errors import ConfigError, IlgateError
 from ilgate.fsio import atomic_write_json
 from ilgate.hashing import digest, short_id
 from ilgate.policies import REGISTRY
-from ilgate.policies.base import BatchSource, FeatureLayout, Stage, TrainablePolicy
+from ilgate.policies.base import BatchSource, FeatureLayout, Stage, Timing, TrainablePolicy
 from ilgate.policies.checkpoint import (CheckpointManifest, Curve, Curves, Features, Measurements, read_manifest,
                                        verify_folder, write_checkpoint)
-from ilgate.processor import lerobot_stats, load_processor
+from ilgate.processor import ProcessorManifest, lerobot_stats, load_processor
 from ilgate.provenance import code_commit, code_digest, dependencies, lock_digest
 from ilgate.release.frames import EpisodeArrays, read_frames
 from ilgate.release.freeze import load_release
+from ilgate.release.manifest import ReleaseManifest
 from ilgate.train import state as train_state
 from ilgate.train.config import TrainConfig, check_overrides, train_config
 from ilgate.train.data import EpochSampler, evenly_spaced
@@ -320,6 +323,52 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
         raise ConfigError(f"unknown stage {stage!r}; known: {', '.join(REGISTRY)}")
     if save_every < 1:
         raise ConfigError(f"save_every must be >= 1, got {save_every}")
+    run = _plan(ws, stage, release_id, processor_id, config, seed, init_from)
+    finished = _finished_run(run, resume)
+    if finished is not None:
+        return finished
+    train_data, val_data = _frames(run)
+    started = time.perf_counter()
+    with deterministic(run.tcfg.num_threads), _Interrupt() as interrupt:
+        session = _resume(run, train_data, val_data, resume, started)
+        session_s = _loop(run, session, interrupt, progress, save_every, callback)
+        manifest = _seal(run, session, session_s)
+    return _published(run, manifest)
+
+
+@dataclass(frozen=True)
+class _Run:
+    """What one training run is before it trains: its inputs resolved, and the identity
+    (``inputs``) that names its scratch folder and that a resumed state must match."""
+
+    ws: Workspace
+    stage: str
+    stage_def: Stage
+    seed: int
+    release: ReleaseManifest
+    root: Path  # the release's LeRobotDataset folder
+    proc: ProcessorManifest
+    layout: FeatureLayout
+    policy_cfg: BaseModel  # the stage's own config class
+    tcfg: TrainConfig
+    reps: Replicas
+    timing: Timing
+    commit: str
+    dirty: bool
+    deps_digest: str
+    key_versions: dict[str, str]
+    inputs: dict[str, Any]  # hashed: canonical JSON values
+    warm: tuple[str, dict] | None  # (checkpoint id, weights) of a warm start
+    run_dir: Path  # scratch folder of saved states, named by the digest of inputs
+
+    @property
+    def done(self) -> Path:
+        return self.run_dir / train_state.DONE_FILE
+
+
+def _plan(ws: Workspace, stage: str, release_id: str, processor_id: str, config: dict | None, seed: int,
+          init_from: str | None) -> _Run:
+    """The run's release, processor, configs and replicas, and the inputs that determine its weights."""
     stage_def = REGISTRY[stage]
     overrides = check_overrides(config)
     release, root = load_release(ws, release_id)
@@ -345,99 +394,143 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
     if warm is not None:
         inputs["init_from"] = warm[0]
     run_dir = ws.scratch() / "train" / short_id("train", digest(inputs))
+    return _Run(ws, stage, stage_def, seed, release, root, proc, layout, policy_cfg, tcfg, reps, timing,
+                commit, dirty, deps_digest, key_versions, inputs, warm, run_dir)
 
-    done = run_dir / train_state.DONE_FILE
-    if resume and done.is_file():
-        finished = _finished(ws, done)
+
+def _finished_run(run: _Run, resume: bool) -> CheckpointManifest | None:
+    """The checkpoint this run already wrote (when resuming and it is intact); else None, after
+    clearing any saved state when starting over."""
+    if resume and run.done.is_file():
+        finished = _finished(run.ws, run.done)
         if finished is not None:
             return finished
-    if not resume and reps.main:
-        train_state.clear_state(run_dir)
-        done.unlink(missing_ok=True)
-    reps.barrier()
+    if not resume and run.reps.main:
+        train_state.clear_state(run.run_dir)
+        run.done.unlink(missing_ok=True)
+    run.reps.barrier()
+    return None
 
-    train_data = split_frames(release, root, layout, "train")
+
+def _frames(run: _Run) -> tuple[EpisodeArrays, EpisodeArrays | None]:
+    """The train split's frames (required) and the val split's (None: the release has none)."""
+    train_data = split_frames(run.release, run.root, run.layout, "train")
     if train_data is None:
-        raise ConfigError(f"release {release.release_id} has no train episodes")
-    val_data = split_frames(release, root, layout, "val")
+        raise ConfigError(f"release {run.release.release_id} has no train episodes")
+    return train_data, split_frames(run.release, run.root, run.layout, "val")
 
-    started = time.perf_counter()
-    with deterministic(tcfg.num_threads), _Interrupt() as interrupt:
-        torch.manual_seed(seed)
-        policy = stage_def.build(policy_cfg, layout, lerobot_stats(proc), tcfg.device)
-        module = policy.module
-        if warm is not None:
-            module.load_state_dict(warm[1], strict=True)  # shapes checked in _warm_start
-        reps.same_start(module)
-        train_src = policy.batches(train_data)
-        val_src = policy.batches(val_data) if val_data is not None else None
-        opt = optimizer(module, tcfg)
 
-        saved = train_state.load_state(run_dir, module, opt) if resume else None
-        start = saved["step"] if saved else 0
-        curves = _Curves(saved["curves"] if saved else None)
-        wall_before = saved["wall_time_s"] if saved else 0.0
+@dataclass(frozen=True)
+class _Session:
+    """One process's training session: the policy and optimizer at ``start``, and what it records."""
 
-        def snapshot(step: int) -> None:
-            if reps.main:  # the replicas' weights and optimizer states are the same
-                train_state.save_state(run_dir, step, module, opt, {
-                    "curves": curves.data, "inputs": inputs,
-                    "wall_time_s": wall_before + time.perf_counter() - started})
+    policy: TrainablePolicy
+    opt: torch.optim.Optimizer
+    train_src: BatchSource
+    val_src: BatchSource | None
+    start: int  # the step it starts at: 0, or the saved state's
+    curves: _Curves
+    wall_before: float  # seconds earlier sessions of this run trained
+    started: float  # perf_counter when this session began (after reading the frames)
 
-        last_val = "-"
-        session_start = time.perf_counter()
-        with _progress(progress and reps.main, tcfg.steps, f"train {stage}") as bar:
-            task = bar.add_task(f"train {stage}", total=tcfg.steps, completed=start, loss="-", val="-",
-                                rate="-") if bar else None
-            for s in fit(policy, opt, train_src, val_src, tcfg, seed, start, replicas=reps):
-                done_steps, parts = s.step, s.parts
-                curves.add("train", done_steps, parts)
-                if s.val is not None:
-                    curves.add("val", done_steps, s.val)
-                    last_val = f"{s.val['loss']:.4f}"
-                if done_steps % save_every == 0 and done_steps < tcfg.steps:
-                    snapshot(done_steps)
-                if callback is not None and reps.main:
-                    callback(done_steps, parts)
-                if bar is not None:
-                    rate = (done_steps - start) / max(time.perf_counter() - session_start, 1e-9)
-                    bar.update(task, completed=done_steps, loss=f"{parts['loss']:.4f}", val=last_val,
-                               rate=f"{rate:.1f}")
-                if reps.any(interrupt.requested) and done_steps < tcfg.steps:
-                    snapshot(done_steps)
-                    raise IlgateError(f"interrupted after step {done_steps} of {tcfg.steps}; the state is saved: "
-                                      "re-run the same command to resume")
-        session_s = time.perf_counter() - session_start
 
-        fields = {
-            "release_id": release.release_id, "processor_id": proc.processor_id, "stage": stage,
-            "family": stage_def.family, "policy_config": policy_cfg.model_dump(mode="json"),
-            "train_config": tcfg.model_dump(mode="json"), "seed": seed, "steps": tcfg.steps,
-            "n_obs_steps": timing.n_obs_steps, "chunk_size": timing.chunk_size,
-            "n_action_steps": timing.n_action_steps, "controller_rate_hz": float(layout.fps),
-            "request_rate_hz": layout.fps / timing.n_action_steps, "aggregation": timing.aggregation,
-            "aggregation_weight": timing.temporal_ensemble_coeff, "features": Features.of(layout),
-            "code_commit": commit, "code_dirty": dirty, "code_digest": code_digest(),
-            "dependencies_digest": deps_digest, "key_versions": key_versions, "curves": curves.model(),
-            "evaluator_version": ilgate.EVALUATOR_VERSION, "device": tcfg.device, "world_size": reps.world_size,
-            "limitations": _limitations(stage_def, tcfg, val_src is not None, policy_cfg, reps.world_size)
-            + ([f"warm-started from {warm[0]} (its weights, not a fresh initialisation, were step 0)"]
-               if warm is not None else []),
-            "measurements": Measurements(
-                wall_time_s=wall_before + time.perf_counter() - started,
-                steps_per_s=(tcfg.steps - start) / max(session_s, 1e-9),
-                resumed_from_step=start or None, torch_threads=torch.get_num_threads(),
-                peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-                machine=f"{platform.platform()} {platform.processor() or platform.machine()}",
-                device_name=torch.cuda.get_device_name() if tcfg.device == "cuda" else None),
-        }
-        module.eval()
-        manifest = write_checkpoint(ws, policy, fields) if reps.main else None
-    if reps.main:
-        atomic_write_json(done, {"checkpoint_id": manifest.checkpoint_id})
-        train_state.clear_state(run_dir)
-    checkpoint_id = reps.from_main(manifest.checkpoint_id if manifest else None)
-    return manifest if manifest is not None else read_manifest(ws, checkpoint_id)
+def _resume(run: _Run, train_data: EpisodeArrays, val_data: EpisodeArrays | None, resume: bool,
+            started: float) -> _Session:
+    """The policy at its first step: initialised after ``torch.manual_seed(seed)`` (or warm-started),
+    then, when resuming, the saved state's weights, optimizer, curves and step."""
+    torch.manual_seed(run.seed)
+    policy = run.stage_def.build(run.policy_cfg, run.layout, lerobot_stats(run.proc), run.tcfg.device)
+    module = policy.module
+    if run.warm is not None:
+        module.load_state_dict(run.warm[1], strict=True)  # shapes checked in _warm_start
+    run.reps.same_start(module)
+    train_src = policy.batches(train_data)
+    val_src = policy.batches(val_data) if val_data is not None else None
+    opt = optimizer(module, run.tcfg)
+    saved = train_state.load_state(run.run_dir, module, opt) if resume else None
+    return _Session(policy, opt, train_src, val_src, start=saved["step"] if saved else 0,
+                    curves=_Curves(saved["curves"] if saved else None),
+                    wall_before=saved["wall_time_s"] if saved else 0.0, started=started)
+
+
+def _snapshot(run: _Run, session: _Session, step: int) -> None:
+    """Save the state a resume continues from (the main process only: the replicas' are the same)."""
+    if run.reps.main:
+        train_state.save_state(run.run_dir, step, session.policy.module, session.opt, {
+            "curves": session.curves.data, "inputs": run.inputs,
+            "wall_time_s": session.wall_before + time.perf_counter() - session.started})
+
+
+def _loop(run: _Run, session: _Session, interrupt: _Interrupt, progress: bool, save_every: int,
+          callback: StepCallback | None) -> float:
+    """Steps ``session.start``..``steps`` through `fit`: curves, saved states, progress, Ctrl-C.
+    Returns the seconds this session trained."""
+    tcfg, reps, start = run.tcfg, run.reps, session.start
+    last_val = "-"
+    session_start = time.perf_counter()
+    with _progress(progress and reps.main, tcfg.steps, f"train {run.stage}") as bar:
+        task = bar.add_task(f"train {run.stage}", total=tcfg.steps, completed=start, loss="-", val="-",
+                            rate="-") if bar else None
+        for s in fit(session.policy, session.opt, session.train_src, session.val_src, tcfg, run.seed, start,
+                     replicas=reps):
+            done_steps, parts = s.step, s.parts
+            session.curves.add("train", done_steps, parts)
+            if s.val is not None:
+                session.curves.add("val", done_steps, s.val)
+                last_val = f"{s.val['loss']:.4f}"
+            if done_steps % save_every == 0 and done_steps < tcfg.steps:
+                _snapshot(run, session, done_steps)
+            if callback is not None and reps.main:
+                callback(done_steps, parts)
+            if bar is not None:
+                rate = (done_steps - start) / max(time.perf_counter() - session_start, 1e-9)
+                bar.update(task, completed=done_steps, loss=f"{parts['loss']:.4f}", val=last_val,
+                           rate=f"{rate:.1f}")
+            if reps.any(interrupt.requested) and done_steps < tcfg.steps:
+                _snapshot(run, session, done_steps)
+                raise IlgateError(f"interrupted after step {done_steps} of {tcfg.steps}; the state is saved: "
+                                  "re-run the same command to resume")
+    return time.perf_counter() - session_start
+
+
+def _seal(run: _Run, session: _Session, session_s: float) -> CheckpointManifest | None:
+    """The trained policy written as a checkpoint with its manifest (the main process; None elsewhere)."""
+    tcfg, layout, timing, start = run.tcfg, run.layout, run.timing, session.start
+    fields = {
+        "release_id": run.release.release_id, "processor_id": run.proc.processor_id, "stage": run.stage,
+        "family": run.stage_def.family, "policy_config": run.policy_cfg.model_dump(mode="json"),
+        "train_config": tcfg.model_dump(mode="json"), "seed": run.seed, "steps": tcfg.steps,
+        "n_obs_steps": timing.n_obs_steps, "chunk_size": timing.chunk_size,
+        "n_action_steps": timing.n_action_steps, "controller_rate_hz": float(layout.fps),
+        "request_rate_hz": layout.fps / timing.n_action_steps, "aggregation": timing.aggregation,
+        "aggregation_weight": timing.temporal_ensemble_coeff, "features": Features.of(layout),
+        "code_commit": run.commit, "code_dirty": run.dirty, "code_digest": code_digest(),
+        "dependencies_digest": run.deps_digest, "key_versions": run.key_versions,
+        "curves": session.curves.model(), "evaluator_version": ilgate.EVALUATOR_VERSION, "device": tcfg.device,
+        "world_size": run.reps.world_size,
+        "limitations": _limitations(run.stage_def, tcfg, session.val_src is not None, run.policy_cfg,
+                                    run.reps.world_size)
+        + ([f"warm-started from {run.warm[0]} (its weights, not a fresh initialisation, were step 0)"]
+           if run.warm is not None else []),
+        "measurements": Measurements(
+            wall_time_s=session.wall_before + time.perf_counter() - session.started,
+            steps_per_s=(tcfg.steps - start) / max(session_s, 1e-9),
+            resumed_from_step=start or None, torch_threads=torch.get_num_threads(),
+            peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            machine=f"{platform.platform()} {platform.processor() or platform.machine()}",
+            device_name=torch.cuda.get_device_name() if tcfg.device == "cuda" else None),
+    }
+    session.policy.module.eval()
+    return write_checkpoint(run.ws, session.policy, fields) if run.reps.main else None
+
+
+def _published(run: _Run, manifest: CheckpointManifest | None) -> CheckpointManifest:
+    """Mark the run done and drop its saved state; every replica returns the main process's checkpoint."""
+    if run.reps.main:
+        atomic_write_json(run.done, {"checkpoint_id": manifest.checkpoint_id})
+        train_state.clear_state(run.run_dir)
+    checkpoint_id = run.reps.from_main(manifest.checkpoint_id if manifest else None)
+    return manifest if manifest is not None else read_manifest(run.ws, checkpoint_id)
 
 
 def _finished(ws: Workspace, done) -> CheckpointManifest | None:
