@@ -95,9 +95,11 @@ def _dagger_line(out: dict) -> str:
     rec = json.loads(path.read_text())["rounds"][0]
     s, gain = rec["signals"], rec.get("gain")
     before, after = s.get("success_rate_baseline"), s.get("success_rate")
-    text = (f"{rec['release_id']} (child of {rec['parent_release_id']}) -> {rec['checkpoint_id']}: success "
-            f"{before if before is None else f'{before:.2f}'} -> {after if after is None else f'{after:.2f}'} on the "
-            f"same seeds")
+    text = (
+        f"{rec['release_id']} (child of {rec['parent_release_id']}) -> {rec['checkpoint_id']}: success "
+        f"{before if before is None else f'{before:.2f}'} -> {after if after is None else f'{after:.2f}'} "
+        "on the same seeds"
+    )
     if gain:
         lower = gain.get("gain_lower")
         text += (f", paired gain {gain['gain']:+.2f} (95 % lower bound {lower:+.2f}"
@@ -121,9 +123,24 @@ def main() -> None:
         release = ilgate("freeze-dataset", str(out))["release_id"]
         ilgate("verify", release)
         processor = ilgate("freeze-processor", "--release", release)["processor_id"]
-        ladder = ilgate("ladder", "run", "--release", release, "--processor", processor, "--seeds", "1",
-                        "--stages", plan["stages"], "--steps", str(plan["steps"]), "--episodes", str(episodes[task]),
-                        *WORKERS, ok=(0, 3))
+        ladder = ilgate(
+            "ladder",
+            "run",
+            "--release",
+            release,
+            "--processor",
+            processor,
+            "--seeds",
+            "1",
+            "--stages",
+            plan["stages"],
+            "--steps",
+            str(plan["steps"]),
+            "--episodes",
+            str(episodes[task]),
+            *WORKERS,
+            ok=(0, 3),
+        )
         decision = ladder.get("decision_path")
         check = None
         if decision:
@@ -133,9 +150,18 @@ def main() -> None:
                          "ladder": ladder, "gate_check_exit": check}
         if task == "square" and SQUARE_DAGGER_EPISODES and ladder.get("rungs"):
             rung = ladder["rungs"][0]["representative"]
-            summary[task]["dagger"] = ilgate("dagger", "--checkpoint", rung, "--rounds", "1", "--episodes",
-                                             str(SQUARE_DAGGER_EPISODES), "--gate-episodes", str(episodes[task]),
-                                             *WORKERS)
+            summary[task]["dagger"] = ilgate(
+                "dagger",
+                "--checkpoint",
+                rung,
+                "--rounds",
+                "1",
+                "--episodes",
+                str(SQUARE_DAGGER_EPISODES),
+                "--gate-episodes",
+                str(episodes[task]),
+                *WORKERS,
+            )
     subprocess.run([sys.executable, "-m", "ilgate", "ladder", "status"], cwd=ROOT)
     console.rule("demo finished")
     for task, s in summary.items():

@@ -70,5 +70,7 @@ def test_every_rung_goes_through_every_gate(tmp_path):
     assert all(0 <= m["between"] <= 1 for m in modes["rungs"])
     ablation = report["aggregation_ablation"]
     assert ablation["stage"] == "act" and ablation["episodes"] == 1 and ablation["coefficient"] == 0.01
-    assert any(line.startswith("aggregation: both trained with aggregation none; ablation of act on 1 matched")
-               for line in rows["act_gain_separated"]["evidence"])
+    assert any(
+        line.startswith("aggregation: both trained with aggregation none; ablation of act on 1 matched")
+        for line in rows["act_gain_separated"]["evidence"]
+    )

@@ -18,17 +18,19 @@ from types import SimpleNamespace
 import pytest
 
 import ilgate.ladder as ladder
-from ilgate.verdicts import GateResult, GateStatus, Threshold, evaluate
 from ilgate.gates.runner import RunOutcome
 from ilgate.gates.simulation import EpisodeOutcome, SimulationSummary
 from ilgate.ladder import FIRST_APPROVAL, paired_gain, run_ladder
 from ilgate.ladder.gain import pairwise
 from ilgate.statistics import mcnemar_exact
+from ilgate.verdicts import GateResult, GateStatus, Threshold, evaluate
 from ilgate.workspace import init_workspace
 
 EPISODES = 40
 # RunOutcome's flag for "promoted with no baseline" (whatever the decision calls it).
-NO_STAMP = {f.name: False for f in dataclasses.fields(RunOutcome) if f.name in ("rubber_stamp", "first_approval")}
+NO_STAMP = {
+    f.name: False for f in dataclasses.fields(RunOutcome) if f.name in ("rubber_stamp", "first_approval")
+}
 
 
 def test_clear_gain_has_a_positive_lower_bound():
@@ -58,7 +60,12 @@ def test_a_seed_without_outcomes_is_left_out_not_a_crash():
     cand = [[i % 5 != 0 for i in range(10)], [i % 5 < 2 for i in range(10)], []]
     base = [[i % 2 == 0 for i in range(10)], [i % 2 == 1 for i in range(10)]]
     g = paired_gain(cand, base)
-    assert g.gain == pytest.approx(0.6 - 0.5) and g.seeds == 2 and g.baseline_seeds == 2 and g.seeds_left_out == 1
+    assert (
+        g.gain == pytest.approx(0.6 - 0.5)
+        and g.seeds == 2
+        and g.baseline_seeds == 2
+        and g.seeds_left_out == 1
+    )
     assert g.ci_low < g.gain < g.ci_high
     # nothing to pair with: None, not a crash
     assert paired_gain([[]], [[True]]) is None and paired_gain([[True]], [[], []]) is None
@@ -87,10 +94,20 @@ class _Recorded:
         self.ws, self.success, self.own_fail, self.matched = ws, success, set(own_fail), []
 
     def train(self, ws, stage, release_id, processor_id, cfg, seed, progress):
-        curves = SimpleNamespace(val=SimpleNamespace(values={"loss": [1.0 + seed]}))  # seed 0 is representative
-        return SimpleNamespace(checkpoint_id=f"ckpt-{stage}-{seed}", stage=stage, curves=curves, release_id="rel-x",
-                               processor_id="proc-x", train_config={"steps": 10, "batch_size": 4},
-                               aggregation="none", aggregation_weight=None, **FACTS[stage])
+        curves = SimpleNamespace(
+            val=SimpleNamespace(values={"loss": [1.0 + seed]})
+        )  # seed 0 is representative
+        return SimpleNamespace(
+            checkpoint_id=f"ckpt-{stage}-{seed}",
+            stage=stage,
+            curves=curves,
+            release_id="rel-x",
+            processor_id="proc-x",
+            train_config={"steps": 10, "batch_size": 4},
+            aggregation="none",
+            aggregation_weight=None,
+            **FACTS[stage],
+        )
 
     def load_inputs(self, ws, checkpoint, baseline=None, gate_file=None):
         return SimpleNamespace(checkpoint=checkpoint, baseline=baseline)
@@ -110,21 +127,45 @@ class _Recorded:
         results, summaries = [], {}
         if rate is None:  # stopped at offline: simulation never ran
             t = evaluate(Threshold(metric="action_l1", upper=0.35), 0.9, None, has_baseline=False)
-            results = [GateResult(gate="offline", owner="o", status=GateStatus.FAIL, reason=t.reason,
-                                  metrics={"action_l1": 0.9}, thresholds=[t]),
-                       GateResult(gate="simulation", owner="o", status=GateStatus.SKIPPED, reason="offline failed")]
+            results = [
+                GateResult(
+                    gate="offline",
+                    owner="o",
+                    status=GateStatus.FAIL,
+                    reason=t.reason,
+                    metrics={"action_l1": 0.9},
+                    thresholds=[t],
+                ),
+                GateResult(gate="simulation", owner="o", status=GateStatus.SKIPPED, reason="offline failed"),
+            ]
         else:
             rows = [i < rate * EPISODES for i in range(EPISODES)]
             low = 0.3 if stage in self.own_fail else 0.6
             t = evaluate(bound, low, None, has_baseline=False)
-            results = [GateResult(gate="simulation", owner="o",
-                                  status=GateStatus.PASS if t.verdict == "pass" else GateStatus.FAIL, reason=t.reason,
-                                  metrics={"success_rate": rate, "success_rate.ci_low": low}, thresholds=[t])]
-            episodes_ = tuple(EpisodeOutcome(seed=i, init_bin=f"b{i % 2}", success=r) for i, r in enumerate(rows))
+            results = [
+                GateResult(
+                    gate="simulation",
+                    owner="o",
+                    status=GateStatus.PASS if t.verdict == "pass" else GateStatus.FAIL,
+                    reason=t.reason,
+                    metrics={"success_rate": rate, "success_rate.ci_low": low},
+                    thresholds=[t],
+                )
+            ]
+            episodes_ = tuple(
+                EpisodeOutcome(seed=i, init_bin=f"b{i % 2}", success=r) for i, r in enumerate(rows)
+            )
             summaries = {"simulation": SimulationSummary(episodes=episodes_)}
-        return RunOutcome(run_id=out.name, decision="reject" if fails else "promote", **NO_STAMP,
-                          report_dir=out, report_path=out / "report.json", decision_path=out / "decision.json",
-                          results=tuple(results), summaries=summaries)
+        return RunOutcome(
+            run_id=out.name,
+            decision="reject" if fails else "promote",
+            **NO_STAMP,
+            report_dir=out,
+            report_path=out / "report.json",
+            decision_path=out / "decision.json",
+            results=tuple(results),
+            summaries=summaries,
+        )
 
 
 @pytest.fixture
@@ -132,7 +173,9 @@ def recorded(tmp_path, monkeypatch):
     ws = init_workspace(tmp_path)
     appended = []
     monkeypatch.setattr(ladder, "record_promotion", lambda ledger, d, file, p, key: appended.append(p))
-    monkeypatch.setattr("ilgate.decision.Decision.model_validate_json", staticmethod(lambda text: json.loads(text)))
+    monkeypatch.setattr(
+        "ilgate.decision.Decision.model_validate_json", staticmethod(lambda text: json.loads(text))
+    )
     # the evidence that loads real checkpoints is tested with real ones (test_ladder_real.py)
     monkeypatch.setattr(ladder, "measure_modes", lambda ws, reps: (None, "recorded"))
     monkeypatch.setattr(ladder, "measure_ablation", lambda ws, reps, gate_file, episodes: (None, "recorded"))
@@ -162,7 +205,10 @@ def test_promotes_a_rung_that_beats_its_predecessor_and_holds_one_that_does_not(
     assert not rungs["act"].promoted
     assert rungs["act"].reason.startswith("no independent gain over chunked")
     assert out.approved_stage == "chunked" and out.approved_checkpoint == "ckpt-chunked-0"
-    assert out.decision == "promote" and out.decision_path == "reports/run-ckpt-chunked-0-ckpt-bc-0/decision.json"
+    assert (
+        out.decision == "promote"
+        and out.decision_path == "reports/run-ckpt-chunked-0-ckpt-bc-0/decision.json"
+    )
     assert out.verdict.startswith("promote: chunked (ckpt-chunked-0): gain over bc +0.400")
     # the promoted rung is re-gated against the approved one as its baseline (a matched arm)
     assert rec.matched == [("ckpt-chunked-0", "ckpt-bc-0")]
@@ -181,8 +227,10 @@ def test_promotes_a_rung_that_beats_its_predecessor_and_holds_one_that_does_not(
     # the table shows the metric each gate declares for it, in the registry's order
     md = (ws.reports / out.ladder_id / "ladder.md").read_text()
     header = next(line for line in md.splitlines() if line.startswith("| rung | own gates |"))
-    assert header.startswith("| rung | own gates | promoted | offline.action_l1 | sequence_replay.jerk.boundary | "
-                             "simulation.success_rate |")
+    assert header.startswith(
+        "| rung | own gates | promoted | offline.action_l1 | sequence_replay.jerk.boundary | "
+        "simulation.success_rate |"
+    )
     assert "## Paired differences (for information)" in md and "| act | +0.400" in md
     assert "Student-t 95 % intervals" in md
 
@@ -228,8 +276,10 @@ def test_nothing_promoted_ends_in_a_verdict_naming_the_best_rung(recorded):
     make({"bc": [0.2], "chunked": [0.45]}, own_fail=("bc", "chunked"))
     out = run_ladder(ws, "rel-x", "proc-x", stages=("bc", "chunked"), seeds=1)
     assert out.decision == "reject" and out.approved_stage is None
-    assert out.verdict == ("reject: no rung promoted; best rung chunked (simulation.success_rate 0.450) missed "
-                           "simulation: success_rate.ci_low >= 0.5 (0.3)")
+    assert out.verdict == (
+        "reject: no rung promoted; best rung chunked (simulation.success_rate 0.450) missed "
+        "simulation: success_rate.ci_low >= 0.5 (0.3)"
+    )
     assert out.decision_path == "reports/run-ckpt-chunked-0-None/decision.json"  # the best rung's rejection
     assert f"**Verdict:** {out.verdict}" in (ws.reports / out.ladder_id / "ladder.md").read_text()
 
@@ -251,7 +301,10 @@ def test_checklist_rows_are_evaluated_across_the_ladder(recorded):
     assert act["evidence"][:3] == ["data: the same release, processor, step budget and batch size",
                                    "encoder: the same network fields (only the cVAE fields differ)",
                                    "chunk length: the same K = 10, H_e = 5"]
-    assert act["evidence"][3] == "aggregation: both trained with aggregation none; aggregation ablation not run: recorded"
+    assert (
+        act["evidence"][3]
+        == "aggregation: both trained with aggregation none; aggregation ablation not run: recorded"
+    )
     assert act["evidence"][-1] == "open: no aggregation on/off ablation"
 
 
@@ -263,9 +316,11 @@ def test_a_rung_name_is_a_stage_or_a_stage_after_dagger_rounds():
     assert parse_rung("bc") == RungSpec("bc", "bc", 0)
     assert parse_rung("chunked+dagger") == RungSpec("chunked+dagger", "chunked", 1)
     assert parse_rung("act+dagger3") == RungSpec("act+dagger3", "act", 3)
-    for bad, message in [("chunked+dart", "rung 'chunked+dart': after '+' expected dagger or daggerR"),
-                         ("chunked+dagger0", "rung 'chunked+dagger0': after '+' expected dagger or daggerR"),
-                         ("lstm+dagger", "unknown stage 'lstm' in rung 'lstm+dagger'; known: bc, chunked, act")]:
+    for bad, message in [
+        ("chunked+dart", "rung 'chunked+dart': after '+' expected dagger or daggerR"),
+        ("chunked+dagger0", "rung 'chunked+dagger0': after '+' expected dagger or daggerR"),
+        ("lstm+dagger", "unknown stage 'lstm' in rung 'lstm+dagger'; known: bc, chunked, act"),
+    ]:
         with pytest.raises(UsageError, match=re.escape(message)):
             parse_rung(bad)
 
@@ -290,9 +345,13 @@ def test_a_dagger_rung_is_its_stage_after_dagger_and_is_promoted_by_the_same_rul
 
     monkeypatch.setattr(ladder, "train", counting_train)
     monkeypatch.setattr(ladder, "run_dagger", fake_dagger)
-    monkeypatch.setattr(ladder, "read_manifest", lambda ws_, cid: train(ws_, cid.split("-")[1], "rel-x", "proc-x",
-                                                                        {}, seed=int(cid.rsplit("-", 1)[1]),
-                                                                        progress=False))
+    monkeypatch.setattr(
+        ladder,
+        "read_manifest",
+        lambda ws_, cid: train(
+            ws_, cid.split("-")[1], "rel-x", "proc-x", {}, seed=int(cid.rsplit("-", 1)[1]), progress=False
+        ),
+    )
     monkeypatch.setattr(ladder, "load_release", lambda ws_, rid: (rid, None))
     monkeypatch.setattr(ladder, "check_labellable", lambda release: checked.append(release))
     out = run_ladder(ws, "rel-x", "proc-x", stages=("bc", "chunked", "chunked+dagger2"), seeds=2, episodes=40,
@@ -306,11 +365,16 @@ def test_a_dagger_rung_is_its_stage_after_dagger_and_is_promoted_by_the_same_rul
     # chunked shows no gain over bc; the DAgger rung's gain over bc (the approved rung) is shown
     # above zero, and the matched run against bc promotes it
     assert not rungs["chunked"].promoted
-    assert rungs["chunked+dagger2"].promoted and rungs["chunked+dagger2"].reason.startswith("gain over bc +0.450")
+    assert rungs["chunked+dagger2"].promoted and rungs["chunked+dagger2"].reason.startswith(
+        "gain over bc +0.450"
+    )
     assert out.approved_checkpoint == "ckpt-chunked+dagger2-0"
     assert rec.matched[-1] == ("ckpt-chunked+dagger2-0", "ckpt-bc-0")
     report = _report(ws, out)
-    assert report["rungs"][2]["dagger_reports"] == ["reports/dagger-0/dagger.json", "reports/dagger-1/dagger.json"]
+    assert report["rungs"][2]["dagger_reports"] == [
+        "reports/dagger-0/dagger.json",
+        "reports/dagger-1/dagger.json",
+    ]
     assert "dagger_reports" not in report["rungs"][1] and report["dagger_episodes"] == 7
 
 

@@ -20,7 +20,9 @@ def _world():
     # Two operators, two episodes each, over the same 1-D states; operator A goes +x, B goes -x.
     xs = np.linspace(0.0, 1.0, 11)
     train, op, ep, act = [], [], [], []
-    for e, (o, shift, a) in enumerate((("A", 0.0, 1.0), ("A", 0.02, 1.0), ("B", 0.01, -1.0), ("B", 0.03, -1.0))):
+    for e, (o, shift, a) in enumerate(
+        (("A", 0.0, 1.0), ("A", 0.02, 1.0), ("B", 0.01, -1.0), ("B", 0.03, -1.0))
+    ):
         for x in xs:
             train.append([x + shift, 0.0])
             op.append(o)

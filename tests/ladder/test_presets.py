@@ -5,16 +5,28 @@ from __future__ import annotations
 import pytest
 
 from ilgate.errors import UsageError
-from ilgate.ladder.presets import (DEFAULT_DAGGER_EPISODES, DEFAULT_SEEDS, DEFAULT_STAGES, DEFAULTS, PRESETS,
-                                   LadderSettings, check_task, ladder_preset, resolve_settings)
+from ilgate.ladder.presets import (
+    DEFAULT_DAGGER_EPISODES,
+    DEFAULT_SEEDS,
+    DEFAULT_STAGES,
+    DEFAULTS,
+    PRESETS,
+    LadderSettings,
+    check_task,
+    ladder_preset,
+    resolve_settings,
+)
 
 
 def test_nothing_given_and_no_preset_is_the_defaults():
     assert resolve_settings() == DEFAULTS == LadderSettings(
         stages=DEFAULT_STAGES, seeds=DEFAULT_SEEDS, steps=None, batch_size=None, episodes=None,
         dagger_episodes=DEFAULT_DAGGER_EPISODES)
-    assert (DEFAULT_STAGES, DEFAULT_SEEDS, DEFAULT_DAGGER_EPISODES) == (("bc", "chunked", "act", "latent_forecast"),
-                                                                        3, 20)
+    assert (DEFAULT_STAGES, DEFAULT_SEEDS, DEFAULT_DAGGER_EPISODES) == (
+        ("bc", "chunked", "act", "latent_forecast"),
+        3,
+        20,
+    )
 
 
 def test_a_preset_fills_what_is_not_given():

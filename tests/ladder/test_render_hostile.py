@@ -6,7 +6,14 @@ from ilgate.ladder.render import SHOWN, markdown, plot
 
 
 def _content(reason: str, evidence: str) -> dict:
-    rung = {"stage": "bc", "own_gates": False, "promoted": False, "metrics": {}, "reason": reason, "gain": None}
+    rung = {
+        "stage": "bc",
+        "own_gates": False,
+        "promoted": False,
+        "metrics": {},
+        "reason": reason,
+        "gain": None,
+    }
     return {"release_id": "rel-x", "processor_id": "proc-x", "seeds": 1, "train": {}, "episodes": None,
             "approved_stage": None, "approved_checkpoint": None, "verdict": "nothing promoted",
             "rungs": [rung], "pairwise": [],

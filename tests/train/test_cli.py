@@ -57,12 +57,17 @@ def test_unknown_stage_is_a_usage_error(run, tiny_release):
     result = run("train", "--stage", "diffusion", "--release", tiny_release.release_id,
                  "--processor", tiny_release.processor_id)
     assert result.exit_code == 2
-    assert "Error: --stage must be one of bc, chunked, act, window_mlp, window_bc, latent_forecast, got 'diffusion'" \
+    assert (
+        "Error: --stage must be one of bc, chunked, act, window_mlp, window_bc, latent_forecast, got "
+        "'diffusion'"
         in result.stderr
+    )
 
 
 def test_unknown_release_is_an_error(run, tiny_release):
-    result = run("train", "--stage", "bc", "--release", "rel-ffffffff", "--processor", tiny_release.processor_id)
+    result = run(
+        "train", "--stage", "bc", "--release", "rel-ffffffff", "--processor", tiny_release.processor_id
+    )
     assert result.exit_code == 1
     assert result.stderr.startswith("Error: no dataset 'rel-ffffffff'")
 

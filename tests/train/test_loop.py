@@ -18,7 +18,6 @@ from ilgate.train import loop
 from ilgate.train.loop import train
 
 
-
 def _train(r, stage="act", config=None, **kw):
     kw.setdefault("resume", False)
     return train(r.ws, stage, r.release_id, r.processor_id, config or r.tiny_config(stage), seed=0,
@@ -54,7 +53,9 @@ def test_act_records_reconstruction_and_kl_separately(tiny_release):
     m = _train(tiny_release, "act")
     assert set(m.curves.train.values) == {"loss", "l1_loss", "kld_loss"}
     kw = m.policy_config["kl_weight"]
-    for total, l1, kl in zip(*(m.curves.train.values[k] for k in ("loss", "l1_loss", "kld_loss"))):
+    for total, l1, kl in zip(
+        *(m.curves.train.values[k] for k in ("loss", "l1_loss", "kld_loss")), strict=True
+    ):
         assert total == pytest.approx(l1 + kw * kl, rel=1e-5)
 
 

@@ -26,7 +26,9 @@ def _git(repo, *args):
 @pytest.fixture
 def source_repo(tmp_path, monkeypatch):
     repo = tmp_path / "repo"
-    shutil.copytree(provenance._PACKAGE, repo / "src" / "ilgate", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(
+        provenance._PACKAGE, repo / "src" / "ilgate", ignore=shutil.ignore_patterns("__pycache__")
+    )
     (repo / "README.md").write_text("# ilgate\n")
     _git(repo, "init", "-q")
     _git(repo, "add", "README.md", "src")

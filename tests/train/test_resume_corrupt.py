@@ -57,9 +57,24 @@ def _done_file(r):
 def _cli_train(r, monkeypatch, tmp_path, *extra):
     (tmp_path / "tiny.toml").write_text(TOML)
     monkeypatch.chdir(r.ws.root)
-    return CliRunner().invoke(app, ["train", "--stage", "bc", "--release", r.release_id, "--processor",
-                                    r.processor_id, "--seed", str(SEED), "--config", str(tmp_path / "tiny.toml"),
-                                    "--no-progress", *extra])
+    return CliRunner().invoke(
+        app,
+        [
+            "train",
+            "--stage",
+            "bc",
+            "--release",
+            r.release_id,
+            "--processor",
+            r.processor_id,
+            "--seed",
+            str(SEED),
+            "--config",
+            str(tmp_path / "tiny.toml"),
+            "--no-progress",
+            *extra,
+        ],
+    )
 
 
 def _set(path, change):
@@ -80,13 +95,22 @@ CASES = {
     "not JSON": (lambda d: (d / "state.json").write_text("{not json"), "is unreadable ("),
     "a list": (lambda d: (d / "state.json").write_text("[]"), "is unreadable ("),
     "no tensor file named": (lambda d: _set(d / "state.json", lambda m: m.pop("tensors")), "is unreadable ("),
-    "a tensor file outside": (lambda d: _set(d / "state.json", lambda m: m.update(tensors="../../x")),
-                              "is unreadable (it names tensor file '../../x')"),
-    "curves of the wrong shape": (lambda d: _set(d / "state.json", lambda m: m.update(curves="x")),
-                                  "is unreadable (curves must hold train and val"),
-    "a step that is not a number": (lambda d: _set(d / "state.json", lambda m: m.update(step="2")),
-                                    "is unreadable (step must be a non-negative integer, got '2')"),
-    "an altered tensor file": (lambda d: next(d.glob("tensors-*")).write_bytes(b"x"), "is missing or altered"),
+    "a tensor file outside": (
+        lambda d: _set(d / "state.json", lambda m: m.update(tensors="../../x")),
+        "is unreadable (it names tensor file '../../x')",
+    ),
+    "curves of the wrong shape": (
+        lambda d: _set(d / "state.json", lambda m: m.update(curves="x")),
+        "is unreadable (curves must hold train and val",
+    ),
+    "a step that is not a number": (
+        lambda d: _set(d / "state.json", lambda m: m.update(step="2")),
+        "is unreadable (step must be a non-negative integer, got '2')",
+    ),
+    "an altered tensor file": (
+        lambda d: next(d.glob("tensors-*")).write_bytes(b"x"),
+        "is missing or altered",
+    ),
     "tensors that do not fit": (_retensor, "does not fit this run ("),
 }
 
@@ -99,12 +123,16 @@ def test_a_damaged_state_on_resume_is_one_line(tiny_release, monkeypatch, tmp_pa
     result = _cli_train(tiny_release, monkeypatch, tmp_path)
     assert result.exit_code == 1, result.output
     assert result.exception is None or isinstance(result.exception, SystemExit), repr(result.exception)
-    assert result.stderr.startswith("Error: training state ") and result.stderr.count("\n") == 1, result.stderr
+    assert result.stderr.startswith("Error: training state ") and result.stderr.count("\n") == 1, (
+        result.stderr
+    )
     assert fragment in result.stderr and result.stderr.endswith("re-run with --fresh to start over\n")
     assert _cli_train(tiny_release, monkeypatch, tmp_path, "--fresh").exit_code == 0
 
 
-@pytest.mark.parametrize("content", ["[]", '"ckpt"', '{"checkpoint_id": 5}', '{"checkpoint_id": "../x"}', "{"])
+@pytest.mark.parametrize(
+    "content", ["[]", '"ckpt"', '{"checkpoint_id": 5}', '{"checkpoint_id": "../x"}', "{"]
+)
 def test_a_damaged_done_file_trains_again(tiny_release, monkeypatch, tmp_path, content):
     assert _cli_train(tiny_release, monkeypatch, tmp_path).exit_code == 0
     done = _done_file(tiny_release)

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import pytest
+from tests.gates.timing_world import ACT_TINY, TRAIN_TINY, world
 
 from ilgate.errors import ConfigError, IntegrityError
 from ilgate.train.loop import train
-
-from tests.gates.timing_world import ACT_TINY, TRAIN_TINY, world
 
 pytestmark = pytest.mark.sim
 
@@ -35,7 +34,9 @@ def test_a_warm_start_begins_where_the_checkpoint_ended():
 
 def test_a_warm_start_needs_the_same_stage_and_network():
     w = world()
-    with pytest.raises(ConfigError, match=f"cannot warm-start bc from {w.chunked.manifest.checkpoint_id}, a chunked"):
+    with pytest.raises(
+        ConfigError, match=f"cannot warm-start bc from {w.chunked.manifest.checkpoint_id}, a chunked"
+    ):
         _train(w, init_from=w.chunked.manifest.checkpoint_id)
     with pytest.raises(ConfigError, match="its policy config differs"):
         _train(w, init_from=w.bc.manifest.checkpoint_id, dim_feedforward=48)

@@ -35,7 +35,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from ilgate.verdicts import Frozen
 from ilgate.dagger import check_labellable, make_options, run_dagger
 from ilgate.decision import FIRST_APPROVAL, Decision
 from ilgate.errors import IlgateError, NotFoundError, UsageError
@@ -47,8 +46,15 @@ from ilgate.gates.simulation import EpisodeOutcome, SimulationSummary
 from ilgate.hashing import digest, short_id
 from ilgate.ladder.ablation import Ablation, aggregation_ablation
 from ilgate.ladder.checklist import ChecklistRow, RungFacts, act_gain_separated, bc_failure
-from ilgate.ladder.gain import (Gain, PairedRow, RunEvidence, judge_rung, paired_gain, pairwise,
-                                passes_gain_rule)
+from ilgate.ladder.gain import (
+    Gain,
+    PairedRow,
+    RunEvidence,
+    judge_rung,
+    paired_gain,
+    pairwise,
+    passes_gain_rule,
+)
 from ilgate.ladder.modes import ModeAveraging, mode_averaging
 from ilgate.ladder.presets import DEFAULT_DAGGER_EPISODES, DEFAULT_SEEDS, DEFAULT_STAGES
 from ilgate.ladder.render import PRIMARY, SHOWN, markdown, plot
@@ -61,10 +67,23 @@ from ilgate.report.provenance import rel_path
 from ilgate.signing import SigningKey
 from ilgate.statistics import t_interval
 from ilgate.train.loop import train
+from ilgate.verdicts import Frozen
 from ilgate.workspace import Workspace
 
-__all__ = ["DEFAULT_DAGGER_EPISODES", "DEFAULT_SEEDS", "DEFAULT_STAGES", "FIRST_APPROVAL", "Gain", "LadderOutcome",
-           "PRIMARY", "RungSpec", "SHOWN", "paired_gain", "parse_rung", "run_ladder"]
+__all__ = [
+    "DEFAULT_DAGGER_EPISODES",
+    "DEFAULT_SEEDS",
+    "DEFAULT_STAGES",
+    "FIRST_APPROVAL",
+    "Gain",
+    "LadderOutcome",
+    "PRIMARY",
+    "RungSpec",
+    "SHOWN",
+    "paired_gain",
+    "parse_rung",
+    "run_ladder",
+]
 
 
 @dataclass(frozen=True)
@@ -86,7 +105,9 @@ def parse_rung(name: str) -> RungSpec:
     match = re.fullmatch(r"dagger([0-9]*)", rest)
     rounds = int(match.group(1) or 1) if match else 0
     if rounds < 1:
-        raise UsageError(f"rung {name!r}: after '+' expected dagger or daggerR (R >= 1 rounds), e.g. {stage}+dagger2")
+        raise UsageError(
+            f"rung {name!r}: after '+' expected dagger or daggerR (R >= 1 rounds), e.g. {stage}+dagger2"
+        )
     return RungSpec(name, stage, rounds)
 
 
@@ -128,7 +149,9 @@ class Rung(Frozen):
     checkpoints: list[str]
     representative: str  # the checkpoint to promote: lowest final val loss
     seed_decisions: list[str]
-    metrics: dict[str, dict[str, float | None]]  # "gate.metric" -> mean, ci_low, ci_high (Student t) over seeds
+    metrics: dict[
+        str, dict[str, float | None]
+    ]  # "gate.metric" -> mean, ci_low, ci_high (Student t) over seeds
     gate_status: dict[str, str]  # the representative's
     own_gates: bool  # the representative passed every gate on its own
     promoted: bool
@@ -239,23 +262,28 @@ def train_all(ws: Workspace, release_id: str, processor_id: str, configs: dict[s
     over = next(iter(configs.values()))["train"]  # the same [train] for every rung (matched budgets)
     resources: dict[str, float] = {"num_cpus": float(over.get("num_threads") or 1)}
     if parallel.executor == "ray" and (
-            over.get("device") == "cuda" or (over.get("device", "auto") == "auto" and ray_has_gpus(parallel))):
+        over.get("device") == "cuda" or (over.get("device", "auto") == "auto" and ray_has_gpus(parallel))
+    ):
         resources["num_gpus"] = 1.0  # resolved where the task runs: a GPU node may be another machine
 
     def one(job: tuple[str, int], _local: WorkerLocal) -> str:
         stage, seed = job
-        return train(ws, stage, release_id, processor_id, configs[stage], seed=seed, progress=False).checkpoint_id
+        return train(
+            ws, stage, release_id, processor_id, configs[stage], seed=seed, progress=False
+        ).checkpoint_id
 
     with progress(f"ladder: training {len(jobs)} checkpoints on {parallel.describe()}", len(jobs)) as advance:
         ids = map_jobs(one, jobs, parallel, advance, resources=resources)
     out = {}
-    for job, checkpoint_id in zip(jobs, ids):
+    for job, checkpoint_id in zip(jobs, ids, strict=True):
         try:
             out[job] = read_manifest(ws, checkpoint_id)
         except NotFoundError as exc:
-            raise IlgateError(f"{job[0]} seed {job[1]} was trained as {checkpoint_id} by {parallel.describe()}, "
-                              f"but it is not in this workspace's store ({ws.store}): the store must be on a "
-                              "filesystem every worker shares") from exc
+            raise IlgateError(
+                f"{job[0]} seed {job[1]} was trained as {checkpoint_id} by {parallel.describe()}, "
+                f"but it is not in this workspace's store ({ws.store}): the store must be on a "
+                "filesystem every worker shares"
+            ) from exc
     return out
 
 
@@ -301,8 +329,15 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
         runs[stage] = []
         for seed in range(seeds):
             if (spec.stage, seed) not in trained:
-                trained[(spec.stage, seed)] = train(ws, spec.stage, release_id, processor_id, configs[spec.stage],
-                                                    seed=seed, progress=progress)
+                trained[(spec.stage, seed)] = train(
+                    ws,
+                    spec.stage,
+                    release_id,
+                    processor_id,
+                    configs[spec.stage],
+                    seed=seed,
+                    progress=progress,
+                )
             man = trained[(spec.stage, seed)]
             journal = None
             if spec.dagger_rounds:
@@ -319,10 +354,23 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                                 signing_key=signing_key, parallel=parallel, reuse=True)
             metrics = {f"{r.gate}.{k}": v for r in outcome.results for k, v in r.metrics.items()
                        if isinstance(v, (int, float)) and not isinstance(v, bool)}
-            runs[stage].append(SeedRun(stage, seed, man.checkpoint_id, outcome.run_id, outcome.decision,
-                                       outcome.decision_path, metrics,
-                                       {r.gate: str(r.status) for r in outcome.results},
-                                       _sim_episodes(outcome), _final_val(man), man, _missed(outcome), journal))
+            runs[stage].append(
+                SeedRun(
+                    stage,
+                    seed,
+                    man.checkpoint_id,
+                    outcome.run_id,
+                    outcome.decision,
+                    outcome.decision_path,
+                    metrics,
+                    {r.gate: str(r.status) for r in outcome.results},
+                    _sim_episodes(outcome),
+                    _final_val(man),
+                    man,
+                    _missed(outcome),
+                    journal,
+                )
+            )
 
     reps = {stage: _representative(runs[stage]) for stage in stages}
     outcomes = {stage: [r.successes for r in runs[stage]] for stage in stages}
@@ -370,14 +418,19 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                        own_gates=reps[s].own_gates, missed=reps[s].missed) for s in stages]
     modes, modes_why = measure_modes(ws, [reps[s] for s in stages])
     ablation, ablation_why = measure_ablation(ws, [reps[s] for s in stages], gate_file, episodes)
-    checklist = [bc_failure(facts, pairs, modes, modes_why), act_gain_separated(facts, pairs, ablation, ablation_why)]
+    checklist = [
+        bc_failure(facts, pairs, modes, modes_why),
+        act_gain_separated(facts, pairs, ablation, ablation_why),
+    ]
     best = _best(rungs)
     if approved is not None:
         verdict = f"promote: {approved.stage} ({approved.representative}): {approved.reason}"
     else:
         mean = best.metrics.get(".".join(PRIMARY), {}).get("mean")
         score = f"{'.'.join(PRIMARY)} {mean:.3f}" if mean is not None else "no simulation outcomes"
-        verdict = f"reject: no rung promoted; best rung {best.stage} ({score}) missed {best.missed or best.reason}"
+        verdict = (
+            f"reject: no rung promoted; best rung {best.stage} ({score}) missed {best.missed or best.reason}"
+        )
         final_decision = reps[best.stage].decision_path  # point at the best rung's rejection
     return _write(ws, release_id, processor_id, stages, seeds, train_over, episodes, rungs, approved,
                   final_decision, pairs, checklist, modes, ablation, verdict,
@@ -388,11 +441,21 @@ def _rung_row(stage: str, seed_runs: list[SeedRun], rep: SeedRun) -> dict[str, A
     """A rung's row of ladder.json before the rule's verdict: its checkpoints, seed decisions and
     per-metric intervals over seeds."""
     names = sorted({k for r in seed_runs for k in r.metrics})
-    summary = {k: dict(zip(("mean", "ci_low", "ci_high"), _interval([r.metrics.get(k) for r in seed_runs])))
-               for k in names}
-    row: dict[str, Any] = {"stage": stage, "checkpoints": [r.checkpoint_id for r in seed_runs],
-                           "representative": rep.checkpoint_id, "seed_decisions": [r.decision for r in seed_runs],
-                           "metrics": summary, "gate_status": rep.gate_status, "own_gates": rep.own_gates}
+    summary = {
+        k: dict(
+            zip(("mean", "ci_low", "ci_high"), _interval([r.metrics.get(k) for r in seed_runs]), strict=True)
+        )
+        for k in names
+    }
+    row: dict[str, Any] = {
+        "stage": stage,
+        "checkpoints": [r.checkpoint_id for r in seed_runs],
+        "representative": rep.checkpoint_id,
+        "seed_decisions": [r.decision for r in seed_runs],
+        "metrics": summary,
+        "gate_status": rep.gate_status,
+        "own_gates": rep.own_gates,
+    }
     if rep.dagger:
         row["dagger_reports"] = [r.dagger or "" for r in seed_runs]
     return row

@@ -18,13 +18,13 @@ from pathlib import Path
 
 from pydantic import Field
 
-from ilgate.verdicts import Frozen
 from ilgate.errors import IlgateError
 from ilgate.gates.base import RunContext
 from ilgate.gates.runner import RunInputs, held_out_seeds
 from ilgate.gates.simulation import SimulationGate, SimulationSummary
 from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.statistics import paired_difference
+from ilgate.verdicts import Frozen
 
 COEFF = 0.01  # lerobot ACTConfig.temporal_ensemble_coeff default (ACT's m)
 GATE = "simulation"
@@ -33,7 +33,9 @@ GATE = "simulation"
 class Ablation(Frozen):
     stage: str
     checkpoint_id: str
-    coefficient: float = Field(description="temporal_ensemble_coeff: weights exp(-coefficient * age in steps)")
+    coefficient: float = Field(
+        description="temporal_ensemble_coeff: weights exp(-coefficient * age in steps)"
+    )
     episodes: int
     success_off: float = Field(description="as trained: no aggregation, a chunk every H_e steps")
     success_on: float = Field(description="aggregation on: a chunk every step, overlaps blended")
@@ -60,14 +62,26 @@ def _rollouts(inputs: RunInputs, policy: LoadedPolicy, episodes: int | None, scr
         opts = opts.model_copy(update={"episodes": episodes})
         cfg = cfg.model_copy(update={"options": opts})
     seeds = held_out_seeds(inputs.release, opts.seed, opts.episodes)
-    ctx = RunContext(workspace=inputs.workspace, candidate=policy, baseline=None, release=inputs.release,
-                     release_path=inputs.release_path, processor=inputs.processor, config=cfg, seeds=seeds,
-                     episodes=len(seeds), artifacts_dir=scratch / policy.manifest.checkpoint_id, report_dir=scratch)
+    ctx = RunContext(
+        workspace=inputs.workspace,
+        candidate=policy,
+        baseline=None,
+        release=inputs.release,
+        release_path=inputs.release_path,
+        processor=inputs.processor,
+        config=cfg,
+        seeds=seeds,
+        episodes=len(seeds),
+        artifacts_dir=scratch / policy.manifest.checkpoint_id,
+        report_dir=scratch,
+    )
     run = SimulationGate().run(ctx)
     return run.summary if isinstance(run.summary, SimulationSummary) else None
 
 
-def aggregation_ablation(inputs: RunInputs, stage: str, off: Sequence[bool], episodes: int | None) -> Ablation:
+def aggregation_ablation(
+    inputs: RunInputs, stage: str, off: Sequence[bool], episodes: int | None
+) -> Ablation:
     """``inputs``: the rung's representative as candidate; ``off``: its own simulation outcomes
     (empty when its gate run stopped before simulation: then they are rolled out here too)."""
     policy = inputs.candidate

@@ -18,12 +18,12 @@ from typing import Any, Literal
 
 from pydantic import Field
 
-from ilgate.verdicts import Frozen
 from ilgate.gates.rung import is_plain_bc, uses_vae
 from ilgate.ladder.ablation import Ablation
 from ilgate.ladder.gain import Gain, PairedRow, describe
 from ilgate.ladder.modes import ModeAveraging
 from ilgate.report.checklist import CHECKLIST
+from ilgate.verdicts import Frozen
 
 TEXT = {i.id: i.text for i in CHECKLIST}
 # Policy-config fields that are the cVAE (what ACT adds), the chunk length or aggregation; every
@@ -62,13 +62,17 @@ def _success(r: RungFacts) -> str:
     if mean is None:
         return "no simulation outcomes"
     seeds = sum(1 for o in r.outcomes if o)
-    return f"{mean:.2f}" + (f" [{lo:.2f}, {hi:.2f}] (Student t)" if lo is not None else "") + f" over {seeds} seed(s)"
+    return (
+        f"{mean:.2f}"
+        + (f" [{lo:.2f}, {hi:.2f}] (Student t)" if lo is not None else "")
+        + f" over {seeds} seed(s)"
+    )
 
 
 def _failures_by_bin(r: RungFacts) -> dict[str, int]:
     out: dict[str, int] = {}
     for seed in r.outcomes:
-        for b, ok in zip(r.bins, seed):
+        for b, ok in zip(r.bins, seed, strict=True):
             if not ok:
                 out[b] = out.get(b, 0) + 1
     return dict(sorted(out.items(), key=lambda kv: (-kv[1], kv[0])))
@@ -98,14 +102,18 @@ def bc_failure(rungs: Sequence[RungFacts], pairs: Sequence[PairedRow], modes: Mo
              + ("passed" if bc.own_gates else f"rejected it ({bc.missed})")]
     if n:
         bins = _failures_by_bin(bc)
-        lines.append(f"{failed}/{n} held-out rollouts failed"
-                     + (f", by initial-state bin: {', '.join(f'{b} {k}' for b, k in bins.items())}" if bins else ""))
+        lines.append(
+            f"{failed}/{n} held-out rollouts failed"
+            + (f", by initial-state bin: {', '.join(f'{b} {k}' for b, k in bins.items())}" if bins else "")
+        )
     modes_text, rates = _modes_line(modes, modes_why)
     lines.append(modes_text)
     gain = _gain(pairs, chunked.stage, bc.stage) if chunked else None
     if chunked:
-        lines.append(f"{chunked.stage} (K = {chunked.manifest.chunk_size}, H_e = {chunked.manifest.n_action_steps}) "
-                     f"- {bc.stage} paired success: {describe(gain)}")
+        lines.append(
+            f"{chunked.stage} (K = {chunked.manifest.chunk_size}, H_e = {chunked.manifest.n_action_steps}) "
+            f"- {bc.stage} paired success: {describe(gain)}"
+        )
     named = []
     if bc.stage in rates and chunked and chunked.stage in rates and rates[bc.stage] > rates[chunked.stage]:
         named.append(f"averaging between operators' modes ({bc.stage} {rates[bc.stage]:.0%} between, "
@@ -140,34 +148,56 @@ def act_gain_separated(rungs: Sequence[RungFacts], pairs: Sequence[PairedRow], a
     row = dict(id="act_gain_separated", text=TEXT["act_gain_separated"])
     act = next((r for r in rungs if uses_vae(r.manifest)), None)
     if act is None:
-        return ChecklistRow(**row, status="not applicable", evidence=["no ACT rung (cVAE objective) in this ladder run"])
+        return ChecklistRow(
+            **row, status="not applicable", evidence=["no ACT rung (cVAE objective) in this ladder run"]
+        )
     chunked = next((r for r in rungs if r.manifest.chunk_size > 1 and not uses_vae(r.manifest)), None)
     if chunked is None:
         return ChecklistRow(**row, status="open", evidence=[
             f"open: no deterministic chunked rung beside {act.stage} to separate its gain from chunking"])
     a, c = act.manifest, chunked.manifest
     lines, open_ = [], []
-    data = _differing({"release": a.release_id, "processor": a.processor_id,
-                       "steps": a.train_config.get("steps"), "batch_size": a.train_config.get("batch_size")},
-                      {"release": c.release_id, "processor": c.processor_id,
-                       "steps": c.train_config.get("steps"), "batch_size": c.train_config.get("batch_size")}, ())
+    data = _differing(
+        {
+            "release": a.release_id,
+            "processor": a.processor_id,
+            "steps": a.train_config.get("steps"),
+            "batch_size": a.train_config.get("batch_size"),
+        },
+        {
+            "release": c.release_id,
+            "processor": c.processor_id,
+            "steps": c.train_config.get("steps"),
+            "batch_size": c.train_config.get("batch_size"),
+        },
+        (),
+    )
     lines.append("data: " + ("the same release, processor, step budget and batch size" if not data
                              else "differs: " + "; ".join(data)))
     encoder = _differing(a.policy_config, c.policy_config, (*VAE_FIELDS, *CHUNK_FIELDS, *AGGREGATION_FIELDS))
     lines.append("encoder: " + ("the same network fields (only the cVAE fields differ)" if not encoder
                                 else "differs: " + "; ".join(encoder)))
-    chunk = [f"{k} {getattr(a, k)} vs {getattr(c, k)}" for k in CHUNK_FIELDS if getattr(a, k) != getattr(c, k)]
+    chunk = [
+        f"{k} {getattr(a, k)} vs {getattr(c, k)}" for k in CHUNK_FIELDS if getattr(a, k) != getattr(c, k)
+    ]
     lines.append("chunk length: " + (f"the same K = {a.chunk_size}, H_e = {a.n_action_steps}" if not chunk
                                      else "differs: " + "; ".join(chunk)))
     same_agg = (a.aggregation, a.aggregation_weight) == (c.aggregation, c.aggregation_weight)
     agg = f"both trained with aggregation {a.aggregation}" if same_agg else (
         f"differs: {a.aggregation} vs {c.aggregation}")
     if ablation is not None:
-        agg += (f"; ablation of {act.stage} on {ablation.episodes} matched seeds: off {ablation.success_off:.2f}, on "
-                f"(λ = {ablation.coefficient:g}) {ablation.success_on:.2f}, on - off {ablation.gain:+.2f} "
-                f"(one-sided 95 % lower bound {ablation.gain_lower:+.2f}"
-                + (f", McNemar p {ablation.p_value:.3g} on better / {ablation.p_value_off_better:.3g} off better"
-                   if ablation.p_value is not None else "") + ")")
+        agg += (
+            f"; ablation of {act.stage} on {ablation.episodes} matched seeds: off "
+            f"{ablation.success_off:.2f}, on "
+            f"(λ = {ablation.coefficient:g}) {ablation.success_on:.2f}, on - off {ablation.gain:+.2f} "
+            f"(one-sided 95 % lower bound {ablation.gain_lower:+.2f}"
+            + (
+                f", McNemar p {ablation.p_value:.3g} on better / {ablation.p_value_off_better:.3g} off better"
+                if ablation.p_value is not None
+                else ""
+            )
+            + ")"
+        )
     else:
         agg += f"; aggregation ablation not run: {ablation_why}"
     lines.append("aggregation: " + agg)

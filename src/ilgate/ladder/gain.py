@@ -22,8 +22,8 @@ import numpy as np
 from pydantic import Field
 
 from ilgate.decision import FIRST_APPROVAL
-from ilgate.verdicts import Frozen
 from ilgate.statistics import mcnemar_exact
+from ilgate.verdicts import Frozen
 
 BOOTSTRAP = 2000
 BOOTSTRAP_SEED = 0  # the interval is part of the hashed ladder report
@@ -37,7 +37,9 @@ class Gain(Frozen):
     ci_high: float
     seeds: int = Field(description="the candidate rung's training seeds with outcomes")
     baseline_seeds: int = Field(description="the other rung's training seeds with outcomes")
-    seeds_left_out: int = Field(description="training seeds of either rung whose run stopped before simulation")
+    seeds_left_out: int = Field(
+        description="training seeds of either rung whose run stopped before simulation"
+    )
     episodes: int = Field(description="matched evaluation episodes per seed")
     p_value: float | None = Field(None, description="exact McNemar (one-sided) when each rung has one seed")
 

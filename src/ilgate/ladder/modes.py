@@ -10,9 +10,9 @@ nearest operators' frames both lie within the data's own resolution — the medi
 a training frame to the nearest frame of the *same* operator in *another* episode: two
 operators' labels that close conflict as much as one operator's own episodes do (a fixed
 tolerance finds no pair in a small release and too many in a big one) — and their arm actions
-a1, a2 differ by at least ``ACTION_SPREAD`` (normalised OSC units). Each rung predicts from the anchor's observation
-history; its first (executed) action â is projected on the segment a1 → a2 (arm dimensions,
-gripper excluded):
+a1, a2 differ by at least ``ACTION_SPREAD`` (normalised OSC units). Each rung predicts from the
+anchor's observation history; its first (executed) action â is projected on the segment a1 → a2
+(arm dimensions, gripper excluded):
 
     t = (â − a1)·(a2 − a1) / |a2 − a1|²,   d = distance of â from that line
 
@@ -28,10 +28,10 @@ from pathlib import Path
 import numpy as np
 from pydantic import Field
 
-from ilgate.verdicts import Frozen
 from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.release.frames import EpisodeArrays, read_frames
 from ilgate.release.manifest import ReleaseManifest
+from ilgate.verdicts import Frozen
 
 GROUP = "operator"
 ANCHORS = 800  # sampled held-out anchor frames (seeded)
@@ -43,7 +43,9 @@ SEED = 0
 class RungModes(Frozen):
     stage: str
     checkpoint_id: str
-    between: float = Field(description="fraction of matched states where the action falls between the operators'")
+    between: float = Field(
+        description="fraction of matched states where the action falls between the operators'"
+    )
     at_operator: float = Field(description="fraction where it sits at one operator's action")
     mean_t: float = Field(description="mean position along a1 -> a2 (0.5 = the average of the two)")
 
@@ -51,8 +53,10 @@ class RungModes(Frozen):
 class ModeAveraging(Frozen):
     pairs: int = Field(description="matched held-out states scored (each with two operators' train actions)")
     operators: list[str]
-    state_tolerance: float = Field(description="RMS distance (train sd) both operators' frames are within: the "
-                                               "median same-operator, other-episode nearest distance in train")
+    state_tolerance: float = Field(
+        description="RMS distance (train sd) both operators' frames are within: the "
+        "median same-operator, other-episode nearest distance in train"
+    )
     action_spread: float
     rungs: list[RungModes]
     note: str = ""
@@ -91,7 +95,7 @@ def matched_states(anchor: np.ndarray, train: np.ndarray, operator: np.ndarray, 
         for o in names:
             masked = np.where(operator[None, :] == o, d, np.inf)  # (m, N)
             rows = masked.argmin(axis=1)  # (m,)
-            nearest[o] += list(zip(masked[np.arange(len(d)), rows].tolist(), rows.tolist()))
+            nearest[o] += list(zip(masked[np.arange(len(d)), rows].tolist(), rows.tolist(), strict=True))
     found = []
     for k in range(len(anchor)):
         (d1, r1), (d2, r2) = sorted((nearest[o][k] for o in names), key=lambda x: x[0])[:2]
@@ -123,10 +127,15 @@ def mode_averaging(release: ReleaseManifest, release_path: Path, observation_key
     names = sorted({operators[e] for e in train_eps if operators.get(e)})
     empty = dict(operators=names, action_spread=ACTION_SPREAD, state_tolerance=0.0, rungs=[])
     if len(names) < 2:
-        return ModeAveraging(pairs=0, note=f"the train split holds {len(names)} operator(s): no two to average "
-                                           "between", **empty)
+        return ModeAveraging(
+            pairs=0,
+            note=f"the train split holds {len(names)} operator(s): no two to average between",
+            **empty,
+        )
     if not test_eps:
-        return ModeAveraging(pairs=0, note="the release has no test split to take held-out states from", **empty)
+        return ModeAveraging(
+            pairs=0, note="the release has no test split to take held-out states from", **empty
+        )
     train = read_frames(release_path, [card.action_key, *observation_keys], train_eps)
     test = read_frames(release_path, observation_keys, test_eps)
     action = train.columns[card.action_key].astype(np.float64)  # (N, A)
@@ -141,9 +150,12 @@ def mode_averaging(release: ReleaseManifest, release_path: Path, observation_key
     z = (x - mean) / std  # (N, D)
     tolerance = resolution(z, row_op, train.row_episode)
     if tolerance != tolerance:
-        return ModeAveraging(pairs=0, note="no operator has two training episodes to measure the data's resolution",
-                             **empty)
-    found = matched_states((_state(test, observation_keys)[anchors] - mean) / std, z, row_op, action, arm, tolerance)
+        return ModeAveraging(
+            pairs=0, note="no operator has two training episodes to measure the data's resolution", **empty
+        )
+    found = matched_states(
+        (_state(test, observation_keys)[anchors] - mean) / std, z, row_op, action, arm, tolerance
+    )
     if not found:
         return ModeAveraging(pairs=0, **{**empty, "state_tolerance": tolerance},
                              note="no held-out state near two operators whose actions differ")

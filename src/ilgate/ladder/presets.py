@@ -18,8 +18,8 @@ from collections.abc import Sequence
 
 from pydantic import Field
 
-from ilgate.verdicts import Frozen
 from ilgate.errors import UsageError
+from ilgate.verdicts import Frozen
 
 # The ladder's defaults, with or without a preset: the one place each is written.
 DEFAULT_STAGES = ("bc", "chunked", "act", "latent_forecast")  # rungs, lowest first

@@ -31,26 +31,43 @@ def _gain(g: dict[str, Any] | None) -> str:
 
 def markdown(content: dict[str, Any], ladder_id: str) -> str:
     stages = [r["stage"] for r in content["rungs"]]
-    lines = [f"# Ladder {ladder_id}", "",
-             f"Release `{content['release_id']}`, processor `{content['processor_id']}`, {content['seeds']} seed(s) "
-             f"per rung, training {content['train'] or 'defaults'}, gate episodes {content['episodes'] or 'gate file'}.",
-             f"Approved rung: **{content['approved_stage'] or 'none'}** "
-             f"(`{content['approved_checkpoint'] or '—'}`).", "",
-             f"**Verdict:** {content['verdict']}", "",
-             "| rung | own gates | promoted | " + " | ".join(SHOWN) + " | gain over approved | reason |",
-             "|---|---|---|" + "---|" * len(SHOWN) + "---|---|"]
+    lines = [
+        f"# Ladder {ladder_id}",
+        "",
+        f"Release `{content['release_id']}`, processor `{content['processor_id']}`, {content['seeds']} "
+        "seed(s) "
+        f"per rung, training {content['train'] or 'defaults'}, gate episodes "
+        f"{content['episodes'] or 'gate file'}.",
+        f"Approved rung: **{content['approved_stage'] or 'none'}** "
+        f"(`{content['approved_checkpoint'] or '—'}`).",
+        "",
+        f"**Verdict:** {content['verdict']}",
+        "",
+        "| rung | own gates | promoted | " + " | ".join(SHOWN) + " | gain over approved | reason |",
+        "|---|---|---|" + "---|" * len(SHOWN) + "---|---|",
+    ]
     for r in content["rungs"]:
         cells = [_fmt(r["metrics"].get(k)) for k in SHOWN]
-        lines.append(f"| {r['stage']} | {'pass' if r['own_gates'] else 'reject'} | {'yes' if r['promoted'] else 'no'} | "
-                     + " | ".join(cells) + f" | {_gain(r.get('gain'))} | {md_text(r['reason'])} |")
-    lines += ["", "Means with Student-t 95 % intervals across training seeds. A rung rejected by its own gates is "
-              "never a baseline; the first approved rung is approved on value bounds only.", "",
-              "## Paired differences (for information)", "",
-              "Success of each rung minus each lower rung on the same held-out seeds: paired bootstrap over "
-              "episodes and training seeds (95 %), exact McNemar p with one seed per rung. Only the gain over the "
-              "approved rung decides a promotion.", "",
-              "| rung | " + " | ".join(f"- {s}" for s in stages[:-1]) + " |",
-              "|---|" + "---|" * max(len(stages) - 1, 0)]
+        lines.append(
+            f"| {r['stage']} | {'pass' if r['own_gates'] else 'reject'} | "
+            f"{'yes' if r['promoted'] else 'no'} | "
+            + " | ".join(cells)
+            + f" | {_gain(r.get('gain'))} | {md_text(r['reason'])} |"
+        )
+    lines += [
+        "",
+        "Means with Student-t 95 % intervals across training seeds. A rung rejected by its own gates is "
+        "never a baseline; the first approved rung is approved on value bounds only.",
+        "",
+        "## Paired differences (for information)",
+        "",
+        "Success of each rung minus each lower rung on the same held-out seeds: paired bootstrap over "
+        "episodes and training seeds (95 %), exact McNemar p with one seed per rung. Only the gain over the "
+        "approved rung decides a promotion.",
+        "",
+        "| rung | " + " | ".join(f"- {s}" for s in stages[:-1]) + " |",
+        "|---|" + "---|" * max(len(stages) - 1, 0),
+    ]
     cells = {(p["stage"], p["over"]): p.get("gain") for p in content["pairwise"]}
     for i, s in enumerate(stages[1:], start=1):
         lines.append(f"| {s} | " + " | ".join(_gain(cells.get((s, o))) if j < i else "" for j, o in
@@ -62,9 +79,14 @@ def markdown(content: dict[str, Any], ladder_id: str) -> str:
         lines += [f"  - {md_text(e)}" for e in c["evidence"]]
     modes = content.get("mode_averaging")
     if modes and modes.get("rungs"):
-        lines += ["", f"### Mode averaging ({modes['pairs']} held-out states matched to two operators)", "",
-                  "| rung | between the operators | at an operator | mean position (0 = nearer operator, 1 = other) |",
-                  "|---|---|---|---|"]
+        lines += [
+            "",
+            f"### Mode averaging ({modes['pairs']} held-out states matched to two operators)",
+            "",
+            "| rung | between the operators | at an operator | mean position (0 = nearer operator, 1 = "
+            "other) |",
+            "|---|---|---|---|",
+        ]
         lines += [f"| {m['stage']} | {m['between']:.1%} | {m['at_operator']:.1%} | {m['mean_t']:.2f} |"
                   for m in modes["rungs"]]
     ab = content.get("aggregation_ablation")
@@ -94,7 +116,13 @@ def plot(content: dict[str, Any]) -> bytes:
     for i, r in enumerate(content["rungs"]):
         m = r["metrics"].get(key, {})
         if m.get("ci_low") is not None:
-            ax.errorbar(i, m["mean"], yerr=[[m["mean"] - m["ci_low"]], [m["ci_high"] - m["mean"]]], color="k", capsize=4)
+            ax.errorbar(
+                i,
+                m["mean"],
+                yerr=[[m["mean"] - m["ci_low"]], [m["ci_high"] - m["mean"]]],
+                color="k",
+                capsize=4,
+            )
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("closed-loop success")
     ax.set_title("ladder: green = promoted")

@@ -19,9 +19,9 @@ from typing import Any, Literal
 
 from pydantic import Field, ValidationError
 
-from ilgate.verdicts import Frozen
 from ilgate.errors import ConfigError
 from ilgate.train.devices import resolve_device
+from ilgate.verdicts import Frozen
 
 SECTIONS = ("policy", "train")
 
@@ -31,20 +31,31 @@ class TrainConfig(Frozen):
 
     steps: int = Field(2000, ge=1, description="optimizer steps: the budget every rung gets alike")
     batch_size: int = Field(64, ge=1, description="frames per step (the same for every rung)")
-    lr: float = Field(3e-4, gt=0.0, description="AdamW learning rate; lerobot's 1e-5 suits its 40 M-parameter "
-                      "ACT, not a 1 M one trained for minutes (3e-4 fit Lift best of 1e-4/3e-4/1e-3)")
+    lr: float = Field(
+        3e-4,
+        gt=0.0,
+        description="AdamW learning rate; lerobot's 1e-5 suits its 40 M-parameter "
+        "ACT, not a 1 M one trained for minutes (3e-4 fit Lift best of 1e-4/3e-4/1e-3)",
+    )
     weight_decay: float = Field(1e-4, ge=0.0, description="AdamW weight decay (lerobot's ACT preset)")
     betas: tuple[float, float] = Field((0.9, 0.999), description="AdamW betas (torch's default)")
     grad_clip_norm: float = Field(10.0, gt=0.0, description="global gradient-norm clip (lerobot's default)")
     val_every: int = Field(100, ge=1, description="steps between validation losses on the val split")
-    val_max_frames: int = Field(2048, ge=1, description="cap on val frames scored (a fixed, evenly spread subset)")
+    val_max_frames: int = Field(
+        2048, ge=1, description="cap on val frames scored (a fixed, evenly spread subset)"
+    )
     device: Literal["cpu", "cuda"] = Field(
         description="the device it trains on: train_config resolves the requested 'auto' (the default: cuda "
-        "when torch sees one) and refuses 'cuda' without a GPU; bit-for-bit determinism is claimed on cpu only")
+        "when torch sees one) and refuses 'cuda' without a GPU; bit-for-bit determinism is claimed on cpu "
+        "only"
+    )
     num_threads: int = Field(
-        1, ge=1, description="torch CPU threads while training. Fixed, not 'all cores': results can depend on "
+        1,
+        ge=1,
+        description="torch CPU threads while training. Fixed, not 'all cores': results can depend on "
         "the thread count, and these small networks gain little from a second thread while a busy "
-        "2-core machine slows ~10x when OpenMP threads contend")
+        "2-core machine slows ~10x when OpenMP threads contend",
+    )
 
 
 def load_config_file(path: Path) -> dict[str, dict[str, Any]]:
@@ -58,7 +69,9 @@ def load_config_file(path: Path) -> dict[str, dict[str, Any]]:
         else:
             data = tomllib.loads(path.read_text(encoding="utf-8"))
     except (ValueError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{path} is not valid {'JSON' if path.suffix == '.json' else 'TOML'}: {exc}") from exc
+        raise ConfigError(
+            f"{path} is not valid {'JSON' if path.suffix == '.json' else 'TOML'}: {exc}"
+        ) from exc
     return check_overrides(data, source=str(path))
 
 

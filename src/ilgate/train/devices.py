@@ -23,7 +23,6 @@ objective are the same, so runs agree to rounding at the first step and statisti
 from __future__ import annotations
 
 import atexit
-
 import os
 from dataclasses import dataclass
 
@@ -47,8 +46,10 @@ def resolve_device(requested: str, source: str = "train.device") -> str:
         return "cuda" if cuda_available() else "cpu"
     if requested == "cuda" and not cuda_available():
         built = torch.version.cuda or "no CUDA"
-        raise ConfigError(f"{source} is 'cuda' but torch sees no CUDA device here (torch {torch.__version__}, "
-                          f"built with {built}); use 'cpu', or 'auto' to take a GPU only when there is one")
+        raise ConfigError(
+            f"{source} is 'cuda' but torch sees no CUDA device here (torch {torch.__version__}, "
+            f"built with {built}); use 'cpu', or 'auto' to take a GPU only when there is one"
+        )
     return requested
 
 
@@ -107,7 +108,7 @@ class Replicas:
         names = sorted(values)
         t = torch.tensor([values[k] for k in names], dtype=torch.float64, device=self.device)
         torch.distributed.all_reduce(t)
-        return dict(zip(names, (t / self.world_size).tolist()))
+        return dict(zip(names, (t / self.world_size).tolist(), strict=True))
 
     def sum(self, values: dict[str, float]) -> dict[str, float]:
         if self.world_size == 1:
@@ -115,7 +116,7 @@ class Replicas:
         names = sorted(values)
         t = torch.tensor([values[k] for k in names], dtype=torch.float64, device=self.device)
         torch.distributed.all_reduce(t)
-        return dict(zip(names, t.tolist()))
+        return dict(zip(names, t.tolist(), strict=True))
 
     def any(self, flag: bool) -> bool:
         """True on every replica when it is True on one (e.g. Ctrl-C reached one process first)."""
@@ -160,8 +161,10 @@ def replicas(device: str, batch_size: int) -> Replicas:
     if world == 1:
         return Replicas(device=device)
     if batch_size % world:
-        raise ConfigError(f"batch_size must be a multiple of the world size (each replica takes an equal share), "
-                          f"got {batch_size} and {world}")
+        raise ConfigError(
+            f"batch_size must be a multiple of the world size (each replica takes an equal share), "
+            f"got {batch_size} and {world}"
+        )
     from accelerate import Accelerator  # heavy; only a launched run needs it
 
     accelerator = Accelerator(cpu=device == "cpu")

@@ -38,8 +38,16 @@ from ilgate.fsio import atomic_write_json
 from ilgate.hashing import digest, short_id
 from ilgate.policies import REGISTRY
 from ilgate.policies.base import BatchSource, FeatureLayout, Stage, Timing, TrainablePolicy
-from ilgate.policies.checkpoint import (CheckpointManifest, Curve, Curves, Features, Measurements, read_manifest,
-                                       verify_folder, write_checkpoint)
+from ilgate.policies.checkpoint import (
+    CheckpointManifest,
+    Curve,
+    Curves,
+    Features,
+    Measurements,
+    read_manifest,
+    verify_folder,
+    write_checkpoint,
+)
 from ilgate.processor import ProcessorManifest, lerobot_stats, load_processor
 from ilgate.provenance import code_commit, code_digest, dependencies, lock_digest
 from ilgate.release.frames import EpisodeArrays, read_frames
@@ -96,7 +104,9 @@ def layout_for(release, proc) -> FeatureLayout:
     keys = [*proc.observation_keys, proc.action_key]
     missing = [k for k in keys if k not in schema]
     if missing:
-        raise ConfigError(f"processor {proc.processor_id} names {missing}, which release {release.release_id} lacks")
+        raise ConfigError(
+            f"processor {proc.processor_id} names {missing}, which release {release.release_id} lacks"
+        )
     return FeatureLayout(
         state_key=proc.state_key, env_state_key=proc.env_state_key, action_key=proc.action_key,
         observation_keys=tuple(proc.observation_keys),
@@ -126,25 +136,35 @@ def _warm_start(ws: Workspace, checkpoint: str, stage: str, policy_cfg: Any) -> 
     if m.stage != stage:
         raise ConfigError(f"cannot warm-start {stage} from {m.checkpoint_id}, a {m.stage} checkpoint")
     if m.policy_config != policy_cfg.model_dump(mode="json"):
-        raise ConfigError(f"cannot warm-start from {m.checkpoint_id}: its policy config differs from this run's "
-                          "(the network would not be the same)")
+        raise ConfigError(
+            f"cannot warm-start from {m.checkpoint_id}: its policy config differs from this run's "
+            "(the network would not be the same)"
+        )
     weights = ws.checkpoint_dir(m.checkpoint_id) / "model.safetensors"
     if not weights.is_file():
         raise ConfigError(f"checkpoint {m.checkpoint_id} has no model.safetensors to warm-start from")
     return m.checkpoint_id, load_file(str(weights))
 
 
-def _limitations(stage: Stage, tcfg: TrainConfig, has_val: bool, policy_cfg: Any, world_size: int = 1) -> list[str]:
-    notes = [f"bit-for-bit reproducible on CPU with the same torch build ({tcfg.num_threads} training thread(s))",
-             "validation loss is computed in eval mode (dropout off)"]
+def _limitations(
+    stage: Stage, tcfg: TrainConfig, has_val: bool, policy_cfg: Any, world_size: int = 1
+) -> list[str]:
+    notes = [
+        f"bit-for-bit reproducible on CPU with the same torch build ({tcfg.num_threads} training thread(s))",
+        "validation loss is computed in eval mode (dropout off)",
+    ]
     if world_size > 1:
-        notes.append(f"trained data-parallel on {world_size} replicas (each step one global batch of "
-                     f"{tcfg.batch_size} frames, gradients averaged): repeatable with {world_size} replicas, not "
-                     "bit-identical to another replica count (loss shares, reduction order and dropout masks differ)")
+        notes.append(
+            f"trained data-parallel on {world_size} replicas (each step one global batch of "
+            f"{tcfg.batch_size} frames, gradients averaged): repeatable with {world_size} replicas, not "
+            "bit-identical to another replica count (loss shares, reduction order and dropout masks differ)"
+        )
     if stage.family == "lerobot.act":
         notes.append("lerobot 0.6.1's ACT conditions on one observation (n_obs_steps=1)")
         if getattr(policy_cfg, "use_vae", False):
-            notes.append("validation loss uses the prior latent z=0, as at inference; KL is a training-only term")
+            notes.append(
+                "validation loss uses the prior latent z=0, as at inference; KL is a training-only term"
+            )
     else:
         notes.append("predicts one action per step (chunk_size = n_action_steps = 1)")
     if not has_val:
@@ -199,8 +219,9 @@ def validate(policy: TrainablePolicy, source: BatchSource, frames: torch.Tensor,
 def optimizer(module: torch.nn.Module, tcfg: TrainConfig) -> torch.optim.Optimizer:
     # fused: one kernel for all parameters; on CPU it is ~2x cheaper than the per-tensor loop
     # (27 ms of a 175 ms step for lerobot's default-size ACT here), and as deterministic.
-    return torch.optim.AdamW(module.parameters(), lr=tcfg.lr, betas=tcfg.betas, weight_decay=tcfg.weight_decay,
-                             fused=True)
+    return torch.optim.AdamW(
+        module.parameters(), lr=tcfg.lr, betas=tcfg.betas, weight_decay=tcfg.weight_decay, fused=True
+    )
 
 
 @dataclass(frozen=True)
@@ -228,7 +249,9 @@ class ValSchedule:
     """
 
     monitor: str = "loss"
-    stop_patience: int | None = None  # validations without improvement before stopping; None: never stop early
+    stop_patience: int | None = (
+        None  # validations without improvement before stopping; None: never stop early
+    )
     lr_patience: int | None = None  # validations without improvement before the lr is cut; None: fixed lr
     lr_factor: float = 0.1  # new lr = lr_factor * lr at a plateau (torch's default)
 
@@ -241,9 +264,17 @@ class ValSchedule:
             raise ConfigError(f"lr_factor must be in (0, 1), got {self.lr_factor}")
 
 
-def fit(policy: TrainablePolicy, opt: torch.optim.Optimizer, train_src: BatchSource, val_src: BatchSource | None,
-        tcfg: TrainConfig, seed: int, start: int = 0, schedule: ValSchedule | None = None,
-        replicas: Replicas = ALONE) -> Iterator[Step]:
+def fit(
+    policy: TrainablePolicy,
+    opt: torch.optim.Optimizer,
+    train_src: BatchSource,
+    val_src: BatchSource | None,
+    tcfg: TrainConfig,
+    seed: int,
+    start: int = 0,
+    schedule: ValSchedule | None = None,
+    replicas: Replicas = ALONE,
+) -> Iterator[Step]:
     """The training loop: steps ``start``..``tcfg.steps`` of one policy, yielding after each.
 
     The batch of step s is `EpochSampler`'s (seed, s) batch and torch's RNG is reseeded from
@@ -259,7 +290,9 @@ def fit(policy: TrainablePolicy, opt: torch.optim.Optimizer, train_src: BatchSou
     sampler = EpochSampler(len(train_src), tcfg.batch_size, seed)
     val_frames = evenly_spaced(len(val_src), tcfg.val_max_frames) if val_src is not None else None
     if schedule is not None and val_src is None:
-        raise ConfigError("a validation schedule (early stopping, plateau lr) needs a val split; this run has none")
+        raise ConfigError(
+            "a validation schedule (early stopping, plateau lr) needs a val split; this run has none"
+        )
     plateau = (torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=schedule.lr_factor,
                                                           patience=schedule.lr_patience)
                if schedule is not None and schedule.lr_patience is not None else None)
@@ -280,8 +313,10 @@ def fit(policy: TrainablePolicy, opt: torch.optim.Optimizer, train_src: BatchSou
             val = validate(policy, val_src, val_frames, replicas)
             if schedule is not None:
                 if schedule.monitor not in val:
-                    raise ConfigError(f"the schedule monitors val {schedule.monitor!r}, which this stage does not "
-                                      f"report; it reports {', '.join(sorted(val))}")
+                    raise ConfigError(
+                        f"the schedule monitors val {schedule.monitor!r}, which this stage does not "
+                        f"report; it reports {', '.join(sorted(val))}"
+                    )
                 value = val[schedule.monitor]
                 improved = value < best
                 best, since_best = (value, 0) if improved else (best, since_best + 1)
@@ -385,9 +420,16 @@ def _plan(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
     deps_digest, key_versions = lock_digest(), dependencies()[1]
     # What determines the weights (and so the saved state a resume may continue): not the git
     # commit, which a README edit moves.
-    inputs = {"release_id": release.release_id, "processor_id": proc.processor_id, "stage": stage,
-              "policy_config": policy_cfg.model_dump(mode="json"), "train_config": tcfg.model_dump(mode="json"),
-              "seed": seed, "code_digest": code_digest(), "dependencies": deps_digest}
+    inputs = {
+        "release_id": release.release_id,
+        "processor_id": proc.processor_id,
+        "stage": stage,
+        "policy_config": policy_cfg.model_dump(mode="json"),
+        "train_config": tcfg.model_dump(mode="json"),
+        "seed": seed,
+        "code_digest": code_digest(),
+        "dependencies": deps_digest,
+    }
     if reps.world_size > 1:
         inputs["world_size"] = reps.world_size
     warm = _warm_start(ws, init_from, stage, policy_cfg) if init_from else None
@@ -497,28 +539,48 @@ def _seal(run: _Run, session: _Session, session_s: float) -> CheckpointManifest 
     """The trained policy written as a checkpoint with its manifest (the main process; None elsewhere)."""
     tcfg, layout, timing, start = run.tcfg, run.layout, run.timing, session.start
     fields = {
-        "release_id": run.release.release_id, "processor_id": run.proc.processor_id, "stage": run.stage,
-        "family": run.stage_def.family, "policy_config": run.policy_cfg.model_dump(mode="json"),
-        "train_config": tcfg.model_dump(mode="json"), "seed": run.seed, "steps": tcfg.steps,
-        "n_obs_steps": timing.n_obs_steps, "chunk_size": timing.chunk_size,
-        "n_action_steps": timing.n_action_steps, "controller_rate_hz": float(layout.fps),
-        "request_rate_hz": layout.fps / timing.n_action_steps, "aggregation": timing.aggregation,
-        "aggregation_weight": timing.temporal_ensemble_coeff, "features": Features.of(layout),
-        "code_commit": run.commit, "code_dirty": run.dirty, "code_digest": code_digest(),
-        "dependencies_digest": run.deps_digest, "key_versions": run.key_versions,
-        "curves": session.curves.model(), "evaluator_version": ilgate.EVALUATOR_VERSION, "device": tcfg.device,
+        "release_id": run.release.release_id,
+        "processor_id": run.proc.processor_id,
+        "stage": run.stage,
+        "family": run.stage_def.family,
+        "policy_config": run.policy_cfg.model_dump(mode="json"),
+        "train_config": tcfg.model_dump(mode="json"),
+        "seed": run.seed,
+        "steps": tcfg.steps,
+        "n_obs_steps": timing.n_obs_steps,
+        "chunk_size": timing.chunk_size,
+        "n_action_steps": timing.n_action_steps,
+        "controller_rate_hz": float(layout.fps),
+        "request_rate_hz": layout.fps / timing.n_action_steps,
+        "aggregation": timing.aggregation,
+        "aggregation_weight": timing.temporal_ensemble_coeff,
+        "features": Features.of(layout),
+        "code_commit": run.commit,
+        "code_dirty": run.dirty,
+        "code_digest": code_digest(),
+        "dependencies_digest": run.deps_digest,
+        "key_versions": run.key_versions,
+        "curves": session.curves.model(),
+        "evaluator_version": ilgate.EVALUATOR_VERSION,
+        "device": tcfg.device,
         "world_size": run.reps.world_size,
-        "limitations": _limitations(run.stage_def, tcfg, session.val_src is not None, run.policy_cfg,
-                                    run.reps.world_size)
-        + ([f"warm-started from {run.warm[0]} (its weights, not a fresh initialisation, were step 0)"]
-           if run.warm is not None else []),
+        "limitations": _limitations(
+            run.stage_def, tcfg, session.val_src is not None, run.policy_cfg, run.reps.world_size
+        )
+        + (
+            [f"warm-started from {run.warm[0]} (its weights, not a fresh initialisation, were step 0)"]
+            if run.warm is not None
+            else []
+        ),
         "measurements": Measurements(
             wall_time_s=session.wall_before + time.perf_counter() - session.started,
             steps_per_s=(tcfg.steps - start) / max(session_s, 1e-9),
-            resumed_from_step=start or None, torch_threads=torch.get_num_threads(),
+            resumed_from_step=start or None,
+            torch_threads=torch.get_num_threads(),
             peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             machine=f"{platform.platform()} {platform.processor() or platform.machine()}",
-            device_name=torch.cuda.get_device_name() if tcfg.device == "cuda" else None),
+            device_name=torch.cuda.get_device_name() if tcfg.device == "cuda" else None,
+        ),
     }
     session.policy.module.eval()
     return write_checkpoint(run.ws, session.policy, fields) if run.reps.main else None

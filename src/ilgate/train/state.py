@@ -81,8 +81,10 @@ def load_state(run_dir: Path, module: torch.nn.Module, opt: torch.optim.Optimize
     try:
         return _restore(meta, load_tensors(tensor_path.read_bytes()), module, opt)
     except _BROKEN as exc:
-        raise IntegrityError(f"training state {path} does not fit this run ({' '.join(str(exc).split())[:200]}); "
-                             "re-run with --fresh to start over") from exc
+        raise IntegrityError(
+            f"training state {path} does not fit this run ({' '.join(str(exc).split())[:200]}); "
+            "re-run with --fresh to start over"
+        ) from exc
 
 
 def _check_extra(meta: dict[str, Any]) -> None:
