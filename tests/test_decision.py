@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from tests.gates.fakes import ladder_text, make_inputs, make_workspace, read_json, registry
-from ilgate.decision import decision_digest, gate_policy, read_decision
+from ilgate.decision import decision_digest, read_decision
+from ilgate.gate_file import parse_gate_file
 from ilgate.errors import ConfigError
 from ilgate.gates.config import parse_gate_text
 from ilgate.gates.runner import run_gates
@@ -117,16 +118,22 @@ def test_ladder_table_errors(old, new, message):
         parse_gate_text(text, source="g.toml", registry=registry())
     assert str(err.value) == f"g.toml: {message}"
     with pytest.raises(ConfigError) as err:
-        gate_policy(text, source="g.toml")  # gate check reads the [ladder] table by the same rule
+        parse_gate_file(text, source="g.toml")  # gate check reads the file without the gates, by the same rule
     assert str(err.value) == f"g.toml: {message}"
 
 
-def test_gate_policy_reads_what_the_runner_reads():
-    policy = gate_policy(ladder_text(), source="g.toml")
+def test_gate_check_reads_what_the_runner_reads():
+    """One model of the gate file: gate check's (no gates imported) is the runner's before the gates
+    check each gate's options against its Options model and fill in the owners it leaves out."""
+    unchecked = parse_gate_file(ladder_text(), source="g.toml")
     ladder = parse_gate_text(ladder_text(), registry=registry())
-    assert policy.ladder.allow_first_approval is ladder.allow_first_approval is True
-    assert policy.order == ladder.order
-    assert dict(policy.thresholds) == {g.name: g.thresholds for g in ladder.gates}
+    assert type(unchecked) is type(ladder)
+    assert unchecked.allow_first_approval is ladder.allow_first_approval is True
+    assert (unchecked.name, unchecked.order) == (ladder.name, ladder.order)
+    assert [g.thresholds for g in unchecked.gates] == [g.thresholds for g in ladder.gates]
+    assert [g.options.model_dump() for g in unchecked.gates] == [
+        {k: v for k, v in g.options.model_dump().items() if k in u.options.model_dump()}
+        for g, u in zip(ladder.gates, unchecked.gates)]
 
 
 def test_legacy_decision_is_readable(ws):

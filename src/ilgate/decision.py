@@ -22,16 +22,15 @@ Decisions written before first approvals and signatures (``ilgate.decision/1``, 
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, model_validator
 
-from ilgate.verdicts import Frozen, GateResult, GateStatus, Threshold, Verdict, evaluate
-from ilgate.errors import ConfigError
+from ilgate.verdicts import Frozen, GateResult, GateStatus, Verdict, evaluate
 from ilgate.fsio import atomic_write_json
+from ilgate.gate_file import GateFile
 from ilgate.hashing import canonical, digest, digest_without
 from ilgate.signing import SigningKey
 from ilgate.signing import statement as signed_statement
@@ -40,67 +39,6 @@ FORMAT = "ilgate.decision/2"
 LEGACY_FORMAT = "ilgate.decision/1"  # rubber_stamp, no seal
 SEAL = ("ledger", "signature")  # outside the decision's digest; the signature covers what matters
 FIRST_APPROVAL = "first approval: value bounds only, no baseline"
-
-
-# ---- the gate file's part in the rule -------------------------------------------------------
-class LadderTable(Frozen):
-    """The gate file's ``[ladder]`` table (the gate runner and ``gate check`` read it the same way)."""
-
-    name: str = Field("default", description="the ledger groups approved checkpoints by ladder and task")
-    allow_first_approval: bool = Field(
-        False, description="may a checkpoint with no baseline be promoted on its value bounds alone?")
-
-
-class GatePolicy(Frozen):
-    """What a gate file says about promotion: its ``[ladder]`` table and each gate's thresholds,
-    in run order. The full gate file (options, owners, metric names checked against the gates)
-    is :mod:`ilgate.gates.config`; this is the part ``gate check`` needs to re-judge a report."""
-
-    ladder: LadderTable
-    thresholds: tuple[tuple[str, tuple[Threshold, ...]], ...] = Field(description="(gate, thresholds), in order")
-
-    @property
-    def order(self) -> tuple[str, ...]:
-        return tuple(name for name, _ in self.thresholds)
-
-
-def ladder_table(raw: Any, source: str) -> LadderTable:
-    """Validate a gate file's ``[ladder]`` table; a key it does not know is a ConfigError."""
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{source}: [ladder] must be a table, got {type(raw).__name__}")
-    known = ", ".join(LadderTable.model_fields)
-    for key in raw:
-        if key not in LadderTable.model_fields:
-            raise ConfigError(f"{source}: unknown field 'ladder.{key}' (known: {known})")
-    name = raw.get("name", "default")
-    if not isinstance(name, str) or not name or "/" in name:
-        raise ConfigError(f"{source}: ladder.name must be a non-empty string without '/', got {name!r}")
-    allow = raw.get("allow_first_approval", False)
-    if not isinstance(allow, bool):
-        raise ConfigError(f"{source}: ladder.allow_first_approval must be true or false, got {allow!r}")
-    return LadderTable(name=name, allow_first_approval=allow)
-
-
-def gate_policy(text: str, source: str) -> GatePolicy:
-    """The promotion policy of a gate file's text (ConfigError when it is not one)."""
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    sections = raw.get("gate", [])
-    if not isinstance(sections, list) or not all(isinstance(s, dict) for s in sections):
-        raise ConfigError(f"{source}: [[gate]] must be a list of tables")
-    gates = []
-    for i, section in enumerate(sections):
-        specs = section.get("threshold", [])
-        if not isinstance(section.get("name"), str) or not isinstance(specs, list):
-            raise ConfigError(f"{source}: gate[{i}] needs a name and a list of thresholds")
-        try:
-            gates.append((section["name"], tuple(Threshold.model_validate(s) for s in specs)))
-        except ValidationError as exc:
-            raise ConfigError(f"{source}: gate[{i}]: a threshold is not valid "
-                              f"({exc.errors()[0]['msg']})") from None
-    return GatePolicy(ladder=ladder_table(raw.get("ladder", {}), source), thresholds=tuple(gates))
 
 
 # ---- the decision -----------------------------------------------------------------------
@@ -296,8 +234,8 @@ def write_decision(path: Path, decision: Decision) -> Path:
 
 
 # ---- re-deriving a decision from its report --------------------------------------------------
-def rejudge(report: Mapping[str, Any], policy: GatePolicy) -> list[str]:
-    """Where the report's recorded verdicts disagree with its own numbers under ``policy``.
+def rejudge(report: Mapping[str, Any], gate_file: GateFile) -> list[str]:
+    """Where the report's recorded verdicts disagree with its own numbers under ``gate_file``.
 
     Every gate of the gate file must be in the report, in order; each ran gate must record
     exactly the gate file's thresholds, each re-judged by :func:`ilgate.verdicts.evaluate` on the
@@ -308,10 +246,10 @@ def rejudge(report: Mapping[str, Any], policy: GatePolicy) -> list[str]:
     results = [GateResult.model_validate(g) for g in report["gates"]]
     problems = []
     names = [r.gate for r in results]
-    if names != list(policy.order):
+    if names != list(gate_file.order):
         problems.append(f"the report's gates ({', '.join(names) or 'none'}) are not the gate file's "
-                        f"({', '.join(policy.order) or 'none'})")
-    wanted = dict(policy.thresholds)
+                        f"({', '.join(gate_file.order) or 'none'})")
+    wanted = {g.name: g.thresholds for g in gate_file.gates}
     has_baseline = report["inputs"].get("baseline") is not None
     for r in results:
         if r.status == GateStatus.SKIPPED:
@@ -342,9 +280,9 @@ def rejudge(report: Mapping[str, Any], policy: GatePolicy) -> list[str]:
     return problems
 
 
-def rederive(recorded: Decision, report: dict[str, Any], policy: GatePolicy) -> list[str]:
-    """Where ``recorded`` is not what the decision rule gives on ``report`` under ``policy``."""
-    problems = rejudge(report, policy)
+def rederive(recorded: Decision, report: dict[str, Any], gate_file: GateFile) -> list[str]:
+    """Where ``recorded`` is not what the decision rule gives on ``report`` under ``gate_file``."""
+    problems = rejudge(report, gate_file)
     if recorded.format == LEGACY_FORMAT:
         # The /1 rule: every gate ran and passed; first approvals always allowed.
         verdict = "reject" if any(g["status"] != "pass" for g in report["gates"]) else "promote"
@@ -355,7 +293,7 @@ def rederive(recorded: Decision, report: dict[str, Any], policy: GatePolicy) -> 
                            rendered={k: v.model_dump() for k, v in recorded.rendered.items()},
                            ladder=report["ladder"]["name"], task=report["task"]["task"],
                            rollback=recorded.rollback_target,
-                           allow_first_approval=policy.ladder.allow_first_approval)
+                           allow_first_approval=gate_file.allow_first_approval)
     if again.decision != recorded.decision:
         problems.append(f"the decision says {recorded.decision}, its report and gate file say "
                         f"{again.decision}" + (f" ({again.blocking[0]})" if again.blocking else ""))
@@ -363,6 +301,6 @@ def rederive(recorded: Decision, report: dict[str, Any], policy: GatePolicy) -> 
     differ = sorted(k for k in mine if k not in ("digest", *SEAL) and canonical(mine[k]) != canonical(theirs[k]))
     if differ:
         problems.append(f"the decision's {', '.join(differ)} differ from what its report gives")
-    if policy.ladder.name != recorded.ladder:
-        problems.append(f"the decision names ladder {recorded.ladder!r}, its gate file {policy.ladder.name!r}")
+    if gate_file.name != recorded.ladder:
+        problems.append(f"the decision names ladder {recorded.ladder!r}, its gate file {gate_file.name!r}")
     return problems

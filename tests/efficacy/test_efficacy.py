@@ -16,7 +16,11 @@ from ilgate.cli import app
 from ilgate.efficacy import run as efficacy
 from ilgate.efficacy.perturb import OWNER, DelayedActions, DiscontinuousChunks, FrozenAction, ObservationNoise
 from ilgate.efficacy.table import render_text
+from ilgate.errors import ConfigError
+from ilgate.gates.delay_drop import DelayDropOptions
 from ilgate.gates.runner import load_inputs
+from ilgate.gates.sequence_replay import SequenceReplayOptions
+from ilgate.gates.shadow import ShadowOptions
 from ilgate.release.frames import read_frames
 from ilgate.sim import envs
 from ilgate.sim.tasks import get_task
@@ -190,7 +194,7 @@ def test_the_expert_passes_and_every_perturbation_is_caught_by_its_owner(measure
     for family, arm in finals.items():
         assert arm.caught_by_owner, (family, arm.caught_by, arm.catches)
         head = arm.headline()
-        assert head.gate == OWNER[family] and head.threshold
+        assert head.gate == OWNER[family].name and head.threshold
     assert rec["targets"]["clean_passes"] and not rec["targets"]["uncaught"]
     assert not rec["targets"]["caught_but_not_by_owner"]
 
@@ -200,7 +204,7 @@ def test_json_has_the_issues_shape(measured):
     assert set(rec) >= {"clean", "perturbations"}
     for p in rec["perturbations"]:
         assert set(p) >= {"name", "owner", "caught_by", "threshold", "value"}
-        assert p["owner"] == OWNER[p["family"]]
+        assert p["owner"] == OWNER[p["family"]].name
     names = [p["name"] for p in rec["perturbations"]]
     assert "slow_inference" in names and "frozen_action" in names
 
@@ -298,7 +302,13 @@ def test_reseeded_gate_files_move_every_seed():
             assert after.options.seed == before.options.seed + 2 * efficacy.RESEED_STRIDE
     slow = efficacy.slow_inference_options(inputs)
     dd = inputs.ladder.gate("delay_drop").options
-    assert slow["delay_drop"]["latency_steps"] == [x + 3 for x in dd.latency_steps]  # deadline H_e = 2, + 1
+    assert slow[DelayDropOptions]["latency_steps"] == [x + 3 for x in dd.latency_steps]  # deadline H_e = 2, + 1
+    assert set(slow) == {SequenceReplayOptions, DelayDropOptions, ShadowOptions}  # the gates that inject latency
+    slowed = inputs.ladder.with_options(slow)
+    assert slowed.gate("delay_drop").options.latency_steps == slow[DelayDropOptions]["latency_steps"]
+    assert slowed.gate("simulation").options == inputs.ladder.gate("simulation").options
+    with pytest.raises(ConfigError, match="DelayDropOptions has no option 'latency'"):
+        inputs.ladder.with_options({DelayDropOptions: {"latency": [9]}})
     assert Path(inputs.gate_file).is_file()
 
 

@@ -24,8 +24,8 @@ COMMON = f"seed = {SEED}\nepisodes = {EPISODES}\nhorizon = {HORIZON}"
 
 @pytest.fixture(scope="module")
 def both():
-    sim = GATES["simulation"].run(context("simulation", COMMON))
-    dd = GATES["delay_drop"].run(context(
+    sim = GATES["simulation"].measure(context("simulation", COMMON))
+    dd = GATES["delay_drop"].measure(context(
         "delay_drop", COMMON + "\nlatency_steps = [0]\ndrop_rates = [0.0]\nmeasure_latency = false"))
     return sim, dd
 
@@ -71,8 +71,8 @@ def test_the_same_successes_and_failures_with_a_policy_that_succeeds(monkeypatch
     policy = ExpertChunks(fake_manifest("ckpt-expert", stage="chunked", chunk_size=4, n_action_steps=2), made)
     grid = "\nlatency_steps = [0]\ndrop_rates = [0.0]\nmeasure_latency = false"
     opts = f"seed = {SEED}\nepisodes = 3\nhorizon = 120"
-    sim = GATES["simulation"].run(context("simulation", opts, candidate=policy))
-    dd = GATES["delay_drop"].run(context("delay_drop", opts + grid, candidate=policy))
+    sim = GATES["simulation"].measure(context("simulation", opts, candidate=policy))
+    dd = GATES["delay_drop"].measure(context("delay_drop", opts + grid, candidate=policy))
     outcomes = [(e.seed, e.success) for e in sim.summary.episodes]
     assert any(ok for _, ok in outcomes)  # not a comparison of failures only
     assert outcomes == [(e["seed"], e["success"]) for e in dd.result.details["profiles"]["lat0_drop00"]["per_episode"]]

@@ -22,7 +22,7 @@ GRID = "episodes = 1\nhorizon = 30\nlatency_steps = [0, 3]\ndrop_rates = [0.0, 0
 @pytest.fixture(scope="module")
 def chunked():
     ctx = context("delay_drop", GRID)
-    return ctx, GATE.run(ctx)
+    return ctx, GATE.measure(ctx)
 
 
 def test_grid_metrics_and_the_invariant(chunked):
@@ -57,12 +57,12 @@ def test_measured_latency_stays_outside_the_hash(chunked):
     assert data["summary"]["n"] > 0 and data["summary"]["p50_s"] > 0
     assert [a.name for a in r.artifacts] == ["profiles"]  # the wall-clock file is not a hashed artifact
     assert not any(k.startswith(("latency", "measured", "inference")) for k in r.metrics)
-    again = GATE.run(context("delay_drop", GRID)).result
+    again = GATE.measure(context("delay_drop", GRID)).result
     assert again.metrics == r.metrics and again.details == r.details
 
 
 def test_plain_bc_cannot_absorb_latency():
-    r = GATE.run(context("delay_drop", "episodes = 1\nhorizon = 20\nlatency_steps = [1]\ndrop_rates = [0.0]\n"
+    r = GATE.measure(context("delay_drop", "episodes = 1\nhorizon = 20\nlatency_steps = [1]\ndrop_rates = [0.0]\n"
                                        "measure_latency = false", candidate=world().bc)).result
     p = r.details["profiles"]["lat1_drop00"]
     assert p["in_budget"] and p["deadline_miss_rate"] == 0  # one tick is inside a one-step policy's deadline
@@ -81,7 +81,7 @@ def test_a_violation_fails_the_gate_whatever_the_thresholds(monkeypatch):
         return ep
 
     monkeypatch.setattr(delay_drop, "rollout", broken)
-    r = GATE.run(context("delay_drop", "episodes = 1\nhorizon = 5\nlatency_steps = [0]\ndrop_rates = [0.0]\n"
+    r = GATE.measure(context("delay_drop", "episodes = 1\nhorizon = 5\nlatency_steps = [0]\ndrop_rates = [0.0]\n"
                                        "measure_latency = false")).result
     assert r.status == GateStatus.FAIL and r.thresholds == []
     assert r.reason.startswith("hard invariant: 1 executed action")

@@ -19,7 +19,8 @@ PACKAGED = resources.files("ilgate").joinpath("data/ladder.toml")
 
 def test_the_repository_gate_file_is_the_packaged_one():
     assert (ROOT / "gates" / "ladder.toml").read_bytes() == PACKAGED.read_bytes(), (
-        "gates/ladder.toml differs from src/ilgate/data/ladder.toml: edit the packaged one and copy it")
+        "gates/ladder.toml differs from src/ilgate/data/ladder.toml: edit the packaged one and regenerate "
+        "the repository's copy with `cp src/ilgate/data/ladder.toml gates/ladder.toml`")
 
 
 def test_init_copies_the_packaged_gate_file(tmp_path):

@@ -23,7 +23,7 @@ OPTS = "episodes = 1\nhorizon = 30"
 @pytest.fixture(scope="module")
 def expert_driven():
     ctx = context("shadow", OPTS)
-    run = GATE.run(ctx)
+    run = GATE.measure(ctx)
     return ctx, run.result, run.summary
 
 
@@ -67,14 +67,14 @@ def test_metrics_and_evidence(expert_driven):
 
 def test_a_checkpoint_baseline_drives_when_given():
     w = world()
-    r = GATE.run(context("shadow", OPTS, candidate=w.chunked, baseline=w.bc)).result
+    r = GATE.measure(context("shadow", OPTS, candidate=w.chunked, baseline=w.bc)).result
     assert r.details["driver"] == "checkpoint" and r.details["baseline_checkpoint"] == w.bc.manifest.checkpoint_id
     with pytest.raises(ConfigError, match="needs --baseline"):
-        GATE.run(context("shadow", OPTS + '\nbaseline = "checkpoint"'))
+        GATE.measure(context("shadow", OPTS + '\nbaseline = "checkpoint"'))
 
 
 def test_tight_thresholds_raise_intervention_requests():
-    r = GATE.run(context("shadow", OPTS + "\ndivergence_threshold = 0.01\nrequest_ticks = 2",
+    r = GATE.measure(context("shadow", OPTS + "\ndivergence_threshold = 0.01\nrequest_ticks = 2",
                          '[[gate.threshold]]\nmetric = "intervention_requests"\nupper = 0')).result
     assert r.metrics["intervention_requests"] >= 1 and r.status == GateStatus.FAIL
 

@@ -123,7 +123,7 @@ def test_matched_arms_bins_and_safety_events(fake_env, tmp_path):
     # The baseline succeeds only on the second bin's seeds: a matched, paired comparison.
     base = FakePolicy(fake_manifest("b"), fn=lambda h: np.array([[-1.0, 0, 0, 0, 0, 0, -1.0]]))
     seeds = [1_000_000, 1_000_002, 1_000_003, 1_000_004]
-    run = SimulationGate().run(ctx_for(cand, base, seeds, tmp_path, [
+    run = SimulationGate().measure(ctx_for(cand, base, seeds, tmp_path, [
         Threshold(metric="success_rate", lower=0.5),
         Threshold(metric="success_rate", direction="higher_is_better", absolute=-0.05)]))
     result = run.result
@@ -157,7 +157,7 @@ def test_matched_arms_bins_and_safety_events(fake_env, tmp_path):
 
 def test_failing_threshold_and_no_baseline(fake_env, tmp_path):
     cand = FakePolicy(fake_manifest("c", stage="act"), fn=lambda h: np.array([[-1.0, 0, 0, 0, 0, 0, -1.0]]))
-    result = SimulationGate().run(ctx_for(cand, None, [1_000_000, 1_000_003], tmp_path, [
+    result = SimulationGate().measure(ctx_for(cand, None, [1_000_000, 1_000_003], tmp_path, [
         Threshold(metric="success_rate", lower=0.5),
         Threshold(metric="success_rate", direction="higher_is_better", absolute=-0.05)])).result
     assert result.status == "fail" and result.baseline_metrics is None
@@ -177,6 +177,6 @@ def test_task_without_simulator_is_skipped(tmp_path):
     cand = FakePolicy(fake_manifest("c"))
     ctx = ctx_for(cand, None, [1], tmp_path)
     ctx.release.task_card = ctx.release.task_card.model_copy(update={"task": "push", "env_name": None})
-    run = SimulationGate().run(ctx)
+    run = SimulationGate().measure(ctx)
     assert run.result.status == "skipped" and "has no simulator" in run.result.reason
     assert run.summary is None  # the ladder then pairs nothing for this rung

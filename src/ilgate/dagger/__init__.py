@@ -58,7 +58,8 @@ from ilgate.errors import DatasetError, IlgateError, UsageError
 from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ilgate.gates.base import ProgressFactory, no_progress
 from ilgate.gates.closed_loop import rollout
-from ilgate.gates.config import LadderConfig, load_gate_file
+from ilgate.gate_file import GateFile
+from ilgate.gates.config import load_gate_file
 from ilgate.gates.timing import TimingOptions, derive_contract
 from ilgate.gates.ood import OodScorer
 from ilgate.gates.runner import RunOutcome, load_inputs, run_gates
@@ -342,7 +343,7 @@ def run_dagger(ws: Workspace, checkpoint: str, opts: DaggerOptions, *, gate_file
 
 
 def _one_round(ws: Workspace, task: Task, current: LoadedPolicy, r: int, opts: DaggerOptions,
-               ladder: LadderConfig, gate_path: Path, dagger_id: str, progress: bool,
+               ladder: GateFile, gate_path: Path, dagger_id: str, progress: bool,
                gate_progress: ProgressFactory, parallel: Parallel = SERIAL) -> RoundRecord:
     m: CheckpointManifest = current.manifest
     release, root = load_release(ws, m.release_id)

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 from ilgate.errors import SplitError
 from ilgate.gates import GATES
-from ilgate.gates.config import LadderConfig
+from ilgate.gate_file import GateFile
 from ilgate.gates.runner import held_out_seeds
 from ilgate.release.manifest import ReleaseManifest
 
@@ -15,7 +15,7 @@ DAGGER_SEED = 50_000_000  # first rollout seed of round 1; far from the gates' 1
 ROUND_STRIDE = 1_000_000  # round r starts at DAGGER_SEED + (r - 1) * ROUND_STRIDE
 
 
-def evaluation_seed_blocks(ladder: LadderConfig, release: ReleaseManifest, gate_episodes: int | None,
+def evaluation_seed_blocks(ladder: GateFile, release: ReleaseManifest, gate_episodes: int | None,
                            headroom: int) -> dict[str, range]:
     """Gate -> a block of seeds that holds every seed it can evaluate on, for this release and for
     any child that adds up to ``headroom`` seeds (the runner skips a release's seeds, which
@@ -33,7 +33,7 @@ def evaluation_seed_blocks(ladder: LadderConfig, release: ReleaseManifest, gate_
     return blocks
 
 
-def dagger_seeds(release: ReleaseManifest, ladder: LadderConfig, round_: int, n: int, *,
+def dagger_seeds(release: ReleaseManifest, ladder: GateFile, round_: int, n: int, *,
                  gate_episodes: int | None = None, headroom: int = 0) -> tuple[int, ...]:
     """``n`` rollout seeds for round ``round_``: none produced an episode of the release (any split:
     a correction round on test placements is a leak), none is any gate's evaluation seed."""
@@ -48,7 +48,7 @@ def dagger_seeds(release: ReleaseManifest, ladder: LadderConfig, round_: int, n:
     return tuple(seeds)
 
 
-def check_disjoint(seeds: Sequence[int], release: ReleaseManifest, ladder: LadderConfig,
+def check_disjoint(seeds: Sequence[int], release: ReleaseManifest, ladder: GateFile,
                    gate_episodes: int | None) -> None:
     """Refuse rollout seeds that a gate evaluates on or that are the release's (test split first)."""
     mine = set(seeds)

@@ -5,7 +5,7 @@ and ``select_action``: a ``LoadedPolicy``, or a test's expert-backed policy) and
 is given or what it returns, the way a real fault would, without touching its weights or the
 gates. One, inference slower than the deadline, is not in the policy at all: latency lives in the
 runner's fault profile (STYLE: latency is simulated in the runner, never inside the policy), so it
-changes the gate file's latencies instead (``gate_options``).
+changes the gate file's latencies instead (``gate_options``: keyed by the Options model they change).
 
 ``OWNER`` is the fixed table of which gate each perturbation is meant to trip (seed 004 §5.2:
 offline asks whether tensors and targets mean what they should, sequence_replay whether chunks
@@ -26,6 +26,13 @@ from typing import Any
 
 import numpy as np
 
+from ilgate.gate_file import OptionUpdates
+from ilgate.gates.base import Gate
+from ilgate.gates.delay_drop import DelayDropGate
+from ilgate.gates.offline import OfflineGate
+from ilgate.gates.sequence_replay import SequenceReplayGate
+from ilgate.gates.shadow import ShadowGate
+from ilgate.gates.simulation import SimulationGate
 from ilgate.gates.timing import GRIPPER, POSE
 from ilgate.processor import ProcessorManifest, normalize, unnormalize
 from ilgate.release.frames import read_frames
@@ -34,18 +41,18 @@ from ilgate.release.manifest import FeatureStats, ReleaseManifest
 History = Sequence[dict[str, np.ndarray]]
 
 # Perturbation family -> the gate that owns that failure (the one meant to reject it).
-OWNER: dict[str, str] = {
-    "wrong_split_stats": "offline",
-    "permuted_actions": "offline",
-    "gripper_flipped": "offline",
-    "obs_noise": "offline",
-    "delayed_actions": "sequence_replay",
-    "discontinuous_chunks": "sequence_replay",
-    "frozen_action": "simulation",
-    "slow_inference": "delay_drop",
-    "untrained_tail": "delay_drop",
-    "scaled_actions": "shadow",
-    "sporadic_glitch": "shadow",
+OWNER: dict[str, type[Gate]] = {
+    "wrong_split_stats": OfflineGate,
+    "permuted_actions": OfflineGate,
+    "gripper_flipped": OfflineGate,
+    "obs_noise": OfflineGate,
+    "delayed_actions": SequenceReplayGate,
+    "discontinuous_chunks": SequenceReplayGate,
+    "frozen_action": SimulationGate,
+    "slow_inference": DelayDropGate,
+    "untrained_tail": DelayDropGate,
+    "scaled_actions": ShadowGate,
+    "sporadic_glitch": ShadowGate,
 }
 # Graded families: severities tried in ascending order; the run stops at the first its owner
 # catches (the smallest severity caught). Delay in control ticks, noise in train-std units.
@@ -252,12 +259,13 @@ class Perturbation:
     what: str  # one line for the table
     wrap: Callable[[Any], Any]  # policy -> perturbed policy
     severity: float | None = None  # graded families: ticks or train-std units
-    # gate -> option updates applied to the gate file (the slow inference's latencies)
-    gate_options: dict[str, dict[str, Any]] | None = None
+    # Options model -> option updates applied to the gate file (the slow inference's latencies)
+    gate_options: OptionUpdates | None = None
 
     @property
     def owner(self) -> str:
-        return OWNER[self.family]
+        """The name of the gate meant to reject it."""
+        return OWNER[self.family].name
 
 
 @dataclass(frozen=True)
@@ -287,7 +295,7 @@ def all_split_stats(release: ReleaseManifest, release_path, proc: ProcessorManif
 
 
 def families(release: ReleaseManifest, release_path, proc: ProcessorManifest,
-             slow_latency: dict[str, dict[str, Any]]) -> tuple[Family, ...]:
+             slow_latency: OptionUpdates) -> tuple[Family, ...]:
     """Every perturbation ``gate efficacy`` runs, by family, in the table's order.
 
     slow_latency: the gate-option updates that make every profile with a latency run with

@@ -32,8 +32,8 @@ from ilgate.efficacy.table import render_markdown
 from ilgate.errors import IlgateError
 from ilgate.fsio import atomic_write_json, atomic_write_text
 from ilgate.gates import GATES
+from ilgate.gate_file import GateFile, GateOptions, OptionUpdates
 from ilgate.gates.base import Gate, ProgressFactory, no_progress
-from ilgate.gates.config import LadderConfig
 from ilgate.gates.timing import TimingOptions, derive_contract
 from ilgate.gates.runner import RunInputs, measure_gates
 from ilgate.parallel import SERIAL, Parallel
@@ -133,43 +133,35 @@ def catches_of(results: tuple[GateResult, ...]) -> tuple[Catch, ...]:
     return tuple(dict.fromkeys(out))
 
 
-# ---- gate-file edits: an arm's latencies, a reseeded run's seeds ---------------------------------
-def with_options(ladder: LadderConfig, updates: Mapping[str, Mapping[str, Any]]) -> LadderConfig:
-    """The gate file with some gates' options replaced (validated like the file's own)."""
-    gates = []
-    for cfg in ladder.gates:
-        upd = updates.get(cfg.name)
-        if upd:
-            opts = type(cfg.options).model_validate({**cfg.options.model_dump(), **upd})
-            cfg = cfg.model_copy(update={"options": opts})
-        gates.append(cfg)
-    return ladder.model_copy(update={"gates": tuple(gates)})
-
-
-def reseeded(ladder: LadderConfig, run: int) -> LadderConfig:
+# ---- gate-file edits: a reseeded run's seeds, an arm's latencies (GateFile.with_options) ----------
+def reseeded(ladder: GateFile, run: int) -> GateFile:
     """Every gate's first seed moved by ``run`` x RESEED_STRIDE (offline: other test frames)."""
-    return with_options(ladder, {g.name: {"seed": g.options.seed + run * RESEED_STRIDE} for g in ladder.gates
-                                 if isinstance(getattr(g.options, "seed", None), int)})
+    updates: dict[type[GateOptions], dict[str, Any]] = {}
+    for g in ladder.gates:
+        seed = g.options.model_dump().get("seed")
+        if isinstance(seed, int):
+            updates[type(g.options)] = {"seed": seed + run * RESEED_STRIDE}
+    return ladder.with_options(updates)
 
 
-def slow_inference_options(inputs: RunInputs) -> dict[str, dict[str, Any]]:
+def slow_inference_options(inputs: RunInputs) -> OptionUpdates:
     """Latencies one tick past each gate's deadline, added to every latency a gate injects.
 
     Only gates with a ``latency_steps`` option model inference time; the simulation gate's
     nominal profile is instant by definition (a slow policy is delay_drop's to reject).
     """
-    out: dict[str, dict[str, Any]] = {}
+    out: dict[type[GateOptions], dict[str, Any]] = {}
     state_key = inputs.processor.state_key
     for cfg in inputs.ladder.gates:
         opts = cfg.options
-        current = getattr(opts, "latency_steps", None)
+        current = opts.model_dump().get("latency_steps")
         if current is None:
             continue
         timing = opts if isinstance(opts, TimingOptions) else TimingOptions()
         c = derive_contract(inputs.candidate.manifest, inputs.release, inputs.release_path, state_key, timing)
         slow = c.deadline_steps + 1
-        out[cfg.name] = {"latency_steps": [x + slow for x in current] if isinstance(current, list)
-                         else current + slow}
+        out[type(opts)] = {"latency_steps": [x + slow for x in current] if isinstance(current, list)
+                           else current + slow}
     return out
 
 
@@ -247,7 +239,7 @@ def measure(inputs: RunInputs, *, episodes: int | None = None, reseeds: int = 0,
     t_start = time.perf_counter()
     numbers = itertools.count()
 
-    def run_arm(name: str, what: str, candidate: Any, ladder: LadderConfig, p: Perturbation | None = None,
+    def run_arm(name: str, what: str, candidate: Any, ladder: GateFile, p: Perturbation | None = None,
                 baseline: Any = None) -> Arm:
         t0 = time.perf_counter()
         folder = scratch / f"arm-{next(numbers):03d}"
@@ -277,7 +269,7 @@ def measure(inputs: RunInputs, *, episodes: int | None = None, reseeds: int = 0,
         for fam in fams:
             tried = []
             for p in fam.levels:
-                ladder = with_options(inputs.ladder, p.gate_options) if p.gate_options else inputs.ladder
+                ladder = inputs.ladder.with_options(p.gate_options) if p.gate_options else inputs.ladder
                 arm = run_arm(p.name, p.what, p.wrap(inputs.candidate), ladder, p,
                               baseline=inputs.candidate if paired else None)
                 tried.append(arm)
@@ -305,7 +297,7 @@ def measure(inputs: RunInputs, *, episodes: int | None = None, reseeds: int = 0,
     return write_report(ws.reports, out) if write else out
 
 
-def coverage(ladder: LadderConfig, arms: list[Arm], paired: bool = False) -> tuple[dict[str, Any], ...]:
+def coverage(ladder: GateFile, arms: list[Arm], paired: bool = False) -> tuple[dict[str, Any], ...]:
     """Every threshold of the gate file with the perturbations that failed it (a change bound is
     evaluated only when the arms ran against the clean checkpoint: ``paired``)."""
     rows = []

@@ -15,7 +15,9 @@ the gate file).
 Everything in a ``GateResult`` is hashed into the report, so it must be a deterministic
 function of the inputs and seeds: no wall-clock times (the runner records those outside
 the hashed content). What a later gate (or the ladder) reads of an earlier one is that gate's
-typed :class:`GateSummary`, handed over by the runner, never its ``details`` dict.
+typed :class:`GateSummary`, never its ``details`` dict: the gate builds it from its own result
+and artifacts in :meth:`Gate.summarize`, which the runner calls for every gate it runs (and for
+every gate of a finished run it reuses), and hands it to the gates that ``need`` it.
 """
 
 from __future__ import annotations
@@ -28,12 +30,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
-from pydantic import Field, SerializeAsAny
-
-from ilgate.verdicts import (ArtifactRef, Frozen, GateResult, GateStatus, Metrics, PairedValues, Threshold, Verdict,
+from ilgate.verdicts import (ArtifactRef, Frozen, GateResult, GateStatus, Metrics, PairedValues, Verdict,
                               evaluate)
 from ilgate.errors import ConfigError, IlgateError
 from ilgate.fsio import atomic_write_json
+from ilgate.gate_file import GateConfig, GateOptions
 from ilgate.hashing import canonical, file_sha256
 from ilgate.ledger import LedgerEntry
 from ilgate.parallel import SERIAL, Parallel
@@ -42,20 +43,6 @@ from ilgate.processor import ProcessorManifest
 from ilgate.release.manifest import ReleaseManifest
 from ilgate.report.section import Figure, GateSection, ResultJson, Table
 from ilgate.workspace import Workspace
-
-
-class GateOptions(Frozen):
-    """A gate's own settings from the gate file; each gate subclasses this (unknown keys refused)."""
-
-
-class GateConfig(Frozen):
-    """One gate's section of the gate file, parsed (see :mod:`ilgate.gates.config`)."""
-
-    name: str
-    owner: str = Field(description="who a failure returns to")
-    thresholds: tuple[Threshold, ...] = ()
-    options: SerializeAsAny[GateOptions] = Field(default_factory=GateOptions,
-                                                 description="the gate's own Options model")
 
 
 @dataclass(frozen=True)
@@ -78,13 +65,14 @@ class GateSummary(Frozen):
 
 @dataclass(frozen=True)
 class GateRun:
-    """A gate's result with the typed summary later gates may need (``Gate.run`` may return it)."""
+    """A gate's result with the typed summary it leaves (:meth:`Gate.measure`: run, then summarize)."""
 
     result: GateResult
     summary: GateSummary | None = None
 
 
 S = TypeVar("S", bound=GateSummary)
+O = TypeVar("O", bound=GateOptions)
 
 
 def summary_of(summaries: Mapping[str, GateSummary], gate: str, kind: type[S]) -> S | None:
@@ -143,6 +131,11 @@ class RunContext:
     def options(self) -> GateOptions:
         return self.config.options
 
+    def options_for(self, kind: type[O]) -> O:
+        """This gate's options as its Options model ``kind``: ``opts = ctx.options_for(MyOptions)``
+        (ConfigError when the gate file's options for it are another model)."""
+        return self.config.options_as(kind)
+
     def summary(self, gate: str, kind: type[S]) -> S | None:
         """The typed summary of a gate this one ``needs``; None when that gate did not run."""
         return summary_of(self.summaries, gate, kind)
@@ -172,6 +165,8 @@ class Gate(ABC):
     supports: ClassVar[tuple[str, ...]] = ()
     # Gates whose typed summaries it reads (ctx.summary); those that ran before it are handed over.
     needs: ClassVar[tuple[str, ...]] = ()
+    # The typed summary it leaves for the gates that need it and the ladder (see summarize); None: none.
+    Summary: ClassVar[type[GateSummary] | None] = None
     # The metric `ilgate ladder run` shows for this gate in its table of rungs (None: none).
     ladder_metric: ClassVar[str | None] = None
     # Whether `gate run --episodes N` sets this gate's rollouts. Only the main closed-loop
@@ -181,8 +176,23 @@ class Gate(ABC):
 
     @abstractmethod
     def run(self, ctx: RunContext) -> GateResult | GateRun:
-        """Measure candidate and baseline; return ``self.result(ctx, ...)`` or ``self.skip(...)``
-        (wrapped in a :class:`GateRun` when the gate leaves a summary for later gates)."""
+        """Measure candidate and baseline; return ``self.result(ctx, ...)`` or ``self.skip(...)``.
+
+        (A :class:`GateRun` is accepted too, for callers that still read ``run(ctx).summary``;
+        its summary is ignored by the runner, which asks :meth:`summarize`.)"""
+
+    def summarize(self, result: GateResult, artifacts_dir: Path) -> GateSummary | None:
+        """The typed summary this gate leaves for the gates that need it, built from its own
+        result and the artifacts it wrote under ``artifacts_dir``; None when it leaves none (it
+        did not run, or declares no ``Summary``). The runner calls it after every run of the
+        gate, and on a finished run it reuses, so it must read only what the run kept."""
+        return None
+
+    def measure(self, ctx: RunContext) -> GateRun:
+        """Run, then summarize: what a caller outside the runner (a study, an ablation) gets."""
+        out = self.run(ctx)
+        result = out.result if isinstance(out, GateRun) else out
+        return GateRun(result, self.summarize(result, ctx.artifacts_dir))
 
     # ---- its part of the report (pure functions of the result as report.json holds it) ----
     def tables(self, result: ResultJson) -> list[Table]:
@@ -233,7 +243,7 @@ class Gate(ABC):
                                    paired=paired.get(t.metric)))
         failed = [j for j in judged if j.verdict == Verdict.FAIL]
         return GateResult(
-            gate=self.name, owner=ctx.config.owner,
+            gate=self.name, owner=ctx.config.owner or self.owner,
             status=GateStatus.FAIL if failed else GateStatus.PASS,
             reason="; ".join(j.reason for j in failed),
             metrics=metrics, baseline_metrics=baseline_metrics if has_baseline else None,
@@ -242,4 +252,5 @@ class Gate(ABC):
 
     def skip(self, ctx: RunContext, reason: str) -> GateResult:
         """The gate cannot run on these inputs (e.g. no simulator for the task). Blocks promotion."""
-        return GateResult(gate=self.name, owner=ctx.config.owner, status=GateStatus.SKIPPED, reason=reason)
+        return GateResult(gate=self.name, owner=ctx.config.owner or self.owner, status=GateStatus.SKIPPED,
+                          reason=reason)

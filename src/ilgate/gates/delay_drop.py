@@ -39,14 +39,15 @@ whether the grid covers its p95. A failure returns to the client/server contract
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from pydantic import Field, field_validator
 
-from ilgate.verdicts import Frozen
+from ilgate.verdicts import Frozen, GateResult, GateStatus
 from ilgate.fsio import atomic_write_json
-from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, RunContext
+from ilgate.gates.base import Gate, GateSummary, Metric, RunContext
 from ilgate.gates.closed_loop import REASONS, Episode, default_fault_seed, episode_epoch, rollout
 from ilgate.gates.timing import (
     LatencyTimer, TimingOptions, age_metrics, check_epochs, timing_contract, fail_on_violations, held_out_epochs, histogram,
@@ -150,13 +151,13 @@ class DelayDropGate(Gate):
                 "success_loss.in_budget", "deadline_miss_rate.max", "underrun_rate.max")
     checklist = ("no_expired_chunk", "reported_together")
     ladder_metric = "success_loss.in_budget"
+    Summary = DelayDropSummary
 
-    def run(self, ctx: RunContext) -> GateRun:
-        opts: DelayDropOptions = ctx.options
+    def run(self, ctx: RunContext) -> GateResult:
+        opts = ctx.options_for(DelayDropOptions)
         card = ctx.release.task_card
         if not card.env_name or card.task not in tasks.TASKS:
-            return GateRun(self.skip(
-                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})"))
+            return self.skip(ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})")
         c = timing_contract(ctx, opts)
         state_key, _, _ = keys(ctx)
         epochs = held_out_epochs(ctx.release)
@@ -204,9 +205,16 @@ class DelayDropGate(Gate):
             self._write_measured(ctx, timer, c, opts)
         result = self.result(ctx, metrics, details=details, artifacts=[artifact],
                              evidence=self._evidence(metrics, rows, c, len(ctx.seeds)))
-        summary = DelayDropSummary(profiles=tuple(
-            ProfileOutcome(**{k: r[k] for k in ProfileOutcome.model_fields}) for r in rows.values()))
-        return GateRun(fail_on_violations(result, violations), summary)
+        return fail_on_violations(result, violations)
+
+    def summarize(self, result: GateResult, artifacts_dir: Path) -> DelayDropSummary | None:
+        """Each profile's outcome in grid order, from the result's profiles (None: it did not run)."""
+        if result.status == GateStatus.SKIPPED or "profiles" not in result.details:
+            return None
+        grid, profiles = result.details["grid"], result.details["profiles"]
+        return DelayDropSummary(profiles=tuple(
+            ProfileOutcome(**{k: profiles[cell_name(lat, drop)][k] for k in ProfileOutcome.model_fields})
+            for lat in grid["latency_steps"] for drop in grid["drop_rates"]))
 
     # ---- pieces -----------------------------------------------------------------------------
     @staticmethod

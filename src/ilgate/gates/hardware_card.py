@@ -71,7 +71,7 @@ class HardwareCardGate(Gate):
     needs = ("delay_drop", "shadow")  # their summaries become abort thresholds
 
     def run(self, ctx: RunContext) -> GateResult:
-        opts: HardwareCardOptions = ctx.options
+        opts = ctx.options_for(HardwareCardOptions)
         card = ctx.release.task_card
         c = timing_contract(ctx, opts)
         envelope = self._envelope(ctx, opts)

@@ -305,7 +305,7 @@ class OfflineGate(Gate):
     ladder_metric = "action_l1"
 
     def run(self, ctx: RunContext) -> GateResult:
-        opts: OfflineOptions = ctx.options  # type: ignore[assignment]
+        opts = ctx.options_for(OfflineOptions)
         card = ctx.release.task_card
         problems = verify_inputs(ctx)
         state_key = keys(ctx)[0]

@@ -8,7 +8,6 @@ with identical hashed content. Wall-clock timings go to the report's ``unhashed`
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import time
@@ -22,10 +21,10 @@ from ilgate.decision import build_decision, write_decision
 from ilgate.errors import ConfigError, IlgateError, UsageError
 from ilgate.fsio import atomic_write_bytes, staging_dir, sweep_dead_stagings
 from ilgate.gates import GATES
+from ilgate.gate_file import GateFile
 from ilgate.gates.base import (S, Gate, GateOptions, GateResult, GateRun, GateStatus, GateSummary, ProgressFactory,
                                RunContext, no_progress, summary_of)
-from ilgate.gates.config import LadderConfig, load_gate_file
-from ilgate.gates.simulation import EpisodeOutcome, SimulationSummary
+from ilgate.gates.config import load_gate_file
 from ilgate.hashing import digest, short_id
 from ilgate.ledger import Ledger, LedgerEntry, previous_approved, record_promotion
 from ilgate.parallel import SERIAL, Parallel
@@ -56,7 +55,7 @@ class RunInputs:
     release: ReleaseManifest
     release_path: Path
     processor: ProcessorManifest
-    ladder: LadderConfig
+    ladder: GateFile  # the gate file, parsed and checked against the gates
     gate_file: Path
     refs: dict[str, Any]  # report["inputs"] less run options (JSON: paths and digests)
 
@@ -154,7 +153,7 @@ def _gate_seeds(options: GateOptions, release: ReleaseManifest) -> tuple[tuple[i
 
 
 # ---- running ------------------------------------------------------------------------------
-def _select(ladder: LadderConfig, only: Sequence[str] | None) -> set[str]:
+def _select(ladder: GateFile, only: Sequence[str] | None) -> set[str]:
     if not only:
         return set(ladder.order)
     unknown = [n for n in only if n not in ladder.order]
@@ -204,7 +203,7 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
 
     final_dir = ws.reports / run_id
     if reuse and not record:
-        reused = _reused(final_dir, run_id)
+        reused = _reused(final_dir, run_id, registry)
         if reused is not None:
             return reused
     # A run killed outright (SIGKILL, power loss) leaves its staging folder; sweep this machine's
@@ -225,9 +224,10 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     return outcome
 
 
-def _reused(final_dir: Path, run_id: str) -> RunOutcome | None:
+def _reused(final_dir: Path, run_id: str, registry: Mapping[str, Gate]) -> RunOutcome | None:
     """The finished run ``run_id`` as it stands in the workspace, if every check passes (else None:
-    run it again). The run id hashes every input and the code, so the same id is the same run."""
+    run it again). The run id hashes every input and the code, so the same id is the same run.
+    Each gate's summary comes from the same hook as in a fresh run, on the run's kept artifacts."""
     decision_path = final_dir / "decision.json"
     if not decision_path.is_file() or not (final_dir / "report.json").is_file():
         return None
@@ -237,15 +237,27 @@ def _reused(final_dir: Path, run_id: str) -> RunOutcome | None:
     d, report = checked.parsed, checked.report
     results = tuple(GateResult.model_validate(g) for g in report["gates"])
     summaries: dict[str, GateSummary] = {}
-    episodes = final_dir / "artifacts" / "simulation" / "episodes.json"
-    if episodes.is_file():  # the simulation gate's per-episode outcomes, which the ladder pairs
-        rows = json.loads(episodes.read_text(encoding="utf-8")).get("candidate", [])
-        summaries["simulation"] = SimulationSummary(episodes=tuple(
-            EpisodeOutcome(seed=r["seed"], init_bin=r["init_bin"], success=r["success"]) for r in rows))
+    for r in results:
+        if r.gate in registry:
+            summary = _summarize(registry[r.gate], r, final_dir / "artifacts" / r.gate)
+            if summary is not None:
+                summaries[r.gate] = summary
     return RunOutcome(run_id=run_id, decision=d.decision, first_approval=d.first_approval,
                       signed_by=checked.signed_by, blocking=tuple(d.blocking), report_dir=final_dir,
                       report_path=final_dir / "report.json", decision_path=decision_path, results=results,
                       summaries=summaries)
+
+
+def _summarize(gate: Gate, result: GateResult, artifacts_dir: Path) -> GateSummary | None:
+    """The gate's typed summary of its result (none for a gate that did not run)."""
+    if result.status == GateStatus.SKIPPED:
+        return None
+    summary = gate.summarize(result, artifacts_dir)
+    if summary is not None and (gate.Summary is None or not isinstance(summary, gate.Summary)):
+        declared = gate.Summary.__name__ if gate.Summary is not None else "none"
+        raise IlgateError(f"gate {gate.name!r} broke the gate contract: summarize() returned a "
+                          f"{type(summary).__name__}, it declares Summary = {declared}")
+    return summary
 
 
 def measure_gates(inputs: RunInputs, scratch: Path, *, episodes: int | None = None,
@@ -281,11 +293,11 @@ def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episod
             raise ConfigError(f"gate {cfg.name!r} is not registered; known: {', '.join(registry)}")
         gate = registry[cfg.name]
         if cfg.name not in selected:
-            ran.results.append(GateResult(gate=cfg.name, owner=cfg.owner, status=GateStatus.SKIPPED,
+            ran.results.append(GateResult(gate=cfg.name, owner=cfg.owner or gate.owner, status=GateStatus.SKIPPED,
                                           reason="not selected (--only); an unselected gate blocks promotion"))
             continue
         if first_failure and not keep_going:
-            ran.results.append(GateResult(gate=cfg.name, owner=cfg.owner, status=GateStatus.SKIPPED,
+            ran.results.append(GateResult(gate=cfg.name, owner=cfg.owner or gate.owner, status=GateStatus.SKIPPED,
                                           reason=f"not run: gate {first_failure!r} failed first "
                                                  "(--keep-going runs every gate)"))
             continue
@@ -305,14 +317,15 @@ def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episod
         t0 = time.perf_counter()
         out = gate.run(ctx)
         ran.timings[cfg.name] = time.perf_counter() - t0
-        run = out if isinstance(out, GateRun) else GateRun(out)
-        if not isinstance(run.result, GateResult) or run.result.gate != cfg.name:
+        result = out.result if isinstance(out, GateRun) else out  # a GateRun's summary: see Gate.run
+        if not isinstance(result, GateResult) or result.gate != cfg.name:
             raise IlgateError(f"gate {cfg.name!r} broke the gate contract: run() must return its own "
                               f"GateResult, got {type(out).__name__}")
-        ran.results.append(run.result)
-        if run.summary is not None:
-            ran.summaries[cfg.name] = run.summary
-        if run.result.status == GateStatus.FAIL and first_failure is None:
+        ran.results.append(result)
+        summary = _summarize(gate, result, ctx.artifacts_dir)
+        if summary is not None:
+            ran.summaries[cfg.name] = summary
+        if result.status == GateStatus.FAIL and first_failure is None:
             first_failure = cfg.name
     return ran
 

@@ -78,7 +78,7 @@ class SequenceReplayGate(Gate):
     ladder_metric = "jerk.boundary"
 
     def run(self, ctx: RunContext) -> GateResult:
-        opts: SequenceReplayOptions = ctx.options
+        opts = ctx.options_for(SequenceReplayOptions)
         test = ctx.release.split_episodes("test")
         if not test:
             return self.skip(ctx, "the release has no test split to replay")

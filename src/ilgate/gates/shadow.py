@@ -34,13 +34,15 @@ returns to the policy/data owner.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
 
 from ilgate.errors import ConfigError
-from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, RunContext
+from ilgate.verdicts import GateResult, GateStatus
+from ilgate.gates.base import Gate, GateSummary, Metric, RunContext
 from ilgate.gates.closed_loop import rollout
 from ilgate.gates.timing import (
     GRIPPER, POSE, TimingContract, TimingOptions, age_metrics, timing_contract, fail_on_violations, held_out,
@@ -142,21 +144,20 @@ class ShadowGate(Gate):
                 "new_safety_event_classes", "baseline_success_rate")
     checklist = ("no_new_safety_classes", "reported_together")
     ladder_metric = "intervention_requests_per_episode"
+    Summary = ShadowSummary
 
-    def run(self, ctx: RunContext) -> GateRun:
-        opts: ShadowOptions = ctx.options
+    def run(self, ctx: RunContext) -> GateResult:
+        opts = ctx.options_for(ShadowOptions)
         card = ctx.release.task_card
         if not card.env_name or card.task not in tasks.TASKS:
-            return GateRun(self.skip(
-                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})"))
+            return self.skip(ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})")
         driver = opts.baseline if opts.baseline != "auto" else ("checkpoint" if ctx.baseline else "expert")
         if driver == "checkpoint" and ctx.baseline is None:
             raise ConfigError("gate shadow: baseline = \"checkpoint\" needs --baseline CHECKPOINT")
         operator = opts.operator or held_out(ctx.release, "test", "operator")
         styles = tasks.get_task(card.task).operators
         if driver == "expert" and not styles:
-            return GateRun(self.skip(
-                ctx, f"task {card.task!r} has no scripted expert to drive and no --baseline"))
+            return self.skip(ctx, f"task {card.task!r} has no scripted expert to drive and no --baseline")
         if operator not in styles:
             operator = styles[0] if styles else None
         state_key, env_key, _ = keys(ctx)
@@ -206,11 +207,17 @@ class ShadowGate(Gate):
             "episodes": recorded})
         result = self.result(ctx, metrics, details=details, artifacts=[artifact],
                              evidence=self._evidence(metrics, classes, driver, len(episodes)))
-        summary = ShadowSummary(ood_threshold=opts.ood_threshold, request_ticks=opts.request_ticks,
-                                intervention_requests_per_episode=metrics["intervention_requests_per_episode"],
-                                ood_score_p95=metrics["ood_score_p95"], projection_rate=metrics["projection_rate"],
-                                contact_force_p99=details["contact_force_p99"])
-        return GateRun(fail_on_violations(result, int(metrics["invariant_violations"])), summary)
+        return fail_on_violations(result, int(metrics["invariant_violations"]))
+
+    def summarize(self, result: GateResult, artifacts_dir: Path) -> ShadowSummary | None:
+        """Its flag thresholds and what they saw, from its own result (None: it did not run)."""
+        if result.status == GateStatus.SKIPPED or "thresholds" not in result.details:
+            return None
+        m, d = result.metrics, result.details
+        return ShadowSummary(ood_threshold=d["thresholds"]["ood"], request_ticks=d["thresholds"]["request_ticks"],
+                             intervention_requests_per_episode=m["intervention_requests_per_episode"],
+                             ood_score_p95=m["ood_score_p95"], projection_rate=m["projection_rate"],
+                             contact_force_p99=d["contact_force_p99"])
 
     # ---- pieces -----------------------------------------------------------------------------
     @staticmethod

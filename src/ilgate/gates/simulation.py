@@ -23,12 +23,14 @@ tracker) each failed rollout reached.
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from pydantic import Field
 
-from ilgate.verdicts import Frozen, PairedValues
+from ilgate.verdicts import Frozen, GateResult, GateStatus, PairedValues
 from ilgate.errors import ConfigError
 from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, Metrics, RunContext
 from ilgate.gates.closed_loop import REASONS, Episode, episode_epoch, rollout
@@ -41,6 +43,8 @@ from ilgate.report.plots import BASELINE, CANDIDATE, subplots, svg
 from ilgate.report.section import Figure, ResultJson, Table
 from ilgate.sim import envs, tasks
 from ilgate.statistics import detectable_difference, wilson
+
+EPISODES_ARTIFACT = "episodes"  # artifacts/simulation/episodes.json: every rollout, per arm
 
 __all__ = ["SimulationGate", "SimulationOptions", "SimulationSummary", "EpisodeOutcome", "held_out_epochs",
            "wilson"]
@@ -187,9 +191,12 @@ class SimulationGate(Gate):
                 "episode_length_mean", "contact_force_events", "projection_rate")
     checklist = ("bc_failure", "act_gain_separated", "no_new_safety_classes", "reported_together")
     ladder_metric = "success_rate"
+    Summary = SimulationSummary
 
+    # Returns a GateRun (the result with summarize's summary) because ilgate.ladder.ablation reads
+    # run(ctx).summary; once it calls measure(ctx) this returns the GateResult alone.
     def run(self, ctx: RunContext) -> GateRun:
-        opts: SimulationOptions = ctx.options  # type: ignore[assignment]
+        opts = ctx.options_for(SimulationOptions)
         card = ctx.release.task_card
         if not card.env_name or card.task not in tasks.TASKS:
             return GateRun(self.skip(
@@ -251,12 +258,20 @@ class SimulationGate(Gate):
                            for b in details["bins"]},
                   "overall": {"candidate": details["overall"],
                               "baseline": base_details["overall"] if base_details else None}}
-        artifact = ctx.write_artifact("episodes", rows)
+        artifact = ctx.write_artifact(EPISODES_ARTIFACT, rows)
         result = self.result(ctx, metrics, base_metrics, details=merged, artifacts=[artifact],
                              evidence=self._evidence(ctx, metrics, base_metrics, rows), paired=per_episode)
         result = fail_on_violations(result, int(metrics["invariant_violations"]))
-        return GateRun(result, SimulationSummary(episodes=tuple(
-            EpisodeOutcome(seed=r["seed"], init_bin=r["init_bin"], success=r["success"]) for r in rows["candidate"])))
+        return GateRun(result, self.summarize(result, ctx.artifacts_dir))
+
+    def summarize(self, result: GateResult, artifacts_dir: Path) -> SimulationSummary | None:
+        """The candidate's outcomes, from the episodes artifact (None: the gate did not roll out)."""
+        episodes = artifacts_dir / f"{EPISODES_ARTIFACT}.json"
+        if result.status == GateStatus.SKIPPED or not episodes.is_file():
+            return None
+        rows = json.loads(episodes.read_text(encoding="utf-8")).get("candidate", [])
+        return SimulationSummary(episodes=tuple(
+            EpisodeOutcome(seed=r["seed"], init_bin=r["init_bin"], success=r["success"]) for r in rows))
 
     @staticmethod
     def _evidence(ctx: RunContext, m: Metrics, b: Metrics | None,

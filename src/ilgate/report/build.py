@@ -14,8 +14,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from ilgate.verdicts import Frozen, GateResult
+from ilgate.verdicts import GateResult
 from ilgate.fsio import atomic_write_json, atomic_write_text
+from ilgate.gate_file import GateFile
 from ilgate.hashing import digest_without, file_sha256
 from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.release.manifest import ReleaseManifest
@@ -41,7 +42,7 @@ def report_digest(report: dict[str, Any]) -> str:
     return digest_without(report, "digest", UNHASHED)
 
 
-def build_report(*, run_id: str, inputs: dict[str, Any], ladder: Frozen, results: list[GateResult],
+def build_report(*, run_id: str, inputs: dict[str, Any], ladder: GateFile, results: list[GateResult],
                  candidate: LoadedPolicy, baseline: LoadedPolicy | None, release: ReleaseManifest,
                  checklist_sources: Mapping[str, tuple[str, ...]], timings: dict[str, Any]) -> dict[str, Any]:
     """``ladder``: the parsed gate file; ``checklist_sources``: item id -> the gates that can

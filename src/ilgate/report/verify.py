@@ -39,8 +39,9 @@ from typing import Any
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 from pydantic import ValidationError
 
-from ilgate.decision import FIRST_APPROVAL, Decision, decision_digest, gate_policy, read_decision, rederive
+from ilgate.decision import FIRST_APPROVAL, Decision, decision_digest, read_decision, rederive
 from ilgate.errors import IlgateError
+from ilgate.gate_file import parse_gate_file
 from ilgate.hashing import digest, file_sha256
 from ilgate.ledger import GENESIS, Ledger, LedgerEntry, verify_signatures
 from ilgate.report.build import report_digest
@@ -206,8 +207,9 @@ def _check_report(result: CheckResult, d: Decision, report: dict[str, Any]) -> b
 
 def _rederive(result: CheckResult, d: Decision, report: dict[str, Any], snapshot: Path) -> None:
     try:
-        policy = gate_policy(snapshot.read_text(encoding="utf-8"), source=f"gate file {snapshot.name} (as used)")
-        result.problems += [f"re-derived: {m}" for m in rederive(d, report, policy)]
+        gate_file = parse_gate_file(snapshot.read_text(encoding="utf-8"),
+                                    source=f"gate file {snapshot.name} (as used)")
+        result.problems += [f"re-derived: {m}" for m in rederive(d, report, gate_file)]
     except IlgateError as exc:
         result.problems.append(f"the decision cannot be re-derived from its report: {exc}")
     except (ValidationError, KeyError, TypeError, AttributeError) as exc:

@@ -22,7 +22,7 @@ import torch
 
 import ilgate
 from ilgate.verdicts import GateStatus
-from ilgate.gates.base import GateConfig, GateRun, RunContext
+from ilgate.gates.base import GateConfig, RunContext
 from ilgate.gates.config import load_gate_file
 from ilgate.gates.runner import held_out_seeds
 from ilgate.gates.simulation import SimulationGate, SimulationOptions, SimulationSummary, held_out_epochs
@@ -44,7 +44,7 @@ def simulation_options(ws: Workspace, episodes: int | None, horizon: int | None)
     if ws.gate_file.is_file():
         ladder = load_gate_file(ws.gate_file)
         if GATE.name in ladder.order:
-            opts = ladder.gate(GATE.name).options  # type: ignore[assignment]
+            opts = ladder.gate(GATE.name).options_as(SimulationOptions)
     update: dict[str, Any] = {}
     if episodes is not None:
         update["episodes"] = episodes
@@ -110,11 +110,10 @@ def closed_loop(ws: Workspace, checkpoint_id: str, release: ReleaseManifest, rel
             processor=proc, config=GateConfig(name=GATE.name, owner=GATE.owner, options=opts),
             seeds=held_out_seeds(release, opts.seed, opts.episodes), episodes=opts.episodes,
             artifacts_dir=scratch / "artifacts" / GATE.name, report_dir=scratch, parallel=parallel)
-        out = GATE.run(ctx)
+        run = GATE.measure(ctx)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
         torch.set_num_threads(threads)
-    run = out if isinstance(out, GateRun) else GateRun(out)
     if run.result.status is GateStatus.SKIPPED or not isinstance(run.summary, SimulationSummary):
         return {"checkpoint_id": checkpoint_id, "skipped": run.result.reason or "the simulation gate did not run"}
     m = run.result.metrics

@@ -1,0 +1,199 @@
+"""The gate file (``gates/ladder.toml``): which gates run, in what order, judged how.
+
+One model, :class:`GateFile`, parsed here and only here: the gate runner, the decision and
+``gate check`` all read a gate file through :func:`parse_gate_file`. Parsed with :mod:`tomllib`
+into frozen models; a key the schema does not know is a ``ConfigError`` naming it (a typo must
+not silently disable a threshold). Layout::
+
+    [ladder]
+    name = "default"          # the ledger groups approved checkpoints by ladder and task
+    allow_first_approval = true   # may a candidate with no baseline be promoted (default false)
+
+    [[gate]]                  # one table per gate, in the order they run
+    name = "offline"
+    owner = "dataset/processors"   # optional: who a failure returns to (default: the gate's)
+    frames = 200                   # gate-specific options (each gate's Options model)
+
+      [[gate.threshold]]
+      metric = "action_l1"
+      upper = 0.5
+
+This module knows no gate (it sits below them, so ``gate check`` reads a gate file without
+importing a gate, and so without torch). A gate's own keys are kept as written
+(:class:`UncheckedOptions`) until the gates check the file (``ilgate.gates.config``): each
+gate's keys against its Options model, each threshold's metric against what the gate reports,
+and a missing owner becomes the gate's own.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping, Sequence
+from typing import Any, TypeVar
+
+from pydantic import ConfigDict, Field, SerializeAsAny, ValidationError
+
+from ilgate.errors import ConfigError
+from ilgate.verdicts import Frozen, Threshold
+
+COMMON_KEYS = ("name", "owner", "threshold")  # every gate's; the rest of a [[gate]] table is its options
+
+
+class GateOptions(Frozen):
+    """A gate's own settings from the gate file; each gate subclasses this (unknown keys refused)."""
+
+
+class UncheckedOptions(GateOptions):
+    """A gate's own keys as the file writes them, before the gate's Options model has checked them."""
+
+    model_config = ConfigDict(frozen=True, extra="allow")
+
+    def as_written(self) -> dict[str, Any]:
+        return dict(self.model_extra or {})
+
+
+O = TypeVar("O", bound="GateOptions")
+
+# Option changes keyed by the Options model they change: {SimulationOptions: {"seed": 7}}.
+OptionUpdates = Mapping[type[GateOptions], Mapping[str, Any]]
+
+
+class GateConfig(Frozen):
+    """One ``[[gate]]`` table of the gate file."""
+
+    name: str
+    owner: str | None = Field(None, description="who a failure returns to; None: the file names none, "
+                                                 "the gate's own (filled in when the gates check the file)")
+    thresholds: tuple[Threshold, ...] = ()
+    options: SerializeAsAny[GateOptions] = Field(
+        default_factory=GateOptions, description="the gate's Options model (UncheckedOptions until checked)")
+
+    def options_as(self, kind: type[O]) -> O:
+        """The options as the Options model ``kind`` (ConfigError when they are another model, e.g.
+        a gate file the gates never checked)."""
+        if not isinstance(self.options, kind):
+            raise ConfigError(f"gate {self.name!r} has {type(self.options).__name__} options, "
+                              f"not the {kind.__name__} asked for")
+        return self.options
+
+
+class GateFile(Frozen):
+    """A gate file: its ``[ladder]`` table and its gates in run order."""
+
+    name: str = Field("default", description="[ladder] name: the ledger groups approved checkpoints by "
+                                             "ladder and task")
+    allow_first_approval: bool = Field(False, description="[ladder] allow_first_approval: may a checkpoint "
+                                                          "with no baseline be promoted on its value bounds alone?")
+    gates: tuple[GateConfig, ...] = Field(description="in run order")
+
+    @property
+    def order(self) -> tuple[str, ...]:
+        return tuple(g.name for g in self.gates)
+
+    def gate(self, name: str) -> GateConfig:
+        for g in self.gates:
+            if g.name == name:
+                return g
+        raise KeyError(name)
+
+    def with_options(self, updates: OptionUpdates) -> GateFile:
+        """This gate file with the options of each gate whose Options model is a key of ``updates``
+        changed, validated like the file's own (ConfigError: a field the model does not have, or a
+        value it refuses)."""
+        for model, update in updates.items():
+            unknown = [k for k in update if k not in model.model_fields]
+            if unknown:
+                raise ConfigError(f"{model.__name__} has no option {unknown[0]!r} "
+                                  f"(it has: {', '.join(model.model_fields) or 'none'})")
+        gates = []
+        for cfg in self.gates:
+            model = type(cfg.options)
+            if updates.get(model):
+                try:
+                    options = model.model_validate({**cfg.options.model_dump(), **updates[model]})
+                except ValidationError as exc:
+                    raise ConfigError(f"gate {cfg.name}: {validation_message(exc)}") from exc
+                cfg = cfg.model_copy(update={"options": options})
+            gates.append(cfg)
+        return self.model_copy(update={"gates": tuple(gates)})
+
+
+# The [ladder] table's keys, as the file spells them, and their defaults.
+LADDER_KEYS = ("name", "allow_first_approval")
+
+
+def validation_message(exc: ValidationError) -> str:
+    """A pydantic error as one line that names the offending key."""
+    parts = []
+    for err in exc.errors():
+        where = ".".join(str(p) for p in err["loc"])
+        if err["type"] == "extra_forbidden":
+            parts.append(f"unknown field {where!r}")
+        else:
+            parts.append(f"{where}: {err['msg']}" if where else err["msg"])
+    return "; ".join(parts)
+
+
+def _ladder_table(raw: Any, source: str) -> tuple[str, bool]:
+    """The ``[ladder]`` table's name and allow_first_approval; a key it does not know is a ConfigError."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: [ladder] must be a table, got {type(raw).__name__}")
+    for key in raw:
+        if key not in LADDER_KEYS:
+            raise ConfigError(f"{source}: unknown field 'ladder.{key}' (known: {', '.join(LADDER_KEYS)})")
+    name = raw.get("name", "default")
+    if not isinstance(name, str) or not name or "/" in name:
+        raise ConfigError(f"{source}: ladder.name must be a non-empty string without '/', got {name!r}")
+    allow = raw.get("allow_first_approval", False)
+    if not isinstance(allow, bool):
+        raise ConfigError(f"{source}: ladder.allow_first_approval must be true or false, got {allow!r}")
+    return name, allow
+
+
+def parse_gate_file(text: str, source: str = "<gate file>", known: Sequence[str] = ()) -> GateFile:
+    """The gate file in ``text`` (ConfigError naming ``source`` when it is not one).
+
+    known: the names a gate may have (the gates' registry passes its names down as data); empty:
+    any name, as ``gate check`` reads the snapshot of a file the runner accepted.
+    """
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
+    unknown = set(raw) - {"ladder", "gate"}
+    if unknown:
+        raise ConfigError(f"{source}: unknown field {sorted(unknown)[0]!r} (known: ladder, gate)")
+    name, allow = _ladder_table(raw.get("ladder", {}), source)
+    sections = raw.get("gate", [])
+    if not isinstance(sections, list) or not sections:
+        raise ConfigError(f"{source}: no [[gate]] tables; a ladder needs at least one gate")
+
+    gates: list[GateConfig] = []
+    for i, section in enumerate(sections):
+        if not isinstance(section, dict):
+            raise ConfigError(f"{source}: gate[{i}] must be a [[gate]] table, got {type(section).__name__}")
+        gate_name = section.get("name")
+        if not isinstance(gate_name, str):
+            choices = f" (one of {', '.join(known)})" if known else ""
+            raise ConfigError(f"{source}: gate[{i}]: name must be a string{choices}, got {gate_name!r}"[:400])
+        where = f"{source}: gate[{i}]" + (f" ({gate_name})" if gate_name else "")
+        if known and gate_name not in known:
+            raise ConfigError(f"{where}: unknown gate {gate_name!r}; known: {', '.join(known)}")
+        if gate_name in (g.name for g in gates):
+            raise ConfigError(f"{where}: gate {gate_name!r} listed twice")
+        owner = section.get("owner")
+        if owner is not None and (not isinstance(owner, str) or not owner):
+            raise ConfigError(f"{where}: owner must be a non-empty string, got {owner!r}")
+        specs = section.get("threshold", [])
+        if not isinstance(specs, list):
+            raise ConfigError(f"{where}: threshold must be a list of [[gate.threshold]] tables, "
+                              f"got {type(specs).__name__}")
+        thresholds = []
+        for j, spec in enumerate(specs):
+            try:
+                thresholds.append(Threshold.model_validate(spec))
+            except ValidationError as exc:
+                raise ConfigError(f"{where}: threshold[{j}]: {validation_message(exc)}") from exc
+        options = UncheckedOptions.model_validate({k: v for k, v in section.items() if k not in COMMON_KEYS})
+        gates.append(GateConfig(name=gate_name, owner=owner, thresholds=tuple(thresholds), options=options))
+    return GateFile(name=name, allow_first_approval=allow, gates=tuple(gates))
