@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 from pydantic import Field, model_validator
 
@@ -35,7 +35,7 @@ from ilgate.hashing import canonical, digest, digest_without
 from ilgate.signing import SigningKey
 from ilgate.signing import statement as signed_statement
 
-FORMAT = "ilgate.decision/2"
+FORMAT: Final = "ilgate.decision/2"
 LEGACY_FORMAT = "ilgate.decision/1"  # rubber_stamp, no seal
 SEAL = ("ledger", "signature")  # outside the decision's digest; the signature covers what matters
 FIRST_APPROVAL = "first approval: value bounds only, no baseline"

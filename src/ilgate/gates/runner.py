@@ -135,7 +135,8 @@ def input_refs(ws: Workspace, candidate: LoadedPolicy, baseline: LoadedPolicy | 
 def held_out_seeds(release: ReleaseManifest, start: int, n: int) -> tuple[int, ...]:
     """``n`` consecutive seeds from ``start``, skipping every seed that produced the release."""
     used = {ep.seed for ep in release.episodes if ep.seed is not None}
-    seeds, s = [], start
+    seeds: list[int] = []
+    s = start
     while len(seeds) < n:
         if s not in used:
             seeds.append(s)
