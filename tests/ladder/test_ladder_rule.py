@@ -94,9 +94,8 @@ class _Recorded:
         self.ws, self.success, self.own_fail, self.matched = ws, success, set(own_fail), []
 
     def train(self, ws, stage, release_id, processor_id, cfg, seed, progress):
-        curves = SimpleNamespace(
-            val=SimpleNamespace(values={"loss": [1.0 + seed]})
-        )  # seed 0 is representative
+        # seed 0 is representative
+        curves = SimpleNamespace(val=SimpleNamespace(values={"loss": [1.0 + seed]}))
         return SimpleNamespace(
             checkpoint_id=f"ckpt-{stage}-{seed}",
             stage=stage,

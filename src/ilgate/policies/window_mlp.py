@@ -72,9 +72,8 @@ class WindowMLP(nn.Module):
                              f"got {tuple(obs_window.shape)}")
         x = obs_window
         if self.cfg.pad_mode is PadMode.SHORT:
-            pad = (
-                torch.zeros(B, L, dtype=torch.bool, device=x.device) if pad_mask is None else pad_mask
-            )  # (B, W)
+            # (B, W)
+            pad = torch.zeros(B, L, dtype=torch.bool, device=x.device) if pad_mask is None else pad_mask
             x = torch.cat([(x * ~pad[..., None]).reshape(B, L * D), pad.to(x.dtype)], dim=1)  # (B, W·D + W)
         else:
             x = x.reshape(B, L * D)  # (B, W·D), oldest frame first

@@ -21,7 +21,7 @@ from typing import Any
 import torch
 
 import ilgate
-from ilgate.gates.base import GateConfig, GateRun, RunContext
+from ilgate.gates.base import GateConfig, RunContext
 from ilgate.gates.config import load_gate_file
 from ilgate.gates.runner import held_out_seeds
 from ilgate.gates.simulation import SimulationGate, SimulationOptions, SimulationSummary, held_out_epochs
@@ -50,7 +50,7 @@ def simulation_options(ws: Workspace, episodes: int | None, horizon: int | None)
     if ws.gate_file.is_file():
         ladder = load_gate_file(ws.gate_file)
         if GATE.name in ladder.order:
-            opts = ladder.gate(GATE.name).options  # type: ignore[assignment]
+            opts = ladder.gate(GATE.name).options_as(SimulationOptions)
     update: dict[str, Any] = {}
     if episodes is not None:
         update["episodes"] = episodes
@@ -135,20 +135,18 @@ def closed_loop(
     """The simulation gate's rollouts of one checkpoint: per-episode outcomes, or why it skipped."""
     policy = load_checkpoint(ws, checkpoint_id)
     threads = torch.get_num_threads()  # load_checkpoint pins one inference thread; put it back after
-    scratch = (
-        ws.scratch() / f"study-sim-{uuid.uuid4().hex}"
-    )  # the gate's own artifacts; the study keeps outcomes
+    # The gate's own artifacts go to scratch; the study keeps outcomes.
+    scratch = ws.scratch() / f"study-sim-{uuid.uuid4().hex}"
     try:
         ctx = RunContext(
             workspace=ws, candidate=policy, baseline=None, release=release, release_path=Path(release_path),
             processor=proc, config=GateConfig(name=GATE.name, owner=GATE.owner, options=opts),
             seeds=held_out_seeds(release, opts.seed, opts.episodes), episodes=opts.episodes,
             artifacts_dir=scratch / "artifacts" / GATE.name, report_dir=scratch, parallel=parallel)
-        out = GATE.run(ctx)
+        run = GATE.measure(ctx)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
         torch.set_num_threads(threads)
-    run = out if isinstance(out, GateRun) else GateRun(out)
     if run.result.status is GateStatus.SKIPPED or not isinstance(run.summary, SimulationSummary):
         return {
             "checkpoint_id": checkpoint_id,

@@ -44,9 +44,8 @@ class Preset(Frozen):
 
         ``steps`` (the study's --steps) replaces a fixed budget, and caps an epoch budget.
         """
-        per_epoch = max(
-            train_frames // min(batch_size, train_frames), 1
-        )  # EpochSampler drops the last partial batch
+        # EpochSampler drops the last partial batch.
+        per_epoch = max(train_frames // min(batch_size, train_frames), 1)
         if self.steps is not None:
             total = steps or self.steps
         else:
