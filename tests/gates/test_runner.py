@@ -123,7 +123,7 @@ def test_different_inputs_give_a_different_run(ws):
 def test_a_gate_returning_something_else_is_an_error(ws):
     reg = registry()
     reg["offline"].run = lambda ctx: {"score": 1}
-    with pytest.raises(IlgateError, match="broke the gate contract"):
+    with pytest.raises(IlgateError, match="broke the gate interface"):
         run_gates(make_inputs(ws, ladder_text(), reg), registry=reg)
     assert not list(ws.reports.glob("run-*")) and not list(ws.reports.glob(".staging-*"))
 

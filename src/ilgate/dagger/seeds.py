@@ -6,8 +6,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from ilgate.errors import SplitError
-from ilgate.gates import GATES
 from ilgate.gate_file import GateFile
+from ilgate.gates import GATES
 from ilgate.gates.runner import held_out_seeds
 from ilgate.release.manifest import ReleaseManifest
 

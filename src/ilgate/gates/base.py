@@ -1,4 +1,4 @@
-"""The gate contract: a gate takes the run context and returns a result.
+"""The gate interface: a gate takes the run context and returns a result.
 
 A gate measures the candidate (and, on the same frames or seeds, the baseline), hands the
 metrics to :meth:`Gate.result`, which judges the gate file's thresholds, and returns a
@@ -30,8 +30,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
-from ilgate.verdicts import (ArtifactRef, Frozen, GateResult, GateStatus, Metrics, PairedValues, Verdict,
-                              evaluate)
 from ilgate.errors import ConfigError, IlgateError
 from ilgate.fsio import atomic_write_json
 from ilgate.gate_file import GateConfig, GateOptions
@@ -42,6 +40,16 @@ from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
 from ilgate.processor import ProcessorManifest
 from ilgate.release.manifest import ReleaseManifest
 from ilgate.report.section import Figure, GateSection, ResultJson, Table
+from ilgate.verdicts import (
+    ArtifactRef,
+    Frozen,
+    GateResult,
+    GateStatus,
+    Metrics,
+    PairedValues,
+    Verdict,
+    evaluate,
+)
 from ilgate.workspace import Workspace
 
 
@@ -175,11 +183,9 @@ class Gate(ABC):
     episodes_override: ClassVar[bool] = False
 
     @abstractmethod
-    def run(self, ctx: RunContext) -> GateResult | GateRun:
+    def run(self, ctx: RunContext) -> GateResult:
         """Measure candidate and baseline; return ``self.result(ctx, ...)`` or ``self.skip(...)``.
-
-        (A :class:`GateRun` is accepted too, for callers that still read ``run(ctx).summary``;
-        its summary is ignored by the runner, which asks :meth:`summarize`.)"""
+        The summary for the gates after it comes from :meth:`summarize`, not from here."""
 
     def summarize(self, result: GateResult, artifacts_dir: Path) -> GateSummary | None:
         """The typed summary this gate leaves for the gates that need it, built from its own
@@ -190,8 +196,7 @@ class Gate(ABC):
 
     def measure(self, ctx: RunContext) -> GateRun:
         """Run, then summarize: what a caller outside the runner (a study, an ablation) gets."""
-        out = self.run(ctx)
-        result = out.result if isinstance(out, GateRun) else out
+        result = self.run(ctx)
         return GateRun(result, self.summarize(result, ctx.artifacts_dir))
 
     # ---- its part of the report (pure functions of the result as report.json holds it) ----

@@ -25,14 +25,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ilgate.gates.timing import TimingContract, policy_fn
 from ilgate.gates.plant import Proposer, SimPlant, StepRecord
+from ilgate.gates.timing import TimingContract, policy_fn
 from ilgate.policies.checkpoint import LoadedPolicy
+from ilgate.release.manifest import TaskCard
 from ilgate.runtime import (
-    Authority, ChunkPipeline, ExecutedAction, FaultProfile, PlantStep, RejectReason, SimulationResult,
+    Authority,
+    ChunkPipeline,
+    ExecutedAction,
+    FaultProfile,
+    PlantStep,
+    RejectReason,
+    SimulationResult,
 )
 from ilgate.sim import envs
-from ilgate.release.manifest import TaskCard
 
 AuthorityFn = Callable[[int, PlantStep, SimPlant], Authority | str]
 SendFn = Callable[[int, PlantStep, ExecutedAction, SimPlant], np.ndarray]

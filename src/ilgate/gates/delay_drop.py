@@ -45,19 +45,27 @@ from typing import Any
 import numpy as np
 from pydantic import Field, field_validator
 
-from ilgate.verdicts import Frozen, GateResult, GateStatus
 from ilgate.fsio import atomic_write_json
 from ilgate.gates.base import Gate, GateSummary, Metric, RunContext
 from ilgate.gates.closed_loop import REASONS, Episode, default_fault_seed, episode_epoch, rollout
 from ilgate.gates.timing import (
-    LatencyTimer, TimingOptions, age_metrics, check_epochs, timing_contract, fail_on_violations, held_out_epochs, histogram,
-    keys, policy_fn,
+    LatencyTimer,
+    TimingOptions,
+    age_metrics,
+    check_epochs,
+    fail_on_violations,
+    held_out_epochs,
+    histogram,
+    keys,
+    policy_fn,
+    timing_contract,
 )
 from ilgate.parallel import WorkerLocal, map_jobs
 from ilgate.report.plots import BASELINE, CANDIDATE, EXPERT, stairs, subplots, svg
 from ilgate.report.section import Figure, ResultJson, Table, cell
 from ilgate.runtime import ConstantLatency, FaultProfile, LogNormalLatency
 from ilgate.sim import envs, tasks
+from ilgate.verdicts import Frozen, GateResult, GateStatus
 
 MEASURED_FILE = "measured_latency.unhashed.json"
 

@@ -33,8 +33,8 @@ from pydantic import Field
 from ilgate.fsio import atomic_write_json, atomic_write_text
 from ilgate.gates.base import ArtifactRef, Gate, GateResult, Metric, RunContext
 from ilgate.gates.delay_drop import DelayDropSummary
-from ilgate.gates.timing import GRIPPER, TimingContract, TimingOptions, timing_contract, keys
 from ilgate.gates.shadow import ShadowSummary
+from ilgate.gates.timing import GRIPPER, TimingContract, TimingOptions, keys, timing_contract
 from ilgate.hashing import canonical, file_sha256
 from ilgate.release.frames import read_frames
 from ilgate.report.markdown import md_text

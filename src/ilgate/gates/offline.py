@@ -45,11 +45,10 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
-from ilgate.verdicts import PairedValues
 from ilgate.errors import DatasetError, IlgateError
 from ilgate.gates.base import Gate, GateOptions, GateResult, GateStatus, Metric, Metrics, RunContext
-from ilgate.gates.timing import TimingContract, TimingOptions, timing_contract, keys
 from ilgate.gates.rung import uses_vae
+from ilgate.gates.timing import TimingContract, TimingOptions, keys, timing_contract
 from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.processor import ProcessorManifest, load_processor, verify_processor
 from ilgate.release.frames import read_frames
@@ -58,6 +57,7 @@ from ilgate.release.manifest import ReleaseManifest
 from ilgate.report.plots import BASELINE, CANDIDATE, EXPERT, subplots, svg
 from ilgate.report.section import Figure, ResultJson
 from ilgate.runtime import ChunkPipeline, PlantStep
+from ilgate.verdicts import PairedValues
 
 PHASE_COLUMN = "phase"
 

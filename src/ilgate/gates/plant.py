@@ -1,7 +1,7 @@
 """The simulator as a ``runtime.Plant`` for the closed-loop gates (simulation, delay_drop, shadow)
 and DAgger: observations carry the held-out calibration epoch's bias (as the collector recorded
 them) and the phase comes from the task's state-based phase owner (``Task.phase_tracker``),
-never from the policy. The contract it runs under is ``gates.deployment``'s.
+never from the policy. The timing contract it runs under is ``gates.timing``'s.
 """
 
 from __future__ import annotations

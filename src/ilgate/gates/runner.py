@@ -20,10 +20,20 @@ from ilgate import EVALUATOR_VERSION
 from ilgate.decision import build_decision, write_decision
 from ilgate.errors import ConfigError, IlgateError, UsageError
 from ilgate.fsio import atomic_write_bytes, staging_dir, sweep_dead_stagings
-from ilgate.gates import GATES
 from ilgate.gate_file import GateFile
-from ilgate.gates.base import (S, Gate, GateOptions, GateResult, GateRun, GateStatus, GateSummary, ProgressFactory,
-                               RunContext, no_progress, summary_of)
+from ilgate.gates import GATES
+from ilgate.gates.base import (
+    Gate,
+    GateOptions,
+    GateResult,
+    GateStatus,
+    GateSummary,
+    ProgressFactory,
+    RunContext,
+    S,
+    no_progress,
+    summary_of,
+)
 from ilgate.gates.config import load_gate_file
 from ilgate.hashing import digest, short_id
 from ilgate.ledger import Ledger, LedgerEntry, previous_approved, record_promotion
@@ -256,7 +266,7 @@ def _summarize(gate: Gate, result: GateResult, artifacts_dir: Path) -> GateSumma
     summary = gate.summarize(result, artifacts_dir)
     if summary is not None and (gate.Summary is None or not isinstance(summary, gate.Summary)):
         declared = gate.Summary.__name__ if gate.Summary is not None else "none"
-        raise IlgateError(f"gate {gate.name!r} broke the gate contract: summarize() returned a "
+        raise IlgateError(f"gate {gate.name!r} broke the gate interface: summarize() returned a "
                           f"{type(summary).__name__}, it declares Summary = {declared}")
     return summary
 
@@ -316,12 +326,11 @@ def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episod
             summaries={n: ran.summaries[n] for n in gate.needs if n in ran.summaries},
             previous_approved=previous, progress=progress, parallel=parallel)
         t0 = time.perf_counter()
-        out = gate.run(ctx)
+        result = gate.run(ctx)
         ran.timings[cfg.name] = time.perf_counter() - t0
-        result = out.result if isinstance(out, GateRun) else out  # a GateRun's summary: see Gate.run
         if not isinstance(result, GateResult) or result.gate != cfg.name:
-            raise IlgateError(f"gate {cfg.name!r} broke the gate contract: run() must return its own "
-                              f"GateResult, got {type(out).__name__}")
+            raise IlgateError(f"gate {cfg.name!r} broke the gate interface: run() must return its own "
+                              f"GateResult, got {type(result).__name__}")
         ran.results.append(result)
         summary = _summarize(gate, result, ctx.artifacts_dir)
         if summary is not None:

@@ -30,7 +30,14 @@ from pydantic import Field
 
 from ilgate.gates.base import Gate, GateResult, Metric, RunContext
 from ilgate.gates.timing import (
-    POSE, TimingOptions, age_metrics, timing_contract, fail_on_violations, histogram, keys, policy_fn,
+    POSE,
+    TimingOptions,
+    age_metrics,
+    fail_on_violations,
+    histogram,
+    keys,
+    policy_fn,
+    timing_contract,
 )
 from ilgate.release.frames import read_frames
 from ilgate.report.plots import CANDIDATE, EXPERT, stairs, subplots, svg

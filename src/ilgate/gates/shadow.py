@@ -41,15 +41,24 @@ import numpy as np
 from pydantic import Field
 
 from ilgate.errors import ConfigError
-from ilgate.verdicts import GateResult, GateStatus
 from ilgate.gates.base import Gate, GateSummary, Metric, RunContext
 from ilgate.gates.closed_loop import rollout
-from ilgate.gates.timing import (
-    GRIPPER, POSE, TimingContract, TimingOptions, age_metrics, timing_contract, fail_on_violations, held_out,
-    held_out_epoch, histogram, keys, policy_fn,
-)
 from ilgate.gates.ood import OodScorer
 from ilgate.gates.plant import make_expert_for
+from ilgate.gates.timing import (
+    GRIPPER,
+    POSE,
+    TimingContract,
+    TimingOptions,
+    age_metrics,
+    fail_on_violations,
+    held_out,
+    held_out_epoch,
+    histogram,
+    keys,
+    policy_fn,
+    timing_contract,
+)
 from ilgate.parallel import WorkerLocal, map_jobs
 from ilgate.release.frames import read_frames
 from ilgate.report.plots import BASELINE, CANDIDATE, stairs, subplots, svg
@@ -57,6 +66,7 @@ from ilgate.report.section import Figure, ResultJson, Table
 from ilgate.runtime import ChunkPipeline, ConstantLatency, FaultProfile
 from ilgate.sim import envs, tasks
 from ilgate.sim.tasks import PROJECTION_KEY
+from ilgate.verdicts import GateResult, GateStatus
 
 
 class ShadowOptions(TimingOptions):

@@ -30,19 +30,24 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
-from ilgate.verdicts import Frozen, GateResult, GateStatus, PairedValues
 from ilgate.errors import ConfigError
-from ilgate.gates.base import Gate, GateRun, GateSummary, Metric, Metrics, RunContext
+from ilgate.gates.base import Gate, GateSummary, Metric, Metrics, RunContext
 from ilgate.gates.closed_loop import REASONS, Episode, episode_epoch, rollout
-from ilgate.gates.timing import (
-    TimingOptions, check_epochs, timing_contract, fail_on_violations, held_out_epochs, keys,
-)
 from ilgate.gates.rung import is_plain_bc, uses_vae
+from ilgate.gates.timing import (
+    TimingOptions,
+    check_epochs,
+    fail_on_violations,
+    held_out_epochs,
+    keys,
+    timing_contract,
+)
 from ilgate.parallel import WorkerLocal, map_jobs
 from ilgate.report.plots import BASELINE, CANDIDATE, subplots, svg
 from ilgate.report.section import Figure, ResultJson, Table
 from ilgate.sim import envs, tasks
 from ilgate.statistics import detectable_difference, wilson
+from ilgate.verdicts import Frozen, GateResult, GateStatus, PairedValues
 
 EPISODES_ARTIFACT = "episodes"  # artifacts/simulation/episodes.json: every rollout, per arm
 
@@ -193,17 +198,15 @@ class SimulationGate(Gate):
     ladder_metric = "success_rate"
     Summary = SimulationSummary
 
-    # Returns a GateRun (the result with summarize's summary) because ilgate.ladder.ablation reads
-    # run(ctx).summary; once it calls measure(ctx) this returns the GateResult alone.
-    def run(self, ctx: RunContext) -> GateRun:
+    def run(self, ctx: RunContext) -> GateResult:
         opts = ctx.options_for(SimulationOptions)
         card = ctx.release.task_card
         if not card.env_name or card.task not in tasks.TASKS:
-            return GateRun(self.skip(
-                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})"))
+            return self.skip(
+                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})")
         if card.safety is None:
-            return GateRun(self.skip(
-                ctx, f"task card of {ctx.release.release_id} has no safety limits to count events against"))
+            return self.skip(
+                ctx, f"task card of {ctx.release.release_id} has no safety limits to count events against")
         epochs = list(opts.epochs) if opts.epochs is not None else held_out_epochs(ctx.release)
         check_epochs(self.name, epochs, card)
         state_key = keys(ctx)[0]
@@ -262,7 +265,7 @@ class SimulationGate(Gate):
         result = self.result(ctx, metrics, base_metrics, details=merged, artifacts=[artifact],
                              evidence=self._evidence(ctx, metrics, base_metrics, rows), paired=per_episode)
         result = fail_on_violations(result, int(metrics["invariant_violations"]))
-        return GateRun(result, self.summarize(result, ctx.artifacts_dir))
+        return result
 
     def summarize(self, result: GateResult, artifacts_dir: Path) -> SimulationSummary | None:
         """The candidate's outcomes, from the episodes artifact (None: the gate did not roll out)."""

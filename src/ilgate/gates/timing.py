@@ -55,7 +55,13 @@ from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
 from ilgate.release.frames import read_frames
 from ilgate.release.manifest import ReleaseManifest, TaskCard
 from ilgate.runtime import (
-    SIM_CLOCK, ChunkStamp, ConstantLatency, ControllerMode, ExecutorConfig, FallbackKind, FaultProfile,
+    SIM_CLOCK,
+    ChunkStamp,
+    ConstantLatency,
+    ControllerMode,
+    ExecutorConfig,
+    FallbackKind,
+    FaultProfile,
     ReplacementRule,
 )
 

@@ -75,7 +75,7 @@ def _rollouts(inputs: RunInputs, policy: LoadedPolicy, episodes: int | None, scr
         artifacts_dir=scratch / policy.manifest.checkpoint_id,
         report_dir=scratch,
     )
-    run = SimulationGate().run(ctx)
+    run = SimulationGate().measure(ctx)
     return run.summary if isinstance(run.summary, SimulationSummary) else None
 
 
