@@ -12,7 +12,10 @@ One module so that every gate, the ladder and ``gate plan`` use the same rule:
 - ``episodes_for`` sizes an evaluation: the smallest n for which a policy of true success
   ``expect`` shows a Wilson lower bound >= ``target`` with probability >= ``power``.
 
-Everything here is plain numpy/scipy on small arrays and returns Python floats.
+Everything here is plain numpy/scipy on small arrays and returns Python floats. scipy.stats is
+imported by the functions that call it, not here: `ilgate gate check` and `--help` load this
+module (through ilgate.verdicts) and must not pay for importing scipy.stats (seconds of CPU on a
+loaded machine) to start.
 """
 
 from __future__ import annotations
@@ -22,7 +25,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats as _sp
 
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 BOOTSTRAP_SAMPLES = 10_000
@@ -53,6 +55,7 @@ def mcnemar_exact(candidate: Sequence[bool], baseline: Sequence[bool]) -> float:
     c = int(np.sum(~cand & base))
     if b + c == 0:
         return 1.0
+    from scipy import stats as _sp  # here, not at the top: see the module docstring
     return float(_sp.binom.sf(b - 1, b + c, 0.5))
 
 
@@ -122,6 +125,7 @@ def t_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float
     if x.size == 1:
         return mean, mean, mean
     se = float(x.std(ddof=1)) / math.sqrt(x.size)
+    from scipy import stats as _sp  # here, not at the top: see the module docstring
     half = float(_sp.t.ppf(0.5 + confidence / 2, x.size - 1)) * se
     return mean, mean - half, mean + half
 
@@ -130,6 +134,7 @@ def wilson_low_probability(n: int, expect: float, target: float) -> float:
     """P(Wilson lower bound >= target) for n episodes of a policy with true success ``expect``."""
     k = np.arange(n + 1)
     ok = np.array([wilson(int(i), n)[0] >= target for i in k])
+    from scipy import stats as _sp  # here, not at the top: see the module docstring
     return float(_sp.binom.pmf(k[ok], n, expect).sum())
 
 
@@ -156,6 +161,7 @@ def detectable_difference(n: int, sd: float = 1.0, power: float = 0.8) -> float:
     """
     if n <= 0:
         return float("inf")
+    from scipy import stats as _sp  # here, not at the top: see the module docstring
     z_a = float(_sp.norm.ppf(0.95))
     z_b = float(_sp.norm.ppf(power))
     return (z_a + z_b) * sd / math.sqrt(n)

@@ -13,9 +13,9 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ilgate.errors import UsageError
-from ilgate.gates.base import no_progress
 from ilgate.hashing import canonical
 from ilgate.parallel import Parallel, connect
+from ilgate.progress import no_progress
 from ilgate.workspace import STORE_ENV, Workspace, find_workspace
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object instead of text.")]

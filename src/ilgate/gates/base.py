@@ -22,8 +22,7 @@ from __future__ import annotations
 
 import fnmatch
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping
-from contextlib import AbstractContextManager, nullcontext
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
@@ -38,6 +37,7 @@ from ilgate.hashing import canonical, file_sha256
 from ilgate.ledger import LedgerEntry
 from ilgate.parallel import SERIAL, Parallel
 from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
+from ilgate.progress import Advance, ProgressFactory, no_progress  # noqa: F401 - re-exported
 from ilgate.processor import ProcessorManifest
 from ilgate.release.manifest import ReleaseManifest
 from ilgate.report.section import Figure, GateSection, ResultJson, Table
@@ -95,16 +95,6 @@ def summary_of(summaries: Mapping[str, GateSummary], gate: str, kind: type[S]) -
     if not isinstance(found, kind):
         raise IlgateError(f"gate {gate!r} left a {type(found).__name__}, not the {kind.__name__} asked for")
     return found
-
-
-# progress(description, total) -> a context manager yielding advance(n=1). The runner passes
-# a rich progress bar; tests and --json runs pass the silent default.
-Advance = Callable[[int], None]
-ProgressFactory = Callable[[str, int], AbstractContextManager[Advance]]
-
-
-def no_progress(description: str, total: int) -> AbstractContextManager[Advance]:
-    return nullcontext(lambda n=1: None)
 
 
 @dataclass(frozen=True)

@@ -12,20 +12,22 @@ from __future__ import annotations
 import datetime as _dt
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ilgate.verdicts import Frozen, GateResult
 from ilgate.fsio import atomic_write_json, atomic_write_text
-from ilgate.hashing import digest_without, file_sha256
-from ilgate.policies.checkpoint import LoadedPolicy
+from ilgate.hashing import file_sha256
 from ilgate.release.manifest import ReleaseManifest
 from ilgate.report.checklist import render_checklist
+from ilgate.report.digest import UNHASHED, report_digest
 from ilgate.report.html import render_html
 from ilgate.report.markdown import render_markdown
 from ilgate.report.section import GateSection
 
+if TYPE_CHECKING:  # annotations only: importing it loads torch, which `gate check` never needs
+    from ilgate.policies.checkpoint import LoadedPolicy
+
 FORMAT = "ilgate.report/1"
-UNHASHED = "unhashed"
 _POLICY_FIELDS = ("checkpoint_id", "stage", "release_id", "processor_id", "n_obs_steps",
                   "chunk_size", "n_action_steps", "seed", "steps")
 
@@ -35,10 +37,6 @@ def policy_summary(policy: LoadedPolicy | None) -> dict[str, Any] | None:
         return None
     m = policy.manifest
     return {k: getattr(m, k) for k in _POLICY_FIELDS if getattr(m, k, None) is not None}
-
-
-def report_digest(report: dict[str, Any]) -> str:
-    return digest_without(report, "digest", UNHASHED)
 
 
 def build_report(*, run_id: str, inputs: dict[str, Any], ladder: Frozen, results: list[GateResult],

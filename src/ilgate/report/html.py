@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import html
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from ilgate.policies.checkpoint import Curves
 from ilgate.report.plots import curves_figure
 from ilgate.report.section import GateSection
+
+if TYPE_CHECKING:  # annotations only: ilgate.policies loads torch
+    from ilgate.policies.checkpoint import Curves
 
 _CSS = """
 body{font:14px/1.45 system-ui,sans-serif;margin:2em auto;max-width:1000px;color:#222;padding:0 1em}

@@ -8,7 +8,7 @@ with them (``Gate.figures``), and the report draws the training curves.
 from __future__ import annotations
 
 import io
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -19,8 +19,10 @@ from matplotlib.category import StrCategoryFormatter  # noqa: E402
 from matplotlib.text import Text  # noqa: E402
 from matplotlib.ticker import FixedFormatter, Formatter, FuncFormatter  # noqa: E402
 
-from ilgate.policies.checkpoint import Curves  # noqa: E402
 from ilgate.report.section import Figure  # noqa: E402
+
+if TYPE_CHECKING:  # annotations only: ilgate.policies loads torch
+    from ilgate.policies.checkpoint import Curves
 
 _RC = {"svg.hashsalt": "ilgate", "svg.fonttype": "path", "font.size": 8, "axes.titlesize": 9,
        "figure.dpi": 96, "axes.grid": True, "grid.alpha": 0.3}

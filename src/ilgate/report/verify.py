@@ -43,7 +43,7 @@ from ilgate.decision import FIRST_APPROVAL, Decision, decision_digest, gate_poli
 from ilgate.errors import IlgateError
 from ilgate.hashing import digest, file_sha256
 from ilgate.ledger import GENESIS, Ledger, LedgerEntry, verify_signatures
-from ilgate.report.build import report_digest
+from ilgate.report.digest import report_digest
 from ilgate.report.provenance import resolve
 from ilgate.signing import verify
 
