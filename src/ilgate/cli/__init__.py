@@ -2,15 +2,22 @@
 
 Library code raises :class:`ilgate.errors.IlgateError`; this module alone turns it into a
 one-line ``Error: …`` on stderr and the exit code documented in the README.
+
+The commands are listed in one table, ``COMMANDS`` (name -> the module that registers it and
+the help line `--help` shows), and a command's module is imported only when that command runs:
+`ilgate --help`, `keys generate` or `gate check` do not load torch, the simulator and the gates
+for the commands they do not run. tests/test_layers.py reads the table as cli -> module imports.
 """
 
 from __future__ import annotations
 
+import importlib
 import logging
 import warnings
+from dataclasses import dataclass
 
 import typer
-from typer.core import TyperGroup
+from typer.core import TyperCommand, TyperGroup
 
 from ilgate.errors import IlgateError, IlgateWarning
 
@@ -32,7 +39,107 @@ _python_showwarning = warnings.showwarning
 LEROBOT_IMPORT_LOGGER = "lerobot.utils.import_utils"
 
 
-class _IlgateGroup(TyperGroup):
+@dataclass(frozen=True)
+class Command:
+    module: str  # the ilgate.cli module whose register(app) adds this command
+    help: str  # what the group's --help lists: the command's docstring (a test holds them equal)
+
+
+@dataclass(frozen=True)
+class Group:
+    help: str
+    commands: dict[str, Command]
+
+
+# Listing order is --help's order.
+COMMANDS: dict[str, Command | Group] = {
+    "collect": Command("ilgate.cli.collect", "Collect scripted expert episodes (operators, calibration epochs, "
+                                             "scenes cycle)."),
+    "dagger": Command("ilgate.cli.dagger", "Roll the policy out, let the scripted expert label (and take over), "
+                                           "aggregate, retrain, gate."),
+    "init": Command("ilgate.cli.data", "Make a workspace in the current folder: manifests/, gates/, reports/ and "
+                                       "the store."),
+    "freeze-dataset": Command("ilgate.cli.data", "Freeze a dataset into a content-hashed release; prints the "
+                                                 "release id."),
+    "verify": Command("ilgate.cli.data", "Re-hash a release (or recompute a processor's golden batch); exit 1 on "
+                                         "any difference."),
+    "show": Command("ilgate.cli.data", "A readable summary of a release: episodes per split and group, success, "
+                                       "statistics."),
+    "freeze-processor": Command("ilgate.cli.data", "Freeze the processor (keys, normalisation, train-only stats, "
+                                                   "golden batch); prints its id."),
+    "train": Command("ilgate.cli.train", "Train a rung; resumes an interrupted identical run. Prints the "
+                                         "checkpoint id."),
+    "gate": Group("Run the gate ladder on a checkpoint; check a decision.", {
+        "run": Command("ilgate.cli.gates", "Run the ladder's gates in order; write the report and decision "
+                                           "(signed with a key); exit 3 on reject."),
+        "check": Command("ilgate.cli.gate_check", "Verify digests, files, the verdict (re-derived), the ledger and "
+                                                  "signatures: 0 intact and promoted,\n3 intact but refused, "
+                                                  "1 altered, unreadable or unauthenticated."),
+        "plan": Command("ilgate.cli.gates", "Smallest episodes for which a policy of true success EXPECT shows a "
+                                            "Wilson lower bound >= TARGET."),
+        "efficacy": Command("ilgate.cli.gates", "Run the whole gate file (as --keep-going) on the checkpoint and on "
+                                                "perturbations of it applied at\ninference; print and write "
+                                                "(reports/<efficacy_id>/) which gate rejected each, on which "
+                                                "threshold."),
+    }),
+    "ladder": Group("The promotion ladder: run it, and see what is approved.", {
+        "status": Command("ilgate.cli.ladder_status", "Approved checkpoint per rung (stage), the rollback chain and "
+                                                      "the head digest; verifies the chain."),
+        "run": Command("ilgate.cli.ladder", "Train every rung under N seeds, gate each, promote a rung only for an "
+                                            "independent gain; exit 3 if none."),
+    }),
+    "study": Group("Studies over a release (seed 000's window study).", {
+        "window": Command("ilgate.cli.study", "Test action MSE per window and model (seed 000 Table 2), raw and per "
+                                              "dimension, and closed-loop success."),
+    }),
+    "keys": Group("Signing keys for decisions and ledger entries.", {
+        "generate": Command("ilgate.cli.keys", "Make an Ed25519 key pair: the private key to --out (mode 0600), the "
+                                               "public record to stdout."),
+    }),
+}
+
+
+def _load(module: str, name: str) -> TyperCommand:
+    """Import ``module`` and return the command it registers as ``name``."""
+    commands = typer.Typer()
+    importlib.import_module(module).register(commands)
+    command = typer.main.get_group(commands).get_command(None, name)  # type: ignore[arg-type]
+    if command is None:
+        raise RuntimeError(f"{module}.register() adds no command {name!r}: fix the table in ilgate.cli")
+    return command
+
+
+class _LazyGroup(TyperGroup):
+    """Lists its commands from a table and imports a command's module only to run it (or to
+    print that command's own --help).
+
+    ``self.commands`` holds stand-ins carrying each command's name and help, so the listing, the
+    "No such command ... Did you mean ...?" suggestion and get_command (completion) need no
+    import; resolve_command, the one way to a command that runs, swaps in the real one.
+    """
+
+    table: dict[str, Command | Group] = COMMANDS
+
+    def __init__(self, *args, table: dict[str, Command | Group] | None = None, **kwargs):
+        super().__init__(*args, **kwargs)
+        if table is not None:
+            self.table = table
+        for name, entry in self.table.items():
+            self.add_command(TyperCommand(name=name, help=entry.help), name)
+
+    def resolve_command(self, ctx, args):  # noqa: D401 - click API
+        name, stand_in, rest = super().resolve_command(ctx, args)  # unknown: usage error, suggestions
+        if name is None:  # resilient parsing (completion) of an unknown name
+            return name, stand_in, rest
+        entry = self.table[name]
+        if isinstance(entry, Group):
+            command = _LazyGroup(name=name, help=entry.help, no_args_is_help=True, table=entry.commands)
+        else:
+            command = _load(entry.module, name)
+        return name, command, rest
+
+
+class _IlgateGroup(_LazyGroup):
     def invoke(self, ctx):  # noqa: D401 - click API
         with warnings.catch_warnings():
             # The library warns (IlgateWarning) where something needs saying but must not stop
@@ -60,22 +167,9 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-# Registered in one place so the command set is visible at a glance.
-from ilgate.cli import collect as _collect  # noqa: E402
-from ilgate.cli import dagger as _dagger  # noqa: E402
-from ilgate.cli import data as _data  # noqa: E402
-from ilgate.cli import train as _train  # noqa: E402
-from ilgate.cli import gates as _gates  # noqa: E402
-from ilgate.cli import keys as _keys  # noqa: E402
-from ilgate.cli import ladder as _ladder  # noqa: E402
-
-_collect.register(app)
-_dagger.register(app)
-_data.register(app)
-_train.register(app)
-_gates.register(app)
-_ladder.register(app)
-_keys.register(app)
+# No commands registered here: _IlgateGroup lists them from COMMANDS. The callback only makes
+# Typer build a group with no registered commands.
+app.callback()(lambda: None)
 
 
 def main() -> None:

@@ -60,6 +60,10 @@ def emit(as_json: bool, payload: dict[str, Any], text: str | None = None) -> Non
             typer.echo(f"{key}: {value}")
 
 
+def warn(message: str) -> None:
+    typer.echo(f"Warning: {message}", err=True)
+
+
 def show_progress() -> bool:
     """Progress bars go to stderr, so they are shown whenever stderr is a terminal (--json too)."""
     return sys.stderr.isatty()

@@ -1,41 +1,30 @@
-"""`ilgate gate run`, `check`, `plan` and `efficacy`: a few lines each over ilgate.gates / ilgate.report /
-ilgate.efficacy."""
+"""`ilgate gate run`, `plan` and `efficacy`: a few lines each over ilgate.gates / ilgate.efficacy
+(`gate check` is in gate_check.py: it must start without the gates)."""
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from ilgate.cli.common import (
-    ExecutorOpt, JsonOpt, RayAddressOpt, StoreOpt, WorkersOpt, emit, parallel_from, progress_bars, workspace,
+    ExecutorOpt, JsonOpt, RayAddressOpt, StoreOpt, WorkersOpt, emit, parallel_from, progress_bars, warn,
+    workspace,
 )
 from ilgate.decision import FIRST_APPROVAL
 from ilgate.efficacy.run import Arm, measure
 from ilgate.efficacy.table import render_text
-from ilgate.errors import GateFailed, IlgateError, IntegrityError, UsageError
+from ilgate.errors import GateFailed, IlgateError, UsageError
 from ilgate.gates import GATES, runner
 from ilgate.gates.sizing import plan, too_few_episodes
-from ilgate.hashing import file_sha256
-from ilgate.report.junit import write_junit
-from ilgate.report.verify import CheckOptions, check_decision
-from ilgate.signing import SIGNING_KEY_ENV, load_signing_key, load_trusted_keys
-
-gate_app = typer.Typer(help="Run the gate ladder on a checkpoint; check a decision.", no_args_is_help=True)
-
+from ilgate.signing import SIGNING_KEY_ENV, load_signing_key
 
 SigningKeyOpt = Annotated[Path | None, typer.Option(
     "--signing-key", help=f"Ed25519 private key that signs the decision and its ledger entry "
                           f"(default: ${SIGNING_KEY_ENV}; `ilgate keys generate` makes one).")]
 
 
-def _warn(message: str) -> None:
-    typer.echo(f"Warning: {message}", err=True)
-
-
-@gate_app.command("run")
 def run_cmd(
     checkpoint: Annotated[str, typer.Option("--checkpoint", help="Candidate checkpoint id (or prefix).")],
     baseline: Annotated[str | None, typer.Option("--baseline", help="Baseline checkpoint id; without one "
@@ -77,70 +66,14 @@ def run_cmd(
               + (f" (signed by {out.signed_by})" if out.signed_by else " (unsigned)")]
     emit(as_json, payload, "\n".join(lines))
     if key is None:
-        _warn(f"no signing key (--signing-key or ${SIGNING_KEY_ENV}): decision {out.run_id} is unsigned, "
-              "and `gate check --trusted-keys` will refuse it")
+        warn(f"no signing key (--signing-key or ${SIGNING_KEY_ENV}): decision {out.run_id} is unsigned, "
+             "and `gate check --trusted-keys` will refuse it")
     if out.decision != "promote":
         failed = [r for r in out.results if r.status.value == "fail"]
         raise GateFailed("decision reject: " + ("; ".join(f"gate {r.gate} failed (owner: {r.owner})" for r in failed)
                                                 or "; ".join(out.blocking) or "not every gate ran"))
 
 
-def _check_options(trusted_keys: Path | None, policy: Path | None, require_baseline: bool,
-                   ledger_head: str | None) -> CheckOptions:
-    if ledger_head is not None and not re.fullmatch(r"[0-9a-f]{64}", ledger_head):
-        raise UsageError(f"--ledger-head must be a full 64-hex-digit digest (`ilgate ladder status` "
-                         f"prints it), got {ledger_head!r}")
-    if policy is not None and not policy.is_file():
-        raise UsageError(f"--policy {policy}: no such gate file")
-    return CheckOptions(trusted_keys=load_trusted_keys(trusted_keys) if trusted_keys else None,
-                        policy_sha256=file_sha256(policy) if policy else None,
-                        policy_path=str(policy) if policy else None,
-                        require_baseline=require_baseline, ledger_head=ledger_head)
-
-
-@gate_app.command("check")
-def check_cmd(
-    decision: Annotated[Path, typer.Argument(help="A reports/<run_id>/decision.json.")],
-    junit: Annotated[Path | None, typer.Option("--junit", help="Also write JUnit XML (green exactly when "
-                                               "the check exits 0).")] = None,
-    trusted_keys: Annotated[Path | None, typer.Option(
-        "--trusted-keys", help="Public keys the decision must be signed by (JSON; `ilgate keys generate "
-                               "--trusted-keys` writes it). Unsigned or unknown key: exit 1.")] = None,
-    policy: Annotated[Path | None, typer.Option(
-        "--policy", help="The gate file the decision must have been made under (its sha256), e.g. the "
-                         "repository's gates/ladder.toml. Another: exit 3.")] = None,
-    require_baseline: Annotated[bool, typer.Option(
-        "--require-baseline", help="Refuse a first approval (promoted with no baseline): exit 3.")] = False,
-    ledger_head: Annotated[str | None, typer.Option(
-        "--ledger-head", help="A ledger head digest CI expects the ledger to still contain "
-                              "(truncation or rewrite: exit 1).")] = None,
-    as_json: JsonOpt = False,
-) -> None:
-    """Verify digests, files, the verdict (re-derived), the ledger and signatures: 0 intact and promoted,
-    3 intact but refused, 1 altered, unreadable or unauthenticated."""
-    result = check_decision(decision, _check_options(trusted_keys, policy, require_baseline, ledger_head))
-    if junit is not None:
-        write_junit(junit, result)
-    payload = {"decision_path": str(decision), "intact": result.intact, "decision": result.verdict,
-               "checkpoint_id": result.parsed.checkpoint_id if result.parsed else None,
-               "first_approval": bool(result.parsed and result.parsed.first_approval),
-               "signed_by": result.signed_by, "problems": result.problems, "refusals": result.refusals,
-               "warnings": result.notes, "files_checked": result.files_checked,
-               "ledger_seq": result.entry.seq if result.entry else None}
-    if result.problems:
-        if as_json:
-            emit(True, payload)
-        raise IntegrityError("; ".join(result.problems))
-    auth = f"signed by {result.signed_by}" if result.signed_by else "unauthenticated"
-    emit(as_json, payload, f"{result.parsed.run_id}: intact ({result.files_checked} files verified, {auth}), "
-                           f"decision {result.summary()}")
-    for note in result.notes:
-        _warn(note)
-    if result.refusals:
-        raise GateFailed("; ".join(result.refusals))
-
-
-@gate_app.command("plan")
 def plan_cmd(
     target: Annotated[float, typer.Option("--target", help="The Wilson 95 % lower bound to show, e.g. the gate "
                                           "file's success_rate.ci_low bound.")],
@@ -165,7 +98,6 @@ def plan_cmd(
                            f"with probability {p.achieved_power:.3f} >= {power:g}")
 
 
-@gate_app.command("efficacy")
 def efficacy_cmd(
     checkpoint: Annotated[str, typer.Option("--checkpoint", help="Checkpoint id (or prefix) to perturb.")],
     episodes: Annotated[int | None, typer.Option("--episodes", help="Rollouts per arm for gates that roll "
@@ -201,4 +133,6 @@ def efficacy_cmd(
 
 
 def register(app: typer.Typer) -> None:
-    app.add_typer(gate_app, name="gate")
+    app.command("run")(run_cmd)
+    app.command("plan")(plan_cmd)
+    app.command("efficacy")(efficacy_cmd)

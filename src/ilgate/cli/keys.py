@@ -18,9 +18,6 @@ from ilgate.errors import UsageError, WorkspaceError
 from ilgate.signing import SIGNING_KEY_ENV, generate_key, load_trusted_keys, public_record, write_trusted_keys
 from ilgate.workspace import find_workspace
 
-keys_app = typer.Typer(help="Signing keys for decisions and ledger entries.", no_args_is_help=True)
-
-
 def _default_key_path() -> Path:
     config = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config")
     return config / "ilgate" / "signing-key.pem"
@@ -33,7 +30,6 @@ def _repository_root(start: Path) -> Path | None:
     return None
 
 
-@keys_app.command("generate")
 def generate_cmd(
     out: Annotated[Path | None, typer.Option("--out", help="Where the private key goes (outside the workspace "
                                              "and the repository; default ~/.config/ilgate/signing-key.pem).")] = None,
@@ -66,4 +62,4 @@ def generate_cmd(
 
 
 def register(app: typer.Typer) -> None:
-    app.add_typer(keys_app, name="keys")
+    app.command("generate")(generate_cmd)

@@ -1,4 +1,5 @@
-"""`ilgate ladder status|run` and `ilgate study window`."""
+"""`ilgate ladder run` (`ladder status` is in ladder_status.py, `study window` in study.py: each
+imports only what it runs)."""
 
 from __future__ import annotations
 
@@ -11,54 +12,15 @@ from ilgate.cli.common import (
     ExecutorOpt, JsonOpt, RayAddressOpt, StoreOpt, WorkersOpt, emit, parallel_from, progress_bars, show_progress,
     workspace,
 )
-from ilgate.decision import FIRST_APPROVAL
-from ilgate.errors import IntegrityError, UsageError
+from ilgate.errors import UsageError
 from ilgate.gates import GATES
 from ilgate.gates.config import load_gate_file
 from ilgate.gates.sizing import too_few_episodes
 from ilgate.ladder import DEFAULT_DAGGER_EPISODES, DEFAULT_STAGES, parse_rung, run_ladder
 from ilgate.ladder.presets import ladder_preset
 from ilgate.release.freeze import load_release
-from ilgate.ledger import Ledger, verify_signatures
-from ilgate.signing import SIGNING_KEY_ENV, load_signing_key, load_trusted_keys
-from ilgate.study import PRESETS, parse_ints, parse_names, run_window_study
-from ilgate.study import STAGES as STUDY_STAGES
+from ilgate.signing import SIGNING_KEY_ENV, load_signing_key
 
-ladder_app = typer.Typer(help="The promotion ladder: run it, and see what is approved.", no_args_is_help=True)
-study_app = typer.Typer(help="Studies over a release (seed 000's window study).", no_args_is_help=True)
-
-
-@ladder_app.command("status")
-def status_cmd(
-    trusted_keys: Annotated[Path | None, typer.Option(
-        "--trusted-keys", help="Also verify every signed entry against these public keys.")] = None,
-    as_json: JsonOpt = False, store: StoreOpt = None,
-) -> None:
-    """Approved checkpoint per rung (stage), the rollback chain and the head digest; verifies the chain."""
-    ledger = Ledger(workspace(store).ledger)
-    status = ledger.status()
-    if trusted_keys is not None:
-        problems = verify_signatures(ledger.read()[0], load_trusted_keys(trusted_keys))
-        if problems:
-            raise IntegrityError("; ".join(problems))
-    signed = f"{status['signed']} signed" + (" and verified" if trusted_keys is not None else "")
-    lines = [f"ledger: {status['entries']} entries ({signed}, {status['unsigned']} unsigned), chain intact",
-             f"head: {status['head']}"]
-    if not status["ladders"]:
-        lines.append("no approved checkpoints yet")
-    for lad in status["ladders"]:
-        lines.append(f"ladder {lad['ladder']} / task {lad['task']}")
-        for stage, rung in lad["rungs"].items():
-            notes = [f"run {rung['run_id']}"] + ([FIRST_APPROVAL] if rung["first_approval"] else []) \
-                + [f"signed by {rung['signed_by']}" if rung["signed_by"] else "unsigned"]
-            lines.append(f"  {stage:<16} {rung['checkpoint_id']}  ({', '.join(notes)})")
-        lines.append("  rollback chain: " + " -> ".join(lad["chain"]))
-    emit(as_json, status, "\n".join(lines))
-    if status["torn_tail"]:
-        typer.echo(f"Warning: {status['torn_tail']}; the next promotion sets it aside", err=True)
-
-
-@ladder_app.command("run")
 def run_cmd(
     release: Annotated[str, typer.Option("--release", help="Release id (or prefix).")],
     processor: Annotated[str, typer.Option("--processor", help="Processor id (or prefix).")],
@@ -125,39 +87,5 @@ def run_cmd(
         raise typer.Exit(3)
 
 
-@study_app.command("window")
-def window_cmd(
-    release: Annotated[str, typer.Option("--release", help="Release id (or prefix).")],
-    windows: Annotated[str, typer.Option("--windows", help="Observation windows W, comma-separated.")] = "1,8,32,64",
-    stages: Annotated[str, typer.Option("--stages", help="Models, comma-separated.")] = ",".join(STUDY_STAGES),
-    preset: Annotated[str, typer.Option("--preset", help="Training preset(s), comma-separated: "
-                                                         + " | ".join(PRESETS) + ".")] = "ilgate",
-    processor: Annotated[str | None, typer.Option("--processor", help="Processor (default: the release's).")] = None,
-    steps: Annotated[int | None, typer.Option("--steps", help="Optimizer steps per cell: replaces the ilgate "
-                                                              "preset's 600, caps seed000's 100 epochs.")] = None,
-    seeds: Annotated[str, typer.Option("--seeds", help="Training seeds per cell, comma-separated.")] = "0,1,2",
-    batch_size: Annotated[int | None, typer.Option("--batch-size", help="Frames per step (default: the preset's).")] = None,
-    episodes: Annotated[int | None, typer.Option("--episodes", help="Closed-loop rollouts per cell and seed "
-                                                                    "(default: the gate file's; 0: offline only).")] = None,
-    horizon: Annotated[int | None, typer.Option("--horizon", help="Max control steps per rollout (default: the gate file's).")] = None,
-    workers: WorkersOpt = None,
-    executor: ExecutorOpt = "local",
-    ray_address: RayAddressOpt = None,
-    as_json: JsonOpt = False,
-    store: StoreOpt = None,
-) -> None:
-    """Test action MSE per window and model (seed 000 Table 2), raw and per dimension, and closed-loop success."""
-    ws = workspace(store)
-    rel_id = ws.resolve_manifest("datasets", release).stem
-    proc_id = ws.resolve_manifest("processors", processor).stem if processor else None
-    out = run_window_study(ws, rel_id, parse_ints(windows, "--windows"), parse_names(stages), processor_id=proc_id,
-                           presets=parse_names(preset), steps=steps, seeds=parse_ints(seeds, "--seeds"),
-                           batch_size=batch_size, episodes=episodes, horizon=horizon, progress=progress_bars(),
-                           parallel=parallel_from(workers, executor, ray_address))
-    text = (Path(out["path"]) / "study.md").read_text()
-    emit(as_json, {k: out[k] for k in ("study_id", "path", "columns", "table", "release_id", "processor_id")}, text)
-
-
 def register(app: typer.Typer) -> None:
-    app.add_typer(ladder_app, name="ladder")
-    app.add_typer(study_app, name="study")
+    app.command("run")(run_cmd)
