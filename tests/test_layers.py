@@ -5,6 +5,11 @@ file and line even when importing the package would fail. A "package" is the fir
 under ``ilgate`` (``ilgate.gates.offline`` -> ``gates``); a top-level module such as
 ``ilgate.decision`` is its own package. The layer order is the numbered list under "Layers" in
 docs/REDESIGN.md, so the plan and this test cannot drift apart.
+
+Library modules import ilgate at module top. The command line is the one place that reaches
+modules another way: ``ilgate.cli`` imports a command's module only when that command runs,
+through its table (``COMMANDS``); each module path named there counts here as an import by
+``cli``, so a cycle or a layer violation through the table is caught like any other.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ PLAN = ROOT / "docs" / "REDESIGN.md"
 # is the command line's entry point and so sits with ``cli``.
 ROOT_PACKAGE = "ilgate"
 MAIN = "__main__"
+CLI_TABLE = SRC / "cli" / "__init__.py"
 
 
 @dataclass(frozen=True)
@@ -93,13 +99,26 @@ class _Collector(ast.NodeVisitor):
     visit_Import = visit_ImportFrom = _import
 
 
+def _table_imports() -> list[Import]:
+    """The modules the CLI's command table names (every ``"ilgate.…"`` string in COMMANDS)."""
+    tree = ast.parse(CLI_TABLE.read_text(encoding="utf-8"), filename=str(CLI_TABLE))
+    tables = [node.value for node in tree.body if isinstance(node, ast.AnnAssign | ast.Assign)
+              and any(isinstance(t, ast.Name) and t.id == "COMMANDS"
+                      for t in (node.targets if isinstance(node, ast.Assign) else [node.target]))]
+    assert len(tables) == 1, f"{CLI_TABLE}: expected one COMMANDS table, found {len(tables)}"
+    where = CLI_TABLE.relative_to(ROOT).as_posix()
+    return [Import("cli", _package_of(node.value), node.value, f"{where}:{node.lineno}", False)
+            for node in ast.walk(tables[0])
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.startswith("ilgate.")]
+
+
 def _imports() -> list[Import]:
     found: list[Import] = []
     for path in sorted(SRC.rglob("*.py")):
         collector = _Collector(path)
         collector.visit(ast.parse(path.read_text(encoding="utf-8"), filename=str(path)))
         found += collector.found
-    return found
+    return found + _table_imports()
 
 
 def _layers() -> dict[str, int]:
@@ -161,6 +180,18 @@ def test_the_collector_sees_imports():
     imports = _imports()
     assert any(i.source == "cli" and i.target == "errors" for i in imports)
     assert any(i.source == "fsio" and i.module == "ilgate.hashing" for i in imports)
+
+
+def test_the_cli_table_names_every_command_module():
+    # A table entry is an import: it must name a module that exists, and every command module
+    # must be reachable from the table (nothing else imports them).
+    named = {i.module for i in _table_imports()}
+    assert named, f"no module paths found in COMMANDS in {CLI_TABLE}"
+    missing = sorted(m for m in named if not _is_module(m))
+    assert not missing, f"COMMANDS in {CLI_TABLE.name} names modules that do not exist: {missing}"
+    registering = {_module_name(p) for p in (SRC / "cli").glob("*.py") if "def register(" in p.read_text()}
+    unlisted = sorted(registering - named)
+    assert not unlisted, f"command modules not in COMMANDS (so never loaded): {unlisted}"
 
 
 def test_no_function_level_ilgate_imports():
