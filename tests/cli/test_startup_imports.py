@@ -40,15 +40,16 @@ print(json.dumps({"exit_code": code, "heavy": sorted(m for m in heavy if m in sy
 
 def _probe(*args: str, cwd=None) -> dict:
     env = {k: v for k, v in os.environ.items() if not k.startswith("ILGATE_")}
-    proc = subprocess.run([sys.executable, "-c", PROBE, json.dumps(args), json.dumps(HEAVY)], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([sys.executable, "-c", PROBE, json.dumps(args), json.dumps(HEAVY)], cwd=cwd,
+                          env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout.strip().splitlines()[-1]) | {"output": proc.stdout + proc.stderr}
 
 
 def test_importing_the_cli_loads_no_heavy_library():
     code = f"import sys, ilgate.cli; print([m for m in {HEAVY!r} if m in sys.modules])"
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          check=True)
     assert proc.stdout.strip() == "[]"
 
 
@@ -87,7 +88,8 @@ def _entries(table, path=()):
             yield path + (name,), entry
 
 
-@pytest.mark.parametrize("path,entry", [pytest.param(p, e, id=" ".join(p)) for p, e in _entries(COMMANDS)])
+@pytest.mark.parametrize("path,entry",
+                         [pytest.param(p, e, id=" ".join(p)) for p, e in _entries(COMMANDS)])
 def test_the_table_lists_each_command_with_its_own_help(path, entry):
     # --help lists the table's help lines, so they must be what the command itself says.
     if isinstance(entry, Group):
