@@ -88,7 +88,8 @@ def _entries(table, path=()):
             yield path + (name,), entry
 
 
-@pytest.mark.parametrize("path,entry",
+@pytest.mark.parametrize(
+    "path,entry",
                          [pytest.param(p, e, id=" ".join(p)) for p, e in _entries(COMMANDS)])
 def test_the_table_lists_each_command_with_its_own_help(path, entry):
     # --help lists the table's help lines, so they must be what the command itself says.
