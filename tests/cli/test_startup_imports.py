@@ -90,7 +90,7 @@ def _entries(table, path=()):
 
 @pytest.mark.parametrize(
     "path,entry",
-                         [pytest.param(p, e, id=" ".join(p)) for p, e in _entries(COMMANDS)])
+    [pytest.param(p, e, id=" ".join(p)) for p, e in _entries(COMMANDS)])
 def test_the_table_lists_each_command_with_its_own_help(path, entry):
     # --help lists the table's help lines, so they must be what the command itself says.
     if isinstance(entry, Group):
@@ -107,7 +107,8 @@ def test_an_unknown_command_is_a_usage_error_with_a_suggestion(cli):
     assert res.exit_code == 2 and "No such command 'chek'. Did you mean 'check'?" in res.output
     assert "Usage: ilgate gate [OPTIONS] COMMAND [ARGS]..." in res.output
     res = cli("frobnicate")
-    assert res.exit_code == 2 and "No such command 'frobnicate'." in res.output and "Did you mean" not in res.output
+    assert res.exit_code == 2 and "No such command 'frobnicate'." in res.output
+    assert "Did you mean" not in res.output
 
 
 def test_groups_list_their_commands_in_table_order():
