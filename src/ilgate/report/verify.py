@@ -44,7 +44,7 @@ from ilgate.errors import IlgateError
 from ilgate.gate_file import parse_gate_file
 from ilgate.hashing import digest, file_sha256
 from ilgate.ledger import GENESIS, Ledger, LedgerEntry, verify_signatures
-from ilgate.report.build import report_digest
+from ilgate.report.digest import report_digest
 from ilgate.report.provenance import resolve
 from ilgate.signing import verify
 
