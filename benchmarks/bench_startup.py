@@ -12,9 +12,9 @@ tests/gates/fakes (the parent's imports do not count: only the children are meas
 
 Targets: `ilgate --help` <= 2x the bare typer + rich import; the whole `gate check
 --trusted-keys` of a signed decision <= 1.5 s CPU. Exit 1 if one is missed. A second peer, the
-`--help` of a two-command Typer app, shows what typer's own rich help rendering costs (it imports
-rich.markdown, markdown_it and pygments): `ilgate --help` cannot go below it without changing
-how help looks.
+`--help` of a two-command Typer app with Typer's default rich help, shows what that rendering
+costs (it imports rich.markdown, markdown_it and pygments): ilgate prints click's plain help and
+usage errors instead (ilgate.cli.MARKUP), which is what brings `--help` under the target.
 """
 
 from __future__ import annotations

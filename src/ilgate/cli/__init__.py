@@ -38,6 +38,14 @@ _python_showwarning = warnings.showwarning
 
 LEROBOT_IMPORT_LOGGER = "lerobot.utils.import_utils"
 
+# Help and usage errors in click's plain format, not Typer's rich panels: rendering a rich help
+# screen imports typer.rich_utils (rich.markdown, markdown_it, pygments), ~0.35 s of CPU on every
+# `--help` and usage error, more than twice what `import typer, rich` costs
+# (benchmarks/bench_startup.py); and a usage error is then one `Error: ...` line like every other.
+MARKUP = None
+# Help wraps at the terminal's width up to 120 columns (click's default caps it at 80).
+CONTEXT = {"max_content_width": 120}
+
 
 @dataclass(frozen=True)
 class Command:
@@ -101,7 +109,7 @@ COMMANDS: dict[str, Command | Group] = {
 
 def _load(module: str, name: str) -> TyperCommand:
     """Import ``module`` and return the command it registers as ``name``."""
-    commands = typer.Typer()
+    commands = typer.Typer(rich_markup_mode=MARKUP, context_settings=CONTEXT)
     importlib.import_module(module).register(commands)
     command = typer.main.get_group(commands).get_command(None, name)  # type: ignore[arg-type]
     if command is None:
@@ -125,7 +133,8 @@ class _LazyGroup(TyperGroup):
         if table is not None:
             self.table = table
         for name, entry in self.table.items():
-            self.add_command(TyperCommand(name=name, help=entry.help), name)
+            # short_help: the listing shows the whole line (click would cut it at ~45 columns).
+            self.add_command(TyperCommand(name=name, help=entry.help, short_help=entry.help), name)
 
     def resolve_command(self, ctx, args):  # noqa: D401 - click API
         name, stand_in, rest = super().resolve_command(ctx, args)  # unknown: usage error, suggestions
@@ -133,7 +142,8 @@ class _LazyGroup(TyperGroup):
             return name, stand_in, rest
         entry = self.table[name]
         if isinstance(entry, Group):
-            command = _LazyGroup(name=name, help=entry.help, no_args_is_help=True, table=entry.commands)
+            command = _LazyGroup(name=name, help=entry.help, no_args_is_help=True, table=entry.commands,
+                                 rich_markup_mode=MARKUP, context_settings=CONTEXT)
         else:
             command = _load(entry.module, name)
         return name, command, rest
@@ -165,6 +175,8 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=MARKUP,
+    context_settings=CONTEXT,
 )
 
 # No commands registered here: _IlgateGroup lists them from COMMANDS. The callback only makes
