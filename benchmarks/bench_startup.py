@@ -31,9 +31,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.gates.fakes
 
+from tests.gates.fakes import ladder_text, make_inputs, make_workspace, registry  # noqa: E402
+
 from ilgate.gates.runner import run_gates  # noqa: E402
 from ilgate.signing import generate_key, load_signing_key, write_trusted_keys  # noqa: E402
-from tests.gates.fakes import ladder_text, make_inputs, make_workspace, registry  # noqa: E402
 
 HELP_LIMIT = 2.0  # x the bare typer + rich import
 CHECK_LIMIT_S = 1.5  # CPU seconds for the whole gate check

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import pytest
 
-from tests.gates.fakes import ladder_text, make_inputs, make_workspace, read_json, registry
 from ilgate.decision import decision_digest, read_decision
-from ilgate.gate_file import parse_gate_file
 from ilgate.errors import ConfigError
+from ilgate.gate_file import parse_gate_file
 from ilgate.gates.config import parse_gate_text
 from ilgate.gates.runner import run_gates
 from ilgate.hashing import digest, digest_without
 from ilgate.ledger import GENESIS, Ledger
+from tests.gates.fakes import ladder_text, make_inputs, make_workspace, read_json, registry
 
 
 @pytest.fixture
@@ -55,7 +55,11 @@ def test_promotion_without_baseline_is_a_first_approval_and_enters_the_ledger(ws
     assert d["failed_thresholds"] == [] and d["blocking"] == []
     assert d["rollback_target"] is None  # the first approved checkpoint has nothing to roll back to
     entry = Ledger(ws.ledger).entries()[0]
-    assert (entry.checkpoint_id, entry.decision_digest, entry.stage) == (d["checkpoint_id"], d["digest"], "bc")
+    assert (entry.checkpoint_id, entry.decision_digest, entry.stage) == (
+        d["checkpoint_id"],
+        d["digest"],
+        "bc",
+    )
     assert entry.first_approval and entry.signature is None  # no key given: unsigned
     assert d["ledger"] == {"sequence": 0, "previous": GENESIS} and d["signature"] is None
     assert entry.decision_path == f"reports/{out.run_id}/decision.json"
@@ -83,7 +87,10 @@ def test_digests(ws):
     inputs = d["inputs"]
     assert set(inputs) == {"checkpoint", "baseline", "release", "processor", "gate_file", "code",
                            "evaluator_version", "run_options"}
-    assert {f["path"].rsplit("/", 1)[1] for f in inputs["checkpoint"]["files"]} == {"model.safetensors", "config.json"}
+    assert {f["path"].rsplit("/", 1)[1] for f in inputs["checkpoint"]["files"]} == {
+        "model.safetensors",
+        "config.json",
+    }
     assert set(d["rendered"]) == {"report.html", "report.md"}
 
 
@@ -99,7 +106,11 @@ def test_first_approval_only_where_the_gate_file_allows_it(ws):
     out = run(ws, ladder_text().replace("allow_first_approval = true\n", ""))
     assert read_json(out.decision_path)["decision"] == "reject"
     # With a baseline it is not a first approval, whatever the gate file says.
-    out = run(ws, ladder_text().replace("allow_first_approval = true", "allow_first_approval = false"), baseline=True)
+    out = run(
+        ws,
+        ladder_text().replace("allow_first_approval = true", "allow_first_approval = false"),
+        baseline=True,
+    )
     d = read_json(out.decision_path)
     assert d["decision"] == "promote" and not d["first_approval"]
     assert d["summary"] == "promote — every gate passed against ckpt-00000000000000b0"
@@ -118,7 +129,9 @@ def test_ladder_table_errors(old, new, message):
         parse_gate_text(text, source="g.toml", registry=registry())
     assert str(err.value) == f"g.toml: {message}"
     with pytest.raises(ConfigError) as err:
-        parse_gate_file(text, source="g.toml")  # gate check reads the file without the gates, by the same rule
+        parse_gate_file(
+            text, source="g.toml"
+        )  # gate check reads the file without the gates, by the same rule
     assert str(err.value) == f"g.toml: {message}"
 
 
@@ -133,15 +146,20 @@ def test_gate_check_reads_what_the_runner_reads():
     assert [g.thresholds for g in unchecked.gates] == [g.thresholds for g in ladder.gates]
     assert [g.options.model_dump() for g in unchecked.gates] == [
         {k: v for k, v in g.options.model_dump().items() if k in u.options.model_dump()}
-        for g, u in zip(ladder.gates, unchecked.gates)]
+        for g, u in zip(ladder.gates, unchecked.gates, strict=True)]
 
 
 def test_legacy_decision_is_readable(ws):
     """An ilgate.decision/1 file: rubber_stamp, no summary, no seal, digest over every key."""
     d = read_json(run(ws, ladder_text()).decision_path)
-    legacy = {k: v for k, v in d.items() if k not in ("summary", "first_approval", "ledger", "signature", "digest")}
-    legacy.update(format="ilgate.decision/1", rubber_stamp=True,
-                  rubber_stamp_reasons=["no baseline checkpoint: the candidate was not compared with anything"])
+    legacy = {
+        k: v for k, v in d.items() if k not in ("summary", "first_approval", "ledger", "signature", "digest")
+    }
+    legacy.update(
+        format="ilgate.decision/1",
+        rubber_stamp=True,
+        rubber_stamp_reasons=["no baseline checkpoint: the candidate was not compared with anything"],
+    )
     legacy["digest"] = digest_without(legacy)
     assert decision_digest(legacy) == legacy["digest"]
     old = read_decision(legacy)

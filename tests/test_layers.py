@@ -107,9 +107,11 @@ def _table_imports() -> list[Import]:
                       for t in (node.targets if isinstance(node, ast.Assign) else [node.target]))]
     assert len(tables) == 1, f"{CLI_TABLE}: expected one COMMANDS table, found {len(tables)}"
     where = CLI_TABLE.relative_to(ROOT).as_posix()
-    return [Import("cli", _package_of(node.value), node.value, f"{where}:{node.lineno}", False)
-            for node in ast.walk(tables[0])
-            if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.startswith("ilgate.")]
+    return [
+        Import("cli", _package_of(node.value), node.value, f"{where}:{node.lineno}", False)
+        for node in ast.walk(tables[0])
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.startswith("ilgate.")
+    ]
 
 
 def _imports() -> list[Import]:

@@ -16,9 +16,19 @@ from typer.testing import CliRunner
 
 from ilgate.cli import app
 from ilgate.hashing import canonical
-from ilgate.processor import (ACTION_IS_PAD, action_chunk, freeze_processor, lerobot_normalization_mapping,
-                              lerobot_stats, load_processor, normalize, processor_id_for, read_config,
-                              unnormalize, verify_processor)
+from ilgate.processor import (
+    ACTION_IS_PAD,
+    action_chunk,
+    freeze_processor,
+    lerobot_normalization_mapping,
+    lerobot_stats,
+    load_processor,
+    normalize,
+    processor_id_for,
+    read_config,
+    unnormalize,
+    verify_processor,
+)
 from ilgate.release.freeze import freeze_dataset, load_release
 from ilgate.release.synthetic import write_ilgate_dataset
 from ilgate.workspace import init_workspace
@@ -65,7 +75,12 @@ def test_freeze_processor_cli_and_golden_batch(ws, release_id):
     last = frames[-1]
     assert last.values[ACTION_IS_PAD] == [False, True, True, True]  # past the end: padded and masked
     assert last.values["action"][1] == last.values["action"][0]  # ... repeating the last action
-    assert set(last.digests) == {"observation.state", "observation.environment_state", "action", ACTION_IS_PAD}
+    assert set(last.digests) == {
+        "observation.state",
+        "observation.environment_state",
+        "action",
+        ACTION_IS_PAD,
+    }
     # Same release and config: same id.
     assert freeze_processor(ws, release_id).processor_id == pid
 
@@ -130,7 +145,9 @@ def test_normalize_then_unnormalize_round_trips(ws, release_id, tmp_path, mode, 
         assert z.dtype == dtype and z.shape == x.shape
         np.testing.assert_allclose(unnormalize(proc, key, z), x, atol=1e-6, rtol=0)
         if mode == "mean_std":
-            np.testing.assert_allclose(z, (x - np.float64(proc.stats[key].mean)) / proc.stats[key].std, atol=1e-5)
+            np.testing.assert_allclose(
+                z, (x - np.float64(proc.stats[key].mean)) / proc.stats[key].std, atol=1e-5
+            )
 
 
 def test_min_max_with_a_constant_dimension_round_trips(ws, release_id, tmp_path):
@@ -161,11 +178,18 @@ def test_lerobot_stats_match_lerobots_own_normalizer(ws, release_id):
     mapping = lerobot_normalization_mapping(proc)
     assert mapping == {"STATE": "MEAN_STD", "ENV": "MEAN_STD", "ACTION": "MEAN_STD"}
     dims = {k: len(v["mean"]) for k, v in stats.items()}
-    features = {"observation.state": PolicyFeature(FeatureType.STATE, (dims["observation.state"],)),
-                "observation.environment_state": PolicyFeature(FeatureType.ENV, (dims["observation.environment_state"],)),
-                "action": PolicyFeature(FeatureType.ACTION, (dims["action"],))}
-    step = NormalizerProcessorStep(features=features, stats=stats,
-                                   norm_map={FeatureType(k): NormalizationMode(v) for k, v in mapping.items()})
+    features = {
+        "observation.state": PolicyFeature(FeatureType.STATE, (dims["observation.state"],)),
+        "observation.environment_state": PolicyFeature(
+            FeatureType.ENV, (dims["observation.environment_state"],)
+        ),
+        "action": PolicyFeature(FeatureType.ACTION, (dims["action"],)),
+    }
+    step = NormalizerProcessorStep(
+        features=features,
+        stats=stats,
+        norm_map={FeatureType(k): NormalizationMode(v) for k, v in mapping.items()},
+    )
     rng = np.random.default_rng(0)
     obs = {k: rng.standard_normal((5, d)).astype(np.float32) for k, d in dims.items() if k != "action"}
     ours = {k: normalize(proc, k, v) for k, v in obs.items()}
@@ -198,7 +222,10 @@ def test_processor_config_errors(ws, release_id, tmp_path):
 def test_freeze_processor_refuses_a_damaged_release(ws, release_id):
     shutil.rmtree(ws.release_dir(release_id) / "meta" / "episodes")
     result = cli("freeze-processor", "--release", release_id)
-    assert result.exit_code == 1 and "is damaged (missing: meta/episodes/chunk-000/file-000.parquet)" in result.stderr
+    assert (
+        result.exit_code == 1
+        and "is damaged (missing: meta/episodes/chunk-000/file-000.parquet)" in result.stderr
+    )
 
 
 def test_golden_values_are_canonical(ws, release_id):

@@ -6,8 +6,15 @@ import math
 
 import pytest
 
-from ilgate.statistics import (detectable_difference, episodes_for, mcnemar_exact, paired_difference,
-                               t_interval, wilson, wilson_low_probability)
+from ilgate.statistics import (
+    detectable_difference,
+    episodes_for,
+    mcnemar_exact,
+    paired_difference,
+    t_interval,
+    wilson,
+    wilson_low_probability,
+)
 
 
 def test_wilson_known_values():

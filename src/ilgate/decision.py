@@ -28,12 +28,12 @@ from typing import Any, Final, Literal
 
 from pydantic import Field, model_validator
 
-from ilgate.verdicts import Frozen, GateResult, GateStatus, Verdict, evaluate
 from ilgate.fsio import atomic_write_json
 from ilgate.gate_file import GateFile
 from ilgate.hashing import canonical, digest, digest_without
 from ilgate.signing import SigningKey
 from ilgate.signing import statement as signed_statement
+from ilgate.verdicts import Frozen, GateResult, GateStatus, evaluate
 
 FORMAT: Final = "ilgate.decision/2"
 LEGACY_FORMAT = "ilgate.decision/1"  # rubber_stamp, no seal
@@ -197,7 +197,9 @@ def decide(results: Sequence[GateResult], *, baseline_id: str | None,
 
 def _summary(verdict: str, first: bool, baseline_id: str | None, blocking: list[str]) -> str:
     if verdict == "promote":
-        return f"promote — {FIRST_APPROVAL}" if first else f"promote — every gate passed against {baseline_id}"
+        return (
+            f"promote — {FIRST_APPROVAL}" if first else f"promote — every gate passed against {baseline_id}"
+        )
     more = f" (and {len(blocking) - 1} more)" if len(blocking) > 1 else ""
     return f"reject — {blocking[0]}{more}"
 
@@ -298,7 +300,9 @@ def rederive(recorded: Decision, report: dict[str, Any], gate_file: GateFile) ->
         problems.append(f"the decision says {recorded.decision}, its report and gate file say "
                         f"{again.decision}" + (f" ({again.blocking[0]})" if again.blocking else ""))
     mine, theirs = again.model_dump(mode="json"), recorded.model_dump(mode="json")
-    differ = sorted(k for k in mine if k not in ("digest", *SEAL) and canonical(mine[k]) != canonical(theirs[k]))
+    differ = sorted(
+        k for k in mine if k not in ("digest", *SEAL) and canonical(mine[k]) != canonical(theirs[k])
+    )
     if differ:
         problems.append(f"the decision's {', '.join(differ)} differ from what its report gives")
     if gate_file.name != recorded.ladder:

@@ -52,7 +52,7 @@ class UncheckedOptions(GateOptions):
         return dict(self.model_extra or {})
 
 
-O = TypeVar("O", bound="GateOptions")
+OptionsT = TypeVar("OptionsT", bound="GateOptions")
 
 # Option changes keyed by the Options model they change: {SimulationOptions: {"seed": 7}}.
 OptionUpdates = Mapping[type[GateOptions], Mapping[str, Any]]
@@ -68,7 +68,7 @@ class GateConfig(Frozen):
     options: SerializeAsAny[GateOptions] = Field(
         default_factory=GateOptions, description="the gate's Options model (UncheckedOptions until checked)")
 
-    def options_as(self, kind: type[O]) -> O:
+    def options_as(self, kind: type[OptionsT]) -> OptionsT:
         """The options as the Options model ``kind`` (ConfigError when they are another model, e.g.
         a gate file the gates never checked)."""
         if not isinstance(self.options, kind):
@@ -82,8 +82,11 @@ class GateFile(Frozen):
 
     name: str = Field("default", description="[ladder] name: the ledger groups approved checkpoints by "
                                              "ladder and task")
-    allow_first_approval: bool = Field(False, description="[ladder] allow_first_approval: may a checkpoint "
-                                                          "with no baseline be promoted on its value bounds alone?")
+    allow_first_approval: bool = Field(
+        False,
+        description="[ladder] allow_first_approval: may a checkpoint "
+        "with no baseline be promoted on its value bounds alone?",
+    )
     gates: tuple[GateConfig, ...] = Field(description="in run order")
 
     @property

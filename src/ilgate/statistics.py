@@ -144,7 +144,9 @@ def episodes_for(target: float, expect: float, power: float = 0.8, limit: int = 
         if not 0.0 < v < 1.0:
             raise ValueError(f"{name} must be in (0, 1), got {v}")
     if expect <= target:
-        raise ValueError(f"expect must exceed target to be demonstrable, got expect {expect} <= target {target}")
+        raise ValueError(
+            f"expect must exceed target to be demonstrable, got expect {expect} <= target {target}"
+        )
     # The probability is saw-toothed in n; scan upward (cheap: a binomial pmf per n).
     for n in range(1, limit + 1):
         if wilson_low_probability(n, expect, target) >= power:

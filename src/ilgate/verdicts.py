@@ -86,7 +86,9 @@ class Threshold(Frozen):
         if change and self.absolute is None and self.relative is None:
             raise ValueError(f"change threshold on {self.metric!r} needs absolute and/or relative")
         if value and self.lower is not None and self.upper is not None and self.lower > self.upper:
-            raise ValueError(f"threshold on {self.metric!r}: lower > upper, got {self.lower} and {self.upper}")
+            raise ValueError(
+                f"threshold on {self.metric!r}: lower > upper, got {self.lower} and {self.upper}"
+            )
         return self
 
     @property
@@ -112,12 +114,16 @@ class Threshold(Frozen):
 class PairedValues(Frozen):
     """One metric's values per matched unit for both arms: what a change bound is tested on."""
 
-    unit: Literal["episode", "frame"] = Field(description="one pair: an evaluation episode (same seed) or a test frame")
+    unit: Literal["episode", "frame"] = Field(
+        description="one pair: an evaluation episode (same seed) or a test frame"
+    )
     keys: list[int] = Field(description="the matched units in order: episode seeds or test-frame rows")
     candidate: list[float]
     baseline: list[float]
     binary: bool = Field(False, description="success/failure outcomes: exact McNemar beside the bootstrap")
-    aggregate: Literal["mean", "sum"] = Field("mean", description="the metric is the mean (or sum) over units")
+    aggregate: Literal["mean", "sum"] = Field(
+        "mean", description="the metric is the mean (or sum) over units"
+    )
 
     @model_validator(mode="after")
     def _matched(self) -> "PairedValues":
@@ -142,16 +148,22 @@ class ThresholdResult(Frozen):
     change: float | None = Field(None, description="candidate - baseline")
     relative_change: float | None = Field(None, description="(candidate - baseline) / |baseline|")
     # A change bound's paired test (absent for value bounds and unevaluated change bounds).
-    test: str | None = Field(None, description="the paired test, e.g. 'paired bootstrap (...) + exact McNemar'")
+    test: str | None = Field(
+        None, description="the paired test, e.g. 'paired bootstrap (...) + exact McNemar'"
+    )
     pairs: int | None = Field(None, description="matched units (episodes or frames) the test ran on")
     unit: str | None = Field(None, description="what one pair is: 'episode' (same seed) or 'frame'")
-    gain: float | None = Field(None, description="paired gain, signed so higher is better, on the metric's scale")
+    gain: float | None = Field(
+        None, description="paired gain, signed so higher is better, on the metric's scale"
+    )
     gain_lower: float | None = Field(None, description="its one-sided 95 % lower bound")
     relative_gain: float | None = Field(None, description="gain / |baseline|")
     relative_gain_lower: float | None = Field(None, description="its one-sided 95 % lower bound")
     required: float | None = Field(None, description="what gain_lower must reach (absolute, signed as gain)")
     relative_required: float | None = Field(None, description="what relative_gain_lower must reach")
-    p_value: float | None = Field(None, description="exact McNemar p (one-sided, candidate better) for binary outcomes")
+    p_value: float | None = Field(
+        None, description="exact McNemar p (one-sided, candidate better) for binary outcomes"
+    )
     detectable: float | None = Field(
         None, description="smallest gain (metric's scale) these pairs detect at one-sided 5 % with 80 % "
                           "power (binary: worst-case spread)")
@@ -216,7 +228,8 @@ def _paired_verdict(t: Threshold, common: dict, v: float, b: float | None,
             # Relative change from a zero baseline (in the data, or in 5 % or more of the
             # resamples) is unbounded: only "no worse than zero" can pass.
             ok = lower >= -_TOLERANCE
-            rel_why = f"baseline mean is 0 (or often 0 when resampled), so only a gain >= 0 passes; lower bound {lower:+.4g}"
+            rel_why = ("baseline mean is 0 (or often 0 when resampled), so only a gain >= 0 passes; lower "
+                       f"bound {lower:+.4g}")
         else:
             ok = d.relative_lower >= need - _TOLERANCE
             rel_why = f"relative lower bound {d.relative_lower:+.4g} < {need:+.4g}"
@@ -265,7 +278,9 @@ class GateResult(Frozen):
     paired: dict[str, PairedValues] = Field(
         default_factory=dict, description="metric -> both arms' values on the matched episodes / frames "
                                           "(what change bounds are tested on; empty without a baseline)")
-    details: dict[str, Any] = Field(default_factory=dict, description="structured data for the report's plots")
+    details: dict[str, Any] = Field(
+        default_factory=dict, description="structured data for the report's plots"
+    )
     artifacts: list[ArtifactRef] = Field(default_factory=list)
     evidence: dict[str, str] = Field(default_factory=dict,
                                      description="promotion-checklist item id -> evidence line")

@@ -19,15 +19,24 @@ def test_bound_on_a_metric_the_gate_does_not_produce(cli, ws):
 
 
 def test_change_bound_without_paired_data(cli, ws):
-    gates = _edited_gate_file(ws, '''  metric = "success_loss.in_budget"''', '''  metric = "success_rate.nominal"
+    gates = _edited_gate_file(
+        ws,
+        '''  metric = "success_loss.in_budget"''',
+        '''  metric = "success_rate.nominal"
   direction = "higher_is_better"
   absolute = -0.1
   note = "no paired data"
 
   [[gate.threshold]]
-  metric = "success_loss.in_budget"''')
-    assert_error(_run(cli, gates), 1,
-                 "bad.toml: gate[3] (delay_drop): threshold[1] is a change bound on 'success_rate.nominal', for "
-                 "which gate delay_drop reports no paired per-episode or per-frame values, so no paired test can "
-                 "judge it (paired: none); bound its value instead")
-    assert not (ws.root / "reports").exists() or not any(p.name.startswith("run-") for p in (ws.root / "reports").iterdir())
+  metric = "success_loss.in_budget"''',
+    )
+    assert_error(
+        _run(cli, gates),
+        1,
+        "bad.toml: gate[3] (delay_drop): threshold[1] is a change bound on 'success_rate.nominal', for "
+        "which gate delay_drop reports no paired per-episode or per-frame values, so no paired test can "
+        "judge it (paired: none); bound its value instead",
+    )
+    assert not (ws.root / "reports").exists() or not any(
+        p.name.startswith("run-") for p in (ws.root / "reports").iterdir()
+    )

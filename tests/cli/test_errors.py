@@ -92,8 +92,11 @@ def test_gate_run_only_nothing(cli, ws, only):
 
 
 def test_train_unknown_stage(cli, ws):
-    assert_error(cli("train", "--stage", "nope", "--release", "rel-x", "--processor", "proc-x"), 2,
-                 "--stage must be one of bc, chunked, act, window_mlp, window_bc, latent_forecast, got 'nope'")
+    assert_error(
+        cli("train", "--stage", "nope", "--release", "rel-x", "--processor", "proc-x"),
+        2,
+        "--stage must be one of bc, chunked, act, window_mlp, window_bc, latent_forecast, got 'nope'",
+    )
 
 
 def test_train_unknown_release(cli, ws):

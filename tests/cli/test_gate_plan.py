@@ -20,7 +20,10 @@ def test_plan_gives_the_smallest_episodes(cli, tmp_path, monkeypatch):
     n, k = out["episodes"], out["successes_needed"]
     assert (n, k) == (99, 95)
     # n reaches the power and no smaller n does; k is the fewest successes whose bound reaches 0.9
-    assert out["achieved_power"] == pytest.approx(wilson_low_probability(99, 0.97, 0.9)) and out["achieved_power"] >= 0.8
+    assert (
+        out["achieved_power"] == pytest.approx(wilson_low_probability(99, 0.97, 0.9))
+        and out["achieved_power"] >= 0.8
+    )
     assert all(wilson_low_probability(m, 0.97, 0.9) < 0.8 for m in range(1, n))
     assert wilson(k, n)[0] >= 0.9 > wilson(k - 1, n)[0]
     text = cli("gate", "plan", "--target", "0.5", "--expect", "0.8", "--power", "0.9").stdout

@@ -7,7 +7,6 @@ import json
 import stat
 
 from ilgate.signing import load_signing_key, load_trusted_keys
-
 from tests.cli.test_errors import assert_error
 
 
@@ -36,8 +35,11 @@ def test_the_private_key_stays_out_of_the_repository(cli, tmp_path, monkeypatch)
     repo = tmp_path / "repo"
     (repo / ".git").mkdir(parents=True)
     monkeypatch.chdir(repo)
-    assert_error(cli("keys", "generate", "--out", repo / "secrets" / "k.pem"), 2,
-                 f"the private key must live outside the repository ({repo}), got {repo / 'secrets' / 'k.pem'}")
+    assert_error(
+        cli("keys", "generate", "--out", repo / "secrets" / "k.pem"),
+        2,
+        f"the private key must live outside the repository ({repo}), got {repo / 'secrets' / 'k.pem'}",
+    )
 
 
 def test_an_existing_key_is_never_overwritten(cli, ws, tmp_path):

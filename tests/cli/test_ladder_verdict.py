@@ -34,7 +34,9 @@ def test_nothing_promoted_prints_the_verdict_and_exits_3(cli, ws, monkeypatch):
     assert res.exit_code == 3, res.output
     assert f"verdict: {VERDICT}" in res.stdout
     assert "Error" not in res.stderr
-    res = cli("ladder", "run", "--release", "rel-0000", "--processor", "proc-0000", "--episodes", "30", "--json")
+    res = cli(
+        "ladder", "run", "--release", "rel-0000", "--processor", "proc-0000", "--episodes", "30", "--json"
+    )
     assert res.exit_code == 3 and json.loads(res.stdout)["verdict"] == VERDICT
 
 
@@ -43,8 +45,9 @@ def test_too_few_episodes_warns_before_the_run(cli, ws, monkeypatch):
     monkeypatch.setattr(cli_ladder, "run_ladder", lambda *a, **kw: _outcome("chunked"))
     res = cli("ladder", "run", "--release", "rel-0000", "--processor", "proc-0000", "--episodes", "10")
     assert res.exit_code == 0, res.output
-    assert res.stderr.startswith("Warning: gate simulation runs 10 episode(s): success_rate.ci_low >= 0.5 needs "
-                                 "9/10 successes")
+    assert res.stderr.startswith(
+        "Warning: gate simulation runs 10 episode(s): success_rate.ci_low >= 0.5 needs 9/10 successes"
+    )
 
 
 def test_a_preset_fills_what_the_command_line_leaves_out(cli, ws, monkeypatch):
@@ -63,9 +66,15 @@ def test_a_preset_fills_what_the_command_line_leaves_out(cli, ws, monkeypatch):
 def test_an_unknown_preset_or_one_for_another_task_is_a_usage_error(cli, ws, monkeypatch):
     _fake_ids(ws)
     res = cli("ladder", "run", "--release", "rel-0000", "--processor", "proc-0000", "--preset", "stack")
-    assert res.exit_code == 2 and res.stderr.strip() == "Error: unknown preset 'stack'; choose one of lift, square"
+    assert (
+        res.exit_code == 2
+        and res.stderr.strip() == "Error: unknown preset 'stack'; choose one of lift, square"
+    )
     monkeypatch.setattr(cli_ladder, "load_release", lambda w, rid: (type("R", (), {"task_card": type(
         "C", (), {"task": "lift"})})(), None))
     res = cli("ladder", "run", "--release", "rel-0000", "--processor", "proc-0000", "--preset", "square")
     assert res.exit_code == 2
-    assert res.stderr.strip() == "Error: --preset square is for task square; release rel-00000000000000aa is lift"
+    assert (
+        res.stderr.strip()
+        == "Error: --preset square is for task square; release rel-00000000000000aa is lift"
+    )

@@ -128,7 +128,9 @@ class ExpertBacked:
         self.manifest, self.live, self.expert = manifest, live, None
         proc = w.processor
         self.keys = list(proc.observation_keys)
-        data = read_frames(w.release_path, [*self.keys, proc.action_key], [e.episode_index for e in w.release.episodes])
+        data = read_frames(
+            w.release_path, [*self.keys, proc.action_key], [e.episode_index for e in w.release.episodes]
+        )
         self.mean = np.concatenate([np.asarray(proc.stats[k].mean) for k in self.keys])
         self.std = np.concatenate([np.asarray(proc.stats[k].std) for k in self.keys])
         self.x = self._z({k: data.columns[k] for k in self.keys})  # (N, D)
@@ -258,8 +260,11 @@ def test_stateless_perturbations_are_functions_of_the_observation():
     jumpy = DiscontinuousChunks(Ramp())
     assert np.array_equal(jumpy.predict_chunk([obs]), jumpy.predict_chunk([obs]))
     seen = []
-    noisy = ObservationNoise(type("Spy", (Ramp,), {"predict_chunk": lambda s, h: seen.append(h) or np.zeros((4, 7))})(),
-                             0.5, {"observation.state": np.ones(9)})
+    noisy = ObservationNoise(
+        type("Spy", (Ramp,), {"predict_chunk": lambda s, h: seen.append(h) or np.zeros((4, 7))})(),
+        0.5,
+        {"observation.state": np.ones(9)},
+    )
     noisy.predict_chunk([obs]), noisy.predict_chunk([obs])
     assert np.array_equal(seen[0][0]["observation.state"], seen[1][0]["observation.state"])
     assert not np.array_equal(seen[0][0]["observation.state"], obs["observation.state"])
@@ -297,13 +302,19 @@ def test_reseeded_gate_files_move_every_seed():
     w = world()
     inputs = load_inputs(w.ws, w.chunked.manifest.checkpoint_id, None, None)
     moved = efficacy.reseeded(inputs.ladder, 2)
-    for before, after in zip(inputs.ladder.gates, moved.gates):
+    for before, after in zip(inputs.ladder.gates, moved.gates, strict=True):
         if hasattr(before.options, "seed"):
             assert after.options.seed == before.options.seed + 2 * efficacy.RESEED_STRIDE
     slow = efficacy.slow_inference_options(inputs)
     dd = inputs.ladder.gate("delay_drop").options
-    assert slow[DelayDropOptions]["latency_steps"] == [x + 3 for x in dd.latency_steps]  # deadline H_e = 2, + 1
-    assert set(slow) == {SequenceReplayOptions, DelayDropOptions, ShadowOptions}  # the gates that inject latency
+    assert slow[DelayDropOptions]["latency_steps"] == [
+        x + 3 for x in dd.latency_steps
+    ]  # deadline H_e = 2, + 1
+    assert set(slow) == {
+        SequenceReplayOptions,
+        DelayDropOptions,
+        ShadowOptions,
+    }  # the gates that inject latency
     slowed = inputs.ladder.with_options(slow)
     assert slowed.gate("delay_drop").options.latency_steps == slow[DelayDropOptions]["latency_steps"]
     assert slowed.gate("simulation").options == inputs.ladder.gate("simulation").options
@@ -319,38 +330,79 @@ def test_change_bounds_count_only_when_the_arms_ran_against_the_clean_checkpoint
                              '  [[gate.threshold]]\n  metric = "action_l1"\n  upper = 0.1\n'
                              '  [[gate.threshold]]\n  metric = "action_l1"\n  direction = "lower_is_better"\n'
                              '  relative = 0.1\n')
-    arm = efficacy.Arm(name="permuted_actions", what="", statuses={"offline": "fail"}, wall_s=0.0,
-                       catches=(efficacy.Catch("offline", "action_l1 <= 0.1", 0.2),), family="permuted_actions",
-                       owner="offline")
+    arm = efficacy.Arm(
+        name="permuted_actions",
+        what="",
+        statuses={"offline": "fail"},
+        wall_s=0.0,
+        catches=(efficacy.Catch("offline", "action_l1 <= 0.1", 0.2),),
+        family="permuted_actions",
+        owner="offline",
+    )
     alone = efficacy.coverage(ladder, [arm])
     assert [(c["hit_by"], c["evaluated"]) for c in alone] == [(["permuted_actions"], True), ([], False)]
     paired = efficacy.coverage(ladder, [arm], paired=True)
     assert [c["evaluated"] for c in paired] == [True, True]
     clean = efficacy.Arm(name="clean", what="", statuses={"offline": "pass"}, catches=(), wall_s=0.0)
-    out = efficacy.Outcome(efficacy_id="eff-0", checkpoint_id="ckpt-0", clean=clean, arms=(arm,), coverage=paired,
-                           graded={}, false_reject=None, wall_s={})
+    out = efficacy.Outcome(
+        efficacy_id="eff-0",
+        checkpoint_id="ckpt-0",
+        clean=clean,
+        arms=(arm,),
+        coverage=paired,
+        graded={},
+        false_reject=None,
+        wall_s={},
+    )
     assert out.targets["thresholds_hit_by_nothing"] == ["offline: (action_l1 - baseline) / |baseline| <= 0.1"]
     assert not out.targets["met"]
 
 
 def test_a_failed_change_bound_is_shown_by_its_paired_bound_not_the_candidates_value():
-    from ilgate.verdicts import GateResult, GateStatus, Threshold, ThresholdResult, Verdict
     from ilgate.efficacy.table import table_rows
+    from ilgate.verdicts import GateResult, GateStatus, Threshold, ThresholdResult, Verdict
 
     rel = Threshold(metric="action_l1", direction="lower_is_better", relative=0.1)
     gain = Threshold(metric="success_rate", direction="higher_is_better", absolute=-0.05)
     value = Threshold(metric="action_l1", upper=0.1)
     results = (
         # The candidate's 0.039 reads as a pass against "<= 0.1"; the paired bound (+25 % worse) fails.
-        ThresholdResult(threshold=rel, kind="change", bound=rel.describe(), value=0.039, baseline=0.031,
-                        gain=-0.008, gain_lower=-0.012, relative_gain=-0.26, relative_gain_lower=-0.25,
-                        relative_required=-0.1, verdict=Verdict.FAIL),
-        ThresholdResult(threshold=gain, kind="change", bound=gain.describe(), value=0.84, baseline=0.95,
-                        gain=-0.11, gain_lower=-0.21, required=-0.05, verdict=Verdict.FAIL),
-        ThresholdResult(threshold=value, kind="value", bound=value.describe(), value=0.2, verdict=Verdict.FAIL),
+        ThresholdResult(
+            threshold=rel,
+            kind="change",
+            bound=rel.describe(),
+            value=0.039,
+            baseline=0.031,
+            gain=-0.008,
+            gain_lower=-0.012,
+            relative_gain=-0.26,
+            relative_gain_lower=-0.25,
+            relative_required=-0.1,
+            verdict=Verdict.FAIL,
+        ),
+        ThresholdResult(
+            threshold=gain,
+            kind="change",
+            bound=gain.describe(),
+            value=0.84,
+            baseline=0.95,
+            gain=-0.11,
+            gain_lower=-0.21,
+            required=-0.05,
+            verdict=Verdict.FAIL,
+        ),
+        ThresholdResult(
+            threshold=value, kind="value", bound=value.describe(), value=0.2, verdict=Verdict.FAIL
+        ),
     )
-    r = GateResult(gate="offline", owner="dataset/processors", status=GateStatus.FAIL, metrics={}, thresholds=results,
-                   reason="")
+    r = GateResult(
+        gate="offline",
+        owner="dataset/processors",
+        status=GateStatus.FAIL,
+        metrics={},
+        thresholds=results,
+        reason="",
+    )
     got = [(c.threshold, c.value, c.judged_on) for c in efficacy.catches_of((r,))]
     assert got == [(rel.describe(), 0.25, efficacy.PAIRED), (gain.describe(), -0.21, efficacy.PAIRED),
                    (value.describe(), 0.2, "value")]

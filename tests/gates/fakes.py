@@ -12,11 +12,11 @@ import numpy as np
 
 from ilgate.fsio import atomic_write_bytes, atomic_write_json
 from ilgate.gates import GATES
-from ilgate.verdicts import GateResult, PairedValues
 from ilgate.gates.base import Gate, GateOptions, Metric, RunContext
 from ilgate.gates.config import parse_gate_text
 from ilgate.gates.runner import RunInputs, input_refs
 from ilgate.release.manifest import TaskCard
+from ilgate.verdicts import GateResult, PairedValues
 from ilgate.workspace import Workspace, init_workspace
 
 RELEASE_ID = "rel-00000000000000aa"
@@ -47,10 +47,21 @@ def fake_manifest(checkpoint_id: str, stage: str = "bc", chunk_size: int = 1, n_
     curves = {"train": {"step": [1, 2, 3], "values": {"loss": [1.0, 0.5, 0.25]}},
               "val": {"step": [3], "values": {"loss": [0.4]}}}
     # The rung's facts the gates ask for (ilgate.gates.rung): an "act" fake trains with the VAE.
-    return SimpleNamespace(checkpoint_id=checkpoint_id, stage=stage, release_id=RELEASE_ID,
-                           processor_id=PROCESSOR_ID, n_obs_steps=n_obs_steps, chunk_size=chunk_size,
-                           n_action_steps=n_action_steps, seed=0, steps=3, curves=curves,
-                           policy_config={"use_vae": stage == "act"}, aggregation="none", aggregation_weight=None)
+    return SimpleNamespace(
+        checkpoint_id=checkpoint_id,
+        stage=stage,
+        release_id=RELEASE_ID,
+        processor_id=PROCESSOR_ID,
+        n_obs_steps=n_obs_steps,
+        chunk_size=chunk_size,
+        n_action_steps=n_action_steps,
+        seed=0,
+        steps=3,
+        curves=curves,
+        policy_config={"use_vae": stage == "act"},
+        aggregation="none",
+        aggregation_weight=None,
+    )
 
 
 def make_workspace(root: Path) -> Workspace:
@@ -71,9 +82,15 @@ def add_release(ws: Workspace) -> SimpleNamespace:
     atomic_write_bytes(ws.release_dir(RELEASE_ID) / "data/chunk-000/file-000.parquet", data)
     from ilgate.hashing import sha256_bytes
 
-    atomic_write_json(ws.manifest_path("datasets", RELEASE_ID), {
-        "release_id": RELEASE_ID,
-        "files": [{"path": "data/chunk-000/file-000.parquet", "sha256": sha256_bytes(data), "size": len(data)}]})
+    atomic_write_json(
+        ws.manifest_path("datasets", RELEASE_ID),
+        {
+            "release_id": RELEASE_ID,
+            "files": [
+                {"path": "data/chunk-000/file-000.parquet", "sha256": sha256_bytes(data), "size": len(data)}
+            ],
+        },
+    )
     card = TaskCard(task="lift", env_name="Lift", controller="OSC_POSE", fps=20, action_key="action",
                     action_semantics="proposal", state_key="observation.state",
                     env_state_key="observation.environment_state",
@@ -103,7 +120,10 @@ class ScriptedGate(Gate):
     Named after a real gate, it takes that gate's owner and checklist declarations."""
 
     Options = ScriptedOptions
-    metrics = (Metric("score", "1", "what the test chose", paired=True), Metric("episodes", "count", "rollouts"))
+    metrics = (
+        Metric("score", "1", "what the test chose", paired=True),
+        Metric("episodes", "count", "rollouts"),
+    )
     episodes_override = True  # behaves like the simulation gate: --episodes sets its rollouts
 
     def __init__(self, name: str, calls: list[str] | None = None, baseline_value: float = 1.0):
@@ -121,8 +141,18 @@ class ScriptedGate(Gate):
         base = {"score": self.baseline_value, "episodes": ctx.episodes} if ctx.baseline else None
         # Every matched unit scores the same, so the paired bound is the point difference.
         units = list(ctx.seeds) or [0]
-        paired = {"score": PairedValues(unit="episode", keys=units, candidate=[ctx.options.value] * len(units),
-                                        baseline=[self.baseline_value] * len(units))} if ctx.baseline else None
+        paired = (
+            {
+                "score": PairedValues(
+                    unit="episode",
+                    keys=units,
+                    candidate=[ctx.options.value] * len(units),
+                    baseline=[self.baseline_value] * len(units),
+                )
+            }
+            if ctx.baseline
+            else None
+        )
         art = ctx.write_artifact("scores", {"value": ctx.options.value, "seeds": list(ctx.seeds)})
         return self.result(ctx, metrics, base, artifacts=[art], details={"seeds": list(ctx.seeds)},
                            evidence={"bc_failure": "scripted"}, paired=paired)

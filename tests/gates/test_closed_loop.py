@@ -8,7 +8,7 @@ import pytest
 
 from ilgate.gates import GATES
 from ilgate.gates.closed_loop import REASONS, Episode, rollout
-from ilgate.gates.timing import timing_contract, derive_contract, keys, state_scale
+from ilgate.gates.timing import derive_contract, keys, state_scale, timing_contract
 from ilgate.release.frames import read_frames
 from ilgate.runtime import FaultProfile, RejectReason
 from ilgate.sim import envs
@@ -75,7 +75,9 @@ def test_the_same_successes_and_failures_with_a_policy_that_succeeds(monkeypatch
     dd = GATES["delay_drop"].measure(context("delay_drop", opts + grid, candidate=policy))
     outcomes = [(e.seed, e.success) for e in sim.summary.episodes]
     assert any(ok for _, ok in outcomes)  # not a comparison of failures only
-    assert outcomes == [(e["seed"], e["success"]) for e in dd.result.details["profiles"]["lat0_drop00"]["per_episode"]]
+    assert outcomes == [
+        (e["seed"], e["success"]) for e in dd.result.details["profiles"]["lat0_drop00"]["per_episode"]
+    ]
     assert sim.result.metrics["steps"] == dd.result.metrics["ticks_checked"]
     assert sim.result.metrics["underrun_rate"] == dd.result.metrics["underrun_rate.lat0_drop00"] == 0
 
@@ -114,7 +116,10 @@ def test_state_step_is_the_train_splits_p99_per_frame_change():
     state_key = keys(ctx)[0]
     data = read_frames(w.release_path, [state_key], w.release.split_episodes("train"))
     x = data.columns[state_key].astype(np.float64) / np.asarray(state_scale(w.release, state_key))
-    steps = [np.linalg.norm(np.diff(x[s:s + n], axis=0), axis=1) for s, n in zip(data.starts, data.lengths)]
+    steps = [
+        np.linalg.norm(np.diff(x[s : s + n], axis=0), axis=1)
+        for s, n in zip(data.starts, data.lengths, strict=True)
+    ]
     p99 = float(np.percentile(np.concatenate(steps), 99))
     assert c.executor.state_step == pytest.approx(p99) and c.motion.p99 == pytest.approx(p99)
     rec = c.record()
@@ -168,5 +173,7 @@ def test_rollout_hooks_take_over_and_send_another_action():
         env.close()
     m = ep.run.metrics
     assert ep.ticks == 12 and len(sent) == 12 and m.withheld_ticks == 4 and m.purges == 2
-    assert all(np.array_equal(r.proposal, np.zeros(7)) for r in ep.records)  # what send returned reached the plant
+    assert all(
+        np.array_equal(r.proposal, np.zeros(7)) for r in ep.records
+    )  # what send returned reached the plant
     assert not ep.run.violations

@@ -6,11 +6,11 @@ import json
 
 import pytest
 
-from ilgate.verdicts import GateStatus
+import ilgate.gates.delay_drop as delay_drop
 from ilgate.errors import ConfigError
 from ilgate.gates import GATES
 from ilgate.gates.config import parse_gate_text
-import ilgate.gates.delay_drop as delay_drop
+from ilgate.verdicts import GateStatus
 
 from .timing_world import context, gate_text, world
 
@@ -30,8 +30,12 @@ def test_grid_metrics_and_the_invariant(chunked):
     r = run.result
     m, profiles = r.metrics, r.details["profiles"]
     # what the hardware card reads of it: the same profiles, typed
-    assert [(p.latency_steps, p.drop_rate, p.in_budget, p.deadline_miss_rate) for p in run.summary.profiles] == [
-        (p["latency_steps"], p["drop_rate"], p["in_budget"], p["deadline_miss_rate"]) for p in profiles.values()]
+    assert [
+        (p.latency_steps, p.drop_rate, p.in_budget, p.deadline_miss_rate) for p in run.summary.profiles
+    ] == [
+        (p["latency_steps"], p["drop_rate"], p["in_budget"], p["deadline_miss_rate"])
+        for p in profiles.values()
+    ]
     assert r.status == GateStatus.PASS and r.owner == "client/server contract"
     assert sorted(profiles) == ["lat0_drop00", "lat0_drop50", "lat3_drop00", "lat3_drop50"]
     assert m["invariant_violations"] == 0 and m["ticks_checked"] == 4 * 30
@@ -62,13 +66,20 @@ def test_measured_latency_stays_outside_the_hash(chunked):
 
 
 def test_plain_bc_cannot_absorb_latency():
-    r = GATE.measure(context("delay_drop", "episodes = 1\nhorizon = 20\nlatency_steps = [1]\ndrop_rates = [0.0]\n"
-                                       "measure_latency = false", candidate=world().bc)).result
+    r = GATE.measure(
+        context(
+            "delay_drop",
+            "episodes = 1\nhorizon = 20\nlatency_steps = [1]\ndrop_rates = [0.0]\nmeasure_latency = false",
+            candidate=world().bc,
+        )
+    ).result
     p = r.details["profiles"]["lat1_drop00"]
     assert p["in_budget"] and p["deadline_miss_rate"] == 0  # one tick is inside a one-step policy's deadline
     # Not stale (the max age is H_e = 1 tick, not K - 1 = 0), but its one row was for the tick it observed.
     assert p["underrun_rate"] == 1.0 and p["rejections"] == {"exhausted": p["delivered"]}
-    assert r.details["contract"]["max_age_steps"] == 1 and r.details["contract"]["absorbable_latency_steps"] == 0
+    assert (
+        r.details["contract"]["max_age_steps"] == 1 and r.details["contract"]["absorbable_latency_steps"] == 0
+    )
     assert r.metrics["invariant_violations"] == 0 and r.status == GateStatus.PASS
 
 
@@ -81,8 +92,12 @@ def test_a_violation_fails_the_gate_whatever_the_thresholds(monkeypatch):
         return ep
 
     monkeypatch.setattr(delay_drop, "rollout", broken)
-    r = GATE.measure(context("delay_drop", "episodes = 1\nhorizon = 5\nlatency_steps = [0]\ndrop_rates = [0.0]\n"
-                                       "measure_latency = false")).result
+    r = GATE.measure(
+        context(
+            "delay_drop",
+            "episodes = 1\nhorizon = 5\nlatency_steps = [0]\ndrop_rates = [0.0]\nmeasure_latency = false",
+        )
+    ).result
     assert r.status == GateStatus.FAIL and r.thresholds == []
     assert r.reason.startswith("hard invariant: 1 executed action")
     assert "EXECUTED" in r.evidence["no_expired_chunk"]
@@ -94,4 +109,6 @@ def test_grid_validation_names_the_bad_value():
     with pytest.raises(ConfigError, match=r"drop_rates must be distinct and in \[0, 1\)"):
         parse_gate_text(gate_text("delay_drop", "drop_rates = [1.0]"))
     with pytest.raises(ConfigError, match="does not report"):
-        parse_gate_text(gate_text("delay_drop", "", '[[gate.threshold]]\nmetric = "succes_rate"\nlower = 0.5'))
+        parse_gate_text(
+            gate_text("delay_drop", "", '[[gate.threshold]]\nmetric = "succes_rate"\nlower = 0.5')
+        )

@@ -71,7 +71,13 @@ def world(tmp_path_factory):
     base = train(ws, "bc", release.release_id, proc.processor_id, config=TINY, seed=1, progress=False)
     (root / "lenient.toml").write_text(LADDER.format(l1_upper=5.0))
     (root / "strict.toml").write_text(LADDER.format(l1_upper=1e-6))
-    return {"ws": ws, "root": root, "release": release, "cand": cand.checkpoint_id, "base": base.checkpoint_id}
+    return {
+        "ws": ws,
+        "root": root,
+        "release": release,
+        "cand": cand.checkpoint_id,
+        "base": base.checkpoint_id,
+    }
 
 
 def _run(world, gate_file, baseline=True):

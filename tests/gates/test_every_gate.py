@@ -44,7 +44,9 @@ def test_gate_contract(name):
 @pytest.mark.parametrize("name", GATE_ORDER)
 def test_gate_declares_its_metrics_with_units_and_notes(name):
     gate = GATES[name]
-    assert gate.metrics and all(isinstance(m, Metric) and m.pattern and m.unit and m.note for m in gate.metrics)
+    assert gate.metrics and all(
+        isinstance(m, Metric) and m.pattern and m.unit and m.note for m in gate.metrics
+    )
     assert len(gate.metric_patterns) == len(set(gate.metric_patterns))
     for key in (*gate.headline, *([gate.ladder_metric] if gate.ladder_metric else [])):
         assert gate.knows_metric(key), f"{name} shows {key!r}, which it does not declare"

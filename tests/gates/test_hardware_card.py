@@ -10,7 +10,6 @@ from types import SimpleNamespace
 
 import pytest
 
-from ilgate.verdicts import GateResult, GateStatus
 from ilgate.gates import GATES
 from ilgate.gates.config import parse_gate_text
 from ilgate.gates.delay_drop import DelayDropSummary, ProfileOutcome
@@ -19,6 +18,7 @@ from ilgate.gates.shadow import ShadowSummary
 from ilgate.hashing import file_sha256
 from ilgate.ledger import Ledger, previous_approved
 from ilgate.report.verify import check_decision
+from ilgate.verdicts import GateResult, GateStatus
 from ilgate.workspace import Workspace
 
 from .timing_world import context, world
@@ -56,8 +56,11 @@ def test_card_is_written_not_executed_with_thresholds_from_earlier_gates(tmp_pat
     assert r.metrics["executed"] == 0 and r.metrics["abort_thresholds_missing"] == 0
     paths = {a.name: ctx.report_dir / a.path for a in r.artifacts}
     assert sorted(paths) == ["trial_card", "trial_card_md"]
-    assert paths["trial_card"] == ctx.report_dir / "trial_card.json" and paths["trial_card_md"].name == "trial_card.md"
-    assert all(file_sha256(p) == a.sha256 for a, p in zip(r.artifacts, paths.values()))
+    assert (
+        paths["trial_card"] == ctx.report_dir / "trial_card.json"
+        and paths["trial_card_md"].name == "trial_card.md"
+    )
+    assert all(file_sha256(p) == a.sha256 for a, p in zip(r.artifacts, paths.values(), strict=True))
     card = json.loads(paths["trial_card"].read_text())
     assert card["status"] == "not executed"
     assert card["checkpoint"]["id"] == world().chunked.manifest.checkpoint_id and card["checkpoint"]["files"]
@@ -71,8 +74,8 @@ def test_card_is_written_not_executed_with_thresholds_from_earlier_gates(tmp_pat
     assert "the baseline's p99 contact force in shadow was 12 N" in card["envelope"]["force_source"]
     env = card["envelope"]
     safety = world().release.task_card.safety
-    assert all(lo >= s for lo, s in zip(env["workspace_m"]["lo"], safety.workspace_lo))
-    assert all(hi <= s for hi, s in zip(env["workspace_m"]["hi"], safety.workspace_hi))
+    assert all(lo >= s for lo, s in zip(env["workspace_m"]["lo"], safety.workspace_lo, strict=True))
+    assert all(hi <= s for hi, s in zip(env["workspace_m"]["hi"], safety.workspace_hi, strict=True))
     assert env["contact_force_limit_n"] == pytest.approx(0.5 * safety.contact_force_limit)
     assert 0 < env["max_eef_speed_m_s"] < 1.0
     text = paths["trial_card_md"].read_text()
@@ -140,9 +143,17 @@ def test_timing_gates_end_to_end_through_the_runner(tmp_path):
     gate_path = ws.gate_file
     gate_path.write_text(TIMING_LADDER)
     refs = input_refs(ws, w.chunked, None, w.release, w.processor, gate_path, w.release_path)
-    inputs = RunInputs(workspace=ws, candidate=w.chunked, baseline=None, release=w.release,
-                       release_path=w.release_path, processor=w.processor, ladder=parse_gate_text(TIMING_LADDER),
-                       gate_file=gate_path, refs=refs)
+    inputs = RunInputs(
+        workspace=ws,
+        candidate=w.chunked,
+        baseline=None,
+        release=w.release,
+        release_path=w.release_path,
+        processor=w.processor,
+        ladder=parse_gate_text(TIMING_LADDER),
+        gate_file=gate_path,
+        refs=refs,
+    )
     out = run_gates(inputs, keep_going=True)
     assert [r.gate for r in out.results] == ["sequence_replay", "delay_drop", "shadow", "hardware_card"]
     assert all(r.status == GateStatus.PASS for r in out.results), [r.reason for r in out.results]

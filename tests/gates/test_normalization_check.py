@@ -30,7 +30,9 @@ def test_statistics_of_every_episode_fail_the_offline_gate_as_an_integrity_probl
     w = world()
     wrong = WrongSplitStats(w.chunked, w.processor, all_split_stats(w.release, w.release_path, w.processor))
     problems = normalization_problems(wrong, w.processor)
-    assert problems and all(w.chunked.manifest.checkpoint_id in p and "train-split statistics" in p for p in problems)
+    assert problems and all(
+        w.chunked.manifest.checkpoint_id in p and "train-split statistics" in p for p in problems
+    )
     assert any("normalises observation.state with a mean" in p for p in problems)
     run = GATES["offline"].run(context("offline", OFFLINE, candidate=wrong))
     result = getattr(run, "result", run)  # the offline gate returns its GateResult alone

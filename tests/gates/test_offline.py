@@ -11,10 +11,10 @@ import pyarrow.parquet as pq
 import pytest
 
 from ilgate.gates.base import GateConfig, RunContext
-from ilgate.gates.timing import TimingOptions, derive_contract
 from ilgate.gates.offline import OfflineGate, OfflineOptions, SplitFrames, score
-from ilgate.verdicts import Threshold
+from ilgate.gates.timing import TimingOptions, derive_contract
 from ilgate.release.manifest import TaskCard
+from ilgate.verdicts import Threshold
 
 from .fakes import FakePolicy, fake_manifest
 
@@ -100,7 +100,8 @@ def test_padded_steps_are_masked_out(release):
     m, extra = scored(policy, release, rows, OfflineOptions(horizon_steps=3))
     # (the dataset stores float32: "zero" is float32 rounding; a padded step would add ~1.3)
     assert max(m["action_l1"], m["action_l2"], m["endpoint_error_m"], m["predicted_l1"]) < 1e-6
-    # 3-tick windows. Episode 1 (5 frames): frame 3 loses 1 tick, frame 4 loses 2; episode 2 (4 frames): 1 + 2.
+    # 3-tick windows. Episode 1 (5 frames): frame 3 loses 1 tick, frame 4 loses 2;
+    # episode 2 (4 frames): 1 + 2.
     assert m["masked_steps"] == 6 and m["valid_steps"] == 9 * 3 - 6 and m["fallback_steps"] == 0
     assert m["saturation_rate"] == 0 and m["expert_saturation_rate"] == 0
     assert sum(extra["phase_frames"].values()) == m["valid_steps"]

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from ilgate.verdicts import Verdict
 from ilgate.errors import ConfigError
 from ilgate.gates.runner import run_gates
+from ilgate.verdicts import Verdict
 
 from .fakes import ScriptedGate, ladder_text, make_inputs, make_workspace, registry
 
@@ -36,8 +36,9 @@ def test_change_bound_with_no_paired_data_is_an_error_and_writes_nothing(tmp_pat
     reg = registry()
     reg["sequence_replay"] = _Unpaired("sequence_replay")
     inputs = make_inputs(ws, ladder_text(), reg, baseline=True)
-    with pytest.raises(ConfigError, match="gate sequence_replay: change bound score - baseline >= -0.1 has no "
-                                          "paired data"):
+    with pytest.raises(
+        ConfigError, match="gate sequence_replay: change bound score - baseline >= -0.1 has no paired data"
+    ):
         run_gates(inputs, registry=reg)
     assert not any(p.name.startswith("run-") for p in ws.reports.iterdir())
     # without a baseline nothing is compared, so the same gate runs

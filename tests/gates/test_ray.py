@@ -23,7 +23,7 @@ from ilgate.parallel import Parallel
 from ilgate.train.loop import train
 from ilgate.workspace import init_workspace
 
-from .timing_world import TRAIN_TINY, ACT_TINY, gate_text, world
+from .timing_world import ACT_TINY, TRAIN_TINY, gate_text, world
 
 ray = pytest.importorskip("ray")
 pytestmark = [pytest.mark.sim, pytest.mark.slow]
@@ -44,9 +44,27 @@ def cluster(tmp_path_factory):
     temp = tmp_path_factory.mktemp("ray")
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_MODE": "disabled"}
     started = subprocess.run(
-        [str(RAY), "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port), "--num-cpus", "2",
-         "--include-dashboard", "false", "--disable-usage-stats", "--temp-dir", str(temp)],
-        env=env, capture_output=True, text=True, timeout=180)
+        [
+            str(RAY),
+            "start",
+            "--head",
+            "--node-ip-address",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--num-cpus",
+            "2",
+            "--include-dashboard",
+            "false",
+            "--disable-usage-stats",
+            "--temp-dir",
+            str(temp),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert started.returncode == 0, started.stderr[-2000:]
     address = f"127.0.0.1:{port}"
     try:

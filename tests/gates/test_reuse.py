@@ -37,12 +37,17 @@ def test_a_finished_run_is_returned_without_running_a_gate(first, monkeypatch):
     inputs, out = first
     monkeypatch.setattr(GATES["simulation"], "run", _refuse)
     again = run_gates(inputs, record=False, reuse=True)
-    assert (again.run_id, again.decision, again.decision_path) == (out.run_id, out.decision, out.decision_path)
+    assert (again.run_id, again.decision, again.decision_path) == (
+        out.run_id,
+        out.decision,
+        out.decision_path,
+    )
     # as report.json holds them (canonical floats: 12 significant digits)
     assert [(r.gate, r.status) for r in again.results] == [(r.gate, r.status) for r in out.results]
     a, b = again.results[0].metrics, out.results[0].metrics
-    assert a.keys() == b.keys() and all(a[k] == pytest.approx(b[k], rel=1e-9) if b[k] is not None else a[k] is None
-                                        for k in b)
+    assert a.keys() == b.keys() and all(
+        a[k] == pytest.approx(b[k], rel=1e-9) if b[k] is not None else a[k] is None for k in b
+    )
     assert again.summaries["simulation"].episodes == out.summaries["simulation"].episodes
     with pytest.raises(Ran):  # without reuse, or for a run to record, it runs
         run_gates(inputs, record=False)

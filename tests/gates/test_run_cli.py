@@ -75,7 +75,9 @@ def key(tmp_path):
 
 def test_gate_run_signs_with_a_key_and_says_so(ws, fake_loading, key):
     fake_loading(ladder_text())
-    res = cli.invoke(app, ["gate", "run", "--checkpoint", "ckpt-00000000000000c1", "--signing-key", str(key["path"])])
+    res = cli.invoke(
+        app, ["gate", "run", "--checkpoint", "ckpt-00000000000000c1", "--signing-key", str(key["path"])]
+    )
     assert res.exit_code == 0, res.output
     assert res.stderr == ""  # signed: nothing to warn about
     first, *_, last = res.stdout.splitlines()
@@ -103,6 +105,8 @@ def test_gate_run_with_a_bad_key_fails_before_running(ws, fake_loading, tmp_path
     (tmp_path / "bad.pem").write_text("not a key")
     res = cli.invoke(app, ["gate", "run", "--checkpoint", "ckpt-00000000000000c1", "--signing-key",
                            str(tmp_path / "bad.pem")])
-    assert (res.exit_code, res.stderr) == (1, f"Error: signing key {tmp_path / 'bad.pem'} is not a PEM Ed25519 "
-                                              "private key (ValueError)\n")
+    assert (res.exit_code, res.stderr) == (
+        1,
+        f"Error: signing key {tmp_path / 'bad.pem'} is not a PEM Ed25519 private key (ValueError)\n",
+    )
     assert not list(ws.reports.glob("run-*"))

@@ -9,13 +9,13 @@ import sys
 
 import pytest
 
-from ilgate.verdicts import GateStatus
 from ilgate.errors import ConfigError, IlgateError, IntegrityError, UsageError
-from ilgate.gates.base import Metric
 from ilgate.fsio import staging_prefix
 from ilgate.gates import runner
+from ilgate.gates.base import Metric
 from ilgate.gates.runner import held_out_seeds, run_gates
 from ilgate.report.build import report_digest
+from ilgate.verdicts import GateStatus
 
 from .fakes import add_release, ladder_text, make_inputs, make_workspace, read_json, registry
 

@@ -101,7 +101,10 @@ def test_a_dependent_gets_the_typed_summary_fresh_and_reused(tmp_path, registere
     counter, reader = registered
     inputs = make_inputs(make_workspace(tmp_path / "ws"), GATE_FILE, GATES)
     out = run_gates(inputs, record=False)
-    assert [(r.gate, r.status) for r in out.results] == [("counter", GateStatus.PASS), ("reader", GateStatus.FAIL)]
+    assert [(r.gate, r.status) for r in out.results] == [
+        ("counter", GateStatus.PASS),
+        ("reader", GateStatus.FAIL),
+    ]
     seeds = tuple(range(100, 103))  # three held-out seeds from 100 (the fake release used 0, 1, 2, 5)
     expected = CounterSummary(total=5, seeds=seeds)
     assert reader.received == [expected]
@@ -122,7 +125,9 @@ def test_a_summary_of_another_type_breaks_the_gate_contract(tmp_path, registered
     counter, _ = registered
     monkeypatch.setattr(counter, "summarize", lambda result, artifacts_dir: GateSummary())
     inputs = make_inputs(make_workspace(tmp_path / "ws"), GATE_FILE, GATES)
-    with pytest.raises(IlgateError, match="summarize\\(\\) returned a GateSummary, it declares Summary = CounterSummary"):
+    with pytest.raises(
+        IlgateError, match="summarize\\(\\) returned a GateSummary, it declares Summary = CounterSummary"
+    ):
         run_gates(inputs, record=False)
 
 
@@ -132,9 +137,13 @@ def test_typed_option_updates(registered):
     bumped = gate_file.with_options({CounterOptions: {"bonus": 7}})
     assert bumped.gate("counter").options_as(CounterOptions) == CounterOptions(bonus=7)
     assert bumped.gate("reader").options == gate_file.gate("reader").options
-    with pytest.raises(ConfigError, match="CounterOptions has no option 'bonsu' \\(it has: episodes, seed, bonus\\)"):
+    with pytest.raises(
+        ConfigError, match="CounterOptions has no option 'bonsu' \\(it has: episodes, seed, bonus\\)"
+    ):
         gate_file.with_options({CounterOptions: {"bonsu": 7}})
     with pytest.raises(ConfigError, match="gate counter: bonus"):
         gate_file.with_options({CounterOptions: {"bonus": "many"}})
-    with pytest.raises(ConfigError, match="gate 'reader' has GateOptions options, not the CounterOptions asked for"):
+    with pytest.raises(
+        ConfigError, match="gate 'reader' has GateOptions options, not the CounterOptions asked for"
+    ):
         gate_file.gate("reader").options_as(CounterOptions)

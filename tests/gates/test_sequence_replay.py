@@ -7,10 +7,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ilgate.verdicts import GateStatus
 from ilgate.gates import GATES
 from ilgate.release.frames import read_frames
 from ilgate.sim.tasks import POS_SCALE
+from ilgate.verdicts import GateStatus
 
 from .timing_world import context, world
 
@@ -36,9 +36,18 @@ class RampPolicy:
 
 def _ramp(k: int, h_e: int) -> RampPolicy:
     base = world().chunked.manifest
-    return RampPolicy(SimpleNamespace(checkpoint_id="ckpt-ramp", processor_id=base.processor_id, stage="chunked",
-                                      n_obs_steps=1, chunk_size=k, n_action_steps=h_e, aggregation="none",
-                                      aggregation_weight=None))
+    return RampPolicy(
+        SimpleNamespace(
+            checkpoint_id="ckpt-ramp",
+            processor_id=base.processor_id,
+            stage="chunked",
+            n_obs_steps=1,
+            chunk_size=k,
+            n_action_steps=h_e,
+            aggregation="none",
+            aggregation_weight=None,
+        )
+    )
 
 
 def test_replays_test_windows_through_the_executor():
@@ -62,7 +71,9 @@ def test_replays_test_windows_through_the_executor():
 def test_plain_bc_has_no_within_chunk_or_overlap_metrics():
     m = GATE.run(context("sequence_replay", "windows = 1", candidate=world().bc)).metrics
     assert m["jerk.within"] is None and m["jerk.ratio"] is None and m["overlap_disagreement"] is None
-    assert m["jerk.boundary"] is not None and m["jerk.boundary_vs_expert"] is not None  # every tick is a boundary
+    assert (
+        m["jerk.boundary"] is not None and m["jerk.boundary_vs_expert"] is not None
+    )  # every tick is a boundary
     assert m["action_age_max_s"] == 0.0
 
 
@@ -71,12 +82,16 @@ def test_temporal_ensembling_blends_overlapping_chunks():
     c = r.details["contract"]
     assert c["aggregate"] and c["request_every"] == 1
     assert c["aggregation_lambda"] == pytest.approx(0.01 * 20)  # ACT's per-step coefficient x fps, per second
-    assert r.metrics["invariant_violations"] == 0 and r.metrics["action_age_max_s"] >= 0.05  # older rows blended
+    assert (
+        r.metrics["invariant_violations"] == 0 and r.metrics["action_age_max_s"] >= 0.05
+    )  # older rows blended
 
 
 def test_boundary_jump_is_separated_from_within_chunk_change():
     # No state check: the ramp policy is about chunk boundaries only.
-    m = GATE.run(context("sequence_replay", "windows = 1\nstate_threshold = 10.0", candidate=_ramp(4, 2))).metrics
+    m = GATE.run(
+        context("sequence_replay", "windows = 1\nstate_threshold = 10.0", candidate=_ramp(4, 2))
+    ).metrics
     assert m["jerk.within"] == pytest.approx(0.0, abs=1e-12)
     # H_e ticks x 0.01 at a scheduled request; a phase change in the recorded episode replans at
     # once, 1 tick after the last chunk at least, instead of leaving fallback ticks.

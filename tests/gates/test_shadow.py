@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from ilgate.verdicts import GateStatus
 from ilgate.errors import ConfigError
 from ilgate.gates import GATES
-from ilgate.gates.timing import held_out
 from ilgate.gates.shadow import OodScorer, _runs
+from ilgate.gates.timing import held_out
+from ilgate.verdicts import GateStatus
 
 from .timing_world import context, world
 
@@ -49,9 +49,21 @@ def test_expert_drives_and_the_four_actions_stay_apart(expert_driven):
 def test_metrics_and_evidence(expert_driven):
     _, r, summary = expert_driven
     m = r.metrics
-    for key in ("divergence_p50", "divergence_p95", "divergence_max", "projection_delta_mean", "projection_rate",
-                "ood_score_p50", "ood_score_p95", "ood_score_max", "ood_rate", "intervention_requests",
-                "new_safety_event_classes", "candidate_underrun_rate", "baseline_success_rate"):
+    for key in (
+        "divergence_p50",
+        "divergence_p95",
+        "divergence_max",
+        "projection_delta_mean",
+        "projection_rate",
+        "ood_score_p50",
+        "ood_score_p95",
+        "ood_score_max",
+        "ood_rate",
+        "intervention_requests",
+        "new_safety_event_classes",
+        "candidate_underrun_rate",
+        "baseline_success_rate",
+    ):
         assert m[key] is not None, key
     assert m["invariant_violations"] == 0
     classes = r.details["safety_classes"]
@@ -62,13 +74,19 @@ def test_metrics_and_evidence(expert_driven):
     assert "intervention request" in r.evidence["reported_together"]
     # what the hardware card reads of it, typed
     assert summary.ood_threshold == r.details["thresholds"]["ood"] and summary.request_ticks == 3
-    assert summary.ood_score_p95 == m["ood_score_p95"] and summary.contact_force_p99 == r.details["contact_force_p99"]
+    assert (
+        summary.ood_score_p95 == m["ood_score_p95"]
+        and summary.contact_force_p99 == r.details["contact_force_p99"]
+    )
 
 
 def test_a_checkpoint_baseline_drives_when_given():
     w = world()
     r = GATE.measure(context("shadow", OPTS, candidate=w.chunked, baseline=w.bc)).result
-    assert r.details["driver"] == "checkpoint" and r.details["baseline_checkpoint"] == w.bc.manifest.checkpoint_id
+    assert (
+        r.details["driver"] == "checkpoint"
+        and r.details["baseline_checkpoint"] == w.bc.manifest.checkpoint_id
+    )
     with pytest.raises(ConfigError, match="needs --baseline"):
         GATE.measure(context("shadow", OPTS + '\nbaseline = "checkpoint"'))
 

@@ -12,8 +12,8 @@ import pytest
 
 from ilgate.gates.base import GateConfig, RunContext
 from ilgate.gates.simulation import SimulationGate, SimulationOptions, held_out_epochs, wilson
-from ilgate.verdicts import Threshold
 from ilgate.sim import tasks
+from ilgate.verdicts import Threshold
 
 from .fakes import FakePolicy, fake_manifest
 
@@ -61,9 +61,14 @@ class FakeEnv:
         self.t += 1
         self.log.append((self.seed, float(action[0])))
         ok = action[0] > 0 and self.t >= 3
-        return Step(obs=self._obs(),
-                    sent_action=np.asarray(action), projection_active=abs(action[1]) > 0.5,
-                    contact_force=250.0 if self.t == 2 else 10.0, success=ok, done=ok or self.t >= self.horizon)
+        return Step(
+            obs=self._obs(),
+            sent_action=np.asarray(action),
+            projection_active=abs(action[1]) > 0.5,
+            contact_force=250.0 if self.t == 2 else 10.0,
+            success=ok,
+            done=ok or self.t >= self.horizon,
+        )
 
     def close(self):
         pass
@@ -152,7 +157,9 @@ def test_matched_arms_bins_and_safety_events(fake_env, tmp_path):
     assert result.artifacts[0].path == "artifacts/simulation/episodes.json"
     assert result.evidence["bc_failure"].startswith("0/4 held-out rollouts failed")
     # both arms touch hard at step 2; only the candidate's lateral push trips the projection
-    assert result.evidence["no_new_safety_classes"] == "open: new safety-event classes vs baseline: projection"
+    assert (
+        result.evidence["no_new_safety_classes"] == "open: new safety-event classes vs baseline: projection"
+    )
 
 
 def test_failing_threshold_and_no_baseline(fake_env, tmp_path):

@@ -30,10 +30,13 @@ def test_warns_when_episodes_are_too_few_and_only_then():
     assert lines == ["gate simulation runs 10 episode(s): success_rate.ci_low >= 0.5 needs 9/10 successes, "
                      "which a policy of true success 0.75 reaches with probability 0.24 (`ilgate gate plan "
                      "--target 0.5 --expect 0.75`: 26 episodes for 80%)"]
-    # per-profile gates keep their own counts: --episodes 10 does not touch delay_drop, which has no interval bound
+    # per-profile gates keep their own counts: --episodes 10 does not touch delay_drop, which has
+    # no interval bound
     assert all("delay_drop" not in line for line in lines)
     assert sims > 0
-    tight = default_gate_text().replace("lower = 0.5\n  note = \"unassisted", "lower = 0.8\n  note = \"unassisted")
+    tight = default_gate_text().replace(
+        'lower = 0.5\n  note = "unassisted', 'lower = 0.8\n  note = "unassisted'
+    )
     lines = too_few_episodes(parse_gate_text(tight).gates, GATES, 10)
     assert lines[0].startswith("gate simulation runs 10 episode(s): even 10/10 successes give "
                                "success_rate.ci_low 0.722 < 0.8, so success_rate.ci_low >= 0.8 cannot pass")

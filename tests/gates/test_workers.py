@@ -31,7 +31,9 @@ def _result_and_artifacts(name: str, workers: int, tmp_path: Path) -> tuple[str,
     run = GATES[name].measure(context(name, GATE_OPTIONS[name], candidate=w.chunked,
                                   baseline=w.bc if name == "simulation" else None, out=out,
                                   parallel=Parallel(workers=workers)))
-    result = canonical([run.result.model_dump(mode="json"), run.summary and run.summary.model_dump(mode="json")])
+    result = canonical(
+        [run.result.model_dump(mode="json"), run.summary and run.summary.model_dump(mode="json")]
+    )
     files = {p.name: p.read_bytes() for p in sorted((out / "artifacts" / name).glob("*.json"))
              if p.name != MEASURED_FILE}  # wall clock: outside the hash by design
     return result, files

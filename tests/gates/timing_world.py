@@ -1,7 +1,7 @@
 """A tiny real world for the timing gates: scripted Lift episodes collected in robosuite,
 frozen into a release, a processor, and three tiny trained checkpoints (chunked K=4/H_e=2,
-plain BC, and ACT with temporal ensembling). Built once per test process (about 20 s on 2 cores) and shared by the tests of
-sequence_replay, delay_drop, shadow and hardware_card.
+plain BC, and ACT with temporal ensembling). Built once per test process (about 20 s on 2 cores)
+and shared by the tests of sequence_replay, delay_drop, shadow and hardware_card.
 
 The checkpoints are trained for a handful of steps: they are real lerobot ACT networks loaded
 through ``load_checkpoint`` but do not solve the task. The tests check the gates' mechanics
@@ -50,10 +50,10 @@ def _scratch() -> Path:
 
 @functools.lru_cache(maxsize=1)
 def world() -> World:
+    from ilgate.policies.checkpoint import load_checkpoint
     from ilgate.processor import freeze_processor
     from ilgate.release.freeze import freeze_dataset, load_release
     from ilgate.sim.collect import collect
-    from ilgate.policies.checkpoint import load_checkpoint
     from ilgate.train.loop import train
     from ilgate.workspace import init_workspace
 

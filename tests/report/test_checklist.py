@@ -3,8 +3,8 @@ of gate names inside the report."""
 
 from __future__ import annotations
 
-from ilgate.verdicts import GateResult, GateStatus
 from ilgate.report.checklist import ACROSS_LADDER, CHECKLIST, ITEM_IDS, render_checklist
+from ilgate.verdicts import GateResult, GateStatus
 
 INPUTS = {"checkpoint": {"id": "ckpt-1", "files": [{}, {}]}, "release": {"id": "rel-1"},
           "processor": {"id": "proc-1"}, "gate_file": {"sha256": "ab" * 32},
@@ -29,13 +29,19 @@ def test_evidence_is_listed_in_the_order_the_sources_give():
                 result("simulation", act_gain_separated="paired on 20 seeds")],
                {"act_gain_separated": ("simulation", "offline")})
     assert got["act_gain_separated"] == {
-        "id": "act_gain_separated", "text": next(i.text for i in CHECKLIST if i.id == "act_gain_separated"),
-        "status": "evidence", "evidence": ["simulation: paired on 20 seeds", "offline: L1 0.1 vs 0.2", ACROSS_LADDER]}
+        "id": "act_gain_separated",
+        "text": next(i.text for i in CHECKLIST if i.id == "act_gain_separated"),
+        "status": "evidence",
+        "evidence": ["simulation: paired on 20 seeds", "offline: L1 0.1 vs 0.2", ACROSS_LADDER],
+    }
 
 
 def test_ladder_wide_items_point_at_the_ladder_run():
     # one checkpoint cannot show plain-BC failure or a separated ACT gain: the ladder run does
-    got = rows([result("simulation", bc_failure="not applicable: candidate stage act")], {"bc_failure": ("simulation",)})
+    got = rows(
+        [result("simulation", bc_failure="not applicable: candidate stage act")],
+        {"bc_failure": ("simulation",)},
+    )
     assert got["bc_failure"]["status"] == "not applicable"
     assert got["bc_failure"]["evidence"] == ["simulation: not applicable: candidate stage act", ACROSS_LADDER]
     assert "ilgate ladder run" in ACROSS_LADDER
@@ -64,7 +70,9 @@ def test_statuses():
 def test_a_gate_that_ran_without_evidence_means_not_applicable():
     got = rows([result("delay_drop")], {"no_expired_chunk": ("delay_drop",)})
     assert got["no_expired_chunk"]["status"] == "not applicable"
-    assert got["no_expired_chunk"]["evidence"] == ["delay_drop ran; the item does not apply to this candidate"]
+    assert got["no_expired_chunk"]["evidence"] == [
+        "delay_drop ran; the item does not apply to this candidate"
+    ]
 
 
 def test_evidence_from_a_gate_not_among_the_sources_is_ignored():

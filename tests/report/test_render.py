@@ -10,18 +10,34 @@ from ilgate.report.section import GateSection, cell
 
 SHA = "ab" * 32
 REPORT = {
-    "run_id": "run-0000000000000001", "digest": SHA,
-    "inputs": {"checkpoint": {"id": "ckpt-1", "manifest": {"sha256": SHA}},
-               "release": {"id": "rel-1", "manifest": {"sha256": SHA}},
-               "processor": {"id": "proc-1", "manifest": {"sha256": SHA}},
-               "gate_file": {"path": "gates/ladder.toml", "sha256": SHA},
-               "code": {"commit": "c0ffee", "dirty": False, "source_digest": SHA}, "evaluator_version": "1",
-               "baseline": None},
+    "run_id": "run-0000000000000001",
+    "digest": SHA,
+    "inputs": {
+        "checkpoint": {"id": "ckpt-1", "manifest": {"sha256": SHA}},
+        "release": {"id": "rel-1", "manifest": {"sha256": SHA}},
+        "processor": {"id": "proc-1", "manifest": {"sha256": SHA}},
+        "gate_file": {"path": "gates/ladder.toml", "sha256": SHA},
+        "code": {"commit": "c0ffee", "dirty": False, "source_digest": SHA},
+        "evaluator_version": "1",
+        "baseline": None,
+    },
     "task": {"task": "lift", "env_name": "Lift", "controller": "OSC_POSE", "fps": 20},
     "ladder": {"name": "default"},
-    "candidate": {"checkpoint_id": "ckpt-1", "stage": "bc"}, "baseline": None,
-    "gates": [{"gate": "newgate", "status": "pass", "owner": "its owner", "reason": "", "thresholds": [],
-               "metrics": {"shown": 0.5, "hidden": 2}, "baseline_metrics": None, "details": {}, "artifacts": []}],
+    "candidate": {"checkpoint_id": "ckpt-1", "stage": "bc"},
+    "baseline": None,
+    "gates": [
+        {
+            "gate": "newgate",
+            "status": "pass",
+            "owner": "its owner",
+            "reason": "",
+            "thresholds": [],
+            "metrics": {"shown": 0.5, "hidden": 2},
+            "baseline_metrics": None,
+            "details": {},
+            "artifacts": [],
+        }
+    ],
     "checklist": [],
 }
 SECTION = GateSection(headline=("shown", "absent"), tables=(("A table", ["k", "v"], [["x", "1|2"]]),),

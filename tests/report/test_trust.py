@@ -23,7 +23,6 @@ from ilgate.ledger import GENESIS, Ledger
 from ilgate.report.build import report_digest
 from ilgate.report.verify import UNAUTHENTICATED
 from ilgate.signing import generate_key, load_signing_key, write_trusted_keys
-
 from tests.gates.fakes import ladder_text, make_inputs, make_workspace, read_json, registry
 
 cli = CliRunner()
@@ -70,13 +69,25 @@ def write(path, payload):
 def append_entry(ws, d: dict, signature=None) -> None:
     """A ledger line for decision ``d`` with a correct seq, prev and digest (re-chained)."""
     entries = Ledger(ws.ledger).entries()
-    body = {"seq": len(entries), "prev": entries[-1].digest if entries else GENESIS, "ladder": d["ladder"],
-            "task": d["task"], "stage": d["stage"], "checkpoint_id": d["checkpoint_id"],
-            "release_id": d["release_id"], "run_id": d["run_id"], "decision_digest": d["digest"],
-            "decision_path": f"reports/{d['run_id']}/decision.json", "baseline_id": d["baseline_id"],
-            "first_approval": d["first_approval"], "rollback_target": None,
-            "processor_id": d["inputs"]["processor"]["id"], "gate_file_digest": d["inputs"]["gate_file"]["sha256"],
-            "report_digest": d["report"]["digest"], "signature": signature}
+    body = {
+        "seq": len(entries),
+        "prev": entries[-1].digest if entries else GENESIS,
+        "ladder": d["ladder"],
+        "task": d["task"],
+        "stage": d["stage"],
+        "checkpoint_id": d["checkpoint_id"],
+        "release_id": d["release_id"],
+        "run_id": d["run_id"],
+        "decision_digest": d["digest"],
+        "decision_path": f"reports/{d['run_id']}/decision.json",
+        "baseline_id": d["baseline_id"],
+        "first_approval": d["first_approval"],
+        "rollback_target": None,
+        "processor_id": d["inputs"]["processor"]["id"],
+        "gate_file_digest": d["inputs"]["gate_file"]["sha256"],
+        "report_digest": d["report"]["digest"],
+        "signature": signature,
+    }
     with open(ws.ledger, "a") as f:
         f.write(canonical_json({**body, "digest": digest(body)}).decode() + "\n")
 
@@ -222,15 +233,19 @@ def test_truncation_needs_the_expected_head(ws, keys):
     head = Ledger(ws.ledger).head()
     status = cli.invoke(app, ["ladder", "status"])
     assert f"head: {head}" in status.stdout
-    assert check(runs[0].decision_path, "--ledger-head", head, "--trusted-keys", keys["trusted"]).exit_code == 0
+    assert (
+        check(runs[0].decision_path, "--ledger-head", head, "--trusted-keys", keys["trusted"]).exit_code == 0
+    )
     lines = ws.ledger.read_text().splitlines()
     ws.ledger.write_text("\n".join(lines[:2]) + "\n")  # the newest promotion removed
     # What is left is a signed chain: only the expected head tells.
     assert check(runs[0].decision_path, "--trusted-keys", keys["trusted"]).exit_code == 0
     res = check(runs[0].decision_path, "--trusted-keys", keys["trusted"], "--ledger-head", head)
     assert res.exit_code == 1
-    assert error_line(res) == (f"Error: manifests/ledger.jsonl does not contain the expected head {head[:12]}…: "
-                               "it was truncated or rewritten")
+    assert error_line(res) == (
+        f"Error: manifests/ledger.jsonl does not contain the expected head {head[:12]}…: "
+        "it was truncated or rewritten"
+    )
     bad = check(runs[0].decision_path, "--ledger-head", head[:12])
     assert bad.exit_code == 2 and "--ledger-head must be a full 64-hex-digit digest" in bad.stderr
 
@@ -276,8 +291,10 @@ def test_a_lax_gate_file_is_refused_by_policy(ws, tmp_path):
     res = check(out.decision_path, "--policy", str(policy))
     assert res.exit_code == 3
     made = read_json(out.decision_path)["inputs"]["gate_file"]["sha256"]
-    assert error_line(res) == (f"Error: decision {out.run_id} was made under gate file gates/ladder.toml (sha256 "
-                               f"{made[:12]}), not under --policy {policy} (sha256 {digest_of(policy)[:12]})")
+    assert error_line(res) == (
+        f"Error: decision {out.run_id} was made under gate file gates/ladder.toml (sha256 "
+        f"{made[:12]}), not under --policy {policy} (sha256 {digest_of(policy)[:12]})"
+    )
     assert check(out.decision_path).exit_code == 0  # intact, as far as it goes
     same = decide(ws, ladder_text(), candidate="ckpt-00000000000000c2")
     assert check(same.decision_path, "--policy", str(policy)).exit_code == 0
@@ -296,8 +313,10 @@ def test_require_baseline_refuses_a_first_approval(ws, tmp_path):
     xml = tmp_path / "junit.xml"
     res = check(first.decision_path, "--require-baseline", "--junit", str(xml))
     assert res.exit_code == 3
-    assert error_line(res) == (f"Error: decision {first.run_id} is a first approval: value bounds only, no baseline, "
-                               "and --require-baseline refuses a promotion that was not compared with a baseline")
+    assert error_line(res) == (
+        f"Error: decision {first.run_id} is a first approval: value bounds only, no baseline, "
+        "and --require-baseline refuses a promotion that was not compared with a baseline"
+    )
     suite = ET.parse(xml).getroot()
     case = next(c for c in suite.iter("testcase") if c.get("name") == "decision")
     assert case.find("system-out").text == "promote — first approval: value bounds only, no baseline"
@@ -315,13 +334,31 @@ def test_require_baseline_refuses_a_first_approval(ws, tmp_path):
 def test_legacy_decision_and_ledger_stay_readable(ws, keys):
     out = decide(ws, ladder_text())
     d = read_json(out.decision_path)
-    legacy = {k: v for k, v in d.items() if k not in ("summary", "first_approval", "ledger", "signature", "digest")}
-    legacy.update(format="ilgate.decision/1", rubber_stamp=True, rubber_stamp_reasons=["no baseline checkpoint"])
+    legacy = {
+        k: v for k, v in d.items() if k not in ("summary", "first_approval", "ledger", "signature", "digest")
+    }
+    legacy.update(
+        format="ilgate.decision/1", rubber_stamp=True, rubber_stamp_reasons=["no baseline checkpoint"]
+    )
     legacy["digest"] = digest_without(legacy)
     write(out.decision_path, legacy)
     entry = json.loads(ws.ledger.read_text())
-    old = {k: entry[k] for k in ("seq", "prev", "ladder", "task", "stage", "checkpoint_id", "release_id", "run_id",
-                                 "decision_path", "baseline_id", "rollback_target")}
+    old = {
+        k: entry[k]
+        for k in (
+            "seq",
+            "prev",
+            "ladder",
+            "task",
+            "stage",
+            "checkpoint_id",
+            "release_id",
+            "run_id",
+            "decision_path",
+            "baseline_id",
+            "rollback_target",
+        )
+    }
     old.update(decision_digest=legacy["digest"], rubber_stamp=True)
     ws.ledger.write_text(canonical_json({**old, "digest": digest(old)}).decode() + "\n")
     res = check(out.decision_path)
@@ -334,11 +371,20 @@ def test_legacy_decision_and_ledger_stay_readable(ws, keys):
     assert status.exit_code == 0 and "(0 signed, 1 unsigned)" in status.stdout
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda d: d["inputs"].pop("checkpoint"), "references its inputs in a form ilgate does not read (KeyError"),
-    (lambda d: d.pop("report"), "is not a decision ilgate reads (report: Field required)"),
-    (lambda d: d.update(ledger={"sequence": "x"}), "is not a decision ilgate reads (ledger.sequence: Input should be"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (
+            lambda d: d["inputs"].pop("checkpoint"),
+            "references its inputs in a form ilgate does not read (KeyError",
+        ),
+        (lambda d: d.pop("report"), "is not a decision ilgate reads (report: Field required)"),
+        (
+            lambda d: d.update(ledger={"sequence": "x"}),
+            "is not a decision ilgate reads (ledger.sequence: Input should be",
+        ),
+    ],
+)
 def test_malformed_but_consistently_digested_decision_is_one_error(ws, edit, message):
     out = decide(ws, ladder_text())
     d = read_json(out.decision_path)

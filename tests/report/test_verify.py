@@ -13,7 +13,6 @@ from typer.testing import CliRunner
 from ilgate.cli import app
 from ilgate.gates import runner as runner_mod
 from ilgate.report.verify import UNAUTHENTICATED
-
 from tests.gates.fakes import ladder_text, make_inputs, make_workspace, read_json, registry
 
 cli = CliRunner()
@@ -39,8 +38,10 @@ def test_intact_promote_exits_0(ws):
     out = decide(ws, ladder_text())
     res = check(out.decision_path)
     assert res.exit_code == 0, res.output
-    assert res.stdout.endswith("intact (12 files verified, unauthenticated), decision promote — first approval: "
-                               "value bounds only, no baseline\n")
+    assert res.stdout.endswith(
+        "intact (12 files verified, unauthenticated), decision promote — first approval: "
+        "value bounds only, no baseline\n"
+    )
     assert res.stderr == f"Warning: {UNAUTHENTICATED}\n"  # without --trusted-keys
     js = json.loads(check(out.decision_path, "--json").stdout)
     assert js["intact"] and js["decision"] == "promote" and js["files_checked"] >= 8
@@ -57,24 +58,47 @@ def test_intact_reject_exits_3(ws):
     assert error.startswith("Error: decision run-") and "gate simulation failed" in error
 
 
-@pytest.mark.parametrize("tamper, message", [
-    (lambda ws, d: _edit_json(d / "decision.json", "rubber_stamp", False), "decision .* was altered"),
-    (lambda ws, d: _edit_json(d / "report.json", "run_id", "run-x"), "report .* was altered"),
-    (lambda ws, d: (d / "report.html").write_text("<html>fine</html>"), "report.html .* was altered"),
-    (lambda ws, d: (d / "ladder.toml").write_text("# looser\n"), "gate file \\(as used\\) .* was altered"),
-    (lambda ws, d: (d / "artifacts/offline/scores.json").write_text("{}"), "offline artifact .* was altered"),
-    (lambda ws, d: (ws.checkpoint_dir("ckpt-00000000000000c1") / "model.safetensors").write_bytes(b"x"),
-     "checkpoint file .*model.safetensors was altered"),
-    (lambda ws, d: (ws.checkpoint_dir("ckpt-00000000000000c1") / "extra.bin").write_bytes(b"x"),
-     "checkpoint folder has files the report never saw"),
-    (lambda ws, d: ws.manifest_path("checkpoints", "ckpt-00000000000000c1").unlink(),
-     "checkpoint manifest .* is missing"),
-    (lambda ws, d: ws.manifest_path("processors", "proc-00000000000000bb").write_text("{}"),
-     "processor manifest .* was altered"),
-    (lambda ws, d: (ws.release_dir("rel-00000000000000aa") / "data/chunk-000/file-000.parquet").write_bytes(b"y"),
-     "release file data/chunk-000/file-000.parquet was altered"),
-    (lambda ws, d: ws.ledger.write_text(""), "not recorded in manifests/ledger.jsonl"),
-])
+@pytest.mark.parametrize(
+    "tamper, message",
+    [
+        (lambda ws, d: _edit_json(d / "decision.json", "rubber_stamp", False), "decision .* was altered"),
+        (lambda ws, d: _edit_json(d / "report.json", "run_id", "run-x"), "report .* was altered"),
+        (lambda ws, d: (d / "report.html").write_text("<html>fine</html>"), "report.html .* was altered"),
+        (
+            lambda ws, d: (d / "ladder.toml").write_text("# looser\n"),
+            "gate file \\(as used\\) .* was altered",
+        ),
+        (
+            lambda ws, d: (d / "artifacts/offline/scores.json").write_text("{}"),
+            "offline artifact .* was altered",
+        ),
+        (
+            lambda ws, d: (ws.checkpoint_dir("ckpt-00000000000000c1") / "model.safetensors").write_bytes(
+                b"x"
+            ),
+            "checkpoint file .*model.safetensors was altered",
+        ),
+        (
+            lambda ws, d: (ws.checkpoint_dir("ckpt-00000000000000c1") / "extra.bin").write_bytes(b"x"),
+            "checkpoint folder has files the report never saw",
+        ),
+        (
+            lambda ws, d: ws.manifest_path("checkpoints", "ckpt-00000000000000c1").unlink(),
+            "checkpoint manifest .* is missing",
+        ),
+        (
+            lambda ws, d: ws.manifest_path("processors", "proc-00000000000000bb").write_text("{}"),
+            "processor manifest .* was altered",
+        ),
+        (
+            lambda ws, d: (
+                ws.release_dir("rel-00000000000000aa") / "data/chunk-000/file-000.parquet"
+            ).write_bytes(b"y"),
+            "release file data/chunk-000/file-000.parquet was altered",
+        ),
+        (lambda ws, d: ws.ledger.write_text(""), "not recorded in manifests/ledger.jsonl"),
+    ],
+)
 def test_anything_altered_exits_1(ws, tamper, message):
     out = decide(ws, ladder_text())
     assert check(out.decision_path).exit_code == 0

@@ -20,7 +20,10 @@ def test_a_release_file_outside_the_release_is_a_problem_and_never_read(tmp_path
         {"path": "ok.parquet", "size": 1, "sha256": file_sha256(tmp_path / "rel" / "ok.parquet")},
         {"path": bad, "size": 0, "sha256": "0" * 64}]}))
     result = CheckResult(decision_path=tmp_path / "decision.json")
-    _check_release(_Files(tmp_path, result), {"manifest": {"path": "manifest.json", "sha256": file_sha256(manifest)},
-                                              "files_root": "rel"}, tmp_path)
+    _check_release(
+        _Files(tmp_path, result),
+        {"manifest": {"path": "manifest.json", "sha256": file_sha256(manifest)}, "files_root": "rel"},
+        tmp_path,
+    )
     assert result.problems == [f"release manifest names a file outside the release: {bad!r}"]
     assert result.files_checked == 3  # the manifest, the good file and the refused one

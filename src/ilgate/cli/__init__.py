@@ -61,49 +61,99 @@ class Group:
 
 # Listing order is --help's order.
 COMMANDS: dict[str, Command | Group] = {
-    "collect": Command("ilgate.cli.collect", "Collect scripted expert episodes (operators, calibration epochs, "
-                                             "scenes cycle)."),
-    "dagger": Command("ilgate.cli.dagger", "Roll the policy out, let the scripted expert label (and take over), "
-                                           "aggregate, retrain, gate."),
-    "init": Command("ilgate.cli.data", "Make a workspace in the current folder: manifests/, gates/, reports/ and "
-                                       "the store."),
-    "freeze-dataset": Command("ilgate.cli.data", "Freeze a dataset into a content-hashed release; prints the "
-                                                 "release id."),
-    "verify": Command("ilgate.cli.data", "Re-hash a release (or recompute a processor's golden batch); exit 1 on "
-                                         "any difference."),
-    "show": Command("ilgate.cli.data", "A readable summary of a release: episodes per split and group, success, "
-                                       "statistics."),
-    "freeze-processor": Command("ilgate.cli.data", "Freeze the processor (keys, normalisation, train-only stats, "
-                                                   "golden batch); prints its id."),
-    "train": Command("ilgate.cli.train", "Train a rung; resumes an interrupted identical run. Prints the "
-                                         "checkpoint id."),
-    "gate": Group("Run the gate ladder on a checkpoint; check a decision.", {
-        "run": Command("ilgate.cli.gates", "Run the ladder's gates in order; write the report and decision "
-                                           "(signed with a key); exit 3 on reject."),
-        "check": Command("ilgate.cli.gate_check", "Verify digests, files, the verdict (re-derived), the ledger and "
-                                                  "signatures: 0 intact and promoted,\n3 intact but refused, "
-                                                  "1 altered, unreadable or unauthenticated."),
-        "plan": Command("ilgate.cli.gates", "Smallest episodes for which a policy of true success EXPECT shows a "
-                                            "Wilson lower bound >= TARGET."),
-        "efficacy": Command("ilgate.cli.gates", "Run the whole gate file (as --keep-going) on the checkpoint and on "
-                                                "perturbations of it applied at\ninference; print and write "
-                                                "(reports/<efficacy_id>/) which gate rejected each, on which "
-                                                "threshold."),
-    }),
-    "ladder": Group("The promotion ladder: run it, and see what is approved.", {
-        "status": Command("ilgate.cli.ladder_status", "Approved checkpoint per rung (stage), the rollback chain and "
-                                                      "the head digest; verifies the chain."),
-        "run": Command("ilgate.cli.ladder", "Train every rung under N seeds, gate each, promote a rung only for an "
-                                            "independent gain; exit 3 if none."),
-    }),
-    "study": Group("Studies over a release (seed 000's window study).", {
-        "window": Command("ilgate.cli.study", "Test action MSE per window and model (seed 000 Table 2), raw and per "
-                                              "dimension, and closed-loop success."),
-    }),
-    "keys": Group("Signing keys for decisions and ledger entries.", {
-        "generate": Command("ilgate.cli.keys", "Make an Ed25519 key pair: the private key to --out (mode 0600), the "
-                                               "public record to stdout."),
-    }),
+    "collect": Command(
+        "ilgate.cli.collect",
+        "Collect scripted expert episodes (operators, calibration epochs, scenes cycle).",
+    ),
+    "dagger": Command(
+        "ilgate.cli.dagger",
+        "Roll the policy out, let the scripted expert label (and take over), aggregate, retrain, gate.",
+    ),
+    "init": Command(
+        "ilgate.cli.data",
+        "Make a workspace in the current folder: manifests/, gates/, reports/ and the store.",
+    ),
+    "freeze-dataset": Command(
+        "ilgate.cli.data", "Freeze a dataset into a content-hashed release; prints the release id."
+    ),
+    "verify": Command(
+        "ilgate.cli.data",
+        "Re-hash a release (or recompute a processor's golden batch); exit 1 on any difference.",
+    ),
+    "show": Command(
+        "ilgate.cli.data",
+        "A readable summary of a release: episodes per split and group, success, statistics.",
+    ),
+    "freeze-processor": Command(
+        "ilgate.cli.data",
+        "Freeze the processor (keys, normalisation, train-only stats, golden batch); prints its id.",
+    ),
+    "train": Command(
+        "ilgate.cli.train", "Train a rung; resumes an interrupted identical run. Prints the checkpoint id."
+    ),
+    "gate": Group(
+        "Run the gate ladder on a checkpoint; check a decision.",
+        {
+            "run": Command(
+                "ilgate.cli.gates",
+                "Run the ladder's gates in order; write the report and decision "
+                "(signed with a key);\nexit 3 on reject.",
+            ),
+            "check": Command(
+                "ilgate.cli.gate_check",
+                "Verify digests, files, the verdict (re-derived), the ledger and "
+                "signatures: 0 intact and promoted,\n3 intact but refused, "
+                "1 altered, unreadable or unauthenticated.",
+            ),
+            "plan": Command(
+                "ilgate.cli.gates",
+                "Smallest episodes for which a policy of true success EXPECT shows a "
+                "Wilson lower bound >= TARGET.",
+            ),
+            "efficacy": Command(
+                "ilgate.cli.gates",
+                "Run the whole gate file (as --keep-going) on the checkpoint and on "
+                "perturbations of it applied at\ninference; print and write "
+                "(reports/<efficacy_id>/) which gate rejected each, on which "
+                "threshold.",
+            ),
+        },
+    ),
+    "ladder": Group(
+        "The promotion ladder: run it, and see what is approved.",
+        {
+            "status": Command(
+                "ilgate.cli.ladder_status",
+                "Approved checkpoint per rung (stage), the rollback chain and "
+                "the head digest; verifies the chain.",
+            ),
+            "run": Command(
+                "ilgate.cli.ladder",
+                "Train every rung under N seeds, gate each, promote a rung only for an "
+                "independent gain;\nexit 3 if none.",
+            ),
+        },
+    ),
+    "study": Group(
+        "Studies over a release (seed 000's window study).",
+        {
+            "window": Command(
+                "ilgate.cli.study",
+                "Test action MSE per window and model (seed 000 Table 2), raw and per "
+                "dimension, and\nclosed-loop success.",
+            ),
+        },
+    ),
+    "keys": Group(
+        "Signing keys for decisions and ledger entries.",
+        {
+            "generate": Command(
+                "ilgate.cli.keys",
+                "Make an Ed25519 key pair: the private key to --out (mode 0600), the "
+                "public record to stdout.",
+            ),
+        },
+    ),
 }
 
 

@@ -20,15 +20,30 @@ def collect(
     episodes: Annotated[int, typer.Option("--episodes", help="Number of episodes (failures are kept).")],
     out: Annotated[Path, typer.Option("--out", help="New dataset folder (must not exist or be empty).")],
     seed: Annotated[int, typer.Option("--seed", help="Seed of episode 0; episode i uses seed + i.")] = 0,
-    operators: Annotated[str | None, typer.Option(
-        "--operators", metavar="A,B", help="Operator styles to cycle over (default: all the task has).")] = None,
-    epochs: Annotated[str | None, typer.Option(
-        "--calibration-epochs", metavar="E,F", help="Calibration epochs to cycle over (default: all).")] = None,
-    scenes: Annotated[str | None, typer.Option(
-        "--scenes", metavar="S,T", help="Scenes to cycle over (default: all).")] = None,
-    noise: Annotated[float, typer.Option(
-        "--noise", metavar="SIGMA", help="DART: σ of Gaussian noise on the executed action's pose part "
-                                         "(normalised units); the recorded action stays clean.")] = 0.0,
+    operators: Annotated[
+        str | None,
+        typer.Option(
+            "--operators", metavar="A,B", help="Operator styles to cycle over (default: all the task has)."
+        ),
+    ] = None,
+    epochs: Annotated[
+        str | None,
+        typer.Option(
+            "--calibration-epochs", metavar="E,F", help="Calibration epochs to cycle over (default: all)."
+        ),
+    ] = None,
+    scenes: Annotated[
+        str | None, typer.Option("--scenes", metavar="S,T", help="Scenes to cycle over (default: all).")
+    ] = None,
+    noise: Annotated[
+        float,
+        typer.Option(
+            "--noise",
+            metavar="SIGMA",
+            help="DART: σ of Gaussian noise on the executed action's pose part "
+            "(normalised units); the recorded action stays clean.",
+        ),
+    ] = 0.0,
     workers: WorkersOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
@@ -36,10 +51,13 @@ def collect(
     summary = run(task, episodes, seed, out, progress=show_progress(), operators=_names(operators),
                   epochs=_names(epochs), scenes=_names(scenes), noise=noise, parallel=parallel_from(workers))
     ops = ", ".join(f"{op} {v['successes']}/{v['episodes']}" for op, v in summary["per_operator"].items())
-    text = (f"Collected {summary['episodes']} {task} episodes ({summary['frames']} frames) into {summary['out']}\n"
-            f"success {summary['successes']}/{summary['episodes']} ({ops}); "
-            f"{summary['wall_s']:.1f} s, {summary['frames_per_s']:.0f} frames/s"
-            + (f"; DART noise σ {summary['noise']:g}" if summary["noise"] else ""))
+    text = (
+        f"Collected {summary['episodes']} {task} episodes ({summary['frames']} frames) into "
+        f"{summary['out']}\n"
+        f"success {summary['successes']}/{summary['episodes']} ({ops}); "
+        f"{summary['wall_s']:.1f} s, {summary['frames_per_s']:.0f} frames/s"
+        + (f"; DART noise σ {summary['noise']:g}" if summary["noise"] else "")
+    )
     emit(as_json, summary, text)
 
 

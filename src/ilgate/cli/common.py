@@ -24,14 +24,25 @@ StoreOpt = Annotated[
     typer.Option("--store", envvar=STORE_ENV, help="Content-addressed store (default: <workspace>/.ilgate)."),
 ]
 
-WorkersOpt = Annotated[int | None, typer.Option(
-    "--workers", help="Rollout worker processes, each with its own simulator (default: every available core). "
-                      "Results are the same bits on any count.")]
+WorkersOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--workers",
+        help="Rollout worker processes, each with its own simulator (default: every available core). "
+        "Results are the same bits on any count.",
+    ),
+]
 ExecutorOpt = Annotated[str, typer.Option(
     "--executor", help="Where rollouts run: local (a process pool on this machine) or ray (Ray tasks).")]
-RayAddressOpt = Annotated[str | None, typer.Option(
-    "--ray-address", envvar="RAY_ADDRESS", help="Ray cluster to join with --executor ray (host:port, "
-                                                "ray://host:port or auto; default: a local one for the run).")]
+RayAddressOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--ray-address",
+        envvar="RAY_ADDRESS",
+        help="Ray cluster to join with --executor ray (host:port, "
+        "ray://host:port or auto; default: a local one for the run).",
+    ),
+]
 
 
 def parallel_from(workers: int | None, executor: str = "local", ray_address: str | None = None) -> Parallel:

@@ -8,7 +8,15 @@ from typing import Annotated
 import typer
 
 from ilgate.cli.common import (
-    ExecutorOpt, JsonOpt, RayAddressOpt, StoreOpt, WorkersOpt, emit, parallel_from, progress_bars, show_progress,
+    ExecutorOpt,
+    JsonOpt,
+    RayAddressOpt,
+    StoreOpt,
+    WorkersOpt,
+    emit,
+    parallel_from,
+    progress_bars,
+    show_progress,
     workspace,
 )
 from ilgate.dagger import make_options, run_dagger
@@ -17,14 +25,27 @@ from ilgate.dagger import make_options, run_dagger
 def dagger(
     checkpoint: Annotated[str, typer.Option("--checkpoint", help="Checkpoint to start from (id or prefix).")],
     rounds: Annotated[int, typer.Option("--rounds", help="Correction rounds.")],
-    episodes: Annotated[int, typer.Option("--episodes", help="Rollouts per round (the expert labels every state).")],
-    beta: Annotated[float, typer.Option("--beta", help="Fraction of ticks the expert's action is executed "
-                                        "(DAgger's mixture), in [0, 1].")] = 0.0,
-    finetune: Annotated[bool, typer.Option("--finetune", help="Continue from the previous weights instead of "
-                                           "retraining from scratch.")] = False,
-    gates: Annotated[Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")] = None,
-    gate_episodes: Annotated[int | None, typer.Option(
-        "--gate-episodes", min=1, help="Rollouts per arm for gates that roll out.")] = None,
+    episodes: Annotated[
+        int, typer.Option("--episodes", help="Rollouts per round (the expert labels every state).")
+    ],
+    beta: Annotated[
+        float,
+        typer.Option(
+            "--beta", help="Fraction of ticks the expert's action is executed (DAgger's mixture), in [0, 1]."
+        ),
+    ] = 0.0,
+    finetune: Annotated[
+        bool,
+        typer.Option(
+            "--finetune", help="Continue from the previous weights instead of retraining from scratch."
+        ),
+    ] = False,
+    gates: Annotated[
+        Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")
+    ] = None,
+    gate_episodes: Annotated[
+        int | None, typer.Option("--gate-episodes", min=1, help="Rollouts per arm for gates that roll out.")
+    ] = None,
     workers: WorkersOpt = None,
     executor: ExecutorOpt = "local",
     ray_address: RayAddressOpt = None,

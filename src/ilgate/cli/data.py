@@ -17,7 +17,6 @@ from ilgate.release.splits import SplitRequest
 from ilgate.workspace import init_workspace
 
 
-
 def _held(option: str, items: list[str] | None) -> dict[str, tuple[str, ...]]:
     out: dict[str, list[str]] = {}
     for item in items or []:
@@ -37,27 +36,42 @@ def init(store: StoreOpt = None, as_json: JsonOpt = False) -> None:
 
 def freeze(
     directory: Annotated[Path, typer.Argument(help="LeRobotDataset root (v3).", show_default=False)],
-    split_by: Annotated[list[str] | None, typer.Option(
-        "--split-by", help="Group keys kept independent across splits (comma-separated, repeatable).")] = None,
-    val: Annotated[list[str] | None, typer.Option(
-        metavar="KEY=VALUE", help="Held-out value for val (repeatable).")] = None,
-    test: Annotated[list[str] | None, typer.Option(
-        metavar="KEY=VALUE", help="Held-out value for test (repeatable).")] = None,
+    split_by: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--split-by", help="Group keys kept independent across splits (comma-separated, repeatable)."
+        ),
+    ] = None,
+    val: Annotated[
+        list[str] | None, typer.Option(metavar="KEY=VALUE", help="Held-out value for val (repeatable).")
+    ] = None,
+    test: Annotated[
+        list[str] | None, typer.Option(metavar="KEY=VALUE", help="Held-out value for test (repeatable).")
+    ] = None,
     splits: Annotated[Path | None, typer.Option(help="Episode -> split (JSON or CSV).")] = None,
     groups: Annotated[Path | None, typer.Option(help="Episode index -> group keys (JSON or CSV).")] = None,
     parent: Annotated[str | None, typer.Option(help="Release this one derives from.")] = None,
-    action_key: Annotated[str | None, typer.Option(help="Training target column (default: task card / 'action').")] = None,
+    action_key: Annotated[
+        str | None, typer.Option(help="Training target column (default: task card / 'action').")
+    ] = None,
     state_key: Annotated[str | None, typer.Option(help="Proprioception column.")] = None,
     env_state_key: Annotated[str | None, typer.Option(help="Object-state column.")] = None,
-    follow_symlinks: Annotated[bool, typer.Option(
-        "--follow-symlinks", help="Read files that resolve outside the dataset folder (e.g. a Hugging Face "
-                                  "cache, whose snapshot files link into a blob folder).")] = False,
+    follow_symlinks: Annotated[
+        bool,
+        typer.Option(
+            "--follow-symlinks",
+            help="Read files that resolve outside the dataset folder (e.g. a Hugging Face "
+            "cache, whose snapshot files link into a blob folder).",
+        ),
+    ] = False,
     store: StoreOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Freeze a dataset into a content-hashed release; prints the release id."""
     keys = tuple(k.strip() for item in split_by or [] for k in item.split(",") if k.strip())
-    request = SplitRequest(split_by=keys, val=_held("--val", val), test=_held("--test", test), splits_file=splits)
+    request = SplitRequest(
+        split_by=keys, val=_held("--val", val), test=_held("--test", test), splits_file=splits
+    )
     options = FreezeOptions(split=request, groups_file=groups, parent=parent, action_key=action_key,
                             state_key=state_key, env_state_key=env_state_key, follow_symlinks=follow_symlinks)
     manifest = freeze_dataset(workspace(store), directory, options)
@@ -67,7 +81,9 @@ def freeze(
 
 
 def verify(
-    ident: Annotated[str, typer.Argument(metavar="ID", help="A release (rel-…) or processor (proc-…) id or prefix.")],
+    ident: Annotated[
+        str, typer.Argument(metavar="ID", help="A release (rel-…) or processor (proc-…) id or prefix.")
+    ],
     store: StoreOpt = None,
     as_json: JsonOpt = False,
 ) -> None:

@@ -9,7 +9,15 @@ from typing import Annotated
 import typer
 
 from ilgate.cli.common import (
-    ExecutorOpt, JsonOpt, RayAddressOpt, StoreOpt, WorkersOpt, emit, parallel_from, progress_bars, warn,
+    ExecutorOpt,
+    JsonOpt,
+    RayAddressOpt,
+    StoreOpt,
+    WorkersOpt,
+    emit,
+    parallel_from,
+    progress_bars,
+    warn,
     workspace,
 )
 from ilgate.decision import FIRST_APPROVAL
@@ -27,14 +35,32 @@ SigningKeyOpt = Annotated[Path | None, typer.Option(
 
 def run_cmd(
     checkpoint: Annotated[str, typer.Option("--checkpoint", help="Candidate checkpoint id (or prefix).")],
-    baseline: Annotated[str | None, typer.Option("--baseline", help="Baseline checkpoint id; without one "
-                                                 "change bounds are not evaluated: a promotion is a first "
-                                                 "approval, if the gate file allows one.")] = None,
-    gates: Annotated[Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")] = None,
-    only: Annotated[str | None, typer.Option("--only", help="Comma-separated gates to run; the others are "
-                                             "recorded as not selected (the decision is then reject).")] = None,
-    episodes: Annotated[int | None, typer.Option("--episodes", help="Rollouts per arm for gates that roll out.")] = None,
-    keep_going: Annotated[bool, typer.Option("--keep-going", help="Run every gate even after a failure.")] = False,
+    baseline: Annotated[
+        str | None,
+        typer.Option(
+            "--baseline",
+            help="Baseline checkpoint id; without one "
+            "change bounds are not evaluated: a promotion is a first "
+            "approval, if the gate file allows one.",
+        ),
+    ] = None,
+    gates: Annotated[
+        Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")
+    ] = None,
+    only: Annotated[
+        str | None,
+        typer.Option(
+            "--only",
+            help="Comma-separated gates to run; the others are "
+            "recorded as not selected (the decision is then reject).",
+        ),
+    ] = None,
+    episodes: Annotated[
+        int | None, typer.Option("--episodes", help="Rollouts per arm for gates that roll out.")
+    ] = None,
+    keep_going: Annotated[
+        bool, typer.Option("--keep-going", help="Run every gate even after a failure.")
+    ] = False,
     signing_key: SigningKeyOpt = None,
     workers: WorkersOpt = None,
     executor: ExecutorOpt = "local",
@@ -42,7 +68,8 @@ def run_cmd(
     as_json: JsonOpt = False,
     store: StoreOpt = None,
 ) -> None:
-    """Run the ladder's gates in order; write the report and decision (signed with a key); exit 3 on reject."""
+    """Run the ladder's gates in order; write the report and decision (signed with a key);
+    exit 3 on reject."""
     ws = workspace(store)
     parallel = parallel_from(workers, executor, ray_address)
     names = [n.strip() for n in only.split(",") if n.strip()] if only else None
@@ -52,8 +79,15 @@ def run_cmd(
     inputs = runner.load_inputs(ws, checkpoint, baseline, gates)
     for line in too_few_episodes(inputs.ladder.gates, GATES, episodes):
         typer.echo(f"Warning: {line}", err=True)
-    out = runner.run_gates(inputs, only=names, episodes=episodes, keep_going=keep_going, progress=progress_bars(),
-                           signing_key=key, parallel=parallel)
+    out = runner.run_gates(
+        inputs,
+        only=names,
+        episodes=episodes,
+        keep_going=keep_going,
+        progress=progress_bars(),
+        signing_key=key,
+        parallel=parallel,
+    )
     rel = lambda p: p.relative_to(ws.root).as_posix() if p.is_relative_to(ws.root) else str(p)  # noqa: E731
     payload = {"run_id": out.run_id, "decision": out.decision, "first_approval": out.first_approval,
                "signed_by": out.signed_by, "decision_path": rel(out.decision_path),
@@ -70,13 +104,24 @@ def run_cmd(
              "and `gate check --trusted-keys` will refuse it")
     if out.decision != "promote":
         failed = [r for r in out.results if r.status.value == "fail"]
-        raise GateFailed("decision reject: " + ("; ".join(f"gate {r.gate} failed (owner: {r.owner})" for r in failed)
-                                                or "; ".join(out.blocking) or "not every gate ran"))
+        raise GateFailed(
+            "decision reject: "
+            + (
+                "; ".join(f"gate {r.gate} failed (owner: {r.owner})" for r in failed)
+                or "; ".join(out.blocking)
+                or "not every gate ran"
+            )
+        )
 
 
 def plan_cmd(
-    target: Annotated[float, typer.Option("--target", help="The Wilson 95 % lower bound to show, e.g. the gate "
-                                          "file's success_rate.ci_low bound.")],
+    target: Annotated[
+        float,
+        typer.Option(
+            "--target",
+            help="The Wilson 95 % lower bound to show, e.g. the gate file's success_rate.ci_low bound.",
+        ),
+    ],
     expect: Annotated[float, typer.Option("--expect", help="The policy's true success you expect.")],
     power: Annotated[float, typer.Option("--power", help="Chance the evaluation shows the bound.")] = 0.8,
     as_json: JsonOpt = False,
@@ -86,7 +131,9 @@ def plan_cmd(
         if not 0.0 < value < 1.0:
             raise IlgateError(f"{name} must be in (0, 1), got {value:g}")
     if expect <= target:
-        raise IlgateError(f"--expect must exceed --target for the bound to be shown, got {expect:g} <= {target:g}")
+        raise IlgateError(
+            f"--expect must exceed --target for the bound to be shown, got {expect:g} <= {target:g}"
+        )
     try:
         p = plan(target, expect, power)
     except ValueError as exc:
@@ -100,13 +147,29 @@ def plan_cmd(
 
 def efficacy_cmd(
     checkpoint: Annotated[str, typer.Option("--checkpoint", help="Checkpoint id (or prefix) to perturb.")],
-    episodes: Annotated[int | None, typer.Option("--episodes", help="Rollouts per arm for gates that roll "
-                                                 "out (as gate run --episodes).")] = None,
-    gates: Annotated[Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")] = None,
-    reseeds: Annotated[int, typer.Option("--reseeds", help="Also rerun the clean checkpoint this many times "
-                                         "with every gate's seed moved: the false-reject rate.")] = 0,
-    paired: Annotated[bool, typer.Option("--paired", help="Run each perturbation with the clean checkpoint as "
-                                         "its baseline, so change bounds are tested too.")] = False,
+    episodes: Annotated[
+        int | None,
+        typer.Option("--episodes", help="Rollouts per arm for gates that roll out (as gate run --episodes)."),
+    ] = None,
+    gates: Annotated[
+        Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")
+    ] = None,
+    reseeds: Annotated[
+        int,
+        typer.Option(
+            "--reseeds",
+            help="Also rerun the clean checkpoint this many times "
+            "with every gate's seed moved: the false-reject rate.",
+        ),
+    ] = 0,
+    paired: Annotated[
+        bool,
+        typer.Option(
+            "--paired",
+            help="Run each perturbation with the clean checkpoint as "
+            "its baseline, so change bounds are tested too.",
+        ),
+    ] = False,
     workers: WorkersOpt = None,
     executor: ExecutorOpt = "local",
     ray_address: RayAddressOpt = None,
@@ -123,8 +186,15 @@ def efficacy_cmd(
         typer.echo(f"efficacy: {arm.name}: {', '.join(arm.caught_by) or 'passes every gate'} "
                    f"({arm.wall_s:.0f} s)", err=True)
 
-    out = measure(inputs, episodes=episodes, reseeds=reseeds, paired=paired, progress=progress_bars(), on_arm=said,
-                  parallel=parallel)
+    out = measure(
+        inputs,
+        episodes=episodes,
+        reseeds=reseeds,
+        paired=paired,
+        progress=progress_bars(),
+        on_arm=said,
+        parallel=parallel,
+    )
     record = out.record()
     report = out.report_dir.relative_to(ws.root).as_posix() if out.report_dir.is_relative_to(ws.root) \
         else str(out.report_dir)

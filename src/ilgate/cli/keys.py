@@ -18,6 +18,7 @@ from ilgate.errors import UsageError, WorkspaceError
 from ilgate.signing import SIGNING_KEY_ENV, generate_key, load_trusted_keys, public_record, write_trusted_keys
 from ilgate.workspace import find_workspace
 
+
 def _default_key_path() -> Path:
     config = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config")
     return config / "ilgate" / "signing-key.pem"
@@ -31,11 +32,22 @@ def _repository_root(start: Path) -> Path | None:
 
 
 def generate_cmd(
-    out: Annotated[Path | None, typer.Option("--out", help="Where the private key goes (outside the workspace "
-                                             "and the repository; default ~/.config/ilgate/signing-key.pem).")] = None,
-    trusted_keys: Annotated[Path | None, typer.Option(
-        "--trusted-keys", help="Add the public key to this trusted keys file (created if missing; the "
-                               "keys already there stay, so an old key keeps verifying during rotation).")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Where the private key goes (outside the workspace "
+            "and the repository; default ~/.config/ilgate/signing-key.pem).",
+        ),
+    ] = None,
+    trusted_keys: Annotated[
+        Path | None,
+        typer.Option(
+            "--trusted-keys",
+            help="Add the public key to this trusted keys file (created if missing; the "
+            "keys already there stay, so an old key keeps verifying during rotation).",
+        ),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Make an Ed25519 key pair: the private key to --out (mode 0600), the public record to stdout."""
@@ -52,7 +64,11 @@ def generate_cmd(
         records = ([public_record(pub) for pub in load_trusted_keys(trusted_keys).values()]
                    if trusted_keys.exists() else [])
         write_trusted_keys(trusted_keys, [*records, record])
-    payload = {**record, "private_key": str(path), "trusted_keys": str(trusted_keys) if trusted_keys else None}
+    payload = {
+        **record,
+        "private_key": str(path),
+        "trusted_keys": str(trusted_keys) if trusted_keys else None,
+    }
     lines = [f"{record['key_id']}: private key {path} (keep it out of the workspace and the repository; "
              f"sign with --signing-key or {SIGNING_KEY_ENV}={path})",
              f"public key {record['public_key']}"]

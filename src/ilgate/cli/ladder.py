@@ -9,7 +9,15 @@ from typing import Annotated
 import typer
 
 from ilgate.cli.common import (
-    ExecutorOpt, JsonOpt, RayAddressOpt, StoreOpt, WorkersOpt, emit, parallel_from, progress_bars, show_progress,
+    ExecutorOpt,
+    JsonOpt,
+    RayAddressOpt,
+    StoreOpt,
+    WorkersOpt,
+    emit,
+    parallel_from,
+    progress_bars,
+    show_progress,
     workspace,
 )
 from ilgate.gates import GATES
@@ -20,34 +28,69 @@ from ilgate.ladder.presets import check_task, ladder_preset, resolve_settings
 from ilgate.release.freeze import load_release
 from ilgate.signing import SIGNING_KEY_ENV, load_signing_key
 
+
 def run_cmd(
     release: Annotated[str, typer.Option("--release", help="Release id (or prefix).")],
     processor: Annotated[str, typer.Option("--processor", help="Processor id (or prefix).")],
-    preset: Annotated[str | None, typer.Option("--preset", help="A full-size run: lift | square (seeds, stages, "
-                                               "steps, batch size, episodes; explicit options override).")] = None,
-    seeds: Annotated[int | None, typer.Option("--seeds", help=f"Training seeds per rung (default "
-                                                               f"{DEFAULT_SEEDS}).")] = None,
-    stages: Annotated[str | None, typer.Option("--stages", help="Rungs, lowest first (default "
-                                               + ",".join(DEFAULT_STAGES) + "); STAGE+dagger or STAGE+daggerR: "
-                                               "that stage after R DAgger rounds.")] = None,
-    steps: Annotated[int | None, typer.Option("--steps", help="Optimizer steps per rung (the same budget).")] = None,
-    batch_size: Annotated[int | None, typer.Option("--batch-size", help="Frames per step, every rung.")] = None,
-    episodes: Annotated[int | None, typer.Option("--episodes", help="Rollouts per arm in gates that roll out.")] = None,
-    dagger_episodes: Annotated[int | None, typer.Option(
-        "--dagger-episodes", help=f"Rollouts per DAgger round of a STAGE+dagger rung (default "
-                                  f"{DEFAULT_DAGGER_EPISODES}).")] = None,
-    gates: Annotated[Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")] = None,
-    keep_going: Annotated[bool, typer.Option("--keep-going", help="Run every gate on every checkpoint.")] = False,
-    signing_key: Annotated[Path | None, typer.Option(
-        "--signing-key", help=f"Ed25519 private key that signs every decision and ledger entry "
-                              f"(default: ${SIGNING_KEY_ENV}).")] = None,
+    preset: Annotated[
+        str | None,
+        typer.Option(
+            "--preset",
+            help="A full-size run: lift | square (seeds, stages, "
+            "steps, batch size, episodes; explicit options override).",
+        ),
+    ] = None,
+    seeds: Annotated[
+        int | None, typer.Option("--seeds", help=f"Training seeds per rung (default {DEFAULT_SEEDS}).")
+    ] = None,
+    stages: Annotated[
+        str | None,
+        typer.Option(
+            "--stages",
+            help="Rungs, lowest first (default "
+            + ",".join(DEFAULT_STAGES)
+            + "); STAGE+dagger or STAGE+daggerR: "
+            "that stage after R DAgger rounds.",
+        ),
+    ] = None,
+    steps: Annotated[
+        int | None, typer.Option("--steps", help="Optimizer steps per rung (the same budget).")
+    ] = None,
+    batch_size: Annotated[
+        int | None, typer.Option("--batch-size", help="Frames per step, every rung.")
+    ] = None,
+    episodes: Annotated[
+        int | None, typer.Option("--episodes", help="Rollouts per arm in gates that roll out.")
+    ] = None,
+    dagger_episodes: Annotated[
+        int | None,
+        typer.Option(
+            "--dagger-episodes",
+            help=f"Rollouts per DAgger round of a STAGE+dagger rung (default {DEFAULT_DAGGER_EPISODES}).",
+        ),
+    ] = None,
+    gates: Annotated[
+        Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")
+    ] = None,
+    keep_going: Annotated[
+        bool, typer.Option("--keep-going", help="Run every gate on every checkpoint.")
+    ] = False,
+    signing_key: Annotated[
+        Path | None,
+        typer.Option(
+            "--signing-key",
+            help=f"Ed25519 private key that signs every decision and ledger entry "
+            f"(default: ${SIGNING_KEY_ENV}).",
+        ),
+    ] = None,
     workers: WorkersOpt = None,
     executor: ExecutorOpt = "local",
     ray_address: RayAddressOpt = None,
     as_json: JsonOpt = False,
     store: StoreOpt = None,
 ) -> None:
-    """Train every rung under N seeds, gate each, promote a rung only for an independent gain; exit 3 if none."""
+    """Train every rung under N seeds, gate each, promote a rung only for an independent gain;
+    exit 3 if none."""
     key = load_signing_key(signing_key)  # before hours of training: a bad key fails now
     chosen = ladder_preset(preset) if preset else None
     parallel = parallel_from(workers, executor, ray_address)

@@ -22,14 +22,27 @@ def train_command(
     release: Annotated[str, typer.Option("--release", help="Release id (or unambiguous prefix).")],
     processor: Annotated[str, typer.Option("--processor", help="Processor id (or unambiguous prefix).")],
     seed: Annotated[int, typer.Option("--seed", help="Seed for initialisation, sampling and dropout.")] = 0,
-    steps: Annotated[int | None, typer.Option("--steps", min=1, help="Optimizer steps (overrides the config).")] = None,
+    steps: Annotated[
+        int | None, typer.Option("--steps", min=1, help="Optimizer steps (overrides the config).")
+    ] = None,
     batch_size: Annotated[int | None, typer.Option("--batch-size", min=1, help="Frames per step.")] = None,
-    config: Annotated[Path | None, typer.Option("--config", help="TOML/JSON with \\[policy] and \\[train] tables.")] = None,
-    device: Annotated[str | None, typer.Option(
-        "--device", help="auto (cuda when torch sees a GPU), cpu or cuda; overrides \\[train] device. Several "
-        "GPUs (or CPU processes): accelerate launch --multi_gpu --num_processes N -m ilgate train ...")] = None,
-    fresh: Annotated[bool, typer.Option("--fresh", help="Ignore saved state of an earlier identical run.")] = False,
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")] = True,
+    config: Annotated[
+        Path | None, typer.Option("--config", help="TOML/JSON with \\[policy] and \\[train] tables.")
+    ] = None,
+    device: Annotated[
+        str | None,
+        typer.Option(
+            "--device",
+            help="auto (cuda when torch sees a GPU), cpu or cuda; overrides \\[train] device. Several "
+            "GPUs (or CPU processes): accelerate launch --multi_gpu --num_processes N -m ilgate train ...",
+        ),
+    ] = None,
+    fresh: Annotated[
+        bool, typer.Option("--fresh", help="Ignore saved state of an earlier identical run.")
+    ] = False,
+    progress: Annotated[
+        bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")
+    ] = True,
     as_json: JsonOpt = False,
     store: StoreOpt = None,
 ) -> None:

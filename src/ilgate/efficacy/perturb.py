@@ -126,8 +126,10 @@ class WrongSplitStats(Wrapped):
     def normalization(self) -> dict[str, dict[str, np.ndarray]]:
         # What a checkpoint built with these statistics carries in its processor files, and so
         # what its deployed path reports.
-        return {k: {"mean": np.asarray(st.mean, dtype=np.float64), "std": np.asarray(st.std, dtype=np.float64)}
-                for k, st in self.wrong.stats.items()}
+        return {
+            k: {"mean": np.asarray(st.mean, dtype=np.float64), "std": np.asarray(st.std, dtype=np.float64)}
+            for k, st in self.wrong.stats.items()
+        }
 
 
 class SporadicGlitch(Wrapped):
@@ -246,8 +248,17 @@ class ObservationNoise(Wrapped):
         out = []
         for obs in history:
             rng = _seed(obs, 0x0B5)
-            out.append({k: (np.asarray(v, np.float64) + self.sigma * self.std[k] * rng.standard_normal(np.shape(v))
-                            if k in self.std else v) for k, v in obs.items()})
+            out.append(
+                {
+                    k: (
+                        np.asarray(v, np.float64)
+                        + self.sigma * self.std[k] * rng.standard_normal(np.shape(v))
+                        if k in self.std
+                        else v
+                    )
+                    for k, v in obs.items()
+                }
+            )
         return out
 
 
@@ -287,10 +298,15 @@ def all_split_stats(release: ReleaseManifest, release_path, proc: ProcessorManif
     stats = {}
     for k in keys:
         x = data.columns[k].astype(np.float64)  # (N, D)
-        stats[k] = FeatureStats(mean=x.mean(0).tolist(), std=np.maximum(x.std(0), release.stats.std_floor).tolist(),
-                                min=x.min(0).tolist(), max=x.max(0).tolist(),
-                                q01=np.percentile(x, 1, axis=0).tolist(), q99=np.percentile(x, 99, axis=0).tolist(),
-                                count=int(len(x)))
+        stats[k] = FeatureStats(
+            mean=x.mean(0).tolist(),
+            std=np.maximum(x.std(0), release.stats.std_floor).tolist(),
+            min=x.min(0).tolist(),
+            max=x.max(0).tolist(),
+            q01=np.percentile(x, 1, axis=0).tolist(),
+            q99=np.percentile(x, 99, axis=0).tolist(),
+            count=int(len(x)),
+        )
     return proc.model_copy(update={"stats": stats})
 
 
@@ -302,29 +318,66 @@ def families(release: ReleaseManifest, release_path, proc: ProcessorManifest,
     inference slower than the deadline (``efficacy.run.slow_inference_options``).
     """
     wrong = all_split_stats(release, release_path, proc)
-    std = {k: np.asarray(proc.stats[k].std, dtype=np.float64) for k in proc.observation_keys if k in proc.stats}
+    std = {
+        k: np.asarray(proc.stats[k].std, dtype=np.float64) for k in proc.observation_keys if k in proc.stats
+    }
 
     def one(family: str, what: str, wrap, **kw) -> Family:
         return Family(family, (Perturbation(family, family, what, wrap, **kw),))
 
     return (
-        one("wrong_split_stats", "normalised with every episode's statistics, not the train split's",
-            lambda p: WrongSplitStats(p, proc, wrong)),
-        one("permuted_actions", "action dimensions permuted (x->y->z->x, rotations likewise)", PermutedActions),
+        one(
+            "wrong_split_stats",
+            "normalised with every episode's statistics, not the train split's",
+            lambda p: WrongSplitStats(p, proc, wrong),
+        ),
+        one(
+            "permuted_actions", "action dimensions permuted (x->y->z->x, rotations likewise)", PermutedActions
+        ),
         one("gripper_flipped", "gripper command sign flipped", GripperFlipped),
         one("scaled_actions", f"pose actions x{SCALE:g} (wrong units)", ScaledActions),
-        one("sporadic_glitch", f"{GLITCH_RATE:.0%} of chunks offset by +/-{GLITCH:g} per pose dimension "
-            "(a sporadic bad chunk)", SporadicGlitch),
-        Family("delayed_actions", tuple(
-            Perturbation(f"delayed_actions.k{k}", "delayed_actions", f"every action {k} tick(s) late",
-                         (lambda p, k=k: DelayedActions(p, k)), severity=k) for k in DELAY_TICKS)),
-        one("discontinuous_chunks", f"each chunk offset by +/-{DISCONTINUITY:g} (pose): jumps at boundaries",
-            DiscontinuousChunks),
+        one(
+            "sporadic_glitch",
+            f"{GLITCH_RATE:.0%} of chunks offset by +/-{GLITCH:g} per pose dimension (a sporadic bad chunk)",
+            SporadicGlitch,
+        ),
+        Family(
+            "delayed_actions",
+            tuple(
+                Perturbation(
+                    f"delayed_actions.k{k}",
+                    "delayed_actions",
+                    f"every action {k} tick(s) late",
+                    (lambda p, k=k: DelayedActions(p, k)),
+                    severity=k,
+                )
+                for k in DELAY_TICKS
+            ),
+        ),
+        one(
+            "discontinuous_chunks",
+            f"each chunk offset by +/-{DISCONTINUITY:g} (pose): jumps at boundaries",
+            DiscontinuousChunks,
+        ),
         one("frozen_action", "the first action after reset repeated for ever", FrozenAction),
-        one("slow_inference", "inference one tick slower than the deadline (every closed-loop profile)",
-            lambda p: p, gate_options=slow_latency),
+        one(
+            "slow_inference",
+            "inference one tick slower than the deadline (every closed-loop profile)",
+            lambda p: p,
+            gate_options=slow_latency,
+        ),
         one("untrained_tail", "chunk rows past H_e carry no motion (latency runs them)", UntrainedTail),
-        Family("obs_noise", tuple(
-            Perturbation(f"obs_noise.s{s:g}", "obs_noise", f"observation noise, {s:g} train std",
-                         (lambda p, s=s: ObservationNoise(p, s, std)), severity=s) for s in NOISE_STD)),
+        Family(
+            "obs_noise",
+            tuple(
+                Perturbation(
+                    f"obs_noise.s{s:g}",
+                    "obs_noise",
+                    f"observation noise, {s:g} train std",
+                    (lambda p, s=s: ObservationNoise(p, s, std)),
+                    severity=s,
+                )
+                for s in NOISE_STD
+            ),
+        ),
     )

@@ -26,20 +26,20 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from ilgate.verdicts import Direction, GateResult, GateStatus, ThresholdResult, Verdict
 from ilgate.efficacy.perturb import Family, Perturbation, families
 from ilgate.efficacy.table import render_markdown
 from ilgate.errors import IlgateError
 from ilgate.fsio import atomic_write_json, atomic_write_text
-from ilgate.gates import GATES
 from ilgate.gate_file import GateFile, GateOptions, OptionUpdates
+from ilgate.gates import GATES
 from ilgate.gates.base import Gate, ProgressFactory, no_progress
-from ilgate.gates.timing import TimingOptions, derive_contract
 from ilgate.gates.runner import RunInputs, measure_gates
-from ilgate.parallel import SERIAL, Parallel
+from ilgate.gates.timing import TimingOptions, derive_contract
 from ilgate.hashing import digest, short_id
+from ilgate.parallel import SERIAL, Parallel
 from ilgate.sim import tasks
 from ilgate.statistics import wilson
+from ilgate.verdicts import Direction, GateResult, GateStatus, ThresholdResult, Verdict
 
 PAIRED = "paired 95 % bound"
 RESEED_STRIDE = 10_000  # seed shift per reseeded run: far beyond any gate's episodes
@@ -57,7 +57,12 @@ class Catch:
     judged_on: str = "value"  # or "paired 95 % bound": a change bound's value is its paired test's bound
 
     def record(self) -> dict[str, Any]:
-        return {"gate": self.gate, "threshold": self.threshold, "value": self.value, "judged_on": self.judged_on}
+        return {
+            "gate": self.gate,
+            "threshold": self.threshold,
+            "value": self.value,
+            "judged_on": self.judged_on,
+        }
 
 
 @dataclass(frozen=True)
@@ -175,8 +180,10 @@ def check_runnable(inputs: RunInputs, registry: Mapping[str, Gate]) -> None:
         raise IlgateError(f"gate efficacy: gate(s) {', '.join(unknown)} of the gate file are not registered; "
                           f"known: {', '.join(registry)}")
     if not card.env_name or card.task not in tasks.TASKS:
-        raise IlgateError(f"gate efficacy: the gates cannot run on checkpoint {cid}: task {card.task!r} has no "
-                          f"simulator here (known: {', '.join(tasks.TASKS)}); efficacy needs every gate to run")
+        raise IlgateError(
+            f"gate efficacy: the gates cannot run on checkpoint {cid}: task {card.task!r} has no "
+            f"simulator here (known: {', '.join(tasks.TASKS)}); efficacy needs every gate to run"
+        )
 
 
 @dataclass(frozen=True)
@@ -245,8 +252,14 @@ def measure(inputs: RunInputs, *, episodes: int | None = None, reseeds: int = 0,
         folder = scratch / f"arm-{next(numbers):03d}"
         folder.mkdir(parents=True)
         try:
-            results = measure_gates(replace(inputs, candidate=candidate, baseline=baseline, ladder=ladder), folder,
-                                    episodes=episodes, registry=registry, progress=progress, parallel=parallel)
+            results = measure_gates(
+                replace(inputs, candidate=candidate, baseline=baseline, ladder=ladder),
+                folder,
+                episodes=episodes,
+                registry=registry,
+                progress=progress,
+                parallel=parallel,
+            )
         finally:
             shutil.rmtree(folder, ignore_errors=True)
         arm = Arm(name=name, what=what, statuses={r.gate: r.status.value for r in results},
@@ -287,13 +300,24 @@ def measure(inputs: RunInputs, *, episodes: int | None = None, reseeds: int = 0,
                           reseeded(inputs.ladder, r)) for r in range(1, reseeds + 1)]
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-    wall = {"clean": round(clean.wall_s, 3), "perturbations": round(t_pert - t_start - clean.wall_s, 3),
-            "reseeds": round(time.perf_counter() - t_pert, 3), "total": round(time.perf_counter() - t_start, 3)}
+    wall = {
+        "clean": round(clean.wall_s, 3),
+        "perturbations": round(t_pert - t_start - clean.wall_s, 3),
+        "reseeds": round(time.perf_counter() - t_pert, 3),
+        "total": round(time.perf_counter() - t_start, 3),
+    }
     key = {"inputs": inputs.refs, "episodes": episodes, "reseeds": reseeds, "paired": paired,
            "perturbations": [p.name for f in fams for p in f.levels]}
-    out = Outcome(efficacy_id=short_id("eff", digest(key)), checkpoint_id=inputs.candidate.manifest.checkpoint_id,
-                  clean=clean, arms=tuple(arms), coverage=coverage(inputs.ladder, arms, paired), graded=graded,
-                  false_reject=false_reject([clean, *reruns]) if reseeds else None, wall_s=wall)
+    out = Outcome(
+        efficacy_id=short_id("eff", digest(key)),
+        checkpoint_id=inputs.candidate.manifest.checkpoint_id,
+        clean=clean,
+        arms=tuple(arms),
+        coverage=coverage(inputs.ladder, arms, paired),
+        graded=graded,
+        false_reject=false_reject([clean, *reruns]) if reseeds else None,
+        wall_s=wall,
+    )
     return write_report(ws.reports, out) if write else out
 
 
@@ -304,7 +328,9 @@ def coverage(ladder: GateFile, arms: list[Arm], paired: bool = False) -> tuple[d
     for cfg in ladder.gates:
         for t in cfg.thresholds:
             bound = t.describe()
-            hit = [a.name for a in arms if any(c.gate == cfg.name and c.threshold == bound for c in a.catches)]
+            hit = [
+                a.name for a in arms if any(c.gate == cfg.name and c.threshold == bound for c in a.catches)
+            ]
             rows.append({"gate": cfg.name, "threshold": f"{cfg.name}: {bound}", "kind": t.kind, "hit_by": hit,
                          "evaluated": t.kind == "value" or paired,
                          "hard_invariant": "hard invariant" in (t.note or "").lower(),
@@ -324,9 +350,15 @@ def false_reject(runs: list[Arm]) -> dict[str, Any]:
         for c in a.catches:
             name = f"{c.gate}: {c.threshold}"
             by_threshold[name] = by_threshold.get(name, 0) + 1
-    return {"runs": len(runs), "rejected": len(rejected), "rate": len(rejected) / len(runs),
-            "ci95": [lo, hi], "by_gate": by_gate, "by_threshold": by_threshold,
-            "runs_detail": [{"name": a.name, "passed": a.passed, "caught_by": list(a.caught_by)} for a in runs]}
+    return {
+        "runs": len(runs),
+        "rejected": len(rejected),
+        "rate": len(rejected) / len(runs),
+        "ci95": [lo, hi],
+        "by_gate": by_gate,
+        "by_threshold": by_threshold,
+        "runs_detail": [{"name": a.name, "passed": a.passed, "caught_by": list(a.caught_by)} for a in runs],
+    }
 
 
 def write_report(reports: Path, out: Outcome) -> Outcome:

@@ -27,15 +27,23 @@ def table_rows(record: dict[str, Any]) -> list[list[str]]:
         caught = ", ".join(p["caught_by"]) or "NOT CAUGHT"
         if p["caught_by"] and not p["caught_by_owner"]:
             caught += " (not by its owner)"
-        rows.append([p["name"], p["owner"], caught, p["threshold"] or "", _value(p["value"], p.get("judged_on"))])
+        rows.append(
+            [p["name"], p["owner"], caught, p["threshold"] or "", _value(p["value"], p.get("judged_on"))]
+        )
     return rows
 
 
 def _clean_line(clean: dict[str, Any]) -> str:
     if not clean["caught_by"]:
         return "clean: passes every gate"
-    return "clean: REJECTED by " + ", ".join(clean["caught_by"]) + "".join(
-        f"\n  {c['gate']}: {c['threshold']} (value {_value(c['value'], c.get('judged_on'))})" for c in clean["catches"])
+    return (
+        "clean: REJECTED by "
+        + ", ".join(clean["caught_by"])
+        + "".join(
+            f"\n  {c['gate']}: {c['threshold']} (value {_value(c['value'], c.get('judged_on'))})"
+            for c in clean["catches"]
+        )
+    )
 
 
 def _graded_lines(record: dict[str, Any]) -> list[str]:
@@ -65,18 +73,27 @@ def targets_line(t: dict[str, Any]) -> str:
 
 def change_bounds_line(t: dict[str, Any]) -> str:
     skipped = t.get("change_bounds_not_evaluated") or []
-    return f"change bounds not evaluated (no baseline; --paired tests them): {'; '.join(skipped)}" if skipped else ""
+    return (
+        f"change bounds not evaluated (no baseline; --paired tests them): {'; '.join(skipped)}"
+        if skipped
+        else ""
+    )
 
 
 def render_text(record: dict[str, Any]) -> str:
     rows = table_rows(record)
     widths = [max(len(r[i]) for r in [HEADER, *rows]) for i in range(len(HEADER))]
-    lines = [f"{record['efficacy_id']}: gate efficacy of {record['checkpoint_id']}", _clean_line(record["clean"])]
-    lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in [HEADER, *rows]]
+    lines = [
+        f"{record['efficacy_id']}: gate efficacy of {record['checkpoint_id']}",
+        _clean_line(record["clean"]),
+    ]
+    lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in [HEADER, *rows]]
     lines += _graded_lines(record)
     if record.get("false_reject"):
         lines.append(_false_reject_line(record["false_reject"]))
-    return "\n".join([*lines, *filter(None, [change_bounds_line(record["targets"])]), targets_line(record["targets"])])
+    return "\n".join(
+        [*lines, *filter(None, [change_bounds_line(record["targets"])]), targets_line(record["targets"])]
+    )
 
 
 def _hit(row: dict[str, Any]) -> str:
@@ -87,16 +104,24 @@ def _hit(row: dict[str, Any]) -> str:
 
 def render_markdown(record: dict[str, Any]) -> str:
     clean = record["clean"]
-    verdict = "passes every gate" if not clean["caught_by"] else "rejected by " + ", ".join(clean["caught_by"])
+    verdict = (
+        "passes every gate" if not clean["caught_by"] else "rejected by " + ", ".join(clean["caught_by"])
+    )
     out = [f"# Gate efficacy {_code(record['efficacy_id'])}: checkpoint {_code(record['checkpoint_id'])}", "",
            f"Clean checkpoint: {_cell(verdict)}.", "",
            "| " + " | ".join([HEADER[0], "what", *HEADER[1:]]) + " |", "|---" * (len(HEADER) + 1) + "|"]
-    for p, row in zip(record["perturbations"], table_rows(record)):
+    for p, row in zip(record["perturbations"], table_rows(record), strict=True):
         cells = [_code(row[0], True), _cell(p["what"]), _cell(row[1]), _cell(row[2]),
                  _code(row[3], True) if row[3] else "", row[4]]
         out.append("| " + " | ".join(cells) + " |")
     out += ["", *[f"- {_cell(line)}" for line in _graded_lines(record)]]
-    out += ["", "## Thresholds of the gate file", "", "| threshold | hit by | hard invariant |", "|---|---|---|"]
+    out += [
+        "",
+        "## Thresholds of the gate file",
+        "",
+        "| threshold | hit by | hard invariant |",
+        "|---|---|---|",
+    ]
     out += [f"| {_code(c['threshold'], True)} | {_cell(_hit(c))} | {'yes' if c['hard_invariant'] else ''} |"
             for c in record["coverage"]]
     if record.get("false_reject"):

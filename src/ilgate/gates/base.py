@@ -36,8 +36,8 @@ from ilgate.hashing import canonical, file_sha256
 from ilgate.ledger import LedgerEntry
 from ilgate.parallel import SERIAL, Parallel
 from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
-from ilgate.progress import Advance, ProgressFactory, no_progress  # noqa: F401 - re-exported
 from ilgate.processor import ProcessorManifest
+from ilgate.progress import Advance, ProgressFactory, no_progress  # noqa: F401 - re-exported
 from ilgate.release.manifest import ReleaseManifest
 from ilgate.report.section import Figure, GateSection, ResultJson, Table
 from ilgate.verdicts import (
@@ -80,7 +80,7 @@ class GateRun:
 
 
 S = TypeVar("S", bound=GateSummary)
-O = TypeVar("O", bound=GateOptions)
+OptionsT = TypeVar("OptionsT", bound=GateOptions)
 
 
 def summary_of(summaries: Mapping[str, GateSummary], gate: str, kind: type[S]) -> S | None:
@@ -129,7 +129,7 @@ class RunContext:
     def options(self) -> GateOptions:
         return self.config.options
 
-    def options_for(self, kind: type[O]) -> O:
+    def options_for(self, kind: type[OptionsT]) -> OptionsT:
         """This gate's options as its Options model ``kind``: ``opts = ctx.options_for(MyOptions)``
         (ConfigError when the gate file's options for it are another model)."""
         return self.config.options_as(kind)

@@ -80,10 +80,22 @@ class Episode:
         return max(self.phases, key=lambda p: rank.get(p, -1), default=order[0] if order else "")
 
 
-def rollout(env: envs.SimEnv, policy: LoadedPolicy, seed: int, contract: TimingContract, *, task_card: TaskCard,
-            state_key: str, epoch: str | None, profile: FaultProfile | None = None, fault_seed: int | None = None,
-            predict: Callable | None = None, expert: Proposer | None = None,
-            authority: AuthorityFn | None = None, send: SendFn | None = None) -> Episode:
+def rollout(
+    env: envs.SimEnv,
+    policy: LoadedPolicy,
+    seed: int,
+    contract: TimingContract,
+    *,
+    task_card: TaskCard,
+    state_key: str,
+    epoch: str | None,
+    profile: FaultProfile | None = None,
+    fault_seed: int | None = None,
+    predict: Callable | None = None,
+    expert: Proposer | None = None,
+    authority: AuthorityFn | None = None,
+    send: SendFn | None = None,
+) -> Episode:
     """Roll ``policy`` out through the chunk executor in ``env`` from ``seed`` (until done or the horizon).
 
     ``contract``: the policy's timing contract (``timing.derive_contract``); ``profile``: the

@@ -34,7 +34,9 @@ def check_gate(cfg: GateConfig, gate: Gate, where: str) -> GateConfig:
                               f"{cfg.name} reports no paired per-episode or per-frame values, so no "
                               f"paired test can judge it (paired: {', '.join(paired) or 'none'}); "
                               "bound its value instead")
-    written = cfg.options.as_written() if isinstance(cfg.options, UncheckedOptions) else cfg.options.model_dump()
+    written = (
+        cfg.options.as_written() if isinstance(cfg.options, UncheckedOptions) else cfg.options.model_dump()
+    )
     try:
         options = gate.Options.model_validate(written)
     except ValidationError as exc:

@@ -23,8 +23,8 @@ fallback), ``fallback_activations``,
 Summaries: ``success_rate.nominal``, ``deadline_miss_rate.nominal`` and ``underrun_rate.nominal``
 (the lowest latency and drop), ``success_rate.worst``,
 ``success_loss.in_budget`` (nominal minus the worst profile in budget: latency <= the deadline,
-request_every = H_e ticks, and drop <= ``budget_drop_rate``; see ``gates.deployment``), ``deadline_miss_rate.max``,
-``underrun_rate.max``, ``action_age_max_s.max``, ``stale_rejections.total``,
+request_every = H_e ticks, and drop <= ``budget_drop_rate``; see ``gates.timing``),
+``deadline_miss_rate.max``, ``underrun_rate.max``, ``action_age_max_s.max``, ``stale_rejections.total``,
 ``fallback_activations.total``, ``invariant_violations`` and ``ticks_checked``.
 
 The hard invariant — no executed action comes from an expired or rejected chunk — is checked
@@ -74,11 +74,15 @@ class DelayDropOptions(TimingOptions):
     seed: int = Field(2_000_000, ge=0, description="first episode seed (release seeds are skipped)")
     episodes: int = Field(2, ge=1, description="episodes per fault profile (the same seeds in every profile)")
     horizon: int | None = Field(None, ge=1, description="max control steps (None: the task card's)")
-    latency_steps: list[int] = Field([0, 2, 4, 8], min_length=1, description="injected inference latency, ticks")
+    latency_steps: list[int] = Field(
+        [0, 2, 4, 8], min_length=1, description="injected inference latency, ticks"
+    )
     drop_rates: list[float] = Field([0.0, 0.25], min_length=1, description="chance a chunk never arrives")
     latency_sigma: float = Field(0.0, ge=0, description="> 0: log-normal latency with median latency_steps")
     jitter_steps: float = Field(0.0, ge=0, description="extra transport delay, uniform in [0, jitter] ticks")
-    reorder_prob: float = Field(0.0, ge=0, le=1, description="chance a chunk is held back 1-2 request periods")
+    reorder_prob: float = Field(
+        0.0, ge=0, le=1, description="chance a chunk is held back 1-2 request periods"
+    )
     duplicate_prob: float = Field(0.0, ge=0, le=1, description="chance a chunk arrives twice")
     budget_drop_rate: float = Field(0.0, ge=0, le=1, description="largest drop rate inside the design budget")
     measure_latency: bool = Field(True, description="time predict_chunk (recorded outside the hash)")
@@ -117,8 +121,21 @@ def cell_name(latency: int, drop: float) -> str:
     return f"lat{latency}_drop{round(drop * 100):02d}"
 
 
-COUNTS = ("success", "ticks", "autonomous", "underrun", "fallback", "stale", "misses", "delivered", "accepted",
-          "dropped_in_transport", "projection", "violations", "replans")
+COUNTS = (
+    "success",
+    "ticks",
+    "autonomous",
+    "underrun",
+    "fallback",
+    "stale",
+    "misses",
+    "delivered",
+    "accepted",
+    "dropped_in_transport",
+    "projection",
+    "violations",
+    "replans",
+)
 
 
 def episode_stats(ep: Episode) -> dict[str, Any]:
@@ -142,16 +159,26 @@ class DelayDropGate(Gate):
     # Per profile ".lat{L}_drop{pct}"; summaries ".nominal", ".worst", ".in_budget", ".max", ".total".
     metrics = (
         Metric("success_rate.*", "fraction", "unassisted success per profile; .nominal, .worst"),
-        Metric("success_loss.*", "fraction", ".in_budget: nominal success minus the worst in-budget profile's"),
+        Metric(
+            "success_loss.*", "fraction", ".in_budget: nominal success minus the worst in-budget profile's"
+        ),
         Metric("deadline_miss_rate.*", "fraction", "chunks arriving after obs_time + deadline, per delivery"),
-        Metric("stale_rejections.*", "count", "chunks refused as stale, reordered, duplicate, phase- or state-changed"),
+        Metric(
+            "stale_rejections.*",
+            "count",
+            "chunks refused as stale, reordered, duplicate, phase- or state-changed",
+        ),
         Metric("rejections.*", "count", ".<reason>.<profile>: chunks refused or dropped for that reason"),
         Metric("replans.*", "count", "chunks requested at once because nothing queued could serve a tick"),
         Metric("underrun_rate.*", "fraction", "autonomous ticks served by the fallback"),
         Metric("fallback_activations.*", "count", "times the fallback took over"),
         Metric("action_age_*", "s", "tick time minus observation time of what ran (p50/p95/max, sim clock)"),
         Metric("projection_rate.*", "fraction", "ticks where the safety projection changed the action"),
-        Metric("invariant_violations", "count", "executed actions from an expired or rejected chunk (fails the gate)"),
+        Metric(
+            "invariant_violations",
+            "count",
+            "executed actions from an expired or rejected chunk (fails the gate)",
+        ),
         Metric("invariant_violations.*", "count", "the same, per profile"),
         Metric("ticks_checked", "count", "control ticks the invariant monitor checked"),
     )
@@ -165,7 +192,9 @@ class DelayDropGate(Gate):
         opts = ctx.options_for(DelayDropOptions)
         card = ctx.release.task_card
         if not card.env_name or card.task not in tasks.TASKS:
-            return self.skip(ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})")
+            return self.skip(
+                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})"
+            )
         c = timing_contract(ctx, opts)
         state_key, _, _ = keys(ctx)
         epochs = held_out_epochs(ctx.release)
@@ -191,22 +220,30 @@ class DelayDropGate(Gate):
         with ctx.progress("delay/drop: profiles x episodes", len(jobs)) as advance:
             done = map_jobs(episode, jobs, ctx.parallel, advance)
         per_cell: dict[str, list[dict[str, Any]]] = {name: [] for name in profiles}
-        for (cell, _, _), (stats, samples) in zip(jobs, done):
-            per_cell[cell].append(stats)
+        for (profile, _, _), (stats, samples) in zip(jobs, done, strict=True):
+            per_cell[profile].append(stats)
             timer.samples.extend(samples)
         rows: dict[str, dict[str, Any]] = {
-            cell_name(lat, drop): self._summarise(lat, drop, per_cell[cell_name(lat, drop)], c) for lat, drop in cells}
+            cell_name(lat, drop): self._summarise(lat, drop, per_cell[cell_name(lat, drop)], c)
+            for lat, drop in cells
+        }
 
         metrics = self._metrics(rows, c, opts)
         violations = int(metrics["invariant_violations"])
         details = {
-            "contract": c.record(), "seeds": list(ctx.seeds), "calibration_epochs": epochs, "horizon": horizon,
+            "contract": c.record(),
+            "seeds": list(ctx.seeds),
+            "calibration_epochs": epochs,
+            "horizon": horizon,
             "profiles": {k: {kk: vv for kk, vv in v.items() if kk not in ("ages",)} for k, v in rows.items()},
             "grid": {"latency_steps": opts.latency_steps, "drop_rates": opts.drop_rates},
-            "age_histogram": {k: histogram(v["ages"], (np.arange(c.max_age_steps + 2) - 0.5) * c.period)
-                              for k, v in rows.items()},
+            "age_histogram": {
+                k: histogram(v["ages"], (np.arange(c.max_age_steps + 2) - 0.5) * c.period)
+                for k, v in rows.items()
+            },
             "measured_latency": f"{MEASURED_FILE} beside the artifacts: wall clock, outside the report hash"
-                                if opts.measure_latency else "not measured (measure_latency = false)",
+            if opts.measure_latency
+            else "not measured (measure_latency = false)",
         }
         artifact = ctx.write_artifact("profiles", {"contract": c.record(), "profiles": details["profiles"]})
         if opts.measure_latency:
@@ -351,13 +388,20 @@ class DelayDropGate(Gate):
         rows = []
         for p in sorted(profiles.values(), key=lambda p: (p["latency_steps"], p["drop_rate"])):
             reasons = ", ".join(f"{k} {v}" for k, v in sorted((p.get("rejections") or {}).items())) or "none"
-            rows.append([
-                str(p["latency_steps"]), f"{p['drop_rate']:g}", "yes" if p.get("in_budget") else "no",
-                f"{p['success']}/{p['episodes']}", f"{p['misses']}/{p['delivered']}", f"{p['stale']} ({reasons})",
-                cell(p.get("underrun_rate")), str(p["fallback"]),
-                "/".join(cell(p.get(f"action_age_{q}_s"), 1000.0) for q in ("p50", "p95", "max")),
-                str(p["violations"]),
-            ])
+            rows.append(
+                [
+                    str(p["latency_steps"]),
+                    f"{p['drop_rate']:g}",
+                    "yes" if p.get("in_budget") else "no",
+                    f"{p['success']}/{p['episodes']}",
+                    f"{p['misses']}/{p['delivered']}",
+                    f"{p['stale']} ({reasons})",
+                    cell(p.get("underrun_rate")),
+                    str(p["fallback"]),
+                    "/".join(cell(p.get(f"action_age_{q}_s"), 1000.0) for q in ("p50", "p95", "max")),
+                    str(p["violations"]),
+                ]
+            )
         return [("Delay/drop: closed loop per fault profile", header, rows)]
 
     def figures(self, result: ResultJson) -> list[Figure]:
@@ -370,12 +414,16 @@ class DelayDropGate(Gate):
         fig, axes = subplots(8.0, 2.6, 1, 3)
         colors = [CANDIDATE, BASELINE, EXPERT, "#2ca02c", "#9467bd"]
         for j, drop in enumerate(drops):
-            rows = sorted((p for p in profiles.values() if p["drop_rate"] == drop), key=lambda p: p["latency_steps"])
+            rows = sorted(
+                (p for p in profiles.values() if p["drop_rate"] == drop), key=lambda p: p["latency_steps"]
+            )
             lat = [p["latency_steps"] for p in rows]
-            for ax, key in zip(axes.flat, ("success_rate", "deadline_miss_rate", "underrun_rate")):
+            for ax, key in zip(
+                axes.flat, ("success_rate", "deadline_miss_rate", "underrun_rate"), strict=True
+            ):
                 y = [np.nan if p.get(key) is None else p[key] for p in rows]
                 ax.plot(lat, y, "o-", ms=3, color=colors[j % len(colors)], label=f"drop {drop:g}")
-        for ax, name in zip(axes.flat, ("success rate", "deadline-miss rate", "underrun rate")):
+        for ax, name in zip(axes.flat, ("success rate", "deadline-miss rate", "underrun rate"), strict=True):
             ax.set_xlabel("injected latency (control steps)")
             ax.set_title(name)
             ax.set_ylim(-0.05, 1.05)
@@ -391,8 +439,13 @@ class DelayDropGate(Gate):
         drawn = False
         for j, (name, p) in enumerate(sorted(profiles.items(), key=lambda kv: kv[1]["latency_steps"])):
             if p["drop_rate"] == nominal_drop and name in hists:
-                drawn |= stairs(ax[0, 0], hists[name], f"latency {p['latency_steps']}", colors[j % len(colors)],
-                                scale=1000.0)
+                drawn |= stairs(
+                    ax[0, 0],
+                    hists[name],
+                    f"latency {p['latency_steps']}",
+                    colors[j % len(colors)],
+                    scale=1000.0,
+                )
         if drawn:
             ax[0, 0].set_xlabel("end-to-end action age (ms, sim clock)")
             ax[0, 0].set_ylabel("ticks")

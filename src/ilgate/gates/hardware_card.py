@@ -49,9 +49,15 @@ SIGN_OFF_ROLES = ("cell safety owner", "trial operator (holds the E-stop)", "pol
 
 class HardwareCardOptions(TimingOptions):
     workspace_margin_m: float = Field(0.02, ge=0, description="widening of the train q01/q99 eef box (m)")
-    speed_factor: float = Field(0.5, gt=0, le=1, description="fraction of the train p99 speed / action allowed")
-    force_factor: float = Field(0.5, gt=0, le=1, description="fraction of the task card's contact-force limit")
-    abort_margin: float = Field(0.05, ge=0, description="absolute slack on rate thresholds taken from simulation")
+    speed_factor: float = Field(
+        0.5, gt=0, le=1, description="fraction of the train p99 speed / action allowed"
+    )
+    force_factor: float = Field(
+        0.5, gt=0, le=1, description="fraction of the task card's contact-force limit"
+    )
+    abort_margin: float = Field(
+        0.05, ge=0, description="absolute slack on rate thresholds taken from simulation"
+    )
 
 
 class HardwareCardGate(Gate):
@@ -80,39 +86,67 @@ class HardwareCardGate(Gate):
         trial = {
             "format": CARD_FORMAT,
             "status": STATUS,
-            "statement": ("ilgate has no hardware interface and executes nothing from this card. It is a "
-                          "proposal for a bounded hardware trial, to be reviewed and signed by people."),
+            "statement": (
+                "ilgate has no hardware interface and executes nothing from this card. It is a "
+                "proposal for a bounded hardware trial, to be reviewed and signed by people."
+            ),
             "task": {"task": card.task, "robot": card.robot, "controller": card.controller, "fps": card.fps},
             "checkpoint": self._checkpoint(ctx),
-            "release": {"id": ctx.release.release_id, "manifest_sha256": self._sha(
-                ctx.workspace.manifest_path("datasets", ctx.release.release_id))},
-            "processor": {"id": ctx.processor.processor_id, "manifest_sha256": self._sha(
-                ctx.workspace.manifest_path("processors", ctx.processor.processor_id))},
-            "evidence": {name: {"status": str(r.status), "owner": r.owner,
-                                "artifacts": [{"path": a.path, "sha256": a.sha256} for a in r.artifacts]}
-                         for name, r in ctx.earlier.items()},
+            "release": {
+                "id": ctx.release.release_id,
+                "manifest_sha256": self._sha(ctx.workspace.manifest_path("datasets", ctx.release.release_id)),
+            },
+            "processor": {
+                "id": ctx.processor.processor_id,
+                "manifest_sha256": self._sha(
+                    ctx.workspace.manifest_path("processors", ctx.processor.processor_id)
+                ),
+            },
+            "evidence": {
+                name: {
+                    "status": str(r.status),
+                    "owner": r.owner,
+                    "artifacts": [{"path": a.path, "sha256": a.sha256} for a in r.artifacts],
+                }
+                for name, r in ctx.earlier.items()
+            },
             "timing": c.record(),
             "envelope": envelope,
             "stop_authority": {
-                "independent_stop": ("hardware E-stop held by the trial operator, and the controller's own "
-                                     "watchdog and force/collision gates; none is owned by ilgate or the policy"),
+                "independent_stop": (
+                    "hardware E-stop held by the trial operator, and the controller's own "
+                    "watchdog and force/collision gates; none is owned by ilgate or the policy"
+                ),
                 "watchdog_deadline_s": c.deadline_s,
                 "on_deadline_miss": f"the controller's validated fallback ({c.executor.default_fallback}: "
-                                    "zero motion, gripper held); never the last action",
+                "zero motion, gripper held); never the last action",
                 "authority_change": "a takeover or stop purges every queued chunk (chunk executor)",
-                "stop_tested_by": "", "stop_test_date": "",
+                "stop_tested_by": "",
+                "stop_test_date": "",
             },
             "abort_thresholds": aborts,
             "rollback": {
                 "previous_approved_checkpoint": prev.checkpoint_id if prev else None,
-                "ledger": None if prev is None else {"ladder": prev.ladder, "seq": prev.seq, "run_id": prev.run_id,
-                                                      "stage": prev.stage, "digest": prev.digest},
-                "instruction": (f"redeploy {prev.checkpoint_id} (the ledger's previous approved checkpoint; "
-                                "`ilgate ladder status` shows the chain)") if prev else
-                               "no previous approved checkpoint: roll back to the classical fallback",
+                "ledger": None
+                if prev is None
+                else {
+                    "ladder": prev.ladder,
+                    "seq": prev.seq,
+                    "run_id": prev.run_id,
+                    "stage": prev.stage,
+                    "digest": prev.digest,
+                },
+                "instruction": (
+                    f"redeploy {prev.checkpoint_id} (the ledger's previous approved checkpoint; "
+                    "`ilgate ladder status` shows the chain)"
+                )
+                if prev
+                else "no previous approved checkpoint: roll back to the classical fallback",
                 "classical_fallback": "the task's scripted controller, or hold (zero motion, gripper held)",
             },
-            "sign_off": [{"role": r, "name": "", "date": "", "decision": "", "signature": ""} for r in SIGN_OFF_ROLES],
+            "sign_off": [
+                {"role": r, "name": "", "date": "", "decision": "", "signature": ""} for r in SIGN_OFF_ROLES
+            ],
         }
         artifacts = self._write(ctx, trial)
         metrics = {
@@ -124,11 +158,15 @@ class HardwareCardGate(Gate):
                                                                       envelope["workspace_m"]["lo"]))),
         }
         gaps = f" (not derived: {', '.join(missing)} did not run)" if missing else ""
-        evidence = {"stop_authority": (
-            f"trial card {artifacts[0].path} (sha256 {artifacts[0].sha256[:12]}) lists independent stop "
-            f"authority (E-stop and controller watchdog outside ilgate and the policy) and {len(aborts)} abort "
-            f"thresholds from delay_drop and shadow{gaps}; status \"{STATUS}\", sign-off fields blank: "
-            "approval is a human step before any bounded trial")}
+        evidence = {
+            "stop_authority": (
+                f"trial card {artifacts[0].path} (sha256 {artifacts[0].sha256[:12]}) lists independent stop "
+                "authority (E-stop and controller watchdog outside ilgate and the policy) and "
+                f"{len(aborts)} abort thresholds from delay_drop and shadow{gaps}; status \"{STATUS}\", "
+                "sign-off fields blank: "
+                "approval is a human step before any bounded trial"
+            )
+        }
         return self.result(ctx, metrics, details={"card": trial, "missing": missing}, artifacts=artifacts,
                            evidence=evidence)
 
@@ -149,7 +187,11 @@ class HardwareCardGate(Gate):
         state_key, _, action_key = keys(ctx)
         safety = card.safety
         names = card.observation_layout.get(state_key, [])
-        eef = [names.index(f"eef_pos.{a}") for a in "xyz"] if all(f"eef_pos.{a}" in names for a in "xyz") else None
+        eef = (
+            [names.index(f"eef_pos.{a}") for a in "xyz"]
+            if all(f"eef_pos.{a}" in names for a in "xyz")
+            else None
+        )
         st = ctx.release.stats.features[state_key]
         box_lo = np.asarray(safety.workspace_lo) if safety else np.full(3, -np.inf)
         box_hi = np.asarray(safety.workspace_hi) if safety else np.full(3, np.inf)
@@ -164,9 +206,11 @@ class HardwareCardGate(Gate):
         speeds = []
         if eef is not None:
             pos = data.columns[state_key][:, eef].astype(np.float64)  # (N, 3)
-            for s, n in zip(data.starts, data.lengths):
+            for s, n in zip(data.starts, data.lengths, strict=True):
                 if n > 1:
-                    speeds.append(np.linalg.norm(np.diff(pos[s:s + n], axis=0), axis=1) * card.fps)  # (n-1,) m/s
+                    speeds.append(
+                        np.linalg.norm(np.diff(pos[s : s + n], axis=0), axis=1) * card.fps
+                    )  # (n-1,) m/s
         speed_p99 = float(np.percentile(np.concatenate(speeds), 99)) if speeds else None
         act_p99 = np.percentile(np.abs(data.columns[action_key].astype(np.float64)), 99, axis=0)  # (A,)
         max_delta = np.asarray(safety.max_delta) if safety else np.ones_like(act_p99)
@@ -178,32 +222,52 @@ class HardwareCardGate(Gate):
         return {
             "workspace_m": {"lo": lo.tolist(), "hi": hi.tolist(), "source": ws_source},
             "max_eef_speed_m_s": None if speed_p99 is None else speed_p99 * opts.speed_factor,
-            "speed_source": f"train p99 eef speed {speed_p99 if speed_p99 is None else round(speed_p99, 4)} m/s "
-                            f"x speed_factor {opts.speed_factor}",
+            "speed_source": (
+                f"train p99 eef speed {speed_p99 if speed_p99 is None else round(speed_p99, 4)} m/s "
+                f"x speed_factor {opts.speed_factor}"
+            ),
             "max_action": np.minimum(act_p99 * factor, max_delta).tolist(),
             "max_action_units": f"normalised OSC_POSE; 1.0 = {POS_SCALE} m / step",
             "action_source": f"train p99 |action| x speed_factor {opts.speed_factor} (motion dims), inside "
-                             "the projection's max_delta",
+            "the projection's max_delta",
             "contact_force_limit_n": force,
             "force_source": f"task card limit x force_factor {opts.force_factor}"
-                            + (f"; the baseline's p99 contact force in shadow was {force_p99:.3g} N"
-                               if force_p99 else ""),
-            "warnings": ([f"the baseline needed {force_p99:.3g} N (p99) in shadow, above the reduced limit"]
-                         if force_p99 and force is not None and force_p99 > force else []),
+            + (f"; the baseline's p99 contact force in shadow was {force_p99:.3g} N" if force_p99 else ""),
+            "warnings": (
+                [f"the baseline needed {force_p99:.3g} N (p99) in shadow, above the reduced limit"]
+                if force_p99 and force is not None and force_p99 > force
+                else []
+            ),
         }
 
     @staticmethod
     def _aborts(ctx: RunContext, opts: HardwareCardOptions, c: TimingContract, envelope: dict[str, Any]
                 ) -> tuple[list[dict[str, Any]], list[str]]:
         aborts: list[dict[str, Any]] = [
-            {"condition": "an executed action comes from an expired or rejected chunk", "limit": 0,
-             "source": "chunk executor hard invariant", "action": "stop"},
-            {"condition": "end-effector leaves the reduced workspace", "limit": envelope["workspace_m"],
-             "source": "envelope", "action": "stop"},
-            {"condition": "contact force above the reduced limit (N)", "limit": envelope["contact_force_limit_n"],
-             "source": "envelope", "action": "stop"},
-            {"condition": "end-effector speed above the reduced limit (m/s)", "limit": envelope["max_eef_speed_m_s"],
-             "source": "envelope", "action": "stop"},
+            {
+                "condition": "an executed action comes from an expired or rejected chunk",
+                "limit": 0,
+                "source": "chunk executor hard invariant",
+                "action": "stop",
+            },
+            {
+                "condition": "end-effector leaves the reduced workspace",
+                "limit": envelope["workspace_m"],
+                "source": "envelope",
+                "action": "stop",
+            },
+            {
+                "condition": "contact force above the reduced limit (N)",
+                "limit": envelope["contact_force_limit_n"],
+                "source": "envelope",
+                "action": "stop",
+            },
+            {
+                "condition": "end-effector speed above the reduced limit (m/s)",
+                "limit": envelope["max_eef_speed_m_s"],
+                "source": "envelope",
+                "action": "stop",
+            },
         ]
         missing: list[str] = []
         dd = ctx.summary("delay_drop", DelayDropSummary)
@@ -226,27 +290,39 @@ class HardwareCardGate(Gate):
                                "action": "stop"})
             cap = c.max_age_s  # the executor's own limit
             age = worst("action_age_max_s")
-            aborts.append({"condition": "executed action age above the limit (s)",
-                           "limit": min(age, cap) if age else cap,
-                           "source": f"delay_drop: worst in-budget action_age_max_s {age:.3g}, capped by max_age",
-                           "action": "stop"})
+            aborts.append(
+                {
+                    "condition": "executed action age above the limit (s)",
+                    "limit": min(age, cap) if age else cap,
+                    "source": f"delay_drop: worst in-budget action_age_max_s {age:.3g}, capped by max_age",
+                    "action": "stop",
+                }
+            )
         else:
             missing.append("delay_drop")
         sh = ctx.summary("shadow", ShadowSummary)
         if sh is not None:
             per_ep = sh.intervention_requests_per_episode or 0.0
             aborts += [
-                {"condition": "OOD score of the observed state above the limit for "
-                              f"{sh.request_ticks} consecutive ticks",
-                 "limit": sh.ood_threshold, "source":
-                 f"shadow: ood_threshold; shadow p95 was {_fmt(sh.ood_score_p95)}",
-                 "action": "takeover"},
-                {"condition": "intervention requests per episode above the limit",
-                 "limit": per_ep + 1.0, "source": f"shadow: {per_ep:.3g} per episode + 1", "action": "stop trial"},
-                {"condition": "projection rate of the policy's actions above the limit",
-                 "limit": (sh.projection_rate or 0.0) + opts.abort_margin,
-                 "source": f"shadow: projection_rate {_fmt(sh.projection_rate)} + {opts.abort_margin}",
-                 "action": "stop trial"},
+                {
+                    "condition": "OOD score of the observed state above the limit for "
+                    f"{sh.request_ticks} consecutive ticks",
+                    "limit": sh.ood_threshold,
+                    "source": f"shadow: ood_threshold; shadow p95 was {_fmt(sh.ood_score_p95)}",
+                    "action": "takeover",
+                },
+                {
+                    "condition": "intervention requests per episode above the limit",
+                    "limit": per_ep + 1.0,
+                    "source": f"shadow: {per_ep:.3g} per episode + 1",
+                    "action": "stop trial",
+                },
+                {
+                    "condition": "projection rate of the policy's actions above the limit",
+                    "limit": (sh.projection_rate or 0.0) + opts.abort_margin,
+                    "source": f"shadow: projection_rate {_fmt(sh.projection_rate)} + {opts.abort_margin}",
+                    "action": "stop trial",
+                },
             ]
         else:
             missing.append("shadow")
@@ -266,8 +342,15 @@ class HardwareCardGate(Gate):
         card = (result.get("details") or {}).get("card")
         if not card:
             return []
-        rows = [[a["condition"], cell(a["limit"]) if not isinstance(a["limit"], dict) else "see card", a["action"],
-                 a["source"]] for a in card.get("abort_thresholds", [])]
+        rows = [
+            [
+                a["condition"],
+                cell(a["limit"]) if not isinstance(a["limit"], dict) else "see card",
+                a["action"],
+                a["source"],
+            ]
+            for a in card.get("abort_thresholds", [])
+        ]
         return [(f"Hardware trial card — status: {card['status']} (abort thresholds)",
                  ["condition", "limit", "action", "source"], rows)]
 
@@ -313,21 +396,37 @@ def render_trial_card(card: dict[str, Any]) -> str:
     ]
     lines += [f"\n**Warning:** {md_text(w)}" for w in env.get("warnings", [])]
     lines += [
-        "", "## Independent stop authority", "",
+        "",
+        "## Independent stop authority",
+        "",
         f"- {stop['independent_stop']}",
         f"- watchdog deadline {_v(stop['watchdog_deadline_s'])} s; on a miss: {stop['on_deadline_miss']}",
         f"- {stop['authority_change']}",
-        "- stop tested by: ______________________  date: ____________", "",
-        "## Abort thresholds", "",
-        "| condition | limit | action | source |", "|---|---|---|---|",
-        *[f"| {a['condition']} | {_v(a['limit'])} | {a['action']} | {a['source']} |" for a in card["abort_thresholds"]],
-        "", "## Rollback", "",
+        "- stop tested by: ______________________  date: ____________",
+        "",
+        "## Abort thresholds",
+        "",
+        "| condition | limit | action | source |",
+        "|---|---|---|---|",
+        *[
+            f"| {a['condition']} | {_v(a['limit'])} | {a['action']} | {a['source']} |"
+            for a in card["abort_thresholds"]
+        ],
+        "",
+        "## Rollback",
+        "",
         f"- {rb['instruction']}",
-        f"- classical fallback: {rb['classical_fallback']}", "",
-        "## Timing contract", "",
-        ", ".join(f"{k} {_v(v)}" for k, v in sorted(card["timing"].items())), "",
-        "## Sign-off (all required before any trial)", "",
-        "| role | name | date | decision | signature |", "|---|---|---|---|---|",
-        *[f"| {s['role']} | | | | |" for s in card["sign_off"]], "",
+        f"- classical fallback: {rb['classical_fallback']}",
+        "",
+        "## Timing contract",
+        "",
+        ", ".join(f"{k} {_v(v)}" for k, v in sorted(card["timing"].items())),
+        "",
+        "## Sign-off (all required before any trial)",
+        "",
+        "| role | name | date | decision | signature |",
+        "|---|---|---|---|---|",
+        *[f"| {s['role']} | | | | |" for s in card["sign_off"]],
+        "",
     ]
     return "\n".join(lines)

@@ -39,6 +39,7 @@ expert) for the predicted-vs-expert plot.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -66,10 +67,16 @@ class OfflineOptions(GateOptions):
     seed: int = Field(0, description="seed of the test-frame sample (same frames for both arms)")
     frames: int = Field(200, ge=1, description="test frames sampled; all of them when fewer exist")
     trace_frames: int = Field(100, ge=0, description="frames of the first test episode in the action trace")
-    position_scale_m: float = Field(0.05, gt=0, description="metres per unit of position action (OSC output_max)")
+    position_scale_m: float = Field(
+        0.05, gt=0, description="metres per unit of position action (OSC output_max)"
+    )
     saturation_level: float = Field(1.0, gt=0, description="|a| at or above this counts as saturated")
-    horizon_steps: int = Field(10, ge=1, description="ticks of executed actions scored from each sampled frame, "
-                                                     "the same for every arm whatever its K and H_e")
+    horizon_steps: int = Field(
+        10,
+        ge=1,
+        description="ticks of executed actions scored from each sampled frame, "
+        "the same for every arm whatever its K and H_e",
+    )
 
 
 # ---- the test split as arrays ---------------------------------------------------------------
@@ -82,7 +89,9 @@ class SplitFrames:
         if not test:
             raise DatasetError(f"release {release.release_id}: the test split has no frames")
         has_phase = PHASE_COLUMN in (release.schema_ or {})
-        columns = list(dict.fromkeys([card.action_key, *observation_keys, *([PHASE_COLUMN] if has_phase else [])]))
+        columns = list(
+            dict.fromkeys([card.action_key, *observation_keys, *([PHASE_COLUMN] if has_phase else [])])
+        )
         data = read_frames(release_path, columns, test)
         self.episode = data.row_episode  # (N,)
         self.action = data.columns[card.action_key]  # (N, A)
@@ -130,9 +139,10 @@ class Chunks:
     after a replan, and the windows of nearby sampled frames share rows)."""
 
     def __init__(self, policy: LoadedPolicy, frames: SplitFrames):
-        self.policy, self.frames, self.cache = policy, frames, {}
+        self.policy, self.frames = policy, frames
+        self.cache: dict[int, np.ndarray] = {}  # row -> its chunk (K, A)
 
-    def __call__(self, history: list[int]) -> np.ndarray:
+    def __call__(self, history: Sequence[int]) -> np.ndarray:
         # The pipeline's history holds the rows it was shown; the policy's history comes from the
         # dataset, so a window starting mid-episode still sees the frames before it.
         row = int(history[-1])
@@ -156,20 +166,30 @@ def executed(policy: LoadedPolicy, c: TimingContract, frames: SplitFrames, rows:
         pipe = ChunkPipeline(chunks, profile, c.executor, c.stamp, seed=0, replan=True)
         for j, t in enumerate(range(int(r), min(int(r) + horizon, int(frames.end[r])))):
             state = frames.obs[state_key][t].astype(np.float64)
-            out = pipe.step(PlantStep(obs=t, state=state, phase=phases[min(int(frames.phase[t]), len(phases) - 1)]))
+            out = pipe.step(
+                PlantStep(obs=t, state=state, phase=phases[min(int(frames.phase[t]), len(phases) - 1)])
+            )
             acts[i, j], ran[i, j] = out.action, not out.is_fallback
     pred = np.stack([chunks([int(r)]) for r in rows])  # (F, K, A)
     return acts, ran, pred
 
 
-def score(policy: LoadedPolicy, c: TimingContract, frames: SplitFrames, rows: np.ndarray, opts: OfflineOptions,
-          dims: list[str], phases: list[str], state_key: str) -> tuple[Metrics, dict[str, Any]]:
+def score(
+    policy: LoadedPolicy,
+    c: TimingContract,
+    frames: SplitFrames,
+    rows: np.ndarray,
+    opts: OfflineOptions,
+    dims: list[str],
+    phases: list[str],
+    state_key: str,
+) -> tuple[Metrics, dict[str, Any]]:
     h = opts.horizon_steps
     acts, ran, pred = executed(policy, c, frames, rows, h, state_key, phases)  # (F, H, A), (F, H), (F, K, A)
     f, k, a = pred.shape
     if a != frames.action.shape[1]:
         raise DatasetError(f"policy predicts {a} action dimensions, the release has {frames.action.shape[1]}")
-    target, valid, phase = (np.stack(x) for x in zip(*(frames.target(int(r), h) for r in rows)))
+    target, valid, phase = (np.stack(x) for x in zip(*(frames.target(int(r), h) for r in rows), strict=True))
     # target (F, H, A), valid (F, H), phase (F, H): the expert on the window's ticks
     err = acts - target  # (F, H, A)
     m = valid[..., None].astype(np.float64)  # (F, H, 1)
@@ -201,8 +221,12 @@ def score(policy: LoadedPolicy, c: TimingContract, frames: SplitFrames, rows: np
     metrics["endpoint_error_m.p95"] = float(np.percentile(endpoint, 95))
     metrics["endpoint_horizon"] = h
     # The chunk predicted at the sampled frame, every valid row: what the prediction itself is worth.
-    p_target, p_valid, _ = (np.stack(x) for x in zip(*(frames.target(int(r), k) for r in rows)))  # (F, K, ·)
-    metrics["predicted_l1"] = float((np.abs(pred - p_target) * p_valid[..., None]).sum() / (p_valid.sum() * a))
+    p_target, p_valid, _ = (
+        np.stack(x) for x in zip(*(frames.target(int(r), k) for r in rows), strict=True)
+    )  # (F, K, ·)
+    metrics["predicted_l1"] = float(
+        (np.abs(pred - p_target) * p_valid[..., None]).sum() / (p_valid.sum() * a)
+    )
     arm = [i for i, n in enumerate(dims) if "gripper" not in n]
     arm_mask = np.broadcast_to(m, err.shape)[..., arm]  # (F, H, arm)
     n_arm = float(arm_mask.sum())
@@ -276,16 +300,25 @@ class OfflineGate(Gate):
     owner = "dataset/processors"
     Options = OfflineOptions
     metrics = (
-        Metric("action_l1", "normalised OSC", "mean |executed - expert| over the valid window ticks and dimensions",
-               paired=True),
+        Metric(
+            "action_l1",
+            "normalised OSC",
+            "mean |executed - expert| over the valid window ticks and dimensions",
+            paired=True,
+        ),
         Metric("action_l2", "normalised OSC", "root-mean-square error over the same"),
         Metric("action_l1.dim.*", "normalised OSC", "action_l1 per action dimension"),
         Metric("action_l2.dim.*", "normalised OSC", "action_l2 per action dimension"),
         Metric("action_l1.phase.*", "normalised OSC", "action_l1 per phase of the target frame"),
         Metric("action_l2.phase.*", "normalised OSC", "action_l2 per phase of the target frame"),
         Metric("first_step_l1", "normalised OSC", "error of the action that would run now", paired=True),
-        Metric("endpoint_error_m", "m", "open-loop eef position error after the window's executed actions "
-                                        "(endpoint_horizon ticks, every arm)", paired=True),
+        Metric(
+            "endpoint_error_m",
+            "m",
+            "open-loop eef position error after the window's executed actions "
+            "(endpoint_horizon ticks, every arm)",
+            paired=True,
+        ),
         Metric("endpoint_error_m.p95", "m", "its 95th percentile"),
         Metric("saturation_rate", "fraction", "executed arm elements at or above saturation_level"),
         Metric("expert_saturation_rate", "fraction", "the same on the expert's actions"),
@@ -293,8 +326,12 @@ class OfflineGate(Gate):
         Metric("valid_steps", "count", "window ticks inside their episode"),
         Metric("masked_steps", "count", "window ticks past the episode's end (not scored)"),
         Metric("fallback_steps", "count", "window ticks the executor served with the fallback"),
-        Metric("predicted_l1", "normalised OSC", "mean |error| over every valid row of the chunk predicted "
-                                                 "at the sampled frame (not comparable across K)"),
+        Metric(
+            "predicted_l1",
+            "normalised OSC",
+            "mean |error| over every valid row of the chunk predicted "
+            "at the sampled frame (not comparable across K)",
+        ),
         Metric("chunk_size", "steps", "K of the policy's chunks"),
         Metric("endpoint_horizon", "steps", "ticks summed for endpoint_error_m (horizon_steps)"),
         Metric("integrity_problems", "count", "release or processor checks that failed (fails the gate)"),
@@ -327,7 +364,9 @@ class OfflineGate(Gate):
         per_frame: dict[str, dict[str, list[float]]] = {}
         with ctx.progress("offline: scoring test frames", len(arms) * (n + len(trace_rows))) as advance:
             for arm, policy in arms:
-                scored[arm], extra = score(policy, contracts[arm], frames, rows, opts, dims, phases, state_key)
+                scored[arm], extra = score(
+                    policy, contracts[arm], frames, rows, opts, dims, phases, state_key
+                )
                 per_frame[arm] = extra["per_frame"]
                 advance(n)
                 if len(trace_rows):
@@ -335,25 +374,57 @@ class OfflineGate(Gate):
                     advance(len(trace_rows))
         test_eps = sorted(set(frames.episode.tolist()))
         details = {
-            "dims": dims, "phases": phases, "phase_frames": extra["phase_frames"],
+            "dims": dims,
+            "phases": phases,
+            "phase_frames": extra["phase_frames"],
             "sample": {"seed": opts.seed, "frames": n, "available": len(frames), "episodes": len(test_eps)},
-            "executed": {"horizon_steps": opts.horizon_steps, "profile": "nominal: latency 0, drop 0, replan on",
-                         "contract": {arm: c.record() for arm, c in contracts.items()}},
-            "trace": ({"episode": int(frames.episode[trace_rows[0]]),
-                       "frame_index": [int(r - frames.start[r]) for r in trace_rows],
-                       "expert": frames.action[trace_rows].tolist(),
-                       "candidate": traces.get("candidate"), "baseline": traces.get("baseline")}
-                      if len(trace_rows) else None),
+            "executed": {
+                "horizon_steps": opts.horizon_steps,
+                "profile": "nominal: latency 0, drop 0, replan on",
+                "contract": {arm: c.record() for arm, c in contracts.items()},
+            },
+            "trace": (
+                {
+                    "episode": int(frames.episode[trace_rows[0]]),
+                    "frame_index": [int(r - frames.start[r]) for r in trace_rows],
+                    "expert": frames.action[trace_rows].tolist(),
+                    "candidate": traces.get("candidate"),
+                    "baseline": traces.get("baseline"),
+                }
+                if len(trace_rows)
+                else None
+            ),
         }
-        artifact = ctx.write_artifact("sample", {"rows": rows.tolist(), "episode": frames.episode[rows].tolist(),
-                                                 "frame_index": (rows - frames.start[rows]).tolist()})
-        for arm in scored.values():
-            arm["integrity_problems"] = len(problems)
+        artifact = ctx.write_artifact(
+            "sample",
+            {
+                "rows": rows.tolist(),
+                "episode": frames.episode[rows].tolist(),
+                "frame_index": (rows - frames.start[rows]).tolist(),
+            },
+        )
+        for arm_metrics in scored.values():
+            arm_metrics["integrity_problems"] = len(problems)
         details["integrity_problems"] = problems
-        paired = ({k: PairedValues(unit="frame", keys=rows.tolist(), candidate=v, baseline=per_frame["baseline"][k])
-                   for k, v in per_frame["candidate"].items()} if "baseline" in per_frame else None)
-        result = self.result(ctx, scored["candidate"], scored.get("baseline"), details=details,
-                             artifacts=[artifact], evidence=self._evidence(ctx, scored, problems), paired=paired)
+        paired = (
+            {
+                k: PairedValues(
+                    unit="frame", keys=rows.tolist(), candidate=v, baseline=per_frame["baseline"][k]
+                )
+                for k, v in per_frame["candidate"].items()
+            }
+            if "baseline" in per_frame
+            else None
+        )
+        result = self.result(
+            ctx,
+            scored["candidate"],
+            scored.get("baseline"),
+            details=details,
+            artifacts=[artifact],
+            evidence=self._evidence(ctx, scored, problems),
+            paired=paired,
+        )
         if problems:
             why = f"{len(problems)} integrity problem(s): {problems[0]}"
             result = result.model_copy(update={"status": GateStatus.FAIL,
@@ -374,15 +445,18 @@ class OfflineGate(Gate):
         proc, rel = ctx.processor, ctx.release
         m = scored["candidate"]
         n_golden = len(proc.golden.frames)
-        check = (f"open: {len(problems)} problem(s) re-verifying release and processor: {problems[0]}" if problems
-                 else f"release {rel.release_id} files re-hashed and processor {proc.processor_id}'s train-only "
-                      f"statistics and golden batch ({n_golden} frames) recomputed: all match")
+        check = (
+            f"open: {len(problems)} problem(s) re-verifying release and processor: {problems[0]}"
+            if problems
+            else f"release {rel.release_id} files re-hashed and processor {proc.processor_id}'s train-only "
+            f"statistics and golden batch ({n_golden} frames) recomputed: all match"
+        )
         evidence = {"golden_batch": (f"{check}; {m['frames']} test frames scored with {m['masked_steps']} "
                                      "padded chunk steps masked out")}
         stage = ctx.candidate_manifest.stage  # named in the evidence; the rung's facts decide
-        if uses_vae(ctx.candidate_manifest) and ctx.baseline is not None:
+        bm = ctx.baseline_manifest
+        if uses_vae(ctx.candidate_manifest) and bm is not None:
             b = scored["baseline"]
-            bm = ctx.baseline_manifest
             evidence["act_gain_separated"] = (
                 f"baseline {bm.checkpoint_id} (stage {bm.stage}, chunk_size {bm.chunk_size}) "
                 f"{'on the same release' if bm.release_id == rel.release_id else 'on ANOTHER release'}; "
@@ -417,8 +491,8 @@ class OfflineGate(Gate):
         if trace and trace.get("expert"):
             names = details.get("dims") or [f"a{i}" for i in range(len(trace["expert"][0]))]
             t = trace["frame_index"]
-            expert = np.asarray(trace["expert"])  # (T, A)
-            cand = np.asarray(trace["candidate"])  # (T, A)
+            expert_actions = np.asarray(trace["expert"])  # (T, A)
+            cand_actions = np.asarray(trace["candidate"])  # (T, A)
             base = np.asarray(trace["baseline"]) if trace.get("baseline") else None
             ncols = 4
             nrows = int(np.ceil(len(names) / ncols))
@@ -427,8 +501,8 @@ class OfflineGate(Gate):
                 if i >= len(names):
                     ax.axis("off")
                     continue
-                ax.plot(t, expert[:, i], color=EXPERT, lw=1.2, label="expert")
-                ax.plot(t, cand[:, i], color=CANDIDATE, lw=1.0, label="candidate")
+                ax.plot(t, expert_actions[:, i], color=EXPERT, lw=1.2, label="expert")
+                ax.plot(t, cand_actions[:, i], color=CANDIDATE, lw=1.0, label="candidate")
                 if base is not None:
                     ax.plot(t, base[:, i], color=BASELINE, lw=1.0, ls="--", label="baseline")
                 ax.set_title(names[i])

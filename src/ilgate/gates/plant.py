@@ -67,8 +67,13 @@ class SimPlant:
         seen = self._observed(obs)
         if self.expert is not None:
             self.expert_action = np.asarray(self.expert.act(self.env)[0], dtype=np.float64)
-        return PlantStep(obs=seen, state=state_vector(seen, self.state_key), phase=self.phase_owner.phase(self.env),
-                         done=done, success=self.success)
+        return PlantStep(
+            obs=seen,
+            state=state_vector(seen, self.state_key),
+            phase=self.phase_owner.phase(self.env),
+            done=done,
+            success=self.success,
+        )
 
     def reset(self) -> PlantStep:
         obs = self.env.reset(self.seed)
@@ -80,7 +85,13 @@ class SimPlant:
 
     def step(self, action: np.ndarray) -> PlantStep:
         r = self.env.step(np.asarray(action, dtype=np.float64))
-        self.records.append(StepRecord(np.asarray(action, dtype=np.float64), np.asarray(r.sent_action, np.float64),
-                                       bool(r.projection_active), float(r.contact_force)))
+        self.records.append(
+            StepRecord(
+                np.asarray(action, dtype=np.float64),
+                np.asarray(r.sent_action, np.float64),
+                bool(r.projection_active),
+                float(r.contact_force),
+            )
+        )
         self.success = self.success or bool(r.success)
         return self._show(r.obs, bool(r.done))

@@ -271,9 +271,15 @@ def _summarize(gate: Gate, result: GateResult, artifacts_dir: Path) -> GateSumma
     return summary
 
 
-def measure_gates(inputs: RunInputs, scratch: Path, *, episodes: int | None = None,
-                  registry: Mapping[str, Gate] | None = None,
-                  progress: ProgressFactory = no_progress, parallel: Parallel = SERIAL) -> tuple[GateResult, ...]:
+def measure_gates(
+    inputs: RunInputs,
+    scratch: Path,
+    *,
+    episodes: int | None = None,
+    registry: Mapping[str, Gate] | None = None,
+    progress: ProgressFactory = no_progress,
+    parallel: Parallel = SERIAL,
+) -> tuple[GateResult, ...]:
     """Every gate of the gate file on ``inputs`` (as --keep-going) and nothing else: no report, no
     decision, no ledger entry. The gates' artifacts go under ``scratch``, which the caller owns
     (``ilgate gate efficacy`` runs the gate file on perturbed policies this way)."""
@@ -282,8 +288,9 @@ def measure_gates(inputs: RunInputs, scratch: Path, *, episodes: int | None = No
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
     previous = previous_approved(Ledger(inputs.workspace.ledger), inputs.ladder.name,
                                  inputs.release.task_card.task, inputs.candidate.manifest.checkpoint_id)
-    ran = _run_in_order(inputs, scratch, set(inputs.ladder.order), episodes, True, registry, progress, previous,
-                        parallel)
+    ran = _run_in_order(
+        inputs, scratch, set(inputs.ladder.order), episodes, True, registry, progress, previous, parallel
+    )
     return tuple(ran.results)
 
 
@@ -304,13 +311,24 @@ def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episod
             raise ConfigError(f"gate {cfg.name!r} is not registered; known: {', '.join(registry)}")
         gate = registry[cfg.name]
         if cfg.name not in selected:
-            ran.results.append(GateResult(gate=cfg.name, owner=cfg.owner or gate.owner, status=GateStatus.SKIPPED,
-                                          reason="not selected (--only); an unselected gate blocks promotion"))
+            ran.results.append(
+                GateResult(
+                    gate=cfg.name,
+                    owner=cfg.owner or gate.owner,
+                    status=GateStatus.SKIPPED,
+                    reason="not selected (--only); an unselected gate blocks promotion",
+                )
+            )
             continue
         if first_failure and not keep_going:
-            ran.results.append(GateResult(gate=cfg.name, owner=cfg.owner or gate.owner, status=GateStatus.SKIPPED,
-                                          reason=f"not run: gate {first_failure!r} failed first "
-                                                 "(--keep-going runs every gate)"))
+            ran.results.append(
+                GateResult(
+                    gate=cfg.name,
+                    owner=cfg.owner or gate.owner,
+                    status=GateStatus.SKIPPED,
+                    reason=f"not run: gate {first_failure!r} failed first (--keep-going runs every gate)",
+                )
+            )
             continue
         opts = cfg.options
         if episodes is not None and gate.episodes_override and getattr(opts, "episodes", None) is not None:
@@ -340,9 +358,18 @@ def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episod
     return ran
 
 
-def _write_evidence(inputs: RunInputs, run_id: str, refs: dict[str, Any], ran: _Ran,
-                    registry: Mapping[str, Gate], previous: LedgerEntry | None, stage_dir: Path,
-                    final_dir: Path, record: bool = True, signing_key: SigningKey | None = None) -> RunOutcome:
+def _write_evidence(
+    inputs: RunInputs,
+    run_id: str,
+    refs: dict[str, Any],
+    ran: _Ran,
+    registry: Mapping[str, Gate],
+    previous: LedgerEntry | None,
+    stage_dir: Path,
+    final_dir: Path,
+    record: bool = True,
+    signing_key: SigningKey | None = None,
+) -> RunOutcome:
     ws = inputs.workspace
     atomic_write_bytes(stage_dir / GATE_SNAPSHOT, inputs.gate_file.read_bytes())
     report = build_report(run_id=run_id, inputs=refs, ladder=inputs.ladder, results=ran.results,

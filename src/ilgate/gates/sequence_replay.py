@@ -68,16 +68,32 @@ class SequenceReplayGate(Gate):
     owner = "horizon/aggregation config"
     Options = SequenceReplayOptions
     metrics = (
-        Metric("jerk.*", "normalised OSC", "|a_t - a_(t-1)| of the pose part: .boundary, .within, .expert; "
-                                           ".ratio and .boundary_vs_expert are ratios"),
-        Metric("overlap_disagreement*", "normalised OSC", "chunks one tick apart on the ticks both predict (mean, _p95)"),
+        Metric(
+            "jerk.*",
+            "normalised OSC",
+            "|a_t - a_(t-1)| of the pose part: .boundary, .within, .expert; "
+            ".ratio and .boundary_vs_expert are ratios",
+        ),
+        Metric(
+            "overlap_disagreement*",
+            "normalised OSC",
+            "chunks one tick apart on the ticks both predict (mean, _p95)",
+        ),
         Metric("action_age_*", "s", "tick time minus observation time of what ran (p50/p95/max, sim clock)"),
-        Metric("endpoint_error*", "m", "displacement of the executed actions against the expert's over each "
-                                       "window of horizon_steps ticks (mean, _p95)"),
+        Metric(
+            "endpoint_error*",
+            "m",
+            "displacement of the executed actions against the expert's over each "
+            "window of horizon_steps ticks (mean, _p95)",
+        ),
         Metric("tracking_l1", "normalised OSC", "mean |executed - expert| on ticks a chunk served"),
         Metric("underrun_rate", "fraction", "autonomous ticks served by the fallback"),
         Metric("stale_rejections", "count", "chunks the executor refused"),
-        Metric("invariant_violations", "count", "executed actions from an expired or rejected chunk (fails the gate)"),
+        Metric(
+            "invariant_violations",
+            "count",
+            "executed actions from an expired or rejected chunk (fails the gate)",
+        ),
         Metric("windows", "count", "test episodes replayed"),
     )
     headline = ("jerk.boundary", "jerk.within", "jerk.ratio", "jerk.boundary_vs_expert",
@@ -92,13 +108,18 @@ class SequenceReplayGate(Gate):
         episodes = test if opts.windows is None else test[:opts.windows]
         state_key, env_key, action_key = keys(ctx)
         has_phase = PHASE_KEY in ctx.release.schema_
-        columns = [state_key, *([env_key] if env_key else []), action_key, *([PHASE_KEY] if has_phase else [])]
+        columns = [
+            state_key,
+            *([env_key] if env_key else []),
+            action_key,
+            *([PHASE_KEY] if has_phase else []),
+        ]
         data = read_frames(ctx.release_path, columns, episodes)
         phases = list(ctx.release.task_card.phases) or ["task"]
         arms = [("candidate", ctx.candidate)] + ([("baseline", ctx.baseline)] if ctx.baseline else [])
         contracts = {arm: timing_contract(ctx, opts, policy) for arm, policy in arms}
         windows = []
-        for e, (start, length) in enumerate(zip(data.starts, data.lengths)):
+        for e, (start, length) in enumerate(zip(data.starts, data.lengths, strict=True)):
             n = int(length) if opts.max_ticks is None else min(int(length), opts.max_ticks)
             rows = slice(int(start), int(start) + n)
             frames = [{k: data.columns[k][i] for k in columns if k not in (action_key, PHASE_KEY)}
@@ -113,7 +134,9 @@ class SequenceReplayGate(Gate):
             for arm, policy in arms:
                 eps = []
                 for _, frames, expert, phase_of in windows:
-                    eps.append(self._replay(policy, contracts[arm], frames, expert, phase_of, state_key, opts))
+                    eps.append(
+                        self._replay(policy, contracts[arm], frames, expert, phase_of, state_key, opts)
+                    )
                     advance(1)
                 scored[arm] = self._score(eps, [w[0] for w in windows], contracts[arm])
         metrics, details = scored["candidate"]
@@ -121,19 +144,23 @@ class SequenceReplayGate(Gate):
         if "baseline" in scored:
             violations += int(scored["baseline"][0]["invariant_violations"])
             details["baseline"] = {k: scored["baseline"][1][k] for k in ("contract", "rejections")}
-        artifact = ctx.write_artifact("replay", {"contract": details["contract"], "episodes": details["episodes"]})
+        artifact = ctx.write_artifact(
+            "replay", {"contract": details["contract"], "episodes": details["episodes"]}
+        )
         result = self.result(ctx, metrics, scored["baseline"][0] if "baseline" in scored else None,
                              details=details, artifacts=[artifact])
         return fail_on_violations(result, violations)
 
-    def _score(self, eps: list[dict[str, Any]], episode_index: list[int], c) -> tuple[dict[str, Any], dict[str, Any]]:
+    def _score(
+        self, eps: list[dict[str, Any]], episode_index: list[int], c
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
         """One arm's replays as metrics and details."""
         acc: dict[str, list[float]] = {k: [] for k in (
             "boundary", "within", "expert_boundary", "expert_all", "overlap", "age", "endpoint", "tracking")}
         per_episode, trace = [], None
         underrun = autonomous = stale = violations = 0
         rejections: dict[str, int] = {}
-        for index, ep in zip(episode_index, eps):
+        for index, ep in zip(episode_index, eps, strict=True):
             for k in acc:
                 acc[k].extend(ep.pop(k))
             m = ep["metrics"]
@@ -230,7 +257,9 @@ class SequenceReplayGate(Gate):
             disp = POS_SCALE * (acts[t:t + h, :3].sum(0) - expert[t:t + h, :3].sum(0))  # (3,) m
             out["endpoint"].append(float(np.linalg.norm(disp)))
         # Executed chunk segments: runs of ticks with the same newest chunk.
-        boundaries = sum(1 for t in range(n) if newest[t] is not None and (t == 0 or newest[t] != newest[t - 1]))
+        boundaries = sum(
+            1 for t in range(n) if newest[t] is not None and (t == 0 or newest[t] != newest[t - 1])
+        )
         trace_n = min(n, TRACE_TICKS)
         trace = {"tick": list(range(trace_n)), "executed": acts[:trace_n].tolist(),
                  "expert": expert[:trace_n].tolist(), "chunk": [x.sequences[-1] if x.sequences else None
@@ -267,7 +296,7 @@ class SequenceReplayGate(Gate):
             bounds = [t[i] for i in range(1, len(chunk)) if chunk[i] is not None and chunk[i] != chunk[i - 1]]
             dims = [(0, "dx"), (1, "dy"), (2, "dz"), (6, "gripper")]
             fig, axes = subplots(8.0, 3.2, 2, 2, sharex=True)
-            for ax, (i, name) in zip(axes.flat, dims):
+            for ax, (i, name) in zip(axes.flat, dims, strict=True):
                 if i >= ex.shape[1]:
                     ax.axis("off")
                     continue

@@ -61,6 +61,7 @@ from ilgate.gates.timing import (
 )
 from ilgate.parallel import WorkerLocal, map_jobs
 from ilgate.release.frames import read_frames
+from ilgate.release.manifest import SplitName
 from ilgate.report.plots import BASELINE, CANDIDATE, stairs, subplots, svg
 from ilgate.report.section import Figure, ResultJson, Table
 from ilgate.runtime import ChunkPipeline, ConstantLatency, FaultProfile
@@ -79,8 +80,12 @@ class ShadowOptions(TimingOptions):
     latency_steps: int = Field(0, ge=0, description="ticks between a request and its chunk's arrival")
     divergence_threshold: float = Field(0.5, gt=0, description="pose |proposal - baseline| that flags a tick")
     ood_threshold: float = Field(2.0, gt=0, description="OOD score that flags a tick")
-    request_ticks: int = Field(3, ge=1, description="consecutive flagged ticks that make one intervention request")
-    max_train_states: int = Field(4000, ge=10, description="train frames kept for the nearest-neighbour search")
+    request_ticks: int = Field(
+        3, ge=1, description="consecutive flagged ticks that make one intervention request"
+    )
+    max_train_states: int = Field(
+        4000, ge=10, description="train frames kept for the nearest-neighbour search"
+    )
     record_ticks: int = Field(300, ge=1, description="ticks per episode kept in the shadow_actions artifact")
 
 
@@ -105,12 +110,13 @@ class _Run:
     epoch: str | None  # calibration epoch whose bias the observations carry
     state_key: str
     obs_keys: list[str]  # the observed vector scored for OOD: state (+ environment state)
-    horizon: int
+    horizon: int | None  # max control steps (None: the simulator's own)
     scorer: OodScorer
     predict: Any  # history -> (K, A)
     profile: FaultProfile
     force_limit: float  # N; a baseline step above it is a contact_force event
-    baseline_contract: TimingContract | None = None  # the driving checkpoint's own contract (driver "checkpoint")
+    # The driving checkpoint's own contract (driver "checkpoint").
+    baseline_contract: TimingContract | None = None
     baseline_profile: FaultProfile | None = None  # it drives fault-free
 
 
@@ -136,17 +142,23 @@ class ShadowGate(Gate):
         Metric("gripper_disagreement_rate", "fraction", "proposal ticks whose gripper sign differs"),
         Metric("projection_delta_*", "normalised OSC", "|projected - proposal|: _mean, _p95"),
         Metric("projection_rate", "fraction", "proposals the safety projection would have changed"),
-        Metric("ood_score_*", "held-out p95", "nearest-train-frame distance of visited states: _p50, _p95, _max"),
+        Metric(
+            "ood_score_*", "held-out p95", "nearest-train-frame distance of visited states: _p50, _p95, _max"
+        ),
         Metric("ood_rate", "fraction", "ticks with an OOD score above ood_threshold"),
         Metric("intervention_requests", "count", "runs of request_ticks flagged ticks"),
         Metric("intervention_requests_per_episode", "count", "the same per episode"),
         Metric("intervention_tick_rate", "fraction", "flagged ticks"),
-        Metric("new_safety_event_classes", "count", "classes the proposals raise that baseline and data do not"),
+        Metric(
+            "new_safety_event_classes", "count", "classes the proposals raise that baseline and data do not"
+        ),
         Metric("candidate_underrun_rate", "fraction", "ticks the candidate had no proposal for"),
         Metric("stale_rejections", "count", "candidate chunks refused by the executor"),
         Metric("action_age_*", "s", "age of the proposals (p50/p95/max, sim clock)"),
         Metric("baseline_success_rate", "fraction", "success of the driving baseline"),
-        Metric("invariant_violations", "count", "proposals from an expired or rejected chunk (fails the gate)"),
+        Metric(
+            "invariant_violations", "count", "proposals from an expired or rejected chunk (fails the gate)"
+        ),
         Metric("episodes", "count", "shadow episodes"),
         Metric("ticks", "count", "control ticks"),
     )
@@ -160,7 +172,9 @@ class ShadowGate(Gate):
         opts = ctx.options_for(ShadowOptions)
         card = ctx.release.task_card
         if not card.env_name or card.task not in tasks.TASKS:
-            return self.skip(ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})")
+            return self.skip(
+                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})"
+            )
         driver = opts.baseline if opts.baseline != "auto" else ("checkpoint" if ctx.baseline else "expert")
         if driver == "checkpoint" and ctx.baseline is None:
             raise ConfigError("gate shadow: baseline = \"checkpoint\" needs --baseline CHECKPOINT")
@@ -182,10 +196,10 @@ class ShadowGate(Gate):
         if driver == "checkpoint":
             b = timing_contract(ctx, opts, ctx.baseline)
             run = replace(run, baseline_contract=b, baseline_profile=b.nominal_profile())
-        env_key = ("shadow", card.task, run.horizon)
+        sim_key = ("shadow", card.task, run.horizon)  # one simulator per worker and horizon
 
         def episode(seed: int, local: WorkerLocal) -> tuple[dict[str, Any], dict[str, Any]]:
-            env = local.get(env_key, lambda: envs.make_env(card.task, ctx.seeds[0], horizon=run.horizon))
+            env = local.get(sim_key, lambda: envs.make_env(card.task, ctx.seeds[0], horizon=run.horizon))
             return self._episode(ctx, env, seed, run, opts)
 
         with ctx.progress("shadow: episodes", len(ctx.seeds)) as advance:
@@ -195,7 +209,8 @@ class ShadowGate(Gate):
         metrics, classes = self._metrics(episodes, opts, self._data_classes(ctx))
         details = {
             "contract": c.record(), "driver": driver, "operator": operator if driver == "expert" else None,
-            "baseline_checkpoint": ctx.baseline_manifest.checkpoint_id if driver == "checkpoint" else None,
+            "baseline_checkpoint": ctx.baseline.manifest.checkpoint_id
+            if driver == "checkpoint" and ctx.baseline is not None else None,
             "seeds": list(ctx.seeds), "calibration_epoch": run.epoch, "horizon": run.horizon,
             "ood_reference": {"p95_rms_std": run.scorer.reference, "source": run.scorer.reference_source,
                               "train_frames": int(len(run.scorer.train))},
@@ -224,15 +239,19 @@ class ShadowGate(Gate):
         if result.status == GateStatus.SKIPPED or "thresholds" not in result.details:
             return None
         m, d = result.metrics, result.details
-        return ShadowSummary(ood_threshold=d["thresholds"]["ood"], request_ticks=d["thresholds"]["request_ticks"],
-                             intervention_requests_per_episode=m["intervention_requests_per_episode"],
-                             ood_score_p95=m["ood_score_p95"], projection_rate=m["projection_rate"],
-                             contact_force_p99=d["contact_force_p99"])
+        return ShadowSummary(
+            ood_threshold=d["thresholds"]["ood"],
+            request_ticks=d["thresholds"]["request_ticks"],
+            intervention_requests_per_episode=m["intervention_requests_per_episode"],
+            ood_score_p95=m["ood_score_p95"],
+            projection_rate=m["projection_rate"],
+            contact_force_p99=d["contact_force_p99"],
+        )
 
     # ---- pieces -----------------------------------------------------------------------------
     @staticmethod
     def _scorer(ctx: RunContext, columns: list[str], opts: ShadowOptions) -> OodScorer:
-        def frames(split: str):
+        def frames(split: SplitName):
             eps = ctx.release.split_episodes(split)
             if not eps:
                 return None, None
@@ -254,16 +273,20 @@ class ShadowGate(Gate):
                  ) -> tuple[dict[str, Any], dict[str, Any]]:
         card = ctx.release.task_card
         expert = make_expert_for(card.task, run.operator) if run.driver == "expert" else None
-        rows = {k: [] for k in ("proposal", "projected", "baseline", "source", "phase")}
+        rows: dict[str, list[Any]] = {k: [] for k in ("proposal", "projected", "baseline", "source", "phase")}
         states, fallback = [], []
         driver = None
         if run.driver == "checkpoint":
             # The incumbent drives through its own executor (the deployment path), on the same
             # observations; its chunks never meet the candidate's.
+            # run() sets both, with a baseline, whenever the checkpoint drives.
+            assert run.baseline_contract is not None and run.baseline_profile is not None
+            assert ctx.baseline is not None
             b = run.baseline_contract.for_epoch(run.epoch)
             ctx.baseline.reset()
-            driver = ChunkPipeline(policy_fn(ctx.baseline), run.baseline_profile, b.executor, b.stamp, seed=seed,
-                                   replan=True)
+            driver = ChunkPipeline(
+                policy_fn(ctx.baseline), run.baseline_profile, b.executor, b.stamp, seed=seed, replan=True
+            )
 
         def send(tick, cur, out, plant):
             # Called before the plant steps: the projection is judged at the pose the proposal was made in.
@@ -349,15 +372,22 @@ class ShadowGate(Gate):
         new = sorted(cand - base)
         requests = sum(e["intervention_requests"] for e in episodes)
         m: dict[str, Any] = {
-            "episodes": len(episodes), "ticks": ticks,
-            "divergence_p50": q(div, 50), "divergence_p95": q(div, 95), "divergence_max": max(div, default=None),
-            "gripper_disagreement_rate": (sum(e["gripper_disagreements"] for e in episodes) / cand_ticks
-                                          if cand_ticks else None),
+            "episodes": len(episodes),
+            "ticks": ticks,
+            "divergence_p50": q(div, 50),
+            "divergence_p95": q(div, 95),
+            "divergence_max": max(div, default=None),
+            "gripper_disagreement_rate": (
+                sum(e["gripper_disagreements"] for e in episodes) / cand_ticks if cand_ticks else None
+            ),
             "projection_delta_mean": float(np.mean(delta)) if delta else None,
             "projection_delta_p95": q(delta, 95),
-            "projection_rate": (sum(e["candidate_projection_ticks"] for e in episodes) / cand_ticks
-                                if cand_ticks else None),
-            "ood_score_p50": q(ood, 50), "ood_score_p95": q(ood, 95), "ood_score_max": max(ood, default=None),
+            "projection_rate": (
+                sum(e["candidate_projection_ticks"] for e in episodes) / cand_ticks if cand_ticks else None
+            ),
+            "ood_score_p50": q(ood, 50),
+            "ood_score_p95": q(ood, 95),
+            "ood_score_max": max(ood, default=None),
             "ood_rate": float(np.mean(np.asarray(ood) > opts.ood_threshold)) if ood else None,
             "intervention_requests": requests,
             "intervention_requests_per_episode": requests / len(episodes) if episodes else None,
@@ -367,7 +397,8 @@ class ShadowGate(Gate):
             "stale_rejections": sum(e["stale_rejections"] for e in episodes),
             **age_metrics(ages),
             "baseline_success_rate": sum(e["baseline_success"] for e in episodes) / len(episodes)
-            if episodes else None,
+            if episodes
+            else None,
             "invariant_violations": sum(e["n_violations"] for e in episodes),
         }
         return m, {"candidate": sorted(cand), "baseline": sorted(base), "baseline_run": sorted(run),
@@ -380,14 +411,18 @@ class ShadowGate(Gate):
         fmt = lambda x: "n/a" if x is None else f"{x:.3g}"  # noqa: E731
         return {
             "no_new_safety_classes": (
-                f"shadow ({n} episodes, {who} driving): new safety-event classes in the candidate's proposals: "
+                f"shadow ({n} episodes, {who} driving): new safety-event classes in the candidate's "
+                "proposals: "
                 f"{new} (candidate: {', '.join(classes['candidate']) or 'none'}; baseline: "
-                f"{', '.join(classes['baseline']) or 'none'})"),
+                f"{', '.join(classes['baseline']) or 'none'})"
+            ),
             "reported_together": (
-                f"shadow: {m['intervention_requests']} intervention request(s) the candidate would have raised, "
+                f"shadow: {m['intervention_requests']} intervention request(s) the candidate would have "
+                "raised, "
                 f"projection rate of its proposals {fmt(m['projection_rate'])}, divergence p95 "
                 f"{fmt(m['divergence_p95'])}, OOD p95 {fmt(m['ood_score_p95'])}; the baseline succeeded "
-                f"{fmt(m['baseline_success_rate'])}"),
+                f"{fmt(m['baseline_success_rate'])}"
+            ),
         }
 
     # ---- its part of the report -------------------------------------------------------------
@@ -396,16 +431,19 @@ class ShadowGate(Gate):
         classes = d.get("safety_classes")
         if not classes:
             return []
-        rows = [[who, ", ".join(classes.get(who) or []) or "none"] for who in ("candidate", "baseline", "new")]
+        rows = [
+            [who, ", ".join(classes.get(who) or []) or "none"] for who in ("candidate", "baseline", "new")
+        ]
         return [(f"Shadow: safety-event classes ({d.get('driver')} driving)", ["arm", "classes"], rows)]
 
     def figures(self, result: ResultJson) -> list[Figure]:
         d = result.get("details") or {}
         figs: list[Figure] = []
         th = d.get("thresholds") or {}
-        for key, label, limit in (("divergence_histogram", "|proposal - baseline| (pose, normalised OSC)",
-                                   th.get("divergence")),
-                                  ("ood_histogram", "OOD score (1 = held-out p95 distance to train)", th.get("ood"))):
+        for key, label, limit in (
+            ("divergence_histogram", "|proposal - baseline| (pose, normalised OSC)", th.get("divergence")),
+            ("ood_histogram", "OOD score (1 = held-out p95 distance to train)", th.get("ood")),
+        ):
             hist = d.get(key)
             if not hist or not sum(hist.get("counts") or []):
                 continue

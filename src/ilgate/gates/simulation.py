@@ -95,7 +95,9 @@ def episode_row(ep: Episode, limit: float, phases: list[str]) -> dict[str, Any]:
             "furthest_phase": ep.furthest_phase(phases), "final_phase": ep.phases[-1] if ep.phases else None}
 
 
-def summarise(rows: list[dict[str, Any]], bins: list[str], phases: list[str]) -> tuple[Metrics, dict[str, Any]]:
+def summarise(
+    rows: list[dict[str, Any]], bins: list[str], phases: list[str]
+) -> tuple[Metrics, dict[str, Any]]:
     n = len(rows)
     k = sum(r["success"] for r in rows)
     lo, hi = wilson(k, n)
@@ -136,8 +138,11 @@ def summarise(rows: list[dict[str, Any]], bins: list[str], phases: list[str]) ->
         m[f"success_rate.bin.{b}.ci_low"] = blo
         m[f"success_rate.bin.{b}.ci_high"] = bhi
         per_bin[b] = {"n": nb, "successes": kb, "rate": kb / nb if nb else None, "ci": [blo, bhi]}
-    return m, {"bins": per_bin, "overall": {"n": n, "successes": k, "rate": m["success_rate"], "ci": [lo, hi]},
-               "failed_in": failed_in}
+    return m, {
+        "bins": per_bin,
+        "overall": {"n": n, "successes": k, "rate": m["success_rate"], "ci": [lo, hi]},
+        "failed_in": failed_in,
+    }
 
 
 def paired_outcomes(cand: list[dict[str, Any]], base: list[dict[str, Any]]) -> dict[str, PairedValues]:
@@ -173,24 +178,50 @@ class SimulationGate(Gate):
         Metric("episode_length_mean", "control steps", "mean rollout length", paired=True),
         Metric("episode_length_success_mean", "control steps", "mean length of the successful rollouts"),
         Metric("steps", "control steps", "every rollout together"),
-        Metric("contact_force_events", "count", "steps whose max contact force exceeded the card's limit",
-               paired=True),
+        Metric(
+            "contact_force_events",
+            "count",
+            "steps whose max contact force exceeded the card's limit",
+            paired=True,
+        ),
         Metric("contact_force_episodes", "count", "rollouts with at least one contact-force event"),
         Metric("max_contact_force", "N", "largest contact force of any step"),
-        Metric("projection_activations", "count", "steps where the safety projection changed the proposal",
-               paired=True),
+        Metric(
+            "projection_activations",
+            "count",
+            "steps where the safety projection changed the proposal",
+            paired=True,
+        ),
         Metric("projection_rate", "fraction", "projection activations per step"),
         Metric("episodes.bin.*", "count", "rollouts per initial-state bin"),
         Metric("success_rate.bin.*", "fraction", "success per initial-state bin (and .ci_low / .ci_high)"),
-        Metric("paired.*", "count", "matched seeds where candidate_only, baseline_only, both or neither succeeded"),
-        Metric("underrun_rate", "fraction", "autonomous ticks the executor served with the fallback (nominal profile)"),
-        Metric("rejections.*", "count", "chunks refused or dropped by the executor, per reason (every reason)"),
+        Metric(
+            "paired.*",
+            "count",
+            "matched seeds where candidate_only, baseline_only, both or neither succeeded",
+        ),
+        Metric(
+            "underrun_rate",
+            "fraction",
+            "autonomous ticks the executor served with the fallback (nominal profile)",
+        ),
+        Metric(
+            "rejections.*", "count", "chunks refused or dropped by the executor, per reason (every reason)"
+        ),
         Metric("replans", "count", "chunks requested at once because nothing queued could serve a tick"),
         Metric("policy_calls", "count", "predict_chunk calls (scheduled requests and replans)"),
-        Metric("invariant_violations", "count", "executed actions from an expired or rejected chunk (fails the gate)"),
+        Metric(
+            "invariant_violations",
+            "count",
+            "executed actions from an expired or rejected chunk (fails the gate)",
+        ),
         Metric("failed_in.*", "count", "failed rollouts by the furthest task phase they reached"),
-        Metric("detectable_difference", "fraction", "smallest paired success gain these episodes detect "
-               "(one-sided 5 %, 80 % power, worst-case spread): a smaller change was not measured"),
+        Metric(
+            "detectable_difference",
+            "fraction",
+            "smallest paired success gain these episodes detect "
+            "(one-sided 5 %, 80 % power, worst-case spread): a smaller change was not measured",
+        ),
     )
     headline = ("success_rate", "success_rate.ci_low", "success_rate.ci_high", "episodes",
                 "episode_length_mean", "contact_force_events", "projection_rate")
@@ -218,8 +249,10 @@ class SimulationGate(Gate):
         sim_card = tasks.get_task(card.task).task_card()  # what SimEnv runs (workers build their own)
         for field in ("env_name", "controller", "action_key", "state_key", "env_state_key"):
             if getattr(sim_card, field) != getattr(card, field):
-                raise ConfigError(f"gate simulation: the simulator's {field} is {getattr(sim_card, field)!r}, "
-                                  f"the release's task card says {getattr(card, field)!r}")
+                raise ConfigError(
+                    f"gate simulation: the simulator's {field} is {getattr(sim_card, field)!r}, "
+                    f"the release's task card says {getattr(card, field)!r}"
+                )
         policies = dict(arms)
         env_key = ("simulation", card.task, opts.scene, horizon)
 
@@ -235,7 +268,7 @@ class SimulationGate(Gate):
         with ctx.progress("simulation: rollouts", len(jobs)) as advance:
             done = map_jobs(episode, jobs, ctx.parallel, advance)
         rows: dict[str, list[dict[str, Any]]] = {arm: [] for arm, _ in arms}
-        for (arm, _, _), row in zip(jobs, done):
+        for (arm, _, _), row in zip(jobs, done, strict=True):
             rows[arm].append(row)
         bins = sorted(card.init_bins)
         metrics, details = summarise(rows["candidate"], bins, phases)
@@ -243,7 +276,7 @@ class SimulationGate(Gate):
         if "baseline" in rows:
             per_episode = paired_outcomes(rows["candidate"], rows["baseline"])
             base_metrics, base_details = summarise(rows["baseline"], bins, phases)
-            pairs = list(zip(rows["candidate"], rows["baseline"]))
+            pairs = list(zip(rows["candidate"], rows["baseline"], strict=True))
             paired = {"candidate_only": sum(c["success"] and not b["success"] for c, b in pairs),
                       "baseline_only": sum(b["success"] and not c["success"] for c, b in pairs),
                       "both": sum(c["success"] and b["success"] for c, b in pairs),
@@ -264,8 +297,9 @@ class SimulationGate(Gate):
         artifact = ctx.write_artifact(EPISODES_ARTIFACT, rows)
         result = self.result(ctx, metrics, base_metrics, details=merged, artifacts=[artifact],
                              evidence=self._evidence(ctx, metrics, base_metrics, rows), paired=per_episode)
-        result = fail_on_violations(result, int(metrics["invariant_violations"]))
-        return result
+        violations = metrics["invariant_violations"]
+        assert isinstance(violations, int), "_arm_metrics counts violations"
+        return fail_on_violations(result, violations)
 
     def summarize(self, result: GateResult, artifacts_dir: Path) -> SimulationSummary | None:
         """The candidate's outcomes, from the episodes artifact (None: the gate did not roll out)."""
@@ -294,8 +328,10 @@ class SimulationGate(Gate):
         else:
             out["bc_failure"] = f"not applicable: candidate stage {stage}"
         if uses_vae(manifest) and b is not None:
-            out["act_gain_separated"] = (f"paired on {m['episodes']} seeds: candidate-only successes "
-                                         f"{m['paired.candidate_only']}, baseline-only {m['paired.baseline_only']}")
+            out["act_gain_separated"] = (
+                f"paired on {m['episodes']} seeds: candidate-only successes "
+                f"{m['paired.candidate_only']}, baseline-only {m['paired.baseline_only']}"
+            )
         elif uses_vae(manifest):
             out["act_gain_separated"] = "open: no baseline arm"
         else:
@@ -306,9 +342,12 @@ class SimulationGate(Gate):
                                             f"{', '.join(sorted(cand)) or 'none'}")
         else:
             new = cand - safety_classes(b)
-            out["no_new_safety_classes"] = (f"open: new safety-event classes vs baseline: {', '.join(sorted(new))}"
-                                            if new else f"no new safety-event classes vs baseline "
-                                                        f"(candidate: {', '.join(sorted(cand)) or 'none'})")
+            out["no_new_safety_classes"] = (
+                f"open: new safety-event classes vs baseline: {', '.join(sorted(new))}"
+                if new
+                else f"no new safety-event classes vs baseline "
+                f"(candidate: {', '.join(sorted(cand)) or 'none'})"
+            )
         refused = ", ".join(f"{k.split('.', 1)[1]} {v}" for k, v in sorted(m.items())
                             if k.startswith("rejections.") and v) or "none"
         underrun = m["underrun_rate"]

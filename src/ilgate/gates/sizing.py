@@ -73,13 +73,17 @@ def too_few_episodes(gates: tuple[GateConfig, ...], registry: Mapping[str, Gate]
             wanted = episodes_for(t.lower, expect, POWER)
             k = successes_needed(n, t.lower)
             if k is None:
-                lines.append(f"gate {cfg.name} runs {n} episode(s): even {n}/{n} successes give "
-                             f"{t.metric} {wilson(n, n)[0]:.3f} < {t.lower:g}, so {t.describe()} cannot pass "
-                             f"(`ilgate gate plan --target {t.lower:g} --expect {expect:g}`: {wanted} episodes)")
+                lines.append(
+                    f"gate {cfg.name} runs {n} episode(s): even {n}/{n} successes give "
+                    f"{t.metric} {wilson(n, n)[0]:.3f} < {t.lower:g}, so {t.describe()} cannot pass "
+                    f"(`ilgate gate plan --target {t.lower:g} --expect {expect:g}`: {wanted} episodes)"
+                )
             elif n < wanted:
                 p = wilson_low_probability(n, expect, t.lower)
-                lines.append(f"gate {cfg.name} runs {n} episode(s): {t.describe()} needs {k}/{n} successes, "
-                             f"which a policy of true success {expect:g} reaches with probability {p:.2f} "
-                             f"(`ilgate gate plan --target {t.lower:g} --expect {expect:g}`: {wanted} episodes "
-                             f"for {POWER:.0%})")
+                lines.append(
+                    f"gate {cfg.name} runs {n} episode(s): {t.describe()} needs {k}/{n} successes, "
+                    f"which a policy of true success {expect:g} reaches with probability {p:.2f} "
+                    f"(`ilgate gate plan --target {t.lower:g} --expect {expect:g}`: {wanted} episodes "
+                    f"for {POWER:.0%})"
+                )
     return lines

@@ -53,7 +53,7 @@ from ilgate.gates.base import GateOptions, GateResult, GateStatus, RunContext
 from ilgate.hashing import digest
 from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
 from ilgate.release.frames import read_frames
-from ilgate.release.manifest import ReleaseManifest, TaskCard
+from ilgate.release.manifest import ReleaseManifest, SplitName, TaskCard
 from ilgate.runtime import (
     SIM_CLOCK,
     ChunkStamp,
@@ -75,7 +75,8 @@ class TimingOptions(GateOptions):
 
     request_every: int | None = Field(
         None, ge=1, description="a new chunk every N ticks; None = the checkpoint's n_action_steps (H_e)")
-    # ge=1 on both limits: the runtime takes only limits > 0 s, and a max age of 0 ticks would run row 0 alone.
+    # ge=1 on both limits: the runtime takes only limits > 0 s, and a max age of 0 ticks would run
+    # row 0 alone.
     max_age_steps: int | None = Field(
         None, ge=1, description="oldest a row may be when it runs, in ticks after its observation; "
                                 "None = max(K - 1, request_every)")
@@ -89,9 +90,15 @@ class TimingOptions(GateOptions):
         None, ge=0, description="allowance added to state_threshold per tick of a chunk's age (same units); "
                                 "None = the train split's p99 per-frame state change; 0 = a fixed threshold")
     action_bound: float | None = Field(
-        1.5, gt=0, description="largest |action| a chunk may hold (normalised OSC; the projection clips above 1)")
+        1.5,
+        gt=0,
+        description="largest |action| a chunk may hold (normalised OSC; the projection clips above 1)",
+    )
     aggregation_lambda: float | None = Field(
-        None, ge=0, description="1/s in exp(-lambda*age) when aggregating; None = the checkpoint's coefficient x fps")
+        None,
+        ge=0,
+        description="1/s in exp(-lambda*age) when aggregating; None = the checkpoint's coefficient x fps",
+    )
 
 
 @dataclass(frozen=True)
@@ -189,7 +196,7 @@ def keys(ctx: RunContext) -> tuple[str, str | None, str]:
     return proc.state_key, proc.env_state_key, proc.action_key
 
 
-def held_out(release: ReleaseManifest, split: str, key: str) -> str | None:
+def held_out(release: ReleaseManifest, split: SplitName, key: str) -> str | None:
     """The first value of group ``key`` the split holds out, else the first of its episodes'."""
     values = (release.splits.held_out.get(split) or {}).get(key) or []
     if values:
@@ -231,7 +238,9 @@ def check_epochs(gate: str, epochs: Sequence[str], card: TaskCard) -> None:
 def train_std(release: ReleaseManifest, key: str) -> np.ndarray:
     stats = release.stats.features.get(key)
     if stats is None:
-        raise ConfigError(f"the release has no train statistics for {key!r}; it has {sorted(release.stats.features)}")
+        raise ConfigError(
+            f"the release has no train statistics for {key!r}; it has {sorted(release.stats.features)}"
+        )
     return np.asarray(stats.std, dtype=np.float64)
 
 
@@ -271,7 +280,9 @@ def _state_motion(release_id: str, release_path: str, state_key: str, train: tup
                        p99=float(np.percentile(step, 99)), max=float(step.max()))
 
 
-def timing_contract(ctx: RunContext, opts: TimingOptions, policy: LoadedPolicy | None = None) -> TimingContract:
+def timing_contract(
+    ctx: RunContext, opts: TimingOptions, policy: LoadedPolicy | None = None
+) -> TimingContract:
     """The contract ``policy`` (default: the candidate) runs under in this gate run."""
     manifest = (policy or ctx.candidate).manifest
     return derive_contract(manifest, ctx.release, ctx.release_path, keys(ctx)[0], opts)
@@ -322,10 +333,21 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
         controller_mode=ControllerMode.OSC_POSE_DELTA, calibration_epoch=epoch or "default",
         replacement=ReplacementRule.AGGREGATE if aggregate else ReplacementRule.REPLACE,
         aggregation_eligible=aggregate, fallback=fallback)
-    return TimingContract(control_hz=hz, chunk_size=k, n_obs_steps=h_o, n_action_steps=h_e, request_every=every,
-                    max_age_steps=max_age, deadline_steps=deadline, aggregate=aggregate,
-                    calibration_epoch=epoch, executor=executor, stamp=stamp, motion=motion,
-                    state_step_source=source if scale else "none")
+    return TimingContract(
+        control_hz=hz,
+        chunk_size=k,
+        n_obs_steps=h_o,
+        n_action_steps=h_e,
+        request_every=every,
+        max_age_steps=max_age,
+        deadline_steps=deadline,
+        aggregate=aggregate,
+        calibration_epoch=epoch,
+        executor=executor,
+        stamp=stamp,
+        motion=motion,
+        state_step_source=source if scale else "none",
+    )
 
 
 def config_hash(m: CheckpointManifest) -> str:
@@ -357,10 +379,18 @@ class LatencyTimer:
             return {"n": 0}
         s = np.asarray(self.samples)
         steps = np.floor(s / period).astype(int)  # a call shorter than one period is on time
-        return {"n": int(len(s)), "p50_s": float(np.percentile(s, 50)), "p95_s": float(np.percentile(s, 95)),
-                "max_s": float(s.max()), "p50_steps": int(np.percentile(steps, 50)),
-                "p95_steps": int(np.ceil(np.percentile(steps, 95))), "max_steps": int(steps.max()),
-                "steps_histogram": {str(k): int(v) for k, v in zip(*np.unique(steps, return_counts=True))}}
+        return {
+            "n": int(len(s)),
+            "p50_s": float(np.percentile(s, 50)),
+            "p95_s": float(np.percentile(s, 95)),
+            "max_s": float(s.max()),
+            "p50_steps": int(np.percentile(steps, 50)),
+            "p95_steps": int(np.ceil(np.percentile(steps, 95))),
+            "max_steps": int(steps.max()),
+            "steps_histogram": {
+                str(k): int(v) for k, v in zip(*np.unique(steps, return_counts=True), strict=True)
+            },
+        }
 
 
 def policy_fn(policy: LoadedPolicy) -> Callable[[Sequence[Any]], np.ndarray]:
@@ -369,7 +399,7 @@ def policy_fn(policy: LoadedPolicy) -> Callable[[Sequence[Any]], np.ndarray]:
     return predict
 
 
-def histogram(values: Sequence[float], edges: Sequence[float]) -> dict[str, list]:
+def histogram(values: Sequence[float] | np.ndarray, edges: Sequence[float] | np.ndarray) -> dict[str, list]:
     """Counts of ``values`` in ``edges`` bins (for the report's histograms; deterministic)."""
     counts, _ = np.histogram(np.asarray(values, dtype=np.float64), bins=np.asarray(edges, dtype=np.float64))
     return {"edges": [float(e) for e in edges], "counts": [int(c) for c in counts]}
@@ -380,8 +410,11 @@ def age_metrics(ages: Sequence[float], suffix: str = "") -> dict[str, float | No
     if len(ages) == 0:
         return {f"action_age_{q}_s{suffix}": None for q in ("p50", "p95", "max")}
     a = np.asarray(ages, dtype=np.float64)
-    return {f"action_age_p50_s{suffix}": float(np.percentile(a, 50)),
-            f"action_age_p95_s{suffix}": float(np.percentile(a, 95)), f"action_age_max_s{suffix}": float(a.max())}
+    return {
+        f"action_age_p50_s{suffix}": float(np.percentile(a, 50)),
+        f"action_age_p95_s{suffix}": float(np.percentile(a, 95)),
+        f"action_age_max_s{suffix}": float(a.max()),
+    }
 
 
 def fail_on_violations(result: GateResult, violations: int) -> GateResult:

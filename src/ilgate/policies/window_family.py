@@ -3,10 +3,10 @@ interface as ACT.
 
 The networks (`window_mlp.py`, `window_bc.py`, `latent_forecast.py`) are pure torch on normalised
 tensors. This module gives them what the ACT rungs get from lerobot: the same processor
-normalisation (lerobot's Normalizer/Unnormalizer steps fed the processor's train-only statistics, saved beside the
-weights as JSON + safetensors), the loop's batches, and raw-unit `predict_chunk` /
-`select_action`. The observation vector is the processor's `observation_keys` concatenated in
-order, each normalised by its own rule. They predict one action per step: K = H_e = 1.
+normalisation (lerobot's Normalizer/Unnormalizer steps fed the processor's train-only
+statistics, saved beside the weights as JSON + safetensors), the loop's batches, and raw-unit
+`predict_chunk` / `select_action`. The observation vector is the processor's `observation_keys`
+concatenated in order, each normalised by its own rule. They predict one action per step: K = H_e = 1.
 """
 
 from __future__ import annotations

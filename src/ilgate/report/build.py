@@ -14,7 +14,6 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ilgate.verdicts import GateResult
 from ilgate.fsio import atomic_write_json, atomic_write_text
 from ilgate.gate_file import GateFile
 from ilgate.hashing import file_sha256
@@ -24,6 +23,7 @@ from ilgate.report.digest import UNHASHED, report_digest
 from ilgate.report.html import render_html
 from ilgate.report.markdown import render_markdown
 from ilgate.report.section import GateSection
+from ilgate.verdicts import GateResult
 
 if TYPE_CHECKING:  # annotations only: importing it loads torch, which `gate check` never needs
     from ilgate.policies.checkpoint import LoadedPolicy

@@ -15,7 +15,8 @@ if TYPE_CHECKING:  # annotations only: ilgate.policies loads torch
 _CSS = """
 body{font:14px/1.45 system-ui,sans-serif;margin:2em auto;max-width:1000px;color:#222;padding:0 1em}
 h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.8em;border-bottom:1px solid #ddd}
-table{border-collapse:collapse;margin:.6em 0;font-size:13px}td,th{border:1px solid #ddd;padding:3px 7px;text-align:left}
+table{border-collapse:collapse;margin:.6em 0;font-size:13px}
+td,th{border:1px solid #ddd;padding:3px 7px;text-align:left}
 th{background:#f5f5f5}.pass{color:#1a7f37;font-weight:600}.fail{color:#cf222e;font-weight:600}
 .skipped,.not_evaluated,.open{color:#9a6700;font-weight:600}code{font-size:12px}
 figure{margin:1em 0}figcaption{font-size:12px;color:#555}svg{max-width:100%;height:auto}
@@ -52,13 +53,18 @@ def _paired(t: dict[str, Any]) -> str:
     """A change bound's paired test in words (absent for value bounds and unevaluated ones)."""
     if t.get("gain_lower") is None:
         return ""
-    need = " and ".join(f"{label} {t[key]:+.4g}" for label, key in (("≥", "required"), ("relative ≥", "relative_required"))
-                        if t.get(key) is not None)
+    need = " and ".join(
+        f"{label} {t[key]:+.4g}"
+        for label, key in (("≥", "required"), ("relative ≥", "relative_required"))
+        if t.get(key) is not None
+    )
     p = f", McNemar p {t['p_value']:.3g}" if t.get("p_value") is not None else ""
     rel = (f", relative {t['relative_gain']:+.3g} (lower {t['relative_gain_lower']:+.3g})"
            if t.get("relative_gain_lower") is not None else "")
-    return _e(f" — paired on {t['pairs']} {t['unit']}s: gain {t['gain']:+.4g}, one-sided 95 % lower bound "
-              f"{t['gain_lower']:+.4g} (needs {need}){rel}{p}; smallest detectable gain {t['detectable']:.3g}")
+    return _e(
+        f" — paired on {t['pairs']} {t['unit']}s: gain {t['gain']:+.4g}, one-sided 95 % lower bound "
+        f"{t['gain_lower']:+.4g} (needs {need}){rel}{p}; smallest detectable gain {t['detectable']:.3g}"
+    )
 
 
 def _gate_section(g: dict[str, Any], section: GateSection) -> str:

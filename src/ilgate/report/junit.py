@@ -23,7 +23,11 @@ def _integrity(suite: ET.Element, result: CheckResult) -> int:
         ET.SubElement(case, "failure", message=result.problems[0],
                       type="integrity").text = "\n".join(result.problems)
         return 1
-    auth = f"signed by {result.signed_by} (trusted)" if result.signed_by else "unauthenticated (no --trusted-keys)"
+    auth = (
+        f"signed by {result.signed_by} (trusted)"
+        if result.signed_by
+        else "unauthenticated (no --trusted-keys)"
+    )
     ET.SubElement(case, "system-out").text = f"{result.files_checked} files verified; {auth}"
     return 0
 

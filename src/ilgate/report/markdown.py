@@ -60,8 +60,11 @@ def render_markdown(report: dict[str, Any], sections: Mapping[str, GateSection])
         "| gate | status | owner | reason |",
         "|---|---|---|---|",
     ]
-    lines += [f"| {_cell(g['gate'])} | {_cell(g['status'])} | {_cell(g['owner'])} | {_cell(g.get('reason') or '')} |"
-              for g in gates]
+    lines += [
+        f"| {_cell(g['gate'])} | {_cell(g['status'])} | {_cell(g['owner'])} | "
+        f"{_cell(g.get('reason') or '')} |"
+        for g in gates
+    ]
     failed = [(g["gate"], t) for g in gates for t in g.get("thresholds", []) if t["verdict"] != "pass"]
     if failed:
         lines += ["", "### Thresholds not passed", "", "| gate | bound | candidate | baseline | verdict |",

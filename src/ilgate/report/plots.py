@@ -115,7 +115,11 @@ def _series(curves: Curves | dict[str, Any] | None) -> dict[str, tuple[list[floa
             continue
         steps = curve.get("step") or []
         for component, values in sorted((curve.get("values") or {}).items()):
-            pts = [(float(x), float(y)) for x, y in zip(steps, values) if isinstance(y, (int, float))]
+            pts = [
+                (float(x), float(y))
+                for x, y in zip(steps, values, strict=True)
+                if isinstance(y, (int, float))
+            ]
             if pts:
                 out[f"{split}.{component}"] = ([p[0] for p in pts], [p[1] for p in pts])
     return out

@@ -166,7 +166,9 @@ def _check_release(files: _Files, ref: dict[str, Any], root: Path) -> None:
         path = base / f["path"]
         files.result.files_checked += 1
         parts = Path(f["path"]).parts
-        if Path(f["path"]).is_absolute() or ".." in parts:  # a manifest is input: never read outside the release
+        if (
+            Path(f["path"]).is_absolute() or ".." in parts
+        ):  # a manifest is input: never read outside the release
             files.result.problems.append(f"release manifest names a file outside the release: {f['path']!r}")
         elif not path.is_file():
             files.result.problems.append(f"release file {f['path']} is missing from {ref['files_root']}")
@@ -239,7 +241,9 @@ def _check_ledger(result: CheckResult, d: Decision, entries: list[LedgerEntry]) 
             if differ:
                 p.append(f"ledger entry {entry.seq} names another {', '.join(differ)} than the decision")
             if d.ledger is not None and d.ledger != entry.position:
-                p.append(f"the decision's seal names ledger position {d.ledger.sequence}, its entry is {entry.seq}")
+                p.append(
+                    f"the decision's seal names ledger position {d.ledger.sequence}, its entry is {entry.seq}"
+                )
             elif d.ledger is not None and d.signature != entry.signature:
                 p.append(f"the decision's signature is not the one its ledger entry {entry.seq} carries")
     elif d.ledger is not None:
@@ -258,7 +262,9 @@ def _check_signature(result: CheckResult, d: Decision, entries: list[LedgerEntry
                      trusted: Mapping[str, Ed25519PublicKey]) -> None:
     if d.decision == "promote" and result.entry is None:
         return  # not recorded: already a problem, and there is no position to verify at
-    signature, position = (result.entry.signature, result.entry.position) if result.entry else (d.signature, None)
+    signature, position = (
+        (result.entry.signature, result.entry.position) if result.entry else (d.signature, None)
+    )
     if signature is None:
         result.problems.append("the decision is unsigned, and --trusted-keys requires a signature "
                                "(gate run --signing-key or ILGATE_SIGNING_KEY)")
@@ -270,9 +276,13 @@ def _check_signature(result: CheckResult, d: Decision, entries: list[LedgerEntry
     result.problems += verify_signatures(entries, trusted)
     unsigned = [e.seq for e in entries if e.signature is None]
     if unsigned and not result.problems:
-        pinned = "; the signed entry after them pins them by its chain" if len(unsigned) < len(entries) else ""
-        result.notes.append(f"the ledger's first {len(unsigned)} entr{'y is' if len(unsigned) == 1 else 'ies are'} "
-                            f"unsigned (written before signing){pinned}")
+        pinned = (
+            "; the signed entry after them pins them by its chain" if len(unsigned) < len(entries) else ""
+        )
+        result.notes.append(
+            f"the ledger's first {len(unsigned)} entr{'y is' if len(unsigned) == 1 else 'ies are'} "
+            f"unsigned (written before signing){pinned}"
+        )
 
 
 def check_decision(decision_path: Path, options: CheckOptions = CheckOptions()) -> CheckResult:
@@ -315,7 +325,9 @@ def check_decision(decision_path: Path, options: CheckOptions = CheckOptions()) 
         p.append(str(exc))
         return result
     if torn is not None:
-        result.notes.append(torn.describe(Path("manifests/ledger.jsonl")) + "; the next promotion sets it aside")
+        result.notes.append(
+            torn.describe(Path("manifests/ledger.jsonl")) + "; the next promotion sets it aside"
+        )
     _check_ledger(result, d, entries)
     head = options.ledger_head
     if head is not None and head != GENESIS and all(e.digest != head for e in entries):
@@ -332,7 +344,9 @@ def check_decision(decision_path: Path, options: CheckOptions = CheckOptions()) 
         result.refusals.append(f"decision {d.run_id} is a {FIRST_APPROVAL}, and --require-baseline "
                                "refuses a promotion that was not compared with a baseline")
     if options.policy_sha256 is not None and d.gate_file_digest != options.policy_sha256:
-        result.refusals.append(f"decision {d.run_id} was made under gate file {d.inputs['gate_file']['path']} "
-                               f"(sha256 {d.gate_file_digest[:12]}), not under --policy "
-                               f"{options.policy_path or 'file'} (sha256 {options.policy_sha256[:12]})")
+        result.refusals.append(
+            f"decision {d.run_id} was made under gate file {d.inputs['gate_file']['path']} "
+            f"(sha256 {d.gate_file_digest[:12]}), not under --policy "
+            f"{options.policy_path or 'file'} (sha256 {options.policy_sha256[:12]})"
+        )
     return result

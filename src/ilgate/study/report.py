@@ -336,7 +336,7 @@ def plot(content: dict) -> bytes:
                 label=_head(col),
             )
     for ax, ylabel in zip(
-        axes[0], ("test action MSE (normalised, 95 % t)", "closed-loop success (95 % Wilson)"), strict=False
+        axes[0], ("test action MSE (normalised, 95 % t)", "closed-loop success (95 % Wilson)"), strict=True
     ):
         ax.set_xscale("log", base=2)
         ax.set_xticks(ws, [str(w) for w in ws])
