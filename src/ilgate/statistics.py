@@ -10,7 +10,8 @@ One module so that every gate, the ladder and ``gate plan`` use the same rule:
 - means across training seeds get Student-t intervals (with 3 seeds z = 1.96 is 2.2x too
   narrow);
 - ``episodes_for`` sizes an evaluation: the smallest n for which a policy of true success
-  ``expect`` shows a Wilson lower bound >= ``target`` with probability >= ``power``.
+  ``expect`` shows a Wilson lower bound >= ``target`` with probability >= ``power``;
+  ``plan_evaluation`` adds the successes that n needs and the power it reaches (`gate plan`).
 
 Everything here is plain numpy/scipy on small arrays and returns Python floats. scipy.stats is
 imported by the functions that call it, not here: `ilgate gate check` and `--help` load this
@@ -175,3 +176,32 @@ def _pairs(candidate: Sequence[bool], baseline: Sequence[bool]) -> tuple[np.ndar
     if cand.shape != base.shape:
         raise ValueError(f"paired outcomes differ in length: {cand.size} and {base.size}")
     return cand, base
+
+
+POWER = 0.8  # the chance an evaluation shows its bound that `gate plan` and the sizing warning ask for
+
+
+@dataclass(frozen=True)
+class EvaluationPlan:
+    """The smallest evaluation that shows a Wilson lower bound >= target for a given policy."""
+
+    target: float
+    expect: float
+    power: float
+    episodes: int
+    successes_needed: int  # at that n, the fewest successes whose Wilson lower bound reaches target
+    achieved_power: float  # P(lower bound >= target) at that n for a policy of true success expect
+
+
+def successes_needed(n: int, target: float) -> int | None:
+    """The fewest successes out of n whose Wilson lower bound is >= target (None: not even n)."""
+    return next((k for k in range(n + 1) if wilson(k, n)[0] >= target), None)
+
+
+def plan_evaluation(target: float, expect: float, power: float = POWER) -> EvaluationPlan:
+    """Raises ValueError (naming the value) for a target, expect or power outside (0, 1)."""
+    n = episodes_for(target, expect, power)
+    k = successes_needed(n, target)
+    assert k is not None  # episodes_for reached the power, so some k reaches the target
+    return EvaluationPlan(target=target, expect=expect, power=power, episodes=n, successes_needed=k,
+                achieved_power=wilson_low_probability(n, expect, target))

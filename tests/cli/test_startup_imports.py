@@ -114,3 +114,10 @@ def test_an_unknown_command_is_a_usage_error_with_a_suggestion(cli):
 def test_groups_list_their_commands_in_table_order():
     group = typer.main.get_command(app)
     assert group.list_commands(None) == list(COMMANDS)
+
+
+def test_gate_plan_loads_scipy_only():
+    # `gate plan` is statistics alone: the Wilson power sum needs scipy.stats, nothing else heavy.
+    out = _probe("gate", "plan", "--target", "0.5", "--expect", "0.75")
+    assert out["exit_code"] == 0 and "26 episodes" in out["output"], out["output"]
+    assert out["heavy"] == ["scipy"], f"gate plan loaded {out['heavy']}"

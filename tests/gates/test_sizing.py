@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from ilgate.gates import GATES
 from ilgate.gates.config import parse_gate_text
-from ilgate.gates.sizing import plan, successes_needed, too_few_episodes
-from ilgate.statistics import wilson
+from ilgate.gates.sizing import too_few_episodes
+from ilgate.statistics import plan_evaluation, successes_needed, wilson
 from ilgate.workspace import default_gate_text
 
 
@@ -19,7 +19,7 @@ def test_default_gate_file_bounds_the_interval_not_the_point_estimate():
 def test_successes_needed():
     assert successes_needed(20, 0.5) == 15 and wilson(15, 20)[0] >= 0.5 > wilson(14, 20)[0]
     assert successes_needed(10, 0.8) is None  # 10/10 gives 0.72
-    assert plan(0.5, 0.75).episodes == 26
+    assert plan_evaluation(0.5, 0.75).episodes == 26
 
 
 def test_warns_when_episodes_are_too_few_and_only_then():

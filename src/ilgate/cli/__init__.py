@@ -106,7 +106,7 @@ COMMANDS: dict[str, Command | Group] = {
                 "1 altered, unreadable or unauthenticated.",
             ),
             "plan": Command(
-                "ilgate.cli.gates",
+                "ilgate.cli.gate_plan",
                 "Smallest episodes for which a policy of true success EXPECT shows a "
                 "Wilson lower bound >= TARGET.",
             ),

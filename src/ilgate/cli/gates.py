@@ -1,5 +1,4 @@
-"""`ilgate gate run`, `plan` and `efficacy`: a few lines each over ilgate.gates / ilgate.efficacy
-(`gate check` is in gate_check.py: it must start without the gates)."""
+"""`ilgate gate run` and `efficacy`: a few lines each over ilgate.gates and ilgate.efficacy."""
 
 from __future__ import annotations
 
@@ -23,9 +22,9 @@ from ilgate.cli.common import (
 from ilgate.decision import FIRST_APPROVAL
 from ilgate.efficacy.run import Arm, measure
 from ilgate.efficacy.table import render_text
-from ilgate.errors import GateFailed, IlgateError, UsageError
+from ilgate.errors import GateFailed, UsageError
 from ilgate.gates import GATES, runner
-from ilgate.gates.sizing import plan, too_few_episodes
+from ilgate.gates.sizing import too_few_episodes
 from ilgate.signing import SIGNING_KEY_ENV, load_signing_key
 
 SigningKeyOpt = Annotated[Path | None, typer.Option(
@@ -114,37 +113,6 @@ def run_cmd(
         )
 
 
-def plan_cmd(
-    target: Annotated[
-        float,
-        typer.Option(
-            "--target",
-            help="The Wilson 95 % lower bound to show, e.g. the gate file's success_rate.ci_low bound.",
-        ),
-    ],
-    expect: Annotated[float, typer.Option("--expect", help="The policy's true success you expect.")],
-    power: Annotated[float, typer.Option("--power", help="Chance the evaluation shows the bound.")] = 0.8,
-    as_json: JsonOpt = False,
-) -> None:
-    """Smallest episodes for which a policy of true success EXPECT shows a Wilson lower bound >= TARGET."""
-    for name, value in (("--target", target), ("--expect", expect), ("--power", power)):
-        if not 0.0 < value < 1.0:
-            raise IlgateError(f"{name} must be in (0, 1), got {value:g}")
-    if expect <= target:
-        raise IlgateError(
-            f"--expect must exceed --target for the bound to be shown, got {expect:g} <= {target:g}"
-        )
-    try:
-        p = plan(target, expect, power)
-    except ValueError as exc:
-        raise IlgateError(str(exc)) from exc
-    payload = {"episodes": p.episodes, "target": target, "expect": expect, "power": power,
-               "successes_needed": p.successes_needed, "achieved_power": p.achieved_power}
-    emit(as_json, payload, f"{p.episodes} episodes: a policy of true success {expect:g} shows a Wilson 95 % "
-                           f"lower bound >= {target:g} (needs {p.successes_needed}/{p.episodes} successes) "
-                           f"with probability {p.achieved_power:.3f} >= {power:g}")
-
-
 def efficacy_cmd(
     checkpoint: Annotated[str, typer.Option("--checkpoint", help="Checkpoint id (or prefix) to perturb.")],
     episodes: Annotated[
@@ -204,5 +172,4 @@ def efficacy_cmd(
 
 def register(app: typer.Typer) -> None:
     app.command("run")(run_cmd)
-    app.command("plan")(plan_cmd)
     app.command("efficacy")(efficacy_cmd)

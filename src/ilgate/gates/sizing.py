@@ -12,39 +12,11 @@ likely to be refused for want of evidence rather than for being bad.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 from ilgate.gates.base import Gate, GateConfig
-from ilgate.statistics import episodes_for, wilson, wilson_low_probability
+from ilgate.statistics import POWER, episodes_for, successes_needed, wilson, wilson_low_probability
 
-POWER = 0.8
 INTERVAL_SUFFIX = ".ci_low"
-
-
-@dataclass(frozen=True)
-class Plan:
-    """The smallest evaluation that shows a Wilson lower bound >= target for a given policy."""
-
-    target: float
-    expect: float
-    power: float
-    episodes: int
-    successes_needed: int  # at that n, the fewest successes whose Wilson lower bound reaches target
-    achieved_power: float  # P(lower bound >= target) at that n for a policy of true success expect
-
-
-def successes_needed(n: int, target: float) -> int | None:
-    """The fewest successes out of n whose Wilson lower bound is >= target (None: not even n)."""
-    return next((k for k in range(n + 1) if wilson(k, n)[0] >= target), None)
-
-
-def plan(target: float, expect: float, power: float = POWER) -> Plan:
-    """Raises ValueError (naming the value) for a target, expect or power outside (0, 1)."""
-    n = episodes_for(target, expect, power)
-    k = successes_needed(n, target)
-    assert k is not None  # episodes_for reached the power, so some k reaches the target
-    return Plan(target=target, expect=expect, power=power, episodes=n, successes_needed=k,
-                achieved_power=wilson_low_probability(n, expect, target))
 
 
 def gate_episodes(cfg: GateConfig, gate: Gate, override: int | None) -> int | None:
