@@ -115,9 +115,10 @@ def _series(curves: Curves | dict[str, Any] | None) -> dict[str, tuple[list[floa
             continue
         steps = curve.get("step") or []
         for component, values in sorted((curve.get("values") or {}).items()):
+            # A curve read back from a manifest is drawn as far as both lists go, never refused here.
             pts = [
                 (float(x), float(y))
-                for x, y in zip(steps, values, strict=True)
+                for x, y in zip(steps, values, strict=False)
                 if isinstance(y, (int, float))
             ]
             if pts:

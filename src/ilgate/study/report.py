@@ -335,9 +335,9 @@ def plot(content: dict) -> bytes:
                 capsize=3,
                 label=_head(col),
             )
-    for ax, ylabel in zip(
-        axes[0], ("test action MSE (normalised, 95 % t)", "closed-loop success (95 % Wilson)"), strict=True
-    ):
+    # Without closed-loop success there is one panel, and the second label goes unused.
+    labels = ("test action MSE (normalised, 95 % t)", "closed-loop success (95 % Wilson)")
+    for ax, ylabel in zip(axes[0], labels, strict=False):
         ax.set_xscale("log", base=2)
         ax.set_xticks(ws, [str(w) for w in ws])
         ax.set_xlabel("observation window W (frames)")
