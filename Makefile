@@ -41,6 +41,7 @@ bench: setup
 	$(BIN)/python benchmarks/bench_executor.py
 	$(BIN)/python benchmarks/soak_invariant.py --n 10000
 	$(BIN)/python benchmarks/bench_signing.py
+	$(BIN)/python benchmarks/bench_startup.py --repeats 7
 
 clean-demo:
 	rm -rf .ilgate demo-data manifests/*/ manifests/ledger.jsonl reports/*/
