@@ -271,3 +271,36 @@ def test_an_unsigned_record_is_signed_when_recorded_again_with_a_key(tmp_path, k
     again = led.append_promotion(d, "p", keys["key"])
     assert again.seq == 1 and again.signature is not None
     assert led.append_promotion(d, "p", keys["key"]) == again == led.find(d.digest)  # idempotent from here
+
+
+def test_a_nul_inside_the_newest_complete_entry_is_corruption_not_a_torn_write(ledger):
+    # Issue 19 #5: one NUL byte in the newest complete line was read as a torn write, so the next
+    # promotion moved the genuine entry aside and reused its sequence number.
+    lines = _lines(ledger)
+    damaged = lines[2][:10] + "\x00" + lines[2][11:]
+    ledger.path.write_bytes(("\n".join([*lines[:2], damaged]) + "\n").encode())
+    before = ledger.path.read_bytes()
+    with pytest.raises(IntegrityError, match=r"ledger\.jsonl:3 is not a valid entry"):
+        ledger.entries()
+    with pytest.raises(IntegrityError, match=r"ledger\.jsonl:3"):
+        ledger.torn_tail()  # no tail to set aside: the read refuses the ledger
+    with pytest.raises(IntegrityError, match=r"ledger\.jsonl:3"):
+        ledger.append_promotion(decision(4, "ckpt-d"), "reports/run-4/decision.json")
+    assert ledger.path.read_bytes() == before  # nothing appended, moved aside or renumbered
+    assert not list(ledger.path.parent.glob("ledger.jsonl.torn-*"))
+
+
+def test_ladder_status_refuses_a_nul_in_the_newest_entry(ledger, tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from ilgate.cli import app
+    from ilgate.workspace import init_workspace
+
+    init_workspace(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    lines = _lines(ledger)
+    ledger.path.write_bytes(("\n".join([*lines[:2], lines[2][:10] + "\x00" + lines[2][11:]]) + "\n").encode())
+    out = CliRunner().invoke(app, ["ladder", "status"])
+    assert out.exit_code == 1 and "torn" not in out.output
+    assert out.stderr.startswith("Error: ledger ") and "ledger.jsonl:3 is not a valid entry" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1

@@ -11,10 +11,12 @@ says so. What no signature can show is a removal of the newest entries (the rest
 signed chain): a CI that keeps the expected head (``ilgate ladder status`` prints it) catches
 that with ``gate check --ledger-head``. Entries written before signing stay readable, unsigned.
 
-A crash mid-append can leave a torn last line. It is never silently dropped and never blocks:
-reading skips it with a warning (:class:`~ilgate.errors.IlgateWarning`), and the next append
-moves it aside to ``ledger.jsonl.torn-<sha256>`` and says so. Any other bad line is an
-IntegrityError, as before.
+A crash mid-append can leave a torn last line: bytes after the last newline that are no JSON
+entry, or a last line of NUL bytes only (zero-filled). It is never silently dropped and never
+blocks: reading skips it with a warning (:class:`~ilgate.errors.IlgateWarning`), and the next
+append moves it aside to ``ledger.jsonl.torn-<sha256>`` and says so. Any other bad line —
+a complete line that does not parse, fails its digest, or carries a NUL among its content — is
+an IntegrityError naming its line: nothing is moved aside or renumbered.
 
 The rollback target of a new decision is :func:`previous_approved`: the last approved
 checkpoint of the same ladder and task. The runner looks it up once per run and hands it to
@@ -122,9 +124,11 @@ class Ledger:
         data = self.path.read_bytes()
         lines = data.split(b"\n")
         # A complete append ends with "\n": what follows the last one is a tail. A crash can also
-        # leave the tail zero-filled (the size reached the disk, the bytes did not).
+        # leave the tail zero-filled (the size reached the disk, the bytes did not): a last line
+        # of NUL bytes only. A line with content and a NUL in it is corruption, not a torn write:
+        # it is read as an entry, and fails as one.
         tail_at = len(data) - len(lines[-1])
-        if lines[-1] == b"" and len(lines) > 1 and b"\x00" in lines[-2]:
+        if lines[-1] == b"" and len(lines) > 1 and lines[-2] and not lines[-2].strip(b"\x00"):
             tail_at -= len(lines[-2]) + 1
             lines = lines[:-1]
         complete = lines[:-1]
