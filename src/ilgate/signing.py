@@ -57,19 +57,39 @@ class SigningKey:
         return {"algorithm": ALGORITHM, "key_id": self.key_id, "signature": base64.b64encode(sig).decode()}
 
 
-def generate_key(private_path: Path, workspace_root: Path | None = None) -> dict[str, str]:
-    """Write a new private key (mode 0600) and return its public record ``{key_id, public_key}``."""
+def generate_key(private_path: Path, workspace_root: Path | None = None,
+                 trusted_keys: Path | None = None) -> dict[str, str]:
+    """Write a new private key (mode 0600) and return its public record ``{key_id, public_key}``.
+
+    ``trusted_keys``: also add the public key to this file (created if missing, its keys kept).
+    All or nothing: the file is read and checked before the key is made, and a key whose public
+    half cannot be recorded is removed again, so a failure leaves no orphan private key.
+    """
     private_path = Path(private_path).absolute()
     if workspace_root is not None and private_path.resolve().is_relative_to(Path(workspace_root).resolve()):
         raise UsageError(f"the private key must live outside the workspace, got {private_path}")
     if private_path.exists():
         raise UsageError(f"{private_path} exists; refusing to overwrite a key")
+    kept = []
+    if trusted_keys is not None and Path(trusted_keys).exists():
+        kept = [public_record(pub) for pub in load_trusted_keys(trusted_keys).values()]
     key = Ed25519PrivateKey.generate()
     pem = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                             serialization.NoEncryption())
-    atomic_write_bytes(private_path, pem)
-    os.chmod(private_path, 0o600)
-    return public_record(key.public_key())
+    try:
+        atomic_write_bytes(private_path, pem)
+        os.chmod(private_path, 0o600)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the private key to {private_path}: {exc.strerror or exc}") from None
+    record = public_record(key.public_key())
+    if trusted_keys is not None:
+        try:
+            write_trusted_keys(trusted_keys, [*kept, record])
+        except OSError as exc:
+            private_path.unlink(missing_ok=True)
+            raise ConfigError(f"cannot write trusted keys file {trusted_keys}: {exc.strerror or exc}; "
+                              "the new private key was not kept") from None
+    return record
 
 
 def public_record(public: Ed25519PublicKey) -> dict[str, str]:

@@ -55,3 +55,20 @@ def test_default_location_is_the_users_config(cli, ws, tmp_path, monkeypatch):
     res = cli("keys", "generate", "--json")
     assert res.exit_code == 0, res.output
     assert json.loads(res.stdout)["private_key"] == str(tmp_path / "config" / "ilgate" / "signing-key.pem")
+
+
+def test_a_generate_that_fails_writes_no_key(cli, ws, tmp_path):
+    # Issue 19 #6: `keys generate` whose trusted keys file cannot be read or written left the new
+    # private key behind. Now it is all or nothing.
+    bad = tmp_path / "not-json.json"
+    bad.write_text("{")
+    assert_error(cli("keys", "generate", "--out", tmp_path / "k1.pem", "--trusted-keys", bad), 1,
+                 f"trusted keys file {bad} is not JSON")
+    assert not (tmp_path / "k1.pem").exists() and bad.read_text() == "{"
+    unwritable = tmp_path / "missing-dir" / "sub" / "trusted.json"
+    (tmp_path / "missing-dir").write_text("a file where a folder should be")
+    res = cli("keys", "generate", "--out", tmp_path / "k2.pem", "--trusted-keys", unwritable)
+    assert res.exit_code == 1 and res.stderr.startswith(f"Error: cannot write trusted keys file {unwritable}")
+    assert res.stderr.strip().endswith("the new private key was not kept")
+    assert not (tmp_path / "k2.pem").exists()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []  # no temp left

@@ -15,7 +15,7 @@ import typer
 
 from ilgate.cli.common import JsonOpt, emit
 from ilgate.errors import UsageError, WorkspaceError
-from ilgate.signing import SIGNING_KEY_ENV, generate_key, load_trusted_keys, public_record, write_trusted_keys
+from ilgate.signing import SIGNING_KEY_ENV, generate_key
 from ilgate.workspace import find_workspace
 
 
@@ -59,11 +59,7 @@ def generate_cmd(
     repo = _repository_root(Path.cwd().resolve())
     if repo is not None and path.resolve().is_relative_to(repo):
         raise UsageError(f"the private key must live outside the repository ({repo}), got {path}")
-    record = generate_key(path, workspace_root=root)
-    if trusted_keys is not None:
-        records = ([public_record(pub) for pub in load_trusted_keys(trusted_keys).values()]
-                   if trusted_keys.exists() else [])
-        write_trusted_keys(trusted_keys, [*records, record])
+    record = generate_key(path, workspace_root=root, trusted_keys=trusted_keys)
     payload = {
         **record,
         "private_key": str(path),
