@@ -7,11 +7,14 @@ step of policy_preprocessor.json names; ilgate checks the step list first (polic
 
 from __future__ import annotations
 
+import json
+
 import pytest
 from typer.testing import CliRunner
 
 from ilgate.cli import app
-from ilgate.policies.checkpoint import read_manifest, verify_folder
+from ilgate.hashing import digest_without, short_id
+from ilgate.policies.checkpoint import UNHASHED, read_manifest, verify_folder
 from ilgate.processor import freeze_processor
 from ilgate.release.freeze import FreezeOptions, freeze_dataset
 from ilgate.release.splits import SplitRequest
@@ -151,3 +154,30 @@ def test_a_symbolic_link_in_a_checkpoint_folder_is_refused(world, tmp_path, monk
 
     forged = reseal(ws, ids["bc"], link)
     assert_refused(gate_run(ws, forged, monkeypatch), f"checkpoint {forged}: notes.txt is a symbolic link")
+
+
+@pytest.mark.parametrize("field, value, says", [
+    ("n_action_steps", 0, "n_action_steps"),
+    ("controller_rate_hz", 0.0, "controller_rate_hz"),
+    ("chunk_size", 1, "chunk_size (K) must be >= n_action_steps (H_e), got 1 and 2"),
+])
+def test_a_resealed_manifest_with_impossible_timing_is_one_line(world, field, value, says, monkeypatch):
+    # Issue 19 #6/#7: timing fields were not validated on load (controller_rate_hz = 0 was
+    # accepted; n_action_steps = 0 ended in a pydantic traceback from the executor's config).
+    # The forger recomputes the digest and id by hand, as an attacker would.
+    ws, ids = world
+    src = json.loads(ws.manifest_path("checkpoints", ids["bc"]).read_text())
+    raw = {**src, field: value}
+    if field == "chunk_size":
+        raw["n_action_steps"] = 2
+    raw["content_digest"] = digest_without(raw, *UNHASHED[raw["format"]])
+    raw["checkpoint_id"] = short_id("ckpt", raw["content_digest"])
+    path = ws.manifest_path("checkpoints", raw["checkpoint_id"])
+    path.write_text(json.dumps(raw))
+    try:
+        res = gate_run(ws, raw["checkpoint_id"], monkeypatch)
+        assert res.exit_code == 1 and "Traceback" not in res.output, res.output
+        line = res.stderr.splitlines()[-1]
+        assert line.startswith(f"Error: {path}: not a readable checkpoint manifest") and says in line, line
+    finally:
+        path.unlink()

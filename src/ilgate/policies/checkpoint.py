@@ -30,7 +30,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from ilgate.errors import IntegrityError, NotFoundError
 from ilgate.fsio import atomic_write_json, fsync_dir, fsync_tree, make_dirs
@@ -128,13 +128,18 @@ class CheckpointManifest(Frozen):
     train_config: dict[str, Any] = Field(description="the full TrainConfig")
     seed: int
     steps: int
-    n_obs_steps: int = Field(description="H_o: observations the policy conditions on")
-    chunk_size: int = Field(description="K: actions predicted per request")
-    n_action_steps: int = Field(description="H_e: actions executed before the next request")
-    controller_rate_hz: float = Field(description="f_c: the task card's control rate")
-    request_rate_hz: float = Field(description="chunk requests per second in closed loop: f_c / H_e")
+    # The timing fields are validated on load: a manifest is input, and the gates derive the
+    # timing contract from these (K >= H_e >= 1, positive finite rates).
+    n_obs_steps: int = Field(ge=1, description="H_o: observations the policy conditions on")
+    chunk_size: int = Field(ge=1, description="K: actions predicted per request")
+    n_action_steps: int = Field(ge=1, description="H_e: actions executed before the next request")
+    controller_rate_hz: float = Field(gt=0, allow_inf_nan=False,
+                                      description="f_c: the task card's control rate")
+    request_rate_hz: float = Field(gt=0, allow_inf_nan=False,
+                                   description="chunk requests per second in closed loop: f_c / H_e")
     aggregation: str = Field(description="none | temporal_ensemble")
-    aggregation_weight: float | None = Field(description="λ of exp(-λΔ); None without aggregation")
+    aggregation_weight: float | None = Field(ge=0, allow_inf_nan=False,
+                                             description="λ of exp(-λΔ); None without aggregation")
     features: Features
     code_commit: str = Field(
         description="provenance, not hashed: git rev-parse HEAD of the first run, or 'unknown'"
@@ -150,6 +155,13 @@ class CheckpointManifest(Frozen):
     world_size: int = Field(1, ge=1, description="data-parallel replicas that trained it (accelerate launch)")
     limitations: list[str] = Field(description="known limitations of this checkpoint, in words")
     measurements: Measurements
+
+    @model_validator(mode="after")
+    def _chunk_holds_the_executed_steps(self) -> CheckpointManifest:
+        if self.chunk_size < self.n_action_steps:
+            raise ValueError(f"chunk_size (K) must be >= n_action_steps (H_e), got {self.chunk_size} "
+                             f"and {self.n_action_steps}")
+        return self
 
     def computed_digest(self) -> str:
         """The digest of every hashed field (what ``content_digest`` must equal)."""
