@@ -14,6 +14,7 @@ from ilgate.policies.checkpoint import load_checkpoint, read_manifest
 from ilgate.processor import lerobot_stats
 from ilgate.release.frames import read_frames
 from ilgate.release.freeze import load_release
+from ilgate.train import fit as fit_loop
 from ilgate.train import loop
 from ilgate.train.loop import train
 
@@ -100,7 +101,7 @@ def test_only_the_train_split_is_sampled(tiny_release, monkeypatch):
     monkeypatch.setattr(loop, "read_frames",
                         lambda root, cols, eps: requested.append(sorted(eps)) or real(root, cols, eps))
     sampled = []
-    real_sampler = loop.EpochSampler
+    real_sampler = fit_loop.EpochSampler
 
     class Spy(real_sampler):
         def indices(self, step):
@@ -108,7 +109,7 @@ def test_only_the_train_split_is_sampled(tiny_release, monkeypatch):
             sampled.append((self.n, idx))
             return idx
 
-    monkeypatch.setattr(loop, "EpochSampler", Spy)
+    monkeypatch.setattr(fit_loop, "EpochSampler", Spy)  # fit draws the batches
     _train(tiny_release, "bc")
     train_eps, val_eps = release.split_episodes("train"), release.split_episodes("val")
     assert requested == [sorted(train_eps), sorted(val_eps)]  # test episodes are never read

@@ -5,7 +5,7 @@ import torch
 
 from ilgate.errors import ConfigError
 from ilgate.train.config import train_config
-from ilgate.train.loop import ValSchedule, fit
+from ilgate.train.fit import ValSchedule, fit
 
 
 class Scripted:

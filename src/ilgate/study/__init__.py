@@ -8,7 +8,7 @@ simulation gate, and tabulates means with Student-t intervals across training se
 with Wilson intervals, and where the two disagree.
 
 - `presets`: ilgate's defaults and seed 000's settings (`--preset seed000`)
-- `cell`: one cell trained through `ilgate.train.loop.fit` and scored on test
+- `cell`: one cell trained through `ilgate.train.fit.fit` and scored on test
 - `closed_loop`: a cell's weights as a checkpoint, rolled out by the simulation gate
 - `table`: the cells grouped into the table, with intervals and disagreements
 - `report`: study.md and study.png

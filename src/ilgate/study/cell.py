@@ -1,7 +1,7 @@
 """One cell of the window study: a (stage, W, training seed) trained under a preset, scored on test.
 
 The cell is an ordinary stage of `ilgate.policies.REGISTRY` (`window_mlp`, `window_bc` or
-`latent_forecast` with n_obs_steps = W) trained by `ilgate.train.loop.fit`, the loop every stage
+`latent_forecast` with n_obs_steps = W) trained by `ilgate.train.fit.fit`, the loop every stage
 trains through, with the preset's settings and its validation schedule. The weights kept are
 those of the best val score of the preset's monitored loss; test is scored once, on those
 weights, and chooses nothing.
@@ -26,7 +26,7 @@ from ilgate.policies.window_family import WindowStage, WindowTrainable
 from ilgate.release.frames import EpisodeArrays
 from ilgate.study.presets import ILGATE, Preset
 from ilgate.train.config import TrainConfig, train_config
-from ilgate.train.loop import deterministic, fit, optimizer
+from ilgate.train.fit import deterministic, fit, optimizer
 
 STAGES = ("window_mlp", "window_bc", "latent_forecast")
 TERMS = ("latent_mse", "recon_mse")  # loss terms a cell reports beside the action, as the stages name them

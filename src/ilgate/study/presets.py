@@ -12,7 +12,7 @@ from typing import Any
 from pydantic import Field
 
 from ilgate.errors import UsageError
-from ilgate.train.loop import ValSchedule
+from ilgate.train.fit import ValSchedule
 from ilgate.verdicts import Frozen
 
 
