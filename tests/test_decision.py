@@ -120,7 +120,7 @@ def test_first_approval_only_where_the_gate_file_allows_it(ws):
     ("allow_first_approval = true", 'allow_first_approval = "yes"',
      "ladder.allow_first_approval must be true or false, got 'yes'"),
     ("allow_first_approval = true", "allow_first_aproval = true",
-     "unknown field 'ladder.allow_first_aproval' (known: name, allow_first_approval)"),
+     "unknown field 'ladder.allow_first_aproval' (known: name, allow_first_approval, allow_overrides)"),
     ('name = "test"', 'name = "a/b"', "ladder.name must be a non-empty string without '/', got 'a/b'"),
 ])
 def test_ladder_table_errors(old, new, message):

@@ -14,8 +14,10 @@ from ilgate.signing import generate_key, load_signing_key, load_trusted_keys, wr
 
 
 def decision(n: int, checkpoint: str, stage: str = "bc", task: str = "lift", ladder: str = "default",
-             verdict: str = "promote") -> Decision:
-    """A real (if small) decision: what the ledger reads of it, and what its signature covers."""
+             verdict: str = "promote", after: Ledger | None = None) -> Decision:
+    """A real (if small) decision: what the ledger reads of it, and what its signature covers.
+    ``after``: the ledger it is made against (its rollback target is that ledger's rule)."""
+    previous = previous_approved(after, ladder, task, checkpoint) if after is not None else None
     inputs = {"processor": {"id": "proc-1"}, "gate_file": {"sha256": "g" * 64}}
     body = dict(
         format=FORMAT,
@@ -32,7 +34,7 @@ def decision(n: int, checkpoint: str, stage: str = "bc", task: str = "lift", lad
         failed_thresholds=[],
         not_evaluated=[],
         blocking=[],
-        rollback_target=None,
+        rollback_target=previous.as_rollback() if previous else None,
         inputs=inputs,
         inputs_digest=digest(inputs),
         report={"path": f"reports/run-{n}/report.json", "digest": f"{n:064x}"},
@@ -45,9 +47,9 @@ def decision(n: int, checkpoint: str, stage: str = "bc", task: str = "lift", lad
 @pytest.fixture
 def ledger(tmp_path):
     led = Ledger(tmp_path / "manifests" / "ledger.jsonl")
-    led.append_promotion(decision(1, "ckpt-a", "bc"), "reports/run-1/decision.json")
-    led.append_promotion(decision(2, "ckpt-b", "chunked"), "reports/run-2/decision.json")
-    led.append_promotion(decision(3, "ckpt-c", "act"), "reports/run-3/decision.json")
+    led.append_promotion(decision(1, "ckpt-a", "bc", after=led), "reports/run-1/decision.json")
+    led.append_promotion(decision(2, "ckpt-b", "chunked", after=led), "reports/run-2/decision.json")
+    led.append_promotion(decision(3, "ckpt-c", "act", after=led), "reports/run-3/decision.json")
     return led
 
 
@@ -60,18 +62,22 @@ def test_chain(ledger):
 
 
 def test_append_is_idempotent(ledger):
-    again = ledger.append_promotion(decision(2, "ckpt-b", "chunked"), "reports/run-2/decision.json")
-    assert again.seq == 1 and len(ledger.entries()) == 3
+    original = ledger.find(ledger.entries()[1].decision_digest)
+    first_only = Ledger(ledger.path.with_name("first.jsonl"))
+    first_only.path.write_text(ledger.path.read_text().splitlines()[0] + "\n")
+    again = ledger.append_promotion(decision(2, "ckpt-b", "chunked", after=first_only),
+                                    "reports/run-2/decision.json")
+    assert again == original and again.seq == 1 and len(ledger.entries()) == 3
 
 
 def test_only_promotions_enter(ledger):
     with pytest.raises(ValueError, match="only a promote decision"):
-        ledger.append_promotion(decision(9, "ckpt-r", verdict="reject"), "x")
+        ledger.append_promotion(decision(9, "ckpt-r", verdict="reject", after=ledger), "x")
 
 
 def test_previous_approved_and_status(ledger):
-    ledger.append_promotion(decision(4, "ckpt-s", "bc", task="square"), "reports/run-4/decision.json")
-    ledger.append_promotion(decision(5, "ckpt-o", "bc", ladder="other"), "reports/run-5/decision.json")
+    ledger.append_promotion(decision(4, "ckpt-s", "bc", task="square", after=ledger), "reports/run-4/decision.json")
+    ledger.append_promotion(decision(5, "ckpt-o", "bc", ladder="other", after=ledger), "reports/run-5/decision.json")
     assert previous_approved(ledger, "default", "lift", None).checkpoint_id == "ckpt-c"
     assert previous_approved(ledger, "default", "lift", "ckpt-c").checkpoint_id == "ckpt-b"
     assert previous_approved(ledger, "default", "square", "ckpt-s") is None
@@ -97,14 +103,14 @@ def test_edited_entry_is_caught(ledger):
     entry["checkpoint_id"] = "ckpt-evil"
     lines[1] = json.dumps(entry)
     ledger.path.write_text("\n".join(lines) + "\n")
-    with pytest.raises(IntegrityError, match="ledger.jsonl:2: entry digest does not match"):
+    with pytest.raises(IntegrityError, match="ledger.jsonl:2 \\(entry 1\\): entry digest does not match"):
         ledger.entries()
 
 
 def test_removed_entry_breaks_the_chain(ledger):
     lines = _lines(ledger)
     ledger.path.write_text("\n".join([lines[0], lines[2]]) + "\n")
-    with pytest.raises(IntegrityError, match="ledger.jsonl:2: chain broken"):
+    with pytest.raises(IntegrityError, match="ledger.jsonl:2 \\(entry 1\\): chain broken"):
         ledger.entries()
 
 
@@ -118,7 +124,7 @@ def test_reordered_entries_break_the_chain(ledger):
 def test_garbage_line(ledger):
     with open(ledger.path, "a") as f:
         f.write("{not json\n")
-    with pytest.raises(IntegrityError, match="ledger.jsonl:4 is not a valid entry"):
+    with pytest.raises(IntegrityError, match="ledger.jsonl:4 \\(entry 3\\) is not a valid entry"):
         ledger.entries()
 
 
@@ -165,7 +171,7 @@ def test_legacy_entries_stay_readable_unsigned_and_chain_on(tmp_path):
     old = led.entries()
     assert [e.checkpoint_id for e in old] == ["ckpt-old", "ckpt-old2"]
     assert old[0].first_approval and old[0].signature is None and old[0].statement() is None
-    new = led.append_promotion(decision(1, "ckpt-new"), "reports/run-1/decision.json")
+    new = led.append_promotion(decision(1, "ckpt-new", after=led), "reports/run-1/decision.json")
     assert (new.seq, new.prev) == (2, old[1].digest) and led.status()["unsigned"] == 3
 
 
@@ -178,7 +184,7 @@ def test_torn_last_line_is_reported_set_aside_and_never_blocks(ledger):
         assert [e.seq for e in ledger.entries()] == [0, 1, 2]
     assert ledger.torn_tail().data == torn and ledger.status()["torn_tail"].startswith("ledger ")
     with pytest.warns(IlgateWarning, match="set aside as ledger.jsonl.torn-"):
-        entry = ledger.append_promotion(decision(4, "ckpt-d"), "reports/run-4/decision.json")
+        entry = ledger.append_promotion(decision(4, "ckpt-d", after=ledger), "reports/run-4/decision.json")
     assert entry.seq == 3
     aside = list(ledger.path.parent.glob("ledger.jsonl.torn-*"))
     assert len(aside) == 1 and aside[0].read_bytes() == torn  # kept, never silently dropped
@@ -191,13 +197,13 @@ def test_zero_filled_tail_is_torn_too(ledger):
     with pytest.warns(IlgateWarning, match="torn"):
         assert len(ledger.entries()) == 3
     with pytest.warns(IlgateWarning, match="set aside"):
-        assert ledger.append_promotion(decision(4, "ckpt-d"), "reports/run-4/decision.json").seq == 3
+        assert ledger.append_promotion(decision(4, "ckpt-d", after=ledger), "reports/run-4/decision.json").seq == 3
 
 
 def test_an_entry_that_lost_only_its_newline_is_kept(ledger):
     ledger.path.write_bytes(ledger.path.read_bytes().rstrip(b"\n"))
     assert len(ledger.entries()) == 3 and ledger.torn_tail() is None
-    assert ledger.append_promotion(decision(4, "ckpt-d"), "reports/run-4/decision.json").seq == 3
+    assert ledger.append_promotion(decision(4, "ckpt-d", after=ledger), "reports/run-4/decision.json").seq == 3
     assert len(ledger.entries()) == 4
 
 
@@ -225,7 +231,7 @@ def keys(tmp_path):
 def signed(tmp_path, keys):
     led = Ledger(tmp_path / "signed" / "ledger.jsonl")
     for n, ckpt in enumerate(("ckpt-a", "ckpt-b", "ckpt-c")):
-        led.append_promotion(decision(n, ckpt), f"reports/run-{n}/decision.json", keys["key"])
+        led.append_promotion(decision(n, ckpt, after=led), f"reports/run-{n}/decision.json", keys["key"])
     return led
 
 
@@ -257,8 +263,8 @@ def test_a_rechained_ledger_passes_the_chain_but_not_the_signatures(signed, keys
 
 
 def test_unsigned_after_signed_and_unknown_key(signed, keys):
-    signed.append_promotion(decision(7, "ckpt-u"), "reports/run-7/decision.json")  # no key
-    signed.append_promotion(decision(8, "ckpt-o"), "reports/run-8/decision.json", keys["other"])
+    signed.append_promotion(decision(7, "ckpt-u", after=signed), "reports/run-7/decision.json")  # no key
+    signed.append_promotion(decision(8, "ckpt-o", after=signed), "reports/run-8/decision.json", keys["other"])
     assert verify_signatures(signed.entries(), keys["trusted"]) == [
         "ledger entry 3 (ckpt-u) is unsigned, after entry 2 was signed",
         f"ledger entry 4 (ckpt-o): the entry is signed by {keys['other'].key_id}, which is not a trusted key"]
@@ -280,11 +286,11 @@ def test_a_nul_inside_the_newest_complete_entry_is_corruption_not_a_torn_write(l
     damaged = lines[2][:10] + "\x00" + lines[2][11:]
     ledger.path.write_bytes(("\n".join([*lines[:2], damaged]) + "\n").encode())
     before = ledger.path.read_bytes()
-    with pytest.raises(IntegrityError, match=r"ledger\.jsonl:3 is not a valid entry"):
+    with pytest.raises(IntegrityError, match=r"ledger\.jsonl:3 \(entry 2\) is not a valid entry"):
         ledger.entries()
     with pytest.raises(IntegrityError, match=r"ledger\.jsonl:3"):
         ledger.torn_tail()  # no tail to set aside: the read refuses the ledger
-    with pytest.raises(IntegrityError, match=r"ledger\.jsonl:3"):
+    with pytest.raises(IntegrityError, match=r"ledger\.jsonl:3 \(entry 2\)"):
         ledger.append_promotion(decision(4, "ckpt-d"), "reports/run-4/decision.json")
     assert ledger.path.read_bytes() == before  # nothing appended, moved aside or renumbered
     assert not list(ledger.path.parent.glob("ledger.jsonl.torn-*"))
@@ -302,5 +308,5 @@ def test_ladder_status_refuses_a_nul_in_the_newest_entry(ledger, tmp_path, monke
     ledger.path.write_bytes(("\n".join([*lines[:2], lines[2][:10] + "\x00" + lines[2][11:]]) + "\n").encode())
     out = CliRunner().invoke(app, ["ladder", "status"])
     assert out.exit_code == 1 and "torn" not in out.output
-    assert out.stderr.startswith("Error: ledger ") and "ledger.jsonl:3 is not a valid entry" in out.stderr
+    assert out.stderr.startswith("Error: ledger ") and "ledger.jsonl:3 (entry 2) is not a valid entry" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1

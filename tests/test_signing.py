@@ -9,19 +9,42 @@ import pytest
 
 from ilgate.errors import ConfigError, IntegrityError, UsageError
 from ilgate.signing import (
+    LEGACY_STATEMENT_FIELDS,
+    LEGACY_UNSIGNED,
+    STATEMENT_FIELDS,
     generate_key,
+    legacy_statement,
     load_signing_key,
     load_trusted_keys,
     statement,
+    unauthenticated,
     verify,
     write_trusted_keys,
 )
 
+BASE = dict(decision_format="ilgate.decision/3", decision_digest="d" * 64, decision="promote",
+            first_approval=False, baseline_id="ckpt-0",
+            rollback_target={"checkpoint_id": "ckpt-0", "stage": "bc", "run_id": "run-0", "ledger_seq": 2,
+                             "ledger_digest": "p" * 64},
+            ladder="default", task="lift", stage="chunked", run_id="run-1", checkpoint_id="ckpt-1",
+            release_id="rel-1", processor_id="proc-1", gate_file_digest="g" * 64, report_digest="r" * 64,
+            run_options={"only": None, "episodes": None, "keep_going": False}, ledger_sequence=3,
+            ledger_previous="h" * 64)
+# Another value for every field: each must break the signature.
+CHANGED = dict(decision_format="ilgate.decision/2", decision_digest="e" * 64, decision="reject",
+               first_approval=True, baseline_id=None, rollback_target=None, ladder="other", task="square",
+               stage="act", run_id="run-2", checkpoint_id="ckpt-2", release_id="rel-2", processor_id="proc-2",
+               gate_file_digest="y" * 64, report_digest="x" * 64,
+               run_options={"only": None, "episodes": 1, "keep_going": False}, ledger_sequence=4,
+               ledger_previous="z" * 64)
+
 
 def _stmt(**over):
-    base = dict(checkpoint_id="ckpt-1", release_id="rel-1", processor_id="proc-1", gate_file_digest="g" * 64,
-                report_digest="r" * 64, decision="promote", ledger_sequence=3, ledger_previous="h" * 64)
-    return statement(**{**base, **over})
+    return statement(**{**BASE, **over})
+
+
+def _legacy(**over):
+    return legacy_statement(**{k: v for k, v in {**BASE, **over}.items() if k in LEGACY_STATEMENT_FIELDS})
 
 
 @pytest.fixture()
@@ -42,13 +65,29 @@ def test_sign_and_verify(keys):
     assert stat.S_IMODE((keys["tmp"] / "keys" / "ci.pem").stat().st_mode) == 0o600
 
 
-@pytest.mark.parametrize("field,value", [("decision", "reject"), ("checkpoint_id", "ckpt-2"),
-                                         ("ledger_sequence", 4), ("report_digest", "x" * 64),
-                                         ("gate_file_digest", "y" * 64), ("ledger_previous", "z" * 64)])
-def test_any_changed_field_breaks_the_signature(keys, field, value):
+def test_every_field_is_covered_and_changed_in_the_test():
+    assert set(CHANGED) == set(STATEMENT_FIELDS) == set(BASE)
+    assert all(CHANGED[f] != BASE[f] for f in STATEMENT_FIELDS)
+
+
+@pytest.mark.parametrize("field", STATEMENT_FIELDS)
+def test_any_changed_field_breaks_the_signature(keys, field):
     sig = keys["key"].sign(_stmt())
     with pytest.raises(IntegrityError, match="does not match its content"):
-        verify(_stmt(**{field: value}), sig, keys["trusted"])
+        verify(_stmt(**{field: CHANGED[field]}), sig, keys["trusted"])
+
+
+def test_a_signature_of_one_statement_format_never_verifies_as_the_other(keys):
+    """Issue 19 #1: the format is inside the signed message, so no downgrade can reuse a signature."""
+    assert verify(_legacy(), keys["key"].sign(_legacy()), keys["trusted"]) == keys["pub"]["key_id"]
+    with pytest.raises(IntegrityError, match="does not match"):
+        verify(_legacy(), keys["key"].sign(_stmt()), keys["trusted"])
+    with pytest.raises(IntegrityError, match="does not match"):
+        verify(_stmt(), keys["key"].sign(_legacy()), keys["trusted"])
+    # What a statement/1 leaves out is named, so no reader shows it as verified.
+    assert unauthenticated(_stmt()) == ()
+    assert set(unauthenticated(_legacy())) == set(STATEMENT_FIELDS) - set(LEGACY_STATEMENT_FIELDS)
+    assert set(LEGACY_UNSIGNED) == set(STATEMENT_FIELDS) - set(LEGACY_STATEMENT_FIELDS)
 
 
 def test_unknown_key_and_unsigned(keys):

@@ -15,9 +15,14 @@ gate file as used) and refuses a decision that disagrees.
 The decision's digest covers everything in it but its **seal**: where it sits in the ledger
 (``ledger``: sequence and previous head, a promotion only) and its Ed25519 ``signature`` of
 :meth:`Decision.statement`. The seal is added when the decision is recorded, so a decision keeps one
-digest whether or not, and wherever, it was recorded; the signature covers the position.
-Decisions written before first approvals and signatures (``ilgate.decision/1``, with
-``rubber_stamp``) stay readable.
+digest whether or not, and wherever, it was recorded; the signature covers the digest, every
+field CI acts on and the position (ilgate.signing).
+
+Earlier formats stay readable: ``ilgate.decision/1`` (``rubber_stamp``, before first approvals
+and signatures) and ``ilgate.decision/2`` (signed over ``ilgate.statement/1``, which leaves first
+approval, baseline, rollback target, rung and run options unsigned). They are re-derived field by
+field from their report, never taken at their word, and ``gate check --trusted-keys`` refuses
+them: only ``ilgate.decision/3`` is signed over everything it acts on.
 """
 
 from __future__ import annotations
@@ -31,12 +36,14 @@ from pydantic import Field, model_validator
 from ilgate.fsio import atomic_write_json
 from ilgate.gate_file import GateFile
 from ilgate.hashing import canonical, digest, digest_without
-from ilgate.signing import SigningKey
+from ilgate.signing import SigningKey, legacy_statement
 from ilgate.signing import statement as signed_statement
 from ilgate.verdicts import Frozen, GateResult, GateStatus, evaluate
 
-FORMAT: Final = "ilgate.decision/2"
+FORMAT: Final = "ilgate.decision/3"
 LEGACY_FORMAT = "ilgate.decision/1"  # rubber_stamp, no seal
+SIGNED_V1_FORMAT = "ilgate.decision/2"  # signed over ilgate.statement/1
+EARLIER_FORMATS = (SIGNED_V1_FORMAT, LEGACY_FORMAT)
 SEAL = ("ledger", "signature")  # outside the decision's digest; the signature covers what matters
 FIRST_APPROVAL = "first approval: value bounds only, no baseline"
 
@@ -93,7 +100,7 @@ class Signature(Frozen):
 
 
 class Decision(Frozen):
-    format: Literal["ilgate.decision/2", "ilgate.decision/1"] = FORMAT
+    format: Literal["ilgate.decision/3", "ilgate.decision/2", "ilgate.decision/1"] = FORMAT
     run_id: str
     decision: Literal["promote", "reject"]
     summary: str = Field("", description="the decision in one line, e.g. 'promote — first approval: …'")
@@ -140,13 +147,28 @@ class Decision(Frozen):
     def gate_file_digest(self) -> str:
         return self.inputs["gate_file"]["sha256"]
 
+    @property
+    def run_options(self) -> dict[str, Any] | None:
+        """The run's options that shape the evidence (episodes, --only, --keep-going)."""
+        return self.inputs.get("run_options")
+
     def statement(self, position: LedgerPosition | None) -> dict[str, Any]:
-        """What the signature covers (ilgate.signing.STATEMENT_FIELDS); position None: not in the ledger."""
-        return signed_statement(checkpoint_id=self.checkpoint_id, release_id=self.release_id,
-                                processor_id=self.processor_id, gate_file_digest=self.gate_file_digest,
-                                report_digest=self.report.digest, decision=self.decision,
-                                ledger_sequence=position.sequence if position else None,
-                                ledger_previous=position.previous if position else None)
+        """What the signature covers (ilgate.signing.STATEMENT_FIELDS); position None: not in the ledger.
+        An ilgate.decision/2 was signed over the shorter ilgate.statement/1."""
+        where = dict(ledger_sequence=position.sequence if position else None,
+                     ledger_previous=position.previous if position else None)
+        if self.format != FORMAT:
+            return legacy_statement(checkpoint_id=self.checkpoint_id, release_id=self.release_id,
+                                    processor_id=self.processor_id, gate_file_digest=self.gate_file_digest,
+                                    report_digest=self.report.digest, decision=self.decision, **where)
+        return signed_statement(
+            decision_format=self.format, decision_digest=self.digest, decision=self.decision,
+            first_approval=self.first_approval, baseline_id=self.baseline_id,
+            rollback_target=self.rollback_target.model_dump(mode="json") if self.rollback_target else None,
+            ladder=self.ladder, task=self.task, stage=self.stage, run_id=self.run_id,
+            checkpoint_id=self.checkpoint_id, release_id=self.release_id, processor_id=self.processor_id,
+            gate_file_digest=self.gate_file_digest, report_digest=self.report.digest,
+            run_options=self.run_options, **where)
 
     def sealed(self, position: LedgerPosition | None, signature: Signature | None) -> "Decision":
         """This decision at ``position`` with ``signature`` (its digest does not change)."""
@@ -160,7 +182,7 @@ class Decision(Frozen):
 
 def decision_digest(payload: Mapping[str, Any]) -> str:
     """The digest a decision.json's content implies (compare with its ``digest`` field)."""
-    if payload.get("format") == FORMAT:
+    if payload.get("format") in (FORMAT, SIGNED_V1_FORMAT):
         return digest_without(payload, "digest", *SEAL)
     return digest_without(payload)  # ilgate.decision/1: every key but the digest
 
@@ -283,26 +305,26 @@ def rejudge(report: Mapping[str, Any], gate_file: GateFile) -> list[str]:
 
 
 def rederive(recorded: Decision, report: dict[str, Any], gate_file: GateFile) -> list[str]:
-    """Where ``recorded`` is not what the decision rule gives on ``report`` under ``gate_file``."""
+    """Where ``recorded`` is not what the decision rule gives on ``report`` under ``gate_file``.
+
+    Every field is rebuilt from the report by the one rule and compared, whatever the format: an
+    earlier format is not taken at its word on any field it shares with the current one (its
+    verdict is judged by the rule it was made under: /1 allowed every first approval).
+    """
     problems = rejudge(report, gate_file)
-    if recorded.format == LEGACY_FORMAT:
-        # The /1 rule: every gate ran and passed; first approvals always allowed.
-        verdict = "reject" if any(g["status"] != "pass" for g in report["gates"]) else "promote"
-        if verdict != recorded.decision:
-            problems.append(f"the decision says {recorded.decision}, its report's gate results say {verdict}")
-        return problems
     again = build_decision(report=report, report_rel=recorded.report.path,
                            rendered={k: v.model_dump() for k, v in recorded.rendered.items()},
                            ladder=report["ladder"]["name"], task=report["task"]["task"],
                            rollback=recorded.rollback_target,
-                           allow_first_approval=gate_file.allow_first_approval)
+                           allow_first_approval=gate_file.allow_first_approval
+                           or recorded.format == LEGACY_FORMAT)
     if again.decision != recorded.decision:
         problems.append(f"the decision says {recorded.decision}, its report and gate file say "
                         f"{again.decision}" + (f" ({again.blocking[0]})" if again.blocking else ""))
     mine, theirs = again.model_dump(mode="json"), recorded.model_dump(mode="json")
-    differ = sorted(
-        k for k in mine if k not in ("digest", *SEAL) and canonical(mine[k]) != canonical(theirs[k])
-    )
+    # An earlier format's prose (summary, blocking) followed its own rule; its facts did not.
+    skip = ("digest", "format", *SEAL) + (("summary", "blocking") if recorded.format == LEGACY_FORMAT else ())
+    differ = sorted(k for k in mine if k not in skip and canonical(mine[k]) != canonical(theirs[k]))
     if differ:
         problems.append(f"the decision's {', '.join(differ)} differ from what its report gives")
     if gate_file.name != recorded.ladder:

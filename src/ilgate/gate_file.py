@@ -8,6 +8,7 @@ not silently disable a threshold). Layout::
     [ladder]
     name = "default"          # the ledger groups approved checkpoints by ladder and task
     allow_first_approval = true   # may a candidate with no baseline be promoted (default false)
+    allow_overrides = ["episodes"]  # run options `gate check --policy` lets vary (default none)
 
     [[gate]]                  # one table per gate, in the order they run
     name = "offline"
@@ -87,6 +88,9 @@ class GateFile(Frozen):
         description="[ladder] allow_first_approval: may a checkpoint "
         "with no baseline be promoted on its value bounds alone?",
     )
+    allow_overrides: tuple[str, ...] = Field(
+        (), description="[ladder] allow_overrides: the run options (of OVERRIDABLE) a run may change "
+                        "and still be a decision under this file for `gate check --policy`")
     gates: tuple[GateConfig, ...] = Field(description="in run order")
 
     @property
@@ -122,7 +126,9 @@ class GateFile(Frozen):
 
 
 # The [ladder] table's keys, as the file spells them, and their defaults.
-LADDER_KEYS = ("name", "allow_first_approval")
+LADDER_KEYS = ("name", "allow_first_approval", "allow_overrides")
+# Run options that change the evidence (`gate run --episodes`): a gate file may let them vary.
+OVERRIDABLE = ("episodes",)
 
 
 def validation_message(exc: ValidationError) -> str:
@@ -137,8 +143,9 @@ def validation_message(exc: ValidationError) -> str:
     return "; ".join(parts)
 
 
-def _ladder_table(raw: Any, source: str) -> tuple[str, bool]:
-    """The ``[ladder]`` table's name and allow_first_approval; a key it does not know is a ConfigError."""
+def _ladder_table(raw: Any, source: str) -> tuple[str, bool, tuple[str, ...]]:
+    """The ``[ladder]`` table's name, allow_first_approval and allow_overrides; a key it does not
+    know is a ConfigError."""
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: [ladder] must be a table, got {type(raw).__name__}")
     for key in raw:
@@ -150,7 +157,11 @@ def _ladder_table(raw: Any, source: str) -> tuple[str, bool]:
     allow = raw.get("allow_first_approval", False)
     if not isinstance(allow, bool):
         raise ConfigError(f"{source}: ladder.allow_first_approval must be true or false, got {allow!r}")
-    return name, allow
+    overrides = raw.get("allow_overrides", [])
+    if not isinstance(overrides, list) or any(o not in OVERRIDABLE for o in overrides):
+        raise ConfigError(f"{source}: ladder.allow_overrides must be a list of run options from "
+                          f"{', '.join(OVERRIDABLE)}, got {overrides!r}"[:400])
+    return name, allow, tuple(sorted(set(overrides)))
 
 
 def parse_gate_file(text: str, source: str = "<gate file>", known: Sequence[str] = ()) -> GateFile:
@@ -166,7 +177,7 @@ def parse_gate_file(text: str, source: str = "<gate file>", known: Sequence[str]
     unknown = set(raw) - {"ladder", "gate"}
     if unknown:
         raise ConfigError(f"{source}: unknown field {sorted(unknown)[0]!r} (known: ladder, gate)")
-    name, allow = _ladder_table(raw.get("ladder", {}), source)
+    name, allow, overrides = _ladder_table(raw.get("ladder", {}), source)
     sections = raw.get("gate", [])
     if not isinstance(sections, list) or not sections:
         raise ConfigError(f"{source}: no [[gate]] tables; a ladder needs at least one gate")
@@ -199,4 +210,4 @@ def parse_gate_file(text: str, source: str = "<gate file>", known: Sequence[str]
                 raise ConfigError(f"{where}: threshold[{j}]: {validation_message(exc)}") from exc
         options = UncheckedOptions.model_validate({k: v for k, v in section.items() if k not in COMMON_KEYS})
         gates.append(GateConfig(name=gate_name, owner=owner, thresholds=tuple(thresholds), options=options))
-    return GateFile(name=name, allow_first_approval=allow, gates=tuple(gates))
+    return GateFile(name=name, allow_first_approval=allow, allow_overrides=overrides, gates=tuple(gates))

@@ -5,22 +5,29 @@ line before it (``prev``, the head it was appended to) and its own digest, so de
 reordering or editing any line breaks the chain, which :meth:`Ledger.entries` reports as an
 ``IntegrityError``. A chain alone can be rebuilt by anyone who can write the file; so an entry
 written with a signing key also carries the Ed25519 signature of its decision's statement
-(checkpoint, release, processor, gate file, report, verdict, ``seq`` and ``prev``): a rewrite,
-reorder or removal before a signed entry breaks that signature, and :func:`verify_signatures`
-says so. What no signature can show is a removal of the newest entries (the rest is still a
-signed chain): a CI that keeps the expected head (``ilgate ladder status`` prints it) catches
-that with ``gate check --ledger-head``. Entries written before signing stay readable, unsigned.
+(ilgate.signing: the decision's digest and format, first approval, baseline, rollback target,
+ladder, task, rung, run, checkpoint, release, processor, gate file, report, run options, ``seq``
+and ``prev``): a rewrite, relabelling, reorder or removal before a signed entry breaks that
+signature, and :func:`verify_signatures` says so. Entries signed before ``ilgate.statement/2``
+verify over the fields they signed; :meth:`LedgerEntry.unauthenticated` names the others.
+What no signature can show is a removal of the newest entries (the rest is still a signed
+chain): a CI that keeps the expected head (``ilgate ladder status`` prints it) catches that
+with ``gate check --ledger-head``. Entries written before signing stay readable, unsigned.
 
 A crash mid-append can leave a torn last line: bytes after the last newline that are no JSON
-entry, or a last line of NUL bytes only (zero-filled). It is never silently dropped and never
-blocks: reading skips it with a warning (:class:`~ilgate.errors.IlgateWarning`), and the next
-append moves it aside to ``ledger.jsonl.torn-<sha256>`` and says so. Any other bad line —
-a complete line that does not parse, fails its digest, or carries a NUL among its content — is
-an IntegrityError naming its line: nothing is moved aside or renumbered.
+entry, or a last line of NUL bytes only (zero-filled). Only the last line can be torn. It is
+never silently dropped and never blocks: reading skips it with a warning
+(:class:`~ilgate.errors.IlgateWarning`), and the next append moves it aside to
+``ledger.jsonl.torn-<sha256>`` and says so. Any other bad line — a complete line that does not
+parse, fails its digest, or carries a NUL among its content — is corruption: an IntegrityError
+naming its line and sequence number, and nothing is moved aside or renumbered.
 
 The rollback target of a new decision is :func:`previous_approved`: the last approved
 checkpoint of the same ladder and task. The runner looks it up once per run and hands it to
-the decision and to the hardware trial card, so the two always name the same checkpoint.
+the decision and to the hardware trial card, so the two always name the same checkpoint; the
+append checks it again under the lock (a promotion recorded meanwhile makes it stale: refused),
+so an entry's rollback target is always :func:`rollback_at` its own position, which is how
+``gate check`` re-derives it.
 """
 
 from __future__ import annotations
@@ -42,7 +49,7 @@ from ilgate.decision import Decision, LedgerPosition, RollbackTarget, Signature,
 from ilgate.errors import IlgateWarning, IntegrityError
 from ilgate.fsio import append_line, atomic_write_bytes
 from ilgate.hashing import canonical_json, digest_without, sha256_bytes
-from ilgate.signing import SigningKey, statement, verify
+from ilgate.signing import SigningKey, legacy_statement, statement, unauthenticated, verify
 from ilgate.verdicts import Frozen
 
 GENESIS = "0" * 64  # the `prev` of the first entry
@@ -62,6 +69,11 @@ class LedgerEntry(Frozen):
     baseline_id: str | None
     first_approval: bool = Field(description="promoted with no baseline: value bounds only")
     rollback_target: str | None = Field(description="checkpoint this one replaces (None for the first)")
+    # Entries signed over ilgate.statement/2 also carry (None in earlier entries):
+    decision_format: str | None = Field(None, description="the decision's format (ilgate.decision/3)")
+    rollback: RollbackTarget | None = Field(None, description="the rollback target in full")
+    run_options: dict[str, Any] | None = Field(None, description="the run options its evidence was made "
+                                                                 "with (episodes, --only, --keep-going)")
     # What the signature covers beyond the fields above (None in entries written before signing).
     processor_id: str | None = None
     gate_file_digest: str | None = Field(
@@ -86,13 +98,30 @@ class LedgerEntry(Frozen):
         return LedgerPosition(sequence=self.seq, previous=self.prev)
 
     def statement(self) -> dict[str, Any] | None:
-        """What its signature covers (None for an entry written before signing)."""
+        """What its signature covers (None for an entry written before signing); an entry with
+        no ``decision_format`` was signed over ilgate.statement/1."""
         if self.processor_id is None or self.gate_file_digest is None or self.report_digest is None:
             return None
-        return statement(checkpoint_id=self.checkpoint_id, release_id=self.release_id,
-                         processor_id=self.processor_id, gate_file_digest=self.gate_file_digest,
-                         report_digest=self.report_digest, decision="promote", ledger_sequence=self.seq,
-                         ledger_previous=self.prev)
+        if self.decision_format is None:
+            return legacy_statement(checkpoint_id=self.checkpoint_id, release_id=self.release_id,
+                                    processor_id=self.processor_id, gate_file_digest=self.gate_file_digest,
+                                    report_digest=self.report_digest, decision="promote",
+                                    ledger_sequence=self.seq, ledger_previous=self.prev)
+        return statement(
+            decision_format=self.decision_format, decision_digest=self.decision_digest, decision="promote",
+            first_approval=self.first_approval, baseline_id=self.baseline_id,
+            rollback_target=self.rollback.model_dump(mode="json") if self.rollback else None,
+            ladder=self.ladder, task=self.task, stage=self.stage, run_id=self.run_id,
+            checkpoint_id=self.checkpoint_id, release_id=self.release_id, processor_id=self.processor_id,
+            gate_file_digest=self.gate_file_digest, report_digest=self.report_digest,
+            run_options=self.run_options, ledger_sequence=self.seq, ledger_previous=self.prev)
+
+    def unauthenticated(self) -> tuple[str, ...]:
+        """The fields a reader acts on that its signature does not cover (all, unsigned)."""
+        stmt = self.statement()
+        if self.signature is None or stmt is None:
+            return ("every field",)
+        return unauthenticated(stmt)
 
     def as_rollback(self) -> RollbackTarget:
         """This entry as the rollback target a new decision names."""
@@ -153,6 +182,7 @@ class Ledger:
 
     @staticmethod
     def _entry(line: bytes, where: str, seq: int, prev: str) -> LedgerEntry:
+        where = f"{where} (entry {seq})"
         try:
             raw = json.loads(line)
             entry = LedgerEntry.model_validate(raw)
@@ -230,6 +260,14 @@ class Ledger:
             for e in reversed(entries):
                 if e.decision_digest == decision.digest and (e.signature is not None or key is None):
                     return e
+            due = rollback_at(entries, decision.ladder, decision.task, decision.checkpoint_id)
+            if decision.rollback_target != (due.as_rollback() if due else None):
+                named = decision.rollback_target.checkpoint_id if decision.rollback_target else "none"
+                raise IntegrityError(
+                    f"decision {decision.run_id} names rollback target {named}, but the ledger's last "
+                    f"approved checkpoint of {decision.ladder}/{decision.task} is now "
+                    f"{due.checkpoint_id if due else 'none'} (recorded while the run ran): run the gates "
+                    "again")
             position = LedgerPosition(
                 sequence=len(entries), previous=entries[-1].digest if entries else GENESIS
             )
@@ -250,6 +288,9 @@ class Ledger:
                 rollback_target=(
                     decision.rollback_target.checkpoint_id if decision.rollback_target else None
                 ),
+                decision_format=decision.format,
+                rollback=decision.rollback_target,
+                run_options=decision.run_options,
                 processor_id=decision.processor_id,
                 gate_file_digest=decision.gate_file_digest,
                 report_digest=decision.report.digest,
@@ -257,6 +298,9 @@ class Ledger:
                 digest="",
             ).model_dump(mode="json")
             entry = LedgerEntry.model_validate({**draft, "digest": digest_without(draft)})
+            if key is not None and entry.statement() != decision.statement(position):
+                raise IntegrityError(f"decision {decision.run_id}: its ledger entry would state another "
+                                     "statement than the one signed")  # a field the entry lost
             line = canonical_json(entry.model_dump(mode="json")).decode("utf-8")
             if self.path.stat().st_size and not self.path.read_bytes().endswith(b"\n"):
                 line = "\n" + line  # the last entry lost only its newline
@@ -273,7 +317,8 @@ class Ledger:
                                                            "rungs": {}, "chain": []})
             slot["rungs"][e.stage] = {"checkpoint_id": e.checkpoint_id, "run_id": e.run_id, "seq": e.seq,
                                       "first_approval": e.first_approval,
-                                      "signed_by": e.signature.key_id if e.signature else None}
+                                      "signed_by": e.signature.key_id if e.signature else None,
+                                      "unauthenticated": list(e.unauthenticated())}
             if e.checkpoint_id in slot["chain"]:  # re-approved: it moves to the head
                 slot["chain"].remove(e.checkpoint_id)
             slot["chain"].append(e.checkpoint_id)
@@ -289,14 +334,20 @@ class Ledger:
                 "ladders": [ladders[k] for k in sorted(ladders)]}
 
 
-def previous_approved(ledger: Ledger, ladder: str, task: str, candidate: str | None) -> LedgerEntry | None:
-    """The one rule for "previous approved": the newest entry of this ladder and task whose
-    checkpoint is not ``candidate``. It is a new decision's rollback target and the trial
-    card's rollback. Reading the entries verifies the whole chain (IntegrityError)."""
-    for entry in reversed(ledger.entries()):
+def rollback_at(entries: list[LedgerEntry], ladder: str, task: str,
+                candidate: str | None) -> LedgerEntry | None:
+    """The one rule for "previous approved" after ``entries``: the newest entry of this ladder and
+    task whose checkpoint is not ``candidate``. It is a new decision's rollback target and the
+    trial card's rollback; ``gate check`` applies it to the entries before a promotion's own."""
+    for entry in reversed(entries):
         if entry.ladder == ladder and entry.task == task and entry.checkpoint_id != candidate:
             return entry
     return None
+
+
+def previous_approved(ledger: Ledger, ladder: str, task: str, candidate: str | None) -> LedgerEntry | None:
+    """:func:`rollback_at` the ledger's end. Reading the entries verifies the chain (IntegrityError)."""
+    return rollback_at(ledger.entries(), ladder, task, candidate)
 
 
 def record_promotion(ledger: Ledger, decision: Decision, decision_file: Path, decision_path: str,

@@ -7,9 +7,17 @@ private key lives outside the workspace (``ILGATE_SIGNING_KEY`` = a path, or ``-
 and never in a manifest or the repository; the repository commits only public keys
 (``trusted_keys.json``; several keys allow rotation).
 
-The signed statement covers the checkpoint, release and processor ids, the gate-file digest,
-the report digest, the verdict, the ledger sequence and the previous ledger head, so that an
-old signed "promote" cannot be replayed for another checkpoint or at another position.
+The signed statement (:data:`STATEMENT_FIELDS`, format ``ilgate.statement/2``) covers every
+field CI or a reader acts on: the decision's format and digest, the verdict, first approval,
+baseline, rollback target, the candidate's ladder, task, rung, run, checkpoint, release and
+processor, the gate-file and report digests, the run options, and the ledger sequence and
+previous head, so that a signed "promote" cannot be replayed for another checkpoint or at
+another position, nor relabelled (a first approval as a comparison, one rung as another).
+
+Statements written before it (``ilgate.statement/1``: :data:`LEGACY_STATEMENT_FIELDS`, no first
+approval, baseline, rollback, stage or run options) still verify, but only what they cover:
+:func:`unauthenticated` names the rest. The format is the first line of the signed message, so
+a signature of one format never verifies as the other.
 """
 
 from __future__ import annotations
@@ -32,8 +40,19 @@ from ilgate.hashing import canonical_json, digest
 
 SIGNING_KEY_ENV = "ILGATE_SIGNING_KEY"
 ALGORITHM = "ed25519"
-STATEMENT_FIELDS = ("checkpoint_id", "release_id", "processor_id", "gate_file_digest", "report_digest",
-                    "decision", "ledger_sequence", "ledger_previous")
+STATEMENT_FORMAT = "ilgate.statement/2"
+STATEMENT_FIELDS = ("decision_format", "decision_digest", "decision", "first_approval", "baseline_id",
+                    "rollback_target", "ladder", "task", "stage", "run_id", "checkpoint_id", "release_id",
+                    "processor_id", "gate_file_digest", "report_digest", "run_options", "ledger_sequence",
+                    "ledger_previous")
+LEGACY_STATEMENT_FORMAT = "ilgate.statement/1"
+LEGACY_STATEMENT_FIELDS = ("checkpoint_id", "release_id", "processor_id", "gate_file_digest",
+                           "report_digest", "decision", "ledger_sequence", "ledger_previous")
+# What a statement/1 signature leaves unauthenticated, of what a reader acts on.
+LEGACY_UNSIGNED = ("decision_format", "decision_digest", "first_approval", "baseline_id", "rollback_target",
+                   "ladder", "task", "stage", "run_id", "run_options")
+# The first line of the signed message. statement/1 signatures were made over this prefix.
+_PREFIX = {STATEMENT_FORMAT: b"ilgate.statement/2\n", LEGACY_STATEMENT_FORMAT: b"ilgate.decision/1\n"}
 
 
 def key_id(public: Ed25519PublicKey) -> str:
@@ -148,11 +167,34 @@ def write_trusted_keys(path: Path, records: list[dict[str, str]]) -> None:
 
 def statement(**fields: Any) -> dict[str, Any]:
     """The signed statement: exactly :data:`STATEMENT_FIELDS`, nothing more or less."""
-    missing = [f for f in STATEMENT_FIELDS if f not in fields]
-    extra = [f for f in fields if f not in STATEMENT_FIELDS]
+    return _exactly(STATEMENT_FIELDS, fields)
+
+
+def legacy_statement(**fields: Any) -> dict[str, Any]:
+    """A statement/1 (exactly :data:`LEGACY_STATEMENT_FIELDS`), to verify signatures made before /2."""
+    return _exactly(LEGACY_STATEMENT_FIELDS, fields)
+
+
+def _exactly(names: tuple[str, ...], fields: Mapping[str, Any]) -> dict[str, Any]:
+    missing = [f for f in names if f not in fields]
+    extra = [f for f in fields if f not in names]
     if missing or extra:
         raise ValueError(f"statement fields: missing {missing}, unexpected {extra}")
-    return {f: fields[f] for f in STATEMENT_FIELDS}
+    return {f: fields[f] for f in names}
+
+
+def statement_format(stmt: Mapping[str, Any]) -> str:
+    """Which statement format ``stmt`` is (by its fields: the two share no field set)."""
+    if set(stmt) == set(STATEMENT_FIELDS):
+        return STATEMENT_FORMAT
+    if set(stmt) == set(LEGACY_STATEMENT_FIELDS):
+        return LEGACY_STATEMENT_FORMAT
+    raise ValueError(f"not a signed statement: fields {sorted(stmt)}")
+
+
+def unauthenticated(stmt: Mapping[str, Any]) -> tuple[str, ...]:
+    """The fields a reader acts on that a signature of ``stmt`` does not cover."""
+    return LEGACY_UNSIGNED if statement_format(stmt) == LEGACY_STATEMENT_FORMAT else ()
 
 
 def verify(stmt: Mapping[str, Any], signature: Any, trusted: Mapping[str, Ed25519PublicKey]) -> str:
@@ -175,4 +217,6 @@ def verify(stmt: Mapping[str, Any], signature: Any, trusted: Mapping[str, Ed2551
 
 
 def _message(stmt: Mapping[str, Any]) -> bytes:
-    return b"ilgate.decision/1\n" + canonical_json(statement(**dict(stmt)))
+    fmt = statement_format(stmt)
+    ordered = statement(**dict(stmt)) if fmt == STATEMENT_FORMAT else legacy_statement(**dict(stmt))
+    return _PREFIX[fmt] + canonical_json(ordered)

@@ -22,20 +22,38 @@ def status_cmd(
     """Approved checkpoint per rung (stage), the rollback chain and the head digest; verifies the chain."""
     ledger = Ledger(workspace(store).ledger)
     status = ledger.status()
-    if trusted_keys is not None:
+    verified = trusted_keys is not None
+    if verified:
         problems = verify_signatures(ledger.read()[0], load_trusted_keys(trusted_keys))
         if problems:
             raise IntegrityError("; ".join(problems))
-    signed = f"{status['signed']} signed" + (" and verified" if trusted_keys is not None else "")
-    lines = [f"ledger: {status['entries']} entries ({signed}, {status['unsigned']} unsigned), chain intact",
+    status["verified"] = verified
+    # What is printed as verified must be what a verified signature covers: name the rest.
+    partial = sorted({f for lad in status["ladders"] for r in lad["rungs"].values() if r["signed_by"]
+                      for f in r["unauthenticated"]})
+    signed = f"{status['signed']} signed" + (" and verified" if verified else "")
+    unverified = "; signatures not verified: pass --trusted-keys" if status["signed"] and not verified else ""
+    lines = [f"ledger: {status['entries']} entries ({signed}, {status['unsigned']} unsigned{unverified}), "
+             "chain intact",
              f"head: {status['head']}"]
+    if verified and partial:
+        lines.append("some entries were signed before ilgate.statement/2: their "
+                     f"{', '.join(partial)} are not covered by the signature (marked below)")
     if not status["ladders"]:
         lines.append("no approved checkpoints yet")
     for lad in status["ladders"]:
         lines.append(f"ladder {lad['ladder']} / task {lad['task']}")
         for stage, rung in lad["rungs"].items():
-            notes = [f"run {rung['run_id']}"] + ([FIRST_APPROVAL] if rung["first_approval"] else []) \
-                + [f"signed by {rung['signed_by']}" if rung["signed_by"] else "unsigned"]
+            notes = [f"run {rung['run_id']}"] + ([FIRST_APPROVAL] if rung["first_approval"] else [])
+            if not rung["signed_by"]:
+                notes.append("unsigned")
+            elif not verified:
+                notes.append(f"signed by {rung['signed_by']}, not verified")
+            elif rung["unauthenticated"]:
+                notes.append(f"signed by {rung['signed_by']}; unauthenticated: "
+                             + ", ".join(rung["unauthenticated"]))
+            else:
+                notes.append(f"signed by {rung['signed_by']}, verified")
             lines.append(f"  {stage:<16} {rung['checkpoint_id']}  ({', '.join(notes)})")
         lines.append("  rollback chain: " + " -> ".join(lad["chain"]))
     emit(as_json, status, "\n".join(lines))

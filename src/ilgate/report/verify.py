@@ -10,16 +10,21 @@ What it verifies, in order:
    :func:`ilgate.verdicts.evaluate` against the gate-file snapshot beside it, on the values the
    report records; the gate statuses must follow; and the decision is rebuilt from the report by
    the one rule (:mod:`ilgate.decision`) and must equal the recorded one.
-3. **The ledger.** The whole chain; a promotion must be recorded there, its entry naming the
-   same checkpoint, release, processor, gate file and report; the rollback target must be an
-   entry of the chain; with ``ledger_head``, that entry must still be in the chain.
-4. **Signatures** (with ``trusted_keys``). The decision's statement — for a promotion at its
-   ledger position — must carry a valid signature by a trusted key, and so must every signed
-   entry of the ledger, with no unsigned entry after a signed one.
+3. **The ledger.** The whole chain (only a last line without its newline can be torn); a
+   promotion must be recorded there, its entry naming the same checkpoint, release, processor,
+   gate file, report, rung, baseline, first approval and rollback target; the rollback target is
+   re-derived from the ledger (:func:`ilgate.ledger.rollback_at` the entries before the
+   promotion's own; for a reject, an entry of its ladder and task); with ``ledger_head``, that
+   entry must still be in the chain.
+4. **Signatures** (with ``trusted_keys``). Only the current decision format, whose statement
+   covers every field acted on (ilgate.signing); the statement — for a promotion at its ledger
+   position — must carry a valid signature by a trusted key, and so must every signed entry of
+   the ledger, with no unsigned entry after a signed one.
 
 Then what is intact may still be refused: a reject; a first approval under ``require_baseline``;
-a decision made under another gate file than ``policy_sha256``. The CLI maps: a problem -> 1,
-else a refusal -> 3, else 0.
+a decision made under another gate file than ``policy_sha256``, or with run options that file
+does not let vary (``--episodes`` unless ``[ladder] allow_overrides`` names it; ``--only`` leaving
+a gate out). The CLI maps: a problem -> 1, else a refusal -> 3, else 0.
 
 What it cannot see: without ``trusted_keys``, anyone who can write the workspace can rewrite
 every file and every unkeyed digest consistently. With them, a holder of a trusted private key
@@ -39,11 +44,11 @@ from typing import Any
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 from pydantic import ValidationError
 
-from ilgate.decision import FIRST_APPROVAL, Decision, decision_digest, read_decision, rederive
+from ilgate.decision import FIRST_APPROVAL, FORMAT, Decision, decision_digest, read_decision, rederive
 from ilgate.errors import IlgateError
-from ilgate.gate_file import parse_gate_file
+from ilgate.gate_file import GateFile, parse_gate_file
 from ilgate.hashing import digest, file_sha256
-from ilgate.ledger import GENESIS, Ledger, LedgerEntry, verify_signatures
+from ilgate.ledger import GENESIS, Ledger, LedgerEntry, rollback_at, verify_signatures
 from ilgate.report.digest import report_digest
 from ilgate.report.provenance import resolve
 from ilgate.signing import verify
@@ -73,6 +78,7 @@ class CheckResult:
     notes: list[str] = field(default_factory=list)  # warnings for stderr
     signed_by: str | None = None  # the trusted key that signed it (verified)
     entry: LedgerEntry | None = None  # a promotion's ledger entry
+    gate_file: GateFile | None = None  # the gate file as used, parsed (when intact)
     files_checked: int = 0
 
     @property
@@ -209,8 +215,8 @@ def _check_report(result: CheckResult, d: Decision, report: dict[str, Any]) -> b
 
 def _rederive(result: CheckResult, d: Decision, report: dict[str, Any], snapshot: Path) -> None:
     try:
-        gate_file = parse_gate_file(snapshot.read_text(encoding="utf-8"),
-                                    source=f"gate file {snapshot.name} (as used)")
+        gate_file = result.gate_file = parse_gate_file(snapshot.read_text(encoding="utf-8"),
+                                                       source=f"gate file {snapshot.name} (as used)")
         result.problems += [f"re-derived: {m}" for m in rederive(d, report, gate_file)]
     except IlgateError as exc:
         result.problems.append(f"the decision cannot be re-derived from its report: {exc}")
@@ -231,13 +237,21 @@ def _check_ledger(result: CheckResult, d: Decision, entries: list[LedgerEntry]) 
             theirs = {"checkpoint_id": entry.checkpoint_id, "release_id": entry.release_id,
                       "run_id": entry.run_id, "stage": entry.stage, "ladder": entry.ladder,
                       "task": entry.task, "baseline_id": entry.baseline_id,
+                      "first_approval": entry.first_approval,
+                      "rollback_target": entry.rollback_target,
                       "processor_id": entry.processor_id, "gate_file_digest": entry.gate_file_digest,
                       "report_digest": entry.report_digest}
-            mine = {**{k: getattr(d, k) for k in list(theirs)[:7]}, "processor_id": d.processor_id,
-                    "gate_file_digest": d.gate_file_digest, "report_digest": d.report.digest}
+            mine = {**{k: getattr(d, k) for k in list(theirs)[:8]},
+                    "rollback_target": d.rollback_target.checkpoint_id if d.rollback_target else None,
+                    "processor_id": d.processor_id, "gate_file_digest": d.gate_file_digest,
+                    "report_digest": d.report.digest}
             # Entries written before signing lack the last three (None): nothing to compare.
             differ = sorted(k for k in theirs if theirs[k] != mine[k]
                             and not (theirs[k] is None and k in LEGACY_ABSENT))
+            if entry.decision_format is not None:
+                differ += [k for k, a, b in (("decision format", entry.decision_format, d.format),
+                                             ("run options", entry.run_options, d.run_options),
+                                             ("rollback", entry.rollback, d.rollback_target)) if a != b]
             if differ:
                 p.append(f"ledger entry {entry.seq} names another {', '.join(differ)} than the decision")
             if d.ledger is not None and d.ledger != entry.position:
@@ -248,14 +262,43 @@ def _check_ledger(result: CheckResult, d: Decision, entries: list[LedgerEntry]) 
                 p.append(f"the decision's signature is not the one its ledger entry {entry.seq} carries")
     elif d.ledger is not None:
         p.append("a reject names a ledger position (only promotions are recorded)")
+    _check_rollback(result, d, entries, by_seq)
+
+
+def _check_rollback(result: CheckResult, d: Decision, entries: list[LedgerEntry],
+                    by_seq: dict[int, LedgerEntry]) -> None:
+    """The rollback target, re-derived from the ledger rather than read from the decision."""
     target = d.rollback_target
-    if target is not None:
-        e = by_seq.get(target.ledger_seq)
-        own = result.entry.seq if result.entry else len(entries)
-        if e is None or e.digest != target.ledger_digest or e.checkpoint_id != target.checkpoint_id \
-                or target.ledger_seq >= own:
-            p.append(f"the rollback target {target.checkpoint_id} (ledger entry {target.ledger_seq}) is not "
-                     "an earlier entry of the ledger")
+    if result.entry is not None:  # a promotion: exactly the rule at its own position
+        due = rollback_at(entries[:result.entry.seq], d.ladder, d.task, d.checkpoint_id)
+        if target != (due.as_rollback() if due else None):
+            named = f"{target.checkpoint_id} (ledger entry {target.ledger_seq})" if target else "none"
+            result.problems.append(
+                f"the rollback target {named} is not the ledger's last approved checkpoint of "
+                f"{d.ladder}/{d.task} before entry {result.entry.seq}: "
+                + (f"{due.checkpoint_id} (entry {due.seq})" if due else "none"))
+        return
+    if target is None:
+        return
+    e = by_seq.get(target.ledger_seq)
+    if e is None or e.as_rollback() != target or (e.ladder, e.task) != (d.ladder, d.task) \
+            or e.checkpoint_id == d.checkpoint_id:
+        result.problems.append(f"the rollback target {target.checkpoint_id} (ledger entry "
+                               f"{target.ledger_seq}) is not an approved checkpoint of {d.ladder}/{d.task} "
+                               "in the ledger")
+
+
+def _check_run_options(result: CheckResult, d: Decision, gate_file: GateFile, policy: str) -> None:
+    """``--policy`` binds the evidence: a run option the gate file does not let vary is a refusal."""
+    options = d.run_options or {}
+    if options.get("episodes") is not None and "episodes" not in gate_file.allow_overrides:
+        result.refusals.append(
+            f"decision {d.run_id} was run with --episodes {options['episodes']}, and the gate file "
+            f"{policy} prescribes its own episode counts ([ladder] allow_overrides does not name episodes)")
+    only = options.get("only")
+    if only is not None and set(only) != set(gate_file.order):
+        left = [g for g in gate_file.order if g not in only]
+        result.refusals.append(f"decision {d.run_id} was run with --only, leaving out {', '.join(left)}")
 
 
 def _check_signature(result: CheckResult, d: Decision, entries: list[LedgerEntry],
@@ -334,6 +377,10 @@ def check_decision(decision_path: Path, options: CheckOptions = CheckOptions()) 
         p.append(f"manifests/ledger.jsonl does not contain the expected head {head[:12]}…: it was "
                  "truncated or rewritten")
     if options.trusted_keys is not None:
+        if d.format != FORMAT:
+            p.append(f"decision format {d.format} is signed over fewer fields than CI acts on (not its "
+                     "first approval, baseline, rollback target, rung or run options): --trusted-keys "
+                     f"accepts {FORMAT} only; decide again with `ilgate gate run`")
         _check_signature(result, d, entries, options.trusted_keys)
     else:
         result.notes.append(UNAUTHENTICATED)
@@ -349,4 +396,6 @@ def check_decision(decision_path: Path, options: CheckOptions = CheckOptions()) 
             f"(sha256 {d.gate_file_digest[:12]}), not under --policy "
             f"{options.policy_path or 'file'} (sha256 {options.policy_sha256[:12]})"
         )
+    elif options.policy_sha256 is not None and result.gate_file is not None:
+        _check_run_options(result, d, result.gate_file, options.policy_path or "file")
     return result
