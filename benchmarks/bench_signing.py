@@ -1,14 +1,15 @@
 """The cost of signed evidence: ms per decision to sign and to verify, and what a signed
 `gate check` adds to an unsigned one.
 
-    .venv/bin/python benchmarks/bench_signing.py [--n 2000] [--checks 20] [--json OUT]
+    .venv/bin/python benchmarks/bench_signing.py [--n 2000] [--checks 20] [--entries 20] [--json OUT]
 
 Primitives: ``SigningKey.sign`` and ``signing.verify`` of one decision statement (Ed25519,
 ``cryptography``), each timed over ``--n`` calls. In context: a gate run recording a promotion
 (``record_promotion``: the ledger append under its lock plus the rewritten decision.json) with
 and without a key, and ``check_decision`` on that decision with and without trusted keys, on a
-small workspace (tests/gates/fakes: three scripted gates, a 20-entry signed ledger), so the
-ratio is against the same check's own digests, file hashes and re-derivation.
+small workspace (tests/gates/fakes: three scripted gates, an ``--entries``-entry signed ledger),
+so the ratio is against the same check's own digests, file hashes and re-derivation. Issue 19's
+figure is ``--entries 100``: the signed statement grew from 8 to 18 fields.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2000)
     ap.add_argument("--checks", type=int, default=20)
+    ap.add_argument("--entries", type=int, default=20, help="signed ledger entries before the checked one")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -63,14 +65,15 @@ def main() -> None:
         write_trusted_keys(tmp / "trusted.json", [pub])
         trusted = load_trusted_keys(tmp / "trusted.json")
         stmt = statement(
-            checkpoint_id="ckpt-0123456789abcdef",
-            release_id="rel-0123456789abcdef",
-            processor_id="proc-0123456789abcdef",
-            gate_file_digest="a" * 64,
-            report_digest="b" * 64,
-            decision="promote",
-            ledger_sequence=41,
-            ledger_previous="c" * 64,
+            decision_format="ilgate.decision/3", decision_digest="d" * 64, decision="promote",
+            first_approval=False, baseline_id="ckpt-0123456789abcde0",
+            rollback_target={"checkpoint_id": "ckpt-0123456789abcde0", "stage": "bc", "run_id": "run-0",
+                             "ledger_seq": 40, "ledger_digest": "e" * 64},
+            ladder="default", task="lift", stage="chunked", run_id="run-0123456789abcdef",
+            checkpoint_id="ckpt-0123456789abcdef", release_id="rel-0123456789abcdef",
+            processor_id="proc-0123456789abcdef", gate_file_digest="a" * 64, report_digest="b" * 64,
+            run_options={"only": None, "episodes": None, "keep_going": False},
+            ledger_sequence=41, ledger_previous="c" * 64,
         )
         sig = key.sign(stmt)
         out = {
@@ -80,7 +83,7 @@ def main() -> None:
 
         ws = make_workspace(tmp / "ws")
         reg = registry()
-        for i in range(20):  # a ledger with history: check verifies every signed entry
+        for i in range(args.entries):  # a ledger with history: check verifies every signed entry
             run_gates(make_inputs(ws, ladder_text(), reg, candidate_id=f"ckpt-{i:016x}"), registry=reg,
                       signing_key=key)
         last = run_gates(

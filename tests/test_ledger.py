@@ -76,8 +76,12 @@ def test_only_promotions_enter(ledger):
 
 
 def test_previous_approved_and_status(ledger):
-    ledger.append_promotion(decision(4, "ckpt-s", "bc", task="square", after=ledger), "reports/run-4/decision.json")
-    ledger.append_promotion(decision(5, "ckpt-o", "bc", ladder="other", after=ledger), "reports/run-5/decision.json")
+    ledger.append_promotion(
+        decision(4, "ckpt-s", "bc", task="square", after=ledger), "reports/run-4/decision.json"
+    )
+    ledger.append_promotion(
+        decision(5, "ckpt-o", "bc", ladder="other", after=ledger), "reports/run-5/decision.json"
+    )
     assert previous_approved(ledger, "default", "lift", None).checkpoint_id == "ckpt-c"
     assert previous_approved(ledger, "default", "lift", "ckpt-c").checkpoint_id == "ckpt-b"
     assert previous_approved(ledger, "default", "square", "ckpt-s") is None
@@ -197,13 +201,18 @@ def test_zero_filled_tail_is_torn_too(ledger):
     with pytest.warns(IlgateWarning, match="torn"):
         assert len(ledger.entries()) == 3
     with pytest.warns(IlgateWarning, match="set aside"):
-        assert ledger.append_promotion(decision(4, "ckpt-d", after=ledger), "reports/run-4/decision.json").seq == 3
+        assert (
+            ledger.append_promotion(decision(4, "ckpt-d", after=ledger), "reports/run-4/decision.json").seq
+            == 3
+        )
 
 
 def test_an_entry_that_lost_only_its_newline_is_kept(ledger):
     ledger.path.write_bytes(ledger.path.read_bytes().rstrip(b"\n"))
     assert len(ledger.entries()) == 3 and ledger.torn_tail() is None
-    assert ledger.append_promotion(decision(4, "ckpt-d", after=ledger), "reports/run-4/decision.json").seq == 3
+    assert (
+        ledger.append_promotion(decision(4, "ckpt-d", after=ledger), "reports/run-4/decision.json").seq == 3
+    )
     assert len(ledger.entries()) == 4
 
 
@@ -308,5 +317,8 @@ def test_ladder_status_refuses_a_nul_in_the_newest_entry(ledger, tmp_path, monke
     ledger.path.write_bytes(("\n".join([*lines[:2], lines[2][:10] + "\x00" + lines[2][11:]]) + "\n").encode())
     out = CliRunner().invoke(app, ["ladder", "status"])
     assert out.exit_code == 1 and "torn" not in out.output
-    assert out.stderr.startswith("Error: ledger ") and "ledger.jsonl:3 (entry 2) is not a valid entry" in out.stderr
+    assert (
+        out.stderr.startswith("Error: ledger ")
+        and "ledger.jsonl:3 (entry 2) is not a valid entry" in out.stderr
+    )
     assert len(out.stderr.strip().splitlines()) == 1

@@ -89,7 +89,8 @@ def _promote(ws: Workspace, ladder: str, checkpoint_id: str, seq: int) -> None:
                                task=world().release.task_card.task, stage="bc", checkpoint_id=checkpoint_id,
                                release_id=world().release.release_id, run_id=run_id, baseline_id=None,
                                first_approval=True, rollback_target=None, processor_id="proc-x",
-                               gate_file_digest="g" * 64, report=SimpleNamespace(digest=f"{seq:064x}"))
+                               gate_file_digest="g" * 64, report=SimpleNamespace(digest=f"{seq:064x}"),
+                               format="ilgate.decision/3", run_options=None)
     Ledger(ws.ledger).append_promotion(decision, f"reports/{run_id}/decision.json")
 
 
