@@ -12,6 +12,14 @@ pre/post processors, handing them the frozen processor's train-only statistics.
 The normalisation rule per input comes from the processor manifest, mapped onto lerobot's
 per-type table (STATE, ENV, ACTION). lerobot's ACT default has no ENV entry, so left alone it
 would feed `observation.environment_state` unnormalised; ilgate fills it in.
+
+**State-only datasets** (the commonest LeRobotDataset: joint positions, no object state, no
+camera). lerobot's ACT refuses a config with neither an image nor an environment-state input
+(``ACTConfig.validate_features``), so the state vector is fed to it twice: as its robot-state
+token and as its environment-state token, both normalised with the same train-split statistics
+of that one column. It costs one encoder token; nothing else changes, and the checkpoint's
+config says so (both features have the state's shape). Loading checks the two copies'
+statistics are identical, so the normaliser the offline gate verifies is the one that runs.
 """
 
 from __future__ import annotations
@@ -104,10 +112,8 @@ def _lerobot_config(cfg: ActPolicyConfig, layout: FeatureLayout, device: str):
     from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature
     from lerobot.policies.act.configuration_act import ACTConfig
 
-    if layout.env_state_key is None:
-        raise ConfigError("lerobot's ACT needs observation.environment_state or an image besides the state; "
-                          "the processor names no env_state_key")
-    extra = sorted(set(layout.observation_keys) - {layout.state_key, layout.env_state_key})
+    env_key = _env_source(layout)
+    extra = sorted(set(layout.observation_keys) - {layout.state_key, env_key})
     if extra:
         raise ConfigError(f"lerobot's ACT takes one state and one environment-state vector; "
                           f"the processor also lists {extra}")
@@ -121,10 +127,10 @@ def _lerobot_config(cfg: ActPolicyConfig, layout: FeatureLayout, device: str):
     return ACTConfig(
         input_features={
             OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(layout.dims[layout.state_key],)),
-            OBS_ENV_STATE: PolicyFeature(type=FeatureType.ENV, shape=(layout.dims[layout.env_state_key],)),
+            OBS_ENV_STATE: PolicyFeature(type=FeatureType.ENV, shape=(layout.dims[env_key],)),
         },
         output_features={ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(layout.action_dim,))},
-        normalization_mapping={"STATE": mode(layout.state_key), "ENV": mode(layout.env_state_key),
+        normalization_mapping={"STATE": mode(layout.state_key), "ENV": mode(env_key),
                                "ACTION": mode(layout.action_key)},
         device=device,
         push_to_hub=False,
@@ -160,9 +166,27 @@ class ChunkSource:
         }
 
 
+def _env_source(layout: FeatureLayout) -> str:
+    """The release column fed as ACT's environment state: its own, or the state (state-only)."""
+    return layout.env_state_key if layout.env_state_key is not None else layout.state_key
+
+
+def with_env_stats(stats: Stats, layout: FeatureLayout) -> Stats:
+    """``stats`` with ACT's environment-state entry, the state's own when the layout has none."""
+    if layout.env_state_key is not None or OBS_ENV_STATE in stats or OBS_STATE not in stats:
+        return stats
+    return {**stats, OBS_ENV_STATE: stats[OBS_STATE]}
+
+
+def _inputs(columns: dict[str, Any], layout: FeatureLayout, to_tensor) -> dict[str, torch.Tensor]:
+    """ACT's two observation inputs from release columns (the state twice, state-only)."""
+    state = to_tensor(columns, layout.state_key)
+    env = state if layout.env_state_key is None else to_tensor(columns, layout.env_state_key)
+    return {OBS_STATE: state, OBS_ENV_STATE: env}
+
+
 def _to_lerobot(obs: dict[str, Any], layout: FeatureLayout) -> dict[str, torch.Tensor]:
-    keys = [layout.state_key, layout.env_state_key]
-    return {layout.lerobot_name(k): torch.from_numpy(as_numpy(obs, k, layout.dims[k])) for k in keys}
+    return _inputs(obs, layout, lambda c, k: torch.from_numpy(as_numpy(c, k, layout.dims[k])))
 
 
 class ActTrainable(TrainablePolicy):
@@ -173,12 +197,13 @@ class ActTrainable(TrainablePolicy):
         self.layout = layout
         self.lerobot_cfg = _lerobot_config(cfg, layout, device)
         self.module = self.policy = ACTPolicy(self.lerobot_cfg)
-        self.pre, self.post = make_pre_post_processors(self.lerobot_cfg, dataset_stats=stats)
+        self.pre, self.post = make_pre_post_processors(self.lerobot_cfg,
+                                                       dataset_stats=with_env_stats(stats, layout))
 
     def batches(self, data: EpisodeArrays) -> ChunkSource:
         lay = self.layout
-        raw = {lay.lerobot_name(k): torch.from_numpy(data.columns[k])
-               for k in (lay.state_key, lay.env_state_key, lay.action_key)}
+        raw = {**_inputs(data.columns, lay, lambda c, k: torch.from_numpy(c[k])),
+               ACTION: torch.from_numpy(data.columns[lay.action_key])}
         # The processor normalises element-wise, so normalising every frame once equals
         # normalising each gathered batch (bit for bit) and saves the per-step pipeline cost.
         with torch.no_grad():
@@ -230,6 +255,8 @@ class ActInference(InferencePolicy):
                 pre, post = make_pre_post_processors(
                     cfg, pretrained_path=str(folder),
                     preprocessor_overrides={"device_processor": {"device": device}})
+        if layout.env_state_key is None:
+            _check_state_copies(pre, what)
         return cls(policy, pre, post, layout)
 
     def normalization(self) -> dict[str, dict[str, np.ndarray]]:
@@ -267,6 +294,19 @@ class ActInference(InferencePolicy):
     def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         action = self.policy.select_action(self._batch(obs))  # (1, A) normalised, from queue / ensemble
         return self.post(action)[0].numpy()  # (A,)
+
+
+def _check_state_copies(pre, what: str) -> None:
+    """A state-only checkpoint feeds the state as both ACT inputs: one normaliser for both."""
+    found: dict[str, dict[str, np.ndarray]] = {}
+    for step in getattr(pre, "steps", ()):
+        for key, stats in (getattr(step, "stats", None) or {}).items():
+            if key in (OBS_STATE, OBS_ENV_STATE) and isinstance(stats, dict):
+                found[key] = {k: np.asarray(v, dtype=np.float64).reshape(-1) for k, v in stats.items()}
+    a, b = found.get(OBS_STATE), found.get(OBS_ENV_STATE)
+    if a is None or b is None or a.keys() != b.keys() or not all(np.array_equal(a[k], b[k]) for k in a):
+        raise IntegrityError(f"{what}: a state-only checkpoint must normalise its two copies of the state "
+                             "(robot state, environment state) with the same statistics")
 
 
 def _parse_config(raw: dict[str, Any]):

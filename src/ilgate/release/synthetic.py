@@ -121,3 +121,27 @@ def write_foreign_dataset(root: Path, n_episodes: int = 6, *, seed: int = 1, fps
         episodes.append({"observation.qpos": rng.standard_normal((length, 5)).astype(np.float32) + i,
                          "act": rng.standard_normal((length, 3)).astype(np.float32)})
     return write_dataset(root, features, episodes, fps=fps, task="push", repo_id="local/foreign")
+
+
+SO100_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper")
+
+
+def write_so100_dataset(root: Path, n_episodes: int = 10, *, seed: int = 2, fps: int = 30) -> Path:
+    """A LeRobot team's dataset as lerobot's own recorder writes one for an SO-100-style arm: six
+    absolute joint positions in degrees (the gripper one of them) as ``observation.state`` and
+    as the ``action`` target, named per joint; no environment state, no sidecar, no simulator."""
+    rng = np.random.default_rng(seed)
+    names = list(SO100_JOINTS)
+    features = {"observation.state": {"dtype": "float32", "shape": (6,), "names": names},
+                "action": {"dtype": "float32", "shape": (6,), "names": names}}
+    episodes = []
+    for i in range(n_episodes):
+        length = 12 + i % 5
+        t = np.linspace(0.0, 1.0, length)[:, None]
+        start = rng.uniform(-30, 30, 6)
+        goal = rng.uniform(-60, 60, 6)
+        target = start + (goal - start) * t  # (T, 6) degrees: a reach, the gripper closing
+        target[:, 5] = np.where(t[:, 0] > 0.6, 5.0, 35.0)
+        state = np.vstack([start, target[:-1]]) + rng.normal(0, 0.2, (length, 6))  # tracks one tick late
+        episodes.append({"observation.state": state.astype(np.float32), "action": target.astype(np.float32)})
+    return write_dataset(root, features, episodes, fps=fps, task="pick the cube", repo_id="local/so100")
