@@ -27,13 +27,13 @@ def train_command(
     ] = None,
     batch_size: Annotated[int | None, typer.Option("--batch-size", min=1, help="Frames per step.")] = None,
     config: Annotated[
-        Path | None, typer.Option("--config", help="TOML/JSON with \\[policy] and \\[train] tables.")
+        Path | None, typer.Option("--config", help="TOML/JSON with [policy] and [train] tables.")
     ] = None,
     device: Annotated[
         str | None,
         typer.Option(
             "--device",
-            help="auto (cuda when torch sees a GPU), cpu or cuda; overrides \\[train] device. Several "
+            help="auto (cuda when torch sees a GPU), cpu or cuda; overrides [train] device. Several "
             "GPUs (or CPU processes): accelerate launch --multi_gpu --num_processes N -m ilgate train ...",
         ),
     ] = None,
