@@ -102,6 +102,7 @@ def release():
     episodes = [SimpleNamespace(episode_index=i, seed=s, groups={"calibration_epoch": "cal0"}) for i, s in
                 enumerate((1_000_001,))]
     return SimpleNamespace(release_id="rel-s", task_card=card, episodes=episodes,
+                           schema_={card.action_key: SimpleNamespace(shape=[7])},
                            splits=SimpleNamespace(held_out={"test": {"calibration_epoch": ["cal2"]}}),
                            split_episodes=lambda s: [0])
 

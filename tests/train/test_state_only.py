@@ -81,3 +81,27 @@ def test_two_copies_with_different_statistics_are_refused():
     other = {"mean": torch.zeros(6), "std": torch.full((6,), 2.0)}
     with pytest.raises(IntegrityError, match="must normalise its two copies of the state"):
         _check_state_copies(_Pipe(same, other), "checkpoint x")
+
+
+def test_a_joint_space_release_is_refused_by_the_executor_in_one_line(so100, tmp_path, monkeypatch):
+    """Until the robot card (issue 20) the executor runs OSC_POSE deltas only; its zero-motion
+    fallback would command absolute joints to 0 degrees. So the gate run stops before any chunk
+    runs, with one Error line, and writes no report (before: a dimension mismatch mid-run)."""
+    ws, release, proc = so100
+    monkeypatch.chdir(ws.root)
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text("[policy]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in ACT_TINY.items())
+                   + "[train]\nsteps = 2\nbatch_size = 8\nval_every = 2\n")
+    trained = cli.invoke(app, ["train", "--stage", "bc", "--release", release.release_id, "--processor",
+                               proc.processor_id, "--config", str(cfg), "--no-progress", "--json"])
+    ckpt = json.loads(trained.stdout)["checkpoint_id"]
+    reports = sorted(p.name for p in ws.reports.iterdir())
+    res = cli.invoke(app, ["gate", "run", "--checkpoint", ckpt, "--only", "offline"])
+    assert res.exit_code == 1
+    errors = [line for line in res.stderr.splitlines() if line.startswith("Error: ")]
+    assert errors == [
+        f"Error: release {release.release_id}: its actions (action, 6 dimensions, controller 'unknown') are "
+        "not ilgate's OSC_POSE deltas (7 dimensions, gripper at 6), the only action space the chunk "
+        "executor runs: its fallback (zero motion, gripper held) is wrong for any other, so no gate that "
+        "executes chunks can judge this release yet"], res.stderr
+    assert "Traceback" not in res.output and sorted(p.name for p in ws.reports.iterdir()) == reports

@@ -66,6 +66,8 @@ from ilgate.runtime import (
 )
 
 GRIPPER = 6  # index of the gripper in ilgate's OSC_POSE action
+OSC_POSE_DIM = 7  # six pose deltas and the gripper
+EXECUTABLE_CONTROLLER = "OSC_POSE"  # the task card's controller whose actions the executor runs
 POSE = slice(0, 6)  # the motion part: what "zero motion" and the jump metrics are about
 OPEN = -1.0  # robosuite gripper command: -1 open
 
@@ -288,6 +290,23 @@ def timing_contract(
     return derive_contract(manifest, ctx.release, ctx.release_path, keys(ctx)[0], opts)
 
 
+def check_executable(release: ReleaseManifest) -> None:
+    """The chunk executor runs ilgate's OSC_POSE delta actions only: its fallback is zero motion with
+    the gripper (action 6) held, which for absolute joint targets would command every joint to 0.
+    Any other action space is refused here, as one ConfigError, before a gate executes a chunk."""
+    card = release.task_card
+    feature = release.schema_.get(card.action_key)
+    dim = int(np.prod(feature.shape)) if feature is not None else (len(card.action_names) or None)
+    if card.controller != EXECUTABLE_CONTROLLER or dim != OSC_POSE_DIM:
+        raise ConfigError(
+            f"release {release.release_id}: its actions ({card.action_key}, {dim} dimensions, "
+            f"controller {card.controller!r}) are not ilgate's {EXECUTABLE_CONTROLLER} deltas "
+            f"({OSC_POSE_DIM} dimensions, gripper at {GRIPPER}), the only action space the chunk "
+            "executor runs: its fallback (zero motion, gripper held) is wrong for any other, so no gate "
+            "that executes chunks can judge this release yet"
+        )
+
+
 def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_path: Path, state_key: str,
                     opts: TimingOptions) -> TimingContract:
     """What a checkpoint of ``release`` executes under, from its manifest and the timing options.
@@ -296,6 +315,7 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
     the release's train split and ``opts`` (``TimingOptions()`` for the defaults).
     """
     card = release.task_card
+    check_executable(release)
     hz = float(card.fps)
     h_o, k, h_e, aggregate, coeff = timing(m)
     every = opts.request_every or h_e
@@ -321,7 +341,7 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
     cfg_hash = config_hash(m)
     executor = ExecutorConfig(
         clock_domain=SIM_CLOCK, control_period=period, controller_mode=ControllerMode.OSC_POSE_DELTA,
-        action_dim=len(card.action_names) or 7, gripper_index=GRIPPER, initial_gripper=OPEN,
+        action_dim=OSC_POSE_DIM, gripper_index=GRIPPER, initial_gripper=OPEN,
         max_age=age_limit, state_threshold=opts.state_threshold if scale else None, state_scale=scale,
         # ExecutorConfig.state_step is per control period of age; here one period is one tick.
         state_step=step, aggregate=aggregate, aggregation_lambda=lam, deadline=deadline_s,
