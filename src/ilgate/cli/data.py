@@ -56,6 +56,9 @@ def freeze(
     ] = None,
     state_key: Annotated[str | None, typer.Option(help="Proprioception column.")] = None,
     env_state_key: Annotated[str | None, typer.Option(help="Object-state column.")] = None,
+    robot_card: Annotated[Path | None, typer.Option(
+        "--robot-card", help="TOML: what the actions mean (action_kind, units, grippers, optional names, "
+                             "limits, fps); hashed into the release.")] = None,
     follow_symlinks: Annotated[
         bool,
         typer.Option(
@@ -73,7 +76,8 @@ def freeze(
         split_by=keys, val=_held("--val", val), test=_held("--test", test), splits_file=splits
     )
     options = FreezeOptions(split=request, groups_file=groups, parent=parent, action_key=action_key,
-                            state_key=state_key, env_state_key=env_state_key, follow_symlinks=follow_symlinks)
+                            state_key=state_key, env_state_key=env_state_key, follow_symlinks=follow_symlinks,
+                            robot_card=robot_card)
     manifest = freeze_dataset(workspace(store), directory, options)
     emit(as_json, {"release_id": manifest.release_id, "rule": manifest.splits.rule,
                    "episodes": {s: len(e) for s, e in manifest.splits.episodes.items()},

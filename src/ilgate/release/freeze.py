@@ -14,13 +14,18 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from ilgate.errors import IntegrityError, UsageError
+import numpy as np
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from ilgate.errors import DatasetError, IntegrityError, UsageError
 from ilgate.fsio import atomic_write_bytes
 from ilgate.hashing import canonical, digest, pretty_json
 from ilgate.release.blobs import BlobWriters
-from ilgate.release.manifest import Episode, ReleaseManifest, release_id_for
+from ilgate.release.manifest import Episode, ReleaseManifest, TaskCard, release_id_for
+from ilgate.release.robot import card_from, check_limits, read_card_file
 from ilgate.release.scan import scan_data
-from ilgate.release.source import episode_info, open_source, task_card_for
+from ilgate.release.source import DatasetSource, episode_info, open_source, task_card_for
 from ilgate.release.splits import SplitRequest, make_splits, split_groups, split_of
 from ilgate.release.store import Staging, tree_problems
 from ilgate.workspace import Workspace
@@ -39,6 +44,7 @@ class FreezeOptions:
     env_state_key: str | None = None
     jobs: int | None = None  # hashing threads (1: the scan's own thread); None: the CPUs this process may use
     follow_symlinks: bool = False  # read files that resolve outside the dataset folder (hub caches)
+    robot_card: Path | None = None  # a robot card file (ilgate.release.robot), checked against the data
 
 
 def freeze_dataset(
@@ -49,6 +55,8 @@ def freeze_dataset(
     parent = parent_manifest.release_id if parent_manifest else None
     card = task_card_for(src, action_key=options.action_key, state_key=options.state_key,
                          env_state_key=options.env_state_key)
+    if options.robot_card is not None:
+        card = with_robot_card(src, card, options.robot_card)
     infos = episode_info(src, options.groups_file)
     request = options.split
     if options.inherit_split:
@@ -100,6 +108,37 @@ def freeze_dataset(
             staging.commit(release_id)
             atomic_write_bytes(ws.manifest_path(KIND, release_id), text.result())
     return manifest
+
+
+def with_robot_card(src: DatasetSource, card: TaskCard, path: Path) -> TaskCard:
+    """``card`` with the robot card at ``path``, checked against the dataset (DatasetError)."""
+    given = src.features[card.action_key].names  # info.json's, when they are one string per dimension
+    names = given if isinstance(given, list) and len(given) == src.dim(card.action_key) \
+        and all(isinstance(n, str) for n in given) else None
+    robot = card_from(read_card_file(path), source=f"robot card {path}", action_key=card.action_key,
+                      dim=src.dim(card.action_key), data_names=names, fps=src.fps)
+    if robot.limits:
+        lo, hi = action_range(src, card.action_key)
+        check_limits(robot, lo, hi, source=f"robot card {path}", what="the recorded actions")
+    units = ", ".join(f"{n} {u}" for n, u in zip(robot.names, robot.units, strict=True))
+    return card.model_copy(update={"robot_card": robot, "action_names": list(robot.names),
+                                   "action_units": card.action_units or f"{robot.action_kind}: {units}"})
+
+
+def action_range(src: DatasetSource, key: str) -> tuple[list[float], list[float]]:
+    """Per-dimension min and max of column ``key`` over every frame of the dataset (all splits)."""
+    lo = hi = None
+    for rel in src.data_files:
+        column = pq.read_table(src.root / rel, columns=[key]).column(key)
+        values = np.asarray(pc.list_flatten(column).to_numpy(zero_copy_only=False), dtype=np.float64)
+        if values.size == 0:
+            continue
+        values = values.reshape(-1, src.dim(key))
+        a, b = values.min(axis=0), values.max(axis=0)
+        lo, hi = (a, b) if lo is None else (np.minimum(lo, a), np.maximum(hi, b))
+    if lo is None:
+        raise DatasetError(f"{src.root}: no frames of {key!r} to check the robot card's limits against")
+    return lo.tolist(), hi.tolist()
 
 
 def available_cpus() -> int:

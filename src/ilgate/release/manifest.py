@@ -9,9 +9,17 @@ from __future__ import annotations
 
 from typing import Any, Final, Literal
 
-from pydantic import ConfigDict, Field, field_validator
+from pydantic import (
+    ConfigDict,
+    Field,
+    SerializationInfo,
+    SerializerFunctionWrapHandler,
+    field_validator,
+    model_serializer,
+)
 
 from ilgate.hashing import digest, digest_without, short_id
+from ilgate.release.robot import RobotCard
 from ilgate.verdicts import Frozen
 
 SplitName = Literal["train", "val", "test"]
@@ -71,6 +79,17 @@ class TaskCard(Frozen):
     init_bins: dict[str, list[float]] = Field(
         default_factory=dict, description="initial-state bin -> [x_lo, x_hi, y_lo, y_hi] of the object")
     safety: SafetyCard | None = Field(None, description="projection limits (None when unknown)")
+    robot_card: RobotCard | None = Field(
+        None, description="what the action numbers mean (ilgate.release.robot; None: not given)")
+
+    @model_serializer(mode="wrap")
+    def _without_absent_card(self, handler: SerializerFunctionWrapHandler, info: SerializationInfo):
+        # A card that was never given is not written, so releases frozen before cards existed keep
+        # their content, and so their ids.
+        out = handler(self)
+        if isinstance(out, dict) and out.get("robot_card", 0) is None:
+            out.pop("robot_card")
+        return out
 
     @field_validator("fps")
     @classmethod
