@@ -9,7 +9,6 @@ Sizes are small but real so it fits in 15 minutes on 2 cores; the full-size run 
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import subprocess
@@ -19,6 +18,7 @@ from pathlib import Path
 
 from rich.console import Console
 
+from ilgate.fsio import loads_json
 from ilgate.gates.config import load_gate_file
 from ilgate.ladder.presets import DEFAULT_STAGES
 from ilgate.statistics import episodes_for
@@ -84,7 +84,7 @@ def ilgate(*args: str, ok=(0,)) -> dict:
         console.print(f"[red]ilgate {args[0]} exited {proc.returncode}[/]")
         sys.exit(proc.returncode)
     lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
-    return json.loads(lines[-1]) if lines else {}
+    return loads_json(lines[-1]) if lines else {}
 
 
 def _dagger_line(out: dict) -> str:
@@ -92,7 +92,7 @@ def _dagger_line(out: dict) -> str:
     path = Path(out.get("report_path", ""))
     if not out.get("rounds") or not path.is_file():
         return "no round ran"
-    rec = json.loads(path.read_text())["rounds"][0]
+    rec = loads_json(path.read_bytes())["rounds"][0]
     s, gain = rec["signals"], rec.get("gain")
     before, after = s.get("success_rate_baseline"), s.get("success_rate")
     text = (

@@ -1,20 +1,31 @@
-"""Atomic, durable file writes: a file appears whole or not at all, and stays after a power loss.
+"""Files in and out: atomic, durable writes, and the one reader of every JSON and TOML document.
 
 Durability on POSIX takes two fsyncs: the file's data before the rename that publishes it, and
 the directory after it (a directory holds the names; until it is synced a crash may forget the
 rename, or keep the name and lose the bytes on some file systems).
+
+Reading: every JSON or TOML document ilgate reads (its own manifests, reports, decisions and
+ledger lines; a dataset's meta files; gate files, train configs, trusted keys) goes through
+:func:`loads_json` / :func:`loads_toml`, which refuse what ilgate never writes and what would
+otherwise end in a traceback further on: nesting deeper than :data:`MAX_DEPTH`, invalid UTF-8,
+integers too long to convert, and (unless asked) NaN, Infinity and numbers that overflow to inf.
 """
 
 from __future__ import annotations
 
 import errno
+import json
+import math
 import os
 import shutil
 import socket
+import sys
 import tempfile
+import tomllib
 from pathlib import Path
 from typing import Any
 
+from ilgate.errors import IlgateError
 from ilgate.hashing import pretty_json
 
 
@@ -144,3 +155,168 @@ def sweep_dead_stagings(parent: Path, kind: str) -> list[Path]:
             shutil.rmtree(folder, ignore_errors=True)
             removed.append(folder)
     return removed
+
+
+# ---- reading JSON and TOML ---------------------------------------------------------------------
+# The deepest document ilgate writes is a report.json, 9 levels (processor manifests and lerobot's
+# processor files: 7). 64 leaves room for growth and stays far below the ~1000 Python frames the
+# recursive code that reads a document afterwards (hashing, pydantic, json.dumps) may use.
+MAX_DEPTH = 64
+
+
+class RefusedJSON(json.JSONDecodeError):
+    """JSON that parses but that ilgate refuses (too deep, not finite, not UTF-8): a
+    ``json.JSONDecodeError``, so a reader that handles bad JSON handles it too."""
+
+    def __init__(self, msg: str, doc: str = "", pos: int = 0):
+        super().__init__(msg, doc, pos)
+        self.args = (msg,)
+
+    def __str__(self) -> str:
+        return self.msg
+
+
+def _depth_and_finite(value: Any, finite: bool) -> str | None:
+    """Why ``value`` is refused (deeper than MAX_DEPTH, or a non-finite float), or None.
+
+    Breadth first and without recursion; a node's items are looked into only when ``map(type, …)``
+    finds a container or a float among them, so a multi-MB report of number lists costs a fraction
+    of its json.loads (see loads_json).
+    """
+    level, depth = ([value] if type(value) is dict or type(value) is list else []), 0
+    if finite and type(value) is float and not math.isfinite(value):
+        return f"the document ({value}) is not a finite number"
+    while level:
+        depth += 1
+        if depth > MAX_DEPTH:
+            return f"nested deeper than {MAX_DEPTH} levels"
+        below: list[Any] = []
+        for node in level:
+            items = node.values() if type(node) is dict else node
+            kinds = set(map(type, items))
+            if finite and float in kinds and not _all_finite(items, kinds):
+                return f"{_non_finite_at(value) or 'a value'} is not a finite number"
+            if dict in kinds or list in kinds:
+                below.extend(x for x in items if type(x) is dict or type(x) is list)
+        level = below
+    return None
+
+
+_NUMBERS = frozenset({float, int, bool})
+
+
+def _all_finite(items: Any, kinds: set[type]) -> bool:
+    """No NaN or infinity among the floats in ``items``. A sum of numbers is finite only when each
+    one is, so a list of numbers (the bulk of a report) takes one C-level sum."""
+    if kinds <= _NUMBERS:
+        try:
+            if math.isfinite(sum(items)):
+                return True
+        except OverflowError:  # an int too large for a float: look at each value
+            pass
+    return all(math.isfinite(x) for x in items if type(x) is float)
+
+
+def _non_finite_at(node: Any, path: str = "") -> str | None:
+    """Where the first non-finite float under ``node`` is, e.g. ``features.x.shape[0] (inf)``
+    (recursive, but only ever called on a document already found no deeper than MAX_DEPTH)."""
+    pairs = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
+    for key, x in pairs:
+        here = (f"{path}.{key}" if path else str(key)) if isinstance(node, dict) else f"{path}[{key}]"
+        if isinstance(x, float) and not math.isfinite(x):
+            return f"{here} ({x})"
+        found = _non_finite_at(x, here)
+        if found:
+            return found
+    return None
+
+
+def _long_integer() -> str:
+    return f"an integer has more than {sys.get_int_max_str_digits()} digits"
+
+
+def loads_json(data: str | bytes, *, finite: bool = True) -> Any:
+    """``json.loads`` for documents ilgate reads; what it refuses raises a ``json.JSONDecodeError``
+    (RefusedJSON), so it drops in where ``json.loads`` was.
+
+    Bytes must be UTF-8 (ilgate writes nothing else; json.loads would also guess UTF-16/32).
+    Nesting is bounded twice: the parser's own RecursionError (json's C scanner stops at its C
+    recursion limit, ~1500 levels in 3.12 whatever sys.getrecursionlimit() says; tomllib at the
+    Python limit) is caught right at the call, where the stack has unwound, so it costs nothing on
+    the good path and is reliable under pytest or a lowered limit; and the parsed value is then
+    walked once for MAX_DEPTH, since a document the C scanner accepts at 1,000 levels would still
+    exhaust the Python stack of whatever reads it next.
+    """
+    if isinstance(data, bytes | bytearray):
+        try:
+            data = bytes(data).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise RefusedJSON(f"not UTF-8 (byte {exc.start})") from None
+    try:
+        value = json.loads(data, parse_constant=_refuse_constant if finite else None)
+    except RecursionError:
+        raise RefusedJSON(f"nested deeper than {MAX_DEPTH} levels") from None
+    except json.JSONDecodeError:
+        raise
+    except ValueError:  # an integer of more than sys.get_int_max_str_digits() digits
+        raise RefusedJSON(_long_integer()) from None
+    why = _depth_and_finite(value, finite)
+    if why:
+        raise RefusedJSON(why)
+    return value
+
+
+def _refuse_constant(name: str) -> float:
+    raise RefusedJSON(f"{name} is not a finite number")
+
+
+def loads_toml(text: str | bytes, *, finite: bool = True) -> dict[str, Any]:
+    """``tomllib.loads`` with the refusals of :func:`loads_json` (raised as TOMLDecodeError)."""
+    if isinstance(text, bytes | bytearray):
+        try:
+            text = bytes(text).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise tomllib.TOMLDecodeError(f"not UTF-8 (byte {exc.start})") from None
+    try:
+        value = tomllib.loads(text)
+    except RecursionError:
+        raise tomllib.TOMLDecodeError(f"nested deeper than {MAX_DEPTH} levels") from None
+    except tomllib.TOMLDecodeError:
+        raise
+    except ValueError:  # an integer of more than sys.get_int_max_str_digits() digits
+        raise tomllib.TOMLDecodeError(_long_integer()) from None
+    why = _depth_and_finite(value, finite)
+    if why:
+        raise tomllib.TOMLDecodeError(why)
+    return value
+
+
+def read_bytes(path: Path, what: str | None = None, error: type[IlgateError] = IlgateError) -> bytes:
+    """The bytes of ``path``; ``error`` naming it (``what``, default the path) when it cannot be read."""
+    try:
+        return Path(path).read_bytes()
+    except FileNotFoundError:
+        raise error(f"{what or path}: no such file") from None
+    except OSError as exc:
+        raise error(f"{what or path}: cannot be read ({exc.strerror or exc})") from None
+
+
+def read_json(path: Path, what: str | None = None, error: type[IlgateError] = IlgateError, *,
+              finite: bool = True) -> Any:
+    """The JSON document in ``path`` (see :func:`loads_json`); ``error("<what>: …")`` when it cannot
+    be read or is refused. ``what`` defaults to the path."""
+    data = read_bytes(path, what, error)
+    try:
+        return loads_json(data, finite=finite)
+    except json.JSONDecodeError as exc:
+        raise error(f"{what or path}: not valid JSON ({exc})") from None
+
+
+def read_toml(path: Path, what: str | None = None, error: type[IlgateError] = IlgateError, *,
+              finite: bool = True) -> dict[str, Any]:
+    """The TOML document in ``path`` (see :func:`loads_toml`), like :func:`read_json`."""
+    data = read_bytes(path, what, error)
+    try:
+        return loads_toml(data, finite=finite)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{what or path}: not valid TOML: {exc}") from None

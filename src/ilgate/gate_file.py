@@ -27,26 +27,33 @@ and a missing owner becomes the gate's own.
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping, Sequence
 from typing import Any, TypeVar
 
 from pydantic import ConfigDict, Field, SerializeAsAny, ValidationError
 
 from ilgate.errors import ConfigError
+from ilgate.fsio import loads_toml
 from ilgate.verdicts import Frozen, Threshold
 
 COMMON_KEYS = ("name", "owner", "threshold")  # every gate's; the rest of a [[gate]] table is its options
 
 
+# Every seed a gate file gives: numpy's and torch's seeding all take a 32-bit unsigned value.
+SEED_LIMIT = 2**32
+
+
 class GateOptions(Frozen):
-    """A gate's own settings from the gate file; each gate subclasses this (unknown keys refused)."""
+    """A gate's own settings from the gate file; each gate subclasses this (unknown keys refused,
+    and every float finite: TOML has nan and inf, and 1e400 reads as inf)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class UncheckedOptions(GateOptions):
     """A gate's own keys as the file writes them, before the gate's Options model has checked them."""
 
-    model_config = ConfigDict(frozen=True, extra="allow")
+    model_config = ConfigDict(frozen=True, extra="allow", allow_inf_nan=False)
 
     def as_written(self) -> dict[str, Any]:
         return dict(self.model_extra or {})
@@ -153,15 +160,17 @@ def _ladder_table(raw: Any, source: str) -> tuple[str, bool]:
     return name, allow
 
 
-def parse_gate_file(text: str, source: str = "<gate file>", known: Sequence[str] = ()) -> GateFile:
-    """The gate file in ``text`` (ConfigError naming ``source`` when it is not one).
+def parse_gate_file(text: str | bytes, source: str = "<gate file>", known: Sequence[str] = ()) -> GateFile:
+    """The gate file in ``text`` (ConfigError naming ``source`` when it is not one; bytes must be
+    UTF-8). Everything is checked here, before any gate runs: a non-finite number is refused by
+    the model that holds it (Threshold, the gate's Options), so the message names gate and key.
 
     known: the names a gate may have (the gates' registry passes its names down as data); empty:
     any name, as ``gate check`` reads the snapshot of a file the runner accepted.
     """
     try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+        raw = loads_toml(text, finite=False)
+    except ValueError as exc:  # tomllib.TOMLDecodeError
         raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
     unknown = set(raw) - {"ladder", "gate"}
     if unknown:

@@ -20,7 +20,7 @@ import numpy as np
 from pydantic import Field, ValidationError, field_validator
 
 from ilgate.errors import ConfigError, IntegrityError
-from ilgate.fsio import atomic_write_json
+from ilgate.fsio import atomic_write_json, loads_json, loads_toml
 from ilgate.hashing import canonical, digest_without, sha256_bytes, short_id
 from ilgate.release.frames import read_frames
 from ilgate.release.freeze import load_release, verify_release
@@ -222,11 +222,11 @@ def read_config(path: Path | None) -> ProcessorConfig:
         return ProcessorConfig()
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-        raw = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
+        data = path.read_bytes()
+        raw = loads_toml(data) if path.suffix.lower() == ".toml" else loads_json(data)
         return ProcessorConfig.model_validate(raw)
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read processor config: {exc}") from exc
+        raise ConfigError(f"{path}: cannot read processor config: {exc.strerror or exc}") from exc
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
         raise ConfigError(f"{path}: not valid {path.suffix.lstrip('.') or 'JSON'}: {exc}") from exc
     except ValidationError as exc:

@@ -63,6 +63,9 @@ class Verdict(StrEnum):
 class Threshold(Frozen):
     """One bound on one metric, as written in the gate file."""
 
+    # TOML has nan and inf (and 1e400 reads as inf): a bound that is not finite judges nothing.
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
     metric: str = Field(description="metric name as the gate reports it, e.g. 'success_rate.bin.x0y1'")
     lower: float | None = Field(None, description="value bound: the metric must be >= lower")
     upper: float | None = Field(None, description="value bound: the metric must be <= upper")

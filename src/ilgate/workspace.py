@@ -7,7 +7,6 @@ Its content-addressed store defaults to ``<root>/.ilgate`` and can be moved with
 
 from __future__ import annotations
 
-import json
 import os
 import re
 from dataclasses import dataclass
@@ -16,7 +15,7 @@ from pathlib import Path
 from typing import TypeVar
 
 from ilgate.errors import IntegrityError, NotFoundError, WorkspaceError
-from ilgate.fsio import atomic_write_text
+from ilgate.fsio import atomic_write_text, loads_json
 
 M = TypeVar("M")
 STORE_ENV = "ILGATE_STORE"
@@ -110,7 +109,7 @@ class Workspace:
         """
         path = self.resolve_manifest(kind, ident)
         try:
-            manifest = model.model_validate(json.loads(path.read_text(encoding="utf-8")))
+            manifest = model.model_validate(loads_json(path.read_bytes()))
         except (OSError, ValueError) as exc:  # JSON and pydantic validation errors are ValueErrors
             raise IntegrityError(f"{path}: not a readable {kind.rstrip('s')} manifest: "
                                  f"{' '.join(str(exc).split())[:300]}") from exc

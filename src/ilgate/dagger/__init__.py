@@ -39,7 +39,6 @@ measurement of a person; the hardware number comes from the trial card's rehears
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from collections.abc import Sequence
@@ -62,7 +61,7 @@ from ilgate.dagger.records import (
 from ilgate.dagger.report import markdown, plot
 from ilgate.dagger.seeds import DAGGER_SEED, check_disjoint, dagger_seeds, evaluation_seed_blocks
 from ilgate.errors import DatasetError, IlgateError, UsageError
-from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
+from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text, loads_json
 from ilgate.gate_file import GateFile
 from ilgate.gates.base import ProgressFactory, no_progress
 from ilgate.gates.closed_loop import rollout
@@ -395,7 +394,7 @@ def _one_round(ws: Workspace, task: Task, current: LoadedPolicy, r: int, opts: D
                          headroom=opts.rounds * opts.episodes)
     folder = ws.scratch() / "dagger" / f"{dagger_id}-round{r}"
     if (folder / META).is_file():  # written whole by an interrupted run: the same rollouts again
-        facts = json.loads((folder / META).read_text(encoding="utf-8"))
+        facts = loads_json((folder / META).read_bytes())
         rolled = _Rollouts(episodes=[], facts=facts, labelling_s=0.0, rollout_s=0.0)
         wall.update(rollout=0.0, labelling=0.0, write=0.0)
     else:
@@ -474,7 +473,7 @@ def _read_journal(path: Path) -> list[RoundRecord]:
     if not path.is_file():
         return []
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = loads_json(path.read_bytes())
         return [RoundRecord.model_validate(r) for r in data.get("rounds", [])]
     except (ValueError, TypeError) as exc:
         raise IlgateError(f"{path}: not a DAgger journal ({exc}); remove it to start the run over") from exc

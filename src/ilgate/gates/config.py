@@ -57,7 +57,7 @@ def check_gate_file(gate_file: GateFile, source: str = "<gate file>",
     return gate_file.model_copy(update={"gates": tuple(gates)})
 
 
-def parse_gate_text(text: str, source: str = "<gate file>",
+def parse_gate_text(text: str | bytes, source: str = "<gate file>",
                     registry: Mapping[str, Gate] | None = None) -> GateFile:
     """Parse and check: the gate file the runner runs."""
     registry = GATES if registry is None else registry
@@ -66,6 +66,10 @@ def parse_gate_text(text: str, source: str = "<gate file>",
 
 def load_gate_file(path: Path, registry: Mapping[str, Gate] | None = None) -> GateFile:
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"gate file {path} does not exist (`ilgate init` writes the default)")
-    return parse_gate_text(path.read_text(encoding="utf-8"), source=str(path), registry=registry)
+    try:
+        text = path.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"gate file {path} does not exist (`ilgate init` writes the default)") from None
+    except OSError as exc:  # a folder, unreadable, a name too long
+        raise ConfigError(f"gate file {path}: {exc.strerror or exc}") from None
+    return parse_gate_text(text, source=str(path), registry=registry)

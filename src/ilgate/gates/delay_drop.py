@@ -46,6 +46,7 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from ilgate.fsio import atomic_write_json
+from ilgate.gate_file import SEED_LIMIT
 from ilgate.gates.base import Gate, GateSummary, Metric, RunContext
 from ilgate.gates.closed_loop import REASONS, Episode, default_fault_seed, episode_epoch, rollout
 from ilgate.gates.timing import (
@@ -71,7 +72,8 @@ MEASURED_FILE = "measured_latency.unhashed.json"
 
 
 class DelayDropOptions(TimingOptions):
-    seed: int = Field(2_000_000, ge=0, description="first episode seed (release seeds are skipped)")
+    seed: int = Field(2_000_000, ge=0, lt=SEED_LIMIT,
+                      description="first episode seed (release seeds are skipped)")
     episodes: int = Field(2, ge=1, description="episodes per fault profile (the same seeds in every profile)")
     horizon: int | None = Field(None, ge=1, description="max control steps (None: the task card's)")
     latency_steps: list[int] = Field(

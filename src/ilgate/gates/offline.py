@@ -47,6 +47,7 @@ import numpy as np
 from pydantic import Field
 
 from ilgate.errors import DatasetError, IlgateError
+from ilgate.gate_file import SEED_LIMIT
 from ilgate.gates.base import Gate, GateOptions, GateResult, GateStatus, Metric, Metrics, RunContext
 from ilgate.gates.rung import uses_vae
 from ilgate.gates.timing import TimingContract, TimingOptions, keys, timing_contract
@@ -64,7 +65,8 @@ PHASE_COLUMN = "phase"
 
 
 class OfflineOptions(GateOptions):
-    seed: int = Field(0, description="seed of the test-frame sample (same frames for both arms)")
+    seed: int = Field(0, ge=0, lt=SEED_LIMIT,
+                      description="seed of the test-frame sample (same frames for both arms)")
     frames: int = Field(200, ge=1, description="test frames sampled; all of them when fewer exist")
     trace_frames: int = Field(100, ge=0, description="frames of the first test episode in the action trace")
     position_scale_m: float = Field(

@@ -41,6 +41,7 @@ import numpy as np
 from pydantic import Field
 
 from ilgate.errors import ConfigError
+from ilgate.gate_file import SEED_LIMIT
 from ilgate.gates.base import Gate, GateSummary, Metric, RunContext
 from ilgate.gates.closed_loop import rollout
 from ilgate.gates.ood import OodScorer
@@ -71,7 +72,8 @@ from ilgate.verdicts import GateResult, GateStatus
 
 
 class ShadowOptions(TimingOptions):
-    seed: int = Field(3_000_000, ge=0, description="first episode seed (release seeds are skipped)")
+    seed: int = Field(3_000_000, ge=0, lt=SEED_LIMIT,
+                      description="first episode seed (release seeds are skipped)")
     episodes: int = Field(2, ge=1, description="shadow episodes")
     horizon: int | None = Field(None, ge=1, description="max control steps (None: the task card's)")
     baseline: Literal["auto", "expert", "checkpoint"] = Field(

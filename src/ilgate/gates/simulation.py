@@ -23,7 +23,6 @@ tracker) each failed rollout reached.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +30,8 @@ import numpy as np
 from pydantic import Field
 
 from ilgate.errors import ConfigError
+from ilgate.fsio import loads_json
+from ilgate.gate_file import SEED_LIMIT
 from ilgate.gates.base import Gate, GateSummary, Metric, Metrics, RunContext
 from ilgate.gates.closed_loop import REASONS, Episode, episode_epoch, rollout
 from ilgate.gates.rung import is_plain_bc, uses_vae
@@ -55,7 +56,8 @@ __all__ = ["SimulationGate", "SimulationOptions", "SimulationSummary", "EpisodeO
            "wilson"]
 
 class SimulationOptions(TimingOptions):
-    seed: int = Field(1_000_000, ge=0, description="first evaluation seed (release seeds are skipped)")
+    seed: int = Field(1_000_000, ge=0, lt=SEED_LIMIT,
+                      description="first evaluation seed (release seeds are skipped)")
     episodes: int = Field(20, ge=1, description="rollouts per arm")
     scene: str = Field("default", description="simulator scene variant")
     horizon: int | None = Field(None, ge=1, description="max control steps (None: the task card's)")
@@ -306,7 +308,7 @@ class SimulationGate(Gate):
         episodes = artifacts_dir / f"{EPISODES_ARTIFACT}.json"
         if result.status == GateStatus.SKIPPED or not episodes.is_file():
             return None
-        rows = json.loads(episodes.read_text(encoding="utf-8")).get("candidate", [])
+        rows = loads_json(episodes.read_bytes()).get("candidate", [])
         return SimulationSummary(episodes=tuple(
             EpisodeOutcome(seed=r["seed"], init_bin=r["init_bin"], success=r["success"]) for r in rows))
 

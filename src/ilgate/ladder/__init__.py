@@ -28,7 +28,6 @@ and the bound it missed.
 
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -38,7 +37,7 @@ from typing import Any, Literal
 from ilgate.dagger import check_labellable, make_options, run_dagger
 from ilgate.decision import FIRST_APPROVAL, Decision
 from ilgate.errors import IlgateError, NotFoundError, UsageError
-from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
+from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text, loads_json
 from ilgate.gates.base import ProgressFactory, no_progress
 from ilgate.gates.rung import is_plain_bc, uses_vae
 from ilgate.gates.runner import RunOutcome, load_inputs, run_gates
@@ -239,7 +238,7 @@ def _representative(runs: list[SeedRun]) -> SeedRun:
 
 def _blocking(decision_path: Path) -> str:
     try:
-        blocking = json.loads(decision_path.read_text()).get("blocking") or []
+        blocking = loads_json(decision_path.read_bytes()).get("blocking") or []
     except (OSError, ValueError):
         return ""
     return "; ".join(blocking)
@@ -399,7 +398,7 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
             row["missed"] = verdict.missed
         if verdict.first_approval:
             row["gain"] = None  # written as null in ladder.json: nothing below it to gain over
-            decision = Decision.model_validate_json(rep.decision_path.read_text())
+            decision = Decision.model_validate(loads_json(rep.decision_path.read_bytes()))
             record_promotion(ledger, decision, rep.decision_path, rel_path(ws.root, rep.decision_path),
                              signing_key)
             final_decision = rep.decision_path

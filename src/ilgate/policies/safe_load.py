@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from ilgate.errors import IlgateError, IntegrityError
+from ilgate.fsio import loads_json
 
 PROCESSOR_FILES = ("policy_preprocessor.json", "policy_postprocessor.json")
 # The lerobot processor steps ilgate's own checkpoints contain (act_family / window_family).
@@ -29,11 +30,11 @@ _STATE_FILE = re.compile(r"policy_(pre|post)processor_step_\d+_[a-z_]+\.safetens
 
 def _read_json(folder: Path, name: str, what: str) -> Any:
     try:
-        return json.loads((folder / name).read_text())
+        return loads_json((folder / name).read_bytes())
     except FileNotFoundError:
         raise IntegrityError(f"{what}: {name} is missing") from None
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise IntegrityError(f"{what}: {name} is not valid JSON") from None
+    except json.JSONDecodeError as exc:
+        raise IntegrityError(f"{what}: {name} is not valid JSON ({exc})") from None
 
 
 def check_processor_files(folder: Path, what: str) -> None:

@@ -17,6 +17,7 @@ import pyarrow.parquet as pq
 from pydantic import ValidationError
 
 from ilgate.errors import ConfigError, DatasetError
+from ilgate.fsio import loads_json
 from ilgate.release.manifest import SIDECAR, FeatureSchema, TaskCard
 
 INFO = "meta/info.json"
@@ -69,7 +70,7 @@ class DatasetSource:
 
 def _read_json(path: Path, what: str) -> Any:
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        return loads_json(path.read_bytes())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise DatasetError(f"{path}: cannot read {what}: {exc}") from exc
 
@@ -323,11 +324,11 @@ def read_episode_table(path: Path, what: str) -> dict[int, dict[str, Any]]:
     """episode index -> {column: value} from JSON ({"<ep>": {...}} or a list of rows) or CSV."""
     if not path.is_file():
         raise ConfigError(f"{path}: no such {what} file")
-    text = path.read_text(encoding="utf-8")
+    data_bytes = path.read_bytes()
     rows: list[dict[str, Any]]
     if path.suffix.lower() == ".json":
         try:
-            data = json.loads(text)
+            data = loads_json(data_bytes)
         except json.JSONDecodeError as exc:
             raise ConfigError(f"{path}: not valid JSON: {exc}") from exc
         if isinstance(data, dict):
@@ -340,6 +341,10 @@ def read_episode_table(path: Path, what: str) -> dict[int, dict[str, Any]]:
         else:
             raise ConfigError(f"{path}: expected an object keyed by episode index or a list of rows")
     else:
+        try:
+            text = data_bytes.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{path}: not UTF-8 (byte {exc.start})") from None
         rows = list(csv.DictReader(text.splitlines()))
         if rows and "episode_index" not in rows[0]:
             raise ConfigError(f"{path}: CSV needs an 'episode_index' column (columns: {', '.join(rows[0])})")

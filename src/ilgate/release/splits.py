@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ilgate.errors import SplitError, UsageError
+from ilgate.fsio import loads_json
 from ilgate.hashing import digest
 from ilgate.release.manifest import EXCLUDED, SPLITS, Exclusion, SplitManifest
 from ilgate.release.source import EpisodeInfo, read_episode_table
@@ -403,7 +404,7 @@ def _read_splits(path: Path) -> dict[int, str]:
     """{"<ep>": "train", ...}, {"train": [eps], ...}, or CSV episode_index,split."""
     if path.suffix.lower() == ".json" and path.is_file():
         try:
-            data = json.loads(path.read_text(encoding="utf-8"))
+            data = loads_json(path.read_bytes())
         except json.JSONDecodeError as exc:
             raise SplitError(f"{path}: not valid JSON: {exc}") from exc
         if isinstance(data, dict) and data and set(data) <= {*SPLITS, EXCLUDED}:

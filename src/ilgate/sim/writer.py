@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from ilgate.errors import DatasetError, UsageError
-from ilgate.fsio import atomic_write_json
+from ilgate.fsio import atomic_write_json, loads_json
 from ilgate.release.manifest import SIDECAR, TaskCard
 from ilgate.sim.tasks import (
     ACTION_KEY,
@@ -78,7 +78,7 @@ def canonical_metadata(root: Path) -> None:
     path = Path(root) / STATS
     if path.is_file():
         try:
-            stats = json.loads(path.read_text(encoding="utf-8"))
+            stats = loads_json(path.read_bytes(), finite=False)
         except json.JSONDecodeError as exc:
             raise DatasetError(f"{path}: lerobot wrote stats that are not JSON: {exc}") from exc
         atomic_write_json(path, stats)

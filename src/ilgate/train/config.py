@@ -12,7 +12,6 @@ Every field either side is checked; an unknown one is an error naming it.
 
 from __future__ import annotations
 
-import json
 import tomllib
 from pathlib import Path
 from typing import Any, Literal
@@ -20,6 +19,7 @@ from typing import Any, Literal
 from pydantic import Field, ValidationError
 
 from ilgate.errors import ConfigError
+from ilgate.fsio import loads_json, loads_toml
 from ilgate.train.devices import resolve_device
 from ilgate.verdicts import Frozen
 
@@ -65,9 +65,11 @@ def load_config_file(path: Path) -> dict[str, dict[str, Any]]:
         raise ConfigError(f"config file {path} does not exist")
     try:
         if path.suffix.lower() == ".json":
-            data = json.loads(path.read_text(encoding="utf-8"))
+            data = loads_json(path.read_bytes())
         else:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
+            data = loads_toml(path.read_bytes())
+    except OSError as exc:
+        raise ConfigError(f"config file {path}: {exc.strerror or exc}") from None
     except (ValueError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(
             f"{path} is not valid {'JSON' if path.suffix == '.json' else 'TOML'}: {exc}"

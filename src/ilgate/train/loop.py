@@ -16,7 +16,6 @@ never from the release's `meta/stats.json`, which lerobot computes over all epis
 from __future__ import annotations
 
 import contextlib
-import json
 import platform
 import resource
 import signal
@@ -33,7 +32,7 @@ from pydantic import BaseModel
 
 import ilgate
 from ilgate.errors import ConfigError, IlgateError
-from ilgate.fsio import atomic_write_json
+from ilgate.fsio import atomic_write_json, loads_json
 from ilgate.hashing import digest, short_id
 from ilgate.policies import REGISTRY
 from ilgate.policies.base import BatchSource, FeatureLayout, Stage, Timing, TrainablePolicy
@@ -453,7 +452,7 @@ def _published(run: _Run, manifest: CheckpointManifest | None) -> CheckpointMani
 def _finished(ws: Workspace, done) -> CheckpointManifest | None:
     """The checkpoint a finished run wrote, if it is still intact; else None (train again)."""
     try:
-        checkpoint_id = json.loads(done.read_text(encoding="utf-8"))["checkpoint_id"]
+        checkpoint_id = loads_json(done.read_bytes())["checkpoint_id"]
         manifest = read_manifest(ws, checkpoint_id)
         verify_folder(ws.checkpoint_dir(manifest.checkpoint_id), manifest.files, manifest.checkpoint_id)
     except (IlgateError, LookupError, TypeError, ValueError):  # unreadable or not an object: train again

@@ -21,7 +21,7 @@ from safetensors.torch import load as load_tensors
 from safetensors.torch import save as save_tensors
 
 from ilgate.errors import IntegrityError
-from ilgate.fsio import atomic_write_bytes, atomic_write_text
+from ilgate.fsio import atomic_write_bytes, atomic_write_text, loads_json
 from ilgate.hashing import file_sha256
 
 STATE_FILE = "state.json"
@@ -66,7 +66,7 @@ def load_state(run_dir: Path, module: torch.nn.Module, opt: torch.optim.Optimize
     if not path.is_file():
         return None
     try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
+        meta = loads_json(path.read_bytes())
         name, sha = meta["tensors"], meta["tensors_sha256"]
         if not isinstance(name, str) or not _TENSORS.fullmatch(name):
             raise ValueError(f"it names tensor file {str(name)[:80]!r}")
