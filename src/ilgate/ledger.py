@@ -40,7 +40,7 @@ from pydantic import Field, ValidationError, model_validator
 
 from ilgate.decision import Decision, LedgerPosition, RollbackTarget, Signature, write_decision
 from ilgate.errors import IlgateWarning, IntegrityError
-from ilgate.fsio import append_line, atomic_write_bytes
+from ilgate.fsio import append_line, atomic_write_bytes, loads_json
 from ilgate.hashing import canonical_json, digest_without, sha256_bytes
 from ilgate.signing import SigningKey, statement, verify
 from ilgate.verdicts import Frozen
@@ -143,7 +143,7 @@ class Ledger:
         if not tail:
             return out, None
         try:
-            json.loads(tail)
+            loads_json(tail)
         except (json.JSONDecodeError, UnicodeDecodeError):
             # No prefix of a JSON object is one: this is a write that did not finish.
             return out, TornTail(offset=tail_at, data=data[tail_at:])
@@ -154,7 +154,7 @@ class Ledger:
     @staticmethod
     def _entry(line: bytes, where: str, seq: int, prev: str) -> LedgerEntry:
         try:
-            raw = json.loads(line)
+            raw = loads_json(line)
             entry = LedgerEntry.model_validate(raw)
         except (json.JSONDecodeError, UnicodeDecodeError, ValidationError) as exc:
             raise IntegrityError(f"ledger {where} is not a valid entry: {str(exc).splitlines()[0]}") from exc
