@@ -27,7 +27,7 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
 from ilgate.errors import ConfigError, IntegrityError, UsageError
-from ilgate.fsio import atomic_write_bytes, atomic_write_json
+from ilgate.fsio import atomic_write_bytes, atomic_write_json, loads_json
 from ilgate.hashing import canonical_json, digest
 
 SIGNING_KEY_ENV = "ILGATE_SIGNING_KEY"
@@ -118,7 +118,7 @@ def load_signing_key(path: Path | str | None = None) -> SigningKey | None:
 def load_trusted_keys(path: Path) -> dict[str, Ed25519PublicKey]:
     """key id -> public key from a JSON file ``{"keys": [{key_id, public_key}, …]}``."""
     try:
-        data = json.loads(Path(path).read_text())
+        data = loads_json(Path(path).read_bytes())
     except FileNotFoundError:
         raise ConfigError(f"trusted keys file {path} does not exist") from None
     except (json.JSONDecodeError, UnicodeDecodeError, OSError):
