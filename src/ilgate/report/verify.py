@@ -40,7 +40,8 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 from pydantic import ValidationError
 
 from ilgate.decision import FIRST_APPROVAL, Decision, decision_digest, read_decision, rederive
-from ilgate.errors import IlgateError
+from ilgate.errors import IlgateError, IntegrityError
+from ilgate.fsio import loads_json, read_json
 from ilgate.gate_file import parse_gate_file
 from ilgate.hashing import digest, file_sha256
 from ilgate.ledger import GENESIS, Ledger, LedgerEntry, verify_signatures
@@ -102,7 +103,7 @@ def _load_json(path: Path, what: str, problems: list[str]) -> dict[str, Any] | N
         problems.append(f"{what} {path} is missing")
         return None
     try:
-        value = json.loads(path.read_text(encoding="utf-8"))
+        value = loads_json(path.read_bytes())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         problems.append(f"{what} {path} is not valid JSON ({exc})")
         return None
@@ -160,7 +161,7 @@ def _check_release(files: _Files, ref: dict[str, Any], root: Path) -> None:
     if manifest_path is None:
         return
     # The release's files are listed with their digests in the manifest just verified.
-    manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    manifest = read_json(manifest_path, error=IntegrityError)
     base = resolve(root, ref["files_root"])
     for f in manifest.get("files", []):
         path = base / f["path"]
