@@ -26,6 +26,20 @@ def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 
 
+def _os_error(exc: OSError) -> str:
+    """``<path>: <reason>`` (both paths for a rename or link), or the error's own text."""
+    reason = exc.strerror or str(exc)
+    names = [str(n) for n in (exc.filename, exc.filename2) if n is not None]
+    if not names:
+        return reason
+    return f"{' -> '.join(_short(n) for n in names)}: {reason}"
+
+
+def _short(path: str, keep: int = 120) -> str:
+    """A path cut in the middle when longer than ``keep`` (a 300-character name stays readable)."""
+    return path if len(path) <= keep else f"{path[:keep // 2]}…{path[-keep // 2:]}"
+
+
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     if issubclass(category, IlgateWarning):
         typer.echo(f"Warning: {_one_line(message)}", err=True)
@@ -216,6 +230,12 @@ class _IlgateGroup(_LazyGroup):
             except IlgateError as exc:
                 typer.echo(f"Error: {_one_line(exc)}", err=True)  # always one line
                 ctx.exit(exc.exit_code)
+            except OSError as exc:
+                # A backstop: where the library has no better message for a path it cannot read or
+                # write (a name over 255 bytes, no permission, not a folder, a full or read-only
+                # disk), the path and the system's reason, still one line and exit 1.
+                typer.echo(f"Error: {_one_line(_os_error(exc))}", err=True)
+                ctx.exit(1)
 
 
 app = typer.Typer(

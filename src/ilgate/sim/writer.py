@@ -17,7 +17,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from ilgate.errors import DatasetError, UsageError
+from ilgate.errors import DatasetError, IlgateError, UsageError
 from ilgate.fsio import atomic_write_json, loads_json
 from ilgate.release.manifest import SIDECAR, TaskCard
 from ilgate.sim.tasks import (
@@ -102,13 +102,17 @@ class DatasetWriter:
     def __enter__(self) -> DatasetWriter:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset  # heavy import, only when writing
 
-        if self.staging.exists():
-            shutil.rmtree(self.staging)
-        self.out.parent.mkdir(parents=True, exist_ok=True)
         try:
+            if self.staging.exists():
+                shutil.rmtree(self.staging)
+            self.out.parent.mkdir(parents=True, exist_ok=True)
             self._ds = LeRobotDataset.create(repo_id=self.repo_id, root=self.staging, fps=self.card.fps,
                                              features=self.spec, robot_type=self.robot_type, use_videos=False)
             self._stack.enter_context(_skip_image_embedding(self.spec))
+        except OSError as exc:  # no folder can be made there: a name too long, /proc, no permission
+            shutil.rmtree(self.staging, ignore_errors=True)
+            raise IlgateError(f"--out {self.out}: cannot write a dataset there "
+                              f"({exc.strerror or exc})") from exc
         except BaseException:
             shutil.rmtree(self.staging, ignore_errors=True)
             raise
