@@ -10,6 +10,7 @@ skipped gate, and each change bound a first approval did not evaluate listed as 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 from xml.etree import ElementTree as ET
 
 from ilgate.decision import FIRST_APPROVAL
@@ -42,31 +43,52 @@ def _decision(suite: ET.Element, result: CheckResult) -> int:
     return 0
 
 
+def _as_list(value: Any) -> list[dict[str, Any]]:
+    """The objects in ``value`` when it is a list (a report that failed its checks may hold anything)."""
+    return [x for x in value if isinstance(x, dict)] if isinstance(value, list) else []
+
+
+def _text(value: Any, default: str = "") -> str:
+    return default if value is None else str(value)
+
+
 def write_junit(path: Path, result: CheckResult) -> None:
-    run_id = (result.decision or {}).get("run_id", "unknown")
-    gates = (result.report or {}).get("gates", [])
+    """The JUnit file for ``result``. The gates are read from report.json as it is on disk: when
+    the check found it altered, a gate entry may lack any key, so each is read with a default
+    (the integrity testcase has already failed)."""
+    decision = result.decision if isinstance(result.decision, dict) else {}
+    report = result.report if isinstance(result.report, dict) else {}
+    run_id = _text(decision.get("run_id"), "unknown")
+    gates = _as_list(report.get("gates"))
     first = result.parsed is not None and result.parsed.first_approval
     suite = ET.Element("testsuite", name=f"ilgate.{run_id}")
     failures = _integrity(suite, result) + _decision(suite, result)
     skipped = 0
     for g in gates:
-        case = ET.SubElement(suite, "testcase", classname="ilgate.gates", name=g["gate"])
-        if g["status"] == "skipped":
+        case = ET.SubElement(suite, "testcase", classname="ilgate.gates", name=_text(g.get("gate"), "?"))
+        status = g.get("status")
+        if status == "skipped":
             skipped += 1
-            ET.SubElement(case, "skipped", message=g.get("reason", ""))
+            ET.SubElement(case, "skipped", message=_text(g.get("reason")))
             continue
-        bad = [t for t in g.get("thresholds", []) if t["verdict"] == "fail"]
+        thresholds = _as_list(g.get("thresholds"))
+        bad = [t for t in thresholds if t.get("verdict") == "fail"]
+        owner = _text(g.get("owner"), "?")
         for t in bad:
-            ET.SubElement(case, "failure", message=f"{t['bound']}: got {t['value']}",
-                          type=f"threshold (owner: {g['owner']})").text = t.get("reason", "")
-        if g["status"] == "fail":
+            message = f"{_text(t.get('bound'), '?')}: got {_text(t.get('value'))}"
+            ET.SubElement(case, "failure", message=message,
+                          type=f"threshold (owner: {owner})").text = _text(t.get("reason"))
+        if status != "pass":  # "fail", or no status the check could read: never a green gate
             failures += 1
             if not bad:
-                ET.SubElement(case, "failure", message=g.get("reason", "failed"), type="gate")
-        lines = [f"not evaluated ({FIRST_APPROVAL}): {t['bound']}" if first else
-                 f"not evaluated: {t['bound']} ({t.get('reason', '')})"
-                 for t in g.get("thresholds", []) if t["verdict"] == "not_evaluated"]
-        lines += [f"{k} = {v}" for k, v in sorted((g.get("metrics") or {}).items())]
+                unread = f"no readable status ({str(status)[:40]!r})"
+                reason = g.get("reason") or ("failed" if status == "fail" else unread)
+                ET.SubElement(case, "failure", message=_text(reason), type="gate")
+        lines = [f"not evaluated ({FIRST_APPROVAL}): {_text(t.get('bound'))}" if first else
+                 f"not evaluated: {_text(t.get('bound'))} ({_text(t.get('reason'))})"
+                 for t in thresholds if t.get("verdict") == "not_evaluated"]
+        metrics = g.get("metrics")
+        lines += [f"{k} = {v}" for k, v in sorted((metrics if isinstance(metrics, dict) else {}).items())]
         ET.SubElement(case, "system-out").text = "\n".join(lines)
     suite.set("tests", str(len(gates) + 2))
     suite.set("failures", str(failures))
