@@ -23,7 +23,7 @@ import sys
 import tempfile
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from ilgate.errors import IlgateError
 from ilgate.hashing import pretty_json
@@ -76,6 +76,8 @@ def make_dirs(folder: Path) -> Path:
     for p in (folder, *folder.parents):
         if p.is_dir():
             break
+        if p.exists():  # a file where a folder must go: say so (mkdir would say "File exists")
+            raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(p))
         missing.append(p)
     folder.mkdir(parents=True, exist_ok=True)
     for p in reversed(missing):
@@ -91,7 +93,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> Path:
         make_dirs(path.parent)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     except OSError as exc:
-        raise _naming(exc, path) from exc
+        _raise_naming(exc, path)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -101,7 +103,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> Path:
         os.replace(tmp, path)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
-        raise _naming(exc, path) from exc
+        _raise_naming(exc, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -109,9 +111,12 @@ def atomic_write_bytes(path: Path, data: bytes) -> Path:
     return path
 
 
-def _naming(exc: OSError, path: Path) -> OSError:
-    """``exc`` as the same kind of OSError about ``path`` (a FileNotFoundError stays one)."""
-    return type(exc)(exc.errno, exc.strerror, str(path))
+def _raise_naming(exc: OSError, path: Path) -> NoReturn:
+    """Raise ``exc`` as the same kind of OSError about ``path`` (a FileNotFoundError stays one);
+    an OSError without an errno is raised as it is."""
+    if exc.errno is None:
+        raise exc
+    raise type(exc)(exc.errno, exc.strerror, str(path)) from exc
 
 
 def atomic_write_text(path: Path, text: str) -> Path:
@@ -266,7 +271,7 @@ def loads_json(data: str | bytes, *, finite: bool = True) -> Any:
         except UnicodeDecodeError as exc:
             raise RefusedJSON(f"not UTF-8 (byte {exc.start})") from None
     try:
-        value = json.loads(data, parse_constant=_refuse_constant if finite else None)
+        value = json.loads(data)  # NaN and Infinity read as floats: the walk names where they are
     except RecursionError:
         raise RefusedJSON(f"nested deeper than {MAX_DEPTH} levels") from None
     except json.JSONDecodeError:
@@ -277,10 +282,6 @@ def loads_json(data: str | bytes, *, finite: bool = True) -> Any:
     if why:
         raise RefusedJSON(why)
     return value
-
-
-def _refuse_constant(name: str) -> float:
-    raise RefusedJSON(f"{name} is not a finite number")
 
 
 def loads_toml(text: str | bytes, *, finite: bool = True) -> dict[str, Any]:

@@ -7,7 +7,7 @@ manifest's content (never of a timestamp or a path), computed in :mod:`ilgate.ha
 
 from __future__ import annotations
 
-from typing import Any, Final, Literal
+from typing import Annotated, Any, Final, Literal
 
 from pydantic import ConfigDict, Field, field_validator
 
@@ -180,7 +180,7 @@ class NormStats(Frozen):
 
 class FeatureSchema(Frozen):
     dtype: str = Field(description="lerobot dtype (float32, int64, image, video, ...)")
-    shape: list[int] = Field(description="per-frame shape")
+    shape: list[Annotated[int, Field(ge=0)]] = Field(description="per-frame shape")
     names: list[str] | dict[str, Any] | None = Field(
         None, description="component names as info.json gives them"
     )

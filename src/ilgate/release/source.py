@@ -9,8 +9,9 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import pyarrow.parquet as pq
@@ -126,8 +127,8 @@ def open_source(root: Path, follow_symlinks: bool = False) -> DatasetSource:
     if not version.startswith("v3."):
         raise DatasetError(f"{root / INFO}: codebase_version {version or 'missing'!r} is not supported "
                            "(ilgate freezes LeRobotDataset v3.x; convert older datasets with lerobot first)")
-    fps = info.get("fps")
-    if not isinstance(fps, (int, float)) or fps <= 0 or int(fps) != fps:
+    fps = info.get("fps")  # finite: the reader refuses NaN, Infinity and 1e400
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or fps <= 0 or int(fps) != fps:
         raise DatasetError(f"{root / INFO}: fps must be a positive integer, got {fps!r}")
     raw_features = info.get("features") or {}
     if not isinstance(raw_features, dict):
@@ -137,17 +138,11 @@ def open_source(root: Path, follow_symlinks: bool = False) -> DatasetSource:
         if not isinstance(v, dict) or "dtype" not in v:
             raise DatasetError(f"{root / INFO}: feature {k!r} must be an object with a dtype and a shape, "
                                f"got {str(v)[:80]!r}")
-    try:
-        features = {k: FeatureSchema.model_validate(
-            {"dtype": v["dtype"], "shape": list(v.get("shape") or []), "names": v.get("names")})
-            for k, v in raw_features.items()}
-    except (KeyError, TypeError, AttributeError, ValidationError) as exc:
-        raise DatasetError(
-            f"{root / INFO}: malformed feature entry: {' '.join(str(exc).split())[:300]}"
-        ) from exc
+    features = {k: _feature(k, v, root / INFO) for k, v in raw_features.items()}
     missing = [c for c in FRAME_COLUMNS if c not in features]
     if missing:
         raise DatasetError(f"{root / INFO}: missing required feature(s) {', '.join(missing)}")
+    check_path_templates(info, features, root / INFO)
     data_files = [f for f in files if f.startswith("data/") and f.endswith(".parquet")]
     if not data_files:
         raise DatasetError(f"{root}: not a LeRobotDataset (no data/*.parquet files)")
@@ -158,6 +153,55 @@ def open_source(root: Path, follow_symlinks: bool = False) -> DatasetSource:
     return DatasetSource(root=root, version=version, fps=int(fps), features=features, files=files,
                          data_files=data_files, lengths=_episode_lengths(root, files),
                          tasks=_tasks(root), robot_type=info.get("robot_type"), sidecar=sidecar)
+
+
+def _feature(name: str, raw: dict[str, Any], where: Path) -> FeatureSchema:
+    """One info.json feature; a bad key is named with the feature (``shape[0]: … >= 0``)."""
+    shape = raw.get("shape")
+    try:
+        return FeatureSchema.model_validate({"dtype": raw["dtype"], "shape": [] if shape is None else shape,
+                                             "names": raw.get("names")})
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in err["loc"]).lstrip(".")
+        raise DatasetError(f"{where}: feature {name[:80]!r}: {key}: {err['msg']}, got "
+                           f"{str(err.get('input'))[:80]}") from None
+
+
+# info.json's file-name templates, and the values lerobot formats them with.
+PATH_TEMPLATES = ("data_path", "video_path")
+_TEMPLATE_NUMBERS = ("chunk_index", "file_index", "episode_chunk", "episode_index")
+_WIDE_FIELD = re.compile(r"\{[^}]*:[^}]*\d{4,}")
+
+
+def check_path_templates(info: dict[str, Any], features: dict[str, FeatureSchema], where: Path) -> None:
+    """Refuse a ``data_path`` or ``video_path`` that could name a file outside the dataset folder.
+
+    ilgate lists the folder's files itself and never formats these templates, but lerobot's
+    reader does: ``"../../elsewhere/{chunk_index}.parquet"`` (or a video feature named ``..``)
+    would make a release whose training reads data from outside it. Each template is formatted
+    with the values lerobot passes (every video feature's name for ``video_key``) and must give
+    a relative path without ``..``.
+    """
+    video_keys = [k for k, f in features.items() if f.dtype == "video"] or ["video"]
+    for key in PATH_TEMPLATES:
+        template = info.get(key)
+        if template is None:
+            continue
+        if not isinstance(template, str) or not template:
+            raise DatasetError(f"{where}: {key} must be a non-empty string, got {str(template)[:80]!r}")
+        if _WIDE_FIELD.search(template):  # "{chunk_index:999999999}" would format a gigabyte
+            raise DatasetError(f"{where}: {key} {template[:120]!r} pads a field wider than 999 characters")
+        for video_key in video_keys:
+            try:
+                path = template.format(video_key=video_key, **dict.fromkeys(_TEMPLATE_NUMBERS, 0))
+            except (KeyError, IndexError, ValueError, AttributeError) as exc:
+                raise DatasetError(f"{where}: {key} {template[:120]!r} is not a template lerobot can "
+                                   f"format ({type(exc).__name__}: {str(exc)[:80]})") from None
+            pure = PurePosixPath(path.replace("\\", "/"))  # a backslash is a separator to Windows
+            if pure.is_absolute() or ".." in pure.parts or not pure.parts:
+                raise DatasetError(f"{where}: {key} {template[:120]!r} names {path[:120]!r}, outside the "
+                                   "dataset folder")
 
 
 def _episode_lengths(root: Path, files: list[str]) -> dict[int, int]:

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from ilgate.errors import DatasetError, IlgateError, UsageError
-from ilgate.fsio import atomic_write_json, loads_json
+from ilgate.fsio import atomic_write_json, loads_json, make_dirs
 from ilgate.release.manifest import SIDECAR, TaskCard
 from ilgate.sim.tasks import (
     ACTION_KEY,
@@ -105,7 +105,7 @@ class DatasetWriter:
         try:
             if self.staging.exists():
                 shutil.rmtree(self.staging)
-            self.out.parent.mkdir(parents=True, exist_ok=True)
+            make_dirs(self.out.parent)
             self._ds = LeRobotDataset.create(repo_id=self.repo_id, root=self.staging, fps=self.card.fps,
                                              features=self.spec, robot_type=self.robot_type, use_videos=False)
             self._stack.enter_context(_skip_image_embedding(self.spec))
