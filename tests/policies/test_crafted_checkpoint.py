@@ -8,11 +8,13 @@ step of policy_preprocessor.json names; ilgate checks the step list first (polic
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 from typer.testing import CliRunner
 
 from ilgate.cli import app
+from ilgate.errors import IntegrityError
 from ilgate.hashing import digest_without, short_id
 from ilgate.policies.checkpoint import UNHASHED, read_manifest, verify_folder
 from ilgate.processor import freeze_processor
@@ -181,3 +183,40 @@ def test_a_resealed_manifest_with_impossible_timing_is_one_line(world, field, va
         assert line.startswith(f"Error: {path}: not a readable checkpoint manifest") and says in line, line
     finally:
         path.unlink()
+
+
+def test_a_checkpoint_folder_linked_to_a_copy_outside_the_store_is_refused(world, tmp_path, monkeypatch):
+    # Issue 19 #6: the store's folder for a real checkpoint replaced by a link to an identical copy
+    # elsewhere (every sha256 still matches) loaded and promoted; the copy can be changed after
+    # the check. Refused before anything in it is read, and the store is left as the attacker left it.
+    ws, ids = world
+    folder = ws.checkpoint_dir(ids["bc"])
+    outside = tmp_path / "outside-copy"
+    shutil.copytree(folder, outside)
+    aside = folder.with_name(folder.name + ".aside")
+    folder.rename(aside)
+    try:
+        folder.symlink_to(outside, target_is_directory=True)
+        manifest = read_manifest(ws, ids["bc"])  # the manifest is intact
+        with pytest.raises(IntegrityError, match="is a symbolic link to .*outside the store"):
+            verify_folder(folder, manifest.files, ids["bc"])
+        assert_refused(gate_run(ws, ids["bc"], monkeypatch),
+                       f"checkpoint {ids['bc']}: folder {folder} is a symbolic link to {outside}, outside "
+                       "the store")
+        assert not any(p.name.startswith("run-") for p in (ws.root / "reports").iterdir())
+    finally:
+        folder.unlink()
+        aside.rename(folder)
+
+
+def test_a_store_whose_checkpoints_folder_is_a_link_still_loads(world, tmp_path):
+    # A store moved to another disk through a link is the store: only the checkpoint's own folder
+    # (or a file in it) may not lead elsewhere.
+    ws, ids = world
+    moved = tmp_path / "moved-store"
+    moved.mkdir()
+    shutil.copytree(ws.checkpoint_dir(ids["bc"]), moved / ids["bc"])
+    linked = tmp_path / "store-checkpoints"
+    linked.symlink_to(moved, target_is_directory=True)
+    manifest = read_manifest(ws, ids["bc"])
+    verify_folder(linked / ids["bc"], manifest.files, ids["bc"])

@@ -186,6 +186,14 @@ def verify_folder(folder: Path, files: list[FileEntry], checkpoint_id: str) -> N
     """IntegrityError naming the first file that is missing, altered or not in the manifest."""
     if not folder.is_dir():
         raise IntegrityError(f"checkpoint {checkpoint_id}: folder {folder} is missing")
+    # The folder itself must be where the store keeps it: a link (to a copy outside the store,
+    # which someone may change after this check) is refused like a link inside it. The store's
+    # own folders may be links (a store moved to another disk): the folder is compared with its
+    # parent as the system resolves it.
+    if folder.is_symlink() or os.path.realpath(folder) != os.path.join(os.path.realpath(folder.parent),
+                                                                       folder.name):
+        raise IntegrityError(f"checkpoint {checkpoint_id}: folder {folder} is a symbolic link to "
+                             f"{os.path.realpath(folder)}, outside the store")
     links = sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_symlink())
     if links:  # ilgate writes none; a link could make a loader read a file from anywhere
         raise IntegrityError(f"checkpoint {checkpoint_id}: {links[0]} is a symbolic link")

@@ -33,8 +33,8 @@ def _read_json(folder: Path, name: str, what: str) -> Any:
         return loads_json((folder / name).read_bytes())
     except FileNotFoundError:
         raise IntegrityError(f"{what}: {name} is missing") from None
-    except json.JSONDecodeError as exc:
-        raise IntegrityError(f"{what}: {name} is not valid JSON ({exc})") from None
+    except json.JSONDecodeError:  # RefusedJSON too: too deep, not finite, not UTF-8
+        raise IntegrityError(f"{what}: {name} is not valid JSON") from None
 
 
 def check_processor_files(folder: Path, what: str) -> None:
