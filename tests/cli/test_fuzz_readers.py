@@ -13,7 +13,6 @@ from __future__ import annotations
 import copy
 import json
 import shutil
-import tomllib
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -22,13 +21,7 @@ from typer.testing import CliRunner
 
 from ilgate.cli import app
 from ilgate.decision import decision_digest
-from ilgate.gates import runner
-from ilgate.release.freeze import freeze_dataset
 from ilgate.release.manifest import SIDECAR
-from ilgate.release.synthetic import write_ilgate_dataset
-from ilgate.workspace import default_gate_text, init_workspace
-
-from ..gates.fakes import ladder_text, make_inputs, registry
 
 FUZZ = settings(deadline=None, database=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
@@ -96,25 +89,6 @@ def assert_one_line_error(result, *, valid_ok: bool = False) -> None:
     lines = result.stderr.splitlines()
     assert lines and lines[-1].startswith("Error: ") and sum(x.startswith("Error: ") for x in lines) == 1, \
         result.stderr
-
-
-# ---- a workspace with a real release, processor and a (fake-gated) decision ----------------
-@pytest.fixture(scope="module")
-def world(tmp_path_factory):
-    root = tmp_path_factory.mktemp("fuzz")
-    source = write_ilgate_dataset(root / "source", n_episodes=6)
-    ws = init_workspace(root / "ws")
-    rid = freeze_dataset(ws, source).release_id
-    runs = init_workspace(root / "runs")  # the decision, made by the runner over fake gates
-    gates = registry()
-    out = runner.run_gates(make_inputs(runs, ladder_text(), gates), registry=gates)
-    return {"ws": ws, "source": source, "rid": rid, "runs": runs, "decision": out.decision_path,
-            "manifest": json.loads(ws.manifest_path("datasets", rid).read_text()),
-            "info": json.loads((source / "meta" / "info.json").read_text()),
-            "sidecar": json.loads((source / SIDECAR).read_text()),
-            "gates": tomllib.loads(default_gate_text()),
-            "decision_doc": json.loads(out.decision_path.read_text()),
-            "decision_text": out.decision_path.read_text()}
 
 
 @pytest.fixture
