@@ -398,7 +398,7 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
             row["missed"] = verdict.missed
         if verdict.first_approval:
             row["gain"] = None  # written as null in ladder.json: nothing below it to gain over
-            decision = Decision.model_validate(loads_json(rep.decision_path.read_bytes()))
+            decision = Decision.model_validate_json(rep.decision_path.read_bytes())
             record_promotion(ledger, decision, rep.decision_path, rel_path(ws.root, rep.decision_path),
                              signing_key)
             final_decision = rep.decision_path
