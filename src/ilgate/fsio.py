@@ -324,13 +324,3 @@ def read_json(path: Path, what: str | None = None, error: type[IlgateError] = Il
         return loads_json(data, finite=finite)
     except json.JSONDecodeError as exc:
         raise error(f"{what or path}: not valid JSON ({exc})") from None
-
-
-def read_toml(path: Path, what: str | None = None, error: type[IlgateError] = IlgateError, *,
-              finite: bool = True) -> dict[str, Any]:
-    """The TOML document in ``path`` (see :func:`loads_toml`), like :func:`read_json`."""
-    data = read_bytes(path, what, error)
-    try:
-        return loads_toml(data, finite=finite)
-    except tomllib.TOMLDecodeError as exc:
-        raise error(f"{what or path}: not valid TOML: {exc}") from None
