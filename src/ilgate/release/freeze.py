@@ -127,18 +127,17 @@ def with_robot_card(src: DatasetSource, card: TaskCard, path: Path) -> TaskCard:
 
 def action_range(src: DatasetSource, key: str) -> tuple[list[float], list[float]]:
     """Per-dimension min and max of column ``key`` over every frame of the dataset (all splits)."""
-    lo = hi = None
+    lows, highs = [], []
     for rel in src.data_files:
         column = pq.read_table(src.root / rel, columns=[key]).column(key)
         values = np.asarray(pc.list_flatten(column).to_numpy(zero_copy_only=False), dtype=np.float64)
-        if values.size == 0:
-            continue
-        values = values.reshape(-1, src.dim(key))
-        a, b = values.min(axis=0), values.max(axis=0)
-        lo, hi = (a, b) if lo is None else (np.minimum(lo, a), np.maximum(hi, b))
-    if lo is None:
+        if values.size:
+            values = values.reshape(-1, src.dim(key))  # (frames, D)
+            lows.append(values.min(axis=0))
+            highs.append(values.max(axis=0))
+    if not lows:
         raise DatasetError(f"{src.root}: no frames of {key!r} to check the robot card's limits against")
-    return lo.tolist(), hi.tolist()
+    return np.min(lows, axis=0).tolist(), np.max(highs, axis=0).tolist()
 
 
 def available_cpus() -> int:

@@ -17,8 +17,8 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from ilgate.errors import DatasetError, UsageError
-from ilgate.fsio import atomic_write_json
+from ilgate.errors import DatasetError, IlgateError, UsageError
+from ilgate.fsio import atomic_write_json, loads_json, make_dirs
 from ilgate.release.manifest import SIDECAR, TaskCard
 from ilgate.sim.tasks import (
     ACTION_KEY,
@@ -78,7 +78,7 @@ def canonical_metadata(root: Path) -> None:
     path = Path(root) / STATS
     if path.is_file():
         try:
-            stats = json.loads(path.read_text(encoding="utf-8"))
+            stats = loads_json(path.read_bytes(), finite=False)
         except json.JSONDecodeError as exc:
             raise DatasetError(f"{path}: lerobot wrote stats that are not JSON: {exc}") from exc
         atomic_write_json(path, stats)
@@ -102,13 +102,17 @@ class DatasetWriter:
     def __enter__(self) -> DatasetWriter:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset  # heavy import, only when writing
 
-        if self.staging.exists():
-            shutil.rmtree(self.staging)
-        self.out.parent.mkdir(parents=True, exist_ok=True)
         try:
+            if self.staging.exists():
+                shutil.rmtree(self.staging)
+            make_dirs(self.out.parent)
             self._ds = LeRobotDataset.create(repo_id=self.repo_id, root=self.staging, fps=self.card.fps,
                                              features=self.spec, robot_type=self.robot_type, use_videos=False)
             self._stack.enter_context(_skip_image_embedding(self.spec))
+        except OSError as exc:  # no folder can be made there: a name too long, /proc, no permission
+            shutil.rmtree(self.staging, ignore_errors=True)
+            raise IlgateError(f"--out {self.out}: cannot write a dataset there "
+                              f"({exc.strerror or exc})") from exc
         except BaseException:
             shutil.rmtree(self.staging, ignore_errors=True)
             raise
