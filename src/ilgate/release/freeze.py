@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
@@ -130,7 +131,9 @@ def action_range(src: DatasetSource, key: str) -> tuple[list[float], list[float]
     lows, highs = [], []
     for rel in src.data_files:
         column = pq.read_table(src.root / rel, columns=[key]).column(key)
-        values = np.asarray(pc.list_flatten(column).to_numpy(zero_copy_only=False), dtype=np.float64)
+        if pa.types.is_list(column.type) or pa.types.is_fixed_size_list(column.type):
+            column = pc.list_flatten(column)
+        values = np.asarray(column.to_numpy(zero_copy_only=False), dtype=np.float64)
         if values.size:
             values = values.reshape(-1, src.dim(key))  # (frames, D)
             lows.append(values.min(axis=0))
