@@ -293,15 +293,24 @@ def timing_contract(
 def check_executable(release: ReleaseManifest) -> None:
     """The chunk executor runs ilgate's OSC_POSE delta actions only: its fallback is zero motion with
     the gripper (action 6) held, which for absolute joint targets would command every joint to 0.
-    Any other action space is refused here, as one ConfigError, before a gate executes a chunk."""
+    Any other action space — by the release's robot card, or without one by its controller and
+    action width — is refused here, as one ConfigError, before a gate executes a chunk."""
     card = release.task_card
-    feature = release.schema_.get(card.action_key)
-    dim = int(np.prod(feature.shape)) if feature is not None else (len(card.action_names) or None)
-    if card.controller != EXECUTABLE_CONTROLLER or dim != OSC_POSE_DIM:
+    robot = card.robot_card
+    if robot is not None:
+        ok = (robot.action_kind == "ee_pose_delta" and robot.dim == OSC_POSE_DIM
+              and robot.gripper_indices == (GRIPPER,))
+        what = (f"robot card: {robot.action_kind}, {robot.dim} dimensions in "
+                f"{', '.join(sorted(set(robot.units)))}, grippers {', '.join(robot.grippers) or 'none'}")
+    else:
+        feature = release.schema_.get(card.action_key)
+        dim = int(np.prod(feature.shape)) if feature is not None else (len(card.action_names) or None)
+        ok = card.controller == EXECUTABLE_CONTROLLER and dim == OSC_POSE_DIM
+        what = f"{card.action_key}, {dim} dimensions, controller {card.controller!r}"
+    if not ok:
         raise ConfigError(
-            f"release {release.release_id}: its actions ({card.action_key}, {dim} dimensions, "
-            f"controller {card.controller!r}) are not ilgate's {EXECUTABLE_CONTROLLER} deltas "
-            f"({OSC_POSE_DIM} dimensions, gripper at {GRIPPER}), the only action space the chunk "
+            f"release {release.release_id}: its actions ({what}) are not ilgate's {EXECUTABLE_CONTROLLER} "
+            f"deltas ({OSC_POSE_DIM} dimensions, gripper at {GRIPPER}), the only action space the chunk "
             "executor runs: its fallback (zero motion, gripper held) is wrong for any other, so no gate "
             "that executes chunks can judge this release yet"
         )

@@ -31,6 +31,7 @@ from typing import Any, Literal
 from pydantic import Field, ValidationError, model_validator
 
 from ilgate.errors import DatasetError
+from ilgate.fsio import loads_toml
 from ilgate.verdicts import Frozen
 
 ActionKind = Literal["joint_position", "joint_delta", "ee_pose_delta", "ee_pose"]
@@ -97,21 +98,22 @@ def osc_pose_card() -> RobotCard:
 
 
 def read_card_file(path: Path) -> dict[str, Any]:
-    """A robot card file's TOML table (DatasetError naming the file when it is none)."""
+    """A robot card file's TOML table (DatasetError naming the file when it is none: missing,
+    unreadable, not UTF-8, not TOML, nested too deeply, a non-finite number)."""
     try:
-        text = Path(path).read_bytes().decode("utf-8")
+        data = Path(path).read_bytes()
     except FileNotFoundError:
         raise DatasetError(f"robot card {path} does not exist") from None
-    except UnicodeDecodeError:
-        raise DatasetError(f"robot card {path} is not UTF-8 text") from None
     except OSError as exc:
         raise DatasetError(f"robot card {path}: {exc.strerror or exc}") from None
     try:
-        return tomllib.loads(text)
+        data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise DatasetError(f"robot card {path} is not UTF-8 text") from None
+    try:
+        return loads_toml(data, finite=False)  # a non-finite limit is refused by name, below
     except tomllib.TOMLDecodeError as exc:
         raise DatasetError(f"robot card {path}: not valid TOML: {exc}") from None
-    except RecursionError:
-        raise DatasetError(f"robot card {path}: nested too deeply") from None
 
 
 def card_from(raw: Mapping[str, Any], *, source: str, action_key: str, dim: int,
