@@ -15,7 +15,7 @@ A = 3  # two motion dims + gripper (index 2)
 
 
 def config(**kw) -> ExecutorConfig:
-    base = dict(clock_domain="sim", control_period=DT, action_dim=A, gripper_index=2, aggregation_lambda=0.0)
+    base = dict(clock_domain="sim", control_period=DT, action_dim=A, grippers=(2,), aggregation_lambda=0.0)
     base.update(kw)
     return ExecutorConfig(**base)
 

@@ -44,7 +44,7 @@ def test_enums_are_coerced_and_fallback_is_read_only():
     (dict(sequence=-1), "sequence must be >= 0, got -1"),
     (dict(clock_domain=""), "clock_domain must be named"),
     (dict(max_age=float("inf")), "max_age must be finite"),
-    (dict(controller_mode="joint_position"), "'joint_position' is not a valid ControllerMode"),
+    (dict(controller_mode="joint_torque"), "'joint_torque' is not a valid ControllerMode"),
     (dict(fallback={"grasp": "retreat"}), "'retreat' is not a valid FallbackKind"),
 ])
 def test_malformed_chunks_are_refused(kw, needle):

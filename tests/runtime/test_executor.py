@@ -424,13 +424,19 @@ def test_deadline_misses_are_counted():
 
 @pytest.mark.parametrize("bad, needle", [
     ({"control_period": 0}, "control_period"),
-    ({"gripper_index": 9}, "gripper_index must index an action of dim 3, got 9"),
+    ({"gripper_index": 9}, "grippers must be distinct indices of an action of dim 3, got [9]"),
+    ({"grippers": [0, 0]}, "grippers must be distinct indices of an action of dim 3, got [0, 0]"),
+    ({"controller_mode": "joint_position"}, "controller mode joint_position is absolute: initial_command"),
+    ({"controller_mode": "joint_position", "initial_command": [0.0, float("nan"), 1.0]},
+     "initial_command must be 3 finite numbers"),
     ({"state_threshold": 1.0, "state_scale": [1.0, -2.0]}, "-2.0"),
     ({"fallback": {"grasp": "retreat"}}, "retreat"),
     ({"unknown_field": 1}, "unknown_field"),
 ])
 def test_config_errors_name_the_bad_value(bad, needle):
-    data = dict(clock_domain="sim", control_period=DT, action_dim=3, gripper_index=2)
+    data = dict(clock_domain="sim", control_period=DT, action_dim=3, grippers=[2])
+    if "gripper_index" in bad:  # the one-gripper spelling replaces the list
+        data.pop("grippers")
     data.update(bad)
     with pytest.raises(ConfigError, match="bad executor config") as e:
         ExecutorConfig.from_dict(data)

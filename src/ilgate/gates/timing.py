@@ -350,7 +350,7 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
     cfg_hash = config_hash(m)
     executor = ExecutorConfig(
         clock_domain=SIM_CLOCK, control_period=period, controller_mode=ControllerMode.OSC_POSE_DELTA,
-        action_dim=OSC_POSE_DIM, gripper_index=GRIPPER, initial_gripper=OPEN,
+        action_dim=OSC_POSE_DIM, grippers=(GRIPPER,), initial_gripper=OPEN,
         max_age=age_limit, state_threshold=opts.state_threshold if scale else None, state_scale=scale,
         # ExecutorConfig.state_step is per control period of age; here one period is one tick.
         state_step=step, aggregate=aggregate, aggregation_lambda=lam, deadline=deadline_s,

@@ -34,11 +34,18 @@ class FallbackKind(StrEnum):
 
 
 class ControllerMode(StrEnum):
-    # Only modes whose "do nothing" command is the zero vector: that is what makes the fallback
-    # correct without a state-to-action map. Absolute-pose modes are deliberately absent.
+    # What "do nothing" is decides the fallback. For the delta and velocity modes it is the zero
+    # vector (grippers held); for the absolute modes (ABSOLUTE_MODES) it is the last command sent,
+    # every dimension — zero there would command every joint to 0.
     OSC_POSE_DELTA = "osc_pose_delta"
     OSC_POSITION_DELTA = "osc_position_delta"
     JOINT_VELOCITY = "joint_velocity"
+    JOINT_DELTA = "joint_delta"
+    JOINT_POSITION = "joint_position"
+    EE_POSE = "ee_pose"
+
+
+ABSOLUTE_MODES = frozenset({ControllerMode.JOINT_POSITION, ControllerMode.EE_POSE})
 
 
 class Authority(StrEnum):

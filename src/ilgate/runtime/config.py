@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from pydantic import Field, ValidationError, model_validator
 
 from ilgate.errors import ConfigError
-from ilgate.runtime.chunk import ControllerMode, FallbackKind
+from ilgate.runtime.chunk import ABSOLUTE_MODES, ControllerMode, FallbackKind
 from ilgate.verdicts import Frozen
 
 
@@ -33,10 +34,14 @@ class ExecutorConfig(Frozen):
         description="what action numbers mean; chunks for another mode are refused",
     )
     action_dim: int = Field(7, ge=1, description="A; ilgate's OSC_POSE action is 6 pose deltas + gripper")
-    gripper_index: int | None = Field(6, description="action dimension held at its last value on fallback")
+    grippers: tuple[int, ...] = Field(
+        (6,), description="action dimensions held at their last value on fallback (none, one, two)")
     initial_gripper: float = Field(
         -1.0, description="gripper value held before any command (robosuite: -1 open)"
     )
+    initial_command: tuple[float, ...] | None = Field(
+        None, description="absolute modes: the command held before any chunk ran (e.g. the measured "
+                          "joint positions at start); required there, unused for delta modes")
     max_age: float | None = Field(
         None,
         gt=0,
@@ -64,12 +69,37 @@ class ExecutorConfig(Frozen):
         default_factory=dict, description="phase -> controller-validated fallback; wins over the chunk's own")
     default_fallback: FallbackKind = Field(FallbackKind.HOLD, description="fallback for a phase nobody named")
 
+    @model_validator(mode="before")
+    @classmethod
+    def _one_gripper(cls, data: Any) -> Any:
+        """``gripper_index`` (one index, or None for none) is the one-gripper spelling of ``grippers``."""
+        if isinstance(data, dict) and "gripper_index" in data:
+            data = dict(data)
+            gi = data.pop("gripper_index")
+            if "grippers" in data:
+                raise ValueError("give grippers or gripper_index, not both")
+            data["grippers"] = () if gi is None else (gi,)
+        return data
+
+    @property
+    def absolute(self) -> bool:
+        """Actions are targets: the fallback holds the last command, not zero motion."""
+        return self.controller_mode in ABSOLUTE_MODES
+
     @model_validator(mode="after")
     def _check(self):
-        if self.gripper_index is not None and not -self.action_dim <= self.gripper_index < self.action_dim:
-            raise ValueError(
-                f"gripper_index must index an action of dim {self.action_dim}, got {self.gripper_index}"
-            )
+        bad = [g for g in self.grippers if not 0 <= g < self.action_dim]
+        if bad or len(set(self.grippers)) != len(self.grippers):
+            raise ValueError(f"grippers must be distinct indices of an action of dim {self.action_dim}, "
+                             f"got {list(self.grippers)}")
+        if self.absolute:
+            if self.initial_command is None:
+                raise ValueError(f"controller mode {self.controller_mode} is absolute: initial_command (the "
+                                 "command held before any chunk runs) is required")
+            if len(self.initial_command) != self.action_dim or not all(
+                    math.isfinite(v) for v in self.initial_command):
+                raise ValueError(f"initial_command must be {self.action_dim} finite numbers, "
+                                 f"got {list(self.initial_command)[:12]}")
         if self.state_scale is not None and not all(s > 0 and math.isfinite(s) for s in self.state_scale):
             raise ValueError(f"state_scale entries must be finite and > 0, got {list(self.state_scale)}")
         if self.state_scale is not None and self.state_threshold is None:

@@ -83,7 +83,12 @@ class ChunkExecutor:
         self._newest_seq = -1
         self._seen: set[int] = set()
         self._seen_order: deque[int] = deque()
-        self._gripper = config.initial_gripper
+        # What the fallback holds: the grippers' last values (delta modes), or the whole last
+        # command (absolute modes, where zero would be a command to go to 0).
+        self._grippers = {g: config.initial_gripper for g in config.grippers}
+        held = np.asarray(config.initial_command if config.absolute else (), dtype=np.float64)
+        held.setflags(write=False)
+        self._held: np.ndarray = held
         self._chunk_fallback: Mapping[str, FallbackKind] = {}
         self._in_fallback = False
         self.events: list[Event] = []  # lifecycle log, in time order; read, do not mutate
@@ -334,9 +339,11 @@ class ChunkExecutor:
 
     def _executed(self, now, action, source, chunks, rows, weights, age) -> ExecutedAction:
         self._in_fallback = False
-        gi = self.config.gripper_index
-        if gi is not None:
-            self._gripper = float(action[gi])
+        if self.config.absolute:
+            self._held = action
+        else:
+            for g in self._grippers:
+                self._grippers[g] = float(action[g])
         self._n["aggregate_ticks" if source is ActionSource.AGGREGATE else "chunk_ticks"] += 1
         self._ages.append(age)
         rec = ExecutedAction(now, action, source, tuple(c.chunk_id for c in chunks),
@@ -362,12 +369,15 @@ class ChunkExecutor:
                 or self.config.default_fallback)
 
     def _fallback(self, now: float, source: ActionSource) -> ExecutedAction:
-        # Zero motion, gripper held: never a replay of the last action (004 §4.2).
-        action = np.zeros(self.config.action_dim)
-        gi = self.config.gripper_index
-        if gi is not None:
-            action[gi] = self._gripper
-        action.setflags(write=False)
+        # Delta modes: zero motion, grippers held — never a replay of the last action (004 §4.2).
+        # Absolute modes: the last command again, which is what holding still means there.
+        if self.config.absolute:
+            action = self._held
+        else:
+            action = np.zeros(self.config.action_dim)
+            for g, value in self._grippers.items():
+                action[g] = value
+            action.setflags(write=False)
         rec = ExecutedAction(now, action, source, (), (), (), (), None, str(self._fallback_kind()))
         self.trail.append(rec)
         return rec

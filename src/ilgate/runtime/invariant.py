@@ -33,6 +33,8 @@ class InvariantMonitor:
         self._seen_events = 0
         self.checked_ticks = 0
         self.violations: list[str] = []
+        # Absolute modes: the command a fallback must repeat (the last one executed).
+        self._held = tuple(executor.config.initial_command or ())
 
     def register(self, chunk: Chunk) -> None:
         self._chunks[chunk.chunk_id] = chunk
@@ -63,11 +65,15 @@ class InvariantMonitor:
         if executed.source is ActionSource.FALLBACK or executed.source is ActionSource.WITHHELD:
             if executed.chunk_ids:
                 found.append(f"t={t}: a fallback action claims chunks {executed.chunk_ids}")
-            gi = self._ex.config.gripper_index
-            motion = [v for i, v in enumerate(executed.action.tolist())
-                      if gi is None or i != gi % len(executed.action)]
-            if any(v != 0.0 for v in motion):
-                found.append(f"t={t}: fallback is not zero motion: {executed.action.tolist()}")
+            config = self._ex.config
+            if config.absolute:
+                if executed.action.tolist() != list(self._held):
+                    found.append(f"t={t}: fallback does not hold the last command {list(self._held)}: "
+                                 f"{executed.action.tolist()}")
+            else:
+                motion = [v for i, v in enumerate(executed.action.tolist()) if i not in config.grippers]
+                if any(v != 0.0 for v in motion):
+                    found.append(f"t={t}: fallback is not zero motion: {executed.action.tolist()}")
         elif not executed.chunk_ids:
             found.append(f"t={t}: a {executed.source} action without provenance")
         oldest = -math.inf
@@ -100,5 +106,7 @@ class InvariantMonitor:
         if expected is not None and not np.allclose(expected, executed.action, rtol=1e-9, atol=1e-12):
             found.append(f"t={t}: action {executed.action.tolist()} is not what its provenance gives "
                          f"({expected.tolist()})")
+        if executed.chunk_ids and self._ex.config.absolute:
+            self._held = tuple(executed.action.tolist())
         self.violations.extend(found)
         return found

@@ -93,7 +93,7 @@ def run_schedule(s: Schedule) -> SimulationResult:
             "clock_domain": profile.clock_domain,
             "control_period": profile.control_period,
             "action_dim": TOY_ACTION_DIM,
-            "gripper_index": 2,
+            "grippers": [2],
             **s.executor,
         }
     )
