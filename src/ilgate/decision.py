@@ -43,7 +43,6 @@ from ilgate.verdicts import Frozen, GateResult, GateStatus, evaluate
 FORMAT: Final = "ilgate.decision/3"
 LEGACY_FORMAT = "ilgate.decision/1"  # rubber_stamp, no seal
 SIGNED_V1_FORMAT = "ilgate.decision/2"  # signed over ilgate.statement/1
-EARLIER_FORMATS = (SIGNED_V1_FORMAT, LEGACY_FORMAT)
 SEAL = ("ledger", "signature")  # outside the decision's digest; the signature covers what matters
 FIRST_APPROVAL = "first approval: value bounds only, no baseline"
 
