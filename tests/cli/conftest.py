@@ -40,7 +40,7 @@ def cli():
 
 
 # ---- a workspace with a real release, processor and a (fake-gated) decision ----------------
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")  # built once for the fuzz and the hostile-input tests; each restores it
 def world(tmp_path_factory):
     root = tmp_path_factory.mktemp("fuzz")
     source = write_ilgate_dataset(root / "source", n_episodes=6)
