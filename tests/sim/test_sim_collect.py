@@ -240,7 +240,7 @@ def test_same_collection_in_two_folders_is_one_release(tmp_path):
                 "--task",
                 "lift",
                 "--episodes",
-                "1",  # one episode writes stats.json as well as three (the property is its key order)
+                "3",
                 "--seed",
                 "5",
                 "--out",
