@@ -22,29 +22,9 @@ from ilgate.hashing import canonical_json, digest, digest_without
 from ilgate.ledger import GENESIS, Ledger
 from ilgate.report.build import report_digest
 from ilgate.report.verify import UNAUTHENTICATED
-from ilgate.signing import generate_key, load_signing_key, write_trusted_keys
-from tests.gates.fakes import ladder_text, make_inputs, make_workspace, read_json, registry
+from tests.gates.fakes import ladder_text, make_inputs, read_json, registry
 
 cli = CliRunner()
-
-
-@pytest.fixture
-def ws(tmp_path, monkeypatch):
-    ws = make_workspace(tmp_path / "ws")
-    monkeypatch.chdir(ws.root)
-    monkeypatch.delenv("ILGATE_SIGNING_KEY", raising=False)
-    return ws
-
-
-@pytest.fixture
-def keys(tmp_path):
-    ci = generate_key(tmp_path / "keys" / "ci.pem")
-    other = generate_key(tmp_path / "keys" / "other.pem")
-    write_trusted_keys(tmp_path / "trusted.json", [ci])
-    write_trusted_keys(tmp_path / "rotated.json", [ci, other])
-    return {"ci": load_signing_key(tmp_path / "keys" / "ci.pem"),
-            "other": load_signing_key(tmp_path / "keys" / "other.pem"),
-            "trusted": str(tmp_path / "trusted.json"), "rotated": str(tmp_path / "rotated.json")}
 
 
 def decide(ws, text, key=None, candidate="ckpt-00000000000000c1", baseline=False, **kw):

@@ -19,25 +19,10 @@ from ilgate.errors import IntegrityError
 from ilgate.gates import runner as runner_mod
 from ilgate.hashing import canonical_json, digest_without
 from ilgate.ledger import GENESIS, Ledger, LedgerEntry
-from ilgate.signing import generate_key, legacy_statement, load_signing_key, write_trusted_keys
-from tests.gates.fakes import ladder_text, make_inputs, make_workspace, read_json, registry
+from ilgate.signing import legacy_statement
+from tests.gates.fakes import ladder_text, make_inputs, read_json, registry
 
 cli = CliRunner()
-
-
-@pytest.fixture
-def ws(tmp_path, monkeypatch):
-    ws = make_workspace(tmp_path / "ws")
-    monkeypatch.chdir(ws.root)
-    monkeypatch.delenv("ILGATE_SIGNING_KEY", raising=False)
-    return ws
-
-
-@pytest.fixture
-def keys(tmp_path):
-    ci = generate_key(tmp_path / "keys" / "ci.pem")
-    write_trusted_keys(tmp_path / "trusted.json", [ci])
-    return {"ci": load_signing_key(tmp_path / "keys" / "ci.pem"), "trusted": str(tmp_path / "trusted.json")}
 
 
 def decide(ws, text, key, candidate, baseline=False, stage="bc", **kw):
