@@ -107,18 +107,25 @@ def test_a_card_that_contradicts_the_data_is_one_error_and_writes_nothing(ws, so
     assert sorted(p.relative_to(ws.root).as_posix() for p in ws.root.rglob("*")) == before
 
 
-def test_the_executor_reads_the_card_and_refuses_absolute_joint_targets(ws, so100, tmp_path):
-    """Until the executor can hold an absolute target (issue 20), a joint-position card is refused
-    before any chunk runs; the message names what the card says."""
+def test_the_action_space_is_the_card_and_a_release_without_one_is_refused(ws, so100, tmp_path):
+    """Gates read what the actions are from the card; a non-OSC release with no card is refused,
+    naming what to do, before any chunk runs."""
     from ilgate.errors import ConfigError
-    from ilgate.gates.timing import check_executable
+    from ilgate.gates.timing import action_space, controller_mode, motion_dims
     from ilgate.release.freeze import load_release
+    from ilgate.runtime import ControllerMode
 
     res = freeze(so100, CARD, tmp_path)
     release, _ = load_release(ws, json.loads(res.stdout)["release_id"])
-    with pytest.raises(ConfigError, match=r"its actions \(robot card: joint_position, 6 dimensions in deg, "
-                                          r"grippers gripper\) are not ilgate's OSC_POSE deltas"):
-        check_executable(release)
-    osc = release.model_copy(update={"task_card": release.task_card.model_copy(
-        update={"robot_card": osc_pose_card()})})
-    check_executable(osc)  # ilgate's own action space, by its card
+    space = action_space(release)
+    assert space.action_kind == "joint_position" and space.grippers == ("gripper",)
+    assert controller_mode(space) is ControllerMode.JOINT_POSITION and motion_dims(space) == [0, 1, 2, 3, 4]
+    bare = release.model_copy(update={"task_card": release.task_card.model_copy(update={"robot_card": None})})
+    with pytest.raises(ConfigError, match=r"6 dimensions, controller 'unknown'\) carry no robot card.*"
+                                          r"--robot-card FILE"):
+        action_space(bare)
+    osc = bare.model_copy(update={"task_card": bare.task_card.model_copy(
+        update={"controller": "OSC_POSE", "action_names": list(osc_pose_card().names)})})
+    osc = osc.model_copy(update={"schema_": {**osc.schema_, osc.task_card.action_key: osc.schema_[
+        osc.task_card.action_key].model_copy(update={"shape": [7]})}})
+    assert action_space(osc) == osc_pose_card()  # a card-less release of ilgate's own action space

@@ -54,6 +54,7 @@ from ilgate.hashing import digest
 from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
 from ilgate.release.frames import read_frames
 from ilgate.release.manifest import ReleaseManifest, SplitName, TaskCard
+from ilgate.release.robot import RobotCard, osc_pose_card
 from ilgate.runtime import (
     SIM_CLOCK,
     ChunkStamp,
@@ -120,6 +121,18 @@ class TimingContract:
     stamp: ChunkStamp
     motion: StateMotion | None = None  # the train split's per-frame state change (None: no state check)
     state_step_source: str = "none"  # where executor.state_step came from
+    space: RobotCard = field(default_factory=osc_pose_card)  # what the action numbers mean
+
+    def starting_at(self, command: np.ndarray | Sequence[float]) -> TimingContract:
+        """The contract for an episode (or window) whose command in force before its first chunk is
+        ``command`` (A,): absolute modes hold it until a chunk runs; delta modes hold its gripper."""
+        cmd = tuple(float(v) for v in np.asarray(command, dtype=np.float64).reshape(-1))
+        update: dict[str, Any] = {}
+        if self.executor.absolute:
+            update["initial_command"] = cmd
+        elif self.executor.grippers:
+            update["initial_gripper"] = cmd[self.executor.grippers[0]]
+        return replace(self, executor=self.executor.model_copy(update=update)) if update else self
 
     @property
     def period(self) -> float:
@@ -170,7 +183,10 @@ class TimingContract:
                 "action_bound": self.executor.action_bound, "replan": True,
                 "calibration_epoch": self.calibration_epoch, "clock_domain": self.executor.clock_domain,
                 "absorbable_latency_steps": self.absorbable_latency,
-                "fallback": str(self.executor.default_fallback)}
+                "fallback": str(self.executor.default_fallback),
+                "controller_mode": str(self.executor.controller_mode),
+                "action_names": list(self.space.names), "action_units": list(self.space.units),
+                "grippers": list(self.space.grippers)}
 
 
 @dataclass(frozen=True)
@@ -290,30 +306,45 @@ def timing_contract(
     return derive_contract(manifest, ctx.release, ctx.release_path, keys(ctx)[0], opts)
 
 
-def check_executable(release: ReleaseManifest) -> None:
-    """The chunk executor runs ilgate's OSC_POSE delta actions only: its fallback is zero motion with
-    the gripper (action 6) held, which for absolute joint targets would command every joint to 0.
-    Any other action space — by the release's robot card, or without one by its controller and
-    action width — is refused here, as one ConfigError, before a gate executes a chunk."""
+# What each robot card action kind means to the executor.
+CONTROLLER_MODES: dict[str, ControllerMode] = {
+    "ee_pose_delta": ControllerMode.OSC_POSE_DELTA,
+    "joint_delta": ControllerMode.JOINT_DELTA,
+    "joint_position": ControllerMode.JOINT_POSITION,
+    "ee_pose": ControllerMode.EE_POSE,
+}
+
+
+def action_space(release: ReleaseManifest) -> RobotCard:
+    """What the release's action numbers mean: its robot card, the one source every gate reads.
+
+    A release frozen before robot cards existed carries none; when its task card says the actions
+    are ilgate's own OSC_POSE deltas (7 dimensions) the card is :func:`osc_pose_card`, and any other
+    release without a card is refused (ConfigError) before a gate executes a chunk: the fallback,
+    the bounds and every per-dimension metric depend on what the numbers are.
+    """
     card = release.task_card
-    robot = card.robot_card
-    if robot is not None:
-        ok = (robot.action_kind == "ee_pose_delta" and robot.dim == OSC_POSE_DIM
-              and robot.gripper_indices == (GRIPPER,))
-        what = (f"robot card: {robot.action_kind}, {robot.dim} dimensions in "
-                f"{', '.join(sorted(set(robot.units)))}, grippers {', '.join(robot.grippers) or 'none'}")
-    else:
-        feature = release.schema_.get(card.action_key)
-        dim = int(np.prod(feature.shape)) if feature is not None else (len(card.action_names) or None)
-        ok = card.controller == EXECUTABLE_CONTROLLER and dim == OSC_POSE_DIM
-        what = f"{card.action_key}, {dim} dimensions, controller {card.controller!r}"
-    if not ok:
-        raise ConfigError(
-            f"release {release.release_id}: its actions ({what}) are not ilgate's {EXECUTABLE_CONTROLLER} "
-            f"deltas ({OSC_POSE_DIM} dimensions, gripper at {GRIPPER}), the only action space the chunk "
-            "executor runs: its fallback (zero motion, gripper held) is wrong for any other, so no gate "
-            "that executes chunks can judge this release yet"
-        )
+    if card.robot_card is not None:
+        return card.robot_card
+    feature = release.schema_.get(card.action_key)
+    dim = int(np.prod(feature.shape)) if feature is not None else (len(card.action_names) or None)
+    if card.controller == EXECUTABLE_CONTROLLER and dim == OSC_POSE_DIM:
+        return osc_pose_card()
+    raise ConfigError(
+        f"release {release.release_id}: its actions ({card.action_key}, {dim} dimensions, controller "
+        f"{card.controller!r}) carry no robot card, so nothing says what they are (joint targets or deltas, "
+        "units, which dimension is a gripper); freeze the dataset again with --robot-card FILE "
+        "(README: Your own robot)")
+
+
+def controller_mode(space: RobotCard) -> ControllerMode:
+    return CONTROLLER_MODES[space.action_kind]
+
+
+def motion_dims(space: RobotCard) -> list[int]:
+    """The action dimensions that move the robot (every one but the grippers)."""
+    grip = set(space.gripper_indices)
+    return [i for i in range(space.dim) if i not in grip]
 
 
 def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_path: Path, state_key: str,
@@ -324,7 +355,8 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
     the release's train split and ``opts`` (``TimingOptions()`` for the defaults).
     """
     card = release.task_card
-    check_executable(release)
+    space = action_space(release)
+    mode = controller_mode(space)
     hz = float(card.fps)
     h_o, k, h_e, aggregate, coeff = timing(m)
     every = opts.request_every or h_e
@@ -349,8 +381,8 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
     fallback = {p: FallbackKind.HOLD for p in card.phases}
     cfg_hash = config_hash(m)
     executor = ExecutorConfig(
-        clock_domain=SIM_CLOCK, control_period=period, controller_mode=ControllerMode.OSC_POSE_DELTA,
-        action_dim=OSC_POSE_DIM, grippers=(GRIPPER,), initial_gripper=OPEN,
+        clock_domain=SIM_CLOCK, control_period=period, controller_mode=mode,
+        action_dim=space.dim, grippers=space.gripper_indices, initial_gripper=OPEN,
         max_age=age_limit, state_threshold=opts.state_threshold if scale else None, state_scale=scale,
         # ExecutorConfig.state_step is per control period of age; here one period is one tick.
         state_step=step, aggregate=aggregate, aggregation_lambda=lam, deadline=deadline_s,
@@ -359,7 +391,7 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
     stamp = ChunkStamp(
         checkpoint_id=m.checkpoint_id, config_hash=cfg_hash, max_age=age_limit,
         # With no known epoch the executor checks none, so the placeholder cannot be refused.
-        controller_mode=ControllerMode.OSC_POSE_DELTA, calibration_epoch=epoch or "default",
+        controller_mode=mode, calibration_epoch=epoch or "default",
         replacement=ReplacementRule.AGGREGATE if aggregate else ReplacementRule.REPLACE,
         aggregation_eligible=aggregate, fallback=fallback)
     return TimingContract(
@@ -376,6 +408,7 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
         stamp=stamp,
         motion=motion,
         state_step_source=source if scale else "none",
+        space=space,
     )
 
 

@@ -92,10 +92,9 @@ class ExecutorConfig(Frozen):
         if bad or len(set(self.grippers)) != len(self.grippers):
             raise ValueError(f"grippers must be distinct indices of an action of dim {self.action_dim}, "
                              f"got {list(self.grippers)}")
-        if self.absolute:
-            if self.initial_command is None:
-                raise ValueError(f"controller mode {self.controller_mode} is absolute: initial_command (the "
-                                 "command held before any chunk runs) is required")
+        # An absolute mode's initial_command may be left for each episode to set (the command in
+        # force when it starts); the executor refuses to run without one.
+        if self.absolute and self.initial_command is not None:
             if len(self.initial_command) != self.action_dim or not all(
                     math.isfinite(v) for v in self.initial_command):
                 raise ValueError(f"initial_command must be {self.action_dim} finite numbers, "

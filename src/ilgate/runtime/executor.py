@@ -85,6 +85,10 @@ class ChunkExecutor:
         self._seen_order: deque[int] = deque()
         # What the fallback holds: the grippers' last values (delta modes), or the whole last
         # command (absolute modes, where zero would be a command to go to 0).
+        if config.absolute and config.initial_command is None:
+            raise ConfigError(f"controller mode {config.controller_mode} is absolute: the executor needs "
+                              "initial_command, the command in force before any chunk runs (holding zero "
+                              "would command every joint to 0)")
         self._grippers = {g: config.initial_gripper for g in config.grippers}
         held = np.asarray(config.initial_command if config.absolute else (), dtype=np.float64)
         held.setflags(write=False)
