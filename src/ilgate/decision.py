@@ -38,7 +38,7 @@ from ilgate.gate_file import GateFile
 from ilgate.hashing import canonical, digest, digest_without
 from ilgate.signing import SigningKey, legacy_statement
 from ilgate.signing import statement as signed_statement
-from ilgate.verdicts import Frozen, GateResult, GateStatus, evaluate
+from ilgate.verdicts import Frozen, GateResult, GateStatus, judge
 
 FORMAT: Final = "ilgate.decision/3"
 LEGACY_FORMAT = "ilgate.decision/1"  # rubber_stamp, no seal
@@ -285,13 +285,12 @@ def rejudge(report: Mapping[str, Any], gate_file: GateFile) -> list[str]:
             continue
         judged_with_baseline = has_baseline and r.baseline_metrics is not None
         for t in r.thresholds:
-            if t.metric not in r.metrics:
+            again = judge(t.threshold, r.metrics, r.baseline_metrics, has_baseline=judged_with_baseline,
+                          paired=r.paired.get(t.metric))
+            if again is None:
                 problems.append(f"gate {r.gate}: {t.bound} was judged on {t.metric}, which the gate "
                                 "did not record")
                 continue
-            base = r.baseline_metrics.get(t.metric) if r.baseline_metrics is not None else None
-            again = evaluate(t.threshold, r.metrics[t.metric], base, has_baseline=judged_with_baseline,
-                             paired=r.paired.get(t.metric))
             if again.verdict != t.verdict or canonical([again.value, again.baseline]) != canonical(
                     [t.value, t.baseline]):
                 problems.append(f"gate {r.gate}: {t.bound} is recorded as {t.verdict.value} on "

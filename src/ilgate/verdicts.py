@@ -37,7 +37,14 @@ from __future__ import annotations
 from enum import StrEnum
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    model_serializer,
+    model_validator,
+)
 
 from ilgate.errors import ConfigError
 from ilgate.statistics import detectable_difference, paired_difference
@@ -58,6 +65,7 @@ class Verdict(StrEnum):
     PASS = "pass"
     FAIL = "fail"
     NOT_EVALUATED = "not_evaluated"
+    SKIPPED = "skipped"  # an optional bound on a metric this run cannot report (no such dimension)
 
 
 class Threshold(Frozen):
@@ -73,6 +81,17 @@ class Threshold(Frozen):
     absolute: float | None = Field(None, description="change bound on candidate - baseline")
     relative: float | None = Field(None, description="change bound on (candidate - baseline) / |baseline|")
     note: str = Field("", description="why the bound exists (shown in the report)")
+    optional: bool = Field(
+        False, description="a run that cannot report the metric (a robot with no gripper has no "
+                           "action_l1.dim.gripper) skips the bound with the reason instead of failing")
+
+    @model_serializer(mode="wrap")
+    def _without_default_optional(self, handler: SerializerFunctionWrapHandler):
+        # Written only when set, so gate files from before the key keep their digests.
+        out = handler(self)
+        if isinstance(out, dict) and out.get("optional") is False:
+            out.pop("optional")
+        return out
 
     @model_validator(mode="after")
     def _one_kind(self) -> "Threshold":
@@ -183,6 +202,21 @@ def _finite(x: float | int | None) -> float | None:
         return None
     x = float(x)
     return x if x == x and abs(x) != float("inf") else None
+
+
+def judge(threshold: Threshold, metrics: dict[str, Any], baseline_metrics: dict[str, Any] | None, *,
+          has_baseline: bool, paired: PairedValues | None = None) -> ThresholdResult | None:
+    """:func:`evaluate` on the metric as a run reported it; None when the run did not report it and
+    the bound is not optional (the caller's error: a typo or a metric this robot cannot have)."""
+    if threshold.metric not in metrics:
+        if not threshold.optional:
+            return None
+        return ThresholdResult(threshold=threshold, kind=threshold.kind, bound=threshold.describe(),
+                               value=None, verdict=Verdict.SKIPPED,
+                               reason=f"optional: {threshold.metric} is not reported by this run (this robot "
+                                      "or gate has no such metric)")
+    base = baseline_metrics.get(threshold.metric) if baseline_metrics else None
+    return evaluate(threshold, metrics[threshold.metric], base, has_baseline=has_baseline, paired=paired)
 
 
 def evaluate(threshold: Threshold, value: float | int | None, baseline: float | int | None,

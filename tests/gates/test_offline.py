@@ -54,9 +54,11 @@ def release(tmp_path):
                     action_semantics="proposal", state_key="observation.state",
                     env_state_key="observation.environment_state", action_names=DIMS, phases=PHASES)
     std = SimpleNamespace(mean=[0.0, 0.0, 0.0], std=[1.0, 1.0, 1.0])
+    actions = SimpleNamespace(mean=[0.0] * 7, std=[1.0] * 7, min=[-1.0] * 7, max=[1.0] * 7)
     return SimpleNamespace(release_id="rel-x", task_card=card, schema_={"phase": {}}, path=tmp_path,
                            split_episodes=lambda s: TEST if s == "test" else [0],
-                           stats=SimpleNamespace(digest="d", features={"observation.state": std}),
+                           stats=SimpleNamespace(digest="d", features={"observation.state": std,
+                                                                       "action": actions}),
                            splits=SimpleNamespace(held_out={}), episodes=[])
 
 
@@ -79,7 +81,7 @@ def scored(policy, release, rows, opts=None):
     f = frames(release)
     c = derive_contract(policy.manifest, release, release.path, "observation.state",
                         TimingOptions(state_threshold=None))
-    return score(policy, c, f, rows, opts or OfflineOptions(), DIMS, PHASES, "observation.state")
+    return score(policy, c, f, rows, opts or OfflineOptions(), release, PHASES, "observation.state")
 
 
 def test_split_frames_are_the_sorted_test_split(release):

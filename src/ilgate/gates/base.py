@@ -48,7 +48,7 @@ from ilgate.verdicts import (
     Metrics,
     PairedValues,
     Verdict,
-    evaluate,
+    judge,
 )
 from ilgate.workspace import Workspace
 
@@ -171,6 +171,8 @@ class Gate(ABC):
     # gate scales; per-profile or per-mode gates (delay_drop, shadow) keep the gate file's
     # counts, or --episodes 100 would multiply a fault grid by a hundred.
     episodes_override: ClassVar[bool] = False
+    # Whether it rolls out in a simulator (a gate may say so per configuration: needs_simulator).
+    simulated: ClassVar[bool] = False
 
     @abstractmethod
     def run(self, ctx: RunContext) -> GateResult:
@@ -225,17 +227,18 @@ class Gate(ABC):
         paired = dict(paired or {}) if has_baseline else {}
         judged = []
         for t in ctx.config.thresholds:
-            if t.metric not in metrics:
-                raise ConfigError(
-                    f"gate {self.name}: threshold on metric {t.metric!r}, which this run did not "
-                    f"report; reported: {', '.join(sorted(metrics)) or 'none'}")
-            base = baseline_metrics.get(t.metric) if baseline_metrics else None
-            if t.kind == "change" and has_baseline and t.metric not in paired:
+            if t.kind == "change" and has_baseline and t.metric in metrics and t.metric not in paired:
                 raise ConfigError(
                     f"gate {self.name}: change bound {t.describe()} has no paired data: the gate reported "
                     f"matched per-unit values for {', '.join(sorted(paired)) or 'no metric'}")
-            judged.append(evaluate(t, metrics[t.metric], base, has_baseline=has_baseline,
-                                   paired=paired.get(t.metric)))
+            verdict = judge(t, metrics, baseline_metrics, has_baseline=has_baseline,
+                            paired=paired.get(t.metric))
+            if verdict is None:
+                raise ConfigError(
+                    f"gate {self.name}: threshold on metric {t.metric!r}, which this run did not "
+                    f"report (mark it optional = true where a robot may lack it); reported: "
+                    f"{', '.join(sorted(metrics)) or 'none'}"[:600])
+            judged.append(verdict)
         failed = [j for j in judged if j.verdict == Verdict.FAIL]
         return GateResult(
             gate=self.name, owner=ctx.config.owner or self.owner,
@@ -244,6 +247,10 @@ class Gate(ABC):
             metrics=metrics, baseline_metrics=baseline_metrics if has_baseline else None,
             thresholds=judged, paired=paired, details=details or {}, artifacts=artifacts or [],
             evidence=evidence or {})
+
+    def needs_simulator(self, options: GateOptions) -> bool:
+        """Whether the gate, so configured, rolls out in a simulator (checked before a run starts)."""
+        return self.simulated
 
     def skip(self, ctx: RunContext, reason: str) -> GateResult:
         """The gate cannot run on these inputs (e.g. no simulator for the task). Blocks promotion."""

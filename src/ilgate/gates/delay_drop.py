@@ -156,6 +156,7 @@ def episode_stats(ep: Episode) -> dict[str, Any]:
 
 class DelayDropGate(Gate):
     name = "delay_drop"
+    simulated = True
     owner = "client/server contract"
     Options = DelayDropOptions
     # Per profile ".lat{L}_drop{pct}"; summaries ".nominal", ".worst", ".in_budget", ".max", ".total".

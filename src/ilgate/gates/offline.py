@@ -7,23 +7,29 @@ profile: a chunk predicted from the dataset's observation history every H_e tick
 H_e rows sent, aggregation where the checkpoint aggregates, a new chunk at once after a
 rejection or phase change). Candidate and baseline are scored on the same frames and the same
 ticks whatever their K, so a chunked rung and one-step BC do the same work; the expert's
-actions on those ticks are the target. Metrics, all in the action's own units (normalised
-OSC_POSE, [-1, 1]):
+actions on those ticks are the target. What the actions are comes from the release's robot card
+(``timing.action_space``): metrics are in the card's units (ilgate's own releases: normalised
+OSC_POSE, [-1, 1]; ``details.units`` names each), and ``*_std`` ones in train-std units, one scale
+for every robot:
 
 - ``action_l1`` / ``action_l2``: mean |executed - expert| and root-mean-square error over every
   *valid* tick of the windows and every dimension; ``.dim.<name>`` per dimension and
   ``.phase.<phase>`` per phase of the target frame. Ticks past the episode's end are excluded
   (``masked_steps`` counts them), never compared against a repeated last action.
 - ``first_step_l1``: the error of the action that would be executed now.
-- ``endpoint_error_m`` (mean) and ``.p95``: the open-loop end-effector position error after the
-  window's executed actions, |Σ_t (â_t − a_t)[xyz]| × ``position_scale_m``, i.e. assuming the
-  OSC tracks each delta (±1 = 5 cm in robosuite's default); the same horizon for every arm
-  (``endpoint_horizon``).
+- ``endpoint_error.dim.<name>`` per motion dimension (card units): where the window's executed
+  actions leave the robot against the expert's, |Σ_t (â_t − a_t)| for deltas, |â − a| at the
+  window's last tick for absolute targets; ``endpoint_error_std`` their RMS in train-std units.
+  For OSC pose deltas also ``endpoint_error_m`` (mean) and ``.p95``: |Σ_t (â_t − a_t)[xyz]| ×
+  ``position_scale_m``, assuming the OSC tracks each delta (±1 = 5 cm in robosuite's default).
+  The same horizon for every arm (``endpoint_horizon``).
 - ``predicted_l1``: mean |error| over every valid row of the chunk predicted at the sampled
   frame, executed or not (the prediction's own tail; not comparable across K).
-- ``saturation_rate``: fraction of executed arm elements (all dimensions except the gripper,
-  whose ±1 is binary by design) with |â| ≥ ``saturation_level``; ``expert_saturation_rate``
-  is the same on the targets. ``fallback_steps``: window ticks the executor had no row for.
+- ``saturation_rate``: fraction of executed motion elements (every dimension but the card's
+  grippers, binary by design) at or past the edge: the card's limits where given, else
+  |â| ≥ ``saturation_level`` for normalised OSC, else the train split's action range;
+  ``expert_saturation_rate`` is the same on the targets. ``fallback_steps``: window ticks the
+  executor had no row for.
 
 Before scoring, the gate re-verifies what the numbers rest on: every release file against its
 sha256, the processor's statistics and golden batch recomputed from the release, and the
@@ -50,12 +56,22 @@ from ilgate.errors import DatasetError, IlgateError
 from ilgate.gate_file import SEED_LIMIT
 from ilgate.gates.base import Gate, GateOptions, GateResult, GateStatus, Metric, Metrics, RunContext
 from ilgate.gates.rung import uses_vae
-from ilgate.gates.timing import TimingContract, TimingOptions, keys, timing_contract
+from ilgate.gates.timing import (
+    TimingContract,
+    TimingOptions,
+    action_space,
+    keys,
+    motion_dims,
+    timing_contract,
+    train_std,
+    units_text,
+)
 from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.processor import ProcessorManifest, load_processor, verify_processor
 from ilgate.release.frames import read_frames
 from ilgate.release.freeze import verify_release
 from ilgate.release.manifest import ReleaseManifest
+from ilgate.release.robot import OSC_UNIT, RobotCard
 from ilgate.report.plots import BASELINE, CANDIDATE, EXPERT, subplots, svg
 from ilgate.report.section import Figure, ResultJson
 from ilgate.runtime import ChunkPipeline, PlantStep
@@ -165,7 +181,10 @@ def executed(policy: LoadedPolicy, c: TimingContract, frames: SplitFrames, rows:
     ran = np.zeros((len(rows), horizon), dtype=bool)  # (F, H)
     profile = c.nominal_profile()
     for i, r in enumerate(rows):
-        pipe = ChunkPipeline(chunks, profile, c.executor, c.stamp, seed=0, replan=True)
+        # The command in force when the window opens: the one recorded on the tick before it (an
+        # episode's first frame: its own). Absolute modes hold it until a chunk runs.
+        start = c.starting_at(frames.action[max(int(r) - 1, int(frames.start[r]))])
+        pipe = ChunkPipeline(chunks, profile, start.executor, start.stamp, seed=0, replan=True)
         for j, t in enumerate(range(int(r), min(int(r) + horizon, int(frames.end[r])))):
             state = frames.obs[state_key][t].astype(np.float64)
             out = pipe.step(
@@ -182,10 +201,14 @@ def score(
     frames: SplitFrames,
     rows: np.ndarray,
     opts: OfflineOptions,
-    dims: list[str],
+    release: ReleaseManifest,
     phases: list[str],
     state_key: str,
 ) -> tuple[Metrics, dict[str, Any]]:
+    """One arm's offline metrics on ``rows``, in the units of the release's robot card (``c.space``)."""
+    space = c.space
+    dims = list(space.names)
+    std, train_range = action_train_stats(release)  # (A,), ((A,), (A,))
     h = opts.horizon_steps
     acts, ran, pred = executed(policy, c, frames, rows, h, state_key, phases)  # (F, H, A), (F, H), (F, K, A)
     f, k, a = pred.shape
@@ -215,12 +238,31 @@ def score(
         metrics[f"action_l2.phase.{name}"] = (None if n == 0 else
                                              float(np.sqrt((err ** 2 * sel).sum() / (n * a))))
     metrics["first_step_l1"] = float(np.abs(err[:, 0]).mean())
-    # Endpoint: open-loop position error after the window's executed actions (the same H for every arm).
-    pos = [i for i, n in enumerate(dims) if n in ("dx", "dy", "dz")] or [0, 1, 2]
-    drift = (err[..., pos] * m).sum(axis=1) * opts.position_scale_m  # (F, 3)
-    endpoint = np.linalg.norm(drift, axis=1)  # (F,)
-    metrics["endpoint_error_m"] = float(endpoint.mean())
-    metrics["endpoint_error_m.p95"] = float(np.percentile(endpoint, 95))
+    # The same in train-std units: one scale for every robot, what a robot-independent bound reads.
+    nerr = err / std  # (F, H, A)
+    metrics["action_l1_std"] = float((np.abs(nerr) * m).sum() / (n_valid * a))
+    motion = motion_dims(space)
+    per_frame: dict[str, list[float]] = {}
+    # Endpoint: open-loop error after the window's executed actions (the same H for every arm). A
+    # delta is summed over the window (the drift it leaves); an absolute target is its last
+    # valid command's error (where the window leaves the robot).
+    if space.absolute:
+        last = np.maximum(valid.sum(axis=1) - 1, 0)  # (F,) last valid tick
+        end = err[np.arange(f), last]  # (F, A)
+    else:
+        end = (err * m).sum(axis=1)  # (F, A)
+    for i in motion:
+        metrics[f"endpoint_error.dim.{space.names[i]}"] = float(np.abs(end[:, i]).mean())
+    end_std = np.sqrt(((end[:, motion] / std[motion]) ** 2).mean(axis=1))  # (F,) RMS over motion dims
+    metrics["endpoint_error_std"] = float(end_std.mean())
+    per_frame["endpoint_error_std"] = end_std.tolist()
+    pos = [space.names.index(n) for n in ("dx", "dy", "dz") if n in space.names]
+    if space.action_kind == "ee_pose_delta" and len(pos) == 3:
+        # ilgate's OSC deltas: metres, assuming the controller tracks each delta.
+        endpoint = np.linalg.norm(end[:, pos] * opts.position_scale_m, axis=1)  # (F,)
+        metrics["endpoint_error_m"] = float(endpoint.mean())
+        metrics["endpoint_error_m.p95"] = float(np.percentile(endpoint, 95))
+        per_frame["endpoint_error_m"] = endpoint.tolist()
     metrics["endpoint_horizon"] = h
     # The chunk predicted at the sampled frame, every valid row: what the prediction itself is worth.
     p_target, p_valid, _ = (
@@ -229,18 +271,58 @@ def score(
     metrics["predicted_l1"] = float(
         (np.abs(pred - p_target) * p_valid[..., None]).sum() / (p_valid.sum() * a)
     )
-    arm = [i for i, n in enumerate(dims) if "gripper" not in n]
-    arm_mask = np.broadcast_to(m, err.shape)[..., arm]  # (F, H, arm)
+    # Saturation: executed motion elements at the edge of what the robot may be commanded (the
+    # gripper's open/close is binary by design): the card's limits where it gives them, else
+    # |a| >= saturation_level for normalised OSC, else the train split's own action range.
+    lo, hi = saturation_band(space, train_range, opts.saturation_level)
+    arm_mask = np.broadcast_to(m, err.shape)[..., motion]  # (F, H, arm)
     n_arm = float(arm_mask.sum())
-    metrics["saturation_rate"] = _safe_ratio(((np.abs(acts[..., arm]) >= opts.saturation_level)
-                                              * arm_mask).sum(), n_arm)
-    metrics["expert_saturation_rate"] = _safe_ratio(((np.abs(target[..., arm]) >= opts.saturation_level)
-                                                     * arm_mask).sum(), n_arm)
+
+    def saturated(x: np.ndarray) -> np.ndarray:
+        x = x[..., motion]
+        return (x >= hi[motion]) | (x <= lo[motion])
+
+    metrics["saturation_rate"] = _safe_ratio((saturated(acts) * arm_mask).sum(), n_arm)
+    metrics["expert_saturation_rate"] = _safe_ratio((saturated(target) * arm_mask).sum(), n_arm)
     # Per frame, for the paired tests of change bounds: the same frames for both arms.
     frame_l1 = (np.abs(err) * m).sum(axis=(1, 2)) / (np.maximum(valid.sum(axis=1), 1) * a)  # (F,)
-    per_frame = {"action_l1": frame_l1.tolist(), "first_step_l1": np.abs(err[:, 0]).mean(axis=1).tolist(),
-                 "endpoint_error_m": endpoint.tolist()}
+    frame_nl1 = (np.abs(nerr) * m).sum(axis=(1, 2)) / (np.maximum(valid.sum(axis=1), 1) * a)  # (F,)
+    per_frame |= {"action_l1": frame_l1.tolist(), "action_l1_std": frame_nl1.tolist(),
+                  "first_step_l1": np.abs(err[:, 0]).mean(axis=1).tolist()}
     return metrics, {"phase_frames": phase_frames, "per_frame": per_frame}
+
+
+def action_train_stats(release: ReleaseManifest) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """The train split's action std and (min, max), per dimension."""
+    stats = release.stats.features[release.task_card.action_key]
+    return train_std(release, release.task_card.action_key), (np.asarray(stats.min, dtype=np.float64),
+                                                             np.asarray(stats.max, dtype=np.float64))
+
+
+def saturation_band(space: RobotCard, train_range: tuple[np.ndarray, np.ndarray],
+                    level: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per action dimension, the (lo, hi) at or past which a command counts as saturated."""
+    lo, hi = (np.array(x, dtype=np.float64) for x in train_range)
+    if space.units and set(space.units[i] for i in motion_dims(space)) == {OSC_UNIT}:
+        lo[:], hi[:] = -level, level
+    for name, (a, b) in space.limits.items():
+        i = space.names.index(name)
+        lo[i], hi[i] = a, b
+    return lo, hi
+
+
+def units_of(space: RobotCard, metrics: Metrics) -> dict[str, str]:
+    """The unit of every action metric this run reported, as the report shows it."""
+    every = units_text(space)
+    out = {"action_l1": every, "action_l2": every, "first_step_l1": every, "predicted_l1": every,
+           "action_l1_std": "train std", "endpoint_error_std": "train std (RMS over motion dims)"}
+    for i, name in enumerate(space.names):
+        for key in (f"action_l1.dim.{name}", f"action_l2.dim.{name}", f"endpoint_error.dim.{name}"):
+            if key in metrics:
+                out[key] = space.units[i]
+    if "endpoint_error_m" in metrics:
+        out["endpoint_error_m"] = "m (assuming the controller tracks each delta)"
+    return out
 
 
 def verify_inputs(ctx: RunContext) -> list[str]:
@@ -304,16 +386,16 @@ class OfflineGate(Gate):
     metrics = (
         Metric(
             "action_l1",
-            "normalised OSC",
+            "card units",
             "mean |executed - expert| over the valid window ticks and dimensions",
             paired=True,
         ),
-        Metric("action_l2", "normalised OSC", "root-mean-square error over the same"),
-        Metric("action_l1.dim.*", "normalised OSC", "action_l1 per action dimension"),
-        Metric("action_l2.dim.*", "normalised OSC", "action_l2 per action dimension"),
-        Metric("action_l1.phase.*", "normalised OSC", "action_l1 per phase of the target frame"),
-        Metric("action_l2.phase.*", "normalised OSC", "action_l2 per phase of the target frame"),
-        Metric("first_step_l1", "normalised OSC", "error of the action that would run now", paired=True),
+        Metric("action_l2", "card units", "root-mean-square error over the same"),
+        Metric("action_l1.dim.*", "card units", "action_l1 per action dimension"),
+        Metric("action_l2.dim.*", "card units", "action_l2 per action dimension"),
+        Metric("action_l1.phase.*", "card units", "action_l1 per phase of the target frame"),
+        Metric("action_l2.phase.*", "card units", "action_l2 per phase of the target frame"),
+        Metric("first_step_l1", "card units", "error of the action that would run now", paired=True),
         Metric(
             "endpoint_error_m",
             "m",
@@ -322,6 +404,12 @@ class OfflineGate(Gate):
             paired=True,
         ),
         Metric("endpoint_error_m.p95", "m", "its 95th percentile"),
+        Metric("endpoint_error.dim.*", "card units", "per motion dimension: |drift| of a delta summed over "
+                                                     "the window, |error| of an absolute target at its end"),
+        Metric("endpoint_error_std", "train std", "RMS over motion dimensions of that endpoint error in "
+                                                  "train-std units (every robot)", paired=True),
+        Metric("action_l1_std", "train std", "action_l1 with each dimension in train-std units: one "
+                                             "scale for every robot", paired=True),
         Metric("saturation_rate", "fraction", "executed arm elements at or above saturation_level"),
         Metric("expert_saturation_rate", "fraction", "the same on the expert's actions"),
         Metric("frames", "count", "test frames scored"),
@@ -330,7 +418,7 @@ class OfflineGate(Gate):
         Metric("fallback_steps", "count", "window ticks the executor served with the fallback"),
         Metric(
             "predicted_l1",
-            "normalised OSC",
+            "card units",
             "mean |error| over every valid row of the chunk predicted "
             "at the sampled frame (not comparable across K)",
         ),
@@ -351,7 +439,8 @@ class OfflineGate(Gate):
         obs_keys = list(ctx.processor.observation_keys
                         or [k for k in (card.state_key, card.env_state_key) if k])
         frames = SplitFrames(ctx.release, ctx.release_path, list(dict.fromkeys([*obs_keys, state_key])))
-        dims = list(card.action_names) or [f"a{i}" for i in range(frames.action.shape[1])]
+        space = action_space(ctx.release)
+        dims = list(space.names)
         phases = list(card.phases) or ["all"]
         rng = np.random.default_rng(opts.seed)
         n = min(opts.frames, len(frames))
@@ -367,7 +456,7 @@ class OfflineGate(Gate):
         with ctx.progress("offline: scoring test frames", len(arms) * (n + len(trace_rows))) as advance:
             for arm, policy in arms:
                 scored[arm], extra = score(
-                    policy, contracts[arm], frames, rows, opts, dims, phases, state_key
+                    policy, contracts[arm], frames, rows, opts, ctx.release, phases, state_key
                 )
                 per_frame[arm] = extra["per_frame"]
                 advance(n)
@@ -377,6 +466,8 @@ class OfflineGate(Gate):
         test_eps = sorted(set(frames.episode.tolist()))
         details = {
             "dims": dims,
+            "units": units_of(space, scored["candidate"]),
+            "action_kind": space.action_kind,
             "phases": phases,
             "phase_frames": extra["phase_frames"],
             "sample": {"seed": opts.seed, "frames": n, "available": len(frames), "episodes": len(test_eps)},
@@ -486,7 +577,7 @@ class OfflineGate(Gate):
                        color=BASELINE, label="baseline")
             frames = details.get("phase_frames", {})
             ax.set_xticks(x, [f"{p}\n(n={frames.get(p, 0)})" for p in phases])
-            ax.set_ylabel("action L1 (normalised)")
+            ax.set_ylabel(f"action L1 ({(details.get('units') or {}).get('action_l1', 'action units')})")
             ax.legend(fontsize=7)
             figs.append(("Offline action error per phase (test split)", svg(fig)))
         trace = details.get("trace")

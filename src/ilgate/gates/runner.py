@@ -34,7 +34,7 @@ from ilgate.gates.base import (
     no_progress,
     summary_of,
 )
-from ilgate.gates.config import load_gate_file
+from ilgate.gates.config import check_for_release, load_gate_file
 from ilgate.hashing import digest, short_id
 from ilgate.ledger import Ledger, LedgerEntry, previous_approved, record_promotion
 from ilgate.parallel import SERIAL, Parallel
@@ -204,6 +204,7 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
     ws, ladder = inputs.workspace, inputs.ladder
     selected = _select(ladder, only)
+    check_for_release(ladder, inputs.release, selected, registry)
     # Read (and so verify) the ledger now: a broken one is an IntegrityError before the rollouts.
     # Its rollback target goes to the decision and to the hardware card alike.
     previous = previous_approved(Ledger(ws.ledger), ladder.name, inputs.release.task_card.task,

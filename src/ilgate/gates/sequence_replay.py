@@ -30,12 +30,13 @@ from pydantic import Field
 
 from ilgate.gates.base import Gate, GateResult, Metric, RunContext
 from ilgate.gates.timing import (
-    POSE,
+    MotionScale,
     TimingOptions,
     age_metrics,
     fail_on_violations,
     histogram,
     keys,
+    motion_scale,
     policy_fn,
     timing_contract,
 )
@@ -55,10 +56,6 @@ class SequenceReplayOptions(TimingOptions):
     horizon_steps: int = Field(10, ge=1, description="ticks per endpoint window, the same for every arm")
 
 
-def _norm(x: np.ndarray) -> np.ndarray:
-    return np.linalg.norm(x[..., POSE], axis=-1)
-
-
 def _mean(values: list[float]) -> float | None:
     return float(np.mean(values)) if values else None
 
@@ -70,23 +67,23 @@ class SequenceReplayGate(Gate):
     metrics = (
         Metric(
             "jerk.*",
-            "normalised OSC",
-            "|a_t - a_(t-1)| of the pose part: .boundary, .within, .expert; "
-            ".ratio and .boundary_vs_expert are ratios",
+            "motion units",
+            "|a_t - a_(t-1)| over the motion dimensions (the card's unit, or train std when they differ): "
+            ".boundary, .within, .expert; .ratio and .boundary_vs_expert are ratios",
         ),
         Metric(
             "overlap_disagreement*",
-            "normalised OSC",
+            "motion units",
             "chunks one tick apart on the ticks both predict (mean, _p95)",
         ),
         Metric("action_age_*", "s", "tick time minus observation time of what ran (p50/p95/max, sim clock)"),
         Metric(
             "endpoint_error*",
-            "m",
-            "displacement of the executed actions against the expert's over each "
-            "window of horizon_steps ticks (mean, _p95)",
+            "m / motion units",
+            "displacement of the executed actions against the expert's over each window of horizon_steps "
+            "ticks (mean, _p95): endpoint_error_m for OSC pose deltas, endpoint_error in motion units",
         ),
-        Metric("tracking_l1", "normalised OSC", "mean |executed - expert| on ticks a chunk served"),
+        Metric("tracking_l1", "card units", "mean |executed - expert| on ticks a chunk served"),
         Metric("underrun_rate", "fraction", "autonomous ticks served by the fallback"),
         Metric("stale_rejections", "count", "chunks the executor refused"),
         Metric(
@@ -118,6 +115,7 @@ class SequenceReplayGate(Gate):
         phases = list(ctx.release.task_card.phases) or ["task"]
         arms = [("candidate", ctx.candidate)] + ([("baseline", ctx.baseline)] if ctx.baseline else [])
         contracts = {arm: timing_contract(ctx, opts, policy) for arm, policy in arms}
+        scale = motion_scale(ctx.release, contracts["candidate"].space)
         windows = []
         for e, (start, length) in enumerate(zip(data.starts, data.lengths, strict=True)):
             n = int(length) if opts.max_ticks is None else min(int(length), opts.max_ticks)
@@ -135,10 +133,11 @@ class SequenceReplayGate(Gate):
                 eps = []
                 for _, frames, expert, phase_of in windows:
                     eps.append(
-                        self._replay(policy, contracts[arm], frames, expert, phase_of, state_key, opts)
+                        self._replay(policy, contracts[arm].starting_at(expert[0]), frames, expert, phase_of,
+                                     state_key, opts, scale)
                     )
                     advance(1)
-                scored[arm] = self._score(eps, [w[0] for w in windows], contracts[arm])
+                scored[arm] = self._score(eps, [w[0] for w in windows], contracts[arm], scale)
         metrics, details = scored["candidate"]
         violations = int(metrics["invariant_violations"])
         if "baseline" in scored:
@@ -152,7 +151,7 @@ class SequenceReplayGate(Gate):
         return fail_on_violations(result, violations)
 
     def _score(
-        self, eps: list[dict[str, Any]], episode_index: list[int], c
+        self, eps: list[dict[str, Any]], episode_index: list[int], c, scale: MotionScale
     ) -> tuple[dict[str, Any], dict[str, Any]]:
         """One arm's replays as metrics and details."""
         acc: dict[str, list[float]] = {k: [] for k in (
@@ -188,8 +187,7 @@ class SequenceReplayGate(Gate):
             "overlap_disagreement": _mean(acc["overlap"]),
             "overlap_disagreement_p95": float(np.percentile(acc["overlap"], 95)) if acc["overlap"] else None,
             **age_metrics(acc["age"]),
-            "endpoint_error_m": _mean(acc["endpoint"]),
-            "endpoint_error_p95_m": float(np.percentile(acc["endpoint"], 95)) if acc["endpoint"] else None,
+            **self._endpoint(acc["endpoint"], c),
             "tracking_l1": _mean(acc["tracking"]),
             "underrun_rate": underrun / autonomous if autonomous else None,
             "stale_rejections": stale,
@@ -198,6 +196,9 @@ class SequenceReplayGate(Gate):
         jump_edges = np.linspace(0.0, max([0.5, *acc["boundary"], *acc["within"]]) + 1e-9, 21)
         age_edges = (np.arange(c.max_age_steps + 2) - 0.5) * c.period
         details = {
+            "units": {"jerk": scale.unit, "overlap_disagreement": scale.unit,
+                      "endpoint_error": "m" if _osc_metres(c) else scale.unit,
+                      "tracking_l1": ", ".join(dict.fromkeys(c.space.units))},
             "contract": c.record(), "episodes": per_episode, "rejections": dict(sorted(rejections.items())),
             "overlap_stride_steps": 1,
             "jump_histogram": {"boundary": histogram(acc["boundary"], jump_edges),
@@ -207,8 +208,15 @@ class SequenceReplayGate(Gate):
         return metrics, details
 
     @staticmethod
+    def _endpoint(values: list[float], c) -> dict[str, float | None]:
+        name = "endpoint_error_m" if _osc_metres(c) else "endpoint_error"
+        return {name: _mean(values),
+                f"{name.removesuffix('_m')}_p95{'_m' if _osc_metres(c) else ''}":
+                    float(np.percentile(values, 95)) if values else None}
+
+    @staticmethod
     def _replay(policy, c, frames: list[dict], expert: np.ndarray, phases: list[str], state_key: str,
-                opts: SequenceReplayOptions) -> dict[str, Any]:
+                opts: SequenceReplayOptions, scale: MotionScale) -> dict[str, Any]:
         n, k = len(frames), c.chunk_size
         policy.reset()
         predict = policy_fn(policy)
@@ -230,6 +238,7 @@ class SequenceReplayGate(Gate):
             "boundary", "within", "expert_boundary", "expert_all", "overlap", "age", "endpoint", "tracking")}
         acts = np.stack([x.action for x in executed])  # (T, A)
         newest = [x.chunk_ids[-1] if x.chunk_ids else None for x in executed]
+        _norm = scale.norm
         expert_jump = _norm(np.diff(expert, axis=0))  # (T-1,)
         out["expert_all"] = expert_jump.tolist()
         jump = _norm(np.diff(acts, axis=0))  # (T-1,)
@@ -252,10 +261,17 @@ class SequenceReplayGate(Gate):
         out["tracking"] = np.abs(acts[ran] - expert[ran]).mean(axis=1).tolist() if ran.any() else []
         # Endpoint: the same windows of horizon_steps ticks for every arm, whatever ran in them
         # (a fallback tick commands no motion, and that counts against the arm).
+        # A delta's displacement is its sum over the window; an absolute target's is where it ends.
         h = opts.horizon_steps
         for t in range(0, n, h):
-            disp = POS_SCALE * (acts[t:t + h, :3].sum(0) - expert[t:t + h, :3].sum(0))  # (3,) m
-            out["endpoint"].append(float(np.linalg.norm(disp)))
+            if _osc_metres(c):
+                disp = POS_SCALE * (acts[t:t + h, :3].sum(0) - expert[t:t + h, :3].sum(0))  # (3,) m
+                out["endpoint"].append(float(np.linalg.norm(disp)))
+            elif c.space.absolute:
+                last = min(t + h, n) - 1
+                out["endpoint"].append(float(_norm(acts[last] - expert[last])))
+            else:
+                out["endpoint"].append(float(_norm(acts[t:t + h].sum(0) - expert[t:t + h].sum(0))))
         # Executed chunk segments: runs of ticks with the same newest chunk.
         boundaries = sum(
             1 for t in range(n) if newest[t] is not None and (t == 0 or newest[t] != newest[t - 1])
@@ -277,7 +293,8 @@ class SequenceReplayGate(Gate):
             drawn = stairs(ax, jumps.get("boundary", {}), "across a chunk boundary", CANDIDATE)
             drawn |= stairs(ax, jumps.get("within", {}), "within a chunk", EXPERT)
             if drawn:
-                ax.set_xlabel("|a_t - a_(t-1)| (pose part, normalised OSC)")
+                unit = (d.get("units") or {}).get("jerk", "")
+                ax.set_xlabel(f"|a_t - a_(t-1)| (motion dimensions, {unit})")
                 ax.set_ylabel("tick pairs")
                 ax.legend(fontsize=7)
                 figs.append(("Action jump at chunk boundaries vs within chunks (test windows)", svg(fig)))
@@ -294,7 +311,13 @@ class SequenceReplayGate(Gate):
             t = np.asarray(trace["tick"])
             chunk = trace.get("chunk") or []
             bounds = [t[i] for i in range(1, len(chunk)) if chunk[i] is not None and chunk[i] != chunk[i - 1]]
-            dims = [(0, "dx"), (1, "dy"), (2, "dz"), (6, "gripper")]
+            names = (d.get("contract") or {}).get("action_names") or []
+            grip = set((d.get("contract") or {}).get("grippers") or [])
+            picks = [i for i, n in enumerate(names) if n not in grip][:3] + [
+                i for i, n in enumerate(names) if n in grip][:1]
+            osc = [(0, "dx"), (1, "dy"), (2, "dz"), (6, "gripper")]
+            dims = [(i, names[i]) for i in picks] if names else osc
+            dims = (dims + [(10**6, "")] * 4)[:4]
             fig, axes = subplots(8.0, 3.2, 2, 2, sharex=True)
             for ax, (i, name) in zip(axes.flat, dims, strict=True):
                 if i >= ex.shape[1]:
@@ -309,3 +332,8 @@ class SequenceReplayGate(Gate):
             figs.append((f"Executed vs expert actions, test episode {trace.get('episode')} "
                          "(grey: chunk boundaries)", svg(fig)))
         return figs
+
+
+def _osc_metres(c) -> bool:
+    """Whether the endpoint is in metres: ilgate's OSC pose deltas (position first, 0.05 m a unit)."""
+    return c.space.action_kind == "ee_pose_delta" and c.space.names[:3] == ("dx", "dy", "dz")

@@ -137,6 +137,7 @@ def _runs(flags: list[bool], min_len: int) -> list[tuple[int, int]]:
 
 class ShadowGate(Gate):
     name = "shadow"
+    simulated = True
     owner = "policy/data"
     Options = ShadowOptions
     metrics = (

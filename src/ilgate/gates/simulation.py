@@ -168,6 +168,7 @@ def safety_classes(m: Metrics) -> set[str]:
 
 class SimulationGate(Gate):
     name = "simulation"
+    simulated = True
     owner = "coverage/model"
     Options = SimulationOptions
     episodes_override = True

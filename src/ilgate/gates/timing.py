@@ -337,6 +337,36 @@ def action_space(release: ReleaseManifest) -> RobotCard:
         "(README: Your own robot)")
 
 
+@dataclass(frozen=True)
+class MotionScale:
+    """How the motion dimensions are put on one scale before a norm across them (a jump, a drift):
+    in their own unit when the card gives them one (normalised OSC, deg, rad), else each divided by
+    its train-split std."""
+
+    dims: tuple[int, ...]  # the motion dimensions (every action dimension but the grippers)
+    divisor: np.ndarray  # (len(dims),) 1 in a common unit, else the train std
+    unit: str
+
+    def norm(self, actions: np.ndarray) -> np.ndarray:
+        """|x| over the motion dimensions of ``actions`` (..., A) -> (...)."""
+        return np.linalg.norm(np.asarray(actions)[..., list(self.dims)] / self.divisor, axis=-1)
+
+
+def motion_scale(release: ReleaseManifest, space: RobotCard) -> MotionScale:
+    dims = tuple(motion_dims(space))
+    units = {space.units[i] for i in dims}
+    if len(units) == 1:
+        return MotionScale(dims, np.ones(len(dims)), units.pop())
+    std = train_std(release, release.task_card.action_key)
+    return MotionScale(dims, std[list(dims)], "train std")
+
+
+def units_text(space: RobotCard, dims: Sequence[int] | None = None) -> str:
+    """The unit(s) of ``dims`` (default all) as one string: 'deg', or 'normalised OSC, command'."""
+    chosen = range(space.dim) if dims is None else dims
+    return ", ".join(dict.fromkeys(space.units[i] for i in chosen))
+
+
 def controller_mode(space: RobotCard) -> ControllerMode:
     return CONTROLLER_MODES[space.action_kind]
 

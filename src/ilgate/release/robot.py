@@ -91,10 +91,13 @@ class RobotCard(Frozen):
         return self.units[self.names.index(name)]
 
 
+OSC_UNIT = "normalised OSC"  # ilgate's OSC_POSE deltas: ±1 = ±0.05 m, ±0.5 rad per step
+
+
 def osc_pose_card() -> RobotCard:
     """ilgate's own robosuite action space: six normalised OSC pose deltas and the gripper."""
     return RobotCard(action_kind="ee_pose_delta", names=("dx", "dy", "dz", "dax", "day", "daz", "gripper"),
-                     units=("normalised OSC",) * 6 + ("command",), grippers=("gripper",))
+                     units=(OSC_UNIT,) * 6 + ("command",), grippers=("gripper",))
 
 
 def read_card_file(path: Path) -> dict[str, Any]:
