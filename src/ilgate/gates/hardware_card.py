@@ -34,9 +34,10 @@ from ilgate.fsio import atomic_write_json, atomic_write_text
 from ilgate.gates.base import ArtifactRef, Gate, GateResult, Metric, RunContext
 from ilgate.gates.delay_drop import DelayDropSummary
 from ilgate.gates.shadow import ShadowSummary
-from ilgate.gates.timing import GRIPPER, TimingContract, TimingOptions, keys, timing_contract
+from ilgate.gates.timing import TimingContract, TimingOptions, keys, timing_contract
 from ilgate.hashing import canonical, file_sha256
 from ilgate.release.frames import read_frames
+from ilgate.release.robot import OSC_UNIT
 from ilgate.report.markdown import md_text
 from ilgate.report.provenance import tree_refs
 from ilgate.report.section import ResultJson, Table, cell
@@ -49,6 +50,9 @@ SIGN_OFF_ROLES = ("cell safety owner", "trial operator (holds the E-stop)", "pol
 
 class HardwareCardOptions(TimingOptions):
     workspace_margin_m: float = Field(0.02, ge=0, description="widening of the train q01/q99 eef box (m)")
+    state_margin_frac: float = Field(
+        0.05, ge=0, le=1, description="widening of each state (and absolute command) dimension's train "
+                                      "q01/q99 range, as a fraction of it")
     speed_factor: float = Field(
         0.5, gt=0, le=1, description="fraction of the train p99 speed / action allowed"
     )
@@ -69,7 +73,7 @@ class HardwareCardGate(Gate):
         Metric("abort_thresholds_missing", "count", "thresholds not derived: their source gate did not run"),
         Metric("rollback_available", "0/1", "1 when the ledger has a previous approved checkpoint"),
         Metric("envelope.*", "m/s, N, m^3", "the reduced envelope: max_eef_speed_m_s, contact_force_limit_n, "
-                                            "workspace_volume_m3"),
+                                            "workspace_volume_m3 (None / absent where the robot has none)"),
         Metric("executed", "0/1", "always 0: ilgate executes nothing on hardware"),
     )
     headline = ("abort_thresholds", "abort_thresholds_missing", "rollback_available", "executed")
@@ -80,7 +84,7 @@ class HardwareCardGate(Gate):
         opts = ctx.options_for(HardwareCardOptions)
         card = ctx.release.task_card
         c = timing_contract(ctx, opts)
-        envelope = self._envelope(ctx, opts)
+        envelope = self._envelope(ctx, opts, c)
         aborts, missing = self._aborts(ctx, opts, c, envelope)
         prev = ctx.previous_approved
         trial = {
@@ -119,12 +123,14 @@ class HardwareCardGate(Gate):
                 ),
                 "watchdog_deadline_s": c.deadline_s,
                 "on_deadline_miss": f"the controller's validated fallback ({c.executor.default_fallback}: "
-                "zero motion, gripper held); never the last action",
+                + ("hold the last command sent; never a command to 0)" if c.executor.absolute else
+                   "zero motion, grippers held); never the last action"),
                 "authority_change": "a takeover or stop purges every queued chunk (chunk executor)",
                 "stop_tested_by": "",
                 "stop_test_date": "",
             },
             "abort_thresholds": aborts,
+            "closed_loop": self._closed_loop(ctx),
             "rollback": {
                 "previous_approved_checkpoint": prev.checkpoint_id if prev else None,
                 "ledger": None
@@ -142,7 +148,8 @@ class HardwareCardGate(Gate):
                 )
                 if prev
                 else "no previous approved checkpoint: roll back to the classical fallback",
-                "classical_fallback": "the task's scripted controller, or hold (zero motion, gripper held)",
+                "classical_fallback": "the task's scripted controller, or hold ("
+                + ("the last command" if c.executor.absolute else "zero motion, grippers held") + ")",
             },
             "sign_off": [
                 {"role": r, "name": "", "date": "", "decision": "", "signature": ""} for r in SIGN_OFF_ROLES
@@ -154,9 +161,10 @@ class HardwareCardGate(Gate):
             "rollback_available": int(prev is not None), "executed": 0,
             "envelope.max_eef_speed_m_s": envelope["max_eef_speed_m_s"],
             "envelope.contact_force_limit_n": envelope["contact_force_limit_n"],
-            "envelope.workspace_volume_m3": float(np.prod(np.subtract(envelope["workspace_m"]["hi"],
-                                                                      envelope["workspace_m"]["lo"]))),
         }
+        if envelope["workspace_m"] is not None:
+            ws = envelope["workspace_m"]
+            metrics["envelope.workspace_volume_m3"] = float(np.prod(np.subtract(ws["hi"], ws["lo"])))
         gaps = f" (not derived: {', '.join(missing)} did not run)" if missing else ""
         evidence = {
             "stop_authority": (
@@ -172,6 +180,29 @@ class HardwareCardGate(Gate):
 
     # ---- pieces -----------------------------------------------------------------------------
     @staticmethod
+    def _closed_loop(ctx: RunContext) -> dict[str, Any]:
+        """Whether closed-loop success was measured before this card, and the trial that measures it."""
+        sim = ctx.earlier.get("simulation")
+        measured = sim is not None and str(sim.status) == "pass"
+        statement = ("closed-loop success was measured in simulation (gate simulation: pass)"
+                     if measured else
+                     "NO closed-loop success was measured: no simulation gate passed in this run (a robot "
+                     "with no simulator is judged on its recorded data only: offline error, replayed chunks, "
+                     "the contract under faults on a logged plant, and shadow on the operator's stream). The "
+                     "trial below is the first closed-loop test of this checkpoint.")
+        procedure = [
+            "Check every sign-off below is filled in, and that the E-stop and the controller watchdog work: "
+            "trigger each once with the robot powered and the policy not running.",
+            "Place the robot inside the state envelope above; start from the start state of a held-out "
+            "episode of the release.",
+            "Run the checkpoint with the reduced limits loaded in the controller, the trial operator holding "
+            "the E-stop; stop at once on any abort threshold.",
+            "Record each attempt (success, abort and its reason, duration); a bounded trial is a handful of "
+            "attempts, not an evaluation: decide on more only after review.",
+        ]
+        return {"measured": measured, "statement": statement, "procedure": procedure}
+
+    @staticmethod
     def _sha(path) -> str | None:
         return file_sha256(path) if path.is_file() else None
 
@@ -182,8 +213,12 @@ class HardwareCardGate(Gate):
                 "files": tree_refs(ws.root, ws.checkpoint_dir(m.checkpoint_id))}
 
     @staticmethod
-    def _envelope(ctx: RunContext, opts: HardwareCardOptions) -> dict[str, Any]:
+    def _envelope(ctx: RunContext, opts: HardwareCardOptions, c: TimingContract) -> dict[str, Any]:
+        """The reduced envelope, from the train split's observed range and the robot card; every
+        limit is finite or absent (a robot with no end-effector position has no workspace box, and
+        is bounded by its state envelope instead)."""
         card = ctx.release.task_card
+        space = c.space
         state_key, _, action_key = keys(ctx)
         safety = card.safety
         names = card.observation_layout.get(state_key, [])
@@ -193,45 +228,95 @@ class HardwareCardGate(Gate):
             else None
         )
         st = ctx.release.stats.features[state_key]
-        box_lo = np.asarray(safety.workspace_lo) if safety else np.full(3, -np.inf)
-        box_hi = np.asarray(safety.workspace_hi) if safety else np.full(3, np.inf)
+        workspace = None
         if eef is not None:
-            lo = np.maximum(np.asarray(st.q01)[eef] - opts.workspace_margin_m, box_lo)
-            hi = np.minimum(np.asarray(st.q99)[eef] + opts.workspace_margin_m, box_hi)
-            ws_source = (f"train q01/q99 of the observed eef position -/+ {opts.workspace_margin_m} m, "
-                         "inside the task's safety box")
-        else:
-            lo, hi, ws_source = box_lo, box_hi, "the task's safety box (no eef position in the state layout)"
+            lo = np.asarray(st.q01)[eef] - opts.workspace_margin_m
+            hi = np.asarray(st.q99)[eef] + opts.workspace_margin_m
+            ws_source = f"train q01/q99 of the observed eef position -/+ {opts.workspace_margin_m} m"
+            if safety is not None:
+                lo, hi = np.maximum(lo, safety.workspace_lo), np.minimum(hi, safety.workspace_hi)
+                ws_source += ", inside the task's safety box"
+            workspace = {"lo": lo.tolist(), "hi": hi.tolist(), "source": ws_source}
+        elif safety is not None:
+            workspace = {"lo": list(safety.workspace_lo), "hi": list(safety.workspace_hi),
+                         "source": "the task's safety box (no eef position in the state layout)"}
+        # The state envelope: every proprioceptive dimension inside its train range, widened by
+        # workspace_margin_frac of that range (joints for a joint-space robot).
+        q01, q99 = np.asarray(st.q01, dtype=np.float64), np.asarray(st.q99, dtype=np.float64)
+        widen = (q99 - q01) * opts.state_margin_frac
+        state_units = card.observation_units.get(state_key) or ["state units"] * len(q01)
+        state_box = {"names": list(names) or [f"s{i}" for i in range(len(q01))],
+                     "lo": (q01 - widen).tolist(), "hi": (q99 + widen).tolist(), "units": list(state_units),
+                     "source": f"train q01/q99 of {state_key}, widened by {opts.state_margin_frac:g} of "
+                               "the range"}
         data = read_frames(ctx.release_path, [state_key, action_key], ctx.release.split_episodes("train"))
-        speeds = []
-        if eef is not None:
-            pos = data.columns[state_key][:, eef].astype(np.float64)  # (N, 3)
-            for s, n in zip(data.starts, data.lengths, strict=True):
-                if n > 1:
-                    speeds.append(
-                        np.linalg.norm(np.diff(pos[s : s + n], axis=0), axis=1) * card.fps
-                    )  # (n-1,) m/s
-        speed_p99 = float(np.percentile(np.concatenate(speeds), 99)) if speeds else None
-        act_p99 = np.percentile(np.abs(data.columns[action_key].astype(np.float64)), 99, axis=0)  # (A,)
-        max_delta = np.asarray(safety.max_delta) if safety else np.ones_like(act_p99)
-        factor = np.full(len(act_p99), opts.speed_factor)
-        factor[GRIPPER:] = 1.0  # open/close is not a speed: the gripper keeps its full command
+        track = eef if eef is not None else list(range(len(q01)))
+        x = data.columns[state_key][:, track].astype(np.float64)  # (N, 3) eef, else (N, S) the state
+        steps = [np.abs(np.diff(x[s:s + n], axis=0)) * card.fps  # (n-1, D) per second
+                 for s, n in zip(data.starts, data.lengths, strict=True) if n > 1]
+        speed_p99 = state_speed = None
+        if steps and eef is not None:
+            speed_p99 = float(np.percentile(np.concatenate([np.linalg.norm(v, axis=1) for v in steps]), 99))
+        elif steps:
+            state_speed = (np.percentile(np.concatenate(steps), 99, axis=0) * opts.speed_factor).tolist()
+        actions = data.columns[action_key].astype(np.float64)  # (N, A)
+        motion = [i for i in range(space.dim) if i not in space.gripper_indices]
+        if space.absolute:
+            # Targets: the commanded range (train q01/q99, widened like the state) and the largest
+            # change between ticks (train p99 x speed_factor).
+            a_lo, a_hi = np.percentile(actions, 1, axis=0), np.percentile(actions, 99, axis=0)
+            a_widen = (a_hi - a_lo) * opts.state_margin_frac
+            a_lo, a_hi = a_lo - a_widen, a_hi + a_widen
+            diffs = [np.abs(np.diff(actions[s:s + n], axis=0))
+                     for s, n in zip(data.starts, data.lengths, strict=True) if n > 1]
+            step_p99 = np.percentile(np.concatenate(diffs), 99, axis=0) if diffs else np.zeros(space.dim)
+            max_action = step_p99 * opts.speed_factor
+            action_source = (f"train p99 |change of the command per tick| x speed_factor {opts.speed_factor}"
+                             "; "
+                             f"commands inside train q01/q99 widened by {opts.state_margin_frac:g}")
+        else:
+            act_p99 = np.percentile(np.abs(actions), 99, axis=0)  # (A,)
+            factor = np.ones(space.dim)
+            factor[motion] = opts.speed_factor  # open/close is not a speed: a gripper keeps its command
+            max_action = act_p99 * factor
+            if safety is not None and len(safety.max_delta) == space.dim:
+                max_action = np.minimum(max_action, safety.max_delta)
+            a_lo = a_hi = None
+            action_source = (f"train p99 |action| x speed_factor {opts.speed_factor} (motion dims)"
+                             + (", inside the projection's max_delta" if safety is not None else ""))
+        for name, (lo_lim, hi_lim) in space.limits.items():  # the card's limits always bound
+            i = space.names.index(name)
+            if a_lo is not None and a_hi is not None:
+                a_lo[i], a_hi[i] = max(a_lo[i], lo_lim), min(a_hi[i], hi_lim)
+            if not space.absolute:
+                max_action[i] = min(max_action[i], max(abs(lo_lim), abs(hi_lim)))
+        units = (f"{OSC_UNIT}; 1.0 = {POS_SCALE} m / step" if {space.units[i] for i in motion} == {OSC_UNIT}
+                 else ", ".join(f"{n} {u}" for n, u in zip(space.names, space.units, strict=True)))
         force = float(safety.contact_force_limit) * opts.force_factor if safety else None
         shadow = ctx.summary("shadow", ShadowSummary)
         force_p99 = shadow.contact_force_p99 if shadow else None
         return {
-            "workspace_m": {"lo": lo.tolist(), "hi": hi.tolist(), "source": ws_source},
+            "workspace_m": workspace,
+            "state_box": state_box,
             "max_eef_speed_m_s": None if speed_p99 is None else speed_p99 * opts.speed_factor,
+            "max_state_speed": state_speed,
             "speed_source": (
-                f"train p99 eef speed {speed_p99 if speed_p99 is None else round(speed_p99, 4)} m/s "
-                f"x speed_factor {opts.speed_factor}"
+                f"train p99 eef speed {round(speed_p99, 4)} m/s x speed_factor {opts.speed_factor}"
+                if speed_p99 is not None else
+                f"train p99 |change per second| of each {state_key} dimension x speed_factor "
+                f"{opts.speed_factor} (no eef position in the state layout)"
             ),
-            "max_action": np.minimum(act_p99 * factor, max_delta).tolist(),
-            "max_action_units": f"normalised OSC_POSE; 1.0 = {POS_SCALE} m / step",
-            "action_source": f"train p99 |action| x speed_factor {opts.speed_factor} (motion dims), inside "
-            "the projection's max_delta",
+            "action_names": list(space.names),
+            "max_action": [float(v) for v in max_action],
+            "command_range": (None if a_lo is None or a_hi is None
+                              else {"lo": a_lo.tolist(), "hi": a_hi.tolist()}),
+            "max_action_units": units,
+            "action_kind": space.action_kind,
+            "action_source": action_source,
             "contact_force_limit_n": force,
-            "force_source": f"task card limit x force_factor {opts.force_factor}"
+            "force_source": (f"task card limit x force_factor {opts.force_factor}" if safety is not None else
+                             "not derived: the task card gives no contact-force limit (the robot's own "
+                             "force/torque limits apply)")
             + (f"; the baseline's p99 contact force in shadow was {force_p99:.3g} N" if force_p99 else ""),
             "warnings": (
                 [f"the baseline needed {force_p99:.3g} N (p99) in shadow, above the reduced limit"]
@@ -250,25 +335,20 @@ class HardwareCardGate(Gate):
                 "source": "chunk executor hard invariant",
                 "action": "stop",
             },
-            {
-                "condition": "end-effector leaves the reduced workspace",
-                "limit": envelope["workspace_m"],
-                "source": "envelope",
-                "action": "stop",
-            },
-            {
-                "condition": "contact force above the reduced limit (N)",
-                "limit": envelope["contact_force_limit_n"],
-                "source": "envelope",
-                "action": "stop",
-            },
-            {
-                "condition": "end-effector speed above the reduced limit (m/s)",
-                "limit": envelope["max_eef_speed_m_s"],
-                "source": "envelope",
-                "action": "stop",
-            },
         ]
+        # The envelope's limits, each only where the robot has it (a limit of None is no limit).
+        box = envelope["state_box"]
+        for condition, limit, unit in (
+            ("end-effector leaves the reduced workspace", envelope["workspace_m"], ""),
+            ("a state dimension leaves the state envelope", {"lo": box["lo"], "hi": box["hi"]}, ""),
+            ("contact force above the reduced limit", envelope["contact_force_limit_n"], " (N)"),
+            ("end-effector speed above the reduced limit", envelope["max_eef_speed_m_s"], " (m/s)"),
+            ("a state dimension's speed above the reduced limit", envelope["max_state_speed"], " (units/s)"),
+            ("a command outside the reduced command range", envelope["command_range"], ""),
+        ):
+            if limit is not None:
+                aborts.append({"condition": condition + unit, "limit": limit, "source": "envelope",
+                               "action": "stop"})
         missing: list[str] = []
         dd = ctx.summary("delay_drop", DelayDropSummary)
         if dd is not None:
@@ -389,11 +469,23 @@ def render_trial_card(card: dict[str, Any]) -> str:
         "- evidence: " + (", ".join(f"{g} {e['status']}" for g, e in card["evidence"].items()) or "none"), "",
         "## Reduced envelope", "",
         "| limit | value | derived from |", "|---|---|---|",
-        f"| workspace | {_v(env['workspace_m'])} | {env['workspace_m']['source']} |",
-        f"| end-effector speed | {_v(env['max_eef_speed_m_s'])} m/s | {env['speed_source']} |",
+        *([f"| workspace | {_v(env['workspace_m'])} | {env['workspace_m']['source']} |"]
+          if env.get("workspace_m") else []),
+        f"| state | {_v({'lo': env['state_box']['lo'], 'hi': env['state_box']['hi']})} "
+        f"({', '.join(env['state_box']['units'])}) | {env['state_box']['source']} |",
+        *([f"| end-effector speed | {_v(env['max_eef_speed_m_s'])} m/s | {env['speed_source']} |"]
+          if env.get("max_eef_speed_m_s") is not None else
+          [f"| state speed | {_v(env.get('max_state_speed'))} per s | {env['speed_source']} |"]),
         f"| action per step | {_v(env['max_action'])} | {env['action_source']} ({env['max_action_units']}) |",
+        *([f"| command range | {_v(env['command_range'])} | {env['action_source']} |"]
+          if env.get("command_range") else []),
         f"| contact force | {_v(env['contact_force_limit_n'])} N | {env['force_source']} |",
     ]
+    closed = card.get("closed_loop")
+    if closed:
+        lines += ["", "## Closed-loop evidence", "", f"- {md_text(closed['statement'])}", "",
+                  "## What the trial asks of a person on the robot", "",
+                  *[f"{i}. {md_text(step)}" for i, step in enumerate(closed["procedure"], 1)]]
     lines += [f"\n**Warning:** {md_text(w)}" for w in env.get("warnings", [])]
     lines += [
         "",
