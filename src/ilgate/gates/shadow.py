@@ -47,16 +47,17 @@ from ilgate.gates.closed_loop import rollout
 from ilgate.gates.ood import OodScorer
 from ilgate.gates.plant import make_expert_for
 from ilgate.gates.timing import (
-    GRIPPER,
-    POSE,
+    MotionScale,
     TimingContract,
     TimingOptions,
     age_metrics,
     fail_on_violations,
+    gripper_midpoints,
     held_out,
     held_out_epoch,
     histogram,
     keys,
+    motion_scale,
     policy_fn,
     timing_contract,
 )
@@ -80,7 +81,9 @@ class ShadowOptions(TimingOptions):
         "auto", description="who drives: auto = the --baseline checkpoint if given, else the scripted expert")
     operator: str | None = Field(None, description="expert style; None = the test split's held-out operator")
     latency_steps: int = Field(0, ge=0, description="ticks between a request and its chunk's arrival")
-    divergence_threshold: float = Field(0.5, gt=0, description="pose |proposal - baseline| that flags a tick")
+    divergence_threshold: float = Field(
+        0.5, gt=0, description="|proposal - baseline| over the motion dimensions that flags a tick "
+                               "(normalised OSC; train std for any other robot)")
     ood_threshold: float = Field(2.0, gt=0, description="OOD score that flags a tick")
     request_ticks: int = Field(
         3, ge=1, description="consecutive flagged ticks that make one intervention request"
@@ -117,6 +120,8 @@ class _Run:
     predict: Any  # history -> (K, A)
     profile: FaultProfile
     force_limit: float  # N; a baseline step above it is a contact_force event
+    scale: MotionScale  # how a divergence over the motion dimensions is measured
+    gripper_mid: np.ndarray  # (G,) each gripper's open/closed boundary
     # The driving checkpoint's own contract (driver "checkpoint").
     baseline_contract: TimingContract | None = None
     baseline_profile: FaultProfile | None = None  # it drives fault-free
@@ -195,7 +200,9 @@ class ShadowGate(Gate):
                    scorer=self._scorer(ctx, obs_keys, opts), predict=policy_fn(ctx.candidate),
                    profile=FaultProfile(control_hz=c.control_hz, request_every=c.request_every,
                                         latency=ConstantLatency(seconds=opts.latency_steps * c.period)),
-                   force_limit=float(card.safety.contact_force_limit) if card.safety else float("inf"))
+                   force_limit=float(card.safety.contact_force_limit) if card.safety else float("inf"),
+                   scale=motion_scale(ctx.release, c.space, in_std=True),
+                   gripper_mid=gripper_midpoints(ctx.release, c.space))
         if driver == "checkpoint":
             b = timing_contract(ctx, opts, ctx.baseline)
             run = replace(run, baseline_contract=b, baseline_profile=b.nominal_profile())
@@ -315,7 +322,10 @@ class ShadowGate(Gate):
         prop, proj = np.stack(rows["proposal"]), np.stack(rows["projected"])  # (T, A)
         base = np.stack(rows["baseline"])  # (T, A)
         ran = ~np.asarray(fallback)  # (T,) ticks where the candidate had a proposal
-        divergence = np.linalg.norm(prop[:, POSE] - base[:, POSE], axis=1)  # (T,)
+        divergence = run.scale.norm(prop - base)  # (T,) over the motion dimensions
+        grip = list(run.contract.space.gripper_indices)
+        # A gripper's side: above or below the middle of its train range (OSC: the sign of +/-1).
+        sides = [np.sign(x[ran][:, grip] - run.gripper_mid) for x in (prop, base)]
         delta = np.linalg.norm(proj - prop, axis=1)  # (T,)
         ood = run.scorer.score(np.stack(states))  # (T,)
         flag_div = (divergence > opts.divergence_threshold) & ran
@@ -331,7 +341,7 @@ class ShadowGate(Gate):
             "stale_rejections": m.stale_rejections, "rejections": {**m.rejected, **{
                 f"dropped.{k}": v for k, v in m.dropped.items()}},
             "action_bounds_rejections": int(m.rejected.get("action_bounds", 0)),
-            "gripper_disagreements": int((np.sign(prop[ran, GRIPPER]) != np.sign(base[ran, GRIPPER])).sum()),
+            "gripper_disagreements": int((sides[0] != sides[1]).any(axis=1).sum()) if grip else 0,
             "candidate_projection_ticks": int((ran & (delta > 0)).sum()),
             "baseline_projection_ticks": int(sum(r.projection_active for r in records)),
             "contact_force_events": int(sum(r.contact_force > run.force_limit for r in records)),

@@ -54,7 +54,7 @@ from ilgate.hashing import digest
 from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
 from ilgate.release.frames import read_frames
 from ilgate.release.manifest import ReleaseManifest, SplitName, TaskCard
-from ilgate.release.robot import RobotCard, osc_pose_card
+from ilgate.release.robot import OSC_UNIT, RobotCard, osc_pose_card
 from ilgate.runtime import (
     SIM_CLOCK,
     ChunkStamp,
@@ -352,13 +352,25 @@ class MotionScale:
         return np.linalg.norm(np.asarray(actions)[..., list(self.dims)] / self.divisor, axis=-1)
 
 
-def motion_scale(release: ReleaseManifest, space: RobotCard) -> MotionScale:
+def motion_scale(release: ReleaseManifest, space: RobotCard, *, in_std: bool = False) -> MotionScale:
+    """``in_std``: train-std units unless the motion is ilgate's normalised OSC (a threshold that
+    must mean the same on every robot, such as shadow's divergence)."""
     dims = tuple(motion_dims(space))
     units = {space.units[i] for i in dims}
-    if len(units) == 1:
+    if len(units) == 1 and (not in_std or units == {OSC_UNIT}):
         return MotionScale(dims, np.ones(len(dims)), units.pop())
     std = train_std(release, release.task_card.action_key)
     return MotionScale(dims, std[list(dims)], "train std")
+
+
+def gripper_midpoints(release: ReleaseManifest, space: RobotCard) -> np.ndarray:
+    """(G,) the middle of each gripper's command range: above it is closing, below opening
+    (ilgate's OSC gripper: 0, between -1 open and +1 closed)."""
+    grip = list(space.gripper_indices)
+    if not grip or space == osc_pose_card():
+        return np.zeros(len(grip))
+    st = release.stats.features[release.task_card.action_key]
+    return (np.asarray(st.min, dtype=np.float64)[grip] + np.asarray(st.max, dtype=np.float64)[grip]) / 2
 
 
 def units_text(space: RobotCard, dims: Sequence[int] | None = None) -> str:
