@@ -34,9 +34,10 @@ from ilgate.gate_file import GateFile, GateOptions, OptionUpdates
 from ilgate.gates import GATES
 from ilgate.gates.base import Gate, ProgressFactory, no_progress
 from ilgate.gates.runner import RunInputs, measure_gates
-from ilgate.gates.timing import TimingOptions, derive_contract
+from ilgate.gates.timing import TimingOptions, action_space, derive_contract
 from ilgate.hashing import digest, short_id
 from ilgate.parallel import SERIAL, Parallel
+from ilgate.release.robot import osc_pose_card
 from ilgate.sim import tasks
 from ilgate.statistics import wilson
 from ilgate.verdicts import Direction, GateResult, GateStatus, ThresholdResult, Verdict
@@ -184,6 +185,13 @@ def check_runnable(inputs: RunInputs, registry: Mapping[str, Gate]) -> None:
             f"gate efficacy: the gates cannot run on checkpoint {cid}: task {card.task!r} has no "
             f"simulator here (known: {', '.join(tasks.TASKS)}); efficacy needs every gate to run"
         )
+    space = action_space(inputs.release)
+    if space != osc_pose_card():
+        # The perturbations' magnitudes (a 0.25 offset, x2.5 units, the gripper's sign) are
+        # normalised OSC; on another action space they would be arbitrary, so refuse them.
+        raise IlgateError(f"gate efficacy: its perturbations are defined on ilgate's OSC pose deltas; release "
+                          f"{inputs.release.release_id}'s actions are {space.action_kind} in "
+                          f"{', '.join(dict.fromkeys(space.units))}")
 
 
 @dataclass(frozen=True)
