@@ -189,8 +189,8 @@ def check_runnable(inputs: RunInputs, registry: Mapping[str, Gate]) -> None:
     if space != osc_pose_card():
         # The perturbations' magnitudes (a 0.25 offset, x2.5 units, the gripper's sign) are
         # normalised OSC; on another action space they would be arbitrary, so refuse them.
-        raise IlgateError(f"gate efficacy: its perturbations are defined on ilgate's OSC pose deltas; release "
-                          f"{inputs.release.release_id}'s actions are {space.action_kind} in "
+        raise IlgateError(f"gate efficacy: its perturbations are defined on ilgate's OSC pose deltas; "
+                          f"release {inputs.release.release_id}'s actions are {space.action_kind} in "
                           f"{', '.join(dict.fromkeys(space.units))}")
 
 
