@@ -39,6 +39,7 @@ from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
 from ilgate.processor import ProcessorManifest
 from ilgate.progress import Advance, ProgressFactory, no_progress  # noqa: F401 - re-exported
 from ilgate.release.manifest import ReleaseManifest
+from ilgate.release.robot import RobotCard
 from ilgate.report.section import Figure, GateSection, ResultJson, Table
 from ilgate.verdicts import (
     ArtifactRef,
@@ -247,6 +248,16 @@ class Gate(ABC):
             metrics=metrics, baseline_metrics=baseline_metrics if has_baseline else None,
             thresholds=judged, paired=paired, details=details or {}, artifacts=artifacts or [],
             evidence=evidence or {})
+
+    def cannot_report(self, metric: str, space: RobotCard) -> str | None:
+        """Why this gate cannot report ``metric`` for a robot whose action space is ``space`` (None:
+        it can): a per-dimension metric (``*.dim.<name>``) of a dimension the card does not have."""
+        parts = metric.split(".")
+        if "dim" in parts[:-1]:
+            name = parts[parts.index("dim") + 1]
+            if name not in space.names:
+                return f"the robot card has no action dimension {name!r} (it has {', '.join(space.names)})"
+        return None
 
     def needs_simulator(self, options: GateOptions) -> bool:
         """Whether the gate, so configured, rolls out in a simulator (checked before a run starts)."""

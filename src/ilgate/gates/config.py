@@ -20,6 +20,7 @@ from ilgate.gates import GATES
 from ilgate.gates.base import Gate
 from ilgate.gates.timing import action_space
 from ilgate.release.manifest import ReleaseManifest
+from ilgate.release.robot import RobotCard
 from ilgate.sim.tasks import TASKS
 
 __all__ = ["GateFile", "check_for_release", "check_gate_file", "load_gate_file", "parse_gate_text"]
@@ -63,13 +64,14 @@ def check_gate_file(gate_file: GateFile, source: str = "<gate file>",
 def check_for_release(gate_file: GateFile, release: ReleaseManifest, only: set[str] | None = None,
                       registry: Mapping[str, Gate] | None = None) -> None:
     """Refuse, before anything runs, a gate file that asks of ``release`` what it cannot have: a gate
-    that needs a simulator when the release's task has none, or a bound on a per-dimension metric
-    (``*.dim.<name>``) of an action dimension its robot card does not have, unless marked optional.
+    that needs a simulator when the release's task has none, or a bound on a metric the gate cannot
+    report for this robot (``Gate.cannot_report``: a ``*.dim.<name>`` of a dimension its robot card
+    does not have, metres of an OSC end-effector drift for a joint-space robot), unless optional.
     ``only``: the gates that will run (None: all)."""
     registry = GATES if registry is None else registry
     card = release.task_card
     has_sim = bool(card.env_name) and card.task in TASKS
-    names: tuple[str, ...] | None = None
+    space: RobotCard | None = None
     for i, cfg in enumerate(gate_file.gates):
         if only is not None and cfg.name not in only:
             continue
@@ -80,21 +82,14 @@ def check_for_release(gate_file: GateFile, release: ReleaseManifest, only: set[s
                               f"{card.task!r} has none here; gate a robot without a simulator with the "
                               "no-simulator gate file (`ilgate init --no-sim`)")
         for j, t in enumerate(cfg.thresholds):
-            dim = _dimension(t.metric)
-            if dim is None or t.optional:
+            if t.optional:
                 continue
-            if names is None:
-                names = action_space(release).names
-            if dim not in names:
-                raise ConfigError(f"{where}: threshold[{j}] on {t.metric!r}: release {release.release_id}'s "
-                                  f"robot card has no action dimension {dim!r} (it has "
-                                  f"{', '.join(names)}); drop the bound or mark it optional = true")
-
-
-def _dimension(metric: str) -> str | None:
-    """The action dimension a per-dimension metric names (``action_l1.dim.gripper`` -> gripper)."""
-    parts = metric.split(".")
-    return parts[parts.index("dim") + 1] if "dim" in parts[:-1] else None
+            if space is None:
+                space = action_space(release)
+            why = gate.cannot_report(t.metric, space)
+            if why is not None:
+                raise ConfigError(f"{where}: threshold[{j}] on {t.metric!r} cannot be judged on release "
+                                  f"{release.release_id}: {why}; drop the bound or mark it optional = true")
 
 
 def parse_gate_text(text: str | bytes, source: str = "<gate file>",

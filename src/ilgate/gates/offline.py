@@ -62,6 +62,7 @@ from ilgate.gates.timing import (
     action_space,
     keys,
     motion_dims,
+    osc_position,
     timing_contract,
     train_std,
     units_text,
@@ -256,8 +257,8 @@ def score(
     end_std = np.sqrt(((end[:, motion] / std[motion]) ** 2).mean(axis=1))  # (F,) RMS over motion dims
     metrics["endpoint_error_std"] = float(end_std.mean())
     per_frame["endpoint_error_std"] = end_std.tolist()
-    pos = [space.names.index(n) for n in ("dx", "dy", "dz") if n in space.names]
-    if space.action_kind == "ee_pose_delta" and len(pos) == 3:
+    if osc_position(space):
+        pos = [space.names.index(n) for n in ("dx", "dy", "dz")]
         # ilgate's OSC deltas: metres, assuming the controller tracks each delta.
         endpoint = np.linalg.norm(end[:, pos] * opts.position_scale_m, axis=1)  # (F,)
         metrics["endpoint_error_m"] = float(endpoint.mean())
@@ -430,6 +431,12 @@ class OfflineGate(Gate):
     checklist = ("golden_batch",)
     supports = ("act_gain_separated",)  # the closed-loop comparison (simulation) is the main evidence
     ladder_metric = "action_l1"
+
+    def cannot_report(self, metric: str, space: RobotCard) -> str | None:
+        if metric.startswith("endpoint_error_m") and not osc_position(space):
+            return (f"endpoint_error_m is metres of OSC pose-delta drift, and this robot's actions are "
+                    f"{space.action_kind} (bound endpoint_error_std or endpoint_error.dim.<name>)")
+        return super().cannot_report(metric, space)
 
     def run(self, ctx: RunContext) -> GateResult:
         opts = ctx.options_for(OfflineOptions)

@@ -37,10 +37,12 @@ from ilgate.gates.timing import (
     histogram,
     keys,
     motion_scale,
+    osc_position,
     policy_fn,
     timing_contract,
 )
 from ilgate.release.frames import read_frames
+from ilgate.release.robot import RobotCard
 from ilgate.report.plots import CANDIDATE, EXPERT, stairs, subplots, svg
 from ilgate.report.section import Figure, ResultJson
 from ilgate.runtime import ChunkPipeline, ConstantLatency, FaultProfile, PlantStep
@@ -96,6 +98,13 @@ class SequenceReplayGate(Gate):
     headline = ("jerk.boundary", "jerk.within", "jerk.ratio", "jerk.boundary_vs_expert",
                 "overlap_disagreement", "action_age_p95_s", "endpoint_error_m", "underrun_rate")
     ladder_metric = "jerk.boundary"
+
+    def cannot_report(self, metric: str, space: RobotCard) -> str | None:
+        if metric.startswith("endpoint_error") and metric.endswith("_m") != osc_position(space):
+            return ("endpoint_error_m / endpoint_error_p95_m are for OSC pose deltas, endpoint_error / "
+                    "endpoint_error_p95 (motion units) for any other action space; this one is "
+                    f"{space.action_kind}")
+        return super().cannot_report(metric, space)
 
     def run(self, ctx: RunContext) -> GateResult:
         opts = ctx.options_for(SequenceReplayOptions)
@@ -336,4 +345,4 @@ class SequenceReplayGate(Gate):
 
 def _osc_metres(c) -> bool:
     """Whether the endpoint is in metres: ilgate's OSC pose deltas (position first, 0.05 m a unit)."""
-    return c.space.action_kind == "ee_pose_delta" and c.space.names[:3] == ("dx", "dy", "dz")
+    return osc_position(c.space)

@@ -95,8 +95,13 @@ class TimingOptions(GateOptions):
     action_bound: float | None = Field(
         1.5,
         gt=0,
-        description="largest |action| a chunk may hold (normalised OSC; the projection clips above 1)",
+        description="largest |action| a chunk may hold, for ilgate's normalised OSC actions (the projection "
+                    "clips above 1); any other robot is bounded per dimension (action_range_margin)",
     )
+    action_range_margin: float | None = Field(
+        0.25, ge=0, description="robots other than normalised OSC: a chunk is refused when a command "
+                                "leaves the train split's range widened by this fraction of it on each side, "
+                                "clipped to the robot card's limits; None = the card's limits alone")
     aggregation_lambda: float | None = Field(
         None,
         ge=0,
@@ -180,7 +185,9 @@ class TimingContract:
                 "state_step_source": self.state_step_source,
                 "state_threshold_at_max_age": thr + step * self.max_age_steps if thr is not None else None,
                 "state_motion": self.motion.record() if self.motion is not None else None,
-                "action_bound": self.executor.action_bound, "replan": True,
+                "action_bound": self.executor.action_bound,
+                "action_range": ([list(r) for r in self.executor.action_range]
+                                 if self.executor.action_range is not None else None), "replan": True,
                 "calibration_epoch": self.calibration_epoch, "clock_domain": self.executor.clock_domain,
                 "absorbable_latency_steps": self.absorbable_latency,
                 "fallback": str(self.executor.default_fallback),
@@ -379,6 +386,12 @@ def units_text(space: RobotCard, dims: Sequence[int] | None = None) -> str:
     return ", ".join(dict.fromkeys(space.units[i] for i in chosen))
 
 
+def osc_position(space: RobotCard) -> bool:
+    """Whether the actions hold OSC position deltas (dx, dy, dz) that an end-effector drift in metres
+    can be read from (0.05 m a unit: robosuite's OSC output range)."""
+    return space.action_kind == "ee_pose_delta" and all(n in space.names for n in ("dx", "dy", "dz"))
+
+
 def controller_mode(space: RobotCard) -> ControllerMode:
     return CONTROLLER_MODES[space.action_kind]
 
@@ -420,6 +433,8 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
             step, source = float(opts.state_step), "gate file"
     epoch = held_out_epoch(release)
     age_limit, deadline_s = max_age * period, deadline * period
+    bound, box = (opts.action_bound, None) if space == osc_pose_card() else (
+        None, action_box(release, space, opts.action_range_margin))
     fallback = {p: FallbackKind.HOLD for p in card.phases}
     cfg_hash = config_hash(m)
     executor = ExecutorConfig(
@@ -428,7 +443,7 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
         max_age=age_limit, state_threshold=opts.state_threshold if scale else None, state_scale=scale,
         # ExecutorConfig.state_step is per control period of age; here one period is one tick.
         state_step=step, aggregate=aggregate, aggregation_lambda=lam, deadline=deadline_s,
-        action_bound=opts.action_bound, config_hash=cfg_hash, calibration_epoch=epoch,
+        action_bound=bound, action_range=box, config_hash=cfg_hash, calibration_epoch=epoch,
         fallback=fallback)
     stamp = ChunkStamp(
         checkpoint_id=m.checkpoint_id, config_hash=cfg_hash, max_age=age_limit,
@@ -452,6 +467,26 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
         state_step_source=source if scale else "none",
         space=space,
     )
+
+
+def action_box(release: ReleaseManifest, space: RobotCard, margin: float | None
+               ) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+    """(lo, hi) per action dimension a chunk must stay inside: the train split's [min, max] widened
+    by ``margin`` of its range on each side, inside the card's limits (None margin: the limits alone;
+    no limits either: unchecked)."""
+    if margin is None and not space.limits:
+        return None
+    st = release.stats.features[release.task_card.action_key]
+    lo, hi = np.asarray(st.min, dtype=np.float64), np.asarray(st.max, dtype=np.float64)
+    if margin is None:
+        lo, hi = np.full(space.dim, -np.finfo(np.float64).max), np.full(space.dim, np.finfo(np.float64).max)
+    else:
+        widen = np.maximum(hi - lo, 1e-9) * margin
+        lo, hi = lo - widen, hi + widen
+    for name, (a, b) in space.limits.items():
+        i = space.names.index(name)
+        lo[i], hi[i] = max(lo[i], a), min(hi[i], b)
+    return tuple(float(v) for v in lo), tuple(float(v) for v in hi)
 
 
 def config_hash(m: CheckpointManifest) -> str:

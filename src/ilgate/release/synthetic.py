@@ -126,6 +126,9 @@ def write_foreign_dataset(root: Path, n_episodes: int = 6, *, seed: int = 1, fps
 SO100_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper")
 
 
+SO100_GOAL = np.array([40.0, -35.0, 50.0, 20.0, -10.0, 0.0])  # degrees: the reach's end, near the cube
+
+
 def write_so100_dataset(root: Path, n_episodes: int = 10, *, seed: int = 2, fps: int = 30) -> Path:
     """A LeRobot team's dataset as lerobot's own recorder writes one for an SO-100-style arm: six
     absolute joint positions in degrees (the gripper one of them) as ``observation.state`` and
@@ -139,7 +142,7 @@ def write_so100_dataset(root: Path, n_episodes: int = 10, *, seed: int = 2, fps:
         length = 12 + i % 5
         t = np.linspace(0.0, 1.0, length)[:, None]
         start = rng.uniform(-30, 30, 6)
-        goal = rng.uniform(-60, 60, 6)
+        goal = SO100_GOAL + rng.normal(0.0, 3.0, 6)  # where the cube is, about: learnable from the state
         target = start + (goal - start) * t  # (T, 6) degrees: a reach, the gripper closing
         target[:, 5] = np.where(t[:, 0] > 0.6, 5.0, 35.0)
         state = np.vstack([start, target[:-1]]) + rng.normal(0, 0.2, (length, 6))  # tracks one tick late

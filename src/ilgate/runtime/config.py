@@ -63,6 +63,9 @@ class ExecutorConfig(Frozen):
         None, gt=0, description="decision budget (s): a chunk arriving after obs_time + deadline is a miss")
     action_bound: float | None = Field(
         None, gt=0, description="largest |action| accepted in any dimension (1.0 for normalised OSC)")
+    action_range: tuple[tuple[float, ...], tuple[float, ...]] | None = Field(
+        None, description="(lo, hi) per action dimension a chunk's every row must stay inside (e.g. a "
+                          "joint's limits); None = not checked")
     config_hash: str | None = Field(None, description="the policy config expected; None = not checked")
     calibration_epoch: str | None = Field(None, description="the calibration in force; None = not checked")
     fallback: dict[str, FallbackKind] = Field(
@@ -99,6 +102,12 @@ class ExecutorConfig(Frozen):
                     math.isfinite(v) for v in self.initial_command):
                 raise ValueError(f"initial_command must be {self.action_dim} finite numbers, "
                                  f"got {list(self.initial_command)[:12]}")
+        if self.action_range is not None:
+            lo, hi = self.action_range
+            if len(lo) != self.action_dim or len(hi) != self.action_dim or not all(
+                    math.isfinite(a) and math.isfinite(b) and a <= b for a, b in zip(lo, hi, strict=True)):
+                raise ValueError(f"action_range must be two lists of {self.action_dim} finite numbers with "
+                                 f"lo <= hi, got {[list(lo)[:8], list(hi)[:8]]}")
         if self.state_scale is not None and not all(s > 0 and math.isfinite(s) for s in self.state_scale):
             raise ValueError(f"state_scale entries must be finite and > 0, got {list(self.state_scale)}")
         if self.state_scale is not None and self.state_threshold is None:

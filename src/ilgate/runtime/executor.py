@@ -90,6 +90,10 @@ class ChunkExecutor:
                               "initial_command, the command in force before any chunk runs (holding zero "
                               "would command every joint to 0)")
         self._grippers = {g: config.initial_gripper for g in config.grippers}
+        self._range: tuple[np.ndarray, np.ndarray] | None = (
+            (np.asarray(config.action_range[0], dtype=np.float64),
+             np.asarray(config.action_range[1], dtype=np.float64))
+            if config.action_range is not None else None)  # (A,), (A,)
         held = np.asarray(config.initial_command if config.absolute else (), dtype=np.float64)
         held.setflags(write=False)
         self._held: np.ndarray = held
@@ -197,6 +201,13 @@ class ChunkExecutor:
             return RejectReason.ACTION_BOUNDS, "non-finite action value"
         if cfg.action_bound is not None and np.abs(a).max() > cfg.action_bound:
             return RejectReason.ACTION_BOUNDS, f"|action| {np.abs(a).max():.4g} > bound {cfg.action_bound}"
+        if self._range is not None:
+            lo, hi = self._range
+            out = (a < lo) | (a > hi)  # (K, A)
+            if out.any():
+                row, dim = (int(v) for v in np.argwhere(out)[0])
+                return RejectReason.ACTION_BOUNDS, (f"action[{row}, {dim}] = {a[row, dim]:.4g} outside "
+                                                    f"[{lo[dim]:.4g}, {hi[dim]:.4g}]")
         return None, ""
 
     def _remember(self, seq: int) -> None:
