@@ -98,7 +98,7 @@ def add_release(ws: Workspace) -> SimpleNamespace:
                     phases=["acquire", "grasp", "transport"])
     episodes = [SimpleNamespace(episode_index=i, seed=s) for i, s in enumerate((0, 1, 2, 5))]
     stats = SimpleNamespace(digest="stats-digest")
-    return SimpleNamespace(release_id=RELEASE_ID, task_card=card, episodes=episodes, stats=stats)
+    return SimpleNamespace(release_id=RELEASE_ID, task_card=card, episodes=episodes, stats=stats, schema_={})
 
 
 def add_processor(ws: Workspace) -> SimpleNamespace:

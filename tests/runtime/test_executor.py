@@ -422,11 +422,28 @@ def test_deadline_misses_are_counted():
     assert m.deadline_misses == 1 and m.accepted == 2
 
 
+def test_an_absolute_mode_without_its_start_command_cannot_run():
+    """The config may leave the start command to each episode; the executor refuses to run without one
+    (holding zero would command every joint to 0)."""
+    with pytest.raises(ConfigError, match="absolute: the executor needs initial_command"):
+        executor(controller_mode="joint_position")
+
+
+def test_an_action_range_refuses_a_chunk_leaving_it():
+    ex = executor(action_range=[[-1.0, -1.0, 0.0], [1.0, 1.0, 1.0]])
+    inside = chunk(0, k=2, actions=[[0.5, -0.5, 1.0], [0.9, 0.0, 0.0]])
+    outside = chunk(1, k=2, actions=[[0.5, -0.5, 1.0], [0.9, 0.0, 1.5]])
+    assert ex.submit(inside, 0.0).accepted
+    refused = ex.submit(outside, 0.0)
+    assert not refused.accepted and refused.reason == "action_bounds"
+    assert "action[1, 2] = 1.5 outside [0, 1]" in refused.detail
+
+
 @pytest.mark.parametrize("bad, needle", [
     ({"control_period": 0}, "control_period"),
     ({"gripper_index": 9}, "grippers must be distinct indices of an action of dim 3, got [9]"),
     ({"grippers": [0, 0]}, "grippers must be distinct indices of an action of dim 3, got [0, 0]"),
-    ({"controller_mode": "joint_position"}, "controller mode joint_position is absolute: initial_command"),
+    ({"action_range": [[0.0, 0.0, 0.0], [1.0, -1.0, 1.0]]}, "action_range must be two lists of 3 finite"),
     ({"controller_mode": "joint_position", "initial_command": [0.0, float("nan"), 1.0]},
      "initial_command must be 3 finite numbers"),
     ({"state_threshold": 1.0, "state_scale": [1.0, -2.0]}, "-2.0"),

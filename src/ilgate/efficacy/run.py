@@ -37,7 +37,7 @@ from ilgate.gates.runner import RunInputs, measure_gates
 from ilgate.gates.timing import TimingOptions, action_space, derive_contract
 from ilgate.hashing import digest, short_id
 from ilgate.parallel import SERIAL, Parallel
-from ilgate.release.robot import osc_pose_card
+from ilgate.release.robot import is_osc
 from ilgate.sim import tasks
 from ilgate.statistics import wilson
 from ilgate.verdicts import Direction, GateResult, GateStatus, ThresholdResult, Verdict
@@ -186,7 +186,7 @@ def check_runnable(inputs: RunInputs, registry: Mapping[str, Gate]) -> None:
             f"simulator here (known: {', '.join(tasks.TASKS)}); efficacy needs every gate to run"
         )
     space = action_space(inputs.release)
-    if space != osc_pose_card():
+    if not is_osc(space):
         # The perturbations' magnitudes (a 0.25 offset, x2.5 units, the gripper's sign) are
         # normalised OSC; on another action space they would be arbitrary, so refuse them.
         raise IlgateError(f"gate efficacy: its perturbations are defined on ilgate's OSC pose deltas; "

@@ -148,8 +148,9 @@ class HardwareCardGate(Gate):
                 )
                 if prev
                 else "no previous approved checkpoint: roll back to the classical fallback",
-                "classical_fallback": "the task's scripted controller, or hold ("
-                + ("the last command" if c.executor.absolute else "zero motion, grippers held") + ")",
+                "classical_fallback": ("the task's scripted controller, or " if card.env_name else "")
+                + "hold (" + ("the last command" if c.executor.absolute else "zero motion, grippers held")
+                + ")",
             },
             "sign_off": [
                 {"role": r, "name": "", "date": "", "decision": "", "signature": ""} for r in SIGN_OFF_ROLES
@@ -236,15 +237,18 @@ class HardwareCardGate(Gate):
             if safety is not None:
                 lo, hi = np.maximum(lo, safety.workspace_lo), np.minimum(hi, safety.workspace_hi)
                 ws_source += ", inside the task's safety box"
-            workspace = {"lo": lo.tolist(), "hi": hi.tolist(), "source": ws_source}
+            workspace = {"lo": lo.tolist(), "hi": hi.tolist(), "unit": "m", "source": ws_source}
         elif safety is not None:
-            workspace = {"lo": list(safety.workspace_lo), "hi": list(safety.workspace_hi),
+            workspace = {"lo": list(safety.workspace_lo), "hi": list(safety.workspace_hi), "unit": "m",
                          "source": "the task's safety box (no eef position in the state layout)"}
         # The state envelope: every proprioceptive dimension inside its train range, widened by
         # workspace_margin_frac of that range (joints for a joint-space robot).
         q01, q99 = np.asarray(st.q01, dtype=np.float64), np.asarray(st.q99, dtype=np.float64)
         widen = (q99 - q01) * opts.state_margin_frac
-        state_units = card.observation_units.get(state_key) or ["state units"] * len(q01)
+        # A state component named like an action dimension (a joint's measured position) is in
+        # that dimension's unit; anything else in the task card's observation units, if any.
+        state_units = card.observation_units.get(state_key) or [
+            space.unit(n) if n in space.names else "state units" for n in (names or [""] * len(q01))]
         state_box = {"names": list(names) or [f"s{i}" for i in range(len(q01))],
                      "lo": (q01 - widen).tolist(), "hi": (q99 + widen).tolist(), "units": list(state_units),
                      "source": f"train q01/q99 of {state_key}, widened by {opts.state_margin_frac:g} of "
@@ -447,7 +451,9 @@ def _v(x: Any) -> str:
     if isinstance(x, float):
         return f"{x:.4g}"
     if isinstance(x, dict) and {"lo", "hi"} <= set(x):
-        return f"lo {[round(v, 4) for v in x['lo']]}, hi {[round(v, 4) for v in x['hi']]} m"
+        unit = x.get("unit", "")
+        return f"lo {[round(v, 4) for v in x['lo']]}, hi {[round(v, 4) for v in x['hi']]}" + (
+            f" {unit}" if unit else "")
     if isinstance(x, list):
         return "[" + ", ".join(_v(v) for v in x) + "]"
     return str(x)
@@ -471,8 +477,9 @@ def render_trial_card(card: dict[str, Any]) -> str:
         "| limit | value | derived from |", "|---|---|---|",
         *([f"| workspace | {_v(env['workspace_m'])} | {env['workspace_m']['source']} |"]
           if env.get("workspace_m") else []),
-        f"| state | {_v({'lo': env['state_box']['lo'], 'hi': env['state_box']['hi']})} "
-        f"({', '.join(env['state_box']['units'])}) | {env['state_box']['source']} |",
+        f"| state ({', '.join(env['state_box']['names'])}) | "
+        f"{_v({'lo': env['state_box']['lo'], 'hi': env['state_box']['hi']})} "
+        f"({', '.join(dict.fromkeys(env['state_box']['units']))}) | {env['state_box']['source']} |",
         *([f"| end-effector speed | {_v(env['max_eef_speed_m_s'])} m/s | {env['speed_source']} |"]
           if env.get("max_eef_speed_m_s") is not None else
           [f"| state speed | {_v(env.get('max_state_speed'))} per s | {env['speed_source']} |"]),

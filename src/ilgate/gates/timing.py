@@ -54,7 +54,7 @@ from ilgate.hashing import digest
 from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
 from ilgate.release.frames import read_frames
 from ilgate.release.manifest import ReleaseManifest, SplitName, TaskCard
-from ilgate.release.robot import OSC_UNIT, RobotCard, osc_pose_card
+from ilgate.release.robot import OSC_NAMES, OSC_UNIT, RobotCard, is_osc, osc_pose_card
 from ilgate.runtime import (
     SIM_CLOCK,
     ChunkStamp,
@@ -336,7 +336,8 @@ def action_space(release: ReleaseManifest) -> RobotCard:
     feature = release.schema_.get(card.action_key)
     dim = int(np.prod(feature.shape)) if feature is not None else (len(card.action_names) or None)
     if card.controller == EXECUTABLE_CONTROLLER and dim == OSC_POSE_DIM:
-        return osc_pose_card()
+        names = card.action_names if len(set(card.action_names)) == OSC_POSE_DIM else OSC_NAMES
+        return osc_pose_card(names)
     raise ConfigError(
         f"release {release.release_id}: its actions ({card.action_key}, {dim} dimensions, controller "
         f"{card.controller!r}) carry no robot card, so nothing says what they are (joint targets or deltas, "
@@ -374,7 +375,7 @@ def gripper_midpoints(release: ReleaseManifest, space: RobotCard) -> np.ndarray:
     """(G,) the middle of each gripper's command range: above it is closing, below opening
     (ilgate's OSC gripper: 0, between -1 open and +1 closed)."""
     grip = list(space.gripper_indices)
-    if not grip or space == osc_pose_card():
+    if not grip or is_osc(space):
         return np.zeros(len(grip))
     st = release.stats.features[release.task_card.action_key]
     return (np.asarray(st.min, dtype=np.float64)[grip] + np.asarray(st.max, dtype=np.float64)[grip]) / 2
@@ -433,7 +434,7 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
             step, source = float(opts.state_step), "gate file"
     epoch = held_out_epoch(release)
     age_limit, deadline_s = max_age * period, deadline * period
-    bound, box = (opts.action_bound, None) if space == osc_pose_card() else (
+    bound, box = (opts.action_bound, None) if is_osc(space) else (
         None, action_box(release, space, opts.action_range_margin))
     fallback = {p: FallbackKind.HOLD for p in card.phases}
     cfg_hash = config_hash(m)

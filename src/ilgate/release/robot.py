@@ -94,10 +94,19 @@ class RobotCard(Frozen):
 OSC_UNIT = "normalised OSC"  # ilgate's OSC_POSE deltas: ±1 = ±0.05 m, ±0.5 rad per step
 
 
-def osc_pose_card() -> RobotCard:
-    """ilgate's own robosuite action space: six normalised OSC pose deltas and the gripper."""
-    return RobotCard(action_kind="ee_pose_delta", names=("dx", "dy", "dz", "dax", "day", "daz", "gripper"),
-                     units=(OSC_UNIT,) * 6 + ("command",), grippers=("gripper",))
+OSC_NAMES = ("dx", "dy", "dz", "dax", "day", "daz", "gripper")
+
+
+def osc_pose_card(names: Sequence[str] = OSC_NAMES) -> RobotCard:
+    """ilgate's own robosuite action space: six normalised OSC pose deltas and the gripper (last);
+    ``names``: what the release calls the seven dimensions."""
+    return RobotCard(action_kind="ee_pose_delta", names=tuple(names), units=(OSC_UNIT,) * 6 + ("command",),
+                     grippers=(names[6],))
+
+
+def is_osc(space: RobotCard) -> bool:
+    """Whether ``space`` is ilgate's own OSC pose-delta action space (under any names)."""
+    return space.dim == len(OSC_NAMES) and space == osc_pose_card(space.names)
 
 
 def read_card_file(path: Path) -> dict[str, Any]:

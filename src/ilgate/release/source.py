@@ -274,14 +274,18 @@ def task_card_for(src: DatasetSource, *, action_key: str | None = None, state_ke
         if state is None:
             raise DatasetError(f"{src.root / INFO}: no float observation.* feature to use as the state; "
                                "pass --state-key")
+        action = action_key or "action"
         card = TaskCard(
             task=src.tasks[0] if len(src.tasks) == 1 else "unknown",
             robot=src.robot_type or "unknown",
             fps=src.fps,
-            action_key=action_key or "action",
+            action_key=action,
             action_semantics="unknown",
+            action_names=_names(src, action) or [],
             state_key=state,
             env_state_key=env,
+            # What info.json names, as it names it: the dataset's own words for its components.
+            observation_layout={k: n for k in (state, env) if k is not None and (n := _names(src, k))},
         )
     for role, key in (
         ("action", card.action_key),
@@ -293,6 +297,14 @@ def task_card_for(src: DatasetSource, *, action_key: str | None = None, state_ke
                                f"dataset (float features: {', '.join(src.numeric_features)}); "
                                f"pass --{role}-key")
     return card
+
+
+def _names(src: DatasetSource, key: str) -> list[str] | None:
+    """The component names info.json gives a 1-D feature (a list of one string per component), else None."""
+    f = src.features.get(key)
+    if f is None or not isinstance(f.names, list) or len(f.shape) != 1 or len(f.names) != f.shape[0]:
+        return None
+    return list(f.names) if all(isinstance(n, str) and n for n in f.names) else None
 
 
 # ---- episode groups ---------------------------------------------------------------------
