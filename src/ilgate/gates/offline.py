@@ -17,6 +17,9 @@ for every robot:
   ``.phase.<phase>`` per phase of the target frame. Ticks past the episode's end are excluded
   (``masked_steps`` counts them), never compared against a repeated last action.
 - ``first_step_l1``: the error of the action that would be executed now.
+- ``action_l1_std`` (train-std units), ``hold_l1_std`` (the same for the fallback run on every tick
+  of the window: doing nothing) and ``action_l1_vs_hold``, their ratio: below 1 the policy beats
+  holding still, on any robot.
 - ``endpoint_error.dim.<name>`` per motion dimension (card units): where the window's executed
   actions leave the robot against the expert's, |Σ_t (â_t − a_t)| for deltas, |â − a| at the
   window's last tick for absolute targets; ``endpoint_error_std`` their RMS in train-std units.
@@ -241,7 +244,15 @@ def score(
     metrics["first_step_l1"] = float(np.abs(err[:, 0]).mean())
     # The same in train-std units: one scale for every robot, what a robot-independent bound reads.
     nerr = err / std  # (F, H, A)
-    metrics["action_l1_std"] = float((np.abs(nerr) * m).sum() / (n_valid * a))
+    l1_std = float((np.abs(nerr) * m).sum() / (n_valid * a))
+    metrics["action_l1_std"] = l1_std
+    # Against doing nothing: the executor's own fallback on every tick of the window (hold the
+    # command in force for absolute targets; zero motion, grippers held, for deltas). A policy
+    # that does not beat it has learnt nothing the robot needs: a robot-independent yardstick.
+    held = hold_actions(frames, rows, h, c)  # (F, H, A)
+    hold_l1 = float((np.abs((held - target) / std) * m).sum() / (n_valid * a))
+    metrics["hold_l1_std"] = hold_l1
+    metrics["action_l1_vs_hold"] = _safe_ratio(l1_std, hold_l1)
     motion = motion_dims(space)
     per_frame: dict[str, list[float]] = {}
     # Endpoint: open-loop error after the window's executed actions (the same H for every arm). A
@@ -293,6 +304,17 @@ def score(
     return metrics, {"phase_frames": phase_frames, "per_frame": per_frame}
 
 
+def hold_actions(frames: SplitFrames, rows: np.ndarray, horizon: int, c: TimingContract) -> np.ndarray:
+    """(F, H, A): what the fallback sends on every tick of each window, from the command in force
+    when it opens (the tick before it; an episode's first frame: its own)."""
+    before = np.stack([frames.action[max(int(r) - 1, int(frames.start[r]))] for r in rows]).astype(np.float64)
+    held = np.repeat(before[:, None, :], horizon, axis=1)  # (F, H, A)
+    if not c.executor.absolute:
+        motion = [i for i in range(held.shape[2]) if i not in c.executor.grippers]
+        held[..., motion] = 0.0
+    return held
+
+
 def action_train_stats(release: ReleaseManifest) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
     """The train split's action std and (min, max), per dimension."""
     stats = release.stats.features[release.task_card.action_key]
@@ -316,7 +338,8 @@ def units_of(space: RobotCard, metrics: Metrics) -> dict[str, str]:
     """The unit of every action metric this run reported, as the report shows it."""
     every = units_text(space)
     out = {"action_l1": every, "action_l2": every, "first_step_l1": every, "predicted_l1": every,
-           "action_l1_std": "train std", "endpoint_error_std": "train std (RMS over motion dims)"}
+           "action_l1_std": "train std", "endpoint_error_std": "train std (RMS over motion dims)",
+           "hold_l1_std": "train std", "action_l1_vs_hold": "ratio"}
     for i, name in enumerate(space.names):
         for key in (f"action_l1.dim.{name}", f"action_l2.dim.{name}", f"endpoint_error.dim.{name}"):
             if key in metrics:
@@ -411,6 +434,8 @@ class OfflineGate(Gate):
                                                   "train-std units (every robot)", paired=True),
         Metric("action_l1_std", "train std", "action_l1 with each dimension in train-std units: one "
                                              "scale for every robot", paired=True),
+        Metric("hold_l1_std", "train std", "action_l1_std of doing nothing: the fallback on every tick"),
+        Metric("action_l1_vs_hold", "ratio", "action_l1_std / hold_l1_std: below 1 beats doing nothing"),
         Metric("saturation_rate", "fraction", "executed arm elements at or above saturation_level"),
         Metric("expert_saturation_rate", "fraction", "the same on the expert's actions"),
         Metric("frames", "count", "test frames scored"),
