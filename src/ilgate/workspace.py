@@ -135,20 +135,35 @@ def find_workspace(start: Path | None = None, store: str | os.PathLike | None = 
                          "run `ilgate init` first")
 
 
-def default_gate_text() -> str:
-    return resources.files("ilgate").joinpath("data/ladder.toml").read_text(encoding="utf-8")
+# The default gate files: robosuite tasks (closed loop in simulation) and robots with no simulator.
+GATE_FILES = {False: "data/ladder.toml", True: "data/ladder_nosim.toml"}
 
 
-def init_workspace(root: Path, store: str | os.PathLike | None = None) -> Workspace:
+def default_gate_text(no_sim: bool = False) -> str:
+    return resources.files("ilgate").joinpath(GATE_FILES[no_sim]).read_text(encoding="utf-8")
+
+
+def init_workspace(root: Path, store: str | os.PathLike | None = None, *, no_sim: bool = False) -> Workspace:
+    """Make (or complete) a workspace at ``root``. ``no_sim``: its gate file is the no-simulator
+    default; an existing gate file is replaced only when it is the other default, untouched (a
+    WorkspaceError when it differs from the one asked for: it may hold someone's edits)."""
     root = Path(root).resolve()
     ws = Workspace(root=root, store=_store_for(root, store))
+    wanted = default_gate_text(no_sim)
+    write_gates = True
+    if ws.gate_file.is_file():
+        have = ws.gate_file.read_bytes().decode("utf-8", errors="replace")
+        write_gates = no_sim and have == default_gate_text(False)  # the sim default becomes the no-sim one
+        if no_sim and have not in (wanted, default_gate_text(False)):
+            raise WorkspaceError(f"{ws.gate_file} exists and is not a default gate file; move it away to "
+                                 "write the no-simulator one (nothing was changed)")
     for kind in MANIFEST_KINDS:
         (ws.manifests / kind).mkdir(parents=True, exist_ok=True)
     (root / "gates").mkdir(exist_ok=True)
     ws.reports.mkdir(exist_ok=True)
     ws.objects().mkdir(parents=True, exist_ok=True)
-    if not ws.gate_file.exists():
-        atomic_write_text(ws.gate_file, default_gate_text())
+    if write_gates:
+        atomic_write_text(ws.gate_file, wanted)
     ignore = root / ".gitignore"
     lines = ignore.read_text().splitlines() if ignore.exists() else []
     rel = os.path.relpath(ws.store, root)

@@ -27,11 +27,16 @@ def _held(option: str, items: list[str] | None) -> dict[str, tuple[str, ...]]:
     return {k: tuple(v) for k, v in out.items()}
 
 
-def init(store: StoreOpt = None, as_json: JsonOpt = False) -> None:
+def init(store: StoreOpt = None, as_json: JsonOpt = False,
+         no_sim: Annotated[bool, typer.Option(
+             "--no-sim", help="Write the gate file for a robot with no simulator (logged-plant delay_drop, "
+                              "shadow on logged data) as gates/ladder.toml.")] = False) -> None:
     """Make a workspace in the current folder: manifests/, gates/, reports/ and the store."""
-    ws = init_workspace(Path.cwd(), store)
-    emit(as_json, {"workspace": str(ws.root), "store": str(ws.store)},
-         f"workspace {ws.root} (store {ws.store})")
+    ws = init_workspace(Path.cwd(), store, no_sim=no_sim)
+    kind = "no-simulator" if no_sim else "default"
+    emit(as_json, {"workspace": str(ws.root), "store": str(ws.store), "gate_file": str(ws.gate_file),
+                   "gate_file_kind": kind},
+         f"workspace {ws.root} (store {ws.store}; {kind} gate file {ws.gate_file})")
 
 
 def freeze(
