@@ -35,12 +35,17 @@ Hashed metrics use the injected latencies only. The policy's measured ``predict_
 time on this machine (also in control steps, floor(latency / period)) is written to
 ``measured_latency.unhashed.json`` beside the artifacts, outside the report's hash, with
 whether the grid covers its p95. A failure returns to the client/server contract.
+
+With ``plant = "logged"`` (no simulator, issue 20) the same grid runs on the test split's recorded
+episodes, open loop (``gates.logged``): the same timing metrics, and instead of success the
+executed-vs-recorded action error in train-std units (``action_l1.*``, ``action_l1_increase.in_budget``);
+no ``success_rate`` or ``projection_rate`` is reported, and the evidence says so.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field, field_validator
@@ -48,6 +53,7 @@ from pydantic import Field, field_validator
 from ilgate.fsio import atomic_write_json
 from ilgate.gate_file import SEED_LIMIT
 from ilgate.gates.base import Gate, GateSummary, Metric, RunContext
+from ilgate.gates import logged
 from ilgate.gates.closed_loop import REASONS, Episode, default_fault_seed, episode_epoch, rollout
 from ilgate.gates.timing import (
     LatencyTimer,
@@ -88,6 +94,13 @@ class DelayDropOptions(TimingOptions):
     duplicate_prob: float = Field(0.0, ge=0, le=1, description="chance a chunk arrives twice")
     budget_drop_rate: float = Field(0.0, ge=0, le=1, description="largest drop rate inside the design budget")
     measure_latency: bool = Field(True, description="time predict_chunk (recorded outside the hash)")
+    # No "auto": the gate file states which evidence it asks for. A release without a simulator
+    # is skipped under "sim" (it blocks promotion) rather than quietly judged open loop.
+    plant: Literal["sim", "logged"] = Field(
+        "sim", description="sim: closed loop in robosuite; logged: the recorded test episodes, open loop "
+                           "(gates.logged; no success is measured)")
+    test_episodes: int | None = Field(
+        None, ge=1, description="logged plant: the first N test episodes (None: all of them)")
 
     @field_validator("latency_steps")
     @classmethod
@@ -184,6 +197,7 @@ class DelayDropGate(Gate):
         ),
         Metric("invariant_violations.*", "count", "the same, per profile"),
         Metric("ticks_checked", "count", "control ticks the invariant monitor checked"),
+        *logged.DELAY_DROP_METRICS,
     )
     headline = ("invariant_violations", "ticks_checked", "success_rate.nominal", "success_rate.worst",
                 "success_loss.in_budget", "deadline_miss_rate.max", "underrun_rate.max")
@@ -194,9 +208,16 @@ class DelayDropGate(Gate):
     def run(self, ctx: RunContext) -> GateResult:
         opts = ctx.options_for(DelayDropOptions)
         card = ctx.release.task_card
+        if opts.plant == "logged":
+            c = timing_contract(ctx, opts)
+            cells = [logged.Cell(cell_name(lat, drop), lat, drop, self._profile(opts, c, lat, drop))
+                     for lat in opts.latency_steps for drop in opts.drop_rates]
+            return logged.run_delay_drop(self, ctx, opts, c, cells,
+                                         on_latency=lambda timer, c: self._write_measured(ctx, timer, c, opts))
         if not card.env_name or card.task not in tasks.TASKS:
             return self.skip(
-                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})"
+                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)}); "
+                     'plant = "logged" replays the recorded test episodes instead'
             )
         c = timing_contract(ctx, opts)
         state_key, _, _ = keys(ctx)
@@ -382,6 +403,8 @@ class DelayDropGate(Gate):
 
     # ---- its part of the report -------------------------------------------------------------
     def tables(self, result: ResultJson) -> list[Table]:
+        if (result.get("details") or {}).get("plant") == "logged":
+            return logged.delay_drop_tables(result)
         profiles = (result.get("details") or {}).get("profiles") or {}
         if not profiles:
             return []
@@ -409,6 +432,8 @@ class DelayDropGate(Gate):
 
     def figures(self, result: ResultJson) -> list[Figure]:
         d = result.get("details") or {}
+        if d.get("plant") == "logged":
+            return logged.delay_drop_figures(result)
         profiles = d.get("profiles") or {}
         if not profiles:
             return []

@@ -1,0 +1,149 @@
+"""The logged plant (issue 20, a promotion path without a simulator): delay_drop and shadow on the
+recorded held-out episodes, open loop. Worlds: ilgate's own OSC release (synthetic, 12 episodes) and
+a LeRobot team's 6-joint SO-100-style release with a robot card (absolute joint positions, degrees),
+each frozen and trained tiny once per module."""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+import ilgate.gates.logged as logged
+from ilgate.gates import GATES
+from ilgate.gates.base import RunContext
+from ilgate.gates.config import parse_gate_text
+from ilgate.gates.timing import TimingOptions, timing_contract
+from ilgate.verdicts import GateStatus
+
+ACT_TINY = {"dim_model": 16, "n_heads": 2, "dim_feedforward": 32, "n_encoder_layers": 1}
+TRAIN_TINY = {"steps": 4, "batch_size": 8, "val_every": 2}
+SO100_CARD = 'action_kind = "joint_position"\nunits = "deg"\ngrippers = ["gripper"]\n'
+GRID = 'plant = "logged"\nlatency_steps = [0, 2, 3]\ndrop_rates = [0.0, 0.5]\nmeasure_latency = false'
+
+
+@dataclass(frozen=True)
+class World:
+    ws: Any
+    release: Any
+    release_path: Path
+    processor: Any
+    chunked: Any  # K=4, H_e=2
+    bc: Any | None  # K=1
+
+
+def build(root: Path, source: Path, card: str | None, stages: tuple[str, ...]) -> World:
+    from ilgate.policies.checkpoint import load_checkpoint
+    from ilgate.processor import freeze_processor
+    from ilgate.release.freeze import FreezeOptions, freeze_dataset, load_release
+    from ilgate.train.loop import train
+    from ilgate.workspace import init_workspace
+
+    ws = init_workspace(root / "ws")
+    opts = FreezeOptions()
+    if card is not None:
+        (root / "robot.toml").write_text(card)
+        opts = FreezeOptions(robot_card=root / "robot.toml")
+    release = freeze_dataset(ws, source, opts)
+    proc = freeze_processor(ws, release.release_id)
+    loaded = {}
+    for stage in stages:
+        extra = {"chunk_size": 4, "n_action_steps": 2} if stage == "chunked" else {}
+        m = train(ws, stage, release.release_id, proc.processor_id,
+                  {"policy": {**ACT_TINY, **extra}, "train": TRAIN_TINY}, progress=False)
+        loaded[stage] = load_checkpoint(ws, m.checkpoint_id)
+    release, path = load_release(ws, release.release_id)
+    return World(ws, release, Path(path), proc, loaded["chunked"], loaded.get("bc"))
+
+
+@pytest.fixture(scope="module")
+def osc(tmp_path_factory) -> World:
+    from ilgate.release.synthetic import write_ilgate_dataset
+
+    root = tmp_path_factory.mktemp("logged-osc")
+    return build(root, write_ilgate_dataset(root / "source", 12), None, ("chunked", "bc"))
+
+
+@pytest.fixture(scope="module")
+def so100(tmp_path_factory) -> World:
+    from ilgate.release.synthetic import write_so100_dataset
+
+    root = tmp_path_factory.mktemp("logged-so100")
+    return build(root, write_so100_dataset(root / "source"), SO100_CARD, ("chunked",))
+
+
+def context(w: World, name: str, options: str = "", thresholds: str = "", *, candidate: Any = None) -> RunContext:
+    text = f'[ladder]\nname = "test"\n\n[[gate]]\nname = "{name}"\n{options}\n{thresholds}\n'
+    cfg = parse_gate_text(text, registry=GATES).gates[0]
+    report = Path(tempfile.mkdtemp(prefix="report-", dir=w.ws.root))
+    return RunContext(workspace=w.ws, candidate=candidate or w.chunked, baseline=None, release=w.release,
+                      release_path=w.release_path, processor=w.processor, config=cfg, seeds=(), episodes=None,
+                      artifacts_dir=report / "artifacts" / name, report_dir=report)
+
+
+class Replayer:
+    """An "expert replay" policy: the recorded actions from the frame it is shown (K rows)."""
+
+    def __init__(self, w: World, like: Any, offset: float = 0.0):
+        self.manifest, self.offset = like.manifest, offset
+        episodes = logged.recorded_episodes(context(w, "delay_drop", GRID))
+        key = w.processor.state_key if w.processor is not None else w.release.task_card.state_key
+        self.key = key
+        self.rows = {ep.obs[key][t].tobytes(): (ep, t) for ep in episodes for t in range(ep.length)}
+
+    def reset(self) -> None:
+        pass
+
+    def predict_chunk(self, history):
+        ep, t = self.rows[np.asarray(history[-1][self.key]).tobytes()]
+        k = self.manifest.chunk_size
+        idx = np.minimum(t + np.arange(k), ep.length - 1)
+        return ep.action[idx] + self.offset  # (K, A)
+
+
+def test_the_logged_plant_replays_frames_in_order_and_ignores_the_action(osc):
+    ctx = context(osc, "delay_drop", GRID)
+    ep = logged.recorded_episodes(ctx)[0]
+    plant = logged.LoggedPlant(ep)
+    first = plant.reset()
+    assert sorted(first.obs) == sorted(osc.processor.observation_keys)
+    np.testing.assert_array_equal(first.state, ep.state[0])
+    assert first.phase == osc.release.task_card.phases[0] and not first.done
+    shown, t = [first], 0
+    while not shown[-1].done:
+        junk = np.full(ep.action.shape[1], 1e3 * (t + 1))  # whatever is sent, the next frame is recorded
+        shown.append(plant.step(junk))
+        t += 1
+    assert t == ep.length and len(plant.sent) == ep.length
+    for i, s in enumerate(shown[:-1]):
+        np.testing.assert_array_equal(s.state, ep.state[i])
+        assert s.phase == ep.phases[i]
+    np.testing.assert_array_equal(plant.recorded, ep.action)
+    assert plant.sent[2][0] == 3e3
+    with pytest.raises(Exception, match="past its last frame"):
+        plant.step(junk)
+
+
+def test_delay_drop_logged_reports_deadline_misses_and_holds_the_invariant(osc):
+    r = GATES["delay_drop"].measure(context(osc, "delay_drop", GRID)).result
+    m, d = r.metrics, r.details
+    assert r.status == GateStatus.PASS and d["plant"] == "logged"
+    assert "success_rate.nominal" not in m and not any(k.startswith("success") for k in m)
+    assert logged.NO_SUCCESS in r.evidence["reported_together"] and d["note"] == logged.NO_SUCCESS
+    assert m["invariant_violations"] == 0 and m["ticks_checked"] > 0
+    # K=4, H_e=2: the deadline is 2 ticks; 3 ticks of latency misses every delivered chunk.
+    assert m["deadline_miss_rate.lat0_drop00"] == 0 and m["deadline_miss_rate.lat3_drop00"] == 1.0
+    assert m["deadline_miss_rate.lat2_drop00"] == 0
+    assert m["underrun_rate.lat3_drop00"] > m["underrun_rate.nominal"] == 0
+    for cell in ("lat0_drop00", "lat2_drop50", "lat3_drop50"):
+        for key in ("action_l1", "stale_rejections", "underrun_rate", "fallback_activations", "action_age_p95_s"):
+            assert f"{key}.{cell}" in m
+    assert m["action_l1.nominal"] > 0 and m["action_l1_increase.in_budget"] >= 0
+    summary = GATES["delay_drop"].summarize(r, Path("."))
+    assert [p.latency_steps for p in summary.profiles] == [0, 0, 2, 2, 3, 3]
+    assert GATES["delay_drop"].tables(r.model_dump(mode="json"))[0][0].startswith("Delay/drop on the logged")
