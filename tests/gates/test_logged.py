@@ -8,13 +8,13 @@ from __future__ import annotations
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 import pytest
 
 import ilgate.gates.logged as logged
+import ilgate.gates.logged_delay_drop as logged_delay_drop
 from ilgate.gates import GATES
 from ilgate.gates.base import RunContext
 from ilgate.gates.config import parse_gate_text
@@ -54,8 +54,14 @@ def build(root: Path, source: Path, card: str | None, stages: tuple[str, ...]) -
     loaded = {}
     for stage in stages:
         extra = {"chunk_size": 4, "n_action_steps": 2} if stage == "chunked" else {}
-        m = train(ws, stage, release.release_id, proc.processor_id,
-                  {"policy": {**ACT_TINY, **extra}, "train": TRAIN_TINY}, progress=False)
+        m = train(
+            ws,
+            stage,
+            release.release_id,
+            proc.processor_id,
+            {"policy": {**ACT_TINY, **extra}, "train": TRAIN_TINY},
+            progress=False,
+        )
         loaded[stage] = load_checkpoint(ws, m.checkpoint_id)
     release, path = load_release(ws, release.release_id)
     return World(ws, release, Path(path), proc, loaded["chunked"], loaded.get("bc"))
@@ -66,7 +72,7 @@ def osc(tmp_path_factory) -> World:
     from ilgate.release.synthetic import write_ilgate_dataset
 
     root = tmp_path_factory.mktemp("logged-osc")
-    return build(root, write_ilgate_dataset(root / "source", 12), None, ("chunked", "bc"))
+    return build(root, write_ilgate_dataset(root / "source", 12, lengths=[30] * 12), None, ("chunked", "bc"))
 
 
 @pytest.fixture(scope="module")
@@ -77,13 +83,25 @@ def so100(tmp_path_factory) -> World:
     return build(root, write_so100_dataset(root / "source"), SO100_CARD, ("chunked",))
 
 
-def context(w: World, name: str, options: str = "", thresholds: str = "", *, candidate: Any = None) -> RunContext:
+def context(
+    w: World, name: str, options: str = "", thresholds: str = "", *, candidate: Any = None
+) -> RunContext:
     text = f'[ladder]\nname = "test"\n\n[[gate]]\nname = "{name}"\n{options}\n{thresholds}\n'
     cfg = parse_gate_text(text, registry=GATES).gates[0]
     report = Path(tempfile.mkdtemp(prefix="report-", dir=w.ws.root))
-    return RunContext(workspace=w.ws, candidate=candidate or w.chunked, baseline=None, release=w.release,
-                      release_path=w.release_path, processor=w.processor, config=cfg, seeds=(), episodes=None,
-                      artifacts_dir=report / "artifacts" / name, report_dir=report)
+    return RunContext(
+        workspace=w.ws,
+        candidate=candidate or w.chunked,
+        baseline=None,
+        release=w.release,
+        release_path=w.release_path,
+        processor=w.processor,
+        config=cfg,
+        seeds=(),
+        episodes=None,
+        artifacts_dir=report / "artifacts" / name,
+        report_dir=report,
+    )
 
 
 class Replayer:
@@ -141,9 +159,136 @@ def test_delay_drop_logged_reports_deadline_misses_and_holds_the_invariant(osc):
     assert m["deadline_miss_rate.lat2_drop00"] == 0
     assert m["underrun_rate.lat3_drop00"] > m["underrun_rate.nominal"] == 0
     for cell in ("lat0_drop00", "lat2_drop50", "lat3_drop50"):
-        for key in ("action_l1", "stale_rejections", "underrun_rate", "fallback_activations", "action_age_p95_s"):
+        for key in (
+            "action_l1",
+            "stale_rejections",
+            "underrun_rate",
+            "fallback_activations",
+            "action_age_p95_s",
+        ):
             assert f"{key}.{cell}" in m
     assert m["action_l1.nominal"] > 0 and m["action_l1_increase.in_budget"] >= 0
     summary = GATES["delay_drop"].summarize(r, Path("."))
     assert [p.latency_steps for p in summary.profiles] == [0, 0, 2, 2, 3, 3]
     assert GATES["delay_drop"].tables(r.model_dump(mode="json"))[0][0].startswith("Delay/drop on the logged")
+
+
+def test_plain_bc_fails_an_in_budget_latency_it_cannot_absorb(osc):
+    """One tick of latency is inside a one-step policy's deadline, but its one row was for the tick it
+    observed: every tick runs the fallback, and the action error bound trips."""
+    grid = 'plant = "logged"\nlatency_steps = [0, 1]\ndrop_rates = [0.0]\nmeasure_latency = false'
+    bound = '[[gate.threshold]]\nmetric = "action_l1_increase.in_budget"\nupper = 0.25'
+    ok = (
+        GATES["delay_drop"]
+        .measure(context(osc, "delay_drop", grid.replace("[0, 1]", "[0, 2]"), bound))
+        .result
+    )
+    assert ok.status == GateStatus.PASS, ok.reason  # K=4, H_e=2 absorbs two ticks
+    r = GATES["delay_drop"].measure(context(osc, "delay_drop", grid, bound, candidate=osc.bc)).result
+    assert r.details["profiles"]["lat1_drop00"]["in_budget"] and r.metrics["underrun_rate.lat1_drop00"] == 1.0
+    assert r.status == GateStatus.FAIL and "action_l1_increase.in_budget" in r.reason
+    assert r.metrics["invariant_violations"] == 0
+
+
+def test_a_violation_fails_the_logged_gate_whatever_the_thresholds(osc, monkeypatch):
+    real = logged_delay_drop.replay
+
+    def broken(*args, **kwargs):
+        out = real(*args, **kwargs)
+        out.run.violations.append("t=0.1: chunk 'x' executed after it was dropped (stale)")
+        return out
+
+    monkeypatch.setattr(logged_delay_drop, "replay", broken)
+    r = GATES["delay_drop"].measure(context(osc, "delay_drop", GRID)).result
+    injected = len(r.details["episodes"]) * 6  # one per episode and profile
+    assert r.status == GateStatus.FAIL and r.reason.startswith(f"hard invariant: {injected} executed action")
+    assert "EXECUTED" in r.evidence["no_expired_chunk"]
+
+
+def test_the_recorded_actions_replayed_have_no_error(osc):
+    r = (
+        GATES["delay_drop"]
+        .measure(context(osc, "delay_drop", GRID, candidate=Replayer(osc, osc.chunked)))
+        .result
+    )
+    assert r.metrics["action_l1.nominal"] == pytest.approx(0.0, abs=1e-6)
+    assert (
+        r.metrics["action_l1.lat3_drop00"] > 0.1
+    )  # the fallback's zero motion is not what the operator sent
+
+
+SHADOW = 'source = "logged"\nrequest_ticks = 2'
+
+
+def test_shadow_logged_passes_the_recorded_actions_and_flags_a_policy_far_from_them(osc):
+    gate = GATES["shadow"]
+    expert = gate.measure(context(osc, "shadow", SHADOW, candidate=Replayer(osc, osc.chunked))).result
+    m = expert.metrics
+    assert expert.status == GateStatus.PASS and expert.details["driver"] == "recorded operator"
+    assert m["disagreement_max"] == pytest.approx(0.0, abs=1e-6) and m["gripper_disagreement_rate"] == 0
+    # Requests there are come from the held-out calibration epochs' shifted states (OOD), not from it.
+    assert sum(e["request_reasons"]["disagreement"] for e in expert.details["episodes"]) == 0
+    # The held-out operator itself leaves the train action range (episodes 9-11 are offset): a class
+    # the recorded stream raises is not new, and replaying it exits exactly as often.
+    assert m["new_safety_event_classes"] == 0
+    assert m["action_envelope_exits"] == sum(e["recorded_envelope_exits"] for e in expert.details["episodes"])
+    assert m["invariant_violations"] == 0 and "baseline_success_rate" not in m
+    assert logged.NO_SUCCESS in expert.evidence["reported_together"]
+    far = gate.measure(
+        context(
+            osc,
+            "shadow",
+            SHADOW + "\ndisagreement_threshold = 0.5",
+            '[[gate.threshold]]\nmetric = "intervention_requests_per_episode"\nupper = 0.5',
+            candidate=Replayer(osc, osc.chunked, offset=0.4),
+        )
+    ).result
+    f = far.metrics
+    # Flagged from start to end: one long request per episode.
+    assert f["disagreement_p50"] > 0.5 and f["intervention_requests_per_episode"] == 1
+    assert f["intervention_tick_rate"] > 0.9
+    assert sum(e["request_reasons"]["disagreement"] for e in far.details["episodes"]) > 0
+    assert f["action_envelope_exit_rate"] > m["action_envelope_exit_rate"]
+    assert far.status == GateStatus.FAIL and "intervention_requests_per_episode" in far.reason
+    # Far outside what the executor accepts (|a| > action_bound): every chunk refused, a new class.
+    wild = gate.measure(
+        context(
+            osc,
+            "shadow",
+            SHADOW,
+            '[[gate.threshold]]\nmetric = "new_safety_event_classes"\nupper = 0',
+            candidate=Replayer(osc, osc.chunked, offset=3.0),
+        )
+    ).result
+    assert wild.metrics["candidate_underrun_rate"] == 1.0 and wild.details["safety_classes"]["new"] == [
+        "action_bounds"
+    ]
+    assert wild.status == GateStatus.FAIL and wild.metrics["invariant_violations"] == 0
+    summary = gate.summarize(far, Path("."))
+    assert summary.projection_rate is None and summary.request_ticks == 2
+
+
+def test_so100_joint_positions_on_the_logged_plant(so100):
+    """Absolute joint targets in degrees: the fallback holds the first recorded command, the errors are
+    in train std, the gripper is judged against its train range's midpoint, the card's names label it.
+    (action_bound is given: the contract's default, 1.5, is in normalised OSC units and refuses degrees.)"""
+    bound = "\naction_bound = 360.0"
+    ctx = context(so100, "delay_drop", GRID + bound)
+    c = timing_contract(ctx, TimingOptions())
+    assert c.executor.absolute and c.space.grippers == ("gripper",)
+    r = GATES["delay_drop"].measure(ctx).result
+    assert r.status == GateStatus.PASS and r.metrics["invariant_violations"] == 0
+    assert r.metrics["deadline_miss_rate.lat3_drop00"] == 1.0 and r.metrics["underrun_rate.nominal"] == 0
+    assert r.details["contract"]["action_units"] == ["deg"] * 6
+    held = (
+        GATES["delay_drop"]
+        .measure(context(so100, "delay_drop", GRID + bound, candidate=Replayer(so100, so100.chunked)))
+        .result
+    )
+    assert held.metrics["action_l1.nominal"] == pytest.approx(0.0, abs=1e-5)
+    s = GATES["shadow"].measure(
+        context(so100, "shadow", SHADOW + bound, candidate=Replayer(so100, so100.chunked))
+    )
+    assert s.result.metrics["disagreement_max"] == pytest.approx(0.0, abs=1e-5)
+    assert "shoulder_pan" in s.result.details["units"]["disagreement"]
+    assert s.result.details["units"]["gripper"].startswith("side of the train-range midpoint {'gripper': ")

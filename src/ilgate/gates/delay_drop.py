@@ -52,8 +52,8 @@ from pydantic import Field, field_validator
 
 from ilgate.fsio import atomic_write_json
 from ilgate.gate_file import SEED_LIMIT
+from ilgate.gates import logged_delay_drop as logged
 from ilgate.gates.base import Gate, GateSummary, Metric, RunContext
-from ilgate.gates import logged
 from ilgate.gates.closed_loop import REASONS, Episode, default_fault_seed, episode_epoch, rollout
 from ilgate.gates.timing import (
     LatencyTimer,
@@ -210,10 +210,12 @@ class DelayDropGate(Gate):
         card = ctx.release.task_card
         if opts.plant == "logged":
             c = timing_contract(ctx, opts)
-            cells = [logged.Cell(cell_name(lat, drop), lat, drop, self._profile(opts, c, lat, drop))
-                     for lat in opts.latency_steps for drop in opts.drop_rates]
-            return logged.run_delay_drop(self, ctx, opts, c, cells,
-                                         on_latency=lambda timer, c: self._write_measured(ctx, timer, c, opts))
+            grid = [logged.Cell(cell_name(lat, drop), lat, drop, self._profile(opts, c, lat, drop))
+                    for lat in opts.latency_steps for drop in opts.drop_rates]
+            def on_latency(timer: LatencyTimer, c) -> None:
+                self._write_measured(ctx, timer, c, opts)
+
+            return logged.run_delay_drop(self, ctx, opts, c, grid, on_latency=on_latency)
         if not card.env_name or card.task not in tasks.TASKS:
             return self.skip(
                 ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)}); "

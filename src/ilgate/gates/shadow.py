@@ -29,6 +29,10 @@ Metrics:
 
 Only value bounds apply (the baseline drives, so there is no matched baseline arm). A failure
 returns to the policy/data owner.
+
+With ``source = "logged"`` (no simulator, issue 20) the recorded operator drives: the candidate
+proposes on the test split's recorded stream at the recorded timestamps (``gates.logged_shadow``:
+disagreement with the recorded actions in train std, would-be interventions, safety-envelope exits).
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from pydantic import Field
 
 from ilgate.errors import ConfigError
 from ilgate.gate_file import SEED_LIMIT
+from ilgate.gates import logged_shadow
 from ilgate.gates.base import Gate, GateSummary, Metric, RunContext
 from ilgate.gates.closed_loop import rollout
 from ilgate.gates.ood import OodScorer
@@ -92,6 +97,18 @@ class ShadowOptions(TimingOptions):
         4000, ge=10, description="train frames kept for the nearest-neighbour search"
     )
     record_ticks: int = Field(300, ge=1, description="ticks per episode kept in the shadow_actions artifact")
+    # No "auto": the gate file states which evidence it asks for (see delay_drop's plant).
+    source: Literal["sim", "logged"] = Field(
+        "sim", description="sim: a baseline drives in robosuite; logged: the operator's recorded test "
+                           "episodes (gates.logged_shadow; no success is measured)")
+    test_episodes: int | None = Field(
+        None, ge=1, description="logged: the first N test episodes (None: all of them)")
+    disagreement_threshold: float = Field(
+        1.0, gt=0, description="logged: RMS |proposal - recorded| over the motion dims (train std) that "
+                               "flags a tick")
+    envelope_margin: float = Field(
+        0.1, ge=0, description="logged: the train range is widened by this fraction of its width where "
+                               "the robot card gives no limits")
 
 
 class ShadowSummary(GateSummary):
@@ -169,6 +186,7 @@ class ShadowGate(Gate):
         ),
         Metric("episodes", "count", "shadow episodes"),
         Metric("ticks", "count", "control ticks"),
+        *logged_shadow.SHADOW_METRICS,
     )
     headline = ("divergence_p95", "projection_rate", "ood_score_p95", "intervention_requests",
                 "new_safety_event_classes", "baseline_success_rate")
@@ -179,9 +197,16 @@ class ShadowGate(Gate):
     def run(self, ctx: RunContext) -> GateResult:
         opts = ctx.options_for(ShadowOptions)
         card = ctx.release.task_card
+        if opts.source == "logged":
+            state_key, env_key, _ = keys(ctx)
+            obs_keys = [state_key, *([env_key] if env_key else [])]
+            scorer = self._scorer(ctx, obs_keys, opts)
+            return logged_shadow.run_shadow(self, ctx, opts, timing_contract(ctx, opts), scorer, obs_keys,
+                                            self._data_classes(ctx))
         if not card.env_name or card.task not in tasks.TASKS:
             return self.skip(
-                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})"
+                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)}); "
+                     'source = "logged" shadows the recorded test episodes instead'
             )
         driver = opts.baseline if opts.baseline != "auto" else ("checkpoint" if ctx.baseline else "expert")
         if driver == "checkpoint" and ctx.baseline is None:
@@ -254,7 +279,7 @@ class ShadowGate(Gate):
             request_ticks=d["thresholds"]["request_ticks"],
             intervention_requests_per_episode=m["intervention_requests_per_episode"],
             ood_score_p95=m["ood_score_p95"],
-            projection_rate=m["projection_rate"],
+            projection_rate=m.get("projection_rate"),  # a logged source has no projection to ask
             contact_force_p99=d["contact_force_p99"],
         )
 
