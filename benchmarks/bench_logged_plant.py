@@ -10,7 +10,8 @@ both sides alike: ``DelayDropGate.run`` with ``plant = "logged"``, then with ``p
 Cost per tick = the gate's time / its ``ticks_checked``; the ratio is sim / logged per repeat (the
 median is printed) and of the totals. ``predict_chunk`` calls are counted on both sides: the logged
 plant predicts each episode's chunks once for all its profiles (the stream does not depend on the
-actions), the simulated one per profile.
+actions), the simulated one per profile; a third side, ``logged_unshared``, runs the logged plant with
+that sharing turned off (every request predicts), to tell the plant's cost from the sharing's gain.
 
     python benchmarks/bench_logged_plant.py [--episodes 2] [--repeats 3] [--collect 30] \
         [--data bench-data/logged] [--json]
@@ -99,13 +100,23 @@ def main(argv=None) -> int:
 
     inputs.candidate.predict_chunk = counted  # type: ignore[method-assign]
     scratch = args.data.absolute() / "scratch"
+    import ilgate.gates.logged_delay_drop as logged_delay_drop
+
+    shared = logged_delay_drop.EpisodeChunks
+
+    class Unshared(shared):  # type: ignore[misc,valid-type]
+        def __call__(self, history):
+            return self._predict(history)
+
     sides = {p: context(ws, inputs, p, args.episodes, scratch) for p in ("logged", "sim")}
+    sides["logged_unshared"] = context(ws, inputs, "logged", args.episodes, scratch / "unshared")
     per: dict[str, dict[str, list[float]]] = {p: {k: [] for k in ("wall", "cpu", "ticks", "calls")}
                                               for p in sides}
     gate = GATES["delay_drop"]
     for _ in range(args.repeats):
         for plant, ctx in sides.items():
             calls["n"] = 0
+            logged_delay_drop.EpisodeChunks = Unshared if plant == "logged_unshared" else shared
             t0, c0 = time.perf_counter(), time.process_time()
             r = gate.run(ctx)
             per[plant]["wall"].append(time.perf_counter() - t0)
@@ -127,6 +138,8 @@ def main(argv=None) -> int:
         / (sum(per["logged"]["wall"]) / sum(per["logged"]["ticks"])),
         "sim_over_logged_cpu_per_tick_median": statistics.median(
             s / lg for s, lg in zip(cpu_tick["sim"], cpu_tick["logged"], strict=True)),
+        "sim_over_logged_unshared_per_tick_median": statistics.median(
+            s / lg for s, lg in zip(tick["sim"], tick["logged_unshared"], strict=True)),
     }
     if args.json:
         print(json.dumps(out, indent=2, sort_keys=True))
@@ -138,7 +151,8 @@ def main(argv=None) -> int:
                   f"{out['cpu_ms_per_tick_median'][p]:.3f} ms/tick CPU (median of {args.repeats})")
         print(f"sim / logged per tick: {out['sim_over_logged_per_tick_median']:.1f}x (median of pairs), "
               f"{out['sim_over_logged_per_tick_totals']:.1f}x (totals), "
-              f"{out['sim_over_logged_cpu_per_tick_median']:.1f}x CPU")
+              f"{out['sim_over_logged_cpu_per_tick_median']:.1f}x CPU; without chunk sharing "
+              f"{out['sim_over_logged_unshared_per_tick_median']:.1f}x")
     return 0
 
 
