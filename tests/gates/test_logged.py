@@ -225,9 +225,9 @@ def test_shadow_logged_passes_the_recorded_actions_and_flags_a_policy_far_from_t
     expert = gate.measure(context(osc, "shadow", SHADOW, candidate=Replayer(osc, osc.chunked))).result
     m = expert.metrics
     assert expert.status == GateStatus.PASS and expert.details["driver"] == "recorded operator"
-    assert m["disagreement_max"] == pytest.approx(0.0, abs=1e-6) and m["gripper_disagreement_rate"] == 0
+    assert m["divergence_max"] == pytest.approx(0.0, abs=1e-6) and m["gripper_disagreement_rate"] == 0
     # Requests there are come from the held-out calibration epochs' shifted states (OOD), not from it.
-    assert sum(e["request_reasons"]["disagreement"] for e in expert.details["episodes"]) == 0
+    assert sum(e["request_reasons"]["divergence"] for e in expert.details["episodes"]) == 0
     # The held-out operator itself leaves the train action range (episodes 9-11 are offset): a class
     # the recorded stream raises is not new, and replaying it exits exactly as often.
     assert m["new_safety_event_classes"] == 0
@@ -238,16 +238,16 @@ def test_shadow_logged_passes_the_recorded_actions_and_flags_a_policy_far_from_t
         context(
             osc,
             "shadow",
-            SHADOW + "\ndisagreement_threshold = 0.5",
+            SHADOW,
             '[[gate.threshold]]\nmetric = "intervention_requests_per_episode"\nupper = 0.5',
             candidate=Replayer(osc, osc.chunked, offset=0.4),
         )
     ).result
     f = far.metrics
     # Flagged from start to end: one long request per episode.
-    assert f["disagreement_p50"] > 0.5 and f["intervention_requests_per_episode"] == 1
+    assert f["divergence_p50"] > 0.5 and f["intervention_requests_per_episode"] == 1
     assert f["intervention_tick_rate"] > 0.9
-    assert sum(e["request_reasons"]["disagreement"] for e in far.details["episodes"]) > 0
+    assert sum(e["request_reasons"]["divergence"] for e in far.details["episodes"]) > 0
     assert f["action_envelope_exit_rate"] > m["action_envelope_exit_rate"]
     assert far.status == GateStatus.FAIL and "intervention_requests_per_episode" in far.reason
     # Far outside what the executor accepts (|a| > action_bound): every chunk refused, a new class.
@@ -271,24 +271,34 @@ def test_shadow_logged_passes_the_recorded_actions_and_flags_a_policy_far_from_t
 def test_so100_joint_positions_on_the_logged_plant(so100):
     """Absolute joint targets in degrees: the fallback holds the first recorded command, the errors are
     in train std, the gripper is judged against its train range's midpoint, the card's names label it.
-    (action_bound is given: the contract's default, 1.5, is in normalised OSC units and refuses degrees.)"""
-    bound = "\naction_bound = 360.0"
-    ctx = context(so100, "delay_drop", GRID + bound)
+    """
+    ctx = context(so100, "delay_drop", GRID)
     c = timing_contract(ctx, TimingOptions())
     assert c.executor.absolute and c.space.grippers == ("gripper",)
     r = GATES["delay_drop"].measure(ctx).result
     assert r.status == GateStatus.PASS and r.metrics["invariant_violations"] == 0
     assert r.metrics["deadline_miss_rate.lat3_drop00"] == 1.0 and r.metrics["underrun_rate.nominal"] == 0
     assert r.details["contract"]["action_units"] == ["deg"] * 6
-    held = (
-        GATES["delay_drop"]
-        .measure(context(so100, "delay_drop", GRID + bound, candidate=Replayer(so100, so100.chunked)))
-        .result
-    )
-    assert held.metrics["action_l1.nominal"] == pytest.approx(0.0, abs=1e-5)
-    s = GATES["shadow"].measure(
-        context(so100, "shadow", SHADOW + bound, candidate=Replayer(so100, so100.chunked))
-    )
-    assert s.result.metrics["disagreement_max"] == pytest.approx(0.0, abs=1e-5)
-    assert "shoulder_pan" in s.result.details["units"]["disagreement"]
-    assert s.result.details["units"]["gripper"].startswith("side of the train-range midpoint {'gripper': ")
+    replayer = Replayer(so100, so100.chunked)
+    held = GATES["delay_drop"].measure(context(so100, "delay_drop", GRID, candidate=replayer)).result
+    # The operator's own held-out commands: exact where the executor runs them; the few it refuses
+    # leave the train range + 25 % box (a 10-episode release's range is narrow) and the fallback holds.
+    assert set(held.details["profiles"]["lat0_drop00"]["rejections"]) <= {"action_bounds"}
+    assert held.metrics["action_l1.nominal"] == pytest.approx(0.0, abs=0.05)
+    s = GATES["shadow"].measure(context(so100, "shadow", SHADOW, candidate=replayer))
+    assert s.result.metrics["divergence_p50"] == pytest.approx(0.0, abs=1e-5)
+    assert s.result.details["units"]["divergence"].startswith("train std, norm over ['shoulder_pan'")
+    assert s.result.details["units"]["gripper"].startswith("side of {'gripper': ")
+
+
+def test_the_logged_options_need_no_simulator(so100):
+    from ilgate.errors import ConfigError
+    from ilgate.gates.config import check_for_release
+
+    logged_file = parse_gate_text(
+        '[ladder]\nname = "t"\n[[gate]]\nname = "delay_drop"\nplant = "logged"\n'
+        '[[gate]]\nname = "shadow"\nsource = "logged"\n', registry=GATES)
+    check_for_release(logged_file, so100.release)  # the SO-100 release has no simulator: accepted
+    sim_file = parse_gate_text('[ladder]\nname = "t"\n[[gate]]\nname = "shadow"\n', registry=GATES)
+    with pytest.raises(ConfigError, match=r"gate\[0\] \(shadow\) needs a simulator"):
+        check_for_release(sim_file, so100.release)

@@ -51,7 +51,7 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from ilgate.fsio import atomic_write_json
-from ilgate.gate_file import SEED_LIMIT
+from ilgate.gate_file import SEED_LIMIT, GateOptions
 from ilgate.gates import logged_delay_drop as logged
 from ilgate.gates.base import Gate, GateSummary, Metric, RunContext
 from ilgate.gates.closed_loop import REASONS, Episode, default_fault_seed, episode_epoch, rollout
@@ -204,6 +204,9 @@ class DelayDropGate(Gate):
     checklist = ("no_expired_chunk", "reported_together")
     ladder_metric = "success_loss.in_budget"
     Summary = DelayDropSummary
+
+    def needs_simulator(self, options: GateOptions) -> bool:
+        return not (isinstance(options, DelayDropOptions) and options.plant == "logged")
 
     def run(self, ctx: RunContext) -> GateResult:
         opts = ctx.options_for(DelayDropOptions)

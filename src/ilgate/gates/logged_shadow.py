@@ -7,21 +7,23 @@ candidate's chunks pass the same chunk pipeline and executor as in deployment (l
 candidate's *proposal*; the recorded action is what the operator sent. Nothing moves: the
 operator's recording is the driver, so no success is measured.
 
-Metrics (the sim shadow's names where the meaning is the same):
-- ``disagreement_p50/_p95/_max``: per tick, RMS over the motion dimensions (the robot card's, every
-  one but the grippers) of (proposal - recorded) / the train split's action std, on ticks where the
-  candidate had a proposal. In train std, so one threshold means the same on every robot.
-- ``gripper_disagreement_rate``: proposal ticks x grippers on which the proposal and the recorded
-  command are on different sides of the gripper's train-range midpoint (not of 0: a joint-space
-  gripper in degrees has no sign). None without a gripper.
+Metrics (the sim shadow's names and units where the meaning is the same):
+- ``divergence_p50/_p95/_max``: per tick, |proposal - recorded| over the motion dimensions (the robot
+  card's: every one but the grippers), as the sim shadow measures it against its driver
+  (``timing.motion_scale(in_std=True)``: normalised OSC for ilgate's own actions, else each dimension
+  in its train std), on ticks where the candidate had a proposal.
+- ``gripper_disagreement_rate``: proposal ticks on which a gripper's proposal and recorded command
+  are on different sides of its open/closed boundary (``timing.gripper_midpoints``: the middle of
+  its train range; 0 for the OSC gripper's +/-1).
 - ``ood_score_*``, ``ood_rate``: the recorded states' OOD score (as the sim shadow's; here a property
   of the held-out data, not of the candidate).
 - ``intervention_requests`` (and ``_per_episode``, ``intervention_tick_rate``): runs of at least
-  ``request_ticks`` consecutive ticks with disagreement > ``disagreement_threshold`` or OOD score >
+  ``request_ticks`` consecutive ticks with divergence > ``divergence_threshold`` or OOD score >
   ``ood_threshold`` — where the candidate, had it been driving, should have asked for help.
 - ``action_envelope_exits`` / ``_exit_rate``: proposal ticks with a dimension outside the safety
-  envelope: the robot card's limits where it gives them, else the train split's action range widened
-  by ``envelope_margin`` of its width. ``state_envelope_exit_rate``: recorded ticks whose state
+  envelope: the train split's action range widened by ``envelope_margin`` of its width, inside the
+  robot card's limits (``timing.action_box``, the executor's refusal box with its own margin).
+  ``state_envelope_exit_rate``: recorded ticks whose state
   leaves the train split's state range widened the same way (the data's, not the candidate's).
 - ``new_safety_event_classes``: classes the proposals raise (``action_envelope``, ``action_bounds``)
   that neither the recorded operator's actions (``action_envelope``) nor the train demonstrations
@@ -43,7 +45,6 @@ import numpy as np
 from ilgate.gates.base import Gate, Metric, RunContext
 from ilgate.gates.logged import (
     NO_SUCCESS,
-    STD_UNIT,
     EpisodeChunks,
     RecordedEpisode,
     Replay,
@@ -51,9 +52,19 @@ from ilgate.gates.logged import (
     replay,
 )
 from ilgate.gates.ood import OodScorer
-from ilgate.gates.timing import TimingContract, age_metrics, fail_on_violations, histogram, motion_dims
+from ilgate.gates.timing import (
+    MotionScale,
+    TimingContract,
+    action_box,
+    age_metrics,
+    fail_on_violations,
+    gripper_midpoints,
+    histogram,
+    motion_scale,
+)
 from ilgate.parallel import WorkerLocal, map_jobs
 from ilgate.release.manifest import ReleaseManifest
+from ilgate.release.robot import RobotCard
 from ilgate.runtime import ConstantLatency, FaultProfile
 from ilgate.verdicts import GateResult
 
@@ -62,15 +73,10 @@ DRIVER = "recorded operator"
 # What shadow declares for its logged source, beside its closed-loop metrics.
 SHADOW_METRICS = (
     Metric(
-        "disagreement_*",
-        f"{STD_UNIT} (RMS over motion dims)",
-        "logged: |proposal - recorded action| per tick: _p50, _p95, _max",
-    ),
-    Metric(
         "action_envelope_exits",
         "count",
-        "logged: proposal ticks outside the robot card's limits (else the "
-        "train action range widened by envelope_margin)",
+        "logged: proposal ticks outside the train action range widened by envelope_margin, inside the "
+        "robot card's limits",
     ),
     Metric("action_envelope_exit_rate", "fraction", "logged: the same, per proposal tick"),
     Metric(
@@ -89,7 +95,7 @@ class LoggedShadowOptions(Protocol):
     def latency_steps(self) -> int: ...
 
     @property
-    def disagreement_threshold(self) -> float: ...
+    def divergence_threshold(self) -> float: ...
 
     @property
     def ood_threshold(self) -> float: ...
@@ -113,38 +119,31 @@ class Envelope:
 
     lo: np.ndarray  # (D,)
     hi: np.ndarray  # (D,)
-    source: tuple[str, ...]  # (D,) "robot card" | "train range + margin"
+    source: str  # where the bounds come from
 
     def exits(self, x: np.ndarray) -> np.ndarray:
         """(T,) whether any dimension of each row of ``x`` (T, D) is outside."""
         return np.asarray(((x < self.lo) | (x > self.hi)).any(axis=1), dtype=bool)
 
     def record(self, names: list[str]) -> dict[str, Any]:
-        return {
-            n: {"lo": float(a), "hi": float(b), "source": s}
-            for n, a, b, s in zip(names, self.lo, self.hi, self.source, strict=True)
-        }
+        return {"source": self.source, **{n: [float(a), float(b)]
+                                          for n, a, b in zip(names, self.lo, self.hi, strict=True)}}
 
 
-def envelope(
-    release: ReleaseManifest,
-    key: str,
-    margin: float,
-    limits: dict[str, tuple[float, float]] | None = None,
-    names: list[str] | None = None,
-) -> Envelope:
-    """The train split's range of ``key`` widened by ``margin`` x its width (the std where the range is a
-    point), with the robot card's ``limits`` (by dimension name) taking precedence."""
+def state_envelope(release: ReleaseManifest, key: str, margin: float) -> Envelope:
+    """The train split's range of ``key`` widened by ``margin`` x its width (the std where it is a point)."""
     st = release.stats.features[key]
     lo, hi, std = (np.asarray(v, dtype=np.float64) for v in (st.min, st.max, st.std))
     width = np.where(hi > lo, hi - lo, std)
-    lo, hi = lo - margin * width, hi + margin * width
-    source = ["train range + margin"] * len(lo)
-    for i, name in enumerate(names or []):
-        if limits and name in limits:
-            lo[i], hi[i] = limits[name]
-            source[i] = "robot card"
-    return Envelope(lo, hi, tuple(source))
+    return Envelope(lo - margin * width, hi + margin * width, f"train range + {margin:g} of it")
+
+
+def action_envelope(release: ReleaseManifest, space: RobotCard, margin: float) -> Envelope:
+    """The executor's kind of action box (``timing.action_box``), with the envelope's own margin."""
+    box = action_box(release, space, margin)
+    assert box is not None  # a margin is given, so the train range bounds every dimension
+    inside = ", inside the robot card's limits" if space.limits else ""
+    return Envelope(np.asarray(box[0]), np.asarray(box[1]), f"train range + {margin:g} of it{inside}")
 
 
 def flag_runs(flags: list[bool], min_len: int) -> list[tuple[int, int]]:
@@ -166,10 +165,9 @@ class _Run:
 
     contract: TimingContract
     profile: FaultProfile
-    scale: np.ndarray  # (A,) train std of the action
-    motion: list[int]  # motion dimension indices
-    grippers: tuple[int, ...]
-    gripper_mid: np.ndarray  # (G,) midpoint of each gripper's train range
+    scale: MotionScale  # the sim shadow's divergence scale (normalised OSC, else train std)
+    grippers: list[int]
+    gripper_mid: np.ndarray  # (G,) each gripper's open/closed boundary (the sim shadow's)
     actions: Envelope
     states: Envelope
     obs_keys: list[str]
@@ -187,9 +185,6 @@ def run_shadow(
 ) -> GateResult:
     """The shadow gate on the test split's recorded episodes (see the module doc)."""
     release, space = ctx.release, c.space
-    card = release.task_card
-    st = release.stats.features[card.action_key]
-    grippers = space.gripper_indices
     state_key = obs_keys[0]
     run = _Run(
         contract=c,
@@ -198,14 +193,11 @@ def run_shadow(
             request_every=c.request_every,
             latency=ConstantLatency(seconds=opts.latency_steps * c.period),
         ),
-        scale=np.asarray(st.std, dtype=np.float64),
-        motion=motion_dims(space),
-        grippers=grippers,
-        gripper_mid=np.asarray([(st.min[g] + st.max[g]) / 2 for g in grippers], dtype=np.float64),
-        actions=envelope(
-            release, card.action_key, opts.envelope_margin, dict(space.limits), list(space.names)
-        ),
-        states=envelope(release, state_key, opts.envelope_margin),
+        scale=motion_scale(release, space, in_std=True),
+        grippers=list(space.gripper_indices),
+        gripper_mid=gripper_midpoints(release, space),
+        actions=action_envelope(release, space, opts.envelope_margin),
+        states=state_envelope(release, state_key, opts.envelope_margin),
         obs_keys=obs_keys,
         scorer=scorer,
     )
@@ -229,9 +221,9 @@ def run_shadow(
         "contract": c.record(),
         "episodes_replayed": [e.episode_index for e in episodes],
         "units": {
-            "disagreement": f"{STD_UNIT}, RMS over {[space.names[i] for i in run.motion]}",
-            "gripper": "side of the train-range midpoint "
-            + str({space.names[g]: float(m) for g, m in zip(grippers, run.gripper_mid, strict=True)}),
+            "divergence": f"{run.scale.unit}, norm over {[space.names[i] for i in run.scale.dims]}",
+            "gripper": "side of "
+            + str({space.names[g]: float(m) for g, m in zip(run.grippers, run.gripper_mid, strict=True)}),
         },
         "envelope": {"action": run.actions.record(list(space.names)), "state_margin": opts.envelope_margin},
         "ood_reference": {
@@ -240,14 +232,14 @@ def run_shadow(
             "train_frames": int(len(scorer.train)),
         },
         "thresholds": {
-            "disagreement": opts.disagreement_threshold,
+            "divergence": opts.divergence_threshold,
             "ood": opts.ood_threshold,
             "request_ticks": opts.request_ticks,
         },
         "safety_classes": classes,
-        "episodes": [{k: v for k, v in e.items() if k not in ("disagreement", "ood", "ages")} for e in rows],
-        "disagreement_histogram": histogram(
-            [d for e in rows for d in e["disagreement"]], np.linspace(0, 4.0, 21)
+        "episodes": [{k: v for k, v in e.items() if k not in ("divergence", "ood", "ages")} for e in rows],
+        "divergence_histogram": histogram(
+            [d for e in rows for d in e["divergence"]], np.linspace(0, 2.0, 21)
         ),
         "ood_histogram": histogram([d for e in rows for d in e["ood"]], np.linspace(0, 5.0, 26)),
         "contact_force_p99": None,
@@ -273,8 +265,8 @@ def run_shadow(
         ),
         "reported_together": (
             f"shadow on logged data: {m['intervention_requests']} intervention request(s) the candidate "
-            f"would have raised, disagreement with the recorded actions p95 {fmt(m['disagreement_p95'])} "
-            "train std, "
+            f"would have raised, divergence from the recorded actions p95 {fmt(m['divergence_p95'])} "
+            f"{run.scale.unit}, "
             f"gripper disagreement {fmt(m['gripper_disagreement_rate'])}, {m['action_envelope_exits']} "
             f"proposal(s) outside the envelope, OOD p95 {fmt(m['ood_score_p95'])}; {NO_SUCCESS}"
         ),
@@ -289,20 +281,19 @@ def _episode(
     res = r.run
     prop, rec = np.stack(r.plant.sent), r.plant.recorded  # (T, A) each
     ran = np.asarray([not x.is_fallback for x in res.trail])  # (T,) the candidate had a proposal
-    z = (prop - rec)[:, run.motion] / run.scale[run.motion]  # (T, M) train std
-    disagreement = np.sqrt((z**2).mean(axis=1)) if run.motion else np.zeros(len(prop))  # (T,)
-    g = list(run.grippers)
-    grip = ((prop[:, g] > run.gripper_mid) != (rec[:, g] > run.gripper_mid))[ran]  # (T_ran, G)
+    divergence = run.scale.norm(prop - rec)  # (T,) over the motion dimensions, as the sim shadow's
+    # A gripper's side: above or below its open/closed boundary (OSC: the sign of +/-1).
+    sides = [np.sign(x[ran][:, run.grippers] - run.gripper_mid) for x in (prop, rec)]  # (T_ran, G) each
     observed = np.concatenate(
         [ep.obs[k].reshape(ep.length, -1).astype(np.float64) for k in run.obs_keys], axis=1
     )  # (T, D)
     ood = run.scorer.score(observed)  # (T,)
-    flag_div = (disagreement > opts.disagreement_threshold) & ran
+    flag_div = (divergence > opts.divergence_threshold) & ran
     flag_ood = ood > opts.ood_threshold
     requests = flag_runs((flag_div | flag_ood).tolist(), opts.request_ticks)
-    reasons = {"disagreement": 0, "ood": 0}
+    reasons = {"divergence": 0, "ood": 0}
     for s, e in requests:
-        reasons["disagreement" if flag_div[s:e].any() else "ood"] += 1
+        reasons["divergence" if flag_div[s:e].any() else "ood"] += 1
     m = res.metrics
     row = {
         "episode_index": ep.episode_index,
@@ -312,8 +303,7 @@ def _episode(
         "stale_rejections": m.stale_rejections,
         "rejections": {**m.rejected, **{f"dropped.{k}": v for k, v in m.dropped.items()}},
         "action_bounds_rejections": int(m.rejected.get("action_bounds", 0)),
-        "gripper_checks": int(grip.size),
-        "gripper_disagreements": int(grip.sum()),
+        "gripper_disagreements": int((sides[0] != sides[1]).any(axis=1).sum()) if run.grippers else 0,
         "action_envelope_exits": int((run.actions.exits(prop) & ran).sum()),
         "recorded_envelope_exits": int(run.actions.exits(rec).sum()),
         "state_envelope_exits": int(run.states.exits(ep.state).sum()),
@@ -324,7 +314,7 @@ def _episode(
         "violations": res.violations[:5],
         "n_violations": len(res.violations),
         "ages": [x.age for x in res.trail if x.age is not None],
-        "disagreement": disagreement[ran].tolist(),
+        "divergence": divergence[ran].tolist(),
         "ood": ood.tolist(),
     }
     n = opts.record_ticks
@@ -334,7 +324,7 @@ def _episode(
         "proposal": prop[:n].tolist(),
         "recorded": rec[:n].tolist(),
         "candidate_ran": ran[:n].tolist(),
-        "disagreement": disagreement[:n].tolist(),
+        "divergence": divergence[:n].tolist(),
         "ood_score": ood[:n].tolist(),
     }
     return row, rec_out
@@ -343,12 +333,11 @@ def _episode(
 def _metrics(
     rows: list[dict[str, Any]], data_classes: set[str], ood_threshold: float
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    div = [d for e in rows for d in e["disagreement"]]
+    div = [d for e in rows for d in e["divergence"]]
     ood = [d for e in rows for d in e["ood"]]
     ages = [a for e in rows for a in e["ages"]]
     ticks = sum(e["ticks"] for e in rows)
     cand_ticks = sum(e["candidate_ticks"] for e in rows)
-    checks = sum(e["gripper_checks"] for e in rows)
     exits = sum(e["action_envelope_exits"] for e in rows)
     q = lambda v, p: float(np.percentile(v, p)) if v else None  # noqa: E731
     cand = ({"action_envelope"} if exits else set()) | (
@@ -361,11 +350,11 @@ def _metrics(
     m: dict[str, Any] = {
         "episodes": len(rows),
         "ticks": ticks,
-        "disagreement_p50": q(div, 50),
-        "disagreement_p95": q(div, 95),
-        "disagreement_max": max(div, default=None),
-        "gripper_disagreement_rate": sum(e["gripper_disagreements"] for e in rows) / checks
-        if checks
+        "divergence_p50": q(div, 50),
+        "divergence_p95": q(div, 95),
+        "divergence_max": max(div, default=None),
+        "gripper_disagreement_rate": sum(e["gripper_disagreements"] for e in rows) / cand_ticks
+        if cand_ticks
         else None,
         "ood_score_p50": q(ood, 50),
         "ood_score_p95": q(ood, 95),

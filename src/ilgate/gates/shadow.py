@@ -32,7 +32,7 @@ returns to the policy/data owner.
 
 With ``source = "logged"`` (no simulator, issue 20) the recorded operator drives: the candidate
 proposes on the test split's recorded stream at the recorded timestamps (``gates.logged_shadow``:
-disagreement with the recorded actions in train std, would-be interventions, safety-envelope exits).
+divergence from the recorded actions, would-be interventions, safety-envelope exits).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ import numpy as np
 from pydantic import Field
 
 from ilgate.errors import ConfigError
-from ilgate.gate_file import SEED_LIMIT
+from ilgate.gate_file import SEED_LIMIT, GateOptions
 from ilgate.gates import logged_shadow
 from ilgate.gates.base import Gate, GateSummary, Metric, RunContext
 from ilgate.gates.closed_loop import rollout
@@ -103,9 +103,6 @@ class ShadowOptions(TimingOptions):
                            "episodes (gates.logged_shadow; no success is measured)")
     test_episodes: int | None = Field(
         None, ge=1, description="logged: the first N test episodes (None: all of them)")
-    disagreement_threshold: float = Field(
-        1.0, gt=0, description="logged: RMS |proposal - recorded| over the motion dims (train std) that "
-                               "flags a tick")
     envelope_margin: float = Field(
         0.1, ge=0, description="logged: the train range is widened by this fraction of its width where "
                                "the robot card gives no limits")
@@ -193,6 +190,9 @@ class ShadowGate(Gate):
     checklist = ("no_new_safety_classes", "reported_together")
     ladder_metric = "intervention_requests_per_episode"
     Summary = ShadowSummary
+
+    def needs_simulator(self, options: GateOptions) -> bool:
+        return not (isinstance(options, ShadowOptions) and options.source == "logged")
 
     def run(self, ctx: RunContext) -> GateResult:
         opts = ctx.options_for(ShadowOptions)
