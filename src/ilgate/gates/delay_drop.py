@@ -199,8 +199,10 @@ class DelayDropGate(Gate):
         Metric("ticks_checked", "count", "control ticks the invariant monitor checked"),
         *logged.DELAY_DROP_METRICS,
     )
+    # A metric a run did not report is left out of its headline: the logged plant has action_l1, not success.
     headline = ("invariant_violations", "ticks_checked", "success_rate.nominal", "success_rate.worst",
-                "success_loss.in_budget", "deadline_miss_rate.max", "underrun_rate.max")
+                "success_loss.in_budget", "action_l1.nominal", "action_l1_increase.in_budget",
+                "deadline_miss_rate.max", "underrun_rate.max")
     checklist = ("no_expired_chunk", "reported_together")
     ladder_metric = "success_loss.in_budget"
     Summary = DelayDropSummary

@@ -186,7 +186,7 @@ class ShadowGate(Gate):
         *logged_shadow.SHADOW_METRICS,
     )
     headline = ("divergence_p95", "projection_rate", "ood_score_p95", "intervention_requests",
-                "new_safety_event_classes", "baseline_success_rate")
+                "new_safety_event_classes", "baseline_success_rate", "action_envelope_exits")
     checklist = ("no_new_safety_classes", "reported_together")
     ladder_metric = "intervention_requests_per_episode"
     Summary = ShadowSummary
