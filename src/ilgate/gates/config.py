@@ -72,15 +72,15 @@ def check_for_release(gate_file: GateFile, release: ReleaseManifest, only: set[s
     card = release.task_card
     has_sim = bool(card.env_name) and card.task in TASKS
     space: RobotCard | None = None
-    for i, cfg in enumerate(gate_file.gates):
-        if only is not None and cfg.name not in only:
-            continue
-        gate = registry[cfg.name]
-        where = f"gate[{i}] ({cfg.name})"
+    chosen = [(i, cfg, registry[cfg.name]) for i, cfg in enumerate(gate_file.gates)
+              if only is None or cfg.name in only]
+    for i, cfg, gate in chosen:  # the simulator first: without one, no bound of that gate matters
         if not has_sim and gate.needs_simulator(cfg.options):
-            raise ConfigError(f"{where} needs a simulator, and release {release.release_id}'s task "
-                              f"{card.task!r} has none here; gate a robot without a simulator with the "
+            raise ConfigError(f"gate[{i}] ({cfg.name}) needs a simulator, and release {release.release_id}'s "
+                              f"task {card.task!r} has none here; gate a robot without a simulator with the "
                               "no-simulator gate file (`ilgate init --no-sim`)")
+    for i, cfg, gate in chosen:
+        where = f"gate[{i}] ({cfg.name})"
         for j, t in enumerate(cfg.thresholds):
             if t.optional:
                 continue

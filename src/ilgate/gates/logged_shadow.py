@@ -120,14 +120,20 @@ class Envelope:
     lo: np.ndarray  # (D,)
     hi: np.ndarray  # (D,)
     source: str  # where the bounds come from
+    checked: np.ndarray | None = None  # (D,) bool: the dimensions the envelope bounds (None: all)
 
     def exits(self, x: np.ndarray) -> np.ndarray:
-        """(T,) whether any dimension of each row of ``x`` (T, D) is outside."""
-        return np.asarray(((x < self.lo) | (x > self.hi)).any(axis=1), dtype=bool)
+        """(T,) whether any checked dimension of each row of ``x`` (T, D) is outside."""
+        out = (x < self.lo) | (x > self.hi)  # (T, D)
+        if self.checked is not None:
+            out = out[:, self.checked]
+        return np.asarray(out.any(axis=1), dtype=bool)
 
     def record(self, names: list[str]) -> dict[str, Any]:
-        return {"source": self.source, **{n: [float(a), float(b)]
-                                          for n, a, b in zip(names, self.lo, self.hi, strict=True)}}
+        checked = self.checked if self.checked is not None else np.ones(len(names), dtype=bool)
+        rows = zip(names, self.lo, self.hi, checked, strict=True)
+        return {"source": self.source,
+                **{n: [float(a), float(b)] if c else "not bounded" for n, a, b, c in rows}}
 
 
 def state_envelope(release: ReleaseManifest, key: str, margin: float) -> Envelope:
@@ -143,7 +149,12 @@ def action_envelope(release: ReleaseManifest, space: RobotCard, margin: float) -
     box = action_box(release, space, margin)
     assert box is not None  # a margin is given, so the train range bounds every dimension
     inside = ", inside the robot card's limits" if space.limits else ""
-    return Envelope(np.asarray(box[0]), np.asarray(box[1]), f"train range + {margin:g} of it{inside}")
+    # A gripper's command past its recorded open or closed end is clipped by the gripper itself
+    # (a regression of a binary command overshoots it); it is bounded only by limits the card gives.
+    checked = np.array([i not in space.gripper_indices or space.names[i] in space.limits
+                        for i in range(space.dim)])
+    return Envelope(np.asarray(box[0]), np.asarray(box[1]),
+                    f"train range + {margin:g} of it{inside}; grippers by the card's limits only", checked)
 
 
 def flag_runs(flags: list[bool], min_len: int) -> list[tuple[int, int]]:

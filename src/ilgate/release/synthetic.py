@@ -148,3 +148,32 @@ def write_so100_dataset(root: Path, n_episodes: int = 10, *, seed: int = 2, fps:
         state = np.vstack([start, target[:-1]]) + rng.normal(0, 0.2, (length, 6))  # tracks one tick late
         episodes.append({"observation.state": state.astype(np.float32), "action": target.astype(np.float32)})
     return write_dataset(root, features, episodes, fps=fps, task="pick the cube", repo_id="local/so100")
+
+
+ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate", "gripper")
+BIMANUAL_JOINTS = tuple(f"{side}_{j}" for side in ("left", "right") for j in ARM_JOINTS)
+
+
+def write_bimanual_dataset(root: Path, n_episodes: int = 10, *, seed: int = 3, fps: int = 50) -> Path:
+    """A bimanual ALOHA-style dataset as lerobot's recorder writes one: two 6-joint arms in rad and
+    two grippers in normalised opening (0 closed, 1 open), 14 absolute targets as the ``action``
+    and the measured positions as ``observation.state``; no sidecar, no simulator. Each arm reaches
+    towards a fixed handover pose and closes its gripper near it."""
+    rng = np.random.default_rng(seed)
+    goal = np.tile([0.3, -0.6, 0.9, 0.0, 0.4, 0.0, 0.0], 2)  # (14,) the handover pose
+    grippers = [ARM_JOINTS.index("gripper"), len(ARM_JOINTS) + ARM_JOINTS.index("gripper")]
+    names = list(BIMANUAL_JOINTS)
+    features = {"observation.state": {"dtype": "float32", "shape": (14,), "names": names},
+                "action": {"dtype": "float32", "shape": (14,), "names": names}}
+    episodes = []
+    for i in range(n_episodes):
+        length = 14 + i % 4
+        t = np.linspace(0.0, 1.0, length)[:, None]
+        start = rng.uniform(-0.4, 0.4, 14)
+        end = goal + rng.normal(0.0, 0.05, 14)
+        target = start + (end - start) * t  # (T, 14) rad, and the grippers below
+        target[:, grippers] = np.where(t > 0.7, 0.1, 0.9)
+        state = np.vstack([start, target[:-1]]) + rng.normal(0, 0.005, (length, 14))  # one tick behind
+        episodes.append({"observation.state": state.astype(np.float32), "action": target.astype(np.float32)})
+    return write_dataset(root, features, episodes, fps=fps, task="hand over the block",
+                         repo_id="local/bimanual")
