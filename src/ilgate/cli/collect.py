@@ -44,15 +44,25 @@ def collect(
             "(normalised units); the recorded action stays clean.",
         ),
     ] = 0.0,
+    controller: Annotated[
+        str,
+        typer.Option(
+            "--controller",
+            help="Action space: osc_pose (normalised pose deltas + gripper) or joint_position "
+            "(absolute Panda joint targets in rad + gripper).",
+        ),
+    ] = "osc_pose",
     workers: WorkersOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Collect scripted expert episodes (operators, calibration epochs, scenes cycle)."""
     summary = run(task, episodes, seed, out, progress=show_progress(), operators=_names(operators),
-                  epochs=_names(epochs), scenes=_names(scenes), noise=noise, parallel=parallel_from(workers))
+                  epochs=_names(epochs), scenes=_names(scenes), noise=noise, parallel=parallel_from(workers),
+                  controller=controller)
     ops = ", ".join(f"{op} {v['successes']}/{v['episodes']}" for op, v in summary["per_operator"].items())
     text = (
-        f"Collected {summary['episodes']} {task} episodes ({summary['frames']} frames) into "
+        f"Collected {summary['episodes']} {task} episodes ({summary['frames']} frames, "
+        f"{summary['controller']}) into "
         f"{summary['out']}\n"
         f"success {summary['successes']}/{summary['episodes']} ({ops}); "
         f"{summary['wall_s']:.1f} s, {summary['frames_per_s']:.0f} frames/s"

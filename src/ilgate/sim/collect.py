@@ -7,10 +7,17 @@ on a handful of episodes) and n_ops × n_epochs episodes every operator × epoch
 k = i mod (n_ops · n_epochs) and L = lcm(n_ops, n_epochs):
 operator = ops[k mod n_ops], epoch = epochs[(k + k div L) mod n_epochs], scene = scenes[i mod n_scenes].
 
+``controller`` picks the action space (``ilgate.sim.controllers``: osc_pose, the default, or
+joint_position); the scripted experts decide in task space under both, and the task card says
+which space the actions are in.
+
 ``noise`` > 0 is DART (Laskey et al. 2017; seed 004 §2.1): Gaussian noise of that σ is added
 to the pose part of the action *executed*, so the expert visits and labels states just off its
 own path, while the recorded ``action`` stays the expert's clean label; ``sent_action`` is what
-reached the controller and every frame records the σ it ran under (``noise_sigma``).
+reached the controller and every frame records the σ it ran under (``noise_sigma``). σ is in
+normalised OSC units under every controller: the noise is drawn as a task-space step and mapped
+into the controller's space (``Controller.perturb``; for joint targets, through the same
+Jacobian as the label), so one σ means the same motion whichever space records it.
 
 The dataset is written through :class:`ilgate.sim.writer.DatasetWriter`: ``out`` is either
 absent or complete. Failed episodes are kept, labelled success=false.
@@ -28,7 +35,8 @@ import numpy as np
 
 from ilgate.errors import UsageError
 from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs
-from ilgate.sim.envs import SimEnv, apply_bias, make_env
+from ilgate.sim.controllers import get_controller
+from ilgate.sim.envs import SimEnv, apply_bias, make_env, task_card
 from ilgate.sim.tasks import (
     ACTION_KEY,
     ENV_STATE_KEY,
@@ -46,7 +54,7 @@ from ilgate.sim.tasks import (
 )
 from ilgate.sim.writer import DatasetWriter, check_out, features
 
-POSE = slice(0, 6)  # DART perturbs the motion part; the gripper command stays the expert's
+POSE_DIMS = 6  # DART perturbs the task-space motion; the gripper command stays the expert's
 NOISE_STREAM = 0xDA27  # the noise generator of episode seed s is default_rng([s, NOISE_STREAM])
 
 
@@ -99,8 +107,8 @@ def demo_frame(observed: dict, label, result, phase_index: int, noise: float, so
     return {
         STATE_KEY: observed[STATE_KEY],  # (21,)
         ENV_STATE_KEY: observed[ENV_STATE_KEY],  # (12 + task extras,)
-        ACTION_KEY: np.asarray(label, dtype=np.float32),  # (7,) the expert's proposal: the label
-        SENT_KEY: np.asarray(result.sent_action, dtype=np.float32),  # (7,)
+        ACTION_KEY: np.asarray(label, dtype=np.float32),  # (A,) the expert's proposal: the label
+        SENT_KEY: np.asarray(result.sent_action, dtype=np.float32),  # (A,)
         PROJECTION_KEY: np.array([float(result.projection_active)], dtype=np.float32),
         NOISE_KEY: np.array([noise], dtype=np.float32),
         PHASE_KEY: np.array([phase_index], dtype=np.int64),
@@ -112,7 +120,8 @@ def run_episode(env: SimEnv, expert, epoch: str, seed: int, record: Callable[[di
                 noise: float = 0.0) -> dict:
     """Roll one expert episode; `record(frame)` receives each observed frame. Returns its facts.
 
-    With ``noise`` > 0 the executed action is the label plus N(0, noise²) on its pose part."""
+    With ``noise`` > 0 the executed action is the label plus a N(0, noise²) task-space step
+    (``Controller.perturb``)."""
     obs = env.reset(seed=seed)
     expert.reset(env)
     rng = np.random.default_rng([seed, NOISE_STREAM]) if noise > 0 else None
@@ -122,8 +131,7 @@ def run_episode(env: SimEnv, expert, epoch: str, seed: int, record: Callable[[di
         action, phase = expert.act(env)
         executed = np.asarray(action, dtype=np.float64)
         if rng is not None:
-            executed = executed.copy()
-            executed[POSE] = np.clip(executed[POSE] + rng.normal(0.0, noise, 6), -1.0, 1.0)
+            executed = env.controller.perturb(env, executed, rng.normal(0.0, noise, POSE_DIMS))
         observed = apply_bias(obs, env.task_card, epoch)
         result = env.step(executed)
         if record is not None:
@@ -145,8 +153,10 @@ def _progress(enabled: bool):
 
 def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: bool = True, *,
             operators: Sequence[str] | None = None, epochs: Sequence[str] | None = None,
-            scenes: Sequence[str] | None = None, noise: float = 0.0, parallel: Parallel = SERIAL) -> dict:
-    """Collect `episodes` scripted episodes of `task` (seeds seed, seed+1, …) into `out`.
+            scenes: Sequence[str] | None = None, noise: float = 0.0, parallel: Parallel = SERIAL,
+            controller: str | None = None) -> dict:
+    """Collect `episodes` scripted episodes of `task` (seeds seed, seed+1, …) into `out`, in
+    `controller`'s action space (default osc_pose).
 
     parallel: the episodes run on workers (each with its own environment) and are written in
     episode order here, so the dataset is the same bytes on any worker count."""
@@ -158,9 +168,10 @@ def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: boo
         raise UsageError(f"--seed must be non-negative (robosuite seeds numpy with it), got {seed}")
     if not (noise >= 0 and np.isfinite(noise)):
         raise UsageError(f"--noise must be a non-negative σ (normalised action units), got {noise}")
+    ctrl = get_controller(controller)
     out = Path(out).absolute()
     check_out(out)
-    card = task.task_card()
+    card = task_card(task, ctrl)
     t0 = time.perf_counter()
 
     def episode(i: int, local: WorkerLocal) -> tuple[list[dict], dict]:
@@ -168,8 +179,9 @@ def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: boo
         in episode order by the caller, so the dataset is the same bytes on any worker count)."""
         groups = plan.groups(task, i)
         ep_seed = seed + i
-        env = local.get(("collect", task.name, groups["scene"]),
-                        lambda: make_env(task, ep_seed, scene=groups["scene"], horizon=task.horizon))
+        env = local.get(("collect", task.name, groups["scene"], ctrl.name),
+                        lambda: make_env(task, ep_seed, scene=groups["scene"], horizon=task.horizon,
+                                         controller=ctrl))
         expert = task.make_expert(groups["operator"])
         recorded: list[dict] = []
         facts = run_episode(env, expert, groups["calibration_epoch"], ep_seed, recorded.append, noise=noise)
@@ -197,6 +209,7 @@ def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: boo
     successes = sum(s for _, s in per_op.values())
     return {
         "task": task.name,
+        "controller": ctrl.name,
         "out": str(out),
         "episodes": episodes,
         "frames": frames,

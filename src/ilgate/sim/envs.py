@@ -20,7 +20,7 @@ import numpy as np
 from ilgate.errors import UsageError
 from ilgate.release.manifest import TaskCard
 from ilgate.sim import tasks
-from ilgate.sim.projection import Projection
+from ilgate.sim.controllers import Controller, get_controller
 from ilgate.sim.tasks import SCENES, Task
 
 CONSTRUCTION_SEED = 0
@@ -31,7 +31,7 @@ CONTACT_EVERY = 5  # substeps (2 ms each) between contact-force samples; 25 subs
 @dataclass(frozen=True)
 class StepResult:
     obs: dict[str, np.ndarray]  # true (unbiased) features after the step
-    sent_action: np.ndarray  # (7,) what reached the controller
+    sent_action: np.ndarray  # (A,) what reached the controller (A: the controller's action_dim)
     projection_active: bool  # sent_action differs from the proposal
     contact_force: float  # N, max contact normal force on robot or object, sampled every 10 ms of the step
     success: bool
@@ -71,19 +71,34 @@ def _suite():
     return robosuite
 
 
-class SimEnv:
-    """One robosuite environment of ``task`` in ``scene``; ``reset(seed)`` fixes the placement."""
+def task_card(task: str | Task, controller: str | Controller | None = None) -> TaskCard:
+    """The task card of ``task``'s data in ``controller``'s action space (default OSC_POSE)."""
+    task = tasks.get_task(task) if isinstance(task, str) else task
+    return controller_of(controller).task_card(task.task_card())
 
-    def __init__(self, task: str | Task, seed: int, *, scene: str = "default", horizon: int | None = None):
+
+def controller_of(controller: str | Controller | None) -> Controller:
+    return get_controller(controller) if controller is None or isinstance(controller, str) else controller
+
+
+class SimEnv:
+    """One robosuite environment of ``task`` in ``scene`` under ``controller`` (a name from
+    ``ilgate.sim.controllers``, or a task card's ``controller``; default OSC_POSE);
+    ``reset(seed)`` fixes the placement."""
+
+    def __init__(self, task: str | Task, seed: int, *, scene: str = "default", horizon: int | None = None,
+                 controller: str | Controller | None = None):
         self.task: Task = tasks.get_task(task) if isinstance(task, str) else task
         if scene not in SCENES:
             raise UsageError(f"unknown scene {scene!r}; choose one of {', '.join(SCENES)}")
+        self.controller = controller_of(controller)
         self.scene, self.seed = scene, int(seed)
         self.horizon = int(horizon or self.task.horizon)
-        self.task_card: TaskCard = self.task.task_card()
-        self.project = Projection(self.task.safety)
+        self.task_card: TaskCard = task_card(self.task, self.controller)
+        config = self.controller.robosuite_config()
         self.raw = _suite().make(
             self.task.env_name, robots="Panda", has_renderer=False, has_offscreen_renderer=False,
+            **({} if config is None else {"controller_configs": config}),
             use_camera_obs=False, control_freq=tasks.FPS, horizon=10 * self.horizon, ignore_done=True,
             hard_reset=False,  # a hard reset rebuilds the model each episode: 10x slower resets
             table_friction=(SCENES[scene].table_friction, 0.005, 0.0001),
@@ -96,6 +111,8 @@ class SimEnv:
         self._robot = self.raw.robots[0]
         self._eef_site = self._robot.eef_site_id["right"]
         self._joint_qpos = np.asarray(self._robot._ref_joint_pos_indexes)
+        self._joint_dofs = np.asarray(self._robot._ref_joint_vel_indexes)
+        self._rest_qpos = np.asarray(self._robot.init_qpos, dtype=np.float64)
         self._object = self.task.object_model(self.raw)
         self._object_body = self._model.body(self._object.root_body).id
         self._relevant = self._relevant_geoms()
@@ -105,6 +122,9 @@ class SimEnv:
             raise RuntimeError(
                 f"{self.task.env_name}: expected elliptic friction cones, got {self._model.opt.cone}"
             )
+        if self.task_card.safety is None:
+            raise RuntimeError(f"task {self.task.name!r} has no safety card to project actions with")
+        self.project = self.controller.projection(self.task_card.safety, self)
         self._force_max = 0.0
         self._substep = 0
         # robosuite calls _update_observables after every physics substep (25 per control step);
@@ -131,8 +151,7 @@ class SimEnv:
             self.seed = int(seed)
         self.task.sampler.rewind(self.raw, self.seed)
         raw_obs = self.raw.reset()
-        hold = np.zeros(7)
-        hold[6] = -1.0
+        hold = self.controller.hold(self)
         for _ in range(SETTLE_STEPS):
             raw_obs, *_ = self.raw.step(hold)
         self.t = 0
@@ -152,6 +171,15 @@ class SimEnv:
         return StepResult(obs=self._obs, sent_action=sent, projection_active=active,
                           contact_force=float(self._force_max), success=success,
                           done=success or self.t >= self.horizon)
+
+    def from_task_space(self, osc: np.ndarray) -> np.ndarray:
+        """A task-space decision (a normalised OSC_POSE proposal) as this controller's action."""
+        return self.controller.from_task(self, osc)
+
+    def hold(self) -> np.ndarray:
+        """The action that keeps the arm where it is with the gripper open: for an absolute
+        controller, the command in force at an episode's start (after ``reset``)."""
+        return self.controller.hold(self)
 
     def success(self) -> bool:
         """The task's success rule, on the true state."""
@@ -189,6 +217,17 @@ class SimEnv:
 
     def joint_pos(self) -> np.ndarray:
         return self._data.qpos[self._joint_qpos].copy()
+
+    def rest_qpos(self) -> np.ndarray:
+        """(7,) rad, the robot model's nominal initial joint position (a reset adds robosuite's noise)."""
+        return self._rest_qpos.copy()
+
+    def eef_jacobian(self) -> np.ndarray:
+        """(6, 7): d(grip site position (m), orientation (rad)) / d(arm joints), world frame."""
+        jacp = np.zeros((3, self._model.nv))
+        jacr = np.zeros((3, self._model.nv))
+        mujoco.mj_jacSite(self._model, self._data, jacp, jacr, self._eef_site)
+        return np.vstack([jacp[:, self._joint_dofs], jacr[:, self._joint_dofs]])
 
     def object_pos(self) -> np.ndarray:
         return self._data.xpos[self._object_body].copy()
@@ -230,5 +269,6 @@ class SimEnv:
         return float(d.efc_force[adr[mask]].max())
 
 
-def make_env(task: str | Task, seed: int, *, scene: str = "default", horizon: int | None = None) -> SimEnv:
-    return SimEnv(task, seed, scene=scene, horizon=horizon)
+def make_env(task: str | Task, seed: int, *, scene: str = "default", horizon: int | None = None,
+             controller: str | Controller | None = None) -> SimEnv:
+    return SimEnv(task, seed, scene=scene, horizon=horizon, controller=controller)

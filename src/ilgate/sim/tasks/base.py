@@ -19,7 +19,7 @@ import numpy as np
 
 from ilgate.errors import UsageError
 from ilgate.release.manifest import SafetyCard, TaskCard
-from ilgate.sim.experts import Expert
+from ilgate.sim.experts import Expert, InEnvSpace
 from ilgate.sim.experts.common import Style
 
 FPS = 20  # robosuite control_freq; one dataset frame per control step
@@ -250,13 +250,13 @@ class Task:
 
     def make_expert(self, operator: str) -> Expert:
         """The scripted expert in ``operator``'s style (deterministic: the scene varies, the expert
-        does not)."""
+        does not), answering in the action space of the environment it is shown."""
         if not self.styles:
             raise UsageError(f"task {self.name!r} has no scripted expert")
         if operator not in self.styles:
             raise UsageError(f"unknown operator {operator!r} for task {self.name!r}; "
                              f"choose one of {', '.join(self.styles)}")
-        return self.expert(self.styles[operator])
+        return InEnvSpace(self.expert(self.styles[operator]))
 
     def expert(self, style: Style) -> Expert:
         raise NotImplementedError(f"task {self.name!r} declares styles but no expert")
