@@ -42,9 +42,11 @@ JOINT_GRIPPER = 7
 PANDA_JOINT_RANGE = ((-2.8973, 2.8973), (-1.7628, 1.7628), (-2.8973, 2.8973), (-3.0718, -0.0698),
                      (-2.8973, 2.8973), (-0.0175, 3.7525), (-2.8973, 2.8973))
 JOINT_KP = 150.0  # robosuite OSC_POSE's kp (see the module doc); robosuite's JOINT_POSITION default is 50
-# rad per control step a target may lead the current joint position: the scripted experts peak at
-# 0.08 (the fast "direct" style); OSC's projection likewise lets them reach it only on some ticks.
-JOINT_MAX_STEP = 0.06
+# rad a target may lead the current joint position (the projection's max_delta), joints 1-7. Set as
+# OSC_POSE's bounds are: the fast "direct" style exceeds them (measured peaks 0.22 rad on joints 2
+# and 4, 0.43 on joint 7, the wrist turn), "lateral" and "cautious" stay inside (0.12-0.14 on
+# joints 1-6, 0.30 on joint 7), so the projection acts on the same operator under both controllers.
+JOINT_MAX_STEP = (0.15,) * 6 + (0.35,)
 DLS_DAMPING = 0.02  # damped least squares λ (m / rad): keeps the step bounded near singular poses
 NULLSPACE_GAIN = 0.05  # per step, towards the Panda's rest pose (OSC_POSE's nullspace term does the same)
 JOINT_UNITS = ("absolute joint position targets, rad (Panda joints 1-7, robosuite JOINT_POSITION, "
@@ -142,7 +144,7 @@ class JointPosition:
     def task_card(self, base: TaskCard) -> TaskCard:
         safety = base.safety
         if safety is not None:  # the box and the force limit stay; the step bound is per joint, in rad
-            safety = safety.model_copy(update={"max_delta": [JOINT_MAX_STEP] * 7 + [1.0]})
+            safety = safety.model_copy(update={"max_delta": [*JOINT_MAX_STEP, 1.0]})
         robot = self.robot_card()
         return base.model_copy(update={
             "controller": self.name.upper(), "action_units": JOINT_UNITS, "action_frame": "joint space",
