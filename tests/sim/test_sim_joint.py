@@ -158,8 +158,8 @@ def test_collect_freeze_joint_space_release(tmp_path, monkeypatch):
     monkeypatch.chdir(ws.root)
     data = tmp_path / "data"
     res = runner.invoke(app, ["collect", "--task", "lift", "--episodes", "3", "--seed", "5", "--operators",
-                              "direct", "--controller", "joint_position", "--noise", "0.1", "--out", str(data),
-                              "--json"])
+                              "direct", "--controller", "joint_position", "--noise", "0.1", "--workers", "1",
+                              "--out", str(data), "--json"])
     assert res.exit_code == 0, res.output
     summary = json.loads(res.output.strip().splitlines()[-1])
     assert summary["controller"] == "joint_position" and summary["successes"] == 3

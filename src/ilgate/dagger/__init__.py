@@ -169,8 +169,9 @@ def _rollouts(task: Task, policy: LoadedPolicy, proc: ProcessorManifest, release
         i, seed = job
         groups = {"operator": operators[i % len(operators)], "calibration_epoch": epochs[i % len(epochs)],
                   "scene": scenes[i % len(scenes)], "object": task.object}
-        env = local.get(("dagger", task.name, groups["scene"], horizon),
-                        lambda: envs.make_env(task, seed, scene=groups["scene"], horizon=horizon))
+        env = local.get(("dagger", task.name, card.controller, groups["scene"], horizon),
+                        lambda: envs.make_env(task, seed, scene=groups["scene"], horizon=horizon,
+                                              controller=card.controller))
         labeller = Labeller(task, groups["operator"], card.phases)
         hook = Intervention(scorer, obs_keys, opts, limit,
                             np.random.default_rng([seed, BETA_STREAM]) if opts.beta > 0 else None)
@@ -250,7 +251,7 @@ class _Sent:
 def check_contract(release: ReleaseManifest, task: Task) -> None:
     """The release holds every column the simulator writes, as it writes them (a DAgger round
     appends simulator frames to the release's episodes)."""
-    spec = features(task.task_card())
+    spec = features(envs.task_card(task, release.task_card.controller))
     for key, ft in spec.items():
         have = release.schema_.get(key)
         if have is None or list(have.shape) != list(ft["shape"]) or have.dtype != ft["dtype"]:
@@ -263,7 +264,7 @@ def check_contract(release: ReleaseManifest, task: Task) -> None:
 def write_round(out: Path, release: ReleaseManifest, root: Path, task: Task, rolled: _Rollouts) -> Path:
     """The aggregated dataset: the parent's episodes as they are, then the round's."""
     check_contract(release, task)
-    card = task.task_card()
+    card = envs.task_card(task, release.task_card.controller)
     spec = features(card)
     ints = {PHASE_KEY, LABEL_SOURCE_KEY}
     parents = sorted(e.episode_index for e in release.episodes)

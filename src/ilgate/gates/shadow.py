@@ -198,10 +198,11 @@ class ShadowGate(Gate):
         if driver == "checkpoint":
             b = timing_contract(ctx, opts, ctx.baseline)
             run = replace(run, baseline_contract=b, baseline_profile=b.nominal_profile())
-        sim_key = ("shadow", card.task, run.horizon)  # one simulator per worker and horizon
+        sim_key = ("shadow", card.task, card.controller, run.horizon)  # one simulator per worker and horizon
 
         def episode(seed: int, local: WorkerLocal) -> tuple[dict[str, Any], dict[str, Any]]:
-            env = local.get(sim_key, lambda: envs.make_env(card.task, ctx.seeds[0], horizon=run.horizon))
+            env = local.get(sim_key, lambda: envs.make_env(card.task, ctx.seeds[0], horizon=run.horizon,
+                                                           controller=card.controller))
             return self._episode(ctx, env, seed, run, opts)
 
         with ctx.progress("shadow: episodes", len(ctx.seeds)) as advance:

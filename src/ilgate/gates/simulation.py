@@ -248,7 +248,7 @@ class SimulationGate(Gate):
         arms = [("candidate", ctx.candidate)] + ([("baseline", ctx.baseline)] if ctx.baseline else [])
         contracts = {arm: timing_contract(ctx, opts, policy) for arm, policy in arms}
         horizon = opts.horizon or card.horizon
-        sim_card = tasks.get_task(card.task).task_card()  # what SimEnv runs (workers build their own)
+        sim_card = envs.task_card(card.task, card.controller)  # what SimEnv runs (workers build their own)
         for field in ("env_name", "controller", "action_key", "state_key", "env_state_key"):
             if getattr(sim_card, field) != getattr(card, field):
                 raise ConfigError(
@@ -256,12 +256,12 @@ class SimulationGate(Gate):
                     f"the release's task card says {getattr(card, field)!r}"
                 )
         policies = dict(arms)
-        env_key = ("simulation", card.task, opts.scene, horizon)
+        env_key = ("simulation", card.task, card.controller, opts.scene, horizon)
 
         def episode(job: tuple[str, int, int], local: WorkerLocal) -> dict[str, Any]:
             arm, i, seed = job
             env = local.get(env_key, lambda: envs.make_env(card.task, ctx.seeds[0], scene=opts.scene,
-                                                           horizon=horizon))
+                                                           horizon=horizon, controller=card.controller))
             ep = rollout(env, policies[arm], seed, contracts[arm], task_card=card, state_key=state_key,
                          epoch=episode_epoch(epochs, i))
             return episode_row(ep, limit, phases)

@@ -39,7 +39,8 @@ class SafetyCard(Frozen):
     workspace_lo: list[float] = Field(description="eef position box lower corner (m, robot base frame)")
     workspace_hi: list[float] = Field(description="eef position box upper corner (m, robot base frame)")
     max_delta: list[float] = Field(
-        description="per-step bound on |action| per dimension (normalised OSC units)"
+        description="per-step bound per action dimension, in the action's units: |action| for OSC_POSE "
+        "(normalised), |target - current joint position| (rad) for JOINT_POSITION"
     )
     contact_force_limit: float = Field(description="N; a contact above this counts as a safety event")
 
