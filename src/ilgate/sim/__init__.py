@@ -3,7 +3,9 @@
 tasks       one Task per task (get_task, TASKS): robosuite env, feature layout, phases and the
             state-based phase rule, geometry, success rule, operators and their expert,
             initial-state sampler and bins, calibration biases, safety limits, task card
-projection  the safety projection between a proposal and the controller
+controllers the action spaces (osc_pose, joint_position): robosuite config, task card fields,
+            the projection in that space, the map from a task-space expert decision
+projection  the OSC_POSE safety projection between a proposal and the controller
 envs        SimEnv / make_env / apply_bias, shared by the collector and the gates
 experts     the scripted expert of each task (made through Task.make_expert)
 collect     episodes -> LeRobotDataset v3 + meta/ilgate.json

@@ -224,7 +224,7 @@ class JointProjection:
         moved = ~np.isclose(target, a[:7], rtol=0.0, atol=1e-9) | ~np.isfinite(proposal[:7])
         sent[:7] = np.where(moved, target.astype(np.float32), proposal[:7])
         sent[7] = np.float32(np.clip(a[7], -self.max_delta[7], self.max_delta[7]))
-        return sent, bool(np.any(sent != proposal) or not np.all(np.isfinite(proposal)))
+        return sent, bool(np.any(sent != proposal))  # a non-finite proposal never equals what is sent
 
 
 CONTROLLERS: dict[str, Controller] = {c.name: c for c in (OscPose(), JointPosition())}
