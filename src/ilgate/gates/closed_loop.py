@@ -107,9 +107,10 @@ def rollout(
     c = contract.for_epoch(epoch)
     plant = SimPlant(env, seed, task_card=task_card, epoch=epoch, state_key=state_key, expert=expert)
     policy.reset()
+    current = plant.reset()
+    c = c.starting_at(env.hold())  # the command in force before the first chunk (absolute modes hold it)
     pipe = ChunkPipeline(predict or policy_fn(policy), profile or c.nominal_profile(), c.executor, c.stamp,
                          fault_seed if fault_seed is not None else default_fault_seed(seed), replan=True)
-    current = plant.reset()
     phases: list[str] = []
     for tick in range(env.horizon):
         who = Authority.AUTONOMOUS if authority is None else authority(tick, current, plant)
