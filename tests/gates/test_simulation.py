@@ -42,7 +42,7 @@ class FakeEnv:
     """Succeeds after 3 steps when the policy pushes +x, else times out at the horizon. Seeds
     below 1000003 land in bin x0y0, the rest in x1y1. Step 2 always touches hard (250 N)."""
 
-    def __init__(self, task, seed, scene="default", horizon=None):
+    def __init__(self, task, seed, scene="default", horizon=None, controller=None):
         self.task_card = tasks.get_task(task).task_card()
         self.horizon = horizon or 6
         self.log: list[tuple[int, float]] = []
@@ -73,6 +73,9 @@ class FakeEnv:
     def close(self):
         pass
 
+    def command_in_force(self):
+        return np.array([0, 0, 0, 0, 0, 0, -1.0])  # OSC_POSE: zero motion, gripper open
+
     # The true state the task's phase tracker reads: the gripper open and far from the cube,
     # so every tick is in the first phase.
     def eef_pos(self):
@@ -89,8 +92,8 @@ class FakeEnv:
 def fake_env(monkeypatch):
     envs = []
 
-    def make(task, seed, scene="default", horizon=None):
-        envs.append(FakeEnv(task, seed, scene, horizon))
+    def make(task, seed, scene="default", horizon=None, controller=None):
+        envs.append(FakeEnv(task, seed, scene, horizon, controller))
         return envs[-1]
 
     monkeypatch.setattr("ilgate.sim.envs.make_env", make)

@@ -51,8 +51,8 @@ def test_cards_say_which_space_and_osc_is_unchanged(env):
 
 def test_a_step_moves_the_joints_as_commanded(env):
     env.reset(3)
-    hold = env.hold()
-    assert hold.shape == (8,) and np.allclose(hold[:7], env.joint_pos()) and hold[7] == -1.0
+    hold = env.command_in_force()
+    assert hold.shape == (8,) and np.allclose(hold[:7], env.joint_pos(), atol=1e-3) and hold[7] == -1.0
     q0 = env.joint_pos()
     target = hold.copy()
     target[[0, 3, 6]] += [0.1, -0.1, 0.2]  # inside the step bound: sent as proposed

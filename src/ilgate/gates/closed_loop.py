@@ -108,7 +108,7 @@ def rollout(
     plant = SimPlant(env, seed, task_card=task_card, epoch=epoch, state_key=state_key, expert=expert)
     policy.reset()
     current = plant.reset()
-    c = c.starting_at(env.hold())  # the command in force before the first chunk (absolute modes hold it)
+    c = c.starting_at(env.command_in_force())  # absolute modes hold it until the first chunk runs
     pipe = ChunkPipeline(predict or policy_fn(policy), profile or c.nominal_profile(), c.executor, c.stamp,
                          fault_seed if fault_seed is not None else default_fault_seed(seed), replan=True)
     phases: list[str] = []

@@ -143,6 +143,7 @@ class SimEnv:
         self.t = 0
         self.init_bin = ""
         self._obs: dict | None = None
+        self._in_force: np.ndarray | None = None
 
     # -- episode ---------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
@@ -154,6 +155,7 @@ class SimEnv:
         hold = self.controller.hold(self)
         for _ in range(SETTLE_STEPS):
             raw_obs, *_ = self.raw.step(hold)
+        self._in_force = hold
         self.t = 0
         self._obs = self.task.features(raw_obs, self.eef_vel())
         self.init_bin = self.task.sampler.bin_of(self.object_pos()[:2])
@@ -176,10 +178,13 @@ class SimEnv:
         """A task-space decision (a normalised OSC_POSE proposal) as this controller's action."""
         return self.controller.from_task(self, osc)
 
-    def hold(self) -> np.ndarray:
-        """The action that keeps the arm where it is with the gripper open: for an absolute
-        controller, the command in force at an episode's start (after ``reset``)."""
-        return self.controller.hold(self)
+    def command_in_force(self) -> np.ndarray:
+        """(A,) the command the controller holds when an episode starts (after ``reset``): the
+        settle command, zero motion with the gripper open (OSC_POSE) or the joint positions at
+        reset with the gripper open (JOINT_POSITION, an absolute mode's executor needs it)."""
+        if self._in_force is None:
+            raise RuntimeError("SimEnv.command_in_force called before reset")
+        return self._in_force.copy()
 
     def success(self) -> bool:
         """The task's success rule, on the true state."""
