@@ -149,6 +149,13 @@ def test_joint_projection_bounds_steps_box_and_range():
         project(np.zeros(7), inside)
 
 
+def test_collect_refuses_an_unknown_controller(tmp_path):
+    res = runner.invoke(app, ["collect", "--task", "lift", "--episodes", "1", "--controller", "torque",
+                              "--out", str(tmp_path / "d")])
+    assert res.exit_code == 2 and not (tmp_path / "d").exists()
+    assert res.stderr.strip() == "Error: unknown controller 'torque'; choose one of osc_pose, joint_position"
+
+
 def test_collect_freeze_joint_space_release(tmp_path, monkeypatch):
     """3 short Lift episodes under the joint controller (with DART noise), through the CLI and
     the freeze: the release's card says joint space, the actions are joint targets in rad."""
