@@ -19,6 +19,7 @@ import numpy as np
 
 from ilgate.errors import UsageError
 from ilgate.release.manifest import SafetyCard, TaskCard
+from ilgate.release.robot import osc_pose_card
 from ilgate.sim.experts import Expert, InEnvSpace
 from ilgate.sim.experts.common import Style
 
@@ -323,6 +324,8 @@ class Task:
             observation_units=self.observation_units(), label_sources=list(LABEL_SOURCES),
             phases=list(self.phases), calibration_bias=self.calibration_bias(),
             init_bins=dict(self.sampler.bins), safety=self.safety,
+            # What the actions are, as every release says it: nothing downstream assumes OSC.
+            robot_card=osc_pose_card(ACTION_NAMES),
         )
 
 
