@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 from ilgate.cli import app
 from ilgate.errors import UsageError
 from ilgate.release.manifest import SafetyCard
+from ilgate.release.robot import osc_pose_card
 from ilgate.sim import controllers, tasks
 from ilgate.sim.controllers import PANDA_JOINT_RANGE, JointProjection, get_controller
 from ilgate.sim.envs import make_env, task_card
@@ -31,7 +32,7 @@ def env():
 
 def test_cards_say_which_space_and_osc_is_unchanged(env):
     osc = task_card("lift")
-    assert osc == tasks.get_task("lift").task_card() and osc.robot_card is None  # OSC ids stay
+    assert osc == tasks.get_task("lift").task_card() and osc.robot_card == osc_pose_card()  # OSC says so too
     card = env.task_card
     assert card == task_card("lift", "JOINT_POSITION")  # the card's own name finds the controller
     assert card.controller == "JOINT_POSITION" and card.action_semantics == "proposal"
@@ -121,8 +122,12 @@ class _Still:
 
 
 def test_joint_projection_bounds_steps_box_and_range():
-    safety = SafetyCard(workspace_lo=[-0.3, -0.3, 0.8], workspace_hi=[0.3, 0.3, 1.2],
-                        max_delta=[0.1] * 7 + [1.0], contact_force_limit=50.0)
+    safety = SafetyCard(
+        workspace_lo=[-0.3, -0.3, 0.8],
+        workspace_hi=[0.3, 0.3, 1.2],
+        max_delta=[0.1] * 7 + [1.0],
+        contact_force_limit=50.0,
+    )
     env = _Still()
     project = JointProjection(safety, env)
     inside = np.array([0.0, 0.0, 1.0])
@@ -150,10 +155,40 @@ def test_joint_projection_bounds_steps_box_and_range():
 
 
 def test_collect_refuses_an_unknown_controller(tmp_path):
-    res = runner.invoke(app, ["collect", "--task", "lift", "--episodes", "1", "--controller", "torque",
-                              "--out", str(tmp_path / "d")])
+    res = runner.invoke(
+        app,
+        [
+            "collect",
+            "--task",
+            "lift",
+            "--episodes",
+            "1",
+            "--controller",
+            "torque",
+            "--out",
+            str(tmp_path / "d"),
+        ],
+    )
     assert res.exit_code == 2 and not (tmp_path / "d").exists()
     assert res.stderr.strip() == "Error: unknown controller 'torque'; choose one of osc_pose, joint_position"
+
+
+TINY_CHUNKED = (
+    "[policy]\ndim_model = 16\nn_heads = 2\ndim_feedforward = 32\nn_encoder_layers = 1\n"
+    "chunk_size = 4\nn_action_steps = 2\n[train]\nsteps = 10\nbatch_size = 16\nval_every = 5\n"
+)
+
+
+def tiny_default_gates() -> str:
+    """The default gate file at test sizes: one episode of 30 ticks, a 2 x 2 fault grid."""
+    import re
+
+    from ilgate.workspace import default_gate_text
+
+    text = re.sub(r"^episodes = \d+", "episodes = 1\nhorizon = 30", default_gate_text(), flags=re.M)
+    text = re.sub(r"^frames = \d+", "frames = 16", text, flags=re.M)
+    text = re.sub(r"^latency_steps = \[[^\]]*\]", "latency_steps = [0, 4]", text, flags=re.M)
+    return text.replace("measure_latency = true", "measure_latency = false")
 
 
 def test_collect_freeze_joint_space_release(tmp_path, monkeypatch):
@@ -164,14 +199,35 @@ def test_collect_freeze_joint_space_release(tmp_path, monkeypatch):
     ws = init_workspace(tmp_path / "ws")
     monkeypatch.chdir(ws.root)
     data = tmp_path / "data"
-    res = runner.invoke(app, ["collect", "--task", "lift", "--episodes", "3", "--seed", "5", "--operators",
-                              "direct", "--controller", "joint_position", "--noise", "0.1", "--workers", "1",
-                              "--out", str(data), "--json"])
+    res = runner.invoke(
+        app,
+        [
+            "collect",
+            "--task",
+            "lift",
+            "--episodes",
+            "3",
+            "--seed",
+            "5",
+            "--operators",
+            "direct",
+            "--controller",
+            "joint_position",
+            "--noise",
+            "0.1",
+            "--workers",
+            "1",
+            "--out",
+            str(data),
+            "--json",
+        ],
+    )
     assert res.exit_code == 0, res.output
     summary = json.loads(res.output.strip().splitlines()[-1])
     assert summary["controller"] == "joint_position" and summary["successes"] == 3
-    res = runner.invoke(app, ["freeze-dataset", str(data), "--split-by", "scene", "--test", "scene=shifted",
-                              "--json"])
+    res = runner.invoke(
+        app, ["freeze-dataset", str(data), "--split-by", "scene", "--test", "scene=shifted", "--json"]
+    )
     assert res.exit_code == 0, res.output
     release_id = json.loads(res.output.strip().splitlines()[-1])["release_id"]
     manifest = json.loads((ws.manifests / "datasets" / f"{release_id}.json").read_text())
@@ -192,3 +248,48 @@ def test_collect_freeze_joint_space_release(tmp_path, monkeypatch):
     off = np.abs(sent[:, :7] - action[:, :7]).max(axis=1)
     assert np.mean(off > 1e-4) > 0.9 and np.median(off) < 0.1
     assert controllers.DEFAULT == "osc_pose"
+
+    # The full default gate file runs on it (tiny sizes): every gate, closed loop under the joint
+    # controller, the executor in joint_position mode holding the command in force.
+    res = runner.invoke(app, ["freeze-processor", "--release", release_id, "--json"])
+    assert res.exit_code == 0, res.output
+    proc = json.loads(res.output.strip().splitlines()[-1])["processor_id"]
+    (tmp_path / "tiny.toml").write_text(TINY_CHUNKED)
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            "--stage",
+            "chunked",
+            "--release",
+            release_id,
+            "--processor",
+            proc,
+            "--config",
+            str(tmp_path / "tiny.toml"),
+            "--no-progress",
+            "--json",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    ckpt = json.loads(res.output.strip().splitlines()[-1])["checkpoint_id"]
+    gates = tmp_path / "tiny-gates.toml"
+    gates.write_text(tiny_default_gates())
+    res = runner.invoke(
+        app, ["gate", "run", "--checkpoint", ckpt, "--gates", str(gates), "--keep-going", "--json"]
+    )
+    assert res.exit_code in (0, 3), res.output
+    report = json.loads((ws.root / json.loads(res.stdout)["report_path"]).read_text())
+    ran = {g["gate"]: g for g in report["gates"]}
+    assert list(ran) == ["offline", "sequence_replay", "simulation", "delay_drop", "shadow", "hardware_card"]
+    assert all(g["status"] in ("pass", "fail") for g in ran.values()), {
+        k: g["reason"] for k, g in ran.items()
+    }
+    assert (
+        ran["offline"]["details"]["executed"]["contract"]["candidate"]["controller_mode"] == "joint_position"
+    )
+    assert ran["offline"]["details"]["units"]["action_l1.dim.joint_1"] == "rad"
+    skipped = [t for t in ran["offline"]["thresholds"] if t["verdict"] == "skipped"]
+    assert [t["threshold"]["metric"] for t in skipped] == ["endpoint_error_m"]  # metres: OSC only
+    assert "success_rate.nominal" in ran["delay_drop"]["metrics"]  # closed loop in the joint simulator
+    assert ran["simulation"]["metrics"]["episodes"] == 1

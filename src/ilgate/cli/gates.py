@@ -76,7 +76,8 @@ def run_cmd(
         raise UsageError("--only needs at least one gate name")
     key = load_signing_key(signing_key)  # before the run: a bad key fails in a second, not an hour
     inputs = runner.load_inputs(ws, checkpoint, baseline, gates)
-    for line in too_few_episodes(inputs.ladder.gates, GATES, episodes):
+    chosen = tuple(g for g in inputs.ladder.gates if names is None or g.name in names)  # what will run
+    for line in too_few_episodes(chosen, GATES, episodes):
         typer.echo(f"Warning: {line}", err=True)
     out = runner.run_gates(
         inputs,

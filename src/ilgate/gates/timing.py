@@ -101,7 +101,8 @@ class TimingOptions(GateOptions):
     action_range_margin: float | None = Field(
         0.25, ge=0, description="robots other than normalised OSC: a chunk is refused when a command "
                                 "leaves the train split's range widened by this fraction of it on each side, "
-                                "clipped to the robot card's limits; None = the card's limits alone")
+                                "or the robot card's limits widened alike where it gives them "
+                                "(timing.action_box); None = the card's limits alone")
     aggregation_lambda: float | None = Field(
         None,
         ge=0,
@@ -435,7 +436,7 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
     epoch = held_out_epoch(release)
     age_limit, deadline_s = max_age * period, deadline * period
     bound, box = (opts.action_bound, None) if is_osc(space) else (
-        None, action_box(release, space, opts.action_range_margin))
+        None, action_box(release, space, opts.action_range_margin, limits_win=True))
     fallback = {p: FallbackKind.HOLD for p in card.phases}
     cfg_hash = config_hash(m)
     executor = ExecutorConfig(
@@ -470,11 +471,18 @@ def derive_contract(m: CheckpointManifest, release: ReleaseManifest, release_pat
     )
 
 
-def action_box(release: ReleaseManifest, space: RobotCard, margin: float | None
-               ) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+def action_box(release: ReleaseManifest, space: RobotCard, margin: float | None, *,
+               limits_win: bool = False) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
     """(lo, hi) per action dimension a chunk must stay inside: the train split's [min, max] widened
-    by ``margin`` of its range on each side, inside the card's limits (None margin: the limits alone;
-    no limits either: unchecked)."""
+    on each side by ``margin`` x the dimension's scale, inside the card's limits (None margin: the
+    limits alone; no limits either: unchecked). ``limits_win``: where the card gives a dimension
+    limits, they widened by ``margin`` x their width are its box (the executor's bound against
+    garbage: a command the robot could never be given), not their intersection with the train range
+    (shadow's envelope: what the data did).
+
+    A dimension's scale is its own train range, or the median range of the motion dimensions that
+    share its unit when that is larger: a joint the demonstrations barely moved would otherwise get
+    a box a regression's error leaves on every chunk."""
     if margin is None and not space.limits:
         return None
     st = release.stats.features[release.task_card.action_key]
@@ -482,11 +490,22 @@ def action_box(release: ReleaseManifest, space: RobotCard, margin: float | None
     if margin is None:
         lo, hi = np.full(space.dim, -np.finfo(np.float64).max), np.full(space.dim, np.finfo(np.float64).max)
     else:
-        widen = np.maximum(hi - lo, 1e-9) * margin
-        lo, hi = lo - widen, hi + widen
+        width = hi - lo
+        peers: dict[str, list[float]] = {}
+        for i in motion_dims(space):
+            peers.setdefault(space.units[i], []).append(float(width[i]))
+        scale = np.array([max(float(width[i]), float(np.median(peers.get(space.units[i], [width[i]]))), 1e-9)
+                          for i in range(space.dim)])
+        lo, hi = lo - margin * scale, hi + margin * scale
     for name, (a, b) in space.limits.items():
         i = space.names.index(name)
-        lo[i], hi[i] = max(lo[i], a), min(hi[i], b)
+        if limits_win:
+            # The executor refuses garbage (wrong units, a scaled head), as |a| <= 1.5 does for
+            # OSC's [-1, 1]: a regression's overshoot of a limit is the projection's to clip.
+            widen = (margin or 0.0) * (b - a)
+            lo[i], hi[i] = a - widen, b + widen
+        else:
+            lo[i], hi[i] = max(lo[i], a), min(hi[i], b)
     return tuple(float(v) for v in lo), tuple(float(v) for v in hi)
 
 
