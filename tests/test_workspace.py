@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from ilgate.cli import app
 from ilgate.errors import NotFoundError, WorkspaceError
-from ilgate.workspace import find_workspace, init_workspace
+from ilgate.workspace import default_gate_text, find_workspace, init_workspace
 
 RUN = CliRunner()
 
@@ -28,7 +28,9 @@ def test_init_makes_the_workspace(tmp_path, monkeypatch):
     result = cli("init", "--json")
     assert result.exit_code == 0, result.output
     payload = json.loads(result.stdout)
-    assert payload == {"workspace": str(tmp_path.resolve()), "store": str((tmp_path / ".ilgate").resolve())}
+    root = tmp_path.resolve()
+    assert payload == {"workspace": str(root), "store": str(root / ".ilgate"),
+                       "gate_file": str(root / "gates" / "ladder.toml"), "gate_file_kind": "default"}
     for folder in ("manifests/datasets", "manifests/processors", "manifests/checkpoints", "gates", "reports",
                    ".ilgate/objects"):
         assert (tmp_path / folder).is_dir(), folder
@@ -37,6 +39,22 @@ def test_init_makes_the_workspace(tmp_path, monkeypatch):
     # Idempotent: a second init changes nothing and keeps one ignore line.
     assert cli("init").exit_code == 0
     assert (tmp_path / ".gitignore").read_text().splitlines().count(".ilgate/") == 1
+
+
+def test_init_no_sim_writes_the_no_simulator_gate_file_and_never_overwrites_an_edited_one(tmp_path,
+                                                                                        monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert cli("init").exit_code == 0
+    gates = tmp_path / "gates" / "ladder.toml"
+    assert gates.read_text() == default_gate_text()
+    result = cli("init", "--no-sim", "--json")  # the untouched default becomes the no-simulator one
+    assert result.exit_code == 0 and json.loads(result.stdout)["gate_file_kind"] == "no-simulator"
+    assert gates.read_text() == default_gate_text(no_sim=True) and 'plant = "logged"' in gates.read_text()
+    gates.write_text(gates.read_text() + "# mine\n")
+    result = cli("init", "--no-sim")
+    assert result.exit_code == 1 and result.stderr.startswith("Error: ") and "move it away" in result.stderr
+    assert gates.read_text().endswith("# mine\n")  # nothing changed
+    assert cli("init").exit_code == 0 and gates.read_text().endswith("# mine\n")  # plain init keeps it too
 
 
 def test_init_with_another_store(tmp_path, monkeypatch):

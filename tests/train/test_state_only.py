@@ -83,10 +83,11 @@ def test_two_copies_with_different_statistics_are_refused():
         _check_state_copies(_Pipe(same, other), "checkpoint x")
 
 
-def test_a_joint_space_release_is_refused_by_the_executor_in_one_line(so100, tmp_path, monkeypatch):
-    """Until the robot card (issue 20) the executor runs OSC_POSE deltas only; its zero-motion
-    fallback would command absolute joints to 0 degrees. So the gate run stops before any chunk
-    runs, with one Error line, and writes no report (before: a dimension mismatch mid-run)."""
+def test_a_release_without_a_robot_card_is_refused_before_a_chunk_runs(so100, tmp_path, monkeypatch):
+    """Frozen with no robot card, nothing says what the six numbers are (targets or deltas, units,
+    which is the gripper), and every gate that runs chunks depends on it: the gate run stops before
+    any chunk runs, with one Error line naming the fix, and writes no report (before issue 20: a
+    dimension mismatch mid-run)."""
     ws, release, proc = so100
     monkeypatch.chdir(ws.root)
     cfg = tmp_path / "tiny.toml"
@@ -100,8 +101,7 @@ def test_a_joint_space_release_is_refused_by_the_executor_in_one_line(so100, tmp
     assert res.exit_code == 1
     errors = [line for line in res.stderr.splitlines() if line.startswith("Error: ")]
     assert errors == [
-        f"Error: release {release.release_id}: its actions (action, 6 dimensions, controller 'unknown') are "
-        "not ilgate's OSC_POSE deltas (7 dimensions, gripper at 6), the only action space the chunk "
-        "executor runs: its fallback (zero motion, gripper held) is wrong for any other, so no gate that "
-        "executes chunks can judge this release yet"], res.stderr
+        f"Error: release {release.release_id}: its actions (action, 6 dimensions, controller 'unknown') "
+        "carry no robot card, so nothing says what they are (joint targets or deltas, units, which dimension "
+        "is a gripper); freeze the dataset again with --robot-card FILE (README: Your own robot)"], res.stderr
     assert "Traceback" not in res.output and sorted(p.name for p in ws.reports.iterdir()) == reports
