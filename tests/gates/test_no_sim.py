@@ -167,8 +167,9 @@ def test_metrics_are_in_the_card_units_and_train_std(robot):
     lo, hi = contract["action_range"]
     assert len(lo) == len(hi) == (6 if robot["name"] == "so100" else 14)
     # the motion dimensions (grippers aside) share one unit: deg, or rad for the bimanual arms
-    jerk_unit = gates["sequence_replay"]["details"]["units"]["jerk"]
+    jerk_unit = gates["sequence_replay"]["details"]["units"]["jerk.boundary"]
     assert jerk_unit == ("deg" if robot["name"] == "so100" else "rad")
+    assert gates["sequence_replay"]["details"]["units"]["jerk.boundary_vs_expert"] == "ratio"
     # No closed-loop success anywhere: the plant is the recorded stream.
     dd = gates["delay_drop"]
     assert dd["details"]["plant"] == "logged" and not any(k.startswith("success") for k in dd["metrics"])

@@ -205,8 +205,10 @@ class SequenceReplayGate(Gate):
         jump_edges = np.linspace(0.0, max([0.5, *acc["boundary"], *acc["within"]]) + 1e-9, 21)
         age_edges = (np.arange(c.max_age_steps + 2) - 0.5) * c.period
         details = {
-            "units": {"jerk": scale.unit, "overlap_disagreement": scale.unit,
-                      "endpoint_error": "m" if _osc_metres(c) else scale.unit,
+            "units": {**{k: scale.unit for k in ("jerk.boundary", "jerk.within", "jerk.expert",
+                                                  "overlap_disagreement", "overlap_disagreement_p95")},
+                      "jerk.ratio": "ratio", "jerk.boundary_vs_expert": "ratio",
+                      **{k: "m" if _osc_metres(c) else scale.unit for k in self._endpoint([], c)},
                       "tracking_l1": ", ".join(dict.fromkeys(c.space.units))},
             "contract": c.record(), "episodes": per_episode, "rejections": dict(sorted(rejections.items())),
             "overlap_stride_steps": 1,
@@ -302,7 +304,7 @@ class SequenceReplayGate(Gate):
             drawn = stairs(ax, jumps.get("boundary", {}), "across a chunk boundary", CANDIDATE)
             drawn |= stairs(ax, jumps.get("within", {}), "within a chunk", EXPERT)
             if drawn:
-                unit = (d.get("units") or {}).get("jerk", "")
+                unit = (d.get("units") or {}).get("jerk.boundary", "")
                 ax.set_xlabel(f"|a_t - a_(t-1)| (motion dimensions, {unit})")
                 ax.set_ylabel("tick pairs")
                 ax.legend(fontsize=7)

@@ -160,7 +160,8 @@ class ShadowGate(Gate):
     owner = "policy/data"
     Options = ShadowOptions
     metrics = (
-        Metric("divergence_*", "normalised OSC", "|proposal - baseline| of the pose part: _p50, _p95, _max"),
+        Metric("divergence_*", "motion units", "|proposal - baseline| over the motion dimensions (normalised "
+                                               "OSC; train std on any other robot): _p50, _p95, _max"),
         Metric("gripper_disagreement_rate", "fraction", "proposal ticks whose gripper sign differs"),
         Metric("projection_delta_*", "normalised OSC", "|projected - proposal|: _mean, _p95"),
         Metric("projection_rate", "fraction", "proposals the safety projection would have changed"),
