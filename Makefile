@@ -23,8 +23,10 @@ lint: setup
 	$(BIN)/ruff check src tests benchmarks tools
 	$(BIN)/mypy
 
+# Two pytest processes over disjoint halves of tests/ (tools/run_tests.py): the suite is
+# single-threaded and the machine has two cores. `pytest tests` runs it in one process.
 test: setup
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python tools/run_tests.py
 
 demo: setup
 	$(BIN)/python -m ilgate.demo
