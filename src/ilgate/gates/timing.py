@@ -66,11 +66,13 @@ from ilgate.runtime import (
     ReplacementRule,
 )
 
+# ilgate's own OSC_POSE action space; the gates read the release's robot card (action_space), and
+# these name it only for releases frozen before cards and for gate efficacy's OSC perturbations.
 GRIPPER = 6  # index of the gripper in ilgate's OSC_POSE action
 OSC_POSE_DIM = 7  # six pose deltas and the gripper
 EXECUTABLE_CONTROLLER = "OSC_POSE"  # the task card's controller whose actions the executor runs
 POSE = slice(0, 6)  # the motion part: what "zero motion" and the jump metrics are about
-OPEN = -1.0  # robosuite gripper command: -1 open
+OPEN = -1.0  # robosuite gripper command: -1 open (the start until an episode says: starting_at)
 
 
 class TimingOptions(GateOptions):
