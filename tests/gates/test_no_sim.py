@@ -241,3 +241,23 @@ def test_an_optional_bound_on_a_dimension_the_robot_lacks_is_skipped_with_the_re
     offline = json.loads((robot["ws"] / json.loads(out)["report_path"]).read_text())["gates"][0]
     skipped = [t for t in offline["thresholds"] if t["threshold"]["metric"] == "action_l1.dim.wrist_pitch"]
     assert skipped[0]["verdict"] == "skipped" and "not reported by this run" in skipped[0]["reason"]
+
+
+def test_gates_say_which_metrics_a_robot_cannot_have():
+    """A robot with no gripper has no gripper metric, joint targets no metres of OSC drift; every
+    other metric is reportable (the pre-flight refuses only the first kind, unless optional)."""
+    from ilgate.gates import GATES
+    from ilgate.release.robot import RobotCard, osc_pose_card
+
+    arm = RobotCard(action_kind="joint_delta", names=("j1", "j2"), units=("rad", "rad"), grippers=())
+    assert "names no gripper" in GATES["shadow"].cannot_report("gripper_disagreement_rate", arm)
+    assert "no action dimension 'gripper'" in GATES["offline"].cannot_report("action_l1.dim.gripper", arm)
+    assert "metres of OSC" in GATES["offline"].cannot_report("endpoint_error_m", arm)
+    assert GATES["sequence_replay"].cannot_report("endpoint_error_m", arm) is not None
+    assert GATES["sequence_replay"].cannot_report("endpoint_error", osc_pose_card()) is not None
+    for gate, metric in (("offline", "action_l1.dim.j2"), ("offline", "action_l1_vs_hold"),
+                         ("sequence_replay", "endpoint_error"), ("shadow", "divergence_p95")):
+        assert GATES[gate].cannot_report(metric, arm) is None, (gate, metric)
+    for gate, metric in (("shadow", "gripper_disagreement_rate"), ("offline", "endpoint_error_m"),
+                         ("offline", "action_l1.dim.gripper")):
+        assert GATES[gate].cannot_report(metric, osc_pose_card()) is None, (gate, metric)

@@ -225,6 +225,10 @@ def run_shadow(
         done = map_jobs(episode, episodes, ctx.parallel, advance)
     rows, recorded = [e for e, _ in done], [r for _, r in done]
     metrics, classes = _metrics(rows, data_classes, opts.ood_threshold)
+    if not run.grippers:
+        # A robot with no gripper has no gripper disagreement, not a rate of 0: a bound on it is
+        # skipped where the gate file marks it optional, refused where it does not.
+        metrics.pop("gripper_disagreement_rate")
     details = {
         "plant": "logged",
         "note": NO_SUCCESS,
@@ -278,7 +282,7 @@ def run_shadow(
             f"shadow on logged data: {m['intervention_requests']} intervention request(s) the candidate "
             f"would have raised, divergence from the recorded actions p95 {fmt(m['divergence_p95'])} "
             f"{run.scale.unit}, "
-            f"gripper disagreement {fmt(m['gripper_disagreement_rate'])}, {m['action_envelope_exits']} "
+            f"gripper disagreement {fmt(m.get('gripper_disagreement_rate'))}, {m['action_envelope_exits']} "
             f"proposal(s) outside the envelope, OOD p95 {fmt(m['ood_score_p95'])}; {NO_SUCCESS}"
         ),
     }

@@ -69,6 +69,7 @@ from ilgate.gates.timing import (
 from ilgate.parallel import WorkerLocal, map_jobs
 from ilgate.release.frames import read_frames
 from ilgate.release.manifest import SplitName
+from ilgate.release.robot import RobotCard
 from ilgate.report.plots import BASELINE, CANDIDATE, stairs, subplots, svg
 from ilgate.report.section import Figure, ResultJson, Table
 from ilgate.runtime import ChunkPipeline, ConstantLatency, FaultProfile
@@ -194,6 +195,11 @@ class ShadowGate(Gate):
 
     def needs_simulator(self, options: GateOptions) -> bool:
         return not (isinstance(options, ShadowOptions) and options.source == "logged")
+
+    def cannot_report(self, metric: str, space: RobotCard) -> str | None:
+        if metric == "gripper_disagreement_rate" and not space.grippers:
+            return "the robot card names no gripper"
+        return super().cannot_report(metric, space)
 
     def run(self, ctx: RunContext) -> GateResult:
         opts = ctx.options_for(ShadowOptions)
