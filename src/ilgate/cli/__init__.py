@@ -158,6 +158,16 @@ COMMANDS: dict[str, Command | Group] = {
             ),
         },
     ),
+    "export": Group(
+        "Write what ilgate holds in the formats other tools read.",
+        {
+            "train-split": Command(
+                "ilgate.cli.export",
+                "Write a release's train episodes as a LeRobotDataset v3 (lerobot-train's input: the test "
+                "split never\nseen, train-only meta/stats.json), with its lineage.",
+            ),
+        },
+    ),
     "keys": Group(
         "Signing keys for decisions and ledger entries.",
         {
