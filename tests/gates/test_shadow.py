@@ -9,7 +9,8 @@ import pytest
 
 from ilgate.errors import ConfigError
 from ilgate.gates import GATES
-from ilgate.gates.shadow import OodScorer, _runs
+from ilgate.gates.logged_shadow import flag_runs
+from ilgate.gates.shadow import OodScorer
 from ilgate.gates.timing import held_out
 from ilgate.verdicts import GateStatus
 
@@ -103,4 +104,4 @@ def test_ood_scorer_and_request_runs():
     scorer = OodScorer(train, np.repeat(np.arange(4), 50), np.zeros(3), np.ones(3), None, limit=1000)
     assert scorer.score(train[:5]).max() == 0.0  # a train frame is its own nearest neighbour
     assert scorer.score(np.full((1, 3), 10.0))[0] > 5.0
-    assert _runs([True, True, False, True, True, True, False, True], 2) == [(0, 2), (3, 6)]
+    assert flag_runs([True, True, False, True, True, True, False, True], 2) == [(0, 2), (3, 6)]

@@ -54,7 +54,7 @@ from ilgate.fsio import atomic_write_json
 from ilgate.gate_file import SEED_LIMIT, GateOptions
 from ilgate.gates import logged_delay_drop as logged
 from ilgate.gates.base import Gate, GateSummary, Metric, RunContext
-from ilgate.gates.closed_loop import REASONS, Episode, default_fault_seed, episode_epoch, rollout
+from ilgate.gates.closed_loop import Episode, default_fault_seed, episode_epoch, rollout
 from ilgate.gates.timing import (
     LatencyTimer,
     TimingOptions,
@@ -337,16 +337,8 @@ class DelayDropGate(Gate):
         m: dict[str, Any] = {}
         for name, r in rows.items():
             m[f"success_rate.{name}"] = r["success_rate"]
-            m[f"deadline_miss_rate.{name}"] = r["deadline_miss_rate"]
-            m[f"stale_rejections.{name}"] = r["stale"]
-            for reason in REASONS:
-                m[f"rejections.{reason}.{name}"] = r["rejections"].get(reason, 0)
-            m[f"replans.{name}"] = r["replans"]
-            m[f"underrun_rate.{name}"] = r["underrun_rate"]
-            m[f"fallback_activations.{name}"] = r["fallback"]
             m[f"projection_rate.{name}"] = r["projection_rate"]
-            m[f"invariant_violations.{name}"] = r["violations"]
-            m.update(age_metrics(r["ages"], f".{name}"))
+            m.update(logged.profile_metrics(name, r))
         nominal = rows[cell_name(opts.latency_steps[0], opts.drop_rates[0])]
         budget = [r for r in rows.values() if r["in_budget"] and r["drop_rate"] <= opts.budget_drop_rate]
         rates = [r["success_rate"] for r in rows.values()]

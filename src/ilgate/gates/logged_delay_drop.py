@@ -230,19 +230,22 @@ def run_delay_drop(
     return fail_on_violations(result, int(metrics["invariant_violations"]))
 
 
+def profile_metrics(name: str, r: dict[str, Any]) -> dict[str, Any]:
+    """The contract's metrics of one fault profile ``name``, closed loop or logged alike."""
+    m: dict[str, Any] = {
+        f"deadline_miss_rate.{name}": r["deadline_miss_rate"], f"stale_rejections.{name}": r["stale"],
+        **{f"rejections.{reason}.{name}": r["rejections"].get(reason, 0) for reason in REASONS},
+        f"replans.{name}": r["replans"], f"underrun_rate.{name}": r["underrun_rate"],
+        f"fallback_activations.{name}": r["fallback"], f"invariant_violations.{name}": r["violations"]}
+    m.update(age_metrics(r["ages"], f".{name}"))
+    return m
+
+
 def _metrics(rows: dict[str, dict[str, Any]], cells: list[Cell], opts: GridOptions) -> dict[str, Any]:
     m: dict[str, Any] = {}
     for name, r in rows.items():
         m[f"action_l1.{name}"] = r["action_l1"]
-        m[f"deadline_miss_rate.{name}"] = r["deadline_miss_rate"]
-        m[f"stale_rejections.{name}"] = r["stale"]
-        for reason in REASONS:
-            m[f"rejections.{reason}.{name}"] = r["rejections"].get(reason, 0)
-        m[f"replans.{name}"] = r["replans"]
-        m[f"underrun_rate.{name}"] = r["underrun_rate"]
-        m[f"fallback_activations.{name}"] = r["fallback"]
-        m[f"invariant_violations.{name}"] = r["violations"]
-        m.update(age_metrics(r["ages"], f".{name}"))
+        m.update(profile_metrics(name, r))
     nominal = rows[cells[0].name]  # the grid is sorted: the lowest latency and drop rate
     budget = [r for r in rows.values() if r["in_budget"] and r["drop_rate"] <= opts.budget_drop_rate]
 

@@ -158,7 +158,7 @@ def action_envelope(release: ReleaseManifest, space: RobotCard, margin: float) -
 
 
 def flag_runs(flags: list[bool], min_len: int) -> list[tuple[int, int]]:
-    """(start, end) of runs of True at least ``min_len`` long (the sim shadow's rule)."""
+    """(start, end) of runs of True at least ``min_len`` long: one intervention request (both shadows)."""
     runs, start = [], None
     for t, f in enumerate([*flags, False]):
         if f and start is None:

@@ -142,19 +142,6 @@ class _Run:
     baseline_profile: FaultProfile | None = None  # it drives fault-free
 
 
-def _runs(flags: list[bool], min_len: int) -> list[tuple[int, int]]:
-    """(start, end) of runs of True at least ``min_len`` long."""
-    runs, start = [], None
-    for t, f in enumerate([*flags, False]):
-        if f and start is None:
-            start = t
-        elif not f and start is not None:
-            if t - start >= min_len:
-                runs.append((start, t))
-            start = None
-    return runs
-
-
 class ShadowGate(Gate):
     name = "shadow"
     simulated = True
@@ -363,7 +350,7 @@ class ShadowGate(Gate):
         ood = run.scorer.score(np.stack(states))  # (T,)
         flag_div = (divergence > opts.divergence_threshold) & ran
         flag_ood = ood > opts.ood_threshold
-        requests = _runs((flag_div | flag_ood).tolist(), opts.request_ticks)
+        requests = logged_shadow.flag_runs((flag_div | flag_ood).tolist(), opts.request_ticks)
         reasons = {"divergence": 0, "ood": 0}
         for s, e in requests:
             reasons["divergence" if flag_div[s:e].any() else "ood"] += 1
