@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # make lock: resolve the hash-pinned lock files from their inputs (needs the package index).
 #
-#   pyproject.toml dependencies + [ray] extra + requirements/base.in  -> requirements/lock.txt
+#   pyproject.toml dependencies + its extras + requirements/base.in   -> requirements/lock.txt
 #   requirements/nodeps.in (robosuite, mink; installed --no-deps)    -> requirements/nodeps.lock.txt
 #   requirements/tools.in (uv itself)                                 -> requirements/tools.txt
 #
@@ -28,7 +28,7 @@ ensure_uv
 stamp requirements/tools.txt
 ensure_uv
 
-"$UV" pip compile "${common[@]}" "${target[@]}" pyproject.toml requirements/base.in --extra ray \
+"$UV" pip compile "${common[@]}" "${target[@]}" pyproject.toml requirements/base.in --extra ray --extra mlflow --extra wandb \
   --excludes requirements/nodeps.in -o requirements/lock.txt
 stamp requirements/lock.txt
 "$UV" pip compile "${common[@]}" "${target[@]}" --no-deps requirements/nodeps.in -o requirements/nodeps.lock.txt
