@@ -105,6 +105,11 @@ COMMANDS: dict[str, Command | Group] = {
     "train": Command(
         "ilgate.cli.train", "Train a rung; resumes an interrupted identical run. Prints the checkpoint id."
     ),
+    "adopt": Command(
+        "ilgate.cli.adopt",
+        "Adopt a lerobot-train checkpoint folder unmodified: copy and hash it, record where it came from,\n"
+        "and report whose statistics it normalises with and which episodes it saw.",
+    ),
     "gate": Group(
         "Run the gate ladder on a checkpoint; check a decision.",
         {

@@ -70,7 +70,10 @@ from ilgate.gates.timing import (
     train_std,
     units_text,
 )
+from ilgate.policies.adopt import all_episode_stats, normalisation_findings, provenance_problems
+from ilgate.policies.base import STATS_RTOL
 from ilgate.policies.checkpoint import LoadedPolicy
+from ilgate.policies.lerobot_folder import lerobot_normalisers, pipelines_of
 from ilgate.processor import ProcessorManifest, load_processor, verify_processor
 from ilgate.release.frames import read_frames
 from ilgate.release.freeze import verify_release
@@ -80,6 +83,7 @@ from ilgate.report.plots import BASELINE, CANDIDATE, EXPERT, subplots, svg
 from ilgate.report.section import Figure, ResultJson
 from ilgate.runtime import ChunkPipeline, PlantStep
 from ilgate.verdicts import PairedValues
+from ilgate.workspace import Workspace
 
 PHASE_COLUMN = "phase"
 
@@ -360,28 +364,32 @@ def verify_inputs(ctx: RunContext) -> list[str]:
                  for p in verify_release(ctx.workspace, ctx.release.release_id)]
                 + [f"processor {ctx.processor.processor_id}: {p}"
                    for p in verify_processor(ctx.workspace, ctx.processor.processor_id)]
-                + normalization_problems(ctx.candidate, ctx.processor))
+                + normalization_problems(ctx.candidate, ctx.processor, ctx.workspace))
     if ctx.baseline is not None:
         own = ctx.baseline.manifest.processor_id
         if own == ctx.processor.processor_id:
-            problems += normalization_problems(ctx.baseline, ctx.processor)
+            problems += normalization_problems(ctx.baseline, ctx.processor, ctx.workspace)
         else:
             try:
                 problems += [f"processor {own}: {p}" for p in verify_processor(ctx.workspace, own)]
-                problems += normalization_problems(ctx.baseline, load_processor(ctx.workspace, own))
+                problems += normalization_problems(ctx.baseline, load_processor(ctx.workspace, own),
+                                                   ctx.workspace)
             except IlgateError as exc:
                 problems.append(f"baseline {ctx.baseline.manifest.checkpoint_id}'s processor {own}: {exc}")
     return problems
 
 
-# float32 in the checkpoint's processor files against the manifest's float64: agreement to this
-# relative tolerance is the same statistics; anything more is another split's (or a stale) set.
-STATS_RTOL = 1e-5
 
 
-def normalization_problems(policy: Any, proc: ProcessorManifest) -> list[str]:
+def normalization_problems(policy: Any, proc: ProcessorManifest, ws: Workspace | None = None) -> list[str]:
     """Where the statistics ``policy`` really normalises with differ from ``proc``'s train-split ones
     (a checkpoint whose processor was built from the wrong split, or replaced after freezing)."""
+    manifest = getattr(policy, "manifest", None)
+    if manifest is not None and manifest.origin is not None:
+        if ws is None:
+            raise IlgateError(f"checkpoint {manifest.checkpoint_id} is adopted: its normalisation is checked "
+                              "against its release's files, which needs the workspace")
+        return _adopted_problems(policy, proc, ws)
     have = policy.normalization() if hasattr(policy, "normalization") else None
     if have is None:
         return []
@@ -401,6 +409,18 @@ def normalization_problems(policy: Any, proc: ProcessorManifest) -> list[str]:
                 out.append(f"checkpoint {ckpt} normalises {key} with a {name} that is not processor "
                            f"{proc.processor_id}'s train-split statistics (max difference {diff:.4g})")
     return out
+
+
+def _adopted_problems(policy: LoadedPolicy, proc: ProcessorManifest, ws: Workspace) -> list[str]:
+    """A checkpoint trained elsewhere: whose statistics its normalisers apply, re-derived from the
+    loaded pipelines (not the manifest's record), and the episodes its origin says it read. A
+    feature it does not normalise uses no statistics, so it cannot leak any (adopt reports it)."""
+    m = policy.manifest
+    assert m.origin is not None
+    keys = [*m.features.observation_keys, m.features.action_key]
+    findings = normalisation_findings(lerobot_normalisers(pipelines_of(policy.policy)), proc,
+                                      all_episode_stats(ws, proc.release_id), keys)
+    return provenance_problems(m.checkpoint_id, proc.release_id, findings, m.origin.episodes_seen)
 
 
 class OfflineGate(Gate):

@@ -25,9 +25,7 @@ statistics are identical, so the normaliser the offline gate verifies is the one
 from __future__ import annotations
 
 import contextlib
-import json
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -51,7 +49,7 @@ from ilgate.policies.base import (
     pipeline_stats,
     require_fields,
 )
-from ilgate.policies.safe_load import check_policy_config, check_processor_files, loading
+from ilgate.policies.safe_load import check_policy_config, check_processor_files, loading, parse_config
 from ilgate.release.frames import EpisodeArrays, chunk_indices
 from ilgate.verdicts import Frozen
 
@@ -140,7 +138,7 @@ def _lerobot_config(cfg: ActPolicyConfig, layout: FeatureLayout, device: str):
 
 
 @contextlib.contextmanager
-def _quiet_stdout():
+def quiet_stdout():
     """lerobot prints "Loading weights from local directory" on stdout; keep stdout for --json."""
     with contextlib.redirect_stdout(sys.stderr):
         yield
@@ -245,7 +243,7 @@ class ActInference(InferencePolicy):
         raw = check_policy_config(folder, what, frozenset({"act"}))
         _check_config(raw, what)
         check_processor_files(folder, what)
-        with _quiet_stdout():
+        with quiet_stdout():
             with loading(what, "config.json"):
                 cfg = _parse_config(raw)
             cfg.device = device
@@ -310,21 +308,9 @@ def _check_state_copies(pre, what: str) -> None:
 
 
 def _parse_config(raw: dict[str, Any]):
-    """lerobot's ACTConfig from a checked config.json, parsed as `PreTrainedConfig.from_pretrained` does.
-
-    lerobot's loader writes the config less its "type" to a NamedTemporaryFile(delete=False) for
-    draccus and never removes it: one file left in the temp folder per checkpoint load (thousands
-    over a test suite or a long gate run). The same parse, from a folder that is removed after.
-    """
-    import draccus
     from lerobot.policies.act.configuration_act import ACTConfig
 
-    body = {k: v for k, v in raw.items() if k != "type"}
-    with tempfile.TemporaryDirectory(prefix="ilgate-config-") as tmp:
-        path = Path(tmp) / "config.json"
-        path.write_text(json.dumps(body))
-        with draccus.config_type("json"):
-            return draccus.parse(ACTConfig, str(path), args=[])
+    return parse_config(raw, ACTConfig)
 
 
 def _check_config(cfg: dict[str, Any], what: str) -> None:

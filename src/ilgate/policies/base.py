@@ -32,6 +32,9 @@ ACTION = "action"
 ACTION_IS_PAD = "action_is_pad"
 
 Stats = dict[str, dict[str, np.ndarray]]  # lerobot name -> stat name -> (D,)
+# float32 in a checkpoint's processor files against a manifest's float64: agreement to this
+# relative tolerance is the same statistics; anything more is another split's (or a stale) set.
+STATS_RTOL = 1e-5
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,24 @@ class FeatureLayout:
     @property
     def action_dim(self) -> int:
         return self.dims[self.action_key]
+
+
+def layout_for(release, proc) -> FeatureLayout:
+    """The feature layout a processor defines over its release."""
+    schema = release.schema_
+    keys = [*proc.observation_keys, proc.action_key]
+    missing = [k for k in keys if k not in schema]
+    if missing:
+        raise ConfigError(
+            f"processor {proc.processor_id} names {missing}, which release {release.release_id} lacks"
+        )
+    return FeatureLayout(
+        state_key=proc.state_key, env_state_key=proc.env_state_key, action_key=proc.action_key,
+        observation_keys=tuple(proc.observation_keys),
+        dims={k: int(np.prod(schema[k].shape)) for k in keys},
+        normalization={k: str(getattr(v, "value", v)) for k, v in dict(proc.normalization).items()},
+        fps=int(release.task_card.fps),
+    )
 
 
 class BatchSource(Protocol):

@@ -37,11 +37,16 @@ from ilgate.fsio import atomic_write_json, fsync_dir, fsync_tree, make_dirs
 from ilgate.hashing import digest_without, file_sha256, short_id
 from ilgate.policies import REGISTRY
 from ilgate.policies.base import FeatureLayout, InferencePolicy, TrainablePolicy
+from ilgate.policies.lerobot_folder import load_lerobot_folder
 from ilgate.release.manifest import FileEntry
 from ilgate.verdicts import Frozen
 from ilgate.workspace import Workspace
 
 FORMAT = "ilgate.checkpoint/3"
+# Checkpoints trained elsewhere (`ilgate adopt`): their origin is hashed; what ilgate's own run
+# would pin (its source, lock and package versions) says nothing about weights it did not train,
+# so the adopting environment is recorded outside the hash, like the folder it was adopted from.
+ADOPTED_FORMAT = "ilgate.checkpoint/4"
 # Fields left out of the digest, per format: the id itself, the digest, the run-to-run
 # measurements and (from /2) the git provenance, which names the whole tree's state: a README
 # edit changes it, while code_digest already pins every source file that runs. /3 hashes the
@@ -52,7 +57,15 @@ UNHASHED = {
                                       "code_dirty", "world_size"}),
     "ilgate.checkpoint/3": frozenset({"checkpoint_id", "content_digest", "measurements", "code_commit",
                                       "code_dirty"}),
+    ADOPTED_FORMAT: frozenset({"checkpoint_id", "content_digest", "measurements", "code_commit", "code_dirty",
+                               "code_digest", "dependencies_digest", "key_versions", "evaluator_version",
+                               "adopted_from"}),
 }
+# Fields /1-/3 predate: never hashed there, and required to be empty (a downgraded /4 manifest
+# would otherwise carry an origin its digest does not cover).
+_ADOPTION_FIELDS = frozenset({"origin", "adopted_from"})
+for _fmt in ("ilgate.checkpoint/1", "ilgate.checkpoint/2", "ilgate.checkpoint/3"):
+    UNHASHED[_fmt] = UNHASHED[_fmt] | _ADOPTION_FIELDS
 
 
 class Features(Frozen):
@@ -114,10 +127,52 @@ class Measurements(Frozen):
     device_name: str | None = Field(None, description="the GPU model when trained on cuda (replica 0's)")
 
 
+class FeatureNormalisation(Frozen):
+    """How an adopted checkpoint normalises one feature, and whose statistics those are."""
+
+    feature: str = Field(description="release feature (lerobot key)")
+    mode: str = Field(description="lerobot's mode: MEAN_STD | MIN_MAX | QUANTILES | QUANTILE10 | IDENTITY")
+    statistics: Literal["train_split", "all_episodes", "other", "none"] = Field(
+        description="train_split: the processor's; all_episodes: the release's meta/stats.json (test "
+                    "split included); other: neither; none: the feature is not normalised")
+    max_difference: float | None = Field(
+        description="largest |checkpoint - train split| over the statistics the mode uses, relative to the "
+                    "feature's scale; None when not normalised")
+
+
+class EpisodesSeen(Frozen):
+    """Which of the release's episodes the outside training read, as far as its folder says."""
+
+    known: bool = Field(description="False: the folder does not say (the dataset root is elsewhere)")
+    how: str = Field(description="where the answer comes from, in words")
+    episodes: list[int] | None = Field(description="release episode indices; None when unknown")
+    by_split: dict[str, int] | None = Field(description="split -> how many of them; None when unknown")
+
+
+class Origin(Frozen):
+    """Where an adopted checkpoint came from: its train_config.json and what adopt found."""
+
+    trainer: Literal["lerobot-train"] = "lerobot-train"
+    policy_type: str = Field(description="config.json's type (act, diffusion)")
+    lerobot_version: str | None = Field(description="as the folder records it; None: lerobot-train does not")
+    loaded_with_lerobot: str = Field(description="the lerobot version that loaded it at adoption")
+    train_config: bool = Field(description="the folder had a train_config.json")
+    dataset_repo_id: str | None
+    dataset_root: str | None
+    dataset_episodes: list[int] | None = Field(description="train_config's episode list (None: all)")
+    steps: int | None
+    seed: int | None
+    batch_size: int | None
+    normalisation: list[FeatureNormalisation]
+    episodes_seen: EpisodesSeen
+
+
 class CheckpointManifest(Frozen):
     checkpoint_id: str = Field(description="ckpt-<16 hex> of content_digest")
-    format: Literal["ilgate.checkpoint/1", "ilgate.checkpoint/2", "ilgate.checkpoint/3"] = Field(
-        FORMAT, description="/3: world size hashed; /2: git provenance outside the hash; /1 (older) hashed it"
+    format: Literal["ilgate.checkpoint/1", "ilgate.checkpoint/2", "ilgate.checkpoint/3",
+                    "ilgate.checkpoint/4"] = Field(
+        FORMAT, description="/4: adopted (trained elsewhere); /3: world size hashed; /2: git provenance "
+                            "outside the hash; /1 (older) hashed it"
     )
     content_digest: str = Field(description="sha256 of the canonical JSON of every hashed field")
     release_id: str
@@ -154,14 +209,25 @@ class CheckpointManifest(Frozen):
     device: str = Field(description="device the policy was trained on: cpu or cuda, as resolved and run")
     world_size: int = Field(1, ge=1, description="data-parallel replicas that trained it (accelerate launch)")
     limitations: list[str] = Field(description="known limitations of this checkpoint, in words")
-    measurements: Measurements
+    measurements: Measurements | None = Field(description="None when adopted (trained elsewhere)")
+    origin: Origin | None = Field(None, description="adopted checkpoints (/4) only: where it was trained")
+    adopted_from: str | None = Field(None, description="provenance, not hashed: the folder adopt copied")
 
     @model_validator(mode="after")
     def _chunk_holds_the_executed_steps(self) -> CheckpointManifest:
         if self.chunk_size < self.n_action_steps:
             raise ValueError(f"chunk_size (K) must be >= n_action_steps (H_e), got {self.chunk_size} "
                              f"and {self.n_action_steps}")
+        adopted = self.format == ADOPTED_FORMAT
+        if adopted != (self.origin is not None) or (self.measurements is None) != adopted:
+            raise ValueError(f"format {self.format} must have an origin and no measurements exactly when "
+                             f"it is {ADOPTED_FORMAT} (an adopted checkpoint)")
         return self
+
+    @property
+    def adopted(self) -> bool:
+        """Trained outside ilgate (`ilgate adopt`)."""
+        return self.origin is not None
 
     def computed_digest(self) -> str:
         """The digest of every hashed field (what ``content_digest`` must equal)."""
@@ -212,22 +278,27 @@ def verify_folder(folder: Path, files: list[FileEntry], checkpoint_id: str) -> N
 
 
 def write_checkpoint(ws: Workspace, policy: TrainablePolicy, fields: dict[str, Any]) -> CheckpointManifest:
-    """Save ``policy``, hash its files into the manifest, and move both into place atomically.
+    """Save ``policy``, hash its files into the manifest, and move both into place atomically."""
+    staging = ws.scratch() / f"ckpt-staging-{uuid.uuid4().hex}"
+    try:
+        policy.save(staging)
+        return publish_checkpoint(ws, staging, fields)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def publish_checkpoint(ws: Workspace, staging: Path, fields: dict[str, Any]) -> CheckpointManifest:
+    """The folder ``staging`` (in ``ws.scratch()``) hashed into its manifest, both moved into place.
 
     Durable in order (the folder's files and names synced, then its rename, then the manifest),
     and race-free: two identical runs finishing together publish one folder, and the loser
     verifies the winner's (same id, same bytes).
     """
-    staging = ws.scratch() / f"ckpt-staging-{uuid.uuid4().hex}"
-    try:
-        policy.save(staging)
-        manifest = seal({**fields, "files": folder_files(staging)})
-        dest = ws.checkpoint_dir(manifest.checkpoint_id)
-        if not _publish(staging, dest):
-            # Same id = same content: an earlier (or a racing) identical run put it there.
-            verify_folder(dest, manifest.files, manifest.checkpoint_id)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    manifest = seal({**fields, "files": folder_files(staging)})
+    dest = ws.checkpoint_dir(manifest.checkpoint_id)
+    if not _publish(staging, dest):
+        # Same id = same content: an earlier (or a racing) identical run put it there.
+        verify_folder(dest, manifest.files, manifest.checkpoint_id)
     path = ws.manifest_path("checkpoints", manifest.checkpoint_id)
     if not path.exists():  # the first run's measurements stay; a repeat adds no information to the id
         atomic_write_json(path, manifest.model_dump(mode="json"))
@@ -288,6 +359,9 @@ class LoadedPolicy:
         return f"LoadedPolicy({m.checkpoint_id}, stage={m.stage}, K={m.chunk_size}, H_e={m.n_action_steps})"
 
 
+# One inference thread: these networks are small, a closed loop calls them once per tick,
+# and two OpenMP threads on a busy 2-core machine spin against each other (measured here:
+# the offline gate took 34 s with torch's default threads, 1.2 s with one).
 INFERENCE_THREADS = 1
 
 
@@ -296,12 +370,13 @@ def load_checkpoint(ws: Workspace, checkpoint_id: str) -> LoadedPolicy:
     manifest = read_manifest(ws, checkpoint_id)
     folder = ws.checkpoint_dir(manifest.checkpoint_id)
     verify_folder(folder, manifest.files, manifest.checkpoint_id)
+    layout = manifest.features.layout(fps=int(manifest.controller_rate_hz))
+    torch.set_num_threads(INFERENCE_THREADS)
+    if manifest.origin is not None:  # trained elsewhere: loaded by its lerobot policy type
+        what = f"checkpoint {manifest.checkpoint_id}"
+        return LoadedPolicy(manifest, folder, load_lerobot_folder(folder, manifest.origin.policy_type, layout,
+                                                                  what=what))
     if manifest.stage not in REGISTRY:
         raise NotFoundError(f"checkpoint {manifest.checkpoint_id} is a {manifest.stage!r} policy, "
                             f"which this ilgate does not know ({', '.join(REGISTRY)})")
-    layout = manifest.features.layout(fps=int(manifest.controller_rate_hz))
-    # One inference thread: these networks are small, a closed loop calls them once per tick,
-    # and two OpenMP threads on a busy 2-core machine spin against each other (measured here:
-    # the offline gate took 34 s with torch's default threads, 1.2 s with one).
-    torch.set_num_threads(INFERENCE_THREADS)
     return LoadedPolicy(manifest, folder, REGISTRY[manifest.stage].load(folder, layout))

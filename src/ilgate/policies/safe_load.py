@@ -13,9 +13,12 @@ from __future__ import annotations
 import contextlib
 import json
 import re
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ilgate.errors import IlgateError, IntegrityError
 from ilgate.fsio import loads_json
@@ -74,6 +77,24 @@ def check_policy_config(folder: Path, what: str, allowed_types: frozenset[str]) 
     return cfg
 
 
+def parse_config(raw: dict[str, Any], config_cls: type) -> Any:
+    """lerobot's policy config from a checked config.json, parsed as ``PreTrainedConfig.from_pretrained``
+    does (less its "type").
+
+    lerobot's loader writes the config less its "type" to a NamedTemporaryFile(delete=False) for
+    draccus and never removes it: one file left in the temp folder per checkpoint load (thousands
+    over a test suite or a long gate run). The same parse, from a folder that is removed after.
+    """
+    import draccus
+
+    body = {k: v for k, v in raw.items() if k != "type"}
+    with tempfile.TemporaryDirectory(prefix="ilgate-config-") as tmp:
+        path = Path(tmp) / "config.json"
+        path.write_text(json.dumps(body))
+        with draccus.config_type("json"):
+            return draccus.parse(config_cls, str(path), args=[])
+
+
 @contextlib.contextmanager
 def loading(what: str, part: str) -> Iterator[None]:
     """Any failure while a loader reads ``part`` of a checked folder, as one IntegrityError.
@@ -90,3 +111,63 @@ def loading(what: str, part: str) -> Iterator[None]:
     except Exception as exc:  # noqa: BLE001 - the loaders' exception types are not a documented set
         detail = " ".join(str(exc).split())[:300]
         raise IntegrityError(f"{what}: {part} cannot be loaded ({type(exc).__name__}: {detail})") from exc
+
+
+# safetensors' dtypes and their sizes in bytes; anything else in a header is refused.
+_DTYPE_BYTES = {"F64": 8, "F32": 4, "F16": 2, "BF16": 2, "I64": 8, "I32": 4, "I16": 2, "I8": 1, "U8": 1,
+                "BOOL": 1}
+_MAX_HEADER = 100 * 1024 * 1024  # the safetensors format's own limit
+
+
+def check_safetensors(path: Path, what: str) -> dict[str, tuple[str, tuple[int, ...]]]:
+    """name -> (dtype, shape) of a safetensors file whose header tells the truth, before any loader
+    maps it: a known dtype per tensor, each tensor's byte range exactly its dtype x shape, the ranges
+    back to back from 0 and ending where the file ends (no hidden bytes, no overlap)."""
+    name = Path(path).name
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+            size = int.from_bytes(head, "little") if len(head) == 8 else -1
+            if not 0 < size <= _MAX_HEADER:
+                raise IntegrityError(f"{what}: {name} is not a safetensors file (header length {size})")
+            header = loads_json(f.read(size))
+        total = Path(path).stat().st_size - 8 - size
+    except OSError as exc:
+        raise IntegrityError(f"{what}: {name} cannot be read ({exc.strerror})") from None
+    except json.JSONDecodeError:
+        raise IntegrityError(f"{what}: {name} has a header that is not valid JSON") from None
+    if not isinstance(header, dict):
+        raise IntegrityError(f"{what}: {name} has a header that is not an object")
+    out: dict[str, tuple[str, tuple[int, ...]]] = {}
+    spans = []
+    for key, entry in header.items():
+        if key == "__metadata__":
+            if not isinstance(entry, dict) or not all(isinstance(v, str) for v in entry.values()):
+                raise IntegrityError(f"{what}: {name} has metadata that is not text")
+            continue
+        dtype = entry.get("dtype") if isinstance(entry, dict) else None
+        shape = entry.get("shape") if isinstance(entry, dict) else None
+        offsets = entry.get("data_offsets") if isinstance(entry, dict) else None
+        if dtype not in _DTYPE_BYTES:
+            raise IntegrityError(f"{what}: {name} tensor {key[:80]!r} has dtype {str(dtype)[:20]!r}, "
+                                 f"not one of {', '.join(_DTYPE_BYTES)}")
+        if (not isinstance(shape, list) or not all(isinstance(d, int) and d >= 0 for d in shape)
+                or not isinstance(offsets, list) or len(offsets) != 2
+                or not all(isinstance(o, int) and o >= 0 for o in offsets)):
+            raise IntegrityError(f"{what}: {name} tensor {key[:80]!r} has a malformed shape or offsets")
+        want = _DTYPE_BYTES[dtype] * int(np.prod(shape, dtype=np.float64))
+        if offsets[1] - offsets[0] != want:
+            raise IntegrityError(f"{what}: {name} tensor {key[:80]!r} claims {offsets[1] - offsets[0]} bytes "
+                                 f"for a {dtype} tensor of shape {shape} ({want} bytes)")
+        out[key] = (dtype, tuple(shape))
+        spans.append((offsets[0], offsets[1], key))
+    end = 0
+    for lo, hi, key in sorted(spans):
+        if lo != end:
+            raise IntegrityError(f"{what}: {name} tensor {key[:80]!r} starts at byte {lo}, not {end} "
+                                 "(overlapping or hidden bytes)")
+        end = hi
+    if end != total:
+        raise IntegrityError(f"{what}: {name} holds {total} bytes of tensor data, its header accounts "
+                             f"for {end}")
+    return out

@@ -4,7 +4,8 @@ What a team hands to ``lerobot-train`` so that the checkpoint it ships never saw
 lerobot trains on every episode of the dataset it is given and normalises with that dataset's
 ``meta/stats.json``, so the only honest input is one that holds the train episodes alone. Written
 through lerobot's own writer (``LeRobotDataset.create`` / ``add_frame`` / ``save_episode`` /
-``finalize``), so its statistics are computed by lerobot from the train frames only; the release's
+``finalize``), so its statistics are computed from the train frames only (the release's exact
+train-split statistics replace lerobot's float32 ones for its numeric features); the release's
 columns are copied as recorded (the dtypes info.json gives), the episodes renumbered 0..n-1 in
 release order. ``meta/ilgate_lineage.json`` records where it came from: the release id, the split,
 and which release episode each exported episode is, so an adopted checkpoint trained on it can be
@@ -36,6 +37,7 @@ LINEAGE_FORMAT = "ilgate.lineage/1"
 # lerobot writes these itself for every frame; the rest of the schema is the release's own columns.
 LEROBOT_DEFAULTS = ("index", "episode_index", "frame_index", "timestamp", "task_index")
 TASKS_FILE = "meta/tasks.parquet"
+STATS_FILE = "meta/stats.json"
 
 
 def export_train_split(ws: Workspace, release_id: str, out: Path) -> dict[str, Any]:
@@ -60,11 +62,14 @@ def export_train_split(ws: Workspace, release_id: str, out: Path) -> dict[str, A
     shutil.rmtree(staging, ignore_errors=True)
     try:
         _write(staging, release.release_id, release.task_card.fps, features, data, tasks)
+        _exact_stats(staging, release)
         lineage = {
             "format": LINEAGE_FORMAT, "release_id": release.release_id, "split": "train",
             "episodes": {str(i): int(e) for i, e in enumerate(data.episode_index.tolist())},
             "frames": int(len(data)),
-            "statistics": "meta/stats.json: lerobot's, computed from these train episodes only",
+            "statistics": "meta/stats.json: from these train episodes only; the release's own train-split "
+                          "statistics for its numeric features (float64, std floored), lerobot's for the "
+                          "rest",
         }
         atomic_write_text(staging / LINEAGE_FILE, json.dumps(lineage, indent=2, sort_keys=True) + "\n")
         if out.exists():
@@ -74,6 +79,23 @@ def export_train_split(ws: Workspace, release_id: str, out: Path) -> dict[str, A
         shutil.rmtree(staging, ignore_errors=True)
         raise
     return {**lineage, "out": str(out)}
+
+
+# What lerobot's float32 pass gets wrong and ilgate's statistics get right: a feature whose mean is
+# large against its std (a cube's height, ~0.82 m +- 0.003) loses ~7 % of its std to cancellation.
+EXACT_STATS = ("mean", "std", "min", "max", "q01", "q99")
+
+
+def _exact_stats(root: Path, release: Any) -> None:
+    """Replace lerobot's statistics of the release's numeric features with the release's train-split
+    ones (the same frames), so a checkpoint lerobot-train normalises with them is seen to use exactly
+    the processor's statistics rather than a float32 approximation of them."""
+    path = root / STATS_FILE
+    doc = json.loads(path.read_text())
+    for key, st in release.stats.features.items():
+        if key in doc:
+            doc[key].update({name: list(getattr(st, name)) for name in EXACT_STATS})
+    atomic_write_text(path, json.dumps(doc, indent=4, sort_keys=True) + "\n")
 
 
 def _tasks(root: Path) -> dict[int, str]:

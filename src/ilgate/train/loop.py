@@ -35,7 +35,7 @@ from ilgate.errors import ConfigError, IlgateError
 from ilgate.fsio import atomic_write_json, loads_json
 from ilgate.hashing import digest, short_id
 from ilgate.policies import REGISTRY
-from ilgate.policies.base import BatchSource, FeatureLayout, Stage, Timing, TrainablePolicy
+from ilgate.policies.base import BatchSource, FeatureLayout, Stage, Timing, TrainablePolicy, layout_for
 from ilgate.policies.checkpoint import (
     CheckpointManifest,
     Curve,
@@ -80,24 +80,6 @@ class _Interrupt:
     def __exit__(self, *exc):
         if self._previous is not None:
             signal.signal(signal.SIGINT, self._previous)
-
-
-def layout_for(release, proc) -> FeatureLayout:
-    """The feature layout a processor defines over its release."""
-    schema = release.schema_
-    keys = [*proc.observation_keys, proc.action_key]
-    missing = [k for k in keys if k not in schema]
-    if missing:
-        raise ConfigError(
-            f"processor {proc.processor_id} names {missing}, which release {release.release_id} lacks"
-        )
-    return FeatureLayout(
-        state_key=proc.state_key, env_state_key=proc.env_state_key, action_key=proc.action_key,
-        observation_keys=tuple(proc.observation_keys),
-        dims={k: int(np.prod(schema[k].shape)) for k in keys},
-        normalization={k: str(getattr(v, "value", v)) for k, v in dict(proc.normalization).items()},
-        fps=int(release.task_card.fps),
-    )
 
 
 def split_frames(release, root, layout: FeatureLayout, split: str) -> EpisodeArrays | None:
