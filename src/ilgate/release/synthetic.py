@@ -129,14 +129,20 @@ SO100_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wr
 SO100_GOAL = np.array([40.0, -35.0, 50.0, 20.0, -10.0, 0.0])  # degrees: the reach's end, near the cube
 
 
-def write_so100_dataset(root: Path, n_episodes: int = 10, *, seed: int = 2, fps: int = 30) -> Path:
+def write_so100_dataset(root: Path, n_episodes: int = 10, *, seed: int = 2, fps: int = 30,
+                        with_object: bool = False) -> Path:
     """A LeRobot team's dataset as lerobot's own recorder writes one for an SO-100-style arm: six
     absolute joint positions in degrees (the gripper one of them) as ``observation.state`` and
-    as the ``action`` target, named per joint; no environment state, no sidecar, no simulator."""
+    as the ``action`` target, named per joint; no sidecar, no simulator. No environment state,
+    unless ``with_object``: then a tracked cube's position (m) as ``observation.environment_state``,
+    which the reach's goal follows (what lerobot's ACT and Diffusion need besides the state)."""
     rng = np.random.default_rng(seed)
     names = list(SO100_JOINTS)
     features = {"observation.state": {"dtype": "float32", "shape": (6,), "names": names},
                 "action": {"dtype": "float32", "shape": (6,), "names": names}}
+    if with_object:
+        features["observation.environment_state"] = {"dtype": "float32", "shape": (3,),
+                                                     "names": ["cube.x", "cube.y", "cube.z"]}
     episodes = []
     for i in range(n_episodes):
         length = 12 + i % 5
@@ -146,7 +152,11 @@ def write_so100_dataset(root: Path, n_episodes: int = 10, *, seed: int = 2, fps:
         target = start + (goal - start) * t  # (T, 6) degrees: a reach, the gripper closing
         target[:, 5] = np.where(t[:, 0] > 0.6, 5.0, 35.0)
         state = np.vstack([start, target[:-1]]) + rng.normal(0, 0.2, (length, 6))  # tracks one tick late
-        episodes.append({"observation.state": state.astype(np.float32), "action": target.astype(np.float32)})
+        frames = {"observation.state": state.astype(np.float32), "action": target.astype(np.float32)}
+        if with_object:  # the cube where the goal is: 1 cm per degree of the pan and lift offsets
+            cube = np.array([0.20 + 0.01 * (goal[0] - SO100_GOAL[0]), 0.01 * (goal[1] - SO100_GOAL[1]), 0.02])
+            frames["observation.environment_state"] = np.repeat(cube[None], length, 0).astype(np.float32)
+        episodes.append(frames)
     return write_dataset(root, features, episodes, fps=fps, task="pick the cube", repo_id="local/so100")
 
 
