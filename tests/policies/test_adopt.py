@@ -402,3 +402,12 @@ def test_usage_errors_exit_2(world, monkeypatch):
     monkeypatch.chdir(world["ws"])
     code, _, err = adopt(world, world["folders"]["act"], "--stage", "Not A Name")
     assert code == 2 and err.startswith("Error: --stage")
+
+
+def test_dagger_refuses_an_adopted_checkpoint_before_anything_runs(world, adopted, monkeypatch):
+    monkeypatch.chdir(world["ws"])
+    before = sorted(p.name for p in (world["ws"] / "reports").iterdir())
+    code, _, err = invoke("dagger", "--checkpoint", adopted["act"]["checkpoint_id"], "--rounds", "1",
+                          "--episodes", "2", "--finetune")
+    assert code == 2 and err.startswith("Error: checkpoint") and "adopted" in err and err.count("\n") == 1
+    assert sorted(p.name for p in (world["ws"] / "reports").iterdir()) == before

@@ -351,6 +351,10 @@ def run_dagger(ws: Workspace, checkpoint: str, opts: DaggerOptions, *, gate_file
                parallel: Parallel = SERIAL) -> DaggerOutcome:
     """DAgger rounds from ``checkpoint``; see the module docstring."""
     first = read_manifest(ws, checkpoint)  # the weights load only once the task can be labelled
+    if first.adopted:
+        raise UsageError(f"checkpoint {first.checkpoint_id} was adopted (trained by lerobot-train): DAgger "
+                         "retrains each round with ilgate's own rungs, which do not rebuild a lerobot-train "
+                         "configuration (not supported yet); run it on a checkpoint `ilgate train` made")
     release, _ = load_release(ws, first.release_id)
     task = check_labellable(release)
     gate_path = Path(gate_file) if gate_file else ws.gate_file
