@@ -411,3 +411,20 @@ def test_dagger_refuses_an_adopted_checkpoint_before_anything_runs(world, adopte
                           "--episodes", "2", "--finetune")
     assert code == 2 and err.startswith("Error: checkpoint") and "adopted" in err and err.count("\n") == 1
     assert sorted(p.name for p in (world["ws"] / "reports").iterdir()) == before
+
+
+def test_an_adopted_checkpoint_is_a_rung_of_the_ladder(world, adopted, monkeypatch):
+    monkeypatch.chdir(world["ws"])
+    code, out, err = invoke("ladder", "run", "--release", world["release"], "--processor", world["processor"],
+                            "--stages", "chunked", "--seeds", "1", "--steps", "20", "--batch-size", "8",
+                            "--adopted", adopted["act"]["checkpoint_id"], "--json")
+    assert code in (0, 3), err
+    doc = json.loads(out)
+    assert [r["stage"] for r in doc["rungs"]] == ["chunked", "lerobot_act"]
+    assert doc["rungs"][1]["representative"] == adopted["act"]["checkpoint_id"]
+    ladder = json.loads((world["ws"] / doc["report_path"]).with_name("ladder.json").read_text())
+    assert ladder["stages"] == ["chunked", "lerobot_act"]
+    # a trained checkpoint is not an adopted rung, nor one judged on another release
+    code, _, err = invoke("ladder", "run", "--release", world["release"], "--processor", world["processor"],
+                          "--stages", "chunked", "--adopted", ladder["rungs"][0]["representative"])
+    assert code == 2 and "was trained by ilgate" in err

@@ -69,6 +69,11 @@ def run_cmd(
             help=f"Rollouts per DAgger round of a STAGE+dagger rung (default {DEFAULT_DAGGER_EPISODES}).",
         ),
     ] = None,
+    adopted: Annotated[
+        str | None,
+        typer.Option("--adopted", help="Adopted checkpoint ids (ilgate adopt), comma-separated: each a rung "
+                                       "above the trained ones, named by its --stage."),
+    ] = None,
     gates: Annotated[
         Path | None, typer.Option("--gates", help="Gate file (default: gates/ladder.toml).")
     ] = None,
@@ -110,7 +115,8 @@ def run_cmd(
                      steps=settings.steps, batch_size=settings.batch_size, episodes=settings.episodes,
                      gate_file=gates, keep_going=keep_going, progress=show_progress(),
                      gate_progress=progress_bars(), signing_key=key, parallel=parallel,
-                     dagger_episodes=settings.dagger_episodes)
+                     dagger_episodes=settings.dagger_episodes,
+                     adopted=[a.strip() for a in adopted.split(",") if a.strip()] if adopted else ())
     lines = [f"{out.ladder_id}: approved rung {out.approved_stage or 'none'}", f"verdict: {out.verdict}"]
     lines += [f"  {r.stage:<16} {'promoted' if r.promoted else 'held':<9} {r.reason}" for r in out.rungs]
     lines += [f"ladder report: {out.report_path}"]

@@ -291,7 +291,8 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                episodes: int | None = None, gate_file: Path | None = None, config: dict | None = None,
                keep_going: bool = False, progress: bool = True,
                gate_progress: ProgressFactory = no_progress, signing_key: SigningKey | None = None,
-               parallel: Parallel = SERIAL, dagger_episodes: int = DEFAULT_DAGGER_EPISODES) -> LadderOutcome:
+               parallel: Parallel = SERIAL, dagger_episodes: int = DEFAULT_DAGGER_EPISODES,
+               adopted: Sequence[str] = ()) -> LadderOutcome:
     """Train and gate every (stage, seed); approve rungs in order; write the ladder report.
 
     keep_going: run every gate on every checkpoint (slower; fuller comparison). By default a
@@ -299,8 +300,13 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
     signing_key: signs every decision and the ledger entries of the promotions (as `gate run`).
     parallel: how each gate run spreads its rollouts (wall time only).
     dagger_episodes: rollouts per DAgger round of a ``STAGE+dagger`` rung.
+    adopted: checkpoints trained elsewhere (`ilgate adopt`), each a rung above the trained ones in
+    the order given, named by its ``--stage``. It has the one training seed it was trained with,
+    so its gain interval carries no training-seed variance of its own (the report's seed count
+    says so); it is gated on the same evaluation seeds and promoted by the same rule.
     """
     specs = [parse_rung(s) for s in stages]
+    outside = _adopted_rungs(ws, adopted, release_id, processor_id, stages)
     if len(set(stages)) != len(stages):
         raise UsageError(f"a rung is named twice in {', '.join(stages)}")
     if dagger_episodes < 1:
@@ -314,6 +320,16 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
         train_over["steps"] = steps
     if batch_size is not None:
         train_over["batch_size"] = batch_size
+
+    def gated(stage: str, seed: int, man: CheckpointManifest, journal: str | None) -> SeedRun:
+        outcome = run_gates(load_inputs(ws, man.checkpoint_id, gate_file=gate_file), episodes=episodes,
+                            keep_going=keep_going, progress=gate_progress, record=False,
+                            signing_key=signing_key, parallel=parallel, reuse=True)
+        metrics = {f"{r.gate}.{k}": v for r in outcome.results for k, v in r.metrics.items()
+                   if isinstance(v, (int, float)) and not isinstance(v, bool)}
+        return SeedRun(stage, seed, man.checkpoint_id, outcome.run_id, outcome.decision,
+                       outcome.decision_path, metrics, {r.gate: str(r.status) for r in outcome.results},
+                       _sim_episodes(outcome), _final_val(man), man, _missed(outcome), journal)
 
     runs: dict[str, list[SeedRun]] = {}
     bases = list(dict.fromkeys(spec.stage for spec in specs))  # each stage trained once per seed
@@ -348,28 +364,10 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                                  parallel=parallel)
                 man = read_manifest(ws, out.rounds[-1].checkpoint_id)
                 journal = rel_path(ws.root, out.report_path)
-            outcome = run_gates(load_inputs(ws, man.checkpoint_id, gate_file=gate_file), episodes=episodes,
-                                keep_going=keep_going, progress=gate_progress, record=False,
-                                signing_key=signing_key, parallel=parallel, reuse=True)
-            metrics = {f"{r.gate}.{k}": v for r in outcome.results for k, v in r.metrics.items()
-                       if isinstance(v, (int, float)) and not isinstance(v, bool)}
-            runs[stage].append(
-                SeedRun(
-                    stage,
-                    seed,
-                    man.checkpoint_id,
-                    outcome.run_id,
-                    outcome.decision,
-                    outcome.decision_path,
-                    metrics,
-                    {r.gate: str(r.status) for r in outcome.results},
-                    _sim_episodes(outcome),
-                    _final_val(man),
-                    man,
-                    _missed(outcome),
-                    journal,
-                )
-            )
+            runs[stage].append(gated(stage, seed, man, journal))
+    for man in outside:
+        runs[man.stage] = [gated(man.stage, man.seed, man, None)]
+    stages = [*stages, *(m.stage for m in outside)]
 
     reps = {stage: _representative(runs[stage]) for stage in stages}
     outcomes = {stage: [r.successes for r in runs[stage]] for stage in stages}
@@ -434,6 +432,26 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
     return _write(ws, release_id, processor_id, stages, seeds, train_over, episodes, rungs, approved,
                   final_decision, pairs, checklist, modes, ablation, verdict,
                   dagger_episodes if any(spec.dagger_rounds for spec in specs) else None)
+
+
+def _adopted_rungs(ws: Workspace, ids: Sequence[str], release_id: str, processor_id: str,
+                   stages: Sequence[str]) -> list[CheckpointManifest]:
+    """The adopted checkpoints' manifests, refused unless each was adopted onto this release and
+    processor under a rung name of its own."""
+    out: list[CheckpointManifest] = []
+    for ident in ids:
+        man = read_manifest(ws, ident)
+        if not man.adopted:
+            raise UsageError(f"--adopted {man.checkpoint_id} was trained by ilgate: name its stage in "
+                             "--stages")
+        if (man.release_id, man.processor_id) != (release_id, processor_id):
+            raise UsageError(f"--adopted {man.checkpoint_id} is judged on {man.release_id} / "
+                             f"{man.processor_id}, the ladder on {release_id} / {processor_id}")
+        if man.stage in stages or man.stage in {m.stage for m in out}:
+            raise UsageError(f"--adopted {man.checkpoint_id}'s stage {man.stage!r} names another rung too: "
+                             "adopt it with another --stage")
+        out.append(man)
+    return out
 
 
 def _rung_row(stage: str, seed_runs: list[SeedRun], rep: SeedRun) -> dict[str, Any]:
