@@ -226,11 +226,14 @@ def _origin(facts: FolderFacts, findings: list[FeatureNormalisation], seen: Epis
 
 def _timing(facts: FolderFacts) -> dict[str, Any]:
     """The timing contract from lerobot's own config: ACT executes n_action_steps of its chunk_size;
-    Diffusion returns n_action_steps actions per request and executes them all."""
+    Diffusion denoises ``horizon`` actions from its oldest observation, the K = horizon - n_obs_steps
+    + 1 from the newest on are the chunk (the diffusion rung's K), n_action_steps of them executed."""
     cfg = facts.config
     n_obs = _int(cfg.get("n_obs_steps")) or 1
     h_e = _int(cfg.get("n_action_steps"))
-    k = _int(cfg.get("chunk_size")) if facts.policy_type == "act" else h_e
+    horizon = _int(cfg.get("horizon"))
+    k = (_int(cfg.get("chunk_size")) if facts.policy_type == "act"
+         else horizon - n_obs + 1 if horizon is not None else None)
     coeff = cfg.get("temporal_ensemble_coeff") if facts.policy_type == "act" else None
     if h_e is None or k is None or h_e < 1 or k < h_e:
         raise IntegrityError(f"config.json's chunk_size / n_action_steps ({k}, {h_e}) are not a timing "
