@@ -13,7 +13,7 @@ import argparse
 import importlib
 import sys
 
-HEAVY = ("torch", "lerobot", "robosuite", "mujoco", "scipy", "matplotlib", "pandas", "ray")
+HEAVY = ("torch", "lerobot", "robosuite", "mujoco", "scipy", "matplotlib", "pandas", "ray", "mlflow", "wandb")
 
 
 class _Watch:

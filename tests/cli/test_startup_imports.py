@@ -20,7 +20,7 @@ from ilgate.gates.runner import run_gates
 from ilgate.signing import generate_key, load_signing_key, write_trusted_keys
 from tests.gates.fakes import ladder_text, make_inputs, make_workspace, registry
 
-HEAVY = ("torch", "scipy", "matplotlib", "mujoco", "robosuite", "lerobot")
+HEAVY = ("torch", "scipy", "matplotlib", "mujoco", "robosuite", "lerobot", "mlflow", "wandb")
 
 # Runs the command line as the console script does, then prints its exit code and the heavy
 # modules loaded, as the last line of stdout.

@@ -166,6 +166,16 @@ COMMANDS: dict[str, Command | Group] = {
                 "Write a release's train episodes as a LeRobotDataset v3 (lerobot-train's input: the test "
                 "split never\nseen, train-only meta/stats.json), with its lineage.",
             ),
+            "mlflow": Command(
+                "ilgate.cli.export_runs",
+                "Log a verified gate run or ladder run as MLflow runs (params, metrics, tags, report\n"
+                "files); a second export of the same run writes nothing.",
+            ),
+            "wandb": Command(
+                "ilgate.cli.export_runs",
+                "Write a verified gate run or ladder run as offline W&B runs (`wandb sync` uploads\n"
+                "them); a second export of the same run writes nothing.",
+            ),
         },
     ),
     "keys": Group(

@@ -148,6 +148,9 @@ class Rung(Frozen):
     checkpoints: list[str]
     representative: str  # the checkpoint to promote: lowest final val loss
     seed_decisions: list[str]
+    # Each seed's own gate run, in seed order: what `ilgate export` reads each seed's evidence from
+    # (ladders written before it lack it).
+    seed_runs: list[str] | None = None
     metrics: dict[
         str, dict[str, float | None]
     ]  # "gate.metric" -> mean, ci_low, ci_high (Student t) over seeds
@@ -451,6 +454,7 @@ def _rung_row(stage: str, seed_runs: list[SeedRun], rep: SeedRun) -> dict[str, A
         "checkpoints": [r.checkpoint_id for r in seed_runs],
         "representative": rep.checkpoint_id,
         "seed_decisions": [r.decision for r in seed_runs],
+        "seed_runs": [r.run_id for r in seed_runs],
         "metrics": summary,
         "gate_status": rep.gate_status,
         "own_gates": rep.own_gates,

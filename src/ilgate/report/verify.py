@@ -15,7 +15,9 @@ What it verifies, in order:
    gate file, report, rung, baseline, first approval and rollback target; the rollback target is
    re-derived from the ledger (:func:`ilgate.ledger.rollback_at` the entries before the
    promotion's own; for a reject, an entry of its ladder and task); with ``ledger_head``, that
-   entry must still be in the chain.
+   entry must still be in the chain. With ``require_recorded=False`` (a ladder's seed runs, which
+   the ladder gates unrecorded) an unsealed promotion may be absent, and is then checked as an
+   unrecorded decision: its rollback target against the ledger, its signature at no position.
 4. **Signatures** (with ``trusted_keys``). Only the current decision format, whose statement
    covers every field acted on (ilgate.signing); the statement — for a promotion at its ledger
    position — must carry a valid signature by a trusted key, and so must every signed entry of
@@ -66,6 +68,10 @@ class CheckOptions:
     policy_path: str | None = None  # its name, for messages
     require_baseline: bool = False  # refuse a first approval
     ledger_head: str | None = None  # a head digest the ledger must still contain
+    # False: a promotion may be absent from the ledger, as a ladder's seed runs are (gated with
+    # record=False; the ladder records only the rung it approves). It is then checked as the
+    # unrecorded decision it is: its signature at no ledger position.
+    require_recorded: bool = True
 
 
 @dataclass
@@ -226,13 +232,15 @@ def _rederive(result: CheckResult, d: Decision, report: dict[str, Any], snapshot
         result.problems.append(f"report {d.report.path} is not a report the decision rule can read ({what})")
 
 
-def _check_ledger(result: CheckResult, d: Decision, entries: list[LedgerEntry]) -> None:
+def _check_ledger(result: CheckResult, d: Decision, entries: list[LedgerEntry],
+                  require_recorded: bool = True) -> None:
     p = result.problems
     by_seq = {e.seq: e for e in entries}
     if d.decision == "promote":
         entry = next((e for e in reversed(entries) if e.decision_digest == d.digest), None)
         if entry is None:
-            p.append("the promotion is not recorded in manifests/ledger.jsonl")
+            if require_recorded or d.ledger is not None:  # a seal names a position: it must be there
+                p.append("the promotion is not recorded in manifests/ledger.jsonl")
         else:
             result.entry = entry
             theirs = {"checkpoint_id": entry.checkpoint_id, "release_id": entry.release_id,
@@ -303,8 +311,8 @@ def _check_run_options(result: CheckResult, d: Decision, gate_file: GateFile, po
 
 
 def _check_signature(result: CheckResult, d: Decision, entries: list[LedgerEntry],
-                     trusted: Mapping[str, Ed25519PublicKey]) -> None:
-    if d.decision == "promote" and result.entry is None:
+                     trusted: Mapping[str, Ed25519PublicKey], require_recorded: bool = True) -> None:
+    if d.decision == "promote" and result.entry is None and (d.ledger is not None or require_recorded):
         return  # not recorded: already a problem, and there is no position to verify at
     signature, position = (
         (result.entry.signature, result.entry.position) if result.entry else (d.signature, None)
@@ -372,7 +380,7 @@ def check_decision(decision_path: Path, options: CheckOptions = CheckOptions()) 
         result.notes.append(
             torn.describe(Path("manifests/ledger.jsonl")) + "; the next promotion sets it aside"
         )
-    _check_ledger(result, d, entries)
+    _check_ledger(result, d, entries, options.require_recorded)
     head = options.ledger_head
     if head is not None and head != GENESIS and all(e.digest != head for e in entries):
         p.append(f"manifests/ledger.jsonl does not contain the expected head {head[:12]}…: it was "
@@ -382,7 +390,7 @@ def check_decision(decision_path: Path, options: CheckOptions = CheckOptions()) 
             p.append(f"decision format {d.format} is signed over fewer fields than CI acts on (not its "
                      "first approval, baseline, rollback target, rung or run options): --trusted-keys "
                      f"accepts {FORMAT} only; decide again with `ilgate gate run`")
-        _check_signature(result, d, entries, options.trusted_keys)
+        _check_signature(result, d, entries, options.trusted_keys, options.require_recorded)
     else:
         result.notes.append(UNAUTHENTICATED)
 
