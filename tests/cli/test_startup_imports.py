@@ -54,7 +54,7 @@ def test_importing_the_cli_loads_no_heavy_library():
 
 
 @pytest.mark.parametrize("args", [("--help",), ("gate", "check", "--help"), ("keys", "--help"),
-                                  ("ladder", "status", "--help")])
+                                  ("ladder", "status", "--help"), ("export", "--help")])
 def test_help_loads_no_heavy_library(args):
     out = _probe(*args)
     assert out["exit_code"] == 0 and "Usage: ilgate" in out["output"], out["output"]
