@@ -20,7 +20,7 @@ from ilgate.gates.runner import run_gates
 from ilgate.signing import generate_key, load_signing_key, write_trusted_keys
 from tests.gates.fakes import ladder_text, make_inputs, make_workspace, registry
 
-HEAVY = ("torch", "scipy", "matplotlib", "mujoco", "robosuite", "lerobot")
+HEAVY = ("torch", "scipy", "matplotlib", "mujoco", "robosuite", "lerobot", "mlflow", "wandb")
 
 # Runs the command line as the console script does, then prints its exit code and the heavy
 # modules loaded, as the last line of stdout.
@@ -54,7 +54,7 @@ def test_importing_the_cli_loads_no_heavy_library():
 
 
 @pytest.mark.parametrize("args", [("--help",), ("gate", "check", "--help"), ("keys", "--help"),
-                                  ("ladder", "status", "--help")])
+                                  ("ladder", "status", "--help"), ("export", "--help")])
 def test_help_loads_no_heavy_library(args):
     out = _probe(*args)
     assert out["exit_code"] == 0 and "Usage: ilgate" in out["output"], out["output"]
