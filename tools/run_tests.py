@@ -20,7 +20,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARDS = (
-    ("gates", ["tests/gates", "tests/efficacy", "tests/report", "tests/cli"]),
+    ("gates", ["tests/gates", "tests/efficacy", "tests/report", "tests/cli", "tests/tracking"]),
     ("rest", ["tests/ladder", "tests/policies", "tests/release", "tests/runtime", "tests/sim", "tests/study",
               "tests/train", "tests/test_*.py"]),
 )
