@@ -24,6 +24,8 @@ TINY = {
     "bc": ACT_TINY,
     "chunked": {**ACT_TINY, "chunk_size": 4, "n_action_steps": 2},
     "act": {**ACT_TINY, "chunk_size": 4, "n_action_steps": 2},
+    "diffusion": {"down_dims": [8, 16], "diffusion_step_embed_dim": 8, "n_groups": 4, "horizon": 8,
+                  "n_action_steps": 2, "num_inference_steps": 3},
     "window_mlp": {"d_model": 16, "n_layers": 1, "n_obs_steps": 3},
     "window_bc": {"d_model": 16, "n_layers": 1, "n_heads": 2, "n_obs_steps": 3},
     "latent_forecast": {"d_model": 16, "n_layers": 1, "n_heads": 2, "n_obs_steps": 3, "latent_dim": 8},

@@ -140,21 +140,33 @@ def test_chunk_indices_pad_past_the_episode_end():
                             [False, False, True], [False, True, True]]
 
 
-@pytest.mark.parametrize("chunk_size", [1, 4, 10])
-def test_chunks_equal_lerobot_delta_timestamps(ilgate_source, tmp_path, chunk_size):
+def test_chunk_indices_reach_back_before_the_episode_start():
+    """Diffusion's windows start in the past (first < 0): the first row repeats and is padding."""
+    index, pad = chunk_indices(np.array([0, 3]), np.array([3, 2]), 4, first=-1)
+    assert index.tolist() == [[0, 0, 1, 2], [0, 1, 2, 2], [1, 2, 2, 2], [3, 3, 4, 4], [3, 4, 4, 4]]
+    assert pad.tolist() == [[True, False, False, False], [False, False, False, True],
+                            [False, False, True, True], [True, False, False, True],
+                            [False, False, True, True]]
+
+
+# (first, size): ACT's action chunks (first 0), and Diffusion Policy's observation window
+# (range(1 - H_o, 1)) and action window (range(1 - H_o, 1 - H_o + horizon)) for H_o = 2 and 3.
+@pytest.mark.parametrize("first, chunk_size", [(0, 1), (0, 10), (-1, 16), (-2, 3)])
+def test_chunks_equal_lerobot_delta_timestamps(ilgate_source, tmp_path, first, chunk_size):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     copy = Path(shutil.copytree(ilgate_source, tmp_path / "copy"))  # lerobot may write caches beside the data
     fps = json.loads((copy / "meta" / "info.json").read_text())["fps"]
-    ds = LeRobotDataset(
-        "local/release", root=copy, delta_timestamps={"action": [i / fps for i in range(chunk_size)]}
-    )
-    data = read_frames(copy, ["action"], range(ds.meta.total_episodes))
-    index, is_pad = chunk_indices(data.starts, data.lengths, chunk_size)
-    ours = data.columns["action"][index]  # (N, K, A)
+    deltas = [(first + i) / fps for i in range(chunk_size)]
+    ds = LeRobotDataset("local/release", root=copy,
+                        delta_timestamps={"action": deltas, "observation.state": deltas})
+    data = read_frames(copy, ["action", "observation.state"], range(ds.meta.total_episodes))
+    index, is_pad = chunk_indices(data.starts, data.lengths, chunk_size, first)
     assert len(ds) == len(data)
-    for i in range(len(ds)):
-        item = ds[i]
-        assert np.array_equal(item["action"].numpy(), ours[i]), i
-        assert np.array_equal(item["action_is_pad"].numpy(), is_pad[i]), i
+    for key in ("action", "observation.state"):
+        ours = data.columns[key][index]  # (N, K, D)
+        for i in range(len(ds)):
+            item = ds[i]
+            assert np.array_equal(item[key].numpy(), ours[i]), (key, i)
+            assert np.array_equal(item[f"{key}_is_pad"].numpy(), is_pad[i]), (key, i)
     assert is_pad.any() == (chunk_size > 1)

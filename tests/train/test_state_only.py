@@ -1,9 +1,9 @@
 """State-only datasets train (issue 20): a LeRobot team's SO-100-style dataset, written by lerobot's
 own API (six absolute joint positions in degrees, the gripper a joint, no environment state, no
-camera), frozen, trained as bc, chunked and act, and loaded back to predict chunks.
+camera), frozen, trained as bc, chunked, act and diffusion, and loaded back to predict chunks.
 
-lerobot's ACT needs an environment-state or image input; ilgate feeds it the state as both of its
-inputs, with one normaliser (ilgate.policies.act_family)."""
+lerobot's ACT and Diffusion Policy need an environment-state or image input; ilgate feeds them the
+state as both of their inputs, with one normaliser (ilgate.policies.lerobot_common)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 
 from ilgate.cli import app
 from ilgate.errors import IntegrityError
-from ilgate.policies.act_family import _check_state_copies
+from ilgate.policies.lerobot_common import check_state_copies
 from ilgate.policies.base import OBS_ENV_STATE, OBS_STATE
 from ilgate.policies.checkpoint import load_checkpoint
 from ilgate.processor import freeze_processor
@@ -28,6 +28,10 @@ from ilgate.workspace import init_workspace
 cli = CliRunner()
 ACT_TINY = {"dim_model": 16, "n_heads": 2, "dim_feedforward": 32, "n_encoder_layers": 1,
             "n_vae_encoder_layers": 1, "latent_dim": 4}
+TINY = {"bc": ACT_TINY, "chunked": {**ACT_TINY, "chunk_size": 4, "n_action_steps": 2},
+        "act": {**ACT_TINY, "chunk_size": 4, "n_action_steps": 2},
+        "diffusion": {"down_dims": [8, 16], "diffusion_step_embed_dim": 8, "n_groups": 4, "horizon": 8,
+                      "n_action_steps": 2, "num_inference_steps": 3}}
 
 
 @pytest.fixture(scope="module")
@@ -40,11 +44,11 @@ def so100(tmp_path_factory):
     return ws, release, proc
 
 
-@pytest.mark.parametrize("stage", ["bc", "chunked", "act"])
+@pytest.mark.parametrize("stage", list(TINY))
 def test_a_state_only_dataset_trains_and_predicts(so100, stage, tmp_path, monkeypatch):
     ws, release, proc = so100
     monkeypatch.chdir(ws.root)
-    policy = dict(ACT_TINY) if stage == "bc" else {**ACT_TINY, "chunk_size": 4, "n_action_steps": 2}
+    policy = TINY[stage]
     cfg = tmp_path / "tiny.toml"
     cfg.write_text("[policy]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in policy.items())
                    + "[train]\nsteps = 4\nbatch_size = 8\nval_every = 2\n")
@@ -59,7 +63,9 @@ def test_a_state_only_dataset_trains_and_predicts(so100, stage, tmp_path, monkey
     frames = read_frames(ws.release_dir(release.release_id), ["observation.state"],
                          release.split_episodes("test")[:1])
     chunk = loaded.policy.predict_chunk([{"observation.state": frames.columns["observation.state"][0]}])
-    assert chunk.shape == (policy.get("chunk_size", 1), 6) and np.isfinite(chunk).all()
+    assert chunk.shape == (loaded.manifest.chunk_size, 6) and np.isfinite(chunk).all()
+    # bc: K = 1; chunked and act: K = chunk_size; diffusion: K = horizon - n_obs_steps + 1 = 7.
+    assert loaded.manifest.chunk_size == {"bc": 1, "diffusion": 7}.get(stage, policy.get("chunk_size"))
     # The deployed normaliser is the processor's train-split statistics of the state, for both copies.
     deployed = loaded.policy.normalization()["observation.state"]
     np.testing.assert_allclose(deployed["mean"], np.asarray(proc.stats["observation.state"].mean), rtol=1e-6)
@@ -77,10 +83,10 @@ class _Pipe:
 
 def test_two_copies_with_different_statistics_are_refused():
     same = {"mean": torch.zeros(6), "std": torch.ones(6)}
-    _check_state_copies(_Pipe(same, dict(same)), "checkpoint x")  # identical: accepted
+    check_state_copies(_Pipe(same, dict(same)), "checkpoint x")  # identical: accepted
     other = {"mean": torch.zeros(6), "std": torch.full((6,), 2.0)}
     with pytest.raises(IntegrityError, match="must normalise its two copies of the state"):
-        _check_state_copies(_Pipe(same, other), "checkpoint x")
+        check_state_copies(_Pipe(same, other), "checkpoint x")
 
 
 def test_a_release_without_a_robot_card_is_refused_before_a_chunk_runs(so100, tmp_path, monkeypatch):

@@ -5,12 +5,14 @@ Adding a rung = one module with a Stage and one line here. The order is the ladd
 
 from ilgate.policies.act_family import ACT, BC, CHUNKED
 from ilgate.policies.base import Stage
+from ilgate.policies.diffusion import DIFFUSION
 from ilgate.policies.window_family import LATENT_FORECAST, WINDOW_BC, WINDOW_MLP
 
 REGISTRY: dict[str, Stage] = {
     "bc": BC,
     "chunked": CHUNKED,
     "act": ACT,
+    "diffusion": DIFFUSION,
     "window_mlp": WINDOW_MLP,
     "window_bc": WINDOW_BC,
     "latent_forecast": LATENT_FORECAST,

@@ -14,20 +14,14 @@ per-type table (STATE, ENV, ACTION). lerobot's ACT default has no ENV entry, so 
 would feed `observation.environment_state` unnormalised; ilgate fills it in.
 
 **State-only datasets** (the commonest LeRobotDataset: joint positions, no object state, no
-camera). lerobot's ACT refuses a config with neither an image nor an environment-state input
-(``ACTConfig.validate_features``), so the state vector is fed to it twice: as its robot-state
-token and as its environment-state token, both normalised with the same train-split statistics
-of that one column. It costs one encoder token; nothing else changes, and the checkpoint's
-config says so (both features have the state's shape). Loading checks the two copies'
-statistics are identical, so the normaliser the offline gate verifies is the one that runs.
+camera): lerobot's ACT refuses a config with neither an image nor an environment-state input
+(``ACTConfig.validate_features``), so the state vector is fed to it twice, as its robot-state
+token and as its environment-state token (one encoder token more; nothing else changes). The
+rule and its load-time check are shared with the diffusion rung: :mod:`ilgate.policies.lerobot_common`.
 """
 
 from __future__ import annotations
 
-import contextlib
-import json
-import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +29,7 @@ import numpy as np
 import torch
 from pydantic import Field, model_validator
 
-from ilgate.errors import ConfigError, IntegrityError
+from ilgate.errors import ConfigError
 from ilgate.policies.base import (
     ACTION,
     ACTION_IS_PAD,
@@ -47,19 +41,19 @@ from ilgate.policies.base import (
     Stats,
     Timing,
     TrainablePolicy,
-    as_numpy,
     pipeline_stats,
     require_fields,
 )
-from ilgate.policies.safe_load import check_policy_config, check_processor_files, loading
+from ilgate.policies.lerobot_common import (
+    config_fields,
+    load_folder,
+    normalised_columns,
+    observation_inputs,
+    save_folder,
+    with_env_stats,
+)
 from ilgate.release.frames import EpisodeArrays, chunk_indices
 from ilgate.verdicts import Frozen
-
-_NORM_MODES = {"mean_std": "MEAN_STD", "min_max": "MIN_MAX", "identity": "IDENTITY"}
-# What ilgate's ACT checkpoints contain: low-dimensional inputs only, so lerobot never builds a
-# vision backbone (a config naming one would make it call torchvision and reach for weights).
-_FEATURE_TYPES = {"input_features": {"STATE", "ENV"}, "output_features": {"ACTION"}}
-
 
 class ActPolicyConfig(Frozen):
     """The ACT fields ilgate sets; every other ACTConfig field keeps lerobot's default."""
@@ -109,41 +103,9 @@ class ActPolicyConfig(Frozen):
 
 
 def _lerobot_config(cfg: ActPolicyConfig, layout: FeatureLayout, device: str):
-    from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature
     from lerobot.policies.act.configuration_act import ACTConfig
 
-    env_key = _env_source(layout)
-    extra = sorted(set(layout.observation_keys) - {layout.state_key, env_key})
-    if extra:
-        raise ConfigError(f"lerobot's ACT takes one state and one environment-state vector; "
-                          f"the processor also lists {extra}")
-
-    def mode(key: str) -> NormalizationMode:
-        rule = layout.normalization.get(key, "mean_std")
-        if rule not in _NORM_MODES:
-            raise ConfigError(f"normalization of {key!r} must be one of {sorted(_NORM_MODES)}, got {rule!r}")
-        return NormalizationMode(_NORM_MODES[rule])
-
-    return ACTConfig(
-        input_features={
-            OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(layout.dims[layout.state_key],)),
-            OBS_ENV_STATE: PolicyFeature(type=FeatureType.ENV, shape=(layout.dims[env_key],)),
-        },
-        output_features={ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(layout.action_dim,))},
-        normalization_mapping={"STATE": mode(layout.state_key), "ENV": mode(env_key),
-                               "ACTION": mode(layout.action_key)},
-        device=device,
-        push_to_hub=False,
-        pretrained_backbone_weights=None,  # no images; never reach for the network
-        **cfg.model_dump(),
-    )
-
-
-@contextlib.contextmanager
-def _quiet_stdout():
-    """lerobot prints "Loading weights from local directory" on stdout; keep stdout for --json."""
-    with contextlib.redirect_stdout(sys.stderr):
-        yield
+    return ACTConfig(**config_fields(layout, device), **cfg.model_dump())
 
 
 class ChunkSource:
@@ -166,29 +128,6 @@ class ChunkSource:
         }
 
 
-def _env_source(layout: FeatureLayout) -> str:
-    """The release column fed as ACT's environment state: its own, or the state (state-only)."""
-    return layout.env_state_key if layout.env_state_key is not None else layout.state_key
-
-
-def with_env_stats(stats: Stats, layout: FeatureLayout) -> Stats:
-    """``stats`` with ACT's environment-state entry, the state's own when the layout has none."""
-    if layout.env_state_key is not None or OBS_ENV_STATE in stats or OBS_STATE not in stats:
-        return stats
-    return {**stats, OBS_ENV_STATE: stats[OBS_STATE]}
-
-
-def _inputs(columns: dict[str, Any], layout: FeatureLayout, to_tensor) -> dict[str, torch.Tensor]:
-    """ACT's two observation inputs from release columns (the state twice, state-only)."""
-    state = to_tensor(columns, layout.state_key)
-    env = state if layout.env_state_key is None else to_tensor(columns, layout.env_state_key)
-    return {OBS_STATE: state, OBS_ENV_STATE: env}
-
-
-def _to_lerobot(obs: dict[str, Any], layout: FeatureLayout) -> dict[str, torch.Tensor]:
-    return _inputs(obs, layout, lambda c, k: torch.from_numpy(as_numpy(c, k, layout.dims[k])))
-
-
 class ActTrainable(TrainablePolicy):
     def __init__(self, cfg: ActPolicyConfig, layout: FeatureLayout, stats: Stats, device: str):
         from lerobot.policies.act.modeling_act import ACTPolicy
@@ -201,18 +140,11 @@ class ActTrainable(TrainablePolicy):
                                                        dataset_stats=with_env_stats(stats, layout))
 
     def batches(self, data: EpisodeArrays) -> ChunkSource:
-        lay = self.layout
-        raw = {**_inputs(data.columns, lay, lambda c, k: torch.from_numpy(c[k])),
-               ACTION: torch.from_numpy(data.columns[lay.action_key])}
-        # The processor normalises element-wise, so normalising every frame once equals
-        # normalising each gathered batch (bit for bit) and saves the per-step pipeline cost.
-        with torch.no_grad():
-            norm = self.pre(raw)
+        norm = normalised_columns(self.pre, data, self.layout)
         index, is_pad = chunk_indices(data.starts, data.lengths, self.lerobot_cfg.chunk_size)
         device = self.lerobot_cfg.device
-        return ChunkSource(norm[OBS_STATE].contiguous(), norm[OBS_ENV_STATE].contiguous(),
-                           norm[ACTION].contiguous(), torch.from_numpy(index).to(device),
-                           torch.from_numpy(is_pad).to(device))
+        return ChunkSource(norm[OBS_STATE], norm[OBS_ENV_STATE], norm[ACTION],
+                           torch.from_numpy(index).to(device), torch.from_numpy(is_pad).to(device))
 
     def loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         loss, parts = self.policy.forward(batch)  # parts: l1_loss (+ kld_loss with the VAE)
@@ -222,9 +154,7 @@ class ActTrainable(TrainablePolicy):
         return ActInference(self.policy, self.pre, self.post, self.layout)
 
     def save(self, folder: Path) -> None:
-        self.policy.save_pretrained(folder)
-        self.pre.save_pretrained(folder)
-        self.post.save_pretrained(folder)
+        save_folder(folder, self.policy, self.pre, self.post)
 
 
 class ActInference(InferencePolicy):
@@ -238,26 +168,8 @@ class ActInference(InferencePolicy):
     @classmethod
     def from_folder(cls, folder: Path, layout: FeatureLayout, device: str = "cpu") -> ActInference:
         from lerobot.policies.act.modeling_act import ACTPolicy
-        from lerobot.policies.factory import make_pre_post_processors
 
-        what = f"checkpoint {folder.name}"
-        # Untrusted input: what the folder names is checked before any lerobot loader sees it.
-        raw = check_policy_config(folder, what, frozenset({"act"}))
-        _check_config(raw, what)
-        check_processor_files(folder, what)
-        with _quiet_stdout():
-            with loading(what, "config.json"):
-                cfg = _parse_config(raw)
-            cfg.device = device
-            with loading(what, "model.safetensors"):
-                policy = ACTPolicy.from_pretrained(folder, config=cfg, strict=True, local_files_only=True)
-            with loading(what, "its processor files"):
-                pre, post = make_pre_post_processors(
-                    cfg, pretrained_path=str(folder),
-                    preprocessor_overrides={"device_processor": {"device": device}})
-        if layout.env_state_key is None:
-            _check_state_copies(pre, what)
-        return cls(policy, pre, post, layout)
+        return cls(*load_folder(folder, ACTPolicy, layout, device), layout)
 
     def normalization(self) -> dict[str, dict[str, np.ndarray]]:
         return pipeline_stats((self.pre, self.post), self.layout)
@@ -266,7 +178,7 @@ class ActInference(InferencePolicy):
         self.policy.reset()
 
     def _batch(self, obs: dict[str, Any]) -> dict[str, torch.Tensor]:
-        return self.pre(_to_lerobot(obs, self.layout))  # (1, D) each, normalised
+        return self.pre(observation_inputs([obs], self.layout))  # (1, D) each, normalised
 
     @torch.no_grad()
     def predict_chunk(self, history: list[dict[str, np.ndarray]]) -> np.ndarray:
@@ -296,50 +208,6 @@ class ActInference(InferencePolicy):
         return self.post(action)[0].numpy()  # (A,)
 
 
-def _check_state_copies(pre, what: str) -> None:
-    """A state-only checkpoint feeds the state as both ACT inputs: one normaliser for both."""
-    found: dict[str, dict[str, np.ndarray]] = {}
-    for step in getattr(pre, "steps", ()):
-        for key, stats in (getattr(step, "stats", None) or {}).items():
-            if key in (OBS_STATE, OBS_ENV_STATE) and isinstance(stats, dict):
-                found[key] = {k: np.asarray(v, dtype=np.float64).reshape(-1) for k, v in stats.items()}
-    a, b = found.get(OBS_STATE), found.get(OBS_ENV_STATE)
-    if a is None or b is None or a.keys() != b.keys() or not all(np.array_equal(a[k], b[k]) for k in a):
-        raise IntegrityError(f"{what}: a state-only checkpoint must normalise its two copies of the state "
-                             "(robot state, environment state) with the same statistics")
-
-
-def _parse_config(raw: dict[str, Any]):
-    """lerobot's ACTConfig from a checked config.json, parsed as `PreTrainedConfig.from_pretrained` does.
-
-    lerobot's loader writes the config less its "type" to a NamedTemporaryFile(delete=False) for
-    draccus and never removes it: one file left in the temp folder per checkpoint load (thousands
-    over a test suite or a long gate run). The same parse, from a folder that is removed after.
-    """
-    import draccus
-    from lerobot.policies.act.configuration_act import ACTConfig
-
-    body = {k: v for k, v in raw.items() if k != "type"}
-    with tempfile.TemporaryDirectory(prefix="ilgate-config-") as tmp:
-        path = Path(tmp) / "config.json"
-        path.write_text(json.dumps(body))
-        with draccus.config_type("json"):
-            return draccus.parse(ACTConfig, str(path), args=[])
-
-
-def _check_config(cfg: dict[str, Any], what: str) -> None:
-    """Refuse an ACT config.json that would make lerobot build or fetch more than ilgate trains."""
-    for key, allowed in _FEATURE_TYPES.items():
-        features = cfg.get(key)
-        if not isinstance(features, dict) or not all(
-                isinstance(f, dict) and f.get("type") in allowed for f in features.values()):
-            raise IntegrityError(f"{what}: config.json {key} must be {'/'.join(sorted(allowed))} features, "
-                                 f"got {str(features)[:120]}")
-    if cfg.get("pretrained_backbone_weights") is not None or cfg.get("use_peft"):
-        raise IntegrityError(f"{what}: config.json asks for pretrained backbone weights or PEFT adapters, "
-                             "which ilgate does not load")
-
-
 class ActStage(Stage):
     """An ACT rung: lerobot's ACT with some fields fixed by the rung's definition."""
 
@@ -363,6 +231,12 @@ class ActStage(Stage):
         return Timing(n_obs_steps=1, chunk_size=cfg.chunk_size, n_action_steps=cfg.n_action_steps,
                       aggregation="temporal_ensemble" if ensemble else "none",
                       temporal_ensemble_coeff=cfg.temporal_ensemble_coeff)
+
+    def limitations(self, cfg: ActPolicyConfig) -> list[str]:
+        notes = ["lerobot 0.6.1's ACT conditions on one observation (n_obs_steps=1)"]
+        if cfg.use_vae:
+            notes.append("validation loss uses the prior latent z=0, as at inference; KL is a training-only term")
+        return notes
 
     def build(self, cfg: ActPolicyConfig, layout: FeatureLayout, stats: Stats, device: str) -> ActTrainable:
         return ActTrainable(cfg, layout, stats, device)

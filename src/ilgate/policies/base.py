@@ -157,7 +157,7 @@ class Stage(ABC):
     """One rung of the ladder: a registry entry."""
 
     name: str
-    family: str  # "lerobot.act" | "ilgate.window"
+    family: str  # "lerobot.act" | "lerobot.diffusion" | "ilgate.window"
     # Training fields this family changes from TrainConfig's defaults (never steps or batch
     # size: every rung gets the same budget).
     train_defaults: dict[str, Any] = {}
@@ -168,6 +168,10 @@ class Stage(ABC):
 
     @abstractmethod
     def timing(self, cfg: BaseModel) -> Timing: ...
+
+    def limitations(self, cfg: BaseModel) -> list[str]:
+        """What a checkpoint of this rung cannot do or claim, in words (its manifest lists them)."""
+        return []
 
     @abstractmethod
     def build(self, cfg: BaseModel, layout: FeatureLayout, stats: Stats, device: str) -> TrainablePolicy:

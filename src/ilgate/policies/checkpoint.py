@@ -9,9 +9,9 @@ dirty flag are recorded as provenance: all three outside the hash (format /2), s
 README, committed or not, leaves every id as it was. Same release, processor, config and seed on
 the same machine kind → same id. Format /1 manifests (which hashed the commit) still verify.
 
-Layout: ``ws.checkpoint_dir(id)/`` holds the policy as its family saves it (for the ACT rungs
-lerobot's `save_pretrained`: config.json, model.safetensors, policy_pre/postprocessor JSON and
-one safetensors file per stateful step); ``manifests/checkpoints/<id>.json`` is the manifest.
+Layout: ``ws.checkpoint_dir(id)/`` holds the policy as its family saves it (for the ACT and
+diffusion rungs lerobot's `save_pretrained`: config.json, model.safetensors, policy_pre/postprocessor
+JSON and one safetensors file per stateful step); ``manifests/checkpoints/<id>.json`` is the manifest.
 Loading checks the manifest's own digest and every file's sha256 before any byte is parsed,
 and never unpickles.
 
@@ -123,7 +123,7 @@ class CheckpointManifest(Frozen):
     release_id: str
     processor_id: str
     stage: str = Field(description="registry name of the rung")
-    family: str = Field(description="lerobot.act | ilgate.window")
+    family: str = Field(description="lerobot.act | lerobot.diffusion | ilgate.window")
     policy_config: dict[str, Any] = Field(description="the stage's full policy config, defaults filled in")
     train_config: dict[str, Any] = Field(description="the full TrainConfig")
     seed: int

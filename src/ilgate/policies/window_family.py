@@ -222,6 +222,9 @@ class WindowStage(Stage):
         return Timing(n_obs_steps=cfg.n_obs_steps, chunk_size=1, n_action_steps=1,
                       aggregation="none", temporal_ensemble_coeff=None)
 
+    def limitations(self, cfg: BaseModel) -> list[str]:
+        return ["predicts one action per step (chunk_size = n_action_steps = 1)"]
+
     def build(self, cfg: BaseModel, layout: FeatureLayout, stats: Stats, device: str) -> WindowTrainable:
         return WindowTrainable(self, cfg, layout, stats, device)
 

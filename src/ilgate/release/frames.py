@@ -141,15 +141,19 @@ def _column(table: pa.Table, name: str, source: Path) -> np.ndarray:
     return col.to_numpy(zero_copy_only=False).astype(np.float32, copy=False).reshape(-1, 1)
 
 
-def chunk_indices(starts: np.ndarray, lengths: np.ndarray, chunk_size: int) -> tuple[np.ndarray, np.ndarray]:
-    """Rows of every frame's action chunk and its padding flags (lerobot's delta_timestamps rule).
+def chunk_indices(starts: np.ndarray, lengths: np.ndarray, chunk_size: int,
+                  first: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of every frame's chunk and its padding flags (lerobot's delta_timestamps rule).
 
-    starts, lengths: (E,) of an :class:`EpisodeArrays`. Returns index (N, K): the row of action
-    t+j clamped to the episode's last row (the last action repeats), and is_pad (N, K): True
-    where t+j lies past the episode's end.
+    starts, lengths: (E,) of an :class:`EpisodeArrays`. The chunk of frame t is rows
+    t+first .. t+first+chunk_size-1 (``first`` < 0 reaches into the past: lerobot's delta indices
+    ``range(first, first + chunk_size)``). Returns index (N, K): each row clamped to the frame's
+    episode (before its start the first row repeats, past its end the last), and is_pad (N, K):
+    True where the row lies outside the episode.
     """
     episode = np.repeat(np.arange(len(lengths)), lengths)  # (N,)
     row = np.arange(int(lengths.sum()))  # (N,)
-    last = (starts + lengths - 1)[episode]  # (N,)
-    wanted = row[:, None] + np.arange(chunk_size)[None, :]  # (N, K)
-    return np.minimum(wanted, last[:, None]), wanted > last[:, None]
+    start = starts[episode][:, None]  # (N, 1)
+    last = (starts + lengths - 1)[episode][:, None]  # (N, 1)
+    wanted = row[:, None] + first + np.arange(chunk_size)[None, :]  # (N, K)
+    return np.clip(wanted, start, last), (wanted < start) | (wanted > last)

@@ -143,14 +143,7 @@ def _limitations(
             f"{tcfg.batch_size} frames, gradients averaged): repeatable with {world_size} replicas, not "
             "bit-identical to another replica count (loss shares, reduction order and dropout masks differ)"
         )
-    if stage.family == "lerobot.act":
-        notes.append("lerobot 0.6.1's ACT conditions on one observation (n_obs_steps=1)")
-        if getattr(policy_cfg, "use_vae", False):
-            notes.append(
-                "validation loss uses the prior latent z=0, as at inference; KL is a training-only term"
-            )
-    else:
-        notes.append("predicts one action per step (chunk_size = n_action_steps = 1)")
+    notes += stage.limitations(policy_cfg)
     if not has_val:
         notes.append("the release has no val split: no validation curve")
     if tcfg.device != "cpu":
