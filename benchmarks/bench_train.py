@@ -31,6 +31,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 BATCH = 16
@@ -71,47 +72,49 @@ def make_release(root: Path, episodes: int) -> tuple[str, str, Path]:
     return release.release_id, proc.processor_id, ws.release_dir(release.release_id)
 
 
-def ilgate_cmd(release: str, proc: str, config: Path, steps: int) -> list[str]:
-    return [
-        sys.executable,
-        "-m",
-        "ilgate",
-        "train",
-        "--stage",
-        "act",
-        "--release",
-        release,
-        "--processor",
-        proc,
-        "--config",
-        str(config),
-        "--steps",
-        str(steps),
-        "--batch-size",
-        str(BATCH),
-        "--fresh",
-        "--no-progress",
-        "--json",
-    ]
+def ilgate_cmd(release: str, proc: str, config: Path, steps: int, stage: str = "act",
+               batch: int = BATCH) -> list[str]:
+    return [sys.executable, "-m", "ilgate", "train", "--stage", stage, "--release", release,
+            "--processor", proc, "--config", str(config), "--steps", str(steps), "--batch-size", str(batch),
+            "--fresh", "--no-progress", "--json"]
 
 
-def lerobot_cmd(dataset: Path, out: Path, steps: int) -> list[str]:
+def lerobot_cmd(dataset: Path, out: Path, steps: int, policy: str = "act", network: dict | None = None,
+                batch: int = BATCH) -> list[str]:
     exe = Path(sys.executable).with_name("lerobot-train")
-    return [str(exe), "--dataset.repo_id=local/bench", f"--dataset.root={dataset}", "--policy.type=act",
-            *(f"--policy.{k}={v}" for k, v in NETWORK.items()), "--policy.push_to_hub=false",
-            "--policy.device=cpu", "--wandb.enable=false", f"--steps={steps}", f"--batch_size={BATCH}",
+    network = NETWORK if network is None else network
+    return [str(exe), "--dataset.repo_id=local/bench", f"--dataset.root={dataset}", f"--policy.type={policy}",
+            *(f"--policy.{k}={v}" for k, v in network.items()), "--policy.push_to_hub=false",
+            "--policy.device=cpu", "--wandb.enable=false", f"--steps={steps}", f"--batch_size={batch}",
             "--num_workers=0", "--env_eval_freq=0", f"--output_dir={out}"]
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--short", type=int, default=50)
-    ap.add_argument("--long", type=int, default=350)
+def arguments(doc: str, short: int, long: int, threads: str) -> argparse.ArgumentParser:
+    """The options both training benchmarks take (bench_diffusion.py adds --batch)."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--short", type=int, default=short)
+    ap.add_argument("--long", type=int, default=long)
     ap.add_argument("--episodes", type=int, default=30)
     ap.add_argument("--repeats", type=int, default=1)
-    ap.add_argument("--threads", default="1,2", help="comma-separated torch thread counts")
+    ap.add_argument("--threads", default=threads, help="comma-separated torch thread counts")
     ap.add_argument("--json", action="store_true")
-    args = ap.parse_args()
+    return ap
+
+
+def print_rates(results: list[dict]) -> None:
+    for r in results:
+        if "unreliable" in r:
+            print(f"{r['threads']} thread(s): {r['unreliable']}")
+            continue
+        print(
+            f"{r['threads']} thread(s): ilgate train {r['steps_per_s']['ilgate']:.2f} steps/s, lerobot-train "
+            f"{r['steps_per_s']['lerobot']:.2f} steps/s, ratio {r['ratio_ilgate_over_lerobot']:.2f} (target "
+            ">= 1.0)"
+        )
+
+
+def main() -> None:
+    args = arguments(__doc__, 50, 350, "1,2").parse_args()
 
     with tempfile.TemporaryDirectory(prefix="bench_train_") as tmp:
         tmp = Path(tmp)
@@ -125,7 +128,9 @@ def main() -> None:
                               + "n_heads = 8\ndim_feedforward = 3200\nn_encoder_layers = 4\n"
                               "n_vae_encoder_layers = 4\nlatent_dim = 32\n"  # lerobot's ACT defaults
                               f"[train]\nnum_threads = {threads}\n")
-            results.append(measure(args, tmp, release, proc, dataset, config, threads))
+            results.append(measure(
+                args, tmp, threads, lambda steps, cfg=config: ilgate_cmd(release, proc, cfg, steps),
+                lambda steps, out: lerobot_cmd(dataset, out, steps)))
             # On stderr at once: survives a later kill.
             print(json.dumps(results[-1], sort_keys=True), file=sys.stderr, flush=True)
         frames = json.loads((release_dir / "meta" / "info.json").read_text())["total_frames"]
@@ -140,19 +145,17 @@ def main() -> None:
     if args.json:
         print(json.dumps(result, indent=2, sort_keys=True))
         return
-    for r in results:
-        if "unreliable" in r:
-            print(f"{r['threads']} thread(s): {r['unreliable']}")
-            continue
-        print(
-            f"{r['threads']} thread(s): ilgate train {r['steps_per_s']['ilgate']:.2f} steps/s, lerobot-train "
-            f"{r['steps_per_s']['lerobot']:.2f} steps/s, ratio {r['ratio_ilgate_over_lerobot']:.2f} (target "
-            ">= 1.0)"
-        )
+    print_rates(results)
     print(f"batch {BATCH}, {frames} frames, load average after {result['load_average_after']}")
 
 
-def measure(args, tmp: Path, release: str, proc: str, dataset: Path, config: Path, threads: int) -> dict:
+def measure(args, tmp: Path, threads: int, ilgate: Callable[[int], list[str]],
+            lerobot: Callable[[int, Path], list[str]]) -> dict:
+    """Both tools' steady-state steps/s by differencing ``args.short`` and ``args.long`` steps.
+
+    ``ilgate(steps)`` runs in the workspace at ``tmp / "ws"`` and prints its --json line;
+    ``lerobot(steps, out)`` writes into a fresh ``out``. Shared with bench_diffusion.py.
+    """
     from ilgate.policies.checkpoint import read_manifest
     from ilgate.workspace import find_workspace
 
@@ -161,12 +164,10 @@ def measure(args, tmp: Path, release: str, proc: str, dataset: Path, config: Pat
     for rep in range(args.repeats):
         walls: dict[str, dict[int, float]] = {"ilgate": {}, "lerobot": {}}
         for steps in (args.short, args.long):
-            walls["ilgate"][steps], out = _timed(
-                ilgate_cmd(release, proc, config, steps), tmp / "ws", threads
-            )
+            walls["ilgate"][steps], out = _timed(ilgate(steps), tmp / "ws", threads)
             ckpt = json.loads(out.strip().splitlines()[-1])["checkpoint_id"]
             out_dir = tmp / f"lerobot_out_{threads}_{rep}_{steps}"
-            walls["lerobot"][steps], _ = _timed(lerobot_cmd(dataset, out_dir, steps), tmp, threads)
+            walls["lerobot"][steps], _ = _timed(lerobot(steps, out_dir), tmp, threads)
         runs.append(walls)
     manifest = read_manifest(find_workspace(tmp / "ws"), ckpt)
     # A long run that took no longer than the short one means other load swamped the measurement.

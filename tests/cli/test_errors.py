@@ -95,7 +95,8 @@ def test_train_unknown_stage(cli, ws):
     assert_error(
         cli("train", "--stage", "nope", "--release", "rel-x", "--processor", "proc-x"),
         2,
-        "--stage must be one of bc, chunked, act, window_mlp, window_bc, latent_forecast, got 'nope'",
+        "--stage must be one of bc, chunked, act, diffusion, window_mlp, window_bc, latent_forecast, got "
+        "'nope'",
     )
 
 

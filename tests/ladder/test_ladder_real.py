@@ -1,8 +1,8 @@
 """Every registered rung, tiny but real, through training and the whole default gate ladder.
 
-Real scripted Lift data, a real frozen release and processor, real lerobot ACT / ilgate window
-networks, real robosuite rollouts; sizes are cut (20 training steps, one short episode per
-rollout gate, a 2 x 1 fault grid) so this runs in about a minute. The promotion *rule* is
+Real scripted Lift data, a real frozen release and processor, real lerobot ACT and diffusion /
+ilgate window networks, real robosuite rollouts; sizes are cut (20 training steps, one short
+episode per rollout gate, a 2 x 1 fault grid) so this runs in about a minute. The promotion *rule* is
 tested in test_ladder_rule.py; here the point is that each rung obeys the policy interface
 every gate relies on and that the ladder report comes out whole.
 """
@@ -22,6 +22,7 @@ TINY_POLICY = {
     "chunked": {"dim_model": 16, "n_heads": 2, "dim_feedforward": 32, "n_encoder_layers": 1},
     "act": {"dim_model": 16, "n_heads": 2, "dim_feedforward": 32, "n_encoder_layers": 1,
             "n_vae_encoder_layers": 1},
+    "diffusion": {"down_dims": [16, 32], "diffusion_step_embed_dim": 16, "num_inference_steps": 3},
 }
 
 

@@ -10,6 +10,7 @@ from ilgate.ladder.presets import (
     DEFAULT_SEEDS,
     DEFAULT_STAGES,
     DEFAULTS,
+    PRESET_STAGES,
     PRESETS,
     LadderSettings,
     check_task,
@@ -31,8 +32,14 @@ def test_nothing_given_and_no_preset_is_the_defaults():
 
 def test_a_preset_fills_what_is_not_given():
     assert resolve_settings(ladder_preset("lift")) == LadderSettings(
-        stages=DEFAULT_STAGES, seeds=3, steps=6000, batch_size=64, episodes=100, dagger_episodes=20)
+        stages=PRESET_STAGES, seeds=3, steps=6000, batch_size=64, episodes=100, dagger_episodes=20)
     assert resolve_settings(ladder_preset("square")).steps == 30000
+
+
+def test_the_full_size_presets_add_diffusion_after_act():
+    assert PRESET_STAGES == ("bc", "chunked", "act", "diffusion", "latent_forecast")
+    assert all(PRESETS[p].stages == PRESET_STAGES for p in ("lift", "square"))
+    assert "diffusion" not in DEFAULT_STAGES  # the demo's ladder stays within its 15 minutes
 
 
 @pytest.mark.parametrize("preset", [None, *PRESETS])

@@ -87,8 +87,8 @@ BAD = {
     "broken config.json": (write("config.json", b"{broken"), "config.json is not valid JSON"),
     "config.json a list": (write("config.json", b"[1]"), "config.json is not an object"),
     "another policy type": (
-        edit_json("config.json", lambda d: d.update(type="diffusion")),
-        "config.json names policy type 'diffusion' which ilgate does not load",
+        edit_json("config.json", lambda d: d.update(type="vqbet")),
+        "config.json names policy type 'vqbet' which ilgate does not load",
     ),
     "a field of the wrong type": (
         edit_json("config.json", lambda d: d.update(dim_model="x")),

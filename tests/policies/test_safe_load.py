@@ -64,9 +64,9 @@ def test_malformed_processor_json(tmp_path, content, needle):
 
 
 def test_config_type_must_be_known(tmp_path):
-    with pytest.raises(IntegrityError, match="policy type 'diffusion' which ilgate does not load"):
+    with pytest.raises(IntegrityError, match="policy type 'vqbet' which ilgate does not load"):
         check_policy_config(
-            _folder(tmp_path, cfg={"type": "diffusion"}), "checkpoint ckpt-x", frozenset({"act"})
+            _folder(tmp_path, cfg={"type": "vqbet"}), "checkpoint ckpt-x", frozenset({"act"})
         )
     with pytest.raises(IntegrityError, match="not an object"):
         check_policy_config(_folder(tmp_path, cfg=[1]), "checkpoint ckpt-x", frozenset({"act"}))

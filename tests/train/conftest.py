@@ -15,12 +15,16 @@ SPLIT = SplitRequest(split_by=("operator",), val={"operator": ("op_b",)}, test={
 ACT_TINY = {"dim_model": 16, "n_heads": 2, "dim_feedforward": 32, "n_encoder_layers": 1,
             "n_vae_encoder_layers": 1, "latent_dim": 4}
 WINDOW_TINY = {"d_model": 16, "n_layers": 1, "n_heads": 2, "n_obs_steps": 3}
+DIFFUSION_TINY = {"down_dims": [8, 16], "diffusion_step_embed_dim": 8, "n_groups": 4, "horizon": 8,
+                  "n_action_steps": 2, "num_inference_steps": 3}
 TINY_TRAIN = {"steps": 6, "batch_size": 8, "val_every": 3}
 
 
 def tiny_config(stage: str, **train) -> dict:
     if stage in ("bc", "chunked", "act"):
         policy = dict(ACT_TINY) if stage == "bc" else {**ACT_TINY, "chunk_size": 4, "n_action_steps": 2}
+    elif stage == "diffusion":
+        policy = dict(DIFFUSION_TINY)
     else:
         policy = dict(WINDOW_TINY, **({"latent_dim": 8} if stage == "latent_forecast" else {}))
     return {"policy": policy, "train": {**TINY_TRAIN, **train}}

@@ -54,12 +54,12 @@ def test_prefixes_resolve(run, tiny_release, tmp_path):
 
 
 def test_unknown_stage_is_a_usage_error(run, tiny_release):
-    result = run("train", "--stage", "diffusion", "--release", tiny_release.release_id,
+    result = run("train", "--stage", "vqbet", "--release", tiny_release.release_id,
                  "--processor", tiny_release.processor_id)
     assert result.exit_code == 2
     assert (
-        "Error: --stage must be one of bc, chunked, act, window_mlp, window_bc, latent_forecast, got "
-        "'diffusion'"
+        "Error: --stage must be one of bc, chunked, act, diffusion, window_mlp, window_bc, latent_forecast, "
+        "got 'vqbet'"
         in result.stderr
     )
 

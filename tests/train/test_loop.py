@@ -60,7 +60,7 @@ def test_act_records_reconstruction_and_kl_separately(tiny_release):
         assert total == pytest.approx(l1 + kw * kl, rel=1e-5)
 
 
-@pytest.mark.parametrize("stage", ["act", "latent_forecast"])
+@pytest.mark.parametrize("stage", ["act", "diffusion", "latent_forecast"])
 def test_resume_after_interruption_ends_with_the_same_id(tiny_release, stage):
     reference = _train(tiny_release, stage)
 

@@ -16,9 +16,9 @@ from typer.testing import CliRunner
 
 from ilgate.cli import app
 from ilgate.errors import IntegrityError
-from ilgate.policies.lerobot_common import check_state_copies
 from ilgate.policies.base import OBS_ENV_STATE, OBS_STATE
 from ilgate.policies.checkpoint import load_checkpoint
+from ilgate.policies.lerobot_common import check_state_copies
 from ilgate.processor import freeze_processor
 from ilgate.release.frames import read_frames
 from ilgate.release.freeze import FreezeOptions, freeze_dataset

@@ -23,6 +23,10 @@ from ilgate.verdicts import Frozen
 
 # The ladder's defaults, with or without a preset: the one place each is written.
 DEFAULT_STAGES = ("bc", "chunked", "act", "latent_forecast")  # rungs, lowest first
+# The full-size presets' rungs add diffusion after act. Not a default: at the demo's size its
+# training (~2x act's step time) and its denoised chunks (~0.1 s each on one core) would take
+# make demo past its 15 minutes; `--stages` adds it to any run.
+PRESET_STAGES = ("bc", "chunked", "act", "diffusion", "latent_forecast")
 DEFAULT_SEEDS = 3  # training seeds per rung
 DEFAULT_DAGGER_EPISODES = 20  # rollouts per DAgger round of a STAGE+dagger rung
 
@@ -61,11 +65,11 @@ class LadderPreset(Frozen):
 PRESETS: dict[str, LadderPreset] = {
     # Lift at demo size already reaches ~0.8 with chunked (45 episodes, 1,000 steps); 150 episodes
     # and 6,000 steps is the README's full-size budget.
-    "lift": LadderPreset(task="lift", stages=DEFAULT_STAGES, seeds=3, steps=6000, batch_size=64, episodes=100,
+    "lift": LadderPreset(task="lift", stages=PRESET_STAGES, seeds=3, steps=6000, batch_size=64, episodes=100,
                          collect_episodes=150, source="README full-size recipe (issue 10)"),
     # Square: issue 10's measured curve bends at 0.64 with 201 train episodes and 30,000 steps;
     # the preset is the largest budget measured there, with 300 collected episodes.
-    "square": LadderPreset(task="square", stages=DEFAULT_STAGES, seeds=3, steps=30000, batch_size=64,
+    "square": LadderPreset(task="square", stages=PRESET_STAGES, seeds=3, steps=30000, batch_size=64,
                            episodes=100, collect_episodes=300, source="issue 10's largest measured budget"),
 }
 

@@ -55,6 +55,7 @@ from ilgate.policies.lerobot_common import (
 from ilgate.release.frames import EpisodeArrays, chunk_indices
 from ilgate.verdicts import Frozen
 
+
 class ActPolicyConfig(Frozen):
     """The ACT fields ilgate sets; every other ACTConfig field keeps lerobot's default."""
 
@@ -235,7 +236,9 @@ class ActStage(Stage):
     def limitations(self, cfg: ActPolicyConfig) -> list[str]:
         notes = ["lerobot 0.6.1's ACT conditions on one observation (n_obs_steps=1)"]
         if cfg.use_vae:
-            notes.append("validation loss uses the prior latent z=0, as at inference; KL is a training-only term")
+            notes.append(
+                "validation loss uses the prior latent z=0, as at inference; KL is a training-only term"
+            )
         return notes
 
     def build(self, cfg: ActPolicyConfig, layout: FeatureLayout, stats: Stats, device: str) -> ActTrainable:

@@ -110,7 +110,8 @@ class DiffusionPolicyConfig(Frozen):
     kernel_size: int = Field(5, ge=1, description="temporal convolution width (lerobot's default)")
     n_groups: int = Field(8, ge=1, description="GroupNorm groups; must divide every down_dims width")
     diffusion_step_embed_dim: int = Field(64, ge=1, description="noise-level embedding width")
-    use_film_scale_modulation: bool = Field(True, description="FiLM scale as well as bias (lerobot's default)")
+    use_film_scale_modulation: bool = Field(
+        True, description="FiLM scale as well as bias (lerobot's default)")
     do_mask_loss_for_padding: bool = Field(
         False, description="leave padded actions out of the loss (lerobot's and the original's default: no)")
 
@@ -127,8 +128,9 @@ class DiffusionPolicyConfig(Frozen):
                 f"n_obs_steps={self.n_obs_steps}")
         factor = 2 ** len(self.down_dims)
         if self.horizon % factor:
-            raise ValueError(f"horizon must be a multiple of 2 ** len(down_dims) = {factor} (the U-Net halves "
-                             f"it per level), got horizon={self.horizon} and down_dims={list(self.down_dims)}")
+            raise ValueError(f"horizon must be a multiple of 2 ** len(down_dims) = {factor} (the U-Net "
+                             f"halves it per level), got horizon={self.horizon} and "
+                             f"down_dims={list(self.down_dims)}")
         bad = [d for d in self.down_dims if d % self.n_groups]
         if bad:
             raise ValueError(f"n_groups must divide every down_dims width, got n_groups={self.n_groups} and "
@@ -268,7 +270,7 @@ class DiffusionInference(InferencePolicy):
         # generate_actions, less its cut to the first n_action_steps, with the noise from our generator.
         cond = model._prepare_global_conditioning(batch)  # (1, W * (Ds + De))
         self.generator.manual_seed(self.seed)
-        trajectory = model.conditional_sample(1, global_cond=cond, generator=self.generator)  # (1, horizon, A)
+        trajectory = model.conditional_sample(1, global_cond=cond, generator=self.generator)  # (1, T, A)
         chunk = trajectory[:, W - 1:]  # (1, K, A) normalised, from the newest observation's tick
         return self.post(chunk)[0].cpu().numpy()  # (K, A) raw units
 
@@ -287,21 +289,22 @@ class DiffusionStage(Stage):
         require_fields(DiffusionPolicyConfig, overrides, self.name)
         fields = dict(overrides)
         if "clip_sample_range" not in fields:
-            fields["clip_sample_range"] = 1.0 if layout.normalization.get(layout.action_key) == "min_max" else None
+            min_max = layout.normalization.get(layout.action_key) == "min_max"
+            fields["clip_sample_range"] = 1.0 if min_max else None
         try:
             return DiffusionPolicyConfig(**fields)
         except ValueError as exc:
             raise ConfigError(f"stage {self.name!r}: {exc}") from exc
 
     def timing(self, cfg: DiffusionPolicyConfig) -> Timing:
-        return Timing(n_obs_steps=cfg.n_obs_steps, chunk_size=cfg.chunk_size, n_action_steps=cfg.n_action_steps,
-                      aggregation="none", temporal_ensemble_coeff=None)
+        return Timing(n_obs_steps=cfg.n_obs_steps, chunk_size=cfg.chunk_size,
+                      n_action_steps=cfg.n_action_steps, aggregation="none", temporal_ensemble_coeff=None)
 
     def limitations(self, cfg: DiffusionPolicyConfig) -> list[str]:
         return [
             f"every chunk is one sample of the policy's action distribution, denoised by "
-            f"{cfg.num_inference_steps} {cfg.noise_scheduler_type} steps from noise seeded the same for every "
-            "request: the same observations always give the same chunk",
+            f"{cfg.num_inference_steps} {cfg.noise_scheduler_type} steps from noise seeded the same for "
+            "every request: the same observations always give the same chunk",
             "validation loss is lerobot's denoising loss at fixed noise, not an action error",
         ]
 

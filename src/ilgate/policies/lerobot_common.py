@@ -139,8 +139,8 @@ def load_folder(folder: Path, policy_cls, layout: FeatureLayout, device: str = "
         with loading(what, "model.safetensors"):
             policy = policy_cls.from_pretrained(folder, config=cfg, strict=True, local_files_only=True)
         with loading(what, "its processor files"):
-            pre, post = make_pre_post_processors(
-                cfg, pretrained_path=str(folder), preprocessor_overrides={"device_processor": {"device": device}})
+            pre, post = make_pre_post_processors(cfg, pretrained_path=str(folder), preprocessor_overrides={
+                "device_processor": {"device": device}})
     if layout.env_state_key is None:
         check_state_copies(pre, what)
     return policy, pre, post
