@@ -23,9 +23,9 @@ from ilgate.verdicts import Frozen
 
 # The ladder's defaults, with or without a preset: the one place each is written.
 DEFAULT_STAGES = ("bc", "chunked", "act", "latent_forecast")  # rungs, lowest first
-# The full-size presets' rungs add diffusion after act. Not a default: at the demo's size its
-# training (~2x act's step time) and its denoised chunks (~0.1 s each on one core) would take
-# make demo past its 15 minutes; `--stages` adds it to any run.
+# The full-size presets' rungs add diffusion after act. Not a default: its training (as long as
+# act's, three seeds) and its denoised chunks (56 ms each on one core against act's 3 ms, every
+# rollout of every gate) would take `make demo` past its 15 minutes; `--stages` adds it to any run.
 PRESET_STAGES = ("bc", "chunked", "act", "diffusion", "latent_forecast")
 DEFAULT_SEEDS = 3  # training seeds per rung
 DEFAULT_DAGGER_EPISODES = 20  # rollouts per DAgger round of a STAGE+dagger rung

@@ -93,7 +93,7 @@ class DiffusionPolicyConfig(Frozen):
         "request rate and deadline")
     num_inference_steps: int = Field(
         10, ge=1, description="denoising steps per chunk: the inference time the timing gates measure (DDIM "
-        "10: ~0.1 s a chunk at one CPU thread here; lerobot's DDPM 100 is 10x that)")
+        "10: 56 ms a chunk p50 at one CPU thread on Lift, act 3 ms; lerobot's DDPM 100: 620 ms)")
     noise_scheduler_type: Literal["DDIM", "DDPM"] = Field(
         "DDIM", description="DDIM: a few deterministic steps suffice; DDPM (lerobot's default) needs ~100")
     num_train_timesteps: int = Field(100, ge=1, description="noise levels of the forward process (lerobot's)")
@@ -105,8 +105,8 @@ class DiffusionPolicyConfig(Frozen):
         "units); None: no clipping. Left out, the stage takes 1.0 for a min_max-normalised action (its whole "
         "range) and None otherwise (a +/-1 clip would cut every action past one std)")
     down_dims: tuple[int, ...] = Field(
-        (64, 128), min_length=1, description="U-Net widths per level: 1.2 M parameters, ~0.2 s a step at "
-        "batch 64 on one core (lerobot's (512, 1024, 2048) is 250 M)")
+        (64, 128), min_length=1, description="U-Net widths per level: 1.1 M parameters on Lift (act's "
+        "size), 7 steps/s at batch 64 on one core; lerobot's (512, 1024, 2048) is ~250 M")
     kernel_size: int = Field(5, ge=1, description="temporal convolution width (lerobot's default)")
     n_groups: int = Field(8, ge=1, description="GroupNorm groups; must divide every down_dims width")
     diffusion_step_embed_dim: int = Field(64, ge=1, description="noise-level embedding width")
