@@ -19,6 +19,7 @@ stays as it was hashed), so no code path can reach torchvision's download.
 
 from __future__ import annotations
 
+import importlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,24 +29,23 @@ import numpy as np
 
 from ilgate.errors import ConfigError, IntegrityError
 from ilgate.fsio import loads_json
-from ilgate.policies.act_family import ActInference, quiet_stdout
+from ilgate.policies.act_family import ActInference
 from ilgate.policies.base import FeatureLayout, InferencePolicy
+from ilgate.policies.diffusion import DiffusionInference
+from ilgate.policies.lerobot_common import load_checked
 from ilgate.policies.safe_load import (
     PROCESSOR_FILES,
     check_policy_config,
     check_processor_files,
     check_safetensors,
     loading,
-    parse_config,
 )
 
-# type -> (config module, config class, policy module, policy class): the lerobot policies whose
+# type -> (module, policy class): the lerobot policies whose
 # folder holds everything they run with.
-ADOPTABLE: dict[str, tuple[str, str, str, str]] = {
-    "act": ("lerobot.policies.act.configuration_act", "ACTConfig",
-            "lerobot.policies.act.modeling_act", "ACTPolicy"),
-    "diffusion": ("lerobot.policies.diffusion.configuration_diffusion", "DiffusionConfig",
-                  "lerobot.policies.diffusion.modeling_diffusion", "DiffusionPolicy"),
+ADOPTABLE: dict[str, tuple[str, str]] = {
+    "act": ("lerobot.policies.act.modeling_act", "ACTPolicy"),
+    "diffusion": ("lerobot.policies.diffusion.modeling_diffusion", "DiffusionPolicy"),
 }
 # lerobot policies built on a pretrained model from a hub (a VLM, a text or video encoder): their
 # folder does not hold everything they run with, and ilgate never downloads at load.
@@ -182,35 +182,20 @@ def check_consumes(facts: FolderFacts, layout: FeatureLayout, what: str, process
 def load_lerobot_folder(folder: Path, policy_type: str, layout: FeatureLayout, *, what: str,
                         device: str = "cpu") -> InferencePolicy:
     """The policy in a checked lerobot folder, behind ilgate's inference interface."""
-    import importlib
-
-    from lerobot.policies.factory import make_pre_post_processors
-
     facts = inspect_folder(folder, what)
     if facts.policy_type != policy_type:
         raise IntegrityError(f"{what}: config.json is a {facts.policy_type!r} policy, its manifest says "
                              f"{policy_type!r}")
-    cfg_mod, cfg_cls, pol_mod, pol_cls = ADOPTABLE[policy_type]
+    module, name = ADOPTABLE[policy_type]
+    with loading(what, "lerobot's policy class"):
+        policy_cls = getattr(importlib.import_module(module), name)
     # Nothing to fetch: no image input means no backbone is built; the field is cleared in memory
     # so that no code path can reach for it.
     raw = {**facts.config, "pretrained_backbone_weights": None} if "pretrained_backbone_weights" in \
         facts.config else facts.config
-    with quiet_stdout():
-        with loading(what, "config.json"):
-            cfg = parse_config(raw, getattr(importlib.import_module(cfg_mod), cfg_cls))
-        cfg.device = device
-        with loading(what, "model.safetensors"):
-            policy_cls = getattr(importlib.import_module(pol_mod), pol_cls)
-            policy = policy_cls.from_pretrained(folder, config=cfg, strict=True, local_files_only=True)
-        with loading(what, "its processor files"):
-            pre, post = make_pre_post_processors(
-                cfg, pretrained_path=str(folder),
-                preprocessor_overrides={"device_processor": {"device": device}})
-    if policy_type == "act":
-        return ActInference(policy, pre, post, layout)
-    from ilgate.policies.diffusion_family import DiffusionInference
-
-    return DiffusionInference(policy, pre, post, layout)
+    policy, pre, post = load_checked(folder, policy_cls, raw, what, device)
+    inference = ActInference if policy_type == "act" else DiffusionInference
+    return inference(policy, pre, post, layout)
 
 
 # ---- whose statistics an outside checkpoint normalises with -------------------------------------

@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import json
 import re
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -75,24 +74,6 @@ def check_policy_config(folder: Path, what: str, allowed_types: frozenset[str]) 
             f"{what}: config.json names policy type {str(kind)[:80]!r} which ilgate does not load"
         )
     return cfg
-
-
-def parse_config(raw: dict[str, Any], config_cls: type) -> Any:
-    """lerobot's policy config from a checked config.json, parsed as ``PreTrainedConfig.from_pretrained``
-    does (less its "type").
-
-    lerobot's loader writes the config less its "type" to a NamedTemporaryFile(delete=False) for
-    draccus and never removes it: one file left in the temp folder per checkpoint load (thousands
-    over a test suite or a long gate run). The same parse, from a folder that is removed after.
-    """
-    import draccus
-
-    body = {k: v for k, v in raw.items() if k != "type"}
-    with tempfile.TemporaryDirectory(prefix="ilgate-config-") as tmp:
-        path = Path(tmp) / "config.json"
-        path.write_text(json.dumps(body))
-        with draccus.config_type("json"):
-            return draccus.parse(config_cls, str(path), args=[])
 
 
 @contextlib.contextmanager
