@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import re
 
+from ilgate.hashing import digest
 from ilgate.ladder import run_ladder
 from ilgate.policies import REGISTRY
 from ilgate.workspace import default_gate_text
@@ -58,6 +59,13 @@ def test_every_rung_goes_through_every_gate(tmp_path):
     assert out.verdict.startswith("reject: no rung promoted; best rung ")
     md = (w.ws.reports / out.ladder_id / "ladder.md").read_text()
     assert "| rung | own gates | promoted |" in md and f"**Verdict:** {out.verdict}" in md
+    # Every rung's inference time as delay_drop measured it, outside the ladder's digest.
+    timing = report["unhashed"]["timing"]
+    assert [t["stage"] for t in timing] == list(stages)
+    assert all(t["inference_p50_ms"] > 0 and t["deadline_miss_rate_nominal"] is not None for t in timing)
+    assert "## Inference and deadlines" in md
+    content = {k: v for k, v in report.items() if k not in ("unhashed", "ladder_id", "digest")}
+    assert report["digest"] == digest(content)
     # every rung against every lower rung, on the same seeds
     n = len(stages)
     assert len(report["pairwise"]) == n * (n - 1) // 2

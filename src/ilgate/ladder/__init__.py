@@ -57,6 +57,7 @@ from ilgate.ladder.gain import (
 from ilgate.ladder.modes import ModeAveraging, mode_averaging
 from ilgate.ladder.presets import DEFAULT_DAGGER_EPISODES, DEFAULT_SEEDS, DEFAULT_STAGES
 from ilgate.ladder.render import PRIMARY, SHOWN, markdown, plot
+from ilgate.ladder.timing import TimingRow, timing_row
 from ilgate.ledger import Ledger, record_promotion
 from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs, ray_has_gpus
 from ilgate.policies import REGISTRY
@@ -431,8 +432,9 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
             f"reject: no rung promoted; best rung {best.stage} ({score}) missed {best.missed or best.reason}"
         )
         final_decision = reps[best.stage].decision_path  # point at the best rung's rejection
+    timing = [timing_row(s, reps[s].manifest, reps[s].decision_path.parent, reps[s].metrics) for s in stages]
     return _write(ws, release_id, processor_id, stages, seeds, train_over, episodes, rungs, approved,
-                  final_decision, pairs, checklist, modes, ablation, verdict,
+                  final_decision, pairs, checklist, modes, ablation, verdict, timing,
                   dagger_episodes if any(spec.dagger_rounds for spec in specs) else None)
 
 
@@ -498,7 +500,7 @@ def measure_ablation(ws: Workspace, reps: Sequence[SeedRun], gate_file: Path | N
 def _write(ws: Workspace, release_id: str, processor_id: str, stages: Sequence[str], seeds: int,
            train_over: dict[str, Any], episodes: int | None, rungs: list[Rung], approved: Rung | None,
            final_decision: Path, pairs: list[PairedRow], checklist: list[ChecklistRow],
-           modes: ModeAveraging | None, ablation: Ablation | None, verdict: str,
+           modes: ModeAveraging | None, ablation: Ablation | None, verdict: str, timing: list[TimingRow],
            dagger_episodes: int | None = None) -> LadderOutcome:
     content = {"format": "ilgate.ladder/2", "release_id": release_id, "processor_id": processor_id,
                "stages": list(stages), "seeds": seeds, "train": train_over, "episodes": episodes,
@@ -514,8 +516,11 @@ def _write(ws: Workspace, release_id: str, processor_id: str, stages: Sequence[s
         content["dagger_episodes"] = dagger_episodes
     ladder_id = short_id("ladder", digest(content))
     out = ws.reports / ladder_id
-    atomic_write_json(out / "ladder.json", {**content, "ladder_id": ladder_id, "digest": digest(content)})
-    atomic_write_text(out / "ladder.md", markdown(content, ladder_id))
+    # Wall-clock facts (ladder.timing): kept beside the content, outside its digest.
+    unhashed = {"timing": [row.model_dump(mode="json") for row in timing]}
+    atomic_write_json(out / "ladder.json", {**content, "unhashed": unhashed, "ladder_id": ladder_id,
+                                            "digest": digest(content)})
+    atomic_write_text(out / "ladder.md", markdown(content, ladder_id, unhashed))
     atomic_write_bytes(out / "ladder.png", plot(content))
     return LadderOutcome(
         ladder_id=ladder_id, report_path=rel_path(ws.root, out / "ladder.md"),

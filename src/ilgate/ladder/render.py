@@ -1,10 +1,12 @@
-"""ladder.md and ladder.png: pure functions of ladder.json's content."""
+"""ladder.md and ladder.png: pure functions of ladder.json (its content, and for ladder.md its unhashed
+timing table)."""
 
 from __future__ import annotations
 
 from typing import Any
 
 from ilgate.gates import REGISTRY as GATE_REGISTRY
+from ilgate.ladder.timing import markdown as timing_markdown
 from ilgate.report.markdown import md_text
 from ilgate.report.plots import png
 
@@ -29,7 +31,7 @@ def _gain(g: dict[str, Any] | None) -> str:
     return f"{g['gain']:+.3f} [{g['ci_low']:+.3f}, {g['ci_high']:+.3f}]{p}{left}"
 
 
-def markdown(content: dict[str, Any], ladder_id: str) -> str:
+def markdown(content: dict[str, Any], ladder_id: str, unhashed: dict[str, Any] | None = None) -> str:
     stages = [r["stage"] for r in content["rungs"]]
     lines = [
         f"# Ladder {ladder_id}",
@@ -58,6 +60,7 @@ def markdown(content: dict[str, Any], ladder_id: str) -> str:
         "",
         "Means with Student-t 95 % intervals across training seeds. A rung rejected by its own gates is "
         "never a baseline; the first approved rung is approved on value bounds only.",
+        *timing_markdown((unhashed or {}).get("timing") or []),
         "",
         "## Paired differences (for information)",
         "",
