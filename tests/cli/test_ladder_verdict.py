@@ -60,7 +60,7 @@ def test_a_preset_fills_what_the_command_line_leaves_out(cli, ws, monkeypatch):
               "--seeds", "2", "--workers", "1")
     assert res.exit_code == 0, res.output
     assert (seen["seeds"], seen["stages"], seen["steps"], seen["batch_size"], seen["episodes"]) == (
-        2, ["bc", "chunked", "act", "latent_forecast"], 6000, 64, 100)  # --seeds given wins
+        2, ["bc", "chunked", "act", "diffusion", "latent_forecast"], 6000, 64, 100)  # --seeds given wins
 
 
 def test_an_unknown_preset_or_one_for_another_task_is_a_usage_error(cli, ws, monkeypatch):

@@ -105,6 +105,7 @@ class _Recorded:
             train_config={"steps": 10, "batch_size": 4},
             aggregation="none",
             aggregation_weight=None,
+            controller_rate_hz=20.0,
             **FACTS[stage],
         )
 

@@ -275,7 +275,8 @@ class DiffusionInference(InferencePolicy):
         return self.post(chunk)[0].cpu().numpy()  # (K, A) raw units
 
     def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        self._history.append(obs)
+        # The window only: once it is full, the first frame (the start padding) has left it.
+        self._history = [*self._history, obs][-self.policy.config.n_obs_steps:]
         if not self._queue:  # lerobot's select_action: a new chunk every n_action_steps
             self._queue = list(self.predict_chunk(self._history)[: self.policy.config.n_action_steps])
         return self._queue.pop(0)  # (A,)
