@@ -26,12 +26,13 @@ scheduler (DDIM by default: deterministic given its starting noise; DDPM adds no
 step). Every request draws its noise from a torch.Generator seeded with the same ``seed``, so a
 chunk is a function of the H_o observations the network sees and nothing else: offline, replayed
 and closed-loop calls on the same window agree, a reload reproduces it bit for bit, the global
-RNG is untouched, and consecutive requests from nearby observations start from the same noise
-rather than hopping between the data's modes by noise alone.
+RNG is untouched, and what differs between consecutive chunks comes from the observations, not
+from fresh noise. ``DiffusionInference(..., seed=s)`` draws another sample.
 
-**Training** batches are lerobot's: observation windows (B, H_o, D) with the first frame repeated
-before an episode's start (`observation.state_is_pad`), action windows of ``horizon`` starting at
-t - (H_o - 1) with `action_is_pad` (the last action repeated past the end), the loss lerobot's
+**Training** batches are lerobot's (its delta indices, `release.frames.chunk_indices`): observation
+windows (B, H_o, D) with the first frame repeated before an episode's start
+(`observation.state_is_pad`), action windows of ``horizon`` from t - (H_o - 1), clamped to the
+episode the same way, with `action_is_pad`; the loss lerobot's
 `DiffusionPolicy.forward` (noise-prediction MSE at a random noise level). Every frame is a
 sample, as for every rung (lerobot-train would skip the last `drop_n_last_frames`). The val loss
 draws its noise levels and noise from a fixed seed, the same at every validation, so a val curve
