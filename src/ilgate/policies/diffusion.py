@@ -96,7 +96,8 @@ class DiffusionPolicyConfig(Frozen):
         10, ge=1, description="denoising steps per chunk: the inference time the timing gates measure (DDIM "
         "10: 56 ms a chunk p50 at one CPU thread on Lift, act 3 ms; lerobot's DDPM 100: 620 ms)")
     noise_scheduler_type: Literal["DDIM", "DDPM"] = Field(
-        "DDIM", description="DDIM: a few deterministic steps suffice; DDPM (lerobot's default) needs ~100")
+        "DDIM", description="DDIM: a few deterministic steps suffice; DDPM (lerobot's default) needs ~100, "
+        "and unclipped they diverged on a 300-step Lift net here (give it a clip_sample_range)")
     num_train_timesteps: int = Field(100, ge=1, description="noise levels of the forward process (lerobot's)")
     beta_schedule: str = Field("squaredcos_cap_v2", description="lerobot's default")
     prediction_type: Literal["epsilon", "sample"] = Field(
