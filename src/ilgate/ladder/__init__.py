@@ -63,6 +63,7 @@ from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs, ray_has_gpu
 from ilgate.policies import REGISTRY
 from ilgate.policies.checkpoint import CheckpointManifest, load_checkpoint, read_manifest
 from ilgate.release.freeze import load_release
+from ilgate.report.digest import UNHASHED
 from ilgate.report.provenance import rel_path
 from ilgate.signing import SigningKey
 from ilgate.statistics import t_interval
@@ -516,9 +517,9 @@ def _write(ws: Workspace, release_id: str, processor_id: str, stages: Sequence[s
         content["dagger_episodes"] = dagger_episodes
     ladder_id = short_id("ladder", digest(content))
     out = ws.reports / ladder_id
-    # Wall-clock facts (ladder.timing): kept beside the content, outside its digest.
+    # Wall-clock facts (ladder.timing): kept beside the content, outside its digest, as a report's.
     unhashed = {"timing": [row.model_dump(mode="json") for row in timing]}
-    atomic_write_json(out / "ladder.json", {**content, "unhashed": unhashed, "ladder_id": ladder_id,
+    atomic_write_json(out / "ladder.json", {**content, UNHASHED: unhashed, "ladder_id": ladder_id,
                                             "digest": digest(content)})
     atomic_write_text(out / "ladder.md", markdown(content, ladder_id, unhashed))
     atomic_write_bytes(out / "ladder.png", plot(content))
