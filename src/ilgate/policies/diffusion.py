@@ -26,12 +26,13 @@ scheduler (DDIM by default: deterministic given its starting noise; DDPM adds no
 step). Every request draws its noise from a torch.Generator seeded with the same ``seed``, so a
 chunk is a function of the H_o observations the network sees and nothing else: offline, replayed
 and closed-loop calls on the same window agree, a reload reproduces it bit for bit, the global
-RNG is untouched, and consecutive requests from nearby observations start from the same noise
-rather than hopping between the data's modes by noise alone.
+RNG is untouched, and what differs between consecutive chunks comes from the observations, not
+from fresh noise. ``DiffusionInference(..., seed=s)`` draws another sample.
 
-**Training** batches are lerobot's: observation windows (B, H_o, D) with the first frame repeated
-before an episode's start (`observation.state_is_pad`), action windows of ``horizon`` starting at
-t - (H_o - 1) with `action_is_pad` (the last action repeated past the end), the loss lerobot's
+**Training** batches are lerobot's (its delta indices, `release.frames.chunk_indices`): observation
+windows (B, H_o, D) with the first frame repeated before an episode's start
+(`observation.state_is_pad`), action windows of ``horizon`` from t - (H_o - 1), clamped to the
+episode the same way, with `action_is_pad`; the loss lerobot's
 `DiffusionPolicy.forward` (noise-prediction MSE at a random noise level). Every frame is a
 sample, as for every rung (lerobot-train would skip the last `drop_n_last_frames`). The val loss
 draws its noise levels and noise from a fixed seed, the same at every validation, so a val curve
@@ -95,7 +96,8 @@ class DiffusionPolicyConfig(Frozen):
         10, ge=1, description="denoising steps per chunk: the inference time the timing gates measure (DDIM "
         "10: 56 ms a chunk p50 at one CPU thread on Lift, act 3 ms; lerobot's DDPM 100: 620 ms)")
     noise_scheduler_type: Literal["DDIM", "DDPM"] = Field(
-        "DDIM", description="DDIM: a few deterministic steps suffice; DDPM (lerobot's default) needs ~100")
+        "DDIM", description="DDIM: a few deterministic steps suffice; DDPM (lerobot's default) needs ~100, "
+        "and unclipped they diverged on a 300-step Lift net here (give it a clip_sample_range)")
     num_train_timesteps: int = Field(100, ge=1, description="noise levels of the forward process (lerobot's)")
     beta_schedule: str = Field("squaredcos_cap_v2", description="lerobot's default")
     prediction_type: Literal["epsilon", "sample"] = Field(
@@ -275,7 +277,8 @@ class DiffusionInference(InferencePolicy):
         return self.post(chunk)[0].cpu().numpy()  # (K, A) raw units
 
     def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        self._history.append(obs)
+        # The window only: once it is full, the first frame (the start padding) has left it.
+        self._history = [*self._history, obs][-self.policy.config.n_obs_steps:]
         if not self._queue:  # lerobot's select_action: a new chunk every n_action_steps
             self._queue = list(self.predict_chunk(self._history)[: self.policy.config.n_action_steps])
         return self._queue.pop(0)  # (A,)
