@@ -165,7 +165,9 @@ def gate_run(ws: Workspace, decision_path: Path, options: CheckOptions, *, key: 
 def _read_ladder(folder: Path) -> dict[str, Any]:
     path = folder / "ladder.json"
     raw = read_json(path, error=IntegrityError)
-    if not isinstance(raw, dict) or digest_without(raw, "ladder_id", "digest") != raw.get("digest") \
+    # the measured timing table sits in the unhashed part (wall clock, outside the ladder's digest)
+    hashed = digest_without(raw, "ladder_id", "digest", UNHASHED) if isinstance(raw, dict) else None
+    if not isinstance(raw, dict) or hashed != raw.get("digest") \
             or short_id("ladder", str(raw.get("digest"))) != raw.get("ladder_id") \
             or raw["ladder_id"] != folder.name:
         raise IntegrityError(f"{path} was altered (its digest or id no longer matches its content), so it is "
