@@ -245,12 +245,12 @@ def _timing(facts: FolderFacts) -> dict[str, Any]:
             "aggregation_weight": float(coeff) if coeff is not None else None}
 
 
-def _copy(source: Path, staging: Path) -> None:
+def _copy(source: Path, staging: Path, what: str) -> None:
     """The folder's files, byte for byte, into the store's scratch (never following a link)."""
     staging.mkdir(parents=True)
     for p in sorted(Path(source).iterdir()):
         if p.is_symlink() or not p.is_file():
-            raise IntegrityError(f"{p.name} is a link or not a file")
+            raise IntegrityError(f"{what}: {p.name} is a symbolic link or not a file")
         shutil.copyfile(p, staging / p.name, follow_symlinks=False)
 
 
@@ -267,7 +267,7 @@ def adopt(ws: Workspace, source: Path, release_id: str, processor_id: str, stage
     inspect_folder(Path(source), what)  # a clear refusal before anything is copied
     staging = ws.scratch() / f"adopt-staging-{uuid.uuid4().hex}"
     try:
-        _copy(Path(source), staging)
+        _copy(Path(source), staging, what)
         facts = inspect_folder(staging, what)  # what is stored is what was checked
         check_consumes(facts, layout, what, proc.processor_id)
         timing = _timing(facts)

@@ -110,10 +110,10 @@ def inspect_folder(folder: Path, what: str) -> FolderFacts:
 def _check_type(folder: Path, what: str) -> None:
     """A hub-backed policy type gets its own reason (check_policy_config names the rest)."""
     try:
-        kind = json.loads((folder / "config.json").read_bytes()).get("type")
+        kind = loads_json((folder / "config.json").read_bytes()).get("type")
     except (OSError, ValueError, AttributeError):
         return  # check_policy_config gives the message
-    if kind in HUB_TYPES:
+    if isinstance(kind, str) and kind in HUB_TYPES:
         raise IntegrityError(f"{what}: config.json names policy type {kind!r}, which runs on a pretrained "
                              "model from a hub that its folder does not hold; ilgate never downloads at load "
                              f"(adoptable: {', '.join(ADOPTABLE)})")
