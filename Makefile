@@ -38,6 +38,7 @@ bench: setup
 	$(BIN)/python benchmarks/bench_freeze.py
 	$(BIN)/python benchmarks/bench_train.py
 	$(BIN)/python benchmarks/bench_diffusion.py
+	$(BIN)/python benchmarks/bench_adopt.py
 	$(BIN)/python benchmarks/bench_gates.py
 	$(BIN)/python benchmarks/bench_workers.py --ray
 	$(BIN)/python benchmarks/bench_latent_forecast.py
