@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import socket
 import time
 from collections import defaultdict
@@ -29,7 +28,8 @@ from ilgate.processor import freeze_processor
 from ilgate.release.freeze import FreezeOptions, freeze_dataset
 from ilgate.release.synthetic import write_so100_dataset
 from ilgate.signing import generate_key, load_signing_key, write_trusted_keys
-from ilgate.workspace import default_gate_text, init_workspace
+from ilgate.workspace import init_workspace
+from tests.no_sim import tiny_no_sim_file
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 mlflow_client = pytest.importorskip("mlflow.tracking")
@@ -39,14 +39,6 @@ TINY = {"policy": {"chunked": {"dim_model": 16, "n_heads": 2, "dim_feedforward":
                                "chunk_size": 4, "n_action_steps": 2}},
         "train": {"steps": 60, "batch_size": 16, "val_every": 20, "lr": 3e-3}}
 CARD = 'action_kind = "joint_position"\nunits = "deg"\ngrippers = ["gripper"]\n'
-
-
-def tiny_no_sim_file() -> str:
-    text = default_gate_text(no_sim=True)
-    text = re.sub(r"^frames = \d+", "frames = 24", text, flags=re.M)
-    text = re.sub(r"^latency_steps = \[[^\]]*\]", "latency_steps = [0, 2]", text, flags=re.M)
-    return text.replace("measure_latency = true", "measure_latency = false")
-
 
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory):

@@ -8,18 +8,15 @@ that `gate check --trusted-keys --policy` verifies. Every command runs in-proces
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 
-from ilgate.cli import app
 from ilgate.release.synthetic import write_bimanual_dataset, write_so100_dataset
 from ilgate.signing import generate_key, write_trusted_keys
 from ilgate.workspace import default_gate_text
+from tests.no_sim import invoke, tiny_no_sim_file
 
-cli = CliRunner()
 TINY = (
     "[policy]\ndim_model = 16\nn_heads = 2\ndim_feedforward = 32\nn_encoder_layers = 1\n"
     "chunk_size = 4\nn_action_steps = 2\n[train]\nsteps = 150\nbatch_size = 16\nval_every = 50\nlr = 3e-3\n"
@@ -37,22 +34,6 @@ ROBOTS = {
         ),
     ),
 }
-
-
-def invoke(*args: str) -> tuple[int, str, str]:
-    res = cli.invoke(app, list(args))
-    assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
-    return res.exit_code, res.stdout, res.stderr
-
-
-def tiny_no_sim_file() -> str:
-    """The no-simulator default at test sizes (fewer frames, a smaller fault grid)."""
-    text = default_gate_text(no_sim=True)
-    text = re.sub(r"^frames = \d+", "frames = 24", text, flags=re.M)
-    text = re.sub(r"^latency_steps = \[[^\]]*\]", "latency_steps = [0, 2]", text, flags=re.M)
-    return text.replace("measure_latency = true", "measure_latency = false")
-
-
 @pytest.fixture(scope="module", params=sorted(ROBOTS))
 def robot(request, tmp_path_factory):
     """A workspace made with `init --no-sim`, the robot's dataset frozen with its card, a chunked

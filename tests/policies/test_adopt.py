@@ -14,7 +14,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import re
 import shutil
 import socket
 import subprocess
@@ -22,14 +21,12 @@ import sys
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 
-from ilgate.cli import app
 from ilgate.release.synthetic import write_so100_dataset
 from ilgate.signing import generate_key, write_trusted_keys
-from ilgate.workspace import default_gate_text, find_workspace
+from ilgate.workspace import find_workspace
+from tests.no_sim import invoke, tiny_no_sim_file
 
-cli = CliRunner()
 CARD = 'action_kind = "joint_position"\nunits = "deg"\ngrippers = ["gripper"]\n'
 STEPS = 3
 COMMON = [
@@ -67,21 +64,6 @@ TINY = {
         "--policy.drop_n_last_frames=3",
     ],
 }
-
-
-def invoke(*args: str) -> tuple[int, str, str]:
-    res = cli.invoke(app, list(args))
-    assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
-    return res.exit_code, res.stdout, res.stderr
-
-
-def tiny_no_sim_file() -> str:
-    text = default_gate_text(no_sim=True)
-    text = re.sub(r"^frames = \d+", "frames = 24", text, flags=re.M)
-    text = re.sub(r"^latency_steps = \[[^\]]*\]", "latency_steps = [0, 2]", text, flags=re.M)
-    return text.replace("measure_latency = true", "measure_latency = false")
-
-
 def lerobot_train(dataset: Path, out: Path, policy: str) -> subprocess.Popen:
     """The real lerobot-train console script, offline, one thread, a few steps."""
     env = {
