@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
+from ilgate import noninferiority
 from ilgate.errors import ConfigError
-from ilgate.verdicts import Direction, PairedValues, Threshold, Verdict, evaluate
+from ilgate.verdicts import Direction, PairedValues, Rules, Threshold, Verdict, evaluate
 
 HIGHER, LOWER = Direction.HIGHER_IS_BETTER, Direction.LOWER_IS_BETTER
 
@@ -118,24 +119,85 @@ def test_describe():
 
 # ---- change bounds are paired tests ------------------------------------------------------------
 def test_paired_success_known_table():
-    # 20 matched seeds: 9 won only by the candidate, 1 only by the baseline, 10 by both. Exact
-    # McNemar p = P(B >= 9 | B ~ Bin(10, 1/2)) = 11/1024; the point gain is 8/20 = 0.4.
+    # 20 matched seeds: 9 won only by the candidate, 1 only by the baseline, 10 by both; the point
+    # gain is 8/20 = 0.4. The change bound is a non-inferiority test at its margin: exact
+    # unconditional, Tango's statistic (its value checked against brute force in test_noninferiority).
     cand = [1.0] * 9 + [0.0] + [1.0] * 10
     base = [0.0] * 9 + [1.0] + [1.0] * 10
     paired = PairedValues(unit="episode", keys=list(range(20)), candidate=cand, baseline=base, binary=True)
     r = evaluate(Threshold(metric="success_rate", direction=HIGHER, absolute=0.0), 0.95, 0.55,
                  has_baseline=True, paired=paired)
-    assert r.verdict == Verdict.PASS
-    assert r.p_value == pytest.approx(11 / 1024, abs=1e-12)
+    assert r.verdict == Verdict.PASS and r.alpha == 0.05
+    assert r.p_value == pytest.approx(noninferiority.p_value(9, 1, 20, 0.0), abs=1e-15)
+    assert r.p_value < 11 / 1024  # the unconditional test is less conservative than McNemar's conditional one
     assert r.pairs == 20 and r.unit == "episode" and r.gain == pytest.approx(0.4)
-    assert 0.15 < r.gain_lower < 0.4 and r.required == 0.0
-    assert "exact McNemar" in r.test and "20 episodes" in r.test
+    assert 0.1 < r.gain_lower < 0.4 and r.required == 0.0
+    assert "exact unconditional non-inferiority" in r.test and "20 episodes" in r.test
+    assert "9 candidate-only, 1 baseline-only" in r.test
     assert r.detectable == pytest.approx((1.6448536 + 0.8416212) / 20 ** 0.5, abs=1e-6)  # worst-case spread
-    # the same table asked to show a 30-point gain fails on the lower bound, not the point estimate
+    # the same table asked to show a 30-point gain fails on the test at that margin, not the point estimate
     r = evaluate(Threshold(metric="success_rate", direction=HIGHER, absolute=0.3), 0.95, 0.55,
                  has_baseline=True, paired=paired)
     assert r.verdict == Verdict.FAIL and r.change == pytest.approx(0.4)
-    assert "lower bound" in r.reason and "McNemar p = 0.0107" in r.reason
+    assert r.p_value > 0.05 and "non-inferiority at +0.3 not shown" in r.reason and "lower bound" in r.reason
+    # evaluator v1's reports are re-derived by their own rule: bootstrap + exact McNemar (superiority)
+    legacy = evaluate(Threshold(metric="success_rate", direction=HIGHER, absolute=0.0), 0.95, 0.55,
+                      has_baseline=True, paired=paired, rules=Rules(legacy=True))
+    assert legacy.p_value == pytest.approx(11 / 1024, abs=1e-12) and "exact McNemar" in legacy.test
+
+
+def test_the_success_verdict_does_not_depend_on_seed_order():
+    # 8 candidate-only and 4 baseline-only seeds of 20 (the issue's case: the bootstrap passed in 1
+    # of 8 orders). Every order gives the same verdict, p-value and bound.
+    cand = [1.0] * 8 + [0.0] * 4 + [1.0] * 6 + [0.0] * 2
+    base = [0.0] * 8 + [1.0] * 4 + [1.0] * 6 + [0.0] * 2
+    rng = np.random.default_rng(0)
+    seen = set()
+    for _ in range(8):
+        order = rng.permutation(20)
+        paired = PairedValues(unit="episode", keys=list(range(20)), candidate=[cand[i] for i in order],
+                              baseline=[base[i] for i in order], binary=True)
+        r = evaluate(Threshold(metric="sr", direction=HIGHER, absolute=-0.05), 0.7, 0.5, has_baseline=True,
+                     paired=paired)
+        seen.add((r.verdict, r.p_value, r.gain_lower))
+    assert len(seen) == 1
+
+
+def test_continuous_bounds_do_not_depend_on_order_either():
+    rng = np.random.default_rng(1)
+    base = rng.uniform(0.05, 0.15, 60)
+    cand = base + rng.normal(0.002, 0.01, 60)
+    results = set()
+    for _ in range(4):
+        order = rng.permutation(60)
+        paired = PairedValues(unit="frame", keys=list(range(60)), candidate=cand[order].tolist(),
+                              baseline=base[order].tolist())
+        r = evaluate(Threshold(metric="e", direction=LOWER, absolute=0.005), float(cand.mean()),
+                     float(base.mean()), has_baseline=True, paired=paired)
+        results.add((r.verdict, r.gain_lower, r.p_value))
+    assert len(results) == 1
+    (verdict, lower, p), = results
+    # the bootstrap p-value of "the gain is below the margin" agrees with the bound it sits beside
+    assert p is not None and (verdict == Verdict.PASS) == (lower >= -0.005) == (p <= 0.05)
+
+
+def test_attempts_divide_the_level():
+    cand = [1.0] * 6 + [1.0] * 14
+    base = [0.0] * 6 + [1.0] * 14
+    paired = PairedValues(unit="episode", keys=list(range(20)), candidate=cand, baseline=base, binary=True)
+    t = Threshold(metric="sr", direction=HIGHER, absolute=0.0)
+    one = evaluate(t, 1.0, 0.7, has_baseline=True, paired=paired)
+    three = evaluate(t, 1.0, 0.7, has_baseline=True, paired=paired, rules=Rules(attempts=3))
+    assert one.alpha == 0.05 and three.alpha == pytest.approx(0.05 / 3)
+    assert one.p_value == three.p_value and three.gain_lower < one.gain_lower
+    assert one.verdict == Verdict.PASS and (three.verdict == Verdict.PASS) == (three.p_value <= 0.05 / 3)
+
+
+def test_a_relative_bound_on_success_is_refused():
+    paired = PairedValues(unit="episode", keys=[0, 1], candidate=[1.0, 0.0], baseline=[1.0, 1.0], binary=True)
+    with pytest.raises(ConfigError, match="absolute"):
+        evaluate(Threshold(metric="sr", direction=HIGHER, relative=-0.1), 0.5, 1.0, has_baseline=True,
+                 paired=paired)
 
 
 def test_point_estimates_within_the_bound_are_not_enough():

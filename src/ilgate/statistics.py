@@ -78,11 +78,19 @@ class PairedDifference:
 
 def paired_difference(candidate: Sequence[float], baseline: Sequence[float], *,
                       higher_is_better: bool = True, binary: bool = False, relative: bool = False,
-                      samples: int = BOOTSTRAP_SAMPLES, seed: int = BOOTSTRAP_SEED) -> PairedDifference:
-    """The paired difference and its one-sided 95 % lower bound on matched pairs.
+                      samples: int = BOOTSTRAP_SAMPLES, seed: int = BOOTSTRAP_SEED,
+                      confidence: float = 0.95, ordered: bool = True, margin: float | None = None,
+                      relative_margin: float | None = None) -> PairedDifference:
+    """The paired difference and its one-sided ``confidence`` lower bound on matched pairs.
 
     relative: also bound mean(signed difference) / |mean(baseline)|, resampling numerator and
     denominator together (the baseline's mean is uncertain too).
+    ordered: resample the pairs sorted (by signed difference, then baseline), so the bound is a
+    function of the set of pairs and not of the order the units came in (with the resampling
+    seed fixed, the same pairs in another order drew other resamples). False: evaluator v1.
+    margin / relative_margin: the bound's required gain; ``p_value`` is then the bootstrap
+    p-value of "the gain is below it" (the fraction of resamples below the margin).
+    Binary outcomes with neither: the exact McNemar p (superiority; evaluator v1's report).
     """
     cand = np.asarray(candidate, dtype=float)
     base = np.asarray(baseline, dtype=float)
@@ -90,29 +98,42 @@ def paired_difference(candidate: Sequence[float], baseline: Sequence[float], *,
         raise ValueError(f"paired data must be two equal-length sequences, got {cand.shape} and {base.shape}")
     if cand.size == 0:
         raise ValueError("paired data is empty")
+    if not 0.5 < confidence < 1.0:
+        raise ValueError(f"confidence must be in (0.5, 1), got {confidence}")
     diff = cand - base if higher_is_better else base - cand  # (n,)
+    if ordered:
+        order = np.lexsort((base, diff))  # the last key sorts first
+        diff, base, cand = diff[order], base[order], cand[order]
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, diff.size, size=(samples, diff.size))  # (S, n)
     means = diff[idx].mean(axis=1)  # (S,)
-    lower = float(np.quantile(means, 0.05))
+    q = 1.0 - confidence
+    lower = float(np.quantile(means, q))
     rel_mean = rel_lower = None
+    ratios = None
     if relative and base.mean() != 0:
         scale = np.abs(base[idx].mean(axis=1))  # (S,)
         ratios = np.divide(means, scale, out=np.full_like(means, -np.inf), where=scale > 0)  # (S,)
         rel_mean = float(diff.mean() / abs(base.mean()))
         with np.errstate(invalid="ignore"):  # -inf - -inf while interpolating: nan, handled below
-            q = float(np.quantile(ratios, 0.05))
-        # When 5 % or more of the resamples have a zero baseline (a count the baseline rarely
-        # shows, e.g. contact events in 1 episode of 20), the relative change is unbounded below:
-        # there is no relative bound to give, and the caller falls back to "no worse than zero".
-        rel_lower = q if math.isfinite(q) else None
+            rq = float(np.quantile(ratios, q))
+        # When a share q or more of the resamples have a zero baseline (a count the baseline
+        # rarely shows, e.g. contact events in 1 episode of 20), the relative change is unbounded
+        # below: there is no relative bound to give, and the caller falls back to "no worse than zero".
+        rel_lower = rq if math.isfinite(rq) else None
     p = None
-    if binary:
+    if margin is not None:
+        p = float(np.mean(means < margin - 1e-12))
+    elif relative_margin is not None and ratios is not None:
+        p = float(np.mean(ratios < relative_margin - 1e-12))
+    elif binary and margin is None and relative_margin is None:
         c, b = (cand > 0.5, base > 0.5) if higher_is_better else (base > 0.5, cand > 0.5)
         p = mcnemar_exact(c, b)
+    pct = f"{confidence * 100:.4g} %"
     return PairedDifference(n=int(diff.size), mean=float(diff.mean()), lower=lower,
-                            test=f"paired bootstrap ({samples} resamples, one-sided 95 %)"
-                                 + (" + exact McNemar" if binary else ""),
+                            test=f"paired bootstrap ({samples} resamples, one-sided {pct})"
+                                 + (" + exact McNemar" if binary and margin is None and relative_margin is None
+                                    else ""),
                             p_value=p, sd=float(diff.std(ddof=1)) if diff.size > 1 else 0.0,
                             relative_mean=rel_mean, relative_lower=rel_lower)
 

@@ -46,6 +46,7 @@ from pydantic import (
     model_validator,
 )
 
+from ilgate import noninferiority, sequential
 from ilgate.errors import ConfigError
 from ilgate.statistics import detectable_difference, paired_difference
 
@@ -146,6 +147,17 @@ class PairedValues(Frozen):
     aggregate: Literal["mean", "sum"] = Field(
         "mean", description="the metric is the mean (or sum) over units"
     )
+    design: Literal["fixed", "sequential"] = Field(
+        "fixed", description="fixed: the units were fixed in advance (exact test); sequential: rolled out "
+                             "in batches until decided (anytime-valid test, in key order)")
+
+    @model_serializer(mode="wrap")
+    def _without_default_design(self, handler: SerializerFunctionWrapHandler):
+        # Written only when sequential, so reports from before the key keep their digests.
+        out = handler(self)
+        if isinstance(out, dict) and out.get("design") == "fixed":
+            out.pop("design")
+        return out
 
     @model_validator(mode="after")
     def _matched(self) -> "PairedValues":
@@ -184,8 +196,11 @@ class ThresholdResult(Frozen):
     required: float | None = Field(None, description="what gain_lower must reach (absolute, signed as gain)")
     relative_required: float | None = Field(None, description="what relative_gain_lower must reach")
     p_value: float | None = Field(
-        None, description="exact McNemar p (one-sided, candidate better) for binary outcomes"
-    )
+        None, description="the change bound's one-sided p-value: non-inferiority at the required margin "
+                          "for binary outcomes (exact, or anytime-valid when sequential); evaluator v1: "
+                          "exact McNemar (superiority)")
+    alpha: float | None = Field(None, description="the one-sided level the bound was judged at "
+                                                  "(alpha / attempts allowed)")
     detectable: float | None = Field(
         None, description="smallest gain (metric's scale) these pairs detect at one-sided 5 % with 80 % "
                           "power (binary: worst-case spread)")
@@ -204,8 +219,25 @@ def _finite(x: float | int | None) -> float | None:
     return x if x == x and abs(x) != float("inf") else None
 
 
+class Rules(Frozen):
+    """How a change bound is judged: the level and the evaluator version's method."""
+
+    alpha: float = Field(noninferiority.ALPHA, gt=0, lt=1,
+                         description="one-sided level of a change bound before dividing by attempts")
+    attempts: int = Field(1, ge=1, description="attempts the gate file allows: each is judged at alpha / attempts")
+    legacy: bool = Field(False, description="evaluator v1: the percentile bootstrap for every change bound "
+                                            "(re-deriving reports from before the exact test)")
+
+    @property
+    def level(self) -> float:
+        return self.alpha / self.attempts
+
+
+RULES = Rules()
+
+
 def judge(threshold: Threshold, metrics: dict[str, Any], baseline_metrics: dict[str, Any] | None, *,
-          has_baseline: bool, paired: PairedValues | None = None) -> ThresholdResult | None:
+          has_baseline: bool, paired: PairedValues | None = None, rules: Rules = RULES) -> ThresholdResult | None:
     """:func:`evaluate` on the metric as a run reported it; None when the run did not report it and
     the bound is not optional (the caller's error: a typo or a metric this robot cannot have)."""
     if threshold.metric not in metrics:
@@ -216,11 +248,12 @@ def judge(threshold: Threshold, metrics: dict[str, Any], baseline_metrics: dict[
                                reason=f"optional: {threshold.metric} is not reported by this run (this robot "
                                       "or gate has no such metric)")
     base = baseline_metrics.get(threshold.metric) if baseline_metrics else None
-    return evaluate(threshold, metrics[threshold.metric], base, has_baseline=has_baseline, paired=paired)
+    return evaluate(threshold, metrics[threshold.metric], base, has_baseline=has_baseline, paired=paired,
+                    rules=rules)
 
 
 def evaluate(threshold: Threshold, value: float | int | None, baseline: float | int | None,
-             *, has_baseline: bool, paired: PairedValues | None = None) -> ThresholdResult:
+             *, has_baseline: bool, paired: PairedValues | None = None, rules: Rules = RULES) -> ThresholdResult:
     """Judge one threshold. ``has_baseline`` says whether a baseline was run at all; ``paired``
     holds the metric's matched per-unit values (required by a change bound with a baseline)."""
     t = threshold
@@ -240,18 +273,70 @@ def evaluate(threshold: Threshold, value: float | int | None, baseline: float | 
         raise ConfigError(f"change bound {t.describe()} needs paired per-episode or per-frame values of "
                           f"{t.metric} from both arms, and none were reported: a paired test is the only "
                           "verdict on a change; bound the value instead")
-    return _paired_verdict(t, common, v, b, paired)
+    if paired.binary and paired.aggregate == "mean" and t.relative is not None and t.absolute is None \
+            and not rules.legacy:
+        raise ConfigError(f"change bound {t.describe()}: a relative change bound on success outcomes has no "
+                          "exact test here; bound the absolute difference (absolute = -0.15) instead")
+    if paired.binary and paired.aggregate == "mean" and t.relative is None and not rules.legacy:
+        return _binary_verdict(t, common, v, b, paired, rules)
+    return _paired_verdict(t, common, v, b, paired, rules)
+
+
+def _binary_verdict(t: Threshold, common: dict, v: float, b: float | None, paired: PairedValues,
+                    rules: Rules) -> ThresholdResult:
+    """A change bound on success outcomes: a non-inferiority test of the paired difference at the
+    bound's margin, exact for a fixed design (ilgate.noninferiority), anytime-valid for a
+    sequential one (ilgate.sequential). It depends on the counts, never on the seeds' order."""
+    assert t.absolute is not None  # evaluate() sent relative bounds elsewhere
+    higher = t.direction == Direction.HIGHER_IS_BETTER
+    cand = [float(x > 0.5) for x in paired.candidate]
+    base = [float(x > 0.5) for x in paired.baseline]
+    if not higher:
+        cand, base = base, cand  # "lower is better": the gain is baseline - candidate
+    n = len(cand)
+    only_c = sum(1 for x, y in zip(cand, base, strict=True) if x > y)
+    only_b = sum(1 for x, y in zip(cand, base, strict=True) if y > x)
+    required = t.absolute if higher else -t.absolute
+    alpha = rules.level
+    gain = (only_c - only_b) / n
+    if required <= -1.0 or required >= 1.0:  # every difference is in [-1, 1]
+        ok, p, lower, test = required <= -1.0, 0.0 if required <= -1.0 else 1.0, -1.0, "no test needed"
+    elif paired.design == "sequential":
+        bet = sequential.betting_test(cand, base, required, alpha)
+        ok, p, test = bet.passed, bet.p_value, bet.method
+        lower = sequential.betting_lower_bound(cand, base, alpha)
+    else:
+        ni = noninferiority.test(only_c, only_b, n, required, alpha)
+        ok, p, lower, test = ni.passed, ni.p_value, ni.lower, ni.method
+    test = f"{test} on {n} {paired.unit}s ({only_c} candidate-only, {only_b} baseline-only)"
+    reason = "" if ok else (f"{t.metric}: paired gain {gain:+.4g} (signed so higher is better); non-inferiority "
+                            f"at {required:+.4g} not shown: p = {p:.3g} > alpha {alpha:.3g}, one-sided "
+                            f"{1 - alpha:.3g} lower bound {lower:+.4g} ({test}) violates {t.describe()}")
+    change = v - b if b is not None else None
+    return ThresholdResult(**common, change=change, relative_change=change / abs(b) if change is not None and b
+                           else None, test=test, pairs=n, unit=paired.unit, gain=gain, gain_lower=lower,
+                           required=required, p_value=p, alpha=alpha,
+                           detectable=detectable_difference(n, sd=1.0),
+                           verdict=Verdict.PASS if ok else Verdict.FAIL, reason=reason)
 
 
 _TOLERANCE = 1e-12  # a bootstrap mean of identical differences may miss them by an ulp
 
 
 def _paired_verdict(t: Threshold, common: dict, v: float, b: float | None,
-                    paired: PairedValues) -> ThresholdResult:
+                    paired: PairedValues, rules: Rules = RULES) -> ThresholdResult:
     higher = t.direction == Direction.HIGHER_IS_BETTER
+    scale = len(paired.keys) if paired.aggregate == "sum" else 1  # the bound is on the metric: a sum scales with n
+    margin = rel_margin = None
+    if not rules.legacy:  # the report's p-value: of "the gain is below what the bound requires"
+        if t.absolute is not None:
+            margin = (t.absolute if higher else -t.absolute) / scale
+        elif t.relative is not None:
+            rel_margin = t.relative if higher else -t.relative
     d = paired_difference(paired.candidate, paired.baseline, higher_is_better=higher,
-                          binary=paired.binary, relative=t.relative is not None)
-    scale = d.n if paired.aggregate == "sum" else 1  # the bound is on the metric: a sum scales with n
+                          binary=paired.binary, relative=t.relative is not None,
+                          confidence=1 - rules.level, ordered=not rules.legacy, margin=margin,
+                          relative_margin=rel_margin)
     gain, lower = d.mean * scale, d.lower * scale
     checks, required, rel_required, why = [], None, None, []
     if t.absolute is not None:
@@ -277,15 +362,16 @@ def _paired_verdict(t: Threshold, common: dict, v: float, b: float | None,
     sd = 1.0 if paired.binary else d.sd  # binary: the worst-case spread of a -1/0/+1 difference
     detectable = detectable_difference(d.n, sd=sd) * scale
     test = f"{d.test} on {d.n} {paired.unit}s"
-    p_text = f", exact McNemar p = {d.p_value:.3g}" if d.p_value is not None else ""
+    p_text = ("" if d.p_value is None else f", exact McNemar p = {d.p_value:.3g}" if rules.legacy
+              else f", bootstrap p = {d.p_value:.3g}")
     reason = "" if ok else (f"{t.metric}: paired gain {gain:+.4g} (signed so higher is better), one-sided "
-                            f"95 % {'; '.join(why)} ({test}{p_text}) violates {t.describe()}")
+                            f"{(1 - rules.level) * 100:.4g} % {'; '.join(why)} ({test}{p_text}) violates {t.describe()}")
     change = v - b if b is not None else None
     relative = change / abs(b) if change is not None and b else None
     return ThresholdResult(**common, change=change, relative_change=relative, test=test, pairs=d.n,
                            unit=paired.unit, gain=gain, gain_lower=lower, relative_gain=d.relative_mean,
                            relative_gain_lower=d.relative_lower, required=required,
-                           relative_required=rel_required, p_value=d.p_value,
+                           relative_required=rel_required, p_value=d.p_value, alpha=rules.level,
                            detectable=detectable, verdict=Verdict.PASS if ok else Verdict.FAIL, reason=reason)
 
 
