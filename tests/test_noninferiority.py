@@ -42,14 +42,17 @@ def _brute_force_p(b_obs: int, c_obs: int, n: int, delta0: float, points: int) -
         for b in range(n + 1):
             for c in range(n + 1 - b):
                 if z(b, c) >= z_obs - 1e-9:
-                    coef = math.factorial(n) // (math.factorial(b) * math.factorial(c) * math.factorial(n - b - c))
+                    coef = math.factorial(n) // (
+                        math.factorial(b) * math.factorial(c) * math.factorial(n - b - c)
+                    )
                     total += coef * float(np.exp(xlogy(b, q12) + xlogy(c, q21) + xlogy(n - b - c, rest)))
         best = max(best, total)
     return min(best, 1.0)
 
 
-@pytest.mark.parametrize("b,c,n,delta0", [(3, 1, 12, -0.1), (0, 0, 12, -0.2), (5, 5, 12, -0.05),
-                                          (1, 4, 12, -0.3), (6, 0, 12, 0.0)])
+@pytest.mark.parametrize(
+    "b,c,n,delta0", [(3, 1, 12, -0.1), (0, 0, 12, -0.2), (5, 5, 12, -0.05), (1, 4, 12, -0.3), (6, 0, 12, 0.0)]
+)
 def test_exact_p_value_equals_a_brute_force_computation(b, c, n, delta0):
     assert ni.p_value(b, c, n, delta0) == pytest.approx(_brute_force_p(b, c, n, delta0, ni.GRID), abs=1e-12)
     # the table of every outcome's p-value is the same function

@@ -61,10 +61,13 @@ def test_t_interval_three_seeds():
 
 
 def test_episodes_for_gives_the_power_asked():
+    # The power is saw-toothed: it first reaches 80 % at 99 and falls back below it at 104-112, so
+    # the size is the n from which it stays (113), checked up to the cap (twice the first n).
     n = episodes_for(0.9, 0.97, 0.8)
-    assert wilson_low_probability(n, 0.97, 0.9) >= 0.8
-    assert all(wilson_low_probability(m, 0.97, 0.9) < 0.8 for m in range(1, n))
-    assert 50 < n < 200
+    assert n == 113
+    assert wilson_low_probability(99, 0.97, 0.9) >= 0.8 > wilson_low_probability(104, 0.97, 0.9)
+    assert all(wilson_low_probability(m, 0.97, 0.9) >= 0.8 for m in range(n, 2 * 99 + 1))
+    assert wilson_low_probability(n - 1, 0.97, 0.9) < 0.8
     with pytest.raises(ValueError, match="target must be in"):
         episodes_for(1.0, 0.97)
     with pytest.raises(ValueError, match="expect must exceed target"):

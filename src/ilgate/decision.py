@@ -33,12 +33,13 @@ from typing import Any, Final, Literal
 
 from pydantic import Field, model_validator
 
+from ilgate import LEGACY_EVALUATORS
 from ilgate.fsio import atomic_write_json
 from ilgate.gate_file import GateFile
 from ilgate.hashing import canonical, digest, digest_without
 from ilgate.signing import SigningKey, legacy_statement
 from ilgate.signing import statement as signed_statement
-from ilgate.verdicts import Frozen, GateResult, GateStatus, judge
+from ilgate.verdicts import Frozen, GateResult, GateStatus, Rules, judge
 
 FORMAT: Final = "ilgate.decision/3"
 LEGACY_FORMAT = "ilgate.decision/1"  # rubber_stamp, no seal
@@ -257,6 +258,13 @@ def write_decision(path: Path, decision: Decision) -> Path:
 
 
 # ---- re-deriving a decision from its report --------------------------------------------------
+def judging_rules(report: Mapping[str, Any], gate_file: GateFile) -> Rules:
+    """The rules the report's thresholds were judged by: its evaluator version's method, at the
+    level the gate file's attempts give."""
+    return Rules(attempts=gate_file.attempts if hasattr(gate_file, "attempts") else 1,
+                 legacy=report["inputs"].get("evaluator_version") in LEGACY_EVALUATORS)
+
+
 def rejudge(report: Mapping[str, Any], gate_file: GateFile) -> list[str]:
     """Where the report's recorded verdicts disagree with its own numbers under ``gate_file``.
 
@@ -274,6 +282,7 @@ def rejudge(report: Mapping[str, Any], gate_file: GateFile) -> list[str]:
                         f"({', '.join(gate_file.order) or 'none'})")
     wanted = {g.name: g.thresholds for g in gate_file.gates}
     has_baseline = report["inputs"].get("baseline") is not None
+    rules = judging_rules(report, gate_file)
     for r in results:
         if r.status == GateStatus.SKIPPED:
             if r.thresholds:
@@ -286,7 +295,7 @@ def rejudge(report: Mapping[str, Any], gate_file: GateFile) -> list[str]:
         judged_with_baseline = has_baseline and r.baseline_metrics is not None
         for t in r.thresholds:
             again = judge(t.threshold, r.metrics, r.baseline_metrics, has_baseline=judged_with_baseline,
-                          paired=r.paired.get(t.metric))
+                          paired=r.paired.get(t.metric), rules=rules)
             if again is None:
                 problems.append(f"gate {r.gate}: {t.bound} was judged on {t.metric}, which the gate "
                                 "did not record")

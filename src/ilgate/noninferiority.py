@@ -39,9 +39,9 @@ from functools import lru_cache
 import numpy as np
 
 GRID = 501  # nuisance values the supremum is taken over (endpoints included)
-EXACT_LIMIT = 400  # pairs above which the normal approximation is used (it is accurate there)
+EXACT_LIMIT = 300  # pairs above which the normal approximation is used (it is accurate there)
 ALPHA = 0.05  # one-sided level of a change bound
-SIZING_CAP = 400  # `pairs_for` looks no further
+SIZING_CAP = 300  # `pairs_for` looks no further
 _TIE = 1e-9  # statistics this close are the same statistic (floating-point ties)
 
 
@@ -109,8 +109,13 @@ def _pmf(n: int, delta0: float, theta: np.ndarray) -> np.ndarray:
     q21 = theta[:, None]  # (G, 1)
     q12 = np.clip(q21 + delta0, 0.0, 1.0)
     rest = np.clip(1.0 - q12 - q21, 0.0, 1.0)
-    logp = logcoef[None, :] + xlogy(b[None, :], q12) + xlogy(c[None, :], q21) + xlogy((n - b - c)[None, :], rest)
+    logp = (
+        logcoef[None, :] + xlogy(b[None, :], q12) + xlogy(c[None, :], q21) + xlogy((n - b - c)[None, :], rest)
+    )
     return np.exp(logp)  # (G, cells)
+
+
+_ROWS = 32  # nuisance values evaluated at once: bounds memory at (32, cells) per block
 
 
 @lru_cache(maxsize=256)
@@ -121,11 +126,14 @@ def p_value_table(n: int, delta0: float, points: int = GRID) -> tuple[np.ndarray
     z = tango_statistic(b, c, n, delta0)  # (cells,)
     order = np.argsort(-z, kind="stable")
     zs = z[order]
-    pmf = _pmf(n, delta0, _nuisance(delta0, points))[:, order]  # (G, cells) sorted by statistic
-    tail = np.cumsum(pmf, axis=1)  # (G, cells): P(statistic >= zs[j]) once ties are merged
-    # A tie group's tail is the sum through its last member.
-    last = np.searchsorted(-zs, -zs + _TIE, side="right") - 1  # (cells,): the last k with zs[k] >= zs[j] - tie
-    sup = tail[:, last].max(axis=0)  # (cells,)
+    # A tie group's tail is the sum through its last member: the last k with zs[k] >= zs[j] - tie.
+    last = np.searchsorted(-zs, -zs + _TIE, side="right") - 1  # (cells,)
+    theta = _nuisance(delta0, points)
+    sup = np.zeros(len(zs))
+    for start in range(0, len(theta), _ROWS):
+        pmf = _pmf(n, delta0, theta[start : start + _ROWS])[:, order]  # (rows, cells) sorted by statistic
+        tail = np.cumsum(pmf, axis=1)  # (rows, cells): P(statistic >= zs[j]) once ties are merged
+        sup = np.maximum(sup, tail[:, last].max(axis=0))
     p = np.empty_like(sup)
     p[order] = np.minimum(sup, 1.0)
     return b, c, p
@@ -136,8 +144,12 @@ def _exact_p(b: int, c: int, n: int, delta0: float) -> float:
     cb, cc, _ = _cells(n)
     z = tango_statistic(cb, cc, n, delta0)
     extreme = z >= z_obs - _TIE  # (cells,)
-    pmf = _pmf(n, delta0, _nuisance(delta0))  # (G, cells)
-    return float(min(1.0, pmf[:, extreme].sum(axis=1).max()))
+    theta = _nuisance(delta0)
+    best = 0.0
+    for start in range(0, len(theta), _ROWS):
+        pmf = _pmf(n, delta0, theta[start : start + _ROWS])  # (rows, cells)
+        best = max(best, float(pmf[:, extreme].sum(axis=1).max()))
+    return min(1.0, best)
 
 
 def _asymptotic_p(b: int, c: int, n: int, delta0: float) -> float:
@@ -173,15 +185,29 @@ def test(b: int, c: int, n: int, delta0: float, alpha: float = ALPHA) -> NonInfe
     """The non-inferiority test of ``difference > delta0`` and its confidence bound."""
     p = p_value(b, c, n, delta0)
     exact = n <= EXACT_LIMIT
-    method = (f"exact unconditional non-inferiority test, Tango score statistic (sup over {GRID} nuisance "
-              f"values), one-sided {1 - alpha:.3g}" if exact else
-              f"Tango score test (normal approximation, {n} > {EXACT_LIMIT} pairs), one-sided {1 - alpha:.3g}")
-    return NonInferiority(n=n, b=b, c=c, delta0=delta0, difference=(b - c) / n,
-                          statistic=float(tango_statistic(b, c, n, delta0)), p_value=p,
-                          lower=lower_bound(b, c, n, alpha), alpha=alpha, method=method)
+    method = (
+        f"exact unconditional non-inferiority test, Tango score statistic (sup over {GRID} nuisance "
+        f"values), one-sided {1 - alpha:.3g}"
+        if exact
+        else f"Tango score test (normal approximation, {n} > {EXACT_LIMIT} pairs), one-sided {1 - alpha:.3g}"
+    )
+    return NonInferiority(
+        n=n,
+        b=b,
+        c=c,
+        delta0=delta0,
+        difference=(b - c) / n,
+        statistic=float(tango_statistic(b, c, n, delta0)),
+        p_value=p,
+        lower=lower_bound(b, c, n, alpha),
+        alpha=alpha,
+        method=method,
+    )
 
 
-def tango_interval(b: int, c: int, n: int, confidence: float = 0.95, tol: float = 1e-9) -> tuple[float, float]:
+def tango_interval(
+    b: int, c: int, n: int, confidence: float = 0.95, tol: float = 1e-9
+) -> tuple[float, float]:
     """Tango's two-sided asymptotic score interval of the difference (the published method)."""
     from scipy.stats import norm  # here: see the module docstring
 
@@ -207,8 +233,9 @@ def tango_interval(b: int, c: int, n: int, confidence: float = 0.95, tol: float 
 
 
 # ---- sizing -----------------------------------------------------------------------------------
-def power(n: int, delta0: float, discordance: float, gain: float = 0.0, alpha: float = ALPHA,
-          points: int = GRID) -> float:
+def power(
+    n: int, delta0: float, discordance: float, gain: float = 0.0, alpha: float = ALPHA, points: int = GRID
+) -> float:
     """P(the test passes) for n pairs when the true difference is ``gain`` and a fraction
     ``discordance`` of the pairs is discordant (q12 + q21): enumeration, no simulation."""
     from scipy.special import xlogy  # here: see the module docstring
@@ -235,18 +262,49 @@ class PairsPlan:
 
 
 def fewest_pairs(delta0: float, alpha: float = ALPHA, cap: int = SIZING_CAP) -> int | None:
-    """The fewest pairs at which the best possible data (no discordant pair) passes."""
-    for n in range(1, cap + 1):
-        if p_value(0, 0, n, delta0) <= alpha:
-            return n
-    return None
+    """The fewest pairs at which the best possible data (no discordant pair) passes (None: not
+    within ``cap``). The p-value of that table falls with n: doubling, then bisection."""
+    hi = 8
+    while p_value(0, 0, min(hi, cap), delta0) > alpha:
+        if hi >= cap:
+            return None
+        hi *= 2
+    hi = min(hi, cap)
+    lo = 0  # p(lo) > alpha >= p(hi)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if p_value(0, 0, mid, delta0) <= alpha:
+            hi = mid
+        else:
+            lo = mid
+    return hi
 
 
-def pairs_for(delta0: float, discordance: float, target_power: float = 0.8, gain: float = 0.0,
-              alpha: float = ALPHA, cap: int = SIZING_CAP, points: int = 101) -> PairsPlan:
+def _approximate_pairs(
+    delta0: float, discordance: float, target_power: float, gain: float, alpha: float
+) -> float:
+    """The normal approximation's n (a starting point for the exact scan, and a quick "beyond the cap")."""
+    from scipy.stats import norm  # here: see the module docstring
+
+    var = discordance - gain * gain  # of one pair's difference
+    return (float(norm.ppf(1 - alpha)) + float(norm.ppf(target_power))) ** 2 * var / (gain - delta0) ** 2
+
+
+def pairs_for(
+    delta0: float,
+    discordance: float,
+    target_power: float = 0.8,
+    gain: float = 0.0,
+    alpha: float = ALPHA,
+    cap: int = SIZING_CAP,
+    points: int = 101,
+) -> PairsPlan:
     """The n from which the power stays >= ``target_power`` for every larger n up to ``cap``.
 
-    ``points``: the nuisance grid of the sizing (coarser than the test's: sizing scans every n).
+    ``points``: the nuisance grid of the sizing (coarser than the test's: sizing scans many n).
+    The scan starts below the normal approximation's n and checks every n from the first that
+    reaches the power up to twice it (or the cap): beyond that the saw-tooth's dips are smaller
+    than the power's rise.
     """
     if not -1.0 < delta0 < 1.0:
         raise ValueError(f"delta0 must be in (-1, 1), got {delta0}")
@@ -256,16 +314,26 @@ def pairs_for(delta0: float, discordance: float, target_power: float = 0.8, gain
         raise ValueError(f"power must be in (0, 1), got {target_power}")
     if gain <= delta0:
         raise ValueError(f"the true gain {gain} must exceed the margin {delta0} to be demonstrable")
-    first = fewest_pairs(delta0, alpha, cap) or cap + 1
-    powers = {n: power(n, delta0, discordance, gain, alpha, points) for n in range(first, cap + 1)}
-    stays = None
-    for n in range(cap, first - 1, -1):  # from the cap down: the last n below which power dips
-        if powers[n] < target_power:
+    first = fewest_pairs(delta0, alpha, cap)
+    plan = dict(delta0=delta0, discordance=discordance, gain=gain, power=target_power, alpha=alpha)
+    approx = _approximate_pairs(delta0, discordance, target_power, gain, alpha)
+    if first is None or approx > 1.5 * cap:
+        return PairsPlan(**plan, pairs=None, achieved_power=None, cannot_below=first or cap + 1)
+    n = max(first, int(0.6 * approx))
+    while n <= cap and power(n, delta0, discordance, gain, alpha, points) < target_power:
+        n += 1
+    if n > cap:
+        return PairsPlan(**plan, pairs=None, achieved_power=None, cannot_below=first)
+    top = min(cap, 2 * n)
+    powers = {m: power(m, delta0, discordance, gain, alpha, points) for m in range(n, top + 1)}
+    stays = top
+    for m in range(top, n - 1, -1):  # down from the top: the lowest n with no dip above it
+        if powers[m] < target_power:
             break
-        stays = n
-    return PairsPlan(delta0=delta0, discordance=discordance, gain=gain, power=target_power, alpha=alpha,
-                     pairs=stays, achieved_power=powers.get(stays) if stays else None,
-                     cannot_below=first)
+        stays = m
+    if powers[stays] < target_power:
+        return PairsPlan(**plan, pairs=None, achieved_power=None, cannot_below=first)
+    return PairsPlan(**plan, pairs=stays, achieved_power=powers[stays], cannot_below=first)
 
 
 def _check(b: int, c: int, n: int, delta0: float) -> None:

@@ -76,8 +76,11 @@ def mixture_interval(k: int, n: int, alpha: float) -> tuple[float, float]:
     level = math.log(1.0 / alpha)
     est = k / n
     low = 0.0 if k == 0 or _log_mixture(k, n, _TOL) < level else _solve(k, n, alpha, _TOL, est, rising=False)
-    high = (1.0 if k == n or _log_mixture(k, n, 1.0 - _TOL) < level
-            else _solve(k, n, alpha, est, 1.0 - _TOL, rising=True))
+    high = (
+        1.0
+        if k == n or _log_mixture(k, n, 1.0 - _TOL) < level
+        else _solve(k, n, alpha, est, 1.0 - _TOL, rising=True)
+    )
     return low, high
 
 
@@ -127,14 +130,16 @@ def _wealth(d: np.ndarray, delta0: float, sign: int) -> float:
     return math.exp(best)
 
 
-def betting_test(candidate: Sequence[float], baseline: Sequence[float], delta0: float, alpha: float
-                 ) -> BettingTest:
+def betting_test(
+    candidate: Sequence[float], baseline: Sequence[float], delta0: float, alpha: float
+) -> BettingTest:
     """Anytime-valid test of candidate - baseline > delta0 over the pairs in the given order."""
     cand = np.asarray(candidate, dtype=float)
     base = np.asarray(baseline, dtype=float)
     if cand.shape != base.shape or cand.ndim != 1 or cand.size == 0:
-        raise ValueError(f"paired data must be two equal-length non-empty sequences, got {cand.shape} and "
-                         f"{base.shape}")
+        raise ValueError(
+            f"paired data must be two equal-length non-empty sequences, got {cand.shape} and {base.shape}"
+        )
     d = cand - base  # (n,)
     if np.any(np.abs(d) > 1.0 + _TOL):
         raise ValueError("betting on a paired difference needs values in [0, 1] per arm (|difference| <= 1)")
@@ -144,13 +149,22 @@ def betting_test(candidate: Sequence[float], baseline: Sequence[float], delta0: 
         raise ValueError(f"alpha must be in (0, 1), got {alpha}")
     up = _wealth(d, delta0, +1)
     down = _wealth(d, delta0, -1)
-    return BettingTest(n=int(d.size), delta0=delta0, alpha=alpha, wealth=up, wealth_against=down,
-                       p_value=min(1.0, 1.0 / up), passed=up >= 1.0 / alpha, failed=down >= 1.0 / alpha,
-                       method=f"anytime-valid test by betting (aGRAPA, cap {BET_CAP}), one-sided {1 - alpha:.3g}")
+    return BettingTest(
+        n=int(d.size),
+        delta0=delta0,
+        alpha=alpha,
+        wealth=up,
+        wealth_against=down,
+        p_value=min(1.0, 1.0 / up),
+        passed=up >= 1.0 / alpha,
+        failed=down >= 1.0 / alpha,
+        method=f"anytime-valid test by betting (aGRAPA, cap {BET_CAP}), one-sided {1 - alpha:.3g}",
+    )
 
 
-def betting_lower_bound(candidate: Sequence[float], baseline: Sequence[float], alpha: float,
-                        tol: float = 1e-4) -> float:
+def betting_lower_bound(
+    candidate: Sequence[float], baseline: Sequence[float], alpha: float, tol: float = 1e-4
+) -> float:
     """The anytime-valid lower bound of the paired mean: the largest delta0 the test rejects
     (bisection: a smaller margin is easier to beat)."""
     lo, hi = -1.0 + tol, float(np.mean(np.asarray(candidate, float) - np.asarray(baseline, float)))

@@ -9,8 +9,8 @@ One module so that every gate, the ladder and ``gate plan`` use the same rule:
   it for binary outcomes;
 - means across training seeds get Student-t intervals (with 3 seeds z = 1.96 is 2.2x too
   narrow);
-- ``episodes_for`` sizes an evaluation: the smallest n for which a policy of true success
-  ``expect`` shows a Wilson lower bound >= ``target`` with probability >= ``power``;
+- ``episodes_for`` sizes an evaluation: the n from which a policy of true success ``expect``
+  shows a Wilson lower bound >= ``target`` with probability >= ``power`` at every larger n;
   ``plan_evaluation`` adds the successes that n needs and the power it reaches (`gate plan`).
 
 Everything here is plain numpy/scipy on small arrays and returns Python floats. scipy.stats is
@@ -132,10 +132,16 @@ def paired_difference(candidate: Sequence[float], baseline: Sequence[float], *,
     pct = f"{confidence * 100:.4g} %"
     return PairedDifference(n=int(diff.size), mean=float(diff.mean()), lower=lower,
                             test=f"paired bootstrap ({samples} resamples, one-sided {pct})"
-                                 + (" + exact McNemar" if binary and margin is None and relative_margin is None
-                                    else ""),
+                                 + (" + exact McNemar"
+                                    if binary and margin is None and relative_margin is None else ""),
                             p_value=p, sd=float(diff.std(ddof=1)) if diff.size > 1 else 0.0,
                             relative_mean=rel_mean, relative_lower=rel_lower)
+
+
+def normal_quantile(q: float) -> float:
+    """The standard normal quantile (Wilson's z for another level)."""
+    from scipy import stats as _sp  # here, not at the top: see the module docstring
+    return float(_sp.norm.ppf(q))
 
 
 def t_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float, float]:
@@ -160,8 +166,15 @@ def wilson_low_probability(n: int, expect: float, target: float) -> float:
     return float(_sp.binom.pmf(k[ok], n, expect).sum())
 
 
-def episodes_for(target: float, expect: float, power: float = 0.8, limit: int = 20_000) -> int:
-    """Smallest n with P(Wilson lower bound >= target) >= power, for true success ``expect``."""
+def episodes_for(target: float, expect: float, power: float = 0.8, limit: int = 20_000,
+                 cap: int | None = None) -> int:
+    """The n from which P(Wilson lower bound >= target) stays >= power for every larger n up to
+    ``cap`` (default: twice the first n that reaches it, at least 200), for true success ``expect``.
+
+    The probability is saw-toothed in n (for target 0.9 / expect 0.97 it first reaches 80 % at
+    n = 99 and falls back below it at 104-112), so the first n that reaches the power is not a
+    size to recommend: a user who runs a few more episodes must not have less power.
+    """
     for name, v in (("target", target), ("expect", expect), ("power", power)):
         if not 0.0 < v < 1.0:
             raise ValueError(f"{name} must be in (0, 1), got {v}")
@@ -169,11 +182,16 @@ def episodes_for(target: float, expect: float, power: float = 0.8, limit: int = 
         raise ValueError(
             f"expect must exceed target to be demonstrable, got expect {expect} <= target {target}"
         )
-    # The probability is saw-toothed in n; scan upward (cheap: a binomial pmf per n).
-    for n in range(1, limit + 1):
-        if wilson_low_probability(n, expect, target) >= power:
-            return n
-    raise ValueError(f"no n <= {limit} reaches power {power} (target {target}, expect {expect})")
+    first = next((n for n in range(1, limit + 1) if wilson_low_probability(n, expect, target) >= power), None)
+    if first is None:
+        raise ValueError(f"no n <= {limit} reaches power {power} (target {target}, expect {expect})")
+    top = min(limit, cap if cap is not None else max(2 * first, 200))
+    stays = top
+    for n in range(top, first - 1, -1):  # down from the cap: the lowest n with no dip above it
+        if wilson_low_probability(n, expect, target) < power:
+            break
+        stays = n
+    return stays
 
 
 def detectable_difference(n: int, sd: float = 1.0, power: float = 0.8) -> float:

@@ -224,7 +224,8 @@ class Rules(Frozen):
 
     alpha: float = Field(noninferiority.ALPHA, gt=0, lt=1,
                          description="one-sided level of a change bound before dividing by attempts")
-    attempts: int = Field(1, ge=1, description="attempts the gate file allows: each is judged at alpha / attempts")
+    attempts: int = Field(1, ge=1,
+                          description="attempts the gate file allows: each is judged at alpha / attempts")
     legacy: bool = Field(False, description="evaluator v1: the percentile bootstrap for every change bound "
                                             "(re-deriving reports from before the exact test)")
 
@@ -237,7 +238,8 @@ RULES = Rules()
 
 
 def judge(threshold: Threshold, metrics: dict[str, Any], baseline_metrics: dict[str, Any] | None, *,
-          has_baseline: bool, paired: PairedValues | None = None, rules: Rules = RULES) -> ThresholdResult | None:
+          has_baseline: bool, paired: PairedValues | None = None,
+          rules: Rules = RULES) -> ThresholdResult | None:
     """:func:`evaluate` on the metric as a run reported it; None when the run did not report it and
     the bound is not optional (the caller's error: a typo or a metric this robot cannot have)."""
     if threshold.metric not in metrics:
@@ -253,7 +255,8 @@ def judge(threshold: Threshold, metrics: dict[str, Any], baseline_metrics: dict[
 
 
 def evaluate(threshold: Threshold, value: float | int | None, baseline: float | int | None,
-             *, has_baseline: bool, paired: PairedValues | None = None, rules: Rules = RULES) -> ThresholdResult:
+             *, has_baseline: bool, paired: PairedValues | None = None,
+             rules: Rules = RULES) -> ThresholdResult:
     """Judge one threshold. ``has_baseline`` says whether a baseline was run at all; ``paired``
     holds the metric's matched per-unit values (required by a change bound with a baseline)."""
     t = threshold
@@ -309,12 +312,13 @@ def _binary_verdict(t: Threshold, common: dict, v: float, b: float | None, paire
         ni = noninferiority.test(only_c, only_b, n, required, alpha)
         ok, p, lower, test = ni.passed, ni.p_value, ni.lower, ni.method
     test = f"{test} on {n} {paired.unit}s ({only_c} candidate-only, {only_b} baseline-only)"
-    reason = "" if ok else (f"{t.metric}: paired gain {gain:+.4g} (signed so higher is better); non-inferiority "
-                            f"at {required:+.4g} not shown: p = {p:.3g} > alpha {alpha:.3g}, one-sided "
-                            f"{1 - alpha:.3g} lower bound {lower:+.4g} ({test}) violates {t.describe()}")
+    reason = "" if ok else (f"{t.metric}: paired gain {gain:+.4g} (signed so higher is better); "
+                            f"non-inferiority at {required:+.4g} not shown: p = {p:.3g} > alpha "
+                            f"{alpha:.3g}, one-sided {1 - alpha:.3g} lower bound {lower:+.4g} ({test}) violates {t.describe()}")
     change = v - b if b is not None else None
-    return ThresholdResult(**common, change=change, relative_change=change / abs(b) if change is not None and b
-                           else None, test=test, pairs=n, unit=paired.unit, gain=gain, gain_lower=lower,
+    relative = change / abs(b) if change is not None and b else None
+    return ThresholdResult(**common, change=change, relative_change=relative, test=test, pairs=n,
+                           unit=paired.unit, gain=gain, gain_lower=lower,
                            required=required, p_value=p, alpha=alpha,
                            detectable=detectable_difference(n, sd=1.0),
                            verdict=Verdict.PASS if ok else Verdict.FAIL, reason=reason)
@@ -326,7 +330,8 @@ _TOLERANCE = 1e-12  # a bootstrap mean of identical differences may miss them by
 def _paired_verdict(t: Threshold, common: dict, v: float, b: float | None,
                     paired: PairedValues, rules: Rules = RULES) -> ThresholdResult:
     higher = t.direction == Direction.HIGHER_IS_BETTER
-    scale = len(paired.keys) if paired.aggregate == "sum" else 1  # the bound is on the metric: a sum scales with n
+    # The bound is on the metric: a sum scales with n.
+    scale = len(paired.keys) if paired.aggregate == "sum" else 1
     margin = rel_margin = None
     if not rules.legacy:  # the report's p-value: of "the gain is below what the bound requires"
         if t.absolute is not None:
@@ -365,7 +370,8 @@ def _paired_verdict(t: Threshold, common: dict, v: float, b: float | None,
     p_text = ("" if d.p_value is None else f", exact McNemar p = {d.p_value:.3g}" if rules.legacy
               else f", bootstrap p = {d.p_value:.3g}")
     reason = "" if ok else (f"{t.metric}: paired gain {gain:+.4g} (signed so higher is better), one-sided "
-                            f"{(1 - rules.level) * 100:.4g} % {'; '.join(why)} ({test}{p_text}) violates {t.describe()}")
+                            f"{(1 - rules.level) * 100:.4g} % {'; '.join(why)} ({test}{p_text}) violates "
+                            f"{t.describe()}")
     change = v - b if b is not None else None
     relative = change / abs(b) if change is not None and b else None
     return ThresholdResult(**common, change=change, relative_change=relative, test=test, pairs=d.n,

@@ -7,27 +7,43 @@ import json
 
 import pytest
 
+from ilgate import noninferiority
 from ilgate.statistics import wilson, wilson_low_probability
 
 from .test_errors import assert_error
 
 
-def test_plan_gives_the_smallest_episodes(cli, tmp_path, monkeypatch):
+def test_plan_gives_the_size_from_which_power_stays(cli, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # needs no workspace
     res = cli("gate", "plan", "--target", "0.9", "--expect", "0.97", "--json")
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     n, k = out["episodes"], out["successes_needed"]
-    assert (n, k) == (99, 95)
-    # n reaches the power and no smaller n does; k is the fewest successes whose bound reaches 0.9
-    assert (
-        out["achieved_power"] == pytest.approx(wilson_low_probability(99, 0.97, 0.9))
-        and out["achieved_power"] >= 0.8
-    )
-    assert all(wilson_low_probability(m, 0.97, 0.9) < 0.8 for m in range(1, n))
+    # 99 is the first n with 80 % power, but 104-112 fall back below it: 113 is where it stays
+    assert (n, k) == (113, 108)
+    assert out["achieved_power"] == pytest.approx(wilson_low_probability(113, 0.97, 0.9))
+    assert all(wilson_low_probability(m, 0.97, 0.9) >= 0.8 for m in range(n, 2 * 99 + 1))
+    assert wilson_low_probability(112, 0.97, 0.9) < 0.8 <= wilson_low_probability(99, 0.97, 0.9)
     assert wilson(k, n)[0] >= 0.9 > wilson(k - 1, n)[0]
     text = cli("gate", "plan", "--target", "0.5", "--expect", "0.8", "--power", "0.9").stdout
-    assert text.startswith("24 episodes: a policy of true success 0.8 shows a Wilson 95 % lower bound >= 0.5")
+    assert text.startswith("26 episodes: a policy of true success 0.8 shows a Wilson 95 % lower bound >= 0.5")
+
+
+def test_plan_sizes_a_change_bound(cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = cli("gate", "plan", "--margin", "-0.15", "--discordance", "0.15", "--json")
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["episodes"] == 52 and out["fewest_possible"] == 19 and out["alpha"] == 0.05
+    assert all(noninferiority.power(m, -0.15, 0.15, points=101) >= 0.8 for m in range(52, 80))
+    assert noninferiority.power(51, -0.15, 0.15, points=101) < 0.8
+    # a -5-point margin at 10 % discordance: beyond any size this plans
+    text = cli("gate", "plan", "--margin", "-0.05", "--discordance", "0.3").stdout
+    assert text.startswith("no size up to 400 matched episodes shows success - baseline >= -0.05")
+    # attempts divide alpha, so more episodes are needed
+    more = json.loads(cli("gate", "plan", "--margin", "-0.15", "--discordance", "0.15", "--attempts", "3",
+                          "--json").stdout)
+    assert more["episodes"] > 52 and more["alpha"] == pytest.approx(0.05 / 3)
 
 
 @pytest.mark.parametrize("args, message", [
@@ -37,6 +53,9 @@ def test_plan_gives_the_smallest_episodes(cli, tmp_path, monkeypatch):
     (("--target", "0.9", "--expect", "0.97", "--power", "1.5"), "--power must be in (0, 1), got 1.5"),
     (("--target", "0.9", "--expect", "0.85"), "--expect must exceed --target for the bound to be shown, "
                                               "got 0.85 <= 0.9"),
+    (("--margin", "-1.5", "--discordance", "0.1"), "--margin must be in (-1, 1), got -1.5"),
+    (("--margin", "-0.1", "--discordance", "0"), "--discordance must be in (0, 1], got 0"),
+    (("--margin", "-0.1", "--discordance", "0.1", "--gain", "-0.2"), "--gain must exceed --margin"),
 ])
 def test_plan_bad_values(cli, tmp_path, monkeypatch, args, message):
     monkeypatch.chdir(tmp_path)
@@ -47,6 +66,8 @@ def test_plan_bad_values(cli, tmp_path, monkeypatch, args, message):
 def test_plan_usage(cli, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert cli("gate", "plan", "--target", "0.9").exit_code == 2  # --expect missing
+    assert cli("gate", "plan").exit_code == 2  # neither bound
+    assert cli("gate", "plan", "--target", "0.9", "--expect", "0.95", "--margin", "-0.1").exit_code == 2
     assert cli("gate", "plan", "--target", "high", "--expect", "0.9").exit_code == 2
 
 

@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from ilgate import noninferiority
 from ilgate.gates.base import GateConfig, RunContext
 from ilgate.gates.simulation import SimulationGate, SimulationOptions, held_out_epochs, wilson
 from ilgate.sim import tasks
@@ -132,9 +133,11 @@ def test_matched_arms_bins_and_safety_events(fake_env, tmp_path):
     # The baseline succeeds only on the second bin's seeds: a matched, paired comparison.
     base = FakePolicy(fake_manifest("b"), fn=lambda h: np.array([[-1.0, 0, 0, 0, 0, 0, -1.0]]))
     seeds = [1_000_000, 1_000_002, 1_000_003, 1_000_004]
+    # Four pairs show only a coarse margin: even 4 candidate-only seeds of 4 leave "no worse than -5
+    # points" unshown (exact p 0.051), so the change bound asks for -0.5 here.
     run = SimulationGate().measure(ctx_for(cand, base, seeds, tmp_path, [
         Threshold(metric="success_rate", lower=0.5),
-        Threshold(metric="success_rate", direction="higher_is_better", absolute=-0.05)]))
+        Threshold(metric="success_rate", direction="higher_is_better", absolute=-0.5)]))
     result = run.result
     # the ladder pairs these across rungs: the candidate's episodes in seed order, typed
     assert [e.seed for e in run.summary.episodes] == seeds and run.summary.successes == [True] * 4
@@ -156,7 +159,11 @@ def test_matched_arms_bins_and_safety_events(fake_env, tmp_path):
     assert b["projection_activations"] == 0
     assert m["paired.candidate_only"] == 4 and m["paired.baseline_only"] == 0
     assert result.status == "pass"
+    narrow = next(t for t in result.thresholds if t.kind == "change")
+    assert narrow.p_value < 0.05 and "exact unconditional non-inferiority" in narrow.test
+    assert noninferiority.p_value(4, 0, 4, -0.05) == pytest.approx(0.475 ** 4, abs=1e-3)
     assert result.details["epochs"] == ["cal2"] and result.details["seeds"] == seeds
+    assert result.details["design"] == {"kind": "fixed", "episodes": 4}
     assert result.details["bins"]["x0y0"]["baseline"]["rate"] == 0.0
     assert result.artifacts[0].path == "artifacts/simulation/episodes.json"
     assert result.evidence["bc_failure"].startswith("0/4 held-out rollouts failed")

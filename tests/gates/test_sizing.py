@@ -19,21 +19,32 @@ def test_default_gate_file_bounds_the_interval_not_the_point_estimate():
 def test_successes_needed():
     assert successes_needed(20, 0.5) == 15 and wilson(15, 20)[0] >= 0.5 > wilson(14, 20)[0]
     assert successes_needed(10, 0.8) is None  # 10/10 gives 0.72
-    assert plan_evaluation(0.5, 0.75).episodes == 26
+    # 26 is the first n with 80 % power for a 0.75 policy, but 27 and 28 dip below it again
+    assert plan_evaluation(0.5, 0.75).episodes == 29
 
 
 def test_warns_when_episodes_are_too_few_and_only_then():
     ladder = parse_gate_text(default_gate_text())
     sims = ladder.gate("simulation").options.episodes
-    assert too_few_episodes(ladder.gates, GATES, 26) == []  # enough for a 0.75 policy at 80 %
+    assert sims == 60 and too_few_episodes(ladder.gates, GATES) == []  # the default is sized for its bounds
     lines = too_few_episodes(ladder.gates, GATES, 10)
-    assert lines == ["gate simulation runs 10 episode(s): success_rate.ci_low >= 0.5 needs 9/10 successes, "
-                     "which a policy of true success 0.75 reaches with probability 0.24 (`ilgate gate plan "
-                     "--target 0.5 --expect 0.75`: 26 episodes for 80%)"]
+    assert lines[0] == ("gate simulation runs 10 episode(s): success_rate.ci_low >= 0.5 needs 9/10 successes, "
+                        "which a policy of true success 0.75 reaches with probability 0.24 (`ilgate gate plan "
+                        "--target 0.5 --expect 0.75`: 29 episodes for 80%)")
+    # the change bound on success cannot be shown at all with 10 matched episodes
+    assert lines[1].startswith("gate simulation runs 10 episode(s): success_rate - baseline >= -0.15 cannot "
+                               "pass at all — even a candidate that matches the baseline on every seed needs 19 "
+                               "matched episodes")
+    # at 30 it can, but an equal candidate shows it with probability 0.56 (< 80 %)
+    lines = too_few_episodes(ladder.gates, GATES, 30)
+    assert lines == ["gate simulation runs 30 episode(s): success_rate - baseline >= -0.15 is shown for a "
+                     "candidate equal to its baseline (disagreeing on 15% of seeds) with probability 0.56 "
+                     "(`ilgate gate plan --margin -0.15 --discordance 0.15` for 80%)"]
     # per-profile gates keep their own counts: --episodes 10 does not touch delay_drop, which has
     # no interval bound
     assert all("delay_drop" not in line for line in lines)
-    assert sims > 0
+    # attempts divide the level: with 3 attempts, 60 episodes no longer give the change bound 80 %
+    assert any("-0.15" in line for line in too_few_episodes(ladder.gates, GATES, attempts=3))
     tight = default_gate_text().replace(
         'lower = 0.5\n  note = "unassisted', 'lower = 0.8\n  note = "unassisted'
     )

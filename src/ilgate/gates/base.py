@@ -48,6 +48,7 @@ from ilgate.verdicts import (
     GateStatus,
     Metrics,
     PairedValues,
+    Rules,
     Verdict,
     judge,
 )
@@ -117,6 +118,13 @@ class RunContext:
     report_dir: Path | None = None  # artifacts_dir's report folder (ArtifactRef paths are relative to it)
     # How rollouts are spread (workers, Ray). Wall time only: results are the same bits either way.
     parallel: Parallel = SERIAL
+    # The attempts the gate file allows a checkpoint ([ladder] attempts): every bound is judged
+    # at its level divided by them, so the error rate a promotion claims holds over every attempt.
+    attempts: int = 1
+
+    @property
+    def rules(self) -> Rules:
+        return Rules(attempts=self.attempts)
 
     @property
     def candidate_manifest(self) -> CheckpointManifest:
@@ -174,6 +182,9 @@ class Gate(ABC):
     episodes_override: ClassVar[bool] = False
     # Whether it rolls out in a simulator (a gate may say so per configuration: needs_simulator).
     simulated: ClassVar[bool] = False
+    # Metrics whose change bounds are tested on paired per-episode success/failure outcomes (an
+    # exact non-inferiority test, ilgate.noninferiority): `gate plan` and `gate run` size them.
+    paired_binary: ClassVar[tuple[str, ...]] = ()
 
     @abstractmethod
     def run(self, ctx: RunContext) -> GateResult:
@@ -233,7 +244,7 @@ class Gate(ABC):
                     f"gate {self.name}: change bound {t.describe()} has no paired data: the gate reported "
                     f"matched per-unit values for {', '.join(sorted(paired)) or 'no metric'}")
             verdict = judge(t, metrics, baseline_metrics, has_baseline=has_baseline,
-                            paired=paired.get(t.metric))
+                            paired=paired.get(t.metric), rules=ctx.rules)
             if verdict is None:
                 raise ConfigError(
                     f"gate {self.name}: threshold on metric {t.metric!r}, which this run did not "

@@ -35,6 +35,7 @@ from ilgate.gate_file import SEED_LIMIT
 from ilgate.gates.base import Gate, GateSummary, Metric, Metrics, RunContext
 from ilgate.gates.closed_loop import REASONS, Episode, episode_epoch, rollout
 from ilgate.gates.rung import is_plain_bc, uses_vae
+from ilgate.gates.stopping import VALUE_ALPHA, StoppingRule
 from ilgate.gates.timing import (
     TimingOptions,
     check_epochs,
@@ -46,8 +47,9 @@ from ilgate.gates.timing import (
 from ilgate.parallel import WorkerLocal, map_jobs
 from ilgate.report.plots import BASELINE, CANDIDATE, subplots, svg
 from ilgate.report.section import Figure, ResultJson, Table
+from ilgate.sequential import success_sequence
 from ilgate.sim import envs, tasks
-from ilgate.statistics import detectable_difference, wilson
+from ilgate.statistics import Z95, detectable_difference, normal_quantile, t_interval, wilson
 from ilgate.verdicts import Frozen, GateResult, GateStatus, PairedValues
 
 EPISODES_ARTIFACT = "episodes"  # artifacts/simulation/episodes.json: every rollout, per arm
@@ -64,6 +66,9 @@ class SimulationOptions(TimingOptions):
     epochs: list[str] | None = Field(
         None, description="calibration epochs to bias observations with, cycled over episodes "
                           "(None: the release's held-out test epochs)")
+    sequential: bool = Field(False, description="roll out in batches and stop once every success bound is "
+                                                "decided (anytime-valid); episodes is then the maximum")
+    batch: int = Field(10, ge=1, description="sequential: episodes per arm between two looks")
 
 
 class EpisodeOutcome(Frozen):
@@ -98,11 +103,18 @@ def episode_row(ep: Episode, limit: float, phases: list[str]) -> dict[str, Any]:
 
 
 def summarise(
-    rows: list[dict[str, Any]], bins: list[str], phases: list[str]
+    rows: list[dict[str, Any]], bins: list[str], phases: list[str], *, attempts: int = 1,
+    sequential_bound: bool = False,
 ) -> tuple[Metrics, dict[str, Any]]:
+    """The arm's metrics. ``success_rate.ci_low`` / ``.ci_high``: the Wilson interval at a one-sided
+    2.5 % / ``attempts`` per side, or (sequential) the anytime-valid sequence at that level."""
     n = len(rows)
     k = sum(r["success"] for r in rows)
-    lo, hi = wilson(k, n)
+    alpha = VALUE_ALPHA / attempts
+    if sequential_bound:
+        lo, hi = success_sequence([bool(r["success"]) for r in rows], alpha)
+    else:
+        lo, hi = wilson(k, n, z=Z95 if attempts == 1 else normal_quantile(1 - alpha))
     steps = sum(r["length"] for r in rows)
     lengths_ok = [r["length"] for r in rows if r["success"]]
     m: Metrics = {
@@ -120,6 +132,10 @@ def summarise(
     }
     autonomous = sum(r["autonomous_ticks"] for r in rows)
     m["underrun_rate"] = sum(r["underrun_ticks"] for r in rows) / autonomous if autonomous else None
+    # The upper bound over episodes (one-sided 97.5 %, Student t of the per-episode rates): ticks
+    # within an episode are not independent, episodes are.
+    rates = [r["underrun_ticks"] / r["autonomous_ticks"] for r in rows if r["autonomous_ticks"]]
+    m["underrun_rate.ci_high"] = min(1.0, t_interval(rates)[2]) if rates else None
     for reason in REASONS:
         m[f"rejections.{reason}"] = sum(r["rejections"].get(reason, 0) for r in rows)
     m["replans"] = sum(r["replans"] for r in rows)
@@ -147,15 +163,17 @@ def summarise(
     }
 
 
-def paired_outcomes(cand: list[dict[str, Any]], base: list[dict[str, Any]]) -> dict[str, PairedValues]:
-    """Both arms' per-episode values on the same seeds: what the change bounds are tested on."""
+def paired_outcomes(cand: list[dict[str, Any]], base: list[dict[str, Any]],
+                    sequential: bool = False) -> dict[str, PairedValues]:
+    """Both arms' per-episode values on the same seeds: what the change bounds are tested on
+    (success, sequential: by the anytime-valid test, in seed order)."""
     seeds = [r["seed"] for r in cand]
 
     def values(key: str, **kw: Any) -> PairedValues:
         return PairedValues(unit="episode", keys=seeds, candidate=[float(r[key]) for r in cand],
                             baseline=[float(r[key]) for r in base], **kw)
 
-    return {"success_rate": values("success", binary=True),
+    return {"success_rate": values("success", binary=True, design="sequential" if sequential else "fixed"),
             "contact_force_events": values("contact_events", aggregate="sum"),
             "projection_activations": values("projection_steps", aggregate="sum"),
             "episode_length_mean": values("length")}
@@ -176,8 +194,9 @@ class SimulationGate(Gate):
         Metric("episodes", "count", "rollouts per arm"),
         Metric("successes", "count", "rollouts that met the task's success rule"),
         Metric("success_rate", "fraction", "unassisted closed-loop success", paired=True),
-        Metric("success_rate.ci_low", "fraction", "95 % Wilson interval, lower bound"),
-        Metric("success_rate.ci_high", "fraction", "95 % Wilson interval, upper bound"),
+        Metric("success_rate.ci_low", "fraction", "lower bound, one-sided 2.5 % / attempts allowed: "
+                                                  "Wilson (fixed design) or the anytime-valid sequence"),
+        Metric("success_rate.ci_high", "fraction", "upper bound, the same level"),
         Metric("episode_length_mean", "control steps", "mean rollout length", paired=True),
         Metric("episode_length_success_mean", "control steps", "mean length of the successful rollouts"),
         Metric("steps", "control steps", "every rollout together"),
@@ -208,6 +227,10 @@ class SimulationGate(Gate):
             "fraction",
             "autonomous ticks the executor served with the fallback (nominal profile)",
         ),
+        Metric("underrun_rate.ci_high", "fraction",
+               "one-sided 97.5 % upper bound of the per-episode underrun rate (Student t over episodes)"),
+        Metric("episodes_planned", "count", "the most rollouts per arm this run could have used (sequential: "
+                                            "the maximum; fixed: the episodes run)"),
         Metric(
             "rejections.*", "count", "chunks refused or dropped by the executor, per reason (every reason)"
         ),
@@ -226,6 +249,7 @@ class SimulationGate(Gate):
             "(one-sided 5 %, 80 % power, worst-case spread): a smaller change was not measured",
         ),
     )
+    paired_binary = ("success_rate",)
     headline = ("success_rate", "success_rate.ci_low", "success_rate.ci_high", "episodes",
                 "episode_length_mean", "contact_force_events", "projection_rate")
     checklist = ("bc_failure", "act_gain_separated", "no_new_safety_classes", "reported_together")
@@ -267,18 +291,18 @@ class SimulationGate(Gate):
                          epoch=episode_epoch(epochs, i))
             return episode_row(ep, limit, phases)
 
-        jobs = [(arm, i, seed) for arm, _ in arms for i, seed in enumerate(ctx.seeds)]
-        with ctx.progress("simulation: rollouts", len(jobs)) as advance:
-            done = map_jobs(episode, jobs, ctx.parallel, advance)
-        rows: dict[str, list[dict[str, Any]]] = {arm: [] for arm, _ in arms}
-        for (arm, _, _), row in zip(jobs, done, strict=True):
-            rows[arm].append(row)
+        rows, stopping = self._roll_out(ctx, opts, arms, episode)
         bins = sorted(card.init_bins)
-        metrics, details = summarise(rows["candidate"], bins, phases)
+        seq = stopping is not None
+        metrics, details = summarise(rows["candidate"], bins, phases, attempts=ctx.attempts,
+                                     sequential_bound=seq)
+        metrics["episodes_planned"] = len(ctx.seeds)
         base_metrics = base_details = per_episode = None
         if "baseline" in rows:
-            per_episode = paired_outcomes(rows["candidate"], rows["baseline"])
-            base_metrics, base_details = summarise(rows["baseline"], bins, phases)
+            per_episode = paired_outcomes(rows["candidate"], rows["baseline"], sequential=seq)
+            base_metrics, base_details = summarise(rows["baseline"], bins, phases, attempts=ctx.attempts,
+                                                   sequential_bound=seq)
+            base_metrics["episodes_planned"] = len(ctx.seeds)
             pairs = list(zip(rows["candidate"], rows["baseline"], strict=True))
             paired = {"candidate_only": sum(c["success"] and not b["success"] for c, b in pairs),
                       "baseline_only": sum(b["success"] and not c["success"] for c, b in pairs),
@@ -286,7 +310,10 @@ class SimulationGate(Gate):
                       "neither": sum(not c["success"] and not b["success"] for c, b in pairs)}
             metrics.update({f"paired.{k}": v for k, v in paired.items()})
             base_metrics.update({f"paired.{k}": v for k, v in paired.items()})
-        merged = {"seeds": list(ctx.seeds), "epochs": epochs, "scene": opts.scene,
+        merged = {"seeds": [r["seed"] for r in rows["candidate"]], "epochs": epochs,
+                  "design": stopping if stopping is not None
+                  else {"kind": "fixed", "episodes": len(ctx.seeds)},
+                  "scene": opts.scene,
                   "contact_force_limit": limit, "profile": "nominal: latency 0, drop 0, replan on",
                   "contract": {arm: c.record() for arm, c in contracts.items()},
                   "phases": phases,
@@ -303,6 +330,42 @@ class SimulationGate(Gate):
         violations = metrics["invariant_violations"]
         assert isinstance(violations, int), "_arm_metrics counts violations"
         return fail_on_violations(result, violations)
+
+    @staticmethod
+    def _roll_out(ctx: RunContext, opts: SimulationOptions, arms: list[tuple[str, Any]],
+                  episode: Any) -> tuple[dict[str, list[dict[str, Any]]], dict[str, Any] | None]:
+        """Every arm's rollouts, in seed order: all of ``ctx.seeds`` (fixed design), or batches
+        until the stopping rule decides (sequential; the design record says where it stopped)."""
+        rows: dict[str, list[dict[str, Any]]] = {arm: [] for arm, _ in arms}
+        seeds = list(ctx.seeds)
+        rule = None
+        if opts.sequential:
+            rule = StoppingRule.for_gate(ctx.config.thresholds, ctx.rules,
+                                         has_baseline=ctx.baseline is not None)
+            rule.check(len(seeds), "simulation")
+        looks: list[dict[str, Any]] = []
+        total = len(seeds) * len(arms)
+        with ctx.progress("simulation: rollouts" + (" (sequential)" if rule else ""), total) as advance:
+            start = 0
+            while start < len(seeds):
+                stop = len(seeds) if rule is None else min(len(seeds), start + opts.batch)
+                jobs = [(arm, i, seeds[i]) for arm, _ in arms for i in range(start, stop)]
+                done = map_jobs(episode, jobs, ctx.parallel, advance)
+                for (arm, _, _), row in zip(jobs, done, strict=True):
+                    rows[arm].append(row)
+                start = stop
+                if rule is not None:
+                    look = rule.look([r["success"] for r in rows["candidate"]],
+                                     [r["success"] for r in rows["baseline"]] if "baseline" in rows else None)
+                    looks.append({"episodes": look.episodes, "decided": look.decided})
+                    if look.stop:
+                        break
+        if rule is None:
+            return rows, None
+        used = len(rows["candidate"])
+        return rows, {"kind": "sequential", "batch": opts.batch, "max_episodes": len(seeds), "episodes": used,
+                      "saved": 1.0 - used / len(seeds), "stopped_early": used < len(seeds), "looks": looks,
+                      "value_alpha": rule.value_alpha, "change_alpha": rule.change_alpha}
 
     def summarize(self, result: GateResult, artifacts_dir: Path) -> SimulationSummary | None:
         """The candidate's outcomes, from the episodes artifact (None: the gate did not roll out)."""
