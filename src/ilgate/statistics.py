@@ -205,3 +205,25 @@ def plan_evaluation(target: float, expect: float, power: float = POWER) -> Evalu
     assert k is not None  # episodes_for reached the power, so some k reaches the target
     return EvaluationPlan(target=target, expect=expect, power=power, episodes=n, successes_needed=k,
                 achieved_power=wilson_low_probability(n, expect, target))
+
+
+def welch_interval(a: Sequence[float], b: Sequence[float],
+                   confidence: float = 0.95) -> tuple[float, float, float, float]:
+    """(mean(a) - mean(b), low, high, df): Welch's t interval of a difference of two means.
+
+    Unequal variances, Welch–Satterthwaite degrees of freedom (the df and t of
+    ``scipy.stats.ttest_ind(a, b, equal_var=False)``). Each sample needs two values. When both
+    samples have no spread the interval has no width and df is nan (0 / 0): the data show no
+    variance to put a width on, which a caller must not read as certainty.
+    """
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if x.size < 2 or y.size < 2:
+        raise ValueError(f"welch_interval needs two values per sample, got {x.size} and {y.size}")
+    diff = float(x.mean() - y.mean())
+    vx, vy = float(x.var(ddof=1)) / x.size, float(y.var(ddof=1)) / y.size  # squared standard errors
+    if vx + vy == 0:
+        return diff, diff, diff, float("nan")
+    df = (vx + vy) ** 2 / (vx ** 2 / (x.size - 1) + vy ** 2 / (y.size - 1))
+    from scipy import stats as _sp  # here, not at the top: see the module docstring
+    half = float(_sp.t.ppf(0.5 + confidence / 2, df)) * math.sqrt(vx + vy)
+    return diff, diff - half, diff + half, float(df)

@@ -2,18 +2,35 @@
 
 One row per case the rule distinguishes, the boundaries included: a lower bound of exactly 0
 holds a rung, the smallest positive one lets it on to its matched run; a gain that passes
-without a matched run (or with a rejecting one) holds it; the first rung to pass its own gates
-has nothing to beat and is a first approval only where its decision promotes. The reasons are
-the words `ilgate ladder run` prints and ladder.json stores (test_ladder_rule.py checks them
-end to end).
+without a matched run (or with a rejecting one) holds it; the lowest rung has nothing to beat
+and is a first approval only where its decision promotes, and a higher rung with no approved
+rung below it is never one (first approval goes to the lowest rung only). The reasons are the
+words `ilgate ladder run` prints and ladder.json stores (test_ladder_rule.py checks them end to
+end).
+
+The last tests simulate the rule: the family-wise first-approval rate of a 4-rung ladder is the
+lowest rung's, computed exactly.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
+from scipy import stats
 
 from ilgate.decision import FIRST_APPROVAL
-from ilgate.ladder.gain import Gain, RunEvidence, RungVerdict, judge_rung, passes_gain_rule
+from ilgate.ladder.gain import (
+    NO_FIRST_APPROVAL,
+    Gain,
+    RunEvidence,
+    RungVerdict,
+    judge_rung,
+    lowest_rung,
+    paired_gain,
+    passes_gain_rule,
+)
+from ilgate.statistics import successes_needed, wilson
+from tests.ladder.gain_world import draw_rungs
 
 OWN = "reports/run-own/decision.json"
 MATCHED = "reports/run-matched/decision.json"
@@ -32,7 +49,7 @@ MATCH_REJECTS = RunEvidence(decision="reject", own_gates=False, missed="simulati
 
 def gain(ci_low: float, value: float = 0.4, ci_high: float = 0.55) -> Gain:
     return Gain(gain=value, ci_low=ci_low, ci_high=ci_high, seeds=2, baseline_seeds=2, seeds_left_out=0,
-                episodes=40)
+                episodes=40, method="welch-seeds", df=1.8)
 
 
 GAIN_RULE = "no independent gain over bc (gain lower bound {low} is not above zero)"
@@ -40,50 +57,61 @@ GAIN_MISSED = "the gain rule: paired gain over bc lower bound {low} is not above
 
 CASES = {
     # own gates come first: whatever lies below it, a rung its own gates reject is held
-    "own gates fail, first rung": (FAILED, None, None, None, RungVerdict(
+    "own gates fail, lowest rung": (FAILED, None, None, None, None, RungVerdict(
         promoted=False, missed=FAILED_BOUND,
         reason=f"rejected by its own gates ({FAILED_BOUND}); never a baseline (see {OWN})")),
-    "own gates fail, gain and matched run promote": (FAILED, "bc", gain(0.25), MATCH_PROMOTES, RungVerdict(
+    "own gates fail, gain and matched run promote": (
+        FAILED, "bc", "bc", gain(0.25), MATCH_PROMOTES, RungVerdict(
         promoted=False, missed=FAILED_BOUND,
         reason=f"rejected by its own gates ({FAILED_BOUND}); never a baseline (see {OWN})")),
-    # nothing approved below: a first approval, where the gate file allows one
-    "first rung, its decision promotes": (PASSED, None, None, None, RungVerdict(
+    # the lowest rung, nothing below it: a first approval, where the gate file allows one
+    "lowest rung, its decision promotes": (PASSED, None, None, None, None, RungVerdict(
         promoted=True, reason=FIRST_APPROVAL, first_approval=True)),
-    "first rung, first approvals refused": (NO_FIRST, None, None, None, RungVerdict(
+    "lowest rung, first approvals refused": (NO_FIRST, None, None, None, None, RungVerdict(
         promoted=False,
         missed="a first approval, which the gate file does not allow "
                "(first approvals are off; run with --baseline)",
         reason="passes its own gates, but no rung below it is approved and first approvals are off; "
                "run with --baseline")),
-    "first rung, reject with no reason on file": (NO_FIRST_UNREAD, None, None, None, RungVerdict(
+    "lowest rung, reject with no reason on file": (NO_FIRST_UNREAD, None, None, None, None, RungVerdict(
         promoted=False,
         missed="a first approval, which the gate file does not allow (its decision is reject)",
         reason="passes its own gates, but no rung below it is approved and its decision is reject")),
+    # a higher rung with no approved rung below: the lowest was rejected, so no first approval
+    "higher rung, lowest rejected": (PASSED, "bc", None, None, None, RungVerdict(
+        promoted=False,
+        missed="a first approval, which is offered to the lowest rung only (bc was rejected)",
+        reason=NO_FIRST_APPROVAL.format(lowest="bc"))),
+    "higher rung fails its own gates, lowest rejected": (FAILED, "bc", None, None, None, RungVerdict(
+        promoted=False, missed=FAILED_BOUND,
+        reason=f"rejected by its own gates ({FAILED_BOUND}); never a baseline (see {OWN})")),
     # the gain rule: the lower bound strictly above zero
-    "no paired episodes": (PASSED, "bc", None, None, RungVerdict(
+    "no paired episodes": (PASSED, "bc", "bc", None, None, RungVerdict(
         promoted=False, missed=GAIN_MISSED.format(low="n/a: no paired episodes"),
         reason=GAIN_RULE.format(low="n/a: no paired episodes"))),
-    "lower bound exactly 0": (PASSED, "bc", gain(0.0), MATCH_PROMOTES, RungVerdict(
+    "lower bound exactly 0": (PASSED, "bc", "bc", gain(0.0), MATCH_PROMOTES, RungVerdict(
         promoted=False, missed=GAIN_MISSED.format(low="+0.000"), reason=GAIN_RULE.format(low="+0.000"))),
-    "lower bound below 0, matched run ignored": (PASSED, "bc", gain(-0.1), MATCH_PROMOTES, RungVerdict(
+    "lower bound below 0, matched run ignored": (
+        PASSED, "bc", "bc", gain(-0.1), MATCH_PROMOTES, RungVerdict(
         promoted=False, missed=GAIN_MISSED.format(low="-0.100"), reason=GAIN_RULE.format(low="-0.100"))),
     # then the matched gate run against the approved rung
-    "gain passes, no matched run": (PASSED, "bc", gain(0.25), None, RungVerdict(
+    "gain passes, no matched run": (PASSED, "bc", "bc", gain(0.25), None, RungVerdict(
         promoted=False, missed="a matched gate run against bc",
         reason="gain over bc but no matched gate run against it")),
-    "gain passes, matched run rejects": (PASSED, "bc", gain(0.25), MATCH_REJECTS, RungVerdict(
+    "gain passes, matched run rejects": (PASSED, "bc", "bc", gain(0.25), MATCH_REJECTS, RungVerdict(
         promoted=False, missed="matched run against bc: simulation: paired loss",
         reason=f"gain over bc but the matched gate run rejects it (simulation: paired loss; {MATCHED})")),
-    "gain passes, matched run promotes": (PASSED, "bc", gain(0.25), MATCH_PROMOTES, RungVerdict(
+    "gain passes, matched run promotes": (PASSED, "bc", "bc", gain(0.25), MATCH_PROMOTES, RungVerdict(
         promoted=True, reason="gain over bc +0.400 [+0.250, +0.550]")),
-    "tiny positive lower bound, matched promotes": (PASSED, "bc", gain(1e-9), MATCH_PROMOTES, RungVerdict(
+    "tiny positive lower bound, matched promotes": (
+        PASSED, "bc", "bc", gain(1e-9), MATCH_PROMOTES, RungVerdict(
         promoted=True, reason="gain over bc +0.400 [+0.000, +0.550]")),
 }
 
 
-@pytest.mark.parametrize("own, over, g, matched, expected", CASES.values(), ids=CASES.keys())
-def test_judge_rung(own, over, g, matched, expected):
-    verdict = judge_rung(own, over, g, matched)
+@pytest.mark.parametrize("own, lowest, over, g, matched, expected", CASES.values(), ids=CASES.keys())
+def test_judge_rung(own, lowest, over, g, matched, expected):
+    verdict = judge_rung(own, over, g, matched, lowest=lowest)
     assert verdict == expected
     assert (verdict.missed == "") is verdict.promoted  # a held rung always says what it missed
 
@@ -92,3 +120,67 @@ def test_judge_rung(own, over, g, matched, expected):
                                        (gain(-0.0), False), (gain(1e-12), True), (gain(0.3), True)])
 def test_the_gain_rule_is_a_lower_bound_strictly_above_zero(g, passes):
     assert passes_gain_rule(g) is passes
+
+
+# ---- the ladder's walk over rungs, as `ilgate ladder run` makes it ------------------------------
+def walk(names: list[str], own: list[RunEvidence], outcomes: dict[str, np.ndarray]) -> list[RungVerdict]:
+    """judge_rung over the rungs in ladder order; a rung's own evidence stands in for its matched run."""
+    lowest = lowest_rung(names, outcomes)
+    approved, verdicts = None, []
+    for name, evidence in zip(names, own, strict=True):
+        g = paired_gain(outcomes[name], outcomes[approved]) if evidence.own_gates and approved else None
+        matched = evidence if passes_gain_rule(g) else None
+        verdict = judge_rung(evidence, approved, g, matched, lowest=None if name == lowest else lowest)
+        approved = name if verdict.promoted else approved
+        verdicts.append(verdict)
+    return verdicts
+
+
+def test_a_ladder_whose_lowest_rung_fails_approves_nothing_though_the_next_passes():
+    outcomes = {"bc": [[True] * 8 + [False] * 12], "chunked": [[True] * 19 + [False]],
+                "act": [[True] * 20]}
+    bc, chunked, act = walk(["bc", "chunked", "act"], [FAILED, PASSED, PASSED], outcomes)
+    assert not bc.promoted and bc.reason.startswith("rejected by its own gates")
+    # chunked and act pass their own gates, but the first approval was bc's to have
+    for v in (chunked, act):
+        assert not v.promoted and not v.first_approval
+        assert v.reason == NO_FIRST_APPROVAL.format(lowest="bc")
+    assert chunked.reason == (
+        "no first approval: the lowest rung bc was rejected; first approval is offered to the lowest rung "
+        "only, so the ladder's false-approval rate is one rung's (α = 2.5 % one-sided for the Wilson bar) "
+        "— approve a baseline first or run `gate run` on the rung you want")
+    # where the lowest passes, the next is compared with it (and chunked's 19/20 beats 8/20)
+    bc, chunked, act = walk(["bc", "chunked", "act"], [PASSED, PASSED, PASSED], outcomes)
+    assert bc.first_approval and chunked.promoted and not chunked.first_approval
+    assert chunked.reason.startswith("gain over bc +0.550")
+    assert not act.promoted and act.reason.startswith("no independent gain over chunked")
+
+
+def test_the_lowest_rung_is_the_first_with_simulation_outcomes():
+    assert lowest_rung(["bc", "chunked"], {"bc": [[], []], "chunked": [[True]]}) == "chunked"
+    assert lowest_rung(["bc", "chunked"], {"bc": [[], [False]], "chunked": [[True]]}) == "bc"
+    # a gate file without a simulation gate: no rung has outcomes, and the first rung is the lowest
+    assert lowest_rung(["bc", "chunked"], {"bc": [[]], "chunked": [[]]}) == "bc"
+
+
+def test_the_family_wise_first_approval_rate_is_one_rungs():
+    # 4 rungs of true success 0.45 on shared episodes, 20 each, a bar of Wilson lower bound >= 0.5:
+    # the rate at which the ladder first-approves some rung is exactly the lowest rung's,
+    # P(Binomial(20, 0.45) >= 15), where offering it to each rung in turn gives about 4 times that.
+    n, draws = 20, 20_000
+    needed = successes_needed(n, 0.5)
+    assert wilson(needed, n)[0] >= 0.5 > wilson(needed - 1, n)[0]
+    exact = float(stats.binom.sf(needed - 1, n, 0.45))
+    outcomes = draw_rungs(np.random.default_rng(22), draws, [0.45] * 4, sd=0.0, seeds=1, episodes=n)
+    passes = outcomes.sum(axis=3)[:, :, 0] >= needed  # (D, R): each rung's own gates
+    names = ["bc", "chunked", "act", "diffusion"]
+    approved = np.array([
+        any(v.first_approval for v in walk(names, [PASSED if ok else FAILED for ok in row],
+                                           dict(zip(names, o, strict=True))))
+        for row, o in zip(passes, outcomes, strict=True)
+    ])
+    assert np.array_equal(approved, passes[:, 0])  # only the lowest rung can be first-approved
+    se = np.sqrt(exact * (1 - exact) / draws)
+    assert abs(approved.mean() - exact) <= 4 * se, (approved.mean(), exact)
+    # the rule it replaces (the first rung to pass its own gates) is seen to be ~4x as liberal
+    assert passes.any(axis=1).mean() > exact + 20 * se

@@ -1,8 +1,9 @@
-"""The ladder's promotion rule: a rung rejected by its own gates is never a baseline; the first
-approved rung is a first approval (value bounds only); a later rung is promoted only for an
-independent gain over the previous *approved* rung (the lower bound of the paired-bootstrap
-gain above zero) and a matched gate run that promotes it. A ladder that promotes nothing ends
-in a verdict naming the best rung and the bound it missed.
+"""The ladder's promotion rule: a rung rejected by its own gates is never a baseline; only the
+lowest rung can be a first approval (value bounds only), so a ladder whose lowest rung is
+rejected promotes nothing; a higher rung is promoted only for an independent gain over the
+previous *approved* rung (the lower bound of its paired gain above zero: Welch t over training
+seeds, or over episodes with one seed) and a matched gate run that promotes it. A ladder that
+promotes nothing ends in a verdict naming the best rung and the bound it missed.
 
 Training and gate runs are replaced by recorded outcomes here (this is a unit test of the
 rule); tests/ladder/test_ladder_real.py runs the real thing at tiny size.
@@ -41,6 +42,8 @@ def test_clear_gain_has_a_positive_lower_bound():
     assert 0 < g.ci_low < 0.4 < g.ci_high
     assert (g.seeds, g.baseline_seeds, g.seeds_left_out, g.episodes) == (2, 2, 0, EPISODES)
     assert g.p_value is None  # McNemar needs one seed per rung
+    # the seeds of each rung agree exactly, so Welch has no width to give: the episodes' paired t
+    assert g.method == "paired-t-episodes" and g.df == EPISODES - 1
 
 
 def test_no_gain_straddles_zero_and_is_deterministic():
@@ -55,7 +58,8 @@ def test_no_gain_straddles_zero_and_is_deterministic():
 def test_a_seed_without_outcomes_is_left_out_not_a_crash():
     # The issue's crash: one candidate seed stopped before the simulation gate.
     g = paired_gain([[1] * 10, []], [[0] * 10])
-    assert g.gain == 1.0 and g.ci_low == 1.0 and g.seeds == 1 and g.seeds_left_out == 1
+    assert g.gain == 1.0 and g.seeds == 1 and g.seeds_left_out == 1 and g.method == "mcnemar-exact"
+    assert g.p_value == 2.0 ** -10 and 0 < g.ci_low < 1.0 == g.ci_high  # 10 of 10 discordant pairs
     # unequal outcomes across seeds: two full seeds at 80 % and 40 %, one empty, against 50 %
     cand = [[i % 5 != 0 for i in range(10)], [i % 5 < 2 for i in range(10)], []]
     base = [[i % 2 == 0 for i in range(10)], [i % 2 == 1 for i in range(10)]]
@@ -66,7 +70,7 @@ def test_a_seed_without_outcomes_is_left_out_not_a_crash():
         and g.baseline_seeds == 2
         and g.seeds_left_out == 1
     )
-    assert g.ci_low < g.gain < g.ci_high
+    assert g.ci_low < g.gain < g.ci_high and g.method == "welch-seeds" and g.df == pytest.approx(1.0)
     # nothing to pair with: None, not a crash
     assert paired_gain([[]], [[True]]) is None and paired_gain([[True]], [[], []]) is None
 
@@ -235,23 +239,34 @@ def test_promotes_a_rung_that_beats_its_predecessor_and_holds_one_that_does_not(
     assert "Student-t 95 % intervals" in md
 
 
-def test_a_rung_rejected_by_its_own_gates_is_never_a_baseline(recorded):
-    # bc passes its gates on neither... it fails a value bound: chunked is the first approval, and
-    # act is compared with chunked, not with bc.
+def test_a_ladder_whose_lowest_rung_is_rejected_promotes_nothing(recorded):
+    # bc fails a value bound of its own gates; chunked and act pass theirs, but first approval is
+    # offered to the lowest rung only, so neither is approved (nor compared with anything).
     ws, make = recorded
     rec = make({"bc": [0.3], "chunked": [0.6], "act": [0.95]}, own_fail=("bc",))
     out = run_ladder(ws, "rel-x", "proc-x", stages=("bc", "chunked", "act"), seeds=1)
     rungs = {r.stage: r for r in out.rungs}
     assert not rungs["bc"].promoted and rungs["bc"].reason.startswith(
         "rejected by its own gates (simulation: success_rate.ci_low >= 0.5 (0.3)); never a baseline")
-    assert rungs["chunked"].promoted and rungs["chunked"].reason == FIRST_APPROVAL
-    assert rungs["act"].promoted and rungs["act"].reason.startswith("gain over chunked")
-    assert rec.matched == [("ckpt-act-0", "ckpt-chunked-0")]
-    # one seed per rung: the pairwise rows carry the exact McNemar p
+    for stage in ("chunked", "act"):
+        assert not rungs[stage].promoted and rungs[stage].reason.startswith(
+            "no first approval: the lowest rung bc was rejected; first approval is offered to the lowest "
+            "rung only, so the ladder's false-approval rate is one rung's (α = 2.5 % one-sided")
+    assert out.decision == "reject" and out.approved_stage is None and rec.matched == [] and not rec.appended
+    assert out.verdict == ("reject: no rung promoted; best rung act (simulation.success_rate 0.950) missed "
+                           "a first approval, which is offered to the lowest rung only (bc was rejected)")
     report = _report(ws, out)
+    assert report["format"] == "ilgate.ladder/3" and report["lowest_rung"] == "bc"
+    assert report["rule"]["first_approval"].startswith("first approval is offered to the lowest rung only "
+                                                       "(bc), so the ladder's false-approval rate is one")
+    assert "gain" not in report["rungs"][1]  # nothing approved below it: no gain to compute
+    md = (ws.reports / out.ladder_id / "ladder.md").read_text()
+    assert f"The rule: {report['rule']['first_approval']}. The gain rule: {report['rule']['gain']}." in md
+    # one seed per rung: the pairwise rows carry the exact McNemar p, and name their method
     act_bc = next(p for p in report["pairwise"] if (p["stage"], p["over"]) == ("act", "bc"))
     assert act_bc["gain"]["p_value"] == pytest.approx(mcnemar_exact([i < 38 for i in range(40)],
                                                                    [i < 12 for i in range(40)]))
+    assert act_bc["gain"]["method"] == "mcnemar-exact" and "exact McNemar p=" in md
 
 
 def test_multi_seed_run_with_a_seed_stopped_before_simulation(recorded):
@@ -263,6 +278,7 @@ def test_multi_seed_run_with_a_seed_stopped_before_simulation(recorded):
     report = _report(ws, out)
     gain = report["rungs"][1]["gain"]
     assert gain["seeds"] == 1 and gain["baseline_seeds"] == 2 and gain["seeds_left_out"] == 1
+    assert gain["method"] == "paired-t-episodes"  # one candidate seed: no between-seed variance
     assert gain["gain"] == pytest.approx(0.9 - 0.45)
     assert out.approved_stage == "chunked"
     # seed statistics are Student t over the seeds that report the metric

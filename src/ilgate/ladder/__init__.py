@@ -6,12 +6,16 @@ own; the rung's representative is its seed with the lowest final validation loss
 chosen on test). Then, lowest rung first:
 
 - a rung **rejected by its own gates** is never approved, and so never a baseline;
-- the first rung that passes is a **first approval**: value bounds only, no baseline (and only
-  where the gate file allows one: its decision says so);
-- a later rung is promoted only when the lower bound of its paired gain in success over the
-  previous *approved* rung is above zero (:mod:`ilgate.ladder.gain`: a bootstrap over the
-  shared evaluation episodes and both rungs' training seeds) **and** a matched gate run with
-  that rung as its baseline promotes it (every change bound a paired test).
+- the **lowest rung** (the first with simulation outcomes) is the only one offered a **first
+  approval**: value bounds only, no baseline (and only where the gate file allows one: its
+  decision says so). Offering it to each rung in turn would make the ladder's false-approval
+  rate grow with its rungs; this way it is one rung's (α = 2.5 % one-sided for the Wilson bar).
+  Where the lowest rung is not approved, no rung is: the report says so;
+- a higher rung is promoted only when the lower bound of its paired gain in success over the
+  previous *approved* rung is above zero (:mod:`ilgate.ladder.gain`: a one-sided 97.5 % Welch t
+  bound over both rungs' training seeds, each seed's success on the shared evaluation
+  episodes) **and** a matched gate run with that rung as its baseline promotes it (every
+  change bound a paired test).
 
 A rung named ``STAGE+dagger`` (or ``STAGE+daggerR``: R rounds) is that stage's checkpoint of the
 same seed after R DAgger rounds (:mod:`ilgate.dagger`: its own rollouts labelled by the scripted
@@ -46,10 +50,13 @@ from ilgate.hashing import digest, short_id
 from ilgate.ladder.ablation import Ablation, aggregation_ablation
 from ilgate.ladder.checklist import ChecklistRow, RungFacts, act_gain_separated, bc_failure
 from ilgate.ladder.gain import (
+    FIRST_APPROVAL_RULE,
+    GAIN_RULE,
     Gain,
     PairedRow,
     RunEvidence,
     judge_rung,
+    lowest_rung,
     paired_gain,
     pairwise,
     passes_gain_rule,
@@ -307,8 +314,9 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
     dagger_episodes: rollouts per DAgger round of a ``STAGE+dagger`` rung.
     adopted: checkpoints trained elsewhere (`ilgate adopt`), each a rung above the trained ones in
     the order given, named by its ``--stage``. It has the one training seed it was trained with,
-    so its gain interval carries no training-seed variance of its own (the report's seed count
-    says so); it is gated on the same evaluation seeds and promoted by the same rule.
+    so its gain interval carries no training-seed variance of its own (a paired interval over
+    episodes: the gain's method and seed count say so); it is gated on the same evaluation seeds
+    and promoted by the same rule.
     """
     specs = [parse_rung(s) for s in stages]
     outside = _adopted_rungs(ws, adopted, release_id, processor_id, stages)
@@ -376,6 +384,7 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
 
     reps = {stage: _representative(runs[stage]) for stage in stages}
     outcomes = {stage: [r.successes for r in runs[stage]] for stage in stages}
+    lowest = lowest_rung(stages, outcomes)  # the one rung a first approval is offered to
     rungs: list[Rung] = []
     approved: Rung | None = None
     final_decision: Path | None = None
@@ -395,7 +404,8 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                                     signing_key=signing_key, parallel=parallel)
                 row["matched_decision"] = rel_path(ws.root, matched.decision_path)
         verdict = judge_rung(rep.evidence(ws.root), over, gain,
-                             _matched_evidence(ws.root, matched) if matched is not None else None)
+                             _matched_evidence(ws.root, matched) if matched is not None else None,
+                             lowest=None if stage == lowest else lowest)
         row.update(promoted=verdict.promoted, reason=verdict.reason)
         if not verdict.promoted:
             row["missed"] = verdict.missed
@@ -436,7 +446,7 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
         final_decision = reps[best.stage].decision_path  # point at the best rung's rejection
     timing = [timing_row(s, reps[s].manifest, reps[s].decision_path.parent, reps[s].metrics) for s in stages]
     return _write(ws, release_id, processor_id, stages, seeds, train_over, episodes, rungs, approved,
-                  final_decision, pairs, checklist, modes, ablation, verdict, timing,
+                  final_decision, pairs, checklist, modes, ablation, verdict, timing, lowest,
                   dagger_episodes if any(spec.dagger_rounds for spec in specs) else None)
 
 
@@ -524,10 +534,13 @@ def _write(ws: Workspace, release_id: str, processor_id: str, stages: Sequence[s
            train_over: dict[str, Any], episodes: int | None, rungs: list[Rung], approved: Rung | None,
            final_decision: Path, pairs: list[PairedRow], checklist: list[ChecklistRow],
            modes: ModeAveraging | None, ablation: Ablation | None, verdict: str, timing: list[TimingRow],
-           dagger_episodes: int | None = None) -> LadderOutcome:
-    content = {"format": "ilgate.ladder/2", "release_id": release_id, "processor_id": processor_id,
+           lowest: str, dagger_episodes: int | None = None) -> LadderOutcome:
+    # ilgate.ladder/3: first approval to the lowest rung only, and the Welch gain (a gain's method)
+    content = {"format": "ilgate.ladder/3", "release_id": release_id, "processor_id": processor_id,
                "stages": list(stages), "seeds": seeds, "train": train_over, "episodes": episodes,
-               "primary_metric": ".".join(PRIMARY), "rungs": [r.record() for r in rungs],
+               "primary_metric": ".".join(PRIMARY), "lowest_rung": lowest,
+               "rule": {"first_approval": FIRST_APPROVAL_RULE.format(lowest=lowest), "gain": GAIN_RULE},
+               "rungs": [r.record() for r in rungs],
                "approved_stage": approved.stage if approved else None,
                "approved_checkpoint": approved.representative if approved else None,
                "verdict": verdict,

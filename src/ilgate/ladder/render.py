@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 from ilgate.gates import REGISTRY as GATE_REGISTRY
+from ilgate.ladder.gain import METHODS
 from ilgate.ladder.timing import markdown as timing_markdown
 from ilgate.report.markdown import md_text
 from ilgate.report.plots import png
@@ -27,8 +28,10 @@ def _gain(g: dict[str, Any] | None) -> str:
     if not g:
         return "—"
     p = f" p={g['p_value']:.3g}" if g.get("p_value") is not None else ""
+    df = f" df {g['df']:.1f}" if g.get("df") is not None else ""
+    method = f" {METHODS[g['method']]}{df}" if g.get("method") in METHODS else ""
     left = f" ({g['seeds_left_out']} seed(s) left out)" if g.get("seeds_left_out") else ""
-    return f"{g['gain']:+.3f} [{g['ci_low']:+.3f}, {g['ci_high']:+.3f}]{p}{left}"
+    return f"{g['gain']:+.3f} [{g['ci_low']:+.3f}, {g['ci_high']:+.3f}]{method}{p}{left}"
 
 
 def markdown(content: dict[str, Any], ladder_id: str, unhashed: dict[str, Any] | None = None) -> str:
@@ -56,17 +59,20 @@ def markdown(content: dict[str, Any], ladder_id: str, unhashed: dict[str, Any] |
             + " | ".join(cells)
             + f" | {_gain(r.get('gain'))} | {md_text(r['reason'])} |"
         )
+    rule = content.get("rule") or {}
     lines += [
         "",
         "Means with Student-t 95 % intervals across training seeds. A rung rejected by its own gates is "
         "never a baseline; the first approved rung is approved on value bounds only.",
+        *([f"The rule: {rule['first_approval']}. The gain rule: {rule['gain']}."] if rule else []),
         *timing_markdown((unhashed or {}).get("timing") or []),
         "",
         "## Paired differences (for information)",
         "",
-        "Success of each rung minus each lower rung on the same held-out seeds: paired bootstrap over "
-        "episodes and training seeds (95 %), exact McNemar p with one seed per rung. Only the gain over the "
-        "approved rung decides a promotion.",
+        "Success of each rung minus each lower rung on the same held-out seeds, with its 95 % interval "
+        "(each cell names its method: Welch t over training seeds, exact McNemar p with one seed per rung, "
+        "a paired t over episodes where one rung has one seed). Only the gain over the approved rung "
+        "decides a promotion.",
         "",
         "| rung | " + " | ".join(f"- {s}" for s in stages[:-1]) + " |",
         "|---|" + "---|" * max(len(stages) - 1, 0),
