@@ -314,7 +314,8 @@ def _binary_verdict(t: Threshold, common: dict, v: float, b: float | None, paire
     test = f"{test} on {n} {paired.unit}s ({only_c} candidate-only, {only_b} baseline-only)"
     reason = "" if ok else (f"{t.metric}: paired gain {gain:+.4g} (signed so higher is better); "
                             f"non-inferiority at {required:+.4g} not shown: p = {p:.3g} > alpha "
-                            f"{alpha:.3g}, one-sided {1 - alpha:.3g} lower bound {lower:+.4g} ({test}) violates {t.describe()}")
+                            f"{alpha:.3g}, one-sided {1 - alpha:.3g} lower bound {lower:+.4g} ({test}) "
+                            f"violates {t.describe()}")
     change = v - b if b is not None else None
     relative = change / abs(b) if change is not None and b else None
     return ThresholdResult(**common, change=change, relative_change=relative, test=test, pairs=n,

@@ -39,7 +39,7 @@ def test_plan_sizes_a_change_bound(cli, tmp_path, monkeypatch):
     assert noninferiority.power(51, -0.15, 0.15, points=101) < 0.8
     # a -5-point margin at 10 % discordance: beyond any size this plans
     text = cli("gate", "plan", "--margin", "-0.05", "--discordance", "0.3").stdout
-    assert text.startswith("no size up to 400 matched episodes shows success - baseline >= -0.05")
+    assert text.startswith("no size up to 300 matched episodes shows success - baseline >= -0.05")
     # attempts divide alpha, so more episodes are needed
     more = json.loads(cli("gate", "plan", "--margin", "-0.15", "--discordance", "0.15", "--attempts", "3",
                           "--json").stdout)
@@ -55,7 +55,8 @@ def test_plan_sizes_a_change_bound(cli, tmp_path, monkeypatch):
                                               "got 0.85 <= 0.9"),
     (("--margin", "-1.5", "--discordance", "0.1"), "--margin must be in (-1, 1), got -1.5"),
     (("--margin", "-0.1", "--discordance", "0"), "--discordance must be in (0, 1], got 0"),
-    (("--margin", "-0.1", "--discordance", "0.1", "--gain", "-0.2"), "--gain must exceed --margin"),
+    (("--margin", "-0.1", "--discordance", "0.1", "--gain", "-0.2"),
+     "--gain must exceed --margin for the bound to be shown, got -0.2 <= -0.1"),
 ])
 def test_plan_bad_values(cli, tmp_path, monkeypatch, args, message):
     monkeypatch.chdir(tmp_path)

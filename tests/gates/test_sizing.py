@@ -28,13 +28,13 @@ def test_warns_when_episodes_are_too_few_and_only_then():
     sims = ladder.gate("simulation").options.episodes
     assert sims == 60 and too_few_episodes(ladder.gates, GATES) == []  # the default is sized for its bounds
     lines = too_few_episodes(ladder.gates, GATES, 10)
-    assert lines[0] == ("gate simulation runs 10 episode(s): success_rate.ci_low >= 0.5 needs 9/10 successes, "
-                        "which a policy of true success 0.75 reaches with probability 0.24 (`ilgate gate plan "
-                        "--target 0.5 --expect 0.75`: 29 episodes for 80%)")
+    assert lines[0] == ("gate simulation runs 10 episode(s): success_rate.ci_low >= 0.5 needs 9/10 "
+                        "successes, which a policy of true success 0.75 reaches with probability 0.24 "
+                        "(`ilgate gate plan --target 0.5 --expect 0.75`: 29 episodes for 80%)")
     # the change bound on success cannot be shown at all with 10 matched episodes
-    assert lines[1].startswith("gate simulation runs 10 episode(s): success_rate - baseline >= -0.15 cannot "
-                               "pass at all — even a candidate that matches the baseline on every seed needs 19 "
-                               "matched episodes")
+    assert lines[1].startswith("gate simulation runs 10 episode(s): success_rate - baseline >= -0.15 "
+                               "cannot pass at all — even a candidate that matches the baseline on every "
+                               "seed needs 19 matched episodes")
     # at 30 it can, but an equal candidate shows it with probability 0.56 (< 80 %)
     lines = too_few_episodes(ladder.gates, GATES, 30)
     assert lines == ["gate simulation runs 30 episode(s): success_rate - baseline >= -0.15 is shown for a "

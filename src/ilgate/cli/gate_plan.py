@@ -25,12 +25,12 @@ def _value_plan(target: float, expect: float, power: float, as_json: bool) -> No
         p = plan_evaluation(target, expect, power)
     except ValueError as exc:
         raise IlgateError(str(exc)) from exc
-    payload = {"bound": "value", "episodes": p.episodes, "target": target, "expect": expect, "power": power,
-               "successes_needed": p.successes_needed, "achieved_power": p.achieved_power}
-    emit(as_json, payload, f"{p.episodes} episodes: a policy of true success {expect:g} shows a Wilson 95 % "
-                           f"lower bound >= {target:g} (needs {p.successes_needed}/{p.episodes} successes) "
-                           f"with probability {p.achieved_power:.3f} >= {power:g}, and at least that at every "
-                           f"larger size")
+    payload = {"bound": "value", "episodes": p.episodes, "target": target, "expect": expect,
+               "power": power, "successes_needed": p.successes_needed, "achieved_power": p.achieved_power}
+    emit(as_json, payload,
+         f"{p.episodes} episodes: a policy of true success {expect:g} shows a Wilson 95 % lower bound >= "
+         f"{target:g} (needs {p.successes_needed}/{p.episodes} successes) with probability "
+         f"{p.achieved_power:.3f} >= {power:g}, and at least that at every larger size")
 
 
 def _change_plan(margin: float, discordance: float, gain: float, power: float, attempts: int,
@@ -42,7 +42,8 @@ def _change_plan(margin: float, discordance: float, gain: float, power: float, a
     if not 0.0 < discordance <= 1.0:
         raise IlgateError(f"--discordance must be in (0, 1], got {discordance:g}")
     if gain <= margin:
-        raise IlgateError(f"--gain must exceed --margin for the bound to be shown, got {gain:g} <= {margin:g}")
+        raise IlgateError(f"--gain must exceed --margin for the bound to be shown, got {gain:g} <= "
+                          f"{margin:g}")
     if abs(gain) > discordance:
         raise IlgateError(f"a discordance of {discordance:g} cannot carry a true gain of {gain:g} "
                           f"(|gain| <= discordance)")
@@ -54,33 +55,36 @@ def _change_plan(margin: float, discordance: float, gain: float, power: float, a
                "gain": gain, "power": power, "alpha": alpha, "achieved_power": p.achieved_power,
                "fewest_possible": p.cannot_below, "cap": noninferiority.SIZING_CAP}
     if p.pairs is None:
-        emit(as_json, payload, f"no size up to {noninferiority.SIZING_CAP} matched episodes shows "
-                               f"success - baseline >= {margin:g} with probability {power:g} for a candidate of "
-                               f"true gain {gain:g} disagreeing with its baseline on {discordance:.0%} of seeds")
+        emit(as_json, payload,
+             f"no size up to {noninferiority.SIZING_CAP} matched episodes shows success - baseline >= "
+             f"{margin:g} with probability {power:g} for a candidate of true gain {gain:g} disagreeing with "
+             f"its baseline on {discordance:.0%} of seeds")
         return
-    emit(as_json, payload, f"{p.pairs} matched episodes: a candidate of true gain {gain:g} that disagrees with its "
-                           f"baseline on {discordance:.0%} of seeds shows success - baseline >= {margin:g} (exact "
-                           f"non-inferiority test, one-sided alpha {alpha:.3g}) with probability "
-                           f"{p.achieved_power:.3f} >= {power:g}, and at least that at every larger size up to "
-                           f"{noninferiority.SIZING_CAP}; below {p.cannot_below} it cannot pass at all")
+    emit(as_json, payload,
+         f"{p.pairs} matched episodes: a candidate of true gain {gain:g} that disagrees with its baseline on "
+         f"{discordance:.0%} of seeds shows success - baseline >= {margin:g} (exact non-inferiority test, "
+         f"one-sided alpha {alpha:.3g}) with probability {p.achieved_power:.3f} >= {power:g}, and at least "
+         f"that at every larger size up to {noninferiority.SIZING_CAP}; below {p.cannot_below} it cannot "
+         f"pass at all")
 
 
 def plan_cmd(
     target: Annotated[float | None, typer.Option(
-        "--target", help="Value bound: the Wilson 95 % lower bound to show (the gate file's success_rate.ci_low "
-                         "bound).")] = None,
+        "--target", help="Value bound: the Wilson 95 % lower bound to show (the gate file's "
+                         "success_rate.ci_low bound).")] = None,
     expect: Annotated[float | None, typer.Option(
         "--expect", help="Value bound: the policy's true success you expect.")] = None,
     margin: Annotated[float | None, typer.Option(
-        "--margin", help="Change bound: the margin to show, e.g. -0.15 for success_rate - baseline >= -0.15.")
-    ] = None,
+        "--margin", help="Change bound: the margin to show, e.g. -0.15 for success_rate - baseline >= "
+                         "-0.15.")] = None,
     discordance: Annotated[float | None, typer.Option(
-        "--discordance", help="Change bound: the share of seeds on which candidate and baseline disagree.")
-    ] = None,
+        "--discordance", help="Change bound: the share of seeds on which candidate and baseline "
+                              "disagree.")] = None,
     gain: Annotated[float, typer.Option(
         "--gain", help="Change bound: the candidate's true gain over the baseline (0: equal).")] = 0.0,
     attempts: Annotated[int, typer.Option(
-        "--attempts", help="Change bound: the attempts the gate file allows (alpha is divided by them).")] = 1,
+        "--attempts", help="Change bound: the attempts the gate file allows (alpha is divided by "
+                           "them).")] = 1,
     power: Annotated[float, typer.Option("--power", help="Chance the evaluation shows the bound.")] = 0.8,
     as_json: JsonOpt = False,
 ) -> None:
