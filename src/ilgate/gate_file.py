@@ -135,7 +135,7 @@ class GateFile(Frozen):
 # The [ladder] table's keys, as the file spells them, and their defaults.
 LADDER_KEYS = ("name", "allow_first_approval", "allow_overrides")
 # Run options that change the evidence (`gate run --episodes`): a gate file may let them vary.
-OVERRIDABLE = ("episodes",)
+OVERRIDABLE = ("episodes", "sequential")
 
 
 def validation_message(exc: ValidationError) -> str:

@@ -10,7 +10,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ilgate import noninferiority
+from ilgate import noninferiority, sequential
+from ilgate.errors import ConfigError
 from ilgate.gates.base import GateConfig, RunContext
 from ilgate.gates.simulation import SimulationGate, SimulationOptions, held_out_epochs, wilson
 from ilgate.sim import tasks
@@ -198,3 +199,64 @@ def test_task_without_simulator_is_skipped(tmp_path):
     run = SimulationGate().measure(ctx)
     assert run.result.status == "skipped" and "has no simulator" in run.result.reason
     assert run.summary is None  # the ladder then pairs nothing for this rung
+
+
+# ---- the sequential design ---------------------------------------------------------------------
+def sequential_ctx(cand, base, n, tmp_path, thresholds, batch=5):
+    cfg = GateConfig(name="simulation", owner="coverage/model", thresholds=tuple(thresholds),
+                     options=SimulationOptions(episodes=n, horizon=6, state_threshold=None, sequential=True,
+                                               batch=batch))
+    seeds = tuple(range(1_000_000, 1_000_000 + n))
+    return RunContext(workspace=None, candidate=cand, baseline=base, release=release(), release_path=tmp_path,
+                      processor=None, config=cfg, seeds=seeds, episodes=n,
+                      artifacts_dir=tmp_path / "r/artifacts/simulation", report_dir=tmp_path / "r")
+
+
+WINS = lambda h: np.array([[1.0, 0, 0, 0, 0, 0, -1.0]])  # noqa: E731  (succeeds at step 3)
+LOSES = lambda h: np.array([[-1.0, 0, 0, 0, 0, 0, -1.0]])  # noqa: E731
+BAR = Threshold(metric="success_rate.ci_low", lower=0.5)
+
+
+def test_sequential_stops_once_the_bound_is_shown(fake_env, tmp_path):
+    # Every rollout succeeds: the anytime-valid lower bound clears 0.5 after 9 successes in a row
+    # (alpha 2.5 %), so the gate stops at the second look (10 episodes) of at most 40.
+    cand = FakePolicy(fake_manifest("c", stage="chunked"), fn=WINS)
+    result = SimulationGate().measure(sequential_ctx(cand, None, 40, tmp_path, [BAR])).result
+    design = result.details["design"]
+    assert design["kind"] == "sequential" and design["episodes"] == 10 and design["max_episodes"] == 40
+    assert design["saved"] == pytest.approx(0.75)
+    assert [look["episodes"] for look in design["looks"]] == [5, 10]
+    assert result.metrics["episodes"] == 10 and result.metrics["episodes_planned"] == 40
+    assert result.metrics["success_rate.ci_low"] == pytest.approx(sequential.success_sequence([True] * 10,
+                                                                                              0.025)[0])
+    assert result.status == "pass" and result.details["seeds"] == list(range(1_000_000, 1_000_010))
+
+
+def test_sequential_stops_early_to_reject_too(fake_env, tmp_path):
+    cand = FakePolicy(fake_manifest("c", stage="chunked"), fn=LOSES)
+    result = SimulationGate().measure(sequential_ctx(cand, None, 40, tmp_path, [BAR])).result
+    assert result.details["design"]["episodes"] == 10 and result.status == "fail"
+    assert result.details["design"]["looks"][-1]["decided"] == {"success_rate.ci_low >= 0.5": "fail"}
+
+
+def test_a_sequential_change_bound_is_an_anytime_valid_test(fake_env, tmp_path):
+    cand = FakePolicy(fake_manifest("c", stage="chunked"), fn=WINS)
+    base = FakePolicy(fake_manifest("b"), fn=WINS)
+    result = SimulationGate().measure(sequential_ctx(cand, base, 60, tmp_path, [
+        Threshold(metric="success_rate.ci_low", lower=0.5),
+        Threshold(metric="success_rate", direction="higher_is_better", absolute=-0.15)], batch=10)).result
+    change = next(t for t in result.thresholds if t.kind == "change")
+    assert result.paired["success_rate"].design == "sequential"
+    assert "anytime-valid test by betting" in change.test and change.verdict == "pass"
+    # both arms win every seed: the wealth grows by (1 + 0.75 * 0.15 / 0.85)... per pair until it
+    # reaches 1 / alpha = 20, so the gate stops once both bounds are shown
+    used = result.details["design"]["episodes"]
+    assert used < 60 and change.pairs == used and change.p_value <= 0.05
+
+
+def test_sequential_refuses_a_maximum_that_cannot_decide(fake_env, tmp_path):
+    cand = FakePolicy(fake_manifest("c", stage="chunked"), fn=WINS)
+    with pytest.raises(ConfigError, match="even 9 successes in a row are needed"):
+        SimulationGate().measure(sequential_ctx(cand, None, 8, tmp_path,
+                                                [Threshold(metric="success_rate.ci_low", lower=0.5)]))
+    assert fake_env == []  # nothing rolled out

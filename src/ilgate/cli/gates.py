@@ -60,6 +60,11 @@ def run_cmd(
     keep_going: Annotated[
         bool, typer.Option("--keep-going", help="Run every gate even after a failure.")
     ] = False,
+    sequential: Annotated[
+        bool, typer.Option("--sequential", help="Roll out in batches and stop as soon as every success bound "
+                                                "is decided (anytime-valid bounds); --episodes is then the "
+                                                "most it runs.")
+    ] = False,
     signing_key: SigningKeyOpt = None,
     workers: WorkersOpt = None,
     executor: ExecutorOpt = "local",
@@ -87,6 +92,7 @@ def run_cmd(
         progress=progress_bars(),
         signing_key=key,
         parallel=parallel,
+        sequential=sequential,
     )
     rel = lambda p: p.relative_to(ws.root).as_posix() if p.is_relative_to(ws.root) else str(p)  # noqa: E731
     payload = {"run_id": out.run_id, "decision": out.decision, "first_approval": out.first_approval,

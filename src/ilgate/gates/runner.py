@@ -189,7 +189,7 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
               keep_going: bool = False, registry: Mapping[str, Gate] | None = None,
               progress: ProgressFactory = no_progress, record: bool = True,
               signing_key: SigningKey | None = None, parallel: Parallel = SERIAL,
-              reuse: bool = False) -> RunOutcome:
+              reuse: bool = False, sequential: bool = False) -> RunOutcome:
     """Run the gates in order and write the report and decision.
 
     record: append a promotion to the ledger. ``ilgate ladder run`` scores every seed of every
@@ -198,6 +198,9 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     reuse: when this run id's report and decision are already in the workspace and pass every
     check `gate check` makes, return them instead of running again (a resumed ladder run; only
     unrecorded runs: a promotion to record is always run and recorded afresh).
+    sequential: every gate that can (an Options model with ``sequential``) rolls out in batches
+    and stops once its success bounds are decided (ilgate.gates.stopping); recorded in the run
+    options, which `gate check --policy` refuses unless the gate file's allow_overrides names it.
     """
     registry = GATES if registry is None else registry
     if episodes is not None and episodes < 1:
@@ -209,7 +212,10 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     # Its rollback target goes to the decision and to the hardware card alike.
     previous = previous_approved(Ledger(ws.ledger), ladder.name, inputs.release.task_card.task,
                                  inputs.candidate.manifest.checkpoint_id)
-    options = {"only": sorted(selected) if only else None, "episodes": episodes, "keep_going": keep_going}
+    options: dict[str, Any] = {"only": sorted(selected) if only else None, "episodes": episodes,
+                               "keep_going": keep_going}
+    if sequential:  # only when asked: the run options (and ids) of fixed-design runs stay as they were
+        options["sequential"] = True
     refs = {**inputs.refs, "run_options": options}
     run_id = short_id("run", digest(refs))
 
@@ -227,7 +233,7 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     stage_dir.mkdir(parents=True)
     try:
         ran = _run_in_order(inputs, stage_dir, selected, episodes, keep_going, registry, progress, previous,
-                            parallel)
+                            parallel, sequential)
         outcome = _write_evidence(inputs, run_id, refs, ran, registry, previous, stage_dir, final_dir, record,
                                   signing_key)
     except BaseException:
@@ -304,7 +310,7 @@ class _Ran:
 
 def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episodes: int | None,
                 keep_going: bool, registry: Mapping[str, Gate], progress: ProgressFactory,
-                previous: LedgerEntry | None, parallel: Parallel = SERIAL) -> _Ran:
+                previous: LedgerEntry | None, parallel: Parallel = SERIAL, sequential: bool = False) -> _Ran:
     ran = _Ran(results=[], timings={}, summaries={})
     first_failure: str | None = None
     for cfg in inputs.ladder.gates:
@@ -335,6 +341,9 @@ def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episod
         if episodes is not None and gate.episodes_override and getattr(opts, "episodes", None) is not None:
             opts = opts.model_copy(update={"episodes": episodes})
             cfg = cfg.model_copy(update={"options": opts})
+        if sequential and getattr(opts, "sequential", None) is False:
+            opts = opts.model_copy(update={"sequential": True})
+            cfg = cfg.model_copy(update={"options": opts})
         seeds, n_episodes = _gate_seeds(opts, inputs.release)
         ctx = RunContext(
             workspace=inputs.workspace, candidate=inputs.candidate, baseline=inputs.baseline,
@@ -343,7 +352,8 @@ def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episod
             artifacts_dir=stage_dir / "artifacts" / cfg.name, report_dir=stage_dir,
             earlier={r.gate: r for r in ran.results},
             summaries={n: ran.summaries[n] for n in gate.needs if n in ran.summaries},
-            previous_approved=previous, progress=progress, parallel=parallel)
+            previous_approved=previous, progress=progress, parallel=parallel,
+            attempts=getattr(inputs.ladder, "attempts", 1))
         t0 = time.perf_counter()
         result = gate.run(ctx)
         ran.timings[cfg.name] = time.perf_counter() - t0

@@ -304,6 +304,10 @@ def _check_run_options(result: CheckResult, d: Decision, gate_file: GateFile, po
         result.refusals.append(
             f"decision {d.run_id} was run with --episodes {options['episodes']}, and the gate file "
             f"{policy} prescribes its own episode counts ([ladder] allow_overrides does not name episodes)")
+    if options.get("sequential") and "sequential" not in gate_file.allow_overrides:
+        result.refusals.append(
+            f"decision {d.run_id} was run with --sequential, and the gate file {policy} prescribes a fixed "
+            "design ([ladder] allow_overrides does not name sequential)")
     only = options.get("only")
     if only is not None and set(only) != set(gate_file.order):
         left = [g for g in gate_file.order if g not in only]
