@@ -86,12 +86,38 @@ def mixture_interval(k: int, n: int, alpha: float) -> tuple[float, float]:
 
 def success_sequence(outcomes: Sequence[bool], alpha: float) -> tuple[float, float]:
     """The running intersection of :func:`mixture_interval` over every prefix: the interval after
-    the last outcome that every earlier look also allowed."""
-    low, high, k = 0.0, 1.0, 0
-    for n, x in enumerate(outcomes, 1):
-        k += bool(x)
-        lo, hi = mixture_interval(k, n, alpha)
-        low, high = max(low, lo), min(high, hi)
+    the last outcome that every earlier look also allowed (vectorised over the prefixes)."""
+    from scipy.special import betaln, xlogy  # here, not at the top: start-up time
+
+    x = np.asarray(outcomes, dtype=bool)
+    if x.size == 0:
+        return 0.0, 1.0
+    n = np.arange(1, x.size + 1, dtype=float)  # (T,)
+    k = np.cumsum(x).astype(float)  # (T,)
+    a, b = PRIOR
+    level = math.log(1.0 / alpha)
+    const = betaln(a + k, b + n - k) - betaln(a, b)  # (T,)
+
+    def outside(p: np.ndarray) -> np.ndarray:  # log K_n(p) >= log(1 / alpha), per prefix
+        return const - xlogy(k, p) - xlogy(n - k, 1.0 - p) >= level
+
+    est = k / n
+    # Lower ends: in (0, est], K falls as p rises; bisect where it crosses the level.
+    lo, hi = np.full_like(est, _TOL), np.maximum(est, _TOL)
+    has_low = (k > 0) & outside(lo)
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        out = outside(mid)
+        lo, hi = np.where(out, mid, lo), np.where(out, hi, mid)
+    lows = np.where(has_low, (lo + hi) / 2, 0.0)
+    lo, hi = np.minimum(est, 1.0 - _TOL), np.full_like(est, 1.0 - _TOL)
+    has_high = (k < n) & outside(hi)
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        out = outside(mid)
+        lo, hi = np.where(out, lo, mid), np.where(out, mid, hi)
+    highs = np.where(has_high, (lo + hi) / 2, 1.0)
+    low, high = float(lows.max()), float(highs.min())
     return low, max(high, low)
 
 

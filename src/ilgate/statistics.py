@@ -2,7 +2,10 @@
 
 One module so that every gate, the ladder and ``gate plan`` use the same rule:
 
-- success rates get Wilson score intervals (95 %, two-sided: z = 1.96);
+- success rates get Wilson score intervals (95 %, two-sided: z = 1.96) where they are described;
+  a *bound* on a success rate (``success_rate.ci_low >= 0.5``) sits on the exact Clopper-Pearson
+  interval (:func:`exact_interval`, each side one-sided 2.5 %), whose lower end is a level-2.5 %
+  test at every size (Wilson's is not);
 - a change against a baseline on matched seeds is a *paired* comparison: the one-sided 95 %
   lower bound of the paired difference (bootstrap over matched pairs, seeded so that the
   report stays a deterministic function of its inputs), with the exact McNemar p-value beside
@@ -10,7 +13,7 @@ One module so that every gate, the ladder and ``gate plan`` use the same rule:
 - means across training seeds get Student-t intervals (with 3 seeds z = 1.96 is 2.2x too
   narrow);
 - ``episodes_for`` sizes an evaluation: the n from which a policy of true success ``expect``
-  shows a Wilson lower bound >= ``target`` with probability >= ``power`` at every larger n;
+  shows an exact lower bound >= ``target`` with probability >= ``power`` at every larger n;
   ``plan_evaluation`` adds the successes that n needs and the power it reaches (`gate plan`).
 
 Everything here is plain numpy/scipy on small arrays and returns Python floats. scipy.stats is
@@ -43,6 +46,24 @@ def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
     # At k = 0 and k = n the bound is exactly 0 / 1; rounding must not make it 1e-17 / 0.999….
     return (0.0 if successes == 0 else max(0.0, centre - half),
             1.0 if successes == n else min(1.0, centre + half))
+
+
+VALUE_ALPHA = 0.025  # one-sided level of a value bound on a success rate (its 95 % two-sided interval)
+
+
+def exact_interval(successes: int, n: int, alpha: float = VALUE_ALPHA) -> tuple[float, float]:
+    """Clopper-Pearson bounds, each one-sided at ``alpha``: the lower bound is a level-alpha test
+    of "true success <= bound" at *every* n and true success (Wilson's is not: at the bar 0.5 it
+    passes 6.3 % of 4-episode runs and 3.9 % of 21-episode ones at a nominal 2.5 %). (0, 1) when
+    n == 0."""
+    if n <= 0:
+        return 0.0, 1.0
+    if not 0 <= successes <= n:
+        raise ValueError(f"need 0 <= successes <= n, got {successes} of {n}")
+    from scipy.stats import beta as _beta  # here, not at the top: see the module docstring
+    lo = 0.0 if successes == 0 else float(_beta.ppf(alpha, successes, n - successes + 1))
+    hi = 1.0 if successes == n else float(_beta.ppf(1 - alpha, successes + 1, n - successes))
+    return lo, hi
 
 
 def mcnemar_exact(candidate: Sequence[bool], baseline: Sequence[bool]) -> float:
@@ -158,17 +179,18 @@ def t_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float
     return mean, mean - half, mean + half
 
 
-def wilson_low_probability(n: int, expect: float, target: float) -> float:
-    """P(Wilson lower bound >= target) for n episodes of a policy with true success ``expect``."""
-    k = np.arange(n + 1)
-    ok = np.array([wilson(int(i), n)[0] >= target for i in k])
+def bound_probability(n: int, expect: float, target: float, alpha: float = VALUE_ALPHA) -> float:
+    """P(the exact lower bound >= target) for n episodes of a policy with true success ``expect``."""
+    k = successes_needed(n, target, alpha)
+    if k is None:
+        return 0.0
     from scipy import stats as _sp  # here, not at the top: see the module docstring
-    return float(_sp.binom.pmf(k[ok], n, expect).sum())
+    return float(_sp.binom.sf(k - 1, n, expect))
 
 
 def episodes_for(target: float, expect: float, power: float = 0.8, limit: int = 20_000,
                  cap: int | None = None) -> int:
-    """The n from which P(Wilson lower bound >= target) stays >= power for every larger n up to
+    """The n from which P(exact lower bound >= target) stays >= power for every larger n up to
     ``cap`` (default: twice the first n that reaches it, at least 200), for true success ``expect``.
 
     The probability is saw-toothed in n (for target 0.9 / expect 0.97 it first reaches 80 % at
@@ -182,13 +204,13 @@ def episodes_for(target: float, expect: float, power: float = 0.8, limit: int = 
         raise ValueError(
             f"expect must exceed target to be demonstrable, got expect {expect} <= target {target}"
         )
-    first = next((n for n in range(1, limit + 1) if wilson_low_probability(n, expect, target) >= power), None)
+    first = next((n for n in range(1, limit + 1) if bound_probability(n, expect, target) >= power), None)
     if first is None:
         raise ValueError(f"no n <= {limit} reaches power {power} (target {target}, expect {expect})")
     top = min(limit, cap if cap is not None else max(2 * first, 200))
     stays = top
     for n in range(top, first - 1, -1):  # down from the cap: the lowest n with no dip above it
-        if wilson_low_probability(n, expect, target) < power:
+        if bound_probability(n, expect, target) < power:
             break
         stays = n
     return stays
@@ -222,19 +244,29 @@ POWER = 0.8  # the chance an evaluation shows its bound that `gate plan` and the
 
 @dataclass(frozen=True)
 class EvaluationPlan:
-    """The smallest evaluation that shows a Wilson lower bound >= target for a given policy."""
+    """The smallest evaluation that shows an exact lower bound >= target for a given policy."""
 
     target: float
     expect: float
     power: float
     episodes: int
-    successes_needed: int  # at that n, the fewest successes whose Wilson lower bound reaches target
+    successes_needed: int  # at that n, the fewest successes whose exact lower bound reaches target
     achieved_power: float  # P(lower bound >= target) at that n for a policy of true success expect
 
 
-def successes_needed(n: int, target: float) -> int | None:
-    """The fewest successes out of n whose Wilson lower bound is >= target (None: not even n)."""
-    return next((k for k in range(n + 1) if wilson(k, n)[0] >= target), None)
+def successes_needed(n: int, target: float, alpha: float = VALUE_ALPHA) -> int | None:
+    """The fewest successes out of n whose exact lower bound is >= target (None: not even n).
+    The bound rises with k: bisection."""
+    if exact_interval(n, n, alpha)[0] < target:
+        return None
+    lo, hi = -1, n  # bound(lo) < target <= bound(hi)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if exact_interval(mid, n, alpha)[0] >= target:
+            hi = mid
+        else:
+            lo = mid
+    return hi
 
 
 def plan_evaluation(target: float, expect: float, power: float = POWER) -> EvaluationPlan:
@@ -243,7 +275,7 @@ def plan_evaluation(target: float, expect: float, power: float = POWER) -> Evalu
     k = successes_needed(n, target)
     assert k is not None  # episodes_for reached the power, so some k reaches the target
     return EvaluationPlan(target=target, expect=expect, power=power, episodes=n, successes_needed=k,
-                achieved_power=wilson_low_probability(n, expect, target))
+                achieved_power=bound_probability(n, expect, target))
 
 
 def welch_interval(a: Sequence[float], b: Sequence[float],

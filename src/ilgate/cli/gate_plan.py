@@ -28,8 +28,8 @@ def _value_plan(target: float, expect: float, power: float, as_json: bool) -> No
     payload = {"bound": "value", "episodes": p.episodes, "target": target, "expect": expect,
                "power": power, "successes_needed": p.successes_needed, "achieved_power": p.achieved_power}
     emit(as_json, payload,
-         f"{p.episodes} episodes: a policy of true success {expect:g} shows a Wilson 95 % lower bound >= "
-         f"{target:g} (needs {p.successes_needed}/{p.episodes} successes) with probability "
+         f"{p.episodes} episodes: a policy of true success {expect:g} shows an exact one-sided 97.5 % "
+         f"lower bound >= {target:g} (needs {p.successes_needed}/{p.episodes} successes) with probability "
          f"{p.achieved_power:.3f} >= {power:g}, and at least that at every larger size")
 
 
@@ -70,7 +70,7 @@ def _change_plan(margin: float, discordance: float, gain: float, power: float, a
 
 def plan_cmd(
     target: Annotated[float | None, typer.Option(
-        "--target", help="Value bound: the Wilson 95 % lower bound to show (the gate file's "
+        "--target", help="Value bound: the exact (Clopper-Pearson) lower bound to show (the gate file's "
                          "success_rate.ci_low bound).")] = None,
     expect: Annotated[float | None, typer.Option(
         "--expect", help="Value bound: the policy's true success you expect.")] = None,

@@ -35,7 +35,7 @@ from ilgate.gate_file import SEED_LIMIT
 from ilgate.gates.base import Gate, GateSummary, Metric, Metrics, RunContext
 from ilgate.gates.closed_loop import REASONS, Episode, episode_epoch, rollout
 from ilgate.gates.rung import is_plain_bc, uses_vae
-from ilgate.gates.stopping import VALUE_ALPHA, StoppingRule
+from ilgate.gates.stopping import StoppingRule
 from ilgate.gates.timing import (
     TimingOptions,
     check_epochs,
@@ -49,7 +49,7 @@ from ilgate.report.plots import BASELINE, CANDIDATE, subplots, svg
 from ilgate.report.section import Figure, ResultJson, Table
 from ilgate.sequential import success_sequence
 from ilgate.sim import envs, tasks
-from ilgate.statistics import Z95, detectable_difference, normal_quantile, t_interval, wilson
+from ilgate.statistics import VALUE_ALPHA, detectable_difference, exact_interval, t_interval, wilson
 from ilgate.verdicts import Frozen, GateResult, GateStatus, PairedValues
 
 EPISODES_ARTIFACT = "episodes"  # artifacts/simulation/episodes.json: every rollout, per arm
@@ -106,15 +106,16 @@ def summarise(
     rows: list[dict[str, Any]], bins: list[str], phases: list[str], *, attempts: int = 1,
     sequential_bound: bool = False,
 ) -> tuple[Metrics, dict[str, Any]]:
-    """The arm's metrics. ``success_rate.ci_low`` / ``.ci_high``: the Wilson interval at a one-sided
-    2.5 % / ``attempts`` per side, or (sequential) the anytime-valid sequence at that level."""
+    """The arm's metrics. ``success_rate.ci_low`` / ``.ci_high``: the exact (Clopper-Pearson) bounds
+    at a one-sided 2.5 % / ``attempts`` each, or (sequential) the anytime-valid sequence at that
+    level (per-bin rates: the exact bounds)."""
     n = len(rows)
     k = sum(r["success"] for r in rows)
     alpha = VALUE_ALPHA / attempts
     if sequential_bound:
         lo, hi = success_sequence([bool(r["success"]) for r in rows], alpha)
     else:
-        lo, hi = wilson(k, n, z=Z95 if attempts == 1 else normal_quantile(1 - alpha))
+        lo, hi = exact_interval(k, n, alpha)
     steps = sum(r["length"] for r in rows)
     lengths_ok = [r["length"] for r in rows if r["success"]]
     m: Metrics = {
@@ -150,7 +151,7 @@ def summarise(
     for b in sorted(set(bins) | {r["init_bin"] for r in rows}):
         sel = [r for r in rows if r["init_bin"] == b]
         kb, nb = sum(r["success"] for r in sel), len(sel)
-        blo, bhi = wilson(kb, nb)
+        blo, bhi = exact_interval(kb, nb, alpha)
         m[f"episodes.bin.{b}"] = nb
         m[f"success_rate.bin.{b}"] = kb / nb if nb else None
         m[f"success_rate.bin.{b}.ci_low"] = blo
@@ -195,7 +196,7 @@ class SimulationGate(Gate):
         Metric("successes", "count", "rollouts that met the task's success rule"),
         Metric("success_rate", "fraction", "unassisted closed-loop success", paired=True),
         Metric("success_rate.ci_low", "fraction", "lower bound, one-sided 2.5 % / attempts allowed: "
-                                                  "Wilson (fixed design) or the anytime-valid sequence"),
+                                                  "Clopper-Pearson (fixed) or the anytime-valid sequence"),
         Metric("success_rate.ci_high", "fraction", "upper bound, the same level"),
         Metric("episode_length_mean", "control steps", "mean rollout length", paired=True),
         Metric("episode_length_success_mean", "control steps", "mean length of the successful rollouts"),

@@ -1,6 +1,6 @@
 """Are a gate file's episodes enough for its bounds? (`gate plan`, `gate run`'s warning)
 
-A value bound on a Wilson lower bound (``success_rate.ci_low >= 0.5``) asks the episodes to
+A value bound on an exact lower bound (``success_rate.ci_low >= 0.5``, Clopper-Pearson) asks the episodes to
 *show* a success rate, so it has a sample size: with n episodes the bound is met only from
 ``k_min`` successes on, and never at all when even n/n gives a lower bound below it. The
 warning judges n against a reference policy halfway between the bound and perfect
@@ -23,7 +23,7 @@ from collections.abc import Mapping
 
 from ilgate import noninferiority
 from ilgate.gates.base import Gate, GateConfig
-from ilgate.statistics import POWER, episodes_for, successes_needed, wilson, wilson_low_probability
+from ilgate.statistics import POWER, bound_probability, episodes_for, exact_interval, successes_needed
 from ilgate.verdicts import Direction, Threshold
 
 INTERVAL_SUFFIX = ".ci_low"
@@ -75,9 +75,9 @@ def _value_line(gate: str, t: Threshold, n: int) -> str | None:
     k = successes_needed(n, t.lower)
     if k is None:
         return (f"gate {gate} runs {n} episode(s): even {n}/{n} successes give "
-                f"{t.metric} {wilson(n, n)[0]:.3f} < {t.lower:g}, so {t.describe()} cannot pass "
+                f"{t.metric} {exact_interval(n, n)[0]:.3f} < {t.lower:g}, so {t.describe()} cannot pass "
                 f"(`ilgate gate plan --target {t.lower:g} --expect {expect:g}`: {wanted} episodes)")
-    p = wilson_low_probability(n, expect, t.lower)
+    p = bound_probability(n, expect, t.lower)
     if p >= POWER:
         return None
     return (f"gate {gate} runs {n} episode(s): {t.describe()} needs {k}/{n} successes, "

@@ -18,7 +18,7 @@ error rate: "roll out more until it passes" is valid by construction. Other boun
 (rates, counts) do not steer the stopping; they are judged on the episodes run.
 
 Each bound is read at the level the fixed design uses, divided by the attempts the gate file
-allows (:class:`ilgate.verdicts.Rules`): 2.5 % one-sided for the Wilson-type value bound,
+allows (:class:`ilgate.verdicts.Rules`): 2.5 % one-sided for the value bound (as the exact one),
 5 % for the change bound.
 """
 
@@ -30,9 +30,9 @@ from dataclasses import dataclass
 from ilgate import sequential
 from ilgate.errors import ConfigError
 from ilgate.gates.sizing import change_margin
+from ilgate.statistics import VALUE_ALPHA
 from ilgate.verdicts import Rules, Threshold
 
-VALUE_ALPHA = 0.025  # one-sided level of a two-sided 95 % Wilson bound: the same for the sequence
 SUCCESS = "success_rate"
 SUCCESS_LOW = "success_rate.ci_low"
 
