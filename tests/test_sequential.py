@@ -67,4 +67,16 @@ def test_betting_decides_a_clear_case_both_ways():
 def test_running_intersection_never_widens():
     outcomes = [True] * 12 + [False] * 3
     low, high = sq.success_sequence(outcomes, 0.025)
-    assert low >= sq.mixture_interval(12, 12, 0.025)[0] - 1e-12 and high <= 1.0
+    assert low >= sq.mixture_interval(12, 12, 0.025)[0] - 1e-8 and high <= 1.0
+
+
+def test_the_vectorised_sequence_is_the_running_intersection():
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x = rng.random(40) < 0.7
+        low, high, k = 0.0, 1.0, 0
+        for n, v in enumerate(x, 1):
+            k += bool(v)
+            lo, hi = sq.mixture_interval(k, n, 0.025)
+            low, high = max(low, lo), min(high, hi)
+        assert sq.success_sequence(x, 0.025) == pytest.approx((low, high), abs=1e-7)

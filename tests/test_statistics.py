@@ -7,13 +7,14 @@ import math
 import pytest
 
 from ilgate.statistics import (
+    bound_probability,
     detectable_difference,
     episodes_for,
+    exact_interval,
     mcnemar_exact,
     paired_difference,
     t_interval,
     wilson,
-    wilson_low_probability,
 )
 
 
@@ -61,17 +62,28 @@ def test_t_interval_three_seeds():
 
 
 def test_episodes_for_gives_the_power_asked():
-    # The power is saw-toothed: it first reaches 80 % at 99 and falls back below it at 104-112, so
-    # the size is the n from which it stays (113), checked up to the cap (twice the first n).
+    # The power is saw-toothed: it first reaches 80 % and then dips below it again a few episodes
+    # later, so the size is the n from which it stays, checked up to the cap (twice the first n).
     n = episodes_for(0.9, 0.97, 0.8)
-    assert n == 113
-    assert wilson_low_probability(99, 0.97, 0.9) >= 0.8 > wilson_low_probability(104, 0.97, 0.9)
-    assert all(wilson_low_probability(m, 0.97, 0.9) >= 0.8 for m in range(n, 2 * 99 + 1))
-    assert wilson_low_probability(n - 1, 0.97, 0.9) < 0.8
+    assert n == 114
+    first = next(m for m in range(1, n + 1) if bound_probability(m, 0.97, 0.9) >= 0.8)
+    assert first < n and any(bound_probability(m, 0.97, 0.9) < 0.8 for m in range(first, n))
+    assert all(bound_probability(m, 0.97, 0.9) >= 0.8 for m in range(n, 2 * first + 1))
     with pytest.raises(ValueError, match="target must be in"):
         episodes_for(1.0, 0.97)
     with pytest.raises(ValueError, match="expect must exceed target"):
         episodes_for(0.9, 0.85)
+
+
+def test_the_exact_bound_holds_its_level_at_every_size():
+    # Clopper-Pearson's lower bound >= 0.5 passes a policy of true success 0.5 at most 2.5 % of the
+    # time at every n (Wilson's does not: 6.25 % at n = 4, where 4/4 gives a Wilson bound of 0.51).
+    from scipy.stats import beta, binom
+    assert max(bound_probability(n, 0.5, 0.5) for n in range(1, 201)) <= 0.025
+    assert binom.sf(3, 4, 0.5) == 0.0625 and wilson(4, 4)[0] > 0.5 > exact_interval(4, 4)[0]
+    lo, hi = exact_interval(39, 60)
+    assert lo == pytest.approx(beta.ppf(0.025, 39, 22)) and hi == pytest.approx(beta.ppf(0.975, 40, 21))
+    assert exact_interval(0, 10)[0] == 0.0 and exact_interval(10, 10)[1] == 1.0
 
 
 def test_point_estimate_bound_is_lax_and_ci_low_bound_is_not():
@@ -79,7 +91,7 @@ def test_point_estimate_bound_is_lax_and_ci_low_bound_is_not():
     # quarter of the time... (k >= 10 of 20). A bound on the Wilson lower bound does not.
     from scipy.stats import binom
     assert 0.1 < binom.sf(9, 20, 0.35) < 0.3
-    assert wilson_low_probability(20, 0.35, 0.5) < 1e-3
+    assert bound_probability(20, 0.35, 0.5) < 1e-3
 
 
 def test_detectable_difference_shrinks_with_episodes():

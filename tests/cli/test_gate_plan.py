@@ -8,7 +8,7 @@ import json
 import pytest
 
 from ilgate import noninferiority
-from ilgate.statistics import wilson, wilson_low_probability
+from ilgate.statistics import bound_probability, exact_interval
 
 from .test_errors import assert_error
 
@@ -19,14 +19,16 @@ def test_plan_gives_the_size_from_which_power_stays(cli, tmp_path, monkeypatch):
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     n, k = out["episodes"], out["successes_needed"]
-    # 99 is the first n with 80 % power, but 104-112 fall back below it: 113 is where it stays
-    assert (n, k) == (113, 108)
-    assert out["achieved_power"] == pytest.approx(wilson_low_probability(113, 0.97, 0.9))
-    assert all(wilson_low_probability(m, 0.97, 0.9) >= 0.8 for m in range(n, 2 * 99 + 1))
-    assert wilson_low_probability(112, 0.97, 0.9) < 0.8 <= wilson_low_probability(99, 0.97, 0.9)
-    assert wilson(k, n)[0] >= 0.9 > wilson(k - 1, n)[0]
+    assert (n, k) == (114, 109)
+    assert out["achieved_power"] == pytest.approx(bound_probability(114, 0.97, 0.9))
+    first = next(m for m in range(1, n) if bound_probability(m, 0.97, 0.9) >= 0.8)
+    assert all(bound_probability(m, 0.97, 0.9) >= 0.8 for m in range(n, 2 * first + 1))
+    # a dip just below: the first n that reaches the power is not enough
+    assert bound_probability(n - 1, 0.97, 0.9) < 0.8
+    assert exact_interval(k, n)[0] >= 0.9 > exact_interval(k - 1, n)[0]
     text = cli("gate", "plan", "--target", "0.5", "--expect", "0.8", "--power", "0.9").stdout
-    assert text.startswith("26 episodes: a policy of true success 0.8 shows a Wilson 95 % lower bound >= 0.5")
+    assert text.startswith("30 episodes: a policy of true success 0.8 shows an exact one-sided 97.5 % lower "
+                           "bound >= 0.5")
 
 
 def test_plan_sizes_a_change_bound(cli, tmp_path, monkeypatch):

@@ -13,8 +13,9 @@ import pytest
 from ilgate import noninferiority, sequential
 from ilgate.errors import ConfigError
 from ilgate.gates.base import GateConfig, RunContext
-from ilgate.gates.simulation import SimulationGate, SimulationOptions, held_out_epochs, wilson
+from ilgate.gates.simulation import SimulationGate, SimulationOptions, held_out_epochs
 from ilgate.sim import tasks
+from ilgate.statistics import exact_interval, wilson
 from ilgate.verdicts import Threshold
 
 from .fakes import FakePolicy, fake_manifest
@@ -153,7 +154,7 @@ def test_matched_arms_bins_and_safety_events(fake_env, tmp_path):
     assert m["success_rate"] == 1.0 and b["success_rate"] == 0.0
     assert m["episodes.bin.x0y0"] == 2 and m["episodes.bin.x1y1"] == 2 and m["episodes.bin.x0y1"] == 0
     assert m["success_rate.bin.x0y1"] is None  # a bin without rollouts has no rate
-    assert m["success_rate.bin.x0y0.ci_low"] == pytest.approx(wilson(2, 2)[0])
+    assert m["success_rate.bin.x0y0.ci_low"] == pytest.approx(exact_interval(2, 2)[0])  # sqrt(0.025)
     assert m["episode_length_mean"] == 3 and b["episode_length_mean"] == 6
     assert m["contact_force_events"] == 4 and m["contact_force_episodes"] == 4
     assert m["projection_activations"] == 12 and m["projection_rate"] == 1.0

@@ -5,7 +5,7 @@ from __future__ import annotations
 from ilgate.gates import GATES
 from ilgate.gates.config import parse_gate_text
 from ilgate.gates.sizing import too_few_episodes
-from ilgate.statistics import plan_evaluation, successes_needed, wilson
+from ilgate.statistics import exact_interval, plan_evaluation, successes_needed
 from ilgate.workspace import default_gate_text
 
 
@@ -17,10 +17,11 @@ def test_default_gate_file_bounds_the_interval_not_the_point_estimate():
 
 
 def test_successes_needed():
-    assert successes_needed(20, 0.5) == 15 and wilson(15, 20)[0] >= 0.5 > wilson(14, 20)[0]
-    assert successes_needed(10, 0.8) is None  # 10/10 gives 0.72
-    # 26 is the first n with 80 % power for a 0.75 policy, but 27 and 28 dip below it again
-    assert plan_evaluation(0.5, 0.75).episodes == 29
+    assert successes_needed(20, 0.5) == 15 and exact_interval(15, 20)[0] >= 0.5 > exact_interval(14, 20)[0]
+    assert successes_needed(10, 0.8) is None  # 10/10 gives 0.69
+    # the size from which a 0.75 policy keeps 80 % power at every larger n
+    plan = plan_evaluation(0.5, 0.75)
+    assert plan.episodes == 35 and plan.achieved_power >= 0.8
 
 
 def test_warns_when_episodes_are_too_few_and_only_then():
@@ -30,7 +31,7 @@ def test_warns_when_episodes_are_too_few_and_only_then():
     lines = too_few_episodes(ladder.gates, GATES, 10)
     assert lines[0] == ("gate simulation runs 10 episode(s): success_rate.ci_low >= 0.5 needs 9/10 "
                         "successes, which a policy of true success 0.75 reaches with probability 0.24 "
-                        "(`ilgate gate plan --target 0.5 --expect 0.75`: 29 episodes for 80%)")
+                        "(`ilgate gate plan --target 0.5 --expect 0.75`: 35 episodes for 80%)")
     # the change bound on success cannot be shown at all with 10 matched episodes
     assert lines[1].startswith("gate simulation runs 10 episode(s): success_rate - baseline >= -0.15 "
                                "cannot pass at all — even a candidate that matches the baseline on every "
@@ -50,4 +51,4 @@ def test_warns_when_episodes_are_too_few_and_only_then():
     )
     lines = too_few_episodes(parse_gate_text(tight).gates, GATES, 10)
     assert lines[0].startswith("gate simulation runs 10 episode(s): even 10/10 successes give "
-                               "success_rate.ci_low 0.722 < 0.8, so success_rate.ci_low >= 0.8 cannot pass")
+                               "success_rate.ci_low 0.692 < 0.8, so success_rate.ci_low >= 0.8 cannot pass")
