@@ -45,9 +45,9 @@ from scipy.special import gammaln, xlogy
 from scipy.stats import binom
 
 from ilgate import noninferiority
+from ilgate.gates.config import parse_gate_text
 from ilgate.gates.simulation import paired_outcomes, summarise
 from ilgate.gates.stopping import StoppingRule
-from ilgate.gates.config import parse_gate_text
 from ilgate.verdicts import Rules, Threshold, Verdict, evaluate
 from ilgate.workspace import default_gate_text
 
@@ -398,8 +398,8 @@ def _outcomes(folder: Path) -> dict[str, list[tuple[int, bool]]]:
 def empirical(folder: Path, value: Threshold, change: Threshold, rules: Rules) -> dict:
     print("\n## Empirical: real Lift checkpoints, first approval (ground truth from the first 300 seeds)")
     print(
-        "| checkpoint | ground truth (300 seeds) | right verdict | fixed 60: sets, agree | fixed 20 (previous): "
-        "sets, agree | sequential (max 60): sets, agree, mean episodes |"
+        "| checkpoint | ground truth (300 seeds) | right verdict | fixed 60: sets, agree "
+        "| fixed 20 (previous): sets, agree | sequential (max 60): sets, agree, mean episodes |"
     )
     print("|---|---|---|---|---|---|")
     rule = StoppingRule.for_gate((value,), rules, has_baseline=False)
@@ -421,7 +421,10 @@ def empirical(folder: Path, value: Threshold, change: Threshold, rules: Rules) -
             seq.append(ok)
             used.append(n)
             i += n
-        agree = lambda vs: sum(v == right for v in vs) / len(vs) if vs else float("nan")  # noqa: E731
+
+        def agree(verdicts: list[bool], right: bool = right) -> float:
+            return sum(v == right for v in verdicts) / len(verdicts) if verdicts else float("nan")
+
         table[ckpt] = {
             "truth": p_hat,
             "truth_ci": [lo, hi],
@@ -440,7 +443,8 @@ def empirical(folder: Path, value: Threshold, change: Threshold, rules: Rules) -
         agreeing = sum(t[design]["sets"] * t[design]["agree"] for t in table.values())
         if sets:
             print(
-                f"{design}: {agreeing:.0f}/{sets} seed sets agree with the ground truth ({agreeing / sets:.1%})"
+                f"{design}: {agreeing:.0f}/{sets} seed sets agree with the ground truth "
+                f"({agreeing / sets:.1%})"
             )
     return table
 
