@@ -45,6 +45,8 @@ bench: setup
 	$(BIN)/python benchmarks/bench_executor.py
 	$(BIN)/python benchmarks/soak_invariant.py --n 10000
 	$(BIN)/python benchmarks/bench_signing.py
+	$(BIN)/python benchmarks/bench_decisions.py
+	$(BIN)/python benchmarks/bench_gain_rule.py
 	$(BIN)/python benchmarks/bench_startup.py --repeats 7
 
 clean-demo:

@@ -260,9 +260,12 @@ def write_decision(path: Path, decision: Decision) -> Path:
 # ---- re-deriving a decision from its report --------------------------------------------------
 def judging_rules(report: Mapping[str, Any], gate_file: GateFile) -> Rules:
     """The rules the report's thresholds were judged by: its evaluator version's method, at the
-    level the gate file's attempts give."""
-    return Rules(attempts=gate_file.attempts if hasattr(gate_file, "attempts") else 1,
-                 legacy=report["inputs"].get("evaluator_version") in LEGACY_EVALUATORS)
+    level the gate file's attempts (and a ladder's rungs, for a first approval) give."""
+    inputs = report["inputs"]
+    # A ladder's own runs (no baseline) share the level among the rungs offered a first approval.
+    share = (inputs.get("run_options") or {}).get("rungs", 1) if inputs.get("baseline") is None else 1
+    attempts = gate_file.attempts if hasattr(gate_file, "attempts") else 1
+    return Rules(attempts=attempts * int(share), legacy=inputs.get("evaluator_version") in LEGACY_EVALUATORS)
 
 
 def rejudge(report: Mapping[str, Any], gate_file: GateFile) -> list[str]:

@@ -2,14 +2,14 @@
 
 One row per case the rule distinguishes, the boundaries included: a lower bound of exactly 0
 holds a rung, the smallest positive one lets it on to its matched run; a gain that passes
-without a matched run (or with a rejecting one) holds it; the lowest rung has nothing to beat
-and is a first approval only where its decision promotes, and a higher rung with no approved
-rung below it is never one (first approval goes to the lowest rung only). The reasons are the
+without a matched run (or with a rejecting one) holds it; a rung with no approved rung below it
+has nothing to beat and is a first approval only where its decision promotes (each rung's own run
+judged at alpha / the rungs offered one, so the ladder's rate stays alpha). The reasons are the
 words `ilgate ladder run` prints and ladder.json stores (test_ladder_rule.py checks them end to
 end).
 
-The last tests simulate the rule: the family-wise first-approval rate of a 4-rung ladder is the
-lowest rung's, computed exactly.
+The last tests simulate the rule: the family-wise first-approval rate of a 4-rung ladder with the
+level split is at most the bar's alpha, where the unsplit rule's was about four times one rung's.
 """
 
 from __future__ import annotations
@@ -20,16 +20,14 @@ from scipy import stats
 
 from ilgate.decision import FIRST_APPROVAL
 from ilgate.ladder.gain import (
-    NO_FIRST_APPROVAL,
     Gain,
     RunEvidence,
     RungVerdict,
     judge_rung,
-    lowest_rung,
     paired_gain,
     passes_gain_rule,
 )
-from ilgate.statistics import successes_needed, wilson
+from ilgate.statistics import exact_interval, successes_needed
 from tests.ladder.gain_world import draw_rungs
 
 OWN = "reports/run-own/decision.json"
@@ -77,12 +75,10 @@ CASES = {
         promoted=False,
         missed="a first approval, which the gate file does not allow (its decision is reject)",
         reason="passes its own gates, but no rung below it is approved and its decision is reject")),
-    # a higher rung with no approved rung below: the lowest was rejected, so no first approval
-    "higher rung, lowest rejected": (PASSED, "bc", None, None, None, RungVerdict(
-        promoted=False,
-        missed="a first approval, which is offered to the lowest rung only (bc was rejected)",
-        reason=NO_FIRST_APPROVAL.format(lowest="bc"))),
-    "higher rung fails its own gates, lowest rejected": (FAILED, "bc", None, None, None, RungVerdict(
+    # a higher rung with no approved rung below (the lower ones were rejected): offered a first approval
+    "higher rung, lower ones rejected": (PASSED, None, None, None, None, RungVerdict(
+        promoted=True, reason=FIRST_APPROVAL, first_approval=True)),
+    "higher rung fails its own gates, lower ones rejected": (FAILED, None, None, None, None, RungVerdict(
         promoted=False, missed=FAILED_BOUND,
         reason=f"rejected by its own gates ({FAILED_BOUND}); never a baseline (see {OWN})")),
     # the gain rule: the lower bound strictly above zero
@@ -109,9 +105,9 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("own, lowest, over, g, matched, expected", CASES.values(), ids=CASES.keys())
-def test_judge_rung(own, lowest, over, g, matched, expected):
-    verdict = judge_rung(own, over, g, matched, lowest=lowest)
+@pytest.mark.parametrize("own, _below, over, g, matched, expected", CASES.values(), ids=CASES.keys())
+def test_judge_rung(own, _below, over, g, matched, expected):
+    verdict = judge_rung(own, over, g, matched)
     assert verdict == expected
     assert (verdict.missed == "") is verdict.promoted  # a held rung always says what it missed
 
@@ -125,30 +121,25 @@ def test_the_gain_rule_is_a_lower_bound_strictly_above_zero(g, passes):
 # ---- the ladder's walk over rungs, as `ilgate ladder run` makes it ------------------------------
 def walk(names: list[str], own: list[RunEvidence], outcomes: dict[str, np.ndarray]) -> list[RungVerdict]:
     """judge_rung over the rungs in ladder order; a rung's own evidence stands in for its matched run."""
-    lowest = lowest_rung(names, outcomes)
     approved, verdicts = None, []
     for name, evidence in zip(names, own, strict=True):
         g = paired_gain(outcomes[name], outcomes[approved]) if evidence.own_gates and approved else None
         matched = evidence if passes_gain_rule(g) else None
-        verdict = judge_rung(evidence, approved, g, matched, lowest=None if name == lowest else lowest)
+        verdict = judge_rung(evidence, approved, g, matched)
         approved = name if verdict.promoted else approved
         verdicts.append(verdict)
     return verdicts
 
 
-def test_a_ladder_whose_lowest_rung_fails_approves_nothing_though_the_next_passes():
+def test_the_next_rung_is_first_approved_when_the_lowest_fails():
     outcomes = {"bc": [[True] * 8 + [False] * 12], "chunked": [[True] * 19 + [False]],
                 "act": [[True] * 20]}
     bc, chunked, act = walk(["bc", "chunked", "act"], [FAILED, PASSED, PASSED], outcomes)
     assert not bc.promoted and bc.reason.startswith("rejected by its own gates")
-    # chunked and act pass their own gates, but the first approval was bc's to have
-    for v in (chunked, act):
-        assert not v.promoted and not v.first_approval
-        assert v.reason == NO_FIRST_APPROVAL.format(lowest="bc")
-    assert chunked.reason == (
-        "no first approval: the lowest rung bc was rejected; first approval is offered to the lowest rung "
-        "only, so the ladder's false-approval rate is one rung's (α = 2.5 % one-sided for the Wilson bar) "
-        "— approve a baseline first or run `gate run` on the rung you want")
+    assert chunked.first_approval and chunked.reason == FIRST_APPROVAL
+    # act is compared with chunked, the approved rung below it, not offered a first approval
+    assert not act.first_approval and not act.promoted
+    assert act.reason.startswith("no independent gain over chunked")
     # where the lowest passes, the next is compared with it (and chunked's 19/20 beats 8/20)
     bc, chunked, act = walk(["bc", "chunked", "act"], [PASSED, PASSED, PASSED], outcomes)
     assert bc.first_approval and chunked.promoted and not chunked.first_approval
@@ -156,31 +147,26 @@ def test_a_ladder_whose_lowest_rung_fails_approves_nothing_though_the_next_passe
     assert not act.promoted and act.reason.startswith("no independent gain over chunked")
 
 
-def test_the_lowest_rung_is_the_first_with_simulation_outcomes():
-    assert lowest_rung(["bc", "chunked"], {"bc": [[], []], "chunked": [[True]]}) == "chunked"
-    assert lowest_rung(["bc", "chunked"], {"bc": [[], [False]], "chunked": [[True]]}) == "bc"
-    # a gate file without a simulation gate: no rung has outcomes, and the first rung is the lowest
-    assert lowest_rung(["bc", "chunked"], {"bc": [[]], "chunked": [[]]}) == "bc"
-
-
-def test_the_family_wise_first_approval_rate_is_one_rungs():
-    # 4 rungs of true success 0.45 on shared episodes, 20 each, a bar of Wilson lower bound >= 0.5:
-    # the rate at which the ladder first-approves some rung is exactly the lowest rung's,
-    # P(Binomial(20, 0.45) >= 15), where offering it to each rung in turn gives about 4 times that.
-    n, draws = 20, 20_000
-    needed = successes_needed(n, 0.5)
-    assert wilson(needed, n)[0] >= 0.5 > wilson(needed - 1, n)[0]
-    exact = float(stats.binom.sf(needed - 1, n, 0.45))
-    outcomes = draw_rungs(np.random.default_rng(22), draws, [0.45] * 4, sd=0.0, seeds=1, episodes=n)
-    passes = outcomes.sum(axis=3)[:, :, 0] >= needed  # (D, R): each rung's own gates
+def test_the_family_wise_first_approval_rate_stays_alpha_with_the_split():
+    # 4 rungs of true success 0.5 (the bar) on shared episodes, 60 each, each rung's own run judged at
+    # alpha / 4 (exact lower bound >= 0.5 at one-sided 0.025 / 4): the ladder first-approves some rung
+    # at most 2.5 % of the time; unsplit, it is several times one rung's.
+    n, draws, rungs = 60, 20_000, 4
+    split = successes_needed(n, 0.5, 0.025 / rungs)
+    unsplit = successes_needed(n, 0.5)
+    assert exact_interval(split, n, 0.025 / rungs)[0] >= 0.5 > exact_interval(split - 1, n, 0.025 / rungs)[0]
+    outcomes = draw_rungs(np.random.default_rng(22), draws, [0.5] * rungs, sd=0.0, seeds=1, episodes=n)
     names = ["bc", "chunked", "act", "diffusion"]
-    approved = np.array([
-        any(v.first_approval for v in walk(names, [PASSED if ok else FAILED for ok in row],
-                                           dict(zip(names, o, strict=True))))
-        for row, o in zip(passes, outcomes, strict=True)
-    ])
-    assert np.array_equal(approved, passes[:, 0])  # only the lowest rung can be first-approved
-    se = np.sqrt(exact * (1 - exact) / draws)
-    assert abs(approved.mean() - exact) <= 4 * se, (approved.mean(), exact)
-    # the rule it replaces (the first rung to pass its own gates) is seen to be ~4x as liberal
-    assert passes.any(axis=1).mean() > exact + 20 * se
+
+    def family_rate(needed: int) -> float:
+        passes = outcomes.sum(axis=3)[:, :, 0] >= needed  # (D, R): each rung's own gates
+        return float(np.mean([
+            any(v.first_approval for v in walk(names, [PASSED if ok else FAILED for ok in row],
+                                               dict(zip(names, o, strict=True))))
+            for row, o in zip(passes, outcomes, strict=True)]))
+
+    rate = family_rate(split)
+    se = np.sqrt(0.025 * 0.975 / draws)
+    assert rate <= 0.025 + 3 * se, rate
+    single = float(stats.binom.sf(unsplit - 1, n, 0.5))  # one rung at the full level
+    assert family_rate(unsplit) > single + 10 * se  # the rule without the split is well above alpha

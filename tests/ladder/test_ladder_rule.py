@@ -1,6 +1,6 @@
-"""The ladder's promotion rule: a rung rejected by its own gates is never a baseline; only the
-lowest rung can be a first approval (value bounds only), so a ladder whose lowest rung is
-rejected promotes nothing; a higher rung is promoted only for an independent gain over the
+"""The ladder's promotion rule: a rung rejected by its own gates is never a baseline; the first
+rung that passes its own gates is a first approval (value bounds only; every rung's own run
+judged at alpha / the rungs offered one); a higher rung is promoted only for an independent gain over the
 previous *approved* rung (the lower bound of its paired gain above zero: Welch t over training
 seeds, or over episodes with one seed) and a matched gate run that promotes it. A ladder that
 promotes nothing ends in a verdict naming the best rung and the bound it missed.
@@ -96,6 +96,7 @@ class _Recorded:
 
     def __init__(self, ws, success, own_fail=()):
         self.ws, self.success, self.own_fail, self.matched = ws, success, set(own_fail), []
+        self.rungs_offered: list[int] = []  # what each own (no-baseline) run shared the level among
 
     def train(self, ws, stage, release_id, processor_id, cfg, seed, progress):
         # seed 0 is representative
@@ -117,10 +118,12 @@ class _Recorded:
         return SimpleNamespace(checkpoint=checkpoint, baseline=baseline)
 
     def run_gates(self, inputs, episodes=None, keep_going=False, progress=None, record=True, signing_key=None,
-                  parallel=None, reuse=False):
+                  parallel=None, reuse=False, rungs=1):
         _, stage, seed = inputs.checkpoint.split("-")
         if inputs.baseline:
             self.matched.append((inputs.checkpoint, inputs.baseline))
+        else:
+            self.rungs_offered.append(rungs)
         rate = self.success[stage][int(seed)]
         out = self.ws.reports / f"run-{inputs.checkpoint}-{inputs.baseline}"
         out.mkdir(parents=True, exist_ok=True)
@@ -239,27 +242,24 @@ def test_promotes_a_rung_that_beats_its_predecessor_and_holds_one_that_does_not(
     assert "Student-t 95 % intervals" in md
 
 
-def test_a_ladder_whose_lowest_rung_is_rejected_promotes_nothing(recorded):
-    # bc fails a value bound of its own gates; chunked and act pass theirs, but first approval is
-    # offered to the lowest rung only, so neither is approved (nor compared with anything).
+def test_a_rung_rejected_by_its_own_gates_is_never_a_baseline(recorded):
+    # bc fails a value bound of its own gates: chunked is the first approval (its own run judged at
+    # alpha / 3, the level shared among the 3 rungs offered one), and act is compared with chunked.
     ws, make = recorded
     rec = make({"bc": [0.3], "chunked": [0.6], "act": [0.95]}, own_fail=("bc",))
     out = run_ladder(ws, "rel-x", "proc-x", stages=("bc", "chunked", "act"), seeds=1)
     rungs = {r.stage: r for r in out.rungs}
     assert not rungs["bc"].promoted and rungs["bc"].reason.startswith(
         "rejected by its own gates (simulation: success_rate.ci_low >= 0.5 (0.3)); never a baseline")
-    for stage in ("chunked", "act"):
-        assert not rungs[stage].promoted and rungs[stage].reason.startswith(
-            "no first approval: the lowest rung bc was rejected; first approval is offered to the lowest "
-            "rung only, so the ladder's false-approval rate is one rung's (α = 2.5 % one-sided")
-    assert out.decision == "reject" and out.approved_stage is None and rec.matched == [] and not rec.appended
-    assert out.verdict == ("reject: no rung promoted; best rung act (simulation.success_rate 0.950) missed "
-                           "a first approval, which is offered to the lowest rung only (bc was rejected)")
+    assert rungs["chunked"].promoted and rungs["chunked"].reason == FIRST_APPROVAL
+    assert rungs["act"].promoted and rungs["act"].reason.startswith("gain over chunked")
+    assert rec.matched == [("ckpt-act-0", "ckpt-chunked-0")]
+    assert set(rec.rungs_offered) == {3}  # every own run shared the level among the 3 rungs
     report = _report(ws, out)
-    assert report["format"] == "ilgate.ladder/3" and report["lowest_rung"] == "bc"
-    assert report["rule"]["first_approval"].startswith("first approval is offered to the lowest rung only "
-                                                       "(bc), so the ladder's false-approval rate is one")
-    assert "gain" not in report["rungs"][1]  # nothing approved below it: no gain to compute
+    assert report["format"] == "ilgate.ladder/3" and report["first_approval_share"] == 3
+    assert report["rule"]["first_approval"].startswith(
+        "first approval is offered to each rung in turn, lowest first, each rung's own run judged at "
+        "alpha / 3 (3 rungs)")
     md = (ws.reports / out.ladder_id / "ladder.md").read_text()
     assert f"The rule: {report['rule']['first_approval']}. The gain rule: {report['rule']['gain']}." in md
     # one seed per rung: the pairwise rows carry the exact McNemar p, and name their method

@@ -189,7 +189,7 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
               keep_going: bool = False, registry: Mapping[str, Gate] | None = None,
               progress: ProgressFactory = no_progress, record: bool = True,
               signing_key: SigningKey | None = None, parallel: Parallel = SERIAL,
-              reuse: bool = False, sequential: bool = False) -> RunOutcome:
+              reuse: bool = False, sequential: bool = False, rungs: int = 1) -> RunOutcome:
     """Run the gates in order and write the report and decision.
 
     record: append a promotion to the ledger. ``ilgate ladder run`` scores every seed of every
@@ -201,6 +201,8 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     sequential: every gate that can (an Options model with ``sequential``) rolls out in batches
     and stops once its success bounds are decided (ilgate.gates.stopping); recorded in the run
     options, which `gate check --policy` refuses unless the gate file's allow_overrides names it.
+    rungs: the ladder rungs offered a first approval on the same seeds (`ladder run`): a run with
+    no baseline judges every bound at alpha / rungs (recorded in the run options when > 1).
     """
     registry = GATES if registry is None else registry
     if episodes is not None and episodes < 1:
@@ -216,6 +218,10 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
                                "keep_going": keep_going}
     if sequential:  # only when asked: the run options (and ids) of fixed-design runs stay as they were
         options["sequential"] = True
+    if rungs < 1:
+        raise UsageError(f"rungs must be >= 1, got {rungs}")
+    if rungs > 1:
+        options["rungs"] = rungs
     refs = {**inputs.refs, "run_options": options}
     run_id = short_id("run", digest(refs))
 
@@ -232,8 +238,9 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     shutil.rmtree(stage_dir, ignore_errors=True)
     stage_dir.mkdir(parents=True)
     try:
+        share = rungs if inputs.baseline is None else 1
         ran = _run_in_order(inputs, stage_dir, selected, episodes, keep_going, registry, progress, previous,
-                            parallel, sequential)
+                            parallel, sequential, share)
         outcome = _write_evidence(inputs, run_id, refs, ran, registry, previous, stage_dir, final_dir, record,
                                   signing_key)
     except BaseException:
@@ -310,7 +317,8 @@ class _Ran:
 
 def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episodes: int | None,
                 keep_going: bool, registry: Mapping[str, Gate], progress: ProgressFactory,
-                previous: LedgerEntry | None, parallel: Parallel = SERIAL, sequential: bool = False) -> _Ran:
+                previous: LedgerEntry | None, parallel: Parallel = SERIAL, sequential: bool = False,
+                share: int = 1) -> _Ran:
     ran = _Ran(results=[], timings={}, summaries={})
     first_failure: str | None = None
     for cfg in inputs.ladder.gates:
@@ -353,7 +361,7 @@ def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episod
             earlier={r.gate: r for r in ran.results},
             summaries={n: ran.summaries[n] for n in gate.needs if n in ran.summaries},
             previous_approved=previous, progress=progress, parallel=parallel,
-            attempts=getattr(inputs.ladder, "attempts", 1))
+            attempts=getattr(inputs.ladder, "attempts", 1) * share)
         t0 = time.perf_counter()
         result = gate.run(ctx)
         ran.timings[cfg.name] = time.perf_counter() - t0

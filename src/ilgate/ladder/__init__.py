@@ -6,11 +6,11 @@ own; the rung's representative is its seed with the lowest final validation loss
 chosen on test). Then, lowest rung first:
 
 - a rung **rejected by its own gates** is never approved, and so never a baseline;
-- the **lowest rung** (the first with simulation outcomes) is the only one offered a **first
-  approval**: value bounds only, no baseline (and only where the gate file allows one: its
-  decision says so). Offering it to each rung in turn would make the ladder's false-approval
-  rate grow with its rungs; this way it is one rung's (α = 2.5 % one-sided for the Wilson bar).
-  Where the lowest rung is not approved, no rung is: the report says so;
+- the first rung, lowest first, that passes its own gates with no approved rung below it is a
+  **first approval**: value bounds only, no baseline (and only where the gate file allows one:
+  its decision says so). Each rung's own run judges its bounds at alpha / R (R: the rungs
+  offered, ``run_gates(rungs=R)``), so the ladder's false first-approval rate stays the bar's
+  alpha however many rungs it offers it to (:mod:`ilgate.ladder.gain`);
 - a higher rung is promoted only when the lower bound of its paired gain in success over the
   previous *approved* rung is above zero (:mod:`ilgate.ladder.gain`: a one-sided 97.5 % Welch t
   bound over both rungs' training seeds, each seed's success on the shared evaluation
@@ -56,7 +56,6 @@ from ilgate.ladder.gain import (
     PairedRow,
     RunEvidence,
     judge_rung,
-    lowest_rung,
     paired_gain,
     pairwise,
     passes_gain_rule,
@@ -334,10 +333,12 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
     if batch_size is not None:
         train_over["batch_size"] = batch_size
 
+    # Every rung may be offered a first approval on the same seeds: each own run shares the level.
+    offered = len(specs) + len(outside)
     def gated(stage: str, seed: int, man: CheckpointManifest, journal: str | None) -> SeedRun:
         outcome = run_gates(load_inputs(ws, man.checkpoint_id, gate_file=gate_file), episodes=episodes,
                             keep_going=keep_going, progress=gate_progress, record=False,
-                            signing_key=signing_key, parallel=parallel, reuse=True)
+                            signing_key=signing_key, parallel=parallel, reuse=True, rungs=offered)
         metrics = {f"{r.gate}.{k}": v for r in outcome.results for k, v in r.metrics.items()
                    if isinstance(v, (int, float)) and not isinstance(v, bool)}
         return SeedRun(stage, seed, man.checkpoint_id, outcome.run_id, outcome.decision,
@@ -384,7 +385,6 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
 
     reps = {stage: _representative(runs[stage]) for stage in stages}
     outcomes = {stage: [r.successes for r in runs[stage]] for stage in stages}
-    lowest = lowest_rung(stages, outcomes)  # the one rung a first approval is offered to
     rungs: list[Rung] = []
     approved: Rung | None = None
     final_decision: Path | None = None
@@ -404,8 +404,7 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                                     signing_key=signing_key, parallel=parallel)
                 row["matched_decision"] = rel_path(ws.root, matched.decision_path)
         verdict = judge_rung(rep.evidence(ws.root), over, gain,
-                             _matched_evidence(ws.root, matched) if matched is not None else None,
-                             lowest=None if stage == lowest else lowest)
+                             _matched_evidence(ws.root, matched) if matched is not None else None)
         row.update(promoted=verdict.promoted, reason=verdict.reason)
         if not verdict.promoted:
             row["missed"] = verdict.missed
@@ -446,7 +445,7 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
         final_decision = reps[best.stage].decision_path  # point at the best rung's rejection
     timing = [timing_row(s, reps[s].manifest, reps[s].decision_path.parent, reps[s].metrics) for s in stages]
     return _write(ws, release_id, processor_id, stages, seeds, train_over, episodes, rungs, approved,
-                  final_decision, pairs, checklist, modes, ablation, verdict, timing, lowest,
+                  final_decision, pairs, checklist, modes, ablation, verdict, timing,
                   dagger_episodes if any(spec.dagger_rounds for spec in specs) else None)
 
 
@@ -534,12 +533,12 @@ def _write(ws: Workspace, release_id: str, processor_id: str, stages: Sequence[s
            train_over: dict[str, Any], episodes: int | None, rungs: list[Rung], approved: Rung | None,
            final_decision: Path, pairs: list[PairedRow], checklist: list[ChecklistRow],
            modes: ModeAveraging | None, ablation: Ablation | None, verdict: str, timing: list[TimingRow],
-           lowest: str, dagger_episodes: int | None = None) -> LadderOutcome:
-    # ilgate.ladder/3: first approval to the lowest rung only, and the Welch gain (a gain's method)
+           dagger_episodes: int | None = None) -> LadderOutcome:
+    # ilgate.ladder/3: first approval at alpha / rungs, and the Welch gain (a gain's method)
     content = {"format": "ilgate.ladder/3", "release_id": release_id, "processor_id": processor_id,
                "stages": list(stages), "seeds": seeds, "train": train_over, "episodes": episodes,
-               "primary_metric": ".".join(PRIMARY), "lowest_rung": lowest,
-               "rule": {"first_approval": FIRST_APPROVAL_RULE.format(lowest=lowest), "gain": GAIN_RULE},
+               "primary_metric": ".".join(PRIMARY), "first_approval_share": len(stages),
+               "rule": {"first_approval": FIRST_APPROVAL_RULE.format(rungs=len(stages)), "gain": GAIN_RULE},
                "rungs": [r.record() for r in rungs],
                "approved_stage": approved.stage if approved else None,
                "approved_checkpoint": approved.representative if approved else None,

@@ -21,17 +21,18 @@ the episodes: the exact McNemar test with one seed per rung, a paired t interval
 per-episode differences otherwise (and where the seed rates of both rungs show no spread at
 all, which Welch would turn into an interval of no width). ``Gain.method`` says which.
 
-**First approval** (`judge_rung`) is offered to the lowest rung only: the first rung in ladder
-order with simulation outcomes (`lowest_rung`). Offered to each rung in turn (the first that
-passes its own gates), P(some rung first-approved) grows with the number of rungs: 4 rungs of
-true success 0.45 on shared seeds at a bar of Wilson lower bound >= 0.5 on 20 episodes
-first-approve one 2.35 % of the time against one rung's 0.64 %. With the lowest rung only, the
-ladder's false first-approval rate is one rung's (α = 2.5 % one-sided for the Wilson bar). A
-rung below the lowest has no simulation outcomes, so its own gates rejected it: skipping it
-picks one rung or the next, never a union of chances. A rung rejected by its own gates is held;
-a higher rung needs the lower bound of its gain over the approved rung below it above zero
-(`passes_gain_rule`) and then a matched gate run, with that rung as its baseline, that
-promotes it. Where the lowest rung is not approved, no rung is.
+**First approval** (`judge_rung`) is offered to each rung in turn, lowest first, until one is
+approved (the lowest rung, bc, is the one that shows plain BC failing, so offering it to that rung
+alone would leave a ladder nothing to approve). Offered to R rungs on shared seeds at the bar's
+full level, P(some rung first-approved) grows with R (4 rungs of true success 0.45 at a bar of
+Wilson lower bound >= 0.5 on 20 episodes: 2.35 % against one rung's 0.64 %). So the level is
+split: each rung's own gate run — the run its first approval rests on — judges every bound at
+alpha / R (``ladder run`` passes R to ``run_gates(rungs=R)``, recorded in the run options and so
+re-derived by ``gate check``), and by Bonferroni the ladder's false first-approval rate is at most
+the bar's alpha (2.5 % one-sided), whatever the correlation between rungs. A rung rejected by its
+own gates is held; a higher rung with an approved rung below it needs the lower bound of its gain
+over that rung above zero (`passes_gain_rule`) and then a matched gate run, with that rung as its
+baseline, that promotes it.
 """
 
 from __future__ import annotations
@@ -60,9 +61,10 @@ METHODS: dict[str, str] = {  # each in the few words the report's gain cells pri
 
 # The rule in the words ladder.json and ladder.md state it in.
 FIRST_APPROVAL_RULE = (
-    "first approval is offered to the lowest rung only ({lowest}), so the ladder's false-approval "
-    "rate is one rung's (α = 2.5 % one-sided for the Wilson bar); a higher rung is promoted only "
-    "over an approved rung below it"
+    "first approval is offered to each rung in turn, lowest first, each rung's own run judged at "
+    "alpha / {rungs} ({rungs} rungs), so the ladder's false first-approval rate is at most the bar's "
+    "alpha (2.5 % one-sided, Bonferroni); a higher rung is promoted over an approved rung below it "
+    "only on its gain and a matched run"
 )
 GAIN_RULE = (
     "a higher rung's gain in success over the approved rung below it needs its one-sided 97.5 % lower "
@@ -70,13 +72,6 @@ GAIN_RULE = (
     "success rate on the shared episodes); with one seed on either side, exact McNemar (one seed per "
     "rung) or a paired t over episodes, which carry no between-seed variance"
 )
-NO_FIRST_APPROVAL = (
-    "no first approval: the lowest rung {lowest} was rejected; first approval is offered to the lowest "
-    "rung only, so the ladder's false-approval rate is one rung's (α = 2.5 % one-sided for the Wilson "
-    "bar) — approve a baseline first or run `gate run` on the rung you want"
-)
-
-
 class Gain(Frozen):
     """Success of a rung minus another's on the same episodes, with its 95 % interval (``method``)."""
 
@@ -186,12 +181,6 @@ def describe(g: Gain | None) -> str:
     return f"{g.gain:+.3f} [{g.ci_low:+.3f}, {g.ci_high:+.3f}] ({describe_method(g)}{p}){left}"
 
 
-def lowest_rung(stages: Sequence[str], outcomes: Mapping[str, Sequence[Sequence[bool]]]) -> str:
-    """The rung first approval is offered to: the first in ladder order with simulation outcomes
-    (the first rung where none has any, e.g. a gate file without a simulation gate)."""
-    return next((s for s in stages if any(len(r) for r in outcomes[s])), stages[0])
-
-
 class RunEvidence(Frozen):
     """What the promotion rule reads of one gate run (the rung's own, or its matched run)."""
 
@@ -218,12 +207,12 @@ def passes_gain_rule(gain: Gain | None) -> bool:
 
 
 def judge_rung(own: RunEvidence, over: str | None, gain: Gain | None = None,
-               matched: RunEvidence | None = None, *, lowest: str | None) -> RungVerdict:
+               matched: RunEvidence | None = None) -> RungVerdict:
     """Promote a rung or hold it, lowest rung first.
 
-    own: the rung's representative's own gate run. over: the approved rung below it (None: none).
-    lowest: the ladder's lowest rung (`lowest_rung`) when this rung is not it, None when it is:
-    only the lowest rung is offered a first approval. gain: the rung's paired gain over ``over``.
+    own: the rung's representative's own gate run (judged at alpha / the ladder's rungs). over: the
+    approved rung below it (None: none, and this rung is offered a first approval). gain: the
+    rung's paired gain over ``over``.
     matched: the gate run with ``over`` as its baseline, run only once the gain rule passes; a
     rung whose gain passes but has no matched run is held.
     """
@@ -232,12 +221,7 @@ def judge_rung(own: RunEvidence, over: str | None, gain: Gain | None = None,
                            reason=f"rejected by its own gates ({own.missed}); never a baseline "
                                   f"(see {own.decision_path})")
     if over is None:
-        if lowest is None:
-            return _first_approval(own)
-        return RungVerdict(promoted=False,
-                           missed=f"a first approval, which is offered to the lowest rung only "
-                                  f"({lowest} was rejected)",
-                           reason=NO_FIRST_APPROVAL.format(lowest=lowest))
+        return _first_approval(own)
     if not passes_gain_rule(gain):
         low = "n/a: no paired episodes" if gain is None else f"{gain.ci_low:+.3f}"
         return RungVerdict(promoted=False,
@@ -256,8 +240,8 @@ def judge_rung(own: RunEvidence, over: str | None, gain: Gain | None = None,
 
 
 def _first_approval(own: RunEvidence) -> RungVerdict:
-    """The lowest rung, passing its own gates: approved only where its decision promotes it (the
-    gate file may not allow a first approval)."""
+    """A rung with no approved rung below it, passing its own gates: approved only where its
+    decision promotes it (the gate file may not allow a first approval)."""
     if own.decision == "promote":
         return RungVerdict(promoted=True, reason=FIRST_APPROVAL, first_approval=True)
     why = own.blocking or "its decision is reject"
