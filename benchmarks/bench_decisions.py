@@ -348,6 +348,8 @@ def main() -> None:
         print(f"| {p:.2f} | {single:.4f} | {hits / args.runs:.4f} |")
     out["ladder"] = ladder
 
+    out["bootstrap_coverage"] = bootstrap_coverage(rng, max(200, args.runs // 5))
+
     if args.empirical is not None:
         out["empirical"] = empirical(args.empirical, value, change, rules)
     out["seconds"] = time.perf_counter() - t0
@@ -374,6 +376,48 @@ def change_alone(
                 + xlogy(n - b - c, rest)
             )
     return total
+
+
+# ---- continuous change bounds: the bootstrap's coverage -------------------------------------------
+def bootstrap_coverage(rng: np.random.Generator, reps: int) -> list[dict]:
+    """How often the shipped paired bootstrap's one-sided 95 % lower bound is below the true mean
+    gain, at the sizes the default gate file uses it: 200 test frames (offline's action_l1 and
+    endpoint error: skewed, correlated per frame) and 60 episodes (contact-force events: counts,
+    mostly zero). 2,000 resamples here (the gates use 10,000; the quantile is the same estimator)."""
+    from ilgate.statistics import paired_difference
+
+    print(f"\n## Continuous change bounds: coverage of the paired bootstrap's one-sided 95 % lower bound "
+          f"({reps} simulated evaluations each)")
+    print("| metric model | pairs | coverage (nominal 0.95) ± se |")
+    print("|---|---|---|")
+    rows = []
+    cases = {
+        "frame errors: lognormal, candidate 5 % worse, correlated per frame": 200,
+        "contact events per episode: zero-inflated Poisson, equal arms": 60,
+        "contact events per episode: zero-inflated Poisson, equal arms (20 episodes)": 20,
+    }
+    for name, n in cases.items():
+        hits = 0
+        for _ in range(reps):
+            if name.startswith("frame"):
+                shared = rng.normal(0, 0.5, n)
+                base = np.exp(-2.5 + shared + rng.normal(0, 0.3, n))
+                cand = base * 1.05 * np.exp(rng.normal(0, 0.1, n)) / np.exp(0.1**2 / 2)
+                true_gain = -(0.05 * np.exp(-2.5 + (0.5**2 + 0.3**2) / 2))  # E[base - cand] (lower is better)
+                d = paired_difference(cand, base, higher_is_better=False, samples=2000,
+                                      seed=int(rng.integers(1 << 31)))
+            else:
+                busy = rng.random((2, n)) < 0.15  # an episode with contact trouble at all
+                counts = np.where(busy, rng.poisson(4.0, (2, n)), 0).astype(float)
+                true_gain = 0.0
+                d = paired_difference(counts[0], counts[1], higher_is_better=False, samples=2000,
+                                      seed=int(rng.integers(1 << 31)))
+            hits += d.lower <= true_gain + 1e-12
+        cov = hits / reps
+        se = math.sqrt(cov * (1 - cov) / reps)
+        rows.append({"case": name, "pairs": n, "coverage": cov, "se": se})
+        print(f"| {name} | {n} | {cov:.3f} ± {se:.3f} |")
+    return rows
 
 
 # ---- empirical --------------------------------------------------------------------------------

@@ -231,6 +231,9 @@ def test_sequential_stops_once_the_bound_is_shown(fake_env, tmp_path):
     assert result.metrics["success_rate.ci_low"] == pytest.approx(sequential.success_sequence([True] * 10,
                                                                                               0.025)[0])
     assert result.status == "pass" and result.details["seeds"] == list(range(1_000_000, 1_000_010))
+    title, header, rows = SimulationGate().tables(result.model_dump(mode="json"))[0]
+    assert title == "Simulation, sequential: 10 of at most 40 episodes per arm (75% saved against the fixed design)"
+    assert header == ["episodes", "success_rate.ci_low >= 0.5"] and rows == [["5", "open"], ["10", "pass"]]
 
 
 def test_sequential_stops_early_to_reject_too(fake_env, tmp_path):

@@ -428,13 +428,24 @@ class SimulationGate(Gate):
 
     def tables(self, result: ResultJson) -> list[Table]:
         d = result.get("details") or {}
+        out: list[Table] = []
+        design = d.get("design") or {}
+        if design.get("kind") == "sequential":
+            # One row per look: what each success bound was after that batch (pass / fail / open).
+            looks = design.get("looks") or []
+            bounds = list(looks[-1]["decided"]) if looks else []
+            out.append((f"Simulation, sequential: {design['episodes']} of at most {design['max_episodes']} "
+                        f"episodes per arm ({design['saved']:.0%} saved against the fixed design)",
+                        ["episodes", *bounds],
+                        [[str(look["episodes"]), *(look["decided"].get(b, "") for b in bounds)]
+                         for look in looks]))
         failed, phases = d.get("failed_in") or {}, d.get("phases") or []
         if not failed.get("candidate"):
-            return []
+            return out
         arms = [a for a in ("candidate", "baseline") if failed.get(a) is not None]
         rows = [[p, *(str(failed[a].get(p, 0)) for a in arms)] for p in phases]
-        return [("Simulation: failed rollouts by the furthest phase they reached",
-                 ["phase reached", *(f"{a} failed" for a in arms)], rows)]
+        return [*out, ("Simulation: failed rollouts by the furthest phase they reached",
+                       ["phase reached", *(f"{a} failed" for a in arms)], rows)]
 
     def figures(self, result: ResultJson) -> list[Figure]:
         bins = (result.get("details") or {}).get("bins") or {}

@@ -58,12 +58,20 @@ def _paired(t: dict[str, Any]) -> str:
         for label, key in (("≥", "required"), ("relative ≥", "relative_required"))
         if t.get(key) is not None
     )
-    p = f", McNemar p {t['p_value']:.3g}" if t.get("p_value") is not None else ""
+    level = t.get("alpha")
+    if t.get("p_value") is None:
+        p = ""
+    elif level is None:  # evaluator v1: the superiority McNemar p beside a bootstrap bound
+        p = f", McNemar p {t['p_value']:.3g}"
+    else:
+        p = f", p = {t['p_value']:.3g} for “worse than the bound” (alpha {level:.3g})"
     rel = (f", relative {t['relative_gain']:+.3g} (lower {t['relative_gain_lower']:+.3g})"
            if t.get("relative_gain_lower") is not None else "")
+    conf = f"{(1 - level) * 100:.4g} %" if level is not None else "95 %"
     return _e(
-        f" — paired on {t['pairs']} {t['unit']}s: gain {t['gain']:+.4g}, one-sided 95 % lower bound "
-        f"{t['gain_lower']:+.4g} (needs {need}){rel}{p}; smallest detectable gain {t['detectable']:.3g}"
+        f" — paired on {t['pairs']} {t['unit']}s ({t.get('test') or 'paired test'}): gain {t['gain']:+.4g}, "
+        f"one-sided {conf} lower bound {t['gain_lower']:+.4g} (needs {need}){rel}{p}; smallest detectable "
+        f"gain {t['detectable']:.3g}"
     )
 
 
