@@ -102,14 +102,16 @@ def test_first_approval_only_where_the_gate_file_allows_it(ws):
     assert d["blocking"] == ["no baseline, and the gate file does not allow a first approval "
                              "([ladder] allow_first_approval): run with --baseline"]
     assert not Ledger(ws.ledger).entries()
-    # Left out, it is not allowed either: a first approval is a choice the gate file makes.
-    out = run(ws, ladder_text().replace("allow_first_approval = true\n", ""))
+    # Left out, it is not allowed either: a first approval is a choice the gate file makes. (Each
+    # case gates its own checkpoint: gated again, one checkpoint would be past its one attempt.)
+    out = run(ws, ladder_text().replace("allow_first_approval = true\n", ""),
+              candidate_id="ckpt-00000000000000c2")
     assert read_json(out.decision_path)["decision"] == "reject"
     # With a baseline it is not a first approval, whatever the gate file says.
     out = run(
         ws,
         ladder_text().replace("allow_first_approval = true", "allow_first_approval = false"),
-        baseline=True,
+        baseline=True, candidate_id="ckpt-00000000000000c3",
     )
     d = read_json(out.decision_path)
     assert d["decision"] == "promote" and not d["first_approval"]
@@ -120,8 +122,13 @@ def test_first_approval_only_where_the_gate_file_allows_it(ws):
     ("allow_first_approval = true", 'allow_first_approval = "yes"',
      "ladder.allow_first_approval must be true or false, got 'yes'"),
     ("allow_first_approval = true", "allow_first_aproval = true",
-     "unknown field 'ladder.allow_first_aproval' (known: name, allow_first_approval, allow_overrides)"),
+     "unknown field 'ladder.allow_first_aproval' (known: name, allow_first_approval, allow_overrides, "
+     "attempts)"),
     ('name = "test"', 'name = "a/b"', "ladder.name must be a non-empty string without '/', got 'a/b'"),
+    *[('name = "test"', f'name = "test"\nattempts = {bad}',
+       "ladder.attempts must be an integer from 1 to 20 (the recorded gate runs one checkpoint may have), "
+       f"got {shown}") for bad, shown in (("0", "0"), ("-1", "-1"), ('"x"', "'x'"), ("1.5", "1.5"),
+                                           ("true", "True"), ("21", "21"))],
 ])
 def test_ladder_table_errors(old, new, message):
     text = ladder_text().replace(old, new, 1)

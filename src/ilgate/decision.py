@@ -8,6 +8,11 @@ left out with ``--only``, a gate that could not run, a change bound that could n
 against the baseline, a first approval the gate file does not allow — is ``reject``, with each
 reason listed. The rollback target is the ladder's last approved checkpoint for the task.
 
+A recorded run is also one **attempt** of its checkpoint (ilgate.attempts counts them in the
+attempt log): the decision records its number, the attempts the gate file allows (``[ladder]
+attempts``) and the earlier attempts, and an attempt past the allowed is ``reject`` however its
+gates did — gating one checkpoint again with fresh seeds until it passes is not evidence.
+
 :func:`decide` is that rule. ``gate run`` applies it to the gates' results; ``gate check``
 applies it again to the report (:func:`rederive`, after re-judging every threshold against the
 gate file as used) and refuses a decision that disagrees.
@@ -31,7 +36,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Final, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, SerializerFunctionWrapHandler, model_serializer, model_validator
 
 from ilgate.fsio import atomic_write_json
 from ilgate.gate_file import GateFile
@@ -98,6 +103,35 @@ class Signature(Frozen):
     signature: str = Field(description="base64 Ed25519 signature of the statement")
 
 
+class RolloutSeeds(Frozen):
+    """Where a gate's rollouts started and how many it ran: its seeds, summarised (the report has them)."""
+
+    first_seed: int | None = Field(description="the first held-out seed it rolls out")
+    episodes: int = Field(description="rollouts per arm")
+
+
+class EarlierAttempt(Frozen):
+    """An earlier recorded gate run of the same checkpoint (its first attempt-log entry)."""
+
+    run_id: str
+    decision: Literal["promote", "reject"]
+    seq: int = Field(description="its entry in the attempt log")
+    gate_file_sha256: str = Field(description="the gate file it was run under")
+
+
+class AttemptRecord(Frozen):
+    """Which attempt of its checkpoint a recorded run is (ilgate.attempts.attempt_at): in the
+    report (hashed, outside the inputs the run id digests) and in the decision."""
+
+    number: int = Field(ge=1, description="k: the distinct earlier run ids of the checkpoint, plus one")
+    allowed: int = Field(ge=1, description="m: the gate file's [ladder] attempts")
+    earlier: list[EarlierAttempt] = Field(description="the k - 1 earlier attempts, oldest first")
+    seeds: dict[str, RolloutSeeds] = Field(description="each selected gate that rolls out: its seeds")
+
+    def over(self) -> bool:
+        return self.number > self.allowed
+
+
 class Decision(Frozen):
     format: Literal["ilgate.decision/3", "ilgate.decision/2", "ilgate.decision/1"] = FORMAT
     run_id: str
@@ -120,6 +154,8 @@ class Decision(Frozen):
     inputs_digest: str
     report: ReportRef
     rendered: dict[str, FileRef] = Field(description="report.html / report.md as written")
+    attempt: AttemptRecord | None = Field(None, description="which attempt of the checkpoint (None: an "
+                                                            "unrecorded run, or made before attempts)")
     ledger: LedgerPosition | None = Field(None, description="seal: the promotion's ledger position")
     signature: Signature | None = Field(None, description="seal: Ed25519 signature of statement(); "
                                                           "None = unsigned")
@@ -136,6 +172,15 @@ class Decision(Frozen):
             data.pop("rubber_stamp_reasons", None)
             data.setdefault("first_approval", bool(stamp) and data.get("decision") == "promote"
                             and data.get("baseline_id") is None)
+        return data
+
+    @model_serializer(mode="wrap")
+    def _absent_attempt(self, handler: SerializerFunctionWrapHandler) -> Any:
+        """No ``attempt`` key when there is none, so a decision without one is the same bits, and
+        the same digest, as before attempts existed."""
+        data = handler(self)
+        if isinstance(data, dict) and data.get("attempt") is None:
+            data.pop("attempt", None)
         return data
 
     @property
@@ -197,8 +242,9 @@ def _threshold_rows(results: Sequence[GateResult], verdict: str) -> list[FailedT
             for r in results for t in r.thresholds if t.verdict == verdict]
 
 
-def decide(results: Sequence[GateResult], *, baseline_id: str | None,
-           allow_first_approval: bool) -> tuple[Literal["promote", "reject"], list[str]]:
+def decide(results: Sequence[GateResult], *, baseline_id: str | None, allow_first_approval: bool,
+           checkpoint_id: str,
+           attempt: AttemptRecord | None = None) -> tuple[Literal["promote", "reject"], list[str]]:
     """The one rule: the verdict and every reason it is not promote."""
     blocking = []
     for r in results:
@@ -213,6 +259,11 @@ def decide(results: Sequence[GateResult], *, baseline_id: str | None,
     else:
         blocking += [f"gate {r.gate}: {t.bound} could not be judged against baseline {baseline_id} "
                      f"({t.reason})" for r in results for t in r.not_evaluated]
+    if attempt is not None and attempt.over():
+        earlier = ", ".join(f"{e.run_id} ({e.decision})" for e in attempt.earlier)
+        blocking.append(f"attempt {attempt.number} of the {attempt.allowed} this gate file allows for "
+                        f"{checkpoint_id}: earlier attempts {earlier} (gating one checkpoint again until "
+                        "it passes is not evidence: train another, or allow more with [ladder] attempts)")
     return ("reject" if blocking else "promote"), blocking
 
 
@@ -233,7 +284,9 @@ def build_decision(*, report: dict[str, Any], report_rel: str, rendered: Mapping
     inputs = report["inputs"]
     ckpt, base = inputs["checkpoint"], inputs["baseline"]
     baseline_id = base["id"] if base else None
-    verdict, blocking = decide(results, baseline_id=baseline_id, allow_first_approval=allow_first_approval)
+    attempt = AttemptRecord.model_validate(report["attempt"]) if report.get("attempt") is not None else None
+    verdict, blocking = decide(results, baseline_id=baseline_id, allow_first_approval=allow_first_approval,
+                               checkpoint_id=ckpt["id"], attempt=attempt)
     first = verdict == "promote" and baseline_id is None
     body = dict(
         run_id=report["run_id"], decision=verdict, summary=_summary(verdict, first, baseline_id, blocking),
@@ -247,6 +300,7 @@ def build_decision(*, report: dict[str, Any], report_rel: str, rendered: Mapping
         inputs=inputs, inputs_digest=digest(inputs),
         report=ReportRef(path=report_rel, digest=report["digest"]),
         rendered={k: FileRef(**v) for k, v in rendered.items()},
+        attempt=attempt,
     )
     draft = Decision.model_construct(**body, ledger=None, signature=None, digest="").model_dump(mode="json")
     return Decision.model_validate({**draft, "digest": decision_digest(draft)})
@@ -322,9 +376,18 @@ def rederive(recorded: Decision, report: dict[str, Any], gate_file: GateFile) ->
     mine, theirs = again.model_dump(mode="json"), recorded.model_dump(mode="json")
     # An earlier format's prose (summary, blocking) followed its own rule; its facts did not.
     skip = ("digest", "format", *SEAL) + (("summary", "blocking") if recorded.format == LEGACY_FORMAT else ())
-    differ = sorted(k for k in mine if k not in skip and canonical(mine[k]) != canonical(theirs[k]))
+    # Both sides' keys: a field present on one side only (an attempt record) differs too.
+    differ = sorted(k for k in mine.keys() | theirs.keys()
+                    if k not in skip and canonical(mine.get(k)) != canonical(theirs.get(k)))
     if differ:
         problems.append(f"the decision's {', '.join(differ)} differ from what its report gives")
+    attempt = again.attempt
+    if attempt is not None and attempt.allowed != gate_file.attempts:
+        problems.append(f"the decision allows {attempt.allowed} attempt(s), its gate file "
+                        f"{gate_file.attempts} ([ladder] attempts)")
+    if attempt is not None and len(attempt.earlier) != attempt.number - 1:
+        problems.append(f"the decision is attempt {attempt.number}, but lists {len(attempt.earlier)} "
+                        "earlier attempt(s)")
     if gate_file.name != recorded.ladder:
         problems.append(f"the decision names ladder {recorded.ladder!r}, its gate file {gate_file.name!r}")
     return problems

@@ -9,6 +9,7 @@ not silently disable a threshold). Layout::
     name = "default"          # the ledger groups approved checkpoints by ladder and task
     allow_first_approval = true   # may a candidate with no baseline be promoted (default false)
     allow_overrides = ["episodes"]  # run options `gate check --policy` lets vary (default none)
+    attempts = 1              # gate runs one checkpoint may have (default 1; counted in the attempt log)
 
     [[gate]]                  # one table per gate, in the order they run
     name = "offline"
@@ -39,6 +40,10 @@ from ilgate.verdicts import Frozen, Threshold
 
 COMMON_KEYS = ("name", "owner", "threshold")  # every gate's; the rest of a [[gate]] table is its options
 
+
+# The most attempts a gate file may allow one checkpoint: the evidence is judged at alpha / attempts,
+# so a file allowing unlimited attempts with a fixed design is no gate.
+MAX_ATTEMPTS = 20
 
 # Every seed a gate file gives: numpy's and torch's seeding all take a 32-bit unsigned value.
 SEED_LIMIT = 2**32
@@ -98,6 +103,10 @@ class GateFile(Frozen):
     allow_overrides: tuple[str, ...] = Field(
         (), description="[ladder] allow_overrides: the run options (of OVERRIDABLE) a run may change "
                         "and still be a decision under this file for `gate check --policy`")
+    attempts: int = Field(
+        1, ge=1, le=MAX_ATTEMPTS,
+        description="[ladder] attempts: how many recorded gate runs one checkpoint may have, over any "
+                    "gate file (ilgate.attempts); a run past them is rejected, however its gates did")
     gates: tuple[GateConfig, ...] = Field(description="in run order")
 
     @property
@@ -133,7 +142,7 @@ class GateFile(Frozen):
 
 
 # The [ladder] table's keys, as the file spells them, and their defaults.
-LADDER_KEYS = ("name", "allow_first_approval", "allow_overrides")
+LADDER_KEYS = ("name", "allow_first_approval", "allow_overrides", "attempts")
 # Run options that change the evidence (`gate run --episodes`): a gate file may let them vary.
 OVERRIDABLE = ("episodes",)
 
@@ -150,9 +159,9 @@ def validation_message(exc: ValidationError) -> str:
     return "; ".join(parts)
 
 
-def _ladder_table(raw: Any, source: str) -> tuple[str, bool, tuple[str, ...]]:
-    """The ``[ladder]`` table's name, allow_first_approval and allow_overrides; a key it does not
-    know is a ConfigError."""
+def _ladder_table(raw: Any, source: str) -> dict[str, Any]:
+    """The ``[ladder]`` table's name, allow_first_approval, allow_overrides and attempts, as
+    GateFile's fields; a key it does not know, or a value it refuses, is a ConfigError."""
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: [ladder] must be a table, got {type(raw).__name__}")
     for key in raw:
@@ -168,7 +177,12 @@ def _ladder_table(raw: Any, source: str) -> tuple[str, bool, tuple[str, ...]]:
     if not isinstance(overrides, list) or any(o not in OVERRIDABLE for o in overrides):
         raise ConfigError(f"{source}: ladder.allow_overrides must be a list of run options from "
                           f"{', '.join(OVERRIDABLE)}, got {overrides!r}"[:400])
-    return name, allow, tuple(sorted(set(overrides)))
+    attempts = raw.get("attempts", 1)
+    if isinstance(attempts, bool) or not isinstance(attempts, int) or not 1 <= attempts <= MAX_ATTEMPTS:
+        raise ConfigError(f"{source}: ladder.attempts must be an integer from 1 to {MAX_ATTEMPTS} (the "
+                          f"recorded gate runs one checkpoint may have), got {attempts!r}"[:400])
+    return {"name": name, "allow_first_approval": allow, "allow_overrides": tuple(sorted(set(overrides))),
+            "attempts": attempts}
 
 
 def parse_gate_file(text: str | bytes, source: str = "<gate file>", known: Sequence[str] = ()) -> GateFile:
@@ -186,7 +200,7 @@ def parse_gate_file(text: str | bytes, source: str = "<gate file>", known: Seque
     unknown = set(raw) - {"ladder", "gate"}
     if unknown:
         raise ConfigError(f"{source}: unknown field {sorted(unknown)[0]!r} (known: ladder, gate)")
-    name, allow, overrides = _ladder_table(raw.get("ladder", {}), source)
+    ladder = _ladder_table(raw.get("ladder", {}), source)
     sections = raw.get("gate", [])
     if not isinstance(sections, list) or not sections:
         raise ConfigError(f"{source}: no [[gate]] tables; a ladder needs at least one gate")
@@ -219,4 +233,4 @@ def parse_gate_file(text: str | bytes, source: str = "<gate file>", known: Seque
                 raise ConfigError(f"{where}: threshold[{j}]: {validation_message(exc)}") from exc
         options = UncheckedOptions.model_validate({k: v for k, v in section.items() if k not in COMMON_KEYS})
         gates.append(GateConfig(name=gate_name, owner=owner, thresholds=tuple(thresholds), options=options))
-    return GateFile(name=name, allow_first_approval=allow, allow_overrides=overrides, gates=tuple(gates))
+    return GateFile(**ladder, gates=tuple(gates))

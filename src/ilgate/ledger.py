@@ -14,13 +14,10 @@ What no signature can show is a removal of the newest entries (the rest is still
 chain): a CI that keeps the expected head (``ilgate ladder status`` prints it) catches that
 with ``gate check --ledger-head``. Entries written before signing stay readable, unsigned.
 
-A crash mid-append can leave a torn last line: bytes after the last newline that are no JSON
-entry, or a last line of NUL bytes only (zero-filled). Only the last line can be torn. It is
-never silently dropped and never blocks: reading skips it with a warning
-(:class:`~ilgate.errors.IlgateWarning`), and the next append moves it aside to
-``ledger.jsonl.torn-<sha256>`` and says so. Any other bad line — a complete line that does not
-parse, fails its digest, or carries a NUL among its content — is corruption: an IntegrityError
-naming its line and sequence number, and nothing is moved aside or renumbered.
+The file format — the chain, the lock on append, and the torn-last-line rule (a torn line is
+skipped with a warning and set aside as ``ledger.jsonl.torn-<sha256>`` by the next append; any
+other bad line is an IntegrityError naming its line) — is :mod:`ilgate.chain`'s, shared with the
+attempt log (:mod:`ilgate.attempts`).
 
 The rollback target of a new decision is :func:`previous_approved`: the last approved
 checkpoint of the same ladder and task. The runner looks it up once per run and hands it to
@@ -32,32 +29,23 @@ so an entry's rollback target is always :func:`rollback_at` its own position, wh
 
 from __future__ import annotations
 
-import fcntl
-import json
-import os
-import warnings
-from collections.abc import Mapping
-from contextlib import contextmanager
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Protocol
 
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, model_validator
 
+from ilgate.chain import GENESIS, ChainedLog, ChainEntry, TornTail
 from ilgate.decision import Decision, LedgerPosition, RollbackTarget, Signature, write_decision
-from ilgate.errors import IlgateWarning, IntegrityError
-from ilgate.fsio import append_line, atomic_write_bytes, loads_json
-from ilgate.hashing import canonical_json, digest_without, sha256_bytes
+from ilgate.errors import IntegrityError
 from ilgate.signing import SigningKey, legacy_statement, statement, unauthenticated, verify
-from ilgate.verdicts import Frozen
 
-GENESIS = "0" * 64  # the `prev` of the first entry
+__all__ = ["GENESIS", "Ledger", "LedgerEntry", "SignedEntry", "TornTail", "previous_approved",
+           "record_promotion", "rollback_at", "verify_signatures"]
 
 
-class LedgerEntry(Frozen):
-    seq: int = Field(description="0-based position in the ledger")
-    prev: str = Field(description="digest of the entry before (GENESIS for the first)")
+class LedgerEntry(ChainEntry):
     ladder: str
     task: str
     stage: str = Field(description="the rung: the checkpoint's stage (bc, chunked, act, ...)")
@@ -81,7 +69,6 @@ class LedgerEntry(Frozen):
     )
     report_digest: str | None = None
     signature: Signature | None = Field(None, description="Ed25519 signature of statement(); None = unsigned")
-    digest: str = Field(description="digest of every other field, as written")
 
     @model_validator(mode="before")
     @classmethod
@@ -129,122 +116,18 @@ class LedgerEntry(Frozen):
                               ledger_seq=self.seq, ledger_digest=self.digest)
 
 
-@dataclass(frozen=True)
-class TornTail:
-    """The bytes after the ledger's last complete line: a write interrupted mid-append."""
+class Ledger(ChainedLog[LedgerEntry]):
+    """``manifests/ledger.jsonl``: one entry per recorded promotion."""
 
-    offset: int  # where the last complete line ends
-    data: bytes
-
-    def describe(self, path: Path) -> str:
-        return (f"ledger {path}: its last line is torn ({len(self.data)} bytes after the last complete "
-                f"entry, a write interrupted mid-append); it is not an entry")
-
-
-class Ledger:
-    def __init__(self, path: Path):
-        self.path = Path(path)
-
-    # ---- reading ------------------------------------------------------------------------
-    def read(self) -> tuple[list[LedgerEntry], TornTail | None]:
-        """The entries (chain verified; IntegrityError) and the torn tail after them, if any."""
-        if not self.path.exists():
-            return [], None
-        data = self.path.read_bytes()
-        lines = data.split(b"\n")
-        # A complete append ends with "\n": what follows the last one is a tail. A crash can also
-        # leave the tail zero-filled (the size reached the disk, the bytes did not): a last line
-        # of NUL bytes only. A line with content and a NUL in it is corruption, not a torn write:
-        # it is read as an entry, and fails as one.
-        tail_at = len(data) - len(lines[-1])
-        if lines[-1] == b"" and len(lines) > 1 and lines[-2] and not lines[-2].strip(b"\x00"):
-            tail_at -= len(lines[-2]) + 1
-            lines = lines[:-1]
-        complete = lines[:-1]
-        out: list[LedgerEntry] = []
-        prev = GENESIS
-        for lineno, line in enumerate(complete, 1):
-            if line.strip():
-                entry = self._entry(line, f"{self.path}:{lineno}", len(out), prev)
-                out.append(entry)
-                prev = entry.digest
-        tail = lines[-1]
-        if not tail:
-            return out, None
-        try:
-            loads_json(tail)
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            # No prefix of a JSON object is one: this is a write that did not finish.
-            return out, TornTail(offset=tail_at, data=data[tail_at:])
-        # A whole entry whose newline was lost is still an entry (and checked as one).
-        out.append(self._entry(tail, f"{self.path}:{len(lines)}", len(out), prev))
-        return out, None
-
-    @staticmethod
-    def _entry(line: bytes, where: str, seq: int, prev: str) -> LedgerEntry:
-        where = f"{where} (entry {seq})"
-        try:
-            raw = loads_json(line)
-            entry = LedgerEntry.model_validate(raw)
-        except (json.JSONDecodeError, UnicodeDecodeError, ValidationError) as exc:
-            raise IntegrityError(f"ledger {where} is not a valid entry: {str(exc).splitlines()[0]}") from exc
-        # The digest is of the line as written (older entries have fewer fields).
-        if digest_without(raw) != entry.digest:
-            raise IntegrityError(f"ledger {where}: entry digest does not match its content "
-                                 f"(edited after it was written)")
-        if entry.prev != prev:
-            raise IntegrityError(f"ledger {where}: chain broken, prev {entry.prev[:12]} is not "
-                                 f"the digest of the entry before it ({prev[:12]})")
-        if entry.seq != seq:
-            raise IntegrityError(f"ledger {where}: seq {entry.seq}, expected {seq} "
-                                 "(an entry was removed or inserted)")
-        return entry
-
-    def entries(self) -> list[LedgerEntry]:
-        """Every entry, oldest first, after verifying the whole chain (a torn tail: a warning)."""
-        entries, torn = self.read()
-        if torn is not None:
-            warnings.warn(IlgateWarning(torn.describe(self.path) + "; the next promotion sets it aside"),
-                          stacklevel=2)
-        return entries
-
-    def torn_tail(self) -> TornTail | None:
-        return self.read()[1]
-
-    def head(self) -> str:
-        """The digest of the newest entry (GENESIS for an empty ledger)."""
-        entries = self.entries()
-        return entries[-1].digest if entries else GENESIS
+    entry_model = LedgerEntry
+    what = "ledger"
+    appender = "promotion"
 
     def find(self, decision_digest: str) -> LedgerEntry | None:
         """The newest entry recording that decision."""
         return next((e for e in reversed(self.entries()) if e.decision_digest == decision_digest), None)
 
     # ---- writing ------------------------------------------------------------------------
-    @contextmanager
-    def _locked(self) -> Iterator[None]:
-        """An exclusive lock on the ledger file itself, so two runs cannot both append seq n."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.path, "a") as handle:
-            fcntl.flock(handle, fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(handle, fcntl.LOCK_UN)
-
-    def _set_aside(self, torn: TornTail) -> Path:
-        """Move a torn tail to ``ledger.jsonl.torn-<sha256[:12]>`` and cut the ledger back to
-        its last complete line (called under the lock, where nobody else is appending)."""
-        aside = self.path.with_name(f"{self.path.name}.torn-{sha256_bytes(torn.data)[:12]}")
-        atomic_write_bytes(aside, torn.data)
-        with open(self.path, "r+b") as f:
-            f.truncate(torn.offset)
-            f.flush()
-            os.fsync(f.fileno())
-        warnings.warn(IlgateWarning(f"{torn.describe(self.path)}: set aside as {aside.name}, and the "
-                                    "entries before it kept"), stacklevel=3)
-        return aside
-
     def append_promotion(self, decision: Decision, decision_path: str,
                          key: SigningKey | None = None) -> LedgerEntry:
         """Record a ``promote`` decision, signed with ``key`` when one is given.
@@ -254,9 +137,7 @@ class Ledger:
         if decision.decision != "promote":
             raise ValueError(f"only a promote decision enters the ledger, got {decision.decision!r}")
         with self._locked():
-            entries, torn = self.read()
-            if torn is not None:
-                self._set_aside(torn)
+            entries = self._read_to_append()
             for e in reversed(entries):
                 if e.decision_digest == decision.digest and (e.signature is not None or key is None):
                     return e
@@ -297,14 +178,11 @@ class Ledger:
                 signature=signature,
                 digest="",
             ).model_dump(mode="json")
-            entry = LedgerEntry.model_validate({**draft, "digest": digest_without(draft)})
+            entry = self._sealed(draft)
             if key is not None and entry.statement() != decision.statement(position):
                 raise IntegrityError(f"decision {decision.run_id}: its ledger entry would state another "
                                      "statement than the one signed")  # a field the entry lost
-            line = canonical_json(entry.model_dump(mode="json")).decode("utf-8")
-            if self.path.stat().st_size and not self.path.read_bytes().endswith(b"\n"):
-                line = "\n" + line  # the last entry lost only its newline
-            append_line(self.path, line)
+            self._write(entry)
             return entry
 
     # ---- summary ------------------------------------------------------------------------
@@ -362,7 +240,20 @@ def record_promotion(ledger: Ledger, decision: Decision, decision_file: Path, de
     return sealed, entry
 
 
-def verify_signatures(entries: list[LedgerEntry], trusted: Mapping[str, Ed25519PublicKey]) -> list[str]:
+class SignedEntry(Protocol):
+    """A chained entry that may carry a signature of its statement (a ledger or an attempt entry)."""
+
+    @property
+    def seq(self) -> int: ...
+    @property
+    def checkpoint_id(self) -> str: ...
+    @property
+    def signature(self) -> Signature | None: ...
+    def statement(self) -> dict[str, Any] | None: ...
+
+
+def verify_signatures(entries: Sequence[SignedEntry], trusted: Mapping[str, Ed25519PublicKey],
+                      what: str = "ledger entry") -> list[str]:
     """Every signed entry must verify with a trusted key, and once one entry is signed every
     later one must be too (an unsigned entry after signed ones was not written by a key holder)."""
     problems, signed_before = [], None
@@ -370,13 +261,13 @@ def verify_signatures(entries: list[LedgerEntry], trusted: Mapping[str, Ed25519P
         stmt = e.statement()
         if e.signature is None or stmt is None:
             if signed_before is not None:
-                problems.append(f"ledger entry {e.seq} ({e.checkpoint_id}) is unsigned, after entry "
+                problems.append(f"{what} {e.seq} ({e.checkpoint_id}) is unsigned, after entry "
                                 f"{signed_before} was signed")
             continue
         try:
             verify(stmt, e.signature.model_dump(), trusted)
         except IntegrityError as exc:
-            problems.append(f"ledger entry {e.seq} ({e.checkpoint_id}): "
+            problems.append(f"{what} {e.seq} ({e.checkpoint_id}): "
                             + str(exc).replace("the decision", "the entry", 1))
         signed_before = e.seq
     return problems

@@ -14,6 +14,11 @@ processor, the gate-file and report digests, the run options, and the ledger seq
 previous head, so that a signed "promote" cannot be replayed for another checkpoint or at
 another position, nor relabelled (a first approval as a comparison, one rung as another).
 
+An attempt entry (ilgate.attempts: every recorded gate run, rejects included) is signed over
+its own statement (:data:`ATTEMPT_STATEMENT_FIELDS`, ``ilgate.attempt-statement/1``): the run,
+its checkpoint, verdict and digests, its seeds, its attempt number and the attempts allowed, its
+position in the attempt log and the ledger head it was appended at.
+
 Statements written before it (``ilgate.statement/1``: :data:`LEGACY_STATEMENT_FIELDS`, no first
 approval, baseline, rollback, stage or run options) still verify, but only what they cover:
 :func:`unauthenticated` names the rest. The format is the first line of the signed message, so
@@ -51,8 +56,17 @@ LEGACY_STATEMENT_FIELDS = ("checkpoint_id", "release_id", "processor_id", "gate_
 # What a statement/1 signature leaves unauthenticated, of what a reader acts on.
 LEGACY_UNSIGNED = ("decision_format", "decision_digest", "first_approval", "baseline_id", "rollback_target",
                    "ladder", "task", "stage", "run_id", "run_options")
+ATTEMPT_STATEMENT_FORMAT = "ilgate.attempt-statement/1"
+ATTEMPT_STATEMENT_FIELDS = ("decision_format", "decision_digest", "decision", "ladder", "task", "stage",
+                            "run_id", "checkpoint_id", "release_id", "report_digest", "gate_file_digest",
+                            "run_options", "seeds", "attempt", "attempts_allowed", "attempt_sequence",
+                            "attempt_previous", "ledger_head")
+# Each format's fields (no two share a field set, so a statement's fields say its format).
+_FIELDS = {STATEMENT_FORMAT: STATEMENT_FIELDS, LEGACY_STATEMENT_FORMAT: LEGACY_STATEMENT_FIELDS,
+           ATTEMPT_STATEMENT_FORMAT: ATTEMPT_STATEMENT_FIELDS}
 # The first line of the signed message. statement/1 signatures were made over this prefix.
-_PREFIX = {STATEMENT_FORMAT: b"ilgate.statement/2\n", LEGACY_STATEMENT_FORMAT: b"ilgate.decision/1\n"}
+_PREFIX = {STATEMENT_FORMAT: b"ilgate.statement/2\n", LEGACY_STATEMENT_FORMAT: b"ilgate.decision/1\n",
+           ATTEMPT_STATEMENT_FORMAT: b"ilgate.attempt-statement/1\n"}
 
 
 def key_id(public: Ed25519PublicKey) -> str:
@@ -175,6 +189,11 @@ def legacy_statement(**fields: Any) -> dict[str, Any]:
     return _exactly(LEGACY_STATEMENT_FIELDS, fields)
 
 
+def attempt_statement(**fields: Any) -> dict[str, Any]:
+    """An attempt entry's signed statement: exactly :data:`ATTEMPT_STATEMENT_FIELDS`."""
+    return _exactly(ATTEMPT_STATEMENT_FIELDS, fields)
+
+
 def _exactly(names: tuple[str, ...], fields: Mapping[str, Any]) -> dict[str, Any]:
     missing = [f for f in names if f not in fields]
     extra = [f for f in fields if f not in names]
@@ -184,11 +203,10 @@ def _exactly(names: tuple[str, ...], fields: Mapping[str, Any]) -> dict[str, Any
 
 
 def statement_format(stmt: Mapping[str, Any]) -> str:
-    """Which statement format ``stmt`` is (by its fields: the two share no field set)."""
-    if set(stmt) == set(STATEMENT_FIELDS):
-        return STATEMENT_FORMAT
-    if set(stmt) == set(LEGACY_STATEMENT_FIELDS):
-        return LEGACY_STATEMENT_FORMAT
+    """Which statement format ``stmt`` is (by its fields: no two formats share a field set)."""
+    for fmt, names in _FIELDS.items():
+        if set(stmt) == set(names):
+            return fmt
     raise ValueError(f"not a signed statement: fields {sorted(stmt)}")
 
 
@@ -218,5 +236,5 @@ def verify(stmt: Mapping[str, Any], signature: Any, trusted: Mapping[str, Ed2551
 
 def _message(stmt: Mapping[str, Any]) -> bytes:
     fmt = statement_format(stmt)
-    ordered = statement(**dict(stmt)) if fmt == STATEMENT_FORMAT else legacy_statement(**dict(stmt))
+    ordered = _exactly(_FIELDS[fmt], stmt)
     return _PREFIX[fmt] + canonical_json(ordered)

@@ -58,6 +58,11 @@ class Workspace:
     def ledger(self) -> Path:
         return self.manifests / "ledger.jsonl"
 
+    @property
+    def attempts(self) -> Path:
+        """The attempt log: every recorded gate run, rejects included (ilgate.attempts)."""
+        return self.manifests / "attempts.jsonl"
+
     def manifest_path(self, kind: str, ident: str) -> Path:
         if kind not in MANIFEST_KINDS:
             raise ValueError(f"unknown manifest kind {kind!r}")

@@ -62,6 +62,12 @@ def _edited_gate_file(ws, old: str, new: str) -> str:
                  "bad.toml: gate[0] (offline): threshold[3]: Value error, change threshold on "
                  "'action_l1' needs a direction (higher_is_better, lower_is_better)",
                  id="change-threshold-without-direction"),
+    pytest.param("[ladder]", "[ladder]\nattempts = 0",
+                 "bad.toml: ladder.attempts must be an integer from 1 to 20 (the recorded gate runs one "
+                 "checkpoint may have), got 0", id="no-attempts"),
+    pytest.param("[ladder]", '[ladder]\nattempts = "x"',
+                 "bad.toml: ladder.attempts must be an integer from 1 to 20 (the recorded gate runs one "
+                 "checkpoint may have), got 'x'", id="attempts-not-an-integer"),
     pytest.param("[ladder]", "[ladder",
                  "bad.toml: not valid TOML: Expected ']' at the end of a table declaration "
                  "(at line {ladder_line}, column 8)", id="not-toml"),

@@ -84,6 +84,20 @@ def rechain(ws, keep) -> None:
     ws.ledger.write_text("\n".join(out) + "\n")
 
 
+def rechain_attempts(ws, edit) -> None:
+    """Rewrite every attempt-log entry with ``edit`` (a dict in, the dict to keep out, or None to
+    drop it) and fix every seq, prev and digest: the attempt log is re-chained like the ledger."""
+    out, prev = [], GENESIS
+    for line in ws.attempts.read_text().splitlines():
+        entry = edit({k: v for k, v in json.loads(line).items() if k != "digest"})
+        if entry is None:
+            continue
+        entry.update(seq=len(out), prev=prev)
+        prev = digest(entry)
+        out.append(canonical_json({**entry, "digest": prev}).decode())
+    ws.attempts.write_text("".join(f"{line}\n" for line in out))
+
+
 def reseal_report(report_path, edit) -> dict:
     report = read_json(report_path)
     edit(report)
@@ -167,6 +181,9 @@ def test_a_consistent_forgery_needs_the_signature(ws, keys):
 
     forged = rebuilt_promote(out, reseal_report(out.report_path, better))
     append_entry(ws, forged)
+    # The attempt log, unkeyed too, says the run was this promote.
+    rechain_attempts(ws, lambda e: {**e, "decision": "promote", "decision_digest": forged["digest"],
+                                    "report_digest": forged["report"]["digest"]})
     plain = check(out.decision_path)
     assert plain.exit_code == 0 and f"Warning: {UNAUTHENTICATED}" in plain.stderr
     res = check(out.decision_path, "--trusted-keys", keys["trusted"])
@@ -313,9 +330,14 @@ def test_require_baseline_refuses_a_first_approval(ws, tmp_path):
 # ---- decisions written before signing -------------------------------------------------------
 def test_legacy_decision_and_ledger_stay_readable(ws, keys):
     out = decide(ws, ladder_text())
+    # A report and workspace from before the attempt log: no attempt in either.
+    report = reseal_report(out.report_path, lambda r: r.pop("attempt"))
+    ws.attempts.unlink()
     d = read_json(out.decision_path)
+    d["report"]["digest"] = report["digest"]
     legacy = {
-        k: v for k, v in d.items() if k not in ("summary", "first_approval", "ledger", "signature", "digest")
+        k: v for k, v in d.items()
+        if k not in ("summary", "first_approval", "ledger", "signature", "digest", "attempt")
     }
     legacy.update(
         format="ilgate.decision/1", rubber_stamp=True, rubber_stamp_reasons=["no baseline checkpoint"]
@@ -344,7 +366,10 @@ def test_legacy_decision_and_ledger_stay_readable(ws, keys):
     res = check(out.decision_path)
     assert res.exit_code == 0, res.output
     assert "decision promote — first approval: value bounds only, no baseline" in res.stdout
+    assert "Warning: attempts not recorded (decision predates the attempt log" in res.stderr
     assert check(out.decision_path, "--require-baseline").exit_code == 3
+    refused = check(out.decision_path, "--require-attempts")
+    assert refused.exit_code == 3 and "--require-attempts refuses a promotion" in error_line(refused)
     signed = check(out.decision_path, "--trusted-keys", keys["trusted"])
     assert signed.exit_code == 1 and "the decision is unsigned" in error_line(signed)
     status = cli.invoke(app, ["ladder", "status"])

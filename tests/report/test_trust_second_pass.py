@@ -134,8 +134,10 @@ def test_a_downgraded_first_approval_no_longer_passes_require_baseline(ws, keys,
 # ---- 2: --policy binds the run options -------------------------------------------------------
 def test_policy_refuses_a_promotion_made_with_fewer_episodes(ws, keys, tmp_path):
     policy = tmp_path / "ladder.toml"
-    policy.write_text(ladder_text())  # the committed file: simulation runs 3 episodes
-    out = decide(ws, ladder_text(), keys["ci"], "ckpt-00000000000000c1", episodes=1)
+    # The committed file: simulation runs 3 episodes; it allows the checkpoint a second attempt.
+    text = ladder_text().replace('name = "test"', 'name = "test"\nattempts = 2')
+    policy.write_text(text)
+    out = decide(ws, text, keys["ci"], "ckpt-00000000000000c1", episodes=1)
     assert out.decision == "promote"
     assert read_json(out.report_path)["gates"][2]["metrics"]["episodes"] == 1
     before = snapshot(ws)
@@ -146,7 +148,7 @@ def test_policy_refuses_a_promotion_made_with_fewer_episodes(ws, keys, tmp_path)
         "its own episode counts ([ladder] allow_overrides does not name episodes)")
     assert snapshot(ws) == before
     # Run as the gate file prescribes, the same checkpoint passes the same check.
-    same = decide(ws, ladder_text(), keys["ci"], "ckpt-00000000000000c1")
+    same = decide(ws, text, keys["ci"], "ckpt-00000000000000c1")
     again = check(same.decision_path, "--trusted-keys", keys["trusted"], "--policy", str(policy))
     assert again.exit_code == 0, again.output
 

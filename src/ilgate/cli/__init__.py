@@ -120,8 +120,8 @@ COMMANDS: dict[str, Command | Group] = {
             ),
             "check": Command(
                 "ilgate.cli.gate_check",
-                "Verify digests, files, the verdict (re-derived), the ledger and "
-                "signatures: 0 intact and promoted,\n3 intact but refused, "
+                "Verify digests, files, the verdict (re-derived), the ledger, the attempt "
+                "log and\nsignatures: 0 intact and promoted, 3 intact but refused, "
                 "1 altered, unreadable or unauthenticated.",
             ),
             "plan": Command(
@@ -143,8 +143,8 @@ COMMANDS: dict[str, Command | Group] = {
         {
             "status": Command(
                 "ilgate.cli.ladder_status",
-                "Approved checkpoint per rung (stage), the rollback chain and "
-                "the head digest; verifies the chain.",
+                "Approved checkpoint per rung (stage), the rollback chain and the head digest; the "
+                "attempts each\ncheckpoint used; verifies both chains.",
             ),
             "run": Command(
                 "ilgate.cli.ladder",

@@ -91,11 +91,17 @@ def run_cmd(
     rel = lambda p: p.relative_to(ws.root).as_posix() if p.is_relative_to(ws.root) else str(p)  # noqa: E731
     payload = {"run_id": out.run_id, "decision": out.decision, "first_approval": out.first_approval,
                "signed_by": out.signed_by, "decision_path": rel(out.decision_path),
-               "report_path": rel(out.report_path)}
+               "report_path": rel(out.report_path),
+               "attempt": out.attempt.model_dump(mode="json") if out.attempt else None}
     verdict = out.decision + (f" ({FIRST_APPROVAL})" if out.first_approval else "")
     lines = [f"{out.run_id}: {verdict}"]
     for r in out.results:
         lines.append(f"  {r.gate:<14} {r.status.value:<8} {r.reason}".rstrip())
+    if out.attempt is not None:
+        earlier = ", ".join(f"{e.run_id} ({e.decision})" for e in out.attempt.earlier)
+        lines.append(f"attempt:  {out.attempt.number} of the {out.attempt.allowed} allowed for "
+                     f"{inputs.candidate.manifest.checkpoint_id}"
+                     + (f"; earlier: {earlier}" if earlier else ""))
     lines += [f"report:   {rel(out.report_dir / 'report.html')}", f"decision: {rel(out.decision_path)}"
               + (f" (signed by {out.signed_by})" if out.signed_by else " (unsigned)")]
     emit(as_json, payload, "\n".join(lines))

@@ -1,4 +1,5 @@
-"""`ilgate ladder status`: what the ledger approved, and whether its chain holds (ilgate.ledger)."""
+"""`ilgate ladder status`: what the ledger approved, and whether its chain holds (ilgate.ledger); per
+checkpoint, the attempts used of those allowed (ilgate.attempts)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from ilgate.attempts import AttemptLog
 from ilgate.cli.common import JsonOpt, StoreOpt, emit, workspace
 from ilgate.decision import FIRST_APPROVAL
 from ilgate.errors import IntegrityError
@@ -19,15 +21,23 @@ def status_cmd(
         "--trusted-keys", help="Also verify every signed entry against these public keys.")] = None,
     as_json: JsonOpt = False, store: StoreOpt = None,
 ) -> None:
-    """Approved checkpoint per rung (stage), the rollback chain and the head digest; verifies the chain."""
-    ledger = Ledger(workspace(store).ledger)
+    """Approved checkpoint per rung (stage), the rollback chain and the head digest; the attempts each
+    checkpoint used; verifies both chains."""
+    ws = workspace(store)
+    ledger, log = Ledger(ws.ledger), AttemptLog(ws.attempts)
     status = ledger.status()
+    attempts, torn = log.read()
     verified = trusted_keys is not None
-    if verified:
-        problems = verify_signatures(ledger.read()[0], load_trusted_keys(trusted_keys))
+    if trusted_keys is not None:
+        trusted = load_trusted_keys(trusted_keys)
+        problems = verify_signatures(ledger.read()[0], trusted) + verify_signatures(attempts, trusted,
+                                                                                    what="attempt entry")
         if problems:
             raise IntegrityError("; ".join(problems))
     status["verified"] = verified
+    status["attempts"] = {"log": str(log.path), "entries": len(attempts),
+                          "signed": sum(e.signature is not None for e in attempts),
+                          "torn_tail": torn.describe(log.path) if torn else None, "checkpoints": log.status()}
     # What is printed as verified must be what a verified signature covers: name the rest.
     partial = sorted({f for lad in status["ladders"] for r in lad["rungs"].values() if r["signed_by"]
                       for f in r["unauthenticated"]})
@@ -56,9 +66,19 @@ def status_cmd(
                 notes.append(f"signed by {rung['signed_by']}, verified")
             lines.append(f"  {stage:<16} {rung['checkpoint_id']}  ({', '.join(notes)})")
         lines.append("  rollback chain: " + " -> ".join(lad["chain"]))
+    tried = status["attempts"]
+    lines.append(f"attempt log: {tried['entries']} entries ({tried['signed']} signed), chain intact"
+                 if tried["entries"] else "attempt log: no recorded gate runs yet")
+    for c in tried["checkpoints"]:
+        runs = ", ".join(f"{a['run_id']} {a['decision']}" for a in c["attempts"])
+        over = ", past the allowed" if c["used"] > c["allowed"] else ""
+        lines.append(f"  {c['ladder']} / {c['task']}  {c['checkpoint_id']}  attempts used "
+                     f"{c['used']}/{c['allowed']}{over}  ({runs})")
     emit(as_json, status, "\n".join(lines))
     if status["torn_tail"]:
         typer.echo(f"Warning: {status['torn_tail']}; the next promotion sets it aside", err=True)
+    if tried["torn_tail"]:
+        typer.echo(f"Warning: {tried['torn_tail']}; the next {AttemptLog.appender} sets it aside", err=True)
 
 
 def register(app: typer.Typer) -> None:

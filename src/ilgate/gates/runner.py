@@ -4,6 +4,11 @@ It stops at the first failed gate and records the rest as skipped with the reaso
 ``keep_going`` runs every gate anyway (the decision is still ``reject``). The run id is a
 digest of the inputs, so re-running on the same inputs overwrites ``reports/<run_id>/``
 with identical hashed content. Wall-clock timings go to the report's ``unhashed`` part.
+
+A recorded run is one attempt of its checkpoint (ilgate.attempts): its number is read from the
+attempt log before the rollouts, goes into the report (outside the inputs the run id digests)
+and the decision, and the attempt is appended — rejects included — before a promotion enters
+the ledger.
 """
 
 from __future__ import annotations
@@ -17,10 +22,11 @@ from pathlib import Path
 from typing import Any, Literal
 
 from ilgate import EVALUATOR_VERSION
-from ilgate.decision import build_decision, write_decision
+from ilgate.attempts import AttemptLog, attempt_at
+from ilgate.decision import AttemptRecord, RolloutSeeds, build_decision, write_decision
 from ilgate.errors import ConfigError, IlgateError, UsageError
 from ilgate.fsio import atomic_write_bytes, staging_dir, sweep_dead_stagings
-from ilgate.gate_file import GateFile
+from ilgate.gate_file import GateConfig, GateFile
 from ilgate.gates import GATES
 from ilgate.gates.base import (
     Gate,
@@ -84,6 +90,7 @@ class RunOutcome:
     summaries: Mapping[str, GateSummary] = field(default_factory=dict)
     signed_by: str | None = None  # the key that signed the decision (None: unsigned)
     blocking: tuple[str, ...] = ()  # every reason the decision is not promote
+    attempt: AttemptRecord | None = None  # which attempt of its checkpoint (None: an unrecorded run)
 
     def summary(self, gate: str, kind: type[S]) -> S | None:
         return summary_of(self.summaries, gate, kind)
@@ -163,6 +170,27 @@ def _gate_seeds(options: GateOptions, release: ReleaseManifest) -> tuple[tuple[i
     return ((seed,) if seed is not None else ()), None
 
 
+def _with_episodes(cfg: GateConfig, gate: Gate, episodes: int | None) -> GateConfig:
+    """The gate's config with ``--episodes`` applied, where the gate lets it set its rollouts."""
+    opts = cfg.options
+    if episodes is not None and gate.episodes_override and getattr(opts, "episodes", None) is not None:
+        return cfg.model_copy(update={"options": opts.model_copy(update={"episodes": episodes})})
+    return cfg
+
+
+def rollout_seeds(inputs: RunInputs, selected: set[str], episodes: int | None,
+                  registry: Mapping[str, Gate]) -> dict[str, RolloutSeeds]:
+    """Each selected gate that rolls out: its first held-out seed and its episodes (the attempt's
+    design, as the attempt log records it)."""
+    out = {}
+    for cfg in inputs.ladder.gates:
+        if cfg.name in selected and cfg.name in registry:
+            seeds, n = _gate_seeds(_with_episodes(cfg, registry[cfg.name], episodes).options, inputs.release)
+            if n is not None:
+                out[cfg.name] = RolloutSeeds(first_seed=seeds[0] if seeds else None, episodes=n)
+    return out
+
+
 # ---- running ------------------------------------------------------------------------------
 def _select(ladder: GateFile, only: Sequence[str] | None) -> set[str]:
     if not only:
@@ -192,8 +220,10 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
               reuse: bool = False) -> RunOutcome:
     """Run the gates in order and write the report and decision.
 
-    record: append a promotion to the ledger. ``ilgate ladder run`` scores every seed of every
-    rung with record=False and records only the rung it approves. ``parallel``: how the rollouts
+    record: append the attempt to the attempt log (its number is in the report and the decision;
+    one past the gate file's ``[ladder] attempts`` is rejected) and a promotion to the ledger.
+    ``ilgate ladder run`` scores every seed of every rung with record=False (no attempt) and
+    records only the rung it approves. ``parallel``: how the rollouts
     are spread (it is not part of the run id: the report is the same bits on any worker count).
     reuse: when this run id's report and decision are already in the workspace and pass every
     check `gate check` makes, return them instead of running again (a resumed ladder run; only
@@ -212,6 +242,13 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     options = {"only": sorted(selected) if only else None, "episodes": episodes, "keep_going": keep_going}
     refs = {**inputs.refs, "run_options": options}
     run_id = short_id("run", digest(refs))
+    attempt = None
+    if record:  # before the rollouts: a broken attempt log fails in a second, not an hour
+        number, earlier = attempt_at(AttemptLog(ws.attempts).entries(), ladder.name,
+                                     inputs.release.task_card.task, inputs.candidate.manifest.checkpoint_id,
+                                     run_id)
+        attempt = AttemptRecord(number=number, allowed=ladder.attempts, earlier=earlier,
+                                seeds=rollout_seeds(inputs, selected, episodes, registry))
 
     final_dir = ws.reports / run_id
     if reuse and not record:
@@ -228,8 +265,8 @@ def run_gates(inputs: RunInputs, *, only: Sequence[str] | None = None, episodes:
     try:
         ran = _run_in_order(inputs, stage_dir, selected, episodes, keep_going, registry, progress, previous,
                             parallel)
-        outcome = _write_evidence(inputs, run_id, refs, ran, registry, previous, stage_dir, final_dir, record,
-                                  signing_key)
+        outcome = _write_evidence(inputs, run_id, refs, ran, registry, previous, stage_dir, final_dir,
+                                  attempt, signing_key)
     except BaseException:
         shutil.rmtree(stage_dir, ignore_errors=True)
         raise
@@ -331,11 +368,8 @@ def _run_in_order(inputs: RunInputs, stage_dir: Path, selected: set[str], episod
                 )
             )
             continue
-        opts = cfg.options
-        if episodes is not None and gate.episodes_override and getattr(opts, "episodes", None) is not None:
-            opts = opts.model_copy(update={"episodes": episodes})
-            cfg = cfg.model_copy(update={"options": opts})
-        seeds, n_episodes = _gate_seeds(opts, inputs.release)
+        cfg = _with_episodes(cfg, gate, episodes)
+        seeds, n_episodes = _gate_seeds(cfg.options, inputs.release)
         ctx = RunContext(
             workspace=inputs.workspace, candidate=inputs.candidate, baseline=inputs.baseline,
             release=inputs.release, release_path=inputs.release_path, processor=inputs.processor,
@@ -368,14 +402,16 @@ def _write_evidence(
     previous: LedgerEntry | None,
     stage_dir: Path,
     final_dir: Path,
-    record: bool = True,
+    attempt: AttemptRecord | None = None,
     signing_key: SigningKey | None = None,
 ) -> RunOutcome:
+    """attempt: a recorded run's (its entry is appended, then a promotion to the ledger); None: unrecorded."""
     ws = inputs.workspace
     atomic_write_bytes(stage_dir / GATE_SNAPSHOT, inputs.gate_file.read_bytes())
     report = build_report(run_id=run_id, inputs=refs, ladder=inputs.ladder, results=ran.results,
                           candidate=inputs.candidate, baseline=inputs.baseline, release=inputs.release,
-                          checklist_sources=checklist_sources(registry), timings={"gates_s": ran.timings})
+                          checklist_sources=checklist_sources(registry), timings={"gates_s": ran.timings},
+                          attempt=attempt)
     # Each gate's part of the renderings, from its result as report.json holds it.
     sections: dict[str, GateSection] = {g["gate"]: registry[g["gate"]].section(g) for g in report["gates"]}
     rendered = write_report(stage_dir, report, candidate=inputs.candidate, sections=sections)
@@ -389,12 +425,16 @@ def _write_evidence(
     # Signed now without a ledger position; a recorded promotion is re-signed at its position.
     write_decision(stage_dir / "decision.json", decision.signed_by(signing_key))
     _swap_into_place(stage_dir, final_dir)
-    if record and decision.decision == "promote":
-        decision, _ = record_promotion(Ledger(ws.ledger), decision, final_dir / "decision.json",
-                                       rel_path(ws.root, final_dir / "decision.json"), signing_key)
+    decision_rel = rel_path(ws.root, final_dir / "decision.json")
+    if attempt is not None:  # every attempt, before a promotion: none is ever left out of the log
+        ledger = Ledger(ws.ledger)
+        AttemptLog(ws.attempts).record(decision, decision_rel, ledger.head(), signing_key)
+        if decision.decision == "promote":
+            decision, _ = record_promotion(ledger, decision, final_dir / "decision.json", decision_rel,
+                                           signing_key)
     return RunOutcome(run_id=run_id, decision=decision.decision, first_approval=decision.first_approval,
                       signed_by=signing_key.key_id if signing_key is not None else None,
-                      blocking=tuple(decision.blocking),
+                      blocking=tuple(decision.blocking), attempt=decision.attempt,
                       report_dir=final_dir, report_path=final_dir / "report.json",
                       decision_path=final_dir / "decision.json", results=tuple(ran.results),
                       summaries=dict(ran.summaries))

@@ -14,6 +14,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ilgate.decision import AttemptRecord
 from ilgate.fsio import atomic_write_json, atomic_write_text
 from ilgate.gate_file import GateFile
 from ilgate.hashing import file_sha256
@@ -42,9 +43,12 @@ def policy_summary(policy: LoadedPolicy | None) -> dict[str, Any] | None:
 
 def build_report(*, run_id: str, inputs: dict[str, Any], ladder: GateFile, results: list[GateResult],
                  candidate: LoadedPolicy, baseline: LoadedPolicy | None, release: ReleaseManifest,
-                 checklist_sources: Mapping[str, tuple[str, ...]], timings: dict[str, Any]) -> dict[str, Any]:
+                 checklist_sources: Mapping[str, tuple[str, ...]], timings: dict[str, Any],
+                 attempt: AttemptRecord | None = None) -> dict[str, Any]:
     """``ladder``: the parsed gate file; ``checklist_sources``: item id -> the gates that can
-    give its evidence (from the gates' declarations)."""
+    give its evidence (from the gates' declarations); ``attempt``: a recorded run's attempt
+    (hashed, but not among the inputs the run id digests — no
+    key for an unrecorded run)."""
     card = release.task_card
     report: dict[str, Any] = {
         "format": FORMAT,
@@ -59,6 +63,8 @@ def build_report(*, run_id: str, inputs: dict[str, Any], ladder: GateFile, resul
         "gates": [r.model_dump(mode="json") for r in results],
         "checklist": render_checklist(results, inputs, checklist_sources),
     }
+    if attempt is not None:
+        report["attempt"] = attempt.model_dump(mode="json")
     report["digest"] = report_digest(report)
     report[UNHASHED] = {"timings": timings,
                         "written_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}

@@ -18,10 +18,17 @@ What it verifies, in order:
    entry must still be in the chain. With ``require_recorded=False`` (a ladder's seed runs, which
    the ladder gates unrecorded) an unsealed promotion may be absent, and is then checked as an
    unrecorded decision: its rollback target against the ledger, its signature at no position.
-4. **Signatures** (with ``trusted_keys``). Only the current decision format, whose statement
+4. **The attempt log** (a decision that records its attempt; ilgate.attempts.check_attempt). Its
+   chain and counting rule; an entry for this run with this decision, naming the same facts; the
+   earlier attempts of the checkpoint before it exactly the decision's (none hidden, removed or
+   reordered); the ledger head it was appended at still in the ledger; a promote within the
+   attempts allowed. A promotion that records no attempt (made before the log) is a note, and a
+   refusal under ``require_attempts``.
+5. **Signatures** (with ``trusted_keys``). Only the current decision format, whose statement
    covers every field acted on (ilgate.signing); the statement — for a promotion at its ledger
    position — must carry a valid signature by a trusted key, and so must every signed entry of
-   the ledger, with no unsigned entry after a signed one.
+   the ledger and of the attempt log, with no unsigned entry after a signed one, and the
+   decision's own attempt entry.
 
 Then what is intact may still be refused: a reject; a first approval under ``require_baseline``;
 a decision made under another gate file than ``policy_sha256``, or with run options that file
@@ -46,6 +53,7 @@ from typing import Any
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 from pydantic import ValidationError
 
+from ilgate.attempts import AttemptEntry, AttemptLog, check_attempt
 from ilgate.decision import FIRST_APPROVAL, FORMAT, Decision, decision_digest, read_decision, rederive
 from ilgate.errors import IlgateError, IntegrityError
 from ilgate.fsio import loads_json, read_json
@@ -59,6 +67,9 @@ from ilgate.signing import verify
 LEGACY_ABSENT = ("processor_id", "gate_file_digest", "report_digest")
 UNAUTHENTICATED = ("the decision is unauthenticated: its digests show it intact against accidents, not "
                    "against anyone who can write the workspace (pass --trusted-keys to require a signature)")
+NO_ATTEMPTS = ("attempts not recorded (decision predates the attempt log, or was gated unrecorded, as "
+               "`ladder run` gates a first approval)")
+ATTEMPT_LOG = Path("manifests/attempts.jsonl")
 
 
 @dataclass(frozen=True)
@@ -72,6 +83,7 @@ class CheckOptions:
     # record=False; the ladder records only the rung it approves). It is then checked as the
     # unrecorded decision it is: its signature at no ledger position.
     require_recorded: bool = True
+    require_attempts: bool = False  # refuse a promotion that records no attempt (made before the log)
 
 
 @dataclass
@@ -85,6 +97,8 @@ class CheckResult:
     notes: list[str] = field(default_factory=list)  # warnings for stderr
     signed_by: str | None = None  # the trusted key that signed it (verified)
     entry: LedgerEntry | None = None  # a promotion's ledger entry
+    attempt_entry: AttemptEntry | None = None  # the decision's own attempt-log entry
+    attempt_log: list[AttemptEntry] = field(default_factory=list)  # the attempt log, when it was checked
     gate_file: GateFile | None = None  # the gate file as used, parsed (when intact)
     files_checked: int = 0
 
@@ -99,6 +113,19 @@ class CheckResult:
     @property
     def exit_code(self) -> int:
         return 1 if self.problems else 3 if self.refusals else 0
+
+    def attempts(self) -> dict[str, Any] | None:
+        """The decision's attempt and its earlier ones, each with its episodes as the attempt log
+        records them (None: the decision records no attempt)."""
+        d = self.parsed
+        if d is None or d.attempt is None:
+            return None
+        log = {e.seq: e for e in self.attempt_log}
+        earlier = [{**e.model_dump(mode="json"), "episodes": (
+                        {g: s.episodes for g, s in log[e.seq].seeds.items()} if e.seq in log else None)}
+                   for e in d.attempt.earlier]
+        return {"number": d.attempt.number, "allowed": d.attempt.allowed, "earlier": earlier,
+                "seq": self.attempt_entry.seq if self.attempt_entry else None}
 
     def summary(self) -> str:
         """The decision in one line, as the console and the JUnit output give it."""
@@ -310,6 +337,42 @@ def _check_run_options(result: CheckResult, d: Decision, gate_file: GateFile, po
         result.refusals.append(f"decision {d.run_id} was run with --only, leaving out {', '.join(left)}")
 
 
+def _check_attempts(result: CheckResult, d: Decision, root: Path, ledger: list[LedgerEntry],
+                    require_attempts: bool) -> None:
+    """The decision's attempt against the attempt log (ilgate.attempts.check_attempt)."""
+    if d.attempt is None:
+        if d.decision == "promote" and require_attempts:
+            result.refusals.append(f"decision {d.run_id}: {NO_ATTEMPTS}, and --require-attempts refuses a "
+                                   "promotion that does not show how often its checkpoint was gated")
+        elif d.decision == "promote":
+            result.notes.append(f"{NO_ATTEMPTS}: nothing shows how often its checkpoint was gated "
+                                "(--require-attempts refuses it)")
+        return
+    path = root / ATTEMPT_LOG
+    if not path.is_file():
+        result.problems.append(f"the decision is attempt {d.attempt.number} of {d.checkpoint_id}, but the "
+                               f"workspace has no attempt log {ATTEMPT_LOG.as_posix()} (it was removed)")
+        return
+    try:
+        entries, torn = AttemptLog(path).read()
+    except IlgateError as exc:
+        result.problems.append(str(exc))
+        return
+    if torn is not None:
+        result.notes.append(f"{torn.describe(ATTEMPT_LOG)}; the next {AttemptLog.appender} sets it aside")
+    result.attempt_log = entries
+    result.attempt_entry, problems = check_attempt(d, entries, ledger)
+    result.problems += problems
+
+
+def _check_attempt_signatures(result: CheckResult, trusted: Mapping[str, Ed25519PublicKey]) -> None:
+    entry = result.attempt_entry
+    if entry is not None and entry.signature is None:
+        result.problems.append(f"the decision's attempt entry {entry.seq} is unsigned, and --trusted-keys "
+                               "requires a signature (gate run --signing-key or ILGATE_SIGNING_KEY)")
+    result.problems += verify_signatures(result.attempt_log, trusted, what="attempt entry")
+
+
 def _check_signature(result: CheckResult, d: Decision, entries: list[LedgerEntry],
                      trusted: Mapping[str, Ed25519PublicKey], require_recorded: bool = True) -> None:
     if d.decision == "promote" and result.entry is None and (d.ledger is not None or require_recorded):
@@ -381,6 +444,7 @@ def check_decision(decision_path: Path, options: CheckOptions = CheckOptions()) 
             torn.describe(Path("manifests/ledger.jsonl")) + "; the next promotion sets it aside"
         )
     _check_ledger(result, d, entries, options.require_recorded)
+    _check_attempts(result, d, root, entries, options.require_attempts)
     head = options.ledger_head
     if head is not None and head != GENESIS and all(e.digest != head for e in entries):
         p.append(f"manifests/ledger.jsonl does not contain the expected head {head[:12]}…: it was "
@@ -391,6 +455,7 @@ def check_decision(decision_path: Path, options: CheckOptions = CheckOptions()) 
                      "first approval, baseline, rollback target, rung or run options): --trusted-keys "
                      f"accepts {FORMAT} only; decide again with `ilgate gate run`")
         _check_signature(result, d, entries, options.trusted_keys, options.require_recorded)
+        _check_attempt_signatures(result, options.trusted_keys)
     else:
         result.notes.append(UNAUTHENTICATED)
 
