@@ -10,6 +10,7 @@ not silently disable a threshold). Layout::
     allow_first_approval = true   # may a candidate with no baseline be promoted (default false)
     allow_overrides = ["episodes"]  # run options `gate check --policy` lets vary (default none)
     attempts = 1              # gate runs one checkpoint may have (default 1; counted in the attempt log)
+    strict = false            # true: a bound the episodes cannot show is an error, not a warning
 
     [[gate]]                  # one table per gate, in the order they run
     name = "offline"
@@ -107,6 +108,9 @@ class GateFile(Frozen):
         1, ge=1, le=MAX_ATTEMPTS,
         description="[ladder] attempts: how many recorded gate runs one checkpoint may have, over any "
                     "gate file (ilgate.attempts); a run past them is rejected, however its gates did")
+    strict: bool = Field(
+        False, description="[ladder] strict: a bound the episodes run cannot reasonably show (`gate plan`) "
+                           "is an error before any rollout, not a warning")
     gates: tuple[GateConfig, ...] = Field(description="in run order")
 
     @property
@@ -142,7 +146,7 @@ class GateFile(Frozen):
 
 
 # The [ladder] table's keys, as the file spells them, and their defaults.
-LADDER_KEYS = ("name", "allow_first_approval", "allow_overrides", "attempts")
+LADDER_KEYS = ("name", "allow_first_approval", "allow_overrides", "attempts", "strict")
 # Run options that change the evidence (`gate run --episodes`): a gate file may let them vary.
 OVERRIDABLE = ("episodes", "sequential")
 
@@ -181,8 +185,11 @@ def _ladder_table(raw: Any, source: str) -> dict[str, Any]:
     if isinstance(attempts, bool) or not isinstance(attempts, int) or not 1 <= attempts <= MAX_ATTEMPTS:
         raise ConfigError(f"{source}: ladder.attempts must be an integer from 1 to {MAX_ATTEMPTS} (the "
                           f"recorded gate runs one checkpoint may have), got {attempts!r}"[:400])
+    strict = raw.get("strict", False)
+    if not isinstance(strict, bool):
+        raise ConfigError(f"{source}: ladder.strict must be true or false, got {strict!r}"[:400])
     return {"name": name, "allow_first_approval": allow, "allow_overrides": tuple(sorted(set(overrides))),
-            "attempts": attempts}
+            "attempts": attempts, "strict": strict}
 
 
 def parse_gate_file(text: str | bytes, source: str = "<gate file>", known: Sequence[str] = ()) -> GateFile:

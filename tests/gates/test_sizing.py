@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import pytest
+
+from ilgate.errors import ConfigError
 from ilgate.gates import GATES
 from ilgate.gates.config import parse_gate_text
-from ilgate.gates.sizing import too_few_episodes
+from ilgate.gates.sizing import sizing_warnings, too_few_episodes
 from ilgate.statistics import exact_interval, plan_evaluation, successes_needed
 from ilgate.workspace import default_gate_text
 
@@ -52,3 +55,18 @@ def test_warns_when_episodes_are_too_few_and_only_then():
     lines = too_few_episodes(parse_gate_text(tight).gates, GATES, 10)
     assert lines[0].startswith("gate simulation runs 10 episode(s): even 10/10 successes give "
                                "success_rate.ci_low 0.692 < 0.8, so success_rate.ci_low >= 0.8 cannot pass")
+
+
+def test_a_strict_gate_file_refuses_what_its_episodes_cannot_show():
+    strict = default_gate_text().replace("[ladder]\n", "[ladder]\nstrict = true\n", 1)
+    ladder = parse_gate_text(strict)
+    assert ladder.strict and sizing_warnings(ladder, ladder.gates, GATES) == []
+    with pytest.raises(ConfigError, match=r"runs 10 episode\(s\): .* \(and 1 more\); the gate file says "
+                                          r"\[ladder\] strict = true"):
+        sizing_warnings(ladder, ladder.gates, GATES, 10)
+    relaxed = parse_gate_text(default_gate_text())
+    assert len(sizing_warnings(relaxed, relaxed.gates, GATES, 10)) == 2  # warnings only
+    # a ladder's own runs share the value bound's level among its rungs: 60 still shows it for 4
+    assert sizing_warnings(relaxed, relaxed.gates, GATES, share=4) == []
+    with pytest.raises(ConfigError, match="ladder.strict must be true or false"):
+        parse_gate_text(default_gate_text().replace("[ladder]\n", '[ladder]\nstrict = "yes"\n', 1))

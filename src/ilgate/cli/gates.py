@@ -24,7 +24,7 @@ from ilgate.efficacy.run import Arm, measure
 from ilgate.efficacy.table import render_text
 from ilgate.errors import GateFailed, UsageError
 from ilgate.gates import GATES, runner
-from ilgate.gates.sizing import too_few_episodes
+from ilgate.gates.sizing import sizing_warnings
 from ilgate.signing import SIGNING_KEY_ENV, load_signing_key
 
 SigningKeyOpt = Annotated[Path | None, typer.Option(
@@ -82,7 +82,7 @@ def run_cmd(
     key = load_signing_key(signing_key)  # before the run: a bad key fails in a second, not an hour
     inputs = runner.load_inputs(ws, checkpoint, baseline, gates)
     chosen = tuple(g for g in inputs.ladder.gates if names is None or g.name in names)  # what will run
-    for line in too_few_episodes(chosen, GATES, episodes):
+    for line in sizing_warnings(inputs.ladder, chosen, GATES, episodes):
         typer.echo(f"Warning: {line}", err=True)
     out = runner.run_gates(
         inputs,

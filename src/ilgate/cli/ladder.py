@@ -22,7 +22,7 @@ from ilgate.cli.common import (
 )
 from ilgate.gates import GATES
 from ilgate.gates.config import load_gate_file
-from ilgate.gates.sizing import too_few_episodes
+from ilgate.gates.sizing import sizing_warnings
 from ilgate.ladder import DEFAULT_DAGGER_EPISODES, DEFAULT_SEEDS, DEFAULT_STAGES, parse_rung, run_ladder
 from ilgate.ladder.presets import check_task, ladder_preset, resolve_settings
 from ilgate.release.freeze import load_release
@@ -109,7 +109,10 @@ def run_cmd(
                                 episodes=episodes, dagger_episodes=dagger_episodes)
     for name in settings.stages:  # a misspelt rung is refused before any warning or training
         parse_rung(name)
-    for line in too_few_episodes(load_gate_file(gates or ws.gate_file).gates, GATES, settings.episodes):
+    ladder_file = load_gate_file(gates or ws.gate_file)
+    # Each rung's own run shares the level among the rungs offered a first approval.
+    for line in sizing_warnings(ladder_file, ladder_file.gates, GATES, settings.episodes,
+                                share=len(settings.stages)):
         typer.echo(f"Warning: {line}", err=True)
     out = run_ladder(ws, rel_id, proc_id, stages=list(settings.stages), seeds=settings.seeds,
                      steps=settings.steps, batch_size=settings.batch_size, episodes=settings.episodes,

@@ -22,8 +22,17 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from ilgate import noninferiority
+from ilgate.errors import ConfigError
+from ilgate.gate_file import GateFile
 from ilgate.gates.base import Gate, GateConfig
-from ilgate.statistics import POWER, bound_probability, episodes_for, exact_interval, successes_needed
+from ilgate.statistics import (
+    POWER,
+    VALUE_ALPHA,
+    bound_probability,
+    episodes_for,
+    exact_interval,
+    successes_needed,
+)
 from ilgate.verdicts import Direction, Threshold
 
 INTERVAL_SUFFIX = ".ci_low"
@@ -47,8 +56,11 @@ def change_margin(t: Threshold) -> float | None:
 
 
 def too_few_episodes(gates: tuple[GateConfig, ...], registry: Mapping[str, Gate],
-                     override: int | None = None, attempts: int = 1) -> list[str]:
-    """One line per bound the episodes run cannot reasonably meet (empty: none)."""
+                     override: int | None = None, attempts: int = 1,
+                     value_attempts: int | None = None) -> list[str]:
+    """One line per bound the episodes run cannot reasonably meet (empty: none). ``attempts``
+    divides every bound's level; ``value_attempts`` (default: the same) the value bounds' alone
+    (a ladder's own runs share theirs among its rungs)."""
     lines = []
     for cfg in gates:
         gate = registry.get(cfg.name)
@@ -57,7 +69,7 @@ def too_few_episodes(gates: tuple[GateConfig, ...], registry: Mapping[str, Gate]
             continue
         for t in cfg.thresholds:
             if t.kind == "value":
-                line = _value_line(cfg.name, t, n)
+                line = _value_line(cfg.name, t, n, value_attempts or attempts)
             elif t.metric in gate.paired_binary:
                 line = _change_line(cfg.name, t, n, attempts)
             else:
@@ -67,17 +79,18 @@ def too_few_episodes(gates: tuple[GateConfig, ...], registry: Mapping[str, Gate]
     return lines
 
 
-def _value_line(gate: str, t: Threshold, n: int) -> str | None:
+def _value_line(gate: str, t: Threshold, n: int, attempts: int = 1) -> str | None:
     if t.lower is None or not t.metric.endswith(INTERVAL_SUFFIX) or not 0.0 < t.lower < 1.0:
         return None
     expect = (1.0 + t.lower) / 2
+    alpha = VALUE_ALPHA / attempts
     wanted = episodes_for(t.lower, expect, POWER)
-    k = successes_needed(n, t.lower)
+    k = successes_needed(n, t.lower, alpha)
     if k is None:
         return (f"gate {gate} runs {n} episode(s): even {n}/{n} successes give "
-                f"{t.metric} {exact_interval(n, n)[0]:.3f} < {t.lower:g}, so {t.describe()} cannot pass "
-                f"(`ilgate gate plan --target {t.lower:g} --expect {expect:g}`: {wanted} episodes)")
-    p = bound_probability(n, expect, t.lower)
+                f"{t.metric} {exact_interval(n, n, alpha)[0]:.3f} < {t.lower:g}, so {t.describe()} cannot "
+                f"pass (`ilgate gate plan --target {t.lower:g} --expect {expect:g}`: {wanted} episodes)")
+    p = bound_probability(n, expect, t.lower, alpha)
     if p >= POWER:
         return None
     return (f"gate {gate} runs {n} episode(s): {t.describe()} needs {k}/{n} successes, "
@@ -103,3 +116,16 @@ def _change_line(gate: str, t: Threshold, n: int, attempts: int) -> str | None:
     return (f"gate {gate} runs {n} episode(s): {t.describe()} is shown for a candidate equal to its "
             f"baseline (disagreeing on {REFERENCE_DISCORDANCE:.0%} of seeds) with probability {p:.2f} "
             f"({plan_cmd} for {POWER:.0%})")
+
+
+def sizing_warnings(ladder: GateFile, gates: tuple[GateConfig, ...], registry: Mapping[str, Gate],
+                    override: int | None = None, share: int = 1) -> list[str]:
+    """:func:`too_few_episodes` for a run of ``gates`` under ``ladder`` (its attempts, times the
+    rungs sharing the level in a ladder run); a ConfigError with the first line when the gate
+    file says ``strict``, before anything rolls out."""
+    lines = too_few_episodes(gates, registry, override, attempts=ladder.attempts,
+                             value_attempts=ladder.attempts * share)
+    if lines and ladder.strict:
+        more = f" (and {len(lines) - 1} more)" if len(lines) > 1 else ""
+        raise ConfigError(f"{lines[0]}{more}; the gate file says [ladder] strict = true")
+    return lines
