@@ -7,13 +7,13 @@ from typing import Annotated
 
 import typer
 
+from ilgate import noninferiority
 from ilgate.cli.common import JsonOpt, emit
 from ilgate.errors import IlgateError, UsageError
+from ilgate.statistics import plan_evaluation
 
 
 def _value_plan(target: float, expect: float, power: float, as_json: bool) -> None:
-    from ilgate.statistics import plan_evaluation  # each mode imports what it computes with
-
     for name, value in (("--target", target), ("--expect", expect)):
         if not 0.0 < value < 1.0:
             raise IlgateError(f"{name} must be in (0, 1), got {value:g}")
@@ -35,8 +35,6 @@ def _value_plan(target: float, expect: float, power: float, as_json: bool) -> No
 
 def _change_plan(margin: float, discordance: float, gain: float, power: float, attempts: int,
                  as_json: bool) -> None:
-    from ilgate import noninferiority
-
     if not -1.0 < margin < 1.0:
         raise IlgateError(f"--margin must be in (-1, 1), got {margin:g}")
     if not 0.0 < discordance <= 1.0:
