@@ -62,10 +62,10 @@ def _edited_gate_file(ws, old: str, new: str) -> str:
                  "bad.toml: gate[0] (offline): threshold[3]: Value error, change threshold on "
                  "'action_l1' needs a direction (higher_is_better, lower_is_better)",
                  id="change-threshold-without-direction"),
-    pytest.param("[ladder]", "[ladder]\nattempts = 0",
+    pytest.param("attempts = 1", "attempts = 0",
                  "bad.toml: ladder.attempts must be an integer from 1 to 20 (the recorded gate runs one "
                  "checkpoint may have), got 0", id="no-attempts"),
-    pytest.param("[ladder]", '[ladder]\nattempts = "x"',
+    pytest.param("attempts = 1", 'attempts = "x"',
                  "bad.toml: ladder.attempts must be an integer from 1 to 20 (the recorded gate runs one "
                  "checkpoint may have), got 'x'", id="attempts-not-an-integer"),
     pytest.param("[ladder]", "[ladder",

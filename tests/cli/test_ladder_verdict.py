@@ -46,7 +46,8 @@ def test_too_few_episodes_warns_before_the_run(cli, ws, monkeypatch):
     res = cli("ladder", "run", "--release", "rel-0000", "--processor", "proc-0000", "--episodes", "10")
     assert res.exit_code == 0, res.output
     assert res.stderr.startswith(
-        "Warning: gate simulation runs 10 episode(s): success_rate.ci_low >= 0.5 needs 9/10 successes"
+        # a ladder's own runs share the value bound's level among its rungs: alpha / 3 needs 10/10
+        "Warning: gate simulation runs 10 episode(s): success_rate.ci_low >= 0.5 needs 10/10 successes"
     )
 
 

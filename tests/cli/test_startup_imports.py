@@ -117,7 +117,7 @@ def test_groups_list_their_commands_in_table_order():
 
 
 def test_gate_plan_loads_scipy_only():
-    # `gate plan` is statistics alone: the Wilson power sum needs scipy.stats, nothing else heavy.
+    # `gate plan` is statistics alone: the exact bound's power sum needs scipy.stats, nothing else heavy.
     out = _probe("gate", "plan", "--target", "0.5", "--expect", "0.75")
-    assert out["exit_code"] == 0 and "26 episodes" in out["output"], out["output"]
+    assert out["exit_code"] == 0 and "35 episodes" in out["output"], out["output"]
     assert out["heavy"] == ["scipy"], f"gate plan loaded {out['heavy']}"

@@ -58,7 +58,7 @@ def test_warns_when_episodes_are_too_few_and_only_then():
 
 
 def test_a_strict_gate_file_refuses_what_its_episodes_cannot_show():
-    strict = default_gate_text().replace("[ladder]\n", "[ladder]\nstrict = true\n", 1)
+    strict = default_gate_text().replace("strict = false", "strict = true", 1)
     ladder = parse_gate_text(strict)
     assert ladder.strict and sizing_warnings(ladder, ladder.gates, GATES) == []
     with pytest.raises(ConfigError, match=r"runs 10 episode\(s\): .* \(and 1 more\); the gate file says "
@@ -69,4 +69,4 @@ def test_a_strict_gate_file_refuses_what_its_episodes_cannot_show():
     # a ladder's own runs share the value bound's level among its rungs: 60 still shows it for 4
     assert sizing_warnings(relaxed, relaxed.gates, GATES, share=4) == []
     with pytest.raises(ConfigError, match="ladder.strict must be true or false"):
-        parse_gate_text(default_gate_text().replace("[ladder]\n", '[ladder]\nstrict = "yes"\n', 1))
+        parse_gate_text(default_gate_text().replace("strict = false", 'strict = "yes"', 1))

@@ -126,8 +126,8 @@ COMMANDS: dict[str, Command | Group] = {
             ),
             "plan": Command(
                 "ilgate.cli.gate_plan",
-                "Smallest episodes for which a policy of true success EXPECT shows a "
-                "Wilson lower bound >= TARGET.",
+                "Episodes from which a value bound (--target) or a change bound on success (--margin) "
+                "is shown.",
             ),
             "efficacy": Command(
                 "ilgate.cli.gates",

@@ -86,8 +86,7 @@ def plan_cmd(
     power: Annotated[float, typer.Option("--power", help="Chance the evaluation shows the bound.")] = 0.8,
     as_json: JsonOpt = False,
 ) -> None:
-    """Episodes from which a bound is shown with POWER: a value bound (--target/--expect) or a change
-    bound on success (--margin/--discordance)."""
+    """Episodes from which a value bound (--target) or a change bound on success (--margin) is shown."""
     if not 0.0 < power < 1.0:
         raise IlgateError(f"--power must be in (0, 1), got {power:g}")
     value = target is not None or expect is not None
