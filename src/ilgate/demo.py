@@ -21,7 +21,7 @@ from rich.console import Console
 from ilgate.fsio import loads_json
 from ilgate.gates.config import load_gate_file
 from ilgate.ladder.presets import DEFAULT_STAGES
-from ilgate.statistics import episodes_for
+from ilgate.statistics import VALUE_ALPHA, episodes_for
 
 ROOT = Path.cwd()
 DATA = ROOT / "demo-data"
@@ -40,11 +40,11 @@ PLAN = {
     "square": {"episodes": _env("SQUARE_EPISODES", 30), "stages": os.environ.get(
         "ILGATE_DEMO_SQUARE_STAGES", "bc"), "steps": _env("STEPS", 1000)},
 }
-# The simulation gate bounds the Wilson lower bound of success (success_rate.ci_low >= 0.5 in the
-# default gate file), so its episodes are sized to show it: the smallest n at which a policy of
-# true success EXPECT clears the bound with 80 % probability (statistics.episodes_for; 19 for
-# 0.8, the rate the demo's promoted Lift rung showed before, 8/10). Fewer, and a good
-# checkpoint is refused for want of evidence. Square's bc is not expected near the bound at
+# The simulation gate bounds the exact lower bound of success (success_rate.ci_low >= 0.5 in the
+# default gate file), so its episodes are sized to show it: the n from which a policy of true
+# success EXPECT clears the bound with 80 % probability (statistics.episodes_for), at the level a
+# ladder's own run has (alpha / its rungs). Fewer, and a good checkpoint is refused for want of
+# evidence. Square's bc is not expected near the bound at
 # demo size (FACTS: 0.10-0.22 for chunked at 4,000 steps), so it keeps a cheap count.
 EXPECT = float(os.environ.get("ILGATE_DEMO_EXPECT", 0.8))
 POWER = 0.8
@@ -67,7 +67,10 @@ def gate_episodes(gate_file: Path) -> int:
         return _env("GATE_EPISODES", 0)
     sim = load_gate_file(gate_file).gate("simulation")
     bounds = [t.lower for t in sim.thresholds if t.metric == "success_rate.ci_low" and t.lower is not None]
-    return episodes_for(max(bounds), EXPECT, POWER) if bounds else sim.options.episodes
+    # The ladder's own runs share the value bound's level among its rungs (ilgate.ladder.gain).
+    rungs = len(PLAN["lift"]["stages"].split(","))
+    return (episodes_for(max(bounds), EXPECT, POWER, alpha=VALUE_ALPHA / rungs) if bounds
+            else sim.options.episodes)
 
 
 def ilgate(*args: str, ok=(0,)) -> dict:

@@ -189,7 +189,7 @@ def bound_probability(n: int, expect: float, target: float, alpha: float = VALUE
 
 
 def episodes_for(target: float, expect: float, power: float = 0.8, limit: int = 20_000,
-                 cap: int | None = None) -> int:
+                 cap: int | None = None, alpha: float = VALUE_ALPHA) -> int:
     """The n from which P(exact lower bound >= target) stays >= power for every larger n up to
     ``cap`` (default: twice the first n that reaches it, at least 200), for true success ``expect``.
 
@@ -204,13 +204,14 @@ def episodes_for(target: float, expect: float, power: float = 0.8, limit: int = 
         raise ValueError(
             f"expect must exceed target to be demonstrable, got expect {expect} <= target {target}"
         )
-    first = next((n for n in range(1, limit + 1) if bound_probability(n, expect, target) >= power), None)
+    first = next((n for n in range(1, limit + 1) if bound_probability(n, expect, target, alpha) >= power),
+                 None)
     if first is None:
         raise ValueError(f"no n <= {limit} reaches power {power} (target {target}, expect {expect})")
     top = min(limit, cap if cap is not None else max(2 * first, 200))
     stays = top
     for n in range(top, first - 1, -1):  # down from the cap: the lowest n with no dip above it
-        if bound_probability(n, expect, target) < power:
+        if bound_probability(n, expect, target, alpha) < power:
             break
         stays = n
     return stays
