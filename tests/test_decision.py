@@ -123,7 +123,7 @@ def test_first_approval_only_where_the_gate_file_allows_it(ws):
      "ladder.allow_first_approval must be true or false, got 'yes'"),
     ("allow_first_approval = true", "allow_first_aproval = true",
      "unknown field 'ladder.allow_first_aproval' (known: name, allow_first_approval, allow_overrides, "
-     "attempts)"),
+     "attempts, strict)"),
     ('name = "test"', 'name = "a/b"', "ladder.name must be a non-empty string without '/', got 'a/b'"),
     *[('name = "test"', f'name = "test"\nattempts = {bad}',
        "ladder.attempts must be an integer from 1 to 20 (the recorded gate runs one checkpoint may have), "
