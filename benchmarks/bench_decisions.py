@@ -1,7 +1,7 @@
 """Decision accuracy of the default gate file's success bounds, from the shipped code (issue 22).
 
     .venv/bin/python benchmarks/bench_decisions.py [--runs 2000] [--seed 0] [--json OUT]
-    .venv/bin/python benchmarks/bench_decisions.py --empirical DIR   # + real checkpoints (see below)
+    .venv/bin/python benchmarks/bench_decisions.py --empirical DIR [--empirical-only]   # + real checkpoints
 
 Every verdict below is the shipped rule's: the simulation gate's ``summarise`` computes the
 metrics and ``ilgate.verdicts.evaluate`` judges the default gate file's own thresholds on them
@@ -213,6 +213,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=2000, help="simulated runs per sequential row")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--empirical", type=Path, default=None, help="folder of `gate run --json` outputs")
+    ap.add_argument("--empirical-only", action="store_true", help="skip the exact and simulated tables")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -225,6 +226,22 @@ def main() -> None:
         f"(one-sided alpha 5 %), {EPISODES} episodes per arm\n"
     )
 
+    if not args.empirical_only:
+        simulated(args, rng, value, change, out)
+
+    if args.empirical is not None:
+        out["empirical"] = empirical(args.empirical, value, change, Rules())
+    out["seconds"] = time.perf_counter() - t0
+    print(f"\n({out['seconds']:.0f} s)")
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1, sort_keys=True))
+
+
+def simulated(
+    args: argparse.Namespace, rng: np.random.Generator, value: Threshold, change: Threshold, out: dict
+) -> None:
+    """The exact and simulated tables (everything but the empirical check)."""
+    assert value.lower is not None and change.absolute is not None
     # 1. first approval, fixed design, exact; attempts
     print("## First approval (value bound only), fixed design — exact")
     print(
@@ -350,13 +367,6 @@ def main() -> None:
 
     out["bootstrap_coverage"] = bootstrap_coverage(rng, max(200, args.runs // 5))
 
-    if args.empirical is not None:
-        out["empirical"] = empirical(args.empirical, value, change, rules)
-    out["seconds"] = time.perf_counter() - t0
-    print(f"\n({out['seconds']:.0f} s)")
-    if args.json:
-        args.json.write_text(json.dumps(out, indent=1, sort_keys=True))
-
 
 def change_alone(
     n: int, cells: tuple[float, float, float, float], change_ok: dict[tuple[int, int], bool]
@@ -386,8 +396,10 @@ def bootstrap_coverage(rng: np.random.Generator, reps: int) -> list[dict]:
     mostly zero). 2,000 resamples here (the gates use 10,000; the quantile is the same estimator)."""
     from ilgate.statistics import paired_difference
 
-    print(f"\n## Continuous change bounds: coverage of the paired bootstrap's one-sided 95 % lower bound "
-          f"({reps} simulated evaluations each)")
+    print(
+        f"\n## Continuous change bounds: coverage of the paired bootstrap's one-sided 95 % lower bound "
+        f"({reps} simulated evaluations each)"
+    )
     print("| metric model | pairs | coverage (nominal 0.95) ± se |")
     print("|---|---|---|")
     rows = []
@@ -404,14 +416,20 @@ def bootstrap_coverage(rng: np.random.Generator, reps: int) -> list[dict]:
                 base = np.exp(-2.5 + shared + rng.normal(0, 0.3, n))
                 cand = base * 1.05 * np.exp(rng.normal(0, 0.1, n)) / np.exp(0.1**2 / 2)
                 true_gain = -(0.05 * np.exp(-2.5 + (0.5**2 + 0.3**2) / 2))  # E[base - cand] (lower is better)
-                d = paired_difference(cand, base, higher_is_better=False, samples=2000,
-                                      seed=int(rng.integers(1 << 31)))
+                d = paired_difference(
+                    cand, base, higher_is_better=False, samples=2000, seed=int(rng.integers(1 << 31))
+                )
             else:
                 busy = rng.random((2, n)) < 0.15  # an episode with contact trouble at all
                 counts = np.where(busy, rng.poisson(4.0, (2, n)), 0).astype(float)
                 true_gain = 0.0
-                d = paired_difference(counts[0], counts[1], higher_is_better=False, samples=2000,
-                                      seed=int(rng.integers(1 << 31)))
+                d = paired_difference(
+                    counts[0],
+                    counts[1],
+                    higher_is_better=False,
+                    samples=2000,
+                    seed=int(rng.integers(1 << 31)),
+                )
             hits += d.lower <= true_gain + 1e-12
         cov = hits / reps
         se = math.sqrt(cov * (1 - cov) / reps)
