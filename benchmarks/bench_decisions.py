@@ -18,9 +18,9 @@ at the default 60 episodes per arm, and the sequential design runs the shipped s
   bound is judged at alpha / m, and the decision refuses attempt m + 1, so the chance of a false
   promotion within the allowed attempts is 1 - (1 - P_m)^m; the previous rule (alpha undivided,
   unlimited attempts) is shown beside it at 5 tries.
-- **ladder** — 4 rungs of equal true success on shared seeds: first approval is now offered to
-  the lowest rung only (ilgate.ladder.gain), so the family-wise rate is one rung's; the previous
-  rule (any rung in turn) is simulated beside it.
+- **ladder** — 4 rungs of equal true success on shared seeds, first approval offered to each in
+  turn: each rung's own run is judged at alpha / 4 (ilgate.ladder.gain), so the family-wise rate
+  stays alpha; the previous rule (each at alpha) is simulated beside it.
 - **empirical** (``--empirical DIR``): real Lift checkpoints rolled out through ``ilgate gate run
   --only simulation`` in blocks of 100 held-out seeds (``DIR/out_<checkpoint>_b<k>.json``, the
   JSON ``gate run`` printed; the per-seed outcomes are read from each report's episodes
@@ -349,20 +349,23 @@ def simulated(
     out["sequential"] = seq
 
     # 4. the ladder's first approval
-    print("\n## First approval in a 4-rung ladder (equal true success, shared seeds, 60 episodes)")
-    print("| true success | lowest rung only (shipped) | any rung in turn (previous), simulated |")
+    print(f"\n## First approval in a 4-rung ladder (equal true success, shared seeds, {EPISODES} episodes)")
+    print(
+        "| true success | each rung at alpha / 4 (shipped), simulated | each rung at alpha (previous), simulated |"
+    )
     print("|---|---|---|")
     ladder = []
+    ok_split = value_pass_table(EPISODES, value, Rules(attempts=4))  # a ladder's own run: alpha / rungs
     for p in (0.45, 0.5):
-        single = float(binom.pmf(np.arange(EPISODES + 1), EPISODES, p)[ok60].sum())
-        hits = 0
+        hits_split = hits_full = 0
         for _ in range(args.runs):
             ease = rng.normal(0, 1, EPISODES)  # shared per-seed difficulty
-            logit = math.log(p / (1 - p)) * 1.25  # so that each rung's success stays ~p with the shared ease
-            rungs = [rng.random(EPISODES) < 1 / (1 + np.exp(-(logit + ease))) for _ in range(4)]
-            hits += any(ok60[int(r.sum())] for r in rungs)
-        ladder.append({"p": p, "shipped": single, "previous": hits / args.runs})
-        print(f"| {p:.2f} | {single:.4f} | {hits / args.runs:.4f} |")
+            logit = math.log(p / (1 - p)) * 1.25  # each rung's success stays ~p with the shared ease
+            ks = [int((rng.random(EPISODES) < 1 / (1 + np.exp(-(logit + ease)))).sum()) for _ in range(4)]
+            hits_split += any(ok_split[k] for k in ks)
+            hits_full += any(ok60[k] for k in ks)
+        ladder.append({"p": p, "shipped": hits_split / args.runs, "previous": hits_full / args.runs})
+        print(f"| {p:.2f} | {hits_split / args.runs:.4f} | {hits_full / args.runs:.4f} |")
     out["ladder"] = ladder
 
     out["bootstrap_coverage"] = bootstrap_coverage(rng, max(200, args.runs // 5))
