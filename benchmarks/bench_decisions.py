@@ -350,9 +350,8 @@ def simulated(
 
     # 4. the ladder's first approval
     print(f"\n## First approval in a 4-rung ladder (equal true success, shared seeds, {EPISODES} episodes)")
-    print(
-        "| true success | each rung at alpha / 4 (shipped), simulated | each rung at alpha (previous), simulated |"
-    )
+    print("| true success | each rung at alpha / 4 (shipped), simulated "
+          "| each rung at alpha (previous), simulated |")
     print("|---|---|---|")
     ladder = []
     ok_split = value_pass_table(EPISODES, value, Rules(attempts=4))  # a ladder's own run: alpha / rungs
