@@ -19,10 +19,13 @@ A threshold is one of two kinds:
 A change bound is a **paired test** on the matched units both arms ran (the same simulator
 seeds, the same test frames), never a comparison of two point estimates: with the gain
 signed so that higher is better (``candidate - baseline``, or ``baseline - candidate`` for
-``lower_is_better``) it passes when the one-sided 95 % lower bound of the paired gain
-(seeded paired bootstrap, :mod:`ilgate.statistics`; exact McNemar p beside it for binary
-outcomes) is at least the bound, signed the same way (``absolute = 0.005`` on an error reads
-"gain >= -0.005"). The gate hands the matched values over in ``GateResult.paired``; a change
+``lower_is_better``) it passes when the gain is shown to be at least the bound, signed the same
+way (``absolute = 0.005`` on an error reads "gain >= -0.005"), at one-sided alpha = 5 % divided by
+the attempts the gate file allows (:class:`Rules`): for success outcomes by an exact
+non-inferiority test at the margin (:mod:`ilgate.noninferiority`; anytime-valid betting,
+:mod:`ilgate.sequential`, when the gate ran sequentially), for other metrics by the seeded paired
+bootstrap's lower bound over the sorted pairs (:mod:`ilgate.statistics`). Reports from evaluator
+v1 are re-judged by v1's rule (the bootstrap everywhere, McNemar's p beside it). The gate hands the matched values over in ``GateResult.paired``; a change
 bound whose metric has none is a :class:`~ilgate.errors.ConfigError`, since no honest verdict
 exists. Everything the verdict rests on is recorded in :class:`ThresholdResult`, so
 ``gate check`` re-derives it from report.json alone.
