@@ -27,8 +27,9 @@ non-inferiority test at the margin (:mod:`ilgate.noninferiority`; anytime-valid 
 bootstrap's lower bound over the sorted pairs (:mod:`ilgate.statistics`). Reports from evaluator
 v1 are re-judged by v1's rule (the bootstrap everywhere, McNemar's p beside it). The gate hands
 the matched values over in ``GateResult.paired``; a change bound whose metric has none is a
-:class:`~ilgate.errors.ConfigError`, since no honest verdict exists. Everything the verdict rests on is recorded in :class:`ThresholdResult`, so
-``gate check`` re-derives it from report.json alone.
+:class:`~ilgate.errors.ConfigError`, since no honest verdict exists. Everything the verdict
+rests on is recorded in :class:`ThresholdResult`, so ``gate check`` re-derives it from
+report.json alone.
 
 A change bound with no baseline cannot be evaluated: its verdict is ``not_evaluated``, and a
 promotion without a baseline is a first approval (value bounds only), where the gate file allows
