@@ -1,7 +1,7 @@
 """Decision accuracy of the default gate file's success bounds, from the shipped code (issue 22).
 
     .venv/bin/python benchmarks/bench_decisions.py [--runs 2000] [--seed 0] [--json OUT]
-    .venv/bin/python benchmarks/bench_decisions.py --empirical DIR [--empirical-only]   # + real checkpoints
+    .venv/bin/python benchmarks/bench_decisions.py --empirical DIR --workspace WS [--empirical-only]
 
 Every verdict below is the shipped rule's: the simulation gate's ``summarise`` computes the
 metrics and ``ilgate.verdicts.evaluate`` judges the default gate file's own thresholds on them
@@ -214,6 +214,12 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--empirical", type=Path, default=None, help="folder of `gate run --json` outputs")
     ap.add_argument("--empirical-only", action="store_true", help="skip the exact and simulated tables")
+    ap.add_argument(
+        "--workspace",
+        type=Path,
+        default=Path("."),
+        help="the workspace the empirical reports' relative paths are in",
+    )
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -230,7 +236,7 @@ def main() -> None:
         simulated(args, rng, value, change, out)
 
     if args.empirical is not None:
-        out["empirical"] = empirical(args.empirical, value, change, Rules())
+        out["empirical"] = empirical(args.empirical, args.workspace, value, change, Rules())
     out["seconds"] = time.perf_counter() - t0
     print(f"\n({out['seconds']:.0f} s)")
     if args.json:
@@ -350,8 +356,10 @@ def simulated(
 
     # 4. the ladder's first approval
     print(f"\n## First approval in a 4-rung ladder (equal true success, shared seeds, {EPISODES} episodes)")
-    print("| true success | each rung at alpha / 4 (shipped), simulated "
-          "| each rung at alpha (previous), simulated |")
+    print(
+        "| true success | each rung at alpha / 4 (shipped), simulated "
+        "| each rung at alpha (previous), simulated |"
+    )
     print("|---|---|---|")
     ladder = []
     ok_split = value_pass_table(EPISODES, value, Rules(attempts=4))  # a ladder's own run: alpha / rungs
@@ -441,7 +449,7 @@ def bootstrap_coverage(rng: np.random.Generator, reps: int) -> list[dict]:
 
 
 # ---- empirical --------------------------------------------------------------------------------
-def _outcomes(folder: Path) -> dict[str, list[tuple[int, bool]]]:
+def _outcomes(folder: Path, workspace: Path) -> dict[str, list[tuple[int, bool]]]:
     """checkpoint -> [(seed, success)] in seed order, from the reports the JSON outputs name."""
     found: dict[str, list[tuple[int, bool]]] = {}
     for out in sorted(folder.glob("out_*_b*.json")):
@@ -451,7 +459,7 @@ def _outcomes(folder: Path) -> dict[str, list[tuple[int, bool]]]:
         ckpt = out.name[len("out_") :].rsplit("_b", 1)[0]
         report = Path(json.loads(text)["report_path"])
         if not report.is_absolute():
-            report = Path(json.loads(text).get("workspace", "")) / report
+            report = workspace / report
         rows = json.loads((report.parent / "artifacts" / "simulation" / "episodes.json").read_text())[
             "candidate"
         ]
@@ -459,7 +467,7 @@ def _outcomes(folder: Path) -> dict[str, list[tuple[int, bool]]]:
     return {k: sorted(v) for k, v in found.items()}
 
 
-def empirical(folder: Path, value: Threshold, change: Threshold, rules: Rules) -> dict:
+def empirical(folder: Path, workspace: Path, value: Threshold, change: Threshold, rules: Rules) -> dict:
     print("\n## Empirical: real Lift checkpoints, first approval (ground truth from the first 300 seeds)")
     print(
         "| checkpoint | ground truth (300 seeds) | right verdict | fixed 60: sets, agree "
@@ -470,7 +478,7 @@ def empirical(folder: Path, value: Threshold, change: Threshold, rules: Rules) -
     table = {}
     from ilgate.statistics import wilson  # the interval the ground truth is stated with
 
-    for ckpt, rows in _outcomes(folder).items():
+    for ckpt, rows in _outcomes(folder, workspace).items():
         if len(rows) < 300 + 60:
             continue
         truth, rest = [s for _, s in rows[:300]], [s for _, s in rows[300:]]
