@@ -400,18 +400,25 @@ def change_alone(
 
 # ---- continuous change bounds: the bootstrap's coverage -------------------------------------------
 def bootstrap_coverage(rng: np.random.Generator, reps: int) -> list[dict]:
-    """How often the shipped paired bootstrap's one-sided 95 % lower bound is below the true mean
-    gain, at the sizes the default gate file uses it: 200 test frames (offline's action_l1 and
-    endpoint error: skewed, correlated per frame) and 60 episodes (contact-force events: counts,
-    mostly zero). 2,000 resamples here (the gates use 10,000; the quantile is the same estimator)."""
+    """How often the paired bootstrap's one-sided lower bound is below the true mean gain, at the
+    sizes the default gate file uses it: 200 test frames (offline's action_l1 and endpoint error:
+    skewed, correlated per frame) and 20-60 episodes (contact-force events: counts, mostly zero).
+    At a nominal 95 % (the previous rule) and at the nominal 97.5 % the shipped rule computes for a
+    stated alpha of 5 % (ilgate.verdicts.BOOTSTRAP_SHARE). 2,000 resamples here (the gates use
+    10,000; the quantile is the same estimator); the same draws for both levels."""
     from ilgate.statistics import paired_difference
+    from ilgate.verdicts import BOOTSTRAP_SHARE
 
+    shipped = 1 - 0.05 * BOOTSTRAP_SHARE
     print(
-        f"\n## Continuous change bounds: coverage of the paired bootstrap's one-sided 95 % lower bound "
-        f"({reps} simulated evaluations each)"
+        f"\n## Continuous change bounds: the paired bootstrap's level ({reps} simulated evaluations each; "
+        f"stated alpha 0.05)"
     )
-    print("| metric model | pairs | coverage (nominal 0.95) ± se |")
-    print("|---|---|---|")
+    print(
+        f"| metric model | pairs | level at nominal 0.05 (previous) | level at nominal {1 - shipped:.3g} "
+        "(shipped) |"
+    )
+    print("|---|---|---|---|")
     rows = []
     cases = {
         "frame errors: lognormal, candidate 5 % worse, correlated per frame": 200,
@@ -419,32 +426,36 @@ def bootstrap_coverage(rng: np.random.Generator, reps: int) -> list[dict]:
         "contact events per episode: zero-inflated Poisson, equal arms (20 episodes)": 20,
     }
     for name, n in cases.items():
-        hits = 0
+        misses = {0.95: 0, shipped: 0}
         for _ in range(reps):
             if name.startswith("frame"):
                 shared = rng.normal(0, 0.5, n)
                 base = np.exp(-2.5 + shared + rng.normal(0, 0.3, n))
                 cand = base * 1.05 * np.exp(rng.normal(0, 0.1, n)) / np.exp(0.1**2 / 2)
-                true_gain = -(0.05 * np.exp(-2.5 + (0.5**2 + 0.3**2) / 2))  # E[base - cand] (lower is better)
-                d = paired_difference(
-                    cand, base, higher_is_better=False, samples=2000, seed=int(rng.integers(1 << 31))
-                )
+                true_gain = -(0.05 * np.exp(-2.5 + (0.5**2 + 0.3**2) / 2))  # E[base - cand], lower is better
+                pair = (cand, base)
             else:
                 busy = rng.random((2, n)) < 0.15  # an episode with contact trouble at all
                 counts = np.where(busy, rng.poisson(4.0, (2, n)), 0).astype(float)
                 true_gain = 0.0
+                pair = (counts[0], counts[1])
+            seed = int(rng.integers(1 << 31))
+            for level in misses:
                 d = paired_difference(
-                    counts[0],
-                    counts[1],
-                    higher_is_better=False,
-                    samples=2000,
-                    seed=int(rng.integers(1 << 31)),
+                    *pair, higher_is_better=False, samples=2000, seed=seed, confidence=level
                 )
-            hits += d.lower <= true_gain + 1e-12
-        cov = hits / reps
-        se = math.sqrt(cov * (1 - cov) / reps)
-        rows.append({"case": name, "pairs": n, "coverage": cov, "se": se})
-        print(f"| {name} | {n} | {cov:.3f} ± {se:.3f} |")
+                misses[level] += d.lower > true_gain + 1e-12
+        prev, ship = misses[0.95] / reps, misses[shipped] / reps
+        rows.append(
+            {
+                "case": name,
+                "pairs": n,
+                "level_previous": prev,
+                "level_shipped": ship,
+                "se": math.sqrt(max(ship * (1 - ship), 1e-12) / reps),
+            }
+        )
+        print(f"| {name} | {n} | {prev:.3f} | {ship:.3f} ± {rows[-1]['se']:.3f} |")
     return rows
 
 

@@ -177,8 +177,9 @@ def test_continuous_bounds_do_not_depend_on_order_either():
         results.add((r.verdict, r.gain_lower, r.p_value))
     assert len(results) == 1
     (verdict, lower, p), = results
-    # the bootstrap p-value of "the gain is below the margin" agrees with the bound it sits beside
-    assert p is not None and (verdict == Verdict.PASS) == (lower >= -0.005) == (p <= 0.05)
+    # the bootstrap p-value of "the gain is below the margin" agrees with the bound it sits beside (the
+    # bound is computed at a nominal alpha / 2: verdicts.BOOTSTRAP_SHARE)
+    assert p is not None and (verdict == Verdict.PASS) == (lower >= -0.005) == (p <= 0.025)
 
 
 def test_attempts_divide_the_level():

@@ -330,6 +330,10 @@ def _binary_verdict(t: Threshold, common: dict, v: float, b: float | None, paire
 
 
 _TOLERANCE = 1e-12  # a bootstrap mean of identical differences may miss them by an ulp
+# The percentile bootstrap under-covers at the sizes the gates use (benchmarks/bench_decisions.py:
+# a nominal one-sided 95 % bound covered 0.912-0.938 at 20-200 pairs), so a continuous change bound
+# of stated level alpha is computed at a nominal alpha / 2, which brings its measured level under alpha.
+BOOTSTRAP_SHARE = 0.5
 
 
 def _paired_verdict(t: Threshold, common: dict, v: float, b: float | None,
@@ -345,7 +349,8 @@ def _paired_verdict(t: Threshold, common: dict, v: float, b: float | None,
             rel_margin = t.relative if higher else -t.relative
     d = paired_difference(paired.candidate, paired.baseline, higher_is_better=higher,
                           binary=paired.binary, relative=t.relative is not None,
-                          confidence=1 - rules.level, ordered=not rules.legacy, margin=margin,
+                          confidence=1 - rules.level * (1.0 if rules.legacy else BOOTSTRAP_SHARE),
+                          ordered=not rules.legacy, margin=margin,
                           relative_margin=rel_margin)
     gain, lower = d.mean * scale, d.lower * scale
     checks, required, rel_required, why = [], None, None, []
