@@ -84,11 +84,11 @@ class StoppingRule:
         need = 1
         for t in self.value_bounds:
             assert t.lower is not None
+            if t.lower >= 1.0:
+                return 10**9  # no run of successes clears it
             n = 1
             while sequential.mixture_interval(n, n, self.value_alpha)[0] < t.lower:
-                n += 1
-                if n > 100_000:
-                    break
+                n = n + 1 if n < 64 else n * 2  # past 64, a doubling bound is enough for the check
             need = max(need, n)
         return need
 
