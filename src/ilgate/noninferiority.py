@@ -38,6 +38,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from ilgate.statistics import bisect
+
 GRID = 501  # nuisance values the supremum is taken over (endpoints included)
 EXACT_LIMIT = 300  # pairs above which the normal approximation is used (it is accurate there)
 ALPHA = 0.05  # one-sided level of a change bound
@@ -172,13 +174,8 @@ def lower_bound(b: int, c: int, n: int, alpha: float = ALPHA, tol: float = 1e-5)
     lo, hi = -1.0, (b - c) / n
     if p_value(b, c, n, lo + tol) > alpha:
         return -1.0
-    while hi - lo > tol:  # p grows with delta0: the set of rejected delta0 is (-1, bound)
-        mid = (lo + hi) / 2
-        if p_value(b, c, n, mid) <= alpha:
-            lo = mid
-        else:
-            hi = mid
-    return lo
+    # p grows with delta0: the set of rejected delta0 is (-1, bound)
+    return bisect(lambda delta0: p_value(b, c, n, delta0) <= alpha, lo, hi, tol)[0]
 
 
 def test(b: int, c: int, n: int, delta0: float, alpha: float = ALPHA) -> NonInferiority:
@@ -217,14 +214,7 @@ def tango_interval(
 
     def root(target: float, lo: float, hi: float) -> float:
         # tango_statistic falls as delta0 rises; find where it crosses ``target``.
-        for _ in range(200):
-            mid = (lo + hi) / 2
-            if float(tango_statistic(b, c, n, mid)) > target:
-                lo = mid
-            else:
-                hi = mid
-            if hi - lo < tol:
-                break
+        lo, hi = bisect(lambda delta0: float(tango_statistic(b, c, n, delta0)) > target, lo, hi, tol)
         return (lo + hi) / 2
 
     low = -1.0 if float(tango_statistic(b, c, n, -1.0 + tol)) <= z else root(z, -1.0 + tol, d)

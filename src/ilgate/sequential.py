@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ilgate.statistics import bisect
+
 PRIOR = (1.0, 1.0)  # Beta(a, b) mixture of the success-rate bound: uniform
 BET_CAP = 0.75  # fraction of the largest safe bet (c in [0, 1)): keeps wealth away from zero
 _TOL = 1e-10
@@ -51,16 +53,9 @@ def _log_mixture(k: int, n: int, p: float) -> float:
 def _solve(k: int, n: int, alpha: float, lo: float, hi: float, rising: bool) -> float:
     """Where log K_n(p) crosses log(1/alpha) in [lo, hi] (bisection)."""
     level = math.log(1.0 / alpha)
-    for _ in range(100):
-        mid = (lo + hi) / 2
-        over = _log_mixture(k, n, mid) >= level  # mid is outside the sequence
-        # Below the estimate K falls as p rises; above it K rises with p.
-        if over != rising:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo < _TOL:
-            break
+    # mid is outside the sequence when K_n(mid) >= 1 / alpha. Below the estimate K falls as p
+    # rises; above it K rises with p.
+    lo, hi = bisect(lambda p: (_log_mixture(k, n, p) >= level) != rising, lo, hi, _TOL)
     return (lo + hi) / 2
 
 
@@ -196,10 +191,4 @@ def betting_lower_bound(
     lo, hi = -1.0 + tol, float(np.mean(np.asarray(candidate, float) - np.asarray(baseline, float)))
     if hi <= lo or not betting_test(candidate, baseline, lo, alpha).passed:
         return -1.0
-    while hi - lo > tol:
-        mid = (lo + hi) / 2
-        if betting_test(candidate, baseline, mid, alpha).passed:
-            lo = mid
-        else:
-            hi = mid
-    return lo
+    return bisect(lambda delta0: betting_test(candidate, baseline, delta0, alpha).passed, lo, hi, tol)[0]

@@ -25,7 +25,7 @@ loaded machine) to start.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -157,6 +157,20 @@ def paired_difference(candidate: Sequence[float], baseline: Sequence[float], *,
                                     if binary and margin is None and relative_margin is None else ""),
                             p_value=p, sd=float(diff.std(ddof=1)) if diff.size > 1 else 0.0,
                             relative_mean=rel_mean, relative_lower=rel_lower)
+
+
+def bisect(holds: Callable[[float], bool], lo: float, hi: float, tol: float) -> tuple[float, float]:
+    """[lo, hi] narrowed to width <= tol around where ``holds`` turns from true (at lo) to false
+    (at hi): the one bisection every bound inverted from a test uses (the caller picks an end)."""
+    for _ in range(400):  # 400 halvings narrow any finite interval below any tolerance
+        if hi - lo <= tol:
+            break
+        mid = (lo + hi) / 2
+        if holds(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo, hi
 
 
 def normal_quantile(q: float) -> float:
