@@ -52,13 +52,22 @@ def collect(
             "(absolute Panda joint targets in rad + gripper).",
         ),
     ] = "osc_pose",
+    cameras: Annotated[
+        str | None,
+        typer.Option(
+            "--cameras",
+            metavar="NAME[:HxW],…",
+            help="Render these cameras each control tick and store them as video features "
+            "(robosuite names, e.g. agentview:84x84,robot0_eye_in_hand; default size 84x84).",
+        ),
+    ] = None,
     workers: WorkersOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Collect scripted expert episodes (operators, calibration epochs, scenes cycle)."""
     summary = run(task, episodes, seed, out, progress=show_progress(), operators=_names(operators),
                   epochs=_names(epochs), scenes=_names(scenes), noise=noise, parallel=parallel_from(workers),
-                  controller=controller)
+                  controller=controller, cameras=cameras)
     ops = ", ".join(f"{op} {v['successes']}/{v['episodes']}" for op, v in summary["per_operator"].items())
     text = (
         f"Collected {summary['episodes']} {task} episodes ({summary['frames']} frames, "
@@ -67,6 +76,8 @@ def collect(
         f"success {summary['successes']}/{summary['episodes']} ({ops}); "
         f"{summary['wall_s']:.1f} s, {summary['frames_per_s']:.0f} frames/s"
         + (f"; DART noise σ {summary['noise']:g}" if summary["noise"] else "")
+        + "".join(f"\ncamera {c['name']} {c['height']}x{c['width']} ({c['encoding'].get('codec', '?')})"
+                  for c in summary["cameras"])
     )
     emit(as_json, summary, text)
 

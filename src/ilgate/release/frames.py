@@ -21,7 +21,7 @@ test frame.
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -29,9 +29,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ilgate.errors import DatasetError
+from ilgate.release import video
 
 EPISODE_INDEX = "episode_index"
 FRAME_INDEX = "frame_index"
+TIMESTAMP = "timestamp"
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,8 @@ class EpisodeArrays:
     starts: np.ndarray  # (E,) int64, first row of each episode
     lengths: np.ndarray  # (E,) int64
     episode_index: np.ndarray  # (E,) int64, the release's episode indices, ascending
+    # camera feature -> (N, H, W, 3) uint8 frames, decoded from the release's videos, row-aligned
+    images: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.lengths.sum())
@@ -60,11 +64,14 @@ class EpisodeArrays:
             )
         lo = int(self.starts[hit[0]])
         hi = lo + int(self.lengths[hit[0]])
-        return {name: arr[lo:hi] for name, arr in self.columns.items()}
+        return {name: arr[lo:hi] for name, arr in (*self.columns.items(), *self.images.items())}
 
 
 def read_frames(root: Path, columns: Sequence[str], episodes: Iterable[int]) -> EpisodeArrays:
-    """The listed episodes' ``columns`` from the LeRobotDataset tree at ``root``, validated."""
+    """The listed episodes' ``columns`` from the LeRobotDataset tree at ``root``, validated.
+
+    A column that is a camera (a video feature of ``meta/info.json``) is decoded by
+    :mod:`ilgate.release.video` into :attr:`EpisodeArrays.images`, one frame per parquet row."""
     root = Path(root)
     wanted = sorted({int(e) for e in episodes})
     if not wanted:
@@ -72,7 +79,20 @@ def read_frames(root: Path, columns: Sequence[str], episodes: Iterable[int]) -> 
     files = sorted((root / "data").rglob("*.parquet"))
     if not files:
         raise DatasetError(f"{root}: no parquet files under data/")
-    columns = list(columns)
+    columns = list(dict.fromkeys(columns))
+    cameras: list[str] = []
+    if any(c.startswith("observation.images") for c in columns) or (root / "videos").is_dir():
+        meta = video.info(root)
+        cameras = [c for c in columns if c in video.video_keys(root, meta)]
+    if cameras:
+        columns = [c for c in columns if c not in cameras]
+        arrays = read_frames(root, [*columns, TIMESTAMP], wanted)
+        times = [arrays.episode(int(e))[TIMESTAMP][:, 0] for e in arrays.episode_index]
+        eps = arrays.episode_index.tolist()
+        images = {key: np.concatenate(video.read_images(root, key, eps, times, meta)) for key in cameras}
+        cols = {k: v for k, v in arrays.columns.items() if k in columns}
+        return EpisodeArrays(columns=cols, starts=arrays.starts, lengths=arrays.lengths,
+                             episode_index=arrays.episode_index, images=images)
     ep_parts, frame_parts = [], []
     col_parts: dict[str, list[np.ndarray]] = {name: [] for name in columns}
     for f in files:

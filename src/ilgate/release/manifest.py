@@ -45,6 +45,18 @@ class SafetyCard(Frozen):
     contact_force_limit: float = Field(description="N; a contact above this counts as a safety event")
 
 
+class CameraCard(Frozen):
+    """One camera stream of a task: what the policy sees, at which size (issue 23)."""
+
+    name: str = Field(description="the simulator's (or rig's) camera name, e.g. robosuite's 'agentview'")
+    key: str = Field(description="the dataset feature, observation.images.<name>")
+    height: int = Field(gt=0, description="pixels")
+    width: int = Field(gt=0, description="pixels")
+    sees: str = Field("", description="what the camera looks at, in words")
+    encoding: dict[str, str] = Field(
+        default_factory=dict, description="how the frames are stored: codec, pixel format, container")
+
+
 class TaskCard(Frozen):
     """What the actions mean and how the data was produced (004 §5.1 step 1)."""
 
@@ -82,15 +94,24 @@ class TaskCard(Frozen):
     safety: SafetyCard | None = Field(None, description="projection limits (None when unknown)")
     robot_card: RobotCard | None = Field(
         None, description="what the action numbers mean (ilgate.release.robot; None: not given)")
+    cameras: list[CameraCard] = Field(
+        default_factory=list, description="camera streams recorded beside the state (empty: none)")
 
     @model_serializer(mode="wrap")
     def _without_absent_card(self, handler: SerializerFunctionWrapHandler, info: SerializationInfo):
-        # A card that was never given is not written, so releases frozen before cards existed keep
-        # their content, and so their ids.
+        # A card that was never given is not written (nor an empty camera list), so releases
+        # frozen before cards and cameras existed keep their content, and so their ids.
         out = handler(self)
-        if isinstance(out, dict) and out.get("robot_card", 0) is None:
-            out.pop("robot_card")
+        if isinstance(out, dict):
+            if out.get("robot_card", 0) is None:
+                out.pop("robot_card")
+            if out.get("cameras", 0) == []:
+                out.pop("cameras")
         return out
+
+    def camera(self, key: str) -> CameraCard | None:
+        """The card of the camera feeding feature ``key`` (None: not a camera of this task)."""
+        return next((c for c in self.cameras if c.key == key), None)
 
     @field_validator("fps")
     @classmethod

@@ -10,4 +10,12 @@ envs        SimEnv / make_env / apply_bias, shared by the collector and the gate
 experts     the scripted expert of each task (made through Task.make_expert)
 collect     episodes -> LeRobotDataset v3 + meta/ilgate.json
 expert_check  success of each operator over seeds (python -m ilgate.sim.expert_check)
+cameras     camera specs (--cameras NAME[:HxW]) and the offscreen renderer
 """
+
+import os as _os
+
+# MuJoCo picks its GL backend when it is first imported: offscreen EGL (no display needed; Mesa's
+# software renderer where there is no GPU) unless the user chose one. Set before any submodule
+# imports mujoco.
+_os.environ.setdefault("MUJOCO_GL", "egl")

@@ -35,6 +35,7 @@ import numpy as np
 
 from ilgate.errors import UsageError
 from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs
+from ilgate.sim.cameras import IMAGE_PREFIX, CameraSpec, camera_cards, check_names, parse_cameras
 from ilgate.sim.controllers import get_controller
 from ilgate.sim.envs import SimEnv, apply_bias, make_env, task_card
 from ilgate.sim.tasks import (
@@ -104,7 +105,9 @@ def assignment(task: Task, index: int, plan: Plan | None = None) -> dict[str, st
 
 def demo_frame(observed: dict, label, result, phase_index: int, noise: float, source: str = "demo") -> dict:
     """One dataset frame: what was observed, the clean label, what was sent, and its provenance."""
+    images = {k: v for k, v in observed.items() if k.startswith(IMAGE_PREFIX)}  # (H, W, 3) uint8 each
     return {
+        **images,
         STATE_KEY: observed[STATE_KEY],  # (21,)
         ENV_STATE_KEY: observed[ENV_STATE_KEY],  # (12 + task extras,)
         ACTION_KEY: np.asarray(label, dtype=np.float32),  # (A,) the expert's proposal: the label
@@ -154,9 +157,10 @@ def _progress(enabled: bool):
 def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: bool = True, *,
             operators: Sequence[str] | None = None, epochs: Sequence[str] | None = None,
             scenes: Sequence[str] | None = None, noise: float = 0.0, parallel: Parallel = SERIAL,
-            controller: str | None = None) -> dict:
+            controller: str | None = None, cameras: str | Sequence[CameraSpec] | None = None) -> dict:
     """Collect `episodes` scripted episodes of `task` (seeds seed, seed+1, …) into `out`, in
-    `controller`'s action space (default osc_pose).
+    `controller`'s action space (default osc_pose), rendering ``cameras`` (``NAME[:HxW],…``)
+    each control tick as video features.
 
     parallel: the episodes run on workers (each with its own environment) and are written in
     episode order here, so the dataset is the same bytes on any worker count."""
@@ -169,9 +173,19 @@ def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: boo
     if not (noise >= 0 and np.isfinite(noise)):
         raise UsageError(f"--noise must be a non-negative σ (normalised action units), got {noise}")
     ctrl = get_controller(controller)
+    cams = parse_cameras(cameras) if cameras is None or isinstance(cameras, str) else list(cameras)
     out = Path(out).absolute()
     check_out(out)
     card = task_card(task, ctrl)
+    if cams:
+        card = card.model_copy(update={"cameras": camera_cards(cams)})
+        # A camera the scene lacks is refused before any worker starts or anything is written. The
+        # probe draws nothing: a GL context made here would be inherited, broken, by forked workers.
+        probe = make_env(task, seed, horizon=task.horizon, controller=ctrl)
+        try:
+            check_names(probe.raw.sim.model._model, cams)
+        finally:
+            probe.close()
     t0 = time.perf_counter()
 
     def episode(i: int, local: WorkerLocal) -> tuple[list[dict], dict]:
@@ -179,9 +193,9 @@ def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: boo
         in episode order by the caller, so the dataset is the same bytes on any worker count)."""
         groups = plan.groups(task, i)
         ep_seed = seed + i
-        env = local.get(("collect", task.name, groups["scene"], ctrl.name),
+        env = local.get(("collect", task.name, groups["scene"], ctrl.name, tuple(cams)),
                         lambda: make_env(task, ep_seed, scene=groups["scene"], horizon=task.horizon,
-                                         controller=ctrl))
+                                         controller=ctrl, cameras=cams))
         expert = task.make_expert(groups["operator"])
         recorded: list[dict] = []
         facts = run_episode(env, expert, groups["calibration_epoch"], ep_seed, recorded.append, noise=noise)
@@ -205,11 +219,13 @@ def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: boo
         ok = sum(s for _, s in per_op.values())
         bar.update(job, status=f"success {ok}/{episodes}")
         writer.commit(sidecar_eps)
+        card = writer.card
     wall = time.perf_counter() - t0
     successes = sum(s for _, s in per_op.values())
     return {
         "task": task.name,
         "controller": ctrl.name,
+        "cameras": [c.model_dump(mode="json") for c in card.cameras],
         "out": str(out),
         "episodes": episodes,
         "frames": frames,

@@ -12,14 +12,16 @@ import contextlib
 import logging
 import os
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from ilgate.errors import UsageError
-from ilgate.release.manifest import TaskCard
+from ilgate.release.manifest import CameraCard, TaskCard
 from ilgate.sim import tasks
+from ilgate.sim.cameras import CameraRenderer, CameraSpec, camera_cards, specs_of
 from ilgate.sim.controllers import Controller, get_controller
 from ilgate.sim.tasks import SCENES, Task
 
@@ -87,14 +89,17 @@ class SimEnv:
     ``reset(seed)`` fixes the placement."""
 
     def __init__(self, task: str | Task, seed: int, *, scene: str = "default", horizon: int | None = None,
-                 controller: str | Controller | None = None):
+                 controller: str | Controller | None = None, cameras: Sequence[CameraSpec | CameraCard] = ()):
         self.task: Task = tasks.get_task(task) if isinstance(task, str) else task
         if scene not in SCENES:
             raise UsageError(f"unknown scene {scene!r}; choose one of {', '.join(SCENES)}")
         self.controller = controller_of(controller)
         self.scene, self.seed = scene, int(seed)
         self.horizon = int(horizon or self.task.horizon)
+        self.cameras = [c if isinstance(c, CameraSpec) else specs_of([c])[0] for c in cameras]
         self.task_card: TaskCard = task_card(self.task, self.controller)
+        if self.cameras:
+            self.task_card = self.task_card.model_copy(update={"cameras": camera_cards(self.cameras)})
         config = self.controller.robosuite_config()
         self.raw = _suite().make(
             self.task.env_name, robots="Panda", has_renderer=False, has_offscreen_renderer=False,
@@ -108,6 +113,8 @@ class SimEnv:
         )
         self.task.sampler.shift(self.raw.placement_initializer, SCENES[scene])
         self._model, self._data = self.raw.sim.model._model, self.raw.sim.data._data
+        # Frames are drawn once per control tick, after the physics, for the cameras asked for only.
+        self._renderer = CameraRenderer(self._model, self.cameras) if self.cameras else None
         self._robot = self.raw.robots[0]
         self._eef_site = self._robot.eef_site_id["right"]
         self._joint_qpos = np.asarray(self._robot._ref_joint_pos_indexes)
@@ -157,7 +164,7 @@ class SimEnv:
             raw_obs, *_ = self.raw.step(hold)
         self._in_force = hold
         self.t = 0
-        self._obs = self.task.features(raw_obs, self.eef_vel())
+        self._obs = self._observe(raw_obs)
         self.init_bin = self.task.sampler.bin_of(self.object_pos()[:2])
         return self._obs
 
@@ -168,11 +175,17 @@ class SimEnv:
         self._force_max, self._substep = 0.0, 0
         raw_obs, *_ = self.raw.step(sent.astype(np.float64))
         self.t += 1
-        self._obs = self.task.features(raw_obs, self.eef_vel())
+        self._obs = self._observe(raw_obs)
         success = self.success()
         return StepResult(obs=self._obs, sent_action=sent, projection_active=active,
                           contact_force=float(self._force_max), success=success,
                           done=success or self.t >= self.horizon)
+
+    def _observe(self, raw_obs) -> dict[str, np.ndarray]:
+        obs = self.task.features(raw_obs, self.eef_vel())
+        if self._renderer is not None:
+            obs.update(self._renderer.render(self._data))  # observation.images.<name>: (H, W, 3) uint8
+        return obs
 
     def from_task_space(self, osc: np.ndarray) -> np.ndarray:
         """A task-space decision (a normalised OSC_POSE proposal) as this controller's action."""
@@ -193,6 +206,9 @@ class SimEnv:
     def close(self) -> None:
         """Drop the simulator. Not robosuite's close(): it forces a full gc.collect(), which
         with torch and lerobot loaded costs ~0.5 s a call here; the references go either way."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
         if self.raw is not None:
             self.raw._update_observables = None  # break the hook's cycle back to self
             self.raw = self._model = self._data = self._obs = self._object = None
@@ -275,5 +291,6 @@ class SimEnv:
 
 
 def make_env(task: str | Task, seed: int, *, scene: str = "default", horizon: int | None = None,
-             controller: str | Controller | None = None) -> SimEnv:
-    return SimEnv(task, seed, scene=scene, horizon=horizon, controller=controller)
+             controller: str | Controller | None = None,
+             cameras: Sequence[CameraSpec | CameraCard] = ()) -> SimEnv:
+    return SimEnv(task, seed, scene=scene, horizon=horizon, controller=controller, cameras=cameras)

@@ -38,7 +38,12 @@ def features(card: TaskCard) -> dict[str, dict]:
     """lerobot feature spec; `names` carry the documented component order."""
     layout = card.observation_layout
     vec = lambda names: {"dtype": "float32", "shape": (len(names),), "names": list(names)}  # noqa: E731
+    # Cameras as lerobot video features: frames are encoded to one MP4 per camera and file by
+    # lerobot's own writer (its default codec, recorded in the task card after the write).
+    hwc = ["height", "width", "channels"]
+    cams = {c.key: {"dtype": "video", "shape": (c.height, c.width, 3), "names": hwc} for c in card.cameras}
     return {
+        **cams,
         STATE_KEY: vec(layout[STATE_KEY]),
         ENV_STATE_KEY: vec(layout[ENV_STATE_KEY]),
         ACTION_KEY: vec(card.action_names),  # the expert's clean label
@@ -62,7 +67,8 @@ def _skip_image_embedding(feature_spec: dict):
     features it is the identity, so skip it; everything else of the writer runs unchanged."""
     from lerobot.datasets import dataset_writer
 
-    if any(ft["dtype"] in ("image", "video") for ft in feature_spec.values()):
+    # Video features are encoded from the images lerobot keeps on disk, not embedded in the parquet.
+    if any(ft["dtype"] == "image" for ft in feature_spec.values()):
         yield
         return
     original = dataset_writer.embed_images
@@ -71,6 +77,16 @@ def _skip_image_embedding(feature_spec: dict):
         yield
     finally:
         dataset_writer.embed_images = original
+
+
+def quiet_encoder() -> None:
+    """The video encoder's own chatter off the user's terminal: SVT-AV1 prints its banner and
+    settings on stderr for every episode (``SVT_LOG`` 1 keeps its errors), and libav logs the mp4
+    muxer's passes; errors still raise through PyAV."""
+    os.environ.setdefault("SVT_LOG", "1")
+    import av
+
+    av.logging.set_level(av.logging.ERROR)
 
 
 def canonical_metadata(root: Path) -> None:
@@ -82,6 +98,21 @@ def canonical_metadata(root: Path) -> None:
         except json.JSONDecodeError as exc:
             raise DatasetError(f"{path}: lerobot wrote stats that are not JSON: {exc}") from exc
         atomic_write_json(path, stats)
+
+
+def with_encoding(card: TaskCard, root: Path) -> TaskCard:
+    """``card`` with each camera's storage (codec, pixel format, container) read back from the
+    ``meta/info.json`` lerobot wrote, so the card says how the frames were encoded."""
+    if not card.cameras:
+        return card
+    info = loads_json((Path(root) / "meta/info.json").read_bytes())
+    cams = []
+    for cam in card.cameras:
+        meta = (info.get("features", {}).get(cam.key, {}) or {}).get("info", {}) or {}
+        enc = {k.removeprefix("video."): str(v) for k, v in meta.items()
+               if k in ("video.codec", "video.pix_fmt", "video.fps", "video.is_depth_map")}
+        cams.append(cam.model_copy(update={"encoding": {**cam.encoding, **enc, "container": "mp4"}}))
+    return card.model_copy(update={"cameras": cams})
 
 
 class DatasetWriter:
@@ -102,12 +133,16 @@ class DatasetWriter:
     def __enter__(self) -> DatasetWriter:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset  # heavy import, only when writing
 
+        if self.card.cameras:
+            quiet_encoder()
+
         try:
             if self.staging.exists():
                 shutil.rmtree(self.staging)
             make_dirs(self.out.parent)
             self._ds = LeRobotDataset.create(repo_id=self.repo_id, root=self.staging, fps=self.card.fps,
-                                             features=self.spec, robot_type=self.robot_type, use_videos=False)
+                                             features=self.spec, robot_type=self.robot_type,
+                                             use_videos=bool(self.card.cameras))
             self._stack.enter_context(_skip_image_embedding(self.spec))
         except OSError as exc:  # no folder can be made there: a name too long, /proc, no permission
             shutil.rmtree(self.staging, ignore_errors=True)
@@ -119,6 +154,9 @@ class DatasetWriter:
         return self
 
     def add(self, frame: dict[str, Any]) -> None:
+        missing = [c.key for c in self.card.cameras if c.key not in frame]
+        if missing:
+            raise DatasetError(f"a frame for {self.out} lacks the camera image(s) {', '.join(missing)}")
         self._ds.add_frame({**frame, "task": self.instruction})
 
     def end_episode(self) -> None:
@@ -129,7 +167,8 @@ class DatasetWriter:
         self._ds.finalize()
         self._stack.close()
         canonical_metadata(self.staging)
-        atomic_write_json(self.staging / SIDECAR, {"task_card": self.card.model_dump(mode="json"),
+        self.card = card = with_encoding(self.card, self.staging)  # what the sidecar says, encoding included
+        atomic_write_json(self.staging / SIDECAR, {"task_card": card.model_dump(mode="json"),
                                                    "episodes": episodes})
         if self.out.exists():
             self.out.rmdir()  # empty (checked above); rename cannot replace it on every platform
@@ -143,4 +182,4 @@ class DatasetWriter:
             shutil.rmtree(self.staging, ignore_errors=True)
 
 
-__all__ = ["DatasetWriter", "canonical_metadata", "check_out", "features"]
+__all__ = ["DatasetWriter", "canonical_metadata", "check_out", "features", "with_encoding"]
