@@ -17,11 +17,19 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, ValidationError, field_validator
+from pydantic import (
+    Field,
+    SerializationInfo,
+    SerializerFunctionWrapHandler,
+    ValidationError,
+    field_validator,
+    model_serializer,
+)
 
 from ilgate.errors import ConfigError, IntegrityError
 from ilgate.fsio import atomic_write_json, loads_json, loads_toml
 from ilgate.hashing import canonical, digest_without, sha256_bytes, short_id
+from ilgate.release import video
 from ilgate.release.frames import read_frames
 from ilgate.release.freeze import load_release, verify_release
 from ilgate.release.manifest import FeatureStats
@@ -46,8 +54,11 @@ class ProcessorConfig(Frozen):
         default_factory=dict, description="feature -> mode; unlisted features use mean_std")
     golden_episodes: int = Field(3, description="train episodes whose first frame enters the golden batch")
     golden_chunk_size: int = Field(4, description="K of the golden action chunk (exercises the padding rule)")
+    image_stats_frames: int = Field(
+        512, description="train frames sampled (uniformly, without replacement) for each camera's statistics")
+    image_stats_seed: int = Field(0, description="seed of that sample")
 
-    @field_validator("golden_episodes", "golden_chunk_size")
+    @field_validator("golden_episodes", "golden_chunk_size", "image_stats_frames")
     @classmethod
     def _positive(cls, v: int) -> int:
         if v < 1:
@@ -80,6 +91,19 @@ class GoldenBatch(Frozen):
     )
 
 
+class ImageStats(Frozen):
+    """Per-channel statistics of one camera over sampled train frames, pixels scaled to [0, 1]."""
+
+    shape: list[int] = Field(description="(H, W, C) of a frame as stored")
+    mean: list[float] = Field(description="per-channel mean (RGB)")
+    std: list[float] = Field(description="per-channel population std, floored at IMAGE_STD_FLOOR")
+    min: list[float] = Field(description="per-channel minimum")
+    max: list[float] = Field(description="per-channel maximum")
+    seed: int = Field(description="seed of the frame sample")
+    sample: list[tuple[int, int]] = Field(description="(episode, frame) of every sampled train frame, sorted")
+    backend: str = Field(description="the video decoder the frames were read with")
+
+
 class ProcessorManifest(Frozen):
     processor_id: str = Field(description="proc-<16 hex> of the digest of everything below")
     format: Literal["ilgate.processor/1"] = Field("ilgate.processor/1", description="manifest layout version")
@@ -96,10 +120,26 @@ class ProcessorManifest(Frozen):
     range_floor: float = Field(description="min_max ranges narrower than this are widened about their centre")
     padding: PaddingRules = Field(description="what fills chunks past the episode end and history before it")
     golden: GoldenBatch = Field(description="fixed frames with the digests of their processed tensors")
+    image_stats: dict[str, ImageStats] = Field(
+        default_factory=dict, description="camera observation key -> its train-only statistics (none: none)")
+
+    @model_serializer(mode="wrap")
+    def _without_absent_images(self, handler: SerializerFunctionWrapHandler, info: SerializationInfo):
+        # A processor without cameras writes no image_stats, so processors frozen before cameras
+        # existed keep their content, and so their ids.
+        out = handler(self)
+        if isinstance(out, dict) and out.get("image_stats", 0) == {}:
+            out.pop("image_stats")
+        return out
 
     @property
     def features(self) -> list[str]:
         return [*self.observation_keys, self.action_key]
+
+    @property
+    def image_keys(self) -> list[str]:
+        """The camera observation keys, in observation order."""
+        return [k for k in self.observation_keys if k in self.image_stats]
 
 
 # ---- normalisation ------------------------------------------------------------------------
@@ -143,6 +183,51 @@ def unnormalize(proc: ProcessorManifest, feature: str, array: np.ndarray) -> np.
     return out.astype(_out_dtype(z))
 
 
+def normalize_image(proc: ProcessorManifest, key: str, frames: np.ndarray) -> np.ndarray:
+    """(..., H, W, 3) uint8 frames -> (..., 3, H, W) float32: pixels / 255, then the camera's
+    per-channel train mean and std (lerobot's VISUAL MEAN_STD on its [0, 1] images)."""
+    st = proc.image_stats[key]
+    x = np.asarray(frames)
+    if x.dtype != np.uint8 or x.shape[-3:] != tuple(st.shape):
+        raise ConfigError(f"image {key!r} must be uint8 frames of shape {tuple(st.shape)}, got {x.dtype} "
+                          f"{x.shape[-3:]}")
+    chw = np.moveaxis(x, -1, -3).astype(np.float32) / np.float32(255.0)
+    shape = (3, 1, 1)
+    mean = np.asarray(st.mean, np.float32).reshape(shape)
+    std = np.asarray(st.std, np.float32).reshape(shape)
+    return (chw - mean) / std
+
+
+IMAGE_STD_FLOOR = 1e-3  # a channel flatter than this over the sample is treated as constant
+
+
+def image_statistics(root: Path, key: str, train: list[int], lengths: dict[int, int], count: int,
+                     seed: int) -> ImageStats:
+    """Per-channel statistics of camera ``key`` over ``count`` train frames drawn with ``seed``."""
+    rows = [(ep, t) for ep in sorted(train) for t in range(lengths[ep])]
+    rng = np.random.default_rng(seed)
+    pick = sorted(rows[i] for i in rng.choice(len(rows), size=min(count, len(rows)), replace=False))
+    return _image_stats_of(root, key, pick, seed)
+
+
+def _image_stats_of(root: Path, key: str, pick: list[tuple[int, int]], seed: int) -> ImageStats:
+    eps = sorted({ep for ep, _ in pick})
+    data = read_frames(root, [key], eps)
+    frames = np.stack([data.episode(ep)[key][t] for ep, t in pick])  # (S, H, W, 3) uint8
+    x = frames.reshape(-1, frames.shape[-1]).astype(np.float64) / 255.0  # (S*H*W, 3)
+    return ImageStats(shape=list(frames.shape[1:]), mean=x.mean(0).tolist(),
+                      std=np.maximum(x.std(0), IMAGE_STD_FLOOR).tolist(), min=x.min(0).tolist(),
+                      max=x.max(0).tolist(), seed=seed, sample=[(int(e), int(t)) for e, t in pick],
+                      backend=video.BACKEND)
+
+
+def _same_image_stats(a: ImageStats, b: ImageStats) -> bool:
+    """Equal, the float fields to the 12 significant digits a manifest keeps (hashing.canonical)."""
+    floats = ("mean", "std", "min", "max")
+    close = all(np.allclose(getattr(a, f), getattr(b, f), rtol=1e-10, atol=1e-12) for f in floats)
+    return close and a.model_dump(exclude=set(floats)) == b.model_dump(exclude=set(floats))
+
+
 def lerobot_keys(proc: ProcessorManifest) -> dict[str, str]:
     """release feature -> the name lerobot's policies use for its role."""
     out = {proc.state_key: LEROBOT_STATE, proc.action_key: LEROBOT_ACTION}
@@ -172,6 +257,10 @@ def lerobot_stats(proc: ProcessorManifest) -> dict[str, dict[str, np.ndarray]]:
                 "q99": st.q99,
             }.items()
         }
+    for key in proc.image_keys:  # lerobot keeps image statistics as (C, 1, 1)
+        ist = proc.image_stats[key]
+        out[key] = {k: np.asarray(getattr(ist, k), np.float32).reshape(3, 1, 1)
+                    for k in ("mean", "std", "min", "max")}
     return out
 
 
@@ -180,7 +269,10 @@ def lerobot_normalization_mapping(proc: ProcessorManifest) -> dict[str, str]:
     types = {proc.state_key: "STATE", proc.action_key: "ACTION"}
     if proc.env_state_key:
         types[proc.env_state_key] = "ENV"
-    return {t: _LEROBOT_MODE[proc.normalization[f]] for f, t in types.items()}
+    out = {t: _LEROBOT_MODE[proc.normalization[f]] for f, t in types.items()}
+    if proc.image_keys:
+        out["VISUAL"] = "MEAN_STD"  # per channel, over the sampled train frames
+    return out
 
 
 # ---- golden batch -------------------------------------------------------------------------
@@ -197,8 +289,10 @@ def action_chunk(actions: np.ndarray, t: int, k: int) -> tuple[np.ndarray, np.nd
 
 
 def golden_tensors(proc: ProcessorManifest, frames: dict[str, np.ndarray], t: int) -> dict[str, np.ndarray]:
-    """Processed tensors of frame t of one episode (frames: feature -> (T, D) raw arrays)."""
-    out = {key: normalize(proc, key, frames[key][t].astype(np.float32)) for key in proc.observation_keys}
+    """Processed tensors of frame t of one episode (frames: feature -> (T, D) raw arrays, or
+    (T, H, W, 3) uint8 frames of a camera)."""
+    out = {key: normalize_image(proc, key, frames[key][t]) if key in proc.image_stats
+           else normalize(proc, key, frames[key][t].astype(np.float32)) for key in proc.observation_keys}
     chunk, pad = action_chunk(frames[proc.action_key].astype(np.float32), t, proc.golden.chunk_size)
     out[proc.action_key] = normalize(proc, proc.action_key, chunk)  # (K, A)
     out[ACTION_IS_PAD] = pad  # (K,) bool
@@ -210,9 +304,13 @@ def _golden(proc: ProcessorManifest, root: Path, picks: list[tuple[int, int]], c
     frames = []
     for ep, t in picks:
         tensors = golden_tensors(proc, data.episode(ep), t)
+        # A camera's processed frame is thousands of numbers: the golden values keep its per-channel
+        # means (the digest covers every pixel).
+        values = {k: (v.reshape(v.shape[0], -1).mean(axis=1) if k in proc.image_stats else v).tolist()
+                  for k, v in sorted(tensors.items())}
         frames.append(GoldenFrame(episode_index=ep, frame_index=t,
                                   digests={k: _tensor_digest(v) for k, v in sorted(tensors.items())},
-                                  values=canonical({k: v.tolist() for k, v in sorted(tensors.items())})))
+                                  values=canonical(values)))
     return GoldenBatch(chunk_size=chunk, frames=frames)
 
 
@@ -245,7 +343,21 @@ def freeze_processor(
                              "re-freeze it before freezing a processor")
     card = release.task_card
     obs = config.observation_keys or [card.state_key, *([card.env_state_key] if card.env_state_key else [])]
-    features = [*obs, card.action_key]
+    schema = release.schema_
+    cameras = [k for k in obs if k in schema and schema[k].dtype in ("video", "image")]
+    for key in cameras:
+        if schema[key].dtype != "video":
+            raise ConfigError(f"processor config names {key!r}, an image feature stored as "
+                              f"{schema[key].dtype}; ilgate reads cameras stored as video")
+        shape = tuple(schema[key].shape)
+        if len(shape) != 3 or shape[-1] != 3:
+            raise ConfigError(f"processor config names camera {key!r} of shape {shape}; ilgate takes RGB "
+                              "frames (H, W, 3)")
+        if key in config.normalization:
+            raise ConfigError(f"processor config normalizes camera {key!r}; cameras are normalised per "
+                              "channel with their train-frame statistics (mean_std), which cannot be changed")
+    numeric = [k for k in obs if k not in cameras]
+    features = [*numeric, card.action_key]
     for key in [*features, *config.normalization]:
         if key not in release.stats.features:
             raise ConfigError(f"processor config names {key!r}, which has no statistics in release "
@@ -259,6 +371,9 @@ def freeze_processor(
     if card.state_key not in obs:
         raise ConfigError(f"observation keys must include the state key {card.state_key!r}, got {obs}")
     train = release.split_episodes("train")
+    lengths = {ep: release.episode(ep).length for ep in train}
+    image_stats = {key: image_statistics(root, key, train, lengths, config.image_stats_frames,
+                                         config.image_stats_seed) for key in cameras}
     first = [(ep, 0) for ep in train[: config.golden_episodes]]
     picks = [*first, (train[0], release.episode(train[0]).length - 1)]  # last frame: a chunk of padding
     draft = ProcessorManifest(
@@ -267,7 +382,7 @@ def freeze_processor(
         observation_keys=obs, normalization={f: config.normalization.get(f, "mean_std") for f in features},
         stats={f: release.stats.features[f] for f in features}, stats_digest=release.stats.digest,
         range_floor=release.stats.std_floor, padding=PaddingRules(),
-        golden=GoldenBatch(chunk_size=config.golden_chunk_size, frames=[]))
+        golden=GoldenBatch(chunk_size=config.golden_chunk_size, frames=[]), image_stats=image_stats)
     draft = draft.model_copy(update={"golden": _golden(draft, root, picks, config.golden_chunk_size)})
     manifest = draft.model_copy(update={"processor_id": processor_id_for(draft)})
     manifest = ProcessorManifest.model_validate(manifest.model_dump(mode="json"))
@@ -297,6 +412,23 @@ def verify_processor(ws: Workspace, processor_id: str) -> list[str]:
     for f, st in proc.stats.items():
         if release.stats.features.get(f) != st:
             problems.append(f"statistics of {f!r} differ from release {release.release_id}'s")
+    train = set(release.split_episodes("train"))
+    for key, st in proc.image_stats.items():
+        leaked = sorted({ep for ep, _ in st.sample} - train)
+        if leaked:
+            problems.append(f"image statistics of {key!r} sample episode(s) {leaked[:5]}, which are not "
+                            "train episodes")
+            continue
+        try:
+            again = _image_stats_of(root, key, [tuple(x) for x in st.sample], st.seed)
+        except Exception as exc:  # a damaged video can fail in many ways; report, do not crash
+            why = " ".join(str(exc).split())[:200]
+            problems.append(f"image statistics of {key!r}: cannot recompute: {why}")
+            continue
+        if not _same_image_stats(again, st):
+            delta = np.max(np.abs(np.asarray(again.mean) - np.asarray(st.mean)))
+            problems.append(f"image statistics of {key!r} differ when re-derived from its sampled frames "
+                            f"(max |delta mean| {delta:.3g})")
     picks = [(g.episode_index, g.frame_index) for g in proc.golden.frames]
     try:
         fresh = _golden(proc, root, picks, proc.golden.chunk_size)
