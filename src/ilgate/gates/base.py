@@ -38,7 +38,7 @@ from ilgate.parallel import SERIAL, Parallel
 from ilgate.policies.checkpoint import CheckpointManifest, LoadedPolicy
 from ilgate.processor import ProcessorManifest
 from ilgate.progress import Advance, ProgressFactory, no_progress  # noqa: F401 - re-exported
-from ilgate.release.manifest import ReleaseManifest
+from ilgate.release.manifest import CameraCard, ReleaseManifest
 from ilgate.release.robot import RobotCard
 from ilgate.report.section import Figure, GateSection, ResultJson, Table
 from ilgate.verdicts import (
@@ -125,6 +125,15 @@ class RunContext:
     @property
     def rules(self) -> Rules:
         return Rules(attempts=self.attempts)
+
+    @property
+    def cameras(self) -> list[CameraCard]:
+        """The release's cameras that either arm reads: what a simulator must render each tick
+        (the same camera, at the same size, as was recorded); none for state-based checkpoints."""
+        keys = set(self.candidate.manifest.observation_keys)
+        if self.baseline is not None:
+            keys |= set(self.baseline.manifest.observation_keys)
+        return [c for c in self.release.task_card.cameras if c.key in keys]
 
     @property
     def candidate_manifest(self) -> CheckpointManifest:

@@ -235,12 +235,13 @@ class DelayDropGate(Gate):
         timer = LatencyTimer()
         profiles = {cell_name(lat, drop): self._profile(opts, c, lat, drop) for lat, drop in cells}
         candidate = ctx.candidate
-        env_key = ("delay_drop", card.task, card.controller, horizon)
+        cameras = ctx.cameras
+        env_key = ("delay_drop", card.task, card.controller, horizon, tuple(cameras))
 
         def episode(job: tuple[str, int, int], local: WorkerLocal) -> tuple[dict[str, Any], list[float]]:
             cell, i, seed = job
             env = local.get(env_key, lambda: envs.make_env(card.task, ctx.seeds[0], horizon=horizon,
-                                                           controller=card.controller))
+                                                           controller=card.controller, cameras=cameras))
             mine = LatencyTimer()  # this job's samples; the worker's own clock, merged in job order
             predict = mine.wrap(policy_fn(candidate)) if opts.measure_latency else policy_fn(candidate)
             ep = rollout(env, candidate, seed, c, task_card=card, state_key=state_key,

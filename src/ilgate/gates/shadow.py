@@ -225,11 +225,12 @@ class ShadowGate(Gate):
         if driver == "checkpoint":
             b = timing_contract(ctx, opts, ctx.baseline)
             run = replace(run, baseline_contract=b, baseline_profile=b.nominal_profile())
-        sim_key = ("shadow", card.task, card.controller, run.horizon)  # one simulator per worker and horizon
+        cameras = ctx.cameras
+        sim_key = ("shadow", card.task, card.controller, run.horizon, tuple(cameras))  # one per worker
 
         def episode(seed: int, local: WorkerLocal) -> tuple[dict[str, Any], dict[str, Any]]:
             env = local.get(sim_key, lambda: envs.make_env(card.task, ctx.seeds[0], horizon=run.horizon,
-                                                           controller=card.controller))
+                                                           controller=card.controller, cameras=cameras))
             return self._episode(ctx, env, seed, run, opts)
 
         with ctx.progress("shadow: episodes", len(ctx.seeds)) as advance:

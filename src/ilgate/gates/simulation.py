@@ -282,12 +282,14 @@ class SimulationGate(Gate):
                     f"the release's task card says {getattr(card, field)!r}"
                 )
         policies = dict(arms)
-        env_key = ("simulation", card.task, card.controller, opts.scene, horizon)
+        cameras = ctx.cameras  # rendered each tick when a policy reads them
+        env_key = ("simulation", card.task, card.controller, opts.scene, horizon, tuple(cameras))
 
         def episode(job: tuple[str, int, int], local: WorkerLocal) -> dict[str, Any]:
             arm, i, seed = job
             env = local.get(env_key, lambda: envs.make_env(card.task, ctx.seeds[0], scene=opts.scene,
-                                                           horizon=horizon, controller=card.controller))
+                                                           horizon=horizon, controller=card.controller,
+                                                           cameras=cameras))
             ep = rollout(env, policies[arm], seed, contracts[arm], task_card=card, state_key=state_key,
                          epoch=episode_epoch(epochs, i))
             return episode_row(ep, limit, phases)

@@ -33,8 +33,6 @@ from ilgate.errors import ConfigError
 from ilgate.policies.base import (
     ACTION,
     ACTION_IS_PAD,
-    OBS_ENV_STATE,
-    OBS_STATE,
     FeatureLayout,
     InferencePolicy,
     Stage,
@@ -45,11 +43,13 @@ from ilgate.policies.base import (
     require_fields,
 )
 from ilgate.policies.lerobot_common import (
+    CameraFrames,
     config_fields,
     load_folder,
     normalised_columns,
     observation_inputs,
     save_folder,
+    vector_inputs,
     with_env_stats,
 )
 from ilgate.release.frames import EpisodeArrays, chunk_indices
@@ -112,18 +112,19 @@ def _lerobot_config(cfg: ActPolicyConfig, layout: FeatureLayout, device: str):
 class ChunkSource:
     """Normalised frames of one split and their lerobot-style action chunks."""
 
-    def __init__(self, state: torch.Tensor, env_state: torch.Tensor, actions: torch.Tensor,
-                 chunk_index: torch.Tensor, chunk_is_pad: torch.Tensor):
-        self.state, self.env_state, self.actions = state, env_state, actions  # (N, Ds), (N, De), (N, A)
+    def __init__(self, vectors: dict[str, torch.Tensor], actions: torch.Tensor, chunk_index: torch.Tensor,
+                 chunk_is_pad: torch.Tensor, cameras: CameraFrames | None = None):
+        self.vectors, self.actions = vectors, actions  # OBS_STATE (N, Ds) [, OBS_ENV_STATE (N, De)]; (N, A)
         self.chunk_index, self.chunk_is_pad = chunk_index, chunk_is_pad  # (N, K), (N, K)
+        self.cameras = cameras  # observation.images.<name>: (B, 3, H, W) per batch
 
     def __len__(self) -> int:
-        return len(self.state)
+        return len(self.actions)
 
     def batch(self, idx: torch.Tensor) -> dict[str, torch.Tensor]:
         return {
-            OBS_STATE: self.state[idx],  # (B, Ds)
-            OBS_ENV_STATE: self.env_state[idx],  # (B, De)
+            **{k: v[idx] for k, v in self.vectors.items()},  # (B, D) each
+            **(self.cameras.gather(idx) if self.cameras is not None else {}),
             ACTION: self.actions[self.chunk_index[idx]],  # (B, K, A)
             ACTION_IS_PAD: self.chunk_is_pad[idx],  # (B, K)
         }
@@ -134,7 +135,7 @@ class ActTrainable(TrainablePolicy):
         from lerobot.policies.act.modeling_act import ACTPolicy
         from lerobot.policies.factory import make_pre_post_processors
 
-        self.layout = layout
+        self.layout, self.stats = layout, stats
         self.lerobot_cfg = _lerobot_config(cfg, layout, device)
         self.module = self.policy = ACTPolicy(self.lerobot_cfg)
         self.pre, self.post = make_pre_post_processors(self.lerobot_cfg,
@@ -144,8 +145,9 @@ class ActTrainable(TrainablePolicy):
         norm = normalised_columns(self.pre, data, self.layout)
         index, is_pad = chunk_indices(data.starts, data.lengths, self.lerobot_cfg.chunk_size)
         device = self.lerobot_cfg.device
-        return ChunkSource(norm[OBS_STATE], norm[OBS_ENV_STATE], norm[ACTION],
-                           torch.from_numpy(index).to(device), torch.from_numpy(is_pad).to(device))
+        cameras = CameraFrames(data, self.layout, self.stats, device) if self.layout.image_keys else None
+        return ChunkSource({k: norm[k] for k in vector_inputs(self.layout)}, norm[ACTION],
+                           torch.from_numpy(index).to(device), torch.from_numpy(is_pad).to(device), cameras)
 
     def loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         loss, parts = self.policy.forward(batch)  # parts: l1_loss (+ kld_loss with the VAE)

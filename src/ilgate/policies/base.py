@@ -14,7 +14,7 @@ networks use.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -28,6 +28,7 @@ from ilgate.release.frames import EpisodeArrays
 # lerobot's batch keys: the names the networks and lerobot's processors use.
 OBS_STATE = "observation.state"
 OBS_ENV_STATE = "observation.environment_state"
+IMAGE_PREFIX = "observation.images."
 ACTION = "action"
 ACTION_IS_PAD = "action_is_pad"
 
@@ -48,9 +49,17 @@ class FeatureLayout:
     dims: dict[str, int]  # release feature name -> width
     normalization: dict[str, str]  # release feature name -> "mean_std" | "min_max" | "identity"
     fps: int  # controller rate of the release's task card
+    # Cameras among the observation keys (observation.images.<name>), fed to lerobot under their own
+    # names as (C, H, W) images in [0, 1]; their stored frame shape (H, W, C).
+    image_keys: tuple[str, ...] = ()
+    image_shapes: dict[str, tuple[int, int, int]] = field(default_factory=dict)
 
     def lerobot_name(self, key: str) -> str:
         """The lerobot batch key a release column is fed as."""
+        if key in self.image_keys:
+            if not key.startswith(IMAGE_PREFIX):
+                raise ConfigError(f"camera feature {key!r} must be named {IMAGE_PREFIX}<camera> for lerobot")
+            return key
         if key == self.state_key:
             return OBS_STATE
         if self.env_state_key is not None and key == self.env_state_key:
@@ -80,12 +89,15 @@ def layout_for(release, proc) -> FeatureLayout:
         raise ConfigError(
             f"processor {proc.processor_id} names {missing}, which release {release.release_id} lacks"
         )
+    cameras = tuple(proc.image_keys)
     return FeatureLayout(
         state_key=proc.state_key, env_state_key=proc.env_state_key, action_key=proc.action_key,
         observation_keys=tuple(proc.observation_keys),
         dims={k: int(np.prod(schema[k].shape)) for k in keys},
         normalization={k: str(getattr(v, "value", v)) for k, v in dict(proc.normalization).items()},
         fps=int(release.task_card.fps),
+        image_keys=cameras,
+        image_shapes={k: tuple(int(x) for x in schema[k].shape) for k in cameras},  # type: ignore[misc]
     )
 
 
@@ -209,6 +221,24 @@ def require_fields(cfg_cls: type[BaseModel], overrides: dict[str, Any], stage: s
     if unknown:
         raise ConfigError(f"stage {stage!r} has no policy field(s) {', '.join(unknown)}; "
                           f"known: {', '.join(sorted(cfg_cls.model_fields))}")
+
+
+def refuse_cameras(stage: str, layout: FeatureLayout) -> None:
+    """A rung that has no image encoder refuses a processor with cameras instead of ignoring them."""
+    if layout.image_keys:
+        raise ConfigError(f"stage {stage!r} takes no camera inputs; the processor lists "
+                          f"{', '.join(layout.image_keys)} (camera rungs: bc, chunked, act)")
+
+
+def as_image(obs: dict[str, Any], key: str, shape: tuple[int, ...]) -> np.ndarray:
+    """One camera frame as (H, W, 3) uint8, with a message naming a missing or bad key."""
+    if key not in obs:
+        raise ConfigError(f"observation lacks camera {key!r}; it has {sorted(obs)}")
+    value = np.asarray(obs[key])
+    if value.dtype != np.uint8 or value.shape != tuple(shape):
+        raise ConfigError(f"camera {key!r} must be a uint8 frame of shape {tuple(shape)}, got {value.dtype} "
+                          f"{value.shape}")
+    return value
 
 
 def as_numpy(obs: dict[str, Any], key: str, width: int) -> np.ndarray:

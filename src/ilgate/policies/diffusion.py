@@ -63,6 +63,7 @@ from ilgate.policies.base import (
     Timing,
     TrainablePolicy,
     pipeline_stats,
+    refuse_cameras,
     require_fields,
 )
 from ilgate.policies.lerobot_common import (
@@ -289,6 +290,7 @@ class DiffusionStage(Stage):
     family = "lerobot.diffusion"
 
     def config(self, overrides: dict[str, Any], layout: FeatureLayout) -> DiffusionPolicyConfig:
+        refuse_cameras(self.name, layout)
         require_fields(DiffusionPolicyConfig, overrides, self.name)
         fields = dict(overrides)
         if "clip_sample_range" not in fields:

@@ -28,39 +28,91 @@ import numpy as np
 import torch
 
 from ilgate.errors import ConfigError, IntegrityError
-from ilgate.policies.base import ACTION, OBS_ENV_STATE, OBS_STATE, FeatureLayout, Stats, as_numpy
+from ilgate.policies.base import ACTION, OBS_ENV_STATE, OBS_STATE, FeatureLayout, Stats, as_image, as_numpy
 from ilgate.policies.safe_load import check_policy_config, check_processor_files, loading
 from ilgate.release.frames import EpisodeArrays
 
 NORM_MODES = {"mean_std": "MEAN_STD", "min_max": "MIN_MAX", "identity": "IDENTITY"}
-# What ilgate's lerobot checkpoints contain: low-dimensional inputs only, so lerobot never builds a
-# vision backbone (a config naming one would make it call torchvision and reach for weights).
-_FEATURE_TYPES = {"input_features": {"STATE", "ENV"}, "output_features": {"ACTION"}}
+# What ilgate's lerobot checkpoints contain: state, environment state and camera inputs. A camera
+# makes lerobot build its vision backbone from scratch (``pretrained_backbone_weights`` must stay
+# None: a name there makes torchvision download ImageNet weights).
+_FEATURE_TYPES = {"input_features": {"STATE", "ENV", "VISUAL"}, "output_features": {"ACTION"}}
+# lerobot's normaliser divides by std + eps (processor/normalize_processor.py); training gathers
+# camera batches itself and must divide exactly as the checkpoint's preprocessor will.
+LEROBOT_EPS = 1e-8
 
 
-def env_source(layout: FeatureLayout) -> str:
-    """The release column fed as the environment state: its own, or the state (state-only)."""
-    return layout.env_state_key if layout.env_state_key is not None else layout.state_key
+def state_only(layout: FeatureLayout) -> bool:
+    """Neither an environment state nor a camera: the state is fed twice (see the module doc)."""
+    return layout.env_state_key is None and not layout.image_keys
+
+
+def env_source(layout: FeatureLayout) -> str | None:
+    """The release column fed as the environment state: its own, the state (state-only), or none
+    (a camera is the other input lerobot needs)."""
+    if layout.env_state_key is not None:
+        return layout.env_state_key
+    return layout.state_key if state_only(layout) else None
+
+
+def vector_inputs(layout: FeatureLayout) -> tuple[str, ...]:
+    """The lerobot names of the vector inputs: the state, and the environment state if fed."""
+    return (OBS_STATE,) if env_source(layout) is None else (OBS_STATE, OBS_ENV_STATE)
 
 
 def with_env_stats(stats: Stats, layout: FeatureLayout) -> Stats:
-    """``stats`` with the environment-state entry, the state's own when the layout has none."""
-    if layout.env_state_key is not None or OBS_ENV_STATE in stats or OBS_STATE not in stats:
+    """``stats`` with the environment-state entry, the state's own when the layout is state-only."""
+    if not state_only(layout) or OBS_ENV_STATE in stats or OBS_STATE not in stats:
         return stats
     return {**stats, OBS_ENV_STATE: stats[OBS_STATE]}
 
 
 def inputs(columns: dict[str, Any], layout: FeatureLayout, to_tensor) -> dict[str, torch.Tensor]:
-    """The two observation inputs from release columns (the state twice, state-only)."""
+    """The vector observation inputs from release columns (the state twice, state-only)."""
     state = to_tensor(columns, layout.state_key)
-    env = state if layout.env_state_key is None else to_tensor(columns, layout.env_state_key)
-    return {OBS_STATE: state, OBS_ENV_STATE: env}
+    env = env_source(layout)
+    if env is None:
+        return {OBS_STATE: state}
+    return {OBS_STATE: state, OBS_ENV_STATE: state if env == layout.state_key else to_tensor(columns, env)}
+
+
+def as_lerobot_images(frames: torch.Tensor) -> torch.Tensor:
+    """(..., H, W, 3) uint8 -> (..., 3, H, W) float32 in [0, 1]: lerobot's image convention."""
+    return frames.movedim(-1, -3).to(torch.float32) / 255.0
 
 
 def observation_inputs(frames: list[dict[str, Any]], layout: FeatureLayout) -> dict[str, torch.Tensor]:
-    """(L, D) of each input from raw-unit observation dicts, checked and stacked oldest first."""
-    return inputs(frames, layout, lambda fs, k: torch.from_numpy(
+    """(L, D) of each vector input and (L, 3, H, W) of each camera from raw observation dicts,
+    checked and stacked oldest first."""
+    out = inputs(frames, layout, lambda fs, k: torch.from_numpy(
         np.stack([as_numpy(o, k, layout.dims[k]) for o in fs])))
+    for key in layout.image_keys:
+        raw = np.stack([as_image(o, key, layout.image_shapes[key]) for o in frames])  # (L, H, W, 3)
+        out[key] = as_lerobot_images(torch.from_numpy(raw))
+    return out
+
+
+class CameraFrames:
+    """A split's camera frames kept as uint8 and normalised per gathered batch.
+
+    Normalising every frame up front (as the vector columns are) would hold 12 bytes a pixel in
+    float32: ~1 GB for 12,000 frames of one 84x84 camera. Each batch is normalised with the
+    checkpoint's own statistics and lerobot's formula, (x / 255 - mean) / (std + eps), so a
+    gathered batch is what the saved preprocessor makes of the same frames."""
+
+    def __init__(self, data: EpisodeArrays, layout: FeatureLayout, stats: Stats, device: str = "cpu"):
+        self.frames = {k: torch.from_numpy(np.ascontiguousarray(data.images[k])).to(device)
+                       for k in layout.image_keys}  # (N, H, W, 3) uint8 each
+        def channel(k: str, name: str) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(stats[k][name], np.float32).reshape(3, 1, 1), device=device)
+
+        self.mean = {k: channel(k, "mean") for k in layout.image_keys}
+        self.std = {k: channel(k, "std") for k in layout.image_keys}
+
+    def gather(self, rows: torch.Tensor) -> dict[str, torch.Tensor]:
+        """rows: (B,) or (B, W) -> (B, 3, H, W) or (B, W, 3, H, W) normalised images per camera."""
+        return {k: (as_lerobot_images(f[rows]) - self.mean[k]) / (self.std[k] + LEROBOT_EPS)
+                for k, f in self.frames.items()}
 
 
 def normalised_columns(pre, data: EpisodeArrays, layout: FeatureLayout) -> dict[str, torch.Tensor]:
@@ -73,7 +125,7 @@ def normalised_columns(pre, data: EpisodeArrays, layout: FeatureLayout) -> dict[
            ACTION: torch.from_numpy(data.columns[layout.action_key])}
     with torch.no_grad():
         norm = pre(raw)
-    return {k: norm[k].contiguous() for k in (OBS_STATE, OBS_ENV_STATE, ACTION)}
+    return {k: norm[k].contiguous() for k in (*vector_inputs(layout), ACTION)}
 
 
 def config_fields(layout: FeatureLayout, device: str) -> dict[str, Any]:
@@ -81,10 +133,10 @@ def config_fields(layout: FeatureLayout, device: str) -> dict[str, Any]:
     from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature
 
     env_key = env_source(layout)
-    extra = sorted(set(layout.observation_keys) - {layout.state_key, env_key})
+    extra = sorted(set(layout.observation_keys) - {layout.state_key, env_key, *layout.image_keys})
     if extra:
-        raise ConfigError(f"lerobot's policies take one state and one environment-state vector; "
-                          f"the processor also lists {extra}")
+        raise ConfigError(f"lerobot's policies take one state and one environment-state vector (and "
+                          f"cameras); the processor also lists {extra}")
 
     def mode(key: str) -> NormalizationMode:
         rule = layout.normalization.get(key, "mean_std")
@@ -92,17 +144,24 @@ def config_fields(layout: FeatureLayout, device: str) -> dict[str, Any]:
             raise ConfigError(f"normalization of {key!r} must be one of {sorted(NORM_MODES)}, got {rule!r}")
         return NormalizationMode(NORM_MODES[rule])
 
+    features = {OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(layout.dims[layout.state_key],))}
+    mapping = {"STATE": mode(layout.state_key), "ACTION": mode(layout.action_key)}
+    if env_key is not None:
+        features[OBS_ENV_STATE] = PolicyFeature(type=FeatureType.ENV, shape=(layout.dims[env_key],))
+        mapping["ENV"] = mode(env_key)
+    for key in layout.image_keys:  # (C, H, W), lerobot's order
+        h, w, c = layout.image_shapes[key]
+        features[layout.lerobot_name(key)] = PolicyFeature(type=FeatureType.VISUAL, shape=(c, h, w))
+    if layout.image_keys:
+        mapping["VISUAL"] = NormalizationMode.MEAN_STD  # per channel, the processor's train frames
     return {
-        "input_features": {
-            OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(layout.dims[layout.state_key],)),
-            OBS_ENV_STATE: PolicyFeature(type=FeatureType.ENV, shape=(layout.dims[env_key],)),
-        },
+        "input_features": features,
         "output_features": {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(layout.action_dim,))},
-        "normalization_mapping": {"STATE": mode(layout.state_key), "ENV": mode(env_key),
-                                  "ACTION": mode(layout.action_key)},
+        "normalization_mapping": mapping,
         "device": device,
         "push_to_hub": False,
-        "pretrained_backbone_weights": None,  # no images; never reach for the network
+        # A camera's backbone is trained from scratch: a weights name makes torchvision download.
+        "pretrained_backbone_weights": None,
     }
 
 
@@ -131,7 +190,7 @@ def load_folder(folder: Path, policy_cls, layout: FeatureLayout, device: str = "
     check_config(raw, what)
     check_processor_files(folder, what)
     policy, pre, post = load_checked(folder, policy_cls, raw, what, device)
-    if layout.env_state_key is None:
+    if state_only(layout):
         check_state_copies(pre, what)
     return policy, pre, post
 

@@ -33,6 +33,7 @@ from ilgate.policies.base import (
     TrainablePolicy,
     as_numpy,
     pipeline_stats,
+    refuse_cameras,
     require_fields,
 )
 from ilgate.policies.latent_forecast import LatentForecast, LatentForecastConfig
@@ -206,6 +207,7 @@ class WindowStage(Stage):
         self.name, self.config_cls, self.model_cls = name, config_cls, model_cls
 
     def config(self, overrides: dict[str, Any], layout: FeatureLayout) -> BaseModel:
+        refuse_cameras(self.name, layout)
         derived = sorted(set(overrides) & set(_DERIVED))
         if derived:
             raise ConfigError(
