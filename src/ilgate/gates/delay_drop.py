@@ -236,7 +236,7 @@ class DelayDropGate(Gate):
         profiles = {cell_name(lat, drop): self._profile(opts, c, lat, drop) for lat, drop in cells}
         candidate = ctx.candidate
         cameras = ctx.cameras
-        env_key = ("delay_drop", card.task, card.controller, horizon, tuple(cameras))
+        env_key = ("delay_drop", card.task, card.controller, horizon, tuple(c.key for c in cameras))
 
         def episode(job: tuple[str, int, int], local: WorkerLocal) -> tuple[dict[str, Any], list[float]]:
             cell, i, seed = job

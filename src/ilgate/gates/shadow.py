@@ -226,7 +226,7 @@ class ShadowGate(Gate):
             b = timing_contract(ctx, opts, ctx.baseline)
             run = replace(run, baseline_contract=b, baseline_profile=b.nominal_profile())
         cameras = ctx.cameras
-        sim_key = ("shadow", card.task, card.controller, run.horizon, tuple(cameras))  # one per worker
+        sim_key = ("shadow", card.task, card.controller, run.horizon, tuple(c.key for c in cameras))
 
         def episode(seed: int, local: WorkerLocal) -> tuple[dict[str, Any], dict[str, Any]]:
             env = local.get(sim_key, lambda: envs.make_env(card.task, ctx.seeds[0], horizon=run.horizon,

@@ -283,7 +283,7 @@ class SimulationGate(Gate):
                 )
         policies = dict(arms)
         cameras = ctx.cameras  # rendered each tick when a policy reads them
-        env_key = ("simulation", card.task, card.controller, opts.scene, horizon, tuple(cameras))
+        env_key = ("simulation", card.task, card.controller, opts.scene, horizon, *(c.key for c in cameras))
 
         def episode(job: tuple[str, int, int], local: WorkerLocal) -> dict[str, Any]:
             arm, i, seed = job
