@@ -130,9 +130,9 @@ class RunContext:
     def cameras(self) -> list[CameraCard]:
         """The release's cameras that either arm reads: what a simulator must render each tick
         (the same camera, at the same size, as was recorded); none for state-based checkpoints."""
-        keys = set(self.candidate.manifest.observation_keys)
+        keys = set(self.candidate.manifest.features.observation_keys)
         if self.baseline is not None:
-            keys |= set(self.baseline.manifest.observation_keys)
+            keys |= set(self.baseline.manifest.features.observation_keys)
         return [c for c in self.release.task_card.cameras if c.key in keys]
 
     @property

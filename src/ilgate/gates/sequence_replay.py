@@ -117,6 +117,7 @@ class SequenceReplayGate(Gate):
         columns = [
             state_key,
             *([env_key] if env_key else []),
+            *(c.key for c in ctx.cameras),  # the test split's decoded frames, as the policy saw them
             action_key,
             *([PHASE_KEY] if has_phase else []),
         ]

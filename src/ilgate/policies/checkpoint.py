@@ -30,7 +30,13 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from pydantic import Field, model_validator
+from pydantic import (
+    Field,
+    SerializationInfo,
+    SerializerFunctionWrapHandler,
+    model_serializer,
+    model_validator,
+)
 
 from ilgate.errors import IntegrityError, NotFoundError
 from ilgate.fsio import atomic_write_json, fsync_dir, fsync_tree, make_dirs
@@ -80,6 +86,16 @@ class Features(Frozen):
     dims: dict[str, int] = Field(description="release feature -> width")
     normalization: dict[str, str] = Field(description="release feature -> mean_std | min_max | identity")
     feature_map: dict[str, str] = Field(description="release feature -> name inside the policy")
+    image_shapes: dict[str, list[int]] = Field(
+        default_factory=dict, description="camera feature -> its frame shape (H, W, C); none: no camera")
+
+    @model_serializer(mode="wrap")
+    def _without_absent_cameras(self, handler: SerializerFunctionWrapHandler, info: SerializationInfo):
+        # No camera, no key: checkpoints made before cameras existed keep their content and ids.
+        out = handler(self)
+        if isinstance(out, dict) and out.get("image_shapes", 0) == {}:
+            out.pop("image_shapes")
+        return out
 
     @classmethod
     def of(cls, layout: FeatureLayout) -> Features:
@@ -91,9 +107,11 @@ class Features(Frozen):
             dims=dict(layout.dims),
             normalization=dict(layout.normalization),
             feature_map=layout.feature_map,
+            image_shapes={k: list(v) for k, v in layout.image_shapes.items()},
         )
 
     def layout(self, fps: int) -> FeatureLayout:
+        cameras = tuple(k for k in self.observation_keys if k in self.image_shapes)
         return FeatureLayout(
             state_key=self.state_key,
             env_state_key=self.env_state_key,
@@ -102,6 +120,8 @@ class Features(Frozen):
             dims=dict(self.dims),
             normalization=dict(self.normalization),
             fps=fps,
+            image_keys=cameras,
+            image_shapes={k: (int(h), int(w), int(c)) for k in cameras for h, w, c in [self.image_shapes[k]]},
         )
 
 

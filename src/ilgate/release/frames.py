@@ -40,7 +40,8 @@ TIMESTAMP = "timestamp"
 class EpisodeArrays:
     """Frames of some episodes in memory, keyed by release feature name, episodes contiguous."""
 
-    columns: dict[str, np.ndarray]  # name -> (N, D) float32, raw units; D = 1 for a scalar column
+    # name -> (N, D) float32, raw units (D = 1 for a scalar column); a camera: (N, H, W, 3) uint8
+    columns: dict[str, np.ndarray]
     starts: np.ndarray  # (E,) int64, first row of each episode
     lengths: np.ndarray  # (E,) int64
     episode_index: np.ndarray  # (E,) int64, the release's episode indices, ascending
@@ -64,7 +65,7 @@ class EpisodeArrays:
             )
         lo = int(self.starts[hit[0]])
         hi = lo + int(self.lengths[hit[0]])
-        return {name: arr[lo:hi] for name, arr in (*self.columns.items(), *self.images.items())}
+        return {name: arr[lo:hi] for name, arr in self.columns.items()}
 
 
 def read_frames(root: Path, columns: Sequence[str], episodes: Iterable[int]) -> EpisodeArrays:
@@ -90,7 +91,8 @@ def read_frames(root: Path, columns: Sequence[str], episodes: Iterable[int]) -> 
         times = [arrays.episode(int(e))[TIMESTAMP][:, 0] for e in arrays.episode_index]
         eps = arrays.episode_index.tolist()
         images = {key: np.concatenate(video.read_images(root, key, eps, times, meta)) for key in cameras}
-        cols = {k: v for k, v in arrays.columns.items() if k in columns}
+        # Cameras are also columns, so a reader that asks for a key by name gets its frames.
+        cols = {**{k: v for k, v in arrays.columns.items() if k in columns}, **images}
         return EpisodeArrays(columns=cols, starts=arrays.starts, lengths=arrays.lengths,
                              episode_index=arrays.episode_index, images=images)
     ep_parts, frame_parts = [], []
