@@ -89,6 +89,36 @@ def quiet_encoder() -> None:
     av.logging.set_level(av.logging.ERROR)
 
 
+@contextlib.contextmanager
+def encoder_output_captured(enabled: bool = True):
+    """FFmpeg's muxer logs through its default callback, which lerobot restores after every encode
+    (``av.logging.restore_default_callback``): its lines go to file descriptor 2 whatever Python's
+    logging says. While lerobot encodes, fd 2 points at a scratch file; the lines are dropped
+    unless the encode fails, when the last of them join the error."""
+    if not enabled:
+        yield
+        return
+    import sys
+    import tempfile
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as scratch:
+        os.dup2(scratch.fileno(), 2)
+        try:
+            yield
+        except Exception as exc:
+            os.dup2(saved, 2)
+            scratch.seek(0)
+            tail = " ".join(scratch.read().decode(errors="replace").split())[-300:]
+            raise DatasetError(f"the video encoder failed: {' '.join(str(exc).split())[:200]}"
+                               + (f" (encoder said: {tail})" if tail else "")) from exc
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+
+
 def canonical_metadata(root: Path) -> None:
     """Rewrite lerobot's ``meta/stats.json`` with sorted keys (its order varies between runs)."""
     path = Path(root) / STATS
@@ -160,11 +190,13 @@ class DatasetWriter:
         self._ds.add_frame({**frame, "task": self.instruction})
 
     def end_episode(self) -> None:
-        self._ds.save_episode()
+        with encoder_output_captured(bool(self.card.cameras)):
+            self._ds.save_episode()
 
     def commit(self, episodes: dict[str, dict[str, Any]]) -> Path:
         """Finalize, write the sidecar (task card + per-episode groups and attributes), rename."""
-        self._ds.finalize()
+        with encoder_output_captured(bool(self.card.cameras)):
+            self._ds.finalize()
         self._stack.close()
         canonical_metadata(self.staging)
         self.card = card = with_encoding(self.card, self.staging)  # what the sidecar says, encoding included
