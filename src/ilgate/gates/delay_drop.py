@@ -52,6 +52,7 @@ from pydantic import Field, field_validator
 
 from ilgate.fsio import atomic_write_json
 from ilgate.gate_file import SEED_LIMIT, GateOptions
+from ilgate.gates import camera_faults as camf
 from ilgate.gates import logged_delay_drop as logged
 from ilgate.gates.base import Gate, GateSummary, Metric, RunContext
 from ilgate.gates.closed_loop import Episode, default_fault_seed, episode_epoch, rollout
@@ -101,6 +102,11 @@ class DelayDropOptions(TimingOptions):
                            "(gates.logged; no success is measured)")
     test_episodes: int | None = Field(
         None, ge=1, description="logged plant: the first N test episodes (None: all of them)")
+    camera_faults: list[Literal["stale", "drop", "swap"]] = Field(
+        ["stale", "drop", "swap"], description="camera faults run at the nominal profile when the checkpoint "
+                                               "reads cameras (gates.camera_faults); [] for none")
+    camera_stale_steps: int = Field(4, ge=1, description="stale: ticks by which every frame lags the state")
+    camera_drop_rate: float = Field(0.25, gt=0, lt=1, description="drop: chance a tick's frame is lost")
 
     @field_validator("latency_steps")
     @classmethod
@@ -260,8 +266,12 @@ class DelayDropGate(Gate):
             cell_name(lat, drop): self._summarise(lat, drop, per_cell[cell_name(lat, drop)], c)
             for lat, drop in cells
         }
+        camera_rows, camera_skipped = self._camera_faults(
+            ctx, opts, c, profiles, episode_env=(env_key, cameras), state_key=state_key, epochs=epochs,
+            horizon=horizon)
 
         metrics = self._metrics(rows, c, opts)
+        metrics.update(self._camera_metrics(camera_rows, metrics))
         violations = int(metrics["invariant_violations"])
         details = {
             "contract": c.record(),
@@ -278,6 +288,10 @@ class DelayDropGate(Gate):
             if opts.measure_latency
             else "not measured (measure_latency = false)",
         }
+        if camera_rows or camera_skipped:
+            details["camera_faults"] = {k: {kk: vv for kk, vv in v.items() if kk != "ages"}
+                                        for k, v in camera_rows.items()}
+            details["camera_faults_not_run"] = camera_skipped
         artifact = ctx.write_artifact("profiles", {"contract": c.record(), "profiles": details["profiles"]})
         if opts.measure_latency:
             self._write_measured(ctx, timer, c, opts)
@@ -293,6 +307,61 @@ class DelayDropGate(Gate):
         return DelayDropSummary(profiles=tuple(
             ProfileOutcome(**{k: profiles[cell_name(lat, drop)][k] for k in ProfileOutcome.model_fields})
             for lat in grid["latency_steps"] for drop in grid["drop_rates"]))
+
+    # ---- camera faults ----------------------------------------------------------------------
+    def _camera_faults(self, ctx: RunContext, opts: DelayDropOptions, c, profiles, *, episode_env,
+                       state_key: str, epochs, horizon: int) -> tuple[dict[str, dict], dict[str, str]]:
+        """Each camera fault at the nominal profile, on the same seeds: rows like a profile's, plus the
+        frames withheld; and the faults that do not apply, with why."""
+        env_key, cameras = episode_env
+        shapes = {cam.key: (cam.height, cam.width) for cam in cameras
+                  if cam.key in ctx.candidate.manifest.features.observation_keys}
+        skipped = {f: why for f in opts.camera_faults if (why := camf.applicable(f, shapes)) is not None}
+        faults = [f for f in opts.camera_faults if f not in skipped]
+        if not faults:
+            return {}, skipped if shapes else {}
+        card, candidate = ctx.release.task_card, ctx.candidate
+        lat0, drop0 = opts.latency_steps[0], opts.drop_rates[0]
+        nominal = profiles[cell_name(lat0, drop0)]
+
+        def episode(job: tuple[str, int, int], local: WorkerLocal) -> dict[str, Any]:
+            fault, i, seed = job
+            env = local.get(env_key, lambda: envs.make_env(card.task, ctx.seeds[0], horizon=horizon,
+                                                           controller=card.controller, cameras=cameras))
+            faulty = camf.CameraFaultEnv(env, fault, list(shapes), seed, stale_steps=opts.camera_stale_steps,
+                                         drop_rate=opts.camera_drop_rate)
+            ep = rollout(faulty, candidate, seed, c, task_card=card, state_key=state_key,  # type: ignore[arg-type]
+                         epoch=episode_epoch(epochs, i), profile=nominal, fault_seed=default_fault_seed(seed),
+                         predict=policy_fn(candidate))
+            return {**episode_stats(ep), "lost_frames": faulty.lost, "shown_frames": faulty.shown}
+
+        jobs = [(f, i, seed) for f in faults for i, seed in enumerate(ctx.seeds)]
+        with ctx.progress("delay/drop: camera faults x episodes", len(jobs)) as advance:
+            done = map_jobs(episode, jobs, ctx.parallel, advance)
+        rows = {}
+        for f in faults:
+            runs = [d for (g, _, _), d in zip(jobs, done, strict=True) if g == f]
+            row = self._summarise(lat0, drop0, runs, c)
+            row.update(camera_fault=f, lost_frames=sum(r["lost_frames"] for r in runs),
+                       shown_frames=sum(r["shown_frames"] for r in runs),
+                       stale_steps=opts.camera_stale_steps if f == "stale" else None,
+                       frame_drop_rate=opts.camera_drop_rate if f == "drop" else None)
+            rows[camf.cell_name(f, opts.camera_stale_steps, opts.camera_drop_rate)] = row
+        return rows, skipped
+
+    @staticmethod
+    def _camera_metrics(rows: dict[str, dict[str, Any]], m: dict[str, Any]) -> dict[str, Any]:
+        if not rows:
+            return {}
+        out: dict[str, Any] = {}
+        for name, r in rows.items():
+            out[f"success_rate.{name}"] = r["success_rate"]
+            out.update(logged.profile_metrics(name, r))
+        out["success_loss.camera"] = m["success_rate.nominal"] - min(r["success_rate"] for r in rows.values())
+        # One invariant over every tick the gate ran, camera faults included.
+        out["invariant_violations"] = m["invariant_violations"] + sum(r["violations"] for r in rows.values())
+        out["ticks_checked"] = m["ticks_checked"] + sum(r["ticks"] for r in rows.values())
+        return out
 
     # ---- pieces -----------------------------------------------------------------------------
     @staticmethod
@@ -429,7 +498,18 @@ class DelayDropGate(Gate):
                     str(p["violations"]),
                 ]
             )
-        return [("Delay/drop: closed loop per fault profile", header, rows)]
+        tables = [("Delay/drop: closed loop per fault profile", header, rows)]
+        cams = (result.get("details") or {}).get("camera_faults") or {}
+        if cams:
+            cam_header = ["camera fault", "frames withheld", "success", "deadline misses",
+                          "stale rejections", "underrun rate", "invariant violations"]
+            cam_rows = [[name, f"{p['lost_frames']}/{p['shown_frames']}" if p["camera_fault"] == "drop"
+                         else "-", f"{p['success']}/{p['episodes']}", f"{p['misses']}/{p['delivered']}",
+                         str(p["stale"]), cell(p.get("underrun_rate")), str(p["violations"])]
+                        for name, p in sorted(cams.items())]
+            title = "Delay/drop: camera faults at the nominal profile (the executor's rules unchanged)"
+            tables.append((title, cam_header, cam_rows))
+        return tables
 
     def figures(self, result: ResultJson) -> list[Figure]:
         d = result.get("details") or {}
