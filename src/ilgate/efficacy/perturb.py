@@ -53,6 +53,11 @@ OWNER: dict[str, type[Gate]] = {
     "untrained_tail": DelayDropGate,
     "scaled_actions": ShadowGate,
     "sporadic_glitch": ShadowGate,
+    # Cameras (only for checkpoints that read one): a dead or swapped camera makes the test
+    # frames' actions wrong (offline); a lighting change is met in the closed loop (simulation).
+    "camera_blackout": OfflineGate,
+    "cameras_swapped": OfflineGate,
+    "camera_brightness": SimulationGate,
 }
 # Graded families: severities tried in ascending order; the run stops at the first its owner
 # catches (the smallest severity caught). Delay in control ticks, noise in train-std units.
@@ -262,6 +267,66 @@ class ObservationNoise(Wrapped):
         return out
 
 
+class CameraBlackout(Wrapped):
+    """One camera delivers black frames (a covered lens, a dead cable); the state is untouched."""
+
+    def __init__(self, inner: Any, key: str):
+        super().__init__(inner)
+        self.key = key
+
+    def observe(self, history: History) -> list[dict[str, np.ndarray]]:
+        return [{**o, self.key: np.zeros_like(o[self.key])} for o in history]
+
+
+class CamerasSwapped(Wrapped):
+    """Every camera's frame arrives under the next camera's name (drivers enumerated in another order)."""
+
+    def __init__(self, inner: Any, keys: Sequence[str]):
+        super().__init__(inner)
+        self.keys = list(keys)
+
+    def observe(self, history: History) -> list[dict[str, np.ndarray]]:
+        n = len(self.keys)
+        return [{**o, **{k: o[self.keys[(i + 1) % n]] for i, k in enumerate(self.keys)}} for o in history]
+
+
+class CameraBrightness(Wrapped):
+    """Every camera's pixels shifted by ``shift`` of full scale (a lighting change), clipped."""
+
+    def __init__(self, inner: Any, keys: Sequence[str], shift: float):
+        super().__init__(inner)
+        self.keys, self.shift = list(keys), float(shift)
+
+    def observe(self, history: History) -> list[dict[str, np.ndarray]]:
+        d = int(round(self.shift * 255))
+        return [{**o, **{k: np.clip(o[k].astype(np.int16) + d, 0, 255).astype(np.uint8) for k in self.keys}}
+                for o in history]
+
+
+BRIGHTNESS = (0.1, 0.2, 0.35, 0.5)  # fraction of full scale added to every pixel
+
+
+def camera_families(proc: ProcessorManifest) -> tuple[Family, ...]:
+    """The camera perturbations for a processor that reads cameras (none otherwise)."""
+    keys = list(proc.image_keys)
+    if not keys:
+        return ()
+    shapes = {tuple(proc.image_stats[k].shape) for k in keys}
+    out = [Family("camera_blackout", (Perturbation(
+        "camera_blackout", "camera_blackout", f"camera {keys[0]} delivers black frames",
+        lambda p: CameraBlackout(p, keys[0])),))]
+    if len(keys) > 1 and len(shapes) == 1:
+        out.append(Family("cameras_swapped", (Perturbation(
+            "cameras_swapped", "cameras_swapped", f"cameras {', '.join(keys)} arrive rotated by one",
+            lambda p: CamerasSwapped(p, keys)),)))
+    out.append(Family("camera_brightness", tuple(
+        Perturbation(f"camera_brightness.b{b:g}", "camera_brightness",
+                     f"every camera's pixels +{b:g} of full scale (lighting)",
+                     (lambda p, b=b: CameraBrightness(p, keys, b)), severity=b)
+        for b in BRIGHTNESS)))
+    return tuple(out)
+
+
 # ---- the set of perturbations a run tries ----------------------------------------------------
 @dataclass(frozen=True)
 class Perturbation:
@@ -380,4 +445,5 @@ def families(release: ReleaseManifest, release_path, proc: ProcessorManifest,
                 for s in NOISE_STD
             ),
         ),
+        *camera_families(proc),
     )
