@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from ilgate.cli import app
 from ilgate.efficacy import run as efficacy
-from ilgate.efficacy.perturb import OWNER, DelayedActions, DiscontinuousChunks, FrozenAction, ObservationNoise
+from ilgate.efficacy.perturb import CAMERA_FAMILIES, OWNER, DelayedActions, DiscontinuousChunks, FrozenAction, ObservationNoise
 from ilgate.efficacy.table import render_text
 from ilgate.errors import ConfigError
 from ilgate.gates.delay_drop import DelayDropOptions
@@ -192,7 +192,7 @@ def test_the_expert_passes_and_every_perturbation_is_caught_by_its_owner(measure
     out, rec = measured
     assert rec["clean"]["caught_by"] == [], rec["clean"]["catches"]
     finals = {a.family: a for a in out.deciding_arms()}
-    assert set(finals) == set(OWNER)
+    assert set(finals) == set(OWNER) - CAMERA_FAMILIES  # a state-based checkpoint has no camera to perturb
     for family, arm in finals.items():
         assert arm.caught_by_owner, (family, arm.caught_by, arm.catches)
         head = arm.headline()
