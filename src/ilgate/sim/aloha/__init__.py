@@ -1,0 +1,9 @@
+"""lerobot's ALOHA simulation (gym-aloha) as a simulator ilgate collects in and rolls out in.
+
+env      AlohaSimEnv: gym-aloha's transfer-cube scene made by lerobot's env factory, with ilgate's
+         SimEnv members (reset(seed), step -> StepResult, command_in_force, task_card, ...), one
+         camera at a chosen size, the reward-level phase rule (TransferCubePhase)
+expert   ACT's scripted transfer-cube expert: planned in the end-effector (mocap) scene, its joint
+         trajectory replayed in the joint-space scene
+collect  scripted episodes -> LeRobotDataset v3 (a video feature per camera) + ilgate's sidecar
+"""
