@@ -91,7 +91,8 @@ class Camera:
     def __post_init__(self):
         for what, v in (("height", self.height), ("width", self.width)):
             if not isinstance(v, int | np.integer) or isinstance(v, bool) or v <= 0:
-                raise UsageError(f"camera {self.name!r}: {what} must be a positive number of pixels, got {v!r}")
+                raise UsageError(f"camera {self.name!r}: {what} must be a positive number of pixels, "
+                                 f"got {v!r}")
 
     @property
     def key(self) -> str:
@@ -134,10 +135,11 @@ class AlohaSimEnv:
             raise UsageError(f"unknown camera {self.camera.name!r}; the ALOHA scene has {', '.join(cameras)}")
         max_w, max_h = int(model.ptr.vis.global_.offwidth), int(model.ptr.vis.global_.offheight)
         if self.camera.width > max_w or self.camera.height > max_h:
-            raise UsageError(f"camera {self.camera.name!r}: {self.camera.height}x{self.camera.width} exceeds the "
-                             f"scene's offscreen buffer ({max_h}x{max_w})")
+            raise UsageError(f"camera {self.camera.name!r}: {self.camera.height}x{self.camera.width} "
+                             f"exceeds the scene's offscreen buffer ({max_h}x{max_w})")
         if round(1.0 / constants.DT) != self.cfg.fps:
-            raise RuntimeError(f"gym-aloha steps at {1 / constants.DT:g} Hz, lerobot's AlohaEnv says {self.cfg.fps}")
+            raise RuntimeError(f"gym-aloha steps at {1 / constants.DT:g} Hz, "
+                               f"lerobot's AlohaEnv says {self.cfg.fps}")
         self.fps = int(self.cfg.fps)
         self.n_substeps = int(round(constants.DT / self.physics.timestep()))
         self._norm_gripper = constants.normalize_puppet_gripper_position
@@ -311,16 +313,17 @@ class AlohaSimEnv:
         lim = self._limits()
         units = ["1, normalised gripper (0 closed, 1 open)" if n.endswith("gripper") else "rad"
                  for n in self.joint_names]
-        table = self.physics.model.name2id("table", "geom")
-        centre = np.asarray(self.physics.data.geom_xpos[table]) + np.asarray(self.physics.model.geom_aabb[table][:3])
-        half = np.asarray(self.physics.model.geom_aabb[table][3:])
+        m, table = self.physics.model, self.physics.model.name2id("table", "geom")
+        aabb = np.asarray(m.geom_aabb[table])  # (6,) centre and half-sizes in the geom's (unrotated) frame
+        centre, half = np.asarray(self.physics.data.geom_xpos[table]) + aabb[:3], aabb[3:]
         robot = RobotCard(
             action_kind="joint_position", names=tuple(self.action_names),
             units=tuple("normalised" if n.endswith("gripper") else "rad" for n in self.action_names),
             grippers=tuple(n for n in self.action_names if n.endswith("gripper")),
             limits={n: (float(lo), float(hi)) for n, (lo, hi) in zip(self.action_names, lim, strict=True)})
         return TaskCard(
-            task=TASK, env_name=f"{self.cfg.package_name}/{GYM_TASK}", robot="aloha", controller="JOINT_POSITION",
+            task=TASK, env_name=f"{self.cfg.package_name}/{GYM_TASK}", robot="aloha",
+            controller="JOINT_POSITION",
             fps=self.fps, horizon=self.horizon, action_key=ACTION_KEY, action_semantics="proposal",
             action_units="absolute joint targets: per arm 6 joints (rad) then the gripper, normalised "
                          "(0 closed, 1 open); left arm first",

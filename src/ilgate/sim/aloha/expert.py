@@ -1,19 +1,20 @@
-"""The scripted transfer-cube expert, planned in end-effector space and replayed in joint space.
+"""The scripted transfer-cube expert: ACT's end-effector plan, turned into joint targets to replay.
 
 ACT's authors (Zhao et al. 2023, tonyzhaozh/act: scripted_policy.py, record_sim_episodes.py)
 script ALOHA's transfer-cube task in the *end-effector* variant of the scene, where each gripper
-is welded to a mocap body: both grippers follow piecewise-linear waypoint trajectories computed
-once from the cube's initial pose (the right arm approaches, descends, closes on the cube and
-carries it to a meeting point; the left arm meets it there, closes, and the right one opens and
-withdraws). The joint positions that result, with each finger joint replaced by the normalised
-gripper *command*, are the 14 absolute joint targets that are then replayed in the joint-space
-scene (the one a policy is evaluated in) from the same cube pose. The replay is the recorded
-episode; its success is gym-aloha's reward reaching 4 (the left gripper holds the cube off the
-table).
+is welded to a mocap body: both mocap bodies follow piecewise-linear waypoint paths computed once
+from the cube's initial pose (the right arm approaches, descends, closes on the cube and carries
+it to a meeting point; the left arm meets it there and closes, the right one opens and withdraws).
+The joint positions that result, with each gripper entry replaced by its normalised command, are
+the 14 absolute joint targets then replayed in the joint-space scene (the one a policy is
+evaluated in) from the same cube pose. The replay is the recorded episode; its success is
+gym-aloha's reward reaching 4 (the left gripper holds the cube off the table).
 
-This module plans and runs the end-effector episode; ``ilgate.sim.aloha.env`` replays it. The
-end-effector scene has no images to draw (its observation renders none here), so the plan costs
-only physics: about 1 s an episode of 400 steps on this machine.
+The waypoints here are ACT's (same times, offsets and orientations). What differs is how a mocap
+path becomes joint positions: ACT lets the weld pull the arms through the physics; here each
+step's mocap pose is solved for by inverse kinematics (``ArmIK``) against the same weld offsets,
+because under MuJoCo 3.9 the soft weld lags and mis-orients the grippers (see ``ArmIK``). The
+plan costs no rendering and about 1 s an episode of 400 steps here.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ from ilgate.sim.aloha.env import EE_SCENE, gym_aloha_modules
 EPISODE_STEPS = 400  # ACT's episode_len for sim_transfer_cube_scripted; the waypoints end here
 MEET = np.array([0.0, 0.5, 0.25])  # m, world frame: where the cube changes hands, above the table centre
 PICK_TILT_DEG = -60.0  # the right gripper's pitch about its y axis when it picks the cube from above
-ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")  # vx300s_<side>/<joint>
 IK_ITERS, IK_TOL, IK_DAMPING = 50, 1e-5, 1e-3  # per step, warm-started: a few iterations suffice
 
 
@@ -168,6 +168,23 @@ class ArmIK:
         return d.qpos.copy()
 
 
+def _arm(physics, side: str) -> ArmIK:
+    """The IK of the ``side`` arm: its hinge joints (those under its base body) and the weld that
+    holds its gripper link, read from the end-effector model."""
+    import mujoco
+
+    m = physics.model.ptr
+    base = physics.model.name2id(f"vx300s_{side}", "body")
+    joints = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
+              and m.body_rootid[m.jnt_bodyid[j]] == base]
+    welds = [i for i in range(m.neq) if m.eq_type[i] == mujoco.mjtEq.mjEQ_WELD
+             and m.body_rootid[m.eq_obj2id[i]] == base]
+    if len(joints) != 6 or len(welds) != 1:
+        raise RuntimeError(f"{EE_SCENE}: expected 6 hinge joints and one weld on the {side} arm, "
+                           f"found {len(joints)} and {len(welds)}")
+    return ArmIK(m, welds[0], joints)
+
+
 @dataclass
 class ScriptedEpisode:
     """The plan of one seed: the joint targets to replay."""
@@ -187,6 +204,7 @@ def scripted_targets(seed: int) -> ScriptedEpisode:
     pose itself and nothing jumps."""
     import time
 
+    import mujoco
     from dm_control import mujoco as dm_mujoco
 
     t0 = time.perf_counter()
@@ -197,14 +215,7 @@ def scripted_targets(seed: int) -> ScriptedEpisode:
         sim_ee.TransferCubeEndEffectorTask().initialize_robots(physics)
     model = physics.model.ptr
     qpos = np.array(physics.data.qpos)
-    arms = {}
-    for side in ("left", "right"):
-        welds = [i for i in range(model.neq) if model.eq_type[i] == 1  # mjEQ_WELD
-                 and physics.model.id2name(int(model.eq_obj2id[i]), "body") == f"vx300s_{side}/gripper_link"]
-        joints = [physics.model.name2id(f"vx300s_{side}/{j}", "joint") for j in ARM_JOINTS]
-        if len(welds) != 1:
-            raise RuntimeError(f"{EE_SCENE}: expected one weld on the {side} gripper, found {len(welds)}")
-        arms[side] = ArmIK(model, welds[0], joints)
+    arms = {side: _arm(physics, side) for side in ("left", "right")}
     paths = plan(box_pose[:3], arms["left"].mocap_of(qpos), arms["right"].mocap_of(qpos))
     rows, worst = [], 0.0
     for t in range(EPISODE_STEPS + 1):
@@ -214,8 +225,6 @@ def scripted_targets(seed: int) -> ScriptedEpisode:
             ik = arms[side]
             qpos = ik.solve(pose[:7], qpos)
             ik.d.qpos[:] = qpos
-            import mujoco
-
             mujoco.mj_kinematics(model, ik.d)
             worst = max(worst, float(np.linalg.norm(ik.gripper_target(pose[:7])[0] - ik.d.xpos[ik.body])))
             row += [*qpos[ik.qadr], pose[7]]
