@@ -28,7 +28,11 @@ from ilgate.sim.aloha.env import EE_SCENE, gym_aloha_modules
 EPISODE_STEPS = 400  # ACT's episode_len for sim_transfer_cube_scripted; the waypoints end here
 MEET = np.array([0.0, 0.5, 0.25])  # m, world frame: where the cube changes hands, above the table centre
 PICK_TILT_DEG = -60.0  # the right gripper's pitch about its y axis when it picks the cube from above
-IK_ITERS, IK_TOL, IK_DAMPING = 50, 1e-5, 1e-3  # per step, warm-started: a few iterations suffice
+# Damped least squares, warm-started from the previous step. The damping keeps the right wrist's
+# two roll joints from swinging where their axes line up on the way down to the cube: at 1e-3 they
+# jumped up to 1.4 rad in one step (seeds 4, 9, 16, 18); at 0.05 the largest step of any joint over
+# seeds 0-19 is ~0.16 rad, for a gripper-link error of at most ~3 mm.
+IK_ITERS, IK_TOL, IK_DAMPING = 100, 1e-5, 0.05
 
 
 @dataclass(frozen=True)
