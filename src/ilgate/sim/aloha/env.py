@@ -30,7 +30,9 @@ observation) so that the contact force can be sampled between substeps, as ``Sim
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -38,7 +40,10 @@ from ilgate.errors import UsageError
 from ilgate.release.manifest import SafetyCard, TaskCard
 from ilgate.release.robot import RobotCard
 from ilgate.sim.envs import StepResult
-from ilgate.sim.tasks.base import ACTION_KEY, STATE_KEY, InitSampler, StatePhase, grid
+from ilgate.sim.tasks.base import ACTION_KEY, STATE_KEY, InitSampler, grid
+
+if TYPE_CHECKING:
+    import mujoco
 
 TASK = "aloha_transfer_cube"
 GYM_TASK = "AlohaTransferCube-v0"  # lerobot's AlohaEnv.task; the gym id is gym_aloha/<this>
@@ -99,15 +104,23 @@ class Camera:
         return image_key(self.name)
 
 
-class TransferCubePhase(StatePhase):
+class TransferCubePhase:
     """The evaluator's phase from the true state: gym-aloha's reward level (contacts of the cube
-    with each gripper's fingers and with the table), the same for any driver."""
+    with each gripper's fingers and with the table), the same for any driver.
 
-    def reset(self, env) -> None:
+    The members of ``ilgate.sim.tasks.StatePhase`` that ``gates.plant.SimPlant`` calls (``reset``,
+    ``phase``), over ``AlohaSimEnv`` instead of robosuite's ``TrueState``; a phase the release's
+    card lacks reads as its first, as there."""
+
+    def __init__(self, phases: Sequence[str] = PHASES):
+        self.phases = list(phases) or ["task"]
+
+    def reset(self, env: AlohaSimEnv) -> None:
         pass  # the rule reads contacts only; nothing to remember from the start
 
-    def rule(self, env) -> str:
-        return PHASES[env.reward_level()]
+    def phase(self, env: AlohaSimEnv) -> str:
+        name = PHASES[env.reward_level()]
+        return name if name in self.phases else self.phases[0]
 
 
 class AlohaSimEnv:
@@ -146,7 +159,7 @@ class AlohaSimEnv:
         self.joint_names = list(constants.JOINTS)  # gym-aloha's agent_pos order
         self.action_names = list(constants.ACTIONS)
         self._shadows = bool(shadows)
-        self._renderer = None  # made on first draw (an EGL context per environment)
+        self._renderer: mujoco.Renderer | None = None  # made on first draw (an EGL context per environment)
         # gym-aloha's reset() asks the task for an observation: one camera at our size, not three.
         self._task.get_observation = self._task_observation
         self._relevant = self._relevant_geoms()
@@ -242,6 +255,7 @@ class AlohaSimEnv:
                                  f"mujoco was imported; set MUJOCO_GL=egl before anything imports it): "
                                  f"{' '.join(str(exc).split())[:200]}") from exc
         r = self._renderer
+        assert r is not None
         r.update_scene(self.physics.data.ptr, camera=self.camera.name)
         if not self._shadows:
             r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
