@@ -7,3 +7,10 @@ expert   ACT's scripted transfer-cube expert: planned in the end-effector (mocap
          trajectory replayed in the joint-space scene
 collect  scripted episodes -> LeRobotDataset v3 (a video feature per camera) + ilgate's sidecar
 """
+
+import os
+
+# mujoco picks its offscreen GL backend once, when it is first imported (env.py imports ilgate.sim.envs,
+# which imports mujoco): EGL must be chosen before that for headless frames. A process that imported
+# mujoco earlier without MUJOCO_GL gets a UsageError saying so at the first frame.
+os.environ.setdefault("MUJOCO_GL", "egl")
