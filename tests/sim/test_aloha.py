@@ -51,7 +51,9 @@ def test_one_episode_reloads_in_lerobot_with_its_video_decoded(collected):
     frame = ds[EPISODE_STEPS // 2]
     assert tuple(frame["observation.images.top"].shape) == (3, H, W)  # lerobot decodes to (C, H, W)
     assert tuple(frame[STATE_KEY].shape) == (14,) and tuple(frame[ACTION_KEY].shape) == (14,)
-    assert 0 <= int(frame[PHASE_KEY]) < len(PHASES)
+    phases = [int(p) for p in ds.hf_dataset[PHASE_KEY]]  # the table only: no video decoded
+    visited = [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
+    assert [PHASES[p] for p in visited] == list(PHASES)  # every phase, once each, in task order
 
     sidecar = json.loads((out / SIDECAR).read_text())
     card = TaskCard.model_validate(sidecar["task_card"])

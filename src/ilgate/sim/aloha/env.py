@@ -54,9 +54,7 @@ DEFAULT_CAMERA = "top"
 # ~36 ms), and 400-frame episodes of it stay small enough to train on the CPU.
 DEFAULT_HEIGHT, DEFAULT_WIDTH = 96, 128
 CONTACT_EVERY = 5  # substeps (2 ms each) between contact-force samples; 10 substeps a step
-# The phases, indexed by gym-aloha's transfer-cube reward (0..4): touch by the right gripper,
-# lifted off the table by it, touched by the left gripper, held by the left one off the table.
-PHASES = ("approach", "grasp", "lift", "handover", "transferred")
+PHASES = ("approach", "grasp", "lift", "handover", "transferred")  # in task order; TransferCubePhase
 INSTRUCTION = "Pick up the cube with the right arm and hand it over to the left arm."
 # N. Measured over the scripted expert's replays here (see the module's report): the peak during
 # the grasp and the handover; a policy that drives a gripper into the table goes far above.
@@ -105,22 +103,41 @@ class Camera:
 
 
 class TransferCubePhase:
-    """The evaluator's phase from the true state: gym-aloha's reward level (contacts of the cube
-    with each gripper's fingers and with the table), the same for any driver.
+    """The evaluator's phase, from where the cube and the two grippers are: the same for any driver.
+
+    gym-aloha's reward level (which finger geom touches the cube) is not a usable phase: it reads
+    0 for tens of steps while the cube is held, whenever only the other finger touches it
+    (measured on seed 0: reward 0 at steps 258-286 with the cube 22 cm up between both grippers).
+    The rule here: the cube on the table is ``grasp`` with the right gripper at it, else
+    ``approach``; lifted, it is ``handover`` with both grippers at it, ``transferred`` with only the
+    left, ``lift`` with only the right, ``approach`` with neither (dropped). A gripper is "at" the
+    cube when the midpoint of its two finger links is within ``NEAR`` of the cube's centre.
 
     The members of ``ilgate.sim.tasks.StatePhase`` that ``gates.plant.SimPlant`` calls (``reset``,
     ``phase``), over ``AlohaSimEnv`` instead of robosuite's ``TrueState``; a phase the release's
     card lacks reads as its first, as there."""
 
+    NEAR = 0.095  # m; measured holding the cube: 0.078-0.089 (right), 0.055-0.058 (left); 0.108 above it
+    LIFTED = 0.01  # m above resting on the table (the cube's centre at its half-height)
+
     def __init__(self, phases: Sequence[str] = PHASES):
         self.phases = list(phases) or ["task"]
 
     def reset(self, env: AlohaSimEnv) -> None:
-        pass  # the rule reads contacts only; nothing to remember from the start
+        pass  # the rule reads the current poses only
 
     def phase(self, env: AlohaSimEnv) -> str:
-        name = PHASES[env.reward_level()]
+        name = self.rule(env)
         return name if name in self.phases else self.phases[0]
+
+    def rule(self, env: AlohaSimEnv) -> str:
+        box = env.object_pos()
+        left, right = (float(np.linalg.norm(env.grip_point(s) - box)) < self.NEAR for s in ("left", "right"))
+        if box[2] < env.box_half_height + self.LIFTED:
+            return "grasp" if right else "approach"
+        if left:
+            return "handover" if right else "transferred"
+        return "lift" if right else "approach"
 
 
 class AlohaSimEnv:
@@ -164,6 +181,9 @@ class AlohaSimEnv:
         self._task.get_observation = self._task_observation
         self._relevant = self._relevant_geoms()
         self._box_adr = int(model.jnt_qposadr[model.name2id("red_box_joint", "joint")])
+        self.box_half_height = float(model.geom_size[model.name2id("red_box", "geom")][2])
+        self._fingers = {side: [model.name2id(f"vx300s_{side}/{finger}_finger_link", "body")
+                                for finger in ("left", "right")] for side in ("left", "right")}
         self.task_card: TaskCard = self._card()
         self.project = self._project
         self.seed, self.t, self.init_bin = int(seed), 0, ""
@@ -236,6 +256,10 @@ class AlohaSimEnv:
 
     def object_pos(self) -> np.ndarray:
         return self.box_pose()[:3]
+
+    def grip_point(self, side: str) -> np.ndarray:
+        """(3,) m, the midpoint of the ``side`` ("left" / "right") gripper's two finger links."""
+        return np.asarray(self.physics.data.xpos[self._fingers[side]]).mean(axis=0)
 
     def joint_pos(self) -> np.ndarray:
         """(14,) gym-aloha's agent_pos: joint positions (rad), grippers normalised."""
