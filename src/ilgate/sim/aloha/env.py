@@ -50,19 +50,25 @@ GYM_TASK = "AlohaTransferCube-v0"  # lerobot's AlohaEnv.task; the gym id is gym_
 EE_SCENE = "bimanual_viperx_end_effector_transfer_cube.xml"  # gym-aloha's mocap variant (the expert's)
 IMAGE_PREFIX = "observation.images."
 DEFAULT_CAMERA = "top"
-# 96x128 keeps 4:3 like gym-aloha's 480x640; a frame costs ~16 ms here without shadows (480x640:
-# ~36 ms), and 400-frame episodes of it stay small enough to train on the CPU.
+# 96x128 keeps 4:3 like gym-aloha's 480x640. A frame's cost is mostly fixed here (without shadows:
+# ~16 ms at 96x128 and ~36 ms at 480x640 idle, 33 and 42 ms loaded), so the small size is for the
+# data: 400-frame episodes a CPU can train on.
 DEFAULT_HEIGHT, DEFAULT_WIDTH = 96, 128
 CONTACT_EVERY = 5  # substeps (2 ms each) between contact-force samples; 10 substeps a step
 PHASES = ("approach", "grasp", "lift", "handover", "transferred")  # in task order; TransferCubePhase
 INSTRUCTION = "Pick up the cube with the right arm and hand it over to the left arm."
-# N. Measured over the scripted expert's replays here (see the module's report): the peak during
-# the grasp and the handover; a policy that drives a gripper into the table goes far above.
+# N, as for the robosuite tasks. Caveat, measured over the scripted expert's replays (seeds 0-19,
+# 8,000 steps): the median step peak is 1.2 N, but 473 steps (6 %) exceed 50 N and 272 exceed
+# 500 N, with single-substep spikes up to 20.4 kN whenever fingers close on the cube or the two
+# grippers meet (the cube's contact is as stiff as MuJoCo allows: solimp "2 1 0.01"). A gate that
+# counts events against this limit needs a filtered force for this scene.
 CONTACT_LIMIT = 50.0
-# rad per control step (50 Hz) between a joint target and the joint's position: 0.25 rad is 12.5 rad/s,
-# several times what the scripted expert asks (its replay peaks near 0.05 rad); the gripper entry
-# is normalised (0..1), so its bound is the whole range.
-MAX_JOINT_STEP = 0.25
+# rad per control step (50 Hz) between a joint target and the joint's position. Measured over the
+# scripted expert's replays of seeds 0-19: its largest gap is 0.53 rad (the right wrist passing its
+# roll singularity on the way down to the cube; elsewhere < 0.25), so 0.6 rad leaves every scripted
+# step unprojected and still stops a proposal jumping across a joint's range in one step. The
+# gripper entries are normalised (0..1): their bound is the whole range.
+MAX_JOINT_STEP = 0.6
 # Spawn ranges of gym-aloha's sample_box_pose (utils.py): x in [0, 0.2], y in [0.4, 0.6] m; 2 x 2 bins.
 SAMPLER = InitSampler(spawn="cube x in [0.0, 0.2] m, y in [0.4, 0.6] m (gym-aloha's sample_box_pose)",
                       bins=grid([0.0, 0.1, 0.2], [0.4, 0.5, 0.6]))

@@ -31,7 +31,7 @@ PICK_TILT_DEG = -60.0  # the right gripper's pitch about its y axis when it pick
 # Damped least squares, warm-started from the previous step. The damping keeps the right wrist's
 # two roll joints from swinging where their axes line up on the way down to the cube: at 1e-3 they
 # jumped up to 1.4 rad in one step (seeds 4, 9, 16, 18); at 0.05 the largest step of any joint over
-# seeds 0-19 is ~0.16 rad, for a gripper-link error of at most ~3 mm.
+# seeds 0-19 is 0.31 rad (most seeds < 0.2), for a gripper-link error of at most 3.5 mm.
 IK_ITERS, IK_TOL, IK_DAMPING = 100, 1e-5, 0.05
 
 
