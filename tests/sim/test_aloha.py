@@ -125,3 +125,27 @@ def test_a_wrong_action_shape_is_a_usage_error(env):
     env.reset(0)
     with pytest.raises(UsageError, match="14 joint targets"):
         env.step(np.zeros(7))
+
+
+def test_the_rollout_plant_drives_the_adapter(env, monkeypatch):
+    # gates.plant.SimPlant looks the phase owner up in ilgate.sim.tasks by the card's task name;
+    # until transfer-cube is registered there (integration), the lookup is pointed at it here.
+    from types import SimpleNamespace
+
+    from ilgate.gates import plant as plant_module
+
+    task = SimpleNamespace(phase_tracker=lambda phases: TransferCubePhase(phases))
+    monkeypatch.setattr(plant_module, "get_task", lambda name: task)
+    plan = scripted_targets(SEED)
+    plant = plant_module.SimPlant(env, SEED, task_card=env.task_card, epoch="cal0", state_key=STATE_KEY)
+    shown = plant.reset()
+    assert shown.phase == "approach" and shown.state.shape == (14,)
+    phases = [shown.phase]
+    for t in range(EPISODE_STEPS):
+        shown = plant.step(plan.targets[t])
+        phases.append(shown.phase)
+        if shown.done:
+            break
+    assert plant.success and shown.done  # done at gym-aloha's first reward 4, mid-handover
+    assert len(plant.records) < EPISODE_STEPS and not any(r.projection_active for r in plant.records)
+    assert {"grasp", "lift"} <= set(phases)
