@@ -16,6 +16,7 @@ from ilgate.sim.tasks import ACTION_KEY, PHASE_KEY, STATE_KEY
 pytestmark = pytest.mark.sim
 
 SEED = 7
+STEPS_SHOWN = 40
 H, W = 48, 64  # a frame's cost is mostly fixed here; small keeps the video and the decode quick
 
 
@@ -140,12 +141,8 @@ def test_the_rollout_plant_drives_the_adapter(env, monkeypatch):
     plant = plant_module.SimPlant(env, SEED, task_card=env.task_card, epoch="cal0", state_key=STATE_KEY)
     shown = plant.reset()
     assert shown.phase == "approach" and shown.state.shape == (14,)
-    phases = [shown.phase]
-    for t in range(EPISODE_STEPS):
+    for t in range(STEPS_SHOWN):  # the plumbing; the whole scripted episode's success is tested above
         shown = plant.step(plan.targets[t])
-        phases.append(shown.phase)
-        if shown.done:
-            break
-    assert plant.success and shown.done  # done at gym-aloha's first reward 4, mid-handover
-    assert len(plant.records) < EPISODE_STEPS and not any(r.projection_active for r in plant.records)
-    assert {"grasp", "lift"} <= set(phases)
+    assert shown.phase == "approach" and not shown.done and not plant.success
+    assert len(plant.records) == STEPS_SHOWN and not any(r.projection_active for r in plant.records)
+    np.testing.assert_array_equal(plant.records[-1].sent, plan.targets[STEPS_SHOWN - 1].astype(np.float32))

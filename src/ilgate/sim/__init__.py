@@ -10,4 +10,6 @@ envs        SimEnv / make_env / apply_bias, shared by the collector and the gate
 experts     the scripted expert of each task (made through Task.make_expert)
 collect     episodes -> LeRobotDataset v3 + meta/ilgate.json
 expert_check  success of each operator over seeds (python -m ilgate.sim.expert_check)
+aloha       lerobot's ALOHA simulation (gym-aloha transfer-cube): its env adapter with SimEnv's members,
+            ACT's scripted expert, collection with a camera video feature
 """
