@@ -14,7 +14,14 @@ from typer.testing import CliRunner
 
 from ilgate.cli import app
 from ilgate.efficacy import run as efficacy
-from ilgate.efficacy.perturb import CAMERA_FAMILIES, OWNER, DelayedActions, DiscontinuousChunks, FrozenAction, ObservationNoise
+from ilgate.efficacy.perturb import (
+    CAMERA_FAMILIES,
+    OWNER,
+    DelayedActions,
+    DiscontinuousChunks,
+    FrozenAction,
+    ObservationNoise,
+)
 from ilgate.efficacy.table import render_text
 from ilgate.errors import ConfigError
 from ilgate.gates.delay_drop import DelayDropOptions
