@@ -30,6 +30,10 @@ done
 lock_digest=$(sha256sum requirements/lock.txt requirements/nodeps.lock.txt | sha256sum | cut -d' ' -f1)
 python=$("$PY" -c 'import sys; print(sys.executable)')
 stamp="lock=$lock_digest python=$python $("$PY" -V) clone=$(pwd -P)"
+# Camera rendering (collect --cameras, the gates of camera checkpoints, their tests) needs an EGL or
+# OSMesa library from the system, which pip cannot install: say so in one line, and go on.
+"$python" -c "import ctypes.util as u, sys; sys.exit(not (u.find_library('EGL') or u.find_library('OSMesa')))" \
+  || echo "setup: warning: no libEGL or libOSMesa: camera rendering needs Mesa (Debian: apt-get install -y libegl1 libgl1-mesa-dri)" >&2
 current() { [ ! -L .venv ] && [ "$(cat .venv/.ilgate-setup 2>/dev/null)" = "$stamp" ]; }
 current && exit 0
 
