@@ -22,6 +22,7 @@ import pyarrow.parquet as pq
 from ilgate.errors import DatasetError, IntegrityError, UsageError
 from ilgate.fsio import atomic_write_bytes
 from ilgate.hashing import canonical, digest, pretty_json
+from ilgate.release import video
 from ilgate.release.blobs import BlobWriters
 from ilgate.release.manifest import Episode, ReleaseManifest, TaskCard, release_id_for
 from ilgate.release.robot import card_from, check_limits, read_card_file
@@ -64,6 +65,8 @@ def freeze_dataset(
         if parent_manifest is None:
             raise UsageError("inheriting a split needs a parent release")
         request = replace(request, inherit=parent_manifest.splits, inherit_from=parent)
+    # A camera's videos must hold its rows before anything is staged (container metadata only).
+    video.check_videos(src.root, dict(src.lengths))
     splits = make_splits(split_groups(infos), request)
     where = split_of(splits)
     schema = {k: f.model_dump(mode="json") for k, f in src.features.items()}

@@ -185,9 +185,93 @@ def read_images(
     ]
 
 
+def check_videos(root: Path, lengths: dict[int, int]) -> None:
+    """Refuse a dataset whose videos cannot hold its parquet rows, from the containers' metadata
+    (no frame is decoded): every episode of every camera is located in a file that opens here,
+    spans its rows' duration at the dataset's fps, and each file holds at least the frames of the
+    episodes it carries. ``lengths``: episode -> parquet rows. Run by ``freeze-dataset``."""
+    import av
+
+    root = Path(root)
+    meta = info(root)
+    keys = video_keys(root, meta)
+    if not keys:
+        return
+    fps = float(meta.get("fps") or 0)
+    if fps <= 0:
+        raise DatasetError(f"{root}: meta/info.json has no fps, so video timestamps cannot be checked")
+    for key in keys:
+        where = episode_locations(root, key, sorted(lengths))
+        spans = _spans(root, key)
+        per_file: dict[str, int] = {}
+        last: dict[str, tuple[float, int]] = {}  # file -> (time of its last needed frame, episode)
+        for ep, (rel, start) in sorted(where.items()):
+            per_file[rel] = per_file.get(rel, 0) + lengths[ep]
+            t_end = start + (lengths[ep] - 1) / fps
+            if t_end >= last.get(rel, (-1.0, -1))[0]:
+                last[rel] = (t_end, ep)
+            end = spans.get(ep)
+            if end is not None and abs((end - start) - lengths[ep] / fps) > 0.5 / fps:
+                raise DatasetError(f"{root / rel}: episode {ep}: the video spans {end - start:.3f} s, its "
+                                   f"{lengths[ep]} parquet rows {lengths[ep] / fps:.3f} s at {fps:g} fps")
+        with _quiet_av():
+            for rel, rows in sorted(per_file.items()):
+                path = root / rel
+                if not path.is_file():
+                    raise DatasetError(f"{path}: the video file of {key!r} is missing")
+                try:
+                    with av.open(str(path)) as container:
+                        if not container.streams.video:
+                            raise DatasetError(f"{path}: the file holds no video stream")
+                        stream = container.streams.video[0]
+                        frames, codec = int(stream.frames or 0), stream.codec_context.name
+                except av.FFmpegError as exc:
+                    raise DatasetError(f"{path}: cannot open the video ({BACKEND}): {exc}") from exc
+                if frames and frames < rows:
+                    raise DatasetError(f"{path}: the video holds {frames} frames, fewer than the {rows} "
+                                       f"parquet rows of the episodes it carries ({key!r}, codec {codec})")
+                if not _decodable(codec):
+                    raise DatasetError(f"{path}: codec {codec!r} cannot be decoded here ({BACKEND})")
+                # The last frame any episode needs decodes: a file cut short (its index still
+                # promising every frame) fails here, not in the middle of training.
+                t_end, ep = last[rel]
+                try:
+                    decode_episode(path, t_end, np.zeros(1), keys[key], fps, ep)
+                except DatasetError as exc:
+                    raise DatasetError(f"{path}: episode {ep} frame {lengths[ep] - 1} (its last, at "
+                                       f"{t_end:.3f} s) cannot be read: the file is truncated or damaged "
+                                       f"({BACKEND})") from exc
+
+
+def _spans(root: Path, key: str) -> dict[int, float]:
+    """episode -> its video's to_timestamp, where meta/episodes records one."""
+    out: dict[int, float] = {}
+    col = f"videos/{key}/to_timestamp"
+    for f in sorted((Path(root) / "meta/episodes").rglob("*.parquet")):
+        try:
+            t = pq.read_table(f)
+        except (OSError, pa.ArrowException) as exc:
+            raise DatasetError(f"{f}: cannot read the episode table: {exc}") from exc
+        if col in t.column_names:
+            for ep, end in zip(t.column("episode_index").to_pylist(), t.column(col).to_pylist(), strict=True):
+                out[int(ep)] = float(end)
+    return out
+
+
+def _decodable(codec: str) -> bool:
+    import av
+
+    try:
+        av.codec.Codec(codec, "r")
+    except Exception:  # noqa: BLE001 - any failure means no decoder here
+        return False
+    return True
+
+
 __all__ = [
     "BACKEND",
     "TOLERANCE_S",
+    "check_videos",
     "decode_episode",
     "episode_locations",
     "info",
