@@ -53,17 +53,21 @@ def video_keys(root: Path, meta: dict | None = None) -> dict[str, tuple[int, ...
     }
 
 
-def episode_locations(root: Path, key: str, episodes: Sequence[int]) -> dict[int, tuple[str, float]]:
-    """episode -> (video file relative to root, its from_timestamp), from ``meta/episodes``."""
+def episode_locations(root: Path, key: str,
+                      episodes: Sequence[int]) -> dict[int, tuple[str, float, float | None]]:
+    """episode -> (video file relative to root, its from_timestamp, its to_timestamp or None when
+    ``meta/episodes`` has none), from ``meta/episodes``."""
     root = Path(root)
     files = sorted((root / "meta/episodes").rglob("*.parquet"))
     cols = [f"videos/{key}/chunk_index", f"videos/{key}/file_index", f"videos/{key}/from_timestamp"]
     template = info(root).get("video_path") or DEFAULT_VIDEO_PATH
     wanted = {int(e) for e in episodes}
-    out: dict[int, tuple[str, float]] = {}
+    end = f"videos/{key}/to_timestamp"
+    out: dict[int, tuple[str, float, float | None]] = {}
     for f in files:
         try:
-            t = pq.read_table(f, columns=["episode_index", *cols])
+            has_end = end in pq.read_schema(f).names
+            t = pq.read_table(f, columns=["episode_index", *cols, *([end] if has_end else [])])
         except (OSError, pa.ArrowException) as exc:
             raise DatasetError(
                 f"{f}: cannot read the episode table's video columns for {key!r}: {exc}"
@@ -74,7 +78,7 @@ def episode_locations(root: Path, key: str, episodes: Sequence[int]) -> dict[int
                 rel = template.format(
                     video_key=key, chunk_index=int(row[cols[0]]), file_index=int(row[cols[1]])
                 )
-                out[ep] = (rel, float(row[cols[2]]))
+                out[ep] = (rel, float(row[cols[2]]), float(row[end]) if has_end else None)
     missing = sorted(wanted - set(out))
     if missing:
         raise DatasetError(
@@ -92,9 +96,13 @@ def _quiet_av() -> Iterator[None]:
 
 
 def decode_episode(
-    path: Path, start_s: float, times: np.ndarray, shape: tuple[int, ...], fps: float, episode: int
+    path: Path, start_s: float, times: np.ndarray, shape: tuple[int, ...], fps: float, episode: int,
+    end_s: float | None = None,
 ) -> np.ndarray:
-    """(T, H, W, 3) uint8 frames of ``path`` shown at ``start_s + times`` (times: (T,) seconds)."""
+    """(T, H, W, 3) uint8 frames of ``path`` shown at ``start_s + times`` (times: (T,) seconds).
+
+    ``end_s``: where the episode's part of the file ends (its ``to_timestamp``); a frame from there
+    on is the next episode's, never this one's."""
     import av
 
     want = start_s + np.asarray(times, np.float64)  # (T,)
@@ -125,6 +133,8 @@ def decode_episode(
                 if frame.pts is None:
                     continue
                 t = frame.pts * tb
+                if end_s is not None and t > end_s - TOLERANCE_S:
+                    break  # the next episode's frames: this episode's video has ended
                 if t < want[got] - TOLERANCE_S:
                     continue
                 if abs(t - want[got]) > TOLERANCE_S:
@@ -180,7 +190,8 @@ def read_images(
     fps = float(meta.get("fps") or 0) or 1.0
     where = episode_locations(root, key, episodes)
     return [
-        decode_episode(root / where[int(ep)][0], where[int(ep)][1], t, shapes[key], fps, int(ep))
+        decode_episode(root / where[int(ep)][0], where[int(ep)][1], t, shapes[key], fps, int(ep),
+                       end_s=where[int(ep)][2])
         for ep, t in zip(episodes, times, strict=True)
     ]
 
