@@ -213,15 +213,13 @@ def check_videos(root: Path, lengths: dict[int, int]) -> None:
         raise DatasetError(f"{root}: meta/info.json has no fps, so video timestamps cannot be checked")
     for key in keys:
         where = episode_locations(root, key, sorted(lengths))
-        spans = _spans(root, key)
         per_file: dict[str, int] = {}
         last: dict[str, tuple[float, int]] = {}  # file -> (time of its last needed frame, episode)
-        for ep, (rel, start) in sorted(where.items()):
+        for ep, (rel, start, end) in sorted(where.items()):
             per_file[rel] = per_file.get(rel, 0) + lengths[ep]
             t_end = start + (lengths[ep] - 1) / fps
             if t_end >= last.get(rel, (-1.0, -1))[0]:
                 last[rel] = (t_end, ep)
-            end = spans.get(ep)
             if end is not None and abs((end - start) - lengths[ep] / fps) > 0.5 / fps:
                 raise DatasetError(f"{root / rel}: episode {ep}: the video spans {end - start:.3f} s, its "
                                    f"{lengths[ep]} parquet rows {lengths[ep] / fps:.3f} s at {fps:g} fps")
@@ -252,21 +250,6 @@ def check_videos(root: Path, lengths: dict[int, int]) -> None:
                     raise DatasetError(f"{path}: episode {ep} frame {lengths[ep] - 1} (its last, at "
                                        f"{t_end:.3f} s) cannot be read: the file is truncated or damaged "
                                        f"({BACKEND})") from exc
-
-
-def _spans(root: Path, key: str) -> dict[int, float]:
-    """episode -> its video's to_timestamp, where meta/episodes records one."""
-    out: dict[int, float] = {}
-    col = f"videos/{key}/to_timestamp"
-    for f in sorted((Path(root) / "meta/episodes").rglob("*.parquet")):
-        try:
-            t = pq.read_table(f)
-        except (OSError, pa.ArrowException) as exc:
-            raise DatasetError(f"{f}: cannot read the episode table: {exc}") from exc
-        if col in t.column_names:
-            for ep, end in zip(t.column("episode_index").to_pylist(), t.column(col).to_pylist(), strict=True):
-                out[int(ep)] = float(end)
-    return out
 
 
 def _decodable(codec: str) -> bool:
