@@ -35,6 +35,7 @@ demo: setup
 bench: setup
 	$(BIN)/python benchmarks/bench_collect.py --task lift --episodes 12
 	$(BIN)/python benchmarks/bench_collect.py --task square --episodes 4
+	$(BIN)/python benchmarks/bench_cameras.py
 	$(BIN)/python benchmarks/bench_freeze.py
 	$(BIN)/python benchmarks/bench_train.py
 	$(BIN)/python benchmarks/bench_diffusion.py
