@@ -310,13 +310,14 @@ class DelayDropGate(Gate):
 
     # ---- camera faults ----------------------------------------------------------------------
     def _camera_faults(self, ctx: RunContext, opts: DelayDropOptions, c, profiles, *, episode_env,
-                       state_key: str, epochs, horizon: int) -> tuple[dict[str, dict], dict[str, str]]:
+                       state_key: str, epochs, horizon: int | None) -> tuple[dict[str, dict], dict[str, str]]:
         """Each camera fault at the nominal profile, on the same seeds: rows like a profile's, plus the
         frames withheld; and the faults that do not apply, with why."""
         env_key, cameras = episode_env
-        shapes = {cam.key: (cam.height, cam.width) for cam in cameras
+        shapes: dict[str, tuple[int, ...]] = {cam.key: (cam.height, cam.width) for cam in cameras
                   if cam.key in ctx.candidate.manifest.features.observation_keys}
-        skipped = {f: why for f in opts.camera_faults if (why := camf.applicable(f, shapes)) is not None}
+        skipped: dict[str, str] = {f: why for f in opts.camera_faults
+                                   if (why := camf.applicable(f, shapes)) is not None}
         faults = [f for f in opts.camera_faults if f not in skipped]
         if not faults:
             return {}, skipped if shapes else {}

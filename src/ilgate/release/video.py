@@ -120,7 +120,7 @@ def decode_episode(
             if not container.streams.video:
                 raise DatasetError(f"{where}: the file holds no video stream")
             stream = container.streams.video[0]
-            tb = float(stream.time_base)
+            tb = float(stream.time_base or 0) or 1.0 / max(fps, 1.0)
             # Seek to the keyframe at or before the episode's first frame (lerobot writes one every
             # 2 frames), then decode forward, keeping the frames whose time is a row's time.
             container.seek(
