@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from ilgate.errors import ConfigError
+from ilgate.errors import ConfigError, DatasetError
 from ilgate.processor import (
     IMAGE_STD_FLOOR,
     ProcessorConfig,
@@ -196,8 +196,9 @@ def test_a_camera_that_is_not_rgb_is_a_config_error(camera_dataset, tmp_path):
     gray(info)
     path.write_text(json.dumps(info, indent=4))
     ws = init_workspace(tmp_path / "ws")
-    release = freeze_dataset(ws, root, FreezeOptions(split=SPLIT))
-    with pytest.raises(ConfigError) as e:
-        freeze_processor(ws, release.release_id, CONFIG)
-    assert str(e.value) == (f"processor config names camera {KEY!r} of shape ({SIZE}, {SIZE}, 1); ilgate "
-                            "takes RGB frames (H, W, 3)")
+    # The freeze already decodes the last frame each file must hold: an RGB video under a
+    # one-channel feature is refused there, naming the file, the episode and both shapes.
+    with pytest.raises(DatasetError, match=r"file-000\.mp4: episode 2 frame 15 .*the video frame is "
+                                           rf"\({SIZE}, {SIZE}, 3\), the feature says \({SIZE}, {SIZE}, 1\)"):
+        freeze_dataset(ws, root, FreezeOptions(split=SPLIT))
+    assert not list((ws.root / "manifests" / "releases").glob("*.json"))  # nothing frozen

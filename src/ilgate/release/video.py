@@ -247,9 +247,11 @@ def check_videos(root: Path, lengths: dict[int, int]) -> None:
                 try:
                     decode_episode(path, t_end, np.zeros(1), keys[key], fps, ep)
                 except DatasetError as exc:
+                    short = "ends after" in str(exc)
+                    why = ("the file ends before it (truncated, or fewer frames than rows)" if short
+                           else str(exc).split(f"episode {ep}", 1)[-1].split(":", 1)[-1].strip())
                     raise DatasetError(f"{path}: episode {ep} frame {lengths[ep] - 1} (its last, at "
-                                       f"{t_end:.3f} s) cannot be read: the file is truncated or damaged "
-                                       f"({BACKEND})") from exc
+                                       f"{t_end:.3f} s) cannot be read ({BACKEND}): {why}") from exc
 
 
 def _decodable(codec: str) -> bool:
