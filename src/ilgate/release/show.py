@@ -89,6 +89,7 @@ def summary(m: ReleaseManifest, lineage: list[str] | None = None) -> dict:
             }
             for key in sorted({k for e in m.episodes for k in e.groups})
         },
+        "cameras": [c.model_dump(mode="json") for c in m.task_card.cameras],
         "files": len(m.files),
         "bytes": sum(f.size for f in m.files),
         "stats_digest": m.stats.digest,
@@ -107,6 +108,9 @@ def render(m: ReleaseManifest, lineage: list[str] | None = None) -> Group:
         f"fps {card.fps}\n",
         f"action {card.action_key} ({card.action_semantics})  state {card.state_key}  "
         f"env state {card.env_state_key or '-'}\n",
+        *(f"camera {c.name} {c.height}x{c.width} ({c.encoding.get('codec', '?')}, "
+          f"{c.encoding.get('pix_fmt', '?')}) -> {c.key}{': ' + c.sees if c.sees else ''}\n"
+          for c in card.cameras),
         f"split rule {m.splits.rule}: {m.splits.description}",
         *(f"\n  {split}: {text}" for split, text in sorted(m.splits.purpose.items())),
     )
