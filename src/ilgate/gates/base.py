@@ -95,6 +95,13 @@ def summary_of(summaries: Mapping[str, GateSummary], gate: str, kind: type[S]) -
     return found
 
 
+def reads(policy: Any) -> set[str]:
+    """The observation keys a policy's checkpoint reads (none when its manifest does not say: a
+    stand-in policy that takes whatever the plant shows it)."""
+    features = getattr(getattr(policy, "manifest", None), "features", None)
+    return set(getattr(features, "observation_keys", None) or ())
+
+
 @dataclass(frozen=True)
 class RunContext:
     """Everything a gate may read. Built by the runner for each gate; frozen."""
@@ -130,9 +137,7 @@ class RunContext:
     def cameras(self) -> list[CameraCard]:
         """The release's cameras that either arm reads: what a simulator must render each tick
         (the same camera, at the same size, as was recorded); none for state-based checkpoints."""
-        keys = set(self.candidate.manifest.features.observation_keys)
-        if self.baseline is not None:
-            keys |= set(self.baseline.manifest.features.observation_keys)
+        keys = reads(self.candidate) | (reads(self.baseline) if self.baseline is not None else set())
         return [c for c in self.release.task_card.cameras if c.key in keys]
 
     @property

@@ -54,7 +54,7 @@ from ilgate.fsio import atomic_write_json
 from ilgate.gate_file import SEED_LIMIT, GateOptions
 from ilgate.gates import camera_faults as camf
 from ilgate.gates import logged_delay_drop as logged
-from ilgate.gates.base import Gate, GateSummary, Metric, RunContext
+from ilgate.gates.base import Gate, GateSummary, Metric, RunContext, reads
 from ilgate.gates.closed_loop import Episode, default_fault_seed, episode_epoch, rollout
 from ilgate.gates.timing import (
     LatencyTimer,
@@ -315,7 +315,7 @@ class DelayDropGate(Gate):
         frames withheld; and the faults that do not apply, with why."""
         env_key, cameras = episode_env
         shapes: dict[str, tuple[int, ...]] = {cam.key: (cam.height, cam.width) for cam in cameras
-                  if cam.key in ctx.candidate.manifest.features.observation_keys}
+                  if cam.key in reads(ctx.candidate)}
         skipped: dict[str, str] = {f: why for f in opts.camera_faults
                                    if (why := camf.applicable(f, shapes)) is not None}
         faults = [f for f in opts.camera_faults if f not in skipped]
