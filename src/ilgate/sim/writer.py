@@ -35,17 +35,20 @@ STATS = "meta/stats.json"
 
 
 def features(card: TaskCard) -> dict[str, dict]:
-    """lerobot feature spec; `names` carry the documented component order."""
+    """lerobot feature spec; `names` carry the documented component order. A card without an
+    environment-state key (``env_state_key`` None: ALOHA records no privileged state) writes no
+    such column."""
     layout = card.observation_layout
     vec = lambda names: {"dtype": "float32", "shape": (len(names),), "names": list(names)}  # noqa: E731
     # Cameras as lerobot video features: frames are encoded to one MP4 per camera and file by
     # lerobot's own writer (its default codec, recorded in the task card after the write).
     hwc = ["height", "width", "channels"]
     cams = {c.key: {"dtype": "video", "shape": (c.height, c.width, 3), "names": hwc} for c in card.cameras}
+    env_state = {ENV_STATE_KEY: vec(layout[ENV_STATE_KEY])} if card.env_state_key is not None else {}
     return {
         **cams,
         STATE_KEY: vec(layout[STATE_KEY]),
-        ENV_STATE_KEY: vec(layout[ENV_STATE_KEY]),
+        **env_state,
         ACTION_KEY: vec(card.action_names),  # the expert's clean label
         SENT_KEY: vec(card.action_names),  # what reached the controller (perturbed, projected)
         PROJECTION_KEY: vec(["projection_active"]),

@@ -5,46 +5,73 @@ replayed in ``AlohaSimEnv`` from the same cube pose, every one of its 400 steps 
 records them: the episode does not stop when gym-aloha's reward first reaches 4, which happens
 mid-handover, when the left fingers first touch the lifted cube). A frame is the observation
 shown (``observation.state`` (14,), ``observation.images.<camera>`` (H, W, 3) uint8, stored as
-lerobot video), the joint target sent on it (``action`` (14,)) and the evaluator's phase.
-Failed episodes are kept, labelled success=false.
+lerobot video), the joint target sent on it (``action`` (14,), the label), what reached the
+actuators (``sent_action``), whether the projection changed it, the DART σ (always 0 here), the
+evaluator's phase and the label source (demo): the columns of ``ilgate collect``'s robosuite
+data, less the privileged ``observation.environment_state`` (the ALOHA card has none). Failed
+episodes are kept, labelled success=false.
 
-The dataset is built in a staging folder beside ``out`` and renamed into place, so ``out`` is
-either absent or complete, like ``ilgate.sim.writer.DatasetWriter``, whose camera support this
-module will move onto when it lands (the sidecar and metadata are written the same way).
+The dataset is written through ``ilgate.sim.writer.DatasetWriter``, like robosuite's: ``out`` is
+either absent or complete, and the task card lists the camera (``CameraCard``) with the encoding
+lerobot's writer used.
+
+Groups. The scene has no calibration epochs (no sensor bias is modelled), so the episodes carry
+no ``calibration_epoch`` group: recording a single one would give the default split nothing to
+hold out. Their groups are operator (scripted), scene and object, and ``init_bin`` (the cube's
+placement quadrant) is an episode attribute. The default freeze split is then the seeded
+80/10/10 over episodes (``release.splits``): test holds out unseen placements from the same
+distribution, as ACT's evaluation draws them; ``--split-by init_bin`` is the
+placement-extrapolation study (train never sees one quadrant).
 """
 
 from __future__ import annotations
 
-import os
-import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from ilgate.errors import IlgateError, UsageError
-from ilgate.fsio import atomic_write_json, make_dirs
-from ilgate.release.manifest import SIDECAR
+from ilgate.errors import UsageError
+from ilgate.release.manifest import CameraCard, TaskCard
 from ilgate.sim.aloha.env import INSTRUCTION, TASK, AlohaSimEnv, Camera, TransferCubePhase
 from ilgate.sim.aloha.expert import ScriptedEpisode, scripted_targets
-from ilgate.sim.tasks.base import ACTION_KEY, PHASE_KEY, STATE_KEY
-from ilgate.sim.writer import canonical_metadata, check_out
+from ilgate.sim.tasks.base import (
+    ACTION_KEY,
+    LABEL_SOURCE_KEY,
+    LABEL_SOURCES,
+    NOISE_KEY,
+    PHASE_KEY,
+    PROJECTION_KEY,
+    SENT_KEY,
+    STATE_KEY,
+)
+from ilgate.sim.writer import DatasetWriter, check_out
+from ilgate.sim.writer import features as writer_features
 
-GROUPS = {"operator": "scripted", "calibration_epoch": "cal0", "scene": "default", "object": "cube"}
+GROUPS = {"operator": "scripted", "scene": "default", "object": "cube"}
+SEES = {"top": "both arms, the table and the cube from straight above the workspace"}
+ROBOT_TYPE = "aloha"
+
+
+def camera_card(camera: Camera) -> CameraCard:
+    """The task card's entry for ``camera`` (``sim.cameras.camera_cards``' fields, ALOHA's renderer)."""
+    return CameraCard(name=camera.name, key=camera.key, height=camera.height, width=camera.width,
+                      sees=SEES.get(camera.name, ""),
+                      encoding={"renderer": "mujoco", "render_samples": "0", "shadows": "off"})
+
+
+def card_with_camera(env: AlohaSimEnv) -> TaskCard:
+    """``env``'s task card listing the camera it draws (what a collection's sidecar records)."""
+    cam = camera_card(env.camera)
+    if env._shadows:
+        cam = cam.model_copy(update={"encoding": {**cam.encoding, "shadows": "on"}})
+    return env.task_card.model_copy(update={"cameras": [cam]})
 
 
 def features(env: AlohaSimEnv) -> dict[str, dict]:
-    """lerobot's feature spec of the recorded frames; ``names`` carry the component order."""
-    cam = env.camera
-    vec = lambda names: {"dtype": "float32", "shape": (len(names),), "names": list(names)}  # noqa: E731
-    return {
-        cam.key: {"dtype": "video", "shape": (cam.height, cam.width, 3),
-                  "names": ["height", "width", "channels"]},
-        STATE_KEY: vec(env.joint_names),
-        ACTION_KEY: vec(env.task_card.action_names),
-        PHASE_KEY: {"dtype": "int64", "shape": (1,), "names": ["phase"]},
-    }
+    """lerobot's feature spec of the recorded frames (the writer's, from the card with its camera)."""
+    return writer_features(card_with_camera(env))
 
 
 def replay(env: AlohaSimEnv, plan: ScriptedEpisode, record: Callable[[dict], None] | None = None) -> dict:
@@ -55,15 +82,19 @@ def replay(env: AlohaSimEnv, plan: ScriptedEpisode, record: Callable[[dict], Non
                            f"the plan at {plan.box_pose[:3]}")
     phases = TransferCubePhase(env.task_card.phases)
     index = {name: i for i, name in enumerate(env.task_card.phases)}
+    demo = np.array([LABEL_SOURCES.index("demo")], dtype=np.int64)
     steps = min(env.horizon, len(plan.targets) - 1)  # ACT drops the plan's last row too
     first_success, peak_force, projected = None, 0.0, 0
     for t in range(steps):
         action = np.asarray(plan.targets[t], dtype=np.float32)
-        frame = {STATE_KEY: obs[STATE_KEY], env.camera.key: obs[env.camera.key], ACTION_KEY: action,
-                 PHASE_KEY: np.array([index[phases.phase(env)]], dtype=np.int64)}
+        phase = np.array([index[phases.phase(env)]], dtype=np.int64)
+        shown = {STATE_KEY: obs[STATE_KEY], env.camera.key: obs[env.camera.key]}
         result = env.step(action)
         if record is not None:
-            record(frame)
+            record({**shown, ACTION_KEY: action,
+                    SENT_KEY: np.asarray(result.sent_action, dtype=np.float32),
+                    PROJECTION_KEY: np.array([float(result.projection_active)], dtype=np.float32),
+                    NOISE_KEY: np.zeros(1, dtype=np.float32), PHASE_KEY: phase, LABEL_SOURCE_KEY: demo})
         if result.success and first_success is None:
             first_success = t + 1
         peak_force = max(peak_force, result.contact_force)
@@ -85,49 +116,37 @@ def collect(episodes: int, seed: int, out: Path, *, camera: Camera | None = None
     check_out(out)
     t0 = time.perf_counter()
     env = AlohaSimEnv(seed, camera=camera, shadows=shadows)
-    staging = out.parent / f".{out.name}.staging-{os.getpid()}"
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset  # heavy import, only when writing
-
     try:
-        if staging.exists():
-            shutil.rmtree(staging)
-        make_dirs(out.parent)
-        try:
-            ds = LeRobotDataset.create(repo_id=f"ilgate/{TASK}", root=staging, fps=env.task_card.fps,
-                                       features=features(env), robot_type="aloha", use_videos=True)
-        except OSError as exc:
-            raise IlgateError(f"--out {out}: cannot write a dataset there ({exc.strerror or exc})") from exc
+        card = card_with_camera(env)
         sidecar, frames, successes, per_episode = {}, 0, 0, []
-        for i in range(episodes):
-            t_ep = time.perf_counter()
-            plan = scripted_targets(seed + i)
-            facts = replay(env, plan, lambda frame: ds.add_frame({**frame, "task": INSTRUCTION}))
-            ds.save_episode()
-            facts = {**facts, "plan_s": plan.wall_s, "wall_s": time.perf_counter() - t_ep}
-            sidecar[str(i)] = {"groups": dict(GROUPS), "seed": seed + i, "init_bin": facts["init_bin"],
-                               "success": facts["success"], "noise_sigma": 0.0}
-            frames += facts["frames"]
-            successes += int(facts["success"])
-            per_episode.append({"seed": seed + i, **facts})
-            if on_episode is not None:
-                on_episode(i, facts)
-        ds.finalize()
-        canonical_metadata(staging)
-        atomic_write_json(staging / SIDECAR, {"task_card": env.task_card.model_dump(mode="json"),
-                                              "episodes": sidecar})
-        if out.exists():
-            out.rmdir()  # empty (checked above); rename cannot replace it on every platform
-        os.replace(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+        with DatasetWriter(out, card, f"ilgate/{TASK}", INSTRUCTION, robot_type=ROBOT_TYPE) as writer:
+            for i in range(episodes):
+                t_ep = time.perf_counter()
+                plan = scripted_targets(seed + i)
+                facts = replay(env, plan, writer.add)
+                writer.end_episode()
+                facts = {**facts, "plan_s": plan.wall_s, "wall_s": time.perf_counter() - t_ep}
+                sidecar[str(i)] = {"groups": dict(GROUPS), "seed": seed + i, "init_bin": facts["init_bin"],
+                                   "success": facts["success"], "noise_sigma": 0.0}
+                frames += facts["frames"]
+                successes += int(facts["success"])
+                per_episode.append({"seed": seed + i, **facts})
+                if on_episode is not None:
+                    on_episode(i, facts)
+            writer.commit(sidecar)
+            card = writer.card
     finally:
         env.close()
     wall = time.perf_counter() - t0
     return {"task": TASK, "out": str(out), "episodes": episodes, "frames": frames, "seed": seed,
+            "controller": card.controller,
             "camera": {"name": env.camera.name, "height": env.camera.height, "width": env.camera.width},
+            "cameras": [c.model_dump(mode="json") for c in card.cameras],
             "successes": successes, "success_rate": successes / episodes, "wall_s": wall,
+            "frames_per_s": frames / wall if wall > 0 else None,
+            "per_operator": {"scripted": {"episodes": episodes, "successes": successes,
+                                          "success_rate": successes / episodes}},
             "per_episode": per_episode}
 
 
-__all__ = ["GROUPS", "collect", "features", "replay"]
+__all__ = ["GROUPS", "camera_card", "card_with_camera", "collect", "features", "replay"]
