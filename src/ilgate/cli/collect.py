@@ -1,4 +1,5 @@
-"""`ilgate collect`: scripted demonstrations in robosuite, written as a LeRobotDataset."""
+"""`ilgate collect`: scripted demonstrations in robosuite (lift, square) or lerobot's ALOHA simulation
+(aloha_transfer_cube), written as a LeRobotDataset."""
 
 from __future__ import annotations
 
@@ -16,7 +17,9 @@ def _names(value: str | None) -> list[str] | None:
 
 
 def collect(
-    task: Annotated[str, typer.Option("--task", help="lift | square (NutAssemblySquare: nut onto peg).")],
+    task: Annotated[str, typer.Option("--task", help="lift | square (NutAssemblySquare: nut onto peg) | "
+                                      "aloha_transfer_cube (gym-aloha, bimanual; camera top at 48x64 "
+                                      "unless --cameras).")],
     episodes: Annotated[int, typer.Option("--episodes", help="Number of episodes (failures are kept).")],
     out: Annotated[Path, typer.Option("--out", help="New dataset folder (must not exist or be empty).")],
     seed: Annotated[int, typer.Option("--seed", help="Seed of episode 0; episode i uses seed + i.")] = 0,
@@ -45,20 +48,21 @@ def collect(
         ),
     ] = 0.0,
     controller: Annotated[
-        str,
+        str | None,
         typer.Option(
             "--controller",
-            help="Action space: osc_pose (normalised pose deltas + gripper) or joint_position "
+            help="Action space: osc_pose (normalised pose deltas + gripper; the default) or joint_position "
             "(absolute Panda joint targets in rad + gripper).",
         ),
-    ] = "osc_pose",
+    ] = None,
     cameras: Annotated[
         str | None,
         typer.Option(
             "--cameras",
             metavar="NAME[:HxW],…",
             help="Render these cameras each control tick and store them as video features "
-            "(robosuite names, e.g. agentview:84x84,robot0_eye_in_hand; default size 84x84).",
+            "(robosuite names, e.g. agentview:84x84,robot0_eye_in_hand; default size 84x84; "
+            "ALOHA: one camera, default top:48x64).",
         ),
     ] = None,
     workers: WorkersOpt = None,

@@ -21,7 +21,7 @@ from ilgate.gates.base import Gate
 from ilgate.gates.timing import action_space
 from ilgate.release.manifest import ReleaseManifest
 from ilgate.release.robot import RobotCard
-from ilgate.sim.tasks import TASKS
+from ilgate.sim import registry as simulators
 
 __all__ = ["GateFile", "check_for_release", "check_gate_file", "load_gate_file", "parse_gate_text"]
 
@@ -70,7 +70,7 @@ def check_for_release(gate_file: GateFile, release: ReleaseManifest, only: set[s
     ``only``: the gates that will run (None: all)."""
     registry = GATES if registry is None else registry
     card = release.task_card
-    has_sim = bool(card.env_name) and card.task in TASKS
+    has_sim = simulators.has_simulator(card)
     space: RobotCard | None = None
     chosen = [(i, cfg, registry[cfg.name]) for i, cfg in enumerate(gate_file.gates)
               if only is None or cfg.name in only]

@@ -72,7 +72,7 @@ from ilgate.parallel import WorkerLocal, map_jobs
 from ilgate.report.plots import BASELINE, CANDIDATE, EXPERT, stairs, subplots, svg
 from ilgate.report.section import Figure, ResultJson, Table, cell
 from ilgate.runtime import ConstantLatency, FaultProfile, LogNormalLatency
-from ilgate.sim import envs, tasks
+from ilgate.sim import registry
 from ilgate.verdicts import Frozen, GateResult, GateStatus
 
 MEASURED_FILE = "measured_latency.unhashed.json"
@@ -227,9 +227,9 @@ class DelayDropGate(Gate):
                 self._write_measured(ctx, timer, c, opts)
 
             return logged.run_delay_drop(self, ctx, opts, c, grid, on_latency=on_latency)
-        if not card.env_name or card.task not in tasks.TASKS:
+        if not registry.has_simulator(card):
             return self.skip(
-                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)}); "
+                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(registry.known())}); "
                      'plant = "logged" replays the recorded test episodes instead'
             )
         c = timing_contract(ctx, opts)
@@ -246,7 +246,7 @@ class DelayDropGate(Gate):
 
         def episode(job: tuple[str, int, int], local: WorkerLocal) -> tuple[dict[str, Any], list[float]]:
             cell, i, seed = job
-            env = local.get(env_key, lambda: envs.make_env(card.task, ctx.seeds[0], horizon=horizon,
+            env = local.get(env_key, lambda: registry.make_env(card.task, ctx.seeds[0], horizon=horizon,
                                                            controller=card.controller, cameras=cameras))
             mine = LatencyTimer()  # this job's samples; the worker's own clock, merged in job order
             predict = mine.wrap(policy_fn(candidate)) if opts.measure_latency else policy_fn(candidate)
@@ -326,7 +326,7 @@ class DelayDropGate(Gate):
 
         def episode(job: tuple[str, int, int], local: WorkerLocal) -> dict[str, Any]:
             fault, i, seed = job
-            env = local.get(env_key, lambda: envs.make_env(card.task, ctx.seeds[0], horizon=horizon,
+            env = local.get(env_key, lambda: registry.make_env(card.task, ctx.seeds[0], horizon=horizon,
                                                            controller=card.controller, cameras=cameras))
             faulty = camf.CameraFaultEnv(env, fault, list(shapes), seed, stale_steps=opts.camera_stale_steps,
                                          drop_rate=opts.camera_drop_rate)

@@ -1,7 +1,8 @@
 """The simulator as a ``runtime.Plant`` for the closed-loop gates (simulation, delay_drop, shadow)
 and DAgger: observations carry the held-out calibration epoch's bias (as the collector recorded
-them) and the phase comes from the task's state-based phase owner (``Task.phase_tracker``),
-never from the policy. The timing contract it runs under is ``gates.timing``'s.
+them) and the phase comes from the task's state-based phase owner (``sim.registry``: robosuite's
+``Task.phase_tracker``, ALOHA's ``TransferCubePhase``), never from the policy.
+The timing contract it runs under is ``gates.timing``'s.
 """
 
 from __future__ import annotations
@@ -14,16 +15,12 @@ import numpy as np
 from ilgate.gates.timing import state_vector
 from ilgate.release.manifest import TaskCard
 from ilgate.runtime import PlantStep
-from ilgate.sim import envs
-from ilgate.sim.tasks import get_task
+from ilgate.sim import envs, registry
 
 
 def make_expert_for(task_name: str, operator: str | None) -> Proposer | None:
     """The task's scripted expert in ``operator``'s style (else its first style), or None."""
-    task = get_task(task_name)
-    if not task.operators:
-        return None
-    return task.make_expert(operator if operator in task.operators else task.operators[0])
+    return registry.make_expert(task_name, operator)
 
 
 class Proposer(Protocol):
@@ -55,7 +52,7 @@ class SimPlant:
                  expert: Proposer | None = None):
         self.env, self.seed, self.card, self.epoch = env, seed, task_card, epoch
         self.state_key, self.expert = state_key, expert
-        self.phase_owner = get_task(task_card.task).phase_tracker(task_card.phases)
+        self.phase_owner = registry.phase_tracker(task_card.task, task_card.phases)
         self.records: list[StepRecord] = []
         self.expert_action: np.ndarray | None = None  # the expert's proposal for the current state
         self.success = False

@@ -73,7 +73,7 @@ from ilgate.release.robot import RobotCard
 from ilgate.report.plots import BASELINE, CANDIDATE, stairs, subplots, svg
 from ilgate.report.section import Figure, ResultJson, Table
 from ilgate.runtime import ChunkPipeline, ConstantLatency, FaultProfile
-from ilgate.sim import envs, tasks
+from ilgate.sim import registry
 from ilgate.sim.tasks import PROJECTION_KEY
 from ilgate.verdicts import GateResult, GateStatus
 
@@ -197,16 +197,16 @@ class ShadowGate(Gate):
             scorer = self._scorer(ctx, obs_keys, opts)
             return logged_shadow.run_shadow(self, ctx, opts, timing_contract(ctx, opts), scorer, obs_keys,
                                             self._data_classes(ctx))
-        if not card.env_name or card.task not in tasks.TASKS:
+        if not registry.has_simulator(card):
             return self.skip(
-                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)}); "
+                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(registry.known())}); "
                      'source = "logged" shadows the recorded test episodes instead'
             )
         driver = opts.baseline if opts.baseline != "auto" else ("checkpoint" if ctx.baseline else "expert")
         if driver == "checkpoint" and ctx.baseline is None:
             raise ConfigError("gate shadow: baseline = \"checkpoint\" needs --baseline CHECKPOINT")
         operator = opts.operator or held_out(ctx.release, "test", "operator")
-        styles = tasks.get_task(card.task).operators
+        styles = registry.operators(card.task)
         if driver == "expert" and not styles:
             return self.skip(ctx, f"task {card.task!r} has no scripted expert to drive and no --baseline")
         if operator not in styles:
@@ -229,7 +229,7 @@ class ShadowGate(Gate):
         sim_key = ("shadow", card.task, card.controller, run.horizon, tuple(c.key for c in cameras))
 
         def episode(seed: int, local: WorkerLocal) -> tuple[dict[str, Any], dict[str, Any]]:
-            env = local.get(sim_key, lambda: envs.make_env(card.task, ctx.seeds[0], horizon=run.horizon,
+            env = local.get(sim_key, lambda: registry.make_env(card.task, ctx.seeds[0], horizon=run.horizon,
                                                            controller=card.controller, cameras=cameras))
             return self._episode(ctx, env, seed, run, opts)
 

@@ -48,7 +48,7 @@ from ilgate.parallel import WorkerLocal, map_jobs
 from ilgate.report.plots import BASELINE, CANDIDATE, subplots, svg
 from ilgate.report.section import Figure, ResultJson, Table
 from ilgate.sequential import success_sequence
-from ilgate.sim import envs, tasks
+from ilgate.sim import registry
 from ilgate.statistics import VALUE_ALPHA, detectable_difference, exact_interval, t_interval, wilson
 from ilgate.verdicts import Frozen, GateResult, GateStatus, PairedValues
 
@@ -260,9 +260,9 @@ class SimulationGate(Gate):
     def run(self, ctx: RunContext) -> GateResult:
         opts = ctx.options_for(SimulationOptions)
         card = ctx.release.task_card
-        if not card.env_name or card.task not in tasks.TASKS:
+        if not registry.has_simulator(card):
             return self.skip(
-                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(tasks.TASKS)})")
+                ctx, f"task {card.task!r} has no simulator here (known: {', '.join(registry.known())})")
         if card.safety is None:
             return self.skip(
                 ctx, f"task card of {ctx.release.release_id} has no safety limits to count events against")
@@ -274,7 +274,7 @@ class SimulationGate(Gate):
         arms = [("candidate", ctx.candidate)] + ([("baseline", ctx.baseline)] if ctx.baseline else [])
         contracts = {arm: timing_contract(ctx, opts, policy) for arm, policy in arms}
         horizon = opts.horizon or card.horizon
-        sim_card = envs.task_card(card.task, card.controller)  # what SimEnv runs (workers build their own)
+        sim_card = registry.task_card(card.task, card.controller)  # what the simulator runs
         for field in ("env_name", "controller", "action_key", "state_key", "env_state_key"):
             if getattr(sim_card, field) != getattr(card, field):
                 raise ConfigError(
@@ -287,7 +287,7 @@ class SimulationGate(Gate):
 
         def episode(job: tuple[str, int, int], local: WorkerLocal) -> dict[str, Any]:
             arm, i, seed = job
-            env = local.get(env_key, lambda: envs.make_env(card.task, ctx.seeds[0], scene=opts.scene,
+            env = local.get(env_key, lambda: registry.make_env(card.task, ctx.seeds[0], scene=opts.scene,
                                                            horizon=horizon, controller=card.controller,
                                                            cameras=cameras))
             ep = rollout(env, policies[arm], seed, contracts[arm], task_card=card, state_key=state_key,

@@ -35,6 +35,8 @@ import numpy as np
 
 from ilgate.errors import UsageError
 from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs
+from ilgate.sim import registry
+from ilgate.sim.aloha import collect as aloha_collect
 from ilgate.sim.cameras import IMAGE_PREFIX, CameraSpec, camera_cards, check_names, parse_cameras
 from ilgate.sim.controllers import get_controller
 from ilgate.sim.envs import SimEnv, apply_bias, make_env, task_card
@@ -163,7 +165,14 @@ def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: boo
     each control tick as video features.
 
     parallel: the episodes run on workers (each with its own environment) and are written in
-    episode order here, so the dataset is the same bytes on any worker count."""
+    episode order here, so the dataset is the same bytes on any worker count.
+
+    A task of another simulator (``sim.registry``: ALOHA's transfer cube) collects with its own
+    scripted expert (``sim.aloha.collect``): serially, one camera, none of the robosuite options."""
+    other = isinstance(task, str) and registry.has_simulator(task) and registry.get_simulator(task).backend
+    if other == "gym-aloha":
+        return _collect_aloha(episodes, seed, out, progress, operators=operators, epochs=epochs,
+                              scenes=scenes, noise=noise, controller=controller, cameras=cameras)
     task = get_task(task) if isinstance(task, str) else task
     plan = make_plan(task, operators, epochs, scenes)
     if episodes < 1:
@@ -243,6 +252,34 @@ def collect(task: str | Task, episodes: int, seed: int, out: Path, progress: boo
         "wall_s": wall,
         "frames_per_s": frames / wall if wall > 0 else None,
     }
+
+
+def _collect_aloha(episodes: int, seed: int, out: Path, progress: bool, *, operators, epochs, scenes,
+                   noise: float, controller: str | None, cameras) -> dict:
+    """ALOHA's scripted transfer cube through ``ilgate collect``; options that do not apply are refused."""
+    given = [opt for opt, v in (("--operators", operators), ("--calibration-epochs", epochs),
+                                ("--scenes", scenes)) if v is not None]
+    if noise:
+        given.append("--noise")
+    if controller is not None and get_controller(controller).name != "joint_position":
+        given.append(f"--controller {controller}")
+    if given:
+        raise UsageError(f"{', '.join(given)} do(es) not apply to {aloha_collect.TASK} (one scripted expert, "
+                         "one scene, no calibration epochs, no DART; actions are absolute joint targets)")
+    if cameras is not None and not isinstance(cameras, str):
+        cameras = ",".join(f"{c.name}:{c.height}x{c.width}" for c in cameras)
+    camera = aloha_collect.cli_camera(cameras)
+    with _progress(progress) as bar:
+        job = bar.add_task(f"collect {aloha_collect.TASK} (serial)", total=episodes, status="")
+        ok = [0]
+
+        def advance(i: int, facts: dict) -> None:
+            ok[0] += int(facts["success"])
+            bar.update(job, advance=1, status=f"success {ok[0]}/{i + 1}")
+
+        summary = aloha_collect.collect(episodes, seed, out, camera=camera, on_episode=advance)
+    return {**summary, "operators": ["scripted"], "calibration_epochs": [], "scenes": ["default"],
+            "noise": 0.0}
 
 
 __all__ = [

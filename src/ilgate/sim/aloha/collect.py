@@ -36,6 +36,7 @@ from ilgate.errors import UsageError
 from ilgate.release.manifest import CameraCard, TaskCard
 from ilgate.sim.aloha.env import INSTRUCTION, TASK, AlohaSimEnv, Camera, TransferCubePhase
 from ilgate.sim.aloha.expert import ScriptedEpisode, scripted_targets
+from ilgate.sim.cameras import CameraSpec, parse_cameras
 from ilgate.sim.tasks.base import (
     ACTION_KEY,
     LABEL_SOURCE_KEY,
@@ -50,6 +51,10 @@ from ilgate.sim.writer import DatasetWriter, check_out
 from ilgate.sim.writer import features as writer_features
 
 GROUPS = {"operator": "scripted", "scene": "default", "object": "cube"}
+# ``ilgate collect --task aloha_transfer_cube``'s camera when --cameras is not given (or names no size):
+# the top camera at 48x64 (4:3 like gym-aloha's 480x640). Rendering costs about the same at 96x128
+# (a frame's cost is mostly fixed), but a CPU trains ACT's ResNet-18 on 48x64 frames ~4x faster.
+CLI_HEIGHT, CLI_WIDTH = 48, 64
 SEES = {"top": "both arms, the table and the cube from straight above the workspace"}
 ROBOT_TYPE = "aloha"
 
@@ -67,6 +72,20 @@ def card_with_camera(env: AlohaSimEnv) -> TaskCard:
     if env._shadows:
         cam = cam.model_copy(update={"encoding": {**cam.encoding, "shadows": "on"}})
     return env.task_card.model_copy(update={"cameras": [cam]})
+
+
+def cli_camera(cameras: str | None) -> Camera:
+    """``--cameras`` for ALOHA: one camera, ``NAME[:HxW]`` (default top, 48x64 when no size is given)."""
+    if cameras is None:
+        return Camera("top", CLI_HEIGHT, CLI_WIDTH)
+    items = [t.strip() for t in cameras.split(",")]
+    specs: list[CameraSpec] = parse_cameras(cameras)
+    if len(specs) != 1:
+        raise UsageError(f"--cameras: the ALOHA adapter draws one camera, got {len(specs)} ({cameras})")
+    (spec,) = specs
+    if ":" not in items[0]:
+        return Camera(spec.name, CLI_HEIGHT, CLI_WIDTH)
+    return Camera(spec.name, spec.height, spec.width)
 
 
 def features(env: AlohaSimEnv) -> dict[str, dict]:
@@ -149,4 +168,5 @@ def collect(episodes: int, seed: int, out: Path, *, camera: Camera | None = None
             "per_episode": per_episode}
 
 
-__all__ = ["GROUPS", "camera_card", "card_with_camera", "collect", "features", "replay"]
+__all__ = ["CLI_HEIGHT", "CLI_WIDTH", "GROUPS", "camera_card", "card_with_camera", "cli_camera", "collect",
+           "features", "replay"]
