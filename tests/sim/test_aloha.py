@@ -6,16 +6,15 @@ import json
 
 import numpy as np
 import pytest
-
 from typer.testing import CliRunner
 
 from ilgate.cli import app
 from ilgate.errors import UsageError
 from ilgate.release.manifest import SIDECAR, TaskCard
 from ilgate.sim import registry
-from ilgate.sim.cameras import CameraSpec
 from ilgate.sim.aloha.env import PHASES, AlohaSimEnv, Camera, TransferCubePhase, gym_aloha_modules
 from ilgate.sim.aloha.expert import EPISODE_STEPS, scripted_targets
+from ilgate.sim.cameras import CameraSpec
 from ilgate.sim.tasks import ACTION_KEY, PHASE_KEY, STATE_KEY
 
 pytestmark = pytest.mark.sim

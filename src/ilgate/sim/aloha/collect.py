@@ -103,7 +103,8 @@ def replay(env: AlohaSimEnv, plan: ScriptedEpisode, record: Callable[[dict], Non
     index = {name: i for i, name in enumerate(env.task_card.phases)}
     demo = np.array([LABEL_SOURCES.index("demo")], dtype=np.int64)
     steps = min(env.horizon, len(plan.targets) - 1)  # ACT drops the plan's last row too
-    first_success, peak_force, projected = None, 0.0, 0
+    first_success, peak_force, peak_raw, projected, events = None, 0.0, 0.0, 0, 0
+    limit = float(env.task_card.safety.contact_force_limit)  # type: ignore[union-attr]
     for t in range(steps):
         action = np.asarray(plan.targets[t], dtype=np.float32)
         phase = np.array([index[phases.phase(env)]], dtype=np.int64)
@@ -116,12 +117,15 @@ def replay(env: AlohaSimEnv, plan: ScriptedEpisode, record: Callable[[dict], Non
                     NOISE_KEY: np.zeros(1, dtype=np.float32), PHASE_KEY: phase, LABEL_SOURCE_KEY: demo})
         if result.success and first_success is None:
             first_success = t + 1
-        peak_force = max(peak_force, result.contact_force)
+        peak_force = max(peak_force, result.contact_force)  # filtered (the card's limit is on it)
+        peak_raw = max(peak_raw, env.peak_force)
+        events += int(result.contact_force > limit)
         projected += int(result.projection_active)
         obs = result.obs
     return {"success": first_success is not None, "frames": steps, "init_bin": env.init_bin,
             "first_success_step": first_success, "final_reward": env.reward_level(),
-            "peak_contact_force": peak_force, "projected_steps": projected}
+            "peak_contact_force": peak_force, "peak_raw_contact_force": peak_raw,
+            "contact_events": events, "projected_steps": projected}
 
 
 def collect(episodes: int, seed: int, out: Path, *, camera: Camera | None = None, shadows: bool = False,

@@ -54,15 +54,22 @@ DEFAULT_CAMERA = "top"
 # ~16 ms at 96x128 and ~36 ms at 480x640 idle, 33 and 42 ms loaded), so the small size is for the
 # data: 400-frame episodes a CPU can train on.
 DEFAULT_HEIGHT, DEFAULT_WIDTH = 96, 128
-CONTACT_EVERY = 5  # substeps (2 ms each) between contact-force samples; 10 substeps a step
+CONTACT_EVERY = 1  # substeps (2 ms each) between contact-force samples: every one of the 10 a step
 PHASES = ("approach", "grasp", "lift", "handover", "transferred")  # in task order; TransferCubePhase
 INSTRUCTION = "Pick up the cube with the right arm and hand it over to the left arm."
-# N, as for the robosuite tasks. Caveat, measured over the scripted expert's replays (seeds 0-19,
-# 8,000 steps): the median step peak is 1.2 N, but 473 steps (6 %) exceed 50 N and 272 exceed
+# N, on the step's *filtered* contact force: the median over its 10 substeps of the largest contact
+# normal force on an arm or the cube (``StepResult.contact_force``; the unfiltered per-substep maximum
+# is ``AlohaSimEnv.peak_force``). The unfiltered force is no usable signal in this scene: over the
+# scripted expert's replays (seeds 0-2, 1,200 steps) the median step reads 1.5 N but 112 steps exceed
 # 500 N, with single-substep spikes up to 20.4 kN whenever fingers close on the cube or the two
-# grippers meet (the cube's contact is as stiff as MuJoCo allows: solimp "2 1 0.01"). A gate that
-# counts events against this limit needs a filtered force for this scene.
-CONTACT_LIMIT = 50.0
+# grippers meet (the cube's contact is as stiff as MuJoCo allows: solimp "2 1 0.01"), so robosuite's
+# 50 N would count an event at every grasp. The median drops those one-substep impulses and keeps
+# a force held for half a step: over the same replays its p50 is 1.3 N, p99 5.3 N, max 116.7 N
+# (3 steps over 50 N, none over 150 N). The limit sits just above the expert's own largest held
+# force, so the expert's episodes have no events and an event is a policy pressing harder, for longer,
+# than the scripted demonstrations ever do (crushing the cube into the table, arms colliding).
+# Measured with /work/e2e/aloha/force_probe.py (the replays, every substep sampled).
+CONTACT_LIMIT = 150.0
 # rad per control step (50 Hz) between a joint target and the joint's position. Measured over the
 # scripted expert's replays of seeds 0-19: its largest gap is 0.53 rad (the right wrist passing its
 # roll singularity on the way down to the cube; elsewhere < 0.25), so 0.6 rad leaves every scripted
@@ -196,6 +203,7 @@ class AlohaSimEnv:
         self._obs: dict[str, np.ndarray] | None = None
         self._in_force: np.ndarray | None = None
         self._force_max = 0.0
+        self.peak_force = 0.0
 
     # -- episode ---------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
@@ -215,11 +223,13 @@ class AlohaSimEnv:
         sent, active = self.project(action)
         physics = self.physics
         self._task.before_step(sent.astype(np.float64), physics)
-        self._force_max = 0.0
+        samples = []
         for k in range(self.n_substeps):
             physics.step()
             if (k + 1) % CONTACT_EVERY == 0:
-                self._force_max = max(self._force_max, self._contact_force_now())
+                samples.append(self._contact_force_now())
+        self.peak_force = float(max(samples))  # unfiltered: single-substep impulses included
+        self._force_max = float(np.median(samples))  # the filtered force the card's limit is on
         self._task.after_step(physics)
         self._in_force = sent.astype(np.float64)
         self.t += 1
