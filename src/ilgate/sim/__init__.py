@@ -11,6 +11,8 @@ experts     the scripted expert of each task (made through Task.make_expert)
 collect     episodes -> LeRobotDataset v3 + meta/ilgate.json
 expert_check  success of each operator over seeds (python -m ilgate.sim.expert_check)
 cameras     camera specs (--cameras NAME[:HxW]) and the offscreen renderer
+registry    task -> simulator (make_env, task card, phase tracker, reactive expert): what the gates,
+            the plant and ``ilgate collect`` look a task up in (robosuite's tasks, ALOHA's)
 aloha       lerobot's ALOHA simulation (gym-aloha transfer-cube): its env adapter with SimEnv's members,
             ACT's scripted expert, collection with a camera video feature
 """
