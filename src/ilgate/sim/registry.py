@@ -42,7 +42,9 @@ class Simulator:
 
 def _robosuite(task: tasks.Task) -> Simulator:
     def make(seed: int, **kw) -> envs.SimEnv:
-        return envs.make_env(task, seed, **kw)
+        if not kw.get("cameras"):
+            kw.pop("cameras", None)  # the state-only call, exactly as before cameras existed
+        return envs.make_env(task.name, seed, **kw)  # by name, as the gates always asked
 
     return Simulator(name=task.name, backend="robosuite", make_env=make,
                      task_card=lambda controller=None: envs.task_card(task, controller),
