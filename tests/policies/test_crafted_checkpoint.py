@@ -101,7 +101,8 @@ BAD = {
                 {"observation.images.top": {"type": "VISUAL", "shape": [3, 8, 8]}}
             ),
         ),
-        "config.json input_features must be ENV/STATE features, got {",
+        "config.json's camera inputs ['observation.images.top'] are not the checkpoint's (none, shapes as "
+        "recorded)",
     ),
     "pretrained backbone weights": (
         edit_json(

@@ -188,6 +188,7 @@ def load_folder(folder: Path, policy_cls, layout: FeatureLayout, device: str = "
     what = f"checkpoint {folder.name}"
     raw = check_policy_config(folder, what, frozenset({policy_cls.name}))
     check_config(raw, what)
+    check_cameras(raw, layout, what)
     check_processor_files(folder, what)
     policy, pre, post = load_checked(folder, policy_cls, raw, what, device)
     if state_only(layout):
@@ -240,6 +241,18 @@ def parse_config(config_cls, raw: dict[str, Any]):
         path.write_text(json.dumps(body))
         with draccus.config_type("json"):
             return draccus.parse(config_cls, str(path), args=[])
+
+
+def check_cameras(cfg: dict[str, Any], layout: FeatureLayout, what: str) -> None:
+    """The camera inputs config.json declares are the ones the checkpoint's manifest records, at its
+    shapes: a camera added to the folder alone would make lerobot build a backbone nothing trained."""
+    declared = {k: list(f.get("shape") or []) for k, f in (cfg.get("input_features") or {}).items()
+                if isinstance(f, dict) and f.get("type") == "VISUAL"}
+    recorded = {layout.lerobot_name(k): [layout.image_shapes[k][2], *layout.image_shapes[k][:2]]
+                for k in layout.image_keys}
+    if declared != recorded:
+        raise IntegrityError(f"{what}: config.json's camera inputs {sorted(declared) or 'none'} are not the "
+                             f"checkpoint's ({sorted(recorded) or 'none'}, shapes as recorded)")
 
 
 def check_config(cfg: dict[str, Any], what: str) -> None:
