@@ -21,6 +21,10 @@ not silently disable a threshold). Layout::
       metric = "action_l1"
       upper = 0.5
 
+    [instruction]             # only for a conditioned rung (intent), which cannot be gated without one
+    label = "direct"          # a label it learned; or reference_episode = 12 (an episode of its
+                              # release; reference_release = "rel-…" says which); or initial_state = true
+
 This module knows no gate (it sits below them, so ``gate check`` reads a gate file without
 importing a gate, and so without torch). A gate's own keys are kept as written
 (:class:`UncheckedOptions`) until the gates check the file (``ilgate.gates.config``): each
@@ -33,11 +37,11 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any, TypeVar
 
-from pydantic import ConfigDict, Field, SerializeAsAny, ValidationError
+from pydantic import ConfigDict, Field, SerializeAsAny, ValidationError, model_validator
 
 from ilgate.errors import ConfigError
 from ilgate.fsio import loads_toml
-from ilgate.verdicts import Frozen, Threshold
+from ilgate.verdicts import Frozen, Grown, Threshold
 
 COMMON_KEYS = ("name", "owner", "threshold")  # every gate's; the rest of a [[gate]] table is its options
 
@@ -91,8 +95,46 @@ class GateConfig(Frozen):
         return self.options
 
 
-class GateFile(Frozen):
+class InstructionSpec(Frozen):
+    """``[instruction]``: what a conditioned rung is asked to do in every gate (exactly one way)."""
+
+    label: str | None = Field(None, min_length=1,
+                              description="a label the rung learned (e.g. an operator style)")
+    reference_episode: int | None = Field(
+        None, ge=0, description="a reference demonstration: this episode of the checkpoint's release")
+    reference_release: str | None = Field(
+        None, min_length=1,
+        description="the release reference_episode is from (it must be the checkpoint's); None: that one")
+    initial_state: bool = Field(
+        False, description="no instruction: the intention is inferred from each episode's initial state "
+                           "(the seed's least informative view)")
+
+    @model_validator(mode="after")
+    def _exactly_one(self):
+        given = [k for k in ("label", "reference_episode") if getattr(self, k) is not None]
+        given += ["initial_state"] if self.initial_state else []
+        if len(given) != 1:
+            raise ValueError("give exactly one of label, reference_episode or initial_state = true, got "
+                             f"{', '.join(given) or 'none'}")
+        if self.reference_release is not None and self.reference_episode is None:
+            raise ValueError("reference_release needs reference_episode")
+        return self
+
+    def describe(self) -> str:
+        if self.label is not None:
+            return f"label {self.label!r}"
+        if self.reference_episode is not None:
+            return f"reference demonstration: episode {self.reference_episode}" + (
+                f" of {self.reference_release}" if self.reference_release else " of the checkpoint's release"
+            )
+        return "none: inferred from each episode's initial state"
+
+
+class GateFile(Grown):
     """A gate file: its ``[ladder]`` table and its gates in run order."""
+
+    # Reports of gate files from before the table keep their digests.
+    UNWRITTEN_AT_DEFAULT = ("instruction",)
 
     name: str = Field("default", description="[ladder] name: the ledger groups approved checkpoints by "
                                              "ladder and task")
@@ -112,6 +154,8 @@ class GateFile(Frozen):
         False, description="[ladder] strict: a bound the episodes run cannot reasonably show (`gate plan`) "
                            "is an error before any rollout, not a warning")
     gates: tuple[GateConfig, ...] = Field(description="in run order")
+    instruction: InstructionSpec | None = Field(
+        None, description="[instruction]: what a conditioned rung is asked to do (None: none given)")
 
     @property
     def order(self) -> tuple[str, ...]:
@@ -204,9 +248,19 @@ def parse_gate_file(text: str | bytes, source: str = "<gate file>", known: Seque
         raw = loads_toml(text, finite=False)
     except ValueError as exc:  # tomllib.TOMLDecodeError
         raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
-    unknown = set(raw) - {"ladder", "gate"}
+    unknown = set(raw) - {"ladder", "gate", "instruction"}
     if unknown:
-        raise ConfigError(f"{source}: unknown field {sorted(unknown)[0]!r} (known: ladder, gate)")
+        raise ConfigError(f"{source}: unknown field {sorted(unknown)[0]!r} (known: ladder, gate, "
+                          "instruction)")
+    instruction = None
+    if "instruction" in raw:
+        if not isinstance(raw["instruction"], dict):
+            raise ConfigError(f"{source}: [instruction] must be a table, "
+                              f"got {type(raw['instruction']).__name__}")
+        try:
+            instruction = InstructionSpec.model_validate(raw["instruction"])
+        except ValidationError as exc:
+            raise ConfigError(f"{source}: instruction: {validation_message(exc)}"[:400]) from exc
     ladder = _ladder_table(raw.get("ladder", {}), source)
     sections = raw.get("gate", [])
     if not isinstance(sections, list) or not sections:
@@ -240,4 +294,4 @@ def parse_gate_file(text: str | bytes, source: str = "<gate file>", known: Seque
                 raise ConfigError(f"{where}: threshold[{j}]: {validation_message(exc)}") from exc
         options = UncheckedOptions.model_validate({k: v for k, v in section.items() if k not in COMMON_KEYS})
         gates.append(GateConfig(name=gate_name, owner=owner, thresholds=tuple(thresholds), options=options))
-    return GateFile(**ladder, gates=tuple(gates))
+    return GateFile(**ladder, gates=tuple(gates), instruction=instruction)

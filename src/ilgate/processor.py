@@ -19,11 +19,8 @@ from typing import Literal
 import numpy as np
 from pydantic import (
     Field,
-    SerializationInfo,
-    SerializerFunctionWrapHandler,
     ValidationError,
     field_validator,
-    model_serializer,
 )
 
 from ilgate.errors import ConfigError, IntegrityError
@@ -33,7 +30,7 @@ from ilgate.release import video
 from ilgate.release.frames import read_frames
 from ilgate.release.freeze import load_release, verify_release
 from ilgate.release.manifest import FeatureStats
-from ilgate.verdicts import Frozen
+from ilgate.verdicts import Frozen, Grown
 from ilgate.workspace import Workspace
 
 KIND = "processors"
@@ -104,7 +101,9 @@ class ImageStats(Frozen):
     backend: str = Field(description="the video decoder the frames were read with")
 
 
-class ProcessorManifest(Frozen):
+class ProcessorManifest(Grown):
+    UNWRITTEN_AT_DEFAULT = ("image_stats",)  # processors frozen before cameras keep their ids
+
     processor_id: str = Field(description="proc-<16 hex> of the digest of everything below")
     format: Literal["ilgate.processor/1"] = Field("ilgate.processor/1", description="manifest layout version")
     release_id: str = Field(description="the release whose train-only statistics this uses")
@@ -123,14 +122,6 @@ class ProcessorManifest(Frozen):
     image_stats: dict[str, ImageStats] = Field(
         default_factory=dict, description="camera observation key -> its train-only statistics (none: none)")
 
-    @model_serializer(mode="wrap")
-    def _without_absent_images(self, handler: SerializerFunctionWrapHandler, info: SerializationInfo):
-        # A processor without cameras writes no image_stats, so processors frozen before cameras
-        # existed keep their content, and so their ids.
-        out = handler(self)
-        if isinstance(out, dict) and out.get("image_stats", 0) == {}:
-            out.pop("image_stats")
-        return out
 
     @property
     def features(self) -> list[str]:

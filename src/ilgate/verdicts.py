@@ -39,7 +39,7 @@ one (see :mod:`ilgate.decision`).
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from pydantic import (
     BaseModel,
@@ -61,6 +61,24 @@ class Frozen(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
 
+class Grown(Frozen):
+    """A frozen model that gained fields after records of it were hashed: each field named in
+    ``UNWRITTEN_AT_DEFAULT`` is written only when it differs from its default, so a record made
+    before the field existed keeps its content, and so its digest and id."""
+
+    UNWRITTEN_AT_DEFAULT: ClassVar[tuple[str, ...]] = ()
+
+    @model_serializer(mode="wrap")
+    def _without_new_defaults(self, handler: SerializerFunctionWrapHandler):
+        out = handler(self)
+        if isinstance(out, dict):
+            for name in self.UNWRITTEN_AT_DEFAULT:
+                if name in out and getattr(self, name) == type(self).model_fields[name].get_default(
+                        call_default_factory=True):
+                    out.pop(name)
+        return out
+
+
 class Direction(StrEnum):
     HIGHER_IS_BETTER = "higher_is_better"
     LOWER_IS_BETTER = "lower_is_better"
@@ -73,11 +91,12 @@ class Verdict(StrEnum):
     SKIPPED = "skipped"  # an optional bound on a metric this run cannot report (no such dimension)
 
 
-class Threshold(Frozen):
+class Threshold(Grown):
     """One bound on one metric, as written in the gate file."""
 
     # TOML has nan and inf (and 1e400 reads as inf): a bound that is not finite judges nothing.
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    UNWRITTEN_AT_DEFAULT = ("optional",)  # gate files from before the key keep their digests
 
     metric: str = Field(description="metric name as the gate reports it, e.g. 'success_rate.bin.x0y1'")
     lower: float | None = Field(None, description="value bound: the metric must be >= lower")
@@ -90,13 +109,6 @@ class Threshold(Frozen):
         False, description="a run that cannot report the metric (a robot with no gripper has no "
                            "action_l1.dim.gripper) skips the bound with the reason instead of failing")
 
-    @model_serializer(mode="wrap")
-    def _without_default_optional(self, handler: SerializerFunctionWrapHandler):
-        # Written only when set, so gate files from before the key keep their digests.
-        out = handler(self)
-        if isinstance(out, dict) and out.get("optional") is False:
-            out.pop("optional")
-        return out
 
     @model_validator(mode="after")
     def _one_kind(self) -> "Threshold":
@@ -138,8 +150,10 @@ class Threshold(Frozen):
         return " and ".join(parts)
 
 
-class PairedValues(Frozen):
+class PairedValues(Grown):
     """One metric's values per matched unit for both arms: what a change bound is tested on."""
+
+    UNWRITTEN_AT_DEFAULT = ("design",)  # reports from before the key keep their digests
 
     unit: Literal["episode", "frame"] = Field(
         description="one pair: an evaluation episode (same seed) or a test frame"
@@ -155,13 +169,6 @@ class PairedValues(Frozen):
         "fixed", description="fixed: the units were fixed in advance (exact test); sequential: rolled out "
                              "in batches until decided (anytime-valid test, in key order)")
 
-    @model_serializer(mode="wrap")
-    def _without_default_design(self, handler: SerializerFunctionWrapHandler):
-        # Written only when sequential, so reports from before the key keep their digests.
-        out = handler(self)
-        if isinstance(out, dict) and out.get("design") == "fixed":
-            out.pop("design")
-        return out
 
     @model_validator(mode="after")
     def _matched(self) -> "PairedValues":

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from ilgate.policies import REGISTRY
+from ilgate.policies.base import Instruction, InstructionKind
 from ilgate.policies.checkpoint import load_checkpoint
 from ilgate.processor import freeze_processor, lerobot_stats
 from ilgate.release.frames import read_frames
@@ -29,7 +30,16 @@ TINY = {
     "window_mlp": {"d_model": 16, "n_layers": 1, "n_obs_steps": 3},
     "window_bc": {"d_model": 16, "n_layers": 1, "n_heads": 2, "n_obs_steps": 3},
     "latent_forecast": {"d_model": 16, "n_layers": 1, "n_heads": 2, "n_obs_steps": 3, "latent_dim": 8},
+    "intent": {"d_model": 16, "n_layers": 1, "latent_dim": 4, "chunk_size": 4, "n_action_steps": 2,
+               "n_obs_steps": 2, "traj_frames": 4, "label_fraction": 0.5},
 }
+
+
+def acting(policy):
+    """A conditioned rung acts once told something: here, to infer its intention from the start."""
+    if not policy.conditioned:
+        return policy
+    return policy.instructed(Instruction(InstructionKind.INITIAL_STATE))
 TRAIN = {"steps": 4, "batch_size": 8, "val_every": 2}
 
 
@@ -58,7 +68,7 @@ def test_contract(release, stage):
     history = [{k: data.columns[k][t] for k in proc.observation_keys} for t in range(5)]
     A = rel.schema_[proc.action_key].shape[0]
 
-    policy = load_checkpoint(ws, manifest.checkpoint_id)
+    policy = acting(load_checkpoint(ws, manifest.checkpoint_id))
     chunk = policy.predict_chunk(history)
     assert chunk.shape == (manifest.chunk_size, A) and chunk.dtype == np.float32
     assert np.isfinite(chunk).all()
@@ -67,7 +77,7 @@ def test_contract(release, stage):
     assert all(a.shape == (A,) for a in actions)
 
     # A second load reproduces the first bit for bit, on every prefix of the history.
-    again = load_checkpoint(ws, manifest.checkpoint_id)
+    again = acting(load_checkpoint(ws, manifest.checkpoint_id))
     for t in range(1, len(history) + 1):
         assert torch.equal(torch.from_numpy(policy.predict_chunk(history[:t])),
                            torch.from_numpy(again.predict_chunk(history[:t])))
@@ -95,7 +105,7 @@ def test_reload_reproduces_the_trained_policy(release, stage, tmp_path):
         loss.backward()
         opt.step()
     trainable.save(tmp_path)
-    live, loaded = trainable.inference(), stage_def.load(tmp_path, layout)
+    live, loaded = acting(trainable.inference()), acting(stage_def.load(tmp_path, layout))
     data = read_frames(root, list(proc.observation_keys), rel.split_episodes("test")[:1])
     history = [{k: data.columns[k][t] for k in proc.observation_keys} for t in range(4)]
     for t in range(1, len(history) + 1):

@@ -26,7 +26,7 @@ from ilgate.attempts import AttemptLog, attempt_at
 from ilgate.decision import AttemptRecord, RolloutSeeds, build_decision, write_decision
 from ilgate.errors import ConfigError, IlgateError, UsageError
 from ilgate.fsio import atomic_write_bytes, staging_dir, sweep_dead_stagings
-from ilgate.gate_file import GateConfig, GateFile
+from ilgate.gate_file import GateConfig, GateFile, InstructionSpec
 from ilgate.gates import GATES
 from ilgate.gates.base import (
     Gate,
@@ -44,8 +44,10 @@ from ilgate.gates.config import check_for_release, load_gate_file
 from ilgate.hashing import digest, short_id
 from ilgate.ledger import Ledger, LedgerEntry, previous_approved, record_promotion
 from ilgate.parallel import SERIAL, Parallel
+from ilgate.policies.base import Instruction, InstructionKind
 from ilgate.policies.checkpoint import LoadedPolicy, load_checkpoint
 from ilgate.processor import ProcessorManifest, load_processor
+from ilgate.release.frames import read_frames
 from ilgate.release.freeze import load_release
 from ilgate.release.manifest import ReleaseManifest
 from ilgate.report.build import build_report, write_report
@@ -108,6 +110,37 @@ def checkpoint_refs(ws: Workspace, policy: LoadedPolicy) -> dict[str, Any]:
     }
 
 
+def instructed(policy: LoadedPolicy, spec: InstructionSpec | None, release: ReleaseManifest,
+               release_path: Path) -> LoadedPolicy:
+    """A conditioned checkpoint acting on the gate file's ``[instruction]``; any other as it is."""
+    m = policy.manifest
+    if not policy.conditioned:
+        return policy
+    if spec is None:
+        labels = ", ".join(policy.labels()) or "none learned"
+        raise ConfigError(f"checkpoint {m.checkpoint_id} is a conditioned rung ({m.stage}): the gate file "
+                          f"must name its [instruction] (label = one of: {labels}; reference_episode = an "
+                          f"episode of {m.release_id}; or initial_state = true)")
+    if spec.label is not None:
+        return policy.instructed(Instruction(InstructionKind.LABEL, label=spec.label, source=spec.describe()))
+    if spec.initial_state:
+        return policy.instructed(Instruction(InstructionKind.INITIAL_STATE, source=spec.describe()))
+    assert spec.reference_episode is not None  # InstructionSpec holds exactly one
+    if spec.reference_release is not None and spec.reference_release != release.release_id:
+        raise ConfigError(f"[instruction] reference_release {spec.reference_release} is not the release "
+                          f"checkpoint {m.checkpoint_id} was trained on ({release.release_id}): a reference "
+                          "demonstration must come from the checkpoint's own release")
+    known = {ep.episode_index: ep.split for ep in release.episodes}
+    if spec.reference_episode not in known or known[spec.reference_episode] == "excluded":
+        raise ConfigError(f"[instruction] reference_episode {spec.reference_episode} is not an episode of "
+                          f"release {release.release_id} (it has {len(known)}, 0-{max(known, default=0)})")
+    keys = list(m.features.observation_keys)
+    frames = read_frames(release_path, keys, [spec.reference_episode]).episode(spec.reference_episode)
+    source = (f"{spec.describe()} ({release.release_id}, {known[spec.reference_episode]} split)")
+    return policy.instructed(Instruction(InstructionKind.REFERENCE, reference={k: frames[k] for k in keys},
+                                         source=source))
+
+
 def load_inputs(ws: Workspace, checkpoint: str, baseline: str | None = None,
                 gate_file: Path | None = None) -> RunInputs:
     gate_path = Path(gate_file) if gate_file else ws.gate_file
@@ -119,12 +152,16 @@ def load_inputs(ws: Workspace, checkpoint: str, baseline: str | None = None,
         raise UsageError(f"--baseline is the candidate itself ({cm.checkpoint_id})")
     release, release_path = load_release(ws, cm.release_id)
     processor = load_processor(ws, cm.processor_id)
+    candidate = instructed(candidate, ladder.instruction, release, Path(release_path))
     if base is not None and base.manifest.release_id != cm.release_id:
         base_release, _ = load_release(ws, base.manifest.release_id)
         if base_release.task_card.task != release.task_card.task:
             raise UsageError(f"baseline {base.manifest.checkpoint_id} was trained for task "
                              f"{base_release.task_card.task!r}, the candidate for "
                              f"{release.task_card.task!r}: not a matched comparison")
+    if base is not None and base.conditioned:
+        base_release, base_path = load_release(ws, base.manifest.release_id)
+        base = instructed(base, ladder.instruction, base_release, Path(base_path))
     return RunInputs(workspace=ws, candidate=candidate, baseline=base, release=release,
                      release_path=Path(release_path), processor=processor, ladder=ladder,
                      gate_file=gate_path, refs=input_refs(ws, candidate, base, release, processor,

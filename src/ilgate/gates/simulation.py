@@ -35,6 +35,8 @@ from ilgate.gate_file import SEED_LIMIT
 from ilgate.gates.base import Gate, GateSummary, Metric, Metrics, RunContext
 from ilgate.gates.closed_loop import REASONS, Episode, episode_epoch, rollout
 from ilgate.gates.rung import is_plain_bc, uses_vae
+from ilgate.gates.steerability import fit_styles, label_instruction, steerability, trajectory_features
+from ilgate.gates.steerability import table as steer_table
 from ilgate.gates.stopping import StoppingRule
 from ilgate.gates.timing import (
     TimingOptions,
@@ -69,6 +71,9 @@ class SimulationOptions(TimingOptions):
     sequential: bool = Field(False, description="roll out in batches and stop once every success bound is "
                                                 "decided (anytime-valid); episodes is then the maximum")
     batch: int = Field(10, ge=1, description="sequential: episodes per arm between two looks")
+    steer_episodes: int = Field(
+        10, ge=0, description="a conditioned candidate's rollouts per learned label, for steerability "
+                              "(the first of the gate's seeds; 0: not measured)")
 
 
 class EpisodeOutcome(Frozen):
@@ -249,6 +254,15 @@ class SimulationGate(Gate):
             "smallest paired success gain these episodes detect "
             "(one-sided 5 %, 80 % power, worst-case spread): a smaller change was not measured",
         ),
+        Metric("steerability.labels", "count", "labels a conditioned candidate was told in turn"),
+        Metric("steerability.followed_rate", "fraction",
+               "rollouts the style classifier assigns to the label they were told"),
+        Metric("steerability.followed_rate.*", "fraction", "the same, per instructed label"),
+        Metric("steerability.followed_ci_low", "fraction", "95% Wilson lower bound of the followed rate"),
+        Metric("steerability.chance", "fraction", "the followed rate of a rung that ignores its label"),
+        Metric("steerability.success_rate.*", "fraction", "success of the rollouts told this label"),
+        Metric("steerability.classifier_accuracy", "fraction",
+               "the style classifier's accuracy on held-out demonstrations"),
     )
     paired_binary = ("success_rate",)
     headline = ("success_rate", "success_rate.ci_low", "success_rate.ci_high", "episodes",
@@ -327,12 +341,46 @@ class SimulationGate(Gate):
                            for b in details["bins"]},
                   "overall": {"candidate": details["overall"],
                               "baseline": base_details["overall"] if base_details else None}}
+        if ctx.candidate.conditioned:
+            merged["instruction"] = ctx.candidate.instruction_source() or ""
+            if opts.steer_episodes:
+                steer_m, merged["steerability"] = self._steer(
+                    ctx, opts, env_key, horizon, contracts["candidate"], card, state_key, epochs, cameras)
+                metrics.update(steer_m)
         artifact = ctx.write_artifact(EPISODES_ARTIFACT, rows)
         result = self.result(ctx, metrics, base_metrics, details=merged, artifacts=[artifact],
                              evidence=self._evidence(ctx, metrics, base_metrics, rows), paired=per_episode)
         violations = metrics["invariant_violations"]
         assert isinstance(violations, int), "_arm_metrics counts violations"
         return fail_on_violations(result, violations)
+
+    @staticmethod
+    def _steer(ctx: RunContext, opts: SimulationOptions, env_key: tuple, horizon: int | None, contract: Any,
+               card: Any, state_key: str, epochs: list[str],
+               cameras: list) -> tuple[dict[str, Any], dict[str, Any]]:
+        """The candidate told each label it learned, on the gate's first ``steer_episodes`` seeds."""
+        group = ctx.candidate.label_group()
+        try:
+            styles = fit_styles(ctx.release, ctx.release_path, card.action_key, group or "")
+        except ConfigError as exc:
+            return {}, {"note": f"no style classifier over {group!r}: {exc}"}
+        told = {n: ctx.candidate.instructed(label_instruction(n)) for n in ctx.candidate.labels()}
+
+        def one(job: tuple[str, int, int], local: WorkerLocal) -> dict[str, Any]:
+            label, i, seed = job
+            env = local.get(env_key, lambda: registry.make_env(card.task, ctx.seeds[0], scene=opts.scene,
+                                                           horizon=horizon, controller=card.controller,
+                                                           cameras=cameras))
+            ep = rollout(env, told[label], seed, contract, task_card=card, state_key=state_key,
+                         epoch=episode_epoch(epochs, i))
+            proposals = np.stack([r.proposal for r in ep.records])  # (T, A) what the policy asked for
+            return {"success": ep.success, "features": trajectory_features(proposals).tolist()}
+
+        seeds = list(ctx.seeds[: opts.steer_episodes])
+        total = len(seeds) * len(told)
+        with ctx.progress("simulation: steerability", total) as advance:
+            return steerability(ctx.candidate, styles, seeds,
+                                lambda jobs: map_jobs(one, jobs, ctx.parallel, advance))
 
     @staticmethod
     def _roll_out(ctx: RunContext, opts: SimulationOptions, arms: list[tuple[str, Any]],
@@ -441,6 +489,9 @@ class SimulationGate(Gate):
                         ["episodes", *bounds],
                         [[str(look["episodes"]), *(look["decided"].get(b, "") for b in bounds)]
                          for look in looks]))
+        steer = steer_table(d.get("steerability") or {})
+        if steer is not None:
+            out.append(steer)
         failed, phases = d.get("failed_in") or {}, d.get("phases") or []
         if not failed.get("candidate"):
             return out

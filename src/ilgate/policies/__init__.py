@@ -6,6 +6,7 @@ Adding a rung = one module with a Stage and one line here. The order is the ladd
 from ilgate.policies.act_family import ACT, BC, CHUNKED
 from ilgate.policies.base import Stage
 from ilgate.policies.diffusion import DIFFUSION
+from ilgate.policies.intent import INTENT
 from ilgate.policies.window_family import LATENT_FORECAST, WINDOW_BC, WINDOW_MLP
 
 REGISTRY: dict[str, Stage] = {
@@ -13,6 +14,7 @@ REGISTRY: dict[str, Stage] = {
     "chunked": CHUNKED,
     "act": ACT,
     "diffusion": DIFFUSION,
+    "intent": INTENT,
     "window_mlp": WINDOW_MLP,
     "window_bc": WINDOW_BC,
     "latent_forecast": LATENT_FORECAST,

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -53,6 +54,10 @@ class FeatureLayout:
     # names as (C, H, W) images in [0, 1]; their stored frame shape (H, W, C).
     image_keys: tuple[str, ...] = ()
     image_shapes: dict[str, tuple[int, int, int]] = field(default_factory=dict)
+    # Every train episode -> its group values (operator, calibration epoch, ...), for a rung that
+    # learns from labels on a fraction of them (`intent`); empty where a layout is rebuilt from a
+    # checkpoint manifest (a loaded policy's config already records what it was given).
+    train_groups: dict[int, dict[str, str]] = field(default_factory=dict)
 
     def lerobot_name(self, key: str) -> str:
         """The lerobot batch key a release column is fed as."""
@@ -98,6 +103,7 @@ def layout_for(release, proc) -> FeatureLayout:
         fps=int(release.task_card.fps),
         image_keys=cameras,
         image_shapes={k: tuple(int(x) for x in schema[k].shape) for k in cameras},  # type: ignore[misc]
+        train_groups={int(e.episode_index): dict(e.groups) for e in release.episodes if e.split == "train"},
     )
 
 
@@ -144,8 +150,43 @@ class TrainablePolicy(ABC):
         """The in-memory policy behind the inference interface (what a reload must reproduce)."""
 
 
+class InstructionKind(StrEnum):
+    LABEL = "label"  # a label of the group the rung learned from (e.g. an operator style)
+    REFERENCE = "reference"  # a reference demonstration: one episode of the checkpoint's release
+    INITIAL_STATE = "initial_state"  # no instruction: the intention inferred from the episode's first state
+
+
+@dataclass(frozen=True)
+class Instruction:
+    """What a conditioned rung is asked to do at deployment, resolved from the gate file."""
+
+    kind: InstructionKind
+    label: str | None = None
+    # The reference episode's observation columns in raw units, keyed by release feature name.
+    reference: dict[str, np.ndarray] | None = None
+    source: str = ""  # in words, for the report ("label operator=direct", "reference episode 12 of rel-…")
+
+
 class InferencePolicy(ABC):
     """A loaded policy acting on raw-unit observation dicts keyed by release feature names."""
+
+    # Whether it acts on an instruction (seed 001's intention-conditioned rungs); one that is
+    # cannot act until :meth:`instructed` gave it one.
+    conditioned: bool = False
+    instruction: Instruction | None = None  # what it was told (instructed's copy holds it)
+
+    def labels(self) -> tuple[str, ...]:
+        """The instruction labels it learned (empty: none, or not conditioned)."""
+        return ()
+
+    def label_group(self) -> str | None:
+        """The episode group its labels are values of (None: not conditioned)."""
+        return None
+
+    def instructed(self, instruction: Instruction) -> InferencePolicy:
+        """A copy that acts on ``instruction`` (ConfigError: this policy takes none)."""
+        raise ConfigError("this checkpoint's rung takes no instruction; remove [instruction] from the gate "
+                          "file or gate a conditioned rung (intent)")
 
     @abstractmethod
     def reset(self) -> None:

@@ -32,9 +32,6 @@ import numpy as np
 import torch
 from pydantic import (
     Field,
-    SerializationInfo,
-    SerializerFunctionWrapHandler,
-    model_serializer,
     model_validator,
 )
 
@@ -42,10 +39,10 @@ from ilgate.errors import IntegrityError, NotFoundError
 from ilgate.fsio import atomic_write_json, fsync_dir, fsync_tree, make_dirs
 from ilgate.hashing import digest_without, file_sha256, short_id
 from ilgate.policies import REGISTRY
-from ilgate.policies.base import FeatureLayout, InferencePolicy, TrainablePolicy
+from ilgate.policies.base import FeatureLayout, InferencePolicy, Instruction, TrainablePolicy
 from ilgate.policies.lerobot_folder import load_lerobot_folder
 from ilgate.release.manifest import FileEntry
-from ilgate.verdicts import Frozen
+from ilgate.verdicts import Frozen, Grown
 from ilgate.workspace import Workspace
 
 FORMAT = "ilgate.checkpoint/3"
@@ -74,8 +71,10 @@ for _fmt in ("ilgate.checkpoint/1", "ilgate.checkpoint/2", "ilgate.checkpoint/3"
     UNHASHED[_fmt] = UNHASHED[_fmt] | _ADOPTION_FIELDS
 
 
-class Features(Frozen):
+class Features(Grown):
     """The release columns the policy reads and how they are normalised (the FeatureLayout)."""
+
+    UNWRITTEN_AT_DEFAULT = ("image_shapes",)  # checkpoints made before cameras keep their ids
 
     state_key: str
     env_state_key: str | None
@@ -89,13 +88,6 @@ class Features(Frozen):
     image_shapes: dict[str, list[int]] = Field(
         default_factory=dict, description="camera feature -> its frame shape (H, W, C); none: no camera")
 
-    @model_serializer(mode="wrap")
-    def _without_absent_cameras(self, handler: SerializerFunctionWrapHandler, info: SerializationInfo):
-        # No camera, no key: checkpoints made before cameras existed keep their content and ids.
-        out = handler(self)
-        if isinstance(out, dict) and out.get("image_shapes", 0) == {}:
-            out.pop("image_shapes")
-        return out
 
     @classmethod
     def of(cls, layout: FeatureLayout) -> Features:
@@ -373,6 +365,27 @@ class LoadedPolicy:
     def normalization(self) -> dict[str, dict[str, np.ndarray]] | None:
         """The statistics the checkpoint's own processors normalise with (None: not known)."""
         return self.policy.normalization()
+
+    @property
+    def conditioned(self) -> bool:
+        """Whether it acts on an instruction (an intent rung), which the gate file must name."""
+        return self.policy.conditioned
+
+    def labels(self) -> tuple[str, ...]:
+        return self.policy.labels()
+
+    def label_group(self) -> str | None:
+        return self.policy.label_group()
+
+    def instruction_source(self) -> str | None:
+        """The instruction it acts on, in words (None: none given)."""
+        ins = self.policy.instruction
+        return None if ins is None else ins.source
+
+    def instructed(self, instruction: Instruction) -> LoadedPolicy:
+        """The same verified checkpoint acting on ``instruction`` (ConfigError: it takes none, or
+        not this one)."""
+        return LoadedPolicy(self.manifest, self.folder, self.policy.instructed(instruction))
 
     def __repr__(self) -> str:
         m = self.manifest

@@ -23,8 +23,6 @@ from ilgate.errors import ConfigError, IntegrityError
 from ilgate.fsio import atomic_write_json
 from ilgate.policies.base import (
     ACTION,
-    OBS_ENV_STATE,
-    OBS_STATE,
     FeatureLayout,
     InferencePolicy,
     Stage,
@@ -38,6 +36,7 @@ from ilgate.policies.base import (
 )
 from ilgate.policies.latent_forecast import LatentForecast, LatentForecastConfig
 from ilgate.policies.safe_load import check_policy_config, check_processor_files, loading
+from ilgate.policies.vector_io import load_processors, make_processors, normalised_obs
 from ilgate.policies.window_bc import WindowBC, WindowBCConfig
 from ilgate.policies.window_data import WindowDataset, window_from_history
 from ilgate.policies.window_mlp import WindowMLP, WindowMLPConfig
@@ -47,77 +46,18 @@ CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
 # Fixed by the data, never by a config file.
 _DERIVED = ("obs_dim", "action_dim")
-_NORM_MODES = {"mean_std": "MEAN_STD", "min_max": "MIN_MAX", "identity": "IDENTITY"}
-
-
-def _features(layout: FeatureLayout):
-    from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature
-
-    types = {OBS_STATE: FeatureType.STATE, OBS_ENV_STATE: FeatureType.ENV, ACTION: FeatureType.ACTION}
-    features, norm_map = {}, {}
-    for key in [*layout.observation_keys, layout.action_key]:
-        name = layout.lerobot_name(key)
-        features[name] = PolicyFeature(type=types[name], shape=(layout.dims[key],))
-        rule = layout.normalization.get(key, "mean_std")
-        if rule not in _NORM_MODES:
-            raise ConfigError(f"normalization of {key!r} must be one of {sorted(_NORM_MODES)}, got {rule!r}")
-        norm_map[types[name]] = NormalizationMode(_NORM_MODES[rule])
-    return features, norm_map
-
-
-def _make_processors(layout: FeatureLayout, stats: Stats):
-    from lerobot.configs import FeatureType
-    from lerobot.processor import (
-        AddBatchDimensionProcessorStep,
-        NormalizerProcessorStep,
-        UnnormalizerProcessorStep,
-        make_policy_processor_pipelines,
-    )
-
-    features, norm_map = _features(layout)
-    action = {k: v for k, v in features.items() if v.type is FeatureType.ACTION}
-    return make_policy_processor_pipelines(
-        input_steps=[AddBatchDimensionProcessorStep(),
-                     NormalizerProcessorStep(features=features, norm_map=norm_map, stats=stats)],
-        output_steps=[UnnormalizerProcessorStep(features=action, norm_map=norm_map, stats=stats)],
-    )
-
-
-def _load_processors(folder: Path):
-    from lerobot.processor import (
-        PolicyProcessorPipeline,
-        batch_to_transition,
-        policy_action_to_transition,
-        transition_to_batch,
-        transition_to_policy_action,
-    )
-
-    pre = PolicyProcessorPipeline.from_pretrained(
-        folder, config_filename="policy_preprocessor.json", local_files_only=True,
-        to_transition=batch_to_transition, to_output=transition_to_batch)
-    post = PolicyProcessorPipeline.from_pretrained(
-        folder, config_filename="policy_postprocessor.json", local_files_only=True,
-        to_transition=policy_action_to_transition, to_output=transition_to_policy_action)
-    return pre, post
-
-
-def _normalised_obs(pre, columns: dict[str, torch.Tensor], layout: FeatureLayout) -> torch.Tensor:
-    """(N, D) the observation keys normalised and concatenated in the processor's order."""
-    norm = pre({layout.lerobot_name(k): v for k, v in columns.items()})
-    return torch.cat([norm[layout.lerobot_name(k)] for k in layout.observation_keys], dim=-1)
-
 
 class WindowTrainable(TrainablePolicy):
     def __init__(self, stage: WindowStage, cfg: BaseModel, layout: FeatureLayout, stats: Stats, device: str):
         self.stage, self.cfg, self.layout, self.device = stage, cfg, layout, device
         self.module = stage.model_cls(cfg).to(device)
-        self.pre, self.post = _make_processors(layout, stats)
+        self.pre, self.post = make_processors(layout, stats)
 
     def batches(self, data: EpisodeArrays) -> WindowDataset:
         lay = self.layout
         cols = {k: torch.from_numpy(data.columns[k]) for k in [*lay.observation_keys, lay.action_key]}
         with torch.no_grad():
-            obs = _normalised_obs(self.pre, {k: cols[k] for k in lay.observation_keys}, lay).numpy()  # (N, D)
+            obs = normalised_obs(self.pre, {k: cols[k] for k in lay.observation_keys}, lay).numpy()  # (N, D)
             act = self.pre({ACTION: cols[lay.action_key]})[ACTION].numpy()  # (N, A)
         bounds = list(zip(data.starts.tolist(), (data.starts + data.lengths).tolist(), strict=True))
         return WindowDataset([(obs[a:b], act[a:b]) for a, b in bounds], self.cfg.n_obs_steps)
@@ -164,7 +104,7 @@ class WindowInference(InferencePolicy):
         with loading(what, WEIGHTS_FILE):
             load_model(module, str(folder / WEIGHTS_FILE), strict=True)  # raises on any key mismatch
         with loading(what, "its processor files"):
-            pre, post = _load_processors(folder)
+            pre, post = load_processors(folder)
         return cls(cfg, module, pre, post, layout)
 
     def normalization(self) -> dict[str, dict[str, np.ndarray]]:
@@ -182,7 +122,7 @@ class WindowInference(InferencePolicy):
         frames = history if len(history) <= W else history[-W:]
         cols = {k: torch.from_numpy(np.stack([as_numpy(o, k, lay.dims[k]) for o in frames]))
                 for k in lay.observation_keys}  # (L, D_k) each
-        obs = _normalised_obs(self.pre, cols, lay).numpy()  # (L, D)
+        obs = normalised_obs(self.pre, cols, lay).numpy()  # (L, D)
         window, pad = window_from_history(obs, W)  # (W, D), (W,)
         action = self.module.predict(torch.from_numpy(window)[None], torch.from_numpy(pad)[None])  # (1, A)
         return self.post(action).numpy()  # (K=1, A) raw units

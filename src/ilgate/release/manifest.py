@@ -12,15 +12,12 @@ from typing import Annotated, Any, Final, Literal
 from pydantic import (
     ConfigDict,
     Field,
-    SerializationInfo,
-    SerializerFunctionWrapHandler,
     field_validator,
-    model_serializer,
 )
 
 from ilgate.hashing import digest, digest_without, short_id
 from ilgate.release.robot import RobotCard
-from ilgate.verdicts import Frozen
+from ilgate.verdicts import Frozen, Grown
 
 SplitName = Literal["train", "val", "test"]
 SPLITS: tuple[SplitName, ...] = ("train", "val", "test")
@@ -57,8 +54,11 @@ class CameraCard(Frozen):
         default_factory=dict, description="how the frames are stored: codec, pixel format, container")
 
 
-class TaskCard(Frozen):
+class TaskCard(Grown):
     """What the actions mean and how the data was produced (004 §5.1 step 1)."""
+
+    # Releases frozen before robot cards and cameras keep their ids.
+    UNWRITTEN_AT_DEFAULT = ("robot_card", "cameras")
 
     task: str = Field(description="task name, e.g. 'lift' or 'square'")
     env_name: str | None = Field(
@@ -97,17 +97,6 @@ class TaskCard(Frozen):
     cameras: list[CameraCard] = Field(
         default_factory=list, description="camera streams recorded beside the state (empty: none)")
 
-    @model_serializer(mode="wrap")
-    def _without_absent_card(self, handler: SerializerFunctionWrapHandler, info: SerializationInfo):
-        # A card that was never given is not written (nor an empty camera list), so releases
-        # frozen before cards and cameras existed keep their content, and so their ids.
-        out = handler(self)
-        if isinstance(out, dict):
-            if out.get("robot_card", 0) is None:
-                out.pop("robot_card")
-            if out.get("cameras", 0) == []:
-                out.pop("cameras")
-        return out
 
     def camera(self, key: str) -> CameraCard | None:
         """The card of the camera feeding feature ``key`` (None: not a camera of this task)."""
