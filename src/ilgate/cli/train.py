@@ -26,6 +26,11 @@ def train_command(
         int | None, typer.Option("--steps", min=1, help="Optimizer steps (overrides the config).")
     ] = None,
     batch_size: Annotated[int | None, typer.Option("--batch-size", min=1, help="Frames per step.")] = None,
+    label_fraction: Annotated[
+        float | None,
+        typer.Option("--label-fraction", help="intent: fraction of train episodes whose label the learner is "
+                                              "given, in (0, 1] (default 0.1; overrides the config)."),
+    ] = None,
     config: Annotated[
         Path | None, typer.Option("--config", help="TOML/JSON with [policy] and [train] tables.")
     ] = None,
@@ -55,6 +60,11 @@ def train_command(
         overrides["train"]["steps"] = steps
     if batch_size is not None:
         overrides["train"]["batch_size"] = batch_size
+    if label_fraction is not None:
+        if not REGISTRY[stage].learns_from_labels:
+            raise UsageError(f"--label-fraction is an option of stages that learn from labels (intent), "
+                             f"not {stage}")
+        overrides["policy"]["label_fraction"] = label_fraction
     if device is not None:
         if device not in DEVICES:
             raise UsageError(f"--device must be one of {', '.join(DEVICES)}, got {device!r}")

@@ -40,9 +40,10 @@ from typing import Any, Literal
 
 from ilgate.dagger import check_labellable, make_options, run_dagger
 from ilgate.decision import FIRST_APPROVAL, Decision
-from ilgate.errors import IlgateError, NotFoundError, UsageError
+from ilgate.errors import ConfigError, IlgateError, NotFoundError, UsageError
 from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text, loads_json
 from ilgate.gates.base import ProgressFactory, no_progress
+from ilgate.gates.config import load_gate_file
 from ilgate.gates.rung import is_plain_bc, uses_vae
 from ilgate.gates.runner import RunOutcome, load_inputs, run_gates
 from ilgate.gates.simulation import EpisodeOutcome, SimulationSummary
@@ -327,6 +328,12 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
         check_labellable(load_release(ws, release_id)[0])
     if seeds < 1:
         raise UsageError(f"--seeds must be >= 1, got {seeds}")
+    conditioned = [spec.stage for spec in specs if REGISTRY[spec.stage].learns_from_labels]
+    if conditioned and load_gate_file(gate_file or ws.gate_file).instruction is None:
+        # Before any training: the gates refuse a conditioned checkpoint without an instruction.
+        raise ConfigError(f"rung(s) {', '.join(conditioned)} act on an instruction: the gate file "
+                          f"({gate_file or ws.gate_file}) must name one in an [instruction] table "
+                          "(label = ..., reference_episode = ..., or initial_state = true)")
     train_over = dict((config or {}).get("train", {}))
     if steps is not None:
         train_over["steps"] = steps

@@ -235,6 +235,9 @@ class Stage(ABC):
     # Training fields this family changes from TrainConfig's defaults (never steps or batch
     # size: every rung gets the same budget).
     train_defaults: dict[str, Any] = {}
+    # Whether its config has a label_fraction: it learns from labels on a fraction of the train
+    # episodes (`ilgate train --label-fraction`).
+    learns_from_labels: bool = False
 
     @abstractmethod
     def config(self, overrides: dict[str, Any], layout: FeatureLayout) -> BaseModel:
