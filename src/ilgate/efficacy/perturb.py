@@ -20,6 +20,7 @@ only the frozen action keeps state, by design, and clears it on ``reset`` like t
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -92,6 +93,26 @@ class Wrapped:
 
     def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         return self.predict_chunk([obs])[0]
+
+    # A conditioned checkpoint keeps its instruction through a perturbation: the simulation gate's
+    # steerability tells the perturbed policy each label, as it tells the clean one.
+    @property
+    def conditioned(self) -> bool:
+        return bool(getattr(self.inner, "conditioned", False))
+
+    def labels(self) -> tuple[str, ...]:
+        return self.inner.labels()
+
+    def label_group(self) -> str | None:
+        return self.inner.label_group()
+
+    def instruction_source(self) -> str | None:
+        return self.inner.instruction_source()
+
+    def instructed(self, instruction: Any) -> Wrapped:
+        twin = copy.copy(self)  # the same perturbation (and its state) around the instructed policy
+        twin.inner = self.inner.instructed(instruction)
+        return twin
 
     def normalization(self) -> dict[str, dict[str, np.ndarray]] | None:
         """What the wrapped checkpoint normalises with: a perturbation after the processors

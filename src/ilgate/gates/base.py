@@ -102,6 +102,11 @@ def reads(policy: Any) -> set[str]:
     return set(getattr(features, "observation_keys", None) or ())
 
 
+def conditioned(policy: Any) -> bool:
+    """Whether a policy acts on an instruction (an intent checkpoint); a stand-in policy does not."""
+    return bool(getattr(policy, "conditioned", False))
+
+
 @dataclass(frozen=True)
 class RunContext:
     """Everything a gate may read. Built by the runner for each gate; frozen."""

@@ -32,7 +32,7 @@ from pydantic import Field
 from ilgate.errors import ConfigError
 from ilgate.fsio import loads_json
 from ilgate.gate_file import SEED_LIMIT
-from ilgate.gates.base import Gate, GateSummary, Metric, Metrics, RunContext
+from ilgate.gates.base import Gate, GateSummary, Metric, Metrics, RunContext, conditioned
 from ilgate.gates.closed_loop import REASONS, Episode, episode_epoch, rollout
 from ilgate.gates.rung import is_plain_bc, uses_vae
 from ilgate.gates.steerability import fit_styles, label_instruction, steerability, trajectory_features
@@ -341,7 +341,7 @@ class SimulationGate(Gate):
                            for b in details["bins"]},
                   "overall": {"candidate": details["overall"],
                               "baseline": base_details["overall"] if base_details else None}}
-        if ctx.candidate.conditioned:
+        if conditioned(ctx.candidate):
             merged["instruction"] = ctx.candidate.instruction_source() or ""
             if opts.steer_episodes:
                 steer_m, merged["steerability"] = self._steer(
