@@ -218,3 +218,12 @@ def test_a_ladder_with_a_conditioned_rung_needs_an_instruction_before_it_trains(
     assert res.exit_code == 1
     assert res.stderr.startswith("Error: rung(s) intent act on an instruction: the gate file")
     assert sorted(p.name for p in (ws.root / "manifests" / "checkpoints").iterdir()) == before
+
+
+def test_dagger_on_a_conditioned_rung_is_refused_before_it_trains(world, monkeypatch):
+    ws, rel, proc = world["ws"], world["release"].release_id, world["ckpt"].processor_id
+    monkeypatch.chdir(ws.root)
+    res = cli.invoke(app, ["ladder", "run", "--release", rel, "--processor", proc, "--stages", "intent+dagger",
+                           "--seeds", "1", "--steps", "2"])
+    assert res.exit_code == 2
+    assert "intent+dagger: DAgger rounds of a conditioned rung are not supported" in res.stderr

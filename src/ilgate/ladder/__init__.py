@@ -329,6 +329,10 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
     if seeds < 1:
         raise UsageError(f"--seeds must be >= 1, got {seeds}")
     conditioned = [spec.stage for spec in specs if REGISTRY[spec.stage].learns_from_labels]
+    refused = [f"{spec.stage}+dagger" for spec in specs if spec.dagger_rounds and spec.stage in conditioned]
+    if refused:
+        raise UsageError(f"{', '.join(refused)}: DAgger rounds of a conditioned rung are not supported (its "
+                         "rollouts would need the instruction each relabelled episode was driven by)")
     if conditioned and load_gate_file(gate_file or ws.gate_file).instruction is None:
         # Before any training: the gates refuse a conditioned checkpoint without an instruction.
         raise ConfigError(f"rung(s) {', '.join(conditioned)} act on an instruction: the gate file "
