@@ -197,7 +197,8 @@ def test_label_fraction_on_the_command_line(world, monkeypatch):
     monkeypatch.chdir(world["ws"].root)
     base = ["train", "--release", rel, "--processor", proc, "--no-progress", "--steps", "2", "--json"]
     res = cli.invoke(app, [*base, "--stage", "chunked", "--label-fraction", "0.5"])
-    assert res.exit_code == 2 and "--label-fraction is an option of stages that learn from labels" in res.stderr
+    assert res.exit_code == 2
+    assert "--label-fraction is an option of stages that learn from labels" in res.stderr
     res = cli.invoke(app, [*base, "--stage", "intent", "--label-fraction", "0"])
     assert res.exit_code == 1 and res.stderr.startswith("Error: ") and "label_fraction" in res.stderr
     res = cli.invoke(app, [*base, "--stage", "intent", "--label-fraction", "0.25"])
@@ -206,15 +207,16 @@ def test_label_fraction_on_the_command_line(world, monkeypatch):
 
     m = read_manifest(world["ws"], json.loads(res.stdout)["checkpoint_id"])
     assert m.policy_config["label_fraction"] == 0.25
-    assert len(m.policy_config["labelled"]) == max(1, round(0.25 * len(world["release"].split_episodes("train"))))
+    n_train = len(world["release"].split_episodes("train"))
+    assert len(m.policy_config["labelled"]) == max(1, round(0.25 * n_train))
 
 
 def test_a_ladder_with_a_conditioned_rung_needs_an_instruction_before_it_trains(world, monkeypatch):
     ws, rel, proc = world["ws"], world["release"].release_id, world["ckpt"].processor_id
     before = sorted(p.name for p in (ws.root / "manifests" / "checkpoints").iterdir())
     monkeypatch.chdir(ws.root)
-    res = cli.invoke(app, ["ladder", "run", "--release", rel, "--processor", proc, "--stages", "chunked,intent",
-                           "--seeds", "1", "--steps", "2"])
+    res = cli.invoke(app, ["ladder", "run", "--release", rel, "--processor", proc, "--stages",
+                           "chunked,intent", "--seeds", "1", "--steps", "2"])
     assert res.exit_code == 1
     assert res.stderr.startswith("Error: rung(s) intent act on an instruction: the gate file")
     assert sorted(p.name for p in (ws.root / "manifests" / "checkpoints").iterdir()) == before
@@ -223,7 +225,7 @@ def test_a_ladder_with_a_conditioned_rung_needs_an_instruction_before_it_trains(
 def test_dagger_on_a_conditioned_rung_is_refused_before_it_trains(world, monkeypatch):
     ws, rel, proc = world["ws"], world["release"].release_id, world["ckpt"].processor_id
     monkeypatch.chdir(ws.root)
-    res = cli.invoke(app, ["ladder", "run", "--release", rel, "--processor", proc, "--stages", "intent+dagger",
-                           "--seeds", "1", "--steps", "2"])
+    res = cli.invoke(app, ["ladder", "run", "--release", rel, "--processor", proc, "--stages",
+                           "intent+dagger", "--seeds", "1", "--steps", "2"])
     assert res.exit_code == 2
     assert "intent+dagger: DAgger rounds of a conditioned rung are not supported" in res.stderr

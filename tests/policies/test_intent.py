@@ -14,7 +14,8 @@ import torch
 from ilgate.errors import ConfigError
 from ilgate.policies import REGISTRY
 from ilgate.policies.base import FeatureLayout, Instruction, InstructionKind
-from ilgate.policies.intent import INTENT, gaussian_kl, labelled_episodes
+from ilgate.policies.intent import INTENT
+from ilgate.policies.intent_net import gaussian_kl, labelled_episodes
 from ilgate.release.frames import EpisodeArrays
 
 STATE, ACTION = "observation.state", "action"
