@@ -51,7 +51,8 @@ def _edited_gate_file(ws, old: str, new: str) -> str:
     pytest.param("trace_frames = 100", "trace_frames = 100\nsead = 1",
                  "bad.toml: gate[0] (offline): unknown field 'sead'", id="unknown-key"),
     pytest.param("[ladder]", "colour = 1\n[ladder]",
-                 "bad.toml: unknown field 'colour' (known: ladder, gate)", id="unknown-top-level-key"),
+                 "bad.toml: unknown field 'colour' (known: ladder, gate, instruction)",
+                 id="unknown-top-level-key"),
     pytest.param("upper = 0.10", 'upper = "high"',
                  "bad.toml: gate[0] (offline): threshold[0]: upper: Input should be a valid number, "
                  "unable to parse string as a number", id="threshold-not-a-number"),
@@ -101,8 +102,8 @@ def test_train_unknown_stage(cli, ws):
     assert_error(
         cli("train", "--stage", "nope", "--release", "rel-x", "--processor", "proc-x"),
         2,
-        "--stage must be one of bc, chunked, act, diffusion, window_mlp, window_bc, latent_forecast, got "
-        "'nope'",
+        "--stage must be one of bc, chunked, act, diffusion, intent, window_mlp, window_bc, latent_forecast, "
+        "got 'nope'",
     )
 
 

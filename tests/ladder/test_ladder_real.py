@@ -24,6 +24,7 @@ TINY_POLICY = {
     "act": {"dim_model": 16, "n_heads": 2, "dim_feedforward": 32, "n_encoder_layers": 1,
             "n_vae_encoder_layers": 1},
     "diffusion": {"down_dims": [16, 32], "diffusion_step_embed_dim": 16, "num_inference_steps": 3},
+    "intent": {"d_model": 16, "n_layers": 1, "latent_dim": 4, "traj_frames": 8, "label_fraction": 1.0},
 }
 
 
@@ -33,6 +34,9 @@ def tiny_gate_file(path):
     text = re.sub(r"^frames = \d+", "frames = 16", text, flags=re.M)
     text = re.sub(r"^latency_steps = \[[^\]]*\]", "latency_steps = [0, 4]", text, flags=re.M)
     text = re.sub(r"^drop_rates = \[[^\]]*\]", "drop_rates = [0.0]", text, flags=re.M)
+    # The intent rung needs an instruction: here none (its intention from each episode's start);
+    # the simulation gate also tells it each label it learned once, for steerability.
+    text += "\n[instruction]\ninitial_state = true\n"
     path.write_text(text)
     return path
 

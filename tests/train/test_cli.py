@@ -58,8 +58,8 @@ def test_unknown_stage_is_a_usage_error(run, tiny_release):
                  "--processor", tiny_release.processor_id)
     assert result.exit_code == 2
     assert (
-        "Error: --stage must be one of bc, chunked, act, diffusion, window_mlp, window_bc, latent_forecast, "
-        "got 'vqbet'"
+        "Error: --stage must be one of bc, chunked, act, diffusion, intent, window_mlp, window_bc, "
+        "latent_forecast, got 'vqbet'"
         in result.stderr
     )
 

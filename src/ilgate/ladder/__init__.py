@@ -45,7 +45,7 @@ from ilgate.fsio import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ilgate.gates.base import ProgressFactory, no_progress
 from ilgate.gates.config import load_gate_file
 from ilgate.gates.rung import is_plain_bc, uses_vae
-from ilgate.gates.runner import RunOutcome, load_inputs, run_gates
+from ilgate.gates.runner import RunOutcome, instructed, load_inputs, run_gates
 from ilgate.gates.simulation import EpisodeOutcome, SimulationSummary
 from ilgate.hashing import digest, short_id
 from ilgate.ladder.ablation import Ablation, aggregation_ablation
@@ -438,7 +438,7 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                            ([e.init_bin for e in r.episodes] for r in runs[s] if r.episodes), []),
                        success=_interval([r.metrics.get(".".join(PRIMARY)) for r in runs[s]]),
                        own_gates=reps[s].own_gates, missed=reps[s].missed) for s in stages]
-    modes, modes_why = measure_modes(ws, [reps[s] for s in stages])
+    modes, modes_why = measure_modes(ws, [reps[s] for s in stages], gate_file)
     ablation, ablation_why = measure_ablation(ws, [reps[s] for s in stages], gate_file, episodes)
     checklist = [
         bc_failure(facts, pairs, modes, modes_why),
@@ -512,13 +512,17 @@ def _best(rungs: list[Rung]) -> Rung:
                                      r.metrics.get(key, {}).get("mean") or 0.0))
 
 
-def measure_modes(ws: Workspace, reps: Sequence[SeedRun]) -> tuple[ModeAveraging | None, str]:
-    """Mode averaging of every rung's representative; (None, why) when there is no plain-BC rung."""
+def measure_modes(ws: Workspace, reps: Sequence[SeedRun],
+                  gate_file: Path | None = None) -> tuple[ModeAveraging | None, str]:
+    """Mode averaging of every rung's representative (a conditioned one told what the gate file
+    tells it); (None, why) when there is no plain-BC rung."""
     if not any(is_plain_bc(r.manifest) for r in reps):
         return None, "no plain-BC rung in this ladder run"
     try:
         release, release_path = load_release(ws, reps[0].manifest.release_id)
-        policies = {r.stage: load_checkpoint(ws, r.checkpoint_id) for r in reps}
+        told = load_gate_file(gate_file or ws.gate_file).instruction
+        policies = {r.stage: instructed(load_checkpoint(ws, r.checkpoint_id), told, release,
+                                        Path(release_path)) for r in reps}
         return mode_averaging(release, Path(release_path), list(reps[0].manifest.features.observation_keys),
                               policies), ""
     except IlgateError as exc:
