@@ -184,7 +184,7 @@ def recorded(tmp_path, monkeypatch):
         "ilgate.decision.Decision.model_validate_json", staticmethod(lambda text: json.loads(text))
     )
     # the evidence that loads real checkpoints is tested with real ones (test_ladder_real.py)
-    monkeypatch.setattr(ladder, "measure_modes", lambda ws, reps: (None, "recorded"))
+    monkeypatch.setattr(ladder, "measure_modes", lambda ws, reps, gate_file=None: (None, "recorded"))
     monkeypatch.setattr(ladder, "measure_ablation", lambda ws, reps, gate_file, episodes: (None, "recorded"))
 
     def make(success, own_fail=()):
