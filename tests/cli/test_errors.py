@@ -103,7 +103,7 @@ def test_train_unknown_stage(cli, ws):
         cli("train", "--stage", "nope", "--release", "rel-x", "--processor", "proc-x"),
         2,
         "--stage must be one of bc, chunked, act, diffusion, intent, window_mlp, window_bc, latent_forecast, "
-        "got 'nope'",
+        "world_model, value, got 'nope'",
     )
 
 

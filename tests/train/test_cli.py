@@ -59,7 +59,7 @@ def test_unknown_stage_is_a_usage_error(run, tiny_release):
     assert result.exit_code == 2
     assert (
         "Error: --stage must be one of bc, chunked, act, diffusion, intent, window_mlp, window_bc, "
-        "latent_forecast, got 'vqbet'"
+        "latent_forecast, world_model, value, got 'vqbet'"
         in result.stderr
     )
 

@@ -110,6 +110,10 @@ COMMANDS: dict[str, Command | Group] = {
         "Adopt a lerobot-train checkpoint folder unmodified: copy and hash it, record where it came from,\n"
         "and report whose statistics it normalises with and which episodes it saw.",
     ),
+    "steer": Command(
+        "ilgate.cli.steer",
+        "Wrap a checkpoint in deploy-time steering (seed 002): world model + value model pick each chunk.",
+    ),
     "gate": Group(
         "Run the gate ladder on a checkpoint; check a decision.",
         {

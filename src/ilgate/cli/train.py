@@ -9,12 +9,12 @@ import typer
 
 from ilgate.cli.common import JsonOpt, StoreOpt, emit, workspace
 from ilgate.errors import UsageError
-from ilgate.policies import REGISTRY
+from ilgate.policies import PARTS, REGISTRY, TRAINABLE
 from ilgate.train.config import check_overrides, load_config_file
 from ilgate.train.devices import DEVICES, launched_main, resolve_device
 from ilgate.train.loop import train
 
-STAGE_HELP = "Rung: " + ", ".join(REGISTRY) + "."
+STAGE_HELP = "Rung: " + ", ".join(REGISTRY) + "; or a steering part (ilgate steer): " + ", ".join(PARTS) + "."
 
 
 def train_command(
@@ -52,8 +52,8 @@ def train_command(
     store: StoreOpt = None,
 ) -> None:
     """Train a rung; resumes an interrupted identical run. Prints the checkpoint id."""
-    if stage not in REGISTRY:
-        raise UsageError(f"--stage must be one of {', '.join(REGISTRY)}, got {stage!r}")
+    if stage not in TRAINABLE:
+        raise UsageError(f"--stage must be one of {', '.join(TRAINABLE)}, got {stage!r}")
     ws = workspace(store)
     overrides = load_config_file(config) if config is not None else check_overrides(None)
     if steps is not None:
@@ -61,7 +61,7 @@ def train_command(
     if batch_size is not None:
         overrides["train"]["batch_size"] = batch_size
     if label_fraction is not None:
-        if not REGISTRY[stage].learns_from_labels:
+        if not TRAINABLE[stage].learns_from_labels:
             raise UsageError(f"--label-fraction is an option of stages that learn from labels (intent), "
                              f"not {stage}")
         overrides["policy"]["label_fraction"] = label_fraction

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import torch
 
 from ilgate.gate_file import OptionUpdates
 from ilgate.gates.base import Gate
@@ -34,7 +35,9 @@ from ilgate.gates.offline import OfflineGate
 from ilgate.gates.sequence_replay import SequenceReplayGate
 from ilgate.gates.shadow import ShadowGate
 from ilgate.gates.simulation import SimulationGate
+from ilgate.gates.steering import steered_policy
 from ilgate.gates.timing import GRIPPER, POSE
+from ilgate.policies.checkpoint import LoadedPolicy
 from ilgate.processor import ProcessorManifest, normalize, unnormalize
 from ilgate.release.frames import read_frames
 from ilgate.release.manifest import FeatureStats, ReleaseManifest
@@ -59,6 +62,10 @@ OWNER: dict[str, type[Gate]] = {
     "camera_blackout": OfflineGate,
     "cameras_swapped": OfflineGate,
     "camera_brightness": SimulationGate,
+    # Steered checkpoints only (seed 002): a corrupted part makes steering choose badly, which the
+    # closed loop meets (the parts' offline scores report it too, but bound nothing by default).
+    "world_model_scrambled": SimulationGate,
+    "value_inverted": SimulationGate,
 }
 # Graded families: severities tried in ascending order; the run stops at the first its owner
 # catches (the smallest severity caught). Delay in control ticks, noise in train-std units.
@@ -349,6 +356,54 @@ def camera_families(proc: ProcessorManifest) -> tuple[Family, ...]:
     return tuple(out)
 
 
+class ScrambledWorld:
+    """A world model whose imagined outcomes reach the wrong candidates (the batch rotated by one)."""
+
+    def __init__(self, world: Any):
+        self.world = world
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.world, name)
+
+    def imagine(self, obs: Any, actions: Any) -> Any:
+        return torch.roll(self.world.imagine(obs, actions), 1, dims=0)
+
+
+class InvertedValue:
+    """A value model that scores progress backwards (1 - V): steering then picks the least progress."""
+
+    def __init__(self, value: Any):
+        self.value = value
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.value, name)
+
+    def score(self, obs: Any) -> Any:
+        return 1.0 - self.value.score(obs)
+
+
+def _with_part(policy: Any, **parts: Any) -> LoadedPolicy:
+    """The steered checkpoint ``policy`` with a part replaced (its weights and folder untouched)."""
+    return LoadedPolicy(policy.manifest, policy.folder, policy.policy.with_parts(**parts))
+
+
+def steering_families(candidate: Any) -> tuple[Family, ...]:
+    """The perturbations of a steered checkpoint's world model and value model (none otherwise)."""
+    steered = steered_policy(candidate)
+    if steered is None:
+        return ()
+    world, value = steered.world, steered.value
+    return (
+        Family("world_model_scrambled", (Perturbation(
+            "world_model_scrambled", "world_model_scrambled",
+            "the world model's imagined outcomes given to the wrong candidates (rotated by one)",
+            lambda p: _with_part(p, world=ScrambledWorld(world))),)),
+        Family("value_inverted", (Perturbation(
+            "value_inverted", "value_inverted", "the value model's progress inverted (1 - V)",
+            lambda p: _with_part(p, value=InvertedValue(value))),)),
+    )
+
+
 # ---- the set of perturbations a run tries ----------------------------------------------------
 @dataclass(frozen=True)
 class Perturbation:
@@ -398,7 +453,7 @@ def all_split_stats(release: ReleaseManifest, release_path, proc: ProcessorManif
 
 
 def families(release: ReleaseManifest, release_path, proc: ProcessorManifest,
-             slow_latency: OptionUpdates) -> tuple[Family, ...]:
+             slow_latency: OptionUpdates, candidate: Any = None) -> tuple[Family, ...]:
     """Every perturbation ``gate efficacy`` runs, by family, in the table's order.
 
     slow_latency: the gate-option updates that make every profile with a latency run with
@@ -468,4 +523,5 @@ def families(release: ReleaseManifest, release_path, proc: ProcessorManifest,
             ),
         ),
         *camera_families(proc),
+        *steering_families(candidate),
     )

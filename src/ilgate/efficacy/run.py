@@ -248,7 +248,8 @@ def measure(inputs: RunInputs, *, episodes: int | None = None, reseeds: int = 0,
         raise IlgateError(f"--reseeds must be >= 0, got {reseeds}")
     check_runnable(inputs, registry)
     fams = perturbations if perturbations is not None else families(
-        inputs.release, inputs.release_path, inputs.processor, slow_inference_options(inputs))
+        inputs.release, inputs.release_path, inputs.processor, slow_inference_options(inputs),
+        inputs.candidate)
     ws = inputs.workspace
     scratch = ws.scratch() / f"efficacy-{uuid.uuid4().hex}"
     t_start = time.perf_counter()

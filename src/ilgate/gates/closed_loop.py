@@ -56,6 +56,7 @@ class Episode:
     records: list[StepRecord] = field(repr=False)  # per control step: proposal, sent, projection, force
     phases: list[str] = field(repr=False)  # the phase the executor was shown on every tick
     replans: int = 0  # requests made at once because nothing could serve a tick
+    policy_log: dict | None = None  # what the policy recorded itself (a steered policy's choices)
 
     @property
     def success(self) -> bool:
@@ -119,9 +120,11 @@ def rollout(
         current = plant.step(out.action if send is None else send(tick, current, out, plant))
         if current.done:
             break
+    log = getattr(policy, "episode_log", None)  # a LoadedPolicy's; a test's or efficacy's wrapper may lack it
     return Episode(seed=seed, epoch=epoch, init_bin=env.init_bin, run=pipe.result(done=current.done,
                                                                                      success=plant.success),
-                   records=plant.records, phases=phases, replans=pipe.replans)
+                   records=plant.records, phases=phases, replans=pipe.replans,
+                   policy_log=log() if callable(log) else None)
 
 
 def default_fault_seed(episode_seed: int) -> int:

@@ -59,6 +59,7 @@ from ilgate.errors import DatasetError, IlgateError
 from ilgate.gate_file import SEED_LIMIT
 from ilgate.gates.base import Gate, GateOptions, GateResult, GateStatus, Metric, Metrics, RunContext
 from ilgate.gates.rung import uses_vae
+from ilgate.gates.steering import PARTS_KEY, evaluate_parts, parts_table, steered_policy
 from ilgate.gates.timing import (
     TimingContract,
     TimingOptions,
@@ -80,7 +81,7 @@ from ilgate.release.freeze import verify_release
 from ilgate.release.manifest import ReleaseManifest
 from ilgate.release.robot import OSC_UNIT, RobotCard
 from ilgate.report.plots import BASELINE, CANDIDATE, EXPERT, subplots, svg
-from ilgate.report.section import Figure, ResultJson
+from ilgate.report.section import Figure, ResultJson, Table
 from ilgate.runtime import ChunkPipeline, PlantStep
 from ilgate.verdicts import PairedValues
 from ilgate.workspace import Workspace
@@ -471,6 +472,8 @@ class OfflineGate(Gate):
         Metric("chunk_size", "steps", "K of the policy's chunks"),
         Metric("endpoint_horizon", "steps", "ticks summed for endpoint_error_m (horizon_steps)"),
         Metric("integrity_problems", "count", "release or processor checks that failed (fails the gate)"),
+        Metric("steering.*", "mixed", "a steered checkpoint's parts on the test split: world_model_mse.h<j> "
+                                      "and copy_mse.h<j> (normalised units), value_ranking_accuracy"),
     )
     headline = ("action_l1", "action_l2", "endpoint_error_m", "saturation_rate", "frames")
     checklist = ("golden_batch",)
@@ -551,6 +554,10 @@ class OfflineGate(Gate):
         for arm_metrics in scored.values():
             arm_metrics["integrity_problems"] = len(problems)
         details["integrity_problems"] = problems
+        steered = steered_policy(ctx.candidate)
+        if steered is not None:  # seed 002's parts, judged on the held-out frames they never saw
+            parts_m, details[PARTS_KEY] = evaluate_parts(steered, ctx.release, ctx.release_path, opts.seed)
+            scored["candidate"].update(parts_m)
         paired = (
             {
                 k: PairedValues(
@@ -611,6 +618,10 @@ class OfflineGate(Gate):
         else:
             evidence["act_gain_separated"] = f"not applicable: candidate stage {stage}"
         return evidence
+
+    def tables(self, result: ResultJson) -> list[Table]:
+        parts = parts_table((result.get("details") or {}).get(PARTS_KEY) or {})
+        return [parts] if parts is not None else []
 
     def figures(self, result: ResultJson) -> list[Figure]:
         figs: list[Figure] = []

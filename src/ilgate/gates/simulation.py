@@ -37,6 +37,8 @@ from ilgate.gates.closed_loop import REASONS, Episode, episode_epoch, rollout
 from ilgate.gates.rung import is_plain_bc, uses_vae
 from ilgate.gates.steerability import fit_styles, label_instruction, steerability, trajectory_features
 from ilgate.gates.steerability import table as steer_table
+from ilgate.gates.steering import KEY as STEERING_KEY
+from ilgate.gates.steering import steering_metrics, steering_table
 from ilgate.gates.stopping import StoppingRule
 from ilgate.gates.timing import (
     TimingOptions,
@@ -104,7 +106,8 @@ def episode_row(ep: Episode, limit: float, phases: list[str]) -> dict[str, Any]:
             "autonomous_ticks": m.autonomous_ticks, "underrun_ticks": m.underrun_ticks,
             "rejections": {k: v for k, v in ep.rejections().items() if v},
             "replans": ep.replans, "policy_calls": ep.policy_calls, "violations": len(ep.run.violations),
-            "furthest_phase": ep.furthest_phase(phases), "final_phase": ep.phases[-1] if ep.phases else None}
+            "furthest_phase": ep.furthest_phase(phases), "final_phase": ep.phases[-1] if ep.phases else None,
+            **({STEERING_KEY: ep.policy_log} if ep.policy_log else {})}
 
 
 def summarise(
@@ -162,10 +165,13 @@ def summarise(
         m[f"success_rate.bin.{b}.ci_low"] = blo
         m[f"success_rate.bin.{b}.ci_high"] = bhi
         per_bin[b] = {"n": nb, "successes": kb, "rate": kb / nb if nb else None, "ci": [blo, bhi]}
+    steer_m, steer_d = steering_metrics(rows)
+    m.update(steer_m)
     return m, {
         "bins": per_bin,
         "overall": {"n": n, "successes": k, "rate": m["success_rate"], "ci": [lo, hi]},
         "failed_in": failed_in,
+        **({STEERING_KEY: steer_d} if steer_d else {}),
     }
 
 
@@ -263,6 +269,8 @@ class SimulationGate(Gate):
         Metric("steerability.success_rate.*", "fraction", "success of the rollouts told this label"),
         Metric("steerability.classifier_accuracy", "fraction",
                "the style classifier's accuracy on held-out demonstrations"),
+        Metric("steering.*", "mixed", "a steered checkpoint's choices: decisions, policy/primitive chosen "
+                                      "rates, chosen.<source>, agreement_rate (predicted progress realised)"),
     )
     paired_binary = ("success_rate",)
     headline = ("success_rate", "success_rate.ci_low", "success_rate.ci_high", "episodes",
@@ -341,6 +349,10 @@ class SimulationGate(Gate):
                            for b in details["bins"]},
                   "overall": {"candidate": details["overall"],
                               "baseline": base_details["overall"] if base_details else None}}
+        steered = {a: d[STEERING_KEY] for a, d in (("candidate", details), ("baseline", base_details))
+                   if d and STEERING_KEY in d}
+        if steered:
+            merged[STEERING_KEY] = steered
         if conditioned(ctx.candidate):
             merged["instruction"] = ctx.candidate.instruction_source() or ""
             if opts.steer_episodes:
@@ -492,6 +504,9 @@ class SimulationGate(Gate):
         steer = steer_table(d.get("steerability") or {})
         if steer is not None:
             out.append(steer)
+        steering = steering_table(d.get(STEERING_KEY) or {})
+        if steering is not None:
+            out.append(steering)
         failed, phases = d.get("failed_in") or {}, d.get("phases") or []
         if not failed.get("candidate"):
             return out

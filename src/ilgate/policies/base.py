@@ -58,6 +58,9 @@ class FeatureLayout:
     # learns from labels on a fraction of them (`intent`); empty where a layout is rebuilt from a
     # checkpoint manifest (a loaded policy's config already records what it was given).
     train_groups: dict[int, dict[str, str]] = field(default_factory=dict)
+    # The task card's phases when the release has a per-frame `phase` column (empty: none, or a
+    # layout rebuilt from a checkpoint manifest), for a part that learns progress from them (`value`).
+    phases: tuple[str, ...] = ()
 
     def lerobot_name(self, key: str) -> str:
         """The lerobot batch key a release column is fed as."""
@@ -104,6 +107,7 @@ def layout_for(release, proc) -> FeatureLayout:
         image_keys=cameras,
         image_shapes={k: tuple(int(x) for x in schema[k].shape) for k in cameras},  # type: ignore[misc]
         train_groups={int(e.episode_index): dict(e.groups) for e in release.episodes if e.split == "train"},
+        phases=tuple(release.task_card.phases) if "phase" in schema else (),
     )
 
 
@@ -188,6 +192,19 @@ class InferencePolicy(ABC):
         raise ConfigError("this checkpoint's rung takes no instruction; remove [instruction] from the gate "
                           "file or gate a conditioned rung (intent)")
 
+    # Whether :meth:`sample_chunks` draws from the policy's own distribution (seed 002's steering
+    # takes its candidates from it); False: the policy gives one chunk per observation.
+    can_sample: bool = False
+
+    def sample_chunks(self, history: list[dict[str, np.ndarray]], n: int, seed: int) -> np.ndarray:
+        """(n, K, A) raw chunks drawn from the policy's own distribution with ``seed``."""
+        raise ConfigError("this checkpoint's rung has no sampler: it gives one chunk per observation")
+
+    def episode_log(self) -> dict[str, Any] | None:
+        """What the policy itself recorded over the episode since :meth:`reset` (a steered policy's
+        choices); None: nothing."""
+        return None
+
     @abstractmethod
     def reset(self) -> None:
         """Clear the action queue / aggregation / history at an episode start."""
@@ -238,6 +255,8 @@ class Stage(ABC):
     # Whether its config has a label_fraction: it learns from labels on a fraction of the train
     # episodes (`ilgate train --label-fraction`).
     learns_from_labels: bool = False
+    # Release columns it reads besides the layout's, when the release has them (`value`: phase).
+    extra_columns: tuple[str, ...] = ()
 
     @abstractmethod
     def config(self, overrides: dict[str, Any], layout: FeatureLayout) -> BaseModel:

@@ -35,12 +35,13 @@ from pydantic import (
     model_validator,
 )
 
-from ilgate.errors import IntegrityError, NotFoundError
-from ilgate.fsio import atomic_write_json, fsync_dir, fsync_tree, make_dirs
+from ilgate.errors import ConfigError, IntegrityError, NotFoundError
+from ilgate.fsio import atomic_write_json, fsync_dir, fsync_tree, loads_json, make_dirs
 from ilgate.hashing import digest_without, file_sha256, short_id
-from ilgate.policies import REGISTRY
+from ilgate.policies import PARTS, REGISTRY, STEERED
 from ilgate.policies.base import FeatureLayout, InferencePolicy, Instruction, TrainablePolicy
 from ilgate.policies.lerobot_folder import load_lerobot_folder
+from ilgate.policies.steered import SteeredPolicy, SteeringConfig
 from ilgate.release.manifest import FileEntry
 from ilgate.verdicts import Frozen, Grown
 from ilgate.workspace import Workspace
@@ -374,6 +375,10 @@ class LoadedPolicy:
     def labels(self) -> tuple[str, ...]:
         return self.policy.labels()
 
+    def episode_log(self) -> dict[str, Any] | None:
+        """What the policy recorded over the episode (a steered policy's choices; None: nothing)."""
+        return self.policy.episode_log()
+
     def label_group(self) -> str | None:
         return self.policy.label_group()
 
@@ -403,13 +408,71 @@ def load_checkpoint(ws: Workspace, checkpoint_id: str) -> LoadedPolicy:
     manifest = read_manifest(ws, checkpoint_id)
     folder = ws.checkpoint_dir(manifest.checkpoint_id)
     verify_folder(folder, manifest.files, manifest.checkpoint_id)
-    layout = manifest.features.layout(fps=int(manifest.controller_rate_hz))
     torch.set_num_threads(INFERENCE_THREADS)
+    if manifest.stage == STEERED:
+        return LoadedPolicy(manifest, folder, _steered(manifest, folder))
+    return LoadedPolicy(manifest, folder, _policy(manifest, folder))
+
+
+def _policy(manifest: CheckpointManifest, folder: Path) -> InferencePolicy:
+    """The policy of a verified checkpoint folder (ilgate's rungs by stage; adopted ones by type)."""
+    layout = manifest.features.layout(fps=int(manifest.controller_rate_hz))
     if manifest.origin is not None:  # trained elsewhere: loaded by its lerobot policy type
         what = f"checkpoint {manifest.checkpoint_id}"
-        return LoadedPolicy(manifest, folder, load_lerobot_folder(folder, manifest.origin.policy_type, layout,
-                                                                  what=what))
+        return load_lerobot_folder(folder, manifest.origin.policy_type, layout, what=what)
+    if manifest.stage in PARTS:
+        raise ConfigError(f"checkpoint {manifest.checkpoint_id} is a {manifest.stage} (a steering part, "
+                          "not a policy): combine it with a policy with `ilgate steer` and gate the result")
     if manifest.stage not in REGISTRY:
         raise NotFoundError(f"checkpoint {manifest.checkpoint_id} is a {manifest.stage!r} policy, "
                             f"which this ilgate does not know ({', '.join(REGISTRY)})")
-    return LoadedPolicy(manifest, folder, REGISTRY[manifest.stage].load(folder, layout))
+    return REGISTRY[manifest.stage].load(folder, layout)
+
+
+# ---- steered checkpoints (ilgate steer) -------------------------------------------------------
+PARTS_FILE = "parts.json"  # the three parts' manifests, as they were when steered
+PART_ROLES = {"base": None, "world_model": "world_model", "value": "value"}  # role -> required stage
+
+
+def part_manifests(manifest: CheckpointManifest, folder: Path) -> dict[str, CheckpointManifest]:
+    """The base's, the world model's and the value model's manifests inside a steered checkpoint
+    (whose files were verified), each checked against its own digest, against the steered
+    manifest's references and against the files of its copy."""
+    what = f"steered checkpoint {manifest.checkpoint_id}"
+    try:
+        cfg = SteeringConfig.model_validate(manifest.policy_config)
+        raw = loads_json((folder / PARTS_FILE).read_bytes())
+        parts = {role: CheckpointManifest.model_validate(raw[role]) for role in PART_ROLES}
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise IntegrityError(f"{what}: its steering config or {PARTS_FILE} is unreadable: "
+                             f"{' '.join(str(exc).split())[:200]}") from None
+    by_path = {f.path: f for f in manifest.files}
+    for role, part in parts.items():
+        ref = getattr(cfg, role)
+        intact = part.computed_digest() == part.content_digest and short_id("ckpt", part.content_digest) == \
+            part.checkpoint_id
+        if not intact or (part.checkpoint_id, part.content_digest) != (ref.checkpoint_id, ref.content_digest):
+            raise IntegrityError(f"{what}: its {role} manifest does not hash to the {role} it names "
+                                 f"({ref.checkpoint_id})")
+        if PART_ROLES[role] is not None and part.stage != PART_ROLES[role]:
+            raise IntegrityError(f"{what}: its {role} is a {part.stage} checkpoint")
+        if part.processor_id != manifest.processor_id or part.release_id != manifest.release_id:
+            raise IntegrityError(f"{what}: its {role} was trained on {part.release_id}/{part.processor_id}, "
+                                 f"not {manifest.release_id}/{manifest.processor_id}")
+        copied = {f.path.removeprefix(f"{role}/"): f for p, f in by_path.items() if p.startswith(f"{role}/")}
+        listed = {f.path: (f.sha256, f.size) for f in part.files}
+        if listed != {k: (f.sha256, f.size) for k, f in copied.items()}:
+            raise IntegrityError(f"{what}: its {role}/ folder is not the checkpoint {part.checkpoint_id} "
+                                 "its manifest lists")
+    return parts
+
+
+def _steered(manifest: CheckpointManifest, folder: Path) -> InferencePolicy:
+    parts = part_manifests(manifest, folder)
+    base = _policy(parts["base"], folder / "base")
+    layout = parts["world_model"].features.layout(fps=int(manifest.controller_rate_hz))
+    world = PARTS["world_model"].load(folder / "world_model", layout)
+    value = PARTS["value"].load(folder / "value", layout)
+    cfg = SteeringConfig.model_validate(manifest.policy_config)
+    return SteeredPolicy(cfg, base, world, value, manifest.chunk_size,  # type: ignore[arg-type]
+                         manifest.n_action_steps)

@@ -259,8 +259,18 @@ class DiffusionInference(InferencePolicy):
         self._history: list[dict[str, np.ndarray]] = []
         self._queue: list[np.ndarray] = []
 
+    can_sample = True
+
     @torch.no_grad()
     def predict_chunk(self, history: list[dict[str, np.ndarray]]) -> np.ndarray:
+        return self._sample(history, 1, self.seed)[0]
+
+    def sample_chunks(self, history: list[dict[str, np.ndarray]], n: int, seed: int) -> np.ndarray:
+        """(n, K, A) ``n`` chunks from the sampler's noise seeded with ``seed`` (steering's candidates)."""
+        return self._sample(history, n, seed)
+
+    @torch.no_grad()
+    def _sample(self, history: list[dict[str, np.ndarray]], n: int, seed: int) -> np.ndarray:
         if not history:
             raise ConfigError("predict_chunk needs at least one observation in history")
         W = self.policy.config.n_obs_steps
@@ -272,10 +282,10 @@ class DiffusionInference(InferencePolicy):
         model = self.policy.diffusion
         # generate_actions, less its cut to the first n_action_steps, with the noise from our generator.
         cond = model._prepare_global_conditioning(batch)  # (1, W * (Ds + De))
-        self.generator.manual_seed(self.seed)
-        trajectory = model.conditional_sample(1, global_cond=cond, generator=self.generator)  # (1, T, A)
-        chunk = trajectory[:, W - 1:]  # (1, K, A) normalised, from the newest observation's tick
-        return self.post(chunk)[0].cpu().numpy()  # (K, A) raw units
+        self.generator.manual_seed(seed)
+        trajectory = model.conditional_sample(n, global_cond=cond.expand(n, -1), generator=self.generator)
+        chunk = trajectory[:, W - 1:]  # (n, K, A) normalised, from the newest observation's tick
+        return np.stack([self.post(c[None])[0].cpu().numpy() for c in chunk])  # (n, K, A) raw units
 
     def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         # The window only: once it is full, the first frame (the start padding) has left it.

@@ -9,10 +9,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import torch
+from safetensors.torch import load_model, save_model
 
-from ilgate.errors import ConfigError
-from ilgate.policies.base import ACTION, OBS_ENV_STATE, OBS_STATE, FeatureLayout, Stats
+from ilgate.errors import ConfigError, IntegrityError
+from ilgate.fsio import atomic_write_json
+from ilgate.policies.base import ACTION, OBS_ENV_STATE, OBS_STATE, FeatureLayout, Stats, as_numpy
+from ilgate.policies.safe_load import check_policy_config, check_processor_files, loading
 
 _NORM_MODES = {"mean_std": "MEAN_STD", "min_max": "MIN_MAX", "identity": "IDENTITY"}
 
@@ -82,3 +86,44 @@ def normalised_obs(pre, columns: dict[str, torch.Tensor], layout: FeatureLayout)
     """(N, D) the observation keys normalised and concatenated in the processor's order."""
     norm = pre({layout.lerobot_name(k): v for k, v in columns.items()})
     return torch.cat([norm[layout.lerobot_name(k)] for k in layout.observation_keys], dim=-1)
+
+
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "model.safetensors"
+
+
+def save_native(folder: Path, name: str, cfg, module: torch.nn.Module, pre, post) -> None:
+    """An ilgate-native network's folder: config.json ({"type", "model"}), model.safetensors and
+    the two processor pipelines (JSON + safetensors)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(folder / CONFIG_FILE, {"type": name, "model": cfg.model_dump(mode="json")})
+    save_model(module, str(folder / WEIGHTS_FILE))
+    pre.save_pretrained(folder)
+    post.save_pretrained(folder)
+
+
+def load_native(folder: Path, name: str, config_cls, model_cls, what: str | None = None):
+    """(cfg, module, pre, post) of a folder :func:`save_native` wrote, checked before any loader
+    reads it (untrusted input: no pickle, strict weight keys)."""
+    what = what or f"checkpoint {folder.name}"
+    saved = check_policy_config(folder, what, frozenset({name}))
+    check_processor_files(folder, what)
+    if not isinstance(saved.get("model"), dict):
+        raise IntegrityError(f"{what}: {CONFIG_FILE} has no 'model' object")
+    with loading(what, CONFIG_FILE):
+        cfg = config_cls(**saved["model"])
+        module = model_cls(cfg)
+    with loading(what, WEIGHTS_FILE):
+        load_model(module, str(folder / WEIGHTS_FILE), strict=True)  # raises on any key mismatch
+    with loading(what, "its processor files"):
+        pre, post = load_processors(folder)
+    module.eval()
+    return cfg, module, pre, post
+
+
+def observation_rows(pre, frames, layout: FeatureLayout) -> torch.Tensor:
+    """(T, D) the normalised observation vectors of ``frames`` (raw-unit dicts keyed by release feature)."""
+    cols = {k: torch.from_numpy(np.stack([as_numpy(o, k, layout.dims[k]) for o in frames]))
+            for k in layout.observation_keys}
+    with torch.no_grad():
+        return normalised_obs(pre, cols, layout)

@@ -34,7 +34,7 @@ import ilgate
 from ilgate.errors import ConfigError, IlgateError
 from ilgate.fsio import atomic_write_json, loads_json
 from ilgate.hashing import digest, short_id
-from ilgate.policies import REGISTRY
+from ilgate.policies import TRAINABLE
 from ilgate.policies.base import BatchSource, FeatureLayout, Stage, Timing, TrainablePolicy, layout_for
 from ilgate.policies.checkpoint import (
     CheckpointManifest,
@@ -82,12 +82,15 @@ class _Interrupt:
             signal.signal(signal.SIGINT, self._previous)
 
 
-def split_frames(release, root, layout: FeatureLayout, split: str) -> EpisodeArrays | None:
-    """The frames of a split's episodes, the layout's columns only; None for an empty split."""
+def split_frames(release, root, layout: FeatureLayout, split: str,
+                 extra: tuple[str, ...] = ()) -> EpisodeArrays | None:
+    """The frames of a split's episodes, the layout's columns (and those of ``extra`` the release
+    has) only; None for an empty split."""
     episodes = release.split_episodes(split)
     if not episodes:
         return None
-    columns = list(dict.fromkeys([*layout.observation_keys, layout.action_key]))
+    columns = list(dict.fromkeys([*layout.observation_keys, layout.action_key,
+                                  *(c for c in extra if c in release.schema_)]))
     return read_frames(root, columns, episodes)
 
 
@@ -183,8 +186,8 @@ def train(ws: Workspace, stage: str, release_id: str, processor_id: str, config:
     it already finished); False starts over. save_every: steps between saved states (not hashed:
     it changes nothing in the result). callback(step, losses) runs after every step.
     """
-    if stage not in REGISTRY:
-        raise ConfigError(f"unknown stage {stage!r}; known: {', '.join(REGISTRY)}")
+    if stage not in TRAINABLE:
+        raise ConfigError(f"unknown stage {stage!r}; known: {', '.join(TRAINABLE)}")
     if save_every < 1:
         raise ConfigError(f"save_every must be >= 1, got {save_every}")
     run = _plan(ws, stage, release_id, processor_id, config, seed, init_from)
@@ -233,7 +236,7 @@ class _Run:
 def _plan(ws: Workspace, stage: str, release_id: str, processor_id: str, config: dict | None, seed: int,
           init_from: str | None) -> _Run:
     """The run's release, processor, configs and replicas, and the inputs that determine its weights."""
-    stage_def = REGISTRY[stage]
+    stage_def = TRAINABLE[stage]
     overrides = check_overrides(config)
     release, root = load_release(ws, release_id)
     proc = load_processor(ws, processor_id)
@@ -285,10 +288,11 @@ def _finished_run(run: _Run, resume: bool) -> CheckpointManifest | None:
 
 def _frames(run: _Run) -> tuple[EpisodeArrays, EpisodeArrays | None]:
     """The train split's frames (required) and the val split's (None: the release has none)."""
-    train_data = split_frames(run.release, run.root, run.layout, "train")
+    extra = run.stage_def.extra_columns
+    train_data = split_frames(run.release, run.root, run.layout, "train", extra)
     if train_data is None:
         raise ConfigError(f"release {run.release.release_id} has no train episodes")
-    return train_data, split_frames(run.release, run.root, run.layout, "val")
+    return train_data, split_frames(run.release, run.root, run.layout, "val", extra)
 
 
 @dataclass(frozen=True)
