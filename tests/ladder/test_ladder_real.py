@@ -44,7 +44,7 @@ def tiny_gate_file(path):
 def test_every_rung_goes_through_every_gate(tmp_path):
     w = world()
     gate_file = tiny_gate_file(tmp_path / "tiny.toml")
-    stages = tuple(REGISTRY)
+    stages = (*REGISTRY, "chunked+steer")  # and chunked wrapped in seed 002's steering, above its base
     config = {"policy": TINY_POLICY, "train": {"val_every": 10}}
     out = run_ladder(w.ws, w.release.release_id, w.processor.processor_id, stages=stages, seeds=1, steps=20,
                      batch_size=16, gate_file=gate_file, config=config, keep_going=True, progress=False)
@@ -81,6 +81,12 @@ def test_every_rung_goes_through_every_gate(tmp_path):
     modes = report["mode_averaging"]
     assert [m["stage"] for m in modes["rungs"]] == list(stages) or modes["note"]
     assert all(0 <= m["between"] <= 1 for m in modes["rungs"])
+    steered = next(r for r in out.rungs if r.stage == "chunked+steer")
+    manifest = json.loads((w.ws.root / "manifests" / "checkpoints" / f"{steered.representative}.json").read_text())
+    chunked = next(r for r in out.rungs if r.stage == "chunked")
+    assert manifest["stage"] == "steer"
+    assert manifest["policy_config"]["base"]["checkpoint_id"] == chunked.representative
+    assert manifest["policy_config"]["sampler"] == "perturbed" and manifest["policy_config"]["candidates"] == 8
     ablation = report["aggregation_ablation"]
     assert ablation["stage"] == "act" and ablation["episodes"] == 1 and ablation["coefficient"] == 0.01
     assert any(

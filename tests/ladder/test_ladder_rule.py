@@ -333,8 +333,8 @@ def test_a_rung_name_is_a_stage_or_a_stage_after_dagger_rounds():
     assert parse_rung("chunked+dagger") == RungSpec("chunked+dagger", "chunked", 1)
     assert parse_rung("act+dagger3") == RungSpec("act+dagger3", "act", 3)
     for bad, message in [
-        ("chunked+dart", "rung 'chunked+dart': after '+' expected dagger or daggerR"),
-        ("chunked+dagger0", "rung 'chunked+dagger0': after '+' expected dagger or daggerR"),
+        ("chunked+dart", "rung 'chunked+dart': after '+' expected steer, dagger or daggerR"),
+        ("chunked+dagger0", "rung 'chunked+dagger0': after '+' expected steer, dagger or daggerR"),
         ("lstm+dagger", "unknown stage 'lstm' in rung 'lstm+dagger'; known: bc, chunked, act"),
     ]:
         with pytest.raises(UsageError, match=re.escape(message)):

@@ -23,6 +23,12 @@ expert, aggregated into a child release, retrained from scratch with the same st
 It is gated and promoted by the same rule as every other rung; what it adds over its stage is
 expert queries on the policy's own states, not optimizer steps.
 
+A rung named ``STAGE+steer`` is that stage's checkpoint of the same seed wrapped in seed 002's
+deploy-time steering (:mod:`ilgate.train.steer`): a world model and a value model trained on the same
+release with the same seed and budget, and ``STEER_OPTIONS`` (K = 8 candidates, noise-perturbed
+copies of the base's chunk when it cannot sample, the default primitives; its checkpoint's
+limitations say so). Placed above its stage, it is promoted only for a paired gain over it.
+
 The report also shows every rung's paired difference against every lower rung, for
 information; evaluates seed 004 §6's two ladder-wide checklist rows (:mod:`.checklist`) with
 the mode-averaging measurement (:mod:`.modes`) and an aggregation on/off ablation of the ACT
@@ -75,6 +81,7 @@ from ilgate.report.provenance import rel_path
 from ilgate.signing import SigningKey
 from ilgate.statistics import t_interval
 from ilgate.train.loop import train
+from ilgate.train.steer import steer
 from ilgate.verdicts import Frozen
 from ilgate.workspace import Workspace
 
@@ -96,11 +103,17 @@ __all__ = [
 
 @dataclass(frozen=True)
 class RungSpec:
-    """A rung's name: a training stage, and the DAgger rounds run on top of it (0: none)."""
+    """A rung's name: a training stage, and the DAgger rounds run on top of it (0: none), or the
+    deploy-time steering wrapped around it."""
 
     name: str
     stage: str
     dagger_rounds: int = 0
+    steered: bool = False
+
+
+# The steering of a ``STAGE+steer`` rung (``ilgate steer``'s options).
+STEER_OPTIONS: dict[str, Any] = {"candidates": 8, "primitives": "default", "noise_scale": 0.3}
 
 
 def parse_rung(name: str) -> RungSpec:
@@ -110,13 +123,27 @@ def parse_rung(name: str) -> RungSpec:
         raise UsageError(f"unknown stage {stage!r} in rung {name!r}; known: {', '.join(REGISTRY)}")
     if not plus:
         return RungSpec(name, stage)
+    if rest == "steer":
+        return RungSpec(name, stage, steered=True)
     match = re.fullmatch(r"dagger([0-9]*)", rest)
     rounds = int(match.group(1) or 1) if match else 0
     if rounds < 1:
         raise UsageError(
-            f"rung {name!r}: after '+' expected dagger or daggerR (R >= 1 rounds), e.g. {stage}+dagger2"
+            f"rung {name!r}: after '+' expected steer, dagger or daggerR (R >= 1 rounds), e.g. "
+            f"{stage}+dagger2"
         )
     return RungSpec(name, stage, rounds)
+
+
+def _steered(ws: Workspace, base: CheckpointManifest, release_id: str, processor_id: str,
+             train_over: dict[str, Any], seed: int, progress: bool) -> CheckpointManifest:
+    """``base`` wrapped in steering, its parts trained on the release with the rung's seed and budget."""
+    parts = {part: train(ws, part, release_id, processor_id, {"policy": {}, "train": dict(train_over)},
+                         seed=seed, progress=progress) for part in ("world_model", "value")}
+    can_sample = load_checkpoint(ws, base.checkpoint_id).policy.can_sample
+    opts = {**STEER_OPTIONS, "noise_scale": None if can_sample else STEER_OPTIONS["noise_scale"]}
+    return steer(ws, base.checkpoint_id, parts["world_model"].checkpoint_id, parts["value"].checkpoint_id,
+                 seed=seed, **opts)
 
 
 @dataclass(frozen=True)
@@ -389,6 +416,8 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                                  parallel=parallel)
                 man = read_manifest(ws, out.rounds[-1].checkpoint_id)
                 journal = rel_path(ws.root, out.report_path)
+            if spec.steered:
+                man = _steered(ws, man, release_id, processor_id, train_over, seed, progress)
             runs[stage].append(gated(stage, seed, man, journal))
     for man in outside:
         runs[man.stage] = [gated(man.stage, man.seed, man, None)]
