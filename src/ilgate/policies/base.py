@@ -286,6 +286,23 @@ def require_fields(cfg_cls: type[BaseModel], overrides: dict[str, Any], stage: s
                           f"known: {', '.join(sorted(cfg_cls.model_fields))}")
 
 
+def vector_config(stage: str, config_cls: type[BaseModel], overrides: dict[str, Any], layout: FeatureLayout,
+                  derived: tuple[str, ...]) -> Any:
+    """The config of a network on the processor's observation vector (the window rungs, `intent`,
+    the steering parts): ``obs_dim`` and ``action_dim`` from the layout and the other ``derived``
+    fields never from ``overrides``; anything wrong is one ConfigError naming the stage."""
+    refuse_cameras(stage, layout)
+    given = sorted(set(overrides) & set(derived))
+    if given:
+        raise ConfigError(f"stage {stage!r}: {', '.join(given)} come from the release, not the config")
+    require_fields(config_cls, overrides, stage)
+    obs_dim = sum(layout.dims[k] for k in layout.observation_keys)
+    try:
+        return config_cls(obs_dim=obs_dim, action_dim=layout.action_dim, **overrides)
+    except ValueError as exc:
+        raise ConfigError(f"stage {stage!r}: {exc}") from exc
+
+
 def refuse_cameras(stage: str, layout: FeatureLayout) -> None:
     """A rung that has no image encoder refuses a processor with cameras instead of ignoring them."""
     if layout.image_keys:

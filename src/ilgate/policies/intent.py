@@ -36,10 +36,8 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors.torch import load_model, save_model
 
-from ilgate.errors import ConfigError, IntegrityError
-from ilgate.fsio import atomic_write_json
+from ilgate.errors import ConfigError
 from ilgate.policies.base import (
     ACTION,
     ACTION_IS_PAD,
@@ -53,8 +51,7 @@ from ilgate.policies.base import (
     TrainablePolicy,
     as_numpy,
     pipeline_stats,
-    refuse_cameras,
-    require_fields,
+    vector_config,
 )
 from ilgate.policies.intent_net import (
     INIT,
@@ -66,12 +63,9 @@ from ilgate.policies.intent_net import (
     labelled_episodes,
     trajectory_rows,
 )
-from ilgate.policies.safe_load import check_policy_config, check_processor_files, loading
-from ilgate.policies.vector_io import load_processors, make_processors, normalised_obs
+from ilgate.policies.vector_io import load_native, make_processors, normalised_obs, save_native
 from ilgate.release.frames import EpisodeArrays, chunk_indices
 
-CONFIG_FILE = "config.json"
-WEIGHTS_FILE = "model.safetensors"
 NAME = "intent"
 # Fixed by the data and the label draw, never by a config file.
 _DERIVED = ("obs_dim", "action_dim", "labels", "labelled")
@@ -135,11 +129,7 @@ class IntentTrainable(TrainablePolicy):
         return IntentInference(self.cfg, self.module, self.pre, self.post, self.layout)
 
     def save(self, folder: Path) -> None:
-        folder.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(folder / CONFIG_FILE, {"type": NAME, "model": self.cfg.model_dump(mode="json")})
-        save_model(self.module, str(folder / WEIGHTS_FILE))
-        self.pre.save_pretrained(folder)
-        self.post.save_pretrained(folder)
+        save_native(folder, NAME, self.cfg, self.module, self.pre, self.post)
 
 
 class IntentInference(InferencePolicy):
@@ -162,19 +152,7 @@ class IntentInference(InferencePolicy):
 
     @classmethod
     def from_folder(cls, folder: Path, layout: FeatureLayout) -> IntentInference:
-        what = f"checkpoint {folder.name}"
-        saved = check_policy_config(folder, what, frozenset({NAME}))
-        check_processor_files(folder, what)
-        if not isinstance(saved.get("model"), dict):
-            raise IntegrityError(f"{what}: {CONFIG_FILE} has no 'model' object")
-        with loading(what, CONFIG_FILE):
-            cfg = IntentConfig(**saved["model"])
-            module = IntentNet(cfg)
-        with loading(what, WEIGHTS_FILE):
-            load_model(module, str(folder / WEIGHTS_FILE), strict=True)
-        with loading(what, "its processor files"):
-            pre, post = load_processors(folder)
-        return cls(cfg, module, pre, post, layout)
+        return cls(*load_native(folder, NAME, IntentConfig, IntentNet), layout)
 
     def labels(self) -> tuple[str, ...]:
         return self.cfg.labels
@@ -271,18 +249,7 @@ class IntentStage(Stage):
     train_defaults = {"lr": 1e-3, "grad_clip_norm": 1.0}
 
     def config(self, overrides: dict[str, Any], layout: FeatureLayout) -> IntentConfig:
-        refuse_cameras(self.name, layout)
-        derived = sorted(set(overrides) & set(_DERIVED))
-        if derived:
-            raise ConfigError(
-                f"stage {self.name!r}: {', '.join(derived)} come from the release, not the config"
-            )
-        require_fields(IntentConfig, overrides, self.name)
-        obs_dim = sum(layout.dims[k] for k in layout.observation_keys)
-        try:
-            cfg = IntentConfig(obs_dim=obs_dim, action_dim=layout.action_dim, **overrides)
-        except ValueError as exc:
-            raise ConfigError(f"stage {self.name!r}: {exc}") from exc
+        cfg = vector_config(self.name, IntentConfig, overrides, layout, _DERIVED)
         chosen = labelled_episodes(layout.train_groups, cfg.label_group, cfg.label_fraction, cfg.label_seed)
         labelled = tuple((e, layout.train_groups[e][cfg.label_group]) for e in chosen)
         return cfg.model_copy(

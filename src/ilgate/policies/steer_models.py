@@ -38,8 +38,7 @@ from pydantic import Field
 from torch import nn
 
 from ilgate.errors import ConfigError
-from ilgate.policies.base import ACTION, FeatureLayout, Stage, Stats, Timing, TrainablePolicy, refuse_cameras
-from ilgate.policies.base import require_fields as _require
+from ilgate.policies.base import ACTION, FeatureLayout, Stage, Stats, Timing, TrainablePolicy, vector_config
 from ilgate.policies.vector_io import (
     load_native,
     make_processors,
@@ -261,21 +260,7 @@ class PartStage(Stage):
         self.extra_columns = extra_columns
 
     def config(self, overrides: dict[str, Any], layout: FeatureLayout):
-        refuse_cameras(self.name, layout)
-        derived = sorted(set(overrides) & set(_DERIVED))
-        if derived:
-            raise ConfigError(
-                f"stage {self.name!r}: {', '.join(derived)} come from the release, not the config"
-            )
-        _require(self.config_cls, overrides, self.name)
-        dims = {
-            "obs_dim": sum(layout.dims[k] for k in layout.observation_keys),
-            "action_dim": layout.action_dim,
-        }
-        try:
-            cfg = self.config_cls(**dims, **overrides)
-        except ValueError as exc:
-            raise ConfigError(f"stage {self.name!r}: {exc}") from exc
+        cfg = vector_config(self.name, self.config_cls, overrides, layout, _DERIVED)
         if self.name == VALUE:
             if cfg.target == "phases" and not layout.phases:
                 raise ConfigError(

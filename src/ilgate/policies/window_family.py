@@ -17,10 +17,8 @@ from typing import Any
 import numpy as np
 import torch
 from pydantic import BaseModel
-from safetensors.torch import load_model, save_model
 
-from ilgate.errors import ConfigError, IntegrityError
-from ilgate.fsio import atomic_write_json
+from ilgate.errors import ConfigError
 from ilgate.policies.base import (
     ACTION,
     FeatureLayout,
@@ -31,19 +29,15 @@ from ilgate.policies.base import (
     TrainablePolicy,
     as_numpy,
     pipeline_stats,
-    refuse_cameras,
-    require_fields,
+    vector_config,
 )
 from ilgate.policies.latent_forecast import LatentForecast, LatentForecastConfig
-from ilgate.policies.safe_load import check_policy_config, check_processor_files, loading
-from ilgate.policies.vector_io import load_processors, make_processors, normalised_obs
+from ilgate.policies.vector_io import load_native, make_processors, normalised_obs, save_native
 from ilgate.policies.window_bc import WindowBC, WindowBCConfig
 from ilgate.policies.window_data import WindowDataset, window_from_history
 from ilgate.policies.window_mlp import WindowMLP, WindowMLPConfig
 from ilgate.release.frames import EpisodeArrays
 
-CONFIG_FILE = "config.json"
-WEIGHTS_FILE = "model.safetensors"
 # Fixed by the data, never by a config file.
 _DERIVED = ("obs_dim", "action_dim")
 
@@ -75,13 +69,7 @@ class WindowTrainable(TrainablePolicy):
         return self.post(action)
 
     def save(self, folder: Path) -> None:
-        folder.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(
-            folder / CONFIG_FILE, {"type": self.stage.name, "model": self.cfg.model_dump(mode="json")}
-        )
-        save_model(self.module, str(folder / WEIGHTS_FILE))
-        self.pre.save_pretrained(folder)
-        self.post.save_pretrained(folder)
+        save_native(folder, self.stage.name, self.cfg, self.module, self.pre, self.post)
 
 
 class WindowInference(InferencePolicy):
@@ -92,20 +80,7 @@ class WindowInference(InferencePolicy):
 
     @classmethod
     def from_folder(cls, stage: WindowStage, folder: Path, layout: FeatureLayout) -> WindowInference:
-        what = f"checkpoint {folder.name}"
-        # Untrusted input: what the folder names is checked before any lerobot loader sees it.
-        saved = check_policy_config(folder, what, frozenset({stage.name}))
-        check_processor_files(folder, what)
-        if not isinstance(saved.get("model"), dict):
-            raise IntegrityError(f"{what}: {CONFIG_FILE} has no 'model' object")
-        with loading(what, CONFIG_FILE):
-            cfg = stage.config_cls(**saved["model"])
-            module = stage.model_cls(cfg)
-        with loading(what, WEIGHTS_FILE):
-            load_model(module, str(folder / WEIGHTS_FILE), strict=True)  # raises on any key mismatch
-        with loading(what, "its processor files"):
-            pre, post = load_processors(folder)
-        return cls(cfg, module, pre, post, layout)
+        return cls(*load_native(folder, stage.name, stage.config_cls, stage.model_cls), layout)
 
     def normalization(self) -> dict[str, dict[str, np.ndarray]]:
         return pipeline_stats((self.pre, self.post), self.layout)
@@ -147,18 +122,7 @@ class WindowStage(Stage):
         self.name, self.config_cls, self.model_cls = name, config_cls, model_cls
 
     def config(self, overrides: dict[str, Any], layout: FeatureLayout) -> BaseModel:
-        refuse_cameras(self.name, layout)
-        derived = sorted(set(overrides) & set(_DERIVED))
-        if derived:
-            raise ConfigError(
-                f"stage {self.name!r}: {', '.join(derived)} come from the release, not the config"
-            )
-        require_fields(self.config_cls, overrides, self.name)
-        obs_dim = sum(layout.dims[k] for k in layout.observation_keys)
-        try:
-            return self.config_cls(obs_dim=obs_dim, action_dim=layout.action_dim, **overrides)
-        except ValueError as exc:
-            raise ConfigError(f"stage {self.name!r}: {exc}") from exc
+        return vector_config(self.name, self.config_cls, overrides, layout, _DERIVED)
 
     def timing(self, cfg: BaseModel) -> Timing:
         return Timing(n_obs_steps=cfg.n_obs_steps, chunk_size=1, n_action_steps=1,
