@@ -195,45 +195,45 @@ class SteeredPolicy(InferencePolicy):
         return out
 
     @torch.no_grad()
-    def scores(
-        self, history: list[dict[str, np.ndarray]], cands: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, float]:
+    def scores(self, history: list[dict[str, np.ndarray]], cands: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                                         float]:
         """Per candidate: S (C,), the predicted progress V(ô_{t+j}) (C, T), and V(o_t)."""
         T = self.cfg.horizon
+        # One normalisation of o_t serves both parts: they were trained with one processor (checked
+        # at `ilgate steer` and on load), so their statistics are the same.
         now = self.world.observations(history[-1:])  # (1, D)
         acts = self.world.actions(cands[:, :T])  # (C, T, A) normalised
         imagined = self.world.imagine(now.expand(len(cands), -1), acts)  # (C, T, D)
-        v_now = float(self.value.score(self.value.observations(history[-1:]))[0])
+        v_now = float(self.value.score(now)[0])
         v = self.value.score(imagined)  # (C, T)
         return (v - v_now).sum(dim=1).numpy(), v.numpy(), v_now
 
     def predict_chunk(self, history: list[dict[str, np.ndarray]]) -> np.ndarray:
         if not history:
             raise ConfigError("predict_chunk needs at least one observation in history")
-        self._check_last(history)
         cands, sources = self.candidates(history)
         s, predicted, v_now = self.scores(history, cands)
+        self._check_last(len(history), v_now)
         best = int(np.argmax(s))  # the first of equal scores: the base's own chunk wins ties
         self._log.chosen[sources[best]] = self._log.chosen.get(sources[best], 0) + 1
         self._last = _Decision(len(history), sources[best], v_now, predicted[best])
         self._decisions += 1
         return cands[best].astype(np.float32)
 
-    def _check_last(self, history: list[dict[str, np.ndarray]]) -> None:
-        """Compare the previous decision's predicted progress with what the real observation shows."""
+    def _check_last(self, length: int, v_now: float) -> None:
+        """Compare the previous decision's predicted progress with what the real observation shows
+        (``v_now``: the value model on it), ``length - last.length`` ticks later."""
         last, self._last = self._last, None
         if last is None:
             return
-        d = len(history) - last.length  # ticks since that decision (a full history: the pipeline's)
+        d = length - last.length  # ticks since that decision (a full history: the pipeline's)
         if not 1 <= d <= len(last.predicted):
             return
-        real = float(self.value.score(self.value.observations(history[-1:]))[0]) - last.value_now
+        real = v_now - last.value_now
         pred = float(last.predicted[d - 1]) - last.value_now
         log = self._log
         log.checked += 1
-        log.agreed += int(
-            np.sign(pred if abs(pred) > FLAT else 0) == np.sign(real if abs(real) > FLAT else 0)
-        )
+        log.agreed += int(_direction(pred) == _direction(real))
         log.predicted_gain += pred
         log.realised_gain += real
 
@@ -242,3 +242,8 @@ class SteeredPolicy(InferencePolicy):
         if not self._queue:
             self._queue = list(self.predict_chunk(self._history)[: self.n_action_steps])
         return self._queue.pop(0)
+
+
+def _direction(change: float) -> int:
+    """+1 up, -1 down, 0 within ``FLAT`` of no change."""
+    return 0 if abs(change) <= FLAT else int(np.sign(change))
