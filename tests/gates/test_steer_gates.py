@@ -233,6 +233,7 @@ def test_a_steered_checkpoint_through_the_gates(world, steered, monkeypatch):
     mse = [off[f"steering.world_model_mse.h{j}"] for j in range(1, 11)]
     assert all(np.isfinite(mse)) and 0.5 <= off["steering.value_ranking_accuracy"] <= 1.0
     assert off["steering.value_ranking_pairs"] > 100
+    assert 0.0 <= off["steering.value_ranking_accuracy.within_horizon"] <= 1.0
     report = (out.report_dir / "report.md").read_text()
     assert "Steering (seed 002)" in report and "Steering parts on the test split" in report
     dd = by["delay_drop"]

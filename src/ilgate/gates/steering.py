@@ -148,16 +148,29 @@ def evaluate_parts(
         total += 1
         if total == RANKING_PAIRS:
             break
+    # At the resolution steering works at: frame t against t + d, d in 1..T (the later is further on).
+    near_right = near_total = 0
+    for _ in range(RANKING_PAIRS):
+        e = int(rng.integers(len(data.starts)))
+        s0, n = int(data.starts[e]), int(data.lengths[e])
+        if n < 2:
+            continue
+        d = int(rng.integers(1, min(T, n - 1) + 1))
+        i = s0 + int(rng.integers(n - d))
+        near_right += int(v[i + d] > v[i])
+        near_total += 1
     m: Metrics = {f"steering.world_model_mse.h{j + 1}": e for j, e in enumerate(per_step)}
     m.update({f"steering.copy_mse.h{j + 1}": e for j, e in enumerate(copy_step)})
     m["steering.value_ranking_accuracy"] = right / total if total else None
     m["steering.value_ranking_pairs"] = total
+    m["steering.value_ranking_accuracy.within_horizon"] = near_right / near_total if near_total else None
     return m, {
         "world_model_mse": per_step,
         "copy_mse": copy_step,
         "horizon": T,
         "value_target": value.cfg.target,
         "ranking": {"pairs": total, "right": right, "min_progress_gap": MIN_PROGRESS_GAP},
+        "ranking_within_horizon": {"pairs": near_total, "right": near_right},
         "test_frames": len(data),
         "units": "mean squared error per observation dimension, train-normalised",
     }
@@ -169,11 +182,14 @@ def parts_table(details: dict[str, Any]) -> tuple[str, list[str], list[list[str]
     if not wm:
         return None
     r = details.get("ranking") or {}
+    near = details.get("ranking_within_horizon") or {}
     acc = f"{r['right'] / r['pairs']:.1%} of {r['pairs']}" if r.get("pairs") else "n/a"
+    acc_near = f"{near['right'] / near['pairs']:.1%} of {near['pairs']}" if near.get("pairs") else "n/a"
     title = (
         f"Steering parts on the test split ({details.get('test_frames')} frames): world-model error per "
         f"imagined step against predicting no change; value model ({details.get('value_target')}) ranks "
-        f"{acc} held-out frame pairs in the right order (chance 50%)"
+        f"{acc} held-out frame pairs (progress apart by >= {r.get('min_progress_gap')}) and {acc_near} "
+        f"pairs 1..{details.get('horizon')} steps apart in the right order (chance 50%)"
     )
     rows = [
         [str(j + 1), "n/a" if e is None else f"{e:.4f}", "n/a" if c is None else f"{c:.4f}"]
