@@ -219,3 +219,23 @@ def test_the_world_model_learns_a_known_integrator():
 def test_the_value_net_is_bounded_progress():
     v = ValueNet(ValueConfig(obs_dim=3, action_dim=2, target="time"))(torch.randn(10, 3) * 100)
     assert v.shape == (10,) and bool(((v >= 0) & (v <= 1)).all())
+
+
+def test_the_arm_sums_every_rollouts_log_by_source():
+    from ilgate.gates.steering import steering_metrics, steering_table
+
+    rows = [{"steering": {"chosen": {"policy": 3, "+x": 1}, "checked": 3, "agreed": 2, "predicted_gain": 0.3,
+                          "realised_gain": 0.1, "by_source": {"policy": [2, 2, 0.1, 0.1], "+x": [1, 0, 0.2, 0.0]}}},
+            {"steering": {"chosen": {"gripper_close": 2}, "checked": 2, "agreed": 0, "predicted_gain": 0.4,
+                          "realised_gain": 0.0, "by_source": {"gripper_close": [2, 0, 0.4, 0.0]}}},
+            {"seed": 3}]  # a rollout that logged nothing counts for nothing
+    m, d = steering_metrics(rows)
+    assert m["steering.decisions"] == 6 and m["steering.policy_chosen_rate"] == pytest.approx(0.5)
+    assert m["steering.agreement_rate"] == pytest.approx(2 / 5)
+    assert m["steering.optimism"] == pytest.approx((0.7 - 0.1) / 5)
+    assert m["steering.agreement_rate.policy"] == 1.0 and m["steering.agreement_rate.gripper_close"] == 0.0
+    assert m["steering.optimism.gripper_close"] == pytest.approx(0.2)
+    title, header, table = steering_table({"candidate": d, "baseline": None})
+    assert [r[1] for r in table] == ["all", "policy", "+x", "gripper_close"]
+    assert table[3][2:] == ["2 (33%)", "0/2 (0%)", "+0.200 / +0.000"]
+    assert steering_metrics([{"seed": 1}]) == ({}, None)

@@ -43,6 +43,12 @@ def steering_metrics(rows: list[dict[str, Any]]) -> tuple[Metrics, dict[str, Any
     agreed = sum(int(log["agreed"]) for log in logs)
     predicted = sum(float(log["predicted_gain"]) for log in logs)
     realised = sum(float(log["realised_gain"]) for log in logs)
+    by_source: dict[str, list[float]] = {}
+    for log in logs:
+        for source, row in (log.get("by_source") or {}).items():
+            acc = by_source.setdefault(source, [0, 0, 0.0, 0.0])
+            for i, x in enumerate(row):
+                acc[i] += x
     policy = chosen.get("policy", 0)
     m: Metrics = {
         "steering.decisions": decisions,
@@ -54,6 +60,10 @@ def steering_metrics(rows: list[dict[str, Any]]) -> tuple[Metrics, dict[str, Any
         "steering.realised_gain_mean": realised / checked if checked else None,
     }
     m.update({f"steering.chosen.{k}": v for k, v in sorted(chosen.items())})
+    m["steering.optimism"] = (predicted - realised) / checked if checked else None
+    for source, (n, ok, pred, real) in sorted(by_source.items()):
+        m[f"steering.agreement_rate.{source}"] = ok / n if n else None
+        m[f"steering.optimism.{source}"] = (pred - real) / n if n else None
     return m, {
         "chosen": dict(sorted(chosen.items())),
         "decisions": decisions,
@@ -61,37 +71,44 @@ def steering_metrics(rows: list[dict[str, Any]]) -> tuple[Metrics, dict[str, Any
         "agreed": agreed,
         "predicted_gain": predicted,
         "realised_gain": realised,
+        "by_source": {k: list(v) for k, v in sorted(by_source.items())},
     }
 
 
 def steering_table(details: dict[str, Any]) -> tuple[str, list[str], list[list[str]]] | None:
-    """The report's table: per arm, how often each source was chosen and the imagined-vs-real agreement."""
+    """The report's table: per arm and candidate source, how often it was chosen and whether the
+    progress the world model predicted for it was realised."""
     arms = {a: d for a, d in (details or {}).items() if d}
     if not arms:
         return None
-    sources = sorted({s for d in arms.values() for s in d["chosen"]}, key=lambda s: (s != "policy", s))
+
+    def realised(n: float, ok: float, pred: float, real: float) -> list[str]:
+        if not n:
+            return ["n/a", "n/a"]
+        return [f"{int(ok)}/{int(n)} ({ok / n:.0%})", f"{pred / n:+.3f} / {real / n:+.3f}"]
+
     rows = []
     for arm, d in arms.items():
         n = d["decisions"] or 1
-        agree = f"{d['agreed']}/{d['checked']} ({d['agreed'] / d['checked']:.0%})" if d["checked"] else "n/a"
-        gains = (
-            f"{d['predicted_gain'] / d['checked']:+.3f} / {d['realised_gain'] / d['checked']:+.3f}"
-            if d["checked"]
-            else "n/a"
-        )
         rows.append(
-            [arm, str(d["decisions"]), *(f"{d['chosen'].get(s, 0) / n:.0%}" for s in sources), agree, gains]
+            [
+                arm,
+                "all",
+                f"{d['decisions']}",
+                *realised(d["checked"], d["agreed"], d["predicted_gain"], d["realised_gain"]),
+            ]
         )
+        by = d.get("by_source") or {}
+        for source in sorted(d["chosen"], key=lambda s: (s != "policy", s)):
+            row = by.get(source, [0, 0, 0.0, 0.0])
+            rows.append(
+                [arm, source, f"{d['chosen'][source]} ({d['chosen'][source] / n:.0%})", *realised(*row)]
+            )
     return (
         "Steering (seed 002): the candidate source each decision chose, and whether the world model's "
-        "predicted progress for the chosen chunk was realised (the value model on the real observation)",
-        [
-            "arm",
-            "decisions",
-            *(f"chose {s}" for s in sources),
-            "progress sign realised",
-            "predicted / realised progress per decision",
-        ],
+        "predicted progress for the chosen chunk was realised (the value model on the real observation "
+        "at the next request)",
+        ["arm", "source", "chosen", "progress sign realised", "predicted / realised progress per decision"],
         rows,
     )
 

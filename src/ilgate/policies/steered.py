@@ -91,6 +91,20 @@ class EpisodeLog:
     agreed: int = 0  # ... whose predicted and realised progress changes had the same sign
     predicted_gain: float = 0.0  # sum of predicted progress changes over the checked decisions
     realised_gain: float = 0.0  # sum of realised ones
+    # source -> [checked, agreed, predicted_gain, realised_gain]: which candidates the world model
+    # is wrong about (the seed's "magic grasp" shows as a primitive's optimism)
+    by_source: dict[str, list[float]] = field(default_factory=dict)
+
+    def add(self, source: str, agreed: bool, predicted: float, realised: float) -> None:
+        self.checked += 1
+        self.agreed += int(agreed)
+        self.predicted_gain += predicted
+        self.realised_gain += realised
+        row = self.by_source.setdefault(source, [0, 0, 0.0, 0.0])
+        row[0] += 1
+        row[1] += int(agreed)
+        row[2] += predicted
+        row[3] += realised
 
     def record(self) -> dict[str, Any]:
         return {
@@ -99,6 +113,7 @@ class EpisodeLog:
             "agreed": self.agreed,
             "predicted_gain": self.predicted_gain,
             "realised_gain": self.realised_gain,
+            "by_source": {k: list(v) for k, v in sorted(self.by_source.items())},
         }
 
 
@@ -231,11 +246,7 @@ class SteeredPolicy(InferencePolicy):
             return
         real = v_now - last.value_now
         pred = float(last.predicted[d - 1]) - last.value_now
-        log = self._log
-        log.checked += 1
-        log.agreed += int(_direction(pred) == _direction(real))
-        log.predicted_gain += pred
-        log.realised_gain += real
+        self._log.add(last.source, _direction(pred) == _direction(real), pred, real)
 
     def select_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         self._history.append(obs)
