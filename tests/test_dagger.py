@@ -371,7 +371,8 @@ def test_a_dagger_rung_climbs_the_ladder_on_a_child_release(world):
     res = cli.invoke(app, ["ladder", "run", "--release", world.release, "--processor", world.proc,
                            "--stages", "bc,bc+daggr"])
     assert res.exit_code == 2 and res.stderr == (
-        "Error: rung 'bc+daggr': after '+' expected steer, dagger or daggerR (R >= 1 rounds), e.g. bc+dagger2\n")
+        "Error: rung 'bc+daggr': after '+' expected steer, dagger or daggerR (R >= 1 rounds), "
+        "e.g. bc+dagger2\n")
 
 
 @pytest.mark.sim

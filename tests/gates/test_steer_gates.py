@@ -25,8 +25,10 @@ from ilgate.workspace import init_workspace
 pytestmark = [pytest.mark.sim, pytest.mark.slow]
 cli = CliRunner()
 TRAIN = {"train": {"steps": 30, "batch_size": 32, "val_every": 15}}
-BASE = {"policy": {"dim_model": 32, "n_encoder_layers": 1, "n_decoder_layers": 1, "dim_feedforward": 64},
-        **TRAIN}
+BASE = {
+    "policy": {"dim_model": 32, "n_encoder_layers": 1, "n_decoder_layers": 1, "dim_feedforward": 64},
+    **TRAIN,
+}
 PART = {"policy": {"d_model": 32, "latent_dim": 8}, **TRAIN}
 
 GATES = """
@@ -70,8 +72,15 @@ def world(tmp_path_factory):
     value = train(ws, "value", *ids, config={"policy": {"d_model": 32}, **TRAIN}, seed=0, progress=False)
     gates = root / "gates.toml"
     gates.write_text(GATES)
-    return {"ws": ws, "root": root, "release": release, "base": base, "wm": wm, "value": value,
-            "gates": str(gates)}
+    return {
+        "ws": ws,
+        "root": root,
+        "release": release,
+        "base": base,
+        "wm": wm,
+        "value": value,
+        "gates": str(gates),
+    }
 
 
 def invoke(world, monkeypatch, *args):
@@ -80,16 +89,30 @@ def invoke(world, monkeypatch, *args):
 
 
 def steer_args(world, *extra):
-    return ["steer", "--checkpoint", world["base"].checkpoint_id, "--world-model", world["wm"].checkpoint_id,
-            "--value", world["value"].checkpoint_id, *extra]
+    return [
+        "steer",
+        "--checkpoint",
+        world["base"].checkpoint_id,
+        "--world-model",
+        world["wm"].checkpoint_id,
+        "--value",
+        world["value"].checkpoint_id,
+        *extra,
+    ]
 
 
 @pytest.fixture(scope="module")
 def steered(world):
     from ilgate.train.steer import steer
 
-    return steer(world["ws"], world["base"].checkpoint_id, world["wm"].checkpoint_id,
-                 world["value"].checkpoint_id, candidates=3, noise_scale=0.3)
+    return steer(
+        world["ws"],
+        world["base"].checkpoint_id,
+        world["wm"].checkpoint_id,
+        world["value"].checkpoint_id,
+        candidates=3,
+        noise_scale=0.3,
+    )
 
 
 def test_the_parts_train_on_the_release_and_say_what_they_are(world):
@@ -102,23 +125,41 @@ def test_the_parts_train_on_the_release_and_say_what_they_are(world):
 
 
 def test_a_part_cannot_be_gated_alone(world, monkeypatch):
-    r = invoke(world, monkeypatch, "gate", "run", "--checkpoint", world["wm"].checkpoint_id, "--gates",
-               world["gates"])
+    r = invoke(
+        world,
+        monkeypatch,
+        "gate",
+        "run",
+        "--checkpoint",
+        world["wm"].checkpoint_id,
+        "--gates",
+        world["gates"],
+    )
     assert r.exit_code == 1
-    assert "is a world_model (a steering part, not a policy): combine it with a policy with `ilgate steer`" \
+    assert (
+        "is a world_model (a steering part, not a policy): combine it with a policy with `ilgate steer`"
         in " ".join(r.stderr.split())
+    )
 
 
 def test_the_steered_manifest_names_and_hashes_every_part(world, steered):
     cfg = steered.policy_config
     for role in ("base", "world_model", "value"):
         part = world["base" if role == "base" else "wm" if role == "world_model" else "value"]
-        assert cfg[role] == {"checkpoint_id": part.checkpoint_id, "content_digest": part.content_digest,
-                             "stage": part.stage}
-        copied = {f.path.removeprefix(f"{role}/"): f.sha256 for f in steered.files if f.path.startswith(f"{role}/")}
+        assert cfg[role] == {
+            "checkpoint_id": part.checkpoint_id,
+            "content_digest": part.content_digest,
+            "stage": part.stage,
+        }
+        copied = {
+            f.path.removeprefix(f"{role}/"): f.sha256 for f in steered.files if f.path.startswith(f"{role}/")
+        }
         assert copied == {f.path: f.sha256 for f in part.files}
     assert steered.stage == "steer" and steered.steps == 0
-    assert (steered.chunk_size, steered.n_action_steps) == (world["base"].chunk_size, world["base"].n_action_steps)
+    assert (steered.chunk_size, steered.n_action_steps) == (
+        world["base"].chunk_size,
+        world["base"].n_action_steps,
+    )
     assert cfg["sampler"] == "perturbed" and cfg["candidates"] == 3 and cfg["horizon"] == 10
     assert [p["name"] for p in cfg["primitive_set"]][-2:] == ["gripper_open", "gripper_close"]
     assert any("offset by Gaussian noise of 0.3 train std" in x for x in steered.limitations)
@@ -129,8 +170,14 @@ def test_the_steered_manifest_names_and_hashes_every_part(world, steered):
 def test_same_inputs_same_steered_id(world, steered):
     from ilgate.train.steer import steer
 
-    again = steer(world["ws"], world["base"].checkpoint_id, world["wm"].checkpoint_id,
-                  world["value"].checkpoint_id, candidates=3, noise_scale=0.3)
+    again = steer(
+        world["ws"],
+        world["base"].checkpoint_id,
+        world["wm"].checkpoint_id,
+        world["value"].checkpoint_id,
+        candidates=3,
+        noise_scale=0.3,
+    )
     assert again.checkpoint_id == steered.checkpoint_id
 
 
@@ -155,15 +202,22 @@ def test_a_manifest_naming_another_part_is_refused(world, steered):
     """A resealed manifest whose config points at another world model than the copy it carries."""
     ws = world["ws"]
     cfg = dict(steered.policy_config)
-    cfg["world_model"] = {**cfg["world_model"], "checkpoint_id": world["value"].checkpoint_id,
-                          "content_digest": world["value"].content_digest}
+    cfg["world_model"] = {
+        **cfg["world_model"],
+        "checkpoint_id": world["value"].checkpoint_id,
+        "content_digest": world["value"].content_digest,
+    }
     fields = steered.model_dump(exclude={"checkpoint_id", "content_digest"})
     forged = seal({**fields, "policy_config": cfg})
-    (ws.manifest_path("checkpoints", forged.checkpoint_id)).write_text(json.dumps(forged.model_dump(mode="json")))
+    (ws.manifest_path("checkpoints", forged.checkpoint_id)).write_text(
+        json.dumps(forged.model_dump(mode="json"))
+    )
     import shutil
 
     shutil.copytree(ws.checkpoint_dir(steered.checkpoint_id), ws.checkpoint_dir(forged.checkpoint_id))
-    with pytest.raises(IntegrityError, match="its world_model manifest does not hash to the world_model it names"):
+    with pytest.raises(
+        IntegrityError, match="its world_model manifest does not hash to the world_model it names"
+    ):
         load_checkpoint(ws, forged.checkpoint_id)
 
 
@@ -171,7 +225,9 @@ def test_parts_of_another_release_or_action_space_are_refused(world):
     base, wm, value = world["base"], world["wm"], world["value"]
     _check_parts(base, wm, value)
     other = wm.model_copy(update={"release_id": "rel-0000000000000000"})
-    with pytest.raises(ConfigError, match="trained on release rel-0000000000000000.*one release and one processor"):
+    with pytest.raises(
+        ConfigError, match="trained on release rel-0000000000000000.*one release and one processor"
+    ):
         _check_parts(base, other, value)
     feats = wm.features.model_copy(update={"dims": {**wm.features.dims, wm.features.action_key: 6}})
     with pytest.raises(ConfigError, match="of 6 dimensions; the base acts in .* of 7"):
@@ -182,8 +238,11 @@ def test_parts_of_another_release_or_action_space_are_refused(world):
     ("extra", "code", "message"),
     [
         (["--candidates", "0"], 2, "--candidates must be >= 1, got 0"),
-        (["--candidates", "4", "--primitives", "none"], 1,
-         "cannot sample: 4 candidates would be copies of one chunk; give --noise-scale S"),
+        (
+            ["--candidates", "4", "--primitives", "none"],
+            1,
+            "cannot sample: 4 candidates would be copies of one chunk; give --noise-scale S",
+        ),
         (["--candidates", "1", "--primitives", "none"], 2, "leaves one candidate: nothing to steer"),
         (["--horizon", "11", "--candidates", "1"], 1, "horizon T = 11 must be <= the world model's (10)"),
         (["--primitives", "some"], 2, "--primitives must be default or none, got 'some'"),
@@ -201,10 +260,24 @@ def test_bad_steering_is_one_error_line_and_writes_nothing(world, monkeypatch, e
 
 
 def test_a_part_in_the_wrong_role_is_refused(world, monkeypatch):
-    r = invoke(world, monkeypatch, "steer", "--checkpoint", world["base"].checkpoint_id, "--world-model",
-               world["value"].checkpoint_id, "--value", world["value"].checkpoint_id, "--candidates", "1")
+    r = invoke(
+        world,
+        monkeypatch,
+        "steer",
+        "--checkpoint",
+        world["base"].checkpoint_id,
+        "--world-model",
+        world["value"].checkpoint_id,
+        "--value",
+        world["value"].checkpoint_id,
+        "--candidates",
+        "1",
+    )
     assert r.exit_code == 1
-    assert "--world-model " + world["value"].checkpoint_id + " is a value checkpoint, not a world_model" in r.stderr
+    assert (
+        "--world-model " + world["value"].checkpoint_id + " is a value checkpoint, not a world_model"
+        in r.stderr
+    )
 
 
 def test_the_steer_command_prints_the_checkpoint(world, monkeypatch):
@@ -218,8 +291,9 @@ def test_the_steer_command_prints_the_checkpoint(world, monkeypatch):
 
 def test_a_steered_checkpoint_through_the_gates(world, steered, monkeypatch):
     monkeypatch.chdir(world["ws"].root)
-    inputs = load_inputs(world["ws"], steered.checkpoint_id, baseline=world["base"].checkpoint_id,
-                         gate_file=world["gates"])
+    inputs = load_inputs(
+        world["ws"], steered.checkpoint_id, baseline=world["base"].checkpoint_id, gate_file=world["gates"]
+    )
     out = run_gates(inputs, record=False, keep_going=True)
     by = {r.gate: r for r in out.results}
     sim = by["simulation"].metrics
@@ -243,13 +317,18 @@ def test_a_steered_checkpoint_through_the_gates(world, steered, monkeypatch):
 def test_efficacy_corrupts_the_parts_of_a_steered_checkpoint_only(world, steered):
     ws = world["ws"]
     inputs = load_inputs(ws, steered.checkpoint_id, gate_file=world["gates"])
-    names = [f.name for f in families(inputs.release, inputs.release_path, inputs.processor, {}, inputs.candidate)]
+    names = [
+        f.name for f in families(inputs.release, inputs.release_path, inputs.processor, {}, inputs.candidate)
+    ]
     assert names[-2:] == ["world_model_scrambled", "value_inverted"]
     plain = load_inputs(ws, world["base"].checkpoint_id, gate_file=world["gates"])
-    assert "value_inverted" not in [f.name for f in families(plain.release, plain.release_path, plain.processor,
-                                                              {}, plain.candidate)]
-    fam = dict((f.name, f) for f in families(inputs.release, inputs.release_path, inputs.processor, {},
-                                             inputs.candidate))
+    assert "value_inverted" not in [
+        f.name for f in families(plain.release, plain.release_path, plain.processor, {}, plain.candidate)
+    ]
+    fam = dict(
+        (f.name, f)
+        for f in families(inputs.release, inputs.release_path, inputs.processor, {}, inputs.candidate)
+    )
     level = fam["value_inverted"].levels[0]
     assert level.owner == "simulation"
     wrapped = level.wrap(inputs.candidate)

@@ -82,11 +82,13 @@ def test_every_rung_goes_through_every_gate(tmp_path):
     assert [m["stage"] for m in modes["rungs"]] == list(stages) or modes["note"]
     assert all(0 <= m["between"] <= 1 for m in modes["rungs"])
     steered = next(r for r in out.rungs if r.stage == "chunked+steer")
-    manifest = json.loads((w.ws.root / "manifests" / "checkpoints" / f"{steered.representative}.json").read_text())
+    path = w.ws.root / "manifests" / "checkpoints" / f"{steered.representative}.json"
+    manifest = json.loads(path.read_text())
     chunked = next(r for r in out.rungs if r.stage == "chunked")
     assert manifest["stage"] == "steer"
     assert manifest["policy_config"]["base"]["checkpoint_id"] == chunked.representative
-    assert manifest["policy_config"]["sampler"] == "perturbed" and manifest["policy_config"]["candidates"] == 8
+    cfg = manifest["policy_config"]
+    assert cfg["sampler"] == "perturbed" and cfg["candidates"] == 8
     ablation = report["aggregation_ablation"]
     assert ablation["stage"] == "act" and ablation["episodes"] == 1 and ablation["coefficient"] == 0.01
     assert any(

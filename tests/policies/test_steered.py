@@ -75,15 +75,32 @@ def ref(stage: str) -> PartRef:
 
 def config(candidates=1, sampler="single", noise=None, primitives=True, scale=1.0) -> SteeringConfig:
     prims = primitives_for(osc_pose_card(), STD, -np.ones(A), np.ones(A), scale) if primitives else ()
-    return SteeringConfig(base=ref("chunked"), world_model=ref("world_model"), value=ref("value"),
-                          candidates=candidates, sampler=sampler, noise_scale=noise, horizon=4,
-                          primitives="default" if primitives else "none", primitive_set=prims,
-                          motion_dims=(0, 1, 2, 3, 4, 5), gripper_dims=(6,), action_std=tuple(STD), seed=3)
+    return SteeringConfig(
+        base=ref("chunked"),
+        world_model=ref("world_model"),
+        value=ref("value"),
+        candidates=candidates,
+        sampler=sampler,
+        noise_scale=noise,
+        horizon=4,
+        primitives="default" if primitives else "none",
+        primitive_set=prims,
+        motion_dims=(0, 1, 2, 3, 4, 5),
+        gripper_dims=(6,),
+        action_std=tuple(STD),
+        seed=3,
+    )
 
 
 def steered(cfg: SteeringConfig) -> SteeredPolicy:
-    return SteeredPolicy(cfg, ConstantBase(), IntegratorWorld(), GoalValue(), chunk_size=K,  # type: ignore[arg-type]
-                         n_action_steps=3)
+    return SteeredPolicy(
+        cfg,
+        ConstantBase(),
+        IntegratorWorld(),
+        GoalValue(),
+        chunk_size=K,  # type: ignore[arg-type]
+        n_action_steps=3,
+    )
 
 
 HISTORY = [{"x": np.zeros(3, dtype=np.float32)}]
@@ -92,7 +109,9 @@ HISTORY = [{"x": np.zeros(3, dtype=np.float32)}]
 def test_primitives_are_the_seeds_library_in_this_robots_units():
     prims = primitives_for(osc_pose_card(), STD, -np.ones(A), np.ones(A), 1.5)
     assert [p.name for p in prims] == ["+x", "-x", "+y", "-y", "+z", "-z", "gripper_open", "gripper_close"]
-    assert prims[0].motion == {0: pytest.approx(1.5 * 0.2)} and prims[3].motion == {1: pytest.approx(-1.5 * 0.3)}
+    assert prims[0].motion == {0: pytest.approx(1.5 * 0.2)} and prims[3].motion == {
+        1: pytest.approx(-1.5 * 0.3)
+    }
     assert prims[4].motion == {2: pytest.approx(1.5 * 0.4)} and prims[0].grippers is None
     assert prims[6].grippers == {6: -1.0} and prims[7].grippers == {6: 1.0} and prims[6].motion == {}
 
@@ -100,8 +119,11 @@ def test_primitives_are_the_seeds_library_in_this_robots_units():
 def test_each_primitive_is_one_constant_motion_over_the_whole_chunk():
     pol = steered(config())
     cands, sources = pol.candidates(HISTORY)
-    assert cands.shape == (9, K, A) and sources[0] == "policy" and sources[1:] == [
-        "+x", "-x", "+y", "-y", "+z", "-z", "gripper_open", "gripper_close"]
+    assert (
+        cands.shape == (9, K, A)
+        and sources[0] == "policy"
+        and sources[1:] == ["+x", "-x", "+y", "-y", "+z", "-z", "gripper_open", "gripper_close"]
+    )
     plus_x = cands[1]
     assert np.allclose(plus_x[:, 0], 0.2) and np.allclose(plus_x[:, 1:6], 0.0)
     assert np.allclose(plus_x[:, 6], 0.7)  # a translation keeps the gripper where the base has it
@@ -109,8 +131,12 @@ def test_each_primitive_is_one_constant_motion_over_the_whole_chunk():
 
 
 def test_a_joint_space_has_no_cartesian_primitives():
-    card = RobotCard(action_kind="joint_position", names=("a", "b", "gripper"), units=("rad", "rad", "m"),
-                     grippers=("gripper",))
+    card = RobotCard(
+        action_kind="joint_position",
+        names=("a", "b", "gripper"),
+        units=("rad", "rad", "m"),
+        grippers=("gripper",),
+    )
     with pytest.raises(ConfigError, match="joint_position.*--primitives none"):
         primitives_for(card, np.ones(3), np.zeros(3), np.ones(3), 1.0)
 
@@ -120,7 +146,9 @@ def test_the_chosen_chunk_is_the_argmax_of_the_scores():
     cands, sources = pol.candidates(HISTORY)
     scores, predicted, v_now = pol.scores(HISTORY, cands)
     # Known answer: +x (0.2 a step for 4 imagined steps) runs towards the goal at x = 0.3.
-    expected = [1.0 - np.linalg.norm(np.cumsum(c[:4, :3], axis=0) - [0.3, 0, 0], axis=1) - v_now for c in cands]
+    expected = [
+        1.0 - np.linalg.norm(np.cumsum(c[:4, :3], axis=0) - [0.3, 0, 0], axis=1) - v_now for c in cands
+    ]
     assert np.allclose(scores, [e.sum() for e in expected], atol=1e-5)
     chunk = pol.predict_chunk(HISTORY)
     assert sources[int(np.argmax(scores))] == "+x"
@@ -146,7 +174,9 @@ def test_perturbed_candidates_offset_only_the_motion_and_repeat_with_the_seed():
     assert np.allclose(offsets[:, :, 6], 0.0)  # the gripper is never perturbed
     assert np.allclose(offsets, offsets[:, :1])  # one offset for the whole chunk
     assert np.abs(offsets[:, 0, :6]).max() > 0
-    again, _ = steered(config(candidates=4, sampler="perturbed", noise=0.5, primitives=False)).candidates(HISTORY)
+    again, _ = steered(config(candidates=4, sampler="perturbed", noise=0.5, primitives=False)).candidates(
+        HISTORY
+    )
     assert np.array_equal(cands, again)
     pol.predict_chunk(HISTORY)  # the next decision draws afresh
     later, _ = pol.candidates(HISTORY)
@@ -179,11 +209,14 @@ def test_corrupted_parts_change_the_choice():
 
 
 def arrays(lengths, phase=None) -> EpisodeArrays:
-    n = sum(lengths)
     cols = {} if phase is None else {"phase": np.asarray(phase, dtype=np.float32)[:, None]}
     starts = np.cumsum([0, *lengths[:-1]])
-    return EpisodeArrays(columns=cols, starts=np.asarray(starts), lengths=np.asarray(lengths),
-                         episode_index=np.arange(len(lengths)))
+    return EpisodeArrays(
+        columns=cols,
+        starts=np.asarray(starts),
+        lengths=np.asarray(lengths),
+        episode_index=np.arange(len(lengths)),
+    )
 
 
 def test_progress_from_time_and_from_phases():
@@ -202,7 +235,12 @@ def test_the_world_model_learns_a_known_integrator():
         obs = torch.randn(128, 2)
         act = torch.randn(128, 3, 2) * 0.3
         future = obs[:, None] + torch.cumsum(act, dim=1)
-        batch = {"obs": obs, "action": act, "future": future, "future_valid": torch.ones(128, 3, dtype=torch.bool)}
+        batch = {
+            "obs": obs,
+            "action": act,
+            "future": future,
+            "future_valid": torch.ones(128, 3, dtype=torch.bool),
+        }
         loss, _ = net.loss(batch)
         opt.zero_grad()
         loss.backward()
@@ -224,11 +262,29 @@ def test_the_value_net_is_bounded_progress():
 def test_the_arm_sums_every_rollouts_log_by_source():
     from ilgate.gates.steering import steering_metrics, steering_table
 
-    rows = [{"steering": {"chosen": {"policy": 3, "+x": 1}, "checked": 3, "agreed": 2, "predicted_gain": 0.3,
-                          "realised_gain": 0.1, "by_source": {"policy": [2, 2, 0.1, 0.1], "+x": [1, 0, 0.2, 0.0]}}},
-            {"steering": {"chosen": {"gripper_close": 2}, "checked": 2, "agreed": 0, "predicted_gain": 0.4,
-                          "realised_gain": 0.0, "by_source": {"gripper_close": [2, 0, 0.4, 0.0]}}},
-            {"seed": 3}]  # a rollout that logged nothing counts for nothing
+    rows = [
+        {
+            "steering": {
+                "chosen": {"policy": 3, "+x": 1},
+                "checked": 3,
+                "agreed": 2,
+                "predicted_gain": 0.3,
+                "realised_gain": 0.1,
+                "by_source": {"policy": [2, 2, 0.1, 0.1], "+x": [1, 0, 0.2, 0.0]},
+            }
+        },
+        {
+            "steering": {
+                "chosen": {"gripper_close": 2},
+                "checked": 2,
+                "agreed": 0,
+                "predicted_gain": 0.4,
+                "realised_gain": 0.0,
+                "by_source": {"gripper_close": [2, 0, 0.4, 0.0]},
+            }
+        },
+        {"seed": 3},
+    ]  # a rollout that logged nothing counts for nothing
     m, d = steering_metrics(rows)
     assert m["steering.decisions"] == 6 and m["steering.policy_chosen_rate"] == pytest.approx(0.5)
     assert m["steering.agreement_rate"] == pytest.approx(2 / 5)
