@@ -17,6 +17,7 @@ from ilgate.efficacy import run as efficacy
 from ilgate.efficacy.perturb import (
     CAMERA_FAMILIES,
     OWNER,
+    STEERING_FAMILIES,
     DelayedActions,
     DiscontinuousChunks,
     FrozenAction,
@@ -199,7 +200,8 @@ def test_the_expert_passes_and_every_perturbation_is_caught_by_its_owner(measure
     out, rec = measured
     assert rec["clean"]["caught_by"] == [], rec["clean"]["catches"]
     finals = {a.family: a for a in out.deciding_arms()}
-    assert set(finals) == set(OWNER) - CAMERA_FAMILIES  # a state-based checkpoint has no camera to perturb
+    # a state-based checkpoint has no camera to perturb, an unsteered one no world or value model
+    assert set(finals) == set(OWNER) - CAMERA_FAMILIES - STEERING_FAMILIES
     for family, arm in finals.items():
         assert arm.caught_by_owner, (family, arm.caught_by, arm.catches)
         head = arm.headline()

@@ -333,6 +333,7 @@ class CameraBrightness(Wrapped):
 
 BRIGHTNESS = (0.1, 0.2, 0.35, 0.5)  # fraction of full scale added to every pixel
 CAMERA_FAMILIES = frozenset({"camera_blackout", "cameras_swapped", "camera_brightness"})
+STEERING_FAMILIES = frozenset({"world_model_scrambled", "value_inverted"})  # steered checkpoints only
 
 
 def camera_families(proc: ProcessorManifest) -> tuple[Family, ...]:
