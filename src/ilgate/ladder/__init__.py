@@ -73,7 +73,7 @@ from ilgate.ladder.render import PRIMARY, SHOWN, markdown, plot
 from ilgate.ladder.timing import TimingRow, timing_row
 from ilgate.ledger import Ledger, record_promotion
 from ilgate.parallel import SERIAL, Parallel, WorkerLocal, map_jobs, ray_has_gpus
-from ilgate.policies import REGISTRY
+from ilgate.policies import REGISTRY, STEERED
 from ilgate.policies.checkpoint import CheckpointManifest, load_checkpoint, read_manifest
 from ilgate.release.freeze import load_release
 from ilgate.report.digest import UNHASHED
@@ -232,6 +232,12 @@ def _final_val(manifest: CheckpointManifest) -> float | None:
     return float(values[key][-1]) if key and values[key] else None
 
 
+def _trained(ws: Workspace, man: CheckpointManifest) -> CheckpointManifest:
+    """The checkpoint whose validation curve stands for ``man``: a steered one's base (steering trains
+    nothing, so its own curves are empty)."""
+    return read_manifest(ws, man.policy_config["base"]["checkpoint_id"]) if man.stage == STEERED else man
+
+
 def _sim_episodes(outcome: RunOutcome) -> tuple[EpisodeOutcome, ...]:
     sim = outcome.summary(PRIMARY[0], SimulationSummary)
     return tuple(sim.episodes) if sim else ()
@@ -381,7 +387,7 @@ def run_ladder(ws: Workspace, release_id: str, processor_id: str, *, stages: Seq
                    if isinstance(v, (int, float)) and not isinstance(v, bool)}
         return SeedRun(stage, seed, man.checkpoint_id, outcome.run_id, outcome.decision,
                        outcome.decision_path, metrics, {r.gate: str(r.status) for r in outcome.results},
-                       _sim_episodes(outcome), _final_val(man), man, _missed(outcome), journal)
+                       _sim_episodes(outcome), _final_val(_trained(ws, man)), man, _missed(outcome), journal)
 
     runs: dict[str, list[SeedRun]] = {}
     bases = list(dict.fromkeys(spec.stage for spec in specs))  # each stage trained once per seed
