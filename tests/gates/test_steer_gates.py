@@ -198,27 +198,43 @@ def test_an_altered_part_is_refused_on_load(world, steered, tmp_path):
     load_checkpoint(ws, steered.checkpoint_id)
 
 
+def forge(world, steered, cfg):
+    """A resealed copy of ``steered`` with steering config ``cfg`` (its folder copied as it is)."""
+    import shutil
+
+    ws = world["ws"]
+    fields = steered.model_dump(exclude={"checkpoint_id", "content_digest"})
+    forged = seal({**fields, "policy_config": cfg})
+    ws.manifest_path("checkpoints", forged.checkpoint_id).write_text(
+        json.dumps(forged.model_dump(mode="json"))
+    )
+    shutil.copytree(ws.checkpoint_dir(steered.checkpoint_id), ws.checkpoint_dir(forged.checkpoint_id))
+    return forged
+
+
 def test_a_manifest_naming_another_part_is_refused(world, steered):
     """A resealed manifest whose config points at another world model than the copy it carries."""
-    ws = world["ws"]
     cfg = dict(steered.policy_config)
     cfg["world_model"] = {
         **cfg["world_model"],
         "checkpoint_id": world["value"].checkpoint_id,
         "content_digest": world["value"].content_digest,
     }
-    fields = steered.model_dump(exclude={"checkpoint_id", "content_digest"})
-    forged = seal({**fields, "policy_config": cfg})
-    (ws.manifest_path("checkpoints", forged.checkpoint_id)).write_text(
-        json.dumps(forged.model_dump(mode="json"))
-    )
-    import shutil
-
-    shutil.copytree(ws.checkpoint_dir(steered.checkpoint_id), ws.checkpoint_dir(forged.checkpoint_id))
+    forged = forge(world, steered, cfg)
     with pytest.raises(
         IntegrityError, match="its world_model manifest does not hash to the world_model it names"
     ):
-        load_checkpoint(ws, forged.checkpoint_id)
+        load_checkpoint(world["ws"], forged.checkpoint_id)
+
+
+def test_a_config_naming_an_action_dimension_it_lacks_is_refused(world, steered):
+    cfg = dict(steered.policy_config)
+    cfg["primitive_set"] = [{**cfg["primitive_set"][0], "motion": {"99": 0.1}}, *cfg["primitive_set"][1:]]
+    forged = forge(world, steered, cfg)
+    with pytest.raises(
+        IntegrityError, match="names action dimensions or a horizon its 7-dimensional actions"
+    ):
+        load_checkpoint(world["ws"], forged.checkpoint_id)
 
 
 def test_parts_of_another_release_or_action_space_are_refused(world):

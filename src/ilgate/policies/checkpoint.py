@@ -474,5 +474,13 @@ def _steered(manifest: CheckpointManifest, folder: Path) -> InferencePolicy:
     world = PARTS["world_model"].load(folder / "world_model", layout)
     value = PARTS["value"].load(folder / "value", layout)
     cfg = SteeringConfig.model_validate(manifest.policy_config)
+    dim = manifest.features.dims.get(manifest.features.action_key, 0)
+    named = [*cfg.motion_dims, *cfg.gripper_dims,
+             *(i for p in cfg.primitive_set for i in [*p.motion, *(p.grippers or {})])]
+    bad_dims = len(cfg.action_std) != dim or any(not 0 <= i < dim for i in named)
+    if bad_dims or cfg.horizon > manifest.chunk_size:
+        raise IntegrityError(f"steered checkpoint {manifest.checkpoint_id}: its steering config names action "
+                             f"dimensions or a horizon its {dim}-dimensional actions and K = "
+                             f"{manifest.chunk_size} do not have")
     return SteeredPolicy(cfg, base, world, value, manifest.chunk_size,  # type: ignore[arg-type]
                          manifest.n_action_steps)
