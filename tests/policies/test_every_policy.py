@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from ilgate.errors import ConfigError
 from ilgate.policies import REGISTRY
 from ilgate.policies.base import Instruction, InstructionKind
 from ilgate.policies.checkpoint import load_checkpoint
@@ -84,6 +85,18 @@ def test_contract(release, stage):
     again.reset()
     assert all(torch.equal(torch.from_numpy(a), torch.from_numpy(again.select_action(o)))
                for a, o in zip(actions, history, strict=True))
+
+    # A rung that samples (steering's candidates): seeded draws of its own distribution, the same
+    # for the same seed; every other rung says it cannot.
+    inner = policy.policy
+    if inner.can_sample:
+        draws = inner.sample_chunks(history, 3, seed=7)
+        assert draws.shape == (3, manifest.chunk_size, A) and np.isfinite(draws).all()
+        assert np.array_equal(draws, inner.sample_chunks(history, 3, seed=7))
+        assert not np.allclose(draws[0], draws[1])
+    else:
+        with pytest.raises(ConfigError, match="has no sampler"):
+            inner.sample_chunks(history, 3, seed=7)
 
 
 @pytest.mark.parametrize("stage", list(REGISTRY))
