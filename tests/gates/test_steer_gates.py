@@ -101,18 +101,17 @@ def steer_args(world, *extra):
     ]
 
 
-@pytest.fixture(scope="module")
-def steered(world):
+def steer_tiny(world):
+    """The module's steered checkpoint: the chunked base, 3 candidates (noise 0.3), the primitives."""
     from ilgate.train.steer import steer
 
-    return steer(
-        world["ws"],
-        world["base"].checkpoint_id,
-        world["wm"].checkpoint_id,
-        world["value"].checkpoint_id,
-        candidates=3,
-        noise_scale=0.3,
-    )
+    return steer(world["ws"], world["base"].checkpoint_id, world["wm"].checkpoint_id,
+                 world["value"].checkpoint_id, candidates=3, noise_scale=0.3)
+
+
+@pytest.fixture(scope="module")
+def steered(world):
+    return steer_tiny(world)
 
 
 def test_the_parts_train_on_the_release_and_say_what_they_are(world):
@@ -168,16 +167,7 @@ def test_the_steered_manifest_names_and_hashes_every_part(world, steered):
 
 
 def test_same_inputs_same_steered_id(world, steered):
-    from ilgate.train.steer import steer
-
-    again = steer(
-        world["ws"],
-        world["base"].checkpoint_id,
-        world["wm"].checkpoint_id,
-        world["value"].checkpoint_id,
-        candidates=3,
-        noise_scale=0.3,
-    )
+    again = steer_tiny(world)
     assert again.checkpoint_id == steered.checkpoint_id
 
 

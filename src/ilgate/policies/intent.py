@@ -49,7 +49,6 @@ from ilgate.policies.base import (
     Stats,
     Timing,
     TrainablePolicy,
-    as_numpy,
     pipeline_stats,
     vector_config,
 )
@@ -63,7 +62,13 @@ from ilgate.policies.intent_net import (
     labelled_episodes,
     trajectory_rows,
 )
-from ilgate.policies.vector_io import load_native, make_processors, normalised_obs, save_native
+from ilgate.policies.vector_io import (
+    load_native,
+    make_processors,
+    normalised_obs,
+    observation_rows,
+    save_native,
+)
 from ilgate.release.frames import EpisodeArrays, chunk_indices
 
 NAME = "intent"
@@ -168,13 +173,7 @@ class IntentInference(InferencePolicy):
         return pipeline_stats((self.pre, self.post), self.layout)
 
     def _normalised(self, frames: list[dict[str, np.ndarray]]) -> torch.Tensor:
-        lay = self.layout
-        cols = {
-            k: torch.from_numpy(np.stack([as_numpy(o, k, lay.dims[k]) for o in frames]))
-            for k in lay.observation_keys
-        }
-        with torch.no_grad():
-            return normalised_obs(self.pre, cols, lay)  # (T, D)
+        return observation_rows(self.pre, frames, self.layout)  # (T, D)
 
     @torch.no_grad()
     def _fixed_z(self, ins: Instruction) -> torch.Tensor | None:

@@ -27,12 +27,17 @@ from ilgate.policies.base import (
     Stats,
     Timing,
     TrainablePolicy,
-    as_numpy,
     pipeline_stats,
     vector_config,
 )
 from ilgate.policies.latent_forecast import LatentForecast, LatentForecastConfig
-from ilgate.policies.vector_io import load_native, make_processors, normalised_obs, save_native
+from ilgate.policies.vector_io import (
+    load_native,
+    make_processors,
+    normalised_obs,
+    observation_rows,
+    save_native,
+)
 from ilgate.policies.window_bc import WindowBC, WindowBCConfig
 from ilgate.policies.window_data import WindowDataset, window_from_history
 from ilgate.policies.window_mlp import WindowMLP, WindowMLPConfig
@@ -95,9 +100,7 @@ class WindowInference(InferencePolicy):
         W, lay = self.cfg.n_obs_steps, self.layout
         # Only the episode's first frame (the start padding) and its last W frames matter.
         frames = history if len(history) <= W else history[-W:]
-        cols = {k: torch.from_numpy(np.stack([as_numpy(o, k, lay.dims[k]) for o in frames]))
-                for k in lay.observation_keys}  # (L, D_k) each
-        obs = normalised_obs(self.pre, cols, lay).numpy()  # (L, D)
+        obs = observation_rows(self.pre, frames, lay).numpy()  # (L, D)
         window, pad = window_from_history(obs, W)  # (W, D), (W,)
         action = self.module.predict(torch.from_numpy(window)[None], torch.from_numpy(pad)[None])  # (1, A)
         return self.post(action).numpy()  # (K=1, A) raw units
